@@ -250,7 +250,7 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
                      mpc_settings: MPCSettings | None = None, tube_settings: TubeSettings | None = None,
                      force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
                      violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
-                     keep_traces: bool = True) -> CampaignContext:
+                     keep_traces: bool = True, params=None) -> CampaignContext:
     """Plan, identify and compute the tube margins once; return the shared context.
 
     Parameters
@@ -278,6 +278,8 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     step_budget_s : float, optional
         Controller-step budget (timeouts fall back; wall-time dependent, so not bit-reproducible).
     keep_traces : bool, default=True
+    params : EVParams, optional
+        The plant's parameters (default: the model's own); the scenarios perturb them.
     """
     from .dynamics import make_model
     from .experiments import fit_surrogate, identification_dataset, plan_trip
@@ -293,13 +295,15 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
         from .vehicle import VehicleSignals
 
         plant = load_system(system)
+        if params is not None:
+            plant = plant.replace_params(params)
         VehicleSignals.of(plant)
         if not isinstance(plant.params, EVParams):
             raise UsageError(f"--system {system}: a campaign perturbs EVParams (mass, C_d, R_batt, regen); "
                              f"this system's parameters are a {type(plant.params).__name__}")
         model = plant.name
     else:
-        plant = make_model(model)
+        plant = make_model(model, params)
     cyc = _cycle(cycle, duration_s)
     t0 = time.perf_counter()
     plan = plan_trip(plant, cyc)

@@ -5,8 +5,9 @@ defaults to the value printed by ``sindyc-ev config --default``:
 
 ``[study]``
     plant model, drive cycle, quick mode (:class:`StudySection`).
-``[vehicle]``, ``[battery]``, ``[thermal]``, ``[rbatt]``, ``[smoothing]``
-    the vehicle's physical parameters (:class:`sindyc_ev.params.EVParams`).
+``[vehicle]``, ``[battery]``, ``[thermal]``, ``[rbatt]``, ``[smoothing]``, ``[powertrain]``
+    the vehicle's physical parameters (:class:`sindyc_ev.params.EVParams`); the same sections
+    are what every command's ``--params FILE.toml`` reads (:func:`load_params`).
 ``[identification]``
     dataset, excitation, libraries and sweep of the SINDyC fits
     (:class:`IdentificationSection`).
@@ -20,7 +21,9 @@ defaults to the value printed by ``sindyc-ev config --default``:
     the perturbed road (:class:`RoadSection`).
 
 Unknown sections or keys and values of the wrong type raise :class:`ConfigError`
-naming the section and the key and listing the valid ones.
+naming the section and the key and listing the valid ones. Single values are
+overridden from the command line with ``--set section.key=value``
+(:func:`parse_settings`), applied after the file.
 
 Examples
 --------
@@ -33,7 +36,9 @@ True
 >>> loads_config('[vehicle]\\nmas_kg = 1800.0\\n')
 Traceback (most recent call last):
 ...
-sindyc_ev.errors.ConfigError: unknown key 'mas_kg' in section [vehicle]; valid keys: air_density_kgpm3, drag_coeff, frontal_area_m2, gravity_mps2, inertia_factor, mass_kg, regen_efficiency, road_angle_rad, rolling_coeff, wheel_radius_m
+sindyc_ev.errors.ConfigError: unknown key 'mas_kg' in section [vehicle]; valid keys: air_density_kgpm3, coastdown_a_n, coastdown_b_n_per_mps, coastdown_c_n_per_mps2, drag_coeff, frontal_area_m2, gravity_mps2, inertia_factor, mass_kg, regen_efficiency, road_angle_rad, road_load, rolling_coeff, wheel_radius_m
+>>> load_params(settings=["vehicle.mass_kg=1600", "battery.resistance_ohm=0.05"]).vehicle.mass_kg
+1600.0
 """
 
 from __future__ import annotations
@@ -54,13 +59,14 @@ from .dynamics.models import EV_DEFAULT_LIBRARY
 from .errors import ConfigError, MissingFileError
 from .identification.data import dataset_size
 from .identification.libraries import LIBRARIES
-from .params import BatteryParams, EVParams, RbattRegression, SmoothingParams, ThermalParams, VehicleParams
+from .params import (PARAM_GROUPS, BatteryParams, EVParams, PowertrainParams, RbattRegression, SmoothingParams,
+                     ThermalParams, VehicleParams)
 from .signals import SIGNALS
 from .systems import SYSTEMS
 
 __all__ = ["ConfigError", "StudySection", "IdentificationSection", "ControllersSection",
            "RoadSection", "StudyConfig", "load_config", "loads_config", "default_config_toml",
-           "PREDICTION_LIBRARIES"]
+           "PREDICTION_LIBRARIES", "parse_settings", "apply_settings", "load_params", "params_toml"]
 
 #: Surrogate libraries a controller may predict with (besides ``"true"``): the registered ones.
 PREDICTION_LIBRARIES = LIBRARIES.names()
@@ -285,6 +291,7 @@ _SECTIONS = (
     ("thermal", ThermalParams, "params", "thermal"),
     ("rbatt", RbattRegression, "params", "rbatt"),
     ("smoothing", SmoothingParams, "params", "smoothing"),
+    ("powertrain", PowertrainParams, "params", "powertrain"),
     ("identification", IdentificationSection, "identification", None),
     ("planner", PlannerSettings, "planner", None),
     ("mpc", MPCSettings, "mpc", None),
@@ -298,6 +305,7 @@ _SECTION_TITLES = {
     "thermal": "Battery thermal model, eqs. (6)-(12)",
     "rbatt": "R_batt(SOC, T) regression of Table 2 (thermal-rbatt model), mOhm with SOC in % and T in degC",
     "smoothing": "Widths of the smooth forms replacing non-smooth terms",
+    "powertrain": "Drive-train losses, auxiliary load and charger (all 0 / 1: the thesis's lossless powertrain)",
     "identification": "SINDyC identification: data, libraries, threshold sweep",
     "planner": "High-level plan over the whole cycle (IPOPT)",
     "mpc": "Low-level receding-horizon controllers",
@@ -314,8 +322,8 @@ class StudyConfig:
     ----------
     study : StudySection
     params : EVParams
-        ``[vehicle]``, ``[battery]``, ``[thermal]``, ``[rbatt]``, ``[smoothing]`` and
-        ``[study] power_reading``.
+        ``[vehicle]``, ``[battery]``, ``[thermal]``, ``[rbatt]``, ``[smoothing]``, ``[powertrain]``
+        and ``[study] power_reading``.
     identification : IdentificationSection
     planner : PlannerSettings
     mpc : MPCSettings
@@ -546,31 +554,157 @@ def _param_docs(cls) -> dict[str, str]:
     return out
 
 
-def loads_config(text: str, source: str = "configuration") -> StudyConfig:
+def parse_settings(items, flag: str = "--set") -> dict:
+    """``["vehicle.mass_kg=1600", "planner.objective=thesis"]`` -> ``{"vehicle": {"mass_kg": 1600}, …}``.
+
+    A value is read as a TOML value (``1600``, ``1.5e3``, ``true``, ``[1, 2]``, ``"text"``); a
+    bare word that is not one (``thesis``) is taken as a string. ``controllers.prediction.ltv=poly2``
+    reaches a sub-table. Raises :class:`ConfigError` naming the item.
+    """
+    out: dict = {}
+    for item in items or ():
+        key, sep, text = str(item).partition("=")
+        key = key.strip()
+        path = key.split(".")
+        if not sep or len(path) < 2 or not all(path):
+            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got {item!r}")
+        text = text.strip()
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            if not re.fullmatch(r"[A-Za-z_][\w\-]*", text):
+                raise ConfigError(f"{flag} {key}: cannot read the value {text!r} (a number, true/false, "
+                                  f"a word or a quoted string)") from None
+            value = text
+        node = out
+        for part in path[:-2]:
+            node = node.setdefault(part, {})
+        node = node.setdefault(path[-2], {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{flag} {key}: {'.'.join(path[:-1])} is not a table")
+        if path[-1] in node:
+            raise ConfigError(f"{flag} sets {key} twice")
+        node[path[-1]] = value
+    return out
+
+
+def apply_settings(data: dict, settings: dict) -> dict:
+    """``data`` (``{section: {key: value}}``) with ``settings`` merged in (a new dict; sub-tables merged)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for key, value in settings.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = apply_settings(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+#: The sections of a configuration that are the vehicle's parameters (what ``--params`` reads).
+PARAM_SECTIONS = tuple(PARAM_GROUPS)
+
+
+def _read_toml(path: Path, what: str) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(f"{what} {path} not found" + (" (it is a directory)" if path.is_dir() else ""))
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read it: {exc}") from None
+
+
+def load_params(path: str | Path | None = None, settings=(), *, base: EVParams | None = None) -> EVParams:
+    """The vehicle parameters of a command's ``--params FILE.toml`` and ``--set section.key=value``.
+
+    Layers, each overriding the one before: ``base`` (default: the thesis's car; an EPA preset
+    with ``--vehicle``), the file's ``[vehicle]``, ``[battery]``, ``[thermal]``, ``[rbatt]``,
+    ``[smoothing]``, ``[powertrain]`` sections and ``[study] power_reading``, then ``settings``.
+    The file may be a whole study configuration (``run --config`` or a run folder's
+    ``config.toml``): it is checked as one, and its other sections are not used here.
+    ``settings`` may only name the parameter sections (and ``study.power_reading``).
+
+    Raises
+    ------
+    ConfigError
+        A bad file, an unknown section or key (named), or a value of the wrong type.
+    """
+    base = EVParams() if base is None else base
+    data = _read_toml(Path(path), "parameter file") if path is not None else {}
+    source = str(path) if path is not None else "--set"
+    sets = parse_settings(settings) if not isinstance(settings, dict) else settings
+    for section, table in sets.items():
+        keys = table if isinstance(table, dict) else {}
+        if section not in PARAM_SECTIONS and not (section == "study" and set(keys) <= {"power_reading"}):
+            raise ConfigError(f"--set {section}.{next(iter(keys), '')}: only the vehicle parameters "
+                              f"({', '.join(PARAM_SECTIONS)}, study.power_reading) can be set on this command; "
+                              "study settings go into `sindyc-ev run --config FILE --set ...`")
+    layered = {name: {k: v for k, v in base.to_dict()[name].items()} for name in PARAM_SECTIONS}
+    layered = apply_settings(layered, {k: v for k, v in data.items() if k in PARAM_SECTIONS})
+    study = {"power_reading": base.power_reading}
+    study.update({k: v for k, v in (data.get("study") or {}).items() if k == "power_reading"}
+                 if isinstance(data.get("study"), dict) else {})
+    full = apply_settings(apply_settings(data, layered), {"study": study})
+    full = apply_settings(full, sets)
+    return StudyConfig.from_dict(full, source).params
+
+
+def params_toml(params: EVParams) -> str:
+    """The parameter sections of ``params`` as TOML (what a run folder records as ``params.toml``;
+    ``--params`` reads it back)."""
+    cfg = StudyConfig(study=StudySection(power_reading=params.power_reading), params=params)
+    text = cfg.to_toml(comments=False)
+    keep, out = False, ["# Vehicle parameters of this run (read back with --params FILE.toml).", ""]
+    for line in text.splitlines()[3:]:
+        if line.startswith("["):
+            keep = line.strip("[]") in PARAM_SECTIONS
+        if keep:
+            out.append(line)
+    out += ["[study]", f"power_reading = {_toml_value(params.power_reading)}", ""]
+    return "\n".join(out)
+
+
+def loads_config(text: str, source: str = "configuration", settings=()) -> StudyConfig:
     """Parse a TOML configuration from a string (see :func:`load_config`)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: invalid TOML: {exc}") from None
+    if settings:
+        data = apply_settings(data, parse_settings(settings))
     return StudyConfig.from_dict(data, source)
 
 
-def load_config(path: str | Path | None = None) -> StudyConfig:
+def load_config(path: str | Path | None = None, settings=(), *, base_params: EVParams | None = None,
+                params_file: str | Path | None = None) -> StudyConfig:
     """Read a TOML configuration file; ``None`` gives the defaults.
+
+    Layers, each over the one before: ``base_params`` (an EPA preset, ``--vehicle``), the file,
+    the parameter sections of ``params_file`` (``--params``) and ``settings``
+    (``["section.key=value", …]``, the ``--set`` options).
 
     Raises
     ------
     MissingFileError
         No such file (a ``FileNotFoundError``).
     ConfigError
-        Invalid TOML, an unknown section or key, or a bad value (the message names it).
+        Invalid TOML, an unknown section or key (the message names it), or a bad value.
     """
-    if path is None:
-        return StudyConfig()
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(f"configuration file {path} not found")
-    return loads_config(path.read_text(encoding="utf-8"), str(path))
+    data = _read_toml(Path(path), "configuration file") if path is not None else {}
+    if base_params is not None:
+        layered = {name: base_params.to_dict()[name] for name in PARAM_SECTIONS}
+        layered["study"] = {"power_reading": base_params.power_reading}
+        data = apply_settings(layered, data)
+    if params_file is not None:
+        table = _read_toml(Path(params_file), "parameter file")
+        load_params(params_file)  # checked on its own first, so that an error names that file
+        data = apply_settings(data, {k: v for k, v in table.items() if k in PARAM_SECTIONS})
+        if isinstance(table.get("study"), dict) and "power_reading" in table["study"]:
+            data = apply_settings(data, {"study": {"power_reading": table["study"]["power_reading"]}})
+    if settings:
+        data = apply_settings(data, parse_settings(settings))
+    return StudyConfig.from_dict(data, str(path) if path is not None else "configuration")
 
 
 def default_config_toml() -> str:

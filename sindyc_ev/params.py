@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from collections.abc import Mapping
 from typing import Literal
 
 from .errors import ParameterError
@@ -29,7 +30,9 @@ __all__ = [
     "ThermalParams",
     "RbattRegression",
     "SmoothingParams",
+    "PowertrainParams",
     "EVParams",
+    "PARAM_GROUPS",
 ]
 
 
@@ -86,7 +89,20 @@ class VehicleParams:
     wheel_radius_m : float, default=0.13
         Wheel radius used to turn the thesis's torques into forces (Fig. 2).
     regen_efficiency : float, default=0.75
-        Share η of braking power recovered into the battery, eq. (4).
+        Share η of braking power recovered into the battery, eq. (4). With a powertrain loss
+        model (:class:`PowertrainParams`) it is the share of the braking force the motor carries
+        (the rest is the friction brake); the motor's losses then come on top.
+    road_load : {"cr_cd", "coastdown"}, default="cr_cd"
+        Form of the resisting force: ``"cr_cd"`` is eq. (1), rolling resistance C_r·m·g·cos θ plus
+        drag ½ρAC_d·v²; ``"coastdown"`` is the coast-down polynomial F = A + B·v + C·v² that the
+        U.S. EPA and FASTSim use (it lumps tyres, bearings, drive-line drag and aerodynamics, as
+        measured on the road), with the ``coastdown_*`` coefficients; C_r, A and C_d are then unused.
+    coastdown_a_n : float, default=0.0
+        Coast-down coefficient A of ``road_load="coastdown"`` (vanishes at rest like rolling resistance).
+    coastdown_b_n_per_mps : float, default=0.0
+        Coast-down coefficient B (times v, vanishes at rest).
+    coastdown_c_n_per_mps2 : float, default=0.0
+        Coast-down coefficient C (times v·|v|).
     """
 
     mass_kg: float = 2063.0
@@ -99,11 +115,21 @@ class VehicleParams:
     gravity_mps2: float = 9.81
     wheel_radius_m: float = 0.13
     regen_efficiency: float = 0.75
+    road_load: Literal["cr_cd", "coastdown"] = "cr_cd"
+    coastdown_a_n: float = 0.0
+    coastdown_b_n_per_mps: float = 0.0
+    coastdown_c_n_per_mps2: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "mass_kg", "frontal_area_m2", "drag_coeff", "air_density_kgpm3",
                   "gravity_mps2", "wheel_radius_m")
-        _nonnegative(self, "rolling_coeff")
+        _nonnegative(self, "rolling_coeff", "coastdown_a_n", "coastdown_c_n_per_mps2")
+        _finite(self, "coastdown_b_n_per_mps")
+        if self.road_load not in ("cr_cd", "coastdown"):
+            raise ParameterError(f"road_load must be 'cr_cd' or 'coastdown', got {self.road_load!r}")
+        if self.road_load == "coastdown" and not (self.coastdown_a_n > 0 or self.coastdown_c_n_per_mps2 > 0):
+            raise ParameterError("road_load = 'coastdown' needs coastdown_a_n or coastdown_c_n_per_mps2 > 0 "
+                                 "(the coefficients of F = A + B·v + C·v²)")
         _finite(self, "road_angle_rad")
         if not (isinstance(self.inertia_factor, (int, float)) and 1.0 <= self.inertia_factor < 2.0):
             raise ParameterError(f"inertia_factor must be in [1, 2), got {self.inertia_factor!r}")
@@ -239,6 +265,52 @@ class SmoothingParams:
         _positive(self, "standstill_speed_mps", "convection_speed_mps")
 
 
+@dataclass(frozen=True)
+class PowertrainParams:
+    """Drive-train (motor + inverter) losses, auxiliary load and charger, beyond the thesis.
+
+    The thesis's powertrain is lossless in traction and recovers the share η = regen_efficiency of
+    braking power (its future work asks for "a model with the vehicle motor curves"). This group
+    adds the standard loss model of an electric machine with a fixed reduction (Larminie & Lowry,
+    *Electric Vehicle Technology Explained*, §7.2: copper losses ∝ torque², iron losses ∝ speed,
+    a constant for the inverter and controller), written with the wheel force F_m the motor
+    carries (F_acc − η·F_brake) and the speed v instead of torque and shaft speed, and made
+    size-independent by the vehicle mass m (a machine's resistance falls and its iron mass grows
+    with its rating, which grows with the vehicle's mass)::
+
+        P_battery = F_m·v + copper_loss_s·F_m²/m + speed_loss_w_per_kg_mps·m·v + auxiliary_power_w (+ P_cool)
+
+    All defaults are 0 (and ``charger_efficiency`` 1): the thesis's powertrain, unchanged.
+    ``sindyc-ev validate-epa`` calibrates them on the EPA's dynamometer tests.
+
+    Parameters
+    ----------
+    copper_loss_s : float, default=0.0
+        Coefficient k_cu of the copper (Joule) loss k_cu·F_m²/m, in s (W per N²/kg).
+    speed_loss_w_per_kg_mps : float, default=0.0
+        Coefficient k_fe of the iron and friction loss k_fe·m·v, in W per (kg·m/s).
+    auxiliary_power_w : float, default=0.0
+        Constant electrical load (inverter, controller, 12-V systems), drawn also at rest.
+    charger_efficiency : float, default=1.0
+        Battery energy per unit of energy taken from the wall when recharging (wall energy =
+        battery energy / charger_efficiency); used for EPA's wall-to-wheel figures only.
+    """
+
+    copper_loss_s: float = 0.0
+    speed_loss_w_per_kg_mps: float = 0.0
+    auxiliary_power_w: float = 0.0
+    charger_efficiency: float = 1.0
+
+    def __post_init__(self) -> None:
+        _nonnegative(self, "copper_loss_s", "speed_loss_w_per_kg_mps", "auxiliary_power_w")
+        _efficiency(self, "charger_efficiency")
+
+    @property
+    def lossless(self) -> bool:
+        """True for the thesis's powertrain (no loss term is added to the battery power)."""
+        return self.copper_loss_s == 0 and self.speed_loss_w_per_kg_mps == 0 and self.auxiliary_power_w == 0
+
+
 PowerReading = Literal["eq5", "simulink"]
 
 
@@ -248,7 +320,7 @@ class EVParams:
 
     Parameters
     ----------
-    vehicle, battery, thermal, rbatt, smoothing : parameter groups
+    vehicle, battery, thermal, rbatt, smoothing, powertrain : parameter groups
         See the classes of the same name.
     power_reading : {"eq5", "simulink"}, default="eq5"
         How the battery's mechanical power is computed. ``"eq5"`` (default,
@@ -263,12 +335,11 @@ class EVParams:
     thermal: ThermalParams = field(default_factory=ThermalParams)
     rbatt: RbattRegression = field(default_factory=RbattRegression)
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
+    powertrain: PowertrainParams = field(default_factory=PowertrainParams)
     power_reading: PowerReading = "eq5"
 
     def __post_init__(self) -> None:
-        for f, cls in (("vehicle", VehicleParams), ("battery", BatteryParams),
-                       ("thermal", ThermalParams), ("rbatt", RbattRegression),
-                       ("smoothing", SmoothingParams)):
+        for f, cls in PARAM_GROUPS.items():
             if not isinstance(getattr(self, f), cls):
                 raise ParameterError(f"{f} must be a {cls.__name__}, got {type(getattr(self, f)).__name__}")
         if self.power_reading not in ("eq5", "simulink"):
@@ -289,11 +360,14 @@ class EVParams:
     @classmethod
     def from_dict(cls, data: dict) -> "EVParams":
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
-        groups = {"vehicle": VehicleParams, "battery": BatteryParams, "thermal": ThermalParams,
-                  "rbatt": RbattRegression, "smoothing": SmoothingParams}
+        groups = PARAM_GROUPS
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"parameters must be a table of groups, got {type(data).__name__}")
         kwargs = {}
         for key, value in data.items():
             if key in groups:
+                if not isinstance(value, Mapping):
+                    raise ParameterError(f"parameter group {key!r} must be a table, got {value!r}")
                 known = {g.name for g in fields(groups[key])}
                 unknown = set(value) - known
                 if unknown:
@@ -308,5 +382,63 @@ class EVParams:
         return cls(**kwargs)
 
     def replace(self, **changes) -> "EVParams":
-        """Copy with some groups or options changed (``dataclasses.replace``)."""
-        return replace(self, **changes)
+        """Copy with some parameters changed.
+
+        Keys are group names (a group object, or a dict of that group's fields to change),
+        ``power_reading``, or any field by its flat name (``mass_kg``, ``resistance_ohm``…; every
+        field name is unique across the groups) or as ``"group.field"`` through
+        ``**{"battery.resistance_ohm": 0.05}``.
+
+        >>> EVParams().replace(mass_kg=1600.0, resistance_ohm=0.05).vehicle.mass_kg
+        1600.0
+        >>> EVParams().replace(mas_kg=1.0)
+        Traceback (most recent call last):
+        ...
+        sindyc_ev.errors.ParameterError: unknown parameter 'mas_kg'; did you mean mass_kg?
+        """
+        groups: dict = {}
+        top: dict = {}
+        for key, value in changes.items():
+            if key in PARAM_GROUPS and not isinstance(value, Mapping):
+                top[key] = value
+                continue
+            if key in PARAM_GROUPS:
+                for name, v in value.items():
+                    groups.setdefault(key, {})[_field_of(f"{key}.{name}")[1]] = v
+                continue
+            if key == "power_reading":
+                top[key] = value
+                continue
+            group, name = _field_of(key)
+            groups.setdefault(group, {})[name] = value
+        for group, fields_ in groups.items():
+            base = top.get(group, getattr(self, group))
+            top[group] = replace(base, **fields_)
+        return replace(self, **top)
+
+
+#: The parameter groups of :class:`EVParams` (also the TOML sections), in file order.
+PARAM_GROUPS = {"vehicle": VehicleParams, "battery": BatteryParams, "thermal": ThermalParams,
+                "rbatt": RbattRegression, "smoothing": SmoothingParams, "powertrain": PowertrainParams}
+
+#: Flat field name -> group (field names are unique across groups; checked here once).
+_FLAT = {}
+for _group, _cls in PARAM_GROUPS.items():
+    for _f in fields(_cls):
+        assert _f.name not in _FLAT, f"parameter name {_f.name} is in two groups"
+        _FLAT[_f.name] = _group
+
+
+def _field_of(key: str) -> tuple[str, str]:
+    """``"mass_kg"`` or ``"vehicle.mass_kg"`` -> ``("vehicle", "mass_kg")`` (a clear error otherwise)."""
+    import difflib
+
+    group, dot, name = key.rpartition(".")
+    if dot and group not in PARAM_GROUPS:
+        raise ParameterError(f"unknown parameter group {group!r} in {key!r}; groups: {', '.join(PARAM_GROUPS)}")
+    if name not in _FLAT or (dot and _FLAT[name] != group):
+        pool = [f.name for f in fields(PARAM_GROUPS[group])] if dot else list(_FLAT)
+        close = difflib.get_close_matches(name, pool, n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else f"; valid: {', '.join(sorted(pool))}"
+        raise ParameterError(f"unknown parameter {key!r}{hint}")
+    return _FLAT[name], name

@@ -75,6 +75,7 @@ def perturbed_params(params: EVParams, *, mass_factor: float = 1.0, drag_factor:
     """``params`` with mass, C_d, R_batt scaled, regen efficiency shifted and T_amb set."""
     veh = replace(params.vehicle, mass_kg=params.vehicle.mass_kg * mass_factor,
                   drag_coeff=params.vehicle.drag_coeff * drag_factor,
+                  coastdown_c_n_per_mps2=params.vehicle.coastdown_c_n_per_mps2 * drag_factor,
                   regen_efficiency=float(np.clip(params.vehicle.regen_efficiency + regen_delta, 1e-3, 1.0)))
     bat = replace(params.battery, resistance_ohm=params.battery.resistance_ohm * resistance_factor)
     rb = params.rbatt

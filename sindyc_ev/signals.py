@@ -354,12 +354,9 @@ class SpeedFollowingDriver:
 
     def road_load_n(self, model, v_mps: float) -> float:
         """Force that holds speed ``v_mps`` (drag + rolling + grade)."""
-        veh = model.params.vehicle
-        sig = np.tanh(v_mps / model.params.smoothing.standstill_speed_mps)
-        drag = 0.5 * veh.air_density_kgpm3 * veh.frontal_area_m2 * veh.drag_coeff * v_mps * abs(v_mps)
-        roll = veh.rolling_coeff * veh.mass_kg * veh.gravity_mps2 * np.cos(veh.road_angle_rad)
-        grade = veh.mass_kg * veh.gravity_mps2 * np.sin(veh.road_angle_rad)
-        return float(drag + sig * (roll + grade))
+        from .dynamics.vehicle import road_load_n
+
+        return float(road_load_n(v_mps, model.params))
 
     def net_force_n(self, model, v_mps: float, v_target_mps: float,
                     integral: float) -> float:

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from ..errors import UsageError
 
-__all__ = ["add_output", "add_system", "system_of", "parse_pairs", "parse_limits", "print_line"]
+__all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
+           "parse_limits", "print_line"]
 
 
 def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Path | None = None) -> None:
@@ -33,18 +34,106 @@ def add_system(p: argparse.ArgumentParser, *, vehicle: bool = False, default: st
     g.add_argument("--system", default=None, metavar="FILE.py:NAME",
                    help="a System defined in a Python file (see the README)")
     p.set_defaults(_default_model=default, _vehicle=vehicle)
+    add_params(p)
+
+
+def add_params(p: argparse.ArgumentParser) -> None:
+    """``--vehicle NAME``, ``--params FILE.toml`` and ``--set SECTION.KEY=VALUE`` (repeatable)."""
+    g = p.add_argument_group("parameters (applied in this order, each over the one before)")
+    g.add_argument("--vehicle", default=None, metavar="NAME",
+                   help="an EPA-tested vehicle as the base parameters (road-load coefficients, test weight, "
+                        "calibrated powertrain), e.g. \"Tesla Model 3 Long Range AWD\"; matched loosely, "
+                        "`sindyc-ev list vehicles` lists them")
+    g.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
+                   help="parameter file: the [vehicle], [battery], [thermal], [rbatt], [smoothing], "
+                        "[powertrain] sections of `sindyc-ev config --default` (a run folder's params.toml "
+                        "or config.toml works too); for a non-vehicle system, a [params] table")
+    g.add_argument("--set", action="append", default=[], dest="settings", metavar="SECTION.KEY=VALUE",
+                   help="set one parameter, e.g. --set vehicle.mass_kg=1600 (repeatable; for a non-vehicle "
+                        "system --set params.KEY=VALUE)")
+
+
+def params_of(args, system=None):
+    """The parameters ``--vehicle`` / ``--params`` / ``--set`` describe for ``system``
+    (``None`` when none of them is given: the system's own)."""
+    vehicle, path, settings = getattr(args, "vehicle", None), getattr(args, "params", None), \
+        list(getattr(args, "settings", None) or [])
+    if vehicle is None and path is None and not settings:
+        return None
+    from ..params import EVParams
+
+    if system is None or isinstance(system.params, EVParams):
+        from ..config import load_params
+
+        base = None
+        if vehicle is not None:
+            from ..epa import vehicle_params
+
+            base = vehicle_params(vehicle)
+        return load_params(path, settings, base=base)
+    return _dict_params(system, path, settings, vehicle)
+
+
+def _dict_params(system, path, settings, vehicle) -> dict:
+    """Parameters of a non-vehicle system (a dict): a ``[params]`` table and ``--set params.KEY=VALUE``."""
+    from ..config import _read_toml, parse_settings
+
+    if vehicle is not None:
+        raise UsageError(f"--vehicle gives a vehicle's parameters; {system.name} is not one of the EV models")
+    data = dict(system.params)
+    layers = []
+    if path is not None:
+        table = _read_toml(path, "parameter file")
+        unknown = sorted(set(table) - {"params"})
+        if unknown:
+            raise UsageError(f"{path}: a parameter file of {system.name} holds one [params] table, got "
+                             f"section(s) {unknown}")
+        layers.append((str(path), table.get("params", {})))
+    sets = parse_settings(settings)
+    if sets:
+        unknown = sorted(set(sets) - {"params"})
+        if unknown:
+            raise UsageError(f"--set on {system.name} takes params.KEY=VALUE, got section(s) {unknown}")
+        layers.append(("--set", sets["params"]))
+    for source, table in layers:
+        for key, value in table.items():
+            if key not in data:
+                raise UsageError(f"{source}: {system.name} has no parameter {key!r}; its parameters: "
+                                 f"{', '.join(sorted(data)) or 'none'}")
+            data[key] = value
+    return data
 
 
 def system_of(args, params=None):
-    """The System named by ``--model`` / ``--system`` (checked to be a vehicle where one is needed)."""
+    """The System named by ``--model`` / ``--system`` with the parameters of ``--vehicle`` /
+    ``--params`` / ``--set`` (checked to be a vehicle where one is needed)."""
     from ..systems import resolve_system
 
     system = resolve_system(args.model, args.system, params, default=args._default_model)
+    if params is None:
+        chosen = params_of(args, system)
+        if chosen is not None:
+            system = system.replace_params(chosen)
     if getattr(args, "_vehicle", False):
         from ..vehicle import VehicleSignals
 
         VehicleSignals.of(system)
     return system
+
+
+def record_params(folder: Path, system) -> str:
+    """Write the parameters a run used into its folder: ``params.toml`` for the EV models (read back
+    with ``--params``), ``params.json`` otherwise; returns the file name."""
+    from ..io import atomic_write_text, write_json
+    from ..params import EVParams
+
+    if isinstance(system.params, EVParams):
+        from ..config import params_toml
+
+        atomic_write_text(Path(folder) / "params.toml", params_toml(system.params))
+        return "params.toml"
+    write_json(Path(folder) / "params.json", {"system": system.name, "params": system.params_dict()})
+    return "params.json"
 
 
 def parse_pairs(text: str | None, flag: str, example: str = "v_mps=0.05,soc_pct=0.001") -> dict:

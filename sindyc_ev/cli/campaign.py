@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import add_output, add_system, parse_pairs, print_line
+from ._common import add_output, add_system, params_of, parse_pairs, print_line, record_params
 
 __all__ = ["register", "run", "parse_faults"]
 
@@ -73,11 +73,12 @@ def run(args) -> int:
                            cycle=args.cycle, duration_s=args.duration, scenario_settings=ss,
                            mpc_settings=MPCSettings(horizon_steps=args.horizon),
                            identification_seed=args.identification_seed, quick=args.quick,
-                           step_budget_s=args.step_budget)
+                           step_budget_s=args.step_budget, params=params_of(args))
     scenarios = draw_scenarios(args.scenarios, args.seed, ss)
     result = run_campaign(ctx, controllers, scenarios, jobs=args.jobs, dask_address=args.dask)
     with run_folder(args.out, force=args.force) as tmp:
         summ = write_campaign(result, tmp, plots=not args.no_plots)
+        record_params(tmp, ctx.make_plant(ctx.params))
     print_line(f"{len(controllers)} controllers × {len(scenarios)} scenarios on {ctx.cycle} ({ctx.model_name}), "
                f"{result.backend}, {result.wall_s:.1f} s")
     print_line(f"{'controller':<12} {'energy mean/p95/worst [Wh]':>28} {'viol. scen.':>11} {'worst viol [m/s]':>16} "

@@ -32,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
     runs = run_controllers(names, plant, plan, road, settings=settings, seed=args.seed, quick=args.quick,
                            progress=not args.no_progress, noise_std=noise, noise_seed=args.noise_seed)
     with run_folder(args.out, force=args.force) as tmp:
-        rows = write_runs(tmp, runs, plan, road, f"low level vs high level on {road.name} ({plant.name})", True)
+        rows = write_runs(tmp, runs, plan, road, f"low level vs high level on {road.name} ({plant.name})", True,
+                          plant)
         md = comparison_markdown(rows)
         atomic_write_text(tmp / "comparison.md", f"# Low-level controllers on {road.name}\n\n"
                           f"High-level plan: {plan.battery_energy_wh:.1f} Wh ({plan.status}).\n\n{md}")

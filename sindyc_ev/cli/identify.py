@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ._common import add_output, print_line
+from ._common import add_output, print_line, record_params
 from .identify_data import add_dataset_args, dataset_of
 
 __all__ = ["register", "run"]
@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     sur = est.surrogate_
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
+        record_params(tmp, ds.system)
         write_json(tmp / "validation.json", report)
         plot_pareto(est.sweep_, tmp / "pareto.png", selected=est.threshold_,
                     title=f"{ds.model_name}, {args.library}, {args.kind}")

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ._common import add_output, add_system, parse_noise, print_line, system_of
+from ._common import add_output, add_system, parse_noise, print_line, record_params, system_of
 
 __all__ = ["register", "run", "add_dataset_args", "dataset_of"]
 
@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     ds = dataset_of(args)
     with run_folder(args.out, force=args.force) as tmp:
         save_dataset(ds, Path(tmp))
+        record_params(tmp, ds.system)
     n = {role: len(getattr(ds, role)) for role in ("train", "validation", "test")}
     print_line(f"identify-data: {ds.model_name}, {args.signal}, {ds.n_samples} training samples "
                f"({n['train']} train / {n['validation']} validation / {n['test']} test trajectories) "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, parse_noise, print_line, system_of
+from ._common import add_output, add_system, parse_noise, print_line, record_params, system_of
 
 __all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs"]
 
@@ -49,8 +49,9 @@ def scenario_of(args):
     return plant, plan, road, settings, noise
 
 
-def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool) -> list[dict]:
-    """Each run's closed_loop.csv and metrics.json, the plan and the figure; returns the table rows."""
+def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool, plant=None) -> list[dict]:
+    """Each run's closed_loop.csv and metrics.json, the plan, the figure and the plant's parameters;
+    returns the table rows."""
     from ..plotting import plot_closed_loop
     from ..report import comparison_table
 
@@ -59,6 +60,8 @@ def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool) -> 
         folder.mkdir(parents=True, exist_ok=True)
         r.result.write(folder)
     plan.to_trajectory().to_csv(tmp / "plan.csv")
+    if plant is not None:
+        record_params(tmp, plant)
     plot_closed_loop([r.result for r in runs], plan.to_trajectory(), road, tmp / "closed_loop.png", title=title)
     return comparison_table(runs)
 
@@ -90,12 +93,12 @@ def run(args: argparse.Namespace) -> int:
                            seed=args.seed, quick=args.quick, progress=not args.no_progress,
                            noise_std=noise, noise_seed=args.noise_seed)
     with run_folder(args.out, force=args.force) as tmp:
-        write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False)
+        write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False, plant)
     m = runs[0].result.metrics
     print_line(f"{args.controller} ({m['prediction_model']}): {m['battery_energy_wh']:.1f} Wh on the plant "
                f"({m.get('energy_vs_plan_pct', float('nan')):+.2f} % vs plan), distance error "
                f"{m['final_distance_error_m']:+.2f} m, {m['band_violations']} band violations "
                f"(max {m['max_band_violation_mps']:.3f} m/s), {m['fallback_steps']} fallbacks, "
                f"step median {m['step_time_ms']['median']:.2f} ms, {m['total_wall_s']:.1f} s")
-    print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, plan.csv, closed_loop.png")
+    print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, plan.csv, params.toml, closed_loop.png")
     return 0

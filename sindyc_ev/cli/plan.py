@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, print_line, system_of
+from ._common import add_output, add_system, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
@@ -60,10 +60,11 @@ def run(args: argparse.Namespace) -> int:
         plan.to_trajectory().to_csv(tmp / "plan.csv")
         write_json(tmp / "metrics.json", metrics)
         figures = plot_plan(plan, tmp)
+        record_params(tmp, model)
     print_line(f"{cycle.name} ({model.name} model, {settings.objective} objective): "
                f"{plan.status} in {plan.iterations} iterations, {plan.solve_time_s:.2f} s; battery "
                f"energy {e_plan:.1f} Wh vs {e_base:.1f} Wh driving the cycle exactly "
                f"({metrics['saving_pct']:.1f} % saved), distance {plan.distance_m:.1f} m")
-    print_line(f"wrote {args.out}/plan.csv, metrics.json, {', '.join(f.name for f in figures)} "
+    print_line(f"wrote {args.out}/plan.csv, metrics.json, params.toml, {', '.join(f.name for f in figures)} "
                f"in {time.perf_counter() - t_start:.1f} s")
     return 0

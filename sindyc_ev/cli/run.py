@@ -21,14 +21,21 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     out = check_output(args.out, args.force)  # fail before any work
-    cfg = load_config(args.config)
+    base = None
+    if args.vehicle is not None:
+        from ..epa import vehicle_params
+
+        base = vehicle_params(args.vehicle)
+    cfg = load_config(args.config, args.settings, base_params=base, params_file=args.params)
     if args.quick:
         cfg = cfg.with_quick(True)
     print(f"sindyc-ev run: {cfg.study.model} model on {cfg.study.cycle}"
           f"{f' (first {cfg.cycle_duration_s:g} s)' if cfg.cycle_duration_s else ''}, "
           f"{'quick' if cfg.study.quick else 'full'} study, controllers "
           f"{', '.join(cfg.controllers.names)} -> {out}")
-    command = shlex.join(["sindyc-ev", "run"] + (["--config", str(args.config)] if args.config else [])
+    extra = ((["--vehicle", args.vehicle] if args.vehicle else []) + (["--params", str(args.params)] if args.params
+             else []) + [a for s in args.settings for a in ("--set", s)])
+    command = shlex.join(["sindyc-ev", "run"] + (["--config", str(args.config)] if args.config else []) + extra
                          + ["--out", str(out)] + (["--quick"] if args.quick else [])
                          + (["--force"] if args.force else []))
     try:
@@ -64,4 +71,13 @@ def register(subparsers) -> None:
                         "data and sweep (under a minute)")
     r.add_argument("--force", action="store_true", help="replace an existing output folder")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    g = r.add_argument_group("parameters (layers, each over the one before: --vehicle, --config, --params, "
+                             "--set)")
+    g.add_argument("--vehicle", default=None, metavar="NAME",
+                   help="an EPA-tested vehicle as the base parameters (`sindyc-ev list vehicles`)")
+    g.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
+                   help="parameter file ([vehicle], [battery], [thermal], [rbatt], [smoothing], [powertrain])")
+    g.add_argument("--set", action="append", default=[], dest="settings", metavar="SECTION.KEY=VALUE",
+                   help="set any configuration key, e.g. --set vehicle.mass_kg=1600 --set planner.min_soc_pct=20 "
+                        "(repeatable)")
     r.set_defaults(func=run)

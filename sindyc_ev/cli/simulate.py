@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, parse_x0, print_line, system_of
+from ._common import add_output, add_system, parse_x0, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
             plot_states(traj, system.units, tmp / "trajectory.png",
                         title=f"{system.name} under {args.signal}")
         write_json(tmp / "summary.json", summary)
+        if system is not None:
+            record_params(tmp, system)
     final = traj.final()
     line = ", ".join(f"{k} = {v:.4f}" for k, v in final.items())
     name = scen.name if scen is not None else system.name

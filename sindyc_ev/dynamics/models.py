@@ -147,7 +147,7 @@ class EVModel(System):
         f_acc, f_brake = u[0], u[1]
         p_cool = u[2] if self.has_temperature else 0.0
         resistance = self._resistance(soc, temp, p)
-        power = vehicle.mechanical_power_w(v, f_acc, f_brake, p) + p_cool
+        power = vehicle.battery_power_w(v, f_acc, f_brake, p) + p_cool
         current = battery.current_a(power, resistance, p)
         derivs = [
             v,
