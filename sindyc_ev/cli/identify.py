@@ -1,8 +1,14 @@
-"""``sindyc-ev identify``: fit a SINDyC surrogate, validate it by rollout, export it."""
+"""``sindyc-ev identify``: fit a SINDyC surrogate, validate it by rollout, export it.
+
+The data come from one of three places: CSV logs of a real system (``--csv``, read by
+:mod:`sindyc_ev.identification.logs`), a dataset folder (``--data``, from
+``identify-data``), or a dataset simulated on the fly (neither).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -11,6 +17,13 @@ from .identify_data import add_dataset_args, dataset_of
 
 __all__ = ["register", "run"]
 
+#: Options that only describe a simulated dataset: refused with --csv (they would be ignored).
+_SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"),
+                    ("duration", "--duration"))
+#: Options that only describe how logs are read: refused without --csv.
+_LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--columns"),
+             ("resample", "--resample"), ("max_gap", "--max-gap"))
+
 
 def register(sub) -> None:
     from ..identification.libraries import LIBRARIES
@@ -18,23 +31,77 @@ def register(sub) -> None:
     p = sub.add_parser("identify", help="identify a SINDyC surrogate",
                        description="Fit a SINDyC surrogate (pysindy) with a threshold sweep, validate it by "
                                    "RK4 rollouts against the Jacobian linearisation and DMDc, and write "
-                                   "surrogate.json, validation.json and plots into --out. The data: a dataset "
-                                   "folder (--data, from identify-data) or simulated on the fly.")
+                                   "surrogate.json, validation.json and plots into --out. The data: CSV logs "
+                                   "of your own system (--csv), a dataset folder (--data, from identify-data) "
+                                   "or simulated on the fly. With --csv, --dt is the logs' step (default: "
+                                   "their median step).")
     add_dataset_args(p)
+    p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
     p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
     p.add_argument("--kind", choices=("continuous", "discrete"), default="continuous")
     p.add_argument("--inputs-linear", action="store_true",
                    help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
-    p.add_argument("--data", type=Path, default=None,
-                   help="dataset folder from identify-data (default: simulate one)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, default=None,
+                     help="dataset folder from identify-data (default: simulate one)")
+    src.add_argument("--csv", type=Path, nargs="+", default=None, metavar="FILE",
+                     help="training logs: CSV files with a header row, e.g. t_s,v_mps,soc_pct,f_acc_n,f_brake_n "
+                          "(units recognised from the names: speed_kmh, v_mph, soc as a fraction, ...; a "
+                          "kinematic state such as s_m is integrated from its rate when missing)")
+    logs = p.add_argument_group("logs (with --csv; see docs/identification.md, \"Your own logs\")")
+    logs.add_argument("--validation", type=Path, nargs="+", default=None, metavar="FILE",
+                      help="validation logs (default: carved from the --csv logs, whole logs or contiguous "
+                           "blocks)")
+    logs.add_argument("--test", type=Path, nargs="+", default=None, metavar="FILE",
+                      help="held-out test logs (default: carved from the --csv logs too)")
+    logs.add_argument("--columns", default=None, metavar="NAME=CSVCOL,...",
+                      help="map signals to CSV columns, e.g. v_mps=speed,t_s=time (append :UNIT to give a "
+                           "column's unit, e.g. v_mps=GPS speed:kmh)")
+    logs.add_argument("--resample", action="store_true",
+                      help="resample irregular logs onto a uniform grid of step --dt (states linear, inputs "
+                           "held), split at gaps longer than --max-gap")
+    logs.add_argument("--max-gap", type=float, default=None, metavar="S",
+                      help="with --resample: a longer step splits the log instead of being bridged "
+                           "(default 5 x dt)")
     p.add_argument("--window", type=float, default=20.0,
                    help="rollout window of the selection and of the reported NRMSE, in s (default 20)")
     add_output(p)
     p.set_defaults(func=run)
 
 
+def _check_sources(args) -> None:
+    """Refuse options that the chosen data source would silently ignore."""
+    from ..errors import UsageError
+
+    if args.csv is not None:
+        given = [flag for dest, flag in _SIMULATION_ONLY if getattr(args, dest) not in (None, False)]
+        if given:
+            raise UsageError(f"{', '.join(given)} describe(s) simulated data; they do not apply to --csv logs")
+    if args.csv is None:
+        given = [flag for dest, flag in _LOG_ONLY if getattr(args, dest) not in (None, False)]
+        if given:
+            raise UsageError(f"{', '.join(given)} appl(y/ies) to logs: give them with --csv FILE ...")
+
+
+def _log_dataset(args):
+    """The dataset of ``--csv`` logs, every file read and checked; notes on stdout, warnings on stderr."""
+    from ..identification.logs import check_windows, dataset_from_logs, parse_columns
+    from ._common import system_of
+
+    system = system_of(args)
+    ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
+                           columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
+                           max_gap_s=args.max_gap)
+    check_windows(ds, args.window)
+    for note in ds.metadata["notes"]:
+        print_line(f"identify: {note}")
+    for warning in ds.metadata["warnings"]:
+        print(f"sindyc-ev identify: warning: {warning}", file=sys.stderr, flush=True)
+    return ds
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..identification.data import load_dataset
+    from ..identification.data import load_dataset, save_dataset
     from ..identification.export import save_surrogate
     from ..identification.pipeline import identify
     from ..identification.plots import plot_pareto, plot_rollout
@@ -42,13 +109,18 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     check_output(args.out, args.force)
-    if args.data is not None:
+    _check_sources(args)
+    if args.csv is not None:
+        ds = _log_dataset(args)
+    elif args.data is not None:
         system = None
         if args.system is not None:
             from ._common import system_of
             system = system_of(args)
         ds = load_dataset(args.data, system=system)
     else:
+        if args.dt is None:
+            args.dt = 1.0
         ds = dataset_of(args)
     est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
                            window_s=args.window)
@@ -57,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
         write_json(tmp / "validation.json", report)
+        if args.csv is not None:  # the data as fitted: converted, resampled, split (--data repeats the fit)
+            save_dataset(ds, tmp / "data")
         plot_pareto(est.sweep_, tmp / "pareto.png", selected=est.threshold_,
                     title=f"{ds.model_name}, {args.library}, {args.kind}")
         for role in ("validation", "test"):
@@ -67,5 +141,7 @@ def run(args: argparse.Namespace) -> int:
     line = ", ".join(f"{k} {100 * v['nrmse']:.3f} %" for k, v in test.items())
     print_line(f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
                f"fit {est.fit_time_s_:.2f} s; test NRMSE over {args.window:g}-s windows: {line}")
-    print_line(f"wrote {args.out}/surrogate.json, validation.json and plots in {time.perf_counter() - t0:.1f} s")
+    extra = ", data/" if args.csv is not None else ""
+    print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in "
+               f"{time.perf_counter() - t0:.1f} s")
     return 0

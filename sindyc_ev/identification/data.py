@@ -14,7 +14,7 @@ A dataset is a folder with ``dataset.json`` and one CSV per trajectory
     registered model);
 ``params``
     the system's parameters (``EVParams.to_dict()`` for the EV models, a dict for the
-    others; optional: default the system's own);
+    others; required — ``{}`` means the system's defaults, said explicitly);
 ``dt_s``
     the sample interval;
 ``generation``
@@ -22,7 +22,11 @@ A dataset is a folder with ``dataset.json`` and one CSV per trajectory
 ``files``
     one entry per trajectory: ``{"name", "role" ("train" | "validation" | "test"),
     "file" (CSV beside dataset.json), "samples", "metadata"}``; at least one
-    ``train`` entry.
+    entry of each role.
+
+:func:`load_dataset` checks all of it first (:func:`check_dataset_info`) and raises a
+:class:`~sindyc_ev.errors.DataError` naming the missing or malformed field
+(``docs/identification.md``, "dataset.json format", has every key).
 
 Design of :func:`generate_dataset` for a vehicle (the EV models):
 
@@ -56,20 +60,21 @@ Examples
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..errors import MissingFileError
+from ..errors import DataError, MissingFileError
 from ..io import write_json
 from ..simulation import Trajectory
 from ..signals import excite, is_vehicle
 from .errors import IdentificationError
 
 __all__ = ["IdentificationDataset", "generate_dataset", "make_trajectory", "save_dataset",
-           "load_dataset", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size"]
+           "load_dataset", "check_dataset_info", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size"]
 
 DATASET_SCHEMA = "sindyc-ev/identification-dataset"
 DATASET_VERSION = 1
@@ -274,11 +279,74 @@ def save_dataset(dataset: IdentificationDataset, folder: str | Path) -> Path:
     return folder
 
 
-_REQUIRED = ("schema", "schema_version", "model", "dt_s", "files")
+#: Keys every ``dataset.json`` needs, with what each holds (the messages of :func:`check_dataset_info`).
+_REQUIRED = {"schema": f"the string {DATASET_SCHEMA!r}", "schema_version": f"the integer {DATASET_VERSION}",
+             "model": "the system's name, e.g. \"general\"",
+             "dt_s": "the sample interval in s, a number > 0",
+             "params": "the system's parameters (EVParams.to_dict() for the EV models, a dict of numbers "
+                       "for the others; a run folder's params.toml shows them)",
+             "files": "a list of {\"name\", \"role\", \"file\"} entries, one per trajectory CSV"}
+_ROLES = ("train", "validation", "test")
+
+
+def check_dataset_info(info, path: Path) -> None:
+    """Raise :class:`~sindyc_ev.errors.DataError` naming the first problem of a ``dataset.json``
+    (read as ``info``, beside its CSV files): every key of the format, its type, every
+    ``files`` entry, their files, and at least one trajectory of each role."""
+    where = f"{path}: "
+    doc = "; the format is in docs/identification.md (\"dataset.json format\")"
+    if not isinstance(info, dict):
+        raise DataError(where + "expected a JSON object" + doc)
+    missing = [k for k in _REQUIRED if k not in info]
+    if missing:
+        raise DataError(where + "missing " + "; ".join(f"{k!r} ({_REQUIRED[k]})" for k in missing) + doc)
+    if info["schema"] != DATASET_SCHEMA or info["schema_version"] != DATASET_VERSION:
+        raise DataError(where + f"not a version-{DATASET_VERSION} {DATASET_SCHEMA} file (schema "
+                        f"{info['schema']!r}, schema_version {info['schema_version']!r})" + doc)
+    if not isinstance(info["model"], str) or not info["model"].strip():
+        raise DataError(where + f"'model' must be {_REQUIRED['model']}, got {info['model']!r}")
+    dt = info["dt_s"]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
+        raise DataError(where + f"'dt_s' must be {_REQUIRED['dt_s']}, got {dt!r}")
+    if not isinstance(info["params"], dict):
+        raise DataError(where + f"'params' must be an object: {_REQUIRED['params']}; got {info['params']!r}")
+    for key, kind in (("system", dict), ("generation", dict)):
+        if info.get(key) is not None and not isinstance(info[key], kind):
+            raise DataError(where + f"{key!r} must be an object (or left out), got {info[key]!r}")
+    files = info["files"]
+    if not isinstance(files, list) or not files:
+        raise DataError(where + f"'files' must be a non-empty list: {_REQUIRED['files']}" + doc)
+    names = set()
+    for k, f in enumerate(files):
+        if not isinstance(f, dict):
+            raise DataError(where + f"files[{k}] must be an object {{\"name\", \"role\", \"file\"}}, got {f!r}")
+        bad = [key for key in ("name", "role", "file") if not isinstance(f.get(key), str) or not f[key]]
+        if bad:
+            raise DataError(where + f"files[{k}] needs {', '.join(repr(b) for b in bad)} (strings: the "
+                            "trajectory's name, its role train|validation|test, its CSV file beside "
+                            f"dataset.json); got {f!r}")
+        if f["role"] not in _ROLES:
+            raise DataError(where + f"files[{k}] ({f['name']!r}) has role {f['role']!r}; roles are "
+                            + ", ".join(_ROLES))
+        if f["name"] in names:
+            raise DataError(where + f"files[{k}]: the name {f['name']!r} is used twice")
+        names.add(f["name"])
+        if f.get("metadata") is not None and not isinstance(f["metadata"], dict):
+            raise DataError(where + f"files[{k}] ({f['name']!r}): 'metadata' must be an object")
+        if not (path.parent / f["file"]).is_file():
+            raise MissingFileError(where + f"files[{k}] ({f['name']!r}) names {f['file']!r}, which is not a file "
+                                   f"in {path.parent}")
+    roles = {f["role"] for f in files}
+    empty = [r for r in _ROLES if r not in roles]
+    if empty:
+        raise DataError(where + f"no trajectory with role {' or '.join(repr(r) for r in empty)}; identify "
+                        "fits on 'train', selects the threshold on 'validation' and reports on 'test', so "
+                        "each needs at least one entry in 'files'")
 
 
 def _dataset_system(info: dict, path: Path, system=None):
     """The system of a dataset: the one given, the file it names, or the registered model."""
+    from ..errors import ParameterError
     from ..systems import rebuild_system
 
     params = info.get("params")
@@ -286,9 +354,15 @@ def _dataset_system(info: dict, path: Path, system=None):
         if system.name != info["model"]:
             raise IdentificationError(f"{path}: the data are of {info['model']!r}, the system given is "
                                       f"{system.name!r}")
-        return system.replace_params(params) if params else system
-    system = rebuild_system({"name": info["model"], "source": (info.get("system") or {}).get("source"),
-                             "params": params})
+        try:
+            return system.replace_params(params) if params else system
+        except ParameterError as exc:
+            raise DataError(f"{path}: 'params': {exc}") from None
+    try:
+        system = rebuild_system({"name": info["model"], "source": (info.get("system") or {}).get("source"),
+                                 "params": params})
+    except ParameterError as exc:
+        raise DataError(f"{path}: 'params': {exc}") from None
     if system is None:
         raise IdentificationError(f"{path}: system {info['model']!r} is not registered; name its file with "
                                   "--system FILE.py:NAME")
@@ -312,28 +386,14 @@ def load_dataset(folder: str | Path, system=None) -> IdentificationDataset:
     try:
         info = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise IdentificationError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(info, dict):
-        raise IdentificationError(f"{path}: expected a JSON object")
-    if info.get("schema") != DATASET_SCHEMA or info.get("schema_version") != DATASET_VERSION:
-        raise IdentificationError(f"{path}: not a version-{DATASET_VERSION} {DATASET_SCHEMA} file "
-                                  "(see the format in sindyc_ev.identification.data)")
-    missing = [k for k in _REQUIRED if k not in info]
-    if missing:
-        raise IdentificationError(f"{path}: missing key(s) {missing}; the format is documented in "
-                                  "sindyc_ev.identification.data (docs/identification.md)")
+        raise DataError(f"{path}: not valid JSON ({exc})") from None
+    check_dataset_info(info, path)
     model = _dataset_system(info, path, system)
     ds = IdentificationDataset(model.name, model.params, float(info["dt_s"]),
-                               metadata=info.get("generation", {}), system=model)
+                               metadata=info.get("generation") or {}, system=model)
     pdict = model.params_dict()
-    for k, f in enumerate(info["files"]):
-        bad = [key for key in ("name", "role", "file") if key not in f] if isinstance(f, dict) else ["entry"]
-        if bad or f.get("role") not in ("train", "validation", "test"):
-            raise IdentificationError(f"{path}: files[{k}] needs name, role (train, validation or test) "
-                                      f"and file; got {f!r}")
+    for f in info["files"]:
         tr = Trajectory.from_csv(folder / f["file"], model)
-        tr = tr.replace(metadata=dict(f.get("metadata", {}), params=pdict, source=str(folder / f["file"])))
+        tr = tr.replace(metadata=dict(f.get("metadata") or {}, params=pdict, source=str(folder / f["file"])))
         getattr(ds, f["role"]).append((f["name"], tr))
-    if not ds.train:
-        raise IdentificationError(f"{path}: no trajectory has role 'train'")
     return ds
