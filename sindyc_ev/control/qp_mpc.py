@@ -588,8 +588,12 @@ class QPMPC(_LTIMixin, _QPBase):
         try:
             with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False,
-                                   **{k: v for k, v in self._osqp_settings().items() if k != "verbose"})
+                # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard
+                # steps OSQP needs up to ~10x the iterations there (measured on the Duffing tracking
+                # test, tests/test_user_system.py), and a slower step is better than a fallback.
+                opts = {k: v for k, v in self._osqp_settings().items() if k != "verbose"}
+                opts["max_iter"] = 10 * opts["max_iter"]
+                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False, **opts)
         except self._cp.error.SolverError as exc:
             return self._record(t_s, t0, f"solver error: {exc}", 0, None, x)
         st = {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}.get(self.problem.status,
