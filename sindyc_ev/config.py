@@ -636,8 +636,9 @@ def load_params(path: str | Path | None = None, settings=(), *, base: EVParams |
     sets = parse_settings(settings) if not isinstance(settings, dict) else settings
     for section, table in sets.items():
         keys = table if isinstance(table, dict) else {}
-        if section not in PARAM_SECTIONS and not (section == "study" and set(keys) <= {"power_reading"}):
-            raise ConfigError(f"--set {section}.{next(iter(keys), '')}: only the vehicle parameters "
+        refused = [k for k in keys if section not in PARAM_SECTIONS and not (section == "study" and k == "power_reading")]
+        if refused:
+            raise ConfigError(f"--set {section}.{refused[0]}: only the vehicle parameters "
                               f"({', '.join(PARAM_SECTIONS)}, study.power_reading) can be set on this command; "
                               "study settings go into `sindyc-ev run --config FILE --set ...`")
     layered = {name: {k: v for k, v in base.to_dict()[name].items()} for name in PARAM_SECTIONS}

@@ -36,31 +36,36 @@ __all__ = [
 ]
 
 
+def _number(value) -> bool:
+    """A real number (``True`` is not a mass)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _positive(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        if not (_number(value) and math.isfinite(value) and value > 0):
             raise ParameterError(f"{name} must be > 0, got {value!r}")
 
 
 def _nonnegative(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        if not (_number(value) and math.isfinite(value) and value >= 0):
             raise ParameterError(f"{name} must be >= 0, got {value!r}")
 
 
 def _efficiency(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and 0 < value <= 1):
+        if not (_number(value) and 0 < value <= 1):
             raise ParameterError(f"{name} must be in (0, 1], got {value!r}")
 
 
 def _finite(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+        if not (_number(value) and math.isfinite(value)):
             raise ParameterError(f"{name} must be a finite number, got {value!r}")
 
 

@@ -20,7 +20,7 @@ __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The command modules, in the order ``--help`` lists them.
 COMMANDS = ("simulate", "identify_data", "identify", "plan", "mpc", "compare", "track", "campaign", "run",
-            "config", "listing")
+            "validate_epa", "config", "listing")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -100,7 +100,11 @@ def _dict_params(system, path, settings, vehicle) -> dict:
             if key not in data:
                 raise UsageError(f"{source}: {system.name} has no parameter {key!r}; its parameters: "
                                  f"{', '.join(sorted(data)) or 'none'}")
-            data[key] = value
+            old = data[key]
+            numeric = isinstance(old, (int, float)) and not isinstance(old, bool)
+            if numeric and (isinstance(value, bool) or not isinstance(value, (int, float))):
+                raise UsageError(f"{source}: parameter {key} of {system.name} must be a number, got {value!r}")
+            data[key] = float(value) if numeric and isinstance(old, float) else value
     return data
 
 

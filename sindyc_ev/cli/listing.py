@@ -21,12 +21,21 @@ def register(sub) -> None:
     p = sub.add_parser("list", help="list the registered systems, libraries, controllers and signals",
                        description="Print what sindyc-ev has registered: systems (--model), identification "
                                    "libraries (--library), controllers (--controller), excitation signals "
-                                   "(--signal).")
-    p.add_argument("kind", nargs="?", choices=("systems", "libraries", "controllers", "signals"), default=None)
+                                   "(--signal), and the EPA-tested vehicles (--vehicle).")
+    p.add_argument("kind", nargs="?", choices=("systems", "libraries", "controllers", "signals", "vehicles"),
+                   default=None, help="what to list (vehicles: the EPA-tested cars of --vehicle; not listed by default)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.kind == "vehicles":
+        from ..epa import epa_tests_of, epa_vehicles
+
+        print("vehicles (EPA 2022 test-car list; --vehicle NAME):")
+        for name in epa_vehicles():
+            t = epa_tests_of(name)[0]
+            print(f"  {name:58s} {t.test_weight_kg:6.0f} kg, {t.drive}")
+        return 0
     for kind, reg in registries().items():
         if args.kind not in (None, kind):
             continue
