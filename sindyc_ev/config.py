@@ -107,6 +107,10 @@ class StudySection:
         Quick run: the cycle's first quick_duration_s and the quick_* identification sizes.
     quick_duration_s : float, default=300.0
         Cycle length of a quick run.
+    epa_validation : bool, default=True
+        Hold the vehicle model against the EPA's dynamometer tests of 97 real electric cars
+        (``sindyc-ev validate-epa`` without its cross-validation, about 25 s; a section of the
+        report). Quick runs skip it.
     """
 
     model: str = "general"
@@ -116,6 +120,7 @@ class StudySection:
     power_reading: str = "eq5"
     quick: bool = False
     quick_duration_s: float = 300.0
+    epa_validation: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in _MODELS:

@@ -167,6 +167,15 @@ def build_blocks(summary: dict) -> list[tuple]:
             kind = "threshold sweep" if "pareto" in fig else "rollout on the test set"
             b.append(("figure", fig, f"{lib} surrogate: {kind}."))
 
+    # -- real vehicles
+    real = summary.get("real_vehicles")
+    b.append(("h2", "Real vehicles: EPA dynamometer tests"))
+    if not real:
+        b.append(("p", "Not run (a quick run, or `[study] epa_validation = false`); "
+                       "`sindyc-ev validate-epa --out DIR` runs it on its own."))
+    else:
+        b.extend(_real_vehicle_blocks(real))
+
     # -- fidelity, reproduction
     b.append(("h2", "Fidelity to the thesis"))
     b.append(("p", "The plant, the surrogates and the controllers follow the thesis's models; where this "
@@ -187,6 +196,54 @@ def build_blocks(summary: dict) -> list[tuple]:
     b.append(("table", ["package", "version"],
               [[k, _fmt(v)] for k, v in summary["versions"].items()], [False, False]))
     return b
+
+
+def _real_vehicle_blocks(real: dict) -> list[tuple]:
+    """The EPA section: what was done, the error table, the reading, the figures."""
+    par = real["calibrated_parameters"]
+
+    def cells(table):
+        out = []
+        for proc in ("udds", "highway"):
+            s = table[proc]
+            out.append("–" if not s["n"] else f"{s['median_abs_error_pct']:.1f} / {s['p90_abs_error_pct']:.1f} "
+                       f"({s['median_error_pct']:+.1f})")
+        return out
+
+    rows = [["thesis powertrain (η = 0.75, lossless), held-out makes"] + cells(real["thesis_powertrain"]),
+            ["calibrated fleet powertrain, calibration makes"] + cells(real["calibration"]),
+            ["calibrated fleet powertrain, **held-out makes**"] + cells(real["heldout"])]
+    if "leave_one_make_out" in real:
+        rows.append(["fleet powertrain, leave one make out"] + cells(real["leave_one_make_out"]))
+    if "per_vehicle" in real:
+        rows.append(["vehicle's own calibration, from its other procedure"] + cells(real["per_vehicle"]))
+    est = ", ".join(f"{k} = {v:.3g} ± {par['standard_errors'].get(k, float('nan')):.2g}"
+                    for k, v in par["parameters"].items())
+    met = real.get("targets_met", {})
+    t = real["targets"]["heldout"]
+    h, th = real["heldout"], real["thesis_powertrain"]
+    return [
+        ("p", f"The general model, given each tested car's equivalent test weight and coast-down road load "
+              f"(F = A + B·v + C·v²), drives the UDDS and Highway cycles exactly; its battery energy, over a "
+              f"charger efficiency of {par['fixed']['charger_efficiency']:g}, is compared with the wall energy "
+              f"EPA measured ({real['n_tests']} tests of the 2022 test-car list). The drive-train loss model "
+              f"(copper loss ∝ F²/m, a loss ∝ m·v, auxiliary power, regenerative share) is calibrated by least "
+              f"squares on the makes {', '.join(real['calibration_makes'])} and scored on "
+              f"{', '.join(real['heldout_makes'])}: {est}."),
+        ("table", ["model", "UDDS: median / p90 abs. error % (median signed)", "Highway"], rows,
+         [False, True, True]),
+        ("p", f"The thesis's powertrain under-predicts the real cars by {-th['udds']['median_error_pct']:.0f} % "
+              f"(UDDS) and {-th['highway']['median_error_pct']:.0f} % (Highway): it has no drive-train losses "
+              f"and counts no charger. Calibrated, the held-out makes are predicted with a median error of "
+              f"{h['udds']['median_abs_error_pct']:.1f} % (UDDS) and {h['highway']['median_abs_error_pct']:.1f} % "
+              f"(Highway); the targets (median ≤ {t['median_abs_error_pct']:g} %, p90 ≤ {t['p90_abs_error_pct']:g} %) "
+              + ", ".join(f"{k}: {'met' if v else '**not met**'}" for k, v in met.items())
+              + ". What a fleet-wide powertrain cannot know is each manufacturer's drive-train efficiency; a "
+                "vehicle's own calibration (one parameter, fitted on its other test) recovers most of it. "
+                "See `docs/real_vehicles.md`."),
+        ("figure", real["figures"][0], "Predicted against measured energy per km, every EPA test."),
+        ("figure", real["figures"][1], "Prediction errors, calibration and held-out makes."),
+    ]
 
 
 def render_markdown(blocks, summary: dict | None = None) -> str:

@@ -14,6 +14,7 @@ Layout of a study folder::
     identification/<library>/surrogate.json, validation.json, pareto.png, rollout_<set>.png
     plan/plan.csv, metrics.json, plan_*.png
     closed_loop/<nominal|perturbed-seed<N>>/closed_loop.png, <controller>/closed_loop.csv, metrics.json
+    real_vehicles/validation.csv, summary.json, parity.png, error_histogram.png (EPA tests; not in quick runs)
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from tqdm.auto import tqdm
 from .config import StudyConfig
 
 __all__ = ["StudyLog", "IdentifiedSurrogate", "package_versions", "load_inputs", "generate_data",
-           "identify_surrogates", "plan_stage", "closed_loop_stage", "run_study", "SUMMARY_SCHEMA"]
+           "identify_surrogates", "plan_stage", "closed_loop_stage", "real_vehicles_stage", "run_study",
+           "SUMMARY_SCHEMA"]
 
 SUMMARY_SCHEMA = "sindyc-ev/study-summary"
 _PACKAGES = ("numpy", "scipy", "casadi", "pysindy", "cvxpy", "osqp", "scikit-learn", "matplotlib",
@@ -252,6 +254,34 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     return entry
 
 
+def real_vehicles_stage(folder: str | Path, *, log: StudyLog | None = None) -> dict:
+    """The EPA validation (:func:`sindyc_ev.epa.calibration.validate_epa`, per-vehicle calibration
+    included, no cross-validation) written into ``folder``; returns its summary entry."""
+    from .epa.calibration import targets_met, validate_epa, validation_csv
+    from .epa.plots import plot_error_histogram, plot_parity
+    from .io import atomic_write_text, write_json
+
+    t0 = time.perf_counter()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    res = validate_epa(per_vehicle=True, cross_validate=False)
+    summary = dict(res.summary, targets_met=targets_met(res.summary))
+    atomic_write_text(folder / "validation.csv", validation_csv(res.rows))
+    write_json(folder / "summary.json", summary)
+    rel = folder.name
+    plot_parity(res.rows, folder / "parity.png")
+    plot_error_histogram(res.rows, folder / "error_histogram.png")
+    entry = dict(summary, figures=[f"{rel}/parity.png", f"{rel}/error_histogram.png"],
+                 files={"validation": f"{rel}/validation.csv", "summary": f"{rel}/summary.json"},
+                 wall_s=time.perf_counter() - t0)
+    if log is not None:
+        h = summary["heldout"]
+        log.done("real vehicles", entry["wall_s"],
+                 f"EPA tests, held-out makes: UDDS median |error| {h['udds']['median_abs_error_pct']:.1f} %, "
+                 f"Highway {h['highway']['median_abs_error_pct']:.1f} %")
+    return entry
+
+
 def _dataset_summary(ds) -> dict:
     return {"model": ds.model_name, "n_samples": ds.n_samples, "dt_s": ds.dt_s,
             "train": [n for n, _ in ds.train], "validation": [n for n, _ in ds.validation],
@@ -295,6 +325,8 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
         plan, plan_metrics = plan_stage(cfg, plant, cycle, tmp / "plan", log=log)
         roads = [closed_loop_stage(cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop",
                                    progress=progress, log=log, dataset=ds) for seed in cfg.roads()]
+        real = (real_vehicles_stage(tmp / "real_vehicles", log=log)
+                if cfg.study.epa_validation and not cfg.study.quick else None)
         summary = {
             "schema": SUMMARY_SCHEMA, "schema_version": 1,
             "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
@@ -309,6 +341,7 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
                                "libraries": {lib: s.summary for lib, s in surrogates.items()}},
             "plan": plan_metrics,
             "roads": roads,
+            "real_vehicles": real,
             "timing_s": dict(log.times_s, total=time.perf_counter() - t_start),
         }
         write_json(tmp / "summary.json", summary)

@@ -19,7 +19,8 @@ def plot_parity(rows, path: str | Path, *, thesis: bool = True) -> Path:
     UDDS / Highway), the ±5 % and ±10 % bands, and the thesis's powertrain in grey."""
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
     meas = np.array([r["measured_wh_per_km"] for r in rows])
-    lo, hi = 0.0, 1.08 * max(meas.max(), max(r["predicted_wh_per_km"] for r in rows))
+    preds = [r["predicted_wh_per_km"] for r in rows] + ([r["thesis_predicted_wh_per_km"] for r in rows] if thesis else [])
+    lo, hi = 0.9 * min(meas.min(), min(preds)), 1.05 * max(meas.max(), max(preds))
     line = np.array([lo, hi])
     ax.plot(line, line, color="k", lw=0.8)
     for f, ls in ((0.05, "--"), (0.10, ":")):
