@@ -393,6 +393,6 @@ def _load_csv(path: Path, name: str, *, resample: bool) -> DriveCycle:
         raise CycleError(
             f"{where(irregular)}: time step {t[irregular] - t[irregular - 1]:g} s differs from "
             f"the first step {t[1] - t[0]:g} s (non-uniform sampling); fix the file or pass "
-            f"resample=True to interpolate linearly onto a 1 s grid"
+            f"resample=True (on the command line: --resample) to interpolate linearly onto a 1 s grid"
         )
     return DriveCycle(name, t, v)

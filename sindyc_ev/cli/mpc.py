@@ -14,6 +14,8 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """Plant, cycle, road, horizon, noise and identification options of ``mpc`` and ``compare``."""
     add_system(p, vehicle=True, what="plant model")
     p.add_argument("--cycle", default="ftp75", help="shipped cycle name or CSV path (default ftp75)")
+    p.add_argument("--resample", action="store_true",
+                   help="interpolate a non-uniformly sampled --cycle CSV onto a 1 s grid (said on stderr)")
     p.add_argument("--duration", type=float, default=None, help="drive only the first S seconds")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps of 1 s (default 20)")
     p.add_argument("--road-seed", type=int, default=None,
@@ -39,7 +41,7 @@ def scenario_of(args):
     settings = MPCSettings(horizon_steps=args.horizon)
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
-    cycle = load_cycle(args.cycle)
+    cycle = load_cycle(args.cycle, resample=args.resample)
     if args.duration is not None:
         cycle = cycle.head(args.duration)
     road = make_road(cycle, args.road_seed, args.road_deviation)

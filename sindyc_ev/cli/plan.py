@@ -23,6 +23,8 @@ def register(sub) -> None:
                                    "cycle's speed band and write plan.csv, metrics.json and figures into --out.")
     p.add_argument("--cycle", required=True,
                    help="shipped cycle name (ftp75, udds, hwfet, us06, wltc3b) or a CSV path")
+    p.add_argument("--resample", action="store_true",
+                   help="interpolate a non-uniformly sampled --cycle CSV onto a 1 s grid (said on stderr)")
     add_system(p, vehicle=True, what="vehicle model")
     p.add_argument("--objective", choices=OBJECTIVES, default="energy",
                    help="battery energy (default) or the thesis's eq. (26)")
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work
-    cycle = load_cycle(args.cycle)
+    cycle = load_cycle(args.cycle, resample=args.resample)
     model = system_of(args)
     settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation,
                                complementarity=args.complementarity)

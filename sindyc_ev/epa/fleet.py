@@ -320,8 +320,11 @@ def find_vehicle(name: str, path: str | os.PathLike | None = None) -> str:
             f"test vehicle ID / 'cfg N'), or give the full name as listed"
         )
     close = [by_key[k] for k in difflib.get_close_matches(key, list(by_key), n=5, cutoff=0.4)]
-    hint = f"; closest:\n{_listing(close)}" if close else ""
-    raise UsageError(f"no EPA configuration matches {name!r}{hint}\n(all {len(names)} names: epa_vehicles())")
+    if not close:  # nothing similar: the names sharing the most words, else the first makes' names
+        score = {n: sum(any(t.startswith(w) or w.startswith(t) for t in _tokens(n)) for w in words) for n in names}
+        close = sorted(names, key=lambda n: (-score[n], n))[:5]
+    raise UsageError(f"no EPA configuration matches {name!r}; closest:\n{_listing(close)}\n"
+                     f"(all {len(names)} names: `sindyc-ev list vehicles`, or epa_vehicles() in Python)")
 
 
 def epa_tests_of(vehicle: str, path: str | os.PathLike | None = None) -> tuple[EPATest, ...]:
