@@ -31,7 +31,8 @@ from .errors import MissingFileError, UsageError
 from .identification.libraries import LIBRARIES
 from .road import Road, nominal_road, perturbed_road
 
-__all__ = ["CONTROLLERS", "make_controller", "identification_dataset", "fit_surrogate", "dataset_key", "cached_dataset",
+__all__ = ["CONTROLLERS", "make_controller", "identification_dataset", "fit_surrogate", "dataset_key", "surrogate_key",
+           "plant_key", "cached_dataset",
            "load_surrogate_for",
            "prediction_model", "plan_trip", "make_road", "LowLevelRun", "run_controllers"]
 
@@ -57,15 +58,28 @@ def fit_surrogate(dataset, library: str, *, kind: str = "continuous", **estimato
     return est.surrogate_
 
 
-def dataset_key(plant_name: str, seed: int, quick: bool) -> tuple:
-    """The key of the identification dataset in a surrogate cache (beside the surrogates' keys
-    ``(plant, library, seed, quick)``); the study puts its dataset there."""
-    return ("dataset", plant_name, seed, quick)
+def plant_key(plant) -> tuple:
+    """What identifies a plant in a cache: its name and its parameters (two cars built from the same
+    model with other parameters are two plants)."""
+    import json
+
+    return (plant.name, json.dumps(plant.params_dict(), sort_keys=True, default=str))
+
+
+def surrogate_key(plant, library: str, seed: int, quick: bool) -> tuple:
+    """The key of a surrogate in a cache: ``(plant_key, library, seed, quick)``."""
+    return (plant_key(plant), library, seed, quick)
+
+
+def dataset_key(plant, seed: int, quick: bool) -> tuple:
+    """The key of the identification dataset in a surrogate cache (beside :func:`surrogate_key`);
+    the study puts its dataset there."""
+    return ("dataset", plant_key(plant), seed, quick)
 
 
 def cached_dataset(plant, seed: int, quick: bool, cache: dict | None):
     """The identification dataset of ``plant`` from ``cache``, simulated (and stored) if absent."""
-    key = dataset_key(plant.name, seed, quick)
+    key = dataset_key(plant, seed, quick)
     if cache is not None and key in cache:
         return cache[key]
     dataset = identification_dataset(plant, seed=seed, quick=quick)
@@ -81,7 +95,7 @@ def prediction_model(spec: str, true_model, *, seed: int = 0, quick: bool = Fals
     if spec == "true":
         return true_model
     if spec in LIBRARIES:
-        key = (true_model.name, spec, seed, quick)
+        key = surrogate_key(true_model, spec, seed, quick)
         if cache is not None and key in cache:
             return cache[key]
         sur = fit_surrogate(cached_dataset(true_model, seed, quick, cache), spec)

@@ -1,12 +1,20 @@
-"""Figures (matplotlib, headless)."""
+"""Figures (matplotlib; headless unless a backend was chosen).
+
+The Agg backend is selected only when nobody chose one: not when ``MPLBACKEND`` is set (a
+Jupyter kernel sets it to its inline backend, so figures of a notebook still show) and not when
+pyplot was imported already.
+"""
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")
+if "MPLBACKEND" not in os.environ and "matplotlib.pyplot" not in sys.modules:
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import numpy as np  # noqa: E402

@@ -211,7 +211,7 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         :func:`~sindyc_ev.report.comparison_table`) and ``metrics`` (each controller's
         ``metrics.json``), ``wall_s``.
     """
-    from .experiments import dataset_key, make_road, run_controllers
+    from .experiments import dataset_key, make_road, run_controllers, surrogate_key
     from .report import comparison_table
     from .plotting import plot_closed_loop
 
@@ -219,9 +219,9 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     names = list(cfg.controllers.names)
     predictions = {n: cfg.controllers.prediction[n] for n in names}
     seed, quick = cfg.identification.seed, cfg.study.quick
-    cache = {(plant.name, lib, seed, quick): s.estimator.surrogate_ for lib, s in surrogates.items()}
+    cache = {surrogate_key(plant, lib, seed, quick): s.estimator.surrogate_ for lib, s in surrogates.items()}
     if dataset is not None:  # the tube margins of a robust controller use its validation data
-        cache[dataset_key(plant.name, seed, quick)] = dataset
+        cache[dataset_key(plant, seed, quick)] = dataset
     missing = [p for p in predictions.values() if p != "true" and p not in surrogates]
     if missing:
         raise ValueError(f"prediction model(s) {missing} were not identified; add them to "
@@ -229,7 +229,7 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps)
     runs = run_controllers(names, plant, plan, road, predictions=predictions, settings=cfg.mpc,
                            seed=seed, quick=quick, progress=progress, cache=cache)
-    if sum(k != dataset_key(plant.name, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
+    if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
         raise RuntimeError("run_controllers identified a surrogate again")
     slug = "nominal" if road_seed is None else f"perturbed-seed{road_seed}"
     out = Path(folder) / slug
