@@ -13,6 +13,13 @@ missing measurement never reaches the controller: the last valid value of each
 state is held (with nothing to hold yet, the step falls back without calling the
 controller). Every event is counted in ``metrics["faults"]``.
 
+A controller whose prediction model is a SINDyC surrogate with a training envelope
+is also watched for extrapolation: ``metrics["outside_training_envelope_steps"]``
+counts the steps whose measured state and applied input lie outside the surrogate's
+training data by more than 10 % of a variable's range
+(:meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope`; ``None``
+for any other prediction model).
+
 :func:`simulate_closed_loop` is the loop for any system; :func:`run_closed_loop`
 drives a vehicle along a road (metrics: energy, band violations, distance) and
 :func:`run_tracking` any system to a reference (metrics: tracking RMSE per state,
@@ -228,6 +235,18 @@ class LoopTrace:
     records: list
     fault_counts: dict
     wall_s: float
+    outside_envelope_steps: int | None = None
+
+
+def _envelope_check(model, plant):
+    """``outside_envelope`` of a prediction model with a training envelope (a Surrogate) on the plant's
+    state and inputs, else None."""
+    check = getattr(model, "outside_envelope", None)
+    if check is None or getattr(model, "envelope", None) is None:
+        return None
+    same = (tuple(model.state_names) == tuple(plant.state_names)
+            and tuple(model.input_names) == tuple(plant.input_names))
+    return check if same else None
 
 
 def _time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarray:
@@ -262,6 +281,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     records: list[StepRecord] = []
     last_good: StepRecord | None = None
     since_good = 0
+    envelope = _envelope_check(getattr(controller, "model", None), plant)
+    outside = 0 if envelope is not None else None
     wall0 = time.perf_counter()
     bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress,
                leave=False)
@@ -280,6 +301,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
                 counts["fallback_on_fault_steps"] += 1
         records.append(rec)
         inputs[k] = u
+        if envelope is not None and measured is not None:  # what the controller's model was asked about
+            outside += int(envelope(measured, u))
         states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
     bar.close()
     inputs[-1] = inputs[-2] if n_steps else 0.0
@@ -289,7 +312,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     meta.update(metadata or {})
     traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
                       tuple(getattr(plant, "column_order", ())))
-    return LoopTrace(traj, records, counts, time.perf_counter() - wall0)
+    return LoopTrace(traj, records, counts, time.perf_counter() - wall0, outside)
 
 
 def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
@@ -339,6 +362,7 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     metrics = closed_loop_metrics(trace.trajectory, trace.records, plant, road, trace.wall_s, violation_tol_mps)
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
+    metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)
 
 
@@ -480,4 +504,5 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     metrics = tracking_metrics(trace.trajectory, trace.records, plant, reference, trace.wall_s,
                                limits=getattr(cost, "limits", None))
     metrics["faults"] = trace.fault_counts
+    metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)

@@ -57,11 +57,38 @@ def comparison_markdown(rows) -> str:
     return "\n".join(lines) + "\n"
 
 _STATE_LABELS = {"v_mps": "speed v", "soc_pct": "SOC", "temp_c": "temperature T"}
-_PREDICTORS = (("sindyc", "SINDyC"), ("jacobian", "Jacobian linearisation"), ("dmdc", "DMDc"))
 
 
 def _fmt(value, spec: str = "{}") -> str:
     return "–" if value is None else spec.format(value)
+
+
+#: Rows of the identification table after the surrogates: (summary key, label).
+_REFERENCE_ROWS = (("jacobian", "Jacobian linearisation"), ("dmdc", "DMDc"),
+                   ("persistence", "persistence (hold the state)"),
+                   ("noise_floor", "noise floor (true model, noisy data)"))
+#: Columns of the identification table: summary keys of a library (older summaries lack the means).
+_NRMSE_COLUMNS = ("test_window_nrmse_mean_pct", "test_full_nrmse_mean_pct", "test_window_nrmse_pct",
+                  "test_full_nrmse_pct")
+
+
+def _identification_rows(libraries: dict) -> list[list[str]]:
+    """Per state: the SINDyC surrogate of every library, then the baselines and the references
+    (read from the first library: they do not depend on it)."""
+    libs = list(libraries.items())
+    if not libs:
+        return []
+
+    def cells(entry, predictor, state):
+        return [_fmt(((entry.get(key) or {}).get(predictor) or {}).get(state), "{:.3f}") for key in _NRMSE_COLUMNS]
+
+    rows = []
+    first = libs[0][1]
+    for state in first["test_window_nrmse_pct"]["sindyc"]:
+        label = _STATE_LABELS.get(state, state)
+        rows += [[label, f"SINDyC {lib}"] + cells(s, "sindyc", state) for lib, s in libs]
+        rows += [[label, name] + cells(first, key, state) for key, name in _REFERENCE_ROWS]
+    return rows
 
 
 def _road_title(road: dict) -> str:
@@ -146,22 +173,25 @@ def build_blocks(summary: dict) -> list[tuple]:
                    f"{meta['duration_s']:.0f} s ({meta['signal']} excitation alternating with a random-target "
                    f"driver, seed {meta['seed']}). The threshold is selected on separate validation "
                    f"trajectories; errors are on the test set ({', '.join(ident['test_set'])}), as NRMSE "
-                   f"of rollouts re-started every {ident['window_s']:g} s (the controllers' horizon), "
-                   "in % of each state's range."))
+                   f"of rollouts re-started every {ident['window_s']:g} s (the controllers' horizon) and of "
+                   "one free run from each trajectory's start, in % of the range each state covers in that "
+                   "trajectory, averaged over the test trajectories."))
     b.append(("table", ["library", "threshold", "terms", "features", "fit time [s]"],
               [[lib, f"{s['threshold']:g}", _fmt(s["nonzero_terms"]), _fmt(s["n_features"]),
                 _fmt(s["fit_time_s"], "{:.2f}")] for lib, s in ident["libraries"].items()],
               [False, True, True, True, True]))
-    rows = []
-    for lib, s in ident["libraries"].items():
-        nr = s["test_window_nrmse_pct"]
-        for state in nr["sindyc"]:
-            rows.append([lib, _STATE_LABELS.get(state, state)]
-                        + [_fmt(nr[p].get(state), "{:.3f}") for p, _ in _PREDICTORS])
-    b.append(("table", ["library", "state"] + [f"{label} NRMSE [%]" for _, label in _PREDICTORS], rows,
-              [False, False, True, True, True]))
+    b.append(("table", ["state", "model", f"{ident['window_s']:g}-s windows [%]", "full run [%]",
+                        "windows, pooled set [%]", "full, pooled set [%]"],
+              _identification_rows(ident["libraries"]), [False, False, True, True, True, True]))
     b.append(("p", "The Jacobian linearisation (of the true model at cruise) and DMDc (least squares on "
-                   "the same data) are the baselines; they do not depend on the library."))
+                   "the same data) are the baselines; they do not depend on the library. *Persistence* "
+                   "holds the state (at the window start; at the first sample for the full run): a model "
+                   "must do much better than it to be of use. The *noise floor* is the true model started "
+                   "from the noisy measurements and scored against them, about the best any model can do "
+                   "(– when the test data carry no measurement noise: the floor is then 0). The "
+                   "*pooled* columns normalise by the range of the whole test set instead, which is wider "
+                   "when the runs sit at different levels (SOC of the driver run and of the cycle), so "
+                   "their errors look smaller."))
     for lib, s in ident["libraries"].items():
         for fig in s["figures"]:
             kind = "threshold sweep" if "pareto" in fig else "rollout on the test set"

@@ -106,9 +106,42 @@ def generate_data(cfg: StudyConfig, log: StudyLog | None = None, *, progress: bo
     return ds
 
 
-def _nrmse_pct(report: dict, predictor: str, role: str = "test") -> dict:
-    window = report["metrics"][predictor][role]["pooled"]["window"]
-    return {state: 100.0 * v["nrmse"] for state, v in window.items()}
+#: Predictors of the identification summary: the surrogate, the baselines, the references.
+_SUMMARY_PREDICTORS = ("sindyc", "jacobian", "dmdc", "persistence", "noise_floor")
+
+#: What the NRMSE entries of a library's summary hold (written into the summary beside them).
+_NRMSE_KEYS = {
+    "test_window_nrmse_mean_pct": "headline: rollouts re-started every window_s, NRMSE of each test "
+                                  "trajectory (its own range), averaged over the test trajectories, in %",
+    "test_full_nrmse_mean_pct": "headline: full free run from each test trajectory's first sample, "
+                                "per-trajectory NRMSE averaged over the test trajectories, in %",
+    "test_window_nrmse_pct": "windows of window_s, NRMSE of the pooled test set (range of the pooled set: "
+                             "smaller when runs sit at different levels), in %",
+    "test_full_nrmse_pct": "full free runs, NRMSE of the pooled test set, in %",
+    "predictors": "sindyc = the surrogate; jacobian, dmdc = baselines; persistence = hold the state "
+                  "(window start / first sample); noise_floor = the true model on the noisy measurements "
+                  "(null: the test data are noise-free, the floor is 0)",
+}
+
+
+def _nrmse_pct(report: dict, predictor: str, role: str = "test", horizon: str = "window",
+               group: str = "pooled") -> dict | None:
+    """``{state: 100 × nrmse}`` of one predictor, set, horizon and group; ``None`` when the
+    predictor was not evaluated on that set (a skipped Jacobian, a noise-free set's noise floor)."""
+    res = report["metrics"].get(predictor, {}).get(role)
+    if res is None:
+        return None
+    return {state: 100.0 * v["nrmse"] for state, v in res[group][horizon].items()}
+
+
+def _nrmse_summary(report: dict) -> dict:
+    """The NRMSE entries of a library's summary (see :data:`_NRMSE_KEYS`)."""
+    spec = {"test_window_nrmse_pct": ("window", "pooled"), "test_full_nrmse_pct": ("full", "pooled"),
+            "test_window_nrmse_mean_pct": ("window", "mean"), "test_full_nrmse_mean_pct": ("full", "mean")}
+    out = {key: {name: _nrmse_pct(report, name, "test", h, g) for name in _SUMMARY_PREDICTORS}
+           for key, (h, g) in spec.items()}
+    out["nrmse_keys"] = dict(_NRMSE_KEYS)
+    return out
 
 
 def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progress: bool = True,
@@ -148,14 +181,14 @@ def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progre
             "threshold": est.threshold_, "nonzero_terms": report["fit"]["nonzero_terms"],
             "n_features": report["fit"]["n_features"], "fit_time_s": est.fit_time_s_,
             "n_samples": est.n_samples_,
-            "test_window_nrmse_pct": {name: _nrmse_pct(report, name)
-                                      for name in ("sindyc", "jacobian", "dmdc")},
+            **_nrmse_summary(report),
         }
         out[lib] = IdentifiedSurrogate(lib, est, report, summary)
     if log is not None:
         parts = ", ".join(f"{lib}: {s.summary['nonzero_terms']} terms, v "
-                          f"{s.summary['test_window_nrmse_pct']['sindyc']['v_mps']:.2f} % NRMSE"
+                          f"{s.summary['test_window_nrmse_mean_pct']['sindyc']['v_mps']:.2f} % NRMSE"
                           for lib, s in out.items())
+        parts += f" ({ident.window_s:g}-s windows, mean over the test runs)"
         log.done("identification", time.perf_counter() - t0, parts)
     return out
 

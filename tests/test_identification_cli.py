@@ -23,7 +23,7 @@ def test_identify_data_and_identify(tmp_path, capsys):
     for name in ("surrogate.json", "validation.json", "pareto.png", "rollout_test_ftp75.png"):
         assert (out / name).is_file(), name
     rep = json.loads((out / "validation.json").read_text())
-    assert set(rep["metrics"]) == {"sindyc", "jacobian", "dmdc"}
+    assert {"sindyc", "jacobian", "dmdc", "persistence"} <= set(rep["metrics"])
     win = rep["metrics"]["sindyc"]["test"]["pooled"]["window"]
     assert set(win) == {"v_mps", "soc_pct"} and all(np.isfinite(v["nrmse"]) for v in win.values())
     assert len(rep["sweep"]) == 10 and rep["fit"]["fit_time_s"] > 0

@@ -3,6 +3,11 @@
 The data come from one of three places: CSV logs of a real system (``--csv``, read by
 :mod:`sindyc_ev.identification.logs`), a dataset folder (``--data``, from
 ``identify-data``), or a dataset simulated on the fly (neither).
+
+The selected model is judged before anything is written: if its validation error
+(the window NRMSE of a learned state on the validation set) exceeds
+``--max-validation-nrmse`` (default 10 %), the command says which state and how
+large, writes nothing and exits with code 1 (a result judged bad, not bad input).
 """
 
 from __future__ import annotations
@@ -15,7 +20,10 @@ from pathlib import Path
 from ._common import add_output, print_line, record_params
 from .identify_data import add_dataset_args, dataset_of
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "validation_errors", "check_validation"]
+
+#: Default of ``--max-validation-nrmse``, in percent.
+DEFAULT_MAX_VALIDATION_NRMSE_PCT = 10.0
 
 #: Options that only describe a simulated dataset: refused with --csv (they would be ignored).
 _SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"),
@@ -65,8 +73,69 @@ def register(sub) -> None:
                            "(default 5 x dt)")
     p.add_argument("--window", type=float, default=20.0,
                    help="rollout window of the selection and of the reported NRMSE, in s (default 20)")
+    p.add_argument("--max-validation-nrmse", type=_percent, default=DEFAULT_MAX_VALIDATION_NRMSE_PCT,
+                   metavar="PCT",
+                   help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
+                        f"--window windows exceeds PCT %% (default {DEFAULT_MAX_VALIDATION_NRMSE_PCT:g}; "
+                        "'inf' disables the check)")
     add_output(p)
     p.set_defaults(func=run)
+
+
+def _percent(text: str) -> float:
+    """A threshold in percent: a number > 0, or ``inf``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a percentage such as 10 or 'inf', got {text!r}") from None
+    if not value > 0:  # also refuses NaN
+        raise argparse.ArgumentTypeError(f"must be > 0 (or 'inf' to disable the check), got {text!r}")
+    return value
+
+
+def _nrmse(value) -> float:
+    """An NRMSE entry: a number, or a metrics dict ``{"nrmse": ...}``."""
+    return float(value["nrmse"] if isinstance(value, dict) else value)
+
+
+def validation_errors(report: dict) -> tuple[dict, str]:
+    """The selected model's window NRMSE per learned state on the validation set, and what it is.
+
+    With a per-trajectory ``headline`` in the report, the mean over validation trajectories
+    (``metrics.sindyc.validation.mean.window``) when the report has it; otherwise the pooled
+    validation set (``metrics.sindyc.validation.pooled.window``).
+    """
+    val = report["metrics"]["sindyc"]["validation"]
+    mean = val.get("mean")
+    if "headline" in report and isinstance(mean, dict) and mean.get("window"):
+        return {k: _nrmse(v) for k, v in mean["window"].items()}, "mean over validation trajectories"
+    return {k: _nrmse(v) for k, v in val["pooled"]["window"].items()}, "pooled validation set"
+
+
+def check_validation(report: dict, max_pct: float) -> str | None:
+    """The reason the selected model is judged bad (a state's validation NRMSE above ``max_pct`` %), or None."""
+    errors, what = validation_errors(report)
+    bad = {k: v for k, v in errors.items() if not 100.0 * v <= max_pct}  # NaN and inf are bad
+    if not bad or max_pct == float("inf"):
+        return None
+    window = report.get("window_s", 20.0)
+    listed = ", ".join(f"{k} {100.0 * v:.3g} %" for k, v in bad.items())
+    return (f"the selected model's validation error is above --max-validation-nrmse {max_pct:g} %: {listed} "
+            f"(NRMSE over {window:g}-s windows, {what}); the surrogate would mislead a controller. Use cleaner "
+            "or richer data, another library, or pass --max-validation-nrmse inf to write it anyway")
+
+
+def _summary(report: dict) -> str:
+    """The test errors of the summary line: the per-trajectory headline when the report has one."""
+    headline = report.get("headline")
+    if isinstance(headline, dict) and isinstance(headline.get("test"), dict) and headline["test"].get("window"):
+        window = headline["test"]["window"]
+        what = "mean over test trajectories"
+    else:
+        window = report["metrics"]["sindyc"]["test"]["pooled"]["window"]
+        what = "pooled test set"
+    line = ", ".join(f"{k} {100 * _nrmse(v):.3f} %" for k, v in window.items())
+    return f"test NRMSE over {report.get('window_s', 20.0):g}-s windows ({what}): {line}"
 
 
 def _check_sources(args) -> None:
@@ -125,6 +194,21 @@ def run(args: argparse.Namespace) -> int:
     est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
                            window_s=args.window)
     sur = est.surrogate_
+    reason = check_validation(report, args.max_validation_nrmse)
+    if reason is not None:  # a result judged bad: exit 1, nothing written
+        print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
+              + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
+        return 1
+    if sur.envelope is None:
+        from ..identification.surrogate import training_envelope
+
+        sur.set_envelope(training_envelope(ds.trajectories("train")))
+    equations = sur.equations()
+    report["equations"] = equations
+    report["equations_form"] = ("physical units of the names, unscaled; " +
+                                ("d(state)/dt" if sur.kind == "continuous" else
+                                 "the increment state[k+1] - state[k], right side at step k"))
+    report["equation_terms"] = {k: [[c, m] for c, m in v] for k, v in sur.equation_terms().items()}
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
@@ -137,10 +221,10 @@ def run(args: argparse.Namespace) -> int:
             for name, traj in getattr(ds, role):
                 plot_rollout(sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}",
                              window_s=args.window)
-    test = report["metrics"]["sindyc"]["test"]["pooled"]["window"]
-    line = ", ".join(f"{k} {100 * v['nrmse']:.3f} %" for k, v in test.items())
     print_line(f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
-               f"fit {est.fit_time_s_:.2f} s; test NRMSE over {args.window:g}-s windows: {line}")
+               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}")
+    for eq in equations:
+        print_line(f"  {eq}")
     extra = ", data/" if args.csv is not None else ""
     print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in "
                f"{time.perf_counter() - t0:.1f} s")

@@ -64,11 +64,11 @@ from ..system import BaseSystem, Exclusion
 from .baselines import learned_states
 from .libraries import LIBRARIES, LibraryPlan, library_label
 from .metrics import mean_window_nrmse
-from .pairing import (INPUT_HINT, as_trajectories, check_excitation, check_trajectory, pair_samples,
-                      scaling)
+from .pairing import (DERIVATIVES, INPUT_HINT, as_trajectories, block_means, check_excitation, check_trajectory,
+                      pair_samples, scaling)
 from .selection import (DEFAULT_THRESHOLDS, SweepPoint, reduce_group, make_optimizer, select,
                         sweep_coefficients)
-from .surrogate import Surrogate
+from .surrogate import Surrogate, training_envelope
 
 __all__ = ["SINDyCEstimator", "LIBRARIES", "DEFAULT_THRESHOLDS", "SweepPoint", "DataSystem"]
 
@@ -134,6 +134,27 @@ class _StackedSINDy:
         return eqs
 
 
+class _RegressionModel:
+    """The equations of a fit made with pysindy's optimizer on block (weak-form) regressions, which
+    pysindy's ``SINDy.fit`` cannot take: the same ``coefficients``, ``predict`` and ``equations``."""
+
+    def __init__(self, coef, library, feature_names):
+        self.coef = np.asarray(coef, dtype=float)
+        self.library = library
+        self.feature_names = list(feature_names)
+
+    def coefficients(self):
+        return self.coef
+
+    def predict(self, x, u=None):
+        q = np.hstack([np.atleast_2d(x), np.atleast_2d(u)]) if u is not None else np.atleast_2d(x)
+        return np.asarray(self.library.transform(q)) @ self.coef.T
+
+    def equations(self, precision=3):
+        return [" + ".join(f"{c:.{precision}f} {n}" for c, n in zip(row, self.feature_names) if c != 0) or "0"
+                for row in self.coef]
+
+
 class SINDyCEstimator(BaseEstimator):
     """Sparse identification of a controlled system (pysindy), with threshold selection by rollout.
 
@@ -179,6 +200,23 @@ class SINDyCEstimator(BaseEstimator):
     exclusion : "auto", Exclusion or None, default="auto"
         Pairs left out of some equations: ``"auto"`` the system's declaration (the EV:
         ``v < 2 m/s`` out of the speed equation), ``None`` none.
+    derivative : {"midpoint", "weak", "auto", "smoothed", "savgol", "kalman"}, default="midpoint"
+        How the regression targets are formed (:mod:`.pairing`): the held-input midpoint pairs;
+        their weak (integral) form over ``weak_window_s`` windows, which averages measurement
+        noise and stays exact for the midpoint discretisation (continuous kind); or a rate
+        estimated at each sample by pysindy's ``SmoothedFiniteDifference`` / ``SINDyDerivative``.
+        ``"auto"`` fits ``"midpoint"`` and ``"weak"`` and keeps the one with the lower validation
+        score (``derivative_``, ``derivative_scores_``): about twice the fit time.
+    weak_window_s : float or dict, default=10.0
+        Window of ``derivative="weak"``, one value or ``{state: seconds}`` (states not named: one
+        step, the plain midpoint pairs).
+    selection : {"window", "window+full"}, default="window"
+        Validation score of a candidate (threshold): the mean over learned states of the pooled
+        ``window_s``-window NRMSE; ``"window+full"``: of the average of the window NRMSE and the
+        NRMSE of a free run over each whole validation trajectory (per-trajectory means), which
+        weighs long horizons (slow states such as SOC). Measured on noisy EV data it did not
+        choose better models for the FTP-75 test set (``docs/identification.md``), so it is an
+        option, not the default.
 
     Attributes
     ----------
@@ -220,7 +258,7 @@ class SINDyCEstimator(BaseEstimator):
     def __init__(self, library="poly2", optimizer=None, kind="continuous", inputs_linear=False,
                  thresholds=DEFAULT_THRESHOLDS, alpha=1e-8, max_iter=20, scale="auto", dt_s=1.0,
                  window_s=20.0, substeps=2, selection_tolerance=0.05, known_kinematics=True,
-                 exclusion="auto"):
+                 exclusion="auto", derivative="midpoint", weak_window_s=10.0, selection="window"):
         self.library = library
         self.optimizer = optimizer
         self.kind = kind
@@ -235,6 +273,9 @@ class SINDyCEstimator(BaseEstimator):
         self.selection_tolerance = selection_tolerance
         self.known_kinematics = known_kinematics
         self.exclusion = exclusion
+        self.derivative = derivative
+        self.weak_window_s = weak_window_s
+        self.selection = selection
 
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
@@ -252,6 +293,17 @@ class SINDyCEstimator(BaseEstimator):
             raise IdentificationError(f"scale must be True, False or 'auto', got {self.scale!r}")
         if not (self.exclusion in ("auto", None) or isinstance(self.exclusion, Exclusion)):
             raise IdentificationError(f"exclusion must be 'auto', None or an Exclusion, got {self.exclusion!r}")
+        if self.selection not in ("window+full", "window"):
+            raise IdentificationError(f"selection must be 'window+full' or 'window', got {self.selection!r}")
+        if self.derivative not in DERIVATIVES + ("auto",):
+            raise IdentificationError(f"derivative must be one of {', '.join(DERIVATIVES)}, got {self.derivative!r}")
+        if self.derivative in ("weak", "auto"):
+            if self.kind != "continuous":
+                raise IdentificationError("derivative='weak' is the integral form of a continuous model; "
+                                          "use kind='continuous'")
+            windows = self.weak_window_s.values() if isinstance(self.weak_window_s, dict) else [self.weak_window_s]
+            if not all(isinstance(w, (int, float)) and np.isfinite(w) and w > 0 for w in windows):
+                raise IdentificationError(f"weak_window_s must be > 0 seconds, got {self.weak_window_s!r}")
         if self.optimizer is not None and not hasattr(self.optimizer, "fit"):
             raise IdentificationError(f"optimizer must be a pysindy optimizer, got {self.optimizer!r}")
         return th if self.optimizer is None or "threshold" in self.optimizer.get_params() else th[:1]
@@ -336,6 +388,10 @@ class SINDyCEstimator(BaseEstimator):
         """
         t_start = time.perf_counter()
         thresholds = self._check_params()
+        if self.derivative == "auto":
+            return self._fit_auto(x, validation, u=u, t=t, feature_names=feature_names, system=system,
+                                  params=params, validation_u=validation_u, validation_t=validation_t,
+                                  progress=progress, t_start=t_start)
         train = as_trajectories(x, u, t, feature_names=feature_names, system=system)
         if validation is None:
             val = train
@@ -352,10 +408,29 @@ class SINDyCEstimator(BaseEstimator):
                 check_trajectory(tr, f"{label} trajectory {i}", sysm.state_names, sysm.input_names, self.dt_s)
         self.learned_state_names_, self.library_state_names_ = learned, library_states
         self.input_names_ = tuple(sysm.input_names)
-        pairs = pair_samples(train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows)
+        pairs = pair_samples(train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows,
+                             derivative=self.derivative)
         self._fit_pairs(pairs, sysm, thresholds, val, progress)
+        self.surrogate_.set_envelope(training_envelope(train))
         self.fit_time_s_ = time.perf_counter() - t_start
         self.surrogate_.info["fit_time_s"] = self.fit_time_s_
+        self.derivative_ = self.derivative
+        return self
+
+    def _fit_auto(self, x, validation, *, t_start, **kw):
+        """``derivative="auto"``: fit each candidate and keep the best by validation score."""
+        from sklearn.base import clone
+
+        fits, scores = {}, {}
+        for name in ("midpoint", "weak"):
+            est = clone(self).set_params(derivative=name)
+            est.fit(x, validation, **kw)
+            fits[name], scores[name] = est, float(est.surrogate_.info["validation_window_nrmse"])
+        best = min(scores, key=lambda k: (scores[k], k != "midpoint"))
+        self.__dict__.update({k: v for k, v in fits[best].__dict__.items() if k.endswith("_") or k.startswith("_")})
+        self.derivative_, self.derivative_scores_ = best, scores
+        self.fit_time_s_ = time.perf_counter() - t_start
+        self.surrogate_.info.update(fit_time_s=self.fit_time_s_, derivative=best, derivative_scores=scores)
         return self
 
     def _fit_pairs(self, pairs, sysm, thresholds, val, progress) -> None:
@@ -394,12 +469,24 @@ class SINDyCEstimator(BaseEstimator):
                 "or a smaller library")
         theta = np.asarray(lib.transform(q_all))
         self._check_rank(theta, variables, len(library_states))
+        self._fitted_lib = lib
         groups = self._groups(pairs, lib)
         self._sweep(groups, thresholds, n_features, val, progress)
         self._refit(groups, variables)
 
+    def _block_lengths(self) -> dict:
+        """Library-state row -> weak-form block length in pairs (1: the plain midpoint pairs)."""
+        states = self.library_state_names_
+        if self.derivative != "weak":
+            return {r: 1 for r in range(len(states))}
+        w = self.weak_window_s
+        seconds = {n: (w.get(n) if isinstance(w, dict) else w) for n in states}
+        return {r: max(1, int(round(seconds[n] / self.dt_s))) if seconds[n] else 1 for r, n in enumerate(states)}
+
     def _groups(self, pairs, lib):
         reduce = self.optimizer is None
+        if self.derivative == "weak":
+            return self._weak_groups(pairs, lib, reduce)
         groups = []
         for rows, masks in pairs.groups:
             items = [((x[m] - self.x_center_) / self.x_scale_, u[m] / self.u_scale_, y[m] / self._y_scale_lib)
@@ -407,6 +494,30 @@ class SINDyCEstimator(BaseEstimator):
             zg, wg, yg = [i[0] for i in items], [i[1] for i in items], [i[2] for i in items]
             theta = np.asarray(lib.transform(np.hstack([np.concatenate(zg), np.concatenate(wg)])))
             groups.append(reduce_group(rows, theta, np.concatenate(yg), (zg, wg, yg), reduce))
+        return groups
+
+    def _weak_groups(self, pairs, lib, reduce):
+        """Regressions on block means (:func:`~.pairing.block_means`), one group per sample set and
+        block length; ``data`` is None (the refit uses pysindy's optimizer on the same matrices)."""
+        lengths = self._block_lengths()
+        groups = []
+        for rows, masks in pairs.groups:
+            for length in sorted({lengths[r] for r in rows}):
+                sub = [r for r in rows if lengths[r] == length]
+                thetas, ys = [], []
+                for x, u, y, m in zip(pairs.x, pairs.u, pairs.y, masks):
+                    if not m.any():
+                        continue
+                    q = np.hstack([(x - self.x_center_) / self.x_scale_, u / self.u_scale_])
+                    t_b, y_b = block_means(np.asarray(lib.transform(q)), y / self._y_scale_lib, m, length)
+                    thetas.append(t_b)
+                    ys.append(y_b)
+                theta, yy = np.concatenate(thetas), np.concatenate(ys)
+                if theta.shape[0] < 2 * theta.shape[1]:
+                    raise IdentificationError(
+                        f"the weak form's {theta.shape[0]} blocks of {length} samples are too few for "
+                        f"{theta.shape[1]} library terms; use a shorter weak_window_s or more data")
+                groups.append(reduce_group(sub, theta, yy, None, reduce))
         return groups
 
     def _learned_rows(self) -> list[int]:
@@ -429,7 +540,7 @@ class SINDyCEstimator(BaseEstimator):
             if zero_rows:
                 err, status = float("inf"), "all-zero equation for " + ", ".join(zero_rows)
             else:
-                err = mean_window_nrmse(sur, val_items, window_s=self.window_s)
+                err = self._validation_score(sur, val_items)
                 status = "ok" if np.isfinite(err) else "diverged in validation rollouts"
             sweep.append(SweepPoint(float(thr), int(np.count_nonzero(coef)), err, status))
             candidates.append(sur)
@@ -450,7 +561,21 @@ class SINDyCEstimator(BaseEstimator):
         self.threshold_ = sweep[chosen].threshold
         self._chosen = (candidates[chosen], float(errors[chosen]))
 
+    def _validation_score(self, sur, val_items) -> float:
+        """The selection criterion (see ``selection``): lower is better, ``inf`` if diverged."""
+        if self.selection == "window":
+            return mean_window_nrmse(sur, val_items, window_s=self.window_s)
+        from .metrics import evaluate
+
+        res = evaluate(sur, val_items, window_s=self.window_s, full=True, per_trajectory=False)
+        res = res.get("mean", res["pooled"])
+        vals = [0.5 * (res["window"][n]["nrmse"] + res["full"][n]["nrmse"]) for n in res["window"]]
+        return float(np.mean(vals)) if np.all(np.isfinite(vals)) else float("inf")
+
     def _refit(self, groups, variables) -> None:
+        if self.derivative == "weak":
+            self._refit_weak(groups)
+            return
         parts = []
         for g in groups:
             # a fresh library (pysindy's CustomLibrary cannot be sklearn-cloned)
@@ -468,7 +593,17 @@ class SINDyCEstimator(BaseEstimator):
             parts.append((g.rows, model))
         n_rows = len(self.library_state_names_)
         self.model_ = parts[0][1] if len(parts) == 1 else _StackedSINDy(parts, n_rows)
-        coef = np.asarray(self.model_.coefficients(), dtype=float)[self._learned_rows()]
+        self._finish_refit(np.asarray(self.model_.coefficients(), dtype=float)[self._learned_rows()])
+
+    def _refit_weak(self, groups) -> None:
+        """The weak form's final fit: pysindy's optimizer at the chosen threshold on every block."""
+        n_rows = len(self.library_state_names_)
+        coef_lib = sweep_coefficients(groups, [self.threshold_], n_rows, len(self.feature_names_),
+                                      optimizer=self.optimizer, alpha=self.alpha, max_iter=self.max_iter)[0]
+        self.model_ = _RegressionModel(coef_lib, self._fitted_lib, self.feature_names_)
+        self._finish_refit(coef_lib[self._learned_rows()])
+
+    def _finish_refit(self, coef) -> None:
         sweep_sur, err = self._chosen
         same = np.array_equal(coef != 0, sweep_sur.coef != 0)
         self.sweep_refit_max_diff_ = float(np.max(np.abs(coef - sweep_sur.coef)))
@@ -482,7 +617,9 @@ class SINDyCEstimator(BaseEstimator):
         self.surrogate_.info.update({
             "threshold": self.threshold_, "n_samples": self.n_samples_, "selection": self.selection_data_,
             "inputs_linear": bool(self.inputs_linear), "n_samples_by_state": self.n_samples_by_state_,
-            "validation_window_nrmse": err, "optimizer": type(self.optimizer).__name__
+            "validation_window_nrmse": err, "selection_criterion": self.selection, "derivative": self.derivative,
+            "weak_window_s": self.weak_window_s if self.derivative == "weak" else None,
+            "optimizer": type(self.optimizer).__name__
             if self.optimizer is not None else "STLSQ (QR-reduced sweep)",
             "exclusion": self.surrogate_.fit_exclusion,
             "params_source": self.params_source_})

@@ -10,9 +10,11 @@ feature names, integer powers, the factor offsets — feature ``k`` =
 ``Π_j (q_j + offsets[k][j]) ** powers[k][j]``, times sines / cosines for a
 Fourier library), the coefficients in scaled coordinates, the scaling
 (``x_center``, ``x_scale`` of the library states, ``u_scale``, ``y_scale`` of the
-learned states), provenance, and for a linear library the full-state matrices
-``A, B, c`` (continuous and zero-order-hold discrete at ``dt_s``) in the units of
-the names.
+learned states), the training data's range per state and input
+(``training_envelope``: ``{name: [min, max]}``, or ``null`` when unknown; files
+without it load with no envelope), provenance, and for a linear library the
+full-state matrices ``A, B, c`` (continuous and zero-order-hold discrete at
+``dt_s``) in the units of the names.
 
 Versions 1 and 2 (EV models only: every state but ``s_m`` learned, ``ds/dt = v``
 known) still load.
@@ -130,6 +132,8 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
                              + ("dx_learned/dt" if sur.kind == "continuous" else "x[k+1] - x[k] (learned)")
                              + " = y_scale * (Theta(z, w) @ coefficients.T)")},
         "linear": _linear_block(sur),
+        "training_envelope": None if sur.envelope is None else
+        {k: [lo, hi] for k, (lo, hi) in sur.envelope.items()},
         "info": sur.info,
     }
 
@@ -195,7 +199,8 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
                          coef=data["coefficients"], x_center=sc["x_center"], x_scale=sc["x_scale"],
                          u_scale=sc["u_scale"], y_scale=sc["y_scale"], library=lib["name"],
                          feature_names=lib.get("feature_names"), substeps=data.get("substeps", 2),
-                         fit_exclusion=data.get("fit_exclusion"), info=data.get("info"), **meta)
+                         fit_exclusion=data.get("fit_exclusion"), info=data.get("info"),
+                         envelope=data.get("training_envelope"), **meta)
     except IdentificationError as exc:
         raise IdentificationError(f"{source}: {exc}") from None
     except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -12,6 +12,14 @@ before any regression, each testable on its own:
   smears across steps); discrete kind: the increment ``x[k+1] − x[k]`` with ``x[k], u[k]``;
   pairs inside the system's :class:`~sindyc_ev.system.Exclusion` region are masked out of
   the equations it names;
+* noise-robust alternatives (:data:`DERIVATIVES`, chosen per fit): ``"weak"`` keeps the
+  midpoint pairs and lets the estimator sum them over windows (the integral form
+  ``x(t+T) − x(t) = ∫ f dt`` with the held inputs, :func:`block_means`), which averages the
+  measurement noise of the targets down by the window length while staying exact for the
+  midpoint discretisation; ``"smoothed"``, ``"savgol"``, ``"kalman"`` estimate the rate at each
+  sample with pysindy's ``SmoothedFiniteDifference`` or ``SINDyDerivative`` (the ``derivative``
+  package) and pair it with ``x[k], u[k]`` (they smooth across input steps, which biases fast
+  states: kept for comparison);
 * :func:`check_excitation` and :func:`scaling`.
 """
 
@@ -25,7 +33,55 @@ from ..errors import IdentificationError
 from ..simulation import Trajectory
 
 __all__ = ["as_trajectories", "check_trajectory", "PairedData", "pair_samples", "check_excitation",
-           "scaling", "INPUT_HINT"]
+           "scaling", "INPUT_HINT", "DERIVATIVES", "block_means", "differentiation_method"]
+
+#: How the regression targets are formed (``SINDyCEstimator(derivative=...)``).
+DERIVATIVES = ("midpoint", "weak", "smoothed", "savgol", "kalman")
+
+
+def differentiation_method(name: str, dt_s: float):
+    """The pysindy differentiation object of a sample-wise ``derivative`` (``smoothed``, ``savgol``,
+    ``kalman``), with windows of about 5 s either side and a mild Kalman smoothing."""
+    import pysindy as ps
+
+    half = max(2, int(round(5.0 / dt_s)))
+    if name == "smoothed":
+        return ps.SmoothedFiniteDifference(smoother_kws={"window_length": 2 * half + 1, "polyorder": 3})
+    if name == "savgol":
+        return ps.SINDyDerivative(kind="savitzky_golay", left=half * dt_s, right=half * dt_s, order=3)
+    if name == "kalman":
+        return ps.SINDyDerivative(kind="kalman", alpha=0.05)
+    raise IdentificationError(f"derivative {name!r} has no differentiation method; choose one of {DERIVATIVES}")
+
+
+def block_means(theta: np.ndarray, y: np.ndarray, keep: np.ndarray, length: int):
+    """Means of ``theta`` and ``y`` rows over consecutive blocks of ``length`` kept pairs.
+
+    Blocks never straddle a left-out pair (a run of ``keep``); the shorter last block of each run
+    is kept. With the midpoint pairs, the mean rate over a block is exactly
+    ``(x[k+L] − x[k]) / (L·dt)`` and the mean library row is the midpoint quadrature of
+    ``(1/T)∫Θ(x, u) dt`` with the held inputs: the weak (integral) form of the equations.
+    ``length = 1`` returns the kept rows unchanged.
+    """
+    idx = np.flatnonzero(keep)
+    if length <= 1 or idx.size == 0:
+        return theta[idx], y[idx]
+    # split the kept indices into runs of consecutive pairs, then each run into blocks
+    breaks = np.flatnonzero(np.diff(idx) != 1) + 1
+    labels = np.zeros(idx.size, dtype=int)
+    start = 0
+    block = 0
+    for stop in list(breaks) + [idx.size]:
+        n = stop - start
+        labels[start:stop] = block + np.arange(n) // length
+        block += -(-n // length)
+        start = stop
+    counts = np.bincount(labels)
+    t_sum = np.zeros((block, theta.shape[1]))
+    y_sum = np.zeros((block, y.shape[1]))
+    np.add.at(t_sum, labels, theta[idx])
+    np.add.at(y_sum, labels, y[idx])
+    return t_sum / counts[:, None], y_sum / counts[:, None]
 
 INPUT_HINT = ("excite it with a multi-level signal, e.g. sindyc_ev.signals.am_prbs or "
               "multisine (`sindyc-ev identify-data --signal am-prbs`)")
@@ -167,7 +223,7 @@ class PairedData:
 
 
 def pair_samples(trajectories, state_names, library_states, kind: str, dt_s: float,
-                 exclusion=None, excluded_rows=()) -> PairedData:
+                 exclusion=None, excluded_rows=(), derivative: str = "midpoint") -> PairedData:
     """Pair samples with their held inputs (see the module docstring).
 
     Parameters
@@ -182,7 +238,14 @@ def pair_samples(trajectories, state_names, library_states, kind: str, dt_s: flo
     exclusion : Exclusion, optional
     excluded_rows : sequence of int
         Rows of ``library_states`` whose regression leaves the excluded pairs out.
+    derivative : str, default="midpoint"
+        One of :data:`DERIVATIVES` (``"weak"`` pairs like ``"midpoint"``; the blocks are formed
+        after the library, by the estimator).
     """
+    sample_wise = derivative not in ("midpoint", "weak")
+    if sample_wise and kind != "continuous":
+        raise IdentificationError(f"derivative={derivative!r} estimates rates: it needs kind='continuous'")
+    method = differentiation_method(derivative, dt_s) if sample_wise else None
     xa, ua, ya, keeps = [], [], [], []
     for tr in trajectories:
         idx = [tr.state_names.index(n) for n in library_states]
@@ -191,7 +254,13 @@ def pair_samples(trajectories, state_names, library_states, kind: str, dt_s: flo
         if exclusion is not None and exclusion.below > 0:
             e = tr.states[:, tr.state_names.index(exclusion.state)]
             keep = np.minimum(e[:-1], e[1:]) >= exclusion.below
-        if kind == "continuous":
+        if method is not None:
+            rates = np.asarray(method(x, t=dt_s), dtype=float)
+            xa.append(x[:-1])
+            ya.append(rates[:-1])
+            if exclusion is not None and exclusion.below > 0:
+                keep = e[:-1] >= exclusion.below
+        elif kind == "continuous":
             xa.append(0.5 * (x[:-1] + x[1:]))
             ya.append((x[1:] - x[:-1]) / dt_s)
         else:

@@ -10,9 +10,22 @@ from .baselines import DMDcBaseline, JacobianBaseline
 from .data import IdentificationDataset
 from .estimator import SINDyCEstimator
 from .libraries import library_label
-from .metrics import evaluate
+from .metrics import NRMSE_DEFINITION, Persistence, evaluate, noise_floor
 
-__all__ = ["identify", "summary_table"]
+__all__ = ["identify", "summary_table", "headline", "REFERENCES", "HEADLINE_DEFINITION"]
+
+#: The reference rows of every metrics table (:mod:`.metrics`): holding the state, and the true
+#: model on the noisy measurements (present only for a noisy set of a known system).
+REFERENCES = ("persistence", "noise_floor")
+
+HEADLINE_DEFINITION = (
+    "NRMSE of the SINDyC surrogate on the test set, as a fraction, per learned state: each test "
+    "trajectory normalised by its own range (max - min of the true state over that run), then "
+    "averaged over the test trajectories (metrics[...]['mean']); 'window' = rollouts re-started "
+    "from the measured state every window_s seconds, 'full' = one free run from each trajectory's "
+    "first sample. References on the same footing: 'persistence' holds the window-start (full: "
+    "initial) state; 'noise_floor' is the true model started from the noisy measurements and "
+    "scored against them (null when the test data are noise-free: the floor is then 0)")
 
 
 def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: str = "continuous",
@@ -24,9 +37,12 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
     -------
     estimator : SINDyCEstimator
     report : dict
-        JSON-ready: fit summary, threshold sweep, metrics (see :func:`~.metrics.evaluate`)
-        of the surrogate, the Jacobian baseline and DMDc on the validation and test sets,
-        and a compact ``table``.
+        JSON-ready: fit summary, threshold sweep, ``metrics`` (see :func:`~.metrics.evaluate`)
+        of the surrogate, the Jacobian baseline, DMDc and the references ``persistence`` and
+        ``noise_floor`` (the latter only for sets with measurement noise; ``references`` says
+        why one is missing) on the validation and test sets, a compact ``table`` and the
+        ``headline`` (:func:`headline`: per-trajectory mean NRMSE on the test set, windows and
+        full run).
     """
     est = SINDyCEstimator(library=library, kind=kind, inputs_linear=inputs_linear,
                           dt_s=dataset.dt_s, window_s=window_s, **estimator_kw)
@@ -48,6 +64,7 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
                                         "no sparsity, no scaling"}
     metrics = {name: {role: evaluate(p, getattr(dataset, role), window_s=window_s)
                       for role in ("validation", "test")} for name, p in predictors.items()}
+    metrics.update(_references(dataset, est.learned_state_names_, window_s))
     report = {
         "model": dataset.model_name, "library": library_label(library), "kind": kind,
         "inputs_linear": bool(inputs_linear), "dt_s": dataset.dt_s, "window_s": window_s,
@@ -61,21 +78,82 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
                 "learned_states": list(est.learned_state_names_)},
         "sweep": [asdict(p) for p in est.sweep_],
         "baselines": baselines,
+        "references": _reference_notes(metrics, dataset),
         "metrics": metrics,
-        "nrmse_definition": ("nrmse = RMSE / (max - min of the true state over the group: a "
-                             "trajectory or the pooled set), as a fraction; rel_persistence = "
-                             "RMSE / RMSE of holding the window-start (one-step: previous) state"),
+        "nrmse_definition": NRMSE_DEFINITION,
     }
     report["table"] = summary_table(metrics)
+    report["headline"] = headline(metrics, window_s=window_s)
     return est, report
 
 
+def _references(dataset: IdentificationDataset, learned, window_s: float) -> dict:
+    """``{"persistence": {role: result}, "noise_floor": {role: result}}``; a role without
+    measurement noise (or a dataset without a known system) has no noise floor."""
+    model = _true_system(dataset)
+    names = dataset.test[0][1].state_names if dataset.system is None else dataset.system.state_names
+    hold = Persistence(names, learned, dataset.dt_s)
+    out = {"persistence": {role: evaluate(hold, getattr(dataset, role), window_s=window_s)
+                           for role in ("validation", "test")}}
+    floors = {role: noise_floor(model, learned, getattr(dataset, role), window_s=window_s, dt_s=dataset.dt_s)
+              for role in ("validation", "test")}
+    out["noise_floor"] = {role: res for role, res in floors.items() if res is not None}
+    return out
+
+
+def _true_system(dataset: IdentificationDataset):
+    """The system the data were simulated with; ``None`` for measured logs or an unknown origin."""
+    return None if (dataset.metadata or {}).get("source") == "logs" else dataset.system
+
+
+def _reference_notes(metrics: dict, dataset: IdentificationDataset) -> dict:
+    floor = {"description": "the true model started from the noisy measurement (every sample, window "
+                            "start, first sample) and rolled out, scored against the noisy measurements: "
+                            "what a perfect model would get on these data",
+             "noise_std": {role: res["noise_std"] for role, res in metrics["noise_floor"].items()}}
+    missing = [r for r in ("validation", "test") if r not in metrics["noise_floor"]]
+    if missing:
+        why = ("measured data: the true system is unknown" if _true_system(dataset) is None
+               else "no measurement noise recorded (trajectory metadata 'noise_std'): the floor is 0")
+        floor["skipped"] = {role: why for role in missing}
+    return {"persistence": {"description": "holds the state: the previous sample (one step), the window "
+                                           "start (windows), the first sample (full run)"},
+            "noise_floor": floor}
+
+
+def headline(metrics: dict, *, predictor: str = "sindyc", role: str = "test", window_s: float = 20.0) -> dict:
+    """The headline numbers: per-trajectory mean NRMSE (fractions) of ``predictor`` on ``role``,
+    window and full run, with the references beside them.
+
+    Returns
+    -------
+    dict
+        ``{"predictor", "group": "mean", "window_s", role: {"window": {state: nrmse}, "full": {...}},
+        "persistence": {role: {...}}, "noise_floor": {role: {...}} or None, "definition"}``.
+    """
+    def two(res):
+        g = res["mean"]
+        return {h: {s: v["nrmse"] for s, v in g[h].items()} for h in ("window", "full")}
+
+    floor = metrics.get("noise_floor", {}).get(role)
+    return {"predictor": predictor, "group": "mean", "window_s": float(window_s),
+            role: two(metrics[predictor][role]),
+            "persistence": {role: two(metrics["persistence"][role])} if "persistence" in metrics else None,
+            "noise_floor": None if floor is None else {role: two(floor)},
+            "definition": HEADLINE_DEFINITION}
+
+
 def summary_table(metrics: dict) -> list[dict]:
-    """Rows ``{predictor, set, state, one_step, window, window_rel_persistence, full, ...}``."""
+    """Rows ``{predictor, set, group, state, one_step, window, window_rel_persistence, full}``.
+
+    One row per predictor (the references ``persistence`` and ``noise_floor`` included), set,
+    group (``"pooled"``, ``"mean"``: the per-trajectory mean, then each trajectory) and state.
+    """
     rows = []
     for pred, by_role in metrics.items():
         for role, res in by_role.items():
-            groups = [("pooled", res["pooled"])] + list(res.get("trajectories", {}).items())
+            groups = [("pooled", res["pooled"])] + ([("mean", res["mean"])] if "mean" in res else []) \
+                + list(res.get("trajectories", {}).items())
             for gname, g in groups:
                 for state in g["window"]:
                     rows.append({"predictor": pred, "set": role, "group": gname, "state": state,

@@ -18,9 +18,17 @@ coefficients ``Ξ`` exactly as pysindy fitted them. Known kinematics
 ``s[k+1] = s[k] + Δt (v[k] + v[k+1]) / 2`` — and steps are projected onto the
 bounds the plant enforces (``v ≥ 0``), so a controller takes a surrogate or the
 true system unchanged.
+
+:meth:`~Surrogate.equations` and :meth:`~Surrogate.equation_terms` undo the
+scaling: every learned equation expanded into monomials of the raw physical
+variables (SI units of the names), e.g. the EV's ``dv_mps/dt`` in m/s per s.
+:attr:`~Surrogate.envelope` holds the training data's per-variable range, and
+:meth:`~Surrogate.outside_envelope` says where the surrogate extrapolates.
 """
 
 from __future__ import annotations
+
+from math import comb
 
 import numpy as np
 from scipy.linalg import expm, logm
@@ -29,7 +37,10 @@ from ..errors import IdentificationError, SystemDefinitionError
 from ..system import BaseSystem
 from .baselines import full_state, full_state_symbolic
 
-__all__ = ["Surrogate"]
+__all__ = ["Surrogate", "training_envelope"]
+
+#: Default margin of :meth:`Surrogate.outside_envelope`, as a share of each variable's training range.
+ENVELOPE_MARGIN = 0.1
 
 
 class Surrogate(BaseSystem):
@@ -72,6 +83,10 @@ class Surrogate(BaseSystem):
         Provenance: the sample pairs left out of the regression.
     info : dict, optional
         Free-form provenance (threshold, fit time...).
+    envelope : dict name -> (float, float), optional
+        The training data's ``(min, max)`` per state and input (:func:`training_envelope`);
+        ``None`` (e.g. a file written before it was stored): unknown, and
+        :meth:`outside_envelope` refuses to answer.
     pysindy_library : fitted pysindy library, optional
         Only for a library without closed form (``features=None``): numpy evaluation
         through pysindy, no JSON export, no CasADi.
@@ -84,7 +99,7 @@ class Surrogate(BaseSystem):
                  library="poly2", feature_names=None, system=None, state_units=None, input_units=None,
                  state_bounds=None, input_bounds=None, enforced_bounds=None, kinematics=None,
                  scales=None, roles=None, x0=None, substeps=2, column_order=None, fit_exclusion=None,
-                 info=None, pysindy_library=None):
+                 info=None, envelope=None, pysindy_library=None):
         if kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {kind!r}")
         self.kind = kind
@@ -123,6 +138,8 @@ class Surrogate(BaseSystem):
         self._is = np.array(self.states.indices(self.library_state_names), dtype=int)
         self._kin = [(self.states.index(s), self.states.index(r)) for s, r in self.kinematics.items()]
         self._true = None
+        self.envelope = None
+        self.set_envelope(envelope)
 
     # -- checks ---------------------------------------------------------------------------
     def _check(self) -> None:
@@ -328,6 +345,126 @@ class Surrogate(BaseSystem):
             cont = None
         return {"continuous": cont, "discrete": disc}
 
+    # -- training envelope -------------------------------------------------------------------------
+    def set_envelope(self, envelope) -> None:
+        """Store the training data's ``{name: (min, max)}`` (states and inputs; other names are refused).
+
+        ``None`` clears it. See :func:`training_envelope`.
+        """
+        if envelope is None:
+            self.envelope = None
+            return
+        known = set(self.state_names) | set(self.input_names)
+        out = {}
+        for name, bounds in dict(envelope).items():
+            if name not in known:
+                raise IdentificationError(f"surrogate envelope names {name!r}, which is neither a state "
+                                          f"{self.state_names} nor an input {self.input_names}")
+            try:
+                lo, hi = (float(b) for b in bounds)
+            except (TypeError, ValueError):
+                raise IdentificationError(f"surrogate envelope[{name!r}] must be (min, max), got {bounds!r}") from None
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+                raise IdentificationError(f"surrogate envelope[{name!r}] must be finite with min <= max, "
+                                          f"got ({lo}, {hi})")
+            out[name] = (lo, hi)
+        self.envelope = out
+
+    def outside_envelope(self, x, u, margin: float = ENVELOPE_MARGIN) -> np.ndarray:
+        """Where the surrogate is asked about points outside its training data.
+
+        A point is outside when a variable its learned equations depend on (a library
+        state or an input) lies further than ``margin`` times that variable's training
+        range below the training minimum or above the maximum. Nothing is printed or
+        counted here; the closed loop counts (``outside_training_envelope_steps``).
+
+        Parameters
+        ----------
+        x : array-like, shape (..., n_states)
+            Full states.
+        u : array-like, shape (..., n_inputs)
+        margin : float, default=0.1
+
+        Returns
+        -------
+        ndarray of bool, shape (...)
+        """
+        if self.envelope is None:
+            raise IdentificationError(f"{self.name} has no training envelope (a surrogate written before "
+                                      "sindyc-ev stored one); re-identify it to get one")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise IdentificationError(f"margin must be a finite number >= 0, got {margin!r}")
+        x, u = self._check_xu(x, u)
+        x, u = self._broadcast(x, u)
+        out = np.zeros(x.shape[:-1], dtype=bool)
+        for names, values, layout in ((self.library_state_names, x, self.states), (self.input_names, u, self.inputs)):
+            for name in names:
+                if name not in self.envelope:
+                    continue
+                lo, hi = self.envelope[name]
+                tol = margin * (hi - lo)
+                v = values[..., layout.index(name)]
+                out |= (v < lo - tol) | (v > hi + tol)
+        return out
+
+    # -- equations in physical units -----------------------------------------------------------------
+    def equation_terms(self) -> dict:
+        """The learned equations, unscaled, as monomials of the raw physical variables.
+
+        Each feature of the library is expanded exactly — ``((x − μ)/σ)^k`` by the
+        binomial theorem, products of variables multiplied out, an uncentred variable of
+        a product feature as ``x/σ`` — and equal monomials are summed. The result is in
+        the units of the names: for a continuous surrogate the rate ``d(state)/dt``
+        per second, for a discrete one the increment ``state[k+1] − state[k]`` over one
+        step of ``dt_s`` (the right side at step ``k``). A sine or cosine factor (a
+        Fourier library) is kept as a named function of its raw variable, e.g.
+        ``"sin(0.5*(v_mps - 12.3))"``, with power 1. Kinematic states (known, not
+        learned) are not here; see :attr:`kinematics` and :meth:`equations`.
+
+        Returns
+        -------
+        dict
+            ``{learned state: [(coefficient, {variable: power}), ...]}``, the constant term
+            with ``{}``, ordered by degree as pysindy orders features; terms that cancel
+            to round-off are left out.
+        """
+        if self.features_spec is None:
+            raise IdentificationError(f"the {self.library} library has no closed form here, so {self.name} "
+                                      "has no equations in physical units")
+        variables = list(self.library_state_names) + list(self.input_names)
+        centers = np.concatenate([self.x_center, np.zeros(self.n_inputs)])
+        scales = np.concatenate([self.x_scale, self.u_scale])
+        features = [_expand_feature(self.features_spec, k, variables, centers, scales)
+                    for k in range(self.features_spec.n_features)]
+        return {state: _combine(features, self.coef[i] * self.y_scale[i], len(variables), variables)
+                for i, state in enumerate(self.learned_state_names)}
+
+    def equations(self, precision: int = 4) -> list[str]:
+        """The equations of every state in physical units, as text (:meth:`equation_terms` written out).
+
+        Continuous: ``"dv_mps/dt = 0.0004488*f_acc_n - ... - 0.09992   [m/s/s]"``; discrete:
+        ``"v_mps[k+1] - v_mps[k] = ...   [m/s per 1 s step; right side at step k]"`` (the
+        increment). Known kinematics read ``"ds_m/dt = v_mps   (known kinematics)"``.
+        Coefficients have ``precision`` significant digits.
+        """
+        terms = self.equation_terms()
+        units = dict(zip(self.state_names, self.state_units))
+        lines = []
+        for state in self.state_names:
+            unit = units.get(state, "")
+            if self.kind == "continuous":
+                lhs, per = f"d{state}/dt", f"{unit}/s" if unit else "1/s"
+            else:
+                lhs, per = f"{state}[k+1] - {state}[k]", f"{unit or 'units'} per {self.dt_s:g} s step; right side at step k"
+            if state in terms:
+                lines.append(f"{lhs} = {_format_terms(terms[state], precision)}   [{per}]")
+            elif state in self.kinematics:
+                rate = self.kinematics[state]
+                rhs = (rate if self.kind == "continuous" else
+                       f"{self.dt_s:g}/2*({rate}[k] + {rate}[k+1])")
+                lines.append(f"{lhs} = {rhs}   (known kinematics)")
+        return lines
+
     def __repr__(self) -> str:
         nnz = int(np.count_nonzero(self.coef))
         return (f"Surrogate(system={self.model_name!r}, library={self.library!r}, kind={self.kind!r}, "
@@ -357,3 +494,98 @@ def _params_for(name: str, params):
 
         return params if isinstance(params, EVParams) else EVParams.from_dict(params)
     return params
+
+
+def training_envelope(trajectories) -> dict:
+    """``{name: (min, max)}`` of every state and input over ``trajectories`` (a Trajectory or a list).
+
+    What :class:`Surrogate` stores as its :attr:`~Surrogate.envelope`.
+    """
+    trs = [trajectories] if hasattr(trajectories, "states") else list(trajectories)
+    if not trs:
+        raise IdentificationError("training_envelope needs at least one trajectory")
+    out = {}
+    for tr in trs:
+        for names, values in ((tr.state_names, tr.states), (tr.input_names, tr.inputs)):
+            values = np.asarray(values, dtype=float)
+            for j, name in enumerate(names):
+                col = values[:, j][np.isfinite(values[:, j])]
+                if col.size == 0:
+                    continue
+                lo, hi = float(col.min()), float(col.max())
+                if name in out:
+                    lo, hi = min(lo, out[name][0]), max(hi, out[name][1])
+                out[name] = (lo, hi)
+    return out
+
+
+# -- expansion of the scaled features into raw monomials ---------------------------------------
+def _trig_name(kind: str, freq: float, name: str, center: float, precision: int = 10) -> str:
+    """``"sin(2*(v_mps - 12.3))"``: the factor ``sin(freq (x − center))`` of a raw variable."""
+    arg = name if center == 0 else f"{name} {'-' if center > 0 else '+'} {abs(center):.{precision}g}"
+    if freq == 1:
+        return f"{kind}({arg})"
+    return f"{kind}({freq:.{precision}g}*{arg if center == 0 else f'({arg})'})"
+
+
+def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
+    """Feature ``k`` as ``{(powers tuple, function names tuple): coefficient}`` over raw variables.
+
+    ``(q_j + o)^p`` with ``q_j = (x_j − μ_j)/σ_j`` is ``((x_j − a_j)/σ_j)^p``, ``a_j = μ_j − o σ_j``
+    (0 for an uncentred variable), expanded by the binomial theorem.
+    """
+    n = len(variables)
+    poly = {(0,) * n: 1.0}
+    for j in np.flatnonzero(spec.powers[k]):
+        p = int(spec.powers[k, j])
+        sigma = float(scales[j])
+        shift = float(centers[j]) - float(spec.offsets[k, j]) * sigma
+        if abs(shift) <= 1e-12 * max(abs(float(centers[j])), sigma):
+            shift = 0.0  # an uncentred variable: μ − (μ/σ)·σ is zero up to round-off
+        uni = {i: comb(p, i) * (-shift) ** (p - i) / sigma ** p for i in range(p + 1)
+               if shift != 0.0 or i == p}
+        new = {}
+        for key, c in poly.items():
+            for i, ci in uni.items():
+                kk = list(key)
+                kk[j] += i
+                kk = tuple(kk)
+                new[kk] = new.get(kk, 0.0) + c * ci
+        poly = new
+    funcs = []
+    for kind, freqs in (("sin", spec.sin_freq), ("cos", spec.cos_freq)):
+        for j in np.flatnonzero(freqs[k]):
+            funcs.append(_trig_name(kind, float(freqs[k, j]) / float(scales[j]), variables[j], float(centers[j])))
+    funcs = tuple(sorted(funcs))
+    return {(key, funcs): c for key, c in poly.items()}
+
+
+def _combine(features, coef_row, n: int, variables) -> list:
+    """Σ_k coef_k · feature_k as sorted ``[(coefficient, {variable: power}), ...]``."""
+    total, size = {}, {}
+    for k, c in enumerate(coef_row):
+        if c == 0:
+            continue
+        for key, v in features[k].items():
+            total[key] = total.get(key, 0.0) + c * v
+            size[key] = size.get(key, 0.0) + abs(c * v)
+    keep = [key for key in total if abs(total[key]) > 1e-12 * size[key]]
+    keep.sort(key=lambda key: (sum(key[0]) + len(key[1]), tuple(-p for p in key[0]), key[1]))
+    out = []
+    for key in keep:
+        powers, funcs = key
+        mono = {variables[j]: int(p) for j, p in enumerate(powers) if p}
+        mono.update({f: 1 for f in funcs})
+        out.append((float(total[key]), mono))
+    return out
+
+
+def _format_terms(terms, precision: int) -> str:
+    """``[(c, {var: p})]`` as ``"c1*x^2*y - c2*z + c0"`` (``"0"`` for none)."""
+    text = ""
+    for i, (c, mono) in enumerate(terms):
+        factors = "*".join(v if p == 1 else f"{v}^{p}" for v, p in mono.items())
+        mag = f"{abs(c):.{precision}g}"
+        body = mag if not factors else f"{mag}*{factors}"
+        text += ("-" if c < 0 else "") + body if i == 0 else (" - " if c < 0 else " + ") + body
+    return text or "0"
