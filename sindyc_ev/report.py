@@ -193,6 +193,9 @@ def build_blocks(summary: dict) -> list[tuple]:
                    "when the runs sit at different levels (SOC of the driver run and of the cycle), so "
                    "their errors look smaller."))
     for lib, s in ident["libraries"].items():
+        if s.get("equations"):
+            b.append(("p", f"The {lib} surrogate in physical (SI) units:"))
+            b.append(("code", "\n".join(s["equations"])))
         for fig in s["figures"]:
             kind = "threshold sweep" if "pareto" in fig else "rollout on the test set"
             b.append(("figure", fig, f"{lib} surrogate: {kind}."))

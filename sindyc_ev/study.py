@@ -180,7 +180,7 @@ def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progre
             "figures": [f"{rel}/{lib}/pareto.png", f"{rel}/{lib}/rollout_{test_name}.png"],
             "threshold": est.threshold_, "nonzero_terms": report["fit"]["nonzero_terms"],
             "n_features": report["fit"]["n_features"], "fit_time_s": est.fit_time_s_,
-            "n_samples": est.n_samples_,
+            "n_samples": est.n_samples_, "equations": est.surrogate_.equations(),
             **_nrmse_summary(report),
         }
         out[lib] = IdentifiedSurrogate(lib, est, report, summary)

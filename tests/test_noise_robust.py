@@ -98,3 +98,18 @@ def test_bad_derivative_settings(noisy):
         _fit(noisy, derivative="weak", kind="discrete")
     with pytest.raises(IdentificationError, match="selection"):
         _fit(noisy, selection="best")
+
+
+def test_ensemble_reports_inclusion_and_uncertainty(noisy):
+    est = _fit(noisy)
+    ens = est.ensemble(n_models=10, seed=0)
+    assert ens["n_models"] == 10 and ens["threshold"] == est.threshold_
+    v = {r["term"]: r for r in ens["terms"]["v_mps"]}
+    acc = v["f_acc_n"]
+    assert acc["inclusion_probability"] == 1.0
+    assert acc["mean"] == pytest.approx(1.0 / M_E, rel=0.01) and 0 < acc["std"] < 0.01 * acc["mean"]
+    assert acc["selected"] == pytest.approx(acc["mean"], rel=0.01)
+    for state in ("v_mps", "soc_pct"):
+        probs = [r["inclusion_probability"] for r in ens["features"][state]]
+        assert all(0.0 <= p <= 1.0 for p in probs) and len(probs) == len(est.feature_names_)
+    assert est.ensemble(n_models=10, seed=0)["terms"] == ens["terms"]  # reproducible with a seed

@@ -71,6 +71,17 @@ def register(sub) -> None:
     logs.add_argument("--max-gap", type=float, default=None, metavar="S",
                       help="with --resample: a longer step splits the log instead of being bridged "
                            "(default 5 x dt)")
+    p.add_argument("--derivative", choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
+                   default="midpoint",
+                   help="regression targets: held-input midpoint pairs (default), their weak (integral) form "
+                        "over --weak-window seconds (noisy data), auto (the better of the two on validation), "
+                        "or pysindy's smoothed sample-wise rates")
+    p.add_argument("--weak-window", type=float, default=10.0, help="window of --derivative weak, in s (default 10)")
+    p.add_argument("--selection", choices=("window", "window+full"), default="window",
+                   help="threshold score on validation: 20-s windows (default) or windows and whole runs")
+    p.add_argument("--ensemble", type=int, default=20,
+                   help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
+                        "validation.json (default 20; 0: none)")
     p.add_argument("--window", type=float, default=20.0,
                    help="rollout window of the selection and of the reported NRMSE, in s (default 20)")
     p.add_argument("--max-validation-nrmse", type=_percent, default=DEFAULT_MAX_VALIDATION_NRMSE_PCT,
@@ -191,8 +202,13 @@ def run(args: argparse.Namespace) -> int:
         if args.dt is None:
             args.dt = 1.0
         ds = dataset_of(args)
+    if args.ensemble < 0:
+        from ..errors import UsageError
+
+        raise UsageError(f"--ensemble must be >= 0, got {args.ensemble}")
     est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
-                           window_s=args.window)
+                           window_s=args.window, derivative=args.derivative, weak_window_s=args.weak_window,
+                           selection=args.selection, ensemble=args.ensemble)
     sur = est.surrogate_
     reason = check_validation(report, args.max_validation_nrmse)
     if reason is not None:  # a result judged bad: exit 1, nothing written

@@ -488,11 +488,13 @@ class SINDyCEstimator(BaseEstimator):
         if self.derivative == "weak":
             return self._weak_groups(pairs, lib, reduce)
         groups = []
+        self._regressions = []
         for rows, masks in pairs.groups:
             items = [((x[m] - self.x_center_) / self.x_scale_, u[m] / self.u_scale_, y[m] / self._y_scale_lib)
                      for x, u, y, m in zip(pairs.x, pairs.u, pairs.y, masks) if m.any()]
             zg, wg, yg = [i[0] for i in items], [i[1] for i in items], [i[2] for i in items]
             theta = np.asarray(lib.transform(np.hstack([np.concatenate(zg), np.concatenate(wg)])))
+            self._regressions.append((list(rows), theta, np.concatenate(yg)))
             groups.append(reduce_group(rows, theta, np.concatenate(yg), (zg, wg, yg), reduce))
         return groups
 
@@ -501,6 +503,7 @@ class SINDyCEstimator(BaseEstimator):
         block length; ``data`` is None (the refit uses pysindy's optimizer on the same matrices)."""
         lengths = self._block_lengths()
         groups = []
+        self._regressions = []
         for rows, masks in pairs.groups:
             for length in sorted({lengths[r] for r in rows}):
                 sub = [r for r in rows if lengths[r] == length]
@@ -517,6 +520,7 @@ class SINDyCEstimator(BaseEstimator):
                     raise IdentificationError(
                         f"the weak form's {theta.shape[0]} blocks of {length} samples are too few for "
                         f"{theta.shape[1]} library terms; use a shorter weak_window_s or more data")
+                self._regressions.append((sub, theta, yy))
                 groups.append(reduce_group(sub, theta, yy, None, reduce))
         return groups
 
@@ -696,6 +700,60 @@ class SINDyCEstimator(BaseEstimator):
         self._check_fitted()
         out = np.asarray(self.model_.predict(self.scale_states(x), u=self.scale_inputs(u)))
         return out[..., self._learned_rows()] * self.y_scale_
+
+    def ensemble(self, n_models: int = 20, seed: int = 0) -> dict:
+        """Coefficient uncertainty and inclusion probability per term, by bagging (pysindy's
+        ``EnsembleOptimizer(bagging=True)``) at the selected threshold.
+
+        Each of ``n_models`` models is fitted on a bootstrap sample of the regression rows (pairs,
+        or weak-form blocks); each is expanded to physical units
+        (:meth:`~.surrogate.Surrogate.equation_terms`). Returns ``{"terms": {state: [{"term",
+        "inclusion_probability", "mean", "std", "selected"}, ...]}, "features": {state: [{"feature",
+        "inclusion_probability"}, ...]}, ...}``: physical monomials (``selected``: the coefficient in the
+        fitted model, 0 if absent) and the library features (scaled; a physical monomial collects
+        several centred features, so the features' inclusion is the sparsity that was chosen).
+        """
+        import pysindy as ps
+
+        self._check_fitted()
+        np.random.seed(seed)  # pysindy's bagging draws from numpy's global generator
+        n_rows = len(self.library_state_names_)
+        coefs = np.zeros((n_models, n_rows, len(self.feature_names_)))
+        for rows, theta, y in self._regressions:
+            opt = ps.EnsembleOptimizer(make_optimizer(self.optimizer, self.threshold_, self.alpha, self.max_iter),
+                                       bagging=True, n_models=n_models)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                opt.fit(theta, y)
+            for i, c in enumerate(opt.coef_list):
+                coefs[i][rows] = np.atleast_2d(np.asarray(c, dtype=float))[rows]
+        lr = self._learned_rows()
+        fitted = self.surrogate_.equation_terms()
+        terms: dict = {}
+        for i in range(n_models):
+            for state, items in self._surrogate(coefs[i][lr], self.threshold_).equation_terms().items():
+                for c, mono in items:
+                    key = " ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(mono.items())) or "1"
+                    terms.setdefault(state, {}).setdefault(key, []).append(c)
+        out = {}
+        for state, by_term in terms.items():
+            sel = {(" ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(m.items())) or "1"): c
+                   for c, m in fitted.get(state, [])}
+            rows = []
+            for key, vals in by_term.items():
+                vals = np.asarray(vals + [0.0] * (n_models - len(vals)))
+                rows.append({"term": key, "inclusion_probability": float(np.mean(vals != 0)),
+                             "mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if n_models > 1 else 0.0,
+                             "selected": float(sel.get(key, 0.0))})
+            out[state] = sorted(rows, key=lambda r: (-r["inclusion_probability"], r["term"]))
+        learned = coefs[:, lr]
+        features = {state: sorted(({"feature": f, "inclusion_probability": float(np.mean(learned[:, i, j] != 0))}
+                                   for j, f in enumerate(self.feature_names_)),
+                                  key=lambda r: (-r["inclusion_probability"], r["feature"]))
+                    for i, state in enumerate(self.learned_state_names_)}
+        return {"terms": out, "features": features, "n_models": int(n_models), "threshold": self.threshold_,
+                "method": "pysindy EnsembleOptimizer(bagging=True) at the selected threshold; terms in SI units "
+                          "(centring expanded), inclusion of a library feature = share of models where it is kept"}
 
     def equations(self, precision: int = 4) -> list[str]:
         """pysindy's equations of the learned states (scaled coordinates)."""

@@ -30,7 +30,7 @@ HEADLINE_DEFINITION = (
 
 def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: str = "continuous",
              inputs_linear: bool = False, window_s: float = 20.0, progress: bool = False,
-             **estimator_kw):
+             ensemble: int = 0, **estimator_kw):
     """Fit a SINDyC surrogate on ``dataset`` and validate it and the baselines.
 
     Returns
@@ -83,6 +83,8 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
         "nrmse_definition": NRMSE_DEFINITION,
     }
     report["table"] = summary_table(metrics)
+    if ensemble:
+        report["ensemble"] = est.ensemble(int(ensemble))
     report["headline"] = headline(metrics, window_s=window_s)
     return est, report
 
