@@ -72,10 +72,11 @@ def register(sub) -> None:
                       help="with --resample: a longer step splits the log instead of being bridged "
                            "(default 5 x dt)")
     p.add_argument("--derivative", choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
-                   default="midpoint",
-                   help="regression targets: held-input midpoint pairs (default), their weak (integral) form "
-                        "over --weak-window seconds (noisy data), auto (the better of the two on validation), "
-                        "or pysindy's smoothed sample-wise rates")
+                   default=None,
+                   help="regression targets: held-input midpoint pairs (default for simulated data), their weak "
+                        "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
+                        "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
+                        "validation), or pysindy's smoothed sample-wise rates")
     p.add_argument("--weak-window", type=float, default=10.0, help="window of --derivative weak, in s (default 10)")
     p.add_argument("--selection", choices=("window", "window+full"), default="window",
                    help="threshold score on validation: 20-s windows (default) or windows and whole runs")
@@ -202,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
         if args.dt is None:
             args.dt = 1.0
         ds = dataset_of(args)
+    if args.derivative is None:
+        args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
     if args.ensemble < 0:
         from ..errors import UsageError
 
