@@ -250,8 +250,9 @@ def _real_vehicle_blocks(real: dict) -> list[tuple]:
         rows.append(["fleet powertrain, leave one make out"] + cells(real["leave_one_make_out"]))
     if "per_vehicle" in real:
         rows.append(["vehicle's own calibration, from its other procedure"] + cells(real["per_vehicle"]))
-    est = ", ".join(f"{k} = {v:.3g} ± {par['standard_errors'].get(k, float('nan')):.2g}"
-                    for k, v in par["parameters"].items())
+    from .epa.calibration import parameter_text
+
+    est = parameter_text(par, 3)
     met = real.get("targets_met", {})
     t = real["targets"]["heldout"]
     h, th = real["heldout"], real["thesis_powertrain"]

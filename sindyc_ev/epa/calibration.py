@@ -284,6 +284,9 @@ class CalibrationResult:
     rms_relative_error : float
     status : str
         The optimiser's message.
+    at_bound : tuple of str
+        Parameters that ended on a bound (their standard error, from the unconstrained
+        covariance, does not describe them).
     """
 
     calibration: PowertrainCalibration
@@ -292,6 +295,7 @@ class CalibrationResult:
     n_tests: int
     rms_relative_error: float
     status: str
+    at_bound: tuple = ()
 
     def to_dict(self) -> dict:
         return {"parameters": {k: getattr(self.calibration, k) for k in FITTED},
@@ -299,6 +303,7 @@ class CalibrationResult:
                 "fixed": {"charger_efficiency": self.calibration.charger_efficiency},
                 "correlation": {"names": list(FITTED), "matrix": np.round(self.correlation, 4).tolist()},
                 "n_tests": self.n_tests, "rms_relative_error": self.rms_relative_error, "status": self.status,
+                "at_bound": list(self.at_bound),
                 "estimator": "scipy.optimize.least_squares (trf, bounds) on the relative errors "
                              "predicted/measured − 1; standard errors from s²·(JᵀJ)⁻¹"}
 
@@ -358,9 +363,10 @@ def calibrate(tests, *, charger_efficiency: float = CHARGER_EFFICIENCY,
     cov = s2 * np.linalg.pinv(jtj)
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     corr = cov / np.outer(np.where(se > 0, se, 1.0), np.where(se > 0, se, 1.0))
+    at_bound = tuple(k for k, v, a, b in zip(free, sol.x, lo, hi) if min(v - a, b - v) <= 1e-6 * (b - a))
     return CalibrationResult(calibration=full(sol.x), standard_errors={k: float(e) for k, e in zip(free, se)},
                              correlation=corr, n_tests=n, rms_relative_error=float(np.sqrt(np.mean(sol.fun ** 2))),
-                             status=str(sol.message))
+                             status=str(sol.message), at_bound=at_bound)
 
 
 # -- per-vehicle calibration -----------------------------------------------------------------
@@ -611,8 +617,7 @@ def summary_markdown(summary: dict) -> str:
     if "per_vehicle" in summary:
         lines.append(row("vehicle's own calibration from its other procedure", summary["per_vehicle"]))
     par = summary["calibrated_parameters"]
-    est = ", ".join(f"{k} = {v:.4g} ± {par['standard_errors'].get(k, float('nan')):.2g}"
-                    for k, v in par["parameters"].items())
+    est = parameter_text(par, 4)
     t = summary["targets"]["heldout"]
     met = summary.get("targets_met", {})
     lines += ["", f"Held-out makes: {', '.join(summary['heldout_makes'])} ({summary['split_rule']}). "
@@ -621,6 +626,18 @@ def summary_markdown(summary: dict) -> str:
               f"median ≤ {t['median_abs_error_pct']:g} %, p90 ≤ {t['p90_abs_error_pct']:g} % — "
               + ", ".join(f"{k}: {'met' if v else '**not met**'}" for k, v in met.items()) + "."]
     return "\n".join(lines) + "\n"
+
+
+def parameter_text(par: dict, digits: int = 3) -> str:
+    """``"k = value ± se, …"`` of a calibration's ``to_dict()``; a parameter on its bound is said so."""
+    bound = set(par.get("at_bound", ()))
+    parts = []
+    for k, v in par["parameters"].items():
+        if k in bound:
+            parts.append(f"{k} = {0.0 if abs(v) < 1e-6 else v:.{digits}g} (at its bound)")
+        else:
+            parts.append(f"{k} = {v:.{digits}g} ± {par['standard_errors'].get(k, float('nan')):.2g}")
+    return ", ".join(parts)
 
 
 def targets_met(summary: dict, key: str = "heldout") -> dict:
