@@ -45,7 +45,6 @@ import platform
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +53,7 @@ import sindyc_ev
 from sindyc_ev.cycles import load_cycle
 from sindyc_ev.dynamics import make_model
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
-from sindyc_ev.identification.baselines import MLPBaseline
+from sindyc_ev.identification.baselines import MLPBaseline, fit_standardised_mlp
 from sindyc_ev.identification.metrics import Persistence, evaluate
 from sindyc_ev.io import write_json
 from sindyc_ev.signals import SpeedFollowingDriver, excite
@@ -95,9 +94,6 @@ class MidpointMLP:
         self.max_iter, self.seed, self.substeps = int(max_iter), int(seed), int(substeps)
 
     def fit(self, trajectories, system):
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.neural_network import MLPRegressor
-
         names = tuple(system.state_names)
         kin = dict(system.kinematics)
         self.state_names = self.states = names
@@ -110,18 +106,7 @@ class MidpointMLP:
             x = tr.states[:, [tr.state_names.index(n) for n in names]][:, self._il]
             zs.append(np.hstack([0.5 * (x[:-1] + x[1:]), tr.inputs[:-1]]))
             ys.append((x[1:] - x[:-1]) / self.dt_s)
-        z, y = np.concatenate(zs), np.concatenate(ys)
-        self.z_mean_, self.z_std_ = z.mean(axis=0), z.std(axis=0)
-        self.z_std_[self.z_std_ == 0] = 1.0
-        self.y_std_ = y.std(axis=0)
-        self.y_std_[self.y_std_ == 0] = 1.0
-        net = MLPRegressor(hidden_layer_sizes=(self.hidden,), activation="tanh", solver="lbfgs",
-                           alpha=self.alpha, max_iter=self.max_iter, random_state=self.seed, tol=1e-10)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            net.fit((z - self.z_mean_) / self.z_std_, y / self.y_std_)
-        (self.w1_, self.w2_), (self.b1_, self.b2_) = net.coefs_, net.intercepts_
-        self.n_samples_ = int(z.shape[0])
+        fit_standardised_mlp(self, np.concatenate(zs), np.concatenate(ys))
         return self
 
     def rhs(self, x, u):

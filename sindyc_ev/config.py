@@ -646,7 +646,8 @@ def load_params(path: str | Path | None = None, settings=(), *, base: EVParams |
             raise ConfigError(f"--set {section}.{refused[0]}: only the vehicle parameters "
                               f"({', '.join(PARAM_SECTIONS)}, study.power_reading) can be set on this command; "
                               "study settings go into `sindyc-ev run --config FILE --set ...`")
-    layered = {name: {k: v for k, v in base.to_dict()[name].items()} for name in PARAM_SECTIONS}
+    base_dict = base.to_dict()
+    layered = {name: dict(base_dict[name]) for name in PARAM_SECTIONS}
     layered = apply_settings(layered, {k: v for k, v in data.items() if k in PARAM_SECTIONS})
     study = {"power_reading": base.power_reading}
     study.update({k: v for k, v in (data.get("study") or {}).items() if k == "power_reading"}
@@ -699,12 +700,13 @@ def load_config(path: str | Path | None = None, settings=(), *, base_params: EVP
     """
     data = _read_toml(Path(path), "configuration file") if path is not None else {}
     if base_params is not None:
-        layered = {name: base_params.to_dict()[name] for name in PARAM_SECTIONS}
+        base_dict = base_params.to_dict()
+        layered = {name: base_dict[name] for name in PARAM_SECTIONS}
         layered["study"] = {"power_reading": base_params.power_reading}
         data = apply_settings(layered, data)
     if params_file is not None:
         table = _read_toml(Path(params_file), "parameter file")
-        load_params(params_file)  # checked on its own first, so that an error names that file
+        StudyConfig.from_dict(table, str(params_file))  # checked on its own first, so that an error names that file
         data = apply_settings(data, {k: v for k, v in table.items() if k in PARAM_SECTIONS})
         if isinstance(table.get("study"), dict) and "power_reading" in table["study"]:
             data = apply_settings(data, {"study": {"power_reading": table["study"]["power_reading"]}})

@@ -218,10 +218,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
               + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
         return 1
-    if sur.envelope is None:
-        from ..identification.surrogate import training_envelope
-
-        sur.set_envelope(training_envelope(ds.trajectories("train")))
     equations = sur.equations()
     report["equations"] = equations
     report["equations_form"] = ("physical units of the names, unscaled; " +

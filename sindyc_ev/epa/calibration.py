@@ -206,12 +206,16 @@ def battery_energy_wh(params: EVParams, nodes: TraceNodes) -> float:
     :func:`sindyc_ev.dynamics.battery.current_a`, the functions the model's right-hand side is
     written with, called directly (building a model per evaluation would triple the fit's time).
     """
+    current = _current_a(params, nodes.states[:, 1], nodes.inputs[:, 0], nodes.inputs[:, 1])
+    return float(params.battery.open_circuit_voltage_v * np.dot(nodes.weights_s, current) / 3600.0)
+
+
+def _current_a(params, v_mps, f_acc_n, f_brake_n):
+    """Battery current at the nodes: the model's battery power, then its current of eq. (3)."""
     from ..dynamics import battery, vehicle
 
-    v, f_acc, f_brake = nodes.states[:, 1], nodes.inputs[:, 0], nodes.inputs[:, 1]
-    power = vehicle.battery_power_w(v, f_acc, f_brake, params)
-    current = battery.current_a(power, params.battery.resistance_ohm, params)
-    return float(params.battery.open_circuit_voltage_v * np.dot(nodes.weights_s, current) / 3600.0)
+    power = vehicle.battery_power_w(v_mps, f_acc_n, f_brake_n, params)
+    return battery.current_a(power, params.battery.resistance_ohm, params)
 
 
 @functools.lru_cache(maxsize=512)
@@ -256,15 +260,12 @@ class _Fleet:
     def wh_per_km(self, calibration: PowertrainCalibration) -> np.ndarray:
         from types import SimpleNamespace
 
-        from ..dynamics import battery, vehicle
-
         p = self.base.replace(regen_efficiency=calibration.regen_share, powertrain=calibration.powertrain())
         view = SimpleNamespace(vehicle=SimpleNamespace(mass_kg=self.mass, regen_efficiency=p.vehicle.regen_efficiency,
                                                        effective_mass_kg=self.mass * p.vehicle.inertia_factor),
                                smoothing=p.smoothing, powertrain=p.powertrain, power_reading=p.power_reading,
                                battery=p.battery)
-        power = vehicle.battery_power_w(self.v, self.f_acc, self.f_brake, view)
-        current = battery.current_a(power, p.battery.resistance_ohm, p)
+        current = _current_a(view, self.v, self.f_acc, self.f_brake)
         wh = p.battery.open_circuit_voltage_v * np.add.reduceat(self.w * current, self.starts) / 3600.0
         return wh / calibration.charger_efficiency / self.km
 

@@ -25,8 +25,8 @@ from scipy.optimize import brentq
 from ..errors import IdentificationError
 from ..system import BaseSystem
 
-__all__ = ["LinearModel", "JacobianBaseline", "DMDcBaseline", "MLPBaseline", "cruise_operating_point",
-           "learned_states"]
+__all__ = ["LinearModel", "JacobianBaseline", "DMDcBaseline", "MLPBaseline", "fit_standardised_mlp",
+           "cruise_operating_point", "learned_states"]
 
 
 def learned_states(system, known_kinematics: bool = True) -> tuple[str, ...]:
@@ -249,6 +249,30 @@ class DMDcBaseline(LinearModel):
         return self
 
 
+def fit_standardised_mlp(est, z, y):
+    """Fit ``est``'s one-hidden-layer tanh ``MLPRegressor`` (lbfgs; ``est.hidden``, ``alpha``,
+    ``max_iter``, ``seed``) on standardised features ``z`` and targets ``y``; sets ``z_mean_``,
+    ``z_std_``, ``y_std_``, the weights ``w1_, w2_, b1_, b2_`` and ``n_samples_`` on ``est`` and
+    returns the network (a constant column keeps a unit scale)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPRegressor
+
+    est.z_mean_, est.z_std_ = z.mean(axis=0), z.std(axis=0)
+    est.z_std_[est.z_std_ == 0] = 1.0
+    est.y_std_ = y.std(axis=0)
+    est.y_std_[est.y_std_ == 0] = 1.0
+    net = MLPRegressor(hidden_layer_sizes=(est.hidden,), activation="tanh", solver="lbfgs",
+                       alpha=est.alpha, max_iter=est.max_iter, random_state=est.seed, tol=1e-10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        net.fit((z - est.z_mean_) / est.z_std_, y / est.y_std_)
+    (est.w1_, est.w2_), (est.b1_, est.b2_) = net.coefs_, net.intercepts_
+    est.n_samples_ = int(z.shape[0])
+    return net
+
+
 class MLPBaseline(_LearnedModel):
     """One-hidden-layer tanh network predicting the increment of the learned states (discrete).
 
@@ -271,11 +295,6 @@ class MLPBaseline(_LearnedModel):
 
     def fit(self, trajectories, system):
         """Fit on Trajectory objects of ``system``; returns self."""
-        import warnings
-
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.neural_network import MLPRegressor
-
         _copy_metadata(self, system, "mlp", "discrete", self.dt_s, self.known_kinematics)
         xs, us, dy = [], [], []
         for tr in trajectories:
@@ -285,18 +304,7 @@ class MLPBaseline(_LearnedModel):
             dy.append(x[1:, self._il] - x[:-1, self._il])
         x, u, y = np.concatenate(xs), np.concatenate(us), np.concatenate(dy)
         z = np.hstack([x[:, self._il], u])
-        self.z_mean_, self.z_std_ = z.mean(axis=0), z.std(axis=0)
-        self.z_std_[self.z_std_ == 0] = 1.0
-        self.y_std_ = y.std(axis=0)
-        self.y_std_[self.y_std_ == 0] = 1.0
-        net = MLPRegressor(hidden_layer_sizes=(self.hidden,), activation="tanh", solver="lbfgs",
-                           alpha=self.alpha, max_iter=self.max_iter, random_state=self.seed, tol=1e-10)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            net.fit((z - self.z_mean_) / self.z_std_, y / self.y_std_)
-        self.net_ = net
-        (self.w1_, self.w2_), (self.b1_, self.b2_) = net.coefs_, net.intercepts_
-        self.n_samples_ = int(z.shape[0])
+        self.net_ = fit_standardised_mlp(self, z, y)
         return self
 
     def _evaluate(self, x, u):

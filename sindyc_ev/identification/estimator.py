@@ -155,6 +155,11 @@ class _RegressionModel:
                 for row in self.coef]
 
 
+def _monomial_label(mono: dict) -> str:
+    """``{"v_mps": 2, "f_acc_n": 1}`` -> ``"f_acc_n v_mps^2"`` (``"1"`` for the constant)."""
+    return " ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(mono.items())) or "1"
+
+
 class SINDyCEstimator(BaseEstimator):
     """Sparse identification of a controlled system (pysindy), with threshold selection by rollout.
 
@@ -733,12 +738,11 @@ class SINDyCEstimator(BaseEstimator):
         for i in range(n_models):
             for state, items in self._surrogate(coefs[i][lr], self.threshold_).equation_terms().items():
                 for c, mono in items:
-                    key = " ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(mono.items())) or "1"
+                    key = _monomial_label(mono)
                     terms.setdefault(state, {}).setdefault(key, []).append(c)
         out = {}
         for state, by_term in terms.items():
-            sel = {(" ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(m.items())) or "1"): c
-                   for c, m in fitted.get(state, [])}
+            sel = {_monomial_label(m): c for c, m in fitted.get(state, [])}
             rows = []
             for key, vals in by_term.items():
                 vals = np.asarray(vals + [0.0] * (n_models - len(vals)))
