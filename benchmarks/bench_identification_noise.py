@@ -26,15 +26,22 @@ the model's states) and 3× realistic — one dataset is simulated
 
 Every predictor is scored on **hidden** noise-free runs that are not in the dataset: the
 speed-following driver with gains other than the defaults (τ = 1.5 s, K_i = 50 N/(m/s·s)) on
-US06, HWFET and WLTC 3b (``HIDDEN_RUNS``), starting at rest with SOC 60 % (T 25 °C), with the
-dataset's cycle dither (0.03). Metric: the ``"mean"`` group of
+US06, HWFET and WLTC 3b (``HIDDEN_RUNS``), starting at rest with SOC 60 % and a warm battery (T 32 °C, so that the thermostat works), with the
+dataset's cycle dither (0.03), cooled by a thermostat alone (``cooling="thermostat"``; the
+training data have the default ``"mixed"`` cooling: off, saturated, thermostat and PRBS segments). Metric: the ``"mean"`` group of
 :func:`~sindyc_ev.identification.metrics.evaluate` (the mean over the three runs of the
 per-run NRMSE, each run normalised by its own range), of 20-s windows and of the full run.
 
 Targets (``TARGETS``, issue #12): (a) with realistic noise, the best method's full-run SOC
 NRMSE within 1.5× of its noise-free value, and its v window NRMSE ≤ 0.05 %; (b) the selected
 surrogate never worse than persistence on any state (window and full run; a boolean per row);
-(c) fit time of ``auto`` ≤ 2× that of ``midpoint``. Fit times are one fit each (wall clock).
+(c) fit time of ``auto`` ≤ 2× that of ``midpoint``; (d) thermal model: the best temperature
+model's 20-s window NRMSE ≤ the better MLP's and its full-run NRMSE ≤ 1 %. Fit times are one fit
+each (wall clock).
+
+pykoopman is left out: ``pip install --dry-run pykoopman`` (1.2.1) pins numpy 1.26.0, scipy
+1.11.2, scikit-learn 1.1.3 and torch 2.1, which conflict with the project's scipy ≥ 1.13 and
+pysindy 2 (scikit-learn ≥ 1.5).
 """
 
 from __future__ import annotations
@@ -65,7 +72,7 @@ NOISE_LEVELS = {"none": 0.0, "realistic": 1.0, "3x": 3.0}
 HIDDEN_RUNS = [("hidden_us06", "us06", 2.5, 30.0, 501),
                ("hidden_hwfet", "hwfet", 1.0, 80.0, 502),
                ("hidden_wltc3b", "wltc3b", 2.0, 20.0, 503)]
-HIDDEN_SOC0_PCT, HIDDEN_T0_C = 60.0, 25.0
+HIDDEN_SOC0_PCT, HIDDEN_T0_C = 60.0, 32.0
 METHODS = {
     "midpoint": {"derivative": "midpoint"},
     "weak": {"derivative": "weak", "weak_window_s": 10.0},
@@ -75,7 +82,8 @@ METHODS = {
     "weak+wf": {"derivative": "weak", "weak_window_s": 10.0, "selection": "window+full"},
 }
 TARGETS = {"soc_full_noise_ratio_max": 1.5, "v_window_nrmse_max": 0.0005,
-           "never_worse_than_persistence": True, "auto_vs_midpoint_fit_time_ratio_max": 2.0}
+           "never_worse_than_persistence": True, "auto_vs_midpoint_fit_time_ratio_max": 2.0,
+           "temp_window_le_mlp": True, "temp_full_nrmse_max": 0.01}
 
 
 class MidpointMLP:
@@ -132,7 +140,7 @@ def hidden_runs(model) -> list:
     out = []
     for name, cyc, tau, ki, seed in HIDDEN_RUNS:
         tr = excite(model, "cycle", duration_s=0.0, dt_s=1.0, seed=seed, x0=x0.copy(),
-                    cycle=load_cycle(cyc), dither=0.03,
+                    cycle=load_cycle(cyc), dither=0.03, cooling="thermostat",
                     driver=SpeedFollowingDriver(time_constant_s=tau, integral_gain_npms=ki))
         out.append((name, tr))
     return out
@@ -200,7 +208,9 @@ def main(argv=None) -> int:
                           "note": "machine shared with another job during the run; fit times are one fit each"},
                "metric": "mean over the hidden runs of the per-run NRMSE (RMSE / range of the true state in "
                          "that run), fraction; 20-s windows and the full free run",
-               "pykoopman": "not installed (not a dependency)",
+               "pykoopman": ("left out: pykoopman 1.2.1 pins numpy==1.26.0, scipy 1.11.2, scikit-learn 1.1.3 "
+                             "and torch 2.1 (pip install --dry-run), which conflict with the project's "
+                             "scipy and pysindy 2 / scikit-learn"),
                "runs": [], "targets": TARGETS}
     for model_name in args.models.split(","):
         model = make_model(model_name)
@@ -307,6 +317,23 @@ def verdicts(results) -> dict:
         v["c_auto_over_midpoint_fit_time"] = ratios
         v["c_all_ok"] = bool(ratios) and all(x <= TARGETS["auto_vs_midpoint_fit_time_ratio_max"]
                                              for x in ratios.values())
+        allr = [r for r in results["runs"] if r["model"] == model and "scores" in r]
+        if any("temp_c" in r["scores"]["window"] for r in allr):
+            for level in ("none", "realistic"):
+                sindy = [r for r in rows if r["model"] == model and r["noise"] == level]
+                mlps = [r for r in allr if r["library"] == "mlp" and r["noise"] == level]
+                if not sindy or not mlps:
+                    continue
+                best = min(sindy, key=lambda r: r["scores"]["window"]["temp_c"])
+                best_full = min(sindy, key=lambda r: r["scores"]["full"]["temp_c"])
+                mlp_w = min(r["scores"]["window"]["temp_c"] for r in mlps)
+                v[f"d_temperature_{level}"] = {
+                    "best_window": f"{best['library']}/{best['method']}",
+                    "window_nrmse": best["scores"]["window"]["temp_c"], "mlp_window_nrmse": mlp_w,
+                    "window_ok": best["scores"]["window"]["temp_c"] <= mlp_w,
+                    "best_full": f"{best_full['library']}/{best_full['method']}",
+                    "full_nrmse": best_full["scores"]["full"]["temp_c"],
+                    "full_ok": best_full["scores"]["full"]["temp_c"] <= TARGETS["temp_full_nrmse_max"]}
         out[model] = v
     return out
 

@@ -213,25 +213,42 @@ class ProductFeature:
     name : str
         Feature name, e.g. ``"(f_acc_n v_mps)^2"``.
     powers : tuple of (str, int)
-        Variable and exponent of each factor.
+        Variable and exponent of each integer-power factor.
     uncentred : tuple of str, default=()
         Variables that enter divided by their scale but not centred (a physical
         product such as ``F·v`` needs the speed itself, not its deviation).
+    smooth : tuple of (str, float, float), default=()
+        Smooth real-power factors ``(x² + w²)^(a/2)`` as (variable, exponent ``a``,
+        width ``w`` in the variable's unit): ``|x|^a`` rounded off below ``w``, so
+        differentiable at 0 — e.g. the convection law h ∝ v^0.89.
+
+    Examples
+    --------
+    >>> f = ProductFeature("h(v_mps) temp_c", (("temp_c", 1),), uncentred=("v_mps",),
+    ...                    smooth=(("v_mps", 0.89, 0.5),))
+    >>> f.variables
+    ('temp_c', 'v_mps')
     """
 
     name: str
     powers: tuple
     uncentred: tuple = ()
+    smooth: tuple = ()
 
     def __post_init__(self) -> None:
-        if not self.powers or not all(isinstance(v, str) and isinstance(p, int) and p > 0
-                                      for v, p in self.powers):
+        if not all(isinstance(v, str) and isinstance(p, int) and p > 0 for v, p in self.powers):
             raise SystemDefinitionError(f"ProductFeature {self.name!r}: powers must be (name, positive "
                                         f"int) pairs, got {self.powers!r}")
+        if not all(len(t) == 3 and isinstance(t[0], str) and float(t[1]) != 0 and float(t[2]) > 0
+                   for t in self.smooth):
+            raise SystemDefinitionError(f"ProductFeature {self.name!r}: smooth must be (name, exponent != 0, "
+                                        f"width > 0) triples, got {self.smooth!r}")
+        if not self.powers and not self.smooth:
+            raise SystemDefinitionError(f"ProductFeature {self.name!r} has no factor")
 
     @property
     def variables(self) -> tuple[str, ...]:
-        return tuple(v for v, _ in self.powers)
+        return tuple(dict.fromkeys([v for v, _ in self.powers] + [t[0] for t in self.smooth]))
 
 
 @dataclass(frozen=True)

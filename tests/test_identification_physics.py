@@ -8,7 +8,8 @@ from sklearn.base import clone
 
 from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, generate_dataset,
                                       load_surrogate, save_surrogate)
-from sindyc_ev.dynamics.models import PHYSICS_FEATURES
+from sindyc_ev.dynamics.models import PHYSICS_FEATURES, convection_features
+from sindyc_ev.params import EVParams
 from sindyc_ev.system import Exclusion
 from sindyc_ev.identification.export import (SCHEMA_VERSION, surrogate_from_dict,
                                              surrogate_to_dict)
@@ -33,13 +34,41 @@ def _test_data(ds):
 
 def test_physics_library_has_the_power_products(physics):
     names = physics.feature_names_
-    for feat in PHYSICS_FEATURES:
+    expected = PHYSICS_FEATURES + convection_features(EVParams())
+    for feat in expected:
         assert feat.name in names
     assert physics.powers_.shape == physics.offsets_.shape == (len(names), 6)
     # only the physics rows are shifted, and only in v
     shifted = np.flatnonzero(np.any(physics.offsets_ != 0, axis=1))
-    assert [names[i] for i in shifted] == [f.name for f in PHYSICS_FEATURES]
+    assert [names[i] for i in shifted] == [f.name for f in expected]
     assert np.all(physics.offsets_[:, 1:] == 0)
+
+
+def test_convection_feature_has_the_real_exponent(physics, thermal):
+    """h(v)·T of eq. (11): (v² + w²)^(0.89/2) · (T − μ_T)/σ_T, exactly, in numpy and CasADi."""
+    import casadi as ca
+
+    x, u, _ = _test_data(thermal)
+    sur = physics.surrogate_
+    k = physics.feature_names_.index("h(v_mps) temp_c")
+    j_v, j_t = sur.library_state_names.index("v_mps"), sur.library_state_names.index("temp_c")
+    sv, st = sur.x_scale[j_v], sur.x_scale[j_t]
+    w = EVParams().smoothing.convection_speed_mps
+    v, temp = x[:, 1], x[:, 3]
+    want = ((v / sv) ** 2 + (w / sv) ** 2) ** (0.89 / 2) * (temp - sur.x_center[j_t]) / st
+    np.testing.assert_allclose(sur.features(x, u)[:, k], want, rtol=1e-12)
+    q = ca.SX.sym("q", sur.features_spec.n_variables)
+    f = ca.Function("f", [q], [sur.features_spec.casadi(q)])
+    qs = np.concatenate([(x[5, [1, 2, 3]] - sur.x_center) / sur.x_scale, u[5] / sur.u_scale])
+    np.testing.assert_allclose(np.asarray(f(qs)).ravel(), sur.features_spec.evaluate(qs), rtol=1e-12)
+    # smooth at rest: finite derivative in v at v = 0
+    dfdq = ca.Function("d", [q], [ca.jacobian(sur.features_spec.casadi(q)[k], q)])
+    qs0 = qs.copy()
+    qs0[j_v] = -sur.x_center[j_v] / sv  # v = 0
+    assert np.all(np.isfinite(np.asarray(dfdq(qs0))))
+    # in the equations, as a named function of v in physical units
+    terms = sur.equation_terms()["temp_c"]
+    assert any(any(name.startswith("(v_mps^2 + 0.01)^0.445") for name in mono) for _, mono in terms)
 
 
 def test_physics_feature_is_the_physical_product(physics, thermal):

@@ -41,7 +41,8 @@ from ..system import Exclusion, FitHints, ProductFeature, System
 from . import battery, thermal, vehicle
 
 __all__ = ["EVModel", "GeneralModel", "ThermalModel", "ThermalRbattModel", "make_model",
-           "MODEL_NAMES", "AUX_NAMES", "BatteryPowerError", "EV_FIT_HINTS", "PHYSICS_FEATURES"]
+           "MODEL_NAMES", "AUX_NAMES", "BatteryPowerError", "EV_FIT_HINTS", "PHYSICS_FEATURES",
+           "convection_features", "ev_fit_hints"]
 
 _AUX = (("battery_power_w", "W"), ("battery_current_a", "A"), ("resistance_ohm", "ohm"),
         ("power_limit_w", "W"))
@@ -53,8 +54,8 @@ AUX_NAMES = tuple(name for name, _ in _AUX)
 #: one physical product. The battery current is I = 2P/(V_oc + √(V_oc² − 4RP)) ≈ P/V_oc +
 #: R·P²/V_oc³ with P = F_acc·v − η·F_brake·v + P_cool, and the Joule heat I²R ≈ R·P²/V_oc²:
 #: P² needs (F_acc·v)², (F_brake·v)² and the cross terms with P_cool (F_acc·F_brake = 0 and
-#: P_cool² is in the polynomial). Convection h(v)·(T_amb − T) is covered by the polynomial's
-#: v·T, v², T terms. R depends on SOC and T (thermal-rbatt, Table 2), so the two P² terms
+#: P_cool² is in the polynomial). Convection h(v)·(T_amb − T), h ∝ v^0.89, is added for the
+#: thermal models with its real exponent (:func:`convection_features`). R depends on SOC and T (thermal-rbatt, Table 2), so the two P² terms
 #: also appear multiplied by the (centred) SOC and T: a first-order expansion of
 #: R(SOC, T)·P². The capacity depends on T (eq. 14), dSOC/dt ∝ −I/C(T), so the traction and
 #: brake power also appear multiplied by T (P_cool·T is in the polynomial). Features of a
@@ -78,6 +79,29 @@ PHYSICS_FEATURES = tuple(ProductFeature(name, tuple(powers.items()), uncentred=(
 #: The EV models' nonlinear surrogate library (what ``ltv`` predicts with unless told).
 EV_DEFAULT_LIBRARY = "physics"
 EV_FIT_HINTS = FitHints(exclusion=Exclusion("v_mps", 2.0, ("v_mps",)), product_features=PHYSICS_FEATURES)
+
+
+def convection_features(params: EVParams) -> tuple:
+    """The convection law of eq. (11) as physics features: h(v) and h(v)·T.
+
+    ``h(v) = (v² + w²)^(exp/2)`` with the exponent (0.89) and the smoothing width of
+    ``params`` — the real exponent, smooth at v = 0 as in :func:`thermal.convection_w_per_k`.
+    ``h(v)·(T_amb − T)`` is a combination of the two (T enters centred). A degree-2
+    polynomial can only approximate v^0.89 by v and v², which is where the temperature
+    equation lost most of its accuracy.
+    """
+    smooth = (("v_mps", float(params.thermal.convection_exponent), float(params.smoothing.convection_speed_mps)),)
+    return (ProductFeature("h(v_mps)", (), uncentred=("v_mps",), smooth=smooth),
+            ProductFeature("h(v_mps) temp_c", (("temp_c", 1),), uncentred=("v_mps",), smooth=smooth))
+
+
+def ev_fit_hints(params: EVParams, has_temperature: bool) -> FitHints:
+    """:data:`EV_FIT_HINTS`, plus the convection features (:func:`convection_features`) for a
+    model with a battery temperature."""
+    if not has_temperature:
+        return EV_FIT_HINTS
+    return FitHints(exclusion=EV_FIT_HINTS.exclusion,
+                    product_features=PHYSICS_FEATURES + convection_features(params))
 
 _SCALES = {"s_m": 1000.0, "v_mps": 1.0, "soc_pct": 1.0, "temp_c": 10.0,
            "f_acc_n": 1000.0, "f_brake_n": 1000.0, "p_cool_w": 1000.0}
@@ -123,7 +147,7 @@ class EVModel(System):
             outputs=_AUX, output_fn=self._ev_aux, kinematics={"s_m": "v_mps"}, ignorable=("s_m",),
             enforced_bounds={"v_mps": (0.0, None)},
             scales={k: v for k, v in _SCALES.items() if k in names}, roles=roles,
-            fit_hints=EV_FIT_HINTS, default_library=EV_DEFAULT_LIBRARY, substeps=10,
+            fit_hints=ev_fit_hints(params, self.has_temperature), default_library=EV_DEFAULT_LIBRARY, substeps=10,
             column_order=("s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n")
             + (("temp_c", "p_cool_w") if self.has_temperature else ()),
             description=(type(self).__doc__ or "").strip().splitlines()[0])

@@ -67,7 +67,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..errors import DataError, MissingFileError
+from ..errors import DataError, MissingFileError, UsageError
 from ..io import write_json
 from ..simulation import Trajectory
 from ..signals import excite, is_vehicle
@@ -175,7 +175,8 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
                      dt_s: float = 1.0, seed: int = 0, amplitude: float = 0.5,
                      noise_std: dict | None = None, test_cycle: str | None = "ftp75",
                      params=None, cycle_dither: float = 0.03,
-                     mix_driving: bool = True, progress: bool = False) -> IdentificationDataset:
+                     mix_driving: bool = True, cooling: str = "mixed",
+                     progress: bool = False) -> IdentificationDataset:
     """Simulate a dataset (see the module docstring for its design).
 
     Parameters
@@ -203,6 +204,10 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
         Dither of the driver on the test cycle.
     mix_driving : bool, default=True
         Vehicles: odd-numbered training runs use the driver on random targets instead of ``signal``.
+    cooling : {"mixed", "prbs", "thermostat"}, default="mixed"
+        Vehicles with cooling: the cooling excitation of every run (see
+        :func:`sindyc_ev.signals.excite`; ``"mixed"`` covers off, saturated, thermostat and
+        PRBS segments).
     progress : bool, default=False
         Show a progress bar over the simulated runs.
 
@@ -220,7 +225,15 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
     vdur = duration_s / 2 if validation_duration_s is None else validation_duration_s
     pdict = model.params_dict()
 
+    if vehicle:
+        from ..signals import COOLING_KINDS
+
+        if cooling not in COOLING_KINDS:
+            raise UsageError(f"unknown cooling excitation {cooling!r}; choose one of {', '.join(COOLING_KINDS)}")
+
     def run(kind, s, dur, **kw):
+        if vehicle:
+            kw = dict(kw, cooling=cooling)
         tr = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)
         return tr.replace(metadata=dict(tr.metadata, params=pdict))
 
@@ -251,7 +264,8 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
             "n_train": int(n_train), "duration_s": float(duration_s),
             "validation_duration_s": float(vdur), "amplitude": float(amplitude),
             "noise_std": noise_std, "test_cycle": test_cycle if vehicle else None,
-            "cycle_dither": float(cycle_dither), "train_kinds": kinds}
+            "cycle_dither": float(cycle_dither), "train_kinds": kinds,
+            "cooling": cooling if vehicle and "cooling" in getattr(model, "roles", {}) else None}
     return IdentificationDataset(model.name, params, float(dt_s), out["train"], out["validation"],
                                  out["test"], meta, model)
 

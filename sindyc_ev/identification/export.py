@@ -124,7 +124,9 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
                     "feature_names": sur.feature_names, **sur.features_spec.to_dict(),
                     "form": "q = (z, w); feature k = prod_j (q_j + offsets[k][j]) ** powers[k][j]"
                             " * sin(sin_frequencies[k][j] q_j) * cos(cos_frequencies[k][j] q_j)"
-                            " (trigonometric factors only where the frequency is not 0)"},
+                            " * ((q_j + offsets[k][j])^2 + smooth_widths[k][j]^2) ** (smooth_exponents[k][j] / 2)"
+                            " (trigonometric factors only where the frequency is not 0, smooth real powers"
+                            " only where the exponent is not 0)"},
         "coefficients": sur.coef.tolist(),
         "scaling": {"x_center": sur.x_center.tolist(), "x_scale": sur.x_scale.tolist(),
                     "u_scale": sur.u_scale.tolist(), "y_scale": sur.y_scale.tolist(),

@@ -4,9 +4,13 @@ A :class:`FeatureSpec` describes every feature of a fitted library over the
 variables ``q`` (scaled library states, then scaled inputs) as a product of
 factors::
 
-    Θ_k(q) = Π_j (q_j + offsets[k, j]) ** powers[k, j] · sin(s[k, j] q_j) · cos(c[k, j] q_j)
+    Θ_k(q) = Π_j (q_j + o_kj) ** powers[k, j] · sin(s[k, j] q_j) · cos(c[k, j] q_j)
+                 · ((q_j + o_kj)² + w_kj²) ** (a_kj / 2)
 
-(a sine or cosine factor only where its frequency is non-zero). That covers
+(a sine or cosine factor only where its frequency is non-zero; the last, a
+*smooth real power* ``|q_j + o|^a`` rounded off below ``w``, only where its
+exponent ``a = smooth_exp[k, j]`` is non-zero: the convection law
+h ∝ v^0.89 is one, smooth and differentiable at v = 0). That covers
 pysindy's ``PolynomialLibrary`` and ``FourierLibrary``, their sums (``+``,
 ``ConcatLibrary``), products (``*``, ``TensoredLibrary``) and
 ``GeneralizedLibrary`` with ``inputs_per_library``, plus the physics library's
@@ -48,12 +52,23 @@ class FeatureSpec:
     offsets : ndarray of float, shape (n_features, n_variables)
     sin_freq, cos_freq : ndarray of int, shape (n_features, n_variables)
         Frequency of a sine / cosine factor of variable j (0: none).
+    smooth_exp, smooth_width : ndarray of float, shape (n_features, n_variables), optional
+        Exponent ``a`` (0: none) and width ``w > 0`` of a smooth real-power factor
+        ``((q_j + o)² + w²)^(a/2)``. Default: none.
     """
 
     powers: np.ndarray
     offsets: np.ndarray
     sin_freq: np.ndarray
     cos_freq: np.ndarray
+    smooth_exp: np.ndarray | None = None
+    smooth_width: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("smooth_exp", "smooth_width"):
+            value = getattr(self, name)
+            object.__setattr__(self, name, np.zeros(np.shape(self.powers)) if value is None
+                               else np.asarray(value, dtype=float))
 
     @classmethod
     def polynomial(cls, powers, offsets=None) -> "FeatureSpec":
@@ -72,8 +87,13 @@ class FeatureSpec:
 
     @property
     def is_polynomial(self) -> bool:
-        """No trigonometric factor."""
-        return not (np.any(self.sin_freq) or np.any(self.cos_freq))
+        """No trigonometric or real-power factor."""
+        return not (np.any(self.sin_freq) or np.any(self.cos_freq) or self.has_smooth)
+
+    @property
+    def has_smooth(self) -> bool:
+        """Some feature has a smooth real-power factor."""
+        return bool(np.any(self.smooth_exp))
 
     @property
     def is_linear(self) -> bool:
@@ -82,29 +102,35 @@ class FeatureSpec:
 
     def check(self) -> None:
         shape = self.powers.shape
-        for name in ("offsets", "sin_freq", "cos_freq"):
+        for name in ("offsets", "sin_freq", "cos_freq", "smooth_exp", "smooth_width"):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have the shape of powers {shape}, got {getattr(self, name).shape}")
         if np.any(self.powers < 0) or np.any(self.sin_freq < 0) or np.any(self.cos_freq < 0):
             raise ValueError("powers and frequencies must be >= 0")
         if not np.all(np.isfinite(self.offsets)):
             raise ValueError("offsets contain NaN or inf")
+        if not (np.all(np.isfinite(self.smooth_exp)) and np.all(np.isfinite(self.smooth_width))):
+            raise ValueError("smooth exponents or widths contain NaN or inf")
+        if np.any((self.smooth_exp != 0) & ~(self.smooth_width > 0)):
+            raise ValueError("every smooth real-power factor needs a width > 0")
 
     # -- algebra ---------------------------------------------------------------------------
     def remap(self, columns, n_total: int) -> "FeatureSpec":
         """The same features over ``n_total`` variables, variable ``k`` of this spec being ``columns[k]``."""
         out = []
-        for a in (self.powers, self.offsets, self.sin_freq, self.cos_freq):
+        for a in self._arrays():
             full = np.zeros((a.shape[0], n_total), dtype=a.dtype)
             full[:, list(columns)] = a
             out.append(full)
         return FeatureSpec(*out)
 
+    def _arrays(self):
+        return (self.powers, self.offsets, self.sin_freq, self.cos_freq, self.smooth_exp, self.smooth_width)
+
     @staticmethod
     def concat(specs) -> "FeatureSpec":
         specs = list(specs)
-        return FeatureSpec(*(np.vstack([getattr(s, n) for s in specs])
-                             for n in ("powers", "offsets", "sin_freq", "cos_freq")))
+        return FeatureSpec(*(np.vstack(parts) for parts in zip(*(s._arrays() for s in specs))))
 
     def tensor(self, other: "FeatureSpec") -> "FeatureSpec | None":
         """Products of every feature of ``self`` (outer index) with every one of ``other``."""
@@ -118,7 +144,11 @@ class FeatureSpec:
         c_a, c_b = self.cos_freq[i], other.cos_freq[j]
         if np.any((s_a > 0) & (s_b > 0)) or np.any((c_a > 0) & (c_b > 0)):
             return None  # sin·sin of one variable: not a single factor
-        return FeatureSpec(p, off, s_a + s_b, c_a + c_b)
+        e_a, e_b = self.smooth_exp[i], other.smooth_exp[j]
+        if np.any((e_a != 0) & (e_b != 0)):
+            return None
+        return FeatureSpec(p, off, s_a + s_b, c_a + c_b, e_a + e_b,
+                           np.where(e_a != 0, self.smooth_width[i], other.smooth_width[j]))
 
     # -- evaluation ------------------------------------------------------------------------
     def _prepared(self):
@@ -132,7 +162,10 @@ class FeatureSpec:
             trig_rows = [(k, [(int(j), int(self.sin_freq[k, j])) for j in np.flatnonzero(self.sin_freq[k])],
                           [(int(j), int(self.cos_freq[k, j])) for j in np.flatnonzero(self.cos_freq[k])])
                          for k in np.flatnonzero(np.any(self.sin_freq, axis=1) | np.any(self.cos_freq, axis=1))]
-            plan = (degree, np.arange(self.n_variables)[None, :], offset_rows, trig_rows)
+            smooth_rows = [(k, [(int(j), float(self.offsets[k, j]), float(self.smooth_exp[k, j]),
+                                 float(self.smooth_width[k, j])) for j in np.flatnonzero(self.smooth_exp[k])])
+                           for k in np.flatnonzero(np.any(self.smooth_exp, axis=1))]
+            plan = (degree, np.arange(self.n_variables)[None, :], offset_rows, trig_rows, smooth_rows)
             object.__setattr__(self, "_plan", plan)
         return plan
 
@@ -141,7 +174,7 @@ class FeatureSpec:
         q = np.asarray(q, dtype=float)
         lead = q.shape[:-1]
         q2 = q.reshape(-1, q.shape[-1])
-        degree, cols, offset_rows, trig_rows = self._prepared()
+        degree, cols, offset_rows, trig_rows, smooth_rows = self._prepared()
         # table[d, n, j] = q[n, j] ** d
         table = np.empty((degree + 1,) + q2.shape)
         table[0] = 1.0
@@ -162,6 +195,11 @@ class FeatureSpec:
             for j, f in coss:
                 term = term * np.cos(f * q2[:, j])
             feats[k] = term
+        for k, terms in smooth_rows:
+            term = feats[k]
+            for j, o, a, w in terms:
+                term = term * ((q2[:, j] + o) ** 2 + w * w) ** (0.5 * a)
+            feats[k] = term
         return feats.T.reshape(lead + (self.n_features,))
 
     def casadi(self, q):
@@ -177,15 +215,21 @@ class FeatureSpec:
                 term = term * ca.sin(int(self.sin_freq[k, j]) * q[int(j)])
             for j in np.flatnonzero(self.cos_freq[k]):
                 term = term * ca.cos(int(self.cos_freq[k, j]) * q[int(j)])
+            for j in np.flatnonzero(self.smooth_exp[k]):
+                z = q[int(j)] + float(self.offsets[k, j])
+                term = term * (z * z + float(self.smooth_width[k, j]) ** 2) ** (0.5 * float(self.smooth_exp[k, j]))
             feats.append(term)
         return ca.vertcat(*feats)
 
     # -- JSON ------------------------------------------------------------------------------
     def to_dict(self) -> dict:
         out = {"powers": self.powers.tolist(), "offsets": self.offsets.tolist()}
-        if not self.is_polynomial:
+        if np.any(self.sin_freq) or np.any(self.cos_freq):
             out["sin_frequencies"] = self.sin_freq.tolist()
             out["cos_frequencies"] = self.cos_freq.tolist()
+        if self.has_smooth:
+            out["smooth_exponents"] = self.smooth_exp.tolist()
+            out["smooth_widths"] = self.smooth_width.tolist()
         return out
 
     @classmethod
@@ -196,8 +240,13 @@ class FeatureSpec:
         s = data.get("sin_frequencies")
         c = data.get("cos_frequencies")
         zero = np.zeros(powers.shape, dtype=int)
+        a, w = data.get("smooth_exponents"), data.get("smooth_widths")
+        if (a is None) != (w is None):
+            raise ValueError("smooth_exponents and smooth_widths must be given together")
         spec = cls(powers, offsets, zero if s is None else np.asarray(s, dtype=int).reshape(powers.shape),
-                   zero.copy() if c is None else np.asarray(c, dtype=int).reshape(powers.shape))
+                   zero.copy() if c is None else np.asarray(c, dtype=int).reshape(powers.shape),
+                   None if a is None else np.asarray(a, dtype=float).reshape(powers.shape),
+                   None if w is None else np.asarray(w, dtype=float).reshape(powers.shape))
         spec.check()
         return spec
 
@@ -207,6 +256,7 @@ def product_spec(features, variables, centers=None, scales=None) -> tuple[Featur
 
     Only features whose variables are all present are kept. A variable listed as
     ``uncentred`` enters as ``x / σ`` (offset ``μ / σ`` on the centred, scaled ``q``).
+    A smooth factor ``(x² + w²)^(a/2)`` of a feature gets the width ``w / σ`` in ``q``.
 
     Returns
     -------
@@ -218,13 +268,20 @@ def product_spec(features, variables, centers=None, scales=None) -> tuple[Featur
     n = len(variables)
     powers = np.zeros((len(used), n), dtype=int)
     offsets = np.zeros((len(used), n))
+    smooth_exp, smooth_width = np.zeros((len(used), n)), np.zeros((len(used), n))
     for k, feat in enumerate(used):
         for v, p in feat.powers:
+            powers[k, variables.index(v)] = p
+        for v, a, w in feat.smooth:
             j = variables.index(v)
-            powers[k, j] = p
+            smooth_exp[k, j] = a
+            smooth_width[k, j] = w / (1.0 if scales is None else float(scales[j]))
+        for v in feat.variables:
+            j = variables.index(v)
             if v in feat.uncentred and centers is not None:
                 offsets[k, j] = float(centers[j] / scales[j])
-    return FeatureSpec.polynomial(powers, offsets), used
+    zero = np.zeros(powers.shape, dtype=int)
+    return FeatureSpec(powers, offsets, zero, zero.copy(), smooth_exp, smooth_width), used
 
 
 def _columns(lib, i: int, n_total: int) -> list[int]:

@@ -118,7 +118,8 @@ class LibraryPlan:
             for k, feat in enumerate(used):
                 powers = tuple(int(spec.powers[k, c]) for c in cols)
                 shifts = tuple(float(spec.offsets[k, c]) for c in cols)
-                funcs.append(_product_function(powers, shifts))
+                smooth = tuple((float(spec.smooth_exp[k, c]), float(spec.smooth_width[k, c])) for c in cols)
+                funcs.append(_product_function(powers, shifts, smooth))
                 names.append(_constant_name(feat.name, len(cols)))
             return ps.GeneralizedLibrary(
                 [ps.PolynomialLibrary(degree=self.degree, include_bias=True),
@@ -167,14 +168,18 @@ def _fixed_arity(fn, n_args):
     return wrappers[n_args]
 
 
-def _product_function(powers, shifts):
-    """``Π_j (q_j + shifts[j]) ** powers[j]`` over the columns given to the CustomLibrary."""
+def _product_function(powers, shifts, smooth=None):
+    """``Π_j (q_j + o_j) ** p_j · ((q_j + o_j)² + w_j²)^(a_j/2)`` over the CustomLibrary's columns."""
+    smooth = smooth or [(0.0, 0.0)] * len(powers)
     terms = [(j, int(p), float(o)) for j, (p, o) in enumerate(zip(powers, shifts)) if p]
+    reals = [(j, float(o), a, w) for j, (o, (a, w)) in enumerate(zip(shifts, smooth)) if a]
 
     def feature(*q):
         out = 1.0
         for j, p, o in terms:
             out = out * (q[j] + o) ** p
+        for j, o, a, w in reals:
+            out = out * ((q[j] + o) ** 2 + w * w) ** (0.5 * a)
         return out
     return _fixed_arity(feature, len(powers))
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 from math import comb
 
 import numpy as np
-from scipy.linalg import expm, logm
 
 from ..errors import IdentificationError, SystemDefinitionError
 from ..system import BaseSystem
@@ -303,6 +302,8 @@ class Surrogate(BaseSystem):
         if not self.is_linear:
             raise IdentificationError(f"the {self.library} surrogate is not linear; "
                                       "linear_matrices needs library='linear'")
+        from scipy.linalg import expm, logm  # imported on first use: loading a surrogate stays light
+
         a_s, b_l, c_l = self._affine_learned()
         n, m = self.n_states, self.n_inputs
         a_l = np.zeros((len(self._il), n))
@@ -556,8 +557,23 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
     for kind, freqs in (("sin", spec.sin_freq), ("cos", spec.cos_freq)):
         for j in np.flatnonzero(freqs[k]):
             funcs.append(_trig_name(kind, float(freqs[k, j]) / float(scales[j]), variables[j], float(centers[j])))
+    gain = 1.0
+    for j in np.flatnonzero(spec.smooth_exp[k]):
+        # ((q + o)² + w²)^(a/2) = σ^-a ((x − s)² + (wσ)²)^(a/2), s = μ − oσ
+        a, sigma = float(spec.smooth_exp[k, j]), float(scales[j])
+        shift = float(centers[j]) - float(spec.offsets[k, j]) * sigma
+        if abs(shift) <= 1e-12 * max(abs(float(centers[j])), sigma):
+            shift = 0.0
+        gain *= sigma ** -a
+        funcs.append(_smooth_name(variables[j], shift, float(spec.smooth_width[k, j]) * sigma, a))
     funcs = tuple(sorted(funcs))
-    return {(key, funcs): c for key, c in poly.items()}
+    return {(key, funcs): gain * c for key, c in poly.items()}
+
+
+def _smooth_name(name: str, shift: float, width: float, exponent: float, precision: int = 10) -> str:
+    """``"(v_mps^2 + 0.25)^0.445"``: the factor ``((x − shift)² + width²)^(exponent/2)``."""
+    base = name if shift == 0 else f"({name} {'-' if shift > 0 else '+'} {abs(shift):.{precision}g})"
+    return f"({base}^2 + {width * width:.{precision}g})^{0.5 * exponent:.{precision}g}"
 
 
 def _combine(features, coef_row, n: int, variables) -> list:
