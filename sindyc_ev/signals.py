@@ -35,7 +35,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import numpy as np
-from scipy import signal as _sps
 
 from .errors import SimulationError, UsageError
 from .registry import Registry
@@ -45,7 +44,7 @@ from .vehicle import VEHICLE_ROLES, VehicleSignals
 __all__ = ["InputBounds", "Envelope", "SIGNALS", "SIGNAL_KINDS", "INPUT_SIGNAL_KINDS", "prbs", "am_prbs",
            "multisine", "chirp_signal", "random_steps", "random_speed_targets", "split_force",
            "SpeedFollowingDriver", "excite", "excite_inputs", "is_vehicle", "check_inputs",
-           "check_envelope", "check_state_bounds"]
+           "check_envelope", "check_state_bounds", "cooling_regimes", "COOLING_KINDS"]
 
 #: Excitation signals (``tags={"vehicle"}``: they drive a speed reference and need a vehicle). The
 #: open-loop ones have ``factory(n, dt_s, seed, min_dwell) -> ndarray`` in [-1, 1].
@@ -158,6 +157,8 @@ def prbs(n_samples: int, *, min_dwell: int = 1, seed: int | None = 0) -> np.ndar
     state = rng.integers(0, 2, nbits)
     if not state.any():
         state[0] = 1
+    from scipy import signal as _sps
+
     seq = _sps.max_len_seq(nbits, state=state, length=n_bits)[0]
     return np.repeat(2.0 * seq - 1.0, dwell)[:n]
 
@@ -256,6 +257,8 @@ def chirp_signal(n_samples: int, *, dt_s: float = 1.0, f0_hz: float = 0.002,
     f1 = 0.1 / dt_s if f1_hz is None else f1_hz
     t = np.arange(n) * dt_s
     phi = float(np.random.default_rng(seed).uniform(0, 360))
+    from scipy import signal as _sps
+
     return _sps.chirp(t, f0=f0_hz, t1=max(t[-1], dt_s), f1=f1, method=method, phi=phi)
 
 
@@ -423,7 +426,7 @@ def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
            dither: float = 0.1, bounds: InputBounds = InputBounds(),
            envelope: Envelope = Envelope(), v_guard_mps: tuple[float, float] = (3.0, 42.0),
            soc_guard_pct: float = 35.0, temp_guard_c: tuple[float, float] = (13.0, 37.0),
-           substeps: int = 10) -> Trajectory:
+           cooling: str = "mixed", substeps: int = 10) -> Trajectory:
     """Simulate ``model`` under an excitation signal, inside its bounds.
 
     A vehicle (a system with the vehicle roles, e.g. the EV models) gets the EV
@@ -464,6 +467,14 @@ def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
         Below this SOC no traction.
     temp_guard_c : (float, float), default=(13.0, 37.0)
         Cooling off below the first, at full power above the second.
+    cooling : {"mixed", "prbs", "thermostat"}, default="mixed"
+        Vehicles with a cooling input: ``"prbs"`` an AM-PRBS in ``[0, p_cool_max_w]``
+        independent of everything; ``"thermostat"`` the proportional thermostat a car
+        runs (off below its set point, modulating over a 3 °C band, saturated above;
+        set point drawn per segment in [22, 32] °C), so cooling correlates with T as it
+        does in real logs; ``"mixed"`` segments of 60–240 s each in one of the regimes
+        off, saturated, thermostat and PRBS (:func:`cooling_regimes`), which covers
+        what a thermostat produces and keeps independent excitation.
     substeps : int, default=10
         RK4 sub-steps of the plant per sample.
 
@@ -490,8 +501,10 @@ def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
     else:
         base = amplitude * _base_signal(kind, n, dt_s, seed, min_dwell)
     cool = bounds.p_cool_max_w * 0.5 * (1.0 + am_prbs(n, min_dwell=4 * min_dwell, seed=seed + 2))
+    regime, setpoint = cooling_regimes(n, dt_s, cooling, seed=seed + 3)
+    cool = np.where(regime == COOLING_OFF, 0.0, np.where(regime == COOLING_FULL, bounds.p_cool_max_w, cool))
     policy = _VehiclePolicy(model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard_mps,
-                            soc_guard_pct, temp_guard_c)
+                            soc_guard_pct, temp_guard_c, np.where(regime == COOLING_THERMOSTAT, setpoint, np.nan))
     traj = simulate(model, x0, t, policy=policy, substeps=substeps)
     names = policy.sig.names
     check_inputs(traj.inputs, model.input_names, bounds, traction=names["traction"], brake=names["brake"],
@@ -500,8 +513,54 @@ def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
     info = {"kind": kind, "seed": int(seed), "dt_s": float(dt_s), "amplitude": float(amplitude),
             "min_dwell": int(min_dwell), "dither": float(dither) if v_ref is not None else None,
             "cycle": getattr(cycle, "name", None) if kind == "cycle" else None,
-            "x0": x0.tolist(), "duration_s": float(t[-1] - t[0])}
+            "x0": x0.tolist(), "duration_s": float(t[-1] - t[0]),
+            "cooling": cooling if names.get("cooling") is not None else None}
     return traj.replace(metadata=dict(traj.metadata, excitation=info))
+
+
+#: Cooling regimes of :func:`cooling_regimes`.
+COOLING_PRBS, COOLING_OFF, COOLING_FULL, COOLING_THERMOSTAT = 0, 1, 2, 3
+#: Cooling excitation designs of :func:`excite`.
+COOLING_KINDS = ("mixed", "prbs", "thermostat")
+#: Modulation band of the excitation's thermostat: off at the set point, full power 3 °C above.
+THERMOSTAT_BAND_C = 3.0
+
+
+def cooling_regimes(n: int, dt_s: float, cooling: str = "mixed", *, seed: int = 0):
+    """Per-sample cooling regime and thermostat set point of an excitation.
+
+    Returns
+    -------
+    regime : ndarray of int, shape (n,)
+        :data:`COOLING_PRBS`, :data:`COOLING_OFF`, :data:`COOLING_FULL` or
+        :data:`COOLING_THERMOSTAT`. ``"mixed"``: segments of 60–240 s, each regime in
+        turn in a seeded random order (every regime appears in a run of 4 segments).
+    setpoint_c : ndarray, shape (n,)
+        The thermostat's set point per sample (drawn per segment in [22, 32] °C).
+
+    Examples
+    --------
+    >>> regime, sp = cooling_regimes(1200, 1.0, "mixed", seed=1)
+    >>> sorted(set(regime.tolist()))
+    [0, 1, 2, 3]
+    >>> bool(((sp >= 22) & (sp <= 32)).all())
+    True
+    """
+    if cooling not in COOLING_KINDS:
+        raise UsageError(f"unknown cooling excitation {cooling!r}; choose one of {', '.join(COOLING_KINDS)}")
+    rng = np.random.default_rng(seed)
+    regime = np.empty(n, dtype=int)
+    setpoint = np.empty(n)
+    k, order = 0, []
+    while k < n:
+        length = max(1, int(round(rng.uniform(60.0, 240.0) / dt_s)))
+        if not order:
+            order = list(rng.permutation([COOLING_PRBS, COOLING_OFF, COOLING_FULL, COOLING_THERMOSTAT]))
+        r = order.pop()
+        regime[k:k + length] = {"mixed": r, "prbs": COOLING_PRBS, "thermostat": COOLING_THERMOSTAT}[cooling]
+        setpoint[k:k + length] = rng.uniform(22.0, 32.0)
+        k += length
+    return regime, setpoint
 
 
 def _time_grid(kind: str, cycle, duration_s: float, dt_s: float):
@@ -533,8 +592,10 @@ class _VehiclePolicy:
     """The excitation's feedback ``u(t, x)``: the signal (or the driver), split into traction and
     brake, with the supervisor that keeps the vehicle inside the envelope."""
 
-    def __init__(self, model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard, soc_guard, temp_guard):
+    def __init__(self, model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard, soc_guard, temp_guard,
+                 thermostat_c):
         self.model, self.t, self.dt_s, self.v_ref = model, t, dt_s, v_ref
+        self.thermostat_c = thermostat_c  # set point where the thermostat drives the cooling, else NaN
         self.base, self.cool, self.driver, self.bounds = base, cool, driver, bounds
         self.v_guard, self.soc_guard, self.temp_guard = v_guard, soc_guard, temp_guard
         self.integral = 0.0
@@ -572,6 +633,9 @@ class _VehiclePolicy:
         u[sig.traction], u[sig.brake] = max(f, 0.0), max(-f, 0.0)
         if sig.cooling is not None:
             pc = self.cool[k]
+            if sig.temperature is not None and np.isfinite(self.thermostat_c[k]):
+                share = (x[sig.temperature] - self.thermostat_c[k]) / THERMOSTAT_BAND_C
+                pc = self.bounds.p_cool_max_w * float(np.clip(share, 0.0, 1.0))
             if sig.temperature is not None and x[sig.temperature] > self.temp_guard[1]:
                 pc = self.bounds.p_cool_max_w
             elif sig.temperature is not None and x[sig.temperature] < self.temp_guard[0]:
