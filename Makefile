@@ -4,21 +4,38 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= runs/study
 
-.PHONY: demo test install clean
+.PHONY: demo test unit dist-check docs install clean
 
-$(VENV)/.installed: pyproject.toml
+# what the study needs (no extras)
+$(VENV)/.installed-run: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install -e ".[test,dask]"
+	$(PY) -m pip install -e .
+	touch $@
+
+# the study plus the test tools
+$(VENV)/.installed: pyproject.toml $(VENV)/.installed-run
+	$(PY) -m pip install -e ".[test]"
 	touch $@
 
 install: $(VENV)/.installed
 
-demo: $(VENV)/.installed
+demo: $(VENV)/.installed-run
 	$(VENV)/bin/sindyc-ev run --out $(OUT) --force
 
-test: $(VENV)/.installed
+# the README's test command: the suite, then the release as a user installs it
+test: unit dist-check
+
+unit: $(VENV)/.installed
 	$(PY) -m pytest -q
 
+dist-check: $(VENV)/.installed
+	bash .ci/check_dist.sh $(PY)
+
+# API reference (pdoc) into site/
+docs: $(VENV)/.installed
+	$(PY) -m pip install -e ".[docs]"
+	$(VENV)/bin/pdoc --docformat numpy -o site sindyc_ev
+
 clean:
-	rm -rf $(VENV) runs build *.egg-info
+	rm -rf $(VENV) runs build dist site *.egg-info

@@ -1,6 +1,6 @@
 """Standard drive cycles and loading of user speed traces.
 
-Shipped cycles (1 Hz, exact regulatory values; see ``datasets/PROVENANCE.md``):
+Shipped cycles (package data, 1 Hz, exact regulatory values; see ``datasets/PROVENANCE.md``):
 
 ========  ==========================================  =====  ========
 name      cycle                                       s      km
@@ -29,6 +29,7 @@ import os
 import re
 import warnings
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Callable
 
@@ -39,7 +40,8 @@ from .errors import CycleError
 __all__ = ["CYCLE_NAMES", "CycleError", "DriveCycle", "list_cycles", "load_cycle"]
 
 CYCLE_NAMES = ("ftp75", "udds", "hwfet", "us06", "wltc3b")
-DATA_DIR = Path(__file__).resolve().parents[1] / "datasets" / "cycles"
+#: The shipped cycles' folder (package data, ``sindyc_ev/data/cycles``; provenance in ``datasets/``).
+DATA_DIR = Path(str(resources.files("sindyc_ev.data").joinpath("cycles")))
 
 # Keys are lower-case with every non-alphanumeric character removed, so
 # "FTP-75", "ftp_75" and "Ftp 75" all become "ftp75".
@@ -317,8 +319,8 @@ def _load_shipped(name: str) -> DriveCycle:
     path = DATA_DIR / f"{name}.csv"
     if not path.is_file():
         raise CycleError(
-            f"shipped cycle file {path} is missing; the datasets/ directory must sit next to the "
-            f"sindyc_ev package (run from a source checkout or reinstall it)"
+            f"shipped cycle file {path} is missing: the installation is incomplete; reinstall "
+            f"sindyc-ev (pip install --force-reinstall sindyc-ev)"
         )
     return _load_csv(path, name, resample=False)
 

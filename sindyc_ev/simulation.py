@@ -26,9 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal
 
-import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from .errors import DataError, MissingFileError, SimulationError
 from .io import atomic_write_text
@@ -142,12 +140,14 @@ def rk4_step(model: BaseSystem, x: np.ndarray, u: np.ndarray, dt_s: float, subst
     return rk4(model.rhs, x, u, dt_s / substeps, substeps)
 
 
-def casadi_rk4_step(f: ca.Function, dt_s: float, substeps: int = 1, name: str = "rk4") -> ca.Function:
+def casadi_rk4_step(f, dt_s: float, substeps: int = 1, name: str = "rk4"):
     """CasADi ``F(x, u) -> x_next``: ``substeps`` RK4 steps of ``f`` over ``dt_s`` with ``u`` held.
 
     ``f`` is any function with the models' signature ``f(x, u) -> xdot`` (a
     true model's ``casadi_rhs`` or a surrogate's).
     """
+    import casadi as ca
+
     x = ca.SX.sym("x", f.size1_in(0))
     u = ca.SX.sym("u", f.size1_in(1))
     return ca.Function(name, [x, u], [rk4(f, x, u, dt_s / substeps, substeps)], ["x", "u"], ["x_next"])
@@ -241,6 +241,8 @@ def simulate(model: BaseSystem, x0, time_s, inputs=None, *, policy: Policy | Non
         if method == "rk4":
             states[k + 1] = step_plant(model, xk, uk, dt, substeps)
         else:
+            from scipy.integrate import solve_ivp  # imported on first use (fast start)
+
             sol = solve_ivp(lambda _t, x, u=uk: model.rhs(x, u), (t[k], t[k + 1]), xk,
                             method="RK45", rtol=rtol, atol=atol)
             if not sol.success:

@@ -19,8 +19,12 @@ def _execute(name: str, workdir: Path, *, parameters: str | None = None, timeout
         cells = [c for c in nb.cells if "parameters" in c.get("metadata", {}).get("tags", [])]
         assert len(cells) == 1, f"{name} must have exactly one cell tagged 'parameters'"
         cells[0].source = parameters
+    before = set(Path(workdir).iterdir())
     nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
                             resources={"metadata": {"path": str(workdir)}}).execute()
+    # notebooks find their data through the package and write into temporary folders
+    left = sorted(str(p) for p in set(Path(workdir).iterdir()) - before)
+    assert not left, f"{name} wrote into its working directory: {left}"
     return nb
 
 

@@ -12,6 +12,7 @@ from sindyc_ev.cli.identify import check_validation, validation_errors
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.cycles import load_cycle
+from sindyc_ev.data import small_dataset_path
 from sindyc_ev.dynamics import make_model
 from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, Surrogate, load_dataset,
                                       load_surrogate)
@@ -21,7 +22,7 @@ from sindyc_ev.identification.surrogate import training_envelope
 from sindyc_ev.road import nominal_road
 from sindyc_ev.simulation import Trajectory
 
-SMALL = "datasets/identification/general_small"
+SMALL = small_dataset_path()
 
 # the general model's parameters (EVParams defaults, the shipped dataset's), by hand
 M_KG, INERTIA, RHO, AREA, CD, CR, G = 2063.0, 1.08, 1.293, 2.22, 0.23, 0.011, 9.81
@@ -199,7 +200,7 @@ def test_bad_threshold_is_a_usage_error(value, tmp_path, capsys):
 
 def test_identify_writes_equations_and_envelope(tmp_path, capsys):
     out = tmp_path / "id"
-    assert main(["identify", "--data", SMALL, "--out", str(out)]) == 0
+    assert main(["identify", "--data", str(SMALL), "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("identify: ") and lines[1] == "  ds_m/dt = v_mps   (known kinematics)"
     assert lines[2].startswith("  dv_mps/dt = ") and lines[-1].startswith("wrote ")

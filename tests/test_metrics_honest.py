@@ -1,7 +1,6 @@
 """Honest metrics (issue 12, item 4): per-trajectory NRMSE averaged, persistence and noise-floor
 references, the full run beside the 20-s windows, checked against hand computations."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,12 +8,13 @@ import pytest
 from sindyc_ev import report as report_mod
 from sindyc_ev import study
 from sindyc_ev.errors import UsageError
+from sindyc_ev.data import small_dataset_path
 from sindyc_ev.identification import evaluate, load_dataset, mean_window_nrmse
 from sindyc_ev.identification.metrics import Persistence, TrueModel, noise_floor, noise_std_of
 from sindyc_ev.identification.pipeline import identify, summary_table
 from sindyc_ev.simulation import Trajectory
 
-SMALL = Path(__file__).resolve().parents[1] / "datasets" / "identification" / "general_small"
+SMALL = small_dataset_path()
 WINDOW = 5.0  # 5 steps of 1 s: an 11-sample run holds the windows [0, 5] and [5, 10]
 
 

@@ -195,3 +195,11 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
 def print_line(text: str) -> None:
     """One summary line on standard output."""
     print(text, flush=True)
+
+
+def show_progress(args) -> bool:
+    """Progress bars only on a terminal: ``--no-progress`` turns them off, and so does a stderr that
+    is a file or a pipe (a log would otherwise hold every frame of every bar)."""
+    import sys
+
+    return not getattr(args, "no_progress", False) and sys.stderr.isatty()

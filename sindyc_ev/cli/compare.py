@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import print_line
+from ._common import print_line, show_progress
 from .mpc import add_scenario_args, scenario_of, write_runs
 
 __all__ = ["register", "run"]
@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     names = controller_names(args.controllers)
     plant, plan, road, settings, noise = scenario_of(args)
     runs = run_controllers(names, plant, plan, road, settings=settings, seed=args.seed, quick=args.quick,
-                           progress=not args.no_progress, noise_std=noise, noise_seed=args.noise_seed)
+                           progress=show_progress(args), noise_std=noise, noise_seed=args.noise_seed)
     with run_folder(args.out, force=args.force) as tmp:
         rows = write_runs(tmp, runs, plan, road, f"low level vs high level on {road.name} ({plant.name})", True,
                           plant)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, parse_noise, print_line, record_params, system_of
+from ._common import add_output, add_system, parse_noise, print_line, record_params, show_progress, system_of
 
 __all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs"]
 
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     plant, plan, road, settings, noise = scenario_of(args)
     pred = {args.controller: args.prediction or prediction_library(args.controller, plant)}
     runs = run_controllers([args.controller], plant, plan, road, predictions=pred, settings=settings,
-                           seed=args.seed, quick=args.quick, progress=not args.no_progress,
+                           seed=args.seed, quick=args.quick, progress=show_progress(args),
                            noise_std=noise, noise_seed=args.noise_seed)
     with run_folder(args.out, force=args.force) as tmp:
         write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False, plant)

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from ..errors import UsageError
+from ._common import show_progress
 
 __all__ = ["register", "run"]
 
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
                          + ["--out", str(out)] + (["--quick"] if args.quick else [])
                          + (["--force"] if args.force else []))
     try:
-        run_study(cfg, out, force=args.force, progress=not args.no_progress, echo=print,
+        run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print,
                   command=command)
     except KeyboardInterrupt:
         print(f"sindyc-ev run: interrupted after {time.perf_counter() - t0:.1f} s; nothing was written "

@@ -12,7 +12,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, system_of
+from ._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
 __all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
 
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
     ctrl = make_controller(args.controller, model, settings, cost=cost).setup()
-    res = run_tracking(ctrl, system, x0, progress=not args.no_progress)
+    res = run_tracking(ctrl, system, x0, progress=show_progress(args))
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
               "dt_s": dt})

@@ -8,22 +8,22 @@ NMPC and the planner), :mod:`.planner` (full trip, IPOPT), :mod:`.baseline` (the
 cycle driven exactly), :mod:`.dp_reference` (dynamic-programming optimum).
 """
 
-from ..errors import (ComplementarityError, InfeasibleRequestError, PlannerError, SolverFailedError,
-                      SolverInfeasibleError, SolverLimitError)
-from .base import Controller, StepRecord
-from .costs import CostStructure, HorizonCost, Reference, StepData, TrackingCost
-from .economic import EconomicCost
-from .horizon import MPCSettings
-from .nmpc import NMPC
-from .planner import Planner, PlanResult
-from .qp_mpc import LTVMPC, OSQPMPC, QPMPC
-from .registry import CONTROLLERS, make_controller, prediction_library
-from .settings import PlannerSettings
-from .transcription import Transcription, build_transcription, defect_function
+# Names resolve on first access (PEP 562): importing the registry or the settings does not
+# import CasADi, scipy or CVXPY.
+from .._lazy import lazy_namespace  # noqa: E402
 
-__all__ = ["Planner", "PlanResult", "PlannerSettings", "PlannerError", "InfeasibleRequestError",
-           "SolverInfeasibleError", "SolverLimitError", "SolverFailedError", "ComplementarityError",
-           "Transcription", "build_transcription", "defect_function", "Controller", "StepRecord",
-           "CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost", "EconomicCost",
-           "MPCSettings", "NMPC", "LTVMPC", "OSQPMPC", "QPMPC", "CONTROLLERS", "make_controller",
-           "prediction_library"]
+_SOURCES = {
+    "sindyc_ev.errors": ("PlannerError", "InfeasibleRequestError", "SolverInfeasibleError", "SolverLimitError",
+                         "SolverFailedError", "ComplementarityError"),
+    "base": ("Controller", "StepRecord"),
+    "costs": ("CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost"),
+    "economic": ("EconomicCost",),
+    "horizon": ("MPCSettings",),
+    "nmpc": ("NMPC",),
+    "planner": ("Planner", "PlanResult"),
+    "qp_mpc": ("LTVMPC", "OSQPMPC", "QPMPC"),
+    "registry": ("CONTROLLERS", "make_controller", "prediction_library"),
+    "settings": ("PlannerSettings",),
+    "transcription": ("Transcription", "build_transcription", "defect_function"),
+}
+__getattr__, __dir__, __all__ = lazy_namespace(__name__, _SOURCES, globals())

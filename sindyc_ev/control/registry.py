@@ -31,13 +31,24 @@ from __future__ import annotations
 
 from ..errors import ControllerError
 from ..registry import Registry
-from .nmpc import NMPC
-from .qp_mpc import LTVMPC, OSQPMPC, QPMPC
 
 __all__ = ["CONTROLLERS", "make_controller", "prediction_library", "controller_names", "PREDICTIONS"]
 
 #: Prediction-model kinds a controller entry may name.
 PREDICTIONS = ("true", "linear", "nonlinear")
+
+
+def _imported(module: str, cls: str):
+    """A factory that imports ``module`` on first use (CasADi, scipy and OSQP load only when a
+    controller is built: ``sindyc-ev --help`` and the configuration checks stay fast)."""
+
+    def factory(model, cost=None, settings=None):
+        import importlib
+
+        return getattr(importlib.import_module(f"{__package__}.{module}"), cls)(model, cost, settings)
+    factory.__qualname__ = factory.__name__ = cls
+    factory.__doc__ = f"``{__package__}.{module}.{cls}(model, cost, settings)``."
+    return factory
 
 
 def _ltv_robust(model, cost=None, settings=None):
@@ -48,13 +59,13 @@ def _ltv_robust(model, cost=None, settings=None):
 
 #: ``factory(model, cost=None, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
-CONTROLLERS.add("nmpc", NMPC, description="NMPC, IPOPT on the implicit-midpoint transcription",
+CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"), description="NMPC, IPOPT on the implicit-midpoint transcription",
                 prediction="true", linear_model=False, robust=False, solver="IPOPT")
-CONTROLLERS.add("qp", QPMPC, description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
+CONTROLLERS.add("qp", _imported("qp_mpc", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
-CONTROLLERS.add("qp-osqp", OSQPMPC, description="the same QP given to OSQP directly",
+CONTROLLERS.add("qp-osqp", _imported("qp_mpc", "OSQPMPC"), description="the same QP given to OSQP directly",
                 prediction="linear", linear_model=True, robust=False, solver="OSQP")
-CONTROLLERS.add("ltv", LTVMPC, description="LTV-QP, real-time iteration on a nonlinear model, OSQP",
+CONTROLLERS.add("ltv", _imported("qp_mpc", "LTVMPC"), description="LTV-QP, real-time iteration on a nonlinear model, OSQP",
                 prediction="nonlinear", linear_model=False, robust=False, solver="OSQP")
 CONTROLLERS.add("ltv-robust", _ltv_robust, tags=("robust",),
                 description="LTV-QP with tube margins from identified one-step error bounds",

@@ -10,20 +10,21 @@ linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.data` (datasets),
 :mod:`.pipeline` (fit + validation report), :mod:`.plots`.
 """
 
-from .baselines import DMDcBaseline, JacobianBaseline, LinearModel, MLPBaseline, cruise_operating_point
-from .data import (DATASET_SIZES, IdentificationDataset, dataset_size, generate_dataset, load_dataset,
-                   make_trajectory, save_dataset)
-from .errors import IdentificationError
-from .estimator import DEFAULT_THRESHOLDS, LIBRARIES, SINDyCEstimator, SweepPoint
-from .export import SCHEMA, SCHEMA_VERSION, load_surrogate, save_surrogate
-from .features import FeatureSpec
-from .metrics import evaluate, mean_window_nrmse, nrmse
-from .rollout import rk4u, rollout, stepper, window_rollouts
-from .surrogate import Surrogate
+# Names resolve on first access (PEP 562), so that importing one submodule — e.g.
+# ``sindyc_ev.identification.export`` to load a surrogate — does not import pysindy,
+# scikit-learn or scipy through the estimator.
+from .._lazy import lazy_namespace  # noqa: E402
 
-__all__ = ["DMDcBaseline", "JacobianBaseline", "LinearModel", "MLPBaseline", "cruise_operating_point",
-           "DATASET_SIZES", "IdentificationDataset", "dataset_size", "generate_dataset", "load_dataset", "make_trajectory",
-           "save_dataset", "IdentificationError", "DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator",
-           "SweepPoint", "SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate", "FeatureSpec",
-           "evaluate", "mean_window_nrmse", "nrmse", "rk4u", "rollout", "stepper", "window_rollouts",
-           "Surrogate"]
+_SOURCES = {
+    "baselines": ("DMDcBaseline", "JacobianBaseline", "LinearModel", "MLPBaseline", "cruise_operating_point"),
+    "data": ("DATASET_SIZES", "IdentificationDataset", "dataset_size", "generate_dataset", "load_dataset",
+             "make_trajectory", "save_dataset"),
+    "errors": ("IdentificationError",),
+    "estimator": ("DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator", "SweepPoint"),
+    "export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),
+    "features": ("FeatureSpec",),
+    "metrics": ("evaluate", "mean_window_nrmse", "nrmse"),
+    "rollout": ("rk4u", "rollout", "stepper", "window_rollouts"),
+    "surrogate": ("Surrogate",),
+}
+__getattr__, __dir__, __all__ = lazy_namespace(__name__, _SOURCES, globals())

@@ -20,7 +20,6 @@ them exactly, as in a surrogate.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ..errors import IdentificationError
 from ..system import BaseSystem
@@ -55,6 +54,8 @@ def cruise_operating_point(model, v_mps: float = 15.0, soc_pct: float = 70.0, te
         u = np.zeros(model.n_inputs)
         u[ia] = f
         return model.rhs(x0, u)[iv]
+
+    from scipy.optimize import brentq
 
     f0 = brentq(accel, 0.0, 15000.0)
     u0 = np.zeros(model.n_inputs)
