@@ -184,7 +184,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small datasets (smoke run)")
     ap.add_argument("--models", default="general", help="comma-separated EV models (general, thermal)")
-    ap.add_argument("--libraries", default="linear,poly2,physics", help="comma-separated libraries")
+    ap.add_argument("--libraries", default="linear,poly2,physics,physics-convection",
+                    help="comma-separated libraries (physics-convection only on models that offer the features)")
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     ap.add_argument("--mlp-max-iter", type=int, default=1000, help="lbfgs iterations of the MLPs")
     ap.add_argument("--results", type=Path, default=None,
@@ -231,6 +232,8 @@ def main(argv=None) -> int:
             train, val = ds.trajectories("train"), ds.trajectories("validation")
             rows = []
             for lib in libs:
+                if lib == "physics-convection" and "convection" not in model.fit_hints.optional_features:
+                    continue  # the general model has no temperature, hence no convection features
                 for meth in methods:
                     t0 = time.perf_counter()
                     try:

@@ -593,9 +593,10 @@ class _VehiclePolicy:
     brake, with the supervisor that keeps the vehicle inside the envelope."""
 
     def __init__(self, model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard, soc_guard, temp_guard,
-                 thermostat_c):
+                 thermostat_c=None):
         self.model, self.t, self.dt_s, self.v_ref = model, t, dt_s, v_ref
-        self.thermostat_c = thermostat_c  # set point where the thermostat drives the cooling, else NaN
+        # the set point where a thermostat drives the cooling, NaN where the signal does
+        self.thermostat_c = np.full(t.size, np.nan) if thermostat_c is None else np.asarray(thermostat_c, float)
         self.base, self.cool, self.driver, self.bounds = base, cool, driver, bounds
         self.v_guard, self.soc_guard, self.temp_guard = v_guard, soc_guard, temp_guard
         self.integral = 0.0

@@ -267,11 +267,15 @@ class FitHints:
         experiment must stay inside a smaller range than the actuator's (default:
         the input bounds). Lotka–Volterra is excited with ``u ≥ 0``, as in Kaiser
         et al. (2018): a negative input may remove predators that do not exist.
+    optional_features : dict name -> tuple of ProductFeature, optional
+        Further physics features a registered library may add on request
+        (``physics-convection`` adds ``optional_features["convection"]``).
     """
 
     exclusion: Exclusion | None = None
     product_features: tuple = ()
     excitation_bounds: dict = field(default_factory=dict)
+    optional_features: dict = field(default_factory=dict)
 
 
 def _bounds_dict(value, names, what: str, system: str) -> dict[str, tuple[float, float]]:

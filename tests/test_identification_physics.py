@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, generate_dataset,
+from sindyc_ev.data import small_dataset_path
+from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, generate_dataset, load_dataset,
                                       load_surrogate, save_surrogate)
 from sindyc_ev.dynamics.models import PHYSICS_FEATURES, convection_features
 from sindyc_ev.params import EVParams
@@ -34,7 +35,7 @@ def _test_data(ds):
 
 def test_physics_library_has_the_power_products(physics):
     names = physics.feature_names_
-    expected = PHYSICS_FEATURES + convection_features(EVParams())
+    expected = PHYSICS_FEATURES
     for feat in expected:
         assert feat.name in names
     assert physics.powers_.shape == physics.offsets_.shape == (len(names), 6)
@@ -44,10 +45,26 @@ def test_physics_library_has_the_power_products(physics):
     assert np.all(physics.offsets_[:, 1:] == 0)
 
 
-def test_convection_feature_has_the_real_exponent(physics, thermal):
+@pytest.fixture(scope="module")
+def convection(thermal):
+    return SINDyCEstimator(library="physics-convection", thresholds=(0.0, 1e-3)).fit(
+        thermal.trajectories("train"), thermal.trajectories("validation"))
+
+
+def test_convection_library_adds_the_optional_features(convection, physics):
+    names = convection.feature_names_
+    assert [n for n in names if n not in physics.feature_names_] == [f.name for f in convection_features(EVParams())]
+    with pytest.raises(IdentificationError, match="optional 'convection' features"):
+        general = load_dataset(small_dataset_path())
+        SINDyCEstimator(library="physics-convection").fit(general.trajectories("train"),
+                                                          general.trajectories("validation"))
+
+
+def test_convection_feature_has_the_real_exponent(convection, thermal):
     """h(v)·T of eq. (11): (v² + w²)^(0.89/2) · (T − μ_T)/σ_T, exactly, in numpy and CasADi."""
     import casadi as ca
 
+    physics = convection
     x, u, _ = _test_data(thermal)
     sur = physics.surrogate_
     k = physics.feature_names_.index("h(v_mps) temp_c")

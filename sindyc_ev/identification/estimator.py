@@ -450,7 +450,8 @@ class SINDyCEstimator(BaseEstimator):
         check_excitation(x_all, u_all, y_all, library_states, inputs)
         variables = list(library_states) + list(inputs)
         plan = LibraryPlan(self.library, variables, len(library_states), inputs_linear=self.inputs_linear,
-                           product_features=sysm.fit_hints.product_features)
+                           product_features=sysm.fit_hints.product_features,
+                           optional_features=sysm.fit_hints.optional_features)
         scale_vars = plan.is_polynomial if self.scale == "auto" else bool(self.scale)
         scale_targets = self.scale is not False
         self.x_center_, self.x_scale_, self.u_scale_, y_scale_lib = scaling(
