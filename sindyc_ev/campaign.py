@@ -39,6 +39,7 @@ from .control.horizon import MPCSettings
 from .control.registry import CONTROLLERS, controller_names, prediction_library
 from .errors import UsageError
 from .faults import FaultRates, FaultSchedule
+from .health import HealthCriteria, assess, percent_change
 from .robust import ParameterBox, TubeSettings, perturbed_params
 
 __all__ = ["ScenarioSettings", "Scenario", "draw_scenarios", "CampaignContext", "prepare_campaign",
@@ -222,6 +223,8 @@ class CampaignContext:
     keep_traces: bool = True
     info: dict = field(default_factory=dict)
     system_file: str | None = None
+    health: HealthCriteria = field(default_factory=HealthCriteria)
+    stops: str = "creep"
 
     def make_plant(self, params):
         """The plant with ``params`` (a registered vehicle, or the user's file ``system_file``)."""
@@ -250,7 +253,8 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
                      mpc_settings: MPCSettings | None = None, tube_settings: TubeSettings | None = None,
                      force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
                      violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
-                     keep_traces: bool = True, params=None) -> CampaignContext:
+                     keep_traces: bool = True, params=None,
+                     health: HealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
     """Plan, identify and compute the tube margins once; return the shared context.
 
     Parameters
@@ -306,7 +310,9 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
         plant = make_model(model, params)
     cyc = _cycle(cycle, duration_s)
     t0 = time.perf_counter()
-    plan = plan_trip(plant, cyc)
+    from .control.settings import PlannerSettings
+
+    plan = plan_trip(plant, cyc, PlannerSettings(stops=stops))
     traj = plan.to_trajectory()
     info: dict = {"plan": {"status": plan.status, "battery_energy_wh": float(plan.battery_energy_wh),
                            "wall_s": time.perf_counter() - t0}}
@@ -331,7 +337,7 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     return CampaignContext(model, plant.params.to_dict(), cycle, duration_s, np.asarray(traj.time_s),
                            np.asarray(traj.states), np.asarray(traj.inputs), float(plan.battery_energy_wh),
                            predictions, settings, ss, violation_tol_mps, step_budget_s, keep_traces, info,
-                           system)
+                           system, health or HealthCriteria(), stops)
 
 
 def scenario_plant(ctx: CampaignContext, scenario: Scenario):
@@ -350,7 +356,8 @@ def scenario_road(ctx: CampaignContext, scenario: Scenario, cycle=None):
 
     ss = ctx.scenario_settings
     return perturbed_road(cycle if cycle is not None else _load_cycle(ctx), scenario.road_seed,
-                          max_deviation_mps=ss.road_deviation_mps, slowdown_prob=ss.slowdown_prob)
+                          max_deviation_mps=ss.road_deviation_mps, slowdown_prob=ss.slowdown_prob,
+                          stops=ctx.stops)
 
 
 def _controller(ctx: CampaignContext, name: str):
@@ -405,12 +412,14 @@ def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
                               noise_seed=scenario.noise_seed, violation_tol_mps=ctx.violation_tol_mps,
                               progress=False, faults=faults, step_budget_s=ctx.step_budget_s)
     m = res.metrics
+    verdict = assess(m, ctx.health, states=res.trajectory.states, time_s=res.trajectory.time_s)
+    pct, _ = percent_change(m["battery_energy_wh"], ctx.plan_energy_wh)
     row = {"controller": controller, "scenario": scenario.index}
     row.update({k: v for k, v in scenario.as_dict().items() if k != "index"})
     row.update({
+        "health_ok": bool(verdict["ok"]), "health_reasons": "; ".join(verdict["reasons"]) or None,
         "battery_energy_wh": m["battery_energy_wh"],
-        "energy_vs_plan_pct": 100.0 * (m["battery_energy_wh"] / ctx.plan_energy_wh - 1.0)
-        if ctx.plan_energy_wh else float("nan"),
+        "energy_vs_plan_pct": pct if verdict["ok"] else None,
         "final_soc_pct": m["final_soc_pct"], "distance_m": m["distance_m"],
         "final_distance_error_m": m["final_distance_error_m"], "band_violations": m["band_violations"],
         "max_band_violation_mps": m["max_band_violation_mps"], "fallback_steps": m["fallback_steps"],
@@ -509,9 +518,40 @@ def run_campaign(ctx: CampaignContext, controllers, scenarios, *, jobs: int = 1,
     else:
         from joblib import Parallel, delayed
 
-        rows = Parallel(n_jobs=jobs, backend="loky")(delayed(run_task)(ctx, c, s) for c, s in tasks)
+        try:
+            rows = Parallel(n_jobs=jobs, backend="loky")(delayed(run_task)(ctx, c, s) for c, s in tasks)
+        except BaseException:  # Ctrl-C, SIGTERM (raised as KeyboardInterrupt), a failed task
+            _stop_loky_workers()
+            raise
         backend = f"joblib-loky({jobs})"
     return CampaignResult(list(rows), list(scenarios), names, ctx, backend, time.perf_counter() - t0)
+
+
+def _stop_loky_workers() -> None:
+    """Kill joblib's reusable loky workers, so that none is left running after an interrupted campaign."""
+    try:
+        from joblib.externals.loky import get_reusable_executor
+
+        get_reusable_executor().shutdown(wait=False, kill_workers=True)
+    except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
+        pass
+
+
+def connect_dask(address: str, timeout_s: float = 10.0):
+    """A ``distributed.Client`` on ``address``, or a :class:`UsageError` saying it cannot be reached.
+
+    Checked before any work. A Dask scheduler runs the pickled tasks it is given and its workers
+    unpickle what it sends: connect only to a scheduler you trust (your own cluster).
+    """
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise UsageError("--dask needs the dask extra: pip install 'sindyc-ev[dask]'") from exc
+    try:
+        return Client(address, timeout=f"{timeout_s:g}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsageError(f"cannot reach the Dask scheduler at {address!r} ({type(exc).__name__}: "
+                         f"{str(exc)[:120]}); start it (dask scheduler) or fix the address") from exc
 
 
 def deterministic_rows(rows) -> list[dict]:
@@ -523,8 +563,11 @@ def deterministic_rows(rows) -> list[dict]:
     return out
 
 
-def _stats(values) -> dict:
-    a = np.asarray(values, dtype=float)
+def _stats(values) -> dict | None:
+    """mean, p95, worst (max), min of the values given (``None`` entries left out; ``None`` if none)."""
+    a = np.asarray([v for v in values if v is not None], dtype=float)
+    if a.size == 0:
+        return None
     return {"mean": float(a.mean()), "p95": float(np.percentile(a, 95)), "worst": float(a.max()),
             "min": float(a.min())}
 
@@ -532,8 +575,10 @@ def _stats(values) -> dict:
 def summarise(table, controllers) -> dict:
     """Aggregates per controller and the cost of robustness.
 
-    Per controller: ``battery_energy_wh`` and ``energy_vs_plan_pct`` (mean, p95, worst = max,
-    min), ``max_band_violation_mps`` (mean, p95, worst), ``band_violations`` (total, worst,
+    Per controller: ``failed_scenarios`` (the scenarios whose run failed its health criteria,
+    :mod:`sindyc_ev.health`: their numbers are not results and are left out of every statistic),
+    ``battery_energy_wh`` and ``energy_vs_plan_pct`` (mean, p95, worst = max,
+    min, over the healthy scenarios; ``None`` when none is), ``max_band_violation_mps`` (mean, p95, worst), ``band_violations`` (total, worst,
     scenarios with any), ``abs_final_distance_error_m`` (mean, p95, worst), ``fallback_steps``
     and ``failed_steps`` totals, fault totals, step times (median of medians, p95 of p95s,
     max). For each ``X``/``X-robust`` pair present: the paired energy difference in %
@@ -541,14 +586,20 @@ def summarise(table, controllers) -> dict:
     """
     out: dict = {"controllers": {}}
     for c in controllers:
-        rows = [r for r in table if r["controller"] == c]
+        every = [r for r in table if r["controller"] == c]
+        if not every:
+            continue
+        rows = [r for r in every if r.get("health_ok", True)]
+        failed = [{"scenario": int(r["scenario"]), "reasons": r.get("health_reasons")} for r in every
+                  if not r.get("health_ok", True)]
         if not rows:
+            out["controllers"][c] = {"scenarios": len(every), "failed_scenarios": failed, "healthy_scenarios": 0}
             continue
         col = lambda k: [r[k] for r in rows]  # noqa: E731
         viol = np.array(col("band_violations"))
         faults = {k[len("faults_"):]: int(sum(r[k] for r in rows)) for k in rows[0] if k.startswith("faults_")}
         out["controllers"][c] = {
-            "scenarios": len(rows),
+            "scenarios": len(every), "healthy_scenarios": len(rows), "failed_scenarios": failed,
             "battery_energy_wh": _stats(col("battery_energy_wh")),
             "energy_vs_plan_pct": _stats(col("energy_vs_plan_pct")),
             "max_band_violation_mps": _stats(col("max_band_violation_mps")),
@@ -566,9 +617,12 @@ def summarise(table, controllers) -> dict:
     pairs = {}
     for c in controllers:
         if c.endswith("-robust") and c[:-len("-robust")] in controllers:
-            nom = {r["scenario"]: r for r in table if r["controller"] == c[:-len("-robust")]}
-            rob = {r["scenario"]: r for r in table if r["controller"] == c}
+            nom = {r["scenario"]: r for r in table if r["controller"] == c[:-len("-robust")]
+                   and r.get("health_ok", True)}
+            rob = {r["scenario"]: r for r in table if r["controller"] == c and r.get("health_ok", True)}
             common = sorted(set(nom) & set(rob))
+            if not common:
+                continue
             d = np.array([100.0 * (rob[k]["battery_energy_wh"] / nom[k]["battery_energy_wh"] - 1.0)
                           for k in common])
             pairs[c] = {"nominal": c[:-len("-robust")], "scenarios": len(common),
@@ -605,8 +659,10 @@ def plot_campaign(result: CampaignResult, out_dir: str | Path) -> list[Path]:
             ("final_distance_error_m", "final distance error [m]"))
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, (k, label) in zip(axes, keys):
-        data = [[r[k] for r in table if r["controller"] == c] for c in names]
-        ax.boxplot(data, whis=(0, 100))
+        # healthy runs only: a failed run's numbers are not results (they are listed in campaign.json)
+        data = [[r[k] for r in table if r["controller"] == c and r.get("health_ok", True) and r[k] is not None]
+                for c in names]
+        ax.boxplot([d if d else [np.nan] for d in data], whis=(0, 100))
         for i, d in enumerate(data):
             ax.plot(np.full(len(d), i + 1) + np.linspace(-0.15, 0.15, len(d)), d, ".", ms=3, alpha=0.6)
         ax.set_xticks(range(1, len(names) + 1), names, rotation=20)
@@ -623,6 +679,9 @@ def plot_campaign(result: CampaignResult, out_dir: str | Path) -> list[Path]:
         cyc = _load_cycle(result.context)
         by_index = {s.index: s for s in result.scenarios}
         for ax, c in zip(axes[:, 0], names):
+            if "worst_scenario" not in summ[c]:  # every scenario of c failed
+                ax.set_title(f"{c}: every scenario FAILED (campaign.json: failed_scenarios)", fontsize=9)
+                continue
             k = summ[c]["worst_scenario"]
             road = scenario_road(result.context, by_index[k], cyc)
             row = next(r for r in result.rows if r["controller"] == c and r["scenario"] == k)

@@ -41,6 +41,7 @@ from tqdm.auto import tqdm
 
 from .control.base import Controller, StepRecord
 from .control.costs import state_limits
+from .dynamics.energy import audit_or_none
 from .errors import InjectedFault, UsageError
 from .faults import FaultSchedule
 from .io import atomic_write_text, write_json
@@ -284,6 +285,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     envelope = _envelope_check(getattr(controller, "model", None), plant)
     outside = 0 if envelope is not None else None
     wall0 = time.perf_counter()
+    stopped_at = None
     bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress,
                leave=False)
     for k in bar:
@@ -304,11 +306,19 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
         states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
+        if not np.all(np.isfinite(states[k + 1])):  # stop: nothing after a non-finite state is a result
+            states[k + 2:] = np.nan
+            inputs[k + 1:] = np.nan
+            stopped_at = float(t[k + 1])
+            break
     bar.close()
-    inputs[-1] = inputs[-2] if n_steps else 0.0
+    if n_steps and np.all(np.isfinite(inputs[-2])):
+        inputs[-1] = inputs[-2]
+    elif not n_steps:
+        inputs[-1] = 0.0
     counts["timeout"] = counts["timeout_injected"] + counts["timeout_budget"]
     meta = {"controller": controller.name, "dt_s": float(t[1] - t[0]) if n_steps else None,
-            "substeps": substeps}
+            "substeps": substeps, "stopped_nonfinite_at_s": stopped_at}
     meta.update(metadata or {})
     traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
                       tuple(getattr(plant, "column_order", ())))
@@ -360,6 +370,7 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
                                  step_budget_s=step_budget_s, metadata={"road": road.name})
     metrics = closed_loop_metrics(trace.trajectory, trace.records, plant, road, trace.wall_s, violation_tol_mps)
+    metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps

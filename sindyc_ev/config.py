@@ -19,6 +19,14 @@ defaults to the value printed by ``sindyc-ev config --default``:
     which controllers run and on which prediction model (:class:`ControllersSection`).
 ``[road]``
     the perturbed road (:class:`RoadSection`).
+``[limits]``
+    ``lift = true`` lifts the safety bounds on sizes (:class:`LimitsSection`, checked by
+    :meth:`StudyConfig.check_limits`); printed only when set.
+
+Beyond each value on its own, a configuration is checked as a whole before any work
+(:meth:`StudyConfig.check_initial_state`, :meth:`StudyConfig.check_limits`): the trip's
+initial state within every controller's bounds, a cycle long enough for a plan, and sizes
+within the limits below — what ``sindyc-ev config --check`` and ``run`` refuse.
 
 Unknown sections or keys and values of the wrong type raise :class:`ConfigError`
 naming the section and the key and listing the valid ones. Single values are
@@ -46,6 +54,7 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import os
 import re
 import textwrap
 import tomllib
@@ -55,17 +64,20 @@ from pathlib import Path
 from .control.horizon import MPCSettings
 from .control.registry import CONTROLLERS
 from .control.settings import PlannerSettings
+from .cycles import MIN_PLAN_DURATION_S as _MIN_PLAN_DURATION_S
 from .dynamics.models import EV_DEFAULT_LIBRARY
-from .errors import ConfigError, MissingFileError
-from .identification.data import dataset_size
+from .errors import ConfigError, DataError, MissingFileError
+from .health import HealthCriteria
+from .identification.data import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
 from .identification.libraries import LIBRARIES
 from .params import (PARAM_GROUPS, BatteryParams, EVParams, PowertrainParams, RbattRegression, SmoothingParams,
                      ThermalParams, VehicleParams)
+from .safe_load import MAX_TOML_BYTES, read_text, snippet
 from .signals import SIGNALS
 from .systems import SYSTEMS
 
 __all__ = ["ConfigError", "StudySection", "IdentificationSection", "ControllersSection",
-           "RoadSection", "StudyConfig", "load_config", "loads_config", "default_config_toml",
+           "RoadSection", "LimitsSection", "StudyConfig", "MAX_HORIZON_STEPS", "MIN_PLAN_DURATION_S", "load_config", "loads_config", "default_config_toml",
            "PREDICTION_LIBRARIES", "parse_settings", "apply_settings", "load_params", "params_toml"]
 
 #: Surrogate libraries a controller may predict with (besides ``"true"``): the registered ones.
@@ -74,6 +86,13 @@ PREDICTION_LIBRARIES = LIBRARIES.names()
 _MODELS = SYSTEMS.names("vehicle")
 #: Training signals (the test-only ``cycle`` excluded).
 _SIGNALS = tuple(k for k in SIGNALS.names() if "reference" not in SIGNALS.get(k).tags)
+#: Longest MPC horizon without ``[limits] lift = true``: 500 steps (8 min at 1 s), 25 times the
+#: default of 20. Every step's problem grows with the horizon (variables and constraints ∝ H, a
+#: QP's factorisation faster than that), and a horizon of 10 000 was accepted without a word.
+MAX_HORIZON_STEPS = 500
+#: Shortest stretch of cycle a study plans (``[study] duration_s`` when not 0, ``quick_duration_s``):
+#: :data:`sindyc_ev.cycles.MIN_PLAN_DURATION_S`, 20 s (``quick_duration_s = 1`` divided by zero).
+MIN_PLAN_DURATION_S = _MIN_PLAN_DURATION_S
 
 
 def _default_predictions() -> dict:
@@ -204,6 +223,8 @@ class IdentificationSection:
             _fail(s, "signal", f"must be one of {', '.join(_SIGNALS)}, got {self.signal!r}")
         if self.kind not in ("continuous", "discrete"):
             _fail(s, "kind", f"must be 'continuous' or 'discrete', got {self.kind!r}")
+        if self.seed < 0:
+            _fail(s, "seed", f"must be >= 0 (numpy's random generators take no negative seed), got {self.seed!r}")
         for name in ("n_train", "quick_n_train"):
             if getattr(self, name) < 1:
                 _fail(s, name, f"must be >= 1, got {getattr(self, name)!r}")
@@ -284,8 +305,28 @@ class RoadSection:
             _fail("road", "perturbed_seeds", "is empty and nominal = false: no road to drive")
         if len(set(self.perturbed_seeds)) != len(self.perturbed_seeds):
             _fail("road", "perturbed_seeds", f"lists a seed twice: {list(self.perturbed_seeds)}")
+        negative = [k for k in self.perturbed_seeds if k < 0]
+        if negative:
+            _fail("road", "perturbed_seeds", f"seeds must be >= 0 (numpy's random generators take no negative "
+                  f"seed), got {negative[0]!r}")
         if not (math.isfinite(self.max_deviation_mps) and self.max_deviation_mps >= 0):
             _fail("road", "max_deviation_mps", f"must be >= 0, got {self.max_deviation_mps!r}")
+
+
+@dataclass(frozen=True)
+class LimitsSection:
+    """The ``[limits]`` section: the safety bounds on sizes.
+
+    Parameters
+    ----------
+    lift : bool, default=false
+        Accept sizes beyond the safety bounds (``[mpc] horizon_steps`` <= 500, ``n_train`` and
+        ``quick_n_train`` <= 1000, ``duration_s`` and ``quick_duration_s`` <= 1e5 s per run, at
+        most 1e7 training samples): set it to true, or pass ``--set limits.lift=true``, for a
+        study that really needs them (memory and time grow with each).
+    """
+
+    lift: bool = False
 
 
 # -- sections, in file order: (section name, class, attribute of StudyConfig, sub-attribute)
@@ -302,6 +343,8 @@ _SECTIONS = (
     ("mpc", MPCSettings, "mpc", None),
     ("controllers", ControllersSection, "controllers", None),
     ("road", RoadSection, "road", None),
+    ("health", HealthCriteria, "health", None),
+    ("limits", LimitsSection, "limits", None),
 )
 _SECTION_TITLES = {
     "study": "What is studied",
@@ -316,6 +359,8 @@ _SECTION_TITLES = {
     "mpc": "Low-level receding-horizon controllers",
     "controllers": "Which controllers run, and their prediction models",
     "road": "Roads driven in closed loop",
+    "health": "When a closed loop counts as FAILED (exit 1, marked in the report, never a result)",
+    "limits": "Safety bounds on sizes (horizon, dataset): lift = true accepts larger values",
 }
 
 
@@ -334,6 +379,9 @@ class StudyConfig:
     mpc : MPCSettings
     controllers : ControllersSection
     road : RoadSection
+    health : HealthCriteria
+        ``[health]``: when a closed loop counts as failed (:mod:`sindyc_ev.health`).
+    limits : LimitsSection
     """
 
     study: StudySection = field(default_factory=StudySection)
@@ -343,6 +391,8 @@ class StudyConfig:
     mpc: MPCSettings = field(default_factory=MPCSettings)
     controllers: ControllersSection = field(default_factory=ControllersSection)
     road: RoadSection = field(default_factory=RoadSection)
+    health: HealthCriteria = field(default_factory=HealthCriteria)
+    limits: LimitsSection = field(default_factory=LimitsSection)
 
     def __post_init__(self) -> None:
         if self.params.power_reading != self.study.power_reading:
@@ -358,6 +408,67 @@ class StudyConfig:
         if self.mpc.dt_s != self.identification.dt_s:
             _fail("mpc", "dt_s", f"must equal [identification] dt_s = {self.identification.dt_s} "
                   f"(the surrogates' step), got {self.mpc.dt_s}")
+        self.check_initial_state()
+        self.check_limits()
+
+    def check_initial_state(self) -> None:
+        """Refuse a trip that starts outside a controller's bounds or is too short to plan.
+
+        The initial SOC (``[study] soc0_pct``) must lie strictly above the SOC floors of the
+        planner and of the MPC (``[planner] min_soc_pct``, ``[mpc] min_soc_pct``) and at most at
+        ``[planner] max_soc_pct``; for a thermal model the initial temperature (the ambient,
+        ``[thermal] ambient_temp_c``) within ``[planner]`` and ``[mpc]`` ``min_temp_c``..``max_temp_c``;
+        the cycle driven (``[study] duration_s`` when not 0, ``quick_duration_s``) at least
+        :data:`MIN_PLAN_DURATION_S`. These are not safety bounds: ``[limits] lift`` does not lift them.
+        """
+        soc0 = self.study.soc0_pct
+        for section, floor in (("planner", self.planner.min_soc_pct), ("mpc", self.mpc.min_soc_pct)):
+            if floor >= soc0:
+                _fail(section, "min_soc_pct", f"{floor:g} % is at or above the trip's initial SOC ([study] "
+                      f"soc0_pct = {soc0:g} %): the trip would start below the floor and every step would fail; "
+                      f"lower min_soc_pct or raise soc0_pct")
+        if soc0 > self.planner.max_soc_pct:
+            _fail("planner", "max_soc_pct", f"{self.planner.max_soc_pct:g} % is below the trip's initial SOC "
+                  f"([study] soc0_pct = {soc0:g} %); raise max_soc_pct or lower soc0_pct")
+        if self.study.model != "general":
+            temp0 = self.params.thermal.ambient_temp_c
+            for section, obj in (("planner", self.planner), ("mpc", self.mpc)):
+                if not obj.min_temp_c <= temp0 <= obj.max_temp_c:
+                    _fail(section, "min_temp_c", f"with max_temp_c, {obj.min_temp_c:g}..{obj.max_temp_c:g} °C does "
+                          f"not contain the initial battery temperature ([thermal] ambient_temp_c = {temp0:g} °C)")
+        for key in ("duration_s", "quick_duration_s"):
+            v = getattr(self.study, key)
+            if v and v < MIN_PLAN_DURATION_S:
+                _fail("study", key, f"{v:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
+                      "(the controllers' default horizon)" + (" or 0 for the whole cycle" if key == "duration_s"
+                                                              else ""))
+
+    def check_limits(self) -> None:
+        """Refuse sizes beyond the safety bounds unless ``[limits] lift = true``.
+
+        Bounds: ``[mpc] horizon_steps`` <= :data:`MAX_HORIZON_STEPS`; ``[identification]``
+        ``n_train`` and ``quick_n_train`` <= :data:`~sindyc_ev.identification.data.MAX_N_TRAIN`,
+        ``duration_s`` and ``quick_duration_s`` <= :data:`~sindyc_ev.identification.data.MAX_RUN_DURATION_S`,
+        and n_train × duration_s / dt_s <= :data:`~sindyc_ev.identification.data.MAX_TRAIN_SAMPLES`
+        (each reason is in its constant's comment). Lift them with ``[limits] lift = true`` (on the
+        command line ``--set limits.lift=true``).
+        """
+        if self.limits.lift:
+            return
+        lift = "; a safety bound (memory and time grow with it): set [limits] lift = true to go beyond it"
+        if self.mpc.horizon_steps > MAX_HORIZON_STEPS:
+            _fail("mpc", "horizon_steps", f"{self.mpc.horizon_steps} is above {MAX_HORIZON_STEPS} steps" + lift)
+        ident = self.identification
+        for key, limit in (("n_train", MAX_N_TRAIN), ("quick_n_train", MAX_N_TRAIN),
+                           ("duration_s", MAX_RUN_DURATION_S), ("quick_duration_s", MAX_RUN_DURATION_S)):
+            if getattr(ident, key) > limit:
+                _fail("identification", key, f"{getattr(ident, key):,} is above {limit:,.0f}" + lift)
+        for n, d, keys in ((ident.n_train, ident.duration_s, "n_train × duration_s"),
+                           (ident.quick_n_train, ident.quick_duration_s, "quick_n_train × quick_duration_s")):
+            samples = n * d / ident.dt_s
+            if samples > MAX_TRAIN_SAMPLES:
+                _fail("identification", keys.split(" ")[0], f"{keys} / dt_s = {samples:.3g} training samples, above "
+                      f"{MAX_TRAIN_SAMPLES:.0e}" + lift)
 
     # -- what a run uses
     @property
@@ -403,11 +514,16 @@ class StudyConfig:
         return out
 
     def to_toml(self, comments: bool = True) -> str:
-        """The configuration as a TOML document every key of which is set (fully resolved)."""
+        """The configuration as a TOML document every key of which is set (fully resolved).
+
+        The ``[limits]`` section appears only when it differs from its default (limits not
+        lifted), so that a study's file says so when its safety bounds were lifted."""
         lines = ["# sindyc-ev study configuration (`sindyc-ev run --config FILE`).",
                  "# Every key is optional; omitted keys take the values shown here.", ""]
         data = self.to_dict()
         for name, cls, _, _ in _SECTIONS:
+            if name == "limits" and self.limits == LimitsSection():
+                continue
             docs = _param_docs(cls) if comments else {}
             if comments:
                 lines.append(f"# -- {_SECTION_TITLES[name]}")
@@ -480,33 +596,33 @@ def _coerce(section: str, key: str, value, default):
         return type(v).__name__
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            _fail(section, key, f"must be true or false, got {value!r} ({kind(value)})")
+            _fail(section, key, f"must be true or false, got {snippet(value)} ({kind(value)})")
     elif isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            _fail(section, key, f"must be an integer, got {value!r} ({kind(value)})")
+            _fail(section, key, f"must be an integer, got {snippet(value)} ({kind(value)})")
     elif isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            _fail(section, key, f"must be a number, got {value!r} ({kind(value)})")
+            _fail(section, key, f"must be a number, got {snippet(value)} ({kind(value)})")
         return float(value)
     elif isinstance(default, str):
         if not isinstance(value, str):
-            _fail(section, key, f"must be a string, got {value!r} ({kind(value)})")
+            _fail(section, key, f"must be a string, got {snippet(value)} ({kind(value)})")
     elif isinstance(default, tuple):
         if not isinstance(value, list):
-            _fail(section, key, f"must be an array, e.g. {_toml_value(list(default))}, got {value!r}")
+            _fail(section, key, f"must be an array, e.g. {_toml_value(list(default))}, got {snippet(value)}")
         item = default[0] if default else None
         if isinstance(item, str) and not all(isinstance(v, str) for v in value):
-            _fail(section, key, f"must be an array of strings, got {value!r}")
+            _fail(section, key, f"must be an array of strings, got {snippet(value)}")
         if isinstance(item, int) and not isinstance(item, bool) and not all(
                 isinstance(v, int) and not isinstance(v, bool) for v in value):
-            _fail(section, key, f"must be an array of integers, got {value!r}")
+            _fail(section, key, f"must be an array of integers, got {snippet(value)}")
         if (item is None or isinstance(item, float)) and not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            _fail(section, key, f"must be an array of numbers, got {value!r}")
+            _fail(section, key, f"must be an array of numbers, got {snippet(value)}")
         return tuple(float(v) if isinstance(item, float) or item is None else v for v in value)
     elif isinstance(default, dict):
         if not isinstance(value, dict):
-            _fail(section, key, f"must be a table [{section}.{key}], got {value!r}")
+            _fail(section, key, f"must be a table [{section}.{key}], got {snippet(value)}")
         return {**default, **value}
     return value
 
@@ -609,15 +725,25 @@ PARAM_SECTIONS = tuple(PARAM_GROUPS)
 
 
 def _read_toml(path: Path, what: str) -> dict:
+    """A TOML file as a dict: read by :func:`sindyc_ev.safe_load.read_text` (a missing file or a
+    folder raises :class:`~sindyc_ev.errors.MissingFileError`; unreadable, larger than 1 MB, not
+    UTF-8 or not TOML: :class:`ConfigError`)."""
     path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(f"{what} {path} not found" + (" (it is a directory)" if path.is_dir() else ""))
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        text = read_text(path, what, max_bytes=MAX_TOML_BYTES)
+    except MissingFileError:
+        if os.path.isdir(path):
+            raise MissingFileError(f"{what} {path} is a directory, not a file; give the path of the TOML file "
+                                   "itself") from None
+        raise MissingFileError(f"{what} {path} not found") from None
+    except DataError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read it: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: invalid TOML: nested too deeply") from None
 
 
 def load_params(path: str | Path | None = None, settings=(), *, base: EVParams | None = None) -> EVParams:
@@ -678,6 +804,8 @@ def loads_config(text: str, source: str = "configuration", settings=()) -> Study
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: invalid TOML: nested too deeply") from None
     if settings:
         data = apply_settings(data, parse_settings(settings))
     return StudyConfig.from_dict(data, source)

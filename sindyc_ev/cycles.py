@@ -16,13 +16,19 @@ A cycle is tracked inside a speed band (thesis §4.1: speed ±1.5 m/s) and must
 end within ±2 m of the reference distance; see :meth:`DriveCycle.band` and
 :meth:`DriveCycle.final_distance_bounds`.
 
-User CSVs need a ``t_s`` column and exactly one speed column: ``speed_mps``,
-``speed_kmh`` or ``speed_mph``.  Extra columns are ignored.
+User CSVs need a ``t_s`` column (seconds) and exactly one speed column: ``speed_mps``,
+``speed_kmh`` or ``speed_mph``.  Extra columns are ignored.  A file is read through
+:mod:`sindyc_ev.safe_load` (at most :data:`~sindyc_ev.safe_load.MAX_CYCLE_ROWS` samples) and
+checked to be a plausible car's speed trace before anything is computed from it: at least
+:data:`MIN_CSV_SAMPLES` samples, strictly increasing finite time in seconds (a median step of
+:data:`MAX_MEDIAN_DT_S` or more is refused as milliseconds; above :data:`WARN_MEDIAN_DT_S` a
+warning says the trace is coarse), finite non-negative speeds, a peak of at most
+:data:`PLAUSIBLE_MAX_SPEED_MPS` and no acceleration or deceleration above
+:data:`PLAUSIBLE_MAX_ACCEL_MPS2` (both usually mean km/h in a ``speed_mps`` column).
 """
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 import os
@@ -36,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import CycleError
+from .safe_load import MAX_CSV_BYTES, MAX_CYCLE_ROWS, read_csv_rows, snippet
 
 __all__ = ["CYCLE_NAMES", "CycleError", "DriveCycle", "list_cycles", "load_cycle"]
 
@@ -58,7 +65,20 @@ MPS_PER_MPH = 0.44704  # exact (1 mile = 1609.344 m)
 _SPEED_COLUMNS = {"speed_mps": 1.0, "speed_kmh": MPS_PER_KMH, "speed_mph": MPS_PER_MPH}
 _UNIT_LABEL = {"speed_mps": "m/s", "speed_kmh": "km/h", "speed_mph": "mph"}
 PLAUSIBLE_MAX_SPEED_MPS = 60.0  # 216 km/h; above this a unit mix-up is far likelier
+#: Largest |dv/dt| of a user cycle [m/s²]: 10 m/s² is beyond a road car's grip (about 1 g); the
+#: shipped cycles peak at 3.8 m/s² (US06), and km/h read as m/s multiplies accelerations by 3.6.
+PLAUSIBLE_MAX_ACCEL_MPS2 = 10.0
+#: Fewest samples of a user cycle: 3 (two steps; a 2-sample trace is no trip to plan).
+MIN_CSV_SAMPLES = 3
+#: A median time step above this [s] loads with a warning (drive cycles are sampled at 1 Hz or faster).
+WARN_MEDIAN_DT_S = 10.0
+#: A median time step of this or more [s] is refused: the time is in milliseconds, not seconds.
+MAX_MEDIAN_DT_S = 100.0
+#: Shortest stretch of a cycle that is planned and driven (``--duration``, ``[study] duration_s``):
+#: 20 s, the controllers' default horizon; shorter trips make every ratio of a report meaningless.
+MIN_PLAN_DURATION_S = 20.0
 _DT_RTOL = 1e-6  # relative tolerance on a "uniform" time step
+_KMH_HINT = "if the speed is in km/h name the column speed_kmh (speed_mph for mph)"
 
 
 def _sample(i: int) -> str:
@@ -66,11 +86,12 @@ def _sample(i: int) -> str:
 
 
 def _check_samples(
-    time_s: np.ndarray, speed_mps: np.ndarray, where: Callable[[int], str], unit: str = "m/s"
+    time_s: np.ndarray, speed_mps: np.ndarray, where: Callable[[int], str], unit: str = "m/s",
+    min_samples: int = 2,
 ) -> None:
     """Raise :class:`CycleError` unless the samples form a valid speed trace.
 
-    Checks shape, finiteness, non-negative speed, at least two samples and
+    Checks shape, finiteness, non-negative speed, at least ``min_samples`` samples and
     strictly increasing time.  ``where(i)`` names sample ``i`` in messages.
     """
     if time_s.ndim != 1 or time_s.shape != speed_mps.shape:
@@ -91,9 +112,14 @@ def _check_samples(
             f"{where(neg[0])}: negative speed {speed_mps[neg[0]]:g} {unit}; speeds must be >= 0 "
             f"(reverse driving is not supported; clip sensor noise to 0)"
         )
-    if time_s.size < 2:
-        raise CycleError(f"a drive cycle needs at least 2 samples, got {time_s.size}")
-    back = np.flatnonzero(np.diff(time_s) <= 0)
+    if time_s.size < min_samples:
+        raise CycleError(f"a drive cycle needs at least {min_samples} samples, got {time_s.size}")
+    with np.errstate(over="ignore", invalid="ignore"):  # steps beyond 1.8e308 s overflow to inf (checked below)
+        steps = np.diff(time_s)
+    if not np.all(np.isfinite(steps)):
+        raise CycleError(f"time values up to {np.abs(time_s).max():g} s are too large to subtract; t_s must be "
+                         "the time in seconds")
+    back = np.flatnonzero(steps <= 0)
     if back.size:
         i = back[0] + 1
         raise CycleError(
@@ -294,24 +320,43 @@ def load_cycle(name_or_path: str | os.PathLike, *, resample: bool = False) -> Dr
     Raises
     ------
     CycleError
-        Unknown name or missing file, missing/ambiguous columns, non-numeric,
-        NaN or infinite values, negative speeds, fewer than 2 samples,
-        non-increasing or non-uniform time, or a ``speed_mps`` column whose
-        values look like km/h or mph (peak above 60 m/s = 216 km/h).  Speeds
-        between 50 and 60 m/s load; :meth:`DriveCycle.band` clips them.
+        Unknown name, missing file, a folder, an unreadable or oversized file
+        (more than :data:`~sindyc_ev.safe_load.MAX_CYCLE_ROWS` samples), missing or
+        ambiguous columns, non-numeric, NaN or infinite values, negative speeds,
+        fewer than :data:`MIN_CSV_SAMPLES` samples, non-increasing or non-uniform
+        time, time in milliseconds (median step >= :data:`MAX_MEDIAN_DT_S`), or
+        speeds that look like km/h or mph: a peak above
+        :data:`PLAUSIBLE_MAX_SPEED_MPS` (216 km/h) or a step with |dv/dt| above
+        :data:`PLAUSIBLE_MAX_ACCEL_MPS2`.  Speeds between 50 and 60 m/s load;
+        :meth:`DriveCycle.band` clips them.
+
+    Warns
+    -----
+    UserWarning
+        A median time step above :data:`WARN_MEDIAN_DT_S` (a coarse trace), or ``resample``
+        applied.
     """
     if isinstance(name_or_path, str):
         canonical = _canonical_name(name_or_path)
         if canonical is not None:
             return _load_shipped(canonical)
     path = Path(name_or_path)
-    if not path.is_file():
+    if not _exists(path):
         what = "no such file" if path.suffix or len(path.parts) > 1 else "unknown cycle name"
         raise CycleError(
             f"{what}: {str(name_or_path)!r}. Use one of {', '.join(CYCLE_NAMES)} "
             f"or the path of a CSV with columns t_s and speed_mps (or speed_kmh / speed_mph)"
         )
     return _load_csv(path, path.stem, resample=resample)
+
+
+def _exists(path: Path) -> bool:
+    """Whether ``path`` exists; True when it cannot be told (a folder without permission): the
+    reader then says why the file cannot be read."""
+    try:
+        return path.exists()
+    except OSError:
+        return True
 
 
 @functools.lru_cache(maxsize=None)
@@ -326,71 +371,22 @@ def _load_shipped(name: str) -> DriveCycle:
 
 
 def _load_csv(path: Path, name: str, *, resample: bool) -> DriveCycle:
-    with path.open(newline="", encoding="utf-8-sig") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            raise CycleError(f"{path}: file is empty; expected a header line 't_s,speed_mps'")
-        columns = [c.strip().lower() for c in header]
-        speed_cols = [c for c in _SPEED_COLUMNS if c in columns]
-        missing = [] if "t_s" in columns else ["t_s"]
-        if not speed_cols:
-            missing.append("speed_mps (or speed_kmh / speed_mph)")
-        if missing:
-            raise CycleError(
-                f"{path}: missing column(s) {', '.join(missing)}; found {header}. "
-                f"Expected a header with t_s and one of speed_mps, speed_kmh, speed_mph"
-            )
-        if len(speed_cols) > 1:
-            raise CycleError(f"{path}: ambiguous speed columns {speed_cols}; keep exactly one")
-        speed_col = speed_cols[0]
-        i_t, i_v = columns.index("t_s"), columns.index(speed_col)
-        lines, t_list, v_list = [], [], []
-        for row in reader:
-            if not any(cell.strip() for cell in row):
-                continue  # blank line
-            loc = f"{path.name} line {reader.line_num}"
-            values = []
-            for col, idx in (("t_s", i_t), (speed_col, i_v)):
-                cell = row[idx].strip() if idx < len(row) else ""
-                try:
-                    values.append(float(cell))
-                except ValueError:
-                    raise CycleError(f"{loc}: {col} = {cell!r} is not a number") from None
-            lines.append(reader.line_num)
-            t_list.append(values[0])
-            v_list.append(values[1])
-
+    """Read, check and (optionally) resample a cycle CSV (see :func:`load_cycle`)."""
+    header, rows, lines = read_csv_rows(path, "cycle file", max_rows=MAX_CYCLE_ROWS, max_bytes=MAX_CSV_BYTES,
+                                        error=CycleError)
+    speed_col, i_t, i_v = _columns(path, header)
+    t, v = _values(path, rows, lines, (("t_s", i_t), (speed_col, i_v)))
     where = lambda i: f"{path.name} line {lines[i]}"  # noqa: E731
-    t = np.asarray(t_list, dtype=float)
-    v = np.asarray(v_list, dtype=float)
-    _check_samples(t, v, where, unit=_UNIT_LABEL[speed_col])
+    _check_samples(t, v, where, unit=_UNIT_LABEL[speed_col], min_samples=MIN_CSV_SAMPLES)
     v = v * _SPEED_COLUMNS[speed_col]
-
-    i_peak = int(np.argmax(v))
-    if v[i_peak] > PLAUSIBLE_MAX_SPEED_MPS:
-        hint = (
-            "this looks like km/h; rename the column to speed_kmh (or speed_mph if it is mph)"
-            if speed_col == "speed_mps"
-            else "check that the column's unit matches its name"
-        )
-        raise CycleError(
-            f"{where(i_peak)}: peak speed {v[i_peak]:.1f} m/s ({v[i_peak] * 3.6:.0f} km/h) from "
-            f"column {speed_col} is implausible for a road vehicle; {hint}"
-        )
-
-    irregular = _first_irregular_step(t)
+    if not v.any():
+        raise CycleError(f"{path}: the speed is 0 in every sample; a drive cycle must move (nothing to plan or track)")
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd magnitudes overflow to inf: refused below
+        _check_time_unit(path, t)
+        _check_plausible(t, v, speed_col, where)
+        irregular = _first_irregular_step(t)
     if irregular is not None and resample:
-        grid = t[0] + np.arange(math.floor(t[-1] - t[0] + 1e-9) + 1, dtype=float)
-        if grid.size < 2:
-            raise CycleError(f"{path}: spans only {t[-1] - t[0]:g} s; resampling to 1 s needs >= 1 s")
-        warnings.warn(
-            f"{path.name}: resampled {t.size} samples onto a uniform 1 s grid "
-            f"({grid.size} samples, t = {grid[0]:g}..{grid[-1]:g} s) by linear interpolation",
-            UserWarning,
-            stacklevel=3,
-        )
-        t, v = grid, np.interp(grid, t, v)
+        t, v = _resample(path, t, v)
     elif irregular is not None:
         raise CycleError(
             f"{where(irregular)}: time step {t[irregular] - t[irregular - 1]:g} s differs from "
@@ -398,3 +394,93 @@ def _load_csv(path: Path, name: str, *, resample: bool) -> DriveCycle:
             f"resample=True (on the command line: --resample) to interpolate linearly onto a 1 s grid"
         )
     return DriveCycle(name, t, v)
+
+
+def _columns(path: Path, header: list[str]) -> tuple[str, int, int]:
+    """The speed column and the indices of ``t_s`` and of the speed in ``header``."""
+    if not header:
+        raise CycleError(f"{path}: file is empty; expected a header line 't_s,speed_mps'")
+    columns = [c.strip().lower() for c in header]
+    speed_cols = [c for c in _SPEED_COLUMNS if c in columns]
+    missing = [] if "t_s" in columns else ["t_s"]
+    if not speed_cols:
+        missing.append("speed_mps (or speed_kmh / speed_mph)")
+    if missing:
+        hint = ("; t_s must be in seconds (t_s = t_ms / 1000)" if "t_ms" in columns and "t_s" in missing else "")
+        raise CycleError(
+            f"{path}: missing column(s) {', '.join(missing)}; found {snippet(header)}. "
+            f"Expected a header with t_s and one of speed_mps, speed_kmh, speed_mph{hint}"
+        )
+    if len(speed_cols) > 1:
+        raise CycleError(f"{path}: ambiguous speed columns {speed_cols}; keep exactly one")
+    return speed_cols[0], columns.index("t_s"), columns.index(speed_cols[0])
+
+
+def _values(path: Path, rows, lines, cols) -> tuple[np.ndarray, np.ndarray]:
+    """The numbers of the columns ``cols`` (``(name, index)`` pairs) of every row."""
+    out = [np.empty(len(rows)) for _ in cols]
+    for k, row in enumerate(rows):
+        for arr, (col, idx) in zip(out, cols):
+            cell = row[idx].strip() if idx < len(row) else ""
+            try:
+                arr[k] = float(cell)
+            except ValueError:
+                raise CycleError(f"{path.name} line {lines[k]}: {col} = {snippet(cell)} is not a number") from None
+    return out[0], out[1]
+
+
+def _check_time_unit(path: Path, t: np.ndarray) -> None:
+    """Refuse time that looks like milliseconds; warn about a coarse trace."""
+    median = float(np.median(np.diff(t)))
+    if median >= MAX_MEDIAN_DT_S:
+        raise CycleError(
+            f"{path}: the median time step is {median:g} s; t_s must be in seconds (drive cycles are sampled "
+            f"at 1 Hz or faster) — if the time is in milliseconds, divide it by 1000"
+        )
+    if median > WARN_MEDIAN_DT_S:
+        warnings.warn(
+            f"{path.name}: the median time step is {median:g} s, a coarse trace for a drive cycle (usually "
+            f"1 s); check that t_s is in seconds — the plan is discretised on the cycle's own samples",
+            UserWarning,
+            stacklevel=4,
+        )
+
+
+def _check_plausible(t: np.ndarray, v: np.ndarray, speed_col: str, where) -> None:
+    """Refuse a peak speed or an acceleration no car reaches (usually km/h read as m/s)."""
+    hint = _KMH_HINT if speed_col == "speed_mps" else "check that the column's unit matches its name"
+    i_peak = int(np.argmax(v))
+    if v[i_peak] > PLAUSIBLE_MAX_SPEED_MPS:
+        if speed_col == "speed_mps":
+            hint = "this looks like km/h; rename the column to speed_kmh (or speed_mph if it is mph)"
+        raise CycleError(
+            f"{where(i_peak)}: peak speed {v[i_peak]:.1f} m/s ({v[i_peak] * 3.6:.0f} km/h) from "
+            f"column {speed_col} is implausible for a road vehicle; {hint}"
+        )
+    accel = np.abs(np.diff(v) / np.diff(t))
+    i = int(np.argmax(accel))
+    if accel[i] > PLAUSIBLE_MAX_ACCEL_MPS2:
+        raise CycleError(
+            f"{where(i + 1)}: the speed changes by {v[i + 1] - v[i]:+.2f} m/s in {t[i + 1] - t[i]:g} s, "
+            f"|dv/dt| = {accel[i]:.1f} m/s², more than the {PLAUSIBLE_MAX_ACCEL_MPS2:g} m/s² a car reaches "
+            f"(column {speed_col}, t_s in seconds); {hint}"
+        )
+
+
+def _resample(path: Path, t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, v)`` linearly interpolated onto a 1 s grid from the first time (said as a warning)."""
+    n = math.floor(t[-1] - t[0] + 1e-9) + 1
+    if n > MAX_CYCLE_ROWS:
+        raise CycleError(f"{path}: spans {t[-1] - t[0]:g} s, more than the {MAX_CYCLE_ROWS:,} samples of a 1 s grid "
+                         "a cycle may have; check that t_s is in seconds")
+    grid = t[0] + np.arange(n, dtype=float)
+    if grid.size < MIN_CSV_SAMPLES:
+        raise CycleError(f"{path}: spans only {t[-1] - t[0]:g} s; resampling to 1 s needs >= "
+                         f"{MIN_CSV_SAMPLES - 1} s")
+    warnings.warn(
+        f"{path.name}: resampled {t.size} samples onto a uniform 1 s grid "
+        f"({grid.size} samples, t = {grid[0]:g}..{grid[-1]:g} s) by linear interpolation",
+        UserWarning,
+        stacklevel=4,
+    )
+    return grid, np.interp(grid, t, v)

@@ -28,6 +28,7 @@ from .control.registry import CONTROLLERS, make_controller, prediction_library
 from .control.settings import PlannerSettings
 from .cycles import DriveCycle
 from .errors import MissingFileError, UsageError
+from .health import HealthCriteria, assess, percent_change
 from .identification.libraries import LIBRARIES
 from .road import Road, nominal_road, perturbed_road
 
@@ -131,17 +132,34 @@ def _robust_settings(plant, model, settings, seed, quick, noise_std, cache):
     return tightened
 
 
+def mark_health(metrics: dict, criteria: HealthCriteria | None = None, trajectory=None) -> dict:
+    """Add ``health`` and the plan comparison (``energy_vs_plan_pct`` or a note) to a vehicle
+    run's ``metrics``, in place; returns the health verdict."""
+    verdict = assess(metrics, criteria, states=None if trajectory is None else trajectory.states,
+                     time_s=None if trajectory is None else trajectory.time_s)
+    metrics["health"] = verdict
+    pct, why = percent_change(metrics.get("battery_energy_wh"), metrics.get("plan_energy_wh"))
+    if not verdict["ok"]:
+        pct, why = None, "the run failed: " + "; ".join(verdict["reasons"])
+    metrics["energy_vs_plan_pct"] = pct
+    if why is not None:
+        metrics["energy_vs_plan_note"] = why
+    return verdict
+
+
 def plan_trip(model, cycle: DriveCycle, settings: PlannerSettings | None = None, x0=None) -> PlanResult:
     """The high-level plan over the whole cycle (energy objective by default)."""
     return Planner(model, cycle, settings).plan(x0)
 
 
 def make_road(cycle: DriveCycle, seed: int | None, max_deviation_mps: float = 1.0,
-              eps_v_mps: float = 1.5) -> Road:
-    """The nominal road (``seed=None``) or a seeded perturbation of it."""
+              eps_v_mps: float = 1.5, stops: str = "creep") -> Road:
+    """The nominal road (``seed=None``) or a seeded perturbation of it; ``stops="hold"``: v = 0 at
+    the road's stops (see :attr:`~sindyc_ev.control.settings.PlannerSettings.stops`)."""
     if seed is None:
-        return nominal_road(cycle, eps_v_mps)
-    return perturbed_road(cycle, int(seed), max_deviation_mps=max_deviation_mps, eps_v_mps=eps_v_mps)
+        return nominal_road(cycle, eps_v_mps, stops=stops)
+    return perturbed_road(cycle, int(seed), max_deviation_mps=max_deviation_mps, eps_v_mps=eps_v_mps,
+                          stops=stops)
 
 
 @dataclass
@@ -158,8 +176,14 @@ def run_controllers(names, plant, plan: PlanResult, road: Road, *,
                     predictions: dict[str, str] | None = None, settings: MPCSettings | None = None,
                     seed: int = 0, quick: bool = False, progress: bool = True,
                     noise_std: dict | None = None, noise_seed: int = 0,
-                    duration_s: float | None = None, cache: dict | None = None) -> list[LowLevelRun]:
-    """Run each controller in ``names`` in closed loop on ``plant`` along ``road``."""
+                    duration_s: float | None = None, cache: dict | None = None,
+                    health: HealthCriteria | None = None) -> list[LowLevelRun]:
+    """Run each controller in ``names`` in closed loop on ``plant`` along ``road``.
+
+    Every run's ``metrics["health"]`` is the verdict of :func:`sindyc_ev.health.assess`
+    under ``health``; ``energy_vs_plan_pct`` is given only for a healthy run against a plan
+    that is not near zero (else ``None`` and ``energy_vs_plan_note`` says why).
+    """
     traj = plan.to_trajectory() if hasattr(plan, "to_trajectory") else plan
     cache = {} if cache is None else cache
     runs = []
@@ -178,8 +202,6 @@ def run_controllers(names, plant, plan: PlanResult, road: Road, *,
                             else str(spec), "setup_time_s": setup_s,
                             "plan_energy_wh": float(plan.battery_energy_wh)
                             if hasattr(plan, "battery_energy_wh") else None})
-        if res.metrics["plan_energy_wh"]:
-            res.metrics["energy_vs_plan_pct"] = 100.0 * (res.metrics["battery_energy_wh"]
-                                                         / res.metrics["plan_energy_wh"] - 1.0)
+        mark_health(res.metrics, health, res.trajectory)
         runs.append(LowLevelRun(name, spec, res, setup_s))
     return runs

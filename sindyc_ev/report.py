@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 __all__ = ["build_blocks", "render_markdown", "render_html", "write_report", "TABLE_COLUMNS",
-           "comparison_table", "comparison_markdown"]
+           "comparison_table", "comparison_markdown", "energy_cell", "row_failed", "saving_text"]
 
 #: Columns of the controller comparison table: (key in metrics, header, format).
 TABLE_COLUMNS = (
@@ -29,7 +29,10 @@ TABLE_COLUMNS = (
     ("step_median_ms", "step median [ms]", "{:.2f}"),
     ("step_p95_ms", "step p95 [ms]", "{:.2f}"),
     ("total_wall_s", "total [s]", "{:.1f}"),
+    ("status", "status", "{}"),
 )
+#: Columns that read like a result; a failed run shows "FAILED" there instead of a number.
+_RESULT_COLUMNS = ("battery_energy_wh", "energy_vs_plan_pct")
 
 
 def comparison_table(runs) -> list[dict]:
@@ -42,8 +45,31 @@ def comparison_table(runs) -> list[dict]:
         row["controller"] = r.controller
         row["step_median_ms"] = m["step_time_ms"]["median"]
         row["step_p95_ms"] = m["step_time_ms"]["p95"]
+        health = m.get("health") or {"ok": True, "reasons": []}
+        row["status"] = "ok" if health["ok"] else "FAILED"
+        row["failure"] = "; ".join(health["reasons"]) or None
         rows.append(row)
     return rows
+
+
+def saving_text(plan_metrics: dict) -> str:
+    """``"11.1 % saved"``, or why no saving is given (a near-zero or non-finite baseline)."""
+    if plan_metrics.get("saving_pct") is None:
+        return f"no saving given: {plan_metrics.get('saving_note', 'no reference')}"
+    return f"{plan_metrics['saving_pct']:.1f} % saved"
+
+
+def row_failed(row: dict) -> bool:
+    """The comparison row of a failed run (see :mod:`sindyc_ev.health`)."""
+    return row.get("status") == "FAILED"
+
+
+def energy_cell(row: dict) -> str:
+    """``"1716.5 (+0.41 %)"``, ``"1716.5 (– : near-zero plan)"`` or ``"FAILED (reason)"``."""
+    if row_failed(row):
+        return f"FAILED ({row.get('failure') or 'see metrics.json'})"
+    pct = row.get("energy_vs_plan_pct")
+    return f"{row['battery_energy_wh']:.1f} ({'–' if pct is None else f'{pct:+.2f} %'})"
 
 
 def comparison_markdown(rows) -> str:
@@ -51,10 +77,14 @@ def comparison_markdown(rows) -> str:
     head = "| " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |"
     sep = "|" + "|".join("---" for _ in TABLE_COLUMNS) + "|"
     lines = [head, sep]
+    failures = []
     for row in rows:
-        cells = [(fmt.format(row[k]) if row.get(k) is not None else "–") for k, _, fmt in TABLE_COLUMNS]
+        cells = [("FAILED" if row_failed(row) and k in _RESULT_COLUMNS else
+                  fmt.format(row[k]) if row.get(k) is not None else "–") for k, _, fmt in TABLE_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        if row_failed(row):
+            failures.append(f"- **{row['controller']} FAILED**: {row.get('failure')}")
+    return "\n".join(lines) + "\n" + ("\n" + "\n".join(failures) + "\n" if failures else "")
 
 _STATE_LABELS = {"v_mps": "speed v", "soc_pct": "SOC", "temp_c": "temperature T"}
 
@@ -97,6 +127,45 @@ def _road_title(road: dict) -> str:
     return f"Closed loop on a perturbed road ({road['name']})"
 
 
+#: Rows of the energy-audit table: (audit key, label).
+_AUDIT_ROWS = (("aerodynamic", "aerodynamic drag"), ("rolling", "rolling resistance"), ("grade", "grade"),
+               ("kinetic_change", "change of kinetic energy"), ("friction_brake", "friction brake"),
+               ("regen_loss", "braking loss (1 − η)·F_brake·v"), ("drivetrain_loss", "drive-train losses"),
+               ("joule_loss", "Joule loss R·I²"), ("cooling", "cooling"), ("battery", "**battery energy**"),
+               ("residual_pct", "sum of parts − battery [%]"))
+
+
+def _stops_sentence(stops: dict | None) -> str:
+    """" Stops: ..." — the saving with the thesis's band (creep) and with v = 0 at the stops (hold)."""
+    if not stops:
+        return ""
+    parts = []
+    for mode, text in (("creep", "may creep at up to the band's half-width through the cycle's stops (the thesis's "
+                                 "band)"), ("hold", "must stand still wherever the cycle does")):
+        s = stops.get(mode) or {}
+        value = (f"{s['battery_energy_wh']:.1f} Wh, {s['saving_pct']:.2f} % saved" if s.get("saving_pct") is not None
+                 else s.get("status", "not computed"))
+        parts.append(f"when it {text}: {value}")
+    return (f" Stop handling (this study: `{stops['configured']}`) — the plan " + "; ".join(parts)
+            + ". Part of the creeping plan's saving is the distance it makes up at the stops.")
+
+
+def _energy_audit_blocks(audit: dict | None) -> list[tuple]:
+    """The energy section: the table (parts × runs), the reading, the stacked bars."""
+    if not audit:
+        return []
+    runs = audit["runs"]
+    rows = [[label] + [_fmt(r.get(key), "{:.3e}" if key == "residual_pct" else "{:.1f}") for r in runs.values()]
+            for key, label in _AUDIT_ROWS]
+    return [("h2", "Where the energy goes"),
+            ("p", "Battery energy of each run split into the work against each resistance and every loss, "
+                  "integrated on the plant from the model's own equations (`sindyc_ev.dynamics.energy`); "
+                  "the parts add up to the battery energy (last row). " + audit["reading"]),
+            ("table", ["part [Wh]"] + list(runs), rows, [False] + [True] * len(runs)),
+            ("figure", audit["figure"], "Where the battery energy goes: stacked parts per run, the battery "
+                                        "energy marked.")]
+
+
 def build_blocks(summary: dict) -> list[tuple]:
     """The report as a list of blocks ``(kind, ...)``: ``h1``/``h2``/``p``/``table``/``figure``/``code``.
 
@@ -111,9 +180,11 @@ def build_blocks(summary: dict) -> list[tuple]:
     b.append(("p", f"{run_kind.capitalize()} of {summary['created_utc']}: {cyc['duration_s']:.0f} s of "
                    f"{cyc['name']} ({cyc['distance_m']:.0f} m), the study's stages took "
                    f"{timing['total']:.1f} s in all. Battery power reading: {summary['power_reading']}."))
+    saving = ("(no saving is given: " + plan.get("saving_note", "no reference") + ")"
+              if plan.get("saving_pct") is None else f"**{plan['saving_pct']:.2f} % less** than")
     b.append(("p", f"**High-level plan** (IPOPT over the whole trip): {plan['battery_energy_wh']:.1f} Wh "
-                   f"of battery energy, **{plan['saving_pct']:.2f} % less** than driving the cycle "
-                   f"exactly ({plan['baseline_energy_wh']:.1f} Wh)."))
+                   f"of battery energy, {saving} driving the cycle "
+                   f"exactly ({plan['baseline_energy_wh']:.1f} Wh)." + _stops_sentence(plan.get("stops"))))
     roads = summary["roads"]
     names = [r["controller"] for r in roads[0]["rows"]]
     overview = []
@@ -121,7 +192,7 @@ def build_blocks(summary: dict) -> list[tuple]:
         cells = [name, next(r["prediction_model"] for r in roads[0]["rows"] if r["controller"] == name)]
         for road in roads:
             row = next(r for r in road["rows"] if r["controller"] == name)
-            cells.append(f"{row['battery_energy_wh']:.1f} ({row['energy_vs_plan_pct']:+.2f} %)")
+            cells.append(energy_cell(row))
         overview.append(cells)
     b.append(("p", "Battery energy of each low-level controller on the nonlinear plant, and its "
                    "difference to the plan:"))
@@ -138,8 +209,13 @@ def build_blocks(summary: dict) -> list[tuple]:
                            f"(seed {road['seed']}); the controllers keep to this road's band while "
                            "tracking the plan made for the nominal cycle."))
         headers = [h for _, h, _ in TABLE_COLUMNS]
-        rows = [[_fmt(row.get(k), fmt) for k, _, fmt in TABLE_COLUMNS] for row in road["rows"]]
+        rows = [["FAILED" if row_failed(row) and k in _RESULT_COLUMNS else _fmt(row.get(k), fmt)
+                 for k, _, fmt in TABLE_COLUMNS] for row in road["rows"]]
         b.append(("table", headers, rows, [False, False] + [True] * (len(headers) - 2)))
+        for row in road["rows"]:
+            if row_failed(row):
+                b.append(("p", f"**{row['controller']} FAILED** on {road['name']}: {row.get('failure')}. "
+                               "Its numbers are not results (see its metrics.json)."))
         tol = next(iter(road["metrics"].values()))["violation_tol_mps"]
         b.append(("p", f"High-level plan: {plan['battery_energy_wh']:.1f} Wh. Energy is measured on the "
                        "nonlinear plant; *vs plan* compares it with the plan's energy; a band violation is "
@@ -147,6 +223,8 @@ def build_blocks(summary: dict) -> list[tuple]:
                        "solve failed and which applied the shifted previous solution."))
         b.append(("figure", road["figure"], f"Low level against high level on {road['name']}: speed in "
                                             "the road band, net force, SOC."))
+
+    b.extend(_energy_audit_blocks(summary.get("energy_audit")))
 
     # -- plan
     b.append(("h2", "High-level plan"))

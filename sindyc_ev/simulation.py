@@ -20,7 +20,6 @@ Examples
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from .errors import DataError, MissingFileError, SimulationError
+from .errors import DataError, SimulationError
 from .io import atomic_write_text
 from .system import BaseSystem, rk4
 
@@ -103,22 +102,31 @@ class Trajectory:
 
     @classmethod
     def from_csv(cls, path: str | Path, model: BaseSystem) -> "Trajectory":
-        """Read a trajectory written by :meth:`to_csv` for ``model`` (any system)."""
-        if not Path(path).is_file():
-            raise MissingFileError(f"{path}: no such file")
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        """Read a trajectory written by :meth:`to_csv` for ``model`` (any system).
+
+        The file is read by :func:`sindyc_ev.safe_load.read_csv_rows` (missing, a folder,
+        unreadable, oversized: a clear error); every value must be a number.
+        """
+        from .safe_load import read_csv_rows, snippet
+
+        header, rows, lines = read_csv_rows(path, "trajectory file")
         if not rows:
             raise DataError(f"{path}: no data rows")
-        missing = [c for c in ("t_s",) + model.state_names + model.input_names if c not in rows[0]]
+        names = [h.strip() for h in header]
+        missing = [c for c in ("t_s",) + model.state_names + model.input_names if c not in names]
         if missing:
             raise DataError(f"{path}: missing column(s) {missing} for the {model.name} model")
-        try:
-            get = lambda names: np.array([[float(r[n]) for n in names] for r in rows])  # noqa: E731
-            t, x, u = get(["t_s"]).ravel(), get(model.state_names), get(model.input_names)
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"{path}: a value is not a number ({exc})") from None
-        return cls.of(model, t, x, u, {"source": str(path)})
+        cols = [names.index(c) for c in ("t_s",) + model.state_names + model.input_names]
+        data = np.empty((len(rows), len(cols)))
+        for k, row in enumerate(rows):
+            for j, c in enumerate(cols):
+                cell = row[c] if c < len(row) else ""
+                try:
+                    data[k, j] = float(cell)
+                except ValueError:
+                    raise DataError(f"{path}, line {lines[k]}: {names[c]} = {snippet(cell)} is not a number") from None
+        ns = model.n_states
+        return cls.of(model, data[:, 0], data[:, 1:1 + ns], data[:, 1 + ns:], {"source": str(path)})
 
     @classmethod
     def of(cls, system: BaseSystem, time_s, states, inputs, metadata: dict | None = None) -> "Trajectory":

@@ -73,10 +73,14 @@ def package_versions() -> dict:
     """Versions of Python and of the packages a study depends on."""
     out = {"python": platform.python_version()}
     for name in _PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:  # pragma: no cover
-            out[name] = None
+        out[name] = None
+        # CVXPY ships as "cvxpy" (with SCS, Clarabel, HiGHS) or "cvxpy-base" (the project's, no solvers)
+        for dist in ((name + "-base", name) if name == "cvxpy" else (name,)):
+            try:
+                out[name] = importlib.metadata.version(dist)
+                break
+            except importlib.metadata.PackageNotFoundError:  # pragma: no cover
+                continue
     return out
 
 
@@ -207,6 +211,7 @@ def plan_stage(cfg: StudyConfig, plant, cycle, folder: str | Path, *, log: Study
     from .control.planner import Planner
     from .control.plots import plot_plan
     from .io import write_json
+    from .report import saving_text
 
     t0 = time.perf_counter()
     folder = Path(folder)
@@ -216,6 +221,7 @@ def plan_stage(cfg: StudyConfig, plant, cycle, folder: str | Path, *, log: Study
     plan = planner.plan(x0)
     metrics = plan_metrics(plan, plant, cycle, x0, cfg.planner, build_time_s=planner.build_time_s)
     e_plan, e_base = metrics["battery_energy_wh"], metrics["baseline_energy_wh"]
+    metrics["stops"] = _stops_comparison(plant, cycle, x0, cfg.planner, plan, e_base)
     plan.to_trajectory().to_csv(folder / "plan.csv")
     write_json(folder / "metrics.json", metrics)
     figures = plot_plan(plan, folder, title=f"{cycle.name}, {plant.name} model: high-level plan")
@@ -224,8 +230,34 @@ def plan_stage(cfg: StudyConfig, plant, cycle, folder: str | Path, *, log: Study
     if log is not None:
         log.done("plan", time.perf_counter() - t0,
                  f"{plan.status} in {plan.iterations} iterations; {e_plan:.1f} Wh vs {e_base:.1f} Wh "
-                 f"driving the cycle exactly ({metrics['saving_pct']:.1f} % saved)")
+                 f"driving the cycle exactly ({saving_text(metrics)})")
     return plan, metrics_out
+
+
+def _stops_comparison(plant, cycle, x0, settings, plan, baseline_wh: float) -> dict:
+    """The plan's energy and saving with both stop handlings (the configured plan and one more
+    plan with the other; see ``PlannerSettings.stops``)."""
+    from dataclasses import replace
+
+    from .control.planner import Planner
+    from .errors import PlannerError
+    from .health import percent_change
+
+    out = {"configured": settings.stops}
+    for mode in ("creep", "hold"):
+        if mode == settings.stops:
+            energy, status = plan.battery_energy_wh, plan.status
+        else:
+            try:
+                other = Planner(plant, cycle, replace(settings, stops=mode)).plan(x0)
+            except PlannerError as exc:
+                out[mode] = {"battery_energy_wh": None, "saving_pct": None, "status": f"failed: {exc}"}
+                continue
+            energy, status = other.battery_energy_wh, other.status
+        change, _ = percent_change(energy, baseline_wh)
+        out[mode] = {"battery_energy_wh": float(energy), "saving_pct": None if change is None else -change,
+                     "status": status}
+    return out
 
 
 def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | None,
@@ -245,7 +277,7 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         ``metrics.json``), ``wall_s``.
     """
     from .experiments import dataset_key, make_road, run_controllers, surrogate_key
-    from .report import comparison_table
+    from .report import comparison_table, energy_cell
     from .plotting import plot_closed_loop
 
     t0 = time.perf_counter()
@@ -259,9 +291,11 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     if missing:
         raise ValueError(f"prediction model(s) {missing} were not identified; add them to "
                          "[identification] libraries")
-    road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps)
+    road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps,
+                     cfg.planner.stops)
     runs = run_controllers(names, plant, plan, road, predictions=predictions, settings=cfg.mpc,
-                           seed=seed, quick=quick, progress=progress, cache=cache)
+                           seed=seed, quick=quick, progress=progress, cache=cache,
+                           health=getattr(cfg, "health", None))
     if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
         raise RuntimeError("run_controllers identified a surrogate again")
     slug = "nominal" if road_seed is None else f"perturbed-seed{road_seed}"
@@ -277,14 +311,34 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
              "seed": road_seed, "max_deviation_mps": None if road_seed is None else cfg.road.max_deviation_mps,
              "folder": rel, "figure": f"{rel}/closed_loop.png",
              "rows": comparison_table(runs),
+             "failed": [r.controller for r in runs if not r.result.metrics["health"]["ok"]],
              "metrics": {r.controller: r.result.metrics for r in runs},
              "metrics_files": {r.controller: f"{rel}/{r.controller}/metrics.json" for r in runs},
              "wall_s": time.perf_counter() - t0}
     if log is not None:
-        parts = ", ".join(f"{r.controller} {r.result.metrics['battery_energy_wh']:.1f} Wh "
-                          f"({r.result.metrics.get('energy_vs_plan_pct', float('nan')):+.2f} %)" for r in runs)
+        parts = ", ".join(f"{row['controller']} {energy_cell(row)}" for row in entry["rows"])
         log.done(f"closed loop {road.name}", entry["wall_s"], parts)
     return entry
+
+
+def energy_audit_stage(plan_metrics: dict, road: dict, folder: str | Path) -> dict | None:
+    """Where the energy goes: the audits of the cycle driven exactly, the plan and each healthy
+    controller on ``road`` (:mod:`sindyc_ev.dynamics.energy`), the stacked-bar figure
+    ``energy_audit.png`` and the reading; None when the plant has no audit."""
+    from .dynamics.energy import audit_reading
+    from .plotting import plot_energy_audit
+
+    base, plan = plan_metrics.get("baseline_energy_audit_wh"), plan_metrics.get("energy_audit_wh")
+    if base is None or plan is None:
+        return None
+    runs = {"cycle driven exactly": base, "plan": plan}
+    for name, m in road["metrics"].items():
+        if m.get("energy_audit_wh") is not None and m["health"]["ok"]:
+            runs[f"{name} ({road['name']})"] = m["energy_audit_wh"]
+    path = plot_energy_audit(runs, Path(folder) / "energy_audit.png",
+                             title="Where the battery energy goes (Wh, on the plant)")
+    return {"figure": path.name, "runs": runs,
+            "reading": audit_reading(base, plan, run_label="The plan (its inputs replayed on the plant)")}
 
 
 def real_vehicles_stage(folder: str | Path, *, log: StudyLog | None = None) -> dict:
@@ -360,6 +414,7 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
                                    progress=progress, log=log, dataset=ds) for seed in cfg.roads()]
         real = (real_vehicles_stage(tmp / "real_vehicles", log=log)
                 if cfg.study.epa_validation and not cfg.study.quick else None)
+        audit = energy_audit_stage(plan_metrics, roads[0], tmp)
         summary = {
             "schema": SUMMARY_SCHEMA, "schema_version": 1,
             "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
@@ -375,10 +430,15 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
             "plan": plan_metrics,
             "roads": roads,
             "real_vehicles": real,
+            "energy_audit": audit,
             "timing_s": dict(log.times_s, total=time.perf_counter() - t_start),
+            "failed_runs": [f"{c} on {r['name']}" for r in roads for c in r["failed"]],
         }
         write_json(tmp / "summary.json", summary)
         write_report(tmp)
     if echo is not None:
         echo(f"study finished in {time.perf_counter() - t_start:.1f} s -> {out_dir}/report.html")
+        if summary["failed_runs"]:
+            echo(f"FAILED closed loop(s): {', '.join(summary['failed_runs'])} (the report marks them; "
+                 "their numbers are not results)")
     return summary

@@ -36,9 +36,16 @@ def test_existing_output_needs_force(tmp_path, capsys):
     assert main(["simulate", "--scenario", "thesis-3.1.4", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "earlier run"
-    assert main(["simulate", "--scenario", "thesis-3.1.4", "--out", str(out), "--force"]) == 0
-    assert not (out / "keep.txt").exists() and (out / "trajectory.csv").exists()
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftovers
+    # --force replaces only a previous sindyc-ev output folder (it has the manifest), never the user's
+    assert main(["simulate", "--scenario", "thesis-3.1.4", "--out", str(out), "--force"]) == 2
+    assert "not a sindyc-ev output folder" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "earlier run"
+    run = tmp_path / "run2"
+    assert main(["simulate", "--scenario", "thesis-3.1.4", "--out", str(run)]) == 0
+    (run / "stale.txt").write_text("from the earlier run")
+    assert main(["simulate", "--scenario", "thesis-3.1.4", "--out", str(run), "--force"]) == 0
+    assert not (run / "stale.txt").exists() and (run / "trajectory.csv").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftovers, no lock
 
 
 def test_bad_scenario_is_an_argparse_error(capsys):

@@ -199,11 +199,11 @@ def test_constructor_rejects_bad_samples():
 def test_user_csv_units(tmp_path):
     mps = load_cycle(write(tmp_path, "t_s,speed_mps\n0,0\n1,10\n2,20\n"))
     kmh = load_cycle(write(tmp_path, "t_s,speed_kmh,extra\n0,0,a\n1,36,b\n2,72,c\n", "k.csv"))
-    mph = load_cycle(write(tmp_path, "speed_mph,t_s\n0,0\n10,1\n100,2\n", "m.csv"))
+    mph = load_cycle(write(tmp_path, "speed_mph,t_s\n0,0\n10,1\n20,2\n", "m.csv"))
     assert mps.name == "trace"
     np.testing.assert_allclose(mps.speed_mps, [0, 10, 20])
     np.testing.assert_allclose(kmh.speed_mps, [0, 10, 20])
-    np.testing.assert_allclose(mph.speed_mps, [0, 4.4704, 44.704])
+    np.testing.assert_allclose(mph.speed_mps, [0, 4.4704, 8.9408])
 
 
 def test_user_csv_bom_crlf_blank_lines(tmp_path):
@@ -213,7 +213,8 @@ def test_user_csv_bom_crlf_blank_lines(tmp_path):
 
 
 def test_fast_speed_loads_and_band_clips(tmp_path):
-    c = load_cycle(write(tmp_path, "t_s,speed_mps\n0,0\n1,55\n2,0\n"))
+    ramp = list(range(0, 56, 5)) + list(range(50, -1, -5))  # 5 m/s² up to 55 m/s and down
+    c = load_cycle(write(tmp_path, "t_s,speed_mps\n" + "".join(f"{i},{v}\n" for i, v in enumerate(ramp))))
     assert c.peak_speed_mps == 55 and c.band()[1].max() == 50.0
 
 
@@ -241,14 +242,15 @@ def test_missing_file(tmp_path):
         ("t_s,speed_mps\n0,0\ninf,1\n", "line 3: time is inf"),
         ("t_s,speed_mps\n0,0\n1,-0.3\n2,0\n", "line 3: negative speed -0.3 m/s"),
         ("t_s,speed_kmh\n0,0\n1,-2\n", "line 3: negative speed -2 km/h"),
-        ("t_s,speed_mps\n0,0\n", "at least 2 samples, got 1"),
-        ("t_s,speed_mps\n", "at least 2 samples, got 0"),
+        ("t_s,speed_mps\n0,0\n", "at least 3 samples, got 1"),
+        ("t_s,speed_mps\n", "at least 3 samples, got 0"),
+        ("t_s,speed_mps\n0,0\n1,1\n", "at least 3 samples, got 2"),
         ("t_s,speed_mps\n0,0\n1,1\n1,2\n", "line 4: time 1 s does not increase"),
         ("t_s,speed_mps\n0,0\n2,1\n1,2\n", "line 4: time 1 s does not increase"),
         ("t_s,speed_mps\n0,0\n1,1\n3,2\n4,0\n", "line 4: time step 2 s .* resample=True"),
         ("t_s,speed_mps\n0,0\n1,36\n2,131\n3,0\n", "line 4: peak speed 131.0 m/s .*looks like km/h; "
          "rename the column to speed_kmh"),
-        ("t_s,speed_mph\n0,0\n1,150\n", "line 3: peak speed 67.1 m/s .*check that the column's unit"),
+        ("t_s,speed_mph\n0,0\n1,150\n2,0\n", "line 3: peak speed 67.1 m/s .*check that the column's unit"),
     ],
 )
 def test_bad_csv(tmp_path, text, pattern):

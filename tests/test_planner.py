@@ -232,7 +232,12 @@ def _run_cli(argv):
     parser = argparse.ArgumentParser(prog="sindyc-ev")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    finally:
+        from sindyc_ev.io import release_locks
+
+        release_locks()  # what sindyc_ev.cli.main does when a command returns
 
 
 def test_cli_plan_writes_outputs(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import math
 import re
 
@@ -143,9 +144,14 @@ def test_failed_run_leaves_previous_run_intact(run_dir, monkeypatch, capsys):
         raise RuntimeError("solver exploded")
 
     monkeypatch.setattr(study, "plan_stage", boom)
-    assert main(["run", "--quick", "--no-progress", "--force", "--out", str(run_dir)]) == 2
+    # not a sindyc-ev error: an internal one (exit 3), one line, the traceback saved to a file
+    assert main(["run", "--quick", "--no-progress", "--force", "--out", str(run_dir)]) == 3
     err = capsys.readouterr().err
     assert "solver exploded" in err and "nothing was written" in err and "intact" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    saved = Path(err.split("the full traceback is in ")[1].split(";")[0])
+    assert "RuntimeError: solver exploded" in saved.read_text()
+    saved.unlink()
     assert (run_dir / "summary.json").read_bytes() == before
     assert not list(run_dir.parent.glob(".*partial"))
 

@@ -46,10 +46,47 @@ def _not_written(args) -> str:
     return (f"; nothing was written to {out}" + (" (its previous content is intact)" if out.exists() else ""))
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C so that every ``finally`` and context manager
+    runs: the temporary run folder is removed, the lock released, worker processes stopped."""
+
+
+def _on_sigterm(signum, frame):  # pragma: no cover - exercised by tests/test_signals.py in a subprocess
+    raise Terminated()
+
+
+def _save_traceback(command: str) -> str | None:
+    """Write the current exception's traceback to a temporary file; its path (None if that failed)."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, path = tempfile.mkstemp(prefix=f"sindyc-ev-{command}-", suffix=".traceback.txt")
+        with open(fd, "w", encoding="utf-8") as fh:
+            fh.write(f"sindyc-ev {__version__}, command: {' '.join(sys.argv)}\n\n")
+            traceback.print_exc(file=fh)
+        return path
+    except OSError:
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the process exit code."""
+    """Entry point; returns the process exit code.
+
+    Exit codes: 0 success; 1 a result that failed its own criteria (a failed closed loop, an
+    identification above its error limit); 2 a problem with the input (a message names it and
+    nothing is written); 3 an internal error (one line, the traceback saved to a file); 130
+    interrupted (Ctrl-C), 143 terminated (SIGTERM) — no output written in either case.
+    """
+    import signal
+    import threading
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    else:  # pragma: no cover - signals can only be handled in the main thread
+        previous = None
     try:
         return int(args.func(args) or 0)
     except SindycEvError as exc:
@@ -58,9 +95,28 @@ def main(argv: list[str] | None = None) -> int:
         tail = "" if isinstance(exc, OutputExistsError) else _not_written(args)
         print(f"sindyc-ev {args.command}: error: {exc}{tail}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"sindyc-ev {args.command}: terminated (SIGTERM); no output was written", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"sindyc-ev {args.command}: interrupted; no output was written", file=sys.stderr)
         return 130
+    except (MemoryError, RecursionError) as exc:
+        print(f"sindyc-ev {args.command}: error: the input is too large or too deeply nested for this run "
+              f"({type(exc).__name__}); reduce it{_not_written(args)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - an internal error: one line, the traceback in a file
+        where = _save_traceback(args.command)
+        print(f"sindyc-ev {args.command}: internal error: {type(exc).__name__}: {str(exc)[:300]}"
+              f"{_not_written(args)}. This is a bug; the full traceback is in {where or '(could not be saved)'}; "
+              "please report it with that file", file=sys.stderr)
+        return 3
+    finally:
+        from ..io import release_locks
+
+        release_locks()  # an output folder checked at the start but never written is free again
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

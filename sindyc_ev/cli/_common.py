@@ -7,12 +7,14 @@ from the registries, which import nothing heavy either.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 from pathlib import Path
 
 from ..errors import UsageError
 
 __all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
-           "parse_limits", "print_line"]
+           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction"]
 
 
 def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Path | None = None) -> None:
@@ -153,17 +155,83 @@ def parse_pairs(text: str | None, flag: str, example: str = "v_mps=0.05,soc_pct=
                 raise ValueError
             out[name] = float(value)
         except ValueError:
-            raise UsageError(f"{flag} expects NAME=VALUE pairs, e.g. {example}; got {item!r}") from None
+            raise UsageError(f"{flag} expects NAME=VALUE pairs, e.g. {example}; got {item[:40]!r}") from None
     return out
 
 
 def parse_noise(text: str | None, system) -> dict | None:
-    """``--noise v_mps=0.05,...`` → ``{state: std}`` (None if empty), checked against the states."""
+    """``--noise v_mps=0.05,...`` → ``{state: std}`` (None if empty), checked against the states:
+    every name a state of ``system``, every standard deviation a finite number >= 0."""
     noise = parse_pairs(text, "--noise") or None
     unknown = sorted(set(noise or {}) - set(system.state_names))
     if unknown:
         raise UsageError(f"--noise names unknown state(s) {unknown}; states: {', '.join(system.state_names)}")
+    bad = {k: v for k, v in (noise or {}).items() if not (math.isfinite(v) and v >= 0)}
+    if bad:
+        name, value = next(iter(bad.items()))
+        raise UsageError(f"--noise {name}={value:g}: a noise level is a standard deviation, a finite number >= 0 "
+                         f"in the state's unit, e.g. --noise {name}=0.05")
     return noise
+
+
+def check_seed(value, flag: str) -> None:
+    """Refuse a negative seed (numpy's generators take none) naming ``flag``."""
+    if value is not None and value < 0:
+        raise UsageError(f"{flag} must be an integer >= 0 (numpy's random generators take no negative seed), "
+                         f"got {value}")
+
+
+def check_positive(value, flag: str, what: str, *, maximum: float | None = None, lift: str = "") -> None:
+    """Refuse ``value`` of ``flag`` unless it is a finite number > 0 (and at most ``maximum``).
+
+    ``what`` says what the flag means ("the length of each training run in s"); ``lift`` names
+    the way to lift ``maximum`` (e.g. ``"--no-limits"``), said in the message. ``None`` passes
+    (the flag was not given): 0 never stands for "the default".
+    """
+    if value is None:
+        return
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{flag} is {what}, a finite number > 0 (leave the flag out for the default), got {value:g}")
+    if maximum is not None and value > maximum:
+        raise UsageError(f"{flag} {value:g} is above the safety bound {maximum:g} ({what}; memory and time grow "
+                         f"with it)" + (f"; pass {lift} to go beyond it" if lift else ""))
+
+
+def check_scenario_args(args) -> None:
+    """The checks of ``mpc`` and ``compare``'s own numbers, before any work: ``--road-deviation`` a
+    finite number >= 0, ``--duration`` at least :data:`sindyc_ev.cycles.MIN_PLAN_DURATION_S`
+    when given, the seeds >= 0, ``--prediction`` (:func:`check_prediction`). (``--noise`` is checked
+    against the plant by :func:`parse_noise`.)"""
+    from ..cycles import MIN_PLAN_DURATION_S
+
+    dev = getattr(args, "road_deviation", None)
+    if dev is not None and not (math.isfinite(dev) and dev >= 0):
+        raise UsageError(f"--road-deviation is the bound of the road's perturbation in m/s, a finite number >= 0 "
+                         f"(0: the nominal road's speeds), got {dev:g}")
+    duration = getattr(args, "duration", None)
+    check_positive(duration, "--duration", "the seconds of the cycle driven")
+    if duration is not None and duration < MIN_PLAN_DURATION_S:
+        raise UsageError(f"--duration {duration:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
+                         "(the controllers' default horizon); leave it out to drive the whole cycle")
+    for dest, flag in (("seed", "--seed"), ("road_seed", "--road-seed"), ("noise_seed", "--noise-seed")):
+        check_seed(getattr(args, dest, None), flag)
+    check_prediction(getattr(args, "prediction", None))
+
+
+def check_prediction(spec) -> None:
+    """``--prediction``: ``true``, a registered library, or a surrogate file that loads (read and
+    checked now, before any planning); anything else names the registered libraries."""
+    from ..identification.libraries import LIBRARIES
+
+    if spec is None or spec == "true" or spec in LIBRARIES:
+        return
+    path = Path(spec)
+    if not (path.suffix or len(path.parts) > 1 or os.path.exists(path)):
+        raise UsageError(f"--prediction {spec[:40]!r} is neither 'true', a registered library "
+                         f"({', '.join(LIBRARIES.names())}) nor a surrogate file (a path such as run/surrogate.json)")
+    from ..identification.export import load_surrogate
+
+    load_surrogate(path)
 
 
 def parse_x0(text: str | None, system, example: str):
@@ -203,3 +271,12 @@ def show_progress(args) -> bool:
     import sys
 
     return not getattr(args, "no_progress", False) and sys.stderr.isatty()
+
+
+def add_stops(p) -> None:
+    """``--stops creep|hold``: what the speed band allows where the cycle stands still."""
+    from ..control.settings import STOP_MODES
+
+    p.add_argument("--stops", choices=STOP_MODES, default="creep",
+                   help="creep: the thesis's band (eq. 28), the car may roll at up to 1.5 m/s through a stop; "
+                        "hold: v = 0 wherever the cycle stands still (default creep)")

@@ -150,18 +150,46 @@ def _summary(report: dict) -> str:
     return f"test NRMSE over {report.get('window_s', 20.0):g}-s windows ({what}): {line}"
 
 
+def _given(value) -> bool:
+    """A flag was given: its value is neither None nor False (0 and 0.0 are given values)."""
+    return value is not None and value is not False
+
+
 def _check_sources(args) -> None:
     """Refuse options that the chosen data source would silently ignore."""
     from ..errors import UsageError
 
-    if args.csv is not None:
-        given = [flag for dest, flag in _SIMULATION_ONLY if getattr(args, dest) not in (None, False)]
+    for source, flag, extra in ((args.csv, "--csv logs", ()), (args.data, "a --data folder", (("dt", "--dt"),))):
+        if source is None:
+            continue
+        given = [flag for dest, flag in _SIMULATION_ONLY + extra if _given(getattr(args, dest))]
         if given:
-            raise UsageError(f"{', '.join(given)} describe(s) simulated data; they do not apply to --csv logs")
+            raise UsageError(f"{', '.join(given)} describe(s) simulated data; they do not apply to {flag}")
     if args.csv is None:
-        given = [flag for dest, flag in _LOG_ONLY if getattr(args, dest) not in (None, False)]
+        given = [flag for dest, flag in _LOG_ONLY if _given(getattr(args, dest))]
         if given:
             raise UsageError(f"{', '.join(given)} appl(y/ies) to logs: give them with --csv FILE ...")
+
+
+def _check_numbers(args) -> None:
+    """``--window``, ``--weak-window`` finite and > 0, ``--ensemble`` >= 0; for simulated data (neither
+    ``--csv`` nor ``--data``) the dataset's flags (:func:`~.identify_data.check_dataset_args`, ``--dt``
+    1 s by default). ``--dt`` and ``--max-gap`` of logs are checked where the logs are read."""
+    from ..errors import UsageError
+    from ._common import check_positive
+    from .identify_data import check_dataset_args
+
+    check_positive(args.window, "--window", "the rollout window in s")
+    check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
+    if args.ensemble < 0:
+        raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
+    if args.csv is None and args.data is None:
+        if args.dt is None:
+            args.dt = 1.0
+        check_dataset_args(args)
+    elif args.csv is not None:
+        check_positive(args.dt, "--dt", "the logs' sample step in s")
+        check_positive(args.max_gap, "--max-gap", "the longest step --resample bridges, in s")
 
 
 def _log_dataset(args):
@@ -189,8 +217,9 @@ def run(args: argparse.Namespace) -> int:
     from ..io import check_output, run_folder, write_json
 
     t0 = time.perf_counter()
-    check_output(args.out, args.force)
     _check_sources(args)
+    _check_numbers(args)  # every number, before the output folder is claimed
+    check_output(args.out, args.force)
     if args.csv is not None:
         ds = _log_dataset(args)
     elif args.data is not None:
@@ -200,15 +229,9 @@ def run(args: argparse.Namespace) -> int:
             system = system_of(args)
         ds = load_dataset(args.data, system=system)
     else:
-        if args.dt is None:
-            args.dt = 1.0
         ds = dataset_of(args)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
-    if args.ensemble < 0:
-        from ..errors import UsageError
-
-        raise UsageError(f"--ensemble must be >= 0, got {args.ensemble}")
     est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
                            window_s=args.window, derivative=args.derivative, weak_window_s=args.weak_window,
                            selection=args.selection, ensemble=args.ensemble)

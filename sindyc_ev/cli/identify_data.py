@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
 from ._common import add_output, add_system, parse_noise, print_line, record_params, system_of
 
-__all__ = ["register", "run", "add_dataset_args", "dataset_of"]
+__all__ = ["register", "run", "add_dataset_args", "check_dataset_args", "dataset_of"]
 
 
 def add_dataset_args(p: argparse.ArgumentParser) -> None:
@@ -25,22 +26,54 @@ def add_dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--amplitude", type=float, default=0.5, help="share of the input range (default 0.5)")
     p.add_argument("--noise", default=None, help="measurement noise, e.g. v_mps=0.05,soc_pct=0.001")
     p.add_argument("--quick", action="store_true", help="small dataset (a few seconds)")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bounds on the dataset's size (--n-train <= 1000, --duration <= 1e5 s, "
+                        "1e7 training samples in all)")
+
+
+def check_dataset_args(args) -> tuple[int, float]:
+    """``(n_train, duration_s)`` of the simulated dataset once every size flag is checked.
+
+    ``--dt``, ``--duration`` finite and > 0, ``--n-train`` >= 1 (0 never means "the default":
+    leave the flag out), ``--amplitude`` in (0, 1], ``--seed`` >= 0, and the safety bounds of
+    :mod:`sindyc_ev.identification.data` (``MAX_N_TRAIN``, ``MAX_RUN_DURATION_S``,
+    ``MAX_TRAIN_SAMPLES``) unless ``--no-limits``.
+    """
+    from ..errors import UsageError
+    from ..identification.data import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
+    from ._common import check_positive, check_seed
+
+    lifted = getattr(args, "no_limits", False)
+    check_positive(args.dt, "--dt", "the sample interval in s")
+    check_positive(args.duration, "--duration", "the length of each training run in s",
+                   maximum=None if lifted else MAX_RUN_DURATION_S, lift="--no-limits")
+    if args.n_train is not None and args.n_train < 1:
+        raise UsageError(f"--n-train is the number of training runs, an integer >= 1 (leave the flag out for the "
+                         f"standard size), got {args.n_train}")
+    if args.n_train is not None and not lifted and args.n_train > MAX_N_TRAIN:
+        raise UsageError(f"--n-train {args.n_train} is above the safety bound {MAX_N_TRAIN} training runs (memory "
+                         "and time grow with it); pass --no-limits to go beyond it")
+    if not (math.isfinite(args.amplitude) and 0 < args.amplitude <= 1):
+        raise UsageError(f"--amplitude is a share of the input range, in (0, 1], got {args.amplitude:g}")
+    check_seed(args.seed, "--seed")
+    size = dataset_size(args.quick, args.dt)
+    n_train = args.n_train if args.n_train is not None else size["n_train"]
+    duration = args.duration if args.duration is not None else size["duration_s"]
+    samples = n_train * duration / args.dt
+    if not lifted and samples > MAX_TRAIN_SAMPLES:
+        raise UsageError(f"--n-train {n_train} × --duration {duration:g} s / --dt {args.dt:g} s = {samples:.3g} "
+                         f"training samples, above the safety bound {MAX_TRAIN_SAMPLES:.0e} (memory grows with "
+                         "it); pass --no-limits to go beyond it")
+    return n_train, duration
 
 
 def dataset_of(args):
     """Simulate the dataset the arguments describe (the one size definition, ``dataset_size``)."""
-    from ..errors import UsageError
-    from ..identification.data import dataset_size, generate_dataset
+    from ..identification.data import generate_dataset
 
+    n_train, duration = check_dataset_args(args)
     system = system_of(args)
     noise = parse_noise(args.noise, system)
-    if not args.dt > 0:
-        raise UsageError(f"--dt must be > 0, got {args.dt}")
-    size = dataset_size(args.quick, args.dt)
-    n_train = args.n_train if args.n_train is not None else size["n_train"]
-    duration = args.duration if args.duration is not None else size["duration_s"]
-    if n_train < 1 or not duration > 0:
-        raise UsageError(f"--n-train must be >= 1 and --duration > 0; got {n_train} and {duration}")
     return generate_dataset(system, signal=args.signal, seed=args.seed, dt_s=args.dt, noise_std=noise,
                             n_train=n_train, duration_s=duration, amplitude=args.amplitude,
                             test_cycle=None if args.quick else "ftp75")
@@ -60,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io import check_output, run_folder
 
     t0 = time.perf_counter()
+    check_dataset_args(args)  # every number, before the output folder is claimed
     check_output(args.out, args.force)
     ds = dataset_of(args)
     with run_folder(args.out, force=args.force) as tmp:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, parse_noise, print_line, record_params, show_progress, system_of
+from ._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
+                      system_of)
 
 __all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs"]
 
@@ -22,31 +23,58 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
                    help="seed of the perturbed road (default: the nominal road = the cycle)")
     p.add_argument("--road-deviation", type=float, default=1.0,
                    help="bound of the road perturbation in m/s (default 1.0)")
+    add_stops(p)
     p.add_argument("--noise", default=None, help="measurement noise, e.g. v_mps=0.05,soc_pct=0.001")
     p.add_argument("--noise-seed", type=int, default=0)
     p.add_argument("--seed", type=int, default=0, help="seed of the identification data")
     p.add_argument("--quick", action="store_true", help="identify surrogates on a small dataset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--max-fallback-share", type=float, default=0.5, metavar="S",
+                   help="a closed loop with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
+    p.add_argument("--max-distance-error", type=float, default=100.0, metavar="M",
+                   help="a closed loop ending more than M metres from the cycle's distance is FAILED "
+                        "(exit 1; default 100)")
     add_output(p)
+
+
+def health_of(args):
+    """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.health.HealthCriteria`)."""
+    from ..health import HealthCriteria
+
+    return HealthCriteria(max_fallback_share=args.max_fallback_share,
+                          max_final_distance_error_m=args.max_distance_error)
+
+
+def report_failures(command: str, runs) -> int:
+    """Print one FAILED line per failed run; the exit code (1 if any failed)."""
+    failed = [r for r in runs if not r.result.metrics["health"]["ok"]]
+    for r in failed:
+        print_line(f"{command}: {r.controller} FAILED — {'; '.join(r.result.metrics['health']['reasons'])} "
+                   "(metrics.json: health); its numbers are not results")
+    return 1 if failed else 0
 
 
 def scenario_of(args):
     """Check every input, then plan; returns (plant, plan, road, settings, noise)."""
     from ..control.horizon import MPCSettings
+    from ..control.settings import PlannerSettings
     from ..cycles import load_cycle
     from ..experiments import make_road, plan_trip
     from ..io import check_output
+    from ._common import check_scenario_args
 
+    check_scenario_args(args)  # --road-deviation, --duration, seeds: before any work (cli/_common.py)
     check_output(args.out, args.force)  # before any work
+    health_of(args)  # the criteria are checked before any work too
     settings = MPCSettings(horizon_steps=args.horizon)
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
     cycle = load_cycle(args.cycle, resample=args.resample)
     if args.duration is not None:
         cycle = cycle.head(args.duration)
-    road = make_road(cycle, args.road_seed, args.road_deviation)
+    road = make_road(cycle, args.road_seed, args.road_deviation, stops=args.stops)
     t0 = time.perf_counter()
-    plan = plan_trip(plant, cycle)  # a PlannerError is reported by main (nothing is written)
+    plan = plan_trip(plant, cycle, PlannerSettings(stops=args.stops))  # a PlannerError is reported by main
     print_line(f"high-level plan: {plan.status}, {plan.battery_energy_wh:.1f} Wh, {time.perf_counter() - t0:.1f} s")
     return plant, plan, road, settings, noise
 
@@ -88,19 +116,21 @@ def run(args: argparse.Namespace) -> int:
     from ..control.registry import prediction_library
     from ..experiments import run_controllers
     from ..io import run_folder
+    from ..report import energy_cell
 
     plant, plan, road, settings, noise = scenario_of(args)
     pred = {args.controller: args.prediction or prediction_library(args.controller, plant)}
     runs = run_controllers([args.controller], plant, plan, road, predictions=pred, settings=settings,
                            seed=args.seed, quick=args.quick, progress=show_progress(args),
-                           noise_std=noise, noise_seed=args.noise_seed)
+                           noise_std=noise, noise_seed=args.noise_seed, health=health_of(args))
     with run_folder(args.out, force=args.force) as tmp:
-        write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False, plant)
+        rows = write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False,
+                          plant)
     m = runs[0].result.metrics
-    print_line(f"{args.controller} ({m['prediction_model']}): {m['battery_energy_wh']:.1f} Wh on the plant "
-               f"({m.get('energy_vs_plan_pct', float('nan')):+.2f} % vs plan), distance error "
+    print_line(f"{args.controller} ({m['prediction_model']}): battery energy on the plant "
+               f"{energy_cell(rows[0])} [Wh (vs plan)], distance error "
                f"{m['final_distance_error_m']:+.2f} m, {m['band_violations']} band violations "
                f"(max {m['max_band_violation_mps']:.3f} m/s), {m['fallback_steps']} fallbacks, "
                f"step median {m['step_time_ms']['median']:.2f} ms, {m['total_wall_s']:.1f} s")
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, plan.csv, params.toml, closed_loop.png")
-    return 0
+    return report_failures("mpc", runs)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, print_line, record_params, system_of
+from ._common import add_output, add_stops, add_system, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
@@ -29,6 +29,7 @@ def register(sub) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default="energy",
                    help="battery energy (default) or the thesis's eq. (26)")
     p.add_argument("--soc0", type=float, default=90.0, help="initial SOC in %% (default 90)")
+    add_stops(p)
     p.add_argument("--discretisation", choices=DISCRETISATIONS, default="midpoint",
                    help="defect scheme (default midpoint; see docs/planning.md)")
     p.add_argument("--complementarity", choices=COMPLEMENTARITY_MODES, default="none",
@@ -44,13 +45,14 @@ def run(args: argparse.Namespace) -> int:
     from ..control.settings import PlannerSettings
     from ..cycles import load_cycle
     from ..io import check_output, run_folder, write_json
+    from ..report import saving_text
     from ..vehicle import VehicleSignals
 
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work
     cycle = load_cycle(args.cycle, resample=args.resample)
     model = system_of(args)
-    settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation,
+    settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation, stops=args.stops,
                                complementarity=args.complementarity)
     x0 = model.default_x0()
     x0[VehicleSignals.of(model).soc] = args.soc0
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     print_line(f"{cycle.name} ({model.name} model, {settings.objective} objective): "
                f"{plan.status} in {plan.iterations} iterations, {plan.solve_time_s:.2f} s; battery "
                f"energy {e_plan:.1f} Wh vs {e_base:.1f} Wh driving the cycle exactly "
-               f"({metrics['saving_pct']:.1f} % saved), distance {plan.distance_m:.1f} m")
+               f"({saving_text(metrics)}), distance {plan.distance_m:.1f} m")
     print_line(f"wrote {args.out}/plan.csv, metrics.json, params.toml, {', '.join(f.name for f in figures)} "
                f"in {time.perf_counter() - t_start:.1f} s")
     return 0

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import UsageError
+from ..errors import SindycEvError
 from ._common import show_progress
 
 __all__ = ["register", "run"]
@@ -27,31 +27,40 @@ def run(args: argparse.Namespace) -> int:
         from ..epa import vehicle_params
 
         base = vehicle_params(args.vehicle)
-    cfg = load_config(args.config, args.settings, base_params=base, params_file=args.params)
+    settings = list(args.settings) + ([f"planner.stops={args.stops}"] if args.stops else [])
+    cfg = load_config(args.config, settings, base_params=base, params_file=args.params)
     if args.quick:
         cfg = cfg.with_quick(True)
     print(f"sindyc-ev run: {cfg.study.model} model on {cfg.study.cycle}"
           f"{f' (first {cfg.cycle_duration_s:g} s)' if cfg.cycle_duration_s else ''}, "
           f"{'quick' if cfg.study.quick else 'full'} study, controllers "
           f"{', '.join(cfg.controllers.names)} -> {out}")
-    extra = ((["--vehicle", args.vehicle] if args.vehicle else []) + (["--params", str(args.params)] if args.params
+    extra = ((["--vehicle", args.vehicle] if args.vehicle else []) + (["--stops", args.stops] if args.stops else []) + (["--params", str(args.params)] if args.params
              else []) + [a for s in args.settings for a in ("--set", s)])
     command = shlex.join(["sindyc-ev", "run"] + (["--config", str(args.config)] if args.config else []) + extra
                          + ["--out", str(out)] + (["--quick"] if args.quick else [])
                          + (["--force"] if args.force else []))
     try:
-        run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print,
-                  command=command)
-    except KeyboardInterrupt:
+        summary = run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print,
+                            command=command)
+    except KeyboardInterrupt as exc:
+        from . import Terminated
+
+        if isinstance(exc, Terminated):
+            raise  # main reports SIGTERM (exit 143)
         print(f"sindyc-ev run: interrupted after {time.perf_counter() - t0:.1f} s; nothing was written "
               f"to {out}" + (" (the previous run there is intact)" if out.exists() else ""),
               file=sys.stderr)
         return 130
-    except Exception as exc:  # a failed stage: the study writes nothing; main says so
-        raise UsageError(f"the study failed after {time.perf_counter() - t0:.1f} s: "
-                         f"{type(exc).__name__}: {exc}") from exc
+    except SindycEvError as exc:  # a failed stage: the study writes nothing; main says so
+        exc.args = (f"the study failed after {time.perf_counter() - t0:.1f} s: {exc}",) + exc.args[1:]
+        raise
     print(f"wrote {out}/report.html, report.md, summary.json, config.toml and every stage's artefacts; "
           f"total {time.perf_counter() - t0:.1f} s")
+    if summary.get("failed_runs"):
+        print(f"sindyc-ev run: FAILED — closed loop(s) {', '.join(summary['failed_runs'])} failed their health "
+              "criteria (summary.json: roads[].metrics[].health); exit 1", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -72,6 +81,9 @@ def register(subparsers) -> None:
                         "data and sweep (under a minute)")
     r.add_argument("--force", action="store_true", help="replace an existing output folder")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--stops", choices=("creep", "hold"), default=None,
+                   help="what the speed band allows at the cycle's stops (same as --set planner.stops=...; "
+                        "default: the configuration's, creep)")
     g = r.add_argument_group("parameters (layers, each over the one before: --vehicle, --config, --params, "
                              "--set)")
     g.add_argument("--vehicle", default=None, metavar="NAME",

@@ -32,8 +32,31 @@ def register(sub) -> None:
                         "Simulink blocks, which scale it by m/m_e")
     p.add_argument("--method", choices=("rk4", "adaptive"), default="rk4",
                    help="fixed-step RK4 with sub-steps (default) or adaptive solve_ivp")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bound on the samples of a run (--duration / --dt <= 1e7)")
     add_output(p)
     p.set_defaults(func=run)
+
+
+def _check_numbers(args) -> None:
+    """``--duration`` and ``--dt`` finite and > 0, at most ``MAX_TRAIN_SAMPLES`` samples (unless
+    ``--no-limits``), ``--amplitude`` in (0, 1], ``--seed`` >= 0."""
+    import math
+
+    from ..errors import UsageError
+    from ..identification.data import MAX_TRAIN_SAMPLES
+    from ._common import check_positive, check_seed
+
+    check_positive(args.duration, "--duration", "the length of the run in s")
+    check_positive(args.dt, "--dt", "the sample interval in s")
+    samples = args.duration / args.dt
+    if samples > MAX_TRAIN_SAMPLES and not args.no_limits:
+        raise UsageError(f"--duration {args.duration:g} s / --dt {args.dt:g} s = {samples:.3g} samples, above the "
+                         f"safety bound {MAX_TRAIN_SAMPLES:.0e} (memory grows with it); pass --no-limits to go "
+                         "beyond it")
+    if not (math.isfinite(args.amplitude) and 0 < args.amplitude <= 1):
+        raise UsageError(f"--amplitude is a share of the input range, in (0, 1], got {args.amplitude:g}")
+    check_seed(args.seed, "--seed")
 
 
 def _excited(args):
@@ -42,8 +65,6 @@ def _excited(args):
 
     system = system_of(args)
     x0 = parse_x0(args.x0, system, "x_m=0.5") if args.x0 else None
-    if not (args.duration > 0 and args.dt > 0):
-        raise UsageError(f"--duration and --dt must be > 0, got {args.duration} and {args.dt}")
     try:
         traj = excite(system, args.signal, duration_s=args.duration, dt_s=args.dt, seed=args.seed,
                       amplitude=args.amplitude, x0=x0)
@@ -61,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if (args.scenario is None) == (args.model is None and args.system is None):
         raise UsageError("give either --scenario (a thesis model test) or --model / --system with --signal")
+    if args.scenario is None:
+        _check_numbers(args)
     check_output(args.out, args.force)
     if args.scenario is not None:
         from ..scenarios import run_scenario

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
-__all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
+__all__ = ["register", "run", "reference_of", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
 
 #: A closed loop in which more than this share of the steps fell back is reported as failed (exit 1).
 HEALTHY_FALLBACK_SHARE = 0.5
@@ -54,6 +54,48 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def reference_of(path):
+    """The ``--reference`` CSV as a :class:`~sindyc_ev.control.costs.Reference`: read by
+    :func:`sindyc_ev.safe_load.read_csv_rows` (missing, a folder, unreadable, oversized: a clear
+    error), ``t_s`` plus one numeric column per referenced signal."""
+    import numpy as np
+
+    from ..control.costs import Reference
+    from ..errors import DataError
+    from ..safe_load import read_csv_rows, snippet
+
+    header, rows, lines = read_csv_rows(path, "reference file")
+    names = [h.strip() for h in header]
+    if "t_s" not in names or not rows:
+        raise DataError(f"{path}: needs a header with t_s and one column per referenced state, and data rows; "
+                        f"found the header {snippet(names)}" + ("" if rows else " and no data rows"))
+    data = np.empty((len(rows), len(names)))
+    for k, row in enumerate(rows):
+        for j, name in enumerate(names):
+            cell = row[j].strip() if j < len(row) else ""
+            try:
+                data[k, j] = float(cell)
+            except ValueError:
+                raise DataError(f"{path}, line {lines[k]}: {snippet(name)} = {snippet(cell)} is not a number") from None
+    t = data[:, names.index("t_s")]
+    try:
+        return Reference(t, {n: data[:, j] for j, n in enumerate(names) if n != "t_s"})
+    except DataError as exc:
+        raise DataError(f"{path}: {exc}") from None
+
+
+def _check_numbers(args) -> None:
+    """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0."""
+    from ..errors import UsageError
+    from ._common import check_positive, check_seed
+
+    check_positive(args.dt, "--dt", "the controller step in s")
+    check_positive(args.tol, "--tol", "the solver tolerance")
+    if args.horizon < 2:
+        raise UsageError(f"--horizon is the prediction horizon in steps, an integer >= 2, got {args.horizon}")
+    check_seed(args.seed, "--seed")
+
+
 def _prediction(args, system, dt):
     """The controller's registered default prediction model and its label (no ``--surrogate``)."""
     from ..control.registry import prediction_library
@@ -84,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..closed_loop import run_tracking
-    from ..control.costs import Reference, TrackingCost
+    from ..control.costs import TrackingCost
     from ..control.horizon import MPCSettings
     from ..control.registry import make_controller
     from ..errors import UsageError
@@ -92,9 +134,10 @@ def run(args: argparse.Namespace) -> int:
     from ..plotting import plot_tracking
 
     t0 = time.perf_counter()
+    _check_numbers(args)
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
-    reference = Reference.from_csv(args.reference)
+    reference = reference_of(args.reference)
     cost = TrackingCost(reference, weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
                         rate_weights=parse_pairs(args.rate_weights, "--rate-weights", "f=0.5"),
                         limits=parse_limits(args.limits))
@@ -110,8 +153,6 @@ def run(args: argparse.Namespace) -> int:
         dt = surrogate.dt_s
     else:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
-    if not args.tol > 0:
-        raise UsageError(f"--tol must be > 0, got {args.tol}")
     settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol)
     cost.bind(system, settings)  # check the names before any identification
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)

@@ -447,9 +447,19 @@ class _QPBase(Controller):
         return float(self.plan.time_s[0]) if self.plan is not None else 0.0
 
     def _setup_solver(self, amat, q, lo, up) -> None:
-        """OSQP set up once on the first step's QP."""
+        """OSQP set up once on the first step's QP (OSQP's own exception becomes a ControllerError)."""
+        for name, value in (("P", self.P.data), ("A", amat.data), ("q", q), ("l", lo), ("u", up)):
+            bad = np.isnan(value) if name in ("l", "u") else ~np.isfinite(value)
+            if np.any(bad):
+                raise ControllerError(f"{self.name}: the QP's {name} has NaN/inf entries: the prediction model "
+                                      f"({getattr(self.model, 'name', '?')}) gives non-finite matrices (a surrogate "
+                                      "with dt_s <= 0 or non-finite coefficients?); check it with sindyc-ev identify")
         self.solver = osqp.OSQP()
-        self.solver.setup(sp.triu(self.P, format="csc"), q, amat, lo, up, **self._osqp_settings())
+        try:
+            self.solver.setup(sp.triu(self.P, format="csc"), q, amat, lo, up, **self._osqp_settings())
+        except Exception as exc:  # noqa: BLE001 - osqp raises its own ValueError/OSQPException types
+            raise ControllerError(f"{self.name}: OSQP refused the QP ({type(exc).__name__}: {exc}); the "
+                                  "prediction model or the settings give an invalid problem") from exc
 
     def _osqp_settings(self) -> dict:
         return {"verbose": False, "warm_starting": True, "polishing": False,

@@ -59,8 +59,9 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,12 +70,14 @@ from tqdm.auto import tqdm
 
 from ..errors import DataError, MissingFileError, UsageError
 from ..io import write_json
+from ..safe_load import read_json, snippet
 from ..simulation import Trajectory
 from ..signals import excite, is_vehicle
 from .errors import IdentificationError
 
 __all__ = ["IdentificationDataset", "generate_dataset", "make_trajectory", "save_dataset",
-           "load_dataset", "check_dataset_info", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size"]
+           "load_dataset", "check_dataset_info", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size",
+           "MAX_N_TRAIN", "MAX_RUN_DURATION_S", "MAX_TRAIN_SAMPLES"]
 
 DATASET_SCHEMA = "sindyc-ev/identification-dataset"
 DATASET_VERSION = 1
@@ -86,6 +89,16 @@ DATASET_VERSION = 1
 #: as many samples as the EV at 1 s, not twenty times more.
 DATASET_SIZES = {"full": {"n_train": 8, "n_samples": 2500},
                  "quick": {"n_train": 2, "n_samples": 600}}
+
+
+#: Safety bounds on a simulated dataset (``identify-data`` / ``identify`` refuse more without
+#: ``--no-limits``, a study's configuration without ``[limits] lift = true``): 1000 training runs
+#: (125 × the standard 8), runs of at most 1e5 s (27.8 h) each, and at most 1e7 training samples in
+#: all — the regression matrix of 1e7 samples of a degree-3 library over five variables is
+#: already about 4.5 GB (``quick_n_train = 1e9`` was accepted and ran out of memory).
+MAX_N_TRAIN = 1000
+MAX_RUN_DURATION_S = 1e5
+MAX_TRAIN_SAMPLES = 10_000_000
 
 
 def dataset_size(quick: bool = False, dt_s: float = 1.0) -> dict:
@@ -318,38 +331,38 @@ def check_dataset_info(info, path: Path) -> None:
         raise DataError(where + f"not a version-{DATASET_VERSION} {DATASET_SCHEMA} file (schema "
                         f"{info['schema']!r}, schema_version {info['schema_version']!r})" + doc)
     if not isinstance(info["model"], str) or not info["model"].strip():
-        raise DataError(where + f"'model' must be {_REQUIRED['model']}, got {info['model']!r}")
+        raise DataError(where + f"'model' must be {_REQUIRED['model']}, got {snippet(info['model'])}")
     dt = info["dt_s"]
     if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
-        raise DataError(where + f"'dt_s' must be {_REQUIRED['dt_s']}, got {dt!r}")
+        raise DataError(where + f"'dt_s' must be {_REQUIRED['dt_s']}, got {snippet(dt)}")
     if not isinstance(info["params"], dict):
-        raise DataError(where + f"'params' must be an object: {_REQUIRED['params']}; got {info['params']!r}")
+        raise DataError(where + f"'params' must be an object: {_REQUIRED['params']}; got {snippet(info['params'])}")
     for key, kind in (("system", dict), ("generation", dict)):
         if info.get(key) is not None and not isinstance(info[key], kind):
-            raise DataError(where + f"{key!r} must be an object (or left out), got {info[key]!r}")
+            raise DataError(where + f"{key!r} must be an object (or left out), got {snippet(info[key])}")
     files = info["files"]
     if not isinstance(files, list) or not files:
         raise DataError(where + f"'files' must be a non-empty list: {_REQUIRED['files']}" + doc)
     names = set()
     for k, f in enumerate(files):
         if not isinstance(f, dict):
-            raise DataError(where + f"files[{k}] must be an object {{\"name\", \"role\", \"file\"}}, got {f!r}")
+            raise DataError(where + f"files[{k}] must be an object {{\"name\", \"role\", \"file\"}}, got {snippet(f)}")
         bad = [key for key in ("name", "role", "file") if not isinstance(f.get(key), str) or not f[key]]
         if bad:
             raise DataError(where + f"files[{k}] needs {', '.join(repr(b) for b in bad)} (strings: the "
                             "trajectory's name, its role train|validation|test, its CSV file beside "
-                            f"dataset.json); got {f!r}")
+                            f"dataset.json); got {snippet(f)}")
         if f["role"] not in _ROLES:
-            raise DataError(where + f"files[{k}] ({f['name']!r}) has role {f['role']!r}; roles are "
+            raise DataError(where + f"files[{k}] ({snippet(f['name'])}) has role {snippet(f['role'])}; roles are "
                             + ", ".join(_ROLES))
         if f["name"] in names:
-            raise DataError(where + f"files[{k}]: the name {f['name']!r} is used twice")
+            raise DataError(where + f"files[{k}]: the name {snippet(f['name'])} is used twice")
         names.add(f["name"])
         if f.get("metadata") is not None and not isinstance(f["metadata"], dict):
-            raise DataError(where + f"files[{k}] ({f['name']!r}): 'metadata' must be an object")
-        if not (path.parent / f["file"]).is_file():
-            raise MissingFileError(where + f"files[{k}] ({f['name']!r}) names {f['file']!r}, which is not a file "
-                                   f"in {path.parent}")
+            raise DataError(where + f"files[{k}] ({snippet(f['name'])}): 'metadata' must be an object")
+        if not os.path.isfile(path.parent / f["file"]):
+            raise MissingFileError(where + f"files[{k}] ({snippet(f['name'])}) names {snippet(f['file'])}, which is "
+                                   f"not a file in {path.parent}")
     roles = {f["role"] for f in files}
     empty = [r for r in _ROLES if r not in roles]
     if empty:
@@ -383,6 +396,21 @@ def _dataset_system(info: dict, path: Path, system=None):
     return system
 
 
+def _check_folder(folder: Path) -> None:
+    """Refuse a dataset "folder" that is a file, does not exist or cannot be reached."""
+    try:
+        st = folder.stat()
+    except FileNotFoundError:
+        raise MissingFileError(f"{folder}: no such dataset folder; create a dataset with "
+                               "`sindyc-ev identify-data --out DIR`") from None
+    except OSError as exc:
+        raise DataError(f"{folder}: this dataset folder cannot be reached ({exc.strerror or exc}); check the "
+                        "permissions of its folders") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise MissingFileError(f"{folder} is a file, not a dataset folder; give the folder that holds "
+                               "dataset.json (written by `sindyc-ev identify-data --out DIR`)")
+
+
 def load_dataset(folder: str | Path, system=None) -> IdentificationDataset:
     """Read a dataset written by :func:`save_dataset` (format in the module docstring).
 
@@ -394,13 +422,15 @@ def load_dataset(folder: str | Path, system=None) -> IdentificationDataset:
     """
     folder = Path(folder)
     path = folder / "dataset.json"
-    if not path.is_file():
-        raise MissingFileError(f"{path} not found; create a dataset with "
-                               "`sindyc-ev identify-data --out DIR`")
+    _check_folder(folder)
     try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: not valid JSON ({exc})") from None
+        path.stat()
+    except FileNotFoundError:
+        raise MissingFileError(f"{path} not found; create a dataset with "
+                               "`sindyc-ev identify-data --out DIR`") from None
+    except OSError:
+        pass  # read_json says why it cannot be read
+    info = read_json(path, "dataset file")
     check_dataset_info(info, path)
     model = _dataset_system(info, path, system)
     ds = IdentificationDataset(model.name, model.params, float(info["dt_s"]),

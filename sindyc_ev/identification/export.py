@@ -19,6 +19,14 @@ full-state matrices ``A, B, c`` (continuous and zero-order-hold discrete at
 Versions 1 and 2 (EV models only: every state but ``s_m`` learned, ``ds/dt = v``
 known) still load.
 
+Loading checks every field before building the surrogate (:func:`surrogate_from_dict`): its
+type, the lengths that must agree (scaling vectors, coefficient matrix, library arrays),
+finite coefficients and scales, ``dt_s > 0``, a library name that CasADi accepts, and a
+finite right-hand side at ``x0``; a problem raises :class:`SurrogateFileError` (an
+:class:`~sindyc_ev.errors.IdentificationError` and a :class:`~sindyc_ev.errors.DataError`)
+naming the field. The file itself is read by :func:`sindyc_ev.safe_load.read_json` (at most
+50 MB, nested at most 64 levels).
+
 Examples
 --------
 >>> import os, tempfile
@@ -42,18 +50,30 @@ Examples
 
 from __future__ import annotations
 
-import json
+import math
+import re
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import DataError
 from ..io import write_json
+from ..safe_load import read_json, snippet
 from .errors import IdentificationError
 from .features import FeatureSpec
+from .libraries import check_library_name
 from .surrogate import Surrogate
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "surrogate_to_dict", "surrogate_from_dict",
-           "save_surrogate", "load_surrogate"]
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "SurrogateFileError", "surrogate_to_dict",
+           "surrogate_from_dict", "save_surrogate", "load_surrogate"]
+
+
+class SurrogateFileError(IdentificationError, DataError):
+    """A surrogate file (or dict) that cannot be used; the message names the field.
+
+    Both an :class:`~sindyc_ev.errors.IdentificationError` (what loading a surrogate always
+    raised) and a :class:`~sindyc_ev.errors.DataError` (the input is malformed).
+    """
 
 SCHEMA = "sindyc-ev/surrogate"
 SCHEMA_VERSION = 3
@@ -160,24 +180,207 @@ def _legacy_fields(data: dict) -> dict:
             "system": {"name": name, "source": "registry", "params": data.get("params", {})}}
 
 
+
+#: Most RK4 sub-steps a surrogate file may ask for (the estimator writes 2).
+MAX_SUBSTEPS = 1000
+_FIX = "; re-export it with `sindyc-ev identify`, or correct that field"
+
+
+class _Fields:
+    """Type checks of a surrogate dict's fields; each failure names the field (``a.b[2]``)."""
+
+    def __init__(self, data: dict, source: str):
+        self.data, self.source = data, source
+
+    def fail(self, name: str, want: str, got) -> None:
+        raise SurrogateFileError(f"{self.source}: field {name!r} must be {want}, got {snippet(got)}{_FIX}")
+
+    def get(self, name: str, *, optional: bool = False):
+        node = self.data
+        for part in name.split("."):
+            if not isinstance(node, dict):
+                self.fail(name.rsplit(".", 1)[0], "an object", node)
+            if part not in node:
+                if optional:
+                    return None
+                raise SurrogateFileError(f"{self.source}: missing field {name!r}{_FIX}")
+            node = node[part]
+        return node
+
+    def obj(self, name, *, optional=True) -> dict | None:
+        v = self.get(name, optional=optional)
+        if v is None and optional:
+            return None
+        if not isinstance(v, dict):
+            self.fail(name, "an object {...}" + (" or null" if optional else ""), v)
+        return v
+
+    def text(self, name, *, optional=False) -> str | None:
+        v = self.get(name, optional=optional)
+        if v is None and optional:
+            return None
+        if not isinstance(v, str) or not v:
+            self.fail(name, "a non-empty string", v)
+        return v
+
+    def names(self, name, *, optional=False, nonempty=False) -> list | None:
+        v = self.get(name, optional=optional)
+        if v is None and optional:
+            return None
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v) or (nonempty and not v):
+            self.fail(name, "a " + ("non-empty " if nonempty else "") + "list of strings", v)
+        return v
+
+    def numbers(self, name, *, length=None, positive=False, optional=False) -> list | None:
+        v = self.get(name, optional=optional)
+        if v is None and optional:
+            return None
+        if not isinstance(v, list) or not all(_is_number(x) for x in v):
+            self.fail(name, "a list of numbers", v)
+        bad = [i for i, x in enumerate(v) if not math.isfinite(x) or (positive and not x > 0)]
+        if bad:
+            self.fail(f"{name}[{bad[0]}]", "a finite number" + (" > 0" if positive else ""), v[bad[0]])
+        if length is not None and len(v) != length:
+            self.fail(name, f"a list of {length} numbers", v)
+        return v
+
+    def matrix(self, name, rows, cols, *, integers=False, optional=False) -> list | None:
+        """A ``rows × cols`` list of lists of finite numbers (non-negative integers with ``integers``)."""
+        v = self.get(name, optional=optional)
+        if v is None and optional:
+            return None
+        kind = "non-negative integers" if integers else "finite numbers"
+        shape = (isinstance(v, list) and len(v) == rows
+                 and all(isinstance(row, list) and len(row) == cols for row in v))
+        if not shape:
+            raise SurrogateFileError(f"{self.source}: field {name!r} must have shape ({rows}, {cols}), a list of "
+                                     f"{rows} rows of {cols} {kind}; got {snippet(v)}{_FIX}")
+        for i, row in enumerate(v):
+            for j, x in enumerate(row):
+                ok = (isinstance(x, int) and not isinstance(x, bool) and x >= 0) if integers else \
+                    (_is_number(x) and math.isfinite(x))
+                if not ok:
+                    self.fail(f"{name}[{i}][{j}]", "a non-negative integer" if integers else "a finite number", x)
+        return v
+
+    def table(self, name, value_kind: str) -> None:
+        """An optional object ``{name: value}``: values ``"str"``, ``"number"`` or ``"range"``
+        (``[lower or null, upper or null]``; ``"finite-range"``: two finite numbers)."""
+        v = self.obj(name)
+        for key, item in (v or {}).items():
+            if value_kind == "str":
+                ok = isinstance(item, str)
+            elif value_kind == "number":
+                ok = _is_number(item)
+            else:
+                nullable = value_kind == "range"
+                ok = isinstance(item, list) and len(item) == 2 and all(
+                    (x is None and nullable) or (_is_number(x) and (nullable or math.isfinite(x))) for x in item)
+            if not ok:
+                want = {"str": "a string", "number": "a number",
+                        "range": "[lower, upper] (numbers or null)", "finite-range": "[min, max] (finite numbers)"}
+                self.fail(f"{name}.{key}", want[value_kind], item)
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+_PLAIN_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:[ _.+-][A-Za-z0-9]+)*")
+
+
+def _check_fields(data: dict, version: int, source: str) -> None:
+    """Raise :class:`SurrogateFileError` naming the first field of ``data`` of the wrong type or size."""
+    f = _Fields(data, source)
+    if data.get("kind") not in ("continuous", "discrete"):
+        f.fail("kind", "'continuous' or 'discrete'", data.get("kind"))
+    dt = data.get("dt_s")
+    if not _is_number(dt) or not (math.isfinite(dt) and dt > 0):
+        f.fail("dt_s", "the sample time in s, a finite number > 0", dt)
+    sub = data.get("substeps", 2)
+    if isinstance(sub, bool) or not isinstance(sub, int) or not 1 <= sub <= MAX_SUBSTEPS:
+        f.fail("substeps", f"an integer from 1 to {MAX_SUBSTEPS}", sub)
+    learned = f.names("learned_state_names", nonempty=True)
+    inputs = f.names("input_names")
+    f.obj("params")
+    f.text("model_name", optional=version >= 3)
+    if version >= 3:
+        f.names("state_names", nonempty=True)
+        f.obj("system", optional=False)
+        name = f.text("system.name")
+        if not _PLAIN_NAME.fullmatch(name):
+            f.fail("system.name", "a system name (letters and digits, single separators)", name)
+        f.text("system.source", optional=True)
+        f.obj("system.params")
+        for key in ("state_units", "input_units", "column_order"):
+            f.names(key, optional=True)
+        for key in ("state_bounds", "input_bounds", "enforced_bounds"):
+            f.table(key, "range")
+        f.table("kinematics", "str")
+        f.table("roles", "str")
+        f.table("scales", "number")
+        f.numbers("x0", optional=True)
+    library = f.names("library_state_names", optional=True) if version >= 3 else None
+    n_lib = len(learned if library is None else library)
+    f.obj("library", optional=False)
+    check_library_name(f.get("library.name"), f"{source}: field 'library.name'", error=SurrogateFileError)
+    nvar = n_lib + len(inputs)
+    powers = f.get("library.powers")
+    n_feat = len(powers) if isinstance(powers, list) else 0
+    f.matrix("library.powers", n_feat, nvar, integers=True)
+    for key in ("sin_frequencies", "cos_frequencies"):
+        f.matrix(f"library.{key}", n_feat, nvar, integers=True, optional=True)
+    for key in ("offsets", "smooth_exponents", "smooth_widths"):
+        f.matrix(f"library.{key}", n_feat, nvar, optional=True)
+    f.matrix("coefficients", len(learned), n_feat)
+    f.obj("scaling", optional=False)
+    f.numbers("scaling.x_center", length=n_lib)
+    f.numbers("scaling.x_scale", length=n_lib, positive=True)
+    f.numbers("scaling.u_scale", length=len(inputs), positive=True)
+    f.numbers("scaling.y_scale", length=len(learned), positive=True)
+    for key in ("fit_exclusion", "info"):
+        f.obj(key)
+    f.table("training_envelope", "finite-range")
+
+
+def _check_finite(sur: Surrogate, source: str) -> None:
+    """Refuse a surrogate whose right-hand side at its ``x0`` overflows (huge coefficients or scales)."""
+    x = np.asarray(sur.x0, dtype=float)
+    with np.errstate(all="ignore"):
+        values = sur.rhs(x, np.zeros(sur.n_inputs))
+    if not np.all(np.isfinite(values)):
+        raise SurrogateFileError(f"{source}: the surrogate's right-hand side at x0 is not finite ({snippet(values.tolist())}): "
+                                 "its coefficients or scaling overflow" + _FIX)
+
+
 def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
-    """Inverse of :func:`surrogate_to_dict`, with schema checks."""
+    """Inverse of :func:`surrogate_to_dict`, with schema checks.
+
+    Every field is checked first (type, length, finite values; see the module docstring), so
+    that a bad file fails here with a message naming the field, not later in a solver.
+
+    Raises
+    ------
+    SurrogateFileError
+        Not a version-1..3 sindyc-ev surrogate, a missing or malformed field (named).
+    """
     if not isinstance(data, dict):
-        raise IdentificationError(f"{source}: expected a JSON object, got {type(data).__name__}")
+        raise SurrogateFileError(f"{source}: expected a JSON object, got {type(data).__name__}")
     if data.get("schema") != SCHEMA:
-        raise IdentificationError(
+        raise SurrogateFileError(
             f"{source}: schema is {data.get('schema')!r}, expected {SCHEMA!r}; this is not a "
             "sindyc-ev surrogate file (write one with `sindyc-ev identify`)")
     version = data.get("schema_version")
-    if version not in SUPPORTED_VERSIONS:
-        raise IdentificationError(
+    if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
+        raise SurrogateFileError(
             f"{source}: schema_version {version!r} is not supported (this sindyc-ev reads "
             f"versions {', '.join(map(str, SUPPORTED_VERSIONS))}); re-export the surrogate "
             "with this version")
     missing = [k for k in _REQUIRED + (("state_names", "system") if version >= 3 else ("model_name",))
                if k not in data]
     if missing:
-        raise IdentificationError(f"{source}: missing key(s) {missing}")
+        raise SurrogateFileError(f"{source}: missing key(s) {missing}")
+    _check_fields(data, version, source)
     try:
         if version >= 3:
             meta = {"state_names": data["state_names"], "state_units": data.get("state_units"),
@@ -196,7 +399,7 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
         if version == 1:
             lib = dict(lib, offsets=None)
         features = FeatureSpec.from_dict(lib, nvar)
-        return Surrogate(kind=data["kind"], dt_s=data["dt_s"], input_names=data["input_names"],
+        sur = Surrogate(kind=data["kind"], dt_s=data["dt_s"], input_names=data["input_names"],
                          learned_state_names=data["learned_state_names"], features=features,
                          coef=data["coefficients"], x_center=sc["x_center"], x_scale=sc["x_scale"],
                          u_scale=sc["u_scale"], y_scale=sc["y_scale"], library=lib["name"],
@@ -204,9 +407,11 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
                          fit_exclusion=data.get("fit_exclusion"), info=data.get("info"),
                          envelope=data.get("training_envelope"), **meta)
     except IdentificationError as exc:
-        raise IdentificationError(f"{source}: {exc}") from None
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise IdentificationError(f"{source}: malformed surrogate ({type(exc).__name__}: {exc})") from None
+        raise SurrogateFileError(f"{source}: {exc}") from None
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+        raise SurrogateFileError(f"{source}: malformed surrogate ({type(exc).__name__}: {snippet(str(exc))})") from None
+    _check_finite(sur, source)
+    return sur
 
 
 def save_surrogate(surrogate, path: str | Path) -> Path:
@@ -220,16 +425,11 @@ def load_surrogate(path: str | Path) -> Surrogate:
 
     Raises
     ------
-    IdentificationError
-        Missing file, not JSON, wrong schema or version, malformed content.
+    SurrogateFileError
+        (an ``IdentificationError``) Missing file, a folder (give ``.../surrogate.json``), an
+        unreadable file, more than 50 MB, not JSON, nested too deep, wrong schema or version,
+        malformed content (the field named).
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise IdentificationError(f"{path}: no such surrogate file") from None
-    except IsADirectoryError:
-        raise IdentificationError(f"{path} is a folder, not a surrogate file (give .../surrogate.json)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise IdentificationError(f"{path}: not valid JSON ({exc})") from None
+    data = read_json(path, "surrogate file", error=SurrogateFileError)
     return surrogate_from_dict(data, str(path))

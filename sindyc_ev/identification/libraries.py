@@ -20,7 +20,7 @@ Examples
 --------
 >>> from sindyc_ev.identification.libraries import LIBRARIES
 >>> LIBRARIES.names()
-('linear', 'poly2', 'poly3', 'physics')
+('linear', 'poly2', 'poly3', 'physics', 'physics-convection')
 >>> LIBRARIES.get("poly3").degree
 3
 """
@@ -28,14 +28,15 @@ Examples
 from __future__ import annotations
 
 import copy
+import re
 
 import numpy as np
 
-from ..errors import IdentificationError
+from ..errors import IdentificationError, UsageError
 from ..registry import Registry
 from .features import FeatureSpec, product_spec, spec_of
 
-__all__ = ["LIBRARIES", "LibraryPlan", "library_label"]
+__all__ = ["LIBRARIES", "LibraryPlan", "library_label", "check_library_name"]
 
 #: Registered libraries: ``info["degree"]`` of the polynomial part, ``info["products"]``
 #: whether the system's product features are added.
@@ -46,6 +47,34 @@ LIBRARIES.add("poly2", description="polynomial of degree 2, cross terms such as 
 LIBRARIES.add("poly3", description="polynomial of degree 3", degree=3, products=False)
 LIBRARIES.add("physics", description="degree 2 plus the product features the system declares "
                                      "(EV: powers of F·v, Joule heat)", degree=2, products=True)
+LIBRARIES.add("physics-convection", description="physics plus the system's optional convection features "
+                                                "(thermal EV: h(v) = (v² + w²)^(0.89/2), h(v)·T)",
+              degree=2, products=True, optional="convection")
+
+
+#: A library name a surrogate may carry besides the registered ones (e.g. a pysindy class name such as
+#: ``PolynomialLibrary``): letters and digits with single separators. It becomes part of CasADi
+#: function names, which refuse repeated or leading separators (``"poly  2"`` failed in CasADi).
+_PLAIN_LIBRARY_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:[_-][A-Za-z0-9]+)*")
+
+
+def check_library_name(name, where: str = "library", *, error=UsageError) -> str:
+    """``name`` if it is a registered library or a plain name (letters, digits, single ``_`` or
+    ``-``, at most 64 characters); otherwise ``error`` listing the registered libraries.
+
+    >>> check_library_name("poly2")
+    'poly2'
+    >>> check_library_name("poly 2")
+    Traceback (most recent call last):
+    ...
+    sindyc_ev.errors.UsageError: library: 'poly 2' is not a library name; the registered libraries are linear, poly2, poly3, physics, physics-convection (a surrogate file may also name another library with letters, digits and single _ or -)
+    """
+    if isinstance(name, str) and (name in LIBRARIES or (len(name) <= 64 and _PLAIN_LIBRARY_NAME.fullmatch(name))):
+        return name
+    shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:40] + "…"
+    raise error(f"{where}: {shown} is not a library name; the registered libraries are "
+                f"{', '.join(LIBRARIES.names())} (a surrogate file may also name another library with letters, "
+                "digits and single _ or -)")
 
 
 def library_label(library) -> str:
@@ -65,22 +94,34 @@ class LibraryPlan:
         How many of ``variables`` are states.
     inputs_linear : bool
     product_features : tuple of ProductFeature
+    optional_features : dict name -> tuple of ProductFeature
+        The system's optional features; a registered library with ``optional=NAME`` adds them.
     """
 
     def __init__(self, library, variables, n_states: int, *, inputs_linear: bool = False,
-                 product_features=()):
+                 product_features=(), optional_features=None):
         self.library = library
         self.variables = list(variables)
         self.n_states = int(n_states)
         self.inputs_linear = bool(inputs_linear)
         self.product_features = tuple(product_features)
         if isinstance(library, str):
+            if library not in LIBRARIES:
+                raise UsageError(f"unknown library {library[:40]!r}; choose one of: {', '.join(LIBRARIES.names())}")
             entry = LIBRARIES.get(library)
             self.degree = int(entry.degree)
             self.products = bool(entry.products)
             if self.products and self.inputs_linear:
                 raise IdentificationError(f"library={library!r} has input products by design; "
                                           "use inputs_linear=False")
+            extra = entry.info.get("optional")
+            if extra is not None:
+                offered = dict(optional_features or {}).get(extra)
+                if not offered:
+                    raise IdentificationError(
+                        f"library={library!r} adds the system's optional {extra!r} features, and this system "
+                        f"offers none (FitHints(optional_features={{{extra!r}: ...}})); use physics")
+                self.product_features = self.product_features + tuple(offered)
             if self.products:
                 self._used = [f for f in self.product_features
                               if all(v in self.variables for v in f.variables)]

@@ -88,7 +88,6 @@ Examples
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,7 +95,8 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from ..errors import DataError, MissingFileError, UsageError
+from ..errors import DataError, UsageError
+from ..safe_load import read_csv_rows, snippet
 from ..simulation import Trajectory
 from .data import IdentificationDataset
 
@@ -298,7 +298,9 @@ class _Header:
                 self.lower.setdefault(name.lower(), []).append(j)
 
     def present(self) -> str:
-        return ", ".join(h for h in self.names if h)
+        """The column names for a message: at most 160 characters (a wrong file is not echoed)."""
+        text = ", ".join(h for h in self.names if h)
+        return text if len(text) <= 160 else f"{text[:160]}… ({len(self.names)} columns)"
 
     def source(self, column: str, unit, target_unit) -> _Source:
         hits = self.lower[column.lower()]
@@ -395,19 +397,9 @@ class _Log:
 
 
 def _read_rows(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
-    if not path.is_file():
-        raise MissingFileError(f"{path}: no such log file")
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            rows, lines = [], []
-            for row in reader:
-                if any(cell.strip() for cell in row):
-                    rows.append(row)
-                    lines.append(reader.line_num)
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise DataError(f"{path}: not a readable CSV file ({exc})") from None
+    """Header, non-blank rows and their line numbers (:func:`sindyc_ev.safe_load.read_csv_rows`:
+    missing, folder, unreadable, oversized files and over-long fields are clear errors)."""
+    header, rows, lines = read_csv_rows(path, "log file")
     if not header or not any(h.strip() for h in header):
         raise DataError(f"{path}: no header row (the first line names the columns, e.g. "
                         "t_s,v_mps,soc_pct,f_acc_n,f_brake_n)")
@@ -429,13 +421,13 @@ def _numbers(path: Path, rows, lines, src: _Source) -> np.ndarray:
             try:
                 float(cell)
             except ValueError:
-                what = "an empty cell" if not cell else f"{cell!r} is not a number"
+                what = "an empty cell" if not cell else f"{snippet(cell)} is not a number"
                 raise DataError(f"{path}, column {col!r}, row {k + 1} (line {lines[k]}): {what}") from None
         raise  # pragma: no cover - numpy and float() agree
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         k = int(bad[0])
-        raise DataError(f"{path}, column {col!r}, row {k + 1} (line {lines[k]}): {cells[k]!r} "
+        raise DataError(f"{path}, column {col!r}, row {k + 1} (line {lines[k]}): {snippet(cells[k])} "
                         f"({bad.size} non-finite value(s) in the column); drop or fill those rows")
     return values
 
