@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 from .simulation import Trajectory  # noqa: E402
 
-__all__ = ["save_figure", "plot_trajectory", "plot_closed_loop", "plot_states", "plot_tracking"]
+__all__ = ["save_figure", "plot_trajectory", "plot_closed_loop", "plot_states", "plot_tracking", "plot_energy_audit"]
 
 
 def save_figure(fig, path: str | Path, *, title: str = "", grid=()) -> Path:
@@ -164,3 +164,36 @@ def plot_tracking(result, reference, system, path: str | Path, title: str = "") 
     axes[-1].legend(loc="upper right", fontsize=7)
     axes[-1].set_xlabel("time [s]")
     return save_figure(fig, path, title=title, grid=axes)
+
+
+#: Labels and colours of the energy-audit parts (sindyc_ev.dynamics.energy.PART_KEYS).
+_AUDIT_STYLE = {"aerodynamic": ("aerodynamic drag", "C0"), "rolling": ("rolling resistance", "C1"),
+                "grade": ("grade", "C7"), "kinetic_change": ("change of kinetic energy", "C8"),
+                "friction_brake": ("friction brake", "C5"), "regen_loss": ("braking loss (1 − η)", "C3"),
+                "drivetrain_loss": ("drive-train losses", "C4"), "joule_loss": ("Joule loss R·I²", "C6"),
+                "cooling": ("cooling", "C9")}
+
+
+def plot_energy_audit(audits: dict, path: str | Path, title: str = "") -> Path:
+    """Stacked bars of the battery energy's parts (Wh), one bar per run (``{label: audit}``), with
+    the battery energy itself marked; a part can be negative (kinetic energy left at the end)."""
+    labels = list(audits)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(labels) + 3.0), 4.6))
+    x = np.arange(len(labels))
+    pos, neg = np.zeros(len(labels)), np.zeros(len(labels))
+    for key, (name, color) in _AUDIT_STYLE.items():
+        vals = np.array([float(audits[lab].get(key) or 0.0) for lab in labels])
+        if not np.any(np.abs(vals) > 1e-9):
+            continue
+        base = np.where(vals >= 0, pos, neg)
+        ax.bar(x, vals, 0.6, bottom=base, color=color, label=name)
+        pos, neg = pos + np.maximum(vals, 0), neg + np.minimum(vals, 0)
+    battery = [float(audits[lab]["battery"]) for lab in labels]
+    ax.plot(x, battery, "k_", ms=30, mew=2, label="battery energy")
+    for xi, b in zip(x, battery):
+        ax.annotate(f"{b:.0f}", (xi, b), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=8)
+    ax.set_xticks(x, labels, rotation=15)
+    ax.set_ylabel("energy [Wh]")
+    ax.axhline(0.0, color="0.3", lw=0.6)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    return save_figure(fig, path, title=title, grid=[ax])

@@ -56,16 +56,17 @@ class Road:
     v_max_mps: float = 50.0
     max_deviation_mps: float = 0.0
     seed: int | None = None
+    stops: str = "creep"
 
     @property
     def lower_mps(self) -> np.ndarray:
-        """Lower edge of the band: road speed − eps, clipped to [0, v_max]."""
-        return np.clip(self.speed_mps - self.eps_v_mps, 0.0, self.v_max_mps)
+        """Lower edge of the band: road speed − eps, clipped to [0, v_max] (:func:`speed_band`)."""
+        return speed_band(self.speed_mps, self.eps_v_mps, self.v_max_mps, self.stops)[0]
 
     @property
     def upper_mps(self) -> np.ndarray:
-        """Upper edge of the band: road speed + eps, clipped to [0, v_max]."""
-        return np.clip(self.speed_mps + self.eps_v_mps, 0.0, self.v_max_mps)
+        """Upper edge of the band: road speed + eps, clipped to [0, v_max]; 0 at stops with ``stops="hold"``."""
+        return speed_band(self.speed_mps, self.eps_v_mps, self.v_max_mps, self.stops)[1]
 
     @property
     def distance_m(self) -> np.ndarray:
@@ -81,15 +82,37 @@ class Road:
         return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
 
-def nominal_road(cycle: DriveCycle, eps_v_mps: float = 1.5, v_max_mps: float = 50.0) -> Road:
+def speed_band(speed_mps, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
+               stops: str = "creep") -> tuple[np.ndarray, np.ndarray]:
+    """The speed band around a reference speed: ``clip(v ∓ ε, 0, v_max)``, and with
+    ``stops="hold"`` a zero-width band (upper edge 0) wherever the reference stands still.
+
+    >>> lo, hi = speed_band(np.array([0.0, 0.0, 5.0]), 1.5, 50.0, "hold")
+    >>> hi.tolist(), speed_band(np.array([0.0, 0.0, 5.0]), 1.5)[1].tolist()
+    ([0.0, 0.0, 6.5], [1.5, 1.5, 6.5])
+    """
+    if stops not in ("creep", "hold"):
+        raise ParameterError(f"stops must be 'creep' or 'hold', got {stops!r}")
+    v = np.asarray(speed_mps, dtype=float)
+    lower = np.clip(v - eps_v_mps, 0.0, v_max_mps)
+    upper = np.clip(v + eps_v_mps, 0.0, v_max_mps)
+    if stops == "hold":
+        upper = np.where(v <= 0.0, 0.0, upper)
+    return lower, upper
+
+
+def nominal_road(cycle: DriveCycle, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
+                 stops: str = "creep") -> Road:
     """The road equals the cycle (the thesis's experiment)."""
+    speed_band(np.zeros(1), eps_v_mps, v_max_mps, stops)  # checks ``stops``
     return Road(f"{cycle.name}-nominal", np.asarray(cycle.time_s), np.asarray(cycle.speed_mps), cycle,
-                eps_v_mps, v_max_mps, 0.0, None)
+                eps_v_mps, v_max_mps, 0.0, None, stops)
 
 
 def perturbed_road(cycle: DriveCycle, seed: int, *, max_deviation_mps: float = 1.0,
                    segment_s: tuple[float, float] = (40.0, 160.0), smooth_s: float = 10.0,
-                   slowdown_prob: float = 0.0, eps_v_mps: float = 1.5, v_max_mps: float = 50.0) -> Road:
+                   slowdown_prob: float = 0.0, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
+                   stops: str = "creep") -> Road:
     """Slower and faster traffic segments around ``cycle``, bounded by ``max_deviation_mps``.
 
     The deviation is piecewise constant over segments of random length (uniform in
@@ -129,5 +152,6 @@ def perturbed_road(cycle: DriveCycle, seed: int, *, max_deviation_mps: float = 1
     level = np.convolve(np.pad(level, (width // 2, width - 1 - width // 2), mode="edge"), kernel, "valid")
     fade = np.clip(v / 5.0, 0.0, 1.0)
     speed = np.clip(v + max_deviation_mps * level * fade, 0.0, v_max_mps)
+    speed_band(np.zeros(1), eps_v_mps, v_max_mps, stops)  # checks ``stops``
     return Road(f"{cycle.name}-road{seed}", t, speed, cycle, eps_v_mps, v_max_mps,
-                float(max_deviation_mps), int(seed))
+                float(max_deviation_mps), int(seed), stops)

@@ -152,15 +152,25 @@ def plan_metrics(plan, model, cycle, x0, settings, *, build_time_s: float | None
     from ..simulation import simulate
 
     baseline = drive_cycle_exactly(model, cycle, x0, max_force_n=settings.max_force_n)
+    from ..health import percent_change
+
     e_plan, e_base = plan.battery_energy_wh, baseline.battery_energy_wh
+    change, note = percent_change(e_plan, e_base)  # None against a near-zero or non-finite baseline
     metrics = dict(plan.metrics(), baseline_energy_wh=e_base,
-                   saving_pct=100.0 * (e_base - e_plan) / e_base,
+                   saving_pct=None if change is None else -change,
                    cycle=cycle.name, cycle_distance_m=cycle.total_distance_m,
                    cycle_duration_s=float(cycle.time_s[-1] - cycle.time_s[0]),
                    build_time_s=build_time_s,
                    baseline={"method": baseline.metadata["method"], "distance_m": baseline.distance_m,
                              "max_speed_error_mps": baseline.max_speed_error_mps},
                    x0=np.asarray(x0, dtype=float), settings=settings.to_dict())
+    if note is not None:
+        metrics["saving_note"] = f"baseline {e_base:.4g} Wh: {note}"
+    from ..dynamics.energy import audit_or_none
+
+    audit = audit_or_none(model, baseline.to_trajectory(), "the cycle driven exactly, on the plant")
+    if audit is not None:
+        metrics["baseline_energy_audit_wh"] = audit
     if resimulate:
         replay = simulate(model, x0, plan.time_s, plan.inputs, check_power=False)
         sig = VehicleSignals.of(model)
@@ -170,4 +180,7 @@ def plan_metrics(plan, model, cycle, x0, settings, *, build_time_s: float | None
             "distance_m": float(replay.states[-1, sig.position] - replay.states[0, sig.position]),
             "max_speed_difference_mps": float(abs(replay.states[:, sig.speed] - plan.states[:, sig.speed]).max()),
         }
+        audit = audit_or_none(model, replay, "the plan's inputs replayed on the plant (resimulated)")
+        if audit is not None:
+            metrics["energy_audit_wh"] = audit
     return metrics

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UsageError
+from ..road import speed_band
 from .settings import PlannerSettings
 from ..vehicle import VehicleSignals, wh_per_soc_pct
 
@@ -195,7 +196,7 @@ def dp_energy_reference(model, cycle, x0=None, settings: PlannerSettings | None 
     x0 = np.asarray(x0, dtype=float)
     _check_affine(model, soc_ref=float(x0[sig.soc]))
     dt = cycle.dt_s
-    lower, upper = cycle.band(settings.speed_tolerance_mps, settings.max_speed_mps)
+    lower, upper = speed_band(cycle.speed_mps, settings.speed_tolerance_mps, settings.max_speed_mps, settings.stops)
     frac = np.linspace(0.0, 1.0, int(n_speeds))
     vg = lower[:, None] + (upper - lower)[:, None] * frac[None, :]
     vg[0, :] = x0[sig.speed]

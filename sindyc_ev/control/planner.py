@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import (ComplementarityError, InfeasibleRequestError, PlannerError, SolverFailedError,
                       SolverInfeasibleError, SolverLimitError)
+from ..road import speed_band
 from ..simulation import Trajectory
 from ..vehicle import VehicleSignals, wh_per_soc_pct
 from .settings import PlannerSettings
@@ -195,8 +196,8 @@ class Planner:
         self.n_intervals = len(cycle) - 1
         self.dt_s = cycle.dt_s
         self.time_s = np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0])
-        self.band_lower_mps, self.band_upper_mps = cycle.band(settings.speed_tolerance_mps,
-                                                              settings.max_speed_mps)
+        self.band_lower_mps, self.band_upper_mps = speed_band(cycle.speed_mps, settings.speed_tolerance_mps,
+                                                              settings.max_speed_mps, settings.stops)
         if target_distance_m is None:
             self.distance_bounds_m = cycle.final_distance_bounds(settings.distance_tolerance_m)
         else:

@@ -19,11 +19,13 @@ from typing import Literal
 
 from ..errors import ParameterError
 
-__all__ = ["PlannerSettings", "OBJECTIVES", "DISCRETISATIONS", "COMPLEMENTARITY_MODES"]
+__all__ = ["PlannerSettings", "OBJECTIVES", "DISCRETISATIONS", "COMPLEMENTARITY_MODES", "STOP_MODES"]
 
 OBJECTIVES = ("energy", "thesis")
 DISCRETISATIONS = ("midpoint", "trapezoidal", "rk4", "euler")
 COMPLEMENTARITY_MODES = ("none", "relaxed", "exact", "penalty")
+#: What the speed band allows where the cycle stands still (see ``PlannerSettings.stops``).
+STOP_MODES = ("creep", "hold")
 
 
 def _check_choice(obj, name: str, choices: tuple[str, ...]) -> None:
@@ -71,6 +73,12 @@ class PlannerSettings:
         Upper bound of F_acc and F_brake (both ≥ 0).
     max_cooling_w : float, default=1000.0
         Upper bound of P_cool (≥ 0), models with a cooling input.
+    stops : {"creep", "hold"}, default="creep"
+        What the band allows where the cycle stands still. ``"creep"``: the thesis's eq. (28),
+        the band ±ε_v clipped at 0 everywhere, so the vehicle may roll at up to ε_v through a
+        stop to make up distance (a car at a red light does not). ``"hold"``: v = 0 wherever
+        the cycle's speed is 0 (a zero-width band at the stop samples; the distance window is
+        unchanged). Used by the planner, the DP reference and every low-level controller's road.
 
     Objective
     ---------
@@ -150,6 +158,7 @@ class PlannerSettings:
     max_temp_c: float = 40.0
     max_force_n: float = 15000.0
     max_cooling_w: float = 1000.0
+    stops: Literal["creep", "hold"] = "creep"
 
     objective: Literal["energy", "thesis"] = "energy"
     force_regularisation_wh_per_kn2s: float = 1e-2
@@ -180,6 +189,7 @@ class PlannerSettings:
         _check_choice(self, "discretisation", DISCRETISATIONS)
         _check_choice(self, "complementarity", COMPLEMENTARITY_MODES)
         _check_choice(self, "mu_strategy", ("adaptive", "monotone"))
+        _check_choice(self, "stops", STOP_MODES)
         for name in ("speed_tolerance_mps", "distance_tolerance_m", "min_soc_pct",
                      "force_regularisation_wh_per_kn2s", "cooling_regularisation_wh_per_kw2s",
                      "thesis_soc_weight", "thesis_power_weight", "thesis_acc_weight",
