@@ -188,6 +188,8 @@ CASES = [
     ("road-deviation-nan", ["mpc", "--controller", "nmpc", "--road-deviation", "nan"], r"--road-deviation .*nan"),
     ("road-deviation-negative", ["mpc", "--controller", "nmpc", "--road-deviation", "-1"], r"--road-deviation"),
     ("road-deviation-inf", ["compare", "--road-deviation", "inf"], r"--road-deviation .*got inf"),
+    ("horizon-huge", ["mpc", "--controller", "nmpc", "--horizon", "10000"], r"--horizon 10000 is above .*--no-limits"),
+    ("horizon-zero", ["compare", "--horizon", "0"], r"--horizon .*>= 1, got 0"),
     # configurations
     ("config-soc-floor-above-start", ["config", "--check", "{soc.toml}"],
      r"\[mpc\] min_soc_pct: 95 % is at or above the trip's initial SOC \(\[study\] soc0_pct = 90 %\)"),

@@ -215,6 +215,16 @@ def check_scenario_args(args) -> None:
                          "(the controllers' default horizon); leave it out to drive the whole cycle")
     for dest, flag in (("seed", "--seed"), ("road_seed", "--road-seed"), ("noise_seed", "--noise-seed")):
         check_seed(getattr(args, dest, None), flag)
+    horizon = getattr(args, "horizon", None)
+    if horizon is not None:
+        from ..config import MAX_HORIZON_STEPS
+
+        if horizon < 1:
+            raise UsageError(f"--horizon is the number of prediction steps, an integer >= 1, got {horizon}")
+        if horizon > MAX_HORIZON_STEPS and not getattr(args, "no_limits", False):
+            raise UsageError(f"--horizon {horizon} is above the safety bound {MAX_HORIZON_STEPS} steps (each step "
+                             "adds variables to every solve: memory and time grow with it); pass --no-limits "
+                             "to go beyond it")
     check_prediction(getattr(args, "prediction", None))
 
 

@@ -29,6 +29,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the identification data")
     p.add_argument("--quick", action="store_true", help="identify surrogates on a small dataset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-limits", action="store_true", help="accept a --horizon above the safety bound (500 steps)")
     p.add_argument("--max-fallback-share", type=float, default=0.5, metavar="S",
                    help="a closed loop with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     p.add_argument("--max-distance-error", type=float, default=100.0, metavar="M",
