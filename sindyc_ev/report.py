@@ -150,20 +150,53 @@ def _stops_sentence(stops: dict | None) -> str:
             + ". Part of the creeping plan's saving is the distance it makes up at the stops.")
 
 
-def _energy_audit_blocks(audit: dict | None) -> list[tuple]:
-    """The energy section: the table (parts × runs), the reading, the stacked bars."""
-    if not audit:
+def _reference_text(road: dict) -> str:
+    """What the difference panels of a road's figures subtract (older summaries: NMPC)."""
+    return "the plan's" if road.get("difference_reference") == "plan" else "NMPC's (true model)"
+
+
+def _closed_loop_caption(road: dict, thermal: bool) -> str:
+    ref = _reference_text(road)
+    return (f"Low level against high level on {road['name']}: speed in the road band with the cycle and the "
+            f"plan; speed minus {ref}; net force; cumulative battery energy minus {ref}; SOC"
+            + ("; battery temperature" if thermal else "") + ". Each controller keeps one colour, dash and "
+            "marker: runs that lie on top of each other in the speed panel separate in the difference panels.")
+
+
+def _zoom_caption(road: dict) -> str:
+    windows = "; ".join(f"{w['label']} ({w['start_s']:g}–{w['end_s']:g} s)" for w in road.get("zoom_windows") or [])
+    return (f"Windows of {road['name']} seen closely, chosen from the cycle — {windows}: speed in the road band "
+            f"with the cycle, the plan and every controller; speed minus {_reference_text(road)}; net force.")
+
+
+def _energy_comparison_blocks(comparison: dict | None) -> list[tuple]:
+    """The bar chart of every controller's battery energy on every road."""
+    if not comparison:
         return []
+    return [("figure", comparison["figure"],
+             "Battery energy of every controller on every road (one colour per controller; hatched: perturbed "
+             "roads), with the high-level plan (dashed) and the cycle driven exactly (dotted) as references; right: "
+             "each run's energy minus the plan's. A failed run is drawn hollow and marked FAILED.")]
+
+
+def _energy_audit_blocks(audit: dict | None, comparison: dict | None = None) -> list[tuple]:
+    """The energy section: the bars of every controller's energy, the audit's table (parts × runs),
+    the reading, the stacked bars."""
+    if not audit and not comparison:
+        return []
+    blocks = [("h2", "Where the energy goes")] + _energy_comparison_blocks(comparison)
+    if not audit:
+        return blocks
     runs = audit["runs"]
     rows = [[label] + [_fmt(r.get(key), "{:.3e}" if key == "residual_pct" else "{:.1f}") for r in runs.values()]
             for key, label in _AUDIT_ROWS]
-    return [("h2", "Where the energy goes"),
-            ("p", "Battery energy of each run split into the work against each resistance and every loss, "
-                  "integrated on the plant from the model's own equations (`sindyc_ev.dynamics.energy`); "
-                  "the parts add up to the battery energy (last row). " + audit["reading"]),
-            ("table", ["part [Wh]"] + list(runs), rows, [False] + [True] * len(runs)),
-            ("figure", audit["figure"], "Where the battery energy goes: stacked parts per run, the battery "
-                                        "energy marked.")]
+    return blocks + [
+        ("p", "Battery energy of each run split into the work against each resistance and every loss, "
+              "integrated on the plant from the model's own equations (`sindyc_ev.dynamics.energy`); "
+              "the parts add up to the battery energy (last row). " + audit["reading"]),
+        ("table", ["part [Wh]"] + list(runs), rows, [False] + [True] * len(runs)),
+        ("figure", audit["figure"], "Where the battery energy goes: stacked parts per run, the battery "
+                                    "energy marked.")]
 
 
 def build_blocks(summary: dict) -> list[tuple]:
@@ -186,6 +219,7 @@ def build_blocks(summary: dict) -> list[tuple]:
                    f"of battery energy, {saving} driving the cycle "
                    f"exactly ({plan['baseline_energy_wh']:.1f} Wh)." + _stops_sentence(plan.get("stops"))))
     roads = summary["roads"]
+    thermal = str(summary.get("model", "")).startswith("thermal")  # the models with a battery temperature
     names = [r["controller"] for r in roads[0]["rows"]]
     overview = []
     for name in names:
@@ -221,10 +255,11 @@ def build_blocks(summary: dict) -> list[tuple]:
                        "nonlinear plant; *vs plan* compares it with the plan's energy; a band violation is "
                        f"a sample more than {tol:g} m/s outside the road's band; a fallback is a step whose "
                        "solve failed and which applied the shifted previous solution."))
-        b.append(("figure", road["figure"], f"Low level against high level on {road['name']}: speed in "
-                                            "the road band, net force, SOC."))
+        b.append(("figure", road["figure"], _closed_loop_caption(road, thermal)))
+        if road.get("zoom_figure"):
+            b.append(("figure", road["zoom_figure"], _zoom_caption(road)))
 
-    b.extend(_energy_audit_blocks(summary.get("energy_audit")))
+    b.extend(_energy_audit_blocks(summary.get("energy_audit"), summary.get("energy_comparison")))
 
     # -- plan
     b.append(("h2", "High-level plan"))
@@ -275,8 +310,14 @@ def build_blocks(summary: dict) -> list[tuple]:
             b.append(("p", f"The {lib} surrogate in physical (SI) units:"))
             b.append(("code", "\n".join(s["equations"])))
         for fig in s["figures"]:
-            kind = "threshold sweep" if "pareto" in fig else "rollout on the test set"
-            b.append(("figure", fig, f"{lib} surrogate: {kind}."))
+            if "pareto" in fig:
+                text = (f"{lib} surrogate: threshold sweep — non-zero terms against the validation error of "
+                        f"{ident['window_s']:g}-s windows, each point labelled with its threshold(s); the star "
+                        "marks the selected one.")
+            else:
+                text = (f"{lib} surrogate on the test set: the inputs, the true model, the surrogate's free run "
+                        f"from the first sample and its rollouts re-started every {ident['window_s']:g} s.")
+            b.append(("figure", fig, text))
 
     # -- real vehicles
     real = summary.get("real_vehicles")

@@ -13,7 +13,9 @@ Layout of a study folder::
     report.md, report.html the report (rendered from summary.json; HTML self-contained)
     identification/<library>/surrogate.json, validation.json, pareto.png, rollout_<set>.png
     plan/plan.csv, metrics.json, plan_*.png
-    closed_loop/<nominal|perturbed-seed<N>>/closed_loop.png, <controller>/closed_loop.csv, metrics.json
+    closed_loop/<nominal|perturbed-seed<N>>/closed_loop.png, closed_loop_zoom.png,
+                           <controller>/closed_loop.csv, metrics.json
+    energy_by_controller.png, energy_audit.png   battery energy of every run; where it goes
     real_vehicles/validation.csv, summary.json, parity.png, error_histogram.png (EPA tests; not in quick runs)
 """
 
@@ -31,8 +33,8 @@ from tqdm.auto import tqdm
 from .config import StudyConfig
 
 __all__ = ["StudyLog", "IdentifiedSurrogate", "package_versions", "load_inputs", "generate_data",
-           "identify_surrogates", "plan_stage", "closed_loop_stage", "real_vehicles_stage", "run_study",
-           "SUMMARY_SCHEMA"]
+           "identify_surrogates", "plan_stage", "closed_loop_stage", "energy_comparison_stage", "energy_audit_stage",
+           "real_vehicles_stage", "run_study", "SUMMARY_SCHEMA"]
 
 SUMMARY_SCHEMA = "sindyc-ev/study-summary"
 _PACKAGES = ("numpy", "scipy", "casadi", "pysindy", "cvxpy", "osqp", "scikit-learn", "matplotlib",
@@ -174,7 +176,7 @@ def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progre
         save_surrogate(est.surrogate_, sub / "surrogate.json")
         write_json(sub / "validation.json", report)
         plot_pareto(est.sweep_, sub / "pareto.png", selected=est.threshold_,
-                    title=f"{dataset.model_name}, {lib}: threshold sweep")
+                    title=f"{dataset.model_name}, {lib}: threshold sweep", window_s=ident.window_s)
         plot_rollout(est.surrogate_, test_traj, sub / f"rollout_{test_name}.png",
                      title=f"{est.surrogate_.name} on {test_name}", window_s=ident.window_s)
         rel = Path(folder).name
@@ -272,13 +274,15 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     Returns
     -------
     dict
-        ``name``, ``kind``, ``seed``, ``folder``, ``figure``, ``rows`` (the comparison table,
-        :func:`~sindyc_ev.report.comparison_table`) and ``metrics`` (each controller's
-        ``metrics.json``), ``wall_s``.
+        ``name``, ``kind``, ``seed``, ``folder``, ``figure`` (``closed_loop.png``), ``zoom_figure``
+        (``closed_loop_zoom.png``) with its ``zoom_windows``, ``figures`` (both),
+        ``difference_reference`` (what the figures' difference panels subtract: ``"nmpc"`` or
+        ``"plan"``), ``rows`` (the comparison table, :func:`~sindyc_ev.report.comparison_table`)
+        and ``metrics`` (each controller's ``metrics.json``), ``wall_s``.
     """
     from .experiments import dataset_key, make_road, run_controllers, surrogate_key
     from .report import comparison_table, energy_cell
-    from .plotting import plot_closed_loop
+    from .plotting import difference_reference, plot_closed_loop, plot_closed_loop_zoom, zoom_windows
 
     t0 = time.perf_counter()
     names = list(cfg.controllers.names)
@@ -304,12 +308,17 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         (out / r.controller).mkdir(parents=True, exist_ok=True)
         r.result.write(out / r.controller)
     title = f"low level vs high level on {road.name} ({plant.name} model)"
-    plot_closed_loop([r.result for r in runs], plan.to_trajectory(), road, out / "closed_loop.png",
-                     title=title)
+    results, plan_traj = [r.result for r in runs], plan.to_trajectory()
+    plot_closed_loop(results, plan_traj, road, out / "closed_loop.png", title=title, plant=plant)
+    windows = zoom_windows(cycle.time_s, cycle.speed_mps)  # from the nominal cycle: the same on every road
+    plot_closed_loop_zoom(results, plan_traj, road, out / "closed_loop_zoom.png", windows=windows,
+                          title=f"windows of {road.name} seen closely ({plant.name} model)")
     rel = f"{Path(folder).name}/{slug}"
     entry = {"name": road.name, "kind": "nominal" if road_seed is None else "perturbed",
              "seed": road_seed, "max_deviation_mps": None if road_seed is None else cfg.road.max_deviation_mps,
-             "folder": rel, "figure": f"{rel}/closed_loop.png",
+             "folder": rel, "figure": f"{rel}/closed_loop.png", "zoom_figure": f"{rel}/closed_loop_zoom.png",
+             "figures": [f"{rel}/closed_loop.png", f"{rel}/closed_loop_zoom.png"], "zoom_windows": windows,
+             "difference_reference": difference_reference(results),
              "rows": comparison_table(runs),
              "failed": [r.controller for r in runs if not r.result.metrics["health"]["ok"]],
              "metrics": {r.controller: r.result.metrics for r in runs},
@@ -319,6 +328,21 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         parts = ", ".join(f"{row['controller']} {energy_cell(row)}" for row in entry["rows"])
         log.done(f"closed loop {road.name}", entry["wall_s"], parts)
     return entry
+
+
+def energy_comparison_stage(plan_metrics: dict, roads: list[dict], folder: str | Path) -> dict:
+    """The battery energy of every controller on every road against the plan's: the grouped bars
+    ``energy_by_controller.png`` (:func:`~sindyc_ev.plotting.plot_energy_by_controller`); failed
+    runs are drawn hollow and marked. Returns ``{"figure", "roads"}``."""
+    from .plotting import plot_energy_by_controller
+
+    energies = {road["name"]: {row["controller"]: row["battery_energy_wh"] for row in road["rows"]} for road in roads}
+    failed = {road["name"]: list(road["failed"]) for road in roads}
+    path = plot_energy_by_controller(energies, Path(folder) / "energy_by_controller.png",
+                                     plan_wh=plan_metrics["battery_energy_wh"],
+                                     baseline_wh=plan_metrics.get("baseline_energy_wh"), failed=failed,
+                                     title="Battery energy of every controller on every road (on the plant)")
+    return {"figure": path.name, "roads": list(energies)}
 
 
 def energy_audit_stage(plan_metrics: dict, road: dict, folder: str | Path) -> dict | None:
@@ -415,6 +439,7 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
         real = (real_vehicles_stage(tmp / "real_vehicles", log=log)
                 if cfg.study.epa_validation and not cfg.study.quick else None)
         audit = energy_audit_stage(plan_metrics, roads[0], tmp)
+        comparison = energy_comparison_stage(plan_metrics, roads, tmp)
         summary = {
             "schema": SUMMARY_SCHEMA, "schema_version": 1,
             "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
@@ -431,6 +456,7 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
             "roads": roads,
             "real_vehicles": real,
             "energy_audit": audit,
+            "energy_comparison": comparison,
             "timing_s": dict(log.times_s, total=time.perf_counter() - t_start),
             "failed_runs": [f"{c} on {r['name']}" for r in roads for c in r["failed"]],
         }
