@@ -227,7 +227,7 @@ class ControllersSection:
     names : list of str, default=["nmpc", "qp", "qp-osqp", "ltv"]
         Low-level controllers run in closed loop on every road (registered names, see
         `sindyc-ev list controllers`).
-    prediction : table controller -> model, default={nmpc = "true", qp = "linear", qp-osqp = "linear", ltv = "physics", ltv-robust = "physics"}
+    prediction : table controller -> model, default={nmpc = "true", qp = "linear", qp-osqp = "linear", qp-daqp = "linear", ltv = "physics", ltv-robust = "physics"}
         Prediction model per controller: "true" (the nonlinear model) or an identified library.
     """
 

@@ -51,7 +51,7 @@ def test_partial_file_overrides_only_its_keys():
     assert cfg.mpc.track_weight_wh_per_mps2 == MPCSettings().track_weight_wh_per_mps2
     # a partial prediction table keeps the other controllers' defaults
     assert cfg.controllers.prediction == {"nmpc": "true", "qp": "linear", "qp-osqp": "linear",
-                                          "ltv": "linear", "ltv-robust": "physics"}
+                                          "qp-daqp": "linear", "ltv": "linear", "ltv-robust": "physics"}
     assert loads_config(cfg.to_toml()) == cfg
     assert loads_config(cfg.to_toml(comments=False)) == cfg
 

@@ -15,7 +15,7 @@ import pytest
 
 from sindyc_ev.cli import COMMANDS
 
-HEAVY = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp", "joblib", "tqdm")
+HEAVY = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp", "daqp", "joblib", "tqdm")
 
 
 def _imported_after(code: str, cwd: Path) -> list[str]:

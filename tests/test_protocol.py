@@ -123,7 +123,7 @@ def test_registries_feed_the_command_line_choices():
     assert choices("mpc", "--controller") == regs["controllers"].names()
     assert choices("plan", "--model") == regs["systems"].names("vehicle")
     assert choices("identify-data", "--model") == regs["systems"].names()
-    assert set(choices("track", "--controller")) == {"nmpc", "qp", "qp-osqp", "ltv"}
+    assert set(choices("track", "--controller")) == {"nmpc", "qp", "qp-osqp", "qp-daqp", "ltv"}
 
 
 def test_docs_name_every_registered_variant():

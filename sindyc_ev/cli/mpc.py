@@ -7,7 +7,16 @@ import time
 
 from ._common import add_output, add_system, parse_noise, print_line, record_params, show_progress, system_of
 
-__all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs"]
+__all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs", "add_qp_solver"]
+
+
+def add_qp_solver(p: argparse.ArgumentParser) -> None:
+    """``--qp-solver``: the QP back end of the LTV-QP controllers (``MPCSettings.qp_solver``)."""
+    from ..control.horizon import QP_SOLVERS
+
+    p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
+                   help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default) or daqp (QP condensed "
+                        "onto the inputs, dual active set); qp, qp-osqp and qp-daqp name their own")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -18,6 +27,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
                    help="interpolate a non-uniformly sampled --cycle CSV onto a 1 s grid (said on stderr)")
     p.add_argument("--duration", type=float, default=None, help="drive only the first S seconds")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps of 1 s (default 20)")
+    add_qp_solver(p)
     p.add_argument("--road-seed", type=int, default=None,
                    help="seed of the perturbed road (default: the nominal road = the cycle)")
     p.add_argument("--road-deviation", type=float, default=1.0,
@@ -38,7 +48,7 @@ def scenario_of(args):
     from ..io import check_output
 
     check_output(args.out, args.force)  # before any work
-    settings = MPCSettings(horizon_steps=args.horizon)
+    settings = MPCSettings(horizon_steps=args.horizon, qp_solver=args.qp_solver)
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
     cycle = load_cycle(args.cycle, resample=args.resample)

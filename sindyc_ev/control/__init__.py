@@ -2,7 +2,8 @@
 
 Layout: :mod:`.costs` (the horizon problem's cost and constraints; tracking),
 :mod:`.economic` (the EV's economic cost), :mod:`.nmpc` (IPOPT), :mod:`.qp_mpc`
-(CVXPY, OSQP, LTV), :mod:`.registry` (the controllers by name), :mod:`.horizon`
+(CVXPY, OSQP, DAQP, LTV), :mod:`.condensed` (the QP condensed onto its inputs),
+:mod:`.registry` (the controllers by name), :mod:`.horizon`
 (MPC settings; the EV's plan and road windows), :mod:`.transcription` (shared by
 NMPC and the planner), :mod:`.planner` (full trip, IPOPT), :mod:`.baseline` (the
 cycle driven exactly), :mod:`.dp_reference` (dynamic-programming optimum).
@@ -21,7 +22,7 @@ _SOURCES = {
     "horizon": ("MPCSettings",),
     "nmpc": ("NMPC",),
     "planner": ("Planner", "PlanResult"),
-    "qp_mpc": ("LTVMPC", "OSQPMPC", "QPMPC"),
+    "qp_mpc": ("DAQPMPC", "LTVMPC", "OSQPMPC", "QPMPC"),
     "registry": ("CONTROLLERS", "make_controller", "prediction_library"),
     "settings": ("PlannerSettings",),
     "transcription": ("Transcription", "build_transcription", "defect_function"),

@@ -16,8 +16,10 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin"]
+__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS"]
 
+#: QP back ends of the LTV-QP controllers (``MPCSettings.qp_solver``).
+QP_SOLVERS = ("osqp", "daqp")
 
 
 @dataclass(frozen=True)
@@ -78,10 +80,15 @@ class MPCSettings:
         min + margin ≤ T ≤ max − margin. Tube-style robustness: the margins bound the
         prediction error accumulated over k steps (see :mod:`sindyc_ev.robust`).
     max_iter : int, default=100
-        Iteration limit of the solver (IPOPT or OSQP ×40).
+        Iteration limit of the solver (IPOPT; OSQP ×40; DAQP ×10).
     tol : float, default=1e-6
         Solver tolerance: IPOPT's ``tol``; OSQP's ``eps_abs`` = ``eps_rel`` = 100 × ``tol``
-        (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`).
+        (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`). DAQP, an
+        active-set method, solves its QP exactly and keeps its own tolerances.
+    qp_solver : {"osqp", "daqp"}, default="osqp"
+        QP back end of the LTV-QP controllers (``ltv``, ``ltv-robust``): OSQP on the sparse QP,
+        or DAQP on the QP condensed onto the inputs at every step. The LTI controllers name
+        their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
     """
 
     horizon_steps: int = 20
@@ -107,8 +114,11 @@ class MPCSettings:
     temp_margin_c: tuple = ()
     max_iter: int = 100
     tol: float = 1e-6
+    qp_solver: str = "osqp"
 
     def __post_init__(self) -> None:
+        if self.qp_solver not in QP_SOLVERS:
+            raise ParameterError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) \
                 or self.horizon_steps < 2:
             raise ParameterError(f"horizon_steps must be an integer >= 2, got {self.horizon_steps!r}")

@@ -1,6 +1,6 @@
 """QP-MPC: the horizon problem on a linear(ised) model, as one convex QP per step.
 
-Three controllers share one formulation (decision vector, costs and
+Four controllers share one formulation (decision vector, costs and
 constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
 
 ``QPMPC`` (``qp``)
@@ -10,13 +10,18 @@ constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
     is warm-started by CVXPY.
 ``OSQPMPC`` (``qp-osqp``)
     The same QP given to OSQP directly: ``setup`` once, ``update(q, l, u)`` per step.
+``DAQPMPC`` (``qp-daqp``)
+    The same QP condensed onto the inputs (:mod:`.condensed`, once for the LTI model) and
+    solved exactly by DAQP's dual active-set method, hot-started from the previous working set
+    (:class:`DAQPBackend`).
 ``LTVMPC`` (``ltv``)
     A real-time-iteration scheme on a nonlinear (e.g. polynomial SINDyC) model:
     at each step the model's RK4 step is linearised along the shifted previous
     prediction, giving stage-wise A_k, B_k, c_k; OSQP's constraint matrix keeps
     its sparsity and only its values are updated; one QP is solved. It keeps QP
     speed while seeing the nonlinear coupling (the EV's F·v in the battery
-    power), which a single linear model cannot.
+    power), which a single linear model cannot. With ``MPCSettings.qp_solver = "daqp"`` the
+    QP is condensed at every step (into the same buffers) and solved by DAQP instead.
 
 Decision vector ``z = [x_0 … x_H, u_0 … u_{H−1}, σ_w (2), σ_soft (n_soft × H)]``
 in scaled units (physical = offset + scale × scaled; the cost says which states
@@ -41,9 +46,11 @@ from scipy.linalg import expm
 from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
+from .condensed import CondensedHorizonQP
 from .horizon import MPCSettings
 
-__all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "LTVMPC", "QPLayout"]
+__all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
+           "DAQPBackend", "DAQP_STATUS"]
 
 OSQP_ACCEPTED = {"solved", "solved inaccurate"}
 _CAP = 1e8  # stands in for an infinite bound where CVXPY needs a finite parameter value
@@ -285,13 +292,27 @@ class _QPBase(Controller):
             if self._hard_static:
                 self.l0[self.r_xbox:self.r_ubox] = self._hard_lo
                 self.u0[self.r_xbox:self.r_ubox] = self._hard_hi
+        self._step_buffers()
+
+    def _step_buffers(self) -> None:
+        """The step's q, l, u and their work arrays, allocated once (filled in place every step)."""
+        h, nx, ns = self.lay.h, self.lay.nx, self.structure.n_soft
+        self._q, self._lo, self._up = self.q0.copy(), self.l0.copy(), self.u0.copy()
+        self._xr, self._x0s = np.empty(nx), np.empty(nx)
+        self._lo_dyn = self._lo[self.r_dyn:self.r_xbox].reshape(h, nx)  # views into l and u
+        self._up_dyn = self._up[self.r_dyn:self.r_xbox].reshape(h, nx)
+        self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
+        self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
+        self._xs_si = self.x_scale[self._si]
 
     def _step_vectors(self, x, data, c):
-        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx))."""
+        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
+        for every stage), written into the same arrays every step (copy what you keep)."""
         cs, lay = self.structure, self.lay
         h, nx, ns = lay.h, lay.nx, cs.n_soft
-        xr = x * self._offset_mask
-        q = self.q0.copy()
+        xr = np.multiply(x, self._offset_mask, out=self._xr)
+        q = self._q
+        np.copyto(q, self.q0)
         if self._qs.size:
             q[self._q_ix] = self._q_coef * (data.state_ref[:, self._qs] - xr[self._qs])
         if self._lin_pos.size:
@@ -300,19 +321,25 @@ class _QPBase(Controller):
             q[self._r_ix] += self._r_coef * data.input_ref[:, self._rs]
         if self._rd.size:
             q[self._iu[0, self._rd]] += self._rd_coef * data.u_prev[self._rd]
-        lo, up = self.l0.copy(), self.u0.copy()
-        lo[:nx] = up[:nx] = (x - xr) / self.x_scale
-        cv = c.ravel()
-        lo[self.r_dyn:self.r_xbox] = cv
-        up[self.r_dyn:self.r_xbox] = cv
+        lo, up = self._lo, self._up
+        np.copyto(lo, self.l0)
+        np.copyto(up, self.u0)
+        np.subtract(x, xr, out=self._x0s)
+        self._x0s /= self.x_scale
+        lo[:nx] = self._x0s
+        up[:nx] = self._x0s
+        self._lo_dyn[...] = c
+        self._up_dyn[...] = c
         if self._hd.size and not self._hard_static:
             shift = np.tile(xr[self._hd] / self.x_scale[self._hd], h)
             lo[self.r_xbox:self.r_ubox] = self._hard_lo - shift
             up[self.r_xbox:self.r_ubox] = self._hard_hi - shift
         if ns:
-            si = self._si
-            lo[self.r_soft:self.r_soft + ns * h] = ((data.soft_lower - xr[si]) / self.x_scale[si]).T.ravel()
-            up[self.r_soft + ns * h:self.r_sig] = ((data.soft_upper - xr[si]) / self.x_scale[si]).T.ravel()
+            xr_si = xr[self._si]
+            np.subtract(data.soft_lower, xr_si, out=self._lo_soft)
+            self._lo_soft /= self._xs_si
+            np.subtract(data.soft_upper, xr_si, out=self._up_soft)
+            self._up_soft /= self._xs_si
         if cs.window_state is not None:
             iw = cs.window_state
             sc = self.x_scale[iw]
@@ -396,9 +423,12 @@ class _QPBase(Controller):
         self._y_prev = res.y if res.info.status in OSQP_ACCEPTED else None
         return res
 
-    def _record(self, t_s, t0, status, iters, z, x_ref, extra=None):
+    def _record(self, t_s, t0, status, iters, z, x_ref, extra=None, ok=None):
+        """The step's input and record from the sparse decision vector ``z`` (``ok``: the solver
+        accepted its solution; default: ``status`` is an accepted OSQP status)."""
         cs, lay = self.structure, self.lay
-        success = status in OSQP_ACCEPTED and z is not None and np.all(np.isfinite(z))
+        ok = status in OSQP_ACCEPTED if ok is None else ok
+        success = ok and z is not None and np.all(np.isfinite(z))
         if success:
             states, inputs = self._unpack(z, self._ref(x_ref))
             u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
@@ -436,7 +466,7 @@ class _QPBase(Controller):
         self._win_stage = self._next_win_stage
         if len(self._win_value_pos):
             amat.data[self._win_value_pos] = self._window_values(self._win_stage)
-        self._setup_solver(amat, q, lo, up)
+        self._setup_solver(amat, q, lo, up, a, b)
 
     def _first_point(self):
         """State and time of the first step's QP (OSQP is set up on it)."""
@@ -446,8 +476,8 @@ class _QPBase(Controller):
     def _t0(self) -> float:
         return float(self.plan.time_s[0]) if self.plan is not None else 0.0
 
-    def _setup_solver(self, amat, q, lo, up) -> None:
-        """OSQP set up once on the first step's QP."""
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        """OSQP set up once on the first step's QP (``a``, ``b``: its scaled stage matrices)."""
         self.solver = osqp.OSQP()
         self.solver.setup(sp.triu(self.P, format="csc"), q, amat, lo, up, **self._osqp_settings())
 
@@ -458,10 +488,196 @@ class _QPBase(Controller):
                 "adaptive_rho": True, "check_termination": 10}
 
 
+#: DAQP's exit flags (https://darnstrom.github.io/daqp/parameters): > 0 a solution, < 0 none.
+DAQP_STATUS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
+               -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial working set",
+               -7: "time limit", -8: "unsupported"}
+#: Exit flags whose solution is used (2: optimal with a soft row violated, the exact-penalty case).
+DAQP_ACCEPTED = (1, 2)
+_DAQP_ACTIVE, _DAQP_LOWER, _DAQP_SOFT = 1, 2, 8  # bits of DAQP's constraint ``sense``
+#: Reciprocal quadratic weight ρ of the soft-limit rows. DAQP's soft penalty is w·s + s²/(2ρ); the
+#: sparse QP's limit slacks cost ρ_L1·σ only (ρ = ∞). At 1e8 a violation s adds s/ρ to the marginal
+#: cost w ≥ 1 of the penalty: the solutions agree to the solvers' tolerances (measured against the
+#: exact QP, benchmarks/bench_qp.py), and s = 0 exactly wherever the limit can be kept.
+DAQP_SOFT_RHO = 1e8
+#: DAQP iteration limit per step, per ``MPCSettings.max_iter`` (an active-set iteration adds or
+#: removes one constraint; a cold start at H = 80 takes a few hundred).
+DAQP_ITER_PER_MAX_ITER = 10
+
+
+class DAQPBackend:
+    """The controller's sparse QP condensed onto its inputs and solved by DAQP (dual active set).
+
+    Built from the controller's own sparse formulation — its layout, ``P``, ``q0`` and the rows'
+    bounds of every step — so that both solve the same problem: the input box becomes DAQP's
+    simple bounds; every row on a state (hard bounds, soft limits, the distance window) a dense
+    row of Γ (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`) with its bounds shifted
+    by the free response. A soft limit's pair of rows with their shared slack (x + σ ≥ lo,
+    x − σ ≤ hi, σ ≥ 0 at cost ρ σ) is one DAQP soft row with linear weight ρ on both sides
+    (quadratic weight 1/:data:`DAQP_SOFT_RHO`); the window's two slacks (linear and quadratic
+    cost) one soft row with the same linear and quadratic weights. The slacks of the returned
+    decision vector are the rows' violations, as at the sparse QP's optimum.
+
+    Each solve starts from the previous solve's working set, which DAQP keeps in its workspace
+    (measured on FTP-75: 5 iterations median, against 14 when the working set is shifted by one
+    stage through ``sense`` — DAQP then refactorises it from scratch — and 56 from cold); after
+    a failure the next solve starts from an empty working set.
+
+    Parameters
+    ----------
+    ctrl : _QPBase
+        The controller, after its sparse QP is built (``lay``, ``P``, ``q0``, row offsets).
+    lti : bool
+        Γ and the free-response maps are computed once (:meth:`setup`); otherwise
+        :meth:`solve` takes the stage matrices of each step.
+    """
+
+    def __init__(self, ctrl, lti: bool):
+        self.ctrl, self.lti = ctrl, lti
+        lay, cs, h = ctrl.lay, ctrl.structure, ctrl.lay.h
+        nx, nu = lay.nx, lay.nu
+        pmat = ctrl.P.tocsr()
+        pd = pmat.diagonal()
+        off = (pmat - sp.diags(pd)).tocsr()
+        if off[:lay.n_x].nnz or off[:, :lay.n_x].nnz or off[lay.i_sig_w:].nnz:
+            raise ControllerError("DAQP back end: the QP's Hessian must be diagonal outside its input block")
+        rows, lo_src, up_src, w_lo, w_up, rho_lo, rho_up, soft = [], [], [], [], [], [], [], []
+        n_u = lay.n_u
+        lo_src += list(range(ctrl.r_ubox, ctrl.r_ubox + n_u))  # simple bounds: the input box, as U
+        up_src += lo_src
+        w_lo += [0.0] * n_u; w_up += [0.0] * n_u; rho_lo += [0.0] * n_u; rho_up += [0.0] * n_u
+        soft += [False] * n_u
+
+        def add(stage, state, lo_row, up_row, wl=0.0, wu=0.0, rl=0.0, ru=0.0, is_soft=False):
+            rows.append((stage, state)); lo_src.append(lo_row); up_src.append(up_row)
+            w_lo.append(wl); w_up.append(wu); rho_lo.append(rl); rho_up.append(ru); soft.append(is_soft)
+        n_hard = len(ctrl._hard)
+        for k in range(1, h + 1):
+            for j, i in enumerate(ctrl._hard):
+                r = ctrl.r_xbox + (k - 1) * n_hard + j
+                add(k, i, r, r)
+        ns = cs.n_soft
+        self._sig_pos, soft_rows = [], []
+        for n, i in enumerate(cs.soft_states):
+            for k in range(1, h + 1):
+                wgt = float(ctrl.q0[lay.sig(n, k)])
+                soft_rows.append(len(rows))
+                add(k, i, ctrl.r_soft + n * h + k - 1, ctrl.r_soft + ns * h + n * h + k - 1,
+                    wgt, wgt, DAQP_SOFT_RHO, DAQP_SOFT_RHO, True)
+                self._sig_pos.append(lay.sig(n, k))
+        self._i_win = None
+        if cs.window_state is not None:
+            iw, sw, jw = cs.window_state, ctrl.x_scale[cs.window_state], lay.i_sig_w
+            # σ = sw · s for a violation s of the row in scaled units: w = q0 sw, 1/ρ = P sw²
+            rl, ru = (1.0 / (pd[jw + d] * sw ** 2) if pd[jw + d] > 0 else DAQP_SOFT_RHO for d in (0, 1))
+            self._i_win = len(rows)
+            add(ctrl._win_stage, iw, ctrl.r_win, ctrl.r_win + 1,
+                float(ctrl.q0[jw]) * sw, float(ctrl.q0[jw + 1]) * sw, rl, ru, True)
+            self._win_scale = float(sw)
+        self._soft_rows = np.asarray(soft_rows, dtype=np.int64)
+        self._sig_pos = np.asarray(self._sig_pos, dtype=np.int64)
+        self._lo_src = np.asarray(lo_src, dtype=np.int64)
+        self._up_src = np.asarray(up_src, dtype=np.int64)
+        self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
+        self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
+        self.cond = CondensedHorizonQP(nx, nu, h, pd[nx:lay.n_x].reshape(h, nx),
+                                       pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray(), rows)
+        m = self._lo_src.size
+        self._bl, self._bu = np.empty(m), np.empty(m)
+        self._z = np.zeros(lay.n)
+        self._cold = True
+        self.model = None
+
+    # -- per step ------------------------------------------------------------------------
+    def _vectors(self, q, lo, up) -> None:
+        """f, and the bounds of the simple bounds and of the dense rows, from the sparse q, l, u."""
+        ctrl, n_u = self.ctrl, self.cond.n_u
+        lay = ctrl.lay
+        self.cond.linear_term(q[lay.nx:lay.n_x], q[lay.n_x:lay.i_sig_w])
+        np.take(lo, self._lo_src, out=self._bl)
+        np.take(up, self._up_src, out=self._bu)
+        self.cond.shift_bounds(self._bl[n_u:], self._bu[n_u:])
+
+    def _dynamics(self, lo, a=None, b=None) -> None:
+        ctrl, cond = self.ctrl, self.cond
+        nx = ctrl.lay.nx
+        if a is None:
+            cond.set_free_response_lti(lo[:nx], lo[ctrl.r_dyn:ctrl.r_dyn + nx])
+        else:
+            cond.set_dynamics(a, b)
+            cond.set_free_response(a, lo[ctrl.r_dyn:ctrl.r_xbox].reshape(ctrl.lay.h, nx), lo[:nx])
+
+    def setup(self, a, b, q, lo, up) -> None:
+        """Γ, the Hessian and DAQP's workspace on the first step's QP."""
+        import daqp
+
+        cond = self.cond
+        cond.set_dynamics(a, b)
+        if self.lti:
+            cond.set_lti(a[0])
+        self._dynamics(lo, None if self.lti else a, b)
+        self._vectors(q, lo, up)
+        self.model = daqp.Model()
+        self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.ctrl.settings.max_iter}
+        flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag < 0:
+            raise ControllerError(f"DAQP setup failed: {DAQP_STATUS.get(flag, f'exit flag {flag}')}")
+        self.model.soft_weights(*self._weights)
+
+    def solve(self, q, lo, up, a=None, b=None, window_stage=None):
+        """Solve the step's QP (sparse q, l, u; LTV: its stage matrices a, b; the window's new
+        stage if it moved). Returns ``(status, iterations, ok, z)`` with ``z`` the sparse
+        decision vector (None on failure)."""
+        cond = self.cond
+        structural = a is not None
+        self._dynamics(lo, a, b)
+        if window_stage is not None and self._i_win is not None:
+            cond.set_row_state(self._i_win, window_stage, self.ctrl.structure.window_state)
+            structural = True
+        self._vectors(q, lo, up)
+        data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
+        if structural:
+            data.update(H=cond.hessian, A=cond.rows)
+        if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
+            data["sense"] = self._base_sense.copy()
+        self.model.update(**data)
+        x, _, flag, info = self.model.solve()
+        ok = flag in DAQP_ACCEPTED
+        self._cold = not ok
+        status = DAQP_STATUS.get(flag, f"exit flag {flag}")
+        if not ok:
+            return status, info["iterations"], False, None
+        return status, info["iterations"], True, self._decision(x, lo, up)
+
+    def _decision(self, u, lo, up) -> np.ndarray:
+        """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
+        ctrl, z = self.ctrl, self._z
+        lay = ctrl.lay
+        states = self.cond.predict(u)
+        z[:lay.nx] = lo[:lay.nx]
+        z[lay.nx:lay.n_x] = states
+        z[lay.n_x:lay.i_sig_w] = u
+        if self._soft_rows.size:
+            xs = states[self.cond.row_pos[self._soft_rows]]
+            lo_r, up_r = lo[self._lo_src[self.cond.n_u + self._soft_rows]], up[self._up_src[self.cond.n_u
+                                                                                               + self._soft_rows]]
+            z[self._sig_pos] = np.maximum(np.maximum(lo_r - xs, xs - up_r), 0.0)
+        if self._i_win is not None:
+            xw = states[self.cond.row_pos[self._i_win]]
+            z[lay.i_sig_w] = self._win_scale * max(lo[ctrl.r_win] - xw, 0.0)
+            z[lay.i_sig_w + 1] = self._win_scale * max(xw - up[ctrl.r_win + 1], 0.0)
+        return z
+
+
 class _LTIMixin:
     """ZOH-discretised linear model: exact for a linear model (a linear surrogate), the Jacobian
     linearisation at the plan's (or the default) operating point otherwise (the registry's
     :func:`~sindyc_ev.control.registry.make_controller` refuses a nonlinear model for ``qp``)."""
+
+    #: Give out-of-reach soft-limit rows infinite bounds (:meth:`_QPBase._screen_soft_rows`): an
+    #: ADMM iteration pays for every finite row; an active-set method never adds an inactive one.
+    _screen_unreachable = True
 
     def _prepare_model(self):
         m = self.model
@@ -499,8 +715,8 @@ class _LTIMixin:
         data = self.cost.data(t_s, x, self._u_prev)
         xr = self._ref(x)
         c = (self._ad @ xr + self._cd - xr) / self.x_scale  # the same for every stage
-        q, lo, up = self._step_vectors(x, data, np.broadcast_to(c, (self.lay.h, c.size)))
-        if self._reach_maps is not None:
+        q, lo, up = self._step_vectors(x, data, c)
+        if self._reach_maps is not None and self._screen_unreachable:
             phi, s_cum, radius, m = self._reach_maps
             self._screen_soft_rows((phi @ lo[:self.lay.nx] + s_cum @ c + m, radius), lo, up)
         return self._a_scaled, self._b_scaled, q, lo, up
@@ -524,6 +740,30 @@ class OSQPMPC(_LTIMixin, _QPBase):
         return u, self._last
 
 
+class DAQPMPC(_LTIMixin, _QPBase):
+    """QP-MPC on a linear model, the QP condensed onto the inputs and solved by DAQP.
+
+    The same sparse QP as :class:`OSQPMPC`, condensed once (Γ, Hessian and rows are constant for
+    an LTI model, so DAQP factorises once); per step only the linear term and the bounds change,
+    and DAQP starts from the previous working set shifted by one stage (:class:`DAQPBackend`).
+    """
+
+    name = "qp-daqp"
+    _screen_unreachable = False  # DAQP never adds a row that cannot be active: screening costs only
+
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        self.solver = DAQPBackend(self, lti=True)
+        self.solver.setup(a, b, q, lo, up)
+
+    def _solve(self, x, t_s):
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        moved = self._window_update() is not None
+        status, iters, ok, z = self.solver.solve(q, lo, up, window_stage=self._win_stage if moved else None)
+        u, self._last = self._record(t_s, t0, status, iters, z, x, ok=ok)
+        return u, self._last
+
+
 class QPMPC(_LTIMixin, _QPBase):
     """The same QP written in CVXPY with ``Parameter``s (DPP, compiled once), solved by OSQP.
 
@@ -535,7 +775,7 @@ class QPMPC(_LTIMixin, _QPBase):
 
     name = "qp"
 
-    def _setup_solver(self, amat, q, lo, up) -> None:
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
         import cvxpy as cp
 
         amat = amat.tocsr()
@@ -660,9 +900,25 @@ class LTVMPC(_QPBase):
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
 
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        """OSQP on the sparse QP, or DAQP on the QP condensed per step (``settings.qp_solver``)."""
+        if self.settings.qp_solver == "daqp":
+            self.solver = DAQPBackend(self, lti=False)
+            self.solver.setup(a, b, q, lo, up)
+        else:
+            super()._setup_solver(amat, q, lo, up, a, b)
+
     def _solve(self, x, t_s):
         t0 = time.perf_counter()
         a, b, q, lo, up = self._step_data(x, t_s)
+        if self.settings.qp_solver == "daqp":
+            moved = self._window_update() is not None
+            status, iters, ok, z = self.solver.solve(q, lo, up, a, b,
+                                                     window_stage=self._win_stage if moved else None)
+            u, rec = self._record(t_s, t0, status, iters, z, x, ok=ok)
+            self._prev = (rec.predicted_states, rec.predicted_inputs) if rec.success else None
+            self._last = rec
+            return u, rec
         win = self._window_update()
         if win is None:
             self.solver.update(q=q, l=lo, u=up, Ax=self._dyn_values(a, b), Ax_idx=self._dyn_value_pos)

@@ -21,7 +21,7 @@ Examples
 --------
 >>> from sindyc_ev.control.registry import CONTROLLERS, prediction_library
 >>> CONTROLLERS.names()
-('nmpc', 'qp', 'qp-osqp', 'ltv', 'ltv-robust')
+('nmpc', 'qp', 'qp-osqp', 'qp-daqp', 'ltv', 'ltv-robust')
 >>> from sindyc_ev.dynamics import make_model
 >>> prediction_library("ltv", make_model("general")), prediction_library("qp", make_model("general"))
 ('physics', 'linear')
@@ -65,11 +65,15 @@ CONTROLLERS.add("qp", _imported("qp_mpc", "QPMPC"), description="QP-MPC on an LT
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
 CONTROLLERS.add("qp-osqp", _imported("qp_mpc", "OSQPMPC"), description="the same QP given to OSQP directly",
                 prediction="linear", linear_model=True, robust=False, solver="OSQP")
-CONTROLLERS.add("ltv", _imported("qp_mpc", "LTVMPC"), description="LTV-QP, real-time iteration on a nonlinear model, OSQP",
-                prediction="nonlinear", linear_model=False, robust=False, solver="OSQP")
+CONTROLLERS.add("qp-daqp", _imported("qp_mpc", "DAQPMPC"),
+                description="the same QP condensed onto the inputs, DAQP (dual active set)",
+                prediction="linear", linear_model=True, robust=False, solver="DAQP")
+CONTROLLERS.add("ltv", _imported("qp_mpc", "LTVMPC"),
+                description="LTV-QP, real-time iteration on a nonlinear model, OSQP or DAQP (--qp-solver)",
+                prediction="nonlinear", linear_model=False, robust=False, solver="OSQP|DAQP")
 CONTROLLERS.add("ltv-robust", _ltv_robust, tags=("robust",),
                 description="LTV-QP with tube margins from identified one-step error bounds",
-                prediction="nonlinear", linear_model=False, robust=True, solver="OSQP")
+                prediction="nonlinear", linear_model=False, robust=True, solver="OSQP|DAQP")
 
 
 def prediction_library(name: str, system) -> str:

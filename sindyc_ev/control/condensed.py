@@ -1,0 +1,241 @@
+"""Condensing the horizon QP onto its inputs, for a dense active-set solver (DAQP).
+
+The sparse QP of :mod:`~sindyc_ev.control.qp_mpc` is over
+``z = [x_0 … x_H, u_0 … u_{H−1}, slacks]``; its first rows fix ``x_0`` and the
+dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. Eliminating the states,
+
+    X = [x_1 … x_H] = Γ U + g,   Γ block lower-triangular (Γ_kj = A_{k−1} ⋯ A_{j+1} B_j),
+                                 g the free response from x_0 and the c_k,
+
+leaves a QP over the inputs ``U`` alone: ``½ Uᵀ (Γᵀ P_xx Γ + P_uu) U + (Γᵀ (P_xx g + q_x) + q_u)ᵀ U``,
+and every constraint row on states becomes a dense row of Γ with its bounds shifted by g.
+
+Two parts:
+
+:func:`condense`
+    the reference: any sparse QP whose first rows are equalities that determine its first
+    variables, condensed with dense linear algebra (used by the tests).
+:class:`CondensedHorizonQP`
+    the fast path for the horizon QP's own structure (diagonal state Hessian, constraint rows
+    that each read one state at one stage): Γ and g by the stage recursion into preallocated
+    buffers, the Hessian, the linear term and the shifted bounds without per-step allocation.
+    Γ is computed once for an LTI model and per step (same buffers) for an LTV one.
+
+Examples
+--------
+A scalar integrator x_{k+1} = x_k + u_k over two stages, from x_0 = 1:
+
+>>> import numpy as np
+>>> from sindyc_ev.control.condensed import prediction_matrices, free_response
+>>> a, b = np.ones((2, 1, 1)), np.ones((2, 1, 1))
+>>> prediction_matrices(a, b).reshape(2, 2)
+array([[1., 0.],
+       [1., 1.]])
+>>> free_response(a, np.zeros((2, 1)), np.array([1.0])).ravel()
+array([1., 1.])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP"]
+
+
+@dataclass
+class DenseQP:
+    """``min ½ wᵀHw + fᵀw + constant`` s.t. ``lower ≤ A w ≤ upper``, with ``x = T w + t``.
+
+    Attributes
+    ----------
+    H : ndarray (n_w, n_w)
+    f : ndarray (n_w,)
+    A : ndarray (m, n_w)
+        The rows of the sparse QP after its equalities.
+    lower, upper : ndarray (m,)
+    T : ndarray (n_x, n_w)
+        Eliminated variables as an affine function of the remaining ones ...
+    t : ndarray (n_x,)
+        ... ``x = T w + t``.
+    constant : float
+        Objective terms that do not depend on ``w`` (the sparse objective = condensed + constant).
+    """
+
+    H: np.ndarray
+    f: np.ndarray
+    A: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    T: np.ndarray
+    t: np.ndarray
+    constant: float
+
+
+def condense(P, q, A, lower, upper, n_x: int, n_eq: int) -> DenseQP:
+    """Condense ``½ zᵀPz + qᵀz, lower ≤ A z ≤ upper`` onto ``z[n_x:]`` (reference implementation).
+
+    Parameters
+    ----------
+    P, A : array-like or scipy.sparse matrix
+        Hessian (n, n) and constraint matrix (m, n).
+    q, lower, upper : ndarray
+    n_x : int
+        Number of leading variables eliminated.
+    n_eq : int
+        The first ``n_eq`` rows are equalities (``lower == upper``) whose block on ``z[:n_x]`` is
+        square and invertible (x_0 = measured and the dynamics: ``n_eq == n_x``).
+
+    Returns
+    -------
+    DenseQP
+    """
+    P, A = _dense(P), _dense(A)
+    q, lower, upper = (np.asarray(v, dtype=float) for v in (q, lower, upper))
+    if n_eq != n_x:
+        raise ValueError(f"the equalities must determine the eliminated variables: n_eq = {n_eq}, n_x = {n_x}")
+    if not np.array_equal(lower[:n_eq], upper[:n_eq]):
+        raise ValueError("the first n_eq rows must be equalities")
+    ex, ew = A[:n_eq, :n_x], A[:n_eq, n_x:]
+    t_mat = -np.linalg.solve(ex, ew)
+    t_vec = np.linalg.solve(ex, lower[:n_eq])
+    pxx, pxw, pww = P[:n_x, :n_x], P[:n_x, n_x:], P[n_x:, n_x:]
+    h = t_mat.T @ pxx @ t_mat + t_mat.T @ pxw + pxw.T @ t_mat + pww
+    f = t_mat.T @ (pxx @ t_vec + q[:n_x]) + pxw.T @ t_vec + q[n_x:]
+    rest = A[n_eq:]
+    shift = rest[:, :n_x] @ t_vec
+    const = 0.5 * t_vec @ pxx @ t_vec + q[:n_x] @ t_vec
+    return DenseQP(0.5 * (h + h.T), f, rest[:, :n_x] @ t_mat + rest[:, n_x:], lower[n_eq:] - shift,
+                   upper[n_eq:] - shift, t_mat, t_vec, float(const))
+
+
+def _dense(m) -> np.ndarray:
+    return np.asarray(m.toarray() if hasattr(m, "toarray") else m, dtype=float)
+
+
+def prediction_matrices(a, b, out=None) -> np.ndarray:
+    """Γ of ``x_{k+1} = a_k x_k + b_k u_k``: shape (H, nx, H·nu), stage k+1 in row block k.
+
+    ``out`` (same shape, zero above the block diagonal) is filled in place: the stage recursion
+    Γ_{k} = a_k Γ_{k−1} on the columns of the earlier inputs, b_k on the current one.
+    """
+    h, nx, nu = b.shape
+    if out is None:
+        out = np.zeros((h, nx, h * nu))
+    out[0, :, :nu] = b[0]
+    for k in range(1, h):
+        np.matmul(a[k], out[k - 1, :, :k * nu], out=out[k, :, :k * nu])
+        out[k, :, k * nu:(k + 1) * nu] = b[k]
+    return out
+
+
+def free_response(a, c, x0, out=None) -> np.ndarray:
+    """g of ``x_{k+1} = a_k x_k + c_k`` from ``x0``: shape (H, nx), stage k+1 in row k."""
+    h, nx = c.shape
+    if out is None:
+        out = np.empty((h, nx))
+    prev = x0
+    for k in range(h):
+        np.matmul(a[k], prev, out=out[k])
+        out[k] += c[k]
+        prev = out[k]
+    return out
+
+
+class CondensedHorizonQP:
+    """The horizon QP condensed onto the inputs, in preallocated buffers.
+
+    Parameters
+    ----------
+    nx, nu, h : int
+        States, inputs, horizon.
+    state_hess : ndarray (h, nx)
+        Diagonal of the sparse Hessian on the states of stages 1 … H.
+    input_hess : ndarray (h·nu, h·nu)
+        The sparse Hessian's input block (input weights and rate terms).
+    row_states : ndarray of int (n_rows, 2)
+        (stage 1 … H, state) read by each constraint row (hard bounds, soft limits, window).
+
+    After :meth:`set_dynamics` (once for an LTI model, per step for an LTV one), each step
+    calls :meth:`set_free_response` (or :meth:`set_free_response_lti`), then :meth:`linear_term` and
+    :meth:`shift_bounds`; :attr:`hessian` and :attr:`rows` are the dense QP's matrices.
+    """
+
+    def __init__(self, nx: int, nu: int, h: int, state_hess, input_hess, row_states):
+        self.nx, self.nu, self.h = nx, nu, h
+        self.n_u = nu * h
+        state_hess = np.asarray(state_hess, dtype=float).reshape(h * nx)
+        self._wpos = np.flatnonzero(state_hess)  # weighted (stage, state) positions in X
+        self._sqrt_w = np.sqrt(state_hess[self._wpos])[:, None]
+        self._w = state_hess
+        self._input_hess = np.asarray(input_hess, dtype=float)
+        rs = np.asarray(row_states, dtype=np.int64).reshape(-1, 2)
+        self.row_pos = (rs[:, 0] - 1) * nx + rs[:, 1]  # position of each row's state in X
+        self.gamma3 = np.zeros((h, nx, self.n_u))
+        self.gamma = self.gamma3.reshape(h * nx, self.n_u)  # view
+        self.g3 = np.zeros((h, nx))
+        self.g = self.g3.reshape(h * nx)  # view
+        self.hessian = np.empty((self.n_u, self.n_u))
+        self.rows = np.empty((self.row_pos.size, self.n_u))
+        self._gw = np.empty((self._wpos.size, self.n_u))
+        self._tmp = np.empty(h * nx)
+        self._g_rows = np.empty(self.row_pos.size)
+        self.f = np.empty(self.n_u)
+        self.states = np.empty(h * nx)
+
+    def set_dynamics(self, a, b) -> None:
+        """Γ of the stage matrices a (h, nx, nx), b (h, nx, nu); the Hessian and the rows from it."""
+        prediction_matrices(a, b, out=self.gamma3)
+        np.take(self.gamma, self._wpos, axis=0, out=self._gw)
+        self._gw *= self._sqrt_w
+        np.matmul(self._gw.T, self._gw, out=self.hessian)
+        self.hessian += self._input_hess
+        np.take(self.gamma, self.row_pos, axis=0, out=self.rows)
+
+    def set_row_state(self, i_row: int, stage: int, state: int) -> None:
+        """Let row ``i_row`` read ``state`` at ``stage`` (the EV's window row when its stage moves)."""
+        self.row_pos[i_row] = (stage - 1) * self.nx + state
+        self.rows[i_row] = self.gamma[self.row_pos[i_row]]
+
+    def set_free_response(self, a, c, x0) -> None:
+        """g from x̃_0 and the affine terms c (h, nx) by the stage recursion (LTV)."""
+        free_response(a, c, x0, out=self.g3)
+
+    def set_lti(self, a) -> None:
+        """Precompute the free-response maps of a constant ``a`` (nx, nx): g = Φ x̃_0 + S c for a
+        constant c, Φ_k = a^k and S_k = Σ_{j<k} a^j (stages k = 1 … H)."""
+        nx, h = self.nx, self.h
+        powers = np.empty((h + 1, nx, nx))
+        powers[0] = np.eye(nx)
+        for k in range(h):
+            powers[k + 1] = a @ powers[k]
+        self._phi = np.ascontiguousarray(powers[1:].reshape(h * nx, nx))
+        self._s = np.ascontiguousarray(np.cumsum(powers[:-1], axis=0).reshape(h * nx, nx))
+
+    def set_free_response_lti(self, x0, c) -> None:
+        """g = Φ x̃_0 + S c of :meth:`set_lti` (c the same at every stage), in place."""
+        np.matmul(self._phi, x0, out=self.g)
+        np.matmul(self._s, c, out=self._tmp)
+        self.g += self._tmp
+
+    def linear_term(self, q_states, q_inputs) -> np.ndarray:
+        """f = Γᵀ (P_xx g + q_x) + q_u for q_x of stages 1 … H (h·nx) and q_u (h·nu); in place."""
+        np.multiply(self._w, self.g, out=self._tmp)
+        self._tmp += q_states
+        np.matmul(self._tmp, self.gamma, out=self.f)
+        self.f += q_inputs
+        return self.f
+
+    def shift_bounds(self, lower, upper) -> None:
+        """``lower −= g``, ``upper −= g`` at each row's state: the sparse rows' bounds become the
+        dense rows' (in place; infinite bounds stay infinite)."""
+        np.take(self.g, self.row_pos, out=self._g_rows)
+        lower -= self._g_rows
+        upper -= self._g_rows
+
+    def predict(self, u) -> np.ndarray:
+        """X = Γ U + g (h·nx), into :attr:`states`."""
+        np.matmul(self.gamma, u, out=self.states)
+        self.states += self.g
+        return self.states

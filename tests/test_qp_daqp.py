@@ -1,0 +1,220 @@
+"""The condensed QP and its DAQP back end: condensing is exact, and DAQP and OSQP solve the same QP."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from sindyc_ev.closed_loop import run_closed_loop
+from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_response, prediction_matrices
+from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC
+from sindyc_ev.control.registry import CONTROLLERS, make_controller
+from sindyc_ev.cycles import load_cycle
+from sindyc_ev.dynamics import make_model
+from sindyc_ev.errors import ParameterError
+from sindyc_ev.road import nominal_road
+from test_mpc import LinearModel, cycle_plan
+
+TIGHT = {"tol": 1e-8, "max_iter": 2000}  # OSQP near-exact: compare the formulations, not OSQP's tolerance
+
+
+# -- condensing, without a solver -------------------------------------------------------------------
+def _sparse_horizon_qp(rng, nx=3, nu=2, h=5):
+    """A random LTV horizon QP in the controllers' layout z = [x_0 … x_H, u_0 … u_{H−1}]: x_0 fixed,
+    the dynamics as equality rows, then one bound row per (stage, state) and the input box."""
+    a = np.eye(nx) + 0.3 * rng.standard_normal((h, nx, nx))
+    b = rng.standard_normal((h, nx, nu))
+    c = rng.standard_normal((h, nx))
+    x0 = rng.standard_normal(nx)
+    n_x, n_u = nx * (h + 1), nu * h
+    w_x = np.concatenate([np.zeros(nx), rng.uniform(0.0, 2.0, nx * h)])  # x_0 carries no weight
+    w_u = rng.uniform(0.1, 1.0, n_u)
+    pmat = np.diag(np.concatenate([w_x, w_u]))
+    for k in range(h - 1):  # rate terms couple consecutive inputs
+        i, j = n_x + k * nu, n_x + (k + 1) * nu
+        pmat[i, j] = pmat[j, i] = -0.05
+    q = rng.standard_normal(n_x + n_u)
+    q[:nx] = 0.0
+    rows = [np.eye(nx, n_x + n_u)]  # x_0 = x0
+    for k in range(h):
+        r = np.zeros((nx, n_x + n_u))
+        r[:, (k + 1) * nx:(k + 2) * nx] = np.eye(nx)
+        r[:, k * nx:(k + 1) * nx] = -a[k]
+        r[:, n_x + k * nu:n_x + (k + 1) * nu] = -b[k]
+        rows.append(r)
+    eq = np.concatenate([x0, c.ravel()])
+    states = np.zeros((nx * h, n_x + n_u))
+    states[:, nx:n_x] = np.eye(nx * h)
+    amat = np.vstack(rows + [states, np.eye(n_u, n_x + n_u, n_x)])
+    lo = np.concatenate([eq, rng.uniform(-3, -1, nx * h), -np.ones(n_u)])
+    up = np.concatenate([eq, rng.uniform(1, 3, nx * h), np.ones(n_u)])
+    return a, b, c, x0, pmat, q, amat, lo, up
+
+
+def _kkt(pmat, q, arows, b):
+    """Minimiser of ½ zᵀPz + qᵀz subject to arows z = b (numpy KKT solve)."""
+    n, m = pmat.shape[0], arows.shape[0]
+    kkt = np.block([[pmat, arows.T], [arows, np.zeros((m, m))]])
+    return np.linalg.solve(kkt, np.concatenate([-q, b]))[:n]
+
+
+def test_condensing_reproduces_the_sparse_optimum():
+    rng = np.random.default_rng(3)
+    a, b, c, x0, pmat, q, amat, lo, up = _sparse_horizon_qp(rng)
+    nx, h = 3, 5
+    n_eq = nx * (h + 1)
+    # some inequality rows held at a bound: the same equality-constrained problem in both forms
+    active = n_eq + np.array([2, 7, 11])
+    target = up[active]
+    z = _kkt(pmat, q, np.vstack([amat[:n_eq], amat[active]]), np.concatenate([lo[:n_eq], target]))
+    d = condense(pmat, q, amat, lo, up, n_eq, n_eq)
+    rows = active - n_eq
+    # a condensed row reads (A z)_row minus the free response's part: its bounds are shifted alike
+    w = _kkt(d.H, d.f, d.A[rows], d.upper[rows])
+    np.testing.assert_allclose(w, z[n_eq:], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(d.T @ w + d.t, z[:n_eq], rtol=1e-10, atol=1e-10)
+    obj_sparse = 0.5 * z @ pmat @ z + q @ z
+    assert 0.5 * w @ d.H @ w + d.f @ w + d.constant == pytest.approx(obj_sparse, rel=1e-12)
+    np.testing.assert_allclose(d.A @ w, amat[n_eq:] @ z - (up[n_eq:] - d.upper), atol=1e-10)
+
+
+def test_fast_condensing_equals_the_reference():
+    rng = np.random.default_rng(7)
+    nx, nu, h = 3, 2, 5
+    a, b, c, x0, pmat, q, amat, lo, up = _sparse_horizon_qp(rng, nx, nu, h)
+    n_eq, n_u = nx * (h + 1), nu * h
+    d = condense(pmat, q, amat, lo, up, n_eq, n_eq)
+    rows = [(k, i) for k in range(1, h + 1) for i in range(nx)]  # the bound rows, as in amat
+    cq = CondensedHorizonQP(nx, nu, h, np.diag(pmat)[nx:n_eq].reshape(h, nx), pmat[n_eq:, n_eq:], rows)
+    cq.set_dynamics(a, b)
+    cq.set_free_response(a, c, x0)
+    np.testing.assert_allclose(cq.gamma, d.T[nx:, :], atol=1e-12)
+    np.testing.assert_allclose(cq.g, d.t[nx:], atol=1e-12)
+    np.testing.assert_allclose(cq.hessian, d.H, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cq.linear_term(q[nx:n_eq], q[n_eq:]), d.f, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cq.rows, d.A[:nx * h], atol=1e-12)
+    lower, upper = lo[n_eq:n_eq + nx * h].copy(), up[n_eq:n_eq + nx * h].copy()
+    cq.shift_bounds(lower, upper)
+    np.testing.assert_allclose(lower, d.lower[:nx * h], atol=1e-12)
+    np.testing.assert_allclose(upper, d.upper[:nx * h], atol=1e-12)
+    u = rng.standard_normal(n_u)
+    np.testing.assert_allclose(cq.predict(u), (d.T @ u + d.t)[nx:], atol=1e-12)
+    # LTI: the precomputed free-response maps give the recursion's g
+    a_lti = np.repeat(a[:1], h, axis=0)
+    cq.set_dynamics(a_lti, b)
+    cq.set_lti(a[0])
+    cq.set_free_response_lti(x0, c[0])
+    np.testing.assert_allclose(cq.g, free_response(a_lti, np.repeat(c[:1], h, 0), x0).ravel(), atol=1e-12)
+    np.testing.assert_allclose(cq.gamma3, prediction_matrices(a_lti, b), atol=1e-12)
+
+
+def test_condense_refuses_what_it_cannot_eliminate():
+    p, q = np.eye(2), np.zeros(2)
+    with pytest.raises(ValueError, match="equalities"):
+        condense(p, q, sp.eye(2), np.zeros(2), np.ones(2), 1, 1)
+
+
+# -- DAQP against OSQP on the EV's QP --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def setup120():
+    model = make_model("general")
+    cycle = load_cycle("ftp75").head(120)
+    return model, cycle, cycle_plan(model, cycle), nominal_road(cycle)
+
+
+def _linear(model):
+    return LinearModel(model, np.array([500.0, 10.0, 90.0]), np.array([500.0, 0.0]))
+
+
+# (t, deviation of the measured state from the plan): in the band, and one far above it, where the
+# band's soft limit is violated over several stages (DAQP's soft rows against OSQP's slacks)
+STEPS = [(10.0, [3.0, 0.4, -0.2]), (40.0, [3.0, 0.4, -0.2]), (90.0, [3.0, 0.4, -0.2]), (60.0, [0.0, 25.0, 0.0])]
+
+
+@pytest.mark.parametrize("kind", ["lti", "ltv"])
+def test_daqp_and_osqp_give_the_same_step(setup120, kind):
+    model, cycle, plan, road = setup120
+    if kind == "lti":
+        lin = _linear(model)
+        a, b = OSQPMPC(lin, MPCSettings(**TIGHT)), DAQPMPC(lin, MPCSettings(**TIGHT))
+    else:
+        a, b = LTVMPC(model, MPCSettings(**TIGHT)), LTVMPC(model, MPCSettings(**TIGHT, qp_solver="daqp"))
+    a.setup(plan, road), b.setup(plan, road)
+    for t, dx in STEPS:
+        x = plan.states[int(t)] + np.array(dx)
+        ua, ra = a.step(x, t)
+        ub, rb = b.step(x, t)
+        assert ra.success and rb.success and rb.status in ("optimal", "soft optimal")
+        np.testing.assert_allclose(ub, ua, atol=0.5)  # N, of forces up to 15 kN
+        np.testing.assert_allclose(rb.predicted_states, ra.predicted_states, atol=2e-3)
+        for name, s in ra.info["slack_max"].items():
+            assert rb.info["slack_max"][name] == pytest.approx(s, abs=1e-3)
+        np.testing.assert_allclose(rb.info["window_slack"], ra.info["window_slack"], atol=1e-3)
+    assert rb.status == "soft optimal" and rb.info["slack_max"]["v_mps"] > 10.0  # the last step violates
+
+
+@pytest.mark.parametrize("kind", ["lti", "ltv"])
+def test_daqp_and_osqp_closed_loops_agree(setup120, kind):
+    """At OSQP's own (default) tolerance: the same energy within 0.05 %, the same band record."""
+    model, cycle, plan, road = setup120
+    if kind == "lti":
+        pair = [make_controller(n, _linear(model)) for n in ("qp-osqp", "qp-daqp")]
+    else:
+        pair = [make_controller("ltv", model, MPCSettings(qp_solver=s)) for s in ("osqp", "daqp")]
+    m = [run_closed_loop(c.setup(plan, road), model, plan, road, progress=False).metrics for c in pair]
+    assert m[1]["battery_energy_wh"] == pytest.approx(m[0]["battery_energy_wh"], rel=5e-4)
+    assert m[1]["band_violations"] == m[0]["band_violations"] == 0
+    assert m[1]["fallback_steps"] == m[0]["fallback_steps"] == 0
+    assert m[1]["final_distance_error_m"] == pytest.approx(m[0]["final_distance_error_m"], abs=0.05)
+
+
+# -- failures -------------------------------------------------------------------------------------------
+def test_an_iteration_limit_is_a_failed_step_that_falls_back(setup120):
+    model, cycle, plan, road = setup120
+    ctrl = DAQPMPC(_linear(model), MPCSettings(max_iter=1)).setup(plan, road)  # 10 DAQP iterations
+    u, rec = ctrl.step(plan.states[0], 0.0)  # a cold start needs more
+    assert u is None and not rec.success and rec.status == "iteration limit"
+    res = run_closed_loop(ctrl, model, plan, road, progress=False, duration_s=20.0)
+    assert res.metrics["failed_steps"] >= 1
+    assert res.metrics["fallback_steps"] == res.metrics["failed_steps"]
+    assert all(r.fallback for r in res.records if not r.success)
+
+
+class _Flaky:
+    """Wraps daqp.Model: passes everything through, but reports the infeasible exit flag while ``fail``."""
+
+    def __init__(self, model):
+        self.model, self.fail, self.updates = model, True, []
+
+    def update(self, **kw):
+        self.updates.append(kw)
+        return self.model.update(**kw)
+
+    def solve(self):
+        x, fval, flag, info = self.model.solve()
+        return x, fval, -1 if self.fail else flag, info
+
+
+@pytest.mark.parametrize("kind", ["lti", "ltv"])
+def test_an_infeasible_exit_flag_is_never_used(setup120, kind):
+    model, cycle, plan, road = setup120
+    ctrl = DAQPMPC(_linear(model)) if kind == "lti" else LTVMPC(model, MPCSettings(qp_solver="daqp"))
+    ctrl.setup(plan, road)
+    assert ctrl.step(plan.states[0], 0.0)[1].success
+    stub = ctrl.solver.model = _Flaky(ctrl.solver.model)
+    u, rec = ctrl.step(plan.states[1], 1.0)
+    assert u is None and not rec.success and rec.status == "infeasible"
+    assert np.all(np.isnan(rec.predicted_inputs))
+    assert "sense" not in stub.updates[-1]  # hot: DAQP's own working set
+    stub.fail = False
+    u, rec = ctrl.step(plan.states[1], 1.0)
+    assert rec.success and u is not None
+    sense = stub.updates[-1]["sense"]  # after the failure: restarted from an empty working set
+    assert not np.any(sense & 1) and np.any(sense & 8)  # no active bit; the soft rows stay soft
+
+
+def test_qp_solver_setting_and_registry():
+    with pytest.raises(ParameterError, match="qp_solver"):
+        MPCSettings(qp_solver="gurobi")
+    entry = CONTROLLERS.get("qp-daqp")
+    assert entry.prediction == "linear" and entry.linear_model and entry.solver == "DAQP"
