@@ -218,3 +218,34 @@ def test_qp_solver_setting_and_registry():
         MPCSettings(qp_solver="gurobi")
     entry = CONTROLLERS.get("qp-daqp")
     assert entry.prediction == "linear" and entry.linear_model and entry.solver == "DAQP"
+
+
+# -- the LTV-QP's CasADi evaluations ----------------------------------------------------------------------
+def test_condensing_function_equals_the_stage_recursion():
+    from sindyc_ev.control.casadi_eval import BufferedCall
+    from sindyc_ev.control.condensed import casadi_condensing
+
+    rng = np.random.default_rng(5)
+    nx, nu, h = 3, 2, 6
+    a, b, c = np.eye(nx) + 0.3 * rng.standard_normal((h, nx, nx)), rng.standard_normal((h, nx, nu)), \
+        rng.standard_normal((h, nx))
+    x0 = rng.standard_normal(nx)
+    blocks = np.ascontiguousarray(np.concatenate([a, b, c[:, :, None]], axis=2))  # the LTV layout
+    gamma, g = np.zeros((h * nx, h * nu)), np.zeros(h * nx)
+    call = BufferedCall(casadi_condensing(h, nx, nu), [blocks, x0], [gamma, g])
+    for fallback in (False, True):  # bound buffers, and the plain call that copies
+        if fallback:
+            call._eval = None
+            gamma[:], g[:] = 0.0, 0.0
+        call()
+        np.testing.assert_allclose(gamma, prediction_matrices(a, b).reshape(h * nx, h * nu), atol=1e-12)
+        np.testing.assert_allclose(g, free_response(a, c, x0).ravel(), atol=1e-12)
+
+
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
+def test_jit_linearisation_gives_the_same_step(setup120):
+    model, cycle, plan, road = setup120
+    x = plan.states[40] + np.array([3.0, 0.4, -0.2])
+    recs = [LTVMPC(model, MPCSettings(qp_solver="daqp", jit=j)).setup(plan, road).step(x, 40.0)[1]
+            for j in (False, True)]
+    np.testing.assert_allclose(recs[1].predicted_inputs, recs[0].predicted_inputs, rtol=1e-9, atol=1e-6)

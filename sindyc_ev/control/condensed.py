@@ -20,6 +20,8 @@ Two parts:
     that each read one state at one stage): Γ and g by the stage recursion into preallocated
     buffers, the Hessian, the linear term and the shifted bounds without per-step allocation.
     Γ is computed once for an LTI model and per step (same buffers) for an LTV one.
+:func:`casadi_condensing`
+    Γ and g of an LTV model as one CasADi function of the stage matrices (per step).
 
 Examples
 --------
@@ -41,7 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP"]
+__all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP",
+           "casadi_condensing"]
 
 
 @dataclass
@@ -187,6 +190,11 @@ class CondensedHorizonQP:
     def set_dynamics(self, a, b) -> None:
         """Γ of the stage matrices a (h, nx, nx), b (h, nx, nu); the Hessian and the rows from it."""
         prediction_matrices(a, b, out=self.gamma3)
+        self.from_gamma()
+
+    def from_gamma(self) -> None:
+        """The Hessian and the rows from :attr:`gamma` (after it was written, e.g. by
+        :func:`casadi_condensing` through a buffer)."""
         np.take(self.gamma, self._wpos, axis=0, out=self._gw)
         self._gw *= self._sqrt_w
         np.matmul(self._gw.T, self._gw, out=self.hessian)
@@ -239,3 +247,34 @@ class CondensedHorizonQP:
         np.matmul(self.gamma, u, out=self.states)
         self.states += self.g
         return self.states
+
+
+
+def casadi_condensing(h: int, nx: int, nu: int):
+    """Γ and g as one CasADi SX function of the stage blocks and x̃_0 (LTV: condensing per step).
+
+    Input 0 is ``M`` of shape (nx + nu + 1, nx·h) with ``M[:, k·nx:(k+1)·nx] = [a_k | b_k | c_k]ᵀ``
+    (the layout of :class:`~sindyc_ev.control.qp_mpc.LTVMPC`'s linearisation), input 1 is x̃_0;
+    output 0 is Γᵀ (h·nu, h·nx) — column-major, i.e. Γ in row-major order — and output 1 is g.
+    Evaluated through ``Function.buffer`` on preallocated arrays, its ~H²·nx²·nu instructions
+    take 22 µs at H = 20 and 0.3 ms at H = 80 on the project's machine, against 0.14 ms and
+    0.6 ms for :func:`prediction_matrices` and :func:`free_response` (a numpy call per stage).
+    (Not compiled: its generated C code, unrolled over the stages, takes gcc 9 s at H = 20.)
+    """
+    import casadi as ca
+
+    w = nx + nu + 1
+    blocks = ca.SX.sym("stage_blocks", w, nx * h)
+    x0 = ca.SX.sym("x0", nx)
+    rows, free = [], []
+    prev, g = None, x0
+    for k in range(h):
+        mk = blocks[:, k * nx:(k + 1) * nx].T
+        ak, bk, ck = mk[:, :nx], mk[:, nx:nx + nu], mk[:, w - 1]
+        tail = ca.SX.zeros(nx, (h - k - 1) * nu)
+        prev = ca.horzcat(bk, tail) if prev is None else ca.horzcat(ak @ prev[:, :k * nu], bk, tail)
+        rows.append(prev)
+        g = ak @ g + ck
+        free.append(g)
+    return ca.Function("condensing", [blocks, x0], [ca.densify(ca.vertcat(*rows)).T, ca.vertcat(*free)],
+                       ["stage_blocks", "x0"], ["gamma_t", "g"])

@@ -89,6 +89,11 @@ class MPCSettings:
         QP back end of the LTV-QP controllers (``ltv``, ``ltv-robust``): OSQP on the sparse QP,
         or DAQP on the QP condensed onto the inputs at every step. The LTI controllers name
         their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
+    jit : bool, default=False
+        LTV-QP: compile the per-step linearisation of the prediction model to machine code at
+        setup, with CasADi's JIT and the system's C compiler (about 0.5 s per controller; the
+        same numbers, the linearisation about 8× faster). Off by default: it needs a compiler at
+        run time.
     """
 
     horizon_steps: int = 20
@@ -115,8 +120,11 @@ class MPCSettings:
     max_iter: int = 100
     tol: float = 1e-6
     qp_solver: str = "osqp"
+    jit: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.jit, bool):
+            raise ParameterError(f"jit must be a bool, got {self.jit!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) \

@@ -34,6 +34,7 @@ cost's ``project_input`` and recorded in the step info.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
@@ -46,7 +47,8 @@ from scipy.linalg import expm
 from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
-from .condensed import CondensedHorizonQP
+from .casadi_eval import BufferedCall, casadi_function
+from .condensed import CondensedHorizonQP, casadi_condensing
 from .horizon import MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
@@ -258,10 +260,13 @@ class _QPBase(Controller):
         return a, b, c
 
     def _dyn_values(self, a, b) -> np.ndarray:
-        """Values −Ã_k, −B̃_k in the order of the fixed dynamics pattern."""
+        """Values −Ã_k, −B̃_k in the order of the fixed dynamics pattern (the same array every call)."""
         h, nx, nu = a.shape[0], self.lay.nx, self.lay.nu
-        blocks = np.concatenate([-a, -b], axis=2)  # (h, nx, nx+nu)
-        return blocks.reshape(h * nx * (nx + nu))
+        if getattr(self, "_dyn_buf", None) is None or self._dyn_buf.shape[0] != h:
+            self._dyn_buf = np.empty((h, nx, nx + nu))
+        np.negative(a, out=self._dyn_buf[:, :, :nx])
+        np.negative(b, out=self._dyn_buf[:, :, nx:])
+        return self._dyn_buf.reshape(h * nx * (nx + nu))
 
     def _ref(self, x):
         """Offset of the scaled variables: the measured value where the cost asks for deviations."""
@@ -304,6 +309,7 @@ class _QPBase(Controller):
         self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
         self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
         self._xs_si = self.x_scale[self._si]
+        self._soft_names = [self.model.state_names[i] for i in self._si]
 
     def _step_vectors(self, x, data, c):
         """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
@@ -428,16 +434,15 @@ class _QPBase(Controller):
         accepted its solution; default: ``status`` is an accepted OSQP status)."""
         cs, lay = self.structure, self.lay
         ok = status in OSQP_ACCEPTED if ok is None else ok
-        success = ok and z is not None and np.all(np.isfinite(z))
+        success = ok and z is not None and math.isfinite(z.sum())  # a NaN or inf anywhere fails
         if success:
             states, inputs = self._unpack(z, self._ref(x_ref))
-            u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
+            u = np.minimum(np.maximum(inputs[0], cs.input_lower), cs.input_upper)
             projected = False
             if cs.project_input is not None:
                 u, projected = cs.project_input(u)
-            names = self.model.state_names
-            info = {"slack_max": {names[i]: float(z[lay.sig(n, 1):lay.sig(n, 1) + lay.h].max() * self.x_scale[i])
-                                  for n, i in enumerate(cs.soft_states)},
+            slack = (z[lay.i_sig_s:].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
+            info = {"slack_max": dict(zip(self._soft_names, slack)),
                     "window_slack": z[lay.i_sig_w:lay.i_sig_s].tolist(), "input_projected": projected}
         else:
             states = np.full((lay.h + 1, lay.nx), np.nan)
@@ -530,10 +535,14 @@ class DAQPBackend:
     lti : bool
         Γ and the free-response maps are computed once (:meth:`setup`); otherwise
         :meth:`solve` takes the stage matrices of each step.
+    stage_blocks : ndarray (H, nx, nx + nu + 1), optional
+        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step; Γ and g are
+        then computed from it by :func:`~sindyc_ev.control.condensed.casadi_condensing` on bound
+        buffers (otherwise by the numpy stage recursion).
     """
 
-    def __init__(self, ctrl, lti: bool):
-        self.ctrl, self.lti = ctrl, lti
+    def __init__(self, ctrl, lti: bool, stage_blocks=None):
+        self.ctrl, self.lti, self._stage_blocks = ctrl, lti, stage_blocks
         lay, cs, h = ctrl.lay, ctrl.structure, ctrl.lay.h
         nx, nu = lay.nx, lay.nu
         pmat = ctrl.P.tocsr()
@@ -584,9 +593,13 @@ class DAQPBackend:
                                        pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray(), rows)
         m = self._lo_src.size
         self._bl, self._bu = np.empty(m), np.empty(m)
+        self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
+        self._soft_lo_src = self._lo_src[n_u + self._soft_rows]
+        self._soft_up_src = self._up_src[n_u + self._soft_rows]
         self._z = np.zeros(lay.n)
         self._cold = True
         self.model = None
+        self._condense = None
 
     # -- per step ------------------------------------------------------------------------
     def _vectors(self, q, lo, up) -> None:
@@ -603,6 +616,9 @@ class DAQPBackend:
         nx = ctrl.lay.nx
         if a is None:
             cond.set_free_response_lti(lo[:nx], lo[ctrl.r_dyn:ctrl.r_dyn + nx])
+        elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
+            self._condense()
+            cond.from_gamma()
         else:
             cond.set_dynamics(a, b)
             cond.set_free_response(a, lo[ctrl.r_dyn:ctrl.r_xbox].reshape(ctrl.lay.h, nx), lo[:nx])
@@ -611,10 +627,14 @@ class DAQPBackend:
         """Γ, the Hessian and DAQP's workspace on the first step's QP."""
         import daqp
 
-        cond = self.cond
+        cond, lay = self.cond, self.ctrl.lay
         cond.set_dynamics(a, b)
         if self.lti:
             cond.set_lti(a[0])
+        elif self._stage_blocks is not None:
+            # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
+            fn = casadi_condensing(lay.h, lay.nx, lay.nu)
+            self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
         self._dynamics(lo, None if self.lti else a, b)
         self._vectors(q, lo, up)
         self.model = daqp.Model()
@@ -659,14 +679,13 @@ class DAQPBackend:
         z[lay.nx:lay.n_x] = states
         z[lay.n_x:lay.i_sig_w] = u
         if self._soft_rows.size:
-            xs = states[self.cond.row_pos[self._soft_rows]]
-            lo_r, up_r = lo[self._lo_src[self.cond.n_u + self._soft_rows]], up[self._up_src[self.cond.n_u
-                                                                                               + self._soft_rows]]
-            z[self._sig_pos] = np.maximum(np.maximum(lo_r - xs, xs - up_r), 0.0)
+            xs = states[self._soft_state_pos]
+            viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
+            z[self._sig_pos] = np.maximum(viol, 0.0, out=viol)
         if self._i_win is not None:
-            xw = states[self.cond.row_pos[self._i_win]]
-            z[lay.i_sig_w] = self._win_scale * max(lo[ctrl.r_win] - xw, 0.0)
-            z[lay.i_sig_w + 1] = self._win_scale * max(xw - up[ctrl.r_win + 1], 0.0)
+            xw = float(states[self.cond.row_pos[self._i_win]])
+            z[lay.i_sig_w] = self._win_scale * max(float(lo[ctrl.r_win]) - xw, 0.0)
+            z[lay.i_sig_w + 1] = self._win_scale * max(xw - float(up[ctrl.r_win + 1]), 0.0)
         return z
 
 
@@ -863,47 +882,61 @@ class LTVMPC(_QPBase):
         self.rk4_substeps = rk4_substeps
 
     def _prepare_model(self) -> None:
-        s = self.settings
+        s, lay = self.settings, self.lay
+        nx, nu, h = lay.nx, lay.nu, lay.h
         if getattr(self.model, "kind", "continuous") == "discrete":
             step = self.model.casadi_stepper(s.dt_s)
         else:
             step = casadi_rk4_step(self.model.casadi_rhs, s.dt_s, self.rk4_substeps, name="ltv_step")
-        x = ca.SX.sym("x", self.lay.nx)
-        u = ca.SX.sym("u", self.lay.nu)
+        x, u, xr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_ref", nx)
         xn = step(x, u)
-        # one output [A | B | x_next] per stage: one DM → numpy conversion per step instead of three
-        lin = ca.Function("ltv_lin", [x, u], [ca.horzcat(ca.jacobian(xn, x), ca.jacobian(xn, u), xn)])
-        self._lin = lin.map(s.horizon_steps)
+        # [A | B] in reverse mode (nx adjoint sweeps; 1789 instead of 2239 SX instructions per stage
+        # for the EV's physics surrogate, the same numbers)
+        jac = ca.jtimes(xn, ca.vertcat(x, u), ca.DM.eye(nx), True).T
+        ad, bd = jac[:, :nx], jac[:, nx:]
+        # the scaled stage matrices of _scaled_stage_matrices, computed with the Jacobians: with
+        # c = x_next − A x − B u, x̃_{k+1} = Ã x̃_k + B̃ ũ_k + c̃, c̃ = (A x_ref + c − x_ref) / scale
+        ct = (ad @ xr + xn - ad @ x - bd @ u - xr) / ca.DM(self.x_scale)
+        blocks = ca.densify(ca.horzcat(ad * ca.DM(self._a_ratio), bd * ca.DM(self._b_ratio), ct).T)
+        if hasattr(ca, "cse"):  # common subexpressions once (CasADi >= 3.6)
+            blocks = ca.cse(blocks)
+        lin = casadi_function("ltv_lin", [x, u, xr], [blocks], s.jit)
+        self._lin_fn = lin.map("ltv_lin_map", "serial", h, [2], [])  # x_ref shared by the stages
+        self._lin_x, self._lin_u, self._lin_xr = np.zeros((h, nx)), np.zeros((h, nu)), np.zeros(nx)
+        # stage k: [Ã_k | B̃_k | c̃_k] (nx × (nx+nu+1)); as CasADi's (nx+nu+1, nx·h) column-major output
+        self._lin_out = np.zeros((h, nx, nx + nu + 1))
+        self._lin = BufferedCall(self._lin_fn, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out])
         self._prev = None
 
-    def _reference(self, x, data):
-        """Linearisation trajectory: the previous prediction shifted by one step (or the cost's guess)."""
+    def _reference(self, x, data) -> None:
+        """Linearisation trajectory, into the linearisation's input arrays: the previous prediction
+        shifted by one step (or the cost's guess)."""
+        xs, us = self._lin_x, self._lin_u
         if self._prev is None:
-            xs = data.guess_states[:-1].copy()
+            xs[:] = data.guess_states[:-1]
             xs += x - xs[0]
-            us = data.guess_inputs.copy()
+            us[:] = data.guess_inputs
         else:
             xs_prev, us_prev = self._prev
-            xs = np.vstack([xs_prev[1:-1], xs_prev[-1:]])
-            us = np.vstack([us_prev[1:], us_prev[-1:]])
+            xs[:] = xs_prev[1:]
             xs[0] = x
-        return xs, us
+            us[:-1] = us_prev[1:]
+            us[-1] = us_prev[-1]
 
     def _step_data(self, x, t_s):
         data = self.cost.data(t_s, x, self._u_prev)
-        xs, us = self._reference(x, data)
-        h, nx, nu = self.lay.h, self.lay.nx, self.lay.nu
-        blocks = self._lin(xs.T, us.T).full().reshape(nx, h, nx + nu + 1).transpose(1, 0, 2)  # stage k
-        ad, bd, xn = blocks[:, :, :nx], blocks[:, :, nx:nx + nu], blocks[:, :, -1]
-        cd = xn - np.einsum("kij,kj->ki", ad, xs) - np.einsum("kij,kj->ki", bd, us)
-        a, b, c = self._scaled_stage_matrices(ad, bd, cd, self._ref(x))
+        self._reference(x, data)
+        np.multiply(x, self._offset_mask, out=self._lin_xr)
+        self._lin()
+        nx, nu, out = self.lay.nx, self.lay.nu, self._lin_out
+        a, b, c = out[:, :, :nx], out[:, :, nx:nx + nu], out[:, :, -1]
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
         """OSQP on the sparse QP, or DAQP on the QP condensed per step (``settings.qp_solver``)."""
         if self.settings.qp_solver == "daqp":
-            self.solver = DAQPBackend(self, lti=False)
+            self.solver = DAQPBackend(self, lti=False, stage_blocks=self._lin_out)
             self.solver.setup(a, b, q, lo, up)
         else:
             super()._setup_solver(amat, q, lo, up, a, b)

@@ -1,0 +1,85 @@
+"""CasADi functions evaluated with little overhead: compiled to machine code or not, on bound arrays.
+
+A call of a CasADi function with numpy arguments converts every argument and result (37 µs for
+a trivial function on the project's machine); the per-step functions of the LTV-QP (the
+linearisation of the prediction model, the condensing) are evaluated instead on preallocated
+arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`).
+
+Examples
+--------
+>>> import casadi as ca, numpy as np
+>>> from sindyc_ev.control.casadi_eval import BufferedCall
+>>> x = ca.SX.sym("x", 2)
+>>> f = ca.Function("f", [x], [2 * x])
+>>> a, r = np.array([1.0, 2.0]), np.zeros(2)
+>>> call = BufferedCall(f, [a], [r])
+>>> call(); r
+array([2., 4.])
+>>> a[0] = 5.0; call(); r
+array([10.,  4.])
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ControllerError
+
+__all__ = ["BufferedCall", "casadi_function"]
+
+
+class BufferedCall:
+    """A CasADi function evaluated on preallocated numpy arrays (``Function.buffer``).
+
+    The arrays are C-contiguous float64 holding each dense argument's entries in CasADi's
+    column-major order; they are bound once, so a call converts nothing and allocates nothing
+    (measured: 0.3 µs for a trivial function, against 37 µs for a call with numpy arguments).
+    Where the installed CasADi has no buffer interface, a plain call copies into the arrays.
+    """
+
+    def __init__(self, f, inputs, outputs):
+        self.f, self.inputs, self.outputs = f, list(inputs), list(outputs)
+        for i, a in enumerate(self.inputs):
+            _check_buffer(a, f.nnz_in(i), f"input {i} of {f.name()}")
+        for i, a in enumerate(self.outputs):
+            _check_buffer(a, f.nnz_out(i), f"output {i} of {f.name()}")
+        self._buf = self._eval = None
+        if hasattr(f, "buffer"):
+            self._buf, self._eval = f.buffer()
+            for i, a in enumerate(self.inputs):
+                self._buf.set_arg(i, memoryview(a.reshape(-1)))
+            for i, a in enumerate(self.outputs):
+                self._buf.set_res(i, memoryview(a.reshape(-1)))
+
+    def __call__(self) -> None:
+        if self._eval is not None:
+            self._eval()
+            if self._buf.ret() != 0:
+                raise ControllerError(f"evaluating {self.f.name()} failed (return code {self._buf.ret()})")
+            return
+        args = [a.reshape(-1).reshape(self.f.size_in(i), order="F") for i, a in enumerate(self.inputs)]
+        res = self.f.call(args)
+        for a, r in zip(self.outputs, res):
+            a.reshape(-1)[:] = np.asarray(r.full()).ravel(order="F")
+
+
+def casadi_function(name: str, inputs, outputs, jit: bool = False):
+    """``casadi.Function(name, inputs, outputs)``, compiled to machine code if ``jit`` (CasADi's JIT
+    through the system's C compiler, ``-O2``, files in the temporary directory, removed after)."""
+    if not jit:
+        return ca.Function(name, inputs, outputs)
+    import tempfile
+
+    opts = {"jit": True, "compiler": "shell", "jit_cleanup": True,
+            "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()}}
+    try:
+        return ca.Function(name, inputs, outputs, opts)
+    except RuntimeError as exc:
+        raise ControllerError(f"MPCSettings(jit=True): compiling {name} failed — is a C compiler "
+                              f"installed? ({str(exc).splitlines()[-1]})") from None
+
+
+def _check_buffer(a, nnz: int, what: str) -> None:
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.size == nnz):
+        raise ControllerError(f"{what}: needs a C-contiguous float64 array of {nnz} entries")
