@@ -70,13 +70,16 @@ def test_identify_writes_a_full_state_surrogate_at_the_data_step(surrogate):
     assert sur.true_model().params == duffing.params
 
 
-@pytest.mark.parametrize("controller", ["nmpc", "qp", "qp-osqp", "ltv"])
+@pytest.mark.parametrize("controller", ["nmpc", "qp", "qp-osqp", "qp-daqp", "ltv", "ltv:daqp"])
 def test_track_with_every_controller(workdir, surrogate, controller):
-    out = workdir / f"track_{controller}"
+    out = workdir / f"track_{controller.replace(':', '_')}"
+    controller, _, qp_solver = controller.partition(":")
     argv = ["track", "--system", SPEC, "--controller", controller, "--reference", str(workdir / "ref.csv"),
             "--weights", "x=1,v=0.1", "--horizon", "20", "--dt", "0.1", "--no-progress", "--out", str(out)]
+    if qp_solver:
+        argv += ["--qp-solver", qp_solver]
     if controller == "ltv":
-        argv += ["--surrogate", str(surrogate)]  # the identified poly3 model; qp/qp-osqp identify a linear one
+        argv += ["--surrogate", str(surrogate)]  # the identified poly3 model; the qp-* identify a linear one
     assert main(argv) == 0
     rows = list(csv.reader(open(out / "closed_loop.csv")))
     assert rows[0] == ["t_s", "x_m", "v_mps", "f_n", "solve_time_s", "status", "fallback"]

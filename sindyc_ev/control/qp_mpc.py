@@ -83,6 +83,14 @@ def discrete_affine(model, x_op, u_op, dt_s: float):
     return zoh_discretise(a, b, c, dt_s)
 
 
+def _as_index(idx):
+    """A slice for a contiguous increasing index array (basic indexing: views, no copies), else it."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 class QPLayout:
     """Index map of the scaled decision vector (see the module docstring)."""
 
@@ -310,6 +318,8 @@ class _QPBase(Controller):
         self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
         self._xs_si = self.x_scale[self._si]
         self._soft_names = [self.model.state_names[i] for i in self._si]
+        self._q_states = self._q[nx:self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
+        self._qs_index = _as_index(self._qs)
 
     def _step_vectors(self, x, data, c):
         """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
@@ -320,7 +330,8 @@ class _QPBase(Controller):
         q = self._q
         np.copyto(q, self.q0)
         if self._qs.size:
-            q[self._q_ix] = self._q_coef * (data.state_ref[:, self._qs] - xr[self._qs])
+            qs = self._qs_index
+            self._q_states[:, qs] = self._q_coef * (data.state_ref[:, qs] - xr[qs])
         if self._lin_pos.size:
             q[self._lin_pos] += data.state_linear[self._lin_k, self._lin_i] * self._lin_scale
         if self._rs.size:
@@ -833,9 +844,8 @@ class QPMPC(_LTIMixin, _QPBase):
             raise ControllerError("the QP-MPC problem is not DPP; it would be recompiled every step")
         self._z, self._cp = z, cp
 
-    def _solve(self, x, t_s):
-        t0 = time.perf_counter()
-        _, _, q, lo, up = self._step_data(x, t_s)
+    def _set_parameters(self, q, lo, up) -> None:
+        """The step's numbers as the parameters' values."""
         self.p_q.value = q
         self.p_beq.value = lo[self._eq]
         self.p_lo.value = np.clip(lo[self._lo_rows], -_CAP, _CAP)
@@ -844,21 +854,31 @@ class QPMPC(_LTIMixin, _QPBase):
             self.p_win.value = self._window_values(self._next_win_stage)[:self.lay.h]
             self.p_wlo.value = float(np.clip(lo[self.r_win], -_CAP, _CAP))
             self.p_whi.value = float(np.clip(up[self.r_win + 1], -_CAP, _CAP))
+
+    def _solver_options(self) -> dict:
+        # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard steps
+        # OSQP needs up to ~10x the iterations there (measured on the Duffing tracking test,
+        # tests/test_user_system.py), and a slower step is better than a fallback.
+        opts = {k: v for k, v in self._osqp_settings().items() if k != "verbose"}
+        opts["max_iter"] = 10 * opts["max_iter"]
+        return opts
+
+    def _status(self) -> str:
+        return {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}.get(self.problem.status,
+                                                                                  self.problem.status)
+
+    def _solve(self, x, t_s):
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        self._set_parameters(q, lo, up)
         try:
             with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard
-                # steps OSQP needs up to ~10x the iterations there (measured on the Duffing tracking
-                # test, tests/test_user_system.py), and a slower step is better than a fallback.
-                opts = {k: v for k, v in self._osqp_settings().items() if k != "verbose"}
-                opts["max_iter"] = 10 * opts["max_iter"]
-                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False, **opts)
+                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False, **self._solver_options())
         except self._cp.error.SolverError as exc:
             return self._record(t_s, t0, f"solver error: {exc}", 0, None, x)
-        st = {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}.get(self.problem.status,
-                                                                                  self.problem.status)
         iters = self.problem.solver_stats.num_iters or 0
-        return self._record(t_s, t0, st, iters, self._z.value, x)
+        return self._record(t_s, t0, self._status(), iters, self._z.value, x)
 
 
 class LTVMPC(_QPBase):

@@ -1,0 +1,553 @@
+"""QP back ends side by side (issue 16): OSQP, DAQP and CVXPY on FTP-75, interleaved step by step.
+
+For the general model: plan FTP-75 once (IPOPT), identify the linear and the physics-informed
+surrogates once; then, per horizon H (10, 20, 40, 80) and repetition, every controller drives
+its own closed loop on the true plant, all advanced together one step at a time (the order of
+the controllers rotates every step), threads pinned to 1:
+
+``today qp-osqp``, ``today qp``, ``today ltv``
+    the branch's starting code path: ``sindyc_ev/control/qp_mpc.py`` of ``--baseline`` (default
+    the branch point), loaded from git into this process; the targets are ratios against these;
+``qp-osqp``, ``qp-daqp``, ``qp`` (CVXPY), ``ltv osqp``, ``ltv daqp`` (and ``ltv daqp jit``
+    where a C compiler is found): the current code;
+``osqp.solve()`` / ``daqp solve()`` floors
+    a raw solver object given each step's QP of ``qp-osqp`` / ``qp-daqp`` / ``ltv osqp`` /
+    ``ltv daqp`` (the same matrices), only its ``solve()`` timed.
+
+Reported: median and p95 of the whole ``step()`` per controller, ratios of medians against
+today's step (median over repetitions), closed-loop energy, band violations and fallbacks of
+every back end and their agreement (0.05 %). At H = 20 also: the first input of each back end
+against the exact solution of the same QP (Clarabel at 1e-10, polished on its active set and
+certified by the KKT residuals), with OSQP's tolerance swept; the split of CVXPY's step into its
+parts; and the energies of the four direct back ends on the other shipped cycles.
+
+    .venv/bin/python benchmarks/bench_qp.py [--horizons 10,20,40,80] [--repeats 3] [--duration S]
+                                            [--no-accuracy] [--no-cycles] [--results PATH]
+
+Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import importlib.util
+import json
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
+
+from sindyc_ev.closed_loop import accept_step, closed_loop_metrics, fallback_input, step_plant
+from sindyc_ev.control.base import StepRecord
+from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC, QPMPC
+from sindyc_ev.cycles import load_cycle
+from sindyc_ev.experiments import make_road, plan_trip, prediction_model
+from sindyc_ev.simulation import Trajectory
+from sindyc_ev.systems import make_system
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "qp.json"
+BASELINE = "9774bda"  # where the branch of issue 16's QP work starts
+AGREE_PCT = 0.05
+OTHER_CYCLES = ("udds", "hwfet", "us06", "wltc3b")
+
+
+# -- today's code, in this process ---------------------------------------------------------------------
+def load_baseline(rev: str):
+    """``sindyc_ev/control/qp_mpc.py`` at ``rev`` as a module of this package (its relative imports
+    resolve to today's costs, settings and base classes, which the QP work did not change)."""
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:sindyc_ev/control/qp_mpc.py"], check=True,
+                         capture_output=True, text=True).stdout
+    name = "sindyc_ev.control._qp_mpc_baseline"
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    mod.__package__ = "sindyc_ev.control"
+    sys.modules[name] = mod
+    exec(compile(src, f"{rev}:sindyc_ev/control/qp_mpc.py", "exec"), mod.__dict__)
+    return mod
+
+
+# -- controllers in lock step ---------------------------------------------------------------------------
+class Lane:
+    """One controller's own closed loop on the plant, advanced one step at a time (fallbacks as in
+    :func:`sindyc_ev.closed_loop.simulate_closed_loop`)."""
+
+    def __init__(self, name, ctrl, plant, plan, road, t):
+        self.name, self.ctrl, self.plant, self.road, self.t = name, ctrl, plant, road, t
+        self.states = np.empty((t.size, plant.n_states))
+        self.inputs = np.empty((t.size, plant.n_inputs))
+        self.states[0] = plan.states[0]
+        self.records, self.times, self.floors = [], [], []
+        self.last_good, self.since = None, 0
+
+    def step(self, k: int) -> None:
+        x, nu = self.states[k], self.plant.n_inputs
+        t0 = time.perf_counter()
+        try:
+            u, rec = self.ctrl.step(x, self.t[k])
+        except Exception as exc:  # counted as a failed step, as the closed loop does
+            u, rec = None, StepRecord(self.t[k], False, f"exception: {exc}", 0, 0.0, np.empty((0, x.size)),
+                                      np.empty((0, nu)))
+        self.times.append(time.perf_counter() - t0)
+        for floor in self.floors:
+            floor(rec)
+        if accept_step(rec, u, False, nu):
+            self.last_good, self.since = rec, 0
+        else:
+            self.since += 1
+            rec.fallback = True
+            u = fallback_input(self.last_good, self.since, nu)
+        self.records.append(rec)
+        self.inputs[k] = u
+        self.states[k + 1] = step_plant(self.plant, x, u, self.t[k + 1] - self.t[k], 10)
+
+    def metrics(self) -> dict:
+        self.inputs[-1] = self.inputs[-2]
+        traj = Trajectory(self.plant.name, self.plant.state_names, self.plant.input_names, self.t, self.states,
+                          self.inputs, {"controller": self.name})
+        m = closed_loop_metrics(traj, self.records, self.plant, self.road, 0.0)
+        ms = np.array(self.times) * 1e3
+        m["step_time_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)),
+                             "max": float(ms.max())}
+        return m
+
+
+class OSQPFloor:
+    """``osqp.solve()`` alone on the QP a direct OSQP controller just solved (the same P, A, q, l, u)."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.times = ctrl, []
+        self.raw = osqp.OSQP()
+        self.raw.setup(sp.triu(ctrl.P, format="csc"), ctrl._q, self._matrix(), ctrl._lo, ctrl._up,
+                       **ctrl._osqp_settings())
+        self._stage = ctrl._win_stage
+
+    def _matrix(self):
+        c = self.ctrl
+        a = c.A0.copy()
+        a.data[c._dyn_value_pos] = c._dyn_buf.reshape(-1) if getattr(c, "_dyn_buf", None) is not None \
+            else c._dyn_values(c._a_scaled, c._b_scaled)
+        if len(c._win_value_pos):
+            a.data[c._win_value_pos] = c._window_values(c._win_stage)
+        return a
+
+    def __call__(self, rec) -> None:
+        c = self.ctrl
+        kw = {"q": c._q, "l": c._lo, "u": c._up}
+        if isinstance(c, LTVMPC) or c._win_stage != self._stage:  # the matrix's values changed
+            self._stage = c._win_stage
+            a = self._matrix()
+            kw.update(Ax=a.data, Ax_idx=np.arange(a.nnz))
+        self.raw.update(**kw)
+        t0 = time.perf_counter()
+        self.raw.solve(raise_error=False)
+        self.times.append(time.perf_counter() - t0)
+
+
+class DAQPFloor:
+    """DAQP's ``solve()`` alone on the condensed QP a DAQP controller just solved."""
+
+    def __init__(self, ctrl):
+        import daqp
+
+        self.b, self.times = ctrl.solver, []
+        b = self.b
+        self.raw = daqp.Model()
+        self.raw.settings = b.model.settings
+        self.raw.setup(b.cond.hessian.copy(), b.cond.f.copy(), b.cond.rows.copy(), b._bu.copy(), b._bl.copy(),
+                       b._base_sense.copy())
+        self.raw.soft_weights(*b._weights)
+        self._rows = b.cond.rows.copy()
+        self.lti = b.lti
+
+    def __call__(self, rec) -> None:
+        b = self.b
+        kw = {"f": b.cond.f, "bupper": b._bu, "blower": b._bl}
+        if not self.lti:
+            kw.update(H=b.cond.hessian, A=b.cond.rows)
+        elif not np.array_equal(self._rows, b.cond.rows):
+            self._rows = b.cond.rows.copy()
+            kw.update(A=b.cond.rows)
+        self.raw.update(**kw)
+        t0 = time.perf_counter()
+        self.raw.solve()
+        self.times.append(time.perf_counter() - t0)
+
+
+def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool) -> list[Lane]:
+    lin, phy = models
+    s = MPCSettings(horizon_steps=h)
+    spec = [("today qp-osqp", base.OSQPMPC, lin, s), ("today qp", base.QPMPC, lin, s),
+            ("today ltv", base.LTVMPC, phy, s),
+            ("qp-osqp", OSQPMPC, lin, s), ("qp-daqp", DAQPMPC, lin, s), ("qp", QPMPC, lin, s),
+            ("ltv osqp", LTVMPC, phy, s), ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp"))]
+    if jit:
+        spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
+    lanes = [Lane(name, cls(model, st).setup(plan, road), plant, plan, road, t) for name, cls, model, st in spec]
+    by = {ln.name: ln for ln in lanes}
+    for name, floor in (("qp-osqp", OSQPFloor), ("qp-daqp", DAQPFloor), ("ltv osqp", OSQPFloor),
+                        ("ltv daqp", DAQPFloor)):
+        by[name].floors.append(floor(by[name].ctrl))
+    return lanes
+
+
+def run_lockstep(lanes: list[Lane], n_steps: int) -> None:
+    for k in range(n_steps):
+        r = k % len(lanes)
+        for lane in lanes[r:] + lanes[:r]:
+            lane.step(k)
+
+
+FLOOR_NAMES = {("qp-osqp", 0): "osqp.solve() on qp-osqp's QP", ("qp-daqp", 0): "daqp solve() on qp-daqp's QP",
+               ("ltv osqp", 0): "osqp.solve() on ltv's QP", ("ltv daqp", 0): "daqp solve() on ltv daqp's QP"}
+
+
+def horizon_run(h: int, repeats: int, base, models, plant, plan, road, n_steps: int, jit: bool) -> dict:
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    reps = []
+    for r in range(repeats):
+        lanes = make_lanes(h, base, models, plant, plan, road, t, jit)
+        run_lockstep(lanes, n_steps)
+        rep = {ln.name: ln.metrics() for ln in lanes}
+        for ln in lanes:
+            for i, fl in enumerate(ln.floors):
+                ms = np.array(fl.times) * 1e3
+                rep[FLOOR_NAMES[(ln.name, i)]] = {"step_time_ms": {"median": float(np.median(ms)),
+                                                                   "p95": float(np.percentile(ms, 95)),
+                                                                   "max": float(ms.max())}}
+        reps.append(rep)
+        print(f"  H = {h}, repetition {r + 1}/{repeats}: " + ", ".join(
+            f"{n} {m['step_time_ms']['median']:.3f}" for n, m in rep.items() if "solve()" not in n) + " ms",
+              flush=True)
+    return summarise_horizon(reps)
+
+
+def summarise_horizon(reps: list[dict]) -> dict:
+    today = {"qp-osqp": "today qp-osqp", "qp-daqp": "today qp-osqp", "qp": "today qp", "ltv osqp": "today ltv",
+             "ltv daqp": "today ltv", "ltv daqp jit": "today ltv", "today qp-osqp": "today qp-osqp",
+             "today qp": "today qp", "today ltv": "today ltv",
+             "osqp.solve() on qp-osqp's QP": "today qp-osqp", "daqp solve() on qp-daqp's QP": "today qp-osqp",
+             "osqp.solve() on ltv's QP": "today ltv", "daqp solve() on ltv daqp's QP": "today ltv"}
+    out = {}
+    for name in reps[0]:
+        med = [r[name]["step_time_ms"]["median"] for r in reps]
+        p95 = [r[name]["step_time_ms"]["p95"] for r in reps]
+        ref = today[name]
+        ratios = [r[name]["step_time_ms"]["median"] / r[ref]["step_time_ms"]["median"] for r in reps]
+        row = {"step_ms_median": statistics.median(med), "step_ms_p95": statistics.median(p95),
+               "ratio_vs": ref, "ratio_median": statistics.median(ratios), "ratios": ratios}
+        m = reps[0][name]
+        if "battery_energy_wh" in m:
+            row.update({k: m[k] for k in ("battery_energy_wh", "band_violations", "max_band_violation_mps",
+                                          "fallback_steps", "failed_steps", "final_distance_error_m")})
+            row["iterations_median"] = m["iterations"]["median"]
+            row["energy_spread_pct_over_repetitions"] = 100.0 * (
+                max(r[name]["battery_energy_wh"] for r in reps) / min(r[name]["battery_energy_wh"] for r in reps) - 1)
+        out[name] = row
+    return out
+
+
+def agreement(rows: dict) -> list[dict]:
+    """Energies and band violations of the back ends that solve the same QP."""
+    pairs = [("qp-daqp", "qp-osqp"), ("qp-daqp", "today qp-osqp"), ("qp-osqp", "today qp-osqp"),
+             ("qp", "today qp"), ("qp", "qp-osqp"), ("ltv daqp", "ltv osqp"), ("ltv daqp", "today ltv"),
+             ("ltv osqp", "today ltv"), ("ltv daqp jit", "ltv daqp")]
+    out = []
+    for a, b in pairs:
+        if a in rows and b in rows:
+            d = 100.0 * (rows[a]["battery_energy_wh"] / rows[b]["battery_energy_wh"] - 1.0)
+            out.append({"pair": f"{a} vs {b}", "energy_diff_pct": d,
+                        "band_violations": [rows[a]["band_violations"], rows[b]["band_violations"]],
+                        "met": abs(d) <= AGREE_PCT and rows[a]["band_violations"] == rows[b]["band_violations"]})
+    return out
+
+
+# -- accuracy against the exact QP --------------------------------------------------------------------
+def exact_solution(P, q, A, lo, up):
+    """The QP's solution: Clarabel at 1e-10, then the KKT system on its active set (numpy), kept if its
+    KKT residuals (primal, stationarity, dual sign, complementarity) are the smaller; returns
+    (z, largest residual)."""
+    import clarabel
+
+    P, A = sp.csc_matrix(P), sp.csr_matrix(A)
+    eq = np.flatnonzero(np.isfinite(lo) & (lo == up))
+    hi = np.flatnonzero(np.isfinite(up) & (lo != up))
+    lw = np.flatnonzero(np.isfinite(lo) & (lo != up))
+    ac = sp.vstack([A[eq], A[hi], -A[lw]]).tocsc()
+    b = np.concatenate([lo[eq], up[hi], -lo[lw]])
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = st.tol_ktratio = 1e-10
+    st.max_iter = 500
+    sol = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, ac, b,
+                                 [clarabel.ZeroConeT(eq.size), clarabel.NonnegativeConeT(hi.size + lw.size)],
+                                 st).solve()
+    z, zc = np.array(sol.x), np.array(sol.z)
+    y = np.zeros(A.shape[0])
+    y[eq] = zc[:eq.size]
+    y[hi] += zc[eq.size:eq.size + hi.size]
+    y[lw] -= zc[eq.size + hi.size:]
+    az = A @ z
+    tol = 1e-4 * (1.0 + np.abs(az))
+    act_u = (lo != up) & np.isfinite(up) & (y > 0) & (np.abs(az - up) < tol)
+    act_l = (lo != up) & np.isfinite(lo) & (y < 0) & (np.abs(az - lo) < tol)
+    rows = np.flatnonzero((np.isfinite(lo) & (lo == up)) | act_u | act_l)
+    aa = A[rows]
+    kkt = sp.bmat([[P, aa.T], [aa, None]]).toarray()
+    s = np.linalg.lstsq(kkt, np.concatenate([-q, np.where(act_u, up, lo)[rows]]), rcond=None)[0]
+    zp = s[:P.shape[0]]
+    yp = np.zeros(A.shape[0])
+    yp[rows] = s[P.shape[0]:]
+    rp, rc = _kkt_residual(P, q, A, lo, up, zp, yp), _kkt_residual(P, q, A, lo, up, z, y)
+    return (zp, rp) if rp <= rc else (z, rc)
+
+
+def _kkt_residual(P, q, A, lo, up, z, y) -> float:
+    az = A @ z
+    prim = max(np.max(lo - az), np.max(az - up), 0.0)
+    stat = np.max(np.abs(P @ z + q + A.T @ y))
+    yp, ym = np.maximum(y, 0.0), np.maximum(-y, 0.0)
+    sign = max(np.max(yp[~np.isfinite(up)], initial=0.0), np.max(ym[~np.isfinite(lo)], initial=0.0))
+    comp = np.max(yp * np.abs(np.where(np.isfinite(up), up - az, 0.0))
+                  + ym * np.abs(np.where(np.isfinite(lo), az - lo, 0.0)))
+    return float(max(prim, stat, sign, comp))
+
+
+def accuracy_run(label, ctrl, plant, plan, road, t) -> dict:
+    """``ctrl``'s own closed loop; at every step its first input against the exact solution of its QP."""
+    store = {}
+    step_data = ctrl._step_data
+
+    def capture(x, t_s):
+        a, b, q, lo, up = step_data(x, t_s)
+        store["qp"] = (np.array(a), np.array(b), q.copy(), lo.copy(), up.copy())
+        return a, b, q, lo, up
+    ctrl._step_data = capture
+    lane = Lane(label, ctrl, plant, plan, road, t)
+    errs, res = [], []
+    for k in range(t.size - 1):
+        lane.step(k)
+        rec = lane.records[-1]
+        if not rec.success:
+            continue
+        a, b, q, lo, up = store["qp"]
+        amat = ctrl.A0.copy()
+        amat.data[ctrl._dyn_value_pos] = ctrl._dyn_values(a, b)
+        if len(ctrl._win_value_pos):
+            amat.data[ctrl._win_value_pos] = ctrl._window_values(ctrl._win_stage)
+        z, r = exact_solution(ctrl.P, q, amat, lo, up)
+        lay = ctrl.lay
+        errs.append(float(np.abs(rec.predicted_inputs[0] - z[lay.n_x:lay.n_x + lay.nu] * ctrl.u_scale).max()))
+        res.append(r)
+    e = np.array(errs)
+    m = lane.metrics()
+    return {"first_input_error_n": {"median": float(np.median(e)), "p95": float(np.percentile(e, 95)),
+                                    "max": float(e.max())},
+            "exact_kkt_residual": {"p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
+            "step_ms_median": m["step_time_ms"]["median"], "battery_energy_wh": m["battery_energy_wh"],
+            "steps": len(errs)}
+
+
+class PolishedOSQPMPC(OSQPMPC):
+    """``qp-osqp`` with OSQP's solution polishing on (an active-set KKT solve after ADMM)."""
+
+    def _osqp_settings(self) -> dict:
+        return {**super()._osqp_settings(), "polishing": True}
+
+
+class PolishedLTVMPC(LTVMPC):
+    def _osqp_settings(self) -> dict:
+        return {**super()._osqp_settings(), "polishing": True}
+
+
+def accuracy(models, plant, plan, road, n_steps: int) -> dict:
+    lin, phy = models
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    runs = [("qp-osqp, eps 1e-4 (default)", OSQPMPC, lin, {}), ("qp-osqp, eps 1e-5", OSQPMPC, lin, {"tol": 1e-7}),
+            ("qp-osqp, eps 1e-6", OSQPMPC, lin, {"tol": 1e-8}),
+            ("qp-osqp, eps 1e-5, polished", PolishedOSQPMPC, lin, {"tol": 1e-7}),
+            ("qp-daqp", DAQPMPC, lin, {}),
+            ("ltv osqp, eps 1e-4 (default)", LTVMPC, phy, {}), ("ltv osqp, eps 1e-5", LTVMPC, phy, {"tol": 1e-7}),
+            ("ltv osqp, eps 1e-6", LTVMPC, phy, {"tol": 1e-8}),
+            ("ltv osqp, eps 1e-5, polished", PolishedLTVMPC, phy, {"tol": 1e-7}),
+            ("ltv daqp", LTVMPC, phy, {"qp_solver": "daqp"})]
+    out = {}
+    for label, cls, model, kw in runs:
+        out[label] = accuracy_run(label, cls(model, MPCSettings(**kw)).setup(plan, road), plant, plan, road, t)
+        a = out[label]
+        print(f"  {label:32s} first input − exact [N]: median {a['first_input_error_n']['median']:.2g}, "
+              f"p95 {a['first_input_error_n']['p95']:.2g}, max {a['first_input_error_n']['max']:.2g}; "
+              f"step median {a['step_ms_median']:.3f} ms; exact QP's KKT residual ≤ {a['exact_kkt_residual']['max']:.1e}",
+              flush=True)
+    return out
+
+
+# -- CVXPY: where its step goes ------------------------------------------------------------------------
+class TimedQPMPC(QPMPC):
+    """``qp`` with its step split into parts (the documented get_problem_data → solve_via_data →
+    unpack_results path that ``Problem.solve`` takes)."""
+
+    def _build(self):
+        super()._build()
+        self.parts = {k: [] for k in ("data", "parameters", "get_problem_data", "solve_via_data (OSQP interface)",
+                                      "OSQP solve", "unpack_results", "record", "step")}
+
+    def _solve(self, x, t_s):
+        cp = self._cp
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        t1 = time.perf_counter()
+        self._set_parameters(q, lo, up)
+        t2 = time.perf_counter()
+        opts = self._solver_options()
+        data, chain, inv = self.problem.get_problem_data(cp.OSQP, solver_opts=opts)
+        t3 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            sol = chain.solve_via_data(self.problem, data, True, False, opts)
+            t4 = time.perf_counter()
+            self.problem.unpack_results(sol, chain, inv)
+        t5 = time.perf_counter()
+        out = self._record(t_s, t0, self._status(), self.problem.solver_stats.num_iters or 0, self._z.value, x)
+        t6 = time.perf_counter()
+        osqp_s = float(sol.info.solve_time)
+        for k, v in (("data", t1 - t0), ("parameters", t2 - t1), ("get_problem_data", t3 - t2),
+                     ("solve_via_data (OSQP interface)", t4 - t3 - osqp_s), ("OSQP solve", osqp_s),
+                     ("unpack_results", t5 - t4), ("record", t6 - t5), ("step", t6 - t0)):
+            self.parts[k].append(v)
+        return out
+
+
+def cvxpy_breakdown(models, plant, plan, road, n_steps: int) -> dict:
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    lane = Lane("qp (CVXPY, timed)", TimedQPMPC(models[0]).setup(plan, road), plant, plan, road, t)
+    for k in range(n_steps):
+        lane.step(k)
+    parts = {k: float(np.median(v)) * 1e3 for k, v in lane.ctrl.parts.items()}
+    total = parts["step"]
+    print("  CVXPY step, medians: " + ", ".join(f"{k} {v:.3f} ms ({100 * v / total:.0f} %)"
+                                              for k, v in parts.items() if k != "step") + f"; step {total:.3f} ms")
+    return {"median_ms": parts}
+
+
+# -- other cycles -------------------------------------------------------------------------------------------
+def other_cycles(plant, models, names, duration) -> dict:
+    out = {}
+    for name in names:
+        cycle = load_cycle(name)
+        if duration:
+            cycle = cycle.head(duration)
+        plan = plan_trip(plant, cycle).to_trajectory()
+        road = make_road(cycle, None)
+        t = plan.time_s[0] + np.arange(int(round(plan.time_s[-1] - plan.time_s[0])) + 1) * 1.0
+        lin, phy = models
+        lanes = [Lane(n, cls(m, s).setup(plan, road), plant, plan, road, t) for n, cls, m, s in (
+            ("qp-osqp", OSQPMPC, lin, MPCSettings()), ("qp-daqp", DAQPMPC, lin, MPCSettings()),
+            ("ltv osqp", LTVMPC, phy, MPCSettings()), ("ltv daqp", LTVMPC, phy, MPCSettings(qp_solver="daqp")))]
+        run_lockstep(lanes, t.size - 1)
+        rows = {ln.name: ln.metrics() for ln in lanes}
+        out[name] = {"rows": {n: {k: m[k] for k in ("battery_energy_wh", "band_violations", "max_band_violation_mps",
+                                                    "fallback_steps")} for n, m in rows.items()},
+                     "agreement": agreement(rows)}
+        print(f"  {name}: " + "; ".join(f"{a['pair']} {a['energy_diff_pct']:+.4f} % (violations "
+                                        f"{a['band_violations'][0]}/{a['band_violations'][1]})"
+                                        for a in out[name]["agreement"]), flush=True)
+    return out
+
+
+# -- report ---------------------------------------------------------------------------------------------
+def print_horizon(h: int, rows: dict) -> None:
+    print(f"\nH = {h}: medians over repetitions")
+    print(f"  {'controller':32s} {'median ms':>9s} {'p95 ms':>8s} {'ratio':>6s} {'vs':14s} {'energy Wh':>10s} "
+          f"{'viol':>4s} {'fallb':>5s} {'iters':>5s}")
+    for name, r in rows.items():
+        e = f"{r['battery_energy_wh']:10.2f} {r['band_violations']:4d} {r['fallback_steps']:5d} " \
+            f"{r['iterations_median']:5.0f}" if "battery_energy_wh" in r else ""
+        print(f"  {name:32s} {r['step_ms_median']:9.3f} {r['step_ms_p95']:8.3f} {r['ratio_median']:6.3f} "
+              f"{r['ratio_vs']:14s} {e}")
+
+
+def targets(results: dict) -> list[dict]:
+    checks = []
+    for h, rows in results["horizons"].items():
+        for name, limit, what in (("qp-daqp", 0.4, "LTI"), ("ltv daqp", 0.4, "LTV"), ("ltv daqp jit", 0.4, "LTV, jit"),
+                                  ("qp", 0.6, "CVXPY")):
+            if name in rows:
+                r = rows[name]
+                checks.append({"target": f"H = {h}: {what} step ≤ {limit} × today's ({r['ratio_vs']})",
+                               "measured": f"{name} {r['step_ms_median']:.3f} ms vs "
+                                           f"{rows[r['ratio_vs']]['step_ms_median']:.3f} ms: {r['ratio_median']:.2f}×",
+                               "met": r["ratio_median"] <= limit})
+        for a in results["agreement"][h]:
+            checks.append({"target": f"H = {h}: {a['pair']}: energy within {AGREE_PCT} %, same band violations",
+                           "measured": f"{a['energy_diff_pct']:+.4f} %, violations {a['band_violations']}",
+                           "met": a["met"]})
+    return checks
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--horizons", default="10,20,40,80")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=None, help="first S seconds of the cycles (smoke run)")
+    ap.add_argument("--baseline", default=BASELINE, help=f"revision of today's code (default {BASELINE})")
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the comparison with the exact QP")
+    ap.add_argument("--no-cycles", action="store_true", help="skip the other shipped cycles")
+    ap.add_argument("--results", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    threadpool_limits(1)
+    t_start = time.perf_counter()
+    base = load_baseline(args.baseline)
+    plant = make_system("general")
+    cycle = load_cycle("ftp75")
+    if args.duration:
+        cycle = cycle.head(args.duration)
+    plan = plan_trip(plant, cycle).to_trajectory()
+    road = make_road(cycle, None)
+    cache: dict = {}
+    models = (prediction_model("linear", plant, cache=cache), prediction_model("physics", plant, cache=cache))
+    n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
+    jit = shutil.which("gcc") is not None or shutil.which("cc") is not None
+    results = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
+                           "numpy": np.__version__, "osqp": osqp.__version__,
+                           "daqp": importlib.metadata.version("daqp"), "cvxpy": importlib.metadata.version("cvxpy-base")},
+               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "baseline": args.baseline,
+               "cycle": cycle.name, "steps": n_steps, "repeats": args.repeats, "threads": 1,
+               "horizons": {}, "agreement": {}}
+    for h in (int(v) for v in args.horizons.split(",")):
+        rows = horizon_run(h, args.repeats, base, models, plant, plan, road, n_steps, jit)
+        results["horizons"][str(h)] = rows
+        results["agreement"][str(h)] = agreement(rows)
+        print_horizon(h, rows)
+    if "20" in results["horizons"] or not args.horizons:
+        print("\nCVXPY's step, split (H = 20):")
+        results["cvxpy_breakdown"] = cvxpy_breakdown(models, plant, plan, road, n_steps)
+    if not args.no_accuracy:
+        print("\nfirst input against the exact QP (H = 20, each back end in its own closed loop):")
+        results["accuracy"] = accuracy(models, plant, plan, road, n_steps)
+    if not args.no_cycles:
+        print("\nthe other shipped cycles (H = 20):")
+        results["other_cycles"] = other_cycles(plant, models, OTHER_CYCLES, args.duration)
+    results["targets"] = targets(results)
+    print("\ntargets:")
+    for c in results["targets"]:
+        print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
+    results["total_wall_s"] = time.perf_counter() - t_start
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"\nsaved {args.results} ({results['total_wall_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
