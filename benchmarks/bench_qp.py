@@ -448,7 +448,12 @@ def other_cycles(plant, models, names, duration) -> dict:
         cycle = load_cycle(name)
         if duration:
             cycle = cycle.head(duration)
-        plan = plan_trip(plant, cycle).to_trajectory()
+        try:
+            plan = plan_trip(plant, cycle).to_trajectory()
+        except Exception as exc:  # reported, not hidden: the comparison needs a plan
+            out[name] = {"error": f"plan failed: {exc}"}
+            print(f"  {name}: plan failed ({exc})", flush=True)
+            continue
         road = make_road(cycle, None)
         t = plan.time_s[0] + np.arange(int(round(plan.time_s[-1] - plan.time_s[0])) + 1) * 1.0
         lin, phy = models

@@ -11,12 +11,16 @@ __all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs", 
 
 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
-    """``--qp-solver``: the QP back end of the LTV-QP controllers (``MPCSettings.qp_solver``)."""
+    """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
+    their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
     from ..control.horizon import QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
                    help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default) or daqp (QP condensed "
                         "onto the inputs, dual active set); qp, qp-osqp and qp-daqp name their own")
+    p.add_argument("--jit", action="store_true",
+                   help="ltv, ltv-robust: compile the per-step linearisation with CasADi's JIT (needs a C compiler; "
+                        "about 0.5 s at setup, the same numbers)")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -48,7 +52,7 @@ def scenario_of(args):
     from ..io import check_output
 
     check_output(args.out, args.force)  # before any work
-    settings = MPCSettings(horizon_steps=args.horizon, qp_solver=args.qp_solver)
+    settings = MPCSettings(horizon_steps=args.horizon, qp_solver=args.qp_solver, jit=args.jit)
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
     cycle = load_cycle(args.cycle, resample=args.resample)

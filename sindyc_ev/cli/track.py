@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
     if not args.tol > 0:
         raise UsageError(f"--tol must be > 0, got {args.tol}")
-    settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver)
+    settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
+                           jit=args.jit)
     cost.bind(system, settings)  # check the names before any identification
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:

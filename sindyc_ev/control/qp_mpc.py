@@ -685,9 +685,10 @@ class DAQPBackend:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
         ctrl, z = self.ctrl, self._z
         lay = ctrl.lay
-        states = self.cond.predict(u)
+        states = z[lay.nx:lay.n_x]  # X = Γ U + g, straight into z
+        np.matmul(self.cond.gamma, u, out=states)
+        states += self.cond.g
         z[:lay.nx] = lo[:lay.nx]
-        z[lay.nx:lay.n_x] = states
         z[lay.n_x:lay.i_sig_w] = u
         if self._soft_rows.size:
             xs = states[self._soft_state_pos]
@@ -719,6 +720,10 @@ class _LTIMixin:
         ad, bd, cd = discrete_affine(m, x_op, u_op, self.settings.dt_s)
         h = self.settings.horizon_steps
         self._ad, self._bd, self._cd = ad, bd, cd
+        # c̃ = (A x_ref + c − x_ref) / scale with x_ref = mask ∘ x: an affine map of the measured x
+        self._c_gain = (ad - np.eye(ad.shape[0])) * self._offset_mask[None, :] / self.x_scale[:, None]
+        self._c_offset = cd / self.x_scale
+        self._c = np.empty(ad.shape[0])
         self._a_scaled, self._b_scaled, _ = self._scaled_stage_matrices(ad[None], bd[None], cd[None],
                                                                        np.zeros(ad.shape[0]))
         self._reach_maps = self._lti_reach_maps(self._a_scaled[0], self._b_scaled[0], h)
@@ -743,8 +748,8 @@ class _LTIMixin:
     def _step_data(self, x, t_s):
         """Scaled dynamics and q, l, u of the step at ``t_s`` from measured ``x``."""
         data = self.cost.data(t_s, x, self._u_prev)
-        xr = self._ref(x)
-        c = (self._ad @ xr + self._cd - xr) / self.x_scale  # the same for every stage
+        c = np.matmul(self._c_gain, x, out=self._c)  # the same for every stage
+        c += self._c_offset
         q, lo, up = self._step_vectors(x, data, c)
         if self._reach_maps is not None and self._screen_unreachable:
             phi, s_cum, radius, m = self._reach_maps
