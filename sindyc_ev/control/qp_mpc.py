@@ -1,6 +1,6 @@
 """QP-MPC: the horizon problem on a linear(ised) model, as one convex QP per step.
 
-Three controllers share one formulation (decision vector, costs and
+Four controllers share one formulation (decision vector, costs and
 constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
 
 ``QPMPC`` (``qp``)
@@ -10,13 +10,18 @@ constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
     is warm-started by CVXPY.
 ``OSQPMPC`` (``qp-osqp``)
     The same QP given to OSQP directly: ``setup`` once, ``update(q, l, u)`` per step.
+``DAQPMPC`` (``qp-daqp``)
+    The same QP condensed onto the inputs (:mod:`.condensed`, once for the LTI model) and
+    solved exactly by DAQP's dual active-set method, hot-started from the previous working set
+    (:class:`DAQPBackend`).
 ``LTVMPC`` (``ltv``)
     A real-time-iteration scheme on a nonlinear (e.g. polynomial SINDyC) model:
     at each step the model's RK4 step is linearised along the shifted previous
     prediction, giving stage-wise A_k, B_k, c_k; OSQP's constraint matrix keeps
     its sparsity and only its values are updated; one QP is solved. It keeps QP
     speed while seeing the nonlinear coupling (the EV's F·v in the battery
-    power), which a single linear model cannot.
+    power), which a single linear model cannot. With ``MPCSettings.qp_solver = "daqp"`` the
+    QP is condensed at every step (into the same buffers) and solved by DAQP instead.
 
 Decision vector ``z = [x_0 … x_H, u_0 … u_{H−1}, σ_w (2), σ_soft (n_soft × H)]``
 in scaled units (physical = offset + scale × scaled; the cost says which states
@@ -29,6 +34,7 @@ cost's ``project_input`` and recorded in the step info.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
@@ -41,9 +47,12 @@ from scipy.linalg import expm
 from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
+from .casadi_eval import BufferedCall, casadi_function
+from .condensed import CondensedHorizonQP, casadi_condensing
 from .horizon import MPCSettings
 
-__all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "LTVMPC", "QPLayout"]
+__all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
+           "DAQPBackend", "DAQP_STATUS"]
 
 OSQP_ACCEPTED = {"solved", "solved inaccurate"}
 _CAP = 1e8  # stands in for an infinite bound where CVXPY needs a finite parameter value
@@ -72,6 +81,14 @@ def discrete_affine(model, x_op, u_op, dt_s: float):
         return a, b, f0.ravel() - a @ x_op - b @ u_op
     a, b, c = model.linearize(x_op, u_op)
     return zoh_discretise(a, b, c, dt_s)
+
+
+def _as_index(idx):
+    """A slice for a contiguous increasing index array (basic indexing: views, no copies), else it."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
 
 
 class QPLayout:
@@ -251,10 +268,13 @@ class _QPBase(Controller):
         return a, b, c
 
     def _dyn_values(self, a, b) -> np.ndarray:
-        """Values −Ã_k, −B̃_k in the order of the fixed dynamics pattern."""
+        """Values −Ã_k, −B̃_k in the order of the fixed dynamics pattern (the same array every call)."""
         h, nx, nu = a.shape[0], self.lay.nx, self.lay.nu
-        blocks = np.concatenate([-a, -b], axis=2)  # (h, nx, nx+nu)
-        return blocks.reshape(h * nx * (nx + nu))
+        if getattr(self, "_dyn_buf", None) is None or self._dyn_buf.shape[0] != h:
+            self._dyn_buf = np.empty((h, nx, nx + nu))
+        np.negative(a, out=self._dyn_buf[:, :, :nx])
+        np.negative(b, out=self._dyn_buf[:, :, nx:])
+        return self._dyn_buf.reshape(h * nx * (nx + nu))
 
     def _ref(self, x):
         """Offset of the scaled variables: the measured value where the cost asks for deviations."""
@@ -285,34 +305,58 @@ class _QPBase(Controller):
             if self._hard_static:
                 self.l0[self.r_xbox:self.r_ubox] = self._hard_lo
                 self.u0[self.r_xbox:self.r_ubox] = self._hard_hi
+        self._step_buffers()
+
+    def _step_buffers(self) -> None:
+        """The step's q, l, u and their work arrays, allocated once (filled in place every step)."""
+        h, nx, ns = self.lay.h, self.lay.nx, self.structure.n_soft
+        self._q, self._lo, self._up = self.q0.copy(), self.l0.copy(), self.u0.copy()
+        self._xr, self._x0s = np.empty(nx), np.empty(nx)
+        self._lo_dyn = self._lo[self.r_dyn:self.r_xbox].reshape(h, nx)  # views into l and u
+        self._up_dyn = self._up[self.r_dyn:self.r_xbox].reshape(h, nx)
+        self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
+        self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
+        self._xs_si = self.x_scale[self._si]
+        self._soft_names = [self.model.state_names[i] for i in self._si]
+        self._q_states = self._q[nx:self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
+        self._qs_index = _as_index(self._qs)
 
     def _step_vectors(self, x, data, c):
-        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx))."""
+        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
+        for every stage), written into the same arrays every step (copy what you keep)."""
         cs, lay = self.structure, self.lay
         h, nx, ns = lay.h, lay.nx, cs.n_soft
-        xr = x * self._offset_mask
-        q = self.q0.copy()
+        xr = np.multiply(x, self._offset_mask, out=self._xr)
+        q = self._q
+        np.copyto(q, self.q0)
         if self._qs.size:
-            q[self._q_ix] = self._q_coef * (data.state_ref[:, self._qs] - xr[self._qs])
+            qs = self._qs_index
+            self._q_states[:, qs] = self._q_coef * (data.state_ref[:, qs] - xr[qs])
         if self._lin_pos.size:
             q[self._lin_pos] += data.state_linear[self._lin_k, self._lin_i] * self._lin_scale
         if self._rs.size:
             q[self._r_ix] += self._r_coef * data.input_ref[:, self._rs]
         if self._rd.size:
             q[self._iu[0, self._rd]] += self._rd_coef * data.u_prev[self._rd]
-        lo, up = self.l0.copy(), self.u0.copy()
-        lo[:nx] = up[:nx] = (x - xr) / self.x_scale
-        cv = c.ravel()
-        lo[self.r_dyn:self.r_xbox] = cv
-        up[self.r_dyn:self.r_xbox] = cv
+        lo, up = self._lo, self._up
+        np.copyto(lo, self.l0)
+        np.copyto(up, self.u0)
+        np.subtract(x, xr, out=self._x0s)
+        self._x0s /= self.x_scale
+        lo[:nx] = self._x0s
+        up[:nx] = self._x0s
+        self._lo_dyn[...] = c
+        self._up_dyn[...] = c
         if self._hd.size and not self._hard_static:
             shift = np.tile(xr[self._hd] / self.x_scale[self._hd], h)
             lo[self.r_xbox:self.r_ubox] = self._hard_lo - shift
             up[self.r_xbox:self.r_ubox] = self._hard_hi - shift
         if ns:
-            si = self._si
-            lo[self.r_soft:self.r_soft + ns * h] = ((data.soft_lower - xr[si]) / self.x_scale[si]).T.ravel()
-            up[self.r_soft + ns * h:self.r_sig] = ((data.soft_upper - xr[si]) / self.x_scale[si]).T.ravel()
+            xr_si = xr[self._si]
+            np.subtract(data.soft_lower, xr_si, out=self._lo_soft)
+            self._lo_soft /= self._xs_si
+            np.subtract(data.soft_upper, xr_si, out=self._up_soft)
+            self._up_soft /= self._xs_si
         if cs.window_state is not None:
             iw = cs.window_state
             sc = self.x_scale[iw]
@@ -396,18 +440,20 @@ class _QPBase(Controller):
         self._y_prev = res.y if res.info.status in OSQP_ACCEPTED else None
         return res
 
-    def _record(self, t_s, t0, status, iters, z, x_ref, extra=None):
+    def _record(self, t_s, t0, status, iters, z, x_ref, extra=None, ok=None):
+        """The step's input and record from the sparse decision vector ``z`` (``ok``: the solver
+        accepted its solution; default: ``status`` is an accepted OSQP status)."""
         cs, lay = self.structure, self.lay
-        success = status in OSQP_ACCEPTED and z is not None and np.all(np.isfinite(z))
+        ok = status in OSQP_ACCEPTED if ok is None else ok
+        success = ok and z is not None and math.isfinite(z.sum())  # a NaN or inf anywhere fails
         if success:
             states, inputs = self._unpack(z, self._ref(x_ref))
-            u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
+            u = np.minimum(np.maximum(inputs[0], cs.input_lower), cs.input_upper)
             projected = False
             if cs.project_input is not None:
                 u, projected = cs.project_input(u)
-            names = self.model.state_names
-            info = {"slack_max": {names[i]: float(z[lay.sig(n, 1):lay.sig(n, 1) + lay.h].max() * self.x_scale[i])
-                                  for n, i in enumerate(cs.soft_states)},
+            slack = (z[lay.i_sig_s:].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
+            info = {"slack_max": dict(zip(self._soft_names, slack)),
                     "window_slack": z[lay.i_sig_w:lay.i_sig_s].tolist(), "input_projected": projected}
         else:
             states = np.full((lay.h + 1, lay.nx), np.nan)
@@ -436,7 +482,7 @@ class _QPBase(Controller):
         self._win_stage = self._next_win_stage
         if len(self._win_value_pos):
             amat.data[self._win_value_pos] = self._window_values(self._win_stage)
-        self._setup_solver(amat, q, lo, up)
+        self._setup_solver(amat, q, lo, up, a, b)
 
     def _first_point(self):
         """State and time of the first step's QP (OSQP is set up on it)."""
@@ -446,8 +492,9 @@ class _QPBase(Controller):
     def _t0(self) -> float:
         return float(self.plan.time_s[0]) if self.plan is not None else 0.0
 
-    def _setup_solver(self, amat, q, lo, up) -> None:
-        """OSQP set up once on the first step's QP (OSQP's own exception becomes a ControllerError)."""
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        """OSQP set up once on the first step's QP (``a``, ``b``: its scaled stage matrices; OSQP's own
+        exception becomes a ControllerError)."""
         for name, value in (("P", self.P.data), ("A", amat.data), ("q", q), ("l", lo), ("u", up)):
             bad = np.isnan(value) if name in ("l", "u") else ~np.isfinite(value)
             if np.any(bad):
@@ -468,10 +515,211 @@ class _QPBase(Controller):
                 "adaptive_rho": True, "check_termination": 10}
 
 
+#: DAQP's exit flags (https://darnstrom.github.io/daqp/parameters): > 0 a solution, < 0 none.
+DAQP_STATUS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
+               -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial working set",
+               -7: "time limit", -8: "unsupported"}
+#: Exit flags whose solution is used (2: optimal with a soft row violated, the exact-penalty case).
+DAQP_ACCEPTED = (1, 2)
+_DAQP_ACTIVE, _DAQP_LOWER, _DAQP_SOFT = 1, 2, 8  # bits of DAQP's constraint ``sense``
+#: Reciprocal quadratic weight ρ of the soft-limit rows. DAQP's soft penalty is w·s + s²/(2ρ); the
+#: sparse QP's limit slacks cost ρ_L1·σ only (ρ = ∞). At 1e8 a violation s adds s/ρ to the marginal
+#: cost w ≥ 1 of the penalty: the solutions agree to the solvers' tolerances (measured against the
+#: exact QP, benchmarks/bench_qp.py), and s = 0 exactly wherever the limit can be kept.
+DAQP_SOFT_RHO = 1e8
+#: DAQP iteration limit per step, per ``MPCSettings.max_iter`` (an active-set iteration adds or
+#: removes one constraint; a cold start at H = 80 takes a few hundred).
+DAQP_ITER_PER_MAX_ITER = 10
+
+
+class DAQPBackend:
+    """The controller's sparse QP condensed onto its inputs and solved by DAQP (dual active set).
+
+    Built from the controller's own sparse formulation — its layout, ``P``, ``q0`` and the rows'
+    bounds of every step — so that both solve the same problem: the input box becomes DAQP's
+    simple bounds; every row on a state (hard bounds, soft limits, the distance window) a dense
+    row of Γ (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`) with its bounds shifted
+    by the free response. A soft limit's pair of rows with their shared slack (x + σ ≥ lo,
+    x − σ ≤ hi, σ ≥ 0 at cost ρ σ) is one DAQP soft row with linear weight ρ on both sides
+    (quadratic weight 1/:data:`DAQP_SOFT_RHO`); the window's two slacks (linear and quadratic
+    cost) one soft row with the same linear and quadratic weights. The slacks of the returned
+    decision vector are the rows' violations, as at the sparse QP's optimum.
+
+    Each solve starts from the previous solve's working set, which DAQP keeps in its workspace
+    (measured on FTP-75: 5 iterations median, against 14 when the working set is shifted by one
+    stage through ``sense`` — DAQP then refactorises it from scratch — and 56 from cold); after
+    a failure the next solve starts from an empty working set.
+
+    Parameters
+    ----------
+    ctrl : _QPBase
+        The controller, after its sparse QP is built (``lay``, ``P``, ``q0``, row offsets).
+    lti : bool
+        Γ and the free-response maps are computed once (:meth:`setup`); otherwise
+        :meth:`solve` takes the stage matrices of each step.
+    stage_blocks : ndarray (H, nx, nx + nu + 1), optional
+        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step; Γ and g are
+        then computed from it by :func:`~sindyc_ev.control.condensed.casadi_condensing` on bound
+        buffers (otherwise by the numpy stage recursion).
+    """
+
+    def __init__(self, ctrl, lti: bool, stage_blocks=None):
+        self.ctrl, self.lti, self._stage_blocks = ctrl, lti, stage_blocks
+        lay, cs, h = ctrl.lay, ctrl.structure, ctrl.lay.h
+        nx, nu = lay.nx, lay.nu
+        pmat = ctrl.P.tocsr()
+        pd = pmat.diagonal()
+        off = (pmat - sp.diags(pd)).tocsr()
+        if off[:lay.n_x].nnz or off[:, :lay.n_x].nnz or off[lay.i_sig_w:].nnz:
+            raise ControllerError("DAQP back end: the QP's Hessian must be diagonal outside its input block")
+        rows, lo_src, up_src, w_lo, w_up, rho_lo, rho_up, soft = [], [], [], [], [], [], [], []
+        n_u = lay.n_u
+        lo_src += list(range(ctrl.r_ubox, ctrl.r_ubox + n_u))  # simple bounds: the input box, as U
+        up_src += lo_src
+        w_lo += [0.0] * n_u; w_up += [0.0] * n_u; rho_lo += [0.0] * n_u; rho_up += [0.0] * n_u
+        soft += [False] * n_u
+
+        def add(stage, state, lo_row, up_row, wl=0.0, wu=0.0, rl=0.0, ru=0.0, is_soft=False):
+            rows.append((stage, state)); lo_src.append(lo_row); up_src.append(up_row)
+            w_lo.append(wl); w_up.append(wu); rho_lo.append(rl); rho_up.append(ru); soft.append(is_soft)
+        n_hard = len(ctrl._hard)
+        for k in range(1, h + 1):
+            for j, i in enumerate(ctrl._hard):
+                r = ctrl.r_xbox + (k - 1) * n_hard + j
+                add(k, i, r, r)
+        ns = cs.n_soft
+        self._sig_pos, soft_rows = [], []
+        for n, i in enumerate(cs.soft_states):
+            for k in range(1, h + 1):
+                wgt = float(ctrl.q0[lay.sig(n, k)])
+                soft_rows.append(len(rows))
+                add(k, i, ctrl.r_soft + n * h + k - 1, ctrl.r_soft + ns * h + n * h + k - 1,
+                    wgt, wgt, DAQP_SOFT_RHO, DAQP_SOFT_RHO, True)
+                self._sig_pos.append(lay.sig(n, k))
+        self._i_win = None
+        if cs.window_state is not None:
+            iw, sw, jw = cs.window_state, ctrl.x_scale[cs.window_state], lay.i_sig_w
+            # σ = sw · s for a violation s of the row in scaled units: w = q0 sw, 1/ρ = P sw²
+            rl, ru = (1.0 / (pd[jw + d] * sw ** 2) if pd[jw + d] > 0 else DAQP_SOFT_RHO for d in (0, 1))
+            self._i_win = len(rows)
+            add(ctrl._win_stage, iw, ctrl.r_win, ctrl.r_win + 1,
+                float(ctrl.q0[jw]) * sw, float(ctrl.q0[jw + 1]) * sw, rl, ru, True)
+            self._win_scale = float(sw)
+        self._soft_rows = np.asarray(soft_rows, dtype=np.int64)
+        self._sig_pos = np.asarray(self._sig_pos, dtype=np.int64)
+        self._lo_src = np.asarray(lo_src, dtype=np.int64)
+        self._up_src = np.asarray(up_src, dtype=np.int64)
+        self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
+        self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
+        self.cond = CondensedHorizonQP(nx, nu, h, pd[nx:lay.n_x].reshape(h, nx),
+                                       pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray(), rows)
+        m = self._lo_src.size
+        self._bl, self._bu = np.empty(m), np.empty(m)
+        self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
+        self._soft_lo_src = self._lo_src[n_u + self._soft_rows]
+        self._soft_up_src = self._up_src[n_u + self._soft_rows]
+        self._z = np.zeros(lay.n)
+        self._cold = True
+        self.model = None
+        self._condense = None
+
+    # -- per step ------------------------------------------------------------------------
+    def _vectors(self, q, lo, up) -> None:
+        """f, and the bounds of the simple bounds and of the dense rows, from the sparse q, l, u."""
+        ctrl, n_u = self.ctrl, self.cond.n_u
+        lay = ctrl.lay
+        self.cond.linear_term(q[lay.nx:lay.n_x], q[lay.n_x:lay.i_sig_w])
+        np.take(lo, self._lo_src, out=self._bl)
+        np.take(up, self._up_src, out=self._bu)
+        self.cond.shift_bounds(self._bl[n_u:], self._bu[n_u:])
+
+    def _dynamics(self, lo, a=None, b=None) -> None:
+        ctrl, cond = self.ctrl, self.cond
+        nx = ctrl.lay.nx
+        if a is None:
+            cond.set_free_response_lti(lo[:nx], lo[ctrl.r_dyn:ctrl.r_dyn + nx])
+        elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
+            self._condense()
+            cond.from_gamma()
+        else:
+            cond.set_dynamics(a, b)
+            cond.set_free_response(a, lo[ctrl.r_dyn:ctrl.r_xbox].reshape(ctrl.lay.h, nx), lo[:nx])
+
+    def setup(self, a, b, q, lo, up) -> None:
+        """Γ, the Hessian and DAQP's workspace on the first step's QP."""
+        import daqp
+
+        cond, lay = self.cond, self.ctrl.lay
+        cond.set_dynamics(a, b)
+        if self.lti:
+            cond.set_lti(a[0])
+        elif self._stage_blocks is not None:
+            # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
+            fn = casadi_condensing(lay.h, lay.nx, lay.nu)
+            self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
+        self._dynamics(lo, None if self.lti else a, b)
+        self._vectors(q, lo, up)
+        self.model = daqp.Model()
+        self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.ctrl.settings.max_iter}
+        flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag < 0:
+            raise ControllerError(f"DAQP setup failed: {DAQP_STATUS.get(flag, f'exit flag {flag}')}")
+        self.model.soft_weights(*self._weights)
+
+    def solve(self, q, lo, up, a=None, b=None, window_stage=None):
+        """Solve the step's QP (sparse q, l, u; LTV: its stage matrices a, b; the window's new
+        stage if it moved). Returns ``(status, iterations, ok, z)`` with ``z`` the sparse
+        decision vector (None on failure)."""
+        cond = self.cond
+        structural = a is not None
+        self._dynamics(lo, a, b)
+        if window_stage is not None and self._i_win is not None:
+            cond.set_row_state(self._i_win, window_stage, self.ctrl.structure.window_state)
+            structural = True
+        self._vectors(q, lo, up)
+        data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
+        if structural:
+            data.update(H=cond.hessian, A=cond.rows)
+        if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
+            data["sense"] = self._base_sense.copy()
+        self.model.update(**data)
+        x, _, flag, info = self.model.solve()
+        ok = flag in DAQP_ACCEPTED
+        self._cold = not ok
+        status = DAQP_STATUS.get(flag, f"exit flag {flag}")
+        if not ok:
+            return status, info["iterations"], False, None
+        return status, info["iterations"], True, self._decision(x, lo, up)
+
+    def _decision(self, u, lo, up) -> np.ndarray:
+        """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
+        ctrl, z = self.ctrl, self._z
+        lay = ctrl.lay
+        states = z[lay.nx:lay.n_x]  # X = Γ U + g, straight into z
+        np.matmul(self.cond.gamma, u, out=states)
+        states += self.cond.g
+        z[:lay.nx] = lo[:lay.nx]
+        z[lay.n_x:lay.i_sig_w] = u
+        if self._soft_rows.size:
+            xs = states[self._soft_state_pos]
+            viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
+            z[self._sig_pos] = np.maximum(viol, 0.0, out=viol)
+        if self._i_win is not None:
+            xw = float(states[self.cond.row_pos[self._i_win]])
+            z[lay.i_sig_w] = self._win_scale * max(float(lo[ctrl.r_win]) - xw, 0.0)
+            z[lay.i_sig_w + 1] = self._win_scale * max(xw - float(up[ctrl.r_win + 1]), 0.0)
+        return z
+
+
 class _LTIMixin:
     """ZOH-discretised linear model: exact for a linear model (a linear surrogate), the Jacobian
     linearisation at the plan's (or the default) operating point otherwise (the registry's
     :func:`~sindyc_ev.control.registry.make_controller` refuses a nonlinear model for ``qp``)."""
+
+    #: Give out-of-reach soft-limit rows infinite bounds (:meth:`_QPBase._screen_soft_rows`): an
+    #: ADMM iteration pays for every finite row; an active-set method never adds an inactive one.
+    _screen_unreachable = True
 
     def _prepare_model(self):
         m = self.model
@@ -483,6 +731,10 @@ class _LTIMixin:
         ad, bd, cd = discrete_affine(m, x_op, u_op, self.settings.dt_s)
         h = self.settings.horizon_steps
         self._ad, self._bd, self._cd = ad, bd, cd
+        # c̃ = (A x_ref + c − x_ref) / scale with x_ref = mask ∘ x: an affine map of the measured x
+        self._c_gain = (ad - np.eye(ad.shape[0])) * self._offset_mask[None, :] / self.x_scale[:, None]
+        self._c_offset = cd / self.x_scale
+        self._c = np.empty(ad.shape[0])
         self._a_scaled, self._b_scaled, _ = self._scaled_stage_matrices(ad[None], bd[None], cd[None],
                                                                        np.zeros(ad.shape[0]))
         self._reach_maps = self._lti_reach_maps(self._a_scaled[0], self._b_scaled[0], h)
@@ -507,10 +759,10 @@ class _LTIMixin:
     def _step_data(self, x, t_s):
         """Scaled dynamics and q, l, u of the step at ``t_s`` from measured ``x``."""
         data = self.cost.data(t_s, x, self._u_prev)
-        xr = self._ref(x)
-        c = (self._ad @ xr + self._cd - xr) / self.x_scale  # the same for every stage
-        q, lo, up = self._step_vectors(x, data, np.broadcast_to(c, (self.lay.h, c.size)))
-        if self._reach_maps is not None:
+        c = np.matmul(self._c_gain, x, out=self._c)  # the same for every stage
+        c += self._c_offset
+        q, lo, up = self._step_vectors(x, data, c)
+        if self._reach_maps is not None and self._screen_unreachable:
             phi, s_cum, radius, m = self._reach_maps
             self._screen_soft_rows((phi @ lo[:self.lay.nx] + s_cum @ c + m, radius), lo, up)
         return self._a_scaled, self._b_scaled, q, lo, up
@@ -534,6 +786,30 @@ class OSQPMPC(_LTIMixin, _QPBase):
         return u, self._last
 
 
+class DAQPMPC(_LTIMixin, _QPBase):
+    """QP-MPC on a linear model, the QP condensed onto the inputs and solved by DAQP.
+
+    The same sparse QP as :class:`OSQPMPC`, condensed once (Γ, Hessian and rows are constant for
+    an LTI model, so DAQP factorises once); per step only the linear term and the bounds change,
+    and DAQP starts from the previous working set shifted by one stage (:class:`DAQPBackend`).
+    """
+
+    name = "qp-daqp"
+    _screen_unreachable = False  # DAQP never adds a row that cannot be active: screening costs only
+
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        self.solver = DAQPBackend(self, lti=True)
+        self.solver.setup(a, b, q, lo, up)
+
+    def _solve(self, x, t_s):
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        moved = self._window_update() is not None
+        status, iters, ok, z = self.solver.solve(q, lo, up, window_stage=self._win_stage if moved else None)
+        u, self._last = self._record(t_s, t0, status, iters, z, x, ok=ok)
+        return u, self._last
+
+
 class QPMPC(_LTIMixin, _QPBase):
     """The same QP written in CVXPY with ``Parameter``s (DPP, compiled once), solved by OSQP.
 
@@ -545,7 +821,7 @@ class QPMPC(_LTIMixin, _QPBase):
 
     name = "qp"
 
-    def _setup_solver(self, amat, q, lo, up) -> None:
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
         import cvxpy as cp
 
         amat = amat.tocsr()
@@ -584,9 +860,8 @@ class QPMPC(_LTIMixin, _QPBase):
             raise ControllerError("the QP-MPC problem is not DPP; it would be recompiled every step")
         self._z, self._cp = z, cp
 
-    def _solve(self, x, t_s):
-        t0 = time.perf_counter()
-        _, _, q, lo, up = self._step_data(x, t_s)
+    def _set_parameters(self, q, lo, up) -> None:
+        """The step's numbers as the parameters' values."""
         self.p_q.value = q
         self.p_beq.value = lo[self._eq]
         self.p_lo.value = np.clip(lo[self._lo_rows], -_CAP, _CAP)
@@ -595,21 +870,31 @@ class QPMPC(_LTIMixin, _QPBase):
             self.p_win.value = self._window_values(self._next_win_stage)[:self.lay.h]
             self.p_wlo.value = float(np.clip(lo[self.r_win], -_CAP, _CAP))
             self.p_whi.value = float(np.clip(up[self.r_win + 1], -_CAP, _CAP))
+
+    def _solver_options(self) -> dict:
+        # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard steps
+        # OSQP needs up to ~10x the iterations there (measured on the Duffing tracking test,
+        # tests/test_user_system.py), and a slower step is better than a fallback.
+        opts = {k: v for k, v in self._osqp_settings().items() if k != "verbose"}
+        opts["max_iter"] = 10 * opts["max_iter"]
+        return opts
+
+    def _status(self) -> str:
+        return {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}.get(self.problem.status,
+                                                                                  self.problem.status)
+
+    def _solve(self, x, t_s):
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        self._set_parameters(q, lo, up)
         try:
             with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard
-                # steps OSQP needs up to ~10x the iterations there (measured on the Duffing tracking
-                # test, tests/test_user_system.py), and a slower step is better than a fallback.
-                opts = {k: v for k, v in self._osqp_settings().items() if k != "verbose"}
-                opts["max_iter"] = 10 * opts["max_iter"]
-                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False, **opts)
+                self.problem.solve(solver=self._cp.OSQP, warm_start=True, verbose=False, **self._solver_options())
         except self._cp.error.SolverError as exc:
             return self._record(t_s, t0, f"solver error: {exc}", 0, None, x)
-        st = {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}.get(self.problem.status,
-                                                                                  self.problem.status)
         iters = self.problem.solver_stats.num_iters or 0
-        return self._record(t_s, t0, st, iters, self._z.value, x)
+        return self._record(t_s, t0, self._status(), iters, self._z.value, x)
 
 
 class LTVMPC(_QPBase):
@@ -633,46 +918,76 @@ class LTVMPC(_QPBase):
         self.rk4_substeps = rk4_substeps
 
     def _prepare_model(self) -> None:
-        s = self.settings
+        s, lay = self.settings, self.lay
+        nx, nu, h = lay.nx, lay.nu, lay.h
         if getattr(self.model, "kind", "continuous") == "discrete":
             step = self.model.casadi_stepper(s.dt_s)
         else:
             step = casadi_rk4_step(self.model.casadi_rhs, s.dt_s, self.rk4_substeps, name="ltv_step")
-        x = ca.SX.sym("x", self.lay.nx)
-        u = ca.SX.sym("u", self.lay.nu)
+        x, u, xr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_ref", nx)
         xn = step(x, u)
-        # one output [A | B | x_next] per stage: one DM → numpy conversion per step instead of three
-        lin = ca.Function("ltv_lin", [x, u], [ca.horzcat(ca.jacobian(xn, x), ca.jacobian(xn, u), xn)])
-        self._lin = lin.map(s.horizon_steps)
+        # [A | B] in reverse mode (nx adjoint sweeps; 1789 instead of 2239 SX instructions per stage
+        # for the EV's physics surrogate, the same numbers)
+        jac = ca.jtimes(xn, ca.vertcat(x, u), ca.DM.eye(nx), True).T
+        ad, bd = jac[:, :nx], jac[:, nx:]
+        # the scaled stage matrices of _scaled_stage_matrices, computed with the Jacobians: with
+        # c = x_next − A x − B u, x̃_{k+1} = Ã x̃_k + B̃ ũ_k + c̃, c̃ = (A x_ref + c − x_ref) / scale
+        ct = (ad @ xr + xn - ad @ x - bd @ u - xr) / ca.DM(self.x_scale)
+        blocks = ca.densify(ca.horzcat(ad * ca.DM(self._a_ratio), bd * ca.DM(self._b_ratio), ct).T)
+        if hasattr(ca, "cse"):  # common subexpressions once (CasADi >= 3.6)
+            blocks = ca.cse(blocks)
+        lin = casadi_function("ltv_lin", [x, u, xr], [blocks], s.jit)
+        self._lin_fn = lin.map("ltv_lin_map", "serial", h, [2], [])  # x_ref shared by the stages
+        self._lin_x, self._lin_u, self._lin_xr = np.zeros((h, nx)), np.zeros((h, nu)), np.zeros(nx)
+        # stage k: [Ã_k | B̃_k | c̃_k] (nx × (nx+nu+1)); as CasADi's (nx+nu+1, nx·h) column-major output
+        self._lin_out = np.zeros((h, nx, nx + nu + 1))
+        self._lin = BufferedCall(self._lin_fn, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out])
         self._prev = None
 
-    def _reference(self, x, data):
-        """Linearisation trajectory: the previous prediction shifted by one step (or the cost's guess)."""
+    def _reference(self, x, data) -> None:
+        """Linearisation trajectory, into the linearisation's input arrays: the previous prediction
+        shifted by one step (or the cost's guess)."""
+        xs, us = self._lin_x, self._lin_u
         if self._prev is None:
-            xs = data.guess_states[:-1].copy()
+            xs[:] = data.guess_states[:-1]
             xs += x - xs[0]
-            us = data.guess_inputs.copy()
+            us[:] = data.guess_inputs
         else:
             xs_prev, us_prev = self._prev
-            xs = np.vstack([xs_prev[1:-1], xs_prev[-1:]])
-            us = np.vstack([us_prev[1:], us_prev[-1:]])
+            xs[:] = xs_prev[1:]
             xs[0] = x
-        return xs, us
+            us[:-1] = us_prev[1:]
+            us[-1] = us_prev[-1]
 
     def _step_data(self, x, t_s):
         data = self.cost.data(t_s, x, self._u_prev)
-        xs, us = self._reference(x, data)
-        h, nx, nu = self.lay.h, self.lay.nx, self.lay.nu
-        blocks = self._lin(xs.T, us.T).full().reshape(nx, h, nx + nu + 1).transpose(1, 0, 2)  # stage k
-        ad, bd, xn = blocks[:, :, :nx], blocks[:, :, nx:nx + nu], blocks[:, :, -1]
-        cd = xn - np.einsum("kij,kj->ki", ad, xs) - np.einsum("kij,kj->ki", bd, us)
-        a, b, c = self._scaled_stage_matrices(ad, bd, cd, self._ref(x))
+        self._reference(x, data)
+        np.multiply(x, self._offset_mask, out=self._lin_xr)
+        self._lin()
+        nx, nu, out = self.lay.nx, self.lay.nu, self._lin_out
+        a, b, c = out[:, :, :nx], out[:, :, nx:nx + nu], out[:, :, -1]
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
+
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        """OSQP on the sparse QP, or DAQP on the QP condensed per step (``settings.qp_solver``)."""
+        if self.settings.qp_solver == "daqp":
+            self.solver = DAQPBackend(self, lti=False, stage_blocks=self._lin_out)
+            self.solver.setup(a, b, q, lo, up)
+        else:
+            super()._setup_solver(amat, q, lo, up, a, b)
 
     def _solve(self, x, t_s):
         t0 = time.perf_counter()
         a, b, q, lo, up = self._step_data(x, t_s)
+        if self.settings.qp_solver == "daqp":
+            moved = self._window_update() is not None
+            status, iters, ok, z = self.solver.solve(q, lo, up, a, b,
+                                                     window_stage=self._win_stage if moved else None)
+            u, rec = self._record(t_s, t0, status, iters, z, x, ok=ok)
+            self._prev = (rec.predicted_states, rec.predicted_inputs) if rec.success else None
+            self._last = rec
+            return u, rec
         win = self._window_update()
         if win is None:
             self.solver.update(q=q, l=lo, u=up, Ax=self._dyn_values(a, b), Ax_idx=self._dyn_value_pos)
