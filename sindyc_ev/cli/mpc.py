@@ -7,7 +7,7 @@ import time
 
 from ._common import add_output, add_system, parse_noise, print_line, record_params, show_progress, system_of
 
-__all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs"]
+__all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs"]
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -18,6 +18,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
                    help="interpolate a non-uniformly sampled --cycle CSV onto a 1 s grid (said on stderr)")
     p.add_argument("--duration", type=float, default=None, help="drive only the first S seconds")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps of 1 s (default 20)")
+    add_solver(p)
     p.add_argument("--road-seed", type=int, default=None,
                    help="seed of the perturbed road (default: the nominal road = the cycle)")
     p.add_argument("--road-deviation", type=float, default=1.0,
@@ -30,6 +31,16 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     add_output(p)
 
 
+def add_solver(p: argparse.ArgumentParser) -> None:
+    """``--solver``: the NLP solver of the ``nmpc`` controller (the QP controllers ignore it)."""
+    from ..control.horizon import NMPC_SOLVERS, MPCSettings
+
+    default = MPCSettings.solver
+    p.add_argument("--solver", choices=NMPC_SOLVERS, default=default,
+                   help=f"NLP solver of the nmpc controller: fatrop (structure-exploiting) or ipopt (the "
+                        f"reference); both reach the same optimum (default {default})")
+
+
 def scenario_of(args):
     """Check every input, then plan; returns (plant, plan, road, settings, noise)."""
     from ..control.horizon import MPCSettings
@@ -38,7 +49,7 @@ def scenario_of(args):
     from ..io import check_output
 
     check_output(args.out, args.force)  # before any work
-    settings = MPCSettings(horizon_steps=args.horizon)
+    settings = MPCSettings(horizon_steps=args.horizon, solver=getattr(args, "solver", MPCSettings.solver))
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
     cycle = load_cycle(args.cycle, resample=args.resample)

@@ -26,6 +26,7 @@ TRACK_TOL = 1e-7
 
 def register(sub) -> None:
     from ..control.registry import CONTROLLERS
+    from .mpc import add_solver
 
     p = sub.add_parser("track", help="drive any system to a reference (tracking MPC, closed loop)",
                        description="Run a receding-horizon controller with a tracking cost on the true system "
@@ -42,6 +43,7 @@ def register(sub) -> None:
     p.add_argument("--rate-weights", default=None, help="input-rate weights, e.g. f=0.5")
     p.add_argument("--limits", default=None, help="soft state limits beyond the system's, e.g. predator=10:")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
+    add_solver(p)
     p.add_argument("--dt", type=float, default=None,
                    help="controller step in s (default: the surrogate's, else the reference's sample time)")
     p.add_argument("--tol", type=float, default=TRACK_TOL,
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
     if not args.tol > 0:
         raise UsageError(f"--tol must be > 0, got {args.tol}")
-    settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol)
+    settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, solver=args.solver)
     cost.bind(system, settings)  # check the names before any identification
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:

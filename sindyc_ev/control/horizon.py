@@ -10,14 +10,17 @@ where the trip ends (``distance_stage``), not at the end of the horizon.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin"]
+__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "NMPC_SOLVERS"]
 
+#: NLP solvers of the NMPC (the same stage-wise NLP): FATROP exploits its optimal-control
+#: structure, IPOPT is the general-purpose reference.
+NMPC_SOLVERS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,9 @@ class MPCSettings:
     tol : float, default=1e-6
         Solver tolerance: IPOPT's ``tol``; OSQP's ``eps_abs`` = ``eps_rel`` = 100 × ``tol``
         (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`).
+    solver : {"ipopt", "fatrop"}, default="ipopt"
+        NLP solver of the NMPC (:data:`NMPC_SOLVERS`); both solve the same NLP to the same
+        optimum (see docs/control.md). The QP controllers ignore it.
     """
 
     horizon_steps: int = 20
@@ -107,8 +113,11 @@ class MPCSettings:
     temp_margin_c: tuple = ()
     max_iter: int = 100
     tol: float = 1e-6
+    solver: str = "ipopt"
 
     def __post_init__(self) -> None:
+        if self.solver not in NMPC_SOLVERS:
+            raise ParameterError(f"solver must be one of {', '.join(NMPC_SOLVERS)}, got {self.solver!r}")
         if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) \
                 or self.horizon_steps < 2:
             raise ParameterError(f"horizon_steps must be an integer >= 2, got {self.horizon_steps!r}")
@@ -136,6 +145,10 @@ class MPCSettings:
                                  f"(one per stage) or empty, got {m!r}")
         if not self.min_temp_c < self.max_temp_c:
             raise ParameterError(f"min_temp_c must be < max_temp_c, got {self.min_temp_c}, {self.max_temp_c}")
+
+    def to_dict(self) -> dict:
+        """Plain dictionary (JSON-serialisable; the margins as lists)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
 
 
 @dataclass(frozen=True)

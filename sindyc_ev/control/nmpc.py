@@ -1,15 +1,26 @@
-"""Nonlinear MPC: the horizon problem in CasADi, solved by IPOPT, built once.
+"""Nonlinear MPC: the horizon problem in CasADi, solved by FATROP or IPOPT, built once.
 
-The transcription is the planner's (:mod:`sindyc_ev.control.transcription`,
-implicit-midpoint defects by default; a discrete model's own steps), over H
-steps; the cost and the constraints come from a
-:class:`~sindyc_ev.control.costs.HorizonCost` (the EV's economic cost by
-default, or a tracking cost). The NLP is built a single time in
-:meth:`NMPC.setup`; each :meth:`NMPC.step` only sets numbers — the initial state
-(as bounds of x_0), the soft limits (as bounds of the soft constraints), the
-references and linear terms (parameters) — and warm-starts IPOPT from the
-previous solution: the primal variables shifted by one step, the multipliers as
-they were (a measured few iterations' difference).
+The transcription is the planner's defects (:mod:`sindyc_ev.control.transcription`,
+implicit-midpoint by default; a discrete model's own steps), over H steps,
+written stage by stage (:func:`~sindyc_ev.control.transcription.build_stage_transcription`):
+stage k holds ``x_k``, then its controls — ``u_k``, the lifted next state ``ξ_k``
+of the implicit rule and the stage's slacks — and its constraint rows follow its
+variables (the gap-closing row ``x_{k+1} − ξ_k``, the defect ``d(x_k, ξ_k, u_k) = 0``,
+the soft limits of x_k, the distance window's rows). Every soft limit keeps its
+exact L1 penalty with per-stage slacks as stage controls, the last stage's band
+and distance window included. That is the layout of an optimal-control problem,
+which FATROP (CasADi's ``fatrop`` plugin, an interior-point method with a Riccati
+recursion) exploits; IPOPT solves the identical NLP (the reference).
+
+The cost and constraints come from a :class:`~sindyc_ev.control.costs.HorizonCost`
+(the EV's economic cost by default, or a tracking cost); an input-rate weight
+carries the previous input as a state (``m_{k+1} = u_k``) so that every cost term
+stays inside one stage. The NLP is built a single time in :meth:`NMPC.setup`; each
+:meth:`NMPC.step` only writes numbers into arrays allocated once — the initial
+state (as bounds of x_0), the soft limits and the window (as bounds of their rows),
+the references and linear terms (parameters), the warm start (the previous primal
+solution shifted by one stage; IPOPT also takes the multipliers as they were,
+FATROP's CasADi interface takes primal values only).
 """
 
 from __future__ import annotations
@@ -19,14 +30,22 @@ import time
 import casadi as ca
 import numpy as np
 
+from ..errors import ControllerError
 from .base import Controller, StepRecord
-from .horizon import MPCSettings
-from .transcription import build_transcription
+from .horizon import NMPC_SOLVERS, MPCSettings
+from .transcription import build_stage_transcription
 
-__all__ = ["NMPC", "ipopt_options"]
+__all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
+           "FATROP_ACCEPTED", "FATROP_FLAGS"]
 
 #: IPOPT statuses accepted as a usable solution.
 ACCEPTED = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+#: FATROP's return flags (``IpSolverReturnFlag``, in the order of their integer codes).
+FATROP_FLAGS = ("Success", "MaxIterExceeded", "StopAtTinyStep", "StopAtAcceptablePoint", "LocalInfeasibility",
+                "FeasiblePointFound", "DivergingIterates", "ErrorInStepComputation", "InvalidOption",
+                "InternalError", "Unknown")
+#: FATROP flags accepted as a usable solution (the counterparts of :data:`ACCEPTED`).
+FATROP_ACCEPTED = {"Success", "StopAtAcceptablePoint"}
 
 
 def ipopt_options(settings: MPCSettings, warm: bool) -> dict:
@@ -42,8 +61,63 @@ def ipopt_options(settings: MPCSettings, warm: bool) -> dict:
     return opts
 
 
+def fatrop_options(settings: MPCSettings, nlp, warm: bool) -> dict:
+    """FATROP options: the stage structure given explicitly (``structure_detection="manual"``).
+
+    ``"auto"`` detects the same ``N``, ``nx``, ``nu``, ``ng`` from the Jacobian's sparsity and the
+    ``equality`` flags (tested); the manual structure skips that search and cannot be fooled.
+    """
+    fat = {"print_level": 0, "max_iter": settings.max_iter, "tol": settings.tol,
+           "tol_acceptable": 1e-4, "acceptable_iter": 5}
+    if warm:
+        fat.update({"mu_init": 1e-4, "bound_push": 1e-8, "bound_frac": 1e-8})
+    return {"print_time": False, "structure_detection": "manual", "N": len(nlp.nx) - 1,
+            "nx": list(nlp.nx), "nu": list(nlp.nu), "ng": list(nlp.ng), "fatrop": fat}
+
+
+def fatrop_status(stats: dict) -> str:
+    """FATROP's return flag as a name (``"fatrop_code_<n>"`` for a code outside :data:`FATROP_FLAGS`)."""
+    code = stats.get("return_status", stats.get("fatrop", {}).get("return_flag"))
+    try:
+        code = int(code)
+    except (TypeError, ValueError):
+        return "unknown"
+    if code == -1:
+        return "Exception"
+    return FATROP_FLAGS[code] if 0 <= code < len(FATROP_FLAGS) else f"fatrop_code_{code}"
+
+
+def solver_status(solver: str, stats: dict) -> tuple[str, bool]:
+    """``(status, success)`` of a solve, the same rule for both solvers: the solver's converged and
+    acceptable-level statuses succeed, any other fails (the closed loop falls back and counts it)."""
+    if solver == "fatrop":
+        status = fatrop_status(stats)
+        return status, status in FATROP_ACCEPTED
+    status = str(stats.get("return_status", "unknown"))
+    return status, status in ACCEPTED
+
+
+def _stage_of(nlp) -> np.ndarray:
+    """Stage of each variable of ``nlp.w``."""
+    sizes = [nx + nu for nx, nu in zip(nlp.nx, nlp.nu)]
+    return np.repeat(np.arange(len(sizes)), sizes)
+
+
+def check_stage_separable(objective: ca.SX, nlp) -> None:
+    """Raise ControllerError when the objective couples variables of two stages (FATROP keeps only
+    the stage blocks of the Hessian: a coupling term would be dropped silently)."""
+    hs = ca.hessian(objective, nlp.w)[0].sparsity()
+    rows, cols = (np.asarray(a, dtype=int) for a in hs.get_triplet())
+    stage = _stage_of(nlp)
+    bad = np.flatnonzero(stage[rows] != stage[cols])
+    if bad.size:
+        raise ControllerError("the NMPC objective couples two stages (a cost term on variables of stages "
+                              f"{stage[rows[bad[0]]]} and {stage[cols[bad[0]]]}); FATROP needs a stage-wise "
+                              "separable cost: use solver='ipopt'")
+
+
 class NMPC(Controller):
-    """Receding-horizon NMPC with IPOPT on any model of the system protocol.
+    """Receding-horizon NMPC with FATROP or IPOPT on any model of the system protocol.
 
     Parameters
     ----------
@@ -53,7 +127,8 @@ class NMPC(Controller):
         Cost and constraints; default the EV's economic cost on the plan and road given to
         :meth:`setup`.
     settings : MPCSettings, default=MPCSettings()
-    scheme : {"midpoint", "trapezoidal", "rk4"}, default="midpoint"
+        ``settings.solver`` chooses FATROP or IPOPT (the same NLP).
+    scheme : {"midpoint", "trapezoidal", "rk4", "euler"}, default="midpoint"
         Transcription of a continuous model (see :mod:`~sindyc_ev.control.transcription`).
 
     Examples
@@ -75,155 +150,231 @@ class NMPC(Controller):
         super().__init__(model, cost, settings)
         self.scheme = scheme
 
+    # -- build ----------------------------------------------------------------------------------
     def _build(self) -> None:
         self._require_cost()
-        s, m, cs = self.settings, self.model, self.structure
+        s, cs = self.settings, self.structure
+        if s.solver not in NMPC_SOLVERS:  # settings validate it; a guard for hand-made objects
+            raise ControllerError(f"unknown NMPC solver {s.solver!r}; choose from {NMPC_SOLVERS}")
         h = s.horizon_steps
-        tr = build_transcription(m, h, s.dt_s, scheme=self.scheme, x_scale=cs.nlp_x_scale,
-                                 u_scale=cs.nlp_u_scale)
+        self._iq = np.flatnonzero(cs.state_weight > 0)
+        self._ir = np.flatnonzero(cs.input_weight > 0)
+        self._ird = np.flatnonzero(cs.rate_weight > 0)
+        self._lin_idx = np.argwhere(cs.linear_mask)  # rows (stage-1, state)
+        tr = build_stage_transcription(self.model, h, s.dt_s, scheme=self.scheme, x_scale=cs.nlp_x_scale,
+                                       u_scale=cs.nlp_u_scale, memory_inputs=tuple(self._ird))
         self.tr = tr
-        ns = cs.n_soft
-        has_w = cs.window_state is not None
-        sig_w = ca.SX.sym("sigma_w", 2 if has_w else 0)
-        sig_s = ca.SX.sym("sigma_s", ns * h)
-        w = ca.vertcat(tr.w, sig_w, sig_s)
+        ns, has_w = cs.n_soft, cs.window_state is not None
+        nw = 1 if has_w else 0
+        sig_s = [ca.SX.sym(f"sigma_{k}", ns) for k in range(h + 1)]
+        sig_w = [ca.SX.sym(f"sigma_w_{k}", nw) for k in range(h + 1)]
+        extra_vars, extra_rows = [ca.SX(0, 1)], [ca.SX(0, 1)]
+        for k in range(1, h + 1):
+            # soft limits x + σ ≥ lower, x − σ ≤ upper: one slack for both sides (lower ≤ upper, so
+            # at most one side is violated and σ is its violation — the exact L1 penalty); the same
+            # for the window, whose rows are bounded only at its stage of the step
+            xk = tr.states[:, k]
+            soft = ca.vertcat(*[xk[int(i)] for i in cs.soft_states]) if ns else ca.SX(0, 1)
+            rows = [soft + sig_s[k], soft - sig_s[k]]
+            if has_w:
+                xw = xk[int(cs.window_state)]
+                rows += [xw + sig_w[k], xw - sig_w[k]]
+            extra_vars.append(ca.vertcat(sig_s[k], sig_w[k]))
+            extra_rows.append(ca.vertcat(*rows))
+        nlp = tr.assemble(extra_vars, extra_rows)
+        self.nlp = nlp
+        obj, p = self._objective(tr, sig_s, sig_w)
+        self._index(nlp, ns, nw)
+        if s.solver == "fatrop":
+            check_stage_separable(obj, nlp)
+        problem = {"x": nlp.w, "p": p, "f": obj, "g": nlp.g}
+        try:
+            if s.solver == "fatrop":
+                self.solver = ca.nlpsol("nmpc", "fatrop", problem, fatrop_options(s, nlp, warm=True))
+                self.solver_cold = ca.nlpsol("nmpc_cold", "fatrop", problem, fatrop_options(s, nlp, warm=False))
+            else:
+                self.solver = ca.nlpsol("nmpc", "ipopt", problem, ipopt_options(s, warm=True))
+                self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
+        except RuntimeError as exc:  # e.g. a structure FATROP cannot take
+            raise ControllerError(f"building the NMPC's {s.solver} solver failed: {exc}") from None
+        self._allocate(nlp)
+
+    def _objective(self, tr, sig_s, sig_w) -> tuple[ca.SX, ca.SX]:
+        """(objective, parameter vector) on the stage transcription."""
+        cs, h = self.structure, self.settings.horizon_steps
+        iq, ir, ird, lin_idx = self._iq, self._ir, self._ird, self._lin_idx
         x_k, u_k = tr.states[:, 1:], tr.inputs  # (nx, h), (nu, h)
-        iq = np.flatnonzero(cs.state_weight > 0)
-        ir = np.flatnonzero(cs.input_weight > 0)
-        ird = np.flatnonzero(cs.rate_weight > 0)
-        lin_idx = np.argwhere(cs.linear_mask)  # rows (stage-1, state)
         p_r = ca.SX.sym("r", len(iq) * h)
         p_ur = ca.SX.sym("ur", len(ir) * h)
-        p_up = ca.SX.sym("u_prev", len(ird))
         p_lin = ca.SX.sym("lin", len(lin_idx))
-        p_win = ca.SX.sym("window_stage", h if has_w else 0)  # one-hot: the window's active stage
-        p = ca.vertcat(p_r, p_ur, p_up, p_lin, p_win)
         obj = ca.SX(0.0)
         for n, i in enumerate(iq):
             obj += cs.state_weight[i] * ca.sumsqr(x_k[int(i), :].T - p_r[n * h:(n + 1) * h])
         for n, j in enumerate(ir):
             obj += cs.input_weight[j] * ca.sumsqr(u_k[int(j), :].T - p_ur[n * h:(n + 1) * h])
-        for n, j in enumerate(ird):
-            du = ca.vertcat(u_k[int(j), 0] - p_up[n], ca.diff(u_k[int(j), :].T))
-            obj += cs.rate_weight[j] * ca.sumsqr(du)
+        for n, j in enumerate(ird):  # u_k − u_{k−1} with m_0 = the previous input, m_k = u_{k−1}
+            obj += cs.rate_weight[j] * ca.sumsqr(u_k[int(j), :] - tr.memory[n, :h])
         for n, (k, i) in enumerate(lin_idx):
             obj += p_lin[n] * x_k[int(i), int(k)]
         if cs.nonlinear_term is not None:
             obj += cs.nonlinear_term(tr.states, tr.inputs)
-        if has_w:
-            obj += cs.window_weight * ca.sum1(sig_w)
-        for n in range(ns):
-            obj += cs.soft_weight[n] * ca.sum1(sig_s[n * h:(n + 1) * h])
-        # soft limits: lower − σ ≤ x ≤ upper + σ  →  x + σ ≥ lower,  x − σ ≤ upper (state-major)
-        soft_x = ca.vertcat(*[x_k[int(i), :].T for i in cs.soft_states]) if ns else ca.SX(0, 1)
-        g = [tr.defects, soft_x + sig_s, soft_x - sig_s]
-        if has_w:  # two rows: the state at the active stage (one-hot parameter) ± its slack
-            xw = ca.dot(p_win, x_k[int(cs.window_state), :].T)
-            g += [xw + sig_w[0], xw - sig_w[1]]
-        g = ca.vertcat(*g)
-        self._n_defects = tr.defects.shape[0]
-        self._iq, self._ir, self._ird, self._lin_idx = iq, ir, ird, lin_idx
-        nlp = {"x": w, "p": p, "f": obj, "g": g}
-        self.solver = ca.nlpsol("nmpc", "ipopt", nlp, ipopt_options(s, warm=True))
-        self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", nlp, ipopt_options(s, warm=False))
-        self._static_bounds(has_w, ns)
+        if cs.window_state is not None:
+            obj += cs.window_weight * ca.sum1(ca.vertcat(*sig_w[1:]))
+        for n in range(cs.n_soft):
+            obj += cs.soft_weight[n] * ca.sum1(ca.vertcat(*[s[n] for s in sig_s[1:]]))
+        return obj, ca.vertcat(p_r, p_ur, p_lin)
 
-    def _static_bounds(self, has_w: bool, ns: int) -> None:
-        """Bounds of w (the x_0 block is overwritten each step) and the fixed parts of g's bounds."""
+    def _index(self, nlp, ns: int, nw: int) -> None:
+        """Index arrays into w and g, used to write the step's numbers in place."""
+        nx = self.tr.n_states
+        ex = np.array([e for e in nlp.iextra[1:]]).reshape(len(nlp.iextra) - 1, ns + nw)
+        rows = np.array([r for r in nlp.grows[1:]]).reshape(len(nlp.grows) - 1, 2 * ns + 2 * nw)
+        self._ix, self._imem = nlp.ix[:, :nx], nlp.ix[:, nx:]
+        self._iu, self._ixi = nlp.iu, nlp.ixi
+        self._isl, self._iwin = ex[:, :ns], ex[:, ns:].ravel()
+        self._g_lo, self._g_hi = rows[:, :ns], rows[:, ns:2 * ns]
+        self._g_wlo, self._g_whi = (rows[:, 2 * ns], rows[:, 2 * ns + 1]) if nw else (None, None)
+        # the shift of the warm start: stage k takes stage k+1's values, the last stage keeps its own;
+        # slacks move with their stage, the last one starts at 0
+        stage_blocks = [(self._ix, True), (self._imem, True), (self._iu, True), (self._ixi, True),
+                        (self._isl, False)]
+        dst, src = [], []
+        for idx, keep_last in stage_blocks:
+            if idx.size == 0:
+                continue
+            dst.append(idx[:-1].ravel())
+            src.append(idx[1:].ravel())
+            if keep_last:
+                dst.append(idx[-1].ravel())
+                src.append(idx[-1].ravel())
+        self._shift_dst, self._shift_src = np.concatenate(dst), np.concatenate(src)
+        self._zero_on_shift = np.concatenate([self._isl[-1].ravel(), self._iwin.ravel()]).astype(int)
+
+    def _allocate(self, nlp) -> None:
+        """Bounds, parameters and warm-start arrays, allocated once and overwritten each step."""
         s, cs, tr = self.settings, self.structure, self.tr
         h = s.horizon_steps
-        lo = np.tile(cs.hard_lower, (h + 1, 1))
-        hi = np.tile(cs.hard_upper, (h + 1, 1))
-        u_lo = np.tile(cs.input_lower, (h, 1))
-        u_hi = np.tile(cs.input_upper, (h, 1))
-        lbw, ubw = tr.bounds(lo, hi, u_lo, u_hi)
-        n_sl = (2 if has_w else 0) + ns * h
-        self._lbw = np.concatenate([lbw, np.zeros(n_sl)])
-        self._ubw = np.concatenate([ubw, np.full(n_sl, np.inf)])
-        self._n_slack_w, self._n_w = (2 if has_w else 0), tr.w.shape[0]
-        ng = self._n_defects + 2 * ns * h + (2 if has_w else 0)
-        self._lbg = np.full(ng, -np.inf)
-        self._ubg = np.full(ng, np.inf)
-        self._lbg[:self._n_defects] = 0.0
-        self._ubg[:self._n_defects] = 0.0
-        self._w_prev = self._lam_x = self._lam_g = None
+        n_w, n_g = nlp.n_w, nlp.n_g
+        self._lbw, self._ubw = np.full(n_w, -np.inf), np.full(n_w, np.inf)
+        self._lbw[self._ix[1:]] = cs.hard_lower / tr.x_scale
+        self._ubw[self._ix[1:]] = cs.hard_upper / tr.x_scale
+        self._lbw[self._iu] = cs.input_lower / tr.u_scale
+        self._ubw[self._iu] = cs.input_upper / tr.u_scale
+        self._lbw[self._isl], self._lbw[self._iwin] = 0.0, 0.0
+        self._lbg, self._ubg = np.full(n_g, -np.inf), np.full(n_g, np.inf)
+        eq = np.flatnonzero(nlp.equality)
+        self._lbg[eq], self._ubg[eq] = 0.0, 0.0
+        self._win_stage = None  # the stage whose window rows are set
+        n_r, n_ur = len(self._iq) * h, len(self._ir) * h
+        self._p = np.zeros(n_r + n_ur + len(self._lin_idx))
+        self._p_r = self._p[:n_r].reshape(len(self._iq), h)  # views: written in place
+        self._p_ur = self._p[n_r:n_r + n_ur].reshape(len(self._ir), h)
+        self._p_lin = self._p[n_r + n_ur:]
+        self._w0 = np.zeros(n_w)
+        self._w_prev = np.zeros(n_w)
+        self._has_prev = False
+        self._lam_x = self._lam_g = None
+        self._args = {"x0": self._w0, "p": self._p, "lbx": self._lbw, "ubx": self._ubw,
+                      "lbg": self._lbg, "ubg": self._ubg}
+        self._mem_u_scale = tr.u_scale[self._ird]
 
-    def _initial_guess(self, x, data) -> np.ndarray:
-        h, tr = self.settings.horizon_steps, self.tr
-        ns = self.structure.n_soft
-        if self._w_prev is None:
-            states = data.guess_states.copy()
-            states += (x - states[0])  # shift the guess to the measured state
-            w = tr.pack(states, data.guess_inputs)
-            return np.concatenate([w, np.zeros(self._n_slack_w + ns * h)])
-        states, inputs = tr.unpack(self._w_prev[: self._n_w])
-        states = np.vstack([states[1:], states[-1]])
-        inputs = np.vstack([inputs[1:], inputs[-1]])
-        states[0] = x
-        w = tr.pack(states, inputs)
-        sl = self._w_prev[self._n_w + self._n_slack_w:].reshape(ns, h)
-        shifted = np.hstack([sl[:, 1:], np.zeros((ns, 1))]).ravel()
-        return np.concatenate([w, np.zeros(self._n_slack_w), shifted])
-
-    def _step_bounds(self, x, data):
-        """(lbw, ubw, lbg, ubg) of the step: x_0 fixed, soft limits and window of the moment."""
-        s, cs, tr = self.settings, self.structure, self.tr
-        h, nx, ns = s.horizon_steps, tr.n_states, cs.n_soft
-        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+    # -- step -----------------------------------------------------------------------------------
+    def _set_bounds(self, x, data) -> None:
+        """x_0 fixed, the memory's m_0, the soft limits and the window of the moment, in place."""
+        tr = self.tr
         xs = x / tr.x_scale
-        lbw[:nx] = xs
-        ubw[:nx] = xs
-        lbg, ubg = self._lbg.copy(), self._ubg.copy()
-        a = self._n_defects
-        lbg[a:a + ns * h] = data.soft_lower.T.ravel()
-        ubg[a + ns * h:a + 2 * ns * h] = data.soft_upper.T.ravel()
-        if cs.window_state is not None:
-            b = a + 2 * ns * h
-            lbg[b] = data.window_lower
-            ubg[b + 1] = data.window_upper
-        return lbw, ubw, lbg, ubg
+        self._lbw[self._ix[0]] = xs
+        self._ubw[self._ix[0]] = xs
+        if self._ird.size:
+            m0 = data.u_prev[self._ird] / self._mem_u_scale
+            self._lbw[self._imem[0]] = m0
+            self._ubw[self._imem[0]] = m0
+        self._lbg[self._g_lo] = data.soft_lower
+        self._ubg[self._g_hi] = data.soft_upper
+        if self._g_wlo is not None:
+            k = int(data.window_stage) - 1
+            if self._win_stage is not None and self._win_stage != k:
+                self._lbg[self._g_wlo[self._win_stage]] = -np.inf
+                self._ubg[self._g_whi[self._win_stage]] = np.inf
+            self._lbg[self._g_wlo[k]] = data.window_lower
+            self._ubg[self._g_whi[k]] = data.window_upper
+            self._win_stage = k
 
-    def _params(self, data) -> np.ndarray:
-        win = np.zeros(self.settings.horizon_steps if self.structure.window_state is not None else 0)
-        if win.size:
-            win[data.window_stage - 1] = 1.0
-        return np.concatenate([data.state_ref[:, self._iq].T.ravel(), data.input_ref[:, self._ir].T.ravel(),
-                               data.u_prev[self._ird],
-                               data.state_linear[self._lin_idx[:, 0], self._lin_idx[:, 1]]
-                               if len(self._lin_idx) else np.zeros(0), win])
+    def _set_params(self, data) -> None:
+        self._p_r[:] = data.state_ref[:, self._iq].T
+        self._p_ur[:] = data.input_ref[:, self._ir].T
+        if len(self._lin_idx):
+            self._p_lin[:] = data.state_linear[self._lin_idx[:, 0], self._lin_idx[:, 1]]
+
+    def _set_initial_guess(self, x, data) -> None:
+        tr, w0 = self.tr, self._w0
+        if not self._has_prev:  # the cost's guess, shifted to the measured state
+            states = data.guess_states + (x - data.guess_states[0])
+            w0[self._ix] = states / tr.x_scale
+            w0[self._iu] = data.guess_inputs / tr.u_scale
+            if self._ixi.size:
+                w0[self._ixi] = states[1:] / tr.x_scale
+            if self._ird.size:
+                w0[self._imem[0]] = data.u_prev[self._ird] / self._mem_u_scale
+                w0[self._imem[1:]] = data.guess_inputs[:, self._ird] / self._mem_u_scale
+            w0[self._isl] = 0.0
+            w0[self._iwin] = 0.0
+        else:
+            w0[self._shift_dst] = self._w_prev[self._shift_src]
+            w0[self._zero_on_shift] = 0.0
+        w0[self._ix[0]] = x / tr.x_scale
+        if self._ird.size:
+            w0[self._imem[0]] = data.u_prev[self._ird] / self._mem_u_scale
+
+    def _window_slack(self, w, data) -> list:
+        """``[below, above]``: how far the window's stage misses the window (its slack, by side)."""
+        if self._win_stage is None:
+            return []
+        k = self._win_stage
+        xw = w[self.nlp.ix[k + 1, int(self.structure.window_state)]] * self.tr.x_scale[int(self.structure.window_state)]
+        sigma = float(w[self._iwin[k]])
+        return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
         s, cs, tr = self.settings, self.structure, self.tr
-        h = s.horizon_steps
         data = self.cost.data(t_s, x, self._u_prev)
-        lbw, ubw, lbg, ubg = self._step_bounds(x, data)
-        w0 = self._initial_guess(x, data)
-        warm = self._lam_x is not None
-        args = {"x0": w0, "p": self._params(data), "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg}
-        if warm:
-            args.update(lam_x0=self._lam_x, lam_g0=self._lam_g)
-            sol = self.solver(**args)
-            stats = self.solver.stats()
+        self._set_bounds(x, data)
+        self._set_params(data)
+        self._set_initial_guess(x, data)
+        warm = self._has_prev
+        t_call = time.perf_counter()
+        if warm and s.solver == "ipopt":
+            sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
+            solver = self.solver
+        elif warm:
+            sol = self.solver(**self._args)
+            solver = self.solver
         else:
-            sol = self.solver_cold(**args)
-            stats = self.solver_cold.stats()
-        status = stats.get("return_status", "unknown")
-        success = status in ACCEPTED
+            sol = self.solver_cold(**self._args)
+            solver = self.solver_cold
+        t_call = time.perf_counter() - t_call
+        stats = solver.stats()
+        status, success = solver_status(s.solver, stats)
         w = np.asarray(sol["x"]).ravel()
-        states, inputs = tr.unpack(w[: self._n_w])
         if success:
-            self._w_prev = w
-            self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._w_prev[:] = w
+            self._has_prev = True
+            if s.solver == "ipopt":
+                self._lam_x = np.asarray(sol["lam_x"]).ravel()
+                self._lam_g = np.asarray(sol["lam_g"]).ravel()
         else:  # next step starts cold from the cost's guess
-            self._w_prev = self._lam_x = self._lam_g = None
+            self._has_prev = False
+            self._lam_x = self._lam_g = None
+        states = w[self._ix] * tr.x_scale
+        inputs = w[self._iu] * tr.u_scale
         u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
-        sl = w[self._n_w + self._n_slack_w:].reshape(cs.n_soft, h) if cs.n_soft else np.zeros((0, h))
         names = self.model.state_names
-        info = {"objective": float(sol["f"]), "warm": warm,
-                "slack_max": {names[i]: float(sl[n].max()) for n, i in enumerate(cs.soft_states)},
-                "window_slack": w[self._n_w:self._n_w + self._n_slack_w].tolist()}
+        sl = w[self._isl]  # (h, ns)
+        info = {"objective": float(sol["f"]), "warm": warm, "solver": s.solver,
+                "solver_time_s": t_call,
+                "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
+                "window_slack": self._window_slack(w, data)}
         rec = StepRecord(t_s, success, status, int(stats.get("iter_count", 0)),
                          time.perf_counter() - t0, states, inputs, info=info)
         return u, rec

@@ -60,8 +60,9 @@ from ..simulation import casadi_rk4_step
 
 SCHEMES = ("midpoint", "trapezoidal", "rk4", "euler")
 
-__all__ = ["SCHEMES", "Transcription", "build_transcription", "defect_function",
-           "discrete_defect_function"]
+__all__ = ["SCHEMES", "IMPLICIT_SCHEMES", "Transcription", "build_transcription", "defect_function",
+           "discrete_defect_function", "StageTranscription", "StageNLP", "build_stage_transcription",
+           "step_function"]
 
 
 def defect_function(f: ca.Function, dt_s: float, scheme: str = "midpoint",
@@ -250,3 +251,242 @@ def discrete_defect_function(model, dt_s: float) -> ca.Function:
     xn = ca.SX.sym("x_next", nx)
     u = ca.SX.sym("u", nu)
     return ca.Function("defect_discrete", [x, xn, u], [xn - f(x, u)], ["x", "x_next", "u"], ["defect"])
+
+
+# -- stage-wise transcription (structure-exploiting solvers) -------------------------------------
+#: Schemes whose step is implicit in x_{k+1}: the next state is lifted into the stage's controls.
+IMPLICIT_SCHEMES = ("midpoint", "trapezoidal")
+
+
+def step_function(model, dt_s: float, scheme: str = "midpoint", rk4_substeps: int = 5) -> ca.Function | None:
+    """Explicit one-step map ``F(x, u) -> x_next`` of an explicit scheme; None for an implicit one.
+
+    ``euler``: ``x + Δt·f(x, u)``; ``rk4``: ``rk4_substeps`` RK4 steps; a discrete model: its own
+    ``casadi_stepper``. The implicit schemes (:data:`IMPLICIT_SCHEMES`) have no such map.
+    """
+    if getattr(model, "kind", "continuous") == "discrete":
+        return model.casadi_stepper(dt_s)
+    if scheme in IMPLICIT_SCHEMES:
+        return None
+    f = model.casadi_rhs
+    if scheme == "rk4":
+        return casadi_rk4_step(f, dt_s, rk4_substeps)
+    if scheme != "euler":
+        raise UsageError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    x = ca.SX.sym("x", f.size1_in(0))
+    u = ca.SX.sym("u", f.size1_in(1))
+    return ca.Function("step_euler", [x, u], [x + dt_s * f(x, u)], ["x", "u"], ["x_next"])
+
+
+@dataclass(frozen=True, eq=False)
+class StageNLP:
+    """The decision vector and constraints of a :class:`StageTranscription`, in stage order.
+
+    Stage k holds the variables ``[x_k, u_k, ξ_k, extra_k]`` (``[x_N, extra_N]`` at the end) and
+    the constraint rows ``[gap_k, defect_k, rows_k]`` (``[rows_N]``): the gap-closing rows
+    ``x_{k+1} − ξ_k`` (or ``x_{k+1} − F(x_k, u_k)``) first, then the stage's own rows — the
+    layout of a structure-exploiting OCP solver (FATROP's ``N``, ``nx``, ``nu``, ``ng``).
+
+    Attributes
+    ----------
+    w, g : casadi.SX
+    equality : list of bool
+        Per row of ``g``: always an equality (gap-closing and defect rows); the other rows'
+        bounds are set per solve.
+    ix : ndarray of int (N + 1, n_x + n_memory)
+        Positions in ``w`` of the scaled stage states (the model's, then the input memory).
+    iu, ixi : ndarray of int (N, n_u), (N, n_ξ)
+    iextra : list of ndarray of int
+        Per stage, the positions of its extra variables (in the order given).
+    grows : list of ndarray of int
+        Per stage, the rows of its extra constraints.
+    nx, nu, ng : list of int (N + 1)
+        States, controls and non-dynamic rows per stage.
+    """
+
+    w: ca.SX
+    g: ca.SX
+    equality: list
+    ix: np.ndarray
+    iu: np.ndarray
+    ixi: np.ndarray
+    iextra: list
+    grows: list
+    nx: list
+    nu: list
+    ng: list
+
+    @property
+    def n_w(self) -> int:
+        return int(self.w.shape[0])
+
+    @property
+    def n_g(self) -> int:
+        return int(self.g.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class StageTranscription:
+    """The transcription of :func:`build_transcription` written stage by stage.
+
+    The defects are the same (the implicit midpoint rule by default); an implicit scheme's next
+    state is lifted into the stage's controls as ``ξ_k``, with the defect ``d(x_k, ξ_k, u_k) = 0``
+    as a stage equality and the explicit gap-closing row ``x_{k+1} − ξ_k = 0`` (unit coefficient,
+    as FATROP requires). Inputs listed in ``memory_inputs`` are also carried as states
+    ``m_{k+1} = u_k`` (``m_0`` = the input applied before), so that an input-rate cost
+    ``(u_k − m_k)²`` stays inside stage k.
+
+    Attributes
+    ----------
+    n_intervals : int
+    dt_s : float
+    scheme : str
+    state_names, input_names : tuple of str
+    memory_inputs : tuple of int
+    x, u, xi, m : list of casadi.SX
+        Scaled symbols per stage: states (N + 1), inputs (N), lifted next states (N; empty for
+        an explicit scheme), input memory (N + 1).
+    states, inputs, memory : casadi.SX
+        Physical (n_x, N + 1), (n_u, N), (n_memory, N + 1).
+    x_scale, u_scale : ndarray
+    """
+
+    n_intervals: int
+    dt_s: float
+    scheme: str
+    state_names: tuple
+    input_names: tuple
+    memory_inputs: tuple
+    x: list
+    u: list
+    xi: list
+    m: list
+    states: ca.SX
+    inputs: ca.SX
+    memory: ca.SX
+    x_scale: np.ndarray
+    u_scale: np.ndarray
+    _gap: list
+    _defect: list
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def lifted(self) -> bool:
+        """The next states are lifted (an implicit scheme)."""
+        return bool(self.xi) and self.xi[0].shape[0] > 0
+
+    def assemble(self, extra_vars=None, extra_rows=None) -> StageNLP:
+        """``w`` and ``g`` in stage order, with ``extra_vars[k]`` (SX columns: e.g. slacks) and
+        ``extra_rows[k]`` (the stage's other constraints, functions of stage-k variables only)."""
+        n = self.n_intervals
+        ev = list(extra_vars) if extra_vars is not None else [ca.SX(0, 1)] * (n + 1)
+        er = list(extra_rows) if extra_rows is not None else [ca.SX(0, 1)] * (n + 1)
+        if len(ev) != n + 1 or len(er) != n + 1:
+            raise UsageError(f"extra_vars and extra_rows need {n + 1} entries (one per stage)")
+        w_parts, g_parts, equality = [], [], []
+        ix, iu, ixi, iextra, grows = [], [], [], [], []
+        nxs, nus, ngs = [], [], []
+        pos = row = 0
+
+        def take(size):
+            nonlocal pos
+            idx = np.arange(pos, pos + size)
+            pos += size
+            return idx
+
+        for k in range(n + 1):
+            xk = ca.vertcat(self.x[k], self.m[k])
+            w_parts.append(xk)
+            ix.append(take(xk.shape[0]))
+            nu_k = 0
+            if k < n:
+                w_parts += [self.u[k], self.xi[k]]
+                iu.append(take(self.u[k].shape[0]))
+                ixi.append(take(self.xi[k].shape[0]))
+                nu_k += self.u[k].shape[0] + self.xi[k].shape[0]
+            w_parts.append(ev[k])
+            iextra.append(take(ev[k].shape[0]))
+            nu_k += ev[k].shape[0]
+            ng_k = er[k].shape[0]
+            if k < n:
+                gap, dfc = self._gap[k], self._defect[k]
+                g_parts += [gap, dfc]
+                equality += [True] * (gap.shape[0] + dfc.shape[0])
+                row += gap.shape[0] + dfc.shape[0]
+                ng_k += dfc.shape[0]
+            g_parts.append(er[k])
+            equality += [False] * er[k].shape[0]
+            grows.append(np.arange(row, row + er[k].shape[0]))
+            row += er[k].shape[0]
+            nxs.append(int(xk.shape[0]))
+            nus.append(int(nu_k))
+            ngs.append(int(ng_k))
+        return StageNLP(w=ca.vertcat(*w_parts), g=ca.vertcat(*g_parts), equality=equality,
+                        ix=np.array(ix), iu=np.array(iu).reshape(n, -1), ixi=np.array(ixi).reshape(n, -1),
+                        iextra=iextra, grows=grows, nx=nxs, nu=nus, ng=ngs)
+
+
+def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "midpoint",
+                              rk4_substeps: int = 5, x_scale=None, u_scale=None,
+                              memory_inputs: tuple = ()) -> StageTranscription:
+    """The stage-wise transcription of ``model`` (see :class:`StageTranscription`).
+
+    Parameters are those of :func:`build_transcription` (variables always scaled, by the model's
+    scales unless given), plus ``memory_inputs``: indices of inputs carried as states.
+
+    Examples
+    --------
+    >>> from sindyc_ev.dynamics import make_model
+    >>> tr = build_stage_transcription(make_model("general"), 10, 1.0)
+    >>> nlp = tr.assemble()
+    >>> nlp.w.shape, nlp.g.shape, nlp.nu[:2], nlp.ng[:2]
+    ((83, 1), (60, 1), [5, 5], [3, 3])
+    """
+    state_names, input_names = tuple(model.state_names), tuple(model.input_names)
+    if int(n_intervals) != n_intervals or n_intervals < 1:
+        raise UsageError(f"n_intervals must be a positive integer, got {n_intervals!r}")
+    if not dt_s > 0:
+        raise UsageError(f"dt_s must be > 0, got {dt_s!r}")
+    n, nx, nu = int(n_intervals), len(state_names), len(input_names)
+    scales = getattr(model, "scales", {})
+    xs = np.asarray(x_scale, dtype=float) if x_scale is not None else np.array([scales.get(s, 1.0) for s in state_names])
+    us = np.asarray(u_scale, dtype=float) if u_scale is not None else np.array([scales.get(s, 1.0) for s in input_names])
+    mem = tuple(int(j) for j in memory_inputs)
+    discrete = getattr(model, "kind", "continuous") == "discrete"
+    if discrete:
+        scheme = "discrete"
+    F = step_function(model, float(dt_s), scheme, rk4_substeps)
+    d = None if F is not None else defect_function(model.casadi_rhs, float(dt_s), scheme, rk4_substeps)
+    x = [ca.SX.sym(f"x_{k}", nx) for k in range(n + 1)]
+    m = [ca.SX.sym(f"m_{k}", len(mem)) for k in range(n + 1)]
+    u = [ca.SX.sym(f"u_{k}", nu) for k in range(n)]
+    xi = [ca.SX.sym(f"xi_{k}", nx if F is None else 0) for k in range(n)]
+    dx, du = ca.DM(xs), ca.DM(us)
+    inv_x = ca.DM(1.0 / xs)
+    mem_scale = ca.DM(us[list(mem)]) if mem else ca.DM(0, 1)
+    gap, defect = [], []
+    for k in range(n):
+        xk, uk = x[k] * dx, u[k] * du
+        if F is None:  # x_{k+1} − ξ_k, and d(x_k, ξ_k, u_k) = 0 in scaled units
+            g_x = x[k + 1] - xi[k]
+            defect.append(d(xk, xi[k] * dx, uk) * inv_x)
+        else:  # x_{k+1} − F(x_k, u_k)/scale: the unit coefficient on x_{k+1}, exactly
+            g_x = x[k + 1] - F(xk, uk) * inv_x
+            defect.append(ca.SX(0, 1))
+        # the memory is scaled as its input: the copy has unit coefficients
+        g_m = m[k + 1] - u[k][list(mem)] if mem else ca.SX(0, 1)
+        gap.append(ca.vertcat(g_x, g_m))
+    states = ca.horzcat(*x) * ca.repmat(dx, 1, n + 1)
+    inputs = ca.horzcat(*u) * ca.repmat(du, 1, n)
+    memory = ca.horzcat(*m) * ca.repmat(mem_scale, 1, n + 1) if mem else ca.SX(0, n + 1)
+    return StageTranscription(
+        n_intervals=n, dt_s=float(dt_s), scheme=scheme, state_names=state_names, input_names=input_names,
+        memory_inputs=mem, x=x, u=u, xi=xi, m=m, states=states, inputs=inputs, memory=memory,
+        x_scale=xs, u_scale=us, _gap=gap, _defect=defect)
