@@ -210,6 +210,7 @@ class Planner:
             model, self.n_intervals, self.dt_s, scheme=settings.discretisation,
             rk4_substeps=settings.rk4_substeps, scale_variables=settings.scale_variables)
         self._build_nlp()
+        self._reach = self._reachability()
         self._guess = self._initial_guess()
         self.build_time_s = time.perf_counter() - t0
 
@@ -266,38 +267,57 @@ class Planner:
         Explicit Euler over-estimates what the A-stable schemes can reach when
         the acceleration limits shrink in magnitude towards the target, so an
         empty interval proves infeasibility; a non-empty one proves nothing.
+        The whole recursion is one call of :meth:`_reachability` (the other states held
+        at ``x0``); the first empty interval is reported.
+        """
+        s, dt = self.settings, self.dt_s
+        lower, upper = self.band_lower_mps, self.band_upper_mps
+        x0 = np.asarray(x0, dtype=float)
+        data = np.vstack([lower[1:], upper[1:], np.tile(x0[:, None], (1, self.n_intervals))])
+        v_next, acc = (np.asarray(a) for a in self._reach(np.array([x0[self.sig.speed]] * 2), data))
+        empty = np.flatnonzero(v_next[0] > v_next[1] + 1e-9)
+        if not empty.size:
+            return
+        k = int(empty[0])
+        v_lo, v_hi = (v_next[:, k - 1] if k else np.array([x0[self.sig.speed]] * 2))
+        a_min, a_max = acc[:, k]
+        if lower[k + 1] > v_hi + dt * a_max:
+            why = (f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
+                   f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²")
+        else:
+            why = (f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
+                   f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²")
+        raise InfeasibleRequestError(
+            f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
+            f"{self.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
+            f"at t = {self.time_s[k]:g} s: it {why}")
+
+    def _reachability(self) -> ca.Function:
+        """``F(v0 (2,), [lower; upper; x0] (2 + n_x, N)) -> (v (2, N), a (2, N))``, built once.
+
+        Step k maps ``(v_lo, v_hi)`` to ``(max(v_lo + Δt·a_min, lower_{k+1}, 0),
+        min(v_hi + Δt·a_max, upper_{k+1}))`` with ``a_min``/``a_max`` the speed rates at full
+        braking / full traction (the model's ``casadi_rhs``; the other states at ``x0``);
+        ``mapaccum`` chains the N steps in one call.
         """
         m, s, sig = self.model, self.settings, self.sig
-        n, dt = self.n_intervals, self.dt_s
-        nu = len(m.input_names)
-        u_acc = np.zeros(nu)
-        u_brk = np.zeros(nu)
+        nx, nu, iv = len(m.state_names), len(m.input_names), sig.speed
+        u_acc, u_brk = np.zeros(nu), np.zeros(nu)
         u_acc[sig.traction] = s.max_force_n
         u_brk[sig.brake] = s.max_force_n
+        v = ca.SX.sym("v", 2)
+        d = ca.SX.sym("data", 2 + nx)
+        x = d[2:]
+
+        def with_speed(value):
+            return ca.vertcat(x[:iv], value, x[iv + 1:])
         f = m.casadi_rhs
-        x = np.array(x0, dtype=float)
-        iv = sig.speed
-        v_lo = v_hi = float(x0[iv])
-        lower, upper = self.band_lower_mps, self.band_upper_mps
-        for k in range(n):
-            x_hi, x_lo = x.copy(), x.copy()
-            x_hi[iv], x_lo[iv] = v_hi, v_lo
-            a_max = float(f(x_hi, u_acc)[iv])
-            a_min = float(f(x_lo, u_brk)[iv])
-            new_hi = min(v_hi + dt * a_max, upper[k + 1])
-            new_lo = max(v_lo + dt * a_min, lower[k + 1], 0.0)
-            if new_lo > new_hi + 1e-9:
-                if lower[k + 1] > v_hi + dt * a_max:
-                    why = (f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
-                           f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²")
-                else:
-                    why = (f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
-                           f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²")
-                raise InfeasibleRequestError(
-                    f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
-                    f"{self.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
-                    f"at t = {self.time_s[k]:g} s: it {why}")
-            v_lo, v_hi = new_lo, new_hi
+        a_min = f(with_speed(v[0]), ca.DM(u_brk))[iv]
+        a_max = f(with_speed(v[1]), ca.DM(u_acc))[iv]
+        v_next = ca.vertcat(ca.fmax(ca.fmax(v[0] + self.dt_s * a_min, d[0]), 0.0),
+                            ca.fmin(v[1] + self.dt_s * a_max, d[1]))
+        step = ca.Function("reach_step", [v, d], [v_next, ca.vertcat(a_min, a_max)])
+        return step.mapaccum("reach", self.n_intervals)
 
     # -- NLP ----------------------------------------------------------------------------------
     def _vehicle_terms(self, tr: Transcription) -> dict:

@@ -116,6 +116,9 @@ class Transcription:
         Dynamics defects divided by the state scales; constrain to 0.
     x_scale, u_scale : ndarray
         Physical = scale × scaled.
+    defect_fn : casadi.Function, optional
+        ``w -> defects``, built once with the transcription (what :meth:`defect_values`
+        evaluates; built on first use when not given).
     """
 
     n_intervals: int
@@ -129,6 +132,7 @@ class Transcription:
     defects: ca.SX
     x_scale: np.ndarray
     u_scale: np.ndarray
+    defect_fn: ca.Function | None = None
 
     @property
     def n_states(self) -> int:
@@ -178,9 +182,9 @@ class Transcription:
 
     def defect_values(self, states, inputs) -> np.ndarray:
         """Defects in physical units, shape (N, n_x), for numeric trajectories."""
-        if "_defect_fn" not in self.__dict__:
-            object.__setattr__(self, "_defect_fn", ca.Function("d", [self.w], [self.defects]))
-        d = np.asarray(self._defect_fn(self.pack(states, inputs))).reshape(self.n_intervals, self.n_states)
+        if self.defect_fn is None:  # a transcription made by hand: built on first use
+            object.__setattr__(self, "defect_fn", ca.Function("defects", [self.w], [self.defects]))
+        d = np.asarray(self.defect_fn(self.pack(states, inputs))).reshape(self.n_intervals, self.n_states)
         return d * self.x_scale
 
 
@@ -240,7 +244,7 @@ def build_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "
     return Transcription(
         n_intervals=n, dt_s=float(dt_s), scheme=scheme, state_names=state_names,
         input_names=input_names, w=w, states=states, inputs=inputs, defects=defects,
-        x_scale=x_scale, u_scale=u_scale)
+        x_scale=x_scale, u_scale=u_scale, defect_fn=ca.Function("defects", [w], [defects]))
 
 
 def discrete_defect_function(model, dt_s: float) -> ca.Function:
