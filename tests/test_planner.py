@@ -289,3 +289,70 @@ def test_cli_failed_solve_writes_nothing(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert re.search("Maximum_Iterations_Exceeded.*nothing was written", err) and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def _scalar_reachability(planner, x0):
+    """The reachability check as it was before it became one CasADi call: two model calls per
+    interval; returns the error message, or None when every interval is reachable."""
+    m, s, sig = planner.model, planner.settings, planner.sig
+    u_acc, u_brk = np.zeros(len(m.input_names)), np.zeros(len(m.input_names))
+    u_acc[sig.traction] = u_brk[sig.brake] = s.max_force_n
+    x, iv, dt = np.array(x0, dtype=float), sig.speed, planner.dt_s
+    v_lo = v_hi = float(x0[iv])
+    lower, upper = planner.band_lower_mps, planner.band_upper_mps
+    for k in range(planner.n_intervals):
+        x_hi, x_lo = x.copy(), x.copy()
+        x_hi[iv], x_lo[iv] = v_hi, v_lo
+        a_max = float(m.casadi_rhs(x_hi, u_acc)[iv])
+        a_min = float(m.casadi_rhs(x_lo, u_brk)[iv])
+        new_hi = min(v_hi + dt * a_max, upper[k + 1])
+        new_lo = max(v_lo + dt * a_min, lower[k + 1], 0.0)
+        if new_lo > new_hi + 1e-9:
+            if lower[k + 1] > v_hi + dt * a_max:
+                why = (f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
+                       f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²")
+            else:
+                why = (f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
+                       f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²")
+            return (f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
+                    f"{planner.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
+                    f"at t = {planner.time_s[k]:g} s: it {why}")
+        v_lo, v_hi = new_lo, new_hi
+    return None
+
+
+def _hard_stop_cycle():
+    t = np.arange(0.0, 61.0)
+    v = np.where(t <= 40, 0.5 * t, np.maximum(20.0 - 7.0 * (t - 40), 0.0))
+    return DriveCycle("hard_stop", t, v)
+
+
+@pytest.mark.parametrize("model_name,cycle,force", [
+    ("general", CYCLE, 15000.0), ("thermal", CYCLE, 15000.0),  # feasible
+    ("general", CYCLE, 300.0),  # traction cannot follow the band
+    ("general", _hard_stop_cycle(), 2000.0),  # braking cannot follow the band
+    ("thermal", _hard_stop_cycle(), 2500.0)])
+def test_vectorised_reachability_gives_the_scalar_verdicts(model_name, cycle, force):
+    model = make_model(model_name)
+    planner = Planner(model, cycle, PlannerSettings(max_force_n=force))
+    for x0 in (model.default_x0(), model.default_x0(soc_pct=50.0)):
+        expected = _scalar_reachability(planner, x0)
+        if expected is None:
+            planner._check_reachable_speeds(x0)  # no error
+        else:
+            with pytest.raises(InfeasibleRequestError) as err:
+                planner._check_reachable_speeds(x0)
+            assert str(err.value) == expected
+    if force < 15000.0:
+        assert expected is not None  # the infeasible cases are infeasible
+
+
+def test_defect_values_equal_the_defects_of_w(general):
+    """The defect function built once with the transcription evaluates the transcription's defects."""
+    import casadi as ca
+
+    model, planner, result = general
+    tr = planner.transcription
+    ref = np.asarray(ca.Function("d", [tr.w], [tr.defects])(tr.pack(result.states, result.inputs)))
+    np.testing.assert_array_equal(tr.defect_values(result.states, result.inputs),
+                                  ref.reshape(tr.n_intervals, tr.n_states) * tr.x_scale)

@@ -1,0 +1,212 @@
+"""NMPC on FATROP against IPOPT on the same stage-wise NLP: the same optimum, failures reported."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from sindyc_ev.closed_loop import run_closed_loop, step_plant
+from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
+from sindyc_ev.control import nmpc as nmpc_module
+from sindyc_ev.control.costs import CostStructure
+from sindyc_ev.control.economic import EconomicCost
+from sindyc_ev.control.nmpc import fatrop_status, solver_status
+from sindyc_ev.control.planner import Planner
+from sindyc_ev.control.transcription import build_stage_transcription, build_transcription
+from sindyc_ev.cycles import load_cycle
+from sindyc_ev.dynamics import make_model
+from sindyc_ev.errors import ControllerError, ParameterError
+from sindyc_ev.road import nominal_road, perturbed_road
+from sindyc_ev.systems import make_system
+
+pytestmark = pytest.mark.skipif(not ca.has_nlpsol("fatrop"), reason="CasADi without the fatrop plugin")
+
+
+@pytest.fixture(scope="module")
+def ev():
+    model = make_model("general")
+    cycle = load_cycle("ftp75").head(200)
+    plan = Planner(model, cycle).plan(model.default_x0())
+    return model, plan.to_trajectory(), nominal_road(cycle), perturbed_road(cycle, 3)
+
+
+def _pair(model, plan, road, **kw):
+    return [NMPC(model, settings=MPCSettings(solver=s, **kw)).setup(plan, road) for s in ("ipopt", "fatrop")]
+
+
+@pytest.mark.parametrize("horizon", [10, 20])
+def test_fatrop_and_ipopt_reach_the_same_optimum(ev, horizon):
+    """Same step, same state, same NLP: the first input within a few N, the objective within 1e-6."""
+    model, plan, _, road = ev
+    ipopt, fatrop = _pair(model, plan, road, horizon_steps=horizon)
+    x = plan.states[0].copy()
+    for k in range(40):  # cold first step, then warm-started steps along IPOPT's closed loop
+        u_i, rec_i = ipopt.step(x, float(k))
+        u_f, rec_f = fatrop.step(x, float(k))
+        assert rec_i.success and rec_f.success, (k, rec_i.status, rec_f.status)
+        assert rec_f.status == "Success" and rec_f.info["solver"] == "fatrop"
+        j_i, j_f = rec_i.info["objective"], rec_f.info["objective"]
+        assert abs(j_f - j_i) <= 1e-6 * max(abs(j_i), 1.0), (k, j_i, j_f)
+        assert np.max(np.abs(u_f - u_i)) < 5.0, (k, u_i, u_f)  # N, of forces up to 15 kN
+        np.testing.assert_allclose(rec_f.predicted_states[:, 1], rec_i.predicted_states[:, 1], atol=1e-2)
+        x = step_plant(model, x, u_i, 1.0, 10)
+
+
+def test_closed_loops_on_fatrop_and_ipopt_agree(ev):
+    """The closed loops of both solvers: energies within 0.05 %, the same band violations."""
+    model, plan, road, _ = ev
+    res = [run_closed_loop(c, model, plan, road, progress=False, duration_s=150)
+           for c in _pair(model, plan, road, horizon_steps=15)]
+    e_i, e_f = (r.metrics["battery_energy_wh"] for r in res)
+    assert abs(e_f / e_i - 1.0) < 5e-4, (e_i, e_f)
+    assert res[0].metrics["band_violations"] == res[1].metrics["band_violations"]
+    assert res[0].metrics["fallback_steps"] == res[1].metrics["fallback_steps"] == 0
+
+
+def test_a_fatrop_failure_is_a_failed_step_and_the_loop_falls_back(ev):
+    model, plan, road, _ = ev
+    ctrl = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=10, max_iter=1)).setup(plan, road)
+    u, rec = ctrl.step(plan.states[0], 0.0)
+    assert not rec.success and rec.status == "MaxIterExceeded"
+    assert not ctrl._has_prev  # the next step starts cold
+    res = run_closed_loop(ctrl, model, plan, road, progress=False, duration_s=5)
+    assert res.metrics["fallback_steps"] == 5 and all(r.fallback for r in res.records)
+
+
+def test_solver_status_maps_both_solvers_alike():
+    assert solver_status("fatrop", {"return_status": 0}) == ("Success", True)
+    assert solver_status("fatrop", {"return_status": 3}) == ("StopAtAcceptablePoint", True)
+    assert solver_status("fatrop", {"return_status": 1}) == ("MaxIterExceeded", False)
+    assert solver_status("fatrop", {"return_status": 4}) == ("LocalInfeasibility", False)
+    assert solver_status("fatrop", {"return_status": -1}) == ("Exception", False)
+    assert fatrop_status({"return_status": 42}) == "fatrop_code_42"
+    assert solver_status("ipopt", {"return_status": "Solve_Succeeded"}) == ("Solve_Succeeded", True)
+    assert solver_status("ipopt", {"return_status": "Solved_To_Acceptable_Level"})[1]
+    assert solver_status("ipopt", {"return_status": "Maximum_Iterations_Exceeded"})[1] is False
+
+
+def test_tracking_with_rate_weights_on_fatrop_equals_ipopt(monkeypatch):
+    """An input-rate weight couples u_k and u_{k-1}: carried as a state, FATROP still solves it.
+
+    IPOPT runs without its gradient-based objective scaling here: with the slack weight 1e4 it
+    scales the objective by 1e-2 and stops 4e-6 (relative) above the optimum at tol 1e-8;
+    unscaled, both agree to 1e-15 on the cold first step and to 3e-7 on the warm-started ones.
+    """
+    orig = nmpc_module.ipopt_options
+    monkeypatch.setattr(nmpc_module, "ipopt_options",
+                        lambda s, warm: {**orig(s, warm), "ipopt.nlp_scaling_method": "none"})
+    pend = make_system("pendulum")
+    ctrls = [NMPC(pend, TrackingCost(Reference.constant({"theta_rad": 0.5}, 3.0), rate_weights={"torque_nm": 0.5}),
+                  MPCSettings(horizon_steps=15, dt_s=0.1, solver=solver, tol=1e-8)).setup()
+             for solver in ("ipopt", "fatrop")]
+    x = np.zeros(2)
+    for k in range(30):  # both from the same state, along IPOPT's closed loop
+        (u_a, rec_a), (u_b, rec_b) = (c.step(x, 0.1 * k) for c in ctrls)
+        assert rec_a.success and rec_b.success
+        j_a, j_b = rec_a.info["objective"], rec_b.info["objective"]
+        # near the set point the objective falls to 0.03: compared with the problem's scale (j ≈ 1.9
+        # on the first step), 1e-6 absolute is the stopping tolerances' level
+        assert abs(j_b - j_a) <= 1e-6 * max(abs(j_a), 1.0), (k, j_a, j_b)
+        np.testing.assert_allclose(u_b, u_a, atol=1e-4)
+        x = step_plant(pend, x, u_a, 0.1, 10)
+
+
+def test_a_cost_coupling_two_stages_is_refused_for_fatrop():
+    pend = make_system("pendulum")
+
+    class Coupled(TrackingCost):
+        def bind(self, model, settings):
+            cs = super().bind(model, settings)
+            return CostStructure(**{**cs.__dict__, "nonlinear_term": lambda x, u: ca.sumsqr(x[0, 0] - x[0, -1])})
+
+    cost = Coupled(Reference.constant({"theta_rad": 0.5}, 3.0))
+    with pytest.raises(ControllerError, match="couples two stages"):
+        NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="fatrop")).setup()
+    NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="ipopt")).setup()  # IPOPT takes it
+
+
+def test_auto_structure_detection_finds_the_stages(ev, monkeypatch):
+    """FATROP's own detection from the Jacobian and the equality flags gives the manual structure."""
+    model, plan, road, _ = ev
+    manual = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=8)).setup(plan, road)
+    orig = nmpc_module.fatrop_options
+
+    def auto(settings, nlp, warm):
+        opts = {k: v for k, v in orig(settings, nlp, warm).items() if k not in ("N", "nx", "nu", "ng")}
+        return {**opts, "structure_detection": "auto", "equality": list(nlp.equality)}
+    monkeypatch.setattr(nmpc_module, "fatrop_options", auto)
+    detected = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=8)).setup(plan, road)
+    stats = []
+    for c in (manual, detected):
+        u, rec = c.step(plan.states[0], 0.0)
+        assert rec.success
+        stats.append(c.solver_cold.stats())
+    for key in ("N", "nx", "nu", "ng"):
+        assert stats[0][key] == stats[1][key], key
+    assert stats[0]["nx"] == manual.nlp.nx and stats[0]["nu"] == manual.nlp.nu
+
+
+@pytest.mark.parametrize("scheme", ["midpoint", "trapezoidal", "euler", "rk4"])
+def test_stage_transcription_has_the_defects_of_the_interleaved_one(scheme):
+    """On any trajectory whose lifted next states are the next states, the stage-wise rows are the
+    interleaved transcription's defects (the implicit schemes) or equivalent to them (explicit)."""
+    model = make_model("general")
+    n, rng = 6, np.random.default_rng(0)
+    ref = build_transcription(model, n, 1.0, scheme=scheme)
+    tr = build_stage_transcription(model, n, 1.0, scheme=scheme)
+    nlp = tr.assemble()
+    x = np.column_stack([np.cumsum(rng.uniform(5, 10, n + 1)), rng.uniform(1, 20, n + 1),
+                         90 - np.cumsum(rng.uniform(0, 0.01, n + 1))])
+    u = rng.uniform(0, 3000, (n, 2))
+    w = np.zeros(nlp.n_w)
+    w[nlp.ix] = x / tr.x_scale
+    w[nlp.iu] = u / tr.u_scale
+    g = np.asarray(ca.Function("g", [nlp.w], [nlp.g])(w)).ravel()
+    d_ref = ref.defect_values(x, u) / tr.x_scale  # scaled, (n, nx)
+    if tr.lifted:
+        w[nlp.ixi] = x[1:] / tr.x_scale
+        g = np.asarray(ca.Function("g", [nlp.w], [nlp.g])(w)).ravel()
+        gap = g[np.arange(n)[:, None] * 2 * 3 + np.arange(3)]
+        defect = g[np.arange(n)[:, None] * 2 * 3 + 3 + np.arange(3)]
+        np.testing.assert_allclose(gap, 0.0, atol=1e-15)
+        np.testing.assert_allclose(defect, d_ref, rtol=1e-12, atol=1e-12)
+    else:  # x_{k+1} − F(x_k, u_k) is the defect of an explicit scheme
+        np.testing.assert_allclose(g.reshape(n, 3), d_ref, rtol=1e-10, atol=1e-12)
+    assert sum(nlp.nx) + sum(nlp.nu) == nlp.n_w and len(nlp.equality) == nlp.n_g
+
+
+def test_settings_solver_is_validated_and_serialised():
+    assert MPCSettings().to_dict()["solver"] == MPCSettings.solver
+    assert MPCSettings(solver="fatrop", band_margin_mps=(0.1, 0.2), horizon_steps=2).to_dict()["band_margin_mps"] \
+        == [0.1, 0.2]
+    with pytest.raises(ParameterError, match="solver"):
+        MPCSettings(solver="snopt")
+
+
+def test_cli_solver_flag(tmp_path):
+    import argparse
+
+    from sindyc_ev.cli import mpc, track
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    mpc.register(sub)
+    track.register(sub)
+    a = sub.choices["mpc"].parse_args(["--controller", "nmpc", "--solver", "fatrop", "--out", str(tmp_path)])
+    assert a.solver == "fatrop"
+    a = sub.choices["mpc"].parse_args(["--controller", "nmpc", "--out", str(tmp_path)])
+    assert a.solver == MPCSettings.solver
+    a = sub.choices["track"].parse_args(["--controller", "nmpc", "--reference", "r.csv", "--solver", "ipopt",
+                                         "--out", str(tmp_path)])
+    assert a.solver == "ipopt"
+    with pytest.raises(SystemExit):
+        sub.choices["mpc"].parse_args(["--controller", "nmpc", "--solver", "snopt", "--out", str(tmp_path)])
+
+
+def test_economic_cost_reuse_between_solvers(ev):
+    """One EconomicCost object bound by both controllers gives both the same numbers."""
+    model, plan, road, _ = ev
+    cost = EconomicCost(plan, road)
+    recs = []
+    for solver in ("ipopt", "fatrop"):
+        c = NMPC(model, cost, MPCSettings(solver=solver, horizon_steps=10)).setup()
+        recs.append(c.step(plan.states[0], 0.0)[1])
+    assert abs(recs[0].info["objective"] - recs[1].info["objective"]) <= 1e-6 * abs(recs[0].info["objective"])
