@@ -86,8 +86,8 @@ class MPCSettings:
         Solver tolerance: IPOPT's ``tol``; OSQP's ``eps_abs`` = ``eps_rel`` = 100 × ``tol``
         (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`).
     solver : {"ipopt", "fatrop"}, default="ipopt"
-        NLP solver of the NMPC (:data:`NMPC_SOLVERS`); both solve the same NLP to the same
-        optimum (see docs/control.md). The QP controllers ignore it.
+        NLP solver of the NMPC; both solve the same stage-wise NLP to the same optimum
+        (docs/control.md). The QP controllers ignore it.
     """
 
     horizon_steps: int = 20
