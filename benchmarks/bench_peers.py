@@ -306,6 +306,7 @@ def main(argv=None) -> None:
     out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
                        "casadi": ca.__version__, "do_mpc": dompc_version, "threads": 1},
            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
+           "sindyc_ev": str(Path(sys.modules["sindyc_ev"].__file__).parent),
            "steps": n_steps, "repeats": args.repeats, "before_commit": args.before, "horizons": {}}
     for h in (int(v) for v in args.horizons.split(",")):
         rows = [closed_loops(plant, plan, road, h, before, with_dompc, n_steps) for _ in range(args.repeats)]

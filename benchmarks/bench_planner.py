@@ -5,14 +5,23 @@ table and saves ``benchmarks/results/planner.json`` (``--results PATH``: elsewhe
 smoke run with ``--quick --repeats 1``). The headline cases cover every registered vehicle
 system (``SYSTEMS.names("vehicle")``). Targets (issue #4): FTP-75 general ``energy`` median
 solve < 2 s, thermal < 10 s, saving >= 10 %, |gap to DP| <= 0.5 %.
+
+The overhead section (``--only overhead``: that section alone, saved to
+``benchmarks/results/planner_overhead.json``) times ``plan()`` on FTP-75 and IPOPT's own share
+of it, today's planner beside the one of ``--before`` (loaded from ``git show`` under another
+module name), alternating in one process with BLAS threads pinned to 1. Targets (issue 16):
+``plan()`` <= 0.75 x before, IPOPT's share >= 85 %, the energy unchanged (1e-6 relative).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -28,6 +37,10 @@ from sindyc_ev.simulation import simulate
 from sindyc_ev.systems import SYSTEMS, make_system
 
 OUT = Path(__file__).resolve().parent / "results" / "planner.json"
+OUT_OVERHEAD = Path(__file__).resolve().parent / "results" / "planner_overhead.json"
+ROOT = Path(__file__).resolve().parents[1]
+#: The branch's starting commit (the planner before issue 16's work).
+BEFORE = "9774bda"
 #: Models of the every-cycle study (a chosen subset of SYSTEMS.names("vehicle")).
 CYCLE_STUDY_MODELS = ("general", "thermal")
 
@@ -76,6 +89,71 @@ def case(model_name, cycle_name, settings=None, repeats=1, head=None):
     return row, r
 
 
+def _module_at(commit: str, module: str, rename: dict | None = None):
+    """``sindyc_ev.control.<module>`` at ``commit``, importable as ``sindyc_ev.control._before_<module>``."""
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:sindyc_ev/control/{module}.py"],
+                         check=True, capture_output=True, text=True).stdout
+    for old, new in (rename or {}).items():
+        src = src.replace(old, new)
+    name = f"sindyc_ev.control._before_{module}"
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    mod.__package__ = "sindyc_ev.control"
+    sys.modules[name] = mod
+    exec(compile(src, f"{commit}:{module}.py", "exec"), mod.__dict__)
+    return mod
+
+
+def overhead_before_after(commit: str, repeats: int) -> dict:
+    """plan() on FTP-75 (general, energy) and IPOPT's share, before and now, alternating."""
+    from threadpoolctl import threadpool_limits
+
+    from sindyc_ev.control import planner as now
+
+    threadpool_limits(1)
+    _module_at(commit, "transcription")
+    before = _module_at(commit, "planner", {"from .transcription import": "from ._before_transcription import"})
+    model, cycle = make_system("general"), load_cycle("ftp75")
+    x0 = model.default_x0()
+    planners = {"before": before.Planner(model, cycle), "now": now.Planner(model, cycle)}
+    walls = {k: [] for k in planners}
+    ipopt = {k: [] for k in planners}
+    results = {}
+    for _ in range(repeats):
+        for k, p in planners.items():
+            t0 = time.perf_counter()
+            r = p.plan(x0)
+            walls[k].append(time.perf_counter() - t0)
+            ipopt[k].append(r.solve_time_s)
+            results[k] = r
+    out = {"commit_before": commit, "repeats": repeats, "sindyc_ev_now": now.__file__}
+    for k in planners:
+        w, s = statistics.median(walls[k]), statistics.median(ipopt[k])
+        out[k] = {"plan_wall_s_median": w, "ipopt_s_median": s,
+                  "ipopt_share_median": statistics.median(a / b for a, b in zip(ipopt[k], walls[k])),
+                  "outside_ipopt_s_median": statistics.median(b - a for a, b in zip(ipopt[k], walls[k])),
+                  "plan_wall_s": walls[k], "battery_energy_wh": results[k].battery_energy_wh,
+                  "iterations": results[k].iterations}
+    e0, e1 = out["before"]["battery_energy_wh"], out["now"]["battery_energy_wh"]
+    ratio = out["now"]["plan_wall_s_median"] / out["before"]["plan_wall_s_median"]
+    out["energy_rel_diff"] = abs(e1 / e0 - 1.0)
+    out["states_max_abs_diff"] = float(np.max(np.abs(results["now"].states - results["before"].states)))
+    out["targets"] = {
+        "plan_wall_vs_before": {"value": ratio, "target": "<= 0.75", "met": ratio <= 0.75},
+        "ipopt_share": {"value": out["now"]["ipopt_share_median"], "target": ">= 0.85",
+                        "met": out["now"]["ipopt_share_median"] >= 0.85},
+        "energy_rel_diff": {"value": out["energy_rel_diff"], "target": "<= 1e-6",
+                            "met": out["energy_rel_diff"] <= 1e-6}}
+    for k in planners:
+        m = out[k]
+        print(f"{k:7s} plan() {m['plan_wall_s_median']:.3f} s, IPOPT {m['ipopt_s_median']:.3f} s "
+              f"({100 * m['ipopt_share_median']:.1f} %), outside IPOPT {m['outside_ipopt_s_median']:.3f} s, "
+              f"{m['iterations']} it, E = {m['battery_energy_wh']:.6f} Wh")
+    for k, v in out["targets"].items():
+        print(f"{k:22s} {v['value']:.4g}  target {v['target']:8s} {'met' if v['met'] else 'NOT met'}")
+    return out
+
+
 def failed_row(model_name, cycle_name, settings, head, exc, wall):
     return {"cycle": f"{cycle_name}[:{head}]" if head else cycle_name, "model": model_name,
             "objective": settings.objective, "discretisation": settings.discretisation,
@@ -87,12 +165,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip the slow studies")
-    ap.add_argument("--results", type=Path, default=OUT,
-                    help="where to save the JSON results (default: benchmarks/results/planner.json)")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="where to save the JSON results (default: benchmarks/results/planner.json, "
+                         "planner_overhead.json with --only overhead)")
+    ap.add_argument("--only", choices=("overhead",), default=None, help="run one section only")
+    ap.add_argument("--before", default=BEFORE, help=f"commit of the planner before (default {BEFORE})")
+    ap.add_argument("--overhead-repeats", type=int, default=7)
     args = ap.parse_args(argv)
     out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "casadi": casadi.__version__, "python": platform.python_version()},
            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    print("== plan() overhead, FTP-75 general energy: before and now, alternating ==")
+    out["overhead"] = overhead_before_after(args.before, args.overhead_repeats)
+    if args.only == "overhead":
+        path = args.results or OUT_OVERHEAD
+        write_json(path, out)
+        print(f"saved {path}")
+        return
+    args.results = args.results or OUT
 
     print("== FTP-75 headline cases ==")
     head_rows = []
