@@ -20,7 +20,11 @@ stays inside one stage. The NLP is built a single time in :meth:`NMPC.setup`; ea
 state (as bounds of x_0), the soft limits and the window (as bounds of their rows),
 the references and linear terms (parameters), the warm start (the previous primal
 solution shifted by one stage; IPOPT also takes the multipliers as they were,
-FATROP's CasADi interface takes primal values only).
+FATROP's CasADi interface takes primal values only). A warm-started solve that fails
+is solved once more from the cost's guess (``info["cold_retry"]``, measured: one
+step of FTP-75 at H = 10, where FATROP's barrier started at μ = 1e-4 stalls); a step
+whose solve still fails is reported failed (``success=False``), and the closed loop
+falls back and counts it.
 """
 
 from __future__ import annotations
@@ -335,6 +339,18 @@ class NMPC(Controller):
         sigma = float(w[self._iwin[k]])
         return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
+    def _call(self, warm: bool):
+        """One solve from the arrays in place: (solution, stats, call wall time)."""
+        t0 = time.perf_counter()
+        if warm and self.settings.solver == "ipopt":
+            sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
+        elif warm:
+            sol = self.solver(**self._args)
+        else:
+            sol = self.solver_cold(**self._args)
+        wall = time.perf_counter() - t0
+        return sol, (self.solver if warm else self.solver_cold).stats(), wall
+
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
         s, cs, tr = self.settings, self.structure, self.tr
@@ -343,19 +359,15 @@ class NMPC(Controller):
         self._set_params(data)
         self._set_initial_guess(x, data)
         warm = self._has_prev
-        t_call = time.perf_counter()
-        if warm and s.solver == "ipopt":
-            sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
-            solver = self.solver
-        elif warm:
-            sol = self.solver(**self._args)
-            solver = self.solver
-        else:
-            sol = self.solver_cold(**self._args)
-            solver = self.solver_cold
-        t_call = time.perf_counter() - t_call
-        stats = solver.stats()
+        sol, stats, t_call = self._call(warm)
         status, success = solver_status(s.solver, stats)
+        iterations, retried = int(stats.get("iter_count", 0)), False
+        if warm and not success:  # a warm start that failed: once more, cold from the cost's guess
+            self._has_prev, retried = False, True
+            self._set_initial_guess(x, data)
+            sol, stats, t_cold = self._call(False)
+            status, success = solver_status(s.solver, stats)
+            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
         w = np.asarray(sol["x"]).ravel()
         if success:
             self._w_prev[:] = w
@@ -371,10 +383,9 @@ class NMPC(Controller):
         u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
         names = self.model.state_names
         sl = w[self._isl]  # (h, ns)
-        info = {"objective": float(sol["f"]), "warm": warm, "solver": s.solver,
+        info = {"objective": float(sol["f"]), "warm": warm, "solver": s.solver, "cold_retry": retried,
                 "solver_time_s": t_call,
                 "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
                 "window_slack": self._window_slack(w, data)}
-        rec = StepRecord(t_s, success, status, int(stats.get("iter_count", 0)),
-                         time.perf_counter() - t0, states, inputs, info=info)
+        rec = StepRecord(t_s, success, status, iterations, time.perf_counter() - t0, states, inputs, info=info)
         return u, rec
