@@ -29,6 +29,7 @@ do-mpc must not become a dependency of the package: install it into a separate e
 
     python -m venv /tmp/benchvenv && /tmp/benchvenv/bin/pip install -e .[bench]
     /tmp/benchvenv/bin/python benchmarks/bench_peers.py [--horizons 10,20,40,80] [--repeats 2]
+    /tmp/benchvenv/bin/python benchmarks/bench_peers.py --cycles-only   # every shipped cycle, H = 20
 
 Without do-mpc the other controllers are still measured (said in the output).
 """
@@ -59,6 +60,7 @@ from sindyc_ev.systems import make_system
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "peers.json"
+OUT_CYCLES = ROOT / "benchmarks" / "results" / "peers_cycles.json"
 #: The branch's starting commit (the NMPC before issue 16's work).
 BEFORE = "9774bda"
 RELAXED = 1e6  # bound of a relaxed soft row in do-mpc (it takes no infinite parameter)
@@ -277,17 +279,56 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
+def cycles_check(before, horizon: int = 20) -> dict:
+    """FATROP, IPOPT and today's NMPC in closed loop on every shipped cycle (nominal road):
+    energies and band violations side by side (no do-mpc)."""
+    from sindyc_ev.cycles import CYCLE_NAMES
+
+    plant = make_system("general")
+    rows = {}
+    for name in CYCLE_NAMES:
+        cycle = load_cycle(name)
+        plan = plan_trip(plant, cycle).to_trajectory()
+        road = make_road(cycle, None)
+        n_steps = int(round(road.time_s[-1] - road.time_s[0]))
+        res = closed_loops(plant, plan, road, horizon, before, False, n_steps)
+        row = {k: {"battery_energy_wh": v["battery_energy_wh"], "band_violations": v["band_violations"],
+                   "max_band_violation_mps": v["max_band_violation_mps"], "failed_steps": v["failed_steps"],
+                   "median_ms": float(np.median(v["step_ms"]))} for k, v in res.items()}
+        e_i = row["ipopt"]["battery_energy_wh"]
+        row["fatrop_vs_ipopt_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"] / e_i - 1.0)
+        if "ipopt_before" in row:
+            row["fatrop_vs_before_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"]
+                                                          / row["ipopt_before"]["battery_energy_wh"] - 1.0)
+        rows[name] = row
+        print(f"{name:7s} " + "  ".join(f"{k} {v['battery_energy_wh']:.3f} Wh ({v['band_violations']} viol, "
+                                        f"{v['failed_steps']} failed, {v['median_ms']:.2f} ms)"
+                                        for k, v in row.items() if isinstance(v, dict))
+              + f"  fatrop vs ipopt {row['fatrop_vs_ipopt_energy_pct']:+.4f} %")
+    return rows
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", default="10,20,40,80")
     ap.add_argument("--repeats", type=int, default=2, help="closed loops per horizon (default 2)")
     ap.add_argument("--duration", type=float, default=None, help="only the first S seconds of FTP-75")
     ap.add_argument("--before", default=BEFORE, help=f"commit of today's NMPC (default {BEFORE})")
-    ap.add_argument("--results", type=Path, default=OUT)
+    ap.add_argument("--results", type=Path, default=None,
+                    help="default benchmarks/results/peers.json (peers_cycles.json with --cycles-only)")
+    ap.add_argument("--cycles-only", action="store_true",
+                    help="only FATROP vs IPOPT vs today's NMPC in closed loop on every shipped cycle, H = 20")
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
+    if args.cycles_only:
+        out = {"machine": {"platform": platform.platform(), "casadi": ca.__version__, "threads": 1},
+               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "horizon": 20,
+               "cycles": cycles_check(load_before(args.before))}
+        write_json(args.results or OUT_CYCLES, out)
+        print(f"saved {args.results or OUT_CYCLES}")
+        return
     try:
         import do_mpc  # noqa: F401
 
@@ -342,8 +383,8 @@ def main(argv=None) -> None:
     for h, t in targets.items():
         for k, v in t.items():
             print(f"H = {h:3s} {k:28s} {v['value']:8.3f}  target {v['target']:12s} {'met' if v['met'] else 'NOT met'}")
-    write_json(args.results, out)
-    print(f"saved {args.results}")
+    write_json(args.results or OUT, out)
+    print(f"saved {args.results or OUT}")
 
 
 if __name__ == "__main__":

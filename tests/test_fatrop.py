@@ -73,6 +73,8 @@ def test_a_fatrop_failure_is_a_failed_step_and_the_loop_falls_back(ev):
 
 
 def test_solver_status_maps_both_solvers_alike():
+    assert solver_status("fatrop", {"return_status": 1, "fatrop": {"return_flag": 2}}) == ("StopAtTinyStep", False)
+    assert solver_status("fatrop", {"return_status": 0, "fatrop": {"return_flag": 0}}) == ("Success", True)
     assert solver_status("fatrop", {"return_status": 0}) == ("Success", True)
     assert solver_status("fatrop", {"return_status": 3}) == ("StopAtAcceptablePoint", True)
     assert solver_status("fatrop", {"return_status": 1}) == ("MaxIterExceeded", False)

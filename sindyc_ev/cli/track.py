@@ -47,7 +47,7 @@ def register(sub) -> None:
     p.add_argument("--dt", type=float, default=None,
                    help="controller step in s (default: the surrogate's, else the reference's sample time)")
     p.add_argument("--tol", type=float, default=TRACK_TOL,
-                   help=f"solver tolerance (IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
+                   help=f"solver tolerance (FATROP/IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
                         "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")

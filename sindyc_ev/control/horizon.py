@@ -86,8 +86,10 @@ class MPCSettings:
         Solver tolerance: IPOPT's ``tol``; OSQP's ``eps_abs`` = ``eps_rel`` = 100 × ``tol``
         (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`).
     solver : {"ipopt", "fatrop"}, default="ipopt"
-        NLP solver of the NMPC; both solve the same stage-wise NLP to the same optimum
-        (docs/control.md). The QP controllers ignore it.
+        NLP solver of the NMPC. Both solve the same stage-wise NLP and reach the same optimum
+        where both converge (tested); FATROP takes a third to a half of IPOPT's time but stops
+        at tiny steps on some degenerate stand-still problems from a poor first guess, so IPOPT
+        stays the default (docs/control.md). The QP controllers ignore it.
     """
 
     horizon_steps: int = 20

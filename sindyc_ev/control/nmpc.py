@@ -80,8 +80,12 @@ def fatrop_options(settings: MPCSettings, nlp, warm: bool) -> dict:
 
 
 def fatrop_status(stats: dict) -> str:
-    """FATROP's return flag as a name (``"fatrop_code_<n>"`` for a code outside :data:`FATROP_FLAGS`)."""
-    code = stats.get("return_status", stats.get("fatrop", {}).get("return_flag"))
+    """FATROP's return flag as a name (``"fatrop_code_<n>"`` for a code outside :data:`FATROP_FLAGS`).
+
+    The flag is ``stats["fatrop"]["return_flag"]``; CasADi's own ``return_status`` is only 0
+    (success) or non-zero, used when the flag is missing.
+    """
+    code = (stats.get("fatrop") or {}).get("return_flag", stats.get("return_status"))
     try:
         code = int(code)
     except (TypeError, ValueError):

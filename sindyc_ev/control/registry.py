@@ -59,8 +59,9 @@ def _ltv_robust(model, cost=None, settings=None):
 
 #: ``factory(model, cost=None, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
-CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"), description="NMPC, IPOPT on the implicit-midpoint transcription",
-                prediction="true", linear_model=False, robust=False, solver="IPOPT")
+CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
+                description="NMPC on the stage-wise implicit-midpoint transcription, IPOPT (or FATROP: --solver)",
+                prediction="true", linear_model=False, robust=False, solver="IPOPT/FATROP")
 CONTROLLERS.add("qp", _imported("qp_mpc", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
 CONTROLLERS.add("qp-osqp", _imported("qp_mpc", "OSQPMPC"), description="the same QP given to OSQP directly",
