@@ -174,6 +174,12 @@ def test_stage_transcription_has_the_defects_of_the_interleaved_one(scheme):
     else:  # x_{k+1} − F(x_k, u_k) is the defect of an explicit scheme
         np.testing.assert_allclose(g.reshape(n, 3), d_ref, rtol=1e-10, atol=1e-12)
     assert sum(nlp.nx) + sum(nlp.nu) == nlp.n_w and len(nlp.equality) == nlp.n_g
+    plain = build_stage_transcription(model, n, 1.0, scheme=scheme, lift=False).assemble()  # IPOPT's
+    w = np.zeros(plain.n_w)
+    w[plain.ix] = x / tr.x_scale
+    w[plain.iu] = u / tr.u_scale
+    g = np.asarray(ca.Function("g", [plain.w], [plain.g])(w)).ravel()
+    np.testing.assert_allclose(g.reshape(n, 3), d_ref, rtol=1e-10, atol=1e-12)
 
 
 def test_settings_solver_is_validated_and_serialised():

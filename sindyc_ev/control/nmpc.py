@@ -10,7 +10,9 @@ the soft limits of x_k, the distance window's rows). Every soft limit keeps its
 exact L1 penalty with per-stage slacks as stage controls, the last stage's band
 and distance window included. That is the layout of an optimal-control problem,
 which FATROP (CasADi's ``fatrop`` plugin, an interior-point method with a Riccati
-recursion) exploits; IPOPT solves the identical NLP (the reference).
+recursion) exploits. IPOPT (the reference) solves the same problem in the same
+order without the lifting (the defect ``d(x_k, x_{k+1}, u_k)`` links the stages:
+fewer variables; measured as fast as the NMPC before the stage-wise layout).
 
 The cost and constraints come from a :class:`~sindyc_ev.control.costs.HorizonCost`
 (the EV's economic cost by default, or a tracking cost); an input-rate weight
@@ -170,7 +172,8 @@ class NMPC(Controller):
         self._ird = np.flatnonzero(cs.rate_weight > 0)
         self._lin_idx = np.argwhere(cs.linear_mask)  # rows (stage-1, state)
         tr = build_stage_transcription(self.model, h, s.dt_s, scheme=self.scheme, x_scale=cs.nlp_x_scale,
-                                       u_scale=cs.nlp_u_scale, memory_inputs=tuple(self._ird))
+                                       u_scale=cs.nlp_u_scale, memory_inputs=tuple(self._ird),
+                                       lift=s.solver == "fatrop")
         self.tr = tr
         ns, has_w = cs.n_soft, cs.window_state is not None
         nw = 1 if has_w else 0

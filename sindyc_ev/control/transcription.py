@@ -439,11 +439,14 @@ class StageTranscription:
 
 def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "midpoint",
                               rk4_substeps: int = 5, x_scale=None, u_scale=None,
-                              memory_inputs: tuple = ()) -> StageTranscription:
+                              memory_inputs: tuple = (), lift: bool = True) -> StageTranscription:
     """The stage-wise transcription of ``model`` (see :class:`StageTranscription`).
 
     Parameters are those of :func:`build_transcription` (variables always scaled, by the model's
-    scales unless given), plus ``memory_inputs``: indices of inputs carried as states.
+    scales unless given), plus ``memory_inputs``: indices of inputs carried as states, and
+    ``lift``: lift an implicit scheme's next state (FATROP needs it); without, the rows between
+    stages are the defects ``d(x_k, x_{k+1}, u_k)`` themselves (a general NLP solver's choice:
+    fewer variables).
 
     Examples
     --------
@@ -468,19 +471,23 @@ def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: s
         scheme = "discrete"
     F = step_function(model, float(dt_s), scheme, rk4_substeps)
     d = None if F is not None else defect_function(model.casadi_rhs, float(dt_s), scheme, rk4_substeps)
+    lifted = F is None and lift
     x = [ca.SX.sym(f"x_{k}", nx) for k in range(n + 1)]
     m = [ca.SX.sym(f"m_{k}", len(mem)) for k in range(n + 1)]
     u = [ca.SX.sym(f"u_{k}", nu) for k in range(n)]
-    xi = [ca.SX.sym(f"xi_{k}", nx if F is None else 0) for k in range(n)]
+    xi = [ca.SX.sym(f"xi_{k}", nx if lifted else 0) for k in range(n)]
     dx, du = ca.DM(xs), ca.DM(us)
     inv_x = ca.DM(1.0 / xs)
     mem_scale = ca.DM(us[list(mem)]) if mem else ca.DM(0, 1)
     gap, defect = [], []
     for k in range(n):
         xk, uk = x[k] * dx, u[k] * du
-        if F is None:  # x_{k+1} − ξ_k, and d(x_k, ξ_k, u_k) = 0 in scaled units
+        if lifted:  # x_{k+1} − ξ_k, and d(x_k, ξ_k, u_k) = 0 in scaled units
             g_x = x[k + 1] - xi[k]
             defect.append(d(xk, xi[k] * dx, uk) * inv_x)
+        elif F is None:  # the defect itself links the stages
+            g_x = d(xk, x[k + 1] * dx, uk) * inv_x
+            defect.append(ca.SX(0, 1))
         else:  # x_{k+1} − F(x_k, u_k)/scale: the unit coefficient on x_{k+1}, exactly
             g_x = x[k + 1] - F(xk, uk) * inv_x
             defect.append(ca.SX(0, 1))
