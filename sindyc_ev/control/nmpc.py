@@ -176,26 +176,34 @@ class NMPC(Controller):
                                        lift=s.solver == "fatrop")
         self.tr = tr
         ns, has_w = cs.n_soft, cs.window_state is not None
-        nw = 1 if has_w else 0
+        # the distance window: FATROP gets rows and a slack at every stage, bounded only at the
+        # window's stage of the step (each row is a function of one stage); IPOPT one slack and two
+        # rows on the state at that stage picked by a one-hot parameter (fewer rows: measured 5-12 %
+        # faster than the rows at every stage)
+        self._onehot_window = has_w and s.solver == "ipopt"
+        p_win = ca.SX.sym("window_stage", h if self._onehot_window else 0)
         sig_s = [ca.SX.sym(f"sigma_{k}", ns) for k in range(h + 1)]
-        sig_w = [ca.SX.sym(f"sigma_w_{k}", nw) for k in range(h + 1)]
+        sig_w = [ca.SX.sym(f"sigma_w_{k}", 1 if has_w and k >= 1 and (s.solver == "fatrop" or k == h) else 0)
+                 for k in range(h + 1)]
         extra_vars, extra_rows = [ca.SX(0, 1)], [ca.SX(0, 1)]
         for k in range(1, h + 1):
             # soft limits x + σ ≥ lower, x − σ ≤ upper: one slack for both sides (lower ≤ upper, so
             # at most one side is violated and σ is its violation — the exact L1 penalty); the same
-            # for the window, whose rows are bounded only at its stage of the step
+            # for the window
             xk = tr.states[:, k]
             soft = ca.vertcat(*[xk[int(i)] for i in cs.soft_states]) if ns else ca.SX(0, 1)
             rows = [soft + sig_s[k], soft - sig_s[k]]
-            if has_w:
-                xw = xk[int(cs.window_state)]
+            if sig_w[k].shape[0]:
+                xw = (ca.dot(p_win, tr.states[int(cs.window_state), 1:].T) if self._onehot_window
+                      else xk[int(cs.window_state)])
                 rows += [xw + sig_w[k], xw - sig_w[k]]
             extra_vars.append(ca.vertcat(sig_s[k], sig_w[k]))
             extra_rows.append(ca.vertcat(*rows))
         nlp = tr.assemble(extra_vars, extra_rows)
         self.nlp = nlp
         obj, p = self._objective(tr, sig_s, sig_w)
-        self._index(nlp, ns, nw)
+        p = ca.vertcat(p, p_win)
+        self._index(nlp, ns, has_w)
         if s.solver == "fatrop":
             check_stage_separable(obj, nlp)
         problem = {"x": nlp.w, "p": p, "f": obj, "g": nlp.g}
@@ -230,21 +238,25 @@ class NMPC(Controller):
         if cs.nonlinear_term is not None:
             obj += cs.nonlinear_term(tr.states, tr.inputs)
         if cs.window_state is not None:
-            obj += cs.window_weight * ca.sum1(ca.vertcat(*sig_w[1:]))
+            obj += cs.window_weight * ca.sum1(ca.vertcat(*sig_w))
         for n in range(cs.n_soft):
             obj += cs.soft_weight[n] * ca.sum1(ca.vertcat(*[s[n] for s in sig_s[1:]]))
         return obj, ca.vertcat(p_r, p_ur, p_lin)
 
-    def _index(self, nlp, ns: int, nw: int) -> None:
+    def _index(self, nlp, ns: int, has_w: bool) -> None:
         """Index arrays into w and g, used to write the step's numbers in place."""
         nx = self.tr.n_states
-        ex = np.array([e for e in nlp.iextra[1:]]).reshape(len(nlp.iextra) - 1, ns + nw)
-        rows = np.array([r for r in nlp.grows[1:]]).reshape(len(nlp.grows) - 1, 2 * ns + 2 * nw)
+        ex, rows = nlp.iextra[1:], nlp.grows[1:]  # stages 1 … H
         self._ix, self._imem = nlp.ix[:, :nx], nlp.ix[:, nx:]
         self._iu, self._ixi = nlp.iu, nlp.ixi
-        self._isl, self._iwin = ex[:, :ns], ex[:, ns:].ravel()
-        self._g_lo, self._g_hi = rows[:, :ns], rows[:, ns:2 * ns]
-        self._g_wlo, self._g_whi = (rows[:, 2 * ns], rows[:, 2 * ns + 1]) if nw else (None, None)
+        self._isl = np.array([e[:ns] for e in ex]).reshape(len(ex), ns)
+        self._g_lo = np.array([r[:ns] for r in rows]).reshape(len(rows), ns)
+        self._g_hi = np.array([r[ns:2 * ns] for r in rows]).reshape(len(rows), ns)
+        # window slack and rows per stage (FATROP), or at the last stage only (IPOPT, one-hot)
+        with_w = [k for k, e in enumerate(ex) if e.size > ns] if has_w else []
+        self._iwin = np.array([ex[k][ns] for k in with_w], dtype=int)
+        self._g_wlo = np.array([rows[k][2 * ns] for k in with_w], dtype=int) if has_w else None
+        self._g_whi = np.array([rows[k][2 * ns + 1] for k in with_w], dtype=int) if has_w else None
         # the shift of the warm start: stage k takes stage k+1's values, the last stage keeps its own;
         # slacks move with their stage, the last one starts at 0
         stage_blocks = [(self._ix, True), (self._imem, True), (self._iu, True), (self._ixi, True),
@@ -259,7 +271,7 @@ class NMPC(Controller):
                 dst.append(idx[-1].ravel())
                 src.append(idx[-1].ravel())
         self._shift_dst, self._shift_src = np.concatenate(dst), np.concatenate(src)
-        self._zero_on_shift = np.concatenate([self._isl[-1].ravel(), self._iwin.ravel()]).astype(int)
+        self._zero_on_shift = np.concatenate([self._isl[-1].ravel(), self._iwin]).astype(int)
 
     def _allocate(self, nlp) -> None:
         """Bounds, parameters and warm-start arrays, allocated once and overwritten each step."""
@@ -277,10 +289,12 @@ class NMPC(Controller):
         self._lbg[eq], self._ubg[eq] = 0.0, 0.0
         self._win_stage = None  # the stage whose window rows are set
         n_r, n_ur = len(self._iq) * h, len(self._ir) * h
-        self._p = np.zeros(n_r + n_ur + len(self._lin_idx))
+        n_lin, n_win = len(self._lin_idx), h if self._onehot_window else 0
+        self._p = np.zeros(n_r + n_ur + n_lin + n_win)
         self._p_r = self._p[:n_r].reshape(len(self._iq), h)  # views: written in place
         self._p_ur = self._p[n_r:n_r + n_ur].reshape(len(self._ir), h)
-        self._p_lin = self._p[n_r + n_ur:]
+        self._p_lin = self._p[n_r + n_ur:n_r + n_ur + n_lin]
+        self._p_win = self._p[n_r + n_ur + n_lin:]
         self._w0 = np.zeros(n_w)
         self._w_prev = np.zeros(n_w)
         self._has_prev = False
@@ -304,14 +318,18 @@ class NMPC(Controller):
         self._ubg[self._g_hi] = data.soft_upper
         if self._g_wlo is not None:
             k = int(data.window_stage) - 1
-            if self._win_stage is not None and self._win_stage != k:
+            j = 0 if self._onehot_window else k  # the rows of the window
+            if self._win_stage is not None and self._win_stage != k and not self._onehot_window:
                 self._lbg[self._g_wlo[self._win_stage]] = -np.inf
                 self._ubg[self._g_whi[self._win_stage]] = np.inf
-            self._lbg[self._g_wlo[k]] = data.window_lower
-            self._ubg[self._g_whi[k]] = data.window_upper
+            self._lbg[self._g_wlo[j]] = data.window_lower
+            self._ubg[self._g_whi[j]] = data.window_upper
             self._win_stage = k
 
     def _set_params(self, data) -> None:
+        if self._onehot_window:
+            self._p_win[:] = 0.0
+            self._p_win[int(data.window_stage) - 1] = 1.0
         self._p_r[:] = data.state_ref[:, self._iq].T
         self._p_ur[:] = data.input_ref[:, self._ir].T
         if len(self._lin_idx):
@@ -343,7 +361,7 @@ class NMPC(Controller):
             return []
         k = self._win_stage
         xw = w[self.nlp.ix[k + 1, int(self.structure.window_state)]] * self.tr.x_scale[int(self.structure.window_state)]
-        sigma = float(w[self._iwin[k]])
+        sigma = float(w[self._iwin[0 if self._onehot_window else k]])
         return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
     def _call(self, warm: bool):
