@@ -8,7 +8,7 @@ import time
 from ._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
                       system_of)
 
-__all__ = ["register", "run", "add_scenario_args", "scenario_of", "write_runs", "add_qp_solver"]
+__all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs", "add_qp_solver"]
 
 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
@@ -33,6 +33,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="drive only the first S seconds")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps of 1 s (default 20)")
     add_qp_solver(p)
+    add_solver(p)
     p.add_argument("--road-seed", type=int, default=None,
                    help="seed of the perturbed road (default: the nominal road = the cycle)")
     p.add_argument("--road-deviation", type=float, default=1.0,
@@ -69,6 +70,16 @@ def report_failures(command: str, runs) -> int:
     return 1 if failed else 0
 
 
+def add_solver(p: argparse.ArgumentParser) -> None:
+    """``--solver``: the NLP solver of the ``nmpc`` controller (the QP controllers ignore it)."""
+    from ..control.horizon import NMPC_SOLVERS, MPCSettings
+
+    default = MPCSettings.solver
+    p.add_argument("--solver", choices=NMPC_SOLVERS, default=default,
+                   help=f"NLP solver of the nmpc controller: fatrop (structure-exploiting) or ipopt (the "
+                        f"reference); both reach the same optimum (default {default})")
+
+
 def scenario_of(args):
     """Check every input, then plan; returns (plant, plan, road, settings, noise)."""
     from ..control.horizon import MPCSettings
@@ -81,7 +92,8 @@ def scenario_of(args):
     check_scenario_args(args)  # --road-deviation, --duration, seeds: before any work (cli/_common.py)
     check_output(args.out, args.force)  # before any work
     health_of(args)  # the criteria are checked before any work too
-    settings = MPCSettings(horizon_steps=args.horizon, qp_solver=args.qp_solver, jit=args.jit)
+    settings = MPCSettings(horizon_steps=args.horizon, qp_solver=args.qp_solver, jit=args.jit,
+                           solver=getattr(args, "solver", MPCSettings.solver))
     plant = system_of(args)
     noise = parse_noise(args.noise, plant)
     cycle = load_cycle(args.cycle, resample=args.resample)

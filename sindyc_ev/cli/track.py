@@ -26,7 +26,7 @@ TRACK_TOL = 1e-7
 
 def register(sub) -> None:
     from ..control.registry import CONTROLLERS
-    from .mpc import add_qp_solver
+    from .mpc import add_qp_solver, add_solver
 
     p = sub.add_parser("track", help="drive any system to a reference (tracking MPC, closed loop)",
                        description="Run a receding-horizon controller with a tracking cost on the true system "
@@ -44,10 +44,11 @@ def register(sub) -> None:
     p.add_argument("--limits", default=None, help="soft state limits beyond the system's, e.g. predator=10:")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
     add_qp_solver(p)
+    add_solver(p)
     p.add_argument("--dt", type=float, default=None,
                    help="controller step in s (default: the surrogate's, else the reference's sample time)")
     p.add_argument("--tol", type=float, default=TRACK_TOL,
-                   help=f"solver tolerance (IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
+                   help=f"solver tolerance (FATROP/IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
                         "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
@@ -156,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
     settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
-                           jit=args.jit)
+                           jit=args.jit, solver=args.solver)
     cost.bind(system, settings)  # check the names before any identification
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:

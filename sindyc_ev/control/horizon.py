@@ -10,16 +10,19 @@ where the trip ends (``distance_stage``), not at the end of the horizon.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS"]
+__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS", "NMPC_SOLVERS"]
 
 #: QP back ends of the LTV-QP controllers (``MPCSettings.qp_solver``).
 QP_SOLVERS = ("osqp", "daqp")
+#: NLP solvers of the NMPC (the same stage-wise NLP): FATROP exploits its optimal-control
+#: structure, IPOPT is the general-purpose reference.
+NMPC_SOLVERS = ("ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,11 @@ class MPCSettings:
         setup, with CasADi's JIT and the system's C compiler (about 0.5 s per controller; the
         same numbers, the linearisation about 8× faster). Off by default: it needs a compiler at
         run time.
+    solver : {"ipopt", "fatrop"}, default="ipopt"
+        NLP solver of the NMPC. Both solve the same stage-wise NLP and reach the same optimum
+        where both converge (tested); FATROP takes a third to a half of IPOPT's time but stops
+        at tiny steps on some degenerate stand-still problems from a poor first guess, so IPOPT
+        stays the default (docs/control.md). The QP controllers ignore it.
     """
 
     horizon_steps: int = 20
@@ -121,12 +129,15 @@ class MPCSettings:
     tol: float = 1e-6
     qp_solver: str = "osqp"
     jit: bool = False
+    solver: str = "ipopt"
 
     def __post_init__(self) -> None:
         if not isinstance(self.jit, bool):
             raise ParameterError(f"jit must be a bool, got {self.jit!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        if self.solver not in NMPC_SOLVERS:
+            raise ParameterError(f"solver must be one of {', '.join(NMPC_SOLVERS)}, got {self.solver!r}")
         if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) \
                 or self.horizon_steps < 2:
             raise ParameterError(f"horizon_steps must be an integer >= 2, got {self.horizon_steps!r}")
@@ -154,6 +165,10 @@ class MPCSettings:
                                  f"(one per stage) or empty, got {m!r}")
         if not self.min_temp_c < self.max_temp_c:
             raise ParameterError(f"min_temp_c must be < max_temp_c, got {self.min_temp_c}, {self.max_temp_c}")
+
+    def to_dict(self) -> dict:
+        """Plain dictionary (JSON-serialisable; the margins as lists)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
 
 
 @dataclass(frozen=True)
