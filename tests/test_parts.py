@@ -745,7 +745,7 @@ def test_zoh_discretise_double_integrator_and_pure_integrator():
 class _NoSolverOSQP(OSQPMPC):
     """The OSQP controller's whole formulation, with the solver setup replaced by a record of its data."""
 
-    def _setup_solver(self, amat, q, lo, up):
+    def _setup_solver(self, amat, q, lo, up, *stage_matrices):
         self.setup_data = (amat, q, lo, up)
 
 
