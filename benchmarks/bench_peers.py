@@ -37,7 +37,6 @@ Without do-mpc the other controllers are still measured (said in the output).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import platform
 import subprocess
@@ -49,6 +48,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import step_plant
 from sindyc_ev.control.economic import EconomicCost
 from sindyc_ev.control.horizon import MPCSettings
@@ -70,18 +70,10 @@ RELAXED = 1e6  # bound of a relaxed soft row in do-mpc (it takes no infinite par
 def load_before(commit: str):
     """The NMPC module at ``commit``, importable beside the current one (None without git)."""
     try:
-        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:sindyc_ev/control/nmpc.py"],
-                             check=True, capture_output=True, text=True).stdout
+        return control_module_at(commit, "nmpc")
     except (OSError, subprocess.CalledProcessError) as exc:
         print(f"no NMPC at {commit} ({exc}); ipopt_before skipped")
         return None
-    name = "sindyc_ev.control._nmpc_before"
-    spec = importlib.util.spec_from_loader(name, loader=None)
-    mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "sindyc_ev.control"
-    sys.modules[name] = mod
-    exec(compile(src, f"{commit}:sindyc_ev/control/nmpc.py", "exec"), mod.__dict__)
-    return mod
 
 
 # -- do-mpc -------------------------------------------------------------------------------------

@@ -16,18 +16,16 @@ module name), alternating in one process with BLAS threads pinned to 1. Targets 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import platform
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import casadi
 import numpy as np
 
+from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.control import Planner, PlannerSettings
 from sindyc_ev.control.baseline import drive_cycle_exactly
 from sindyc_ev.control.dp_reference import dp_energy_reference
@@ -91,17 +89,7 @@ def case(model_name, cycle_name, settings=None, repeats=1, head=None):
 
 def _module_at(commit: str, module: str, rename: dict | None = None):
     """``sindyc_ev.control.<module>`` at ``commit``, importable as ``sindyc_ev.control._before_<module>``."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:sindyc_ev/control/{module}.py"],
-                         check=True, capture_output=True, text=True).stdout
-    for old, new in (rename or {}).items():
-        src = src.replace(old, new)
-    name = f"sindyc_ev.control._before_{module}"
-    spec = importlib.util.spec_from_loader(name, loader=None)
-    mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "sindyc_ev.control"
-    sys.modules[name] = mod
-    exec(compile(src, f"{commit}:{module}.py", "exec"), mod.__dict__)
-    return mod
+    return control_module_at(commit, module, rename)
 
 
 def overhead_before_after(commit: str, repeats: int) -> dict:

@@ -36,8 +36,6 @@ import json
 import platform
 import shutil
 import statistics
-import subprocess
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -47,6 +45,7 @@ import osqp
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
+from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import accept_step, closed_loop_metrics, fallback_input, step_plant
 from sindyc_ev.control.base import StepRecord
 from sindyc_ev.control.horizon import MPCSettings
@@ -67,15 +66,7 @@ OTHER_CYCLES = ("udds", "hwfet", "us06", "wltc3b")
 def load_baseline(rev: str):
     """``sindyc_ev/control/qp_mpc.py`` at ``rev`` as a module of this package (its relative imports
     resolve to today's costs, settings and base classes, which the QP work did not change)."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:sindyc_ev/control/qp_mpc.py"], check=True,
-                         capture_output=True, text=True).stdout
-    name = "sindyc_ev.control._qp_mpc_baseline"
-    spec = importlib.util.spec_from_loader(name, loader=None)
-    mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "sindyc_ev.control"
-    sys.modules[name] = mod
-    exec(compile(src, f"{rev}:sindyc_ev/control/qp_mpc.py", "exec"), mod.__dict__)
-    return mod
+    return control_module_at(rev, "qp_mpc")
 
 
 # -- controllers in lock step ---------------------------------------------------------------------------
