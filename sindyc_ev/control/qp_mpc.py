@@ -312,6 +312,8 @@ class _QPBase(Controller):
         h, nx, ns = self.lay.h, self.lay.nx, self.structure.n_soft
         self._q, self._lo, self._up = self.q0.copy(), self.l0.copy(), self.u0.copy()
         self._xr, self._x0s = np.empty(nx), np.empty(nx)
+        self._guess, self._guess_xr = np.zeros(self.lay.n), np.empty(nx)  # OSQP's warm start (slacks 0)
+        self._y_guess = np.empty(self.m)
         self._lo_dyn = self._lo[self.r_dyn:self.r_xbox].reshape(h, nx)  # views into l and u
         self._up_dyn = self._up[self.r_dyn:self.r_xbox].reshape(h, nx)
         self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
@@ -417,25 +419,28 @@ class _QPBase(Controller):
         us = z[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu) * self.u_scale
         return xs, us
 
-    def _pack(self, states, inputs, sig, x_ref) -> np.ndarray:
-        """Scaled decision vector from physical (H+1, nx) states, (H, nu) inputs and slacks."""
-        xr = self._ref(x_ref)
-        return np.concatenate([((states - xr) / self.x_scale).ravel(), (inputs / self.u_scale).ravel(), sig])
-
     def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
         """The previous solution shifted by one step, re-expressed around the measured ``x``."""
         if rec is None or not rec.success:
             return None
-        states = np.vstack([rec.predicted_states[1:], rec.predicted_states[-1:]])
-        inputs = np.vstack([rec.predicted_inputs[1:], rec.predicted_inputs[-1:]])
-        states[0] = x
-        return self._pack(states, inputs, np.zeros(self.lay.n - self.lay.i_sig_w), x)
+        lay, g = self.lay, self._guess  # scaled, around the measured x; slacks 0
+        gs = g[:lay.n_x].reshape(lay.h + 1, lay.nx)
+        gu = g[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu)
+        gs[:-1] = rec.predicted_states[1:]
+        gs[-1] = rec.predicted_states[-1]
+        gs[0] = x
+        gs -= np.multiply(x, self._offset_mask, out=self._guess_xr)
+        gs /= self.x_scale
+        gu[:-1] = rec.predicted_inputs[1:]
+        gu[-1] = rec.predicted_inputs[-1]
+        gu /= self.u_scale
+        return g
 
     def _osqp_solve(self, x, rec_prev):
         """Warm-start OSQP from the shifted previous primal and dual solution and solve."""
         guess = self._shifted_guess(rec_prev, x)
         if guess is not None and self._y_prev is not None:
-            self.solver.warm_start(x=guess, y=self._y_prev[self._row_next])
+            self.solver.warm_start(x=guess, y=np.take(self._y_prev, self._row_next, out=self._y_guess))
         res = self.solver.solve(raise_error=False)
         self._y_prev = res.y if res.info.status in OSQP_ACCEPTED else None
         return res
