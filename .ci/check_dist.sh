@@ -57,7 +57,7 @@ step "fast start and python -m sindyc_ev"
 "$VPY" -m sindyc_ev --version
 "$VPY" - <<'PYEOF'
 import subprocess, sys
-heavy = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp")
+heavy = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp", "daqp")
 code = f"import sys; from sindyc_ev.cli import build_parser; build_parser(); print([m for m in {heavy!r} if m in sys.modules])"
 out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
 if out != "[]":

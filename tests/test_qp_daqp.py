@@ -126,31 +126,41 @@ def _linear(model):
     return LinearModel(model, np.array([500.0, 10.0, 90.0]), np.array([500.0, 0.0]))
 
 
-# (t, deviation of the measured state from the plan): in the band, and one far above it, where the
-# band's soft limit is violated over several stages (DAQP's soft rows against OSQP's slacks)
+# (t, deviation of the measured state from the plan): in the band, and far above it, where the band's
+# soft limit is violated over several stages; for the thermal model also 1 °C above its temperature limit
+# (DAQP's soft rows against OSQP's slacks)
 STEPS = [(10.0, [3.0, 0.4, -0.2]), (40.0, [3.0, 0.4, -0.2]), (90.0, [3.0, 0.4, -0.2]), (60.0, [0.0, 25.0, 0.0])]
+THERMAL_STEPS = [(10.0, [3.0, 0.4, -0.2, 0.0]), (60.0, [0.0, 25.0, 0.0, 0.0]), (40.0, [0.0, 0.0, 0.0, 16.0])]
 
 
 @pytest.mark.parametrize("kind", ["lti", "ltv"])
-def test_daqp_and_osqp_give_the_same_step(setup120, kind):
-    model, cycle, plan, road = setup120
+@pytest.mark.parametrize("model_name", ["general", "thermal"])
+def test_daqp_and_osqp_give_the_same_step(setup120, kind, model_name):
+    if model_name == "general":
+        model, cycle, plan, road = setup120
+        lin, steps = _linear(model), STEPS
+    else:
+        model = make_model("thermal")
+        cycle = setup120[1]
+        plan, road = cycle_plan(model, cycle), nominal_road(cycle)
+        lin = LinearModel(model, np.array([500.0, 10.0, 90.0, 25.0]), np.array([500.0, 0.0, 100.0]))
+        steps = THERMAL_STEPS
     if kind == "lti":
-        lin = _linear(model)
         a, b = OSQPMPC(lin, MPCSettings(**TIGHT)), DAQPMPC(lin, MPCSettings(**TIGHT))
     else:
         a, b = LTVMPC(model, MPCSettings(**TIGHT)), LTVMPC(model, MPCSettings(**TIGHT, qp_solver="daqp"))
     a.setup(plan, road), b.setup(plan, road)
-    for t, dx in STEPS:
+    for t, dx in steps:
         x = plan.states[int(t)] + np.array(dx)
         ua, ra = a.step(x, t)
         ub, rb = b.step(x, t)
         assert ra.success and rb.success and rb.status in ("optimal", "soft optimal")
-        np.testing.assert_allclose(ub, ua, atol=0.5)  # N, of forces up to 15 kN
+        np.testing.assert_allclose(ub, ua, atol=0.5)  # N (W for cooling), of inputs up to 15 kN
         np.testing.assert_allclose(rb.predicted_states, ra.predicted_states, atol=2e-3)
-        for name, s in ra.info["slack_max"].items():
-            assert rb.info["slack_max"][name] == pytest.approx(s, abs=1e-3)
+        for name, sl in ra.info["slack_max"].items():
+            assert rb.info["slack_max"][name] == pytest.approx(sl, abs=1e-3)
         np.testing.assert_allclose(rb.info["window_slack"], ra.info["window_slack"], atol=1e-3)
-    assert rb.status == "soft optimal" and rb.info["slack_max"]["v_mps"] > 10.0  # the last step violates
+    assert rb.status == "soft optimal" and max(rb.info["slack_max"].values()) > 0.5  # the last step violates
 
 
 @pytest.mark.parametrize("kind", ["lti", "ltv"])
