@@ -541,7 +541,7 @@ class DAQPBackend:
 
     Each solve starts from the previous solve's working set, which DAQP keeps in its workspace
     (measured on FTP-75: 5 iterations median, against 14 when the working set is shifted by one
-    stage through ``sense`` — DAQP then refactorises it from scratch — and 56 from cold); after
+    stage through ``sense`` — presumably as DAQP then factorises it from scratch — and 56 from cold); after
     a failure the next solve starts from an empty working set.
 
     Parameters
