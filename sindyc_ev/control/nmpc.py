@@ -10,9 +10,11 @@ the soft limits of x_k, the distance window's rows). Every soft limit keeps its
 exact L1 penalty with per-stage slacks as stage controls, the last stage's band
 and distance window included. That is the layout of an optimal-control problem,
 which FATROP (CasADi's ``fatrop`` plugin, an interior-point method with a Riccati
-recursion) exploits. IPOPT (the reference) solves the same problem in the same
-order without the lifting (the defect ``d(x_k, x_{k+1}, u_k)`` links the stages:
-fewer variables; measured as fast as the NMPC before the stage-wise layout).
+recursion) exploits. IPOPT (the reference, the default) solves the same problem in
+the same order without the lifting (the defect ``d(x_k, x_{k+1}, u_k)`` links the
+stages) and with the distance window as one slack and two rows on the state at the
+window's stage (a one-hot parameter): fewer variables and rows, measured as fast as
+the NMPC before the stage-wise layout.
 
 The cost and constraints come from a :class:`~sindyc_ev.control.costs.HorizonCost`
 (the EV's economic cost by default, or a tracking cost); an input-rate weight
