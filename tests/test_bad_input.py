@@ -137,6 +137,8 @@ CASES = [
     ("csv-unreadable", ["identify", "--csv", "{unreadable.csv}"], r"permission denied"),
     ("reference-folder", ["track", *LV, "--reference", "{folder}"], r"folder, not a reference file"),
     ("reference-unreadable", ["track", *LV, "--reference", "{unreadable.csv}"], r"permission denied"),
+    ("track-fallback-share-2", ["track", *LV, "--reference", "{reference.csv}", "--max-fallback-share", "2"],
+     r"--max-fallback-share .* in \[0, 1\], got 2"),
     # sizes, fields and nesting beyond any real file
     ("cycle-field-over-128KB", ["plan", "--cycle", "{big_field.csv}"], r"line 2: a field longer than 131,072"),
     ("log-field-over-128KB", ["identify", "--csv", "{big_field.csv}"], r"field longer than 131,072"),

@@ -121,3 +121,4 @@ def test_a_run_that_blows_up_is_reported_as_failed(workdir, capsys):
     health = json.loads((out / "metrics.json").read_text())["health"]
     assert health["ok"] is False and any("non-finite" in r for r in health["reasons"])
     assert any("steps fell back" in r for r in health["reasons"])  # IPOPT fails on the NaN model too
+    assert health["criteria"]["max_fallback_share"] == 0.5  # the same verdict as mpc's (sindyc_ev.health)

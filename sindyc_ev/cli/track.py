@@ -52,6 +52,8 @@ def register(sub) -> None:
                         "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
+    p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
+                   help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_output(p)
     p.set_defaults(func=run)
@@ -88,7 +90,7 @@ def reference_of(path):
 
 
 def _check_numbers(args) -> None:
-    """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0."""
+    """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0, a share in [0, 1]."""
     from ..errors import UsageError
     from ._common import check_positive, check_seed
 
@@ -97,6 +99,9 @@ def _check_numbers(args) -> None:
     if args.horizon < 2:
         raise UsageError(f"--horizon is the prediction horizon in steps, an integer >= 2, got {args.horizon}")
     check_seed(args.seed, "--seed")
+    if not 0.0 <= args.max_fallback_share <= 1.0:
+        raise UsageError("--max-fallback-share is the largest share of steps that may fall back, a number in "
+                         f"[0, 1], got {args.max_fallback_share:g}")
 
 
 def _prediction(args, system, dt):
@@ -112,19 +117,6 @@ def _prediction(args, system, dt):
     return fit_surrogate(ds, spec), spec
 
 
-def _failure_reasons(metrics: dict, traj) -> list[str]:
-    """Why a tracking run counts as failed (empty: it did not)."""
-    import numpy as np
-
-    reasons = []
-    if metrics["fallback_steps"] > HEALTHY_FALLBACK_SHARE * max(metrics["steps"], 1):
-        reasons.append(f"{metrics['fallback_steps']} of {metrics['steps']} steps fell back")
-    bad = np.flatnonzero(~np.all(np.isfinite(traj.states), axis=1))
-    if bad.size:
-        reasons.append(f"the plant state became non-finite at t = {traj.time_s[bad[0]]:g} s")
-    return reasons
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -133,11 +125,13 @@ def run(args: argparse.Namespace) -> int:
     from ..control.horizon import MPCSettings
     from ..control.registry import make_controller
     from ..errors import UsageError
+    from ..health import HealthCriteria, assess
     from ..io import check_output, run_folder
     from ..plotting import plot_tracking
 
     t0 = time.perf_counter()
     _check_numbers(args)
+    criteria = HealthCriteria(max_fallback_share=args.max_fallback_share)  # a bad share is refused here
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = reference_of(args.reference)
@@ -167,10 +161,8 @@ def run(args: argparse.Namespace) -> int:
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
               "dt_s": dt})
-    reasons = _failure_reasons(m, res.trajectory)
-    failed = bool(reasons)
-    m["health"] = {"ok": not failed, "reasons": reasons,
-                   "criterion": f"fallback_steps <= {HEALTHY_FALLBACK_SHARE:g} × steps and a finite trajectory"}
+    m["health"] = assess(m, criteria, states=res.trajectory.states, time_s=res.trajectory.time_s)
+    reasons, failed = m["health"]["reasons"], not m["health"]["ok"]
     with run_folder(args.out, force=args.force) as tmp:
         res.write(tmp)
         plot_tracking(res, reference, system, tmp / "tracking.png",
