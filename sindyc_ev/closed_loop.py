@@ -25,7 +25,10 @@ drives a vehicle along a road (metrics: energy, band violations, distance) and
 :func:`run_tracking` any system to a reference (metrics: tracking RMSE per state,
 constraint violations). The parts of a step — measuring (:class:`Measurement`),
 calling the controller (:func:`call_controller`), accepting or falling back
-(:func:`accept_step`, :func:`fallback_input`) — are functions of their own.
+(:func:`accept_step`, :func:`fallback_input`) — are functions of their own. Each step's
+scalars (time, success, status, iterations, solve time, fallback, timeout) go into a
+:class:`StepLog` of arrays allocated once for the run; the metrics and ``closed_loop.csv``
+are computed from those arrays.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from .faults import FaultSchedule
 from .io import atomic_write_text, write_json
 from .simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "Measurement", "simulate_closed_loop", "run_closed_loop",
+__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_closed_loop",
            "run_tracking", "closed_loop_metrics", "tracking_metrics", "call_controller", "accept_step",
            "fallback_input", "FAULT_COUNTERS"]
 
@@ -61,6 +64,89 @@ __all__ = ["ClosedLoopResult", "LoopTrace", "Measurement", "simulate_closed_loop
 FAULT_COUNTERS = ("fail", "timeout", "timeout_injected", "timeout_budget", "nan", "missing", "freeze",
                   "held_measurement_steps", "no_measurement_steps", "exception_steps",
                   "fallback_on_fault_steps")
+
+
+class StepLog:
+    """The per-step scalars of a closed loop, in arrays allocated once and filled in place.
+
+    Parameters
+    ----------
+    n_steps : int
+        Capacity: the number of controller steps of the run.
+    keep_records : bool, default=True
+        Also keep every :class:`StepRecord` (its predicted trajectories and ``info``) in
+        :attr:`kept`; with False, :attr:`records` rebuilds records from the arrays alone
+        (empty predictions, ``info`` only with ``timeout``).
+
+    Attributes
+    ----------
+    n : int
+        Steps logged so far; every array is read up to it (see :meth:`view`).
+    t_s, solve_time_s : ndarray of float, shape (n_steps,)
+    success, fallback, timeout : ndarray of bool, shape (n_steps,)
+    iterations : ndarray of int64, shape (n_steps,)
+    status_code : ndarray of int32, shape (n_steps,)
+        Index into :attr:`statuses`, the table of distinct status strings (first seen first).
+    """
+
+    def __init__(self, n_steps: int, keep_records: bool = True):
+        n = int(n_steps)
+        self.t_s = np.full(n, np.nan)
+        self.success = np.zeros(n, dtype=bool)
+        self.status_code = np.full(n, -1, dtype=np.int32)
+        self.iterations = np.zeros(n, dtype=np.int64)
+        self.solve_time_s = np.zeros(n)
+        self.fallback = np.zeros(n, dtype=bool)
+        self.timeout = np.zeros(n, dtype=bool)
+        self.statuses: list[str] = []
+        self._codes: dict[str, int] = {}
+        self.kept: list[StepRecord] | None = [] if keep_records else None
+        self.n = 0
+
+    def add(self, rec: StepRecord, fallback: bool, timeout: bool = False) -> None:
+        """Log one step: the record's scalars into row :attr:`n` (the record itself if kept)."""
+        k = self.n
+        code = self._codes.get(rec.status)
+        if code is None:
+            code = self._codes[rec.status] = len(self.statuses)
+            self.statuses.append(rec.status)
+        self.t_s[k] = rec.t_s
+        self.success[k] = rec.success
+        self.status_code[k] = code
+        self.iterations[k] = rec.iterations
+        self.solve_time_s[k] = rec.solve_time_s
+        self.fallback[k] = fallback
+        self.timeout[k] = timeout
+        if self.kept is not None:
+            self.kept.append(rec)
+        self.n = k + 1
+
+    @classmethod
+    def from_records(cls, records) -> "StepLog":
+        """The log of a sequence of :class:`StepRecord` (``fallback`` and ``info["timeout"]`` as set)."""
+        log = cls(len(records))
+        for r in records:
+            log.add(r, bool(r.fallback), bool(r.info.get("timeout", False)))
+        return log
+
+    def view(self, name: str) -> np.ndarray:
+        """The logged part of array ``name`` (a view, shape ``(n,)``)."""
+        return getattr(self, name)[:self.n]
+
+    def status(self, k: int) -> str:
+        """The status string of step ``k``."""
+        return self.statuses[self.status_code[k]]
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """One :class:`StepRecord` per step: the kept ones, or rebuilt from the arrays."""
+        if self.kept is not None:
+            return self.kept
+        empty = np.empty((0, 0))
+        return [StepRecord(float(self.t_s[k]), bool(self.success[k]), self.status(k), int(self.iterations[k]),
+                           float(self.solve_time_s[k]), empty, empty, bool(self.fallback[k]),
+                           {"timeout": True} if self.timeout[k] else {})
+                for k in range(self.n)]
 
 
 @dataclass
@@ -77,12 +163,20 @@ class ClosedLoopResult:
         One per controller step.
     metrics : dict
         See :func:`closed_loop_metrics` / :func:`tracking_metrics`.
+    log : StepLog, optional
+        The per-step scalars as arrays (what ``closed_loop.csv`` and the metrics are made from);
+        without it, they are read from ``records``.
     """
 
     controller: str
     trajectory: Trajectory
     records: list[StepRecord]
     metrics: dict = field(default_factory=dict)
+    log: StepLog | None = None
+
+    def step_log(self) -> StepLog:
+        """:attr:`log`, or the log of :attr:`records` when the result was made without one."""
+        return self.log if self.log is not None else StepLog.from_records(self.records)
 
     def to_csv(self, path: str | Path) -> Path:
         """``closed_loop.csv``: ``t_s``, every state and input by name, ``solve_time_s``, ``status``, ``fallback``.
@@ -91,14 +185,16 @@ class ClosedLoopResult:
         """
         traj = self.trajectory
         cols = traj.columns
+        log = self.step_log()
+        times, codes, fallback = log.view("solve_time_s"), log.view("status_code"), log.view("fallback")
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
         writer.writerow(cols + ("solve_time_s", "status", "fallback"))
+        columns = [traj[c] for c in cols]
         for k in range(traj.time_s.size):
-            row = [f"{traj[c][k]:.10g}" for c in cols]
-            if k < len(self.records):
-                r = self.records[k]
-                row += [f"{r.solve_time_s:.6g}", r.status, str(int(r.fallback))]
+            row = [f"{col[k]:.10g}" for col in columns]
+            if k < log.n:
+                row += [f"{times[k]:.6g}", log.statuses[codes[k]], "1" if fallback[k] else "0"]
             else:
                 row += ["", "final", ""]
             writer.writerow(row)
@@ -230,13 +326,18 @@ def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int
 # -- the loop -------------------------------------------------------------------------------------
 @dataclass
 class LoopTrace:
-    """What :func:`simulate_closed_loop` returns: the plant's trajectory, the records, the counts."""
+    """What :func:`simulate_closed_loop` returns: the plant's trajectory, the step log, the counts."""
 
     trajectory: Trajectory
-    records: list
+    log: StepLog
     fault_counts: dict
     wall_s: float
     outside_envelope_steps: int | None = None
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """One :class:`StepRecord` per step (:attr:`StepLog.records`)."""
+        return self.log.records
 
 
 def _envelope_check(model, plant):
@@ -265,8 +366,12 @@ def _time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndar
 def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps: int = 10,
                          noise_std: dict | None = None, noise_seed: int = 0, progress: bool = True,
                          faults: FaultSchedule | None = None, step_budget_s: float | None = None,
-                         metadata: dict | None = None) -> LoopTrace:
-    """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``."""
+                         metadata: dict | None = None, keep_records: bool = True) -> LoopTrace:
+    """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``.
+
+    Each step's scalars go into the trace's :class:`StepLog`; ``keep_records=False`` keeps
+    only those (not the controller's records with their predicted trajectories).
+    """
     t = np.asarray(time_s, dtype=float)
     x = np.array(x0, dtype=float)
     if x.shape != (plant.n_states,):
@@ -279,7 +384,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     states = np.empty((n_steps + 1, plant.n_states))
     inputs = np.empty((n_steps + 1, plant.n_inputs))
     states[0] = x
-    records: list[StepRecord] = []
+    log = StepLog(n_steps, keep_records)
     last_good: StepRecord | None = None
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
@@ -293,7 +398,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         measured, ev, faulty = measure(k, states[k])
         u, rec, timed_out = call_controller(controller, measured, t[k], ev, step_budget_s, counts,
                                             plant.n_states, plant.n_inputs)
-        if accept_step(rec, u, timed_out, plant.n_inputs):
+        accepted = accept_step(rec, u, timed_out, plant.n_inputs)
+        if accepted:
             last_good, since_good = rec, 0
         else:
             since_good += 1
@@ -301,7 +407,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
             u = fallback_input(last_good, since_good, plant.n_inputs)
             if faulty or timed_out:
                 counts["fallback_on_fault_steps"] += 1
-        records.append(rec)
+        log.add(rec, not accepted, timed_out)
         inputs[k] = u
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
@@ -322,7 +428,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     meta.update(metadata or {})
     traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
                       tuple(getattr(plant, "column_order", ())))
-    return LoopTrace(traj, records, counts, time.perf_counter() - wall0, outside)
+    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside)
 
 
 def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
@@ -330,7 +436,7 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
                     noise_std: dict[str, float] | None = None, noise_seed: int = 0,
                     violation_tol_mps: float = 0.05, progress: bool = True,
                     faults: FaultSchedule | None = None,
-                    step_budget_s: float | None = None) -> ClosedLoopResult:
+                    step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
     """Run ``controller`` (already :meth:`~Controller.setup`) on a vehicle ``plant`` along ``road``.
 
     Parameters
@@ -363,33 +469,43 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     step_budget_s : float, optional
         Wall-time budget of a controller step; a step that takes longer is a timeout:
         its result is discarded and the loop falls back.
+    keep_records : bool, default=True
+        Keep the controller's :class:`StepRecord` of every step (predicted trajectories, ``info``)
+        in ``records``; with False, ``records`` holds only the logged scalars.
     """
     t = _time_grid(road.time_s[0], road.time_s[-1], duration_s, dt_s)
     x = np.array(plan.states[0] if x0 is None else x0, dtype=float)
     trace = simulate_closed_loop(controller, plant, t, x, substeps=substeps, noise_std=noise_std,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, metadata={"road": road.name})
-    metrics = closed_loop_metrics(trace.trajectory, trace.records, plant, road, trace.wall_s, violation_tol_mps)
+                                 step_budget_s=step_budget_s, metadata={"road": road.name},
+                                 keep_records=keep_records)
+    metrics = closed_loop_metrics(trace.trajectory, trace.log, plant, road, trace.wall_s, violation_tol_mps)
     metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)
+    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
 
 
-def _common_metrics(records, total_wall_s) -> dict:
-    times_ms = np.array([r.solve_time_s for r in records]) * 1e3 if records else np.zeros(1)
-    iters = np.array([r.iterations for r in records]) if records else np.zeros(1)
-    return {"steps": len(records),
-            "fallback_steps": int(sum(r.fallback for r in records)),
-            "failed_steps": int(sum(not r.success for r in records)),
+def _as_log(steps) -> StepLog:
+    """A :class:`StepLog`, or the log of a sequence of :class:`StepRecord`."""
+    return steps if isinstance(steps, StepLog) else StepLog.from_records(steps)
+
+
+def _common_metrics(steps, total_wall_s) -> dict:
+    log = _as_log(steps)
+    times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
+    iters = log.view("iterations") if log.n else np.zeros(1)
+    return {"steps": log.n,
+            "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
+            "failed_steps": int(log.n - np.count_nonzero(log.view("success"))),
             "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
                              "max": float(times_ms.max())},
             "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
             "total_wall_s": float(total_wall_s)}
 
 
-def closed_loop_metrics(traj: Trajectory, records: list[StepRecord], plant, road,
+def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, road,
                         total_wall_s: float, violation_tol_mps: float = 0.05) -> dict:
     """Metrics of a vehicle's closed-loop run, measured on the plant.
 
@@ -398,6 +514,7 @@ def closed_loop_metrics(traj: Trajectory, records: list[StepRecord], plant, road
     ``band_violations`` (samples further than ``violation_tol_mps`` outside the
     road band), ``max_band_violation_mps``, ``fallback_steps``, ``step_time_ms``
     (median / p95 / max over steps), ``iterations`` (median / max), ``total_wall_s``.
+    The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
     """
     from .vehicle import VehicleSignals
 
@@ -443,7 +560,7 @@ def _referenced_state(plant, column: str) -> str | None:
         return None
 
 
-def tracking_metrics(traj: Trajectory, records: list[StepRecord], plant, reference, total_wall_s: float,
+def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, reference, total_wall_s: float,
                      limits: dict | None = None, tol: float = 1e-6) -> dict:
     """Metrics of a tracking run, measured on the plant.
 
@@ -479,7 +596,7 @@ def tracking_metrics(traj: Trajectory, records: list[StepRecord], plant, referen
 def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | None = None,
                  dt_s: float | None = None, substeps: int | None = None, noise_std: dict | None = None,
                  noise_seed: int = 0, progress: bool = True, faults: FaultSchedule | None = None,
-                 step_budget_s: float | None = None) -> ClosedLoopResult:
+                 step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
     to its reference; metrics of :func:`tracking_metrics`.
 
@@ -497,6 +614,8 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
         Default: the controller's ``settings.dt_s``.
     substeps : int, optional
         RK4 sub-steps of the plant (default: the plant's own).
+    keep_records : bool, default=True
+        As in :func:`run_closed_loop`.
     """
     cost = controller.cost
     reference = getattr(cost, "reference", None)
@@ -511,9 +630,9 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     n_sub = plant.substeps if substeps is None else int(substeps)
     trace = simulate_closed_loop(controller, plant, t, x, substeps=n_sub, noise_std=noise_std,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s)
-    metrics = tracking_metrics(trace.trajectory, trace.records, plant, reference, trace.wall_s,
+                                 step_budget_s=step_budget_s, keep_records=keep_records)
+    metrics = tracking_metrics(trace.trajectory, trace.log, plant, reference, trace.wall_s,
                                limits=getattr(cost, "limits", None))
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)
+    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)

@@ -134,11 +134,18 @@ def test_perturbed_road_is_bounded_seeded_and_keeps_stops():
 def test_status_with_commas_and_newlines_stays_one_csv_field(cycle, tmp_path):
     import csv as csvmod
 
+    class CrashesWithCommas(SpeedTracker):
+        def _solve(self, x, t_s):
+            if self.calls == 1:  # the second step
+                self.calls += 1
+                raise RuntimeError("a, b\nc")
+            return super()._solve(x, t_s)
+
     model = make_model("general")
     road = nominal_road(cycle.head(5))
-    res = run_closed_loop(SpeedTracker(model).setup(None, road), model, _plan(model, cycle.head(5)), road,
+    res = run_closed_loop(CrashesWithCommas(model).setup(None, road), model, _plan(model, cycle.head(5)), road,
                           progress=False)
-    res.records[1].status = "exception: RuntimeError: a, b\nc"
+    assert res.records[1].status == "exception: RuntimeError: a, b\nc"
     res.to_csv(tmp_path / "c.csv")
     with open(tmp_path / "c.csv", newline="") as fh:
         rows = list(csvmod.reader(fh))

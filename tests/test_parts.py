@@ -17,7 +17,9 @@ import pytest
 from sindyc_ev import System
 from sindyc_ev.closed_loop import (
     FAULT_COUNTERS,
+    ClosedLoopResult,
     Measurement,
+    StepLog,
     accept_step,
     call_controller,
     fallback_input,
@@ -519,6 +521,73 @@ def test_simulate_closed_loop_falls_back_to_the_shifted_prediction_and_counts():
 def test_simulate_closed_loop_rejects_a_wrong_x0():
     with pytest.raises(UsageError, match=r"x0 must have shape \(1,\)"):
         simulate_closed_loop(_fake(), _decay(), np.arange(3.0), [0.0, 1.0], progress=False)
+
+
+class _VaryingFake(FakeController):
+    """FakeController with iterations and solve times that change from step to step."""
+
+    def _solve(self, x, t_s):
+        u, rec = super()._solve(x, t_s)
+        k = round(t_s / self.dt)
+        rec.iterations, rec.solve_time_s = (7 * k) % 5, 1e-4 * (1 + (k * 37) % 11)
+        return u, rec
+
+
+def _step_metrics_by_record(records) -> dict:
+    """The per-record computation that the step log replaced (the loop's metrics before it)."""
+    times_ms = np.array([r.solve_time_s for r in records]) * 1e3
+    iters = np.array([r.iterations for r in records])
+    return {"steps": len(records), "fallback_steps": int(sum(r.fallback for r in records)),
+            "failed_steps": int(sum(not r.success for r in records)),
+            "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
+                             "max": float(times_ms.max())},
+            "iterations": {"median": float(np.median(iters)), "max": int(iters.max())}}
+
+
+def test_step_log_and_its_metrics_equal_the_per_record_computation(tmp_path):
+    # step 0: no measurement (fallback without a call); 3, 4 fail; 6 raises; 9 injected failure;
+    # 11 injected timeout; 13, 14 NaN measurements held (a good step); 17 fails after all that
+    sched = FaultSchedule(missing_steps=(0,), fail_steps=(9,), timeout_steps=(11,), nan_steps=((13, 0), (14, 0)))
+    t = np.arange(20.0)
+    runs = {}
+    for keep in (True, False):
+        ctrl = _VaryingFake(_decay(), lambda k, x: [0.1 * k], fail_steps={3, 4, 17}, raise_steps={6}).setup()
+        runs[keep] = simulate_closed_loop(ctrl, _decay(), t, [0.0], progress=False, faults=sched, keep_records=keep)
+    trace = runs[True]
+    log, recs = trace.log, trace.records
+    assert log.n == len(recs) == t.size - 1 and recs is log.kept
+    for name in ("t_s", "success", "iterations", "solve_time_s", "fallback"):
+        np.testing.assert_array_equal(log.view(name), [getattr(r, name) for r in recs], err_msg=name)
+    assert [log.status(k) for k in range(log.n)] == [r.status for r in recs]
+    assert len(log.statuses) == len(set(r.status for r in recs)) < log.n  # a table of distinct strings
+    np.testing.assert_array_equal(log.view("timeout"), [r.info.get("timeout", False) for r in recs])
+    assert np.flatnonzero(log.view("fallback")).tolist() == [0, 3, 4, 6, 9, 11, 17]
+    assert log.status(11).startswith("timeout (injected)") and log.status(0) == "no valid measurement"
+    # the metrics from the arrays are the per-record ones, from a log or from the list
+    by_record = _step_metrics_by_record(recs)
+    for steps in (log, recs):
+        m = tracking_metrics(trace.trajectory, steps, _decay(), Reference(t[[0, -1]], {"x": np.ones(2)}), 1.0)
+        assert {k: m[k] for k in by_record} == by_record
+    # without the records: the same log (solve times of the steps that never returned are wall times)
+    lean = runs[False].log
+    assert lean.kept is None and lean.statuses == log.statuses
+    for name in ("t_s", "success", "status_code", "iterations", "fallback", "timeout"):
+        np.testing.assert_array_equal(lean.view(name), log.view(name), err_msg=name)
+    returned = [not r.status.startswith(("exception", "no valid")) for r in recs]
+    np.testing.assert_array_equal(lean.view("solve_time_s")[returned], log.view("solve_time_s")[returned])
+    np.testing.assert_array_equal(runs[False].trajectory.states, trace.trajectory.states)
+    assert [r.status for r in lean.records] == [r.status for r in recs]
+    rebuilt = StepLog.from_records(recs)  # what a result without a log is read from
+    for name in ("t_s", "success", "status_code", "iterations", "solve_time_s", "fallback", "timeout"):
+        np.testing.assert_array_equal(rebuilt.view(name), log.view(name), err_msg=name)
+    # closed_loop.csv from the log is the one written from the records
+    with_log = ClosedLoopResult("fake", trace.trajectory, recs, {}, log).to_csv(tmp_path / "a.csv").read_text()
+    from_recs = ClosedLoopResult("fake", trace.trajectory, recs, {}).to_csv(tmp_path / "b.csv").read_text()
+    assert with_log == from_recs
+    rows = [line.split(",") for line in with_log.splitlines()[1:]]
+    assert [r[-2] for r in rows] == [r.status for r in recs] + ["final"]
+    assert [r[-1] for r in rows] == [str(int(r.fallback)) for r in recs] + [""]
+    assert [r[-3] for r in rows[:-1]] == [f"{r.solve_time_s:.6g}" for r in recs]
 
 
 def test_loop_time_grid_never_runs_past_the_end():
