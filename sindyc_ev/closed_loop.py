@@ -102,6 +102,20 @@ class StepLog:
         self._codes: dict[str, int] = {}
         self.kept: list[StepRecord] | None = [] if keep_records else None
         self.n = 0
+        self._mv = self._memoryviews()
+
+    def _memoryviews(self) -> tuple:
+        # item assignment through a memoryview writes into the array's buffer at a third of
+        # the cost of numpy's scalar __setitem__ (measured: benchmarks/bench_loop_overhead.py)
+        return tuple(memoryview(a) for a in (self.t_s, self.success, self.status_code, self.iterations,
+                                              self.solve_time_s, self.fallback, self.timeout))
+
+    def __getstate__(self) -> dict:  # memoryviews do not pickle or deepcopy; they are remade
+        return {k: v for k, v in self.__dict__.items() if k != "_mv"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._mv = self._memoryviews()
 
     def add(self, rec: StepRecord, fallback: bool, timeout: bool = False) -> None:
         """Log one step: the record's scalars into row :attr:`n` (the record itself if kept)."""
@@ -110,13 +124,14 @@ class StepLog:
         if code is None:
             code = self._codes[rec.status] = len(self.statuses)
             self.statuses.append(rec.status)
-        self.t_s[k] = rec.t_s
-        self.success[k] = rec.success
-        self.status_code[k] = code
-        self.iterations[k] = rec.iterations
-        self.solve_time_s[k] = rec.solve_time_s
-        self.fallback[k] = fallback
-        self.timeout[k] = timeout
+        t_s, success, status_code, iterations, solve_time_s, fb, to = self._mv
+        t_s[k] = rec.t_s
+        success[k] = bool(rec.success)
+        status_code[k] = code
+        iterations[k] = int(rec.iterations)
+        solve_time_s[k] = rec.solve_time_s
+        fb[k] = bool(fallback)
+        to[k] = bool(timeout)
         if self.kept is not None:
             self.kept.append(rec)
         self.n = k + 1
