@@ -250,6 +250,7 @@ class Measurement:
             if bad:
                 raise UsageError(f"fault schedule names state index {max(bad)}; the plant has {n} states")
         self.rng = np.random.default_rng(noise_seed)
+        self._noise = np.empty(n)
         self.faults, self.n = faults, n
         self.counts = dict.fromkeys(FAULT_COUNTERS, 0)
         self.last_valid: np.ndarray | None = None
@@ -257,7 +258,8 @@ class Measurement:
 
     def __call__(self, k: int, x: np.ndarray):
         """``(measured state or None, event of the schedule or None, faulty)`` at step ``k``."""
-        measured = x + self.sigma * self.rng.standard_normal(self.n)
+        z = self.rng.standard_normal(out=self._noise)  # the same draws as standard_normal(n)
+        measured = x + np.multiply(self.sigma, z, out=z)
         ev = self.faults.at(k) if self.faults is not None else None
         faulty = False
         c = self.counts
@@ -277,7 +279,7 @@ class Measurement:
             c["timeout_injected"] += int(ev["timeout"])  # a step that never calls the controller
             faulty = bool(ev["frozen"] or ev["nan"] or ev["missing"] or ev["fail"] or ev["timeout"])
         # a NaN or missing measurement never reaches the controller: hold the last valid value
-        if measured is None or not np.all(np.isfinite(measured)):
+        if measured is None or not np.isfinite(measured).all():
             if self.last_valid is None:
                 measured = None
             else:
@@ -327,7 +329,7 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
 def accept_step(rec: StepRecord, u, timed_out: bool, n_inputs: int) -> bool:
     """A step's input is applied only if the solve succeeded in time and the input is usable."""
     return bool(rec.success and not timed_out and u is not None and u.shape == (n_inputs,)
-                and np.all(np.isfinite(u)))
+                and np.isfinite(u).all())
 
 
 def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int) -> np.ndarray:
@@ -427,7 +429,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
         states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
-        if not np.all(np.isfinite(states[k + 1])):  # stop: nothing after a non-finite state is a result
+        if not np.isfinite(states[k + 1]).all():  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan
             inputs[k + 1:] = np.nan
             stopped_at = float(t[k + 1])

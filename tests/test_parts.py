@@ -427,6 +427,10 @@ def test_measurement_noise_is_seeded_and_only_on_the_named_state():
     np.testing.assert_array_equal(ya, yb)
     np.testing.assert_array_equal(ya[:, 1], 2.0)
     assert 0.35 < ya[:, 0].std() < 0.65 and abs(ya[:, 0].mean() - 1.0) < 0.15
+    rng = np.random.default_rng(4)  # the draws are those of standard_normal(n_states), step by step
+    np.testing.assert_array_equal(ya, [x + np.array([0.5, 0.0]) * rng.standard_normal(2) for _ in range(200)])
+    m1, m2 = a(0, x)[0], a(1, x)[0]  # a fresh array each step, never the noise buffer
+    assert not np.shares_memory(m1, m2) and not np.shares_memory(m1, a._noise) and not np.array_equal(m1, m2)
     with pytest.raises(UsageError, match="unknown state 'z'"):
         Measurement(_plant2(), noise_std={"z": 0.1})
     with pytest.raises(UsageError, match=">= 0"):

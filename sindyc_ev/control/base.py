@@ -121,7 +121,7 @@ class Controller(ABC):
         if not self._is_setup:
             raise ControllerError(f"{type(self).__name__}.step() called before setup()")
         x = np.asarray(measured_state, dtype=float)
-        if x.shape != (self.model.n_states,) or not np.all(np.isfinite(x)):
+        if x.shape != (self.model.n_states,) or not np.isfinite(x).all():
             raise ControllerError(f"measured state must be {self.model.n_states} finite values "
                                   f"{self.state_names}, got {x}")
         u, rec = self._solve(x, float(t_s))
