@@ -32,3 +32,17 @@ def control_module_at(commit: str, module: str, rename: dict | None = None):
     sys.modules[name] = mod
     exec(compile(src, f"{commit}:sindyc_ev/control/{module}.py", "exec"), mod.__dict__)
     return mod
+
+
+def package_module_at(commit: str, module: str):
+    """``sindyc_ev.<module>`` (a module directly in the package, e.g. ``closed_loop``) at ``commit``,
+    executed as ``sindyc_ev._before_<module>``; its relative imports resolve to today's package."""
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:sindyc_ev/{module}.py"],
+                         check=True, capture_output=True, text=True).stdout
+    name = f"sindyc_ev._before_{module}"
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    mod.__package__ = "sindyc_ev"
+    sys.modules[name] = mod
+    exec(compile(src, f"{commit}:sindyc_ev/{module}.py", "exec"), mod.__dict__)
+    return mod
