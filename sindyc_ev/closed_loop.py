@@ -201,11 +201,12 @@ class ClosedLoopResult:
         traj = self.trajectory
         cols = traj.columns
         log = self.step_log()
-        times, codes, fallback = log.view("solve_time_s"), log.view("status_code"), log.view("fallback")
+        times, codes = log.view("solve_time_s").tolist(), log.view("status_code").tolist()
+        fallback = log.view("fallback").tolist()
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
         writer.writerow(cols + ("solve_time_s", "status", "fallback"))
-        columns = [traj[c] for c in cols]
+        columns = [traj[c].tolist() for c in cols]  # Python floats: format as numpy's, cheaper to index
         for k in range(traj.time_s.size):
             row = [f"{col[k]:.10g}" for col in columns]
             if k < log.n:
