@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .control.base import Controller, StepRecord
+from .control.base import Controller, StepRecord, all_finite
 from .control.costs import state_limits
 from .dynamics.energy import audit_or_none
 from .errors import InjectedFault, UsageError
@@ -280,7 +280,7 @@ class Measurement:
             c["timeout_injected"] += int(ev["timeout"])  # a step that never calls the controller
             faulty = bool(ev["frozen"] or ev["nan"] or ev["missing"] or ev["fail"] or ev["timeout"])
         # a NaN or missing measurement never reaches the controller: hold the last valid value
-        if measured is None or not np.isfinite(measured).all():
+        if measured is None or not all_finite(measured):
             if self.last_valid is None:
                 measured = None
             else:
@@ -330,7 +330,7 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
 def accept_step(rec: StepRecord, u, timed_out: bool, n_inputs: int) -> bool:
     """A step's input is applied only if the solve succeeded in time and the input is usable."""
     return bool(rec.success and not timed_out and u is not None and u.shape == (n_inputs,)
-                and np.isfinite(u).all())
+                and all_finite(u))
 
 
 def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int) -> np.ndarray:
@@ -430,7 +430,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
         states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
-        if not np.isfinite(states[k + 1]).all():  # stop: nothing after a non-finite state is a result
+        if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan
             inputs[k + 1:] = np.nan
             stopped_at = float(t[k + 1])

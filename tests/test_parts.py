@@ -27,7 +27,7 @@ from sindyc_ev.closed_loop import (
     tracking_metrics,
 )
 from sindyc_ev.closed_loop import _time_grid as loop_time_grid
-from sindyc_ev.control.base import Controller, StepRecord
+from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import Reference, TrackingCost
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.qp_mpc import OSQPMPC, QPLayout, discrete_affine, zoh_discretise
@@ -441,6 +441,14 @@ def test_measurement_noise_is_seeded_and_only_on_the_named_state():
 
 def _fake(policy=lambda k, x: [0.5], **kw):
     return FakeController(_decay(), policy, **kw).setup()
+
+
+def test_all_finite_is_numpys_isfinite_all():
+    vectors = [np.array([]), np.array([1.0]), np.array([0.0, -0.0, 1e308, -1e-320]), np.array([1.0, np.nan]),
+               np.array([np.inf, 1.0]), np.array([1.0, -np.inf]), np.array([[1.0, 2.0], [3.0, np.nan]]),
+               np.array([1, 2], dtype=int), np.array([1.0, np.nan], dtype=np.float32)]
+    assert [all_finite(v) for v in vectors] == [bool(np.isfinite(v).all()) for v in vectors]
+    assert [all_finite(v) for v in vectors] == [True, True, True, False, False, False, False, True, False]
 
 
 def test_call_controller_returns_the_controllers_input_and_record():

@@ -11,6 +11,7 @@ lifecycle.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -19,6 +20,12 @@ import numpy as np
 from ..errors import ControllerError
 
 __all__ = ["StepRecord", "Controller", "ControllerError"]
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for a state or input vector of a few entries, at a fraction of its cost
+    (on vectors this short numpy's ufunc and reduction calls are the whole cost)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 @dataclass
@@ -121,7 +128,7 @@ class Controller(ABC):
         if not self._is_setup:
             raise ControllerError(f"{type(self).__name__}.step() called before setup()")
         x = np.asarray(measured_state, dtype=float)
-        if x.shape != (self.model.n_states,) or not np.isfinite(x).all():
+        if x.shape != (self.model.n_states,) or not all_finite(x):
             raise ControllerError(f"measured state must be {self.model.n_states} finite values "
                                   f"{self.state_names}, got {x}")
         u, rec = self._solve(x, float(t_s))
