@@ -1,14 +1,17 @@
 """The closed loop's own cost per step (issue 16, item 4): before and after the step log.
 
-A trivial controller (``_solve`` returns a fixed input and a fresh ``StepRecord`` at once) drives
+A trivial controller (``_solve`` returns a fixed input and a fresh ``StepRecord`` at once; every
+50th step fails, and ``FAULTS`` adds a missing measurement and an injected timeout) drives
 the one-state ``decay`` system (dx/dt = -x + u), so what is timed is the loop around the solver:
 measuring, calling the controller, accepting or falling back, collecting the step's results,
 stepping the plant. Two plants:
 
 ``casadi``
-    the real plant step (``step_plant``: the system's compiled RK4 stepper, 1 sub-step);
+    the real plant step: the system's compiled RK4 stepper (1 sub-step), called by ``step_plant`` with
+    numpy arguments before, on bound buffers (``PlantStepper``) after;
 ``stub``
-    ``step_plant`` replaced in both modules by a numpy one-liner, so only the loop's Python is left.
+    the plant step replaced in both modules by a numpy one-liner (``step_plant`` before,
+    ``PlantStepper`` after), so only the loop's Python is left.
 
 ``before`` is ``sindyc_ev/closed_loop.py`` of ``--baseline`` (default: the branch point), loaded from
 git into this process (``benchmarks/_before.py``); ``after`` is today's, with the controller's records
@@ -41,8 +44,12 @@ from _before import ROOT, package_module_at  # benchmarks/_before.py (this scrip
 from sindyc_ev import System, closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.control.costs import Reference
+from sindyc_ev.faults import FaultSchedule
 
 BASELINE = "37025ff"  # main when issue16-log branched off
+#: a missing measurement at step 0 (fallback without a call), an injected timeout at 100 (no injected
+#: failures: their records' solve times are wall times, and the CSVs are compared)
+FAULTS = FaultSchedule(missing_steps=(0,), timeout_steps=(100,))
 
 
 class Instant(Controller):
@@ -70,11 +77,21 @@ def _stub_step(model, x, u, dt_s, substeps=10):
     return x + dt_s * (u - x)
 
 
+class _StubStepper:
+    """Today's loop steps the plant through ``PlantStepper(plant, substeps)(x, u, dt, out)``."""
+
+    def __init__(self, plant, substeps):
+        pass
+
+    def __call__(self, x, u, dt_s, out):
+        out[:] = x + dt_s * (u - x)
+
+
 def _run(mod, plant, t, keep):
     ctrl = Instant(plant).setup()
     kw = {} if keep is None else {"keep_records": keep}
     t0 = time.perf_counter()
-    trace = mod.simulate_closed_loop(ctrl, plant, t, [0.0], substeps=1, progress=False, **kw)
+    trace = mod.simulate_closed_loop(ctrl, plant, t, [0.0], substeps=1, progress=False, faults=FAULTS, **kw)
     loop_s = time.perf_counter() - t0
     steps = getattr(trace, "log", None) or trace.records
     ref = Reference(t[[0, -1]], {"x": np.ones(2)})
@@ -110,9 +127,9 @@ def main(argv=None):
     with threadpool_limits(1):
         for plant_kind in ("casadi", "stub"):
             plant = _decay()
-            saved = {m: m.step_plant for m in (before, after)}
+            saved = (before.step_plant, after.PlantStepper)
             if plant_kind == "stub":
-                before.step_plant = after.step_plant = _stub_step
+                before.step_plant, after.PlantStepper = _stub_step, _StubStepper
             try:
                 samples = {v: [] for v in variants}
                 outputs = {}
@@ -126,8 +143,7 @@ def main(argv=None):
                         samples[name].append(times)
                         outputs.setdefault(name, out)
             finally:
-                for m, f in saved.items():
-                    m.step_plant = f
+                before.step_plant, after.PlantStepper = saved
             ref_traj, ref_m, ref_csv = outputs["before"]
             for name, (traj, m, csv) in outputs.items():
                 checks[f"{plant_kind}: {name}"] = bool(

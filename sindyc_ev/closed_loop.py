@@ -52,7 +52,7 @@ from .simulation import Trajectory, step_plant
 
 __all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_closed_loop",
            "run_tracking", "closed_loop_metrics", "tracking_metrics", "call_controller", "accept_step",
-           "fallback_input", "FAULT_COUNTERS"]
+           "fallback_input", "PlantStepper", "step_plant", "FAULT_COUNTERS"]
 
 #: Keys of ``metrics["faults"]``: the injected events per kind (``fail``, ``timeout_injected``,
 #: ``nan``, ``missing``, ``freeze`` in frozen steps; each counted when injected, also where a
@@ -341,6 +341,48 @@ def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int
     return np.array(seq[min(steps_since, len(seq) - 1)], dtype=float)
 
 
+class PlantStepper:
+    """:func:`~sindyc_ev.simulation.step_plant` into a given row, on bound buffers: the plant's compiled
+    stepper for each step length is called through :class:`~sindyc_ev.control.casadi_eval.BufferedCall`,
+    so nothing is converted or allocated per call (the same numbers as ``step_plant``, tested). A
+    stepper with a structurally sparse argument or result is called as ``step_plant`` does.
+
+    Parameters
+    ----------
+    plant : BaseSystem
+    substeps : int
+        RK4 sub-steps per call.
+    """
+
+    def __init__(self, plant, substeps: int):
+        self.plant, self.substeps = plant, int(substeps)
+        self.x, self.u = np.zeros(plant.n_states), np.zeros(plant.n_inputs)
+        self.x_next = np.zeros(plant.n_states)
+        self._calls: dict = {}
+
+    def _call_for(self, dt_s: float):
+        from .control.casadi_eval import BufferedCall
+
+        f = self.plant.casadi_stepper(float(dt_s), self.substeps)
+        dense = (f.n_in() == 2 and f.n_out() == 1 and f.nnz_in(0) == self.x.size and f.nnz_in(1) == self.u.size
+                 and f.nnz_out(0) == self.x_next.size)
+        return BufferedCall(f, [self.x, self.u], [self.x_next]) if dense else None
+
+    def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
+        """Write the plant's state ``dt_s`` after ``x`` under the held input ``u`` into ``out``."""
+        try:
+            call = self._calls[dt_s]
+        except KeyError:
+            call = self._calls[dt_s] = self._call_for(dt_s)
+        if call is None:
+            out[:] = step_plant(self.plant, x, u, dt_s, self.substeps)
+            return
+        self.x[:] = x
+        self.u[:] = u
+        call()
+        out[:] = self.x_next
+
+
 # -- the loop -------------------------------------------------------------------------------------
 @dataclass
 class LoopTrace:
@@ -403,6 +445,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     inputs = np.empty((n_steps + 1, plant.n_inputs))
     states[0] = x
     log = StepLog(n_steps, keep_records)
+    plant_step = PlantStepper(plant, substeps)
     last_good: StepRecord | None = None
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
@@ -429,7 +472,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         inputs[k] = u
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
-        states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
+        plant_step(states[k], u, dt, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan
             inputs[k + 1:] = np.nan

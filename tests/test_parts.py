@@ -19,11 +19,13 @@ from sindyc_ev.closed_loop import (
     FAULT_COUNTERS,
     ClosedLoopResult,
     Measurement,
+    PlantStepper,
     StepLog,
     accept_step,
     call_controller,
     fallback_input,
     simulate_closed_loop,
+    step_plant,
     tracking_metrics,
 )
 from sindyc_ev.closed_loop import _time_grid as loop_time_grid
@@ -600,6 +602,38 @@ def test_step_log_and_its_metrics_equal_the_per_record_computation(tmp_path):
     assert [r[-2] for r in rows] == [r.status for r in recs] + ["final"]
     assert [r[-1] for r in rows] == [str(int(r.fallback)) for r in recs] + [""]
     assert [r[-3] for r in rows[:-1]] == [f"{r.solve_time_s:.6g}" for r in recs]
+
+
+class _SparseStepPlant:
+    """A plant whose stepper's result is structurally sparse (row 1 is a structural zero)."""
+
+    n_states, n_inputs = 2, 1
+
+    def casadi_stepper(self, dt_s, substeps):
+        import casadi as ca
+
+        x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+        out = ca.SX(2, 1)
+        out[0] = x[0] + dt_s * u[0]
+        return ca.Function("F", [x, u], [out])
+
+
+def test_plant_stepper_is_step_plant_to_the_bit():
+    rng = np.random.default_rng(0)
+    ev = make_model("general")
+    x0 = ev.default_x0()
+    for plant, substeps, xs, us in ((_decay(), 10, rng.normal(size=(20, 1)), rng.normal(size=(20, 1))),
+                                    (ev, 10, x0 + rng.uniform(0, 5, (20, ev.n_states)),
+                                     rng.uniform(0, 3000, (20, ev.n_inputs))),
+                                    (_SparseStepPlant(), 1, rng.normal(size=(20, 2)), rng.normal(size=(20, 1)))):
+        stepper = PlantStepper(plant, substeps)
+        out = np.empty(plant.n_states)
+        for dt in (1.0, 0.5, 1.0):
+            for x, u in zip(xs, us):
+                stepper(x, u, dt, out)
+                np.testing.assert_array_equal(out, step_plant(plant, x, u, dt, substeps))
+        assert set(stepper._calls) == {1.0, 0.5}
+        assert all((c is None) == isinstance(plant, _SparseStepPlant) for c in stepper._calls.values())
 
 
 def test_loop_time_grid_never_runs_past_the_end():
