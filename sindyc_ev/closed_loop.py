@@ -175,7 +175,8 @@ class ClosedLoopResult:
     trajectory : Trajectory
         Plant states and applied inputs.
     records : list of StepRecord
-        One per controller step.
+        One per controller step: the controller's own (with ``fallback`` set by the loop), or, from a
+        run with ``keep_records=False``, rebuilt from the log's scalars.
     metrics : dict
         See :func:`closed_loop_metrics` / :func:`tracking_metrics`.
     log : StepLog, optional
