@@ -10,8 +10,8 @@ stepping the plant. Two plants:
     the real plant step: the system's compiled RK4 stepper (1 sub-step), called by ``step_plant`` with
     numpy arguments before, on bound buffers (``PlantStepper``) after;
 ``stub``
-    the plant step replaced in both modules by a numpy one-liner (``step_plant`` before,
-    ``PlantStepper`` after), so only the loop's Python is left.
+    the plant step replaced in both modules by "the state stays" (``step_plant`` before,
+    ``PlantStepper`` after: one row copy each), so only the loop's Python is left.
 
 ``before`` is ``sindyc_ev/closed_loop.py`` of ``--baseline`` (default: the branch point), loaded from
 git into this process (``benchmarks/_before.py``); ``after`` is today's, with the controller's records
@@ -74,7 +74,7 @@ def _decay():
 
 
 def _stub_step(model, x, u, dt_s, substeps=10):
-    return x + dt_s * (u - x)
+    return x  # the state stays: one row copy into the states array, as below
 
 
 class _StubStepper:
@@ -84,7 +84,7 @@ class _StubStepper:
         pass
 
     def __call__(self, x, u, dt_s, out):
-        out[:] = x + dt_s * (u - x)
+        out[:] = x
 
 
 def _run(mod, plant, t, keep):
