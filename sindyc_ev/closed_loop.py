@@ -25,7 +25,10 @@ drives a vehicle along a road (metrics: energy, band violations, distance) and
 :func:`run_tracking` any system to a reference (metrics: tracking RMSE per state,
 constraint violations). The parts of a step — measuring (:class:`Measurement`),
 calling the controller (:func:`call_controller`), accepting or falling back
-(:func:`accept_step`, :func:`fallback_input`) — are functions of their own.
+(:func:`accept_step`, :func:`fallback_input`) — are functions of their own. Each step's
+scalars (time, success, status, iterations, solve time, fallback, timeout) go into a
+:class:`StepLog` of arrays allocated once for the run; the metrics and ``closed_loop.csv``
+are computed from those arrays.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .control.base import Controller, StepRecord
+from .control.base import Controller, StepRecord, all_finite
 from .control.costs import state_limits
 from .dynamics.energy import audit_or_none
 from .errors import InjectedFault, UsageError
@@ -47,9 +50,9 @@ from .faults import FaultSchedule
 from .io import atomic_write_text, write_json
 from .simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "Measurement", "simulate_closed_loop", "run_closed_loop",
+__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_closed_loop",
            "run_tracking", "closed_loop_metrics", "tracking_metrics", "call_controller", "accept_step",
-           "fallback_input", "FAULT_COUNTERS"]
+           "fallback_input", "PlantStepper", "step_plant", "FAULT_COUNTERS"]
 
 #: Keys of ``metrics["faults"]``: the injected events per kind (``fail``, ``timeout_injected``,
 #: ``nan``, ``missing``, ``freeze`` in frozen steps; each counted when injected, also where a
@@ -63,6 +66,104 @@ FAULT_COUNTERS = ("fail", "timeout", "timeout_injected", "timeout_budget", "nan"
                   "fallback_on_fault_steps")
 
 
+class StepLog:
+    """The per-step scalars of a closed loop, in arrays allocated once and filled in place.
+
+    Parameters
+    ----------
+    n_steps : int
+        Capacity: the number of controller steps of the run.
+    keep_records : bool, default=True
+        Also keep every :class:`StepRecord` (its predicted trajectories and ``info``) in
+        :attr:`kept`; with False, :attr:`records` rebuilds records from the arrays alone
+        (empty predictions, ``info`` only with ``timeout``).
+
+    Attributes
+    ----------
+    n : int
+        Steps logged so far; every array is read up to it (see :meth:`view`).
+    t_s, solve_time_s : ndarray of float, shape (n_steps,)
+    success, fallback, timeout : ndarray of bool, shape (n_steps,)
+    iterations : ndarray of int64, shape (n_steps,)
+    status_code : ndarray of int32, shape (n_steps,)
+        Index into :attr:`statuses`, the table of distinct status strings (first seen first).
+    """
+
+    def __init__(self, n_steps: int, keep_records: bool = True):
+        n = int(n_steps)
+        self.t_s = np.full(n, np.nan)
+        self.success = np.zeros(n, dtype=bool)
+        self.status_code = np.full(n, -1, dtype=np.int32)
+        self.iterations = np.zeros(n, dtype=np.int64)
+        self.solve_time_s = np.zeros(n)
+        self.fallback = np.zeros(n, dtype=bool)
+        self.timeout = np.zeros(n, dtype=bool)
+        self.statuses: list[str] = []
+        self._codes: dict[str, int] = {}
+        self.kept: list[StepRecord] | None = [] if keep_records else None
+        self.n = 0
+        self._mv = self._memoryviews()
+
+    def _memoryviews(self) -> tuple:
+        # item assignment through a memoryview writes into the array's buffer at a third of
+        # the cost of numpy's scalar __setitem__ (measured: benchmarks/bench_loop_overhead.py)
+        return tuple(memoryview(a) for a in (self.t_s, self.success, self.status_code, self.iterations,
+                                              self.solve_time_s, self.fallback, self.timeout))
+
+    def __getstate__(self) -> dict:  # memoryviews do not pickle or deepcopy; they are remade
+        return {k: v for k, v in self.__dict__.items() if k != "_mv"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._mv = self._memoryviews()
+
+    def add(self, rec: StepRecord, fallback: bool, timeout: bool = False) -> None:
+        """Log one step: the record's scalars into row :attr:`n` (the record itself if kept)."""
+        k = self.n
+        code = self._codes.get(rec.status)
+        if code is None:
+            code = self._codes[rec.status] = len(self.statuses)
+            self.statuses.append(rec.status)
+        t_s, success, status_code, iterations, solve_time_s, fb, to = self._mv
+        t_s[k] = rec.t_s
+        success[k] = bool(rec.success)
+        status_code[k] = code
+        iterations[k] = int(rec.iterations)
+        solve_time_s[k] = rec.solve_time_s
+        fb[k] = bool(fallback)
+        to[k] = bool(timeout)
+        if self.kept is not None:
+            self.kept.append(rec)
+        self.n = k + 1
+
+    @classmethod
+    def from_records(cls, records) -> "StepLog":
+        """The log of a sequence of :class:`StepRecord` (``fallback`` and ``info["timeout"]`` as set)."""
+        log = cls(len(records))
+        for r in records:
+            log.add(r, bool(r.fallback), bool(r.info.get("timeout", False)))
+        return log
+
+    def view(self, name: str) -> np.ndarray:
+        """The logged part of array ``name`` (a view, shape ``(n,)``)."""
+        return getattr(self, name)[:self.n]
+
+    def status(self, k: int) -> str:
+        """The status string of step ``k``."""
+        return self.statuses[self.status_code[k]]
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """One :class:`StepRecord` per step: the kept ones, or rebuilt from the arrays."""
+        if self.kept is not None:
+            return self.kept
+        empty = np.empty((0, 0))
+        return [StepRecord(float(self.t_s[k]), bool(self.success[k]), self.status(k), int(self.iterations[k]),
+                           float(self.solve_time_s[k]), empty, empty, bool(self.fallback[k]),
+                           {"timeout": True} if self.timeout[k] else {})
+                for k in range(self.n)]
+
+
 @dataclass
 class ClosedLoopResult:
     """The outcome of one closed-loop run.
@@ -74,15 +175,24 @@ class ClosedLoopResult:
     trajectory : Trajectory
         Plant states and applied inputs.
     records : list of StepRecord
-        One per controller step.
+        One per controller step: the controller's own (with ``fallback`` set by the loop), or, from a
+        run with ``keep_records=False``, rebuilt from the log's scalars.
     metrics : dict
         See :func:`closed_loop_metrics` / :func:`tracking_metrics`.
+    log : StepLog, optional
+        The per-step scalars as arrays (what ``closed_loop.csv`` and the metrics are made from);
+        without it, they are read from ``records``.
     """
 
     controller: str
     trajectory: Trajectory
     records: list[StepRecord]
     metrics: dict = field(default_factory=dict)
+    log: StepLog | None = None
+
+    def step_log(self) -> StepLog:
+        """:attr:`log`, or the log of :attr:`records` when the result was made without one."""
+        return self.log if self.log is not None else StepLog.from_records(self.records)
 
     def to_csv(self, path: str | Path) -> Path:
         """``closed_loop.csv``: ``t_s``, every state and input by name, ``solve_time_s``, ``status``, ``fallback``.
@@ -91,14 +201,17 @@ class ClosedLoopResult:
         """
         traj = self.trajectory
         cols = traj.columns
+        log = self.step_log()
+        times, codes = log.view("solve_time_s").tolist(), log.view("status_code").tolist()
+        fallback = log.view("fallback").tolist()
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
         writer.writerow(cols + ("solve_time_s", "status", "fallback"))
+        columns = [traj[c].tolist() for c in cols]  # Python floats: format as numpy's, cheaper to index
         for k in range(traj.time_s.size):
-            row = [f"{traj[c][k]:.10g}" for c in cols]
-            if k < len(self.records):
-                r = self.records[k]
-                row += [f"{r.solve_time_s:.6g}", r.status, str(int(r.fallback))]
+            row = [f"{col[k]:.10g}" for col in columns]
+            if k < log.n:
+                row += [f"{times[k]:.6g}", log.statuses[codes[k]], "1" if fallback[k] else "0"]
             else:
                 row += ["", "final", ""]
             writer.writerow(row)
@@ -139,6 +252,7 @@ class Measurement:
             if bad:
                 raise UsageError(f"fault schedule names state index {max(bad)}; the plant has {n} states")
         self.rng = np.random.default_rng(noise_seed)
+        self._noise = np.empty(n)
         self.faults, self.n = faults, n
         self.counts = dict.fromkeys(FAULT_COUNTERS, 0)
         self.last_valid: np.ndarray | None = None
@@ -146,7 +260,8 @@ class Measurement:
 
     def __call__(self, k: int, x: np.ndarray):
         """``(measured state or None, event of the schedule or None, faulty)`` at step ``k``."""
-        measured = x + self.sigma * self.rng.standard_normal(self.n)
+        z = self.rng.standard_normal(out=self._noise)  # the same draws as standard_normal(n)
+        measured = x + np.multiply(self.sigma, z, out=z)
         ev = self.faults.at(k) if self.faults is not None else None
         faulty = False
         c = self.counts
@@ -166,7 +281,7 @@ class Measurement:
             c["timeout_injected"] += int(ev["timeout"])  # a step that never calls the controller
             faulty = bool(ev["frozen"] or ev["nan"] or ev["missing"] or ev["fail"] or ev["timeout"])
         # a NaN or missing measurement never reaches the controller: hold the last valid value
-        if measured is None or not np.all(np.isfinite(measured)):
+        if measured is None or not all_finite(measured):
             if self.last_valid is None:
                 measured = None
             else:
@@ -216,7 +331,7 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
 def accept_step(rec: StepRecord, u, timed_out: bool, n_inputs: int) -> bool:
     """A step's input is applied only if the solve succeeded in time and the input is usable."""
     return bool(rec.success and not timed_out and u is not None and u.shape == (n_inputs,)
-                and np.all(np.isfinite(u)))
+                and all_finite(u))
 
 
 def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int) -> np.ndarray:
@@ -227,16 +342,63 @@ def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int
     return np.array(seq[min(steps_since, len(seq) - 1)], dtype=float)
 
 
+class PlantStepper:
+    """:func:`~sindyc_ev.simulation.step_plant` into a given row, on bound buffers: the plant's compiled
+    stepper for each step length is called through :class:`~sindyc_ev.control.casadi_eval.BufferedCall`,
+    so nothing is converted or allocated per call (the same numbers as ``step_plant``, tested). A
+    stepper with a structurally sparse argument or result is called as ``step_plant`` does.
+
+    Parameters
+    ----------
+    plant : BaseSystem
+    substeps : int
+        RK4 sub-steps per call.
+    """
+
+    def __init__(self, plant, substeps: int):
+        self.plant, self.substeps = plant, int(substeps)
+        self.x, self.u = np.zeros(plant.n_states), np.zeros(plant.n_inputs)
+        self.x_next = np.zeros(plant.n_states)
+        self._calls: dict = {}
+
+    def _call_for(self, dt_s: float):
+        from .control.casadi_eval import BufferedCall
+
+        f = self.plant.casadi_stepper(float(dt_s), self.substeps)
+        dense = (f.n_in() == 2 and f.n_out() == 1 and f.nnz_in(0) == self.x.size and f.nnz_in(1) == self.u.size
+                 and f.nnz_out(0) == self.x_next.size)
+        return BufferedCall(f, [self.x, self.u], [self.x_next]) if dense else None
+
+    def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
+        """Write the plant's state ``dt_s`` after ``x`` under the held input ``u`` into ``out``."""
+        try:
+            call = self._calls[dt_s]
+        except KeyError:
+            call = self._calls[dt_s] = self._call_for(dt_s)
+        if call is None:
+            out[:] = step_plant(self.plant, x, u, dt_s, self.substeps)
+            return
+        self.x[:] = x
+        self.u[:] = u
+        call()
+        out[:] = self.x_next
+
+
 # -- the loop -------------------------------------------------------------------------------------
 @dataclass
 class LoopTrace:
-    """What :func:`simulate_closed_loop` returns: the plant's trajectory, the records, the counts."""
+    """What :func:`simulate_closed_loop` returns: the plant's trajectory, the step log, the counts."""
 
     trajectory: Trajectory
-    records: list
+    log: StepLog
     fault_counts: dict
     wall_s: float
     outside_envelope_steps: int | None = None
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """One :class:`StepRecord` per step (:attr:`StepLog.records`)."""
+        return self.log.records
 
 
 def _envelope_check(model, plant):
@@ -265,8 +427,12 @@ def _time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndar
 def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps: int = 10,
                          noise_std: dict | None = None, noise_seed: int = 0, progress: bool = True,
                          faults: FaultSchedule | None = None, step_budget_s: float | None = None,
-                         metadata: dict | None = None) -> LoopTrace:
-    """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``."""
+                         metadata: dict | None = None, keep_records: bool = True) -> LoopTrace:
+    """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``.
+
+    Each step's scalars go into the trace's :class:`StepLog`; ``keep_records=False`` keeps
+    only those (not the controller's records with their predicted trajectories).
+    """
     t = np.asarray(time_s, dtype=float)
     x = np.array(x0, dtype=float)
     if x.shape != (plant.n_states,):
@@ -279,7 +445,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     states = np.empty((n_steps + 1, plant.n_states))
     inputs = np.empty((n_steps + 1, plant.n_inputs))
     states[0] = x
-    records: list[StepRecord] = []
+    log = StepLog(n_steps, keep_records)
+    plant_step = PlantStepper(plant, substeps)
     last_good: StepRecord | None = None
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
@@ -293,7 +460,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         measured, ev, faulty = measure(k, states[k])
         u, rec, timed_out = call_controller(controller, measured, t[k], ev, step_budget_s, counts,
                                             plant.n_states, plant.n_inputs)
-        if accept_step(rec, u, timed_out, plant.n_inputs):
+        accepted = accept_step(rec, u, timed_out, plant.n_inputs)
+        if accepted:
             last_good, since_good = rec, 0
         else:
             since_good += 1
@@ -301,12 +469,12 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
             u = fallback_input(last_good, since_good, plant.n_inputs)
             if faulty or timed_out:
                 counts["fallback_on_fault_steps"] += 1
-        records.append(rec)
+        log.add(rec, not accepted, timed_out)
         inputs[k] = u
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
-        states[k + 1] = step_plant(plant, states[k], u, dt, substeps)
-        if not np.all(np.isfinite(states[k + 1])):  # stop: nothing after a non-finite state is a result
+        plant_step(states[k], u, dt, states[k + 1])
+        if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan
             inputs[k + 1:] = np.nan
             stopped_at = float(t[k + 1])
@@ -322,7 +490,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     meta.update(metadata or {})
     traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
                       tuple(getattr(plant, "column_order", ())))
-    return LoopTrace(traj, records, counts, time.perf_counter() - wall0, outside)
+    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside)
 
 
 def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
@@ -330,7 +498,7 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
                     noise_std: dict[str, float] | None = None, noise_seed: int = 0,
                     violation_tol_mps: float = 0.05, progress: bool = True,
                     faults: FaultSchedule | None = None,
-                    step_budget_s: float | None = None) -> ClosedLoopResult:
+                    step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
     """Run ``controller`` (already :meth:`~Controller.setup`) on a vehicle ``plant`` along ``road``.
 
     Parameters
@@ -363,33 +531,43 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     step_budget_s : float, optional
         Wall-time budget of a controller step; a step that takes longer is a timeout:
         its result is discarded and the loop falls back.
+    keep_records : bool, default=True
+        Keep the controller's :class:`StepRecord` of every step (predicted trajectories, ``info``)
+        in ``records``; with False, ``records`` holds only the logged scalars.
     """
     t = _time_grid(road.time_s[0], road.time_s[-1], duration_s, dt_s)
     x = np.array(plan.states[0] if x0 is None else x0, dtype=float)
     trace = simulate_closed_loop(controller, plant, t, x, substeps=substeps, noise_std=noise_std,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, metadata={"road": road.name})
-    metrics = closed_loop_metrics(trace.trajectory, trace.records, plant, road, trace.wall_s, violation_tol_mps)
+                                 step_budget_s=step_budget_s, metadata={"road": road.name},
+                                 keep_records=keep_records)
+    metrics = closed_loop_metrics(trace.trajectory, trace.log, plant, road, trace.wall_s, violation_tol_mps)
     metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)
+    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
 
 
-def _common_metrics(records, total_wall_s) -> dict:
-    times_ms = np.array([r.solve_time_s for r in records]) * 1e3 if records else np.zeros(1)
-    iters = np.array([r.iterations for r in records]) if records else np.zeros(1)
-    return {"steps": len(records),
-            "fallback_steps": int(sum(r.fallback for r in records)),
-            "failed_steps": int(sum(not r.success for r in records)),
+def _as_log(steps) -> StepLog:
+    """A :class:`StepLog`, or the log of a sequence of :class:`StepRecord`."""
+    return steps if isinstance(steps, StepLog) else StepLog.from_records(steps)
+
+
+def _common_metrics(steps, total_wall_s) -> dict:
+    log = _as_log(steps)
+    times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
+    iters = log.view("iterations") if log.n else np.zeros(1)
+    return {"steps": log.n,
+            "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
+            "failed_steps": int(log.n - np.count_nonzero(log.view("success"))),
             "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
                              "max": float(times_ms.max())},
             "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
             "total_wall_s": float(total_wall_s)}
 
 
-def closed_loop_metrics(traj: Trajectory, records: list[StepRecord], plant, road,
+def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, road,
                         total_wall_s: float, violation_tol_mps: float = 0.05) -> dict:
     """Metrics of a vehicle's closed-loop run, measured on the plant.
 
@@ -398,6 +576,7 @@ def closed_loop_metrics(traj: Trajectory, records: list[StepRecord], plant, road
     ``band_violations`` (samples further than ``violation_tol_mps`` outside the
     road band), ``max_band_violation_mps``, ``fallback_steps``, ``step_time_ms``
     (median / p95 / max over steps), ``iterations`` (median / max), ``total_wall_s``.
+    The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
     """
     from .vehicle import VehicleSignals
 
@@ -443,7 +622,7 @@ def _referenced_state(plant, column: str) -> str | None:
         return None
 
 
-def tracking_metrics(traj: Trajectory, records: list[StepRecord], plant, reference, total_wall_s: float,
+def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, reference, total_wall_s: float,
                      limits: dict | None = None, tol: float = 1e-6) -> dict:
     """Metrics of a tracking run, measured on the plant.
 
@@ -479,7 +658,7 @@ def tracking_metrics(traj: Trajectory, records: list[StepRecord], plant, referen
 def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | None = None,
                  dt_s: float | None = None, substeps: int | None = None, noise_std: dict | None = None,
                  noise_seed: int = 0, progress: bool = True, faults: FaultSchedule | None = None,
-                 step_budget_s: float | None = None) -> ClosedLoopResult:
+                 step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
     to its reference; metrics of :func:`tracking_metrics`.
 
@@ -497,6 +676,8 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
         Default: the controller's ``settings.dt_s``.
     substeps : int, optional
         RK4 sub-steps of the plant (default: the plant's own).
+    keep_records : bool, default=True
+        As in :func:`run_closed_loop`.
     """
     cost = controller.cost
     reference = getattr(cost, "reference", None)
@@ -511,9 +692,9 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     n_sub = plant.substeps if substeps is None else int(substeps)
     trace = simulate_closed_loop(controller, plant, t, x, substeps=n_sub, noise_std=noise_std,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s)
-    metrics = tracking_metrics(trace.trajectory, trace.records, plant, reference, trace.wall_s,
+                                 step_budget_s=step_budget_s, keep_records=keep_records)
+    metrics = tracking_metrics(trace.trajectory, trace.log, plant, reference, trace.wall_s,
                                limits=getattr(cost, "limits", None))
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics)
+    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
