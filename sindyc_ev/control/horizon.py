@@ -22,7 +22,7 @@ __all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "marg
 QP_SOLVERS = ("osqp", "daqp")
 #: NLP solvers of the NMPC (the same stage-wise NLP): FATROP exploits its optimal-control
 #: structure, IPOPT is the general-purpose reference.
-NMPC_SOLVERS = ("ipopt", "fatrop")
+NMPC_SOLVERS = ("ipopt", "fatrop", "auto")
 
 
 @dataclass(frozen=True)

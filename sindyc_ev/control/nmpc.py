@@ -168,6 +168,10 @@ class NMPC(Controller):
         s, cs = self.settings, self.structure
         if s.solver not in NMPC_SOLVERS:  # settings validate it; a guard for hand-made objects
             raise ControllerError(f"unknown NMPC solver {s.solver!r}; choose from {NMPC_SOLVERS}")
+        # the solver of every step: FATROP for "fatrop" and "auto" (which keeps IPOPT for the steps
+        # FATROP fails, on the same lifted NLP, built on the first such step)
+        self._primary = primary = "ipopt" if s.solver == "ipopt" else "fatrop"
+        self._ipopt_fallback, self.ipopt_fallback_steps = None, 0
         h = s.horizon_steps
         self._iq = np.flatnonzero(cs.state_weight > 0)
         self._ir = np.flatnonzero(cs.input_weight > 0)
@@ -175,17 +179,17 @@ class NMPC(Controller):
         self._lin_idx = np.argwhere(cs.linear_mask)  # rows (stage-1, state)
         tr = build_stage_transcription(self.model, h, s.dt_s, scheme=self.scheme, x_scale=cs.nlp_x_scale,
                                        u_scale=cs.nlp_u_scale, memory_inputs=tuple(self._ird),
-                                       lift=s.solver == "fatrop")
+                                       lift=primary == "fatrop")
         self.tr = tr
         ns, has_w = cs.n_soft, cs.window_state is not None
         # the distance window: FATROP gets rows and a slack at every stage, bounded only at the
         # window's stage of the step (each row is a function of one stage); IPOPT one slack and two
         # rows on the state at that stage picked by a one-hot parameter (fewer rows: measured 5-12 %
         # faster than the rows at every stage)
-        self._onehot_window = has_w and s.solver == "ipopt"
+        self._onehot_window = has_w and primary == "ipopt"
         p_win = ca.SX.sym("window_stage", h if self._onehot_window else 0)
         sig_s = [ca.SX.sym(f"sigma_{k}", ns) for k in range(h + 1)]
-        sig_w = [ca.SX.sym(f"sigma_w_{k}", 1 if has_w and k >= 1 and (s.solver == "fatrop" or k == h) else 0)
+        sig_w = [ca.SX.sym(f"sigma_w_{k}", 1 if has_w and k >= 1 and (primary == "fatrop" or k == h) else 0)
                  for k in range(h + 1)]
         extra_vars, extra_rows = [ca.SX(0, 1)], [ca.SX(0, 1)]
         for k in range(1, h + 1):
@@ -206,18 +210,19 @@ class NMPC(Controller):
         obj, p = self._objective(tr, sig_s, sig_w)
         p = ca.vertcat(p, p_win)
         self._index(nlp, ns, has_w)
-        if s.solver == "fatrop":
+        if primary == "fatrop":
             check_stage_separable(obj, nlp)
         problem = {"x": nlp.w, "p": p, "f": obj, "g": nlp.g}
+        self._problem = problem if s.solver == "auto" else None
         try:
-            if s.solver == "fatrop":
+            if primary == "fatrop":
                 self.solver = ca.nlpsol("nmpc", "fatrop", problem, fatrop_options(s, nlp, warm=True))
                 self.solver_cold = ca.nlpsol("nmpc_cold", "fatrop", problem, fatrop_options(s, nlp, warm=False))
             else:
                 self.solver = ca.nlpsol("nmpc", "ipopt", problem, ipopt_options(s, warm=True))
                 self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
         except RuntimeError as exc:  # e.g. a structure FATROP cannot take
-            raise ControllerError(f"building the NMPC's {s.solver} solver failed: {exc}") from None
+            raise ControllerError(f"building the NMPC's {primary} solver failed: {exc}") from None
         self._allocate(nlp)
 
     def _objective(self, tr, sig_s, sig_w) -> tuple[ca.SX, ca.SX]:
@@ -369,7 +374,7 @@ class NMPC(Controller):
     def _call(self, warm: bool):
         """One solve from the arrays in place: (solution, stats, call wall time)."""
         t0 = time.perf_counter()
-        if warm and self.settings.solver == "ipopt":
+        if warm and self._primary == "ipopt":
             sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
         elif warm:
             sol = self.solver(**self._args)
@@ -377,6 +382,16 @@ class NMPC(Controller):
             sol = self.solver_cold(**self._args)
         wall = time.perf_counter() - t0
         return sol, (self.solver if warm else self.solver_cold).stats(), wall
+
+    def _call_ipopt_fallback(self):
+        """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
+        (the same lifted NLP; IPOPT built on the first such step): (solution, stats, wall time)."""
+        if self._ipopt_fallback is None:
+            self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem,
+                                             ipopt_options(self.settings, warm=False))
+        t0 = time.perf_counter()
+        sol = self._ipopt_fallback(**self._args)
+        return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
 
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
@@ -386,20 +401,28 @@ class NMPC(Controller):
         self._set_params(data)
         self._set_initial_guess(x, data)
         warm = self._has_prev
+        solver = self._primary
         sol, stats, t_call = self._call(warm)
-        status, success = solver_status(s.solver, stats)
-        iterations, retried = int(stats.get("iter_count", 0)), False
+        status, success = solver_status(solver, stats)
+        iterations, retried, failed_status = int(stats.get("iter_count", 0)), False, None
         if warm and not success:  # a warm start that failed: once more, cold from the cost's guess
             self._has_prev, retried = False, True
             self._set_initial_guess(x, data)
             sol, stats, t_cold = self._call(False)
-            status, success = solver_status(s.solver, stats)
+            status, success = solver_status(solver, stats)
             iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
+        if not success and s.solver == "auto":  # FATROP failed the step: IPOPT, cold from the cost's guess
+            self._has_prev, failed_status, solver = False, status, "ipopt"
+            self._set_initial_guess(x, data)
+            sol, stats, t_ip = self._call_ipopt_fallback()
+            status, success = solver_status("ipopt", stats)
+            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_ip
+            self.ipopt_fallback_steps += 1
         w = np.asarray(sol["x"]).ravel()
         if success:
             self._w_prev[:] = w
             self._has_prev = True
-            if s.solver == "ipopt":
+            if self._primary == "ipopt":
                 self._lam_x = np.asarray(sol["lam_x"]).ravel()
                 self._lam_g = np.asarray(sol["lam_g"]).ravel()
         else:  # next step starts cold from the cost's guess
@@ -410,9 +433,11 @@ class NMPC(Controller):
         u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
         names = self.model.state_names
         sl = w[self._isl]  # (h, ns)
-        info = {"objective": float(sol["f"]), "warm": warm, "solver": s.solver, "cold_retry": retried,
+        info = {"objective": float(sol["f"]), "warm": warm, "solver": solver, "cold_retry": retried,
                 "solver_time_s": t_call,
                 "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
                 "window_slack": self._window_slack(w, data)}
+        if failed_status is not None:  # "auto": FATROP's status on the step IPOPT solved
+            info["fatrop_status"] = failed_status
         rec = StepRecord(t_s, success, status, iterations, time.perf_counter() - t0, states, inputs, info=info)
         return u, rec
