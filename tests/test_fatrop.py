@@ -1,4 +1,5 @@
-"""NMPC on FATROP against IPOPT on the same stage-wise NLP: the same optimum, failures reported."""
+"""NMPC on FATROP against IPOPT on the same stage-wise NLP: the same optimum, failures reported;
+``solver="auto"`` (FATROP, IPOPT on the steps FATROP fails) as robust as IPOPT."""
 
 import casadi as ca
 import numpy as np
@@ -9,13 +10,14 @@ from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
 from sindyc_ev.control import nmpc as nmpc_module
 from sindyc_ev.control.costs import CostStructure
 from sindyc_ev.control.economic import EconomicCost
-from sindyc_ev.control.nmpc import fatrop_status, solver_status
+from sindyc_ev.control.nmpc import FATROP_ACCEPTED, fatrop_status, solver_status
 from sindyc_ev.control.planner import Planner
 from sindyc_ev.control.transcription import build_stage_transcription, build_transcription
 from sindyc_ev.cycles import load_cycle
 from sindyc_ev.dynamics import make_model
 from sindyc_ev.errors import ControllerError, ParameterError
 from sindyc_ev.road import nominal_road, perturbed_road
+from sindyc_ev.simulation import Trajectory
 from sindyc_ev.systems import make_system
 
 pytestmark = pytest.mark.skipif(not ca.has_nlpsol("fatrop"), reason="CasADi without the fatrop plugin")
@@ -27,6 +29,19 @@ def ev():
     cycle = load_cycle("ftp75").head(200)
     plan = Planner(model, cycle).plan(model.default_x0())
     return model, plan.to_trajectory(), nominal_road(cycle), perturbed_road(cycle, 3)
+
+
+@pytest.fixture(scope="module")
+def standstill():
+    """FTP-75's first 125 s (it starts and ends at rest) with a plan that only follows the cycle
+    (no planner, zero inputs) as the first guess: degenerate stand-still problems from a poor guess."""
+    model = make_model("general")
+    cycle = load_cycle("ftp75").head(125)
+    n = cycle.time_s.size
+    x = np.zeros((n, model.n_states))
+    x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, 90.0
+    plan = Trajectory(model.name, model.state_names, model.input_names, cycle.time_s, x, np.zeros((n, 2)))
+    return model, plan, nominal_road(cycle)
 
 
 def _pair(model, plan, road, **kw):
@@ -70,6 +85,74 @@ def test_a_fatrop_failure_is_a_failed_step_and_the_loop_falls_back(ev):
     assert not ctrl._has_prev  # the next step starts cold
     res = run_closed_loop(ctrl, model, plan, road, progress=False, duration_s=5)
     assert res.metrics["fallback_steps"] == 5 and all(r.fallback for r in res.records)
+
+
+def test_auto_fails_no_more_steps_than_ipopt_at_standstill(standstill):
+    """The stand-still test: FATROP alone stops at tiny steps on some of its 125 steps, IPOPT on none;
+    "auto" solves those steps with IPOPT (counted, recorded) and fails none, at IPOPT's energy."""
+    model, plan, road = standstill
+    res, ctrls = {}, {}
+    for solver in ("ipopt", "fatrop", "auto"):
+        ctrls[solver] = NMPC(model, settings=MPCSettings(solver=solver)).setup(plan, road)
+        res[solver] = run_closed_loop(ctrls[solver], model, plan, road, progress=False)
+    fails = {k: sum(not r.success for r in v.records) for k, v in res.items()}
+    assert fails["ipopt"] == 0 and fails["fatrop"] > 0, fails  # the degenerate steps are still there
+    assert fails["auto"] <= fails["ipopt"] and res["auto"].metrics["fallback_steps"] == 0
+    by_ipopt = [r for r in res["auto"].records if r.info["solver"] == "ipopt"]
+    assert 0 < len(by_ipopt) == ctrls["auto"].ipopt_fallback_steps < 10
+    assert all(r.info["fatrop_status"] not in FATROP_ACCEPTED and r.success for r in by_ipopt)
+    assert all(r.info["solver"] == "fatrop" and "fatrop_status" not in r.info
+               for r in res["auto"].records if r not in by_ipopt)
+    m_a, m_i = res["auto"].metrics, res["ipopt"].metrics
+    assert abs(m_a["battery_energy_wh"] / m_i["battery_energy_wh"] - 1.0) < 5e-4
+    assert m_a["band_violations"] == m_i["band_violations"]
+    assert abs(m_a["final_distance_error_m"]) <= 2.0 + 1e-6 and m_a["simultaneous_acc_brake_steps"] == 0
+
+
+def test_auto_on_a_step_ipopt_solves_equals_ipopt(standstill):
+    """The first step at rest, which FATROP fails: "auto" returns IPOPT's optimum of the same step
+    (IPOPT on the lifted NLP): the objective within 1e-6. The problem is degenerate (at rest the
+    brake does nothing and a creep of a few tens of N barely moves the car), both IPOPTs stop at
+    the acceptable level (tol 1e-4) on a flat optimum, so the first inputs differ by up to 20 N
+    (of 15 kN) and the predicted speeds by 0.01 m/s (measured 18 N, 0.007 m/s)."""
+    model, plan, road = standstill
+    x0 = plan.states[0]
+    (u_i, rec_i), (u_f, rec_f), (u_a, rec_a) = (
+        NMPC(model, settings=MPCSettings(solver=s)).setup(plan, road).step(x0, 0.0) for s in ("ipopt", "fatrop", "auto"))
+    assert rec_i.success and not rec_f.success and rec_a.success
+    assert rec_a.info["solver"] == "ipopt" and rec_a.info["fatrop_status"] == rec_f.status
+    assert rec_a.iterations > rec_f.iterations  # FATROP's iterations and IPOPT's
+    assert abs(rec_a.info["objective"] - rec_i.info["objective"]) <= 1e-6 * max(abs(rec_i.info["objective"]), 1.0)
+    assert np.max(np.abs(u_a - u_i)) < 25.0
+    np.testing.assert_allclose(rec_a.predicted_states[:, 1], rec_i.predicted_states[:, 1], atol=0.02)
+
+
+def test_auto_failure_when_both_solvers_fail_is_a_failed_step(ev):
+    """A failure stays a failure: FATROP and IPOPT both at their iteration limit, the step failed
+    (IPOPT's status, FATROP's recorded), the next step cold, the closed loop falls back."""
+    model, plan, road, _ = ev
+    ctrl = NMPC(model, settings=MPCSettings(solver="auto", horizon_steps=10, max_iter=1)).setup(plan, road)
+    u, rec = ctrl.step(plan.states[0], 0.0)
+    assert not rec.success and rec.status == "Maximum_Iterations_Exceeded"
+    assert rec.info["solver"] == "ipopt" and rec.info["fatrop_status"] == "MaxIterExceeded"
+    assert not ctrl._has_prev and ctrl.ipopt_fallback_steps == 1
+    res = run_closed_loop(ctrl, model, plan, road, progress=False, duration_s=5)
+    assert res.metrics["fallback_steps"] == 5 and all(r.fallback for r in res.records)
+
+
+def test_auto_equals_fatrop_where_fatrop_converges(ev):
+    """Where FATROP succeeds "auto" is FATROP: the same numbers, IPOPT never built."""
+    model, plan, _, road = ev
+    fat, auto = (NMPC(model, settings=MPCSettings(solver=s, horizon_steps=10)).setup(plan, road)
+                 for s in ("fatrop", "auto"))
+    x = plan.states[0].copy()
+    for k in range(10):
+        (u_f, rec_f), (u_a, rec_a) = fat.step(x, float(k)), auto.step(x, float(k))
+        assert rec_f.success and rec_a.info["solver"] == "fatrop"
+        np.testing.assert_array_equal(u_a, u_f)
+        assert rec_a.info["objective"] == rec_f.info["objective"]
+        x = step_plant(model, x, u_f, 1.0, 10)
+    assert auto.ipopt_fallback_steps == 0 and auto._ipopt_fallback is None
 
 
 def test_solver_status_maps_both_solvers_alike():
@@ -121,8 +204,9 @@ def test_a_cost_coupling_two_stages_is_refused_for_fatrop():
             return CostStructure(**{**cs.__dict__, "nonlinear_term": lambda x, u: ca.sumsqr(x[0, 0] - x[0, -1])})
 
     cost = Coupled(Reference.constant({"theta_rad": 0.5}, 3.0))
-    with pytest.raises(ControllerError, match="couples two stages"):
-        NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="fatrop")).setup()
+    for solver in ("fatrop", "auto"):
+        with pytest.raises(ControllerError, match="couples two stages"):
+            NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver=solver)).setup()
     NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="ipopt")).setup()  # IPOPT takes it
 
 
@@ -186,6 +270,7 @@ def test_settings_solver_is_validated_and_serialised():
     assert MPCSettings().to_dict()["solver"] == MPCSettings.solver
     assert MPCSettings(solver="fatrop", band_margin_mps=(0.1, 0.2), horizon_steps=2).to_dict()["band_margin_mps"] \
         == [0.1, 0.2]
+    assert MPCSettings(solver="auto").to_dict()["solver"] == "auto"
     with pytest.raises(ParameterError, match="solver"):
         MPCSettings(solver="snopt")
 
@@ -205,6 +290,9 @@ def test_cli_solver_flag(tmp_path):
     a = sub.choices["track"].parse_args(["--controller", "nmpc", "--reference", "r.csv", "--solver", "ipopt",
                                          "--out", str(tmp_path)])
     assert a.solver == "ipopt"
+    for cmd, extra in (("mpc", []), ("track", ["--reference", "r.csv"])):
+        a = sub.choices[cmd].parse_args(["--controller", "nmpc", "--solver", "auto", "--out", str(tmp_path), *extra])
+        assert a.solver == "auto"
     with pytest.raises(SystemExit):
         sub.choices["mpc"].parse_args(["--controller", "nmpc", "--solver", "snopt", "--out", str(tmp_path)])
 
