@@ -8,9 +8,10 @@ energies and band violations are printed and saved to ``benchmarks/results/peers
 
 Controllers:
 
-``fatrop``, ``ipopt``
-    :class:`sindyc_ev.control.nmpc.NMPC` with ``solver="fatrop"`` / ``"ipopt"``: the stage-wise
-    implicit-midpoint NLP.
+``fatrop``, ``ipopt``, ``auto``
+    :class:`sindyc_ev.control.nmpc.NMPC` with ``solver="fatrop"`` / ``"ipopt"`` / ``"auto"``: the
+    stage-wise implicit-midpoint NLP; ``auto`` is FATROP with IPOPT for the steps FATROP fails
+    (counted: ``ipopt_fallback_steps``).
 ``ipopt_before``
     the NMPC of the branch's starting commit (``--before``, default the commit before issue 16's
     work), loaded from ``git show`` under another module name: today's IPOPT NMPC.
@@ -191,7 +192,7 @@ class DoMPC:
 # -- the run ------------------------------------------------------------------------------------
 def make_controllers(plant, plan, road, h: int, before, with_dompc: bool) -> dict:
     ctrls = {}
-    for solver in ("fatrop", "ipopt"):
+    for solver in ("fatrop", "ipopt", "auto"):
         ctrls[solver] = NMPC(plant, settings=MPCSettings(horizon_steps=h, solver=solver)).setup(plan, road)
     if before is not None:
         ctrls["ipopt_before"] = before.NMPC(plant, settings=MPCSettings(horizon_steps=h)).setup(plan, road)
@@ -240,6 +241,7 @@ def closed_loops(plant, plan, road, h, before, with_dompc, n_steps) -> dict:
         lo, hi = np.interp(tt, road.time_s, road.lower_mps), np.interp(tt, road.time_s, road.upper_mps)
         viol = np.maximum(lo - v, v - hi)
         out[k] = {"step_ms": times[k] * 1e3, "iterations": iters[k], "failed_steps": fails[k],
+                  "ipopt_fallback_steps": int(getattr(ctrls[k], "ipopt_fallback_steps", 0)),
                   "battery_energy_wh": float(plant.battery_energy_wh(states)),
                   "band_violations": int(np.sum(viol > 0.05)), "max_band_violation_mps": float(max(viol.max(), 0.0))}
     return out
@@ -262,6 +264,7 @@ def summarise(rows: list[dict]) -> dict:
         it = np.concatenate([r[k]["iterations"] for r in rows])
         out[k] = {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
                   "mean_iterations": float(it.mean()), "failed_steps": int(sum(r[k]["failed_steps"] for r in rows)),
+                  "ipopt_fallback_steps": int(sum(r[k]["ipopt_fallback_steps"] for r in rows)),
                   "battery_energy_wh": rows[-1][k]["battery_energy_wh"],
                   "band_violations": rows[-1][k]["band_violations"],
                   "max_band_violation_mps": rows[-1][k]["max_band_violation_mps"]}
@@ -286,9 +289,12 @@ def cycles_check(before, horizon: int = 20) -> dict:
         res = closed_loops(plant, plan, road, horizon, before, False, n_steps)
         row = {k: {"battery_energy_wh": v["battery_energy_wh"], "band_violations": v["band_violations"],
                    "max_band_violation_mps": v["max_band_violation_mps"], "failed_steps": v["failed_steps"],
-                   "median_ms": float(np.median(v["step_ms"]))} for k, v in res.items()}
+                   "ipopt_fallback_steps": v["ipopt_fallback_steps"], "median_ms": float(np.median(v["step_ms"])),
+                   "p95_ms": float(np.percentile(v["step_ms"], 95))} for k, v in res.items()}
         e_i = row["ipopt"]["battery_energy_wh"]
         row["fatrop_vs_ipopt_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"] / e_i - 1.0)
+        row["auto_vs_ipopt_energy_pct"] = 100.0 * (row["auto"]["battery_energy_wh"] / e_i - 1.0)
+        row["auto_vs_ipopt_median"] = row["auto"]["median_ms"] / row["ipopt"]["median_ms"]
         if "ipopt_before" in row:
             row["fatrop_vs_before_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"]
                                                           / row["ipopt_before"]["battery_energy_wh"] - 1.0)
@@ -296,7 +302,9 @@ def cycles_check(before, horizon: int = 20) -> dict:
         print(f"{name:7s} " + "  ".join(f"{k} {v['battery_energy_wh']:.3f} Wh ({v['band_violations']} viol, "
                                         f"{v['failed_steps']} failed, {v['median_ms']:.2f} ms)"
                                         for k, v in row.items() if isinstance(v, dict))
-              + f"  fatrop vs ipopt {row['fatrop_vs_ipopt_energy_pct']:+.4f} %")
+              + f"  fatrop vs ipopt {row['fatrop_vs_ipopt_energy_pct']:+.4f} %, auto vs ipopt "
+              f"{row['auto_vs_ipopt_energy_pct']:+.4f} % ({row['auto']['ipopt_fallback_steps']} IPOPT steps, "
+              f"median x{row['auto_vs_ipopt_median']:.2f})")
     return rows
 
 
@@ -346,6 +354,7 @@ def main(argv=None) -> None:
         summ = summarise(rows)
         e_i, e_f = summ["ipopt"]["battery_energy_wh"], summ["fatrop"]["battery_energy_wh"]
         summ["fatrop_vs_ipopt_energy_pct"] = 100.0 * (e_f / e_i - 1.0)
+        summ["auto_vs_ipopt_energy_pct"] = 100.0 * (summ["auto"]["battery_energy_wh"] / e_i - 1.0)
         summ["first_step"] = first_step_agreement(plant, plan, road, h, with_dompc)
         out["horizons"][str(h)] = summ
         print(f"\nH = {h}: {n_steps} steps x {args.repeats} repeats, interleaved")
@@ -357,12 +366,18 @@ def main(argv=None) -> None:
             print(f"  {k:13s} {m['median_ms']:9.2f} {m['p95_ms']:8.2f} {m['median_vs_fatrop']:8.2f} "
                   f"{m['mean_iterations']:5.1f} {m['failed_steps']:4d} {m['battery_energy_wh']:10.3f} "
                   f"{m['band_violations']:4d}")
+        print(f"  auto: {summ['auto']['ipopt_fallback_steps']} steps solved by IPOPT, energy vs IPOPT "
+              f"{summ['auto_vs_ipopt_energy_pct']:+.4f} %")
         print(f"  FATROP vs IPOPT closed-loop energy {summ['fatrop_vs_ipopt_energy_pct']:+.4f} %; first step "
               + ", ".join(f"{k} {v:.2f} N" for k, v in summ["first_step"].items()))
     targets = {}
     for h, summ in out["horizons"].items():
         t = {"fatrop_vs_ipopt_energy_pct": {"value": summ["fatrop_vs_ipopt_energy_pct"], "target": "|x| <= 0.05",
-                                            "met": abs(summ["fatrop_vs_ipopt_energy_pct"]) <= 0.05}}
+                                            "met": abs(summ["fatrop_vs_ipopt_energy_pct"]) <= 0.05},
+             "auto_vs_ipopt_energy_pct": {"value": summ["auto_vs_ipopt_energy_pct"], "target": "|x| <= 0.05",
+                                          "met": abs(summ["auto_vs_ipopt_energy_pct"]) <= 0.05}}
+        r = summ["auto"]["median_ms"] / summ["ipopt"]["median_ms"]
+        t["auto_vs_ipopt_median"] = {"value": r, "target": "< 1", "met": r < 1.0}
         if "ipopt_before" in summ:
             r = summ["fatrop"]["median_ms"] / summ["ipopt_before"]["median_ms"]
             t["fatrop_vs_ipopt_before"] = {"value": r, "target": "<= 0.5", "met": r <= 0.5}
