@@ -204,10 +204,13 @@ def test_a_cost_coupling_two_stages_is_refused_for_fatrop():
             return CostStructure(**{**cs.__dict__, "nonlinear_term": lambda x, u: ca.sumsqr(x[0, 0] - x[0, -1])})
 
     cost = Coupled(Reference.constant({"theta_rad": 0.5}, 3.0))
-    for solver in ("fatrop", "auto"):
-        with pytest.raises(ControllerError, match="couples two stages"):
-            NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver=solver)).setup()
-    NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="ipopt")).setup()  # IPOPT takes it
+    with pytest.raises(ControllerError, match="couples two stages"):
+        NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="fatrop")).setup()
+    ipopt = NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="ipopt")).setup()  # IPOPT takes it
+    auto = NMPC(pend, cost, MPCSettings(horizon_steps=5, dt_s=0.1, solver="auto")).setup()  # and "auto" uses it
+    assert auto.nlp_solver == "ipopt" and "couples two stages" in auto.auto_reason and ipopt.auto_reason is None
+    (u_i, rec_i), (u_a, rec_a) = (c.step(np.zeros(2), 0.0) for c in (ipopt, auto))
+    assert rec_a.success and rec_a.info["solver"] == "ipopt" and rec_a.info["objective"] == rec_i.info["objective"]
 
 
 def test_auto_structure_detection_finds_the_stages(ev, monkeypatch):

@@ -76,8 +76,9 @@ def add_solver(p: argparse.ArgumentParser) -> None:
 
     default = MPCSettings.solver
     p.add_argument("--solver", choices=NMPC_SOLVERS, default=default,
-                   help=f"NLP solver of the nmpc controller: fatrop (structure-exploiting) or ipopt (the "
-                        f"reference); both reach the same optimum (default {default})")
+                   help=f"NLP solver of the nmpc controller: fatrop (structure-exploiting), ipopt (the "
+                        f"reference; both reach the same optimum) or auto (fatrop, and ipopt on a step fatrop "
+                        f"fails) (default {default})")
 
 
 def scenario_of(args):

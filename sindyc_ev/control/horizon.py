@@ -21,7 +21,8 @@ __all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "marg
 #: QP back ends of the LTV-QP controllers (``MPCSettings.qp_solver``).
 QP_SOLVERS = ("osqp", "daqp")
 #: NLP solvers of the NMPC (the same stage-wise NLP): FATROP exploits its optimal-control
-#: structure, IPOPT is the general-purpose reference.
+#: structure, IPOPT is the general-purpose reference, "auto" is FATROP with IPOPT on the steps
+#: FATROP fails.
 NMPC_SOLVERS = ("ipopt", "fatrop", "auto")
 
 
@@ -97,11 +98,14 @@ class MPCSettings:
         setup, with CasADi's JIT and the system's C compiler (about 0.5 s per controller; the
         same numbers, the linearisation about 8× faster). Off by default: it needs a compiler at
         run time.
-    solver : {"ipopt", "fatrop"}, default="ipopt"
-        NLP solver of the NMPC. Both solve the same stage-wise NLP and reach the same optimum
-        where both converge (tested); FATROP takes a third to a half of IPOPT's time but stops
-        at tiny steps on some degenerate stand-still problems from a poor first guess, so IPOPT
-        stays the default (docs/control.md). The QP controllers ignore it.
+    solver : {"auto", "ipopt", "fatrop"}, default="auto"
+        NLP solver of the NMPC. FATROP and IPOPT solve the same stage-wise NLP and reach the
+        same optimum where both converge (tested); FATROP takes a third to a half of IPOPT's
+        time but stops at tiny steps on some degenerate stand-still problems from a poor first
+        guess. ``auto`` solves every step with FATROP and a step FATROP fails once more with
+        IPOPT (``info["solver"]`` says which, ``NMPC.ipopt_fallback_steps`` counts them); a cost
+        FATROP cannot take (coupling two stages) gets IPOPT for every step. ``ipopt`` is the
+        reference (docs/control.md). The QP controllers ignore it.
     """
 
     horizon_steps: int = 20
@@ -129,7 +133,7 @@ class MPCSettings:
     tol: float = 1e-6
     qp_solver: str = "osqp"
     jit: bool = False
-    solver: str = "ipopt"
+    solver: str = "auto"
 
     def __post_init__(self) -> None:
         if not isinstance(self.jit, bool):

@@ -10,7 +10,7 @@ the soft limits of x_k, the distance window's rows). Every soft limit keeps its
 exact L1 penalty with per-stage slacks as stage controls, the last stage's band
 and distance window included. That is the layout of an optimal-control problem,
 which FATROP (CasADi's ``fatrop`` plugin, an interior-point method with a Riccati
-recursion) exploits. IPOPT (the reference, the default) solves the same problem in
+recursion) exploits. IPOPT (the reference) solves the same problem in
 the same order without the lifting (the defect ``d(x_k, x_{k+1}, u_k)`` links the
 stages) and with the distance window as one slack and two rows on the state at the
 window's stage (a one-hot parameter): fewer variables and rows, measured as fast as
@@ -29,6 +29,15 @@ is solved once more from the cost's guess (``info["cold_retry"]``, measured: one
 step of FTP-75 at H = 10, where FATROP's barrier started at μ = 1e-4 stalls); a step
 whose solve still fails is reported failed (``success=False``), and the closed loop
 falls back and counts it.
+
+``solver="auto"`` (the default) is FATROP on every step, and on a step FATROP fails (warm,
+then cold) IPOPT on the same lifted NLP, cold from the cost's guess — built on the first
+such step. FATROP stops at tiny steps on degenerate stand-still problems from a poor first
+guess where IPOPT converges; "auto" keeps IPOPT's robustness at FATROP's speed. The step
+records who solved it (``info["solver"]``, FATROP's status in ``info["fatrop_status"]``),
+:attr:`NMPC.ipopt_fallback_steps` counts them; if IPOPT fails too, the step is failed. A cost
+FATROP cannot take (one that couples two stages) gets IPOPT for every step
+(:attr:`NMPC.auto_reason` says why).
 """
 
 from __future__ import annotations
@@ -139,9 +148,19 @@ class NMPC(Controller):
         Cost and constraints; default the EV's economic cost on the plan and road given to
         :meth:`setup`.
     settings : MPCSettings, default=MPCSettings()
-        ``settings.solver`` chooses FATROP or IPOPT (the same NLP).
+        ``settings.solver`` chooses FATROP, IPOPT (the same NLP) or "auto" (FATROP, IPOPT on
+        the steps FATROP fails).
     scheme : {"midpoint", "trapezoidal", "rk4", "euler"}, default="midpoint"
         Transcription of a continuous model (see :mod:`~sindyc_ev.control.transcription`).
+
+    Attributes
+    ----------
+    nlp_solver : {"fatrop", "ipopt"}
+        The solver of every step ("auto": FATROP, or IPOPT when FATROP cannot take the cost).
+    ipopt_fallback_steps : int
+        "auto": steps FATROP failed and IPOPT solved (or failed too) since :meth:`setup`.
+    auto_reason : str or None
+        "auto": why FATROP could not take the problem, None when it does.
 
     Examples
     --------
@@ -165,13 +184,23 @@ class NMPC(Controller):
     # -- build ----------------------------------------------------------------------------------
     def _build(self) -> None:
         self._require_cost()
-        s, cs = self.settings, self.structure
+        s = self.settings
         if s.solver not in NMPC_SOLVERS:  # settings validate it; a guard for hand-made objects
             raise ControllerError(f"unknown NMPC solver {s.solver!r}; choose from {NMPC_SOLVERS}")
-        # the solver of every step: FATROP for "fatrop" and "auto" (which keeps IPOPT for the steps
-        # FATROP fails, on the same lifted NLP, built on the first such step)
-        self._primary = primary = "ipopt" if s.solver == "ipopt" else "fatrop"
-        self._ipopt_fallback, self.ipopt_fallback_steps = None, 0
+        self._ipopt_fallback, self.ipopt_fallback_steps, self.auto_reason = None, 0, None
+        if s.solver != "auto":
+            self._build_for(s.solver)
+            return
+        try:  # "auto": FATROP for every step, IPOPT for the steps FATROP fails (built on the first)
+            self._build_for("fatrop")
+        except ControllerError as exc:  # a problem FATROP cannot take (a cost coupling two stages):
+            self.auto_reason = str(exc)  # IPOPT for every step, on its own layout
+            self._build_for("ipopt")
+
+    def _build_for(self, primary: str) -> None:
+        """The NLP and its solvers for ``primary`` ("fatrop": the lifted layout; "ipopt")."""
+        s, cs = self.settings, self.structure
+        self._primary = self.nlp_solver = primary
         h = s.horizon_steps
         self._iq = np.flatnonzero(cs.state_weight > 0)
         self._ir = np.flatnonzero(cs.input_weight > 0)
@@ -213,7 +242,7 @@ class NMPC(Controller):
         if primary == "fatrop":
             check_stage_separable(obj, nlp)
         problem = {"x": nlp.w, "p": p, "f": obj, "g": nlp.g}
-        self._problem = problem if s.solver == "auto" else None
+        self._problem = problem if s.solver == "auto" and primary == "fatrop" else None
         try:
             if primary == "fatrop":
                 self.solver = ca.nlpsol("nmpc", "fatrop", problem, fatrop_options(s, nlp, warm=True))
@@ -411,7 +440,7 @@ class NMPC(Controller):
             sol, stats, t_cold = self._call(False)
             status, success = solver_status(solver, stats)
             iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
-        if not success and s.solver == "auto":  # FATROP failed the step: IPOPT, cold from the cost's guess
+        if not success and self._problem is not None:  # "auto": FATROP failed the step: IPOPT, cold from the cost's guess
             self._has_prev, failed_status, solver = False, status, "ipopt"
             self._set_initial_guess(x, data)
             sol, stats, t_ip = self._call_ipopt_fallback()
