@@ -424,7 +424,7 @@ class NMPC(Controller):
 
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
-        s, cs, tr = self.settings, self.structure, self.tr
+        cs, tr = self.structure, self.tr
         data = self.cost.data(t_s, x, self._u_prev)
         self._set_bounds(x, data)
         self._set_params(data)
