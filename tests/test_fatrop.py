@@ -140,6 +140,28 @@ def test_auto_failure_when_both_solvers_fail_is_a_failed_step(ev):
     assert res.metrics["fallback_steps"] == 5 and all(r.fallback for r in res.records)
 
 
+def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
+    """A FATROP exception (here an option FATROP rejects when called) is a FATROP failure: "auto"
+    solves the step with IPOPT and records the exception; "fatrop" alone raises it (the closed loop
+    counts it as a failed step)."""
+    model, plan, road, _ = ev
+    orig = nmpc_module.fatrop_options
+
+    def bad(settings, nlp, warm):
+        opts = orig(settings, nlp, warm)
+        return {**opts, "fatrop": {**opts["fatrop"], "no_such_option": 1.0}}
+    monkeypatch.setattr(nmpc_module, "fatrop_options", bad)
+    auto, fat = (NMPC(model, settings=MPCSettings(solver=s, horizon_steps=10)).setup(plan, road)
+                 for s in ("auto", "fatrop"))
+    ipopt = NMPC(model, settings=MPCSettings(solver="ipopt", horizon_steps=10)).setup(plan, road)
+    (_, rec_a), (_, rec_i) = auto.step(plan.states[0], 0.0), ipopt.step(plan.states[0], 0.0)
+    assert rec_a.success and rec_a.info["solver"] == "ipopt" and auto.ipopt_fallback_steps == 1
+    assert rec_a.info["fatrop_status"].startswith("exception:") and "no_such_option" in rec_a.info["fatrop_status"]
+    assert abs(rec_a.info["objective"] - rec_i.info["objective"]) <= 1e-6 * abs(rec_i.info["objective"])
+    with pytest.raises(RuntimeError, match="no_such_option"):
+        fat.step(plan.states[0], 0.0)
+
+
 def test_auto_equals_fatrop_where_fatrop_converges(ev):
     """Where FATROP succeeds "auto" is FATROP: the same numbers, IPOPT never built."""
     model, plan, _, road = ev

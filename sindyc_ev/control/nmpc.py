@@ -31,7 +31,7 @@ whose solve still fails is reported failed (``success=False``), and the closed l
 falls back and counts it.
 
 ``solver="auto"`` (the default) is FATROP on every step, and on a step FATROP fails (warm,
-then cold) IPOPT on the same lifted NLP, cold from the cost's guess — built on the first
+then cold, or with an exception) IPOPT on the same lifted NLP, cold from the cost's guess — built on the first
 such step. FATROP stops at tiny steps on degenerate stand-still problems from a poor first
 guess where IPOPT converges; "auto" keeps IPOPT's robustness at FATROP's speed. The step
 records who solved it (``info["solver"]``, FATROP's status in ``info["fatrop_status"]``),
@@ -422,6 +422,20 @@ class NMPC(Controller):
         sol = self._ipopt_fallback(**self._args)
         return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
 
+    def _solve_primary(self, x, data, warm: bool):
+        """The step on the primary solver, a failed warm start once more cold from the cost's guess:
+        (solution, status, success, iterations, solver wall time, retried)."""
+        sol, stats, t_call = self._call(warm)
+        status, success = solver_status(self._primary, stats)
+        iterations, retried = int(stats.get("iter_count", 0)), False
+        if warm and not success:
+            self._has_prev, retried = False, True
+            self._set_initial_guess(x, data)
+            sol, stats, t_cold = self._call(False)
+            status, success = solver_status(self._primary, stats)
+            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
+        return sol, status, success, iterations, t_call, retried
+
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
         cs, tr = self.structure, self.tr
@@ -429,18 +443,14 @@ class NMPC(Controller):
         self._set_bounds(x, data)
         self._set_params(data)
         self._set_initial_guess(x, data)
-        warm = self._has_prev
-        solver = self._primary
-        sol, stats, t_call = self._call(warm)
-        status, success = solver_status(solver, stats)
-        iterations, retried, failed_status = int(stats.get("iter_count", 0)), False, None
-        if warm and not success:  # a warm start that failed: once more, cold from the cost's guess
-            self._has_prev, retried = False, True
-            self._set_initial_guess(x, data)
-            sol, stats, t_cold = self._call(False)
-            status, success = solver_status(solver, stats)
-            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
-        if not success and self._problem is not None:  # "auto": FATROP failed the step: IPOPT, cold from the cost's guess
+        warm, solver, failed_status = self._has_prev, self._primary, None
+        try:
+            sol, status, success, iterations, t_call, retried = self._solve_primary(x, data, warm)
+        except RuntimeError as exc:  # a solver's exception: the closed loop counts it as a failed
+            if self._problem is None:  # step; "auto" gives the step to IPOPT first
+                raise
+            sol, status, success, iterations, t_call, retried = None, f"exception: {exc}", False, 0, 0.0, False
+        if not success and self._problem is not None:  # "auto": FATROP failed the step; IPOPT, cold
             self._has_prev, failed_status, solver = False, status, "ipopt"
             self._set_initial_guess(x, data)
             sol, stats, t_ip = self._call_ipopt_fallback()
