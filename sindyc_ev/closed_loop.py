@@ -546,6 +546,8 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
+    if summary := controller.solver_summary():
+        metrics["solver"] = summary
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
 
 
@@ -697,4 +699,6 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
                                limits=getattr(cost, "limits", None))
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
+    if summary := controller.solver_summary():
+        metrics["solver"] = summary
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)

@@ -136,6 +136,11 @@ class Controller(ABC):
             self._u_prev = np.asarray(u, dtype=float)
         return u, rec
 
+    def solver_summary(self) -> dict:
+        """What the solver did beyond the step records, counted since :meth:`setup` (the closed loop
+        writes it to ``metrics["solver"]``); ``{}`` for a controller with nothing to add."""
+        return {}
+
     @abstractmethod
     def _build(self) -> None:
         ...

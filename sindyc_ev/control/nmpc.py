@@ -181,6 +181,15 @@ class NMPC(Controller):
         super().__init__(model, cost, settings)
         self.scheme = scheme
 
+    def solver_summary(self) -> dict:
+        """``nlp_solver`` (the setting), ``ipopt_fallback_steps`` (``auto``: the steps FATROP failed
+        and IPOPT solved again, since :meth:`setup`) and, where ``auto`` chose IPOPT for every step,
+        ``auto_reason``."""
+        out = {"nlp_solver": self.settings.solver, "ipopt_fallback_steps": int(self.ipopt_fallback_steps)}
+        if self.auto_reason:
+            out["auto_reason"] = str(self.auto_reason)
+        return out
+
     # -- build ----------------------------------------------------------------------------------
     def _build(self) -> None:
         self._require_cost()
