@@ -10,7 +10,7 @@ dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. Eliminating the states,
 leaves a QP over the inputs ``U`` alone: ``½ Uᵀ (Γᵀ P_xx Γ + P_uu) U + (Γᵀ (P_xx g + q_x) + q_u)ᵀ U``,
 and every constraint row on states becomes a dense row of Γ with its bounds shifted by g.
 
-Two parts:
+The parts:
 
 :func:`condense`
     the reference: any sparse QP whose first rows are equalities that determine its first
@@ -22,6 +22,10 @@ Two parts:
     Γ is computed once for an LTI model and per step (same buffers) for an LTV one.
 :func:`casadi_condensing`
     Γ and g of an LTV model as one CasADi function of the stage matrices (per step).
+:class:`LDPHorizonQP` and :func:`casadi_riccati_condensing`
+    the LTV QP in least-distance form for DAQP: a backward Riccati recursion factorises the
+    condensed Hessian, ``H = TᵀT`` with ``T⁻¹`` the closed-loop map of the recursion's gains, so
+    that in ``v = T U`` the Hessian is the identity and DAQP forms nothing of size H³ per step.
 
 Examples
 --------
@@ -44,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP",
-           "casadi_condensing"]
+           "casadi_condensing", "casadi_riccati_condensing", "LDPHorizonQP"]
 
 
 @dataclass
@@ -248,6 +252,9 @@ class CondensedHorizonQP:
         self.states += self.g
         return self.states
 
+    def solution(self, w):
+        """(U, X) of the dense QP's solution ``w`` (here w = U)."""
+        return w, self.predict(w)
 
 
 def casadi_condensing(h: int, nx: int, nu: int):
@@ -278,3 +285,225 @@ def casadi_condensing(h: int, nx: int, nu: int):
         free.append(g)
     return ca.Function("condensing", [blocks, x0], [ca.densify(ca.vertcat(*rows)).T, ca.vertcat(*free)],
                        ["stage_blocks", "x0"], ["gamma_t", "g"])
+
+
+def _chol_upper(s):
+    """Upper-triangular L with Lᵀ L = s, for a small symbolic s (unrolled)."""
+    import casadi as ca
+
+    n = s.shape[0]
+    lmat = ca.SX.zeros(n, n)
+    for i in range(n):
+        d = s[i, i]
+        for k in range(i):
+            d = d - lmat[k, i] ** 2
+        lmat[i, i] = ca.sqrt(d)
+        for j in range(i + 1, n):
+            e = s[i, j]
+            for k in range(i):
+                e = e - lmat[k, i] * lmat[k, j]
+            lmat[i, j] = e / lmat[i, i]
+    return lmat
+
+
+def _inv_upper(lmat):
+    """Inverse of a small symbolic upper-triangular matrix (back substitution, unrolled)."""
+    import casadi as ca
+
+    n = lmat.shape[0]
+    x = ca.SX.zeros(n, n)
+    for j in range(n):
+        x[j, j] = 1.0 / lmat[j, j]
+        for i in range(j - 1, -1, -1):
+            e = 0
+            for k in range(i + 1, j + 1):
+                e = e + lmat[i, k] * x[k, j]
+            x[i, j] = -e / lmat[i, i]
+    return x
+
+
+def input_coupling(input_hess, h: int, nu: int) -> bool:
+    """Whether the input Hessian couples consecutive stages (rate terms); raises ``ValueError`` if it
+    couples stages further apart (no stage-wise factorisation then)."""
+    blocks = np.asarray(input_hess, dtype=float).reshape(h, nu, h, nu)
+    far = [blocks[k, :, j, :] for k in range(h) for j in range(h) if abs(k - j) > 1]
+    if any(np.any(m != 0) for m in far):
+        raise ValueError("the input Hessian couples stages more than one apart")
+    return any(np.any(blocks[k, :, k - 1, :] != 0) for k in range(1, h))
+
+
+def casadi_riccati_condensing(h: int, nx: int, nu: int, state_hess, input_hess):
+    """The LTV horizon QP's least-distance form as one CasADi SX function of the stage blocks.
+
+    For the homogeneous problem (x̃_0 = 0, no affine terms) the condensed cost is
+    ``½ Uᵀ H U = ½ Σ_k ‖L_k (u_k − K_k z_k)‖²`` with the gains ``K_k`` and the Cholesky factors
+    ``L_kᵀ L_k = R_k + G_kᵀ P_{k+1} G_k`` of the backward Riccati recursion (``z_k = x_k``, or
+    ``[x_k; u_{k−1}]`` when the input Hessian has rate terms). With ``v_k = L_k (u_k − K_k z_k)``
+    the cost is ``½ ‖v‖²``; the inverse map is the closed loop
+    ``z_{k+1} = (F_k + G_k K_k) z_k + G_k L_k⁻¹ v_k``, ``u_k = K_k z_k + L_k⁻¹ v_k``.
+
+    Parameters
+    ----------
+    h, nx, nu : int
+    state_hess : ndarray (h, nx)
+        Diagonal of the sparse Hessian on the states of stages 1 … H.
+    input_hess : ndarray (h·nu, h·nu)
+        The sparse Hessian's input block, coupling at most consecutive stages.
+
+    Returns
+    -------
+    (casadi.Function, int)
+        The function and ``nz``. Input 0 is the stage blocks of :func:`casadi_condensing`, input 1
+        x̃_0; outputs: ``gamma_z_t`` (h·nu, h·nz) — Γ̄ᵀ, i.e. Γ̄ row-major, with row block k
+        ``z_{k+1}`` as a function of v —, ``gains_t`` (nz, h·nu) — the K_k row-major —,
+        ``linv_t`` (nu, h·nu) — the L_k⁻¹ row-major —, and ``g`` (h·nx), the free response.
+    """
+    import casadi as ca
+
+    state_hess = np.asarray(state_hess, dtype=float).reshape(h, nx)
+    rb = np.asarray(input_hess, dtype=float).reshape(h, nu, h, nu)
+    coupled = input_coupling(input_hess, h, nu)
+    nz = nx + nu if coupled else nx
+    w = nx + nu + 1
+    blocks = ca.SX.sym("stage_blocks", w, nx * h)
+    x0 = ca.SX.sym("x0", nx)
+    f_mat, g_mat = [], []
+    for k in range(h):
+        mk = blocks[:, k * nx:(k + 1) * nx].T
+        ak, bk = mk[:, :nx], mk[:, nx:nx + nu]
+        if coupled:  # z = [x; u_prev]: the rate terms become stage costs on (z, u)
+            f_mat.append(ca.diagcat(ak, ca.SX.zeros(nu, nu)))
+            g_mat.append(ca.vertcat(bk, ca.SX.eye(nu)))
+        else:
+            f_mat.append(ak)
+            g_mat.append(bk)
+
+    def q_stage(k):  # state cost of stage k = 1 … H
+        q = np.zeros((nz, nz))
+        q[:nx, :nx] = np.diag(state_hess[k - 1])
+        return ca.DM(q)
+
+    p_next = q_stage(h)
+    gains, linvs = [None] * h, [None] * h
+    for k in range(h - 1, -1, -1):
+        pg = p_next @ g_mat[k]
+        sig = ca.DM(rb[k, :, k, :]) + g_mat[k].T @ pg
+        y = pg.T @ f_mat[k]
+        if coupled and k > 0:
+            cross = np.zeros((nu, nz))
+            cross[:, nx:] = rb[k, :, k - 1, :]
+            y = y + ca.DM(cross)
+        linv = _inv_upper(_chol_upper(0.5 * (sig + sig.T)))
+        e = linv.T @ y
+        gains[k], linvs[k] = -linv @ e, linv
+        if k:
+            p_next = q_stage(k) + f_mat[k].T @ p_next @ f_mat[k] - e.T @ e
+            p_next = 0.5 * (p_next + p_next.T)
+    rows, free, prev, g = [], [], None, x0
+    for k in range(h):
+        gb = g_mat[k] @ linvs[k]
+        tail = ca.SX.zeros(nz, (h - k - 1) * nu)
+        if prev is None:
+            prev = ca.horzcat(gb, tail)
+        else:
+            prev = ca.horzcat((f_mat[k] + g_mat[k] @ gains[k]) @ prev[:, :k * nu], gb, tail)
+        rows.append(prev)
+        mk = blocks[:, k * nx:(k + 1) * nx].T
+        g = mk[:, :nx] @ g + mk[:, w - 1]
+        free.append(g)
+    outs = [ca.densify(ca.vertcat(*rows)).T, ca.densify(ca.horzcat(*[m.T for m in gains])),
+            ca.densify(ca.horzcat(*[m.T for m in linvs])), ca.vertcat(*free)]
+    fn = ca.Function("riccati_condensing", [blocks, x0], outs, ["stage_blocks", "x0"],
+                     ["gamma_z_t", "gains_t", "linv_t", "g"])
+    return fn, nz
+
+
+class LDPHorizonQP:
+    """The LTV horizon QP in DAQP's least-distance form, per step from the stage blocks.
+
+    In ``v = T U`` (:func:`casadi_riccati_condensing`) the condensed QP is
+    ``min ½ ‖v‖² + f_vᵀ v`` with ``f_v = Nᵀ f`` (N = T⁻¹), the input box becomes the rows
+    ``lower ≤ N v ≤ upper`` and each state row the row of ``Γ̄ = Γ N`` (``X = Γ̄ v + g``). DAQP
+    is given the identity as Hessian, so an update of the rows only scales them (its own
+    Cholesky factor of H and ``A R⁻¹`` — O(H³) per step — are not needed). The same QP as
+    :class:`CondensedHorizonQP`'s: DAQP's least-distance problem is the same up to a rotation of v.
+
+    Parameters
+    ----------
+    nx, nu, h, state_hess, input_hess, row_states
+        As for :class:`CondensedHorizonQP`.
+    stage_blocks : ndarray (h, nx, nx + nu + 1)
+        The array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into every step.
+    x0 : ndarray (nx,)
+        The array holding x̃_0 every step.
+
+    :attr:`rows` is DAQP's constraint matrix ``[N; rows of Γ̄]``, :attr:`hessian` the identity.
+    Per step: :meth:`update`, then :meth:`linear_term` and :meth:`shift_bounds`.
+    """
+
+    def __init__(self, nx: int, nu: int, h: int, state_hess, input_hess, row_states, stage_blocks, x0):
+        from .casadi_eval import BufferedCall
+
+        self.nx, self.nu, self.h = nx, nu, h
+        self.n_u = n_u = nu * h
+        fn, nz = casadi_riccati_condensing(h, nx, nu, state_hess, input_hess)
+        self.nz = nz
+        self._w = np.asarray(state_hess, dtype=float).reshape(h * nx)
+        rs = np.asarray(row_states, dtype=np.int64).reshape(-1, 2)
+        self.row_pos = (rs[:, 0] - 1) * nx + rs[:, 1]  # position of each row's state in X
+        self._row_pos_z = (rs[:, 0] - 1) * nz + rs[:, 1]  # ... in Z = [z_1 … z_H]
+        self.gamma_z3 = np.zeros((h, nz, n_u))
+        self.gamma_z = self.gamma_z3.reshape(h * nz, n_u)
+        self._gains = np.zeros((h, nu, nz))
+        self._linv = np.zeros((h, nu, nu))
+        self.g = np.zeros(h * nx)
+        self._call = BufferedCall(fn, [stage_blocks, x0], [self.gamma_z, self._gains, self._linv, self.g])
+        self.rows = np.zeros((n_u + rs.shape[0], n_u))
+        self._n3 = self.rows[:n_u].reshape(h, nu, n_u)  # N, by stage (a view)
+        self._n_diag = self.rows[:n_u].reshape(h, nu, h, nu)  # its diagonal blocks: [k, :, k, :]
+        self._stages = np.arange(h)
+        self.hessian = np.eye(n_u)
+        self._tmp = np.zeros((h, nz))
+        self._tmp_x = self._tmp[:, :nx]
+        self._zv = np.empty(h * nz)
+        self._u = np.empty(n_u)
+        self._g_rows = np.empty(rs.shape[0])
+        self.f = np.empty(n_u)
+        self._fu = np.empty(n_u)
+        self.states = np.empty(h * nx)
+
+    def update(self) -> None:
+        """The factorisation, Γ̄, N and g of the step's stage blocks; :attr:`rows` from them."""
+        self._call()
+        np.matmul(self._gains[1:], self.gamma_z3[:-1], out=self._n3[1:])  # u_k = K_k z_k + L_k⁻¹ v_k
+        self._n_diag[self._stages, :, self._stages, :] = self._linv
+        np.take(self.gamma_z, self._row_pos_z, axis=0, out=self.rows[self.n_u:])
+
+    def set_row_state(self, i_row: int, stage: int, state: int) -> None:
+        """Let row ``i_row`` read ``state`` at ``stage`` (the EV's window row when its stage moves)."""
+        self.row_pos[i_row] = (stage - 1) * self.nx + state
+        self._row_pos_z[i_row] = (stage - 1) * self.nz + state
+        self.rows[self.n_u + i_row] = self.gamma_z[self._row_pos_z[i_row]]
+
+    def linear_term(self, q_states, q_inputs) -> np.ndarray:
+        """f_v = Γ̄ᵀ (P_xx g + q_x) + Nᵀ q_u (q_x of stages 1 … H, q_u); in place."""
+        np.multiply(self._w.reshape(self.h, self.nx), self.g.reshape(self.h, self.nx), out=self._tmp_x)
+        self._tmp_x += q_states.reshape(self.h, self.nx)
+        np.matmul(self._tmp.reshape(-1), self.gamma_z, out=self.f)
+        np.matmul(q_inputs, self.rows[:self.n_u], out=self._fu)
+        self.f += self._fu
+        return self.f
+
+    def shift_bounds(self, lower, upper) -> None:
+        """``lower −= g``, ``upper −= g`` at each state row's state (the rows after the input box)."""
+        np.take(self.g, self.row_pos, out=self._g_rows)
+        lower -= self._g_rows
+        upper -= self._g_rows
+
+    def solution(self, v):
+        """(U, X) of the least-distance solution ``v``: U = N v, X = Γ̄ v + g (h·nx)."""
+        np.matmul(self.rows[:self.n_u], v, out=self._u)
+        np.matmul(self.gamma_z, v, out=self._zv)
+        h, nx = self.h, self.nx
+        np.add(self._zv.reshape(h, self.nz)[:, :nx], self.g.reshape(h, nx), out=self.states.reshape(h, nx))
+        return self._u, self.states

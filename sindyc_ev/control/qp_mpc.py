@@ -48,7 +48,7 @@ from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
 from .casadi_eval import BufferedCall, casadi_function
-from .condensed import CondensedHorizonQP, casadi_condensing
+from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, input_coupling
 from .horizon import MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
@@ -616,8 +616,9 @@ class DAQPBackend:
         self._up_src = np.asarray(up_src, dtype=np.int64)
         self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
         self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
-        self.cond = CondensedHorizonQP(nx, nu, h, pd[nx:lay.n_x].reshape(h, nx),
-                                       pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray(), rows)
+        self._weights_xu = (pd[nx:lay.n_x].reshape(h, nx), pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray())
+        self._row_states = rows
+        self.cond = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
         m = self._lo_src.size
         self._bl, self._bu = np.empty(m), np.empty(m)
         self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
@@ -627,6 +628,15 @@ class DAQPBackend:
         self._cold = True
         self.model = None
         self._condense = None
+        self._ldp = False
+
+    def _ldp_possible(self) -> bool:
+        """The least-distance form needs an input Hessian that couples at most consecutive stages."""
+        try:
+            input_coupling(self._weights_xu[1], self.ctrl.lay.h, self.ctrl.lay.nu)
+        except ValueError:
+            return False
+        return True
 
     # -- per step ------------------------------------------------------------------------
     def _vectors(self, q, lo, up) -> None:
@@ -643,6 +653,8 @@ class DAQPBackend:
         nx = ctrl.lay.nx
         if a is None:
             cond.set_free_response_lti(lo[:nx], lo[ctrl.r_dyn:ctrl.r_dyn + nx])
+        elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
+            cond.update()
         elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
             self._condense()
             cond.from_gamma()
@@ -658,8 +670,12 @@ class DAQPBackend:
         cond.set_dynamics(a, b)
         if self.lti:
             cond.set_lti(a[0])
-        elif self._stage_blocks is not None:
+        elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
+            self.cond = cond = LDPHorizonQP(lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states,
+                                            self._stage_blocks, lo[:lay.nx])
+            self._ldp = True
+        elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)
             self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
         self._dynamics(lo, None if self.lti else a, b)
@@ -684,8 +700,8 @@ class DAQPBackend:
             structural = True
         self._vectors(q, lo, up)
         data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
-        if structural:
-            data.update(H=cond.hessian, A=cond.rows)
+        if structural:  # (the least-distance form's Hessian is the identity throughout)
+            data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
         if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
             data["sense"] = self._base_sense.copy()
         self.model.update(**data)
@@ -701,11 +717,11 @@ class DAQPBackend:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
         ctrl, z = self.ctrl, self._z
         lay = ctrl.lay
-        states = z[lay.nx:lay.n_x]  # X = Γ U + g, straight into z
-        np.matmul(self.cond.gamma, u, out=states)
-        states += self.cond.g
+        u, states = self.cond.solution(u)
         z[:lay.nx] = lo[:lay.nx]
+        z[lay.nx:lay.n_x] = states
         z[lay.n_x:lay.i_sig_w] = u
+        states = z[lay.nx:lay.n_x]
         if self._soft_rows.size:
             xs = states[self._soft_state_pos]
             viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
