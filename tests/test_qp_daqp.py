@@ -6,7 +6,7 @@ import scipy.sparse as sp
 
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_response, prediction_matrices
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC
 from sindyc_ev.control.registry import CONTROLLERS, make_controller
 from sindyc_ev.cycles import load_cycle
@@ -226,6 +226,10 @@ def test_an_infeasible_exit_flag_is_never_used(setup120, kind):
 def test_qp_solver_setting_and_registry():
     with pytest.raises(ParameterError, match="qp_solver"):
         MPCSettings(qp_solver="gurobi")
+    model = make_model("general")
+    for h, backend in ((10, "daqp"), (LTV_AUTO_DAQP_MAX_HORIZON, "daqp"), (LTV_AUTO_DAQP_MAX_HORIZON + 1, "osqp")):
+        assert LTVMPC(model, MPCSettings(horizon_steps=h, qp_solver="auto")).qp_backend() == backend
+    assert LTVMPC(model, MPCSettings(horizon_steps=80, qp_solver="daqp")).qp_backend() == "daqp"
     entry = CONTROLLERS.get("qp-daqp")
     assert entry.prediction == "linear" and entry.linear_model and entry.solver == "DAQP"
 
@@ -259,3 +263,53 @@ def test_jit_linearisation_gives_the_same_step(setup120):
     recs = [LTVMPC(model, MPCSettings(qp_solver="daqp", jit=j)).setup(plan, road).step(x, 40.0)[1]
             for j in (False, True)]
     np.testing.assert_allclose(recs[1].predicted_inputs, recs[0].predicted_inputs, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("coupled", [False, True])
+def test_riccati_condensing_factorises_the_condensed_hessian(coupled):
+    """The least-distance form: Nᵀ H N = I for the condensed Hessian H, Γ N = Γ̄, u = N v, and g the free
+    response (with rate terms the state carries the previous input)."""
+    from sindyc_ev.control.condensed import LDPHorizonQP
+
+    rng = np.random.default_rng(11)
+    nx, nu, h = 3, 2, 6
+    a, b, c, x0, pmat, q, amat, lo, up = _sparse_horizon_qp(rng, nx, nu, h)
+    n_eq, n_u = nx * (h + 1), nu * h
+    if not coupled:
+        pmat[n_eq:, n_eq:] = np.diag(np.diag(pmat[n_eq:, n_eq:]))
+    blocks = np.ascontiguousarray(np.concatenate([a, b, c[:, :, None]], axis=2))
+    rows = [(k, i) for k in range(1, h + 1) for i in range(nx)]
+    ldp = LDPHorizonQP(nx, nu, h, np.diag(pmat)[nx:n_eq].reshape(h, nx), pmat[n_eq:, n_eq:], rows, blocks, x0.copy())
+    assert ldp.nz == (nx + nu if coupled else nx)
+    ldp.update()
+    d = condense(pmat, q, amat, lo, up, n_eq, n_eq)
+    n_mat = ldp.rows[:n_u]
+    np.testing.assert_allclose(n_mat.T @ d.H @ n_mat, np.eye(n_u), atol=1e-10)
+    np.testing.assert_allclose(ldp.rows[n_u:], d.A[:nx * h] @ n_mat, atol=1e-10)  # the state rows, Γ N
+    np.testing.assert_allclose(ldp.g, d.t[nx:], atol=1e-12)
+    np.testing.assert_allclose(ldp.linear_term(q[nx:n_eq], q[n_eq:]), n_mat.T @ d.f, atol=1e-10)
+    v = rng.standard_normal(n_u)
+    u, states = ldp.solution(v)
+    np.testing.assert_allclose(u, n_mat @ v, atol=1e-12)
+    np.testing.assert_allclose(states, (d.T @ (n_mat @ v) + d.t)[nx:], atol=1e-10)
+    ldp.set_row_state(4, 3, 0)  # a row moved to another stage reads that stage's state
+    np.testing.assert_allclose(ldp.rows[n_u + 4], (d.T[nx:] @ n_mat)[2 * nx], atol=1e-10)
+
+
+def test_least_distance_and_dense_hessian_paths_give_the_same_step(setup120, monkeypatch):
+    """LTV-QP on DAQP: the Riccati least-distance form against DAQP factorising the condensed Hessian itself."""
+    from sindyc_ev.control.qp_mpc import DAQPBackend
+
+    model, cycle, plan, road = setup120
+    fast = LTVMPC(model, MPCSettings(qp_solver="daqp")).setup(plan, road)
+    monkeypatch.setattr(DAQPBackend, "_ldp_possible", lambda self: False)
+    dense = LTVMPC(model, MPCSettings(qp_solver="daqp")).setup(plan, road)
+    assert fast.solver._ldp and not dense.solver._ldp
+    for t, dx in STEPS:
+        x = plan.states[int(t)] + np.array(dx)
+        ua, ra = dense.step(x, t)
+        ub, rb = fast.step(x, t)
+        assert ra.status == rb.status and ra.success and rb.success
+        np.testing.assert_allclose(ub, ua, atol=1e-3)
+        np.testing.assert_allclose(rb.predicted_states, ra.predicted_states, atol=1e-6)
+        np.testing.assert_allclose(rb.info["window_slack"], ra.info["window_slack"], atol=1e-6)

@@ -14,11 +14,12 @@ __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
     """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
     their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
-    from ..control.horizon import QP_SOLVERS
+    from ..control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
-                   help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default) or daqp (QP condensed "
-                        "onto the inputs, dual active set); qp, qp-osqp and qp-daqp name their own")
+                   help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default), daqp (QP condensed "
+                        f"onto the inputs, dual active set) or auto (daqp up to {LTV_AUTO_DAQP_MAX_HORIZON} stages, osqp "
+                        "beyond); qp, qp-osqp and qp-daqp name their own")
     p.add_argument("--jit", action="store_true",
                    help="ltv, ltv-robust: compile the per-step linearisation with CasADi's JIT (needs a C compiler; "
                         "about 0.5 s at setup, the same numbers)")

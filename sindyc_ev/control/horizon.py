@@ -16,10 +16,17 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS", "NMPC_SOLVERS"]
+__all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS", "NMPC_SOLVERS",
+           "LTV_AUTO_DAQP_MAX_HORIZON"]
 
 #: QP back ends of the LTV-QP controllers (``MPCSettings.qp_solver``).
-QP_SOLVERS = ("osqp", "daqp")
+QP_SOLVERS = ("osqp", "daqp", "auto")
+#: ``MPCSettings(qp_solver="auto")``: the LTV-QP uses DAQP up to this horizon and OSQP beyond. DAQP
+#: refactorises its working set at every step (the rows change with the linearisation), O(n_active² ·
+#: n_inputs); on the EV's FTP-75 QP (about 130 rows active at H = 80) both back ends take the same
+#: time at H = 60 and OSQP is the faster at H = 80 (benchmarks/bench_qp.py, docs/control.md).
+LTV_AUTO_DAQP_MAX_HORIZON = 50
+
 #: NLP solvers of the NMPC (the same stage-wise NLP): FATROP exploits its optimal-control
 #: structure, IPOPT is the general-purpose reference.
 NMPC_SOLVERS = ("ipopt", "fatrop")
@@ -88,10 +95,12 @@ class MPCSettings:
         Solver tolerance: IPOPT's ``tol``; OSQP's ``eps_abs`` = ``eps_rel`` = 100 × ``tol``
         (its residuals are of the scaled QP, see :mod:`~sindyc_ev.control.qp_mpc`). DAQP, an
         active-set method, solves its QP exactly and keeps its own tolerances.
-    qp_solver : {"osqp", "daqp"}, default="osqp"
+    qp_solver : {"osqp", "daqp", "auto"}, default="osqp"
         QP back end of the LTV-QP controllers (``ltv``, ``ltv-robust``): OSQP on the sparse QP,
-        or DAQP on the QP condensed onto the inputs at every step. The LTI controllers name
-        their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
+        DAQP on the QP condensed onto the inputs at every step, or ``auto``: DAQP up to 50
+        stages (``LTV_AUTO_DAQP_MAX_HORIZON``), OSQP beyond (the faster one at that horizon, as
+        measured by ``benchmarks/bench_qp.py``). The LTI controllers
+        name their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
     jit : bool, default=False
         LTV-QP: compile the per-step linearisation of the prediction model to machine code at
         setup, with CasADi's JIT and the system's C compiler (about 0.5 s per controller; the

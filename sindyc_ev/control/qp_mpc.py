@@ -49,7 +49,7 @@ from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
 from .casadi_eval import BufferedCall, casadi_function
 from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, input_coupling
-from .horizon import MPCSettings
+from .horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
            "DAQPBackend", "DAQP_STATUS"]
@@ -990,9 +990,18 @@ class LTVMPC(_QPBase):
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
 
+    def qp_backend(self) -> str:
+        """The QP back end this controller uses: ``settings.qp_solver``, with ``"auto"`` resolved by
+        the horizon (:data:`LTV_AUTO_DAQP_MAX_HORIZON`)."""
+        s = self.settings
+        if s.qp_solver == "auto":
+            return "daqp" if s.horizon_steps <= LTV_AUTO_DAQP_MAX_HORIZON else "osqp"
+        return s.qp_solver
+
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
-        """OSQP on the sparse QP, or DAQP on the QP condensed per step (``settings.qp_solver``)."""
-        if self.settings.qp_solver == "daqp":
+        """OSQP on the sparse QP, or DAQP on the QP condensed per step (:meth:`qp_backend`)."""
+        self._daqp = self.qp_backend() == "daqp"
+        if self._daqp:
             self.solver = DAQPBackend(self, lti=False, stage_blocks=self._lin_out)
             self.solver.setup(a, b, q, lo, up)
         else:
@@ -1001,7 +1010,7 @@ class LTVMPC(_QPBase):
     def _solve(self, x, t_s):
         t0 = time.perf_counter()
         a, b, q, lo, up = self._step_data(x, t_s)
-        if self.settings.qp_solver == "daqp":
+        if self._daqp:
             moved = self._window_update() is not None
             status, iters, ok, z = self.solver.solve(q, lo, up, a, b,
                                                      window_stage=self._win_stage if moved else None)
