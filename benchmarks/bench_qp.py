@@ -8,8 +8,9 @@ the controllers rotates every step), threads pinned to 1:
 ``today qp-osqp``, ``today qp``, ``today ltv``
     the branch's starting code path: ``sindyc_ev/control/qp_mpc.py`` of ``--baseline`` (default
     the branch point), loaded from git into this process; the targets are ratios against these;
-``qp-osqp``, ``qp-daqp``, ``qp`` (CVXPY), ``ltv osqp``, ``ltv daqp`` (and ``ltv daqp jit``
-    where a C compiler is found): the current code;
+``qp-osqp``, ``qp-daqp``, ``qp`` (CVXPY), ``ltv osqp``, ``ltv daqp``, ``ltv auto`` (DAQP or OSQP by
+    the horizon, ``MPCSettings(qp_solver="auto")``) and ``ltv daqp jit`` (where a C compiler is
+    found): the current code;
 ``osqp.solve()`` / ``daqp solve()`` floors
     a raw solver object given each step's QP of ``qp-osqp`` / ``qp-daqp`` / ``ltv osqp`` /
     ``ltv daqp`` (the same matrices), only its ``solve()`` timed.
@@ -182,7 +183,8 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool) -> list[La
     spec = [("today qp-osqp", base.OSQPMPC, lin, s), ("today qp", base.QPMPC, lin, s),
             ("today ltv", base.LTVMPC, phy, s),
             ("qp-osqp", OSQPMPC, lin, s), ("qp-daqp", DAQPMPC, lin, s), ("qp", QPMPC, lin, s),
-            ("ltv osqp", LTVMPC, phy, s), ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp"))]
+            ("ltv osqp", LTVMPC, phy, s), ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
+            ("ltv auto", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="auto"))]
     if jit:
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
     lanes = [Lane(name, cls(model, st).setup(plan, road), plant, plan, road, t) for name, cls, model, st in spec]
@@ -226,7 +228,8 @@ def horizon_run(h: int, repeats: int, base, models, plant, plan, road, n_steps: 
 
 def summarise_horizon(reps: list[dict]) -> dict:
     today = {"qp-osqp": "today qp-osqp", "qp-daqp": "today qp-osqp", "qp": "today qp", "ltv osqp": "today ltv",
-             "ltv daqp": "today ltv", "ltv daqp jit": "today ltv", "today qp-osqp": "today qp-osqp",
+             "ltv daqp": "today ltv", "ltv auto": "today ltv", "ltv daqp jit": "today ltv",
+             "today qp-osqp": "today qp-osqp",
              "today qp": "today qp", "today ltv": "today ltv",
              "osqp.solve() on qp-osqp's QP": "today qp-osqp", "daqp solve() on qp-daqp's QP": "today qp-osqp",
              "osqp.solve() on ltv's QP": "today ltv", "daqp solve() on ltv daqp's QP": "today ltv"}
@@ -253,7 +256,7 @@ def agreement(rows: dict) -> list[dict]:
     """Energies and band violations of the back ends that solve the same QP."""
     pairs = [("qp-daqp", "qp-osqp"), ("qp-daqp", "today qp-osqp"), ("qp-osqp", "today qp-osqp"),
              ("qp", "today qp"), ("qp", "qp-osqp"), ("ltv daqp", "ltv osqp"), ("ltv daqp", "today ltv"),
-             ("ltv osqp", "today ltv"), ("ltv daqp jit", "ltv daqp")]
+             ("ltv osqp", "today ltv"), ("ltv auto", "ltv osqp"), ("ltv daqp jit", "ltv daqp")]
     out = []
     for a, b in pairs:
         if a in rows and b in rows:
@@ -477,8 +480,8 @@ def print_horizon(h: int, rows: dict) -> None:
 def targets(results: dict) -> list[dict]:
     checks = []
     for h, rows in results["horizons"].items():
-        for name, limit, what in (("qp-daqp", 0.4, "LTI"), ("ltv daqp", 0.4, "LTV"), ("ltv daqp jit", 0.4, "LTV, jit"),
-                                  ("qp", 0.6, "CVXPY")):
+        for name, limit, what in (("qp-daqp", 0.4, "LTI"), ("ltv daqp", 0.4, "LTV"), ("ltv auto", 0.4, "LTV, auto"),
+                                  ("ltv daqp jit", 0.4, "LTV, jit"), ("qp", 0.6, "CVXPY")):
             if name in rows:
                 r = rows[name]
                 checks.append({"target": f"H = {h}: {what} step ≤ {limit} × today's ({r['ratio_vs']})",

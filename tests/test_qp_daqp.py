@@ -298,12 +298,13 @@ def test_riccati_condensing_factorises_the_condensed_hessian(coupled):
 
 def test_least_distance_and_dense_hessian_paths_give_the_same_step(setup120, monkeypatch):
     """LTV-QP on DAQP: the Riccati least-distance form against DAQP factorising the condensed Hessian itself."""
-    from sindyc_ev.control.qp_mpc import DAQPBackend
+    from sindyc_ev.control.qp_mpc import DAQP_LDP_MIN_HORIZON, DAQPBackend
 
     model, cycle, plan, road = setup120
-    fast = LTVMPC(model, MPCSettings(qp_solver="daqp")).setup(plan, road)
+    settings = MPCSettings(qp_solver="daqp", horizon_steps=DAQP_LDP_MIN_HORIZON)
+    fast = LTVMPC(model, settings).setup(plan, road)
     monkeypatch.setattr(DAQPBackend, "_ldp_possible", lambda self: False)
-    dense = LTVMPC(model, MPCSettings(qp_solver="daqp")).setup(plan, road)
+    dense = LTVMPC(model, settings).setup(plan, road)
     assert fast.solver._ldp and not dense.solver._ldp
     for t, dx in STEPS:
         x = plan.states[int(t)] + np.array(dx)

@@ -535,6 +535,12 @@ DAQP_SOFT_RHO = 1e8
 #: DAQP iteration limit per step, per ``MPCSettings.max_iter`` (an active-set iteration adds or
 #: removes one constraint; a cold start at H = 80 takes a few hundred).
 DAQP_ITER_PER_MAX_ITER = 10
+#: LTV: the horizon from which DAQP gets the Riccati least-distance form (:class:`~.condensed.LDPHorizonQP`)
+#: instead of the condensed Hessian, which DAQP factorises itself (O(H³) per step, but fewer Python-level
+#: operations). Measured interleaved on FTP-75 (whole step against today's): 0.39 against 0.42 at H = 10,
+#: 0.43 against 0.44 at H = 20 for the dense Hessian; 0.48 against 0.49 at H = 30, 0.28 against 0.66 at
+#: H = 40 and 1.07 against 1.6 at H = 80 for the least-distance form.
+DAQP_LDP_MIN_HORIZON = 25
 
 
 class DAQPBackend:
@@ -563,9 +569,12 @@ class DAQPBackend:
         Γ and the free-response maps are computed once (:meth:`setup`); otherwise
         :meth:`solve` takes the stage matrices of each step.
     stage_blocks : ndarray (H, nx, nx + nu + 1), optional
-        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step; Γ and g are
-        then computed from it by :func:`~sindyc_ev.control.condensed.casadi_condensing` on bound
-        buffers (otherwise by the numpy stage recursion).
+        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step. From
+        :data:`DAQP_LDP_MIN_HORIZON` stages on, the QP is given to DAQP in least-distance form
+        (:class:`~sindyc_ev.control.condensed.LDPHorizonQP`: a Riccati recursion on the stage
+        blocks, one CasADi call; DAQP's Hessian is the identity and its input box general rows);
+        below, Γ and g are computed by :func:`~sindyc_ev.control.condensed.casadi_condensing` on
+        bound buffers and DAQP factorises the condensed Hessian (otherwise the numpy stage recursion).
     """
 
     def __init__(self, ctrl, lti: bool, stage_blocks=None):
@@ -631,7 +640,10 @@ class DAQPBackend:
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
-        """The least-distance form needs an input Hessian that couples at most consecutive stages."""
+        """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, for an
+        input Hessian that couples at most consecutive stages."""
+        if self.ctrl.lay.h < DAQP_LDP_MIN_HORIZON:
+            return False
         try:
             input_coupling(self._weights_xu[1], self.ctrl.lay.h, self.ctrl.lay.nu)
         except ValueError:
