@@ -2,8 +2,8 @@
 
 For the general model: plan FTP-75 once (IPOPT), identify the linear and the physics-informed
 surrogates once; then, per horizon H (10, 20, 40, 80) and repetition, every controller drives
-its own closed loop on the true plant, all advanced together one step at a time (the order of
-the controllers rotates every step), threads pinned to 1:
+its own closed loop on the true plant, all advanced together one step at a time (in an order
+drawn anew every step, seeded, see :func:`run_lockstep`), threads pinned to 1:
 
 ``today qp-osqp``, ``today qp``, ``today ltv``
     the branch's starting code path: ``sindyc_ev/control/qp_mpc.py`` of ``--baseline`` (default
@@ -195,11 +195,17 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool) -> list[La
     return lanes
 
 
-def run_lockstep(lanes: list[Lane], n_steps: int) -> None:
+def run_lockstep(lanes: list[Lane], n_steps: int, seed: int = 0) -> None:
+    """Advance every lane by one step, ``n_steps`` times, the lanes in a random order each time.
+
+    A step's time depends on what ran before it (caches, branch predictors). With the order only
+    rotated, each lane always followed the same one, and two lanes running identical code (``ltv daqp``
+    and ``ltv auto`` at H = 10) measured 0.49 and 0.40 ms, consistently over three repetitions.
+    """
+    rng = np.random.default_rng(seed)
     for k in range(n_steps):
-        r = k % len(lanes)
-        for lane in lanes[r:] + lanes[:r]:
-            lane.step(k)
+        for i in rng.permutation(len(lanes)):
+            lanes[i].step(k)
 
 
 FLOOR_NAMES = {("qp-osqp", 0): "osqp.solve() on qp-osqp's QP", ("qp-daqp", 0): "daqp solve() on qp-daqp's QP",
