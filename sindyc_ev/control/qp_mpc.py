@@ -21,7 +21,9 @@ constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
     its sparsity and only its values are updated; one QP is solved. It keeps QP
     speed while seeing the nonlinear coupling (the EV's F·v in the battery
     power), which a single linear model cannot. With ``MPCSettings.qp_solver = "daqp"`` the
-    QP is condensed at every step (into the same buffers) and solved by DAQP instead.
+    QP is condensed at every step (into the same buffers; from :data:`DAQP_LDP_MIN_HORIZON`
+    stages on in the least-distance form of a Riccati recursion) and solved by DAQP instead;
+    ``"auto"`` takes DAQP up to ``LTV_AUTO_DAQP_MAX_HORIZON`` stages and OSQP beyond.
 
 Decision vector ``z = [x_0 … x_H, u_0 … u_{H−1}, σ_w (2), σ_soft (n_soft × H)]``
 in scaled units (physical = offset + scale × scaled; the cost says which states
