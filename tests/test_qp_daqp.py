@@ -296,6 +296,22 @@ def test_riccati_condensing_factorises_the_condensed_hessian(coupled):
     np.testing.assert_allclose(ldp.rows[n_u + 4], (d.T[nx:] @ n_mat)[2 * nx], atol=1e-10)
 
 
+def test_riccati_applies_only_where_its_factors_exist():
+    from sindyc_ev.control.condensed import riccati_applicable
+
+    h, nu = 4, 2
+    r = np.eye(h * nu)
+    assert riccati_applicable(r, h, nu)
+    r[0, 2] = r[2, 0] = -0.1  # consecutive stages: the state carries the previous input
+    assert riccati_applicable(r, h, nu)
+    far = r.copy()
+    far[0, 4] = far[4, 0] = -0.1  # stages 0 and 2
+    assert not riccati_applicable(far, h, nu)
+    singular = np.eye(h * nu)
+    singular[3, 3] = 0.0  # an input without weight: DAQP regularises the dense Hessian instead
+    assert not riccati_applicable(singular, h, nu)
+
+
 def test_least_distance_and_dense_hessian_paths_give_the_same_step(setup120, monkeypatch):
     """LTV-QP on DAQP: the Riccati least-distance form against DAQP factorising the condensed Hessian itself."""
     from sindyc_ev.control.qp_mpc import DAQP_LDP_MIN_HORIZON, DAQPBackend

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP",
-           "casadi_condensing", "casadi_riccati_condensing", "LDPHorizonQP"]
+           "casadi_condensing", "casadi_riccati_condensing", "riccati_applicable", "LDPHorizonQP"]
 
 
 @dataclass
@@ -330,6 +330,18 @@ def input_coupling(input_hess, h: int, nu: int) -> bool:
     if any(np.any(m != 0) for m in far):
         raise ValueError("the input Hessian couples stages more than one apart")
     return any(np.any(blocks[k, :, k - 1, :] != 0) for k in range(1, h))
+
+
+def riccati_applicable(input_hess, h: int, nu: int) -> bool:
+    """Whether :func:`casadi_riccati_condensing` applies: the input Hessian couples at most consecutive
+    stages and each stage's own block is positive definite (then every ``R_k + G_kᵀ P_{k+1} G_k`` is,
+    and its Cholesky factor exists; DAQP regularises a singular Hessian itself, the recursion would not)."""
+    try:
+        input_coupling(input_hess, h, nu)
+    except ValueError:
+        return False
+    blocks = np.asarray(input_hess, dtype=float).reshape(h, nu, h, nu)
+    return all(np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0 for m in (blocks[k, :, k, :] for k in range(h)))
 
 
 def casadi_riccati_condensing(h: int, nx: int, nu: int, state_hess, input_hess):

@@ -50,7 +50,7 @@ from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
 from .casadi_eval import BufferedCall, casadi_function
-from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, input_coupling
+from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
 from .horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
@@ -642,15 +642,10 @@ class DAQPBackend:
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
-        """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, for an
-        input Hessian that couples at most consecutive stages."""
-        if self.ctrl.lay.h < DAQP_LDP_MIN_HORIZON:
-            return False
-        try:
-            input_coupling(self._weights_xu[1], self.ctrl.lay.h, self.ctrl.lay.nu)
-        except ValueError:
-            return False
-        return True
+        """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, where
+        the Riccati recursion applies (:func:`~.condensed.riccati_applicable`)."""
+        lay = self.ctrl.lay
+        return lay.h >= DAQP_LDP_MIN_HORIZON and riccati_applicable(self._weights_xu[1], lay.h, lay.nu)
 
     # -- per step ------------------------------------------------------------------------
     def _vectors(self, q, lo, up) -> None:
