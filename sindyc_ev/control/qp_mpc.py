@@ -21,7 +21,9 @@ constraints in scaled units, from the cost's :class:`~.costs.CostStructure`):
     its sparsity and only its values are updated; one QP is solved. It keeps QP
     speed while seeing the nonlinear coupling (the EV's F·v in the battery
     power), which a single linear model cannot. With ``MPCSettings.qp_solver = "daqp"`` the
-    QP is condensed at every step (into the same buffers) and solved by DAQP instead.
+    QP is condensed at every step (into the same buffers; from :data:`DAQP_LDP_MIN_HORIZON`
+    stages on in the least-distance form of a Riccati recursion) and solved by DAQP instead;
+    ``"auto"`` takes DAQP up to ``LTV_AUTO_DAQP_MAX_HORIZON`` stages and OSQP beyond.
 
 Decision vector ``z = [x_0 … x_H, u_0 … u_{H−1}, σ_w (2), σ_soft (n_soft × H)]``
 in scaled units (physical = offset + scale × scaled; the cost says which states
@@ -48,8 +50,8 @@ from ..errors import ControllerError
 from ..simulation import casadi_rk4_step
 from .base import Controller, StepRecord
 from .casadi_eval import BufferedCall, casadi_function
-from .condensed import CondensedHorizonQP, casadi_condensing
-from .horizon import MPCSettings
+from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
+from .horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
            "DAQPBackend", "DAQP_STATUS"]
@@ -535,6 +537,12 @@ DAQP_SOFT_RHO = 1e8
 #: DAQP iteration limit per step, per ``MPCSettings.max_iter`` (an active-set iteration adds or
 #: removes one constraint; a cold start at H = 80 takes a few hundred).
 DAQP_ITER_PER_MAX_ITER = 10
+#: LTV: the horizon from which DAQP gets the Riccati least-distance form (:class:`~.condensed.LDPHorizonQP`)
+#: instead of the condensed Hessian, which DAQP factorises itself (O(H³) per step, but fewer Python-level
+#: operations). Measured interleaved on FTP-75 (whole step against today's): 0.39 against 0.42 at H = 10,
+#: 0.43 against 0.44 at H = 20 for the dense Hessian; 0.48 against 0.49 at H = 30, 0.28 against 0.66 at
+#: H = 40 and 1.07 against 1.6 at H = 80 for the least-distance form.
+DAQP_LDP_MIN_HORIZON = 25
 
 
 class DAQPBackend:
@@ -563,9 +571,12 @@ class DAQPBackend:
         Γ and the free-response maps are computed once (:meth:`setup`); otherwise
         :meth:`solve` takes the stage matrices of each step.
     stage_blocks : ndarray (H, nx, nx + nu + 1), optional
-        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step; Γ and g are
-        then computed from it by :func:`~sindyc_ev.control.condensed.casadi_condensing` on bound
-        buffers (otherwise by the numpy stage recursion).
+        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step. From
+        :data:`DAQP_LDP_MIN_HORIZON` stages on, the QP is given to DAQP in least-distance form
+        (:class:`~sindyc_ev.control.condensed.LDPHorizonQP`: a Riccati recursion on the stage
+        blocks, one CasADi call; DAQP's Hessian is the identity and its input box general rows);
+        below, Γ and g are computed by :func:`~sindyc_ev.control.condensed.casadi_condensing` on
+        bound buffers and DAQP factorises the condensed Hessian (otherwise the numpy stage recursion).
     """
 
     def __init__(self, ctrl, lti: bool, stage_blocks=None):
@@ -616,8 +627,9 @@ class DAQPBackend:
         self._up_src = np.asarray(up_src, dtype=np.int64)
         self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
         self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
-        self.cond = CondensedHorizonQP(nx, nu, h, pd[nx:lay.n_x].reshape(h, nx),
-                                       pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray(), rows)
+        self._weights_xu = (pd[nx:lay.n_x].reshape(h, nx), pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray())
+        self._row_states = rows
+        self.cond = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
         m = self._lo_src.size
         self._bl, self._bu = np.empty(m), np.empty(m)
         self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
@@ -627,6 +639,13 @@ class DAQPBackend:
         self._cold = True
         self.model = None
         self._condense = None
+        self._ldp = False
+
+    def _ldp_possible(self) -> bool:
+        """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, where
+        the Riccati recursion applies (:func:`~.condensed.riccati_applicable`)."""
+        lay = self.ctrl.lay
+        return lay.h >= DAQP_LDP_MIN_HORIZON and riccati_applicable(self._weights_xu[1], lay.h, lay.nu)
 
     # -- per step ------------------------------------------------------------------------
     def _vectors(self, q, lo, up) -> None:
@@ -643,6 +662,8 @@ class DAQPBackend:
         nx = ctrl.lay.nx
         if a is None:
             cond.set_free_response_lti(lo[:nx], lo[ctrl.r_dyn:ctrl.r_dyn + nx])
+        elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
+            cond.update()
         elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
             self._condense()
             cond.from_gamma()
@@ -658,8 +679,12 @@ class DAQPBackend:
         cond.set_dynamics(a, b)
         if self.lti:
             cond.set_lti(a[0])
-        elif self._stage_blocks is not None:
+        elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
+            self.cond = cond = LDPHorizonQP(lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states,
+                                            self._stage_blocks, lo[:lay.nx])
+            self._ldp = True
+        elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)
             self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
         self._dynamics(lo, None if self.lti else a, b)
@@ -684,8 +709,8 @@ class DAQPBackend:
             structural = True
         self._vectors(q, lo, up)
         data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
-        if structural:
-            data.update(H=cond.hessian, A=cond.rows)
+        if structural:  # (the least-distance form's Hessian is the identity throughout)
+            data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
         if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
             data["sense"] = self._base_sense.copy()
         self.model.update(**data)
@@ -701,11 +726,11 @@ class DAQPBackend:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
         ctrl, z = self.ctrl, self._z
         lay = ctrl.lay
-        states = z[lay.nx:lay.n_x]  # X = Γ U + g, straight into z
-        np.matmul(self.cond.gamma, u, out=states)
-        states += self.cond.g
+        u, states = self.cond.solution(u)
         z[:lay.nx] = lo[:lay.nx]
+        z[lay.nx:lay.n_x] = states
         z[lay.n_x:lay.i_sig_w] = u
+        states = z[lay.nx:lay.n_x]
         if self._soft_rows.size:
             xs = states[self._soft_state_pos]
             viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
@@ -982,9 +1007,18 @@ class LTVMPC(_QPBase):
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
 
+    def qp_backend(self) -> str:
+        """The QP back end this controller uses: ``settings.qp_solver``, with ``"auto"`` resolved by
+        the horizon (:data:`LTV_AUTO_DAQP_MAX_HORIZON`)."""
+        s = self.settings
+        if s.qp_solver == "auto":
+            return "daqp" if s.horizon_steps <= LTV_AUTO_DAQP_MAX_HORIZON else "osqp"
+        return s.qp_solver
+
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
-        """OSQP on the sparse QP, or DAQP on the QP condensed per step (``settings.qp_solver``)."""
-        if self.settings.qp_solver == "daqp":
+        """OSQP on the sparse QP, or DAQP on the QP condensed per step (:meth:`qp_backend`)."""
+        self._daqp = self.qp_backend() == "daqp"
+        if self._daqp:
             self.solver = DAQPBackend(self, lti=False, stage_blocks=self._lin_out)
             self.solver.setup(a, b, q, lo, up)
         else:
@@ -993,7 +1027,7 @@ class LTVMPC(_QPBase):
     def _solve(self, x, t_s):
         t0 = time.perf_counter()
         a, b, q, lo, up = self._step_data(x, t_s)
-        if self.settings.qp_solver == "daqp":
+        if self._daqp:
             moved = self._window_update() is not None
             status, iters, ok, z = self.solver.solve(q, lo, up, a, b,
                                                      window_stage=self._win_stage if moved else None)
