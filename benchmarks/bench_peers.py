@@ -33,11 +33,18 @@ do-mpc must not become a dependency of the package: install it into a separate e
     /tmp/benchvenv/bin/python benchmarks/bench_peers.py --cycles-only   # every shipped cycle, H = 20
 
 Without do-mpc the other controllers are still measured (said in the output).
+
+The QP controllers beside the bare solvers on the same matrices (``qp`` in the results): ``qp-osqp``,
+``qp-daqp``, ``ltv`` (OSQP) and ``ltv --qp-solver daqp``, each step followed by a raw ``osqp.solve()`` /
+DAQP ``solve()`` given that step's QP (the lanes and floors of ``benchmarks/bench_qp.py``); the ratio is
+the controller's whole ``step()`` over the solver's own solve. ``--qp-only`` measures only this part and
+replaces the ``qp`` section of the results file.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import subprocess
@@ -308,6 +315,40 @@ def cycles_check(before, horizon: int = 20) -> dict:
     return rows
 
 
+def qp_peers(horizons, duration, seed: int = 0) -> dict:
+    """The QP controllers' whole step against the bare solver's ``solve()`` on the same QP, per horizon."""
+    import bench_qp as bq
+    from sindyc_ev.experiments import prediction_model
+
+    plant = make_system("general")
+    cycle = load_cycle("ftp75")
+    if duration:
+        cycle = cycle.head(duration)
+    plan = plan_trip(plant, cycle).to_trajectory()
+    road = make_road(cycle, None)
+    cache: dict = {}
+    models = (prediction_model("linear", plant, cache=cache), prediction_model("physics", plant, cache=cache))
+    n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    names = ("qp-osqp", "qp-daqp", "ltv osqp", "ltv daqp")
+    out = {"steps": n_steps, "lanes": list(names), "horizons": {}}
+    for h in horizons:
+        lanes = bq.make_lanes(h, None, models, plant, plan, road, t, jit=False, only=names)
+        bq.run_lockstep(lanes, n_steps, seed)
+        rows = {}
+        for ln in lanes:
+            step_ms = float(np.median(ln.times)) * 1e3
+            floor_ms = float(np.median(ln.floors[0].times)) * 1e3
+            m = ln.metrics()
+            rows[ln.name] = {"step_ms_median": step_ms, "solver_solve_ms_median": floor_ms,
+                             "step_over_solve": step_ms / floor_ms, "battery_energy_wh": m["battery_energy_wh"],
+                             "band_violations": m["band_violations"], "fallback_steps": m["fallback_steps"]}
+            print(f"  H = {h}: {ln.name:9s} step {step_ms:.3f} ms, its solver's solve() {floor_ms:.3f} ms "
+                  f"({step_ms / floor_ms:.1f}x)", flush=True)
+        out["horizons"][str(h)] = rows
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", default="10,20,40,80")
@@ -316,12 +357,22 @@ def main(argv=None) -> None:
     ap.add_argument("--before", default=BEFORE, help=f"commit of today's NMPC (default {BEFORE})")
     ap.add_argument("--results", type=Path, default=None,
                     help="default benchmarks/results/peers.json (peers_cycles.json with --cycles-only)")
+    ap.add_argument("--qp-only", action="store_true",
+                    help="only the QP controllers beside the bare OSQP / DAQP solve (the 'qp' section)")
     ap.add_argument("--cycles-only", action="store_true",
                     help="only FATROP vs IPOPT vs today's NMPC in closed loop on every shipped cycle, H = 20")
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
+    if args.qp_only:
+        path = args.results or OUT
+        out = json.loads(path.read_text()) if path.exists() else {}
+        out["qp"] = qp_peers([int(v) for v in args.horizons.split(",")], args.duration)
+        out["qp"]["date_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        write_json(path, out)
+        print(f"saved the qp section of {path}")
+        return
     if args.cycles_only:
         out = {"machine": {"platform": platform.platform(), "casadi": ca.__version__, "threads": 1},
                "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "horizon": 20,
@@ -390,6 +441,8 @@ def main(argv=None) -> None:
     for h, t in targets.items():
         for k, v in t.items():
             print(f"H = {h:3s} {k:28s} {v['value']:8.3f}  target {v['target']:12s} {'met' if v['met'] else 'NOT met'}")
+    print("\nQP controllers beside their bare solvers on the same QP:")
+    out["qp"] = qp_peers([int(v) for v in args.horizons.split(",")], args.duration)
     write_json(args.results or OUT, out)
     print(f"saved {args.results or OUT}")
 

@@ -177,21 +177,25 @@ class DAQPFloor:
         self.times.append(time.perf_counter() - t0)
 
 
-def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool) -> list[Lane]:
+def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None) -> list[Lane]:
+    """The lanes at horizon ``h`` (``only``: those names alone; ``base`` may then be None)."""
     lin, phy = models
     s = MPCSettings(horizon_steps=h)
     spec = [("today qp-osqp", base.OSQPMPC, lin, s), ("today qp", base.QPMPC, lin, s),
-            ("today ltv", base.LTVMPC, phy, s),
-            ("qp-osqp", OSQPMPC, lin, s), ("qp-daqp", DAQPMPC, lin, s), ("qp", QPMPC, lin, s),
+            ("today ltv", base.LTVMPC, phy, s)] if base is not None else []
+    spec += [("qp-osqp", OSQPMPC, lin, s), ("qp-daqp", DAQPMPC, lin, s), ("qp", QPMPC, lin, s),
             ("ltv osqp", LTVMPC, phy, s), ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
             ("ltv auto", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="auto"))]
     if jit:
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
+    if only is not None:
+        spec = [row for row in spec if row[0] in only]
     lanes = [Lane(name, cls(model, st).setup(plan, road), plant, plan, road, t) for name, cls, model, st in spec]
     by = {ln.name: ln for ln in lanes}
     for name, floor in (("qp-osqp", OSQPFloor), ("qp-daqp", DAQPFloor), ("ltv osqp", OSQPFloor),
                         ("ltv daqp", DAQPFloor)):
-        by[name].floors.append(floor(by[name].ctrl))
+        if name in by:
+            by[name].floors.append(floor(by[name].ctrl))
     return lanes
 
 
