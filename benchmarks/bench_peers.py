@@ -56,6 +56,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+import bench_qp as bq  # benchmarks/bench_qp.py: the FTP-75 case, the QP lanes and their floors
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import step_plant
 from sindyc_ev.control.economic import EconomicCost
@@ -317,17 +318,8 @@ def cycles_check(before, horizon: int = 20) -> dict:
 
 def qp_peers(horizons, duration, seed: int = 0) -> dict:
     """The QP controllers' whole step against the bare solver's ``solve()`` on the same QP, per horizon."""
-    import bench_qp as bq
-    from sindyc_ev.experiments import prediction_model
-
-    plant = make_system("general")
-    cycle = load_cycle("ftp75")
-    if duration:
-        cycle = cycle.head(duration)
-    plan = plan_trip(plant, cycle).to_trajectory()
-    road = make_road(cycle, None)
-    cache: dict = {}
-    models = (prediction_model("linear", plant, cache=cache), prediction_model("physics", plant, cache=cache))
+    plant, _, plan, road = bq.ftp75_case(duration)
+    models = bq.surrogates(plant)
     n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
     t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
     names = ("qp-osqp", "qp-daqp", "ltv osqp", "ltv daqp")
@@ -388,12 +380,7 @@ def main(argv=None) -> None:
         with_dompc, dompc_version = False, None
         print("do-mpc is not installed here (pip install -e .[bench] in a separate venv): measured without it")
     before = load_before(args.before)
-    plant = make_system("general")
-    cycle = load_cycle("ftp75")
-    if args.duration:
-        cycle = cycle.head(args.duration)
-    plan = plan_trip(plant, cycle).to_trajectory()
-    road = make_road(cycle, None)
+    plant, cycle, plan, road = bq.ftp75_case(args.duration)
     n_steps = int(round(road.time_s[-1] - road.time_s[0]))
     out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
                        "casadi": ca.__version__, "do_mpc": dompc_version, "threads": 1},

@@ -70,6 +70,23 @@ def load_baseline(rev: str):
     return control_module_at(rev, "qp_mpc")
 
 
+# -- the case ---------------------------------------------------------------------------------------------
+def ftp75_case(duration=None):
+    """The general model's plant, FTP-75 (its first ``duration`` s), the energy plan and the nominal road
+    (also used by ``bench_peers.py``)."""
+    plant = make_system("general")
+    cycle = load_cycle("ftp75")
+    if duration:
+        cycle = cycle.head(duration)
+    return plant, cycle, plan_trip(plant, cycle).to_trajectory(), make_road(cycle, None)
+
+
+def surrogates(plant) -> tuple:
+    """The linear (LTI controllers) and physics-informed (LTV) surrogates, identified once."""
+    cache: dict = {}
+    return prediction_model("linear", plant, cache=cache), prediction_model("physics", plant, cache=cache)
+
+
 # -- controllers in lock step ---------------------------------------------------------------------------
 class Lane:
     """One controller's own closed loop on the plant, advanced one step at a time (fallbacks as in
@@ -518,14 +535,8 @@ def main(argv=None) -> None:
     threadpool_limits(1)
     t_start = time.perf_counter()
     base = load_baseline(args.baseline)
-    plant = make_system("general")
-    cycle = load_cycle("ftp75")
-    if args.duration:
-        cycle = cycle.head(args.duration)
-    plan = plan_trip(plant, cycle).to_trajectory()
-    road = make_road(cycle, None)
-    cache: dict = {}
-    models = (prediction_model("linear", plant, cache=cache), prediction_model("physics", plant, cache=cache))
+    plant, cycle, plan, road = ftp75_case(args.duration)
+    models = surrogates(plant)
     n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
     jit = shutil.which("gcc") is not None or shutil.which("cc") is not None
     results = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
