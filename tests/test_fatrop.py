@@ -100,8 +100,9 @@ def test_auto_fails_no_more_steps_than_ipopt_at_standstill(standstill):
     assert fails["auto"] <= fails["ipopt"] and res["auto"].metrics["fallback_steps"] == 0
     by_ipopt = [r for r in res["auto"].records if r.info["solver"] == "ipopt"]
     assert 0 < len(by_ipopt) == ctrls["auto"].ipopt_fallback_steps < 10
-    assert res["auto"].metrics["solver"] == {"nlp_solver": "auto", "ipopt_fallback_steps": len(by_ipopt)}
-    assert res["ipopt"].metrics["solver"]["ipopt_fallback_steps"] == 0
+    assert res["auto"].metrics["solver"] == {"setting": "auto", "nlp_solver": "fatrop",
+                                             "ipopt_fallback_steps": len(by_ipopt)}
+    assert res["ipopt"].metrics["solver"] == {"setting": "ipopt", "nlp_solver": "ipopt", "ipopt_fallback_steps": 0}
     assert all(r.info["fatrop_status"] not in FATROP_ACCEPTED and r.success for r in by_ipopt)
     assert all(r.info["solver"] == "fatrop" and "fatrop_status" not in r.info
                for r in res["auto"].records if r not in by_ipopt)

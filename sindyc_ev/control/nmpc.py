@@ -182,10 +182,11 @@ class NMPC(Controller):
         self.scheme = scheme
 
     def solver_summary(self) -> dict:
-        """``nlp_solver`` (the setting), ``ipopt_fallback_steps`` (``auto``: the steps FATROP failed
-        and IPOPT solved again, since :meth:`setup`) and, where ``auto`` chose IPOPT for every step,
-        ``auto_reason``."""
-        out = {"nlp_solver": self.settings.solver, "ipopt_fallback_steps": int(self.ipopt_fallback_steps)}
+        """``setting`` (``settings.solver``), ``nlp_solver`` (:attr:`nlp_solver`, the solver of every
+        step), ``ipopt_fallback_steps`` (``auto``: the steps FATROP failed and IPOPT solved again, since
+        :meth:`setup`) and, where ``auto`` chose IPOPT for every step, ``auto_reason``."""
+        out = {"setting": self.settings.solver, "nlp_solver": self.nlp_solver,
+               "ipopt_fallback_steps": int(self.ipopt_fallback_steps)}
         if self.auto_reason:
             out["auto_reason"] = str(self.auto_reason)
         return out
