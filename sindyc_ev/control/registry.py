@@ -60,7 +60,8 @@ def _ltv_robust(model, cost=None, settings=None):
 #: ``factory(model, cost=None, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
 CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
-                description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the steps it fails (--solver)",
+                description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the "
+                            "steps it fails (--solver)",
                 prediction="true", linear_model=False, robust=False, solver="IPOPT/FATROP")
 CONTROLLERS.add("qp", _imported("qp_mpc", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
