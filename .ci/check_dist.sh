@@ -18,8 +18,8 @@ fi
 WHEEL="$(ls "$WORK"/dist/*.whl)"
 SDIST="$(ls "$WORK"/dist/*.tar.gz)"
 echo "built $(basename "$SDIST") and $(basename "$WHEEL")"
-for f in sindyc_ev/py.typed sindyc_ev/data/cycles/ftp75.csv sindyc_ev/data/cycles/LICENSE-fastsim \
-         sindyc_ev/data/epa/22-tstcar-ev.csv sindyc_ev/data/identification/general_small/dataset.json; do
+for f in sindyc_ev/py.typed sindyc_ev/ev/data/cycles/ftp75.csv sindyc_ev/ev/data/cycles/LICENSE-fastsim \
+         sindyc_ev/ev/data/epa/22-tstcar-ev.csv sindyc_ev/ev/data/identification/general_small/dataset.json; do
     "$PY" - "$WHEEL" "$f" <<'PYEOF'
 import sys, zipfile
 names = zipfile.ZipFile(sys.argv[1]).namelist()
@@ -31,7 +31,7 @@ done
 import sys, tarfile
 names = tarfile.open(sys.argv[1]).getnames()
 for need in ("datasets/PROVENANCE.md", "datasets/make_cycles.py", "LICENSE", "CHANGELOG.md",
-             "sindyc_ev/data/cycles/ftp75.csv", "tests/conftest.py"):
+             "sindyc_ev/ev/data/cycles/ftp75.csv", "tests/conftest.py"):
     if not any(n.endswith("/" + need) for n in names):
         sys.exit(f"check_dist: {need} is not in the sdist")
 PYEOF

@@ -35,10 +35,10 @@ CONTROLLERS = ("nmpc", "qp", "qp-osqp", "ltv")
 WORKER = r'''
 import json, sys, time
 import numpy as np
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.experiments import make_road, plan_trip, run_controllers
-from sindyc_ev.identification.data import generate_dataset
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.experiments import make_road, plan_trip, run_controllers
+from sindyc_ev.identification.datasets import generate_dataset
 from sindyc_ev.identification.pipeline import identify
 cfg = json.loads(sys.argv[1])
 plant = make_model(cfg["model"])

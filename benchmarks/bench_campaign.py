@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from sindyc_ev.campaign import (ScenarioSettings, deterministic_rows, draw_scenarios, prepare_campaign,
+from sindyc_ev.ev.campaign import (ScenarioSettings, deterministic_rows, draw_scenarios, prepare_campaign,
                                 run_campaign, write_campaign)
 from sindyc_ev.control.registry import CONTROLLERS
 from sindyc_ev.io import write_json

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sindyc_ev.control.baseline import drive_cycle_exactly
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.epa import load_epa_tests
-from sindyc_ev.epa.calibration import (FLEET_POWERTRAIN, TARGETS, THESIS_POWERTRAIN, _Fleet, battery_energy_wh,
+from sindyc_ev.ev.baseline import drive_cycle_exactly
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.epa import load_epa_tests
+from sindyc_ev.ev.epa.calibration import (FLEET_POWERTRAIN, TARGETS, THESIS_POWERTRAIN, _Fleet, battery_energy_wh,
                                        calibrate, drive_trace, epa_params, predict_test, targets_met,
                                        validate_epa)
 from sindyc_ev.io import write_json

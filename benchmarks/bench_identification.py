@@ -10,7 +10,7 @@ For each registered vehicle model (``SYSTEMS.names("vehicle")``: general, therma
 thermal-rbatt) a dataset of about 20,000 training samples (8 runs of 2,500 s at dt = 1 s;
 am-prbs alternating with the driver on random targets) is simulated; surrogates of every
 registered library (``LIBRARIES``: linear, poly2, poly3 and physics, the degree-2 polynomial
-plus electrical-power products, see ``sindyc_ev.dynamics.models.PHYSICS_FEATURES``)
+plus electrical-power products, see ``sindyc_ev.ev.models.PHYSICS_FEATURES``)
 (continuous, plus discrete for the general model) are fitted with the default
 sweep of 10 thresholds and compared with the Jacobian linearisation and DMDc
 on the test set (a driver run on random targets and the FTP-75 run).
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sindyc_ev.cycles import load_cycle
+from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.identification.baselines import (DMDcBaseline, JacobianBaseline,
                                                 cruise_operating_point)

@@ -57,8 +57,8 @@ from pathlib import Path
 import numpy as np
 
 import sindyc_ev
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.identification.baselines import MLPBaseline, fit_standardised_mlp
 from sindyc_ev.identification.metrics import Persistence, evaluate

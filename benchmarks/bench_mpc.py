@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 
 from sindyc_ev.control.registry import CONTROLLERS, prediction_library
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.experiments import make_road, plan_trip, prediction_model, run_controllers
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.experiments import make_road, plan_trip, prediction_model, run_controllers
 from sindyc_ev.systems import make_system
 
 OUT = Path(__file__).resolve().parent / "results" / "mpc.json"

@@ -59,11 +59,11 @@ import numpy as np
 import bench_qp as bq  # benchmarks/bench_qp.py: the FTP-75 case, the QP lanes and their floors
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import step_plant
-from sindyc_ev.control.economic import EconomicCost
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.nmpc import NMPC, ipopt_options
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.experiments import make_road, plan_trip
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.experiments import make_road, plan_trip
 from sindyc_ev.io import write_json
 from sindyc_ev.systems import make_system
 
@@ -285,7 +285,7 @@ def summarise(rows: list[dict]) -> dict:
 def cycles_check(before, horizon: int = 20) -> dict:
     """FATROP, IPOPT and today's NMPC in closed loop on every shipped cycle (nominal road):
     energies and band violations side by side (no do-mpc)."""
-    from sindyc_ev.cycles import CYCLE_NAMES
+    from sindyc_ev.ev.cycles import CYCLE_NAMES
 
     plant = make_system("general")
     rows = {}

@@ -27,9 +27,9 @@ import numpy as np
 
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.control import Planner, PlannerSettings
-from sindyc_ev.control.baseline import drive_cycle_exactly
-from sindyc_ev.control.dp_reference import dp_energy_reference
-from sindyc_ev.cycles import CYCLE_NAMES, load_cycle
+from sindyc_ev.ev.baseline import drive_cycle_exactly
+from sindyc_ev.ev.dp_reference import dp_energy_reference
+from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle
 from sindyc_ev.io import write_json
 from sindyc_ev.simulation import simulate
 from sindyc_ev.systems import SYSTEMS, make_system
@@ -96,7 +96,7 @@ def overhead_before_after(commit: str, repeats: int) -> dict:
     """plan() on FTP-75 (general, energy) and IPOPT's share, before and now, alternating."""
     from threadpoolctl import threadpool_limits
 
-    from sindyc_ev.control import planner as now
+    from sindyc_ev.ev import planner as now
 
     threadpool_limits(1)
     _module_at(commit, "transcription")

@@ -51,8 +51,8 @@ from sindyc_ev.closed_loop import accept_step, closed_loop_metrics, fallback_inp
 from sindyc_ev.control.base import StepRecord
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC, QPMPC
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.experiments import make_road, plan_trip, prediction_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.experiments import make_road, plan_trip, prediction_model
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.systems import make_system
 

@@ -14,9 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from sindyc_ev.config import StudyConfig
+from sindyc_ev.ev.config import StudyConfig
 from sindyc_ev.io import write_json
-from sindyc_ev.study import package_versions, run_study
+from sindyc_ev.ev.study import package_versions, run_study
 
 OUT = Path(__file__).resolve().parent / "results" / "run.json"
 TARGET_S = 180.0

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sindyc_ev.cycles import load_cycle
+from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.simulation import rk4_step, simulate
 from sindyc_ev.systems import SYSTEMS, make_system
 

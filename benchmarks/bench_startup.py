@@ -32,7 +32,7 @@ HEAVY = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp")
 
 
 def _surrogate(folder: Path) -> Path:
-    from sindyc_ev.data import small_dataset_path
+    from sindyc_ev.ev.data import small_dataset_path
     from sindyc_ev.identification import SINDyCEstimator, load_dataset, save_surrogate
 
     ds = load_dataset(small_dataset_path())

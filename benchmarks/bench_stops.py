@@ -8,7 +8,7 @@ For each shipped cycle and both stop handlings (``PlannerSettings.stops``: ``cre
 thesis's band, the car may roll at up to 1.5 m/s through a stop; ``hold``, v = 0 wherever the
 cycle stands still) on the general model: the plan's battery energy and its saving against
 driving the cycle exactly, the dynamic-programming reference (61 speeds across the band) and the
-planner's gap to it, and the energy audit (``sindyc_ev.dynamics.energy``) of the cycle driven
+planner's gap to it, and the energy audit (``sindyc_ev.ev.energy``) of the cycle driven
 exactly and of each plan (its inputs replayed on the plant), with the audit's residual. Prints
 the table and writes ``benchmarks/results/stops.json``.
 """
@@ -25,11 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_identification_noise import _git_commit, _versions  # noqa: E402
 
 from sindyc_ev.control import Planner, PlannerSettings  # noqa: E402
-from sindyc_ev.control.baseline import drive_cycle_exactly  # noqa: E402
-from sindyc_ev.control.dp_reference import dp_energy_reference  # noqa: E402
-from sindyc_ev.cycles import CYCLE_NAMES, load_cycle  # noqa: E402
-from sindyc_ev.dynamics import make_model  # noqa: E402
-from sindyc_ev.dynamics.energy import AUDIT_KEYS, energy_audit  # noqa: E402
+from sindyc_ev.ev.baseline import drive_cycle_exactly  # noqa: E402
+from sindyc_ev.ev.dp_reference import dp_energy_reference  # noqa: E402
+from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle  # noqa: E402
+from sindyc_ev.ev.models import make_model  # noqa: E402
+from sindyc_ev.ev.energy import AUDIT_KEYS, energy_audit  # noqa: E402
 from sindyc_ev.io import write_json  # noqa: E402
 from sindyc_ev.simulation import simulate  # noqa: E402
 

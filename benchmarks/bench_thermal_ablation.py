@@ -7,7 +7,7 @@ Run::
 Thermal model, ``library="physics"``, ``derivative="weak"`` (the noise benchmark's best method), trained
 on ``generate_dataset(seed=0)`` (8 runs of 2,500 s) with the cooling excitation ``"prbs"`` (before) or
 ``"mixed"`` (after: off, saturated, thermostat and PRBS segments), with and without the convection
-features h(v) = (v² + w²)^(0.89/2), h(v)·T (:func:`sindyc_ev.dynamics.models.convection_features`),
+features h(v) = (v² + w²)^(0.89/2), h(v)·T (:func:`sindyc_ev.ev.models.convection_features`),
 without noise and with the realistic noise (v 0.05 m/s, SOC 0.01 %, T 0.02 °C). Scored like
 ``bench_identification_noise.py`` on its hidden runs (US06, HWFET, WLTC 3b with other driver gains,
 a thermostat, a warm battery at 32 °C): the mean per-run NRMSE of T over 20-s windows and the full run.
@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_identification_noise import REALISTIC_NOISE, _git_commit, _versions, hidden_runs, score  # noqa: E402
 
-from sindyc_ev.dynamics import make_model  # noqa: E402
-from sindyc_ev.dynamics.models import EV_FIT_HINTS  # noqa: E402
+from sindyc_ev.ev.models import make_model  # noqa: E402
+from sindyc_ev.ev.models import EV_FIT_HINTS  # noqa: E402
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset  # noqa: E402
 from sindyc_ev.io import write_json  # noqa: E402
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""Convert FASTSim's standard drive cycles into the CSVs shipped in ``sindyc_ev/data/cycles``.
+"""Convert FASTSim's standard drive cycles into the CSVs shipped in ``sindyc_ev/ev/data/cycles``.
 
 Usage::
 
-    python datasets/make_cycles.py SOURCE [--out sindyc_ev/data/cycles]
+    python datasets/make_cycles.py SOURCE [--out sindyc_ev/ev/data/cycles]
 
 ``SOURCE`` is either the wheel ``fastsim-2.1.5-cp311-...whl`` (read with
 ``zipfile``; its sha256 is checked against the pinned value) or a directory

@@ -8,8 +8,8 @@ energy management) is the flagship application.
 
 __version__ = "0.1.0"
 
-from . import math  # noqa: E402,F401  (sindyc_ev.math: numpy/CasADi functions)
-from .errors import SindycEvError  # noqa: E402
-from .system import Layout, System  # noqa: E402
+from sindyc_ev import smath as math  # noqa: E402,F401  (sindyc_ev.smath: numpy/CasADi functions)
+from sindyc_ev.errors import SindycEvError  # noqa: E402
+from sindyc_ev.system import Layout, System  # noqa: E402
 
 __all__ = ["System", "Layout", "SindycEvError", "math", "__version__"]

@@ -42,13 +42,13 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .control.base import Controller, StepRecord, all_finite
-from .control.costs import state_limits
-from .dynamics.energy import audit_or_none
-from .errors import InjectedFault, UsageError
-from .faults import FaultSchedule
-from .io import atomic_write_text, write_json
-from .simulation import Trajectory, step_plant
+from sindyc_ev.control.base import Controller, StepRecord, all_finite
+from sindyc_ev.control.costs import state_limits
+from sindyc_ev.ev.energy import audit_or_none
+from sindyc_ev.errors import InjectedFault, UsageError
+from sindyc_ev.faults import FaultSchedule
+from sindyc_ev.io import atomic_write_text, write_json
+from sindyc_ev.simulation import Trajectory, step_plant
 
 __all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_closed_loop",
            "run_tracking", "closed_loop_metrics", "tracking_metrics", "call_controller", "accept_step",
@@ -362,7 +362,7 @@ class PlantStepper:
         self._calls: dict = {}
 
     def _call_for(self, dt_s: float):
-        from .control.casadi_eval import BufferedCall
+        from sindyc_ev.control.casadi_eval import BufferedCall
 
         f = self.plant.casadi_stepper(float(dt_s), self.substeps)
         dense = (f.n_in() == 2 and f.n_out() == 1 and f.nnz_in(0) == self.x.size and f.nnz_in(1) == self.u.size
@@ -580,7 +580,7 @@ def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], p
     (median / p95 / max over steps), ``iterations`` (median / max), ``total_wall_s``.
     The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
     """
-    from .vehicle import VehicleSignals
+    from sindyc_ev.ev.roles import VehicleSignals
 
     sig = VehicleSignals.of(plant)
     v = traj.states[:, sig.speed]
@@ -615,7 +615,7 @@ def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], p
 # -- tracking -------------------------------------------------------------------------------------
 def _referenced_state(plant, column: str) -> str | None:
     """The state a reference column names (full name or stem), or None for an input column."""
-    from .errors import SystemDefinitionError
+    from sindyc_ev.errors import SystemDefinitionError
 
     try:
         return plant.states.resolve(column)

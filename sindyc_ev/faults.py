@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InjectedFault, ParameterError
+from sindyc_ev.errors import InjectedFault, ParameterError
 
 __all__ = ["FaultRates", "FaultSchedule", "InjectedFault", "FAULT_KINDS"]
 

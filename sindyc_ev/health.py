@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from .errors import ParameterError
+from sindyc_ev.errors import ParameterError
 
 __all__ = ["HealthCriteria", "assess", "nonfinite_fields", "percent_change", "MIN_REFERENCE"]
 

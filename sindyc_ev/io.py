@@ -13,7 +13,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .errors import OutputExistsError
+from sindyc_ev.errors import OutputExistsError
 
 __all__ = ["atomic_write_text", "write_json", "strict_json_data", "check_output", "run_folder",
            "OutputExistsError", "MANIFEST"]
@@ -249,7 +249,7 @@ def _write_manifest(folder: Path, command: str | None) -> None:
     import datetime as _dt
     import sys
 
-    from . import __version__
+    from sindyc_ev import __version__
 
     info = {"tool": "sindyc-ev", "version": __version__, "pid": os.getpid(),
             "command": command if command is not None else " ".join(["sindyc-ev"] + sys.argv[1:]),

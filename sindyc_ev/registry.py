@@ -24,11 +24,37 @@ sindyc_ev.errors.UsageError: unknown colour 'blue'; choose one of: red
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from typing import Any, Callable, Iterator
 
-from .errors import UsageError
+from sindyc_ev.errors import SindycEvError, UsageError
 
-__all__ = ["Registry", "Entry"]
+__all__ = ["Registry", "Entry", "PLUGIN_GROUP", "load_plugins"]
+
+#: Entry-point group of the packages that register variants into the toolkit's registries
+#: (``[project.entry-points."sindyc_ev.plugins"]``: a module whose import registers them). The
+#: EV application registers its systems and its tube-robust controller this way, so the toolkit
+#: never imports it.
+PLUGIN_GROUP = "sindyc_ev.plugins"
+
+_plugins_state = {"loaded": False}
+
+
+def load_plugins() -> None:
+    """Import every module of the :data:`PLUGIN_GROUP` entry points, once per process.
+
+    Called by every :class:`Registry` look-up, so a registered name resolves whether or not
+    its package was imported. A plugin that fails to import is an error naming it.
+    """
+    if _plugins_state["loaded"]:
+        return
+    _plugins_state["loaded"] = True  # before loading: a plugin's own look-ups must not recurse
+    for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+        try:
+            ep.load()
+        except Exception as exc:
+            raise SindycEvError(f"the sindyc-ev plugin {ep.name!r} ({ep.value}) failed to import: "
+                                f"{type(exc).__name__}: {exc}") from exc
 
 
 @dataclass(frozen=True)
@@ -87,6 +113,7 @@ class Registry:
 
     def get(self, name: str) -> Entry:
         """The entry of ``name``; an unknown name raises :class:`UsageError` listing the choices."""
+        load_plugins()
         try:
             return self._entries[name]
         except (KeyError, TypeError):
@@ -102,18 +129,23 @@ class Registry:
 
     def names(self, tag: str | None = None) -> tuple[str, ...]:
         """Registered names, optionally only those carrying ``tag``."""
+        load_plugins()
         return tuple(n for n, e in self._entries.items() if tag is None or tag in e.tags)
 
     def entries(self) -> list[Entry]:
+        load_plugins()
         return list(self._entries.values())
 
     def __contains__(self, name) -> bool:
+        load_plugins()
         return name in self._entries
 
     def __iter__(self) -> Iterator[str]:
+        load_plugins()
         return iter(self._entries)
 
     def __len__(self) -> int:
+        load_plugins()
         return len(self._entries)
 
     def __repr__(self) -> str:

@@ -46,7 +46,7 @@ import json
 import os
 from pathlib import Path
 
-from .errors import DataError, MissingFileError
+from sindyc_ev.errors import DataError, MissingFileError
 
 __all__ = ["MAX_JSON_BYTES", "MAX_JSON_DEPTH", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_CSV_ROWS",
            "MAX_CYCLE_ROWS", "MAX_CSV_FIELD_CHARS", "SNIPPET_CHARS", "snippet", "check_file", "read_text",

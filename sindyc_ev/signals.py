@@ -36,10 +36,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 
-from .errors import SimulationError, UsageError
-from .registry import Registry
-from .simulation import Trajectory, simulate
-from .vehicle import VEHICLE_ROLES, VehicleSignals
+from sindyc_ev.errors import SimulationError, UsageError
+from sindyc_ev.registry import Registry
+from sindyc_ev.simulation import Trajectory, simulate
+from sindyc_ev.ev.roles import VEHICLE_ROLES, VehicleSignals
 
 __all__ = ["InputBounds", "Envelope", "SIGNALS", "SIGNAL_KINDS", "INPUT_SIGNAL_KINDS", "prbs", "am_prbs",
            "multisine", "chirp_signal", "random_steps", "random_speed_targets", "split_force",
@@ -357,7 +357,7 @@ class SpeedFollowingDriver:
 
     def road_load_n(self, model, v_mps: float) -> float:
         """Force that holds speed ``v_mps`` (drag + rolling + grade)."""
-        from .dynamics.vehicle import road_load_n
+        from sindyc_ev.ev.physics.longitudinal import road_load_n
 
         return float(road_load_n(v_mps, model.params))
 

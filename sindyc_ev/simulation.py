@@ -8,7 +8,7 @@ steps per interval; it is the plant of every closed loop in sindyc-ev.
 Examples
 --------
 >>> import numpy as np
->>> from sindyc_ev.dynamics import make_model
+>>> from sindyc_ev.ev.models import make_model
 >>> from sindyc_ev.simulation import simulate
 >>> model = make_model("general")
 >>> traj = simulate(model, model.default_x0(), np.arange(0.0, 11.0), inputs=np.tile([2000.0, 0.0], (10, 1)))
@@ -27,9 +27,9 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from .errors import DataError, SimulationError
-from .io import atomic_write_text
-from .system import BaseSystem, rk4
+from sindyc_ev.errors import DataError, SimulationError
+from sindyc_ev.io import atomic_write_text
+from sindyc_ev.system import BaseSystem, rk4
 
 __all__ = ["Trajectory", "simulate", "step_plant", "rk4_step", "casadi_rk4_step"]
 
@@ -107,7 +107,7 @@ class Trajectory:
         The file is read by :func:`sindyc_ev.safe_load.read_csv_rows` (missing, a folder,
         unreadable, oversized: a clear error); every value must be a number.
         """
-        from .safe_load import read_csv_rows, snippet
+        from sindyc_ev.safe_load import read_csv_rows, snippet
 
         header, rows, lines = read_csv_rows(path, "trajectory file")
         if not rows:

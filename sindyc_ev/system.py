@@ -23,7 +23,7 @@ Examples
 --------
 >>> import numpy as np
 >>> from sindyc_ev import System
->>> from sindyc_ev import math as sm
+>>> from sindyc_ev import smath as sm
 >>> def rhs(x, u, p):
 ...     return [x[1], -p["k"] * x[0] - p["c"] * x[1] - p["a"] * x[0] ** 3 + u[0]]
 >>> duffing = System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")],
@@ -50,7 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import DataError, SindycEvError, SystemDefinitionError, UsageError
+from sindyc_ev.errors import DataError, SindycEvError, SystemDefinitionError, UsageError
 
 __all__ = ["Layout", "BaseSystem", "System", "Exclusion", "ProductFeature", "FitHints",
            "check_names"]
@@ -593,7 +593,7 @@ class BaseSystem:
         except Exception as exc:  # the user's rhs on symbols: say what to change
             raise SystemDefinitionError(
                 f"the right-hand side of {self.name!r} cannot be evaluated on CasADi symbols "
-                f"({type(exc).__name__}: {exc}); write it with sindyc_ev.math (sm.sin, sm.if_else, "
+                f"({type(exc).__name__}: {exc}); write it with sindyc_ev.smath (sm.sin, sm.if_else, "
                 "sm.fmax, ...) instead of math/numpy functions or a Python `if` on a state") from exc
         out = _vertcat(ca, out)
         if out.shape != (self.n_states, 1):
@@ -744,7 +744,7 @@ class System(BaseSystem):
         Names carry their unit (``v_mps``, ``f_n``) and become CSV columns.
     rhs : callable ``rhs(x, u, p) -> list``
         ``x[i]``, ``u[j]`` by position; numpy rows (vectorised over samples) or CasADi
-        symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.math`.
+        symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.smath`.
     params : dict or object, optional
         Parameters, passed unchanged to ``rhs`` (``p["k"]``).
     input_bounds, state_bounds : dict name -> (lower, upper), optional
@@ -765,7 +765,7 @@ class System(BaseSystem):
     scales : dict name -> float, optional
         Typical magnitudes for solver scaling.
     roles : dict role -> name, optional
-        Application roles (see :mod:`sindyc_ev.vehicle`).
+        Application roles (see :mod:`sindyc_ev.ev.roles`).
     fit_hints : FitHints, optional
     default_library : str, default="poly2"
         Library of "the nonlinear surrogate" of this system.

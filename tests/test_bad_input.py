@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
-from sindyc_ev.cycles import CYCLE_NAMES, load_cycle
+from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle
 
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
@@ -31,7 +31,7 @@ def _cycle(rows) -> str:
 def _surrogate_dict() -> dict:
     """A valid linear surrogate (fitted once per session) as a dict."""
     if not hasattr(_surrogate_dict, "cache"):
-        from sindyc_ev.data import small_dataset_path
+        from sindyc_ev.ev.data import small_dataset_path
         from sindyc_ev.identification import SINDyCEstimator, load_dataset
         from sindyc_ev.identification.export import surrogate_to_dict
 

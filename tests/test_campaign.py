@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from sindyc_ev.campaign import (TIMING_COLUMNS, Scenario, ScenarioSettings, deterministic_rows,
+from sindyc_ev.ev.campaign import (TIMING_COLUMNS, Scenario, ScenarioSettings, deterministic_rows,
                                 draw_scenarios, prepare_campaign, run_campaign, summarise, write_campaign)
 from sindyc_ev.cli import main
 from sindyc_ev.faults import FaultRates

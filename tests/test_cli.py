@@ -89,7 +89,7 @@ def test_compare_rejects_unknown_controller(tmp_path, capsys):
 
 
 def test_mpc_fails_fast_on_bad_input(tmp_path, capsys, monkeypatch):
-    import sindyc_ev.experiments as ex
+    import sindyc_ev.ev.experiments as ex
 
     def no_plan(*a, **k):
         raise AssertionError("planned before checking the input")
@@ -107,8 +107,8 @@ def test_mpc_fails_fast_on_bad_input(tmp_path, capsys, monkeypatch):
 
 
 def test_failed_plan_is_a_clear_error_not_a_traceback(tmp_path, capsys, monkeypatch):
-    import sindyc_ev.experiments as ex
-    from sindyc_ev.control.planner import SolverFailedError
+    import sindyc_ev.ev.experiments as ex
+    from sindyc_ev.ev.planner import SolverFailedError
 
     def failing(*a, **k):
         raise SolverFailedError("IPOPT: Restoration_Failed", status="Restoration_Failed", iterations=3)

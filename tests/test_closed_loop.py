@@ -5,9 +5,9 @@ import pytest
 
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.base import Controller, ControllerError, StepRecord
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.road import nominal_road, perturbed_road
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.road import nominal_road, perturbed_road
 from sindyc_ev.simulation import Trajectory, simulate
 
 

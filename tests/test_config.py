@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 
 from sindyc_ev.cli import main
-from sindyc_ev.config import (ConfigError, StudyConfig, default_config_toml, load_config,
+from sindyc_ev.ev.config import (ConfigError, StudyConfig, default_config_toml, load_config,
                               loads_config)
 from sindyc_ev.control.horizon import MPCSettings
-from sindyc_ev.control.settings import PlannerSettings
-from sindyc_ev.params import EVParams
+from sindyc_ev.ev.planner_settings import PlannerSettings
+from sindyc_ev.ev.params import EVParams
 
 ROOT = Path(__file__).resolve().parents[1]
 

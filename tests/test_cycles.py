@@ -1,4 +1,4 @@
-"""Tests for sindyc_ev.cycles: shipped data against published figures, and loader errors."""
+"""Tests for sindyc_ev.ev.cycles: shipped data against published figures, and loader errors."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sindyc_ev.cycles import (
+from sindyc_ev.ev.cycles import (
     CYCLE_NAMES,
     DATA_DIR,
     CycleError,

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from sindyc_ev.control import Planner, PlannerSettings
-from sindyc_ev.control.dp_reference import dp_energy_reference
+from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.control.transcription import build_transcription
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 
 CYCLE = load_cycle("ftp75").head(120)
 

@@ -2,8 +2,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from sindyc_ev.dynamics import MODEL_NAMES, BatteryPowerError, make_model
-from sindyc_ev.params import BatteryParams, EVParams
+from sindyc_ev.ev.models import MODEL_NAMES, BatteryPowerError, make_model
+from sindyc_ev.ev.params import BatteryParams, EVParams
 from sindyc_ev.simulation import simulate
 
 

@@ -9,14 +9,14 @@ import pytest
 
 from sindyc_ev.cli import main
 from sindyc_ev.control import Planner, PlannerSettings
-from sindyc_ev.control.baseline import drive_cycle_exactly
-from sindyc_ev.control.dp_reference import dp_energy_reference
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.dynamics.energy import AUDIT_KEYS, PART_KEYS, energy_audit, power_parts_w
+from sindyc_ev.ev.baseline import drive_cycle_exactly
+from sindyc_ev.ev.dp_reference import dp_energy_reference
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.energy import AUDIT_KEYS, PART_KEYS, energy_audit, power_parts_w
 from sindyc_ev.errors import DataError, ParameterError
-from sindyc_ev.params import EVParams
-from sindyc_ev.road import nominal_road, speed_band
+from sindyc_ev.ev.params import EVParams
+from sindyc_ev.ev.road import nominal_road, speed_band
 from sindyc_ev.simulation import simulate
 
 CYCLE = load_cycle("udds").head(300.0)

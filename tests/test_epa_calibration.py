@@ -1,4 +1,4 @@
-"""Tests for sindyc_ev.epa.calibration and ``sindyc-ev validate-epa``: the vehicle model held against
+"""Tests for sindyc_ev.ev.epa.calibration and ``sindyc-ev validate-epa``: the vehicle model held against
 the EPA's dynamometer tests of real electric cars.
 
 The prediction (:func:`drive_trace` + :func:`battery_energy_wh`) is checked against two independent
@@ -23,14 +23,14 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.epa import epa_tests_of, load_epa_tests, vehicle_params
-from sindyc_ev.epa.calibration import (CHARGER_EFFICIENCY, CSV_COLUMNS, FITTED, FLEET_POWERTRAIN, TARGETS,
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.epa import epa_tests_of, load_epa_tests, vehicle_params
+from sindyc_ev.ev.epa.calibration import (CHARGER_EFFICIENCY, CSV_COLUMNS, FITTED, FLEET_POWERTRAIN, TARGETS,
                                        THESIS_POWERTRAIN, PowertrainCalibration, _Fleet, battery_energy_wh,
                                        calibrate, default_holdout, drive_trace, epa_params, predict_test,
                                        targets_met, validate_epa)
-from sindyc_ev.params import EVParams
+from sindyc_ev.ev.params import EVParams
 
 TESLA = "Tesla Model 3 Long Range AWD"
 CONTRACT_COLUMNS = ["vehicle", "make", "procedure", "split", "measured_wh_per_km", "predicted_wh_per_km",
@@ -91,7 +91,7 @@ def cli_run(full_fit, tmp_path_factory):
 @pytest.mark.parametrize("calibration", [THESIS_POWERTRAIN, FLEET_POWERTRAIN], ids=["thesis", "fleet"])
 @pytest.mark.parametrize("procedure, rtol", [("highway", 5e-4), ("udds", 5e-3)])
 def test_drive_trace_matches_drive_cycle_exactly(procedure, rtol, calibration):
-    from sindyc_ev.control.baseline import drive_cycle_exactly
+    from sindyc_ev.ev.baseline import drive_cycle_exactly
 
     (test,) = [t for t in epa_tests_of(TESLA) if t.procedure == procedure]
     params = epa_params(test, calibration)

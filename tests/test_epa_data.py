@@ -1,4 +1,4 @@
-"""Tests for datasets/epa (EPA 2022 EV certification tests) and its loader sindyc_ev.epa."""
+"""Tests for datasets/epa (EPA 2022 EV certification tests) and its loader sindyc_ev.ev.epa."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.epa import (EPA_CSV, KG_PER_LB, M_PER_MILE, MPS_PER_MPH, N_PER_LBF, WH_PER_GALLON_EQUIVALENT,
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.epa import (EPA_CSV, KG_PER_LB, M_PER_MILE, MPS_PER_MPH, N_PER_LBF, WH_PER_GALLON_EQUIVALENT,
                            epa_tests_of, epa_vehicles, find_vehicle, load_epa_tests)
 from sindyc_ev.errors import MissingFileError, SindycEvError, UsageError
 

@@ -11,15 +11,15 @@ from sindyc_ev.cli import main
 from sindyc_ev.cli.identify import check_validation, validation_errors
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.data import small_dataset_path
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.data import small_dataset_path
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, Surrogate, load_dataset,
                                       load_surrogate)
 from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
 from sindyc_ev.identification.features import FeatureSpec
 from sindyc_ev.identification.surrogate import training_envelope
-from sindyc_ev.road import nominal_road
+from sindyc_ev.ev.road import nominal_road
 from sindyc_ev.simulation import Trajectory
 
 SMALL = small_dataset_path()

@@ -9,14 +9,14 @@ from sindyc_ev.closed_loop import run_closed_loop, step_plant
 from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
 from sindyc_ev.control import nmpc as nmpc_module
 from sindyc_ev.control.costs import CostStructure
-from sindyc_ev.control.economic import EconomicCost
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.control.nmpc import FATROP_ACCEPTED, fatrop_status, solver_status
-from sindyc_ev.control.planner import Planner
+from sindyc_ev.ev.planner import Planner
 from sindyc_ev.control.transcription import build_stage_transcription, build_transcription
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import ControllerError, ParameterError
-from sindyc_ev.road import nominal_road, perturbed_road
+from sindyc_ev.ev.road import nominal_road, perturbed_road
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.systems import make_system
 

@@ -6,10 +6,10 @@ import pytest
 
 from sindyc_ev.closed_loop import FAULT_COUNTERS, run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.faults import FaultRates, FaultSchedule
-from sindyc_ev.road import nominal_road
+from sindyc_ev.ev.road import nominal_road
 from sindyc_ev.simulation import Trajectory
 
 
@@ -130,7 +130,7 @@ def test_schedule_state_index_is_checked(setup):
 
 
 def test_drawn_faults_on_the_ltv_controller_complete_and_match_the_schedule(setup):
-    from sindyc_ev.campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_task
+    from sindyc_ev.ev.campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_task
 
     rates = FaultRates(fail=0.05, timeout=0.05, nan=0.05, missing=0.05, freeze=0.02)
     ss = ScenarioSettings(faults=rates)

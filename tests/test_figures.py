@@ -12,12 +12,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import sindyc_ev.control.plots as control_plots
-import sindyc_ev.identification.plots as ident_plots
-import sindyc_ev.plotting as plotting
-from sindyc_ev.cycles import DriveCycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.road import nominal_road
+import sindyc_ev.ev.plots.plan as control_plots
+import sindyc_ev.plots.identification as ident_plots
+import sindyc_ev.plots as plotting
+from sindyc_ev.ev.cycles import DriveCycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.road import nominal_road
 from sindyc_ev.simulation import Trajectory
 
 UNIT = re.compile(r"\[[^\]]+\]")
@@ -218,7 +218,7 @@ def test_energy_bar_chart_has_every_controller_on_every_road(tmp_path, figures):
 
 
 def test_energy_comparison_stage_writes_the_figure(tmp_path):
-    from sindyc_ev.study import energy_comparison_stage
+    from sindyc_ev.ev.study import energy_comparison_stage
 
     roads = [{"name": n, "failed": [], "rows": [{"controller": c, "battery_energy_wh": e + k}
                                                 for k, c in enumerate(("nmpc", "qp"))]}
@@ -343,7 +343,7 @@ def test_axis_label_is_readable():
 # -- report -----------------------------------------------------------------------------------------
 
 def test_identification_table_shows_the_full_run_error_beside_the_window_error():
-    from sindyc_ev.report import _identification_rows
+    from sindyc_ev.ev.report import _identification_rows
 
     def entry(window, full):
         preds = ("sindyc", "jacobian", "dmdc", "persistence", "noise_floor")
@@ -357,7 +357,7 @@ def test_identification_table_shows_the_full_run_error_beside_the_window_error()
 
 
 def test_report_captions_of_the_new_figures_use_summary_numbers_only():
-    from sindyc_ev.report import _closed_loop_caption, _energy_audit_blocks, _zoom_caption
+    from sindyc_ev.ev.report import _closed_loop_caption, _energy_audit_blocks, _zoom_caption
 
     road = {"name": "r", "difference_reference": "plan",
             "zoom_windows": [{"kind": "stop", "label": "stop", "start_s": 113.0, "end_s": 151.0}]}

@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sindyc_ev.cycles import DriveCycle, load_cycle
+from sindyc_ev.ev.cycles import DriveCycle, load_cycle
 from sindyc_ev.errors import SindycEvError
 from sindyc_ev.identification.export import load_surrogate, surrogate_from_dict
 
@@ -98,7 +98,7 @@ def test_cycle_bytes_load_or_raise_the_projects_error(folder, data, resample):
 @pytest.fixture(scope="module")
 def good():
     """A valid surrogate dict of each kind, fitted once on the shipped small dataset."""
-    from sindyc_ev.data import small_dataset_path
+    from sindyc_ev.ev.data import small_dataset_path
     from sindyc_ev.identification import SINDyCEstimator, load_dataset
     from sindyc_ev.identification.export import surrogate_to_dict
 

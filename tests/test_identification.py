@@ -7,13 +7,13 @@ import pytest
 from scipy.linalg import expm
 from sklearn.base import clone
 
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import (DMDcBaseline, IdentificationError, JacobianBaseline,
                                       SINDyCEstimator, Surrogate, evaluate, generate_dataset,
                                       load_dataset, load_surrogate, make_trajectory, rk4u,
                                       rollout, save_dataset, save_surrogate, stepper)
 from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_to_dict
-from sindyc_ev.params import EVParams
+from sindyc_ev.ev.params import EVParams
 from sindyc_ev.signals import am_prbs, excite
 
 

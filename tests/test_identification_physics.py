@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from sindyc_ev.data import small_dataset_path
+from sindyc_ev.ev.data import small_dataset_path
 from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, generate_dataset, load_dataset,
                                       load_surrogate, save_surrogate)
-from sindyc_ev.dynamics.models import PHYSICS_FEATURES, convection_features
-from sindyc_ev.params import EVParams
+from sindyc_ev.ev.models import PHYSICS_FEATURES, convection_features
+from sindyc_ev.ev.params import EVParams
 from sindyc_ev.system import Exclusion
 from sindyc_ev.identification.export import (SCHEMA_VERSION, surrogate_from_dict,
                                              surrogate_to_dict)

@@ -7,13 +7,13 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from sindyc_ev.cli import main
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import DataError, MissingFileError, UsageError
 from sindyc_ev.identification import load_dataset, load_surrogate
-from sindyc_ev.identification.data import generate_dataset, save_dataset
+from sindyc_ev.identification.datasets import generate_dataset, save_dataset
 from sindyc_ev.identification.logs import (dataset_from_logs, identify_logs, parse_columns, read_log,
                                            split_unit)
-from sindyc_ev.params import EVParams
+from sindyc_ev.ev.params import EVParams
 from sindyc_ev.signals import excite
 from sindyc_ev.systems import make_system
 

@@ -5,10 +5,10 @@ references, the full run beside the 20-s windows, checked against hand computati
 import numpy as np
 import pytest
 
-from sindyc_ev import report as report_mod
-from sindyc_ev import study
+from sindyc_ev.ev import report as report_mod
+from sindyc_ev.ev import study
 from sindyc_ev.errors import UsageError
-from sindyc_ev.data import small_dataset_path
+from sindyc_ev.ev.data import small_dataset_path
 from sindyc_ev.identification import evaluate, load_dataset, mean_window_nrmse
 from sindyc_ev.identification.metrics import Persistence, TrueModel, noise_floor, noise_std_of
 from sindyc_ev.identification.pipeline import identify, summary_table

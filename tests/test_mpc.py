@@ -6,12 +6,12 @@ import pytest
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.horizon import MPCSettings, horizon_data
 from sindyc_ev.control.nmpc import NMPC
-from sindyc_ev.control.economic import EconomicCost, net_force
+from sindyc_ev.ev.economic import EconomicCost, net_force
 from sindyc_ev.control.qp_mpc import LTVMPC, OSQPMPC, QPMPC, zoh_discretise
 from sindyc_ev.identification.baselines import LinearModel as _Affine
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.road import nominal_road, perturbed_road
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.road import nominal_road, perturbed_road
 from sindyc_ev.simulation import Trajectory
 
 
@@ -148,7 +148,7 @@ def test_horizon_data_pads_past_the_end(setup125):
 
 
 def test_band_margin_tightens_the_closed_loop(setup125):
-    from sindyc_ev.experiments import plan_trip
+    from sindyc_ev.ev.experiments import plan_trip
 
     model, cycle, _, road = setup125
     plan = plan_trip(model, cycle).to_trajectory()  # energy-optimal: rides the band's edges

@@ -5,9 +5,9 @@ import warnings
 import numpy as np
 import pytest
 
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import IdentificationError, SINDyCEstimator
-from sindyc_ev.identification.data import generate_dataset
+from sindyc_ev.identification.datasets import generate_dataset
 from sindyc_ev.identification.pairing import block_means
 
 # the general model's parameters (EVParams defaults), by hand

@@ -50,7 +50,7 @@ def test_python_dash_m_runs_the_cli(tmp_path):
 
 @pytest.fixture(scope="module")
 def surrogate_file(tmp_path_factory):
-    from sindyc_ev.data import small_dataset_path
+    from sindyc_ev.ev.data import small_dataset_path
     from sindyc_ev.identification import SINDyCEstimator, load_dataset, save_surrogate
 
     ds = load_dataset(small_dataset_path())
@@ -83,8 +83,8 @@ def test_casadi_is_imported_only_when_asked_for(surrogate_file, tmp_path):
 
 
 def test_shipped_data_load_from_any_working_directory(tmp_path):
-    code = ("from sindyc_ev.cycles import load_cycle\nfrom sindyc_ev.epa import load_epa_tests\n"
-            "from sindyc_ev.data import small_dataset_path\nfrom sindyc_ev.identification import load_dataset\n"
+    code = ("from sindyc_ev.ev.cycles import load_cycle\nfrom sindyc_ev.ev.epa import load_epa_tests\n"
+            "from sindyc_ev.ev.data import small_dataset_path\nfrom sindyc_ev.identification import load_dataset\n"
             "c = load_cycle('ftp75'); assert c.time_s.size == 1875\n"
             "assert len(load_epa_tests()) == 206\n"
             "ds = load_dataset(small_dataset_path()); assert ds.trajectories('train')")
@@ -92,8 +92,8 @@ def test_shipped_data_load_from_any_working_directory(tmp_path):
 
 
 def test_data_files_are_package_data():
-    from sindyc_ev.cycles import CYCLE_NAMES, DATA_DIR
-    from sindyc_ev.data import data_path
+    from sindyc_ev.ev.cycles import CYCLE_NAMES, DATA_DIR
+    from sindyc_ev.ev.data import data_path
 
     import sindyc_ev
 

@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from sindyc_ev.params import (BatteryParams, EVParams, RbattRegression, SmoothingParams,
+from sindyc_ev.ev.params import (BatteryParams, EVParams, RbattRegression, SmoothingParams,
                               ThermalParams, VehicleParams)
 
 

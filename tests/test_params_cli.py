@@ -1,5 +1,5 @@
 """Vehicle parameters from the command line: ``--set``, ``--params``, ``--vehicle``; ``EVParams.replace``;
-the parameter layers of :mod:`sindyc_ev.config`; the coast-down road load and the powertrain losses.
+the parameter layers of :mod:`sindyc_ev.ev.config`; the coast-down road load and the powertrain losses.
 
 The energy checks compare the CLI's output with a hand computation that uses none of the package's
 model code (only the cycle's speed samples and the thesis's constants, written out below).
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import build_parser, main
-from sindyc_ev.config import StudyConfig, load_config, load_params, params_toml
+from sindyc_ev.ev.config import StudyConfig, load_config, load_params, params_toml
 from sindyc_ev.errors import ConfigError, ParameterError
-from sindyc_ev.params import BatteryParams, EVParams, PowertrainParams, VehicleParams
+from sindyc_ev.ev.params import BatteryParams, EVParams, PowertrainParams, VehicleParams
 
 # The thesis's constants, written out by hand (checked once against EVParams() below).
 M_DEFAULT = 2063.0
@@ -32,7 +32,7 @@ CYCLE_SAMPLES = 164  # UDDS t = 0..163 s: the first hill (1.08 km) and the stop 
 # -- helpers ---------------------------------------------------------------------------------------------
 def _short_udds(path: Path) -> tuple[Path, np.ndarray]:
     """The first 164 s of UDDS (its first hill, ending in the stop at 125–163 s) as a CSV."""
-    from sindyc_ev.cycles import load_cycle
+    from sindyc_ev.ev.cycles import load_cycle
 
     udds = load_cycle("udds")
     t = np.asarray(udds.time_s, dtype=float)[:CYCLE_SAMPLES]
@@ -371,7 +371,7 @@ SPEEDS = [0.0, 0.3, 1.0, 5.0, 13.4, 30.0]
 
 
 def test_coastdown_road_load_by_hand():
-    from sindyc_ev.dynamics.vehicle import resistance_parts_n, road_load_n
+    from sindyc_ev.ev.physics.longitudinal import resistance_parts_n, road_load_n
 
     a, b, c = 140.0, 2.5, 0.42
     p = EVParams().replace(road_load="coastdown", coastdown_a_n=a, coastdown_b_n_per_mps=b,
@@ -396,7 +396,7 @@ def test_coastdown_road_load_by_hand():
 
 
 def test_default_cr_cd_road_load_by_hand():
-    from sindyc_ev.dynamics.vehicle import road_load_n
+    from sindyc_ev.ev.physics.longitudinal import road_load_n
 
     p = EVParams()
     for m in (M_DEFAULT, 1600.0):
@@ -414,7 +414,7 @@ def test_default_cr_cd_road_load_by_hand():
 @pytest.mark.parametrize("f_acc, f_brake, v", [(1200.0, 0.0, 10.0), (0.0, 3000.0, 15.0), (0.0, 2000.0, 0.2),
                                                (500.0, 800.0, 6.0), (0.0, 0.0, 0.0)])
 def test_drivetrain_losses_by_hand(f_acc, f_brake, v):
-    from sindyc_ev.dynamics.vehicle import battery_power_w, drivetrain_loss_w, mechanical_power_w
+    from sindyc_ev.ev.physics.longitudinal import battery_power_w, drivetrain_loss_w, mechanical_power_w
 
     k_cu, k_fe, aux, m = 0.02, 0.003, 350.0, 1800.0
     p = EVParams().replace(mass_kg=m, copper_loss_s=k_cu, speed_loss_w_per_kg_mps=k_fe, auxiliary_power_w=aux)
@@ -433,7 +433,7 @@ def test_drivetrain_losses_by_hand(f_acc, f_brake, v):
 
 def test_model_battery_power_with_and_without_losses():
     """Through the model's output: the default general model draws exactly (F_acc − η·tanh·F_brake)·v."""
-    from sindyc_ev.dynamics import make_model
+    from sindyc_ev.ev.models import make_model
 
     x = np.array([0.0, 12.0, 80.0])  # s_m, v_mps, soc_pct
     for u, f_m in ((np.array([900.0, 0.0]), 900.0), (np.array([0.0, 1500.0]), -ETA * math.tanh(12.0 / V_S) * 1500.0)):

@@ -33,7 +33,7 @@ from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import Reference, TrackingCost
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.qp_mpc import OSQPMPC, QPLayout, discrete_affine, zoh_discretise
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import (
     DataError,
     IdentificationError,
@@ -1108,8 +1108,8 @@ def test_unreachable_soft_limits_are_screened_and_reachable_ones_kept():
 
 def test_screening_leaves_the_qp_solution_unchanged():
     """The EV's qp-osqp step with and without screening gives the same input (tight tolerance)."""
-    from sindyc_ev.cycles import load_cycle
-    from sindyc_ev.experiments import make_road, plan_trip
+    from sindyc_ev.ev.cycles import load_cycle
+    from sindyc_ev.ev.experiments import make_road, plan_trip
 
     plant = make_model("general")
     cyc = load_cycle("ftp75").head(60)

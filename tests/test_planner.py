@@ -11,11 +11,11 @@ import pytest
 
 from sindyc_ev.control import (ComplementarityError, InfeasibleRequestError, Planner,
                                PlannerSettings, SolverInfeasibleError, SolverLimitError)
-from sindyc_ev.control.baseline import drive_cycle_exactly
-from sindyc_ev.control.planner import SolverFailedError, _failure_class
+from sindyc_ev.ev.baseline import drive_cycle_exactly
+from sindyc_ev.ev.planner import SolverFailedError, _failure_class
 from sindyc_ev.control.transcription import build_transcription
-from sindyc_ev.cycles import DriveCycle, load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import DriveCycle, load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.simulation import simulate
 
 CYCLE = load_cycle("ftp75").head(120)
@@ -284,7 +284,7 @@ def test_cli_failed_solve_writes_nothing(tmp_path, monkeypatch, capsys):
     import functools
 
     from sindyc_ev.cli import main
-    from sindyc_ev.control import settings as settings_module
+    from sindyc_ev.ev import planner_settings as settings_module
     monkeypatch.setattr(settings_module, "PlannerSettings",
                         functools.partial(PlannerSettings, max_iter=2))
     out = tmp_path / "run"

@@ -1,4 +1,4 @@
-"""The system protocol: System, Layout, sindyc_ev.math, registries, the one state convention, loaders."""
+"""The system protocol: System, Layout, sindyc_ev.smath, registries, the one state convention, loaders."""
 
 import argparse
 
@@ -8,7 +8,7 @@ import pysindy as ps
 import pytest
 
 from sindyc_ev import System
-from sindyc_ev import math as sm
+from sindyc_ev import smath as sm
 from sindyc_ev.errors import (MissingFileError, SindycEvError, SystemDefinitionError, UsageError)
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.system import Layout
@@ -95,7 +95,7 @@ def test_python_if_on_a_symbol_is_explained():
     def rhs(x, u, p):
         return [x[1], -x[0] if x[0] > 0 else x[0]]  # fine on numbers, not on CasADi symbols
     sys_ = System("branchy", [("x_m", "m"), ("v_mps", "m/s")], [("f_n", "N")], rhs, x0=[0.5, 0.0])
-    with pytest.raises(SystemDefinitionError, match="sindyc_ev.math"):
+    with pytest.raises(SystemDefinitionError, match="sindyc_ev.smath"):
         sys_.casadi_rhs
 
 

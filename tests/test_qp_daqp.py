@@ -9,10 +9,10 @@ from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_respo
 from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC
 from sindyc_ev.control.registry import CONTROLLERS, make_controller
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import ParameterError
-from sindyc_ev.road import nominal_road
+from sindyc_ev.ev.road import nominal_road
 from test_mpc import LinearModel, cycle_plan
 
 TIGHT = {"tol": 1e-8, "max_iter": 2000}  # OSQP near-exact: compare the formulations, not OSQP's tolerance

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.campaign import Scenario, ScenarioSettings, prepare_campaign, run_task
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.robust import (ErrorBound, ParameterBox, TubeSettings, TubeLTVMPC, one_step_error_bound,
+from sindyc_ev.ev.campaign import Scenario, ScenarioSettings, prepare_campaign, run_task
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.robust import (ErrorBound, ParameterBox, TubeSettings, TubeLTVMPC, one_step_error_bound,
                               parameter_corners, perturbed_params, tube_margins)
 from sindyc_ev.signals import excite
 
@@ -100,8 +100,8 @@ def test_tightened_controller_stays_inside_the_band_where_the_nominal_one_does_n
 
 
 def test_stops_are_not_tightened(ctx):
-    from sindyc_ev.campaign import _controller
-    from sindyc_ev.road import nominal_road
+    from sindyc_ev.ev.campaign import _controller
+    from sindyc_ev.ev.road import nominal_road
     from sindyc_ev.simulation import Trajectory
 
     model = make_model("general")

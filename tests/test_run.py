@@ -9,10 +9,10 @@ import re
 
 import pytest
 
-from sindyc_ev import study
+from sindyc_ev.ev import study
 from sindyc_ev.cli import main
-from sindyc_ev.config import StudyConfig, load_config
-from sindyc_ev.report import write_report
+from sindyc_ev.ev.config import StudyConfig, load_config
+from sindyc_ev.ev.report import write_report
 
 # a number not glued to a word (the 3 of poly3 and the 75 of ftp75 are not numbers of the report)
 NUMBER = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
@@ -169,7 +169,7 @@ def test_interrupted_run_writes_nothing(tmp_path, monkeypatch, capsys):
 
 def test_surrogates_are_identified_once(monkeypatch, tmp_path):
     """The closed loops use the surrogates of the identification stage, never identify again."""
-    import sindyc_ev.experiments as experiments
+    import sindyc_ev.ev.experiments as experiments
 
     def no_identify(*args, **kwargs):
         raise AssertionError("identified twice")

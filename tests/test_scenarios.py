@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.dynamics import make_model
-from sindyc_ev.scenarios import SCENARIOS, run_scenario
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.model_tests import SCENARIOS, run_scenario
 
 
 @pytest.fixture(scope="module")

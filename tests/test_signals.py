@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.cycles import load_cycle
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.signals import (SIGNAL_KINDS, Envelope, InputBounds, am_prbs, check_inputs,
                                chirp_signal, excite, multisine, prbs, random_speed_targets,
                                random_steps, split_force)
@@ -164,7 +164,7 @@ def test_a_users_vehicle_is_excited_by_its_roles_in_any_input_order():
     from sindyc_ev import System
     from sindyc_ev.signals import excite
 
-    from sindyc_ev import math as sm
+    from sindyc_ev import smath as sm
 
     def rhs(x, u, p):  # s, v, soc; u = (brake, traction); the brake fades out at rest, as the EV's
         return [x[1], (u[1] - u[0] * sm.tanh(x[1] / 0.5)) / 1500.0 - 0.02 * x[1], -u[1] * x[1] * 1e-7]

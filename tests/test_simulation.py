@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.dynamics import MODEL_NAMES, make_model
+from sindyc_ev.ev.models import MODEL_NAMES, make_model
 from sindyc_ev.simulation import Trajectory, casadi_rk4_step, rk4_step, simulate
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sindyc_ev.dynamics import make_model
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import UsageError
 from sindyc_ev.identification.features import FeatureSpec
 from sindyc_ev.signals import (COOLING_FULL, COOLING_OFF, COOLING_PRBS, COOLING_THERMOSTAT, THERMOSTAT_BAND_C,

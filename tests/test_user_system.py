@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev import System
-from sindyc_ev import math as sm
+from sindyc_ev import smath as sm
 from sindyc_ev.cli import main
 from sindyc_ev.identification import load_surrogate
 

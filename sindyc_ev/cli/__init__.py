@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .. import __version__
-from ..errors import SindycEvError
+from sindyc_ev import __version__
+from sindyc_ev.errors import SindycEvError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except SindycEvError as exc:
-        from ..errors import OutputExistsError
+        from sindyc_ev.errors import OutputExistsError
 
         tail = "" if isinstance(exc, OutputExistsError) else _not_written(args)
         print(f"sindyc-ev {args.command}: error: {exc}{tail}", file=sys.stderr)
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
               "please report it with that file", file=sys.stderr)
         return 3
     finally:
-        from ..io import release_locks
+        from sindyc_ev.io import release_locks
 
         release_locks()  # an output folder checked at the start but never written is free again
         if previous is not None:

@@ -11,7 +11,7 @@ import math
 import os
 from pathlib import Path
 
-from ..errors import UsageError
+from sindyc_ev.errors import UsageError
 
 __all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
            "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction"]
@@ -27,7 +27,7 @@ def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Pa
 def add_system(p: argparse.ArgumentParser, *, vehicle: bool = False, default: str | None = "general",
                what: str = "system") -> None:
     """``--model NAME`` (a registered system) or ``--system FILE.py:NAME`` (a user's System)."""
-    from ..systems import SYSTEMS
+    from sindyc_ev.systems import SYSTEMS
 
     names = SYSTEMS.names("vehicle") if vehicle else SYSTEMS.names()
     g = p.add_mutually_exclusive_group()
@@ -62,14 +62,14 @@ def params_of(args, system=None):
         list(getattr(args, "settings", None) or [])
     if vehicle is None and path is None and not settings:
         return None
-    from ..params import EVParams
+    from sindyc_ev.ev.params import EVParams
 
     if system is None or isinstance(system.params, EVParams):
-        from ..config import load_params
+        from sindyc_ev.ev.config import load_params
 
         base = None
         if vehicle is not None:
-            from ..epa import vehicle_params
+            from sindyc_ev.ev.epa import vehicle_params
 
             base = vehicle_params(vehicle)
         return load_params(path, settings, base=base)
@@ -78,7 +78,7 @@ def params_of(args, system=None):
 
 def _dict_params(system, path, settings, vehicle) -> dict:
     """Parameters of a non-vehicle system (a dict): a ``[params]`` table and ``--set params.KEY=VALUE``."""
-    from ..config import _read_toml, parse_settings
+    from sindyc_ev.ev.config import _read_toml, parse_settings
 
     if vehicle is not None:
         raise UsageError(f"--vehicle gives a vehicle's parameters; {system.name} is not one of the EV models")
@@ -113,7 +113,7 @@ def _dict_params(system, path, settings, vehicle) -> dict:
 def system_of(args, params=None):
     """The System named by ``--model`` / ``--system`` with the parameters of ``--vehicle`` /
     ``--params`` / ``--set`` (checked to be a vehicle where one is needed)."""
-    from ..systems import resolve_system
+    from sindyc_ev.systems import resolve_system
 
     system = resolve_system(args.model, args.system, params, default=args._default_model)
     if params is None:
@@ -121,7 +121,7 @@ def system_of(args, params=None):
         if chosen is not None:
             system = system.replace_params(chosen)
     if getattr(args, "_vehicle", False):
-        from ..vehicle import VehicleSignals
+        from sindyc_ev.ev.roles import VehicleSignals
 
         VehicleSignals.of(system)
     return system
@@ -130,11 +130,11 @@ def system_of(args, params=None):
 def record_params(folder: Path, system) -> str:
     """Write the parameters a run used into its folder: ``params.toml`` for the EV models (read back
     with ``--params``), ``params.json`` otherwise; returns the file name."""
-    from ..io import atomic_write_text, write_json
-    from ..params import EVParams
+    from sindyc_ev.io import atomic_write_text, write_json
+    from sindyc_ev.ev.params import EVParams
 
     if isinstance(system.params, EVParams):
-        from ..config import params_toml
+        from sindyc_ev.ev.config import params_toml
 
         atomic_write_text(Path(folder) / "params.toml", params_toml(system.params))
         return "params.toml"
@@ -199,10 +199,10 @@ def check_positive(value, flag: str, what: str, *, maximum: float | None = None,
 
 def check_scenario_args(args) -> None:
     """The checks of ``mpc`` and ``compare``'s own numbers, before any work: ``--road-deviation`` a
-    finite number >= 0, ``--duration`` at least :data:`sindyc_ev.cycles.MIN_PLAN_DURATION_S`
+    finite number >= 0, ``--duration`` at least :data:`sindyc_ev.ev.cycles.MIN_PLAN_DURATION_S`
     when given, the seeds >= 0, ``--prediction`` (:func:`check_prediction`). (``--noise`` is checked
     against the plant by :func:`parse_noise`.)"""
-    from ..cycles import MIN_PLAN_DURATION_S
+    from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S
 
     dev = getattr(args, "road_deviation", None)
     if dev is not None and not (math.isfinite(dev) and dev >= 0):
@@ -217,7 +217,7 @@ def check_scenario_args(args) -> None:
         check_seed(getattr(args, dest, None), flag)
     horizon = getattr(args, "horizon", None)
     if horizon is not None:
-        from ..config import MAX_HORIZON_STEPS
+        from sindyc_ev.ev.config import MAX_HORIZON_STEPS
 
         if horizon < 1:
             raise UsageError(f"--horizon is the number of prediction steps, an integer >= 1, got {horizon}")
@@ -231,7 +231,7 @@ def check_scenario_args(args) -> None:
 def check_prediction(spec) -> None:
     """``--prediction``: ``true``, a registered library, or a surrogate file that loads (read and
     checked now, before any planning); anything else names the registered libraries."""
-    from ..identification.libraries import LIBRARIES
+    from sindyc_ev.identification.libraries import LIBRARIES
 
     if spec is None or spec == "true" or spec in LIBRARIES:
         return
@@ -239,7 +239,7 @@ def check_prediction(spec) -> None:
     if not (path.suffix or len(path.parts) > 1 or os.path.exists(path)):
         raise UsageError(f"--prediction {spec[:40]!r} is neither 'true', a registered library "
                          f"({', '.join(LIBRARIES.names())}) nor a surrogate file (a path such as run/surrogate.json)")
-    from ..identification.export import load_surrogate
+    from sindyc_ev.identification.export import load_surrogate
 
     load_surrogate(path)
 
@@ -285,7 +285,7 @@ def show_progress(args) -> bool:
 
 def add_stops(p) -> None:
     """``--stops creep|hold``: what the speed band allows where the cycle stands still."""
-    from ..control.settings import STOP_MODES
+    from sindyc_ev.ev.planner_settings import STOP_MODES
 
     p.add_argument("--stops", choices=STOP_MODES, default="creep",
                    help="creep: the thesis's band (eq. 28), the car may roll at up to 1.5 m/s through a stop; "

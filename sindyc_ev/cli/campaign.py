@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from ._common import add_output, add_stops, add_system, params_of, parse_pairs, print_line, record_params
+from sindyc_ev.cli._common import add_output, add_stops, add_system, params_of, parse_pairs, print_line, record_params
 
 __all__ = ["register", "run", "parse_faults"]
 
 
 def parse_faults(text: str | None):
     """``"fail=0.01,nan=0.02,freeze=0.005"`` -> :class:`~sindyc_ev.faults.FaultRates` (None if empty)."""
-    from ..errors import UsageError
-    from ..faults import FAULT_KINDS, FaultRates
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.faults import FAULT_KINDS, FaultRates
 
     if not text:
         return None
@@ -22,7 +22,7 @@ def parse_faults(text: str | None):
 
 
 def register(sub) -> None:
-    from ..control.registry import CONTROLLERS
+    from sindyc_ev.control.registry import CONTROLLERS
 
     p = sub.add_parser(
         "campaign", help="Monte Carlo campaign: controllers × seeded uncertainty scenarios",
@@ -66,18 +66,18 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_campaign, write_campaign
-    from ..control.horizon import MPCSettings
-    from ..errors import UsageError
-    from ..io import check_output, run_folder
+    from sindyc_ev.ev.campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_campaign, write_campaign
+    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.io import check_output, run_folder
 
     if args.scenarios < 1:
         raise UsageError(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.jobs == 0 or args.jobs < -1:
         raise UsageError(f"--jobs must be a positive integer or -1, got {args.jobs}")
     check_output(args.out, args.force)  # fail before any work
-    from ..campaign import connect_dask
-    from ..health import HealthCriteria
+    from sindyc_ev.ev.campaign import connect_dask
+    from sindyc_ev.health import HealthCriteria
 
     health = HealthCriteria(max_fallback_share=args.max_fallback_share,
                             max_final_distance_error_m=args.max_distance_error)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import print_line, show_progress
-from .mpc import add_scenario_args, health_of, report_failures, scenario_of, write_runs
+from sindyc_ev.cli._common import print_line, show_progress
+from sindyc_ev.cli.mpc import add_scenario_args, health_of, report_failures, scenario_of, write_runs
 
 __all__ = ["register", "run"]
 
@@ -23,10 +23,10 @@ def register(sub) -> None:
 
 def _audit_section(tmp, plant, plan, road, runs) -> str:
     """``energy_audit.png`` and the energy table (cycle driven exactly, plan, each healthy controller)."""
-    from ..control.baseline import drive_cycle_exactly
-    from ..dynamics.energy import AUDIT_KEYS, audit_or_none, audit_reading
-    from ..plotting import plot_energy_audit
-    from ..simulation import simulate
+    from sindyc_ev.ev.baseline import drive_cycle_exactly
+    from sindyc_ev.ev.energy import AUDIT_KEYS, audit_or_none, audit_reading
+    from sindyc_ev.plots import plot_energy_audit
+    from sindyc_ev.simulation import simulate
 
     traj = plan.to_trajectory()
     x0 = traj.states[0]
@@ -48,10 +48,10 @@ def _audit_section(tmp, plant, plan, road, runs) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.registry import controller_names
-    from ..experiments import run_controllers
-    from ..io import atomic_write_text, run_folder, write_json
-    from ..report import comparison_markdown
+    from sindyc_ev.control.registry import controller_names
+    from sindyc_ev.ev.experiments import run_controllers
+    from sindyc_ev.io import atomic_write_text, run_folder, write_json
+    from sindyc_ev.ev.report import comparison_markdown
 
     names = controller_names(args.controllers)
     plant, plan, road, settings, noise = scenario_of(args)

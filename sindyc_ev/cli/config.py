@@ -24,7 +24,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..config import default_config_toml, load_config
+    from sindyc_ev.ev.config import default_config_toml, load_config
 
     if args.default:
         sys.stdout.write(default_config_toml())
@@ -37,10 +37,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_cycle(cfg) -> None:
-    """``[study] cycle`` loads (:func:`sindyc_ev.cycles.load_cycle`: every check of a cycle file) and
-    the stretch driven is long enough for a plan (:data:`sindyc_ev.cycles.MIN_PLAN_DURATION_S`)."""
-    from ..cycles import MIN_PLAN_DURATION_S, load_cycle
-    from ..errors import ConfigError, CycleError
+    """``[study] cycle`` loads (:func:`sindyc_ev.ev.cycles.load_cycle`: every check of a cycle file) and
+    the stretch driven is long enough for a plan (:data:`sindyc_ev.ev.cycles.MIN_PLAN_DURATION_S`)."""
+    from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S, load_cycle
+    from sindyc_ev.errors import ConfigError, CycleError
 
     try:
         cycle = load_cycle(cfg.study.cycle)

@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from ._common import add_output, print_line, record_params
-from .identify_data import add_dataset_args, dataset_of
+from sindyc_ev.cli._common import add_output, print_line, record_params
+from sindyc_ev.cli.identify_data import add_dataset_args, dataset_of
 
 __all__ = ["register", "run", "validation_errors", "check_validation"]
 
@@ -34,7 +34,7 @@ _LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--
 
 
 def register(sub) -> None:
-    from ..identification.libraries import LIBRARIES
+    from sindyc_ev.identification.libraries import LIBRARIES
 
     p = sub.add_parser("identify", help="identify a SINDyC surrogate",
                        description="Fit a SINDyC surrogate (pysindy) with a threshold sweep, validate it by "
@@ -157,7 +157,7 @@ def _given(value) -> bool:
 
 def _check_sources(args) -> None:
     """Refuse options that the chosen data source would silently ignore."""
-    from ..errors import UsageError
+    from sindyc_ev.errors import UsageError
 
     for source, flag, extra in ((args.csv, "--csv logs", ()), (args.data, "a --data folder", (("dt", "--dt"),))):
         if source is None:
@@ -175,9 +175,9 @@ def _check_numbers(args) -> None:
     """``--window``, ``--weak-window`` finite and > 0, ``--ensemble`` >= 0; for simulated data (neither
     ``--csv`` nor ``--data``) the dataset's flags (:func:`~.identify_data.check_dataset_args`, ``--dt``
     1 s by default). ``--dt`` and ``--max-gap`` of logs are checked where the logs are read."""
-    from ..errors import UsageError
-    from ._common import check_positive
-    from .identify_data import check_dataset_args
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.cli._common import check_positive
+    from sindyc_ev.cli.identify_data import check_dataset_args
 
     check_positive(args.window, "--window", "the rollout window in s")
     check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
@@ -194,8 +194,8 @@ def _check_numbers(args) -> None:
 
 def _log_dataset(args):
     """The dataset of ``--csv`` logs, every file read and checked; notes on stdout, warnings on stderr."""
-    from ..identification.logs import check_windows, dataset_from_logs, parse_columns
-    from ._common import system_of
+    from sindyc_ev.identification.logs import check_windows, dataset_from_logs, parse_columns
+    from sindyc_ev.cli._common import system_of
 
     system = system_of(args)
     ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
@@ -210,11 +210,11 @@ def _log_dataset(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..identification.data import load_dataset, save_dataset
-    from ..identification.export import save_surrogate
-    from ..identification.pipeline import identify
-    from ..identification.plots import plot_pareto, plot_rollout
-    from ..io import check_output, run_folder, write_json
+    from sindyc_ev.identification.datasets import load_dataset, save_dataset
+    from sindyc_ev.identification.export import save_surrogate
+    from sindyc_ev.identification.pipeline import identify
+    from sindyc_ev.plots.identification import plot_pareto, plot_rollout
+    from sindyc_ev.io import check_output, run_folder, write_json
 
     t0 = time.perf_counter()
     _check_sources(args)
@@ -225,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.data is not None:
         system = None
         if args.system is not None:
-            from ._common import system_of
+            from sindyc_ev.cli._common import system_of
             system = system_of(args)
         ds = load_dataset(args.data, system=system)
     else:

@@ -7,14 +7,14 @@ import math
 import time
 from pathlib import Path
 
-from ._common import add_output, add_system, parse_noise, print_line, record_params, system_of
+from sindyc_ev.cli._common import add_output, add_system, parse_noise, print_line, record_params, system_of
 
 __all__ = ["register", "run", "add_dataset_args", "check_dataset_args", "dataset_of"]
 
 
 def add_dataset_args(p: argparse.ArgumentParser) -> None:
     """The dataset options shared by ``identify-data`` and ``identify``."""
-    from ..signals import SIGNALS
+    from sindyc_ev.signals import SIGNALS
 
     add_system(p)
     p.add_argument("--signal", choices=[k for k in SIGNALS.names() if "reference" not in SIGNALS.get(k).tags],
@@ -36,12 +36,12 @@ def check_dataset_args(args) -> tuple[int, float]:
 
     ``--dt``, ``--duration`` finite and > 0, ``--n-train`` >= 1 (0 never means "the default":
     leave the flag out), ``--amplitude`` in (0, 1], ``--seed`` >= 0, and the safety bounds of
-    :mod:`sindyc_ev.identification.data` (``MAX_N_TRAIN``, ``MAX_RUN_DURATION_S``,
+    :mod:`sindyc_ev.identification.datasets` (``MAX_N_TRAIN``, ``MAX_RUN_DURATION_S``,
     ``MAX_TRAIN_SAMPLES``) unless ``--no-limits``.
     """
-    from ..errors import UsageError
-    from ..identification.data import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
-    from ._common import check_positive, check_seed
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
+    from sindyc_ev.cli._common import check_positive, check_seed
 
     lifted = getattr(args, "no_limits", False)
     check_positive(args.dt, "--dt", "the sample interval in s")
@@ -69,7 +69,7 @@ def check_dataset_args(args) -> tuple[int, float]:
 
 def dataset_of(args):
     """Simulate the dataset the arguments describe (the one size definition, ``dataset_size``)."""
-    from ..identification.data import generate_dataset
+    from sindyc_ev.identification.datasets import generate_dataset
 
     n_train, duration = check_dataset_args(args)
     system = system_of(args)
@@ -89,8 +89,8 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..identification.data import save_dataset
-    from ..io import check_output, run_folder
+    from sindyc_ev.identification.datasets import save_dataset
+    from sindyc_ev.io import check_output, run_folder
 
     t0 = time.perf_counter()
     check_dataset_args(args)  # every number, before the output folder is claimed

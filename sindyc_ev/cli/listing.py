@@ -9,10 +9,10 @@ __all__ = ["register", "run", "registries"]
 
 def registries() -> dict:
     """Kind → registry (every one sindyc-ev has)."""
-    from ..control.registry import CONTROLLERS
-    from ..identification.libraries import LIBRARIES
-    from ..signals import SIGNALS
-    from ..systems import SYSTEMS
+    from sindyc_ev.control.registry import CONTROLLERS
+    from sindyc_ev.identification.libraries import LIBRARIES
+    from sindyc_ev.signals import SIGNALS
+    from sindyc_ev.systems import SYSTEMS
 
     return {"systems": SYSTEMS, "libraries": LIBRARIES, "controllers": CONTROLLERS, "signals": SIGNALS}
 
@@ -29,7 +29,7 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.kind == "vehicles":
-        from ..epa import epa_tests_of, epa_vehicles
+        from sindyc_ev.ev.epa import epa_tests_of, epa_vehicles
 
         print("vehicles (EPA 2022 test-car list; --vehicle NAME):")
         for name in epa_vehicles():

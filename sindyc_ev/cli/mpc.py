@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
+from sindyc_ev.cli._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
                       system_of)
 
 __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs", "add_qp_solver"]
@@ -14,7 +14,7 @@ __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
     """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
     their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
-    from ..control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
+    from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
                    help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default), daqp (QP condensed "
@@ -56,7 +56,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def health_of(args):
     """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.health.HealthCriteria`)."""
-    from ..health import HealthCriteria
+    from sindyc_ev.health import HealthCriteria
 
     return HealthCriteria(max_fallback_share=args.max_fallback_share,
                           max_final_distance_error_m=args.max_distance_error)
@@ -73,7 +73,7 @@ def report_failures(command: str, runs) -> int:
 
 def add_solver(p: argparse.ArgumentParser) -> None:
     """``--solver``: the NLP solver of the ``nmpc`` controller (the QP controllers ignore it)."""
-    from ..control.horizon import NMPC_SOLVERS, MPCSettings
+    from sindyc_ev.control.horizon import NMPC_SOLVERS, MPCSettings
 
     default = MPCSettings.solver
     p.add_argument("--solver", choices=NMPC_SOLVERS, default=default,
@@ -84,12 +84,12 @@ def add_solver(p: argparse.ArgumentParser) -> None:
 
 def scenario_of(args):
     """Check every input, then plan; returns (plant, plan, road, settings, noise)."""
-    from ..control.horizon import MPCSettings
-    from ..control.settings import PlannerSettings
-    from ..cycles import load_cycle
-    from ..experiments import make_road, plan_trip
-    from ..io import check_output
-    from ._common import check_scenario_args
+    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.ev.planner_settings import PlannerSettings
+    from sindyc_ev.ev.cycles import load_cycle
+    from sindyc_ev.ev.experiments import make_road, plan_trip
+    from sindyc_ev.io import check_output
+    from sindyc_ev.cli._common import check_scenario_args
 
     check_scenario_args(args)  # --road-deviation, --duration, seeds: before any work (cli/_common.py)
     check_output(args.out, args.force)  # before any work
@@ -111,8 +111,8 @@ def scenario_of(args):
 def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool, plant=None) -> list[dict]:
     """Each run's closed_loop.csv and metrics.json, the plan, the figure and the plant's parameters;
     returns the table rows."""
-    from ..plotting import plot_closed_loop
-    from ..report import comparison_table
+    from sindyc_ev.plots import plot_closed_loop
+    from sindyc_ev.ev.report import comparison_table
 
     for r in runs:
         folder = tmp / r.controller if per_controller_dirs else tmp
@@ -126,7 +126,7 @@ def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool, pla
 
 
 def register(sub) -> None:
-    from ..control.registry import CONTROLLERS
+    from sindyc_ev.control.registry import CONTROLLERS
 
     p = sub.add_parser("mpc", help="one low-level controller in closed loop on the nonlinear plant",
                        description="Plan the trip (IPOPT), then run a receding-horizon controller on the true "
@@ -142,10 +142,10 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.registry import prediction_library
-    from ..experiments import run_controllers
-    from ..io import run_folder
-    from ..report import energy_cell
+    from sindyc_ev.control.registry import prediction_library
+    from sindyc_ev.ev.experiments import run_controllers
+    from sindyc_ev.io import run_folder
+    from sindyc_ev.ev.report import energy_cell
 
     plant, plan, road, settings, noise = scenario_of(args)
     pred = {args.controller: args.prediction or prediction_library(args.controller, plant)}

@@ -2,7 +2,7 @@
 
 Writes into ``--out`` (only if the solve succeeds, see :func:`sindyc_ev.io.run_folder`):
 ``plan.csv`` (``t_s, s_m, v_mps, soc_pct, f_acc_n, f_brake_n`` [``, temp_c, p_cool_w``]),
-``metrics.json`` and the figures of :mod:`sindyc_ev.control.plots`.
+``metrics.json`` and the figures of :mod:`sindyc_ev.ev.plots.plan`.
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_stops, add_system, print_line, record_params, system_of
+from sindyc_ev.cli._common import add_output, add_stops, add_system, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
 
 def register(sub) -> None:
-    from ..control.settings import COMPLEMENTARITY_MODES, DISCRETISATIONS, OBJECTIVES
+    from sindyc_ev.ev.planner_settings import COMPLEMENTARITY_MODES, DISCRETISATIONS, OBJECTIVES
 
     p = sub.add_parser("plan", help="optimal speed and control plan over a whole drive cycle (IPOPT)",
                        description="Solve the full-trip optimal control problem (thesis eq. 28) inside the "
@@ -39,14 +39,14 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.baseline import plan_metrics
-    from ..control.planner import Planner
-    from ..control.plots import plot_plan
-    from ..control.settings import PlannerSettings
-    from ..cycles import load_cycle
-    from ..io import check_output, run_folder, write_json
-    from ..report import saving_text
-    from ..vehicle import VehicleSignals
+    from sindyc_ev.ev.baseline import plan_metrics
+    from sindyc_ev.ev.planner import Planner
+    from sindyc_ev.ev.plots.plan import plot_plan
+    from sindyc_ev.ev.planner_settings import PlannerSettings
+    from sindyc_ev.ev.cycles import load_cycle
+    from sindyc_ev.io import check_output, run_folder, write_json
+    from sindyc_ev.ev.report import saving_text
+    from sindyc_ev.ev.roles import VehicleSignals
 
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work

@@ -8,23 +8,23 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import SindycEvError
-from ._common import show_progress
+from sindyc_ev.errors import SindycEvError
+from sindyc_ev.cli._common import show_progress
 
 __all__ = ["register", "run"]
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sindyc-ev run`` for parsed ``args``; returns the exit code."""
-    from ..config import load_config
-    from ..io import check_output
-    from ..study import run_study
+    from sindyc_ev.ev.config import load_config
+    from sindyc_ev.io import check_output
+    from sindyc_ev.ev.study import run_study
 
     t0 = time.perf_counter()
     out = check_output(args.out, args.force)  # fail before any work
     base = None
     if args.vehicle is not None:
-        from ..epa import vehicle_params
+        from sindyc_ev.ev.epa import vehicle_params
 
         base = vehicle_params(args.vehicle)
     settings = list(args.settings) + ([f"planner.stops={args.stops}"] if args.stops else [])
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         summary = run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print,
                             command=command)
     except KeyboardInterrupt as exc:
-        from . import Terminated
+        from sindyc_ev.cli import Terminated
 
         if isinstance(exc, Terminated):
             raise  # main reports SIGTERM (exit 143)

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, add_system, parse_x0, print_line, record_params, system_of
+from sindyc_ev.cli._common import add_output, add_system, parse_x0, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
 
 def register(sub) -> None:
-    from ..scenarios import SCENARIOS
-    from ..signals import SIGNALS
+    from sindyc_ev.ev.model_tests import SCENARIOS
+    from sindyc_ev.signals import SIGNALS
 
     p = sub.add_parser("simulate", help="run a thesis model test, or a system under an excitation",
                        description="Simulate one of the thesis's model tests (--scenario), or any system "
@@ -43,9 +43,9 @@ def _check_numbers(args) -> None:
     ``--no-limits``), ``--amplitude`` in (0, 1], ``--seed`` >= 0."""
     import math
 
-    from ..errors import UsageError
-    from ..identification.data import MAX_TRAIN_SAMPLES
-    from ._common import check_positive, check_seed
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.identification.datasets import MAX_TRAIN_SAMPLES
+    from sindyc_ev.cli._common import check_positive, check_seed
 
     check_positive(args.duration, "--duration", "the length of the run in s")
     check_positive(args.dt, "--dt", "the sample interval in s")
@@ -60,8 +60,8 @@ def _check_numbers(args) -> None:
 
 
 def _excited(args):
-    from ..errors import UsageError
-    from ..signals import excite
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.signals import excite
 
     system = system_of(args)
     x0 = parse_x0(args.x0, system, "x_m=0.5") if args.x0 else None
@@ -74,10 +74,10 @@ def _excited(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import UsageError
-    from ..io import check_output, run_folder, write_json
-    from ..plotting import plot_states, plot_trajectory
-    from ..simulation import summary_dict
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.io import check_output, run_folder, write_json
+    from sindyc_ev.plots import plot_states, plot_trajectory
+    from sindyc_ev.simulation import summary_dict
 
     t0 = time.perf_counter()
     if (args.scenario is None) == (args.model is None and args.system is None):
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         _check_numbers(args)
     check_output(args.out, args.force)
     if args.scenario is not None:
-        from ..scenarios import run_scenario
+        from sindyc_ev.ev.model_tests import run_scenario
 
         traj, scen = run_scenario(args.scenario, power_reading=args.power, method=args.method)
         system = None

@@ -12,7 +12,7 @@ import argparse
 import time
 from pathlib import Path
 
-from ._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
+from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
 __all__ = ["register", "run", "reference_of", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
 
@@ -25,8 +25,8 @@ TRACK_TOL = 1e-7
 
 
 def register(sub) -> None:
-    from ..control.registry import CONTROLLERS
-    from .mpc import add_qp_solver, add_solver
+    from sindyc_ev.control.registry import CONTROLLERS
+    from sindyc_ev.cli.mpc import add_qp_solver, add_solver
 
     p = sub.add_parser("track", help="drive any system to a reference (tracking MPC, closed loop)",
                        description="Run a receding-horizon controller with a tracking cost on the true system "
@@ -65,9 +65,9 @@ def reference_of(path):
     error), ``t_s`` plus one numeric column per referenced signal."""
     import numpy as np
 
-    from ..control.costs import Reference
-    from ..errors import DataError
-    from ..safe_load import read_csv_rows, snippet
+    from sindyc_ev.control.costs import Reference
+    from sindyc_ev.errors import DataError
+    from sindyc_ev.safe_load import read_csv_rows, snippet
 
     header, rows, lines = read_csv_rows(path, "reference file")
     names = [h.strip() for h in header]
@@ -91,8 +91,8 @@ def reference_of(path):
 
 def _check_numbers(args) -> None:
     """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0, a share in [0, 1]."""
-    from ..errors import UsageError
-    from ._common import check_positive, check_seed
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.cli._common import check_positive, check_seed
 
     check_positive(args.dt, "--dt", "the controller step in s")
     check_positive(args.tol, "--tol", "the solver tolerance")
@@ -106,12 +106,12 @@ def _check_numbers(args) -> None:
 
 def _prediction(args, system, dt):
     """The controller's registered default prediction model and its label (no ``--surrogate``)."""
-    from ..control.registry import prediction_library
+    from sindyc_ev.control.registry import prediction_library
 
     spec = prediction_library(args.controller, system)
     if spec == "true":
         return system, "true"
-    from ..experiments import fit_surrogate, identification_dataset
+    from sindyc_ev.ev.experiments import fit_surrogate, identification_dataset
 
     ds = identification_dataset(system, seed=args.seed, quick=True, dt_s=dt)
     return fit_surrogate(ds, spec), spec
@@ -120,14 +120,14 @@ def _prediction(args, system, dt):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..closed_loop import run_tracking
-    from ..control.costs import TrackingCost
-    from ..control.horizon import MPCSettings
-    from ..control.registry import make_controller
-    from ..errors import UsageError
-    from ..health import HealthCriteria, assess
-    from ..io import check_output, run_folder
-    from ..plotting import plot_tracking
+    from sindyc_ev.closed_loop import run_tracking
+    from sindyc_ev.control.costs import TrackingCost
+    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.registry import make_controller
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.health import HealthCriteria, assess
+    from sindyc_ev.io import check_output, run_folder
+    from sindyc_ev.plots import plot_tracking
 
     t0 = time.perf_counter()
     _check_numbers(args)
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     x0 = parse_x0(args.x0, system, "x_m=1.0")
     surrogate = None
     if args.surrogate is not None:
-        from ..experiments import load_surrogate_for
+        from sindyc_ev.ev.experiments import load_surrogate_for
 
         surrogate = load_surrogate_for(args.surrogate, system)
     if args.dt is not None:

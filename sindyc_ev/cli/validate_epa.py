@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ._common import add_output, print_line
+from sindyc_ev.cli._common import add_output, print_line
 
 __all__ = ["register", "run"]
 
@@ -30,9 +30,9 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..epa.calibration import summary_markdown, targets_met, validate_epa, validation_csv
-    from ..epa.plots import plot_error_histogram, plot_parity
-    from ..io import atomic_write_text, check_output, run_folder, write_json
+    from sindyc_ev.ev.epa.calibration import summary_markdown, targets_met, validate_epa, validation_csv
+    from sindyc_ev.ev.plots.epa import plot_error_histogram, plot_parity
+    from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
 
     t0 = time.perf_counter()
     check_output(args.out, args.force)

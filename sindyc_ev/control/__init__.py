@@ -11,20 +11,20 @@ cycle driven exactly), :mod:`.dp_reference` (dynamic-programming optimum).
 
 # Names resolve on first access (PEP 562): importing the registry or the settings does not
 # import CasADi, scipy or CVXPY.
-from .._lazy import lazy_namespace  # noqa: E402
+from sindyc_ev._lazy import lazy_namespace  # noqa: E402
 
 _SOURCES = {
     "sindyc_ev.errors": ("PlannerError", "InfeasibleRequestError", "SolverInfeasibleError", "SolverLimitError",
                          "SolverFailedError", "ComplementarityError"),
-    "base": ("Controller", "StepRecord"),
-    "costs": ("CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost"),
-    "economic": ("EconomicCost",),
-    "horizon": ("MPCSettings",),
-    "nmpc": ("NMPC",),
-    "planner": ("Planner", "PlanResult"),
-    "qp_mpc": ("DAQPMPC", "LTVMPC", "OSQPMPC", "QPMPC"),
-    "registry": ("CONTROLLERS", "make_controller", "prediction_library"),
-    "settings": ("PlannerSettings",),
-    "transcription": ("Transcription", "build_transcription", "defect_function"),
+    "sindyc_ev.control.base": ("Controller", "StepRecord"),
+    "sindyc_ev.control.costs": ("CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost"),
+    "sindyc_ev.ev.economic": ("EconomicCost",),
+    "sindyc_ev.control.horizon": ("MPCSettings",),
+    "sindyc_ev.control.nmpc": ("NMPC",),
+    "sindyc_ev.ev.planner": ("Planner", "PlanResult"),
+    "sindyc_ev.control.qp_mpc": ("DAQPMPC", "LTVMPC", "OSQPMPC", "QPMPC"),
+    "sindyc_ev.control.registry": ("CONTROLLERS", "make_controller", "prediction_library"),
+    "sindyc_ev.ev.planner_settings": ("PlannerSettings",),
+    "sindyc_ev.control.transcription": ("Transcription", "build_transcription", "defect_function"),
 }
 __getattr__, __dir__, __all__ = lazy_namespace(__name__, _SOURCES, globals())

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ControllerError
+from sindyc_ev.errors import ControllerError
 
 __all__ = ["StepRecord", "Controller", "ControllerError"]
 
@@ -73,7 +73,7 @@ class Controller(ABC):
     model : BaseSystem
         Prediction model.
     cost : HorizonCost, optional
-        Default: the EV's :class:`~sindyc_ev.control.economic.EconomicCost` on the plan and
+        Default: the EV's :class:`~sindyc_ev.ev.economic.EconomicCost` on the plan and
         road given to :meth:`setup`.
     settings : MPCSettings, optional
 
@@ -85,7 +85,7 @@ class Controller(ABC):
     name: str = "controller"
 
     def __init__(self, model, cost=None, settings=None) -> None:
-        from .horizon import MPCSettings
+        from sindyc_ev.control.horizon import MPCSettings
 
         if isinstance(cost, MPCSettings) and settings is None:  # Controller(model, settings)
             cost, settings = None, cost
@@ -110,7 +110,7 @@ class Controller(ABC):
             EV: the current road (its band is the constraint).
         """
         if self.cost is None and plan is not None and road is not None:
-            from .economic import EconomicCost
+            from sindyc_ev.ev.economic import EconomicCost
 
             self.cost = EconomicCost(plan, road, self.settings)
         elif self.cost is not None and (plan is not None or road is not None):

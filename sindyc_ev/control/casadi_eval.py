@@ -24,7 +24,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..errors import ControllerError
+from sindyc_ev.errors import ControllerError
 
 __all__ = ["BufferedCall", "casadi_function"]
 

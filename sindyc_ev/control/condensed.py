@@ -454,7 +454,7 @@ class LDPHorizonQP:
     """
 
     def __init__(self, nx: int, nu: int, h: int, state_hess, input_hess, row_states, stage_blocks, x0):
-        from .casadi_eval import BufferedCall
+        from sindyc_ev.control.casadi_eval import BufferedCall
 
         self.nx, self.nu, self.h = nx, nu, h
         self.n_u = n_u = nu * h

@@ -24,7 +24,7 @@ feasible, and the slack is zero whenever the hard problem is feasible and the
 weight exceeds the constraint's multiplier. Two costs are defined on this:
 :class:`TrackingCost` (a reference, weights per named state and input, input-rate
 weights) here, and the EV's economic cost
-(:class:`~sindyc_ev.control.economic.EconomicCost`: battery energy, speed band,
+(:class:`~sindyc_ev.ev.economic.EconomicCost`: battery energy, speed band,
 distance window).
 """
 
@@ -39,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import DataError, MissingFileError, ParameterError
+from sindyc_ev.errors import DataError, MissingFileError, ParameterError
 
 __all__ = ["CostStructure", "StepData", "HorizonCost", "Reference", "TrackingCost", "state_limits"]
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..errors import ParameterError
+from sindyc_ev.errors import ParameterError
 
 __all__ = ["MPCSettings", "HorizonData", "horizon_data", "HorizonWindows", "margin", "QP_SOLVERS", "NMPC_SOLVERS",
            "LTV_AUTO_DAQP_MAX_HORIZON"]
@@ -89,7 +89,7 @@ class MPCSettings:
         Constraint tightening per stage 1 … H (empty: none): the speed band shrinks by
         ``band_margin_mps[k]`` on both sides, SOC ≥ min + ``soc_margin_pct[k]`` and
         min + margin ≤ T ≤ max − margin. Tube-style robustness: the margins bound the
-        prediction error accumulated over k steps (see :mod:`sindyc_ev.robust`).
+        prediction error accumulated over k steps (see :mod:`sindyc_ev.ev.robust`).
     max_iter : int, default=100
         Iteration limit of the solver (IPOPT; OSQP ×40; DAQP ×10).
     tol : float, default=1e-6

@@ -47,10 +47,10 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..errors import ControllerError
-from .base import Controller, StepRecord
-from .horizon import NMPC_SOLVERS, MPCSettings
-from .transcription import build_stage_transcription
+from sindyc_ev.errors import ControllerError
+from sindyc_ev.control.base import Controller, StepRecord
+from sindyc_ev.control.horizon import NMPC_SOLVERS, MPCSettings
+from sindyc_ev.control.transcription import build_stage_transcription
 
 __all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
            "FATROP_ACCEPTED", "FATROP_FLAGS"]

@@ -46,12 +46,12 @@ import osqp
 import scipy.sparse as sp
 from scipy.linalg import expm
 
-from ..errors import ControllerError
-from ..simulation import casadi_rk4_step
-from .base import Controller, StepRecord
-from .casadi_eval import BufferedCall, casadi_function
-from .condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
-from .horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
+from sindyc_ev.errors import ControllerError
+from sindyc_ev.simulation import casadi_rk4_step
+from sindyc_ev.control.base import Controller, StepRecord
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
+from sindyc_ev.control.condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
+from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPMPC", "OSQPMPC", "DAQPMPC", "LTVMPC", "QPLayout",
            "DAQPBackend", "DAQP_STATUS"]

@@ -14,23 +14,23 @@ controller uses unless told otherwise (``info["prediction"]``):
     models, ``poly2`` or what a user's system declares otherwise).
 
 ``info["linear_model"]`` says the controller needs a linear prediction model,
-``info["robust"]`` that it takes tube margins computed from validation data
-(:mod:`sindyc_ev.robust`).
+``info["robust"]`` that it takes tube margins computed from validation data (the EV
+application's ``ltv-robust``, registered by its plugin).
 
 Examples
 --------
 >>> from sindyc_ev.control.registry import CONTROLLERS, prediction_library
 >>> CONTROLLERS.names()
 ('nmpc', 'qp', 'qp-osqp', 'qp-daqp', 'ltv', 'ltv-robust')
->>> from sindyc_ev.dynamics import make_model
+>>> from sindyc_ev.ev.models import make_model
 >>> prediction_library("ltv", make_model("general")), prediction_library("qp", make_model("general"))
 ('physics', 'linear')
 """
 
 from __future__ import annotations
 
-from ..errors import ControllerError
-from ..registry import Registry
+from sindyc_ev.errors import ControllerError
+from sindyc_ev.registry import Registry
 
 __all__ = ["CONTROLLERS", "make_controller", "prediction_library", "controller_names", "PREDICTIONS"]
 
@@ -51,12 +51,6 @@ def _imported(module: str, cls: str):
     return factory
 
 
-def _ltv_robust(model, cost=None, settings=None):
-    from ..robust import TubeLTVMPC  # sindyc_ev.robust imports this package: imported on use
-
-    return TubeLTVMPC(model, cost, settings)
-
-
 #: ``factory(model, cost=None, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
 CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
@@ -73,9 +67,6 @@ CONTROLLERS.add("qp-daqp", _imported("qp_mpc", "DAQPMPC"),
 CONTROLLERS.add("ltv", _imported("qp_mpc", "LTVMPC"),
                 description="LTV-QP, real-time iteration on a nonlinear model, OSQP or DAQP (--qp-solver)",
                 prediction="nonlinear", linear_model=False, robust=False, solver="OSQP|DAQP")
-CONTROLLERS.add("ltv-robust", _ltv_robust, tags=("robust",),
-                description="LTV-QP with tube margins from identified one-step error bounds",
-                prediction="nonlinear", linear_model=False, robust=True, solver="OSQP|DAQP")
 
 
 def prediction_library(name: str, system) -> str:
@@ -98,7 +89,7 @@ def make_controller(name: str, model, settings=None, cost=None):
 
 def controller_names(spec) -> list[str]:
     """Registered controller names from ``"nmpc,qp"`` or a list (a clear error for unknown ones)."""
-    from ..errors import UsageError
+    from sindyc_ev.errors import UsageError
 
     names = [c.strip() for c in (spec.split(",") if isinstance(spec, str) else spec) if c.strip()]
     unknown = [n for n in names if n not in CONTROLLERS]

@@ -41,7 +41,7 @@ system of the protocol — a SINDyC surrogate, a baseline — works unchanged.
 
 Examples
 --------
->>> from sindyc_ev.dynamics import make_model
+>>> from sindyc_ev.ev.models import make_model
 >>> from sindyc_ev.control.transcription import build_transcription
 >>> tr = build_transcription(make_model("general"), 10, 1.0)
 >>> tr.w.shape, tr.defects.shape
@@ -55,8 +55,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..errors import UsageError
-from ..simulation import casadi_rk4_step
+from sindyc_ev.errors import UsageError
+from sindyc_ev.simulation import casadi_rk4_step
 
 SCHEMES = ("midpoint", "trapezoidal", "rk4", "euler")
 
@@ -450,7 +450,7 @@ def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: s
 
     Examples
     --------
-    >>> from sindyc_ev.dynamics import make_model
+    >>> from sindyc_ev.ev.models import make_model
     >>> tr = build_stage_transcription(make_model("general"), 10, 1.0)
     >>> nlp = tr.assemble()
     >>> nlp.w.shape, nlp.g.shape, nlp.nu[:2], nlp.ng[:2]

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from ..systems import lotka_volterra as lvmod
+from sindyc_ev.systems import lotka_volterra as lvmod
 
 __all__ = ["truth", "head", "fit_models", "prediction_error", "data_length_table", "mpc_run", "mpc_table",
            "MODELS", "settling_time_s"]
@@ -52,7 +52,7 @@ def truth(t_end_s: float = 400.0, *, noise: float = 0.0, seed: int = 0):
     ``noise``: Gaussian measurement noise as a share of each state's standard deviation
     (the paper's length sweep uses 0.05); the returned trajectory carries it.
     """
-    from ..simulation import simulate
+    from sindyc_ev.simulation import simulate
 
     lv = lvmod.lotka_volterra()
     t = np.arange(0.0, t_end_s + 0.5 * lvmod.DT_S, lvmod.DT_S)
@@ -71,7 +71,7 @@ def head(traj, n: int):
 
 def fit_models(traj, n: int, *, names=MODELS, mlp_seed: int = 0) -> dict:
     """Each model of ``names`` fitted on the first ``n`` samples of ``traj`` (nothing else)."""
-    from ..identification import DMDcBaseline, MLPBaseline, SINDyCEstimator
+    from sindyc_ev.identification import DMDcBaseline, MLPBaseline, SINDyCEstimator
 
     lv = lvmod.lotka_volterra()
     data = head(traj, n)
@@ -97,7 +97,7 @@ def prediction_error(model, traj, *, t0_s: float = 300.0, t1_s: float | None = N
     ``RMSE(x̂ − x) / std(x)`` over both states and the window ``[t0_s, t1_s]`` (default: to the
     end of ``traj``); ``inf`` if the prediction diverges.
     """
-    from ..identification.rollout import rollout, stepper
+    from sindyc_ev.identification.rollout import rollout, stepper
 
     t = traj.time_s
     i0 = int(round((t0_s - t[0]) / lvmod.DT_S))
@@ -116,7 +116,7 @@ def data_length_table(lengths, *, t_end_s: float = 400.0, t0_s: float = 300.0, n
     Rows ``{"n_samples", "duration_s", <model>: error, "<model>_fit_s": wall time}``; a model
     that cannot be fitted on so few samples (SINDYc needs twice its 10 library terms) is ``nan``.
     """
-    from ..errors import IdentificationError
+    from sindyc_ev.errors import IdentificationError
 
     run = truth(t_end_s, noise=noise, seed=seed)
     clean = truth(t_end_s) if noise else run
@@ -148,10 +148,10 @@ def settling_time_s(traj, target, tol: float = 0.01) -> float | None:
 def mpc_run(model, x0, *, duration_s: float = 30.0, horizon_steps: int = lvmod.MPC_HORIZON_STEPS,
             controller: str = "nmpc"):
     """The paper's MPC with ``model`` as prediction model on the true system from ``x0``."""
-    from ..closed_loop import run_tracking
-    from ..control.costs import Reference, TrackingCost
-    from ..control.horizon import MPCSettings
-    from ..control.registry import CONTROLLERS
+    from sindyc_ev.closed_loop import run_tracking
+    from sindyc_ev.control.costs import Reference, TrackingCost
+    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.registry import CONTROLLERS
 
     lv = lvmod.lotka_volterra()
     eq = lvmod.EQUILIBRIUM

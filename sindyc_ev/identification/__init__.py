@@ -13,18 +13,18 @@ linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.data` (datasets),
 # Names resolve on first access (PEP 562), so that importing one submodule — e.g.
 # ``sindyc_ev.identification.export`` to load a surrogate — does not import pysindy,
 # scikit-learn or scipy through the estimator.
-from .._lazy import lazy_namespace  # noqa: E402
+from sindyc_ev._lazy import lazy_namespace  # noqa: E402
 
 _SOURCES = {
-    "baselines": ("DMDcBaseline", "JacobianBaseline", "LinearModel", "MLPBaseline", "cruise_operating_point"),
-    "data": ("DATASET_SIZES", "IdentificationDataset", "dataset_size", "generate_dataset", "load_dataset",
+    "sindyc_ev.identification.baselines": ("DMDcBaseline", "JacobianBaseline", "LinearModel", "MLPBaseline", "cruise_operating_point"),
+    "sindyc_ev.identification.datasets": ("DATASET_SIZES", "IdentificationDataset", "dataset_size", "generate_dataset", "load_dataset",
              "make_trajectory", "save_dataset"),
-    "errors": ("IdentificationError",),
-    "estimator": ("DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator", "SweepPoint"),
-    "export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),
-    "features": ("FeatureSpec",),
-    "metrics": ("evaluate", "mean_window_nrmse", "nrmse"),
-    "rollout": ("rk4u", "rollout", "stepper", "window_rollouts"),
-    "surrogate": ("Surrogate",),
+    "sindyc_ev.identification.errors": ("IdentificationError",),
+    "sindyc_ev.identification.estimator": ("DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator", "SweepPoint"),
+    "sindyc_ev.identification.export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),
+    "sindyc_ev.identification.features": ("FeatureSpec",),
+    "sindyc_ev.identification.metrics": ("evaluate", "mean_window_nrmse", "nrmse"),
+    "sindyc_ev.identification.rollout": ("rk4u", "rollout", "stepper", "window_rollouts"),
+    "sindyc_ev.identification.surrogate": ("Surrogate",),
 }
 __getattr__, __dir__, __all__ = lazy_namespace(__name__, _SOURCES, globals())

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import IdentificationError
-from ..system import BaseSystem
+from sindyc_ev.errors import IdentificationError
+from sindyc_ev.system import BaseSystem
 
 __all__ = ["LinearModel", "JacobianBaseline", "DMDcBaseline", "MLPBaseline", "fit_standardised_mlp",
            "cruise_operating_point", "learned_states"]

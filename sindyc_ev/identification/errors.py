@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from ..errors import IdentificationError
+from sindyc_ev.errors import IdentificationError
 
 __all__ = ["IdentificationError"]

@@ -59,16 +59,16 @@ import pysindy as ps
 from sklearn.base import BaseEstimator
 from tqdm.auto import tqdm
 
-from ..errors import IdentificationError
-from ..system import BaseSystem, Exclusion
-from .baselines import learned_states
-from .libraries import LIBRARIES, LibraryPlan, library_label
-from .metrics import mean_window_nrmse
-from .pairing import (DERIVATIVES, INPUT_HINT, as_trajectories, block_means, check_excitation, check_trajectory,
+from sindyc_ev.errors import IdentificationError
+from sindyc_ev.system import BaseSystem, Exclusion
+from sindyc_ev.identification.baselines import learned_states
+from sindyc_ev.identification.libraries import LIBRARIES, LibraryPlan, library_label
+from sindyc_ev.identification.metrics import mean_window_nrmse
+from sindyc_ev.identification.pairing import (DERIVATIVES, INPUT_HINT, as_trajectories, block_means, check_excitation, check_trajectory,
                       pair_samples, scaling)
-from .selection import (DEFAULT_THRESHOLDS, SweepPoint, reduce_group, make_optimizer, select,
+from sindyc_ev.identification.selection import (DEFAULT_THRESHOLDS, SweepPoint, reduce_group, make_optimizer, select,
                         sweep_coefficients)
-from .surrogate import Surrogate, training_envelope
+from sindyc_ev.identification.surrogate import Surrogate, training_envelope
 
 __all__ = ["SINDyCEstimator", "LIBRARIES", "DEFAULT_THRESHOLDS", "SweepPoint", "DataSystem"]
 
@@ -321,7 +321,7 @@ class SINDyCEstimator(BaseEstimator):
         if len(names) != 1:
             raise IdentificationError(f"all trajectories must come from one system, got {sorted(names)}")
         if system is None:
-            from ..systems import SYSTEMS, make_system
+            from sindyc_ev.systems import SYSTEMS, make_system
 
             name = first.model_name
             if name in SYSTEMS:
@@ -575,7 +575,7 @@ class SINDyCEstimator(BaseEstimator):
         """The selection criterion (see ``selection``): lower is better, ``inf`` if diverged."""
         if self.selection == "window":
             return mean_window_nrmse(sur, val_items, window_s=self.window_s)
-        from .metrics import evaluate
+        from sindyc_ev.identification.metrics import evaluate
 
         res = evaluate(sur, val_items, window_s=self.window_s, full=True, per_trajectory=False)
         res = res.get("mean", res["pooled"])
@@ -636,7 +636,7 @@ class SINDyCEstimator(BaseEstimator):
         del self._chosen
 
     def _surrogate(self, coef: np.ndarray, threshold: float) -> Surrogate:
-        from ..systems import system_source
+        from sindyc_ev.systems import system_source
 
         s = self.system_
         lr = self._learned_rows()

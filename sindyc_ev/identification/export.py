@@ -56,13 +56,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataError
-from ..io import write_json
-from ..safe_load import read_json, snippet
-from .errors import IdentificationError
-from .features import FeatureSpec
-from .libraries import check_library_name
-from .surrogate import Surrogate
+from sindyc_ev.errors import DataError
+from sindyc_ev.io import write_json
+from sindyc_ev.safe_load import read_json, snippet
+from sindyc_ev.identification.errors import IdentificationError
+from sindyc_ev.identification.features import FeatureSpec
+from sindyc_ev.identification.libraries import check_library_name
+from sindyc_ev.identification.surrogate import Surrogate
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "SurrogateFileError", "surrogate_to_dict",
            "surrogate_from_dict", "save_surrogate", "load_surrogate"]
@@ -166,7 +166,7 @@ def _unbounds(b) -> dict:
 
 def _legacy_fields(data: dict) -> dict:
     """Versions 1 and 2: an EV model; names, units, bounds and kinematics are the registered model's."""
-    from ..systems import make_system
+    from sindyc_ev.systems import make_system
 
     name = data.get("model_name")
     model = make_system(name, data.get("params") or None)

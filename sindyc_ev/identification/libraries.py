@@ -32,9 +32,9 @@ import re
 
 import numpy as np
 
-from ..errors import IdentificationError, UsageError
-from ..registry import Registry
-from .features import FeatureSpec, product_spec, spec_of
+from sindyc_ev.errors import IdentificationError, UsageError
+from sindyc_ev.registry import Registry
+from sindyc_ev.identification.features import FeatureSpec, product_spec, spec_of
 
 __all__ = ["LIBRARIES", "LibraryPlan", "library_label", "check_library_name"]
 

@@ -95,10 +95,10 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from ..errors import DataError, UsageError
-from ..safe_load import read_csv_rows, snippet
-from ..simulation import Trajectory
-from .data import IdentificationDataset
+from sindyc_ev.errors import DataError, UsageError
+from sindyc_ev.safe_load import read_csv_rows, snippet
+from sindyc_ev.simulation import Trajectory
+from sindyc_ev.identification.datasets import IdentificationDataset
 
 __all__ = ["read_log", "dataset_from_logs", "identify_logs", "check_windows", "parse_columns", "split_unit", "convert_units",
            "Unit", "UNITS", "MIN_SAMPLES", "MAX_GAP_STEPS", "SPEED_TOLERANCE_MPS", "HOLDOUT_SHARE_LOGS",
@@ -577,8 +577,8 @@ def _piece(log: _Log, system, idx, dt: float, resample: bool):
 
 
 def _system(system):
-    from ..system import BaseSystem
-    from ..systems import make_system
+    from sindyc_ev.system import BaseSystem
+    from sindyc_ev.systems import make_system
 
     return system if isinstance(system, BaseSystem) else make_system(system)
 
@@ -689,7 +689,7 @@ def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
 
 
 def _thesis_params_warning(system) -> str | None:
-    from ..params import EVParams
+    from sindyc_ev.ev.params import EVParams
 
     if isinstance(system.params, EVParams) and system.params == EVParams():
         return ("the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
@@ -816,7 +816,7 @@ def identify_logs(train, system, *, validation=None, test=None, columns=None, dt
         As :func:`~.pipeline.identify`; ``report["dataset"]`` is the dataset's metadata
         (sampling, split, notes, warnings).
     """
-    from .pipeline import identify
+    from sindyc_ev.identification.pipeline import identify
 
     ds = dataset_from_logs(train, system, validation, test, columns=columns, dt_s=dt_s, resample=resample,
                            max_gap_s=max_gap_s)

@@ -39,8 +39,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UsageError
-from .rollout import rollout, stepper, window_rollouts
+from sindyc_ev.errors import UsageError
+from sindyc_ev.identification.rollout import rollout, stepper, window_rollouts
 
 __all__ = ["nrmse", "evaluate", "mean_window_nrmse", "Persistence", "TrueModel", "noise_std_of",
            "noise_floor", "NRMSE_DEFINITION"]

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import IdentificationError
-from ..simulation import Trajectory
+from sindyc_ev.errors import IdentificationError
+from sindyc_ev.simulation import Trajectory
 
 __all__ = ["as_trajectories", "check_trajectory", "PairedData", "pair_samples", "check_excitation",
            "scaling", "INPUT_HINT", "DERIVATIVES", "block_means", "differentiation_method"]

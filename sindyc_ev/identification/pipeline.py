@@ -6,11 +6,11 @@ from dataclasses import asdict
 
 import numpy as np
 
-from .baselines import DMDcBaseline, JacobianBaseline
-from .data import IdentificationDataset
-from .estimator import SINDyCEstimator
-from .libraries import library_label
-from .metrics import NRMSE_DEFINITION, Persistence, evaluate, noise_floor
+from sindyc_ev.identification.baselines import DMDcBaseline, JacobianBaseline
+from sindyc_ev.identification.datasets import IdentificationDataset
+from sindyc_ev.identification.estimator import SINDyCEstimator
+from sindyc_ev.identification.libraries import library_label
+from sindyc_ev.identification.metrics import NRMSE_DEFINITION, Persistence, evaluate, noise_floor
 
 __all__ = ["identify", "summary_table", "headline", "REFERENCES", "HEADLINE_DEFINITION"]
 

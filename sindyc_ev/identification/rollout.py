@@ -18,8 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import UsageError
-from ..system import rk4
+from sindyc_ev.errors import UsageError
+from sindyc_ev.system import rk4
 
 __all__ = ["rk4u", "stepper", "rollout", "window_rollouts"]
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import IdentificationError
+from sindyc_ev.errors import IdentificationError
 
 __all__ = ["SweepPoint", "Group", "reduce_group", "make_optimizer", "sweep_coefficients", "select",
            "DEFAULT_THRESHOLDS"]

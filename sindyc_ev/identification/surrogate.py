@@ -32,9 +32,9 @@ from math import comb
 
 import numpy as np
 
-from ..errors import IdentificationError, SystemDefinitionError
-from ..system import BaseSystem
-from .baselines import full_state, full_state_symbolic
+from sindyc_ev.errors import IdentificationError, SystemDefinitionError
+from sindyc_ev.system import BaseSystem
+from sindyc_ev.identification.baselines import full_state, full_state_symbolic
 
 __all__ = ["Surrogate", "training_envelope"]
 
@@ -474,7 +474,7 @@ class Surrogate(BaseSystem):
 
 def _rebuild_system(info: dict):
     """The system described by ``{"name", "source", "params"}`` (registry or file)."""
-    from ..systems import rebuild_system
+    from sindyc_ev.systems import rebuild_system
 
     system = rebuild_system(info)
     if system is not None:
@@ -488,10 +488,10 @@ def _params_for(name: str, params):
     """Parameters of the registered system ``name`` in its own type (``EVParams`` for a vehicle)."""
     if params is None:
         return None
-    from ..systems import SYSTEMS
+    from sindyc_ev.systems import SYSTEMS
 
     if name in SYSTEMS and "vehicle" in SYSTEMS.get(name).tags:
-        from ..params import EVParams
+        from sindyc_ev.ev.params import EVParams
 
         return params if isinstance(params, EVParams) else EVParams.from_dict(params)
     return params

@@ -18,39 +18,24 @@ Examples
 
 from __future__ import annotations
 
-from ..registry import Registry
-from .loader import load_system, resolve_system
+from sindyc_ev.registry import Registry
+from sindyc_ev.systems.loader import load_system, resolve_system
 
 __all__ = ["SYSTEMS", "make_system", "load_system", "resolve_system", "system_source", "rebuild_system"]
 
-#: Every shipped system: ``factory(params=None) -> System``.
+#: Every registered system: ``factory(params=None) -> System``. The EV application's models
+#: (tag ``"vehicle"``) are registered by its plugin (:data:`sindyc_ev.registry.PLUGIN_GROUP`).
 SYSTEMS = Registry("system")
 
 
-def _ev(cls_name: str):
-    def factory(params=None):
-        from ..dynamics import models
-
-        return getattr(models, cls_name)(params)
-    return factory
-
-
-SYSTEMS.add("general", _ev("GeneralModel"), tags=("vehicle",),
-            description="EV longitudinal dynamics and battery SOC (thesis eq. 5)")
-SYSTEMS.add("thermal", _ev("ThermalModel"), tags=("vehicle",),
-            description="+ battery temperature and forced cooling (eqs. 6-12)")
-SYSTEMS.add("thermal-rbatt", _ev("ThermalRbattModel"), tags=("vehicle",),
-            description="+ R_batt(SOC, T) of Table 2 and C_batt(T) of eq. (14)")
-
-
 def _lotka_volterra(params=None):
-    from .lotka_volterra import lotka_volterra
+    from sindyc_ev.systems.lotka_volterra import lotka_volterra
 
     return lotka_volterra(params)
 
 
 def _pendulum(params=None):
-    from .pendulum import pendulum
+    from sindyc_ev.systems.pendulum import pendulum
 
     return pendulum(params)
 

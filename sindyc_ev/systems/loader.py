@@ -20,7 +20,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from ..errors import MissingFileError, SystemDefinitionError, UsageError
+from sindyc_ev.errors import MissingFileError, SystemDefinitionError, UsageError
 
 __all__ = ["load_system", "resolve_system"]
 
@@ -44,7 +44,7 @@ def load_system(spec: str):
     SystemDefinitionError
         The file cannot be imported, has no ``NAME``, or ``NAME`` is not a System.
     """
-    from ..system import BaseSystem
+    from sindyc_ev.system import BaseSystem
 
     path, name = _split(spec)
     if not path.is_file():
@@ -89,7 +89,7 @@ def resolve_system(model: str | None = None, system: str | None = None, params=N
     if system is not None:
         obj = load_system(system)
         return obj if params is None else obj.replace_params(params)
-    from . import make_system
+    from sindyc_ev.systems import make_system
 
     name = model if model is not None else default
     if name is None:

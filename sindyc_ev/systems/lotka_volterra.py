@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..system import FitHints, System
+from sindyc_ev.system import FitHints, System
 
 __all__ = ["lotka_volterra", "kaiser_forcing", "PARAMS", "EQUILIBRIUM", "X0", "DT_S", "MPC_HORIZON_STEPS",
            "MPC_STATE_WEIGHT", "MPC_INPUT_WEIGHT", "MPC_RATE_WEIGHT", "MPC_INPUT_BOUNDS", "MPC_MIN_PREDATOR",

@@ -18,8 +18,8 @@ Examples
 
 from __future__ import annotations
 
-from .. import math as sm
-from ..system import System
+from sindyc_ev import smath as sm
+from sindyc_ev.system import System
 
 __all__ = ["pendulum", "PARAMS"]
 
