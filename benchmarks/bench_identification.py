@@ -116,7 +116,7 @@ def linear_soc_study(ds) -> dict:
         "jacobian": soc(JacobianBaseline(model, x_op, u_op, dt_s=ds.dt_s)),
         "dmdc": soc(DMDcBaseline(dt_s=ds.dt_s).fit(train, model))}
     for name, (trs, kw) in variants.items():
-        est = SINDyCEstimator(library="linear", dt_s=ds.dt_s, **kw).fit(trs, val, system=model)
+        est = SINDyCEstimator(library="linear", dt_s=ds.dt_s, **kw).fit(trs, validation=val, system=model)
         out["soc_window_nrmse"][name] = soc(est.surrogate_)
     return out
 
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
         times = []
         for _ in range(args.repeats):
             est = SINDyCEstimator(library=lib, dt_s=ds.dt_s).fit(ds.trajectories("train"),
-                                                                  ds.trajectories("validation"), system=ds.system)
+                                                                  validation=ds.trajectories("validation"), system=ds.system)
             times.append(est.fit_time_s_)
         timing[lib] = {"median_s": float(np.median(times)), "all_s": times,
                        "n_samples": est.n_samples_, "n_thresholds": len(est.sweep_)}

@@ -237,7 +237,7 @@ def main(argv=None) -> int:
                 for meth in methods:
                     t0 = time.perf_counter()
                     try:
-                        est = SINDyCEstimator(library=lib, dt_s=1.0, **METHODS[meth]).fit(train, val, system=model)
+                        est = SINDyCEstimator(library=lib, dt_s=1.0, **METHODS[meth]).fit(train, validation=val, system=model)
                     except Exception as exc:  # noqa: BLE001 - a benchmark records the failure and goes on
                         print(f"{level:10s}{lib:9s}{meth:13s} FAILED: {type(exc).__name__}: {exc}")
                         rows.append({"model": model_name, "noise": level, "noise_std": noise, "library": lib,

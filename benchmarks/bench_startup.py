@@ -36,7 +36,7 @@ def _surrogate(folder: Path) -> Path:
     from sindyc_ev.identification import SINDyCEstimator, load_dataset, save_surrogate
 
     ds = load_dataset(small_dataset_path())
-    est = SINDyCEstimator(library="linear").fit(ds.trajectories("train"), ds.trajectories("validation"))
+    est = SINDyCEstimator(library="linear").fit(ds.trajectories("train"), validation=ds.trajectories("validation"))
     return save_surrogate(est.surrogate_, folder / "surrogate.json")
 
 

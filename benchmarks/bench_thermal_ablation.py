@@ -51,7 +51,7 @@ def main(argv=None) -> int:
                 try:
                     t0 = time.perf_counter()
                     est = SINDyCEstimator(library="physics", derivative="weak", weak_window_s=10.0).fit(
-                        ds.trajectories("train"), ds.trajectories("validation"), system=model)
+                        ds.trajectories("train"), validation=ds.trajectories("validation"), system=model)
                     fit_s = time.perf_counter() - t0
                 finally:
                     model.fit_hints = make_model("thermal").fit_hints

@@ -29,7 +29,7 @@ def lazy_namespace(package: str, sources: dict, namespace: dict):
     # A name equal to its submodule's (``identification.rollout``, the function) is resolved now:
     # importing the submodule later would set the package attribute to the module itself.
     for name, module in where.items():
-        if name == module:
+        if name == module.rpartition(".")[2]:
             resolve(name)
 
     def __getattr__(name):

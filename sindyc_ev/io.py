@@ -216,6 +216,29 @@ def check_output(out_dir: str | Path, force: bool = False) -> Path:
     return out
 
 
+#: The signal (SIGTERM or SIGINT) this process received, as recorded by the command line's handler.
+#: An exception raised by a signal handler can be swallowed (when the signal lands inside a callback
+#: from C, e.g. a solver's or the import system's), so a run folder is never committed once a
+#: signal arrived, whatever happened to the exception.
+_signal_state: dict = {"signum": None}
+
+
+def note_signal(signum: int) -> None:
+    """Record that the process received ``signum`` (called by the signal handler)."""
+    _signal_state["signum"] = int(signum)
+
+
+def signal_received() -> int | None:
+    """The signal recorded by :func:`note_signal`, or None."""
+    return _signal_state["signum"]
+
+
+def check_not_interrupted() -> None:
+    """Raise :class:`KeyboardInterrupt` if a signal was recorded (its exception may have been lost)."""
+    if _signal_state["signum"] is not None:
+        raise KeyboardInterrupt(f"signal {_signal_state['signum']} received")
+
+
 @contextlib.contextmanager
 def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder that becomes ``out_dir`` only if the block succeeds.
@@ -236,6 +259,7 @@ def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None 
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp creates 0700; give the usual folder mode
         try:
             yield tmp
+            check_not_interrupted()
             _write_manifest(tmp, command)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -37,7 +37,7 @@ def _surrogate_dict() -> dict:
 
         ds = load_dataset(small_dataset_path())
         est = SINDyCEstimator(library="linear", thresholds=(0.0,)).fit(ds.trajectories("train"),
-                                                                        ds.trajectories("validation"))
+                                                                        validation=ds.trajectories("validation"))
         _surrogate_dict.cache = surrogate_to_dict(est.surrogate_)
     return copy.deepcopy(_surrogate_dict.cache)
 

@@ -148,7 +148,7 @@ def test_shape_errors_are_clear():
     model = make_model("thermal")
     with pytest.raises(ValueError, match="4 columns"):
         model.rhs(np.zeros(3), np.zeros(3))
-    with pytest.raises(ValueError, match="unknown system .hybrid.; choose one of: general"):
+    with pytest.raises(ValueError, match="unknown system .hybrid.; choose one of: .*general"):
         make_model("hybrid")
 
 

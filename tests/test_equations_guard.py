@@ -35,7 +35,7 @@ def small():
 
 
 def _fit(ds, **kw):
-    return SINDyCEstimator(dt_s=ds.dt_s, **kw).fit(ds.trajectories("train"), ds.trajectories("validation"),
+    return SINDyCEstimator(dt_s=ds.dt_s, **kw).fit(ds.trajectories("train"), validation=ds.trajectories("validation"),
                                                    system=ds.system).surrogate_
 
 

@@ -106,7 +106,7 @@ def good():
     out = {}
     for kind in ("continuous", "discrete"):
         est = SINDyCEstimator(library="linear", kind=kind, thresholds=(0.0,)).fit(
-            ds.trajectories("train"), ds.trajectories("validation"))
+            ds.trajectories("train"), validation=ds.trajectories("validation"))
         out[kind] = surrogate_to_dict(est.surrogate_)
     return out
 

@@ -25,7 +25,7 @@ def dataset():
 @pytest.fixture(scope="module")
 def poly2(dataset):
     return SINDyCEstimator(library="poly2").fit(dataset.trajectories("train"),
-                                                dataset.trajectories("validation"))
+                                                validation=dataset.trajectories("validation"))
 
 
 # -- a linear test system with the general model's names ----------------------------------
@@ -86,7 +86,7 @@ def test_clone_and_hyperparameters(poly2):
 @pytest.mark.parametrize("library", ["linear", "poly2", "poly3", "physics"])
 def test_reloaded_surrogate_reproduces_pysindy_predict(dataset, tmp_path, kind, library):
     est = SINDyCEstimator(library=library, kind=kind, thresholds=(0.0, 0.01)).fit(
-        dataset.trajectories("train"), dataset.trajectories("validation"))
+        dataset.trajectories("train"), validation=dataset.trajectories("validation"))
     path = save_surrogate(est, tmp_path / "s.json")
     sur = load_surrogate(path)
     tr = dataset.trajectories("test")[0]

@@ -24,7 +24,7 @@ def thermal():
 @pytest.fixture(scope="module")
 def physics(thermal):
     return SINDyCEstimator(library="physics", thresholds=(0.0, 1e-3)).fit(
-        thermal.trajectories("train"), thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
 
 
 def _test_data(ds):
@@ -48,7 +48,7 @@ def test_physics_library_has_the_power_products(physics):
 @pytest.fixture(scope="module")
 def convection(thermal):
     return SINDyCEstimator(library="physics-convection", thresholds=(0.0, 1e-3)).fit(
-        thermal.trajectories("train"), thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
 
 
 def test_convection_library_adds_the_optional_features(convection, physics):
@@ -57,7 +57,7 @@ def test_convection_library_adds_the_optional_features(convection, physics):
     with pytest.raises(IdentificationError, match="optional 'convection' features"):
         general = load_dataset(small_dataset_path())
         SINDyCEstimator(library="physics-convection").fit(general.trajectories("train"),
-                                                          general.trajectories("validation"))
+                                                          validation=general.trajectories("validation"))
 
 
 def test_convection_feature_has_the_real_exponent(convection, thermal):
@@ -116,7 +116,7 @@ def test_surrogate_reproduces_pysindy_predict(physics, thermal):
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
 def test_casadi_equals_numpy(thermal, kind):
     est = SINDyCEstimator(library="physics", kind=kind, thresholds=(1e-3,)).fit(
-        thermal.trajectories("train"), thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
     sur = est.surrogate_
     _, _, tr = _test_data(thermal)
     xf, u = tr.states[::25], tr.inputs[::25]
@@ -153,7 +153,7 @@ def test_json_round_trip(physics, thermal, tmp_path):
 
 def test_version_1_file_still_loads(thermal, tmp_path):
     est = SINDyCEstimator(library="poly2", thresholds=(1e-3,)).fit(
-        thermal.trajectories("train"), thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
     v1 = surrogate_to_dict(est.surrogate_)
     v1["schema_version"] = 1
     for key in ("offsets", "form"):          # what version 1 did not write
@@ -183,9 +183,9 @@ def test_clone_physics_estimator(physics):
 def test_standstill_left_out_of_the_speed_equation_only(thermal):
     kw = dict(library="poly2", thresholds=(1e-3,))
     per_eq = SINDyCEstimator(**kw).fit(thermal.trajectories("train"),
-                                       thermal.trajectories("validation"))
+                                       validation=thermal.trajectories("validation"))
     every = SINDyCEstimator(exclusion=Exclusion("v_mps", 2.0, ("v_mps", "soc_pct", "temp_c")), **kw).fit(
-        thermal.trajectories("train"), thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
     n = per_eq.n_samples_by_state_
     assert per_eq.n_excluded_ > 0
     assert n["v_mps"] == per_eq.n_samples_ == every.n_samples_by_state_["temp_c"]
@@ -200,7 +200,7 @@ def test_standstill_left_out_of_the_speed_equation_only(thermal):
 def test_physics_on_the_general_model_drops_absent_variables():
     ds = generate_dataset("general", n_train=2, duration_s=400.0, seed=8)
     est = SINDyCEstimator(library="physics", thresholds=(1e-3,)).fit(
-        ds.trajectories("train"), ds.trajectories("validation"))
+        ds.trajectories("train"), validation=ds.trajectories("validation"))
     extra = [n for n in est.feature_names_ if n in {f.name for f in PHYSICS_FEATURES}]
     assert extra == ["(f_acc_n v_mps)^2", "(f_brake_n v_mps)^2",
                      "(f_acc_n v_mps)^2 soc_pct", "(f_brake_n v_mps)^2 soc_pct"]

@@ -45,7 +45,7 @@ def _fit(ds, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         return SINDyCEstimator(library="poly2", dt_s=ds.dt_s, **kw).fit(
-            ds.trajectories("train"), ds.trajectories("validation"), system=ds.system)
+            ds.trajectories("train"), validation=ds.trajectories("validation"), system=ds.system)
 
 
 def _speed_terms(est):

@@ -54,7 +54,7 @@ def surrogate_file(tmp_path_factory):
     from sindyc_ev.identification import SINDyCEstimator, load_dataset, save_surrogate
 
     ds = load_dataset(small_dataset_path())
-    est = SINDyCEstimator(library="poly2").fit(ds.trajectories("train"), ds.trajectories("validation"))
+    est = SINDyCEstimator(library="poly2").fit(ds.trajectories("train"), validation=ds.trajectories("validation"))
     return save_surrogate(est.surrogate_, tmp_path_factory.mktemp("sur") / "surrogate.json"), est.surrogate_
 
 
@@ -98,7 +98,7 @@ def test_data_files_are_package_data():
     import sindyc_ev
 
     package = Path(sindyc_ev.__file__).resolve().parent
-    assert DATA_DIR == package / "data" / "cycles"
+    assert DATA_DIR == package / "ev" / "data" / "cycles"
     for name in CYCLE_NAMES:
         assert data_path("cycles", f"{name}.csv").is_file()
     assert (package / "py.typed").is_file()

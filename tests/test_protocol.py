@@ -194,7 +194,7 @@ def ev_data():
 def test_every_ev_surrogate_keeps_one_state_convention(ev_data, model, library, kind):
     ds = ev_data[model]
     sur = SINDyCEstimator(library=library, kind=kind, thresholds=(1e-3,)).fit(
-        ds.trajectories("train"), ds.trajectories("validation")).surrogate_
+        ds.trajectories("train"), validation=ds.trajectories("validation")).surrogate_
     assert sur.state_names == make_system(model).state_names and sur.learned_state_names[0] == "v_mps"
     tr = ds.trajectories("validation")[1]
     _check_convention(sur, tr.states[::37], tr.inputs[::37])
@@ -204,14 +204,14 @@ def test_user_systems_and_other_libraries_keep_one_state_convention():
     duff = make_duffing()
     ds = generate_dataset(duff, n_train=2, duration_s=60.0, dt_s=0.1)
     sur = SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0).fit(
-        ds.trajectories("train"), ds.trajectories("validation")).surrogate_
+        ds.trajectories("train"), validation=ds.trajectories("validation")).surrogate_
     assert sur.learned_state_names == ("x_m", "v_mps")  # no kinematics declared: both learned
     _check_convention(sur, ds.train[0][1].states[::50], ds.train[0][1].inputs[::50])
     pend = make_system("pendulum")
     ds = generate_dataset(pend, n_train=2, duration_s=60.0, dt_s=0.05, amplitude=0.4)
     lib = ps.PolynomialLibrary(degree=1) + ps.FourierLibrary(n_frequencies=1)
     est = SINDyCEstimator(library=lib, dt_s=0.05, window_s=2.0).fit(ds.trajectories("train"),
-                                                                     ds.trajectories("validation"))
+                                                                     validation=ds.trajectories("validation"))
     sur = est.surrogate_
     assert sur.learned_state_names == ("omega_radps",) and sur.library_state_names == ("theta_rad", "omega_radps")
     _check_convention(sur, ds.train[0][1].states[::40], ds.train[0][1].inputs[::40])

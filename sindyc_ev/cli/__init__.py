@@ -51,8 +51,25 @@ class Terminated(KeyboardInterrupt):
     runs: the temporary run folder is removed, the lock released, worker processes stopped."""
 
 
-def _on_sigterm(signum, frame):  # pragma: no cover - exercised by tests/test_signals.py in a subprocess
-    raise Terminated()
+def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/test_signals.py in a subprocess
+    import signal
+
+    from sindyc_ev.io import note_signal
+
+    note_signal(signum)  # kept even if the exception below is swallowed: the output is then not committed
+    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+def _interrupted_code(command: str) -> int:
+    import signal
+
+    from sindyc_ev.io import signal_received
+
+    if signal_received() == signal.SIGTERM:
+        print(f"sindyc-ev {command}: terminated (SIGTERM); no output was written", file=sys.stderr)
+        return 143
+    print(f"sindyc-ev {command}: interrupted; no output was written", file=sys.stderr)
+    return 130
 
 
 def _save_traceback(command: str) -> str | None:
@@ -84,11 +101,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     else:  # pragma: no cover - signals can only be handled in the main thread
-        previous = None
+        previous = {}
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        from sindyc_ev.io import signal_received
+
+        # a signal whose exception was swallowed along the way: the run folder was not committed
+        return _interrupted_code(args.command) if signal_received() is not None else code
     except SindycEvError as exc:
         from sindyc_ev.errors import OutputExistsError
 
@@ -99,8 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sindyc-ev {args.command}: terminated (SIGTERM); no output was written", file=sys.stderr)
         return 143
     except KeyboardInterrupt:
-        print(f"sindyc-ev {args.command}: interrupted; no output was written", file=sys.stderr)
-        return 130
+        return _interrupted_code(args.command)
     except (MemoryError, RecursionError) as exc:
         print(f"sindyc-ev {args.command}: error: the input is too large or too deeply nested for this run "
               f"({type(exc).__name__}); reduce it{_not_written(args)}", file=sys.stderr)
@@ -115,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         from sindyc_ev.io import release_locks
 
         release_locks()  # an output folder checked at the start but never written is free again
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -44,9 +44,12 @@ def run(args: argparse.Namespace) -> int:
         summary = run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print,
                             command=command)
     except KeyboardInterrupt as exc:
-        from sindyc_ev.cli import Terminated
+        import signal
 
-        if isinstance(exc, Terminated):
+        from sindyc_ev.cli import Terminated
+        from sindyc_ev.io import signal_received
+
+        if isinstance(exc, Terminated) or signal_received() == signal.SIGTERM:
             raise  # main reports SIGTERM (exit 143)
         print(f"sindyc-ev run: interrupted after {time.perf_counter() - t0:.1f} s; nothing was written "
               f"to {out}" + (" (the previous run there is intact)" if out.exists() else ""),

@@ -55,7 +55,7 @@ def fit_surrogate(dataset, library: str, *, kind: str = "continuous", **estimato
     from sindyc_ev.identification.estimator import SINDyCEstimator
 
     est = SINDyCEstimator(library=library, kind=kind, dt_s=dataset.dt_s, **estimator_kw)
-    est.fit(dataset.trajectories("train"), dataset.trajectories("validation"), system=dataset.system)
+    est.fit(dataset.trajectories("train"), validation=dataset.trajectories("validation"), system=dataset.system)
     return est.surrogate_
 
 

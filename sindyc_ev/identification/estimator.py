@@ -73,6 +73,16 @@ from sindyc_ev.identification.surrogate import Surrogate, training_envelope
 __all__ = ["SINDyCEstimator", "LIBRARIES", "DEFAULT_THRESHOLDS", "SweepPoint", "DataSystem"]
 
 
+def _check_time_argument(t) -> None:
+    """``fit(x, t, u)`` as in pysindy: a second positional argument of trajectories was the
+    validation data of the earlier ``fit(x, validation)``; refuse it with the fix."""
+    from sindyc_ev.simulation import Trajectory
+
+    if isinstance(t, Trajectory) or (isinstance(t, (list, tuple)) and any(isinstance(e, Trajectory) for e in t)):
+        raise IdentificationError("fit(x, t, u): the second argument is the sample time; pass validation "
+                                  "trajectories as validation=...")
+
+
 class DataSystem(BaseSystem):
     """The metadata of a system known only from its data (names, no equations).
 
@@ -363,7 +373,7 @@ class SINDyCEstimator(BaseEstimator):
         return learned, library, excl, rows
 
     # -- fit ----------------------------------------------------------------------------------
-    def fit(self, x, validation=None, *, u=None, t=None, feature_names=None, system=None,
+    def fit(self, x, t=None, u=None, *, validation=None, feature_names=None, system=None,
             params=None, validation_u=None, validation_t=None, progress: bool = False):
         """Fit on training data; select the threshold on ``validation``.
 
@@ -371,12 +381,14 @@ class SINDyCEstimator(BaseEstimator):
         ----------
         x : Trajectory, list of Trajectory, array (n_samples, n_states) or list of arrays
             Training data (full states; ZOH inputs), at ``dt_s``.
+        t, u : optional
+            For array data, as pysindy's ``fit(x, t, u=...)``: the sample time (or times) and
+            the inputs (row k applies on [t_k, t_{k+1})). Trajectories carry their own.
         validation : Trajectory, list of Trajectory, arrays, optional
             Selection data; default: the training data (recorded in ``selection_data_``) —
             pass separate trajectories for an honest choice.
-        u, t, feature_names : optional
-            For array data, as pysindy's ``fit``: inputs, sample time (or times), and the
-            state then input names.
+        feature_names : list of str, optional
+            For array data: the state then input names.
         system : BaseSystem, optional
             The system the data come from (its names, known physics, bounds, hints);
             default: the registered system named by the trajectories, else none.
@@ -392,6 +404,7 @@ class SINDyCEstimator(BaseEstimator):
         self
         """
         t_start = time.perf_counter()
+        _check_time_argument(t)
         thresholds = self._check_params()
         if self.derivative == "auto":
             return self._fit_auto(x, validation, u=u, t=t, feature_names=feature_names, system=system,
@@ -429,7 +442,7 @@ class SINDyCEstimator(BaseEstimator):
         fits, scores = {}, {}
         for name in ("midpoint", "weak"):
             est = clone(self).set_params(derivative=name)
-            est.fit(x, validation, **kw)
+            est.fit(x, validation=validation, **kw)
             fits[name], scores[name] = est, float(est.surrogate_.info["validation_window_nrmse"])
         best = min(scores, key=lambda k: (scores[k], k != "midpoint"))
         self.__dict__.update({k: v for k, v in fits[best].__dict__.items() if k.endswith("_") or k.startswith("_")})
@@ -706,6 +719,62 @@ class SINDyCEstimator(BaseEstimator):
         self._check_fitted()
         out = np.asarray(self.model_.predict(self.scale_states(x), u=self.scale_inputs(u)))
         return out[..., self._learned_rows()] * self.y_scale_
+
+    def simulate(self, x0, t, u) -> np.ndarray:
+        """Free run of the fitted model from ``x0`` under ZOH inputs ``u`` at the times ``t``.
+
+        As pysindy's ``SINDy.simulate(x0, t, u)``, on the full state in physical units: ``t`` is
+        a uniform grid at ``dt_s`` (or a number of samples), ``u`` has one row per interval
+        (``len(t) - 1``) or per sample (the last row is then unused). Returns an array of shape
+        ``(len(t), n_states)``; rows after a divergence are NaN.
+        """
+        self._check_fitted()
+        from sindyc_ev.identification.rollout import rollout, stepper
+
+        sur = self.surrogate_
+        grid = np.arange(int(t)) * self.dt_s if np.ndim(t) == 0 else np.asarray(t, dtype=float)
+        if grid.ndim != 1 or grid.size < 2 or not np.allclose(np.diff(grid), self.dt_s, rtol=1e-6, atol=1e-9):
+            raise IdentificationError(f"t must be a uniform time grid at dt_s = {self.dt_s} s with at least "
+                                      "two samples (or a number of samples)")
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        if u.shape[0] == 1 and len(sur.input_names) != 1 and u.shape[1] != len(sur.input_names):
+            u = u.T
+        if u.shape[0] not in (grid.size - 1, grid.size) or u.shape[1] != len(sur.input_names):
+            raise IdentificationError(f"u must have shape ({grid.size - 1} or {grid.size}, "
+                                      f"{len(sur.input_names)}) for {grid.size} times, got {u.shape}")
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (len(sur.state_names),):
+            raise IdentificationError(f"x0 must have {len(sur.state_names)} entries {sur.state_names}, "
+                                      f"got shape {x0.shape}")
+        return rollout(stepper(sur, self.dt_s, self.substeps), x0, u[: grid.size - 1])
+
+    def score(self, x, t=None, u=None, *, feature_names=None) -> float:
+        """Coefficient of determination R² of the free run, pooled over the learned states.
+
+        Each trajectory is simulated from its first state under its own inputs
+        (:meth:`simulate`); per learned state, R² = 1 − Σ(x − x̂)² / Σ(x − x̄)² over all
+        samples, then averaged over the states (scikit-learn's convention: 1 is a perfect
+        model, 0 is no better than each state's mean, a diverged run is ``-inf``). ``x``, ``t``
+        and ``u`` as in :meth:`fit`.
+        """
+        self._check_fitted()
+        _check_time_argument(t)
+        trajs = as_trajectories(x, u, t, feature_names=feature_names, system=self.system_, label="score")
+        names = list(self.surrogate_.state_names)
+        idx = [names.index(n) for n in self.learned_state_names_]
+        true, pred = [], []
+        for tr in trajs:
+            true.append(tr.states[:, idx])
+            pred.append(self.simulate(tr.states[0], tr.time_s, tr.inputs)[:, idx])
+        true, pred = np.vstack(true), np.vstack(pred)
+        if not np.all(np.isfinite(pred)):
+            return -np.inf
+        ss_tot = ((true - true.mean(axis=0)) ** 2).sum(axis=0)
+        varying = ss_tot > 0
+        if not varying.any():
+            raise IdentificationError("score: every learned state is constant in the data; R² is undefined")
+        ss_res = ((true - pred) ** 2).sum(axis=0)
+        return float(np.mean(1.0 - ss_res[varying] / ss_tot[varying]))
 
     def ensemble(self, n_models: int = 20, seed: int = 0) -> dict:
         """Coefficient uncertainty and inclusion probability per term, by bagging (pysindy's

@@ -46,7 +46,7 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
     """
     est = SINDyCEstimator(library=library, kind=kind, inputs_linear=inputs_linear,
                           dt_s=dataset.dt_s, window_s=window_s, **estimator_kw)
-    est.fit(dataset.trajectories("train"), dataset.trajectories("validation"), system=dataset.system,
+    est.fit(dataset.trajectories("train"), validation=dataset.trajectories("validation"), system=dataset.system,
             progress=progress)
     model = est.system_
     predictors = {"sindyc": est.surrogate_}
