@@ -7,7 +7,7 @@ library registry), :mod:`.features` (library features in closed form),
 the fitted model as numbers, a full-state System), :mod:`.rollout` (fixed-step
 RK4 with ZOH inputs), :mod:`.metrics` (NRMSE), :mod:`.baselines` (Jacobian
 linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.data` (datasets),
-:mod:`.pipeline` (fit + validation report), :mod:`.plots`.
+:mod:`.pipeline` (fit + validation report), :mod:`sindyc_ev.plots.identification`.
 """
 
 # Names resolve on first access (PEP 562), so that importing one submodule — e.g.
