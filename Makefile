@@ -32,10 +32,11 @@ unit: $(VENV)/.installed
 dist-check: $(VENV)/.installed
 	bash .ci/check_dist.sh $(PY)
 
-# API reference (pdoc) into site/
+# the documentation site (Sphinx: method notes, tutorials, notebooks from their stored outputs, API) into
+# site/; offline, warnings are errors (docs/conf.py says what is checked)
 docs: $(VENV)/.installed
 	$(PY) -m pip install -e ".[docs]"
-	$(VENV)/bin/pdoc --docformat numpy -o site sindyc_ev
+	$(PY) -m sphinx -W --keep-going -b html docs site
 
 clean:
 	rm -rf $(VENV) runs build dist site *.egg-info

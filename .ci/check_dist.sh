@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The release as a user gets it: build the sdist and the wheel, install the wheel into a fresh
-# virtual environment outside the checkout, and run the quick study, the notebooks and the API docs
-# from a temporary directory. Called by `make test` (the README's test command).
+# virtual environment outside the checkout, and run the quick study and the notebooks from a temporary
+# directory. Called by `make test` (the README's test command).
 #   usage: .ci/check_dist.sh [PYTHON]   (PYTHON: the project's venv python, with `build`)
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
@@ -40,7 +40,7 @@ step "install the wheel into a fresh virtual environment"
 "$PY" -m venv "$WORK/venv"
 VPY="$WORK/venv/bin/python"
 "$VPY" -m pip install -q --upgrade pip
-"$VPY" -m pip install -q "$WHEEL[test,docs]"
+"$VPY" -m pip install -q "$WHEEL[test]"
 mkdir "$WORK/run"
 cd "$WORK/run"
 "$VPY" - <<'PYEOF'
@@ -74,7 +74,6 @@ cp -r "$ROOT/tests" "$WORK/tests"
 cp -r "$ROOT/notebooks" "$WORK/notebooks"
 "$VPY" -m pytest -q -p no:cacheprovider "$WORK"/tests/test_notebooks_*.py
 
-step "API documentation (pdoc) of the installed package"
-"$WORK/venv/bin/pdoc" --docformat numpy -o "$WORK/site" sindyc_ev > "$WORK/pdoc.log" 2>&1 || { cat "$WORK/pdoc.log"; exit 1; }
-test -s "$WORK/site/sindyc_ev.html"
+# the documentation site is built from the checkout by tests/test_docs_site.py (its sources, docs/ and
+# notebooks/, are not part of the installed package)
 step "done"
