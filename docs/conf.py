@@ -192,7 +192,8 @@ def _plain_text_markup(app, what, name, obj, options, lines):
     """Two plain-text habits of the docstrings that RST reads otherwise, fixed on the way in:
     ``|v|``, ``|defect|`` (absolute values, which RST would read as substitution references; the
     package uses none) are escaped outside literals and roles; a literal glued to a word
-    (````Parameter````s, an error in RST) gets an escaped space, which renders as nothing."""
+    (a plural written as a literal plus "s", an error in RST) gets an escaped space, which renders
+    as nothing."""
     for i, line in enumerate(lines):
         line = _GLUED.sub(r"\1\\ ", line)
         if "|" in line and not line.lstrip().startswith("|"):
