@@ -47,7 +47,8 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
-from sindyc_ev.closed_loop import accept_step, closed_loop_metrics, fallback_input, step_plant
+from sindyc_ev.closed_loop import accept_step, fallback_input, step_plant
+from sindyc_ev.ev.drive import closed_loop_metrics
 from sindyc_ev.control.base import StepRecord
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC, QPMPC

@@ -20,10 +20,11 @@ training data by more than 10 % of a variable's range
 (:meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope`; ``None``
 for any other prediction model).
 
-:func:`simulate_closed_loop` is the loop for any system; :func:`run_closed_loop`
-drives a vehicle along a road (metrics: energy, band violations, distance) and
-:func:`run_tracking` any system to a reference (metrics: tracking RMSE per state,
-constraint violations). The parts of a step — measuring (:class:`Measurement`),
+:func:`simulate_closed_loop` is the loop for any system, and :func:`run_tracking` drives any
+system to a reference (metrics: tracking RMSE per state, constraint violations). An
+application adds its own run on top of :func:`simulate_closed_loop` and :func:`step_metrics`
+(the EV's drive along a road, with energy, band and distance metrics, is
+:func:`sindyc_ev.ev.drive.run_closed_loop`). The parts of a step — measuring (:class:`Measurement`),
 calling the controller (:func:`call_controller`), accepting or falling back
 (:func:`accept_step`, :func:`fallback_input`) — are functions of their own. Each step's
 scalars (time, success, status, iterations, solve time, fallback, timeout) go into a
@@ -44,15 +45,14 @@ from tqdm.auto import tqdm
 
 from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import state_limits
-from sindyc_ev.ev.energy import audit_or_none
 from sindyc_ev.errors import InjectedFault, UsageError
 from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
 from sindyc_ev.simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_closed_loop",
-           "run_tracking", "closed_loop_metrics", "tracking_metrics", "call_controller", "accept_step",
-           "fallback_input", "PlantStepper", "step_plant", "FAULT_COUNTERS"]
+__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_tracking",
+           "tracking_metrics", "step_metrics", "time_grid", "call_controller", "accept_step", "fallback_input",
+           "PlantStepper", "step_plant", "FAULT_COUNTERS"]
 
 #: Keys of ``metrics["faults"]``: the injected events per kind (``fail``, ``timeout_injected``,
 #: ``nan``, ``missing``, ``freeze`` in frozen steps; each counted when injected, also where a
@@ -178,7 +178,8 @@ class ClosedLoopResult:
         One per controller step: the controller's own (with ``fallback`` set by the loop), or, from a
         run with ``keep_records=False``, rebuilt from the log's scalars.
     metrics : dict
-        See :func:`closed_loop_metrics` / :func:`tracking_metrics`.
+        See :func:`tracking_metrics`, or the application's (the EV's
+        :func:`sindyc_ev.ev.drive.closed_loop_metrics`).
     log : StepLog, optional
         The per-step scalars as arrays (what ``closed_loop.csv`` and the metrics are made from);
         without it, they are read from ``records``.
@@ -412,7 +413,9 @@ def _envelope_check(model, plant):
     return check if same else None
 
 
-def _time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarray:
+def time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarray:
+    """The controller steps from ``t_start``: every ``dt_s`` for ``duration_s`` (default: up to
+    ``t_end``), never past ``t_end``."""
     if not (np.isfinite(dt_s) and dt_s > 0):
         raise UsageError(f"dt_s must be > 0, got {dt_s}")
     if duration_s is not None and not (np.isfinite(duration_s) and duration_s > 0):
@@ -493,70 +496,15 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside)
 
 
-def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
-                    duration_s: float | None = None, dt_s: float = 1.0, substeps: int = 10,
-                    noise_std: dict[str, float] | None = None, noise_seed: int = 0,
-                    violation_tol_mps: float = 0.05, progress: bool = True,
-                    faults: FaultSchedule | None = None,
-                    step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
-    """Run ``controller`` (already :meth:`~Controller.setup`) on a vehicle ``plant`` along ``road``.
-
-    Parameters
-    ----------
-    controller : Controller
-        Set up on ``plan`` and ``road``.
-    plant : BaseSystem
-        The true nonlinear vehicle model.
-    plan : Trajectory-like
-        The high-level plan (for ``x0`` and reporting).
-    road : Road
-        The road whose band the metrics check.
-    x0 : array-like, optional
-        Initial plant state (default: the plan's first state).
-    duration_s : float, optional
-        How long to run (default: the whole road).
-    dt_s : float, default=1.0
-        Controller step; the control is held for it.
-    substeps : int, default=10
-        RK4 sub-steps of the plant per controller step.
-    noise_std : dict, optional
-        Standard deviation of Gaussian measurement noise per state name, e.g.
-        ``{"v_mps": 0.05, "soc_pct": 0.01}``; seeded by ``noise_seed``.
-    violation_tol_mps : float, default=0.05
-        A sample counts as a band violation when it lies further than this outside the band.
-    progress : bool, default=True
-        Show a tqdm progress bar.
-    faults : FaultSchedule, optional
-        Faults to inject (see :mod:`sindyc_ev.faults`); counted in ``metrics["faults"]``.
-    step_budget_s : float, optional
-        Wall-time budget of a controller step; a step that takes longer is a timeout:
-        its result is discarded and the loop falls back.
-    keep_records : bool, default=True
-        Keep the controller's :class:`StepRecord` of every step (predicted trajectories, ``info``)
-        in ``records``; with False, ``records`` holds only the logged scalars.
-    """
-    t = _time_grid(road.time_s[0], road.time_s[-1], duration_s, dt_s)
-    x = np.array(plan.states[0] if x0 is None else x0, dtype=float)
-    trace = simulate_closed_loop(controller, plant, t, x, substeps=substeps, noise_std=noise_std,
-                                 noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, metadata={"road": road.name},
-                                 keep_records=keep_records)
-    metrics = closed_loop_metrics(trace.trajectory, trace.log, plant, road, trace.wall_s, violation_tol_mps)
-    metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
-    metrics["faults"] = trace.fault_counts
-    metrics["step_budget_s"] = step_budget_s
-    metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
-    if summary := controller.solver_summary():
-        metrics["solver"] = summary
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
-
-
 def _as_log(steps) -> StepLog:
     """A :class:`StepLog`, or the log of a sequence of :class:`StepRecord`."""
     return steps if isinstance(steps, StepLog) else StepLog.from_records(steps)
 
 
-def _common_metrics(steps, total_wall_s) -> dict:
+def step_metrics(steps, total_wall_s: float) -> dict:
+    """The step counts and times of a run: ``steps``, ``fallback_steps``, ``failed_steps``,
+    ``step_time_ms`` (median / p95 / max), ``iterations`` (median / max), ``total_wall_s``;
+    ``steps`` is a :class:`StepLog` or a list of :class:`StepRecord`."""
     log = _as_log(steps)
     times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
     iters = log.view("iterations") if log.n else np.zeros(1)
@@ -567,49 +515,6 @@ def _common_metrics(steps, total_wall_s) -> dict:
                              "max": float(times_ms.max())},
             "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
             "total_wall_s": float(total_wall_s)}
-
-
-def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, road,
-                        total_wall_s: float, violation_tol_mps: float = 0.05) -> dict:
-    """Metrics of a vehicle's closed-loop run, measured on the plant.
-
-    ``battery_energy_wh`` (the plant's ``battery_energy_wh``), ``distance_m``,
-    ``final_distance_error_m`` (against the cycle's distance at the last time),
-    ``band_violations`` (samples further than ``violation_tol_mps`` outside the
-    road band), ``max_band_violation_mps``, ``fallback_steps``, ``step_time_ms``
-    (median / p95 / max over steps), ``iterations`` (median / max), ``total_wall_s``.
-    The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
-    """
-    from sindyc_ev.ev.roles import VehicleSignals
-
-    sig = VehicleSignals.of(plant)
-    v = traj.states[:, sig.speed]
-    s = traj.states[:, sig.position]
-    fa, fb = traj.inputs[:, sig.traction], traj.inputs[:, sig.brake]
-    viol = road.band_violation_mps(traj.time_s, v)
-    cycle_dist = float(np.interp(traj.time_s[-1], road.cycle.time_s, road.cycle.distance_m))
-    distance = float(s[-1] - s[0])
-    both = (fa > 1.0) & (fb > 1.0)
-    out = {
-        "controller": traj.metadata.get("controller", ""),
-        "road": road.name,
-        "battery_energy_wh": plant.battery_energy_wh(traj.states),
-        "final_soc_pct": float(traj.states[-1, sig.soc]),
-        "distance_m": distance,
-        "cycle_distance_m": cycle_dist,
-        "final_distance_error_m": distance - cycle_dist,
-        "band_violations": int(np.count_nonzero(viol > violation_tol_mps)),
-        "max_band_violation_mps": float(viol.max()),
-        "violation_tol_mps": violation_tol_mps,
-        "simultaneous_acc_brake_steps": int(np.count_nonzero(both[:-1])),
-    }
-    common = _common_metrics(records, total_wall_s)
-    order = ("controller", "road", "steps", "battery_energy_wh", "final_soc_pct", "distance_m",
-             "cycle_distance_m", "final_distance_error_m", "band_violations", "max_band_violation_mps",
-             "violation_tol_mps", "simultaneous_acc_brake_steps", "fallback_steps", "failed_steps",
-             "step_time_ms", "iterations", "total_wall_s")
-    merged = {**out, **common}
-    return {k: merged[k] for k in order}
 
 
 # -- tracking -------------------------------------------------------------------------------------
@@ -632,7 +537,7 @@ def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plan
     ``constraint_violations`` (samples where any state lies more than ``tol`` (relative to
     the bound's size, at least 1e-6) outside its bound: the system's ``state_bounds`` and
     ``limits``), ``max_violation`` {state: largest excess, 0 inside}, ``step_time_ms``
-    {median, p95, max}, ``fallback_steps`` and the counts of :func:`closed_loop_metrics`.
+    {median, p95, max}, ``fallback_steps`` and the counts of :func:`step_metrics`.
     """
     lo, hi = state_limits(plant, limits)
     x = traj.states
@@ -653,7 +558,7 @@ def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plan
            "max_violation": {n: float(excess[:, i].max()) for i, n in enumerate(plant.state_names)
                              if np.isfinite(lo[i]) or np.isfinite(hi[i])},
            "final_state": {n: float(v) for n, v in zip(plant.state_names, x[-1])}}
-    out.update(_common_metrics(records, total_wall_s))
+    out.update(step_metrics(records, total_wall_s))
     return out
 
 
@@ -679,14 +584,14 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     substeps : int, optional
         RK4 sub-steps of the plant (default: the plant's own).
     keep_records : bool, default=True
-        As in :func:`run_closed_loop`.
+        As in :func:`simulate_closed_loop`.
     """
     cost = controller.cost
     reference = getattr(cost, "reference", None)
     if reference is None:
         raise UsageError("run_tracking needs a controller set up with a TrackingCost")
     dt = controller.settings.dt_s if dt_s is None else float(dt_s)
-    t = _time_grid(float(reference.time_s[0]), reference.t_end, duration_s, dt)
+    t = time_grid(float(reference.time_s[0]), reference.t_end, duration_s, dt)
     if t.size < 2:
         raise UsageError(f"the reference ({reference.t_end - reference.time_s[0]:g} s) is shorter than one "
                          f"controller step ({dt:g} s)")

@@ -17,7 +17,7 @@ A :class:`FaultSchedule` says, per controller step, what goes wrong:
     when the stretch began. The values are finite and plausible, so they do reach
     the controller (that is the point of the fault); the loop counts the steps.
 
-:func:`~sindyc_ev.closed_loop.run_closed_loop` applies a schedule and counts every
+:func:`~sindyc_ev.ev.drive.run_closed_loop` applies a schedule and counts every
 event in ``metrics["faults"]``.
 
 Examples

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.closed_loop import run_closed_loop
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, ControllerError, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model

@@ -9,7 +9,7 @@ import pytest
 
 from sindyc_ev.cli import main
 from sindyc_ev.cli.identify import check_validation, validation_errors
-from sindyc_ev.closed_loop import run_closed_loop
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.data import small_dataset_path

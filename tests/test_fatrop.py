@@ -5,7 +5,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from sindyc_ev.closed_loop import run_closed_loop, step_plant
+from sindyc_ev.closed_loop import step_plant
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
 from sindyc_ev.control import nmpc as nmpc_module
 from sindyc_ev.control.costs import CostStructure

@@ -4,7 +4,8 @@ silently, and the loop always completes on its fallback."""
 import numpy as np
 import pytest
 
-from sindyc_ev.closed_loop import FAULT_COUNTERS, run_closed_loop
+from sindyc_ev.closed_loop import FAULT_COUNTERS
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model

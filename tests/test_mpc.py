@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.closed_loop import run_closed_loop
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.horizon import MPCSettings, horizon_data
 from sindyc_ev.control.nmpc import NMPC
 from sindyc_ev.ev.economic import EconomicCost, net_force

@@ -28,7 +28,7 @@ from sindyc_ev.closed_loop import (
     step_plant,
     tracking_metrics,
 )
-from sindyc_ev.closed_loop import _time_grid as loop_time_grid
+from sindyc_ev.closed_loop import time_grid as loop_time_grid
 from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import Reference, TrackingCost
 from sindyc_ev.control.horizon import MPCSettings

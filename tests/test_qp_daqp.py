@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from sindyc_ev.closed_loop import run_closed_loop
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_response, prediction_matrices
 from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC

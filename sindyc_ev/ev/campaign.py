@@ -382,7 +382,7 @@ def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
 
     from threadpoolctl import threadpool_limits
 
-    from sindyc_ev.closed_loop import run_closed_loop
+    from sindyc_ev.ev.drive import run_closed_loop
     from sindyc_ev.simulation import Trajectory
     from sindyc_ev.ev.roles import VehicleSignals
 

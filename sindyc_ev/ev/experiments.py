@@ -21,7 +21,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sindyc_ev.closed_loop import ClosedLoopResult, run_closed_loop
+from sindyc_ev.closed_loop import ClosedLoopResult
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.ev.planner import Planner, PlanResult
 from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_library
