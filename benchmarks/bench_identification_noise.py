@@ -63,7 +63,8 @@ from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.identification.baselines import MLPBaseline, fit_standardised_mlp
 from sindyc_ev.identification.metrics import Persistence, evaluate
 from sindyc_ev.io import write_json
-from sindyc_ev.signals import SpeedFollowingDriver, excite
+from sindyc_ev.ev.excitation import SpeedFollowingDriver
+from sindyc_ev.signals import excite
 
 OUT = Path(__file__).resolve().parent / "results" / "identification_noise.json"
 REALISTIC_NOISE = {"v_mps": 0.05, "soc_pct": 0.01, "temp_c": 0.02}

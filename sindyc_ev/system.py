@@ -335,6 +335,10 @@ class BaseSystem:
         Identification library used when a controller asks for "the nonlinear surrogate".
     substeps : int
         RK4 sub-steps of :meth:`step` per ``dt_s`` when none are given.
+    excitation : ExcitationDesign or None
+        How identification experiments excite the system
+        (:class:`~sindyc_ev.signals.ExcitationDesign`); None: the default design, every input
+        excited independently within its bounds.
     """
 
     kind = "continuous"
@@ -347,7 +351,7 @@ class BaseSystem:
                        input_bounds=None, x0=None, kinematics=None, ignorable=(),
                        enforced_bounds=None, scales=None, roles=None, fit_hints=None,
                        default_library="poly2", substeps=10, dt_s=None, outputs=None,
-                       column_order=None, description="") -> None:
+                       column_order=None, description="", excitation=None) -> None:
         if not isinstance(name, str) or not name.strip():
             raise SystemDefinitionError(f"a system needs a non-empty name, got {name!r}")
         self.name = name
@@ -414,6 +418,11 @@ class BaseSystem:
         if x0.shape != (len(sn),) or not np.all(np.isfinite(x0)):
             raise SystemDefinitionError(f"{name}: x0 must be {len(sn)} finite numbers {sn}, got {x0.tolist()}")
         self.x0 = x0
+        if excitation is not None and not (callable(getattr(excitation, "excite", None))
+                                           and callable(getattr(excitation, "dataset_runs", None))):
+            raise SystemDefinitionError(f"{name}: excitation must be an excitation design (a "
+                                        f"sindyc_ev.signals.ExcitationDesign), got {excitation!r}")
+        self.excitation = excitation
         self._step_cache: dict = {}
 
     # -- names ----------------------------------------------------------------------------
@@ -774,6 +783,11 @@ class System(BaseSystem):
     column_order : sequence of str, optional
         Order of the columns in CSV files (default: states, then inputs).
     description : str, optional
+    excitation : ExcitationDesign, optional
+        The system's own excitation design for identification
+        (:class:`~sindyc_ev.signals.ExcitationDesign`: the signals :func:`~sindyc_ev.signals.excite`
+        runs and the runs of a dataset); default: every input excited independently within its
+        bounds. The EV models carry the EV's (:mod:`sindyc_ev.ev.excitation`).
     """
 
     kind = "continuous"
@@ -781,7 +795,7 @@ class System(BaseSystem):
     def __init__(self, name, states, inputs, rhs, params=None, input_bounds=None, state_bounds=None,
                  x0=None, *, outputs=None, output_fn=None, kinematics=None, ignorable=(),
                  enforced_bounds=None, scales=None, roles=None, fit_hints=None, default_library="poly2",
-                 substeps=10, column_order=None, description=""):
+                 substeps=10, column_order=None, description="", excitation=None):
         if not callable(rhs):
             raise SystemDefinitionError(f"{name!r}: rhs must be a function rhs(x, u, p) -> list, got {rhs!r}")
         if params is not None and not isinstance(params, Mapping) and not hasattr(params, "to_dict"):
@@ -795,7 +809,7 @@ class System(BaseSystem):
                             kinematics=kinematics, ignorable=ignorable, enforced_bounds=enforced_bounds,
                             scales=scales, roles=roles, fit_hints=fit_hints,
                             default_library=default_library, substeps=substeps, outputs=outputs,
-                            column_order=column_order, description=description)
+                            column_order=column_order, description=description, excitation=excitation)
         self._check_numeric()
 
     def _numeric(self, xs, us):

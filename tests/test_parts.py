@@ -53,14 +53,14 @@ from sindyc_ev.identification.pairing import (
     scaling,
 )
 from sindyc_ev.identification.selection import make_optimizer, reduce_group, select
-from sindyc_ev.signals import (
+from sindyc_ev.ev.excitation import (
     InputBounds,
     SpeedFollowingDriver,
     _vehicle_x0,
     _VehiclePolicy,
-    excite_inputs,
 )
-from sindyc_ev.signals import _time_grid as signal_time_grid
+from sindyc_ev.ev.excitation import _time_grid as signal_time_grid
+from sindyc_ev.signals import excite_inputs
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.system import Exclusion, FitHints
 
@@ -803,7 +803,7 @@ def test_excite_inputs_refuses_unbounded_inputs_vehicle_signals_and_leaving_the_
     free = System("free", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]])
     with pytest.raises(UsageError, match=r"input\(s\) \['u'\].*no finite bounds"):
         excite_inputs(free, "prbs", duration_s=10.0)
-    with pytest.raises(UsageError, match="needs a vehicle"):
+    with pytest.raises(UsageError, match="'driving' is not an open-loop signal"):
         excite_inputs(_excitable(), "driving", duration_s=10.0)
     tight = System("tight", [("x", "")], [("u", "")], lambda x, u, p: [u[0]],
                    input_bounds={"u": (1.0, 3.0)}, state_bounds={"x": (-1.0, 1.0)})

@@ -5,9 +5,9 @@ import pytest
 
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.signals import (SIGNAL_KINDS, Envelope, InputBounds, am_prbs, check_inputs,
-                               chirp_signal, excite, multisine, prbs, random_speed_targets,
-                               random_steps, split_force)
+from sindyc_ev.ev.excitation import (VEHICLE_SIGNAL_KINDS, Envelope, InputBounds, check_inputs,
+                                     random_speed_targets, split_force)
+from sindyc_ev.signals import SIGNAL_KINDS, am_prbs, chirp_signal, excite, multisine, prbs, random_steps
 
 
 def _run_lengths(r):
@@ -71,7 +71,7 @@ def test_check_inputs_rejects_overlap_and_bounds():
 
 
 @pytest.mark.parametrize("model_name", ["general", "thermal-rbatt"])
-@pytest.mark.parametrize("kind", [k for k in SIGNAL_KINDS if k != "cycle"])
+@pytest.mark.parametrize("kind", SIGNAL_KINDS + tuple(k for k in VEHICLE_SIGNAL_KINDS if k != "cycle"))
 def test_excite_respects_bounds_and_envelope(model_name, kind):
     model = make_model(model_name)
     tr = excite(model, kind, duration_s=400, seed=11)
@@ -160,8 +160,10 @@ def test_lotka_volterra_is_excited_with_a_non_negative_input(kind):
 
 
 def test_a_users_vehicle_is_excited_by_its_roles_in_any_input_order():
-    """A vehicle declared by roles, its brake listed before its traction, without EV parameters."""
+    """A vehicle declared by roles and carrying the EV's excitation design, its brake listed before its
+    traction, without EV parameters."""
     from sindyc_ev import System
+    from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
     from sindyc_ev.signals import excite
 
     from sindyc_ev import smath as sm
@@ -171,7 +173,8 @@ def test_a_users_vehicle_is_excited_by_its_roles_in_any_input_order():
 
     car = System("car", [("s_m", "m"), ("v_mps", "m/s"), ("soc_pct", "%")], [("brake_n", "N"), ("drive_n", "N")],
                  rhs, x0=[0.0, 0.0, 80.0], roles={"position": "s_m", "speed": "v_mps", "soc": "soc_pct",
-                                                   "traction": "drive_n", "brake": "brake_n"})
+                                                   "traction": "drive_n", "brake": "brake_n"},
+                 excitation=VEHICLE_EXCITATION)
     tr = excite(car, "am-prbs", duration_s=300.0, seed=1)
     drive, brake = tr["drive_n"][:-1], tr["brake_n"][:-1]
     dv = np.diff(tr["v_mps"])
@@ -258,3 +261,78 @@ def test_sigterm_to_a_parallel_campaign_stops_its_workers(tmp_path):
         time.sleep(0.2)
     assert not [k for k in kids if _alive(k)], "worker processes outlived the campaign"
     assert not out.exists() and not list(tmp_path.glob(".camp*"))
+
+
+# -- the excitation design a system carries ------------------------------------------------------------
+class _Hold:
+    """A user's design: every input held at its upper bound times ``level``; a dataset of one run per role."""
+
+    excite_options = ("level",)
+    dataset_options = ("level",)
+
+    def excite(self, system, kind, *, duration_s, dt_s, seed, x0, amplitude, min_dwell, substeps, level=1.0):
+        from sindyc_ev.simulation import simulate
+
+        t = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
+        u = level * system.bounds_arrays("input")[1]
+        tr = simulate(system, system.default_x0() if x0 is None else x0, t, policy=lambda t_k, x: u,
+                      substeps=substeps)
+        return tr.replace(metadata=dict(tr.metadata, excitation={"kind": "hold", "level": level}))
+
+    def dataset_runs(self, system, signal, *, n_train, seed, duration_s, validation_duration_s, level=1.0):
+        from sindyc_ev.signals import DatasetRun
+
+        runs = [DatasetRun(f"{role}_hold", role, "hold", seed, duration_s, {"level": level})
+                for role in ("train", "validation", "test")]
+        return runs, {"hold_level": level}
+
+
+def _lag(**kw):
+    from sindyc_ev import System
+
+    return System("lag", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]], input_bounds={"u": (-1.0, 2.0)},
+                  **kw)
+
+
+def test_excite_and_generate_dataset_run_the_design_a_system_carries():
+    from sindyc_ev.identification.datasets import generate_dataset
+
+    lag = _lag(excitation=_Hold())
+    tr = excite(lag, "anything", duration_s=10.0, dt_s=0.5, level=0.5)
+    assert tr.metadata["excitation"] == {"kind": "hold", "level": 0.5}
+    np.testing.assert_array_equal(tr["u"], np.full(21, 1.0))  # 0.5 × the upper bound 2
+    assert tr["x"][-1] == pytest.approx(1.0 - np.exp(-10.0), rel=1e-6)  # dx/dt = -x + 1 from 0
+    ds = generate_dataset(lag, n_train=1, duration_s=4.0, level=0.25)
+    assert [n for n, _ in ds.train + ds.validation + ds.test] == ["train_hold", "validation_hold", "test_hold"]
+    assert ds.metadata["hold_level"] == 0.25 and ds.train[0][1]["u"][0] == 0.5
+    with pytest.raises(ValueError, match=r"takes no option\(s\) \['cooling'\]; its options: level"):
+        excite(lag, "prbs", duration_s=10.0, cooling="mixed")
+
+
+def test_a_system_without_a_design_gets_the_default_and_refuses_design_options():
+    from sindyc_ev.errors import SystemDefinitionError, UsageError
+    from sindyc_ev.signals import DEFAULT_EXCITATION, excitation_design, excite_inputs
+
+    lag = _lag()
+    assert lag.excitation is None and excitation_design(lag) is DEFAULT_EXCITATION
+    np.testing.assert_array_equal(excite(lag, "prbs", duration_s=20.0, seed=4).inputs,
+                                  excite_inputs(lag, "prbs", duration_s=20.0, seed=4).inputs)
+    with pytest.raises(UsageError, match=r"'lag' takes no option\(s\) \['test_cycle'\]; its options: none"):
+        from sindyc_ev.identification.datasets import generate_dataset
+
+        generate_dataset(lag, n_train=1, duration_s=10.0, test_cycle="ftp75")
+    with pytest.raises(SystemDefinitionError, match="excitation must be an excitation design"):
+        _lag(excitation="prbs")
+
+
+def test_the_ev_models_carry_the_vehicle_design():
+    from sindyc_ev.ev.excitation import VEHICLE_EXCITATION, VehicleExcitation
+
+    model = make_model("thermal")
+    assert model.excitation is VEHICLE_EXCITATION and isinstance(model.excitation, VehicleExcitation)
+    assert model.replace_params(model.params).excitation is VEHICLE_EXCITATION
+    with pytest.raises(ValueError, match="unknown cooling excitation 'sometimes'"):
+        from sindyc_ev.identification.datasets import generate_dataset
+
+        generate_dataset(model, n_train=1, duration_s=60.0, cooling="sometimes")
+

@@ -9,8 +9,9 @@ import pytest
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import UsageError
 from sindyc_ev.identification.features import FeatureSpec
-from sindyc_ev.signals import (COOLING_FULL, COOLING_OFF, COOLING_PRBS, COOLING_THERMOSTAT, THERMOSTAT_BAND_C,
-                               cooling_regimes, excite)
+from sindyc_ev.ev.excitation import (COOLING_FULL, COOLING_OFF, COOLING_PRBS, COOLING_THERMOSTAT,
+                                     THERMOSTAT_BAND_C, cooling_regimes)
+from sindyc_ev.signals import excite
 
 
 def _smooth_spec():

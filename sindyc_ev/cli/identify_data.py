@@ -70,13 +70,16 @@ def check_dataset_args(args) -> tuple[int, float]:
 def dataset_of(args):
     """Simulate the dataset the arguments describe (the one size definition, ``dataset_size``)."""
     from sindyc_ev.identification.datasets import generate_dataset
+    from sindyc_ev.signals import excitation_design
 
     n_train, duration = check_dataset_args(args)
     system = system_of(args)
     noise = parse_noise(args.noise, system)
+    # a design with a test cycle (the EV's) drives FTP-75 in the test set, except in a quick run
+    design = {"test_cycle": None if args.quick else "ftp75"} \
+        if "test_cycle" in excitation_design(system).dataset_options else {}
     return generate_dataset(system, signal=args.signal, seed=args.seed, dt_s=args.dt, noise_std=noise,
-                            n_train=n_train, duration_s=duration, amplitude=args.amplitude,
-                            test_cycle=None if args.quick else "ftp75")
+                            n_train=n_train, duration_s=duration, amplitude=args.amplitude, **design)
 
 
 def register(sub) -> None:

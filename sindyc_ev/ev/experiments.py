@@ -44,10 +44,12 @@ def identification_dataset(model, *, seed: int = 0, quick: bool = False, dt_s: f
     """The identification data every command fits its surrogates on (the one definition of its size,
     :func:`~sindyc_ev.identification.datasets.dataset_size`; ``quick``: the small one, no test cycle)."""
     from sindyc_ev.identification.datasets import dataset_size, generate_dataset
+    from sindyc_ev.signals import excitation_design
 
     size = dataset_size(quick, dt_s)
-    return generate_dataset(model, seed=seed, dt_s=dt_s, signal=signal, amplitude=amplitude,
-                            test_cycle=None if quick else test_cycle, **size)
+    design = {"test_cycle": None if quick else test_cycle} \
+        if "test_cycle" in excitation_design(model).dataset_options else {}
+    return generate_dataset(model, seed=seed, dt_s=dt_s, signal=signal, amplitude=amplitude, **design, **size)
 
 
 def fit_surrogate(dataset, library: str, *, kind: str = "continuous", **estimator_kw):

@@ -36,6 +36,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from sindyc_ev.errors import BatteryPowerError, SystemDefinitionError
+from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.system import Exclusion, FitHints, ProductFeature, System
 from sindyc_ev.ev.physics import battery, thermal, longitudinal as vehicle
@@ -156,7 +157,7 @@ class EVModel(System):
             fit_hints=ev_fit_hints(params, self.has_temperature), default_library=EV_DEFAULT_LIBRARY, substeps=10,
             column_order=("s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n")
             + (("temp_c", "p_cool_w") if self.has_temperature else ()),
-            description=(type(self).__doc__ or "").strip().splitlines()[0])
+            description=(type(self).__doc__ or "").strip().splitlines()[0], excitation=VEHICLE_EXCITATION)
 
     # -- the equations, written once ------------------------------------------------------
     def _resistance(self, soc_pct, temp_c, p):

@@ -8,6 +8,7 @@ model or controller when called.
 from __future__ import annotations
 
 from sindyc_ev.control.registry import CONTROLLERS
+from sindyc_ev.signals import SIGNALS
 from sindyc_ev.systems import SYSTEMS
 
 __all__: list[str] = []
@@ -37,3 +38,6 @@ SYSTEMS.add("thermal-rbatt", _ev("ThermalRbattModel"), tags=("vehicle",),
 CONTROLLERS.add("ltv-robust", _ltv_robust, tags=("robust",),
                 description="LTV-QP with tube margins from identified one-step error bounds",
                 prediction="nonlinear", linear_model=False, robust=True, solver="OSQP|DAQP")
+# the EV excitation design's own kinds (sindyc_ev.ev.excitation); they drive a speed reference
+SIGNALS.add("driving", tags=("vehicle",), description="speed-following driver on random targets, dithered")
+SIGNALS.add("cycle", tags=("vehicle", "reference"), description="the driver along a drive cycle (test data)")

@@ -28,22 +28,14 @@ A dataset is a folder with ``dataset.json`` and one CSV per trajectory
 :class:`~sindyc_ev.errors.DataError` naming the missing or malformed field
 (``docs/identification.md``, "dataset.json format", has every key).
 
-Design of :func:`generate_dataset` for a vehicle (the EV models):
-
-* **train**: ``n_train`` runs, seeds ``seed, seed+1, ...``: the chosen signal,
-  alternating (with ``mix_driving=True``) with the speed-following driver on
-  random targets, so that the data cover the regime the controllers use
-  (a linear model is only as good as the regime it was fitted in);
-* **validation**: one run of the signal (seed ``seed+100``) and one run of the
-  speed-following driver on random targets (seed ``seed+101``);
-* **test**: one driver run on new random targets (seed ``seed+200``) and one
-  run along FTP-75 (``load_cycle("ftp75")``) by the driver.
-
-For any other system (:func:`~sindyc_ev.signals.excite_inputs`: every input
-excited within its bounds): train runs of the signal (seeds ``seed, seed+1, ...``),
-validation runs of the signal (``seed+100``, ``seed+101``), test runs of the
-signal (``seed+200``) and of random steps (``seed+201``), so that the test also
-measures another input shape than the one trained on.
+The runs of :func:`generate_dataset` are the system's excitation design's
+(:meth:`~sindyc_ev.signals.ExcitationDesign.dataset_runs`). The default design, for any
+system without its own (every input excited within its bounds,
+:func:`~sindyc_ev.signals.excite_inputs`): train runs of the signal (seeds ``seed, seed+1,
+...``), validation runs of the signal (``seed+100``, ``seed+101``), test runs of the signal
+(``seed+200``) and of random steps (``seed+201``), so that the test also measures another
+input shape than the one trained on. The EV models' design adds the speed-following driver
+and a drive cycle in the test set (:mod:`sindyc_ev.ev.excitation`).
 
 Measurement noise (Gaussian, per state, optional) is added to train and
 validation states only; test trajectories stay noise-free so that errors
@@ -68,11 +60,11 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from sindyc_ev.errors import DataError, MissingFileError, UsageError
+from sindyc_ev.errors import DataError, MissingFileError
 from sindyc_ev.io import write_json
 from sindyc_ev.safe_load import read_json, snippet
 from sindyc_ev.simulation import Trajectory
-from sindyc_ev.signals import excite, is_vehicle
+from sindyc_ev.signals import check_options, excitation_design, excite
 from sindyc_ev.identification.errors import IdentificationError
 
 __all__ = ["IdentificationDataset", "generate_dataset", "make_trajectory", "save_dataset",
@@ -186,10 +178,8 @@ def _resolve(system, params):
 def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: int | None = None,
                      duration_s: float | None = None, validation_duration_s: float | None = None,
                      dt_s: float = 1.0, seed: int = 0, amplitude: float = 0.5,
-                     noise_std: dict | None = None, test_cycle: str | None = "ftp75",
-                     params=None, cycle_dither: float = 0.03,
-                     mix_driving: bool = True, cooling: str = "mixed",
-                     progress: bool = False) -> IdentificationDataset:
+                     noise_std: dict | None = None, params=None, progress: bool = False,
+                     **design_options) -> IdentificationDataset:
     """Simulate a dataset (see the module docstring for its design).
 
     Parameters
@@ -209,20 +199,15 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
     amplitude : float, default=0.5
     noise_std : dict, optional
         ``{state_name: std}`` measurement noise on train and validation states.
-    test_cycle : str or None, default="ftp75"
-        Vehicles: cycle driven by the driver in the test set (``None``: no cycle run).
     params : optional
         The system's parameters (``EVParams`` for the EV models).
-    cycle_dither : float, default=0.03
-        Dither of the driver on the test cycle.
-    mix_driving : bool, default=True
-        Vehicles: odd-numbered training runs use the driver on random targets instead of ``signal``.
-    cooling : {"mixed", "prbs", "thermostat"}, default="mixed"
-        Vehicles with cooling: the cooling excitation of every run (see
-        :func:`sindyc_ev.signals.excite`; ``"mixed"`` covers off, saturated, thermostat and
-        PRBS segments).
     progress : bool, default=False
         Show a progress bar over the simulated runs.
+    **design_options
+        Options of the system's excitation design (its ``dataset_options``; the EV models':
+        ``test_cycle``, ``cycle_dither``, ``mix_driving``, ``cooling``, see
+        :meth:`sindyc_ev.ev.excitation.VehicleExcitation.dataset_runs`); an option the design
+        does not take is a ``UsageError``.
 
     Returns
     -------
@@ -233,52 +218,25 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
     size = dataset_size(False, dt_s)
     n_train = size["n_train"] if n_train is None else n_train
     duration_s = size["duration_s"] if duration_s is None else duration_s
-    vehicle = is_vehicle(model)
     rng = np.random.default_rng(seed + 999)
     vdur = duration_s / 2 if validation_duration_s is None else validation_duration_s
     pdict = model.params_dict()
-
-    if vehicle:
-        from sindyc_ev.signals import COOLING_KINDS
-
-        if cooling not in COOLING_KINDS:
-            raise UsageError(f"unknown cooling excitation {cooling!r}; choose one of {', '.join(COOLING_KINDS)}")
-
-    def run(kind, s, dur, **kw):
-        if vehicle:
-            kw = dict(kw, cooling=cooling)
-        tr = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)
-        return tr.replace(metadata=dict(tr.metadata, params=pdict))
-
-    kinds = [("driving" if vehicle and mix_driving and i % 2 else signal) for i in range(int(n_train))]
-    plan = [(f"train_{i:02d}_{k}", "train", k, seed + i, duration_s, {}) for i, k in enumerate(kinds)]
-    if vehicle:
-        plan += [("validation_signal", "validation", signal, seed + 100, vdur, {}),
-                 ("validation_driving", "validation", "driving", seed + 101, vdur, {}),
-                 ("test_driving", "test", "driving", seed + 200, vdur, {})]
-        if test_cycle is not None:
-            from sindyc_ev.ev.cycles import load_cycle
-
-            plan.append((f"test_{test_cycle}", "test", "cycle", seed + 201, 0.0,
-                         {"cycle": load_cycle(test_cycle), "dither": cycle_dither}))
-    else:
-        plan += [("validation_signal", "validation", signal, seed + 100, vdur, {}),
-                 ("validation_signal_2", "validation", signal, seed + 101, vdur, {}),
-                 ("test_signal", "test", signal, seed + 200, vdur, {}),
-                 ("test_steps", "test", "steps" if signal != "steps" else "multisine", seed + 201, vdur, {})]
+    design = excitation_design(model)
+    check_options(design, design_options, "dataset", model)
+    plan, design_meta = design.dataset_runs(model, signal, n_train=n_train, seed=seed, duration_s=duration_s,
+                                            validation_duration_s=vdur, **design_options)
     out = {"train": [], "validation": [], "test": []}
     for name, role, kind, s, dur, kw in tqdm(plan, desc="identification data", unit="run",
                                             disable=not progress, leave=False):
-        traj = run(kind, s, dur, **kw)
+        traj = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)
+        traj = traj.replace(metadata=dict(traj.metadata, params=pdict))
         if role != "test":
             traj = _with_noise(traj, noise_std, rng)
         out[role].append((name, traj))
     meta = {"model": model.name, "signal": signal, "seed": int(seed), "dt_s": float(dt_s),
             "n_train": int(n_train), "duration_s": float(duration_s),
             "validation_duration_s": float(vdur), "amplitude": float(amplitude),
-            "noise_std": noise_std, "test_cycle": test_cycle if vehicle else None,
-            "cycle_dither": float(cycle_dither), "train_kinds": kinds,
-            "cooling": cooling if vehicle and "cooling" in getattr(model, "roles", {}) else None}
+            "noise_std": noise_std, **design_meta}
     return IdentificationDataset(model.name, params, float(dt_s), out["train"], out["validation"],
                                  out["test"], meta, model)
 
