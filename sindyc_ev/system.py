@@ -494,6 +494,12 @@ class BaseSystem:
         hi = np.array([bounds.get(n, (-np.inf, np.inf))[1] for n in names])
         return lo, hi
 
+    def params_warning(self) -> str | None:
+        """What a user fitting this system to their own logs should know about its parameters (e.g.
+        that they are only an example's defaults), or None; :func:`~sindyc_ev.identification.logs.dataset_from_logs`
+        reports it. None here; a system class with example parameters overrides it."""
+        return None
+
     def params_dict(self) -> dict:
         """The parameters as a plain JSON-ready dictionary."""
         p = self.params

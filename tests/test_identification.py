@@ -14,6 +14,8 @@ from sindyc_ev.identification import (DMDcBaseline, IdentificationError, Jacobia
                                       rollout, save_dataset, save_surrogate, stepper)
 from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_to_dict
 from sindyc_ev.ev.params import EVParams
+from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh
+from sindyc_ev.errors import SystemDefinitionError
 from sindyc_ev.signals import am_prbs, excite
 
 
@@ -113,7 +115,7 @@ def test_surrogate_has_the_evmodel_interface(poly2):
     true = make_model("general")
     assert sur.state_names == true.state_names and sur.input_names == true.input_names
     assert sur.learned_state_names == ("v_mps", "soc_pct")
-    assert (sur.n_states, sur.n_inputs, sur.has_temperature) == (3, 2, False)
+    assert (sur.n_states, sur.n_inputs, VehicleSignals.of(sur).has_temperature) == (3, 2, False)
     np.testing.assert_array_equal(sur.default_x0(80.0), true.default_x0(80.0))
     x = np.array([100.0, 15.0, 70.0])
     u = np.array([1200.0, 0.0])
@@ -131,7 +133,10 @@ def test_surrogate_has_the_evmodel_interface(poly2):
     xn = np.asarray(sur.casadi_step(x, u)).ravel()
     np.testing.assert_allclose(xn, sur.step(x, u), rtol=1e-12)
     states = np.array([[0, 10, 80.0], [10, 10, 79.9]])
-    assert sur.battery_energy_wh(states) == pytest.approx(true.battery_energy_wh(states))
+    assert not hasattr(sur, "battery_energy_wh")  # an EV idea: the EV layer asks the identified system
+    assert battery_energy_wh(sur, states) == true.battery_energy_wh(states)
+    with pytest.raises(SystemDefinitionError, match="defines no battery energy"):
+        battery_energy_wh(object(), states)
 
 
 def test_rk4u_and_rollout_match_matrix_exponential():

@@ -220,6 +220,25 @@ def test_thesis_parameters_give_a_recorded_warning(tmp_path):
     assert dataset_from_logs([p], make_model("general", OWN)).metadata["warnings"] == []
 
 
+def test_a_system_says_what_to_warn_about_its_parameters(tmp_path):
+    """``params_warning`` is the system's: None by default, a user's subclass may warn (no EV knowledge in logs)."""
+    from sindyc_ev import System
+
+    class Example(System):
+        def params_warning(self):
+            return "k is an example value" if self.params["k"] == 1.0 else None
+
+    def lag(k):
+        return Example("lag", [("x", "")], [("u", "")], lambda x, u, p: [-p["k"] * x[0] + u[0]], params={"k": k})
+
+    t = np.arange(200.0)
+    p = _write(tmp_path / "lag.csv", {"t_s": t, "x": np.sin(0.1 * t), "u": np.cos(0.1 * t)})
+    assert dataset_from_logs([p], lag(1.0)).metadata["warnings"] == ["k is an example value"]
+    assert dataset_from_logs([p], lag(2.0)).metadata["warnings"] == []
+    plain = System("lag", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]])
+    assert plain.params_warning() is None and dataset_from_logs([p], plain).metadata["warnings"] == []
+
+
 # -- bad input -----------------------------------------------------------------------------
 def _good_columns(n=30):
     t = np.arange(float(n))

@@ -248,6 +248,15 @@ class EVModel(System):
         charge_as = np.sum(cap * (soc[:-1] - soc[1:]) / 100.0)
         return float(self.params.battery.open_circuit_voltage_v * charge_as / 3600.0)
 
+    def params_warning(self) -> str | None:
+        """A warning when the parameters are the thesis car's (:class:`EVParams` defaults)."""
+        if self.params == EVParams():
+            return ("the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
+                    "linearises that car and the QP controller's energy weights use its parameters; give your "
+                    "vehicle's with --vehicle NAME, --params FILE.toml or --set vehicle.mass_kg=... "
+                    "(system.replace_params in Python)")
+        return None
+
     def default_x0(self, soc_pct: float = 90.0) -> np.ndarray:
         """Initial state at rest at s = 0, with the given SOC and T = T_amb."""
         x0 = self.x0.copy()

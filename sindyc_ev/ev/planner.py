@@ -34,7 +34,7 @@ from sindyc_ev.errors import (ComplementarityError, InfeasibleRequestError, Plan
                       SolverInfeasibleError, SolverLimitError)
 from sindyc_ev.ev.road import speed_band
 from sindyc_ev.simulation import Trajectory
-from sindyc_ev.ev.roles import VehicleSignals, wh_per_soc_pct
+from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh, wh_per_soc_pct
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.control.transcription import Transcription, build_transcription
 
@@ -136,7 +136,7 @@ class PlanResult:
 
 
 # -- the planner ---------------------------------------------------------------------------
-_INTERFACE = ("state_names", "input_names", "casadi_rhs", "n_states", "roles", "battery_energy_wh")
+_INTERFACE = ("state_names", "input_names", "casadi_rhs", "n_states", "roles")
 
 
 def check_model_interface(model) -> None:
@@ -144,6 +144,9 @@ def check_model_interface(model) -> None:
     missing = [a for a in _INTERFACE if not hasattr(model, a)]
     if missing:
         raise TypeError(f"model {model!r} lacks {missing}; the planner needs {_INTERFACE}")
+    if not (hasattr(model, "battery_energy_wh") or hasattr(model, "true_model")):
+        raise TypeError(f"model {model!r} lacks ['battery_energy_wh']: the planner needs the vehicle's energy "
+                        "(battery_energy_wh, or a learned model's true_model())")
     VehicleSignals.of(model)
     f = model.casadi_rhs
     if not isinstance(f, ca.Function) or f.n_in() != 2 or f.size1_in(0) != len(model.state_names) \
@@ -160,7 +163,7 @@ class Planner:
     model : object
         A true model (:func:`sindyc_ev.ev.models.make_model`) or a surrogate with
         the same interface (``state_names``, ``input_names``, ``casadi_rhs``,
-        ``n_states``, ``has_temperature``, ``battery_energy_wh``).
+        ``n_states``, ``roles``; the energy of :func:`~sindyc_ev.ev.roles.battery_energy_wh`).
     cycle : DriveCycle
         The reference cycle (uniform time step); the plan has one interval per step.
     settings : PlannerSettings, default=PlannerSettings()
@@ -520,7 +523,7 @@ class Planner:
             states=states, inputs=inputs, cycle_speed_mps=np.array(self.cycle.speed_mps),
             band_lower_mps=np.array(self.band_lower_mps), band_upper_mps=np.array(self.band_upper_mps),
             objective_value=float(self._objective_value_fn(w)),
-            battery_energy_wh=float(self.model.battery_energy_wh(states)),
+            battery_energy_wh=float(battery_energy_wh(self.model, states)),
             distance_m=float(states[-1, self.sig.position] - states[0, self.sig.position]), status=status,
             iterations=iters, solve_time_s=solve_time, complementarity_max_n=max(comp, 0.0),
             max_defect=max_defect, settings=s.to_dict(), soc_name=self.sig.names["soc"],

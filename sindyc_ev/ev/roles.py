@@ -36,7 +36,7 @@ import numpy as np
 
 from sindyc_ev.errors import SystemDefinitionError
 
-__all__ = ["VehicleSignals", "VEHICLE_ROLES", "wh_per_soc_pct"]
+__all__ = ["VehicleSignals", "VEHICLE_ROLES", "battery_energy_wh", "wh_per_soc_pct"]
 
 #: Roles a vehicle must declare (states: position, speed, soc; inputs: traction, brake).
 VEHICLE_ROLES = ("position", "speed", "soc", "traction", "brake")
@@ -96,14 +96,32 @@ class VehicleSignals:
         return self.temperature is not None
 
 
-def wh_per_soc_pct(model, x_ref) -> float:
-    """Battery energy of one SOC percentage point at state ``x_ref``, from ``model.battery_energy_wh``.
+def battery_energy_wh(model, states) -> float:
+    """Energy drawn from the battery along ``states`` (Wh; negative: charged), by the vehicle's own definition.
 
-    Uses only the model's own energy definition, so it holds for surrogates too
+    A vehicle model defines it (``model.battery_energy_wh(states)``, the EV models':
+    :meth:`~sindyc_ev.ev.models.EVModel.battery_energy_wh`); a learned model of a vehicle (a
+    SINDyC surrogate, a baseline) has the energy of the system it was identified from
+    (``model.true_model()``), so a plan on a surrogate reports the same energy definition.
+    """
+    own = getattr(model, "battery_energy_wh", None)
+    if callable(own):
+        return own(states)
+    true_model = getattr(model, "true_model", None)
+    if callable(true_model):
+        return battery_energy_wh(true_model(), states)
+    raise SystemDefinitionError(f"{getattr(model, 'name', model)!r} defines no battery energy: a vehicle model "
+                                "needs battery_energy_wh(states), a learned model true_model()")
+
+
+def wh_per_soc_pct(model, x_ref) -> float:
+    """Battery energy of one SOC percentage point at state ``x_ref``, from :func:`battery_energy_wh`.
+
+    Uses only the vehicle's own energy definition, so it holds for surrogates too
     (exact for a constant capacity; at ``x_ref``'s temperature otherwise).
     """
     x_ref = np.asarray(x_ref, dtype=float)
     pair = np.vstack([x_ref, x_ref])
     isoc = VehicleSignals.of(model).soc
     pair[0, isoc], pair[1, isoc] = 1.0, 0.0
-    return float(model.battery_energy_wh(pair))
+    return float(battery_energy_wh(model, pair))

@@ -112,17 +112,14 @@ def full_state_symbolic(x, learned, il, kin, kind: str, dt_s):
 
 
 class _LearnedModel(BaseSystem):
-    """A model of another system: the energy (vehicles) and the default state are that system's."""
+    """A model of another system: the default state (and, through :meth:`true_model`, whatever an
+    application computes from the system, e.g. the EV's battery energy) are that system's."""
 
     projects_steps = True
 
     def true_model(self):
         """The system this model was built from."""
         return self._source_system
-
-    def battery_energy_wh(self, states) -> float:
-        """The modelled vehicle's battery energy along ``states``."""
-        return self._source_system.battery_energy_wh(states)
 
     def default_x0(self, *args, **kwargs):
         return self._source_system.default_x0(*args, **kwargs)

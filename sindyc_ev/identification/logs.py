@@ -688,17 +688,6 @@ def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
     return train, out, how
 
 
-def _thesis_params_warning(system) -> str | None:
-    from sindyc_ev.ev.params import EVParams
-
-    if isinstance(system.params, EVParams) and system.params == EVParams():
-        return ("the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
-                "linearises that car and the QP controller's energy weights use its parameters; give your "
-                "vehicle's with --vehicle NAME, --params FILE.toml or --set vehicle.mass_kg=... "
-                "(system.replace_params in Python)")
-    return None
-
-
 def dataset_from_logs(train, system, validation=None, test=None, *, columns=None, dt_s: float | None = None,
                       resample: bool = False, max_gap_s: float | None = None) -> IdentificationDataset:
     """Train / validation / test data from CSV logs; every file is read and checked before returning.
@@ -752,7 +741,7 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
     train_set = [(n, tr.replace(metadata=dict(tr.metadata, params=pdict))) for n, tr in train_set]
     split = dict(split, given=[r for r in ("validation", "test") if r not in carve], carved=carve)
     notes = _notes(sampling, system, resample, dt, split)
-    warning = _thesis_params_warning(system)
+    warning = system.params_warning()
     meta = {"source": "logs", "model": system.name, "files": {r: [str(p) for p in ps] for r, ps in files.items()},
             "dt_s": dt, "resample": bool(resample), "sampling": sampling, "split": split,
             "trajectories": {"train": [n for n, _ in train_set],

@@ -28,6 +28,7 @@ variables (SI units of the names), e.g. the EV's ``dv_mps/dt`` in m/s per s.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from math import comb
 
 import numpy as np
@@ -183,10 +184,6 @@ class Surrogate(BaseSystem):
         return bool(self.kinematics)
 
     @property
-    def has_temperature(self) -> bool:
-        return "temperature" in self.roles
-
-    @property
     def powers(self) -> np.ndarray:
         return self.features_spec.powers
 
@@ -208,10 +205,6 @@ class Surrogate(BaseSystem):
             return self.true_model().default_x0()
         except IdentificationError:
             return self.x0.copy()
-
-    def battery_energy_wh(self, states) -> float:
-        """The identified vehicle's battery energy along ``states`` (delegated to the true model)."""
-        return self.true_model().battery_energy_wh(states)
 
     # -- numeric evaluation -------------------------------------------------------------------
     def _q(self, x, u):
@@ -481,20 +474,20 @@ def _rebuild_system(info: dict):
         return system
     raise IdentificationError(
         f"the system {info.get('name')!r} this surrogate was identified from is neither registered nor loaded "
-        "from a file; the surrogate can predict, but has no true model (battery energy, ...)")
+        "from a file; the surrogate can predict, but has no true model (default state, an application's energy, ...)")
 
 
 def _params_for(name: str, params):
-    """Parameters of the registered system ``name`` in its own type (``EVParams`` for a vehicle)."""
+    """Parameters of the registered system ``name`` in its own type: a system whose parameters are an
+    object (the EV models' ``EVParams``) says so when built with them; a dict stays as given."""
     if params is None:
         return None
-    from sindyc_ev.systems import SYSTEMS
+    from sindyc_ev.systems import SYSTEMS, make_system
 
-    if name in SYSTEMS and "vehicle" in SYSTEMS.get(name).tags:
-        from sindyc_ev.ev.params import EVParams
-
-        return params if isinstance(params, EVParams) else EVParams.from_dict(params)
-    return params
+    if name not in SYSTEMS:
+        return params
+    built = make_system(name, params).params
+    return params if isinstance(built, Mapping) else built
 
 
 def training_envelope(trajectories) -> dict:
