@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import sindyc_ev.ev.plots.closed_loop as loop_plots
 import sindyc_ev.ev.plots.plan as control_plots
 import sindyc_ev.plots.identification as ident_plots
 import sindyc_ev.plots as plotting
@@ -33,7 +34,7 @@ def figures(monkeypatch):
         seen.append(fig)
         return original(fig, path, **kw)
 
-    for module in (plotting, control_plots, ident_plots):
+    for module in (plotting, loop_plots, control_plots, ident_plots):
         monkeypatch.setattr(module, "save_figure", spy)
     return seen
 
@@ -111,7 +112,7 @@ def _line(ax, label):
 @pytest.mark.parametrize("model_name", ["general", "thermal"])
 def test_closed_loop_has_difference_panels_that_separate_overlapping_controllers(tmp_path, figures, model_name):
     plant, plan, road, results = _runs(model_name)
-    path = plotting.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png", title="t", plant=plant)
+    path = loop_plots.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png", title="t", plant=plant)
     assert path.stat().st_size > 10_000
     fig = figures[-1]
     assert len(fig.axes) == (6 if model_name == "thermal" else 5)
@@ -140,7 +141,7 @@ def test_closed_loop_has_difference_panels_that_separate_overlapping_controllers
 
 def test_closed_loop_energy_without_the_plant_comes_from_the_runs_metrics(tmp_path, figures):
     plant, plan, road, results = _runs()
-    plotting.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png")  # as `sindyc-ev mpc` calls it
+    loop_plots.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png")  # as `sindyc-ev mpc` calls it
     de = _axis(figures[-1], "energy\n− nmpc's")
     e = {r.controller: r.metrics["battery_energy_wh"] for r in results}
     assert "[Wh]" in de.get_ylabel()
@@ -150,8 +151,8 @@ def test_closed_loop_energy_without_the_plant_comes_from_the_runs_metrics(tmp_pa
 @pytest.mark.parametrize("case", ["no nmpc", "nmpc failed"])
 def test_differences_are_to_the_plan_without_a_healthy_nmpc(tmp_path, figures, case):
     plant, plan, road, results = _runs(nmpc_ok=case != "nmpc failed", with_nmpc=case != "no nmpc")
-    assert plotting.difference_reference(results) == "plan"
-    plotting.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png", plant=plant)
+    assert loop_plots.difference_reference(results) == "plan"
+    loop_plots.plot_closed_loop(results, plan, road, tmp_path / "closed_loop.png", plant=plant)
     dv = _axis(figures[-1], "speed\n− plan's")
     assert "plan (reference)" in _labelled(dv)
     qp = next(r for r in results if r.controller == "qp")
@@ -163,7 +164,7 @@ def test_differences_are_to_the_plan_without_a_healthy_nmpc(tmp_path, figures, c
 def test_zoom_windows_find_an_acceleration_a_stop_and_a_cruise():
     cyc = _cycle()
     t, v = np.asarray(cyc.time_s), np.asarray(cyc.speed_mps)
-    windows = plotting.zoom_windows(t, v)
+    windows = loop_plots.zoom_windows(t, v)
     assert [w["kind"] for w in windows] == ["acceleration", "stop", "cruise"]
     for w in windows:
         assert t[0] <= w["start_s"] < w["end_s"] <= t[-1] and w["start_s"] in t and w["end_s"] in t
@@ -174,14 +175,14 @@ def test_zoom_windows_find_an_acceleration_a_stop_and_a_cruise():
     assert (v[inside["stop"]] == 0).any() and (v[inside["stop"]] > 0).any()  # the stop and its approach
     assert v[inside["cruise"]].min() > 2.0 and np.ptp(v[inside["cruise"]]) == 0.0
     # a cycle too short for windows is one window; a cycle that never stops has no stop window
-    assert [w["kind"] for w in plotting.zoom_windows(t[:8], v[:8] + 1)] == ["whole"]
-    assert "stop" not in [w["kind"] for w in plotting.zoom_windows(t, v + 3.0)]
+    assert [w["kind"] for w in loop_plots.zoom_windows(t[:8], v[:8] + 1)] == ["whole"]
+    assert "stop" not in [w["kind"] for w in loop_plots.zoom_windows(t, v + 3.0)]
 
 
 def test_zoom_figure_shows_every_controller_in_each_window(tmp_path, figures):
     plant, plan, road, results = _runs()
-    windows = plotting.zoom_windows(road.cycle.time_s, road.cycle.speed_mps)
-    path = plotting.plot_closed_loop_zoom(results, plan, road, tmp_path / "closed_loop_zoom.png", windows=windows)
+    windows = loop_plots.zoom_windows(road.cycle.time_s, road.cycle.speed_mps)
+    path = loop_plots.plot_closed_loop_zoom(results, plan, road, tmp_path / "closed_loop_zoom.png", windows=windows)
     assert path.stat().st_size > 10_000
     fig = figures[-1]
     assert len(fig.axes) == 3 * len(windows) == 9
@@ -201,7 +202,7 @@ def test_zoom_figure_shows_every_controller_in_each_window(tmp_path, figures):
 def test_energy_bar_chart_has_every_controller_on_every_road(tmp_path, figures):
     energies = {"nominal": {"nmpc": 499.2, "qp": 499.4, "qp-osqp": 499.4, "ltv": 499.5},
                 "road1": {"nmpc": 505.7, "qp": 505.8, "qp-osqp": 505.9, "ltv": 612.0}}
-    path = plotting.plot_energy_by_controller(energies, tmp_path / "energy_by_controller.png", plan_wh=497.7,
+    path = loop_plots.plot_energy_by_controller(energies, tmp_path / "energy_by_controller.png", plan_wh=497.7,
                                               baseline_wh=560.6, failed={"road1": ["ltv"]})
     assert path.stat().st_size > 10_000
     fig = figures[-1]

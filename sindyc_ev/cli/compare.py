@@ -25,7 +25,7 @@ def _audit_section(tmp, plant, plan, road, runs) -> str:
     """``energy_audit.png`` and the energy table (cycle driven exactly, plan, each healthy controller)."""
     from sindyc_ev.ev.baseline import drive_cycle_exactly
     from sindyc_ev.ev.energy import AUDIT_KEYS, audit_or_none, audit_reading
-    from sindyc_ev.plots import plot_energy_audit
+    from sindyc_ev.ev.plots.closed_loop import plot_energy_audit
     from sindyc_ev.simulation import simulate
 
     traj = plan.to_trajectory()

@@ -111,7 +111,7 @@ def scenario_of(args):
 def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool, plant=None) -> list[dict]:
     """Each run's closed_loop.csv and metrics.json, the plan, the figure and the plant's parameters;
     returns the table rows."""
-    from sindyc_ev.plots import plot_closed_loop
+    from sindyc_ev.ev.plots.closed_loop import plot_closed_loop
     from sindyc_ev.ev.report import comparison_table
 
     for r in runs:

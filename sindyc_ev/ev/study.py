@@ -282,7 +282,8 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     """
     from sindyc_ev.ev.experiments import dataset_key, make_road, run_controllers, surrogate_key
     from sindyc_ev.ev.report import comparison_table, energy_cell
-    from sindyc_ev.plots import difference_reference, plot_closed_loop, plot_closed_loop_zoom, zoom_windows
+    from sindyc_ev.ev.plots.closed_loop import (difference_reference, plot_closed_loop, plot_closed_loop_zoom,
+                                                zoom_windows)
 
     t0 = time.perf_counter()
     names = list(cfg.controllers.names)
@@ -332,9 +333,9 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
 
 def energy_comparison_stage(plan_metrics: dict, roads: list[dict], folder: str | Path) -> dict:
     """The battery energy of every controller on every road against the plan's: the grouped bars
-    ``energy_by_controller.png`` (:func:`~sindyc_ev.plots.plot_energy_by_controller`); failed
+    ``energy_by_controller.png`` (:func:`~sindyc_ev.ev.plots.closed_loop.plot_energy_by_controller`); failed
     runs are drawn hollow and marked. Returns ``{"figure", "roads"}``."""
-    from sindyc_ev.plots import plot_energy_by_controller
+    from sindyc_ev.ev.plots.closed_loop import plot_energy_by_controller
 
     energies = {road["name"]: {row["controller"]: row["battery_energy_wh"] for row in road["rows"]} for road in roads}
     failed = {road["name"]: list(road["failed"]) for road in roads}
@@ -350,7 +351,7 @@ def energy_audit_stage(plan_metrics: dict, road: dict, folder: str | Path) -> di
     controller on ``road`` (:mod:`sindyc_ev.ev.energy`), the stacked-bar figure
     ``energy_audit.png`` and the reading; None when the plant has no audit."""
     from sindyc_ev.ev.energy import audit_reading
-    from sindyc_ev.plots import plot_energy_audit
+    from sindyc_ev.ev.plots.closed_loop import plot_energy_audit
 
     base, plan = plan_metrics.get("baseline_energy_audit_wh"), plan_metrics.get("energy_audit_wh")
     if base is None or plan is None:
