@@ -7,12 +7,10 @@ reads as ``0.0 Wh (-100.00 %)``. :func:`assess` gives the verdict from the run's
 and :class:`HealthCriteria`:
 
 * the share of steps that fell back is at most ``max_fallback_share`` (default 0.5);
-* ``|final_distance_error_m|`` is at most ``max_final_distance_error_m`` (default 100 m:
-  the worst healthy run of the robustness campaigns ends 39 m off, a failed one kilometres);
 * no metric is NaN or infinite, and the plant state stayed finite;
-* a trip that moves (more than ``moving_distance_m``) used more than
-  ``min_battery_energy_wh`` of battery energy (default 0: an EV cannot drive a level
-  trip on no energy; a trip with net downhill grade may need a negative floor).
+* the application's own criteria hold: a subclass of :class:`HealthCriteria` adds its fields
+  and their checks (:meth:`HealthCriteria.application_reasons`; the EV's distance and battery
+  criteria: :class:`sindyc_ev.ev.health.VehicleHealthCriteria`).
 
 :func:`percent_change` gives a percentage only against a reference that is not near zero
 (and for a healthy run); otherwise ``None`` and the reason, so that no report prints
@@ -21,8 +19,7 @@ and :class:`HealthCriteria`:
 Examples
 --------
 >>> from sindyc_ev.health import HealthCriteria, assess
->>> m = {"steps": 10, "fallback_steps": 9, "final_distance_error_m": -3.0, "battery_energy_wh": 0.0,
-...      "distance_m": 120.0}
+>>> m = {"steps": 10, "fallback_steps": 9}
 >>> h = assess(m, HealthCriteria())
 >>> h["ok"], h["reasons"][0]
 (False, '9 of 10 steps fell back (more than 50 %)')
@@ -49,22 +46,17 @@ MIN_REFERENCE = 1.0
 class HealthCriteria:
     """When a closed-loop run counts as failed (see the module docstring).
 
+    Every field is a finite number (checked for a subclass's fields too). An application
+    subclasses it with its own fields and overrides :meth:`application_reasons`; :func:`assess`
+    applies the generic criteria, then the application's.
+
     Parameters
     ----------
     max_fallback_share : float, default=0.5
         Largest share of steps that may fall back (the controller's input not used).
-    max_final_distance_error_m : float, default=100.0
-        Largest |distance driven − cycle distance| at the end (vehicle runs).
-    min_battery_energy_wh : float, default=0.0
-        A trip that moves must use more battery energy than this.
-    moving_distance_m : float, default=1.0
-        A trip "moves" when it covers more than this.
     """
 
     max_fallback_share: float = 0.5
-    max_final_distance_error_m: float = 100.0
-    min_battery_energy_wh: float = 0.0
-    moving_distance_m: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -73,8 +65,10 @@ class HealthCriteria:
                 raise ParameterError(f"health criterion {f.name} must be a finite number, got {value!r}")
         if not 0.0 <= self.max_fallback_share <= 1.0:
             raise ParameterError(f"max_fallback_share must be in [0, 1], got {self.max_fallback_share}")
-        if self.max_final_distance_error_m < 0 or self.moving_distance_m < 0:
-            raise ParameterError("max_final_distance_error_m and moving_distance_m must be >= 0")
+
+    def application_reasons(self, metrics: dict) -> list[str]:
+        """Why ``metrics`` fail the application's own criteria (none here)."""
+        return []
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -111,9 +105,9 @@ def assess(metrics: dict, criteria: HealthCriteria | None = None, *, states=None
     Parameters
     ----------
     metrics : dict
-        The run's metrics (``steps``, ``fallback_steps``; for vehicles ``final_distance_error_m``,
-        ``battery_energy_wh``, ``distance_m``).
+        The run's metrics (``steps``, ``fallback_steps``, and what the application's criteria read).
     criteria : HealthCriteria, optional
+        Default: ``HealthCriteria()``.
     states, time_s : array-like, optional
         The plant's state trajectory, checked for non-finite values.
 
@@ -138,15 +132,7 @@ def assess(metrics: dict, criteria: HealthCriteria | None = None, *, states=None
     bad_fields = [f for f in nonfinite_fields(metrics) if not f.startswith("health")]
     if bad_fields:
         reasons.append(f"non-finite metric(s): {', '.join(bad_fields[:6])}")
-    err = metrics.get("final_distance_error_m")
-    if err is not None and math.isfinite(err) and abs(err) > c.max_final_distance_error_m:
-        reasons.append(f"the run ends {err:+.1f} m from the cycle's distance (more than "
-                       f"{c.max_final_distance_error_m:g} m)")
-    energy, dist = metrics.get("battery_energy_wh"), metrics.get("distance_m")
-    if (energy is not None and dist is not None and math.isfinite(energy) and math.isfinite(dist)
-            and dist > c.moving_distance_m and energy <= c.min_battery_energy_wh):
-        reasons.append(f"the trip moved {dist:.0f} m on {energy:.3g} Wh of battery energy "
-                       f"(at most {c.min_battery_energy_wh:g} Wh: not a real run)")
+    reasons += c.application_reasons(metrics)
     return {"ok": not reasons, "reasons": reasons, "criteria": c.to_dict()}
 
 

@@ -15,6 +15,7 @@ import pytest
 
 from sindyc_ev.cli import main
 from sindyc_ev.errors import OutputExistsError, ParameterError
+from sindyc_ev.ev.health import VehicleHealthCriteria
 from sindyc_ev.health import HealthCriteria, assess, nonfinite_fields, percent_change
 from sindyc_ev.io import MANIFEST, check_output, run_folder, write_json
 
@@ -23,7 +24,31 @@ GOOD = {"steps": 100, "fallback_steps": 3, "final_distance_error_m": 0.8, "batte
 
 
 def test_a_healthy_run_passes():
-    assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": HealthCriteria().to_dict()}
+    assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": {"max_fallback_share": 0.5}}
+    # the EV's criteria: the [health] keys of configs/default.toml, in their order
+    assert assess(GOOD, VehicleHealthCriteria()) == {
+        "ok": True, "reasons": [], "criteria": {"max_fallback_share": 0.5, "max_final_distance_error_m": 100.0,
+                                                "min_battery_energy_wh": 0.0, "moving_distance_m": 1.0}}
+
+
+def test_the_generic_criteria_know_no_distance_or_energy():
+    bad_trip = dict(GOOD, final_distance_error_m=-17500.0, battery_energy_wh=0.0)
+    assert assess(bad_trip)["ok"] and not assess(bad_trip, VehicleHealthCriteria())["ok"]
+    with pytest.raises(ParameterError, match="unknown health criteria"):
+        HealthCriteria.from_dict({"max_final_distance_error_m": 20})
+
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Tank(HealthCriteria):  # a user's application adds its own criterion the same way
+        max_level_m: float = 2.0
+
+        def application_reasons(self, metrics):
+            return [f"level {metrics['level_m']} m"] if metrics.get("level_m", 0.0) > self.max_level_m else []
+
+    assert assess({"steps": 4, "fallback_steps": 0, "level_m": 3.0}, Tank())["reasons"] == ["level 3.0 m"]
+    with pytest.raises(ParameterError, match="health criterion max_level_m must be a finite number"):
+        Tank(max_level_m=float("nan"))
 
 
 @pytest.mark.parametrize("change, reason", [
@@ -34,19 +59,21 @@ def test_a_healthy_run_passes():
     ({"steps": 0, "fallback_steps": 0}, "no controller step"),
 ])
 def test_each_criterion_fails_a_run(change, reason):
-    h = assess(dict(GOOD, **change))
+    h = assess(dict(GOOD, **change), VehicleHealthCriteria())
     assert not h["ok"]
     assert any(__import__("re").search(reason, r) for r in h["reasons"]), h["reasons"]
 
 
 def test_criteria_are_configurable_and_checked():
     assert assess(dict(GOOD, fallback_steps=60), HealthCriteria(max_fallback_share=0.7))["ok"]
-    assert not assess(GOOD, HealthCriteria(max_final_distance_error_m=0.5))["ok"]
+    assert not assess(GOOD, VehicleHealthCriteria(max_final_distance_error_m=0.5))["ok"]
     with pytest.raises(ParameterError, match="max_fallback_share"):
-        HealthCriteria(max_fallback_share=1.5)
+        VehicleHealthCriteria(max_fallback_share=1.5)
+    with pytest.raises(ParameterError, match="moving_distance_m must be >= 0"):
+        VehicleHealthCriteria(moving_distance_m=-1.0)
     with pytest.raises(ParameterError, match="unknown health criteria"):
-        HealthCriteria.from_dict({"max_fallbacks": 3})
-    assert HealthCriteria.from_dict({"max_final_distance_error_m": 20}).max_final_distance_error_m == 20.0
+        VehicleHealthCriteria.from_dict({"max_fallbacks": 3})
+    assert VehicleHealthCriteria.from_dict({"max_final_distance_error_m": 20}).max_final_distance_error_m == 20.0
 
 
 def test_nonfinite_state_fails_and_names_the_time():

@@ -77,10 +77,10 @@ def run(args) -> int:
         raise UsageError(f"--jobs must be a positive integer or -1, got {args.jobs}")
     check_output(args.out, args.force)  # fail before any work
     from sindyc_ev.ev.campaign import connect_dask
-    from sindyc_ev.health import HealthCriteria
+    from sindyc_ev.ev.health import VehicleHealthCriteria
 
-    health = HealthCriteria(max_fallback_share=args.max_fallback_share,
-                            max_final_distance_error_m=args.max_distance_error)
+    health = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share,
+                                   max_final_distance_error_m=args.max_distance_error)
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     ss = ScenarioSettings(road_deviation_mps=args.road_deviation, faults=parse_faults(args.faults))
     client = connect_dask(args.dask) if args.dask else None  # reachable before the preparation stage

@@ -55,10 +55,10 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def health_of(args):
-    """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.health.HealthCriteria`)."""
-    from sindyc_ev.health import HealthCriteria
+    """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.ev.health.VehicleHealthCriteria`)."""
+    from sindyc_ev.ev.health import VehicleHealthCriteria
 
-    return HealthCriteria(max_fallback_share=args.max_fallback_share,
+    return VehicleHealthCriteria(max_fallback_share=args.max_fallback_share,
                           max_final_distance_error_m=args.max_distance_error)
 
 

@@ -125,13 +125,16 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.control.horizon import MPCSettings
     from sindyc_ev.control.registry import make_controller
     from sindyc_ev.errors import UsageError
-    from sindyc_ev.health import HealthCriteria, assess
+    from sindyc_ev.ev.health import VehicleHealthCriteria
+    from sindyc_ev.health import assess
     from sindyc_ev.io import check_output, run_folder
     from sindyc_ev.plots import plot_tracking
 
     t0 = time.perf_counter()
     _check_numbers(args)
-    criteria = HealthCriteria(max_fallback_share=args.max_fallback_share)  # a bad share is refused here
+    # the command line's criteria, as mpc's (the same metrics.json keys; the vehicle ones read no
+    # tracking metric); a bad share is refused here
+    criteria = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share)
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = reference_of(args.reference)

@@ -39,7 +39,8 @@ from sindyc_ev.control.horizon import MPCSettings
 from sindyc_ev.control.registry import CONTROLLERS, controller_names, prediction_library
 from sindyc_ev.errors import UsageError
 from sindyc_ev.faults import FaultRates, FaultSchedule
-from sindyc_ev.health import HealthCriteria, assess, percent_change
+from sindyc_ev.ev.health import VehicleHealthCriteria
+from sindyc_ev.health import assess, percent_change
 from sindyc_ev.ev.robust import ParameterBox, TubeSettings, perturbed_params
 
 __all__ = ["ScenarioSettings", "Scenario", "draw_scenarios", "CampaignContext", "prepare_campaign",
@@ -223,7 +224,7 @@ class CampaignContext:
     keep_traces: bool = True
     info: dict = field(default_factory=dict)
     system_file: str | None = None
-    health: HealthCriteria = field(default_factory=HealthCriteria)
+    health: VehicleHealthCriteria = field(default_factory=VehicleHealthCriteria)
     stops: str = "creep"
 
     def make_plant(self, params):
@@ -254,7 +255,7 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
                      force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
                      violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
                      keep_traces: bool = True, params=None,
-                     health: HealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
+                     health: VehicleHealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
     """Plan, identify and compute the tube margins once; return the shared context.
 
     Parameters
@@ -337,7 +338,7 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     return CampaignContext(model, plant.params.to_dict(), cycle, duration_s, np.asarray(traj.time_s),
                            np.asarray(traj.states), np.asarray(traj.inputs), float(plan.battery_energy_wh),
                            predictions, settings, ss, violation_tol_mps, step_budget_s, keep_traces, info,
-                           system, health or HealthCriteria(), stops)
+                           system, health or VehicleHealthCriteria(), stops)
 
 
 def scenario_plant(ctx: CampaignContext, scenario: Scenario):

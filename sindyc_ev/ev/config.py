@@ -67,7 +67,7 @@ from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S as _MIN_PLAN_DURATION_S
 from sindyc_ev.ev.models import EV_DEFAULT_LIBRARY
 from sindyc_ev.errors import ConfigError, DataError, MissingFileError
-from sindyc_ev.health import HealthCriteria
+from sindyc_ev.ev.health import VehicleHealthCriteria as HealthCriteria
 from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
 from sindyc_ev.identification.libraries import LIBRARIES
 from sindyc_ev.ev.params import (PARAM_GROUPS, BatteryParams, EVParams, PowertrainParams, RbattRegression, SmoothingParams,

@@ -29,7 +29,8 @@ from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.cycles import DriveCycle
 from sindyc_ev.errors import MissingFileError, UsageError
-from sindyc_ev.health import HealthCriteria, assess, percent_change
+from sindyc_ev.ev.health import VehicleHealthCriteria
+from sindyc_ev.health import assess, percent_change
 from sindyc_ev.identification.libraries import LIBRARIES
 from sindyc_ev.ev.road import Road, nominal_road, perturbed_road
 
@@ -135,10 +136,11 @@ def _robust_settings(plant, model, settings, seed, quick, noise_std, cache):
     return tightened
 
 
-def mark_health(metrics: dict, criteria: HealthCriteria | None = None, trajectory=None) -> dict:
+def mark_health(metrics: dict, criteria: VehicleHealthCriteria | None = None, trajectory=None) -> dict:
     """Add ``health`` and the plan comparison (``energy_vs_plan_pct`` or a note) to a vehicle
     run's ``metrics``, in place; returns the health verdict."""
-    verdict = assess(metrics, criteria, states=None if trajectory is None else trajectory.states,
+    verdict = assess(metrics, criteria or VehicleHealthCriteria(),
+                     states=None if trajectory is None else trajectory.states,
                      time_s=None if trajectory is None else trajectory.time_s)
     metrics["health"] = verdict
     pct, why = percent_change(metrics.get("battery_energy_wh"), metrics.get("plan_energy_wh"))
@@ -180,7 +182,7 @@ def run_controllers(names, plant, plan: PlanResult, road: Road, *,
                     seed: int = 0, quick: bool = False, progress: bool = True,
                     noise_std: dict | None = None, noise_seed: int = 0,
                     duration_s: float | None = None, cache: dict | None = None,
-                    health: HealthCriteria | None = None) -> list[LowLevelRun]:
+                    health: VehicleHealthCriteria | None = None) -> list[LowLevelRun]:
     """Run each controller in ``names`` in closed loop on ``plant`` along ``road``.
 
     Every run's ``metrics["health"]`` is the verdict of :func:`sindyc_ev.health.assess`
