@@ -40,7 +40,8 @@ from sindyc_ev.simulation import Trajectory, simulate
 
 __all__ = ["SIGNALS", "SIGNAL_KINDS", "INPUT_SIGNAL_KINDS", "prbs", "am_prbs", "multisine", "chirp_signal",
            "random_steps", "excite", "excite_inputs", "excitation_range", "ExcitationDesign", "DatasetRun",
-           "DEFAULT_EXCITATION", "excitation_design", "normalised_signal", "sample_times", "check_state_bounds"]
+           "DEFAULT_EXCITATION", "excitation_design", "check_options", "normalised_signal", "sample_times",
+           "check_state_bounds"]
 
 #: Excitation signals. The open-loop ones (every system takes them) have
 #: ``factory(n, dt_s, seed, min_dwell) -> ndarray`` in [-1, 1]; an application registers the
