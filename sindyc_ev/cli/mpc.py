@@ -55,10 +55,10 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def health_of(args):
-    """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.health.HealthCriteria`)."""
-    from sindyc_ev.health import HealthCriteria
+    """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.ev.health.VehicleHealthCriteria`)."""
+    from sindyc_ev.ev.health import VehicleHealthCriteria
 
-    return HealthCriteria(max_fallback_share=args.max_fallback_share,
+    return VehicleHealthCriteria(max_fallback_share=args.max_fallback_share,
                           max_final_distance_error_m=args.max_distance_error)
 
 
@@ -111,7 +111,7 @@ def scenario_of(args):
 def write_runs(tmp, runs, plan, road, title: str, per_controller_dirs: bool, plant=None) -> list[dict]:
     """Each run's closed_loop.csv and metrics.json, the plan, the figure and the plant's parameters;
     returns the table rows."""
-    from sindyc_ev.plots import plot_closed_loop
+    from sindyc_ev.ev.plots.closed_loop import plot_closed_loop
     from sindyc_ev.ev.report import comparison_table
 
     for r in runs:

@@ -36,6 +36,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from sindyc_ev.errors import BatteryPowerError, SystemDefinitionError
+from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.system import Exclusion, FitHints, ProductFeature, System
 from sindyc_ev.ev.physics import battery, thermal, longitudinal as vehicle
@@ -156,7 +157,7 @@ class EVModel(System):
             fit_hints=ev_fit_hints(params, self.has_temperature), default_library=EV_DEFAULT_LIBRARY, substeps=10,
             column_order=("s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n")
             + (("temp_c", "p_cool_w") if self.has_temperature else ()),
-            description=(type(self).__doc__ or "").strip().splitlines()[0])
+            description=(type(self).__doc__ or "").strip().splitlines()[0], excitation=VEHICLE_EXCITATION)
 
     # -- the equations, written once ------------------------------------------------------
     def _resistance(self, soc_pct, temp_c, p):
@@ -246,6 +247,15 @@ class EVModel(System):
             cap = self._capacity(None)
         charge_as = np.sum(cap * (soc[:-1] - soc[1:]) / 100.0)
         return float(self.params.battery.open_circuit_voltage_v * charge_as / 3600.0)
+
+    def params_warning(self) -> str | None:
+        """A warning when the parameters are the thesis car's (:class:`EVParams` defaults)."""
+        if self.params == EVParams():
+            return ("the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
+                    "linearises that car and the QP controller's energy weights use its parameters; give your "
+                    "vehicle's with --vehicle NAME, --params FILE.toml or --set vehicle.mass_kg=... "
+                    "(system.replace_params in Python)")
+        return None
 
     def default_x0(self, soc_pct: float = 90.0) -> np.ndarray:
         """Initial state at rest at s = 0, with the given SOC and T = T_amb."""
