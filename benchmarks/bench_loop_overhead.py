@@ -88,7 +88,7 @@ class _StubStepper:
 
 
 def _run(mod, plant, t, keep):
-    ctrl = Instant(plant).setup()
+    ctrl = Instant(plant, None).setup()
     kw = {} if keep is None else {"keep_records": keep}
     t0 = time.perf_counter()
     trace = mod.simulate_closed_loop(ctrl, plant, t, [0.0], substeps=1, progress=False, faults=FAULTS, **kw)

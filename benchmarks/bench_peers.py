@@ -60,7 +60,7 @@ import bench_qp as bq  # benchmarks/bench_qp.py: the FTP-75 case, the QP lanes a
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import step_plant
 from sindyc_ev.ev.economic import EconomicCost
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.control.nmpc import NMPC, ipopt_options
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.experiments import make_road, plan_trip
@@ -95,7 +95,7 @@ class DoMPC:
         import do_mpc
 
         self.plant, self.settings = plant, settings
-        self.cost = EconomicCost(plan, road, settings)
+        self.cost = EconomicCost(plan, road)
         cs = self.cost.bind(plant, settings)
         self.structure, h = cs, settings.horizon_steps
         self._u_prev = np.zeros(plant.n_inputs)
@@ -123,7 +123,7 @@ class DoMPC:
         fa, fb = u[sig.traction], u[sig.brake]
         r = cs.input_weight
         lterm = (tvp["q_w"] * (v - tvp["v_ref"]) ** 2 + r[sig.traction] * fa ** 2 + r[sig.brake] * fb ** 2
-                 + tvp["comp_on"] * settings.complementarity_penalty_wh_per_kn2 * fa / 1e3 * fb / 1e3
+                 + tvp["comp_on"] * self.cost.settings.complementarity_penalty_wh_per_kn2 * fa / 1e3 * fb / 1e3
                  + tvp["soc_lin"] * soc)
         mpc.set_objective(lterm=lterm, mterm=ca.SX(0.0))
         mpc.set_rterm(**{n: 0.0 for n in plant.input_names})
@@ -201,9 +201,9 @@ class DoMPC:
 def make_controllers(plant, plan, road, h: int, before, with_dompc: bool) -> dict:
     ctrls = {}
     for solver in ("fatrop", "ipopt", "auto"):
-        ctrls[solver] = NMPC(plant, settings=MPCSettings(horizon_steps=h, solver=solver)).setup(plan, road)
+        ctrls[solver] = NMPC(plant, EconomicCost(plan, road), MPCSettings(horizon_steps=h, solver=solver)).setup()
     if before is not None:
-        ctrls["ipopt_before"] = before.NMPC(plant, settings=MPCSettings(horizon_steps=h)).setup(plan, road)
+        ctrls["ipopt_before"] = before.NMPC(plant, settings=MPCSettings(horizon_steps=h)).setup(plan, road)  # old API
     if with_dompc:
         ctrls["do_mpc"] = DoMPC(plant, plan, road, MPCSettings(horizon_steps=h))
     return ctrls

@@ -49,8 +49,12 @@ from threadpoolctl import threadpool_limits
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import accept_step, closed_loop_metrics, fallback_input, step_plant
 from sindyc_ev.control.base import StepRecord
-from sindyc_ev.control.horizon import MPCSettings
-from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC, QPMPC
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.control.qp.cvxpy_backend import QPMPC
+from sindyc_ev.control.qp.daqp_backend import DAQPMPC
+from sindyc_ev.control.qp.ltv import LTVMPC
+from sindyc_ev.control.qp.osqp_backend import OSQPMPC
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.experiments import make_road, plan_trip, prediction_model
 from sindyc_ev.simulation import Trajectory
@@ -207,7 +211,11 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
     if only is not None:
         spec = [row for row in spec if row[0] in only]
-    lanes = [Lane(name, cls(model, st).setup(plan, road), plant, plan, road, t) for name, cls, model, st in spec]
+    def build(name, cls, model, st):  # the baseline's controllers take the plan and road in setup()
+        if name.startswith("today"):
+            return cls(model, st).setup(plan, road)
+        return cls(model, EconomicCost(plan, road), st).setup()
+    lanes = [Lane(name, build(name, cls, model, st), plant, plan, road, t) for name, cls, model, st in spec]
     by = {ln.name: ln for ln in lanes}
     for name, floor in (("qp-osqp", OSQPFloor), ("qp-daqp", DAQPFloor), ("ltv osqp", OSQPFloor),
                         ("ltv daqp", DAQPFloor)):
@@ -405,7 +413,8 @@ def accuracy(models, plant, plan, road, n_steps: int) -> dict:
             ("ltv daqp", LTVMPC, phy, {"qp_solver": "daqp"})]
     out = {}
     for label, cls, model, kw in runs:
-        out[label] = accuracy_run(label, cls(model, MPCSettings(**kw)).setup(plan, road), plant, plan, road, t)
+        ctrl = cls(model, EconomicCost(plan, road), MPCSettings(**kw)).setup()
+        out[label] = accuracy_run(label, ctrl, plant, plan, road, t)
         a = out[label]
         print(f"  {label:32s} first input − exact [N]: median {a['first_input_error_n']['median']:.2g}, "
               f"p95 {a['first_input_error_n']['p95']:.2g}, max {a['first_input_error_n']['max']:.2g}; "
@@ -452,7 +461,7 @@ class TimedQPMPC(QPMPC):
 
 def cvxpy_breakdown(models, plant, plan, road, n_steps: int) -> dict:
     t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
-    lane = Lane("qp (CVXPY, timed)", TimedQPMPC(models[0]).setup(plan, road), plant, plan, road, t)
+    lane = Lane("qp (CVXPY, timed)", TimedQPMPC(models[0], EconomicCost(plan, road)).setup(), plant, plan, road, t)
     for k in range(n_steps):
         lane.step(k)
     parts = {k: float(np.median(v)) * 1e3 for k, v in lane.ctrl.parts.items()}
@@ -478,7 +487,7 @@ def other_cycles(plant, models, names, duration) -> dict:
         road = make_road(cycle, None)
         t = plan.time_s[0] + np.arange(int(round(plan.time_s[-1] - plan.time_s[0])) + 1) * 1.0
         lin, phy = models
-        lanes = [Lane(n, cls(m, s).setup(plan, road), plant, plan, road, t) for n, cls, m, s in (
+        lanes = [Lane(n, cls(m, EconomicCost(plan, road), s).setup(), plant, plan, road, t) for n, cls, m, s in (
             ("qp-osqp", OSQPMPC, lin, MPCSettings()), ("qp-daqp", DAQPMPC, lin, MPCSettings()),
             ("ltv osqp", LTVMPC, phy, MPCSettings()), ("ltv daqp", LTVMPC, phy, MPCSettings(qp_solver="daqp")))]
         run_lockstep(lanes, t.size - 1)

@@ -16,14 +16,15 @@ class SpeedTracker(Controller):
 
     name = "p-tracker"
 
-    def __init__(self, model, relax=0.65, fail_every=0, raise_every=0):
-        super().__init__(model)
+    def __init__(self, model, road, relax=0.65, fail_every=0, raise_every=0):
+        super().__init__(model, None)
+        self.road = road
         self.relax = relax
         self.fail_every, self.raise_every = fail_every, raise_every
         self.calls = 0
 
     def _build(self):
-        pass  # the road given to setup() is all it needs
+        pass  # the road is all it needs
 
     def _solve(self, x, t_s):
         self.calls += 1
@@ -56,13 +57,13 @@ def _plan(model, cycle):
 
 def test_step_before_setup_is_an_error():
     with pytest.raises(ControllerError, match="setup"):
-        SpeedTracker(make_model("general")).step(np.zeros(3), 0.0)
+        SpeedTracker(make_model("general"), None).step(np.zeros(3), 0.0)
 
 
 def test_tracking_loop_runs_and_measures(cycle):
     model = make_model("general")
     road = nominal_road(cycle)
-    ctrl = SpeedTracker(model).setup(_plan(model, cycle), road)
+    ctrl = SpeedTracker(model, road).setup()
     res = run_closed_loop(ctrl, model, _plan(model, cycle), road, progress=False)
     m = res.metrics
     assert m["steps"] == 200 and res.trajectory.time_s.size == 201
@@ -79,7 +80,7 @@ def test_tracking_loop_runs_and_measures(cycle):
 def test_failures_fall_back_and_are_counted(cycle):
     model = make_model("general")
     road = nominal_road(cycle)
-    ctrl = SpeedTracker(model, fail_every=7, raise_every=11).setup(_plan(model, cycle), road)
+    ctrl = SpeedTracker(model, road, fail_every=7, raise_every=11).setup()
     res = run_closed_loop(ctrl, model, _plan(model, cycle), road, progress=False)
     fails = sum(1 for k in range(1, 201) if k % 7 == 0 or k % 11 == 0)
     assert res.metrics["fallback_steps"] == fails == res.metrics["failed_steps"]
@@ -94,7 +95,7 @@ def test_failures_fall_back_and_are_counted(cycle):
 def test_csv_has_plan_columns_plus_step_columns(cycle, tmp_path):
     model = make_model("thermal")
     road = nominal_road(cycle.head(20))
-    ctrl = SpeedTracker(model).setup(None, road)
+    ctrl = SpeedTracker(model, road).setup()
     res = run_closed_loop(ctrl, model, _plan(model, cycle.head(20)), road, progress=False)
     res.write(tmp_path)
     lines = (tmp_path / "closed_loop.csv").read_text().splitlines()
@@ -108,13 +109,13 @@ def test_measurement_noise_is_seeded(cycle):
     road = nominal_road(cycle.head(50))
     runs = []
     for seed in (1, 1, 2):
-        ctrl = SpeedTracker(model).setup(None, road)
+        ctrl = SpeedTracker(model, road).setup()
         runs.append(run_closed_loop(ctrl, model, _plan(model, cycle.head(50)), road, progress=False,
                                     noise_std={"v_mps": 0.2}, noise_seed=seed).trajectory.states)
     np.testing.assert_array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])
     with pytest.raises(ValueError, match="unknown state"):
-        run_closed_loop(SpeedTracker(model).setup(None, road), model, _plan(model, cycle.head(50)), road,
+        run_closed_loop(SpeedTracker(model, road).setup(), model, _plan(model, cycle.head(50)), road,
                         noise_std={"speed": 0.1}, progress=False)
 
 
@@ -143,7 +144,7 @@ def test_status_with_commas_and_newlines_stays_one_csv_field(cycle, tmp_path):
 
     model = make_model("general")
     road = nominal_road(cycle.head(5))
-    res = run_closed_loop(CrashesWithCommas(model).setup(None, road), model, _plan(model, cycle.head(5)), road,
+    res = run_closed_loop(CrashesWithCommas(model, road).setup(), model, _plan(model, cycle.head(5)), road,
                           progress=False)
     assert res.records[1].status == "exception: RuntimeError: a, b\nc"
     res.to_csv(tmp_path / "c.csv")

@@ -9,7 +9,8 @@ import pytest
 from sindyc_ev.cli import main
 from sindyc_ev.ev.config import (ConfigError, StudyConfig, default_config_toml, load_config,
                               loads_config)
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.params import EVParams
 
@@ -21,7 +22,7 @@ def test_default_file_parses_to_the_defaults():
     assert cfg == StudyConfig()
     assert cfg.params == EVParams()
     assert cfg.planner == PlannerSettings()
-    assert cfg.mpc == MPCSettings()
+    assert cfg.mpc == MPCSettings() and cfg.economic == EconomicSettings()
 
 
 def test_shipped_default_file_equals_config_default(capsys):
@@ -47,8 +48,8 @@ def test_partial_file_overrides_only_its_keys():
     assert cfg.params.vehicle.mass_kg == 1800.0 and isinstance(cfg.params.vehicle.mass_kg, float)
     assert cfg.params.vehicle.drag_coeff == EVParams().vehicle.drag_coeff
     assert cfg.params.power_reading == "simulink"
-    assert cfg.mpc.horizon_steps == 12 and cfg.mpc.band_margin_mps[-1] == 1.2
-    assert cfg.mpc.track_weight_wh_per_mps2 == MPCSettings().track_weight_wh_per_mps2
+    assert cfg.mpc.horizon_steps == 12 and cfg.economic.band_margin_mps[-1] == 1.2
+    assert cfg.economic.track_weight_wh_per_mps2 == EconomicSettings().track_weight_wh_per_mps2
     # a partial prediction table keeps the other controllers' defaults
     assert cfg.controllers.prediction == {"nmpc": "true", "qp": "linear", "qp-osqp": "linear",
                                           "qp-daqp": "linear", "ltv": "linear", "ltv-robust": "physics"}

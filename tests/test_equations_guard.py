@@ -270,7 +270,7 @@ class _Hold(Controller):
     name = "hold"
 
     def __init__(self, model, u):
-        super().__init__(model)
+        super().__init__(model, None)
         self.u = np.asarray(u, dtype=float)
 
     def _build(self):
@@ -288,7 +288,7 @@ def _loop(model, soc_pct, u=(1500.0, 0.0), n=30):
     x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, soc_pct
     plan = Trajectory(plant.name, plant.state_names, plant.input_names, cycle.time_s, x,
                       np.zeros((cycle.time_s.size, 2)))
-    return run_closed_loop(_Hold(model, u).setup(None, road), plant, plan, road, progress=False)
+    return run_closed_loop(_Hold(model, u).setup(), plant, plan, road, progress=False)
 
 
 def test_closed_loop_counts_steps_outside_the_envelope(enveloped):

@@ -9,7 +9,7 @@ from sindyc_ev.closed_loop import run_closed_loop, step_plant
 from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
 from sindyc_ev.control import nmpc as nmpc_module
 from sindyc_ev.control.costs import CostStructure
-from sindyc_ev.ev.economic import EconomicCost
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.control.nmpc import FATROP_ACCEPTED, fatrop_status, solver_status
 from sindyc_ev.ev.planner import Planner
 from sindyc_ev.control.transcription import build_stage_transcription, build_transcription
@@ -45,7 +45,8 @@ def standstill():
 
 
 def _pair(model, plan, road, **kw):
-    return [NMPC(model, settings=MPCSettings(solver=s, **kw)).setup(plan, road) for s in ("ipopt", "fatrop")]
+    return [NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, **kw)).setup()
+            for s in ("ipopt", "fatrop")]
 
 
 @pytest.mark.parametrize("horizon", [10, 20])
@@ -79,7 +80,7 @@ def test_closed_loops_on_fatrop_and_ipopt_agree(ev):
 
 def test_a_fatrop_failure_is_a_failed_step_and_the_loop_falls_back(ev):
     model, plan, road, _ = ev
-    ctrl = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=10, max_iter=1)).setup(plan, road)
+    ctrl = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="fatrop", horizon_steps=10, max_iter=1)).setup()
     u, rec = ctrl.step(plan.states[0], 0.0)
     assert not rec.success and rec.status == "MaxIterExceeded"
     assert not ctrl._has_prev  # the next step starts cold
@@ -93,7 +94,7 @@ def test_auto_fails_no_more_steps_than_ipopt_at_standstill(standstill):
     model, plan, road = standstill
     res, ctrls = {}, {}
     for solver in ("ipopt", "fatrop", "auto"):
-        ctrls[solver] = NMPC(model, settings=MPCSettings(solver=solver)).setup(plan, road)
+        ctrls[solver] = NMPC(model, EconomicCost(plan, road), MPCSettings(solver=solver)).setup()
         res[solver] = run_closed_loop(ctrls[solver], model, plan, road, progress=False)
     fails = {k: sum(not r.success for r in v.records) for k, v in res.items()}
     assert fails["ipopt"] == 0 and fails["fatrop"] > 0, fails  # the degenerate steps are still there
@@ -120,8 +121,8 @@ def test_auto_on_a_step_ipopt_solves_equals_ipopt(standstill):
     (of 15 kN) and the predicted speeds by 0.01 m/s (measured 18 N, 0.007 m/s)."""
     model, plan, road = standstill
     x0 = plan.states[0]
-    (u_i, rec_i), (u_f, rec_f), (u_a, rec_a) = (
-        NMPC(model, settings=MPCSettings(solver=s)).setup(plan, road).step(x0, 0.0) for s in ("ipopt", "fatrop", "auto"))
+    (u_i, rec_i), (u_f, rec_f), (u_a, rec_a) = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s)).setup()
+                                                .step(x0, 0.0) for s in ("ipopt", "fatrop", "auto"))
     assert rec_i.success and not rec_f.success and rec_a.success
     assert rec_a.info["solver"] == "ipopt" and rec_a.info["fatrop_status"] == rec_f.status
     assert rec_a.iterations > rec_f.iterations  # FATROP's iterations and IPOPT's
@@ -134,7 +135,7 @@ def test_auto_failure_when_both_solvers_fail_is_a_failed_step(ev):
     """A failure stays a failure: FATROP and IPOPT both at their iteration limit, the step failed
     (IPOPT's status, FATROP's recorded), the next step cold, the closed loop falls back."""
     model, plan, road, _ = ev
-    ctrl = NMPC(model, settings=MPCSettings(solver="auto", horizon_steps=10, max_iter=1)).setup(plan, road)
+    ctrl = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="auto", horizon_steps=10, max_iter=1)).setup()
     u, rec = ctrl.step(plan.states[0], 0.0)
     assert not rec.success and rec.status == "Maximum_Iterations_Exceeded"
     assert rec.info["solver"] == "ipopt" and rec.info["fatrop_status"] == "MaxIterExceeded"
@@ -154,9 +155,9 @@ def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
         opts = orig(settings, nlp, warm)
         return {**opts, "fatrop": {**opts["fatrop"], "no_such_option": 1.0}}
     monkeypatch.setattr(nmpc_module, "fatrop_options", bad)
-    auto, fat = (NMPC(model, settings=MPCSettings(solver=s, horizon_steps=10)).setup(plan, road)
+    auto, fat = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
                  for s in ("auto", "fatrop"))
-    ipopt = NMPC(model, settings=MPCSettings(solver="ipopt", horizon_steps=10)).setup(plan, road)
+    ipopt = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="ipopt", horizon_steps=10)).setup()
     (_, rec_a), (_, rec_i) = auto.step(plan.states[0], 0.0), ipopt.step(plan.states[0], 0.0)
     assert rec_a.success and rec_a.info["solver"] == "ipopt" and auto.ipopt_fallback_steps == 1
     assert rec_a.info["fatrop_status"].startswith("exception:") and "no_such_option" in rec_a.info["fatrop_status"]
@@ -168,7 +169,7 @@ def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
 def test_auto_equals_fatrop_where_fatrop_converges(ev):
     """Where FATROP succeeds "auto" is FATROP: the same numbers, IPOPT never built."""
     model, plan, _, road = ev
-    fat, auto = (NMPC(model, settings=MPCSettings(solver=s, horizon_steps=10)).setup(plan, road)
+    fat, auto = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
                  for s in ("fatrop", "auto"))
     x = plan.states[0].copy()
     for k in range(10):
@@ -241,14 +242,14 @@ def test_a_cost_coupling_two_stages_is_refused_for_fatrop():
 def test_auto_structure_detection_finds_the_stages(ev, monkeypatch):
     """FATROP's own detection from the Jacobian and the equality flags gives the manual structure."""
     model, plan, road, _ = ev
-    manual = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=8)).setup(plan, road)
+    manual = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="fatrop", horizon_steps=8)).setup()
     orig = nmpc_module.fatrop_options
 
     def auto(settings, nlp, warm):
         opts = {k: v for k, v in orig(settings, nlp, warm).items() if k not in ("N", "nx", "nu", "ng")}
         return {**opts, "structure_detection": "auto", "equality": list(nlp.equality)}
     monkeypatch.setattr(nmpc_module, "fatrop_options", auto)
-    detected = NMPC(model, settings=MPCSettings(solver="fatrop", horizon_steps=8)).setup(plan, road)
+    detected = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="fatrop", horizon_steps=8)).setup()
     stats = []
     for c in (manual, detected):
         u, rec = c.step(plan.states[0], 0.0)
@@ -296,8 +297,7 @@ def test_stage_transcription_has_the_defects_of_the_interleaved_one(scheme):
 
 def test_settings_solver_is_validated_and_serialised():
     assert MPCSettings().to_dict()["solver"] == MPCSettings.solver
-    assert MPCSettings(solver="fatrop", band_margin_mps=(0.1, 0.2), horizon_steps=2).to_dict()["band_margin_mps"] \
-        == [0.1, 0.2]
+    assert EconomicSettings(band_margin_mps=(0.1, 0.2)).to_dict()["band_margin_mps"] == [0.1, 0.2]
     assert MPCSettings(solver="auto").to_dict()["solver"] == "auto"
     with pytest.raises(ParameterError, match="solver"):
         MPCSettings(solver="snopt")

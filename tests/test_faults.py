@@ -18,12 +18,13 @@ class Recorder(Controller):
 
     name = "recorder"
 
-    def __init__(self, model, raise_at=()):
-        super().__init__(model)
+    def __init__(self, model, road, raise_at=()):
+        super().__init__(model, None)
+        self.road = road
         self.raise_at, self.seen, self.calls = set(raise_at), [], 0
 
     def _build(self):
-        pass  # the road given to setup() is all it needs
+        pass  # the road is all it needs
 
     def _solve(self, x, t_s):
         self.calls += 1
@@ -50,7 +51,7 @@ def setup():
 
 def _run(setup, sched, **kw):
     model, plan, road = setup
-    ctrl = Recorder(model, kw.pop("raise_at", ())).setup(plan, road)
+    ctrl = Recorder(model, road, kw.pop("raise_at", ())).setup()
     return ctrl, run_closed_loop(ctrl, model, plan, road, progress=False, faults=sched, **kw)
 
 

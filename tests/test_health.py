@@ -82,9 +82,9 @@ def _failing_step(self, x, t_s):
 
 
 def test_mpc_whose_every_step_fell_back_exits_1_and_says_failed(tmp_path, capsys, monkeypatch):
-    from sindyc_ev.control import qp_mpc
+    from sindyc_ev.control.qp import osqp_backend
 
-    monkeypatch.setattr(qp_mpc.OSQPMPC, "step", _failing_step)
+    monkeypatch.setattr(osqp_backend.OSQPMPC, "step", _failing_step)
     out = tmp_path / "mpc"
     code = main(["mpc", "--controller", "qp-osqp", "--duration", "60", "--quick", "--no-progress",
                  "--out", str(out)])
@@ -99,9 +99,9 @@ def test_mpc_whose_every_step_fell_back_exits_1_and_says_failed(tmp_path, capsys
 
 
 def test_compare_marks_the_failed_controller_in_its_table(tmp_path, capsys, monkeypatch):
-    from sindyc_ev.control import qp_mpc
+    from sindyc_ev.control.qp import osqp_backend
 
-    monkeypatch.setattr(qp_mpc.OSQPMPC, "step", _failing_step)
+    monkeypatch.setattr(osqp_backend.OSQPMPC, "step", _failing_step)
     out = tmp_path / "cmp"
     code = main(["compare", "--controllers", "qp-osqp,ltv", "--duration", "60", "--quick", "--no-progress",
                  "--out", str(out)])

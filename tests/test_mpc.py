@@ -4,10 +4,14 @@ import numpy as np
 import pytest
 
 from sindyc_ev.closed_loop import run_closed_loop
-from sindyc_ev.control.horizon import MPCSettings, horizon_data
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.control.nmpc import NMPC
-from sindyc_ev.ev.economic import EconomicCost, net_force
-from sindyc_ev.control.qp_mpc import LTVMPC, OSQPMPC, QPMPC, zoh_discretise
+from sindyc_ev.control.qp.assembly import zoh_discretise
+from sindyc_ev.control.qp.cvxpy_backend import QPMPC
+from sindyc_ev.control.qp.ltv import LTVMPC
+from sindyc_ev.control.qp.osqp_backend import OSQPMPC
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings, net_force
+from sindyc_ev.ev.windows import horizon_data
 from sindyc_ev.identification.baselines import LinearModel as _Affine
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model
@@ -42,7 +46,7 @@ def test_settings_validation():
     with pytest.raises(ValueError, match="horizon_steps"):
         MPCSettings(horizon_steps=1)
     with pytest.raises(ValueError, match="track_weight"):
-        MPCSettings(track_weight_wh_per_mps2=-1.0)
+        EconomicSettings(track_weight_wh_per_mps2=-1.0)
 
 
 def test_zoh_discretisation_matches_simulation():
@@ -66,8 +70,8 @@ def test_cvxpy_and_osqp_direct_solve_the_same_qp(setup125):
     model, cycle, plan, road = setup125
     lin = LinearModel(model, np.array([500.0, 10.0, 90.0]), np.array([500.0, 0.0]))
     tight = MPCSettings(tol=1e-8, max_iter=2000)  # compare the formulations, not the tolerances
-    a = QPMPC(lin, tight).setup(plan, road)
-    b = OSQPMPC(lin, tight).setup(plan, road)
+    a = QPMPC(lin, EconomicCost(plan, road), tight).setup()
+    b = OSQPMPC(lin, EconomicCost(plan, road), tight).setup()
     assert a.problem.is_dpp()
     for t in (10.0, 40.0, 90.0):
         x = plan.states[int(t)] + np.array([3.0, 0.4, -0.2])
@@ -82,9 +86,9 @@ def test_qp_and_nmpc_agree_on_a_linear_model(setup125):
     """On an LTI model the NMPC's NLP is a QP: IPOPT and OSQP must find the same optimum."""
     model, cycle, plan, road = setup125
     lin = LinearModel(model, np.array([500.0, 10.0, 90.0]), np.array([500.0, 0.0]))
-    settings = MPCSettings(complementarity_penalty_wh_per_kn2=0.0)
-    nmpc = NMPC(lin, settings, scheme="rk4").setup(plan, road)
-    qp = OSQPMPC(lin, settings).setup(plan, road)
+    settings = EconomicSettings(complementarity_penalty_wh_per_kn2=0.0)
+    nmpc = NMPC(lin, EconomicCost(plan, road, settings), scheme="rk4").setup()
+    qp = OSQPMPC(lin, EconomicCost(plan, road, settings)).setup()
     x = plan.states[30] + np.array([0.0, 0.5, 0.0])
     un, rn = nmpc.step(x, 30.0)
     uq, rq = qp.step(x, 30.0)
@@ -97,7 +101,7 @@ def test_qp_and_nmpc_agree_on_a_linear_model(setup125):
 @pytest.mark.parametrize("cls", [NMPC, LTVMPC, OSQPMPC])
 def test_closed_loop_on_nominal_road(setup125, cls):
     model, cycle, plan, road = setup125
-    ctrl = cls(model).setup(plan, road)
+    ctrl = cls(model, EconomicCost(plan, road)).setup()
     res = run_closed_loop(ctrl, model, plan, road, progress=False)
     m = res.metrics
     assert m["fallback_steps"] == 0
@@ -111,7 +115,7 @@ def test_ltv_and_nmpc_reach_the_same_energy(setup125):
     model, cycle, plan, road = setup125
     e = {}
     for cls in (NMPC, LTVMPC):
-        res = run_closed_loop(cls(model).setup(plan, road), model, plan, road, progress=False)
+        res = run_closed_loop(cls(model, EconomicCost(plan, road)).setup(), model, plan, road, progress=False)
         e[cls.name] = res.metrics["battery_energy_wh"]
     assert e["ltv"] == pytest.approx(e["nmpc"], rel=0.01)
 
@@ -121,7 +125,7 @@ def test_perturbed_road_band_is_respected():
     cycle = load_cycle("ftp75").head(125)
     plan = cycle_plan(model, cycle)
     road = perturbed_road(cycle, seed=4, max_deviation_mps=2.5)
-    ctrl = LTVMPC(model).setup(plan, road)
+    ctrl = LTVMPC(model, EconomicCost(plan, road)).setup()
     res = run_closed_loop(ctrl, model, plan, road, progress=False)
     assert res.metrics["max_band_violation_mps"] <= 0.05
     # the plan itself leaves the perturbed band somewhere: the low level had to deviate from it
@@ -133,7 +137,7 @@ def test_thermal_model_with_cooling_input():
     cycle = load_cycle("ftp75").head(60)
     plan = cycle_plan(model, cycle)
     road = nominal_road(cycle)
-    res = run_closed_loop(NMPC(model).setup(plan, road), model, plan, road, progress=False)
+    res = run_closed_loop(NMPC(model, EconomicCost(plan, road)).setup(), model, plan, road, progress=False)
     assert res.metrics["fallback_steps"] == 0 and res.metrics["max_band_violation_mps"] <= 0.05
     assert res.trajectory.states.shape[1] == 4 and np.all(res.trajectory["p_cool_w"] >= 0)
 
@@ -153,14 +157,14 @@ def test_band_margin_tightens_the_closed_loop(setup125):
     model, cycle, _, road = setup125
     plan = plan_trip(model, cycle).to_trajectory()  # energy-optimal: rides the band's edges
     with pytest.raises(ValueError, match="band_margin_mps"):
-        MPCSettings(band_margin_mps=(0.3,) * 5)
+        LTVMPC(model, EconomicCost(plan, road, EconomicSettings(band_margin_mps=(0.3,) * 5))).setup()
     lo, hi = road.lower_mps, road.upper_mps
     inner = (hi - lo) > 1.0  # where the tightened band stays open
     inner[0] = False  # the initial state is given, not controlled
     clearance = {}
     for margin in (0.0, 0.4):
-        settings = MPCSettings(band_margin_mps=(margin,) * 20)
-        res = run_closed_loop(LTVMPC(model, settings).setup(plan, road), model, plan, road, progress=False)
+        cost = EconomicCost(plan, road, EconomicSettings(band_margin_mps=(margin,) * 20))
+        res = run_closed_loop(LTVMPC(model, cost).setup(), model, plan, road, progress=False)
         v = res.trajectory["v_mps"]
         # a lower edge at v = 0 (stops) is not tightened: only the upper edge counts there
         below = np.where(lo > 0.0, v - lo, np.inf)
@@ -175,9 +179,9 @@ def test_band_margin_tightens_the_closed_loop(setup125):
 def test_state_margins_raise_the_soc_floor():
     model = make_model("thermal")
     cycle = load_cycle("ftp75").head(60)
-    s = MPCSettings(soc_margin_pct=tuple(0.01 * k for k in range(1, 21)), temp_margin_c=(1.0,) * 20)
+    s = EconomicSettings(soc_margin_pct=tuple(0.01 * k for k in range(1, 21)), temp_margin_c=(1.0,) * 20)
     cost = EconomicCost(cycle_plan(model, cycle), nominal_road(cycle), s)
-    cs = cost.bind(model, s)
+    cs = cost.bind(model, MPCSettings())
     assert [model.state_names[i] for i in cs.soft_states] == ["v_mps", "soc_pct", "temp_c"]
     d = cost.data(0.0, model.default_x0(), np.zeros(3))
     lo, hi = d.soft_lower, d.soft_upper  # (H, soft states): band, SOC, T
@@ -188,7 +192,7 @@ def test_state_margins_raise_the_soc_floor():
 
 
 def test_horizon_windows_equal_the_reference(setup125):
-    from sindyc_ev.control.horizon import HorizonWindows
+    from sindyc_ev.ev.windows import HorizonWindows
     model, cycle, plan, road = setup125
     for margin in ((), (0.3,) * 20):
         win = HorizonWindows(plan, road, 20, 1.0, margin)

@@ -31,8 +31,9 @@ from sindyc_ev.closed_loop import (
 from sindyc_ev.closed_loop import _time_grid as loop_time_grid
 from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import Reference, TrackingCost
-from sindyc_ev.control.horizon import MPCSettings
-from sindyc_ev.control.qp_mpc import OSQPMPC, QPLayout, discrete_affine, zoh_discretise
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.control.qp.assembly import QPLayout, discrete_affine, zoh_discretise
+from sindyc_ev.control.qp.osqp_backend import OSQPMPC
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import (
     DataError,
@@ -94,7 +95,7 @@ class FakeController(Controller):
     name = "fake"
 
     def __init__(self, model, policy, dt=1.0, fail_steps=(), raise_steps=(), sleep_s=0.0):
-        super().__init__(model)
+        super().__init__(model, None)
         self.policy, self.dt = policy, dt
         self.fail_steps, self.raise_steps, self.sleep_s = set(fail_steps), set(raise_steps), sleep_s
         self.calls = []
@@ -1109,6 +1110,7 @@ def test_unreachable_soft_limits_are_screened_and_reachable_ones_kept():
 def test_screening_leaves_the_qp_solution_unchanged():
     """The EV's qp-osqp step with and without screening gives the same input (tight tolerance)."""
     from sindyc_ev.ev.cycles import load_cycle
+    from sindyc_ev.ev.economic import EconomicCost
     from sindyc_ev.ev.experiments import make_road, plan_trip
 
     plant = make_model("general")
@@ -1118,7 +1120,7 @@ def test_screening_leaves_the_qp_solution_unchanged():
     ss = MPCSettings(tol=1e-10)
     inputs = []
     for screen in (True, False):
-        ctrl = OSQPMPC(plant, None, ss).setup(plan, road)  # linearised at the plan's mean
+        ctrl = OSQPMPC(plant, EconomicCost(plan, road), ss).setup()  # linearised at the plan's mean
         if not screen:
             ctrl._reach_maps = None
         x = plan.states[10].copy()

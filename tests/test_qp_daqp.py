@@ -6,10 +6,13 @@ import scipy.sparse as sp
 
 from sindyc_ev.closed_loop import run_closed_loop
 from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_response, prediction_matrices
-from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
-from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC
+from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
+from sindyc_ev.control.qp.daqp_backend import DAQPMPC
+from sindyc_ev.control.qp.ltv import LTVMPC
+from sindyc_ev.control.qp.osqp_backend import OSQPMPC
 from sindyc_ev.control.registry import CONTROLLERS, make_controller
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.road import nominal_road
@@ -145,11 +148,12 @@ def test_daqp_and_osqp_give_the_same_step(setup120, kind, model_name):
         plan, road = cycle_plan(model, cycle), nominal_road(cycle)
         lin = LinearModel(model, np.array([500.0, 10.0, 90.0, 25.0]), np.array([500.0, 0.0, 100.0]))
         steps = THERMAL_STEPS
+    cost = EconomicCost(plan, road)
     if kind == "lti":
-        a, b = OSQPMPC(lin, MPCSettings(**TIGHT)), DAQPMPC(lin, MPCSettings(**TIGHT))
+        a, b = OSQPMPC(lin, cost, MPCSettings(**TIGHT)), DAQPMPC(lin, cost, MPCSettings(**TIGHT))
     else:
-        a, b = LTVMPC(model, MPCSettings(**TIGHT)), LTVMPC(model, MPCSettings(**TIGHT, qp_solver="daqp"))
-    a.setup(plan, road), b.setup(plan, road)
+        a, b = LTVMPC(model, cost, MPCSettings(**TIGHT)), LTVMPC(model, cost, MPCSettings(**TIGHT, qp_solver="daqp"))
+    a.setup(), b.setup()
     for t, dx in steps:
         x = plan.states[int(t)] + np.array(dx)
         ua, ra = a.step(x, t)
@@ -168,10 +172,11 @@ def test_daqp_and_osqp_closed_loops_agree(setup120, kind):
     """At OSQP's own (default) tolerance: the same energy within 0.05 %, the same band record."""
     model, cycle, plan, road = setup120
     if kind == "lti":
-        pair = [make_controller(n, _linear(model)) for n in ("qp-osqp", "qp-daqp")]
+        pair = [make_controller(n, _linear(model), EconomicCost(plan, road)) for n in ("qp-osqp", "qp-daqp")]
     else:
-        pair = [make_controller("ltv", model, MPCSettings(qp_solver=s)) for s in ("osqp", "daqp")]
-    m = [run_closed_loop(c.setup(plan, road), model, plan, road, progress=False).metrics for c in pair]
+        pair = [make_controller("ltv", model, EconomicCost(plan, road), MPCSettings(qp_solver=s))
+                for s in ("osqp", "daqp")]
+    m = [run_closed_loop(c.setup(), model, plan, road, progress=False).metrics for c in pair]
     assert m[1]["battery_energy_wh"] == pytest.approx(m[0]["battery_energy_wh"], rel=5e-4)
     assert m[1]["band_violations"] == m[0]["band_violations"] == 0
     assert m[1]["fallback_steps"] == m[0]["fallback_steps"] == 0
@@ -181,7 +186,7 @@ def test_daqp_and_osqp_closed_loops_agree(setup120, kind):
 # -- failures -------------------------------------------------------------------------------------------
 def test_an_iteration_limit_is_a_failed_step_that_falls_back(setup120):
     model, cycle, plan, road = setup120
-    ctrl = DAQPMPC(_linear(model), MPCSettings(max_iter=1)).setup(plan, road)  # 10 DAQP iterations
+    ctrl = DAQPMPC(_linear(model), EconomicCost(plan, road), MPCSettings(max_iter=1)).setup()  # 10 DAQP iterations
     u, rec = ctrl.step(plan.states[0], 0.0)  # a cold start needs more
     assert u is None and not rec.success and rec.status == "iteration limit"
     res = run_closed_loop(ctrl, model, plan, road, progress=False, duration_s=20.0)
@@ -208,8 +213,9 @@ class _Flaky:
 @pytest.mark.parametrize("kind", ["lti", "ltv"])
 def test_an_infeasible_exit_flag_is_never_used(setup120, kind):
     model, cycle, plan, road = setup120
-    ctrl = DAQPMPC(_linear(model)) if kind == "lti" else LTVMPC(model, MPCSettings(qp_solver="daqp"))
-    ctrl.setup(plan, road)
+    cost = EconomicCost(plan, road)
+    ctrl = DAQPMPC(_linear(model), cost) if kind == "lti" else LTVMPC(model, cost, MPCSettings(qp_solver="daqp"))
+    ctrl.setup()
     assert ctrl.step(plan.states[0], 0.0)[1].success
     stub = ctrl.solver.model = _Flaky(ctrl.solver.model)
     u, rec = ctrl.step(plan.states[1], 1.0)
@@ -223,13 +229,23 @@ def test_an_infeasible_exit_flag_is_never_used(setup120, kind):
     assert not np.any(sense & 1) and np.any(sense & 8)  # no active bit; the soft rows stay soft
 
 
+class _Unused(EconomicCost):
+    """A cost for a controller that is never set up."""
+
+    def __init__(self):
+        pass
+
+
+_COST = _Unused()
+
+
 def test_qp_solver_setting_and_registry():
     with pytest.raises(ParameterError, match="qp_solver"):
         MPCSettings(qp_solver="gurobi")
     model = make_model("general")
     for h, backend in ((10, "daqp"), (LTV_AUTO_DAQP_MAX_HORIZON, "daqp"), (LTV_AUTO_DAQP_MAX_HORIZON + 1, "osqp")):
-        assert LTVMPC(model, MPCSettings(horizon_steps=h, qp_solver="auto")).qp_backend() == backend
-    assert LTVMPC(model, MPCSettings(horizon_steps=80, qp_solver="daqp")).qp_backend() == "daqp"
+        assert LTVMPC(model, _COST, MPCSettings(horizon_steps=h, qp_solver="auto")).qp_backend() == backend
+    assert LTVMPC(model, _COST, MPCSettings(horizon_steps=80, qp_solver="daqp")).qp_backend() == "daqp"
     entry = CONTROLLERS.get("qp-daqp")
     assert entry.prediction == "linear" and entry.linear_model and entry.solver == "DAQP"
 
@@ -260,7 +276,7 @@ def test_condensing_function_equals_the_stage_recursion():
 def test_jit_linearisation_gives_the_same_step(setup120):
     model, cycle, plan, road = setup120
     x = plan.states[40] + np.array([3.0, 0.4, -0.2])
-    recs = [LTVMPC(model, MPCSettings(qp_solver="daqp", jit=j)).setup(plan, road).step(x, 40.0)[1]
+    recs = [LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=j)).setup().step(x, 40.0)[1]
             for j in (False, True)]
     np.testing.assert_allclose(recs[1].predicted_inputs, recs[0].predicted_inputs, rtol=1e-9, atol=1e-6)
 
@@ -314,13 +330,13 @@ def test_riccati_applies_only_where_its_factors_exist():
 
 def test_least_distance_and_dense_hessian_paths_give_the_same_step(setup120, monkeypatch):
     """LTV-QP on DAQP: the Riccati least-distance form against DAQP factorising the condensed Hessian itself."""
-    from sindyc_ev.control.qp_mpc import DAQP_LDP_MIN_HORIZON, DAQPBackend
+    from sindyc_ev.control.qp.daqp_backend import DAQP_LDP_MIN_HORIZON, DAQPBackend
 
     model, cycle, plan, road = setup120
     settings = MPCSettings(qp_solver="daqp", horizon_steps=DAQP_LDP_MIN_HORIZON)
-    fast = LTVMPC(model, settings).setup(plan, road)
+    fast = LTVMPC(model, EconomicCost(plan, road), settings).setup()
     monkeypatch.setattr(DAQPBackend, "_ldp_possible", lambda self: False)
-    dense = LTVMPC(model, settings).setup(plan, road)
+    dense = LTVMPC(model, EconomicCost(plan, road), settings).setup()
     assert fast.solver._ldp and not dense.solver._ldp
     for t, dx in STEPS:
         x = plan.states[int(t)] + np.array(dx)

@@ -108,10 +108,10 @@ def test_stops_are_not_tightened(ctx):
     plan = Trajectory(model.name, model.state_names, model.input_names, ctx.plan_time_s, ctx.plan_states,
                       ctx.plan_inputs, {})
     road = nominal_road(load_cycle("ftp75").head(200))
-    ctrl = _controller(ctx, "ltv-robust").setup(plan, road)
+    ctrl = _controller(ctx, "ltv-robust", plan, road).setup()
     x = np.array(ctx.plan_states[0])
     _, _, _, lo, up = ctrl._step_data(x, 0.0)  # the FTP-75 starts with a 20-s stop
-    h, m = ctrl.lay.h, np.array(ctrl.settings.band_margin_mps)
+    h, m = ctrl.lay.h, np.array(ctrl.cost.settings.band_margin_mps)
     ns = ctrl.structure.n_soft  # soft rows: lower rows of every soft state, then upper rows
     assert ctrl.structure.soft_states[0] == model.states.v_mps
     band_lo, band_hi = lo[ctrl.r_soft:ctrl.r_soft + h], up[ctrl.r_soft + ns * h:ctrl.r_soft + ns * h + h]

@@ -67,7 +67,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from sindyc_ev.ev.campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_campaign, write_campaign
-    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.errors import UsageError
     from sindyc_ev.io import check_output, run_folder
 

@@ -14,7 +14,7 @@ __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
     """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
     their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
-    from sindyc_ev.control.horizon import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
+    from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
                    help="QP back end of ltv and ltv-robust: osqp (sparse QP, ADMM; default), daqp (QP condensed "
@@ -73,7 +73,7 @@ def report_failures(command: str, runs) -> int:
 
 def add_solver(p: argparse.ArgumentParser) -> None:
     """``--solver``: the NLP solver of the ``nmpc`` controller (the QP controllers ignore it)."""
-    from sindyc_ev.control.horizon import NMPC_SOLVERS, MPCSettings
+    from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 
     default = MPCSettings.solver
     p.add_argument("--solver", choices=NMPC_SOLVERS, default=default,
@@ -84,7 +84,7 @@ def add_solver(p: argparse.ArgumentParser) -> None:
 
 def scenario_of(args):
     """Check every input, then plan; returns (plant, plan, road, settings, noise)."""
-    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.ev.planner_settings import PlannerSettings
     from sindyc_ev.ev.cycles import load_cycle
     from sindyc_ev.ev.experiments import make_road, plan_trip

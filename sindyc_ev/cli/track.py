@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import TrackingCost
-    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.control.registry import make_controller
     from sindyc_ev.errors import UsageError
     from sindyc_ev.health import HealthCriteria, assess
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
-    ctrl = make_controller(args.controller, model, settings, cost=cost).setup()
+    ctrl = make_controller(args.controller, model, cost, settings).setup()
     res = run_tracking(ctrl, system, x0, progress=show_progress(args))
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,

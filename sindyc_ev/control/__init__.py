@@ -1,12 +1,12 @@
 """Optimal control: costs on named signals, receding-horizon controllers, the full-trip planner.
 
-Layout: :mod:`.costs` (the horizon problem's cost and constraints; tracking),
-:mod:`.economic` (the EV's economic cost), :mod:`.nmpc` (IPOPT), :mod:`.qp_mpc`
-(CVXPY, OSQP, DAQP, LTV), :mod:`.condensed` (the QP condensed onto its inputs),
-:mod:`.registry` (the controllers by name), :mod:`.horizon`
-(MPC settings; the EV's plan and road windows), :mod:`.transcription` (shared by
-NMPC and the planner), :mod:`.planner` (full trip, IPOPT), :mod:`.baseline` (the
-cycle driven exactly), :mod:`.dp_reference` (dynamic-programming optimum).
+Layout: :mod:`.base` (the controller interface), :mod:`.settings` (horizon, step,
+solver), :mod:`.costs` (the horizon problem's cost and constraints; tracking),
+:mod:`.nmpc` (FATROP / IPOPT), :mod:`.qp` (the shared QP and its back ends: CVXPY,
+OSQP, DAQP; LTV), :mod:`.condensed` (the QP condensed onto its inputs),
+:mod:`.registry` (the controllers by name), :mod:`.transcription` (shared by NMPC
+and the EV's planner). The EV's economic cost, planner and windows are in
+:mod:`sindyc_ev.ev`.
 """
 
 # Names resolve on first access (PEP 562): importing the registry or the settings does not
@@ -18,12 +18,16 @@ _SOURCES = {
                          "SolverFailedError", "ComplementarityError"),
     "sindyc_ev.control.base": ("Controller", "StepRecord"),
     "sindyc_ev.control.costs": ("CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost"),
-    "sindyc_ev.ev.economic": ("EconomicCost",),
-    "sindyc_ev.control.horizon": ("MPCSettings",),
+    "sindyc_ev.control.settings": ("MPCSettings",),
     "sindyc_ev.control.nmpc": ("NMPC",),
-    "sindyc_ev.ev.planner": ("Planner", "PlanResult"),
-    "sindyc_ev.control.qp_mpc": ("DAQPMPC", "LTVMPC", "OSQPMPC", "QPMPC"),
+    "sindyc_ev.control.qp.cvxpy_backend": ("QPMPC",),
+    "sindyc_ev.control.qp.osqp_backend": ("OSQPMPC",),
+    "sindyc_ev.control.qp.daqp_backend": ("DAQPMPC",),
+    "sindyc_ev.control.qp.ltv": ("LTVMPC",),
     "sindyc_ev.control.registry": ("CONTROLLERS", "make_controller", "prediction_library"),
+    # EV names kept here for existing imports (resolved lazily, so the toolkit does not import them)
+    "sindyc_ev.ev.economic": ("EconomicCost",),
+    "sindyc_ev.ev.planner": ("Planner", "PlanResult"),
     "sindyc_ev.ev.planner_settings": ("PlannerSettings",),
     "sindyc_ev.control.transcription": ("Transcription", "build_transcription", "defect_function"),
 }

@@ -72,56 +72,59 @@ class Controller(ABC):
     ----------
     model : BaseSystem
         Prediction model.
-    cost : HorizonCost, optional
-        Default: the EV's :class:`~sindyc_ev.ev.economic.EconomicCost` on the plan and
-        road given to :meth:`setup`.
-    settings : MPCSettings, optional
+    cost : HorizonCost or None
+        What to minimise and which limits hold (e.g. :class:`~sindyc_ev.control.costs.TrackingCost`);
+        None only for a controller that needs none (a fixed policy in a test).
+    settings : MPCSettings, default=MPCSettings()
+        Horizon, step and solver settings.
 
     Subclasses implement :meth:`_build` (the problem, once, from :attr:`structure`, the
-    cost's :class:`~sindyc_ev.control.costs.CostStructure`) and :meth:`_solve` (one step).
+    cost's :class:`~sindyc_ev.control.costs.CostStructure`), :meth:`_solve` (one step) and,
+    if they keep warm starts, :meth:`_reset`.
     """
 
     #: Short name used in tables and file names.
     name: str = "controller"
 
-    def __init__(self, model, cost=None, settings=None) -> None:
-        from sindyc_ev.control.horizon import MPCSettings
+    def __init__(self, model, cost, settings=None) -> None:
+        from sindyc_ev.control.costs import HorizonCost
+        from sindyc_ev.control.settings import MPCSettings
 
-        if isinstance(cost, MPCSettings) and settings is None:  # Controller(model, settings)
-            cost, settings = None, cost
+        if cost is not None and not isinstance(cost, HorizonCost):
+            raise ControllerError(f"cost must be a HorizonCost (e.g. TrackingCost), got {type(cost).__name__}")
+        settings = MPCSettings() if settings is None else settings
+        if not isinstance(settings, MPCSettings):
+            raise ControllerError(f"settings must be an MPCSettings, got {type(settings).__name__}")
         self.model = model
         self.cost = cost
-        self.settings = settings or MPCSettings()
-        if not isinstance(self.settings, MPCSettings):
-            raise ControllerError(f"settings must be an MPCSettings, got {type(self.settings).__name__}")
+        self.settings = settings
         self._is_setup = False
         self.state_names = tuple(model.state_names)
         self.input_names = tuple(model.input_names)
 
-    def setup(self, plan=None, road=None) -> "Controller":
-        """Build the horizon problem once.
-
-        Parameters
-        ----------
-        plan : Trajectory-like, optional
-            EV: the high-level plan (``time_s``, ``states``, ``inputs``, ``state_names``);
-            with ``road``, the economic cost is made from them when none was given.
-        road : Road, optional
-            EV: the current road (its band is the constraint).
-        """
-        if self.cost is None and plan is not None and road is not None:
-            from sindyc_ev.ev.economic import EconomicCost
-
-            self.cost = EconomicCost(plan, road, self.settings)
-        elif self.cost is not None and (plan is not None or road is not None):
-            raise ControllerError("this controller has its cost already; call setup() without plan/road")
-        self.plan, self.road = plan, road
+    def setup(self) -> "Controller":
+        """Bind the cost to the model and build the horizon problem, once."""
         self.structure = self.cost.bind(self.model, self.settings) if self.cost is not None else None
-        u0 = self.cost.initial_input() if self.cost is not None else None
-        self._u_prev = np.zeros(self.model.n_inputs) if u0 is None else np.asarray(u0, dtype=float)
+        self._u_prev = self._initial_input()
         self._build()
         self._is_setup = True
         return self
+
+    def _initial_input(self) -> np.ndarray:
+        u0 = self.cost.initial_input() if self.cost is not None else None
+        return np.zeros(self.model.n_inputs) if u0 is None else np.asarray(u0, dtype=float)
+
+    def reset(self) -> "Controller":
+        """Forget the previous steps (warm starts, previous input): the next step is solved as
+        the first one after :meth:`setup` was."""
+        if not self._is_setup:
+            raise ControllerError(f"{type(self).__name__}.reset() called before setup()")
+        self._u_prev = self._initial_input()
+        self._reset()
+        return self
+
+    def _reset(self) -> None:
+        """Clear the subclass's warm-start state (nothing to clear by default)."""
 
     def step(self, measured_state, t_s: float) -> tuple[np.ndarray, StepRecord]:
         """Solve the horizon problem from ``measured_state`` at ``t_s``; return (u, record)."""
@@ -147,8 +150,7 @@ class Controller(ABC):
 
     def _require_cost(self) -> None:
         if self.structure is None:
-            raise ControllerError(f"{type(self).__name__} needs a cost: give one (e.g. TrackingCost) "
-                                  "or call setup(plan, road) for the EV's economic cost")
+            raise ControllerError(f"{type(self).__name__} needs a cost (e.g. TrackingCost, or the EV's EconomicCost)")
 
     @abstractmethod
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:

@@ -1,6 +1,6 @@
 """Condensing the horizon QP onto its inputs, for a dense active-set solver (DAQP).
 
-The sparse QP of :mod:`~sindyc_ev.control.qp_mpc` is over
+The sparse QP of :mod:`~sindyc_ev.control.qp.assembly` is over
 ``z = [x_0 … x_H, u_0 … u_{H−1}, slacks]``; its first rows fix ``x_0`` and the
 dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``. Eliminating the states,
 
@@ -261,7 +261,7 @@ def casadi_condensing(h: int, nx: int, nu: int):
     """Γ and g as one CasADi SX function of the stage blocks and x̃_0 (LTV: condensing per step).
 
     Input 0 is ``M`` of shape (nx + nu + 1, nx·h) with ``M[:, k·nx:(k+1)·nx] = [a_k | b_k | c_k]ᵀ``
-    (the layout of :class:`~sindyc_ev.control.qp_mpc.LTVMPC`'s linearisation), input 1 is x̃_0;
+    (the layout of :class:`~sindyc_ev.control.qp.ltv.LTVMPC`'s linearisation), input 1 is x̃_0;
     output 0 is Γᵀ (h·nu, h·nx) — column-major, i.e. Γ in row-major order — and output 1 is g.
     Evaluated through ``Function.buffer`` on preallocated arrays, its ~H²·nx²·nu instructions
     take 22 µs at H = 20 and 0.3 ms at H = 80 on the project's machine, against 0.14 ms and

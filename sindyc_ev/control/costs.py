@@ -162,7 +162,8 @@ class HorizonCost(ABC):
 
     @abstractmethod
     def bind(self, model, settings) -> CostStructure:
-        """Resolve the cost's names on ``model`` for ``settings.horizon_steps``."""
+        """Resolve the cost's names on ``model`` for the controller's settings (an
+        :class:`~sindyc_ev.control.settings.MPCSettings`: ``horizon_steps``, ``dt_s``)."""
 
     @abstractmethod
     def data(self, t_s: float, x: np.ndarray, u_prev: np.ndarray) -> StepData:
@@ -170,6 +171,15 @@ class HorizonCost(ABC):
 
     def initial_input(self) -> np.ndarray | None:
         """The input assumed before the first step (rate term), None: mid-range / zero."""
+        return None
+
+    def start_time_s(self) -> float:
+        """Time of the first step (the QP controllers set their solver up on its problem)."""
+        return 0.0
+
+    def operating_point(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(x, u)`` at which an LTI controller linearises a nonlinear model; None: the model's
+        default state and the initial input."""
         return None
 
 

@@ -49,7 +49,7 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.control.horizon import NMPC_SOLVERS, MPCSettings
+from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
 
 __all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
@@ -144,9 +144,8 @@ class NMPC(Controller):
     ----------
     model : BaseSystem
         Prediction model: a true system or a SINDyC surrogate (unchanged), a baseline.
-    cost : HorizonCost, optional
-        Cost and constraints; default the EV's economic cost on the plan and road given to
-        :meth:`setup`.
+    cost : HorizonCost
+        Cost and constraints.
     settings : MPCSettings, default=MPCSettings()
         ``settings.solver`` chooses FATROP, IPOPT (the same NLP) or "auto" (FATROP, IPOPT on
         the steps FATROP fails).
@@ -177,7 +176,7 @@ class NMPC(Controller):
 
     name = "nmpc"
 
-    def __init__(self, model, cost=None, settings: MPCSettings | None = None, scheme: str = "midpoint"):
+    def __init__(self, model, cost, settings: MPCSettings | None = None, *, scheme: str = "midpoint"):
         super().__init__(model, cost, settings)
         self.scheme = scheme
 
@@ -190,6 +189,10 @@ class NMPC(Controller):
         if self.auto_reason:
             out["auto_reason"] = str(self.auto_reason)
         return out
+
+    def _reset(self) -> None:
+        self._has_prev = False
+        self._lam_x = self._lam_g = None
 
     # -- build ----------------------------------------------------------------------------------
     def _build(self) -> None:

@@ -42,7 +42,7 @@ def _imported(module: str, cls: str):
     """A factory that imports ``module`` on first use (CasADi, scipy and OSQP load only when a
     controller is built: ``sindyc-ev --help`` and the configuration checks stay fast)."""
 
-    def factory(model, cost=None, settings=None):
+    def factory(model, cost, settings=None):
         import importlib
 
         return getattr(importlib.import_module(f"{__package__}.{module}"), cls)(model, cost, settings)
@@ -51,20 +51,20 @@ def _imported(module: str, cls: str):
     return factory
 
 
-#: ``factory(model, cost=None, settings=None) -> Controller``.
+#: ``factory(model, cost, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
 CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
                 description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the "
                             "steps it fails (--solver)",
                 prediction="true", linear_model=False, robust=False, solver="IPOPT/FATROP")
-CONTROLLERS.add("qp", _imported("qp_mpc", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
+CONTROLLERS.add("qp", _imported("qp.cvxpy_backend", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
-CONTROLLERS.add("qp-osqp", _imported("qp_mpc", "OSQPMPC"), description="the same QP given to OSQP directly",
+CONTROLLERS.add("qp-osqp", _imported("qp.osqp_backend", "OSQPMPC"), description="the same QP given to OSQP directly",
                 prediction="linear", linear_model=True, robust=False, solver="OSQP")
-CONTROLLERS.add("qp-daqp", _imported("qp_mpc", "DAQPMPC"),
+CONTROLLERS.add("qp-daqp", _imported("qp.daqp_backend", "DAQPMPC"),
                 description="the same QP condensed onto the inputs, DAQP (dual active set)",
                 prediction="linear", linear_model=True, robust=False, solver="DAQP")
-CONTROLLERS.add("ltv", _imported("qp_mpc", "LTVMPC"),
+CONTROLLERS.add("ltv", _imported("qp.ltv", "LTVMPC"),
                 description="LTV-QP, real-time iteration on a nonlinear model, OSQP or DAQP (--qp-solver)",
                 prediction="nonlinear", linear_model=False, robust=False, solver="OSQP|DAQP")
 
@@ -77,8 +77,11 @@ def prediction_library(name: str, system) -> str:
     return kind
 
 
-def make_controller(name: str, model, settings=None, cost=None):
-    """A controller by name on the prediction ``model`` (true system or surrogate)."""
+def make_controller(name: str, model, cost, settings=None):
+    """Controller ``name`` on the prediction ``model`` (true system or surrogate), with ``cost``
+    (a :class:`~sindyc_ev.control.costs.HorizonCost`) and ``settings`` (an
+    :class:`~sindyc_ev.control.settings.MPCSettings`), in the order of the controllers' own
+    constructors; call ``setup()`` on it."""
     entry = CONTROLLERS.get(name)
     if entry.linear_model and not getattr(model, "is_linear", False):
         raise ControllerError(f"controller {name!r} needs a linear prediction model; got the nonlinear "

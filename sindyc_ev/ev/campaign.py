@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from sindyc_ev.errors import ParameterError
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.control.registry import CONTROLLERS, controller_names, prediction_library
 from sindyc_ev.errors import UsageError
 from sindyc_ev.faults import FaultRates, FaultSchedule
@@ -194,7 +195,7 @@ class CampaignContext:
         Controller name -> ``"true"`` or a surrogate dictionary
         (:func:`~sindyc_ev.identification.export.surrogate_to_dict`).
     settings : dict
-        Controller name -> :class:`MPCSettings` (``ltv-robust`` carries the margins).
+        Controller name -> :class:`MPCSettings`.
     scenario_settings : ScenarioSettings
     violation_tol_mps : float
     step_budget_s : float or None
@@ -202,6 +203,9 @@ class CampaignContext:
         Return the plant speed per task (for the worst-case plot).
     info : dict
         Provenance (identification, error bound, margins), JSON-ready.
+    economic : dict
+        Controller name -> :class:`~sindyc_ev.ev.economic.EconomicSettings` of its economic cost
+        (``ltv-robust``'s carries the margins).
     system_file : str or None
         ``FILE.py:NAME`` of a user's vehicle model (its parameters must be ``EVParams``: the
         mismatch box perturbs them), None for a registered model.
@@ -225,6 +229,7 @@ class CampaignContext:
     system_file: str | None = None
     health: HealthCriteria = field(default_factory=HealthCriteria)
     stops: str = "creep"
+    economic: dict = field(default_factory=dict)
 
     def make_plant(self, params):
         """The plant with ``params`` (a registered vehicle, or the user's file ``system_file``)."""
@@ -250,8 +255,8 @@ def _load_cycle(ctx: CampaignContext):
 
 def prepare_campaign(controllers, *, model: str = "general", system: str | None = None, cycle: str = "ftp75",
                      duration_s: float | None = None, scenario_settings: ScenarioSettings | None = None,
-                     mpc_settings: MPCSettings | None = None, tube_settings: TubeSettings | None = None,
-                     force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
+                     mpc_settings: MPCSettings | None = None, economic_settings: EconomicSettings | None = None,
+                     tube_settings: TubeSettings | None = None, force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
                      violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
                      keep_traces: bool = True, params=None,
                      health: HealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
@@ -269,7 +274,9 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     duration_s : float, optional
     scenario_settings : ScenarioSettings, optional
     mpc_settings : MPCSettings, optional
-        Settings of every controller (``ltv-robust``: plus the margins).
+        Settings of every controller.
+    economic_settings : EconomicSettings, optional
+        Settings of every controller's economic cost (``ltv-robust``: plus the margins).
     tube_settings : TubeSettings, optional
         Default: ρ = 0.5 and the noise bound 3σ of ``scenario_settings.noise_std``.
     force_envelope_n : float, default=6000.0
@@ -293,6 +300,7 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     names = controller_names(controllers)
     ss = scenario_settings or ScenarioSettings()
     base = mpc_settings or MPCSettings()
+    econ = economic_settings or EconomicSettings()
     if system is not None:
         from sindyc_ev.ev.params import EVParams
         from sindyc_ev.systems import load_system
@@ -325,19 +333,19 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
             surrogates[lib] = fit_surrogate(dataset, lib)
             info.setdefault("identification", {})[lib] = {"wall_s": time.perf_counter() - t0,
                                                           "seed": identification_seed, "quick": quick}
-    predictions, settings = {}, {}
+    predictions, settings, economic = {}, {}, {}
     for n in names:
         spec = prediction_library(n, plant)
         predictions[n] = "true" if spec == "true" else surrogate_to_dict(surrogates[spec])
-        settings[n] = base
+        settings[n], economic[n] = base, econ
         if CONTROLLERS.get(n).robust:
-            settings[n], info["robust"] = tubes_for(surrogates[spec], dataset.trajectories("validation"), base,
-                                                    box=ss.box, noise_std=ss.noise,
+            economic[n], info["robust"] = tubes_for(surrogates[spec], dataset.trajectories("validation"), base,
+                                                    econ, box=ss.box, noise_std=ss.noise,
                                                     force_envelope_n=force_envelope_n, tube_settings=tube_settings)
     return CampaignContext(model, plant.params.to_dict(), cycle, duration_s, np.asarray(traj.time_s),
                            np.asarray(traj.states), np.asarray(traj.inputs), float(plan.battery_energy_wh),
                            predictions, settings, ss, violation_tol_mps, step_budget_s, keep_traces, info,
-                           system, health or HealthCriteria(), stops)
+                           system, health or HealthCriteria(), stops, economic)
 
 
 def scenario_plant(ctx: CampaignContext, scenario: Scenario):
@@ -360,7 +368,8 @@ def scenario_road(ctx: CampaignContext, scenario: Scenario, cycle=None):
                           stops=ctx.stops)
 
 
-def _controller(ctx: CampaignContext, name: str):
+def _controller(ctx: CampaignContext, name: str, plan, road):
+    """Controller ``name`` of the campaign on the economic cost of ``plan`` and ``road``."""
     from sindyc_ev.control.registry import make_controller
     from sindyc_ev.identification.export import surrogate_from_dict
     from sindyc_ev.ev.params import EVParams
@@ -368,7 +377,8 @@ def _controller(ctx: CampaignContext, name: str):
     spec = ctx.predictions[name]
     model = ctx.make_plant(EVParams.from_dict(ctx.params)) if spec == "true" \
         else surrogate_from_dict(spec, source=f"{name} prediction model")
-    return make_controller(name, model, ctx.settings[name])
+    cost = EconomicCost(plan, road, ctx.economic.get(name))
+    return make_controller(name, model, cost, ctx.settings[name])
 
 
 def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
@@ -400,7 +410,7 @@ def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
             x0[sig.temperature] = scenario.temp0_c
         ss = ctx.scenario_settings
         t0 = time.perf_counter()
-        ctrl = _controller(ctx, controller).setup(plan, road)
+        ctrl = _controller(ctx, controller, plan, road).setup()
         setup_s = time.perf_counter() - t0
         dt = ctx.settings[controller].dt_s
         n_steps = int(round((road.time_s[-1] - road.time_s[0]) / dt))
@@ -718,7 +728,8 @@ def write_campaign(result: CampaignResult, out_dir: str | Path, *, plots: bool =
         "model": ctx.model_name, "cycle": ctx.cycle, "duration_s": ctx.duration_s,
         "backend": result.backend, "wall_s": result.wall_s,
         "scenario_settings": asdict(ctx.scenario_settings),
-        "mpc_settings": {c: asdict(s) for c, s in ctx.settings.items()},
+        "mpc_settings": {c: {**asdict(s), **asdict(ctx.economic.get(c) or EconomicSettings())}
+                         for c, s in ctx.settings.items()},
         "plan_energy_wh": ctx.plan_energy_wh, "info": ctx.info, "summary": summ, "rows": table,
         "timing_columns": list(TIMING_COLUMNS)})
     if plots:

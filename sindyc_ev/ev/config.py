@@ -14,7 +14,9 @@ defaults to the value printed by ``sindyc-ev config --default``:
 ``[planner]``
     the high-level IPOPT plan (:class:`sindyc_ev.ev.planner_settings.PlannerSettings`).
 ``[mpc]``
-    the receding-horizon controllers (:class:`sindyc_ev.control.horizon.MPCSettings`).
+    the receding-horizon controllers: horizon, step and solver
+    (:class:`sindyc_ev.control.settings.MPCSettings`), and the weights, limits and margins of
+    their economic cost (:class:`sindyc_ev.ev.economic.EconomicSettings`).
 ``[controllers]``, ``[controllers.prediction]``
     which controllers run and on which prediction model (:class:`ControllersSection`).
 ``[road]``
@@ -61,12 +63,13 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.control.registry import CONTROLLERS
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S as _MIN_PLAN_DURATION_S
 from sindyc_ev.ev.models import EV_DEFAULT_LIBRARY
-from sindyc_ev.errors import ConfigError, DataError, MissingFileError
+from sindyc_ev.errors import ConfigError, DataError, MissingFileError, ParameterError
 from sindyc_ev.health import HealthCriteria
 from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
 from sindyc_ev.identification.libraries import LIBRARIES
@@ -329,7 +332,8 @@ class LimitsSection:
     lift: bool = False
 
 
-# -- sections, in file order: (section name, class, attribute of StudyConfig, sub-attribute)
+# -- sections, in file order: (section name, class, attribute of StudyConfig, sub-attribute); a
+# section of several classes (``[mpc]``) has one row per class, its keys split between them
 _SECTIONS = (
     ("study", StudySection, "study", None),
     ("vehicle", VehicleParams, "params", "vehicle"),
@@ -341,6 +345,7 @@ _SECTIONS = (
     ("identification", IdentificationSection, "identification", None),
     ("planner", PlannerSettings, "planner", None),
     ("mpc", MPCSettings, "mpc", None),
+    ("mpc", EconomicSettings, "economic", None),
     ("controllers", ControllersSection, "controllers", None),
     ("road", RoadSection, "road", None),
     ("health", HealthCriteria, "health", None),
@@ -377,6 +382,9 @@ class StudyConfig:
     identification : IdentificationSection
     planner : PlannerSettings
     mpc : MPCSettings
+        ``[mpc]`` horizon, step and solver keys.
+    economic : EconomicSettings
+        ``[mpc]`` weights, limits and margins of the economic cost.
     controllers : ControllersSection
     road : RoadSection
     health : HealthCriteria
@@ -389,6 +397,7 @@ class StudyConfig:
     identification: IdentificationSection = field(default_factory=IdentificationSection)
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     mpc: MPCSettings = field(default_factory=MPCSettings)
+    economic: EconomicSettings = field(default_factory=EconomicSettings)
     controllers: ControllersSection = field(default_factory=ControllersSection)
     road: RoadSection = field(default_factory=RoadSection)
     health: HealthCriteria = field(default_factory=HealthCriteria)
@@ -405,6 +414,10 @@ class StudyConfig:
                 _fail("controllers.prediction", name,
                       f"predicts with {spec!r}, which [identification] libraries "
                       f"({', '.join(self.identification.libraries)}) does not identify")
+        try:
+            self.economic.check_horizon(self.mpc.horizon_steps)
+        except ParameterError as exc:
+            _fail("mpc", str(exc).split(" ")[0], str(exc))
         if self.mpc.dt_s != self.identification.dt_s:
             _fail("mpc", "dt_s", f"must equal [identification] dt_s = {self.identification.dt_s} "
                   f"(the surrogates' step), got {self.mpc.dt_s}")
@@ -422,7 +435,7 @@ class StudyConfig:
         :data:`MIN_PLAN_DURATION_S`. These are not safety bounds: ``[limits] lift`` does not lift them.
         """
         soc0 = self.study.soc0_pct
-        for section, floor in (("planner", self.planner.min_soc_pct), ("mpc", self.mpc.min_soc_pct)):
+        for section, floor in (("planner", self.planner.min_soc_pct), ("mpc", self.economic.min_soc_pct)):
             if floor >= soc0:
                 _fail(section, "min_soc_pct", f"{floor:g} % is at or above the trip's initial SOC ([study] "
                       f"soc0_pct = {soc0:g} %): the trip would start below the floor and every step would fail; "
@@ -432,7 +445,7 @@ class StudyConfig:
                   f"([study] soc0_pct = {soc0:g} %); raise max_soc_pct or lower soc0_pct")
         if self.study.model != "general":
             temp0 = self.params.thermal.ambient_temp_c
-            for section, obj in (("planner", self.planner), ("mpc", self.mpc)):
+            for section, obj in (("planner", self.planner), ("mpc", self.economic)):
                 if not obj.min_temp_c <= temp0 <= obj.max_temp_c:
                     _fail(section, "min_temp_c", f"with max_temp_c, {obj.min_temp_c:g}..{obj.max_temp_c:g} °C does "
                           f"not contain the initial battery temperature ([thermal] ambient_temp_c = {temp0:g} °C)")
@@ -505,12 +518,13 @@ class StudyConfig:
     # -- TOML
     def to_dict(self) -> dict:
         """``{section: {key: value}}`` as in the TOML file (tuples as lists)."""
-        out = {}
+        out: dict = {}
         for name, _, attr, sub in _SECTIONS:
             obj = getattr(self, attr)
             obj = getattr(obj, sub) if sub else obj
-            out[name] = {f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple)
-                                  else dict(v) if isinstance(v, dict) else v) for f in fields(obj)}
+            out.setdefault(name, {}).update({f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple)
+                                                      else dict(v) if isinstance(v, dict) else v)
+                                             for f in fields(obj)})
         return out
 
     def to_toml(self, comments: bool = True) -> str:
@@ -521,10 +535,11 @@ class StudyConfig:
         lines = ["# sindyc-ev study configuration (`sindyc-ev run --config FILE`).",
                  "# Every key is optional; omitted keys take the values shown here.", ""]
         data = self.to_dict()
-        for name, cls, _, _ in _SECTIONS:
+        for name in data:
             if name == "limits" and self.limits == LimitsSection():
                 continue
-            docs = _param_docs(cls) if comments else {}
+            docs = {k: v for row in _SECTIONS if row[0] == name for k, v in _param_docs(row[1]).items()} \
+                if comments else {}
             if comments:
                 lines.append(f"# -- {_SECTION_TITLES[name]}")
             lines.append(f"[{name}]")
@@ -548,7 +563,7 @@ class StudyConfig:
     @classmethod
     def from_dict(cls, data: dict, source: str = "configuration") -> "StudyConfig":
         """Build from ``{section: {key: value}}``; raises :class:`ConfigError` naming bad keys."""
-        valid = [s[0] for s in _SECTIONS]
+        valid = list(dict.fromkeys(s[0] for s in _SECTIONS))
         for name in data:
             if name not in valid:
                 raise ConfigError(f"{source}: unknown section [{name}]; valid sections: "
@@ -562,7 +577,14 @@ class StudyConfig:
                 raise ConfigError(f"{source}: [{name}] must be a table, got {table!r}")
             base = getattr(default, attr)
             base = getattr(base, sub) if sub else base
-            obj = _build_section(name, section_cls, base, table)
+            shared = [row[1] for row in _SECTIONS if row[0] == name]
+            if len(shared) > 1:  # keep this class's keys; an unknown key is refused by the first class
+                others = {f.name for c in shared if c is not section_cls for f in fields(c)}
+                table = {k: v for k, v in table.items() if k not in others}
+                if section_cls is not shared[0]:
+                    own = {f.name for f in fields(section_cls)}
+                    table = {k: v for k, v in table.items() if k in own}
+            obj = _build_section(name, section_cls, base, table, shared)
             if sub:
                 groups[sub] = obj
             else:
@@ -571,13 +593,14 @@ class StudyConfig:
         return cls(**parts)
 
 
-def _build_section(name: str, cls, default, table: dict):
+def _build_section(name: str, cls, default, table: dict, shared=()):
     known = {f.name: getattr(default, f.name) for f in fields(cls)}
     kwargs = {}
     for key, value in table.items():
         if key not in known:
+            valid = {f.name for c in (shared or (cls,)) for f in fields(c)}
             raise ConfigError(f"unknown key {key!r} in section [{name}]; valid keys: "
-                              f"{', '.join(sorted(known))}")
+                              f"{', '.join(sorted(valid))}")
         kwargs[key] = _coerce(name, key, value, known[key])
     try:
         return cls(**kwargs)

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sindyc_ev.closed_loop import ClosedLoopResult, run_closed_loop
-from sindyc_ev.control.horizon import MPCSettings
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.ev.planner import Planner, PlanResult
 from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_library
 from sindyc_ev.ev.planner_settings import PlannerSettings
@@ -122,13 +123,14 @@ def load_surrogate_for(path, system):
     return sur
 
 
-def _robust_settings(plant, model, settings, seed, quick, noise_std, cache):
-    """Tube margins of a robust controller, from the validation data of the identification dataset."""
+def _robust_settings(plant, model, settings, economic, seed, quick, noise_std, cache):
+    """The economic settings of a robust controller: ``economic`` with tube margins from the
+    validation data of the identification dataset."""
     from sindyc_ev.ev.robust import tubes_for
 
     base = settings or MPCSettings()
     validation = cached_dataset(plant, seed, quick, cache).trajectories("validation")
-    tightened, _ = tubes_for(model, validation, base, noise_std=noise_std)
+    tightened, _ = tubes_for(model, validation, base, economic, noise_std=noise_std)
     return tightened
 
 
@@ -174,11 +176,14 @@ class LowLevelRun:
 
 def run_controllers(names, plant, plan: PlanResult, road: Road, *,
                     predictions: dict[str, str] | None = None, settings: MPCSettings | None = None,
-                    seed: int = 0, quick: bool = False, progress: bool = True,
+                    economic: EconomicSettings | None = None, seed: int = 0, quick: bool = False, progress: bool = True,
                     noise_std: dict | None = None, noise_seed: int = 0,
                     duration_s: float | None = None, cache: dict | None = None,
                     health: HealthCriteria | None = None) -> list[LowLevelRun]:
     """Run each controller in ``names`` in closed loop on ``plant`` along ``road``.
+
+    Each controller has the settings ``settings`` and the economic cost on ``plan`` and ``road``
+    with ``economic`` (a robust controller's with its tube margins added).
 
     Every run's ``metrics["health"]`` is the verdict of :func:`sindyc_ev.health.assess`
     under ``health``; ``energy_vs_plan_pct`` is given only for a healthy run against a plan
@@ -191,10 +196,10 @@ def run_controllers(names, plant, plan: PlanResult, road: Road, *,
         spec = (predictions or {}).get(name) or prediction_library(name, plant)
         model = prediction_model(spec, plant, seed=seed, quick=quick, cache=cache)
         t0 = time.perf_counter()
-        ctrl_settings = settings
+        econ = economic
         if CONTROLLERS.get(name).robust:
-            ctrl_settings = _robust_settings(plant, model, settings, seed, quick, noise_std, cache)
-        ctrl = make_controller(name, model, ctrl_settings).setup(traj, road)
+            econ = _robust_settings(plant, model, settings, economic, seed, quick, noise_std, cache)
+        ctrl = make_controller(name, model, EconomicCost(traj, road, econ), settings).setup()
         setup_s = time.perf_counter() - t0
         res = run_closed_loop(ctrl, plant, traj, road, progress=progress, noise_std=noise_std,
                               noise_seed=noise_seed, duration_s=duration_s, dt_s=ctrl.settings.dt_s)

@@ -22,7 +22,7 @@ def _ev(cls_name: str):
     return factory
 
 
-def _ltv_robust(model, cost=None, settings=None):
+def _ltv_robust(model, cost, settings=None):
     from sindyc_ev.ev.robust import TubeLTVMPC
 
     return TubeLTVMPC(model, cost, settings)

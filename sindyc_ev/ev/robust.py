@@ -13,8 +13,8 @@ Three steps (see ``docs/robustness.md`` for what the result guarantees and what 
    speed feedback ``K`` (Chisci et al. 2001; the rigid tube of Mayne et al. 2005):
    ``e_1 = |A| n̄ + w``, ``e_{k+1} = M e_k + w`` with ``M = max |A + B K|``
    over the validation points, ``n̄`` a bound on the measurement error.
-3. :class:`TubeLTVMPC` (``ltv-robust``) — :class:`~sindyc_ev.control.qp_mpc.LTVMPC`
-   with those margins in :class:`~sindyc_ev.control.horizon.MPCSettings`
+3. :class:`TubeLTVMPC` (``ltv-robust``) — :class:`~sindyc_ev.control.qp.ltv.LTVMPC`
+   with those margins in the economic cost's :class:`~sindyc_ev.ev.economic.EconomicSettings`
    (``band_margin_mps``, ``soc_margin_pct``, ``temp_margin_c``).
 """
 
@@ -28,8 +28,9 @@ import casadi as ca
 import numpy as np
 
 from sindyc_ev.errors import ParameterError
-from sindyc_ev.control.horizon import MPCSettings
-from sindyc_ev.control.qp_mpc import LTVMPC
+from sindyc_ev.control.qp.ltv import LTVMPC
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification.rollout import rk4u
 from sindyc_ev.ev.params import EVParams
@@ -189,7 +190,7 @@ def one_step_error_bound(model, trajectories, *, plant_name: str | None = None,
     max_force_n : float, default=inf
         Only samples with traction and brake forces up to this are used: the bound
         holds on that input envelope, which the tightened controller enforces by
-        using the same value as its ``MPCSettings.max_force_n`` (see
+        using the same value as its ``EconomicSettings.max_force_n`` (see
         :func:`robust_settings`). Mismatch in mass grows with the force, so the
         envelope keeps the bound (and the margins) at the size of the driving regime.
     """
@@ -306,7 +307,7 @@ def tube_margins(bound: ErrorBound, horizon_steps: int, *, model=None, trajector
     -------
     dict
         ``band_margin_mps``, ``soc_margin_pct``, ``temp_margin_c`` (tuples of length H,
-        ready for :class:`MPCSettings`), ``stage_bounds`` (H × n_states list),
+        ready for :class:`EconomicSettings`), ``stage_bounds`` (H × n_states list),
         ``feedback_gain_n_per_mps`` and ``contraction_matrix``.
     """
     s = settings or TubeSettings()
@@ -340,7 +341,7 @@ def tube_margins(bound: ErrorBound, horizon_steps: int, *, model=None, trajector
     return out
 
 
-def robust_settings(base: MPCSettings, margins: dict, bound: ErrorBound | None = None) -> MPCSettings:
+def robust_settings(base: EconomicSettings, margins: dict, bound: ErrorBound | None = None) -> EconomicSettings:
     """``base`` with the margins of :func:`tube_margins`.
 
     With ``bound``, the force limit becomes ``min(base.max_force_n, bound.max_force_n)``: the
@@ -353,10 +354,11 @@ def robust_settings(base: MPCSettings, margins: dict, bound: ErrorBound | None =
                    max_force_n=float(force))
 
 
-def tubes_for(model, validation, base: MPCSettings, *, box: "ParameterBox | None" = None,
-              noise_std: dict | None = None, force_envelope_n: float = 6000.0,
-              tube_settings: "TubeSettings | None" = None) -> tuple[MPCSettings, dict]:
-    """The tightened settings of ``ltv-robust`` for prediction ``model`` from ``validation`` data.
+def tubes_for(model, validation, base: MPCSettings, economic: EconomicSettings | None = None, *,
+              box: "ParameterBox | None" = None, noise_std: dict | None = None, force_envelope_n: float = 6000.0,
+              tube_settings: "TubeSettings | None" = None) -> tuple[EconomicSettings, dict]:
+    """The tightened economic settings of ``ltv-robust`` (``economic`` with the margins) for
+    prediction ``model`` from ``validation`` data, on the horizon and step of ``base``.
 
     The one-step error bound over the parameter ``box`` (default :class:`ParameterBox`) on the
     input envelope ``force_envelope_n``, propagated into per-stage margins with the noise bound
@@ -367,7 +369,7 @@ def tubes_for(model, validation, base: MPCSettings, *, box: "ParameterBox | None
     bound = one_step_error_bound(model, validation, box=box, max_force_n=force_envelope_n, dt_s=base.dt_s)
     margins = tube_margins(bound, base.horizon_steps, model=model, trajectories=validation, settings=tube,
                            dt_s=base.dt_s)
-    settings = robust_settings(base, margins, bound)
+    settings = robust_settings(economic or EconomicSettings(), margins, bound)
     info = {"error_bound": bound.as_dict(), "tube_settings": asdict(tube),
             "margins": {k: margins[k] for k in ("band_margin_mps", "soc_margin_pct", "temp_margin_c",
                                                 "feedback_gain_n_per_mps")},
@@ -376,10 +378,11 @@ def tubes_for(model, validation, base: MPCSettings, *, box: "ParameterBox | None
 
 
 class TubeLTVMPC(LTVMPC):
-    """LTV-MPC with tube margins (``ltv-robust``): :class:`LTVMPC` with the margins in its settings.
+    """LTV-MPC with tube margins (``ltv-robust``): :class:`LTVMPC` on an economic cost whose
+    settings carry the margins (:func:`tubes_for`).
 
     (Where the road band's lower edge is the physical floor ``v = 0`` it is not tightened;
-    :func:`sindyc_ev.control.horizon.horizon_data` applies that rule for every controller.)
+    :func:`sindyc_ev.ev.windows.horizon_data` applies that rule for every controller.)
     """
 
     name = "ltv-robust"

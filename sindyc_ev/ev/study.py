@@ -298,7 +298,7 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps,
                      cfg.planner.stops)
     runs = run_controllers(names, plant, plan, road, predictions=predictions, settings=cfg.mpc,
-                           seed=seed, quick=quick, progress=progress, cache=cache,
+                           economic=cfg.economic, seed=seed, quick=quick, progress=progress, cache=cache,
                            health=getattr(cfg, "health", None))
     if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
         raise RuntimeError("run_controllers identified a surrogate again")

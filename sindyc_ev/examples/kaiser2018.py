@@ -150,7 +150,7 @@ def mpc_run(model, x0, *, duration_s: float = 30.0, horizon_steps: int = lvmod.M
     """The paper's MPC with ``model`` as prediction model on the true system from ``x0``."""
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
-    from sindyc_ev.control.horizon import MPCSettings
+    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.control.registry import CONTROLLERS
 
     lv = lvmod.lotka_volterra()

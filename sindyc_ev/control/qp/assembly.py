@@ -1,0 +1,509 @@
+"""The QP shared by every QP controller: one sparse formulation from the cost's structure.
+
+Decision vector ``z = [x_0 … x_H, u_0 … u_{H−1}, σ_w (2), σ_soft (n_soft × H)]``
+in scaled units (physical = offset + scale × scaled; the cost says which states
+are deviations from their measured values). Every state limit is soft (exact
+L1 penalty), hard bounds are only what the plant enforces (the EV's v ≥ 0) and
+the input bounds, so a step is always feasible. A rule a QP cannot carry (the
+EV's "never accelerate and brake at once") is applied to the input by the
+cost's ``project_input`` and recorded in the step info.
+
+:class:`SparseQPController` builds ``½ zᵀPz + qᵀz, l ≤ Az ≤ u`` once and its vectors every
+step; :class:`SparseQP` is what a back end (:mod:`.backend`) is given of it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import expm
+
+from sindyc_ev.control.base import Controller, StepRecord
+
+__all__ = ["zoh_discretise", "discrete_affine", "QPLayout", "SparseQP", "SparseQPController"]
+
+def zoh_discretise(a, b, c, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of ``xdot = A x + B u + c`` (matrix exponential)."""
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    c = np.asarray(c, dtype=float).reshape(-1, 1)
+    nx, nu = b.shape
+    m = np.zeros((nx + nu + 1, nx + nu + 1))
+    m[:nx, :nx], m[:nx, nx:nx + nu], m[:nx, -1:] = a, b, c
+    e = expm(m * dt_s)
+    return e[:nx, :nx], e[:nx, nx:nx + nu], e[:nx, -1]
+
+
+def discrete_affine(model, x_op, u_op, dt_s: float):
+    """``x[k+1] ≈ A x[k] + B u[k] + c`` of ``model`` at (x_op, u_op): ZOH of its Jacobian
+    linearisation (continuous), or the Jacobians of its step (discrete; exact for a linear map)."""
+    if getattr(model, "kind", "continuous") == "discrete":
+        f = model.casadi_stepper(dt_s)
+        x, u = ca.SX.sym("x", model.n_states), ca.SX.sym("u", model.n_inputs)
+        xn = f(x, u)
+        jac = ca.Function("step_jacobians", [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u), xn])
+        a, b, f0 = (np.array(m, dtype=float) for m in jac(x_op, u_op))
+        return a, b, f0.ravel() - a @ x_op - b @ u_op
+    a, b, c = model.linearize(x_op, u_op)
+    return zoh_discretise(a, b, c, dt_s)
+
+
+def _as_index(idx):
+    """A slice for a contiguous increasing index array (basic indexing: views, no copies), else it."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
+class QPLayout:
+    """Index map of the scaled decision vector (see the module docstring)."""
+
+    def __init__(self, nx: int, nu: int, h: int, n_soft: int, window: bool):
+        self.nx, self.nu, self.h, self.n_soft = nx, nu, h, n_soft
+        self.n_x = nx * (h + 1)
+        self.n_u = nu * h
+        self.i_sig_w = self.n_x + self.n_u
+        self.n_w = 2 if window else 0
+        self.i_sig_s = self.i_sig_w + self.n_w
+        self.n = self.i_sig_s + n_soft * h
+
+    def x(self, k: int, j: int) -> int:
+        return k * self.nx + j
+
+    def u(self, k: int, j: int) -> int:
+        return self.n_x + k * self.nu + j
+
+    def sig(self, n: int, k: int) -> int:
+        """Slack of soft state ``n`` at stage ``k`` (1 … H)."""
+        return self.i_sig_s + n * self.h + (k - 1)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseQP:
+    """What a back end is given of the controllers' sparse QP (see the module docstring).
+
+    Attributes
+    ----------
+    lay : QPLayout
+    P : scipy.sparse.csc_matrix
+        The constant Hessian.
+    q0 : ndarray
+        The constant part of the linear term (the slacks' penalties).
+    rows : dict str -> int
+        First row of each block of ``A``: ``dyn``, ``xbox`` (hard state bounds), ``ubox`` (input
+        box), ``soft`` (soft limits: lower rows then upper rows), ``sig`` (slacks ≥ 0), ``win``
+        (the two window rows), and ``m`` (the number of rows).
+    row_next : ndarray of int
+        Row of the same constraint one stage later (for a shifted dual warm start).
+    hard_states, soft_states : tuple of int
+        States with hard bounds, with soft limits (in the model's order).
+    window_state : int or None
+    window_scale : float
+        QP scale of the window state.
+    window_stage : int
+        Stage of the window rows in the first step's matrix.
+    """
+
+    lay: QPLayout
+    P: sp.csc_matrix
+    q0: np.ndarray
+    rows: dict
+    row_next: np.ndarray
+    hard_states: tuple
+    soft_states: tuple
+    window_state: int | None
+    window_scale: float
+    window_stage: int
+
+
+class SparseQPController(Controller):
+    """Shared formulation; subclasses provide the model matrices (:meth:`_prepare_model`,
+    :meth:`_step_data`) and the back end (:meth:`_setup_solver`, :meth:`_solve`)."""
+
+    def _scales(self):
+        cs = self.structure
+        self.x_scale, self.u_scale = cs.qp_x_scale, cs.qp_u_scale
+        self._offset_mask = cs.qp_x_offset
+        self._a_ratio = self.x_scale[None, :] / self.x_scale[:, None]  # Ã = A ∘ (s_j / s_i)
+        self._b_ratio = self.u_scale[None, :] / self.x_scale[:, None]
+
+    # -- the QP in OSQP form: ½ zᵀPz + qᵀz, l ≤ Az ≤ u -----------------------------------
+    def _build_objective(self) -> None:
+        cs, s, lay = self.structure, self.settings, self.lay
+        h = s.horizon_steps
+        pdiag = np.zeros(lay.n)
+        for k in range(1, h + 1):
+            for i in range(lay.nx):
+                pdiag[lay.x(k, i)] = 2.0 * cs.state_weight[i] * self.x_scale[i] ** 2
+        for k in range(h):
+            for j in range(lay.nu):
+                pdiag[lay.u(k, j)] = 2.0 * cs.input_weight[j] * self.u_scale[j] ** 2
+        pdiag[lay.i_sig_w:lay.i_sig_w + lay.n_w] = 2.0 * cs.window_quad
+        rows, cols, vals = list(range(lay.n)), list(range(lay.n)), list(pdiag)
+        for j in np.flatnonzero(cs.rate_weight > 0):  # Rd Σ (u_k − u_{k−1})², u_0 against u_prev
+            w = 2.0 * cs.rate_weight[j] * self.u_scale[j] ** 2
+            for k in range(h):
+                rows.append(lay.u(k, j)); cols.append(lay.u(k, j)); vals.append(w * (2.0 if k < h - 1 else 1.0))
+                if k:
+                    rows += [lay.u(k, j), lay.u(k - 1, j)]; cols += [lay.u(k - 1, j), lay.u(k, j)]; vals += [-w, -w]
+        self.P = sp.csc_matrix((vals, (rows, cols)), shape=(lay.n, lay.n))
+        self.P.sum_duplicates()
+        self.P.eliminate_zeros()  # explicit zeros would enlarge OSQP's KKT factorisation
+        self.P_is_diagonal = bool(np.all(cs.rate_weight == 0))
+        self.q0 = np.zeros(lay.n)
+        self.q0[lay.i_sig_w:lay.i_sig_w + lay.n_w] = cs.window_weight
+        for n, i in enumerate(cs.soft_states):  # the penalty per physical unit, on σ̃ = σ / scale
+            self.q0[lay.sig(n, 1):lay.sig(n, 1) + h] = cs.soft_weight[n] * self.x_scale[i]
+        self._ix = np.array([[lay.x(k, i) for i in range(lay.nx)] for k in range(1, h + 1)])
+        self._iu = np.array([[lay.u(k, j) for j in range(lay.nu)] for k in range(h)])
+
+    def _build_constraints(self) -> None:
+        cs, s, lay = self.structure, self.settings, self.lay
+        nx, nu, h = lay.nx, lay.nu, s.horizon_steps
+        hard = list(cs.hard_states)
+        rows, cols, vals = [], [], []
+        r = 0
+
+        def add(rr, cc, vv):
+            rows.append(rr); cols.append(cc); vals.append(vv)
+        for j in range(nx):  # x_0 = measured
+            add(r, lay.x(0, j), 1.0); r += 1
+        self.r_dyn = r
+        for k in range(h):
+            for i in range(nx):
+                add(r, lay.x(k + 1, i), 1.0)
+                for j in range(nx):
+                    add(r, lay.x(k, j), 0.0)
+                for j in range(nu):
+                    add(r, lay.u(k, j), 0.0)
+                r += 1
+        self.r_xbox = r
+        for k in range(1, h + 1):  # hard bounds the plant enforces
+            for i in hard:
+                add(r, lay.x(k, i), 1.0); r += 1
+        self.r_ubox = r
+        for k in range(h):
+            for j in range(nu):
+                add(r, lay.u(k, j), 1.0); r += 1
+        self.r_soft = r
+        # x̃ + σ̃ ≥ lower; x̃ − σ̃ ≤ upper, the slack σ̃ in the state's scaled unit (σ = scale · σ̃):
+        # unit coefficients keep OSQP's equilibration (and its iteration count) as without the rows
+        for sign in (1.0, -1.0):
+            for n, i in enumerate(cs.soft_states):
+                for k in range(1, h + 1):
+                    add(r, lay.x(k, i), 1.0); add(r, lay.sig(n, k), sign); r += 1
+        self.r_sig = r
+        for j in range(lay.i_sig_w, lay.n):
+            add(r, j, 1.0); r += 1
+        self.r_win = r
+        self._win_entries = []  # indices (into vals) of the window rows' stage coefficients
+        if cs.window_state is not None:
+            # two rows Σ_k c_k x_k,w ± σ/scale with c = one-hot at the active stage (values updated
+            # when it moves, near the trip's end): 2 rows instead of one pair per stage
+            iw, sw = cs.window_state, self.x_scale[cs.window_state]
+            for sign, slot in ((1.0, 0), (-1.0, 1)):
+                for k in range(1, h + 1):
+                    self._win_entries.append(len(vals))
+                    add(r, lay.x(k, iw), 1.0 if k == h else 0.0)
+                add(r, lay.i_sig_w + slot, sign / sw); r += 1
+        self._win_stage = h
+        self.m = r
+        self._hard = hard
+        self._shift_rows(nx, nu, h, len(hard), cs.n_soft)
+        self._assemble(rows, cols, vals)
+        self._static_vectors()
+
+    def _shift_rows(self, nx, nu, h, n_hard, n_soft) -> None:
+        """Row of the same constraint one stage later (for the shifted dual warm start); the
+        window rows keep their own duals (the active one stays at the horizon end)."""
+        nxt = np.arange(self.m)
+        blocks = [(self.r_dyn, nx, h), (self.r_xbox, n_hard, h), (self.r_ubox, nu, h)]
+        blocks += [(self.r_soft + b * h, 1, h) for b in range(2 * n_soft)]
+        blocks += [(self.r_sig + self.lay.n_w + b * h, 1, h) for b in range(n_soft)]
+        for start, stride, count in blocks:
+            if stride == 0:
+                continue
+            block = np.arange(start, start + stride * count)
+            last = start + stride * (count - 1) + (block - start) % stride
+            nxt[block] = np.minimum(block + stride, last)
+        self._row_next = nxt
+
+    def _assemble(self, rows, cols, vals) -> None:
+        """The constant matrix, and the data positions of every dynamics coefficient."""
+        lay, h = self.lay, self.settings.horizon_steps
+        ids = np.arange(1, len(vals) + 1, dtype=float)
+        a_ids = sp.csc_matrix((ids, (rows, cols)), shape=(self.m, lay.n))
+        a_ids.sort_indices()
+        pos = np.empty(len(vals), dtype=np.int64)
+        pos[a_ids.data.astype(np.int64) - 1] = np.arange(a_ids.nnz)
+        base = sp.csc_matrix((np.asarray(vals), (rows, cols)), shape=(self.m, lay.n))
+        base.sort_indices()
+        self.A0 = base
+        self._win_value_pos = pos[np.asarray(self._win_entries, dtype=np.int64)] if self._win_entries \
+            else np.zeros(0, dtype=np.int64)
+        dyn = []
+        idx = lay.nx  # entries before the dynamics block
+        for _ in range(h):
+            for _ in range(lay.nx):
+                idx += 1  # the identity on x_{k+1}
+                for _ in range(lay.nx + lay.nu):
+                    dyn.append(pos[idx]); idx += 1
+        self._dyn_value_pos = np.asarray(dyn)
+
+    def _static_vectors(self) -> None:
+        cs, h = self.structure, self.settings.horizon_steps
+        self.l0 = np.full(self.m, -np.inf)
+        self.u0 = np.full(self.m, np.inf)
+        self.l0[self.r_ubox:self.r_soft] = np.tile(cs.input_lower / self.u_scale, h)
+        self.u0[self.r_ubox:self.r_soft] = np.tile(cs.input_upper / self.u_scale, h)
+        self.l0[self.r_sig:self.r_win] = 0.0
+        self._next_win_stage = self.settings.horizon_steps
+
+    def _scaled_stage_matrices(self, ad, bd, cd, x_ref):
+        """Scaled (Ã, B̃, c̃) of x_{k+1} = A x_k + B u_k + c in deviations from ``x_ref``.
+
+        With x = x_ref + S x̃ and u = U ũ: x̃_{k+1} = S⁻¹AS x̃_k + S⁻¹BU ũ_k + S⁻¹(A x_ref + c − x_ref).
+        Arrays carry a leading stage axis.
+        """
+        a = ad * self._a_ratio
+        b = bd * self._b_ratio
+        c = (np.einsum("kij,j->ki", ad, x_ref) + cd - x_ref) / self.x_scale
+        return a, b, c
+
+    def _dyn_values(self, a, b) -> np.ndarray:
+        """Values −Ã_k, −B̃_k in the order of the fixed dynamics pattern (the same array every call)."""
+        h, nx, nu = a.shape[0], self.lay.nx, self.lay.nu
+        if getattr(self, "_dyn_buf", None) is None or self._dyn_buf.shape[0] != h:
+            self._dyn_buf = np.empty((h, nx, nx + nu))
+        np.negative(a, out=self._dyn_buf[:, :, :nx])
+        np.negative(b, out=self._dyn_buf[:, :, nx:])
+        return self._dyn_buf.reshape(h * nx * (nx + nu))
+
+    def _ref(self, x):
+        """Offset of the scaled variables: the measured value where the cost asks for deviations."""
+        return x * self._offset_mask
+
+    def _prepare_vectors(self) -> None:
+        """Index arrays of the per-step terms (only the states/inputs that carry one)."""
+        cs, lay = self.structure, self.lay
+        self._qs = np.flatnonzero(cs.state_weight > 0)            # tracked states
+        self._q_ix = self._ix[:, self._qs]
+        self._q_coef = -2.0 * cs.state_weight[self._qs] * self.x_scale[self._qs]
+        k_lin, i_lin = np.nonzero(cs.linear_mask)
+        self._lin_k, self._lin_i = k_lin, i_lin
+        self._lin_pos = self._ix[k_lin, i_lin]
+        self._lin_scale = self.x_scale[i_lin]
+        referenced = np.ones(lay.nu, dtype=bool) if cs.input_referenced is None else cs.input_referenced
+        self._rs = np.flatnonzero((cs.input_weight > 0) & referenced)  # inputs with a reference term
+        self._r_ix = self._iu[:, self._rs]
+        self._r_coef = -2.0 * cs.input_weight[self._rs] * self.u_scale[self._rs]
+        self._rd = np.flatnonzero(cs.rate_weight > 0)
+        self._rd_coef = -2.0 * cs.rate_weight[self._rd] * self.u_scale[self._rd]
+        self._hd = np.array(self._hard, dtype=int)
+        self._si = np.array(cs.soft_states, dtype=int)
+        self._hard_static = not np.any(self._offset_mask[self._hd]) if self._hd.size else True
+        if self._hd.size:
+            self._hard_lo = np.tile(cs.hard_lower[self._hd] / self.x_scale[self._hd], lay.h)
+            self._hard_hi = np.tile(cs.hard_upper[self._hd] / self.x_scale[self._hd], lay.h)
+            if self._hard_static:
+                self.l0[self.r_xbox:self.r_ubox] = self._hard_lo
+                self.u0[self.r_xbox:self.r_ubox] = self._hard_hi
+        self._step_buffers()
+
+    def _step_buffers(self) -> None:
+        """The step's q, l, u and their work arrays, allocated once (filled in place every step)."""
+        h, nx, ns = self.lay.h, self.lay.nx, self.structure.n_soft
+        self._q, self._lo, self._up = self.q0.copy(), self.l0.copy(), self.u0.copy()
+        self._xr, self._x0s = np.empty(nx), np.empty(nx)
+        self._guess, self._guess_xr = np.zeros(self.lay.n), np.empty(nx)  # OSQP's warm start (slacks 0)
+        self._y_guess = np.empty(self.m)
+        self._lo_dyn = self._lo[self.r_dyn:self.r_xbox].reshape(h, nx)  # views into l and u
+        self._up_dyn = self._up[self.r_dyn:self.r_xbox].reshape(h, nx)
+        self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
+        self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
+        self._xs_si = self.x_scale[self._si]
+        self._soft_names = [self.model.state_names[i] for i in self._si]
+        self._q_states = self._q[nx:self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
+        self._qs_index = _as_index(self._qs)
+
+    def _step_vectors(self, x, data, c):
+        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
+        for every stage), written into the same arrays every step (copy what you keep)."""
+        cs, lay = self.structure, self.lay
+        h, nx, ns = lay.h, lay.nx, cs.n_soft
+        xr = np.multiply(x, self._offset_mask, out=self._xr)
+        q = self._q
+        np.copyto(q, self.q0)
+        if self._qs.size:
+            qs = self._qs_index
+            self._q_states[:, qs] = self._q_coef * (data.state_ref[:, qs] - xr[qs])
+        if self._lin_pos.size:
+            q[self._lin_pos] += data.state_linear[self._lin_k, self._lin_i] * self._lin_scale
+        if self._rs.size:
+            q[self._r_ix] += self._r_coef * data.input_ref[:, self._rs]
+        if self._rd.size:
+            q[self._iu[0, self._rd]] += self._rd_coef * data.u_prev[self._rd]
+        lo, up = self._lo, self._up
+        np.copyto(lo, self.l0)
+        np.copyto(up, self.u0)
+        np.subtract(x, xr, out=self._x0s)
+        self._x0s /= self.x_scale
+        lo[:nx] = self._x0s
+        up[:nx] = self._x0s
+        self._lo_dyn[...] = c
+        self._up_dyn[...] = c
+        if self._hd.size and not self._hard_static:
+            shift = np.tile(xr[self._hd] / self.x_scale[self._hd], h)
+            lo[self.r_xbox:self.r_ubox] = self._hard_lo - shift
+            up[self.r_xbox:self.r_ubox] = self._hard_hi - shift
+        if ns:
+            xr_si = xr[self._si]
+            np.subtract(data.soft_lower, xr_si, out=self._lo_soft)
+            self._lo_soft /= self._xs_si
+            np.subtract(data.soft_upper, xr_si, out=self._up_soft)
+            self._up_soft /= self._xs_si
+        if cs.window_state is not None:
+            iw = cs.window_state
+            sc = self.x_scale[iw]
+            lo[self.r_win] = (data.window_lower - xr[iw]) / sc
+            up[self.r_win + 1] = (data.window_upper - xr[iw]) / sc
+            self._next_win_stage = int(data.window_stage)
+        return q, lo, up
+
+    # -- soft limits no input can reach ----------------------------------------------------
+    def _input_box(self):
+        """Midpoint and half-width of the scaled input bounds, or None if a bound is infinite."""
+        cs = self.structure
+        lo, hi = cs.input_lower / self.u_scale, cs.input_upper / self.u_scale
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return None
+        return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+    def _screen_soft_rows(self, reach, lo, up) -> None:
+        """Give a soft-limit row infinite bounds (in place) when no input sequence within the input
+        bounds can bring the state to its limit at that stage: the row is then inactive at every
+        feasible point, so the QP's solution is unchanged, but OSQP no longer iterates on it. The
+        EV's SOC and temperature limits lie far outside a 20-s horizon's reach; as finite rows they
+        cost OSQP's ADMM 40 % more iterations on the LTI QP (measured on FTP-75: 128 → 89 mean).
+        Used for the LTI controllers, whose reachable boxes are precomputed
+        (:meth:`_LTIMixin._lti_reach_maps`); LTV-QP's iterations barely depend on these rows
+        (82 → 80) and a per-step interval propagation costs more than it saves. Written here
+        because OSQP has no presolve for it."""
+        ns = self.structure.n_soft
+        if reach is None or not ns:
+            return
+        cen, rad = reach
+        h = self.lay.h
+        tol = 1e-6
+        lo_rows = lo[self.r_soft:self.r_soft + ns * h]  # views: assigned in place
+        up_rows = up[self.r_soft + ns * h:self.r_sig]
+        reach_lo = (cen - rad)[:, self._si].T.ravel()
+        reach_hi = (cen + rad)[:, self._si].T.ravel()
+        with np.errstate(invalid="ignore"):  # infinite limits compare False: left as they are
+            lo_rows[reach_lo > lo_rows + tol * (1.0 + np.abs(lo_rows))] = -np.inf
+            up_rows[reach_hi < up_rows - tol * (1.0 + np.abs(up_rows))] = np.inf
+
+    def _window_values(self, stage: int) -> np.ndarray:
+        """Coefficients of the two window rows for the active ``stage`` (one-hot, twice)."""
+        c = np.zeros(self.lay.h)
+        c[stage - 1] = 1.0
+        return np.concatenate([c, c])
+
+    def _window_update(self) -> tuple | None:
+        """(values, positions) of the window coefficients if the active stage moved, else None."""
+        if not len(self._win_value_pos) or self._next_win_stage == self._win_stage:
+            return None
+        self._win_stage = self._next_win_stage
+        return self._window_values(self._win_stage), self._win_value_pos
+
+    def _unpack(self, z, x_ref):
+        lay = self.lay
+        xs = x_ref + z[:lay.n_x].reshape(lay.h + 1, lay.nx) * self.x_scale
+        us = z[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu) * self.u_scale
+        return xs, us
+
+    def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
+        """The previous solution shifted by one step, re-expressed around the measured ``x``."""
+        if rec is None or not rec.success:
+            return None
+        lay, g = self.lay, self._guess  # scaled, around the measured x; slacks 0
+        gs = g[:lay.n_x].reshape(lay.h + 1, lay.nx)
+        gu = g[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu)
+        gs[:-1] = rec.predicted_states[1:]
+        gs[-1] = rec.predicted_states[-1]
+        gs[0] = x
+        gs -= np.multiply(x, self._offset_mask, out=self._guess_xr)
+        gs /= self.x_scale
+        gu[:-1] = rec.predicted_inputs[1:]
+        gu[-1] = rec.predicted_inputs[-1]
+        gu /= self.u_scale
+        return g
+
+    def _record(self, t_s, t0, res, x_ref, extra=None):
+        """The step's input and record from the back end's :class:`~.backend.QPResult` (the
+        record's status is the solver's own; success: an accepted status and a finite ``z``)."""
+        cs, lay = self.structure, self.lay
+        success, z = res.ok, res.z
+        if success:
+            states, inputs = self._unpack(z, self._ref(x_ref))
+            u = np.minimum(np.maximum(inputs[0], cs.input_lower), cs.input_upper)
+            projected = False
+            if cs.project_input is not None:
+                u, projected = cs.project_input(u)
+            slack = (z[lay.i_sig_s:].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
+            info = {"slack_max": dict(zip(self._soft_names, slack)),
+                    "window_slack": z[lay.i_sig_w:lay.i_sig_s].tolist(), "input_projected": projected}
+        else:
+            states = np.full((lay.h + 1, lay.nx), np.nan)
+            inputs = np.full((lay.h, lay.nu), np.nan)
+            u, info = None, {}
+        info.update(extra or {})
+        return u, StepRecord(t_s, success, res.solver_status, int(res.iterations), time.perf_counter() - t0,
+                             states, inputs, info=info)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def _build(self) -> None:
+        self._require_cost()
+        cs, s = self.structure, self.settings
+        self._scales()
+        self.lay = QPLayout(self.model.n_states, self.model.n_inputs, s.horizon_steps, cs.n_soft,
+                            cs.window_state is not None)
+        self._build_objective()
+        self._build_constraints()
+        self._prepare_vectors()
+        self._prepare_model()
+        self._last = None
+        x_first, t_first = self._first_point()
+        a, b, q, lo, up = self._step_data(x_first, t_first)
+        amat = self.A0.copy()
+        amat.data[self._dyn_value_pos] = self._dyn_values(a, b)
+        self._win_stage = self._next_win_stage
+        if len(self._win_value_pos):
+            amat.data[self._win_value_pos] = self._window_values(self._win_stage)
+        self._setup_solver(amat, q, lo, up, a, b)
+
+    def sparse_qp(self) -> SparseQP:
+        """The QP as a back end is given it."""
+        cs = self.structure
+        rows = {"dyn": self.r_dyn, "xbox": self.r_xbox, "ubox": self.r_ubox, "soft": self.r_soft,
+                "sig": self.r_sig, "win": self.r_win, "m": self.m}
+        iw = cs.window_state
+        return SparseQP(self.lay, self.P, self.q0, rows, self._row_next, tuple(self._hard), tuple(cs.soft_states),
+                        iw, float(self.x_scale[iw]) if iw is not None else 1.0, self._win_stage)
+
+    def _reset(self) -> None:
+        self._last = None
+        if getattr(self, "solver", None) is not None:
+            self.solver.reset()
+
+    def _first_point(self):
+        """State and time of the first step's QP (OSQP is set up on it)."""
+        data0 = self.cost.data(self._t0(), self.model.default_x0(), self._u_prev)
+        return np.asarray(data0.guess_states[0], float), self._t0()
+
+    def _t0(self) -> float:
+        return float(self.cost.start_time_s())

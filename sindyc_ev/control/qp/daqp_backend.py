@@ -1,0 +1,273 @@
+"""DAQP back end: the sparse QP condensed onto the inputs and solved by DAQP (dual active set)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from sindyc_ev.errors import ControllerError
+from sindyc_ev.control.casadi_eval import BufferedCall
+from sindyc_ev.control.condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
+from sindyc_ev.control.qp.assembly import SparseQPController
+from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVER_ERROR, QPResult
+from sindyc_ev.control.qp.lti import LTIModel
+
+__all__ = ["DAQPBackend", "DAQPMPC", "DAQP_STATUS", "STATUS_MAP", "DAQP_LDP_MIN_HORIZON"]
+
+#: DAQP's exit flags (https://darnstrom.github.io/daqp/parameters): > 0 a solution, < 0 none.
+DAQP_STATUS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
+               -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial working set",
+               -7: "time limit", -8: "unsupported"}
+#: Exit flags whose solution is used (2: optimal with a soft row violated, the exact-penalty case).
+DAQP_ACCEPTED = (1, 2)
+_DAQP_ACTIVE, _DAQP_LOWER, _DAQP_SOFT = 1, 2, 8  # bits of DAQP's constraint ``sense``
+#: Reciprocal quadratic weight ρ of the soft-limit rows. DAQP's soft penalty is w·s + s²/(2ρ); the
+#: sparse QP's limit slacks cost ρ_L1·σ only (ρ = ∞). At 1e8 a violation s adds s/ρ to the marginal
+#: cost w ≥ 1 of the penalty: the solutions agree to the solvers' tolerances (measured against the
+#: exact QP, benchmarks/bench_qp.py), and s = 0 exactly wherever the limit can be kept.
+DAQP_SOFT_RHO = 1e8
+#: DAQP iteration limit per step, per ``MPCSettings.max_iter`` (an active-set iteration adds or
+#: removes one constraint; a cold start at H = 80 takes a few hundred).
+DAQP_ITER_PER_MAX_ITER = 10
+#: LTV: the horizon from which DAQP gets the Riccati least-distance form (:class:`~.condensed.LDPHorizonQP`)
+#: instead of the condensed Hessian, which DAQP factorises itself (O(H³) per step, but fewer Python-level
+#: operations). Measured interleaved on FTP-75 (whole step against today's): 0.39 against 0.42 at H = 10,
+#: 0.43 against 0.44 at H = 20 for the dense Hessian; 0.48 against 0.49 at H = 30, 0.28 against 0.66 at
+#: H = 40 and 1.07 against 1.6 at H = 80 for the least-distance form.
+DAQP_LDP_MIN_HORIZON = 25
+
+#: DAQP's exit flags onto the shared statuses (2 is optimal with a soft row violated: the
+#: exact-penalty case, a solution).
+STATUS_MAP = {1: SOLVED, 2: SOLVED, -1: INFEASIBLE, -2: SOLVER_ERROR, -3: INFEASIBLE, -4: ITERATION_LIMIT,
+              -5: SOLVER_ERROR, -6: SOLVER_ERROR, -7: ITERATION_LIMIT, -8: SOLVER_ERROR}
+
+class DAQPBackend:
+    """The controller's sparse QP condensed onto its inputs and solved by DAQP (dual active set).
+
+    Built from the controller's own sparse formulation — its layout, ``P``, ``q0`` and the rows'
+    bounds of every step — so that both solve the same problem: the input box becomes DAQP's
+    simple bounds; every row on a state (hard bounds, soft limits, the distance window) a dense
+    row of Γ (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`) with its bounds shifted
+    by the free response. A soft limit's pair of rows with their shared slack (x + σ ≥ lo,
+    x − σ ≤ hi, σ ≥ 0 at cost ρ σ) is one DAQP soft row with linear weight ρ on both sides
+    (quadratic weight 1/:data:`DAQP_SOFT_RHO`); the window's two slacks (linear and quadratic
+    cost) one soft row with the same linear and quadratic weights. The slacks of the returned
+    decision vector are the rows' violations, as at the sparse QP's optimum.
+
+    Each solve starts from the previous solve's working set, which DAQP keeps in its workspace
+    (measured on FTP-75: 5 iterations median, against 14 when the working set is shifted by one
+    stage through ``sense`` — presumably as DAQP then factorises it from scratch — and 56 from cold); after
+    a failure the next solve starts from an empty working set.
+
+    Parameters
+    ----------
+    max_iter : int
+        :class:`~sindyc_ev.control.settings.MPCSettings` ``max_iter`` (DAQP's limit is
+        :data:`DAQP_ITER_PER_MAX_ITER` times it).
+    lti : bool
+        Γ and the free-response maps are computed once (:meth:`setup`); otherwise
+        :meth:`solve` takes the stage matrices of each step.
+    stage_blocks : ndarray (H, nx, nx + nu + 1), optional
+        LTV: the array the controller writes ``[Ã_k | B̃_k | c̃_k]`` into at every step. From
+        :data:`DAQP_LDP_MIN_HORIZON` stages on, the QP is given to DAQP in least-distance form
+        (:class:`~sindyc_ev.control.condensed.LDPHorizonQP`: a Riccati recursion on the stage
+        blocks, one CasADi call; DAQP's Hessian is the identity and its input box general rows);
+        below, Γ and g are computed by :func:`~sindyc_ev.control.condensed.casadi_condensing` on
+        bound buffers and DAQP factorises the condensed Hessian (otherwise the numpy stage recursion).
+    """
+
+    name = "daqp"
+
+    def __init__(self, max_iter: int, lti: bool, stage_blocks=None):
+        self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
+        self.model = None
+
+    def _formulate(self, qp) -> None:
+        """DAQP's rows, bounds' sources and soft weights from the sparse QP ``qp``."""
+        self.qp = qp
+        lay, h, rw = qp.lay, qp.lay.h, qp.rows
+        nx, nu = lay.nx, lay.nu
+        pmat = qp.P.tocsr()
+        pd = pmat.diagonal()
+        off = (pmat - sp.diags(pd)).tocsr()
+        if off[:lay.n_x].nnz or off[:, :lay.n_x].nnz or off[lay.i_sig_w:].nnz:
+            raise ControllerError("DAQP back end: the QP's Hessian must be diagonal outside its input block")
+        rows, lo_src, up_src, w_lo, w_up, rho_lo, rho_up, soft = [], [], [], [], [], [], [], []
+        n_u = lay.n_u
+        lo_src += list(range(rw["ubox"], rw["ubox"] + n_u))  # simple bounds: the input box, as U
+        up_src += lo_src
+        w_lo += [0.0] * n_u; w_up += [0.0] * n_u; rho_lo += [0.0] * n_u; rho_up += [0.0] * n_u
+        soft += [False] * n_u
+
+        def add(stage, state, lo_row, up_row, wl=0.0, wu=0.0, rl=0.0, ru=0.0, is_soft=False):
+            rows.append((stage, state)); lo_src.append(lo_row); up_src.append(up_row)
+            w_lo.append(wl); w_up.append(wu); rho_lo.append(rl); rho_up.append(ru); soft.append(is_soft)
+        n_hard = len(qp.hard_states)
+        for k in range(1, h + 1):
+            for j, i in enumerate(qp.hard_states):
+                r = rw["xbox"] + (k - 1) * n_hard + j
+                add(k, i, r, r)
+        ns = len(qp.soft_states)
+        self._sig_pos, soft_rows = [], []
+        for n, i in enumerate(qp.soft_states):
+            for k in range(1, h + 1):
+                wgt = float(qp.q0[lay.sig(n, k)])
+                soft_rows.append(len(rows))
+                add(k, i, rw["soft"] + n * h + k - 1, rw["soft"] + ns * h + n * h + k - 1,
+                    wgt, wgt, DAQP_SOFT_RHO, DAQP_SOFT_RHO, True)
+                self._sig_pos.append(lay.sig(n, k))
+        self._i_win = None
+        if qp.window_state is not None:
+            iw, sw, jw = qp.window_state, qp.window_scale, lay.i_sig_w
+            # σ = sw · s for a violation s of the row in scaled units: w = q0 sw, 1/ρ = P sw²
+            rl, ru = (1.0 / (pd[jw + d] * sw ** 2) if pd[jw + d] > 0 else DAQP_SOFT_RHO for d in (0, 1))
+            self._i_win = len(rows)
+            add(qp.window_stage, iw, rw["win"], rw["win"] + 1,
+                float(qp.q0[jw]) * sw, float(qp.q0[jw + 1]) * sw, rl, ru, True)
+            self._win_scale = float(sw)
+        self._soft_rows = np.asarray(soft_rows, dtype=np.int64)
+        self._sig_pos = np.asarray(self._sig_pos, dtype=np.int64)
+        self._lo_src = np.asarray(lo_src, dtype=np.int64)
+        self._up_src = np.asarray(up_src, dtype=np.int64)
+        self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
+        self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
+        self._weights_xu = (pd[nx:lay.n_x].reshape(h, nx), pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray())
+        self._row_states = rows
+        self.cond = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
+        m = self._lo_src.size
+        self._bl, self._bu = np.empty(m), np.empty(m)
+        self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
+        self._soft_lo_src = self._lo_src[n_u + self._soft_rows]
+        self._soft_up_src = self._up_src[n_u + self._soft_rows]
+        self._z = np.zeros(lay.n)
+        self._cold = True
+        self._condense = None
+        self._ldp = False
+
+    def _ldp_possible(self) -> bool:
+        """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, where
+        the Riccati recursion applies (:func:`~.condensed.riccati_applicable`)."""
+        lay = self.qp.lay
+        return lay.h >= DAQP_LDP_MIN_HORIZON and riccati_applicable(self._weights_xu[1], lay.h, lay.nu)
+
+    # -- per step ------------------------------------------------------------------------
+    def _vectors(self, q, lo, up) -> None:
+        """f, and the bounds of the simple bounds and of the dense rows, from the sparse q, l, u."""
+        lay, n_u = self.qp.lay, self.cond.n_u
+        self.cond.linear_term(q[lay.nx:lay.n_x], q[lay.n_x:lay.i_sig_w])
+        np.take(lo, self._lo_src, out=self._bl)
+        np.take(up, self._up_src, out=self._bu)
+        self.cond.shift_bounds(self._bl[n_u:], self._bu[n_u:])
+
+    def _dynamics(self, lo, a=None, b=None) -> None:
+        cond, lay, r_dyn = self.cond, self.qp.lay, self.qp.rows["dyn"]
+        nx = lay.nx
+        if a is None:
+            cond.set_free_response_lti(lo[:nx], lo[r_dyn:r_dyn + nx])
+        elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
+            cond.update()
+        elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
+            self._condense()
+            cond.from_gamma()
+        else:
+            cond.set_dynamics(a, b)
+            cond.set_free_response(a, lo[r_dyn:self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
+
+    def setup(self, qp, amat, q, lo, up, a, b) -> None:
+        """Γ, the Hessian and DAQP's workspace on the first step's QP (``amat`` is not used: the
+        rows are built from ``qp`` and the stage matrices ``a``, ``b``)."""
+        import daqp
+
+        self._formulate(qp)
+        cond, lay = self.cond, qp.lay
+        cond.set_dynamics(a, b)
+        if self.lti:
+            cond.set_lti(a[0])
+        elif self._stage_blocks is not None and self._ldp_possible():
+            # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
+            self.cond = cond = LDPHorizonQP(lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states,
+                                            self._stage_blocks, lo[:lay.nx])
+            self._ldp = True
+        elif self._stage_blocks is not None:
+            fn = casadi_condensing(lay.h, lay.nx, lay.nu)
+            self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
+        self._dynamics(lo, None if self.lti else a, b)
+        self._vectors(q, lo, up)
+        self.model = daqp.Model()
+        self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter}
+        flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag < 0:
+            raise ControllerError(f"DAQP setup failed: {DAQP_STATUS.get(flag, f'exit flag {flag}')}")
+        self.model.soft_weights(*self._weights)
+
+    def solve(self, q, lo, up, a=None, b=None, window_stage=None):
+        """Solve the step's QP (sparse q, l, u; LTV: its stage matrices a, b; the window's new
+        stage if it moved); ``z`` of the result is the sparse decision vector (None on failure)."""
+        cond = self.cond
+        structural = a is not None
+        self._dynamics(lo, a, b)
+        if window_stage is not None and self._i_win is not None:
+            cond.set_row_state(self._i_win, window_stage, self.qp.window_state)
+            structural = True
+        self._vectors(q, lo, up)
+        data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
+        if structural:  # (the least-distance form's Hessian is the identity throughout)
+            data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
+        if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
+            data["sense"] = self._base_sense.copy()
+        self.model.update(**data)
+        x, _, flag, info = self.model.solve()
+        ok = flag in DAQP_ACCEPTED
+        self._cold = not ok
+        status = DAQP_STATUS.get(flag, f"exit flag {flag}")
+        return QPResult(STATUS_MAP.get(flag, SOLVER_ERROR), status, info["iterations"],
+                        self._decision(x, lo, up) if ok else None)
+
+    def reset(self) -> None:
+        """The next solve starts from an empty working set, as the first one."""
+        self._cold = True
+
+    def _decision(self, u, lo, up) -> np.ndarray:
+        """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
+        z, lay, r_win = self._z, self.qp.lay, self.qp.rows["win"]
+        u, states = self.cond.solution(u)
+        z[:lay.nx] = lo[:lay.nx]
+        z[lay.nx:lay.n_x] = states
+        z[lay.n_x:lay.i_sig_w] = u
+        states = z[lay.nx:lay.n_x]
+        if self._soft_rows.size:
+            xs = states[self._soft_state_pos]
+            viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
+            z[self._sig_pos] = np.maximum(viol, 0.0, out=viol)
+        if self._i_win is not None:
+            xw = float(states[self.cond.row_pos[self._i_win]])
+            z[lay.i_sig_w] = self._win_scale * max(float(lo[r_win]) - xw, 0.0)
+            z[lay.i_sig_w + 1] = self._win_scale * max(xw - float(up[r_win + 1]), 0.0)
+        return z
+
+class DAQPMPC(LTIModel, SparseQPController):
+    """QP-MPC on a linear model, the QP condensed onto the inputs and solved by DAQP.
+
+    The same sparse QP as :class:`OSQPMPC`, condensed once (Γ, Hessian and rows are constant for
+    an LTI model, so DAQP factorises once); per step only the linear term and the bounds change,
+    and DAQP starts from the previous working set shifted by one stage (:class:`DAQPBackend`).
+    """
+
+    name = "qp-daqp"
+    _screen_unreachable = False  # DAQP never adds a row that cannot be active: screening costs only
+
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        self.solver = DAQPBackend(self.settings.max_iter, lti=True)
+        self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
+
+    def _solve(self, x, t_s):
+        t0 = time.perf_counter()
+        _, _, q, lo, up = self._step_data(x, t_s)
+        moved = self._window_update() is not None
+        res = self.solver.solve(q, lo, up, window_stage=self._win_stage if moved else None)
+        u, self._last = self._record(t_s, t0, res, x)
+        return u, self._last
+

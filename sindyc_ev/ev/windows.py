@@ -1,0 +1,138 @@
+"""The plan and road windows of the EV's horizon problem.
+
+At time index k the low-level problem looks H steps ahead: it tracks the high-level
+plan's speed on stages k+1 … k+H, keeps the speed inside the *current road's* band
+there, and aims (softly) at the plan's distance at stage k+H. Past the end of the
+trip the windows repeat the last sample and the distance window applies at the stage
+where the trip ends (``distance_stage``), not at the end of the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["HorizonData", "horizon_data", "HorizonWindows", "margin"]
+
+
+@dataclass(frozen=True)
+class HorizonData:
+    """Numbers of one horizon problem (stages 1 … H).
+
+    Attributes
+    ----------
+    v_plan_mps, lower_mps, upper_mps : ndarray of shape (H,)
+        Plan speed and road band on stages k+1 … k+H.
+    s_target_m : float
+        Plan distance at stage ``distance_stage``; at the trip's last stage, the
+        cycle's distance (the middle of the task's final window).
+    distance_stage : int
+        Stage (1 … H) of the distance window: H, or the last stage of the trip.
+    plan_states : ndarray of shape (H + 1, n_states)
+        Plan states on stages k … k+H (initial guess on the first step).
+    plan_inputs : ndarray of shape (H, n_inputs)
+        Plan inputs on intervals k … k+H−1.
+    """
+
+    v_plan_mps: np.ndarray
+    lower_mps: np.ndarray
+    upper_mps: np.ndarray
+    s_target_m: float
+    distance_stage: int
+    plan_states: np.ndarray
+    plan_inputs: np.ndarray
+
+
+def margin(values: tuple, horizon: int) -> np.ndarray:
+    """Per-stage tightening margins (stages 1 … H); zeros when none are given."""
+    return np.asarray(values, dtype=float) if len(values) else np.zeros(horizon)
+
+
+def _columns(plan, columns):
+    """(position, speed) columns of the plan: given, or the EV models' ``s_m`` and ``v_mps``."""
+    if columns is not None:
+        return columns
+    names = list(plan.state_names)
+    return names.index("s_m"), names.index("v_mps")
+
+
+def horizon_data(plan, road, t_s: float, horizon: int, dt_s: float = 1.0,
+                 band_margin_mps: tuple = (), columns: tuple | None = None) -> HorizonData:
+    """Slice the plan and the road band for the horizon starting at ``t_s``.
+
+    ``band_margin_mps`` (one value per stage, or empty) tightens the band on both sides;
+    where the tightened band would close, it shrinks to its midpoint; a lower edge at
+    v = 0 stays there. This is the
+    reference implementation; controllers use :class:`HorizonWindows`, which gives the
+    same numbers from arrays interpolated once.
+    """
+    t_stage = t_s + dt_s * np.arange(horizon + 1)
+    states, inputs, lower, upper = _interpolate(plan, road, t_stage)
+    return _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s,
+                   band_margin_mps, _columns(plan, columns))
+
+
+def _interpolate(plan, road, t_stage):
+    t_end = plan.time_s[-1]
+    tc = np.minimum(t_stage, t_end)
+    lower = np.interp(tc, road.time_s, road.lower_mps)
+    upper = np.interp(tc, road.time_s, road.upper_mps)
+    states = np.column_stack([np.interp(tc, plan.time_s, plan.states[:, j])
+                              for j in range(plan.states.shape[1])])
+    inputs = np.column_stack([np.interp(tc, plan.time_s, plan.inputs[:, j], right=0.0)
+                              for j in range(plan.inputs.shape[1])])
+    inputs[t_stage >= t_end] = 0.0
+    return states, inputs, lower, upper
+
+
+def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps,
+            columns):
+    t_end = plan.time_s[-1]
+    if len(band_margin_mps):
+        m = np.concatenate([[0.0], np.asarray(band_margin_mps, dtype=float)])
+        mid = 0.5 * (lower + upper)
+        # a lower edge at the physical floor v = 0 (stops) is not tightened: the plant cannot
+        # undershoot it (the model never reverses), and raising it would forbid stopping
+        lower = np.where(lower > 0.0, np.minimum(lower + m, mid), lower)
+        upper = np.maximum(upper - m, mid)
+    stage = int(np.clip(np.floor((t_end - t_s) / dt_s + 1e-9), 1, horizon))
+    i_s, i_v = columns
+    s_target = float(states[stage, i_s])
+    if t_stage[stage] >= t_end - 1e-9 and hasattr(road, "cycle"):
+        # the trip's last stage: aim at the middle of the task's window (the cycle's distance
+        # from the plan's start), not at the plan's end, which an energy-optimal plan puts on
+        # the window's near edge
+        s_target = float(plan.states[0, i_s] + road.cycle.distance_m[-1] - road.cycle.distance_m[0])
+    return HorizonData(states[1:, i_v].copy(), lower[1:], upper[1:], s_target, stage, states,
+                       inputs[:-1])
+
+
+class HorizonWindows:
+    """:func:`horizon_data` from arrays interpolated once onto the controller's time grid.
+
+    Steps at times on the grid ``plan.time_s[0] + k·dt_s`` are sliced; any other time falls
+    back to :func:`horizon_data`.
+    """
+
+    def __init__(self, plan, road, horizon: int, dt_s: float = 1.0, band_margin_mps: tuple = (),
+                 columns: tuple | None = None):
+        self.plan, self.road, self.horizon, self.dt_s = plan, road, horizon, dt_s
+        self.band_margin_mps = band_margin_mps
+        self.columns = _columns(plan, columns)
+        self.t0 = float(plan.time_s[0])
+        n = int(np.ceil((plan.time_s[-1] - self.t0) / dt_s - 1e-9))
+        self.t_grid = self.t0 + dt_s * np.arange(n + horizon + 1)
+        self._arrays = _interpolate(plan, road, self.t_grid)
+
+    def at(self, t_s: float) -> HorizonData:
+        """The horizon data at ``t_s``."""
+        k = (t_s - self.t0) / self.dt_s
+        i = int(round(k))
+        if abs(k - i) > 1e-9 or i < 0 or i + self.horizon >= self.t_grid.size:
+            return horizon_data(self.plan, self.road, t_s, self.horizon, self.dt_s, self.band_margin_mps,
+                                self.columns)
+        sl = slice(i, i + self.horizon + 1)
+        states, inputs, lower, upper = (a[sl] for a in self._arrays)
+        return _finish(self.plan, self.road, t_s, self.t_grid[sl], states, inputs, lower, upper,
+                       self.horizon, self.dt_s, self.band_margin_mps, self.columns)
