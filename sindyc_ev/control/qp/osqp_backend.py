@@ -62,18 +62,22 @@ class OSQPBackend:
                                       "with dt_s <= 0 or non-finite coefficients?); check it with sindyc-ev identify")
         self._row_next = qp.row_next
         self._y_guess = np.empty(qp.rows["m"])
-        self._n = qp.lay.n
+        self._problem = (sp.triu(qp.P, format="csc"), q.copy(), amat.copy(), lo.copy(), up.copy())
+        self._setup_raw()
+
+    def _setup_raw(self) -> None:
         self.raw = osqp.OSQP()
         try:
-            self.raw.setup(sp.triu(qp.P, format="csc"), q, amat, lo, up, **self.settings)
+            self.raw.setup(*self._problem, **self.settings)
         except Exception as exc:  # noqa: BLE001 - osqp raises its own ValueError/OSQPException types
             raise ControllerError(f"{self.owner}: OSQP refused the QP ({type(exc).__name__}: {exc}); the "
                                   "prediction model or the settings give an invalid problem") from exc
 
     def reset(self) -> None:
-        """Forget the previous solution: the next solve starts from zero, as the first one."""
+        """Set OSQP up again on the first step's QP: the next solve is the first one's (OSQP keeps
+        its iterate and adapted step size ρ between solves)."""
         self._y_prev = None
-        self.raw.warm_start(x=np.zeros(self._n), y=np.zeros(self._row_next.size))
+        self._setup_raw()
 
     def solve(self, q, lo, up, ax=None, ax_idx=None, guess=None) -> QPResult:
         """Update the vectors (and the matrix values ``ax`` at ``ax_idx``), warm-start from the
