@@ -123,3 +123,24 @@ def test_run_rejects_bad_config_before_any_work(tmp_path, capsys):
     assert main(["run", "--config", str(bad), "--out", str(out), "--quick"]) == 2
     assert "unknown key 'horizon' in section [mpc]" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_mpc_section_keys_are_the_contract():
+    """``[mpc]`` is read into two dataclasses (the controllers' MPCSettings, the economic cost's
+    EconomicSettings); its keys, those of every user's file, stay the same."""
+    keys = {"horizon_steps", "dt_s", "track_weight_wh_per_mps2", "energy_weight", "force_regularisation_wh_per_kn2s",
+            "cooling_regularisation_wh_per_kw2s", "distance_tolerance_m", "distance_slack_weight_per_m",
+            "band_slack_weight_per_mps", "soc_slack_weight_wh_per_pct", "temp_slack_weight_wh_per_c",
+            "complementarity_penalty_wh_per_kn2", "max_force_n", "max_cooling_w", "min_soc_pct", "min_temp_c",
+            "max_temp_c", "max_speed_mps", "band_margin_mps", "soc_margin_pct", "temp_margin_c", "max_iter", "tol",
+            "qp_solver", "jit", "solver"}
+    assert set(StudyConfig().to_dict()["mpc"]) == keys
+    cfg = loads_config("[mpc]\nhorizon_steps = 3\nmax_force_n = 9000.0\nsoc_margin_pct = [0.1, 0.2, 0.3]\n"
+                       "tol = 1e-7\n")
+    assert (cfg.mpc.horizon_steps, cfg.mpc.tol) == (3, 1e-7)
+    assert cfg.economic.max_force_n == 9000.0 and cfg.economic.soc_margin_pct == (0.1, 0.2, 0.3)
+    with pytest.raises(ConfigError, match=r"\[mpc\] soc_margin_pct: .*3 non-negative numbers"):
+        loads_config("[mpc]\nhorizon_steps = 3\nsoc_margin_pct = [0.1, 0.2]\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'horizon' in section \[mpc\]; valid keys: .*band_margin_mps.*"
+                                          r"horizon_steps"):
+        loads_config("[mpc]\nhorizon = 3\n")

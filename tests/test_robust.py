@@ -83,9 +83,9 @@ def ctx():
 
 
 def test_robust_settings_carry_margins_and_the_force_envelope(ctx):
-    s = ctx.settings["ltv-robust"]
-    assert len(s.band_margin_mps) == s.horizon_steps and s.band_margin_mps[0] > 0
-    assert s.max_force_n == 6000.0 and ctx.settings["ltv"].band_margin_mps == ()
+    s = ctx.economic["ltv-robust"]
+    assert len(s.band_margin_mps) == ctx.settings["ltv-robust"].horizon_steps and s.band_margin_mps[0] > 0
+    assert s.max_force_n == 6000.0 and ctx.economic["ltv"].band_margin_mps == ()
     assert ctx.info["robust"]["error_bound"]["one_step"]["v_mps"] == pytest.approx(s.band_margin_mps[0])
 
 
