@@ -57,7 +57,8 @@ CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
                 description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the "
                             "steps it fails (--solver)",
                 prediction="true", linear_model=False, robust=False, solver="IPOPT/FATROP")
-CONTROLLERS.add("qp", _imported("qp.cvxpy_backend", "QPMPC"), description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
+CONTROLLERS.add("qp", _imported("qp.cvxpy_backend", "QPMPC"),
+                description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
                 prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
 CONTROLLERS.add("qp-osqp", _imported("qp.osqp_backend", "OSQPMPC"), description="the same QP given to OSQP directly",
                 prediction="linear", linear_model=True, robust=False, solver="OSQP")

@@ -256,7 +256,8 @@ def _load_cycle(ctx: CampaignContext):
 def prepare_campaign(controllers, *, model: str = "general", system: str | None = None, cycle: str = "ftp75",
                      duration_s: float | None = None, scenario_settings: ScenarioSettings | None = None,
                      mpc_settings: MPCSettings | None = None, economic_settings: EconomicSettings | None = None,
-                     tube_settings: TubeSettings | None = None, force_envelope_n: float = 6000.0, identification_seed: int = 0, quick: bool = False,
+                     tube_settings: TubeSettings | None = None, force_envelope_n: float = 6000.0,
+                     identification_seed: int = 0, quick: bool = False,
                      violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
                      keep_traces: bool = True, params=None,
                      health: HealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
