@@ -434,13 +434,14 @@ class TimedQPMPC(QPMPC):
                                       "OSQP solve", "unpack_results", "record", "step")}
 
     def _solve(self, x, t_s):
-        cp = self._cp
+        b = self.solver
+        cp = b._cp
         t0 = time.perf_counter()
         _, _, q, lo, up = self._step_data(x, t_s)
         t1 = time.perf_counter()
-        self._set_parameters(q, lo, up)
+        b.set_parameters(q, lo, up, self._next_win_stage)
         t2 = time.perf_counter()
-        opts = self._solver_options()
+        opts = b.options
         data, chain, inv = self.problem.get_problem_data(cp.OSQP, solver_opts=opts)
         t3 = time.perf_counter()
         with warnings.catch_warnings():
@@ -449,7 +450,7 @@ class TimedQPMPC(QPMPC):
             t4 = time.perf_counter()
             self.problem.unpack_results(sol, chain, inv)
         t5 = time.perf_counter()
-        out = self._record(t_s, t0, self._status(), self.problem.solver_stats.num_iters or 0, self._z.value, x)
+        out = self._record(t_s, t0, b.result(), x)
         t6 = time.perf_counter()
         osqp_s = float(sol.info.solve_time)
         for k, v in (("data", t1 - t0), ("parameters", t2 - t1), ("get_problem_data", t3 - t2),

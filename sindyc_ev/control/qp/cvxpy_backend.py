@@ -6,6 +6,7 @@ import time
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 
 from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.qp.assembly import SparseQPController
@@ -14,7 +15,7 @@ from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SO
 from sindyc_ev.control.qp.lti import LTIModel
 from sindyc_ev.control.qp.osqp_backend import osqp_settings
 
-__all__ = ["QPMPC", "STATUS_MAP"]
+__all__ = ["CVXPYBackend", "QPMPC", "STATUS_MAP"]
 
 _CAP = 1e8  # stands in for an infinite bound where CVXPY needs a finite parameter value
 
@@ -26,18 +27,34 @@ STATUS_MAP = {"optimal": SOLVED, "optimal_inaccurate": SOLVED_INACCURATE, "infea
 _OSQP_NAMES = {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}
 
 
-class QPMPC(LTIModel, SparseQPController):
-    """The same QP written in CVXPY with ``Parameter``s (DPP, compiled once), solved by OSQP.
+class CVXPYBackend:
+    """The sparse QP written in CVXPY with ``Parameter``s (DPP, compiled once), solved by OSQP.
 
     Equality rows, finite lower bounds and finite upper bounds of the shared sparse
     formulation become three vector constraints whose right-hand sides are
     parameters, and the linear cost is a parameter; CVXPY canonicalises the
     problem once and warm-starts OSQP between steps.
+
+    Parameters
+    ----------
+    tol : float
+    max_iter : int
+        :class:`~sindyc_ev.control.settings.MPCSettings` values (OSQP's settings,
+        :func:`~.osqp_backend.osqp_settings`, with ten times the iterations).
     """
 
-    name = "qp"
+    name = "cvxpy"
 
-    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+    def __init__(self, tol: float, max_iter: int):
+        # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard steps
+        # OSQP needs up to ~10x the iterations there (measured on the Duffing tracking test,
+        # tests/test_user_system.py), and a slower step is better than a fallback.
+        self.options = {k: v for k, v in osqp_settings(tol, max_iter).items() if k != "verbose"}
+        self.options["max_iter"] = 10 * self.options["max_iter"]
+        self._warm = True
+
+    def setup(self, qp, amat, q, lo, up, a=None, b=None) -> None:
+        """The DPP problem of ``qp``, its row pattern from the first step's bounds ``lo``, ``up``."""
         import cvxpy as cp
 
         amat = amat.tocsr()
@@ -46,17 +63,18 @@ class QPMPC(LTIModel, SparseQPController):
         # finite later); the two window rows have parameter coefficients (their active stage
         # moves near the end of the trip). CVXPY parameters must be finite: infinite bounds
         # are capped.
-        cs, lay = self.structure, self.lay
-        self._eq = np.arange(self.r_xbox)
-        ineq = np.arange(self.r_xbox, self.r_win)
-        soft_rows = np.arange(self.r_soft, self.r_sig)
+        lay, rows = qp.lay, qp.rows
+        self._h, self._r_win = lay.h, rows["win"]
+        self._eq = np.arange(rows["xbox"])
+        ineq = np.arange(rows["xbox"], rows["win"])
+        soft_rows = np.arange(rows["soft"], rows["sig"])
         half = len(soft_rows) // 2
         self._lo_rows = np.union1d(ineq[np.isfinite(lo[ineq])], soft_rows[:half])
         self._hi_rows = np.union1d(ineq[np.isfinite(up[ineq])], soft_rows[half:])
         # One parameter vector holds the step's numbers, read through named slices: CVXPY
         # validates every parameter's value on assignment (about 0.07 ms each), so one vector
         # instead of seven parameters cuts 12 % of the step (measured, H = 20, FTP-75).
-        win = cs.window_state is not None
+        win = qp.window_state is not None
         sizes = {"q": lay.n, "b_eq": self._eq.size, "lower": self._lo_rows.size, "upper": self._hi_rows.size}
         if win:
             sizes.update(window_stage=lay.h, window_lower=1, window_upper=1)
@@ -66,14 +84,14 @@ class QPMPC(LTIModel, SparseQPController):
         self.p_data = cp.Parameter(self._values.size, name="step_data")
         par = {name: self.p_data[sl] for name, sl in self._slices.items()}
         z = cp.Variable(lay.n, name="z")
-        if self.P_is_diagonal:
-            obj = 0.5 * cp.sum(cp.multiply(self.P.diagonal(), cp.square(z))) + par["q"] @ z
+        if sp.triu(qp.P, 1).nnz == 0:
+            obj = 0.5 * cp.sum(cp.multiply(qp.P.diagonal(), cp.square(z))) + par["q"] @ z
         else:
-            obj = 0.5 * cp.quad_form(z, cp.psd_wrap(self.P)) + par["q"] @ z
+            obj = 0.5 * cp.quad_form(z, cp.psd_wrap(qp.P)) + par["q"] @ z
         cons = [amat[self._eq] @ z == par["b_eq"], amat[self._lo_rows] @ z >= par["lower"],
                 amat[self._hi_rows] @ z <= par["upper"]]
         if win:
-            iw, sw, h = cs.window_state, self.x_scale[cs.window_state], lay.h
+            iw, sw, h = qp.window_state, qp.window_scale, lay.h
             xw = z[[lay.x(k, iw) for k in range(1, h + 1)]]
             cons += [par["window_stage"] @ xw + z[lay.i_sig_w] / sw >= par["window_lower"][0],
                      par["window_stage"] @ xw - z[lay.i_sig_w + 1] / sw <= par["window_upper"][0]]
@@ -82,7 +100,7 @@ class QPMPC(LTIModel, SparseQPController):
             raise ControllerError("the QP-MPC problem is not DPP; it would be recompiled every step")
         self._z, self._cp = z, cp
 
-    def _set_parameters(self, q, lo, up) -> None:
+    def set_parameters(self, q, lo, up, window_stage: int) -> None:
         """The step's numbers, written into the preallocated vector, as the parameter's value."""
         v, sl = self._values, self._slices
         v[sl["q"]] = q
@@ -90,41 +108,52 @@ class QPMPC(LTIModel, SparseQPController):
         np.clip(lo[self._lo_rows], -_CAP, _CAP, out=v[sl["lower"]])
         np.clip(up[self._hi_rows], -_CAP, _CAP, out=v[sl["upper"]])
         if "window_stage" in sl:
-            v[sl["window_stage"]] = self._window_values(self._next_win_stage)[:self.lay.h]
-            v[sl["window_lower"]] = np.clip(lo[self.r_win], -_CAP, _CAP)
-            v[sl["window_upper"]] = np.clip(up[self.r_win + 1], -_CAP, _CAP)
+            stage = v[sl["window_stage"]]
+            stage[:] = 0.0
+            stage[window_stage - 1] = 1.0
+            v[sl["window_lower"]] = np.clip(lo[self._r_win], -_CAP, _CAP)
+            v[sl["window_upper"]] = np.clip(up[self._r_win + 1], -_CAP, _CAP)
         self.p_data.value = v
 
-    def _solver_options(self) -> dict:
-        # CVXPY's canonical form is not scaled like the direct path's QP; on its rare hard steps
-        # OSQP needs up to ~10x the iterations there (measured on the Duffing tracking test,
-        # tests/test_user_system.py), and a slower step is better than a fallback.
-        opts = {k: v for k, v in osqp_settings(self.settings.tol, self.settings.max_iter).items() if k != "verbose"}
-        opts["max_iter"] = 10 * opts["max_iter"]
-        return opts
-
-    def _reset(self) -> None:
-        super()._reset()
+    def reset(self) -> None:
+        """The next solve starts cold (OSQP set up again by CVXPY), as the first one."""
         self._warm = False
 
-    def _result(self, error: str | None = None) -> QPResult:
-        if error is not None:
-            return QPResult(SOLVER_ERROR, f"solver error: {error}", 0, None)
+    def solve(self, q, lo, up, window_stage: int) -> QPResult:
+        """Solve the step's QP (``window_stage``: the stage of the window rows)."""
+        self.set_parameters(q, lo, up, window_stage)
+        warm, self._warm = self._warm, True
+        try:
+            with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                self.problem.solve(solver=self._cp.OSQP, warm_start=warm, verbose=False, **self.options)
+        except self._cp.error.SolverError as exc:
+            return QPResult(SOLVER_ERROR, f"solver error: {exc}", 0, None)
+        return self.result()
+
+    def result(self) -> QPResult:
+        """The result of the problem's last solve."""
         st = self.problem.status
         iters = self.problem.solver_stats.num_iters or 0
         z = self._z.value if st in _OSQP_NAMES else None
         return QPResult(STATUS_MAP.get(st, SOLVER_ERROR), _OSQP_NAMES.get(st, st), iters, z)
 
+
+class QPMPC(LTIModel, SparseQPController):
+    """QP-MPC on a linear model: the shared sparse QP through CVXPY (:class:`CVXPYBackend`)."""
+
+    name = "qp"
+
+    def _setup_solver(self, amat, q, lo, up, a, b) -> None:
+        self.solver = CVXPYBackend(self.settings.tol, self.settings.max_iter)
+        self.solver.setup(self.sparse_qp(), amat, q, lo, up)
+
+    @property
+    def problem(self):
+        """The CVXPY problem (DPP)."""
+        return self.solver.problem
+
     def _solve(self, x, t_s):
         t0 = time.perf_counter()
         _, _, q, lo, up = self._step_data(x, t_s)
-        self._set_parameters(q, lo, up)
-        warm, self._warm = getattr(self, "_warm", True), True
-        try:
-            with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
-                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                self.problem.solve(solver=self._cp.OSQP, warm_start=warm, verbose=False, **self._solver_options())
-        except self._cp.error.SolverError as exc:
-            return self._record(t_s, t0, self._result(str(exc)), x)
-        return self._record(t_s, t0, self._result(), x)
-
+        return self._record(t_s, t0, self.solver.solve(q, lo, up, self._next_win_stage), x)
