@@ -17,7 +17,7 @@ window's stage (a one-hot parameter): fewer variables and rows, measured as fast
 the NMPC before the stage-wise layout.
 
 The cost and constraints come from a :class:`~sindyc_ev.control.costs.HorizonCost`
-(the EV's economic cost by default, or a tracking cost); an input-rate weight
+(a tracking cost, the EV's economic cost, ...); an input-rate weight
 carries the previous input as a state (``m_{k+1} = u_k``) so that every cost term
 stays inside one stage. The NLP is built a single time in :meth:`NMPC.setup`; each
 :meth:`NMPC.step` only writes numbers into arrays allocated once — the initial

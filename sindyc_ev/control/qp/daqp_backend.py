@@ -43,14 +43,15 @@ DAQP_LDP_MIN_HORIZON = 25
 STATUS_MAP = {1: SOLVED, 2: SOLVED, -1: INFEASIBLE, -2: SOLVER_ERROR, -3: INFEASIBLE, -4: ITERATION_LIMIT,
               -5: SOLVER_ERROR, -6: SOLVER_ERROR, -7: ITERATION_LIMIT, -8: SOLVER_ERROR}
 
-class DAQPBackend:
-    """The controller's sparse QP condensed onto its inputs and solved by DAQP (dual active set).
 
-    Built from the controller's own sparse formulation — its layout, ``P``, ``q0`` and the rows'
-    bounds of every step — so that both solve the same problem: the input box becomes DAQP's
-    simple bounds; every row on a state (hard bounds, soft limits, the distance window) a dense
-    row of Γ (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`) with its bounds shifted
-    by the free response. A soft limit's pair of rows with their shared slack (x + σ ≥ lo,
+class DAQPBackend:
+    """The controllers' sparse QP condensed onto its inputs and solved by DAQP (dual active set).
+
+    Built from the sparse QP (:class:`~.assembly.SparseQP`: its layout, ``P``, ``q0`` and row
+    offsets) and the rows' bounds of every step, so that both solve the same problem: the input
+    box becomes DAQP's simple bounds; every row on a state (hard bounds, soft limits, the distance
+    window) a dense row of Γ (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`) with its
+    bounds shifted by the free response. A soft limit's pair of rows with their shared slack (x + σ ≥ lo,
     x − σ ≤ hi, σ ≥ 0 at cost ρ σ) is one DAQP soft row with linear weight ρ on both sides
     (quadratic weight 1/:data:`DAQP_SOFT_RHO`); the window's two slacks (linear and quadratic
     cost) one soft row with the same linear and quadratic weights. The slacks of the returned

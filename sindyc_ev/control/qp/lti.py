@@ -14,8 +14,9 @@ class LTIModel:
     linearisation at the cost's operating point (or the model's default state) otherwise (the registry's
     :func:`~sindyc_ev.control.registry.make_controller` refuses a nonlinear model for ``qp``)."""
 
-    #: Give out-of-reach soft-limit rows infinite bounds (:meth:`~.assembly.SparseQPController._screen_soft_rows`): an
-    #: ADMM iteration pays for every finite row; an active-set method never adds an inactive one.
+    #: Give out-of-reach soft-limit rows infinite bounds
+    #: (:meth:`~.assembly.SparseQPController._screen_soft_rows`): an ADMM iteration pays for every
+    #: finite row; an active-set method never adds an inactive one.
     _screen_unreachable = True
 
     def _prepare_model(self):
