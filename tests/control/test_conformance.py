@@ -229,3 +229,22 @@ def test_controllers_take_their_arguments_in_one_order():
         make_controller("nmpc", MODEL, cost, {"horizon_steps": H})
     with pytest.raises(ControllerError, match="cost must be a HorizonCost"):
         make_controller("nmpc", MODEL, TIGHT)
+
+
+def test_an_infeasible_qp_is_a_failure_with_the_solvers_status():
+    """Every controller's limits are soft, so its QP is feasible; the back end still maps an
+    infeasible problem (here u ≥ 1 and u ≤ 0) onto a failure."""
+    import scipy.sparse as sp
+
+    from sindyc_ev.control.qp.assembly import QPLayout, SparseQP
+    from sindyc_ev.control.qp.backend import INFEASIBLE
+    from sindyc_ev.control.qp.osqp_backend import OSQPBackend
+
+    lay = QPLayout(1, 1, 1, 0, False)  # z = [x_0, x_1, u_0]
+    amat = sp.csc_matrix(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]))
+    lo, up, q = np.array([1.0, -np.inf]), np.array([np.inf, 0.0]), np.zeros(lay.n)
+    qp = SparseQP(lay, sp.identity(lay.n, format="csc"), q, {"m": 2}, np.arange(2), (), (), None, 1.0, 1)
+    backend = OSQPBackend(1e-6, 100)
+    backend.setup(qp, amat, q, lo, up)
+    res = backend.solve(q, lo, up)
+    assert res.solver_status == "primal infeasible" and res.status == INFEASIBLE and not res.ok
