@@ -26,7 +26,8 @@ import casadi
 import numpy as np
 
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
-from sindyc_ev.control import Planner, PlannerSettings
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.baseline import drive_cycle_exactly
 from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle

@@ -50,8 +50,12 @@ from _before import control_module_at  # benchmarks/_before.py (this script's fo
 from sindyc_ev.closed_loop import accept_step, fallback_input, step_plant
 from sindyc_ev.ev.drive import closed_loop_metrics
 from sindyc_ev.control.base import StepRecord
-from sindyc_ev.control.horizon import MPCSettings
-from sindyc_ev.control.qp_mpc import DAQPMPC, LTVMPC, OSQPMPC, QPMPC
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.control.qp.cvxpy_backend import QPMPC
+from sindyc_ev.control.qp.daqp_backend import DAQPMPC
+from sindyc_ev.control.qp.ltv import LTVMPC
+from sindyc_ev.control.qp.osqp_backend import OSQPMPC
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.experiments import make_road, plan_trip, prediction_model
 from sindyc_ev.simulation import Trajectory
@@ -208,7 +212,11 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
     if only is not None:
         spec = [row for row in spec if row[0] in only]
-    lanes = [Lane(name, cls(model, st).setup(plan, road), plant, plan, road, t) for name, cls, model, st in spec]
+    def build(name, cls, model, st):  # the baseline's controllers take the plan and road in setup()
+        if name.startswith("today"):
+            return cls(model, st).setup(plan, road)
+        return cls(model, EconomicCost(plan, road), st).setup()
+    lanes = [Lane(name, build(name, cls, model, st), plant, plan, road, t) for name, cls, model, st in spec]
     by = {ln.name: ln for ln in lanes}
     for name, floor in (("qp-osqp", OSQPFloor), ("qp-daqp", DAQPFloor), ("ltv osqp", OSQPFloor),
                         ("ltv daqp", DAQPFloor)):
@@ -406,7 +414,8 @@ def accuracy(models, plant, plan, road, n_steps: int) -> dict:
             ("ltv daqp", LTVMPC, phy, {"qp_solver": "daqp"})]
     out = {}
     for label, cls, model, kw in runs:
-        out[label] = accuracy_run(label, cls(model, MPCSettings(**kw)).setup(plan, road), plant, plan, road, t)
+        ctrl = cls(model, EconomicCost(plan, road), MPCSettings(**kw)).setup()
+        out[label] = accuracy_run(label, ctrl, plant, plan, road, t)
         a = out[label]
         print(f"  {label:32s} first input − exact [N]: median {a['first_input_error_n']['median']:.2g}, "
               f"p95 {a['first_input_error_n']['p95']:.2g}, max {a['first_input_error_n']['max']:.2g}; "
@@ -426,13 +435,14 @@ class TimedQPMPC(QPMPC):
                                       "OSQP solve", "unpack_results", "record", "step")}
 
     def _solve(self, x, t_s):
-        cp = self._cp
+        b = self.solver
+        cp = b._cp
         t0 = time.perf_counter()
         _, _, q, lo, up = self._step_data(x, t_s)
         t1 = time.perf_counter()
-        self._set_parameters(q, lo, up)
+        b.set_parameters(q, lo, up, self._next_win_stage)
         t2 = time.perf_counter()
-        opts = self._solver_options()
+        opts = b.options
         data, chain, inv = self.problem.get_problem_data(cp.OSQP, solver_opts=opts)
         t3 = time.perf_counter()
         with warnings.catch_warnings():
@@ -441,7 +451,7 @@ class TimedQPMPC(QPMPC):
             t4 = time.perf_counter()
             self.problem.unpack_results(sol, chain, inv)
         t5 = time.perf_counter()
-        out = self._record(t_s, t0, self._status(), self.problem.solver_stats.num_iters or 0, self._z.value, x)
+        out = self._record(t_s, t0, b.result(), x)
         t6 = time.perf_counter()
         osqp_s = float(sol.info.solve_time)
         for k, v in (("data", t1 - t0), ("parameters", t2 - t1), ("get_problem_data", t3 - t2),
@@ -453,7 +463,7 @@ class TimedQPMPC(QPMPC):
 
 def cvxpy_breakdown(models, plant, plan, road, n_steps: int) -> dict:
     t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
-    lane = Lane("qp (CVXPY, timed)", TimedQPMPC(models[0]).setup(plan, road), plant, plan, road, t)
+    lane = Lane("qp (CVXPY, timed)", TimedQPMPC(models[0], EconomicCost(plan, road)).setup(), plant, plan, road, t)
     for k in range(n_steps):
         lane.step(k)
     parts = {k: float(np.median(v)) * 1e3 for k, v in lane.ctrl.parts.items()}
@@ -479,7 +489,7 @@ def other_cycles(plant, models, names, duration) -> dict:
         road = make_road(cycle, None)
         t = plan.time_s[0] + np.arange(int(round(plan.time_s[-1] - plan.time_s[0])) + 1) * 1.0
         lin, phy = models
-        lanes = [Lane(n, cls(m, s).setup(plan, road), plant, plan, road, t) for n, cls, m, s in (
+        lanes = [Lane(n, cls(m, EconomicCost(plan, road), s).setup(), plant, plan, road, t) for n, cls, m, s in (
             ("qp-osqp", OSQPMPC, lin, MPCSettings()), ("qp-daqp", DAQPMPC, lin, MPCSettings()),
             ("ltv osqp", LTVMPC, phy, MPCSettings()), ("ltv daqp", LTVMPC, phy, MPCSettings(qp_solver="daqp")))]
         run_lockstep(lanes, t.size - 1)

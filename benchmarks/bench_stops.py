@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_identification_noise import _git_commit, _versions  # noqa: E402
 
-from sindyc_ev.control import Planner, PlannerSettings  # noqa: E402
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings  # noqa: E402
 from sindyc_ev.ev.baseline import drive_cycle_exactly  # noqa: E402
 from sindyc_ev.ev.dp_reference import dp_energy_reference  # noqa: E402
 from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle  # noqa: E402

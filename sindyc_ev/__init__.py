@@ -31,7 +31,7 @@ _SOURCES = {
     "sindyc_ev.identification.surrogate": ("Surrogate",),
     "sindyc_ev.identification.export": ("load_surrogate", "save_surrogate"),
     "sindyc_ev.control.costs": ("TrackingCost", "Reference"),
-    "sindyc_ev.control.horizon": ("MPCSettings",),
+    "sindyc_ev.control.settings": ("MPCSettings",),
     "sindyc_ev.control.registry": ("make_controller",),
     "sindyc_ev.closed_loop": ("simulate_closed_loop", "run_tracking", "ClosedLoopResult"),
 }

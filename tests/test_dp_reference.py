@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sindyc_ev.control import Planner, PlannerSettings
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.control.transcription import build_transcription
 from sindyc_ev.ev.cycles import load_cycle

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
-from sindyc_ev.control import Planner, PlannerSettings
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.baseline import drive_cycle_exactly
 from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.ev.cycles import load_cycle

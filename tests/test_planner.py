@@ -9,8 +9,10 @@ import csv
 import numpy as np
 import pytest
 
-from sindyc_ev.control import (ComplementarityError, InfeasibleRequestError, Planner,
-                               PlannerSettings, SolverInfeasibleError, SolverLimitError)
+from sindyc_ev.errors import (ComplementarityError, InfeasibleRequestError, SolverInfeasibleError,
+                              SolverLimitError)
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.baseline import drive_cycle_exactly
 from sindyc_ev.ev.planner import SolverFailedError, _failure_class
 from sindyc_ev.control.transcription import build_transcription

@@ -12,7 +12,7 @@ Examples
 --------
 >>> from sindyc_ev.ev.cycles import load_cycle
 >>> from sindyc_ev.ev.models import make_model
->>> from sindyc_ev.control import Planner
+>>> from sindyc_ev.ev.planner import Planner
 >>> model = make_model("general")
 >>> planner = Planner(model, load_cycle("udds").head(60))
 >>> result = planner.plan(model.default_x0())
