@@ -128,6 +128,11 @@ def public_modules(package: str = "sindyc_ev", path: Path = ROOT / "sindyc_ev",
 # of this list whose parent it is; autosummary's ``:recursive:`` then generates their pages in turn.
 # (Autosummary's own ``modules`` variable holds only the submodules a package names in its ``__all__``.)
 autosummary_context = {"api_modules": public_modules()}
+# autosummary writes the pages into ``docs/api/`` and never removes one: a page left from a module that
+# was renamed or removed would fail the build (its import fails), so the stale ones go first.
+for _stale in (DOCS / "api").glob("*.rst"):
+    if _stale.stem not in autosummary_context["api_modules"]:
+        _stale.unlink(missing_ok=True)
 autodoc_default_options = {"member-order": "bysource"}
 autodoc_typehints = "none"               # numpydoc's Parameters sections say the types
 autoclass_content = "class"
