@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
-__all__ = ["register", "run", "reference_of", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
+__all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
 
 #: A closed loop in which more than this share of the steps fell back is reported as failed (exit 1).
 HEALTHY_FALLBACK_SHARE = 0.5
@@ -59,36 +59,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def reference_of(path):
-    """The ``--reference`` CSV as a :class:`~sindyc_ev.control.costs.Reference`: read by
-    :func:`sindyc_ev.safe_load.read_csv_rows` (missing, a folder, unreadable, oversized: a clear
-    error), ``t_s`` plus one numeric column per referenced signal."""
-    import numpy as np
-
-    from sindyc_ev.control.costs import Reference
-    from sindyc_ev.errors import DataError
-    from sindyc_ev.safe_load import read_csv_rows, snippet
-
-    header, rows, lines = read_csv_rows(path, "reference file")
-    names = [h.strip() for h in header]
-    if "t_s" not in names or not rows:
-        raise DataError(f"{path}: needs a header with t_s and one column per referenced state, and data rows; "
-                        f"found the header {snippet(names)}" + ("" if rows else " and no data rows"))
-    data = np.empty((len(rows), len(names)))
-    for k, row in enumerate(rows):
-        for j, name in enumerate(names):
-            cell = row[j].strip() if j < len(row) else ""
-            try:
-                data[k, j] = float(cell)
-            except ValueError:
-                raise DataError(f"{path}, line {lines[k]}: {snippet(name)} = {snippet(cell)} is not a number") from None
-    t = data[:, names.index("t_s")]
-    try:
-        return Reference(t, {n: data[:, j] for j, n in enumerate(names) if n != "t_s"})
-    except DataError as exc:
-        raise DataError(f"{path}: {exc}") from None
-
-
 def _check_numbers(args) -> None:
     """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0, a share in [0, 1]."""
     from sindyc_ev.errors import UsageError
@@ -121,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sindyc_ev.closed_loop import run_tracking
-    from sindyc_ev.control.costs import TrackingCost
+    from sindyc_ev.control.costs import Reference, TrackingCost
     from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.control.registry import make_controller
     from sindyc_ev.errors import UsageError
@@ -137,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     criteria = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share)
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
-    reference = reference_of(args.reference)
+    reference = Reference.from_csv(args.reference)
     cost = TrackingCost(reference, weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
                         rate_weights=parse_pairs(args.rate_weights, "--rate-weights", "f=0.5"),
                         limits=parse_limits(args.limits))

@@ -30,16 +30,14 @@ distance window).
 
 from __future__ import annotations
 
-import csv
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from sindyc_ev.errors import DataError, MissingFileError, ParameterError
+from sindyc_ev.errors import DataError, ParameterError
 
 __all__ = ["CostStructure", "StepData", "HorizonCost", "Reference", "TrackingCost", "state_limits"]
 
@@ -210,22 +208,34 @@ class Reference:
 
     @classmethod
     def from_csv(cls, path) -> "Reference":
-        """Read ``t_s`` plus one column per referenced signal (by name)."""
-        path = Path(path)
-        if not path.is_file():
-            raise MissingFileError(f"reference file {path} not found")
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or "t_s" not in rows[0]:
-            raise DataError(f"{path}: needs a header with t_s and one column per referenced state")
-        cols = [c for c in rows[0] if c != "t_s"]
+        """Read ``t_s`` plus one numeric column per referenced signal (by name).
+
+        Read by :func:`sindyc_ev.safe_load.read_csv_rows`, the one reader of every CSV of the
+        package (missing, a folder, unreadable, oversized, not UTF-8: a clear error naming the file).
+        """
+        from sindyc_ev.safe_load import read_csv_rows, snippet
+
+        header, rows, lines = read_csv_rows(path, "reference file")
+        names = [h.strip() for h in header]
+        if "t_s" not in names or not rows:
+            raise DataError(f"{path}: needs a header with t_s and one column per referenced state, and data "
+                            f"rows; found the header {snippet(names)}" + ("" if rows else " and no data rows"))
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise DataError(f"{path}: the column(s) {snippet(repeated)} appear more than once in the header; "
+                            "give each referenced signal one column")
+        data = np.empty((len(rows), len(names)))
+        for k, row in enumerate(rows):
+            for j, name in enumerate(names):
+                cell = row[j].strip() if j < len(row) else ""
+                try:
+                    data[k, j] = float(cell)
+                except ValueError:
+                    raise DataError(f"{path}, line {lines[k]}: {snippet(name)} = {snippet(cell)} is not a "
+                                    "number") from None
+        t = data[:, names.index("t_s")]
         try:
-            t = np.array([float(r["t_s"]) for r in rows])
-            values = {c: np.array([float(r[c]) for r in rows]) for c in cols}
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"{path}: a value is not a number ({exc})") from None
-        try:
-            return cls(t, values)
+            return cls(t, {n: data[:, j] for j, n in enumerate(names) if n != "t_s"})
         except DataError as exc:
             raise DataError(f"{path}: {exc}") from None
 
