@@ -91,7 +91,7 @@ _MODELS = SYSTEMS.names("vehicle")
 _SIGNALS = tuple(k for k in SIGNALS.names() if "reference" not in SIGNALS.get(k).tags)
 #: Longest MPC horizon without ``[limits] lift = true``: 500 steps (8 min at 1 s), 25 times the
 #: default of 20. Every step's problem grows with the horizon (variables and constraints ∝ H, a
-#: QP's factorisation faster than that), and a horizon of 10 000 was accepted without a word.
+#: QP's factorisation faster than that).
 MAX_HORIZON_STEPS = 500
 #: Shortest stretch of cycle a study plans (``[study] duration_s`` when not 0, ``quick_duration_s``):
 #: :data:`sindyc_ev.ev.cycles.MIN_PLAN_DURATION_S`, 20 s (``quick_duration_s = 1`` divided by zero).

@@ -31,7 +31,7 @@ __all__ = ["EconomicSettings", "EconomicCost", "net_force", "QP_STATE_SCALES"]
 #: deviations from their measured values: SOC and T move by hundredths of a unit over a
 #: horizon while sitting near 90 % and 25 °C, and s in km would make the distance window's
 #: multipliers 10⁵ (each metre of slack costs 100 Wh) — both stall a first-order solver
-#: such as OSQP (measured: thousands of iterations and 'maximum iterations reached').
+#: such as OSQP (it then stops at its iteration limit).
 QP_STATE_SCALES = {"position": 1.0, "speed": 1.0, "soc": 0.01, "temperature": 0.01}
 _QP_OFFSET_ROLES = ("position", "soc", "temperature")
 _INPUT_SCALE = 1000.0  # forces in kN, cooling in kW
@@ -67,7 +67,7 @@ class EconomicSettings:
         Linear (exact-penalty) weight of the speed-band slack, in Wh per m/s per
         stage, so that the problem is always feasible and the slack is zero
         whenever the hard band is feasible. Larger values change nothing on the
-        plant (measured) but slow OSQP down (×2 iterations at 1000).
+        plant but slow OSQP down (``docs/control.md``).
     soc_slack_weight_wh_per_pct : float, default=1e4
         Exact-penalty weight of the soft SOC limits (SOC ≥ min_soc_pct), in Wh per
         percentage point per stage: above the value of a percentage point of charge

@@ -143,8 +143,8 @@ class PlannerSettings:
     accept_acceptable : bool, default=False
         Treat IPOPT's ``Solved_To_Acceptable_Level`` as success.
     scale_variables : bool, default=True
-        Solve in scaled variables (km, m/s, %, 10 °C, kN, kW); cuts the
-        iteration count about 4× on FTP-75.
+        Solve in scaled variables (km, m/s, %, 10 °C, kN, kW): far fewer IPOPT
+        iterations (``docs/planning.md``).
     mu_strategy : {"adaptive", "monotone"}, default="adaptive"
         IPOPT barrier update.
     """

@@ -16,13 +16,12 @@ bounds) on the relative errors of the calibration vehicles, with standard errors
 Jacobian's covariance ``s²(JᵀJ)⁻¹``, and scored on held-out manufacturers.
 
 Why the driving is written here and not with :func:`~sindyc_ev.ev.baseline.drive_cycle_exactly`:
-that function bisects on CasADi maps (about 1.5 s per test); the fit needs every test's energy
-many times. The speed dynamics do not depend on the powertrain, so the cycle is driven once per
+that function bisects on CasADi maps per test, and the fit needs every test's energy many
+times. The speed dynamics do not depend on the powertrain, so the cycle is driven once per
 vehicle (a vectorised bracketed root find, :func:`scipy.optimize.elementwise.find_root`, of the
 plant's own numpy step), the states at every RK4 sub-step are kept as quadrature nodes, and each
 energy evaluation is the model's own battery power and current functions at the nodes,
-integrated with Simpson's rule: under half a millisecond per test (``benchmarks/bench_epa.py``:
-one test driven in 80 ms against 1.07 s by ``drive_cycle_exactly``).
+integrated with Simpson's rule (timings: ``benchmarks/bench_epa.py``, ``docs/real_vehicles.md``).
 
 Examples
 --------
@@ -241,9 +240,8 @@ class _Fleet:
     called with a parameter view whose mass is the per-node array of the tests' masses: the only
     parameter of the power equations that differs between the vehicles (the road load enters
     through the driven nodes, which do not depend on the powertrain). Same numbers as
-    :func:`predict_test` (``tests/test_epa_calibration.py`` checks it); 75 ms for all 205 tests,
-    1.2× faster than the per-test loop (``benchmarks/bench_epa.py``: the work is numpy on 840 000
-    nodes either way, the loop adds only the per-test parameter objects).
+    :func:`predict_test` (``tests/test_epa_calibration.py`` checks it), without the per-test
+    parameter objects of a loop (``benchmarks/bench_epa.py`` times both).
     """
 
     def __init__(self, tests):
