@@ -241,7 +241,8 @@ def read_csv_rows(path, what: str = "file", *, max_rows: int = MAX_CSV_ROWS, max
 def _collect(reader, path: Path, what: str, max_rows: int, bad) -> tuple[list[str], list[list[str]], list[int]]:
     """Header, non-blank rows and their line numbers from a ``csv.reader``, at most ``max_rows`` rows."""
     header = next(reader, None) or []
-    rows, lines = [], []
+    rows: list[list[str]] = []
+    lines: list[int] = []
     for row in reader:
         if any(cell.strip() for cell in row):
             if len(rows) == max_rows:

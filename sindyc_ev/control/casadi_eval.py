@@ -21,6 +21,8 @@ array([10.,  4.])
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -71,7 +73,7 @@ def casadi_function(name: str, inputs, outputs, jit: bool = False):
         return ca.Function(name, inputs, outputs)
     import tempfile
 
-    opts = {"jit": True, "compiler": "shell", "jit_cleanup": True,
+    opts: dict[str, Any] = {"jit": True, "compiler": "shell", "jit_cleanup": True,
             "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()}}
     try:
         return ca.Function(name, inputs, outputs, opts)

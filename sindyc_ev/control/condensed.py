@@ -44,6 +44,7 @@ array([1., 1.])
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -396,7 +397,8 @@ def casadi_riccati_condensing(h: int, nx: int, nu: int, state_hess, input_hess):
         return ca.DM(q)
 
     p_next = q_stage(h)
-    gains, linvs = [None] * h, [None] * h
+    gains: list[Any] = [None] * h  # CasADi blocks, every stage filled by the backward pass
+    linvs: list[Any] = [None] * h
     for k in range(h - 1, -1, -1):
         pg = p_next @ g_mat[k]
         sig = ca.DM(rb[k, :, k, :]) + g_mat[k].T @ pg

@@ -43,6 +43,7 @@ FATROP cannot take (one that couples two stages) gets IPOPT for every step
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -51,6 +52,9 @@ from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
+
+if TYPE_CHECKING:
+    from sindyc_ev.control.costs import CostStructure, HorizonCost
 
 __all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
            "FATROP_ACCEPTED", "FATROP_FLAGS"]
@@ -98,7 +102,7 @@ def fatrop_status(stats: dict) -> str:
     The flag is ``stats["fatrop"]["return_flag"]``; CasADi's own ``return_status`` is only 0
     (success) or non-zero, used when the flag is missing.
     """
-    code = (stats.get("fatrop") or {}).get("return_flag", stats.get("return_status"))
+    code: Any = (stats.get("fatrop") or {}).get("return_flag", stats.get("return_status"))  # whatever CasADi put
     try:
         code = int(code)
     except (TypeError, ValueError):
@@ -176,6 +180,13 @@ class NMPC(Controller):
 
     name = "nmpc"
 
+    # set by setup(): _build() calls _require_cost(), so a built NMPC has a cost and its structure
+    cost: HorizonCost
+    structure: CostStructure
+    _lam_x: np.ndarray | None  # IPOPT's multipliers of the last accepted step (its warm start)
+    _lam_g: np.ndarray | None
+    _win_stage: int | None
+
     def __init__(self, model, cost, settings: MPCSettings | None = None, *, scheme: str = "midpoint"):
         super().__init__(model, cost, settings)
         self.scheme = scheme
@@ -241,7 +252,7 @@ class NMPC(Controller):
             xk = tr.states[:, k]
             soft = ca.vertcat(*[xk[int(i)] for i in cs.soft_states]) if ns else ca.SX(0, 1)
             rows = [soft + sig_s[k], soft - sig_s[k]]
-            if sig_w[k].shape[0]:
+            if sig_w[k].shape[0] and cs.window_state is not None:  # a window slack: has_w
                 xw = (ca.dot(p_win, tr.states[int(cs.window_state), 1:].T) if self._onehot_window
                       else xk[int(cs.window_state)])
                 rows += [xw + sig_w[k], xw - sig_w[k]]
@@ -365,7 +376,7 @@ class NMPC(Controller):
             self._ubw[self._imem[0]] = m0
         self._lbg[self._g_lo] = data.soft_lower
         self._ubg[self._g_hi] = data.soft_upper
-        if self._g_wlo is not None:
+        if self._g_wlo is not None and self._g_whi is not None:  # both, or neither (has_w)
             k = int(data.window_stage) - 1
             j = 0 if self._onehot_window else k  # the rows of the window
             if self._win_stage is not None and self._win_stage != k and not self._onehot_window:
@@ -406,7 +417,7 @@ class NMPC(Controller):
 
     def _window_slack(self, w, data) -> list:
         """``[below, above]``: how far the window's stage misses the window (its slack, by side)."""
-        if self._win_stage is None:
+        if self._win_stage is None or self.structure.window_state is None:  # (set only with a window)
             return []
         k = self._win_stage
         xw = w[self.nlp.ix[k + 1, int(self.structure.window_state)]] * self.tr.x_scale[int(self.structure.window_state)]
@@ -417,6 +428,8 @@ class NMPC(Controller):
         """One solve from the arrays in place: (solution, stats, call wall time)."""
         t0 = time.perf_counter()
         if warm and self._primary == "ipopt":
+            # warm: the previous step was accepted and IPOPT's multipliers kept
+            assert self._lam_x is not None and self._lam_g is not None
             sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
         elif warm:
             sol = self.solver(**self._args)

@@ -88,6 +88,8 @@ def make_controller(name: str, model, cost, settings=None):
         raise ControllerError(f"controller {name!r} needs a linear prediction model; got the nonlinear "
                               f"{getattr(model, 'name', type(model).__name__)!r} model "
                               "(use --prediction linear, or the ltv controller)")
+    if entry.factory is None:  # Registry.add allows entries without one; every controller has one
+        raise ControllerError(f"controller {name!r} has no factory")
     return entry.factory(model, cost, settings)
 
 

@@ -182,9 +182,11 @@ class Transcription:
 
     def defect_values(self, states, inputs) -> np.ndarray:
         """Defects in physical units, shape (N, n_x), for numeric trajectories."""
-        if self.defect_fn is None:  # a transcription made by hand: built on first use
-            object.__setattr__(self, "defect_fn", ca.Function("defects", [self.w], [self.defects]))
-        d = np.asarray(self.defect_fn(self.pack(states, inputs))).reshape(self.n_intervals, self.n_states)
+        fn = self.defect_fn
+        if fn is None:  # a transcription made by hand: built on first use
+            fn = ca.Function("defects", [self.w], [self.defects])
+            object.__setattr__(self, "defect_fn", fn)
+        d = np.asarray(fn(self.pack(states, inputs))).reshape(self.n_intervals, self.n_states)
         return d * self.x_scale
 
 
@@ -483,9 +485,11 @@ def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: s
     for k in range(n):
         xk, uk = x[k] * dx, u[k] * du
         if lifted:  # x_{k+1} − ξ_k, and d(x_k, ξ_k, u_k) = 0 in scaled units
+            assert d is not None  # (lifted: an implicit scheme, F is None)
             g_x = x[k + 1] - xi[k]
             defect.append(d(xk, xi[k] * dx, uk) * inv_x)
         elif F is None:  # the defect itself links the stages
+            assert d is not None  # (built when F is None)
             g_x = d(xk, x[k + 1] * dx, uk) * inv_x
             defect.append(ca.SX(0, 1))
         else:  # x_{k+1} − F(x_k, u_k)/scale: the unit coefficient on x_{k+1}, exactly

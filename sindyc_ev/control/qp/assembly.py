@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -23,6 +24,9 @@ import scipy.sparse as sp
 from scipy.linalg import expm
 
 from sindyc_ev.control.base import Controller, StepRecord
+
+if TYPE_CHECKING:
+    from sindyc_ev.control.costs import CostStructure, HorizonCost
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPLayout", "SparseQP", "SparseQPController"]
 
@@ -124,6 +128,19 @@ class SparseQPController(Controller):
     """Shared formulation; subclasses provide the model matrices (:meth:`_prepare_model`,
     :meth:`_step_data`) and the back end (:meth:`_setup_solver`, :meth:`_solve`)."""
 
+    # set by setup(): _build() calls _require_cost(), so a built controller has a cost and its structure
+    cost: HorizonCost
+    structure: CostStructure
+    #: The back end, set by the subclass's :meth:`_setup_solver` (each calls its own back end's
+    #: ``setup``/``solve`` signature, wider than :class:`~.backend.QPBackend`'s).
+    solver: Any
+    _dyn_buf: np.ndarray  # _dyn_values' buffer, allocated on first use
+
+    if TYPE_CHECKING:  # the subclasses' hooks (see above)
+        def _prepare_model(self) -> None: ...
+        def _step_data(self, x, t_s): ...
+        def _setup_solver(self, amat, q, lo, up, a, b) -> None: ...
+
     def _scales(self):
         cs = self.structure
         self.x_scale, self.u_scale = cs.qp_x_scale, cs.qp_u_scale
@@ -144,7 +161,7 @@ class SparseQPController(Controller):
                 pdiag[lay.u(k, j)] = 2.0 * cs.input_weight[j] * self.u_scale[j] ** 2
         pdiag[lay.i_sig_w:lay.i_sig_w + lay.n_w] = 2.0 * cs.window_quad
         rows, cols, vals = list(range(lay.n)), list(range(lay.n)), list(pdiag)
-        for j in np.flatnonzero(cs.rate_weight > 0):  # Rd Σ (u_k − u_{k−1})², u_0 against u_prev
+        for j in np.flatnonzero(cs.rate_weight > 0).tolist():  # Rd Σ (u_k − u_{k−1})², u_0 against u_prev
             w = 2.0 * cs.rate_weight[j] * self.u_scale[j] ** 2
             for k in range(h):
                 rows.append(lay.u(k, j)); cols.append(lay.u(k, j)); vals.append(w * (2.0 if k < h - 1 else 1.0))

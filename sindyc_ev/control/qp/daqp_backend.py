@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -83,7 +84,7 @@ class DAQPBackend:
 
     def __init__(self, max_iter: int, lti: bool, stage_blocks=None):
         self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
-        self.model = None
+        self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
 
     def _formulate(self, qp) -> None:
         """DAQP's rows, bounds' sources and soft weights from the sparse QP ``qp``."""
@@ -111,14 +112,14 @@ class DAQPBackend:
                 r = rw["xbox"] + (k - 1) * n_hard + j
                 add(k, i, r, r)
         ns = len(qp.soft_states)
-        self._sig_pos, soft_rows = [], []
+        sig_pos, soft_rows = [], []
         for n, i in enumerate(qp.soft_states):
             for k in range(1, h + 1):
                 wgt = float(qp.q0[lay.sig(n, k)])
                 soft_rows.append(len(rows))
                 add(k, i, rw["soft"] + n * h + k - 1, rw["soft"] + ns * h + n * h + k - 1,
                     wgt, wgt, DAQP_SOFT_RHO, DAQP_SOFT_RHO, True)
-                self._sig_pos.append(lay.sig(n, k))
+                sig_pos.append(lay.sig(n, k))
         self._i_win = None
         if qp.window_state is not None:
             iw, sw, jw = qp.window_state, qp.window_scale, lay.i_sig_w
@@ -129,14 +130,14 @@ class DAQPBackend:
                 float(qp.q0[jw]) * sw, float(qp.q0[jw + 1]) * sw, rl, ru, True)
             self._win_scale = float(sw)
         self._soft_rows = np.asarray(soft_rows, dtype=np.int64)
-        self._sig_pos = np.asarray(self._sig_pos, dtype=np.int64)
+        self._sig_pos = np.asarray(sig_pos, dtype=np.int64)
         self._lo_src = np.asarray(lo_src, dtype=np.int64)
         self._up_src = np.asarray(up_src, dtype=np.int64)
         self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
         self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
         self._weights_xu = (pd[nx:lay.n_x].reshape(h, nx), pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray())
         self._row_states = rows
-        self.cond = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
+        self.cond: CondensedHorizonQP | LDPHorizonQP = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
         m = self._lo_src.size
         self._bl, self._bu = np.empty(m), np.empty(m)
         self._soft_state_pos = self.cond.row_pos[self._soft_rows]  # soft rows never move
@@ -144,7 +145,7 @@ class DAQPBackend:
         self._soft_up_src = self._up_src[n_u + self._soft_rows]
         self._z = np.zeros(lay.n)
         self._cold = True
-        self._condense = None
+        self._condense: BufferedCall | None = None
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
@@ -166,13 +167,17 @@ class DAQPBackend:
         cond, lay, r_dyn = self.cond, self.qp.lay, self.qp.rows["dyn"]
         nx = lay.nx
         if a is None:
+            assert isinstance(cond, CondensedHorizonQP)  # (LTI: never the least-distance form)
             cond.set_free_response_lti(lo[:nx], lo[r_dyn:r_dyn + nx])
         elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
+            assert isinstance(cond, LDPHorizonQP)  # (setup() sets both)
             cond.update()
         elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
+            assert isinstance(cond, CondensedHorizonQP)
             self._condense()
             cond.from_gamma()
         else:
+            assert isinstance(cond, CondensedHorizonQP)
             cond.set_dynamics(a, b)
             cond.set_free_response(a, lo[r_dyn:self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
 
@@ -183,6 +188,7 @@ class DAQPBackend:
 
         self._formulate(qp)
         cond, lay = self.cond, qp.lay
+        assert isinstance(cond, CondensedHorizonQP)  # (_formulate's; the least-distance form comes below)
         cond.set_dynamics(a, b)
         if self.lti:
             cond.set_lti(a[0])

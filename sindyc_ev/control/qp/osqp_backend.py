@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import osqp
@@ -49,7 +50,7 @@ class OSQPBackend:
     def __init__(self, tol: float, max_iter: int, owner: str = "qp-osqp"):
         self.settings = osqp_settings(tol, max_iter)
         self.owner = owner
-        self.raw = None
+        self.raw: Any = None  # the osqp.OSQP of setup() (osqp ships no type information)
         self._y_prev = None
 
     def setup(self, qp, amat, q, lo, up, a=None, b=None, model_name: str = "?") -> None:
