@@ -107,7 +107,8 @@ class StepLog:
     def _memoryviews(self) -> tuple:
         # item assignment through a memoryview writes into the array's buffer at a third of
         # the cost of numpy's scalar __setitem__ (measured: benchmarks/bench_loop_overhead.py)
-        return tuple(memoryview(a) for a in (self.t_s, self.success, self.status_code, self.iterations,
+        # (a.data: the array's memoryview; numpy's stubs give ndarray the buffer protocol for Python 3.12+ only)
+        return tuple(a.data for a in (self.t_s, self.success, self.status_code, self.iterations,
                                               self.solve_time_s, self.fallback, self.timeout))
 
     def __getstate__(self) -> dict:  # memoryviews do not pickle or deepcopy; they are remade
@@ -474,8 +475,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
                 counts["fallback_on_fault_steps"] += 1
         log.add(rec, not accepted, timed_out)
         inputs[k] = u
-        if envelope is not None and measured is not None:  # what the controller's model was asked about
-            outside += int(envelope(measured, u))
+        if envelope is not None and measured is not None and outside is not None:  # what the controller's
+            outside += int(envelope(measured, u))  # model was asked about (outside: an int with an envelope)
         plant_step(states[k], u, dt, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan

@@ -345,6 +345,9 @@ class BaseSystem:
     #: Learned models project every step onto :attr:`enforced_bounds`; a true system's own
     #: dynamics keep them (its steps are not altered).
     projects_steps = False
+    # "file:<path>:<name>" on a system sindyc_ev.systems.load_system loaded from a file (system_source
+    # reads it); unset otherwise
+    _source: str
 
     # -- metadata -------------------------------------------------------------------------
     def _init_metadata(self, name, states, inputs, *, params=None, state_bounds=None,

@@ -63,7 +63,7 @@ def cruise_operating_point(model, v_mps: float = 15.0, soc_pct: float = 70.0, te
     return x0, u0
 
 
-def _copy_metadata(model: BaseSystem, system, name: str, kind: str, dt_s, known_kinematics: bool,
+def _copy_metadata(model: _LearnedModel, system, name: str, kind: str, dt_s, known_kinematics: bool,
                    substeps: int = 2) -> None:
     kin = dict(system.kinematics) if known_kinematics else {}
     model._init_metadata(name, list(zip(system.state_names, system.state_units)),
@@ -116,6 +116,12 @@ class _LearnedModel(BaseSystem):
     application computes from the system, e.g. the EV's battery energy) are that system's."""
 
     projects_steps = True
+
+    # set by _copy_metadata
+    _source_system: BaseSystem
+    learned_state_names: tuple[str, ...]
+    _il: np.ndarray
+    _kin: list[tuple[int, int]]
 
     def true_model(self):
         """The system this model was built from."""

@@ -56,6 +56,7 @@ import os
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -66,6 +67,9 @@ from sindyc_ev.safe_load import read_json, snippet
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.signals import check_options, excitation_design, excite
 from sindyc_ev.identification.errors import IdentificationError
+
+if TYPE_CHECKING:
+    from sindyc_ev.system import BaseSystem
 
 __all__ = ["IdentificationDataset", "generate_dataset", "make_trajectory", "save_dataset",
            "load_dataset", "check_dataset_info", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size",
@@ -121,13 +125,13 @@ class IdentificationDataset:
     """
 
     model_name: str
-    params: object
+    params: Any  # a parameter object (with to_dict) or a mapping
     dt_s: float
     train: list = field(default_factory=list)
     validation: list = field(default_factory=list)
     test: list = field(default_factory=list)
     metadata: dict = field(default_factory=dict)
-    system: object = None
+    system: BaseSystem | None = None
 
     def trajectories(self, role: str) -> list[Trajectory]:
         """Trajectories of one role (``"train"``, ``"validation"``, ``"test"``)."""
@@ -225,7 +229,7 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
     check_options(design, design_options, "dataset", model)
     plan, design_meta = design.dataset_runs(model, signal, n_train=n_train, seed=seed, duration_s=duration_s,
                                             validation_duration_s=vdur, **design_options)
-    out = {"train": [], "validation": [], "test": []}
+    out: dict[str, list] = {"train": [], "validation": [], "test": []}
     for name, role, kind, s, dur, kw in tqdm(plan, desc="identification data", unit="run",
                                             disable=not progress, leave=False):
         traj = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)

@@ -762,11 +762,11 @@ class SINDyCEstimator(BaseEstimator):
         trajs = as_trajectories(x, u, t, feature_names=feature_names, system=self.system_, label="score")
         names = list(self.surrogate_.state_names)
         idx = [names.index(n) for n in self.learned_state_names_]
-        true, pred = [], []
+        true_parts, pred_parts = [], []
         for tr in trajs:
-            true.append(tr.states[:, idx])
-            pred.append(self.simulate(tr.states[0], tr.time_s, tr.inputs)[:, idx])
-        true, pred = np.vstack(true), np.vstack(pred)
+            true_parts.append(tr.states[:, idx])
+            pred_parts.append(self.simulate(tr.states[0], tr.time_s, tr.inputs)[:, idx])
+        true, pred = np.vstack(true_parts), np.vstack(pred_parts)
         if not np.all(np.isfinite(pred)):
             return -np.inf
         ss_tot = ((true - true.mean(axis=0)) ** 2).sum(axis=0)

@@ -53,6 +53,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from typing import Literal, NoReturn, TypeGuard, overload
 
 import numpy as np
 
@@ -168,7 +169,7 @@ def _legacy_fields(data: dict) -> dict:
     """Versions 1 and 2: an EV model; names, units, bounds and kinematics are the registered model's."""
     from sindyc_ev.systems import make_system
 
-    name = data.get("model_name")
+    name = data["model_name"]  # (required and checked by _check_fields for these versions)
     model = make_system(name, data.get("params") or None)
     learned = list(data["learned_state_names"])
     kin = {k: v for k, v in model.kinematics.items() if k not in learned}
@@ -192,7 +193,7 @@ class _Fields:
     def __init__(self, data: dict, source: str):
         self.data, self.source = data, source
 
-    def fail(self, name: str, want: str, got) -> None:
+    def fail(self, name: str, want: str, got) -> NoReturn:
         raise SurrogateFileError(f"{self.source}: field {name!r} must be {want}, got {snippet(got)}{_FIX}")
 
     def get(self, name: str, *, optional: bool = False):
@@ -215,6 +216,11 @@ class _Fields:
             self.fail(name, "an object {...}" + (" or null" if optional else ""), v)
         return v
 
+    @overload
+    def text(self, name: str, *, optional: Literal[False] = ...) -> str: ...
+    @overload
+    def text(self, name: str, *, optional: bool) -> str | None: ...
+
     def text(self, name, *, optional=False) -> str | None:
         v = self.get(name, optional=optional)
         if v is None and optional:
@@ -222,6 +228,11 @@ class _Fields:
         if not isinstance(v, str) or not v:
             self.fail(name, "a non-empty string", v)
         return v
+
+    @overload
+    def names(self, name: str, *, optional: Literal[False] = ..., nonempty: bool = ...) -> list: ...
+    @overload
+    def names(self, name: str, *, optional: bool, nonempty: bool = ...) -> list | None: ...
 
     def names(self, name, *, optional=False, nonempty=False) -> list | None:
         v = self.get(name, optional=optional)
@@ -282,7 +293,7 @@ class _Fields:
                 self.fail(f"{name}.{key}", want[value_kind], item)
 
 
-def _is_number(x) -> bool:
+def _is_number(x) -> TypeGuard[int | float]:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 

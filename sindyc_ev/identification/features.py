@@ -101,6 +101,7 @@ class FeatureSpec:
         return self.is_polynomial and bool(np.all(self.powers.sum(axis=1) <= 1))
 
     def check(self) -> None:
+        assert self.smooth_exp is not None and self.smooth_width is not None  # (__post_init__ fills them)
         shape = self.powers.shape
         for name in ("offsets", "sin_freq", "cos_freq", "smooth_exp", "smooth_width"):
             if getattr(self, name).shape != shape:
@@ -134,6 +135,8 @@ class FeatureSpec:
 
     def tensor(self, other: "FeatureSpec") -> "FeatureSpec | None":
         """Products of every feature of ``self`` (outer index) with every one of ``other``."""
+        assert self.smooth_exp is not None and self.smooth_width is not None  # (__post_init__ fills them)
+        assert other.smooth_exp is not None and other.smooth_width is not None
         i, j = np.divmod(np.arange(self.n_features * other.n_features), other.n_features)
         p = self.powers[i] + other.powers[j]
         both_p = (self.powers[i] > 0) & (other.powers[j] > 0)
@@ -223,6 +226,7 @@ class FeatureSpec:
 
     # -- JSON ------------------------------------------------------------------------------
     def to_dict(self) -> dict:
+        assert self.smooth_exp is not None and self.smooth_width is not None  # (__post_init__ fills them)
         out = {"powers": self.powers.tolist(), "offsets": self.offsets.tolist()}
         if np.any(self.sin_freq) or np.any(self.cos_freq):
             out["sin_frequencies"] = self.sin_freq.tolist()

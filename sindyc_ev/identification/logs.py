@@ -653,7 +653,7 @@ def _block(tr: Trajectory, a: int, b: int, role: str) -> Trajectory:
 
 def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
     """Carve ``roles`` (validation and/or test) from the training trajectories (module docstring)."""
-    out = {r: [] for r in roles}
+    out: dict[str, list] = {r: [] for r in roles}
     if not roles:
         return named, out, {}
     n, h = len(named), len(roles)
@@ -723,7 +723,8 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
     logs = {role: [_load(p, system, columns) for p in paths] for role, paths in files.items()}
     dt = _common_step([lg for lgs in logs.values() for lg in lgs], dt, bool(resample))
     taken: set = set()
-    sets, sampling = {}, []
+    sets: dict[str, list] = {}
+    sampling: list = []
     for role, lgs in logs.items():
         sets[role] = []
         for lg in lgs:

@@ -71,7 +71,7 @@ def block_means(theta: np.ndarray, y: np.ndarray, keep: np.ndarray, length: int)
     labels = np.zeros(idx.size, dtype=int)
     start = 0
     block = 0
-    for stop in list(breaks) + [idx.size]:
+    for stop in breaks.tolist() + [idx.size]:
         n = stop - start
         labels[start:stop] = block + np.arange(n) // length
         block += -(-n // length)
@@ -147,7 +147,7 @@ def as_trajectories(x, u=None, t=None, *, feature_names=None, system=None, label
                 f"{label} trajectory {k}: x must be (n, {len(s_names)}) {s_names} and u (n, "
                 f"{len(i_names)}) {i_names}; got {xa.shape} and {ua.shape}")
         if ta is None or np.isscalar(ta):
-            dt = 1.0 if ta is None else float(ta)
+            dt = 1.0 if ta is None else float(ta)  # type: ignore[arg-type]  # a number: np.isscalar admits str too
             time = np.arange(xa.shape[0]) * dt
         else:
             time = np.asarray(ta, dtype=float)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,6 +12,9 @@ from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.estimator import SINDyCEstimator
 from sindyc_ev.identification.libraries import library_label
 from sindyc_ev.identification.metrics import NRMSE_DEFINITION, Persistence, evaluate, noise_floor
+
+if TYPE_CHECKING:
+    from sindyc_ev.system import BaseSystem
 
 __all__ = ["identify", "summary_table", "headline", "REFERENCES", "HEADLINE_DEFINITION"]
 
@@ -49,7 +53,7 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
     est.fit(dataset.trajectories("train"), validation=dataset.trajectories("validation"), system=dataset.system,
             progress=progress)
     model = est.system_
-    predictors = {"sindyc": est.surrogate_}
+    predictors: dict[str, BaseSystem] = {"sindyc": est.surrogate_}
     baselines = {}
     try:
         jac = JacobianBaseline(model, dt_s=dataset.dt_s)

@@ -296,6 +296,8 @@ class Surrogate(BaseSystem):
             raise IdentificationError(f"the {self.library} surrogate is not linear; "
                                       "linear_matrices needs library='linear'")
         from scipy.linalg import expm, logm  # imported on first use: loading a surrogate stays light
+        if self.dt_s is None:  # (a surrogate is identified on a sampling step; a guard for hand-made ones)
+            raise IdentificationError("linear_matrices needs the surrogate's sampling step dt_s; it has none")
 
         a_s, b_l, c_l = self._affine_learned()
         n, m = self.n_states, self.n_inputs
@@ -498,7 +500,7 @@ def training_envelope(trajectories) -> dict:
     trs = [trajectories] if hasattr(trajectories, "states") else list(trajectories)
     if not trs:
         raise IdentificationError("training_envelope needs at least one trajectory")
-    out = {}
+    out: dict[str, tuple[float, float]] = {}
     for tr in trs:
         for names, values in ((tr.state_names, tr.states), (tr.input_names, tr.inputs)):
             values = np.asarray(values, dtype=float)
@@ -538,12 +540,12 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
             shift = 0.0  # an uncentred variable: μ − (μ/σ)·σ is zero up to round-off
         uni = {i: comb(p, i) * (-shift) ** (p - i) / sigma ** p for i in range(p + 1)
                if shift != 0.0 or i == p}
-        new = {}
+        new: dict[tuple[int, ...], float] = {}
         for key, c in poly.items():
             for i, ci in uni.items():
-                kk = list(key)
-                kk[j] += i
-                kk = tuple(kk)
+                kl = list(key)
+                kl[j] += i
+                kk = tuple(kl)
                 new[kk] = new.get(kk, 0.0) + c * ci
         poly = new
     funcs = []
@@ -559,8 +561,8 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
             shift = 0.0
         gain *= sigma ** -a
         funcs.append(_smooth_name(variables[j], shift, float(spec.smooth_width[k, j]) * sigma, a))
-    funcs = tuple(sorted(funcs))
-    return {(key, funcs): gain * c for key, c in poly.items()}
+    names = tuple(sorted(funcs))
+    return {(key, names): gain * c for key, c in poly.items()}
 
 
 def _smooth_name(name: str, shift: float, width: float, exponent: float, precision: int = 10) -> str:
@@ -571,7 +573,8 @@ def _smooth_name(name: str, shift: float, width: float, exponent: float, precisi
 
 def _combine(features, coef_row, n: int, variables) -> list:
     """Σ_k coef_k · feature_k as sorted ``[(coefficient, {variable: power}), ...]``."""
-    total, size = {}, {}
+    total: dict[tuple, float] = {}
+    size: dict[tuple, float] = {}
     for k, c in enumerate(coef_row):
         if c == 0:
             continue

@@ -87,7 +87,8 @@ def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
     disp = ax.transData.transform(points)
     r = 6.0 * fig.dpi / 72.0  # half-size of a marker, pixels
     markers = [(px - r, py - r, px + r, py + r) for px, py in disp]
-    placed, out = [], []
+    placed: list[tuple[float, float, float, float]] = []
+    out = []
 
     def clash(b):
         return any(b.x0 < x1 and x0 < b.x1 and b.y0 < y1 and y0 < b.y1 for x0, y0, x1, y1 in placed + markers)

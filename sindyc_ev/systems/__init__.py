@@ -76,6 +76,6 @@ def rebuild_system(info: dict):
     if isinstance(source, str) and source.startswith("file:"):
         system = load_system(source[len("file:"):])
         return system.replace_params(params) if params else system
-    if source in (None, "registry") and name in SYSTEMS:
+    if source in (None, "registry") and isinstance(name, str) and name in SYSTEMS:
         return make_system(name, params or None)
     return None

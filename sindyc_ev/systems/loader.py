@@ -56,6 +56,8 @@ def load_system(spec: str):
     module = sys.modules.get(mod_name)
     if module is None:
         loader_spec = importlib.util.spec_from_file_location(mod_name, resolved)
+        if loader_spec is None or loader_spec.loader is None:  # (never for a .py file)
+            raise SystemDefinitionError(f"--system {spec}: Python cannot import {path}")
         module = importlib.util.module_from_spec(loader_spec)
         sys.modules[mod_name] = module
         try:
