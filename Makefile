@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= runs/study
 
-.PHONY: demo test unit dist-check docs install clean
+.PHONY: demo test lint unit dist-check docs install clean
 
 # what the study needs (no extras)
 $(VENV)/.installed-run: pyproject.toml
@@ -23,8 +23,12 @@ install: $(VENV)/.installed
 demo: $(VENV)/.installed-run
 	$(VENV)/bin/sindyc-ev run --out $(OUT) --force
 
-# the README's test command: the suite, then the release as a user installs it
-test: unit dist-check
+# the README's test command: the quality gates, the suite, then the release as a user installs it
+test: lint unit dist-check
+
+# the quality gates, configured in pyproject.toml: mypy on the toolkit layer ([tool.mypy])
+lint: $(VENV)/.installed
+	$(PY) -m mypy
 
 unit: $(VENV)/.installed
 	$(PY) -m pytest -q
