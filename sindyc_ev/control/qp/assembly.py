@@ -131,8 +131,8 @@ class SparseQPController(Controller):
     # set by setup(): _build() calls _require_cost(), so a built controller has a cost and its structure
     cost: HorizonCost
     structure: CostStructure
-    #: The back end, set by the subclass's :meth:`_setup_solver` (each calls its own back end's
-    #: ``setup``/``solve`` signature, wider than :class:`~.backend.QPBackend`'s).
+    # the back end, set by the subclass's _setup_solver (each calls its own back end's setup/solve
+    # signature, wider than backend.QPBackend's)
     solver: Any
     _dyn_buf: np.ndarray  # _dyn_values' buffer, allocated on first use
 
