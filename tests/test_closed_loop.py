@@ -1,154 +1,376 @@
-"""The closed-loop machinery (plant, fallback, metrics, road) with simple stand-in controllers."""
+"""``sindyc_ev.closed_loop``: the parts of a step (acceptance, fallback, measurement, the controller call),
+the generic closed loop, its step log and tracking metrics, with stand-in controllers and closed forms."""
+
+from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.drive import run_closed_loop
-from sindyc_ev.control.base import Controller, ControllerError, StepRecord
-from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev import System
+from sindyc_ev.closed_loop import (
+    FAULT_COUNTERS,
+    ClosedLoopResult,
+    Measurement,
+    PlantStepper,
+    StepLog,
+    accept_step,
+    call_controller,
+    fallback_input,
+    simulate_closed_loop,
+    step_plant,
+    tracking_metrics,
+)
+from sindyc_ev.closed_loop import time_grid as loop_time_grid
+from sindyc_ev.control.base import StepRecord, all_finite
+from sindyc_ev.control.costs import Reference
+from sindyc_ev.errors import (
+    SindycEvError,
+    UsageError,
+)
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.ev.road import nominal_road, perturbed_road
-from sindyc_ev.simulation import Trajectory, simulate
+from sindyc_ev.faults import FaultSchedule
+from sindyc_ev.simulation import Trajectory
+from tests._helpers import FakeController, _decay, _exact_decay, _no_ev
 
 
-class SpeedTracker(Controller):
-    """Under-relaxed dead-beat tracking of the road speed; fails on chosen steps."""
+def _rec(success=True, preds=((1.0, 10.0), (2.0, 20.0), (3.0, 30.0))):
+    p = np.asarray(preds, dtype=float)
+    return StepRecord(0.0, success, "ok", 1, 0.0, np.zeros((p.shape[0] + 1, 1)), p)
 
-    name = "p-tracker"
 
-    def __init__(self, model, road, relax=0.65, fail_every=0, raise_every=0):
-        super().__init__(model, None)
-        self.road = road
-        self.relax = relax
-        self.fail_every, self.raise_every = fail_every, raise_every
-        self.calls = 0
+def test_accept_step_needs_success_in_time_and_a_finite_input_of_the_right_shape():
+    good = np.array([1.0, 2.0])
+    assert accept_step(_rec(), good, False, 2) is True
+    assert accept_step(_rec(success=False), good, False, 2) is False
+    assert accept_step(_rec(), good, True, 2) is False           # timed out
+    assert accept_step(_rec(), None, False, 2) is False
+    assert accept_step(_rec(), np.array([1.0]), False, 2) is False   # wrong shape
+    assert accept_step(_rec(), np.array([1.0, np.nan]), False, 2) is False
+    assert accept_step(_rec(), np.array([np.inf, 0.0]), False, 2) is False
 
-    def _build(self):
-        pass  # the road is all it needs
+
+def test_fallback_input_shifts_the_last_good_prediction_then_holds_its_end():
+    rec = _rec()
+    np.testing.assert_array_equal(fallback_input(None, 3, 2), [0.0, 0.0])  # nothing good yet: zeros
+    np.testing.assert_array_equal(fallback_input(rec, 1, 2), [2.0, 20.0])
+    np.testing.assert_array_equal(fallback_input(rec, 2, 2), [3.0, 30.0])
+    np.testing.assert_array_equal(fallback_input(rec, 9, 2), [3.0, 30.0])  # held past the horizon
+    out = fallback_input(rec, 1, 2)
+    out[:] = -1.0
+    np.testing.assert_array_equal(rec.predicted_inputs[1], [2.0, 20.0])  # a copy, not a view
+
+
+def _plant2():
+    return System("two", [("p_m", "m"), ("q_m", "m")], [("u_n", "N")], lambda x, u, p: [x[1], u[0]])
+
+
+def test_measurement_holds_the_last_valid_value_on_nan_and_missing():
+    sched = FaultSchedule(nan_steps=((1, 0),), missing_steps=(2,))
+    m = Measurement(_plant2(), faults=sched)
+    y, _, faulty = m(0, np.array([1.0, 2.0]))
+    np.testing.assert_array_equal(y, [1.0, 2.0])
+    assert not faulty
+    y, ev, faulty = m(1, np.array([3.0, 4.0]))  # state 0 is NaN: its last valid value 1 is held
+    np.testing.assert_array_equal(y, [1.0, 4.0])
+    assert faulty and ev["nan"] == [0]
+    y, _, faulty = m(2, np.array([5.0, 6.0]))  # missing: the whole last valid measurement
+    np.testing.assert_array_equal(y, [1.0, 4.0])
+    assert faulty
+    y, _, faulty = m(3, np.array([7.0, 8.0]))
+    np.testing.assert_array_equal(y, [7.0, 8.0])
+    assert not faulty
+    assert (m.counts["nan"], m.counts["missing"], m.counts["held_measurement_steps"]) == (1, 1, 2)
+    assert set(m.counts) == set(FAULT_COUNTERS)
+
+
+def test_measurement_with_nothing_to_hold_is_none_and_a_frozen_sensor_repeats_its_value():
+    m = Measurement(_plant2(), faults=FaultSchedule(nan_steps=((0, 1),)))
+    y, _, faulty = m(0, np.array([1.0, 2.0]))
+    assert y is None and faulty and m.counts["held_measurement_steps"] == 0
+    m = Measurement(_plant2(), faults=FaultSchedule(freeze=((1, 2, 0),)))
+    seen = [m(k, np.array([float(k), 10.0 + k]))[0] for k in range(4)]
+    np.testing.assert_array_equal(np.array(seen), [[0, 10], [1, 11], [1, 12], [3, 13]])
+    assert m.counts["freeze"] == 2
+
+
+def test_measurement_noise_is_seeded_and_only_on_the_named_state():
+    x = np.array([1.0, 2.0])
+    a = Measurement(_plant2(), noise_std={"p_m": 0.5}, noise_seed=4)
+    b = Measurement(_plant2(), noise_std={"p_m": 0.5}, noise_seed=4)
+    ya = np.array([a(k, x)[0] for k in range(200)])
+    yb = np.array([b(k, x)[0] for k in range(200)])
+    np.testing.assert_array_equal(ya, yb)
+    np.testing.assert_array_equal(ya[:, 1], 2.0)
+    assert 0.35 < ya[:, 0].std() < 0.65 and abs(ya[:, 0].mean() - 1.0) < 0.15
+    rng = np.random.default_rng(4)  # the draws are those of standard_normal(n_states), step by step
+    np.testing.assert_array_equal(ya, [x + np.array([0.5, 0.0]) * rng.standard_normal(2) for _ in range(200)])
+    m1, m2 = a(0, x)[0], a(1, x)[0]  # a fresh array each step, never the noise buffer
+    assert not np.shares_memory(m1, m2) and not np.shares_memory(m1, a._noise) and not np.array_equal(m1, m2)
+    with pytest.raises(UsageError, match="unknown state 'z'"):
+        Measurement(_plant2(), noise_std={"z": 0.1})
+    with pytest.raises(UsageError, match=">= 0"):
+        Measurement(_plant2(), noise_std={"p_m": -1.0})
+    with pytest.raises(UsageError, match="state index 5"):
+        Measurement(_plant2(), faults=FaultSchedule(nan_steps=((0, 5),)))
+
+
+def _fake(policy=lambda k, x: [0.5], **kw):
+    return FakeController(_decay(), policy, **kw).setup()
+
+
+def test_all_finite_is_numpys_isfinite_all():
+    vectors = [np.array([]), np.array([1.0]), np.array([0.0, -0.0, 1e308, -1e-320]), np.array([1.0, np.nan]),
+               np.array([np.inf, 1.0]), np.array([1.0, -np.inf]), np.array([[1.0, 2.0], [3.0, np.nan]]),
+               np.array([1, 2], dtype=int), np.array([1.0, np.nan], dtype=np.float32)]
+    assert [all_finite(v) for v in vectors] == [bool(np.isfinite(v).all()) for v in vectors]
+    assert [all_finite(v) for v in vectors] == [True, True, True, False, False, False, False, True, False]
+
+
+def test_call_controller_returns_the_controllers_input_and_record():
+    ctrl = _fake(lambda k, x: [0.25])
+    counts = dict.fromkeys(FAULT_COUNTERS, 0)
+    u, rec, timed_out = call_controller(ctrl, np.array([0.0]), 3.0, None, None, counts, 1, 1)
+    np.testing.assert_array_equal(u, [0.25])
+    assert rec.success and not timed_out and ctrl.calls[0][0] == 3
+    assert all(v == 0 for v in counts.values())
+
+
+def test_call_controller_without_measurement_does_not_call_the_controller():
+    ctrl = _fake()
+    counts = dict.fromkeys(FAULT_COUNTERS, 0)
+    u, rec, timed_out = call_controller(ctrl, None, 0.0, None, None, counts, 1, 1)
+    assert u is None and not rec.success and rec.status == "no valid measurement" and not timed_out
+    assert counts["no_measurement_steps"] == 1 and ctrl.calls == []
+    assert rec.predicted_inputs.shape == (0, 1)
+
+
+def test_call_controller_turns_exceptions_and_injected_failures_into_failed_records():
+    ctrl = _fake(raise_steps={0})
+    counts = dict.fromkeys(FAULT_COUNTERS, 0)
+    u, rec, _ = call_controller(ctrl, np.array([0.0]), 0.0, None, None, counts, 1, 1)
+    assert u is None and not rec.success and "RuntimeError: solver crashed at step 0" in rec.status
+    assert counts["exception_steps"] == 1
+    ev = FaultSchedule(fail_steps=(1,)).at(1)
+    u, rec, _ = call_controller(ctrl, np.array([0.0]), 1.0, ev, None, counts, 1, 1)
+    assert u is None and rec.status.startswith("exception: InjectedFault")
+    assert counts["exception_steps"] == 1 and len(ctrl.calls) == 1  # injected: not counted, not called
+
+
+def test_call_controller_marks_injected_and_budget_timeouts():
+    ctrl = _fake(sleep_s=0.01)
+    counts = dict.fromkeys(FAULT_COUNTERS, 0)
+    ev = dict(_no_ev(), timeout=True)
+    u, rec, timed_out = call_controller(ctrl, np.array([0.0]), 0.0, ev, None, counts, 1, 1)
+    assert timed_out and rec.status.startswith("timeout (injected)") and rec.info["timeout"]
+    assert counts["timeout_budget"] == 0 and u is not None
+    assert not accept_step(rec, u, timed_out, 1)
+    u, rec, timed_out = call_controller(ctrl, np.array([0.0]), 1.0, None, 1e-3, counts, 1, 1)
+    assert timed_out and rec.status.startswith("timeout (") and counts["timeout_budget"] == 1
+
+
+def test_simulate_closed_loop_is_the_plant_driven_by_the_controllers_inputs():
+    dt, x0 = 0.5, 2.0
+    gain, target = 0.5, 1.0
+    ctrl = _fake(lambda k, x: [target - gain * x[0]], dt=dt)
+    t = np.arange(0.0, 4.0 + dt / 2, dt)
+    trace = simulate_closed_loop(ctrl, _decay(), t, [x0], substeps=10, progress=False)
+    # independent: x' = e^{-T} x + (1 - e^{-T}) u with u_k = 1 - 0.5 x_k
+    e = math.exp(-dt)
+    xs, us = [x0], []
+    for _ in range(t.size - 1):
+        us.append(target - gain * xs[-1])
+        xs.append(e * xs[-1] + (1 - e) * us[-1])
+    tr = trace.trajectory
+    np.testing.assert_allclose(tr.states[:, 0], xs, atol=1e-6)  # RK4 accuracy
+    np.testing.assert_allclose(tr.inputs[:-1, 0], us, atol=1e-6)
+    assert tr.inputs[-1, 0] == tr.inputs[-2, 0]
+    np.testing.assert_allclose([x[0] for _, x in ctrl.calls], xs[:-1], atol=1e-6)  # it saw the states
+    assert len(trace.records) == t.size - 1 and not any(r.fallback for r in trace.records)
+    assert tr.metadata["controller"] == "fake" and tr.metadata["dt_s"] == dt
+
+
+def test_simulate_closed_loop_falls_back_to_the_shifted_prediction_and_counts():
+    ctrl = _fake(lambda k, x: [float(k)], fail_steps={2, 3, 4}, raise_steps={6})
+    sched = FaultSchedule(fail_steps=(8,))
+    t = np.arange(10.0)
+    trace = simulate_closed_loop(ctrl, _decay(), t, [0.0], substeps=20, progress=False, faults=sched)
+    applied = trace.trajectory.inputs[:-1, 0]
+    # steps 2-4 fail after the good step 1 (prediction 1, 1.1, 1.2): 1.1, 1.2, then 1.2 held;
+    # step 6 raises after step 5: 5.1; step 8 is an injected failure after step 7: 7.1
+    np.testing.assert_allclose(applied, [0, 1, 1.1, 1.2, 1.2, 5, 5.1, 7, 7.1])
+    assert [r.fallback for r in trace.records] == [False, False, True, True, True, False, True, False, True]
+    c = trace.fault_counts
+    assert (c["exception_steps"], c["fail"], c["fallback_on_fault_steps"]) == (1, 1, 1)
+    assert 8 not in [k for k, _ in ctrl.calls]  # the injected failure never reaches the controller
+    np.testing.assert_allclose(trace.trajectory.states[:, 0], _exact_decay(0.0, applied, 1.0), atol=1e-5)
+
+
+def test_simulate_closed_loop_rejects_a_wrong_x0():
+    with pytest.raises(UsageError, match=r"x0 must have shape \(1,\)"):
+        simulate_closed_loop(_fake(), _decay(), np.arange(3.0), [0.0, 1.0], progress=False)
+
+
+class _VaryingFake(FakeController):
+    """FakeController with iterations and solve times that change from step to step."""
 
     def _solve(self, x, t_s):
-        self.calls += 1
-        if self.raise_every and self.calls % self.raise_every == 0:
-            raise RuntimeError("solver crashed")
-        k = min(int(round(t_s)) + 1, self.road.time_s.size - 1)
-        v_ref = self.road.speed_mps[k]
-        drag = 0.5 * 1.293 * 2.22 * 0.23 * x[1] ** 2 + 0.011 * 2063 * 9.81 * np.tanh(x[1] / 0.5)
-        f = self.relax * 2228.04 * (v_ref - x[1]) + drag
-        u = np.zeros(self.model.n_inputs)
-        u[0 if f >= 0 else 1] = min(abs(f), 15000.0)
-        ok = not (self.fail_every and self.calls % self.fail_every == 0)
-        preds = np.tile(u, (5, 1))
-        return (u if ok else np.full_like(u, np.nan)), StepRecord(
-            t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 3, 1e-4,
-            np.tile(x, (6, 1)), preds)
+        u, rec = super()._solve(x, t_s)
+        k = round(t_s / self.dt)
+        rec.iterations, rec.solve_time_s = (7 * k) % 5, 1e-4 * (1 + (k * 37) % 11)
+        return u, rec
 
 
-@pytest.fixture(scope="module")
-def cycle():
-    return load_cycle("udds").head(200)
+def _step_metrics_by_record(records) -> dict:
+    """The per-record computation that the step log replaced (the loop's metrics before it)."""
+    times_ms = np.array([r.solve_time_s for r in records]) * 1e3
+    iters = np.array([r.iterations for r in records])
+    return {"steps": len(records), "fallback_steps": int(sum(r.fallback for r in records)),
+            "failed_steps": int(sum(not r.success for r in records)),
+            "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
+                             "max": float(times_ms.max())},
+            "iterations": {"median": float(np.median(iters)), "max": int(iters.max())}}
 
 
-def _plan(model, cycle):
-    zeros = np.zeros((cycle.time_s.size, model.n_inputs))
-    x = np.zeros((cycle.time_s.size, model.n_states))
-    x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, 90.0
-    return Trajectory(model.name, model.state_names, model.input_names, cycle.time_s, x, zeros)
+def test_step_log_and_its_metrics_equal_the_per_record_computation(tmp_path):
+    # step 0: no measurement (fallback without a call); 3, 4 fail; 6 raises; 9 injected failure;
+    # 11 injected timeout; 13, 14 NaN measurements held (a good step); 17 fails after all that
+    sched = FaultSchedule(missing_steps=(0,), fail_steps=(9,), timeout_steps=(11,), nan_steps=((13, 0), (14, 0)))
+    t = np.arange(20.0)
+    runs = {}
+    for keep in (True, False):
+        ctrl = _VaryingFake(_decay(), lambda k, x: [0.1 * k], fail_steps={3, 4, 17}, raise_steps={6}).setup()
+        runs[keep] = simulate_closed_loop(ctrl, _decay(), t, [0.0], progress=False, faults=sched, keep_records=keep)
+    trace = runs[True]
+    log, recs = trace.log, trace.records
+    assert log.n == len(recs) == t.size - 1 and recs is log.kept
+    for name in ("t_s", "success", "iterations", "solve_time_s", "fallback"):
+        np.testing.assert_array_equal(log.view(name), [getattr(r, name) for r in recs], err_msg=name)
+    assert [log.status(k) for k in range(log.n)] == [r.status for r in recs]
+    assert len(log.statuses) == len(set(r.status for r in recs)) < log.n  # a table of distinct strings
+    np.testing.assert_array_equal(log.view("timeout"), [r.info.get("timeout", False) for r in recs])
+    assert np.flatnonzero(log.view("fallback")).tolist() == [0, 3, 4, 6, 9, 11, 17]
+    assert log.status(11).startswith("timeout (injected)") and log.status(0) == "no valid measurement"
+    # the metrics from the arrays are the per-record ones, from a log or from the list
+    by_record = _step_metrics_by_record(recs)
+    for steps in (log, recs):
+        m = tracking_metrics(trace.trajectory, steps, _decay(), Reference(t[[0, -1]], {"x": np.ones(2)}), 1.0)
+        assert {k: m[k] for k in by_record} == by_record
+    # without the records: the same log (solve times of the steps that never returned are wall times)
+    lean = runs[False].log
+    assert lean.kept is None and lean.statuses == log.statuses
+    for name in ("t_s", "success", "status_code", "iterations", "fallback", "timeout"):
+        np.testing.assert_array_equal(lean.view(name), log.view(name), err_msg=name)
+    returned = [not r.status.startswith(("exception", "no valid")) for r in recs]
+    np.testing.assert_array_equal(lean.view("solve_time_s")[returned], log.view("solve_time_s")[returned])
+    np.testing.assert_array_equal(runs[False].trajectory.states, trace.trajectory.states)
+    assert [r.status for r in lean.records] == [r.status for r in recs]
+    rebuilt = StepLog.from_records(recs)  # what a result without a log is read from
+    for name in ("t_s", "success", "status_code", "iterations", "solve_time_s", "fallback", "timeout"):
+        np.testing.assert_array_equal(rebuilt.view(name), log.view(name), err_msg=name)
+    # closed_loop.csv from the log is the one written from the records
+    with_log = ClosedLoopResult("fake", trace.trajectory, recs, {}, log).to_csv(tmp_path / "a.csv").read_text()
+    from_recs = ClosedLoopResult("fake", trace.trajectory, recs, {}).to_csv(tmp_path / "b.csv").read_text()
+    assert with_log == from_recs
+    rows = [line.split(",") for line in with_log.splitlines()[1:]]
+    assert [r[-2] for r in rows] == [r.status for r in recs] + ["final"]
+    assert [r[-1] for r in rows] == [str(int(r.fallback)) for r in recs] + [""]
+    assert [r[-3] for r in rows[:-1]] == [f"{r.solve_time_s:.6g}" for r in recs]
 
 
-def test_step_before_setup_is_an_error():
-    with pytest.raises(ControllerError, match="setup"):
-        SpeedTracker(make_model("general"), None).step(np.zeros(3), 0.0)
+class _SparseStepPlant:
+    """A plant whose stepper's result is structurally sparse (row 1 is a structural zero)."""
+
+    n_states, n_inputs = 2, 1
+
+    def casadi_stepper(self, dt_s, substeps):
+        import casadi as ca
+
+        x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+        out = ca.SX(2, 1)
+        out[0] = x[0] + dt_s * u[0]
+        return ca.Function("F", [x, u], [out])
 
 
-def test_tracking_loop_runs_and_measures(cycle):
-    model = make_model("general")
-    road = nominal_road(cycle)
-    ctrl = SpeedTracker(model, road).setup()
-    res = run_closed_loop(ctrl, model, _plan(model, cycle), road, progress=False)
-    m = res.metrics
-    assert m["steps"] == 200 and res.trajectory.time_s.size == 201
-    assert m["fallback_steps"] == 0 and m["failed_steps"] == 0
-    assert m["max_band_violation_mps"] < 1.5
-    assert m["battery_energy_wh"] == pytest.approx(model.battery_energy_wh(res.trajectory.states))
-    assert m["distance_m"] == pytest.approx(res.trajectory["s_m"][-1])
-    assert abs(m["final_distance_error_m"]) < 30
-    # the plant trajectory is the simulator's for the applied inputs
-    again = simulate(model, res.trajectory.states[0], res.trajectory.time_s, inputs=res.trajectory.inputs[:-1])
-    np.testing.assert_allclose(again.states, res.trajectory.states, rtol=1e-12, atol=1e-9)
+def test_plant_stepper_is_step_plant_to_the_bit():
+    rng = np.random.default_rng(0)
+    ev = make_model("general")
+    x0 = ev.default_x0()
+    for plant, substeps, xs, us in ((_decay(), 10, rng.normal(size=(20, 1)), rng.normal(size=(20, 1))),
+                                    (ev, 10, x0 + rng.uniform(0, 5, (20, ev.n_states)),
+                                     rng.uniform(0, 3000, (20, ev.n_inputs))),
+                                    (_SparseStepPlant(), 1, rng.normal(size=(20, 2)), rng.normal(size=(20, 1)))):
+        stepper = PlantStepper(plant, substeps)
+        out = np.empty(plant.n_states)
+        for dt in (1.0, 0.5, 1.0):
+            for x, u in zip(xs, us):
+                stepper(x, u, dt, out)
+                np.testing.assert_array_equal(out, step_plant(plant, x, u, dt, substeps))
+        assert set(stepper._calls) == {1.0, 0.5}
+        assert all((c is None) == isinstance(plant, _SparseStepPlant) for c in stepper._calls.values())
 
 
-def test_failures_fall_back_and_are_counted(cycle):
-    model = make_model("general")
-    road = nominal_road(cycle)
-    ctrl = SpeedTracker(model, road, fail_every=7, raise_every=11).setup()
-    res = run_closed_loop(ctrl, model, _plan(model, cycle), road, progress=False)
-    fails = sum(1 for k in range(1, 201) if k % 7 == 0 or k % 11 == 0)
-    assert res.metrics["fallback_steps"] == fails == res.metrics["failed_steps"]
-    assert np.all(np.isfinite(res.trajectory.inputs))
-    statuses = [r.status for r in res.records]
-    assert any(s.startswith("exception: RuntimeError") for s in statuses)
-    # the fallback applies the previous good prediction, shifted
-    k = next(i for i, r in enumerate(res.records) if r.fallback)
-    np.testing.assert_array_equal(res.trajectory.inputs[k], res.records[k - 1].predicted_inputs[1])
+def test_loop_time_grid_never_runs_past_the_end():
+    np.testing.assert_allclose(loop_time_grid(0.0, 10.0, None, 1.0), np.arange(11.0))
+    np.testing.assert_allclose(loop_time_grid(0.0, 10.0, 4.5, 1.0), np.arange(5.0))
+    np.testing.assert_allclose(loop_time_grid(2.0, 5.05, None, 0.5), 2.0 + 0.5 * np.arange(7))
+    assert loop_time_grid(0.0, 0.3, None, 0.1).size == 4  # 0.3 / 0.1 = 2.9999999999999996 is 3 steps
+    with pytest.raises(UsageError, match="runs past the end"):
+        loop_time_grid(0.0, 10.0, 11.0, 1.0)
+    with pytest.raises(UsageError, match="dt_s must be > 0"):
+        loop_time_grid(0.0, 10.0, None, 0.0)
 
 
-def test_csv_has_plan_columns_plus_step_columns(cycle, tmp_path):
-    model = make_model("thermal")
-    road = nominal_road(cycle.head(20))
-    ctrl = SpeedTracker(model, road).setup()
-    res = run_closed_loop(ctrl, model, _plan(model, cycle.head(20)), road, progress=False)
-    res.write(tmp_path)
-    lines = (tmp_path / "closed_loop.csv").read_text().splitlines()
-    assert lines[0] == "t_s,s_m,v_mps,soc_pct,f_acc_n,f_brake_n,temp_c,p_cool_w,solve_time_s,status,fallback"
-    assert len(lines) == 22
-    assert (tmp_path / "metrics.json").exists()
+def _metrics_plant():
+    return System("lin2", [("x_m", "m"), ("y_m", "m")], [("u_n", "N")], lambda x, u, p: [x[1], u[0]],
+                  state_bounds={"x_m": (None, 3.0)})
 
 
-def test_measurement_noise_is_seeded(cycle):
-    model = make_model("general")
-    road = nominal_road(cycle.head(50))
-    runs = []
-    for seed in (1, 1, 2):
-        ctrl = SpeedTracker(model, road).setup()
-        runs.append(run_closed_loop(ctrl, model, _plan(model, cycle.head(50)), road, progress=False,
-                                    noise_std={"v_mps": 0.2}, noise_seed=seed).trajectory.states)
-    np.testing.assert_array_equal(runs[0], runs[1])
-    assert not np.array_equal(runs[0], runs[2])
-    with pytest.raises(ValueError, match="unknown state"):
-        run_closed_loop(SpeedTracker(model, road).setup(), model, _plan(model, cycle.head(50)), road,
-                        noise_std={"speed": 0.1}, progress=False)
+def test_tracking_metrics_rmse_violations_and_step_counts_by_hand():
+    plant = _metrics_plant()
+    tr = Trajectory("lin2", plant.state_names, plant.input_names, np.arange(4.0),
+                    np.array([[5.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.0, 0.0]]), np.zeros((4, 1)),
+                    {"controller": "fake"})
+    recs = [StepRecord(0.0, True, "ok", 1, 1e-3, np.zeros((2, 2)), np.zeros((1, 1))),
+            StepRecord(1.0, False, "bad", 5, 2e-3, np.zeros((2, 2)), np.zeros((1, 1)), fallback=True),
+            StepRecord(2.0, True, "ok", 3, 4e-3, np.zeros((2, 2)), np.zeros((1, 1)))]
+    ref = Reference(np.array([0.0, 3.0]), {"x": np.array([1.0, 1.0])})  # a stem of x_m
+    m = tracking_metrics(tr, recs, plant, ref, 0.5)
+    # errors after t_0: 1-1, 2-1, 4-1 -> RMSE sqrt(10/3); x_m > 3 at t = 0 (by 2) and t = 3 (by 1)
+    assert m["tracking_rmse"] == {"x_m": pytest.approx(math.sqrt(10.0 / 3.0))}
+    assert m["constraint_violations"] == 2 and m["max_violation"] == {"x_m": pytest.approx(2.0)}
+    assert (m["steps"], m["fallback_steps"], m["failed_steps"]) == (3, 1, 1)
+    assert m["step_time_ms"]["median"] == pytest.approx(2.0) and m["step_time_ms"]["max"] == pytest.approx(4.0)
+    assert m["iterations"] == {"median": 3.0, "max": 5}
+    assert m["controller"] == "fake" and m["final_state"] == {"x_m": 4.0, "y_m": 0.0}
+    ramp = Reference(np.array([0.0, 3.0]), {"x_m": np.array([0.0, 3.0])})  # ref 1, 2, 3 after t_0
+    assert tracking_metrics(tr, recs, plant, ramp, 0.0)["tracking_rmse"]["x_m"] == pytest.approx(math.sqrt(1 / 3))
+    m2 = tracking_metrics(tr, recs, plant, ref, 0.0, limits={"y": (None, -1.0)})  # y = 0 > -1 always
+    assert m2["constraint_violations"] == 4 and m2["max_violation"]["y_m"] == pytest.approx(1.0)
 
 
-def test_perturbed_road_is_bounded_seeded_and_keeps_stops():
-    cyc = load_cycle("ftp75")
-    a, b, c = perturbed_road(cyc, 5), perturbed_road(cyc, 5), perturbed_road(cyc, 6)
-    np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
-    assert not np.array_equal(a.speed_mps, c.speed_mps)
-    dev = a.speed_mps - cyc.speed_mps
-    assert np.abs(dev).max() <= 1.0 + 1e-12 and np.abs(dev).max() > 0.3
-    assert (dev > 0.2).any() and (dev < -0.2).any()  # faster and slower traffic
-    assert np.all(a.speed_mps[cyc.speed_mps == 0] == 0)
-    assert np.all(a.lower_mps >= 0) and np.all(a.upper_mps <= 50)
-    assert a.band_violation_mps(a.time_s, a.speed_mps).max() == 0.0
+def test_tracking_metrics_of_a_closed_loop_run_match_the_exact_solution():
+    dt = 0.5
+    ctrl = _fake(lambda k, x: [1.0], dt=dt)  # constant input: x(t) = 1 - e^{-t} from 0
+    t = np.arange(0.0, 3.0 + dt / 2, dt)
+    trace = simulate_closed_loop(ctrl, _decay(), t, [0.0], progress=False)
+    ref = Reference(np.array([0.0, 3.0]), {"x": np.array([1.0, 1.0])})
+    m = tracking_metrics(trace.trajectory, trace.records, _decay(), ref, trace.wall_s)
+    expected = math.sqrt(np.mean(np.exp(-2.0 * t[1:])))  # error e^{-t} at the samples after 0
+    assert m["tracking_rmse"]["x"] == pytest.approx(expected, rel=1e-6)
+
+def test_tracking_metrics_skip_an_input_column_given_by_its_stem():
+    plant = System("lag", [("x_m", "m")], [("u_n", "N")], lambda x, u, p: [-x[0] + u[0]])
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    tr = Trajectory("lag", ("x_m",), ("u_n",), t, np.array([[0.0], [1.0], [1.0], [1.0]]), np.zeros((4, 1)))
+    ref = Reference(np.array([0.0, 3.0]), {"x": np.array([1.0, 1.0]), "u": np.array([0.0, 0.0])})
+    m = tracking_metrics(tr, [], plant, ref, 0.0)
+    assert m["tracking_rmse"] == {"x_m": 0.0}
+    with pytest.raises(SindycEvError, match="no signal 'y'"):
+        tracking_metrics(tr, [], plant, Reference(np.array([0.0, 3.0]), {"y": np.array([1.0, 1.0])}), 0.0)
 
 
-def test_status_with_commas_and_newlines_stays_one_csv_field(cycle, tmp_path):
-    import csv as csvmod
-
-    class CrashesWithCommas(SpeedTracker):
-        def _solve(self, x, t_s):
-            if self.calls == 1:  # the second step
-                self.calls += 1
-                raise RuntimeError("a, b\nc")
-            return super()._solve(x, t_s)
-
-    model = make_model("general")
-    road = nominal_road(cycle.head(5))
-    res = run_closed_loop(CrashesWithCommas(model, road).setup(), model, _plan(model, cycle.head(5)), road,
-                          progress=False)
-    assert res.records[1].status == "exception: RuntimeError: a, b\nc"
-    res.to_csv(tmp_path / "c.csv")
-    with open(tmp_path / "c.csv", newline="") as fh:
-        rows = list(csvmod.reader(fh))
-    assert len(rows) == 7 and all(len(r) == len(rows[0]) for r in rows)
-    assert rows[2][-2] == "exception: RuntimeError: a, b\nc"
+def test_loop_time_grid_rejects_a_negative_duration():
+    with pytest.raises(UsageError, match="duration_s must be > 0"):
+        loop_time_grid(0.0, 10.0, -1.0, 1.0)

@@ -7,6 +7,11 @@ from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.excitation import (VEHICLE_SIGNAL_KINDS, Envelope, InputBounds, check_inputs,
                                      random_speed_targets, split_force)
+from sindyc_ev import System
+from sindyc_ev.errors import UsageError
+from sindyc_ev.signals import excite_inputs
+from sindyc_ev.system import FitHints
+from tests._helpers import _exact_decay
 from sindyc_ev.signals import SIGNAL_KINDS, am_prbs, chirp_signal, excite, multisine, prbs, random_steps
 
 
@@ -186,83 +191,6 @@ def test_a_users_vehicle_is_excited_by_its_roles_in_any_input_order():
     assert 60.0 <= tr["soc_pct"][0] <= 95.0 and tr["v_mps"][0] == 0.0
 
 
-# -- operating-system signals (issue 14): SIGTERM loses nothing and leaves nothing behind ------------
-def _children(pid: int) -> set[int]:
-    """Every live descendant of ``pid`` (read from /proc)."""
-    import os
-
-    kids = set()
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as fh:
-                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            if ppid == pid:
-                kids.add(int(entry))
-    return kids | {g for k in kids for g in _children(k)}
-
-
-def _alive(pid: int) -> bool:
-    """The process runs (a zombie, dead but not yet reaped, does not count)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _terminate_when(proc, ready, timeout_s: float = 240.0):
-    import signal
-    import time
-
-    t0 = time.monotonic()
-    while not ready():
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() - t0 < timeout_s, "the command never reached the point to interrupt"
-        time.sleep(0.2)
-    kids = _children(proc.pid)
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=120)
-    return proc.returncode, err, kids
-
-
-@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
-def test_sigterm_to_run_leaves_no_partial_folder(tmp_path):
-    import subprocess
-    import sys
-
-    out = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-m", "sindyc_ev", "run", "--quick", "--no-progress", "--out", str(out)],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    code, err, _ = _terminate_when(proc, lambda: any(tmp_path.glob(".study.*.partial/identification")))
-    assert code == 143, err
-    assert "terminated (SIGTERM); no output was written" in err and "Traceback" not in err
-    assert not out.exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no partial folder, no lock file
-
-
-@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
-def test_sigterm_to_a_parallel_campaign_stops_its_workers(tmp_path):
-    import subprocess
-    import sys
-    import time
-
-    out = tmp_path / "camp"
-    proc = subprocess.Popen([sys.executable, "-m", "sindyc_ev", "campaign", "--controllers", "ltv", "--scenarios",
-                             "40", "--jobs", "2", "--quick", "--no-plots", "--out", str(out)],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    code, err, kids = _terminate_when(proc, lambda: len(_children(proc.pid)) >= 2)
-    assert code == 143, err
-    assert "Traceback" not in err
-    deadline = time.monotonic() + 30
-    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not [k for k in kids if _alive(k)], "worker processes outlived the campaign"
-    assert not out.exists() and not list(tmp_path.glob(".camp*"))
-
-
 # -- the excitation design a system carries ------------------------------------------------------------
 class _Hold:
     """A user's design: every input held at its upper bound times ``level``; a dataset of one run per role."""
@@ -336,3 +264,60 @@ def test_the_ev_models_carry_the_vehicle_design():
 
         generate_dataset(model, n_train=1, duration_s=60.0, cooling="sometimes")
 
+
+# -- excite_inputs: the generic excitation of any system with bounded inputs ---------------------------
+def _excitable(**kw):
+    return System("decay2", [("x", "")], [("u", ""), ("w", "")], lambda x, u, p: [-x[0] + u[0] + 0.5 * u[1]],
+                  input_bounds={"u": (-2.0, 4.0), "w": (0.0, 1.0)}, state_bounds={"x": (-10.0, 10.0)}, **kw)
+
+
+def _runs(col):
+    """Lengths of the constant runs of ``col``."""
+    edges = np.flatnonzero(np.diff(col) != 0) + 1
+    return np.diff(np.concatenate([[0], edges, [col.size]]))
+
+
+def test_excite_inputs_prbs_two_levels_inside_the_bounds_held_over_each_dwell():
+    dt = 0.5
+    tr = excite_inputs(_excitable(), "prbs", duration_s=30.0, dt_s=dt, seed=3, amplitude=0.5, min_dwell=3,
+                       substeps=10)
+    assert tr.time_s.size == 61
+    u = tr.inputs[:-1]
+    # centre ± amplitude · half range: u in 1 ± 1.5, w in 0.5 ± 0.25
+    assert set(np.round(u[:, 0], 12)) == {-0.5, 2.5}
+    assert set(np.round(u[:, 1], 12)) == {0.25, 0.75}
+    for j in range(2):
+        changes = np.flatnonzero(np.diff(u[:, j]) != 0) + 1
+        assert changes.size and np.all(changes % 3 == 0)  # a bit lasts 3 samples
+    assert -5.0 <= tr.states[0, 0] <= 5.0  # x0 from the middle half of the state bounds
+    np.testing.assert_allclose(tr.states[:, 0], _exact_decay(tr.states[0, 0], u[:, 0] + 0.5 * u[:, 1], dt),
+                               atol=1e-6)  # the plant sees the inputs held over each interval
+    assert tr.metadata["excitation"]["kind"] == "prbs"
+
+
+def test_excite_inputs_steps_and_am_prbs_keep_the_dwell_and_the_range():
+    sysm = _excitable(fit_hints=FitHints(excitation_bounds={"u": (0.0, 2.0)}))
+    tr = excite_inputs(sysm, "steps", duration_s=200.0, dt_s=1.0, seed=1, amplitude=1.0, min_dwell=4, x0=[0.3])
+    assert tr.states[0, 0] == 0.3
+    u = tr.inputs[:-1]
+    assert u[:, 0].min() >= 0.0 and u[:, 0].max() <= 2.0  # the excitation range, not the input bounds
+    runs = _runs(u[:, 0])
+    assert runs.size > 3 and np.all(runs[:-1] >= 4)  # every dwell but the cut last one lasts >= 4 samples
+    tr = excite_inputs(sysm, "am-prbs", duration_s=40.0, dt_s=1.0, seed=2, amplitude=0.5, min_dwell=2)
+    u = tr.inputs[:-1]
+    assert u[:, 0].min() >= 0.5 - 1e-12 and u[:, 0].max() <= 1.5 + 1e-12
+    assert u[:, 1].min() >= 0.25 - 1e-12 and u[:, 1].max() <= 0.75 + 1e-12
+    for j in range(2):
+        assert np.all((np.flatnonzero(np.diff(u[:, j]) != 0) + 1) % 2 == 0)
+
+
+def test_excite_inputs_refuses_unbounded_inputs_vehicle_signals_and_leaving_the_bounds():
+    free = System("free", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]])
+    with pytest.raises(UsageError, match=r"input\(s\) \['u'\].*no finite bounds"):
+        excite_inputs(free, "prbs", duration_s=10.0)
+    with pytest.raises(UsageError, match="'driving' is not an open-loop signal"):
+        excite_inputs(_excitable(), "driving", duration_s=10.0)
+    tight = System("tight", [("x", "")], [("u", "")], lambda x, u, p: [u[0]],
+                   input_bounds={"u": (1.0, 3.0)}, state_bounds={"x": (-1.0, 1.0)})
+    with pytest.raises(UsageError, match="x = .* leaves its bounds"):
+        excite_inputs(tight, "prbs", duration_s=20.0, x0=[0.0])

@@ -18,7 +18,7 @@ from sindyc_ev.ev.epa import (EPA_CSV, KG_PER_LB, M_PER_MILE, MPS_PER_MPH, N_PER
                            epa_tests_of, epa_vehicles, find_vehicle, load_epa_tests)
 from sindyc_ev.errors import MissingFileError, SindycEvError, UsageError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 SCRIPT = ROOT / "datasets" / "make_epa.py"
 WHEEL = Path("/tmp/fs/fastsim-2.1.5-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl")
 OUTPUT_SHA256 = "44df5b3f10330686efddcf521f84e9db2a52cb71f21981fd742feca450c1ef89"  # as in PROVENANCE.md

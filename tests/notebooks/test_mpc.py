@@ -1,6 +1,6 @@
 """Execute notebooks/04_mpc_comparison.ipynb on a short head of FTP-75 (nbclient, kernel python3)."""
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_mpc_notebook_runs_on_short_cycle(tmp_path, execute_notebook):

@@ -14,7 +14,7 @@ from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.params import EVParams
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_default_file_parses_to_the_defaults():

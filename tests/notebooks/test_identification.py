@@ -1,6 +1,6 @@
 """Execute notebooks/02_identification.ipynb top to bottom (small configuration)."""
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_identification_notebook_runs(execute_notebook, tmp_path):

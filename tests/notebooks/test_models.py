@@ -1,6 +1,6 @@
 """Execute notebooks/01_models.ipynb with a coarser integration (nbclient, kernel python3)."""
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_models_notebook_runs_and_reproduces_the_thesis(tmp_path, monkeypatch, execute_notebook):

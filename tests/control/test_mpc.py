@@ -12,27 +12,12 @@ from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.qp.osqp_backend import OSQPMPC
 from sindyc_ev.ev.economic import EconomicCost, EconomicSettings, net_force
 from sindyc_ev.ev.windows import horizon_data
-from sindyc_ev.identification.baselines import LinearModel as _Affine
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.road import nominal_road, perturbed_road
-from sindyc_ev.simulation import Trajectory
+from tests._helpers import LinearModel, cycle_plan
 
 
-def cycle_plan(model, cycle, soc_pct=90.0):
-    """A plan that follows the cycle exactly (inputs unused by the controllers but the first guess)."""
-    n = cycle.time_s.size
-    x = np.zeros((n, model.n_states))
-    x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, soc_pct
-    if model.has_temperature:
-        x[:, 3] = 25.0
-    return Trajectory(model.name, model.state_names, model.input_names, cycle.time_s, x,
-                      np.zeros((n, model.n_inputs)))
-
-
-def LinearModel(true_model, x_op, u_op):
-    """The true model's Jacobian linearisation at (x_op, u_op): an LTI model of the protocol."""
-    return _Affine(true_model, *true_model.linearize(x_op, u_op), name="linear")
 
 
 @pytest.fixture(scope="module")

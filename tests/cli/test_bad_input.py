@@ -21,7 +21,7 @@ from sindyc_ev.cli import main
 from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle
 
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.toml"
 
 
 def _cycle(rows) -> str:

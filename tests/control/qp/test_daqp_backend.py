@@ -16,7 +16,7 @@ from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.road import nominal_road
-from test_mpc import LinearModel, cycle_plan
+from tests._helpers import LinearModel, cycle_plan
 
 TIGHT = {"tol": 1e-8, "max_iter": 2000}  # OSQP near-exact: compare the formulations, not OSQP's tolerance
 

@@ -106,7 +106,7 @@ def test_wltc_phases():
 @pytest.mark.parametrize("name", CYCLE_NAMES)
 def test_shipped_file_checksum_recorded(name):
     digest = hashlib.sha256((DATA_DIR / f"{name}.csv").read_bytes()).hexdigest()
-    assert digest in (Path(__file__).resolve().parents[1] / "datasets" / "PROVENANCE.md").read_text(encoding="utf-8")
+    assert digest in (Path(__file__).resolve().parents[2] / "datasets" / "PROVENANCE.md").read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize(

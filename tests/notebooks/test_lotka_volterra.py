@@ -2,7 +2,7 @@
 
 import re
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_lotka_volterra_notebook_runs(tmp_path, execute_notebook):

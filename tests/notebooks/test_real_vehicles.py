@@ -3,7 +3,7 @@ the powertrain calibration without cross-validation, and NMPC on the first 300 s
 
 import json
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 
 QUICK = ('VEHICLE = "Tesla Model 3 Long Range AWD"\nCYCLE_NAME = "ftp75"\nHEAD_S = 300\nCONTROLLERS = ["nmpc"]\n'
          'QUICK_IDENTIFICATION = True\nPER_VEHICLE = False\nCROSS_VALIDATE = False')

@@ -1,6 +1,6 @@
 """Execute notebooks/03_planning.ipynb on a short head of FTP-75 (nbclient, kernel python3)."""
 
-from conftest import notebook_text
+from tests._helpers import notebook_text
 
 
 def test_planning_notebook_runs_on_short_cycle(tmp_path, execute_notebook):
