@@ -72,7 +72,7 @@ test -s study/report.md && test -s study/summary.json
 step "the notebooks' quick paths, from a temporary directory, on the installed package"
 cp -r "$ROOT/tests" "$WORK/tests"
 cp -r "$ROOT/notebooks" "$WORK/notebooks"
-"$VPY" -m pytest -q -p no:cacheprovider "$WORK"/tests/test_notebooks_*.py
+"$VPY" -m pytest -q -p no:cacheprovider "$WORK"/tests/notebooks
 
 # the documentation site is built from the checkout by tests/test_docs_site.py (its sources, docs/ and
 # notebooks/, are not part of the installed package)

@@ -51,7 +51,7 @@ class Terminated(KeyboardInterrupt):
     runs: the temporary run folder is removed, the lock released, worker processes stopped."""
 
 
-def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/test_signals.py in a subprocess
+def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/cli/test_sigterm.py in a subprocess
     import signal
 
     from sindyc_ev.io import note_signal

@@ -241,7 +241,7 @@ class _Fleet:
     called with a parameter view whose mass is the per-node array of the tests' masses: the only
     parameter of the power equations that differs between the vehicles (the road load enters
     through the driven nodes, which do not depend on the powertrain). Same numbers as
-    :func:`predict_test` (``tests/test_epa_calibration.py`` checks it); 75 ms for all 205 tests,
+    :func:`predict_test` (``tests/ev/epa/test_calibration.py`` checks it); 75 ms for all 205 tests,
     1.2× faster than the per-test loop (``benchmarks/bench_epa.py``: the work is numpy on 840 000
     nodes either way, the loop adds only the per-test parameter objects).
     """
@@ -551,7 +551,7 @@ def validate_epa(holdout=None, *, tests=None, per_vehicle: bool = True, cross_va
 
 # -- presets ---------------------------------------------------------------------------------------
 #: The fleet's powertrain: :func:`calibrate` on every shipped test with a measured energy
-#: (``tests/test_epa_calibration.py`` re-derives it). What ``--vehicle`` starts from.
+#: (``tests/ev/epa/test_calibration.py`` re-derives it). What ``--vehicle`` starts from.
 FLEET_POWERTRAIN = PowertrainCalibration(copper_loss_s=0.3924, speed_loss_w_per_kg_mps=0.02909, auxiliary_power_w=0.0,
                                          regen_share=0.7381, charger_efficiency=CHARGER_EFFICIENCY)
 
