@@ -14,3 +14,23 @@ from tests._helpers import _execute
 def execute_notebook():
     """``execute_notebook(name, workdir, parameters=None, timeout=60)`` → executed notebook."""
     return _execute
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """The folder of one ``sindyc-ev run --quick``, made once per session and shared by every test that
+    reads a whole study. Tests may run commands on it that must leave it as it is (a refused or failed
+    ``--force`` run, the report rendered again); they check that it is. Under pytest-xdist the tests
+    using it are one group (``pytest_collection_modifyitems`` below), so one worker makes it once."""
+    from sindyc_ev.cli import main
+
+    out = tmp_path_factory.mktemp("study") / "run"
+    assert main(["run", "--quick", "--no-progress", "--out", str(out)]) == 0
+    return out
+
+
+def pytest_collection_modifyitems(config, items):
+    # the tests of the session's quick study run on one xdist worker (--dist loadgroup): one study per session
+    for item in items:
+        if "quick_study" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("quick_study"))

@@ -1,4 +1,5 @@
-"""``sindyc-ev run --quick``: the whole study once per session, its folder, report and summary."""
+"""``sindyc-ev run --quick``: the whole study once per session (the ``quick_study`` fixture), its folder,
+report and summary."""
 
 from __future__ import annotations
 
@@ -19,10 +20,9 @@ NUMBER = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study") / "run"
-    assert main(["run", "--quick", "--no-progress", "--out", str(out)]) == 0
-    return out
+def run_dir(quick_study):
+    """The session's quick study (``tests/conftest.py``)."""
+    return quick_study
 
 
 @pytest.fixture(scope="module")
