@@ -30,7 +30,14 @@ def quick_study(tmp_path_factory):
 
 
 def pytest_collection_modifyitems(config, items):
-    # the tests of the session's quick study run on one xdist worker (--dist loadgroup): one study per session
+    """Under pytest-xdist (``--dist loadgroup``) a fixture is made once per worker that needs it: the
+    tests of the session's quick study form one group, and the tests of a module with a module- or
+    class-scoped fixture stay together (on one worker), so no study, fit or site is built twice."""
     for item in items:
-        if "quick_study" in getattr(item, "fixturenames", ()):
+        if "quick_study" in item.fixturenames:
             item.add_marker(pytest.mark.xdist_group("quick_study"))
+            continue
+        defs = getattr(item, "_fixtureinfo", None)
+        defs = defs.name2fixturedefs.values() if defs is not None else ()
+        if any(d and d[-1].scope in ("module", "class") for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
