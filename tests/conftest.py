@@ -1,44 +1,43 @@
-"""Shared test helpers."""
+"""Shared fixtures: notebook execution and the one quick study of the session.
+
+Helpers imported by several modules live in ``tests/_helpers.py``.
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import nbformat
 import pytest
 
-NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-
-
-def _execute(name: str, workdir: Path, *, parameters: str | None = None, timeout: int = 60):
-    """Execute ``notebooks/<name>`` in ``workdir`` (kernel python3), with the source of its single
-    ``parameters``-tagged cell replaced by ``parameters`` if given; returns the executed notebook."""
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
-    if parameters is not None:
-        cells = [c for c in nb.cells if "parameters" in c.get("metadata", {}).get("tags", [])]
-        assert len(cells) == 1, f"{name} must have exactly one cell tagged 'parameters'"
-        cells[0].source = parameters
-    before = set(Path(workdir).iterdir())
-    nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                            resources={"metadata": {"path": str(workdir)}}).execute()
-    # notebooks find their data through the package and write into temporary folders
-    left = sorted(str(p) for p in set(Path(workdir).iterdir()) - before)
-    assert not left, f"{name} wrote into its working directory: {left}"
-    return nb
-
-
-def notebook_outputs(nb) -> list[dict]:
-    """Every output of every code cell."""
-    return [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-
-
-def notebook_text(nb) -> str:
-    """The concatenated text outputs (stdout) of a notebook."""
-    return "".join(o.get("text", "") for o in notebook_outputs(nb))
+from tests._helpers import _execute
 
 
 @pytest.fixture
 def execute_notebook():
     """``execute_notebook(name, workdir, parameters=None, timeout=60)`` → executed notebook."""
     return _execute
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """The folder of one ``sindyc-ev run --quick``, made once per session and shared by every test that
+    reads a whole study. Tests may run commands on it that must leave it as it is (a refused or failed
+    ``--force`` run, the report rendered again); they check that it is. Under pytest-xdist the tests
+    using it are one group (``pytest_collection_modifyitems`` below), so one worker makes it once."""
+    from sindyc_ev.cli import main
+
+    out = tmp_path_factory.mktemp("study") / "run"
+    assert main(["run", "--quick", "--no-progress", "--out", str(out)]) == 0
+    return out
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``) a fixture is made once per worker that needs it: the
+    tests of the session's quick study form one group, and the tests of a module with a module- or
+    class-scoped fixture stay together (on one worker), so no study, fit or site is built twice."""
+    for item in items:
+        if "quick_study" in item.fixturenames:
+            item.add_marker(pytest.mark.xdist_group("quick_study"))
+            continue
+        defs = getattr(item, "_fixtureinfo", None)
+        defs = defs.name2fixturedefs.values() if defs is not None else ()
+        if any(d and d[-1].scope in ("module", "class") for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
