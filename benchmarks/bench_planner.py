@@ -65,7 +65,7 @@ def case(model_name, cycle_name, settings=None, repeats=1, head=None):
     planner, results, build, walls = timed_plans(model, cycle, settings, repeats)
     r = results[-1]
     base = drive_cycle_exactly(model, cycle, model.default_x0())
-    replay = simulate(model, model.default_x0(), r.time_s, r.inputs, check_power=False)
+    replay = simulate(model, r.time_s, model.default_x0(), r.inputs, check_power=False)
     e_replay = model.battery_energy_wh(replay.states)
     row = {
         "cycle": cycle.name, "model": model_name, "objective": settings.objective,

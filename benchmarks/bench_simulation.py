@@ -42,11 +42,11 @@ def main(argv=None) -> None:
         model = make_system(name)
         u = np.zeros((t.size - 1, model.n_inputs))
         u[:, 0] = rng.uniform(0, 800, t.size - 1)
-        simulate(model, model.default_x0(), t[:5], inputs=u[:4])  # build the CasADi step once
+        simulate(model, t[:5], model.default_x0(), inputs=u[:4])  # build the CasADi step once
         rk4, adaptive, numpy_step = [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            simulate(model, model.default_x0(), t, inputs=u, method="rk4", substeps=10)
+            simulate(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
             rk4.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             x = model.default_x0()
@@ -55,7 +55,7 @@ def main(argv=None) -> None:
             numpy_step.append((time.perf_counter() - t0) / 200)
         for _ in range(max(1, args.repeats // 2)):
             t0 = time.perf_counter()
-            simulate(model, model.default_x0(), t, inputs=u, method="adaptive")
+            simulate(model, t, model.default_x0(), inputs=u, method="adaptive")
             adaptive.append(time.perf_counter() - t0)
         r = {"rk4_casadi_s": statistics.median(rk4),
              "rk4_casadi_step_us": statistics.median(rk4) / (t.size - 1) * 1e6,

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
             plan = Planner(model, cycle, st).plan(x0)
             plan_s = time.perf_counter() - t0
             dp = dp_energy_reference(model, cycle, x0, settings=st)
-            replay = simulate(model, x0, plan.time_s, plan.inputs, check_power=False)
+            replay = simulate(model, plan.time_s, x0, plan.inputs, check_power=False)
             audit = energy_audit(model, replay)
             saving = 100.0 * (base.battery_energy_wh - plan.battery_energy_wh) / base.battery_energy_wh
             gap = 100.0 * (plan.battery_energy_wh / dp.battery_energy_wh - 1.0)

@@ -461,7 +461,7 @@ def excite_inputs(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt
         return next(held)
 
     try:
-        traj = simulate(model, x0, t, policy=policy, substeps=substeps)
+        traj = simulate(model, t, x0, policy=policy, substeps=substeps)
     except SimulationError as exc:
         raise UsageError(f"{model.name}: {exc} under the excitation; lower the amplitude, shorten the run "
                          "or change the initial state") from None

@@ -11,7 +11,7 @@ Examples
 >>> from sindyc_ev.ev.models import make_model
 >>> from sindyc_ev.simulation import simulate
 >>> model = make_model("general")
->>> traj = simulate(model, model.default_x0(), np.arange(0.0, 11.0), inputs=np.tile([2000.0, 0.0], (10, 1)))
+>>> traj = simulate(model, np.arange(0.0, 11.0), model.default_x0(), inputs=np.tile([2000.0, 0.0], (10, 1)))
 >>> traj.states.shape, traj.inputs.shape
 ((11, 3), (11, 2))
 >>> round(float(traj["v_mps"][-1]), 2)  # about (2000 N - 223 N rolling) / 2228 kg x 10 s; little drag so slowly
@@ -176,20 +176,23 @@ def _validate_grid(time_s) -> np.ndarray:
     return t
 
 
-def simulate(model: BaseSystem, x0, time_s, inputs=None, *, policy: Policy | None = None,
+def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | None = None,
              method: Literal["rk4", "adaptive"] = "rk4", substeps: int = 10,
              rtol: float = 1e-8, atol: float = 1e-8, check_power: bool = True) -> Trajectory:
-    """Simulate ``model`` from ``x0`` on the sample grid ``time_s``.
+    """Simulate ``model`` on the sample grid ``time_s`` from ``x0``.
+
+    The arguments come in the order of every simulation and closed-loop function of the
+    package: model, time, initial state, inputs.
 
     Parameters
     ----------
     model : System
         Any system (:class:`~sindyc_ev.system.BaseSystem`): an EV model, a registered
         example, a user's system, a surrogate.
-    x0 : array-like of shape (n_states,)
-        Initial state, in the order of ``model.state_names``.
     time_s : array-like of shape (n_samples,)
         Sample times (strictly increasing; need not be uniform).
+    x0 : array-like of shape (n_states,)
+        Initial state, in the order of ``model.state_names``.
     inputs : array-like of shape (n_samples - 1, n_inputs) or (n_samples, n_inputs), optional
         Zero-order-hold inputs; a last row, if given, is ignored (the trajectory's last
         row repeats the last applied input).
@@ -212,11 +215,16 @@ def simulate(model: BaseSystem, x0, time_s, inputs=None, *, policy: Policy | Non
     -------
     Trajectory
     """
-    t = _validate_grid(time_s)
+    order = "simulate(model, time_s, x0, inputs): the time grid comes before the initial state"
+    try:
+        t = _validate_grid(time_s)
+    except DataError as exc:
+        raise DataError(f"{exc} ({order})") from None
     n = t.size
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (model.n_states,):
-        raise DataError(f"x0 must have shape ({model.n_states},) for {model.state_names}, got {x0.shape}")
+        raise DataError(f"x0 must have shape ({model.n_states},) for {model.state_names}, got {x0.shape} "
+                        f"({order})")
     if not np.all(np.isfinite(x0)):
         raise DataError(f"x0 must be finite, got {x0}")
     if (inputs is None) == (policy is None):

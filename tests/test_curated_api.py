@@ -26,7 +26,7 @@ duffing = sv.System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[
 def _record(seed: int, n: int = 1500) -> "sv.Trajectory":
     t = np.arange(n) * DT
     u = 1.8 * sv.am_prbs(n - 1, min_dwell=10, seed=seed)  # inside the input bounds (±2 N)
-    return sv.simulate(duffing, duffing.default_x0(), t, inputs=u[:, None])
+    return sv.simulate(duffing, t, duffing.default_x0(), inputs=u[:, None])
 
 
 @pytest.fixture(scope="module")

@@ -203,7 +203,7 @@ class _Hold:
 
         t = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
         u = level * system.bounds_arrays("input")[1]
-        tr = simulate(system, system.default_x0() if x0 is None else x0, t, policy=lambda t_k, x: u,
+        tr = simulate(system, t, system.default_x0() if x0 is None else x0, policy=lambda t_k, x: u,
                       substeps=substeps)
         return tr.replace(metadata=dict(tr.metadata, excitation={"kind": "hold", "level": level}))
 

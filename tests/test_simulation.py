@@ -3,6 +3,7 @@ import pytest
 
 from sindyc_ev.ev.models import MODEL_NAMES, make_model
 from sindyc_ev.simulation import Trajectory, casadi_rk4_step, rk4_step, simulate
+from sindyc_ev.errors import DataError
 
 
 def _inputs(model, n, seed=0):
@@ -19,8 +20,8 @@ def test_rk4_agrees_with_adaptive(name):
     model = make_model(name)
     t = np.arange(0.0, 201.0)
     u = _inputs(model, 200)
-    a = simulate(model, model.default_x0(), t, inputs=u, method="rk4", substeps=10)
-    b = simulate(model, model.default_x0(), t, inputs=u, method="adaptive", rtol=1e-10, atol=1e-10)
+    a = simulate(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
+    b = simulate(model, t, model.default_x0(), inputs=u, method="adaptive", rtol=1e-10, atol=1e-10)
     scale = np.ptp(b.states, axis=0) + 1e-12
     assert np.max(np.abs(a.states - b.states) / scale) < 1e-6
 
@@ -40,17 +41,17 @@ def test_numpy_and_casadi_rk4_steps_agree():
 def test_zero_order_hold_and_last_row():
     model = make_model("general")
     u = _inputs(model, 10)
-    traj = simulate(model, model.default_x0(), np.arange(11.0), inputs=u)
+    traj = simulate(model, np.arange(11.0), model.default_x0(), inputs=u)
     np.testing.assert_array_equal(traj.inputs[:-1], u)
     np.testing.assert_array_equal(traj.inputs[-1], u[-1])
     # a policy gives the same as the array
-    traj2 = simulate(model, model.default_x0(), np.arange(11.0), policy=lambda t, x: u[int(t)])
+    traj2 = simulate(model, np.arange(11.0), model.default_x0(), policy=lambda t, x: u[int(t)])
     np.testing.assert_array_equal(traj.states, traj2.states)
 
 
 def test_named_columns_and_csv_roundtrip(tmp_path):
     model = make_model("thermal")
-    traj = simulate(model, model.default_x0(), np.arange(21.0), inputs=_inputs(model, 20))
+    traj = simulate(model, np.arange(21.0), model.default_x0(), inputs=_inputs(model, 20))
     assert traj.columns == ("t_s", "s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n", "temp_c", "p_cool_w")
     path = traj.to_csv(tmp_path / "t.csv")
     assert path.read_text().splitlines()[0] == ",".join(traj.columns)
@@ -70,12 +71,20 @@ def test_named_columns_and_csv_roundtrip(tmp_path):
 def test_bad_arguments(kwargs, match):
     model = make_model("general")
     with pytest.raises(ValueError, match=match):
-        simulate(model, model.default_x0(), np.arange(11.0), **kwargs)
+        simulate(model, np.arange(11.0), model.default_x0(), **kwargs)
 
 
 def test_bad_grid_and_x0():
     model = make_model("general")
     with pytest.raises(ValueError, match="strictly increasing"):
-        simulate(model, model.default_x0(), [0.0, 2.0, 1.0], inputs=np.zeros((2, 2)))
+        simulate(model, [0.0, 2.0, 1.0], model.default_x0(), inputs=np.zeros((2, 2)))
     with pytest.raises(ValueError, match="x0 must have shape"):
-        simulate(model, np.zeros(4), [0.0, 1.0], inputs=np.zeros((1, 2)))
+        simulate(model, [0.0, 1.0], np.zeros(4), inputs=np.zeros((1, 2)))
+
+
+def test_the_old_argument_order_fails_loudly():
+    """simulate(model, time_s, x0, inputs): x0 given first is refused with the order, never run."""
+    model = make_model("general")
+    t = np.arange(11.0)
+    with pytest.raises(DataError, match=r"simulate\(model, time_s, x0, inputs\)"):
+        simulate(model, model.default_x0(), t, inputs=np.zeros((10, 2)))

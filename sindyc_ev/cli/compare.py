@@ -31,7 +31,7 @@ def _audit_section(tmp, plant, plan, road, runs) -> str:
     traj = plan.to_trajectory()
     x0 = traj.states[0]
     audits = {"cycle driven exactly": audit_or_none(plant, drive_cycle_exactly(plant, road.cycle, x0).to_trajectory()),
-              "plan": audit_or_none(plant, simulate(plant, x0, traj.time_s, traj.inputs, check_power=False))}
+              "plan": audit_or_none(plant, simulate(plant, traj.time_s, x0, traj.inputs, check_power=False))}
     audits.update({r.controller: r.result.metrics.get("energy_audit_wh") for r in runs
                    if r.result.metrics["health"]["ok"]})
     audits = {k: v for k, v in audits.items() if v is not None}

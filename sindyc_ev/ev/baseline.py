@@ -172,7 +172,7 @@ def plan_metrics(plan, model, cycle, x0, settings, *, build_time_s: float | None
     if audit is not None:
         metrics["baseline_energy_audit_wh"] = audit
     if resimulate:
-        replay = simulate(model, x0, plan.time_s, plan.inputs, check_power=False)
+        replay = simulate(model, plan.time_s, x0, plan.inputs, check_power=False)
         sig = VehicleSignals.of(model)
         metrics["resimulated"] = {
             "method": "simulate(rk4, 10 substeps) of the plan's inputs, open loop",

@@ -37,7 +37,7 @@ Examples
 >>> model = make_model("general")
 >>> t = np.arange(0.0, 61.0)
 >>> u = np.column_stack([np.where(t < 20, 2500.0, 300.0), np.where(t > 45, 1500.0, 0.0)])
->>> audit = energy_audit(model, simulate(model, model.default_x0(), t, u))
+>>> audit = energy_audit(model, simulate(model, t, model.default_x0(), u))
 >>> abs(audit["residual_pct"]) < 0.1
 True
 """

@@ -302,7 +302,7 @@ def excite_vehicle(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
     cool = np.where(regime == COOLING_OFF, 0.0, np.where(regime == COOLING_FULL, bounds.p_cool_max_w, cool))
     policy = _VehiclePolicy(model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard_mps,
                             soc_guard_pct, temp_guard_c, np.where(regime == COOLING_THERMOSTAT, setpoint, np.nan))
-    traj = simulate(model, x0, t, policy=policy, substeps=substeps)
+    traj = simulate(model, t, x0, policy=policy, substeps=substeps)
     names = policy.sig.names
     check_inputs(traj.inputs, model.input_names, bounds, traction=names["traction"], brake=names["brake"],
                  cooling=names.get("cooling"))

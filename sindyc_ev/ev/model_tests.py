@@ -83,6 +83,6 @@ def run_scenario(name: str, *, power_reading: str = "eq5", method: str = "rk4",
     params = (params or EVParams()).replace(power_reading=power_reading)
     model = make_model(scen.model, params)
     t = np.arange(0.0, scen.duration_s + dt_s / 2, dt_s)
-    traj = simulate(model, model.default_x0(90.0), t, policy=scen.policy(model), method=method,
+    traj = simulate(model, t, model.default_x0(90.0), policy=scen.policy(model), method=method,
                     substeps=substeps)
     return traj, scen

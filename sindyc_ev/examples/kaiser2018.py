@@ -56,7 +56,7 @@ def truth(t_end_s: float = 400.0, *, noise: float = 0.0, seed: int = 0):
 
     lv = lvmod.lotka_volterra()
     t = np.arange(0.0, t_end_s + 0.5 * lvmod.DT_S, lvmod.DT_S)
-    traj = simulate(lv, np.array(lvmod.X0), t, inputs=lvmod.kaiser_forcing(t)[:-1, None], substeps=10)
+    traj = simulate(lv, t, np.array(lvmod.X0), inputs=lvmod.kaiser_forcing(t)[:-1, None], substeps=10)
     if noise > 0:
         rng = np.random.default_rng(seed)
         x = traj.states + noise * traj.states.std(axis=0) * rng.standard_normal(traj.states.shape)

@@ -41,7 +41,7 @@ Lotka–Volterra with control from plain arrays, as pysindy takes them:
 >>> from sindyc_ev.simulation import simulate
 >>> lv = lotka_volterra()
 >>> t = np.arange(0.0, 100.0, 0.1)
->>> tr = simulate(lv, lv.default_x0(), t, inputs=kaiser_forcing(t)[:, None])
+>>> tr = simulate(lv, t, lv.default_x0(), inputs=kaiser_forcing(t)[:, None])
 >>> from sindyc_ev.identification import SINDyCEstimator
 >>> est = SINDyCEstimator(library="poly2", dt_s=0.1, thresholds=(1e-3,)).fit(
 ...     tr.states, u=tr.inputs, t=0.1, feature_names=["prey", "predator", "u"])

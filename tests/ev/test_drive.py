@@ -73,7 +73,7 @@ def test_tracking_loop_runs_and_measures(cycle):
     assert m["distance_m"] == pytest.approx(res.trajectory["s_m"][-1])
     assert abs(m["final_distance_error_m"]) < 30
     # the plant trajectory is the simulator's for the applied inputs
-    again = simulate(model, res.trajectory.states[0], res.trajectory.time_s, inputs=res.trajectory.inputs[:-1])
+    again = simulate(model, res.trajectory.time_s, res.trajectory.states[0], inputs=res.trajectory.inputs[:-1])
     np.testing.assert_allclose(again.states, res.trajectory.states, rtol=1e-12, atol=1e-9)
 
 

@@ -35,7 +35,7 @@ def test_parts_add_up_to_the_battery_energy(name, params):
     if model.has_temperature:  # cool part of the time
         u = traj.inputs.copy()
         u[100:200, model.inputs.index("p_cool_w")] = 600.0
-        traj = simulate(model, x0, traj.time_s, u, check_power=False)
+        traj = simulate(model, traj.time_s, x0, u, check_power=False)
     audit = energy_audit(model, traj)
     assert set(AUDIT_KEYS) <= set(audit)
     assert abs(audit["residual_pct"]) < 0.1
@@ -56,7 +56,7 @@ def test_kinetic_part_is_the_change_of_kinetic_energy():
     model = make_model("general")
     t = np.arange(0.0, 31.0)
     u = np.column_stack([np.full(t.size, 3000.0), np.zeros(t.size)])
-    traj = simulate(model, model.default_x0(), t, u)
+    traj = simulate(model, t, model.default_x0(), u)
     audit = energy_audit(model, traj)
     v0, v1 = traj["v_mps"][0], traj["v_mps"][-1]
     assert audit["kinetic_change"] == pytest.approx(0.5 * model.params.vehicle.effective_mass_kg

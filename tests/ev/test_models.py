@@ -89,11 +89,11 @@ def test_standstill_is_sound(name):
     u_brake = np.array([0.0, 15000.0] + ([0.0] if model.has_temperature else []))
     xdot = model.rhs(x_rest, u_brake)
     assert xdot[1] == 0.0  # braking and rolling resistance vanish at rest
-    traj = simulate(model, x_rest, np.arange(0.0, 101.0), inputs=np.tile(u_brake, (100, 1)))
+    traj = simulate(model, np.arange(0.0, 101.0), x_rest, inputs=np.tile(u_brake, (100, 1)))
     assert traj["v_mps"].min() >= 0.0 and traj["s_m"].max() == 0.0
     # braking from speed stops the car and never reverses it
     x = x_rest.copy(); x[1] = 10.0
-    traj = simulate(model, x, np.arange(0.0, 61.0), inputs=np.tile(u_brake, (60, 1)))
+    traj = simulate(model, np.arange(0.0, 61.0), x, inputs=np.tile(u_brake, (60, 1)))
     assert traj["v_mps"].min() >= 0.0 and traj["v_mps"][-1] < 1e-6
 
 
@@ -141,7 +141,7 @@ def test_power_beyond_cell_limit_is_an_error_not_a_nan():
         model.check_power(x, u)
     assert np.all(np.isfinite(model.rhs(x, u)))  # documented saturation, never NaN
     with pytest.raises(BatteryPowerError):
-        simulate(model, x, [0.0, 1.0], inputs=[u])
+        simulate(model, [0.0, 1.0], x, inputs=[u])
 
 
 def test_shape_errors_are_clear():

@@ -72,7 +72,7 @@ def test_plan_resimulated_on_true_model_agrees(general):
     distance within 0.3 %, battery energy within 0.5 %.
     """
     model, _, result = general
-    replay = simulate(model, model.default_x0(), result.time_s, result.inputs)
+    replay = simulate(model, result.time_s, model.default_x0(), result.inputs)
     assert np.max(np.abs(replay.states[:, 1] - result.states[:, 1])) < 0.3
     assert abs(replay.states[-1, 0] - result.states[-1, 0]) < 3e-3 * result.distance_m
     e_replay = model.battery_energy_wh(replay.states)
@@ -83,7 +83,7 @@ def test_energy_plan_saves_against_exact_cycle(general):
     model, _, result = general
     base = drive_cycle_exactly(model, CYCLE, model.default_x0())
     assert base.max_speed_error_mps < 0.02
-    replay = simulate(model, model.default_x0(), base.time_s, base.inputs)
+    replay = simulate(model, base.time_s, model.default_x0(), base.inputs)
     np.testing.assert_allclose(replay.states, base.states, atol=1e-9)
     saving = (base.battery_energy_wh - result.battery_energy_wh) / base.battery_energy_wh
     assert saving > 0.03, saving
@@ -278,7 +278,7 @@ def test_thesis_euler_scheme_undercounts_energy():
     model = make_model("general")
     result = Planner(model, CYCLE, PlannerSettings(discretisation="euler",
                                                    complementarity_tol_n=1e9)).plan()
-    replay = simulate(model, model.default_x0(), result.time_s, result.inputs)
+    replay = simulate(model, result.time_s, model.default_x0(), result.inputs)
     assert result.battery_energy_wh < 0.8 * model.battery_energy_wh(replay.states)
 
 

@@ -16,9 +16,9 @@ DT = 0.1
 def lv_data():
     lv = lotka_volterra()
     t = np.arange(0.0, 60.0, DT)
-    train = simulate(lv, lv.default_x0(), t, inputs=kaiser_forcing(t)[:-1, None])
+    train = simulate(lv, t, lv.default_x0(), inputs=kaiser_forcing(t)[:-1, None])
     t2 = np.arange(0.0, 30.0, DT)
-    test = simulate(lv, np.array([60.0, 20.0]), t2, inputs=0.5 * kaiser_forcing(t2)[:-1, None])
+    test = simulate(lv, t2, np.array([60.0, 20.0]), inputs=0.5 * kaiser_forcing(t2)[:-1, None])
     return lv, train, test
 
 
@@ -49,7 +49,7 @@ def test_simulate_is_the_surrogates_simulation(fitted, lv_data):
     x = fitted.simulate(test.states[0], test.time_s, test.inputs)
     assert x.shape == test.states.shape
     # the same model integrated by the toolkit's simulator (RK4 with the estimator's sub-steps)
-    ref = simulate(fitted.surrogate_, test.states[0], test.time_s, inputs=test.inputs, substeps=fitted.substeps)
+    ref = simulate(fitted.surrogate_, test.time_s, test.states[0], inputs=test.inputs, substeps=fitted.substeps)
     np.testing.assert_allclose(x, ref.states, rtol=1e-9, atol=1e-9)
     # one input row per interval is accepted too (a Trajectory holds one per sample, pysindy's
     # convention; its last row is unused)
