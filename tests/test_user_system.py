@@ -10,6 +10,7 @@ import pytest
 from sindyc_ev import System
 from sindyc_ev import smath as sm
 from sindyc_ev.cli import main
+from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification import load_surrogate
 
 
@@ -67,7 +68,10 @@ def test_identify_writes_a_full_state_surrogate_at_the_data_step(surrogate):
     np.testing.assert_allclose(sur.step(x, u), duffing.step(x, u, dt_s=0.1), rtol=0, atol=5e-3)
     # the surrogate found the cubic spring: its rhs is the true one
     np.testing.assert_allclose(sur.rhs(x, u), duffing.rhs(x, u), rtol=1e-2, atol=1e-3)
-    assert sur.true_model().params == duffing.params
+    # the surrogate names its system's file but never imports it: the system is given explicitly
+    with pytest.raises(IdentificationError, match="never runs code"):
+        sur.true_model()
+    assert sur.attach_system(duffing).true_model().params == duffing.params
 
 
 @pytest.mark.parametrize("controller", ["nmpc", "qp", "qp-osqp", "qp-daqp", "ltv", "ltv:daqp"])

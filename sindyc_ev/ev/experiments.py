@@ -29,7 +29,7 @@ from sindyc_ev.ev.planner import Planner, PlanResult
 from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_library
 from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.ev.cycles import DriveCycle
-from sindyc_ev.errors import MissingFileError, UsageError
+from sindyc_ev.errors import IdentificationError, MissingFileError, UsageError
 from sindyc_ev.ev.health import VehicleHealthCriteria
 from sindyc_ev.health import assess, percent_change
 from sindyc_ev.identification.libraries import LIBRARIES
@@ -119,11 +119,18 @@ def load_surrogate_for(path, system):
     """The surrogate saved at ``path``, checked to have ``system``'s states and inputs."""
     from sindyc_ev.identification.export import load_surrogate
 
+    from sindyc_ev.systems import file_source
+
     sur = load_surrogate(path)
     if tuple(sur.state_names) != tuple(system.state_names) or tuple(sur.input_names) != tuple(system.input_names):
         raise UsageError(f"surrogate {path} has states {sur.state_names} and inputs {sur.input_names}, "
                          f"the plant has {system.state_names} and {system.input_names}: identify "
                          f"it on the {system.name} model")
+    if file_source(sur.system_info) is not None and system.name == sur.model_name:
+        try:  # the system of a user's file, given on the command line (never imported from the JSON)
+            sur.attach_system(system)
+        except IdentificationError as exc:
+            raise UsageError(f"{path}: {exc}") from None
     return sur
 
 

@@ -353,8 +353,13 @@ def _dataset_system(info: dict, path: Path, system=None):
     except ParameterError as exc:
         raise DataError(f"{path}: 'params': {exc}") from None
     if system is None:
+        from sindyc_ev.systems import file_source
+
+        spec = file_source(info.get("system") or {})
+        where = (f" (the dataset says it was defined in {spec}; a data file never runs code, so name it "
+                 f"yourself: --system {spec})" if spec else "")
         raise IdentificationError(f"{path}: system {info['model']!r} is not registered; name its file with "
-                                  "--system FILE.py:NAME")
+                                  f"--system FILE.py:NAME{where}")
     return system
 
 

@@ -192,10 +192,35 @@ class Surrogate(BaseSystem):
         return self.features_spec.offsets
 
     def true_model(self):
-        """The identified system, rebuilt from its name (registry) or file and its parameters."""
+        """The identified system: the one attached (:meth:`attach_system`), or the registered system
+        of that name built with the stored parameters. A system from a user's file is never imported
+        from the surrogate's own description; attach it."""
         if self._true is None:
             self._true = _rebuild_system(self.system_info)
         return self._true
+
+    def attach_system(self, system) -> "Surrogate":
+        """Give the surrogate the system it was identified from (e.g. the ``--system FILE.py:NAME``
+        of the command line), checked against the stored description: name, state and input names
+        and units, and parameter values. Returns ``self``."""
+        info = self.system_info
+        problems = []
+        if system.name != self.model_name:
+            problems.append(f"it is {system.name!r}, the surrogate was identified on {self.model_name!r}")
+        for what, ours, theirs in (("states", self.states, system.states), ("inputs", self.inputs, system.inputs)):
+            if tuple(ours.names) != tuple(theirs.names) or tuple(ours.units) != tuple(theirs.units):
+                problems.append(f"its {what} are {list(zip(theirs.names, theirs.units))}, the surrogate's "
+                                f"{list(zip(ours.names, ours.units))}")
+        stored = info.get("params")
+        if stored and dict(system.params_dict()) != dict(stored):
+            differ = sorted(k for k in set(stored) | set(system.params_dict())
+                            if stored.get(k) != system.params_dict().get(k))
+            problems.append(f"its parameters differ in {differ[:8]} (the surrogate's were {stored})")
+        if problems:
+            raise IdentificationError(f"the system given is not the one this surrogate was identified from: "
+                                      f"{'; '.join(problems)}")
+        self._true = system
+        return self
 
     def default_x0(self, *args, **kwargs) -> np.ndarray:
         """The identified system's default initial state (its own arguments, e.g. ``soc_pct``)."""
@@ -474,6 +499,14 @@ def _rebuild_system(info: dict):
     system = rebuild_system(info)
     if system is not None:
         return system
+    from sindyc_ev.systems import file_source
+
+    spec = file_source(info)
+    if spec is not None:
+        raise IdentificationError(
+            f"the system {info.get('name')!r} of this surrogate was defined in {spec}; a surrogate file never "
+            f"runs code, so give that system explicitly: --system {spec} on the command line, "
+            "surrogate.attach_system(system) in Python")
     raise IdentificationError(
         f"the system {info.get('name')!r} this surrogate was identified from is neither registered nor loaded "
         "from a file; the surrogate can predict, but has no true model (default state, an application's energy, ...)")

@@ -21,7 +21,8 @@ from __future__ import annotations
 from sindyc_ev.registry import Registry
 from sindyc_ev.systems.loader import load_system, resolve_system
 
-__all__ = ["SYSTEMS", "make_system", "load_system", "resolve_system", "system_source", "rebuild_system"]
+__all__ = ["SYSTEMS", "make_system", "load_system", "resolve_system", "system_source", "rebuild_system",
+           "file_source"]
 
 #: Every registered system: ``factory(params=None) -> System``. The EV application's models
 #: (tag ``"vehicle"``) are registered by its plugin (:data:`sindyc_ev.registry.PLUGIN_GROUP`).
@@ -70,12 +71,21 @@ def system_source(system) -> dict:
 
 
 def rebuild_system(info: dict):
-    """The inverse of :func:`system_source`: the system ``{"name", "source", "params"}`` describes
-    (a ``file:`` source loaded again, a registered name built), or None when it names neither."""
+    """The registered system ``{"name", "source", "params"}`` describes, or None.
+
+    A description read from a data file (a surrogate's, a dataset's) is only data: a system of
+    the registry is built by name; a ``file:`` source is **never** imported (a data file
+    downloaded from someone else would otherwise run their code). Such a system is given
+    explicitly — ``--system FILE.py:NAME`` on the command line, ``Surrogate.attach_system`` or
+    ``load_dataset(..., system=...)`` in Python — and checked against the description.
+    """
     name, source, params = info.get("name"), info.get("source"), info.get("params")
-    if isinstance(source, str) and source.startswith("file:"):
-        system = load_system(source[len("file:"):])
-        return system.replace_params(params) if params else system
     if source in (None, "registry") and isinstance(name, str) and name in SYSTEMS:
         return make_system(name, params or None)
     return None
+
+
+def file_source(info: dict) -> str | None:
+    """The ``FILE.py:NAME`` a description's ``file:`` source names (None for another source)."""
+    source = info.get("source")
+    return source[len("file:"):] if isinstance(source, str) and source.startswith("file:") else None
