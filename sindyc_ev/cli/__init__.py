@@ -105,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     else:  # pragma: no cover - signals can only be handled in the main thread
         previous = {}
     try:
+        from sindyc_ev.cli._common import check_inputs_outside_output
+
+        check_inputs_outside_output(args)  # inputs are never inside what --force may replace
         code = int(args.func(args) or 0)
         from sindyc_ev.io import signal_received
 

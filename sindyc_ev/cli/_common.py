@@ -290,3 +290,46 @@ def add_stops(p) -> None:
     p.add_argument("--stops", choices=STOP_MODES, default="creep",
                    help="creep: the thesis's band (eq. 28), the car may roll at up to 1.5 m/s through a stop; "
                         "hold: v = 0 wherever the cycle stands still (default creep)")
+
+
+#: Options whose value names a file or folder a command reads, besides the ``type=Path`` ones
+#: (``--system FILE.py:NAME``, a cycle or prediction that may be a CSV or JSON path).
+_PATH_TEXT_OPTIONS = ("system", "cycle", "prediction")
+
+
+def input_paths(args: argparse.Namespace) -> list[Path]:
+    """Every file or folder named by ``args`` that the command reads (everything but ``--out``)."""
+    found: list[Path] = []
+    for name, value in vars(args).items():
+        if name == "out" or name.startswith("_"):
+            continue
+        values = value if isinstance(value, (list, tuple)) else [value]
+        for v in values:
+            if isinstance(v, Path):
+                found.append(v)
+            elif name in _PATH_TEXT_OPTIONS and isinstance(v, str) and v:
+                candidate = Path(v.rsplit(":", 1)[0] if name == "system" and ":" in v else v)
+                if candidate.suffix or len(candidate.parts) > 1:
+                    found.append(candidate)
+    return found
+
+
+def check_inputs_outside_output(args: argparse.Namespace) -> None:
+    """Refuse an ``--out`` that is, holds or lies inside a file or folder this command reads:
+    replacing it (``--force``) would delete the command's own input."""
+    out = getattr(args, "out", None)
+    if not isinstance(out, Path):
+        return
+    target = out.resolve()
+    for path in input_paths(args):
+        try:
+            src = path.resolve()
+        except (OSError, RuntimeError):
+            continue
+        if src == target or target in src.parents:
+            raise UsageError(f"--out {out} holds {path}, which this command reads: "
+                             f"{'--force would delete it; ' if getattr(args, 'force', False) else ''}"
+                             "choose another output folder")
+        if src.is_dir() and src in target.parents:
+            raise UsageError(f"--out {out} is inside {path}, which this command reads; choose an output "
+                             "folder outside it")

@@ -277,3 +277,21 @@ def test_limits_lift(tmp_path, capsys):
     assert main(["config", "--check", str(lifted), "--no-comments"]) == 0
     assert "[limits]\nlift = true" in capsys.readouterr().out
     assert main(["config", "--check", str(DEFAULT_CONFIG)]) == 0
+
+
+def test_force_never_replaces_a_folder_the_command_reads(tmp_path, capsys):
+    """Inputs are sacred: an --out that holds, or lies inside, an input is refused before any work."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "MANIFEST.json").write_text("{}")
+    ref = run / "ref.csv"
+    ref.write_text("t_s,theta_rad\n0,0\n2,0.5\n")
+    argv = ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref), "--force",
+            "--out", str(run)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "holds" in err and "which this command reads" in err and "--force would delete it" in err
+    assert ref.read_text() == "t_s,theta_rad\n0,0\n2,0.5\n"
+    # an output folder inside a dataset folder the command reads
+    assert main(["identify", "--model", "pendulum", "--data", str(run), "--out", str(run / "id")]) == 2
+    assert "is inside" in capsys.readouterr().err and not (run / "id").exists()
