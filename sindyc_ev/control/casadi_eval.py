@@ -1,7 +1,7 @@
 """CasADi functions evaluated with little overhead: compiled to machine code or not, on bound arrays.
 
-A call of a CasADi function with numpy arguments converts every argument and result (37 µs for
-a trivial function on the project's machine); the per-step functions of the LTV-QP (the
+A call of a CasADi function with numpy arguments converts every argument and result, which
+dominates for small functions (timings in ``docs/control.md``); the per-step functions of the LTV-QP (the
 linearisation of the prediction model, the condensing) are evaluated instead on preallocated
 arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`).
 
@@ -35,8 +35,7 @@ class BufferedCall:
     """A CasADi function evaluated on preallocated numpy arrays (``Function.buffer``).
 
     The arrays are C-contiguous float64 holding each dense argument's entries in CasADi's
-    column-major order; they are bound once, so a call converts nothing and allocates nothing
-    (measured: 0.3 µs for a trivial function, against 37 µs for a call with numpy arguments).
+    column-major order; they are bound once, so a call converts nothing and allocates nothing.
     Where the installed CasADi has no buffer interface, a plain call copies into the arrays.
     """
 

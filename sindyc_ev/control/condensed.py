@@ -264,10 +264,10 @@ def casadi_condensing(h: int, nx: int, nu: int):
     Input 0 is ``M`` of shape (nx + nu + 1, nx·h) with ``M[:, k·nx:(k+1)·nx] = [a_k | b_k | c_k]ᵀ``
     (the layout of :class:`~sindyc_ev.control.qp.ltv.LTVMPC`'s linearisation), input 1 is x̃_0;
     output 0 is Γᵀ (h·nu, h·nx) — column-major, i.e. Γ in row-major order — and output 1 is g.
-    Evaluated through ``Function.buffer`` on preallocated arrays, its ~H²·nx²·nu instructions
-    take 22 µs at H = 20 and 0.3 ms at H = 80 on the project's machine, against 0.14 ms and
-    0.6 ms for :func:`prediction_matrices` and :func:`free_response` (a numpy call per stage).
-    (Not compiled: its generated C code, unrolled over the stages, takes gcc 9 s at H = 20.)
+    Evaluated through ``Function.buffer`` on preallocated arrays (its ~H²·nx²·nu instructions in
+    one call, where :func:`prediction_matrices` and :func:`free_response` make a numpy call per
+    stage; timings in ``docs/control.md``). Not compiled: its generated C code is unrolled over the
+    stages, slow to build at long horizons.
     """
     import casadi as ca
 

@@ -45,14 +45,13 @@ class MPCSettings:
     qp_solver : {"osqp", "daqp", "auto"}, default="osqp"
         QP back end of the LTV-QP controllers (``ltv``, ``ltv-robust``): OSQP on the sparse QP,
         DAQP on the QP condensed onto the inputs at every step, or ``auto``: DAQP up to 50
-        stages (``LTV_AUTO_DAQP_MAX_HORIZON``), OSQP beyond (the faster one at that horizon, as
-        measured by ``benchmarks/bench_qp.py``). The LTI controllers
+        stages (``LTV_AUTO_DAQP_MAX_HORIZON``), OSQP beyond (the faster one at that horizon,
+        ``benchmarks/bench_qp.py``). The LTI controllers
         name their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
     jit : bool, default=False
         LTV-QP: compile the per-step linearisation of the prediction model to machine code at
-        setup, with CasADi's JIT and the system's C compiler (about 0.5 s per controller; the
-        same numbers, the linearisation about 8× faster). Off by default: it needs a compiler at
-        run time.
+        setup, with CasADi's JIT and the system's C compiler (the same numbers; a compile at setup,
+        a faster linearisation per step). Off by default: it needs a compiler at run time.
     solver : {"auto", "ipopt", "fatrop"}, default="auto"
         NLP solver of the NMPC. FATROP and IPOPT solve the same stage-wise NLP and reach the
         same optimum where both converge (tested); FATROP takes a third to a half of IPOPT's

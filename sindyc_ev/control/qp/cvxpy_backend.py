@@ -72,8 +72,8 @@ class CVXPYBackend:
         self._lo_rows = np.union1d(ineq[np.isfinite(lo[ineq])], soft_rows[:half])
         self._hi_rows = np.union1d(ineq[np.isfinite(up[ineq])], soft_rows[half:])
         # One parameter vector holds the step's numbers, read through named slices: CVXPY
-        # validates every parameter's value on assignment (about 0.07 ms each), so one vector
-        # instead of seven parameters cuts 12 % of the step (measured, H = 20, FTP-75).
+        # validates every parameter's value on assignment, so one vector instead of seven
+        # parameters is the cheaper step.
         win = qp.window_state is not None
         sizes = {"q": lay.n, "b_eq": self._eq.size, "lower": self._lo_rows.size, "upper": self._hi_rows.size}
         if win:
