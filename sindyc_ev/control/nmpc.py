@@ -13,8 +13,7 @@ which FATROP (CasADi's ``fatrop`` plugin, an interior-point method with a Riccat
 recursion) exploits. IPOPT (the reference) solves the same problem in
 the same order without the lifting (the defect ``d(x_k, x_{k+1}, u_k)`` links the
 stages) and with the distance window as one slack and two rows on the state at the
-window's stage (a one-hot parameter): fewer variables and rows, measured as fast as
-the NMPC before the stage-wise layout.
+window's stage (a one-hot parameter): fewer variables and rows.
 
 The cost and constraints come from a :class:`~sindyc_ev.control.costs.HorizonCost`
 (a tracking cost, the EV's economic cost, ...); an input-rate weight
@@ -25,8 +24,8 @@ state (as bounds of x_0), the soft limits and the window (as bounds of their row
 the references and linear terms (parameters), the warm start (the previous primal
 solution shifted by one stage; IPOPT also takes the multipliers as they were,
 FATROP's CasADi interface takes primal values only). A warm-started solve that fails
-is solved once more from the cost's guess (``info["cold_retry"]``, measured: one
-step of FTP-75 at H = 10, where FATROP's barrier started at μ = 1e-4 stalls); a step
+is solved once more from the cost's guess (``info["cold_retry"]``: a warm start can leave
+FATROP's barrier too small to recover, ``docs/control.md``); a step
 whose solve still fails is reported failed (``success=False``), and the closed loop
 falls back and counts it.
 
@@ -237,8 +236,8 @@ class NMPC(Controller):
         ns, has_w = cs.n_soft, cs.window_state is not None
         # the distance window: FATROP gets rows and a slack at every stage, bounded only at the
         # window's stage of the step (each row is a function of one stage); IPOPT one slack and two
-        # rows on the state at that stage picked by a one-hot parameter (fewer rows: measured 5-12 %
-        # faster than the rows at every stage)
+        # rows on the state at that stage picked by a one-hot parameter (fewer rows, the faster
+        # form for IPOPT: docs/control.md)
         self._onehot_window = has_w and primary == "ipopt"
         p_win = ca.SX.sym("window_stage", h if self._onehot_window else 0)
         sig_s = [ca.SX.sym(f"sigma_{k}", ns) for k in range(h + 1)]
