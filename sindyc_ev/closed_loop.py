@@ -30,6 +30,14 @@ calling the controller (:func:`call_controller`), accepting or falling back
 scalars (time, success, status, iterations, solve time, fallback, timeout) go into a
 :class:`StepLog` of arrays allocated once for the run; the metrics and ``closed_loop.csv``
 are computed from those arrays.
+
+Output feedback: with a :class:`MeasurementSpec` and an estimator
+(:mod:`sindyc_ev.estimation`), the controller is given the estimate instead of the state. The
+plant's measured signals (declared outputs or states) get Gaussian noise, its state gets process
+noise after each step, the estimator is updated with each measurement and propagated with each
+applied input, and a controller with a disturbance input (:class:`~sindyc_ev.control.offset_free.OffsetFreeController`)
+is told the estimated disturbances. The estimates are logged (``xhat_NAME`` columns) and scored
+(``metrics["estimation_rmse"]``).
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
 from sindyc_ev.simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "simulate_closed_loop", "run_tracking",
+__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "MeasurementSpec", "estimation_rmse", "simulate_closed_loop", "run_tracking",
            "tracking_metrics", "step_metrics", "time_grid", "call_controller", "accept_step", "fallback_input",
            "PlantStepper", "step_plant", "FAULT_COUNTERS"]
 
@@ -183,6 +191,11 @@ class ClosedLoopResult:
     log : StepLog, optional
         The per-step scalars as arrays (what ``closed_loop.csv`` and the metrics are made from);
         without it, they are read from ``records``.
+    estimates : ndarray (n_samples, n_estimated), optional
+        The estimator's estimate of the plant's state and of the disturbances at each sample (the
+        filtered one the controller used; the last row predicted), None without an estimator.
+    estimate_names : tuple of str
+        Names of the estimated signals (states, then disturbances ``d_NAME``).
     """
 
     controller: str
@@ -190,13 +203,16 @@ class ClosedLoopResult:
     records: list[StepRecord]
     metrics: dict = field(default_factory=dict)
     log: StepLog | None = None
+    estimates: np.ndarray | None = None
+    estimate_names: tuple = ()
 
     def step_log(self) -> StepLog:
         """:attr:`log`, or the log of :attr:`records` when the result was made without one."""
         return self.log if self.log is not None else StepLog.from_records(self.records)
 
     def to_csv(self, path: str | Path) -> Path:
-        """``closed_loop.csv``: ``t_s``, every state and input by name, ``solve_time_s``, ``status``, ``fallback``.
+        """``closed_loop.csv``: ``t_s``, every state and input by name, ``xhat_NAME`` per estimated signal
+        when an estimator ran, ``solve_time_s``, ``status``, ``fallback``.
 
         Written with :mod:`csv`, so a solver message with commas or line breaks stays one field.
         """
@@ -207,8 +223,11 @@ class ClosedLoopResult:
         fallback = log.view("fallback").tolist()
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(cols + ("solve_time_s", "status", "fallback"))
         columns = [traj[c].tolist() for c in cols]  # Python floats: format as numpy's, cheaper to index
+        if self.estimates is not None:
+            cols = cols + tuple(f"xhat_{n}" for n in self.estimate_names)
+            columns += [self.estimates[:, j].tolist() for j in range(self.estimates.shape[1])]
+        writer.writerow(cols + ("solve_time_s", "status", "fallback"))
         for k in range(traj.time_s.size):
             row = [f"{col[k]:.10g}" for col in columns]
             if k < log.n:
@@ -292,6 +311,69 @@ class Measurement:
         if measured is not None:
             self.last_valid = measured.copy()
         return measured, ev, faulty
+
+@dataclass(frozen=True)
+class MeasurementSpec:
+    """What the plant's sensors give an estimator, and the noise the plant itself sees.
+
+    Parameters
+    ----------
+    measured : tuple of str
+        Measured signals: declared outputs of the plant or state names (unique stems allowed).
+    noise_std : dict name -> float, optional
+        σ of the Gaussian noise of each measured signal, in its unit (0 where not given).
+    process_std : dict state -> float, optional
+        σ of the Gaussian noise added to each plant state after every controller step.
+    seed : int, default=0
+    """
+
+    measured: tuple
+    noise_std: dict = field(default_factory=dict)
+    process_std: dict = field(default_factory=dict)
+    seed: int = 0
+
+    def sensor(self, plant):
+        """``(measure(x, u, rng) -> y, process_sigma)`` for ``plant``: the measured signals with noise
+        and the per-state σ of the process noise."""
+        from sindyc_ev.estimation.model import resolve_measured
+
+        names = resolve_measured(plant, self.measured)
+        sigma = np.zeros(len(names))
+        for name, std in self.noise_std.items():
+            hits = [i for i, n in enumerate(names) if n == name or n in plant.states.matches(name)]
+            if len(hits) != 1 or not (np.isfinite(std) and std >= 0):
+                raise UsageError(f"measurement noise of {name!r}: it must name one measured signal "
+                                 f"({', '.join(names)}) with a finite σ >= 0, got {std}")
+            sigma[hits[0]] = std
+        w = np.zeros(plant.n_states)
+        for name, std in self.process_std.items():
+            full = plant.states.resolve(name)
+            if not (np.isfinite(std) and std >= 0):
+                raise UsageError(f"process noise of {name!r} must be a finite σ >= 0, got {std}")
+            w[plant.states.index(full)] = std
+        states = [plant.states.index(n) if n in plant.state_names else None for n in names]
+        outputs = getattr(plant, "output", None)
+
+        def measure(x, u, rng):
+            y = np.empty(len(names))
+            out = None
+            for i, (n, j) in enumerate(zip(names, states)):
+                if j is not None:
+                    y[i] = x[j]
+                else:
+                    out = outputs(x, u) if out is None else out
+                    y[i] = float(out[n])
+            return y + sigma * rng.standard_normal(len(names))
+        return names, measure, w
+
+
+def estimation_rmse(states: np.ndarray, estimates: np.ndarray, names) -> dict:
+    """RMSE of each estimated state against the plant's over the samples after the first
+    (``{name: float}``, the state names only, in the order of ``names``)."""
+    n = min(states.shape[1], estimates.shape[1])
+    err = estimates[1:, :n] - states[1:, :n]
+    ok = np.all(np.isfinite(err), axis=1)
+    return {names[i]: float(np.sqrt(np.mean(err[ok, i] ** 2))) if ok.any() else float("nan") for i in range(n)}
 
 
 def call_controller(controller: Controller, measured, t_s: float, ev, step_budget_s, counts: dict,
@@ -395,6 +477,9 @@ class LoopTrace:
     fault_counts: dict
     wall_s: float
     outside_envelope_steps: int | None = None
+    estimates: np.ndarray | None = None
+    estimate_names: tuple = ()
+    estimator_failures: int = 0
 
     @property
     def records(self) -> list[StepRecord]:
@@ -411,6 +496,75 @@ def _envelope_check(model, plant):
     same = (tuple(model.state_names) == tuple(plant.state_names)
             and tuple(model.input_names) == tuple(plant.input_names))
     return check if same else None
+
+class _Sensing:
+    """The output-feedback part of a closed loop: plant noise, measurements, estimator calls, estimates."""
+
+    def __init__(self, plant, controller, estimator, measurement, faults, x0, n_samples: int):
+        self.plant, self.controller, self.estimator = plant, controller, estimator
+        self.failures = 0
+        self.estimates = None
+        self.process_sigma = None
+        if measurement is None:
+            if estimator is not None:
+                raise UsageError("an estimator needs a MeasurementSpec (which signals the plant measures)")
+            return
+        self.rng = np.random.default_rng(measurement.seed)
+        self.names, self.sense, w = measurement.sensor(plant)
+        self.process_sigma = w if np.any(w > 0) else None
+        if estimator is None:
+            return
+        if faults is not None:
+            raise UsageError("fault schedules act on full-state measurements; run them without an estimator")
+        if tuple(estimator.model.state_names) != tuple(plant.state_names):
+            raise UsageError(f"the estimator's model has the states {estimator.model.state_names}, the plant "
+                             f"{plant.state_names}")
+        if not estimator.is_reset:
+            estimator.reset(x0)
+        self.estimates = np.full((n_samples, estimator.emodel.n_z), np.nan)
+        self.u0 = np.zeros(plant.n_inputs)
+        self.tell = getattr(controller, "set_disturbance", None)
+        self.k = 0
+
+    def estimate(self, k: int, x: np.ndarray, u_held):
+        """The estimate at step ``k`` from the plant's measurement (None when the estimator fails)."""
+        u = self.u0 if u_held is None else u_held
+        self.k = k
+        try:
+            y = self.sense(x, u, self.rng)
+            x_hat = self.estimator.update(y, u)
+        except Exception:  # counted; the step falls back
+            self.failures += 1
+            return None
+        self._log(k)
+        if self.tell is not None:
+            em = self.estimator.emodel
+            self.tell({n[2:]: v for n, v in zip(em.names[em.n_x:], self.estimator.disturbance)})
+        return x_hat if all_finite(x_hat) else None
+
+    def after_step(self, u: np.ndarray, x_next: np.ndarray) -> None:
+        """Propagate the estimator with the applied input; add the process noise to the plant's next state."""
+        if self.estimator is not None:
+            try:
+                self.estimator.predict(u)
+                self._log(self.k + 1)
+            except Exception:
+                self.failures += 1
+        if self.process_sigma is not None:
+            x_next += self.process_sigma * self.rng.standard_normal(x_next.size)
+            if self.plant.enforced_bounds:
+                x_next[:] = self.plant.project(x_next)
+
+    def _log(self, k: int) -> None:
+        """Row ``k`` of the estimates: the plant's state as estimated, then the disturbances."""
+        em = self.estimator.emodel
+        self.estimates[k, :em.n_x] = self.estimator.state_estimate
+        self.estimates[k, em.n_x:] = self.estimator.disturbance
+
+    def result(self) -> tuple:
+        if self.estimator is None:
+            return None, (), 0
+        return self.estimates, tuple(self.estimator.emodel.names), self.failures
 
 
 def time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarray:
@@ -430,11 +584,17 @@ def time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarr
 def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps: int = 10,
                          noise_std: dict | None = None, noise_seed: int = 0, progress: bool = True,
                          faults: FaultSchedule | None = None, step_budget_s: float | None = None,
-                         metadata: dict | None = None, keep_records: bool = True) -> LoopTrace:
+                         metadata: dict | None = None, keep_records: bool = True, estimator=None,
+                         measurement: MeasurementSpec | None = None) -> LoopTrace:
     """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``.
 
     Each step's scalars go into the trace's :class:`StepLog`; ``keep_records=False`` keeps
-    only those (not the controller's records with their predicted trajectories).
+    only those (not the controller's records with their predicted trajectories). With an
+    ``estimator`` (:mod:`sindyc_ev.estimation`, on a model with the plant's states; reset to ``x0``
+    unless it was reset already) and a ``measurement`` spec, the controller is given the estimate
+    from the measured signals; a ``measurement`` alone adds its process noise to the plant. An
+    estimator that raises leaves its step without a measurement (a fallback, counted in
+    ``estimator_failures``).
     """
     t = np.asarray(time_s, dtype=float)
     x = np.array(x0, dtype=float)
@@ -444,6 +604,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         raise UsageError(f"step_budget_s must be > 0, got {step_budget_s}")
     measure = Measurement(plant, noise_std, noise_seed, faults)
     counts = measure.counts
+    sensing = _Sensing(plant, controller, estimator, measurement, faults, x, t.size)
     n_steps = t.size - 1
     states = np.empty((n_steps + 1, plant.n_states))
     inputs = np.empty((n_steps + 1, plant.n_inputs))
@@ -460,7 +621,10 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
                leave=False)
     for k in bar:
         dt = t[k + 1] - t[k]
-        measured, ev, faulty = measure(k, states[k])
+        if sensing.estimator is not None:
+            measured, ev, faulty = sensing.estimate(k, states[k], inputs[k - 1] if k else None), None, False
+        else:
+            measured, ev, faulty = measure(k, states[k])
         u, rec, timed_out = call_controller(controller, measured, t[k], ev, step_budget_s, counts,
                                             plant.n_states, plant.n_inputs)
         accepted = accept_step(rec, u, timed_out, plant.n_inputs)
@@ -477,6 +641,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         if envelope is not None and measured is not None:  # what the controller's model was asked about
             outside += int(envelope(measured, u))
         plant_step(states[k], u, dt, states[k + 1])
+        sensing.after_step(u, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
             states[k + 2:] = np.nan
             inputs[k + 1:] = np.nan
@@ -493,7 +658,7 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     meta.update(metadata or {})
     traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
                       tuple(getattr(plant, "column_order", ())))
-    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside)
+    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
 
 
 def _as_log(steps) -> StepLog:
@@ -565,7 +730,8 @@ def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plan
 def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | None = None,
                  dt_s: float | None = None, substeps: int | None = None, noise_std: dict | None = None,
                  noise_seed: int = 0, progress: bool = True, faults: FaultSchedule | None = None,
-                 step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
+                 step_budget_s: float | None = None, keep_records: bool = True, estimator=None,
+                 measurement: MeasurementSpec | None = None) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
     to its reference; metrics of :func:`tracking_metrics`.
 
@@ -585,6 +751,10 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
         RK4 sub-steps of the plant (default: the plant's own).
     keep_records : bool, default=True
         As in :func:`simulate_closed_loop`.
+    estimator : Estimator, optional
+        Output feedback (:func:`simulate_closed_loop`); the metrics gain ``estimation_rmse`` per
+        state and ``estimation`` (the estimator, its failures, the final disturbance estimate).
+    measurement : MeasurementSpec, optional
     """
     cost = controller.cost
     reference = getattr(cost, "reference", None)
@@ -599,11 +769,20 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     n_sub = plant.substeps if substeps is None else int(substeps)
     trace = simulate_closed_loop(controller, plant, t, x, substeps=n_sub, noise_std=noise_std,
                                  noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, keep_records=keep_records)
+                                 step_budget_s=step_budget_s, keep_records=keep_records, estimator=estimator,
+                                 measurement=measurement)
     metrics = tracking_metrics(trace.trajectory, trace.log, plant, reference, trace.wall_s,
                                limits=getattr(cost, "limits", None))
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     if summary := controller.solver_summary():
         metrics["solver"] = summary
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
+    if trace.estimates is not None:
+        metrics["estimation_rmse"] = estimation_rmse(trace.trajectory.states, trace.estimates, trace.estimate_names)
+        n_x = plant.n_states
+        metrics["estimation"] = {"estimator": estimator.name, "measured": list(estimator.emodel.measured),
+                                 "failed_steps": trace.estimator_failures,
+                                 "final_disturbance": {n: float(v) for n, v in
+                                                       zip(trace.estimate_names[n_x:], trace.estimates[-1, n_x:])}}
+    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log,
+                            trace.estimates, trace.estimate_names)

@@ -187,9 +187,26 @@ class Estimator(ABC):
         return self.x_hat
 
     @property
+    def is_reset(self) -> bool:
+        """:meth:`reset` was called (the estimator has an estimate)."""
+        return self._is_reset
+
+    @property
     def x_hat(self) -> np.ndarray:
         """The estimate of the model's states (a copy)."""
         return self.z[:self.emodel.n_x].copy()
+
+    @property
+    def state_estimate(self) -> np.ndarray:
+        """The estimate of the plant's states: :attr:`x_hat`, plus the output disturbance of each
+        measured state (the model state is the plant's minus that offset)."""
+        em = self.emodel
+        x = self.z[:em.n_x].copy()
+        if em.disturbance == "output":
+            for j, name in enumerate(em.measured):
+                if name in self.model.state_names:
+                    x[self.model.states.index(name)] += self.z[em.n_x + j]
+        return x
 
     @property
     def disturbance(self) -> np.ndarray:
