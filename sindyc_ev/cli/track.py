@@ -4,6 +4,12 @@ The prediction model is ``--surrogate`` (a ``surrogate.json`` from ``identify``)
 controller's registered default: the true system for ``nmpc``; for the QP controllers the linear
 SINDyC surrogate and for ``ltv`` the system's own nonlinear library, identified on the fly from a
 small simulated dataset (the ``--quick`` size of ``identify-data``) at the controller's step.
+
+Output feedback: ``--estimator ekf|ukf|mhe`` with ``--measure NAME,…`` gives the controller the
+estimate (on its prediction model) from the plant's measured signals, with ``--meas-noise`` on them
+and ``--process-noise`` on the plant's states; offset-free MPC (``--offset-free``, ``output`` by
+default whenever an estimator runs) estimates disturbances with the state. ``--estimator none`` (the
+default) is full-state feedback.
 """
 
 from __future__ import annotations
@@ -54,9 +60,62 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
     p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
                    help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
+    add_estimation(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_output(p)
     p.set_defaults(func=run)
+
+
+def add_estimation(p) -> None:
+    """``--measure``, ``--meas-noise``, ``--process-noise``, ``--estimator``, ``--offset-free``, ``--mhe-horizon``."""
+    from sindyc_ev.estimation.registry import ESTIMATORS
+
+    p.add_argument("--estimator", default="none", choices=("none",) + ESTIMATORS.names(),
+                   help="state estimator on the prediction model fed by --measure (default none: full-state feedback)")
+    p.add_argument("--measure", default=None, metavar="NAME,…",
+                   help="measured signals (declared outputs or states) the estimator gets, e.g. temp_k")
+    p.add_argument("--meas-noise", default=None, metavar="NAME=σ,…",
+                   help="standard deviation of each measured signal's Gaussian noise (default 0)")
+    p.add_argument("--process-noise", default=None, metavar="NAME=σ,…",
+                   help="standard deviation of the Gaussian noise added to each plant state per step (default 0)")
+    p.add_argument("--offset-free", default=None, choices=("output", "input", "none"),
+                   help="disturbance model of offset-free MPC (default: output with an estimator, none without)")
+    p.add_argument("--mhe-horizon", type=int, default=10, help="steps in the MHE window (default 10)")
+
+
+def estimation_of(args, system, model, dt):
+    """``(estimator or None, MeasurementSpec or None, offset-free mode or None)`` of the command line."""
+    from sindyc_ev.closed_loop import MeasurementSpec
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.estimation import EstimatorSettings, make_estimator, resolve_measured
+
+    noise, process = (parse_pairs(args.meas_noise, "--meas-noise", "temp_k=0.05"),
+                      parse_pairs(args.process_noise, "--process-noise", "temp_k=0.01"))
+    offset = args.offset_free
+    if args.estimator == "none":
+        if args.measure or noise or (offset not in (None, "none")):
+            raise UsageError("--measure, --meas-noise and --offset-free need an estimator (--estimator ekf, ukf "
+                             "or mhe); without one the controller reads the full state")
+        return None, (MeasurementSpec(system.state_names[:1], {}, process) if process else None), None
+    if not args.measure:
+        raise UsageError(f"--estimator {args.estimator} needs --measure NAME,… (the signals the plant measures)")
+    if args.mhe_horizon < 1:
+        raise UsageError(f"--mhe-horizon is a number of steps >= 1, got {args.mhe_horizon}")
+    measured = resolve_measured(system, args.measure.split(","))
+    meas_std = {}
+    for name, std in noise.items():
+        full = resolve_measured(system, [name])[0]
+        if full not in measured:
+            raise UsageError(f"--meas-noise names {name!r}, which is not measured (--measure {args.measure})")
+        meas_std[full] = std
+    proc_std = {system.states.resolve(n): v for n, v in process.items()}
+    offset = "output" if offset is None else offset
+    settings = EstimatorSettings(dt_s=dt, meas_std={k: v for k, v in meas_std.items() if v > 0},
+                                 process_std={k: v for k, v in proc_std.items() if v > 0},
+                                 disturbance="none" if offset == "none" else offset, mhe_horizon=args.mhe_horizon)
+    estimator = make_estimator(args.estimator, model, measured, settings)
+    return estimator, MeasurementSpec(measured, meas_std, proc_std, seed=args.seed), (
+        None if offset == "none" else offset)
 
 
 def reference_of(path):
@@ -159,11 +218,20 @@ def run(args: argparse.Namespace) -> int:
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
+    estimator, measurement, offset = estimation_of(args, system, model, dt)
+    if offset is not None:
+        from sindyc_ev.control.offset_free import OffsetFreeController, OffsetFreeCost
+
+        cost = OffsetFreeCost(cost, offset)
     ctrl = make_controller(args.controller, model, cost, settings).setup()
-    res = run_tracking(ctrl, system, x0, progress=show_progress(args))
+    if offset is not None:
+        ctrl = OffsetFreeController(ctrl)
+    res = run_tracking(ctrl, system, x0, progress=show_progress(args), estimator=estimator, measurement=measurement)
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
               "dt_s": dt})
+    if estimator is not None:
+        m["estimation"]["offset_free"] = offset or "none"
     m["health"] = assess(m, criteria, states=res.trajectory.states, time_s=res.trajectory.time_s)
     reasons, failed = m["health"]["reasons"], not m["health"]["ok"]
     with run_folder(args.out, force=args.force) as tmp:
@@ -174,6 +242,10 @@ def run(args: argparse.Namespace) -> int:
     print_line(f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
                f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks, "
                f"step median {m['step_time_ms']['median']:.2f} ms")
+    if estimator is not None:
+        est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())
+        print_line(f"track: {args.estimator} on {', '.join(estimator.emodel.measured)} (offset-free "
+                   f"{offset or 'none'}): estimation RMSE {est}")
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, tracking.png in {time.perf_counter() - t0:.1f} s")
     if failed:
         print_line(f"track: FAILED — {'; '.join(reasons)} (see metrics.json)")
