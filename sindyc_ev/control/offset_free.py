@@ -70,7 +70,7 @@ def steady_target(model, fixed: dict, u_guess, x_guess, *, iterations: int = 30,
             return None
         x = x + step[:nx] * xs_scale
         u = np.clip(u + step[nx:] * us_scale, lo, hi)
-        if np.max(np.abs(step)) < 1e-10:
+        if np.max(np.abs(step)) < 1e-9:
             break
     return (x, u) if np.all(np.isfinite(x)) and np.all(np.isfinite(u)) else None
 
