@@ -503,8 +503,8 @@ class _Sensing:
     def __init__(self, plant, controller, estimator, measurement, faults, x0, n_samples: int):
         self.plant, self.controller, self.estimator = plant, controller, estimator
         self.failures = 0
-        self.estimates = None
-        self.process_sigma = None
+        self.estimates: np.ndarray | None = None
+        self.process_sigma: np.ndarray | None = None
         if measurement is None:
             if estimator is not None:
                 raise UsageError("an estimator needs a MeasurementSpec (which signals the plant measures)")
@@ -557,6 +557,8 @@ class _Sensing:
 
     def _log(self, k: int) -> None:
         """Row ``k`` of the estimates: the plant's state as estimated, then the disturbances."""
+        if self.estimates is None:
+            return
         em = self.estimator.emodel
         self.estimates[k, :em.n_x] = self.estimator.state_estimate
         self.estimates[k, em.n_x:] = self.estimator.disturbance

@@ -31,7 +31,7 @@ import numpy as np
 from sindyc_ev.control.costs import CostStructure, HorizonCost, StepData
 from sindyc_ev.errors import ControllerError, ParameterError
 
-__all__ = ["OFFSET_FREE_MODES", "OffsetFreeCost", "OffsetFreeController", "steady_target"]
+__all__ = ["OFFSET_FREE_MODES", "OffsetFreeController", "OffsetFreeCost", "steady_target"]
 
 #: Disturbance models of offset-free MPC.
 OFFSET_FREE_MODES = ("output", "input")
@@ -187,11 +187,11 @@ class OffsetFreeController:
         """The current estimates ``{signal name: d}`` (measured signals or inputs, per the mode)."""
         self.cost.disturbance = {str(k): float(v) for k, v in disturbance.items()}
 
-    def setup(self) -> "OffsetFreeController":
+    def setup(self) -> OffsetFreeController:
         self.inner.setup()
         return self
 
-    def reset(self) -> "OffsetFreeController":
+    def reset(self) -> OffsetFreeController:
         self.inner.reset()
         self.cost.target = None
         return self

@@ -27,7 +27,7 @@ import numpy as np
 from sindyc_ev.errors import ParameterError, UsageError
 from sindyc_ev.estimation.model import DISTURBANCE_MODELS, EstimationModel
 
-__all__ = ["EstimatorSettings", "Estimator"]
+__all__ = ["Estimator", "EstimatorSettings"]
 
 
 def _check_std(table, what: str) -> dict:
@@ -148,7 +148,7 @@ class Estimator(ABC):
         self._is_reset = False
 
     # -- interface -----------------------------------------------------------------------------
-    def reset(self, x0, P0=None, d0=None) -> "Estimator":
+    def reset(self, x0, P0=None, d0=None) -> Estimator:
         """Start from the model state ``x0`` (disturbances ``d0``, default 0) with covariance ``P0``
         (default: diagonal, ``initial_rel_std`` × each signal's scale)."""
         em = self.emodel

@@ -52,9 +52,9 @@ class MHE(Estimator):
     def _reset(self) -> None:
         n = self.settings.mhe_horizon + 1
         self._priors = deque([(self.z.copy(), self.P.copy())], maxlen=n)  # (z̄_i, P_i) of the window's times
-        self._y = deque(maxlen=n)  # measurements (None: none at that time)
-        self._um = deque(maxlen=n)  # input at each measurement
-        self._ua = deque(maxlen=n - 1)  # input applied after each time
+        self._y: deque[np.ndarray | None] = deque(maxlen=n)  # measurements (None: none at that time)
+        self._um: deque[np.ndarray] = deque(maxlen=n)  # input at each measurement
+        self._ua: deque[np.ndarray] = deque(maxlen=n - 1)  # input applied after each time
         self._measured_now = False
         self._guess: np.ndarray | None = None
 
@@ -85,7 +85,7 @@ class MHE(Estimator):
                 J += ca.sumsqr(qi @ (X[:, i + 1] - f(X[:, i], UA[:, i])))
         p = ca.vertcat(prior, ca.vec(prior_l), ca.vec(Y), ca.vec(UM), ca.vec(UA), W)
         nlp = {"x": ca.vec(Xs), "f": J, "p": p}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        opts: dict = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.max_iter": self.settings.max_iter, "ipopt.tol": 1e-10}
         solver = ca.nlpsol(f"mhe_{length}", "ipopt", nlp, opts)
         self._solvers[length] = solver

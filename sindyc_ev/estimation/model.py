@@ -30,7 +30,7 @@ import numpy as np
 
 from sindyc_ev.errors import UsageError
 
-__all__ = ["EstimationModel", "DISTURBANCE_MODELS", "resolve_measured"]
+__all__ = ["DISTURBANCE_MODELS", "EstimationModel", "resolve_measured"]
 
 #: Disturbance models of :class:`EstimationModel` (``"none"``: the model's states alone).
 DISTURBANCE_MODELS = ("none", "output", "input")

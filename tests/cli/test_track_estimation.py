@@ -32,7 +32,7 @@ def _track(ref, out, *extra):
 
 
 def _read(out):
-    rows = list(csv.reader(open(out / "closed_loop.csv")))
+    rows = list(csv.reader((out / "closed_loop.csv").read_text().splitlines()))
     return rows[0], np.array([[float(c) for c in r[:len(rows[0]) - 3]] for r in rows[1:]]), \
         json.loads((out / "metrics.json").read_text())
 

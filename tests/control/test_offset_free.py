@@ -13,7 +13,11 @@ from scipy.optimize import fsolve
 import sindyc_ev as sv
 from sindyc_ev import smath as sm
 from sindyc_ev.closed_loop import MeasurementSpec, run_tracking
-from sindyc_ev.control.offset_free import OffsetFreeController, OffsetFreeCost, steady_target
+from sindyc_ev.control.offset_free import (
+    OffsetFreeController,
+    OffsetFreeCost,
+    steady_target,
+)
 from sindyc_ev.estimation import EstimatorSettings, make_estimator
 
 P = {"q": 100.0, "V": 100.0, "caf": 1.0, "tf": 350.0, "k0": 7.2e10, "er": 8750.0, "dh": 209.2, "ua": 2.092}

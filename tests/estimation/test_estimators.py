@@ -6,7 +6,12 @@ import pytest
 from sindyc_ev import System
 from sindyc_ev import smath as sm
 from sindyc_ev.errors import ParameterError, UsageError
-from sindyc_ev.estimation import ESTIMATORS, EstimationModel, EstimatorSettings, make_estimator
+from sindyc_ev.estimation import (
+    ESTIMATORS,
+    EstimationModel,
+    EstimatorSettings,
+    make_estimator,
+)
 
 DT = 0.05
 
