@@ -20,7 +20,7 @@ from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
-__all__ = ["register", "run", "reference_of", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
+__all__ = ["register", "run", "reference_of", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL", "TRACK_STEP_BUDGET_S"]
 
 #: A closed loop in which more than this share of the steps fell back is reported as failed (exit 1).
 HEALTHY_FALLBACK_SHARE = 0.5
@@ -28,6 +28,9 @@ HEALTHY_FALLBACK_SHARE = 0.5
 #: stops after 20 warm-started iterations and leaves the Duffing oscillator 3.5 % short of a set point
 #: where the model's own error is 1.35 % (measured: 1e-7 → 1.8 %, 1e-8 → 1.35 % at 9x the iterations).
 TRACK_TOL = 1e-7
+#: Default wall budget of one controller step of ``track``, in s: far beyond a healthy step (milliseconds);
+#: a step past it counts as a timeout and falls back (``metrics["faults"]["timeout_budget"]``).
+TRACK_STEP_BUDGET_S = 10.0
 
 
 def register(sub) -> None:
@@ -58,6 +61,9 @@ def register(sub) -> None:
                         "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
+    p.add_argument("--step-budget", type=float, default=TRACK_STEP_BUDGET_S, metavar="S",
+                   help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step counts "
+                        "as a timeout and falls back")
     p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
                    help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     add_estimation(p)
@@ -155,6 +161,7 @@ def _check_numbers(args) -> None:
 
     check_positive(args.dt, "--dt", "the controller step in s")
     check_positive(args.tol, "--tol", "the solver tolerance")
+    check_positive(args.step_budget, "--step-budget", "the wall budget of a controller step in s")
     if args.horizon < 2:
         raise UsageError(f"--horizon is the prediction horizon in steps, an integer >= 2, got {args.horizon}")
     check_seed(args.seed, "--seed")
@@ -226,7 +233,8 @@ def run(args: argparse.Namespace) -> int:
     ctrl = make_controller(args.controller, model, cost, settings).setup()
     if offset is not None:
         ctrl = OffsetFreeController(ctrl)
-    res = run_tracking(ctrl, system, x0, progress=show_progress(args), estimator=estimator, measurement=measurement)
+    res = run_tracking(ctrl, system, x0, progress=show_progress(args), estimator=estimator, measurement=measurement,
+                       step_budget_s=args.step_budget)
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
               "dt_s": dt})
@@ -239,8 +247,10 @@ def run(args: argparse.Namespace) -> int:
         plot_tracking(res, reference, system, tmp / "tracking.png",
                       title=f"{args.controller} ({label}) on {system.name}")
     rmse = ", ".join(f"{k} {v:.4g}" for k, v in m["tracking_rmse"].items())
+    n_over = m["faults"]["timeout_budget"]
+    over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
     print_line(f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
-               f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks, "
+               f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
                f"step median {m['step_time_ms']['median']:.2f} ms")
     if estimator is not None:
         est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())

@@ -53,7 +53,7 @@ from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
 
 __all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
-           "FATROP_ACCEPTED", "FATROP_FLAGS"]
+           "FATROP_ACCEPTED", "FATROP_FLAGS", "NONFINITE_STATUS"]
 
 #: IPOPT statuses accepted as a usable solution.
 ACCEPTED = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -63,6 +63,9 @@ FATROP_FLAGS = ("Success", "MaxIterExceeded", "StopAtTinyStep", "StopAtAcceptabl
                 "InternalError", "Unknown")
 #: FATROP flags accepted as a usable solution (the counterparts of :data:`ACCEPTED`).
 FATROP_ACCEPTED = {"Success", "StopAtAcceptablePoint"}
+#: Status of a FATROP step not attempted: the NLP's derivatives are not finite at its first guess
+#: (FATROP does not stop on a NaN or an infinity; it was seen iterating without end).
+NONFINITE_STATUS = "NonFiniteDerivatives"
 
 
 def ipopt_options(settings: MPCSettings, warm: bool) -> dict:
@@ -265,7 +268,19 @@ class NMPC(Controller):
                 self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
         except RuntimeError as exc:  # e.g. a structure FATROP cannot take
             raise ControllerError(f"building the NMPC's {primary} solver failed: {exc}") from None
+        self._derivatives = None
+        if primary == "fatrop":  # checked at every first guess (IPOPT stops on a NaN by itself)
+            w = problem["x"]
+            self._derivatives = ca.Function("nmpc_derivatives", [w, p], [
+                ca.gradient(obj, w), ca.jacobian(nlp.g, w), ca.hessian(obj + ca.sum1(nlp.g), w)[0]])
         self._allocate(nlp)
+
+    def _finite_at_guess(self) -> bool:
+        """The objective's gradient, the constraints' Jacobian and the Hessian of their sum are finite
+        at the first guess in place (FATROP's steps only; True otherwise)."""
+        if self._derivatives is None:
+            return True
+        return all(np.all(np.isfinite(np.asarray(m.nonzeros()))) for m in self._derivatives(self._w0, self._p))
 
     def _objective(self, tr, sig_s, sig_w) -> tuple[ca.SX, ca.SX]:
         """(objective, parameter vector) on the stage transcription."""
@@ -435,18 +450,26 @@ class NMPC(Controller):
         sol = self._ipopt_fallback(**self._args)
         return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
 
+    def _attempt(self, warm: bool):
+        """One solve on the primary solver from the guess in place, not attempted where FATROP would
+        meet a NaN or an infinity in the derivatives: (solution or None, status, success, iterations,
+        wall time)."""
+        if not self._finite_at_guess():
+            return None, NONFINITE_STATUS, False, 0, 0.0
+        sol, stats, t_call = self._call(warm)
+        status, success = solver_status(self._primary, stats)
+        return sol, status, success, int(stats.get("iter_count", 0)), t_call
+
     def _solve_primary(self, x, data, warm: bool):
         """The step on the primary solver, a failed warm start once more cold from the cost's guess:
         (solution, status, success, iterations, solver wall time, retried)."""
-        sol, stats, t_call = self._call(warm)
-        status, success = solver_status(self._primary, stats)
-        iterations, retried = int(stats.get("iter_count", 0)), False
+        sol, status, success, iterations, t_call = self._attempt(warm)
+        retried = False
         if warm and not success:
             self._has_prev, retried = False, True
             self._set_initial_guess(x, data)
-            sol, stats, t_cold = self._call(False)
-            status, success = solver_status(self._primary, stats)
-            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_cold
+            sol, status, success, it_cold, t_cold = self._attempt(False)
+            iterations, t_call = iterations + it_cold, t_call + t_cold
         return sol, status, success, iterations, t_call, retried
 
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
@@ -470,6 +493,8 @@ class NMPC(Controller):
             status, success = solver_status("ipopt", stats)
             iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_ip
             self.ipopt_fallback_steps += 1
+        if sol is None:  # FATROP alone, not attempted (non-finite derivatives): a failed step
+            sol = {"x": self._w0.copy(), "f": np.nan}
         w = np.asarray(sol["x"]).ravel()
         if success:
             self._w_prev[:] = w

@@ -80,3 +80,11 @@ def test_bad_estimation_options_are_refused(ref, tmp_path, capsys, extra, messag
     assert _track(ref, tmp_path / "bad", *extra) != 0
     assert message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_step_over_the_budget_falls_back_and_is_counted(ref, tmp_path, capsys):
+    assert _track(ref, tmp_path / "b", "--step-budget", "1e-9", "--max-fallback-share", "1") == 0
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert metrics["faults"]["timeout_budget"] == metrics["steps"] == metrics["fallback_steps"] == 80
+    assert "over the 1e-09 s step budget" in capsys.readouterr().out
+    assert _track(ref, tmp_path / "c", "--step-budget", "0") != 0  # a budget is > 0
