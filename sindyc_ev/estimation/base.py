@@ -50,12 +50,16 @@ class EstimatorSettings:
     meas_std : dict name -> float, optional
         σ of each measured signal's noise, in its unit. Unnamed signals: ``default_rel_std`` × its scale.
     process_std : dict name -> float, optional
-        σ of the noise added to each state per step. Unnamed states: ``default_rel_std`` × its scale.
+        σ of the noise added to each state per step (a disturbance by its name ``d_NAME`` too).
+        Unnamed states: ``default_rel_std`` × its scale; unnamed disturbances: see below.
     disturbance : {"none", "output", "input"}, default="none"
         Augmented disturbance model (offset-free MPC).
-    disturbance_std : float, default=0.05
-        σ of each disturbance's random walk per step, relative to its signal's scale: how fast the
-        estimate follows a changed mismatch.
+    disturbance_std : float, default=0.1
+        σ of each output disturbance's random walk per step, relative to the σ of the measurement it
+        offsets: the ratio sets how fast the estimate follows a changed mismatch (0.1: within about
+        ten steps) whatever the units.
+    input_disturbance_rel_std : float, default=1e-3
+        σ of each input disturbance's random walk per step, relative to the input's scale.
     initial_rel_std : float, default=1.0
         σ of the initial estimate's error, relative to each signal's scale.
     default_rel_std : float, default=1e-3
@@ -70,7 +74,8 @@ class EstimatorSettings:
     meas_std: dict = field(default_factory=dict)
     process_std: dict = field(default_factory=dict)
     disturbance: str = "none"
-    disturbance_std: float = 0.05
+    disturbance_std: float = 0.1
+    input_disturbance_rel_std: float = 1e-3
     initial_rel_std: float = 1.0
     default_rel_std: float = 1e-3
     mhe_horizon: int = 10
@@ -82,7 +87,7 @@ class EstimatorSettings:
         if self.disturbance not in DISTURBANCE_MODELS:
             raise ParameterError(f"disturbance must be one of {', '.join(DISTURBANCE_MODELS)}, "
                                  f"got {self.disturbance!r}")
-        for name in ("dt_s", "disturbance_std", "initial_rel_std", "default_rel_std"):
+        for name in ("dt_s", "disturbance_std", "input_disturbance_rel_std", "initial_rel_std", "default_rel_std"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} must be a number > 0, got {v!r}")
@@ -128,13 +133,6 @@ class Estimator(ABC):
         em = self.emodel
         z_scale, y_scale = em.signal_scales()
         self._z_scale = z_scale
-        q = np.concatenate([settings.default_rel_std * z_scale[:em.n_x],
-                            settings.disturbance_std * z_scale[em.n_x:]])
-        for name, std in settings.process_std.items():
-            if name not in model.state_names:
-                raise UsageError(f"process_std names {name!r}, not a state of {model.name} "
-                                 f"({', '.join(model.state_names)})")
-            q[model.states.index(name)] = std
         r = settings.default_rel_std * y_scale
         for name, std in settings.meas_std.items():
             if name not in em.measured:
@@ -143,6 +141,16 @@ class Estimator(ABC):
         if np.any(r <= 0):
             raise UsageError("every measured signal needs a noise σ > 0 for the estimator "
                              f"(meas_std of {[n for n, s in zip(em.measured, r) if s <= 0]} is 0)")
+        if em.disturbance == "output":
+            q_d = settings.disturbance_std * r
+        else:
+            q_d = settings.input_disturbance_rel_std * z_scale[em.n_x:]
+        q = np.concatenate([settings.default_rel_std * z_scale[:em.n_x], q_d])
+        for name, std in settings.process_std.items():
+            if name not in em.names:
+                raise UsageError(f"process_std names {name!r}, not a state or disturbance of the estimator "
+                                 f"({', '.join(em.names)})")
+            q[em.names.index(name)] = std
         self.Q = np.diag(np.maximum(q, 1e-12) ** 2)
         self.R = np.diag(r ** 2)
         self._is_reset = False
