@@ -1,4 +1,4 @@
-"""``sindyc-ev list``: what is registered (systems, libraries, controllers, signals)."""
+"""``sindyc-ev list``: what is registered (systems, libraries, controllers, estimators, signals)."""
 
 from __future__ import annotations
 
@@ -10,19 +10,23 @@ __all__ = ["register", "run", "registries"]
 def registries() -> dict:
     """Kind → registry (every one sindyc-ev has)."""
     from sindyc_ev.control.registry import CONTROLLERS
+    from sindyc_ev.estimation.registry import ESTIMATORS
     from sindyc_ev.identification.libraries import LIBRARIES
     from sindyc_ev.signals import SIGNALS
     from sindyc_ev.systems import SYSTEMS
 
-    return {"systems": SYSTEMS, "libraries": LIBRARIES, "controllers": CONTROLLERS, "signals": SIGNALS}
+    return {"systems": SYSTEMS, "libraries": LIBRARIES, "controllers": CONTROLLERS, "estimators": ESTIMATORS,
+            "signals": SIGNALS}
 
 
 def register(sub) -> None:
-    p = sub.add_parser("list", help="list the registered systems, libraries, controllers and signals",
+    p = sub.add_parser("list", help="list the registered systems, libraries, controllers, estimators and signals",
                        description="Print what sindyc-ev has registered: systems (--model), identification "
-                                   "libraries (--library), controllers (--controller), excitation signals "
+                                   "libraries (--library), controllers (--controller), state estimators "
+                                   "(--estimator), excitation signals "
                                    "(--signal), and the EPA-tested vehicles (--vehicle).")
-    p.add_argument("kind", nargs="?", choices=("systems", "libraries", "controllers", "signals", "vehicles"),
+    p.add_argument("kind", nargs="?", choices=("systems", "libraries", "controllers", "estimators", "signals",
+                                                   "vehicles"),
                    default=None, help="what to list (vehicles: the EPA-tested cars of --vehicle; not listed by default)")
     p.set_defaults(func=run)
 

@@ -88,3 +88,15 @@ def test_a_step_over_the_budget_falls_back_and_is_counted(ref, tmp_path, capsys)
     assert metrics["faults"]["timeout_budget"] == metrics["steps"] == metrics["fallback_steps"] == 80
     assert "over the 1e-09 s step budget" in capsys.readouterr().out
     assert _track(ref, tmp_path / "c", "--step-budget", "0") != 0  # a budget is > 0
+
+
+def test_the_estimator_choices_are_the_registry(capsys):
+    from sindyc_ev.cli import build_parser
+    from sindyc_ev.estimation import ESTIMATORS
+
+    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
+    act = next(a for a in sub.choices["track"]._actions if "--estimator" in a.option_strings)
+    assert tuple(act.choices) == ("none", *ESTIMATORS.names())
+    assert main(["list", "estimators"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("estimators:") and all(f"  {n} " in out for n in ESTIMATORS.names())
