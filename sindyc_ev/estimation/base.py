@@ -54,10 +54,11 @@ class EstimatorSettings:
         Unnamed states: ``default_rel_std`` × its scale; unnamed disturbances: see below.
     disturbance : {"none", "output", "input"}, default="none"
         Augmented disturbance model (offset-free MPC).
-    disturbance_std : float, default=0.1
+    disturbance_std : float, default=0.3
         σ of each output disturbance's random walk per step, relative to the σ of the measurement it
-        offsets: the ratio sets how fast the estimate follows a changed mismatch (0.1: within about
-        ten steps) whatever the units.
+        offsets: the ratio sets how fast the estimate follows a changed mismatch whatever the units
+        (0.3: a steady-state gain of 0.26, a change followed within about four steps; smaller is
+        smoother and slower).
     input_disturbance_rel_std : float, default=1e-3
         σ of each input disturbance's random walk per step, relative to the input's scale.
     initial_rel_std : float, default=1.0
@@ -74,7 +75,7 @@ class EstimatorSettings:
     meas_std: dict = field(default_factory=dict)
     process_std: dict = field(default_factory=dict)
     disturbance: str = "none"
-    disturbance_std: float = 0.1
+    disturbance_std: float = 0.3
     input_disturbance_rel_std: float = 1e-3
     initial_rel_std: float = 1.0
     default_rel_std: float = 1e-3

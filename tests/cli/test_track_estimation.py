@@ -26,8 +26,8 @@ def ref(tmp_path_factory):
     return d / "ref.csv"
 
 
-def _track(ref, out, *extra):
-    return main(["track", "--system", SPEC, "--controller", "nmpc", "--reference", str(ref), "--weights",
+def _track(ref, out, *extra, controller="nmpc"):
+    return main(["track", "--system", SPEC, "--controller", controller, "--reference", str(ref), "--weights",
                  "x=1,v=0.1", "--horizon", "15", "--dt", "0.1", "--no-progress", "--out", str(out), *extra])
 
 
@@ -100,3 +100,13 @@ def test_the_estimator_choices_are_the_registry(capsys):
     assert main(["list", "estimators"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("estimators:") and all(f"  {n} " in out for n in ESTIMATORS.names())
+
+
+def test_ltv_from_the_position_alone_tracks_as_well_as_from_the_state(ref, tmp_path):
+    assert _track(ref, tmp_path / "full", controller="ltv") == 0
+    assert _track(ref, tmp_path / "est", "--estimator", "ekf", "--measure", "x", "--meas-noise", "x=0.01",
+                  controller="ltv") == 0
+    _, _, full = _read(tmp_path / "full")
+    _, _, est = _read(tmp_path / "est")
+    assert est["fallback_steps"] == 0 and est["estimation_rmse"]["x_m"] < 0.02
+    assert est["tracking_rmse"]["x_m"] < 1.25 * full["tracking_rmse"]["x_m"]

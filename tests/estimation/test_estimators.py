@@ -103,8 +103,8 @@ def test_the_noise_covariances_follow_the_settings():
                           process_std={"omega_radps": 0.003})
     est = make_estimator("ekf", pendulum, ["theta_rad"], s)
     np.testing.assert_allclose(np.diag(est.R), [0.02 ** 2])
-    # theta: the default 1e-3 of its scale (1); omega as named; the disturbance: 0.1 of the measurement's σ
-    np.testing.assert_allclose(np.diag(est.Q), [1e-6, 0.003 ** 2, (0.1 * 0.02) ** 2])
+    # theta: the default 1e-3 of its scale (1); omega as named; the disturbance: 0.3 of the measurement's σ
+    np.testing.assert_allclose(np.diag(est.Q), [1e-6, 0.003 ** 2, (0.3 * 0.02) ** 2])
     named = make_estimator("ekf", pendulum, ["theta_rad"],
                            EstimatorSettings(dt_s=DT, disturbance="output", process_std={"d_theta_rad": 0.5}))
     assert named.Q[2, 2] == 0.25
