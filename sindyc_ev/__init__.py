@@ -33,7 +33,9 @@ _SOURCES = {
     "sindyc_ev.control.costs": ("TrackingCost", "Reference"),
     "sindyc_ev.control.settings": ("MPCSettings",),
     "sindyc_ev.control.registry": ("make_controller",),
-    "sindyc_ev.closed_loop": ("simulate_closed_loop", "run_tracking", "ClosedLoopResult"),
+    "sindyc_ev.closed_loop": ("simulate_closed_loop", "run_tracking", "ClosedLoopResult", "MeasurementSpec"),
+    "sindyc_ev.estimation.registry": ("make_estimator",),
+    "sindyc_ev.estimation.base": ("EstimatorSettings",),
 }
 __getattr__, __dir__, _lazy_all = lazy_namespace(__name__, _SOURCES, globals())
 
