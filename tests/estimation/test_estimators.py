@@ -110,3 +110,30 @@ def test_the_noise_covariances_follow_the_settings():
     assert named.Q[2, 2] == 0.25
     with pytest.raises(UsageError, match="not a state or disturbance"):
         make_estimator("ekf", pendulum, ["theta_rad"], EstimatorSettings(process_std={"d_omega_radps": 0.1}))
+
+
+def test_an_mhe_step_ipopt_fails_is_the_ekf_correction_and_counted(monkeypatch):
+    s = EstimatorSettings(dt_s=DT, meas_std={"tip_x_m": 0.01}, mhe_horizon=4)
+    mhe = make_estimator("mhe", pendulum, ["tip_x_m"], s).reset([0.2, 1.0])
+    ekf = make_estimator("ekf", pendulum, ["tip_x_m"], s).reset([0.2, 1.0])
+    for u in ([0.0], [0.3]):
+        for est in (mhe, ekf):
+            est.update([0.5], u)
+            est.predict(u)
+    assert mhe.failed_updates == 0 and mhe.last_status == "Solve_Succeeded"
+    monkeypatch.setattr(mhe, "_solver", lambda length: _failing)  # IPOPT stops at its iteration limit
+    z_prior = mhe.z.copy()
+    ekf.reset(z_prior, mhe.P.copy())
+    np.testing.assert_allclose(mhe.update([0.4], [0.0]), ekf.update([0.4], [0.0]), rtol=1e-12)
+    assert mhe.failed_updates == 1 and mhe.last_status == "Maximum_Iterations_Exceeded"
+
+
+class _Failing:
+    def __call__(self, **kw):
+        return {"x": kw["x0"]}
+
+    def stats(self):
+        return {"success": False, "return_status": "Maximum_Iterations_Exceeded"}
+
+
+_failing = _Failing()
