@@ -68,3 +68,22 @@ def test_the_controller_gets_the_estimate_and_a_failed_update_falls_back():
     np.testing.assert_allclose(ctrl.seen[0], trace.estimates[0])
     assert trace.estimate_names == ("x_m", "y_m")
     assert np.all(np.isfinite(trace.estimates[[0, 1, 3, 10]]))
+
+
+def test_a_declared_output_is_what_the_plant_measures():
+    from sindyc_ev import smath as sm
+
+    pend = System("pend", states=[("theta_rad", "rad"), ("omega_radps", "rad/s")], inputs=[("tau_n", "N")],
+                  rhs=lambda x, u, p: [x[1], -9.81 * sm.sin(x[0]) - 0.3 * x[1] + u[0]],
+                  outputs=[("tip_x_m", "m")], output_fn=lambda x, u, p: [sm.sin(x[0])])
+    spec = MeasurementSpec(("tip_x_m",), {"tip_x_m": 0.001}, seed=2)
+    names, measure, _ = spec.sensor(pend)
+    x = np.array([0.4, -1.0])
+    ys = np.array([measure(x, np.zeros(1), np.random.default_rng(k))[0] for k in range(400)])
+    assert names == ("tip_x_m",) and abs(ys.mean() - np.sin(0.4)) < 2e-4 and abs(ys.std() - 0.001) < 2e-4
+    ctrl = Hold(pend).setup()
+    est = EKF(pend, ["tip_x_m"], EstimatorSettings(dt_s=0.05, meas_std={"tip_x_m": 0.001})).reset([0.1, 0.5])
+    trace = simulate_closed_loop(ctrl, pend, 0.05 * np.arange(121), np.array([0.4, 0.0]), progress=False,
+                                 estimator=est, measurement=spec)
+    err = trace.estimates[60:] - trace.trajectory.states[60:]
+    assert np.abs(err).max() < 0.02  # the swinging pendulum's angle and rate, from the tip's position alone
