@@ -7,7 +7,9 @@ builds a CasADi expression from symbols. CasADi is imported only when a
 CasADi argument is seen, so numeric use needs only numpy.
 
 There is no Python ``if`` on a symbol: use :func:`if_else` (``numpy.where`` /
-``casadi.if_else``), :func:`fmax`, :func:`fmin`, or a smooth form.
+``casadi.if_else``), :func:`fmax`, :func:`fmin`, or a smooth form. ``sqrt`` and ``fabs`` have an
+infinite or undefined derivative at 0, which a derivative-based solver meets as a NaN or an
+infinity; :func:`smooth_sqrt` and :func:`smooth_abs` are their smooth guards.
 
 Examples
 --------
@@ -27,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["sin", "cos", "tan", "exp", "log", "tanh", "sinh", "cosh", "sqrt", "fabs", "fmax",
-           "fmin", "if_else", "arctan", "arctan2", "is_symbolic"]
+           "fmin", "if_else", "arctan", "arctan2", "is_symbolic", "smooth_abs", "smooth_sqrt"]
 
 
 _NUMERIC = (np.ndarray, np.generic, float, int)
@@ -97,3 +99,44 @@ def if_else(condition, if_true, if_false):
     if is_symbolic(condition, if_true, if_false):
         return _casadi().if_else(condition, if_true, if_false)
     return np.where(condition, if_true, if_false)
+
+
+def _width(width) -> float:
+    if isinstance(width, bool) or not isinstance(width, (int, float)) or not np.isfinite(width) or width <= 0:
+        from sindyc_ev.errors import ParameterError
+
+        raise ParameterError(f"width must be a number > 0 (in the unit of x), got {width!r}")
+    return float(width)
+
+
+def smooth_abs(x, width):
+    """``|x|`` rounded off below ``width``: ``sqrt(x² + width²) − width``.
+
+    Differentiable everywhere (slope 0 and curvature ``1/width`` at 0); 0 at 0 and within
+    ``width`` of ``|x|`` everywhere (``|x| − width`` for ``|x| ≫ width``).
+
+    Examples
+    --------
+    >>> from sindyc_ev import smath as sm
+    >>> float(sm.smooth_abs(0.0, 0.1)), round(float(sm.smooth_abs(-3.0, 0.1)), 4)
+    (0.0, 2.9017)
+    """
+    w = _width(width)
+    return sqrt(x * x + w * w) - w
+
+
+def smooth_sqrt(x, width):
+    """The signed square root ``sign(x)·√|x|`` with a finite slope at 0: ``x / (x² + width²)^(1/4)``.
+
+    An orifice's outflow ``√h`` without the infinite derivative at an empty tank (and odd, so a head
+    difference of either sign flows the right way): slope ``width^(-1/2)`` at 0, within 0.25 % of
+    ``√x`` for ``x ≥ 10 width``.
+
+    Examples
+    --------
+    >>> from sindyc_ev import smath as sm
+    >>> round(float(sm.smooth_sqrt(4.0, 1e-3)), 6), float(sm.smooth_sqrt(0.0, 1e-3))
+    (2.0, 0.0)
+    """
+    w = _width(width)
+    return x / sqrt(sqrt(x * x + w * w))
