@@ -159,8 +159,10 @@ def plot_states(traj: Trajectory, units: dict, path: str | Path, title: str = ""
 
 
 def plot_tracking(result, reference, system, path: str | Path, title: str = "") -> Path:
-    """A tracking closed loop: each state against its reference (and bounds), then the inputs."""
+    """A tracking closed loop: each state against its reference (and bounds, and its estimate when an
+    estimator ran), then the inputs."""
     traj = result.trajectory
+    estimates = getattr(result, "estimates", None)
     units = system.units
     n = len(traj.state_names)
     fig, axes = plt.subplots(n + 1, 1, figsize=(9, 2.0 * (n + 1)), sharex=True, squeeze=False)
@@ -170,6 +172,8 @@ def plot_tracking(result, reference, system, path: str | Path, title: str = "") 
     for i, name in enumerate(traj.state_names):
         ax = axes[i]
         ax.plot(t, traj.states[:, i], color="C0", lw=1.1, label="closed loop")
+        if estimates is not None:
+            ax.plot(t, estimates[:, i], color="C2", lw=0.8, ls="-.", label="estimate")
         if name in refs:
             ax.plot(t, reference.at(refs[name], t), color="k", lw=0.9, ls="--", label="reference")
         lo, hi = system.state_bounds.get(name, (None, None))
