@@ -58,9 +58,9 @@ from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
 from sindyc_ev.simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "MeasurementSpec", "estimation_rmse", "simulate_closed_loop", "run_tracking",
-           "tracking_metrics", "step_metrics", "time_grid", "call_controller", "accept_step", "fallback_input",
-           "PlantStepper", "step_plant", "FAULT_COUNTERS"]
+__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "MeasurementSpec", "estimation_rmse",
+           "simulate_closed_loop", "run_tracking", "tracking_metrics", "step_metrics", "time_grid", "call_controller",
+           "accept_step", "fallback_input", "PlantStepper", "step_plant", "FAULT_COUNTERS"]
 
 #: Keys of ``metrics["faults"]``: the injected events per kind (``fail``, ``timeout_injected``,
 #: ``nan``, ``missing``, ``freeze`` in frozen steps; each counted when injected, also where a
@@ -312,6 +312,7 @@ class Measurement:
             self.last_valid = measured.copy()
         return measured, ev, faulty
 
+
 @dataclass(frozen=True)
 class MeasurementSpec:
     """What the plant's sensors give an estimator, and the noise the plant itself sees.
@@ -333,8 +334,8 @@ class MeasurementSpec:
     seed: int = 0
 
     def sensor(self, plant):
-        """``(measure(x, u, rng) -> y, process_sigma)`` for ``plant``: the measured signals with noise
-        and the per-state σ of the process noise."""
+        """``(names, measure, process_sigma)`` for ``plant``: the measured signals' full names,
+        ``measure(x, u, rng) -> y`` (their values with noise) and the per-state σ of the process noise."""
         from sindyc_ev.estimation.model import resolve_measured
 
         names = resolve_measured(plant, self.measured)

@@ -62,8 +62,8 @@ def register(sub) -> None:
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
     p.add_argument("--step-budget", type=float, default=TRACK_STEP_BUDGET_S, metavar="S",
-                   help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step counts "
-                        "as a timeout and falls back")
+                   help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step "
+                        "counts as a timeout and falls back")
     p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
                    help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     add_estimation(p)

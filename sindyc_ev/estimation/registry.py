@@ -30,7 +30,8 @@ def _imported(module: str, cls: str):
 
 
 ESTIMATORS = Registry("estimator")
-ESTIMATORS.add("ekf", _imported("ekf", "EKF"), description="extended Kalman filter, CasADi Jacobians of the model's step")
+ESTIMATORS.add("ekf", _imported("ekf", "EKF"),
+               description="extended Kalman filter, CasADi Jacobians of the model's step")
 ESTIMATORS.add("ukf", _imported("ukf", "UKF"), description="unscented Kalman filter (scaled sigma points)")
 ESTIMATORS.add("mhe", _imported("mhe", "MHE"),
                description="moving-horizon estimation with an arrival cost and bounds, CasADi + IPOPT")
