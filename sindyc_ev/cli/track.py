@@ -89,20 +89,30 @@ def add_estimation(p) -> None:
     p.add_argument("--mhe-horizon", type=int, default=10, help="steps in the MHE window (default 10)")
 
 
-def estimation_of(args, system, model, dt):
-    """``(estimator or None, MeasurementSpec or None, offset-free mode or None)`` of the command line."""
+def estimation_spec(args, system):
+    """The command line's measurement and estimation options, checked before any work: ``None`` (the
+    full state, and the plant's process noise if given, see the returned spec) or the measured signals'
+    full names, their noise, the process noise and the offset-free mode, as
+    ``(measured or None, MeasurementSpec or None, meas_std, offset-free mode or None)``."""
+    import math
+
     from sindyc_ev.closed_loop import MeasurementSpec
     from sindyc_ev.errors import UsageError
-    from sindyc_ev.estimation import EstimatorSettings, make_estimator, resolve_measured
+    from sindyc_ev.estimation import resolve_measured
 
     noise, process = (parse_pairs(args.meas_noise, "--meas-noise", "temp_k=0.05"),
                       parse_pairs(args.process_noise, "--process-noise", "temp_k=0.01"))
+    for flag, table in (("--meas-noise", noise), ("--process-noise", process)):
+        bad = {k: v for k, v in table.items() if not (math.isfinite(v) and v >= 0)}
+        if bad:
+            raise UsageError(f"{flag} takes standard deviations, finite numbers >= 0; got {bad}")
+    proc_std = {system.states.resolve(n): v for n, v in process.items()}
     offset = args.offset_free
     if args.estimator == "none":
         if args.measure or noise or (offset not in (None, "none")):
             raise UsageError("--measure, --meas-noise and --offset-free need an estimator (--estimator ekf, ukf "
                              "or mhe); without one the controller reads the full state")
-        return None, (MeasurementSpec(system.state_names[:1], {}, process) if process else None), None
+        return None, (MeasurementSpec(system.state_names[:1], {}, proc_std) if proc_std else None), {}, None
     if not args.measure:
         raise UsageError(f"--estimator {args.estimator} needs --measure NAME,… (the signals the plant measures)")
     if args.mhe_horizon < 1:
@@ -114,14 +124,21 @@ def estimation_of(args, system, model, dt):
         if full not in measured:
             raise UsageError(f"--meas-noise names {name!r}, which is not measured (--measure {args.measure})")
         meas_std[full] = std
-    proc_std = {system.states.resolve(n): v for n, v in process.items()}
     offset = "output" if offset is None else offset
+    spec = MeasurementSpec(measured, meas_std, proc_std, seed=args.seed)
+    return measured, spec, meas_std, None if offset == "none" else offset
+
+
+def estimator_of(args, model, dt, measured, spec, meas_std, offset):
+    """The ``--estimator`` on the prediction ``model`` (None for ``none``), with the plant's noise as its own."""
+    if measured is None:
+        return None
+    from sindyc_ev.estimation import EstimatorSettings, make_estimator
+
     settings = EstimatorSettings(dt_s=dt, meas_std={k: v for k, v in meas_std.items() if v > 0},
-                                 process_std={k: v for k, v in proc_std.items() if v > 0},
-                                 disturbance="none" if offset == "none" else offset, mhe_horizon=args.mhe_horizon)
-    estimator = make_estimator(args.estimator, model, measured, settings)
-    return estimator, MeasurementSpec(measured, meas_std, proc_std, seed=args.seed), (
-        None if offset == "none" else offset)
+                                 process_std={k: v for k, v in spec.process_std.items() if v > 0},
+                                 disturbance=offset or "none", mhe_horizon=args.mhe_horizon)
+    return make_estimator(args.estimator, model, measured, settings)
 
 
 def reference_of(path):
@@ -222,10 +239,11 @@ def run(args: argparse.Namespace) -> int:
     settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
                            jit=args.jit, solver=args.solver)
     cost.bind(system, settings)  # check the names before any identification
+    measured, measurement, meas_std, offset = estimation_spec(args, system)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
-    estimator, measurement, offset = estimation_of(args, system, model, dt)
+    estimator = estimator_of(args, model, dt, measured, measurement, meas_std, offset)
     if offset is not None:
         from sindyc_ev.control.offset_free import OffsetFreeController, OffsetFreeCost
 

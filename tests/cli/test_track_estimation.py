@@ -110,3 +110,8 @@ def test_ltv_from_the_position_alone_tracks_as_well_as_from_the_state(ref, tmp_p
     _, _, est = _read(tmp_path / "est")
     assert est["fallback_steps"] == 0 and est["estimation_rmse"]["x_m"] < 0.02
     assert est["tracking_rmse"]["x_m"] < 1.25 * full["tracking_rmse"]["x_m"]
+
+
+def test_a_negative_noise_is_refused_before_any_work(ref, tmp_path, capsys):
+    assert _track(ref, tmp_path / "n", "--estimator", "ekf", "--measure", "x", "--meas-noise", "x=-1") != 0
+    assert "finite numbers >= 0" in capsys.readouterr().err
