@@ -756,7 +756,9 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
         As in :func:`simulate_closed_loop`.
     estimator : Estimator, optional
         Output feedback (:func:`simulate_closed_loop`); the metrics gain ``estimation_rmse`` per
-        state and ``estimation`` (the estimator, its failures, the final disturbance estimate).
+        state and ``estimation``: the estimator, the measured signals, ``failed_steps`` (updates that
+        raised: steps without an estimate), ``failed_updates`` (updates replaced by a simpler one, e.g.
+        MHE's EKF correction) and the final disturbance estimates.
     measurement : MeasurementSpec, optional
     """
     cost = controller.cost
@@ -785,6 +787,7 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
         n_x = plant.n_states
         metrics["estimation"] = {"estimator": estimator.name, "measured": list(estimator.emodel.measured),
                                  "failed_steps": trace.estimator_failures,
+                                 "failed_updates": int(estimator.failed_updates),
                                  "final_disturbance": {n: float(v) for n, v in
                                                        zip(trace.estimate_names[n_x:], trace.estimates[-1, n_x:])}}
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log,

@@ -119,6 +119,9 @@ class Estimator(ABC):
         The current estimate (states and disturbances).
     P : ndarray (n_z, n_z)
         Its covariance.
+    failed_updates : int
+        Updates whose own method failed and were replaced by a simpler one (MHE: the EKF
+        correction where IPOPT failed; 0 for the Kalman filters).
     """
 
     #: Short name (tables, ``--estimator``).
@@ -155,6 +158,7 @@ class Estimator(ABC):
         self.Q = np.diag(np.maximum(q, 1e-12) ** 2)
         self.R = np.diag(r ** 2)
         self._is_reset = False
+        self.failed_updates = 0
 
     # -- interface -----------------------------------------------------------------------------
     def reset(self, x0, P0=None, d0=None) -> Estimator:

@@ -10,8 +10,10 @@ and returns ``z_k``. The arrival cost ``(z̄_j, P_j)`` is the *filtering update*
 Lee, 2001): the one-step prediction from the MHE's own estimate at ``j − 1`` with the EKF's
 covariance recursion along the MHE's estimates, so on a linear model without active bounds the
 estimate is the Kalman filter's. One NLP is built per window length (at most ``N + 1``, on first
-use) with CasADi, on the model's compiled step, in variables scaled by the signals' magnitudes. A
-step IPOPT fails falls back to the EKF correction and is counted (:attr:`MHE.failed_updates`).
+use) with CasADi, on the model's compiled step, in variables scaled by the signals' magnitudes, and
+solved by IPOPT to a tolerance of 1e-8 (at 1e-10 it stopped on a third of a Duffing run's windows with
+a search direction too small). A step IPOPT fails falls back to the EKF correction and is counted
+(:attr:`MHE.failed_updates`).
 """
 
 from __future__ import annotations
@@ -46,7 +48,6 @@ class MHE(Estimator):
         self._ri = np.linalg.cholesky(np.linalg.inv(self.R)).T
         self._scale = np.where(np.isfinite(self._z_scale) & (self._z_scale > 0), self._z_scale, 1.0)
         self._n_u = model.n_inputs
-        self.failed_updates = 0
         self.last_status = ""
 
     def _reset(self) -> None:
@@ -86,7 +87,7 @@ class MHE(Estimator):
         p = ca.vertcat(prior, ca.vec(prior_l), ca.vec(Y), ca.vec(UM), ca.vec(UA), W)
         nlp = {"x": ca.vec(Xs), "f": J, "p": p}
         opts: dict = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": self.settings.max_iter, "ipopt.tol": 1e-10}
+                "ipopt.max_iter": self.settings.max_iter, "ipopt.tol": 1e-8}
         solver = ca.nlpsol(f"mhe_{length}", "ipopt", nlp, opts)
         self._solvers[length] = solver
         return solver

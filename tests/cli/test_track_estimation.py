@@ -59,6 +59,7 @@ def test_output_feedback_from_the_position_alone(ref, tmp_path, estimator):
     np.testing.assert_allclose(np.sqrt(np.mean((data[1:, 5] - data[1:, 2]) ** 2)), rmse["v_mps"], rtol=1e-6)
     assert rmse["x_m"] < 0.02 and rmse["v_mps"] < 0.1
     assert metrics["estimation"]["offset_free"] == "output" and metrics["estimation"]["failed_steps"] == 0
+    assert metrics["estimation"]["failed_updates"] == 0
     _, _, m_full = _read(full)
     assert metrics["tracking_rmse"]["x_m"] < 1.25 * m_full["tracking_rmse"]["x_m"]  # issue 24's output-feedback target
 
