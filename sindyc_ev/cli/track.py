@@ -4,6 +4,12 @@ The prediction model is ``--surrogate`` (a ``surrogate.json`` from ``identify``)
 controller's registered default: the true system for ``nmpc``; for the QP controllers the linear
 SINDyC surrogate and for ``ltv`` the system's own nonlinear library, identified on the fly from a
 small simulated dataset (the ``--quick`` size of ``identify-data``) at the controller's step.
+
+Output feedback: ``--estimator ekf|ukf|mhe`` with ``--measure NAME,…`` gives the controller the
+estimate (on its prediction model) from the plant's measured signals, with ``--meas-noise`` on them
+and ``--process-noise`` on the plant's states; offset-free MPC (``--offset-free``, ``output`` by
+default whenever an estimator runs) estimates disturbances with the state. ``--estimator none`` (the
+default) is full-state feedback.
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
 
-__all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL"]
+__all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL", "TRACK_STEP_BUDGET_S"]
 
 #: A closed loop in which more than this share of the steps fell back is reported as failed (exit 1).
 HEALTHY_FALLBACK_SHARE = 0.5
@@ -22,6 +28,9 @@ HEALTHY_FALLBACK_SHARE = 0.5
 #: stops after 20 warm-started iterations and leaves the Duffing oscillator 3.5 % short of a set point
 #: where the model's own error is 1.35 % (measured: 1e-7 → 1.8 %, 1e-8 → 1.35 % at 9x the iterations).
 TRACK_TOL = 1e-7
+#: Default wall budget of one controller step of ``track``, in s: far beyond a healthy step (milliseconds);
+#: a step past it counts as a timeout and falls back (``metrics["faults"]["timeout_budget"]``).
+TRACK_STEP_BUDGET_S = 10.0
 
 
 def register(sub) -> None:
@@ -52,11 +61,84 @@ def register(sub) -> None:
                         "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
+    p.add_argument("--step-budget", type=float, default=TRACK_STEP_BUDGET_S, metavar="S",
+                   help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step "
+                        "counts as a timeout and falls back")
     p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
                    help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
+    add_estimation(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_output(p)
     p.set_defaults(func=run)
+
+
+def add_estimation(p) -> None:
+    """``--measure``, ``--meas-noise``, ``--process-noise``, ``--estimator``, ``--offset-free``, ``--mhe-horizon``."""
+    from sindyc_ev.estimation.registry import ESTIMATORS
+
+    p.add_argument("--estimator", default="none", choices=("none",) + ESTIMATORS.names(),
+                   help="state estimator on the prediction model fed by --measure (default none: full-state feedback)")
+    p.add_argument("--measure", default=None, metavar="NAME,…",
+                   help="measured signals (declared outputs or states) the estimator gets, e.g. temp_k")
+    p.add_argument("--meas-noise", default=None, metavar="NAME=σ,…",
+                   help="standard deviation of each measured signal's Gaussian noise (default 0)")
+    p.add_argument("--process-noise", default=None, metavar="NAME=σ,…",
+                   help="standard deviation of the Gaussian noise added to each plant state per step (default 0)")
+    p.add_argument("--offset-free", default=None, choices=("output", "input", "none"),
+                   help="disturbance model of offset-free MPC (default: output with an estimator, none without)")
+    p.add_argument("--mhe-horizon", type=int, default=10, help="steps in the MHE window (default 10)")
+
+
+def estimation_spec(args, system):
+    """The command line's measurement and estimation options, checked before any work: ``None`` (the
+    full state, and the plant's process noise if given, see the returned spec) or the measured signals'
+    full names, their noise, the process noise and the offset-free mode, as
+    ``(measured or None, MeasurementSpec or None, meas_std, offset-free mode or None)``."""
+    import math
+
+    from sindyc_ev.closed_loop import MeasurementSpec
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.estimation import resolve_measured
+
+    noise, process = (parse_pairs(args.meas_noise, "--meas-noise", "temp_k=0.05"),
+                      parse_pairs(args.process_noise, "--process-noise", "temp_k=0.01"))
+    for flag, table in (("--meas-noise", noise), ("--process-noise", process)):
+        bad = {k: v for k, v in table.items() if not (math.isfinite(v) and v >= 0)}
+        if bad:
+            raise UsageError(f"{flag} takes standard deviations, finite numbers >= 0; got {bad}")
+    proc_std = {system.states.resolve(n): v for n, v in process.items()}
+    offset = args.offset_free
+    if args.estimator == "none":
+        if args.measure or noise or (offset not in (None, "none")):
+            raise UsageError("--measure, --meas-noise and --offset-free need an estimator (--estimator ekf, ukf "
+                             "or mhe); without one the controller reads the full state")
+        return None, (MeasurementSpec(system.state_names[:1], {}, proc_std) if proc_std else None), {}, None
+    if not args.measure:
+        raise UsageError(f"--estimator {args.estimator} needs --measure NAME,… (the signals the plant measures)")
+    if args.mhe_horizon < 1:
+        raise UsageError(f"--mhe-horizon is a number of steps >= 1, got {args.mhe_horizon}")
+    measured = resolve_measured(system, args.measure.split(","))
+    meas_std = {}
+    for name, std in noise.items():
+        full = resolve_measured(system, [name])[0]
+        if full not in measured:
+            raise UsageError(f"--meas-noise names {name!r}, which is not measured (--measure {args.measure})")
+        meas_std[full] = std
+    offset = "output" if offset is None else offset
+    spec = MeasurementSpec(measured, meas_std, proc_std, seed=args.seed)
+    return measured, spec, meas_std, None if offset == "none" else offset
+
+
+def estimator_of(args, model, dt, measured, spec, meas_std, offset):
+    """The ``--estimator`` on the prediction ``model`` (None for ``none``), with the plant's noise as its own."""
+    if measured is None:
+        return None
+    from sindyc_ev.estimation import EstimatorSettings, make_estimator
+
+    settings = EstimatorSettings(dt_s=dt, meas_std={k: v for k, v in meas_std.items() if v > 0},
+                                 process_std={k: v for k, v in spec.process_std.items() if v > 0},
+                                 disturbance=offset or "none", mhe_horizon=args.mhe_horizon)
+    return make_estimator(args.estimator, model, measured, settings)
 
 
 def _check_numbers(args) -> None:
@@ -66,6 +148,7 @@ def _check_numbers(args) -> None:
 
     check_positive(args.dt, "--dt", "the controller step in s")
     check_positive(args.tol, "--tol", "the solver tolerance")
+    check_positive(args.step_budget, "--step-budget", "the wall budget of a controller step in s")
     if args.horizon < 2:
         raise UsageError(f"--horizon is the prediction horizon in steps, an integer >= 2, got {args.horizon}")
     check_seed(args.seed, "--seed")
@@ -126,14 +209,25 @@ def run(args: argparse.Namespace) -> int:
     settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
                            jit=args.jit, solver=args.solver)
     cost.bind(system, settings)  # check the names before any identification
+    measured, measurement, meas_std, offset = estimation_spec(args, system)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
+    estimator = estimator_of(args, model, dt, measured, measurement, meas_std, offset)
+    if offset is not None:
+        from sindyc_ev.control.offset_free import OffsetFreeController, OffsetFreeCost
+
+        cost = OffsetFreeCost(cost, offset)
     ctrl = make_controller(args.controller, model, cost, settings).setup()
-    res = run_tracking(ctrl, system, x0, progress=show_progress(args))
+    if offset is not None:
+        ctrl = OffsetFreeController(ctrl)
+    res = run_tracking(ctrl, system, x0, progress=show_progress(args), estimator=estimator, measurement=measurement,
+                       step_budget_s=args.step_budget)
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
               "dt_s": dt})
+    if estimator is not None:
+        m["estimation"]["offset_free"] = offset or "none"
     m["health"] = assess(m, criteria, states=res.trajectory.states, time_s=res.trajectory.time_s)
     reasons, failed = m["health"]["reasons"], not m["health"]["ok"]
     with run_folder(args.out, force=args.force) as tmp:
@@ -141,9 +235,15 @@ def run(args: argparse.Namespace) -> int:
         plot_tracking(res, reference, system, tmp / "tracking.png",
                       title=f"{args.controller} ({label}) on {system.name}")
     rmse = ", ".join(f"{k} {v:.4g}" for k, v in m["tracking_rmse"].items())
+    n_over = m["faults"]["timeout_budget"]
+    over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
     print_line(f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
-               f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks, "
+               f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
                f"step median {m['step_time_ms']['median']:.2f} ms")
+    if estimator is not None:
+        est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())
+        print_line(f"track: {args.estimator} on {', '.join(estimator.emodel.measured)} (offset-free "
+                   f"{offset or 'none'}): estimation RMSE {est}")
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, tracking.png in {time.perf_counter() - t0:.1f} s")
     if failed:
         print_line(f"track: FAILED — {'; '.join(reasons)} (see metrics.json)")
