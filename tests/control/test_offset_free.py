@@ -42,7 +42,7 @@ STEP = T_SET - X0[1]
 
 def _record(seed, n=1500):
     u = 284.0 + 13.0 * sv.am_prbs(n - 1, min_dwell=15, seed=seed)
-    return sv.simulate(cstr, np.array([0.97, 306.0]), np.arange(n) * DT, inputs=u[:, None])
+    return sv.simulate(cstr, np.arange(n) * DT, np.array([0.97, 306.0]), inputs=u[:, None])
 
 
 @pytest.fixture(scope="module")
