@@ -92,6 +92,8 @@ MANIFEST = ".sindyc-ev-run.json"
 #: sibling adds a prefix and a suffix).
 MAX_NAME_BYTES = 200
 _HELD_LOCKS: dict[Path, Path] = {}
+#: Folders above an output folder that its command created (removed again if they stay empty).
+_CREATED_PARENTS: dict[Path, list[Path]] = {}
 
 
 def _pid_alive(pid: int) -> bool:
@@ -115,6 +117,9 @@ def _nearest_existing(path: Path) -> Path:
 
 def _check_target(out: Path, force: bool) -> None:
     """The checks of :func:`check_output` that need no lock."""
+    if out.name in ("", ".", "..") or str(out).rstrip("/").endswith(("/.", "/..")):
+        raise OutputExistsError(f"--out {out} names no folder of its own (it ends in '.' or '..'); give the "
+                                f"folder itself, e.g. --out {Path(os.path.normpath(out)) / 'run'}")
     resolved = out.resolve()
     cwd = Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
@@ -151,7 +156,9 @@ def _acquire(out: Path) -> None:
     if key in _HELD_LOCKS:
         return
     lock = _lock_path(key)
+    missing = [p for p in [lock.parent, *lock.parent.parents] if not p.exists()]
     lock.parent.mkdir(parents=True, exist_ok=True)
+    _CREATED_PARENTS[key] = missing  # deepest first: removed again if the command writes nothing
     for _ in range(2):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
@@ -175,10 +182,16 @@ def _acquire(out: Path) -> None:
 
 
 def _release(out: Path) -> None:
-    lock = _HELD_LOCKS.pop(out.resolve(), None)
+    key = out.resolve()
+    lock = _HELD_LOCKS.pop(key, None)
     if lock is not None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(lock)
+    for folder in _CREATED_PARENTS.pop(key, []):  # the parents this command created, if still empty
+        try:
+            folder.rmdir()
+        except OSError:
+            break  # not empty (the output is in it, or something else is): keep it and its parents
 
 
 @atexit.register

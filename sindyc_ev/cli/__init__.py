@@ -11,6 +11,7 @@ caught once, in :func:`main`, and printed as one line (exit 2).
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 
 from sindyc_ev import __version__
@@ -72,6 +73,20 @@ def _interrupted_code(command: str) -> int:
     return 130
 
 
+#: Errors of the file system that are the user's to fix (exit 2), not bugs: a full disk or quota, a
+#: read-only file system, missing permissions.
+_USER_SIDE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def _internal_error(args, exc: BaseException) -> int:
+    """An internal error (a bug): one line, the traceback saved to a file it names; exit 3."""
+    where = _save_traceback(args.command)
+    print(f"sindyc-ev {args.command}: internal error: {type(exc).__name__}: {str(exc)[:300]}"
+          f"{_not_written(args)}. This is a bug; the full traceback is in {where or '(could not be saved)'}; "
+          "please report it with that file", file=sys.stderr)
+    return 3
+
+
 def _save_traceback(command: str) -> str | None:
     """Write the current exception's traceback to a temporary file; its path (None if that failed)."""
     import tempfile
@@ -124,16 +139,21 @@ def main(argv: list[str] | None = None) -> int:
         return 143
     except KeyboardInterrupt:
         return _interrupted_code(args.command)
+    except OSError as exc:
+        if exc.errno not in _USER_SIDE_ERRNOS:
+            return _internal_error(args, exc)
+        what = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
+                errno.EROFS: "the file system is read-only"}.get(exc.errno, "permission denied")
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"sindyc-ev {args.command}: error: cannot write{where}: {what}; free space or choose another "
+              f"--out{_not_written(args)}", file=sys.stderr)
+        return 2
     except (MemoryError, RecursionError) as exc:
         print(f"sindyc-ev {args.command}: error: the input is too large or too deeply nested for this run "
               f"({type(exc).__name__}); reduce it{_not_written(args)}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - an internal error: one line, the traceback in a file
-        where = _save_traceback(args.command)
-        print(f"sindyc-ev {args.command}: internal error: {type(exc).__name__}: {str(exc)[:300]}"
-              f"{_not_written(args)}. This is a bug; the full traceback is in {where or '(could not be saved)'}; "
-              "please report it with that file", file=sys.stderr)
-        return 3
+        return _internal_error(args, exc)
     finally:
         from sindyc_ev.io import release_locks
 

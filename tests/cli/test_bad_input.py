@@ -295,3 +295,40 @@ def test_force_never_replaces_a_folder_the_command_reads(tmp_path, capsys):
     # an output folder inside a dataset folder the command reads
     assert main(["identify", "--model", "pendulum", "--data", str(run), "--out", str(run / "id")]) == 2
     assert "is inside" in capsys.readouterr().err and not (run / "id").exists()
+
+
+def test_a_failed_command_removes_the_parent_folders_it_created(tmp_path, capsys):
+    out = tmp_path / "a" / "b" / "run"
+    assert main(["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
+                 str(tmp_path / "missing.csv"), "--out", str(out)]) == 2
+    assert not (tmp_path / "a").exists()
+    # a command that succeeds keeps them, with its output
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t_s,theta_rad\n0,0\n2,0.5\n")
+    assert main(["track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref),
+                 "--no-progress", "--out", str(out)]) == 0
+    assert (out / "metrics.json").is_file()
+
+
+@pytest.mark.parametrize("out", ["run/sub/..", "run/.."])
+def test_an_out_ending_in_dot_dot_is_refused(tmp_path, monkeypatch, capsys, out):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "run" / "sub").mkdir(parents=True)
+    assert main(["simulate", "--model", "pendulum", "--duration", "2", "--out", out]) == 2
+    assert "names no folder of its own" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["sub"]
+
+
+def test_a_full_disk_is_the_users_problem_and_leaves_nothing(tmp_path, monkeypatch, capsys):
+    import errno
+
+    import sindyc_ev.io as io
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "run" / "MANIFEST.json"))
+
+    monkeypatch.setattr(io, "_write_manifest", full)
+    assert main(["simulate", "--model", "pendulum", "--duration", "2", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "the disk is full" in err and "Traceback" not in err and "bug" not in err
+    assert not any(tmp_path.iterdir())
