@@ -263,10 +263,17 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
         try:
             if not sep or not sep2 or not name.strip():
                 raise ValueError
-            out[name.strip()] = (float(lo) if lo.strip() else None, float(hi) if hi.strip() else None)
+            low, high = (float(lo) if lo.strip() else None, float(hi) if hi.strip() else None)
         except ValueError:
             raise UsageError(f"{flag} expects NAME=LOWER:UPPER pairs (either side may be empty), e.g. "
                              f"predator=10: ; got {item!r}") from None
+        if any(v is not None and not math.isfinite(v) for v in (low, high)):
+            raise UsageError(f"{flag}: the limits of {name.strip()!r} must be finite numbers (leave a side empty "
+                             f"for no limit), got {item!r}")
+        if low is not None and high is not None and not low < high:
+            raise UsageError(f"{flag}: the lower limit of {name.strip()!r} must be below the upper one, got "
+                             f"{item!r} (write LOWER:UPPER, e.g. {name.strip()}={min(low, high):g}:{max(low, high):g})")
+        out[name.strip()] = (low, high)
     return out
 
 

@@ -56,8 +56,14 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def health_of(args):
     """The health criteria of ``mpc``/``compare`` (:class:`sindyc_ev.ev.health.VehicleHealthCriteria`)."""
+    import math
+
+    from sindyc_ev.errors import UsageError
     from sindyc_ev.ev.health import VehicleHealthCriteria
 
+    if not (math.isfinite(args.max_distance_error) and args.max_distance_error >= 0):
+        raise UsageError("--max-distance-error is the largest distance in m a run may end from the cycle's, a "
+                         f"finite number >= 0, got {args.max_distance_error:g}")
     return VehicleHealthCriteria(max_fallback_share=args.max_fallback_share,
                           max_final_distance_error_m=args.max_distance_error)
 

@@ -98,8 +98,11 @@ def controller_names(spec) -> list[str]:
     from sindyc_ev.errors import UsageError
 
     names = [c.strip() for c in (spec.split(",") if isinstance(spec, str) else spec) if c.strip()]
+    if not names:
+        raise UsageError(f"--controllers names no controller (got {spec!r}); give a comma-separated list of "
+                         f"{', '.join(CONTROLLERS.names())}")
     unknown = [n for n in names if n not in CONTROLLERS]
-    if unknown or not names:
+    if unknown:
         raise UsageError(f"unknown controller(s) {unknown}; choose from {', '.join(CONTROLLERS.names())}")
     if len(set(names)) != len(names):
         raise UsageError(f"controllers repeated: {names}")

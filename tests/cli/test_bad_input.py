@@ -203,6 +203,13 @@ CASES = [
      r"\[identification\] quick_n_train: 1,000,000,000 is above 1,000"),
     ("config-quick-duration-1", ["config", "--check", "{quick_duration.toml}"],
      r"\[study\] quick_duration_s: 1 s is too short for a plan"),
+    # issue 25's third round: flags named, silent wrongs refused
+    ("limits-inverted", ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=5:1"],
+     r"--limits: the lower limit of 'predator' must be below the upper one"),
+    ("limits-nan", ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=nan:1"],
+     r"--limits: the limits of 'predator' must be finite"),
+    ("controllers-empty", ["compare", "--controllers", ",", "--duration", "20"], r"--controllers names no controller"),
+    ("distance-error-negative", [*MPC, "--max-distance-error", "-1"], r"--max-distance-error .* >= 0, got -1"),
 ]
 _NEEDS_PERMISSIONS = {"cycle-unreadable", "surrogate-unreadable", "prediction-unreadable", "config-unreadable",
                       "params-unreadable", "csv-unreadable", "reference-unreadable"}
