@@ -117,8 +117,8 @@ def _nearest_existing(path: Path) -> Path:
 
 def _check_target(out: Path, force: bool) -> None:
     """The checks of :func:`check_output` that need no lock."""
-    if out.name in ("", ".", "..") or str(out).rstrip("/").endswith(("/.", "/..")):
-        raise OutputExistsError(f"--out {out} names no folder of its own (it ends in '.' or '..'); give the "
+    if out.name == "..":
+        raise OutputExistsError(f"--out {out} names no folder of its own (it ends in '..'); give the "
                                 f"folder itself, e.g. --out {Path(os.path.normpath(out)) / 'run'}")
     resolved = out.resolve()
     cwd = Path.cwd().resolve()

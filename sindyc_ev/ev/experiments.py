@@ -35,7 +35,7 @@ from sindyc_ev.health import assess, percent_change
 from sindyc_ev.identification.libraries import LIBRARIES
 from sindyc_ev.ev.road import Road, nominal_road, perturbed_road
 
-__all__ = ["CONTROLLERS", "make_controller", "identification_dataset", "fit_surrogate", "dataset_key", "surrogate_key",
+__all__ = ["identification_dataset", "fit_surrogate", "dataset_key", "surrogate_key",
            "plant_key", "cached_dataset",
            "load_surrogate_for",
            "prediction_model", "plan_trip", "make_road", "LowLevelRun", "run_controllers"]
