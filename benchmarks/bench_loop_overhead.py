@@ -133,7 +133,7 @@ def main(argv=None):
             try:
                 samples = {v: [] for v in variants}
                 outputs = {}
-                for name, (mod, keep) in variants.items():  # warm-up: compile the stepper, fill caches
+                for _name, (mod, keep) in variants.items():  # warm-up: compile the stepper, fill caches
                     _run(mod, plant, t[:50], keep)
                 names = list(variants)
                 for rep in range(args.repeats):
@@ -157,7 +157,7 @@ def main(argv=None):
                     "csv_ms": 1e3 * statistics.median(r["csv_s"] for r in runs),
                 }
             b = rows["before"]
-            for name, row in rows.items():
+            for row in rows.values():
                 row["loop_ratio"] = row["loop_us_per_step"] / b["loop_us_per_step"]
                 row["metrics_ratio"] = row["metrics_ms"] / b["metrics_ms"]
                 row["csv_ratio"] = row["csv_ms"] / b["csv_ms"]

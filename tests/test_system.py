@@ -96,7 +96,7 @@ def test_python_if_on_a_symbol_is_explained():
         return [x[1], -x[0] if x[0] > 0 else x[0]]  # fine on numbers, not on CasADi symbols
     sys_ = System("branchy", [("x_m", "m"), ("v_mps", "m/s")], [("f_n", "N")], rhs, x0=[0.5, 0.0])
     with pytest.raises(SystemDefinitionError, match="sindyc_ev.smath"):
-        sys_.casadi_rhs
+        sys_.casadi_rhs  # noqa: B018 - the property raises
 
 
 def test_errors_share_one_base_with_the_builtin_mixins():

@@ -607,7 +607,7 @@ def summarise(table, controllers) -> dict:
         if not rows:
             out["controllers"][c] = {"scenarios": len(every), "failed_scenarios": failed, "healthy_scenarios": 0}
             continue
-        col = lambda k: [r[k] for r in rows]  # noqa: E731
+        col = lambda k, rows=rows: [r[k] for r in rows]  # noqa: E731
         viol = np.array(col("band_violations"))
         faults = {k[len("faults_"):]: int(sum(r[k] for r in rows)) for k in rows[0] if k.startswith("faults_")}
         out["controllers"][c] = {

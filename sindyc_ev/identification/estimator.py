@@ -791,7 +791,7 @@ class SINDyCEstimator(BaseEstimator):
         import pysindy as ps
 
         self._check_fitted()
-        np.random.seed(seed)  # pysindy's bagging draws from numpy's global generator
+        np.random.seed(seed)  # noqa: NPY002 - pysindy's bagging draws from numpy's global generator
         n_rows = len(self.library_state_names_)
         coefs = np.zeros((n_models, n_rows, len(self.feature_names_)))
         for rows, theta, y in self._regressions:

@@ -55,7 +55,7 @@ def test_per_controller_metrics_files_equal_the_summary(run_dir, summary):
             assert row["step_median_ms"] == on_disk["step_time_ms"]["median"]
     plan = json.loads((run_dir / "plan" / "metrics.json").read_text(encoding="utf-8"))
     assert plan == {k: v for k, v in summary["plan"].items() if k != "figures"}
-    for lib, entry in summary["identification"]["libraries"].items():
+    for _lib, entry in summary["identification"]["libraries"].items():
         validation = json.loads((run_dir / entry["validation"]).read_text(encoding="utf-8"))
         assert validation["fit"]["threshold"] == entry["threshold"]
         assert validation["fit"]["nonzero_terms"] == entry["nonzero_terms"]

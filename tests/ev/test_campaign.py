@@ -15,9 +15,9 @@ CONTROLLERS = ["ltv", "ltv-robust", "qp-osqp"]
 
 
 def test_scenarios_are_seeded_prefix_stable_and_in_range():
-    np.random.seed(1)
+    np.random.seed(1)  # noqa: NPY002 - the global generator, to show it is not used
     a = draw_scenarios(6, seed=42)
-    np.random.seed(2)  # no global random state is used
+    np.random.seed(2)  # noqa: NPY002 - no global random state is used
     assert a == draw_scenarios(6, seed=42) and a[:3] == draw_scenarios(3, seed=42)
     assert a != draw_scenarios(6, seed=43)
     assert len({s.road_seed for s in a}) == 6 and [s.index for s in a] == list(range(6))

@@ -37,7 +37,7 @@ def thermal():
     return model, planner, planner.plan(model.default_x0())
 
 
-def _check_constraints(model, result, settings=PlannerSettings()):
+def _check_constraints(model, result, settings=PlannerSettings()):  # noqa: B008 - frozen
     v = result.states[:, 1]
     lower, upper = CYCLE.band(settings.speed_tolerance_mps, settings.max_speed_mps)
     tol = 1e-6  # IPOPT bound_relax_factor 1e-8, relative
