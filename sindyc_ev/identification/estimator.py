@@ -830,7 +830,13 @@ class SINDyCEstimator(BaseEstimator):
                           "(centring expanded), inclusion of a library feature = share of models where it is kept"}
 
     def equations(self, precision: int = 4) -> list[str]:
-        """pysindy's equations of the learned states (scaled coordinates)."""
+        """The identified equations in physical units, one line per state: the surrogate's
+        (:meth:`~.surrogate.Surrogate.equations`; known kinematics marked as such)."""
+        self._check_fitted()
+        return self.surrogate_.equations(precision)
+
+    def equations_scaled(self, precision: int = 3) -> list[str]:
+        """pysindy's equations of the learned states, in the centred, scaled coordinates it fitted."""
         self._check_fitted()
         eqs = self.model_.equations(precision)
         return [eqs[r] for r in self._learned_rows()]

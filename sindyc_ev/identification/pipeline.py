@@ -78,7 +78,7 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
                 "nonzero_terms": int(np.count_nonzero(est.coef_)),
                 "sweep_refit_max_diff": est.sweep_refit_max_diff_,
                 "n_features": len(est.feature_names_), "zero_features": est.zero_features_,
-                "equations_scaled": est.equations(), "selection": est.selection_data_,
+                "equations_scaled": est.equations_scaled(), "selection": est.selection_data_,
                 "learned_states": list(est.learned_state_names_)},
         "sweep": [asdict(p) for p in est.sweep_],
         "baselines": baselines,

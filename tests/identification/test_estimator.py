@@ -79,3 +79,10 @@ def test_a_model_with_every_term_thresholded_away_is_refused(lv_data):
     with pytest.raises(IdentificationError):
         # thresholding away every term leaves no model: refused, never scored as a success
         flat.fit(train, system=lv)
+
+
+def test_equations_are_physical_as_the_surrogates_and_the_scaled_ones_are_named_so(fitted):
+    assert fitted.equations() == fitted.surrogate_.equations()
+    assert fitted.equations()[0].startswith("dprey/dt = ")
+    scaled = fitted.equations_scaled()
+    assert len(scaled) == len(fitted.learned_state_names_) and scaled != fitted.equations()
