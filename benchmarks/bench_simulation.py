@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.simulation import rk4_step, simulate
+from sindyc_ev.simulation import simulate
 from sindyc_ev.systems import SYSTEMS, make_system
 
 OUT = Path(__file__).resolve().parent / "results" / "simulation.json"
@@ -51,7 +51,7 @@ def main(argv=None) -> None:
             t0 = time.perf_counter()
             x = model.default_x0()
             for k in range(200):
-                x = rk4_step(model, x, u[k], 1.0, 10)
+                x = model.step(x, u[k], 1.0, 10)
             numpy_step.append((time.perf_counter() - t0) / 200)
         for _ in range(max(1, args.repeats // 2)):
             t0 = time.perf_counter()

@@ -31,7 +31,7 @@ from sindyc_ev.errors import DataError, SimulationError
 from sindyc_ev.io import atomic_write_text
 from sindyc_ev.system import BaseSystem, rk4
 
-__all__ = ["Trajectory", "simulate", "step_plant", "rk4_step", "casadi_rk4_step"]
+__all__ = ["Trajectory", "simulate", "step_plant", "casadi_rk4_step"]
 
 Policy = Callable[[float, np.ndarray], np.ndarray]
 
@@ -141,11 +141,6 @@ class Trajectory:
                 f"{t.shape}, {x.shape} and {u.shape}")
         return cls(system.name, system.state_names, system.input_names, t, x, u, dict(metadata or {}),
                    tuple(getattr(system, "column_order", ())))
-
-
-def rk4_step(model: BaseSystem, x: np.ndarray, u: np.ndarray, dt_s: float, substeps: int = 1) -> np.ndarray:
-    """Advance ``x`` by ``dt_s`` with ``substeps`` RK4 steps, ``u`` held constant (numpy, vectorised)."""
-    return rk4(model.rhs, x, u, dt_s / substeps, substeps)
 
 
 def casadi_rk4_step(f, dt_s: float, substeps: int = 1, name: str = "rk4"):

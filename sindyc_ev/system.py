@@ -53,7 +53,7 @@ import numpy as np
 from sindyc_ev.errors import DataError, SindycEvError, SystemDefinitionError, UsageError
 
 __all__ = ["Layout", "BaseSystem", "System", "Exclusion", "ProductFeature", "FitHints",
-           "check_names"]
+           "check_names", "rk4"]
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RESERVED = ("t_s",)

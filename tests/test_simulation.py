@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev.ev.models import MODEL_NAMES, make_model
-from sindyc_ev.simulation import Trajectory, casadi_rk4_step, rk4_step, simulate
+from sindyc_ev.simulation import Trajectory, casadi_rk4_step, simulate
 from sindyc_ev.errors import DataError
 
 
@@ -33,7 +33,7 @@ def test_numpy_and_casadi_rk4_steps_agree():
     x = np.column_stack([rng.uniform(0, 1e3, 20), rng.uniform(0, 40, 20), rng.uniform(30, 100, 20),
                          rng.uniform(10, 40, 20)])
     u = _inputs(model, 20, 4)
-    batch = rk4_step(model, x, u, 1.0, 10)  # vectorised over the batch
+    batch = model.step(x, u, 1.0, 10)  # the public step: vectorised over the batch
     for i in range(20):
         np.testing.assert_allclose(np.array(step(x[i], u[i])).ravel(), batch[i], rtol=1e-13, atol=1e-11)
 

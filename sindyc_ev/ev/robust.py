@@ -30,9 +30,9 @@ import numpy as np
 from sindyc_ev.errors import ParameterError
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.system import rk4
 from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.identification.rollout import rk4u
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.simulation import casadi_rk4_step
 from sindyc_ev.ev.roles import VehicleSignals
@@ -209,7 +209,7 @@ def one_step_error_bound(model, trajectories, *, plant_name: str | None = None,
         name = plant_name or getattr(model, "model_name", None) or model.name
         for p in parameter_corners(nominal, box):
             plant = make_model(name, p)
-            targets.append(rk4u(plant.rhs, x, u, dt_s / plant_substeps, plant_substeps))
+            targets.append(rk4(plant.rhs, x, u, dt_s / plant_substeps, plant_substeps))
     errs = np.abs(np.stack(targets) - x_hat[None])  # (n_targets, n, nx)
     per_corner = errs.max(axis=1)
     w = np.quantile(errs.reshape(-1, x.shape[1]), quantile, axis=0)

@@ -24,7 +24,7 @@ _SOURCES = {
     "sindyc_ev.identification.export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),
     "sindyc_ev.identification.features": ("FeatureSpec",),
     "sindyc_ev.identification.metrics": ("evaluate", "mean_window_nrmse", "nrmse"),
-    "sindyc_ev.identification.rollout": ("rk4u", "rollout", "stepper", "window_rollouts"),
+    "sindyc_ev.identification.rollout": ("rollout", "stepper", "window_rollouts"),
     "sindyc_ev.identification.surrogate": ("Surrogate",),
 }
 __getattr__, __dir__, __all__ = lazy_namespace(__name__, _SOURCES, globals())

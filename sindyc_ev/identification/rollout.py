@@ -1,4 +1,4 @@
-"""Fixed-step rollouts with zero-order-hold inputs (the thesis's ``rk4u``).
+"""Fixed-step rollouts with zero-order-hold inputs (the package's one RK4, :func:`sindyc_ev.system.rk4`; the thesis's ``rk4u``).
 
 Everything here works on the *full* state of the system (the one state
 convention of :class:`~sindyc_ev.system.BaseSystem`) and is vectorised over a
@@ -21,23 +21,9 @@ import numpy as np
 from sindyc_ev.errors import UsageError
 from sindyc_ev.system import rk4
 
-__all__ = ["rk4u", "stepper", "rollout", "window_rollouts"]
+__all__ = ["stepper", "rollout", "window_rollouts"]
 
 Stepper = Callable[[np.ndarray, np.ndarray], np.ndarray]
-
-
-def rk4u(rhs: Callable, x: np.ndarray, u: np.ndarray, h_s: float, n: int = 1) -> np.ndarray:
-    """``n`` RK4 steps of size ``h_s`` of ``rhs`` with ``u`` held (the thesis's ``rk4u``).
-
-    Parameters
-    ----------
-    rhs : callable ``rhs(x, u) -> xdot``, vectorised over rows
-    x : ndarray of shape (batch, n_states)
-    u : ndarray of shape (batch, n_inputs)
-    h_s : float
-    n : int, default=1
-    """
-    return rk4(rhs, x, u, h_s, n)
 
 
 def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -> Stepper:
@@ -57,7 +43,7 @@ def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -
         raw = predictor.step
     else:
         n = int(substeps if substeps is not None else getattr(predictor, "substeps", 2))
-        raw = lambda x, u: rk4u(predictor.rhs, x, u, dt / n, n)  # noqa: E731
+        raw = lambda x, u: rk4(predictor.rhs, x, u, dt / n, n)  # noqa: E731
     bounds = [(predictor.states.index(name), lo, hi)
               for name, (lo, hi) in getattr(predictor, "enforced_bounds", {}).items()]
     if not bounds:

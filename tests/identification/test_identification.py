@@ -10,12 +10,13 @@ from sklearn.base import clone
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import (DMDcBaseline, IdentificationError, JacobianBaseline,
                                       SINDyCEstimator, Surrogate, evaluate, generate_dataset,
-                                      load_dataset, load_surrogate, make_trajectory, rk4u,
+                                      load_dataset, load_surrogate, make_trajectory,
                                       rollout, save_dataset, save_surrogate, stepper)
 from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_to_dict
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh
 from sindyc_ev.errors import SystemDefinitionError
+from sindyc_ev.system import rk4
 from sindyc_ev.signals import am_prbs, excite
 
 
@@ -139,7 +140,7 @@ def test_surrogate_has_the_evmodel_interface(poly2):
         battery_energy_wh(object(), states)
 
 
-def test_rk4u_and_rollout_match_matrix_exponential():
+def test_rk4_and_rollout_match_matrix_exponential():
     a = np.array([[-0.1, 0.02], [0.0, -0.05]])
     b = np.array([[1.0], [0.5]])
     lin_rhs = lambda x, u: x @ a.T + u @ b.T  # noqa: E731
@@ -148,7 +149,7 @@ def test_rk4u_and_rollout_match_matrix_exponential():
     big = np.zeros((3, 3))
     big[:2, :2], big[:2, 2:] = a, b
     exact = expm(big * 1.0)[:2] @ np.array([1.0, -1.0, 0.3])
-    np.testing.assert_allclose(rk4u(lin_rhs, x0, u, 0.25, 4)[0], exact, rtol=1e-8)
+    np.testing.assert_allclose(rk4(lin_rhs, x0, u, 0.25, 4)[0], exact, rtol=1e-8)
 
     class P:
         kind, dt_s, substeps, learned_state_names = "continuous", 1.0, 4, ("a", "b")
