@@ -14,7 +14,60 @@ from pathlib import Path
 from sindyc_ev.errors import UsageError
 
 __all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
-           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction"]
+           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction",
+           "check_size", "check_surrogate_size", "check_plan_samples", "MAX_TRACK_STEPS", "MAX_SURROGATE_FEATURES",
+           "MAX_SCENARIOS", "MAX_PLAN_SAMPLES"]
+
+#: Most closed-loop steps of ``track`` (reference span / controller step): 100 000. A step takes
+#: milliseconds to tens of milliseconds (NMPC), so this is up to about half an hour; a reference
+#: 10⁷ s long, or sampled every 10⁻⁶ s, asked for 10⁷ steps and ran without end.
+MAX_TRACK_STEPS = 100_000
+#: Most library features of a loaded surrogate: 5 000. sindyc-ev's richest library (poly3 on the
+#: thermal model) has a few hundred; every prediction builds an expression per feature and a
+#: surrogate with 10⁵ of them ran for minutes before the first step.
+MAX_SURROGATE_FEATURES = 5_000
+#: Most scenarios of ``campaign``: 10 000 (each scenario is one closed loop per controller;
+#: ``--scenarios 1000000`` drew scenarios and ran for hours).
+MAX_SCENARIOS = 10_000
+#: Most samples of a cycle the full-trip planner solves (``plan``, and the plan of ``mpc`` /
+#: ``compare``): 20 000, 10 times the longest regulatory cycle (1874 s); the planner's problem
+#: grows with the samples and a 200 000-row cycle ran past minutes.
+MAX_PLAN_SAMPLES = 20_000
+
+
+def check_size(value, limit, flag: str, what: str, args) -> None:
+    """Refuse ``value`` above the safety bound ``limit`` (naming both, and ``flag``) unless
+    ``--no-limits`` was given."""
+    if value > limit and not getattr(args, "no_limits", False):
+        raise UsageError(f"{flag}: {value:,.0f} {what} is above the safety bound {limit:,} (memory and time grow "
+                         "with it); pass --no-limits to go beyond it")
+
+
+def check_surrogate_size(path, flag: str, args) -> None:
+    """Refuse a surrogate file with more than :data:`MAX_SURROGATE_FEATURES` library features
+    before it is built (a file that does not read is left to the surrogate's own loader)."""
+    from sindyc_ev.errors import SindycEvError
+    from sindyc_ev.safe_load import read_json
+
+    try:
+        data = read_json(path, "surrogate file")
+    except SindycEvError:
+        return
+    if not isinstance(data, dict):
+        return
+    coef, lib = data.get("coefficients"), data.get("library")
+    counts = [len(row) for row in coef if isinstance(row, list)] if isinstance(coef, list) else []
+    names = lib.get("feature_names") if isinstance(lib, dict) else None
+    if isinstance(names, list):
+        counts.append(len(names))
+    if counts:
+        check_size(max(counts), MAX_SURROGATE_FEATURES, f"{flag} {path}", "library features", args)
+
+
+def check_plan_samples(cycle, flag: str, args) -> None:
+    """Refuse a cycle of more than :data:`MAX_PLAN_SAMPLES` samples for the full-trip planner."""
+    check_size(len(cycle), MAX_PLAN_SAMPLES, f"{flag} {getattr(cycle, 'name', '')}".rstrip(),
+               "cycle samples for the full-trip planner", args)
 
 
 def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Path | None = None) -> None:
@@ -225,10 +278,10 @@ def check_scenario_args(args) -> None:
             raise UsageError(f"--horizon {horizon} is above the safety bound {MAX_HORIZON_STEPS} steps (each step "
                              "adds variables to every solve: memory and time grow with it); pass --no-limits "
                              "to go beyond it")
-    check_prediction(getattr(args, "prediction", None))
+    check_prediction(getattr(args, "prediction", None), args)
 
 
-def check_prediction(spec) -> None:
+def check_prediction(spec, args=None) -> None:
     """``--prediction``: ``true``, a registered library, or a surrogate file that loads (read and
     checked now, before any planning); anything else names the registered libraries."""
     from sindyc_ev.identification.libraries import LIBRARIES
@@ -241,6 +294,7 @@ def check_prediction(spec) -> None:
                          f"({', '.join(LIBRARIES.names())}) nor a surrogate file (a path such as run/surrogate.json)")
     from sindyc_ev.identification.export import load_surrogate
 
+    check_surrogate_size(path, "--prediction", args)
     load_surrogate(path)
 
 

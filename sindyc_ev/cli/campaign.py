@@ -53,6 +53,8 @@ def register(sub) -> None:
                    help="controller-step budget in s: slower steps count as timeouts and fall back")
     p.add_argument("--identification-seed", type=int, default=0, help="seed of the identification data")
     p.add_argument("--quick", action="store_true", help="identify surrogates on a small dataset")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bounds (--scenarios <= 10 000, cycle samples <= 20 000)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 when any scenario's run FAILED its health criteria (default: report the "
@@ -71,8 +73,12 @@ def run(args) -> int:
     from sindyc_ev.errors import UsageError
     from sindyc_ev.io import check_output, run_folder
 
+    from sindyc_ev.cli._common import MAX_SCENARIOS, check_plan_samples, check_positive, check_size
+
     if args.scenarios < 1:
         raise UsageError(f"--scenarios must be >= 1, got {args.scenarios}")
+    check_size(args.scenarios, MAX_SCENARIOS, "--scenarios", "scenarios", args)
+    check_positive(args.step_budget, "--step-budget", "the wall budget of a controller step in s")
     if args.jobs == 0 or args.jobs < -1:
         raise UsageError(f"--jobs must be a positive integer or -1, got {args.jobs}")
     check_output(args.out, args.force)  # fail before any work
@@ -82,6 +88,10 @@ def run(args) -> int:
     health = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share,
                                    max_final_distance_error_m=args.max_distance_error)
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    from sindyc_ev.ev.cycles import load_cycle
+
+    cycle = load_cycle(args.cycle)
+    check_plan_samples(cycle if args.duration is None else cycle.head(args.duration), "--cycle", args)
     ss = ScenarioSettings(road_deviation_mps=args.road_deviation, faults=parse_faults(args.faults))
     client = connect_dask(args.dask) if args.dask else None  # reachable before the preparation stage
     try:

@@ -45,7 +45,9 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the identification data")
     p.add_argument("--quick", action="store_true", help="identify surrogates on a small dataset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-limits", action="store_true", help="accept a --horizon above the safety bound (500 steps)")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bounds (--horizon <= 500 steps, cycle samples <= 20 000, surrogate "
+                        "features <= 5 000)")
     p.add_argument("--max-fallback-share", type=float, default=0.5, metavar="S",
                    help="a closed loop with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     p.add_argument("--max-distance-error", type=float, default=100.0, metavar="M",
@@ -95,7 +97,7 @@ def scenario_of(args):
     from sindyc_ev.ev.cycles import load_cycle
     from sindyc_ev.ev.experiments import make_road, plan_trip
     from sindyc_ev.io import check_output
-    from sindyc_ev.cli._common import check_scenario_args
+    from sindyc_ev.cli._common import check_plan_samples, check_scenario_args
 
     check_scenario_args(args)  # --road-deviation, --duration, seeds: before any work (cli/_common.py)
     check_output(args.out, args.force)  # before any work
@@ -107,6 +109,7 @@ def scenario_of(args):
     cycle = load_cycle(args.cycle, resample=args.resample)
     if args.duration is not None:
         cycle = cycle.head(args.duration)
+    check_plan_samples(cycle, "--cycle", args)
     road = make_road(cycle, args.road_seed, args.road_deviation, stops=args.stops)
     t0 = time.perf_counter()
     plan = plan_trip(plant, cycle, PlannerSettings(stops=args.stops))  # a PlannerError is reported by main

@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from sindyc_ev.cli._common import add_output, add_stops, add_system, print_line, record_params, system_of
+from sindyc_ev.cli._common import (add_output, add_stops, add_system, check_plan_samples, print_line, record_params,
+                                  system_of)
 
 __all__ = ["register", "run"]
 
@@ -34,6 +35,8 @@ def register(sub) -> None:
                    help="defect scheme (default midpoint; see docs/planning.md)")
     p.add_argument("--complementarity", choices=COMPLEMENTARITY_MODES, default="none",
                    help="how F_acc·F_brake = 0 is handled (default: checked after the solve)")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bound on the cycle's samples (at most 20 000 for the planner)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -51,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work
     cycle = load_cycle(args.cycle, resample=args.resample)
+    check_plan_samples(cycle, "--cycle", args)
     model = system_of(args)
     settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation, stops=args.stops,
                                complementarity=args.complementarity)

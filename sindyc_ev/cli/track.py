@@ -68,6 +68,8 @@ def register(sub) -> None:
                    help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
     add_estimation(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bounds (closed-loop steps <= 100 000, surrogate features <= 5 000)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -157,6 +159,17 @@ def _check_numbers(args) -> None:
                          f"[0, 1], got {args.max_fallback_share:g}")
 
 
+def _check_steps(args, reference, dt) -> None:
+    """Refuse more closed-loop steps than :data:`~sindyc_ev.cli._common.MAX_TRACK_STEPS` (the
+    reference's span over the controller step), naming the reference, its span and the step."""
+    from sindyc_ev.cli._common import MAX_TRACK_STEPS, check_size
+
+    span = float(reference.t_end - reference.time_s[0])
+    where = "--dt" if args.dt is not None else "the reference's sample time"
+    check_size(span / dt, MAX_TRACK_STEPS, f"--reference {args.reference} ({span:g} s at a step of {dt:g} s, "
+               f"{where})", "closed-loop steps", args)
+
+
 def _prediction(args, system, dt):
     """The controller's registered default prediction model and its label (no ``--surrogate``)."""
     from sindyc_ev.control.registry import prediction_library
@@ -197,8 +210,10 @@ def run(args: argparse.Namespace) -> int:
     x0 = parse_x0(args.x0, system, "x_m=1.0")
     surrogate = None
     if args.surrogate is not None:
+        from sindyc_ev.cli._common import check_surrogate_size
         from sindyc_ev.ev.experiments import load_surrogate_for
 
+        check_surrogate_size(args.surrogate, "--surrogate", args)
         surrogate = load_surrogate_for(args.surrogate, system)
     if args.dt is not None:
         dt = args.dt
@@ -206,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
         dt = surrogate.dt_s
     else:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
+    _check_steps(args, reference, dt)
     settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
                            jit=args.jit, solver=args.solver)
     cost.bind(system, settings)  # check the names before any identification

@@ -108,6 +108,11 @@ FILES = {
     "quick_n_train.toml": "[identification]\nquick_n_train = 1000000000\n",
     "quick_duration.toml": "[study]\nquick_duration_s = 1\n",
     "road_seed.toml": "[road]\nperturbed_seeds = [-4]\n",
+    "rows_200000.csv": _cycle((i, 1) for i in range(200_000)),
+    "ref_tiny_step.csv": "t_s,theta_rad\n0,0\n1e-6,0\n2e-6,0\n1,0\n",  # a 1e-6 s step: 1e6 steps
+    "ref_1e7_s.csv": "t_s,theta_rad\n0,0\n5e6,0\n1e7,0\n",
+    "features_1e5.json": lambda p: p.write_text(_mutated(lambda d: d.__setitem__(
+        "coefficients", [[0.0] * 100_000 for _ in d["coefficients"]]))),
 }
 
 LV = ["--controller", "nmpc", "--model", "lotka-volterra"]
@@ -210,6 +215,26 @@ CASES = [
      r"--limits: the limits of 'predator' must be finite"),
     ("controllers-empty", ["compare", "--controllers", ",", "--duration", "20"], r"--controllers names no controller"),
     ("distance-error-negative", [*MPC, "--max-distance-error", "-1"], r"--max-distance-error .* >= 0, got -1"),
+    # everything bounded (item 3): the number and the safety bound named, before any work
+    ("track-step-1e-6", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_tiny_step.csv}"],
+     r"--reference .*ref_tiny_step\.csv \(1 s at a step of 1e-06 s.*: 1,000,000 closed-loop steps is above the "
+     r"safety bound 100,000 .*--no-limits"),
+    ("track-reference-1e7-s", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_1e7_s.csv}",
+                               "--dt", "1"], r"1e\+07 s at a step of 1 s, --dt\): 10,000,000 closed-loop steps"),
+    ("surrogate-1e5-features", [*SUR, "{features_1e5.json}"],
+     r"--surrogate .*features_1e5\.json: 100,000 library features is above the safety bound 5,000"),
+    ("prediction-1e5-features", [*MPC, "--prediction", "{features_1e5.json}"],
+     r"--prediction .*: 100,000 library features is above the safety bound 5,000 .*--no-limits"),
+    ("campaign-scenarios-1e6", ["campaign", "--scenarios", "1000000"],
+     r"--scenarios: 1,000,000 scenarios is above the safety bound 10,000 .*--no-limits"),
+    ("plan-cycle-200000-rows", ["plan", "--cycle", "{rows_200000.csv}"],
+     r"--cycle rows_200000: 200,000 cycle samples for the full-trip planner is above the safety bound 20,000"),
+    ("mpc-cycle-200000-rows", ["mpc", "--controller", "qp", "--cycle", "{rows_200000.csv}"],
+     r"--cycle rows_200000: 200,000 cycle samples .* 20,000"),
+    ("campaign-cycle-200000-rows", ["campaign", "--cycle", "{rows_200000.csv}"], r"--cycle rows_200000: 200,000"),
+    ("campaign-step-budget-0", ["campaign", "--step-budget", "0"], r"--step-budget is the wall budget .*got 0"),
+    ("track-step-budget-0", ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
+     r"--step-budget is the wall budget .*got 0"),
 ]
 _NEEDS_PERMISSIONS = {"cycle-unreadable", "surrogate-unreadable", "prediction-unreadable", "config-unreadable",
                       "params-unreadable", "csv-unreadable", "reference-unreadable"}
@@ -276,6 +301,18 @@ def test_coarse_cycle_loads_with_a_warning(tmp_path):
     path.write_text(_cycle((20 * i, 5 + i % 2) for i in range(30)))
     with pytest.warns(UserWarning, match="median time step is 20 s"):
         assert len(load_cycle(path)) == 30
+
+
+def test_no_limits_lifts_the_size_bounds():
+    import argparse
+
+    from sindyc_ev.cli._common import MAX_SCENARIOS, check_size
+    from sindyc_ev.errors import UsageError
+
+    with pytest.raises(UsageError, match="above the safety bound"):
+        check_size(MAX_SCENARIOS + 1, MAX_SCENARIOS, "--scenarios", "scenarios", argparse.Namespace())
+    check_size(MAX_SCENARIOS + 1, MAX_SCENARIOS, "--scenarios", "scenarios", argparse.Namespace(no_limits=True))
+    check_size(MAX_SCENARIOS, MAX_SCENARIOS, "--scenarios", "scenarios", argparse.Namespace())
 
 
 def test_limits_lift(tmp_path, capsys):
