@@ -94,6 +94,8 @@ MAX_NAME_BYTES = 200
 _HELD_LOCKS: dict[Path, Path] = {}
 #: Folders above an output folder that its command created (removed again if they stay empty).
 _CREATED_PARENTS: dict[Path, list[Path]] = {}
+#: The temporary ``.NAME.PID.XXXX.partial`` folders of the run folders being written.
+_ACTIVE_PARTIALS: set[Path] = set()
 
 
 def _pid_alive(pid: int) -> bool:
@@ -252,6 +254,43 @@ def check_not_interrupted() -> None:
         raise KeyboardInterrupt(f"signal {_signal_state['signum']} received")
 
 
+def _descendants(pid: int) -> list[int]:
+    """The live descendants of ``pid`` (from /proc; empty where there is none)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = [int(e) for e in os.listdir("/proc") if e.isdigit()]
+    except OSError:
+        return []
+    for child in entries:
+        try:
+            with open(f"/proc/{child}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(child)
+    found, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found.extend(kids)
+        todo.extend(kids)
+    return found
+
+
+def emergency_cleanup() -> None:
+    """What an interrupted command leaves, removed at once (before ``os._exit``, when a signal
+    must end the process without waiting for the code it interrupted): the temporary run folders
+    being written, the locks and the parent folders created, every child process (killed)."""
+    import signal as _signal
+
+    for pid in _descendants(os.getpid()):
+        with contextlib.suppress(OSError):
+            os.kill(pid, _signal.SIGKILL)
+    for tmp in list(_ACTIVE_PARTIALS):
+        shutil.rmtree(tmp, ignore_errors=True)
+    _ACTIVE_PARTIALS.clear()
+    release_locks()
+
+
 @contextlib.contextmanager
 def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder that becomes ``out_dir`` only if the block succeeds.
@@ -264,12 +303,14 @@ def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None 
     is kept as ``NAME.new-PID`` and :class:`OutputExistsError` says so.
     """
     out = check_output(out_dir, force)
+    tmp = None
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.{os.getpid()}.", suffix=".partial"))
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp creates 0700; give the usual folder mode
+        _ACTIVE_PARTIALS.add(tmp)
         try:
             yield tmp
             check_not_interrupted()
@@ -279,6 +320,7 @@ def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None 
             raise
         _commit(tmp, out, force)
     finally:
+        _ACTIVE_PARTIALS.discard(tmp)
         _release(out)
 
 

@@ -52,12 +52,57 @@ class Terminated(KeyboardInterrupt):
     runs: the temporary run folder is removed, the lock released, worker processes stopped."""
 
 
-def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/cli/test_sigterm.py in a subprocess
+#: Seconds a signalled command has to end by itself (its ``finally`` blocks, its workers' shutdown)
+#: before it is ended at once: the whole process ends within 2 s of a SIGTERM or Ctrl-C, even when
+#: the signal's exception is swallowed inside a solver's callback or a worker pool's shutdown hangs.
+SIGNAL_GRACE_S = 1.5
+#: ``process``: this ``main`` is the process's own (``python -m sindyc_ev``, the ``sindyc-ev``
+#: script; never a library caller's or a test's): only then may a signal end the process at once.
+_state = {"process": False, "command": "", "reported": False}
+
+
+def _signal_code(signum) -> int:
     import signal
 
-    from sindyc_ev.io import note_signal
+    return 143 if signum == signal.SIGTERM else 130
 
+
+def _exit_now(signum, frame=None):  # pragma: no cover - exercised by tests/cli/test_sigterm.py in a subprocess
+    """End the process at once with 143 (SIGTERM) or 130: remove the partial run folders and the
+    locks, kill the child processes, say so on stderr (unless said already)."""
+    import os
+
+    from sindyc_ev.io import emergency_cleanup
+
+    try:
+        emergency_cleanup()
+    finally:
+        code = _signal_code(signum)
+        if not _state["reported"]:
+            what = "terminated (SIGTERM)" if code == 143 else "interrupted"
+            os.write(2, f"sindyc-ev {_state['command']}: {what}; no output was written\n".encode())
+        os._exit(code)
+
+
+def _watchdog(signum) -> None:  # pragma: no cover - a subprocess's
+    import time
+
+    time.sleep(SIGNAL_GRACE_S)
+    _exit_now(signum)
+
+
+def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/cli/test_sigterm.py in a subprocess
+    import signal
+    import threading
+
+    from sindyc_ev.io import note_signal, signal_received
+
+    first = signal_received() is None
     note_signal(signum)  # kept even if the exception below is swallowed: the output is then not committed
+    if _state["process"]:
+        if not first:
+            _exit_now(signum)  # a second signal ends the process at once, with the same codes
+        threading.Thread(target=_watchdog, args=(signum,), daemon=True, name="sindyc-ev-signal").start()
     raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
 
@@ -66,6 +111,7 @@ def _interrupted_code(command: str) -> int:
 
     from sindyc_ev.io import signal_received
 
+    _state["reported"] = True
     if signal_received() == signal.SIGTERM:
         print(f"sindyc-ev {command}: terminated (SIGTERM); no output was written", file=sys.stderr)
         return 143
@@ -115,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    _state.update(process=argv is None, command=args.command, reported=False)
     if threading.current_thread() is threading.main_thread():
         previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     else:  # pragma: no cover - signals can only be handled in the main thread
@@ -135,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sindyc-ev {args.command}: error: {exc}{tail}", file=sys.stderr)
         return 2
     except Terminated:
+        _state["reported"] = True
         print(f"sindyc-ev {args.command}: terminated (SIGTERM); no output was written", file=sys.stderr)
         return 143
     except KeyboardInterrupt:
@@ -155,11 +203,20 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - an internal error: one line, the traceback in a file
         return _internal_error(args, exc)
     finally:
-        from sindyc_ev.io import release_locks
+        from sindyc_ev.io import release_locks, signal_received
 
         release_locks()  # an output folder checked at the start but never written is free again
         for s, handler in previous.items():
-            signal.signal(s, handler)
+            # the process's own main: a signal while the interpreter shuts down (workers, atexit)
+            # ends it at once with 143/130, never with the default -15/-2
+            signal.signal(s, _exit_now if _state["process"] else handler)
+        if _state["process"] and signal_received() is not None:  # pragma: no cover - a subprocess's
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass
+            _exit_now(signal_received())  # no interpreter shutdown to wait for (workers, threads)
 
 
 if __name__ == "__main__":  # pragma: no cover

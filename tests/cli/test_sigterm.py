@@ -31,7 +31,9 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _terminate_when(proc, ready, timeout_s: float = 240.0):
+def _terminate_when(proc, ready, timeout_s: float = 240.0, *, signum=None, twice: bool = False, timed: bool = False):
+    """Wait until ``ready()``, send ``signum`` (SIGTERM; ``twice``: again 0.2 s later); the exit code,
+    stderr, the children at the signal (and, ``timed``, the seconds from the signal to the exit)."""
     import signal
     import time
 
@@ -41,8 +43,15 @@ def _terminate_when(proc, ready, timeout_s: float = 240.0):
         assert time.monotonic() - t0 < timeout_s, "the command never reached the point to interrupt"
         time.sleep(0.2)
     kids = _children(proc.pid)
-    proc.send_signal(signal.SIGTERM)
+    sent = time.monotonic()
+    proc.send_signal(signum or signal.SIGTERM)
+    if twice:
+        time.sleep(0.2)
+        if proc.poll() is None:
+            proc.send_signal(signum or signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
+    if timed:
+        return proc.returncode, err, kids, time.monotonic() - sent
     return proc.returncode, err, kids
 
 
@@ -79,3 +88,77 @@ def test_sigterm_to_a_parallel_campaign_stops_its_workers(tmp_path):
         time.sleep(0.2)
     assert not [k for k in kids if _alive(k)], "worker processes outlived the campaign"
     assert not out.exists() and not list(tmp_path.glob(".camp*"))
+
+
+def _start(tmp_path, *argv):
+    import os
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-m", "sindyc_ev", *argv], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def _long_reference(tmp_path):
+    """A pendulum reference of 30 000 steps of 0.1 s (square wave): a closed loop of a minute or more."""
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n"
+                                               for i in range(30_001)))
+    return ref
+
+
+def _in_closed_loop(tmp_path, name, seconds):
+    """Ready once ``name``'s lock has existed for ``seconds`` (the command is past its checks, in its loop)."""
+    import time
+
+    seen = {}
+
+    def ready():
+        if (tmp_path / f".{name}.lock").exists():
+            seen.setdefault("t", time.monotonic())
+        return "t" in seen and time.monotonic() - seen["t"] > seconds
+    return ready
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+@pytest.mark.parametrize("signame, code", [("SIGTERM", 143), ("SIGINT", 130)])
+@pytest.mark.parametrize("twice", [False, True], ids=["once", "twice"])
+def test_a_signal_during_nmpc_track_ends_it_within_2_s(tmp_path, signame, code, twice):
+    """The signal lands inside FATROP/IPOPT's callbacks, where its exception is swallowed: the command
+    still ends within 2 s with 143/130 (a second signal: at once, the same code), and leaves nothing."""
+    import signal
+
+    ref = _long_reference(tmp_path)
+    proc = _start(tmp_path, "track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref),
+                  "--no-progress", "--out", "out")
+    rc, err, kids, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 3.0),
+                                          signum=getattr(signal, signame), twice=twice, timed=True)
+    assert rc == code, err
+    assert took < 2.0, f"ended {took:.2f} s after the signal"
+    assert "no output was written" in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ref.csv"]  # no output, partial folder or lock
+    assert not [k for k in kids if _alive(k)]
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_sigterm_during_an_nmpc_mpc_closed_loop_ends_it_within_2_s(tmp_path):
+    proc = _start(tmp_path, "mpc", "--controller", "nmpc", "--no-progress", "--out", "out")
+    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 8.0), timed=True)
+    assert rc == 143 and took < 2.0, (rc, took, err)
+    assert "terminated (SIGTERM)" in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_sigterm_to_a_parallel_campaign_ends_it_within_2_s(tmp_path):
+    import time
+
+    proc = _start(tmp_path, "campaign", "--controllers", "ltv", "--scenarios", "40", "--jobs", "2", "--quick",
+                  "--no-plots", "--out", "camp")
+    rc, err, kids, took = _terminate_when(proc, lambda: len(_children(proc.pid)) >= 2, timed=True)
+    assert rc == 143 and took < 2.0, (rc, took, err)
+    deadline = time.monotonic() + 2
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)], "worker processes outlived the campaign"
+    assert not list(tmp_path.iterdir())
