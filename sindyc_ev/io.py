@@ -108,6 +108,24 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _is_sindyc_ev(pid: int) -> bool:
+    """``pid`` runs sindyc-ev (its command line names ``sindyc-ev`` or ``sindyc_ev``), as far as
+    ``/proc`` tells; where it does not tell, a live pid counts as one."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmdline = fh.read().replace(b"\0", b" ")
+    except FileNotFoundError:
+        return not os.path.isdir("/proc")  # no /proc: cannot tell; gone: not
+    except OSError:
+        return True
+    return b"sindyc-ev" in cmdline or b"sindyc_ev" in cmdline
+
+
+def _holds_lock(pid: int) -> bool:
+    """A lock's ``pid`` still holds it: alive and a sindyc-ev process (a reused pid does not)."""
+    return _pid_alive(pid) and _is_sindyc_ev(pid)
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path
     while not p.exists():
@@ -169,11 +187,12 @@ def _acquire(out: Path) -> None:
                 pid = int(lock.read_text().strip() or 0)
             except (OSError, ValueError):
                 pid = 0
-            if pid and pid != os.getpid() and _pid_alive(pid):
+            if pid and pid != os.getpid() and _holds_lock(pid):
                 raise OutputExistsError(f"another sindyc-ev process (pid {pid}) is writing {out}; wait for it "
-                                        f"or choose another --out (lock file {lock})") from None
+                                        f"or choose another --out; if no sindyc-ev runs there (ps -p {pid}), "
+                                        f"remove its lock file: rm {lock}") from None
             with contextlib.suppress(FileNotFoundError):
-                os.unlink(lock)  # left by a process that died
+                os.unlink(lock)  # left by a process that died, or whose pid now runs something else
             continue
         with os.fdopen(fd, "w") as fh:
             fh.write(f"{os.getpid()}\n")
@@ -208,7 +227,7 @@ def _clean_stale_partials(out: Path) -> list[Path]:
     removed = []
     for p in out.parent.glob(f".{out.name}.*.partial"):
         parts = p.name[len(out.name) + 2:].split(".")
-        if parts and parts[0].isdigit() and not _pid_alive(int(parts[0])):
+        if parts and parts[0].isdigit() and not _holds_lock(int(parts[0])):
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
     return removed

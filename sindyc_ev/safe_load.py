@@ -50,7 +50,7 @@ from sindyc_ev.errors import DataError, MissingFileError
 
 __all__ = ["MAX_JSON_BYTES", "MAX_JSON_DEPTH", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_CSV_ROWS",
            "MAX_CYCLE_ROWS", "MAX_CSV_FIELD_CHARS", "SNIPPET_CHARS", "snippet", "check_file", "read_text",
-           "read_json", "read_csv_rows"]
+           "read_json", "read_csv_rows", "MAX_INTEGER", "check_integers"]
 
 #: Largest JSON input (surrogate, ``dataset.json``): 50 MB. The files sindyc-ev writes are tens of
 #: KB (a thermal model's physics surrogate: 14 KB); ``json.loads`` needs several times the file's
@@ -75,6 +75,10 @@ MAX_CYCLE_ROWS = 200_000
 #: Longest CSV field: Python's default ``csv.field_size_limit()``, 131 072 characters (a number
 #: never needs more than about 30). The limit is not raised: such a field means a wrong file.
 MAX_CSV_FIELD_CHARS = 131_072
+#: Largest integer (in magnitude) a JSON or TOML file may hold: 2⁶³ − 1, TOML's own range. Every
+#: number sindyc-ev reads fits; a larger one overflowed ``float()`` deep inside a command (a bug
+#: report instead of the file's problem), and one of over 4300 digits is refused by Python itself.
+MAX_INTEGER = 2**63 - 1
 #: Characters of a file's content a message may quote.
 SNIPPET_CHARS = 40
 _MB = 1024 * 1024
@@ -174,6 +178,22 @@ def _depth(obj, limit: int) -> int | None:
     return None
 
 
+def check_integers(data, source, error=None) -> None:
+    """Refuse an integer beyond :data:`MAX_INTEGER` anywhere in parsed JSON or TOML ``data``,
+    naming the file (``source``) and the key, not the number."""
+    stack = [(data, "")]
+    while stack:
+        node, where = stack.pop()
+        if isinstance(node, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k)) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, f"{where}[{i}]") for i, v in enumerate(node))
+        elif isinstance(node, int) and not isinstance(node, bool) and abs(node) > MAX_INTEGER:
+            raise (error or DataError)(f"{source}: {snippet(where or 'the value')[1:-1]} is an integer of more than "
+                                       f"{len(str(MAX_INTEGER))} digits, beyond the 64-bit range every sindyc-ev "
+                                       "value fits in; is this the right file?")
+
+
 def read_json(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_JSON_DEPTH,
               error=None):
     """The parsed content of a JSON file, checked by :func:`check_file` and for size and depth.
@@ -197,8 +217,12 @@ def read_json(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, max_
     except json.JSONDecodeError as exc:
         raise (error or DataError)(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno}, column "
                                    f"{exc.colno}, near {snippet(exc.doc[exc.pos:exc.pos + SNIPPET_CHARS])})") from None
+    except ValueError:  # an integer of more than 4300 digits (sys.get_int_max_str_digits)
+        raise (error or DataError)(f"{name}: holds an integer of thousands of digits, beyond the 64-bit range "
+                                   "every sindyc-ev value fits in; is this the right file?") from None
     if _depth(data, max_depth) is not None:
         raise deep
+    check_integers(data, name, error)
     return data
 
 

@@ -75,7 +75,7 @@ from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, M
 from sindyc_ev.identification.libraries import LIBRARIES
 from sindyc_ev.ev.params import (PARAM_GROUPS, BatteryParams, EVParams, PowertrainParams, RbattRegression, SmoothingParams,
                      ThermalParams, VehicleParams)
-from sindyc_ev.safe_load import MAX_TOML_BYTES, read_text, snippet
+from sindyc_ev.safe_load import MAX_TOML_BYTES, check_integers, read_text, snippet
 from sindyc_ev.signals import SIGNALS
 from sindyc_ev.systems import SYSTEMS
 
@@ -146,19 +146,19 @@ class StudySection:
 
     def __post_init__(self) -> None:
         if self.model not in _MODELS:
-            _fail("study", "model", f"must be one of {', '.join(_MODELS)}, got {self.model!r}")
+            _fail("study", "model", f"must be one of {', '.join(_MODELS)}, got {snippet(self.model)}")
         if not self.cycle:
             _fail("study", "cycle", "must be a cycle name or a CSV path")
         for name in ("duration_s", "quick_duration_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                _fail("study", name, f"must be >= 0, got {v!r}")
+                _fail("study", name, f"must be >= 0, got {snippet(v)}")
         if self.quick_duration_s <= 0:
-            _fail("study", "quick_duration_s", f"must be > 0, got {self.quick_duration_s!r}")
+            _fail("study", "quick_duration_s", f"must be > 0, got {snippet(self.quick_duration_s)}")
         if not 0 < self.soc0_pct <= 100:
-            _fail("study", "soc0_pct", f"must be in (0, 100], got {self.soc0_pct!r}")
+            _fail("study", "soc0_pct", f"must be in (0, 100], got {snippet(self.soc0_pct)}")
         if self.power_reading not in ("eq5", "simulink"):
-            _fail("study", "power_reading", f"must be 'eq5' or 'simulink', got {self.power_reading!r}")
+            _fail("study", "power_reading", f"must be 'eq5' or 'simulink', got {snippet(self.power_reading)}")
 
 
 @dataclass(frozen=True)
@@ -223,23 +223,23 @@ class IdentificationSection:
         if len(set(self.libraries)) != len(self.libraries):
             _fail(s, "libraries", f"lists a library twice: {list(self.libraries)}")
         if self.signal not in _SIGNALS:
-            _fail(s, "signal", f"must be one of {', '.join(_SIGNALS)}, got {self.signal!r}")
+            _fail(s, "signal", f"must be one of {', '.join(_SIGNALS)}, got {snippet(self.signal)}")
         if self.kind not in ("continuous", "discrete"):
-            _fail(s, "kind", f"must be 'continuous' or 'discrete', got {self.kind!r}")
+            _fail(s, "kind", f"must be 'continuous' or 'discrete', got {snippet(self.kind)}")
         if self.seed < 0:
-            _fail(s, "seed", f"must be >= 0 (numpy's random generators take no negative seed), got {self.seed!r}")
+            _fail(s, "seed", f"must be >= 0 (numpy's random generators take no negative seed), got {snippet(self.seed)}")
         for name in ("n_train", "quick_n_train"):
             if getattr(self, name) < 1:
-                _fail(s, name, f"must be >= 1, got {getattr(self, name)!r}")
+                _fail(s, name, f"must be >= 1, got {snippet(getattr(self, name))}")
         for name in ("duration_s", "dt_s", "window_s", "quick_duration_s", "amplitude"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                _fail(s, name, f"must be > 0, got {v!r}")
+                _fail(s, name, f"must be > 0, got {snippet(v)}")
         for name in ("thresholds", "quick_thresholds"):
             th = getattr(self, name)
             if not th or not all(isinstance(t, (int, float)) and not isinstance(t, bool)
                                  and math.isfinite(t) and t >= 0 for t in th):
-                _fail(s, name, f"must be a non-empty list of numbers >= 0, got {list(th)!r}")
+                _fail(s, name, f"must be a non-empty list of numbers >= 0, got {snippet(list(th))}")
 
 
 @dataclass(frozen=True)
@@ -269,14 +269,14 @@ class ControllersSection:
             _fail("controllers", "names", f"lists a controller twice: {list(self.names)}")
         for key, value in self.prediction.items():
             if key not in valid:
-                raise ConfigError(f"unknown key {key!r} in section [controllers.prediction]; "
+                raise ConfigError(f"unknown key {snippet(key)} in section [controllers.prediction]; "
                                   f"valid keys: {', '.join(valid)}")
             if value not in ("true",) + PREDICTION_LIBRARIES:
                 _fail("controllers.prediction", key, f"must be one of true, "
-                      f"{', '.join(PREDICTION_LIBRARIES)}, got {value!r}")
+                      f"{', '.join(PREDICTION_LIBRARIES)}, got {snippet(value)}")
             if CONTROLLERS.get(key).linear_model and value != "linear":
                 _fail("controllers.prediction", key, f"the QP controller needs the linear "
-                      f"surrogate, got {value!r}")
+                      f"surrogate, got {snippet(value)}")
         missing = [n for n in self.names if n not in self.prediction]
         if missing:
             _fail("controllers.prediction", missing[0], "no prediction model given for this controller")
@@ -311,9 +311,9 @@ class RoadSection:
         negative = [k for k in self.perturbed_seeds if k < 0]
         if negative:
             _fail("road", "perturbed_seeds", f"seeds must be >= 0 (numpy's random generators take no negative "
-                  f"seed), got {negative[0]!r}")
+                  f"seed), got {snippet(negative[0])}")
         if not (math.isfinite(self.max_deviation_mps) and self.max_deviation_mps >= 0):
-            _fail("road", "max_deviation_mps", f"must be >= 0, got {self.max_deviation_mps!r}")
+            _fail("road", "max_deviation_mps", f"must be >= 0, got {snippet(self.max_deviation_mps)}")
 
 
 @dataclass(frozen=True)
@@ -405,14 +405,14 @@ class StudyConfig:
 
     def __post_init__(self) -> None:
         if self.params.power_reading != self.study.power_reading:
-            _fail("study", "power_reading", f"is {self.study.power_reading!r} but params.power_reading "
-                  f"is {self.params.power_reading!r}; set it in [study] only")
+            _fail("study", "power_reading", f"is {snippet(self.study.power_reading)} but params.power_reading "
+                  f"is {snippet(self.params.power_reading)}; set it in [study] only")
         libs = set(self.identification.libraries)
         for name in self.controllers.names:
             spec = self.controllers.prediction[name]
             if spec != "true" and spec not in libs:
                 _fail("controllers.prediction", name,
-                      f"predicts with {spec!r}, which [identification] libraries "
+                      f"predicts with {snippet(spec)}, which [identification] libraries "
                       f"({', '.join(self.identification.libraries)}) does not identify")
         try:
             self.economic.check_horizon(self.mpc.horizon_steps)
@@ -566,7 +566,7 @@ class StudyConfig:
         valid = list(dict.fromkeys(s[0] for s in _SECTIONS))
         for name in data:
             if name not in valid:
-                raise ConfigError(f"{source}: unknown section [{name}]; valid sections: "
+                raise ConfigError(f"{source}: unknown section [{snippet(name)[1:-1]}]; valid sections: "
                                   f"{', '.join(valid)}")
         default = cls()
         parts: dict = {}
@@ -574,7 +574,7 @@ class StudyConfig:
         for name, section_cls, attr, sub in _SECTIONS:
             table = data.get(name, {})
             if not isinstance(table, dict):
-                raise ConfigError(f"{source}: [{name}] must be a table, got {table!r}")
+                raise ConfigError(f"{source}: [{name}] must be a table, got {snippet(table)}")
             base = getattr(default, attr)
             base = getattr(base, sub) if sub else base
             shared = [row[1] for row in _SECTIONS if row[0] == name]
@@ -599,7 +599,7 @@ def _build_section(name: str, cls, default, table: dict, shared=()):
     for key, value in table.items():
         if key not in known:
             valid = {f.name for c in (shared or (cls,)) for f in fields(c)}
-            raise ConfigError(f"unknown key {key!r} in section [{name}]; valid keys: "
+            raise ConfigError(f"unknown key {snippet(key)} in section [{name}]; valid keys: "
                               f"{', '.join(sorted(valid))}")
         kwargs[key] = _coerce(name, key, value, known[key])
     try:
@@ -711,13 +711,13 @@ def parse_settings(items, flag: str = "--set") -> dict:
         key = key.strip()
         path = key.split(".")
         if not sep or len(path) < 2 or not all(path):
-            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got {item!r}")
+            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got {snippet(item)}")
         text = text.strip()
         try:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
             if not re.fullmatch(r"[A-Za-z_][\w\-]*", text):
-                raise ConfigError(f"{flag} {key}: cannot read the value {text!r} (a number, true/false, "
+                raise ConfigError(f"{flag} {key}: cannot read the value {snippet(text)} (a number, true/false, "
                                   f"a word or a quoted string)") from None
             value = text
         node = out
@@ -762,11 +762,15 @@ def _read_toml(path: Path, what: str) -> dict:
     except DataError as exc:
         raise ConfigError(str(exc)) from None
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     except RecursionError:
         raise ConfigError(f"{path}: invalid TOML: nested too deeply") from None
+    except ValueError:  # an integer of more than 4300 digits (sys.get_int_max_str_digits)
+        raise ConfigError(f"{path}: invalid TOML: an integer of thousands of digits (TOML's are 64-bit)") from None
+    check_integers(data, path, ConfigError)
+    return data
 
 
 def load_params(path: str | Path | None = None, settings=(), *, base: EVParams | None = None) -> EVParams:

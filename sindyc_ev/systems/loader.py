@@ -75,7 +75,13 @@ def load_system(spec: str):
                                     f"{', '.join(found) or 'none'}")
     obj = getattr(module, name)
     if callable(obj) and not isinstance(obj, BaseSystem):
-        obj = obj()
+        try:
+            obj = obj()
+        except SystemDefinitionError as exc:
+            raise SystemDefinitionError(f"--system {spec}: {exc}") from exc
+        except Exception as exc:  # the user's code: its problem is the file's, named with it
+            raise SystemDefinitionError(f"--system {spec}: calling {name}() in {path} failed: "
+                                        f"{type(exc).__name__}: {str(exc)[:200]}") from exc
     if not isinstance(obj, BaseSystem):
         raise SystemDefinitionError(f"--system {spec}: {name} is a {type(obj).__name__}, not a "
                                     "sindyc_ev.System")

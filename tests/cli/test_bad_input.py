@@ -108,6 +108,13 @@ FILES = {
     "quick_n_train.toml": "[identification]\nquick_n_train = 1000000000\n",
     "quick_duration.toml": "[study]\nquick_duration_s = 1\n",
     "road_seed.toml": "[road]\nperturbed_seeds = [-4]\n",
+    "factory.py": "def boom():\n    raise RuntimeError('the factory failed on purpose')\n",
+    "big_int.toml": "[mpc]\nhorizon_steps = 1" + "0" * 400 + "\n",
+    "big_int_params.toml": "[vehicle]\nmass_kg = 1" + "0" * 400 + "\n",
+    "long_value.toml": "[study]\nmodel = '" + "PASSWORD" * 40 + "'\n",
+    "long_key.toml": "[study]\n" + "SECRETKEY" * 40 + " = 1\n",
+    "big_int.json": lambda p: p.write_text(_mutated(_set(["dt_s"], 10**400))),
+    "digits_5000.json": lambda p: p.write_text('{"huge": 1' + "0" * 5000 + ", " + _mutated(lambda d: None)[1:]),
     "rows_200000.csv": _cycle((i, 1) for i in range(200_000)),
     "ref_tiny_step.csv": "t_s,theta_rad\n0,0\n1e-6,0\n2e-6,0\n1,0\n",  # a 1e-6 s step: 1e6 steps
     "ref_1e7_s.csv": "t_s,theta_rad\n0,0\n5e6,0\n1e7,0\n",
@@ -233,6 +240,19 @@ CASES = [
      r"--cycle rows_200000: 200,000 cycle samples .* 20,000"),
     ("campaign-cycle-200000-rows", ["campaign", "--cycle", "{rows_200000.csv}"], r"--cycle rows_200000: 200,000"),
     ("campaign-step-budget-0", ["campaign", "--step-budget", "0"], r"--step-budget is the wall budget .*got 0"),
+    # user problems, not bugs (item 5)
+    ("system-factory-raises", ["simulate", "--system", "{factory.py}:boom", "--duration", "2"],
+     r"--system .*factory\.py:boom: calling boom\(\) in .*factory\.py failed: RuntimeError: the factory failed"),
+    ("toml-integer-400-digits", ["config", "--check", "{big_int.toml}"],
+     r"big_int\.toml: mpc\.horizon_steps is an integer of more than 19 digits"),
+    ("params-integer-400-digits", ["plan", "--cycle", "ftp75", "--params", "{big_int_params.toml}"],
+     r"vehicle\.mass_kg is an integer of more than 19 digits"),
+    ("json-integer-400-digits", [*SUR, "{big_int.json}"], r"big_int\.json: dt_s is an integer of more than 19 digits"),
+    ("json-integer-5000-digits", [*MPC, "--prediction", "{digits_5000.json}"], r"an integer of thousands of digits"),
+    ("config-long-value-not-echoed", ["config", "--check", "{long_value.toml}"],
+     r"\[study\] model: .*got 'PASSWORDPASSWORD[A-Z]{0,30}… \(322 characters\)$"),
+    ("config-long-key-not-echoed", ["config", "--check", "{long_key.toml}"],
+     r"unknown key 'SECRETKEY[A-Z]{0,30}… \(362 characters\) in section \[study\]"),
     ("track-step-budget-0", ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
      r"--step-budget is the wall budget .*got 0"),
 ]
@@ -275,8 +295,9 @@ def test_bad_input_is_a_clear_error(argv, pattern, tmp_path, capsys):
     assert code == 2, err
     assert "Traceback" not in err and "internal error" not in err, err
     assert not one_line or len(err.strip().splitlines()) == 1, err
-    assert re.search(pattern, err), err
+    assert re.search(pattern, err, flags=re.MULTILINE), err
     assert not out.exists()
+    assert len(err) < 2000, err  # no file's content echoed
 
 
 def test_case_table_is_large_enough():
@@ -376,3 +397,40 @@ def test_a_full_disk_is_the_users_problem_and_leaves_nothing(tmp_path, monkeypat
     err = capsys.readouterr().err
     assert "the disk is full" in err and "Traceback" not in err and "bug" not in err
     assert not any(tmp_path.iterdir())
+
+
+def _lock_held_by(tmp_path, out, argv):
+    """A lock file of ``out`` naming a live process started with ``argv`` (its pid, the process)."""
+    import subprocess
+
+    proc = subprocess.Popen(argv)
+    (tmp_path / f".{out.name}.lock").write_text(f"{proc.pid}\n")
+    return proc
+
+
+def test_a_lock_held_by_a_reused_pid_is_stale(tmp_path, capsys):
+    """A lock's pid that now runs something else than sindyc-ev does not hold the lock."""
+    out = tmp_path / "run"
+    proc = _lock_held_by(tmp_path, out, ["sleep", "60"])
+    try:
+        assert main(["simulate", "--model", "pendulum", "--duration", "2", "--out", str(out)]) == 0
+    finally:
+        proc.kill()
+        proc.wait()
+    assert (out / "summary.json").is_file() and not (tmp_path / ".run.lock").exists()
+
+
+def test_a_live_lock_says_how_to_clear_it(tmp_path, capsys):
+    import sys
+
+    out = tmp_path / "run"
+    proc = _lock_held_by(tmp_path, out, [sys.executable, "-c", "import time; time.sleep(60)", "sindyc-ev"])
+    try:
+        assert main(["simulate", "--model", "pendulum", "--duration", "2", "--out", str(out)]) == 2
+    finally:
+        proc.kill()
+        proc.wait()
+    err = capsys.readouterr().err
+    assert f"another sindyc-ev process (pid {proc.pid})" in err and f"rm {tmp_path / '.run.lock'}" in err, err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+    assert (tmp_path / ".run.lock").read_text() == f"{proc.pid}\n"  # someone else's lock is left alone
