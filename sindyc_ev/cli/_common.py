@@ -306,6 +306,17 @@ def parse_x0(text: str | None, system, example: str):
     return x0
 
 
+def check_x0_in_bounds(x0, system, flag: str = "--x0") -> None:
+    """Refuse an initial state that is not finite or lies outside ``system``'s state bounds: a run
+    from there is not a result (the first sample is already outside)."""
+    for name, value in zip(system.state_names, x0):
+        lo, hi = system.state_bounds.get(name, (None, None)) if system.state_bounds else (None, None)
+        lo, hi = -math.inf if lo is None else lo, math.inf if hi is None else hi
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise UsageError(f"{flag} {name}={value:g} is outside its bounds [{lo:g}, {hi:g}] (or not finite); "
+                             f"give an initial state inside them, e.g. {flag} {name}={min(max(0.0, lo), hi):g}")
+
+
 def parse_limits(text: str | None, flag: str = "--limits") -> dict:
     """``"predator=10:,x_m=-1:1"`` → ``{"predator": (10, None), "x_m": (-1, 1)}``."""
     if not text:

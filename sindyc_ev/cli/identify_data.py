@@ -59,6 +59,10 @@ def check_dataset_args(args) -> tuple[int, float]:
     size = dataset_size(args.quick, args.dt)
     n_train = args.n_train if args.n_train is not None else size["n_train"]
     duration = args.duration if args.duration is not None else size["duration_s"]
+    if duration < 2 * args.dt:
+        raise UsageError(f"--duration {duration:g} s{'' if args.duration is not None else ' (the default)'} must cover "
+                         f"at least two steps of --dt {args.dt:g} s (three samples); lengthen --duration or shorten "
+                         "--dt")
     samples = n_train * duration / args.dt
     if not lifted and samples > MAX_TRAIN_SAMPLES:
         raise UsageError(f"--n-train {n_train} × --duration {duration:g} s / --dt {args.dt:g} s = {samples:.3g} "

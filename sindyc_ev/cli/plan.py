@@ -8,6 +8,7 @@ Writes into ``--out`` (only if the solve succeeds, see :func:`sindyc_ev.io.run_f
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 from sindyc_ev.cli._common import (add_output, add_stops, add_system, check_plan_samples, print_line, record_params,
@@ -50,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.io import check_output, run_folder, write_json
     from sindyc_ev.ev.report import saving_text
     from sindyc_ev.ev.roles import VehicleSignals
+    from sindyc_ev.errors import UsageError
 
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work
@@ -58,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
     model = system_of(args)
     settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation, stops=args.stops,
                                complementarity=args.complementarity)
+    if not (math.isfinite(args.soc0) and settings.min_soc_pct <= args.soc0 <= settings.max_soc_pct):
+        raise UsageError(f"--soc0 {args.soc0:g} % is outside the planner's SOC range [{settings.min_soc_pct:g}, "
+                         f"{settings.max_soc_pct:g}] % (min_soc_pct, max_soc_pct); give an initial SOC within it "
+                         "(default 90)")
     x0 = model.default_x0()
     x0[VehicleSignals.of(model).soc] = args.soc0
     planner = Planner(model, cycle, settings)

@@ -49,6 +49,9 @@ def _check_numbers(args) -> None:
 
     check_positive(args.duration, "--duration", "the length of the run in s")
     check_positive(args.dt, "--dt", "the sample interval in s")
+    if args.duration < 2 * args.dt:
+        raise UsageError(f"--duration {args.duration:g} s must cover at least two steps of --dt {args.dt:g} s (three "
+                         "samples); lengthen --duration or shorten --dt")
     samples = args.duration / args.dt
     if samples > MAX_TRAIN_SAMPLES and not args.no_limits:
         raise UsageError(f"--duration {args.duration:g} s / --dt {args.dt:g} s = {samples:.3g} samples, above the "

@@ -208,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
                         rate_weights=parse_pairs(args.rate_weights, "--rate-weights", "f=0.5"),
                         limits=parse_limits(args.limits))
     x0 = parse_x0(args.x0, system, "x_m=1.0")
+    if args.x0:
+        from sindyc_ev.cli._common import check_x0_in_bounds
+
+        check_x0_in_bounds(x0, system)
     surrogate = None
     if args.surrogate is not None:
         from sindyc_ev.cli._common import check_surrogate_size
