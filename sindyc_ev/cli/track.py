@@ -164,8 +164,13 @@ def _check_steps(args, reference, dt) -> None:
     reference's span over the controller step), naming the reference, its span and the step."""
     from sindyc_ev.cli._common import MAX_TRACK_STEPS, check_size
 
+    from sindyc_ev.errors import UsageError
+
     span = float(reference.t_end - reference.time_s[0])
     where = "--dt" if args.dt is not None else "the reference's sample time"
+    if span < dt:
+        raise UsageError(f"--reference {args.reference} spans {span:g} s, less than one controller step of {dt:g} s "
+                         f"({where}); give a longer reference or a smaller --dt")
     check_size(span / dt, MAX_TRACK_STEPS, f"--reference {args.reference} ({span:g} s at a step of {dt:g} s, "
                f"{where})", "closed-loop steps", args)
 

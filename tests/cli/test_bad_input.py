@@ -269,6 +269,9 @@ CASES = [
      r"--duration 2 s must cover at least two steps of --dt 5 s"),
     ("identify-data-dt-above-duration", ["identify-data", "--model", "pendulum", "--duration", "2", "--dt", "5"],
      r"--duration 2 s must cover at least two steps of --dt 5 s"),
+    ("track-dt-above-reference", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
+                                  "{pendulum_ref.csv}", "--dt", "5"],
+     r"--reference .*pendulum_ref\.csv spans 2 s, less than one controller step of 5 s \(--dt\)"),
     ("track-step-budget-0", ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
      r"--step-budget is the wall budget .*got 0"),
 ]

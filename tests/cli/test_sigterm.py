@@ -162,3 +162,12 @@ def test_sigterm_to_a_parallel_campaign_ends_it_within_2_s(tmp_path):
         time.sleep(0.1)
     assert not [k for k in kids if _alive(k)], "worker processes outlived the campaign"
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_a_second_sigterm_during_identify_ends_it_with_143(tmp_path):
+    """Before issue 25 the second signal met the default handler and the exit code was -15."""
+    proc = _start(tmp_path, "identify", "--model", "pendulum", "--out", "out")
+    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 4.0), twice=True, timed=True)
+    assert rc == 143 and took < 2.0, (rc, took, err)
+    assert "Traceback" not in err and not list(tmp_path.iterdir())
