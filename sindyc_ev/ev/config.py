@@ -93,6 +93,9 @@ _SIGNALS = tuple(k for k in SIGNALS.names() if "reference" not in SIGNALS.get(k)
 #: default of 20. Every step's problem grows with the horizon (variables and constraints ∝ H, a
 #: QP's factorisation faster than that).
 MAX_HORIZON_STEPS = 500
+#: Most perturbed roads of a study without ``[limits] lift = true``: 100. Every road is a closed
+#: loop per controller and a figure; a list of 10⁶ seeds ran for days.
+MAX_ROADS = 100
 #: Shortest stretch of cycle a study plans (``[study] duration_s`` when not 0, ``quick_duration_s``):
 #: :data:`sindyc_ev.ev.cycles.MIN_PLAN_DURATION_S`, 20 s (``quick_duration_s = 1`` divided by zero).
 MIN_PLAN_DURATION_S = _MIN_PLAN_DURATION_S
@@ -307,7 +310,7 @@ class RoadSection:
         if not self.nominal and not self.perturbed_seeds:
             _fail("road", "perturbed_seeds", "is empty and nominal = false: no road to drive")
         if len(set(self.perturbed_seeds)) != len(self.perturbed_seeds):
-            _fail("road", "perturbed_seeds", f"lists a seed twice: {list(self.perturbed_seeds)}")
+            _fail("road", "perturbed_seeds", f"lists a seed twice: {snippet(list(self.perturbed_seeds))}")
         negative = [k for k in self.perturbed_seeds if k < 0]
         if negative:
             _fail("road", "perturbed_seeds", f"seeds must be >= 0 (numpy's random generators take no negative "
@@ -459,7 +462,8 @@ class StudyConfig:
     def check_limits(self) -> None:
         """Refuse sizes beyond the safety bounds unless ``[limits] lift = true``.
 
-        Bounds: ``[mpc] horizon_steps`` <= :data:`MAX_HORIZON_STEPS`; ``[identification]``
+        Bounds: ``[mpc] horizon_steps`` <= :data:`MAX_HORIZON_STEPS`; ``[road] perturbed_seeds`` at most
+        :data:`MAX_ROADS` seeds; ``[identification]``
         ``n_train`` and ``quick_n_train`` <= :data:`~sindyc_ev.identification.datasets.MAX_N_TRAIN`,
         ``duration_s`` and ``quick_duration_s`` <= :data:`~sindyc_ev.identification.datasets.MAX_RUN_DURATION_S`,
         and n_train × duration_s / dt_s <= :data:`~sindyc_ev.identification.datasets.MAX_TRAIN_SAMPLES`
@@ -471,6 +475,8 @@ class StudyConfig:
         lift = "; a safety bound (memory and time grow with it): set [limits] lift = true to go beyond it"
         if self.mpc.horizon_steps > MAX_HORIZON_STEPS:
             _fail("mpc", "horizon_steps", f"{self.mpc.horizon_steps} is above {MAX_HORIZON_STEPS} steps" + lift)
+        if len(self.road.perturbed_seeds) > MAX_ROADS:
+            _fail("road", "perturbed_seeds", f"{len(self.road.perturbed_seeds):,} roads are above {MAX_ROADS}" + lift)
         ident = self.identification
         for key, limit in (("n_train", MAX_N_TRAIN), ("quick_n_train", MAX_N_TRAIN),
                            ("duration_s", MAX_RUN_DURATION_S), ("quick_duration_s", MAX_RUN_DURATION_S)):

@@ -117,6 +117,7 @@ FILES = {
     "digits_5000.json": lambda p: p.write_text('{"huge": 1' + "0" * 5000 + ", " + _mutated(lambda d: None)[1:]),
     "pendulum_ref.csv": "t_s,theta_rad\n0,0\n2,0.5\n",
     "dup_columns.csv": "t_s,theta_rad,theta_rad\n0,0,0\n2,0.5,0.5\n",
+    "roads.toml": "[road]\nperturbed_seeds = [" + ", ".join(map(str, range(1000))) + "]\n",
     "rows_200000.csv": _cycle((i, 1) for i in range(200_000)),
     "ref_tiny_step.csv": "t_s,theta_rad\n0,0\n1e-6,0\n2e-6,0\n1,0\n",  # a 1e-6 s step: 1e6 steps
     "ref_1e7_s.csv": "t_s,theta_rad\n0,0\n5e6,0\n1e7,0\n",
@@ -272,6 +273,8 @@ CASES = [
     ("track-dt-above-reference", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
                                   "{pendulum_ref.csv}", "--dt", "5"],
      r"--reference .*pendulum_ref\.csv spans 2 s, less than one controller step of 5 s \(--dt\)"),
+    ("config-1000-roads", ["config", "--check", "{roads.toml}"],
+     r"\[road\] perturbed_seeds: 1,000 roads are above 100; .*\[limits\] lift = true"),
     ("track-step-budget-0", ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
      r"--step-budget is the wall budget .*got 0"),
 ]
