@@ -11,8 +11,7 @@ import argparse
 import math
 import time
 
-from sindyc_ev.cli._common import (add_output, add_stops, add_system, check_plan_samples, print_line, record_params,
-                                  system_of)
+from sindyc_ev.cli._common import add_output, add_stops, add_system, print_line, record_params, system_of
 
 __all__ = ["register", "run"]
 
@@ -51,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.io import check_output, run_folder, write_json
     from sindyc_ev.ev.report import saving_text
     from sindyc_ev.ev.roles import VehicleSignals
+    from sindyc_ev.cli._common import check_plan_samples
     from sindyc_ev.errors import UsageError
 
     t_start = time.perf_counter()

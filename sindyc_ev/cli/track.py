@@ -163,7 +163,6 @@ def _check_steps(args, reference, dt) -> None:
     """Refuse more closed-loop steps than :data:`~sindyc_ev.cli._common.MAX_TRACK_STEPS` (the
     reference's span over the controller step), naming the reference, its span and the step."""
     from sindyc_ev.cli._common import MAX_TRACK_STEPS, check_size
-
     from sindyc_ev.errors import UsageError
 
     span = float(reference.t_end - reference.time_s[0])

@@ -230,7 +230,8 @@ class IdentificationSection:
         if self.kind not in ("continuous", "discrete"):
             _fail(s, "kind", f"must be 'continuous' or 'discrete', got {snippet(self.kind)}")
         if self.seed < 0:
-            _fail(s, "seed", f"must be >= 0 (numpy's random generators take no negative seed), got {snippet(self.seed)}")
+            _fail(s, "seed", "must be >= 0 (numpy's random generators take no negative seed), got "
+                  f"{snippet(self.seed)}")
         for name in ("n_train", "quick_n_train"):
             if getattr(self, name) < 1:
                 _fail(s, name, f"must be >= 1, got {snippet(getattr(self, name))}")
@@ -717,7 +718,8 @@ def parse_settings(items, flag: str = "--set") -> dict:
         key = key.strip()
         path = key.split(".")
         if not sep or len(path) < 2 or not all(path):
-            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got {snippet(item)}")
+            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got "
+                              f"{snippet(item)}")
         text = text.strip()
         try:
             value = tomllib.loads(f"v = {text}")["v"]
