@@ -94,6 +94,8 @@ MAX_NAME_BYTES = 200
 _HELD_LOCKS: dict[Path, Path] = {}
 #: Folders above an output folder that its command created (removed again if they stay empty).
 _CREATED_PARENTS: dict[Path, list[Path]] = {}
+#: The temporary ``.NAME.PID.XXXX.partial`` folders of the run folders being written.
+_ACTIVE_PARTIALS: set[Path] = set()
 
 
 def _pid_alive(pid: int) -> bool:
@@ -104,6 +106,24 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:  # it exists, owned by someone else
         return True
     return True
+
+
+def _is_sindyc_ev(pid: int) -> bool:
+    """``pid`` runs sindyc-ev (its command line names ``sindyc-ev`` or ``sindyc_ev``), as far as
+    ``/proc`` tells; where it does not tell, a live pid counts as one."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmdline = fh.read().replace(b"\0", b" ")
+    except FileNotFoundError:
+        return not os.path.isdir("/proc")  # no /proc: cannot tell; gone: not
+    except OSError:
+        return True
+    return b"sindyc-ev" in cmdline or b"sindyc_ev" in cmdline
+
+
+def _holds_lock(pid: int) -> bool:
+    """A lock's ``pid`` still holds it: alive and a sindyc-ev process (a reused pid does not)."""
+    return _pid_alive(pid) and _is_sindyc_ev(pid)
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -167,11 +187,12 @@ def _acquire(out: Path) -> None:
                 pid = int(lock.read_text().strip() or 0)
             except (OSError, ValueError):
                 pid = 0
-            if pid and pid != os.getpid() and _pid_alive(pid):
+            if pid and pid != os.getpid() and _holds_lock(pid):
                 raise OutputExistsError(f"another sindyc-ev process (pid {pid}) is writing {out}; wait for it "
-                                        f"or choose another --out (lock file {lock})") from None
+                                        f"or choose another --out; if no sindyc-ev runs there (ps -p {pid}), "
+                                        f"remove its lock file: rm {lock}") from None
             with contextlib.suppress(FileNotFoundError):
-                os.unlink(lock)  # left by a process that died
+                os.unlink(lock)  # left by a process that died, or whose pid now runs something else
             continue
         with os.fdopen(fd, "w") as fh:
             fh.write(f"{os.getpid()}\n")
@@ -206,7 +227,7 @@ def _clean_stale_partials(out: Path) -> list[Path]:
     removed = []
     for p in out.parent.glob(f".{out.name}.*.partial"):
         parts = p.name[len(out.name) + 2:].split(".")
-        if parts and parts[0].isdigit() and not _pid_alive(int(parts[0])):
+        if parts and parts[0].isdigit() and not _holds_lock(int(parts[0])):
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
     return removed
@@ -252,6 +273,43 @@ def check_not_interrupted() -> None:
         raise KeyboardInterrupt(f"signal {_signal_state['signum']} received")
 
 
+def _descendants(pid: int) -> list[int]:
+    """The live descendants of ``pid`` (from /proc; empty where there is none)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = [int(e) for e in os.listdir("/proc") if e.isdigit()]
+    except OSError:
+        return []
+    for child in entries:
+        try:
+            with open(f"/proc/{child}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(child)
+    found, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found.extend(kids)
+        todo.extend(kids)
+    return found
+
+
+def emergency_cleanup() -> None:
+    """What an interrupted command leaves, removed at once (before ``os._exit``, when a signal
+    must end the process without waiting for the code it interrupted): the temporary run folders
+    being written, the locks and the parent folders created, every child process (killed)."""
+    import signal as _signal
+
+    for pid in _descendants(os.getpid()):
+        with contextlib.suppress(OSError):
+            os.kill(pid, _signal.SIGKILL)
+    for tmp in list(_ACTIVE_PARTIALS):
+        shutil.rmtree(tmp, ignore_errors=True)
+    _ACTIVE_PARTIALS.clear()
+    release_locks()
+
+
 @contextlib.contextmanager
 def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder that becomes ``out_dir`` only if the block succeeds.
@@ -264,12 +322,14 @@ def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None 
     is kept as ``NAME.new-PID`` and :class:`OutputExistsError` says so.
     """
     out = check_output(out_dir, force)
+    tmp = None
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.{os.getpid()}.", suffix=".partial"))
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp creates 0700; give the usual folder mode
+        _ACTIVE_PARTIALS.add(tmp)
         try:
             yield tmp
             check_not_interrupted()
@@ -279,6 +339,7 @@ def run_folder(out_dir: str | Path, *, force: bool = False, command: str | None 
             raise
         _commit(tmp, out, force)
     finally:
+        _ACTIVE_PARTIALS.discard(tmp)
         _release(out)
 
 

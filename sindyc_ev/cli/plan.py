@@ -8,6 +8,7 @@ Writes into ``--out`` (only if the solve succeeds, see :func:`sindyc_ev.io.run_f
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 from sindyc_ev.cli._common import add_output, add_stops, add_system, print_line, record_params, system_of
@@ -34,6 +35,8 @@ def register(sub) -> None:
                    help="defect scheme (default midpoint; see docs/planning.md)")
     p.add_argument("--complementarity", choices=COMPLEMENTARITY_MODES, default="none",
                    help="how F_acc·F_brake = 0 is handled (default: checked after the solve)")
+    p.add_argument("--no-limits", action="store_true",
+                   help="lift the safety bound on the cycle's samples (at most 20 000 for the planner)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -47,13 +50,20 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.io import check_output, run_folder, write_json
     from sindyc_ev.ev.report import saving_text
     from sindyc_ev.ev.roles import VehicleSignals
+    from sindyc_ev.cli._common import check_plan_samples
+    from sindyc_ev.errors import UsageError
 
     t_start = time.perf_counter()
     check_output(args.out, args.force)  # before any work
     cycle = load_cycle(args.cycle, resample=args.resample)
+    check_plan_samples(cycle, "--cycle", args)
     model = system_of(args)
     settings = PlannerSettings(objective=args.objective, discretisation=args.discretisation, stops=args.stops,
                                complementarity=args.complementarity)
+    if not (math.isfinite(args.soc0) and settings.min_soc_pct <= args.soc0 <= settings.max_soc_pct):
+        raise UsageError(f"--soc0 {args.soc0:g} % is outside the planner's SOC range [{settings.min_soc_pct:g}, "
+                         f"{settings.max_soc_pct:g}] % (min_soc_pct, max_soc_pct); give an initial SOC within it "
+                         "(default 90)")
     x0 = model.default_x0()
     x0[VehicleSignals.of(model).soc] = args.soc0
     planner = Planner(model, cycle, settings)
