@@ -149,7 +149,7 @@ def test_a_signal_during_nmpc_track_ends_it_within_2_s(tmp_path, signame, code, 
 @pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
 def test_sigterm_during_an_nmpc_mpc_closed_loop_ends_it_within_2_s(tmp_path):
     proc = _start(tmp_path, "mpc", "--controller", "nmpc", "--no-progress", "--out", "out")
-    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 8.0), timed=True)
+    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 2.0), timed=True)
     assert rc == 143 and took < HANG_S, (rc, took, err)
     assert "terminated (SIGTERM)" in err and "Traceback" not in err
     assert not list(tmp_path.iterdir())

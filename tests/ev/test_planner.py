@@ -9,7 +9,7 @@ import csv
 import numpy as np
 import pytest
 
-from sindyc_ev.errors import (ComplementarityError, InfeasibleRequestError, SolverInfeasibleError,
+from sindyc_ev.errors import (ComplementarityError, UsageError, InfeasibleRequestError, SolverInfeasibleError,
                               SolverLimitError)
 from sindyc_ev.ev.planner import Planner
 from sindyc_ev.ev.planner_settings import PlannerSettings
@@ -263,7 +263,9 @@ def test_cli_plan_writes_outputs(tmp_path):
 
 def test_cli_failed_request_writes_nothing(tmp_path):
     out = tmp_path / "run"
-    with pytest.raises(InfeasibleRequestError):
+    # an initial SOC below the planner's floor: refused before any work (the planner itself would
+    # raise InfeasibleRequestError, test_infeasible_* above)
+    with pytest.raises(UsageError, match=r"--soc0 20 % is outside the planner's SOC range"):
         _run_cli(["plan", "--cycle", "udds", "--model", "general", "--soc0", "20", "--out", str(out)])
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
