@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,13 +85,15 @@ class StepLog:
     keep_records : bool, default=True
         Also keep every :class:`StepRecord` (its predicted trajectories and ``info``) in
         :attr:`kept`; with False, :attr:`records` rebuilds records from the arrays alone
-        (empty predictions, ``info`` only with ``timeout``).
+        (empty predictions, ``info`` only with ``timeout`` and ``solver_time_s``).
 
     Attributes
     ----------
     n : int
         Steps logged so far; every array is read up to it (see :meth:`view`).
     t_s, solve_time_s : ndarray of float, shape (n_steps,)
+    solver_time_s : ndarray of float, shape (n_steps,)
+        The records' ``info["solver_time_s"]`` (NaN where a record has none).
     success, fallback, timeout : ndarray of bool, shape (n_steps,)
     iterations : ndarray of int64, shape (n_steps,)
     status_code : ndarray of int32, shape (n_steps,)
@@ -104,6 +107,7 @@ class StepLog:
         self.status_code = np.full(n, -1, dtype=np.int32)
         self.iterations = np.zeros(n, dtype=np.int64)
         self.solve_time_s = np.zeros(n)
+        self.solver_time_s = np.full(n, np.nan)
         self.fallback = np.zeros(n, dtype=bool)
         self.timeout = np.zeros(n, dtype=bool)
         self.statuses: list[str] = []
@@ -117,7 +121,8 @@ class StepLog:
         # the cost of numpy's scalar __setitem__ (measured: benchmarks/bench_loop_overhead.py)
         # (a.data: the array's memoryview; numpy's stubs give ndarray the buffer protocol for Python 3.12+ only)
         return tuple(a.data for a in (self.t_s, self.success, self.status_code, self.iterations,
-                                              self.solve_time_s, self.fallback, self.timeout))
+                                              self.solve_time_s, self.fallback, self.timeout,
+                                              self.solver_time_s))
 
     def __getstate__(self) -> dict:  # memoryviews do not pickle or deepcopy; they are remade
         return {k: v for k, v in self.__dict__.items() if k != "_mv"}
@@ -133,12 +138,13 @@ class StepLog:
         if code is None:
             code = self._codes[rec.status] = len(self.statuses)
             self.statuses.append(rec.status)
-        t_s, success, status_code, iterations, solve_time_s, fb, to = self._mv
+        t_s, success, status_code, iterations, solve_time_s, fb, to, solver_time_s = self._mv
         t_s[k] = rec.t_s
         success[k] = bool(rec.success)
         status_code[k] = code
         iterations[k] = int(rec.iterations)
         solve_time_s[k] = rec.solve_time_s
+        solver_time_s[k] = rec.info.get("solver_time_s", math.nan)
         fb[k] = bool(fallback)
         to[k] = bool(timeout)
         if self.kept is not None:
@@ -168,9 +174,14 @@ class StepLog:
             return self.kept
         empty = np.empty((0, 0))
         return [StepRecord(float(self.t_s[k]), bool(self.success[k]), self.status(k), int(self.iterations[k]),
-                           float(self.solve_time_s[k]), empty, empty, bool(self.fallback[k]),
-                           {"timeout": True} if self.timeout[k] else {})
+                           float(self.solve_time_s[k]), empty, empty, bool(self.fallback[k]), self._info(k))
                 for k in range(self.n)]
+
+    def _info(self, k: int) -> dict:
+        info: dict = {"timeout": True} if self.timeout[k] else {}
+        if math.isfinite(self.solver_time_s[k]):
+            info["solver_time_s"] = float(self.solver_time_s[k])
+        return info
 
 
 @dataclass
@@ -388,7 +399,7 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
     if measured is None:
         counts["no_measurement_steps"] += 1
         return None, StepRecord(t_s, False, "no valid measurement", 0, 0.0, np.empty((0, n_states)),
-                                np.empty((0, n_inputs))), False
+                                np.empty((0, n_inputs)), info={"solver_time_s": 0.0}), False
     timed_out = False
     try:
         if ev is not None and ev["fail"]:
@@ -672,16 +683,21 @@ def _as_log(steps) -> StepLog:
 
 def step_metrics(steps, total_wall_s: float) -> dict:
     """The step counts and times of a run: ``steps``, ``fallback_steps``, ``failed_steps``,
-    ``step_time_ms`` (median / p95 / max), ``iterations`` (median / max), ``total_wall_s``;
-    ``steps`` is a :class:`StepLog` or a list of :class:`StepRecord`."""
+    ``step_time_ms`` (median / p95 / max), ``solver_time_ms`` (median / p95 of the time inside the
+    solver's solve call, over the steps that report it; None where none does), ``iterations``
+    (median / max), ``total_wall_s``; ``steps`` is a :class:`StepLog` or a list of :class:`StepRecord`."""
     log = _as_log(steps)
     times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
+    solver_ms = log.view("solver_time_s") * 1e3
+    solver_ms = solver_ms[np.isfinite(solver_ms)]
     iters = log.view("iterations") if log.n else np.zeros(1)
     return {"steps": log.n,
             "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
             "failed_steps": int(log.n - np.count_nonzero(log.view("success"))),
             "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
                              "max": float(times_ms.max())},
+            "solver_time_ms": {"median": float(np.median(solver_ms)) if solver_ms.size else None,
+                               "p95": float(np.percentile(solver_ms, 95)) if solver_ms.size else None},
             "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
             "total_wall_s": float(total_wall_s)}
 

@@ -51,7 +51,8 @@ class StepRecord:
     fallback : bool
         Set by the closed loop when this step's solution was not used.
     info : dict
-        Controller-specific extras (slack, objective, ...).
+        Controller-specific extras (slack, objective, ...); ``"solver_time_s"``: the wall time inside
+        the solver's own solve call(s) (IPOPT/FATROP, OSQP, DAQP, CVXPY), a part of ``solve_time_s``.
     """
 
     t_s: float

@@ -87,7 +87,7 @@ def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], p
     ``final_distance_error_m`` (against the cycle's distance at the last time),
     ``band_violations`` (samples further than ``violation_tol_mps`` outside the
     road band), ``max_band_violation_mps``, ``fallback_steps``, ``step_time_ms``
-    (median / p95 / max over steps), ``iterations`` (median / max), ``total_wall_s``.
+    (median / p95 / max over steps), ``solver_time_ms`` (median / p95 inside the solver's call), ``iterations`` (median / max), ``total_wall_s``.
     The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
     """
     sig = VehicleSignals.of(plant)
@@ -115,6 +115,6 @@ def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], p
     order = ("controller", "road", "steps", "battery_energy_wh", "final_soc_pct", "distance_m",
              "cycle_distance_m", "final_distance_error_m", "band_violations", "max_band_violation_mps",
              "violation_tol_mps", "simultaneous_acc_brake_steps", "fallback_steps", "failed_steps",
-             "step_time_ms", "iterations", "total_wall_s")
+             "step_time_ms", "solver_time_ms", "iterations", "total_wall_s")
     merged = {**out, **common}
     return {k: merged[k] for k in order}

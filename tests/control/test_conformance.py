@@ -248,3 +248,25 @@ def test_an_infeasible_qp_is_a_failure_with_the_solvers_status():
     backend.setup(qp, amat, q, lo, up)
     res = backend.solve(q, lo, up)
     assert res.solver_status == "primal infeasible" and res.status == INFEASIBLE and not res.ok
+
+
+@pytest.mark.parametrize("qp_solver", ["osqp", "daqp"])
+@pytest.mark.parametrize("name", NAMES)
+def test_every_step_reports_its_solver_time_within_its_step_time(name, qp_solver):
+    """``info["solver_time_s"]`` (the solver's own solve call) is part of the step's time, and the
+    closed loop's metrics report it as ``solver_time_ms`` beside ``step_time_ms``."""
+    from sindyc_ev.closed_loop import run_tracking
+
+    if qp_solver != "osqp" and not name.startswith("ltv"):
+        pytest.skip("only LTV-QP has a choice of QP back end")
+    settings = MPCSettings(horizon_steps=H, dt_s=DT_S, qp_solver=qp_solver)
+    ctrl = _controller(name, _cost(True), settings)
+    res = run_tracking(ctrl, MODEL, X1, duration_s=6 * DT_S, progress=False)
+    assert len(res.records) == 6
+    for rec in res.records:
+        assert 0.0 < rec.info["solver_time_s"] <= rec.solve_time_s
+    m = res.metrics
+    assert set(m["solver_time_ms"]) == {"median", "p95"} and "step_time_ms" in m
+    assert 0.0 < m["solver_time_ms"]["median"] <= m["step_time_ms"]["median"]
+    assert m["solver_time_ms"]["median"] <= m["solver_time_ms"]["p95"] <= m["step_time_ms"]["max"]
+    np.testing.assert_allclose(res.log.view("solver_time_s"), [r.info["solver_time_s"] for r in res.records])

@@ -478,6 +478,7 @@ class SparseQPController(Controller):
             states = np.full((lay.h + 1, lay.nx), np.nan)
             inputs = np.full((lay.h, lay.nu), np.nan)
             u, info = None, {}
+        info["solver_time_s"] = res.solve_time_s
         info.update(extra or {})
         return u, StepRecord(t_s, success, res.solver_status, int(res.iterations), time.perf_counter() - t0,
                              states, inputs, info=info)

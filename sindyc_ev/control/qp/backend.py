@@ -8,6 +8,7 @@ status mapped onto :data:`QP_STATUSES` (as cvxpy's ``STATUS_MAP`` per solver int
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -40,12 +41,15 @@ class QPResult:
     iterations : int
     z : ndarray or None
         The sparse QP's decision vector (None when the solver gave none).
+    solve_time_s : float, default=nan
+        Wall time inside the solver's own solve call (what the step's ``info["solver_time_s"]`` reports).
     """
 
     status: str
     solver_status: str
     iterations: int
     z: np.ndarray | None
+    solve_time_s: float = math.nan
 
     @property
     def ok(self) -> bool:

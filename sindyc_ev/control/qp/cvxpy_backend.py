@@ -123,20 +123,21 @@ class CVXPYBackend:
         """Solve the step's QP (``window_stage``: the stage of the window rows)."""
         self.set_parameters(q, lo, up, window_stage)
         warm, self._warm = self._warm, True
+        t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():  # "may be inaccurate": the status is recorded below
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
                 self.problem.solve(solver=self._cp.OSQP, warm_start=warm, verbose=False, **self.options)
         except self._cp.error.SolverError as exc:
-            return QPResult(SOLVER_ERROR, f"solver error: {exc}", 0, None)
-        return self.result()
+            return QPResult(SOLVER_ERROR, f"solver error: {exc}", 0, None, time.perf_counter() - t0)
+        return self.result(time.perf_counter() - t0)
 
-    def result(self) -> QPResult:
-        """The result of the problem's last solve."""
+    def result(self, solve_time_s: float = float("nan")) -> QPResult:
+        """The result of the problem's last solve (``solve_time_s``: the wall time of ``problem.solve``)."""
         st = self.problem.status
         iters = self.problem.solver_stats.num_iters or 0
         z = self._z.value if st in _OSQP_NAMES else None
-        return QPResult(STATUS_MAP.get(st, SOLVER_ERROR), _OSQP_NAMES.get(st, st), iters, z)
+        return QPResult(STATUS_MAP.get(st, SOLVER_ERROR), _OSQP_NAMES.get(st, st), iters, z, solve_time_s)
 
 
 class QPMPC(LTIModel, SparseQPController):

@@ -226,12 +226,14 @@ class DAQPBackend:
         if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
             data["sense"] = self._base_sense.copy()
         self.model.update(**data)
+        t0 = time.perf_counter()
         x, _, flag, info = self.model.solve()
+        t_solve = time.perf_counter() - t0
         ok = flag in DAQP_ACCEPTED
         self._cold = not ok
         status = DAQP_STATUS.get(flag, f"exit flag {flag}")
         return QPResult(STATUS_MAP.get(flag, SOLVER_ERROR), status, info["iterations"],
-                        self._decision(x, lo, up) if ok else None)
+                        self._decision(x, lo, up) if ok else None, t_solve)
 
     def reset(self) -> None:
         """The next solve starts from an empty working set, as the first one."""

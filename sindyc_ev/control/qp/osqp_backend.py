@@ -89,10 +89,12 @@ class OSQPBackend:
             self.raw.update(q=q, l=lo, u=up, Ax=ax, Ax_idx=ax_idx)
         if guess is not None and self._y_prev is not None:
             self.raw.warm_start(x=guess, y=np.take(self._y_prev, self._row_next, out=self._y_guess))
+        t0 = time.perf_counter()
         res = self.raw.solve(raise_error=False)
+        t_solve = time.perf_counter() - t0
         status = STATUS_MAP.get(res.info.status, SOLVER_ERROR)
         self._y_prev = res.y if status in (SOLVED, SOLVED_INACCURATE) else None
-        return QPResult(status, res.info.status, res.info.iter, res.x)
+        return QPResult(status, res.info.status, res.info.iter, res.x, t_solve)
 
 
 class OSQPController(SparseQPController):
