@@ -24,6 +24,10 @@ parts; and the energies of the four direct back ends on the other shipped cycles
 
     .venv/bin/python benchmarks/bench_qp.py [--horizons 10,20,40,80] [--repeats 3] [--duration S]
                                             [--no-accuracy] [--no-cycles] [--results PATH]
+    .venv/bin/python benchmarks/bench_qp.py --vs-solver [--horizons 20,80] [--before REV|none]
+
+``--vs-solver`` (issue 26) runs only the QP lanes of today's code (and the DAQP lanes of ``--before``)
+and reports each step against its solver's bare ``solve()`` and against the solver time it records.
 
 Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
 """
@@ -533,6 +537,77 @@ def targets(results: dict) -> list[dict]:
     return checks
 
 
+#: Lanes of ``--vs-solver`` (issue 26): the QP steps against their solvers' own solve call.
+VS_SOLVER_LANES = ("qp-osqp", "qp-daqp", "ltv osqp", "ltv daqp", "ltv daqp jit")
+#: Where issue 26's QP work starts: ``before ...`` lanes run its DAQP back end and LTV-QP in this process.
+VS_SOLVER_BEFORE = "8d0c5ee"
+
+
+def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
+    """``before qp-daqp`` and ``before ltv daqp``: the DAQP back end and LTV-QP of ``rev`` (their
+    imports resolve to today's assembly, costs and condensing), loaded from git into this process."""
+    from _before import module_at
+
+    dq = module_at(rev, "control.qp.daqp_backend")
+    lt = module_at(rev, "control.qp.ltv", {"from sindyc_ev.control.qp.daqp_backend import DAQPBackend":
+                                           "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"})
+    lin, phy = models
+    spec = [("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
+            ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp"))]
+    lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
+    for ln in lanes:
+        ln.floors.append(DAQPFloor(ln.ctrl))
+    return lanes
+
+
+def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, before: str | None) -> dict:
+    """Each QP lane's whole ``step()`` against the bare ``solve()`` of its solver on the same QP (the
+    floor objects) and against the solver time the step itself records (``info["solver_time_s"]``),
+    interleaved in one run; medians over repetitions of the per-run medians."""
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    out = {}
+    for h in horizons:
+        reps = []
+        for r in range(repeats):
+            lanes = make_lanes(h, None, models, plant, plan, road, t, jit=True, only=VS_SOLVER_LANES)
+            if before:
+                lanes += before_lanes(before, h, models, plant, plan, road, t)
+            run_lockstep(lanes, n_steps, seed=r)
+            rep = {}
+            for ln in lanes:
+                step = float(np.median(ln.times)) * 1e3
+                inner = np.array([rec.info.get("solver_time_s", np.nan) for rec in ln.records]) * 1e3
+                row = {"step_ms_median": step, "in_step_solver_ms_median": float(np.nanmedian(inner)),
+                       "battery_energy_wh": ln.metrics()["battery_energy_wh"]}
+                if ln.floors:
+                    row["bare_solve_ms_median"] = float(np.median(ln.floors[0].times)) * 1e3
+                rep[ln.name] = row
+            reps.append(rep)
+        rows = {}
+        for name in reps[0]:
+            row = {k: statistics.median(rp[name][k] for rp in reps) for k in reps[0][name]}
+            row["step_over_in_step_solver"] = statistics.median(
+                rp[name]["step_ms_median"] / rp[name]["in_step_solver_ms_median"] for rp in reps)
+            if "bare_solve_ms_median" in row:
+                row["step_over_bare_solve"] = statistics.median(
+                    rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps)
+            rows[name] = row
+        for name, row in rows.items():
+            if name.startswith("before ") and name[7:] in rows:
+                rows[name[7:]]["step_vs_before"] = statistics.median(
+                    rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps)
+        print(f"\nH = {h}: step against its solver (medians of {repeats})")
+        for name, row in rows.items():
+            print(f"  {name:18s} step {row['step_ms_median']:7.3f} ms, in-step solver "
+                  f"{row['in_step_solver_ms_median']:7.3f} ms ({row['step_over_in_step_solver']:5.1f}x)"
+                  + (f", bare solve() {row['bare_solve_ms_median']:7.3f} ms ({row['step_over_bare_solve']:5.1f}x)"
+                     if "bare_solve_ms_median" in row else "")
+                  + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
+                  + f", {row['battery_energy_wh']:.3f} Wh", flush=True)
+        out[str(h)] = rows
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="10,20,40,80")
@@ -542,9 +617,31 @@ def main(argv=None) -> None:
     ap.add_argument("--no-accuracy", action="store_true", help="skip the comparison with the exact QP")
     ap.add_argument("--no-cycles", action="store_true", help="skip the other shipped cycles")
     ap.add_argument("--results", type=Path, default=OUT)
+    ap.add_argument("--vs-solver", action="store_true",
+                    help="only the QP steps against their solvers' solve call (issue 26), saved to --results "
+                         "(default benchmarks/results/qp_vs_solver.json)")
+    ap.add_argument("--before", default=VS_SOLVER_BEFORE,
+                    help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; default {VS_SOLVER_BEFORE})")
     args = ap.parse_args(argv)
     threadpool_limits(1)
     t_start = time.perf_counter()
+    if args.vs_solver:
+        plant, cycle, plan, road = ftp75_case(args.duration)
+        n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
+        res = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
+                           "daqp": importlib.metadata.version("daqp"), "osqp": osqp.__version__},
+               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
+               "steps": n_steps, "repeats": args.repeats, "threads": 1,
+               "before": None if args.before == "none" else args.before,
+               "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])}
+        res["horizons"] = vs_solver([int(v) for v in args.horizons.split(",")], args.repeats, surrogates(plant),
+                                    plant, plan, road, n_steps, res["before"])
+        path = OUT.with_name("qp_vs_solver.json") if args.results == OUT else args.results
+        res["total_wall_s"] = time.perf_counter() - t_start
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(res, indent=2) + "\n")
+        print(f"\nsaved {path} ({res['total_wall_s']:.0f} s)")
+        return
     base = load_baseline(args.baseline)
     plant, cycle, plan, road = ftp75_case(args.duration)
     models = surrogates(plant)
