@@ -78,12 +78,18 @@ class DAQPBackend:
         blocks, one CasADi call; DAQP's Hessian is the identity and its input box general rows);
         below, Γ and g are computed by :func:`~sindyc_ev.control.condensed.casadi_condensing` on
         bound buffers and DAQP factorises the condensed Hessian (otherwise the numpy stage recursion).
+    condense_upstream : callable, optional
+        LTV, dense path: ``condense_upstream(gamma_t, g)`` lets the controller's own per-step call
+        write Γᵀ and g into these arrays (fused with its linearisation, see
+        :meth:`~sindyc_ev.control.qp.ltv.LTVMPC._fuse_condensing`); True if it does, then the back
+        end only forms the Hessian and the rows from them.
     """
 
     name = "daqp"
 
-    def __init__(self, max_iter: int, lti: bool, stage_blocks=None):
+    def __init__(self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None):
         self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
+        self._condense_upstream = condense_upstream
         self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
 
     def _formulate(self, qp) -> None:
@@ -146,6 +152,7 @@ class DAQPBackend:
         self._z = np.zeros(lay.n)
         self._cold = True
         self._condense: BufferedCall | None = None
+        self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
@@ -172,9 +179,10 @@ class DAQPBackend:
         elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
             assert isinstance(cond, LDPHorizonQP)  # (setup() sets both)
             cond.update()
-        elif self._condense is not None:  # Γ and g straight into the condensed QP's arrays
+        elif self._upstream or self._condense is not None:  # Γ and g straight into the condensed QP's arrays
             assert isinstance(cond, CondensedHorizonQP)
-            self._condense()
+            if self._condense is not None:
+                self._condense()
             cond.from_gamma()
         else:
             assert isinstance(cond, CondensedHorizonQP)
@@ -197,6 +205,9 @@ class DAQPBackend:
             self.cond = cond = LDPHorizonQP(lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states,
                                             self._stage_blocks, lo[:lay.nx])
             self._ldp = True
+        elif self._stage_blocks is not None and self._condense_upstream is not None \
+                and self._condense_upstream(cond.gamma, cond.g):
+            self._upstream = True
         elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)
             self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])

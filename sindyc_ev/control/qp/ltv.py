@@ -9,6 +9,7 @@ import numpy as np
 
 from sindyc_ev.simulation import casadi_rk4_step
 from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
+from sindyc_ev.control.condensed import casadi_condensing
 from sindyc_ev.control.qp.daqp_backend import DAQPBackend
 from sindyc_ev.control.qp.osqp_backend import OSQPController
 from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
@@ -56,6 +57,7 @@ class LTVMPC(OSQPController):
         if hasattr(ca, "cse"):  # common subexpressions once (CasADi >= 3.6)
             blocks = ca.cse(blocks)
         lin = casadi_function("ltv_lin", [x, u, xr], [blocks], s.jit)
+        self._lin_stage = ca.Function("ltv_lin", [x, u, xr], [blocks])  # (compiled by _fuse_condensing)
         self._lin_fn = lin.map("ltv_lin_map", "serial", h, [2], [])  # x_ref shared by the stages
         self._lin_x, self._lin_u, self._lin_xr = np.zeros((h, nx)), np.zeros((h, nu)), np.zeros(nx)
         # stage k: [Ã_k | B̃_k | c̃_k] (nx × (nx+nu+1)); as CasADi's (nx+nu+1, nx·h) column-major output
@@ -100,11 +102,30 @@ class LTVMPC(OSQPController):
             return "daqp" if s.horizon_steps <= LTV_AUTO_DAQP_MAX_HORIZON else "osqp"
         return s.qp_solver
 
+    def _fuse_condensing(self, gamma_t, g) -> bool:
+        """Let the step's linearisation also condense (DAQP's dense path): one CasADi call, compiled with
+        ``settings.jit``, writes the stage blocks, Γᵀ into ``gamma_t`` and g into ``g`` (the
+        expressions of :func:`~sindyc_ev.control.condensed.casadi_condensing`, x̃_0 from the
+        linearisation's first state); returns True, as :class:`DAQPBackend` then condenses nothing."""
+        lay = self.lay
+        nx, nu, h = lay.nx, lay.nu, lay.h
+        xs, us, xr = ca.MX.sym("x", nx, h), ca.MX.sym("u", nu, h), ca.MX.sym("x_ref", nx)
+        stages = self._lin_stage.map("ltv_lin_map", "serial", h, [2], [])
+        blocks = stages(xs, us, xr)
+        x0 = (xs[:, 0] - xr) / ca.DM(self.x_scale)  # x̃_0 of _step_vectors: the measured x in scaled deviations
+        gamma, free = casadi_condensing(h, nx, nu)(blocks, x0)
+        sx = ca.Function("ltv_lin_condense", [xs, us, xr], [blocks, gamma, free]).expand()
+        fused = casadi_function("ltv_lin_condense", sx.sx_in(), sx.call(sx.sx_in()), self.settings.jit)
+        self._lin = BufferedCall(fused, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out, gamma_t, g])
+        self._lin()  # the first step's Γ and g (its linearisation point is still in the input arrays)
+        return True
+
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
         """OSQP on the sparse QP, or DAQP on the QP condensed per step (:meth:`qp_backend`)."""
         self._daqp = self.qp_backend() == "daqp"
         if self._daqp:
-            self.solver = DAQPBackend(self.settings.max_iter, lti=False, stage_blocks=self._lin_out)
+            self.solver = DAQPBackend(self.settings.max_iter, lti=False, stage_blocks=self._lin_out,
+                                      condense_upstream=self._fuse_condensing)
             self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
         else:
             super()._setup_solver(amat, q, lo, up, a, b)
