@@ -281,6 +281,29 @@ def test_jit_linearisation_gives_the_same_step(setup120):
     np.testing.assert_allclose(recs[1].predicted_inputs, recs[0].predicted_inputs, rtol=1e-9, atol=1e-6)
 
 
+@pytest.mark.parametrize("jit", [False, pytest.param(True, marks=pytest.mark.skipif(
+    __import__("shutil").which("gcc") is None and __import__("shutil").which("cc") is None, reason="jit needs a C compiler"))])
+def test_fused_linearisation_and_condensing_equal_the_separate_calls(setup120, jit):
+    """LTV on DAQP's dense path: the one call (interpreted or compiled) writes the stage blocks, Γ and g
+    of the linearisation followed by :func:`casadi_condensing` from the step's x̃_0, to 1e-12."""
+    from sindyc_ev.control.casadi_eval import BufferedCall
+    from sindyc_ev.control.condensed import casadi_condensing
+
+    model, cycle, plan, road = setup120
+    ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=jit)).setup()
+    assert ctrl.solver._upstream and ctrl.solver._condense is None
+    lay, cond = ctrl.lay, ctrl.solver.cond
+    for k, t in enumerate((40.0, 41.0, 42.0)):
+        u, rec = ctrl.step(plan.states[int(t)] + np.array([3.0, 0.4, -0.2]) * k, t)
+        assert rec.success
+        gamma, g = np.zeros_like(cond.gamma), np.zeros_like(cond.g)
+        BufferedCall(casadi_condensing(lay.h, lay.nx, lay.nu), [ctrl._lin_out, ctrl._lo[:lay.nx].copy()],
+                     [gamma, g])()
+        np.testing.assert_allclose(cond.gamma, gamma, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(cond.g, g, rtol=0, atol=1e-12)
+        assert np.abs(gamma).max() > 0.0 and np.abs(g).max() > 0.0
+
+
 @pytest.mark.parametrize("coupled", [False, True])
 def test_riccati_condensing_factorises_the_condensed_hessian(coupled):
     """The least-distance form: Nᵀ H N = I for the condensed Hessian H, Γ N = Γ̄, u = N v, and g the free
