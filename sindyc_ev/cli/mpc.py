@@ -13,7 +13,7 @@ __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", 
 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
     """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
-    their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
+    the per-step functions (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
     from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
@@ -21,8 +21,9 @@ def add_qp_solver(p: argparse.ArgumentParser) -> None:
                         f"onto the inputs, dual active set) or auto (daqp up to {LTV_AUTO_DAQP_MAX_HORIZON} stages, osqp "
                         "beyond); qp, qp-osqp and qp-daqp name their own")
     p.add_argument("--jit", action="store_true",
-                   help="ltv, ltv-robust: compile the per-step linearisation with CasADi's JIT (needs a C compiler; "
-                        "about 0.5 s at setup, the same numbers)")
+                   help="compile the per-step CasADi functions with the system's C compiler, the same numbers: "
+                        "ltv, ltv-robust: the linearisation (with daqp, fused with the condensing) at setup; nmpc: the "
+                        "NLP's functions, kept on disk so a second run compiles nothing")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:

@@ -3,7 +3,8 @@
 A call of a CasADi function with numpy arguments converts every argument and result, which
 dominates for small functions (timings in ``docs/control.md``); the per-step functions of the LTV-QP (the
 linearisation of the prediction model, the condensing) are evaluated instead on preallocated
-arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`).
+arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`). The
+NMPC's NLP functions are compiled once and kept on disk (:func:`compiled_nlpsol`).
 
 Examples
 --------
@@ -21,6 +22,12 @@ array([10.,  4.])
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -28,7 +35,11 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 
-__all__ = ["BufferedCall", "casadi_function"]
+__all__ = ["BufferedCall", "casadi_function", "compiled_nlpsol", "codegen_cache_dir", "NLP_CFLAGS"]
+
+#: C compiler flags of :func:`compiled_nlpsol`: no contraction into fused multiply-adds, so the compiled
+#: functions round as CasADi's virtual machine does and the solver takes the same iterates.
+NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 class BufferedCall:
@@ -79,6 +90,49 @@ def casadi_function(name: str, inputs, outputs, jit: bool = False):
     except RuntimeError as exc:
         raise ControllerError(f"MPCSettings(jit=True): compiling {name} failed — is a C compiler "
                               f"installed? ({str(exc).splitlines()[-1]})") from None
+
+
+def codegen_cache_dir() -> Path:
+    """Where compiled NLP functions are kept: ``$SINDYC_EV_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/sindyc_ev/codegen`` (``~/.cache/sindyc_ev/codegen``)."""
+    env = os.environ.get("SINDYC_EV_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "sindyc_ev" / "codegen"
+
+
+def compiled_nlpsol(name: str, plugin: str, interpreted, opts: dict, cache_dir: Path | None = None):
+    """``casadi.nlpsol(name, plugin, ...)`` on the NLP functions of ``interpreted`` compiled to machine code.
+
+    CasADi generates C code for every function the interpreted solver evaluates (objective,
+    constraints, their derivatives, the Lagrangian's Hessian); the system's C compiler builds it
+    once (:data:`NLP_CFLAGS`) into ``cache_dir`` (default :func:`codegen_cache_dir`) under a hash of
+    the code, the flags and CasADi's version — the model's expressions —, so a later setup of the
+    same problem loads the library without compiling. ``opts`` are the solver's options.
+    """
+    cg = ca.CodeGenerator("nlp_functions.c", {"with_header": False})
+    cg.add(interpreted.oracle())  # "nlp": what nlpsol loads a library by
+    for fn in interpreted.get_function():
+        cg.add(interpreted.get_function(fn))
+    with tempfile.TemporaryDirectory() as tmp:
+        code = Path(cg.generate(tmp + os.sep)).read_bytes()
+    key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:24]
+    folder = codegen_cache_dir() if cache_dir is None else Path(cache_dir)
+    lib = folder / f"nlp_{key}.so"
+    if not lib.exists():
+        cc = shutil.which("cc") or shutil.which("gcc")
+        if cc is None:
+            raise ControllerError("MPCSettings(jit=True): no C compiler (cc, gcc) found to compile the NLP")
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
+            src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
+            src.write_bytes(code)
+            run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            if run.returncode != 0:
+                raise ControllerError(f"MPCSettings(jit=True): compiling the NLP failed: "
+                                      f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+            os.replace(out, lib)
+    return ca.nlpsol(name, plugin, str(lib), opts)
 
 
 def _check_buffer(a, nnz: int, what: str) -> None:

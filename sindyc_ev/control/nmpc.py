@@ -49,6 +49,7 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.base import Controller, StepRecord
+from sindyc_ev.control.casadi_eval import compiled_nlpsol
 from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
 
@@ -276,6 +277,11 @@ class NMPC(Controller):
             else:
                 self.solver = ca.nlpsol("nmpc", "ipopt", problem, ipopt_options(s, warm=True))
                 self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
+            if s.jit:  # the same solvers on the NLP's functions compiled (cached on disk by their code)
+                warm_opts, cold_opts = ((fatrop_options(s, nlp, warm=w) for w in (True, False)) if primary == "fatrop"
+                                        else (ipopt_options(s, warm=w) for w in (True, False)))
+                self.solver = compiled_nlpsol("nmpc", primary, self.solver, warm_opts)
+                self.solver_cold = compiled_nlpsol("nmpc_cold", primary, self.solver_cold, cold_opts)
         except RuntimeError as exc:  # e.g. a structure FATROP cannot take
             raise ControllerError(f"building the NMPC's {primary} solver failed: {exc}") from None
         self._derivatives = None

@@ -49,9 +49,11 @@ class MPCSettings:
         ``benchmarks/bench_qp.py``). The LTI controllers
         name their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
     jit : bool, default=False
-        LTV-QP: compile the per-step linearisation of the prediction model to machine code at
-        setup, with CasADi's JIT and the system's C compiler (the same numbers; a compile at setup,
-        a faster linearisation per step). Off by default: it needs a compiler at run time.
+        Compile the per-step CasADi functions to machine code with the system's C compiler, the
+        same numbers: LTV-QP's linearisation (and, on DAQP's dense path, the condensing fused with
+        it) at setup; the NMPC's NLP functions, generated once and kept on disk by a hash of their
+        code (:func:`~sindyc_ev.control.casadi_eval.compiled_nlpsol`), so a second run compiles
+        nothing. Off by default: it needs a compiler at run time.
     solver : {"auto", "ipopt", "fatrop"}, default="auto"
         NLP solver of the NMPC. FATROP and IPOPT solve the same stage-wise NLP and reach the
         same optimum where both converge (tested); FATROP takes a third to a half of IPOPT's

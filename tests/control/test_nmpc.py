@@ -335,3 +335,31 @@ def test_economic_cost_reuse_between_solvers(ev):
         c = NMPC(model, cost, MPCSettings(solver=solver, horizon_steps=10)).setup()
         recs.append(c.step(plan.states[0], 0.0)[1])
     assert abs(recs[0].info["objective"] - recs[1].info["objective"]) <= 1e-6 * abs(recs[0].info["objective"])
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None and __import__("shutil").which("gcc") is None,
+                    reason="jit needs a C compiler")
+def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, monkeypatch):
+    """MPCSettings(jit=True): the NLP's functions compiled once into the cache (one library for the warm
+    and the cold solver), loaded by a second setup without compiling; the same steps as interpreted."""
+    from sindyc_ev.control.casadi_eval import codegen_cache_dir
+    from sindyc_ev.control.costs import Reference, TrackingCost
+    from sindyc_ev.control.registry import make_controller
+    from sindyc_ev.control.settings import MPCSettings
+    from tests.control.test_conformance import MODEL, _cost
+
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "cache"))
+    assert codegen_cache_dir() == tmp_path / "cache"
+    ctrls = [make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=j)).setup()
+             for j in (False, True)]
+    libs = sorted((tmp_path / "cache").glob("nlp_*.so"))
+    assert len(libs) == 1
+    mtime = libs[0].stat().st_mtime_ns
+    again = make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=True)).setup()
+    assert sorted((tmp_path / "cache").glob("nlp_*.so")) == libs and libs[0].stat().st_mtime_ns == mtime
+    for x, t in (([0.0, 0.0], 0.0), ([0.3, -0.2], 0.2), ([0.5, 0.1], 0.4)):
+        (u0, r0), (u1, r1), (u2, r2) = (c.step(np.array(x), t) for c in (*ctrls, again))
+        assert r0.success and r1.success and r1.iterations == r0.iterations == r2.iterations
+        np.testing.assert_allclose(r1.predicted_states, r0.predicted_states, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r2.predicted_inputs, r0.predicted_inputs, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-12)
