@@ -27,7 +27,8 @@ parts; and the energies of the four direct back ends on the other shipped cycles
     .venv/bin/python benchmarks/bench_qp.py --vs-solver [--horizons 20,80] [--before REV|none]
 
 ``--vs-solver`` (issue 26) runs only the QP lanes of today's code (and the DAQP lanes of ``--before``)
-and reports each step against its solver's bare ``solve()`` and against the solver time it records.
+and the NMPC interpreted and compiled, and reports each step against its solver's bare ``solve()`` and
+against the solver time it records.
 
 Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
 """
@@ -553,11 +554,20 @@ def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
                                            "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"})
     lin, phy = models
     spec = [("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
-            ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp"))]
+            ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
+            ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True))]
     lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
     for ln in lanes:
         ln.floors.append(DAQPFloor(ln.ctrl))
     return lanes
+
+
+def nmpc_lanes(h: int, model, plant, plan, road, t) -> list[Lane]:
+    """``nmpc`` (FATROP, the NLP's functions interpreted) and ``nmpc jit`` (compiled, issue 26 item 3)."""
+    from sindyc_ev.control.nmpc import NMPC
+
+    return [Lane(name, NMPC(model, EconomicCost(plan, road), MPCSettings(horizon_steps=h, jit=jit)).setup(),
+                 plant, plan, road, t) for name, jit in (("nmpc", False), ("nmpc jit", True))]
 
 
 def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, before: str | None) -> dict:
@@ -572,6 +582,7 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
             lanes = make_lanes(h, None, models, plant, plan, road, t, jit=True, only=VS_SOLVER_LANES)
             if before:
                 lanes += before_lanes(before, h, models, plant, plan, road, t)
+            lanes += nmpc_lanes(h, models[1], plant, plan, road, t)
             run_lockstep(lanes, n_steps, seed=r)
             rep = {}
             for ln in lanes:
@@ -596,6 +607,11 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
             if name.startswith("before ") and name[7:] in rows:
                 rows[name[7:]]["step_vs_before"] = statistics.median(
                     rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps)
+        if "nmpc jit" in rows:
+            rows["nmpc jit"]["step_vs_interpreted"] = statistics.median(
+                rp["nmpc jit"]["step_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps)
+            rows["nmpc jit"]["energy_vs_interpreted_pct"] = 100.0 * (
+                rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0)
         print(f"\nH = {h}: step against its solver (medians of {repeats})")
         for name, row in rows.items():
             print(f"  {name:18s} step {row['step_ms_median']:7.3f} ms, in-step solver "
@@ -603,6 +619,7 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                   + (f", bare solve() {row['bare_solve_ms_median']:7.3f} ms ({row['step_over_bare_solve']:5.1f}x)"
                      if "bare_solve_ms_median" in row else "")
                   + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
+                  + (f", {row['step_vs_interpreted']:.2f}x interpreted" if "step_vs_interpreted" in row else "")
                   + f", {row['battery_energy_wh']:.3f} Wh", flush=True)
         out[str(h)] = rows
     return out
