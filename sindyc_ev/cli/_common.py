@@ -14,7 +14,8 @@ from pathlib import Path
 from sindyc_ev.errors import UsageError
 
 __all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
-           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction"]
+           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction",
+           "solver_share"]
 
 
 def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Path | None = None) -> None:
@@ -275,6 +276,12 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
                              f"{item!r} (write LOWER:UPPER, e.g. {name.strip()}={min(low, high):g}:{max(low, high):g})")
         out[name.strip()] = (low, high)
     return out
+
+
+def solver_share(metrics: dict) -> str:
+    """``" (solver 0.81 ms)"``: the median time inside the solver's solve call of a run's metrics, or ``""``."""
+    med = (metrics.get("solver_time_ms") or {}).get("median")
+    return "" if med is None else f" (solver {med:.2f} ms)"
 
 
 def print_line(text: str) -> None:

@@ -6,6 +6,7 @@ import argparse
 import time
 
 from sindyc_ev.cli._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
+                      solver_share,
                       system_of)
 
 __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs", "add_qp_solver"]
@@ -167,6 +168,6 @@ def run(args: argparse.Namespace) -> int:
                f"{energy_cell(rows[0])} [Wh (vs plan)], distance error "
                f"{m['final_distance_error_m']:+.2f} m, {m['band_violations']} band violations "
                f"(max {m['max_band_violation_mps']:.3f} m/s), {m['fallback_steps']} fallbacks, "
-               f"step median {m['step_time_ms']['median']:.2f} ms, {m['total_wall_s']:.1f} s")
+               f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}, {m['total_wall_s']:.1f} s")
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, plan.csv, params.toml, closed_loop.png")
     return report_failures("mpc", runs)

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
+from sindyc_ev.cli._common import solver_share
 
 __all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL", "TRACK_STEP_BUDGET_S"]
 
@@ -239,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
     over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
     print_line(f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
                f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
-               f"step median {m['step_time_ms']['median']:.2f} ms")
+               f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}")
     if estimator is not None:
         est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())
         print_line(f"track: {args.estimator} on {', '.join(estimator.emodel.measured)} (offset-free "

@@ -343,9 +343,7 @@ def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, mo
     """MPCSettings(jit=True): the NLP's functions compiled once into the cache (one library for the warm
     and the cold solver), loaded by a second setup without compiling; the same steps as interpreted."""
     from sindyc_ev.control.casadi_eval import codegen_cache_dir
-    from sindyc_ev.control.costs import Reference, TrackingCost
     from sindyc_ev.control.registry import make_controller
-    from sindyc_ev.control.settings import MPCSettings
     from tests.control.test_conformance import MODEL, _cost
 
     monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "cache"))
