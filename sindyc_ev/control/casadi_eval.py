@@ -116,7 +116,8 @@ def compiled_nlpsol(name: str, plugin: str, interpreted, opts: dict, cache_dir: 
         cg.add(interpreted.get_function(fn))
     with tempfile.TemporaryDirectory() as tmp:
         code = Path(cg.generate(tmp + os.sep)).read_bytes()
-    key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:24]
+    version = str(getattr(ca, "__version__", ""))
+    key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + version.encode()).hexdigest()[:24]
     folder = codegen_cache_dir() if cache_dir is None else Path(cache_dir)
     lib = folder / f"nlp_{key}.so"
     if not lib.exists():
