@@ -67,6 +67,8 @@ def test_mpc_command_writes_closed_loop(tmp_path):
                 "fallback_steps", "step_time_ms", "total_wall_s"):
         assert key in m
     assert set(m["step_time_ms"]) == {"median", "p95", "max"}
+    assert set(m["solver_time_ms"]) == {"median", "p95"}  # the EV's metrics.json too
+    assert 0.0 < m["solver_time_ms"]["median"] <= m["step_time_ms"]["median"]
     assert m["max_band_violation_mps"] <= 0.05 and m["fallback_steps"] == 0
 
 
