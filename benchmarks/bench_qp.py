@@ -42,6 +42,7 @@ import json
 import platform
 import shutil
 import statistics
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -603,7 +604,7 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                 row["step_over_bare_solve"] = statistics.median(
                     rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps)
             rows[name] = row
-        for name, row in rows.items():
+        for name in list(rows):
             if name.startswith("before ") and name[7:] in rows:
                 rows[name[7:]]["step_vs_before"] = statistics.median(
                     rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps)
@@ -625,6 +626,25 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
     return out
 
 
+def vs_solver_targets(horizons: dict) -> list[dict]:
+    """Issue 26's targets on the ``--vs-solver`` rows: a DAQP step ≤ 3× its bare solve at H = 20, LTV at
+    H = 80 ≤ 0.5× before, the compiled NMPC step ≤ 0.5× the interpreted one."""
+    checks = []
+    def add(target, value, limit):
+        checks.append({"target": target, "measured": round(value, 3), "met": bool(value <= limit)})
+    r20, r80 = horizons.get("20", {}), horizons.get("80", {})
+    for name in ("qp-daqp", "ltv daqp"):
+        if "step_over_bare_solve" in r20.get(name, {}):
+            add(f"H = 20: {name} step ≤ 3 × its bare solve()", r20[name]["step_over_bare_solve"], 3.0)
+    for name in ("ltv daqp", "ltv daqp jit"):
+        if "step_vs_before" in r80.get(name, {}):
+            add(f"H = 80: {name} step ≤ 0.5 × before", r80[name]["step_vs_before"], 0.5)
+    for h, rows in horizons.items():
+        if "step_vs_interpreted" in rows.get("nmpc jit", {}):
+            add(f"H = {h}: nmpc jit step ≤ 0.5 × interpreted", rows["nmpc jit"]["step_vs_interpreted"], 0.5)
+    return checks
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="10,20,40,80")
@@ -638,7 +658,8 @@ def main(argv=None) -> None:
                     help="only the QP steps against their solvers' solve call (issue 26), saved to --results "
                          "(default benchmarks/results/qp_vs_solver.json)")
     ap.add_argument("--before", default=VS_SOLVER_BEFORE,
-                    help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; default {VS_SOLVER_BEFORE})")
+                    help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; "
+                         f"default {VS_SOLVER_BEFORE})")
     args = ap.parse_args(argv)
     threadpool_limits(1)
     t_start = time.perf_counter()
@@ -650,9 +671,12 @@ def main(argv=None) -> None:
                "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
                "steps": n_steps, "repeats": args.repeats, "threads": 1,
                "before": None if args.before == "none" else args.before,
-               "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])}
+               "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else sys.argv[1:])}
         res["horizons"] = vs_solver([int(v) for v in args.horizons.split(",")], args.repeats, surrogates(plant),
                                     plant, plan, road, n_steps, res["before"])
+        res["targets"] = vs_solver_targets(res["horizons"])
+        for c in res["targets"]:
+            print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
         path = OUT.with_name("qp_vs_solver.json") if args.results == OUT else args.results
         res["total_wall_s"] = time.perf_counter() - t_start
         path.parent.mkdir(parents=True, exist_ok=True)
