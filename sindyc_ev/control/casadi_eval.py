@@ -35,7 +35,8 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 
-__all__ = ["BufferedCall", "casadi_function", "compiled_nlpsol", "codegen_cache_dir", "NLP_CFLAGS"]
+__all__ = ["BufferedCall", "casadi_function", "compiled_nlpsol", "compiled_function", "compiled_library",
+           "codegen_cache_dir", "NLP_CFLAGS"]
 
 #: C compiler flags of :func:`compiled_nlpsol`: no contraction into fused multiply-adds, so the compiled
 #: functions round as CasADi's virtual machine does and the solver takes the same iterates.
@@ -105,35 +106,49 @@ def compiled_nlpsol(name: str, plugin: str, interpreted, opts: dict, cache_dir: 
     """``casadi.nlpsol(name, plugin, ...)`` on the NLP functions of ``interpreted`` compiled to machine code.
 
     CasADi generates C code for every function the interpreted solver evaluates (objective,
-    constraints, their derivatives, the Lagrangian's Hessian); the system's C compiler builds it
-    once (:data:`NLP_CFLAGS`) into ``cache_dir`` (default :func:`codegen_cache_dir`) under a hash of
-    the code, the flags and CasADi's version — the model's expressions —, so a later setup of the
-    same problem loads the library without compiling. ``opts`` are the solver's options.
+    constraints, their derivatives, the Lagrangian's Hessian) and for its oracle ``nlp``, compiled
+    once by :func:`compiled_library`. ``opts`` are the solver's options.
+    """
+    functions = [interpreted.oracle()] + [interpreted.get_function(fn) for fn in interpreted.get_function()]
+    return ca.nlpsol(name, plugin, str(compiled_library(functions, cache_dir)), opts)
+
+
+def compiled_function(f, cache_dir: Path | None = None):
+    """CasADi function ``f`` compiled to machine code (:func:`compiled_library`), as ``casadi.external``."""
+    return ca.external(f.name(), str(compiled_library([f], cache_dir)))
+
+
+def compiled_library(functions, cache_dir: Path | None = None) -> Path:
+    """A shared library of the C code CasADi generates for ``functions``, built once.
+
+    The system's C compiler builds it (:data:`NLP_CFLAGS`) into ``cache_dir`` (default
+    :func:`codegen_cache_dir`) under a hash of the code, the flags and CasADi's version — the
+    model's expressions —, so a later setup of the same problem loads it without compiling.
     """
     cg = ca.CodeGenerator("nlp_functions.c", {"with_header": False})
-    cg.add(interpreted.oracle())  # "nlp": what nlpsol loads a library by
-    for fn in interpreted.get_function():
-        cg.add(interpreted.get_function(fn))
+    for f in functions:
+        cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         code = Path(cg.generate(tmp + os.sep)).read_bytes()
     version = str(getattr(ca, "__version__", ""))
     key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + version.encode()).hexdigest()[:24]
     folder = codegen_cache_dir() if cache_dir is None else Path(cache_dir)
     lib = folder / f"nlp_{key}.so"
-    if not lib.exists():
-        cc = shutil.which("cc") or shutil.which("gcc")
-        if cc is None:
-            raise ControllerError("MPCSettings(jit=True): no C compiler (cc, gcc) found to compile the NLP")
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
-            src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
-            src.write_bytes(code)
-            run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
-            if run.returncode != 0:
-                raise ControllerError(f"MPCSettings(jit=True): compiling the NLP failed: "
-                                      f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
-            os.replace(out, lib)
-    return ca.nlpsol(name, plugin, str(lib), opts)
+    if lib.exists():
+        return lib
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise ControllerError("MPCSettings(jit=True): no C compiler (cc, gcc) found to compile the NLP")
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
+        src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
+        src.write_bytes(code)
+        run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+        if run.returncode != 0:
+            raise ControllerError(f"MPCSettings(jit=True): compiling the NLP failed: "
+                                  f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+        os.replace(out, lib)
+    return lib
 
 
 def _check_buffer(a, nnz: int, what: str) -> None:

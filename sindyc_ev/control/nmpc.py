@@ -49,7 +49,7 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.control.casadi_eval import compiled_nlpsol
+from sindyc_ev.control.casadi_eval import BufferedCall, compiled_function, compiled_nlpsol
 from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
 
@@ -289,14 +289,21 @@ class NMPC(Controller):
             w = problem["x"]
             self._derivatives = ca.Function("nmpc_derivatives", [w, p], [
                 ca.gradient(obj, w), ca.jacobian(nlp.g, w), ca.hessian(obj + ca.sum1(nlp.g), w)[0]])
+            if s.jit:
+                self._derivatives = compiled_function(self._derivatives)
         self._allocate(nlp)
+        if self._derivatives is not None:  # their nonzeros, evaluated on the guess's arrays in place
+            d = self._derivatives
+            self._derivatives_out = [np.zeros(d.nnz_out(i)) for i in range(d.n_out())]
+            self._derivatives_call = BufferedCall(d, [self._w0, self._p], self._derivatives_out)
 
     def _finite_at_guess(self) -> bool:
         """The objective's gradient, the constraints' Jacobian and the Hessian of their sum are finite
         at the first guess in place (FATROP's steps only; True otherwise)."""
         if self._derivatives is None:
             return True
-        return all(np.all(np.isfinite(np.asarray(m.nonzeros()))) for m in self._derivatives(self._w0, self._p))
+        self._derivatives_call()
+        return all(bool(np.isfinite(a).all()) for a in self._derivatives_out)
 
     def _objective(self, tr, sig_s, sig_w) -> tuple[ca.SX, ca.SX]:
         """(objective, parameter vector) on the stage transcription."""

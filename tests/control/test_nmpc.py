@@ -341,7 +341,8 @@ def test_economic_cost_reuse_between_solvers(ev):
                     reason="jit needs a C compiler")
 def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, monkeypatch):
     """MPCSettings(jit=True): the NLP's functions compiled once into the cache (one library for the warm
-    and the cold solver), loaded by a second setup without compiling; the same steps as interpreted."""
+    and the cold solver, one for the derivatives' check), loaded by a second setup without compiling;
+    the same steps as interpreted."""
     from sindyc_ev.control.casadi_eval import codegen_cache_dir
     from sindyc_ev.control.registry import make_controller
     from tests.control.test_conformance import MODEL, _cost
@@ -351,10 +352,10 @@ def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, mo
     ctrls = [make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=j)).setup()
              for j in (False, True)]
     libs = sorted((tmp_path / "cache").glob("nlp_*.so"))
-    assert len(libs) == 1
-    mtime = libs[0].stat().st_mtime_ns
+    assert len(libs) == 2  # the NLP of the warm and the cold solver, and the derivatives' finiteness check
+    mtime = [lib.stat().st_mtime_ns for lib in libs]
     again = make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=True)).setup()
-    assert sorted((tmp_path / "cache").glob("nlp_*.so")) == libs and libs[0].stat().st_mtime_ns == mtime
+    assert sorted((tmp_path / "cache").glob("nlp_*.so")) == libs and [lib.stat().st_mtime_ns for lib in libs] == mtime
     for x, t in (([0.0, 0.0], 0.0), ([0.3, -0.2], 0.2), ([0.5, 0.1], 0.4)):
         (u0, r0), (u1, r1), (u2, r2) = (c.step(np.array(x), t) for c in (*ctrls, again))
         assert r0.success and r1.success and r1.iterations == r0.iterations == r2.iterations
