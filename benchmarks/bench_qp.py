@@ -546,8 +546,9 @@ VS_SOLVER_BEFORE = "8d0c5ee"
 
 
 def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
-    """``before qp-daqp`` and ``before ltv daqp``: the DAQP back end and LTV-QP of ``rev`` (their
-    imports resolve to today's assembly, costs and condensing), loaded from git into this process."""
+    """``before qp-daqp``, ``before ltv daqp`` (interpreted and jit) and ``before nmpc``: the DAQP back end,
+    LTV-QP and NMPC of ``rev`` (their imports resolve to today's assembly, costs, condensing and
+    transcription), loaded from git into this process."""
     from _before import module_at
 
     dq = module_at(rev, "control.qp.daqp_backend")
@@ -560,6 +561,9 @@ def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
     lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
     for ln in lanes:
         ln.floors.append(DAQPFloor(ln.ctrl))
+    nm = module_at(rev, "control.nmpc")
+    lanes.append(Lane("before nmpc", nm.NMPC(phy, EconomicCost(plan, road), MPCSettings(horizon_steps=h)).setup(),
+                      plant, plan, road, t))
     return lanes
 
 
