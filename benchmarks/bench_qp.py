@@ -24,6 +24,11 @@ parts; and the energies of the four direct back ends on the other shipped cycles
 
     .venv/bin/python benchmarks/bench_qp.py [--horizons 10,20,40,80] [--repeats 3] [--duration S]
                                             [--no-accuracy] [--no-cycles] [--results PATH]
+    .venv/bin/python benchmarks/bench_qp.py --vs-solver [--horizons 20,80] [--before REV|none]
+
+``--vs-solver`` (issue 26) runs only the QP lanes of today's code (and the DAQP lanes of ``--before``)
+and the NMPC interpreted and compiled, and reports each step against its solver's bare ``solve()`` and
+against the solver time it records.
 
 Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
 """
@@ -37,6 +42,7 @@ import json
 import platform
 import shutil
 import statistics
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -533,6 +539,116 @@ def targets(results: dict) -> list[dict]:
     return checks
 
 
+#: Lanes of ``--vs-solver`` (issue 26): the QP steps against their solvers' own solve call.
+VS_SOLVER_LANES = ("qp-osqp", "qp-daqp", "ltv osqp", "ltv daqp", "ltv daqp jit")
+#: Where issue 26's QP work starts: ``before ...`` lanes run its DAQP back end and LTV-QP in this process.
+VS_SOLVER_BEFORE = "8d0c5ee"
+
+
+def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
+    """``before qp-daqp``, ``before ltv daqp`` (interpreted and jit) and ``before nmpc``: the DAQP back end,
+    LTV-QP and NMPC of ``rev`` (their imports resolve to today's assembly, costs, condensing and
+    transcription), loaded from git into this process."""
+    from _before import module_at
+
+    dq = module_at(rev, "control.qp.daqp_backend")
+    lt = module_at(rev, "control.qp.ltv", {"from sindyc_ev.control.qp.daqp_backend import DAQPBackend":
+                                           "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"})
+    lin, phy = models
+    spec = [("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
+            ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
+            ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True))]
+    lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
+    for ln in lanes:
+        ln.floors.append(DAQPFloor(ln.ctrl))
+    nm = module_at(rev, "control.nmpc")
+    lanes.append(Lane("before nmpc", nm.NMPC(phy, EconomicCost(plan, road), MPCSettings(horizon_steps=h)).setup(),
+                      plant, plan, road, t))
+    return lanes
+
+
+def nmpc_lanes(h: int, model, plant, plan, road, t) -> list[Lane]:
+    """``nmpc`` (FATROP, the NLP's functions interpreted) and ``nmpc jit`` (compiled, issue 26 item 3)."""
+    from sindyc_ev.control.nmpc import NMPC
+
+    return [Lane(name, NMPC(model, EconomicCost(plan, road), MPCSettings(horizon_steps=h, jit=jit)).setup(),
+                 plant, plan, road, t) for name, jit in (("nmpc", False), ("nmpc jit", True))]
+
+
+def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, before: str | None) -> dict:
+    """Each QP lane's whole ``step()`` against the bare ``solve()`` of its solver on the same QP (the
+    floor objects) and against the solver time the step itself records (``info["solver_time_s"]``),
+    interleaved in one run; medians over repetitions of the per-run medians."""
+    t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
+    out = {}
+    for h in horizons:
+        reps = []
+        for r in range(repeats):
+            lanes = make_lanes(h, None, models, plant, plan, road, t, jit=True, only=VS_SOLVER_LANES)
+            if before:
+                lanes += before_lanes(before, h, models, plant, plan, road, t)
+            lanes += nmpc_lanes(h, models[1], plant, plan, road, t)
+            run_lockstep(lanes, n_steps, seed=r)
+            rep = {}
+            for ln in lanes:
+                step = float(np.median(ln.times)) * 1e3
+                inner = np.array([rec.info.get("solver_time_s", np.nan) for rec in ln.records]) * 1e3
+                row = {"step_ms_median": step, "in_step_solver_ms_median": float(np.nanmedian(inner)),
+                       "battery_energy_wh": ln.metrics()["battery_energy_wh"]}
+                if ln.floors:
+                    row["bare_solve_ms_median"] = float(np.median(ln.floors[0].times)) * 1e3
+                rep[ln.name] = row
+            reps.append(rep)
+        rows = {}
+        for name in reps[0]:
+            row = {k: statistics.median(rp[name][k] for rp in reps) for k in reps[0][name]}
+            row["step_over_in_step_solver"] = statistics.median(
+                rp[name]["step_ms_median"] / rp[name]["in_step_solver_ms_median"] for rp in reps)
+            if "bare_solve_ms_median" in row:
+                row["step_over_bare_solve"] = statistics.median(
+                    rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps)
+            rows[name] = row
+        for name in list(rows):
+            if name.startswith("before ") and name[7:] in rows:
+                rows[name[7:]]["step_vs_before"] = statistics.median(
+                    rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps)
+        if "nmpc jit" in rows:
+            rows["nmpc jit"]["step_vs_interpreted"] = statistics.median(
+                rp["nmpc jit"]["step_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps)
+            rows["nmpc jit"]["energy_vs_interpreted_pct"] = 100.0 * (
+                rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0)
+        print(f"\nH = {h}: step against its solver (medians of {repeats})")
+        for name, row in rows.items():
+            print(f"  {name:18s} step {row['step_ms_median']:7.3f} ms, in-step solver "
+                  f"{row['in_step_solver_ms_median']:7.3f} ms ({row['step_over_in_step_solver']:5.1f}x)"
+                  + (f", bare solve() {row['bare_solve_ms_median']:7.3f} ms ({row['step_over_bare_solve']:5.1f}x)"
+                     if "bare_solve_ms_median" in row else "")
+                  + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
+                  + (f", {row['step_vs_interpreted']:.2f}x interpreted" if "step_vs_interpreted" in row else "")
+                  + f", {row['battery_energy_wh']:.3f} Wh", flush=True)
+        out[str(h)] = rows
+    return out
+
+
+def vs_solver_targets(horizons: dict) -> list[dict]:
+    """Issue 26's targets on the ``--vs-solver`` rows: a DAQP step ≤ 3× its bare solve at H = 20, LTV at
+    H = 80 ≤ 0.5× before, the compiled NMPC step ≤ 0.5× the interpreted one."""
+    checks = []
+    def add(target, value, limit):
+        checks.append({"target": target, "measured": round(value, 3), "met": bool(value <= limit)})
+    r20, r80 = horizons.get("20", {}), horizons.get("80", {})
+    for name in ("qp-daqp", "ltv daqp"):
+        if "step_over_bare_solve" in r20.get(name, {}):
+            add(f"H = 20: {name} step ≤ 3 × its bare solve()", r20[name]["step_over_bare_solve"], 3.0)
+    for name in ("ltv daqp", "ltv daqp jit"):
+        if "step_vs_before" in r80.get(name, {}):
+            add(f"H = 80: {name} step ≤ 0.5 × before", r80[name]["step_vs_before"], 0.5)
+    for h, rows in horizons.items():
+        if "step_vs_interpreted" in rows.get("nmpc jit", {}):
+            add(f"H = {h}: nmpc jit step ≤ 0.5 × interpreted", rows["nmpc jit"]["step_vs_interpreted"], 0.5)
+    return checks
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="10,20,40,80")
@@ -542,9 +658,35 @@ def main(argv=None) -> None:
     ap.add_argument("--no-accuracy", action="store_true", help="skip the comparison with the exact QP")
     ap.add_argument("--no-cycles", action="store_true", help="skip the other shipped cycles")
     ap.add_argument("--results", type=Path, default=OUT)
+    ap.add_argument("--vs-solver", action="store_true",
+                    help="only the QP steps against their solvers' solve call (issue 26), saved to --results "
+                         "(default benchmarks/results/qp_vs_solver.json)")
+    ap.add_argument("--before", default=VS_SOLVER_BEFORE,
+                    help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; "
+                         f"default {VS_SOLVER_BEFORE})")
     args = ap.parse_args(argv)
     threadpool_limits(1)
     t_start = time.perf_counter()
+    if args.vs_solver:
+        plant, cycle, plan, road = ftp75_case(args.duration)
+        n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
+        res = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
+                           "daqp": importlib.metadata.version("daqp"), "osqp": osqp.__version__},
+               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
+               "steps": n_steps, "repeats": args.repeats, "threads": 1,
+               "before": None if args.before == "none" else args.before,
+               "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+        res["horizons"] = vs_solver([int(v) for v in args.horizons.split(",")], args.repeats, surrogates(plant),
+                                    plant, plan, road, n_steps, res["before"])
+        res["targets"] = vs_solver_targets(res["horizons"])
+        for c in res["targets"]:
+            print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
+        path = OUT.with_name("qp_vs_solver.json") if args.results == OUT else args.results
+        res["total_wall_s"] = time.perf_counter() - t_start
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(res, indent=2) + "\n")
+        print(f"\nsaved {path} ({res['total_wall_s']:.0f} s)")
+        return
     base = load_baseline(args.baseline)
     plant, cycle, plan, road = ftp75_case(args.duration)
     models = surrogates(plant)

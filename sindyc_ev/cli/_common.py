@@ -16,7 +16,7 @@ from sindyc_ev.errors import UsageError
 __all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
            "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction",
            "check_size", "check_surrogate_size", "check_plan_samples", "MAX_TRACK_STEPS", "MAX_SURROGATE_FEATURES",
-           "MAX_SCENARIOS", "MAX_PLAN_SAMPLES"]
+           "MAX_SCENARIOS", "MAX_PLAN_SAMPLES", "solver_share"]
 
 #: Most closed-loop steps of ``track`` (reference span / controller step): 100 000. A step takes
 #: milliseconds to tens of milliseconds (NMPC), so this is up to about half an hour; a reference
@@ -340,6 +340,12 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
                              f"{item!r} (write LOWER:UPPER, e.g. {name.strip()}={min(low, high):g}:{max(low, high):g})")
         out[name.strip()] = (low, high)
     return out
+
+
+def solver_share(metrics: dict) -> str:
+    """``" (solver 0.81 ms)"``: the median time inside the solver's solve call of a run's metrics, or ``""``."""
+    med = (metrics.get("solver_time_ms") or {}).get("median")
+    return "" if med is None else f" (solver {med:.2f} ms)"
 
 
 def print_line(text: str) -> None:

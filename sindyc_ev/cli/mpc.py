@@ -6,6 +6,7 @@ import argparse
 import time
 
 from sindyc_ev.cli._common import (add_output, add_stops, add_system, parse_noise, print_line, record_params, show_progress,
+                      solver_share,
                       system_of)
 
 __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs", "add_qp_solver"]
@@ -13,7 +14,7 @@ __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", 
 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
     """``--qp-solver`` and ``--jit``: the QP back end of the LTV-QP controllers and the compilation of
-    their linearisation (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
+    the per-step functions (``MPCSettings.qp_solver``, ``MPCSettings.jit``)."""
     from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, QP_SOLVERS
 
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default="osqp",
@@ -21,8 +22,9 @@ def add_qp_solver(p: argparse.ArgumentParser) -> None:
                         f"onto the inputs, dual active set) or auto (daqp up to {LTV_AUTO_DAQP_MAX_HORIZON} stages, osqp "
                         "beyond); qp, qp-osqp and qp-daqp name their own")
     p.add_argument("--jit", action="store_true",
-                   help="ltv, ltv-robust: compile the per-step linearisation with CasADi's JIT (needs a C compiler; "
-                        "about 0.5 s at setup, the same numbers)")
+                   help="compile the per-step CasADi functions with the system's C compiler, the same numbers: "
+                        "ltv, ltv-robust: the linearisation (with daqp, fused with the condensing) at setup; nmpc: the "
+                        "NLP's functions, kept on disk so a second run compiles nothing")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -169,6 +171,6 @@ def run(args: argparse.Namespace) -> int:
                f"{energy_cell(rows[0])} [Wh (vs plan)], distance error "
                f"{m['final_distance_error_m']:+.2f} m, {m['band_violations']} band violations "
                f"(max {m['max_band_violation_mps']:.3f} m/s), {m['fallback_steps']} fallbacks, "
-               f"step median {m['step_time_ms']['median']:.2f} ms, {m['total_wall_s']:.1f} s")
+               f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}, {m['total_wall_s']:.1f} s")
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, plan.csv, params.toml, closed_loop.png")
     return report_failures("mpc", runs)
