@@ -8,6 +8,15 @@ The selected model is judged before anything is written: if its validation error
 (the window NRMSE of a learned state on the validation set) exceeds
 ``--max-validation-nrmse`` (default 10 %), the command says which state and how
 large, writes nothing and exits with code 1 (a result judged bad, not bad input).
+
+On logs (``--csv``) the model is chosen and judged on its *free run* over each
+validation record (:mod:`sindyc_ev.identification.evaluation`): it is refused when
+that diverges, is no better than the record's mean held constant, or exceeds
+``--max-validation-nrmse``. Windows and weak-form blocks default to a number of
+samples of the log's step (:data:`LOG_WINDOW_SAMPLES`, :data:`LOG_WEAK_SAMPLES`),
+shortened to fit the held-out records. With ``--refit-all`` (the default when
+``--test`` is given) the selected model is refitted at its threshold on the whole
+training record (training and validation blocks).
 """
 
 from __future__ import annotations
@@ -24,13 +33,17 @@ __all__ = ["register", "run", "validation_errors", "check_validation"]
 
 #: Default of ``--max-validation-nrmse``, in percent.
 DEFAULT_MAX_VALIDATION_NRMSE_PCT = 10.0
+#: Defaults of ``--window`` and ``--weak-window`` for simulated data, in s.
+DEFAULT_WINDOW_S, DEFAULT_WEAK_WINDOW_S = 20.0, 10.0
+#: Defaults of ``--window`` and ``--weak-window`` on logs, in samples of the log's step.
+LOG_WINDOW_SAMPLES, LOG_WEAK_SAMPLES = 20, 10
 
 #: Options that only describe a simulated dataset: refused with --csv (they would be ignored).
 _SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"),
                     ("duration", "--duration"))
 #: Options that only describe how logs are read: refused without --csv.
 _LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--columns"),
-             ("resample", "--resample"), ("max_gap", "--max-gap"))
+             ("resample", "--resample"), ("max_gap", "--max-gap"), ("refit_all", "--refit-all"))
 
 
 def register(sub) -> None:
@@ -77,14 +90,22 @@ def register(sub) -> None:
                         "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
                         "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
                         "validation), or pysindy's smoothed sample-wise rates")
-    p.add_argument("--weak-window", type=float, default=10.0, help="window of --derivative weak, in s (default 10)")
-    p.add_argument("--selection", choices=("window", "window+full"), default="window",
-                   help="threshold score on validation: 20-s windows (default) or windows and whole runs")
+    p.add_argument("--weak-window", type=float, default=None,
+                   help="window of --derivative weak, in s (default 10 s; with --csv "
+                        f"{LOG_WEAK_SAMPLES} samples of the log's step)")
+    p.add_argument("--selection", choices=("window", "window+full", "full"), default=None,
+                   help="threshold score on validation: --window windows (default for simulated data), "
+                        "windows and whole runs, or the free run of each whole validation record "
+                        "(full, the default with --csv)")
     p.add_argument("--ensemble", type=int, default=20,
                    help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
                         "validation.json (default 20; 0: none)")
-    p.add_argument("--window", type=float, default=20.0,
-                   help="rollout window of the selection and of the reported NRMSE, in s (default 20)")
+    p.add_argument("--window", type=float, default=None,
+                   help="rollout window of the window NRMSE, in s (default 20 s; with --csv "
+                        f"{LOG_WINDOW_SAMPLES} samples of the log's step, shortened to fit the held-out records)")
+    logs.add_argument("--refit-all", action=argparse.BooleanOptionalAction, default=None,
+                      help="after selection, refit the chosen model on the whole training record (training "
+                           "and validation blocks; default: on when --test is given)")
     p.add_argument("--max-validation-nrmse", type=_percent, default=DEFAULT_MAX_VALIDATION_NRMSE_PCT,
                    metavar="PCT",
                    help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
@@ -137,6 +158,21 @@ def check_validation(report: dict, max_pct: float) -> str | None:
             "or richer data, another library, or pass --max-validation-nrmse inf to write it anyway")
 
 
+def _free_run_summary(report: dict) -> str:
+    """The free-run RMSE per output on the test records, in the outputs' units (logs only)."""
+    fr = report.get("free_run", {}).get("test")
+    if not fr:
+        return ""
+    parts = []
+    for label, m in fr.items():
+        if m["diverged"]:
+            parts.append(f"{label}: DIVERGED")
+            continue
+        parts.append(f"{label}: " + ", ".join(f"{k} {v:.4g} {m['unit'][k]} (fit {m['fit_pct'][k]:.1f} %)".replace("  ", " ")
+                                              for k, v in m["rmse"].items()))
+    return "; test free-run RMSE " + "; ".join(parts)
+
+
 def _summary(report: dict) -> str:
     """The test errors of the summary line: the per-trajectory headline when the report has one."""
     headline = report.get("headline")
@@ -181,6 +217,10 @@ def _check_numbers(args) -> None:
 
     check_positive(args.window, "--window", "the rollout window in s")
     check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
+    if args.csv is None:
+        args.window = DEFAULT_WINDOW_S if args.window is None else args.window
+        args.weak_window = DEFAULT_WEAK_WINDOW_S if args.weak_window is None else args.weak_window
+        args.selection = args.selection or "window"
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
     if args.csv is None and args.data is None:
@@ -201,12 +241,65 @@ def _log_dataset(args):
     ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
                            columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
                            max_gap_s=args.max_gap)
+    log_defaults(args, ds)
     check_windows(ds, args.window)
     for note in ds.metadata["notes"]:
         print_line(f"identify: {note}")
     for warning in ds.metadata["warnings"]:
         print(f"sindyc-ev identify: warning: {warning}", file=sys.stderr, flush=True)
     return ds
+
+
+def log_defaults(args, ds) -> None:
+    """The defaults that follow a log's step and length: ``--window`` (:data:`LOG_WINDOW_SAMPLES`
+    samples, at most half the shortest held-out record), ``--weak-window`` (:data:`LOG_WEAK_SAMPLES`
+    samples, at most a quarter of the shortest training record), ``--selection full`` and
+    ``--refit-all`` when ``--test`` is given."""
+    dt = ds.dt_s
+    held = [tr.time_s.size for role in ("validation", "test") for _, tr in getattr(ds, role)]
+    train = [tr.time_s.size for _, tr in ds.train] or [LOG_WEAK_SAMPLES * 4]
+    if args.window is None:
+        steps = min(LOG_WINDOW_SAMPLES, max(1, (min(held) - 1) // 2)) if held else LOG_WINDOW_SAMPLES
+        args.window = steps * dt
+    if args.weak_window is None:
+        args.weak_window = max(1, min(LOG_WEAK_SAMPLES, min(train) // 4)) * dt
+    args.selection = args.selection or "full"
+    if args.refit_all is None:
+        args.refit_all = args.test is not None
+
+
+def _rejoin(ds):
+    """The whole training record: each carved validation block appended to the training block it
+    continues (same source, next sample), other validation records added as trajectories."""
+    train = list(ds.train)
+    for name, tr in ds.validation:
+        for i, (tname, ttr) in enumerate(train):
+            same = ttr.metadata.get("source") == tr.metadata.get("source") is not None
+            if same and name == f"{tname}_validation" and abs(tr.time_s[0] - ttr.time_s[-1] - ds.dt_s) < 1e-6 * ds.dt_s:
+                import numpy as np
+
+                train[i] = (tname, ttr.replace(time_s=np.concatenate([ttr.time_s, tr.time_s]),
+                                               states=np.vstack([ttr.states, tr.states]),
+                                               inputs=np.vstack([ttr.inputs, tr.inputs])))
+                break
+        else:
+            train.append((name, tr))
+    return train
+
+
+def _free_run(sur, ds, roles=("validation", "test")) -> dict:
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
+
+    names = list(sur.learned_state_names)
+    out = {role: free_run_metrics(sur, getattr(ds, role), names) for role in roles}
+    out["definition"] = FREE_RUN_DEFINITION
+    return out
+
+
+def _refuse(args, reason: str) -> int:
+    print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
+          + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
+    return 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,15 +325,41 @@ def run(args: argparse.Namespace) -> int:
         ds = dataset_of(args)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
-    est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
-                           window_s=args.window, derivative=args.derivative, weak_window_s=args.weak_window,
-                           selection=args.selection, ensemble=args.ensemble)
+    fit_kw = dict(library=args.library, kind=args.kind, inputs_linear=args.inputs_linear, window_s=args.window,
+                  weak_window_s=args.weak_window, selection=args.selection, ensemble=args.ensemble)
+    est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
     reason = check_validation(report, args.max_validation_nrmse)
     if reason is not None:  # a result judged bad: exit 1, nothing written
-        print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
-              + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
-        return 1
+        return _refuse(args, reason)
+    if args.csv is not None:
+        from sindyc_ev.identification.evaluation import judge_free_run
+
+        free = _free_run(sur, ds)
+        reason = judge_free_run(free["validation"], args.max_validation_nrmse)
+        if reason is not None:
+            return _refuse(args, f"the selected model fails on the validation records: {reason}. Use "
+                                 "another library, richer data or --fit options; pass --max-validation-nrmse "
+                                 "inf to lift the NRMSE bound (a diverging model or one worse than a constant "
+                                 "is never written)")
+        if args.refit_all:
+            from dataclasses import replace
+
+            selected = est
+            whole = replace(ds, train=_rejoin(ds))
+            est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,),
+                                   **fit_kw)
+            sur = est.surrogate_
+            report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
+            report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
+            report["refit_all"] = {
+                "threshold": selected.threshold_, "derivative": selected.derivative_,
+                "selected_on": "the free run of the validation records", "validation_free_run_before_refit":
+                    free["validation"], "train": [n for n, _ in whole.train],
+                "note": "the model was refitted on the training and validation records: its validation "
+                        "figures below are in-sample"}
+            free = _free_run(sur, ds)
+        report["free_run"] = free
     equations = sur.equations()
     report["equations"] = equations
     report["equations_form"] = ("physical units of the names, unscaled; " +
@@ -260,9 +379,13 @@ def run(args: argparse.Namespace) -> int:
                 plot_rollout(sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}",
                              window_s=args.window)
     print_line(f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
-               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}")
+               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}")
     for eq in equations:
         print_line(f"  {eq}")
+    diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
+    if diverged:
+        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
     extra = ", data/" if args.csv is not None else ""
     print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in "
                f"{time.perf_counter() - t0:.1f} s")

@@ -225,13 +225,14 @@ class SINDyCEstimator(BaseEstimator):
     weak_window_s : float or dict, default=10.0
         Window of ``derivative="weak"``, one value or ``{state: seconds}`` (states not named: one
         step, the plain midpoint pairs).
-    selection : {"window", "window+full"}, default="window"
+    selection : {"window", "window+full", "full"}, default="window"
         Validation score of a candidate (threshold): the mean over learned states of the pooled
         ``window_s``-window NRMSE; ``"window+full"``: of the average of the window NRMSE and the
         NRMSE of a free run over each whole validation trajectory (per-trajectory means), which
         weighs long horizons (slow states such as SOC). Measured on noisy EV data it did not
         choose better models for the FTP-75 test set (``docs/identification.md``), so it is an
-        option, not the default.
+        option, not the default. ``"full"``: the free-run NRMSE alone (per-trajectory mean), the
+        simulation error the nonlinear-identification benchmarks score (``identify --csv``'s default).
 
     Attributes
     ----------
@@ -308,8 +309,8 @@ class SINDyCEstimator(BaseEstimator):
             raise IdentificationError(f"scale must be True, False or 'auto', got {self.scale!r}")
         if not (self.exclusion in ("auto", None) or isinstance(self.exclusion, Exclusion)):
             raise IdentificationError(f"exclusion must be 'auto', None or an Exclusion, got {self.exclusion!r}")
-        if self.selection not in ("window+full", "window"):
-            raise IdentificationError(f"selection must be 'window+full' or 'window', got {self.selection!r}")
+        if self.selection not in ("window+full", "window", "full"):
+            raise IdentificationError(f"selection must be 'window', 'window+full' or 'full', got {self.selection!r}")
         if self.derivative not in DERIVATIVES + ("auto",):
             raise IdentificationError(f"derivative must be one of {', '.join(DERIVATIVES)}, got {self.derivative!r}")
         if self.derivative in ("weak", "auto"):
@@ -592,7 +593,10 @@ class SINDyCEstimator(BaseEstimator):
 
         res = evaluate(sur, val_items, window_s=self.window_s, full=True, per_trajectory=False)
         res = res.get("mean", res["pooled"])
-        vals = [0.5 * (res["window"][n]["nrmse"] + res["full"][n]["nrmse"]) for n in res["window"]]
+        if self.selection == "full":
+            vals = [res["full"][n]["nrmse"] for n in res["full"]]
+        else:
+            vals = [0.5 * (res["window"][n]["nrmse"] + res["full"][n]["nrmse"]) for n in res["window"]]
         return float(np.mean(vals)) if np.all(np.isfinite(vals)) else float("inf")
 
     def _refit(self, groups, variables) -> None:
