@@ -19,7 +19,7 @@ from sindyc_ev.errors import SindycEvError
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The command modules, in the order ``--help`` lists them.
-COMMANDS = ("simulate", "identify_data", "identify", "plan", "mpc", "compare", "track", "campaign", "run",
+COMMANDS = ("simulate", "identify_data", "identify", "evaluate", "plan", "mpc", "compare", "track", "campaign", "run",
             "validate_epa", "config", "listing")
 
 

@@ -29,12 +29,57 @@ import numpy as np
 
 from sindyc_ev.errors import UsageError
 
-__all__ = ["free_run", "output_metrics", "free_run_metrics", "judge_free_run", "FREE_RUN_DEFINITION"]
+__all__ = ["free_run", "output_metrics", "free_run_metrics", "judge_free_run", "latent_states", "estimate_x0",
+           "FREE_RUN_DEFINITION"]
 
 FREE_RUN_DEFINITION = (
     "free run: one simulation per record from its first n_init samples under the measured inputs; "
     "per output over y[n_init:]: rmse in the output's unit, nrmse_pct = 100 rmse / (max - min of y), "
     "fit_pct = 100 (1 - ||y - yhat|| / ||y - mean(y)||), constant_rmse = rmse of the constant mean(y)")
+
+
+def latent_states(predictor) -> tuple[str, ...]:
+    """The states of ``predictor`` that were not measured when it was fitted (``info["latent_states"]``)."""
+    return tuple(getattr(predictor, "info", {}).get("latent_states", ()))
+
+
+def estimate_x0(predictor, traj, *, n_init: int) -> np.ndarray:
+    """The initial state (sample 0) of ``traj``: measured states as logged, latent ones fitted.
+
+    The latent initial states minimise the squared output error of the free run over the first
+    ``n_init`` samples only (nothing after them is looked at), plus a small pull towards the
+    latent state's typical value of the training data (``info["latent_x0_prior"]``), which decides
+    when the window carries too little information (a one-sample window).
+    """
+    from scipy.optimize import least_squares
+
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    names = list(predictor.state_names)
+    hidden = [names.index(n) for n in latent_states(predictor)]
+    x0 = np.array(traj.states[0], dtype=float, copy=True)
+    if not hidden:
+        return x0
+    shown = [i for i in range(len(names)) if i not in hidden]
+    info = predictor.info
+    prior = np.array([info.get("latent_x0_prior", {}).get(names[i], 0.0) for i in hidden], dtype=float)
+    spread = np.array([info.get("latent_scale", {}).get(names[i], 1.0) for i in hidden], dtype=float)
+    y = np.asarray(traj.states, dtype=float)[:n_init][:, shown]
+    y_scale = np.maximum(np.std(np.asarray(traj.states, dtype=float)[:, shown], axis=0), 1e-9)
+    step = stepper(predictor)
+    u = np.asarray(traj.inputs, dtype=float)[: max(n_init - 1, 0)]
+
+    def residual(z):
+        x = x0.copy()
+        x[hidden] = prior + spread * z
+        sim = rollout(step, x, u)[:, shown] if u.shape[0] else x[None, shown]
+        r = ((sim - y) / y_scale).ravel()
+        r = np.where(np.isfinite(r), r, 1e6)
+        return np.concatenate([r, 1e-2 * z])
+
+    z = least_squares(residual, np.zeros(len(hidden))).x
+    x0[hidden] = prior + spread * z
+    return x0
 
 
 def free_run(predictor, traj, *, n_init: int = 1, x0=None) -> np.ndarray:
@@ -47,7 +92,8 @@ def free_run(predictor, traj, *, n_init: int = 1, x0=None) -> np.ndarray:
         Its states are in the predictor's state order (its inputs are applied by ZOH).
     n_init : int, default=1
         The simulation starts from the state at sample ``n_init - 1`` (rows before it are the
-        measured ones: they are the initialisation window, not predictions).
+        measured ones: they are the initialisation window, not predictions). With latent
+        states it starts at sample 0 from :func:`estimate_x0`, fitted on the first ``n_init``.
     x0 : array-like, optional
         The state at sample ``n_init - 1`` (default: the measured one).
 
@@ -64,6 +110,8 @@ def free_run(predictor, traj, *, n_init: int = 1, x0=None) -> np.ndarray:
                          f"got {n_init}")
     k0 = int(n_init) - 1
     x = np.asarray(traj.states, dtype=float)
+    if latent_states(predictor) and x0 is None:  # latent states: from sample 0, fitted on the window
+        k0, x0 = 0, estimate_x0(predictor, traj, n_init=int(n_init))
     start = x[k0] if x0 is None else np.asarray(x0, dtype=float)
     out = np.array(x, dtype=float, copy=True)
     out[k0:] = rollout(stepper(predictor), start, np.asarray(traj.inputs, dtype=float)[k0:-1])
@@ -114,6 +162,7 @@ def free_run_metrics(predictor, trajectories, names, *, n_init: int = 1) -> dict
 
     ``names`` are the scored states (measured outputs). Returns ``{trajectory name: metrics}``.
     """
+    names = [n for n in names if n not in latent_states(predictor)]
     idx = [list(predictor.state_names).index(n) for n in names]
     units = [predictor.state_units[i] if getattr(predictor, "state_units", None) else "" for i in idx]
     out = {}

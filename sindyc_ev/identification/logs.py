@@ -349,8 +349,10 @@ def _found_source(header: _Header, target: str, system, claimed) -> _Source | No
     return header.source(cands[0][0], cands[0][1], tu) if cands else None
 
 
-def _match_columns(path: Path, names: list[str], system, columns: dict) -> tuple[dict, tuple]:
-    """``({signal: _Source}, derived states)`` for one file's header (see the module docstring)."""
+def _match_columns(path: Path, names: list[str], system, columns: dict,
+                   latent: bool = False) -> tuple[dict, tuple]:
+    """``({signal: _Source}, derived states)`` for one file's header (see the module docstring);
+    with ``latent``, a state without a column is latent (NaN in the trajectories), not an error."""
     header = _Header(path, names)
     sources = {target: _mapped_source(header, target, spec) for target, spec in columns.items()}
     claimed = {src.column.lower() for src in sources.values()}
@@ -361,7 +363,8 @@ def _match_columns(path: Path, names: list[str], system, columns: dict) -> tuple
                 sources[target] = src
                 claimed.add(src.column.lower())
     derived = _derivable(system, sources)
-    missing = [t for t in _targets(system) if t not in sources and t not in derived]
+    missing = [t for t in _targets(system) if t not in sources and t not in derived
+               and not (latent and t in system.state_names)]
     if missing:
         raise DataError(f"{path}: no column for {', '.join(_hint(t, system) for t in missing)} of the "
                         f"{system.name} system; columns present: {header.present()}; name them with "
@@ -432,11 +435,11 @@ def _numbers(path: Path, rows, lines, src: _Source) -> np.ndarray:
     return values
 
 
-def _load(path, system, columns: dict) -> _Log:
+def _load(path, system, columns: dict, latent: bool = False) -> _Log:
     """Read one log, map and convert its columns, check it (nothing about its sampling yet)."""
     path = Path(path)
     header, rows, lines = _read_rows(path)
-    sources, derived = _match_columns(path, header, system, columns)
+    sources, derived = _match_columns(path, header, system, columns, latent)
     if len(rows) < MIN_SAMPLES:
         raise DataError(f"{path}: {len(rows)} sample(s); a log needs at least {MIN_SAMPLES}")
     values = {}
@@ -562,6 +565,8 @@ def _piece(log: _Log, system, idx, dt: float, resample: bool):
         rate = system.kinematics[state]
         raw[state] = cumulative_trapezoid(raw[rate], t, initial=0.0)
         derived[state] = f"integrated from {rate} with the trapezoid rule, starting at 0"
+    for state in system.state_names:  # latent: no column (only when the caller allows it)
+        raw.setdefault(state, np.full(t.size, np.nan))
     if resample:
         held = np.clip(np.searchsorted(t, grid + 1e-9 * dt, side="right") - 1, 0, t.size - 1)
         x = np.column_stack([np.interp(grid, t, raw[s]) for s in system.state_names])
@@ -584,7 +589,7 @@ def _system(system):
 
 
 def read_log(path, system, columns=None, dt_s: float | None = None, resample: bool = False,
-             max_gap_s: float | None = None) -> list[Trajectory]:
+             max_gap_s: float | None = None, latent: bool = False) -> list[Trajectory]:
     """Read one CSV log of ``system`` as trajectories (one, or one per piece between gaps).
 
     Parameters
@@ -601,18 +606,27 @@ def read_log(path, system, columns=None, dt_s: float | None = None, resample: bo
         Resample a non-uniform log onto a uniform grid (states linear, inputs held), cut at gaps.
     max_gap_s : float, optional
         With ``resample``: steps longer than this cut the log; default ``MAX_GAP_STEPS · dt_s``.
+    latent : bool, default=False
+        A state without a column is latent (unmeasured: NaN in the trajectory, named in the
+        metadata's ``latent``) instead of an error.
 
     Returns
     -------
     list of Trajectory
         Metadata: ``source``, ``columns`` (where each signal came from), ``derived``, ``rows``,
-        ``t_range_s``, ``piece``, ``pieces``, ``resampled``.
+        ``t_range_s``, ``piece``, ``pieces``, ``resampled``, ``latent``.
     """
     system = _system(system)
-    log = _load(path, system, parse_columns(columns, system))
+    log = _load(path, system, parse_columns(columns, system), bool(latent))
     dt = _check_step(dt_s, "dt_s (--dt)") or float(np.median(np.diff(log.time_s)))
     named, _ = _segments(log, system, dt, bool(resample), _check_step(max_gap_s, "max_gap_s (--max-gap)"))
-    return [tr for _, tr in named]
+    hidden = latent_of(log, system)
+    return [tr.replace(metadata=dict(tr.metadata, latent=hidden)) for _, tr in named]
+
+
+def latent_of(log: _Log, system) -> list[str]:
+    """The states of ``system`` a read log has no column for (and cannot derive)."""
+    return [s for s in system.state_names if s not in log.sources and s not in log.derived]
 
 
 # -- datasets ------------------------------------------------------------------------------
