@@ -742,9 +742,13 @@ class System(BaseSystem):
     states, inputs : list of (str, str)
         ``(name, unit)`` of each state and input, in the order ``rhs`` indexes them.
         Names carry their unit (``v_mps``, ``f_n``) and become CSV columns.
-    rhs : callable ``rhs(x, u, p) -> list``
+    rhs : callable ``rhs(x, u, p) -> list`` or None
         ``x[i]``, ``u[j]`` by position; numpy rows (vectorised over samples) or CasADi
-        symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.smath`.
+        symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.smath`. ``None``: a
+        *data-only* system (names, units, bounds, known physics of a measured plant whose
+        equations are unknown); :attr:`has_model` is False and evaluating it raises
+        :class:`~sindyc_ev.errors.SystemDefinitionError`, so nothing that needs a true model
+        (the Jacobian baseline, a noise floor) is run on it.
     params : dict or object, optional
         Parameters, passed unchanged to ``rhs`` (``p["k"]``).
     input_bounds, state_bounds : dict name -> (lower, upper), optional
@@ -782,8 +786,9 @@ class System(BaseSystem):
                  x0=None, *, outputs=None, output_fn=None, kinematics=None, ignorable=(),
                  enforced_bounds=None, scales=None, roles=None, fit_hints=None, default_library="poly2",
                  substeps=10, column_order=None, description=""):
-        if not callable(rhs):
-            raise SystemDefinitionError(f"{name!r}: rhs must be a function rhs(x, u, p) -> list, got {rhs!r}")
+        if rhs is not None and not callable(rhs):
+            raise SystemDefinitionError(f"{name!r}: rhs must be a function rhs(x, u, p) -> list (or None for a "
+                                        f"data-only system), got {rhs!r}")
         if params is not None and not isinstance(params, Mapping) and not hasattr(params, "to_dict"):
             raise SystemDefinitionError(f"{name!r}: params must be a dict name -> value, got {params!r}")
         if (outputs is None) != (output_fn is None):
@@ -798,14 +803,29 @@ class System(BaseSystem):
                             column_order=column_order, description=description)
         self._check_numeric()
 
+    @property
+    def has_model(self) -> bool:
+        """False for a data-only system (``rhs=None``): it has no equations to evaluate."""
+        return self._rhs is not None
+
+    def _no_model(self):
+        raise SystemDefinitionError(f"{self.name!r} is a data-only system (rhs=None): it has no equations; "
+                                    "only its names, units, bounds and known physics can be used")
+
     def _numeric(self, xs, us):
+        if self._rhs is None:
+            self._no_model()
         return self._rhs(xs, us, self.params)
 
     def _symbolic(self, x, u):
+        if self._rhs is None:
+            self._no_model()
         return self._rhs(x, u, self.params)
 
     def _check_numeric(self) -> None:
         """Evaluate the right-hand side once at x0 (an error now beats one deep in a solver)."""
+        if self._rhs is None:
+            return
         u = self.nominal_input()
         try:
             with np.errstate(all="ignore"):

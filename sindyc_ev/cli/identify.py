@@ -43,7 +43,8 @@ _SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n
                     ("duration", "--duration"))
 #: Options that only describe how logs are read: refused without --csv.
 _LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--columns"),
-             ("resample", "--resample"), ("max_gap", "--max-gap"), ("refit_all", "--refit-all"))
+             ("resample", "--resample"), ("max_gap", "--max-gap"), ("refit_all", "--refit-all"),
+             ("init_window", "--init-window"))
 
 
 def register(sub) -> None:
@@ -103,14 +104,22 @@ def register(sub) -> None:
     p.add_argument("--window", type=float, default=None,
                    help="rollout window of the window NRMSE, in s (default 20 s; with --csv "
                         f"{LOG_WINDOW_SAMPLES} samples of the log's step, shortened to fit the held-out records)")
+    p.add_argument("--fit", choices=("one-step", "simulation"), default=None,
+                   help="one-step: regress measured rates (pysindy); simulation: fit the coefficients and the "
+                        "latent initial states on the free-run output error (CasADi + IPOPT, multiple "
+                        "shooting), the default when a state has no log column (it is latent)")
+    logs.add_argument("--init-window", type=int, default=None, metavar="N",
+                      help="samples that start the free run of a held-out record (latent states are fitted on "
+                           "them; default 1, 5 with latent states)")
     logs.add_argument("--refit-all", action=argparse.BooleanOptionalAction, default=None,
                       help="after selection, refit the chosen model on the whole training record (training "
                            "and validation blocks; default: on when --test is given)")
-    p.add_argument("--max-validation-nrmse", type=_percent, default=DEFAULT_MAX_VALIDATION_NRMSE_PCT,
-                   metavar="PCT",
+    p.add_argument("--max-validation-nrmse", type=_percent, default=None, metavar="PCT",
                    help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
                         f"--window windows exceeds PCT %% (default {DEFAULT_MAX_VALIDATION_NRMSE_PCT:g}; "
-                        "'inf' disables the check)")
+                        "'inf' disables the check); with --csv, when given, the free-run NRMSE of each "
+                        "validation record too (a free run that diverges or is no better than the record's "
+                        "mean always fails)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -240,7 +249,8 @@ def _log_dataset(args):
     system = system_of(args)
     ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
                            columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
-                           max_gap_s=args.max_gap)
+                           max_gap_s=args.max_gap, latent=args.fit != "one-step")
+    _check_latent(ds, args)
     log_defaults(args, ds)
     check_windows(ds, args.window)
     for note in ds.metadata["notes"]:
@@ -248,6 +258,29 @@ def _log_dataset(args):
     for warning in ds.metadata["warnings"]:
         print(f"sindyc-ev identify: warning: {warning}", file=sys.stderr, flush=True)
     return ds
+
+
+def _check_latent(ds, args) -> None:
+    """A latent state is latent in every log, and needs ``--fit simulation``; sets the ``--fit`` default."""
+    from sindyc_ev.errors import DataError, UsageError
+    import numpy as np
+
+    latent = ds.metadata.get("latent", [])
+    for name in latent:
+        i = list(ds.system.state_names).index(name)
+        logged = [n for role in ("train", "validation", "test") for n, tr in getattr(ds, role)
+                  if not np.all(np.isnan(tr.states[:, i]))]
+        if logged:
+            raise DataError(f"{name} has a column in {', '.join(logged[:3])} but not in the other logs; a state is "
+                            "logged in every log or in none (then it is latent)")
+    if latent and args.fit == "one-step":
+        raise UsageError(f"{', '.join(latent)} has no log column (latent); --fit one-step needs every state "
+                         "logged: use --fit simulation")
+    if args.fit is None:
+        args.fit = "simulation" if latent else "one-step"
+    if latent:
+        print_line(f"identify: {', '.join(latent)} not in the logs: latent state(s), fitted with the model "
+                   "(--fit simulation)")
 
 
 def log_defaults(args, ds) -> None:
@@ -296,6 +329,63 @@ def _free_run(sur, ds, roles=("validation", "test")) -> dict:
     return out
 
 
+def _run_simulation(args, ds, t0: float) -> int:
+    """``--fit simulation``: sweep, choose and judge on the validation free run, refit, write."""
+    from dataclasses import replace
+
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
+    from sindyc_ev.identification.export import save_surrogate
+    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
+    from sindyc_ev.io import run_folder, write_json
+    from sindyc_ev.plots.identification import plot_pareto
+
+    n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
+    est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
+    reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
+    if reason is not None:
+        return _refuse(args, f"the selected model fails on the validation records: {reason}. Use another "
+                             "library or richer data (a diverging model or one worse than a constant is never "
+                             "written)")
+    if args.refit_all:
+        whole = replace(ds, train=_rejoin(ds))
+        selected = est
+        est = SimulationErrorSINDyC(**est.get_params()).fit(whole.trajectories("train"), system=ds.system,
+                                                           init=est)
+        est.sweep_, est.threshold_ = selected.sweep_, selected.threshold_
+        report["refit_all"] = {"threshold": report["threshold"], "train": [n for n, _ in whole.train],
+                               "note": "refitted on the training and validation records at the chosen threshold"}
+        report["conditioning"] = est.conditioning_
+    sur = est.surrogate_
+    sur.info["n_init"] = n_init
+    names = list(est.output_names_)
+    report["free_run"] = {"test": free_run_metrics(sur, ds.test, names, n_init=n_init),
+                          "n_init": n_init, "definition": FREE_RUN_DEFINITION}
+    report["equations"] = sur.equations()
+    report["dataset"] = ds.metadata
+    with run_folder(args.out, force=args.force) as tmp:
+        save_surrogate(sur, tmp / "surrogate.json")
+        record_params(tmp, ds.system)
+        write_json(tmp / "validation.json", report)
+        plot_pareto(est.sweep_, tmp / "pareto.png", selected=report["threshold"],
+                    title=f"{ds.model_name}, {args.library}, simulation error")
+    print_line(f"identify: {sur.name}, simulation error, threshold {report['threshold']:g}, "
+               f"{int((sur.coef != 0).sum())} terms, fit {est.fit_time_s_:.1f} s, latent "
+               f"{', '.join(est.latent_state_names_) or 'none'}{_free_run_summary(report)}")
+    for eq in report["equations"]:
+        print_line(f"  {eq}")
+    diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
+    if diverged:
+        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
+    print_line(f"wrote {args.out}/surrogate.json, validation.json and pareto.png in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _free_run_max(args) -> float:
+    """The bound on the free-run NRMSE of validation records: ``--max-validation-nrmse`` when given."""
+    return float("inf") if args.max_validation_nrmse is None else args.max_validation_nrmse
+
+
 def _refuse(args, reason: str) -> int:
     print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
           + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
@@ -323,20 +413,27 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data, system=system)
     else:
         ds = dataset_of(args)
+    if args.fit == "simulation":
+        if args.csv is None:
+            from sindyc_ev.errors import UsageError
+
+            raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
+        return _run_simulation(args, ds, t0)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
     fit_kw = dict(library=args.library, kind=args.kind, inputs_linear=args.inputs_linear, window_s=args.window,
                   weak_window_s=args.weak_window, selection=args.selection, ensemble=args.ensemble)
     est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
-    reason = check_validation(report, args.max_validation_nrmse)
+    window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
+    reason = check_validation(report, window_max)
     if reason is not None:  # a result judged bad: exit 1, nothing written
         return _refuse(args, reason)
     if args.csv is not None:
         from sindyc_ev.identification.evaluation import judge_free_run
 
         free = _free_run(sur, ds)
-        reason = judge_free_run(free["validation"], args.max_validation_nrmse)
+        reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
             return _refuse(args, f"the selected model fails on the validation records: {reason}. Use "
                                  "another library, richer data or --fit options; pass --max-validation-nrmse "

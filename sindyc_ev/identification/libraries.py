@@ -47,6 +47,9 @@ LIBRARIES.add("poly2", description="polynomial of degree 2, cross terms such as 
 LIBRARIES.add("poly3", description="polynomial of degree 3", degree=3, products=False)
 LIBRARIES.add("physics", description="degree 2 plus the product features the system declares "
                                      "(EV: powers of F·v, Joule heat)", degree=2, products=True)
+LIBRARIES.add("linear+features", description="affine in states and inputs plus the product features the system "
+                                             "declares (a small physics library, e.g. the tanks' sqrt(h))",
+              degree=1, products=True)
 LIBRARIES.add("physics-convection", description="physics plus the system's optional convection features "
                                                 "(thermal EV: h(v) = (v² + w²)^(0.89/2), h(v)·T)",
               degree=2, products=True, optional="convection")

@@ -714,7 +714,8 @@ def _thesis_params_warning(system) -> str | None:
 
 
 def dataset_from_logs(train, system, validation=None, test=None, *, columns=None, dt_s: float | None = None,
-                      resample: bool = False, max_gap_s: float | None = None) -> IdentificationDataset:
+                      resample: bool = False, max_gap_s: float | None = None,
+                      latent: bool = False) -> IdentificationDataset:
     """Train / validation / test data from CSV logs; every file is read and checked before returning.
 
     Parameters
@@ -726,8 +727,8 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
         controllers use them).
     validation, test : path-like or list of path-like, optional
         Held-out logs; default: carved from ``train`` (see the module docstring).
-    columns, resample, max_gap_s
-        As :func:`read_log`, for every file.
+    columns, resample, max_gap_s, latent
+        As :func:`read_log`, for every file (``metadata["latent"]``: the states no log has).
     dt_s : float, optional
         Common sample step; default the logs' step (their median step with ``resample``).
 
@@ -745,7 +746,7 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
         raise UsageError("no training log given (--csv FILE ...)")
     dt = _check_step(dt_s, "dt_s (--dt)")
     gap = _check_step(max_gap_s, "max_gap_s (--max-gap)")
-    logs = {role: [_load(p, system, columns) for p in paths] for role, paths in files.items()}
+    logs = {role: [_load(p, system, columns, bool(latent)) for p in paths] for role, paths in files.items()}
     dt = _common_step([lg for lgs in logs.values() for lg in lgs], dt, bool(resample))
     taken: set = set()
     sets, sampling = {}, []
@@ -769,6 +770,8 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
     warning = _thesis_params_warning(system)
     meta = {"source": "logs", "model": system.name, "files": {r: [str(p) for p in ps] for r, ps in files.items()},
             "dt_s": dt, "resample": bool(resample), "sampling": sampling, "split": split,
+            "latent": sorted({s for lgs in logs.values() for lg in lgs for s in latent_of(lg, system)},
+                             key=list(system.state_names).index),
             "trajectories": {"train": [n for n, _ in train_set],
                              **{r: [n for n, _ in sets[r]] for r in ("validation", "test")}}, "notes": notes,
             "warnings": [warning] if warning else []}

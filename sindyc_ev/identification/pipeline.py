@@ -6,6 +6,7 @@ from dataclasses import asdict
 
 import numpy as np
 
+from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification.baselines import DMDcBaseline, JacobianBaseline
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.estimator import SINDyCEstimator
@@ -52,6 +53,8 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
     predictors = {"sindyc": est.surrogate_}
     baselines = {}
     try:
+        if not getattr(model, "has_model", True):
+            raise IdentificationError(f"{model.name} is a data-only system: there is no true model to linearise")
         jac = JacobianBaseline(model, dt_s=dataset.dt_s)
         predictors["jacobian"] = jac
         what = "true model linearised (CasADi AD) at " + (

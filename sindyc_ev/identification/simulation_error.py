@@ -1,0 +1,536 @@
+"""Simulation-error SINDyC: sparse coefficients and latent states fitted on the free-run output error.
+
+A one-step SINDyC fit regresses measured rates on measured states; it needs every state
+logged and it minimises an error (one step ahead) that is not the one a simulation makes.
+:class:`SimulationErrorSINDyC` fits the same kind of model — a sparse polynomial right-hand
+side in scaled coordinates, the same :class:`~.surrogate.Surrogate` the controllers use — by
+minimising the output error of its *simulation* over the records, so states without a log
+column (latent) are simply part of the state:
+
+1. **First latent estimate** (:func:`first_latent_estimate`): the rate of a logged position
+   (``system.kinematics``) by a Savitzky–Golay derivative; any other latent state as the
+   input passed through a first-order lag whose time constant is that of a linear ARX fit of
+   the output (the upstream part of a cascade), scaled onto the output's range. The caller may
+   give its own (a physics guess).
+2. **One-step initialisation**: :class:`~.estimator.SINDyCEstimator` on the records completed
+   with that estimate (least squares, threshold 0): it fixes the library, the scaling and the
+   starting coefficients.
+3. **Multiple shooting** (CasADi + IPOPT, exact derivatives of the surrogate's right-hand side):
+   each record is cut into segments of ``shooting_samples``; the unknowns are the active
+   coefficients and the state at each segment start (the first one is the record's initial
+   state, latent part included); continuity between segments is an equality constraint, the
+   objective the mean squared output error (each output divided by its spread) plus a small
+   ridge on the coefficients, which also pins the scale of a latent state (only its effect on the
+   outputs is observed).
+4. **Sparsity in the loop**: coefficients below ``threshold`` (scaled coordinates, as STLSQ's)
+   are set to zero and the problem is solved again on the remaining ones, until the support
+   stops changing.
+
+The conditioning of the estimate is reported (``conditioning_``): the condition number of the
+output-error Jacobian with respect to the active coefficients and the latent initial states of
+the single-shooting simulation, columns normalised.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from sklearn.base import BaseEstimator
+
+from sindyc_ev.errors import IdentificationError
+
+__all__ = ["SimulationErrorSINDyC", "first_latent_estimate", "latent_columns", "identify_simulation",
+           "DEFAULT_SIM_THRESHOLDS"]
+
+#: Thresholds of the simulation-error sweep (scaled coordinates), each fit warm-started from the last.
+DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1, 0.3)
+
+
+def latent_columns(trajectories, state_names) -> list[int]:
+    """Indices of the states that are NaN throughout every record (not measured)."""
+    x = np.vstack([np.asarray(tr.states, float) for tr in trajectories])
+    return [i for i in range(len(state_names)) if np.all(np.isnan(x[:, i]))]
+
+
+def _arx_time_constant(y: np.ndarray, u: np.ndarray, dt_s: float) -> float:
+    """Time constant of the least-squares first-order ARX ``y[k+1] = a y[k] + b·u[k] + c``."""
+    a_mat = np.column_stack([y[:-1], u[:-1], np.ones(y.size - 1)])
+    a = float(np.linalg.lstsq(a_mat, y[1:], rcond=None)[0][0])
+    if not 0.0 < a < 1.0:
+        return 10.0 * dt_s
+    return -dt_s / math.log(a)
+
+
+def _lowpass(u: np.ndarray, tau_s: float, dt_s: float) -> np.ndarray:
+    a = math.exp(-dt_s / tau_s)
+    out = np.empty_like(u)
+    out[0] = u[0]
+    for k in range(1, u.size):
+        out[k] = a * out[k - 1] + (1 - a) * u[k - 1]
+    return out
+
+
+def first_latent_estimate(trajectories, system, latent, dt_s: float) -> list[np.ndarray]:
+    """The records' states with each latent column filled by a first estimate (module docstring)."""
+    from scipy.signal import savgol_filter
+
+    names = list(system.state_names)
+    measured = [i for i in range(len(names)) if i not in latent]
+    rate_of = {names.index(r): names.index(p) for p, r in system.kinematics.items()}
+    out = []
+    for tr in trajectories:
+        x = np.array(tr.states, dtype=float, copy=True)
+        u = np.asarray(tr.inputs, float)
+        y = x[:, measured[0]]
+        tau = _arx_time_constant(y, u[:, 0], dt_s)
+        for i in latent:
+            if i in rate_of and rate_of[i] in measured:
+                n = x.shape[0]
+                win = max(5, min(2 * (n // 40) + 1, 51))
+                x[:, i] = savgol_filter(x[:, rate_of[i]], win, 2, deriv=1, delta=dt_s)
+            else:
+                z = _lowpass(u[:, 0], 0.5 * tau, dt_s)
+                span = np.ptp(z) or 1.0
+                x[:, i] = y.min() + (z - z.min()) / span * (np.ptp(y) or 1.0)
+        out.append(x)
+    return out
+
+
+class SimulationErrorSINDyC(BaseEstimator):
+    """SINDyC fitted on the free-run output error, latent states included (module docstring).
+
+    Parameters
+    ----------
+    library : str, default="poly2"
+        A name of :data:`~.libraries.LIBRARIES` with a closed form (polynomials).
+    threshold : float, default=0.0
+        Coefficients below it (scaled coordinates) are removed inside the loop.
+    dt_s : float, default=1.0
+    shooting_samples : int, default=1
+        Samples per multiple-shooting segment (1: every sample's state is a variable, the most
+        robust start far from the solution, and the fastest to build with CasADi's ``map``).
+    ridge : float, default=1e-6
+        Weight of the squared coefficients in the objective.
+    max_iter : int, default=300
+        IPOPT iterations per solve.
+    max_rounds : int, default=6
+        Solves of the thresholding loop.
+    substeps : int, default=2
+        RK4 sub-steps per sample.
+    inputs_linear : bool, default=False
+    node_margin : float, default=0.5
+        Segment-start states are kept within the data's range widened by this share of it.
+
+    Attributes
+    ----------
+    surrogate_ : Surrogate
+        ``info["latent_states"]``, ``info["latent_x0_prior"]`` (the latent states' mean over the
+        fitted simulations), ``info["latent_scale"]``, ``info["fit"] = "simulation error"``.
+    coef_ : ndarray
+    latent_state_names_, output_names_ : tuple of str
+    x0_ : list of ndarray
+        Fitted initial state of each training record.
+    objective_ : float
+    conditioning_ : dict
+    init_surrogate_ : Surrogate
+        The one-step fit on the first latent estimate.
+    fit_time_s_ : float
+    """
+
+    def __init__(self, library="poly2", threshold=0.0, dt_s=1.0, shooting_samples=1, ridge=1e-6, max_iter=300,
+                 max_rounds=6, substeps=2, inputs_linear=False, node_margin=0.5):
+        self.library = library
+        self.threshold = threshold
+        self.dt_s = dt_s
+        self.shooting_samples = shooting_samples
+        self.ridge = ridge
+        self.max_iter = max_iter
+        self.max_rounds = max_rounds
+        self.substeps = substeps
+        self.inputs_linear = inputs_linear
+        self.node_margin = node_margin
+
+    def _check_params(self) -> None:
+        if not (isinstance(self.shooting_samples, int) and self.shooting_samples >= 1):
+            raise IdentificationError(f"shooting_samples must be an integer >= 1, got {self.shooting_samples!r}")
+        for name in ("threshold", "ridge", "node_margin"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise IdentificationError(f"{name} must be a finite number >= 0, got {v!r}")
+
+    # -- fit ----------------------------------------------------------------------------------
+    def fit(self, x, *, system, latent_estimate=None, init=None):
+        """Fit on records ``x`` (list of Trajectory; latent columns NaN) of ``system``.
+
+        Parameters
+        ----------
+        x : list of Trajectory
+        system : BaseSystem
+            Names, units, bounds and known physics (a data-only system will do).
+        latent_estimate : list of ndarray, optional
+            The records' full states with a first latent estimate (default:
+            :func:`first_latent_estimate`).
+        init : SimulationErrorSINDyC, optional
+            A fitted estimator whose surrogate starts this fit (a sweep over thresholds warm-starts
+            each fit from the previous one); its states start the nodes when the records are its
+            own, else its simulation of ``x`` from its first fitted initial state.
+
+        Returns
+        -------
+        self
+        """
+        from sindyc_ev.identification.estimator import SINDyCEstimator
+
+        t0 = time.perf_counter()
+        self._check_params()
+        trajs = list(x)
+        names = list(system.state_names)
+        latent = latent_columns(trajs, names)
+        self.latent_state_names_ = tuple(names[i] for i in latent)
+        self.output_names_ = tuple(n for i, n in enumerate(names) if i not in latent)
+        problem = None
+        if init is not None:
+            sur0 = init.init_surrogate_
+            same = len(init.states_) == len(trajs) and all(a.shape[0] == t.time_s.size
+                                                           for a, t in zip(init.states_, trajs))
+            states = init.states_ if same else init.simulate_records(trajs)
+            if same and init.shooting_samples == self.shooting_samples:
+                problem = init._problem  # the same records and scaling: only the threshold differs
+        else:
+            states = latent_estimate if latent_estimate is not None else first_latent_estimate(
+                trajs, system, latent, self.dt_s)
+            if latent and self.library != "linear":  # a linear output-error model refines the first estimate
+                lin = SimulationErrorSINDyC(**dict(self.get_params(), library="linear", threshold=0.0))
+                states = lin.fit(trajs, system=system, latent_estimate=states).states_
+                self.linear_init_ = lin
+            filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
+            one = SINDyCEstimator(library=self.library, thresholds=(0.0,), dt_s=self.dt_s, substeps=self.substeps,
+                                  inputs_linear=self.inputs_linear, exclusion=None)
+            one.fit(filled, validation=filled, system=system)
+            sur0 = one.surrogate_
+        self.init_surrogate_ = sur0
+        start = None if init is None else init.coef_
+        coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
+        self.coef_, self.objective_, self._last_nodes = coef, obj, nodes
+        self.surrogate_ = self._with_coef(sur0, coef, latent, trajs, nodes)
+        self.states_ = self._simulate_all(self.surrogate_, trajs)
+        self.x0_ = [s[0] for s in self.states_]
+        self._set_latent_info(latent)
+        self.conditioning_ = self._conditioning(self.surrogate_, trajs, latent)
+        self.fit_time_s_ = time.perf_counter() - t0
+        self.surrogate_.info.update(conditioning=self.conditioning_, fit_time_s=self.fit_time_s_,
+                                    objective=self.objective_)
+        return self
+
+    def _solve_loop(self, sur0, trajs, states, latent, problem=None, start=None):
+        """IPOPT solves with coefficients below ``threshold`` fixed at zero, until the support is stable.
+
+        The problem is built once (:meth:`_build`); a removed coefficient is a variable with both
+        bounds at 0, so each round only changes bounds and warm-starts from the last solution.
+        """
+        if problem is None:
+            problem = self._build(sur0, trajs, states, latent)
+        self._problem = problem
+        mask = np.ones_like(sur0.coef, dtype=bool)
+        w = problem["w0"].copy()
+        if start is not None:  # warm start: the coefficients, their support and the states of a previous fit
+            w[:mask.size] = np.asarray(start, float).ravel()
+            mask = np.asarray(start) != 0
+            w[mask.size:] = self._node_vector(problem, states)
+        for _ in range(int(self.max_rounds)):
+            w, obj = self._run(problem, w, mask)
+            coef = w[:mask.size].reshape(mask.shape)
+            new_mask = mask & ~(np.abs(coef) < self.threshold)
+            for r in np.flatnonzero(~new_mask.any(axis=1)):  # an empty equation keeps its largest term
+                new_mask[r, int(np.argmax(np.abs(coef[r]) * mask[r]))] = True
+            if np.array_equal(new_mask, mask):
+                break
+            mask = new_mask
+            w = w.copy()
+            w[:mask.size][~mask.ravel()] = 0.0
+        coef = np.where(mask, w[:mask.size].reshape(mask.shape), 0.0)
+        return coef, self._nodes(problem, w), obj
+
+    def _step_function(self, sur, mask=None):
+        """CasADi ``F(x, u, xi) -> x_next`` (``substeps`` RK4 steps), ``xi`` the coefficients row by row."""
+        import casadi as ca
+
+        from sindyc_ev.identification.baselines import full_state_symbolic
+
+        shape = sur.coef.shape
+        n, m = len(sur.state_names), len(sur.input_names)
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+        xi = ca.SX.sym("xi", shape[0] * shape[1])
+        coef = ca.reshape(xi, shape[1], shape[0]).T  # row-major, as numpy's ravel
+
+        def f(xx):
+            xs = ca.vertcat(*[xx[int(i)] for i in sur._is])
+            q = ca.vertcat((xs - sur.x_center) / sur.x_scale, u / sur.u_scale)
+            learned = ca.mtimes(coef, sur.features_spec.casadi(q)) * ca.DM(sur.y_scale)
+            return full_state_symbolic(xx, learned, sur._il, sur._kin, "continuous", sur.dt_s)
+
+        h = self.dt_s / int(self.substeps)
+        xn = x
+        for _ in range(int(self.substeps)):
+            k1 = f(xn)
+            k2 = f(xn + 0.5 * h * k1)
+            k3 = f(xn + 0.5 * h * k2)
+            k4 = f(xn + h * k3)
+            xn = xn + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("F", [x, u, xi], [xn])
+
+    def _segments(self, n: int) -> list[tuple[int, int]]:
+        m = int(self.shooting_samples)
+        return [(a, min(a + m, n - 1)) for a in range(0, n - 1, m)]
+
+    def _build(self, sur, trajs, states, latent) -> dict:
+        """The multiple-shooting NLP (module docstring) as an IPOPT solver, its bounds and start."""
+        import casadi as ca
+
+        n = len(sur.state_names)
+        meas = [i for i in range(n) if i not in latent]
+        F = self._step_function(sur)
+        n_xi = sur.coef.size
+        xi = ca.MX.sym("xi", n_xi)
+        allx = np.vstack(states)
+        lo, hi = np.nanmin(allx, axis=0), np.nanmax(allx, axis=0)
+        span = np.maximum(hi - lo, 1e-6)
+        lo_b, hi_b = lo - self.node_margin * span, hi + self.node_margin * span
+        y_all = np.vstack([np.asarray(tr.states, float)[:, meas] for tr in trajs])
+        y_sd = np.maximum(np.std(y_all, axis=0), 1e-9)
+        w, w0, lbw, ubw = [xi], list(np.asarray(sur.coef, float).ravel()), [], []
+        obj, cont, counts = 0, [], []
+        m_len = int(self.shooting_samples)
+        for r, tr in enumerate(trajs):
+            y = np.asarray(tr.states, float)[:, meas]
+            u = np.asarray(tr.inputs, float)
+            n_s = y.shape[0]
+            k_full, rest = divmod(n_s - 1, m_len)
+            n_seg = k_full + (1 if rest else 0)
+            counts.append(n_seg)
+            s = ca.MX.sym(f"s{r}", n, n_seg)  # segment-start states, one column per segment
+            w.append(ca.vec(s))
+            starts = np.arange(n_seg) * m_len
+            guess = np.asarray(states[r], float)[starts]
+            guess = np.where(np.isfinite(guess), guess, 0.5 * (lo + hi))
+            w0 += list(guess.ravel())  # column-major vec of (n, n_seg) = row by row of guess
+            lbw += list(np.tile(lo_b, n_seg))
+            ubw += list(np.tile(hi_b, n_seg))
+            ends, pred = [], []
+            if k_full:
+                fm = F.mapaccum("seg", m_len).map(k_full)
+                xs = fm(s[:, :k_full], u[:k_full * m_len].T, ca.repmat(xi, 1, k_full * m_len))
+                pred.append(xs)
+                ends.append(xs[:, m_len - 1::m_len])
+            if rest:
+                xs = F.mapaccum("rest", rest)(s[:, -1], u[k_full * m_len:k_full * m_len + rest].T,
+                                             ca.repmat(xi, 1, rest))
+                pred.append(xs)
+                ends.append(xs[:, -1])
+            xs = ca.horzcat(*pred)  # states at samples 1 .. n_s - 1
+            err = ca.horzcat((s[meas, 0] - y[0]) / y_sd, (xs[meas, :] - y[1:].T) / ca.repmat(ca.DM(y_sd), 1, n_s - 1))
+            obj = obj + ca.sumsqr(err)
+            if n_seg > 1:
+                cont.append(ca.vec(ca.horzcat(*ends)[:, :n_seg - 1] - s[:, 1:]))
+        f = obj / y_all.shape[0] + self.ridge * ca.sumsqr(xi)
+        g = ca.vertcat(*cont) if cont else ca.MX(0, 1)
+        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": int(self.max_iter),
+                "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.sb": "yes"}
+        solver = ca.nlpsol("sim_error", "ipopt", {"x": ca.vertcat(*w), "f": f, "g": g}, opts)
+        return {"solver": solver, "w0": np.asarray(w0, float), "lbw": np.asarray(lbw, float),
+                "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts}
+
+    def _run(self, problem, w0, mask):
+        inf = np.full(problem["n_xi"], np.inf)
+        free = mask.ravel()
+        lbx = np.concatenate([np.where(free, -inf, 0.0), problem["lbw"]])
+        ubx = np.concatenate([np.where(free, inf, 0.0), problem["ubw"]])
+        x0 = np.clip(w0, lbx, ubx)
+        zeros = np.zeros(problem["n_g"])
+        sol = problem["solver"](x0=x0, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
+        self.solver_status_ = problem["solver"].stats().get("return_status", "")
+        return np.asarray(sol["x"], float).ravel(), float(sol["f"])
+
+    def _node_vector(self, problem, states):
+        """The node variables (segment starts, column by column) of full-state trajectories ``states``."""
+        m_len, out = int(self.shooting_samples), []
+        for count, x in zip(problem["counts"], states):
+            out.append(np.asarray(x, float)[np.arange(count) * m_len].ravel())
+        v = np.concatenate(out)
+        return np.where(np.isfinite(v), v, problem["w0"][problem["n_xi"]:])
+
+    def _nodes(self, problem, w):
+        n, pos, out = problem["n"], problem["n_xi"], []
+        for count in problem["counts"]:
+            out.append([w[pos + j * n: pos + (j + 1) * n] for j in range(count)])
+            pos += count * n
+        return out
+
+    # -- results ------------------------------------------------------------------------------
+    def _with_coef(self, sur0, coef, latent, trajs, nodes):
+        from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+        data = surrogate_to_dict(sur0)
+        data["coefficients"] = np.asarray(coef, float).tolist()
+        info = dict(data.get("info") or {})
+        info.update({"fit": "simulation error (multiple shooting, CasADi + IPOPT)", "threshold": self.threshold,
+                     "latent_states": [sur0.state_names[i] for i in latent],
+                     "shooting_samples": int(self.shooting_samples), "ridge": self.ridge,
+                     "ipopt_status": getattr(self, "solver_status_", "")})
+        data["info"] = info
+        data["training_envelope"] = None
+        return surrogate_from_dict(data, "simulation-error fit")
+
+    def _simulate_all(self, sur, trajs):
+        from sindyc_ev.identification.rollout import rollout, stepper
+
+        step = stepper(sur, self.dt_s, self.substeps)
+        out = []
+        for r, tr in enumerate(trajs):
+            x0 = self._x0_of(r, tr)
+            out.append(rollout(step, x0, np.asarray(tr.inputs, float)[:-1]))
+        return out
+
+    def simulate_records(self, trajectories) -> list[np.ndarray]:
+        """Free runs of the fitted model over ``trajectories``, each from the first fitted initial state
+        with its measured part replaced by the record's first sample."""
+        from sindyc_ev.identification.rollout import rollout, stepper
+
+        step = stepper(self.surrogate_, self.dt_s, self.substeps)
+        out = []
+        for tr in trajectories:
+            x0 = np.array(self.x0_[0], dtype=float, copy=True)
+            first = np.asarray(tr.states[0], float)
+            x0[np.isfinite(first)] = first[np.isfinite(first)]
+            out.append(rollout(step, x0, np.asarray(tr.inputs, float)[:-1]))
+        return out
+
+    def _x0_of(self, r, tr):
+        x0 = np.array(tr.states[0], dtype=float, copy=True)
+        nodes = getattr(self, "_last_nodes", None)
+        return x0 if nodes is None else nodes[r][0]
+
+    def _set_latent_info(self, latent):
+        names = self.surrogate_.state_names
+        allx = np.vstack(self.states_)
+        self.surrogate_.info["latent_x0_prior"] = {names[i]: float(np.nanmean(allx[:, i])) for i in latent}
+        self.surrogate_.info["latent_scale"] = {names[i]: float(np.nanstd(allx[:, i]) or 1.0) for i in latent}
+
+    def _conditioning(self, sur, trajs, latent) -> dict:
+        """Condition number of the output-error Jacobian (active coefficients, latent x0), columns normalised."""
+        import casadi as ca
+
+        mask = sur.coef != 0
+        F = self._step_function(sur)
+        act = np.argwhere(mask)
+        n = len(sur.state_names)
+        meas = [i for i in range(n) if i not in latent]
+        xa = ca.MX.sym("xi", len(act))
+        full = [ca.MX(0.0)] * sur.coef.size
+        for k, (i, j) in enumerate(act):
+            full[int(i) * sur.coef.shape[1] + int(j)] = xa[k]
+        xi = ca.vertcat(*full)
+        blocks, params = [], [xa]
+        for r, tr in enumerate(trajs[:3]):
+            z = ca.MX.sym(f"z{r}", len(latent))
+            params.append(z)
+            x0 = ca.MX(np.asarray(self.states_[r][0], float))
+            x0 = ca.vertcat(*[z[latent.index(i)] if i in latent else x0[i] for i in range(n)])
+            u = np.asarray(tr.inputs, float)[:-1]
+            xs = F.mapaccum("sim", u.shape[0])(x0, u.T, ca.repmat(xi, 1, u.shape[0]))
+            blocks.append(ca.vec(xs[meas, :]))
+        p = ca.vertcat(*params)
+        jac = ca.Function("J", [p], [ca.jacobian(ca.vertcat(*blocks), p)])
+        p0 = np.concatenate([sur.coef[mask]] + [np.asarray(self.states_[r][0])[latent] for r in range(len(trajs[:3]))])
+        j = np.asarray(jac(p0), float)
+        norms = np.linalg.norm(j, axis=0)
+        ok = norms > 0
+        s = np.linalg.svd(j[:, ok] / norms[ok], compute_uv=False) if ok.any() else np.array([1.0])
+        return {"condition_number": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+                "parameters": int(len(act)) + len(latent) * len(trajs[:3]),
+                "active_coefficients": int(len(act)),
+                "what": "output-error Jacobian of the free run w.r.t. the active coefficients and the latent "
+                        "initial states (first 3 records), columns normalised"}
+
+
+def _continuation_x0(est, name: str, train_names, train, dt_s: float):
+    """The state at the start of a validation block that continues a training record (the fitted
+    simulation of that record, one more step); None when the block continues none."""
+    from sindyc_ev.identification.rollout import stepper
+
+    for r, (tname, ttr) in enumerate(zip(train_names, train)):
+        if name == f"{tname}_validation":
+            step = stepper(est.surrogate_, dt_s, est.substeps)
+            return step(est.states_[r][-1][None], np.asarray(ttr.inputs, float)[-1][None])[0]
+    return None
+
+
+def _validation_runs(est, dataset, n_init: int) -> dict:
+    """Free-run metrics of ``est`` on the validation records (continued from the training simulation when
+    a record is a carved block, else started from its first ``n_init`` samples)."""
+    from sindyc_ev.identification.evaluation import free_run, output_metrics
+
+    sur = est.surrogate_
+    outs = list(est.output_names_)
+    idx = [sur.state_names.index(n) for n in outs]
+    units = [sur.state_units[i] for i in idx]
+    names = [n for n, _ in dataset.train]
+    trains = [t for _, t in dataset.train]
+    res = {}
+    for name, tr in dataset.validation:
+        x0 = _continuation_x0(est, name, names, trains, dataset.dt_s)
+        k = 1 if x0 is not None else n_init
+        x_hat = free_run(sur, tr, n_init=1, x0=x0) if x0 is not None else free_run(sur, tr, n_init=n_init)
+        res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=k)
+    return res
+
+
+def _score(metrics: dict) -> float:
+    """Selection score: mean over records and outputs of the free-run NRMSE (inf when one diverges)."""
+    vals = [v for m in metrics.values() for v in m["nrmse_pct"].values()]
+    return float(np.mean(vals)) if vals and np.all(np.isfinite(vals)) else float("inf")
+
+
+def identify_simulation(dataset, *, library: str = "poly2", thresholds=DEFAULT_SIM_THRESHOLDS, n_init: int = 5,
+                        shooting_samples: int = 20, substeps: int = 2, inputs_linear: bool = False,
+                        selection_tolerance: float = 0.05):
+    """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
+    ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
+
+    ``n_init`` samples start a validation record that does not continue a training one. The report holds
+    the ``sweep`` (threshold, active terms, validation free-run NRMSE in %, status), the chosen
+    ``threshold``, the validation ``free_run`` metrics, what was estimated and the ``conditioning``.
+    """
+    from sindyc_ev.identification.selection import SweepPoint, select
+
+    train = dataset.trajectories("train")
+    fits, sweep, runs = [], [], []
+    prev = None
+    for thr in sorted(float(t) for t in thresholds):
+        est = SimulationErrorSINDyC(library=library, threshold=thr, dt_s=dataset.dt_s,
+                                    shooting_samples=shooting_samples, substeps=substeps,
+                                    inputs_linear=inputs_linear).fit(train, system=dataset.system, init=prev)
+        val = _validation_runs(est, dataset, n_init)
+        score = _score(val)
+        status = "ok" if np.isfinite(score) else "diverged in the validation free run"
+        sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
+        fits.append(est)
+        runs.append(val)
+        prev = est
+    chosen = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
+    est = fits[chosen]
+    est.sweep_, est.threshold_ = sweep, sweep[chosen].threshold
+    report = {"fit": "simulation error", "library": library, "threshold": est.threshold_,
+              "sweep": [{"threshold": p.threshold, "complexity": p.complexity,
+                         "validation_free_run_nrmse_pct": p.validation_window_nrmse, "status": p.status}
+                        for p in sweep],
+              "validation_free_run": runs[chosen], "latent_states": list(est.latent_state_names_),
+              "outputs": list(est.output_names_), "conditioning": est.conditioning_,
+              "estimated": {"coefficients": int(np.count_nonzero(est.coef_)),
+                            "initial_states": {n: [float(x[i]) for x in est.x0_]
+                                               for i, n in enumerate(est.surrogate_.state_names)}},
+              "ipopt_status": est.solver_status_, "objective": est.objective_,
+              "selection": "the free-run NRMSE on the validation records (mean over records and outputs)"}
+    return est, report

@@ -1,0 +1,100 @@
+"""Simulation-error SINDyC (`identify --fit simulation`): coefficients and latent states fitted on the free-run
+output error with CasADi + IPOPT (issue 23, item 2)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from sindyc_ev import System
+from sindyc_ev.cli import main
+from sindyc_ev.identification.evaluation import free_run
+from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, latent_columns
+from sindyc_ev.simulation import Trajectory
+
+DT_S, TAU1_S, TAU2_S = 1.0, 8.0, 5.0
+cascade = System("cascade", states=[("x1_v", "V"), ("x2_v", "V")], inputs=[("u_v", "V")], rhs=None)
+SPEC = f"{__file__}:cascade"
+
+
+def _records(n, seed):
+    """Two first-order lags in series, exact ZOH discretisation (matrix exponential); x1 is not measured."""
+    from scipy.linalg import expm
+
+    a = np.array([[-1 / TAU1_S, 0.0], [1 / TAU2_S, -1 / TAU2_S]])
+    b = np.array([1 / TAU1_S, 0.0])
+    big = expm(np.block([[a, b[:, None]], [np.zeros((1, 3))]]) * DT_S)
+    ad, bd = big[:2, :2], big[:2, 2]
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(0.0, 2.0, n // 10 + 1), 10)[:n]
+    x = np.zeros((n, 2))
+    for k in range(n - 1):
+        x[k + 1] = ad @ x[k] + bd * u[k]
+    return DT_S * np.arange(n), u, x
+
+
+def _traj(n, seed):
+    t, u, x = _records(n, seed)
+    return Trajectory.of(cascade, t, np.column_stack([np.full(n, np.nan), x[:, 1]]), u[:, None]), x
+
+
+def test_a_linear_cascade_is_recovered_from_its_output_only():
+    tr, _ = _traj(300, 1)
+    assert latent_columns([tr], cascade.state_names) == [0]
+    est = SimulationErrorSINDyC(library="linear", dt_s=DT_S).fit([tr], system=cascade)
+    assert est.latent_state_names_ == ("x1_v",) and est.output_names_ == ("x2_v",)
+    assert est.solver_status_ == "Solve_Succeeded"
+    test, x_true = _traj(200, 2)
+    y_hat = free_run(est.surrogate_, test, n_init=5)[:, 1]
+    rmse = float(np.sqrt(np.mean((y_hat[5:] - x_true[5:, 1]) ** 2)))
+    assert rmse < 0.01 * np.ptp(x_true[:, 1])  # noise-free data of a model in the library
+    # the output's poles are the cascade's, -1/8 and -1/5 (the latent state's scale is not observable)
+    a = est.surrogate_.linear_matrices()["continuous"]["A"]
+    poles = np.sort(np.linalg.eigvals(np.asarray(a)).real)
+    assert poles == pytest.approx(np.sort([-1 / TAU1_S, -1 / TAU2_S]), rel=0.05)
+    assert est.conditioning_["active_coefficients"] == np.count_nonzero(est.coef_)
+    assert clone(est).get_params() == est.get_params()
+
+
+def test_thresholding_inside_the_loop_keeps_a_short_equation():
+    tr, _ = _traj(300, 1)
+    est = SimulationErrorSINDyC(library="linear", dt_s=DT_S, threshold=0.05).fit([tr], system=cascade)
+    dense = SimulationErrorSINDyC(library="linear", dt_s=DT_S).fit([tr], system=cascade)
+    assert np.count_nonzero(est.coef_) < np.count_nonzero(dense.coef_)
+    assert np.all(np.abs(est.coef_[est.coef_ != 0]) >= 0.05)
+
+
+def _write(path, t, u, y):
+    path.write_text("t_s,u_v,x2_v\n" + "".join(f"{a:.12g},{b:.12g},{c:.12g}\n" for a, b, c in zip(t, u, y)))
+    return path
+
+
+def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_path, capsys):
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    t2, u2, x2 = _records(200, 2)
+    test = _write(tmp_path / "test.csv", t2, u2, x2[:, 1])
+    out = tmp_path / "id"
+    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "x1_v not in the logs: latent" in text and "simulation error" in text
+    rep = json.loads((out / "validation.json").read_text())
+    assert rep["latent_states"] == ["x1_v"] and rep["refit_all"]["train"] == ["train"]
+    assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "--surrogate", str(out / "surrogate.json"), "--csv", str(test), "--init-window", "5",
+                 "--out", str(ev)]) == 0
+    m = json.loads((ev / "metrics.json").read_text())
+    assert m["latent_states"] == ["x1_v"] and m["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
+    header = (ev / "prediction.csv").read_text().splitlines()[0]
+    assert header == "t_s,x2_v,x2_v_sim,x1_v_sim"
+
+
+def test_one_step_refuses_a_latent_state(tmp_path):
+    t, u, x = _records(100, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    assert main(["identify", "--system", SPEC, "--csv", str(train), "--fit", "one-step",
+                 "--out", str(tmp_path / "id")]) == 2
