@@ -337,7 +337,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         f = obj / y_all.shape[0] + self.ridge * ca.sumsqr(xi)
         g = ca.vertcat(*cont) if cont else ca.MX(0, 1)
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": int(self.max_iter),
-                "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.sb": "yes"}
+                "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.sb": "yes",
+                "show_eval_warnings": False}  # IPOPT backs off from a trial point that overflows
         solver = ca.nlpsol("sim_error", "ipopt", {"x": ca.vertcat(*w), "f": f, "g": g}, opts)
         return {"solver": solver, "w0": np.asarray(w0, float), "lbw": np.asarray(lbw, float),
                 "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts}
