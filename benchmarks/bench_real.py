@@ -134,9 +134,10 @@ def main(argv=None) -> int:
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
     p.add_argument("--emps-decimate", type=int, default=10)
     p.add_argument("--skip-tanks", action="store_true")
+    p.add_argument("--results", type=Path, default=RESULTS, help="the JSON file to update (default %(default)s)")
     args = p.parse_args(argv)
     libs = [s.strip() for s in args.libraries.split(",") if s.strip()]
-    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {}
+    results = json.loads(args.results.read_text()) if args.results.is_file() else {}
     results["protocol"] = __doc__.split("\n\n")[1]
     if not args.skip_tanks:
         b = cascaded_tanks()
@@ -157,8 +158,8 @@ def main(argv=None) -> int:
     elif "emps" not in results:
         results["emps"] = {"skipped": "no --emps DIR given; the files are not shipped",
                            "published": PUBLISHED["emps"]}
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(results, indent=2, default=float) + "\n")
     for name in ("cascaded_tanks", "emps"):
         r = results.get(name, {})
         if "test_rmse" in r:

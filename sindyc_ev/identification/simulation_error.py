@@ -122,6 +122,10 @@ class SimulationErrorSINDyC(BaseEstimator):
     inputs_linear : bool, default=False
     node_margin : float, default=0.5
         Segment-start states are kept within the data's range widened by this share of it.
+    clip_states : bool, default=True
+        The fitted surrogate keeps its states within that same box when it is simulated
+        (``enforced_bounds``): a polynomial that leaves the region it was fitted on saturates
+        instead of diverging, as the tanks' levels do. False: only the system's own bounds.
 
     Attributes
     ----------
@@ -140,7 +144,7 @@ class SimulationErrorSINDyC(BaseEstimator):
     """
 
     def __init__(self, library="poly2", threshold=0.0, dt_s=1.0, shooting_samples=1, ridge=1e-6, max_iter=300,
-                 max_rounds=6, substeps=2, inputs_linear=False, node_margin=0.5):
+                 max_rounds=6, substeps=2, inputs_linear=False, node_margin=0.5, clip_states=True):
         self.library = library
         self.threshold = threshold
         self.dt_s = dt_s
@@ -151,6 +155,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.substeps = substeps
         self.inputs_linear = inputs_linear
         self.node_margin = node_margin
+        self.clip_states = clip_states
 
     def _check_params(self) -> None:
         if not (isinstance(self.shooting_samples, int) and self.shooting_samples >= 1):
@@ -341,7 +346,8 @@ class SimulationErrorSINDyC(BaseEstimator):
                 "show_eval_warnings": False}  # IPOPT backs off from a trial point that overflows
         solver = ca.nlpsol("sim_error", "ipopt", {"x": ca.vertcat(*w), "f": f, "g": g}, opts)
         return {"solver": solver, "w0": np.asarray(w0, float), "lbw": np.asarray(lbw, float),
-                "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts}
+                "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts,
+                "box": (lo_b, hi_b)}
 
     def _run(self, problem, w0, mask):
         inf = np.full(problem["n_xi"], np.inf)
@@ -382,6 +388,17 @@ class SimulationErrorSINDyC(BaseEstimator):
                      "ipopt_status": getattr(self, "solver_status_", "")})
         data["info"] = info
         data["training_envelope"] = None
+        if self.clip_states and getattr(self, "_problem", None) is not None:
+            lo, hi = self._problem["box"]
+            names = list(sur0.state_names)
+            given = dict(data.get("enforced_bounds") or {})
+            for i, name in enumerate(names):
+                a, b = given.get(name, [None, None])
+                a = lo[i] if a is None else max(a, lo[i])
+                b = hi[i] if b is None else min(b, hi[i])
+                given[name] = [float(a), float(b)]
+            data["enforced_bounds"] = given
+            info["clip_states"] = "states kept within the training range widened by node_margin"
         return surrogate_from_dict(data, "simulation-error fit")
 
     def _simulate_all(self, sur, trajs):
