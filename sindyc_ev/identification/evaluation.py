@@ -19,8 +19,8 @@ Examples
 >>> from sindyc_ev.identification.evaluation import output_metrics
 >>> y = np.array([[0.0], [1.0], [2.0], [3.0]])
 >>> m = output_metrics(y, y + 0.5, ["h_m"], ["m"], n_init=0)
->>> m["rmse"]["h_m"], m["nrmse_pct"]["h_m"], m["diverged"]
-(0.5, 16.666666666666664, False)
+>>> m["rmse"]["h_m"], round(m["nrmse_pct"]["h_m"], 3), m["diverged"]
+(0.5, 16.667, False)
 """
 
 from __future__ import annotations
