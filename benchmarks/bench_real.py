@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from sindyc_ev import System
+from sindyc_ev.system import FitHints, ProductFeature
 from sindyc_ev.data import benchmark_rmse, cascaded_tanks, emps
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.evaluation import free_run
@@ -54,15 +55,23 @@ PUBLISHED = {
 TARGETS = {"cascaded_tanks": 0.30, "emps": 8.8}
 
 
+#: Torricelli's outflow ~ sqrt(level), for library ``linear+features`` (smoothed below 0.1 V).
+TANK_FEATURES = tuple(ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),))
+                      for h in ("h1_v", "h2_v"))
+#: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
+EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",),
+                                smooth=(("v_mps", -1.0, 1e-3),)),)
+
+
 def _tanks_system():
     return System("cascaded_tanks", states=[("h1_v", "V"), ("h2_v", "V")], inputs=[("u_v", "V")], rhs=None,
-                  input_bounds={"u_v": (0.0, 10.0)},
+                  input_bounds={"u_v": (0.0, 10.0)}, fit_hints=FitHints(product_features=TANK_FEATURES),
                   description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts)")
 
 
 def _emps_system():
     return System("emps", states=[("qm_m", "m"), ("v_mps", "m/s")], inputs=[("vir_v", "V")], rhs=None,
-                  kinematics={"qm_m": "v_mps"},
+                  kinematics={"qm_m": "v_mps"}, fit_hints=FitHints(product_features=EMPS_FEATURES),
                   description="EMPS: position measured, velocity latent (dq/dt = v known)")
 
 
@@ -130,7 +139,9 @@ def _public(candidates):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--libraries", default="linear,poly2")
+    p.add_argument("--libraries", default="linear,poly2,linear+features",
+                   help="candidate libraries of the Cascaded Tanks (default %(default)s)")
+    p.add_argument("--emps-libraries", default="linear,linear+features,poly2")
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
     p.add_argument("--emps-decimate", type=int, default=10)
     p.add_argument("--skip-tanks", action="store_true")
@@ -149,8 +160,9 @@ def main(argv=None) -> int:
         sysm = _emps_system()
         d = max(1, int(args.emps_decimate))
         bd = replace(b, n_init=max(1, b.n_init // d))
+        emps_libs = [s.strip() for s in args.emps_libraries.split(",") if s.strip()]
         res = run_benchmark("emps", sysm, _trajectory(sysm, b.train, 1, d), _trajectory(sysm, b.test, 1, d), bd,
-                            libs, bd.n_init, None)
+                            emps_libs, bd.n_init, None)
         res["decimate"] = d
         res["note"] = (f"fitted and scored at {d} ms (inputs averaged per step, every {d}-th position), "
                        "n_init scaled to the same 20 ms" if d > 1 else "the 1-kHz protocol")

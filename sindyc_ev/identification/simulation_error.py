@@ -212,6 +212,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 self.linear_init_ = lin
             filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
             one = SINDyCEstimator(library=self.library, thresholds=(0.0,), dt_s=self.dt_s, substeps=self.substeps,
+                                  window_s=20 * self.dt_s,
                                   inputs_linear=self.inputs_linear, exclusion=None)
             one.fit(filled, validation=filled, system=system)
             sur0 = one.surrogate_
