@@ -107,7 +107,9 @@ def register(sub) -> None:
     p.add_argument("--fit", choices=("one-step", "simulation"), default=None,
                    help="one-step: regress measured rates (pysindy); simulation: fit the coefficients and the "
                         "latent initial states on the free-run output error (CasADi + IPOPT, multiple "
-                        "shooting), the default when a state has no log column (it is latent)")
+                        "shooting). A state without a log column is latent with --fit simulation, and by default "
+                        "for a data-only system (rhs=None), which then fits by simulation; for a system with "
+                        "equations a missing column stays an error unless --fit simulation is given")
     logs.add_argument("--init-window", type=int, default=None, metavar="N",
                       help="samples that start the free run of a held-out record (latent states are fitted on "
                            "them; default 1, 5 with latent states)")
@@ -249,7 +251,8 @@ def _log_dataset(args):
     system = system_of(args)
     ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
                            columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
-                           max_gap_s=args.max_gap, latent=args.fit != "one-step")
+                           max_gap_s=args.max_gap,
+                           latent=args.fit == "simulation" or (args.fit is None and not getattr(system, "has_model", True)))
     _check_latent(ds, args)
     log_defaults(args, ds)
     check_windows(ds, args.window)
