@@ -9,7 +9,8 @@ states started from the first ``n_init`` test samples only.
 
 The fit is :class:`sindyc_ev.identification.simulation_error.SimulationErrorSINDyC` (the model
 of ``identify --fit simulation``); the systems are data-only (``System(..., rhs=None)``):
-Cascaded Tanks with the upper level ``h1_v`` latent; EMPS with the velocity ``v_mps`` latent and
+Cascaded Tanks with the upper level ``h1_v`` latent and the lower level kept within the sensor's
+0–10 V (the tank overflows at the top: ``enforced_bounds``); EMPS with the velocity ``v_mps`` latent and
 the known kinematics ``dq/dt = v``. EMPS is read from ``--emps DIR`` (DATA_EMPS.mat and
 DATA_EMPS_PULSES.mat: not shipped, see :data:`sindyc_ev.data.EMPS_SOURCE`); ``--emps-decimate K``
 fits and simulates it at K ms (inputs averaged over each step, a deviation from the 1-kHz
@@ -65,7 +66,8 @@ EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mp
 
 def _tanks_system():
     return System("cascaded_tanks", states=[("h1_v", "V"), ("h2_v", "V")], inputs=[("u_v", "V")], rhs=None,
-                  input_bounds={"u_v": (0.0, 10.0)}, fit_hints=FitHints(product_features=TANK_FEATURES),
+                  input_bounds={"u_v": (0.0, 10.0)}, enforced_bounds={"h2_v": (0.0, 10.0)},
+                  fit_hints=FitHints(product_features=TANK_FEATURES),
                   description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts)")
 
 

@@ -285,7 +285,14 @@ class SimulationErrorSINDyC(BaseEstimator):
             k3 = f(xn + 0.5 * h * k2)
             k4 = f(xn + h * k3)
             xn = xn + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ca.Function("F", [x, u, xi], [xn])
+        rows = [xn[i] for i in range(n)]
+        for name, (lo, hi) in sur.enforced_bounds.items():  # what the plant keeps, as the stepper does
+            i = sur.state_names.index(name)
+            if np.isfinite(lo):
+                rows[i] = ca.fmax(rows[i], float(lo))
+            if np.isfinite(hi):
+                rows[i] = ca.fmin(rows[i], float(hi))
+        return ca.Function("F", [x, u, xi], [ca.vertcat(*rows)])
 
     def _segments(self, n: int) -> list[tuple[int, int]]:
         m = int(self.shooting_samples)
