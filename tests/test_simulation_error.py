@@ -98,3 +98,22 @@ def test_one_step_refuses_a_latent_state(tmp_path):
     train = _write(tmp_path / "train.csv", t, u, x[:, 1])
     assert main(["identify", "--system", SPEC, "--csv", str(train), "--fit", "one-step",
                  "--out", str(tmp_path / "id")]) == 2
+
+
+def test_the_casadi_step_the_fit_uses_is_the_numpy_step_the_simulation_uses():
+    from sindyc_ev.identification.rollout import stepper
+
+    tr, _ = _traj(300, 1)
+    est = SimulationErrorSINDyC(library="poly2", dt_s=DT_S, max_rounds=1).fit([tr], system=cascade)
+    sur = est.surrogate_
+    lo = np.array([sur.enforced_bounds[n][0] for n in sur.state_names])
+    hi = np.array([sur.enforced_bounds[n][1] for n in sur.state_names])
+    F = est._step_function(sur)
+    step = stepper(sur, DT_S, est.substeps)
+    rng = np.random.default_rng(0)
+    for x in np.vstack([rng.uniform(lo, hi, (5, 2)), hi + 5.0, lo - 5.0]):  # inside and outside the box
+        u = rng.uniform(0.0, 2.0, 1)
+        expected = step(x[None], u[None])[0]
+        got = np.asarray(F(x, u, sur.coef.ravel()), float).ravel()
+        assert np.allclose(got, expected, rtol=1e-10, atol=1e-10)
+        assert np.all(got >= lo - 1e-12) and np.all(got <= hi + 1e-12)
