@@ -8,6 +8,15 @@ The selected model is judged before anything is written: if its validation error
 (the window NRMSE of a learned state on the validation set) exceeds
 ``--max-validation-nrmse`` (default 10 %), the command says which state and how
 large, writes nothing and exits with code 1 (a result judged bad, not bad input).
+
+On logs (``--csv``) the model is chosen and judged on its *free run* over each
+validation record (:mod:`sindyc_ev.identification.evaluation`): it is refused when
+that diverges, is no better than the record's mean held constant, or exceeds
+``--max-validation-nrmse``. Windows and weak-form blocks default to a number of
+samples of the log's step (:data:`LOG_WINDOW_SAMPLES`, :data:`LOG_WEAK_SAMPLES`),
+shortened to fit the held-out records. With ``--refit-all`` (the default when
+``--test`` is given) the selected model is refitted at its threshold on the whole
+training record (training and validation blocks).
 """
 
 from __future__ import annotations
@@ -24,13 +33,18 @@ __all__ = ["register", "run", "validation_errors", "check_validation"]
 
 #: Default of ``--max-validation-nrmse``, in percent.
 DEFAULT_MAX_VALIDATION_NRMSE_PCT = 10.0
+#: Defaults of ``--window`` and ``--weak-window`` for simulated data, in s.
+DEFAULT_WINDOW_S, DEFAULT_WEAK_WINDOW_S = 20.0, 10.0
+#: Defaults of ``--window`` and ``--weak-window`` on logs, in samples of the log's step.
+LOG_WINDOW_SAMPLES, LOG_WEAK_SAMPLES = 20, 10
 
 #: Options that only describe a simulated dataset: refused with --csv (they would be ignored).
 _SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"),
                     ("duration", "--duration"))
 #: Options that only describe how logs are read: refused without --csv.
 _LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--columns"),
-             ("resample", "--resample"), ("max_gap", "--max-gap"))
+             ("resample", "--resample"), ("max_gap", "--max-gap"), ("refit_all", "--refit-all"),
+             ("init_window", "--init-window"))
 
 
 def register(sub) -> None:
@@ -77,19 +91,37 @@ def register(sub) -> None:
                         "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
                         "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
                         "validation), or pysindy's smoothed sample-wise rates")
-    p.add_argument("--weak-window", type=float, default=10.0, help="window of --derivative weak, in s (default 10)")
-    p.add_argument("--selection", choices=("window", "window+full"), default="window",
-                   help="threshold score on validation: 20-s windows (default) or windows and whole runs")
+    p.add_argument("--weak-window", type=float, default=None,
+                   help="window of --derivative weak, in s (default 10 s; with --csv "
+                        f"{LOG_WEAK_SAMPLES} samples of the log's step)")
+    p.add_argument("--selection", choices=("window", "window+full", "full"), default=None,
+                   help="threshold score on validation: --window windows (default for simulated data), "
+                        "windows and whole runs, or the free run of each whole validation record "
+                        "(full, the default with --csv)")
     p.add_argument("--ensemble", type=int, default=20,
                    help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
                         "validation.json (default 20; 0: none)")
-    p.add_argument("--window", type=float, default=20.0,
-                   help="rollout window of the selection and of the reported NRMSE, in s (default 20)")
-    p.add_argument("--max-validation-nrmse", type=_percent, default=DEFAULT_MAX_VALIDATION_NRMSE_PCT,
-                   metavar="PCT",
+    p.add_argument("--window", type=float, default=None,
+                   help="rollout window of the window NRMSE, in s (default 20 s; with --csv "
+                        f"{LOG_WINDOW_SAMPLES} samples of the log's step, shortened to fit the held-out records)")
+    p.add_argument("--fit", choices=("one-step", "simulation"), default=None,
+                   help="one-step: regress measured rates (pysindy); simulation: fit the coefficients and the "
+                        "latent initial states on the free-run output error (CasADi + IPOPT, multiple "
+                        "shooting). A state without a log column is latent with --fit simulation, and by default "
+                        "for a data-only system (rhs=None), which then fits by simulation; for a system with "
+                        "equations a missing column stays an error unless --fit simulation is given")
+    logs.add_argument("--init-window", type=int, default=None, metavar="N",
+                      help="samples that start the free run of a held-out record (latent states are fitted on "
+                           "them; default 1, 5 with latent states)")
+    logs.add_argument("--refit-all", action=argparse.BooleanOptionalAction, default=None,
+                      help="after selection, refit the chosen model on the whole training record (training "
+                           "and validation blocks; default: on when --test is given)")
+    p.add_argument("--max-validation-nrmse", type=_percent, default=None, metavar="PCT",
                    help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
                         f"--window windows exceeds PCT %% (default {DEFAULT_MAX_VALIDATION_NRMSE_PCT:g}; "
-                        "'inf' disables the check)")
+                        "'inf' disables the check); with --csv, when given, the free-run NRMSE of each "
+                        "validation record too (a free run that diverges or is no better than the record's "
+                        "mean always fails)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -137,6 +169,21 @@ def check_validation(report: dict, max_pct: float) -> str | None:
             "or richer data, another library, or pass --max-validation-nrmse inf to write it anyway")
 
 
+def _free_run_summary(report: dict) -> str:
+    """The free-run RMSE per output on the test records, in the outputs' units (logs only)."""
+    fr = report.get("free_run", {}).get("test")
+    if not fr:
+        return ""
+    parts = []
+    for label, m in fr.items():
+        if m["diverged"]:
+            parts.append(f"{label}: DIVERGED")
+            continue
+        parts.append(f"{label}: " + ", ".join(f"{k} {v:.4g} {m['unit'][k]} (fit {m['fit_pct'][k]:.1f} %)".replace("  ", " ")
+                                              for k, v in m["rmse"].items()))
+    return "; test free-run RMSE " + "; ".join(parts)
+
+
 def _summary(report: dict) -> str:
     """The test errors of the summary line: the per-trajectory headline when the report has one."""
     headline = report.get("headline")
@@ -181,6 +228,10 @@ def _check_numbers(args) -> None:
 
     check_positive(args.window, "--window", "the rollout window in s")
     check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
+    if args.csv is None:
+        args.window = DEFAULT_WINDOW_S if args.window is None else args.window
+        args.weak_window = DEFAULT_WEAK_WINDOW_S if args.weak_window is None else args.weak_window
+        args.selection = args.selection or "window"
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
     if args.csv is None and args.data is None:
@@ -200,13 +251,148 @@ def _log_dataset(args):
     system = system_of(args)
     ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
                            columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
-                           max_gap_s=args.max_gap)
+                           max_gap_s=args.max_gap,
+                           latent=args.fit == "simulation" or (args.fit is None and not getattr(system, "has_model", True)))
+    _check_latent(ds, args)
+    log_defaults(args, ds)
     check_windows(ds, args.window)
     for note in ds.metadata["notes"]:
         print_line(f"identify: {note}")
     for warning in ds.metadata["warnings"]:
         print(f"sindyc-ev identify: warning: {warning}", file=sys.stderr, flush=True)
     return ds
+
+
+def _check_latent(ds, args) -> None:
+    """A latent state is latent in every log, and needs ``--fit simulation``; sets the ``--fit`` default."""
+    from sindyc_ev.errors import DataError, UsageError
+    import numpy as np
+
+    latent = ds.metadata.get("latent", [])
+    for name in latent:
+        i = list(ds.system.state_names).index(name)
+        logged = [n for role in ("train", "validation", "test") for n, tr in getattr(ds, role)
+                  if not np.all(np.isnan(tr.states[:, i]))]
+        if logged:
+            raise DataError(f"{name} has a column in {', '.join(logged[:3])} but not in the other logs; a state is "
+                            "logged in every log or in none (then it is latent)")
+    if latent and args.fit == "one-step":
+        raise UsageError(f"{', '.join(latent)} has no log column (latent); --fit one-step needs every state "
+                         "logged: use --fit simulation")
+    if args.fit is None:
+        args.fit = "simulation" if latent else "one-step"
+    if latent:
+        print_line(f"identify: {', '.join(latent)} not in the logs: latent state(s), fitted with the model "
+                   "(--fit simulation)")
+
+
+def log_defaults(args, ds) -> None:
+    """The defaults that follow a log's step and length: ``--window`` (:data:`LOG_WINDOW_SAMPLES`
+    samples, at most half the shortest held-out record), ``--weak-window`` (:data:`LOG_WEAK_SAMPLES`
+    samples, at most a quarter of the shortest training record), ``--selection full`` and
+    ``--refit-all`` when ``--test`` is given."""
+    dt = ds.dt_s
+    held = [tr.time_s.size for role in ("validation", "test") for _, tr in getattr(ds, role)]
+    train = [tr.time_s.size for _, tr in ds.train] or [LOG_WEAK_SAMPLES * 4]
+    if args.window is None:
+        steps = min(LOG_WINDOW_SAMPLES, max(1, (min(held) - 1) // 2)) if held else LOG_WINDOW_SAMPLES
+        args.window = steps * dt
+    if args.weak_window is None:
+        args.weak_window = max(1, min(LOG_WEAK_SAMPLES, min(train) // 4)) * dt
+    args.selection = args.selection or "full"
+    if args.refit_all is None:
+        args.refit_all = args.test is not None
+
+
+def _rejoin(ds):
+    """The whole training record: each carved validation block appended to the training block it
+    continues (same source, next sample), other validation records added as trajectories."""
+    train = list(ds.train)
+    for name, tr in ds.validation:
+        for i, (tname, ttr) in enumerate(train):
+            same = ttr.metadata.get("source") == tr.metadata.get("source") is not None
+            if same and name == f"{tname}_validation" and abs(tr.time_s[0] - ttr.time_s[-1] - ds.dt_s) < 1e-6 * ds.dt_s:
+                import numpy as np
+
+                train[i] = (tname, ttr.replace(time_s=np.concatenate([ttr.time_s, tr.time_s]),
+                                               states=np.vstack([ttr.states, tr.states]),
+                                               inputs=np.vstack([ttr.inputs, tr.inputs])))
+                break
+        else:
+            train.append((name, tr))
+    return train
+
+
+def _free_run(sur, ds, roles=("validation", "test")) -> dict:
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
+
+    names = list(sur.learned_state_names)
+    out = {role: free_run_metrics(sur, getattr(ds, role), names) for role in roles}
+    out["definition"] = FREE_RUN_DEFINITION
+    return out
+
+
+def _run_simulation(args, ds, t0: float) -> int:
+    """``--fit simulation``: sweep, choose and judge on the validation free run, refit, write."""
+    from dataclasses import replace
+
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
+    from sindyc_ev.identification.export import save_surrogate
+    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
+    from sindyc_ev.io import run_folder, write_json
+    from sindyc_ev.plots.identification import plot_pareto
+
+    n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
+    est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
+    reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
+    if reason is not None:
+        return _refuse(args, f"the selected model fails on the validation records: {reason}. Use another "
+                             "library or richer data (a diverging model or one worse than a constant is never "
+                             "written)")
+    if args.refit_all:
+        whole = replace(ds, train=_rejoin(ds))
+        selected = est
+        est = SimulationErrorSINDyC(**est.get_params()).fit(whole.trajectories("train"), system=ds.system,
+                                                           init=est)
+        est.sweep_, est.threshold_ = selected.sweep_, selected.threshold_
+        report["refit_all"] = {"threshold": report["threshold"], "train": [n for n, _ in whole.train],
+                               "note": "refitted on the training and validation records at the chosen threshold"}
+        report["conditioning"] = est.conditioning_
+    sur = est.surrogate_
+    sur.info["n_init"] = n_init
+    names = list(est.output_names_)
+    report["free_run"] = {"test": free_run_metrics(sur, ds.test, names, n_init=n_init),
+                          "n_init": n_init, "definition": FREE_RUN_DEFINITION}
+    report["equations"] = sur.equations()
+    report["dataset"] = ds.metadata
+    with run_folder(args.out, force=args.force) as tmp:
+        save_surrogate(sur, tmp / "surrogate.json")
+        record_params(tmp, ds.system)
+        write_json(tmp / "validation.json", report)
+        plot_pareto(est.sweep_, tmp / "pareto.png", selected=report["threshold"],
+                    title=f"{ds.model_name}, {args.library}, simulation error")
+    print_line(f"identify: {sur.name}, simulation error, threshold {report['threshold']:g}, "
+               f"{int((sur.coef != 0).sum())} terms, fit {est.fit_time_s_:.1f} s, latent "
+               f"{', '.join(est.latent_state_names_) or 'none'}{_free_run_summary(report)}")
+    for eq in report["equations"]:
+        print_line(f"  {eq}")
+    diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
+    if diverged:
+        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
+    print_line(f"wrote {args.out}/surrogate.json, validation.json and pareto.png in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _free_run_max(args) -> float:
+    """The bound on the free-run NRMSE of validation records: ``--max-validation-nrmse`` when given."""
+    return float("inf") if args.max_validation_nrmse is None else args.max_validation_nrmse
+
+
+def _refuse(args, reason: str) -> int:
+    print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
+          + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
+    return 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -230,17 +416,50 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data, system=system)
     else:
         ds = dataset_of(args)
+    if args.fit == "simulation":
+        if args.csv is None:
+            from sindyc_ev.errors import UsageError
+
+            raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
+        return _run_simulation(args, ds, t0)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
-    est, report = identify(ds, library=args.library, kind=args.kind, inputs_linear=args.inputs_linear,
-                           window_s=args.window, derivative=args.derivative, weak_window_s=args.weak_window,
-                           selection=args.selection, ensemble=args.ensemble)
+    fit_kw = dict(library=args.library, kind=args.kind, inputs_linear=args.inputs_linear, window_s=args.window,
+                  weak_window_s=args.weak_window, selection=args.selection, ensemble=args.ensemble)
+    est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
-    reason = check_validation(report, args.max_validation_nrmse)
+    window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
+    reason = check_validation(report, window_max)
     if reason is not None:  # a result judged bad: exit 1, nothing written
-        print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
-              + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
-        return 1
+        return _refuse(args, reason)
+    if args.csv is not None:
+        from sindyc_ev.identification.evaluation import judge_free_run
+
+        free = _free_run(sur, ds)
+        reason = judge_free_run(free["validation"], _free_run_max(args))
+        if reason is not None:
+            return _refuse(args, f"the selected model fails on the validation records: {reason}. Use "
+                                 "another library, richer data or --fit options; pass --max-validation-nrmse "
+                                 "inf to lift the NRMSE bound (a diverging model or one worse than a constant "
+                                 "is never written)")
+        if args.refit_all:
+            from dataclasses import replace
+
+            selected = est
+            whole = replace(ds, train=_rejoin(ds))
+            est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,),
+                                   **fit_kw)
+            sur = est.surrogate_
+            report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
+            report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
+            report["refit_all"] = {
+                "threshold": selected.threshold_, "derivative": selected.derivative_,
+                "selected_on": "the free run of the validation records", "validation_free_run_before_refit":
+                    free["validation"], "train": [n for n, _ in whole.train],
+                "note": "the model was refitted on the training and validation records: its validation "
+                        "figures below are in-sample"}
+            free = _free_run(sur, ds)
+        report["free_run"] = free
     equations = sur.equations()
     report["equations"] = equations
     report["equations_form"] = ("physical units of the names, unscaled; " +
@@ -260,9 +479,13 @@ def run(args: argparse.Namespace) -> int:
                 plot_rollout(sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}",
                              window_s=args.window)
     print_line(f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
-               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}")
+               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}")
     for eq in equations:
         print_line(f"  {eq}")
+    diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
+    if diverged:
+        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
     extra = ", data/" if args.csv is not None else ""
     print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in "
                f"{time.perf_counter() - t0:.1f} s")

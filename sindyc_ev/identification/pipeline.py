@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification.baselines import DMDcBaseline, JacobianBaseline
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.estimator import SINDyCEstimator
@@ -56,6 +57,8 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
     predictors: dict[str, BaseSystem] = {"sindyc": est.surrogate_}
     baselines = {}
     try:
+        if not getattr(model, "has_model", True):
+            raise IdentificationError(f"{model.name} is a data-only system: there is no true model to linearise")
         jac = JacobianBaseline(model, dt_s=dataset.dt_s)
         predictors["jacobian"] = jac
         what = "true model linearised (CasADi AD) at " + (
