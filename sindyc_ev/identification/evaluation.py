@@ -25,6 +25,8 @@ Examples
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from sindyc_ev.errors import UsageError
@@ -138,7 +140,7 @@ def output_metrics(y, y_hat, names, units, *, n_init: int) -> dict:
     y = np.asarray(y, dtype=float)[n_init:]
     y_hat = np.asarray(y_hat, dtype=float)[n_init:]
     diverged = bool(not np.all(np.isfinite(y_hat)))
-    out = {"rmse": {}, "nrmse_pct": {}, "fit_pct": {}, "constant_rmse": {}, "unit": {},
+    out: dict[str, Any] = {"rmse": {}, "nrmse_pct": {}, "fit_pct": {}, "constant_rmse": {}, "unit": {},
            "n_init": int(n_init), "n_scored": int(y.shape[0]), "diverged": diverged}
     for j, (name, unit) in enumerate(zip(names, units)):
         dev = y[:, j] - y[:, j].mean()

@@ -33,6 +33,8 @@ the single-shooting simulation, columns normalised.
 
 from __future__ import annotations
 
+from typing import Any
+
 import math
 import time
 
@@ -349,10 +351,11 @@ class SimulationErrorSINDyC(BaseEstimator):
                 cont.append(ca.vec(ca.horzcat(*ends)[:, :n_seg - 1] - s[:, 1:]))
         f = obj / y_all.shape[0] + self.ridge * ca.sumsqr(xi)
         g = ca.vertcat(*cont) if cont else ca.MX(0, 1)
-        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": int(self.max_iter),
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": int(self.max_iter),
                 "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.sb": "yes",
                 "show_eval_warnings": False}  # IPOPT backs off from a trial point that overflows
-        solver = ca.nlpsol("sim_error", "ipopt", {"x": ca.vertcat(*w), "f": f, "g": g}, opts)
+        problem: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
+        solver = ca.nlpsol("sim_error", "ipopt", problem, opts)
         return {"solver": solver, "w0": np.asarray(w0, float), "lbw": np.asarray(lbw, float),
                 "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts,
                 "box": (lo_b, hi_b)}
