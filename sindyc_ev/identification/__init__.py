@@ -6,7 +6,7 @@ library registry), :mod:`.features` (library features in closed form),
 :mod:`.selection` (threshold sweep and choice), :mod:`.surrogate` (``Surrogate``:
 the fitted model as numbers, a full-state System), :mod:`.rollout` (fixed-step
 RK4 with ZOH inputs), :mod:`.metrics` (NRMSE), :mod:`.baselines` (Jacobian
-linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.data` (datasets),
+linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.datasets` (datasets),
 :mod:`.pipeline` (fit + validation report), :mod:`sindyc_ev.plots.identification`.
 """
 

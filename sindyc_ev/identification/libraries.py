@@ -20,7 +20,7 @@ Examples
 --------
 >>> from sindyc_ev.identification.libraries import LIBRARIES
 >>> LIBRARIES.names()
-('linear', 'poly2', 'poly3', 'physics', 'physics-convection')
+('linear', 'poly2', 'poly3', 'physics', 'linear+features', 'physics-convection')
 >>> LIBRARIES.get("poly3").degree
 3
 """
@@ -70,7 +70,7 @@ def check_library_name(name, where: str = "library", *, error=UsageError) -> str
     >>> check_library_name("poly 2")
     Traceback (most recent call last):
     ...
-    sindyc_ev.errors.UsageError: library: 'poly 2' is not a library name; the registered libraries are linear, poly2, poly3, physics, physics-convection (a surrogate file may also name another library with letters, digits and single _ or -)
+    sindyc_ev.errors.UsageError: library: 'poly 2' is not a library name; the registered libraries are linear, poly2, poly3, physics, linear+features, physics-convection (a surrogate file may also name another library with letters, digits and single _ or -)
     """
     if isinstance(name, str) and (name in LIBRARIES or (len(name) <= 64 and _PLAIN_LIBRARY_NAME.fullmatch(name))):
         return name

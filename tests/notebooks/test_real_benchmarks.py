@@ -4,7 +4,7 @@ import re
 
 import numpy as np
 
-from conftest import notebook_outputs, notebook_text
+from tests._helpers import notebook_outputs, notebook_text
 from sindyc_ev.data import data_file
 
 

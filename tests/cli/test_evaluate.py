@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
-from test_identify_free_run import DT_S, SPEC, _lag_log
+from tests.identification.test_identify_free_run import DT_S, SPEC, _lag_log
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from sindyc_ev import System
 from sindyc_ev.cli import main
 from sindyc_ev.errors import DataError, SystemDefinitionError
 from sindyc_ev.identification.logs import read_log
-from test_identify_free_run import _lag_log
+from tests.identification.test_identify_free_run import _lag_log
 
 lag = System("lag_data", states=[("x_v", "V")], inputs=[("u_v", "V")], rhs=None,
              state_bounds={"x_v": (-5.0, 5.0)}, input_bounds={"u_v": (-2.0, 2.0)})
