@@ -26,9 +26,14 @@ demo: $(VENV)/.installed-run
 # the README's test command: the quality gates, the suite, then the release as a user installs it
 test: lint unit dist-check
 
-# the quality gates, configured in pyproject.toml: mypy on the toolkit layer ([tool.mypy])
+# the quality gates, configured in pyproject.toml: mypy on the toolkit layer ([tool.mypy]), the layers'
+# import contracts ([tool.importlinter]), ruff's lint rules and formatter ([tool.ruff])
+LINTED := sindyc_ev tests benchmarks docs/conf.py datasets
 lint: $(VENV)/.installed
 	$(PY) -m mypy
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check $(LINTED)
+	$(VENV)/bin/ruff format --check $(LINTED)
 
 unit: $(VENV)/.installed
 	$(PY) -m pytest -q

@@ -25,8 +25,9 @@ def module_at(commit: str, dotted: str, rename: dict | None = None):
     """
     *pkg, module = ["sindyc_ev", *dotted.split(".")]
     path = "/".join(pkg + [module]) + ".py"
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{path}"],
-                         check=True, capture_output=True, text=True).stdout
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{commit}:{path}"], check=True, capture_output=True, text=True
+    ).stdout
     for old, new in (rename or {}).items():
         src = src.replace(old, new)
     package = ".".join(pkg)

@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "a06c364"
 CONTROLLERS = ("nmpc", "qp", "qp-osqp", "ltv")
 
-WORKER = r'''
+WORKER = r"""
 import json, sys, time
 import numpy as np
 from sindyc_ev.ev.cycles import load_cycle
@@ -68,26 +68,27 @@ for name in cfg["controllers"]:
                  "fallback_steps": m["fallback_steps"], "iterations": m["iterations"]["median"],
                  "loop_s": loop_s}
 print("RESULT " + json.dumps(out))
-'''
+"""
 
 
 def extract(rev: str, dest: Path) -> Path:
     """The tree of ``rev`` (sindyc_ev/ and datasets/) under ``dest``."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "sindyc_ev", "datasets"],
-                             check=True, capture_output=True).stdout
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", rev, "sindyc_ev", "datasets"], check=True, capture_output=True
+    ).stdout
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
     return dest
 
 
 def run_version(tree: Path, cfg: dict) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
-               MKL_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, "-c", WORKER, json.dumps(cfg)], cwd=str(tree), env=env,
-                          capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    proc = subprocess.run(
+        [sys.executable, "-c", WORKER, json.dumps(cfg)], cwd=str(tree), env=env, capture_output=True, text=True
+    )
     line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")), None)
     if proc.returncode != 0 or line is None:
         raise RuntimeError(f"worker failed in {tree}:\n{proc.stderr[-3000:]}")
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def main() -> int:
@@ -114,45 +115,65 @@ def main() -> int:
         c = [x[name]["median_ms"] for x in runs["current"]]
         ratios = [ci / bi for bi, ci in zip(b, c)]
         table[name] = {
-            "baseline_median_ms": statistics.median(b), "current_median_ms": statistics.median(c),
-            "ratio_median": statistics.median(ratios), "ratios": ratios,
+            "baseline_median_ms": statistics.median(b),
+            "current_median_ms": statistics.median(c),
+            "ratio_median": statistics.median(ratios),
+            "ratios": ratios,
             "baseline_loop_s": statistics.median(x[name]["loop_s"] for x in runs["baseline"]),
             "current_loop_s": statistics.median(x[name]["loop_s"] for x in runs["current"]),
-            "loop_ratio_median": statistics.median(c[name]["loop_s"] / b[name]["loop_s"]
-                                                   for b, c in zip(runs["baseline"], runs["current"])),
+            "loop_ratio_median": statistics.median(
+                c[name]["loop_s"] / b[name]["loop_s"] for b, c in zip(runs["baseline"], runs["current"])
+            ),
             "baseline_p95_ms": statistics.median([x[name]["p95_ms"] for x in runs["baseline"]]),
             "current_p95_ms": statistics.median([x[name]["p95_ms"] for x in runs["current"]]),
             "baseline_energy_wh": runs["baseline"][0][name]["energy_wh"],
             "current_energy_wh": runs["current"][0][name]["energy_wh"],
-            "energy_change_pct": 100.0 * (runs["current"][0][name]["energy_wh"]
-                                          / runs["baseline"][0][name]["energy_wh"] - 1.0),
+            "energy_change_pct": 100.0
+            * (runs["current"][0][name]["energy_wh"] / runs["baseline"][0][name]["energy_wh"] - 1.0),
             "baseline_band_violations": runs["baseline"][0][name]["band_violations"],
             "current_band_violations": runs["current"][0][name]["band_violations"],
             "baseline_iterations": runs["baseline"][0][name]["iterations"],
-            "current_iterations": runs["current"][0][name]["iterations"]}
-    plan = {"baseline_energy_wh": runs["baseline"][0]["plan_energy_wh"],
-            "current_energy_wh": runs["current"][0]["plan_energy_wh"],
-            "baseline_plan_s": statistics.median(x["plan_s"] for x in runs["baseline"]),
-            "current_plan_s": statistics.median(x["plan_s"] for x in runs["current"]),
-            "plan_ratio_median": statistics.median(c["plan_s"] / b["plan_s"]
-                                                   for b, c in zip(runs["baseline"], runs["current"])),
-            "identify_ratio_median": statistics.median(c["identify_s"] / b["identify_s"]
-                                                       for b, c in zip(runs["baseline"], runs["current"]))}
-    print(f"\nplan: {plan['baseline_energy_wh']:.2f} -> {plan['current_energy_wh']:.2f} Wh; "
-          f"plan() {plan['baseline_plan_s']:.3f} -> {plan['current_plan_s']:.3f} s "
-          f"(ratio {plan['plan_ratio_median']:.3f}); identification ratio {plan['identify_ratio_median']:.3f}")
-    print(f"{'controller':10s} {'base ms':>8s} {'now ms':>8s} {'ratio':>6s} {'base Wh':>9s} {'now Wh':>9s} "
-          f"{'dE %':>7s} {'viol':>9s} {'iters':>9s} {'loop s':>13s} {'ratio':>6s}")
+            "current_iterations": runs["current"][0][name]["iterations"],
+        }
+    plan = {
+        "baseline_energy_wh": runs["baseline"][0]["plan_energy_wh"],
+        "current_energy_wh": runs["current"][0]["plan_energy_wh"],
+        "baseline_plan_s": statistics.median(x["plan_s"] for x in runs["baseline"]),
+        "current_plan_s": statistics.median(x["plan_s"] for x in runs["current"]),
+        "plan_ratio_median": statistics.median(
+            c["plan_s"] / b["plan_s"] for b, c in zip(runs["baseline"], runs["current"])
+        ),
+        "identify_ratio_median": statistics.median(
+            c["identify_s"] / b["identify_s"] for b, c in zip(runs["baseline"], runs["current"])
+        ),
+    }
+    print(
+        f"\nplan: {plan['baseline_energy_wh']:.2f} -> {plan['current_energy_wh']:.2f} Wh; "
+        f"plan() {plan['baseline_plan_s']:.3f} -> {plan['current_plan_s']:.3f} s "
+        f"(ratio {plan['plan_ratio_median']:.3f}); identification ratio {plan['identify_ratio_median']:.3f}"
+    )
+    print(
+        f"{'controller':10s} {'base ms':>8s} {'now ms':>8s} {'ratio':>6s} {'base Wh':>9s} {'now Wh':>9s} "
+        f"{'dE %':>7s} {'viol':>9s} {'iters':>9s} {'loop s':>13s} {'ratio':>6s}"
+    )
     for name, t in table.items():
-        print(f"{name:10s} {t['baseline_median_ms']:8.3f} {t['current_median_ms']:8.3f} {t['ratio_median']:6.3f} "
-              f"{t['baseline_energy_wh']:9.2f} {t['current_energy_wh']:9.2f} {t['energy_change_pct']:+7.3f} "
-              f"{t['baseline_band_violations']:4d}/{t['current_band_violations']:<4d} "
-              f"{t['baseline_iterations']:4.0f}/{t['current_iterations']:<4.0f} "
-              f"{t['baseline_loop_s']:6.2f}/{t['current_loop_s']:<6.2f} {t['loop_ratio_median']:6.3f}")
-    result = {"baseline": args.baseline, "repeats": args.repeats, "model": args.model,
-              "duration_s": args.duration or None, "plan": plan, "controllers": table,
-              "machine": {"python": platform.python_version(), "platform": platform.platform(),
-                          "cpus": os.cpu_count()}, "runs": runs}
+        print(
+            f"{name:10s} {t['baseline_median_ms']:8.3f} {t['current_median_ms']:8.3f} {t['ratio_median']:6.3f} "
+            f"{t['baseline_energy_wh']:9.2f} {t['current_energy_wh']:9.2f} {t['energy_change_pct']:+7.3f} "
+            f"{t['baseline_band_violations']:4d}/{t['current_band_violations']:<4d} "
+            f"{t['baseline_iterations']:4.0f}/{t['current_iterations']:<4.0f} "
+            f"{t['baseline_loop_s']:6.2f}/{t['current_loop_s']:<6.2f} {t['loop_ratio_median']:6.3f}"
+        )
+    result = {
+        "baseline": args.baseline,
+        "repeats": args.repeats,
+        "model": args.model,
+        "duration_s": args.duration or None,
+        "plan": plan,
+        "controllers": table,
+        "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count()},
+        "runs": runs,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"saved {args.out}")

@@ -28,9 +28,15 @@ import sys
 import time
 from pathlib import Path
 
-from sindyc_ev.ev.campaign import (ScenarioSettings, deterministic_rows, draw_scenarios, prepare_campaign,
-                                run_campaign, write_campaign)
 from sindyc_ev.control.registry import CONTROLLERS
+from sindyc_ev.ev.campaign import (
+    ScenarioSettings,
+    deterministic_rows,
+    draw_scenarios,
+    prepare_campaign,
+    run_campaign,
+    write_campaign,
+)
 from sindyc_ev.io import write_json
 
 OUT = Path(__file__).resolve().parent / "results" / "campaign.json"
@@ -46,13 +52,16 @@ def controller_sets() -> tuple[list[str], list[str], list[str]]:
     names = CONTROLLERS.names()
     speed = []
     for name in names:
-        nominal = name[:-len("-robust")]
+        nominal = name[: -len("-robust")]
         if CONTROLLERS.get(name).robust and name.endswith("-robust") and nominal in names:
             speed += [nominal, name]
     if not speed:
         raise SystemExit(f"no robust controller with a nominal variant among {names}")
-    main = speed + [n for n in names if n not in speed and CONTROLLERS.get(n).prediction != "true"
-                    and CONTROLLERS.get(n).solver == "OSQP"]
+    main = speed + [
+        n
+        for n in names
+        if n not in speed and CONTROLLERS.get(n).prediction != "true" and CONTROLLERS.get(n).solver == "OSQP"
+    ]
     true_model = [n for n in names if CONTROLLERS.get(n).prediction == "true"]
     return speed, main, true_model
 
@@ -66,11 +75,18 @@ def main(argv=None) -> int:
     ap.add_argument("--cycle", default="ftp75")
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--out", type=Path, default=Path("runs/bench_campaign"))
-    ap.add_argument("--results", type=Path, default=OUT,
-                    help="where to save the JSON results (default: benchmarks/results/campaign.json)")
-    ap.add_argument("--speed-only", action="store_true",
-                    help="re-measure only the jobs=1 / jobs=2 comparison and update its section of the "
-                         "saved JSON (e.g. when other processes competed for the cores the first time)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=OUT,
+        help="where to save the JSON results (default: benchmarks/results/campaign.json)",
+    )
+    ap.add_argument(
+        "--speed-only",
+        action="store_true",
+        help="re-measure only the jobs=1 / jobs=2 comparison and update its section of the "
+        "saved JSON (e.g. when other processes competed for the cores the first time)",
+    )
     args = ap.parse_args(argv)
     argv = sys.argv[1:] if argv is None else list(argv)
 
@@ -78,13 +94,18 @@ def main(argv=None) -> int:
     nominal, robust = speed_ctrls[:2]  # the headline pair (ltv / ltv-robust)
     ss = ScenarioSettings()
     t0 = time.perf_counter()
-    ctx = prepare_campaign(main_ctrls + (slow_ctrls if args.nmpc_scenarios and not args.speed_only else []),
-                           cycle=args.cycle,
-                           duration_s=args.duration, scenario_settings=ss)
+    ctx = prepare_campaign(
+        main_ctrls + (slow_ctrls if args.nmpc_scenarios and not args.speed_only else []),
+        cycle=args.cycle,
+        duration_s=args.duration,
+        scenario_settings=ss,
+    )
     prep_s = time.perf_counter() - t0
-    print(f"prepared (plan + identification + tube margins) in {prep_s:.1f} s; "
-          f"band margins {ctx.info['robust']['margins']['band_margin_mps'][0]:.3f} … "
-          f"{ctx.info['robust']['margins']['band_margin_mps'][-1]:.3f} m/s")
+    print(
+        f"prepared (plan + identification + tube margins) in {prep_s:.1f} s; "
+        f"band margins {ctx.info['robust']['margins']['band_margin_mps'][0]:.3f} … "
+        f"{ctx.info['robust']['margins']['band_margin_mps'][-1]:.3f} m/s"
+    )
 
     # -- scale-out: the same 20-scenario campaign with jobs=1 and jobs=2, side by side -------------
     speed_scen = draw_scenarios(args.speed_scenarios, args.seed, ss)
@@ -95,17 +116,23 @@ def main(argv=None) -> int:
     load["after_jobs2"] = os.getloadavg()[0]
     identical = deterministic_rows(serial.rows) == deterministic_rows(par.rows)
     ratio = serial.wall_s / par.wall_s
-    print(f"{args.speed_scenarios} scenarios × {speed_ctrls}: jobs=1 {serial.wall_s:.1f} s, jobs=2 "
-          f"{par.wall_s:.1f} s, speed-up {ratio:.2f}× (target ≥ 1.7×), identical rows: {identical}; "
-          f"1-min load average {load}")
+    print(
+        f"{args.speed_scenarios} scenarios × {speed_ctrls}: jobs=1 {serial.wall_s:.1f} s, jobs=2 "
+        f"{par.wall_s:.1f} s, speed-up {ratio:.2f}× (target ≥ 1.7×), identical rows: {identical}; "
+        f"1-min load average {load}"
+    )
 
     scale_out = {
-        "scenarios": args.speed_scenarios, "controllers": speed_ctrls,
-        "wall_s_jobs1": serial.wall_s, "wall_s_jobs2": par.wall_s, "speedup": ratio,
-        "identical_results": identical, "target": "jobs=2 at least 1.7x faster than jobs=1, identical",
+        "scenarios": args.speed_scenarios,
+        "controllers": speed_ctrls,
+        "wall_s_jobs1": serial.wall_s,
+        "wall_s_jobs2": par.wall_s,
+        "speedup": ratio,
+        "identical_results": identical,
+        "target": "jobs=2 at least 1.7x faster than jobs=1, identical",
         "load_average_1min": load,
         "note": "the machine is shared with other engineers' runs; a load average above ~1 before or "
-                "during the measurement means the two workers competed with other processes",
+        "during the measurement means the two workers competed with other processes",
         "target_met": bool(ratio >= 1.7 and identical),
     }
     if args.speed_only:
@@ -122,11 +149,12 @@ def main(argv=None) -> int:
     # -- robustness: 50 scenarios, fast controllers, jobs=2 --------------------------------------
     scen = draw_scenarios(args.scenarios, args.seed, ss)
     res = run_campaign(ctx, main_ctrls, scen, jobs=2)
-    prefix_ok = deterministic_rows([r for r in res.rows if r["controller"] in speed_ctrls
-                                    and r["scenario"] < args.speed_scenarios]) == deterministic_rows(serial.rows)
+    prefix_ok = deterministic_rows(
+        [r for r in res.rows if r["controller"] in speed_ctrls and r["scenario"] < args.speed_scenarios]
+    ) == deterministic_rows(serial.rows)
     nmpc = None
     if args.nmpc_scenarios and slow_ctrls:
-        nmpc = run_campaign(ctx, slow_ctrls, scen[:args.nmpc_scenarios], jobs=2)
+        nmpc = run_campaign(ctx, slow_ctrls, scen[: args.nmpc_scenarios], jobs=2)
         res.rows += nmpc.rows
         res.controllers += slow_ctrls
     args.out.mkdir(parents=True, exist_ok=True)
@@ -137,21 +165,30 @@ def main(argv=None) -> int:
     print(f"{args.scenarios} scenarios on {args.cycle}: {res.wall_s:.1f} s with jobs=2")
     for name, s in c.items():
         e = s["battery_energy_wh"]
-        print(f"  {name:<11} energy mean {e['mean']:.1f} / p95 {e['p95']:.1f} / worst {e['worst']:.1f} Wh, "
-              f"scenarios with violation {s['band_violations']['scenarios_with_violation']}/{s['scenarios']}, "
-              f"worst violation {s['max_band_violation_mps']['worst']:.3f} m/s, |distance error| max "
-              f"{s['abs_final_distance_error_m']['worst']:.2f} m, fallbacks {s['fallback_steps']}, step p95 "
-              f"{s['step_time_ms']['p95']:.2f} ms")
-    print(f"  robustness: {robust} worst {worst_rob:.3f} m/s (target ≤ 0.05) vs {nominal} worst "
-          f"{rob['nominal_worst_violation_mps']:.3f} m/s; energy cost {rob['energy_cost_pct']['mean']:+.2f} % "
-          f"(mean; {rob['energy_cost_pct']['min']:+.2f} … {rob['energy_cost_pct']['max']:+.2f} %)")
+        print(
+            f"  {name:<11} energy mean {e['mean']:.1f} / p95 {e['p95']:.1f} / worst {e['worst']:.1f} Wh, "
+            f"scenarios with violation {s['band_violations']['scenarios_with_violation']}/{s['scenarios']}, "
+            f"worst violation {s['max_band_violation_mps']['worst']:.3f} m/s, |distance error| max "
+            f"{s['abs_final_distance_error_m']['worst']:.2f} m, fallbacks {s['fallback_steps']}, step p95 "
+            f"{s['step_time_ms']['p95']:.2f} ms"
+        )
+    print(
+        f"  robustness: {robust} worst {worst_rob:.3f} m/s (target ≤ 0.05) vs {nominal} worst "
+        f"{rob['nominal_worst_violation_mps']:.3f} m/s; energy cost {rob['energy_cost_pct']['mean']:+.2f} % "
+        f"(mean; {rob['energy_cost_pct']['min']:+.2f} … {rob['energy_cost_pct']['max']:+.2f} %)"
+    )
 
     result = {
         "command": ".venv/bin/python benchmarks/bench_campaign.py " + " ".join(argv),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-        "seed": args.seed, "cycle": args.cycle, "model": "general", "prepare_s": prep_s,
+        "seed": args.seed,
+        "cycle": args.cycle,
+        "model": "general",
+        "prepare_s": prep_s,
         "robustness": {
-            "scenarios": args.scenarios, "controllers": res.controllers, "wall_s_jobs2": res.wall_s,
+            "scenarios": args.scenarios,
+            "controllers": res.controllers,
+            "wall_s_jobs2": res.wall_s,
             "ltv_robust_worst_violation_mps": worst_rob,
             "ltv_robust_scenarios_with_violation": c[robust]["band_violations"]["scenarios_with_violation"],
             "ltv_worst_violation_mps": rob["nominal_worst_violation_mps"],

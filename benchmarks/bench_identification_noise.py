@@ -58,21 +58,23 @@ import numpy as np
 
 import sindyc_ev
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.excitation import SpeedFollowingDriver
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.identification.baselines import MLPBaseline, fit_standardised_mlp
 from sindyc_ev.identification.metrics import Persistence, evaluate
 from sindyc_ev.io import write_json
-from sindyc_ev.ev.excitation import SpeedFollowingDriver
 from sindyc_ev.signals import excite
 
 OUT = Path(__file__).resolve().parent / "results" / "identification_noise.json"
 REALISTIC_NOISE = {"v_mps": 0.05, "soc_pct": 0.01, "temp_c": 0.02}
 NOISE_LEVELS = {"none": 0.0, "realistic": 1.0, "3x": 3.0}
 #: (name, cycle, driver time constant s, integral gain N/(m/s s), seed): hidden test runs.
-HIDDEN_RUNS = [("hidden_us06", "us06", 2.5, 30.0, 501),
-               ("hidden_hwfet", "hwfet", 1.0, 80.0, 502),
-               ("hidden_wltc3b", "wltc3b", 2.0, 20.0, 503)]
+HIDDEN_RUNS = [
+    ("hidden_us06", "us06", 2.5, 30.0, 501),
+    ("hidden_hwfet", "hwfet", 1.0, 80.0, 502),
+    ("hidden_wltc3b", "wltc3b", 2.0, 20.0, 503),
+]
 HIDDEN_SOC0_PCT, HIDDEN_T0_C = 60.0, 32.0
 METHODS = {
     "midpoint": {"derivative": "midpoint"},
@@ -82,9 +84,14 @@ METHODS = {
     "midpoint+wf": {"derivative": "midpoint", "selection": "window+full"},
     "weak+wf": {"derivative": "weak", "weak_window_s": 10.0, "selection": "window+full"},
 }
-TARGETS = {"soc_full_noise_ratio_max": 1.5, "v_window_nrmse_max": 0.0005,
-           "never_worse_than_persistence": True, "auto_vs_midpoint_fit_time_ratio_max": 2.0,
-           "temp_window_le_mlp": True, "temp_full_nrmse_max": 0.01}
+TARGETS = {
+    "soc_full_noise_ratio_max": 1.5,
+    "v_window_nrmse_max": 0.0005,
+    "never_worse_than_persistence": True,
+    "auto_vs_midpoint_fit_time_ratio_max": 2.0,
+    "temp_window_le_mlp": True,
+    "temp_full_nrmse_max": 0.01,
+}
 
 
 class MidpointMLP:
@@ -97,8 +104,15 @@ class MidpointMLP:
 
     kind = "continuous"
 
-    def __init__(self, hidden: int = 10, dt_s: float = 1.0, alpha: float = 1e-4, max_iter: int = 2000,
-                 seed: int = 0, substeps: int = 2):
+    def __init__(
+        self,
+        hidden: int = 10,
+        dt_s: float = 1.0,
+        alpha: float = 1e-4,
+        max_iter: int = 2000,
+        seed: int = 0,
+        substeps: int = 2,
+    ):
         self.hidden, self.dt_s, self.alpha = int(hidden), float(dt_s), float(alpha)
         self.max_iter, self.seed, self.substeps = int(max_iter), int(seed), int(substeps)
 
@@ -140,9 +154,18 @@ def hidden_runs(model) -> list:
         x0[list(model.state_names).index("temp_c")] = HIDDEN_T0_C
     out = []
     for name, cyc, tau, ki, seed in HIDDEN_RUNS:
-        tr = excite(model, "cycle", duration_s=0.0, dt_s=1.0, seed=seed, x0=x0.copy(),
-                    cycle=load_cycle(cyc), dither=0.03, cooling="thermostat",
-                    driver=SpeedFollowingDriver(time_constant_s=tau, integral_gain_npms=ki))
+        tr = excite(
+            model,
+            "cycle",
+            duration_s=0.0,
+            dt_s=1.0,
+            seed=seed,
+            x0=x0.copy(),
+            cycle=load_cycle(cyc),
+            dither=0.03,
+            cooling="thermostat",
+            driver=SpeedFollowingDriver(time_constant_s=tau, integral_gain_npms=ki),
+        )
         out.append((name, tr))
     return out
 
@@ -151,18 +174,32 @@ def score(pred, runs) -> dict:
     """Mean per-run NRMSE (20-s windows, full run) per learned state, and per run."""
     r = evaluate(pred, runs, window_s=20.0, full=True)
     m = r["mean"]
-    return {"window": {s: m["window"][s]["nrmse"] for s in m["window"]},
-            "window_rel_persistence": {s: m["window"][s]["rel_persistence"] for s in m["window"]},
-            "full": {s: m["full"][s]["nrmse"] for s in m["full"]},
-            "per_run": {k: {"window": {s: g["window"][s]["nrmse"] for s in g["window"]},
-                            "full": {s: g["full"][s]["nrmse"] for s in g["full"]}}
-                        for k, g in r["trajectories"].items()}}
+    return {
+        "window": {s: m["window"][s]["nrmse"] for s in m["window"]},
+        "window_rel_persistence": {s: m["window"][s]["rel_persistence"] for s in m["window"]},
+        "full": {s: m["full"][s]["nrmse"] for s in m["full"]},
+        "per_run": {
+            k: {
+                "window": {s: g["window"][s]["nrmse"] for s in g["window"]},
+                "full": {s: g["full"][s]["nrmse"] for s in g["full"]},
+            }
+            for k, g in r["trajectories"].items()
+        },
+    }
 
 
 def _git_commit() -> str | None:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                              cwd=Path(__file__).resolve().parent).stdout.strip() or None
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+                cwd=Path(__file__).resolve().parent,
+            ).stdout.strip()
+            or None
+        )
     except (OSError, subprocess.SubprocessError):
         return None
 
@@ -172,9 +209,14 @@ def _versions() -> dict:
     import scipy
     import sklearn
 
-    return {"sindyc_ev": sindyc_ev.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-            "scikit-learn": sklearn.__version__, "pysindy": getattr(pysindy, "__version__", None),
-            "python": platform.python_version()}
+    return {
+        "sindyc_ev": sindyc_ev.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "scikit-learn": sklearn.__version__,
+        "pysindy": getattr(pysindy, "__version__", None),
+        "python": platform.python_version(),
+    }
 
 
 def _fmt(sc, states):
@@ -185,42 +227,77 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small datasets (smoke run)")
     ap.add_argument("--models", default="general", help="comma-separated EV models (general, thermal)")
-    ap.add_argument("--libraries", default="linear,poly2,physics,physics-convection",
-                    help="comma-separated libraries (physics-convection only on models that offer the features)")
+    ap.add_argument(
+        "--libraries",
+        default="linear,poly2,physics,physics-convection",
+        help="comma-separated libraries (physics-convection only on models that offer the features)",
+    )
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     ap.add_argument("--mlp-max-iter", type=int, default=1000, help="lbfgs iterations of the MLPs")
-    ap.add_argument("--results", type=Path, default=None,
-                    help="where to save the JSON results (default: benchmarks/results/identification_noise.json; "
-                         "with --quick: not saved unless given)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="where to save the JSON results (default: benchmarks/results/identification_noise.json; "
+        "with --quick: not saved unless given)",
+    )
     args = ap.parse_args(argv)
     n_train, duration = (2, 600.0) if args.quick else (8, 2500.0)
     libs = [s for s in args.libraries.split(",") if s]
     methods = [s for s in args.methods.split(",") if s]
     t_start = time.perf_counter()
     path = args.results or (None if args.quick else OUT)
-    results = {"config": {"n_train": n_train, "duration_s": duration, "dt_s": 1.0, "seed": 0,
-                          "window_s": 20.0, "quick": bool(args.quick), "mlp_max_iter": args.mlp_max_iter, "models": args.models.split(","),
-                          "libraries": libs, "methods": {m: METHODS[m] for m in methods},
-                          "realistic_noise": REALISTIC_NOISE, "noise_levels": NOISE_LEVELS,
-                          "hidden_runs": [{"name": n, "cycle": c, "time_constant_s": tau, "integral_gain_npms": ki,
-                                           "seed": s, "soc0_pct": HIDDEN_SOC0_PCT, "temp0_c": HIDDEN_T0_C,
-                                           "dither": 0.03} for n, c, tau, ki, s in HIDDEN_RUNS],
-                          "machine": platform.platform(), "cpus": os.cpu_count(),
-                          "packages": _versions(), "git_commit": _git_commit(),
-                          "note": "machine shared with another job during the run; fit times are one fit each"},
-               "metric": "mean over the hidden runs of the per-run NRMSE (RMSE / range of the true state in "
-                         "that run), fraction; 20-s windows and the full free run",
-               "pykoopman": ("left out: pykoopman 1.2.1 pins numpy==1.26.0, scipy 1.11.2, scikit-learn 1.1.3 "
-                             "and torch 2.1 (pip install --dry-run), which conflict with the project's "
-                             "scipy and pysindy 2 / scikit-learn"),
-               "runs": [], "targets": TARGETS}
+    results = {
+        "config": {
+            "n_train": n_train,
+            "duration_s": duration,
+            "dt_s": 1.0,
+            "seed": 0,
+            "window_s": 20.0,
+            "quick": bool(args.quick),
+            "mlp_max_iter": args.mlp_max_iter,
+            "models": args.models.split(","),
+            "libraries": libs,
+            "methods": {m: METHODS[m] for m in methods},
+            "realistic_noise": REALISTIC_NOISE,
+            "noise_levels": NOISE_LEVELS,
+            "hidden_runs": [
+                {
+                    "name": n,
+                    "cycle": c,
+                    "time_constant_s": tau,
+                    "integral_gain_npms": ki,
+                    "seed": s,
+                    "soc0_pct": HIDDEN_SOC0_PCT,
+                    "temp0_c": HIDDEN_T0_C,
+                    "dither": 0.03,
+                }
+                for n, c, tau, ki, s in HIDDEN_RUNS
+            ],
+            "machine": platform.platform(),
+            "cpus": os.cpu_count(),
+            "packages": _versions(),
+            "git_commit": _git_commit(),
+            "note": "machine shared with another job during the run; fit times are one fit each",
+        },
+        "metric": "mean over the hidden runs of the per-run NRMSE (RMSE / range of the true state in "
+        "that run), fraction; 20-s windows and the full free run",
+        "pykoopman": (
+            "left out: pykoopman 1.2.1 pins numpy==1.26.0, scipy 1.11.2, scikit-learn 1.1.3 "
+            "and torch 2.1 (pip install --dry-run), which conflict with the project's "
+            "scipy and pysindy 2 / scikit-learn"
+        ),
+        "runs": [],
+        "targets": TARGETS,
+    }
     for model_name in args.models.split(","):
         model = make_model(model_name)
         learned = [s for s in model.state_names if s not in model.kinematics]
         hidden = hidden_runs(model)
         pers = score(Persistence(model.state_names, learned, 1.0), hidden)
-        results["runs"].append({"model": model_name, "noise": "-", "library": "-", "method": "persistence",
-                                "scores": pers})
+        results["runs"].append(
+            {"model": model_name, "noise": "-", "library": "-", "method": "persistence", "scores": pers}
+        )
         head = "".join(f"{s[:4] + ' win%':>8s}{'full%':>8s}" for s in learned)
         print(f"\n{model_name}: hidden runs {[n for n, *_ in HIDDEN_RUNS]}, mean per-run NRMSE in %")
         print(f"{'noise':10s}{'library':9s}{'method':13s}{head}{'fit s':>8s}  >=pers  chosen")
@@ -238,35 +315,68 @@ def main(argv=None) -> int:
                 for meth in methods:
                     t0 = time.perf_counter()
                     try:
-                        est = SINDyCEstimator(library=lib, dt_s=1.0, **METHODS[meth]).fit(train, validation=val, system=model)
+                        est = SINDyCEstimator(library=lib, dt_s=1.0, **METHODS[meth]).fit(
+                            train, validation=val, system=model
+                        )
                     except Exception as exc:  # noqa: BLE001 - a benchmark records the failure and goes on
                         print(f"{level:10s}{lib:9s}{meth:13s} FAILED: {type(exc).__name__}: {exc}")
-                        rows.append({"model": model_name, "noise": level, "noise_std": noise, "library": lib,
-                                     "method": meth, "error": f"{type(exc).__name__}: {exc}"})
+                        rows.append(
+                            {
+                                "model": model_name,
+                                "noise": level,
+                                "noise_std": noise,
+                                "library": lib,
+                                "method": meth,
+                                "error": f"{type(exc).__name__}: {exc}",
+                            }
+                        )
                         continue
                     fit_s = time.perf_counter() - t0
                     print(f"  fitted {level}/{lib}/{meth} in {fit_s:.1f} s", file=sys.stderr, flush=True)
-                    rows.append({"model": model_name, "noise": level, "noise_std": noise, "library": lib,
-                                 "method": meth, "fit_time_s": fit_s, "estimator_fit_time_s": est.fit_time_s_,
-                                 "dataset_time_s": gen_s, "n_samples": est.n_samples_,
-                                 "threshold": est.threshold_, "derivative_chosen": getattr(est, "derivative_", None),
-                                 "derivative_scores": getattr(est, "derivative_scores_", None),
-                                 "nonzero_terms": int(np.count_nonzero(est.coef_)),
-                                 "scores": score(est.surrogate_, hidden)})
+                    rows.append(
+                        {
+                            "model": model_name,
+                            "noise": level,
+                            "noise_std": noise,
+                            "library": lib,
+                            "method": meth,
+                            "fit_time_s": fit_s,
+                            "estimator_fit_time_s": est.fit_time_s_,
+                            "dataset_time_s": gen_s,
+                            "n_samples": est.n_samples_,
+                            "threshold": est.threshold_,
+                            "derivative_chosen": getattr(est, "derivative_", None),
+                            "derivative_scores": getattr(est, "derivative_scores_", None),
+                            "nonzero_terms": int(np.count_nonzero(est.coef_)),
+                            "scores": score(est.surrogate_, hidden),
+                        }
+                    )
             for name, cls in (("mlp-increment", MLPBaseline), ("mlp-midpoint", MidpointMLP)):
                 t0 = time.perf_counter()
                 pred = cls(hidden=10, dt_s=1.0, max_iter=args.mlp_max_iter).fit(train, model)
                 fit_s = time.perf_counter() - t0
-                rows.append({"model": model_name, "noise": level, "noise_std": noise, "library": "mlp",
-                             "method": name, "fit_time_s": fit_s, "scores": score(pred, hidden)})
+                rows.append(
+                    {
+                        "model": model_name,
+                        "noise": level,
+                        "noise_std": noise,
+                        "library": "mlp",
+                        "method": name,
+                        "fit_time_s": fit_s,
+                        "scores": score(pred, hidden),
+                    }
+                )
             for r in rows:
                 if "scores" not in r:
                     continue
                 sc = r["scores"]
-                r["not_worse_than_persistence"] = bool(all(
-                    sc[h][s] <= pers[h][s] for h in ("window", "full") for s in learned))
-                print(f"{level:10s}{r['library']:9s}{r['method']:13s}{_fmt(sc, learned)}{r['fit_time_s']:8.2f}"
-                      f"  {str(r['not_worse_than_persistence']):6s}  {r.get('derivative_chosen') or ''}")
+                r["not_worse_than_persistence"] = bool(
+                    all(sc[h][s] <= pers[h][s] for h in ("window", "full") for s in learned)
+                )
+                print(
+                    f"{level:10s}{r['library']:9s}{r['method']:13s}{_fmt(sc, learned)}{r['fit_time_s']:8.2f}"
+                    f"  {str(r['not_worse_than_persistence']):6s}  {r.get('derivative_chosen') or ''}"
+                )
             results["runs"].extend(rows)
             print(f"  [{level}: dataset {gen_s:.1f} s, elapsed {time.perf_counter() - t_start:.0f} s]", flush=True)
             if path is not None:  # partial results, in case the run is stopped
@@ -298,29 +408,39 @@ def verdicts(results) -> dict:
             ratio = best["scores"]["full"]["soc_pct"] / clean["scores"]["full"]["soc_pct"] if clean else None
             vw = best["scores"]["window"]["v_mps"]
             v["a_best_realistic"] = {
-                "library": best["library"], "method": best["method"],
+                "library": best["library"],
+                "method": best["method"],
                 "soc_full_nrmse": best["scores"]["full"]["soc_pct"],
                 "soc_full_nrmse_noise_free": clean["scores"]["full"]["soc_pct"] if clean else None,
-                "soc_full_ratio": ratio, "soc_full_ratio_ok": ratio is not None and ratio <= 1.5,
-                "v_window_nrmse": vw, "v_window_ok": vw <= TARGETS["v_window_nrmse_max"]}
+                "soc_full_ratio": ratio,
+                "soc_full_ratio_ok": ratio is not None and ratio <= 1.5,
+                "v_window_nrmse": vw,
+                "v_window_ok": vw <= TARGETS["v_window_nrmse_max"],
+            }
             per = {}
             for r in real:
                 c = key.get(("none", r["library"], r["method"]))
                 if c:
-                    per[f"{r['library']}/{r['method']}"] = r["scores"]["full"]["soc_pct"] / c["scores"]["full"]["soc_pct"]
+                    per[f"{r['library']}/{r['method']}"] = (
+                        r["scores"]["full"]["soc_pct"] / c["scores"]["full"]["soc_pct"]
+                    )
             v["a_soc_full_ratio_realistic_over_none"] = per
-            v["a_v_window_ok_realistic"] = {f"{r['library']}/{r['method']}": r["scores"]["window"]["v_mps"]
-                                            <= TARGETS["v_window_nrmse_max"] for r in real}
-        v["b_not_worse_than_persistence"] = {f"{r['noise']}/{r['library']}/{r['method']}":
-                                             r["not_worse_than_persistence"] for r in mr}
+            v["a_v_window_ok_realistic"] = {
+                f"{r['library']}/{r['method']}": r["scores"]["window"]["v_mps"] <= TARGETS["v_window_nrmse_max"]
+                for r in real
+            }
+        v["b_not_worse_than_persistence"] = {
+            f"{r['noise']}/{r['library']}/{r['method']}": r["not_worse_than_persistence"] for r in mr
+        }
         v["b_all_rows_ok"] = all(v["b_not_worse_than_persistence"].values())
         ratios = {}
         for (noise, lib, meth), r in key.items():
             if meth == "auto" and (noise, lib, "midpoint") in key:
                 ratios[f"{noise}/{lib}"] = r["fit_time_s"] / key[(noise, lib, "midpoint")]["fit_time_s"]
         v["c_auto_over_midpoint_fit_time"] = ratios
-        v["c_all_ok"] = bool(ratios) and all(x <= TARGETS["auto_vs_midpoint_fit_time_ratio_max"]
-                                             for x in ratios.values())
+        v["c_all_ok"] = bool(ratios) and all(
+            x <= TARGETS["auto_vs_midpoint_fit_time_ratio_max"] for x in ratios.values()
+        )
         allr = [r for r in results["runs"] if r["model"] == model and "scores" in r]
         if any("temp_c" in r["scores"]["window"] for r in allr):
             for level in ("none", "realistic"):
@@ -333,11 +453,13 @@ def verdicts(results) -> dict:
                 mlp_w = min(r["scores"]["window"]["temp_c"] for r in mlps)
                 v[f"d_temperature_{level}"] = {
                     "best_window": f"{best['library']}/{best['method']}",
-                    "window_nrmse": best["scores"]["window"]["temp_c"], "mlp_window_nrmse": mlp_w,
+                    "window_nrmse": best["scores"]["window"]["temp_c"],
+                    "mlp_window_nrmse": mlp_w,
                     "window_ok": best["scores"]["window"]["temp_c"] <= mlp_w,
                     "best_full": f"{best_full['library']}/{best_full['method']}",
                     "full_nrmse": best_full["scores"]["full"]["temp_c"],
-                    "full_ok": best_full["scores"]["full"]["temp_c"] <= TARGETS["temp_full_nrmse_max"]}
+                    "full_ok": best_full["scores"]["full"]["temp_c"] <= TARGETS["temp_full_nrmse_max"],
+                }
         out[model] = v
     return out
 

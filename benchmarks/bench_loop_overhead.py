@@ -38,9 +38,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _before import ROOT, package_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from threadpoolctl import threadpool_limits
 
-from _before import ROOT, package_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev import System, closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.control.costs import Reference
@@ -65,8 +65,7 @@ class Instant(Controller):
     def _solve(self, x, t_s):
         self.k += 1
         ok = self.k % 50 != 0
-        return self.u, StepRecord(t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 1, 1e-6,
-                                  self.xs, self.us)
+        return self.u, StepRecord(t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 1, 1e-6, self.xs, self.us)
 
 
 def _decay():
@@ -137,7 +136,7 @@ def main(argv=None):
                     _run(mod, plant, t[:50], keep)
                 names = list(variants)
                 for rep in range(args.repeats):
-                    for name in names[rep % len(names):] + names[:rep % len(names)]:
+                    for name in names[rep % len(names) :] + names[: rep % len(names)]:
                         mod, keep = variants[name]
                         times, out = _run(mod, plant, t, keep)
                         samples[name].append(times)
@@ -147,8 +146,11 @@ def main(argv=None):
             ref_traj, ref_m, ref_csv = outputs["before"]
             for name, (traj, m, csv) in outputs.items():
                 checks[f"{plant_kind}: {name}"] = bool(
-                    np.array_equal(traj.states, ref_traj.states) and np.array_equal(traj.inputs, ref_traj.inputs)
-                    and _strip_walls(m) == _strip_walls(ref_m) and csv == ref_csv)
+                    np.array_equal(traj.states, ref_traj.states)
+                    and np.array_equal(traj.inputs, ref_traj.inputs)
+                    and _strip_walls(m) == _strip_walls(ref_m)
+                    and csv == ref_csv
+                )
             rows = {}
             for name, runs in samples.items():
                 rows[name] = {
@@ -165,17 +167,30 @@ def main(argv=None):
     print(f"{args.steps} steps, {args.repeats} interleaved repetitions, medians; before = {args.baseline}")
     for plant_kind, rows in table.items():
         print(f"\nplant: {plant_kind}")
-        print(f"  {'variant':26s} {'loop µs/step':>12s} {'ratio':>6s} {'metrics ms':>11s} {'ratio':>6s} "
-              f"{'csv ms':>8s} {'ratio':>6s}")
+        print(
+            f"  {'variant':26s} {'loop µs/step':>12s} {'ratio':>6s} {'metrics ms':>11s} {'ratio':>6s} "
+            f"{'csv ms':>8s} {'ratio':>6s}"
+        )
         for name, r in rows.items():
-            print(f"  {name:26s} {r['loop_us_per_step']:12.2f} {r['loop_ratio']:6.3f} {r['metrics_ms']:11.3f} "
-                  f"{r['metrics_ratio']:6.3f} {r['csv_ms']:8.2f} {r['csv_ratio']:6.3f}")
+            print(
+                f"  {name:26s} {r['loop_us_per_step']:12.2f} {r['loop_ratio']:6.3f} {r['metrics_ms']:11.3f} "
+                f"{r['metrics_ratio']:6.3f} {r['csv_ms']:8.2f} {r['csv_ratio']:6.3f}"
+            )
     print("\nsame trajectory, metrics (but wall time) and CSV as before:", checks)
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    out = {"steps": args.steps, "repeats": args.repeats, "baseline": args.baseline, "commit": commit,
-           "machine": platform.machine(), "python": platform.python_version(), "threads": 1,
-           "table": table, "identical_outputs": checks}
+    commit = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    out = {
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "baseline": args.baseline,
+        "commit": commit,
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "threads": 1,
+        "table": table,
+        "identical_outputs": checks,
+    }
     Path(args.results).write_text(json.dumps(out, indent=2) + "\n")
     print(f"saved {args.results}")
 

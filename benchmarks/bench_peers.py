@@ -53,16 +53,16 @@ import time
 import warnings
 from pathlib import Path
 
+import bench_qp as bq  # benchmarks/bench_qp.py: the FTP-75 case, the QP lanes and their floors
 import casadi as ca
 import numpy as np
-
-import bench_qp as bq  # benchmarks/bench_qp.py: the FTP-75 case, the QP lanes and their floors
 from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
+
 from sindyc_ev.closed_loop import step_plant
-from sindyc_ev.ev.economic import EconomicCost
-from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.control.nmpc import NMPC, ipopt_options
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.experiments import make_road, plan_trip
 from sindyc_ev.io import write_json
 from sindyc_ev.systems import make_system
@@ -104,8 +104,10 @@ class DoMPC:
         model = do_mpc.model.Model("continuous", "SX")
         x = [model.set_variable("_x", n) for n in plant.state_names]
         u = [model.set_variable("_u", n) for n in plant.input_names]
-        tvp = {n: model.set_variable("_tvp", n) for n in
-               ("v_ref", "q_w", "soc_lin", "comp_on", "v_lo", "v_hi", "soc_lo", "soc_hi", "s_lo", "s_hi")}
+        tvp = {
+            n: model.set_variable("_tvp", n)
+            for n in ("v_ref", "q_w", "soc_lin", "comp_on", "v_lo", "v_hi", "soc_lo", "soc_hi", "s_lo", "s_hi")
+        }
         rhs = plant.casadi_rhs(ca.vertcat(*x), ca.vertcat(*u))
         for i, n in enumerate(plant.state_names):
             model.set_rhs(n, rhs[i])
@@ -122,9 +124,13 @@ class DoMPC:
         v, soc, s = x[sig.speed], x[sig.soc], x[sig.position]
         fa, fb = u[sig.traction], u[sig.brake]
         r = cs.input_weight
-        lterm = (tvp["q_w"] * (v - tvp["v_ref"]) ** 2 + r[sig.traction] * fa ** 2 + r[sig.brake] * fb ** 2
-                 + tvp["comp_on"] * self.cost.settings.complementarity_penalty_wh_per_kn2 * fa / 1e3 * fb / 1e3
-                 + tvp["soc_lin"] * soc)
+        lterm = (
+            tvp["q_w"] * (v - tvp["v_ref"]) ** 2
+            + r[sig.traction] * fa**2
+            + r[sig.brake] * fb**2
+            + tvp["comp_on"] * self.cost.settings.complementarity_penalty_wh_per_kn2 * fa / 1e3 * fb / 1e3
+            + tvp["soc_lin"] * soc
+        )
         mpc.set_objective(lterm=lterm, mterm=ca.SX(0.0))
         mpc.set_rterm(**{n: 0.0 for n in plant.input_names})
         for j, n in enumerate(plant.input_names):
@@ -138,10 +144,14 @@ class DoMPC:
                 mpc.bounds["upper", "_x", n] = cs.hard_upper[i]
             mpc.scaling["_x", n] = cs.nlp_x_scale[i]
         rho_v, rho_soc = cs.soft_weight[0], cs.soft_weight[1]
-        for name, expr, rho in (("band_lo", tvp["v_lo"] - v, rho_v), ("band_hi", v - tvp["v_hi"], rho_v),
-                                ("soc_lo", tvp["soc_lo"] - soc, rho_soc), ("soc_hi", soc - tvp["soc_hi"], rho_soc),
-                                ("win_lo", tvp["s_lo"] - s, cs.window_weight),
-                                ("win_hi", s - tvp["s_hi"], cs.window_weight)):
+        for name, expr, rho in (
+            ("band_lo", tvp["v_lo"] - v, rho_v),
+            ("band_hi", v - tvp["v_hi"], rho_v),
+            ("soc_lo", tvp["soc_lo"] - soc, rho_soc),
+            ("soc_hi", soc - tvp["soc_hi"], rho_soc),
+            ("win_lo", tvp["s_lo"] - s, cs.window_weight),
+            ("win_hi", s - tvp["s_hi"], cs.window_weight),
+        ):
             mpc.set_nl_cons(name, expr, ub=0.0, soft_constraint=True, penalty_term_cons=float(rho))
         self._template = mpc.get_tvp_template()
         self._data = None
@@ -159,8 +169,9 @@ class DoMPC:
         if self._data is None:
             names = ("q_w", "v_ref", "soc_lin", "comp_on", "v_lo", "v_hi", "soc_lo", "soc_hi", "s_lo", "s_hi")
             self._col = {n: j for j, n in enumerate(names)}
-            self._idx = np.array([[int(np.ravel(self._template.f["_tvp", k, n])[0]) for n in names]
-                                  for k in range(h + 2)])
+            self._idx = np.array(
+                [[int(np.ravel(self._template.f["_tvp", k, n])[0]) for n in names] for k in range(h + 2)]
+            )
             self._data = np.zeros(self._template.master.shape[0])
             self._vals = np.zeros((h + 2, len(names)))
         c, v = self._col, self._vals
@@ -193,8 +204,12 @@ class DoMPC:
         u = np.clip(u, self.structure.input_lower, self.structure.input_upper)
         self._u_prev = u
         status = stats.get("return_status", "unknown")
-        return u, {"success": status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), "status": status,
-                   "iterations": int(stats.get("iter_count", 0)), "step_s": time.perf_counter() - t0}
+        return u, {
+            "success": status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
+            "status": status,
+            "iterations": int(stats.get("iter_count", 0)),
+            "step_s": time.perf_counter() - t0,
+        }
 
 
 # -- the run ------------------------------------------------------------------------------------
@@ -248,10 +263,15 @@ def closed_loops(plant, plan, road, h, before, with_dompc, n_steps) -> dict:
         tt = road.time_s[0] + np.arange(n_steps + 1)
         lo, hi = np.interp(tt, road.time_s, road.lower_mps), np.interp(tt, road.time_s, road.upper_mps)
         viol = np.maximum(lo - v, v - hi)
-        out[k] = {"step_ms": times[k] * 1e3, "iterations": iters[k], "failed_steps": fails[k],
-                  "ipopt_fallback_steps": int(getattr(ctrls[k], "ipopt_fallback_steps", 0)),
-                  "battery_energy_wh": float(plant.battery_energy_wh(states)),
-                  "band_violations": int(np.sum(viol > 0.05)), "max_band_violation_mps": float(max(viol.max(), 0.0))}
+        out[k] = {
+            "step_ms": times[k] * 1e3,
+            "iterations": iters[k],
+            "failed_steps": fails[k],
+            "ipopt_fallback_steps": int(getattr(ctrls[k], "ipopt_fallback_steps", 0)),
+            "battery_energy_wh": float(plant.battery_energy_wh(states)),
+            "band_violations": int(np.sum(viol > 0.05)),
+            "max_band_violation_mps": float(max(viol.max(), 0.0)),
+        }
     return out
 
 
@@ -270,12 +290,16 @@ def summarise(rows: list[dict]) -> dict:
     for k in names:
         t = np.concatenate([r[k]["step_ms"] for r in rows])
         it = np.concatenate([r[k]["iterations"] for r in rows])
-        out[k] = {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
-                  "mean_iterations": float(it.mean()), "failed_steps": int(sum(r[k]["failed_steps"] for r in rows)),
-                  "ipopt_fallback_steps": int(sum(r[k]["ipopt_fallback_steps"] for r in rows)),
-                  "battery_energy_wh": rows[-1][k]["battery_energy_wh"],
-                  "band_violations": rows[-1][k]["band_violations"],
-                  "max_band_violation_mps": rows[-1][k]["max_band_violation_mps"]}
+        out[k] = {
+            "median_ms": float(np.median(t)),
+            "p95_ms": float(np.percentile(t, 95)),
+            "mean_iterations": float(it.mean()),
+            "failed_steps": int(sum(r[k]["failed_steps"] for r in rows)),
+            "ipopt_fallback_steps": int(sum(r[k]["ipopt_fallback_steps"] for r in rows)),
+            "battery_energy_wh": rows[-1][k]["battery_energy_wh"],
+            "band_violations": rows[-1][k]["band_violations"],
+            "max_band_violation_mps": rows[-1][k]["max_band_violation_mps"],
+        }
     ref = out["fatrop"]
     for k in names:
         out[k]["median_vs_fatrop"] = out[k]["median_ms"] / ref["median_ms"]
@@ -295,24 +319,39 @@ def cycles_check(before, horizon: int = 20) -> dict:
         road = make_road(cycle, None)
         n_steps = int(round(road.time_s[-1] - road.time_s[0]))
         res = closed_loops(plant, plan, road, horizon, before, False, n_steps)
-        row = {k: {"battery_energy_wh": v["battery_energy_wh"], "band_violations": v["band_violations"],
-                   "max_band_violation_mps": v["max_band_violation_mps"], "failed_steps": v["failed_steps"],
-                   "ipopt_fallback_steps": v["ipopt_fallback_steps"], "median_ms": float(np.median(v["step_ms"])),
-                   "p95_ms": float(np.percentile(v["step_ms"], 95))} for k, v in res.items()}
+        row = {
+            k: {
+                "battery_energy_wh": v["battery_energy_wh"],
+                "band_violations": v["band_violations"],
+                "max_band_violation_mps": v["max_band_violation_mps"],
+                "failed_steps": v["failed_steps"],
+                "ipopt_fallback_steps": v["ipopt_fallback_steps"],
+                "median_ms": float(np.median(v["step_ms"])),
+                "p95_ms": float(np.percentile(v["step_ms"], 95)),
+            }
+            for k, v in res.items()
+        }
         e_i = row["ipopt"]["battery_energy_wh"]
         row["fatrop_vs_ipopt_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"] / e_i - 1.0)
         row["auto_vs_ipopt_energy_pct"] = 100.0 * (row["auto"]["battery_energy_wh"] / e_i - 1.0)
         row["auto_vs_ipopt_median"] = row["auto"]["median_ms"] / row["ipopt"]["median_ms"]
         if "ipopt_before" in row:
-            row["fatrop_vs_before_energy_pct"] = 100.0 * (row["fatrop"]["battery_energy_wh"]
-                                                          / row["ipopt_before"]["battery_energy_wh"] - 1.0)
+            row["fatrop_vs_before_energy_pct"] = 100.0 * (
+                row["fatrop"]["battery_energy_wh"] / row["ipopt_before"]["battery_energy_wh"] - 1.0
+            )
         rows[name] = row
-        print(f"{name:7s} " + "  ".join(f"{k} {v['battery_energy_wh']:.3f} Wh ({v['band_violations']} viol, "
-                                        f"{v['failed_steps']} failed, {v['median_ms']:.2f} ms)"
-                                        for k, v in row.items() if isinstance(v, dict))
-              + f"  fatrop vs ipopt {row['fatrop_vs_ipopt_energy_pct']:+.4f} %, auto vs ipopt "
-              f"{row['auto_vs_ipopt_energy_pct']:+.4f} % ({row['auto']['ipopt_fallback_steps']} IPOPT steps, "
-              f"median x{row['auto_vs_ipopt_median']:.2f})")
+        print(
+            f"{name:7s} "
+            + "  ".join(
+                f"{k} {v['battery_energy_wh']:.3f} Wh ({v['band_violations']} viol, "
+                f"{v['failed_steps']} failed, {v['median_ms']:.2f} ms)"
+                for k, v in row.items()
+                if isinstance(v, dict)
+            )
+            + f"  fatrop vs ipopt {row['fatrop_vs_ipopt_energy_pct']:+.4f} %, auto vs ipopt "
+            f"{row['auto_vs_ipopt_energy_pct']:+.4f} % ({row['auto']['ipopt_fallback_steps']} IPOPT steps, "
+            f"median x{row['auto_vs_ipopt_median']:.2f})"
+        )
     return rows
 
 
@@ -332,11 +371,19 @@ def qp_peers(horizons, duration, seed: int = 0) -> dict:
             step_ms = float(np.median(ln.times)) * 1e3
             floor_ms = float(np.median(ln.floors[0].times)) * 1e3
             m = ln.metrics()
-            rows[ln.name] = {"step_ms_median": step_ms, "solver_solve_ms_median": floor_ms,
-                             "step_over_solve": step_ms / floor_ms, "battery_energy_wh": m["battery_energy_wh"],
-                             "band_violations": m["band_violations"], "fallback_steps": m["fallback_steps"]}
-            print(f"  H = {h}: {ln.name:9s} step {step_ms:.3f} ms, its solver's solve() {floor_ms:.3f} ms "
-                  f"({step_ms / floor_ms:.1f}x)", flush=True)
+            rows[ln.name] = {
+                "step_ms_median": step_ms,
+                "solver_solve_ms_median": floor_ms,
+                "step_over_solve": step_ms / floor_ms,
+                "battery_energy_wh": m["battery_energy_wh"],
+                "band_violations": m["band_violations"],
+                "fallback_steps": m["fallback_steps"],
+            }
+            print(
+                f"  H = {h}: {ln.name:9s} step {step_ms:.3f} ms, its solver's solve() {floor_ms:.3f} ms "
+                f"({step_ms / floor_ms:.1f}x)",
+                flush=True,
+            )
         out["horizons"][str(h)] = rows
     return out
 
@@ -347,12 +394,22 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=2, help="closed loops per horizon (default 2)")
     ap.add_argument("--duration", type=float, default=None, help="only the first S seconds of FTP-75")
     ap.add_argument("--before", default=BEFORE, help=f"commit of today's NMPC (default {BEFORE})")
-    ap.add_argument("--results", type=Path, default=None,
-                    help="default benchmarks/results/peers.json (peers_cycles.json with --cycles-only)")
-    ap.add_argument("--qp-only", action="store_true",
-                    help="only the QP controllers beside the bare OSQP / DAQP solve (the 'qp' section)")
-    ap.add_argument("--cycles-only", action="store_true",
-                    help="only FATROP vs IPOPT vs today's NMPC in closed loop on every shipped cycle, H = 20")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="default benchmarks/results/peers.json (peers_cycles.json with --cycles-only)",
+    )
+    ap.add_argument(
+        "--qp-only",
+        action="store_true",
+        help="only the QP controllers beside the bare OSQP / DAQP solve (the 'qp' section)",
+    )
+    ap.add_argument(
+        "--cycles-only",
+        action="store_true",
+        help="only FATROP vs IPOPT vs today's NMPC in closed loop on every shipped cycle, H = 20",
+    )
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
@@ -366,9 +423,12 @@ def main(argv=None) -> None:
         print(f"saved the qp section of {path}")
         return
     if args.cycles_only:
-        out = {"machine": {"platform": platform.platform(), "casadi": ca.__version__, "threads": 1},
-               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "horizon": 20,
-               "cycles": cycles_check(load_before(args.before))}
+        out = {
+            "machine": {"platform": platform.platform(), "casadi": ca.__version__, "threads": 1},
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "horizon": 20,
+            "cycles": cycles_check(load_before(args.before)),
+        }
         write_json(args.results or OUT_CYCLES, out)
         print(f"saved {args.results or OUT_CYCLES}")
         return
@@ -382,11 +442,23 @@ def main(argv=None) -> None:
     before = load_before(args.before)
     plant, cycle, plan, road = bq.ftp75_case(args.duration)
     n_steps = int(round(road.time_s[-1] - road.time_s[0]))
-    out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
-                       "casadi": ca.__version__, "do_mpc": dompc_version, "threads": 1},
-           "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
-           "sindyc_ev": str(Path(sys.modules["sindyc_ev"].__file__).parent),
-           "steps": n_steps, "repeats": args.repeats, "before_commit": args.before, "horizons": {}}
+    out = {
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "casadi": ca.__version__,
+            "do_mpc": dompc_version,
+            "threads": 1,
+        },
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cycle": cycle.name,
+        "sindyc_ev": str(Path(sys.modules["sindyc_ev"].__file__).parent),
+        "steps": n_steps,
+        "repeats": args.repeats,
+        "before_commit": args.before,
+        "horizons": {},
+    }
     for h in (int(v) for v in args.horizons.split(",")):
         rows = [closed_loops(plant, plan, road, h, before, with_dompc, n_steps) for _ in range(args.repeats)]
         summ = summarise(rows)
@@ -396,24 +468,40 @@ def main(argv=None) -> None:
         summ["first_step"] = first_step_agreement(plant, plan, road, h, with_dompc)
         out["horizons"][str(h)] = summ
         print(f"\nH = {h}: {n_steps} steps x {args.repeats} repeats, interleaved")
-        print(f"  {'controller':13s} {'median ms':>9s} {'p95 ms':>8s} {'x fatrop':>8s} {'iter':>5s} {'fail':>4s} "
-              f"{'energy Wh':>10s} {'viol':>4s}")
+        print(
+            f"  {'controller':13s} {'median ms':>9s} {'p95 ms':>8s} {'x fatrop':>8s} {'iter':>5s} {'fail':>4s} "
+            f"{'energy Wh':>10s} {'viol':>4s}"
+        )
         for k, m in summ.items():
             if not isinstance(m, dict) or "median_ms" not in m:
                 continue
-            print(f"  {k:13s} {m['median_ms']:9.2f} {m['p95_ms']:8.2f} {m['median_vs_fatrop']:8.2f} "
-                  f"{m['mean_iterations']:5.1f} {m['failed_steps']:4d} {m['battery_energy_wh']:10.3f} "
-                  f"{m['band_violations']:4d}")
-        print(f"  auto: {summ['auto']['ipopt_fallback_steps']} steps solved by IPOPT, energy vs IPOPT "
-              f"{summ['auto_vs_ipopt_energy_pct']:+.4f} %")
-        print(f"  FATROP vs IPOPT closed-loop energy {summ['fatrop_vs_ipopt_energy_pct']:+.4f} %; first step "
-              + ", ".join(f"{k} {v:.2f} N" for k, v in summ["first_step"].items()))
+            print(
+                f"  {k:13s} {m['median_ms']:9.2f} {m['p95_ms']:8.2f} {m['median_vs_fatrop']:8.2f} "
+                f"{m['mean_iterations']:5.1f} {m['failed_steps']:4d} {m['battery_energy_wh']:10.3f} "
+                f"{m['band_violations']:4d}"
+            )
+        print(
+            f"  auto: {summ['auto']['ipopt_fallback_steps']} steps solved by IPOPT, energy vs IPOPT "
+            f"{summ['auto_vs_ipopt_energy_pct']:+.4f} %"
+        )
+        print(
+            f"  FATROP vs IPOPT closed-loop energy {summ['fatrop_vs_ipopt_energy_pct']:+.4f} %; first step "
+            + ", ".join(f"{k} {v:.2f} N" for k, v in summ["first_step"].items())
+        )
     targets = {}
     for h, summ in out["horizons"].items():
-        t = {"fatrop_vs_ipopt_energy_pct": {"value": summ["fatrop_vs_ipopt_energy_pct"], "target": "|x| <= 0.05",
-                                            "met": abs(summ["fatrop_vs_ipopt_energy_pct"]) <= 0.05},
-             "auto_vs_ipopt_energy_pct": {"value": summ["auto_vs_ipopt_energy_pct"], "target": "|x| <= 0.05",
-                                          "met": abs(summ["auto_vs_ipopt_energy_pct"]) <= 0.05}}
+        t = {
+            "fatrop_vs_ipopt_energy_pct": {
+                "value": summ["fatrop_vs_ipopt_energy_pct"],
+                "target": "|x| <= 0.05",
+                "met": abs(summ["fatrop_vs_ipopt_energy_pct"]) <= 0.05,
+            },
+            "auto_vs_ipopt_energy_pct": {
+                "value": summ["auto_vs_ipopt_energy_pct"],
+                "target": "|x| <= 0.05",
+                "met": abs(summ["auto_vs_ipopt_energy_pct"]) <= 0.05,
+            },
+        }
         r = summ["auto"]["median_ms"] / summ["ipopt"]["median_ms"]
         t["auto_vs_ipopt_median"] = {"value": r, "target": "< 1", "met": r < 1.0}
         if "ipopt_before" in summ:

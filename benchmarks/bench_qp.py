@@ -50,19 +50,19 @@ from pathlib import Path
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from threadpoolctl import threadpool_limits
 
-from _before import control_module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 from sindyc_ev.closed_loop import accept_step, fallback_input, step_plant
-from sindyc_ev.ev.drive import closed_loop_metrics
 from sindyc_ev.control.base import StepRecord
-from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.control.qp.cvxpy_backend import QPMPC
 from sindyc_ev.control.qp.daqp_backend import DAQPMPC
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.qp.osqp_backend import OSQPMPC
-from sindyc_ev.ev.economic import EconomicCost
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import closed_loop_metrics
+from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.experiments import make_road, plan_trip, prediction_model
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.systems import make_system
@@ -117,8 +117,10 @@ class Lane:
         try:
             u, rec = self.ctrl.step(x, self.t[k])
         except Exception as exc:  # counted as a failed step, as the closed loop does
-            u, rec = None, StepRecord(self.t[k], False, f"exception: {exc}", 0, 0.0, np.empty((0, x.size)),
-                                      np.empty((0, nu)))
+            u, rec = (
+                None,
+                StepRecord(self.t[k], False, f"exception: {exc}", 0, 0.0, np.empty((0, x.size)), np.empty((0, nu))),
+            )
         self.times.append(time.perf_counter() - t0)
         for floor in self.floors:
             floor(rec)
@@ -134,12 +136,22 @@ class Lane:
 
     def metrics(self) -> dict:
         self.inputs[-1] = self.inputs[-2]
-        traj = Trajectory(self.plant.name, self.plant.state_names, self.plant.input_names, self.t, self.states,
-                          self.inputs, {"controller": self.name})
+        traj = Trajectory(
+            self.plant.name,
+            self.plant.state_names,
+            self.plant.input_names,
+            self.t,
+            self.states,
+            self.inputs,
+            {"controller": self.name},
+        )
         m = closed_loop_metrics(traj, self.records, self.plant, self.road, 0.0)
         ms = np.array(self.times) * 1e3
-        m["step_time_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)),
-                             "max": float(ms.max())}
+        m["step_time_ms"] = {
+            "median": float(np.median(ms)),
+            "p95": float(np.percentile(ms, 95)),
+            "max": float(ms.max()),
+        }
         return m
 
 
@@ -149,15 +161,19 @@ class OSQPFloor:
     def __init__(self, ctrl):
         self.ctrl, self.times = ctrl, []
         self.raw = osqp.OSQP()
-        self.raw.setup(sp.triu(ctrl.P, format="csc"), ctrl._q, self._matrix(), ctrl._lo, ctrl._up,
-                       **ctrl._osqp_settings())
+        self.raw.setup(
+            sp.triu(ctrl.P, format="csc"), ctrl._q, self._matrix(), ctrl._lo, ctrl._up, **ctrl._osqp_settings()
+        )
         self._stage = ctrl._win_stage
 
     def _matrix(self):
         c = self.ctrl
         a = c.A0.copy()
-        a.data[c._dyn_value_pos] = c._dyn_buf.reshape(-1) if getattr(c, "_dyn_buf", None) is not None \
+        a.data[c._dyn_value_pos] = (
+            c._dyn_buf.reshape(-1)
+            if getattr(c, "_dyn_buf", None) is not None
             else c._dyn_values(c._a_scaled, c._b_scaled)
+        )
         if len(c._win_value_pos):
             a.data[c._win_value_pos] = c._window_values(c._win_stage)
         return a
@@ -185,8 +201,9 @@ class DAQPFloor:
         b = self.b
         self.raw = daqp.Model()
         self.raw.settings = b.model.settings
-        self.raw.setup(b.cond.hessian.copy(), b.cond.f.copy(), b.cond.rows.copy(), b._bu.copy(), b._bl.copy(),
-                       b._base_sense.copy())
+        self.raw.setup(
+            b.cond.hessian.copy(), b.cond.f.copy(), b.cond.rows.copy(), b._bu.copy(), b._bl.copy(), b._base_sense.copy()
+        )
         self.raw.soft_weights(*b._weights)
         self._rows = b.cond.rows.copy()
         self.lti = b.lti
@@ -209,23 +226,37 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
     """The lanes at horizon ``h`` (``only``: those names alone; ``base`` may then be None)."""
     lin, phy = models
     s = MPCSettings(horizon_steps=h)
-    spec = [("today qp-osqp", base.OSQPMPC, lin, s), ("today qp", base.QPMPC, lin, s),
-            ("today ltv", base.LTVMPC, phy, s)] if base is not None else []
-    spec += [("qp-osqp", OSQPMPC, lin, s), ("qp-daqp", DAQPMPC, lin, s), ("qp", QPMPC, lin, s),
-            ("ltv osqp", LTVMPC, phy, s), ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
-            ("ltv auto", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="auto"))]
+    spec = (
+        [("today qp-osqp", base.OSQPMPC, lin, s), ("today qp", base.QPMPC, lin, s), ("today ltv", base.LTVMPC, phy, s)]
+        if base is not None
+        else []
+    )
+    spec += [
+        ("qp-osqp", OSQPMPC, lin, s),
+        ("qp-daqp", DAQPMPC, lin, s),
+        ("qp", QPMPC, lin, s),
+        ("ltv osqp", LTVMPC, phy, s),
+        ("ltv daqp", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
+        ("ltv auto", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="auto")),
+    ]
     if jit:
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
     if only is not None:
         spec = [row for row in spec if row[0] in only]
+
     def build(name, cls, model, st):  # the baseline's controllers take the plan and road in setup()
         if name.startswith("today"):
             return cls(model, st).setup(plan, road)
         return cls(model, EconomicCost(plan, road), st).setup()
+
     lanes = [Lane(name, build(name, cls, model, st), plant, plan, road, t) for name, cls, model, st in spec]
     by = {ln.name: ln for ln in lanes}
-    for name, floor in (("qp-osqp", OSQPFloor), ("qp-daqp", DAQPFloor), ("ltv osqp", OSQPFloor),
-                        ("ltv daqp", DAQPFloor)):
+    for name, floor in (
+        ("qp-osqp", OSQPFloor),
+        ("qp-daqp", DAQPFloor),
+        ("ltv osqp", OSQPFloor),
+        ("ltv daqp", DAQPFloor),
+    ):
         if name in by:
             by[name].floors.append(floor(by[name].ctrl))
     return lanes
@@ -244,8 +275,12 @@ def run_lockstep(lanes: list[Lane], n_steps: int, seed: int = 0) -> None:
             lanes[i].step(k)
 
 
-FLOOR_NAMES = {("qp-osqp", 0): "osqp.solve() on qp-osqp's QP", ("qp-daqp", 0): "daqp solve() on qp-daqp's QP",
-               ("ltv osqp", 0): "osqp.solve() on ltv's QP", ("ltv daqp", 0): "daqp solve() on ltv daqp's QP"}
+FLOOR_NAMES = {
+    ("qp-osqp", 0): "osqp.solve() on qp-osqp's QP",
+    ("qp-daqp", 0): "daqp solve() on qp-daqp's QP",
+    ("ltv osqp", 0): "osqp.solve() on ltv's QP",
+    ("ltv daqp", 0): "daqp solve() on ltv daqp's QP",
+}
 
 
 def horizon_run(h: int, repeats: int, base, models, plant, plan, road, n_steps: int, jit: bool) -> dict:
@@ -258,54 +293,102 @@ def horizon_run(h: int, repeats: int, base, models, plant, plan, road, n_steps: 
         for ln in lanes:
             for i, fl in enumerate(ln.floors):
                 ms = np.array(fl.times) * 1e3
-                rep[FLOOR_NAMES[(ln.name, i)]] = {"step_time_ms": {"median": float(np.median(ms)),
-                                                                   "p95": float(np.percentile(ms, 95)),
-                                                                   "max": float(ms.max())}}
+                rep[FLOOR_NAMES[(ln.name, i)]] = {
+                    "step_time_ms": {
+                        "median": float(np.median(ms)),
+                        "p95": float(np.percentile(ms, 95)),
+                        "max": float(ms.max()),
+                    }
+                }
         reps.append(rep)
-        print(f"  H = {h}, repetition {r + 1}/{repeats}: " + ", ".join(
-            f"{n} {m['step_time_ms']['median']:.3f}" for n, m in rep.items() if "solve()" not in n) + " ms",
-              flush=True)
+        print(
+            f"  H = {h}, repetition {r + 1}/{repeats}: "
+            + ", ".join(f"{n} {m['step_time_ms']['median']:.3f}" for n, m in rep.items() if "solve()" not in n)
+            + " ms",
+            flush=True,
+        )
     return summarise_horizon(reps)
 
 
 def summarise_horizon(reps: list[dict]) -> dict:
-    today = {"qp-osqp": "today qp-osqp", "qp-daqp": "today qp-osqp", "qp": "today qp", "ltv osqp": "today ltv",
-             "ltv daqp": "today ltv", "ltv auto": "today ltv", "ltv daqp jit": "today ltv",
-             "today qp-osqp": "today qp-osqp",
-             "today qp": "today qp", "today ltv": "today ltv",
-             "osqp.solve() on qp-osqp's QP": "today qp-osqp", "daqp solve() on qp-daqp's QP": "today qp-osqp",
-             "osqp.solve() on ltv's QP": "today ltv", "daqp solve() on ltv daqp's QP": "today ltv"}
+    today = {
+        "qp-osqp": "today qp-osqp",
+        "qp-daqp": "today qp-osqp",
+        "qp": "today qp",
+        "ltv osqp": "today ltv",
+        "ltv daqp": "today ltv",
+        "ltv auto": "today ltv",
+        "ltv daqp jit": "today ltv",
+        "today qp-osqp": "today qp-osqp",
+        "today qp": "today qp",
+        "today ltv": "today ltv",
+        "osqp.solve() on qp-osqp's QP": "today qp-osqp",
+        "daqp solve() on qp-daqp's QP": "today qp-osqp",
+        "osqp.solve() on ltv's QP": "today ltv",
+        "daqp solve() on ltv daqp's QP": "today ltv",
+    }
     out = {}
     for name in reps[0]:
         med = [r[name]["step_time_ms"]["median"] for r in reps]
         p95 = [r[name]["step_time_ms"]["p95"] for r in reps]
         ref = today[name]
         ratios = [r[name]["step_time_ms"]["median"] / r[ref]["step_time_ms"]["median"] for r in reps]
-        row = {"step_ms_median": statistics.median(med), "step_ms_p95": statistics.median(p95),
-               "ratio_vs": ref, "ratio_median": statistics.median(ratios), "ratios": ratios}
+        row = {
+            "step_ms_median": statistics.median(med),
+            "step_ms_p95": statistics.median(p95),
+            "ratio_vs": ref,
+            "ratio_median": statistics.median(ratios),
+            "ratios": ratios,
+        }
         m = reps[0][name]
         if "battery_energy_wh" in m:
-            row.update({k: m[k] for k in ("battery_energy_wh", "band_violations", "max_band_violation_mps",
-                                          "fallback_steps", "failed_steps", "final_distance_error_m")})
+            row.update(
+                {
+                    k: m[k]
+                    for k in (
+                        "battery_energy_wh",
+                        "band_violations",
+                        "max_band_violation_mps",
+                        "fallback_steps",
+                        "failed_steps",
+                        "final_distance_error_m",
+                    )
+                }
+            )
             row["iterations_median"] = m["iterations"]["median"]
             row["energy_spread_pct_over_repetitions"] = 100.0 * (
-                max(r[name]["battery_energy_wh"] for r in reps) / min(r[name]["battery_energy_wh"] for r in reps) - 1)
+                max(r[name]["battery_energy_wh"] for r in reps) / min(r[name]["battery_energy_wh"] for r in reps) - 1
+            )
         out[name] = row
     return out
 
 
 def agreement(rows: dict) -> list[dict]:
     """Energies and band violations of the back ends that solve the same QP."""
-    pairs = [("qp-daqp", "qp-osqp"), ("qp-daqp", "today qp-osqp"), ("qp-osqp", "today qp-osqp"),
-             ("qp", "today qp"), ("qp", "qp-osqp"), ("ltv daqp", "ltv osqp"), ("ltv daqp", "today ltv"),
-             ("ltv osqp", "today ltv"), ("ltv auto", "ltv osqp"), ("ltv daqp jit", "ltv daqp")]
+    pairs = [
+        ("qp-daqp", "qp-osqp"),
+        ("qp-daqp", "today qp-osqp"),
+        ("qp-osqp", "today qp-osqp"),
+        ("qp", "today qp"),
+        ("qp", "qp-osqp"),
+        ("ltv daqp", "ltv osqp"),
+        ("ltv daqp", "today ltv"),
+        ("ltv osqp", "today ltv"),
+        ("ltv auto", "ltv osqp"),
+        ("ltv daqp jit", "ltv daqp"),
+    ]
     out = []
     for a, b in pairs:
         if a in rows and b in rows:
             d = 100.0 * (rows[a]["battery_energy_wh"] / rows[b]["battery_energy_wh"] - 1.0)
-            out.append({"pair": f"{a} vs {b}", "energy_diff_pct": d,
-                        "band_violations": [rows[a]["band_violations"], rows[b]["band_violations"]],
-                        "met": abs(d) <= AGREE_PCT and rows[a]["band_violations"] == rows[b]["band_violations"]})
+            out.append(
+                {
+                    "pair": f"{a} vs {b}",
+                    "energy_diff_pct": d,
+                    "band_violations": [rows[a]["band_violations"], rows[b]["band_violations"]],
+                    "met": abs(d) <= AGREE_PCT and rows[a]["band_violations"] == rows[b]["band_violations"],
+                }
+            )
     return out
 
 
@@ -326,14 +409,14 @@ def exact_solution(P, q, A, lo, up):
     st.verbose = False
     st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = st.tol_ktratio = 1e-10
     st.max_iter = 500
-    sol = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, ac, b,
-                                 [clarabel.ZeroConeT(eq.size), clarabel.NonnegativeConeT(hi.size + lw.size)],
-                                 st).solve()
+    sol = clarabel.DefaultSolver(
+        sp.triu(P).tocsc(), q, ac, b, [clarabel.ZeroConeT(eq.size), clarabel.NonnegativeConeT(hi.size + lw.size)], st
+    ).solve()
     z, zc = np.array(sol.x), np.array(sol.z)
     y = np.zeros(A.shape[0])
-    y[eq] = zc[:eq.size]
-    y[hi] += zc[eq.size:eq.size + hi.size]
-    y[lw] -= zc[eq.size + hi.size:]
+    y[eq] = zc[: eq.size]
+    y[hi] += zc[eq.size : eq.size + hi.size]
+    y[lw] -= zc[eq.size + hi.size :]
     az = A @ z
     tol = 1e-4 * (1.0 + np.abs(az))
     act_u = (lo != up) & np.isfinite(up) & (y > 0) & (np.abs(az - up) < tol)
@@ -342,9 +425,9 @@ def exact_solution(P, q, A, lo, up):
     aa = A[rows]
     kkt = sp.bmat([[P, aa.T], [aa, None]]).toarray()
     s = np.linalg.lstsq(kkt, np.concatenate([-q, np.where(act_u, up, lo)[rows]]), rcond=None)[0]
-    zp = s[:P.shape[0]]
+    zp = s[: P.shape[0]]
     yp = np.zeros(A.shape[0])
-    yp[rows] = s[P.shape[0]:]
+    yp[rows] = s[P.shape[0] :]
     rp, rc = _kkt_residual(P, q, A, lo, up, zp, yp), _kkt_residual(P, q, A, lo, up, z, y)
     return (zp, rp) if rp <= rc else (z, rc)
 
@@ -355,8 +438,9 @@ def _kkt_residual(P, q, A, lo, up, z, y) -> float:
     stat = np.max(np.abs(P @ z + q + A.T @ y))
     yp, ym = np.maximum(y, 0.0), np.maximum(-y, 0.0)
     sign = max(np.max(yp[~np.isfinite(up)], initial=0.0), np.max(ym[~np.isfinite(lo)], initial=0.0))
-    comp = np.max(yp * np.abs(np.where(np.isfinite(up), up - az, 0.0))
-                  + ym * np.abs(np.where(np.isfinite(lo), az - lo, 0.0)))
+    comp = np.max(
+        yp * np.abs(np.where(np.isfinite(up), up - az, 0.0)) + ym * np.abs(np.where(np.isfinite(lo), az - lo, 0.0))
+    )
     return float(max(prim, stat, sign, comp))
 
 
@@ -369,6 +453,7 @@ def accuracy_run(label, ctrl, plant, plan, road, t) -> dict:
         a, b, q, lo, up = step_data(x, t_s)
         store["qp"] = (np.array(a), np.array(b), q.copy(), lo.copy(), up.copy())
         return a, b, q, lo, up
+
     ctrl._step_data = capture
     lane = Lane(label, ctrl, plant, plan, road, t)
     errs, res = [], []
@@ -384,15 +469,21 @@ def accuracy_run(label, ctrl, plant, plan, road, t) -> dict:
             amat.data[ctrl._win_value_pos] = ctrl._window_values(ctrl._win_stage)
         z, r = exact_solution(ctrl.P, q, amat, lo, up)
         lay = ctrl.lay
-        errs.append(float(np.abs(rec.predicted_inputs[0] - z[lay.n_x:lay.n_x + lay.nu] * ctrl.u_scale).max()))
+        errs.append(float(np.abs(rec.predicted_inputs[0] - z[lay.n_x : lay.n_x + lay.nu] * ctrl.u_scale).max()))
         res.append(r)
     e = np.array(errs)
     m = lane.metrics()
-    return {"first_input_error_n": {"median": float(np.median(e)), "p95": float(np.percentile(e, 95)),
-                                    "max": float(e.max())},
-            "exact_kkt_residual": {"p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
-            "step_ms_median": m["step_time_ms"]["median"], "battery_energy_wh": m["battery_energy_wh"],
-            "steps": len(errs)}
+    return {
+        "first_input_error_n": {
+            "median": float(np.median(e)),
+            "p95": float(np.percentile(e, 95)),
+            "max": float(e.max()),
+        },
+        "exact_kkt_residual": {"p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
+        "step_ms_median": m["step_time_ms"]["median"],
+        "battery_energy_wh": m["battery_energy_wh"],
+        "steps": len(errs),
+    }
 
 
 class PolishedOSQPMPC(OSQPMPC):
@@ -410,23 +501,29 @@ class PolishedLTVMPC(LTVMPC):
 def accuracy(models, plant, plan, road, n_steps: int) -> dict:
     lin, phy = models
     t = plan.time_s[0] + np.arange(n_steps + 1) * 1.0
-    runs = [("qp-osqp, eps 1e-4 (default)", OSQPMPC, lin, {}), ("qp-osqp, eps 1e-5", OSQPMPC, lin, {"tol": 1e-7}),
-            ("qp-osqp, eps 1e-6", OSQPMPC, lin, {"tol": 1e-8}),
-            ("qp-osqp, eps 1e-5, polished", PolishedOSQPMPC, lin, {"tol": 1e-7}),
-            ("qp-daqp", DAQPMPC, lin, {}),
-            ("ltv osqp, eps 1e-4 (default)", LTVMPC, phy, {}), ("ltv osqp, eps 1e-5", LTVMPC, phy, {"tol": 1e-7}),
-            ("ltv osqp, eps 1e-6", LTVMPC, phy, {"tol": 1e-8}),
-            ("ltv osqp, eps 1e-5, polished", PolishedLTVMPC, phy, {"tol": 1e-7}),
-            ("ltv daqp", LTVMPC, phy, {"qp_solver": "daqp"})]
+    runs = [
+        ("qp-osqp, eps 1e-4 (default)", OSQPMPC, lin, {}),
+        ("qp-osqp, eps 1e-5", OSQPMPC, lin, {"tol": 1e-7}),
+        ("qp-osqp, eps 1e-6", OSQPMPC, lin, {"tol": 1e-8}),
+        ("qp-osqp, eps 1e-5, polished", PolishedOSQPMPC, lin, {"tol": 1e-7}),
+        ("qp-daqp", DAQPMPC, lin, {}),
+        ("ltv osqp, eps 1e-4 (default)", LTVMPC, phy, {}),
+        ("ltv osqp, eps 1e-5", LTVMPC, phy, {"tol": 1e-7}),
+        ("ltv osqp, eps 1e-6", LTVMPC, phy, {"tol": 1e-8}),
+        ("ltv osqp, eps 1e-5, polished", PolishedLTVMPC, phy, {"tol": 1e-7}),
+        ("ltv daqp", LTVMPC, phy, {"qp_solver": "daqp"}),
+    ]
     out = {}
     for label, cls, model, kw in runs:
         ctrl = cls(model, EconomicCost(plan, road), MPCSettings(**kw)).setup()
         out[label] = accuracy_run(label, ctrl, plant, plan, road, t)
         a = out[label]
-        print(f"  {label:32s} first input − exact [N]: median {a['first_input_error_n']['median']:.2g}, "
-              f"p95 {a['first_input_error_n']['p95']:.2g}, max {a['first_input_error_n']['max']:.2g}; "
-              f"step median {a['step_ms_median']:.3f} ms; exact QP's KKT residual ≤ {a['exact_kkt_residual']['max']:.1e}",
-              flush=True)
+        print(
+            f"  {label:32s} first input − exact [N]: median {a['first_input_error_n']['median']:.2g}, "
+            f"p95 {a['first_input_error_n']['p95']:.2g}, max {a['first_input_error_n']['max']:.2g}; "
+            f"step median {a['step_ms_median']:.3f} ms; exact QP's KKT residual ≤ {a['exact_kkt_residual']['max']:.1e}",
+            flush=True,
+        )
     return out
 
 
@@ -437,8 +534,19 @@ class TimedQPMPC(QPMPC):
 
     def _build(self):
         super()._build()
-        self.parts = {k: [] for k in ("data", "parameters", "get_problem_data", "solve_via_data (OSQP interface)",
-                                      "OSQP solve", "unpack_results", "record", "step")}
+        self.parts = {
+            k: []
+            for k in (
+                "data",
+                "parameters",
+                "get_problem_data",
+                "solve_via_data (OSQP interface)",
+                "OSQP solve",
+                "unpack_results",
+                "record",
+                "step",
+            )
+        }
 
     def _solve(self, x, t_s):
         b = self.solver
@@ -460,9 +568,16 @@ class TimedQPMPC(QPMPC):
         out = self._record(t_s, t0, b.result(), x)
         t6 = time.perf_counter()
         osqp_s = float(sol.info.solve_time)
-        for k, v in (("data", t1 - t0), ("parameters", t2 - t1), ("get_problem_data", t3 - t2),
-                     ("solve_via_data (OSQP interface)", t4 - t3 - osqp_s), ("OSQP solve", osqp_s),
-                     ("unpack_results", t5 - t4), ("record", t6 - t5), ("step", t6 - t0)):
+        for k, v in (
+            ("data", t1 - t0),
+            ("parameters", t2 - t1),
+            ("get_problem_data", t3 - t2),
+            ("solve_via_data (OSQP interface)", t4 - t3 - osqp_s),
+            ("OSQP solve", osqp_s),
+            ("unpack_results", t5 - t4),
+            ("record", t6 - t5),
+            ("step", t6 - t0),
+        ):
             self.parts[k].append(v)
         return out
 
@@ -474,8 +589,11 @@ def cvxpy_breakdown(models, plant, plan, road, n_steps: int) -> dict:
         lane.step(k)
     parts = {k: float(np.median(v)) * 1e3 for k, v in lane.ctrl.parts.items()}
     total = parts["step"]
-    print("  CVXPY step, medians: " + ", ".join(f"{k} {v:.3f} ms ({100 * v / total:.0f} %)"
-                                              for k, v in parts.items() if k != "step") + f"; step {total:.3f} ms")
+    print(
+        "  CVXPY step, medians: "
+        + ", ".join(f"{k} {v:.3f} ms ({100 * v / total:.0f} %)" for k, v in parts.items() if k != "step")
+        + f"; step {total:.3f} ms"
+    )
     return {"median_ms": parts}
 
 
@@ -495,47 +613,87 @@ def other_cycles(plant, models, names, duration) -> dict:
         road = make_road(cycle, None)
         t = plan.time_s[0] + np.arange(int(round(plan.time_s[-1] - plan.time_s[0])) + 1) * 1.0
         lin, phy = models
-        lanes = [Lane(n, cls(m, EconomicCost(plan, road), s).setup(), plant, plan, road, t) for n, cls, m, s in (
-            ("qp-osqp", OSQPMPC, lin, MPCSettings()), ("qp-daqp", DAQPMPC, lin, MPCSettings()),
-            ("ltv osqp", LTVMPC, phy, MPCSettings()), ("ltv daqp", LTVMPC, phy, MPCSettings(qp_solver="daqp")))]
+        lanes = [
+            Lane(n, cls(m, EconomicCost(plan, road), s).setup(), plant, plan, road, t)
+            for n, cls, m, s in (
+                ("qp-osqp", OSQPMPC, lin, MPCSettings()),
+                ("qp-daqp", DAQPMPC, lin, MPCSettings()),
+                ("ltv osqp", LTVMPC, phy, MPCSettings()),
+                ("ltv daqp", LTVMPC, phy, MPCSettings(qp_solver="daqp")),
+            )
+        ]
         run_lockstep(lanes, t.size - 1)
         rows = {ln.name: ln.metrics() for ln in lanes}
-        out[name] = {"rows": {n: {k: m[k] for k in ("battery_energy_wh", "band_violations", "max_band_violation_mps",
-                                                    "fallback_steps")} for n, m in rows.items()},
-                     "agreement": agreement(rows)}
-        print(f"  {name}: " + "; ".join(f"{a['pair']} {a['energy_diff_pct']:+.4f} % (violations "
-                                        f"{a['band_violations'][0]}/{a['band_violations'][1]})"
-                                        for a in out[name]["agreement"]), flush=True)
+        out[name] = {
+            "rows": {
+                n: {
+                    k: m[k]
+                    for k in ("battery_energy_wh", "band_violations", "max_band_violation_mps", "fallback_steps")
+                }
+                for n, m in rows.items()
+            },
+            "agreement": agreement(rows),
+        }
+        print(
+            f"  {name}: "
+            + "; ".join(
+                f"{a['pair']} {a['energy_diff_pct']:+.4f} % (violations "
+                f"{a['band_violations'][0]}/{a['band_violations'][1]})"
+                for a in out[name]["agreement"]
+            ),
+            flush=True,
+        )
     return out
 
 
 # -- report ---------------------------------------------------------------------------------------------
 def print_horizon(h: int, rows: dict) -> None:
     print(f"\nH = {h}: medians over repetitions")
-    print(f"  {'controller':32s} {'median ms':>9s} {'p95 ms':>8s} {'ratio':>6s} {'vs':14s} {'energy Wh':>10s} "
-          f"{'viol':>4s} {'fallb':>5s} {'iters':>5s}")
+    print(
+        f"  {'controller':32s} {'median ms':>9s} {'p95 ms':>8s} {'ratio':>6s} {'vs':14s} {'energy Wh':>10s} "
+        f"{'viol':>4s} {'fallb':>5s} {'iters':>5s}"
+    )
     for name, r in rows.items():
-        e = f"{r['battery_energy_wh']:10.2f} {r['band_violations']:4d} {r['fallback_steps']:5d} " \
-            f"{r['iterations_median']:5.0f}" if "battery_energy_wh" in r else ""
-        print(f"  {name:32s} {r['step_ms_median']:9.3f} {r['step_ms_p95']:8.3f} {r['ratio_median']:6.3f} "
-              f"{r['ratio_vs']:14s} {e}")
+        e = (
+            f"{r['battery_energy_wh']:10.2f} {r['band_violations']:4d} {r['fallback_steps']:5d} "
+            f"{r['iterations_median']:5.0f}"
+            if "battery_energy_wh" in r
+            else ""
+        )
+        print(
+            f"  {name:32s} {r['step_ms_median']:9.3f} {r['step_ms_p95']:8.3f} {r['ratio_median']:6.3f} "
+            f"{r['ratio_vs']:14s} {e}"
+        )
 
 
 def targets(results: dict) -> list[dict]:
     checks = []
     for h, rows in results["horizons"].items():
-        for name, limit, what in (("qp-daqp", 0.4, "LTI"), ("ltv daqp", 0.4, "LTV"), ("ltv auto", 0.4, "LTV, auto"),
-                                  ("ltv daqp jit", 0.4, "LTV, jit"), ("qp", 0.6, "CVXPY")):
+        for name, limit, what in (
+            ("qp-daqp", 0.4, "LTI"),
+            ("ltv daqp", 0.4, "LTV"),
+            ("ltv auto", 0.4, "LTV, auto"),
+            ("ltv daqp jit", 0.4, "LTV, jit"),
+            ("qp", 0.6, "CVXPY"),
+        ):
             if name in rows:
                 r = rows[name]
-                checks.append({"target": f"H = {h}: {what} step ≤ {limit} × today's ({r['ratio_vs']})",
-                               "measured": f"{name} {r['step_ms_median']:.3f} ms vs "
-                                           f"{rows[r['ratio_vs']]['step_ms_median']:.3f} ms: {r['ratio_median']:.2f}×",
-                               "met": r["ratio_median"] <= limit})
+                checks.append(
+                    {
+                        "target": f"H = {h}: {what} step ≤ {limit} × today's ({r['ratio_vs']})",
+                        "measured": f"{name} {r['step_ms_median']:.3f} ms vs "
+                        f"{rows[r['ratio_vs']]['step_ms_median']:.3f} ms: {r['ratio_median']:.2f}×",
+                        "met": r["ratio_median"] <= limit,
+                    }
+                )
         for a in results["agreement"][h]:
-            checks.append({"target": f"H = {h}: {a['pair']}: energy within {AGREE_PCT} %, same band violations",
-                           "measured": f"{a['energy_diff_pct']:+.4f} %, violations {a['band_violations']}",
-                           "met": a["met"]})
+            checks.append(
+                {
+                    "target": f"H = {h}: {a['pair']}: energy within {AGREE_PCT} %, same band violations",
+                    "measured": f"{a['energy_diff_pct']:+.4f} %, violations {a['band_violations']}",
+                    "met": a["met"],
+                }
+            )
     return checks
 
 
@@ -552,18 +710,33 @@ def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
     from _before import module_at
 
     dq = module_at(rev, "control.qp.daqp_backend")
-    lt = module_at(rev, "control.qp.ltv", {"from sindyc_ev.control.qp.daqp_backend import DAQPBackend":
-                                           "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"})
+    lt = module_at(
+        rev,
+        "control.qp.ltv",
+        {
+            "from sindyc_ev.control.qp.daqp_backend import DAQPBackend": "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"
+        },
+    )
     lin, phy = models
-    spec = [("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
-            ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
-            ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True))]
+    spec = [
+        ("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
+        ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
+        ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)),
+    ]
     lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
     for ln in lanes:
         ln.floors.append(DAQPFloor(ln.ctrl))
     nm = module_at(rev, "control.nmpc")
-    lanes.append(Lane("before nmpc", nm.NMPC(phy, EconomicCost(plan, road), MPCSettings(horizon_steps=h)).setup(),
-                      plant, plan, road, t))
+    lanes.append(
+        Lane(
+            "before nmpc",
+            nm.NMPC(phy, EconomicCost(plan, road), MPCSettings(horizon_steps=h)).setup(),
+            plant,
+            plan,
+            road,
+            t,
+        )
+    )
     return lanes
 
 
@@ -571,8 +744,17 @@ def nmpc_lanes(h: int, model, plant, plan, road, t) -> list[Lane]:
     """``nmpc`` (FATROP, the NLP's functions interpreted) and ``nmpc jit`` (compiled, issue 26 item 3)."""
     from sindyc_ev.control.nmpc import NMPC
 
-    return [Lane(name, NMPC(model, EconomicCost(plan, road), MPCSettings(horizon_steps=h, jit=jit)).setup(),
-                 plant, plan, road, t) for name, jit in (("nmpc", False), ("nmpc jit", True))]
+    return [
+        Lane(
+            name,
+            NMPC(model, EconomicCost(plan, road), MPCSettings(horizon_steps=h, jit=jit)).setup(),
+            plant,
+            plan,
+            road,
+            t,
+        )
+        for name, jit in (("nmpc", False), ("nmpc jit", True))
+    ]
 
 
 def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, before: str | None) -> dict:
@@ -593,8 +775,11 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
             for ln in lanes:
                 step = float(np.median(ln.times)) * 1e3
                 inner = np.array([rec.info.get("solver_time_s", np.nan) for rec in ln.records]) * 1e3
-                row = {"step_ms_median": step, "in_step_solver_ms_median": float(np.nanmedian(inner)),
-                       "battery_energy_wh": ln.metrics()["battery_energy_wh"]}
+                row = {
+                    "step_ms_median": step,
+                    "in_step_solver_ms_median": float(np.nanmedian(inner)),
+                    "battery_energy_wh": ln.metrics()["battery_energy_wh"],
+                }
                 if ln.floors:
                     row["bare_solve_ms_median"] = float(np.median(ln.floors[0].times)) * 1e3
                 rep[ln.name] = row
@@ -603,29 +788,40 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
         for name in reps[0]:
             row = {k: statistics.median(rp[name][k] for rp in reps) for k in reps[0][name]}
             row["step_over_in_step_solver"] = statistics.median(
-                rp[name]["step_ms_median"] / rp[name]["in_step_solver_ms_median"] for rp in reps)
+                rp[name]["step_ms_median"] / rp[name]["in_step_solver_ms_median"] for rp in reps
+            )
             if "bare_solve_ms_median" in row:
                 row["step_over_bare_solve"] = statistics.median(
-                    rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps)
+                    rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps
+                )
             rows[name] = row
         for name in list(rows):
             if name.startswith("before ") and name[7:] in rows:
                 rows[name[7:]]["step_vs_before"] = statistics.median(
-                    rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps)
+                    rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps
+                )
         if "nmpc jit" in rows:
             rows["nmpc jit"]["step_vs_interpreted"] = statistics.median(
-                rp["nmpc jit"]["step_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps)
+                rp["nmpc jit"]["step_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps
+            )
             rows["nmpc jit"]["energy_vs_interpreted_pct"] = 100.0 * (
-                rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0)
+                rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0
+            )
         print(f"\nH = {h}: step against its solver (medians of {repeats})")
         for name, row in rows.items():
-            print(f"  {name:18s} step {row['step_ms_median']:7.3f} ms, in-step solver "
-                  f"{row['in_step_solver_ms_median']:7.3f} ms ({row['step_over_in_step_solver']:5.1f}x)"
-                  + (f", bare solve() {row['bare_solve_ms_median']:7.3f} ms ({row['step_over_bare_solve']:5.1f}x)"
-                     if "bare_solve_ms_median" in row else "")
-                  + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
-                  + (f", {row['step_vs_interpreted']:.2f}x interpreted" if "step_vs_interpreted" in row else "")
-                  + f", {row['battery_energy_wh']:.3f} Wh", flush=True)
+            print(
+                f"  {name:18s} step {row['step_ms_median']:7.3f} ms, in-step solver "
+                f"{row['in_step_solver_ms_median']:7.3f} ms ({row['step_over_in_step_solver']:5.1f}x)"
+                + (
+                    f", bare solve() {row['bare_solve_ms_median']:7.3f} ms ({row['step_over_bare_solve']:5.1f}x)"
+                    if "bare_solve_ms_median" in row
+                    else ""
+                )
+                + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
+                + (f", {row['step_vs_interpreted']:.2f}x interpreted" if "step_vs_interpreted" in row else "")
+                + f", {row['battery_energy_wh']:.3f} Wh",
+                flush=True,
+            )
         out[str(h)] = rows
     return out
 
@@ -634,8 +830,10 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     """Issue 26's targets on the ``--vs-solver`` rows: a DAQP step ≤ 3× its bare solve at H = 20, LTV at
     H = 80 ≤ 0.5× before, the compiled NMPC step ≤ 0.5× the interpreted one."""
     checks = []
+
     def add(target, value, limit):
         checks.append({"target": target, "measured": round(value, 3), "met": bool(value <= limit)})
+
     r20, r80 = horizons.get("20", {}), horizons.get("80", {})
     for name in ("qp-daqp", "ltv daqp"):
         if "step_over_bare_solve" in r20.get(name, {}):
@@ -658,26 +856,48 @@ def main(argv=None) -> None:
     ap.add_argument("--no-accuracy", action="store_true", help="skip the comparison with the exact QP")
     ap.add_argument("--no-cycles", action="store_true", help="skip the other shipped cycles")
     ap.add_argument("--results", type=Path, default=OUT)
-    ap.add_argument("--vs-solver", action="store_true",
-                    help="only the QP steps against their solvers' solve call (issue 26), saved to --results "
-                         "(default benchmarks/results/qp_vs_solver.json)")
-    ap.add_argument("--before", default=VS_SOLVER_BEFORE,
-                    help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; "
-                         f"default {VS_SOLVER_BEFORE})")
+    ap.add_argument(
+        "--vs-solver",
+        action="store_true",
+        help="only the QP steps against their solvers' solve call (issue 26), saved to --results "
+        "(default benchmarks/results/qp_vs_solver.json)",
+    )
+    ap.add_argument(
+        "--before",
+        default=VS_SOLVER_BEFORE,
+        help=f"--vs-solver: revision of the 'before' DAQP lanes ('none': without; default {VS_SOLVER_BEFORE})",
+    )
     args = ap.parse_args(argv)
     threadpool_limits(1)
     t_start = time.perf_counter()
     if args.vs_solver:
         plant, cycle, plan, road = ftp75_case(args.duration)
         n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
-        res = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
-                           "daqp": importlib.metadata.version("daqp"), "osqp": osqp.__version__},
-               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cycle": cycle.name,
-               "steps": n_steps, "repeats": args.repeats, "threads": 1,
-               "before": None if args.before == "none" else args.before,
-               "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else sys.argv[1:])}
-        res["horizons"] = vs_solver([int(v) for v in args.horizons.split(",")], args.repeats, surrogates(plant),
-                                    plant, plan, road, n_steps, res["before"])
+        res = {
+            "machine": {
+                "platform": platform.platform(),
+                "python": platform.python_version(),
+                "daqp": importlib.metadata.version("daqp"),
+                "osqp": osqp.__version__,
+            },
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "cycle": cycle.name,
+            "steps": n_steps,
+            "repeats": args.repeats,
+            "threads": 1,
+            "before": None if args.before == "none" else args.before,
+            "command": "benchmarks/bench_qp.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        }
+        res["horizons"] = vs_solver(
+            [int(v) for v in args.horizons.split(",")],
+            args.repeats,
+            surrogates(plant),
+            plant,
+            plan,
+            road,
+            n_steps,
+            res["before"],
+        )
         res["targets"] = vs_solver_targets(res["horizons"])
         for c in res["targets"]:
             print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
@@ -692,12 +912,24 @@ def main(argv=None) -> None:
     models = surrogates(plant)
     n_steps = int(round(plan.time_s[-1] - plan.time_s[0]))
     jit = shutil.which("gcc") is not None or shutil.which("cc") is not None
-    results = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
-                           "numpy": np.__version__, "osqp": osqp.__version__,
-                           "daqp": importlib.metadata.version("daqp"), "cvxpy": importlib.metadata.version("cvxpy-base")},
-               "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "baseline": args.baseline,
-               "cycle": cycle.name, "steps": n_steps, "repeats": args.repeats, "threads": 1,
-               "horizons": {}, "agreement": {}}
+    results = {
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "osqp": osqp.__version__,
+            "daqp": importlib.metadata.version("daqp"),
+            "cvxpy": importlib.metadata.version("cvxpy-base"),
+        },
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "baseline": args.baseline,
+        "cycle": cycle.name,
+        "steps": n_steps,
+        "repeats": args.repeats,
+        "threads": 1,
+        "horizons": {},
+        "agreement": {},
+    }
     for h in (int(v) for v in args.horizons.split(",")):
         rows = horizon_run(h, args.repeats, base, models, plant, plan, road, n_steps, jit)
         results["horizons"][str(h)] = rows

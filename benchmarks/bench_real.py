@@ -34,47 +34,69 @@ from pathlib import Path
 import numpy as np
 
 from sindyc_ev import System
-from sindyc_ev.system import FitHints, ProductFeature
 from sindyc_ev.data import benchmark_rmse, cascaded_tanks, emps
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.evaluation import free_run
 from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
 from sindyc_ev.simulation import Trajectory
+from sindyc_ev.system import FitHints, ProductFeature
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real.json"
 
 #: Published test RMSE on the same protocol (issue 23; units of each benchmark's score).
 PUBLISHED = {
-    "cascaded_tanks": {"grey-box, physical overflow model": 0.18, "CT-SUBNET (Beintema et al. 2023), median": 0.30,
-                       "neural state space (Forgione & Piga 2021)": 0.33, "NLSS2 (Relan et al. 2017)": 0.34,
-                       "GP-prior state space": 0.45, "linear output-error (peer)": 0.590,
-                       "plain pysindy, three delays (peer)": 0.577, "best linear approximation": 0.75,
-                       "sindyc-ev before issue 23 (README commands)": 2.645},
-    "emps": {"CT-SUBNET (Beintema et al. 2023)": 4.61, "Janot's physical model, open loop": 8.84,
-             "sindyc-ev before issue 23 (physics library, hand-differentiated)": 15.3, "N4SID": 21.1},
+    "cascaded_tanks": {
+        "grey-box, physical overflow model": 0.18,
+        "CT-SUBNET (Beintema et al. 2023), median": 0.30,
+        "neural state space (Forgione & Piga 2021)": 0.33,
+        "NLSS2 (Relan et al. 2017)": 0.34,
+        "GP-prior state space": 0.45,
+        "linear output-error (peer)": 0.590,
+        "plain pysindy, three delays (peer)": 0.577,
+        "best linear approximation": 0.75,
+        "sindyc-ev before issue 23 (README commands)": 2.645,
+    },
+    "emps": {
+        "CT-SUBNET (Beintema et al. 2023)": 4.61,
+        "Janot's physical model, open loop": 8.84,
+        "sindyc-ev before issue 23 (physics library, hand-differentiated)": 15.3,
+        "N4SID": 21.1,
+    },
 }
 TARGETS = {"cascaded_tanks": 0.30, "emps": 8.8}
 
 
 #: Torricelli's outflow ~ sqrt(level), for library ``linear+features`` (smoothed below 0.1 V).
-TANK_FEATURES = tuple(ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),))
-                      for h in ("h1_v", "h2_v"))
+TANK_FEATURES = tuple(
+    ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),)) for h in ("h1_v", "h2_v")
+)
 #: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
-EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",),
-                                smooth=(("v_mps", -1.0, 1e-3),)),)
+EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
 
 
 def _tanks_system():
-    return System("cascaded_tanks", states=[("h1_v", "V"), ("h2_v", "V")], inputs=[("u_v", "V")], rhs=None,
-                  input_bounds={"u_v": (0.0, 10.0)}, enforced_bounds={"h2_v": (0.0, 10.0)},
-                  fit_hints=FitHints(product_features=TANK_FEATURES),
-                  description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts)")
+    return System(
+        "cascaded_tanks",
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        input_bounds={"u_v": (0.0, 10.0)},
+        enforced_bounds={"h2_v": (0.0, 10.0)},
+        fit_hints=FitHints(product_features=TANK_FEATURES),
+        description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts)",
+    )
 
 
 def _emps_system():
-    return System("emps", states=[("qm_m", "m"), ("v_mps", "m/s")], inputs=[("vir_v", "V")], rhs=None,
-                  kinematics={"qm_m": "v_mps"}, fit_hints=FitHints(product_features=EMPS_FEATURES),
-                  description="EMPS: position measured, velocity latent (dq/dt = v known)")
+    return System(
+        "emps",
+        states=[("qm_m", "m"), ("v_mps", "m/s")],
+        inputs=[("vir_v", "V")],
+        rhs=None,
+        kinematics={"qm_m": "v_mps"},
+        fit_hints=FitHints(product_features=EMPS_FEATURES),
+        description="EMPS: position measured, velocity latent (dq/dt = v known)",
+    )
 
 
 def _trajectory(system, record, latent_index, decimate=1):
@@ -92,11 +114,17 @@ def _trajectory(system, record, latent_index, decimate=1):
 def _dataset(system, train: Trajectory, val_share: float = 0.2) -> IdentificationDataset:
     n = train.time_s.size
     cut = n - int(np.ceil(val_share * n))
-    block = lambda a, b: train.replace(time_s=train.time_s[a:b], states=train.states[a:b],  # noqa: E731
-                                       inputs=train.inputs[a:b])
+    block = (  # noqa: E731
+        lambda a, b: train.replace(
+            time_s=train.time_s[a:b],
+            states=train.states[a:b],
+            inputs=train.inputs[a:b],
+        )
+    )
     dt = float(train.time_s[1] - train.time_s[0])
-    return IdentificationDataset(system.name, None, dt, [("train", block(0, cut))],
-                                 [("train_validation", block(cut, n))], [], {}, system)
+    return IdentificationDataset(
+        system.name, None, dt, [("train", block(0, cut))], [("train_validation", block(cut, n))], [], {}, system
+    )
 
 
 def run_benchmark(name, system, train, test, bench, libraries, n_init, score_rows):
@@ -111,11 +139,21 @@ def run_benchmark(name, system, train, test, bench, libraries, n_init, score_row
         except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
             candidates[lib] = {"failed": f"{type(exc).__name__}: {exc}"}
             continue
-        score = min((p["validation_free_run_nrmse_pct"] for p in rep["sweep"]
-                     if p["validation_free_run_nrmse_pct"] is not None
-                     and np.isfinite(p["validation_free_run_nrmse_pct"])), default=float("inf"))
-        candidates[lib] = {"est": est, "validation_nrmse_pct": score, "threshold": rep["threshold"],
-                           "sweep": rep["sweep"], "time_s": time.perf_counter() - tl}
+        score = min(
+            (
+                p["validation_free_run_nrmse_pct"]
+                for p in rep["sweep"]
+                if p["validation_free_run_nrmse_pct"] is not None and np.isfinite(p["validation_free_run_nrmse_pct"])
+            ),
+            default=float("inf"),
+        )
+        candidates[lib] = {
+            "est": est,
+            "validation_nrmse_pct": score,
+            "threshold": rep["threshold"],
+            "sweep": rep["sweep"],
+            "time_s": time.perf_counter() - tl,
+        }
     ok = {k: v for k, v in candidates.items() if "est" in v and np.isfinite(v["validation_nrmse_pct"])}
     if not ok:
         return {"failed": "every candidate diverged on validation", "candidates": _public(candidates)}
@@ -127,12 +165,21 @@ def run_benchmark(name, system, train, test, bench, libraries, n_init, score_row
     y = test.states[:, k]
     rmse = benchmark_rmse(bench, y[:, None], x_hat[:, k][:, None])
     total = time.perf_counter() - t0
-    return {"chosen": {"library": lib, "threshold": final.threshold, "terms": int(np.count_nonzero(final.coef_))},
-            "test_rmse": rmse, "unit": bench.score_unit, "target": TARGETS[name],
-            "meets_target": bool(rmse <= TARGETS[name]), "diverged": bool(not np.isfinite(rmse)),
-            "equations": final.surrogate_.equations(), "conditioning": final.conditioning_,
-            "ipopt_status": final.solver_status_, "time_s": total, "candidates": _public(candidates),
-            "published": PUBLISHED[name], "n_init": n_init}
+    return {
+        "chosen": {"library": lib, "threshold": final.threshold, "terms": int(np.count_nonzero(final.coef_))},
+        "test_rmse": rmse,
+        "unit": bench.score_unit,
+        "target": TARGETS[name],
+        "meets_target": bool(rmse <= TARGETS[name]),
+        "diverged": bool(not np.isfinite(rmse)),
+        "equations": final.surrogate_.equations(),
+        "conditioning": final.conditioning_,
+        "ipopt_status": final.solver_status_,
+        "time_s": total,
+        "candidates": _public(candidates),
+        "published": PUBLISHED[name],
+        "n_init": n_init,
+    }
 
 
 def _public(candidates):
@@ -141,8 +188,11 @@ def _public(candidates):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--libraries", default="linear,poly2,linear+features",
-                   help="candidate libraries of the Cascaded Tanks (default %(default)s)")
+    p.add_argument(
+        "--libraries",
+        default="linear,poly2,linear+features",
+        help="candidate libraries of the Cascaded Tanks (default %(default)s)",
+    )
     p.add_argument("--emps-libraries", default="linear,linear+features,poly2")
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
     p.add_argument("--emps-decimate", type=int, default=10)
@@ -155,31 +205,52 @@ def main(argv=None) -> int:
     if not args.skip_tanks:
         b = cascaded_tanks()
         tanks = _tanks_system()
-        results["cascaded_tanks"] = run_benchmark("cascaded_tanks", tanks, _trajectory(tanks, b.train, 0),
-                                                  _trajectory(tanks, b.test, 0), b, libs, b.n_init, None)
+        results["cascaded_tanks"] = run_benchmark(
+            "cascaded_tanks",
+            tanks,
+            _trajectory(tanks, b.train, 0),
+            _trajectory(tanks, b.test, 0),
+            b,
+            libs,
+            b.n_init,
+            None,
+        )
     if args.emps is not None:
         b = emps(args.emps)
         sysm = _emps_system()
         d = max(1, int(args.emps_decimate))
         bd = replace(b, n_init=max(1, b.n_init // d))
         emps_libs = [s.strip() for s in args.emps_libraries.split(",") if s.strip()]
-        res = run_benchmark("emps", sysm, _trajectory(sysm, b.train, 1, d), _trajectory(sysm, b.test, 1, d), bd,
-                            emps_libs, bd.n_init, None)
+        res = run_benchmark(
+            "emps",
+            sysm,
+            _trajectory(sysm, b.train, 1, d),
+            _trajectory(sysm, b.test, 1, d),
+            bd,
+            emps_libs,
+            bd.n_init,
+            None,
+        )
         res["decimate"] = d
-        res["note"] = (f"fitted and scored at {d} ms (inputs averaged per step, every {d}-th position), "
-                       "n_init scaled to the same 20 ms" if d > 1 else "the 1-kHz protocol")
+        res["note"] = (
+            f"fitted and scored at {d} ms (inputs averaged per step, every {d}-th position), "
+            "n_init scaled to the same 20 ms"
+            if d > 1
+            else "the 1-kHz protocol"
+        )
         results["emps"] = res
     elif "emps" not in results:
-        results["emps"] = {"skipped": "no --emps DIR given; the files are not shipped",
-                           "published": PUBLISHED["emps"]}
+        results["emps"] = {"skipped": "no --emps DIR given; the files are not shipped", "published": PUBLISHED["emps"]}
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(json.dumps(results, indent=2, default=float) + "\n")
     for name in ("cascaded_tanks", "emps"):
         r = results.get(name, {})
         if "test_rmse" in r:
             flag = "meets" if r["meets_target"] else "MISSES"
-            print(f"{name}: test RMSE {r['test_rmse']:.3f} {r['unit']} ({r['chosen']}) — {flag} the target "
-                  f"{r['target']} {r['unit']}; {r['time_s']:.0f} s")
+            print(
+                f"{name}: test RMSE {r['test_rmse']:.3f} {r['unit']} ({r['chosen']}) — {flag} the target "
+                f"{r['target']} {r['unit']}; {r['time_s']:.0f} s"
+            )
         else:
             print(f"{name}: {r.get('failed') or r.get('skipped')}")
     return 0

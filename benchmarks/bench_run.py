@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from sindyc_ev.ev.config import StudyConfig
-from sindyc_ev.io import write_json
 from sindyc_ev.ev.study import package_versions, run_study
+from sindyc_ev.io import write_json
 
 OUT = Path(__file__).resolve().parent / "results" / "run.json"
 TARGET_S = 180.0
@@ -33,33 +33,39 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "study"
         t0 = time.perf_counter()
-        summary = run_study(cfg, out, force=True, progress=False, echo=print,
-                            command="benchmarks/bench_run.py")
+        summary = run_study(cfg, out, force=True, progress=False, echo=print, command="benchmarks/bench_run.py")
         wall = time.perf_counter() - t0
     stages = summary["timing_s"]
     rows = {road["name"]: road["rows"] for road in summary["roads"]}
     result = {
         "benchmark": "sindyc-ev run (default configuration)" + (", --quick" if args.quick else ""),
-        "cycle": summary["cycle"], "model": summary["model"],
+        "cycle": summary["cycle"],
+        "model": summary["model"],
         "stage_times_s": {k: v for k, v in stages.items() if k != "total"},
-        "stages_total_s": stages["total"], "wall_s": wall, "target_s": TARGET_S,
+        "stages_total_s": stages["total"],
+        "wall_s": wall,
+        "target_s": TARGET_S,
         "meets_target": wall < TARGET_S,
-        "plan": {k: summary["plan"][k] for k in ("battery_energy_wh", "baseline_energy_wh", "saving_pct",
-                                                   "status", "iterations", "solve_time_s")},
-        "identification": {lib: {k: s[k] for k in ("threshold", "nonzero_terms", "fit_time_s",
-                                                   "test_window_nrmse_pct")}
-                           for lib, s in summary["identification"]["libraries"].items()},
+        "plan": {
+            k: summary["plan"][k]
+            for k in ("battery_energy_wh", "baseline_energy_wh", "saving_pct", "status", "iterations", "solve_time_s")
+        },
+        "identification": {
+            lib: {k: s[k] for k in ("threshold", "nonzero_terms", "fit_time_s", "test_window_nrmse_pct")}
+            for lib, s in summary["identification"]["libraries"].items()
+        },
         "closed_loop": rows,
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpu_count": os.cpu_count()},
+        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpu_count": os.cpu_count()},
         "versions": package_versions(),
     }
     print()
     print(f"{'stage':<40s} {'wall [s]':>9s}")
     for name, sec in result["stage_times_s"].items():
         print(f"{name:<40s} {sec:9.1f}")
-    print(f"{'total (wall, incl. report)':<40s} {wall:9.1f}   target < {TARGET_S:.0f} s: "
-          f"{'met' if result['meets_target'] else 'MISSED'}")
+    print(
+        f"{'total (wall, incl. report)':<40s} {wall:9.1f}   target < {TARGET_S:.0f} s: "
+        f"{'met' if result['meets_target'] else 'MISSED'}"
+    )
     write_json(args.results, result)
     print(f"saved {args.results}")
     return 0

@@ -30,23 +30,77 @@ OUT = Path(__file__).resolve().parent / "results" / "signals.json"
 
 def _reference(folder: Path) -> Path:
     ref = folder / "ref.csv"
-    ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n"
-                                               for i in range(30_001)))
+    ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n" for i in range(30_001)))
     return ref
 
 
 CASES = {
-    "track nmpc, SIGTERM": (lambda d: ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                                        str(_reference(d)), "--dt", "0.1", "--no-progress", "--out", "out"],
-                            signal.SIGTERM, 143, "out", 3.0),
-    "track nmpc, SIGINT": (lambda d: ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                                       str(_reference(d)), "--dt", "0.1", "--no-progress", "--out", "out"],
-                           signal.SIGINT, 130, "out", 3.0),
-    "mpc nmpc, SIGTERM": (lambda d: ["mpc", "--controller", "nmpc", "--no-progress", "--out", "out"],
-                          signal.SIGTERM, 143, "out", 8.0),
-    "campaign --jobs 2, SIGTERM": (lambda d: ["campaign", "--controllers", "ltv", "--scenarios", "40", "--jobs",
-                                              "2", "--quick", "--no-plots", "--out", "out"],
-                                   signal.SIGTERM, 143, "out", 15.0),
+    "track nmpc, SIGTERM": (
+        lambda d: [
+            "track",
+            "--model",
+            "pendulum",
+            "--controller",
+            "nmpc",
+            "--reference",
+            str(_reference(d)),
+            "--dt",
+            "0.1",
+            "--no-progress",
+            "--out",
+            "out",
+        ],
+        signal.SIGTERM,
+        143,
+        "out",
+        3.0,
+    ),
+    "track nmpc, SIGINT": (
+        lambda d: [
+            "track",
+            "--model",
+            "pendulum",
+            "--controller",
+            "nmpc",
+            "--reference",
+            str(_reference(d)),
+            "--dt",
+            "0.1",
+            "--no-progress",
+            "--out",
+            "out",
+        ],
+        signal.SIGINT,
+        130,
+        "out",
+        3.0,
+    ),
+    "mpc nmpc, SIGTERM": (
+        lambda d: ["mpc", "--controller", "nmpc", "--no-progress", "--out", "out"],
+        signal.SIGTERM,
+        143,
+        "out",
+        8.0,
+    ),
+    "campaign --jobs 2, SIGTERM": (
+        lambda d: [
+            "campaign",
+            "--controllers",
+            "ltv",
+            "--scenarios",
+            "40",
+            "--jobs",
+            "2",
+            "--quick",
+            "--no-plots",
+            "--out",
+            "out",
+        ],
+        signal.SIGTERM,
+        143,
+        "out",
+        15.0,
+    ),
 }
 
 
@@ -54,8 +108,14 @@ def run_case(argv_of, signum, code, name, wait_s) -> dict:
     with tempfile.TemporaryDirectory() as inputs, tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)  # the working folder: must be empty after the signal
         argv = argv_of(Path(inputs))
-        proc = subprocess.Popen([sys.executable, "-m", "sindyc_ev", *argv], cwd=d, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sindyc_ev", *argv],
+            cwd=d,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         seen = None
         while True:
             if proc.poll() is not None:
@@ -83,13 +143,27 @@ def main() -> None:
         runs = [run_case(argv_of, signum, code, name, wait_s) for _ in range(args.repeats)]
         secs = [r["seconds"] for r in runs]
         ok = all(r["exit"] == code and not r["left_behind"] for r in runs)
-        rows[label] = {"median_s": statistics.median(secs), "max_s": max(secs), "runs": runs,
-                       "exit_and_cleanup_ok": ok, "within_2_s": max(secs) <= 2.0}
-        print(f"{label:30s} median {statistics.median(secs):5.2f} s  max {max(secs):5.2f} s  "
-              f"{'ok' if ok else 'WRONG EXIT OR LEFTOVERS'}{'' if max(secs) <= 2.0 else '  (over 2 s)'}")
-    result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
-                          "cpus": os.cpu_count(), "load_avg": os.getloadavg()},
-              "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cases": rows}
+        rows[label] = {
+            "median_s": statistics.median(secs),
+            "max_s": max(secs),
+            "runs": runs,
+            "exit_and_cleanup_ok": ok,
+            "within_2_s": max(secs) <= 2.0,
+        }
+        print(
+            f"{label:30s} median {statistics.median(secs):5.2f} s  max {max(secs):5.2f} s  "
+            f"{'ok' if ok else 'WRONG EXIT OR LEFTOVERS'}{'' if max(secs) <= 2.0 else '  (over 2 s)'}"
+        )
+    result = {
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "load_avg": os.getloadavg(),
+        },
+        "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "cases": rows,
+    }
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(json.dumps(result, indent=2) + "\n")
     print(f"saved {args.results}")

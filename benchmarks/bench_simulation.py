@@ -30,14 +30,23 @@ OUT = Path(__file__).resolve().parent / "results" / "simulation.json"
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--results", type=Path, default=OUT,
-                    help="where to save the JSON results (default: benchmarks/results/simulation.json)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=OUT,
+        help="where to save the JSON results (default: benchmarks/results/simulation.json)",
+    )
     args = ap.parse_args(argv)
     cycle = load_cycle("ftp75")
     t = cycle.time_s
     rng = np.random.default_rng(0)
-    results = {"machine": platform.platform(), "python": platform.python_version(),
-               "samples": int(t.size), "substeps": 10, "models": {}}
+    results = {
+        "machine": platform.platform(),
+        "python": platform.python_version(),
+        "samples": int(t.size),
+        "substeps": 10,
+        "models": {},
+    }
     for name in SYSTEMS.names("vehicle"):
         model = make_system(name)
         u = np.zeros((t.size - 1, model.n_inputs))
@@ -57,15 +66,19 @@ def main(argv=None) -> None:
             t0 = time.perf_counter()
             simulate(model, t, model.default_x0(), inputs=u, method="adaptive")
             adaptive.append(time.perf_counter() - t0)
-        r = {"rk4_casadi_s": statistics.median(rk4),
-             "rk4_casadi_step_us": statistics.median(rk4) / (t.size - 1) * 1e6,
-             "rk4_numpy_step_us": statistics.median(numpy_step) * 1e6,
-             "adaptive_s": statistics.median(adaptive)}
+        r = {
+            "rk4_casadi_s": statistics.median(rk4),
+            "rk4_casadi_step_us": statistics.median(rk4) / (t.size - 1) * 1e6,
+            "rk4_numpy_step_us": statistics.median(numpy_step) * 1e6,
+            "adaptive_s": statistics.median(adaptive),
+        }
         r["numpy_over_casadi_step"] = r["rk4_numpy_step_us"] / r["rk4_casadi_step_us"]
         results["models"][name] = r
-        print(f"{name:14s} RK4 (CasADi step) {r['rk4_casadi_s']:.3f} s for {t.size - 1} s of driving "
-              f"({r['rk4_casadi_step_us']:.0f} µs/step; numpy step {r['rk4_numpy_step_us']:.0f} µs, "
-              f"×{r['numpy_over_casadi_step']:.1f}); solve_ivp {r['adaptive_s']:.2f} s")
+        print(
+            f"{name:14s} RK4 (CasADi step) {r['rk4_casadi_s']:.3f} s for {t.size - 1} s of driving "
+            f"({r['rk4_casadi_step_us']:.0f} µs/step; numpy step {r['rk4_numpy_step_us']:.0f} µs, "
+            f"×{r['numpy_over_casadi_step']:.1f}); solve_ivp {r['adaptive_s']:.2f} s"
+        )
     out = args.results
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")

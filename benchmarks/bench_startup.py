@@ -44,12 +44,11 @@ def _cases(surrogate: Path) -> dict:
     probe = f"import sys; print('HEAVY=' + ','.join(m for m in {HEAVY!r} if m in sys.modules))"
     return {
         "help": "import sys; sys.argv = ['sindyc-ev', '--help']\nfrom sindyc_ev.cli import main\n"
-                "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n" + probe,
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n" + probe,
         "mpc_help": "from sindyc_ev.cli import main\ntry:\n    main(['mpc', '--help'])\nexcept SystemExit:\n"
-                    "    pass\n" + probe,
+        "    pass\n" + probe,
         "load_surrogate_step": f"from sindyc_ev.identification.export import load_surrogate\n"
-                               f"s = load_surrogate({str(surrogate)!r}); s.step([0.0, 10.0, 80.0], [500.0, 0.0])\n"
-                               + probe,
+        f"s = load_surrogate({str(surrogate)!r}); s.step([0.0, 10.0, 80.0], [500.0, 0.0])\n" + probe,
     }
 
 
@@ -58,8 +57,7 @@ def _run(code: str, tree: Path | None, cwd: Path) -> tuple[float, list[str]]:
     if tree is not None:
         env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=cwd,
-                         timeout=300)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=cwd, timeout=300)
     wall = time.perf_counter() - t0
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-2000:])

@@ -24,13 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_identification_noise import _git_commit, _versions  # noqa: E402
 
+from sindyc_ev.ev.baseline import drive_cycle_exactly  # noqa: E402
+from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle  # noqa: E402
+from sindyc_ev.ev.dp_reference import dp_energy_reference  # noqa: E402
+from sindyc_ev.ev.energy import AUDIT_KEYS, energy_audit  # noqa: E402
+from sindyc_ev.ev.models import make_model  # noqa: E402
 from sindyc_ev.ev.planner import Planner
 from sindyc_ev.ev.planner_settings import PlannerSettings  # noqa: E402
-from sindyc_ev.ev.baseline import drive_cycle_exactly  # noqa: E402
-from sindyc_ev.ev.dp_reference import dp_energy_reference  # noqa: E402
-from sindyc_ev.ev.cycles import CYCLE_NAMES, load_cycle  # noqa: E402
-from sindyc_ev.ev.models import make_model  # noqa: E402
-from sindyc_ev.ev.energy import AUDIT_KEYS, energy_audit  # noqa: E402
 from sindyc_ev.io import write_json  # noqa: E402
 from sindyc_ev.simulation import simulate  # noqa: E402
 
@@ -45,8 +45,10 @@ def main(argv=None) -> int:
     model = make_model("general")
     x0 = model.default_x0()
     rows = []
-    print(f"{'cycle':8s}{'stops':7s}{'baseline Wh':>12s}{'plan Wh':>10s}{'saving %':>9s}{'DP Wh':>10s}"
-          f"{'gap %':>8s}{'plan s':>7s}{'audit res %':>12s}")
+    print(
+        f"{'cycle':8s}{'stops':7s}{'baseline Wh':>12s}{'plan Wh':>10s}{'saving %':>9s}{'DP Wh':>10s}"
+        f"{'gap %':>8s}{'plan s':>7s}{'audit res %':>12s}"
+    )
     for name in args.cycles.split(","):
         cycle = load_cycle(name)
         base = drive_cycle_exactly(model, cycle, x0)
@@ -61,16 +63,32 @@ def main(argv=None) -> int:
             audit = energy_audit(model, replay)
             saving = 100.0 * (base.battery_energy_wh - plan.battery_energy_wh) / base.battery_energy_wh
             gap = 100.0 * (plan.battery_energy_wh / dp.battery_energy_wh - 1.0)
-            rows.append({"cycle": name, "stops": stops, "baseline_wh": base.battery_energy_wh,
-                         "plan_wh": plan.battery_energy_wh, "saving_pct": saving, "plan_status": plan.status,
-                         "plan_iterations": plan.iterations, "plan_time_s": plan_s,
-                         "dp_wh": dp.battery_energy_wh, "dp_feasible": dp.feasible, "gap_to_dp_pct": gap,
-                         "baseline_audit_wh": {k: base_audit[k] for k in AUDIT_KEYS + ("residual_pct",)},
-                         "plan_audit_wh": {k: audit[k] for k in AUDIT_KEYS + ("residual_pct",)}})
-            print(f"{name:8s}{stops:7s}{base.battery_energy_wh:12.1f}{plan.battery_energy_wh:10.2f}{saving:9.2f}"
-                  f"{dp.battery_energy_wh:10.2f}{gap:+8.3f}{plan_s:7.1f}{audit['residual_pct']:12.1e}", flush=True)
-    write_json(args.results, {"rows": rows, "model": "general", "dp_n_speeds": 61,
-                              "packages": _versions(), "git_commit": _git_commit()})
+            rows.append(
+                {
+                    "cycle": name,
+                    "stops": stops,
+                    "baseline_wh": base.battery_energy_wh,
+                    "plan_wh": plan.battery_energy_wh,
+                    "saving_pct": saving,
+                    "plan_status": plan.status,
+                    "plan_iterations": plan.iterations,
+                    "plan_time_s": plan_s,
+                    "dp_wh": dp.battery_energy_wh,
+                    "dp_feasible": dp.feasible,
+                    "gap_to_dp_pct": gap,
+                    "baseline_audit_wh": {k: base_audit[k] for k in AUDIT_KEYS + ("residual_pct",)},
+                    "plan_audit_wh": {k: audit[k] for k in AUDIT_KEYS + ("residual_pct",)},
+                }
+            )
+            print(
+                f"{name:8s}{stops:7s}{base.battery_energy_wh:12.1f}{plan.battery_energy_wh:10.2f}{saving:9.2f}"
+                f"{dp.battery_energy_wh:10.2f}{gap:+8.3f}{plan_s:7.1f}{audit['residual_pct']:12.1e}",
+                flush=True,
+            )
+    write_json(
+        args.results,
+        {"rows": rows, "model": "general", "dp_n_speeds": 61, "packages": _versions(), "git_commit": _git_commit()},
+    )
     print(f"wrote {args.results}")
     return 0
 

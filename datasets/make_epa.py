@@ -66,23 +66,58 @@ PROCEDURES = ("Charge Depleting UDDS", "Charge Depleting Highway")
 FE_UNIT = "MPG"  # the only value in the source; anything else needs a new rule in step 5
 
 KEEP = [
-    "Model Year", "Vehicle Manufacturer Name", "Represented Test Veh Make", "Represented Test Veh Model",
-    "Test Vehicle ID", "Test Veh Configuration #", "Actual Tested Testgroup", "Vehicle Type",
-    "Rated Horsepower", "Drive System Code", "Drive System Description", "Tested Transmission Type",
-    "# of Gears", "Equivalent Test Weight (lbs.)", "N/V Ratio", "Test Number", "Test Procedure Cd",
-    "Test Procedure Description", "Test Fuel Type Description", "RND_ADJ_FE", "FE_UNIT",
-    "Target Coef A (lbf)", "Target Coef B (lbf/mph)", "Target Coef C (lbf/mph**2)",
-    "Set Coef A (lbf)", "Set Coef B (lbf/mph)", "Set Coef C (lbf/mph**2)",
-    "Averaging Group ID", "Averaging Weighting Factor", "Averaging Method Cd",
+    "Model Year",
+    "Vehicle Manufacturer Name",
+    "Represented Test Veh Make",
+    "Represented Test Veh Model",
+    "Test Vehicle ID",
+    "Test Veh Configuration #",
+    "Actual Tested Testgroup",
+    "Vehicle Type",
+    "Rated Horsepower",
+    "Drive System Code",
+    "Drive System Description",
+    "Tested Transmission Type",
+    "# of Gears",
+    "Equivalent Test Weight (lbs.)",
+    "N/V Ratio",
+    "Test Number",
+    "Test Procedure Cd",
+    "Test Procedure Description",
+    "Test Fuel Type Description",
+    "RND_ADJ_FE",
+    "FE_UNIT",
+    "Target Coef A (lbf)",
+    "Target Coef B (lbf/mph)",
+    "Target Coef C (lbf/mph**2)",
+    "Set Coef A (lbf)",
+    "Set Coef B (lbf/mph)",
+    "Set Coef C (lbf/mph**2)",
+    "Averaging Group ID",
+    "Averaging Weighting Factor",
+    "Averaging Method Cd",
 ]
 ADDED = ["vehicle", "make", "fe_unit", "note"]
 CONFIG_KEY = ["Represented Test Veh Make", "Represented Test Veh Model", "Test Vehicle ID", "Test Veh Configuration #"]
 # columns that describe the vehicle, so must not change between the tests of one configuration
 CONFIG_COLUMNS = [
-    "Model Year", "Vehicle Manufacturer Name", "Actual Tested Testgroup", "Vehicle Type", "Rated Horsepower",
-    "Drive System Code", "Drive System Description", "Tested Transmission Type", "# of Gears",
-    "Equivalent Test Weight (lbs.)", "N/V Ratio", "Target Coef A (lbf)", "Target Coef B (lbf/mph)",
-    "Target Coef C (lbf/mph**2)", "Set Coef A (lbf)", "Set Coef B (lbf/mph)", "Set Coef C (lbf/mph**2)",
+    "Model Year",
+    "Vehicle Manufacturer Name",
+    "Actual Tested Testgroup",
+    "Vehicle Type",
+    "Rated Horsepower",
+    "Drive System Code",
+    "Drive System Description",
+    "Tested Transmission Type",
+    "# of Gears",
+    "Equivalent Test Weight (lbs.)",
+    "N/V Ratio",
+    "Target Coef A (lbf)",
+    "Target Coef B (lbf/mph)",
+    "Target Coef C (lbf/mph**2)",
+    "Set Coef A (lbf)",
+    "Set Coef B (lbf/mph)",
+    "Set Coef C (lbf/mph**2)",
 ]
 ROAD_LOAD = ("Target Coef A (lbf)", "Target Coef B (lbf/mph)", "Target Coef C (lbf/mph**2)")
 SET_COEFS = ("Set Coef A (lbf)", "Set Coef B (lbf/mph)", "Set Coef C (lbf/mph**2)")
@@ -107,8 +142,14 @@ KNOWN_ANOMALIES = {
 # Step 6.  Source make -> make used in names.  The source spells some makes in capitals, and
 # two rows hold something else in the make column (Lucid: the model year; one Polestar: the model).
 MAKE_FIXES = {
-    "AUDI": "Audi", "CHEVROLET": "Chevrolet", "HYUNDAI": "Hyundai", "KIA": "Kia", "MAZDA": "Mazda",
-    "NISSAN": "Nissan", "2022": "Lucid", "Polestar2 Dual Motor": "Polestar",
+    "AUDI": "Audi",
+    "CHEVROLET": "Chevrolet",
+    "HYUNDAI": "Hyundai",
+    "KIA": "Kia",
+    "MAZDA": "Mazda",
+    "NISSAN": "Nissan",
+    "2022": "Lucid",
+    "Polestar2 Dual Motor": "Polestar",
 }
 
 
@@ -145,8 +186,10 @@ def check_row(row: dict[str, str], where: str) -> None:
         if not row[column].strip() or row[column] != row[column].strip():
             sys.exit(f"{where}: {column} = {row[column]!r} is empty or has surrounding blanks")
     if not re.fullmatch(r"\d+", row["Test Veh Configuration #"]) or not re.fullmatch(r"\d{4}", row["Model Year"]):
-        sys.exit(f"{where}: configuration # {row['Test Veh Configuration #']!r} or model year "
-                 f"{row['Model Year']!r} is not an integer")
+        sys.exit(
+            f"{where}: configuration # {row['Test Veh Configuration #']!r} or model year "
+            f"{row['Model Year']!r} is not an integer"
+        )
     if number(row, "Equivalent Test Weight (lbs.)", where) <= 0:
         sys.exit(f"{where}: Equivalent Test Weight (lbs.) must be > 0")
     a, b, c = (number(row, col, where) for col in ROAD_LOAD)
@@ -219,11 +262,13 @@ def select(text: str, label: str) -> list[dict[str, str]]:
     print(f"read {len(rows)} rows x {len(header)} columns from {label}")
     fuel = [r for r in rows if r["Test Fuel Type Description"] == FUEL]
     kept = [r for r in fuel if r["Test Procedure Description"] in PROCEDURES]
-    others = collections.Counter(r["Test Procedure Description"] for r in fuel
-                                 if r["Test Procedure Description"] not in PROCEDURES)
-    print(f"{FUEL} rows: {len(fuel)}; kept {len(kept)}: "
-          + ", ".join(f"{collections.Counter(r['Test Procedure Description'] for r in kept)[p]} {p}"
-                      for p in PROCEDURES))
+    others = collections.Counter(
+        r["Test Procedure Description"] for r in fuel if r["Test Procedure Description"] not in PROCEDURES
+    )
+    print(
+        f"{FUEL} rows: {len(fuel)}; kept {len(kept)}: "
+        + ", ".join(f"{collections.Counter(r['Test Procedure Description'] for r in kept)[p]} {p}" for p in PROCEDURES)
+    )
     print(f"{FUEL} rows of other procedures, not kept: {dict(sorted(others.items())) or 'none'}")
     if not kept:
         sys.exit(f"{label}: no {FUEL} rows of {PROCEDURES}")
@@ -259,18 +304,24 @@ def select(text: str, label: str) -> list[dict[str, str]]:
             anomaly = KNOWN_ANOMALIES.get(r["Test Number"])
             if anomaly is not None:
                 if r["RND_ADJ_FE"] != anomaly[0]:
-                    sys.exit(f"test {r['Test Number']}: RND_ADJ_FE {r['RND_ADJ_FE']!r} != {anomaly[0]!r} "
-                             "listed in KNOWN_ANOMALIES; review it")
+                    sys.exit(
+                        f"test {r['Test Number']}: RND_ADJ_FE {r['RND_ADJ_FE']!r} != {anomaly[0]!r} "
+                        "listed in KNOWN_ANOMALIES; review it"
+                    )
                 r["fe_unit"], r["note"] = "unknown", anomaly[1]
                 print(f"note: test {r['Test Number']} ({' / '.join(key)}): {anomaly[1]}")
                 continue
             if not WH_PER_KM_RANGE[0] <= wh_per_km <= WH_PER_KM_RANGE[1]:
-                sys.exit(f"test {r['Test Number']}: RND_ADJ_FE {value} read as {unit} is {wh_per_km:.1f} Wh/km, "
-                         f"outside {WH_PER_KM_RANGE}")
+                sys.exit(
+                    f"test {r['Test Number']}: RND_ADJ_FE {value} read as {unit} is {wh_per_km:.1f} Wh/km, "
+                    f"outside {WH_PER_KM_RANGE}"
+                )
             units.add(unit)
         if len(units) > 1:
-            sys.exit("configuration " + " / ".join(key) + f": RND_ADJ_FE values read in different units {units} "
-                     "(values " + ", ".join(r["RND_ADJ_FE"] for r in rs) + "); list the odd one in KNOWN_ANOMALIES")
+            sys.exit(
+                "configuration " + " / ".join(key) + f": RND_ADJ_FE values read in different units {units} "
+                "(values " + ", ".join(r["RND_ADJ_FE"] for r in rs) + "); list the odd one in KNOWN_ANOMALIES"
+            )
         config_unit[key] = units.pop() if units else "unknown"
 
     names = name_configurations(configs)  # step 6
@@ -284,8 +335,9 @@ def select(text: str, label: str) -> list[dict[str, str]]:
         print(f"RND_ADJ_FE read as {unit}: {len(vehicles)} configurations")
         if unit != "MPGe":
             print("    " + "; ".join(sorted(vehicles)))
-    fixes = sorted({(r["Represented Test Veh Make"], r["make"]) for r in kept
-                    if r["Represented Test Veh Make"] != r["make"]})
+    fixes = sorted(
+        {(r["Represented Test Veh Make"], r["make"]) for r in kept if r["Represented Test Veh Make"] != r["make"]}
+    )
     if fixes:
         print("makes normalised: " + ", ".join(f"{a!r} -> {b!r}" for a, b in fixes))
     for key, (r, *_) in configs.items():  # findings that do not stop the script (odd but usable values)
@@ -296,10 +348,12 @@ def select(text: str, label: str) -> list[dict[str, str]]:
         odd += [f"N/V ratio {r['N/V Ratio']}"] if float(r["N/V Ratio"]) >= 999 else []
         if odd:
             print(f"note: {names[key]}: " + ", ".join(odd))
-    print(f"{len(kept)} tests of {len(configs)} configurations, {len({r['make'] for r in kept})} makes "
-          f"({len({r['Represented Test Veh Make'] for r in kept})} spellings in the source), "
-          f"{len({r['Vehicle Manufacturer Name'] for r in kept})} manufacturers, "
-          f"{len({(r['make'], r['Represented Test Veh Model']) for r in kept})} make/model names")
+    print(
+        f"{len(kept)} tests of {len(configs)} configurations, {len({r['make'] for r in kept})} makes "
+        f"({len({r['Represented Test Veh Make'] for r in kept})} spellings in the source), "
+        f"{len({r['Vehicle Manufacturer Name'] for r in kept})} manufacturers, "
+        f"{len({(r['make'], r['Represented Test Veh Model']) for r in kept})} make/model names"
+    )
     return kept
 
 

@@ -87,13 +87,13 @@ def _sync_notebooks(src: Path = NOTEBOOKS_SRC, dst: Path = NOTEBOOKS_DST) -> lis
 
 NOTEBOOKS = _sync_notebooks()
 
-nb_execution_mode = "off"          # render the stored outputs; never run a kernel
+nb_execution_mode = "off"  # render the stored outputs; never run a kernel
 nb_merge_streams = True
 
 # -- Markdown ----------------------------------------------------------------------------------------
 myst_enable_extensions = ["colon_fence", "dollarmath", "deflist"]
-myst_heading_anchors = 3           # [text](identification.md#your-own-logs) resolves to the heading
-myst_all_links_external = False    # relative links are cross-references: a missing target is a warning
+myst_heading_anchors = 3  # [text](identification.md#your-own-logs) resolves to the heading
+myst_all_links_external = False  # relative links are cross-references: a missing target is a warning
 
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 root_doc = "index"
@@ -102,15 +102,14 @@ templates_path = ["_templates"]
 
 # -- API -----------------------------------------------------------------------------------------------
 autosummary_generate = True
-autosummary_ignore_module_all = False    # a module's page lists its ``__all__`` (the names it offers)
+autosummary_ignore_module_all = False  # a module's page lists its ``__all__`` (the names it offers)
 autosummary_imported_members = False
 # modules left out of the API pages (the recursive walk finds everything else by itself):
 # the deprecated alias of ``smath``, ``python -m`` and the command line (documented as commands).
 API_EXCLUDED = ("sindyc_ev.math", "sindyc_ev.__main__", "sindyc_ev.cli")
 
 
-def public_modules(package: str = "sindyc_ev", path: Path = ROOT / "sindyc_ev",
-                   excluded=API_EXCLUDED) -> list[str]:
+def public_modules(package: str = "sindyc_ev", path: Path = ROOT / "sindyc_ev", excluded=API_EXCLUDED) -> list[str]:
     """Every public module of ``package``, read from the source tree (nothing imported): a name with no
     component starting with ``_``, not in ``excluded`` nor below an excluded package."""
     found = []
@@ -134,11 +133,11 @@ for _stale in (DOCS / "api").glob("*.rst"):
     if _stale.stem not in autosummary_context["api_modules"]:
         _stale.unlink(missing_ok=True)
 autodoc_default_options = {"member-order": "bysource"}
-autodoc_typehints = "none"               # numpydoc's Parameters sections say the types
+autodoc_typehints = "none"  # numpydoc's Parameters sections say the types
 autoclass_content = "class"
 add_module_names = False
 
-numpydoc_show_class_members = False      # members are documented by autodoc, not listed twice
+numpydoc_show_class_members = False  # members are documented by autodoc, not listed twice
 numpydoc_class_members_toctree = False
 numpydoc_validation_checks: set[str] = set()
 
@@ -197,8 +196,7 @@ def _plain_text_markup(app, what, name, obj, options, lines):
     for i, line in enumerate(lines):
         line = _GLUED.sub(r"\1\\ ", line)
         if "|" in line and not line.lstrip().startswith("|"):
-            line = "".join(part if part.startswith("`") else part.replace("|", r"\|")
-                           for part in _LITERAL.split(line))
+            line = "".join(part if part.startswith("`") else part.replace("|", r"\|") for part in _LITERAL.split(line))
         lines[i] = line
 
 

@@ -59,9 +59,25 @@ from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
 from sindyc_ev.simulation import Trajectory, step_plant
 
-__all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "MeasurementSpec", "estimation_rmse",
-           "simulate_closed_loop", "run_tracking", "tracking_metrics", "step_metrics", "time_grid", "call_controller",
-           "accept_step", "fallback_input", "PlantStepper", "step_plant", "FAULT_COUNTERS"]
+__all__ = [
+    "ClosedLoopResult",
+    "LoopTrace",
+    "StepLog",
+    "Measurement",
+    "MeasurementSpec",
+    "estimation_rmse",
+    "simulate_closed_loop",
+    "run_tracking",
+    "tracking_metrics",
+    "step_metrics",
+    "time_grid",
+    "call_controller",
+    "accept_step",
+    "fallback_input",
+    "PlantStepper",
+    "step_plant",
+    "FAULT_COUNTERS",
+]
 
 #: Keys of ``metrics["faults"]``: the injected events per kind (``fail``, ``timeout_injected``,
 #: ``nan``, ``missing``, ``freeze`` in frozen steps; each counted when injected, also where a
@@ -70,9 +86,19 @@ __all__ = ["ClosedLoopResult", "LoopTrace", "StepLog", "Measurement", "Measureme
 #: ``held_measurement_steps``; ``no_measurement_steps``: nothing valid to hold, fallback
 #: without a controller call; ``exception_steps``: controller exceptions other than injected
 #: ones; ``fallback_on_fault_steps``: fallbacks in steps with a fault or timeout).
-FAULT_COUNTERS = ("fail", "timeout", "timeout_injected", "timeout_budget", "nan", "missing", "freeze",
-                  "held_measurement_steps", "no_measurement_steps", "exception_steps",
-                  "fallback_on_fault_steps")
+FAULT_COUNTERS = (
+    "fail",
+    "timeout",
+    "timeout_injected",
+    "timeout_budget",
+    "nan",
+    "missing",
+    "freeze",
+    "held_measurement_steps",
+    "no_measurement_steps",
+    "exception_steps",
+    "fallback_on_fault_steps",
+)
 
 
 class StepLog:
@@ -120,9 +146,19 @@ class StepLog:
         # item assignment through a memoryview writes into the array's buffer at a third of
         # the cost of numpy's scalar __setitem__ (measured: benchmarks/bench_loop_overhead.py)
         # (a.data: the array's memoryview; numpy's stubs give ndarray the buffer protocol for Python 3.12+ only)
-        return tuple(a.data for a in (self.t_s, self.success, self.status_code, self.iterations,
-                                              self.solve_time_s, self.fallback, self.timeout,
-                                              self.solver_time_s))
+        return tuple(
+            a.data
+            for a in (
+                self.t_s,
+                self.success,
+                self.status_code,
+                self.iterations,
+                self.solve_time_s,
+                self.fallback,
+                self.timeout,
+                self.solver_time_s,
+            )
+        )
 
     def __getstate__(self) -> dict:  # memoryviews do not pickle or deepcopy; they are remade
         return {k: v for k, v in self.__dict__.items() if k != "_mv"}
@@ -152,7 +188,7 @@ class StepLog:
         self.n = k + 1
 
     @classmethod
-    def from_records(cls, records) -> "StepLog":
+    def from_records(cls, records) -> StepLog:
         """The log of a sequence of :class:`StepRecord` (``fallback`` and ``info["timeout"]`` as set)."""
         log = cls(len(records))
         for r in records:
@@ -161,7 +197,7 @@ class StepLog:
 
     def view(self, name: str) -> np.ndarray:
         """The logged part of array ``name`` (a view, shape ``(n,)``)."""
-        return getattr(self, name)[:self.n]
+        return getattr(self, name)[: self.n]
 
     def status(self, k: int) -> str:
         """The status string of step ``k``."""
@@ -173,9 +209,20 @@ class StepLog:
         if self.kept is not None:
             return self.kept
         empty = np.empty((0, 0))
-        return [StepRecord(float(self.t_s[k]), bool(self.success[k]), self.status(k), int(self.iterations[k]),
-                           float(self.solve_time_s[k]), empty, empty, bool(self.fallback[k]), self._info(k))
-                for k in range(self.n)]
+        return [
+            StepRecord(
+                float(self.t_s[k]),
+                bool(self.success[k]),
+                self.status(k),
+                int(self.iterations[k]),
+                float(self.solve_time_s[k]),
+                empty,
+                empty,
+                bool(self.fallback[k]),
+                self._info(k),
+            )
+            for k in range(self.n)
+        ]
 
     def _info(self, k: int) -> dict:
         info: dict = {"timeout": True} if self.timeout[k] else {}
@@ -269,8 +316,7 @@ class Measurement:
     faults : FaultSchedule, optional
     """
 
-    def __init__(self, plant, noise_std: dict | None = None, noise_seed: int = 0,
-                 faults: FaultSchedule | None = None):
+    def __init__(self, plant, noise_std: dict | None = None, noise_seed: int = 0, faults: FaultSchedule | None = None):
         n = plant.n_states
         self.sigma = np.zeros(n)
         for name, std in (noise_std or {}).items():
@@ -317,8 +363,11 @@ class Measurement:
             if self.last_valid is None:
                 measured = None
             else:
-                measured = (np.where(np.isfinite(measured), measured, self.last_valid)
-                            if measured is not None else self.last_valid.copy())
+                measured = (
+                    np.where(np.isfinite(measured), measured, self.last_valid)
+                    if measured is not None
+                    else self.last_valid.copy()
+                )
                 c["held_measurement_steps"] += 1
         if measured is not None:
             self.last_valid = measured.copy()
@@ -355,8 +404,10 @@ class MeasurementSpec:
         for name, std in self.noise_std.items():
             hits = [i for i, n in enumerate(names) if n == name or n in plant.states.matches(name)]
             if len(hits) != 1 or not (np.isfinite(std) and std >= 0):
-                raise UsageError(f"measurement noise of {name!r}: it must name one measured signal "
-                                 f"({', '.join(names)}) with a finite σ >= 0, got {std}")
+                raise UsageError(
+                    f"measurement noise of {name!r}: it must name one measured signal "
+                    f"({', '.join(names)}) with a finite σ >= 0, got {std}"
+                )
             sigma[hits[0]] = std
         w = np.zeros(plant.n_states)
         for name, std in self.process_std.items():
@@ -377,6 +428,7 @@ class MeasurementSpec:
                     out = outputs(x, u) if out is None else out
                     y[i] = float(out[n])
             return y + sigma * rng.standard_normal(len(names))
+
         return names, measure, w
 
 
@@ -389,8 +441,9 @@ def estimation_rmse(states: np.ndarray, estimates: np.ndarray, names) -> dict:
     return {names[i]: float(np.sqrt(np.mean(err[ok, i] ** 2))) if ok.any() else float("nan") for i in range(n)}
 
 
-def call_controller(controller: Controller, measured, t_s: float, ev, step_budget_s, counts: dict,
-                    n_states: int, n_inputs: int):
+def call_controller(
+    controller: Controller, measured, t_s: float, ev, step_budget_s, counts: dict, n_states: int, n_inputs: int
+):
     """One controller call with injected failures, timeouts and exceptions turned into records.
 
     Returns ``(u or None, record, timed_out)``.
@@ -398,8 +451,20 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
     t0 = time.perf_counter()
     if measured is None:
         counts["no_measurement_steps"] += 1
-        return None, StepRecord(t_s, False, "no valid measurement", 0, 0.0, np.empty((0, n_states)),
-                                np.empty((0, n_inputs)), info={"solver_time_s": 0.0}), False
+        return (
+            None,
+            StepRecord(
+                t_s,
+                False,
+                "no valid measurement",
+                0,
+                0.0,
+                np.empty((0, n_states)),
+                np.empty((0, n_inputs)),
+                info={"solver_time_s": 0.0},
+            ),
+            False,
+        )
     timed_out = False
     try:
         if ev is not None and ev["fail"]:
@@ -418,16 +483,22 @@ def call_controller(controller: Controller, measured, t_s: float, ev, step_budge
     except Exception as exc:  # a failed step is counted and replaced, never silently dropped
         if not isinstance(exc, InjectedFault):
             counts["exception_steps"] += 1
-        rec = StepRecord(t_s, False, f"exception: {type(exc).__name__}: {exc}", 0, time.perf_counter() - t0,
-                         np.empty((0, n_states)), np.empty((0, n_inputs)))
+        rec = StepRecord(
+            t_s,
+            False,
+            f"exception: {type(exc).__name__}: {exc}",
+            0,
+            time.perf_counter() - t0,
+            np.empty((0, n_states)),
+            np.empty((0, n_inputs)),
+        )
         u = None
     return (None if u is None else np.asarray(u, dtype=float)), rec, timed_out
 
 
 def accept_step(rec: StepRecord, u, timed_out: bool, n_inputs: int) -> bool:
     """A step's input is applied only if the solve succeeded in time and the input is usable."""
-    return bool(rec.success and not timed_out and u is not None and u.shape == (n_inputs,)
-                and all_finite(u))
+    return bool(rec.success and not timed_out and u is not None and u.shape == (n_inputs,) and all_finite(u))
 
 
 def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int) -> np.ndarray:
@@ -461,8 +532,13 @@ class PlantStepper:
         from sindyc_ev.control.casadi_eval import BufferedCall
 
         f = self.plant.casadi_stepper(float(dt_s), self.substeps)
-        dense = (f.n_in() == 2 and f.n_out() == 1 and f.nnz_in(0) == self.x.size and f.nnz_in(1) == self.u.size
-                 and f.nnz_out(0) == self.x_next.size)
+        dense = (
+            f.n_in() == 2
+            and f.n_out() == 1
+            and f.nnz_in(0) == self.x.size
+            and f.nnz_in(1) == self.u.size
+            and f.nnz_out(0) == self.x_next.size
+        )
         return BufferedCall(f, [self.x, self.u], [self.x_next]) if dense else None
 
     def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
@@ -506,9 +582,9 @@ def _envelope_check(model, plant):
     check = getattr(model, "outside_envelope", None)
     if check is None or getattr(model, "envelope", None) is None:
         return None
-    same = (tuple(model.state_names) == tuple(plant.state_names)
-            and tuple(model.input_names) == tuple(plant.input_names))
+    same = tuple(model.state_names) == tuple(plant.state_names) and tuple(model.input_names) == tuple(plant.input_names)
     return check if same else None
+
 
 class _Sensing:
     """The output-feedback part of a closed loop: plant noise, measurements, estimator calls, estimates."""
@@ -530,8 +606,9 @@ class _Sensing:
         if faults is not None:
             raise UsageError("fault schedules act on full-state measurements; run them without an estimator")
         if tuple(estimator.model.state_names) != tuple(plant.state_names):
-            raise UsageError(f"the estimator's model has the states {estimator.model.state_names}, the plant "
-                             f"{plant.state_names}")
+            raise UsageError(
+                f"the estimator's model has the states {estimator.model.state_names}, the plant {plant.state_names}"
+            )
         if not estimator.is_reset:
             estimator.reset(x0)
         self.estimates = np.full((n_samples, estimator.emodel.n_z), np.nan)
@@ -552,7 +629,7 @@ class _Sensing:
         self._log(k)
         if self.tell is not None:
             em = self.estimator.emodel
-            self.tell({n[2:]: v for n, v in zip(em.names[em.n_x:], self.estimator.disturbance)})
+            self.tell({n[2:]: v for n, v in zip(em.names[em.n_x :], self.estimator.disturbance)})
         return x_hat if all_finite(x_hat) else None
 
     def after_step(self, u: np.ndarray, x_next: np.ndarray) -> None:
@@ -573,8 +650,8 @@ class _Sensing:
         if self.estimates is None:
             return
         em = self.estimator.emodel
-        self.estimates[k, :em.n_x] = self.estimator.state_estimate
-        self.estimates[k, em.n_x:] = self.estimator.disturbance
+        self.estimates[k, : em.n_x] = self.estimator.state_estimate
+        self.estimates[k, em.n_x :] = self.estimator.disturbance
 
     def result(self) -> tuple:
         if self.estimator is None:
@@ -596,11 +673,23 @@ def time_grid(t_start: float, t_end: float, duration_s, dt_s: float) -> np.ndarr
     return t_start + dt_s * np.arange(n_steps + 1)
 
 
-def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps: int = 10,
-                         noise_std: dict | None = None, noise_seed: int = 0, progress: bool = True,
-                         faults: FaultSchedule | None = None, step_budget_s: float | None = None,
-                         metadata: dict | None = None, keep_records: bool = True, estimator=None,
-                         measurement: MeasurementSpec | None = None) -> LoopTrace:
+def simulate_closed_loop(
+    controller: Controller,
+    plant,
+    time_s,
+    x0,
+    *,
+    substeps: int = 10,
+    noise_std: dict | None = None,
+    noise_seed: int = 0,
+    progress: bool = True,
+    faults: FaultSchedule | None = None,
+    step_budget_s: float | None = None,
+    metadata: dict | None = None,
+    keep_records: bool = True,
+    estimator=None,
+    measurement: MeasurementSpec | None = None,
+) -> LoopTrace:
     """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``.
 
     Each step's scalars go into the trace's :class:`StepLog`; ``keep_records=False`` keeps
@@ -632,16 +721,16 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     outside = 0 if envelope is not None else None
     wall0 = time.perf_counter()
     stopped_at = None
-    bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress,
-               leave=False)
+    bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress, leave=False)
     for k in bar:
         dt = t[k + 1] - t[k]
         if sensing.estimator is not None:
             measured, ev, faulty = sensing.estimate(k, states[k], inputs[k - 1] if k else None), None, False
         else:
             measured, ev, faulty = measure(k, states[k])
-        u, rec, timed_out = call_controller(controller, measured, t[k], ev, step_budget_s, counts,
-                                            plant.n_states, plant.n_inputs)
+        u, rec, timed_out = call_controller(
+            controller, measured, t[k], ev, step_budget_s, counts, plant.n_states, plant.n_inputs
+        )
         accepted = accept_step(rec, u, timed_out, plant.n_inputs)
         if accepted:
             last_good, since_good = rec, 0
@@ -658,8 +747,8 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
         plant_step(states[k], u, dt, states[k + 1])
         sensing.after_step(u, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
-            states[k + 2:] = np.nan
-            inputs[k + 1:] = np.nan
+            states[k + 2 :] = np.nan
+            inputs[k + 1 :] = np.nan
             stopped_at = float(t[k + 1])
             break
     bar.close()
@@ -668,11 +757,23 @@ def simulate_closed_loop(controller: Controller, plant, time_s, x0, *, substeps:
     elif not n_steps:
         inputs[-1] = 0.0
     counts["timeout"] = counts["timeout_injected"] + counts["timeout_budget"]
-    meta = {"controller": controller.name, "dt_s": float(t[1] - t[0]) if n_steps else None,
-            "substeps": substeps, "stopped_nonfinite_at_s": stopped_at}
+    meta = {
+        "controller": controller.name,
+        "dt_s": float(t[1] - t[0]) if n_steps else None,
+        "substeps": substeps,
+        "stopped_nonfinite_at_s": stopped_at,
+    }
     meta.update(metadata or {})
-    traj = Trajectory(plant.name, plant.state_names, plant.input_names, t, states, inputs, meta,
-                      tuple(getattr(plant, "column_order", ())))
+    traj = Trajectory(
+        plant.name,
+        plant.state_names,
+        plant.input_names,
+        t,
+        states,
+        inputs,
+        meta,
+        tuple(getattr(plant, "column_order", ())),
+    )
     return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
 
 
@@ -691,15 +792,22 @@ def step_metrics(steps, total_wall_s: float) -> dict:
     solver_ms = log.view("solver_time_s") * 1e3
     solver_ms = solver_ms[np.isfinite(solver_ms)]
     iters = log.view("iterations") if log.n else np.zeros(1)
-    return {"steps": log.n,
-            "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
-            "failed_steps": int(log.n - np.count_nonzero(log.view("success"))),
-            "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
-                             "max": float(times_ms.max())},
-            "solver_time_ms": {"median": float(np.median(solver_ms)) if solver_ms.size else None,
-                               "p95": float(np.percentile(solver_ms, 95)) if solver_ms.size else None},
-            "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
-            "total_wall_s": float(total_wall_s)}
+    return {
+        "steps": log.n,
+        "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
+        "failed_steps": int(log.n - np.count_nonzero(log.view("success"))),
+        "step_time_ms": {
+            "median": float(np.median(times_ms)),
+            "p95": float(np.percentile(times_ms, 95)),
+            "max": float(times_ms.max()),
+        },
+        "solver_time_ms": {
+            "median": float(np.median(solver_ms)) if solver_ms.size else None,
+            "p95": float(np.percentile(solver_ms, 95)) if solver_ms.size else None,
+        },
+        "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
+        "total_wall_s": float(total_wall_s),
+    }
 
 
 # -- tracking -------------------------------------------------------------------------------------
@@ -714,8 +822,15 @@ def _referenced_state(plant, column: str) -> str | None:
         return None
 
 
-def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, reference, total_wall_s: float,
-                     limits: dict | None = None, tol: float = 1e-6) -> dict:
+def tracking_metrics(
+    traj: Trajectory,
+    records: StepLog | list[StepRecord],
+    plant,
+    reference,
+    total_wall_s: float,
+    limits: dict | None = None,
+    tol: float = 1e-6,
+) -> dict:
     """Metrics of a tracking run, measured on the plant.
 
     ``tracking_rmse`` {state: RMSE against the reference over the samples after t_0},
@@ -727,8 +842,9 @@ def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plan
     lo, hi = state_limits(plant, limits)
     x = traj.states
     excess = np.maximum(0.0, np.maximum(lo - x, x - hi))
-    scale = np.maximum(1e-6, tol * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)),
-                                               np.abs(np.where(np.isfinite(hi), hi, 0.0))))
+    scale = np.maximum(
+        1e-6, tol * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)), np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+    )
     viol = np.any(excess > scale, axis=1)
     rmse = {}
     t = traj.time_s[1:]
@@ -737,21 +853,40 @@ def tracking_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plan
         if name is None:
             continue
         err = x[1:, plant.states.index(name)] - reference.at(col, t)
-        rmse[name] = float(np.sqrt(np.mean(err ** 2)))
-    out = {"controller": traj.metadata.get("controller", ""), "system": plant.name,
-           "tracking_rmse": rmse, "constraint_violations": int(np.count_nonzero(viol)),
-           "max_violation": {n: float(excess[:, i].max()) for i, n in enumerate(plant.state_names)
-                             if np.isfinite(lo[i]) or np.isfinite(hi[i])},
-           "final_state": {n: float(v) for n, v in zip(plant.state_names, x[-1])}}
+        rmse[name] = float(np.sqrt(np.mean(err**2)))
+    out = {
+        "controller": traj.metadata.get("controller", ""),
+        "system": plant.name,
+        "tracking_rmse": rmse,
+        "constraint_violations": int(np.count_nonzero(viol)),
+        "max_violation": {
+            n: float(excess[:, i].max())
+            for i, n in enumerate(plant.state_names)
+            if np.isfinite(lo[i]) or np.isfinite(hi[i])
+        },
+        "final_state": {n: float(v) for n, v in zip(plant.state_names, x[-1])},
+    }
     out.update(step_metrics(records, total_wall_s))
     return out
 
 
-def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | None = None,
-                 dt_s: float | None = None, substeps: int | None = None, noise_std: dict | None = None,
-                 noise_seed: int = 0, progress: bool = True, faults: FaultSchedule | None = None,
-                 step_budget_s: float | None = None, keep_records: bool = True, estimator=None,
-                 measurement: MeasurementSpec | None = None) -> ClosedLoopResult:
+def run_tracking(
+    controller: Controller,
+    plant,
+    x0=None,
+    *,
+    duration_s: float | None = None,
+    dt_s: float | None = None,
+    substeps: int | None = None,
+    noise_std: dict | None = None,
+    noise_seed: int = 0,
+    progress: bool = True,
+    faults: FaultSchedule | None = None,
+    step_budget_s: float | None = None,
+    keep_records: bool = True,
+    estimator=None,
+    measurement: MeasurementSpec | None = None,
+) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
     to its reference; metrics of :func:`tracking_metrics`.
 
@@ -785,16 +920,30 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     dt = controller.settings.dt_s if dt_s is None else float(dt_s)
     t = time_grid(float(reference.time_s[0]), reference.t_end, duration_s, dt)
     if t.size < 2:
-        raise UsageError(f"the reference ({reference.t_end - reference.time_s[0]:g} s) is shorter than one "
-                         f"controller step ({dt:g} s)")
+        raise UsageError(
+            f"the reference ({reference.t_end - reference.time_s[0]:g} s) is shorter than one "
+            f"controller step ({dt:g} s)"
+        )
     x = plant.default_x0() if x0 is None else np.asarray(x0, dtype=float)
     n_sub = plant.substeps if substeps is None else int(substeps)
-    trace = simulate_closed_loop(controller, plant, t, x, substeps=n_sub, noise_std=noise_std,
-                                 noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, keep_records=keep_records, estimator=estimator,
-                                 measurement=measurement)
-    metrics = tracking_metrics(trace.trajectory, trace.log, plant, reference, trace.wall_s,
-                               limits=getattr(cost, "limits", None))
+    trace = simulate_closed_loop(
+        controller,
+        plant,
+        t,
+        x,
+        substeps=n_sub,
+        noise_std=noise_std,
+        noise_seed=noise_seed,
+        progress=progress,
+        faults=faults,
+        step_budget_s=step_budget_s,
+        keep_records=keep_records,
+        estimator=estimator,
+        measurement=measurement,
+    )
+    metrics = tracking_metrics(
+        trace.trajectory, trace.log, plant, reference, trace.wall_s, limits=getattr(cost, "limits", None)
+    )
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     if summary := controller.solver_summary():
@@ -802,10 +951,13 @@ def run_tracking(controller: Controller, plant, x0=None, *, duration_s: float | 
     if trace.estimates is not None:
         metrics["estimation_rmse"] = estimation_rmse(trace.trajectory.states, trace.estimates, trace.estimate_names)
         n_x = plant.n_states
-        metrics["estimation"] = {"estimator": estimator.name, "measured": list(estimator.emodel.measured),
-                                 "failed_steps": trace.estimator_failures,
-                                 "failed_updates": int(estimator.failed_updates),
-                                 "final_disturbance": {n: float(v) for n, v in
-                                                       zip(trace.estimate_names[n_x:], trace.estimates[-1, n_x:])}}
-    return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log,
-                            trace.estimates, trace.estimate_names)
+        metrics["estimation"] = {
+            "estimator": estimator.name,
+            "measured": list(estimator.emodel.measured),
+            "failed_steps": trace.estimator_failures,
+            "failed_updates": int(estimator.failed_updates),
+            "final_disturbance": {n: float(v) for n, v in zip(trace.estimate_names[n_x:], trace.estimates[-1, n_x:])},
+        }
+    return ClosedLoopResult(
+        controller.name, trace.trajectory, trace.records, metrics, trace.log, trace.estimates, trace.estimate_names
+    )

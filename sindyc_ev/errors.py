@@ -17,11 +17,26 @@ True
 from __future__ import annotations
 
 __all__ = [
-    "SindycEvError", "ParameterError", "ConfigError", "SystemDefinitionError", "DataError",
-    "CycleError", "MissingFileError", "IdentificationError", "SimulationError", "BatteryPowerError",
-    "PlannerError", "InfeasibleRequestError", "SolverInfeasibleError", "SolverLimitError",
-    "SolverFailedError", "ComplementarityError", "ControllerError", "OutputExistsError",
-    "UsageError", "InjectedFault",
+    "SindycEvError",
+    "ParameterError",
+    "ConfigError",
+    "SystemDefinitionError",
+    "DataError",
+    "CycleError",
+    "MissingFileError",
+    "IdentificationError",
+    "SimulationError",
+    "BatteryPowerError",
+    "PlannerError",
+    "InfeasibleRequestError",
+    "SolverInfeasibleError",
+    "SolverLimitError",
+    "SolverFailedError",
+    "ComplementarityError",
+    "ControllerError",
+    "OutputExistsError",
+    "UsageError",
+    "InjectedFault",
 ]
 
 

@@ -77,8 +77,12 @@ class FaultRates:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1):
                 raise ParameterError(f"{name} must be a probability in [0, 1], got {v!r}")
         fs = self.freeze_steps
-        if not (isinstance(fs, tuple) and len(fs) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                             for v in fs) and 1 <= fs[0] <= fs[1]):
+        if not (
+            isinstance(fs, tuple)
+            and len(fs) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in fs)
+            and 1 <= fs[0] <= fs[1]
+        ):
             raise ParameterError(f"freeze_steps must be (min, max) integers with 1 <= min <= max, got {fs!r}")
 
     @property
@@ -120,22 +124,24 @@ class FaultSchedule:
             if len(set(v)) != len(v):
                 raise ParameterError(f"{name} has repeated steps: {v!r}")
         if not isinstance(self.nan_steps, tuple) or not all(
-                isinstance(e, tuple) and len(e) == 2 and e[0] >= 0 and e[1] >= 0 for e in self.nan_steps):
+            isinstance(e, tuple) and len(e) == 2 and e[0] >= 0 and e[1] >= 0 for e in self.nan_steps
+        ):
             raise ParameterError(f"nan_steps must be a tuple of (step, state_index), got {self.nan_steps!r}")
         if len(set(self.nan_steps)) != len(self.nan_steps):
             raise ParameterError(f"nan_steps has repeated entries: {self.nan_steps!r}")
         if not isinstance(self.freeze, tuple) or not all(
-                isinstance(e, tuple) and len(e) == 3 and e[0] >= 0 and e[1] >= 1 and e[2] >= 0
-                for e in self.freeze):
-            raise ParameterError(f"freeze must be a tuple of (start_step, n_steps >= 1, state_index), "
-                             f"got {self.freeze!r}")
+            isinstance(e, tuple) and len(e) == 3 and e[0] >= 0 and e[1] >= 1 and e[2] >= 0 for e in self.freeze
+        ):
+            raise ParameterError(
+                f"freeze must be a tuple of (start_step, n_steps >= 1, state_index), got {self.freeze!r}"
+            )
         for i, (k0, n0, j0) in enumerate(self.freeze):
-            for k1, n1, j1 in self.freeze[i + 1:]:
+            for k1, n1, j1 in self.freeze[i + 1 :]:
                 if j0 == j1 and k0 < k1 + n1 and k1 < k0 + n0:
                     raise ParameterError(f"frozen stretches of state {j0} overlap: {(k0, n0)} and {(k1, n1)}")
 
     @classmethod
-    def draw(cls, n_steps: int, *, n_states: int, seed, rates: FaultRates) -> "FaultSchedule":
+    def draw(cls, n_steps: int, *, n_states: int, seed, rates: FaultRates) -> FaultSchedule:
         """A seeded schedule for ``n_steps`` steps (``seed``: int or ``numpy.random.SeedSequence``).
 
         Frozen stretches are cut at the end of the run and never overlap on one state.
@@ -153,11 +159,13 @@ class FaultSchedule:
             n = int(min(lengths[k], n_steps - k))
             freeze.append((int(k), n, j))
             busy_until[j] = k + n
-        return cls(fail_steps=tuple(int(k) for k in steps[draws[0] < rates.fail]),
-                   timeout_steps=tuple(int(k) for k in steps[draws[1] < rates.timeout]),
-                   nan_steps=tuple((int(k), int(which[0, k])) for k in steps[draws[2] < rates.nan]),
-                   missing_steps=tuple(int(k) for k in steps[draws[3] < rates.missing]),
-                   freeze=tuple(freeze))
+        return cls(
+            fail_steps=tuple(int(k) for k in steps[draws[0] < rates.fail]),
+            timeout_steps=tuple(int(k) for k in steps[draws[1] < rates.timeout]),
+            nan_steps=tuple((int(k), int(which[0, k])) for k in steps[draws[2] < rates.nan]),
+            missing_steps=tuple(int(k) for k in steps[draws[3] < rates.missing]),
+            freeze=tuple(freeze),
+        )
 
     def counts(self, n_steps: int | None = None) -> dict:
         """Scheduled events per kind (within the first ``n_steps`` steps if given).
@@ -165,19 +173,25 @@ class FaultSchedule:
         ``freeze`` counts frozen *steps* (the sum of the stretch lengths).
         """
         lim = math.inf if n_steps is None else n_steps
-        return {"fail": sum(k < lim for k in self.fail_steps),
-                "timeout": sum(k < lim for k in self.timeout_steps),
-                "nan": sum(k < lim for k, _ in self.nan_steps),
-                "missing": sum(k < lim for k in self.missing_steps),
-                "freeze": int(sum(max(0, min(k + n, lim) - k) for k, n, _ in self.freeze))}
+        return {
+            "fail": sum(k < lim for k in self.fail_steps),
+            "timeout": sum(k < lim for k in self.timeout_steps),
+            "nan": sum(k < lim for k, _ in self.nan_steps),
+            "missing": sum(k < lim for k in self.missing_steps),
+            "freeze": int(sum(max(0, min(k + n, lim) - k) for k, n, _ in self.freeze)),
+        }
 
     def at(self, step: int) -> dict:
         """The faults of one step: ``fail``, ``timeout``, ``missing`` (bool), ``nan`` (state
         indices), ``frozen`` (state index -> step whose measurement the sensor repeats)."""
         frozen = {j: k0 for k0, n, j in self.freeze if k0 <= step < k0 + n}
-        return {"fail": step in self._fail, "timeout": step in self._timeout,
-                "missing": step in self._missing,
-                "nan": sorted(j for k, j in self.nan_steps if k == step), "frozen": frozen}
+        return {
+            "fail": step in self._fail,
+            "timeout": step in self._timeout,
+            "missing": step in self._missing,
+            "nan": sorted(j for k, j in self.nan_steps if k == step),
+            "frozen": frozen,
+        }
 
     @property
     def _fail(self):
@@ -193,6 +207,10 @@ class FaultSchedule:
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary."""
-        return {"fail_steps": list(self.fail_steps), "timeout_steps": list(self.timeout_steps),
-                "nan_steps": [list(e) for e in self.nan_steps],
-                "missing_steps": list(self.missing_steps), "freeze": [list(e) for e in self.freeze]}
+        return {
+            "fail_steps": list(self.fail_steps),
+            "timeout_steps": list(self.timeout_steps),
+            "nan_steps": [list(e) for e in self.nan_steps],
+            "missing_steps": list(self.missing_steps),
+            "freeze": [list(e) for e in self.freeze],
+        }

@@ -74,15 +74,14 @@ class HealthCriteria:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict | None) -> "HealthCriteria":
+    def from_dict(cls, data: dict | None) -> HealthCriteria:
         """From a ``[health]`` table (unknown keys are an error naming the known ones)."""
         data = dict(data or {})
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ParameterError(f"unknown health criteria {unknown}; known: {', '.join(sorted(known))}")
-        return cls(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-                      for k, v in data.items()})
+        return cls(**{k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v for k, v in data.items()})
 
 
 def nonfinite_fields(metrics, prefix: str = "") -> list[str]:

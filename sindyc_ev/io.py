@@ -8,15 +8,22 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from sindyc_ev.errors import OutputExistsError
 
-__all__ = ["atomic_write_text", "write_json", "strict_json_data", "check_output", "run_folder",
-           "OutputExistsError", "MANIFEST"]
+__all__ = [
+    "atomic_write_text",
+    "write_json",
+    "strict_json_data",
+    "check_output",
+    "run_folder",
+    "OutputExistsError",
+    "MANIFEST",
+]
 
 
 def _jsonable(obj):
@@ -81,8 +88,11 @@ def write_json(path: str | Path, data) -> Path:
     """
     clean, bad = strict_json_data(data)
     if bad and isinstance(clean, dict):
-        clean["nonfinite_values"] = {"fields": bad[:50], "count": len(bad),
-                                     "reason": "NaN or infinite in the computation; written as null"}
+        clean["nonfinite_values"] = {
+            "fields": bad[:50],
+            "count": len(bad),
+            "reason": "NaN or infinite in the computation; written as null",
+        }
     return atomic_write_text(path, json.dumps(clean, indent=2, default=_jsonable, allow_nan=False) + "\n")
 
 
@@ -138,32 +148,43 @@ def _nearest_existing(path: Path) -> Path:
 def _check_target(out: Path, force: bool) -> None:
     """The checks of :func:`check_output` that need no lock."""
     if out.name == "..":
-        raise OutputExistsError(f"--out {out} names no folder of its own (it ends in '..'); give the "
-                                f"folder itself, e.g. --out {Path(os.path.normpath(out)) / 'run'}")
+        raise OutputExistsError(
+            f"--out {out} names no folder of its own (it ends in '..'); give the "
+            f"folder itself, e.g. --out {Path(os.path.normpath(out)) / 'run'}"
+        )
     resolved = out.resolve()
     cwd = Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
-        raise OutputExistsError(f"--out {out} is the current directory or one of its parents; give a new "
-                                "folder, e.g. --out runs/study")
+        raise OutputExistsError(
+            f"--out {out} is the current directory or one of its parents; give a new folder, e.g. --out runs/study"
+        )
     if len(out.name.encode()) > MAX_NAME_BYTES or len(str(resolved).encode()) > 3800:
-        raise OutputExistsError(f"--out {str(out)[:60]}... is too long a path (a folder name of at most "
-                                f"{MAX_NAME_BYTES} bytes, a path under 3800); choose a shorter one")
+        raise OutputExistsError(
+            f"--out {str(out)[:60]}... is too long a path (a folder name of at most "
+            f"{MAX_NAME_BYTES} bytes, a path under 3800); choose a shorter one"
+        )
     anchor = _nearest_existing(resolved.parent)
     if not anchor.is_dir():
         raise OutputExistsError(f"--out {out}: {anchor} is a file, not a folder; choose another --out")
     if not os.access(anchor, os.W_OK | os.X_OK):
-        raise OutputExistsError(f"--out {out}: cannot create anything in {anchor} (no write permission); "
-                                "choose another --out")
+        raise OutputExistsError(
+            f"--out {out}: cannot create anything in {anchor} (no write permission); choose another --out"
+        )
     if out.exists() or out.is_symlink():
         if not force:
-            raise OutputExistsError(f"output folder {out} exists already; choose another --out or "
-                                    "pass --force to replace it")
+            raise OutputExistsError(
+                f"output folder {out} exists already; choose another --out or pass --force to replace it"
+            )
         if not out.is_dir() or out.is_symlink():
-            raise OutputExistsError(f"--out {out} is {'a symbolic link' if out.is_symlink() else 'a file'}; "
-                                    "--force replaces only a previous sindyc-ev output folder, never a file")
+            raise OutputExistsError(
+                f"--out {out} is {'a symbolic link' if out.is_symlink() else 'a file'}; "
+                "--force replaces only a previous sindyc-ev output folder, never a file"
+            )
         if not (out / MANIFEST).is_file() and any(out.iterdir()):
-            raise OutputExistsError(f"--out {out} is not a sindyc-ev output folder (no {MANIFEST} in it); "
-                                    "--force replaces only those; remove it yourself or choose another --out")
+            raise OutputExistsError(
+                f"--out {out} is not a sindyc-ev output folder (no {MANIFEST} in it); "
+                "--force replaces only those; remove it yourself or choose another --out"
+            )
 
 
 def _lock_path(out: Path) -> Path:
@@ -188,9 +209,11 @@ def _acquire(out: Path) -> None:
             except (OSError, ValueError):
                 pid = 0
             if pid and pid != os.getpid() and _holds_lock(pid):
-                raise OutputExistsError(f"another sindyc-ev process (pid {pid}) is writing {out}; wait for it "
-                                        f"or choose another --out; if no sindyc-ev runs there (ps -p {pid}), "
-                                        f"remove its lock file: rm {lock}") from None
+                raise OutputExistsError(
+                    f"another sindyc-ev process (pid {pid}) is writing {out}; wait for it "
+                    f"or choose another --out; if no sindyc-ev runs there (ps -p {pid}), "
+                    f"remove its lock file: rm {lock}"
+                ) from None
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(lock)  # left by a process that died, or whose pid now runs something else
             continue
@@ -226,7 +249,7 @@ def _clean_stale_partials(out: Path) -> list[Path]:
     """Remove the temporary folders ``.NAME.PID.*.partial`` of processes that no longer run."""
     removed = []
     for p in out.parent.glob(f".{out.name}.*.partial"):
-        parts = p.name[len(out.name) + 2:].split(".")
+        parts = p.name[len(out.name) + 2 :].split(".")
         if parts and parts[0].isdigit() and not _holds_lock(int(parts[0])):
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
@@ -349,9 +372,13 @@ def _write_manifest(folder: Path, command: str | None) -> None:
 
     from sindyc_ev import __version__
 
-    info = {"tool": "sindyc-ev", "version": __version__, "pid": os.getpid(),
-            "command": command if command is not None else " ".join(["sindyc-ev"] + sys.argv[1:]),
-            "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")}
+    info = {
+        "tool": "sindyc-ev",
+        "version": __version__,
+        "pid": os.getpid(),
+        "command": command if command is not None else " ".join(["sindyc-ev"] + sys.argv[1:]),
+        "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+    }
     atomic_write_text(folder / MANIFEST, json.dumps(info, indent=2) + "\n")
 
 
@@ -360,8 +387,10 @@ def _commit(tmp: Path, out: Path, force: bool) -> None:
     if out.exists() and not force:
         keep = out.with_name(f"{out.name}.new-{os.getpid()}")
         os.replace(tmp, keep)
-        raise OutputExistsError(f"{out} appeared while this run worked and --force was not given: it was "
-                                f"not replaced; this run's output is in {keep}")
+        raise OutputExistsError(
+            f"{out} appeared while this run worked and --force was not given: it was "
+            f"not replaced; this run's output is in {keep}"
+        )
     old = out.with_name(f".{out.name}.old-{os.getpid()}")
     moved = False
     try:
@@ -375,7 +404,8 @@ def _commit(tmp: Path, out: Path, force: bool) -> None:
         if moved and not out.exists():
             os.replace(old, out)  # put the previous run back
         shutil.rmtree(tmp, ignore_errors=True)
-        raise OutputExistsError(f"could not move the finished output into {out}: {exc}; "
-                                "the previous content, if any, is unchanged") from exc
+        raise OutputExistsError(
+            f"could not move the finished output into {out}: {exc}; the previous content, if any, is unchanged"
+        ) from exc
     if moved:
         shutil.rmtree(old, ignore_errors=True)

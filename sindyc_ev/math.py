@@ -9,5 +9,8 @@ import warnings
 from sindyc_ev.smath import *  # noqa: F401,F403
 from sindyc_ev.smath import __all__  # noqa: F401
 
-warnings.warn("sindyc_ev.math is renamed sindyc_ev.smath; sindyc_ev.math will be removed in the next release",
-              DeprecationWarning, stacklevel=2)
+warnings.warn(
+    "sindyc_ev.math is renamed sindyc_ev.smath; sindyc_ev.math will be removed in the next release",
+    DeprecationWarning,
+    stacklevel=2,
+)

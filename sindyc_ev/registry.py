@@ -23,9 +23,10 @@ sindyc_ev.errors.UsageError: unknown colour 'blue'; choose one of: red
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from sindyc_ev.errors import SindycEvError, UsageError
 
@@ -53,8 +54,9 @@ def load_plugins() -> None:
         try:
             ep.load()
         except Exception as exc:
-            raise SindycEvError(f"the sindyc-ev plugin {ep.name!r} ({ep.value}) failed to import: "
-                                f"{type(exc).__name__}: {exc}") from exc
+            raise SindycEvError(
+                f"the sindyc-ev plugin {ep.name!r} ({ep.value}) failed to import: {type(exc).__name__}: {exc}"
+            ) from exc
 
 
 @dataclass(frozen=True)
@@ -93,8 +95,7 @@ class Registry:
         self.kind = kind
         self._entries: dict[str, Entry] = {}
 
-    def add(self, name: str, factory: Callable | None = None, *, description: str = "",
-            tags=(), **info) -> Entry:
+    def add(self, name: str, factory: Callable | None = None, *, description: str = "", tags=(), **info) -> Entry:
         """Register ``name``; a name is registered once (a second registration is an error)."""
         if not isinstance(name, str) or not name:
             raise UsageError(f"a {self.kind} needs a non-empty name, got {name!r}")
@@ -106,9 +107,11 @@ class Registry:
 
     def register(self, name: str, *, description: str = "", tags=(), **info):
         """Decorator form of :meth:`add` (the decorated callable is the factory)."""
+
         def deco(factory):
             self.add(name, factory, description=description, tags=tags, **info)
             return factory
+
         return deco
 
     def get(self, name: str) -> Entry:
@@ -117,8 +120,7 @@ class Registry:
         try:
             return self._entries[name]
         except (KeyError, TypeError):
-            raise UsageError(f"unknown {self.kind} {name!r}; choose one of: "
-                             f"{', '.join(self._entries)}") from None
+            raise UsageError(f"unknown {self.kind} {name!r}; choose one of: {', '.join(self._entries)}") from None
 
     def create(self, name: str, *args, **kwargs):
         """Call the factory of ``name``."""

@@ -48,9 +48,23 @@ from pathlib import Path
 
 from sindyc_ev.errors import DataError, MissingFileError
 
-__all__ = ["MAX_JSON_BYTES", "MAX_JSON_DEPTH", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_CSV_ROWS",
-           "MAX_CYCLE_ROWS", "MAX_CSV_FIELD_CHARS", "SNIPPET_CHARS", "snippet", "check_file", "read_text",
-           "read_json", "read_csv_rows", "MAX_INTEGER", "check_integers"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_JSON_DEPTH",
+    "MAX_TOML_BYTES",
+    "MAX_CSV_BYTES",
+    "MAX_CSV_ROWS",
+    "MAX_CYCLE_ROWS",
+    "MAX_CSV_FIELD_CHARS",
+    "SNIPPET_CHARS",
+    "snippet",
+    "check_file",
+    "read_text",
+    "read_json",
+    "read_csv_rows",
+    "MAX_INTEGER",
+    "check_integers",
+]
 
 #: Largest JSON input (surrogate, ``dataset.json``): 50 MB. The files sindyc-ev writes are tens of
 #: KB (a thermal model's physics surrogate: 14 KB); ``json.loads`` needs several times the file's
@@ -127,11 +141,14 @@ def check_file(path, what: str = "file", *, max_bytes: int | None = None, error=
     if not path.is_file():
         raise bad(f"{path} is not a regular file (a device, pipe or socket); give the path of a {what}")
     if max_bytes is not None and st.st_size > max_bytes:
-        raise bad(f"{path}: {st.st_size / _MB:.1f} MB is larger than the {max_bytes / _MB:.0f} MB a {what} may "
-                  "have (the limits of sindyc_ev.safe_load); is this the right file?")
+        raise bad(
+            f"{path}: {st.st_size / _MB:.1f} MB is larger than the {max_bytes / _MB:.0f} MB a {what} may "
+            "have (the limits of sindyc_ev.safe_load); is this the right file?"
+        )
     if not os.access(path, os.R_OK):
-        raise bad(f"{path}: permission denied, this {what} cannot be read; make it readable (chmod u+r) or "
-                  "give another file")
+        raise bad(
+            f"{path}: permission denied, this {what} cannot be read; make it readable (chmod u+r) or give another file"
+        )
     return path
 
 
@@ -139,15 +156,16 @@ def _open_error(exc: OSError, path, what: str, error):
     """The error to raise for an ``OSError`` of reaching, opening or reading a file."""
     bad = error or DataError
     if isinstance(exc, PermissionError):
-        return bad(f"{path}: permission denied, this {what} cannot be read; make it (and its folders) readable "
-                   "or give another file")
+        return bad(
+            f"{path}: permission denied, this {what} cannot be read; make it (and its folders) readable "
+            "or give another file"
+        )
     if isinstance(exc, IsADirectoryError):
         return (error or MissingFileError)(f"{path} is a folder, not a {what}; give the path of the file itself")
     return bad(f"{path}: this {what} cannot be read ({exc.strerror or exc})")
 
 
-def read_text(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, error=None,
-              encoding: str = "utf-8") -> str:
+def read_text(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, error=None, encoding: str = "utf-8") -> str:
     """The text of a checked file (:func:`check_file`), decoded as UTF-8; at most ``max_bytes``
     bytes are read even if the file grows meanwhile."""
     path = check_file(path, what, max_bytes=max_bytes, error=error)
@@ -157,13 +175,15 @@ def read_text(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, erro
     except OSError as exc:
         raise _open_error(exc, path, what, error) from None
     if len(raw) > max_bytes:
-        raise (error or DataError)(f"{path}: larger than the {max_bytes / _MB:.0f} MB a {what} may have; is "
-                                   "this the right file?")
+        raise (error or DataError)(
+            f"{path}: larger than the {max_bytes / _MB:.0f} MB a {what} may have; is this the right file?"
+        )
     try:
         return raw.decode(encoding)
     except UnicodeDecodeError as exc:
-        raise (error or DataError)(f"{path}: not a UTF-8 text file (byte {exc.start} is {raw[exc.start]:#04x}); "
-                                   f"is this the right {what}?") from None
+        raise (error or DataError)(
+            f"{path}: not a UTF-8 text file (byte {exc.start} is {raw[exc.start]:#04x}); is this the right {what}?"
+        ) from None
 
 
 def _depth(obj, limit: int) -> int | None:
@@ -189,13 +209,16 @@ def check_integers(data, source, error=None) -> None:
         elif isinstance(node, list):
             stack.extend((v, f"{where}[{i}]") for i, v in enumerate(node))
         elif isinstance(node, int) and not isinstance(node, bool) and abs(node) > MAX_INTEGER:
-            raise (error or DataError)(f"{source}: {snippet(where or 'the value')[1:-1]} is an integer of more than "
-                                       f"{len(str(MAX_INTEGER))} digits, beyond the 64-bit range every sindyc-ev "
-                                       "value fits in; is this the right file?")
+            raise (error or DataError)(
+                f"{source}: {snippet(where or 'the value')[1:-1]} is an integer of more than "
+                f"{len(str(MAX_INTEGER))} digits, beyond the 64-bit range every sindyc-ev "
+                "value fits in; is this the right file?"
+            )
 
 
-def read_json(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_JSON_DEPTH,
-              error=None):
+def read_json(
+    path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_JSON_DEPTH, error=None
+):
     """The parsed content of a JSON file, checked by :func:`check_file` and for size and depth.
 
     Raises
@@ -208,26 +231,33 @@ def read_json(path, what: str = "file", *, max_bytes: int = MAX_JSON_BYTES, max_
     """
     text = read_text(path, what, max_bytes=max_bytes, error=error)
     name = Path(path)
-    deep = (error or DataError)(f"{name}: JSON nested deeper than {max_depth} levels; sindyc-ev's files nest "
-                                "at most a few levels — this is not a file sindyc-ev wrote")
+    deep = (error or DataError)(
+        f"{name}: JSON nested deeper than {max_depth} levels; sindyc-ev's files nest "
+        "at most a few levels — this is not a file sindyc-ev wrote"
+    )
     try:
         data = json.loads(text)
     except RecursionError:
         raise deep from None
     except json.JSONDecodeError as exc:
-        raise (error or DataError)(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno}, column "
-                                   f"{exc.colno}, near {snippet(exc.doc[exc.pos:exc.pos + SNIPPET_CHARS])})") from None
+        raise (error or DataError)(
+            f"{name}: not valid JSON ({exc.msg} at line {exc.lineno}, column "
+            f"{exc.colno}, near {snippet(exc.doc[exc.pos : exc.pos + SNIPPET_CHARS])})"
+        ) from None
     except ValueError:  # an integer of more than 4300 digits (sys.get_int_max_str_digits)
-        raise (error or DataError)(f"{name}: holds an integer of thousands of digits, beyond the 64-bit range "
-                                   "every sindyc-ev value fits in; is this the right file?") from None
+        raise (error or DataError)(
+            f"{name}: holds an integer of thousands of digits, beyond the 64-bit range "
+            "every sindyc-ev value fits in; is this the right file?"
+        ) from None
     if _depth(data, max_depth) is not None:
         raise deep
     check_integers(data, name, error)
     return data
 
 
-def read_csv_rows(path, what: str = "file", *, max_rows: int = MAX_CSV_ROWS, max_bytes: int = MAX_CSV_BYTES,
-                  error=None) -> tuple[list[str], list[list[str]], list[int]]:
+def read_csv_rows(
+    path, what: str = "file", *, max_rows: int = MAX_CSV_ROWS, max_bytes: int = MAX_CSV_BYTES, error=None
+) -> tuple[list[str], list[list[str]], list[int]]:
     """The header, the non-blank data rows and their line numbers of a CSV file.
 
     The file is checked by :func:`check_file` (size at most ``max_bytes``) and read as UTF-8
@@ -252,12 +282,16 @@ def read_csv_rows(path, what: str = "file", *, max_rows: int = MAX_CSV_ROWS, max
             return _collect(reader, path, what, max_rows, bad)
         except csv.Error as exc:
             if "field larger than field limit" in str(exc):
-                raise bad(f"{path}, line {reader.line_num}: a field longer than {MAX_CSV_FIELD_CHARS:,} characters; "
-                          f"a CSV of numbers never has one — is this the right {what}?") from None
+                raise bad(
+                    f"{path}, line {reader.line_num}: a field longer than {MAX_CSV_FIELD_CHARS:,} characters; "
+                    f"a CSV of numbers never has one — is this the right {what}?"
+                ) from None
             raise bad(f"{path}, line {reader.line_num}: not a readable CSV file ({exc})") from None
         except UnicodeDecodeError:
-            raise bad(f"{path}: not a UTF-8 text file (line {reader.line_num + 1} holds a byte that is not UTF-8); "
-                      f"is this the right {what}?") from None
+            raise bad(
+                f"{path}: not a UTF-8 text file (line {reader.line_num + 1} holds a byte that is not UTF-8); "
+                f"is this the right {what}?"
+            ) from None
         except OSError as exc:
             raise _open_error(exc, path, what, error) from None
 
@@ -270,8 +304,10 @@ def _collect(reader, path: Path, what: str, max_rows: int, bad) -> tuple[list[st
     for row in reader:
         if any(cell.strip() for cell in row):
             if len(rows) == max_rows:
-                raise bad(f"{path}: more than {max_rows:,} data rows, the most a {what} may have (the limits "
-                          "of sindyc_ev.safe_load); shorten or split it")
+                raise bad(
+                    f"{path}: more than {max_rows:,} data rows, the most a {what} may have (the limits "
+                    "of sindyc_ev.safe_load); shorten or split it"
+                )
             rows.append(row)
             lines.append(reader.line_num)
     return header, rows, lines

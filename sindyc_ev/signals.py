@@ -38,29 +38,64 @@ from sindyc_ev.errors import SimulationError, UsageError
 from sindyc_ev.registry import Registry
 from sindyc_ev.simulation import Trajectory, simulate
 
-__all__ = ["SIGNALS", "SIGNAL_KINDS", "INPUT_SIGNAL_KINDS", "prbs", "am_prbs", "multisine", "chirp_signal",
-           "random_steps", "excite", "excite_inputs", "excitation_range", "ExcitationDesign", "DatasetRun",
-           "DEFAULT_EXCITATION", "excitation_design", "check_options", "normalised_signal", "sample_times",
-           "check_state_bounds"]
+__all__ = [
+    "SIGNALS",
+    "SIGNAL_KINDS",
+    "INPUT_SIGNAL_KINDS",
+    "prbs",
+    "am_prbs",
+    "multisine",
+    "chirp_signal",
+    "random_steps",
+    "excite",
+    "excite_inputs",
+    "excitation_range",
+    "ExcitationDesign",
+    "DatasetRun",
+    "DEFAULT_EXCITATION",
+    "excitation_design",
+    "check_options",
+    "normalised_signal",
+    "sample_times",
+    "check_state_bounds",
+]
 
 #: Excitation signals. The open-loop ones (every system takes them) have
 #: ``factory(n, dt_s, seed, min_dwell) -> ndarray`` in [-1, 1]; an application registers the
 #: kinds its own excitation design understands (the EV's ``driving`` and ``cycle``, with
 #: ``tags={"vehicle"}``) without a factory.
 SIGNALS = Registry("signal")
-SIGNALS.add("prbs", lambda n, dt_s, seed, min_dwell: prbs(n, min_dwell=min_dwell, seed=seed),
-            description="two-level pseudo-random binary sequence (maximum-length LFSR)")
-SIGNALS.add("am-prbs", lambda n, dt_s, seed, min_dwell: am_prbs(n, min_dwell=min_dwell, seed=seed),
-            description="PRBS with a random amplitude per dwell (many levels)")
-SIGNALS.add("multisine", lambda n, dt_s, seed, min_dwell: multisine(
-    n, dt_s=dt_s, f_max_hz=min(0.5 / dt_s, 0.5 / (min_dwell * dt_s)), n_freqs=40, seed=seed),
-    description="Schroeder-phased multisine")
-SIGNALS.add("chirp", lambda n, dt_s, seed, min_dwell: chirp_signal(
-    n, dt_s=dt_s, f1_hz=min(0.5 / dt_s, 0.25 / (min_dwell * dt_s)), seed=seed),
-    description="logarithmic swept sine")
-SIGNALS.add("steps", lambda n, dt_s, seed, min_dwell: random_steps(
-    n, min_dwell=min_dwell, max_dwell=max(min_dwell, 8 * min_dwell), seed=seed),
-    description="random steps of random dwell")
+SIGNALS.add(
+    "prbs",
+    lambda n, dt_s, seed, min_dwell: prbs(n, min_dwell=min_dwell, seed=seed),
+    description="two-level pseudo-random binary sequence (maximum-length LFSR)",
+)
+SIGNALS.add(
+    "am-prbs",
+    lambda n, dt_s, seed, min_dwell: am_prbs(n, min_dwell=min_dwell, seed=seed),
+    description="PRBS with a random amplitude per dwell (many levels)",
+)
+SIGNALS.add(
+    "multisine",
+    lambda n, dt_s, seed, min_dwell: multisine(
+        n, dt_s=dt_s, f_max_hz=min(0.5 / dt_s, 0.5 / (min_dwell * dt_s)), n_freqs=40, seed=seed
+    ),
+    description="Schroeder-phased multisine",
+)
+SIGNALS.add(
+    "chirp",
+    lambda n, dt_s, seed, min_dwell: chirp_signal(
+        n, dt_s=dt_s, f1_hz=min(0.5 / dt_s, 0.25 / (min_dwell * dt_s)), seed=seed
+    ),
+    description="logarithmic swept sine",
+)
+SIGNALS.add(
+    "steps",
+    lambda n, dt_s, seed, min_dwell: random_steps(
+        n, min_dwell=min_dwell, max_dwell=max(min_dwell, 8 * min_dwell), seed=seed
+    ),
+    description="random steps of random dwell",
+)
 #: The open-loop signal kinds, understood by every excitation design.
 SIGNAL_KINDS = ("prbs", "am-prbs", "multisine", "chirp", "steps")
 #: Open-loop kinds :func:`excite_inputs` understands (the same as :data:`SIGNAL_KINDS`).
@@ -116,8 +151,7 @@ def prbs(n_samples: int, *, min_dwell: int = 1, seed: int | None = 0) -> np.ndar
     return np.repeat(2.0 * seq - 1.0, dwell)[:n]
 
 
-def am_prbs(n_samples: int, *, min_dwell: int = 1, seed: int | None = 0,
-            min_amplitude: float = 0.1) -> np.ndarray:
+def am_prbs(n_samples: int, *, min_dwell: int = 1, seed: int | None = 0, min_amplitude: float = 0.1) -> np.ndarray:
     """Amplitude-modulated PRBS: each dwell of :func:`prbs` gets a random amplitude.
 
     Amplitudes are uniform in ``[min_amplitude, 1]``, so the signal visits
@@ -145,8 +179,15 @@ def am_prbs(n_samples: int, *, min_dwell: int = 1, seed: int | None = 0,
     return base * np.repeat(amp, dwell)[:n]
 
 
-def multisine(n_samples: int, *, dt_s: float = 1.0, f_min_hz: float | None = None,
-              f_max_hz: float | None = None, n_freqs: int = 20, seed: int | None = 0) -> np.ndarray:
+def multisine(
+    n_samples: int,
+    *,
+    dt_s: float = 1.0,
+    f_min_hz: float | None = None,
+    f_max_hz: float | None = None,
+    n_freqs: int = 20,
+    seed: int | None = 0,
+) -> np.ndarray:
     """Schroeder-phased multisine, scaled to a peak of exactly 1.
 
     Equal-amplitude harmonics of the base frequency ``1 / (n_samples · dt_s)``
@@ -173,8 +214,7 @@ def multisine(n_samples: int, *, dt_s: float = 1.0, f_min_hz: float | None = Non
     f_min = f0 if f_min_hz is None else f_min_hz
     f_max = 0.1 / dt_s if f_max_hz is None else f_max_hz
     if not 0 < f_min <= f_max <= 0.5 / dt_s:
-        raise UsageError(f"need 0 < f_min_hz <= f_max_hz <= Nyquist {0.5 / dt_s} Hz, "
-                         f"got {f_min}, {f_max}")
+        raise UsageError(f"need 0 < f_min_hz <= f_max_hz <= Nyquist {0.5 / dt_s} Hz, got {f_min}, {f_max}")
     k_lo, k_hi = max(1, int(round(f_min / f0))), max(1, int(round(f_max / f0)))
     harmonics = np.unique(np.linspace(k_lo, k_hi, max(1, int(n_freqs))).round().astype(int))
     m = harmonics.size
@@ -186,9 +226,15 @@ def multisine(n_samples: int, *, dt_s: float = 1.0, f_min_hz: float | None = Non
     return r / np.max(np.abs(r))
 
 
-def chirp_signal(n_samples: int, *, dt_s: float = 1.0, f0_hz: float = 0.002,
-                 f1_hz: float | None = None, method: str = "logarithmic",
-                 seed: int | None = 0) -> np.ndarray:
+def chirp_signal(
+    n_samples: int,
+    *,
+    dt_s: float = 1.0,
+    f0_hz: float = 0.002,
+    f1_hz: float | None = None,
+    method: str = "logarithmic",
+    seed: int | None = 0,
+) -> np.ndarray:
     """Swept sine from ``f0_hz`` to ``f1_hz`` (:func:`scipy.signal.chirp`).
 
     Parameters
@@ -215,8 +261,15 @@ def chirp_signal(n_samples: int, *, dt_s: float = 1.0, f0_hz: float = 0.002,
     return _sps.chirp(t, f0=f0_hz, t1=max(t[-1], dt_s), f1=f1, method=method, phi=phi)
 
 
-def random_steps(n_samples: int, *, min_dwell: int = 5, max_dwell: int = 30,
-                 seed: int | None = 0, low: float = -1.0, high: float = 1.0) -> np.ndarray:
+def random_steps(
+    n_samples: int,
+    *,
+    min_dwell: int = 5,
+    max_dwell: int = 30,
+    seed: int | None = 0,
+    low: float = -1.0,
+    high: float = 1.0,
+) -> np.ndarray:
     """Piecewise-constant signal with uniform random levels and random dwells.
 
     Parameters
@@ -241,10 +294,9 @@ def random_steps(n_samples: int, *, min_dwell: int = 5, max_dwell: int = 30,
     k = 0
     while k < n:
         d = int(rng.integers(lo_d, hi_d + 1))
-        out[k:k + d] = rng.uniform(low, high)
+        out[k : k + d] = rng.uniform(low, high)
         k += d
     return out
-
 
 
 def normalised_signal(kind: str, n: int, dt_s: float, seed: int, min_dwell: int) -> np.ndarray:
@@ -255,12 +307,10 @@ def normalised_signal(kind: str, n: int, dt_s: float, seed: int, min_dwell: int)
     return entry.factory(n, dt_s, seed, min_dwell)
 
 
-
 def sample_times(duration_s: float, dt_s: float) -> np.ndarray:
     """Sample times ``0, dt_s, ..., duration_s`` of an excitation run (at least three samples)."""
     if not duration_s >= 2 * dt_s:
-        raise UsageError(f"duration_s = {duration_s} must cover at least two steps of dt_s = {dt_s} "
-                         "(three samples)")
+        raise UsageError(f"duration_s = {duration_s} must cover at least two steps of dt_s = {dt_s} (three samples)")
     return np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
 
 
@@ -324,23 +374,45 @@ class ExcitationDesign:
         """The signal kinds :meth:`excite` understands."""
         return SIGNAL_KINDS
 
-    def excite(self, system, kind: str, *, duration_s: float, dt_s: float, seed: int, x0, amplitude: float,
-               min_dwell: int, substeps: int) -> Trajectory:
+    def excite(
+        self,
+        system,
+        kind: str,
+        *,
+        duration_s: float,
+        dt_s: float,
+        seed: int,
+        x0,
+        amplitude: float,
+        min_dwell: int,
+        substeps: int,
+    ) -> Trajectory:
         """Simulate ``system`` under the signal ``kind`` (:func:`excite_inputs`)."""
-        return excite_inputs(system, kind, duration_s=duration_s, dt_s=dt_s, seed=seed, x0=x0,
-                             amplitude=amplitude, min_dwell=min_dwell, substeps=substeps)
+        return excite_inputs(
+            system,
+            kind,
+            duration_s=duration_s,
+            dt_s=dt_s,
+            seed=seed,
+            x0=x0,
+            amplitude=amplitude,
+            min_dwell=min_dwell,
+            substeps=substeps,
+        )
 
-    def dataset_runs(self, system, signal: str, *, n_train: int, seed: int, duration_s: float,
-                     validation_duration_s: float) -> tuple[list[DatasetRun], dict]:
+    def dataset_runs(
+        self, system, signal: str, *, n_train: int, seed: int, duration_s: float, validation_duration_s: float
+    ) -> tuple[list[DatasetRun], dict]:
         """The runs of an identification dataset, and what to add to its ``generation`` metadata."""
         kinds = [signal] * int(n_train)
         vdur = validation_duration_s
         runs = [DatasetRun(f"train_{i:02d}_{k}", "train", k, seed + i, duration_s, {}) for i, k in enumerate(kinds)]
-        runs += [DatasetRun("validation_signal", "validation", signal, seed + 100, vdur, {}),
-                 DatasetRun("validation_signal_2", "validation", signal, seed + 101, vdur, {}),
-                 DatasetRun("test_signal", "test", signal, seed + 200, vdur, {}),
-                 DatasetRun("test_steps", "test", "steps" if signal != "steps" else "multisine", seed + 201,
-                            vdur, {})]
+        runs += [
+            DatasetRun("validation_signal", "validation", signal, seed + 100, vdur, {}),
+            DatasetRun("validation_signal_2", "validation", signal, seed + 101, vdur, {}),
+            DatasetRun("test_signal", "test", signal, seed + 200, vdur, {}),
+            DatasetRun("test_steps", "test", "steps" if signal != "steps" else "multisine", seed + 201, vdur, {}),
+        ]
         return runs, {"train_kinds": kinds}
 
 
@@ -360,12 +432,25 @@ def check_options(design, options: dict, which: str, system) -> None:
     known = tuple(getattr(design, f"{which}_options", ()))
     unknown = sorted(set(options) - set(known))
     if unknown:
-        raise UsageError(f"the excitation design of {getattr(system, 'name', system)!r} takes no option(s) "
-                         f"{unknown}; its options: {', '.join(known) or 'none'}")
+        raise UsageError(
+            f"the excitation design of {getattr(system, 'name', system)!r} takes no option(s) "
+            f"{unknown}; its options: {', '.join(known) or 'none'}"
+        )
 
 
-def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt_s: float = 1.0, seed: int = 0,
-           x0=None, amplitude: float = 0.5, min_dwell: int = 2, substeps: int = 10, **options) -> Trajectory:
+def excite(
+    model,
+    kind: str = "am-prbs",
+    *,
+    duration_s: float = 600.0,
+    dt_s: float = 1.0,
+    seed: int = 0,
+    x0=None,
+    amplitude: float = 0.5,
+    min_dwell: int = 2,
+    substeps: int = 10,
+    **options,
+) -> Trajectory:
     """Simulate ``model`` under an excitation signal, as its excitation design says.
 
     Any system without a design of its own gets every input excited independently by the
@@ -404,13 +489,32 @@ def excite(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt_s: flo
         raise UsageError(f"amplitude must be in (0, 1], got {amplitude!r}")
     design = excitation_design(model)
     check_options(design, options, "excite", model)
-    return design.excite(model, kind, duration_s=duration_s, dt_s=dt_s, seed=seed, x0=x0, amplitude=amplitude,
-                         min_dwell=min_dwell, substeps=substeps, **options)
+    return design.excite(
+        model,
+        kind,
+        duration_s=duration_s,
+        dt_s=dt_s,
+        seed=seed,
+        x0=x0,
+        amplitude=amplitude,
+        min_dwell=min_dwell,
+        substeps=substeps,
+        **options,
+    )
 
 
-def excite_inputs(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt_s: float = 1.0,
-                  seed: int = 0, x0=None, amplitude: float = 0.5, min_dwell: int = 2,
-                  substeps: int = 10) -> Trajectory:
+def excite_inputs(
+    model,
+    kind: str = "am-prbs",
+    *,
+    duration_s: float = 600.0,
+    dt_s: float = 1.0,
+    seed: int = 0,
+    x0=None,
+    amplitude: float = 0.5,
+    min_dwell: int = 2,
+    substeps: int = 10,
+) -> Trajectory:
     """Excite every input of any system independently within its bounds, and simulate.
 
     Input ``j`` is ``centre_j + amplitude · half_range_j · r_j(t)`` with ``r_j`` the
@@ -431,19 +535,24 @@ def excite_inputs(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt
         As :func:`excite`.
     """
     if kind not in INPUT_SIGNAL_KINDS:
-        what = (f"is not an open-loop signal ({SIGNALS.get(kind).description}; it belongs to an application's "
-                "excitation design)" if kind in SIGNALS else "is not a registered signal")
+        what = (
+            f"is not an open-loop signal ({SIGNALS.get(kind).description}; it belongs to an application's "
+            "excitation design)"
+            if kind in SIGNALS
+            else "is not a registered signal"
+        )
         raise UsageError(f"signal {kind!r} {what}; {model.name} takes one of {', '.join(INPUT_SIGNAL_KINDS)}")
     lo, hi = excitation_range(model)
     free = [n for n, a, b in zip(model.input_names, lo, hi) if not (np.isfinite(a) and np.isfinite(b))]
     if free:
-        raise UsageError(f"input(s) {free} of {model.name} have no finite bounds; give "
-                         "input_bounds={name: (lower, upper)} so that the excitation knows their range")
+        raise UsageError(
+            f"input(s) {free} of {model.name} have no finite bounds; give "
+            "input_bounds={name: (lower, upper)} so that the excitation knows their range"
+        )
     t = sample_times(duration_s, dt_s)
     n = t.size
     centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    r = np.column_stack([normalised_signal(kind, n, dt_s, seed + 7919 * j, min_dwell)
-                         for j in range(model.n_inputs)])
+    r = np.column_stack([normalised_signal(kind, n, dt_s, seed + 7919 * j, min_dwell) for j in range(model.n_inputs)])
     u = np.clip(centre + amplitude * half * r, lo, hi)
     slo, shi = model.bounds_arrays("state")
     if x0 is None:
@@ -463,11 +572,20 @@ def excite_inputs(model, kind: str = "am-prbs", *, duration_s: float = 600.0, dt
     try:
         traj = simulate(model, t, x0, policy=policy, substeps=substeps)
     except SimulationError as exc:
-        raise UsageError(f"{model.name}: {exc} under the excitation; lower the amplitude, shorten the run "
-                         "or change the initial state") from None
+        raise UsageError(
+            f"{model.name}: {exc} under the excitation; lower the amplitude, shorten the run "
+            "or change the initial state"
+        ) from None
     _check_state(model, traj.states[-1], traj.time_s[-1], slo, shi)  # the policy saw every other sample
-    info = {"kind": kind, "seed": int(seed), "dt_s": float(dt_s), "amplitude": float(amplitude),
-            "min_dwell": int(min_dwell), "x0": x0.tolist(), "duration_s": float(t[-1] - t[0])}
+    info = {
+        "kind": kind,
+        "seed": int(seed),
+        "dt_s": float(dt_s),
+        "amplitude": float(amplitude),
+        "min_dwell": int(min_dwell),
+        "x0": x0.tolist(),
+        "duration_s": float(t[-1] - t[0]),
+    }
     return traj.replace(metadata=dict(traj.metadata, excitation=info))
 
 
@@ -483,8 +601,10 @@ def excitation_range(model) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _bound_message(name, value, t_s, lo, hi) -> str:
-    return (f"{name} = {value:.4g} at t = {t_s:g} s leaves its bounds [{lo:g}, {hi:g}] under the excitation; "
-            "lower the amplitude, shorten the run or change the initial state")
+    return (
+        f"{name} = {value:.4g} at t = {t_s:g} s leaves its bounds [{lo:g}, {hi:g}] under the excitation; "
+        "lower the amplitude, shorten the run or change the initial state"
+    )
 
 
 def _outside(x, lo, hi) -> np.ndarray:

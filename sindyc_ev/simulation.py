@@ -21,9 +21,10 @@ Examples
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class Trajectory:
         order = tuple(self.column_order) or tuple(self.state_names) + tuple(self.input_names)
         return ("t_s",) + order
 
-    def replace(self, **changes) -> "Trajectory":
+    def replace(self, **changes) -> Trajectory:
         """A copy with some fields changed (``dataclasses.replace``)."""
         import dataclasses
 
@@ -101,7 +102,7 @@ class Trajectory:
         return atomic_write_text(path, "\n".join(lines) + "\n")
 
     @classmethod
-    def from_csv(cls, path: str | Path, model: BaseSystem) -> "Trajectory":
+    def from_csv(cls, path: str | Path, model: BaseSystem) -> Trajectory:
         """Read a trajectory written by :meth:`to_csv` for ``model`` (any system).
 
         The file is read by :func:`sindyc_ev.safe_load.read_csv_rows` (missing, a folder,
@@ -126,10 +127,10 @@ class Trajectory:
                 except ValueError:
                     raise DataError(f"{path}, line {lines[k]}: {names[c]} = {snippet(cell)} is not a number") from None
         ns = model.n_states
-        return cls.of(model, data[:, 0], data[:, 1:1 + ns], data[:, 1 + ns:], {"source": str(path)})
+        return cls.of(model, data[:, 0], data[:, 1 : 1 + ns], data[:, 1 + ns :], {"source": str(path)})
 
     @classmethod
-    def of(cls, system: BaseSystem, time_s, states, inputs, metadata: dict | None = None) -> "Trajectory":
+    def of(cls, system: BaseSystem, time_s, states, inputs, metadata: dict | None = None) -> Trajectory:
         """Arrays (in ``system``'s state and input order) as a Trajectory of ``system``."""
         t = np.asarray(time_s, dtype=float)
         x = np.asarray(states, dtype=float)
@@ -138,9 +139,18 @@ class Trajectory:
             raise DataError(
                 f"a {system.name} trajectory needs time_s (n,), states (n, {system.n_states}) "
                 f"{system.state_names} and inputs (n, {system.n_inputs}) {system.input_names}; got "
-                f"{t.shape}, {x.shape} and {u.shape}")
-        return cls(system.name, system.state_names, system.input_names, t, x, u, dict(metadata or {}),
-                   tuple(getattr(system, "column_order", ())))
+                f"{t.shape}, {x.shape} and {u.shape}"
+            )
+        return cls(
+            system.name,
+            system.state_names,
+            system.input_names,
+            t,
+            x,
+            u,
+            dict(metadata or {}),
+            tuple(getattr(system, "column_order", ())),
+        )
 
 
 def casadi_rk4_step(f, dt_s: float, substeps: int = 1, name: str = "rk4"):
@@ -171,9 +181,19 @@ def _validate_grid(time_s) -> np.ndarray:
     return t
 
 
-def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | None = None,
-             method: Literal["rk4", "adaptive"] = "rk4", substeps: int = 10,
-             rtol: float = 1e-8, atol: float = 1e-8, check_power: bool = True) -> Trajectory:
+def simulate(
+    model: BaseSystem,
+    time_s,
+    x0,
+    inputs=None,
+    *,
+    policy: Policy | None = None,
+    method: Literal["rk4", "adaptive"] = "rk4",
+    substeps: int = 10,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    check_power: bool = True,
+) -> Trajectory:
     """Simulate ``model`` on the sample grid ``time_s`` from ``x0``.
 
     The arguments come in the order of every simulation and closed-loop function of the
@@ -218,8 +238,7 @@ def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | Non
     n = t.size
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (model.n_states,):
-        raise DataError(f"x0 must have shape ({model.n_states},) for {model.state_names}, got {x0.shape} "
-                        f"({order})")
+        raise DataError(f"x0 must have shape ({model.n_states},) for {model.state_names}, got {x0.shape} ({order})")
     if not np.all(np.isfinite(x0)):
         raise DataError(f"x0 must be finite, got {x0}")
     if (inputs is None) == (policy is None):
@@ -227,8 +246,10 @@ def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | Non
     if inputs is not None:
         u_all = np.asarray(inputs, dtype=float)
         if u_all.ndim != 2 or u_all.shape[1] != model.n_inputs or u_all.shape[0] not in (n - 1, n):
-            raise DataError(f"inputs must have shape ({n - 1}, {model.n_inputs}) or ({n}, "
-                             f"{model.n_inputs}) for {model.input_names}, got {u_all.shape}")
+            raise DataError(
+                f"inputs must have shape ({n - 1}, {model.n_inputs}) or ({n}, "
+                f"{model.n_inputs}) for {model.input_names}, got {u_all.shape}"
+            )
         if not np.all(np.isfinite(u_all)):
             raise DataError("inputs contain NaN or inf")
     if method not in ("rk4", "adaptive"):
@@ -243,8 +264,9 @@ def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | Non
         xk = states[k]
         uk = np.asarray(policy(t[k], xk.copy()), dtype=float) if policy is not None else u_all[k]
         if uk.shape != (model.n_inputs,) or not np.all(np.isfinite(uk)):
-            raise DataError(f"input at t = {t[k]} s must be {model.n_inputs} finite values "
-                             f"{model.input_names}, got {uk}")
+            raise DataError(
+                f"input at t = {t[k]} s must be {model.n_inputs} finite values {model.input_names}, got {uk}"
+            )
         if check_power:
             model.check_step(xk, uk)
         applied[k] = uk
@@ -254,16 +276,21 @@ def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | Non
         else:
             from scipy.integrate import solve_ivp  # imported on first use (fast start)
 
-            sol = solve_ivp(lambda _t, x, u=uk: model.rhs(x, u), (t[k], t[k + 1]), xk,
-                            method="RK45", rtol=rtol, atol=atol)
+            sol = solve_ivp(
+                lambda _t, x, u=uk: model.rhs(x, u), (t[k], t[k + 1]), xk, method="RK45", rtol=rtol, atol=atol
+            )
             if not sol.success:
                 raise SimulationError(f"solve_ivp failed on [{t[k]}, {t[k + 1]}] s: {sol.message}")
             states[k + 1] = sol.y[:, -1]
         if not np.all(np.isfinite(states[k + 1])):
             raise SimulationError(f"the state became non-finite at t = {t[k + 1]} s: {states[k + 1]}")
     applied[-1] = applied[-2]
-    meta = {"method": method, "substeps": int(substeps) if method == "rk4" else None,
-            "rtol": rtol if method == "adaptive" else None, "atol": atol if method == "adaptive" else None}
+    meta = {
+        "method": method,
+        "substeps": int(substeps) if method == "rk4" else None,
+        "rtol": rtol if method == "adaptive" else None,
+        "atol": atol if method == "adaptive" else None,
+    }
     if hasattr(model.params, "power_reading"):
         meta["power_reading"] = model.params.power_reading
     return Trajectory.of(model, t, states, applied, meta)
@@ -271,8 +298,13 @@ def simulate(model: BaseSystem, time_s, x0, inputs=None, *, policy: Policy | Non
 
 def summary_dict(traj: Trajectory) -> dict:
     """JSON-ready summary with the final state under ``"final"``."""
-    return {"model": traj.model_name, "duration_s": float(traj.time_s[-1] - traj.time_s[0]),
-            "samples": int(traj.time_s.size), "final": traj.final(), "simulation": traj.metadata}
+    return {
+        "model": traj.model_name,
+        "duration_s": float(traj.time_s[-1] - traj.time_s[0]),
+        "samples": int(traj.time_s.size),
+        "final": traj.final(),
+        "simulation": traj.metadata,
+    }
 
 
 def write_summary(traj: Trajectory, path: str | Path, **extra) -> Path:

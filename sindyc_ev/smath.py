@@ -28,8 +28,26 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["sin", "cos", "tan", "exp", "log", "tanh", "sinh", "cosh", "sqrt", "fabs", "fmax",
-           "fmin", "if_else", "arctan", "arctan2", "is_symbolic", "smooth_abs", "smooth_sqrt"]
+__all__ = [
+    "sin",
+    "cos",
+    "tan",
+    "exp",
+    "log",
+    "tanh",
+    "sinh",
+    "cosh",
+    "sqrt",
+    "fabs",
+    "fmax",
+    "fmin",
+    "if_else",
+    "arctan",
+    "arctan2",
+    "is_symbolic",
+    "smooth_abs",
+    "smooth_sqrt",
+]
 
 
 _NUMERIC = (np.ndarray, np.generic, float, int)
@@ -54,6 +72,7 @@ def _unary(np_fn, ca_name: str, doc: str):
         if is_symbolic(x):
             return getattr(_casadi(), ca_name)(x)
         return np_fn(x)
+
     fn.__name__ = ca_name
     fn.__doc__ = doc
     return fn

@@ -43,17 +43,15 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
 
 from sindyc_ev.errors import DataError, SindycEvError, SystemDefinitionError, UsageError
 
-__all__ = ["Layout", "BaseSystem", "System", "Exclusion", "ProductFeature", "FitHints",
-           "check_names", "rk4"]
+__all__ = ["Layout", "BaseSystem", "System", "Exclusion", "ProductFeature", "FitHints", "check_names", "rk4"]
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RESERVED = ("t_s",)
@@ -62,8 +60,10 @@ _RESERVED = ("t_s",)
 def check_names(pairs, what: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Validate ``[(name, unit), ...]`` (or plain names); return (names, units)."""
     if isinstance(pairs, (str, bytes)) or not isinstance(pairs, Sequence) or not pairs:
-        raise SystemDefinitionError(f"{what} must be a non-empty list of (name, unit) pairs, "
-                                    f"e.g. [('x_m', 'm'), ('v_mps', 'm/s')]; got {pairs!r}")
+        raise SystemDefinitionError(
+            f"{what} must be a non-empty list of (name, unit) pairs, "
+            f"e.g. [('x_m', 'm'), ('v_mps', 'm/s')]; got {pairs!r}"
+        )
     names, units = [], []
     for item in pairs:
         if isinstance(item, str):
@@ -71,12 +71,12 @@ def check_names(pairs, what: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
         elif isinstance(item, Sequence) and len(item) == 2 and all(isinstance(s, str) for s in item):
             name, unit = item
         else:
-            raise SystemDefinitionError(f"each of the {what} must be a (name, unit) pair of strings, "
-                                        f"got {item!r}")
+            raise SystemDefinitionError(f"each of the {what} must be a (name, unit) pair of strings, got {item!r}")
         if not _NAME.match(name) or name in _RESERVED:
             raise SystemDefinitionError(
                 f"{what[:-1]} name {name!r} must be an identifier (letters, digits, '_', not starting "
-                f"with a digit) other than {', '.join(_RESERVED)}; it becomes a CSV column")
+                f"with a digit) other than {', '.join(_RESERVED)}; it becomes a CSV column"
+            )
         names.append(name)
         units.append(unit)
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -200,8 +200,7 @@ class Exclusion:
         if not (isinstance(self.below, (int, float)) and math.isfinite(self.below)):
             raise SystemDefinitionError(f"Exclusion.below must be a finite number, got {self.below!r}")
         if not isinstance(self.equations, tuple) or not all(isinstance(e, str) for e in self.equations):
-            raise SystemDefinitionError(f"Exclusion.equations must be a tuple of state names, "
-                                        f"got {self.equations!r}")
+            raise SystemDefinitionError(f"Exclusion.equations must be a tuple of state names, got {self.equations!r}")
 
 
 @dataclass(frozen=True)
@@ -237,12 +236,14 @@ class ProductFeature:
 
     def __post_init__(self) -> None:
         if not all(isinstance(v, str) and isinstance(p, int) and p > 0 for v, p in self.powers):
-            raise SystemDefinitionError(f"ProductFeature {self.name!r}: powers must be (name, positive "
-                                        f"int) pairs, got {self.powers!r}")
-        if not all(len(t) == 3 and isinstance(t[0], str) and float(t[1]) != 0 and float(t[2]) > 0
-                   for t in self.smooth):
-            raise SystemDefinitionError(f"ProductFeature {self.name!r}: smooth must be (name, exponent != 0, "
-                                        f"width > 0) triples, got {self.smooth!r}")
+            raise SystemDefinitionError(
+                f"ProductFeature {self.name!r}: powers must be (name, positive int) pairs, got {self.powers!r}"
+            )
+        if not all(len(t) == 3 and isinstance(t[0], str) and float(t[1]) != 0 and float(t[2]) > 0 for t in self.smooth):
+            raise SystemDefinitionError(
+                f"ProductFeature {self.name!r}: smooth must be (name, exponent != 0, "
+                f"width > 0) triples, got {self.smooth!r}"
+            )
         if not self.powers and not self.smooth:
             raise SystemDefinitionError(f"ProductFeature {self.name!r} has no factor")
 
@@ -286,8 +287,7 @@ def _bounds_dict(value, names, what: str, system: str) -> dict[str, tuple[float,
         raise SystemDefinitionError(f"{system}: {what} must be a dict name -> (lower, upper), got {value!r}")
     for name, pair in value.items():
         if name not in names:
-            raise SystemDefinitionError(f"{system}: {what} names {name!r}, which is not one of "
-                                        f"{', '.join(names)}")
+            raise SystemDefinitionError(f"{system}: {what} names {name!r}, which is not one of {', '.join(names)}")
         try:
             lo, hi = pair
             lo = -math.inf if lo is None else float(lo)
@@ -350,11 +350,30 @@ class BaseSystem:
     _source: str
 
     # -- metadata -------------------------------------------------------------------------
-    def _init_metadata(self, name, states, inputs, *, params=None, state_bounds=None,
-                       input_bounds=None, x0=None, kinematics=None, ignorable=(),
-                       enforced_bounds=None, scales=None, roles=None, fit_hints=None,
-                       default_library="poly2", substeps=10, dt_s=None, outputs=None,
-                       column_order=None, description="", excitation=None) -> None:
+    def _init_metadata(
+        self,
+        name,
+        states,
+        inputs,
+        *,
+        params=None,
+        state_bounds=None,
+        input_bounds=None,
+        x0=None,
+        kinematics=None,
+        ignorable=(),
+        enforced_bounds=None,
+        scales=None,
+        roles=None,
+        fit_hints=None,
+        default_library="poly2",
+        substeps=10,
+        dt_s=None,
+        outputs=None,
+        column_order=None,
+        description="",
+        excitation=None,
+    ) -> None:
         if not isinstance(name, str) or not name.strip():
             raise SystemDefinitionError(f"a system needs a non-empty name, got {name!r}")
         self.name = name
@@ -373,8 +392,10 @@ class BaseSystem:
         self.kinematics = dict(kinematics or {})
         for s, rate in self.kinematics.items():
             if s not in sn or rate not in sn or s == rate:
-                raise SystemDefinitionError(f"{name}: kinematics {s!r} -> {rate!r} must name two different "
-                                            f"states of {', '.join(sn)} (d{s}/dt = {rate})")
+                raise SystemDefinitionError(
+                    f"{name}: kinematics {s!r} -> {rate!r} must name two different "
+                    f"states of {', '.join(sn)} (d{s}/dt = {rate})"
+                )
         self.ignorable = tuple(ignorable or ())
         bad = [s for s in self.ignorable if s not in sn]
         if bad:
@@ -393,12 +414,13 @@ class BaseSystem:
         self.fit_hints = fit_hints if fit_hints is not None else FitHints()
         if not isinstance(self.fit_hints, FitHints):
             raise SystemDefinitionError(f"{name}: fit_hints must be a FitHints, got {fit_hints!r}")
-        for key, (lo, hi) in _bounds_dict(self.fit_hints.excitation_bounds, inn, "excitation_bounds",
-                                          name).items():
+        for key, (lo, hi) in _bounds_dict(self.fit_hints.excitation_bounds, inn, "excitation_bounds", name).items():
             blo, bhi = self.input_bounds.get(key, (-math.inf, math.inf))
             if not (math.isfinite(lo) and math.isfinite(hi) and blo <= lo and hi <= bhi):
-                raise SystemDefinitionError(f"{name}: excitation_bounds[{key!r}] = ({lo:g}, {hi:g}) must be "
-                                            f"finite and inside the input bounds ({blo:g}, {bhi:g})")
+                raise SystemDefinitionError(
+                    f"{name}: excitation_bounds[{key!r}] = ({lo:g}, {hi:g}) must be "
+                    f"finite and inside the input bounds ({blo:g}, {bhi:g})"
+                )
         self.default_library = str(default_library)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise SystemDefinitionError(f"{name}: substeps must be a positive integer, got {substeps!r}")
@@ -421,10 +443,13 @@ class BaseSystem:
         if x0.shape != (len(sn),) or not np.all(np.isfinite(x0)):
             raise SystemDefinitionError(f"{name}: x0 must be {len(sn)} finite numbers {sn}, got {x0.tolist()}")
         self.x0 = x0
-        if excitation is not None and not (callable(getattr(excitation, "excite", None))
-                                           and callable(getattr(excitation, "dataset_runs", None))):
-            raise SystemDefinitionError(f"{name}: excitation must be an excitation design (a "
-                                        f"sindyc_ev.signals.ExcitationDesign), got {excitation!r}")
+        if excitation is not None and not (
+            callable(getattr(excitation, "excite", None)) and callable(getattr(excitation, "dataset_runs", None))
+        ):
+            raise SystemDefinitionError(
+                f"{name}: excitation must be an excitation design (a "
+                f"sindyc_ev.signals.ExcitationDesign), got {excitation!r}"
+            )
         self.excitation = excitation
         self._step_cache: dict = {}
 
@@ -466,8 +491,9 @@ class BaseSystem:
         try:
             return self.roles[role]
         except KeyError:
-            raise SystemDefinitionError(f"system {self.name!r} declares no {role!r} role "
-                                        f"(roles: {self.roles or 'none'})") from None
+            raise SystemDefinitionError(
+                f"system {self.name!r} declares no {role!r} role (roles: {self.roles or 'none'})"
+            ) from None
 
     def default_x0(self) -> np.ndarray:
         """The default initial state (a copy)."""
@@ -488,8 +514,11 @@ class BaseSystem:
     def bounds_arrays(self, which: str = "state") -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` arrays of the ``"state"``, ``"input"`` or ``"enforced"`` (state) bounds
         (±inf where none)."""
-        tables = {"state": (self.state_names, self.state_bounds), "input": (self.input_names, self.input_bounds),
-                  "enforced": (self.state_names, self.enforced_bounds)}
+        tables = {
+            "state": (self.state_names, self.state_bounds),
+            "input": (self.input_names, self.input_bounds),
+            "enforced": (self.state_names, self.enforced_bounds),
+        }
         if which not in tables:
             raise UsageError(f"bounds_arrays takes 'state', 'input' or 'enforced', got {which!r}")
         names, bounds = tables[which]
@@ -527,11 +556,9 @@ class BaseSystem:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         if x.shape[-1:] != (self._nx,):
-            raise DataError(f"{self.name}: x must have {self.n_states} columns "
-                            f"{self.state_names}, got shape {x.shape}")
+            raise DataError(f"{self.name}: x must have {self.n_states} columns {self.state_names}, got shape {x.shape}")
         if u.shape[-1:] != (self._nu,):
-            raise DataError(f"{self.name}: u must have {self.n_inputs} columns "
-                            f"{self.input_names}, got shape {u.shape}")
+            raise DataError(f"{self.name}: u must have {self.n_inputs} columns {self.input_names}, got shape {u.shape}")
         return x, u
 
     def _evaluate(self, x, u) -> np.ndarray:
@@ -569,8 +596,9 @@ class BaseSystem:
     def _resolve_dt(self, dt_s):
         if self.kind == "discrete":
             if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-12:
-                raise SystemDefinitionError(f"{self.name} is a discrete model of step {self.dt_s} s; "
-                                            f"it cannot step {dt_s} s")
+                raise SystemDefinitionError(
+                    f"{self.name} is a discrete model of step {self.dt_s} s; it cannot step {dt_s} s"
+                )
             return self.dt_s
         dt = self.dt_s if dt_s is None else dt_s
         if dt is None or not (math.isfinite(dt) and dt > 0):
@@ -612,11 +640,14 @@ class BaseSystem:
             raise SystemDefinitionError(
                 f"the right-hand side of {self.name!r} cannot be evaluated on CasADi symbols "
                 f"({type(exc).__name__}: {exc}); write it with sindyc_ev.smath (sm.sin, sm.if_else, "
-                "sm.fmax, ...) instead of math/numpy functions or a Python `if` on a state") from exc
+                "sm.fmax, ...) instead of math/numpy functions or a Python `if` on a state"
+            ) from exc
         out = _vertcat(ca, out)
         if out.shape != (self.n_states, 1):
-            raise SystemDefinitionError(f"{self.name}: the right-hand side returns {out.shape[0]} "
-                                        f"values for {self.n_states} states {self.state_names}")
+            raise SystemDefinitionError(
+                f"{self.name}: the right-hand side returns {out.shape[0]} "
+                f"values for {self.n_states} states {self.state_names}"
+            )
         return out
 
     def _fname(self, prefix: str) -> str:
@@ -677,9 +708,13 @@ class BaseSystem:
         """CasADi function ``(x, u) -> (df/dx, df/du, f)`` of :attr:`casadi_rhs`, exact by AD."""
         ca, x, u = self._symbols()
         xdot = self.casadi_rhs(x, u)
-        return ca.Function(self._fname("jacobians"), [x, u],
-                           [ca.jacobian(xdot, x), ca.jacobian(xdot, u), xdot],
-                           ["x", "u"], ["A", "B", "xdot"])
+        return ca.Function(
+            self._fname("jacobians"),
+            [x, u],
+            [ca.jacobian(xdot, x), ca.jacobian(xdot, u), xdot],
+            ["x", "u"],
+            ["A", "B", "xdot"],
+        )
 
     def linearize(self, x0, u0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Jacobian linearisation ``xdot ≈ A x + B u + c`` around (x0, u0), by CasADi AD."""
@@ -692,22 +727,25 @@ class BaseSystem:
     # -- conveniences ---------------------------------------------------------------------
     def describe(self) -> str:
         """A few lines: states, inputs and bounds with units."""
+
         def fmt(names, units, bounds):
             parts = []
             for n, un in zip(names, units):
                 b = bounds.get(n)
                 parts.append(f"{n} [{un}]" + (f" in [{b[0]:g}, {b[1]:g}]" if b else ""))
             return ", ".join(parts)
-        lines = [f"{self.name} ({self.kind}{f', dt = {self.dt_s:g} s' if self.dt_s else ''})",
-                 f"  states: {fmt(self.state_names, self.state_units, self.state_bounds)}",
-                 f"  inputs: {fmt(self.input_names, self.input_units, self.input_bounds)}"]
+
+        lines = [
+            f"{self.name} ({self.kind}{f', dt = {self.dt_s:g} s' if self.dt_s else ''})",
+            f"  states: {fmt(self.state_names, self.state_units, self.state_bounds)}",
+            f"  inputs: {fmt(self.input_names, self.input_units, self.input_bounds)}",
+        ]
         if self.kinematics:
             lines.append("  known: " + ", ".join(f"d{s}/dt = {r}" for s, r in self.kinematics.items()))
         return "\n".join(lines)
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}({self.name!r}, states={list(self.state_names)}, "
-                f"inputs={list(self.input_names)})")
+        return f"{type(self).__name__}({self.name!r}, states={list(self.state_names)}, inputs={list(self.input_names)})"
 
 
 def rk4(f, x, u, h_s: float, n: int = 1):
@@ -733,11 +771,11 @@ def _stack(out, shape, n: int, name: str) -> np.ndarray:
     try:
         rows = list(out)
     except TypeError:
-        raise SystemDefinitionError(f"{name}: the right-hand side must return a list of "
-                                    f"{n} expressions, got {type(out).__name__}") from None
+        raise SystemDefinitionError(
+            f"{name}: the right-hand side must return a list of {n} expressions, got {type(out).__name__}"
+        ) from None
     if len(rows) != n:
-        raise SystemDefinitionError(f"{name}: the right-hand side returns {len(rows)} values for "
-                                    f"{n} states")
+        raise SystemDefinitionError(f"{name}: the right-hand side returns {len(rows)} values for {n} states")
     res = np.empty(shape + (n,))
     for i, r in enumerate(rows):
         res[..., i] = r
@@ -805,25 +843,62 @@ class System(BaseSystem):
 
     kind = "continuous"
 
-    def __init__(self, name, states, inputs, rhs, params=None, input_bounds=None, state_bounds=None,
-                 x0=None, *, outputs=None, output_fn=None, kinematics=None, ignorable=(),
-                 enforced_bounds=None, scales=None, roles=None, fit_hints=None, default_library="poly2",
-                 substeps=10, column_order=None, description="", excitation=None):
+    def __init__(
+        self,
+        name,
+        states,
+        inputs,
+        rhs,
+        params=None,
+        input_bounds=None,
+        state_bounds=None,
+        x0=None,
+        *,
+        outputs=None,
+        output_fn=None,
+        kinematics=None,
+        ignorable=(),
+        enforced_bounds=None,
+        scales=None,
+        roles=None,
+        fit_hints=None,
+        default_library="poly2",
+        substeps=10,
+        column_order=None,
+        description="",
+        excitation=None,
+    ):
         if rhs is not None and not callable(rhs):
-            raise SystemDefinitionError(f"{name!r}: rhs must be a function rhs(x, u, p) -> list (or None for a "
-                                        f"data-only system), got {rhs!r}")
+            raise SystemDefinitionError(
+                f"{name!r}: rhs must be a function rhs(x, u, p) -> list (or None for a data-only system), got {rhs!r}"
+            )
         if params is not None and not isinstance(params, Mapping) and not hasattr(params, "to_dict"):
             raise SystemDefinitionError(f"{name!r}: params must be a dict name -> value, got {params!r}")
         if (outputs is None) != (output_fn is None):
             raise SystemDefinitionError(f"{name!r}: give both outputs (names) and output_fn, or neither")
         self._rhs = rhs
         self._output_fn = output_fn
-        self._init_metadata(name, states, inputs, params=dict(params) if isinstance(params, Mapping)
-                            else params, state_bounds=state_bounds, input_bounds=input_bounds, x0=x0,
-                            kinematics=kinematics, ignorable=ignorable, enforced_bounds=enforced_bounds,
-                            scales=scales, roles=roles, fit_hints=fit_hints,
-                            default_library=default_library, substeps=substeps, outputs=outputs,
-                            column_order=column_order, description=description, excitation=excitation)
+        self._init_metadata(
+            name,
+            states,
+            inputs,
+            params=dict(params) if isinstance(params, Mapping) else params,
+            state_bounds=state_bounds,
+            input_bounds=input_bounds,
+            x0=x0,
+            kinematics=kinematics,
+            ignorable=ignorable,
+            enforced_bounds=enforced_bounds,
+            scales=scales,
+            roles=roles,
+            fit_hints=fit_hints,
+            default_library=default_library,
+            substeps=substeps,
+            outputs=outputs,
+            column_order=column_order,
+            description=description,
+            excitation=excitation,
+        )
         self._check_numeric()
 
     @property
@@ -832,8 +907,10 @@ class System(BaseSystem):
         return self._rhs is not None
 
     def _no_model(self):
-        raise SystemDefinitionError(f"{self.name!r} is a data-only system (rhs=None): it has no equations; "
-                                    "only its names, units, bounds and known physics can be used")
+        raise SystemDefinitionError(
+            f"{self.name!r} is a data-only system (rhs=None): it has no equations; "
+            "only its names, units, bounds and known physics can be used"
+        )
 
     def _numeric(self, xs, us):
         if self._rhs is None:
@@ -856,12 +933,16 @@ class System(BaseSystem):
         except SystemDefinitionError:
             raise
         except Exception as exc:
-            raise SystemDefinitionError(f"the right-hand side of {self.name!r} fails at x0 = "
-                                        f"{self.x0.tolist()}, u = {u.tolist()}: "
-                                        f"{type(exc).__name__}: {exc}") from exc
+            raise SystemDefinitionError(
+                f"the right-hand side of {self.name!r} fails at x0 = "
+                f"{self.x0.tolist()}, u = {u.tolist()}: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
         if not np.all(np.isfinite(xdot)):
-            raise SystemDefinitionError(f"the right-hand side of {self.name!r} is not finite at x0 = "
-                                        f"{self.x0.tolist()}, u = {u.tolist()}: {xdot.tolist()}")
+            raise SystemDefinitionError(
+                f"the right-hand side of {self.name!r} is not finite at x0 = "
+                f"{self.x0.tolist()}, u = {u.tolist()}: {xdot.tolist()}"
+            )
 
     def output(self, x, u) -> dict[str, np.ndarray]:
         """The declared outputs at ``(x, u)`` by name (numpy, vectorised)."""
@@ -870,8 +951,7 @@ class System(BaseSystem):
         x, u = self._check_xu(x, u)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         vals = self._output_fn(_columns(x), _columns(u), self.params)
-        return {n: np.broadcast_to(np.asarray(v, dtype=float), shape).copy()
-                for n, v in zip(self.outputs.names, vals)}
+        return {n: np.broadcast_to(np.asarray(v, dtype=float), shape).copy() for n, v in zip(self.outputs.names, vals)}
 
     @cached_property
     def casadi_outputs(self):
@@ -880,10 +960,11 @@ class System(BaseSystem):
             raise SystemDefinitionError(f"system {self.name!r} declares no outputs")
         ca, x, u = self._symbols()
         vals = self._output_fn(x, u, self.params)
-        return ca.Function(self._fname("outputs"), [x, u], [ca.SX(v) for v in vals], ["x", "u"],
-                           list(self.outputs.names))
+        return ca.Function(
+            self._fname("outputs"), [x, u], [ca.SX(v) for v in vals], ["x", "u"], list(self.outputs.names)
+        )
 
-    def replace_params(self, params) -> "System":
+    def replace_params(self, params) -> System:
         """A copy of this system with other parameters (the same equations)."""
         new = object.__new__(type(self))
         cached = {k for k in dir(type(self)) if isinstance(getattr(type(self), k, None), cached_property)}
@@ -892,4 +973,3 @@ class System(BaseSystem):
         new._step_cache = {}
         new._check_numeric()
         return new
-

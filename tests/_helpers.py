@@ -30,8 +30,9 @@ def _execute(name: str, workdir: Path, *, parameters: str | None = None, timeout
         assert len(cells) == 1, f"{name} must have exactly one cell tagged 'parameters'"
         cells[0].source = parameters
     before = set(Path(workdir).iterdir())
-    nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                            resources={"metadata": {"path": str(workdir)}}).execute()
+    nbclient.NotebookClient(
+        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(workdir)}}
+    ).execute()
     # notebooks find their data through the package and write into temporary folders
     left = sorted(str(p) for p in set(Path(workdir).iterdir()) - before)
     assert not left, f"{name} wrote into its working directory: {left}"
@@ -56,8 +57,7 @@ def cycle_plan(model, cycle, soc_pct=90.0):
     x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, soc_pct
     if model.has_temperature:
         x[:, 3] = 25.0
-    return Trajectory(model.name, model.state_names, model.input_names, cycle.time_s, x,
-                      np.zeros((n, model.n_inputs)))
+    return Trajectory(model.name, model.state_names, model.input_names, cycle.time_s, x, np.zeros((n, model.n_inputs)))
 
 
 def LinearModel(true_model, x_op, u_op):
@@ -67,8 +67,14 @@ def LinearModel(true_model, x_op, u_op):
 
 # -- stand-ins of the toolkit's unit tests (the parts of identification, closed loop and QP) ---------
 def _traj(t, x, u, states=("a", "b"), inputs=("u",), name="data"):
-    return Trajectory(name, tuple(states), tuple(inputs), np.asarray(t, float),
-                      np.asarray(x, float).reshape(len(t), -1), np.asarray(u, float).reshape(len(t), -1))
+    return Trajectory(
+        name,
+        tuple(states),
+        tuple(inputs),
+        np.asarray(t, float),
+        np.asarray(x, float).reshape(len(t), -1),
+        np.asarray(u, float).reshape(len(t), -1),
+    )
 
 
 def _decay(x0=0.0, **kw):
@@ -112,6 +118,4 @@ class FakeController(Controller):
         u = np.atleast_1d(np.asarray(self.policy(k, x), dtype=float))
         preds = np.array([u + 0.1 * i for i in range(3)])
         ok = k not in self.fail_steps
-        return u, StepRecord(t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 2, 1e-4,
-                             np.tile(x, (4, 1)), preds)
-
+        return u, StepRecord(t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 2, 1e-4, np.tile(x, (4, 1)), preds)

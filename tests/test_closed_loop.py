@@ -44,9 +44,9 @@ def test_accept_step_needs_success_in_time_and_a_finite_input_of_the_right_shape
     good = np.array([1.0, 2.0])
     assert accept_step(_rec(), good, False, 2) is True
     assert accept_step(_rec(success=False), good, False, 2) is False
-    assert accept_step(_rec(), good, True, 2) is False           # timed out
+    assert accept_step(_rec(), good, True, 2) is False  # timed out
     assert accept_step(_rec(), None, False, 2) is False
-    assert accept_step(_rec(), np.array([1.0]), False, 2) is False   # wrong shape
+    assert accept_step(_rec(), np.array([1.0]), False, 2) is False  # wrong shape
     assert accept_step(_rec(), np.array([1.0, np.nan]), False, 2) is False
     assert accept_step(_rec(), np.array([np.inf, 0.0]), False, 2) is False
 
@@ -121,9 +121,17 @@ def _fake(policy=lambda k, x: [0.5], **kw):
 
 
 def test_all_finite_is_numpys_isfinite_all():
-    vectors = [np.array([]), np.array([1.0]), np.array([0.0, -0.0, 1e308, -1e-320]), np.array([1.0, np.nan]),
-               np.array([np.inf, 1.0]), np.array([1.0, -np.inf]), np.array([[1.0, 2.0], [3.0, np.nan]]),
-               np.array([1, 2], dtype=int), np.array([1.0, np.nan], dtype=np.float32)]
+    vectors = [
+        np.array([]),
+        np.array([1.0]),
+        np.array([0.0, -0.0, 1e308, -1e-320]),
+        np.array([1.0, np.nan]),
+        np.array([np.inf, 1.0]),
+        np.array([1.0, -np.inf]),
+        np.array([[1.0, 2.0], [3.0, np.nan]]),
+        np.array([1, 2], dtype=int),
+        np.array([1.0, np.nan], dtype=np.float32),
+    ]
     assert [all_finite(v) for v in vectors] == [bool(np.isfinite(v).all()) for v in vectors]
     assert [all_finite(v) for v in vectors] == [True, True, True, False, False, False, False, True, False]
 
@@ -226,11 +234,17 @@ def _step_metrics_by_record(records) -> dict:
     """The per-record computation that the step log replaced (the loop's metrics before it)."""
     times_ms = np.array([r.solve_time_s for r in records]) * 1e3
     iters = np.array([r.iterations for r in records])
-    return {"steps": len(records), "fallback_steps": int(sum(r.fallback for r in records)),
-            "failed_steps": int(sum(not r.success for r in records)),
-            "step_time_ms": {"median": float(np.median(times_ms)), "p95": float(np.percentile(times_ms, 95)),
-                             "max": float(times_ms.max())},
-            "iterations": {"median": float(np.median(iters)), "max": int(iters.max())}}
+    return {
+        "steps": len(records),
+        "fallback_steps": int(sum(r.fallback for r in records)),
+        "failed_steps": int(sum(not r.success for r in records)),
+        "step_time_ms": {
+            "median": float(np.median(times_ms)),
+            "p95": float(np.percentile(times_ms, 95)),
+            "max": float(times_ms.max()),
+        },
+        "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
+    }
 
 
 def test_step_log_and_its_metrics_equal_the_per_record_computation(tmp_path):
@@ -297,10 +311,11 @@ def test_plant_stepper_is_step_plant_to_the_bit():
     rng = np.random.default_rng(0)
     ev = make_model("general")
     x0 = ev.default_x0()
-    for plant, substeps, xs, us in ((_decay(), 10, rng.normal(size=(20, 1)), rng.normal(size=(20, 1))),
-                                    (ev, 10, x0 + rng.uniform(0, 5, (20, ev.n_states)),
-                                     rng.uniform(0, 3000, (20, ev.n_inputs))),
-                                    (_SparseStepPlant(), 1, rng.normal(size=(20, 2)), rng.normal(size=(20, 1)))):
+    for plant, substeps, xs, us in (
+        (_decay(), 10, rng.normal(size=(20, 1)), rng.normal(size=(20, 1))),
+        (ev, 10, x0 + rng.uniform(0, 5, (20, ev.n_states)), rng.uniform(0, 3000, (20, ev.n_inputs))),
+        (_SparseStepPlant(), 1, rng.normal(size=(20, 2)), rng.normal(size=(20, 1))),
+    ):
         stepper = PlantStepper(plant, substeps)
         out = np.empty(plant.n_states)
         for dt in (1.0, 0.5, 1.0):
@@ -323,18 +338,31 @@ def test_loop_time_grid_never_runs_past_the_end():
 
 
 def _metrics_plant():
-    return System("lin2", [("x_m", "m"), ("y_m", "m")], [("u_n", "N")], lambda x, u, p: [x[1], u[0]],
-                  state_bounds={"x_m": (None, 3.0)})
+    return System(
+        "lin2",
+        [("x_m", "m"), ("y_m", "m")],
+        [("u_n", "N")],
+        lambda x, u, p: [x[1], u[0]],
+        state_bounds={"x_m": (None, 3.0)},
+    )
 
 
 def test_tracking_metrics_rmse_violations_and_step_counts_by_hand():
     plant = _metrics_plant()
-    tr = Trajectory("lin2", plant.state_names, plant.input_names, np.arange(4.0),
-                    np.array([[5.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.0, 0.0]]), np.zeros((4, 1)),
-                    {"controller": "fake"})
-    recs = [StepRecord(0.0, True, "ok", 1, 1e-3, np.zeros((2, 2)), np.zeros((1, 1))),
-            StepRecord(1.0, False, "bad", 5, 2e-3, np.zeros((2, 2)), np.zeros((1, 1)), fallback=True),
-            StepRecord(2.0, True, "ok", 3, 4e-3, np.zeros((2, 2)), np.zeros((1, 1)))]
+    tr = Trajectory(
+        "lin2",
+        plant.state_names,
+        plant.input_names,
+        np.arange(4.0),
+        np.array([[5.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.0, 0.0]]),
+        np.zeros((4, 1)),
+        {"controller": "fake"},
+    )
+    recs = [
+        StepRecord(0.0, True, "ok", 1, 1e-3, np.zeros((2, 2)), np.zeros((1, 1))),
+        StepRecord(1.0, False, "bad", 5, 2e-3, np.zeros((2, 2)), np.zeros((1, 1)), fallback=True),
+        StepRecord(2.0, True, "ok", 3, 4e-3, np.zeros((2, 2)), np.zeros((1, 1))),
+    ]
     ref = Reference(np.array([0.0, 3.0]), {"x": np.array([1.0, 1.0])})  # a stem of x_m
     m = tracking_metrics(tr, recs, plant, ref, 0.5)
     # errors after t_0: 1-1, 2-1, 4-1 -> RMSE sqrt(10/3); x_m > 3 at t = 0 (by 2) and t = 3 (by 1)
@@ -359,6 +387,7 @@ def test_tracking_metrics_of_a_closed_loop_run_match_the_exact_solution():
     m = tracking_metrics(trace.trajectory, trace.records, _decay(), ref, trace.wall_s)
     expected = math.sqrt(np.mean(np.exp(-2.0 * t[1:])))  # error e^{-t} at the samples after 0
     assert m["tracking_rmse"]["x"] == pytest.approx(expected, rel=1e-6)
+
 
 def test_tracking_metrics_skip_an_input_column_given_by_its_stem():
     plant = System("lag", [("x_m", "m")], [("u_n", "N")], lambda x, u, p: [-x[0] + u[0]])

@@ -9,8 +9,12 @@ from sindyc_ev.estimation import EstimatorSettings
 from sindyc_ev.estimation.ekf import EKF
 
 DT = 0.1
-walker = System("walker", states=[("x_m", "m"), ("y_m", "m")], inputs=[("f_n", "N")],
-                rhs=lambda x, u, p: [0.0 * x[0] + u[0], 0.0 * x[1]])
+walker = System(
+    "walker",
+    states=[("x_m", "m"), ("y_m", "m")],
+    inputs=[("f_n", "N")],
+    rhs=lambda x, u, p: [0.0 * x[0] + u[0], 0.0 * x[1]],
+)
 
 
 class Hold(Controller):
@@ -57,8 +61,9 @@ def test_the_controller_gets_the_estimate_and_a_failed_update_falls_back():
     est = FlakyEKF(walker, ["x_m"], EstimatorSettings(dt_s=DT, meas_std={"x_m": 0.1}))
     t = DT * np.arange(11)
     x0 = np.array([1.0, 2.0])
-    trace = simulate_closed_loop(ctrl, walker, t, x0, progress=False, estimator=est,
-                                 measurement=MeasurementSpec(("x_m",), {"x_m": 0.1}, seed=1))
+    trace = simulate_closed_loop(
+        ctrl, walker, t, x0, progress=False, estimator=est, measurement=MeasurementSpec(("x_m",), {"x_m": 0.1}, seed=1)
+    )
     assert trace.estimator_failures == 1 and trace.log.view("fallback").tolist().count(True) == 1
     assert trace.log.records[2].status == "no valid measurement"
     assert len(ctrl.seen) == 9  # the step without an estimate did not call the controller
@@ -73,9 +78,14 @@ def test_the_controller_gets_the_estimate_and_a_failed_update_falls_back():
 def test_a_declared_output_is_what_the_plant_measures():
     from sindyc_ev import smath as sm
 
-    pend = System("pend", states=[("theta_rad", "rad"), ("omega_radps", "rad/s")], inputs=[("tau_n", "N")],
-                  rhs=lambda x, u, p: [x[1], -9.81 * sm.sin(x[0]) - 0.3 * x[1] + u[0]],
-                  outputs=[("tip_x_m", "m")], output_fn=lambda x, u, p: [sm.sin(x[0])])
+    pend = System(
+        "pend",
+        states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
+        inputs=[("tau_n", "N")],
+        rhs=lambda x, u, p: [x[1], -9.81 * sm.sin(x[0]) - 0.3 * x[1] + u[0]],
+        outputs=[("tip_x_m", "m")],
+        output_fn=lambda x, u, p: [sm.sin(x[0])],
+    )
     spec = MeasurementSpec(("tip_x_m",), {"tip_x_m": 0.001}, seed=2)
     names, measure, _ = spec.sensor(pend)
     x = np.array([0.4, -1.0])
@@ -83,7 +93,8 @@ def test_a_declared_output_is_what_the_plant_measures():
     assert names == ("tip_x_m",) and abs(ys.mean() - np.sin(0.4)) < 2e-4 and abs(ys.std() - 0.001) < 2e-4
     ctrl = Hold(pend).setup()
     est = EKF(pend, ["tip_x_m"], EstimatorSettings(dt_s=0.05, meas_std={"tip_x_m": 0.001})).reset([0.1, 0.5])
-    trace = simulate_closed_loop(ctrl, pend, 0.05 * np.arange(121), np.array([0.4, 0.0]), progress=False,
-                                 estimator=est, measurement=spec)
+    trace = simulate_closed_loop(
+        ctrl, pend, 0.05 * np.arange(121), np.array([0.4, 0.0]), progress=False, estimator=est, measurement=spec
+    )
     err = trace.estimates[60:] - trace.trajectory.states[60:]
     assert np.abs(err).max() < 0.02  # the swinging pendulum's angle and rate, from the tip's position alone

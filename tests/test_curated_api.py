@@ -18,9 +18,16 @@ def rhs(x, u, p):
     return [x[1], -p["k"] * x[0] - p["c"] * x[1] - p["a"] * x[0] ** 3 + u[0]]
 
 
-duffing = sv.System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=rhs,
-                    params={"k": 1.0, "c": 0.2, "a": 0.5}, input_bounds={"f_n": (-2.0, 2.0)},
-                    state_bounds={"x_m": (-3.0, 3.0)}, x0=[0.0, 0.0])
+duffing = sv.System(
+    "duffing",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=rhs,
+    params={"k": 1.0, "c": 0.2, "a": 0.5},
+    input_bounds={"f_n": (-2.0, 2.0)},
+    state_bounds={"x_m": (-3.0, 3.0)},
+    x0=[0.0, 0.0],
+)
 
 
 def _record(seed: int, n: int = 1500) -> "sv.Trajectory":
@@ -37,8 +44,10 @@ def estimator():
 
 def test_the_curated_api_is_small_and_lazy():
     assert 15 <= len(sv.__all__) <= 30 and len(set(sv.__all__)) == len(sv.__all__)
-    code = ("import sys, sindyc_ev; heavy = [m for m in ('casadi', 'pysindy', 'sklearn', 'cvxpy', 'scipy') "
-            "if m in sys.modules]; print(heavy)")
+    code = (
+        "import sys, sindyc_ev; heavy = [m for m in ('casadi', 'pysindy', 'sklearn', 'cvxpy', 'scipy') "
+        "if m in sys.modules]; print(heavy)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
     for name in sv.__all__:

@@ -13,8 +13,11 @@ from sindyc_ev.identification.logs import read_log
 
 def test_cascaded_tanks_is_the_published_file_with_its_licence():
     path = data_file("cascaded_tanks", "dataBenchmark.csv")
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "ef2388ed822f3aef4aa80d6b0f2b466dd80b361786b3eafc7a2957c31ea323a7" == CASCADED_TANKS_SHA256
+    assert (
+        hashlib.sha256(path.read_bytes()).hexdigest()
+        == "ef2388ed822f3aef4aa80d6b0f2b466dd80b361786b3eafc7a2957c31ea323a7"
+        == CASCADED_TANKS_SHA256
+    )
     assert "CC BY-SA 4.0" in data_file("cascaded_tanks", "LICENSE").read_text()
     assert "10.4121/12960104" in data_file("cascaded_tanks", "PROVENANCE.md").read_text()
 

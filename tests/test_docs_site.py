@@ -38,8 +38,22 @@ def site(tmp_path_factory):
     if not (DOCS / "conf.py").is_file():
         pytest.skip("no docs/ beside the tests (an installed copy of the tests)")
     out = tmp_path_factory.mktemp("docs")
-    cmd = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-j", "1", "-b", "html",
-           "-d", str(out / "doctrees"), str(DOCS), str(out / "site")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sphinx",
+        "-W",
+        "--keep-going",
+        "-q",
+        "-j",
+        "1",
+        "-b",
+        "html",
+        "-d",
+        str(out / "doctrees"),
+        str(DOCS),
+        str(out / "site"),
+    ]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, f"sphinx-build failed ({run.returncode}):\n{run.stderr[-6000:]}"
     return out / "site"
@@ -61,8 +75,13 @@ def test_every_note_and_notebook_has_a_page(site):
 
 def test_every_public_module_has_an_api_page(site):
     modules = public_modules()
-    assert {"sindyc_ev", "sindyc_ev.system", "sindyc_ev.identification.estimator", "sindyc_ev.ev",
-            "sindyc_ev.ev.planner"} <= {"sindyc_ev", *modules}
+    assert {
+        "sindyc_ev",
+        "sindyc_ev.system",
+        "sindyc_ev.identification.estimator",
+        "sindyc_ev.ev",
+        "sindyc_ev.ev.planner",
+    } <= {"sindyc_ev", *modules}
     modules.append("sindyc_ev")
     missing = [m for m in modules if not (site / "api" / f"{m}.html").is_file()]
     assert not missing, f"no API page for {missing}"
@@ -71,8 +90,10 @@ def test_every_public_module_has_an_api_page(site):
 
 
 def test_the_tutorials_exist(site):
-    for page, title, section in (("own_system", "Your own system", "Track a reference"),
-                                 ("real_data", "Real data", "What is not there yet")):
+    for page, title, section in (
+        ("own_system", "Your own system", "Track a reference"),
+        ("real_data", "Real data", "What is not there yet"),
+    ):
         path = site / "tutorials" / f"{page}.html"
         assert path.is_file(), f"no tutorial {page}"
         text = path.read_text(encoding="utf-8")

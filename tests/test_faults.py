@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from sindyc_ev.closed_loop import FAULT_COUNTERS
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.faults import FaultRates, FaultSchedule
 from sindyc_ev.ev.road import nominal_road
+from sindyc_ev.faults import FaultRates, FaultSchedule
 from sindyc_ev.simulation import Trajectory
 
 
@@ -45,8 +45,7 @@ def setup():
     cyc = load_cycle("udds").head(80)
     x = np.zeros((cyc.time_s.size, 3))
     x[:, 0], x[:, 1], x[:, 2] = cyc.distance_m, cyc.speed_mps, 90.0
-    plan = Trajectory(model.name, model.state_names, model.input_names, cyc.time_s, x,
-                      np.zeros((cyc.time_s.size, 2)))
+    plan = Trajectory(model.name, model.state_names, model.input_names, cyc.time_s, x, np.zeros((cyc.time_s.size, 2)))
     return model, plan, nominal_road(cyc)
 
 
@@ -79,8 +78,9 @@ def test_drawn_schedule_is_seeded_and_bounded():
 
 def test_every_injected_fault_is_counted_and_handled(setup):
     model, plan, road = setup
-    sched = FaultSchedule(fail_steps=(3, 10), timeout_steps=(5,), nan_steps=((7, 1), (8, 2)),
-                          missing_steps=(12, 13), freeze=((20, 6, 1),))
+    sched = FaultSchedule(
+        fail_steps=(3, 10), timeout_steps=(5,), nan_steps=((7, 1), (8, 2)), missing_steps=(12, 13), freeze=((20, 6, 1),)
+    )
     ctrl, res = _run(setup, sched, raise_at=(30,))
     f = res.metrics["faults"]
     assert set(f) == set(FAULT_COUNTERS)

@@ -18,8 +18,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sindyc_ev.ev.cycles import DriveCycle, load_cycle
 from sindyc_ev.errors import SindycEvError
+from sindyc_ev.ev.cycles import DriveCycle, load_cycle
 from sindyc_ev.identification.export import load_surrogate, surrogate_from_dict
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -40,14 +40,31 @@ def _write(folder, data: bytes | str, suffix: str):
 
 
 # -- cycle CSVs -----------------------------------------------------------------------------------
-numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
-                    st.floats(0, 60), st.floats(0, 10**4))
-cells = st.one_of(numbers.map(repr), numbers.map(str), st.text(max_size=8), st.just(""),
-                  st.sampled_from(["nan", "inf", "-inf", "1e308", "-0", "0x10", "1,5", " 3 "]))
+numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**6), 10**6), st.floats(0, 60), st.floats(0, 10**4)
+)
+cells = st.one_of(
+    numbers.map(repr),
+    numbers.map(str),
+    st.text(max_size=8),
+    st.just(""),
+    st.sampled_from(["nan", "inf", "-inf", "1e308", "-0", "0x10", "1,5", " 3 "]),
+)
 headers = st.one_of(
-    st.sampled_from([["t_s", "speed_mps"], ["t_s", "speed_kmh"], ["speed_mph", "t_s"], ["t_s", "speed_mps", "x"],
-                     ["t_ms", "speed_mps"], ["t_s", "speed_mps", "speed_kmh"], ["T_S ", " Speed_MPS"], []]),
-    st.lists(st.text(max_size=10), max_size=4))
+    st.sampled_from(
+        [
+            ["t_s", "speed_mps"],
+            ["t_s", "speed_kmh"],
+            ["speed_mph", "t_s"],
+            ["t_s", "speed_mps", "x"],
+            ["t_ms", "speed_mps"],
+            ["t_s", "speed_mps", "speed_kmh"],
+            ["T_S ", " Speed_MPS"],
+            [],
+        ]
+    ),
+    st.lists(st.text(max_size=10), max_size=4),
+)
 
 
 @st.composite
@@ -106,16 +123,19 @@ def good():
     out = {}
     for kind in ("continuous", "discrete"):
         est = SINDyCEstimator(library="linear", kind=kind, thresholds=(0.0,)).fit(
-            ds.trajectories("train"), validation=ds.trajectories("validation"))
+            ds.trajectories("train"), validation=ds.trajectories("validation")
+        )
         out[kind] = surrogate_to_dict(est.surrogate_)
     return out
 
 
 json_values = st.recursive(
-    st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=True),
-              st.text(max_size=10)),
+    st.one_of(
+        st.none(), st.booleans(), st.integers(-(10**20), 10**20), st.floats(allow_nan=True), st.text(max_size=10)
+    ),
     lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=6), inner, max_size=3)),
-    max_leaves=8)
+    max_leaves=8,
+)
 
 
 def _paths(node, prefix=()):
@@ -153,10 +173,17 @@ def _mutate(data, path, how, value, factor):
 
 #: One mutation: a top-level field (uniformly: each is as likely as the big ``params`` table), a path
 #: inside it, what to do, a replacement value and a scale factor.
-mutations = st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 10**6),
-                               st.sampled_from(["delete", "replace", "scale", "shorten", "lengthen", "nan"]),
-                               json_values, st.sampled_from([0.0, -1.0, 1e-300, 1e300, math.inf, 2.5])),
-                     min_size=1, max_size=3)
+mutations = st.lists(
+    st.tuples(
+        st.integers(0, 10**6),
+        st.integers(0, 10**6),
+        st.sampled_from(["delete", "replace", "scale", "shorten", "lengthen", "nan"]),
+        json_values,
+        st.sampled_from([0.0, -1.0, 1e-300, 1e300, math.inf, 2.5]),
+    ),
+    min_size=1,
+    max_size=3,
+)
 
 
 def _mutated(good, kind, changes):
@@ -183,13 +210,18 @@ def test_surrogate_dict_loads_or_raises_the_projects_error(good, kind, changes):
 
 
 @SETTINGS
-@given(kind=st.sampled_from(["continuous", "discrete"]), changes=mutations, cut=st.integers(0, 10**6),
-       junk=st.text(max_size=5), corrupt=st.booleans())
+@given(
+    kind=st.sampled_from(["continuous", "discrete"]),
+    changes=mutations,
+    cut=st.integers(0, 10**6),
+    junk=st.text(max_size=5),
+    corrupt=st.booleans(),
+)
 def test_surrogate_file_loads_or_raises_the_projects_error(folder, good, kind, changes, cut, junk, corrupt):
     text = json.dumps(_mutated(good, kind, changes))
     if corrupt:  # a file cut short or with stray characters
         at = cut % (len(text) + 1)
-        text = text[:at] + junk + text[at + len(junk) * 3:]
+        text = text[:at] + junk + text[at + len(junk) * 3 :]
     try:
         load_surrogate(_write(folder, text, ".json"))
     except SindycEvError:

@@ -19,16 +19,29 @@ from sindyc_ev.ev.health import VehicleHealthCriteria
 from sindyc_ev.health import HealthCriteria, assess, nonfinite_fields, percent_change
 from sindyc_ev.io import MANIFEST, check_output, run_folder, write_json
 
-GOOD = {"steps": 100, "fallback_steps": 3, "final_distance_error_m": 0.8, "battery_energy_wh": 250.0,
-        "distance_m": 1500.0, "step_time_ms": {"median": 2.0, "p95": 4.0}}
+GOOD = {
+    "steps": 100,
+    "fallback_steps": 3,
+    "final_distance_error_m": 0.8,
+    "battery_energy_wh": 250.0,
+    "distance_m": 1500.0,
+    "step_time_ms": {"median": 2.0, "p95": 4.0},
+}
 
 
 def test_a_healthy_run_passes():
     assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": {"max_fallback_share": 0.5}}
     # the EV's criteria: the [health] keys of configs/default.toml, in their order
     assert assess(GOOD, VehicleHealthCriteria()) == {
-        "ok": True, "reasons": [], "criteria": {"max_fallback_share": 0.5, "max_final_distance_error_m": 100.0,
-                                                "min_battery_energy_wh": 0.0, "moving_distance_m": 1.0}}
+        "ok": True,
+        "reasons": [],
+        "criteria": {
+            "max_fallback_share": 0.5,
+            "max_final_distance_error_m": 100.0,
+            "min_battery_energy_wh": 0.0,
+            "moving_distance_m": 1.0,
+        },
+    }
 
 
 def test_the_generic_criteria_know_no_distance_or_energy():
@@ -51,13 +64,16 @@ def test_the_generic_criteria_know_no_distance_or_energy():
         Tank(max_level_m=float("nan"))
 
 
-@pytest.mark.parametrize("change, reason", [
-    ({"fallback_steps": 51}, "51 of 100 steps fell back"),
-    ({"final_distance_error_m": -17500.0}, "ends -17500.0 m from the cycle's distance"),
-    ({"battery_energy_wh": 0.0}, "moved 1500 m on 0 Wh"),
-    ({"step_time_ms": {"median": float("nan"), "p95": 4.0}}, "non-finite metric.*step_time_ms.median"),
-    ({"steps": 0, "fallback_steps": 0}, "no controller step"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"fallback_steps": 51}, "51 of 100 steps fell back"),
+        ({"final_distance_error_m": -17500.0}, "ends -17500.0 m from the cycle's distance"),
+        ({"battery_energy_wh": 0.0}, "moved 1500 m on 0 Wh"),
+        ({"step_time_ms": {"median": float("nan"), "p95": 4.0}}, "non-finite metric.*step_time_ms.median"),
+        ({"steps": 0, "fallback_steps": 0}, "no controller step"),
+    ],
+)
 def test_each_criterion_fails_a_run(change, reason):
     h = assess(dict(GOOD, **change), VehicleHealthCriteria())
     assert not h["ok"]
@@ -113,8 +129,7 @@ def test_mpc_whose_every_step_fell_back_exits_1_and_says_failed(tmp_path, capsys
 
     monkeypatch.setattr(osqp_backend.OSQPMPC, "step", _failing_step)
     out = tmp_path / "mpc"
-    code = main(["mpc", "--controller", "qp-osqp", "--duration", "60", "--quick", "--no-progress",
-                 "--out", str(out)])
+    code = main(["mpc", "--controller", "qp-osqp", "--duration", "60", "--quick", "--no-progress", "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 1
     assert "FAILED" in captured.out + captured.err
@@ -130,8 +145,9 @@ def test_compare_marks_the_failed_controller_in_its_table(tmp_path, capsys, monk
 
     monkeypatch.setattr(osqp_backend.OSQPMPC, "step", _failing_step)
     out = tmp_path / "cmp"
-    code = main(["compare", "--controllers", "qp-osqp,ltv", "--duration", "60", "--quick", "--no-progress",
-                 "--out", str(out)])
+    code = main(
+        ["compare", "--controllers", "qp-osqp,ltv", "--duration", "60", "--quick", "--no-progress", "--out", str(out)]
+    )
     assert code == 1
     table = (out / "comparison.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| qp-osqp"))
@@ -144,8 +160,19 @@ def test_compare_marks_the_failed_controller_in_its_table(tmp_path, capsys, monk
 
 
 def test_campaign_keeps_the_healthy_scenarios_and_exits_1_only_with_strict(tmp_path, capsys):
-    base = ["campaign", "--controllers", "qp-osqp", "--scenarios", "2", "--duration", "40", "--quick",
-            "--no-plots", "--faults", "fail=1.0"]
+    base = [
+        "campaign",
+        "--controllers",
+        "qp-osqp",
+        "--scenarios",
+        "2",
+        "--duration",
+        "40",
+        "--quick",
+        "--no-plots",
+        "--faults",
+        "fail=1.0",
+    ]
     assert main(base + ["--out", str(tmp_path / "c1")]) == 0
     summary = json.loads((tmp_path / "c1" / "campaign.json").read_text())["summary"]["controllers"]["qp-osqp"]
     assert len(summary["failed_scenarios"]) == 2 and summary["healthy_scenarios"] == 0
@@ -183,9 +210,15 @@ def test_force_replaces_only_a_sindyc_ev_folder(tmp_path, monkeypatch):
 def test_a_concurrent_run_on_the_same_out_is_refused(tmp_path):
     out = tmp_path / "same"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nfrom sindyc_ev.io import run_folder\n"
-         f"with run_folder({str(out)!r}) as tmp:\n    print('holding', flush=True)\n    time.sleep(30)"],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom sindyc_ev.io import run_folder\n"
+            f"with run_folder({str(out)!r}) as tmp:\n    print('holding', flush=True)\n    time.sleep(30)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "holding"
         with pytest.raises(OutputExistsError, match=f"pid {holder.pid}"):
@@ -215,8 +248,19 @@ def test_an_out_that_appeared_meanwhile_is_not_replaced(tmp_path):
 def test_run_with_failed_closed_loops_exits_1_and_its_report_says_failed(tmp_path, capsys):
     out = tmp_path / "study"
     # every closed loop ends a few decimetres off the cycle's distance: with a zero tolerance, all fail
-    code = main(["run", "--quick", "--no-progress", "--set", "health.max_final_distance_error_m=0",
-                 "--set", "road.perturbed_seeds=[]", "--out", str(out)])
+    code = main(
+        [
+            "run",
+            "--quick",
+            "--no-progress",
+            "--set",
+            "health.max_final_distance_error_m=0",
+            "--set",
+            "road.perturbed_seeds=[]",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 1
     assert "FAILED" in capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())

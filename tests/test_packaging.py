@@ -23,7 +23,7 @@ def _imported_after(code: str, cwd: Path) -> list[str]:
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=cwd, timeout=120)
     assert out.returncode == 0, out.stderr
     line = [s for s in out.stdout.splitlines() if s.startswith("HEAVY=")][-1]
-    return [m for m in line[len("HEAVY="):].split(",") if m]
+    return [m for m in line[len("HEAVY=") :].split(",") if m]
 
 
 def test_help_imports_nothing_heavy(tmp_path):
@@ -32,16 +32,19 @@ def test_help_imports_nothing_heavy(tmp_path):
 
 @pytest.mark.parametrize("command", [c.replace("_", "-") if c != "listing" else "list" for c in COMMANDS])
 def test_every_command_help_imports_nothing_heavy(command, tmp_path):
-    code = ("import contextlib, io\nfrom sindyc_ev.cli import main\n"
-            "with contextlib.redirect_stdout(io.StringIO()):\n"
-            f"    try:\n        main([{command!r}, '--help'])\n    except SystemExit as e:\n"
-            "        assert e.code == 0, e.code")
+    code = (
+        "import contextlib, io\nfrom sindyc_ev.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    try:\n        main([{command!r}, '--help'])\n    except SystemExit as e:\n"
+        "        assert e.code == 0, e.code"
+    )
     assert _imported_after(code, tmp_path) == []
 
 
 def test_python_dash_m_runs_the_cli(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "sindyc_ev", "--version"], capture_output=True, text=True,
-                         cwd=tmp_path, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "sindyc_ev", "--version"], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
     assert out.returncode == 0
     import sindyc_ev
 
@@ -61,10 +64,12 @@ def surrogate_file(tmp_path_factory):
 def test_load_surrogate_and_step_import_no_identification_or_qp_library(surrogate_file, tmp_path):
     path, sur = surrogate_file
     x, u = [0.0, 12.0, 80.0], [800.0, 0.0]
-    code = (f"from sindyc_ev.identification.export import load_surrogate\n"
-            f"s = load_surrogate({str(path)!r})\n"
-            f"print('STEP=' + repr(s.step({x!r}, {u!r}).tolist()))\n"
-            f"print('RHS=' + repr(s.rhs({x!r}, {u!r}).tolist()))")
+    code = (
+        f"from sindyc_ev.identification.export import load_surrogate\n"
+        f"s = load_surrogate({str(path)!r})\n"
+        f"print('STEP=' + repr(s.step({x!r}, {u!r}).tolist()))\n"
+        f"print('RHS=' + repr(s.rhs({x!r}, {u!r}).tolist()))"
+    )
     probe = f"{code}\nimport sys\nprint('HEAVY=' + ','.join(m for m in {HEAVY!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -77,25 +82,28 @@ def test_load_surrogate_and_step_import_no_identification_or_qp_library(surrogat
 
 def test_casadi_is_imported_only_when_asked_for(surrogate_file, tmp_path):
     path, _ = surrogate_file
-    code = (f"from sindyc_ev.identification.export import load_surrogate\n"
-            f"s = load_surrogate({str(path)!r})\nf = s.casadi_rhs()")
+    code = (
+        f"from sindyc_ev.identification.export import load_surrogate\n"
+        f"s = load_surrogate({str(path)!r})\nf = s.casadi_rhs()"
+    )
     assert "casadi" in _imported_after(code, tmp_path)
 
 
 def test_shipped_data_load_from_any_working_directory(tmp_path):
-    code = ("from sindyc_ev.ev.cycles import load_cycle\nfrom sindyc_ev.ev.epa import load_epa_tests\n"
-            "from sindyc_ev.ev.data import small_dataset_path\nfrom sindyc_ev.identification import load_dataset\n"
-            "c = load_cycle('ftp75'); assert c.time_s.size == 1875\n"
-            "assert len(load_epa_tests()) == 206\n"
-            "ds = load_dataset(small_dataset_path()); assert ds.trajectories('train')")
+    code = (
+        "from sindyc_ev.ev.cycles import load_cycle\nfrom sindyc_ev.ev.epa import load_epa_tests\n"
+        "from sindyc_ev.ev.data import small_dataset_path\nfrom sindyc_ev.identification import load_dataset\n"
+        "c = load_cycle('ftp75'); assert c.time_s.size == 1875\n"
+        "assert len(load_epa_tests()) == 206\n"
+        "ds = load_dataset(small_dataset_path()); assert ds.trajectories('train')"
+    )
     _imported_after(code, tmp_path)
 
 
 def test_data_files_are_package_data():
+    import sindyc_ev
     from sindyc_ev.ev.cycles import CYCLE_NAMES, DATA_DIR
     from sindyc_ev.ev.data import data_path
-
-    import sindyc_ev
 
     package = Path(sindyc_ev.__file__).resolve().parent
     assert DATA_DIR == package / "ev" / "data" / "cycles"
@@ -139,10 +147,12 @@ def test_progress_bars_only_on_a_terminal(monkeypatch):
 def test_lazy_namespaces_give_the_functions_not_the_submodules(tmp_path):
     # ``rollout`` is both a submodule and the function it defines; importing the submodule
     # first (metrics does) must not replace the function in the package namespace
-    code = ("import sindyc_ev.identification.metrics\nfrom sindyc_ev.identification import rollout\n"
-            "assert callable(rollout) and rollout.__module__ == 'sindyc_ev.identification.rollout', rollout\n"
-            "import sindyc_ev.identification as ident, sindyc_ev.control as ctl\n"
-            "missing = [n for m in (ident, ctl) for n in m.__all__ if not hasattr(m, n)]\n"
-            "assert not missing, missing\n"
-            "assert all(not isinstance(getattr(m, n), type(ident)) for m in (ident, ctl) for n in m.__all__)")
+    code = (
+        "import sindyc_ev.identification.metrics\nfrom sindyc_ev.identification import rollout\n"
+        "assert callable(rollout) and rollout.__module__ == 'sindyc_ev.identification.rollout', rollout\n"
+        "import sindyc_ev.identification as ident, sindyc_ev.control as ctl\n"
+        "missing = [n for m in (ident, ctl) for n in m.__all__ if not hasattr(m, n)]\n"
+        "assert not missing, missing\n"
+        "assert all(not isinstance(getattr(m, n), type(ident)) for m in (ident, ctl) for n in m.__all__)"
+    )
     _imported_after(code, tmp_path)

@@ -13,7 +13,7 @@ from sindyc_ev.cli import main
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification import load_dataset, load_surrogate
 
-SYSTEM_FILE = '''
+SYSTEM_FILE = """
 from pathlib import Path
 Path(__file__).with_name("IMPORTED").write_text("this file ran")
 from sindyc_ev import System
@@ -21,7 +21,7 @@ def rhs(x, u, p):
     return [x[1], -p["k"] * x[0] - 0.3 * x[1] + u[0]]
 osc = System("osc", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=rhs,
              params={"k": 1.0}, input_bounds={"f_n": (-1.0, 1.0)}, x0=[0.0, 0.0])
-'''
+"""
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +30,24 @@ def planted(tmp_path_factory):
     (d / "osc.py").write_text(SYSTEM_FILE)
     spec = f"{d / 'osc.py'}:osc"
     assert main(["identify-data", "--system", spec, "--dt", "0.1", "--quick", "--out", str(d / "data")]) == 0
-    assert main(["identify", "--system", spec, "--data", str(d / "data"), "--library", "linear",
-                 "--window", "2", "--out", str(d / "id")]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                spec,
+                "--data",
+                str(d / "data"),
+                "--library",
+                "linear",
+                "--window",
+                "2",
+                "--out",
+                str(d / "id"),
+            ]
+        )
+        == 0
+    )
     marker = d / "IMPORTED"
     assert marker.exists()  # the explicit --system ran it, as documented
     marker.unlink()
@@ -65,8 +81,19 @@ def test_commands_given_only_data_files_never_import_the_system(planted, capsys)
     ref.write_text("t_s,x_m\n0,0\n2,0.5\n")
     runs = [
         ["identify", "--data", str(d / "data"), "--library", "linear", "--out", str(d / "again")],
-        ["track", "--model", "pendulum", "--controller", "ltv", "--surrogate", str(d / "id" / "surrogate.json"),
-         "--reference", str(ref), "--out", str(d / "track")],
+        [
+            "track",
+            "--model",
+            "pendulum",
+            "--controller",
+            "ltv",
+            "--surrogate",
+            str(d / "id" / "surrogate.json"),
+            "--reference",
+            str(ref),
+            "--out",
+            str(d / "track"),
+        ],
     ]
     for argv in runs:
         code = main(argv)

@@ -3,16 +3,21 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.ev.models import make_model
-from sindyc_ev.ev.excitation import (VEHICLE_SIGNAL_KINDS, Envelope, InputBounds, check_inputs,
-                                     random_speed_targets, split_force)
 from sindyc_ev import System
 from sindyc_ev.errors import UsageError
-from sindyc_ev.signals import excite_inputs
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.excitation import (
+    VEHICLE_SIGNAL_KINDS,
+    Envelope,
+    InputBounds,
+    check_inputs,
+    random_speed_targets,
+    split_force,
+)
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.signals import SIGNAL_KINDS, am_prbs, chirp_signal, excite, excite_inputs, multisine, prbs, random_steps
 from sindyc_ev.system import FitHints
 from tests._helpers import _exact_decay
-from sindyc_ev.signals import SIGNAL_KINDS, am_prbs, chirp_signal, excite, multisine, prbs, random_steps
 
 
 def _run_lengths(r):
@@ -28,7 +33,7 @@ def test_prbs_levels_dwell_and_seed():
     np.testing.assert_array_equal(r, prbs(300, min_dwell=3, seed=4))
     assert not np.array_equal(r, prbs(300, min_dwell=3, seed=5))
     # a full period of a maximum-length sequence has one more +1 than -1
-    full = prbs(2 ** 7 - 1, seed=0)
+    full = prbs(2**7 - 1, seed=0)
     assert full.sum() == 1.0
 
 
@@ -47,7 +52,7 @@ def test_multisine_schroeder_spectrum():
     lines = np.flatnonzero(spec > 1e-8 * spec.max())
     assert lines.min() >= 4 and lines.max() <= 40
     # Schroeder phases give a low crest factor (sqrt(2) for a single sine)
-    assert np.max(np.abs(r)) / np.sqrt(np.mean(r ** 2)) < 2.0
+    assert np.max(np.abs(r)) / np.sqrt(np.mean(r**2)) < 2.0
 
 
 def test_chirp_and_steps():
@@ -118,16 +123,27 @@ def _unstable_system(**kw):
     from sindyc_ev import System
 
     # dx/dt = x + u: leaves |x| <= 1 quickly under a large input, then grows without bound
-    return System("unstable", [("x_m", "m")], [("u_n", "N")], lambda x, u, p: [x[0] + u[0]],
-                  input_bounds={"u_n": (-5.0, 5.0)}, state_bounds={"x_m": (-1.0, 1.0)}, x0=[0.0], **kw)
+    return System(
+        "unstable",
+        [("x_m", "m")],
+        [("u_n", "N")],
+        lambda x, u, p: [x[0] + u[0]],
+        input_bounds={"u_n": (-5.0, 5.0)},
+        state_bounds={"x_m": (-1.0, 1.0)},
+        x0=[0.0],
+        **kw,
+    )
 
 
 def test_excitation_stops_at_the_first_state_outside_its_bounds():
     from sindyc_ev.errors import UsageError
     from sindyc_ev.signals import excite_inputs
 
-    with pytest.raises(UsageError, match=r"x_m = .* at t = .* leaves its bounds \[-1, 1\] under the excitation; "
-                                         "lower the amplitude"):
+    with pytest.raises(
+        UsageError,
+        match=r"x_m = .* at t = .* leaves its bounds \[-1, 1\] under the excitation; "
+        "lower the amplitude",
+    ):
         excite_inputs(_unstable_system(), "steps", duration_s=200.0, dt_s=0.1, amplitude=0.5)
 
 
@@ -136,9 +152,15 @@ def test_excitation_bounds_narrow_the_excited_range():
     from sindyc_ev.signals import excitation_range, excite_inputs
     from sindyc_ev.system import FitHints
 
-    stable = System("lag", [("x_m", "m")], [("u_n", "N")], lambda x, u, p: [-x[0] + u[0]],
-                    input_bounds={"u_n": (-5.0, 5.0)}, state_bounds={"x_m": (-10.0, 10.0)},
-                    fit_hints=FitHints(excitation_bounds={"u_n": (1.0, 3.0)}))
+    stable = System(
+        "lag",
+        [("x_m", "m")],
+        [("u_n", "N")],
+        lambda x, u, p: [-x[0] + u[0]],
+        input_bounds={"u_n": (-5.0, 5.0)},
+        state_bounds={"x_m": (-10.0, 10.0)},
+        fit_hints=FitHints(excitation_bounds={"u_n": (1.0, 3.0)}),
+    )
     lo, hi = excitation_range(stable)
     assert lo.tolist() == [1.0] and hi.tolist() == [3.0]
     tr = excite_inputs(stable, "prbs", duration_s=60.0, dt_s=0.1, amplitude=1.0)
@@ -149,8 +171,11 @@ def test_excitation_bounds_must_lie_inside_the_input_bounds():
     from sindyc_ev.errors import SystemDefinitionError
     from sindyc_ev.system import FitHints
 
-    with pytest.raises(SystemDefinitionError, match=r"excitation_bounds\['u_n'\] = \(0, 9\) must be finite and "
-                                                    r"inside the input bounds \(-5, 5\)"):
+    with pytest.raises(
+        SystemDefinitionError,
+        match=r"excitation_bounds\['u_n'\] = \(0, 9\) must be finite and "
+        r"inside the input bounds \(-5, 5\)",
+    ):
         _unstable_system(fit_hints=FitHints(excitation_bounds={"u_n": (0.0, 9.0)}))
 
 
@@ -168,18 +193,22 @@ def test_a_users_vehicle_is_excited_by_its_roles_in_any_input_order():
     """A vehicle declared by roles and carrying the EV's excitation design, its brake listed before its
     traction, without EV parameters."""
     from sindyc_ev import System
+    from sindyc_ev import smath as sm
     from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
     from sindyc_ev.signals import excite
-
-    from sindyc_ev import smath as sm
 
     def rhs(x, u, p):  # s, v, soc; u = (brake, traction); the brake fades out at rest, as the EV's
         return [x[1], (u[1] - u[0] * sm.tanh(x[1] / 0.5)) / 1500.0 - 0.02 * x[1], -u[1] * x[1] * 1e-7]
 
-    car = System("car", [("s_m", "m"), ("v_mps", "m/s"), ("soc_pct", "%")], [("brake_n", "N"), ("drive_n", "N")],
-                 rhs, x0=[0.0, 0.0, 80.0], roles={"position": "s_m", "speed": "v_mps", "soc": "soc_pct",
-                                                   "traction": "drive_n", "brake": "brake_n"},
-                 excitation=VEHICLE_EXCITATION)
+    car = System(
+        "car",
+        [("s_m", "m"), ("v_mps", "m/s"), ("soc_pct", "%")],
+        [("brake_n", "N"), ("drive_n", "N")],
+        rhs,
+        x0=[0.0, 0.0, 80.0],
+        roles={"position": "s_m", "speed": "v_mps", "soc": "soc_pct", "traction": "drive_n", "brake": "brake_n"},
+        excitation=VEHICLE_EXCITATION,
+    )
     tr = excite(car, "am-prbs", duration_s=300.0, seed=1)
     drive, brake = tr["drive_n"][:-1], tr["brake_n"][:-1]
     dv = np.diff(tr["v_mps"])
@@ -203,23 +232,25 @@ class _Hold:
 
         t = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
         u = level * system.bounds_arrays("input")[1]
-        tr = simulate(system, t, system.default_x0() if x0 is None else x0, policy=lambda t_k, x: u,
-                      substeps=substeps)
+        tr = simulate(system, t, system.default_x0() if x0 is None else x0, policy=lambda t_k, x: u, substeps=substeps)
         return tr.replace(metadata=dict(tr.metadata, excitation={"kind": "hold", "level": level}))
 
     def dataset_runs(self, system, signal, *, n_train, seed, duration_s, validation_duration_s, level=1.0):
         from sindyc_ev.signals import DatasetRun
 
-        runs = [DatasetRun(f"{role}_hold", role, "hold", seed, duration_s, {"level": level})
-                for role in ("train", "validation", "test")]
+        runs = [
+            DatasetRun(f"{role}_hold", role, "hold", seed, duration_s, {"level": level})
+            for role in ("train", "validation", "test")
+        ]
         return runs, {"hold_level": level}
 
 
 def _lag(**kw):
     from sindyc_ev import System
 
-    return System("lag", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]], input_bounds={"u": (-1.0, 2.0)},
-                  **kw)
+    return System(
+        "lag", [("x", "")], [("u", "")], lambda x, u, p: [-x[0] + u[0]], input_bounds={"u": (-1.0, 2.0)}, **kw
+    )
 
 
 def test_excite_and_generate_dataset_run_the_design_a_system_carries():
@@ -243,8 +274,9 @@ def test_a_system_without_a_design_gets_the_default_and_refuses_design_options()
 
     lag = _lag()
     assert lag.excitation is None and excitation_design(lag) is DEFAULT_EXCITATION
-    np.testing.assert_array_equal(excite(lag, "prbs", duration_s=20.0, seed=4).inputs,
-                                  excite_inputs(lag, "prbs", duration_s=20.0, seed=4).inputs)
+    np.testing.assert_array_equal(
+        excite(lag, "prbs", duration_s=20.0, seed=4).inputs, excite_inputs(lag, "prbs", duration_s=20.0, seed=4).inputs
+    )
     with pytest.raises(UsageError, match=r"'lag' takes no option\(s\) \['test_cycle'\]; its options: none"):
         from sindyc_ev.identification.datasets import generate_dataset
 
@@ -267,8 +299,15 @@ def test_the_ev_models_carry_the_vehicle_design():
 
 # -- excite_inputs: the generic excitation of any system with bounded inputs ---------------------------
 def _excitable(**kw):
-    return System("decay2", [("x", "")], [("u", ""), ("w", "")], lambda x, u, p: [-x[0] + u[0] + 0.5 * u[1]],
-                  input_bounds={"u": (-2.0, 4.0), "w": (0.0, 1.0)}, state_bounds={"x": (-10.0, 10.0)}, **kw)
+    return System(
+        "decay2",
+        [("x", "")],
+        [("u", ""), ("w", "")],
+        lambda x, u, p: [-x[0] + u[0] + 0.5 * u[1]],
+        input_bounds={"u": (-2.0, 4.0), "w": (0.0, 1.0)},
+        state_bounds={"x": (-10.0, 10.0)},
+        **kw,
+    )
 
 
 def _runs(col):
@@ -279,8 +318,7 @@ def _runs(col):
 
 def test_excite_inputs_prbs_two_levels_inside_the_bounds_held_over_each_dwell():
     dt = 0.5
-    tr = excite_inputs(_excitable(), "prbs", duration_s=30.0, dt_s=dt, seed=3, amplitude=0.5, min_dwell=3,
-                       substeps=10)
+    tr = excite_inputs(_excitable(), "prbs", duration_s=30.0, dt_s=dt, seed=3, amplitude=0.5, min_dwell=3, substeps=10)
     assert tr.time_s.size == 61
     u = tr.inputs[:-1]
     # centre ± amplitude · half range: u in 1 ± 1.5, w in 0.5 ± 0.25
@@ -290,8 +328,9 @@ def test_excite_inputs_prbs_two_levels_inside_the_bounds_held_over_each_dwell():
         changes = np.flatnonzero(np.diff(u[:, j]) != 0) + 1
         assert changes.size and np.all(changes % 3 == 0)  # a bit lasts 3 samples
     assert -5.0 <= tr.states[0, 0] <= 5.0  # x0 from the middle half of the state bounds
-    np.testing.assert_allclose(tr.states[:, 0], _exact_decay(tr.states[0, 0], u[:, 0] + 0.5 * u[:, 1], dt),
-                               atol=1e-6)  # the plant sees the inputs held over each interval
+    np.testing.assert_allclose(
+        tr.states[:, 0], _exact_decay(tr.states[0, 0], u[:, 0] + 0.5 * u[:, 1], dt), atol=1e-6
+    )  # the plant sees the inputs held over each interval
     assert tr.metadata["excitation"]["kind"] == "prbs"
 
 
@@ -317,7 +356,13 @@ def test_excite_inputs_refuses_unbounded_inputs_vehicle_signals_and_leaving_the_
         excite_inputs(free, "prbs", duration_s=10.0)
     with pytest.raises(UsageError, match="'driving' is not an open-loop signal"):
         excite_inputs(_excitable(), "driving", duration_s=10.0)
-    tight = System("tight", [("x", "")], [("u", "")], lambda x, u, p: [u[0]],
-                   input_bounds={"u": (1.0, 3.0)}, state_bounds={"x": (-1.0, 1.0)})
+    tight = System(
+        "tight",
+        [("x", "")],
+        [("u", "")],
+        lambda x, u, p: [u[0]],
+        input_bounds={"u": (1.0, 3.0)},
+        state_bounds={"x": (-1.0, 1.0)},
+    )
     with pytest.raises(UsageError, match="x = .* leaves its bounds"):
         excite_inputs(tight, "prbs", duration_s=20.0, x0=[0.0])

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from sindyc_ev.errors import DataError
 from sindyc_ev.ev.models import MODEL_NAMES, make_model
 from sindyc_ev.simulation import Trajectory, casadi_rk4_step, simulate
-from sindyc_ev.errors import DataError
 
 
 def _inputs(model, n, seed=0):
@@ -30,8 +30,9 @@ def test_numpy_and_casadi_rk4_steps_agree():
     model = make_model("thermal-rbatt")
     step = casadi_rk4_step(model.casadi_rhs, 1.0, 10)
     rng = np.random.default_rng(3)
-    x = np.column_stack([rng.uniform(0, 1e3, 20), rng.uniform(0, 40, 20), rng.uniform(30, 100, 20),
-                         rng.uniform(10, 40, 20)])
+    x = np.column_stack(
+        [rng.uniform(0, 1e3, 20), rng.uniform(0, 40, 20), rng.uniform(30, 100, 20), rng.uniform(10, 40, 20)]
+    )
     u = _inputs(model, 20, 4)
     batch = model.step(x, u, 1.0, 10)  # the public step: vectorised over the batch
     for i in range(20):
@@ -61,13 +62,16 @@ def test_named_columns_and_csv_roundtrip(tmp_path):
         traj["speed"]
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"inputs": np.zeros((5, 2))}, "inputs must have shape"),
-    ({"inputs": np.full((10, 2), np.nan)}, "NaN"),
-    ({}, "exactly one"),
-    ({"inputs": np.zeros((10, 2)), "method": "euler"}, "method"),
-    ({"inputs": np.zeros((10, 2)), "substeps": 0}, "substeps"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"inputs": np.zeros((5, 2))}, "inputs must have shape"),
+        ({"inputs": np.full((10, 2), np.nan)}, "NaN"),
+        ({}, "exactly one"),
+        ({"inputs": np.zeros((10, 2)), "method": "euler"}, "method"),
+        ({"inputs": np.zeros((10, 2)), "substeps": 0}, "substeps"),
+    ],
+)
 def test_bad_arguments(kwargs, match):
     model = make_model("general")
     with pytest.raises(ValueError, match=match):

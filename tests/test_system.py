@@ -9,7 +9,7 @@ import pytest
 
 from sindyc_ev import System
 from sindyc_ev import smath as sm
-from sindyc_ev.errors import (MissingFileError, SindycEvError, SystemDefinitionError, UsageError)
+from sindyc_ev.errors import MissingFileError, SindycEvError, SystemDefinitionError, UsageError
 from sindyc_ev.identification import SINDyCEstimator, generate_dataset
 from sindyc_ev.system import Layout
 from sindyc_ev.systems import SYSTEMS, load_system, make_system
@@ -20,9 +20,17 @@ def duffing_rhs(x, u, p):
 
 
 def make_duffing(**kw):
-    return System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=duffing_rhs,
-                  params={"k": 1.0, "c": 0.2, "a": 0.5}, input_bounds={"f_n": (-2.0, 2.0)},
-                  state_bounds={"x_m": (-3.0, 3.0)}, x0=[0.0, 0.0], **kw)
+    return System(
+        "duffing",
+        states=[("x_m", "m"), ("v_mps", "m/s")],
+        inputs=[("f_n", "N")],
+        rhs=duffing_rhs,
+        params={"k": 1.0, "c": 0.2, "a": 0.5},
+        input_bounds={"f_n": (-2.0, 2.0)},
+        state_bounds={"x_m": (-3.0, 3.0)},
+        x0=[0.0, 0.0],
+        **kw,
+    )
 
 
 # -- System -----------------------------------------------------------------------------------------
@@ -70,22 +78,30 @@ def test_math_dispatches_on_its_arguments():
         assert float(ca.Function("g", [x], [fn(x)])(0.3)) == pytest.approx(float(fn(0.3)), rel=1e-15)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(states=[("x m", "m")]), "identifier"),
-    (dict(states=[("x_m", "m"), ("x_m", "m")]), "unique"),
-    (dict(states="x_m"), "list of"),
-    (dict(inputs=[("x_m", "m")]), "both as state and as input"),
-    (dict(state_bounds={"y": (0, 1)}), "not one of"),
-    (dict(state_bounds={"x_m": (1, 0)}), "lower < upper"),
-    (dict(x0=[0.0]), "x0 must be 2"),
-    (dict(kinematics={"x_m": "speed"}), "kinematics"),
-    (dict(rhs=lambda x, u, p: [x[1]]), "returns 1 values for 2 states"),
-    (dict(rhs=lambda x, u, p: [x[1], x[9]]), "fails at x0"),
-    (dict(rhs=lambda x, u, p: [x[1], np.log(x[0] - 1.0)]), "not finite"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(states=[("x m", "m")]), "identifier"),
+        (dict(states=[("x_m", "m"), ("x_m", "m")]), "unique"),
+        (dict(states="x_m"), "list of"),
+        (dict(inputs=[("x_m", "m")]), "both as state and as input"),
+        (dict(state_bounds={"y": (0, 1)}), "not one of"),
+        (dict(state_bounds={"x_m": (1, 0)}), "lower < upper"),
+        (dict(x0=[0.0]), "x0 must be 2"),
+        (dict(kinematics={"x_m": "speed"}), "kinematics"),
+        (dict(rhs=lambda x, u, p: [x[1]]), "returns 1 values for 2 states"),
+        (dict(rhs=lambda x, u, p: [x[1], x[9]]), "fails at x0"),
+        (dict(rhs=lambda x, u, p: [x[1], np.log(x[0] - 1.0)]), "not finite"),
+    ],
+)
 def test_bad_definitions_are_clear_errors(kwargs, match):
-    base = dict(name="d", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=duffing_rhs,
-                params={"k": 1.0, "c": 0.2, "a": 0.5})
+    base = dict(
+        name="d",
+        states=[("x_m", "m"), ("v_mps", "m/s")],
+        inputs=[("f_n", "N")],
+        rhs=duffing_rhs,
+        params={"k": 1.0, "c": 0.2, "a": 0.5},
+    )
     base.update(kwargs)
     with pytest.raises(SystemDefinitionError, match=match):
         System(**base)
@@ -94,6 +110,7 @@ def test_bad_definitions_are_clear_errors(kwargs, match):
 def test_python_if_on_a_symbol_is_explained():
     def rhs(x, u, p):
         return [x[1], -x[0] if x[0] > 0 else x[0]]  # fine on numbers, not on CasADi symbols
+
     sys_ = System("branchy", [("x_m", "m"), ("v_mps", "m/s")], [("f_n", "N")], rhs, x0=[0.5, 0.0])
     with pytest.raises(SystemDefinitionError, match="sindyc_ev.smath"):
         sys_.casadi_rhs  # noqa: B018 - the property raises
@@ -118,6 +135,7 @@ def test_registries_feed_the_command_line_choices():
     def choices(cmd, flag):
         act = next(a for a in sub.choices[cmd]._actions if flag in a.option_strings)
         return tuple(act.choices)
+
     regs = registries()
     assert choices("identify", "--library") == regs["libraries"].names()
     assert choices("mpc", "--controller") == regs["controllers"].names()
@@ -132,8 +150,7 @@ def test_docs_name_every_registered_variant():
     from sindyc_ev.cli.listing import registries
 
     root = Path(__file__).resolve().parents[1]
-    text = (root / "README.md").read_text(encoding="utf-8") + (root / "docs" / "systems.md").read_text(
-        encoding="utf-8")
+    text = (root / "README.md").read_text(encoding="utf-8") + (root / "docs" / "systems.md").read_text(encoding="utf-8")
     for kind, reg in registries().items():
         for name in reg.names():
             assert f"`{name}`" in text, f"{kind} {name!r} is not documented in README.md or docs/systems.md"
@@ -149,11 +166,13 @@ def test_make_system_and_unknown_names():
 # -- loading a user's system -------------------------------------------------------------------------
 def test_load_system_from_a_file(tmp_path):
     f = tmp_path / "mine.py"
-    f.write_text("from sindyc_ev import System\n"
-                 "def rhs(x, u, p):\n    return [x[1], -x[0] + u[0]]\n"
-                 "osc = System('osc', [('x_m', 'm'), ('v_mps', 'm/s')], [('f_n', 'N')], rhs)\n"
-                 "def factory():\n    return osc\n"
-                 "not_a_system = 3\n")
+    f.write_text(
+        "from sindyc_ev import System\n"
+        "def rhs(x, u, p):\n    return [x[1], -x[0] + u[0]]\n"
+        "osc = System('osc', [('x_m', 'm'), ('v_mps', 'm/s')], [('f_n', 'N')], rhs)\n"
+        "def factory():\n    return osc\n"
+        "not_a_system = 3\n"
+    )
     assert load_system(f"{f}:osc").state_names == ("x_m", "v_mps")
     assert load_system(f"{f}:factory").name == "osc"
     with pytest.raises(SystemDefinitionError, match="defines no 'nope'; systems in it: osc"):
@@ -184,8 +203,10 @@ def _check_convention(sur, x, u):
 
 @pytest.fixture(scope="module")
 def ev_data():
-    return {m: generate_dataset(m, n_train=2, duration_s=400.0, seed=11, test_cycle=None)
-            for m in ("general", "thermal-rbatt")}
+    return {
+        m: generate_dataset(m, n_train=2, duration_s=400.0, seed=11, test_cycle=None)
+        for m in ("general", "thermal-rbatt")
+    }
 
 
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
@@ -193,8 +214,11 @@ def ev_data():
 @pytest.mark.parametrize("model", ["general", "thermal-rbatt"])
 def test_every_ev_surrogate_keeps_one_state_convention(ev_data, model, library, kind):
     ds = ev_data[model]
-    sur = SINDyCEstimator(library=library, kind=kind, thresholds=(1e-3,)).fit(
-        ds.trajectories("train"), validation=ds.trajectories("validation")).surrogate_
+    sur = (
+        SINDyCEstimator(library=library, kind=kind, thresholds=(1e-3,))
+        .fit(ds.trajectories("train"), validation=ds.trajectories("validation"))
+        .surrogate_
+    )
     assert sur.state_names == make_system(model).state_names and sur.learned_state_names[0] == "v_mps"
     tr = ds.trajectories("validation")[1]
     _check_convention(sur, tr.states[::37], tr.inputs[::37])
@@ -203,15 +227,19 @@ def test_every_ev_surrogate_keeps_one_state_convention(ev_data, model, library, 
 def test_user_systems_and_other_libraries_keep_one_state_convention():
     duff = make_duffing()
     ds = generate_dataset(duff, n_train=2, duration_s=60.0, dt_s=0.1)
-    sur = SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0).fit(
-        ds.trajectories("train"), validation=ds.trajectories("validation")).surrogate_
+    sur = (
+        SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0)
+        .fit(ds.trajectories("train"), validation=ds.trajectories("validation"))
+        .surrogate_
+    )
     assert sur.learned_state_names == ("x_m", "v_mps")  # no kinematics declared: both learned
     _check_convention(sur, ds.train[0][1].states[::50], ds.train[0][1].inputs[::50])
     pend = make_system("pendulum")
     ds = generate_dataset(pend, n_train=2, duration_s=60.0, dt_s=0.05, amplitude=0.4)
     lib = ps.PolynomialLibrary(degree=1) + ps.FourierLibrary(n_frequencies=1)
-    est = SINDyCEstimator(library=lib, dt_s=0.05, window_s=2.0).fit(ds.trajectories("train"),
-                                                                     validation=ds.trajectories("validation"))
+    est = SINDyCEstimator(library=lib, dt_s=0.05, window_s=2.0).fit(
+        ds.trajectories("train"), validation=ds.trajectories("validation")
+    )
     sur = est.surrogate_
     assert sur.learned_state_names == ("omega_radps",) and sur.library_state_names == ("theta_rad", "omega_radps")
     _check_convention(sur, ds.train[0][1].states[::40], ds.train[0][1].inputs[::40])
@@ -226,8 +254,9 @@ def test_estimator_takes_plain_arrays_as_pysindy_does():
     ds = generate_dataset(duff, n_train=2, duration_s=60.0, dt_s=0.1)
     xs = [tr.states for tr in ds.trajectories("train")]
     us = [tr.inputs for tr in ds.trajectories("train")]
-    est = SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0).fit(xs, u=us, t=0.1,
-                                                                       feature_names=["x_m", "v_mps", "f_n"])
+    est = SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0).fit(
+        xs, u=us, t=0.1, feature_names=["x_m", "v_mps", "f_n"]
+    )
     ref = SINDyCEstimator(library="poly3", dt_s=0.1, window_s=5.0).fit(ds.trajectories("train"), system=duff)
     np.testing.assert_allclose(est.coef_, ref.coef_, rtol=1e-12, atol=1e-15)
     assert est.surrogate_.state_names == ("x_m", "v_mps") and est.system_.name == "data"

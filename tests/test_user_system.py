@@ -18,9 +18,16 @@ def rhs(x, u, p):
     return [x[1], -p["k"] * x[0] - p["c"] * x[1] - p["a"] * x[0] ** 3 + u[0]]
 
 
-duffing = System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=rhs,
-                 params={"k": 1.0, "c": 0.2, "a": 0.5}, input_bounds={"f_n": (-2.0, 2.0)},
-                 state_bounds={"x_m": (-3.0, 3.0)}, x0=[0.0, 0.0])
+duffing = System(
+    "duffing",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=rhs,
+    params={"k": 1.0, "c": 0.2, "a": 0.5},
+    input_bounds={"f_n": (-2.0, 2.0)},
+    state_bounds={"x_m": (-3.0, 3.0)},
+    x0=[0.0, 0.0],
+)
 
 SPEC = f"{__file__}:duffing"
 
@@ -29,8 +36,14 @@ def _blowup_rhs(x, u, p):
     return [x[1], u[0] - 0.1 * x[1] + sm.log(1.5 - x[0])]  # log of a negative beyond x = 1.5: NaN
 
 
-blowup = System("blowup", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=_blowup_rhs,
-                input_bounds={"f_n": (-2.0, 2.0)}, x0=[0.0, 0.0])
+blowup = System(
+    "blowup",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=_blowup_rhs,
+    input_bounds={"f_n": (-2.0, 2.0)},
+    x0=[0.0, 0.0],
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +56,24 @@ def workdir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def surrogate(workdir):
     assert main(["identify-data", "--system", SPEC, "--dt", "0.1", "--quick", "--out", str(workdir / "data")]) == 0
-    assert main(["identify", "--system", SPEC, "--data", str(workdir / "data"), "--library", "poly3",
-                 "--window", "5", "--out", str(workdir / "id")]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--data",
+                str(workdir / "data"),
+                "--library",
+                "poly3",
+                "--window",
+                "5",
+                "--out",
+                str(workdir / "id"),
+            ]
+        )
+        == 0
+    )
     return workdir / "id" / "surrogate.json"
 
 
@@ -78,8 +107,24 @@ def test_identify_writes_a_full_state_surrogate_at_the_data_step(surrogate):
 def test_track_with_every_controller(workdir, surrogate, controller):
     out = workdir / f"track_{controller.replace(':', '_')}"
     controller, _, qp_solver = controller.partition(":")
-    argv = ["track", "--system", SPEC, "--controller", controller, "--reference", str(workdir / "ref.csv"),
-            "--weights", "x=1,v=0.1", "--horizon", "20", "--dt", "0.1", "--no-progress", "--out", str(out)]
+    argv = [
+        "track",
+        "--system",
+        SPEC,
+        "--controller",
+        controller,
+        "--reference",
+        str(workdir / "ref.csv"),
+        "--weights",
+        "x=1,v=0.1",
+        "--horizon",
+        "20",
+        "--dt",
+        "0.1",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     if qp_solver:
         argv += ["--qp-solver", qp_solver]
     if controller == "ltv":
@@ -103,12 +148,30 @@ def test_track_with_every_controller(workdir, surrogate, controller):
 def test_bad_track_input_is_a_clear_error(workdir, capsys):
     ref = workdir / "bad_ref.csv"
     ref.write_text("t_s,speed\n0,1\n1,1\n")
-    assert main(["track", "--system", SPEC, "--controller", "nmpc", "--reference", str(ref),
-                 "--out", str(workdir / "bad")]) == 2
+    assert (
+        main(
+            ["track", "--system", SPEC, "--controller", "nmpc", "--reference", str(ref), "--out", str(workdir / "bad")]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "'speed' is neither a state nor an input of duffing" in err and "Traceback" not in err
-    assert main(["track", "--system", f"{__file__}:nothing", "--controller", "nmpc", "--reference",
-                 str(workdir / "ref.csv"), "--out", str(workdir / "bad")]) == 2
+    assert (
+        main(
+            [
+                "track",
+                "--system",
+                f"{__file__}:nothing",
+                "--controller",
+                "nmpc",
+                "--reference",
+                str(workdir / "ref.csv"),
+                "--out",
+                str(workdir / "bad"),
+            ]
+        )
+        == 2
+    )
     assert "defines no 'nothing'" in capsys.readouterr().err
     assert not (workdir / "bad").exists()
 
@@ -117,9 +180,27 @@ def test_a_run_that_blows_up_is_reported_as_failed(workdir, capsys):
     """A reference beyond x = 1.5 drives the plant into NaN: exit 1, the reasons named, files kept."""
     (workdir / "ref_far.csv").write_text("t_s,x_m\n0,0\n2,3\n10,3\n")
     out = workdir / "blowup"
-    assert main(["track", "--system", f"{__file__}:blowup", "--controller", "nmpc", "--reference",
-                 str(workdir / "ref_far.csv"), "--horizon", "10", "--dt", "0.1", "--no-progress",
-                 "--out", str(out)]) == 1
+    assert (
+        main(
+            [
+                "track",
+                "--system",
+                f"{__file__}:blowup",
+                "--controller",
+                "nmpc",
+                "--reference",
+                str(workdir / "ref_far.csv"),
+                "--horizon",
+                "10",
+                "--dt",
+                "0.1",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
     text = capsys.readouterr().out
     assert "track: FAILED — " in text and "the plant state became non-finite at t = " in text
     health = json.loads((out / "metrics.json").read_text())["health"]

@@ -20,8 +20,21 @@ from sindyc_ev.errors import SindycEvError
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The command modules, in the order ``--help`` lists them.
-COMMANDS = ("simulate", "identify_data", "identify", "evaluate", "plan", "mpc", "compare", "track", "campaign", "run",
-            "validate_epa", "config", "listing")
+COMMANDS = (
+    "simulate",
+    "identify_data",
+    "identify",
+    "evaluate",
+    "plan",
+    "mpc",
+    "compare",
+    "track",
+    "campaign",
+    "run",
+    "validate_epa",
+    "config",
+    "listing",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sindyc-ev",
         description="SINDyC system identification and model predictive control, for any controlled system; "
-                    "electric-vehicle energy management as the flagship application.")
+        "electric-vehicle energy management as the flagship application.",
+    )
     parser.add_argument("--version", action="version", version=f"sindyc-ev {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -44,7 +58,7 @@ def _not_written(args) -> str:
     out = getattr(args, "out", None)
     if out is None:
         return ""
-    return (f"; nothing was written to {out}" + (" (its previous content is intact)" if out.exists() else ""))
+    return f"; nothing was written to {out}" + (" (its previous content is intact)" if out.exists() else "")
 
 
 class Terminated(KeyboardInterrupt):
@@ -127,9 +141,12 @@ _USER_SIDE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errn
 def _internal_error(args, exc: BaseException) -> int:
     """An internal error (a bug): one line, the traceback saved to a file it names; exit 3."""
     where = _save_traceback(args.command)
-    print(f"sindyc-ev {args.command}: internal error: {type(exc).__name__}: {str(exc)[:300]}"
-          f"{_not_written(args)}. This is a bug; the full traceback is in {where or '(could not be saved)'}; "
-          "please report it with that file", file=sys.stderr)
+    print(
+        f"sindyc-ev {args.command}: internal error: {type(exc).__name__}: {str(exc)[:300]}"
+        f"{_not_written(args)}. This is a bug; the full traceback is in {where or '(could not be saved)'}; "
+        "please report it with that file",
+        file=sys.stderr,
+    )
     return 3
 
 
@@ -190,15 +207,24 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         if exc.errno not in _USER_SIDE_ERRNOS:
             return _internal_error(args, exc)
-        what = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
-                errno.EROFS: "the file system is read-only"}.get(exc.errno, "permission denied")
+        what = {
+            errno.ENOSPC: "the disk is full",
+            errno.EDQUOT: "the disk quota is exceeded",
+            errno.EROFS: "the file system is read-only",
+        }.get(exc.errno, "permission denied")
         where = f" ({exc.filename})" if exc.filename else ""
-        print(f"sindyc-ev {args.command}: error: cannot write{where}: {what}; free space or choose another "
-              f"--out{_not_written(args)}", file=sys.stderr)
+        print(
+            f"sindyc-ev {args.command}: error: cannot write{where}: {what}; free space or choose another "
+            f"--out{_not_written(args)}",
+            file=sys.stderr,
+        )
         return 2
     except (MemoryError, RecursionError) as exc:
-        print(f"sindyc-ev {args.command}: error: the input is too large or too deeply nested for this run "
-              f"({type(exc).__name__}); reduce it{_not_written(args)}", file=sys.stderr)
+        print(
+            f"sindyc-ev {args.command}: error: the input is too large or too deeply nested for this run "
+            f"({type(exc).__name__}); reduce it{_not_written(args)}",
+            file=sys.stderr,
+        )
         return 2
     except Exception as exc:  # noqa: BLE001 - an internal error: one line, the traceback in a file
         return _internal_error(args, exc)

@@ -13,10 +13,29 @@ from pathlib import Path
 
 from sindyc_ev.errors import UsageError
 
-__all__ = ["add_output", "add_system", "add_params", "system_of", "params_of", "record_params", "parse_pairs",
-           "parse_limits", "print_line", "check_seed", "check_positive", "check_scenario_args", "check_prediction",
-           "check_size", "check_surrogate_size", "check_plan_samples", "MAX_TRACK_STEPS", "MAX_SURROGATE_FEATURES",
-           "MAX_SCENARIOS", "MAX_PLAN_SAMPLES", "solver_share"]
+__all__ = [
+    "add_output",
+    "add_system",
+    "add_params",
+    "system_of",
+    "params_of",
+    "record_params",
+    "parse_pairs",
+    "parse_limits",
+    "print_line",
+    "check_seed",
+    "check_positive",
+    "check_scenario_args",
+    "check_prediction",
+    "check_size",
+    "check_surrogate_size",
+    "check_plan_samples",
+    "MAX_TRACK_STEPS",
+    "MAX_SURROGATE_FEATURES",
+    "MAX_SCENARIOS",
+    "MAX_PLAN_SAMPLES",
+    "solver_share",
+]
 
 #: Most closed-loop steps of ``track`` (reference span / controller step): 100 000. A step takes
 #: milliseconds to tens of milliseconds (NMPC), so this is up to about half an hour; a reference
@@ -39,8 +58,10 @@ def check_size(value, limit, flag: str, what: str, args) -> None:
     """Refuse ``value`` above the safety bound ``limit`` (naming both, and ``flag``) unless
     ``--no-limits`` was given."""
     if value > limit and not getattr(args, "no_limits", False):
-        raise UsageError(f"{flag}: {value:,.0f} {what} is above the safety bound {limit:,} (memory and time grow "
-                         "with it); pass --no-limits to go beyond it")
+        raise UsageError(
+            f"{flag}: {value:,.0f} {what} is above the safety bound {limit:,} (memory and time grow "
+            "with it); pass --no-limits to go beyond it"
+        )
 
 
 def check_surrogate_size(path, flag: str, args) -> None:
@@ -66,28 +87,41 @@ def check_surrogate_size(path, flag: str, args) -> None:
 
 def check_plan_samples(cycle, flag: str, args) -> None:
     """Refuse a cycle of more than :data:`MAX_PLAN_SAMPLES` samples for the full-trip planner."""
-    check_size(len(cycle), MAX_PLAN_SAMPLES, f"{flag} {getattr(cycle, 'name', '')}".rstrip(),
-               "cycle samples for the full-trip planner", args)
+    check_size(
+        len(cycle),
+        MAX_PLAN_SAMPLES,
+        f"{flag} {getattr(cycle, 'name', '')}".rstrip(),
+        "cycle samples for the full-trip planner",
+        args,
+    )
 
 
 def add_output(p: argparse.ArgumentParser, *, required: bool = True, default: Path | None = None) -> None:
     """``--out DIR`` and ``--force``."""
-    p.add_argument("--out", required=required and default is None, type=Path, default=default,
-                   help="output folder" + (f" (default {default})" if default is not None else ""))
+    p.add_argument(
+        "--out",
+        required=required and default is None,
+        type=Path,
+        default=default,
+        help="output folder" + (f" (default {default})" if default is not None else ""),
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
 
 
-def add_system(p: argparse.ArgumentParser, *, vehicle: bool = False, default: str | None = "general",
-               what: str = "system") -> None:
+def add_system(
+    p: argparse.ArgumentParser, *, vehicle: bool = False, default: str | None = "general", what: str = "system"
+) -> None:
     """``--model NAME`` (a registered system) or ``--system FILE.py:NAME`` (a user's System)."""
     from sindyc_ev.systems import SYSTEMS
 
     names = SYSTEMS.names("vehicle") if vehicle else SYSTEMS.names()
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--model", choices=names, default=None,
-                   help=f"registered {what}" + (f" (default {default})" if default else ""))
-    g.add_argument("--system", default=None, metavar="FILE.py:NAME",
-                   help="a System defined in a Python file (see the README)")
+    g.add_argument(
+        "--model", choices=names, default=None, help=f"registered {what}" + (f" (default {default})" if default else "")
+    )
+    g.add_argument(
+        "--system", default=None, metavar="FILE.py:NAME", help="a System defined in a Python file (see the README)"
+    )
     p.set_defaults(_default_model=default, _vehicle=vehicle)
     add_params(p)
 
@@ -95,24 +129,42 @@ def add_system(p: argparse.ArgumentParser, *, vehicle: bool = False, default: st
 def add_params(p: argparse.ArgumentParser) -> None:
     """``--vehicle NAME``, ``--params FILE.toml`` and ``--set SECTION.KEY=VALUE`` (repeatable)."""
     g = p.add_argument_group("parameters (applied in this order, each over the one before)")
-    g.add_argument("--vehicle", default=None, metavar="NAME",
-                   help="an EPA-tested vehicle as the base parameters (road-load coefficients, test weight, "
-                        "calibrated powertrain), e.g. \"Tesla Model 3 Long Range AWD\"; matched loosely, "
-                        "`sindyc-ev list vehicles` lists them")
-    g.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
-                   help="parameter file: the [vehicle], [battery], [thermal], [rbatt], [smoothing], "
-                        "[powertrain] sections of `sindyc-ev config --default` (a run folder's params.toml "
-                        "or config.toml works too); for a non-vehicle system, a [params] table")
-    g.add_argument("--set", action="append", default=[], dest="settings", metavar="SECTION.KEY=VALUE",
-                   help="set one parameter, e.g. --set vehicle.mass_kg=1600 (repeatable; for a non-vehicle "
-                        "system --set params.KEY=VALUE)")
+    g.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME",
+        help="an EPA-tested vehicle as the base parameters (road-load coefficients, test weight, "
+        'calibrated powertrain), e.g. "Tesla Model 3 Long Range AWD"; matched loosely, '
+        "`sindyc-ev list vehicles` lists them",
+    )
+    g.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="parameter file: the [vehicle], [battery], [thermal], [rbatt], [smoothing], "
+        "[powertrain] sections of `sindyc-ev config --default` (a run folder's params.toml "
+        "or config.toml works too); for a non-vehicle system, a [params] table",
+    )
+    g.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="settings",
+        metavar="SECTION.KEY=VALUE",
+        help="set one parameter, e.g. --set vehicle.mass_kg=1600 (repeatable; for a non-vehicle "
+        "system --set params.KEY=VALUE)",
+    )
 
 
 def params_of(args, system=None):
     """The parameters ``--vehicle`` / ``--params`` / ``--set`` describe for ``system``
     (``None`` when none of them is given: the system's own)."""
-    vehicle, path, settings = getattr(args, "vehicle", None), getattr(args, "params", None), \
-        list(getattr(args, "settings", None) or [])
+    vehicle, path, settings = (
+        getattr(args, "vehicle", None),
+        getattr(args, "params", None),
+        list(getattr(args, "settings", None) or []),
+    )
     if vehicle is None and path is None and not settings:
         return None
     from sindyc_ev.ev.params import EVParams
@@ -141,8 +193,9 @@ def _dict_params(system, path, settings, vehicle) -> dict:
         table = _read_toml(path, "parameter file")
         unknown = sorted(set(table) - {"params"})
         if unknown:
-            raise UsageError(f"{path}: a parameter file of {system.name} holds one [params] table, got "
-                             f"section(s) {unknown}")
+            raise UsageError(
+                f"{path}: a parameter file of {system.name} holds one [params] table, got section(s) {unknown}"
+            )
         layers.append((str(path), table.get("params", {})))
     sets = parse_settings(settings)
     if sets:
@@ -153,8 +206,10 @@ def _dict_params(system, path, settings, vehicle) -> dict:
     for source, table in layers:
         for key, value in table.items():
             if key not in data:
-                raise UsageError(f"{source}: {system.name} has no parameter {key!r}; its parameters: "
-                                 f"{', '.join(sorted(data)) or 'none'}")
+                raise UsageError(
+                    f"{source}: {system.name} has no parameter {key!r}; its parameters: "
+                    f"{', '.join(sorted(data)) or 'none'}"
+                )
             old = data[key]
             numeric = isinstance(old, (int, float)) and not isinstance(old, bool)
             if numeric and (isinstance(value, bool) or not isinstance(value, (int, float))):
@@ -183,8 +238,8 @@ def system_of(args, params=None):
 def record_params(folder: Path, system) -> str:
     """Write the parameters a run used into its folder: ``params.toml`` for the EV models (read back
     with ``--params``), ``params.json`` otherwise; returns the file name."""
-    from sindyc_ev.io import atomic_write_text, write_json
     from sindyc_ev.ev.params import EVParams
+    from sindyc_ev.io import atomic_write_text, write_json
 
     if isinstance(system.params, EVParams):
         from sindyc_ev.ev.config import params_toml
@@ -222,16 +277,19 @@ def parse_noise(text: str | None, system) -> dict | None:
     bad = {k: v for k, v in (noise or {}).items() if not (math.isfinite(v) and v >= 0)}
     if bad:
         name, value = next(iter(bad.items()))
-        raise UsageError(f"--noise {name}={value:g}: a noise level is a standard deviation, a finite number >= 0 "
-                         f"in the state's unit, e.g. --noise {name}=0.05")
+        raise UsageError(
+            f"--noise {name}={value:g}: a noise level is a standard deviation, a finite number >= 0 "
+            f"in the state's unit, e.g. --noise {name}=0.05"
+        )
     return noise
 
 
 def check_seed(value, flag: str) -> None:
     """Refuse a negative seed (numpy's generators take none) naming ``flag``."""
     if value is not None and value < 0:
-        raise UsageError(f"{flag} must be an integer >= 0 (numpy's random generators take no negative seed), "
-                         f"got {value}")
+        raise UsageError(
+            f"{flag} must be an integer >= 0 (numpy's random generators take no negative seed), got {value}"
+        )
 
 
 def check_positive(value, flag: str, what: str, *, maximum: float | None = None, lift: str = "") -> None:
@@ -246,8 +304,10 @@ def check_positive(value, flag: str, what: str, *, maximum: float | None = None,
     if not (math.isfinite(value) and value > 0):
         raise UsageError(f"{flag} is {what}, a finite number > 0 (leave the flag out for the default), got {value:g}")
     if maximum is not None and value > maximum:
-        raise UsageError(f"{flag} {value:g} is above the safety bound {maximum:g} ({what}; memory and time grow "
-                         f"with it)" + (f"; pass {lift} to go beyond it" if lift else ""))
+        raise UsageError(
+            f"{flag} {value:g} is above the safety bound {maximum:g} ({what}; memory and time grow "
+            f"with it)" + (f"; pass {lift} to go beyond it" if lift else "")
+        )
 
 
 def check_scenario_args(args) -> None:
@@ -259,13 +319,17 @@ def check_scenario_args(args) -> None:
 
     dev = getattr(args, "road_deviation", None)
     if dev is not None and not (math.isfinite(dev) and dev >= 0):
-        raise UsageError(f"--road-deviation is the bound of the road's perturbation in m/s, a finite number >= 0 "
-                         f"(0: the nominal road's speeds), got {dev:g}")
+        raise UsageError(
+            f"--road-deviation is the bound of the road's perturbation in m/s, a finite number >= 0 "
+            f"(0: the nominal road's speeds), got {dev:g}"
+        )
     duration = getattr(args, "duration", None)
     check_positive(duration, "--duration", "the seconds of the cycle driven")
     if duration is not None and duration < MIN_PLAN_DURATION_S:
-        raise UsageError(f"--duration {duration:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
-                         "(the controllers' default horizon); leave it out to drive the whole cycle")
+        raise UsageError(
+            f"--duration {duration:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
+            "(the controllers' default horizon); leave it out to drive the whole cycle"
+        )
     for dest, flag in (("seed", "--seed"), ("road_seed", "--road-seed"), ("noise_seed", "--noise-seed")):
         check_seed(getattr(args, dest, None), flag)
     horizon = getattr(args, "horizon", None)
@@ -275,9 +339,11 @@ def check_scenario_args(args) -> None:
         if horizon < 1:
             raise UsageError(f"--horizon is the number of prediction steps, an integer >= 1, got {horizon}")
         if horizon > MAX_HORIZON_STEPS and not getattr(args, "no_limits", False):
-            raise UsageError(f"--horizon {horizon} is above the safety bound {MAX_HORIZON_STEPS} steps (each step "
-                             "adds variables to every solve: memory and time grow with it); pass --no-limits "
-                             "to go beyond it")
+            raise UsageError(
+                f"--horizon {horizon} is above the safety bound {MAX_HORIZON_STEPS} steps (each step "
+                "adds variables to every solve: memory and time grow with it); pass --no-limits "
+                "to go beyond it"
+            )
     check_prediction(getattr(args, "prediction", None), args)
 
 
@@ -290,8 +356,10 @@ def check_prediction(spec, args=None) -> None:
         return
     path = Path(spec)
     if not (path.suffix or len(path.parts) > 1 or os.path.exists(path)):
-        raise UsageError(f"--prediction {spec[:40]!r} is neither 'true', a registered library "
-                         f"({', '.join(LIBRARIES.names())}) nor a surrogate file (a path such as run/surrogate.json)")
+        raise UsageError(
+            f"--prediction {spec[:40]!r} is neither 'true', a registered library "
+            f"({', '.join(LIBRARIES.names())}) nor a surrogate file (a path such as run/surrogate.json)"
+        )
     from sindyc_ev.identification.export import load_surrogate
 
     check_surrogate_size(path, "--prediction", args)
@@ -313,8 +381,10 @@ def check_x0_in_bounds(x0, system, flag: str = "--x0") -> None:
         lo, hi = system.state_bounds.get(name, (None, None)) if system.state_bounds else (None, None)
         lo, hi = -math.inf if lo is None else lo, math.inf if hi is None else hi
         if not (math.isfinite(value) and lo <= value <= hi):
-            raise UsageError(f"{flag} {name}={value:g} is outside its bounds [{lo:g}, {hi:g}] (or not finite); "
-                             f"give an initial state inside them, e.g. {flag} {name}={min(max(0.0, lo), hi):g}")
+            raise UsageError(
+                f"{flag} {name}={value:g} is outside its bounds [{lo:g}, {hi:g}] (or not finite); "
+                f"give an initial state inside them, e.g. {flag} {name}={min(max(0.0, lo), hi):g}"
+            )
 
 
 def parse_limits(text: str | None, flag: str = "--limits") -> dict:
@@ -330,14 +400,19 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
                 raise ValueError
             low, high = (float(lo) if lo.strip() else None, float(hi) if hi.strip() else None)
         except ValueError:
-            raise UsageError(f"{flag} expects NAME=LOWER:UPPER pairs (either side may be empty), e.g. "
-                             f"predator=10: ; got {item!r}") from None
+            raise UsageError(
+                f"{flag} expects NAME=LOWER:UPPER pairs (either side may be empty), e.g. predator=10: ; got {item!r}"
+            ) from None
         if any(v is not None and not math.isfinite(v) for v in (low, high)):
-            raise UsageError(f"{flag}: the limits of {name.strip()!r} must be finite numbers (leave a side empty "
-                             f"for no limit), got {item!r}")
+            raise UsageError(
+                f"{flag}: the limits of {name.strip()!r} must be finite numbers (leave a side empty "
+                f"for no limit), got {item!r}"
+            )
         if low is not None and high is not None and not low < high:
-            raise UsageError(f"{flag}: the lower limit of {name.strip()!r} must be below the upper one, got "
-                             f"{item!r} (write LOWER:UPPER, e.g. {name.strip()}={min(low, high):g}:{max(low, high):g})")
+            raise UsageError(
+                f"{flag}: the lower limit of {name.strip()!r} must be below the upper one, got "
+                f"{item!r} (write LOWER:UPPER, e.g. {name.strip()}={min(low, high):g}:{max(low, high):g})"
+            )
         out[name.strip()] = (low, high)
     return out
 
@@ -365,9 +440,13 @@ def add_stops(p) -> None:
     """``--stops creep|hold``: what the speed band allows where the cycle stands still."""
     from sindyc_ev.ev.planner_settings import STOP_MODES
 
-    p.add_argument("--stops", choices=STOP_MODES, default="creep",
-                   help="creep: the thesis's band (eq. 28), the car may roll at up to 1.5 m/s through a stop; "
-                        "hold: v = 0 wherever the cycle stands still (default creep)")
+    p.add_argument(
+        "--stops",
+        choices=STOP_MODES,
+        default="creep",
+        help="creep: the thesis's band (eq. 28), the car may roll at up to 1.5 m/s through a stop; "
+        "hold: v = 0 wherever the cycle stands still (default creep)",
+    )
 
 
 #: Options whose value names a file or folder a command reads, besides the ``type=Path`` ones
@@ -405,9 +484,12 @@ def check_inputs_outside_output(args: argparse.Namespace) -> None:
         except (OSError, RuntimeError):
             continue
         if src == target or target in src.parents:
-            raise UsageError(f"--out {out} holds {path}, which this command reads: "
-                             f"{'--force would delete it; ' if getattr(args, 'force', False) else ''}"
-                             "choose another output folder")
+            raise UsageError(
+                f"--out {out} holds {path}, which this command reads: "
+                f"{'--force would delete it; ' if getattr(args, 'force', False) else ''}"
+                "choose another output folder"
+            )
         if src.is_dir() and src in target.parents:
-            raise UsageError(f"--out {out} is inside {path}, which this command reads; choose an output "
-                             "folder outside it")
+            raise UsageError(
+                f"--out {out} is inside {path}, which this command reads; choose an output folder outside it"
+            )

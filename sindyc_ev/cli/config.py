@@ -10,12 +10,15 @@ __all__ = ["register", "run"]
 
 
 def register(sub) -> None:
-    c = sub.add_parser("config", help="print the default configuration, or check one",
-                       description="Print the full, commented default configuration of `sindyc-ev run` "
-                                   "(--default), or check a file and print it with every key resolved "
-                                   "(--check FILE): every value, the initial state against every "
-                                   "controller's bounds, the safety bounds on sizes ([limits]) and the cycle "
-                                   "file.")
+    c = sub.add_parser(
+        "config",
+        help="print the default configuration, or check one",
+        description="Print the full, commented default configuration of `sindyc-ev run` "
+        "(--default), or check a file and print it with every key resolved "
+        "(--check FILE): every value, the initial state against every "
+        "controller's bounds, the safety bounds on sizes ([limits]) and the cycle "
+        "file.",
+    )
     g = c.add_mutually_exclusive_group(required=True)
     g.add_argument("--default", action="store_true", help="print the default configuration")
     g.add_argument("--check", type=Path, metavar="FILE", help="validate FILE and print it resolved")
@@ -39,13 +42,15 @@ def run(args: argparse.Namespace) -> int:
 def _check_cycle(cfg) -> None:
     """``[study] cycle`` loads (:func:`sindyc_ev.ev.cycles.load_cycle`: every check of a cycle file) and
     the stretch driven is long enough for a plan (:data:`sindyc_ev.ev.cycles.MIN_PLAN_DURATION_S`)."""
-    from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S, load_cycle
     from sindyc_ev.errors import ConfigError, CycleError
+    from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S, load_cycle
 
     try:
         cycle = load_cycle(cfg.study.cycle)
     except CycleError as exc:
         raise ConfigError(f"[study] cycle: {exc}") from None
     if cycle.duration_s < MIN_PLAN_DURATION_S:
-        raise ConfigError(f"[study] cycle: {cycle.name} lasts {cycle.duration_s:g} s, too short for a plan (at "
-                          f"least {MIN_PLAN_DURATION_S:g} s)")
+        raise ConfigError(
+            f"[study] cycle: {cycle.name} lasts {cycle.duration_s:g} s, too short for a plan (at "
+            f"least {MIN_PLAN_DURATION_S:g} s)"
+        )

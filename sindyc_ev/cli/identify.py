@@ -39,89 +39,162 @@ DEFAULT_WINDOW_S, DEFAULT_WEAK_WINDOW_S = 20.0, 10.0
 LOG_WINDOW_SAMPLES, LOG_WEAK_SAMPLES = 20, 10
 
 #: Options that only describe a simulated dataset: refused with --csv (they would be ignored).
-_SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"),
-                    ("duration", "--duration"))
+_SIMULATION_ONLY = (("quick", "--quick"), ("noise", "--noise"), ("n_train", "--n-train"), ("duration", "--duration"))
 #: Options that only describe how logs are read: refused without --csv.
-_LOG_ONLY = (("validation", "--validation"), ("test", "--test"), ("columns", "--columns"),
-             ("resample", "--resample"), ("max_gap", "--max-gap"), ("refit_all", "--refit-all"),
-             ("init_window", "--init-window"))
+_LOG_ONLY = (
+    ("validation", "--validation"),
+    ("test", "--test"),
+    ("columns", "--columns"),
+    ("resample", "--resample"),
+    ("max_gap", "--max-gap"),
+    ("refit_all", "--refit-all"),
+    ("init_window", "--init-window"),
+)
 
 
 def register(sub) -> None:
     from sindyc_ev.identification.libraries import LIBRARIES
 
-    p = sub.add_parser("identify", help="identify a SINDyC surrogate",
-                       description="Fit a SINDyC surrogate (pysindy) with a threshold sweep, validate it by "
-                                   "RK4 rollouts against the Jacobian linearisation and DMDc, and write "
-                                   "surrogate.json, validation.json and plots into --out. The data: CSV logs "
-                                   "of your own system (--csv), a dataset folder (--data, from identify-data) "
-                                   "or simulated on the fly. With --csv, --dt is the logs' step (default: "
-                                   "their median step).")
+    p = sub.add_parser(
+        "identify",
+        help="identify a SINDyC surrogate",
+        description="Fit a SINDyC surrogate (pysindy) with a threshold sweep, validate it by "
+        "RK4 rollouts against the Jacobian linearisation and DMDc, and write "
+        "surrogate.json, validation.json and plots into --out. The data: CSV logs "
+        "of your own system (--csv), a dataset folder (--data, from identify-data) "
+        "or simulated on the fly. With --csv, --dt is the logs' step (default: "
+        "their median step).",
+    )
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
     p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
     p.add_argument("--kind", choices=("continuous", "discrete"), default="continuous")
-    p.add_argument("--inputs-linear", action="store_true",
-                   help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
+    p.add_argument("--inputs-linear", action="store_true", help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--data", type=Path, default=None,
-                     help="dataset folder from identify-data (default: simulate one)")
-    src.add_argument("--csv", type=Path, nargs="+", default=None, metavar="FILE",
-                     help="training logs: CSV files with a header row, e.g. t_s,v_mps,soc_pct,f_acc_n,f_brake_n "
-                          "(units recognised from the names: speed_kmh, v_mph, soc as a fraction, ...; a "
-                          "kinematic state such as s_m is integrated from its rate when missing)")
-    logs = p.add_argument_group("logs (with --csv; see docs/identification.md, \"Your own logs\")")
-    logs.add_argument("--validation", type=Path, nargs="+", default=None, metavar="FILE",
-                      help="validation logs (default: carved from the --csv logs, whole logs or contiguous "
-                           "blocks)")
-    logs.add_argument("--test", type=Path, nargs="+", default=None, metavar="FILE",
-                      help="held-out test logs (default: carved from the --csv logs too)")
-    logs.add_argument("--columns", default=None, metavar="NAME=CSVCOL,...",
-                      help="map signals to CSV columns, e.g. v_mps=speed,t_s=time (append :UNIT to give a "
-                           "column's unit, e.g. v_mps=GPS speed:kmh)")
-    logs.add_argument("--resample", action="store_true",
-                      help="resample irregular logs onto a uniform grid of step --dt (states linear, inputs "
-                           "held), split at gaps longer than --max-gap")
-    logs.add_argument("--max-gap", type=float, default=None, metavar="S",
-                      help="with --resample: a longer step splits the log instead of being bridged "
-                           "(default 5 x dt)")
-    p.add_argument("--derivative", choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
-                   default=None,
-                   help="regression targets: held-input midpoint pairs (default for simulated data), their weak "
-                        "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
-                        "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
-                        "validation), or pysindy's smoothed sample-wise rates")
-    p.add_argument("--weak-window", type=float, default=None,
-                   help="window of --derivative weak, in s (default 10 s; with --csv "
-                        f"{LOG_WEAK_SAMPLES} samples of the log's step)")
-    p.add_argument("--selection", choices=("window", "window+full", "full"), default=None,
-                   help="threshold score on validation: --window windows (default for simulated data), "
-                        "windows and whole runs, or the free run of each whole validation record "
-                        "(full, the default with --csv)")
-    p.add_argument("--ensemble", type=int, default=20,
-                   help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
-                        "validation.json (default 20; 0: none)")
-    p.add_argument("--window", type=float, default=None,
-                   help="rollout window of the window NRMSE, in s (default 20 s; with --csv "
-                        f"{LOG_WINDOW_SAMPLES} samples of the log's step, shortened to fit the held-out records)")
-    p.add_argument("--fit", choices=("one-step", "simulation"), default=None,
-                   help="one-step: regress measured rates (pysindy); simulation: fit the coefficients and the "
-                        "latent initial states on the free-run output error (CasADi + IPOPT, multiple "
-                        "shooting). A state without a log column is latent with --fit simulation, and by default "
-                        "for a data-only system (rhs=None), which then fits by simulation; for a system with "
-                        "equations a missing column stays an error unless --fit simulation is given")
-    logs.add_argument("--init-window", type=int, default=None, metavar="N",
-                      help="samples that start the free run of a held-out record (latent states are fitted on "
-                           "them; default 1, 5 with latent states)")
-    logs.add_argument("--refit-all", action=argparse.BooleanOptionalAction, default=None,
-                      help="after selection, refit the chosen model on the whole training record (training "
-                           "and validation blocks; default: on when --test is given)")
-    p.add_argument("--max-validation-nrmse", type=_percent, default=None, metavar="PCT",
-                   help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
-                        f"--window windows exceeds PCT %% (default {DEFAULT_MAX_VALIDATION_NRMSE_PCT:g}; "
-                        "'inf' disables the check); with --csv, when given, the free-run NRMSE of each "
-                        "validation record too (a free run that diverges or is no better than the record's "
-                        "mean always fails)")
+    src.add_argument(
+        "--data", type=Path, default=None, help="dataset folder from identify-data (default: simulate one)"
+    )
+    src.add_argument(
+        "--csv",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="training logs: CSV files with a header row, e.g. t_s,v_mps,soc_pct,f_acc_n,f_brake_n "
+        "(units recognised from the names: speed_kmh, v_mph, soc as a fraction, ...; a "
+        "kinematic state such as s_m is integrated from its rate when missing)",
+    )
+    logs = p.add_argument_group('logs (with --csv; see docs/identification.md, "Your own logs")')
+    logs.add_argument(
+        "--validation",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="validation logs (default: carved from the --csv logs, whole logs or contiguous blocks)",
+    )
+    logs.add_argument(
+        "--test",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="held-out test logs (default: carved from the --csv logs too)",
+    )
+    logs.add_argument(
+        "--columns",
+        default=None,
+        metavar="NAME=CSVCOL,...",
+        help="map signals to CSV columns, e.g. v_mps=speed,t_s=time (append :UNIT to give a "
+        "column's unit, e.g. v_mps=GPS speed:kmh)",
+    )
+    logs.add_argument(
+        "--resample",
+        action="store_true",
+        help="resample irregular logs onto a uniform grid of step --dt (states linear, inputs "
+        "held), split at gaps longer than --max-gap",
+    )
+    logs.add_argument(
+        "--max-gap",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --resample: a longer step splits the log instead of being bridged (default 5 x dt)",
+    )
+    p.add_argument(
+        "--derivative",
+        choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
+        default=None,
+        help="regression targets: held-input midpoint pairs (default for simulated data), their weak "
+        "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
+        "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
+        "validation), or pysindy's smoothed sample-wise rates",
+    )
+    p.add_argument(
+        "--weak-window",
+        type=float,
+        default=None,
+        help="window of --derivative weak, in s (default 10 s; with --csv "
+        f"{LOG_WEAK_SAMPLES} samples of the log's step)",
+    )
+    p.add_argument(
+        "--selection",
+        choices=("window", "window+full", "full"),
+        default=None,
+        help="threshold score on validation: --window windows (default for simulated data), "
+        "windows and whole runs, or the free run of each whole validation record "
+        "(full, the default with --csv)",
+    )
+    p.add_argument(
+        "--ensemble",
+        type=int,
+        default=20,
+        help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
+        "validation.json (default 20; 0: none)",
+    )
+    p.add_argument(
+        "--window",
+        type=float,
+        default=None,
+        help="rollout window of the window NRMSE, in s (default 20 s; with --csv "
+        f"{LOG_WINDOW_SAMPLES} samples of the log's step, shortened to fit the held-out records)",
+    )
+    p.add_argument(
+        "--fit",
+        choices=("one-step", "simulation"),
+        default=None,
+        help="one-step: regress measured rates (pysindy); simulation: fit the coefficients and the "
+        "latent initial states on the free-run output error (CasADi + IPOPT, multiple "
+        "shooting). A state without a log column is latent with --fit simulation, and by default "
+        "for a data-only system (rhs=None), which then fits by simulation; for a system with "
+        "equations a missing column stays an error unless --fit simulation is given",
+    )
+    logs.add_argument(
+        "--init-window",
+        type=int,
+        default=None,
+        metavar="N",
+        help="samples that start the free run of a held-out record (latent states are fitted on "
+        "them; default 1, 5 with latent states)",
+    )
+    logs.add_argument(
+        "--refit-all",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="after selection, refit the chosen model on the whole training record (training "
+        "and validation blocks; default: on when --test is given)",
+    )
+    p.add_argument(
+        "--max-validation-nrmse",
+        type=_percent,
+        default=None,
+        metavar="PCT",
+        help="fail (exit 1, nothing written) when a learned state's validation NRMSE over "
+        f"--window windows exceeds PCT %% (default {DEFAULT_MAX_VALIDATION_NRMSE_PCT:g}; "
+        "'inf' disables the check); with --csv, when given, the free-run NRMSE of each "
+        "validation record too (a free run that diverges or is no better than the record's "
+        "mean always fails)",
+    )
     add_output(p)
     p.set_defaults(func=run)
 
@@ -164,9 +237,11 @@ def check_validation(report: dict, max_pct: float) -> str | None:
         return None
     window = report.get("window_s", 20.0)
     listed = ", ".join(f"{k} {100.0 * v:.3g} %" for k, v in bad.items())
-    return (f"the selected model's validation error is above --max-validation-nrmse {max_pct:g} %: {listed} "
-            f"(NRMSE over {window:g}-s windows, {what}); the surrogate would mislead a controller. Use cleaner "
-            "or richer data, another library, or pass --max-validation-nrmse inf to write it anyway")
+    return (
+        f"the selected model's validation error is above --max-validation-nrmse {max_pct:g} %: {listed} "
+        f"(NRMSE over {window:g}-s windows, {what}); the surrogate would mislead a controller. Use cleaner "
+        "or richer data, another library, or pass --max-validation-nrmse inf to write it anyway"
+    )
 
 
 def _free_run_summary(report: dict) -> str:
@@ -179,8 +254,13 @@ def _free_run_summary(report: dict) -> str:
         if m["diverged"]:
             parts.append(f"{label}: DIVERGED")
             continue
-        parts.append(f"{label}: " + ", ".join(f"{k} {v:.4g} {m['unit'][k]} (fit {m['fit_pct'][k]:.1f} %)".replace("  ", " ")
-                                              for k, v in m["rmse"].items()))
+        parts.append(
+            f"{label}: "
+            + ", ".join(
+                f"{k} {v:.4g} {m['unit'][k]} (fit {m['fit_pct'][k]:.1f} %)".replace("  ", " ")
+                for k, v in m["rmse"].items()
+            )
+        )
     return "; test free-run RMSE " + "; ".join(parts)
 
 
@@ -222,9 +302,9 @@ def _check_numbers(args) -> None:
     """``--window``, ``--weak-window`` finite and > 0, ``--ensemble`` >= 0; for simulated data (neither
     ``--csv`` nor ``--data``) the dataset's flags (:func:`~.identify_data.check_dataset_args`, ``--dt``
     1 s by default). ``--dt`` and ``--max-gap`` of logs are checked where the logs are read."""
-    from sindyc_ev.errors import UsageError
     from sindyc_ev.cli._common import check_positive
     from sindyc_ev.cli.identify_data import check_dataset_args
+    from sindyc_ev.errors import UsageError
 
     check_positive(args.window, "--window", "the rollout window in s")
     check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
@@ -245,14 +325,21 @@ def _check_numbers(args) -> None:
 
 def _log_dataset(args):
     """The dataset of ``--csv`` logs, every file read and checked; notes on stdout, warnings on stderr."""
-    from sindyc_ev.identification.logs import check_windows, dataset_from_logs, parse_columns
     from sindyc_ev.cli._common import system_of
+    from sindyc_ev.identification.logs import check_windows, dataset_from_logs, parse_columns
 
     system = system_of(args)
-    ds = dataset_from_logs(args.csv, system, validation=args.validation, test=args.test,
-                           columns=parse_columns(args.columns, system), dt_s=args.dt, resample=args.resample,
-                           max_gap_s=args.max_gap,
-                           latent=args.fit == "simulation" or (args.fit is None and not getattr(system, "has_model", True)))
+    ds = dataset_from_logs(
+        args.csv,
+        system,
+        validation=args.validation,
+        test=args.test,
+        columns=parse_columns(args.columns, system),
+        dt_s=args.dt,
+        resample=args.resample,
+        max_gap_s=args.max_gap,
+        latent=args.fit == "simulation" or (args.fit is None and not getattr(system, "has_model", True)),
+    )
     _check_latent(ds, args)
     log_defaults(args, ds)
     check_windows(ds, args.window)
@@ -265,25 +352,35 @@ def _log_dataset(args):
 
 def _check_latent(ds, args) -> None:
     """A latent state is latent in every log, and needs ``--fit simulation``; sets the ``--fit`` default."""
-    from sindyc_ev.errors import DataError, UsageError
     import numpy as np
+
+    from sindyc_ev.errors import DataError, UsageError
 
     latent = ds.metadata.get("latent", [])
     for name in latent:
         i = list(ds.system.state_names).index(name)
-        logged = [n for role in ("train", "validation", "test") for n, tr in getattr(ds, role)
-                  if not np.all(np.isnan(tr.states[:, i]))]
+        logged = [
+            n
+            for role in ("train", "validation", "test")
+            for n, tr in getattr(ds, role)
+            if not np.all(np.isnan(tr.states[:, i]))
+        ]
         if logged:
-            raise DataError(f"{name} has a column in {', '.join(logged[:3])} but not in the other logs; a state is "
-                            "logged in every log or in none (then it is latent)")
+            raise DataError(
+                f"{name} has a column in {', '.join(logged[:3])} but not in the other logs; a state is "
+                "logged in every log or in none (then it is latent)"
+            )
     if latent and args.fit == "one-step":
-        raise UsageError(f"{', '.join(latent)} has no log column (latent); --fit one-step needs every state "
-                         "logged: use --fit simulation")
+        raise UsageError(
+            f"{', '.join(latent)} has no log column (latent); --fit one-step needs every state "
+            "logged: use --fit simulation"
+        )
     if args.fit is None:
         args.fit = "simulation" if latent else "one-step"
     if latent:
-        print_line(f"identify: {', '.join(latent)} not in the logs: latent state(s), fitted with the model "
-                   "(--fit simulation)")
+        print_line(
+            f"identify: {', '.join(latent)} not in the logs: latent state(s), fitted with the model (--fit simulation)"
+        )
 
 
 def log_defaults(args, ds) -> None:
@@ -314,9 +411,14 @@ def _rejoin(ds):
             if same and name == f"{tname}_validation" and abs(tr.time_s[0] - ttr.time_s[-1] - ds.dt_s) < 1e-6 * ds.dt_s:
                 import numpy as np
 
-                train[i] = (tname, ttr.replace(time_s=np.concatenate([ttr.time_s, tr.time_s]),
-                                               states=np.vstack([ttr.states, tr.states]),
-                                               inputs=np.vstack([ttr.inputs, tr.inputs])))
+                train[i] = (
+                    tname,
+                    ttr.replace(
+                        time_s=np.concatenate([ttr.time_s, tr.time_s]),
+                        states=np.vstack([ttr.states, tr.states]),
+                        inputs=np.vstack([ttr.inputs, tr.inputs]),
+                    ),
+                )
                 break
         else:
             train.append((name, tr))
@@ -346,40 +448,58 @@ def _run_simulation(args, ds, t0: float) -> int:
     est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
-        return _refuse(args, f"the selected model fails on the validation records: {reason}. Use another "
-                             "library or richer data (a diverging model or one worse than a constant is never "
-                             "written)")
+        return _refuse(
+            args,
+            f"the selected model fails on the validation records: {reason}. Use another "
+            "library or richer data (a diverging model or one worse than a constant is never "
+            "written)",
+        )
     if args.refit_all:
         whole = replace(ds, train=_rejoin(ds))
         selected = est
-        est = SimulationErrorSINDyC(**est.get_params()).fit(whole.trajectories("train"), system=ds.system,
-                                                           init=est)
+        est = SimulationErrorSINDyC(**est.get_params()).fit(whole.trajectories("train"), system=ds.system, init=est)
         est.sweep_, est.threshold_ = selected.sweep_, selected.threshold_
-        report["refit_all"] = {"threshold": report["threshold"], "train": [n for n, _ in whole.train],
-                               "note": "refitted on the training and validation records at the chosen threshold"}
+        report["refit_all"] = {
+            "threshold": report["threshold"],
+            "train": [n for n, _ in whole.train],
+            "note": "refitted on the training and validation records at the chosen threshold",
+        }
         report["conditioning"] = est.conditioning_
     sur = est.surrogate_
     sur.info["n_init"] = n_init
     names = list(est.output_names_)
-    report["free_run"] = {"test": free_run_metrics(sur, ds.test, names, n_init=n_init),
-                          "n_init": n_init, "definition": FREE_RUN_DEFINITION}
+    report["free_run"] = {
+        "test": free_run_metrics(sur, ds.test, names, n_init=n_init),
+        "n_init": n_init,
+        "definition": FREE_RUN_DEFINITION,
+    }
     report["equations"] = sur.equations()
     report["dataset"] = ds.metadata
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
         write_json(tmp / "validation.json", report)
-        plot_pareto(est.sweep_, tmp / "pareto.png", selected=report["threshold"],
-                    title=f"{ds.model_name}, {args.library}, simulation error")
-    print_line(f"identify: {sur.name}, simulation error, threshold {report['threshold']:g}, "
-               f"{int((sur.coef != 0).sum())} terms, fit {est.fit_time_s_:.1f} s, latent "
-               f"{', '.join(est.latent_state_names_) or 'none'}{_free_run_summary(report)}")
+        plot_pareto(
+            est.sweep_,
+            tmp / "pareto.png",
+            selected=report["threshold"],
+            title=f"{ds.model_name}, {args.library}, simulation error",
+        )
+    print_line(
+        f"identify: {sur.name}, simulation error, threshold {report['threshold']:g}, "
+        f"{int((sur.coef != 0).sum())} terms, fit {est.fit_time_s_:.1f} s, latent "
+        f"{', '.join(est.latent_state_names_) or 'none'}{_free_run_summary(report)}"
+    )
     for eq in report["equations"]:
         print_line(f"  {eq}")
     diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
     if diverged:
-        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
-              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
+        print(
+            f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+            f"{', '.join(diverged)}",
+            file=sys.stderr,
+            flush=True,
+        )
     print_line(f"wrote {args.out}/surrogate.json, validation.json and pareto.png in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -390,8 +510,12 @@ def _free_run_max(args) -> float:
 
 
 def _refuse(args, reason: str) -> int:
-    print(f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
-          + (" (its previous content is intact)" if args.out.exists() else ""), file=sys.stderr, flush=True)
+    print(
+        f"sindyc-ev identify: error: {reason}; nothing was written to {args.out}"
+        + (" (its previous content is intact)" if args.out.exists() else ""),
+        file=sys.stderr,
+        flush=True,
+    )
     return 1
 
 
@@ -399,8 +523,8 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.identification.datasets import load_dataset, save_dataset
     from sindyc_ev.identification.export import save_surrogate
     from sindyc_ev.identification.pipeline import identify
-    from sindyc_ev.plots.identification import plot_pareto, plot_rollout
     from sindyc_ev.io import check_output, run_folder, write_json
+    from sindyc_ev.plots.identification import plot_pareto, plot_rollout
 
     t0 = time.perf_counter()
     _check_sources(args)
@@ -412,6 +536,7 @@ def run(args: argparse.Namespace) -> int:
         system = None
         if args.system is not None:
             from sindyc_ev.cli._common import system_of
+
             system = system_of(args)
         ds = load_dataset(args.data, system=system)
     else:
@@ -424,8 +549,15 @@ def run(args: argparse.Namespace) -> int:
         return _run_simulation(args, ds, t0)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
-    fit_kw = dict(library=args.library, kind=args.kind, inputs_linear=args.inputs_linear, window_s=args.window,
-                  weak_window_s=args.weak_window, selection=args.selection, ensemble=args.ensemble)
+    fit_kw = dict(
+        library=args.library,
+        kind=args.kind,
+        inputs_linear=args.inputs_linear,
+        window_s=args.window,
+        weak_window_s=args.weak_window,
+        selection=args.selection,
+        ensemble=args.ensemble,
+    )
     est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
     window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
@@ -438,33 +570,38 @@ def run(args: argparse.Namespace) -> int:
         free = _free_run(sur, ds)
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
-            return _refuse(args, f"the selected model fails on the validation records: {reason}. Use "
-                                 "another library, richer data or --fit options; pass --max-validation-nrmse "
-                                 "inf to lift the NRMSE bound (a diverging model or one worse than a constant "
-                                 "is never written)")
+            return _refuse(
+                args,
+                f"the selected model fails on the validation records: {reason}. Use "
+                "another library, richer data or --fit options; pass --max-validation-nrmse "
+                "inf to lift the NRMSE bound (a diverging model or one worse than a constant "
+                "is never written)",
+            )
         if args.refit_all:
             from dataclasses import replace
 
             selected = est
             whole = replace(ds, train=_rejoin(ds))
-            est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,),
-                                   **fit_kw)
+            est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,), **fit_kw)
             sur = est.surrogate_
             report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
             report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
             report["refit_all"] = {
-                "threshold": selected.threshold_, "derivative": selected.derivative_,
-                "selected_on": "the free run of the validation records", "validation_free_run_before_refit":
-                    free["validation"], "train": [n for n, _ in whole.train],
+                "threshold": selected.threshold_,
+                "derivative": selected.derivative_,
+                "selected_on": "the free run of the validation records",
+                "validation_free_run_before_refit": free["validation"],
+                "train": [n for n, _ in whole.train],
                 "note": "the model was refitted on the training and validation records: its validation "
-                        "figures below are in-sample"}
+                "figures below are in-sample",
+            }
             free = _free_run(sur, ds)
         report["free_run"] = free
     equations = sur.equations()
     report["equations"] = equations
-    report["equations_form"] = ("physical units of the names, unscaled; " +
-                                ("d(state)/dt" if sur.kind == "continuous" else
-                                 "the increment state[k+1] - state[k], right side at step k"))
+    report["equations_form"] = "physical units of the names, unscaled; " + (
+        "d(state)/dt" if sur.kind == "continuous" else "the increment state[k+1] - state[k], right side at step k"
+    )
     report["equation_terms"] = {k: [[c, m] for c, m in v] for k, v in sur.equation_terms().items()}
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
@@ -472,21 +609,31 @@ def run(args: argparse.Namespace) -> int:
         write_json(tmp / "validation.json", report)
         if args.csv is not None:  # the data as fitted: converted, resampled, split (--data repeats the fit)
             save_dataset(ds, tmp / "data")
-        plot_pareto(est.sweep_, tmp / "pareto.png", selected=est.threshold_,
-                    title=f"{ds.model_name}, {args.library}, {args.kind}")
+        plot_pareto(
+            est.sweep_,
+            tmp / "pareto.png",
+            selected=est.threshold_,
+            title=f"{ds.model_name}, {args.library}, {args.kind}",
+        )
         for role in ("validation", "test"):
             for name, traj in getattr(ds, role):
-                plot_rollout(sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}",
-                             window_s=args.window)
-    print_line(f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
-               f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}")
+                plot_rollout(
+                    sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}", window_s=args.window
+                )
+    print_line(
+        f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
+        f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}"
+    )
     for eq in equations:
         print_line(f"  {eq}")
     diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
     if diverged:
-        print(f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
-              f"{', '.join(diverged)}", file=sys.stderr, flush=True)
+        print(
+            f"sindyc-ev identify: warning: the free run of the written model DIVERGES on the test record(s) "
+            f"{', '.join(diverged)}",
+            file=sys.stderr,
+            flush=True,
+        )
     extra = ", data/" if args.csv is not None else ""
-    print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in "
-               f"{time.perf_counter() - t0:.1f} s")
+    print_line(f"wrote {args.out}/surrogate.json, validation.json{extra} and plots in {time.perf_counter() - t0:.1f} s")
     return 0

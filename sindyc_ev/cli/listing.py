@@ -15,19 +15,31 @@ def registries() -> dict:
     from sindyc_ev.signals import SIGNALS
     from sindyc_ev.systems import SYSTEMS
 
-    return {"systems": SYSTEMS, "libraries": LIBRARIES, "controllers": CONTROLLERS, "estimators": ESTIMATORS,
-            "signals": SIGNALS}
+    return {
+        "systems": SYSTEMS,
+        "libraries": LIBRARIES,
+        "controllers": CONTROLLERS,
+        "estimators": ESTIMATORS,
+        "signals": SIGNALS,
+    }
 
 
 def register(sub) -> None:
-    p = sub.add_parser("list", help="list the registered systems, libraries, controllers, estimators and signals",
-                       description="Print what sindyc-ev has registered: systems (--model), identification "
-                                   "libraries (--library), controllers (--controller), state estimators "
-                                   "(--estimator), excitation signals "
-                                   "(--signal), and the EPA-tested vehicles (--vehicle).")
-    p.add_argument("kind", nargs="?", choices=("systems", "libraries", "controllers", "estimators", "signals",
-                                                   "vehicles"),
-                   default=None, help="what to list (vehicles: the EPA-tested cars of --vehicle; not listed by default)")
+    p = sub.add_parser(
+        "list",
+        help="list the registered systems, libraries, controllers, estimators and signals",
+        description="Print what sindyc-ev has registered: systems (--model), identification "
+        "libraries (--library), controllers (--controller), state estimators "
+        "(--estimator), excitation signals "
+        "(--signal), and the EPA-tested vehicles (--vehicle).",
+    )
+    p.add_argument(
+        "kind",
+        nargs="?",
+        choices=("systems", "libraries", "controllers", "estimators", "signals", "vehicles"),
+        default=None,
+        help="what to list (vehicles: the EPA-tested cars of --vehicle; not listed by default)",
+    )
     p.set_defaults(func=run)
 
 

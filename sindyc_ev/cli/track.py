@@ -18,8 +18,17 @@ import argparse
 import time
 from pathlib import Path
 
-from sindyc_ev.cli._common import add_output, add_system, parse_limits, parse_pairs, parse_x0, print_line, show_progress, system_of
-from sindyc_ev.cli._common import solver_share
+from sindyc_ev.cli._common import (
+    add_output,
+    add_system,
+    parse_limits,
+    parse_pairs,
+    parse_x0,
+    print_line,
+    show_progress,
+    solver_share,
+    system_of,
+)
 
 __all__ = ["register", "run", "HEALTHY_FALLBACK_SHARE", "TRACK_TOL", "TRACK_STEP_BUDGET_S"]
 
@@ -35,42 +44,70 @@ TRACK_STEP_BUDGET_S = 10.0
 
 
 def register(sub) -> None:
-    from sindyc_ev.control.registry import CONTROLLERS
     from sindyc_ev.cli.mpc import add_qp_solver, add_solver
+    from sindyc_ev.control.registry import CONTROLLERS
 
-    p = sub.add_parser("track", help="drive any system to a reference (tracking MPC, closed loop)",
-                       description="Run a receding-horizon controller with a tracking cost on the true system "
-                                   "along a reference (REF.csv: t_s plus one column per referenced state) and "
-                                   "write closed_loop.csv, metrics.json and tracking.png into --out.")
+    p = sub.add_parser(
+        "track",
+        help="drive any system to a reference (tracking MPC, closed loop)",
+        description="Run a receding-horizon controller with a tracking cost on the true system "
+        "along a reference (REF.csv: t_s plus one column per referenced state) and "
+        "write closed_loop.csv, metrics.json and tracking.png into --out.",
+    )
     add_system(p, default=None)
-    p.add_argument("--controller", required=True, choices=[n for n in CONTROLLERS.names()
-                                                           if not CONTROLLERS.get(n).robust])
+    p.add_argument(
+        "--controller", required=True, choices=[n for n in CONTROLLERS.names() if not CONTROLLERS.get(n).robust]
+    )
     p.add_argument("--surrogate", type=Path, default=None, help="prediction model: a surrogate.json")
     p.add_argument("--reference", type=Path, required=True, help="REF.csv: t_s and referenced state columns")
-    p.add_argument("--weights", default=None,
-                   help="tracking weights per state and input, e.g. x=1,v=0.1,f=0.01 (names or stems; "
-                        "default 1 per referenced state, 1e-4 per input)")
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="tracking weights per state and input, e.g. x=1,v=0.1,f=0.01 (names or stems; "
+        "default 1 per referenced state, 1e-4 per input)",
+    )
     p.add_argument("--rate-weights", default=None, help="input-rate weights, e.g. f=0.5")
     p.add_argument("--limits", default=None, help="soft state limits beyond the system's, e.g. predator=10:")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
     add_qp_solver(p)
     add_solver(p)
-    p.add_argument("--dt", type=float, default=None,
-                   help="controller step in s (default: the surrogate's, else the reference's sample time)")
-    p.add_argument("--tol", type=float, default=TRACK_TOL,
-                   help=f"solver tolerance (FATROP/IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
-                        "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)")
+    p.add_argument(
+        "--dt",
+        type=float,
+        default=None,
+        help="controller step in s (default: the surrogate's, else the reference's sample time)",
+    )
+    p.add_argument(
+        "--tol",
+        type=float,
+        default=TRACK_TOL,
+        help=f"solver tolerance (FATROP/IPOPT tol; OSQP eps = 100 x tol; default {TRACK_TOL:g}, tighter than "
+        "the EV study's 1e-6: an early-stopped, warm-started QP biases a set point by a few percent)",
+    )
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=1.0 (others: the system's default)")
     p.add_argument("--seed", type=int, default=0, help="seed of the on-the-fly identification data")
-    p.add_argument("--step-budget", type=float, default=TRACK_STEP_BUDGET_S, metavar="S",
-                   help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step "
-                        "counts as a timeout and falls back")
-    p.add_argument("--max-fallback-share", type=float, default=HEALTHY_FALLBACK_SHARE, metavar="S",
-                   help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)")
+    p.add_argument(
+        "--step-budget",
+        type=float,
+        default=TRACK_STEP_BUDGET_S,
+        metavar="S",
+        help=f"wall budget of a controller step in s (default {TRACK_STEP_BUDGET_S:g}): a slower step "
+        "counts as a timeout and falls back",
+    )
+    p.add_argument(
+        "--max-fallback-share",
+        type=float,
+        default=HEALTHY_FALLBACK_SHARE,
+        metavar="S",
+        help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)",
+    )
     add_estimation(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-limits", action="store_true",
-                   help="lift the safety bounds (closed-loop steps <= 100 000, surrogate features <= 5 000)")
+    p.add_argument(
+        "--no-limits",
+        action="store_true",
+        help="lift the safety bounds (closed-loop steps <= 100 000, surrogate features <= 5 000)",
+    )
     add_output(p)
     p.set_defaults(func=run)
 
@@ -79,16 +116,36 @@ def add_estimation(p) -> None:
     """``--measure``, ``--meas-noise``, ``--process-noise``, ``--estimator``, ``--offset-free``, ``--mhe-horizon``."""
     from sindyc_ev.estimation.registry import ESTIMATORS
 
-    p.add_argument("--estimator", default="none", choices=("none",) + ESTIMATORS.names(),
-                   help="state estimator on the prediction model fed by --measure (default none: full-state feedback)")
-    p.add_argument("--measure", default=None, metavar="NAME,…",
-                   help="measured signals (declared outputs or states) the estimator gets, e.g. temp_k")
-    p.add_argument("--meas-noise", default=None, metavar="NAME=σ,…",
-                   help="standard deviation of each measured signal's Gaussian noise (default 0)")
-    p.add_argument("--process-noise", default=None, metavar="NAME=σ,…",
-                   help="standard deviation of the Gaussian noise added to each plant state per step (default 0)")
-    p.add_argument("--offset-free", default=None, choices=("output", "input", "none"),
-                   help="disturbance model of offset-free MPC (default: output with an estimator, none without)")
+    p.add_argument(
+        "--estimator",
+        default="none",
+        choices=("none",) + ESTIMATORS.names(),
+        help="state estimator on the prediction model fed by --measure (default none: full-state feedback)",
+    )
+    p.add_argument(
+        "--measure",
+        default=None,
+        metavar="NAME,…",
+        help="measured signals (declared outputs or states) the estimator gets, e.g. temp_k",
+    )
+    p.add_argument(
+        "--meas-noise",
+        default=None,
+        metavar="NAME=σ,…",
+        help="standard deviation of each measured signal's Gaussian noise (default 0)",
+    )
+    p.add_argument(
+        "--process-noise",
+        default=None,
+        metavar="NAME=σ,…",
+        help="standard deviation of the Gaussian noise added to each plant state per step (default 0)",
+    )
+    p.add_argument(
+        "--offset-free",
+        default=None,
+        choices=("output", "input", "none"),
+        help="disturbance model of offset-free MPC (default: output with an estimator, none without)",
+    )
     p.add_argument("--mhe-horizon", type=int, default=10, help="steps in the MHE window (default 10)")
 
 
@@ -103,8 +160,10 @@ def estimation_spec(args, system):
     from sindyc_ev.errors import UsageError
     from sindyc_ev.estimation import resolve_measured
 
-    noise, process = (parse_pairs(args.meas_noise, "--meas-noise", "temp_k=0.05"),
-                      parse_pairs(args.process_noise, "--process-noise", "temp_k=0.01"))
+    noise, process = (
+        parse_pairs(args.meas_noise, "--meas-noise", "temp_k=0.05"),
+        parse_pairs(args.process_noise, "--process-noise", "temp_k=0.01"),
+    )
     for flag, table in (("--meas-noise", noise), ("--process-noise", process)):
         bad = {k: v for k, v in table.items() if not (math.isfinite(v) and v >= 0)}
         if bad:
@@ -113,8 +172,10 @@ def estimation_spec(args, system):
     offset = args.offset_free
     if args.estimator == "none":
         if args.measure or noise or (offset not in (None, "none")):
-            raise UsageError("--measure, --meas-noise and --offset-free need an estimator (--estimator ekf, ukf "
-                             "or mhe); without one the controller reads the full state")
+            raise UsageError(
+                "--measure, --meas-noise and --offset-free need an estimator (--estimator ekf, ukf "
+                "or mhe); without one the controller reads the full state"
+            )
         return None, (MeasurementSpec(system.state_names[:1], {}, proc_std) if proc_std else None), {}, None
     if not args.measure:
         raise UsageError(f"--estimator {args.estimator} needs --measure NAME,… (the signals the plant measures)")
@@ -138,16 +199,20 @@ def estimator_of(args, model, dt, measured, spec, meas_std, offset):
         return None
     from sindyc_ev.estimation import EstimatorSettings, make_estimator
 
-    settings = EstimatorSettings(dt_s=dt, meas_std={k: v for k, v in meas_std.items() if v > 0},
-                                 process_std={k: v for k, v in spec.process_std.items() if v > 0},
-                                 disturbance=offset or "none", mhe_horizon=args.mhe_horizon)
+    settings = EstimatorSettings(
+        dt_s=dt,
+        meas_std={k: v for k, v in meas_std.items() if v > 0},
+        process_std={k: v for k, v in spec.process_std.items() if v > 0},
+        disturbance=offset or "none",
+        mhe_horizon=args.mhe_horizon,
+    )
     return make_estimator(args.estimator, model, measured, settings)
 
 
 def _check_numbers(args) -> None:
     """``--dt`` and ``--tol`` finite and > 0 when given, ``--horizon`` >= 2, ``--seed`` >= 0, a share in [0, 1]."""
-    from sindyc_ev.errors import UsageError
     from sindyc_ev.cli._common import check_positive, check_seed
+    from sindyc_ev.errors import UsageError
 
     check_positive(args.dt, "--dt", "the controller step in s")
     check_positive(args.tol, "--tol", "the solver tolerance")
@@ -156,8 +221,10 @@ def _check_numbers(args) -> None:
         raise UsageError(f"--horizon is the prediction horizon in steps, an integer >= 2, got {args.horizon}")
     check_seed(args.seed, "--seed")
     if not 0.0 <= args.max_fallback_share <= 1.0:
-        raise UsageError("--max-fallback-share is the largest share of steps that may fall back, a number in "
-                         f"[0, 1], got {args.max_fallback_share:g}")
+        raise UsageError(
+            "--max-fallback-share is the largest share of steps that may fall back, a number in "
+            f"[0, 1], got {args.max_fallback_share:g}"
+        )
 
 
 def _check_steps(args, reference, dt) -> None:
@@ -169,10 +236,17 @@ def _check_steps(args, reference, dt) -> None:
     span = float(reference.t_end - reference.time_s[0])
     where = "--dt" if args.dt is not None else "the reference's sample time"
     if span < dt:
-        raise UsageError(f"--reference {args.reference} spans {span:g} s, less than one controller step of {dt:g} s "
-                         f"({where}); give a longer reference or a smaller --dt")
-    check_size(span / dt, MAX_TRACK_STEPS, f"--reference {args.reference} ({span:g} s at a step of {dt:g} s, "
-               f"{where})", "closed-loop steps", args)
+        raise UsageError(
+            f"--reference {args.reference} spans {span:g} s, less than one controller step of {dt:g} s "
+            f"({where}); give a longer reference or a smaller --dt"
+        )
+    check_size(
+        span / dt,
+        MAX_TRACK_STEPS,
+        f"--reference {args.reference} ({span:g} s at a step of {dt:g} s, {where})",
+        "closed-loop steps",
+        args,
+    )
 
 
 def _prediction(args, system, dt):
@@ -193,8 +267,8 @@ def run(args: argparse.Namespace) -> int:
 
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
-    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.control.registry import make_controller
+    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.errors import UsageError
     from sindyc_ev.ev.health import VehicleHealthCriteria
     from sindyc_ev.health import assess
@@ -209,9 +283,12 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = Reference.from_csv(args.reference)
-    cost = TrackingCost(reference, weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
-                        rate_weights=parse_pairs(args.rate_weights, "--rate-weights", "f=0.5"),
-                        limits=parse_limits(args.limits))
+    cost = TrackingCost(
+        reference,
+        weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
+        rate_weights=parse_pairs(args.rate_weights, "--rate-weights", "f=0.5"),
+        limits=parse_limits(args.limits),
+    )
     x0 = parse_x0(args.x0, system, "x_m=1.0")
     if args.x0:
         from sindyc_ev.cli._common import check_x0_in_bounds
@@ -231,8 +308,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
     _check_steps(args, reference, dt)
-    settings = MPCSettings(horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver,
-                           jit=args.jit, solver=args.solver)
+    settings = MPCSettings(
+        horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver, jit=args.jit, solver=args.solver
+    )
     cost.bind(system, settings)  # check the names before any identification
     measured, measurement, meas_std, offset = estimation_spec(args, system)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
@@ -246,29 +324,40 @@ def run(args: argparse.Namespace) -> int:
     ctrl = make_controller(args.controller, model, cost, settings).setup()
     if offset is not None:
         ctrl = OffsetFreeController(ctrl)
-    res = run_tracking(ctrl, system, x0, progress=show_progress(args), estimator=estimator, measurement=measurement,
-                       step_budget_s=args.step_budget)
+    res = run_tracking(
+        ctrl,
+        system,
+        x0,
+        progress=show_progress(args),
+        estimator=estimator,
+        measurement=measurement,
+        step_budget_s=args.step_budget,
+    )
     m = res.metrics
-    m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon,
-              "dt_s": dt})
+    m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon, "dt_s": dt})
     if estimator is not None:
         m["estimation"]["offset_free"] = offset or "none"
     m["health"] = assess(m, criteria, states=res.trajectory.states, time_s=res.trajectory.time_s)
     reasons, failed = m["health"]["reasons"], not m["health"]["ok"]
     with run_folder(args.out, force=args.force) as tmp:
         res.write(tmp)
-        plot_tracking(res, reference, system, tmp / "tracking.png",
-                      title=f"{args.controller} ({label}) on {system.name}")
+        plot_tracking(
+            res, reference, system, tmp / "tracking.png", title=f"{args.controller} ({label}) on {system.name}"
+        )
     rmse = ", ".join(f"{k} {v:.4g}" for k, v in m["tracking_rmse"].items())
     n_over = m["faults"]["timeout_budget"]
     over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
-    print_line(f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
-               f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
-               f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}")
+    print_line(
+        f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
+        f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
+        f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}"
+    )
     if estimator is not None:
         est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())
-        print_line(f"track: {args.estimator} on {', '.join(estimator.emodel.measured)} (offset-free "
-                   f"{offset or 'none'}): estimation RMSE {est}")
+        print_line(
+            f"track: {args.estimator} on {', '.join(estimator.emodel.measured)} (offset-free "
+            f"{offset or 'none'}): estimation RMSE {est}"
+        )
     print_line(f"wrote {args.out}/closed_loop.csv, metrics.json, tracking.png in {time.perf_counter() - t0:.1f} s")
     if failed:
         print_line(f"track: FAILED — {'; '.join(reasons)} (see metrics.json)")

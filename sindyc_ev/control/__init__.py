@@ -14,8 +14,14 @@ and the EV's planner). The EV's economic cost, planner and windows are in
 from sindyc_ev._lazy import lazy_namespace  # noqa: E402
 
 _SOURCES = {
-    "sindyc_ev.errors": ("PlannerError", "InfeasibleRequestError", "SolverInfeasibleError", "SolverLimitError",
-                         "SolverFailedError", "ComplementarityError"),
+    "sindyc_ev.errors": (
+        "PlannerError",
+        "InfeasibleRequestError",
+        "SolverInfeasibleError",
+        "SolverLimitError",
+        "SolverFailedError",
+        "ComplementarityError",
+    ),
     "sindyc_ev.control.base": ("Controller", "StepRecord"),
     "sindyc_ev.control.costs": ("CostStructure", "HorizonCost", "Reference", "StepData", "TrackingCost"),
     "sindyc_ev.control.settings": ("MPCSettings",),

@@ -103,7 +103,7 @@ class Controller(ABC):
         self.state_names = tuple(model.state_names)
         self.input_names = tuple(model.input_names)
 
-    def setup(self) -> "Controller":
+    def setup(self) -> Controller:
         """Bind the cost to the model and build the horizon problem, once."""
         self.structure = self.cost.bind(self.model, self.settings) if self.cost is not None else None
         self._u_prev = self._initial_input()
@@ -115,7 +115,7 @@ class Controller(ABC):
         u0 = self.cost.initial_input() if self.cost is not None else None
         return np.zeros(self.model.n_inputs) if u0 is None else np.asarray(u0, dtype=float)
 
-    def reset(self) -> "Controller":
+    def reset(self) -> Controller:
         """Forget the previous steps (warm starts, previous input): the next step is solved as
         the first one after :meth:`setup` was."""
         if not self._is_setup:
@@ -133,8 +133,9 @@ class Controller(ABC):
             raise ControllerError(f"{type(self).__name__}.step() called before setup()")
         x = np.asarray(measured_state, dtype=float)
         if x.shape != (self.model.n_states,) or not all_finite(x):
-            raise ControllerError(f"measured state must be {self.model.n_states} finite values "
-                                  f"{self.state_names}, got {x}")
+            raise ControllerError(
+                f"measured state must be {self.model.n_states} finite values {self.state_names}, got {x}"
+            )
         u, rec = self._solve(x, float(t_s))
         if u is not None:
             self._u_prev = np.asarray(u, dtype=float)
@@ -146,13 +147,11 @@ class Controller(ABC):
         return {}
 
     @abstractmethod
-    def _build(self) -> None:
-        ...
+    def _build(self) -> None: ...
 
     def _require_cost(self) -> None:
         if self.structure is None:
             raise ControllerError(f"{type(self).__name__} needs a cost (e.g. TrackingCost, or the EV's EconomicCost)")
 
     @abstractmethod
-    def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
-        ...
+    def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]: ...

@@ -35,8 +35,15 @@ import numpy as np
 
 from sindyc_ev.errors import ControllerError
 
-__all__ = ["BufferedCall", "casadi_function", "compiled_nlpsol", "compiled_function", "compiled_library",
-           "codegen_cache_dir", "NLP_CFLAGS"]
+__all__ = [
+    "BufferedCall",
+    "casadi_function",
+    "compiled_nlpsol",
+    "compiled_function",
+    "compiled_library",
+    "codegen_cache_dir",
+    "NLP_CFLAGS",
+]
 
 #: C compiler flags of :func:`compiled_nlpsol`: no contraction into fused multiply-adds, so the compiled
 #: functions round as CasADi's virtual machine does and the solver takes the same iterates.
@@ -84,13 +91,18 @@ def casadi_function(name: str, inputs, outputs, jit: bool = False):
         return ca.Function(name, inputs, outputs)
     import tempfile
 
-    opts: dict[str, Any] = {"jit": True, "compiler": "shell", "jit_cleanup": True,
-            "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()}}
+    opts: dict[str, Any] = {
+        "jit": True,
+        "compiler": "shell",
+        "jit_cleanup": True,
+        "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()},
+    }
     try:
         return ca.Function(name, inputs, outputs, opts)
     except RuntimeError as exc:
-        raise ControllerError(f"MPCSettings(jit=True): compiling {name} failed — is a C compiler "
-                              f"installed? ({str(exc).splitlines()[-1]})") from None
+        raise ControllerError(
+            f"MPCSettings(jit=True): compiling {name} failed — is a C compiler installed? ({str(exc).splitlines()[-1]})"
+        ) from None
 
 
 def codegen_cache_dir() -> Path:
@@ -145,8 +157,9 @@ def compiled_library(functions, cache_dir: Path | None = None) -> Path:
         src.write_bytes(code)
         run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
         if run.returncode != 0:
-            raise ControllerError(f"MPCSettings(jit=True): compiling the NLP failed: "
-                                  f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+            raise ControllerError(
+                f"MPCSettings(jit=True): compiling the NLP failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}"
+            )
         os.replace(out, lib)
     return lib
 

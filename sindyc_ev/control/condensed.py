@@ -48,8 +48,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DenseQP", "condense", "prediction_matrices", "free_response", "CondensedHorizonQP",
-           "casadi_condensing", "casadi_riccati_condensing", "riccati_applicable", "LDPHorizonQP"]
+__all__ = [
+    "DenseQP",
+    "condense",
+    "prediction_matrices",
+    "free_response",
+    "CondensedHorizonQP",
+    "casadi_condensing",
+    "casadi_riccati_condensing",
+    "riccati_applicable",
+    "LDPHorizonQP",
+]
 
 
 @dataclass
@@ -114,8 +123,16 @@ def condense(P, q, A, lower, upper, n_x: int, n_eq: int) -> DenseQP:
     rest = A[n_eq:]
     shift = rest[:, :n_x] @ t_vec
     const = 0.5 * t_vec @ pxx @ t_vec + q[:n_x] @ t_vec
-    return DenseQP(0.5 * (h + h.T), f, rest[:, :n_x] @ t_mat + rest[:, n_x:], lower[n_eq:] - shift,
-                   upper[n_eq:] - shift, t_mat, t_vec, float(const))
+    return DenseQP(
+        0.5 * (h + h.T),
+        f,
+        rest[:, :n_x] @ t_mat + rest[:, n_x:],
+        lower[n_eq:] - shift,
+        upper[n_eq:] - shift,
+        t_mat,
+        t_vec,
+        float(const),
+    )
 
 
 def _dense(m) -> np.ndarray:
@@ -133,8 +150,8 @@ def prediction_matrices(a, b, out=None) -> np.ndarray:
         out = np.zeros((h, nx, h * nu))
     out[0, :, :nu] = b[0]
     for k in range(1, h):
-        np.matmul(a[k], out[k - 1, :, :k * nu], out=out[k, :, :k * nu])
-        out[k, :, k * nu:(k + 1) * nu] = b[k]
+        np.matmul(a[k], out[k - 1, :, : k * nu], out=out[k, :, : k * nu])
+        out[k, :, k * nu : (k + 1) * nu] = b[k]
     return out
 
 
@@ -277,15 +294,20 @@ def casadi_condensing(h: int, nx: int, nu: int):
     rows, free = [], []
     prev, g = None, x0
     for k in range(h):
-        mk = blocks[:, k * nx:(k + 1) * nx].T
-        ak, bk, ck = mk[:, :nx], mk[:, nx:nx + nu], mk[:, w - 1]
+        mk = blocks[:, k * nx : (k + 1) * nx].T
+        ak, bk, ck = mk[:, :nx], mk[:, nx : nx + nu], mk[:, w - 1]
         tail = ca.SX.zeros(nx, (h - k - 1) * nu)
-        prev = ca.horzcat(bk, tail) if prev is None else ca.horzcat(ak @ prev[:, :k * nu], bk, tail)
+        prev = ca.horzcat(bk, tail) if prev is None else ca.horzcat(ak @ prev[:, : k * nu], bk, tail)
         rows.append(prev)
         g = ak @ g + ck
         free.append(g)
-    return ca.Function("condensing", [blocks, x0], [ca.densify(ca.vertcat(*rows)).T, ca.vertcat(*free)],
-                       ["stage_blocks", "x0"], ["gamma_t", "g"])
+    return ca.Function(
+        "condensing",
+        [blocks, x0],
+        [ca.densify(ca.vertcat(*rows)).T, ca.vertcat(*free)],
+        ["stage_blocks", "x0"],
+        ["gamma_t", "g"],
+    )
 
 
 def _chol_upper(s):
@@ -382,8 +404,8 @@ def casadi_riccati_condensing(h: int, nx: int, nu: int, state_hess, input_hess):
     x0 = ca.SX.sym("x0", nx)
     f_mat, g_mat = [], []
     for k in range(h):
-        mk = blocks[:, k * nx:(k + 1) * nx].T
-        ak, bk = mk[:, :nx], mk[:, nx:nx + nu]
+        mk = blocks[:, k * nx : (k + 1) * nx].T
+        ak, bk = mk[:, :nx], mk[:, nx : nx + nu]
         if coupled:  # z = [x; u_prev]: the rate terms become stage costs on (z, u)
             f_mat.append(ca.diagcat(ak, ca.SX.zeros(nu, nu)))
             g_mat.append(ca.vertcat(bk, ca.SX.eye(nu)))
@@ -420,15 +442,20 @@ def casadi_riccati_condensing(h: int, nx: int, nu: int, state_hess, input_hess):
         if prev is None:
             prev = ca.horzcat(gb, tail)
         else:
-            prev = ca.horzcat((f_mat[k] + g_mat[k] @ gains[k]) @ prev[:, :k * nu], gb, tail)
+            prev = ca.horzcat((f_mat[k] + g_mat[k] @ gains[k]) @ prev[:, : k * nu], gb, tail)
         rows.append(prev)
-        mk = blocks[:, k * nx:(k + 1) * nx].T
+        mk = blocks[:, k * nx : (k + 1) * nx].T
         g = mk[:, :nx] @ g + mk[:, w - 1]
         free.append(g)
-    outs = [ca.densify(ca.vertcat(*rows)).T, ca.densify(ca.horzcat(*[m.T for m in gains])),
-            ca.densify(ca.horzcat(*[m.T for m in linvs])), ca.vertcat(*free)]
-    fn = ca.Function("riccati_condensing", [blocks, x0], outs, ["stage_blocks", "x0"],
-                     ["gamma_z_t", "gains_t", "linv_t", "g"])
+    outs = [
+        ca.densify(ca.vertcat(*rows)).T,
+        ca.densify(ca.horzcat(*[m.T for m in gains])),
+        ca.densify(ca.horzcat(*[m.T for m in linvs])),
+        ca.vertcat(*free),
+    ]
+    fn = ca.Function(
+        "riccati_condensing", [blocks, x0], outs, ["stage_blocks", "x0"], ["gamma_z_t", "gains_t", "linv_t", "g"]
+    )
     return fn, nz
 
 
@@ -491,7 +518,7 @@ class LDPHorizonQP:
         self._call()
         np.matmul(self._gains[1:], self.gamma_z3[:-1], out=self._n3[1:])  # u_k = K_k z_k + L_k⁻¹ v_k
         self._n_diag[self._stages, :, self._stages, :] = self._linv
-        np.take(self.gamma_z, self._row_pos_z, axis=0, out=self.rows[self.n_u:])
+        np.take(self.gamma_z, self._row_pos_z, axis=0, out=self.rows[self.n_u :])
 
     def set_row_state(self, i_row: int, stage: int, state: int) -> None:
         """Let row ``i_row`` read ``state`` at ``stage`` (the EV's window row when its stage moves)."""
@@ -504,7 +531,7 @@ class LDPHorizonQP:
         np.multiply(self._w.reshape(self.h, self.nx), self.g.reshape(self.h, self.nx), out=self._tmp_x)
         self._tmp_x += q_states.reshape(self.h, self.nx)
         np.matmul(self._tmp.reshape(-1), self.gamma_z, out=self.f)
-        np.matmul(q_inputs, self.rows[:self.n_u], out=self._fu)
+        np.matmul(q_inputs, self.rows[: self.n_u], out=self._fu)
         self.f += self._fu
         return self.f
 
@@ -516,7 +543,7 @@ class LDPHorizonQP:
 
     def solution(self, v):
         """(U, X) of the least-distance solution ``v``: U = N v, X = Γ̄ v + g (h·nx)."""
-        np.matmul(self.rows[:self.n_u], v, out=self._u)
+        np.matmul(self.rows[: self.n_u], v, out=self._u)
         np.matmul(self.gamma_z, v, out=self._zv)
         h, nx = self.h, self.nx
         np.add(self._zv.reshape(h, self.nz)[:, :nx], self.g.reshape(h, nx), out=self.states.reshape(h, nx))

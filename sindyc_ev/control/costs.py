@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -207,7 +207,7 @@ class Reference:
                 raise DataError(f"reference column {name!r} must have {t.size} finite values")
 
     @classmethod
-    def from_csv(cls, path) -> "Reference":
+    def from_csv(cls, path) -> Reference:
         """Read ``t_s`` plus one numeric column per referenced signal (by name).
 
         Read by :func:`sindyc_ev.safe_load.read_csv_rows`, the one reader of every CSV of the
@@ -218,12 +218,16 @@ class Reference:
         header, rows, lines = read_csv_rows(path, "reference file")
         names = [h.strip() for h in header]
         if "t_s" not in names or not rows:
-            raise DataError(f"{path}: needs a header with t_s and one column per referenced state, and data "
-                            f"rows; found the header {snippet(names)}" + ("" if rows else " and no data rows"))
+            raise DataError(
+                f"{path}: needs a header with t_s and one column per referenced state, and data "
+                f"rows; found the header {snippet(names)}" + ("" if rows else " and no data rows")
+            )
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:
-            raise DataError(f"{path}: the column(s) {snippet(repeated)} appear more than once in the header; "
-                            "give each referenced signal one column")
+            raise DataError(
+                f"{path}: the column(s) {snippet(repeated)} appear more than once in the header; "
+                "give each referenced signal one column"
+            )
         data = np.empty((len(rows), len(names)))
         for k, row in enumerate(rows):
             for j, name in enumerate(names):
@@ -231,8 +235,9 @@ class Reference:
                 try:
                     data[k, j] = float(cell)
                 except ValueError:
-                    raise DataError(f"{path}, line {lines[k]}: {snippet(name)} = {snippet(cell)} is not a "
-                                    "number") from None
+                    raise DataError(
+                        f"{path}, line {lines[k]}: {snippet(name)} = {snippet(cell)} is not a number"
+                    ) from None
         t = data[:, names.index("t_s")]
         try:
             return cls(t, {n: data[:, j] for j, n in enumerate(names) if n != "t_s"})
@@ -240,7 +245,7 @@ class Reference:
             raise DataError(f"{path}: {exc}") from None
 
     @classmethod
-    def constant(cls, values: dict, duration_s: float) -> "Reference":
+    def constant(cls, values: dict, duration_s: float) -> Reference:
         """A set point held for ``duration_s``."""
         return cls(np.array([0.0, float(duration_s)]), {k: np.array([v, v], dtype=float) for k, v in values.items()})
 
@@ -298,8 +303,14 @@ class TrackingCost(HorizonCost):
     #: Default R of every input (per unit² of the input).
     DEFAULT_INPUT_WEIGHT = 1e-4
 
-    def __init__(self, reference: Reference, weights: dict | None = None, rate_weights: dict | None = None,
-                 limits: dict | None = None, slack_weight: float = 1e4):
+    def __init__(
+        self,
+        reference: Reference,
+        weights: dict | None = None,
+        rate_weights: dict | None = None,
+        limits: dict | None = None,
+        slack_weight: float = 1e4,
+    ):
         if not isinstance(reference, Reference):
             raise ParameterError(f"reference must be a Reference, got {type(reference).__name__}")
         self.reference = reference
@@ -312,16 +323,18 @@ class TrackingCost(HorizonCost):
 
     def _resolve(self, model, name: str) -> tuple[str, str]:
         """('state' | 'input', full name) of a state/input name or stem."""
-        exact = [(kind, name) for kind, lay in (("state", model.states), ("input", model.inputs))
-                 if name in lay.names]
-        hits = exact or [(kind, n) for kind, lay in (("state", model.states), ("input", model.inputs))
-                         for n in lay.matches(name)]
+        exact = [(kind, name) for kind, lay in (("state", model.states), ("input", model.inputs)) if name in lay.names]
+        hits = exact or [
+            (kind, n) for kind, lay in (("state", model.states), ("input", model.inputs)) for n in lay.matches(name)
+        ]
         if len(hits) == 1:
             return hits[0]
         if len(hits) > 1:
             raise ParameterError(f"{name!r} is ambiguous among {[n for _, n in hits]}; give the full name")
-        raise ParameterError(f"{name!r} is neither a state nor an input of {model.name} "
-                             f"(states: {', '.join(model.state_names)}; inputs: {', '.join(model.input_names)})")
+        raise ParameterError(
+            f"{name!r} is neither a state nor an input of {model.name} "
+            f"(states: {', '.join(model.state_names)}; inputs: {', '.join(model.input_names)})"
+        )
 
     def bind(self, model, settings) -> CostStructure:
         h = settings.horizon_steps
@@ -335,8 +348,10 @@ class TrackingCost(HorizonCost):
         self.referenced = tuple(model.state_names[i] for i in self._state_refs)
         self._input_refs = {model.inputs.index(full): col for (k, full), col in refs.items() if k == "input"}
         if not self._state_refs:
-            raise ParameterError(f"the reference names no state of {model.name}: columns "
-                                 f"{list(self.reference.values)}, states {list(model.state_names)}")
+            raise ParameterError(
+                f"the reference names no state of {model.name}: columns "
+                f"{list(self.reference.values)}, states {list(model.state_names)}"
+            )
         q, r = np.zeros(nx), np.full(nu, self.DEFAULT_INPUT_WEIGHT)
         for i in self._state_refs:
             q[i] = 1.0
@@ -366,11 +381,26 @@ class TrackingCost(HorizonCost):
         xs = model.scale_vector(model.state_names)
         us = model.scale_vector(model.input_names)
         return CostStructure(
-            state_weight=q, input_weight=r, rate_weight=rd, linear_mask=np.zeros((h, nx), dtype=bool),
-            soft_states=soft, soft_weight=np.full(len(soft), self.slack_weight), window_state=None,
-            window_weight=0.0, window_quad=0.0, hard_lower=hl, hard_upper=hu, input_lower=ul, input_upper=uh,
-            nlp_x_scale=xs, nlp_u_scale=us, qp_x_scale=xs, qp_u_scale=us, qp_x_offset=np.zeros(nx),
-            input_referenced=np.isin(np.arange(nu), list(self._input_refs)))
+            state_weight=q,
+            input_weight=r,
+            rate_weight=rd,
+            linear_mask=np.zeros((h, nx), dtype=bool),
+            soft_states=soft,
+            soft_weight=np.full(len(soft), self.slack_weight),
+            window_state=None,
+            window_weight=0.0,
+            window_quad=0.0,
+            hard_lower=hl,
+            hard_upper=hu,
+            input_lower=ul,
+            input_upper=uh,
+            nlp_x_scale=xs,
+            nlp_u_scale=us,
+            qp_x_scale=xs,
+            qp_u_scale=us,
+            qp_x_offset=np.zeros(nx),
+            input_referenced=np.isin(np.arange(nu), list(self._input_refs)),
+        )
 
     def initial_input(self) -> np.ndarray:
         lo, hi = self._u_lo, self._u_hi
@@ -389,6 +419,16 @@ class TrackingCost(HorizonCost):
         for j, col in self._input_refs.items():
             uref[:, j] = self.reference.at(col, t_s + self._dt * np.arange(h))
         u_guess = np.tile(np.clip(u_prev, self._u_lo, self._u_hi), (h, 1))
-        return StepData(ref, uref, np.asarray(u_prev, dtype=float), np.zeros((h, nx)),
-                        np.tile(self._soft_lo, (h, 1)), np.tile(self._soft_hi, (h, 1)), h,
-                        -np.inf, np.inf, guess, u_guess)
+        return StepData(
+            ref,
+            uref,
+            np.asarray(u_prev, dtype=float),
+            np.zeros((h, nx)),
+            np.tile(self._soft_lo, (h, 1)),
+            np.tile(self._soft_hi, (h, 1)),
+            h,
+            -np.inf,
+            np.inf,
+            guess,
+            u_guess,
+        )

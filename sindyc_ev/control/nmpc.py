@@ -47,24 +47,43 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.control.casadi_eval import BufferedCall, compiled_function, compiled_nlpsol
 from sindyc_ev.control.settings import NMPC_SOLVERS, MPCSettings
 from sindyc_ev.control.transcription import build_stage_transcription
+from sindyc_ev.errors import ControllerError
 
 if TYPE_CHECKING:
     from sindyc_ev.control.costs import CostStructure, HorizonCost
 
-__all__ = ["NMPC", "ipopt_options", "fatrop_options", "fatrop_status", "solver_status", "ACCEPTED",
-           "FATROP_ACCEPTED", "FATROP_FLAGS", "NONFINITE_STATUS"]
+__all__ = [
+    "NMPC",
+    "ipopt_options",
+    "fatrop_options",
+    "fatrop_status",
+    "solver_status",
+    "ACCEPTED",
+    "FATROP_ACCEPTED",
+    "FATROP_FLAGS",
+    "NONFINITE_STATUS",
+]
 
 #: IPOPT statuses accepted as a usable solution.
 ACCEPTED = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 #: FATROP's return flags (``IpSolverReturnFlag``, in the order of their integer codes).
-FATROP_FLAGS = ("Success", "MaxIterExceeded", "StopAtTinyStep", "StopAtAcceptablePoint", "LocalInfeasibility",
-                "FeasiblePointFound", "DivergingIterates", "ErrorInStepComputation", "InvalidOption",
-                "InternalError", "Unknown")
+FATROP_FLAGS = (
+    "Success",
+    "MaxIterExceeded",
+    "StopAtTinyStep",
+    "StopAtAcceptablePoint",
+    "LocalInfeasibility",
+    "FeasiblePointFound",
+    "DivergingIterates",
+    "ErrorInStepComputation",
+    "InvalidOption",
+    "InternalError",
+    "Unknown",
+)
 #: FATROP flags accepted as a usable solution (the counterparts of :data:`ACCEPTED`).
 FATROP_ACCEPTED = {"Success", "StopAtAcceptablePoint"}
 #: Status of a FATROP step not attempted: the NLP's derivatives are not finite at its first guess
@@ -74,14 +93,28 @@ NONFINITE_STATUS = "NonFiniteDerivatives"
 
 def ipopt_options(settings: MPCSettings, warm: bool) -> dict:
     """IPOPT options of the receding-horizon solves."""
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.max_iter": settings.max_iter, "ipopt.tol": settings.tol,
-            "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
-            "ipopt.linear_solver": "mumps", "ipopt.hessian_approximation": "exact"}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": settings.max_iter,
+        "ipopt.tol": settings.tol,
+        "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_iter": 5,
+        "ipopt.linear_solver": "mumps",
+        "ipopt.hessian_approximation": "exact",
+    }
     if warm:
-        opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
-                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-3,
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.warm_start_slack_bound_push": 1e-6,
+                "ipopt.mu_strategy": "adaptive",
+            }
+        )
     return opts
 
 
@@ -91,12 +124,24 @@ def fatrop_options(settings: MPCSettings, nlp, warm: bool) -> dict:
     ``"auto"`` detects the same ``N``, ``nx``, ``nu``, ``ng`` from the Jacobian's sparsity and the
     ``equality`` flags (tested); the manual structure skips that search and cannot be fooled.
     """
-    fat = {"print_level": 0, "max_iter": settings.max_iter, "tol": settings.tol,
-           "tol_acceptable": 1e-4, "acceptable_iter": 5}
+    fat = {
+        "print_level": 0,
+        "max_iter": settings.max_iter,
+        "tol": settings.tol,
+        "tol_acceptable": 1e-4,
+        "acceptable_iter": 5,
+    }
     if warm:
         fat.update({"mu_init": 1e-4, "bound_push": 1e-8, "bound_frac": 1e-8})
-    return {"print_time": False, "structure_detection": "manual", "N": len(nlp.nx) - 1,
-            "nx": list(nlp.nx), "nu": list(nlp.nu), "ng": list(nlp.ng), "fatrop": fat}
+    return {
+        "print_time": False,
+        "structure_detection": "manual",
+        "N": len(nlp.nx) - 1,
+        "nx": list(nlp.nx),
+        "nu": list(nlp.nu),
+        "ng": list(nlp.ng),
+        "fatrop": fat,
+    }
 
 
 def fatrop_status(stats: dict) -> str:
@@ -139,9 +184,11 @@ def check_stage_separable(objective: ca.SX, nlp) -> None:
     stage = _stage_of(nlp)
     bad = np.flatnonzero(stage[rows] != stage[cols])
     if bad.size:
-        raise ControllerError("the NMPC objective couples two stages (a cost term on variables of stages "
-                              f"{stage[rows[bad[0]]]} and {stage[cols[bad[0]]]}); FATROP needs a stage-wise "
-                              "separable cost: use solver='ipopt'")
+        raise ControllerError(
+            "the NMPC objective couples two stages (a cost term on variables of stages "
+            f"{stage[rows[bad[0]]]} and {stage[cols[bad[0]]]}); FATROP needs a stage-wise "
+            "separable cost: use solver='ipopt'"
+        )
 
 
 class NMPC(Controller):
@@ -198,8 +245,11 @@ class NMPC(Controller):
         """``setting`` (``settings.solver``), ``nlp_solver`` (:attr:`nlp_solver`, the solver of every
         step), ``ipopt_fallback_steps`` (``auto``: the steps FATROP failed and IPOPT solved again, since
         :meth:`setup`) and, where ``auto`` chose IPOPT for every step, ``auto_reason``."""
-        out = {"setting": self.settings.solver, "nlp_solver": self.nlp_solver,
-               "ipopt_fallback_steps": int(self.ipopt_fallback_steps)}
+        out = {
+            "setting": self.settings.solver,
+            "nlp_solver": self.nlp_solver,
+            "ipopt_fallback_steps": int(self.ipopt_fallback_steps),
+        }
         if self.auto_reason:
             out["auto_reason"] = str(self.auto_reason)
         return out
@@ -233,9 +283,16 @@ class NMPC(Controller):
         self._ir = np.flatnonzero(cs.input_weight > 0)
         self._ird = np.flatnonzero(cs.rate_weight > 0)
         self._lin_idx = np.argwhere(cs.linear_mask)  # rows (stage-1, state)
-        tr = build_stage_transcription(self.model, h, s.dt_s, scheme=self.scheme, x_scale=cs.nlp_x_scale,
-                                       u_scale=cs.nlp_u_scale, memory_inputs=tuple(self._ird),
-                                       lift=primary == "fatrop")
+        tr = build_stage_transcription(
+            self.model,
+            h,
+            s.dt_s,
+            scheme=self.scheme,
+            x_scale=cs.nlp_x_scale,
+            u_scale=cs.nlp_u_scale,
+            memory_inputs=tuple(self._ird),
+            lift=primary == "fatrop",
+        )
         self.tr = tr
         ns, has_w = cs.n_soft, cs.window_state is not None
         # the distance window: FATROP gets rows and a slack at every stage, bounded only at the
@@ -245,8 +302,10 @@ class NMPC(Controller):
         self._onehot_window = has_w and primary == "ipopt"
         p_win = ca.SX.sym("window_stage", h if self._onehot_window else 0)
         sig_s = [ca.SX.sym(f"sigma_{k}", ns) for k in range(h + 1)]
-        sig_w = [ca.SX.sym(f"sigma_w_{k}", 1 if has_w and k >= 1 and (primary == "fatrop" or k == h) else 0)
-                 for k in range(h + 1)]
+        sig_w = [
+            ca.SX.sym(f"sigma_w_{k}", 1 if has_w and k >= 1 and (primary == "fatrop" or k == h) else 0)
+            for k in range(h + 1)
+        ]
         extra_vars, extra_rows = [ca.SX(0, 1)], [ca.SX(0, 1)]
         for k in range(1, h + 1):
             # soft limits x + σ ≥ lower, x − σ ≤ upper: one slack for both sides (lower ≤ upper, so
@@ -256,8 +315,11 @@ class NMPC(Controller):
             soft = ca.vertcat(*[xk[int(i)] for i in cs.soft_states]) if ns else ca.SX(0, 1)
             rows = [soft + sig_s[k], soft - sig_s[k]]
             if sig_w[k].shape[0] and cs.window_state is not None:  # a window slack: has_w
-                xw = (ca.dot(p_win, tr.states[int(cs.window_state), 1:].T) if self._onehot_window
-                      else xk[int(cs.window_state)])
+                xw = (
+                    ca.dot(p_win, tr.states[int(cs.window_state), 1:].T)
+                    if self._onehot_window
+                    else xk[int(cs.window_state)]
+                )
                 rows += [xw + sig_w[k], xw - sig_w[k]]
             extra_vars.append(ca.vertcat(sig_s[k], sig_w[k]))
             extra_rows.append(ca.vertcat(*rows))
@@ -278,8 +340,11 @@ class NMPC(Controller):
                 self.solver = ca.nlpsol("nmpc", "ipopt", problem, ipopt_options(s, warm=True))
                 self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
             if s.jit:  # the same solvers on the NLP's functions compiled (cached on disk by their code)
-                warm_opts, cold_opts = ((fatrop_options(s, nlp, warm=w) for w in (True, False)) if primary == "fatrop"
-                                        else (ipopt_options(s, warm=w) for w in (True, False)))
+                warm_opts, cold_opts = (
+                    (fatrop_options(s, nlp, warm=w) for w in (True, False))
+                    if primary == "fatrop"
+                    else (ipopt_options(s, warm=w) for w in (True, False))
+                )
                 self.solver = compiled_nlpsol("nmpc", primary, self.solver, warm_opts)
                 self.solver_cold = compiled_nlpsol("nmpc_cold", primary, self.solver_cold, cold_opts)
         except RuntimeError as exc:  # e.g. a structure FATROP cannot take
@@ -287,8 +352,11 @@ class NMPC(Controller):
         self._derivatives = None
         if primary == "fatrop":  # checked at every first guess (IPOPT stops on a NaN by itself)
             w = problem["x"]
-            self._derivatives = ca.Function("nmpc_derivatives", [w, p], [
-                ca.gradient(obj, w), ca.jacobian(nlp.g, w), ca.hessian(obj + ca.sum1(nlp.g), w)[0]])
+            self._derivatives = ca.Function(
+                "nmpc_derivatives",
+                [w, p],
+                [ca.gradient(obj, w), ca.jacobian(nlp.g, w), ca.hessian(obj + ca.sum1(nlp.g), w)[0]],
+            )
             if s.jit:
                 self._derivatives = compiled_function(self._derivatives)
         self._allocate(nlp)
@@ -315,9 +383,9 @@ class NMPC(Controller):
         p_lin = ca.SX.sym("lin", len(lin_idx))
         obj = ca.SX(0.0)
         for n, i in enumerate(iq):
-            obj += cs.state_weight[i] * ca.sumsqr(x_k[int(i), :].T - p_r[n * h:(n + 1) * h])
+            obj += cs.state_weight[i] * ca.sumsqr(x_k[int(i), :].T - p_r[n * h : (n + 1) * h])
         for n, j in enumerate(ir):
-            obj += cs.input_weight[j] * ca.sumsqr(u_k[int(j), :].T - p_ur[n * h:(n + 1) * h])
+            obj += cs.input_weight[j] * ca.sumsqr(u_k[int(j), :].T - p_ur[n * h : (n + 1) * h])
         for n, j in enumerate(ird):  # u_k − u_{k−1} with m_0 = the previous input, m_k = u_{k−1}
             obj += cs.rate_weight[j] * ca.sumsqr(u_k[int(j), :] - tr.memory[n, :h])
         for n, (k, i) in enumerate(lin_idx):
@@ -338,7 +406,7 @@ class NMPC(Controller):
         self._iu, self._ixi = nlp.iu, nlp.ixi
         self._isl = np.array([e[:ns] for e in ex]).reshape(len(ex), ns)
         self._g_lo = np.array([r[:ns] for r in rows]).reshape(len(rows), ns)
-        self._g_hi = np.array([r[ns:2 * ns] for r in rows]).reshape(len(rows), ns)
+        self._g_hi = np.array([r[ns : 2 * ns] for r in rows]).reshape(len(rows), ns)
         # window slack and rows per stage (FATROP), or at the last stage only (IPOPT, one-hot)
         with_w = [k for k, e in enumerate(ex) if e.size > ns] if has_w else []
         self._iwin = np.array([ex[k][ns] for k in with_w], dtype=int)
@@ -346,8 +414,7 @@ class NMPC(Controller):
         self._g_whi = np.array([rows[k][2 * ns + 1] for k in with_w], dtype=int) if has_w else None
         # the shift of the warm start: stage k takes stage k+1's values, the last stage keeps its own;
         # slacks move with their stage, the last one starts at 0
-        stage_blocks = [(self._ix, True), (self._imem, True), (self._iu, True), (self._ixi, True),
-                        (self._isl, False)]
+        stage_blocks = [(self._ix, True), (self._imem, True), (self._iu, True), (self._ixi, True), (self._isl, False)]
         dst, src = [], []
         for idx, keep_last in stage_blocks:
             if idx.size == 0:
@@ -379,15 +446,21 @@ class NMPC(Controller):
         n_lin, n_win = len(self._lin_idx), h if self._onehot_window else 0
         self._p = np.zeros(n_r + n_ur + n_lin + n_win)
         self._p_r = self._p[:n_r].reshape(len(self._iq), h)  # views: written in place
-        self._p_ur = self._p[n_r:n_r + n_ur].reshape(len(self._ir), h)
-        self._p_lin = self._p[n_r + n_ur:n_r + n_ur + n_lin]
-        self._p_win = self._p[n_r + n_ur + n_lin:]
+        self._p_ur = self._p[n_r : n_r + n_ur].reshape(len(self._ir), h)
+        self._p_lin = self._p[n_r + n_ur : n_r + n_ur + n_lin]
+        self._p_win = self._p[n_r + n_ur + n_lin :]
         self._w0 = np.zeros(n_w)
         self._w_prev = np.zeros(n_w)
         self._has_prev = False
         self._lam_x = self._lam_g = None
-        self._args = {"x0": self._w0, "p": self._p, "lbx": self._lbw, "ubx": self._ubw,
-                      "lbg": self._lbg, "ubg": self._ubg}
+        self._args = {
+            "x0": self._w0,
+            "p": self._p,
+            "lbx": self._lbw,
+            "ubx": self._ubw,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
         self._mem_u_scale = tr.u_scale[self._ird]
 
     # -- step -----------------------------------------------------------------------------------
@@ -469,8 +542,9 @@ class NMPC(Controller):
         """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
         (the same lifted NLP; IPOPT built on the first such step): (solution, stats, wall time)."""
         if self._ipopt_fallback is None:
-            self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem,
-                                             ipopt_options(self.settings, warm=False))
+            self._ipopt_fallback = ca.nlpsol(
+                "nmpc_ipopt", "ipopt", self._problem, ipopt_options(self.settings, warm=False)
+            )
         t0 = time.perf_counter()
         sol = self._ipopt_fallback(**self._args)
         return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
@@ -535,10 +609,15 @@ class NMPC(Controller):
         u = np.clip(inputs[0], cs.input_lower, cs.input_upper)
         names = self.model.state_names
         sl = w[self._isl]  # (h, ns)
-        info = {"objective": float(sol["f"]), "warm": warm, "solver": solver, "cold_retry": retried,
-                "solver_time_s": t_call,
-                "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
-                "window_slack": self._window_slack(w, data)}
+        info = {
+            "objective": float(sol["f"]),
+            "warm": warm,
+            "solver": solver,
+            "cold_retry": retried,
+            "solver_time_s": t_call,
+            "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
+            "window_slack": self._window_slack(w, data),
+        }
         if failed_status is not None:  # "auto": FATROP's status on the step IPOPT solved
             info["fatrop_status"] = failed_status
         rec = StepRecord(t_s, success, status, iterations, time.perf_counter() - t0, states, inputs, info=info)

@@ -64,7 +64,7 @@ def steady_target(model, fixed: dict, u_guess, x_guess, *, iterations: int = 30,
         jac[:nx, :nx] = a * xs_scale[None, :] / xs_scale[:, None]
         jac[:nx, nx:] = b * us_scale[None, :] / xs_scale[:, None]
         jac[nx + np.arange(idx.size), idx] = 1.0
-        jac[nx + idx.size:, nx:] = reg * np.eye(nu)
+        jac[nx + idx.size :, nx:] = reg * np.eye(nu)
         step = np.linalg.lstsq(jac, -res, rcond=None)[0]
         if not np.all(np.isfinite(step)):
             return None
@@ -179,8 +179,12 @@ class OffsetFreeController:
         self.inner = controller
         if not controller._is_setup:
             controller.setup()
-        self.name, self.model, self.cost, self.settings = (controller.name, controller.model, controller.cost,
-                                                           controller.settings)
+        self.name, self.model, self.cost, self.settings = (
+            controller.name,
+            controller.model,
+            controller.cost,
+            controller.settings,
+        )
         self._lo, self._hi = controller.model.bounds_arrays("input")
 
     def set_disturbance(self, disturbance: dict) -> None:

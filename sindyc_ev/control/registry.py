@@ -46,6 +46,7 @@ def _imported(module: str, cls: str):
         import importlib
 
         return getattr(importlib.import_module(f"{__package__}.{module}"), cls)(model, cost, settings)
+
     factory.__qualname__ = factory.__name__ = cls
     factory.__doc__ = f"``{__package__}.{module}.{cls}(model, cost, settings)``."
     return factory
@@ -53,21 +54,52 @@ def _imported(module: str, cls: str):
 
 #: ``factory(model, cost, settings=None) -> Controller``.
 CONTROLLERS = Registry("controller")
-CONTROLLERS.add("nmpc", _imported("nmpc", "NMPC"),
-                description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the "
-                            "steps it fails (--solver)",
-                prediction="true", linear_model=False, robust=False, solver="IPOPT/FATROP")
-CONTROLLERS.add("qp", _imported("qp.cvxpy_backend", "QPMPC"),
-                description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
-                prediction="linear", linear_model=True, robust=False, solver="CVXPY/OSQP")
-CONTROLLERS.add("qp-osqp", _imported("qp.osqp_backend", "OSQPMPC"), description="the same QP given to OSQP directly",
-                prediction="linear", linear_model=True, robust=False, solver="OSQP")
-CONTROLLERS.add("qp-daqp", _imported("qp.daqp_backend", "DAQPMPC"),
-                description="the same QP condensed onto the inputs, DAQP (dual active set)",
-                prediction="linear", linear_model=True, robust=False, solver="DAQP")
-CONTROLLERS.add("ltv", _imported("qp.ltv", "LTVMPC"),
-                description="LTV-QP, real-time iteration on a nonlinear model, OSQP or DAQP (--qp-solver)",
-                prediction="nonlinear", linear_model=False, robust=False, solver="OSQP|DAQP")
+CONTROLLERS.add(
+    "nmpc",
+    _imported("nmpc", "NMPC"),
+    description="NMPC on the stage-wise implicit-midpoint transcription, FATROP with IPOPT on the "
+    "steps it fails (--solver)",
+    prediction="true",
+    linear_model=False,
+    robust=False,
+    solver="IPOPT/FATROP",
+)
+CONTROLLERS.add(
+    "qp",
+    _imported("qp.cvxpy_backend", "QPMPC"),
+    description="QP-MPC on an LTI model, CVXPY (DPP) with OSQP",
+    prediction="linear",
+    linear_model=True,
+    robust=False,
+    solver="CVXPY/OSQP",
+)
+CONTROLLERS.add(
+    "qp-osqp",
+    _imported("qp.osqp_backend", "OSQPMPC"),
+    description="the same QP given to OSQP directly",
+    prediction="linear",
+    linear_model=True,
+    robust=False,
+    solver="OSQP",
+)
+CONTROLLERS.add(
+    "qp-daqp",
+    _imported("qp.daqp_backend", "DAQPMPC"),
+    description="the same QP condensed onto the inputs, DAQP (dual active set)",
+    prediction="linear",
+    linear_model=True,
+    robust=False,
+    solver="DAQP",
+)
+CONTROLLERS.add(
+    "ltv",
+    _imported("qp.ltv", "LTVMPC"),
+    description="LTV-QP, real-time iteration on a nonlinear model, OSQP or DAQP (--qp-solver)",
+    prediction="nonlinear",
+    linear_model=False,
+    robust=False,
+    solver="OSQP|DAQP",
+)
 
 
 def prediction_library(name: str, system) -> str:
@@ -85,9 +117,11 @@ def make_controller(name: str, model, cost, settings=None):
     constructors; call ``setup()`` on it."""
     entry = CONTROLLERS.get(name)
     if entry.linear_model and not getattr(model, "is_linear", False):
-        raise ControllerError(f"controller {name!r} needs a linear prediction model; got the nonlinear "
-                              f"{getattr(model, 'name', type(model).__name__)!r} model "
-                              "(use --prediction linear, or the ltv controller)")
+        raise ControllerError(
+            f"controller {name!r} needs a linear prediction model; got the nonlinear "
+            f"{getattr(model, 'name', type(model).__name__)!r} model "
+            "(use --prediction linear, or the ltv controller)"
+        )
     if entry.factory is None:  # Registry.add allows entries without one; every controller has one
         raise ControllerError(f"controller {name!r} has no factory")
     return entry.factory(model, cost, settings)
@@ -99,8 +133,10 @@ def controller_names(spec) -> list[str]:
 
     names = [c.strip() for c in (spec.split(",") if isinstance(spec, str) else spec) if c.strip()]
     if not names:
-        raise UsageError(f"--controllers names no controller (got {spec!r}); give a comma-separated list of "
-                         f"{', '.join(CONTROLLERS.names())}")
+        raise UsageError(
+            f"--controllers names no controller (got {spec!r}); give a comma-separated list of "
+            f"{', '.join(CONTROLLERS.names())}"
+        )
     unknown = [n for n in names if n not in CONTROLLERS]
     if unknown:
         raise UsageError(f"unknown controller(s) {unknown}; choose from {', '.join(CONTROLLERS.names())}")

@@ -79,8 +79,7 @@ class MPCSettings:
             raise ParameterError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         if self.solver not in NMPC_SOLVERS:
             raise ParameterError(f"solver must be one of {', '.join(NMPC_SOLVERS)}, got {self.solver!r}")
-        if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) \
-                or self.horizon_steps < 2:
+        if isinstance(self.horizon_steps, bool) or not isinstance(self.horizon_steps, int) or self.horizon_steps < 2:
             raise ParameterError(f"horizon_steps must be an integer >= 2, got {self.horizon_steps!r}")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ParameterError(f"max_iter must be a positive integer, got {self.max_iter!r}")

@@ -60,13 +60,21 @@ from sindyc_ev.simulation import casadi_rk4_step
 
 SCHEMES = ("midpoint", "trapezoidal", "rk4", "euler")
 
-__all__ = ["SCHEMES", "IMPLICIT_SCHEMES", "Transcription", "build_transcription", "defect_function",
-           "discrete_defect_function", "StageTranscription", "StageNLP", "build_stage_transcription",
-           "step_function"]
+__all__ = [
+    "SCHEMES",
+    "IMPLICIT_SCHEMES",
+    "Transcription",
+    "build_transcription",
+    "defect_function",
+    "discrete_defect_function",
+    "StageTranscription",
+    "StageNLP",
+    "build_stage_transcription",
+    "step_function",
+]
 
 
-def defect_function(f: ca.Function, dt_s: float, scheme: str = "midpoint",
-                    rk4_substeps: int = 5) -> ca.Function:
+def defect_function(f: ca.Function, dt_s: float, scheme: str = "midpoint", rk4_substeps: int = 5) -> ca.Function:
     """Per-interval defect ``d(x_k, x_next, u) -> defect`` (physical units) of ``xdot = f(x, u)``.
 
     Parameters
@@ -172,7 +180,7 @@ class Transcription:
         n, nx, nu = self.n_intervals, self.n_states, self.n_inputs
         w = np.asarray(w, dtype=float).ravel()
         body = w[: n * (nx + nu)].reshape(n, nx + nu)
-        states = np.vstack([body[:, :nx], w[n * (nx + nu):][None, :]]) * self.x_scale
+        states = np.vstack([body[:, :nx], w[n * (nx + nu) :][None, :]]) * self.x_scale
         inputs = body[:, nx:] * self.u_scale
         return states, inputs
 
@@ -190,9 +198,17 @@ class Transcription:
         return d * self.x_scale
 
 
-def build_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "midpoint",
-                        rk4_substeps: int = 5, scale_variables: bool = True, x_scale=None,
-                        u_scale=None) -> Transcription:
+def build_transcription(
+    model,
+    n_intervals: int,
+    dt_s: float,
+    *,
+    scheme: str = "midpoint",
+    rk4_substeps: int = 5,
+    scale_variables: bool = True,
+    x_scale=None,
+    u_scale=None,
+) -> Transcription:
     """Build the symbolic transcription of ``model`` over ``n_intervals`` intervals of ``dt_s``.
 
     Parameters
@@ -222,10 +238,16 @@ def build_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "
     n = int(n_intervals)
     nx, nu = len(state_names), len(input_names)
     if scale_variables:
-        x_scale = (np.asarray(x_scale, dtype=float) if x_scale is not None
-                   else np.array([getattr(model, "scales", {}).get(n_, 1.0) for n_ in state_names]))
-        u_scale = (np.asarray(u_scale, dtype=float) if u_scale is not None
-                   else np.array([getattr(model, "scales", {}).get(n_, 1.0) for n_ in input_names]))
+        x_scale = (
+            np.asarray(x_scale, dtype=float)
+            if x_scale is not None
+            else np.array([getattr(model, "scales", {}).get(n_, 1.0) for n_ in state_names])
+        )
+        u_scale = (
+            np.asarray(u_scale, dtype=float)
+            if u_scale is not None
+            else np.array([getattr(model, "scales", {}).get(n_, 1.0) for n_ in input_names])
+        )
     else:
         x_scale, u_scale = np.ones(nx), np.ones(nu)
 
@@ -244,9 +266,19 @@ def build_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "
     dmat = d.map(n)(states[:, :-1], states[:, 1:], inputs)  # (nx, n), physical
     defects = ca.vec(ca.diag(ca.DM(1.0 / x_scale)) @ dmat)
     return Transcription(
-        n_intervals=n, dt_s=float(dt_s), scheme=scheme, state_names=state_names,
-        input_names=input_names, w=w, states=states, inputs=inputs, defects=defects,
-        x_scale=x_scale, u_scale=u_scale, defect_fn=ca.Function("defects", [w], [defects]))
+        n_intervals=n,
+        dt_s=float(dt_s),
+        scheme=scheme,
+        state_names=state_names,
+        input_names=input_names,
+        w=w,
+        states=states,
+        inputs=inputs,
+        defects=defects,
+        x_scale=x_scale,
+        u_scale=u_scale,
+        defect_fn=ca.Function("defects", [w], [defects]),
+    )
 
 
 def discrete_defect_function(model, dt_s: float) -> ca.Function:
@@ -434,14 +466,33 @@ class StageTranscription:
             nxs.append(int(xk.shape[0]))
             nus.append(int(nu_k))
             ngs.append(int(ng_k))
-        return StageNLP(w=ca.vertcat(*w_parts), g=ca.vertcat(*g_parts), equality=equality,
-                        ix=np.array(ix), iu=np.array(iu).reshape(n, -1), ixi=np.array(ixi).reshape(n, -1),
-                        iextra=iextra, grows=grows, nx=nxs, nu=nus, ng=ngs)
+        return StageNLP(
+            w=ca.vertcat(*w_parts),
+            g=ca.vertcat(*g_parts),
+            equality=equality,
+            ix=np.array(ix),
+            iu=np.array(iu).reshape(n, -1),
+            ixi=np.array(ixi).reshape(n, -1),
+            iextra=iextra,
+            grows=grows,
+            nx=nxs,
+            nu=nus,
+            ng=ngs,
+        )
 
 
-def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: str = "midpoint",
-                              rk4_substeps: int = 5, x_scale=None, u_scale=None,
-                              memory_inputs: tuple = (), lift: bool = True) -> StageTranscription:
+def build_stage_transcription(
+    model,
+    n_intervals: int,
+    dt_s: float,
+    *,
+    scheme: str = "midpoint",
+    rk4_substeps: int = 5,
+    x_scale=None,
+    u_scale=None,
+    memory_inputs: tuple = (),
+    lift: bool = True,
+) -> StageTranscription:
     """The stage-wise transcription of ``model`` (see :class:`StageTranscription`).
 
     Parameters are those of :func:`build_transcription` (variables always scaled, by the model's
@@ -465,8 +516,12 @@ def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: s
         raise UsageError(f"dt_s must be > 0, got {dt_s!r}")
     n, nx, nu = int(n_intervals), len(state_names), len(input_names)
     scales = getattr(model, "scales", {})
-    xs = np.asarray(x_scale, dtype=float) if x_scale is not None else np.array([scales.get(s, 1.0) for s in state_names])
-    us = np.asarray(u_scale, dtype=float) if u_scale is not None else np.array([scales.get(s, 1.0) for s in input_names])
+    xs = (
+        np.asarray(x_scale, dtype=float) if x_scale is not None else np.array([scales.get(s, 1.0) for s in state_names])
+    )
+    us = (
+        np.asarray(u_scale, dtype=float) if u_scale is not None else np.array([scales.get(s, 1.0) for s in input_names])
+    )
     mem = tuple(int(j) for j in memory_inputs)
     discrete = getattr(model, "kind", "continuous") == "discrete"
     if discrete:
@@ -502,6 +557,21 @@ def build_stage_transcription(model, n_intervals: int, dt_s: float, *, scheme: s
     inputs = ca.horzcat(*u) * ca.repmat(du, 1, n)
     memory = ca.horzcat(*m) * ca.repmat(mem_scale, 1, n + 1) if mem else ca.SX(0, n + 1)
     return StageTranscription(
-        n_intervals=n, dt_s=float(dt_s), scheme=scheme, state_names=state_names, input_names=input_names,
-        memory_inputs=mem, x=x, u=u, xi=xi, m=m, states=states, inputs=inputs, memory=memory,
-        x_scale=xs, u_scale=us, _gap=gap, _defect=defect)
+        n_intervals=n,
+        dt_s=float(dt_s),
+        scheme=scheme,
+        state_names=state_names,
+        input_names=input_names,
+        memory_inputs=mem,
+        x=x,
+        u=u,
+        xi=xi,
+        m=m,
+        states=states,
+        inputs=inputs,
+        memory=memory,
+        x_scale=xs,
+        u_scale=us,
+        _gap=gap,
+        _defect=defect,
+    )

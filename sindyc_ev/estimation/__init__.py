@@ -21,18 +21,18 @@ Examples
 
 from sindyc_ev.estimation.base import Estimator, EstimatorSettings
 from sindyc_ev.estimation.model import (
-           DISTURBANCE_MODELS,
-           EstimationModel,
-           resolve_measured,
+    DISTURBANCE_MODELS,
+    EstimationModel,
+    resolve_measured,
 )
 from sindyc_ev.estimation.registry import ESTIMATORS, make_estimator
 
 __all__ = [
-           "DISTURBANCE_MODELS",
-           "ESTIMATORS",
-           "EstimationModel",
-           "Estimator",
-           "EstimatorSettings",
-           "make_estimator",
-           "resolve_measured",
+    "DISTURBANCE_MODELS",
+    "ESTIMATORS",
+    "EstimationModel",
+    "Estimator",
+    "EstimatorSettings",
+    "make_estimator",
+    "resolve_measured",
 ]

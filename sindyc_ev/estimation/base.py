@@ -86,8 +86,9 @@ class EstimatorSettings:
         object.__setattr__(self, "meas_std", _check_std(self.meas_std, "meas_std"))
         object.__setattr__(self, "process_std", _check_std(self.process_std, "process_std"))
         if self.disturbance not in DISTURBANCE_MODELS:
-            raise ParameterError(f"disturbance must be one of {', '.join(DISTURBANCE_MODELS)}, "
-                                 f"got {self.disturbance!r}")
+            raise ParameterError(
+                f"disturbance must be one of {', '.join(DISTURBANCE_MODELS)}, got {self.disturbance!r}"
+            )
         for name in ("dt_s", "disturbance_std", "input_disturbance_rel_std", "initial_rel_std", "default_rel_std"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
@@ -143,20 +144,23 @@ class Estimator(ABC):
                 raise UsageError(f"meas_std names {name!r}, not a measured signal ({', '.join(em.measured)})")
             r[em.measured.index(name)] = std
         if np.any(r <= 0):
-            raise UsageError("every measured signal needs a noise σ > 0 for the estimator "
-                             f"(meas_std of {[n for n, s in zip(em.measured, r) if s <= 0]} is 0)")
+            raise UsageError(
+                "every measured signal needs a noise σ > 0 for the estimator "
+                f"(meas_std of {[n for n, s in zip(em.measured, r) if s <= 0]} is 0)"
+            )
         if em.disturbance == "output":
             q_d = settings.disturbance_std * r
         else:
-            q_d = settings.input_disturbance_rel_std * z_scale[em.n_x:]
-        q = np.concatenate([settings.default_rel_std * z_scale[:em.n_x], q_d])
+            q_d = settings.input_disturbance_rel_std * z_scale[em.n_x :]
+        q = np.concatenate([settings.default_rel_std * z_scale[: em.n_x], q_d])
         for name, std in settings.process_std.items():
             if name not in em.names:
-                raise UsageError(f"process_std names {name!r}, not a state or disturbance of the estimator "
-                                 f"({', '.join(em.names)})")
+                raise UsageError(
+                    f"process_std names {name!r}, not a state or disturbance of the estimator ({', '.join(em.names)})"
+                )
             q[em.names.index(name)] = std
         self.Q = np.diag(np.maximum(q, 1e-12) ** 2)
-        self.R = np.diag(r ** 2)
+        self.R = np.diag(r**2)
         self._is_reset = False
         self.failed_updates = 0
 
@@ -167,7 +171,7 @@ class Estimator(ABC):
         em = self.emodel
         x0 = np.asarray(x0, dtype=float).ravel()
         if x0.shape != (em.n_x,) or not np.all(np.isfinite(x0)):
-            raise UsageError(f"x0 must be {em.n_x} finite values {em.names[:em.n_x]}, got {x0}")
+            raise UsageError(f"x0 must be {em.n_x} finite values {em.names[: em.n_x]}, got {x0}")
         d0 = np.zeros(em.n_d) if d0 is None else np.asarray(d0, dtype=float).ravel()
         self.z = np.concatenate([x0, d0])
         if P0 is None:
@@ -207,14 +211,14 @@ class Estimator(ABC):
     @property
     def x_hat(self) -> np.ndarray:
         """The estimate of the model's states (a copy)."""
-        return self.z[:self.emodel.n_x].copy()
+        return self.z[: self.emodel.n_x].copy()
 
     @property
     def state_estimate(self) -> np.ndarray:
         """The estimate of the plant's states: :attr:`x_hat`, plus the output disturbance of each
         measured state (the model state is the plant's minus that offset)."""
         em = self.emodel
-        x = self.z[:em.n_x].copy()
+        x = self.z[: em.n_x].copy()
         if em.disturbance == "output":
             for j, name in enumerate(em.measured):
                 if name in self.model.state_names:
@@ -224,16 +228,14 @@ class Estimator(ABC):
     @property
     def disturbance(self) -> np.ndarray:
         """The estimate of the disturbances (empty without a disturbance model)."""
-        return self.z[self.emodel.n_x:].copy()
+        return self.z[self.emodel.n_x :].copy()
 
     def _check_ready(self) -> None:
         if not self._is_reset:
             raise UsageError(f"{type(self).__name__}: call reset(x0) before update() or predict()")
 
     @abstractmethod
-    def _update(self, y: np.ndarray, u: np.ndarray) -> None:
-        ...
+    def _update(self, y: np.ndarray, u: np.ndarray) -> None: ...
 
     @abstractmethod
-    def _predict(self, u: np.ndarray) -> None:
-        ...
+    def _predict(self, u: np.ndarray) -> None: ...

@@ -86,8 +86,13 @@ class MHE(Estimator):
                 J += ca.sumsqr(qi @ (X[:, i + 1] - f(X[:, i], UA[:, i])))
         p = ca.vertcat(prior, ca.vec(prior_l), ca.vec(Y), ca.vec(UM), ca.vec(UA), W)
         nlp = {"x": ca.vec(Xs), "f": J, "p": p}
-        opts: dict = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": self.settings.max_iter, "ipopt.tol": 1e-8}
+        opts: dict = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": self.settings.max_iter,
+            "ipopt.tol": 1e-8,
+        }
         solver = ca.nlpsol(f"mhe_{length}", "ipopt", nlp, opts)
         self._solvers[length] = solver
         return solver
@@ -116,10 +121,11 @@ class MHE(Estimator):
         prior_l = np.linalg.cholesky(np.linalg.inv(0.5 * (P0 + P0.T))).T
         ys = np.column_stack([np.zeros(em.n_y) if v is None else v for v in self._y])
         um = np.column_stack(list(self._um))
-        ua = np.column_stack(list(self._ua)[-(length - 1):]) if length > 1 else np.zeros((self._n_u, 1))
+        ua = np.column_stack(list(self._ua)[-(length - 1) :]) if length > 1 else np.zeros((self._n_u, 1))
         w = np.array([0.0 if v is None else 1.0 for v in self._y])
-        p = np.concatenate([z0, prior_l.ravel(order="F"), ys.ravel(order="F"), um.ravel(order="F"),
-                            ua.ravel(order="F"), w])
+        p = np.concatenate(
+            [z0, prior_l.ravel(order="F"), ys.ravel(order="F"), um.ravel(order="F"), ua.ravel(order="F"), w]
+        )
         guess = self._guess_for(length, z0)
         lo = np.tile(em.lower / self._scale, length)
         hi = np.tile(em.upper / self._scale, length)

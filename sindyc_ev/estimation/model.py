@@ -51,9 +51,11 @@ def resolve_measured(system, names) -> tuple[str, ...]:
             continue
         hits = system.states.matches(n)
         if len(hits) != 1:
-            raise UsageError(f"measured signal {n!r} is neither a declared output nor a state of {system.name} "
-                             f"(states: {', '.join(system.state_names)}; outputs: "
-                             f"{', '.join(getattr(outputs, 'names', ())) or 'none'})")
+            raise UsageError(
+                f"measured signal {n!r} is neither a declared output nor a state of {system.name} "
+                f"(states: {', '.join(system.state_names)}; outputs: "
+                f"{', '.join(getattr(outputs, 'names', ())) or 'none'})"
+            )
         out.append(hits[0])
     if len(set(out)) != len(out):
         raise UsageError(f"measured signals repeated: {out}")
@@ -151,8 +153,12 @@ class EstimationModel:
     def linearize(self, z, u) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(dF/dz, F(z, u), dh/dz, h(z, u))`` at ``(z, u)`` by CasADi AD."""
         a, zn, c, y = self.functions[2](z, u)
-        return (np.array(a, dtype=float), np.asarray(zn, dtype=float).ravel(), np.array(c, dtype=float),
-                np.asarray(y, dtype=float).ravel())
+        return (
+            np.array(a, dtype=float),
+            np.asarray(zn, dtype=float).ravel(),
+            np.array(c, dtype=float),
+            np.asarray(y, dtype=float).ravel(),
+        )
 
     def clip(self, z) -> np.ndarray:
         """``z`` onto :attr:`lower`, :attr:`upper`."""

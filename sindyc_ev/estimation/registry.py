@@ -24,17 +24,22 @@ def _imported(module: str, cls: str):
         import importlib
 
         return getattr(importlib.import_module(f"sindyc_ev.estimation.{module}"), cls)(model, measured, settings)
+
     factory.__qualname__ = factory.__name__ = cls
     factory.__doc__ = f"``sindyc_ev.estimation.{module}.{cls}(model, measured, settings)``."
     return factory
 
 
 ESTIMATORS = Registry("estimator")
-ESTIMATORS.add("ekf", _imported("ekf", "EKF"),
-               description="extended Kalman filter, CasADi Jacobians of the model's step")
+ESTIMATORS.add(
+    "ekf", _imported("ekf", "EKF"), description="extended Kalman filter, CasADi Jacobians of the model's step"
+)
 ESTIMATORS.add("ukf", _imported("ukf", "UKF"), description="unscented Kalman filter (scaled sigma points)")
-ESTIMATORS.add("mhe", _imported("mhe", "MHE"),
-               description="moving-horizon estimation with an arrival cost and bounds, CasADi + IPOPT")
+ESTIMATORS.add(
+    "mhe",
+    _imported("mhe", "MHE"),
+    description="moving-horizon estimation with an arrival cost and bounds, CasADi + IPOPT",
+)
 
 
 def make_estimator(name: str, model, measured, settings=None):

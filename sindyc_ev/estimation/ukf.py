@@ -19,11 +19,11 @@ __all__ = ["UKF", "unscented_weights"]
 
 def unscented_weights(n: int, alpha: float, beta: float, kappa: float):
     """``(λ, mean weights, covariance weights)`` of the scaled unscented transform in ``n`` dimensions."""
-    lam = alpha ** 2 * (n + kappa) - n
+    lam = alpha**2 * (n + kappa) - n
     wm = np.full(2 * n + 1, 0.5 / (n + lam))
     wc = wm.copy()
     wm[0] = lam / (n + lam)
-    wc[0] = wm[0] + 1.0 - alpha ** 2 + beta
+    wc[0] = wm[0] + 1.0 - alpha**2 + beta
     return lam, wm, wc
 
 
@@ -44,8 +44,7 @@ class UKF(Estimator):
 
     name = "ukf"
 
-    def __init__(self, model, measured, settings=None, *, alpha: float = 1.0, beta: float = 2.0,
-                 kappa: float = 0.0):
+    def __init__(self, model, measured, settings=None, *, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0):
         super().__init__(model, measured, settings)
         n = self.emodel.n_z
         if not (alpha > 0 and n + kappa > 0):

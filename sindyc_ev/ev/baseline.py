@@ -70,13 +70,20 @@ class BaselineResult:
 
     def to_trajectory(self) -> Trajectory:
         """As a :class:`~sindyc_ev.simulation.Trajectory` (last input row repeated)."""
-        return Trajectory(self.model_name, self.state_names, self.input_names, self.time_s,
-                          self.states, np.vstack([self.inputs, self.inputs[-1:]]),
-                          dict(self.metadata))
+        return Trajectory(
+            self.model_name,
+            self.state_names,
+            self.input_names,
+            self.time_s,
+            self.states,
+            np.vstack([self.inputs, self.inputs[-1:]]),
+            dict(self.metadata),
+        )
 
 
-def drive_cycle_exactly(model, cycle, x0=None, *, max_force_n: float = 15000.0,
-                        substeps: int = 10, sweeps: int = 3) -> BaselineResult:
+def drive_cycle_exactly(
+    model, cycle, x0=None, *, max_force_n: float = 15000.0, substeps: int = 10, sweeps: int = 3
+) -> BaselineResult:
     """Inverse dynamics: the inputs and states that follow ``cycle``'s speed exactly.
 
     Parameters
@@ -126,13 +133,18 @@ def drive_cycle_exactly(model, cycle, x0=None, *, max_force_n: float = 15000.0,
         xs = np.asarray(rollout(x0, u.T)).T
         x = np.vstack([x0, xs])
     return BaselineResult(
-        model_name=str(getattr(model, "name", type(model).__name__)), cycle_name=str(cycle.name),
-        state_names=tuple(model.state_names), input_names=tuple(model.input_names),
-        time_s=np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0]), states=x, inputs=u,
+        model_name=str(getattr(model, "name", type(model).__name__)),
+        cycle_name=str(cycle.name),
+        state_names=tuple(model.state_names),
+        input_names=tuple(model.input_names),
+        time_s=np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0]),
+        states=x,
+        inputs=u,
         battery_energy_wh=float(model.battery_energy_wh(x)),
         distance_m=float(x[-1, sig.position] - x[0, sig.position]),
         max_speed_error_mps=float(np.max(np.abs(x[:, sig.speed] - v_target))),
-        metadata={"method": "inverse dynamics, rk4", "substeps": int(substeps), "sweeps": int(sweeps)})
+        metadata={"method": "inverse dynamics, rk4", "substeps": int(substeps), "sweeps": int(sweeps)},
+    )
 
 
 def _split(net_n: np.ndarray, n_inputs: int, sig: VehicleSignals) -> np.ndarray:
@@ -142,9 +154,9 @@ def _split(net_n: np.ndarray, n_inputs: int, sig: VehicleSignals) -> np.ndarray:
     return u
 
 
-
-def plan_metrics(plan, model, cycle, x0, settings, *, build_time_s: float | None = None,
-                 resimulate: bool = True) -> dict:
+def plan_metrics(
+    plan, model, cycle, x0, settings, *, build_time_s: float | None = None, resimulate: bool = True
+) -> dict:
     """The metrics every command reports for a plan: energy, the saving against driving the cycle
     exactly (:func:`drive_cycle_exactly` on the same model), distance, solver statistics and,
     with ``resimulate``, an open-loop replay of the plan's inputs on the plant.
@@ -156,14 +168,22 @@ def plan_metrics(plan, model, cycle, x0, settings, *, build_time_s: float | None
 
     e_plan, e_base = plan.battery_energy_wh, baseline.battery_energy_wh
     change, note = percent_change(e_plan, e_base)  # None against a near-zero or non-finite baseline
-    metrics = dict(plan.metrics(), baseline_energy_wh=e_base,
-                   saving_pct=None if change is None else -change,
-                   cycle=cycle.name, cycle_distance_m=cycle.total_distance_m,
-                   cycle_duration_s=float(cycle.time_s[-1] - cycle.time_s[0]),
-                   build_time_s=build_time_s,
-                   baseline={"method": baseline.metadata["method"], "distance_m": baseline.distance_m,
-                             "max_speed_error_mps": baseline.max_speed_error_mps},
-                   x0=np.asarray(x0, dtype=float), settings=settings.to_dict())
+    metrics = dict(
+        plan.metrics(),
+        baseline_energy_wh=e_base,
+        saving_pct=None if change is None else -change,
+        cycle=cycle.name,
+        cycle_distance_m=cycle.total_distance_m,
+        cycle_duration_s=float(cycle.time_s[-1] - cycle.time_s[0]),
+        build_time_s=build_time_s,
+        baseline={
+            "method": baseline.metadata["method"],
+            "distance_m": baseline.distance_m,
+            "max_speed_error_mps": baseline.max_speed_error_mps,
+        },
+        x0=np.asarray(x0, dtype=float),
+        settings=settings.to_dict(),
+    )
     if note is not None:
         metrics["saving_note"] = f"baseline {e_base:.4g} Wh: {note}"
     from sindyc_ev.ev.energy import audit_or_none

@@ -34,32 +34,54 @@ from pathlib import Path
 
 import numpy as np
 
-from sindyc_ev.errors import ParameterError
-from sindyc_ev.control.settings import MPCSettings
-from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.control.registry import CONTROLLERS, controller_names, prediction_library
-from sindyc_ev.errors import UsageError
-from sindyc_ev.faults import FaultRates, FaultSchedule
+from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.errors import ParameterError, UsageError
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.ev.health import VehicleHealthCriteria
-from sindyc_ev.health import assess, percent_change
 from sindyc_ev.ev.robust import ParameterBox, TubeSettings, perturbed_params
+from sindyc_ev.faults import FaultRates, FaultSchedule
+from sindyc_ev.health import assess, percent_change
 
-__all__ = ["ScenarioSettings", "Scenario", "draw_scenarios", "CampaignContext", "prepare_campaign",
-           "run_task", "run_campaign", "CampaignResult", "summarise", "TIMING_COLUMNS",
-           "CAMPAIGN_CONTROLLERS", "deterministic_rows", "write_campaign"]
+__all__ = [
+    "ScenarioSettings",
+    "Scenario",
+    "draw_scenarios",
+    "CampaignContext",
+    "prepare_campaign",
+    "run_task",
+    "run_campaign",
+    "CampaignResult",
+    "summarise",
+    "TIMING_COLUMNS",
+    "CAMPAIGN_CONTROLLERS",
+    "deterministic_rows",
+    "write_campaign",
+]
 
 #: Controllers a campaign can run: every registered one (:data:`~sindyc_ev.control.registry.CONTROLLERS`),
 #: each on its registered prediction model.
 CAMPAIGN_CONTROLLERS = CONTROLLERS.names()
 #: Row columns that are wall times (they differ from run to run; all others are bit-identical).
-TIMING_COLUMNS = ("step_median_ms", "step_p95_ms", "step_max_ms", "total_wall_s", "setup_time_s",
-                  "task_wall_s", "worker")
+TIMING_COLUMNS = (
+    "step_median_ms",
+    "step_p95_ms",
+    "step_max_ms",
+    "total_wall_s",
+    "setup_time_s",
+    "task_wall_s",
+    "worker",
+)
 
 
 def _range(obj, name: str, lo: float | None = None, hi: float | None = None) -> None:
     v = getattr(obj, name)
-    if not (isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) and math.isfinite(x)
-                                                         for x in v) and v[0] <= v[1]):
+    if not (
+        isinstance(v, tuple)
+        and len(v) == 2
+        and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+        and v[0] <= v[1]
+    ):
         raise ParameterError(f"{name} must be a (min, max) tuple of finite numbers, got {v!r}")
     if (lo is not None and v[0] < lo) or (hi is not None and v[1] > hi):
         raise ParameterError(f"{name} must lie within [{lo}, {hi}], got {v!r}")
@@ -107,8 +129,13 @@ class ScenarioSettings:
         if not (isinstance(self.slowdown_prob, (int, float)) and 0 <= self.slowdown_prob <= 1):
             raise ParameterError(f"slowdown_prob must be in [0, 1], got {self.slowdown_prob!r}")
         if not isinstance(self.noise_std, tuple) or not all(
-                isinstance(e, tuple) and len(e) == 2 and isinstance(e[0], str)
-                and isinstance(e[1], (int, float)) and e[1] >= 0 for e in self.noise_std):
+            isinstance(e, tuple)
+            and len(e) == 2
+            and isinstance(e[0], str)
+            and isinstance(e[1], (int, float))
+            and e[1] >= 0
+            for e in self.noise_std
+        ):
             raise ParameterError(f"noise_std must be a tuple of (state_name, std >= 0), got {self.noise_std!r}")
         _range(self, "soc0_pct", 0.0, 100.0)
         _range(self, "temp0_c")
@@ -166,12 +193,22 @@ def draw_scenarios(n: int, seed: int, settings: ScenarioSettings | None = None) 
         rng = np.random.default_rng(child)
         seeds = rng.integers(0, 2**31 - 1, size=3)
         u = rng.uniform(-1.0, 1.0, size=4)
-        out.append(Scenario(
-            index=i, campaign_seed=int(seed), road_seed=int(seeds[0]), noise_seed=int(seeds[1]),
-            fault_seed=int(seeds[2]), mass_factor=float(1 + b.mass_rel * u[0]),
-            drag_factor=float(1 + b.drag_rel * u[1]), resistance_factor=float(1 + b.resistance_rel * u[2]),
-            regen_delta=float(b.regen_abs * u[3]), soc0_pct=float(rng.uniform(*s.soc0_pct)),
-            temp0_c=float(rng.uniform(*s.temp0_c)), ambient_temp_c=float(rng.uniform(*s.ambient_temp_c))))
+        out.append(
+            Scenario(
+                index=i,
+                campaign_seed=int(seed),
+                road_seed=int(seeds[0]),
+                noise_seed=int(seeds[1]),
+                fault_seed=int(seeds[2]),
+                mass_factor=float(1 + b.mass_rel * u[0]),
+                drag_factor=float(1 + b.drag_rel * u[1]),
+                resistance_factor=float(1 + b.resistance_rel * u[2]),
+                regen_delta=float(b.regen_abs * u[3]),
+                soc0_pct=float(rng.uniform(*s.soc0_pct)),
+                temp0_c=float(rng.uniform(*s.temp0_c)),
+                ambient_temp_c=float(rng.uniform(*s.ambient_temp_c)),
+            )
+        )
     return out
 
 
@@ -254,14 +291,27 @@ def _load_cycle(ctx: CampaignContext):
     return _cycle(ctx.cycle, ctx.duration_s)
 
 
-def prepare_campaign(controllers, *, model: str = "general", system: str | None = None, cycle: str = "ftp75",
-                     duration_s: float | None = None, scenario_settings: ScenarioSettings | None = None,
-                     mpc_settings: MPCSettings | None = None, economic_settings: EconomicSettings | None = None,
-                     tube_settings: TubeSettings | None = None, force_envelope_n: float = 6000.0,
-                     identification_seed: int = 0, quick: bool = False,
-                     violation_tol_mps: float = 0.05, step_budget_s: float | None = None,
-                     keep_traces: bool = True, params=None,
-                     health: VehicleHealthCriteria | None = None, stops: str = "creep") -> CampaignContext:
+def prepare_campaign(
+    controllers,
+    *,
+    model: str = "general",
+    system: str | None = None,
+    cycle: str = "ftp75",
+    duration_s: float | None = None,
+    scenario_settings: ScenarioSettings | None = None,
+    mpc_settings: MPCSettings | None = None,
+    economic_settings: EconomicSettings | None = None,
+    tube_settings: TubeSettings | None = None,
+    force_envelope_n: float = 6000.0,
+    identification_seed: int = 0,
+    quick: bool = False,
+    violation_tol_mps: float = 0.05,
+    step_budget_s: float | None = None,
+    keep_traces: bool = True,
+    params=None,
+    health: VehicleHealthCriteria | None = None,
+    stops: str = "creep",
+) -> CampaignContext:
     """Plan, identify and compute the tube margins once; return the shared context.
 
     Parameters
@@ -294,10 +344,10 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     params : EVParams, optional
         The plant's parameters (default: the model's own); the scenarios perturb them.
     """
-    from sindyc_ev.ev.models import make_model
     from sindyc_ev.ev.experiments import fit_surrogate, identification_dataset, plan_trip
-    from sindyc_ev.identification.export import surrogate_to_dict
+    from sindyc_ev.ev.models import make_model
     from sindyc_ev.ev.robust import tubes_for
+    from sindyc_ev.identification.export import surrogate_to_dict
 
     names = controller_names(controllers)
     ss = scenario_settings or ScenarioSettings()
@@ -305,16 +355,18 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
     econ = economic_settings or EconomicSettings()
     if system is not None:
         from sindyc_ev.ev.params import EVParams
-        from sindyc_ev.systems import load_system
         from sindyc_ev.ev.roles import VehicleSignals
+        from sindyc_ev.systems import load_system
 
         plant = load_system(system)
         if params is not None:
             plant = plant.replace_params(params)
         VehicleSignals.of(plant)
         if not isinstance(plant.params, EVParams):
-            raise UsageError(f"--system {system}: a campaign perturbs EVParams (mass, C_d, R_batt, regen); "
-                             f"this system's parameters are a {type(plant.params).__name__}")
+            raise UsageError(
+                f"--system {system}: a campaign perturbs EVParams (mass, C_d, R_batt, regen); "
+                f"this system's parameters are a {type(plant.params).__name__}"
+            )
         model = plant.name
     else:
         plant = make_model(model, params)
@@ -324,8 +376,13 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
 
     plan = plan_trip(plant, cyc, PlannerSettings(stops=stops))
     traj = plan.to_trajectory()
-    info: dict = {"plan": {"status": plan.status, "battery_energy_wh": float(plan.battery_energy_wh),
-                           "wall_s": time.perf_counter() - t0}}
+    info: dict = {
+        "plan": {
+            "status": plan.status,
+            "battery_energy_wh": float(plan.battery_energy_wh),
+            "wall_s": time.perf_counter() - t0,
+        }
+    }
     libs = sorted({prediction_library(n, plant) for n in names} - {"true"})
     surrogates, dataset = {}, None
     if libs:
@@ -333,30 +390,62 @@ def prepare_campaign(controllers, *, model: str = "general", system: str | None 
         for lib in libs:
             t0 = time.perf_counter()
             surrogates[lib] = fit_surrogate(dataset, lib)
-            info.setdefault("identification", {})[lib] = {"wall_s": time.perf_counter() - t0,
-                                                          "seed": identification_seed, "quick": quick}
+            info.setdefault("identification", {})[lib] = {
+                "wall_s": time.perf_counter() - t0,
+                "seed": identification_seed,
+                "quick": quick,
+            }
     predictions, settings, economic = {}, {}, {}
     for n in names:
         spec = prediction_library(n, plant)
         predictions[n] = "true" if spec == "true" else surrogate_to_dict(surrogates[spec])
         settings[n], economic[n] = base, econ
         if CONTROLLERS.get(n).robust:
-            economic[n], info["robust"] = tubes_for(surrogates[spec], dataset.trajectories("validation"), base,
-                                                    econ, box=ss.box, noise_std=ss.noise,
-                                                    force_envelope_n=force_envelope_n, tube_settings=tube_settings)
-    return CampaignContext(model, plant.params.to_dict(), cycle, duration_s, np.asarray(traj.time_s),
-                           np.asarray(traj.states), np.asarray(traj.inputs), float(plan.battery_energy_wh),
-                           predictions, settings, ss, violation_tol_mps, step_budget_s, keep_traces, info,
-                           system, health or VehicleHealthCriteria(), stops, economic)
+            economic[n], info["robust"] = tubes_for(
+                surrogates[spec],
+                dataset.trajectories("validation"),
+                base,
+                econ,
+                box=ss.box,
+                noise_std=ss.noise,
+                force_envelope_n=force_envelope_n,
+                tube_settings=tube_settings,
+            )
+    return CampaignContext(
+        model,
+        plant.params.to_dict(),
+        cycle,
+        duration_s,
+        np.asarray(traj.time_s),
+        np.asarray(traj.states),
+        np.asarray(traj.inputs),
+        float(plan.battery_energy_wh),
+        predictions,
+        settings,
+        ss,
+        violation_tol_mps,
+        step_budget_s,
+        keep_traces,
+        info,
+        system,
+        health or VehicleHealthCriteria(),
+        stops,
+        economic,
+    )
 
 
 def scenario_plant(ctx: CampaignContext, scenario: Scenario):
     """The perturbed plant of ``scenario``."""
     from sindyc_ev.ev.params import EVParams
 
-    p = perturbed_params(EVParams.from_dict(ctx.params), mass_factor=scenario.mass_factor,
-                         drag_factor=scenario.drag_factor, resistance_factor=scenario.resistance_factor,
-                         regen_delta=scenario.regen_delta, ambient_temp_c=scenario.ambient_temp_c)
+    p = perturbed_params(
+        EVParams.from_dict(ctx.params),
+        mass_factor=scenario.mass_factor,
+        drag_factor=scenario.drag_factor,
+        resistance_factor=scenario.resistance_factor,
+        regen_delta=scenario.regen_delta,
+        ambient_temp_c=scenario.ambient_temp_c,
+    )
     return ctx.make_plant(p)
 
 
@@ -365,20 +454,27 @@ def scenario_road(ctx: CampaignContext, scenario: Scenario, cycle=None):
     from sindyc_ev.ev.road import perturbed_road
 
     ss = ctx.scenario_settings
-    return perturbed_road(cycle if cycle is not None else _load_cycle(ctx), scenario.road_seed,
-                          max_deviation_mps=ss.road_deviation_mps, slowdown_prob=ss.slowdown_prob,
-                          stops=ctx.stops)
+    return perturbed_road(
+        cycle if cycle is not None else _load_cycle(ctx),
+        scenario.road_seed,
+        max_deviation_mps=ss.road_deviation_mps,
+        slowdown_prob=ss.slowdown_prob,
+        stops=ctx.stops,
+    )
 
 
 def _controller(ctx: CampaignContext, name: str, plan, road):
     """Controller ``name`` of the campaign on the economic cost of ``plan`` and ``road``."""
     from sindyc_ev.control.registry import make_controller
-    from sindyc_ev.identification.export import surrogate_from_dict
     from sindyc_ev.ev.params import EVParams
+    from sindyc_ev.identification.export import surrogate_from_dict
 
     spec = ctx.predictions[name]
-    model = ctx.make_plant(EVParams.from_dict(ctx.params)) if spec == "true" \
+    model = (
+        ctx.make_plant(EVParams.from_dict(ctx.params))
+        if spec == "true"
         else surrogate_from_dict(spec, source=f"{name} prediction model")
+    )
     cost = EconomicCost(plan, road, ctx.economic.get(name))
     return make_controller(name, model, cost, ctx.settings[name])
 
@@ -395,16 +491,23 @@ def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
     from threadpoolctl import threadpool_limits
 
     from sindyc_ev.ev.drive import run_closed_loop
-    from sindyc_ev.simulation import Trajectory
     from sindyc_ev.ev.roles import VehicleSignals
+    from sindyc_ev.simulation import Trajectory
 
     t_task = time.perf_counter()
     with threadpool_limits(limits=1):
         cyc = _load_cycle(ctx)
         road = scenario_road(ctx, scenario, cyc)
         plant = scenario_plant(ctx, scenario)
-        plan = Trajectory(plant.name, plant.state_names, plant.input_names, ctx.plan_time_s,
-                          ctx.plan_states, ctx.plan_inputs, {"source": "campaign plan"})
+        plan = Trajectory(
+            plant.name,
+            plant.state_names,
+            plant.input_names,
+            ctx.plan_time_s,
+            ctx.plan_states,
+            ctx.plan_inputs,
+            {"source": "campaign plan"},
+        )
         x0 = np.array(ctx.plan_states[0], dtype=float)
         sig = VehicleSignals.of(plant)
         x0[sig.soc] = scenario.soc0_pct
@@ -418,35 +521,59 @@ def run_task(ctx: CampaignContext, controller: str, scenario: Scenario) -> dict:
         n_steps = int(round((road.time_s[-1] - road.time_s[0]) / dt))
         faults = None
         if ss.faults is not None and ss.faults.any:
-            faults = FaultSchedule.draw(n_steps, n_states=plant.n_states, seed=scenario.fault_seed,
-                                        rates=ss.faults)
-        res = run_closed_loop(ctrl, plant, plan, road, x0=x0, dt_s=dt, noise_std=ss.noise or None,
-                              noise_seed=scenario.noise_seed, violation_tol_mps=ctx.violation_tol_mps,
-                              progress=False, faults=faults, step_budget_s=ctx.step_budget_s)
+            faults = FaultSchedule.draw(n_steps, n_states=plant.n_states, seed=scenario.fault_seed, rates=ss.faults)
+        res = run_closed_loop(
+            ctrl,
+            plant,
+            plan,
+            road,
+            x0=x0,
+            dt_s=dt,
+            noise_std=ss.noise or None,
+            noise_seed=scenario.noise_seed,
+            violation_tol_mps=ctx.violation_tol_mps,
+            progress=False,
+            faults=faults,
+            step_budget_s=ctx.step_budget_s,
+        )
     m = res.metrics
     verdict = assess(m, ctx.health, states=res.trajectory.states, time_s=res.trajectory.time_s)
     pct, _ = percent_change(m["battery_energy_wh"], ctx.plan_energy_wh)
     row = {"controller": controller, "scenario": scenario.index}
     row.update({k: v for k, v in scenario.as_dict().items() if k != "index"})
-    row.update({
-        "health_ok": bool(verdict["ok"]), "health_reasons": "; ".join(verdict["reasons"]) or None,
-        "battery_energy_wh": m["battery_energy_wh"],
-        "energy_vs_plan_pct": pct if verdict["ok"] else None,
-        "final_soc_pct": m["final_soc_pct"], "distance_m": m["distance_m"],
-        "final_distance_error_m": m["final_distance_error_m"], "band_violations": m["band_violations"],
-        "max_band_violation_mps": m["max_band_violation_mps"], "fallback_steps": m["fallback_steps"],
-        "failed_steps": m["failed_steps"], "steps": m["steps"],
-        "simultaneous_acc_brake_steps": m["simultaneous_acc_brake_steps"],
-    })
+    row.update(
+        {
+            "health_ok": bool(verdict["ok"]),
+            "health_reasons": "; ".join(verdict["reasons"]) or None,
+            "battery_energy_wh": m["battery_energy_wh"],
+            "energy_vs_plan_pct": pct if verdict["ok"] else None,
+            "final_soc_pct": m["final_soc_pct"],
+            "distance_m": m["distance_m"],
+            "final_distance_error_m": m["final_distance_error_m"],
+            "band_violations": m["band_violations"],
+            "max_band_violation_mps": m["max_band_violation_mps"],
+            "fallback_steps": m["fallback_steps"],
+            "failed_steps": m["failed_steps"],
+            "steps": m["steps"],
+            "simultaneous_acc_brake_steps": m["simultaneous_acc_brake_steps"],
+        }
+    )
     if sig.has_temperature:
         row["max_temp_c"] = float(res.trajectory.states[:, sig.temperature].max())
     row.update({f"faults_{k}": int(v) for k, v in m["faults"].items()})
     if faults is not None:
         row.update({f"scheduled_{k}": int(v) for k, v in faults.counts().items()})
-    row.update({"step_median_ms": m["step_time_ms"]["median"], "step_p95_ms": m["step_time_ms"]["p95"],
-                "step_max_ms": m["step_time_ms"]["max"], "total_wall_s": m["total_wall_s"],
-                "setup_time_s": setup_s, "task_wall_s": time.perf_counter() - t_task,
-                "worker": os.getpid()})
+    row.update(
+        {
+            "step_median_ms": m["step_time_ms"]["median"],
+            "step_p95_ms": m["step_time_ms"]["p95"],
+            "step_max_ms": m["step_time_ms"]["max"],
+            "total_wall_s": m["total_wall_s"],
+            "setup_time_s": setup_s,
+            "task_wall_s": time.perf_counter() - t_task,
+            "worker": os.getpid(),
+        }
+    )
     if ctx.keep_traces:
         row["trace_v_mps"] = np.asarray(res.trajectory.states[:, sig.speed], dtype=float)
     return row
@@ -485,8 +612,9 @@ class CampaignResult:
         return summarise(self.table(), self.controllers)
 
 
-def run_campaign(ctx: CampaignContext, controllers, scenarios, *, jobs: int = 1,
-                 dask_address: str | None = None, client=None) -> CampaignResult:
+def run_campaign(
+    ctx: CampaignContext, controllers, scenarios, *, jobs: int = 1, dask_address: str | None = None, client=None
+) -> CampaignResult:
     """Run every controller on every scenario.
 
     Parameters
@@ -562,16 +690,19 @@ def connect_dask(address: str, timeout_s: float = 10.0):
     try:
         return Client(address, timeout=f"{timeout_s:g}s")
     except (OSError, TimeoutError, ValueError) as exc:
-        raise UsageError(f"cannot reach the Dask scheduler at {address!r} ({type(exc).__name__}: "
-                         f"{str(exc)[:120]}); start it (dask scheduler) or fix the address") from exc
+        raise UsageError(
+            f"cannot reach the Dask scheduler at {address!r} ({type(exc).__name__}: "
+            f"{str(exc)[:120]}); start it (dask scheduler) or fix the address"
+        ) from exc
 
 
 def deterministic_rows(rows) -> list[dict]:
     """Rows without :data:`TIMING_COLUMNS` (traces as lists): what must agree bit for bit."""
     out = []
     for r in rows:
-        out.append({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()
-                    if k not in TIMING_COLUMNS})
+        out.append(
+            {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items() if k not in TIMING_COLUMNS}
+        )
     return out
 
 
@@ -580,8 +711,7 @@ def _stats(values) -> dict | None:
     a = np.asarray([v for v in values if v is not None], dtype=float)
     if a.size == 0:
         return None
-    return {"mean": float(a.mean()), "p95": float(np.percentile(a, 95)), "worst": float(a.max()),
-            "min": float(a.min())}
+    return {"mean": float(a.mean()), "p95": float(np.percentile(a, 95)), "worst": float(a.max()), "min": float(a.min())}
 
 
 def summarise(table, controllers) -> dict:
@@ -602,48 +732,60 @@ def summarise(table, controllers) -> dict:
         if not every:
             continue
         rows = [r for r in every if r.get("health_ok", True)]
-        failed = [{"scenario": int(r["scenario"]), "reasons": r.get("health_reasons")} for r in every
-                  if not r.get("health_ok", True)]
+        failed = [
+            {"scenario": int(r["scenario"]), "reasons": r.get("health_reasons")}
+            for r in every
+            if not r.get("health_ok", True)
+        ]
         if not rows:
             out["controllers"][c] = {"scenarios": len(every), "failed_scenarios": failed, "healthy_scenarios": 0}
             continue
         col = lambda k, rows=rows: [r[k] for r in rows]  # noqa: E731
         viol = np.array(col("band_violations"))
-        faults = {k[len("faults_"):]: int(sum(r[k] for r in rows)) for k in rows[0] if k.startswith("faults_")}
+        faults = {k[len("faults_") :]: int(sum(r[k] for r in rows)) for k in rows[0] if k.startswith("faults_")}
         out["controllers"][c] = {
-            "scenarios": len(every), "healthy_scenarios": len(rows), "failed_scenarios": failed,
+            "scenarios": len(every),
+            "healthy_scenarios": len(rows),
+            "failed_scenarios": failed,
             "battery_energy_wh": _stats(col("battery_energy_wh")),
             "energy_vs_plan_pct": _stats(col("energy_vs_plan_pct")),
             "max_band_violation_mps": _stats(col("max_band_violation_mps")),
-            "band_violations": {"total": int(viol.sum()), "worst": int(viol.max()),
-                                "scenarios_with_violation": int(np.count_nonzero(viol))},
+            "band_violations": {
+                "total": int(viol.sum()),
+                "worst": int(viol.max()),
+                "scenarios_with_violation": int(np.count_nonzero(viol)),
+            },
             "abs_final_distance_error_m": _stats(np.abs(col("final_distance_error_m"))),
             "fallback_steps": int(sum(col("fallback_steps"))),
             "failed_steps": int(sum(col("failed_steps"))),
             "faults": faults,
-            "step_time_ms": {"median": float(np.median(col("step_median_ms"))),
-                             "p95": float(np.percentile(col("step_p95_ms"), 95)),
-                             "max": float(max(col("step_max_ms")))},
+            "step_time_ms": {
+                "median": float(np.median(col("step_median_ms"))),
+                "p95": float(np.percentile(col("step_p95_ms"), 95)),
+                "max": float(max(col("step_max_ms"))),
+            },
             "worst_scenario": int(rows[int(np.argmax(col("max_band_violation_mps")))]["scenario"]),
         }
     pairs = {}
     for c in controllers:
-        if c.endswith("-robust") and c[:-len("-robust")] in controllers:
-            nom = {r["scenario"]: r for r in table if r["controller"] == c[:-len("-robust")]
-                   and r.get("health_ok", True)}
+        if c.endswith("-robust") and c[: -len("-robust")] in controllers:
+            nom = {
+                r["scenario"]: r for r in table if r["controller"] == c[: -len("-robust")] and r.get("health_ok", True)
+            }
             rob = {r["scenario"]: r for r in table if r["controller"] == c and r.get("health_ok", True)}
             common = sorted(set(nom) & set(rob))
             if not common:
                 continue
-            d = np.array([100.0 * (rob[k]["battery_energy_wh"] / nom[k]["battery_energy_wh"] - 1.0)
-                          for k in common])
-            pairs[c] = {"nominal": c[:-len("-robust")], "scenarios": len(common),
-                        "energy_cost_pct": {"mean": float(d.mean()), "min": float(d.min()),
-                                            "max": float(d.max())},
-                        "nominal_worst_violation_mps": float(max(nom[k]["max_band_violation_mps"] for k in common)),
-                        "robust_worst_violation_mps": float(max(rob[k]["max_band_violation_mps"] for k in common)),
-                        "nominal_scenarios_with_violation": int(sum(nom[k]["band_violations"] > 0 for k in common)),
-                        "robust_scenarios_with_violation": int(sum(rob[k]["band_violations"] > 0 for k in common))}
+            d = np.array([100.0 * (rob[k]["battery_energy_wh"] / nom[k]["battery_energy_wh"] - 1.0) for k in common])
+            pairs[c] = {
+                "nominal": c[: -len("-robust")],
+                "scenarios": len(common),
+                "energy_cost_pct": {"mean": float(d.mean()), "min": float(d.min()), "max": float(d.max())},
+                "nominal_worst_violation_mps": float(max(nom[k]["max_band_violation_mps"] for k in common)),
+                "robust_worst_violation_mps": float(max(rob[k]["max_band_violation_mps"] for k in common)),
+                "nominal_scenarios_with_violation": int(sum(nom[k]["band_violations"] > 0 for k in common)),
+                "robust_scenarios_with_violation": int(sum(rob[k]["band_violations"] > 0 for k in common)),
+            }
     out["robustness"] = pairs
     return out
 
@@ -667,13 +809,18 @@ def plot_campaign(result: CampaignResult, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     table = result.table()
     names = result.controllers
-    keys = (("energy_vs_plan_pct", "energy vs plan [%]"), ("max_band_violation_mps", "max band violation [m/s]"),
-            ("final_distance_error_m", "final distance error [m]"))
+    keys = (
+        ("energy_vs_plan_pct", "energy vs plan [%]"),
+        ("max_band_violation_mps", "max band violation [m/s]"),
+        ("final_distance_error_m", "final distance error [m]"),
+    )
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, (k, label) in zip(axes, keys):
         # healthy runs only: a failed run's numbers are not results (they are listed in campaign.json)
-        data = [[r[k] for r in table if r["controller"] == c and r.get("health_ok", True) and r[k] is not None]
-                for c in names]
+        data = [
+            [r[k] for r in table if r["controller"] == c and r.get("health_ok", True) and r[k] is not None]
+            for c in names
+        ]
         ax.boxplot([d if d else [np.nan] for d in data], whis=(0, 100))
         for i, d in enumerate(data):
             ax.plot(np.full(len(d), i + 1) + np.linspace(-0.15, 0.15, len(d)), d, ".", ms=3, alpha=0.6)
@@ -682,9 +829,13 @@ def plot_campaign(result: CampaignResult, out_dir: str | Path) -> list[Path]:
         if k == "max_band_violation_mps":
             ax.axhline(result.context.violation_tol_mps, color="r", ls=":", lw=0.8, label="tolerance")
             ax.legend(fontsize=8)
-    paths = [save_figure(fig, out / "distributions.png",
-                         title=f"{len(result.scenarios)} scenarios on {result.context.cycle} "
-                               f"({result.context.model_name})")]
+    paths = [
+        save_figure(
+            fig,
+            out / "distributions.png",
+            title=f"{len(result.scenarios)} scenarios on {result.context.cycle} ({result.context.model_name})",
+        )
+    ]
     if result.context.keep_traces and all("trace_v_mps" in r for r in result.rows):
         summ = result.summary()["controllers"]
         fig, axes = plt.subplots(len(names), 1, figsize=(11, 2.6 * len(names)), squeeze=False)
@@ -704,8 +855,7 @@ def plot_campaign(result: CampaignResult, out_dir: str | Path) -> list[Path]:
             bad = viol > result.context.violation_tol_mps
             ax.plot(tv[bad], row["trace_v_mps"][bad], "r.", ms=3, label="violation")
             ax.set_ylabel("speed [m/s]")
-            ax.set_title(f"{c}: worst scenario {k} (max violation {row['max_band_violation_mps']:.3f} m/s)",
-                         fontsize=9)
+            ax.set_title(f"{c}: worst scenario {k} (max violation {row['max_band_violation_mps']:.3f} m/s)", fontsize=9)
             ax.legend(fontsize=7, loc="upper right")
         axes[-1, 0].set_xlabel("time [s]")
         paths.append(save_figure(fig, out / "worst_case.png"))
@@ -724,16 +874,28 @@ def write_campaign(result: CampaignResult, out_dir: str | Path, *, plots: bool =
     _csv(table, out / "results.csv")
     summ = result.summary()
     ctx = result.context
-    write_json(out / "campaign.json", {
-        "controllers": result.controllers, "n_scenarios": len(result.scenarios),
-        "campaign_seed": result.scenarios[0].campaign_seed if result.scenarios else None,
-        "model": ctx.model_name, "cycle": ctx.cycle, "duration_s": ctx.duration_s,
-        "backend": result.backend, "wall_s": result.wall_s,
-        "scenario_settings": asdict(ctx.scenario_settings),
-        "mpc_settings": {c: {**asdict(s), **asdict(ctx.economic.get(c) or EconomicSettings())}
-                         for c, s in ctx.settings.items()},
-        "plan_energy_wh": ctx.plan_energy_wh, "info": ctx.info, "summary": summ, "rows": table,
-        "timing_columns": list(TIMING_COLUMNS)})
+    write_json(
+        out / "campaign.json",
+        {
+            "controllers": result.controllers,
+            "n_scenarios": len(result.scenarios),
+            "campaign_seed": result.scenarios[0].campaign_seed if result.scenarios else None,
+            "model": ctx.model_name,
+            "cycle": ctx.cycle,
+            "duration_s": ctx.duration_s,
+            "backend": result.backend,
+            "wall_s": result.wall_s,
+            "scenario_settings": asdict(ctx.scenario_settings),
+            "mpc_settings": {
+                c: {**asdict(s), **asdict(ctx.economic.get(c) or EconomicSettings())} for c, s in ctx.settings.items()
+            },
+            "plan_energy_wh": ctx.plan_energy_wh,
+            "info": ctx.info,
+            "summary": summ,
+            "rows": table,
+            "timing_columns": list(TIMING_COLUMNS),
+        },
+    )
     if plots:
         plot_campaign(result, out)
     return summ

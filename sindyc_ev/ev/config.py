@@ -63,25 +63,49 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from sindyc_ev.control.settings import MPCSettings
-from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.control.registry import CONTROLLERS
-from sindyc_ev.ev.planner_settings import PlannerSettings
-from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S as _MIN_PLAN_DURATION_S
-from sindyc_ev.ev.models import EV_DEFAULT_LIBRARY
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.errors import ConfigError, DataError, MissingFileError, ParameterError
+from sindyc_ev.ev.cycles import MIN_PLAN_DURATION_S as _MIN_PLAN_DURATION_S
+from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.health import VehicleHealthCriteria as HealthCriteria
+from sindyc_ev.ev.models import EV_DEFAULT_LIBRARY
+from sindyc_ev.ev.params import (
+    PARAM_GROUPS,
+    BatteryParams,
+    EVParams,
+    PowertrainParams,
+    RbattRegression,
+    SmoothingParams,
+    ThermalParams,
+    VehicleParams,
+)
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
 from sindyc_ev.identification.libraries import LIBRARIES
-from sindyc_ev.ev.params import (PARAM_GROUPS, BatteryParams, EVParams, PowertrainParams, RbattRegression, SmoothingParams,
-                     ThermalParams, VehicleParams)
 from sindyc_ev.safe_load import MAX_TOML_BYTES, check_integers, read_text, snippet
 from sindyc_ev.signals import SIGNALS
 from sindyc_ev.systems import SYSTEMS
 
-__all__ = ["ConfigError", "StudySection", "IdentificationSection", "ControllersSection",
-           "RoadSection", "LimitsSection", "StudyConfig", "MAX_HORIZON_STEPS", "MIN_PLAN_DURATION_S", "load_config", "loads_config", "default_config_toml",
-           "PREDICTION_LIBRARIES", "parse_settings", "apply_settings", "load_params", "params_toml"]
+__all__ = [
+    "ConfigError",
+    "StudySection",
+    "IdentificationSection",
+    "ControllersSection",
+    "RoadSection",
+    "LimitsSection",
+    "StudyConfig",
+    "MAX_HORIZON_STEPS",
+    "MIN_PLAN_DURATION_S",
+    "load_config",
+    "loads_config",
+    "default_config_toml",
+    "PREDICTION_LIBRARIES",
+    "parse_settings",
+    "apply_settings",
+    "load_params",
+    "params_toml",
+]
 
 #: Surrogate libraries a controller may predict with (besides ``"true"``): the registered ones.
 PREDICTION_LIBRARIES = LIBRARIES.names()
@@ -104,8 +128,12 @@ MIN_PLAN_DURATION_S = _MIN_PLAN_DURATION_S
 def _default_predictions() -> dict:
     """Each registered controller's default prediction model for the EV study (``"nonlinear"``:
     the EV models' ``default_library``, without building a model)."""
-    return {name: EV_DEFAULT_LIBRARY if CONTROLLERS.get(name).prediction == "nonlinear"
-            else CONTROLLERS.get(name).prediction for name in CONTROLLERS.names()}
+    return {
+        name: EV_DEFAULT_LIBRARY
+        if CONTROLLERS.get(name).prediction == "nonlinear"
+        else CONTROLLERS.get(name).prediction
+        for name in CONTROLLERS.names()
+    }
 
 
 def _fail(section: str, key: str, msg: str) -> None:
@@ -230,8 +258,9 @@ class IdentificationSection:
         if self.kind not in ("continuous", "discrete"):
             _fail(s, "kind", f"must be 'continuous' or 'discrete', got {snippet(self.kind)}")
         if self.seed < 0:
-            _fail(s, "seed", "must be >= 0 (numpy's random generators take no negative seed), got "
-                  f"{snippet(self.seed)}")
+            _fail(
+                s, "seed", f"must be >= 0 (numpy's random generators take no negative seed), got {snippet(self.seed)}"
+            )
         for name in ("n_train", "quick_n_train"):
             if getattr(self, name) < 1:
                 _fail(s, name, f"must be >= 1, got {snippet(getattr(self, name))}")
@@ -241,8 +270,9 @@ class IdentificationSection:
                 _fail(s, name, f"must be > 0, got {snippet(v)}")
         for name in ("thresholds", "quick_thresholds"):
             th = getattr(self, name)
-            if not th or not all(isinstance(t, (int, float)) and not isinstance(t, bool)
-                                 and math.isfinite(t) and t >= 0 for t in th):
+            if not th or not all(
+                isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) and t >= 0 for t in th
+            ):
                 _fail(s, name, f"must be a non-empty list of numbers >= 0, got {snippet(list(th))}")
 
 
@@ -273,14 +303,19 @@ class ControllersSection:
             _fail("controllers", "names", f"lists a controller twice: {list(self.names)}")
         for key, value in self.prediction.items():
             if key not in valid:
-                raise ConfigError(f"unknown key {snippet(key)} in section [controllers.prediction]; "
-                                  f"valid keys: {', '.join(valid)}")
+                raise ConfigError(
+                    f"unknown key {snippet(key)} in section [controllers.prediction]; valid keys: {', '.join(valid)}"
+                )
             if value not in ("true",) + PREDICTION_LIBRARIES:
-                _fail("controllers.prediction", key, f"must be one of true, "
-                      f"{', '.join(PREDICTION_LIBRARIES)}, got {snippet(value)}")
+                _fail(
+                    "controllers.prediction",
+                    key,
+                    f"must be one of true, {', '.join(PREDICTION_LIBRARIES)}, got {snippet(value)}",
+                )
             if CONTROLLERS.get(key).linear_model and value != "linear":
-                _fail("controllers.prediction", key, f"the QP controller needs the linear "
-                      f"surrogate, got {snippet(value)}")
+                _fail(
+                    "controllers.prediction", key, f"the QP controller needs the linear surrogate, got {snippet(value)}"
+                )
         missing = [n for n in self.names if n not in self.prediction]
         if missing:
             _fail("controllers.prediction", missing[0], "no prediction model given for this controller")
@@ -314,8 +349,11 @@ class RoadSection:
             _fail("road", "perturbed_seeds", f"lists a seed twice: {snippet(list(self.perturbed_seeds))}")
         negative = [k for k in self.perturbed_seeds if k < 0]
         if negative:
-            _fail("road", "perturbed_seeds", f"seeds must be >= 0 (numpy's random generators take no negative "
-                  f"seed), got {snippet(negative[0])}")
+            _fail(
+                "road",
+                "perturbed_seeds",
+                f"seeds must be >= 0 (numpy's random generators take no negative seed), got {snippet(negative[0])}",
+            )
         if not (math.isfinite(self.max_deviation_mps) and self.max_deviation_mps >= 0):
             _fail("road", "max_deviation_mps", f"must be >= 0, got {snippet(self.max_deviation_mps)}")
 
@@ -409,22 +447,33 @@ class StudyConfig:
 
     def __post_init__(self) -> None:
         if self.params.power_reading != self.study.power_reading:
-            _fail("study", "power_reading", f"is {snippet(self.study.power_reading)} but params.power_reading "
-                  f"is {snippet(self.params.power_reading)}; set it in [study] only")
+            _fail(
+                "study",
+                "power_reading",
+                f"is {snippet(self.study.power_reading)} but params.power_reading "
+                f"is {snippet(self.params.power_reading)}; set it in [study] only",
+            )
         libs = set(self.identification.libraries)
         for name in self.controllers.names:
             spec = self.controllers.prediction[name]
             if spec != "true" and spec not in libs:
-                _fail("controllers.prediction", name,
-                      f"predicts with {snippet(spec)}, which [identification] libraries "
-                      f"({', '.join(self.identification.libraries)}) does not identify")
+                _fail(
+                    "controllers.prediction",
+                    name,
+                    f"predicts with {snippet(spec)}, which [identification] libraries "
+                    f"({', '.join(self.identification.libraries)}) does not identify",
+                )
         try:
             self.economic.check_horizon(self.mpc.horizon_steps)
         except ParameterError as exc:
             _fail("mpc", str(exc).split(" ")[0], str(exc))
         if self.mpc.dt_s != self.identification.dt_s:
-            _fail("mpc", "dt_s", f"must equal [identification] dt_s = {self.identification.dt_s} "
-                  f"(the surrogates' step), got {self.mpc.dt_s}")
+            _fail(
+                "mpc",
+                "dt_s",
+                f"must equal [identification] dt_s = {self.identification.dt_s} "
+                f"(the surrogates' step), got {self.mpc.dt_s}",
+            )
         self.check_initial_state()
         self.check_limits()
 
@@ -441,24 +490,39 @@ class StudyConfig:
         soc0 = self.study.soc0_pct
         for section, floor in (("planner", self.planner.min_soc_pct), ("mpc", self.economic.min_soc_pct)):
             if floor >= soc0:
-                _fail(section, "min_soc_pct", f"{floor:g} % is at or above the trip's initial SOC ([study] "
-                      f"soc0_pct = {soc0:g} %): the trip would start below the floor and every step would fail; "
-                      f"lower min_soc_pct or raise soc0_pct")
+                _fail(
+                    section,
+                    "min_soc_pct",
+                    f"{floor:g} % is at or above the trip's initial SOC ([study] "
+                    f"soc0_pct = {soc0:g} %): the trip would start below the floor and every step would fail; "
+                    f"lower min_soc_pct or raise soc0_pct",
+                )
         if soc0 > self.planner.max_soc_pct:
-            _fail("planner", "max_soc_pct", f"{self.planner.max_soc_pct:g} % is below the trip's initial SOC "
-                  f"([study] soc0_pct = {soc0:g} %); raise max_soc_pct or lower soc0_pct")
+            _fail(
+                "planner",
+                "max_soc_pct",
+                f"{self.planner.max_soc_pct:g} % is below the trip's initial SOC "
+                f"([study] soc0_pct = {soc0:g} %); raise max_soc_pct or lower soc0_pct",
+            )
         if self.study.model != "general":
             temp0 = self.params.thermal.ambient_temp_c
             for section, obj in (("planner", self.planner), ("mpc", self.economic)):
                 if not obj.min_temp_c <= temp0 <= obj.max_temp_c:
-                    _fail(section, "min_temp_c", f"with max_temp_c, {obj.min_temp_c:g}..{obj.max_temp_c:g} °C does "
-                          f"not contain the initial battery temperature ([thermal] ambient_temp_c = {temp0:g} °C)")
+                    _fail(
+                        section,
+                        "min_temp_c",
+                        f"with max_temp_c, {obj.min_temp_c:g}..{obj.max_temp_c:g} °C does "
+                        f"not contain the initial battery temperature ([thermal] ambient_temp_c = {temp0:g} °C)",
+                    )
         for key in ("duration_s", "quick_duration_s"):
             v = getattr(self.study, key)
             if v and v < MIN_PLAN_DURATION_S:
-                _fail("study", key, f"{v:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
-                      "(the controllers' default horizon)" + (" or 0 for the whole cycle" if key == "duration_s"
-                                                              else ""))
+                _fail(
+                    "study",
+                    key,
+                    f"{v:g} s is too short for a plan: at least {MIN_PLAN_DURATION_S:g} s "
+                    "(the controllers' default horizon)" + (" or 0 for the whole cycle" if key == "duration_s" else ""),
+                )
 
     def check_limits(self) -> None:
         """Refuse sizes beyond the safety bounds unless ``[limits] lift = true``.
@@ -479,16 +543,25 @@ class StudyConfig:
         if len(self.road.perturbed_seeds) > MAX_ROADS:
             _fail("road", "perturbed_seeds", f"{len(self.road.perturbed_seeds):,} roads are above {MAX_ROADS}" + lift)
         ident = self.identification
-        for key, limit in (("n_train", MAX_N_TRAIN), ("quick_n_train", MAX_N_TRAIN),
-                           ("duration_s", MAX_RUN_DURATION_S), ("quick_duration_s", MAX_RUN_DURATION_S)):
+        for key, limit in (
+            ("n_train", MAX_N_TRAIN),
+            ("quick_n_train", MAX_N_TRAIN),
+            ("duration_s", MAX_RUN_DURATION_S),
+            ("quick_duration_s", MAX_RUN_DURATION_S),
+        ):
             if getattr(ident, key) > limit:
                 _fail("identification", key, f"{getattr(ident, key):,} is above {limit:,.0f}" + lift)
-        for n, d, keys in ((ident.n_train, ident.duration_s, "n_train × duration_s"),
-                           (ident.quick_n_train, ident.quick_duration_s, "quick_n_train × quick_duration_s")):
+        for n, d, keys in (
+            (ident.n_train, ident.duration_s, "n_train × duration_s"),
+            (ident.quick_n_train, ident.quick_duration_s, "quick_n_train × quick_duration_s"),
+        ):
             samples = n * d / ident.dt_s
             if samples > MAX_TRAIN_SAMPLES:
-                _fail("identification", keys.split(" ")[0], f"{keys} / dt_s = {samples:.3g} training samples, above "
-                      f"{MAX_TRAIN_SAMPLES:.0e}" + lift)
+                _fail(
+                    "identification",
+                    keys.split(" ")[0],
+                    f"{keys} / dt_s = {samples:.3g} training samples, above {MAX_TRAIN_SAMPLES:.0e}" + lift,
+                )
 
     # -- what a run uses
     @property
@@ -502,11 +575,15 @@ class StudyConfig:
         """Keyword arguments of :func:`sindyc_ev.identification.datasets.generate_dataset`."""
         ident = self.identification
         quick = self.study.quick
-        return {"signal": ident.signal, "seed": ident.seed, "dt_s": ident.dt_s,
-                "amplitude": ident.amplitude,
-                "n_train": ident.quick_n_train if quick else ident.n_train,
-                "duration_s": ident.quick_duration_s if quick else ident.duration_s,
-                "test_cycle": None if quick or not ident.test_cycle else ident.test_cycle}
+        return {
+            "signal": ident.signal,
+            "seed": ident.seed,
+            "dt_s": ident.dt_s,
+            "amplitude": ident.amplitude,
+            "n_train": ident.quick_n_train if quick else ident.n_train,
+            "duration_s": ident.quick_duration_s if quick else ident.duration_s,
+            "test_cycle": None if quick or not ident.test_cycle else ident.test_cycle,
+        }
 
     @property
     def thresholds(self) -> tuple:
@@ -518,7 +595,7 @@ class StudyConfig:
         """Road seeds driven (``None``: the nominal road)."""
         return ([None] if self.road.nominal else []) + list(self.road.perturbed_seeds)
 
-    def with_quick(self, quick: bool = True) -> "StudyConfig":
+    def with_quick(self, quick: bool = True) -> StudyConfig:
         """Copy with ``[study] quick`` set."""
         return replace(self, study=replace(self.study, quick=bool(quick)))
 
@@ -529,9 +606,18 @@ class StudyConfig:
         for name, _, attr, sub in _SECTIONS:
             obj = getattr(self, attr)
             obj = getattr(obj, sub) if sub else obj
-            out.setdefault(name, {}).update({f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple)
-                                                      else dict(v) if isinstance(v, dict) else v)
-                                             for f in fields(obj)})
+            out.setdefault(name, {}).update(
+                {
+                    f.name: (
+                        list(v)
+                        if isinstance(v := getattr(obj, f.name), tuple)
+                        else dict(v)
+                        if isinstance(v, dict)
+                        else v
+                    )
+                    for f in fields(obj)
+                }
+            )
         return out
 
     def to_toml(self, comments: bool = True) -> str:
@@ -539,14 +625,20 @@ class StudyConfig:
 
         The ``[limits]`` section appears only when it differs from its default (limits not
         lifted), so that a study's file says so when its safety bounds were lifted."""
-        lines = ["# sindyc-ev study configuration (`sindyc-ev run --config FILE`).",
-                 "# Every key is optional; omitted keys take the values shown here.", ""]
+        lines = [
+            "# sindyc-ev study configuration (`sindyc-ev run --config FILE`).",
+            "# Every key is optional; omitted keys take the values shown here.",
+            "",
+        ]
         data = self.to_dict()
         for name in data:
             if name == "limits" and self.limits == LimitsSection():
                 continue
-            docs = {k: v for row in _SECTIONS if row[0] == name for k, v in _param_docs(row[1]).items()} \
-                if comments else {}
+            docs = (
+                {k: v for row in _SECTIONS if row[0] == name for k, v in _param_docs(row[1]).items()}
+                if comments
+                else {}
+            )
             if comments:
                 lines.append(f"# -- {_SECTION_TITLES[name]}")
             lines.append(f"[{name}]")
@@ -568,13 +660,14 @@ class StudyConfig:
         return "\n".join(lines)
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "configuration") -> "StudyConfig":
+    def from_dict(cls, data: dict, source: str = "configuration") -> StudyConfig:
         """Build from ``{section: {key: value}}``; raises :class:`ConfigError` naming bad keys."""
         valid = list(dict.fromkeys(s[0] for s in _SECTIONS))
         for name in data:
             if name not in valid:
-                raise ConfigError(f"{source}: unknown section [{snippet(name)[1:-1]}]; valid sections: "
-                                  f"{', '.join(valid)}")
+                raise ConfigError(
+                    f"{source}: unknown section [{snippet(name)[1:-1]}]; valid sections: {', '.join(valid)}"
+                )
         default = cls()
         parts: dict = {}
         groups: dict = {}
@@ -606,8 +699,7 @@ def _build_section(name: str, cls, default, table: dict, shared=()):
     for key, value in table.items():
         if key not in known:
             valid = {f.name for c in (shared or (cls,)) for f in fields(c)}
-            raise ConfigError(f"unknown key {snippet(key)} in section [{name}]; valid keys: "
-                              f"{', '.join(sorted(valid))}")
+            raise ConfigError(f"unknown key {snippet(key)} in section [{name}]; valid keys: {', '.join(sorted(valid))}")
         kwargs[key] = _coerce(name, key, value, known[key])
     try:
         return cls(**kwargs)
@@ -622,8 +714,10 @@ def _build_section(name: str, cls, default, table: dict, shared=()):
 
 def _coerce(section: str, key: str, value, default):
     """Check ``value`` against the type of ``default``; TOML arrays become tuples."""
+
     def kind(v):
         return type(v).__name__
+
     if isinstance(default, bool):
         if not isinstance(value, bool):
             _fail(section, key, f"must be true or false, got {snippet(value)} ({kind(value)})")
@@ -643,11 +737,15 @@ def _coerce(section: str, key: str, value, default):
         item = default[0] if default else None
         if isinstance(item, str) and not all(isinstance(v, str) for v in value):
             _fail(section, key, f"must be an array of strings, got {snippet(value)}")
-        if isinstance(item, int) and not isinstance(item, bool) and not all(
-                isinstance(v, int) and not isinstance(v, bool) for v in value):
+        if (
+            isinstance(item, int)
+            and not isinstance(item, bool)
+            and not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        ):
             _fail(section, key, f"must be an array of integers, got {snippet(value)}")
         if (item is None or isinstance(item, float)) and not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+        ):
             _fail(section, key, f"must be an array of numbers, got {snippet(value)}")
         return tuple(float(v) if isinstance(item, float) or item is None else v for v in value)
     elif isinstance(default, dict):
@@ -693,7 +791,7 @@ def _param_docs(cls) -> dict[str, str]:
         if not m:
             continue
         desc = []
-        for nxt in lines[i + 1:]:
+        for nxt in lines[i + 1 :]:
             if not nxt.startswith("    "):
                 break
             desc.append(nxt.strip())
@@ -718,15 +816,18 @@ def parse_settings(items, flag: str = "--set") -> dict:
         key = key.strip()
         path = key.split(".")
         if not sep or len(path) < 2 or not all(path):
-            raise ConfigError(f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got "
-                              f"{snippet(item)}")
+            raise ConfigError(
+                f"{flag} expects SECTION.KEY=VALUE, e.g. {flag} vehicle.mass_kg=1600; got {snippet(item)}"
+            )
         text = text.strip()
         try:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
             if not re.fullmatch(r"[A-Za-z_][\w\-]*", text):
-                raise ConfigError(f"{flag} {key}: cannot read the value {snippet(text)} (a number, true/false, "
-                                  f"a word or a quoted string)") from None
+                raise ConfigError(
+                    f"{flag} {key}: cannot read the value {snippet(text)} (a number, true/false, "
+                    f"a word or a quoted string)"
+                ) from None
             value = text
         node = out
         for part in path[:-2]:
@@ -764,8 +865,9 @@ def _read_toml(path: Path, what: str) -> dict:
         text = read_text(path, what, max_bytes=MAX_TOML_BYTES)
     except MissingFileError:
         if os.path.isdir(path):
-            raise MissingFileError(f"{what} {path} is a directory, not a file; give the path of the TOML file "
-                                   "itself") from None
+            raise MissingFileError(
+                f"{what} {path} is a directory, not a file; give the path of the TOML file itself"
+            ) from None
         raise MissingFileError(f"{what} {path} not found") from None
     except DataError as exc:
         raise ConfigError(str(exc)) from None
@@ -802,17 +904,24 @@ def load_params(path: str | Path | None = None, settings=(), *, base: EVParams |
     sets = parse_settings(settings) if not isinstance(settings, dict) else settings
     for section, table in sets.items():
         keys = table if isinstance(table, dict) else {}
-        refused = [k for k in keys if section not in PARAM_SECTIONS and not (section == "study" and k == "power_reading")]
+        refused = [
+            k for k in keys if section not in PARAM_SECTIONS and not (section == "study" and k == "power_reading")
+        ]
         if refused:
-            raise ConfigError(f"--set {section}.{refused[0]}: only the vehicle parameters "
-                              f"({', '.join(PARAM_SECTIONS)}, study.power_reading) can be set on this command; "
-                              "study settings go into `sindyc-ev run --config FILE --set ...`")
+            raise ConfigError(
+                f"--set {section}.{refused[0]}: only the vehicle parameters "
+                f"({', '.join(PARAM_SECTIONS)}, study.power_reading) can be set on this command; "
+                "study settings go into `sindyc-ev run --config FILE --set ...`"
+            )
     base_dict = base.to_dict()
     layered = {name: dict(base_dict[name]) for name in PARAM_SECTIONS}
     layered = apply_settings(layered, {k: v for k, v in data.items() if k in PARAM_SECTIONS})
     study = {"power_reading": base.power_reading}
-    study.update({k: v for k, v in (data.get("study") or {}).items() if k == "power_reading"}
-                 if isinstance(data.get("study"), dict) else {})
+    study.update(
+        {k: v for k, v in (data.get("study") or {}).items() if k == "power_reading"}
+        if isinstance(data.get("study"), dict)
+        else {}
+    )
     full = apply_settings(apply_settings(data, layered), {"study": study})
     full = apply_settings(full, sets)
     return StudyConfig.from_dict(full, source).params
@@ -846,8 +955,13 @@ def loads_config(text: str, source: str = "configuration", settings=()) -> Study
     return StudyConfig.from_dict(data, source)
 
 
-def load_config(path: str | Path | None = None, settings=(), *, base_params: EVParams | None = None,
-                params_file: str | Path | None = None) -> StudyConfig:
+def load_config(
+    path: str | Path | None = None,
+    settings=(),
+    *,
+    base_params: EVParams | None = None,
+    params_file: str | Path | None = None,
+) -> StudyConfig:
     """Read a TOML configuration file; ``None`` gives the defaults.
 
     Layers, each over the one before: ``base_params`` (an EPA preset, ``--vehicle``), the file,

@@ -34,10 +34,10 @@ import math
 import os
 import re
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -53,11 +53,19 @@ DATA_DIR = Path(str(resources.files("sindyc_ev.ev.data").joinpath("cycles")))
 # Keys are lower-case with every non-alphanumeric character removed, so
 # "FTP-75", "ftp_75" and "Ftp 75" all become "ftp75".
 _ALIASES = {
-    "ftp75": "ftp75", "ftp": "ftp75",
-    "udds": "udds", "la4": "udds", "fuds": "udds",
-    "hwfet": "hwfet", "hfet": "hwfet", "hwy": "hwfet", "highway": "hwfet",
+    "ftp75": "ftp75",
+    "ftp": "ftp75",
+    "udds": "udds",
+    "la4": "udds",
+    "fuds": "udds",
+    "hwfet": "hwfet",
+    "hfet": "hwfet",
+    "hwy": "hwfet",
+    "highway": "hwfet",
     "us06": "us06",
-    "wltc3b": "wltc3b", "wltc": "wltc3b", "wltcclass3b": "wltc3b",
+    "wltc3b": "wltc3b",
+    "wltc": "wltc3b",
+    "wltcclass3b": "wltc3b",
 }
 
 MPS_PER_KMH = 1.0 / 3.6
@@ -86,7 +94,10 @@ def _sample(i: int) -> str:
 
 
 def _check_samples(
-    time_s: np.ndarray, speed_mps: np.ndarray, where: Callable[[int], str], unit: str = "m/s",
+    time_s: np.ndarray,
+    speed_mps: np.ndarray,
+    where: Callable[[int], str],
+    unit: str = "m/s",
     min_samples: int = 2,
 ) -> None:
     """Raise :class:`CycleError` unless the samples form a valid speed trace.
@@ -96,8 +107,7 @@ def _check_samples(
     """
     if time_s.ndim != 1 or time_s.shape != speed_mps.shape:
         raise CycleError(
-            f"time_s and speed_mps must be 1-D arrays of equal length, "
-            f"got shapes {time_s.shape} and {speed_mps.shape}"
+            f"time_s and speed_mps must be 1-D arrays of equal length, got shapes {time_s.shape} and {speed_mps.shape}"
         )
     for label, arr in (("time", time_s), ("speed", speed_mps)):
         bad = np.flatnonzero(~np.isfinite(arr))
@@ -117,8 +127,9 @@ def _check_samples(
     with np.errstate(over="ignore", invalid="ignore"):  # steps beyond 1.8e308 s overflow to inf (checked below)
         steps = np.diff(time_s)
     if not np.all(np.isfinite(steps)):
-        raise CycleError(f"time values up to {np.abs(time_s).max():g} s are too large to subtract; t_s must be "
-                         "the time in seconds")
+        raise CycleError(
+            f"time values up to {np.abs(time_s).max():g} s are too large to subtract; t_s must be the time in seconds"
+        )
     back = np.flatnonzero(steps <= 0)
     if back.size:
         i = back[0] + 1
@@ -359,7 +370,7 @@ def _exists(path: Path) -> bool:
         return True
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load_shipped(name: str) -> DriveCycle:
     path = DATA_DIR / f"{name}.csv"
     if not path.is_file():
@@ -372,8 +383,9 @@ def _load_shipped(name: str) -> DriveCycle:
 
 def _load_csv(path: Path, name: str, *, resample: bool) -> DriveCycle:
     """Read, check and (optionally) resample a cycle CSV (see :func:`load_cycle`)."""
-    header, rows, lines = read_csv_rows(path, "cycle file", max_rows=MAX_CYCLE_ROWS, max_bytes=MAX_CSV_BYTES,
-                                        error=CycleError)
+    header, rows, lines = read_csv_rows(
+        path, "cycle file", max_rows=MAX_CYCLE_ROWS, max_bytes=MAX_CSV_BYTES, error=CycleError
+    )
     speed_col, i_t, i_v = _columns(path, header)
     t, v = _values(path, rows, lines, (("t_s", i_t), (speed_col, i_v)))
     where = lambda i: f"{path.name} line {lines[i]}"  # noqa: E731
@@ -406,7 +418,7 @@ def _columns(path: Path, header: list[str]) -> tuple[str, int, int]:
     if not speed_cols:
         missing.append("speed_mps (or speed_kmh / speed_mph)")
     if missing:
-        hint = ("; t_s must be in seconds (t_s = t_ms / 1000)" if "t_ms" in columns and "t_s" in missing else "")
+        hint = "; t_s must be in seconds (t_s = t_ms / 1000)" if "t_ms" in columns and "t_s" in missing else ""
         raise CycleError(
             f"{path}: missing column(s) {', '.join(missing)}; found {snippet(header)}. "
             f"Expected a header with t_s and one of speed_mps, speed_kmh, speed_mph{hint}"
@@ -471,12 +483,13 @@ def _resample(path: Path, t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.
     """``(t, v)`` linearly interpolated onto a 1 s grid from the first time (said as a warning)."""
     n = math.floor(t[-1] - t[0] + 1e-9) + 1
     if n > MAX_CYCLE_ROWS:
-        raise CycleError(f"{path}: spans {t[-1] - t[0]:g} s, more than the {MAX_CYCLE_ROWS:,} samples of a 1 s grid "
-                         "a cycle may have; check that t_s is in seconds")
+        raise CycleError(
+            f"{path}: spans {t[-1] - t[0]:g} s, more than the {MAX_CYCLE_ROWS:,} samples of a 1 s grid "
+            "a cycle may have; check that t_s is in seconds"
+        )
     grid = t[0] + np.arange(n, dtype=float)
     if grid.size < MIN_CSV_SAMPLES:
-        raise CycleError(f"{path}: spans only {t[-1] - t[0]:g} s; resampling to 1 s needs >= "
-                         f"{MIN_CSV_SAMPLES - 1} s")
+        raise CycleError(f"{path}: spans only {t[-1] - t[0]:g} s; resampling to 1 s needs >= {MIN_CSV_SAMPLES - 1} s")
     warnings.warn(
         f"{path.name}: resampled {t.size} samples onto a uniform 1 s grid "
         f"({grid.size} samples, t = {grid[0]:g}..{grid[-1]:g} s) by linear interpolation",

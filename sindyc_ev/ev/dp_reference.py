@@ -45,8 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sindyc_ev.errors import UsageError
-from sindyc_ev.ev.road import speed_band
 from sindyc_ev.ev.planner_settings import PlannerSettings
+from sindyc_ev.ev.road import speed_band
 from sindyc_ev.ev.roles import VehicleSignals, wh_per_soc_pct
 
 __all__ = ["DPResult", "dp_energy_reference"]
@@ -103,8 +103,9 @@ def _inputs(model, sig, f_acc, f_brake):
     return u
 
 
-def _stage_tables(model, vg: np.ndarray, dt: float, settings: PlannerSettings, soc_ref: float,
-                  wh_per_pct: float, chunk: int = 128):
+def _stage_tables(
+    model, vg: np.ndarray, dt: float, settings: PlannerSettings, soc_ref: float, wh_per_pct: float, chunk: int = 128
+):
     """Costs, energies, distances and inputs of every transition, shape (N, n, n)."""
     n_int, n = vg.shape[0] - 1, vg.shape[1]
     cost = np.empty((n_int, n, n))
@@ -118,7 +119,7 @@ def _stage_tables(model, vg: np.ndarray, dt: float, settings: PlannerSettings, s
     for a in range(0, n_int, chunk):
         b = min(n_int, a + chunk)
         va = vg[a:b, :, None]
-        vb = vg[a + 1:b + 1, None, :]
+        vb = vg[a + 1 : b + 1, None, :]
         vbar = np.broadcast_to(0.5 * (va + vb), (b - a, n, n))
         dv = np.broadcast_to(vb - va, (b - a, n, n))
         x = _states(model, sig, vbar, soc_ref)
@@ -160,8 +161,9 @@ def _solve(cost, ds, mu):
     return path, value[0]
 
 
-def dp_energy_reference(model, cycle, x0=None, settings: PlannerSettings | None = None, *,
-                        n_speeds: int = 61, bisection_steps: int = 40) -> DPResult:
+def dp_energy_reference(
+    model, cycle, x0=None, settings: PlannerSettings | None = None, *, n_speeds: int = 61, bisection_steps: int = 40
+) -> DPResult:
     """Global grid optimum of the planner's ``energy`` problem for the general model.
 
     Parameters
@@ -236,14 +238,21 @@ def dp_energy_reference(model, cycle, x0=None, settings: PlannerSettings | None 
     e_total = float(np.sum(energy[k, i, j]))
     c_total = float(np.sum(cost[k, i, j]))
     soc_path = x0[sig.soc] - np.concatenate([[0.0], np.cumsum(energy[k, i, j])]) / wh_pct
-    feasible = bool(np.isfinite(c_total) and lo - 1e-9 <= dist[-1] <= hi + 1e-9
-                    and soc_path.min() >= settings.min_soc_pct)
-    return DPResult(time_s=np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0]),
-                    speed_mps=speeds, distance_m=dist,
-                    inputs=np.column_stack([f_acc[k, i, j], f_brk[k, i, j]]),
-                    battery_energy_wh=e_total, objective_wh=c_total, multiplier_wh_per_m=float(mu),
-                    feasible=feasible, n_speeds=int(n_speeds),
-                    solve_time_s=time.perf_counter() - t_start)
+    feasible = bool(
+        np.isfinite(c_total) and lo - 1e-9 <= dist[-1] <= hi + 1e-9 and soc_path.min() >= settings.min_soc_pct
+    )
+    return DPResult(
+        time_s=np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0]),
+        speed_mps=speeds,
+        distance_m=dist,
+        inputs=np.column_stack([f_acc[k, i, j], f_brk[k, i, j]]),
+        battery_energy_wh=e_total,
+        objective_wh=c_total,
+        multiplier_wh_per_m=float(mu),
+        feasible=feasible,
+        n_speeds=int(n_speeds),
+        solve_time_s=time.perf_counter() - t_start,
+    )
 
 
 def _check_affine(model, soc_ref: float) -> None:

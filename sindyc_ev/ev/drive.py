@@ -20,12 +20,24 @@ from sindyc_ev.simulation import Trajectory
 __all__ = ["run_closed_loop", "closed_loop_metrics"]
 
 
-def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
-                    duration_s: float | None = None, dt_s: float = 1.0, substeps: int = 10,
-                    noise_std: dict[str, float] | None = None, noise_seed: int = 0,
-                    violation_tol_mps: float = 0.05, progress: bool = True,
-                    faults: FaultSchedule | None = None,
-                    step_budget_s: float | None = None, keep_records: bool = True) -> ClosedLoopResult:
+def run_closed_loop(
+    controller: Controller,
+    plant,
+    plan,
+    road,
+    *,
+    x0=None,
+    duration_s: float | None = None,
+    dt_s: float = 1.0,
+    substeps: int = 10,
+    noise_std: dict[str, float] | None = None,
+    noise_seed: int = 0,
+    violation_tol_mps: float = 0.05,
+    progress: bool = True,
+    faults: FaultSchedule | None = None,
+    step_budget_s: float | None = None,
+    keep_records: bool = True,
+) -> ClosedLoopResult:
     """Run ``controller`` (already :meth:`~Controller.setup`) on a vehicle ``plant`` along ``road``.
 
     Parameters
@@ -64,10 +76,20 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     """
     t = time_grid(road.time_s[0], road.time_s[-1], duration_s, dt_s)
     x = np.array(plan.states[0] if x0 is None else x0, dtype=float)
-    trace = simulate_closed_loop(controller, plant, t, x, substeps=substeps, noise_std=noise_std,
-                                 noise_seed=noise_seed, progress=progress, faults=faults,
-                                 step_budget_s=step_budget_s, metadata={"road": road.name},
-                                 keep_records=keep_records)
+    trace = simulate_closed_loop(
+        controller,
+        plant,
+        t,
+        x,
+        substeps=substeps,
+        noise_std=noise_std,
+        noise_seed=noise_seed,
+        progress=progress,
+        faults=faults,
+        step_budget_s=step_budget_s,
+        metadata={"road": road.name},
+        keep_records=keep_records,
+    )
     metrics = closed_loop_metrics(trace.trajectory, trace.log, plant, road, trace.wall_s, violation_tol_mps)
     metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
     metrics["faults"] = trace.fault_counts
@@ -78,9 +100,14 @@ def run_closed_loop(controller: Controller, plant, plan, road, *, x0=None,
     return ClosedLoopResult(controller.name, trace.trajectory, trace.records, metrics, trace.log)
 
 
-
-def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], plant, road,
-                        total_wall_s: float, violation_tol_mps: float = 0.05) -> dict:
+def closed_loop_metrics(
+    traj: Trajectory,
+    records: StepLog | list[StepRecord],
+    plant,
+    road,
+    total_wall_s: float,
+    violation_tol_mps: float = 0.05,
+) -> dict:
     """Metrics of a vehicle's closed-loop run, measured on the plant.
 
     ``battery_energy_wh`` (the plant's ``battery_energy_wh``), ``distance_m``,
@@ -112,9 +139,25 @@ def closed_loop_metrics(traj: Trajectory, records: StepLog | list[StepRecord], p
         "simultaneous_acc_brake_steps": int(np.count_nonzero(both[:-1])),
     }
     common = step_metrics(records, total_wall_s)
-    order = ("controller", "road", "steps", "battery_energy_wh", "final_soc_pct", "distance_m",
-             "cycle_distance_m", "final_distance_error_m", "band_violations", "max_band_violation_mps",
-             "violation_tol_mps", "simultaneous_acc_brake_steps", "fallback_steps", "failed_steps",
-             "step_time_ms", "solver_time_ms", "iterations", "total_wall_s")
+    order = (
+        "controller",
+        "road",
+        "steps",
+        "battery_energy_wh",
+        "final_soc_pct",
+        "distance_m",
+        "cycle_distance_m",
+        "final_distance_error_m",
+        "band_violations",
+        "max_band_violation_mps",
+        "violation_tol_mps",
+        "simultaneous_acc_brake_steps",
+        "fallback_steps",
+        "failed_steps",
+        "step_time_ms",
+        "solver_time_ms",
+        "iterations",
+        "total_wall_s",
+    )
     merged = {**out, **common}
     return {k: merged[k] for k in order}

@@ -20,9 +20,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sindyc_ev.ev.roles import VehicleSignals, wh_per_soc_pct
 from sindyc_ev.control.costs import CostStructure, HorizonCost, StepData
 from sindyc_ev.errors import ParameterError
+from sindyc_ev.ev.roles import VehicleSignals, wh_per_soc_pct
 from sindyc_ev.ev.windows import HorizonWindows, margin
 
 __all__ = ["EconomicSettings", "EconomicCost", "net_force", "QP_STATE_SCALES"]
@@ -114,14 +114,26 @@ class EconomicSettings:
     temp_margin_c: tuple = ()
 
     def __post_init__(self) -> None:
-        for name in ("distance_tolerance_m", "max_force_n", "max_speed_mps", "distance_slack_weight_per_m",
-                     "band_slack_weight_per_mps", "soc_slack_weight_wh_per_pct", "temp_slack_weight_wh_per_c"):
+        for name in (
+            "distance_tolerance_m",
+            "max_force_n",
+            "max_speed_mps",
+            "distance_slack_weight_per_m",
+            "band_slack_weight_per_mps",
+            "soc_slack_weight_wh_per_pct",
+            "temp_slack_weight_wh_per_c",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} must be > 0, got {v!r}")
-        for name in ("track_weight_wh_per_mps2", "energy_weight", "force_regularisation_wh_per_kn2s",
-                     "cooling_regularisation_wh_per_kw2s", "max_cooling_w",
-                     "complementarity_penalty_wh_per_kn2"):
+        for name in (
+            "track_weight_wh_per_mps2",
+            "energy_weight",
+            "force_regularisation_wh_per_kn2s",
+            "cooling_regularisation_wh_per_kw2s",
+            "max_cooling_w",
+            "complementarity_penalty_wh_per_kn2",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{name} must be >= 0, got {v!r}")
@@ -129,10 +141,12 @@ class EconomicSettings:
             raise ParameterError(f"min_soc_pct must be in [0, 100), got {self.min_soc_pct!r}")
         for name in ("band_margin_mps", "soc_margin_pct", "temp_margin_c"):
             m = getattr(self, name)
-            if not isinstance(m, tuple) or \
-                    not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in m):
-                raise ParameterError(f"{name} must be a tuple of non-negative numbers (one per stage) "
-                                     f"or empty, got {m!r}")
+            if not isinstance(m, tuple) or not all(
+                isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in m
+            ):
+                raise ParameterError(
+                    f"{name} must be a tuple of non-negative numbers (one per stage) or empty, got {m!r}"
+                )
         if not self.min_temp_c < self.max_temp_c:
             raise ParameterError(f"min_temp_c must be < max_temp_c, got {self.min_temp_c}, {self.max_temp_c}")
 
@@ -142,8 +156,10 @@ class EconomicSettings:
         for name in ("band_margin_mps", "soc_margin_pct", "temp_margin_c"):
             m = getattr(self, name)
             if len(m) not in (0, horizon_steps):
-                raise ParameterError(f"{name} must be a tuple of {horizon_steps} non-negative numbers "
-                                     f"(one per stage) or empty, got {m!r}")
+                raise ParameterError(
+                    f"{name} must be a tuple of {horizon_steps} non-negative numbers "
+                    f"(one per stage) or empty, got {m!r}"
+                )
 
     def to_dict(self) -> dict:
         """Plain dictionary (JSON-serialisable; the margins as lists)."""
@@ -197,27 +213,41 @@ class EconomicCost(HorizonCost):
         sig = self.sig = VehicleSignals.of(model)
         self.model = model
         plan_names = list(self.plan.state_names) if hasattr(self.plan, "state_names") else list(model.state_names)
-        self._windows = HorizonWindows(self.plan, self.road, h, dt_s, s.band_margin_mps,
-                                       columns=(plan_names.index(sig.names["position"]),
-                                                plan_names.index(sig.names["speed"])))
+        self._windows = HorizonWindows(
+            self.plan,
+            self.road,
+            h,
+            dt_s,
+            s.band_margin_mps,
+            columns=(plan_names.index(sig.names["position"]), plan_names.index(sig.names["speed"])),
+        )
         q = np.zeros(nx)
         q[sig.speed] = s.track_weight_wh_per_mps2
         r = np.zeros(nu)
-        r[[sig.traction, sig.brake]] = s.force_regularisation_wh_per_kn2s * dt_s / _INPUT_SCALE ** 2
+        r[[sig.traction, sig.brake]] = s.force_regularisation_wh_per_kn2s * dt_s / _INPUT_SCALE**2
         if sig.cooling is not None:
-            r[sig.cooling] = s.cooling_regularisation_wh_per_kw2s * dt_s / _INPUT_SCALE ** 2
+            r[sig.cooling] = s.cooling_regularisation_wh_per_kw2s * dt_s / _INPUT_SCALE**2
         linear = np.zeros((h, nx), dtype=bool)
         linear[h - 1, sig.soc] = True
         soft = [sig.speed, sig.soc] + ([sig.temperature] if sig.has_temperature else [])
         weights = [s.band_slack_weight_per_mps, s.soc_slack_weight_wh_per_pct] + (
-            [s.temp_slack_weight_wh_per_c] if sig.has_temperature else [])
+            [s.temp_slack_weight_wh_per_c] if sig.has_temperature else []
+        )
         hl, hu = model.bounds_arrays("enforced")
         ul, uh = np.zeros(nu), np.zeros(nu)
         uh[[sig.traction, sig.brake]] = s.max_force_n
         if sig.cooling is not None:
             uh[sig.cooling] = s.max_cooling_w
-        role_of = {i: role for role, i in (("position", sig.position), ("speed", sig.speed), ("soc", sig.soc),
-                                           ("temperature", sig.temperature)) if i is not None}
+        role_of = {
+            i: role
+            for role, i in (
+                ("position", sig.position),
+                ("speed", sig.speed),
+                ("soc", sig.soc),
+                ("temperature", sig.temperature),
+            )
+            if i is not None
+        }
         qp_xs = np.array([QP_STATE_SCALES.get(role_of.get(i), 1.0) for i in range(nx)])
         offset = np.array([1.0 if role_of.get(i) in _QP_OFFSET_ROLES else 0.0 for i in range(nx)])
         self._soft_tables(s, h)
@@ -230,15 +260,30 @@ class EconomicCost(HorizonCost):
             import casadi as ca
 
             return pen * ca.sum2(inputs[ia, :] / _INPUT_SCALE * inputs[ib, :] / _INPUT_SCALE)
+
         return CostStructure(
-            state_weight=q, input_weight=r, rate_weight=np.zeros(nu), linear_mask=linear,
-            soft_states=tuple(soft), soft_weight=np.array(weights, dtype=float), window_state=sig.position,
-            window_weight=s.distance_slack_weight_per_m, window_quad=0.01 * s.distance_slack_weight_per_m,
-            hard_lower=hl, hard_upper=hu, input_lower=ul, input_upper=uh,
-            nlp_x_scale=model.scale_vector(model.state_names), nlp_u_scale=model.scale_vector(model.input_names),
-            qp_x_scale=qp_xs, qp_u_scale=np.full(nu, _INPUT_SCALE), qp_x_offset=offset,
+            state_weight=q,
+            input_weight=r,
+            rate_weight=np.zeros(nu),
+            linear_mask=linear,
+            soft_states=tuple(soft),
+            soft_weight=np.array(weights, dtype=float),
+            window_state=sig.position,
+            window_weight=s.distance_slack_weight_per_m,
+            window_quad=0.01 * s.distance_slack_weight_per_m,
+            hard_lower=hl,
+            hard_upper=hu,
+            input_lower=ul,
+            input_upper=uh,
+            nlp_x_scale=model.scale_vector(model.state_names),
+            nlp_u_scale=model.scale_vector(model.input_names),
+            qp_x_scale=qp_xs,
+            qp_u_scale=np.full(nu, _INPUT_SCALE),
+            qp_x_offset=offset,
             nonlinear_term=complementarity if pen > 0 else None,
-            project_input=lambda u: net_force(u, ia, ib), input_referenced=np.zeros(nu, dtype=bool))
+            project_input=lambda u: net_force(u, ia, ib),
+            input_referenced=np.zeros(nu, dtype=bool),
+        )
 
     def _soft_tables(self, s: EconomicSettings, h: int) -> None:
         """Per-stage SOC and temperature limits with the tube margins (stages 1 … H)."""
@@ -281,7 +326,17 @@ class EconomicCost(HorizonCost):
             h, nx, nu = self._h, self.model.n_states, self.model.n_inputs
             lows = [np.zeros(h), self._soc_lo] + ([self._t_lo] if sig.has_temperature else [])
             highs = [np.zeros(h), self._soc_hi] + ([self._t_hi] if sig.has_temperature else [])
-            self._buf = StepData(np.zeros((h, nx)), np.zeros((h, nu)), np.zeros(nu), np.zeros((h, nx)),
-                                 np.column_stack(lows), np.column_stack(highs), h, -np.inf, np.inf,
-                                 np.zeros((h + 1, nx)), np.zeros((h, nu)))
+            self._buf = StepData(
+                np.zeros((h, nx)),
+                np.zeros((h, nu)),
+                np.zeros(nu),
+                np.zeros((h, nx)),
+                np.column_stack(lows),
+                np.column_stack(highs),
+                h,
+                -np.inf,
+                np.inf,
+                np.zeros((h + 1, nx)),
+                np.zeros((h, nu)),
+            )
         return self._buf

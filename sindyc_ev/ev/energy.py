@@ -49,13 +49,23 @@ import math
 import numpy as np
 
 from sindyc_ev.errors import DataError
-from sindyc_ev.ev.physics import battery, longitudinal as vehicle
+from sindyc_ev.ev.physics import battery
+from sindyc_ev.ev.physics import longitudinal as vehicle
 
 __all__ = ["AUDIT_KEYS", "PART_KEYS", "power_parts_w", "energy_audit", "audit_or_none", "audit_reading"]
 
 #: The parts of the audit, in ``metrics.json`` order after ``battery`` (Wh).
-PART_KEYS = ("aerodynamic", "rolling", "grade", "kinetic_change", "friction_brake", "regen_loss",
-             "drivetrain_loss", "joule_loss", "cooling")
+PART_KEYS = (
+    "aerodynamic",
+    "rolling",
+    "grade",
+    "kinetic_change",
+    "friction_brake",
+    "regen_loss",
+    "drivetrain_loss",
+    "joule_loss",
+    "cooling",
+)
 #: Every key of ``energy_audit_wh``.
 AUDIT_KEYS = ("battery",) + PART_KEYS
 
@@ -76,7 +86,7 @@ def power_parts_w(model, x, u) -> dict:
     grade_n = veh.mass_kg * veh.gravity_mps2 * math.sin(veh.road_angle_rad)
     scale = veh.mass_kg / veh.effective_mass_kg if p.power_reading == "simulink" else 1.0
     accel = vehicle.acceleration_mps2(v, f_acc, f_brake, p)
-    drivetrain = (0.0 * v if p.powertrain.lossless else vehicle.drivetrain_loss_w(v, f_acc, f_brake, p))
+    drivetrain = 0.0 * v if p.powertrain.lossless else vehicle.drivetrain_loss_w(v, f_acc, f_brake, p)
     power = vehicle.battery_power_w(v, f_acc, f_brake, p) + p_cool
     resistance = model._resistance(soc, temp, p)
     current = battery.current_a(power, resistance, p)
@@ -114,8 +124,10 @@ def energy_audit(model, trajectory, *, substeps: int | None = None) -> dict:
         battery energy is near zero).
     """
     if not all(n in model.state_names for n in ("v_mps", "soc_pct")) or not hasattr(model, "_resistance"):
-        raise DataError(f"an energy audit needs an EV plant model (general, thermal, thermal-rbatt), got "
-                        f"{getattr(model, 'name', type(model).__name__)!r}")
+        raise DataError(
+            f"an energy audit needs an EV plant model (general, thermal, thermal-rbatt), got "
+            f"{getattr(model, 'name', type(model).__name__)!r}"
+        )
     t = np.asarray(trajectory.time_s, dtype=float)
     x = np.asarray(trajectory.states, dtype=float)
     u = np.asarray(trajectory.inputs, dtype=float)
@@ -143,8 +155,9 @@ def energy_audit(model, trajectory, *, substeps: int | None = None) -> dict:
         out[key] = float(acc[key].sum() / 3600.0)
     total = float(sum(out[k] for k in PART_KEYS))
     out["sum_of_parts"] = total
-    out["residual_pct"] = (100.0 * (total - out["battery"]) / abs(out["battery"])
-                           if abs(out["battery"]) >= 1e-3 else None)
+    out["residual_pct"] = (
+        100.0 * (total - out["battery"]) / abs(out["battery"]) if abs(out["battery"]) >= 1e-3 else None
+    )
     out["reintegration_max_state_error"] = float(np.max(np.abs(xs - x[1:]))) if len(xs) else 0.0
     return out
 
@@ -163,14 +176,22 @@ def audit_or_none(model, trajectory, source: str | None = None) -> dict | None:
     return out
 
 
-_NAMES = {"aerodynamic": "aerodynamic drag", "rolling": "rolling resistance", "grade": "grade",
-          "kinetic_change": "kinetic energy left at the end", "friction_brake": "friction braking",
-          "regen_loss": "braking losses", "drivetrain_loss": "drive-train losses", "joule_loss": "Joule heat",
-          "cooling": "cooling"}
+_NAMES = {
+    "aerodynamic": "aerodynamic drag",
+    "rolling": "rolling resistance",
+    "grade": "grade",
+    "kinetic_change": "kinetic energy left at the end",
+    "friction_brake": "friction braking",
+    "regen_loss": "braking losses",
+    "drivetrain_loss": "drive-train losses",
+    "joule_loss": "Joule heat",
+    "cooling": "cooling",
+}
 
 
-def audit_reading(reference: dict, run: dict, reference_label: str = "driving the cycle exactly",
-                  run_label: str = "the plan") -> str:
+def audit_reading(
+    reference: dict, run: dict, reference_label: str = "driving the cycle exactly", run_label: str = "the plan"
+) -> str:
     """One paragraph: how much less (or more) ``run`` uses than ``reference`` and which parts make it.
 
     Examples
@@ -184,12 +205,14 @@ def audit_reading(reference: dict, run: dict, reference_label: str = "driving th
     diff = {k: float(reference.get(k) or 0.0) - float(run.get(k) or 0.0) for k in PART_KEYS}
     total = float(reference["battery"]) - float(run["battery"])
     pct = f" ({100.0 * total / abs(reference['battery']):.1f} %)" if abs(reference["battery"]) >= 1.0 else ""
-    order = sorted((k for k in diff if abs(diff[k]) >= 0.005 * max(abs(total), 1e-9)),
-                   key=lambda k: -abs(diff[k]))
+    order = sorted((k for k in diff if abs(diff[k]) >= 0.005 * max(abs(total), 1e-9)), key=lambda k: -abs(diff[k]))
     parts = []
     for k in order:
         share = f", {100.0 * diff[k] / total:.0f} % of the difference" if abs(total) > 1e-9 else ""
         parts.append(f"{_NAMES[k]} {'−' if diff[k] > 0 else '+'}{abs(diff[k]):.1f} Wh{share}")
     verb = "less" if total >= 0 else "more"
-    return (f"{run_label} uses {abs(total):.1f} Wh{pct} {verb} than {reference_label}: "
-            + ("; ".join(parts) if parts else "no part differs") + ".")
+    return (
+        f"{run_label} uses {abs(total):.1f} Wh{pct} {verb} than {reference_label}: "
+        + ("; ".join(parts) if parts else "no part differs")
+        + "."
+    )

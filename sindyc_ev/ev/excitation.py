@@ -45,14 +45,37 @@ import numpy as np
 
 from sindyc_ev.errors import UsageError
 from sindyc_ev.ev.roles import VehicleSignals
-from sindyc_ev.signals import (SIGNAL_KINDS, DatasetRun, ExcitationDesign, am_prbs, normalised_signal, random_steps,
-                               sample_times)
+from sindyc_ev.signals import (
+    SIGNAL_KINDS,
+    DatasetRun,
+    ExcitationDesign,
+    am_prbs,
+    normalised_signal,
+    random_steps,
+    sample_times,
+)
 from sindyc_ev.simulation import Trajectory, simulate
 
-__all__ = ["InputBounds", "Envelope", "VEHICLE_SIGNAL_KINDS", "VehicleExcitation", "VEHICLE_EXCITATION",
-           "excite_vehicle", "random_speed_targets", "split_force", "SpeedFollowingDriver", "check_inputs",
-           "check_envelope", "cooling_regimes", "COOLING_KINDS", "COOLING_PRBS", "COOLING_OFF", "COOLING_FULL",
-           "COOLING_THERMOSTAT", "THERMOSTAT_BAND_C"]
+__all__ = [
+    "InputBounds",
+    "Envelope",
+    "VEHICLE_SIGNAL_KINDS",
+    "VehicleExcitation",
+    "VEHICLE_EXCITATION",
+    "excite_vehicle",
+    "random_speed_targets",
+    "split_force",
+    "SpeedFollowingDriver",
+    "check_inputs",
+    "check_envelope",
+    "cooling_regimes",
+    "COOLING_KINDS",
+    "COOLING_PRBS",
+    "COOLING_OFF",
+    "COOLING_FULL",
+    "COOLING_THERMOSTAT",
+    "THERMOSTAT_BAND_C",
+]
 
 #: The EV's own signal kinds (registered in :data:`sindyc_ev.signals.SIGNALS` with
 #: ``tags={"vehicle"}`` by the EV plugin): the driver on random targets, the driver along a cycle.
@@ -99,16 +122,20 @@ class Envelope:
     temp_max_c: float = 40.0
 
     def __post_init__(self) -> None:
-        for lo, hi in (("v_min_mps", "v_max_mps"), ("soc_min_pct", "soc_max_pct"),
-                       ("temp_min_c", "temp_max_c")):
+        for lo, hi in (("v_min_mps", "v_max_mps"), ("soc_min_pct", "soc_max_pct"), ("temp_min_c", "temp_max_c")):
             if not getattr(self, lo) < getattr(self, hi):
                 raise UsageError(f"{lo} must be < {hi}")
 
 
-
-def random_speed_targets(n_samples: int, *, v_max_mps: float = 40.0, min_dwell: int = 20,
-                         max_dwell: int = 90, stop_probability: float = 0.15,
-                         seed: int | None = 0) -> np.ndarray:
+def random_speed_targets(
+    n_samples: int,
+    *,
+    v_max_mps: float = 40.0,
+    min_dwell: int = 20,
+    max_dwell: int = 90,
+    stop_probability: float = 0.15,
+    seed: int | None = 0,
+) -> np.ndarray:
     """Random speed targets (m/s) for :class:`SpeedFollowingDriver`: steps with stops.
 
     Parameters
@@ -124,8 +151,7 @@ def random_speed_targets(n_samples: int, *, v_max_mps: float = 40.0, min_dwell: 
     -------
     ndarray of shape (n_samples,) in [0, v_max_mps]
     """
-    levels = random_steps(n_samples, min_dwell=min_dwell, max_dwell=max_dwell, seed=seed,
-                          low=0.0, high=v_max_mps)
+    levels = random_steps(n_samples, min_dwell=min_dwell, max_dwell=max_dwell, seed=seed, low=0.0, high=v_max_mps)
     rng = np.random.default_rng(None if seed is None else seed + 104729)
     # turn some segments into stops
     edges = np.flatnonzero(np.diff(levels) != 0) + 1
@@ -174,24 +200,32 @@ class SpeedFollowingDriver:
 
         return float(road_load_n(v_mps, model.params))
 
-    def net_force_n(self, model, v_mps: float, v_target_mps: float,
-                    integral: float) -> float:
+    def net_force_n(self, model, v_mps: float, v_target_mps: float, integral: float) -> float:
         """Signed net force command (before splitting and clipping)."""
         me = model.params.vehicle.effective_mass_kg
-        return (me * (v_target_mps - v_mps) / self.time_constant_s
-                + self.road_load_n(model, v_mps) + self.integral_gain_npms * integral)
+        return (
+            me * (v_target_mps - v_mps) / self.time_constant_s
+            + self.road_load_n(model, v_mps)
+            + self.integral_gain_npms * integral
+        )
 
 
-def check_inputs(inputs: np.ndarray, input_names, bounds: InputBounds = InputBounds(), *,
-                 traction: str = "f_acc_n", brake: str = "f_brake_n", cooling: str | None = "p_cool_w") -> None:
+def check_inputs(
+    inputs: np.ndarray,
+    input_names,
+    bounds: InputBounds = InputBounds(),
+    *,
+    traction: str = "f_acc_n",
+    brake: str = "f_brake_n",
+    cooling: str | None = "p_cool_w",
+) -> None:
     """Raise ``ValueError`` if inputs leave the bounds or traction and brake overlap (the inputs
     named by a vehicle's roles; default the EV models' names)."""
     u = np.asarray(inputs, dtype=float)
     names = list(input_names)
     fa, fb = u[:, names.index(traction)], u[:, names.index(brake)]
     tol = 1e-9 * bounds.f_max_n
-    if np.any(fa < -tol) or np.any(fa > bounds.f_max_n + tol) or np.any(fb < -tol) \
-            or np.any(fb > bounds.f_max_n + tol):
+    if np.any(fa < -tol) or np.any(fa > bounds.f_max_n + tol) or np.any(fb < -tol) or np.any(fb > bounds.f_max_n + tol):
         raise UsageError(f"forces must lie in [0, {bounds.f_max_n}] N")
     if np.any((fa > 0) & (fb > 0)):
         raise UsageError("F_acc and F_brake are both non-zero in some sample")
@@ -201,32 +235,55 @@ def check_inputs(inputs: np.ndarray, input_names, bounds: InputBounds = InputBou
             raise UsageError(f"{cooling} must lie in [0, {bounds.p_cool_max_w}] W")
 
 
-def check_envelope(traj: Trajectory, envelope: Envelope = Envelope(), *, speed: str = "v_mps",
-                   soc: str = "soc_pct", temperature: str | None = "temp_c") -> None:
+def check_envelope(
+    traj: Trajectory,
+    envelope: Envelope = Envelope(),
+    *,
+    speed: str = "v_mps",
+    soc: str = "soc_pct",
+    temperature: str | None = "temp_c",
+) -> None:
     """Raise ``ValueError`` naming the first state that leaves the envelope (the states named by a
     vehicle's roles; default the EV models' names)."""
-    checks = [(speed, envelope.v_min_mps - 1e-6, envelope.v_max_mps),
-              (soc, envelope.soc_min_pct, envelope.soc_max_pct),
-              (temperature, envelope.temp_min_c, envelope.temp_max_c)]
+    checks = [
+        (speed, envelope.v_min_mps - 1e-6, envelope.v_max_mps),
+        (soc, envelope.soc_min_pct, envelope.soc_max_pct),
+        (temperature, envelope.temp_min_c, envelope.temp_max_c),
+    ]
     for name, lo, hi in checks:
         if name not in traj.state_names:
             continue
         x = traj[name]
         bad = np.flatnonzero((x < lo) | (x > hi))
         if bad.size:
-            raise UsageError(f"{name} = {x[bad[0]]:.4g} at t = {traj.time_s[bad[0]]:.0f} s leaves "
-                             f"the envelope [{lo:g}, {hi:g}]; lower the amplitude, shorten the run "
-                             "or change the initial state")
+            raise UsageError(
+                f"{name} = {x[bad[0]]:.4g} at t = {traj.time_s[bad[0]]:.0f} s leaves "
+                f"the envelope [{lo:g}, {hi:g}]; lower the amplitude, shorten the run "
+                "or change the initial state"
+            )
 
 
-
-def excite_vehicle(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
-           dt_s: float = 1.0, seed: int = 0, x0=None, amplitude: float = 0.5,
-           min_dwell: int = 2, cycle=None, driver: SpeedFollowingDriver = SpeedFollowingDriver(),
-           dither: float = 0.1, bounds: InputBounds = InputBounds(),
-           envelope: Envelope = Envelope(), v_guard_mps: tuple[float, float] = (3.0, 42.0),
-           soc_guard_pct: float = 35.0, temp_guard_c: tuple[float, float] = (13.0, 37.0),
-           cooling: str = "mixed", substeps: int = 10) -> Trajectory:
+def excite_vehicle(
+    model,
+    kind: str = "am-prbs",
+    *,
+    duration_s: float = 600.0,
+    dt_s: float = 1.0,
+    seed: int = 0,
+    x0=None,
+    amplitude: float = 0.5,
+    min_dwell: int = 2,
+    cycle=None,
+    driver: SpeedFollowingDriver = SpeedFollowingDriver(),
+    dither: float = 0.1,
+    bounds: InputBounds = InputBounds(),
+    envelope: Envelope = Envelope(),
+    v_guard_mps: tuple[float, float] = (3.0, 42.0),
+    soc_guard_pct: float = 35.0,
+    temp_guard_c: tuple[float, float] = (13.0, 37.0),
+    cooling: str = "mixed",
+    substeps: int = 10,
+) -> Trajectory:
     """Simulate the vehicle ``model`` under an excitation signal, inside its envelope.
 
     The EV design of the module docstring (what :func:`sindyc_ev.signals.excite` runs for a
@@ -300,18 +357,43 @@ def excite_vehicle(model, kind: str = "am-prbs", *, duration_s: float = 600.0,
     cool = bounds.p_cool_max_w * 0.5 * (1.0 + am_prbs(n, min_dwell=4 * min_dwell, seed=seed + 2))
     regime, setpoint = cooling_regimes(n, dt_s, cooling, seed=seed + 3)
     cool = np.where(regime == COOLING_OFF, 0.0, np.where(regime == COOLING_FULL, bounds.p_cool_max_w, cool))
-    policy = _VehiclePolicy(model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard_mps,
-                            soc_guard_pct, temp_guard_c, np.where(regime == COOLING_THERMOSTAT, setpoint, np.nan))
+    policy = _VehiclePolicy(
+        model,
+        t,
+        dt_s,
+        v_ref,
+        base,
+        cool,
+        driver,
+        bounds,
+        v_guard_mps,
+        soc_guard_pct,
+        temp_guard_c,
+        np.where(regime == COOLING_THERMOSTAT, setpoint, np.nan),
+    )
     traj = simulate(model, t, x0, policy=policy, substeps=substeps)
     names = policy.sig.names
-    check_inputs(traj.inputs, model.input_names, bounds, traction=names["traction"], brake=names["brake"],
-                 cooling=names.get("cooling"))
+    check_inputs(
+        traj.inputs,
+        model.input_names,
+        bounds,
+        traction=names["traction"],
+        brake=names["brake"],
+        cooling=names.get("cooling"),
+    )
     check_envelope(traj, envelope, speed=names["speed"], soc=names["soc"], temperature=names.get("temperature"))
-    info = {"kind": kind, "seed": int(seed), "dt_s": float(dt_s), "amplitude": float(amplitude),
-            "min_dwell": int(min_dwell), "dither": float(dither) if v_ref is not None else None,
-            "cycle": getattr(cycle, "name", None) if kind == "cycle" else None,
-            "x0": x0.tolist(), "duration_s": float(t[-1] - t[0]),
-            "cooling": cooling if names.get("cooling") is not None else None}
+    info = {
+        "kind": kind,
+        "seed": int(seed),
+        "dt_s": float(dt_s),
+        "amplitude": float(amplitude),
+        "min_dwell": int(min_dwell),
+        "dither": float(dither) if v_ref is not None else None,
+        "cycle": getattr(cycle, "name", None) if kind == "cycle" else None,
+        "x0": x0.tolist(),
+        "duration_s": float(t[-1] - t[0]),
+        "cooling": cooling if names.get("cooling") is not None else None,
+    }
     return traj.replace(metadata=dict(traj.metadata, excitation=info))
 
 
@@ -354,8 +436,8 @@ def cooling_regimes(n: int, dt_s: float, cooling: str = "mixed", *, seed: int = 
         if not order:
             order = list(rng.permutation([COOLING_PRBS, COOLING_OFF, COOLING_FULL, COOLING_THERMOSTAT]))
         r = order.pop()
-        regime[k:k + length] = {"mixed": r, "prbs": COOLING_PRBS, "thermostat": COOLING_THERMOSTAT}[cooling]
-        setpoint[k:k + length] = rng.uniform(22.0, 32.0)
+        regime[k : k + length] = {"mixed": r, "prbs": COOLING_PRBS, "thermostat": COOLING_THERMOSTAT}[cooling]
+        setpoint[k : k + length] = rng.uniform(22.0, 32.0)
         k += length
     return regime, setpoint
 
@@ -386,8 +468,9 @@ class _VehiclePolicy:
     """The excitation's feedback ``u(t, x)``: the signal (or the driver), split into traction and
     brake, with the supervisor that keeps the vehicle inside the envelope."""
 
-    def __init__(self, model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard, soc_guard, temp_guard,
-                 thermostat_c=None):
+    def __init__(
+        self, model, t, dt_s, v_ref, base, cool, driver, bounds, v_guard, soc_guard, temp_guard, thermostat_c=None
+    ):
         self.model, self.t, self.dt_s, self.v_ref = model, t, dt_s, v_ref
         # the set point where a thermostat drives the cooling, NaN where the signal does
         self.thermostat_c = np.full(t.size, np.nan) if thermostat_c is None else np.asarray(thermostat_c, float)
@@ -451,8 +534,17 @@ class VehicleExcitation(ExcitationDesign):
         The options of :meth:`dataset_runs`.
     """
 
-    excite_options = ("cycle", "driver", "dither", "bounds", "envelope", "v_guard_mps", "soc_guard_pct",
-                      "temp_guard_c", "cooling")
+    excite_options = (
+        "cycle",
+        "driver",
+        "dither",
+        "bounds",
+        "envelope",
+        "v_guard_mps",
+        "soc_guard_pct",
+        "temp_guard_c",
+        "cooling",
+    )
     dataset_options = ("test_cycle", "cycle_dither", "mix_driving", "cooling")
 
     def kinds(self) -> tuple[str, ...]:
@@ -462,9 +554,20 @@ class VehicleExcitation(ExcitationDesign):
         """:func:`excite_vehicle` (its keyword arguments)."""
         return excite_vehicle(system, kind, **options)
 
-    def dataset_runs(self, system, signal: str, *, n_train: int, seed: int, duration_s: float,
-                     validation_duration_s: float, test_cycle: str | None = "ftp75", cycle_dither: float = 0.03,
-                     mix_driving: bool = True, cooling: str = "mixed") -> tuple[list[DatasetRun], dict]:
+    def dataset_runs(
+        self,
+        system,
+        signal: str,
+        *,
+        n_train: int,
+        seed: int,
+        duration_s: float,
+        validation_duration_s: float,
+        test_cycle: str | None = "ftp75",
+        cycle_dither: float = 0.03,
+        mix_driving: bool = True,
+        cooling: str = "mixed",
+    ) -> tuple[list[DatasetRun], dict]:
         """The EV dataset's runs (module docstring) and its ``generation`` metadata.
 
         Parameters
@@ -484,16 +587,30 @@ class VehicleExcitation(ExcitationDesign):
         kw = {"cooling": cooling}
         kinds = [("driving" if mix_driving and i % 2 else signal) for i in range(int(n_train))]
         runs = [DatasetRun(f"train_{i:02d}_{k}", "train", k, seed + i, duration_s, kw) for i, k in enumerate(kinds)]
-        runs += [DatasetRun("validation_signal", "validation", signal, seed + 100, vdur, kw),
-                 DatasetRun("validation_driving", "validation", "driving", seed + 101, vdur, kw),
-                 DatasetRun("test_driving", "test", "driving", seed + 200, vdur, kw)]
+        runs += [
+            DatasetRun("validation_signal", "validation", signal, seed + 100, vdur, kw),
+            DatasetRun("validation_driving", "validation", "driving", seed + 101, vdur, kw),
+            DatasetRun("test_driving", "test", "driving", seed + 200, vdur, kw),
+        ]
         if test_cycle is not None:
             from sindyc_ev.ev.cycles import load_cycle
 
-            runs.append(DatasetRun(f"test_{test_cycle}", "test", "cycle", seed + 201, 0.0,
-                                   dict(kw, cycle=load_cycle(test_cycle), dither=cycle_dither)))
-        meta = {"test_cycle": test_cycle, "cycle_dither": float(cycle_dither), "train_kinds": kinds,
-                "cooling": cooling if "cooling" in getattr(system, "roles", {}) else None}
+            runs.append(
+                DatasetRun(
+                    f"test_{test_cycle}",
+                    "test",
+                    "cycle",
+                    seed + 201,
+                    0.0,
+                    dict(kw, cycle=load_cycle(test_cycle), dither=cycle_dither),
+                )
+            )
+        meta = {
+            "test_cycle": test_cycle,
+            "cycle_dither": float(cycle_dither),
+            "train_kinds": kinds,
+            "cooling": cooling if "cooling" in getattr(system, "roles", {}) else None,
+        }
         return runs, meta
 
 

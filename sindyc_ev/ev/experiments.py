@@ -22,35 +22,56 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sindyc_ev.closed_loop import ClosedLoopResult
+from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_library
 from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.errors import IdentificationError, MissingFileError, UsageError
+from sindyc_ev.ev.cycles import DriveCycle
 from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
-from sindyc_ev.ev.planner import Planner, PlanResult
-from sindyc_ev.control.registry import CONTROLLERS, make_controller, prediction_library
-from sindyc_ev.ev.planner_settings import PlannerSettings
-from sindyc_ev.ev.cycles import DriveCycle
-from sindyc_ev.errors import IdentificationError, MissingFileError, UsageError
 from sindyc_ev.ev.health import VehicleHealthCriteria
+from sindyc_ev.ev.planner import Planner, PlanResult
+from sindyc_ev.ev.planner_settings import PlannerSettings
+from sindyc_ev.ev.road import Road, nominal_road, perturbed_road
 from sindyc_ev.health import assess, percent_change
 from sindyc_ev.identification.libraries import LIBRARIES
-from sindyc_ev.ev.road import Road, nominal_road, perturbed_road
 
-__all__ = ["identification_dataset", "fit_surrogate", "dataset_key", "surrogate_key",
-           "plant_key", "cached_dataset",
-           "load_surrogate_for",
-           "prediction_model", "plan_trip", "make_road", "LowLevelRun", "run_controllers"]
+__all__ = [
+    "identification_dataset",
+    "fit_surrogate",
+    "dataset_key",
+    "surrogate_key",
+    "plant_key",
+    "cached_dataset",
+    "load_surrogate_for",
+    "prediction_model",
+    "plan_trip",
+    "make_road",
+    "LowLevelRun",
+    "run_controllers",
+]
 
 
-def identification_dataset(model, *, seed: int = 0, quick: bool = False, dt_s: float = 1.0,
-                           signal: str = "am-prbs", amplitude: float = 0.5, test_cycle: str | None = "ftp75"):
+def identification_dataset(
+    model,
+    *,
+    seed: int = 0,
+    quick: bool = False,
+    dt_s: float = 1.0,
+    signal: str = "am-prbs",
+    amplitude: float = 0.5,
+    test_cycle: str | None = "ftp75",
+):
     """The identification data every command fits its surrogates on (the one definition of its size,
     :func:`~sindyc_ev.identification.datasets.dataset_size`; ``quick``: the small one, no test cycle)."""
     from sindyc_ev.identification.datasets import dataset_size, generate_dataset
     from sindyc_ev.signals import excitation_design
 
     size = dataset_size(quick, dt_s)
-    design = {"test_cycle": None if quick else test_cycle} \
-        if "test_cycle" in excitation_design(model).dataset_options else {}
+    design = (
+        {"test_cycle": None if quick else test_cycle}
+        if "test_cycle" in excitation_design(model).dataset_options
+        else {}
+    )
     return generate_dataset(model, seed=seed, dt_s=dt_s, signal=signal, amplitude=amplitude, **design, **size)
 
 
@@ -94,8 +115,7 @@ def cached_dataset(plant, seed: int, quick: bool, cache: dict | None):
     return dataset
 
 
-def prediction_model(spec: str, true_model, *, seed: int = 0, quick: bool = False,
-                     cache: dict | None = None):
+def prediction_model(spec: str, true_model, *, seed: int = 0, quick: bool = False, cache: dict | None = None):
     """Resolve a prediction-model spec: ``"true"``, a library name
     (:data:`sindyc_ev.identification.libraries.LIBRARIES`), or a surrogate JSON path."""
     if spec == "true":
@@ -110,22 +130,25 @@ def prediction_model(spec: str, true_model, *, seed: int = 0, quick: bool = Fals
         return sur
     path = Path(spec)
     if not path.exists():
-        raise MissingFileError(f"prediction model {spec!r} is neither 'true', a library "
-                               f"({', '.join(LIBRARIES)}) nor an existing surrogate file")
+        raise MissingFileError(
+            f"prediction model {spec!r} is neither 'true', a library "
+            f"({', '.join(LIBRARIES)}) nor an existing surrogate file"
+        )
     return load_surrogate_for(path, true_model)
 
 
 def load_surrogate_for(path, system):
     """The surrogate saved at ``path``, checked to have ``system``'s states and inputs."""
     from sindyc_ev.identification.export import load_surrogate
-
     from sindyc_ev.systems import file_source
 
     sur = load_surrogate(path)
     if tuple(sur.state_names) != tuple(system.state_names) or tuple(sur.input_names) != tuple(system.input_names):
-        raise UsageError(f"surrogate {path} has states {sur.state_names} and inputs {sur.input_names}, "
-                         f"the plant has {system.state_names} and {system.input_names}: identify "
-                         f"it on the {system.name} model")
+        raise UsageError(
+            f"surrogate {path} has states {sur.state_names} and inputs {sur.input_names}, "
+            f"the plant has {system.state_names} and {system.input_names}: identify "
+            f"it on the {system.name} model"
+        )
     if file_source(sur.system_info) is not None and system.name == sur.model_name:
         try:  # the system of a user's file, given on the command line (never imported from the JSON)
             sur.attach_system(system)
@@ -148,9 +171,12 @@ def _robust_settings(plant, model, settings, economic, seed, quick, noise_std, c
 def mark_health(metrics: dict, criteria: VehicleHealthCriteria | None = None, trajectory=None) -> dict:
     """Add ``health`` and the plan comparison (``energy_vs_plan_pct`` or a note) to a vehicle
     run's ``metrics``, in place; returns the health verdict."""
-    verdict = assess(metrics, criteria or VehicleHealthCriteria(),
-                     states=None if trajectory is None else trajectory.states,
-                     time_s=None if trajectory is None else trajectory.time_s)
+    verdict = assess(
+        metrics,
+        criteria or VehicleHealthCriteria(),
+        states=None if trajectory is None else trajectory.states,
+        time_s=None if trajectory is None else trajectory.time_s,
+    )
     metrics["health"] = verdict
     pct, why = percent_change(metrics.get("battery_energy_wh"), metrics.get("plan_energy_wh"))
     if not verdict["ok"]:
@@ -166,14 +192,14 @@ def plan_trip(model, cycle: DriveCycle, settings: PlannerSettings | None = None,
     return Planner(model, cycle, settings).plan(x0)
 
 
-def make_road(cycle: DriveCycle, seed: int | None, max_deviation_mps: float = 1.0,
-              eps_v_mps: float = 1.5, stops: str = "creep") -> Road:
+def make_road(
+    cycle: DriveCycle, seed: int | None, max_deviation_mps: float = 1.0, eps_v_mps: float = 1.5, stops: str = "creep"
+) -> Road:
     """The nominal road (``seed=None``) or a seeded perturbation of it; ``stops="hold"``: v = 0 at
     the road's stops (see :attr:`~sindyc_ev.ev.planner_settings.PlannerSettings.stops`)."""
     if seed is None:
         return nominal_road(cycle, eps_v_mps, stops=stops)
-    return perturbed_road(cycle, int(seed), max_deviation_mps=max_deviation_mps, eps_v_mps=eps_v_mps,
-                          stops=stops)
+    return perturbed_road(cycle, int(seed), max_deviation_mps=max_deviation_mps, eps_v_mps=eps_v_mps, stops=stops)
 
 
 @dataclass
@@ -186,12 +212,24 @@ class LowLevelRun:
     setup_time_s: float
 
 
-def run_controllers(names, plant, plan: PlanResult, road: Road, *,
-                    predictions: dict[str, str] | None = None, settings: MPCSettings | None = None,
-                    economic: EconomicSettings | None = None, seed: int = 0, quick: bool = False, progress: bool = True,
-                    noise_std: dict | None = None, noise_seed: int = 0,
-                    duration_s: float | None = None, cache: dict | None = None,
-                    health: VehicleHealthCriteria | None = None) -> list[LowLevelRun]:
+def run_controllers(
+    names,
+    plant,
+    plan: PlanResult,
+    road: Road,
+    *,
+    predictions: dict[str, str] | None = None,
+    settings: MPCSettings | None = None,
+    economic: EconomicSettings | None = None,
+    seed: int = 0,
+    quick: bool = False,
+    progress: bool = True,
+    noise_std: dict | None = None,
+    noise_seed: int = 0,
+    duration_s: float | None = None,
+    cache: dict | None = None,
+    health: VehicleHealthCriteria | None = None,
+) -> list[LowLevelRun]:
     """Run each controller in ``names`` in closed loop on ``plant`` along ``road``.
 
     Each controller has the settings ``settings`` and the economic cost on ``plan`` and ``road``
@@ -213,12 +251,24 @@ def run_controllers(names, plant, plan: PlanResult, road: Road, *,
             econ = _robust_settings(plant, model, settings, economic, seed, quick, noise_std, cache)
         ctrl = make_controller(name, model, EconomicCost(traj, road, econ), settings).setup()
         setup_s = time.perf_counter() - t0
-        res = run_closed_loop(ctrl, plant, traj, road, progress=progress, noise_std=noise_std,
-                              noise_seed=noise_seed, duration_s=duration_s, dt_s=ctrl.settings.dt_s)
-        res.metrics.update({"prediction_model": spec if spec == "true" or spec in LIBRARIES
-                            else str(spec), "setup_time_s": setup_s,
-                            "plan_energy_wh": float(plan.battery_energy_wh)
-                            if hasattr(plan, "battery_energy_wh") else None})
+        res = run_closed_loop(
+            ctrl,
+            plant,
+            traj,
+            road,
+            progress=progress,
+            noise_std=noise_std,
+            noise_seed=noise_seed,
+            duration_s=duration_s,
+            dt_s=ctrl.settings.dt_s,
+        )
+        res.metrics.update(
+            {
+                "prediction_model": spec if spec == "true" or spec in LIBRARIES else str(spec),
+                "setup_time_s": setup_s,
+                "plan_energy_wh": float(plan.battery_energy_wh) if hasattr(plan, "battery_energy_wh") else None,
+            }
+        )
         mark_health(res.metrics, health, res.trajectory)
         runs.append(LowLevelRun(name, spec, res, setup_s))
     return runs

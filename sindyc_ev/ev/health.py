@@ -63,11 +63,20 @@ class VehicleHealthCriteria(HealthCriteria):
         reasons = []
         err = metrics.get("final_distance_error_m")
         if err is not None and math.isfinite(err) and abs(err) > self.max_final_distance_error_m:
-            reasons.append(f"the run ends {err:+.1f} m from the cycle's distance (more than "
-                           f"{self.max_final_distance_error_m:g} m)")
+            reasons.append(
+                f"the run ends {err:+.1f} m from the cycle's distance (more than {self.max_final_distance_error_m:g} m)"
+            )
         energy, dist = metrics.get("battery_energy_wh"), metrics.get("distance_m")
-        if (energy is not None and dist is not None and math.isfinite(energy) and math.isfinite(dist)
-                and dist > self.moving_distance_m and energy <= self.min_battery_energy_wh):
-            reasons.append(f"the trip moved {dist:.0f} m on {energy:.3g} Wh of battery energy "
-                           f"(at most {self.min_battery_energy_wh:g} Wh: not a real run)")
+        if (
+            energy is not None
+            and dist is not None
+            and math.isfinite(energy)
+            and math.isfinite(dist)
+            and dist > self.moving_distance_m
+            and energy <= self.min_battery_energy_wh
+        ):
+            reasons.append(
+                f"the trip moved {dist:.0f} m on {energy:.3g} Wh of battery energy "
+                f"(at most {self.min_battery_energy_wh:g} Wh: not a real run)"
+            )
         return reasons

@@ -64,18 +64,26 @@ class ThesisScenario:
         return u
 
 
-SCENARIOS = {s.name: s for s in (
-    ThesisScenario("thesis-3.1.4", "general", "3.1.4", reported_soc_pct=72.5755),
-    ThesisScenario("thesis-3.2.3", "thermal", "3.2.3", reported_soc_pct=72.57),
-    ThesisScenario("thesis-3.2.3-cooling", "thermal", "3.2.3", cooling_power_w=1000.0,
-                   reported_soc_pct=72.33),
-    ThesisScenario("thesis-3.3.3", "thermal-rbatt", "3.3.3", cooling_power_w=1000.0),
-)}
+SCENARIOS = {
+    s.name: s
+    for s in (
+        ThesisScenario("thesis-3.1.4", "general", "3.1.4", reported_soc_pct=72.5755),
+        ThesisScenario("thesis-3.2.3", "thermal", "3.2.3", reported_soc_pct=72.57),
+        ThesisScenario("thesis-3.2.3-cooling", "thermal", "3.2.3", cooling_power_w=1000.0, reported_soc_pct=72.33),
+        ThesisScenario("thesis-3.3.3", "thermal-rbatt", "3.3.3", cooling_power_w=1000.0),
+    )
+}
 
 
-def run_scenario(name: str, *, power_reading: str = "eq5", method: str = "rk4",
-                 params: EVParams | None = None, dt_s: float = 1.0, substeps: int = 10
-                 ) -> tuple[Trajectory, ThesisScenario]:
+def run_scenario(
+    name: str,
+    *,
+    power_reading: str = "eq5",
+    method: str = "rk4",
+    params: EVParams | None = None,
+    dt_s: float = 1.0,
+    substeps: int = 10,
+) -> tuple[Trajectory, ThesisScenario]:
     """Simulate a thesis scenario and return its trajectory and definition."""
     if name not in SCENARIOS:
         raise UsageError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
@@ -83,6 +91,5 @@ def run_scenario(name: str, *, power_reading: str = "eq5", method: str = "rk4",
     params = (params or EVParams()).replace(power_reading=power_reading)
     model = make_model(scen.model, params)
     t = np.arange(0.0, scen.duration_s + dt_s / 2, dt_s)
-    traj = simulate(model, t, model.default_x0(90.0), policy=scen.policy(model), method=method,
-                    substeps=substeps)
+    traj = simulate(model, t, model.default_x0(90.0), policy=scen.policy(model), method=method, substeps=substeps)
     return traj, scen

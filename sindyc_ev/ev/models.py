@@ -38,15 +38,26 @@ import numpy as np
 from sindyc_ev.errors import BatteryPowerError, SystemDefinitionError
 from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
 from sindyc_ev.ev.params import EVParams
+from sindyc_ev.ev.physics import battery, thermal
+from sindyc_ev.ev.physics import longitudinal as vehicle
 from sindyc_ev.system import Exclusion, FitHints, ProductFeature, System
-from sindyc_ev.ev.physics import battery, thermal, longitudinal as vehicle
 
-__all__ = ["EVModel", "GeneralModel", "ThermalModel", "ThermalRbattModel", "make_model",
-           "MODEL_NAMES", "AUX_NAMES", "BatteryPowerError", "EV_FIT_HINTS", "PHYSICS_FEATURES",
-           "convection_features", "ev_fit_hints"]
+__all__ = [
+    "EVModel",
+    "GeneralModel",
+    "ThermalModel",
+    "ThermalRbattModel",
+    "make_model",
+    "MODEL_NAMES",
+    "AUX_NAMES",
+    "BatteryPowerError",
+    "EV_FIT_HINTS",
+    "PHYSICS_FEATURES",
+    "convection_features",
+    "ev_fit_hints",
+]
 
-_AUX = (("battery_power_w", "W"), ("battery_current_a", "A"), ("resistance_ohm", "ohm"),
-        ("power_limit_w", "W"))
+_AUX = (("battery_power_w", "W"), ("battery_current_a", "A"), ("resistance_ohm", "ohm"), ("power_limit_w", "W"))
 #: Auxiliary outputs of every model, in the order of ``casadi_aux``.
 AUX_NAMES = tuple(name for name, _ in _AUX)
 
@@ -62,18 +73,21 @@ AUX_NAMES = tuple(name for name, _ in _AUX)
 #: R(SOC, T)·P². The capacity depends on T (eq. 14), dSOC/dt ∝ −I/C(T), so the traction and
 #: brake power also appear multiplied by T (P_cool·T is in the polynomial). Features of a
 #: state the model does not have are left out.
-PHYSICS_FEATURES = tuple(ProductFeature(name, tuple(powers.items()), uncentred=("v_mps",)) for name, powers in (
-    ("(f_acc_n v_mps)^2", {"v_mps": 2, "f_acc_n": 2}),
-    ("(f_brake_n v_mps)^2", {"v_mps": 2, "f_brake_n": 2}),
-    ("f_acc_n v_mps p_cool_w", {"v_mps": 1, "f_acc_n": 1, "p_cool_w": 1}),
-    ("f_brake_n v_mps p_cool_w", {"v_mps": 1, "f_brake_n": 1, "p_cool_w": 1}),
-    ("(f_acc_n v_mps)^2 soc_pct", {"v_mps": 2, "f_acc_n": 2, "soc_pct": 1}),
-    ("(f_brake_n v_mps)^2 soc_pct", {"v_mps": 2, "f_brake_n": 2, "soc_pct": 1}),
-    ("(f_acc_n v_mps)^2 temp_c", {"v_mps": 2, "f_acc_n": 2, "temp_c": 1}),
-    ("(f_brake_n v_mps)^2 temp_c", {"v_mps": 2, "f_brake_n": 2, "temp_c": 1}),
-    ("f_acc_n v_mps temp_c", {"v_mps": 1, "f_acc_n": 1, "temp_c": 1}),
-    ("f_brake_n v_mps temp_c", {"v_mps": 1, "f_brake_n": 1, "temp_c": 1}),
-))
+PHYSICS_FEATURES = tuple(
+    ProductFeature(name, tuple(powers.items()), uncentred=("v_mps",))
+    for name, powers in (
+        ("(f_acc_n v_mps)^2", {"v_mps": 2, "f_acc_n": 2}),
+        ("(f_brake_n v_mps)^2", {"v_mps": 2, "f_brake_n": 2}),
+        ("f_acc_n v_mps p_cool_w", {"v_mps": 1, "f_acc_n": 1, "p_cool_w": 1}),
+        ("f_brake_n v_mps p_cool_w", {"v_mps": 1, "f_brake_n": 1, "p_cool_w": 1}),
+        ("(f_acc_n v_mps)^2 soc_pct", {"v_mps": 2, "f_acc_n": 2, "soc_pct": 1}),
+        ("(f_brake_n v_mps)^2 soc_pct", {"v_mps": 2, "f_brake_n": 2, "soc_pct": 1}),
+        ("(f_acc_n v_mps)^2 temp_c", {"v_mps": 2, "f_acc_n": 2, "temp_c": 1}),
+        ("(f_brake_n v_mps)^2 temp_c", {"v_mps": 2, "f_brake_n": 2, "temp_c": 1}),
+        ("f_acc_n v_mps temp_c", {"v_mps": 1, "f_acc_n": 1, "temp_c": 1}),
+        ("f_brake_n v_mps temp_c", {"v_mps": 1, "f_brake_n": 1, "temp_c": 1}),
+    )
+)
 
 #: The EV's identification choices: standstill pairs (v < 2 m/s at either end; tanh(2/0.5) =
 #: 0.9993, so above it the smoothing is negligible) are left out of the speed equation only —
@@ -93,8 +107,10 @@ def convection_features(params: EVParams) -> tuple:
     equation lost most of its accuracy.
     """
     smooth = (("v_mps", float(params.thermal.convection_exponent), float(params.smoothing.convection_speed_mps)),)
-    return (ProductFeature("h(v_mps)", (), uncentred=("v_mps",), smooth=smooth),
-            ProductFeature("h(v_mps) temp_c", (("temp_c", 1),), uncentred=("v_mps",), smooth=smooth))
+    return (
+        ProductFeature("h(v_mps)", (), uncentred=("v_mps",), smooth=smooth),
+        ProductFeature("h(v_mps) temp_c", (("temp_c", 1),), uncentred=("v_mps",), smooth=smooth),
+    )
 
 
 def ev_fit_hints(params: EVParams, has_temperature: bool) -> FitHints:
@@ -107,11 +123,22 @@ def ev_fit_hints(params: EVParams, has_temperature: bool) -> FitHints:
     near-collinear extra columns cost accuracy under noise."""
     if not has_temperature:
         return EV_FIT_HINTS
-    return FitHints(exclusion=EV_FIT_HINTS.exclusion, product_features=PHYSICS_FEATURES,
-                    optional_features={"convection": convection_features(params)})
+    return FitHints(
+        exclusion=EV_FIT_HINTS.exclusion,
+        product_features=PHYSICS_FEATURES,
+        optional_features={"convection": convection_features(params)},
+    )
 
-_SCALES = {"s_m": 1000.0, "v_mps": 1.0, "soc_pct": 1.0, "temp_c": 10.0,
-           "f_acc_n": 1000.0, "f_brake_n": 1000.0, "p_cool_w": 1000.0}
+
+_SCALES = {
+    "s_m": 1000.0,
+    "v_mps": 1.0,
+    "soc_pct": 1.0,
+    "temp_c": 10.0,
+    "f_acc_n": 1000.0,
+    "f_brake_n": 1000.0,
+    "p_cool_w": 1000.0,
+}
 
 
 class EVModel(System):
@@ -138,8 +165,7 @@ class EVModel(System):
         inputs = [("f_acc_n", "N"), ("f_brake_n", "N")]
         state_bounds = {"v_mps": (0.0, 50.0), "soc_pct": (30.0, 100.0)}
         input_bounds = {"f_acc_n": (0.0, 15000.0), "f_brake_n": (0.0, 15000.0)}
-        roles = {"position": "s_m", "speed": "v_mps", "soc": "soc_pct", "traction": "f_acc_n",
-                 "brake": "f_brake_n"}
+        roles = {"position": "s_m", "speed": "v_mps", "soc": "soc_pct", "traction": "f_acc_n", "brake": "f_brake_n"}
         x0 = [0.0, 0.0, 90.0]
         if self.has_temperature:
             states.append(("temp_c", "°C"))
@@ -150,14 +176,29 @@ class EVModel(System):
             x0.append(params.thermal.ambient_temp_c)
         names = [n for n, _ in states] + [n for n, _ in inputs]
         super().__init__(
-            type(self).name, states, inputs, self._ev_rhs, params, input_bounds, state_bounds, x0,
-            outputs=_AUX, output_fn=self._ev_aux, kinematics={"s_m": "v_mps"}, ignorable=("s_m",),
+            type(self).name,
+            states,
+            inputs,
+            self._ev_rhs,
+            params,
+            input_bounds,
+            state_bounds,
+            x0,
+            outputs=_AUX,
+            output_fn=self._ev_aux,
+            kinematics={"s_m": "v_mps"},
+            ignorable=("s_m",),
             enforced_bounds={"v_mps": (0.0, None)},
-            scales={k: v for k, v in _SCALES.items() if k in names}, roles=roles,
-            fit_hints=ev_fit_hints(params, self.has_temperature), default_library=EV_DEFAULT_LIBRARY, substeps=10,
+            scales={k: v for k, v in _SCALES.items() if k in names},
+            roles=roles,
+            fit_hints=ev_fit_hints(params, self.has_temperature),
+            default_library=EV_DEFAULT_LIBRARY,
+            substeps=10,
             column_order=("s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n")
             + (("temp_c", "p_cool_w") if self.has_temperature else ()),
-            description=(type(self).__doc__ or "").strip().splitlines()[0], excitation=VEHICLE_EXCITATION)
+            description=(type(self).__doc__ or "").strip().splitlines()[0],
+            excitation=VEHICLE_EXCITATION,
+        )
 
     # -- the equations, written once ------------------------------------------------------
     def _resistance(self, soc_pct, temp_c, p):
@@ -219,7 +260,8 @@ class EVModel(System):
             raise BatteryPowerError(
                 f"battery power {pw / 1e3:.1f} kW exceeds the cell limit V_oc²/(4R) = "
                 f"{lim / 1e3:.1f} kW (sample {i}); the square root of eq. (3) would be "
-                "negative. Reduce the traction force or speed, or the internal resistance.")
+                "negative. Reduce the traction force or speed, or the internal resistance."
+            )
 
     def check_step(self, x, u) -> None:
         """The plant refuses an input that asks more battery power than the cell can deliver."""
@@ -251,10 +293,12 @@ class EVModel(System):
     def params_warning(self) -> str | None:
         """A warning when the parameters are the thesis car's (:class:`EVParams` defaults)."""
         if self.params == EVParams():
-            return ("the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
-                    "linearises that car and the QP controller's energy weights use its parameters; give your "
-                    "vehicle's with --vehicle NAME, --params FILE.toml or --set vehicle.mass_kg=... "
-                    "(system.replace_params in Python)")
+            return (
+                "the vehicle parameters are the thesis car's (EVParams defaults): the Jacobian baseline "
+                "linearises that car and the QP controller's energy weights use its parameters; give your "
+                "vehicle's with --vehicle NAME, --params FILE.toml or --set vehicle.mass_kg=... "
+                "(system.replace_params in Python)"
+            )
         return None
 
     def default_x0(self, soc_pct: float = 90.0) -> np.ndarray:
@@ -263,7 +307,7 @@ class EVModel(System):
         x0[self.states.soc_pct] = soc_pct
         return x0
 
-    def replace_params(self, params) -> "EVModel":
+    def replace_params(self, params) -> EVModel:
         """The same model with other :class:`EVParams`."""
         return type(self)(params)
 

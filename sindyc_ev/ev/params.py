@@ -18,8 +18,8 @@ sindyc_ev.errors.ParameterError: mass_kg must be > 0, got -1.0
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
 from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
 from sindyc_ev.errors import ParameterError
@@ -126,15 +126,18 @@ class VehicleParams:
     coastdown_c_n_per_mps2: float = 0.0
 
     def __post_init__(self) -> None:
-        _positive(self, "mass_kg", "frontal_area_m2", "drag_coeff", "air_density_kgpm3",
-                  "gravity_mps2", "wheel_radius_m")
+        _positive(
+            self, "mass_kg", "frontal_area_m2", "drag_coeff", "air_density_kgpm3", "gravity_mps2", "wheel_radius_m"
+        )
         _nonnegative(self, "rolling_coeff", "coastdown_a_n", "coastdown_c_n_per_mps2")
         _finite(self, "coastdown_b_n_per_mps")
         if self.road_load not in ("cr_cd", "coastdown"):
             raise ParameterError(f"road_load must be 'cr_cd' or 'coastdown', got {self.road_load!r}")
         if self.road_load == "coastdown" and not (self.coastdown_a_n > 0 or self.coastdown_c_n_per_mps2 > 0):
-            raise ParameterError("road_load = 'coastdown' needs coastdown_a_n or coastdown_c_n_per_mps2 > 0 "
-                                 "(the coefficients of F = A + B·v + C·v²)")
+            raise ParameterError(
+                "road_load = 'coastdown' needs coastdown_a_n or coastdown_c_n_per_mps2 > 0 "
+                "(the coefficients of F = A + B·v + C·v²)"
+            )
         _finite(self, "road_angle_rad")
         if not (isinstance(self.inertia_factor, (int, float)) and 1.0 <= self.inertia_factor < 2.0):
             raise ParameterError(f"inertia_factor must be in [1, 2), got {self.inertia_factor!r}")
@@ -214,8 +217,7 @@ class ThermalParams:
     convection_exponent: float = 0.89
 
     def __post_init__(self) -> None:
-        _positive(self, "battery_mass_kg", "specific_heat_jpkgk", "battery_surface_m2",
-                  "convection_exponent")
+        _positive(self, "battery_mass_kg", "specific_heat_jpkgk", "battery_surface_m2", "convection_exponent")
         _nonnegative(self, "convection_coeff")
         _finite(self, "ambient_temp_c")
         _efficiency(self, "cooling_efficiency")
@@ -243,8 +245,9 @@ class RbattRegression:
     min_resistance_ohm: float = 1e-3
 
     def __post_init__(self) -> None:
-        _finite(self, "intercept_mohm", "soc_mohm_per_pct", "soc2_mohm_per_pct2",
-                "temp_mohm_per_k", "temp2_mohm_per_k2")
+        _finite(
+            self, "intercept_mohm", "soc_mohm_per_pct", "soc2_mohm_per_pct2", "temp_mohm_per_k", "temp2_mohm_per_k2"
+        )
         _positive(self, "min_resistance_ohm")
 
 
@@ -348,8 +351,7 @@ class EVParams:
             if not isinstance(getattr(self, f), cls):
                 raise ParameterError(f"{f} must be a {cls.__name__}, got {type(getattr(self, f)).__name__}")
         if self.power_reading not in ("eq5", "simulink"):
-            raise ParameterError(
-                f"power_reading must be 'eq5' or 'simulink', got {self.power_reading!r}")
+            raise ParameterError(f"power_reading must be 'eq5' or 'simulink', got {self.power_reading!r}")
 
     def to_dict(self) -> dict:
         """Nested plain dictionary (JSON-serialisable)."""
@@ -363,7 +365,7 @@ class EVParams:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "EVParams":
+    def from_dict(cls, data: dict) -> EVParams:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
         groups = PARAM_GROUPS
         if not isinstance(data, Mapping):
@@ -376,17 +378,15 @@ class EVParams:
                 known = {g.name for g in fields(groups[key])}
                 unknown = set(value) - known
                 if unknown:
-                    raise ParameterError(f"unknown {key} parameter(s) {sorted(unknown)}; "
-                                     f"valid: {sorted(known)}")
+                    raise ParameterError(f"unknown {key} parameter(s) {sorted(unknown)}; valid: {sorted(known)}")
                 kwargs[key] = groups[key](**value)
             elif key == "power_reading":
                 kwargs[key] = value
             else:
-                raise ParameterError(f"unknown parameter group {key!r}; valid: "
-                                 f"{sorted(groups) + ['power_reading']}")
+                raise ParameterError(f"unknown parameter group {key!r}; valid: {sorted(groups) + ['power_reading']}")
         return cls(**kwargs)
 
-    def replace(self, **changes) -> "EVParams":
+    def replace(self, **changes) -> EVParams:
         """Copy with some parameters changed.
 
         Keys are group names (a group object, or a dict of that group's fields to change),
@@ -423,8 +423,14 @@ class EVParams:
 
 
 #: The parameter groups of :class:`EVParams` (also the TOML sections), in file order.
-PARAM_GROUPS = {"vehicle": VehicleParams, "battery": BatteryParams, "thermal": ThermalParams,
-                "rbatt": RbattRegression, "smoothing": SmoothingParams, "powertrain": PowertrainParams}
+PARAM_GROUPS = {
+    "vehicle": VehicleParams,
+    "battery": BatteryParams,
+    "thermal": ThermalParams,
+    "rbatt": RbattRegression,
+    "smoothing": SmoothingParams,
+    "powertrain": PowertrainParams,
+}
 
 #: Flat field name -> group (field names are unique across groups; checked here once).
 _FLAT = {}

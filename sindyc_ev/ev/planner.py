@@ -30,17 +30,31 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.errors import (ComplementarityError, InfeasibleRequestError, PlannerError, SolverFailedError,
-                      SolverInfeasibleError, SolverLimitError)
-from sindyc_ev.ev.road import speed_band
-from sindyc_ev.simulation import Trajectory
-from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh, wh_per_soc_pct
-from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.control.transcription import Transcription, build_transcription
+from sindyc_ev.errors import (
+    ComplementarityError,
+    InfeasibleRequestError,
+    PlannerError,
+    SolverFailedError,
+    SolverInfeasibleError,
+    SolverLimitError,
+)
+from sindyc_ev.ev.planner_settings import PlannerSettings
+from sindyc_ev.ev.road import speed_band
+from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh, wh_per_soc_pct
+from sindyc_ev.simulation import Trajectory
 
-__all__ = ["Planner", "PlanResult", "PlannerError", "InfeasibleRequestError",
-           "SolverInfeasibleError", "SolverLimitError", "SolverFailedError",
-           "ComplementarityError", "check_model_interface"]
+__all__ = [
+    "Planner",
+    "PlanResult",
+    "PlannerError",
+    "InfeasibleRequestError",
+    "SolverInfeasibleError",
+    "SolverLimitError",
+    "SolverFailedError",
+    "ComplementarityError",
+    "check_model_interface",
+]
 
 
 # -- errors (defined in sindyc_ev.errors; re-exported here) ------------------------------------
@@ -117,22 +131,39 @@ class PlanResult:
     def to_trajectory(self) -> Trajectory:
         """The plan as a :class:`~sindyc_ev.simulation.Trajectory` (last input row repeated)."""
         inputs = np.vstack([self.inputs, self.inputs[-1:]])
-        return Trajectory(self.model_name, self.state_names, self.input_names, self.time_s,
-                          self.states, inputs, {"source": "planner", "status": self.status,
-                                                "objective": self.objective,
-                                                "discretisation": self.settings.get("discretisation")},
-                          tuple(self.column_order))
+        return Trajectory(
+            self.model_name,
+            self.state_names,
+            self.input_names,
+            self.time_s,
+            self.states,
+            inputs,
+            {
+                "source": "planner",
+                "status": self.status,
+                "objective": self.objective,
+                "discretisation": self.settings.get("discretisation"),
+            },
+            tuple(self.column_order),
+        )
 
     def metrics(self) -> dict:
         """JSON-ready summary (without the trajectories)."""
         soc = self.states[-1, list(self.state_names).index(self.soc_name)]
-        return {"model": self.model_name, "cycle": self.cycle_name, "objective": self.objective,
-                "objective_value": self.objective_value,
-                "battery_energy_wh": self.battery_energy_wh, "distance_m": self.distance_m,
-                "final_soc_pct": float(soc), "status": self.status,
-                "iterations": self.iterations, "solve_time_s": self.solve_time_s,
-                "complementarity_max_n": self.complementarity_max_n,
-                "max_defect": self.max_defect}
+        return {
+            "model": self.model_name,
+            "cycle": self.cycle_name,
+            "objective": self.objective,
+            "objective_value": self.objective_value,
+            "battery_energy_wh": self.battery_energy_wh,
+            "distance_m": self.distance_m,
+            "final_soc_pct": float(soc),
+            "status": self.status,
+            "iterations": self.iterations,
+            "solve_time_s": self.solve_time_s,
+            "complementarity_max_n": self.complementarity_max_n,
+            "max_defect": self.max_defect,
+        }
 
 
 # -- the planner ---------------------------------------------------------------------------
@@ -145,14 +176,22 @@ def check_model_interface(model) -> None:
     if missing:
         raise TypeError(f"model {model!r} lacks {missing}; the planner needs {_INTERFACE}")
     if not (hasattr(model, "battery_energy_wh") or hasattr(model, "true_model")):
-        raise TypeError(f"model {model!r} lacks ['battery_energy_wh']: the planner needs the vehicle's energy "
-                        "(battery_energy_wh, or a learned model's true_model())")
+        raise TypeError(
+            f"model {model!r} lacks ['battery_energy_wh']: the planner needs the vehicle's energy "
+            "(battery_energy_wh, or a learned model's true_model())"
+        )
     VehicleSignals.of(model)
     f = model.casadi_rhs
-    if not isinstance(f, ca.Function) or f.n_in() != 2 or f.size1_in(0) != len(model.state_names) \
-            or f.size1_in(1) != len(model.input_names):
-        raise TypeError("model.casadi_rhs must be a casadi.Function f(x, u) -> xdot with "
-                        f"x of {len(model.state_names)} and u of {len(model.input_names)} rows")
+    if (
+        not isinstance(f, ca.Function)
+        or f.n_in() != 2
+        or f.size1_in(0) != len(model.state_names)
+        or f.size1_in(1) != len(model.input_names)
+    ):
+        raise TypeError(
+            "model.casadi_rhs must be a casadi.Function f(x, u) -> xdot with "
+            f"x of {len(model.state_names)} and u of {len(model.input_names)} rows"
+        )
 
 
 class Planner:
@@ -185,8 +224,9 @@ class Planner:
         distance window.
     """
 
-    def __init__(self, model, cycle, settings: PlannerSettings | None = None, *,
-                 target_distance_m: float | None = None):
+    def __init__(
+        self, model, cycle, settings: PlannerSettings | None = None, *, target_distance_m: float | None = None
+    ):
         if settings is None:
             settings = PlannerSettings()
         if not isinstance(settings, PlannerSettings):
@@ -199,8 +239,9 @@ class Planner:
         self.n_intervals = len(cycle) - 1
         self.dt_s = cycle.dt_s
         self.time_s = np.asarray(cycle.time_s, dtype=float) - float(cycle.time_s[0])
-        self.band_lower_mps, self.band_upper_mps = speed_band(cycle.speed_mps, settings.speed_tolerance_mps,
-                                                              settings.max_speed_mps, settings.stops)
+        self.band_lower_mps, self.band_upper_mps = speed_band(
+            cycle.speed_mps, settings.speed_tolerance_mps, settings.max_speed_mps, settings.stops
+        )
         if target_distance_m is None:
             self.distance_bounds_m = cycle.final_distance_bounds(settings.distance_tolerance_m)
         else:
@@ -211,8 +252,13 @@ class Planner:
         self._check_cycle()
         t0 = time.perf_counter()
         self.transcription = build_transcription(
-            model, self.n_intervals, self.dt_s, scheme=settings.discretisation,
-            rk4_substeps=settings.rk4_substeps, scale_variables=settings.scale_variables)
+            model,
+            self.n_intervals,
+            self.dt_s,
+            scheme=settings.discretisation,
+            rk4_substeps=settings.rk4_substeps,
+            scale_variables=settings.scale_variables,
+        )
         self._build_nlp()
         self._reach = self._reachability()
         self._guess = self._initial_guess()
@@ -225,7 +271,8 @@ class Planner:
             k = int(np.argmax(c.speed_mps))
             raise InfeasibleRequestError(
                 f"cycle {c.name!r} reaches {c.peak_speed_mps:.2f} m/s at t = {self.time_s[k]:g} s, "
-                f"above the speed limit 0 <= v <= max_speed_mps = {s.max_speed_mps:g} m/s")
+                f"above the speed limit 0 <= v <= max_speed_mps = {s.max_speed_mps:g} m/s"
+            )
         lo, hi = self.distance_bounds_m
         dt = self.dt_s
         reach_max = float(np.sum(0.5 * (self.band_upper_mps[1:] + self.band_upper_mps[:-1])) * dt)
@@ -233,35 +280,41 @@ class Planner:
         if reach_max < lo:
             raise InfeasibleRequestError(
                 f"final distance constraint s_N in [{lo:.1f}, {hi:.1f}] m cannot be met: driving "
-                f"at the top of the speed band covers only {reach_max:.1f} m")
+                f"at the top of the speed band covers only {reach_max:.1f} m"
+            )
         if reach_min > hi:
             raise InfeasibleRequestError(
                 f"final distance constraint s_N in [{lo:.1f}, {hi:.1f}] m cannot be met: driving "
-                f"at the bottom of the speed band already covers {reach_min:.1f} m")
+                f"at the bottom of the speed band already covers {reach_min:.1f} m"
+            )
 
     def _check_x0(self, x0) -> np.ndarray:
         s, m = self.settings, self.model
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (len(m.state_names),) or not np.all(np.isfinite(x0)):
-            raise InfeasibleRequestError(f"x0 must be {len(m.state_names)} finite values "
-                                         f"{tuple(m.state_names)}, got {x0}")
+            raise InfeasibleRequestError(
+                f"x0 must be {len(m.state_names)} finite values {tuple(m.state_names)}, got {x0}"
+            )
         sig = self.sig
         soc = x0[sig.soc]
         if not s.min_soc_pct <= soc <= s.max_soc_pct:
             raise InfeasibleRequestError(
                 f"initial SOC {soc:g} % violates the constraint {s.min_soc_pct:g} <= SOC <= "
-                f"{s.max_soc_pct:g} % (min_soc_pct, max_soc_pct)")
+                f"{s.max_soc_pct:g} % (min_soc_pct, max_soc_pct)"
+            )
         v0 = x0[sig.speed]
         if not self.band_lower_mps[0] - 1e-9 <= v0 <= self.band_upper_mps[0] + 1e-9:
             raise InfeasibleRequestError(
                 f"initial speed {v0:g} m/s is outside the speed band [{self.band_lower_mps[0]:g}, "
-                f"{self.band_upper_mps[0]:g}] m/s at t = 0")
+                f"{self.band_upper_mps[0]:g}] m/s at t = 0"
+            )
         if sig.has_temperature:
             temp = x0[sig.temperature]
             if not s.min_temp_c <= temp <= s.max_temp_c:
                 raise InfeasibleRequestError(
                     f"initial battery temperature {temp:g} °C violates the constraint "
-                    f"{s.min_temp_c:g} <= T <= {s.max_temp_c:g} °C (min_temp_c, max_temp_c)")
+                    f"{s.min_temp_c:g} <= T <= {s.max_temp_c:g} °C (min_temp_c, max_temp_c)"
+                )
         self._check_reachable_speeds(x0)
         return x0
 
@@ -283,18 +336,23 @@ class Planner:
         if not empty.size:
             return
         k = int(empty[0])
-        v_lo, v_hi = (v_next[:, k - 1] if k else np.array([x0[self.sig.speed]] * 2))
+        v_lo, v_hi = v_next[:, k - 1] if k else np.array([x0[self.sig.speed]] * 2)
         a_min, a_max = acc[:, k]
         if lower[k + 1] > v_hi + dt * a_max:
-            why = (f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
-                   f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²")
+            why = (
+                f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
+                f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²"
+            )
         else:
-            why = (f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
-                   f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²")
+            why = (
+                f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
+                f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²"
+            )
         raise InfeasibleRequestError(
             f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
             f"{self.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
-            f"at t = {self.time_s[k]:g} s: it {why}")
+            f"at t = {self.time_s[k]:g} s: it {why}"
+        )
 
     def _reachability(self) -> ca.Function:
         """``F(v0 (2,), [lower; upper; x0] (2 + n_x, N)) -> (v (2, N), a (2, N))``, built once.
@@ -314,12 +372,14 @@ class Planner:
         x = d[2:]
 
         def with_speed(value):
-            return ca.vertcat(x[:iv], value, x[iv + 1:])
+            return ca.vertcat(x[:iv], value, x[iv + 1 :])
+
         f = m.casadi_rhs
         a_min = f(with_speed(v[0]), ca.DM(u_brk))[iv]
         a_max = f(with_speed(v[1]), ca.DM(u_acc))[iv]
-        v_next = ca.vertcat(ca.fmax(ca.fmax(v[0] + self.dt_s * a_min, d[0]), 0.0),
-                            ca.fmin(v[1] + self.dt_s * a_max, d[1]))
+        v_next = ca.vertcat(
+            ca.fmax(ca.fmax(v[0] + self.dt_s * a_min, d[0]), 0.0), ca.fmin(v[1] + self.dt_s * a_max, d[1])
+        )
         step = ca.Function("reach_step", [v, d], [v_next, ca.vertcat(a_min, a_max)])
         return step.mapaccum("reach", self.n_intervals)
 
@@ -329,10 +389,13 @@ class Planner:
         sig, dt, n = self.sig, tr.dt_s, tr.n_intervals
         f_acc_kn = tr.inputs[sig.traction, :] / 1000.0
         f_brake_kn = tr.inputs[sig.brake, :] / 1000.0
-        cool = (dt * ca.sumsqr(tr.inputs[sig.cooling, :] / 1000.0) if sig.cooling is not None else ca.SX(0.0))
-        return {"soc_drop_pct": tr.states[sig.soc, 0] - tr.states[sig.soc, n],
-                "force_square_kn2s": dt * ca.sumsqr(f_acc_kn) + dt * ca.sumsqr(f_brake_kn),
-                "cooling_square_kw2s": cool, "force_product_kn2": (f_acc_kn * f_brake_kn).T}
+        cool = dt * ca.sumsqr(tr.inputs[sig.cooling, :] / 1000.0) if sig.cooling is not None else ca.SX(0.0)
+        return {
+            "soc_drop_pct": tr.states[sig.soc, 0] - tr.states[sig.soc, n],
+            "force_square_kn2s": dt * ca.sumsqr(f_acc_kn) + dt * ca.sumsqr(f_brake_kn),
+            "cooling_square_kw2s": cool,
+            "force_product_kn2": (f_acc_kn * f_brake_kn).T,
+        }
 
     def _objective(self, tr: Transcription):
         """Return (scaled objective for IPOPT, objective in its own units, scale)."""
@@ -341,18 +404,22 @@ class Planner:
         if s.objective == "energy":
             x_ref = self.model.default_x0()
             self.wh_per_pct = wh_per_soc_pct(self.model, x_ref)
-            j = (self.wh_per_pct * terms["soc_drop_pct"]
-                 + s.force_regularisation_wh_per_kn2s * terms["force_square_kn2s"]
-                 + s.cooling_regularisation_wh_per_kw2s * terms["cooling_square_kw2s"])
+            j = (
+                self.wh_per_pct * terms["soc_drop_pct"]
+                + s.force_regularisation_wh_per_kn2s * terms["force_square_kn2s"]
+                + s.cooling_regularisation_wh_per_kw2s * terms["cooling_square_kw2s"]
+            )
             scale = 1.0
         else:
             dt = tr.dt_s
             v = tr.states[sig.speed, :-1]
             f_acc = tr.inputs[sig.traction, :]
             f_brk = tr.inputs[sig.brake, :]
-            j = dt * (s.thesis_power_weight * ca.sum2(f_acc * v)
-                      + s.thesis_acc_weight * ca.sumsqr(f_acc)
-                      + s.thesis_brake_weight * ca.sumsqr(f_brk))
+            j = dt * (
+                s.thesis_power_weight * ca.sum2(f_acc * v)
+                + s.thesis_acc_weight * ca.sumsqr(f_acc)
+                + s.thesis_brake_weight * ca.sumsqr(f_brk)
+            )
             if sig.cooling is not None:
                 j = j + dt * s.thesis_cooling_weight * ca.sumsqr(tr.inputs[sig.cooling, :])
             j = j - s.thesis_soc_weight * n * tr.states[sig.soc, n]
@@ -489,14 +556,17 @@ class Planner:
         stats = self.solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
-        ok = status == "Solve_Succeeded" or (s.accept_acceptable
-                                             and status == "Solved_To_Acceptable_Level")
+        ok = status == "Solve_Succeeded" or (s.accept_acceptable and status == "Solved_To_Acceptable_Level")
         if not ok:
             cls = _failure_class(status)
-            raise cls(f"IPOPT did not solve the plan for cycle {self.cycle.name!r} "
-                      f"({getattr(self.model, 'name', type(self.model).__name__)} model, "
-                      f"{s.objective} objective): return status {status!r} after {iters} "
-                      f"iterations in {solve_time:.2f} s", status=status, iterations=iters)
+            raise cls(
+                f"IPOPT did not solve the plan for cycle {self.cycle.name!r} "
+                f"({getattr(self.model, 'name', type(self.model).__name__)} model, "
+                f"{s.objective} objective): return status {status!r} after {iters} "
+                f"iterations in {solve_time:.2f} s",
+                status=status,
+                iterations=iters,
+            )
         w = np.asarray(sol["x"]).ravel()
         states, inputs = tr.unpack(w)
         # IPOPT may leave variables up to bound_relax_factor (1e-8) outside their bounds;
@@ -511,23 +581,36 @@ class Planner:
             raise ComplementarityError(
                 f"the plan accelerates and brakes at once at t = {self.time_s[k]:g} s "
                 f"(F_acc = {inputs[k, ia]:.1f} N, F_brake = {inputs[k, ib]:.1f} N; "
-                f"complementarity_tol_n = {s.complementarity_tol_n:g} N)", status=status,
-                iterations=iters)
+                f"complementarity_tol_n = {s.complementarity_tol_n:g} N)",
+                status=status,
+                iterations=iters,
+            )
         defects = tr.defect_values(states, inputs)
-        max_defect = {name: float(np.max(np.abs(defects[:, i])))
-                      for i, name in enumerate(tr.state_names)}
+        max_defect = {name: float(np.max(np.abs(defects[:, i]))) for i, name in enumerate(tr.state_names)}
         return PlanResult(
             model_name=str(getattr(self.model, "name", type(self.model).__name__)),
-            cycle_name=str(self.cycle.name), objective=s.objective,
-            state_names=tr.state_names, input_names=tr.input_names, time_s=self.time_s.copy(),
-            states=states, inputs=inputs, cycle_speed_mps=np.array(self.cycle.speed_mps),
-            band_lower_mps=np.array(self.band_lower_mps), band_upper_mps=np.array(self.band_upper_mps),
+            cycle_name=str(self.cycle.name),
+            objective=s.objective,
+            state_names=tr.state_names,
+            input_names=tr.input_names,
+            time_s=self.time_s.copy(),
+            states=states,
+            inputs=inputs,
+            cycle_speed_mps=np.array(self.cycle.speed_mps),
+            band_lower_mps=np.array(self.band_lower_mps),
+            band_upper_mps=np.array(self.band_upper_mps),
             objective_value=float(self._objective_value_fn(w)),
             battery_energy_wh=float(battery_energy_wh(self.model, states)),
-            distance_m=float(states[-1, self.sig.position] - states[0, self.sig.position]), status=status,
-            iterations=iters, solve_time_s=solve_time, complementarity_max_n=max(comp, 0.0),
-            max_defect=max_defect, settings=s.to_dict(), soc_name=self.sig.names["soc"],
-            column_order=tuple(getattr(self.model, "column_order", ())))
+            distance_m=float(states[-1, self.sig.position] - states[0, self.sig.position]),
+            status=status,
+            iterations=iters,
+            solve_time_s=solve_time,
+            complementarity_max_n=max(comp, 0.0),
+            max_defect=max_defect,
+            settings=s.to_dict(),
+            soc_name=self.sig.names["soc"],
+            column_order=tuple(getattr(self.model, "column_order", ())),
+        )
 
 
 def _net_to_inputs(net_n: np.ndarray, n_inputs: int, sig: VehicleSignals) -> np.ndarray:

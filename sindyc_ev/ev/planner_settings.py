@@ -34,8 +34,7 @@ def _check_choice(obj, name: str, choices: tuple[str, ...]) -> None:
         raise ParameterError(f"{name} must be one of {choices}, got {value!r}")
 
 
-def _check_number(obj, name: str, *, low: float | None = None, strict: bool = False,
-                  high: float | None = None) -> None:
+def _check_number(obj, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None) -> None:
     value = getattr(obj, name)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ParameterError(f"{name} must be a finite number, got {value!r}")
@@ -190,12 +189,21 @@ class PlannerSettings:
         _check_choice(self, "complementarity", COMPLEMENTARITY_MODES)
         _check_choice(self, "mu_strategy", ("adaptive", "monotone"))
         _check_choice(self, "stops", STOP_MODES)
-        for name in ("speed_tolerance_mps", "distance_tolerance_m", "min_soc_pct",
-                     "force_regularisation_wh_per_kn2s", "cooling_regularisation_wh_per_kw2s",
-                     "thesis_soc_weight", "thesis_power_weight", "thesis_acc_weight",
-                     "thesis_brake_weight", "thesis_cooling_weight",
-                     "complementarity_relaxation_kn2", "complementarity_penalty",
-                     "complementarity_tol_n"):
+        for name in (
+            "speed_tolerance_mps",
+            "distance_tolerance_m",
+            "min_soc_pct",
+            "force_regularisation_wh_per_kn2s",
+            "cooling_regularisation_wh_per_kw2s",
+            "thesis_soc_weight",
+            "thesis_power_weight",
+            "thesis_acc_weight",
+            "thesis_brake_weight",
+            "thesis_cooling_weight",
+            "complementarity_relaxation_kn2",
+            "complementarity_penalty",
+            "complementarity_tol_n",
+        ):
             _check_number(self, name, low=0.0)
         for name in ("max_speed_mps", "max_force_n", "max_cooling_w", "tol", "max_wall_time_s"):
             _check_number(self, name, low=0.0, strict=True)
@@ -203,11 +211,9 @@ class PlannerSettings:
         _check_number(self, "min_temp_c")
         _check_number(self, "max_temp_c")
         if self.min_soc_pct >= self.max_soc_pct:
-            raise ParameterError(f"min_soc_pct ({self.min_soc_pct}) must be < max_soc_pct "
-                             f"({self.max_soc_pct})")
+            raise ParameterError(f"min_soc_pct ({self.min_soc_pct}) must be < max_soc_pct ({self.max_soc_pct})")
         if self.min_temp_c >= self.max_temp_c:
-            raise ParameterError(f"min_temp_c ({self.min_temp_c}) must be < max_temp_c "
-                             f"({self.max_temp_c})")
+            raise ParameterError(f"min_temp_c ({self.min_temp_c}) must be < max_temp_c ({self.max_temp_c})")
         _check_int(self, "rk4_substeps", 1)
         _check_int(self, "max_iter", 1)
         for name in ("accept_acceptable", "scale_variables"):

@@ -19,6 +19,7 @@ def _ev(cls_name: str):
         from sindyc_ev.ev import models
 
         return getattr(models, cls_name)(params)
+
     factory.__qualname__ = factory.__name__ = cls_name
     return factory
 
@@ -29,15 +30,34 @@ def _ltv_robust(model, cost, settings=None):
     return TubeLTVMPC(model, cost, settings)
 
 
-SYSTEMS.add("general", _ev("GeneralModel"), tags=("vehicle",),
-            description="EV longitudinal dynamics and battery SOC (thesis eq. 5)")
-SYSTEMS.add("thermal", _ev("ThermalModel"), tags=("vehicle",),
-            description="+ battery temperature and forced cooling (eqs. 6-12)")
-SYSTEMS.add("thermal-rbatt", _ev("ThermalRbattModel"), tags=("vehicle",),
-            description="+ R_batt(SOC, T) of Table 2 and C_batt(T) of eq. (14)")
-CONTROLLERS.add("ltv-robust", _ltv_robust, tags=("robust",),
-                description="LTV-QP with tube margins from identified one-step error bounds",
-                prediction="nonlinear", linear_model=False, robust=True, solver="OSQP|DAQP")
+SYSTEMS.add(
+    "general",
+    _ev("GeneralModel"),
+    tags=("vehicle",),
+    description="EV longitudinal dynamics and battery SOC (thesis eq. 5)",
+)
+SYSTEMS.add(
+    "thermal",
+    _ev("ThermalModel"),
+    tags=("vehicle",),
+    description="+ battery temperature and forced cooling (eqs. 6-12)",
+)
+SYSTEMS.add(
+    "thermal-rbatt",
+    _ev("ThermalRbattModel"),
+    tags=("vehicle",),
+    description="+ R_batt(SOC, T) of Table 2 and C_batt(T) of eq. (14)",
+)
+CONTROLLERS.add(
+    "ltv-robust",
+    _ltv_robust,
+    tags=("robust",),
+    description="LTV-QP with tube margins from identified one-step error bounds",
+    prediction="nonlinear",
+    linear_model=False,
+    robust=True,
+    solver="OSQP|DAQP",
+)
 # the EV excitation design's own kinds (sindyc_ev.ev.excitation); they drive a speed reference
 SIGNALS.add("driving", tags=("vehicle",), description="speed-following driver on random targets, dithered")
 SIGNALS.add("cycle", tags=("vehicle", "reference"), description="the driver along a drive cycle (test data)")

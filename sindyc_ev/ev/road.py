@@ -71,8 +71,9 @@ class Road:
     @property
     def distance_m(self) -> np.ndarray:
         """Cumulative trapezoidal distance of the road speed."""
-        return np.concatenate([[0.0], np.cumsum(0.5 * (self.speed_mps[1:] + self.speed_mps[:-1])
-                                                * np.diff(self.time_s))])
+        return np.concatenate(
+            [[0.0], np.cumsum(0.5 * (self.speed_mps[1:] + self.speed_mps[:-1]) * np.diff(self.time_s))]
+        )
 
     def band_violation_mps(self, time_s, speed_mps) -> np.ndarray:
         """How far each speed sample lies outside the band (0 inside), interpolated in time."""
@@ -82,8 +83,9 @@ class Road:
         return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
 
-def speed_band(speed_mps, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
-               stops: str = "creep") -> tuple[np.ndarray, np.ndarray]:
+def speed_band(
+    speed_mps, eps_v_mps: float = 1.5, v_max_mps: float = 50.0, stops: str = "creep"
+) -> tuple[np.ndarray, np.ndarray]:
     """The speed band around a reference speed: ``clip(v ∓ ε, 0, v_max)``, and with
     ``stops="hold"`` a zero-width band (upper edge 0) wherever the reference stands still.
 
@@ -101,18 +103,34 @@ def speed_band(speed_mps, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
     return lower, upper
 
 
-def nominal_road(cycle: DriveCycle, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
-                 stops: str = "creep") -> Road:
+def nominal_road(cycle: DriveCycle, eps_v_mps: float = 1.5, v_max_mps: float = 50.0, stops: str = "creep") -> Road:
     """The road equals the cycle (the thesis's experiment)."""
     speed_band(np.zeros(1), eps_v_mps, v_max_mps, stops)  # checks ``stops``
-    return Road(f"{cycle.name}-nominal", np.asarray(cycle.time_s), np.asarray(cycle.speed_mps), cycle,
-                eps_v_mps, v_max_mps, 0.0, None, stops)
+    return Road(
+        f"{cycle.name}-nominal",
+        np.asarray(cycle.time_s),
+        np.asarray(cycle.speed_mps),
+        cycle,
+        eps_v_mps,
+        v_max_mps,
+        0.0,
+        None,
+        stops,
+    )
 
 
-def perturbed_road(cycle: DriveCycle, seed: int, *, max_deviation_mps: float = 1.0,
-                   segment_s: tuple[float, float] = (40.0, 160.0), smooth_s: float = 10.0,
-                   slowdown_prob: float = 0.0, eps_v_mps: float = 1.5, v_max_mps: float = 50.0,
-                   stops: str = "creep") -> Road:
+def perturbed_road(
+    cycle: DriveCycle,
+    seed: int,
+    *,
+    max_deviation_mps: float = 1.0,
+    segment_s: tuple[float, float] = (40.0, 160.0),
+    smooth_s: float = 10.0,
+    slowdown_prob: float = 0.0,
+    eps_v_mps: float = 1.5,
+    v_max_mps: float = 50.0,
+    stops: str = "creep",
+) -> Road:
     """Slower and faster traffic segments around ``cycle``, bounded by ``max_deviation_mps``.
 
     The deviation is piecewise constant over segments of random length (uniform in
@@ -153,5 +171,6 @@ def perturbed_road(cycle: DriveCycle, seed: int, *, max_deviation_mps: float = 1
     fade = np.clip(v / 5.0, 0.0, 1.0)
     speed = np.clip(v + max_deviation_mps * level * fade, 0.0, v_max_mps)
     speed_band(np.zeros(1), eps_v_mps, v_max_mps, stops)  # checks ``stops``
-    return Road(f"{cycle.name}-road{seed}", t, speed, cycle, eps_v_mps, v_max_mps,
-                float(max_deviation_mps), int(seed), stops)
+    return Road(
+        f"{cycle.name}-road{seed}", t, speed, cycle, eps_v_mps, v_max_mps, float(max_deviation_mps), int(seed), stops
+    )

@@ -27,18 +27,28 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.errors import ParameterError
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.settings import MPCSettings
-from sindyc_ev.system import rk4
+from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.params import EVParams
-from sindyc_ev.simulation import casadi_rk4_step
 from sindyc_ev.ev.roles import VehicleSignals
+from sindyc_ev.simulation import casadi_rk4_step
+from sindyc_ev.system import rk4
 
-__all__ = ["ParameterBox", "ErrorBound", "TubeSettings", "one_step_error_bound", "parameter_corners",
-           "perturbed_params", "tube_margins", "robust_settings", "tubes_for", "TubeLTVMPC"]
+__all__ = [
+    "ParameterBox",
+    "ErrorBound",
+    "TubeSettings",
+    "one_step_error_bound",
+    "parameter_corners",
+    "perturbed_params",
+    "tube_margins",
+    "robust_settings",
+    "tubes_for",
+    "TubeLTVMPC",
+]
 
 
 @dataclass(frozen=True)
@@ -70,23 +80,34 @@ class ParameterBox:
                 raise ParameterError(f"{name} must be in [0, 1), got {v!r}")
 
 
-def perturbed_params(params: EVParams, *, mass_factor: float = 1.0, drag_factor: float = 1.0,
-                     resistance_factor: float = 1.0, regen_delta: float = 0.0,
-                     ambient_temp_c: float | None = None) -> EVParams:
+def perturbed_params(
+    params: EVParams,
+    *,
+    mass_factor: float = 1.0,
+    drag_factor: float = 1.0,
+    resistance_factor: float = 1.0,
+    regen_delta: float = 0.0,
+    ambient_temp_c: float | None = None,
+) -> EVParams:
     """``params`` with mass, C_d, R_batt scaled, regen efficiency shifted and T_amb set."""
-    veh = replace(params.vehicle, mass_kg=params.vehicle.mass_kg * mass_factor,
-                  drag_coeff=params.vehicle.drag_coeff * drag_factor,
-                  coastdown_c_n_per_mps2=params.vehicle.coastdown_c_n_per_mps2 * drag_factor,
-                  regen_efficiency=float(np.clip(params.vehicle.regen_efficiency + regen_delta, 1e-3, 1.0)))
+    veh = replace(
+        params.vehicle,
+        mass_kg=params.vehicle.mass_kg * mass_factor,
+        drag_coeff=params.vehicle.drag_coeff * drag_factor,
+        coastdown_c_n_per_mps2=params.vehicle.coastdown_c_n_per_mps2 * drag_factor,
+        regen_efficiency=float(np.clip(params.vehicle.regen_efficiency + regen_delta, 1e-3, 1.0)),
+    )
     bat = replace(params.battery, resistance_ohm=params.battery.resistance_ohm * resistance_factor)
     rb = params.rbatt
-    rb = replace(rb, intercept_mohm=rb.intercept_mohm * resistance_factor,
-                 soc_mohm_per_pct=rb.soc_mohm_per_pct * resistance_factor,
-                 soc2_mohm_per_pct2=rb.soc2_mohm_per_pct2 * resistance_factor,
-                 temp_mohm_per_k=rb.temp_mohm_per_k * resistance_factor,
-                 temp2_mohm_per_k2=rb.temp2_mohm_per_k2 * resistance_factor)
-    th = params.thermal if ambient_temp_c is None else replace(params.thermal,
-                                                               ambient_temp_c=float(ambient_temp_c))
+    rb = replace(
+        rb,
+        intercept_mohm=rb.intercept_mohm * resistance_factor,
+        soc_mohm_per_pct=rb.soc_mohm_per_pct * resistance_factor,
+        soc2_mohm_per_pct2=rb.soc2_mohm_per_pct2 * resistance_factor,
+        temp_mohm_per_k=rb.temp_mohm_per_k * resistance_factor,
+        temp2_mohm_per_k2=rb.temp2_mohm_per_k2 * resistance_factor,
+    )
+    th = params.thermal if ambient_temp_c is None else replace(params.thermal, ambient_temp_c=float(ambient_temp_c))
     return params.replace(vehicle=veh, battery=bat, rbatt=rb, thermal=th)
 
 
@@ -94,10 +115,15 @@ def parameter_corners(params: EVParams, box: ParameterBox) -> list[EVParams]:
     """The nominal parameters and the 2⁴ corners of ``box`` around them."""
     out = [params]
     for sm, sd, sr, se in itertools.product((-1, 1), repeat=4):
-        out.append(perturbed_params(params, mass_factor=1 + sm * box.mass_rel,
-                                    drag_factor=1 + sd * box.drag_rel,
-                                    resistance_factor=1 + sr * box.resistance_rel,
-                                    regen_delta=se * box.regen_abs))
+        out.append(
+            perturbed_params(
+                params,
+                mass_factor=1 + sm * box.mass_rel,
+                drag_factor=1 + sd * box.drag_rel,
+                resistance_factor=1 + sr * box.resistance_rel,
+                regen_delta=se * box.regen_abs,
+            )
+        )
     return out
 
 
@@ -135,11 +161,16 @@ class ErrorBound:
 
     def as_dict(self) -> dict:
         """JSON-ready dictionary."""
-        return {"state_names": list(self.state_names),
-                "one_step": dict(zip(self.state_names, map(float, self.one_step))),
-                "quantile": self.quantile, "n_samples": self.n_samples, "n_corners": self.n_corners,
-                "dt_s": self.dt_s, "max_force_n": None if math.isinf(self.max_force_n) else self.max_force_n,
-                "per_corner_max": [dict(zip(self.state_names, map(float, r))) for r in self.per_corner_max]}
+        return {
+            "state_names": list(self.state_names),
+            "one_step": dict(zip(self.state_names, map(float, self.one_step))),
+            "quantile": self.quantile,
+            "n_samples": self.n_samples,
+            "n_corners": self.n_corners,
+            "dt_s": self.dt_s,
+            "max_force_n": None if math.isinf(self.max_force_n) else self.max_force_n,
+            "per_corner_max": [dict(zip(self.state_names, map(float, r))) for r in self.per_corner_max],
+        }
 
 
 def _prediction_step(model, dt_s: float, substeps: int) -> ca.Function:
@@ -150,19 +181,34 @@ def _pairs(trajectories, sig: VehicleSignals, min_speed_mps: float, max_force_n:
     xs, us, xn = [], [], []
     for tr in trajectories:
         x, u = np.asarray(tr.states, float), np.asarray(tr.inputs, float)
-        xs.append(x[:-1]); us.append(u[:-1]); xn.append(x[1:])
+        xs.append(x[:-1])
+        us.append(u[:-1])
+        xn.append(x[1:])
     x, u, xn = np.vstack(xs), np.vstack(us), np.vstack(xn)
     forces = [sig.traction, sig.brake]
-    keep = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(xn), axis=1) \
-        & (x[:, sig.speed] >= min_speed_mps) & np.all(np.abs(u[:, forces]) <= max_force_n, axis=1)
+    keep = (
+        np.all(np.isfinite(x), axis=1)
+        & np.all(np.isfinite(xn), axis=1)
+        & (x[:, sig.speed] >= min_speed_mps)
+        & np.all(np.abs(u[:, forces]) <= max_force_n, axis=1)
+    )
     return x[keep], u[keep], xn[keep]
 
 
-def one_step_error_bound(model, trajectories, *, plant_name: str | None = None,
-                         params: EVParams | None = None, box: ParameterBox | None = None,
-                         quantile: float = 1.0, dt_s: float = 1.0, substeps: int = 4,
-                         plant_substeps: int = 10, min_speed_mps: float = 0.0,
-                         max_force_n: float = math.inf) -> ErrorBound:
+def one_step_error_bound(
+    model,
+    trajectories,
+    *,
+    plant_name: str | None = None,
+    params: EVParams | None = None,
+    box: ParameterBox | None = None,
+    quantile: float = 1.0,
+    dt_s: float = 1.0,
+    substeps: int = 4,
+    plant_substeps: int = 10,
+    min_speed_mps: float = 0.0,
+    max_force_n: float = math.inf,
+) -> ErrorBound:
     """Bound the one-step prediction error of ``model`` on validation ``trajectories``.
 
     Parameters
@@ -213,9 +259,16 @@ def one_step_error_bound(model, trajectories, *, plant_name: str | None = None,
     errs = np.abs(np.stack(targets) - x_hat[None])  # (n_targets, n, nx)
     per_corner = errs.max(axis=1)
     w = np.quantile(errs.reshape(-1, x.shape[1]), quantile, axis=0)
-    return ErrorBound(tuple(model.state_names), tuple(float(v) for v in w), float(quantile),
-                      int(x.shape[0]), len(targets), float(dt_s), float(max_force_n),
-                      tuple(tuple(float(v) for v in r) for r in per_corner))
+    return ErrorBound(
+        tuple(model.state_names),
+        tuple(float(v) for v in w),
+        float(quantile),
+        int(x.shape[0]),
+        len(targets),
+        float(dt_s),
+        float(max_force_n),
+        tuple(tuple(float(v) for v in r) for r in per_corner),
+    )
 
 
 @dataclass(frozen=True)
@@ -258,20 +311,24 @@ class TubeSettings:
         if not (isinstance(self.speed_contraction, (int, float)) and 0 <= self.speed_contraction <= 1):
             raise ParameterError(f"speed_contraction must be in [0, 1], got {self.speed_contraction!r}")
         if not isinstance(self.noise_bound, dict) or not all(
-                isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in self.noise_bound.values()):
+            isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in self.noise_bound.values()
+        ):
             raise ParameterError(f"noise_bound must map state names to numbers >= 0, got {self.noise_bound!r}")
         for name in ("road_uncertainty_mps", "max_band_margin_mps", "max_soc_margin_pct", "max_temp_margin_c"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{name} must be >= 0, got {v!r}")
-        if isinstance(self.n_linearisation_points, bool) or not isinstance(self.n_linearisation_points, int) \
-                or self.n_linearisation_points < 1:
-            raise ParameterError(f"n_linearisation_points must be a positive integer, got "
-                             f"{self.n_linearisation_points!r}")
+        if (
+            isinstance(self.n_linearisation_points, bool)
+            or not isinstance(self.n_linearisation_points, int)
+            or self.n_linearisation_points < 1
+        ):
+            raise ParameterError(
+                f"n_linearisation_points must be a positive integer, got {self.n_linearisation_points!r}"
+            )
 
 
-def _error_dynamics(model, trajectories, settings: TubeSettings, dt_s: float, substeps: int,
-                    max_force_n: float):
+def _error_dynamics(model, trajectories, settings: TubeSettings, dt_s: float, substeps: int, max_force_n: float):
     """(|A| max, |A + B K| max) over validation points, and the gain K on the traction force."""
     sig = VehicleSignals.of(model)
     x, u, _ = _pairs(trajectories, sig, 0.5, max_force_n)
@@ -294,8 +351,16 @@ def _error_dynamics(model, trajectories, settings: TubeSettings, dt_s: float, su
     return np.abs(a).max(axis=0), np.abs(a_cl).max(axis=0), k_gain
 
 
-def tube_margins(bound: ErrorBound, horizon_steps: int, *, model=None, trajectories=None,
-                 settings: TubeSettings | None = None, dt_s: float = 1.0, substeps: int = 4) -> dict:
+def tube_margins(
+    bound: ErrorBound,
+    horizon_steps: int,
+    *,
+    model=None,
+    trajectories=None,
+    settings: TubeSettings | None = None,
+    dt_s: float = 1.0,
+    substeps: int = 4,
+) -> dict:
     """Per-stage margins (stages 1 … H) from a one-step bound.
 
     ``e_1 = |A| n̄ + w`` and ``e_{k+1} = M e_k + w`` with ``M = max |A + B K|`` over the
@@ -331,13 +396,20 @@ def tube_margins(bound: ErrorBound, horizon_steps: int, *, model=None, trajector
     iv = names.index(roles["speed"])
     band = np.minimum(stages[:, iv] + s.road_uncertainty_mps, s.max_band_margin_mps)
     soc = np.minimum(stages[:, names.index(roles["soc"])], s.max_soc_margin_pct)
-    temp = (np.minimum(stages[:, names.index(roles["temperature"])], s.max_temp_margin_c)
-            if roles.get("temperature") in names else ())
-    out = {"band_margin_mps": tuple(float(v) for v in band),
-           "soc_margin_pct": tuple(float(v) for v in soc),
-           "temp_margin_c": tuple(float(v) for v in temp),
-           "stage_bounds": stages.tolist(), "feedback_gain_n_per_mps": float(k_gain),
-           "contraction_matrix": m.tolist(), "state_names": names}
+    temp = (
+        np.minimum(stages[:, names.index(roles["temperature"])], s.max_temp_margin_c)
+        if roles.get("temperature") in names
+        else ()
+    )
+    out = {
+        "band_margin_mps": tuple(float(v) for v in band),
+        "soc_margin_pct": tuple(float(v) for v in soc),
+        "temp_margin_c": tuple(float(v) for v in temp),
+        "stage_bounds": stages.tolist(),
+        "feedback_gain_n_per_mps": float(k_gain),
+        "contraction_matrix": m.tolist(),
+        "state_names": names,
+    }
     return out
 
 
@@ -349,14 +421,26 @@ def robust_settings(base: EconomicSettings, margins: dict, bound: ErrorBound | N
     """
     temp = margins.get("temp_margin_c", ())
     force = base.max_force_n if bound is None else min(base.max_force_n, bound.max_force_n)
-    return replace(base, band_margin_mps=tuple(margins["band_margin_mps"]),
-                   soc_margin_pct=tuple(margins["soc_margin_pct"]), temp_margin_c=tuple(temp),
-                   max_force_n=float(force))
+    return replace(
+        base,
+        band_margin_mps=tuple(margins["band_margin_mps"]),
+        soc_margin_pct=tuple(margins["soc_margin_pct"]),
+        temp_margin_c=tuple(temp),
+        max_force_n=float(force),
+    )
 
 
-def tubes_for(model, validation, base: MPCSettings, economic: EconomicSettings | None = None, *,
-              box: "ParameterBox | None" = None, noise_std: dict | None = None, force_envelope_n: float = 6000.0,
-              tube_settings: "TubeSettings | None" = None) -> tuple[EconomicSettings, dict]:
+def tubes_for(
+    model,
+    validation,
+    base: MPCSettings,
+    economic: EconomicSettings | None = None,
+    *,
+    box: ParameterBox | None = None,
+    noise_std: dict | None = None,
+    force_envelope_n: float = 6000.0,
+    tube_settings: TubeSettings | None = None,
+) -> tuple[EconomicSettings, dict]:
     """The tightened economic settings of ``ltv-robust`` (``economic`` with the margins) for
     prediction ``model`` from ``validation`` data, on the horizon and step of ``base``.
 
@@ -367,13 +451,18 @@ def tubes_for(model, validation, base: MPCSettings, economic: EconomicSettings |
     box = ParameterBox() if box is None else box
     tube = tube_settings or TubeSettings(noise_bound={k: 3.0 * v for k, v in (noise_std or {}).items()})
     bound = one_step_error_bound(model, validation, box=box, max_force_n=force_envelope_n, dt_s=base.dt_s)
-    margins = tube_margins(bound, base.horizon_steps, model=model, trajectories=validation, settings=tube,
-                           dt_s=base.dt_s)
+    margins = tube_margins(
+        bound, base.horizon_steps, model=model, trajectories=validation, settings=tube, dt_s=base.dt_s
+    )
     settings = robust_settings(economic or EconomicSettings(), margins, bound)
-    info = {"error_bound": bound.as_dict(), "tube_settings": asdict(tube),
-            "margins": {k: margins[k] for k in ("band_margin_mps", "soc_margin_pct", "temp_margin_c",
-                                                "feedback_gain_n_per_mps")},
-            "max_force_n": settings.max_force_n}
+    info = {
+        "error_bound": bound.as_dict(),
+        "tube_settings": asdict(tube),
+        "margins": {
+            k: margins[k] for k in ("band_margin_mps", "soc_margin_pct", "temp_margin_c", "feedback_gain_n_per_mps")
+        },
+        "max_force_n": settings.max_force_n,
+    }
     return settings, info
 
 

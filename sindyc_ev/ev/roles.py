@@ -70,7 +70,7 @@ class VehicleSignals:
     names: dict
 
     @classmethod
-    def of(cls, system) -> "VehicleSignals":
+    def of(cls, system) -> VehicleSignals:
         """Resolve ``system``'s roles; raise if it is not a vehicle."""
         roles = getattr(system, "roles", {}) or {}
         missing = [r for r in VEHICLE_ROLES if r not in roles]
@@ -80,7 +80,8 @@ class VehicleSignals:
                 "Drive cycles, plans and the economic MPC need states for position, speed and SOC and "
                 "inputs for traction and brake (System(..., roles={'position': ..., 'speed': ..., "
                 "'soc': ..., 'traction': ..., 'brake': ...})); for other systems use "
-                "`sindyc-ev track` (tracking MPC)")
+                "`sindyc-ev track` (tracking MPC)"
+            )
         st, inp = system.states, system.inputs
 
         def state(role):
@@ -88,8 +89,17 @@ class VehicleSignals:
 
         def inp_(role):
             return inp.index(roles[role]) if role in roles else None
-        return cls(state("position"), state("speed"), state("soc"), inp_("traction"), inp_("brake"),
-                   state("temperature"), inp_("cooling"), {r: roles[r] for r in roles})
+
+        return cls(
+            state("position"),
+            state("speed"),
+            state("soc"),
+            inp_("traction"),
+            inp_("brake"),
+            state("temperature"),
+            inp_("cooling"),
+            {r: roles[r] for r in roles},
+        )
 
     @property
     def has_temperature(self) -> bool:
@@ -110,8 +120,10 @@ def battery_energy_wh(model, states) -> float:
     true_model = getattr(model, "true_model", None)
     if callable(true_model):
         return battery_energy_wh(true_model(), states)
-    raise SystemDefinitionError(f"{getattr(model, 'name', model)!r} defines no battery energy: a vehicle model "
-                                "needs battery_energy_wh(states), a learned model true_model()")
+    raise SystemDefinitionError(
+        f"{getattr(model, 'name', model)!r} defines no battery energy: a vehicle model "
+        "needs battery_energy_wh(states), a learned model true_model()"
+    )
 
 
 def wh_per_soc_pct(model, x_ref) -> float:

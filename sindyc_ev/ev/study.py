@@ -32,13 +32,24 @@ from tqdm.auto import tqdm
 
 from sindyc_ev.ev.config import StudyConfig
 
-__all__ = ["StudyLog", "IdentifiedSurrogate", "package_versions", "load_inputs", "generate_data",
-           "identify_surrogates", "plan_stage", "closed_loop_stage", "energy_comparison_stage", "energy_audit_stage",
-           "real_vehicles_stage", "run_study", "SUMMARY_SCHEMA"]
+__all__ = [
+    "StudyLog",
+    "IdentifiedSurrogate",
+    "package_versions",
+    "load_inputs",
+    "generate_data",
+    "identify_surrogates",
+    "plan_stage",
+    "closed_loop_stage",
+    "energy_comparison_stage",
+    "energy_audit_stage",
+    "real_vehicles_stage",
+    "run_study",
+    "SUMMARY_SCHEMA",
+]
 
 SUMMARY_SCHEMA = "sindyc-ev/study-summary"
-_PACKAGES = ("numpy", "scipy", "casadi", "pysindy", "cvxpy", "osqp", "scikit-learn", "matplotlib",
-             "sindyc-ev")
+_PACKAGES = ("numpy", "scipy", "casadi", "pysindy", "cvxpy", "osqp", "scikit-learn", "matplotlib", "sindyc-ev")
 
 
 @dataclass
@@ -77,7 +88,7 @@ def package_versions() -> dict:
     for name in _PACKAGES:
         out[name] = None
         # CVXPY ships as "cvxpy" (with SCS, Clarabel, HiGHS) or "cvxpy-base" (the project's, no solvers)
-        for dist in ((name + "-base", name) if name == "cvxpy" else (name,)):
+        for dist in (name + "-base", name) if name == "cvxpy" else (name,):
             try:
                 out[name] = importlib.metadata.version(dist)
                 break
@@ -106,9 +117,12 @@ def generate_data(cfg: StudyConfig, log: StudyLog | None = None, *, progress: bo
     ds = generate_dataset(cfg.study.model, params=cfg.params, progress=progress, **kw)
     if log is not None:
         n = {role: len(getattr(ds, role)) for role in ("train", "validation", "test")}
-        log.done("data", time.perf_counter() - t0,
-                 f"{ds.n_samples} training samples ({n['train']} train / {n['validation']} validation / "
-                 f"{n['test']} test trajectories, {kw['signal']}, seed {kw['seed']})")
+        log.done(
+            "data",
+            time.perf_counter() - t0,
+            f"{ds.n_samples} training samples ({n['train']} train / {n['validation']} validation / "
+            f"{n['test']} test trajectories, {kw['signal']}, seed {kw['seed']})",
+        )
     return ds
 
 
@@ -118,20 +132,21 @@ _SUMMARY_PREDICTORS = ("sindyc", "jacobian", "dmdc", "persistence", "noise_floor
 #: What the NRMSE entries of a library's summary hold (written into the summary beside them).
 _NRMSE_KEYS = {
     "test_window_nrmse_mean_pct": "headline: rollouts re-started every window_s, NRMSE of each test "
-                                  "trajectory (its own range), averaged over the test trajectories, in %",
+    "trajectory (its own range), averaged over the test trajectories, in %",
     "test_full_nrmse_mean_pct": "headline: full free run from each test trajectory's first sample, "
-                                "per-trajectory NRMSE averaged over the test trajectories, in %",
+    "per-trajectory NRMSE averaged over the test trajectories, in %",
     "test_window_nrmse_pct": "windows of window_s, NRMSE of the pooled test set (range of the pooled set: "
-                             "smaller when runs sit at different levels), in %",
+    "smaller when runs sit at different levels), in %",
     "test_full_nrmse_pct": "full free runs, NRMSE of the pooled test set, in %",
     "predictors": "sindyc = the surrogate; jacobian, dmdc = baselines; persistence = hold the state "
-                  "(window start / first sample); noise_floor = the true model on the noisy measurements "
-                  "(null: the test data are noise-free, the floor is 0)",
+    "(window start / first sample); noise_floor = the true model on the noisy measurements "
+    "(null: the test data are noise-free, the floor is 0)",
 }
 
 
-def _nrmse_pct(report: dict, predictor: str, role: str = "test", horizon: str = "window",
-               group: str = "pooled") -> dict | None:
+def _nrmse_pct(
+    report: dict, predictor: str, role: str = "test", horizon: str = "window", group: str = "pooled"
+) -> dict | None:
     """``{state: 100 × nrmse}`` of one predictor, set, horizon and group; ``None`` when the
     predictor was not evaluated on that set (a skipped Jacobian, a noise-free set's noise floor)."""
     res = report["metrics"].get(predictor, {}).get(role)
@@ -142,16 +157,23 @@ def _nrmse_pct(report: dict, predictor: str, role: str = "test", horizon: str = 
 
 def _nrmse_summary(report: dict) -> dict:
     """The NRMSE entries of a library's summary (see :data:`_NRMSE_KEYS`)."""
-    spec = {"test_window_nrmse_pct": ("window", "pooled"), "test_full_nrmse_pct": ("full", "pooled"),
-            "test_window_nrmse_mean_pct": ("window", "mean"), "test_full_nrmse_mean_pct": ("full", "mean")}
-    out = {key: {name: _nrmse_pct(report, name, "test", h, g) for name in _SUMMARY_PREDICTORS}
-           for key, (h, g) in spec.items()}
+    spec = {
+        "test_window_nrmse_pct": ("window", "pooled"),
+        "test_full_nrmse_pct": ("full", "pooled"),
+        "test_window_nrmse_mean_pct": ("window", "mean"),
+        "test_full_nrmse_mean_pct": ("full", "mean"),
+    }
+    out = {
+        key: {name: _nrmse_pct(report, name, "test", h, g) for name in _SUMMARY_PREDICTORS}
+        for key, (h, g) in spec.items()
+    }
     out["nrmse_keys"] = dict(_NRMSE_KEYS)
     return out
 
 
-def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progress: bool = True,
-                        log: StudyLog | None = None) -> dict[str, IdentifiedSurrogate]:
+def identify_surrogates(
+    cfg: StudyConfig, dataset, folder: str | Path, *, progress: bool = True, log: StudyLog | None = None
+) -> dict[str, IdentifiedSurrogate]:
     """Fit one SINDyC surrogate per ``[identification] libraries`` and write its artefacts.
 
     Writes ``folder/<library>/surrogate.json``, ``validation.json``, ``pareto.png`` and
@@ -159,8 +181,8 @@ def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progre
     """
     from sindyc_ev.identification.export import save_surrogate
     from sindyc_ev.identification.pipeline import identify
-    from sindyc_ev.plots.identification import plot_pareto, plot_rollout
     from sindyc_ev.io import write_json
+    from sindyc_ev.plots.identification import plot_pareto, plot_rollout
 
     t0 = time.perf_counter()
     ident = cfg.identification
@@ -169,31 +191,48 @@ def identify_surrogates(cfg: StudyConfig, dataset, folder: str | Path, *, progre
     bar = tqdm(ident.libraries, desc="identify", unit="library", disable=not progress, leave=False)
     for lib in bar:
         bar.set_postfix_str(f"{lib}, {len(cfg.thresholds)} thresholds")
-        est, report = identify(dataset, library=lib, kind=ident.kind, window_s=ident.window_s,
-                               thresholds=cfg.thresholds, progress=progress)
+        est, report = identify(
+            dataset, library=lib, kind=ident.kind, window_s=ident.window_s, thresholds=cfg.thresholds, progress=progress
+        )
         sub = Path(folder) / lib
         sub.mkdir(parents=True, exist_ok=True)
         save_surrogate(est.surrogate_, sub / "surrogate.json")
         write_json(sub / "validation.json", report)
-        plot_pareto(est.sweep_, sub / "pareto.png", selected=est.threshold_,
-                    title=f"{dataset.model_name}, {lib}: threshold sweep", window_s=ident.window_s)
-        plot_rollout(est.surrogate_, test_traj, sub / f"rollout_{test_name}.png",
-                     title=f"{est.surrogate_.name} on {test_name}", window_s=ident.window_s)
+        plot_pareto(
+            est.sweep_,
+            sub / "pareto.png",
+            selected=est.threshold_,
+            title=f"{dataset.model_name}, {lib}: threshold sweep",
+            window_s=ident.window_s,
+        )
+        plot_rollout(
+            est.surrogate_,
+            test_traj,
+            sub / f"rollout_{test_name}.png",
+            title=f"{est.surrogate_.name} on {test_name}",
+            window_s=ident.window_s,
+        )
         rel = Path(folder).name
         summary = {
-            "library": lib, "surrogate": f"{rel}/{lib}/surrogate.json",
+            "library": lib,
+            "surrogate": f"{rel}/{lib}/surrogate.json",
             "validation": f"{rel}/{lib}/validation.json",
             "figures": [f"{rel}/{lib}/pareto.png", f"{rel}/{lib}/rollout_{test_name}.png"],
-            "threshold": est.threshold_, "nonzero_terms": report["fit"]["nonzero_terms"],
-            "n_features": report["fit"]["n_features"], "fit_time_s": est.fit_time_s_,
-            "n_samples": est.n_samples_, "equations": est.surrogate_.equations(),
+            "threshold": est.threshold_,
+            "nonzero_terms": report["fit"]["nonzero_terms"],
+            "n_features": report["fit"]["n_features"],
+            "fit_time_s": est.fit_time_s_,
+            "n_samples": est.n_samples_,
+            "equations": est.surrogate_.equations(),
             **_nrmse_summary(report),
         }
         out[lib] = IdentifiedSurrogate(lib, est, report, summary)
     if log is not None:
-        parts = ", ".join(f"{lib}: {s.summary['nonzero_terms']} terms, v "
-                          f"{s.summary['test_window_nrmse_mean_pct']['sindyc']['v_mps']:.2f} % NRMSE"
-                          for lib, s in out.items())
+        parts = ", ".join(
+            f"{lib}: {s.summary['nonzero_terms']} terms, v "
+            f"{s.summary['test_window_nrmse_mean_pct']['sindyc']['v_mps']:.2f} % NRMSE"
+            for lib, s in out.items()
+        )
         parts += f" ({ident.window_s:g}-s windows, mean over the test runs)"
         log.done("identification", time.perf_counter() - t0, parts)
     return out
@@ -212,8 +251,8 @@ def plan_stage(cfg: StudyConfig, plant, cycle, folder: str | Path, *, log: Study
     from sindyc_ev.ev.baseline import plan_metrics
     from sindyc_ev.ev.planner import Planner
     from sindyc_ev.ev.plots.plan import plot_plan
-    from sindyc_ev.io import write_json
     from sindyc_ev.ev.report import saving_text
+    from sindyc_ev.io import write_json
 
     t0 = time.perf_counter()
     folder = Path(folder)
@@ -230,9 +269,12 @@ def plan_stage(cfg: StudyConfig, plant, cycle, folder: str | Path, *, log: Study
     metrics_out = dict(metrics)
     metrics_out["figures"] = [f"{folder.name}/{Path(f).name}" for f in figures]
     if log is not None:
-        log.done("plan", time.perf_counter() - t0,
-                 f"{plan.status} in {plan.iterations} iterations; {e_plan:.1f} Wh vs {e_base:.1f} Wh "
-                 f"driving the cycle exactly ({saving_text(metrics)})")
+        log.done(
+            "plan",
+            time.perf_counter() - t0,
+            f"{plan.status} in {plan.iterations} iterations; {e_plan:.1f} Wh vs {e_base:.1f} Wh "
+            f"driving the cycle exactly ({saving_text(metrics)})",
+        )
     return plan, metrics_out
 
 
@@ -241,8 +283,8 @@ def _stops_comparison(plant, cycle, x0, settings, plan, baseline_wh: float) -> d
     plan with the other; see ``PlannerSettings.stops``)."""
     from dataclasses import replace
 
-    from sindyc_ev.ev.planner import Planner
     from sindyc_ev.errors import PlannerError
+    from sindyc_ev.ev.planner import Planner
     from sindyc_ev.health import percent_change
 
     out = {"configured": settings.stops}
@@ -257,14 +299,27 @@ def _stops_comparison(plant, cycle, x0, settings, plan, baseline_wh: float) -> d
                 continue
             energy, status = other.battery_energy_wh, other.status
         change, _ = percent_change(energy, baseline_wh)
-        out[mode] = {"battery_energy_wh": float(energy), "saving_pct": None if change is None else -change,
-                     "status": status}
+        out[mode] = {
+            "battery_energy_wh": float(energy),
+            "saving_pct": None if change is None else -change,
+            "status": status,
+        }
     return out
 
 
-def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | None,
-                      surrogates: dict[str, IdentifiedSurrogate], folder: str | Path, *,
-                      progress: bool = True, log: StudyLog | None = None, dataset=None) -> dict:
+def closed_loop_stage(
+    cfg: StudyConfig,
+    plant,
+    plan,
+    cycle,
+    road_seed: int | None,
+    surrogates: dict[str, IdentifiedSurrogate],
+    folder: str | Path,
+    *,
+    progress: bool = True,
+    log: StudyLog | None = None,
+    dataset=None,
+) -> dict:
     """Every configured controller in closed loop on one road; writes ``folder/<road>/``.
 
     The prediction models are the surrogates of :func:`identify_surrogates`, handed to
@@ -281,9 +336,13 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         and ``metrics`` (each controller's ``metrics.json``), ``wall_s``.
     """
     from sindyc_ev.ev.experiments import dataset_key, make_road, run_controllers, surrogate_key
+    from sindyc_ev.ev.plots.closed_loop import (
+        difference_reference,
+        plot_closed_loop,
+        plot_closed_loop_zoom,
+        zoom_windows,
+    )
     from sindyc_ev.ev.report import comparison_table, energy_cell
-    from sindyc_ev.ev.plots.closed_loop import (difference_reference, plot_closed_loop, plot_closed_loop_zoom,
-                                                zoom_windows)
 
     t0 = time.perf_counter()
     names = list(cfg.controllers.names)
@@ -294,13 +353,22 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
         cache[dataset_key(plant, seed, quick)] = dataset
     missing = [p for p in predictions.values() if p != "true" and p not in surrogates]
     if missing:
-        raise ValueError(f"prediction model(s) {missing} were not identified; add them to "
-                         "[identification] libraries")
-    road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps,
-                     cfg.planner.stops)
-    runs = run_controllers(names, plant, plan, road, predictions=predictions, settings=cfg.mpc,
-                           economic=cfg.economic, seed=seed, quick=quick, progress=progress, cache=cache,
-                           health=getattr(cfg, "health", None))
+        raise ValueError(f"prediction model(s) {missing} were not identified; add them to [identification] libraries")
+    road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps, cfg.planner.stops)
+    runs = run_controllers(
+        names,
+        plant,
+        plan,
+        road,
+        predictions=predictions,
+        settings=cfg.mpc,
+        economic=cfg.economic,
+        seed=seed,
+        quick=quick,
+        progress=progress,
+        cache=cache,
+        health=getattr(cfg, "health", None),
+    )
     if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
         raise RuntimeError("run_controllers identified a surrogate again")
     slug = "nominal" if road_seed is None else f"perturbed-seed{road_seed}"
@@ -312,19 +380,32 @@ def closed_loop_stage(cfg: StudyConfig, plant, plan, cycle, road_seed: int | Non
     results, plan_traj = [r.result for r in runs], plan.to_trajectory()
     plot_closed_loop(results, plan_traj, road, out / "closed_loop.png", title=title, plant=plant)
     windows = zoom_windows(cycle.time_s, cycle.speed_mps)  # from the nominal cycle: the same on every road
-    plot_closed_loop_zoom(results, plan_traj, road, out / "closed_loop_zoom.png", windows=windows,
-                          title=f"windows of {road.name} seen closely ({plant.name} model)")
+    plot_closed_loop_zoom(
+        results,
+        plan_traj,
+        road,
+        out / "closed_loop_zoom.png",
+        windows=windows,
+        title=f"windows of {road.name} seen closely ({plant.name} model)",
+    )
     rel = f"{Path(folder).name}/{slug}"
-    entry = {"name": road.name, "kind": "nominal" if road_seed is None else "perturbed",
-             "seed": road_seed, "max_deviation_mps": None if road_seed is None else cfg.road.max_deviation_mps,
-             "folder": rel, "figure": f"{rel}/closed_loop.png", "zoom_figure": f"{rel}/closed_loop_zoom.png",
-             "figures": [f"{rel}/closed_loop.png", f"{rel}/closed_loop_zoom.png"], "zoom_windows": windows,
-             "difference_reference": difference_reference(results),
-             "rows": comparison_table(runs),
-             "failed": [r.controller for r in runs if not r.result.metrics["health"]["ok"]],
-             "metrics": {r.controller: r.result.metrics for r in runs},
-             "metrics_files": {r.controller: f"{rel}/{r.controller}/metrics.json" for r in runs},
-             "wall_s": time.perf_counter() - t0}
+    entry = {
+        "name": road.name,
+        "kind": "nominal" if road_seed is None else "perturbed",
+        "seed": road_seed,
+        "max_deviation_mps": None if road_seed is None else cfg.road.max_deviation_mps,
+        "folder": rel,
+        "figure": f"{rel}/closed_loop.png",
+        "zoom_figure": f"{rel}/closed_loop_zoom.png",
+        "figures": [f"{rel}/closed_loop.png", f"{rel}/closed_loop_zoom.png"],
+        "zoom_windows": windows,
+        "difference_reference": difference_reference(results),
+        "rows": comparison_table(runs),
+        "failed": [r.controller for r in runs if not r.result.metrics["health"]["ok"]],
+        "metrics": {r.controller: r.result.metrics for r in runs},
+        "metrics_files": {r.controller: f"{rel}/{r.controller}/metrics.json" for r in runs},
+        "wall_s": time.perf_counter() - t0,
+    }
     if log is not None:
         parts = ", ".join(f"{row['controller']} {energy_cell(row)}" for row in entry["rows"])
         log.done(f"closed loop {road.name}", entry["wall_s"], parts)
@@ -339,10 +420,14 @@ def energy_comparison_stage(plan_metrics: dict, roads: list[dict], folder: str |
 
     energies = {road["name"]: {row["controller"]: row["battery_energy_wh"] for row in road["rows"]} for road in roads}
     failed = {road["name"]: list(road["failed"]) for road in roads}
-    path = plot_energy_by_controller(energies, Path(folder) / "energy_by_controller.png",
-                                     plan_wh=plan_metrics["battery_energy_wh"],
-                                     baseline_wh=plan_metrics.get("baseline_energy_wh"), failed=failed,
-                                     title="Battery energy of every controller on every road (on the plant)")
+    path = plot_energy_by_controller(
+        energies,
+        Path(folder) / "energy_by_controller.png",
+        plan_wh=plan_metrics["battery_energy_wh"],
+        baseline_wh=plan_metrics.get("baseline_energy_wh"),
+        failed=failed,
+        title="Battery energy of every controller on every road (on the plant)",
+    )
     return {"figure": path.name, "roads": list(energies)}
 
 
@@ -360,10 +445,14 @@ def energy_audit_stage(plan_metrics: dict, road: dict, folder: str | Path) -> di
     for name, m in road["metrics"].items():
         if m.get("energy_audit_wh") is not None and m["health"]["ok"]:
             runs[f"{name} ({road['name']})"] = m["energy_audit_wh"]
-    path = plot_energy_audit(runs, Path(folder) / "energy_audit.png",
-                             title="Where the battery energy goes (Wh, on the plant)")
-    return {"figure": path.name, "runs": runs,
-            "reading": audit_reading(base, plan, run_label="The plan (its inputs replayed on the plant)")}
+    path = plot_energy_audit(
+        runs, Path(folder) / "energy_audit.png", title="Where the battery energy goes (Wh, on the plant)"
+    )
+    return {
+        "figure": path.name,
+        "runs": runs,
+        "reading": audit_reading(base, plan, run_label="The plan (its inputs replayed on the plant)"),
+    }
 
 
 def real_vehicles_stage(folder: str | Path, *, log: StudyLog | None = None) -> dict:
@@ -383,25 +472,44 @@ def real_vehicles_stage(folder: str | Path, *, log: StudyLog | None = None) -> d
     rel = folder.name
     plot_parity(res.rows, folder / "parity.png")
     plot_error_histogram(res.rows, folder / "error_histogram.png")
-    entry = dict(summary, figures=[f"{rel}/parity.png", f"{rel}/error_histogram.png"],
-                 files={"validation": f"{rel}/validation.csv", "summary": f"{rel}/summary.json"},
-                 wall_s=time.perf_counter() - t0)
+    entry = dict(
+        summary,
+        figures=[f"{rel}/parity.png", f"{rel}/error_histogram.png"],
+        files={"validation": f"{rel}/validation.csv", "summary": f"{rel}/summary.json"},
+        wall_s=time.perf_counter() - t0,
+    )
     if log is not None:
         h = summary["heldout"]
-        log.done("real vehicles", entry["wall_s"],
-                 f"EPA tests, held-out makes: UDDS median |error| {h['udds']['median_abs_error_pct']:.1f} %, "
-                 f"Highway {h['highway']['median_abs_error_pct']:.1f} %")
+        log.done(
+            "real vehicles",
+            entry["wall_s"],
+            f"EPA tests, held-out makes: UDDS median |error| {h['udds']['median_abs_error_pct']:.1f} %, "
+            f"Highway {h['highway']['median_abs_error_pct']:.1f} %",
+        )
     return entry
 
 
 def _dataset_summary(ds) -> dict:
-    return {"model": ds.model_name, "n_samples": ds.n_samples, "dt_s": ds.dt_s,
-            "train": [n for n, _ in ds.train], "validation": [n for n, _ in ds.validation],
-            "test": [n for n, _ in ds.test], "metadata": ds.metadata}
+    return {
+        "model": ds.model_name,
+        "n_samples": ds.n_samples,
+        "dt_s": ds.dt_s,
+        "train": [n for n, _ in ds.train],
+        "validation": [n for n, _ in ds.validation],
+        "test": [n for n, _ in ds.test],
+        "metadata": ds.metadata,
+    }
 
 
-def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, progress: bool = True,
-              echo=print, command: str | None = None) -> dict:
+def run_study(
+    cfg: StudyConfig,
+    out_dir: str | Path,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    echo=print,
+    command: str | None = None,
+) -> dict:
     """Run the whole study of ``cfg`` into ``out_dir`` (see the module docstring for the layout).
 
     Parameters
@@ -424,8 +532,8 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
     dict
         The content of ``summary.json``.
     """
-    from sindyc_ev.io import atomic_write_text, run_folder, write_json
     from sindyc_ev.ev.report import write_report
+    from sindyc_ev.io import atomic_write_text, run_folder, write_json
 
     t_start = time.perf_counter()
     log = StudyLog(echo)
@@ -435,24 +543,40 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
         ds = generate_data(cfg, log, progress=progress)
         surrogates = identify_surrogates(cfg, ds, tmp / "identification", progress=progress, log=log)
         plan, plan_metrics = plan_stage(cfg, plant, cycle, tmp / "plan", log=log)
-        roads = [closed_loop_stage(cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop",
-                                   progress=progress, log=log, dataset=ds) for seed in cfg.roads()]
-        real = (real_vehicles_stage(tmp / "real_vehicles", log=log)
-                if cfg.study.epa_validation and not cfg.study.quick else None)
+        roads = [
+            closed_loop_stage(
+                cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop", progress=progress, log=log, dataset=ds
+            )
+            for seed in cfg.roads()
+        ]
+        real = (
+            real_vehicles_stage(tmp / "real_vehicles", log=log)
+            if cfg.study.epa_validation and not cfg.study.quick
+            else None
+        )
         audit = energy_audit_stage(plan_metrics, roads[0], tmp)
         comparison = energy_comparison_stage(plan_metrics, roads, tmp)
         summary = {
-            "schema": SUMMARY_SCHEMA, "schema_version": 1,
-            "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
-            "command": command, "quick": cfg.study.quick, "model": plant.name,
+            "schema": SUMMARY_SCHEMA,
+            "schema_version": 1,
+            "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+            "command": command,
+            "quick": cfg.study.quick,
+            "model": plant.name,
             "power_reading": cfg.params.power_reading,
-            "cycle": {"name": cycle.name, "duration_s": float(cycle.time_s[-1] - cycle.time_s[0]),
-                      "distance_m": cycle.total_distance_m},
-            "config_file": "config.toml", "versions": package_versions(),
-            "identification": {"dataset": _dataset_summary(ds),
-                               "window_s": cfg.identification.window_s,
-                               "test_set": [n for n, _ in ds.test],
-                               "libraries": {lib: s.summary for lib, s in surrogates.items()}},
+            "cycle": {
+                "name": cycle.name,
+                "duration_s": float(cycle.time_s[-1] - cycle.time_s[0]),
+                "distance_m": cycle.total_distance_m,
+            },
+            "config_file": "config.toml",
+            "versions": package_versions(),
+            "identification": {
+                "dataset": _dataset_summary(ds),
+                "window_s": cfg.identification.window_s,
+                "test_set": [n for n, _ in ds.test],
+                "libraries": {lib: s.summary for lib, s in surrogates.items()},
+            },
             "plan": plan_metrics,
             "roads": roads,
             "real_vehicles": real,
@@ -466,6 +590,8 @@ def run_study(cfg: StudyConfig, out_dir: str | Path, *, force: bool = False, pro
     if echo is not None:
         echo(f"study finished in {time.perf_counter() - t_start:.1f} s -> {out_dir}/report.html")
         if summary["failed_runs"]:
-            echo(f"FAILED closed loop(s): {', '.join(summary['failed_runs'])} (the report marks them; "
-                 "their numbers are not results)")
+            echo(
+                f"FAILED closed loop(s): {', '.join(summary['failed_runs'])} (the report marks them; "
+                "their numbers are not results)"
+            )
     return summary

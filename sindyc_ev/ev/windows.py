@@ -57,8 +57,9 @@ def _columns(plan, columns):
     return names.index("s_m"), names.index("v_mps")
 
 
-def horizon_data(plan, road, t_s: float, horizon: int, dt_s: float = 1.0,
-                 band_margin_mps: tuple = (), columns: tuple | None = None) -> HorizonData:
+def horizon_data(
+    plan, road, t_s: float, horizon: int, dt_s: float = 1.0, band_margin_mps: tuple = (), columns: tuple | None = None
+) -> HorizonData:
     """Slice the plan and the road band for the horizon starting at ``t_s``.
 
     ``band_margin_mps`` (one value per stage, or empty) tightens the band on both sides;
@@ -69,8 +70,9 @@ def horizon_data(plan, road, t_s: float, horizon: int, dt_s: float = 1.0,
     """
     t_stage = t_s + dt_s * np.arange(horizon + 1)
     states, inputs, lower, upper = _interpolate(plan, road, t_stage)
-    return _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s,
-                   band_margin_mps, _columns(plan, columns))
+    return _finish(
+        plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps, _columns(plan, columns)
+    )
 
 
 def _interpolate(plan, road, t_stage):
@@ -78,16 +80,15 @@ def _interpolate(plan, road, t_stage):
     tc = np.minimum(t_stage, t_end)
     lower = np.interp(tc, road.time_s, road.lower_mps)
     upper = np.interp(tc, road.time_s, road.upper_mps)
-    states = np.column_stack([np.interp(tc, plan.time_s, plan.states[:, j])
-                              for j in range(plan.states.shape[1])])
-    inputs = np.column_stack([np.interp(tc, plan.time_s, plan.inputs[:, j], right=0.0)
-                              for j in range(plan.inputs.shape[1])])
+    states = np.column_stack([np.interp(tc, plan.time_s, plan.states[:, j]) for j in range(plan.states.shape[1])])
+    inputs = np.column_stack(
+        [np.interp(tc, plan.time_s, plan.inputs[:, j], right=0.0) for j in range(plan.inputs.shape[1])]
+    )
     inputs[t_stage >= t_end] = 0.0
     return states, inputs, lower, upper
 
 
-def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps,
-            columns):
+def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps, columns):
     t_end = plan.time_s[-1]
     if len(band_margin_mps):
         m = np.concatenate([[0.0], np.asarray(band_margin_mps, dtype=float)])
@@ -104,8 +105,7 @@ def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_
         # from the plan's start), not at the plan's end, which an energy-optimal plan puts on
         # the window's near edge
         s_target = float(plan.states[0, i_s] + road.cycle.distance_m[-1] - road.cycle.distance_m[0])
-    return HorizonData(states[1:, i_v].copy(), lower[1:], upper[1:], s_target, stage, states,
-                       inputs[:-1])
+    return HorizonData(states[1:, i_v].copy(), lower[1:], upper[1:], s_target, stage, states, inputs[:-1])
 
 
 class HorizonWindows:
@@ -115,8 +115,9 @@ class HorizonWindows:
     back to :func:`horizon_data`.
     """
 
-    def __init__(self, plan, road, horizon: int, dt_s: float = 1.0, band_margin_mps: tuple = (),
-                 columns: tuple | None = None):
+    def __init__(
+        self, plan, road, horizon: int, dt_s: float = 1.0, band_margin_mps: tuple = (), columns: tuple | None = None
+    ):
         self.plan, self.road, self.horizon, self.dt_s = plan, road, horizon, dt_s
         self.band_margin_mps = band_margin_mps
         self.columns = _columns(plan, columns)
@@ -130,9 +131,20 @@ class HorizonWindows:
         k = (t_s - self.t0) / self.dt_s
         i = int(round(k))
         if abs(k - i) > 1e-9 or i < 0 or i + self.horizon >= self.t_grid.size:
-            return horizon_data(self.plan, self.road, t_s, self.horizon, self.dt_s, self.band_margin_mps,
-                                self.columns)
+            return horizon_data(self.plan, self.road, t_s, self.horizon, self.dt_s, self.band_margin_mps, self.columns)
         sl = slice(i, i + self.horizon + 1)
         states, inputs, lower, upper = (a[sl] for a in self._arrays)
-        return _finish(self.plan, self.road, t_s, self.t_grid[sl], states, inputs, lower, upper,
-                       self.horizon, self.dt_s, self.band_margin_mps, self.columns)
+        return _finish(
+            self.plan,
+            self.road,
+            t_s,
+            self.t_grid[sl],
+            states,
+            inputs,
+            lower,
+            upper,
+            self.horizon,
+            self.dt_s,
+            self.band_margin_mps,
+            self.columns,
+        )

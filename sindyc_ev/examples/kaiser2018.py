@@ -39,8 +39,17 @@ import numpy as np
 
 from sindyc_ev.systems import lotka_volterra as lvmod
 
-__all__ = ["truth", "head", "fit_models", "prediction_error", "data_length_table", "mpc_run", "mpc_table",
-           "MODELS", "settling_time_s"]
+__all__ = [
+    "truth",
+    "head",
+    "fit_models",
+    "prediction_error",
+    "data_length_table",
+    "mpc_run",
+    "mpc_table",
+    "MODELS",
+    "settling_time_s",
+]
 
 #: The compared models, in table order.
 MODELS = ("sindyc", "dmdc", "mlp")
@@ -79,8 +88,12 @@ def fit_models(traj, n: int, *, names=MODELS, mlp_seed: int = 0) -> dict:
     out = {}
     for name in names:
         if name == "sindyc":
-            est = SINDyCEstimator(library="poly2", dt_s=lvmod.DT_S, thresholds=(0.0, 0.01, 0.03, 0.1),
-                                  window_s=min(5.0, max(2 * lvmod.DT_S, 0.25 * duration)))
+            est = SINDyCEstimator(
+                library="poly2",
+                dt_s=lvmod.DT_S,
+                thresholds=(0.0, 0.01, 0.03, 0.1),
+                window_s=min(5.0, max(2 * lvmod.DT_S, 0.25 * duration)),
+            )
             out[name] = est.fit(data, system=lv).surrogate_
         elif name == "dmdc":
             out[name] = DMDcBaseline(dt_s=lvmod.DT_S, center=lvmod.EQUILIBRIUM).fit([data], lv)
@@ -109,8 +122,9 @@ def prediction_error(model, traj, *, t0_s: float = 300.0, t1_s: float | None = N
     return float(np.sqrt(np.mean((pred - x) ** 2)) / np.sqrt(np.mean((x - x.mean(axis=0)) ** 2)))
 
 
-def data_length_table(lengths, *, t_end_s: float = 400.0, t0_s: float = 300.0, noise: float = 0.0,
-                      seed: int = 0, names=MODELS) -> list[dict]:
+def data_length_table(
+    lengths, *, t_end_s: float = 400.0, t0_s: float = 300.0, noise: float = 0.0, seed: int = 0, names=MODELS
+) -> list[dict]:
     """Prediction error of every model against the number of training samples.
 
     Rows ``{"n_samples", "duration_s", <model>: error, "<model>_fit_s": wall time}``; a model
@@ -145,19 +159,24 @@ def settling_time_s(traj, target, tol: float = 0.01) -> float | None:
     return None
 
 
-def mpc_run(model, x0, *, duration_s: float = 30.0, horizon_steps: int = lvmod.MPC_HORIZON_STEPS,
-            controller: str = "nmpc"):
+def mpc_run(
+    model, x0, *, duration_s: float = 30.0, horizon_steps: int = lvmod.MPC_HORIZON_STEPS, controller: str = "nmpc"
+):
     """The paper's MPC with ``model`` as prediction model on the true system from ``x0``."""
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
-    from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.control.registry import CONTROLLERS
+    from sindyc_ev.control.settings import MPCSettings
 
     lv = lvmod.lotka_volterra()
     eq = lvmod.EQUILIBRIUM
     ref = Reference.constant({"prey": eq[0], "predator": eq[1]}, duration_s)
-    cost = TrackingCost(ref, weights={**lvmod.MPC_STATE_WEIGHT, **lvmod.MPC_INPUT_WEIGHT},
-                        rate_weights=lvmod.MPC_RATE_WEIGHT, limits={"predator": (lvmod.MPC_MIN_PREDATOR, None)})
+    cost = TrackingCost(
+        ref,
+        weights={**lvmod.MPC_STATE_WEIGHT, **lvmod.MPC_INPUT_WEIGHT},
+        rate_weights=lvmod.MPC_RATE_WEIGHT,
+        limits={"predator": (lvmod.MPC_MIN_PREDATOR, None)},
+    )
     settings = MPCSettings(horizon_steps=horizon_steps, dt_s=lvmod.DT_S)
     ctrl = CONTROLLERS.create(controller, model, cost, settings).setup()
     return run_tracking(ctrl, lv, np.asarray(x0, dtype=float), progress=False)
@@ -177,13 +196,22 @@ def mpc_table(models: dict, x0, *, duration_s: float = 30.0, horizon_steps: int 
         res = mpc_run(model, x0, duration_s=duration_s, horizon_steps=horizon_steps)
         x, u = res.trajectory.states, res.trajectory.inputs[:-1, 0]
         du = np.diff(np.concatenate([[0.0], u]))
-        cost = float(np.sum(((x[1:] - eq) ** 2) @ q) + lvmod.MPC_INPUT_WEIGHT["u"] * np.sum(u ** 2)
-                     + lvmod.MPC_RATE_WEIGHT["u"] * np.sum(du ** 2))
-        rows.append({"model": name, "cost": cost, "settling_time_s": settling_time_s(res.trajectory, eq),
-                     "final_error_pct": float(100 * np.max(np.abs(x[-1] - eq) / eq)),
-                     "constraint_violations": res.metrics["constraint_violations"],
-                     "max_violation": res.metrics["max_violation"].get("predator", 0.0),
-                     "fallback_steps": res.metrics["fallback_steps"],
-                     "step_median_ms": res.metrics["step_time_ms"]["median"]})
+        cost = float(
+            np.sum(((x[1:] - eq) ** 2) @ q)
+            + lvmod.MPC_INPUT_WEIGHT["u"] * np.sum(u**2)
+            + lvmod.MPC_RATE_WEIGHT["u"] * np.sum(du**2)
+        )
+        rows.append(
+            {
+                "model": name,
+                "cost": cost,
+                "settling_time_s": settling_time_s(res.trajectory, eq),
+                "final_error_pct": float(100 * np.max(np.abs(x[-1] - eq) / eq)),
+                "constraint_violations": res.metrics["constraint_violations"],
+                "max_violation": res.metrics["max_violation"].get("predator", 0.0),
+                "fallback_steps": res.metrics["fallback_steps"],
+                "step_median_ms": res.metrics["step_time_ms"]["median"],
+            }
+        )
         results[name] = res
     return rows, results

@@ -16,9 +16,22 @@ linearisation, DMDc, MLP), :mod:`.export` (JSON), :mod:`.datasets` (datasets),
 from sindyc_ev._lazy import lazy_namespace  # noqa: E402
 
 _SOURCES = {
-    "sindyc_ev.identification.baselines": ("DMDcBaseline", "JacobianBaseline", "LinearModel", "MLPBaseline", "cruise_operating_point"),
-    "sindyc_ev.identification.datasets": ("DATASET_SIZES", "IdentificationDataset", "dataset_size", "generate_dataset", "load_dataset",
-             "make_trajectory", "save_dataset"),
+    "sindyc_ev.identification.baselines": (
+        "DMDcBaseline",
+        "JacobianBaseline",
+        "LinearModel",
+        "MLPBaseline",
+        "cruise_operating_point",
+    ),
+    "sindyc_ev.identification.datasets": (
+        "DATASET_SIZES",
+        "IdentificationDataset",
+        "dataset_size",
+        "generate_dataset",
+        "load_dataset",
+        "make_trajectory",
+        "save_dataset",
+    ),
     "sindyc_ev.identification.errors": ("IdentificationError",),
     "sindyc_ev.identification.estimator": ("DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator", "SweepPoint"),
     "sindyc_ev.identification.export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),

@@ -24,8 +24,15 @@ import numpy as np
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.system import BaseSystem
 
-__all__ = ["LinearModel", "JacobianBaseline", "DMDcBaseline", "MLPBaseline", "fit_standardised_mlp",
-           "cruise_operating_point", "learned_states"]
+__all__ = [
+    "LinearModel",
+    "JacobianBaseline",
+    "DMDcBaseline",
+    "MLPBaseline",
+    "fit_standardised_mlp",
+    "cruise_operating_point",
+    "learned_states",
+]
 
 
 def learned_states(system, known_kinematics: bool = True) -> tuple[str, ...]:
@@ -63,15 +70,26 @@ def cruise_operating_point(model, v_mps: float = 15.0, soc_pct: float = 70.0, te
     return x0, u0
 
 
-def _copy_metadata(model: _LearnedModel, system, name: str, kind: str, dt_s, known_kinematics: bool,
-                   substeps: int = 2) -> None:
+def _copy_metadata(
+    model: _LearnedModel, system, name: str, kind: str, dt_s, known_kinematics: bool, substeps: int = 2
+) -> None:
     kin = dict(system.kinematics) if known_kinematics else {}
-    model._init_metadata(name, list(zip(system.state_names, system.state_units)),
-                         list(zip(system.input_names, system.input_units)),
-                         params=getattr(system, "params", {}), state_bounds=system.state_bounds,
-                         input_bounds=system.input_bounds, x0=system.default_x0(), kinematics=kin,
-                         enforced_bounds=system.enforced_bounds, scales=system.scales, roles=system.roles,
-                         substeps=substeps, dt_s=dt_s, column_order=system.column_order)
+    model._init_metadata(
+        name,
+        list(zip(system.state_names, system.state_units)),
+        list(zip(system.input_names, system.input_units)),
+        params=getattr(system, "params", {}),
+        state_bounds=system.state_bounds,
+        input_bounds=system.input_bounds,
+        x0=system.default_x0(),
+        kinematics=kin,
+        enforced_bounds=system.enforced_bounds,
+        scales=system.scales,
+        roles=system.roles,
+        substeps=substeps,
+        dt_s=dt_s,
+        column_order=system.column_order,
+    )
     model.kind = kind
     model._source_system = system
     model.learned_state_names = learned_states(system, known_kinematics)
@@ -146,14 +164,27 @@ class LinearModel(_LearnedModel):
     name : str, default="linear"
     """
 
-    def __init__(self, system, a, b, c, *, kind: str = "continuous", dt_s: float | None = None,
-                 name: str = "linear", substeps: int = 2, known_kinematics: bool = True):
+    def __init__(
+        self,
+        system,
+        a,
+        b,
+        c,
+        *,
+        kind: str = "continuous",
+        dt_s: float | None = None,
+        name: str = "linear",
+        substeps: int = 2,
+        known_kinematics: bool = True,
+    ):
         _copy_metadata(self, system, name, kind, dt_s, known_kinematics, substeps)
         n, m = self.n_states, self.n_inputs
         self.A, self.B, self.c = (np.asarray(v, dtype=float) for v in (a, b, c))
         if self.A.shape != (n, n) or self.B.shape != (n, m) or self.c.shape != (n,):
-            raise IdentificationError(f"LinearModel needs A ({n}, {n}), B ({n}, {m}), c ({n},); got "
-                                      f"{self.A.shape}, {self.B.shape}, {self.c.shape}")
+            raise IdentificationError(
+                f"LinearModel needs A ({n}, {n}), B ({n}, {m}), c ({n},); got "
+                f"{self.A.shape}, {self.B.shape}, {self.c.shape}"
+            )
         self.is_linear = True
 
     def _evaluate(self, x, u):
@@ -235,7 +266,7 @@ class DMDcBaseline(LinearModel):
         sol, *_ = np.linalg.lstsq(np.hstack(cols), y, rcond=None)
         nl, nu, n = x.shape[1], u.shape[1], system.n_states
         self.A_ = sol[:nl].T
-        self.B_ = sol[nl:nl + nu].T
+        self.B_ = sol[nl : nl + nu].T
         self.c_ = sol[nl + nu].copy() if self.affine else np.zeros(nl)
         ad, bd, cd = np.eye(n), np.zeros((n, system.n_inputs)), np.zeros(n)
         ad[il] = 0.0
@@ -248,8 +279,9 @@ class DMDcBaseline(LinearModel):
             ad[i] = np.eye(n)[i] + 0.5 * self.dt_s * (np.eye(n)[r] + ad[r])
             bd[i] = 0.5 * self.dt_s * bd[r]
             cd[i] = 0.5 * self.dt_s * cd[r]
-        super().__init__(system, ad, bd, cd, kind="discrete", dt_s=self.dt_s, name="dmdc",
-                         known_kinematics=self.known_kinematics)
+        super().__init__(
+            system, ad, bd, cd, kind="discrete", dt_s=self.dt_s, name="dmdc", known_kinematics=self.known_kinematics
+        )
         return self
 
 
@@ -267,8 +299,15 @@ def fit_standardised_mlp(est, z, y):
     est.z_std_[est.z_std_ == 0] = 1.0
     est.y_std_ = y.std(axis=0)
     est.y_std_[est.y_std_ == 0] = 1.0
-    net = MLPRegressor(hidden_layer_sizes=(est.hidden,), activation="tanh", solver="lbfgs",
-                       alpha=est.alpha, max_iter=est.max_iter, random_state=est.seed, tol=1e-10)
+    net = MLPRegressor(
+        hidden_layer_sizes=(est.hidden,),
+        activation="tanh",
+        solver="lbfgs",
+        alpha=est.alpha,
+        max_iter=est.max_iter,
+        random_state=est.seed,
+        tol=1e-10,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         net.fit((z - est.z_mean_) / est.z_std_, y / est.y_std_)
@@ -292,8 +331,15 @@ class MLPBaseline(_LearnedModel):
     known_kinematics : bool, default=True
     """
 
-    def __init__(self, hidden: int = 10, dt_s: float = 1.0, alpha: float = 1e-4, max_iter: int = 2000,
-                 seed: int = 0, known_kinematics: bool = True):
+    def __init__(
+        self,
+        hidden: int = 10,
+        dt_s: float = 1.0,
+        alpha: float = 1e-4,
+        max_iter: int = 2000,
+        seed: int = 0,
+        known_kinematics: bool = True,
+    ):
         self.hidden, self.dt_s, self.alpha = int(hidden), float(dt_s), float(alpha)
         self.max_iter, self.seed, self.known_kinematics = int(max_iter), int(seed), known_kinematics
 

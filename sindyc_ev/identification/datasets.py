@@ -62,18 +62,29 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sindyc_ev.errors import DataError, MissingFileError
+from sindyc_ev.identification.errors import IdentificationError
 from sindyc_ev.io import write_json
 from sindyc_ev.safe_load import read_json, snippet
-from sindyc_ev.simulation import Trajectory
 from sindyc_ev.signals import check_options, excitation_design, excite
-from sindyc_ev.identification.errors import IdentificationError
+from sindyc_ev.simulation import Trajectory
 
 if TYPE_CHECKING:
     from sindyc_ev.system import BaseSystem
 
-__all__ = ["IdentificationDataset", "generate_dataset", "make_trajectory", "save_dataset",
-           "load_dataset", "check_dataset_info", "DATASET_SCHEMA", "DATASET_SIZES", "dataset_size",
-           "MAX_N_TRAIN", "MAX_RUN_DURATION_S", "MAX_TRAIN_SAMPLES"]
+__all__ = [
+    "IdentificationDataset",
+    "generate_dataset",
+    "make_trajectory",
+    "save_dataset",
+    "load_dataset",
+    "check_dataset_info",
+    "DATASET_SCHEMA",
+    "DATASET_SIZES",
+    "dataset_size",
+    "MAX_N_TRAIN",
+    "MAX_RUN_DURATION_S",
+    "MAX_TRAIN_SAMPLES",
+]
 
 DATASET_SCHEMA = "sindyc-ev/identification-dataset"
 DATASET_VERSION = 1
@@ -83,8 +94,7 @@ DATASET_VERSION = 1
 #: :func:`dataset_size`): 8 training runs of 2500 samples (20,000 samples), and a quick
 #: version of a few seconds. Sizes are in samples, so that a system sampled at 0.05 s gets
 #: as many samples as the EV at 1 s, not twenty times more.
-DATASET_SIZES = {"full": {"n_train": 8, "n_samples": 2500},
-                 "quick": {"n_train": 2, "n_samples": 600}}
+DATASET_SIZES = {"full": {"n_train": 8, "n_samples": 2500}, "quick": {"n_train": 2, "n_samples": 600}}
 
 
 #: Safety bounds on a simulated dataset (``identify-data`` / ``identify`` refuse more without
@@ -162,28 +172,36 @@ def _with_noise(traj: Trajectory, noise_std: dict | None, rng) -> Trajectory:
     x = traj.states.copy()
     for name, std in noise_std.items():
         if name not in traj.state_names:
-            raise IdentificationError(f"noise given for unknown state {name!r}; states are "
-                                      f"{traj.state_names}")
+            raise IdentificationError(f"noise given for unknown state {name!r}; states are {traj.state_names}")
         x[:, traj.state_names.index(name)] += rng.normal(0.0, float(std), x.shape[0])
     meta = dict(traj.metadata, noise_std=dict(noise_std))
-    return Trajectory(traj.model_name, traj.state_names, traj.input_names, traj.time_s, x,
-                      traj.inputs, meta)
+    return Trajectory(traj.model_name, traj.state_names, traj.input_names, traj.time_s, x, traj.inputs, meta)
 
 
 def _resolve(system, params):
-    from sindyc_ev.systems import make_system
     from sindyc_ev.system import BaseSystem
+    from sindyc_ev.systems import make_system
 
     if isinstance(system, BaseSystem):
         return system if params is None else system.replace_params(params)
     return make_system(system, params)
 
 
-def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: int | None = None,
-                     duration_s: float | None = None, validation_duration_s: float | None = None,
-                     dt_s: float = 1.0, seed: int = 0, amplitude: float = 0.5,
-                     noise_std: dict | None = None, params=None, progress: bool = False,
-                     **design_options) -> IdentificationDataset:
+def generate_dataset(
+    model_name="general",
+    *,
+    signal: str = "am-prbs",
+    n_train: int | None = None,
+    duration_s: float | None = None,
+    validation_duration_s: float | None = None,
+    dt_s: float = 1.0,
+    seed: int = 0,
+    amplitude: float = 0.5,
+    noise_std: dict | None = None,
+    params=None,
+    progress: bool = False,
+    **design_options,
+) -> IdentificationDataset:
     """Simulate a dataset (see the module docstring for its design).
 
     Parameters
@@ -227,22 +245,33 @@ def generate_dataset(model_name="general", *, signal: str = "am-prbs", n_train: 
     pdict = model.params_dict()
     design = excitation_design(model)
     check_options(design, design_options, "dataset", model)
-    plan, design_meta = design.dataset_runs(model, signal, n_train=n_train, seed=seed, duration_s=duration_s,
-                                            validation_duration_s=vdur, **design_options)
+    plan, design_meta = design.dataset_runs(
+        model, signal, n_train=n_train, seed=seed, duration_s=duration_s, validation_duration_s=vdur, **design_options
+    )
     out: dict[str, list] = {"train": [], "validation": [], "test": []}
-    for name, role, kind, s, dur, kw in tqdm(plan, desc="identification data", unit="run",
-                                            disable=not progress, leave=False):
+    for name, role, kind, s, dur, kw in tqdm(
+        plan, desc="identification data", unit="run", disable=not progress, leave=False
+    ):
         traj = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)
         traj = traj.replace(metadata=dict(traj.metadata, params=pdict))
         if role != "test":
             traj = _with_noise(traj, noise_std, rng)
         out[role].append((name, traj))
-    meta = {"model": model.name, "signal": signal, "seed": int(seed), "dt_s": float(dt_s),
-            "n_train": int(n_train), "duration_s": float(duration_s),
-            "validation_duration_s": float(vdur), "amplitude": float(amplitude),
-            "noise_std": noise_std, **design_meta}
-    return IdentificationDataset(model.name, params, float(dt_s), out["train"], out["validation"],
-                                 out["test"], meta, model)
+    meta = {
+        "model": model.name,
+        "signal": signal,
+        "seed": int(seed),
+        "dt_s": float(dt_s),
+        "n_train": int(n_train),
+        "duration_s": float(duration_s),
+        "validation_duration_s": float(vdur),
+        "amplitude": float(amplitude),
+        "noise_std": noise_std,
+        **design_meta,
+    }
+    return IdentificationDataset(
+        model.name, params, float(dt_s), out["train"], out["validation"], out["test"], meta, model
+    )
 
 
 def save_dataset(dataset: IdentificationDataset, folder: str | Path) -> Path:
@@ -256,25 +285,37 @@ def save_dataset(dataset: IdentificationDataset, folder: str | Path) -> Path:
         for name, tr in getattr(dataset, role):
             tr.to_csv(folder / f"{name}.csv")
             meta = {k: v for k, v in tr.metadata.items() if k != "params"}
-            files.append({"name": name, "role": role, "file": f"{name}.csv",
-                          "samples": int(tr.time_s.size), "metadata": meta})
+            files.append(
+                {"name": name, "role": role, "file": f"{name}.csv", "samples": int(tr.time_s.size), "metadata": meta}
+            )
     params = dataset.params.to_dict() if hasattr(dataset.params, "to_dict") else dict(dataset.params or {})
     source = system_source(dataset.system) if dataset.system is not None else None
-    write_json(folder / "dataset.json", {
-        "schema": DATASET_SCHEMA, "schema_version": DATASET_VERSION,
-        "model": dataset.model_name, "system": None if source is None else
-        {"name": source["name"], "source": source["source"]},
-        "params": params, "dt_s": dataset.dt_s, "generation": dataset.metadata, "files": files})
+    write_json(
+        folder / "dataset.json",
+        {
+            "schema": DATASET_SCHEMA,
+            "schema_version": DATASET_VERSION,
+            "model": dataset.model_name,
+            "system": None if source is None else {"name": source["name"], "source": source["source"]},
+            "params": params,
+            "dt_s": dataset.dt_s,
+            "generation": dataset.metadata,
+            "files": files,
+        },
+    )
     return folder
 
 
 #: Keys every ``dataset.json`` needs, with what each holds (the messages of :func:`check_dataset_info`).
-_REQUIRED = {"schema": f"the string {DATASET_SCHEMA!r}", "schema_version": f"the integer {DATASET_VERSION}",
-             "model": "the system's name, e.g. \"general\"",
-             "dt_s": "the sample interval in s, a number > 0",
-             "params": "the system's parameters (EVParams.to_dict() for the EV models, a dict of numbers "
-                       "for the others; a run folder's params.toml shows them)",
-             "files": "a list of {\"name\", \"role\", \"file\"} entries, one per trajectory CSV"}
+_REQUIRED = {
+    "schema": f"the string {DATASET_SCHEMA!r}",
+    "schema_version": f"the integer {DATASET_VERSION}",
+    "model": 'the system\'s name, e.g. "general"',
+    "dt_s": "the sample interval in s, a number > 0",
+    "params": "the system's parameters (EVParams.to_dict() for the EV models, a dict of numbers "
+    "for the others; a run folder's params.toml shows them)",
+    "files": 'a list of {"name", "role", "file"} entries, one per trajectory CSV',
+}
 _ROLES = ("train", "validation", "test")
 
 
@@ -283,15 +324,17 @@ def check_dataset_info(info, path: Path) -> None:
     (read as ``info``, beside its CSV files): every key of the format, its type, every
     ``files`` entry, their files, and at least one trajectory of each role."""
     where = f"{path}: "
-    doc = "; the format is in docs/identification.md (\"dataset.json format\")"
+    doc = '; the format is in docs/identification.md ("dataset.json format")'
     if not isinstance(info, dict):
         raise DataError(where + "expected a JSON object" + doc)
     missing = [k for k in _REQUIRED if k not in info]
     if missing:
         raise DataError(where + "missing " + "; ".join(f"{k!r} ({_REQUIRED[k]})" for k in missing) + doc)
     if info["schema"] != DATASET_SCHEMA or info["schema_version"] != DATASET_VERSION:
-        raise DataError(where + f"not a version-{DATASET_VERSION} {DATASET_SCHEMA} file (schema "
-                        f"{info['schema']!r}, schema_version {info['schema_version']!r})" + doc)
+        raise DataError(
+            where + f"not a version-{DATASET_VERSION} {DATASET_SCHEMA} file (schema "
+            f"{info['schema']!r}, schema_version {info['schema_version']!r})" + doc
+        )
     if not isinstance(info["model"], str) or not info["model"].strip():
         raise DataError(where + f"'model' must be {_REQUIRED['model']}, got {snippet(info['model'])}")
     dt = info["dt_s"]
@@ -308,29 +351,38 @@ def check_dataset_info(info, path: Path) -> None:
     names = set()
     for k, f in enumerate(files):
         if not isinstance(f, dict):
-            raise DataError(where + f"files[{k}] must be an object {{\"name\", \"role\", \"file\"}}, got {snippet(f)}")
+            raise DataError(where + f'files[{k}] must be an object {{"name", "role", "file"}}, got {snippet(f)}')
         bad = [key for key in ("name", "role", "file") if not isinstance(f.get(key), str) or not f[key]]
         if bad:
-            raise DataError(where + f"files[{k}] needs {', '.join(repr(b) for b in bad)} (strings: the "
-                            "trajectory's name, its role train|validation|test, its CSV file beside "
-                            f"dataset.json); got {snippet(f)}")
+            raise DataError(
+                where + f"files[{k}] needs {', '.join(repr(b) for b in bad)} (strings: the "
+                "trajectory's name, its role train|validation|test, its CSV file beside "
+                f"dataset.json); got {snippet(f)}"
+            )
         if f["role"] not in _ROLES:
-            raise DataError(where + f"files[{k}] ({snippet(f['name'])}) has role {snippet(f['role'])}; roles are "
-                            + ", ".join(_ROLES))
+            raise DataError(
+                where
+                + f"files[{k}] ({snippet(f['name'])}) has role {snippet(f['role'])}; roles are "
+                + ", ".join(_ROLES)
+            )
         if f["name"] in names:
             raise DataError(where + f"files[{k}]: the name {snippet(f['name'])} is used twice")
         names.add(f["name"])
         if f.get("metadata") is not None and not isinstance(f["metadata"], dict):
             raise DataError(where + f"files[{k}] ({snippet(f['name'])}): 'metadata' must be an object")
         if not os.path.isfile(path.parent / f["file"]):
-            raise MissingFileError(where + f"files[{k}] ({snippet(f['name'])}) names {snippet(f['file'])}, which is "
-                                   f"not a file in {path.parent}")
+            raise MissingFileError(
+                where + f"files[{k}] ({snippet(f['name'])}) names {snippet(f['file'])}, which is "
+                f"not a file in {path.parent}"
+            )
     roles = {f["role"] for f in files}
     empty = [r for r in _ROLES if r not in roles]
     if empty:
-        raise DataError(where + f"no trajectory with role {' or '.join(repr(r) for r in empty)}; identify "
-                        "fits on 'train', selects the threshold on 'validation' and reports on 'test', so "
-                        "each needs at least one entry in 'files'")
+        raise DataError(
+            where + f"no trajectory with role {' or '.join(repr(r) for r in empty)}; identify "
+            "fits on 'train', selects the threshold on 'validation' and reports on 'test', so "
+            "each needs at least one entry in 'files'"
+        )
 
 
 def _dataset_system(info: dict, path: Path, system=None):
@@ -341,25 +393,30 @@ def _dataset_system(info: dict, path: Path, system=None):
     params = info.get("params")
     if system is not None:
         if system.name != info["model"]:
-            raise IdentificationError(f"{path}: the data are of {info['model']!r}, the system given is "
-                                      f"{system.name!r}")
+            raise IdentificationError(f"{path}: the data are of {info['model']!r}, the system given is {system.name!r}")
         try:
             return system.replace_params(params) if params else system
         except ParameterError as exc:
             raise DataError(f"{path}: 'params': {exc}") from None
     try:
-        system = rebuild_system({"name": info["model"], "source": (info.get("system") or {}).get("source"),
-                                 "params": params})
+        system = rebuild_system(
+            {"name": info["model"], "source": (info.get("system") or {}).get("source"), "params": params}
+        )
     except ParameterError as exc:
         raise DataError(f"{path}: 'params': {exc}") from None
     if system is None:
         from sindyc_ev.systems import file_source
 
         spec = file_source(info.get("system") or {})
-        where = (f" (the dataset says it was defined in {spec}; a data file never runs code, so name it "
-                 f"yourself: --system {spec})" if spec else "")
-        raise IdentificationError(f"{path}: system {info['model']!r} is not registered; name its file with "
-                                  f"--system FILE.py:NAME{where}")
+        where = (
+            f" (the dataset says it was defined in {spec}; a data file never runs code, so name it "
+            f"yourself: --system {spec})"
+            if spec
+            else ""
+        )
+        raise IdentificationError(
+            f"{path}: system {info['model']!r} is not registered; name its file with --system FILE.py:NAME{where}"
+        )
     return system
 
 
@@ -368,14 +425,19 @@ def _check_folder(folder: Path) -> None:
     try:
         st = folder.stat()
     except FileNotFoundError:
-        raise MissingFileError(f"{folder}: no such dataset folder; create a dataset with "
-                               "`sindyc-ev identify-data --out DIR`") from None
+        raise MissingFileError(
+            f"{folder}: no such dataset folder; create a dataset with `sindyc-ev identify-data --out DIR`"
+        ) from None
     except OSError as exc:
-        raise DataError(f"{folder}: this dataset folder cannot be reached ({exc.strerror or exc}); check the "
-                        "permissions of its folders") from None
+        raise DataError(
+            f"{folder}: this dataset folder cannot be reached ({exc.strerror or exc}); check the "
+            "permissions of its folders"
+        ) from None
     if not stat.S_ISDIR(st.st_mode):
-        raise MissingFileError(f"{folder} is a file, not a dataset folder; give the folder that holds "
-                               "dataset.json (written by `sindyc-ev identify-data --out DIR`)")
+        raise MissingFileError(
+            f"{folder} is a file, not a dataset folder; give the folder that holds "
+            "dataset.json (written by `sindyc-ev identify-data --out DIR`)"
+        )
 
 
 def load_dataset(folder: str | Path, system=None) -> IdentificationDataset:
@@ -393,15 +455,15 @@ def load_dataset(folder: str | Path, system=None) -> IdentificationDataset:
     try:
         path.stat()
     except FileNotFoundError:
-        raise MissingFileError(f"{path} not found; create a dataset with "
-                               "`sindyc-ev identify-data --out DIR`") from None
+        raise MissingFileError(f"{path} not found; create a dataset with `sindyc-ev identify-data --out DIR`") from None
     except OSError:
         pass  # read_json says why it cannot be read
     info = read_json(path, "dataset file")
     check_dataset_info(info, path)
     model = _dataset_system(info, path, system)
-    ds = IdentificationDataset(model.name, model.params, float(info["dt_s"]),
-                               metadata=info.get("generation") or {}, system=model)
+    ds = IdentificationDataset(
+        model.name, model.params, float(info["dt_s"]), metadata=info.get("generation") or {}, system=model
+    )
     pdict = model.params_dict()
     for f in info["files"]:
         tr = Trajectory.from_csv(folder / f["file"], model)

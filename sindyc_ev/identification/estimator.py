@@ -60,15 +60,29 @@ from sklearn.base import BaseEstimator
 from tqdm.auto import tqdm
 
 from sindyc_ev.errors import IdentificationError
-from sindyc_ev.system import BaseSystem, Exclusion
 from sindyc_ev.identification.baselines import learned_states
 from sindyc_ev.identification.libraries import LIBRARIES, LibraryPlan, library_label
 from sindyc_ev.identification.metrics import mean_window_nrmse
-from sindyc_ev.identification.pairing import (DERIVATIVES, INPUT_HINT, as_trajectories, block_means, check_excitation, check_trajectory,
-                      pair_samples, scaling)
-from sindyc_ev.identification.selection import (DEFAULT_THRESHOLDS, SweepPoint, reduce_group, make_optimizer, select,
-                        sweep_coefficients)
+from sindyc_ev.identification.pairing import (
+    DERIVATIVES,
+    INPUT_HINT,
+    as_trajectories,
+    block_means,
+    check_excitation,
+    check_trajectory,
+    pair_samples,
+    scaling,
+)
+from sindyc_ev.identification.selection import (
+    DEFAULT_THRESHOLDS,
+    SweepPoint,
+    make_optimizer,
+    reduce_group,
+    select,
+    sweep_coefficients,
+)
 from sindyc_ev.identification.surrogate import Surrogate, training_envelope
+from sindyc_ev.system import BaseSystem, Exclusion
 
 __all__ = ["SINDyCEstimator", "LIBRARIES", "DEFAULT_THRESHOLDS", "SweepPoint", "DataSystem"]
 
@@ -79,8 +93,9 @@ def _check_time_argument(t) -> None:
     from sindyc_ev.simulation import Trajectory
 
     if isinstance(t, Trajectory) or (isinstance(t, (list, tuple)) and any(isinstance(e, Trajectory) for e in t)):
-        raise IdentificationError("fit(x, t, u): the second argument is the sample time; pass validation "
-                                  "trajectories as validation=...")
+        raise IdentificationError(
+            "fit(x, t, u): the second argument is the sample time; pass validation trajectories as validation=..."
+        )
 
 
 class DataSystem(BaseSystem):
@@ -94,8 +109,9 @@ class DataSystem(BaseSystem):
 
     def __init__(self, name, state_names, input_names, units=None):
         units = units or {}
-        self._init_metadata(name, [(n, units.get(n, "")) for n in state_names],
-                            [(n, units.get(n, "")) for n in input_names])
+        self._init_metadata(
+            name, [(n, units.get(n, "")) for n in state_names], [(n, units.get(n, "")) for n in input_names]
+        )
 
     def _numeric(self, xs, us):
         raise IdentificationError(f"{self.name} is known only from data; it has no equations")
@@ -161,8 +177,10 @@ class _RegressionModel:
         return np.asarray(self.library.transform(q)) @ self.coef.T
 
     def equations(self, precision=3):
-        return [" + ".join(f"{c:.{precision}f} {n}" for c, n in zip(row, self.feature_names) if c != 0) or "0"
-                for row in self.coef]
+        return [
+            " + ".join(f"{c:.{precision}f} {n}" for c, n in zip(row, self.feature_names) if c != 0) or "0"
+            for row in self.coef
+        ]
 
 
 def _monomial_label(mono: dict) -> str:
@@ -271,10 +289,26 @@ class SINDyCEstimator(BaseEstimator):
     selection_data_ : {"training", "validation"}
     """
 
-    def __init__(self, library="poly2", optimizer=None, kind="continuous", inputs_linear=False,
-                 thresholds=DEFAULT_THRESHOLDS, alpha=1e-8, max_iter=20, scale="auto", dt_s=1.0,
-                 window_s=20.0, substeps=2, selection_tolerance=0.05, known_kinematics=True,
-                 exclusion="auto", derivative="midpoint", weak_window_s=10.0, selection="window"):
+    def __init__(
+        self,
+        library="poly2",
+        optimizer=None,
+        kind="continuous",
+        inputs_linear=False,
+        thresholds=DEFAULT_THRESHOLDS,
+        alpha=1e-8,
+        max_iter=20,
+        scale="auto",
+        dt_s=1.0,
+        window_s=20.0,
+        substeps=2,
+        selection_tolerance=0.05,
+        known_kinematics=True,
+        exclusion="auto",
+        derivative="midpoint",
+        weak_window_s=10.0,
+        selection="window",
+    ):
         self.library = library
         self.optimizer = optimizer
         self.kind = kind
@@ -296,8 +330,9 @@ class SINDyCEstimator(BaseEstimator):
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
         if isinstance(self.library, str) and self.library not in LIBRARIES:
-            raise IdentificationError(f"library must be one of {list(LIBRARIES.names())} or a pysindy "
-                                      f"feature library, got {self.library!r}")
+            raise IdentificationError(
+                f"library must be one of {list(LIBRARIES.names())} or a pysindy feature library, got {self.library!r}"
+            )
         if self.kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {self.kind!r}")
         th = np.atleast_1d(np.asarray(self.thresholds, dtype=float))
@@ -315,8 +350,9 @@ class SINDyCEstimator(BaseEstimator):
             raise IdentificationError(f"derivative must be one of {', '.join(DERIVATIVES)}, got {self.derivative!r}")
         if self.derivative in ("weak", "auto"):
             if self.kind != "continuous":
-                raise IdentificationError("derivative='weak' is the integral form of a continuous model; "
-                                          "use kind='continuous'")
+                raise IdentificationError(
+                    "derivative='weak' is the integral form of a continuous model; use kind='continuous'"
+                )
             windows = self.weak_window_s.values() if isinstance(self.weak_window_s, dict) else [self.weak_window_s]
             if not all(isinstance(w, (int, float)) and np.isfinite(w) and w > 0 for w in windows):
                 raise IdentificationError(f"weak_window_s must be > 0 seconds, got {self.weak_window_s!r}")
@@ -338,8 +374,9 @@ class SINDyCEstimator(BaseEstimator):
             if name in SYSTEMS:
                 meta = first.metadata.get("params")
                 p = params if params is not None else meta
-                self.params_source_ = ("argument" if params is not None else
-                                       "metadata" if meta else "the system's defaults")
+                self.params_source_ = (
+                    "argument" if params is not None else "metadata" if meta else "the system's defaults"
+                )
                 system = make_system(name, p or None)
             else:
                 system = DataSystem(name, first.state_names, first.input_names)
@@ -351,16 +388,18 @@ class SINDyCEstimator(BaseEstimator):
             else:
                 self.params_source_ = "system"
         if tuple(first.input_names) != tuple(system.input_names):
-            raise IdentificationError(f"the data's inputs {first.input_names} are not the inputs "
-                                      f"{system.input_names} of {system.name}")
+            raise IdentificationError(
+                f"the data's inputs {first.input_names} are not the inputs {system.input_names} of {system.name}"
+            )
         return system
 
     def _physics(self, system):
         """(learned states, library states, exclusion, excluded library rows)."""
         names = tuple(system.state_names)
         learned = learned_states(system, self.known_kinematics)
-        library = (tuple(n for n in names if n in learned or n not in system.ignorable)
-                   if self.known_kinematics else names)
+        library = (
+            tuple(n for n in names if n in learned or n not in system.ignorable) if self.known_kinematics else names
+        )
         excl = system.fit_hints.exclusion if self.exclusion == "auto" else self.exclusion
         rows = []
         if excl is not None:
@@ -368,14 +407,27 @@ class SINDyCEstimator(BaseEstimator):
                 raise IdentificationError(f"exclusion state {excl.state!r} is not a state of {names}")
             bad = [n for n in excl.equations if n not in learned]
             if bad:
-                raise IdentificationError(f"exclusion equations {bad} are not learned states {learned}; "
-                                          "give names from them")
+                raise IdentificationError(
+                    f"exclusion equations {bad} are not learned states {learned}; give names from them"
+                )
             rows = [library.index(n) for n in (excl.equations or learned)]
         return learned, library, excl, rows
 
     # -- fit ----------------------------------------------------------------------------------
-    def fit(self, x, t=None, u=None, *, validation=None, feature_names=None, system=None,
-            params=None, validation_u=None, validation_t=None, progress: bool = False):
+    def fit(
+        self,
+        x,
+        t=None,
+        u=None,
+        *,
+        validation=None,
+        feature_names=None,
+        system=None,
+        params=None,
+        validation_u=None,
+        validation_t=None,
+        progress: bool = False,
+    ):
         """Fit on training data; select the threshold on ``validation``.
 
         Parameters
@@ -408,15 +460,26 @@ class SINDyCEstimator(BaseEstimator):
         _check_time_argument(t)
         thresholds = self._check_params()
         if self.derivative == "auto":
-            return self._fit_auto(x, validation, u=u, t=t, feature_names=feature_names, system=system,
-                                  params=params, validation_u=validation_u, validation_t=validation_t,
-                                  progress=progress, t_start=t_start)
+            return self._fit_auto(
+                x,
+                validation,
+                u=u,
+                t=t,
+                feature_names=feature_names,
+                system=system,
+                params=params,
+                validation_u=validation_u,
+                validation_t=validation_t,
+                progress=progress,
+                t_start=t_start,
+            )
         train = as_trajectories(x, u, t, feature_names=feature_names, system=system)
         if validation is None:
             val = train
         else:
-            val = as_trajectories(validation, validation_u, validation_t, feature_names=feature_names,
-                                  system=system, label="validation")
+            val = as_trajectories(
+                validation, validation_u, validation_t, feature_names=feature_names, system=system, label="validation"
+            )
         self.selection_data_ = "training" if validation is None else "validation"
         sysm = self._resolve_system(train, system, params)
         self.system_, self.model_name_, self.params_ = sysm, sysm.name, sysm.params
@@ -427,8 +490,9 @@ class SINDyCEstimator(BaseEstimator):
                 check_trajectory(tr, f"{label} trajectory {i}", sysm.state_names, sysm.input_names, self.dt_s)
         self.learned_state_names_, self.library_state_names_ = learned, library_states
         self.input_names_ = tuple(sysm.input_names)
-        pairs = pair_samples(train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows,
-                             derivative=self.derivative)
+        pairs = pair_samples(
+            train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows, derivative=self.derivative
+        )
         self._fit_pairs(pairs, sysm, thresholds, val, progress)
         self.surrogate_.set_envelope(training_envelope(train))
         self.fit_time_s_ = time.perf_counter() - t_start
@@ -458,18 +522,27 @@ class SINDyCEstimator(BaseEstimator):
         x_all, u_all, y_all = pairs.stacked()
         self.n_samples_ = int(x_all.shape[0])
         self.n_excluded_ = pairs.n_pairs - pairs.n_kept
-        self.n_samples_by_state_ = {library_states[r]: int(sum(int(m.sum()) for m in masks))
-                                    for rows, masks in pairs.groups for r in rows
-                                    if library_states[r] in self.learned_state_names_}
+        self.n_samples_by_state_ = {
+            library_states[r]: int(sum(int(m.sum()) for m in masks))
+            for rows, masks in pairs.groups
+            for r in rows
+            if library_states[r] in self.learned_state_names_
+        }
         check_excitation(x_all, u_all, y_all, library_states, inputs)
         variables = list(library_states) + list(inputs)
-        plan = LibraryPlan(self.library, variables, len(library_states), inputs_linear=self.inputs_linear,
-                           product_features=sysm.fit_hints.product_features,
-                           optional_features=sysm.fit_hints.optional_features)
+        plan = LibraryPlan(
+            self.library,
+            variables,
+            len(library_states),
+            inputs_linear=self.inputs_linear,
+            product_features=sysm.fit_hints.product_features,
+            optional_features=sysm.fit_hints.optional_features,
+        )
         scale_vars = plan.is_polynomial if self.scale == "auto" else bool(self.scale)
         scale_targets = self.scale is not False
         self.x_center_, self.x_scale_, self.u_scale_, y_scale_lib = scaling(
-            x_all, u_all, y_all, scale_variables=scale_vars, scale_targets=scale_targets)
+            x_all, u_all, y_all, scale_variables=scale_vars, scale_targets=scale_targets
+        )
         self._y_scale_lib = y_scale_lib
         centers = np.concatenate([self.x_center_, np.zeros(len(inputs))])
         scales = np.concatenate([self.x_scale_, self.u_scale_])
@@ -486,7 +559,8 @@ class SINDyCEstimator(BaseEstimator):
             raise IdentificationError(
                 f"{self.n_samples_} samples are too few for the {library_label(self.library)} library of "
                 f"{n_features} terms (need at least {2 * n_features}); use longer trajectories "
-                "or a smaller library")
+                "or a smaller library"
+            )
         theta = np.asarray(lib.transform(q_all))
         self._check_rank(theta, variables, len(library_states))
         self._fitted_lib = lib
@@ -510,8 +584,11 @@ class SINDyCEstimator(BaseEstimator):
         groups = []
         self._regressions = []
         for rows, masks in pairs.groups:
-            items = [((x[m] - self.x_center_) / self.x_scale_, u[m] / self.u_scale_, y[m] / self._y_scale_lib)
-                     for x, u, y, m in zip(pairs.x, pairs.u, pairs.y, masks) if m.any()]
+            items = [
+                ((x[m] - self.x_center_) / self.x_scale_, u[m] / self.u_scale_, y[m] / self._y_scale_lib)
+                for x, u, y, m in zip(pairs.x, pairs.u, pairs.y, masks)
+                if m.any()
+            ]
             zg, wg, yg = [i[0] for i in items], [i[1] for i in items], [i[2] for i in items]
             theta = np.asarray(lib.transform(np.hstack([np.concatenate(zg), np.concatenate(wg)])))
             self._regressions.append((list(rows), theta, np.concatenate(yg)))
@@ -539,7 +616,8 @@ class SINDyCEstimator(BaseEstimator):
                 if theta.shape[0] < 2 * theta.shape[1]:
                     raise IdentificationError(
                         f"the weak form's {theta.shape[0]} blocks of {length} samples are too few for "
-                        f"{theta.shape[1]} library terms; use a shorter weak_window_s or more data")
+                        f"{theta.shape[1]} library terms; use a shorter weak_window_s or more data"
+                    )
                 self._regressions.append((sub, theta, yy))
                 groups.append(reduce_group(sub, theta, yy, None, reduce))
         return groups
@@ -549,10 +627,23 @@ class SINDyCEstimator(BaseEstimator):
 
     def _sweep(self, groups, thresholds, n_features, val, progress) -> None:
         n_rows = len(self.library_state_names_)
-        bar = tqdm(total=len(thresholds), desc=f"threshold sweep ({library_label(self.library)})",
-                   unit="threshold", disable=not progress, leave=False)
-        coefs = sweep_coefficients(groups, thresholds, n_rows, n_features, optimizer=self.optimizer,
-                                   alpha=self.alpha, max_iter=self.max_iter, progress=bar)
+        bar = tqdm(
+            total=len(thresholds),
+            desc=f"threshold sweep ({library_label(self.library)})",
+            unit="threshold",
+            disable=not progress,
+            leave=False,
+        )
+        coefs = sweep_coefficients(
+            groups,
+            thresholds,
+            n_rows,
+            n_features,
+            optimizer=self.optimizer,
+            alpha=self.alpha,
+            max_iter=self.max_iter,
+            progress=bar,
+        )
         bar.close()
         lr = self._learned_rows()
         sweep, candidates = [], []
@@ -572,15 +663,18 @@ class SINDyCEstimator(BaseEstimator):
         errors = [p.validation_window_nrmse for p in sweep]
         if not np.any(np.isfinite(errors)):
             if all(p.status.startswith("all-zero") for p in sweep):
-                hint = ("the data are in raw SI units (scale=False): SOC coefficients are ~1e-9 and "
-                        "force coefficients ~1e-4, below any useful STLSQ threshold; use scale=True"
-                        if self.scale is False else "lower the thresholds")
-                raise IdentificationError(
-                    f"every threshold gave an all-zero equation ({sweep[0].status}); {hint}")
+                hint = (
+                    "the data are in raw SI units (scale=False): SOC coefficients are ~1e-9 and "
+                    "force coefficients ~1e-4, below any useful STLSQ threshold; use scale=True"
+                    if self.scale is False
+                    else "lower the thresholds"
+                )
+                raise IdentificationError(f"every threshold gave an all-zero equation ({sweep[0].status}); {hint}")
             raise IdentificationError(
                 "every candidate model diverged or had an all-zero equation in validation "
                 f"rollouts ({'; '.join(sorted({p.status for p in sweep}))}); use richer "
-                "excitation, a smaller library or a larger threshold")
+                "excitation, a smaller library or a larger threshold"
+            )
         chosen = select(errors, [p.complexity for p in sweep], self.selection_tolerance)
         self.threshold_ = sweep[chosen].threshold
         self._chosen = (candidates[chosen], float(errors[chosen]))
@@ -608,8 +702,11 @@ class SINDyCEstimator(BaseEstimator):
             # a fresh library (pysindy's CustomLibrary cannot be sklearn-cloned)
             opt = make_optimizer(self.optimizer, self.threshold_, self.alpha, self.max_iter)
             library = self._plan.build(self._centers, self._scales)
-            model = (ps.SINDy(optimizer=opt, feature_library=library) if self.kind == "continuous" else
-                     ps.DiscreteSINDy(optimizer=opt, feature_library=library))
+            model = (
+                ps.SINDy(optimizer=opt, feature_library=library)
+                if self.kind == "continuous"
+                else ps.DiscreteSINDy(optimizer=opt, feature_library=library)
+            )
             zg, wg, yg = g.data
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", category=UserWarning, module="pysindy")
@@ -625,8 +722,15 @@ class SINDyCEstimator(BaseEstimator):
     def _refit_weak(self, groups) -> None:
         """The weak form's final fit: pysindy's optimizer at the chosen threshold on every block."""
         n_rows = len(self.library_state_names_)
-        coef_lib = sweep_coefficients(groups, [self.threshold_], n_rows, len(self.feature_names_),
-                                      optimizer=self.optimizer, alpha=self.alpha, max_iter=self.max_iter)[0]
+        coef_lib = sweep_coefficients(
+            groups,
+            [self.threshold_],
+            n_rows,
+            len(self.feature_names_),
+            optimizer=self.optimizer,
+            alpha=self.alpha,
+            max_iter=self.max_iter,
+        )[0]
         self.model_ = _RegressionModel(coef_lib, self._fitted_lib, self.feature_names_)
         self._finish_refit(coef_lib[self._learned_rows()])
 
@@ -635,21 +739,34 @@ class SINDyCEstimator(BaseEstimator):
         same = np.array_equal(coef != 0, sweep_sur.coef != 0)
         self.sweep_refit_max_diff_ = float(np.max(np.abs(coef - sweep_sur.coef)))
         if not same:
-            warnings.warn(f"the full-data refit at threshold {self.threshold_:g} selected other "
-                          "terms than the sweep (a coefficient sits on the threshold); the refit "
-                          "is used", RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"the full-data refit at threshold {self.threshold_:g} selected other "
+                "terms than the sweep (a coefficient sits on the threshold); the refit "
+                "is used",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         self.surrogate_ = self._surrogate(coef, self.threshold_)
         self.coef_ = self.surrogate_.coef
         self.y_scale_ = self.surrogate_.y_scale
-        self.surrogate_.info.update({
-            "threshold": self.threshold_, "n_samples": self.n_samples_, "selection": self.selection_data_,
-            "inputs_linear": bool(self.inputs_linear), "n_samples_by_state": self.n_samples_by_state_,
-            "validation_window_nrmse": err, "selection_criterion": self.selection, "derivative": self.derivative,
-            "weak_window_s": self.weak_window_s if self.derivative == "weak" else None,
-            "optimizer": type(self.optimizer).__name__
-            if self.optimizer is not None else "STLSQ (QR-reduced sweep)",
-            "exclusion": self.surrogate_.fit_exclusion,
-            "params_source": self.params_source_})
+        self.surrogate_.info.update(
+            {
+                "threshold": self.threshold_,
+                "n_samples": self.n_samples_,
+                "selection": self.selection_data_,
+                "inputs_linear": bool(self.inputs_linear),
+                "n_samples_by_state": self.n_samples_by_state_,
+                "validation_window_nrmse": err,
+                "selection_criterion": self.selection,
+                "derivative": self.derivative,
+                "weak_window_s": self.weak_window_s if self.derivative == "weak" else None,
+                "optimizer": type(self.optimizer).__name__
+                if self.optimizer is not None
+                else "STLSQ (QR-reduced sweep)",
+                "exclusion": self.surrogate_.fit_exclusion,
+                "params_source": self.params_source_,
+            }
+        )
         del self._chosen
 
     def _surrogate(self, coef: np.ndarray, threshold: float) -> Surrogate:
@@ -660,18 +777,38 @@ class SINDyCEstimator(BaseEstimator):
         kin = {k: v for k, v in s.kinematics.items() if k not in self.learned_state_names_}
         excl = self._exclusion
         return Surrogate(
-            kind=self.kind, dt_s=self.dt_s, state_names=s.state_names, input_names=s.input_names,
-            state_units=s.state_units, input_units=s.input_units,
-            learned_state_names=self.learned_state_names_, library_state_names=self.library_state_names_,
-            features=self._spec, coef=coef, x_center=self.x_center_, x_scale=self.x_scale_,
-            u_scale=self.u_scale_, y_scale=self._y_scale_lib[lr], library=library_label(self.library),
-            feature_names=self.feature_names_, system=system_source(s),
-            state_bounds=s.state_bounds, input_bounds=s.input_bounds, enforced_bounds=s.enforced_bounds,
-            kinematics=kin, scales=s.scales, roles=s.roles, x0=s.default_x0(), substeps=self.substeps,
-            column_order=s.column_order, info={"threshold": threshold},
-            fit_exclusion=None if excl is None else {"state": excl.state, "below": excl.below,
-                                                     "equations": list(excl.equations)},
-            pysindy_library=self._lib)
+            kind=self.kind,
+            dt_s=self.dt_s,
+            state_names=s.state_names,
+            input_names=s.input_names,
+            state_units=s.state_units,
+            input_units=s.input_units,
+            learned_state_names=self.learned_state_names_,
+            library_state_names=self.library_state_names_,
+            features=self._spec,
+            coef=coef,
+            x_center=self.x_center_,
+            x_scale=self.x_scale_,
+            u_scale=self.u_scale_,
+            y_scale=self._y_scale_lib[lr],
+            library=library_label(self.library),
+            feature_names=self.feature_names_,
+            system=system_source(s),
+            state_bounds=s.state_bounds,
+            input_bounds=s.input_bounds,
+            enforced_bounds=s.enforced_bounds,
+            kinematics=kin,
+            scales=s.scales,
+            roles=s.roles,
+            x0=s.default_x0(),
+            substeps=self.substeps,
+            column_order=s.column_order,
+            info={"threshold": threshold},
+            fit_exclusion=None
+            if excl is None
+            else {"state": excl.state, "below": excl.below, "equations": list(excl.equations)},
+            pysindy_library=self._lib,
+        )
 
     def _check_rank(self, theta: np.ndarray, variables, n_states: int) -> None:
         norms = np.linalg.norm(theta, axis=0)
@@ -684,16 +821,22 @@ class SINDyCEstimator(BaseEstimator):
             return
         null = np.abs(vt[-1])
         involved = [self.feature_names_[keep[i]] for i in np.argsort(null)[::-1][:4] if null[i] > 0.1]
-        weak_inputs = [v for v in variables[n_states:]
-                       if any(v in name.split(" ") or name.startswith(v + "^") or (" " + v + "^") in name
-                              for name in involved)]
-        who = (f"input(s) {', '.join(weak_inputs)} do not excite the system independently "
-               f"(e.g. a two-level PRBS makes u² proportional to u); {INPUT_HINT}"
-               if weak_inputs else "use more varied excitation or a smaller library")
+        weak_inputs = [
+            v
+            for v in variables[n_states:]
+            if any(v in name.split(" ") or name.startswith(v + "^") or (" " + v + "^") in name for name in involved)
+        ]
+        who = (
+            f"input(s) {', '.join(weak_inputs)} do not excite the system independently "
+            f"(e.g. a two-level PRBS makes u² proportional to u); {INPUT_HINT}"
+            if weak_inputs
+            else "use more varied excitation or a smaller library"
+        )
         raise IdentificationError(
             f"the {library_label(self.library)} library is rank-deficient on the training data "
             f"(condition number {s[0] / max(s[-1], 1e-300):.1e}): terms {involved} are linear "
-            f"combinations of the others; {who}")
+            f"combinations of the others; {who}"
+        )
 
     # -- use ----------------------------------------------------------------------------------
     def _check_fitted(self):
@@ -738,18 +881,23 @@ class SINDyCEstimator(BaseEstimator):
         sur = self.surrogate_
         grid = np.arange(int(t)) * self.dt_s if np.ndim(t) == 0 else np.asarray(t, dtype=float)
         if grid.ndim != 1 or grid.size < 2 or not np.allclose(np.diff(grid), self.dt_s, rtol=1e-6, atol=1e-9):
-            raise IdentificationError(f"t must be a uniform time grid at dt_s = {self.dt_s} s with at least "
-                                      "two samples (or a number of samples)")
+            raise IdentificationError(
+                f"t must be a uniform time grid at dt_s = {self.dt_s} s with at least "
+                "two samples (or a number of samples)"
+            )
         u = np.atleast_2d(np.asarray(u, dtype=float))
         if u.shape[0] == 1 and len(sur.input_names) != 1 and u.shape[1] != len(sur.input_names):
             u = u.T
         if u.shape[0] not in (grid.size - 1, grid.size) or u.shape[1] != len(sur.input_names):
-            raise IdentificationError(f"u must have shape ({grid.size - 1} or {grid.size}, "
-                                      f"{len(sur.input_names)}) for {grid.size} times, got {u.shape}")
+            raise IdentificationError(
+                f"u must have shape ({grid.size - 1} or {grid.size}, "
+                f"{len(sur.input_names)}) for {grid.size} times, got {u.shape}"
+            )
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (len(sur.state_names),):
-            raise IdentificationError(f"x0 must have {len(sur.state_names)} entries {sur.state_names}, "
-                                      f"got shape {x0.shape}")
+            raise IdentificationError(
+                f"x0 must have {len(sur.state_names)} entries {sur.state_names}, got shape {x0.shape}"
+            )
         return rollout(stepper(sur, self.dt_s, self.substeps), x0, u[: grid.size - 1])
 
     def score(self, x, t=None, u=None, *, feature_names=None) -> float:
@@ -799,8 +947,11 @@ class SINDyCEstimator(BaseEstimator):
         n_rows = len(self.library_state_names_)
         coefs = np.zeros((n_models, n_rows, len(self.feature_names_)))
         for rows, theta, y in self._regressions:
-            opt = ps.EnsembleOptimizer(make_optimizer(self.optimizer, self.threshold_, self.alpha, self.max_iter),
-                                       bagging=True, n_models=n_models)
+            opt = ps.EnsembleOptimizer(
+                make_optimizer(self.optimizer, self.threshold_, self.alpha, self.max_iter),
+                bagging=True,
+                n_models=n_models,
+            )
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 opt.fit(theta, y)
@@ -820,18 +971,35 @@ class SINDyCEstimator(BaseEstimator):
             rows = []
             for key, vals in by_term.items():
                 vals = np.asarray(vals + [0.0] * (n_models - len(vals)))
-                rows.append({"term": key, "inclusion_probability": float(np.mean(vals != 0)),
-                             "mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if n_models > 1 else 0.0,
-                             "selected": float(sel.get(key, 0.0))})
+                rows.append(
+                    {
+                        "term": key,
+                        "inclusion_probability": float(np.mean(vals != 0)),
+                        "mean": float(vals.mean()),
+                        "std": float(vals.std(ddof=1)) if n_models > 1 else 0.0,
+                        "selected": float(sel.get(key, 0.0)),
+                    }
+                )
             out[state] = sorted(rows, key=lambda r: (-r["inclusion_probability"], r["term"]))
         learned = coefs[:, lr]
-        features = {state: sorted(({"feature": f, "inclusion_probability": float(np.mean(learned[:, i, j] != 0))}
-                                   for j, f in enumerate(self.feature_names_)),
-                                  key=lambda r: (-r["inclusion_probability"], r["feature"]))
-                    for i, state in enumerate(self.learned_state_names_)}
-        return {"terms": out, "features": features, "n_models": int(n_models), "threshold": self.threshold_,
-                "method": "pysindy EnsembleOptimizer(bagging=True) at the selected threshold; terms in SI units "
-                          "(centring expanded), inclusion of a library feature = share of models where it is kept"}
+        features = {
+            state: sorted(
+                (
+                    {"feature": f, "inclusion_probability": float(np.mean(learned[:, i, j] != 0))}
+                    for j, f in enumerate(self.feature_names_)
+                ),
+                key=lambda r: (-r["inclusion_probability"], r["feature"]),
+            )
+            for i, state in enumerate(self.learned_state_names_)
+        }
+        return {
+            "terms": out,
+            "features": features,
+            "n_models": int(n_models),
+            "threshold": self.threshold_,
+            "method": "pysindy EnsembleOptimizer(bagging=True) at the selected threshold; terms in SI units "
+            "(centring expanded), inclusion of a library feature = share of models where it is kept",
+        }
 
     def equations(self, precision: int = 4) -> list[str]:
         """The identified equations in physical units, one line per state: the surrogate's

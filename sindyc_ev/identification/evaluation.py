@@ -31,13 +31,21 @@ import numpy as np
 
 from sindyc_ev.errors import UsageError
 
-__all__ = ["free_run", "output_metrics", "free_run_metrics", "judge_free_run", "latent_states", "estimate_x0",
-           "FREE_RUN_DEFINITION"]
+__all__ = [
+    "free_run",
+    "output_metrics",
+    "free_run_metrics",
+    "judge_free_run",
+    "latent_states",
+    "estimate_x0",
+    "FREE_RUN_DEFINITION",
+]
 
 FREE_RUN_DEFINITION = (
     "free run: one simulation per record from its first n_init samples under the measured inputs; "
     "per output over y[n_init:]: rmse in the output's unit, nrmse_pct = 100 rmse / (max - min of y), "
-    "fit_pct = 100 (1 - ||y - yhat|| / ||y - mean(y)||), constant_rmse = rmse of the constant mean(y)")
+    "fit_pct = 100 (1 - ||y - yhat|| / ||y - mean(y)||), constant_rmse = rmse of the constant mean(y)"
+)
 
 
 def latent_states(predictor) -> tuple[str, ...]:
@@ -108,8 +116,7 @@ def free_run(predictor, traj, *, n_init: int = 1, x0=None) -> np.ndarray:
 
     n = traj.time_s.size
     if not 1 <= int(n_init) < n:
-        raise UsageError(f"the initialisation window must hold 1 to {n - 1} samples of a record of {n}, "
-                         f"got {n_init}")
+        raise UsageError(f"the initialisation window must hold 1 to {n - 1} samples of a record of {n}, got {n_init}")
     k0 = int(n_init) - 1
     x = np.asarray(traj.states, dtype=float)
     if latent_states(predictor) and x0 is None:  # latent states: from sample 0, fitted on the window
@@ -140,22 +147,33 @@ def output_metrics(y, y_hat, names, units, *, n_init: int) -> dict:
     y = np.asarray(y, dtype=float)[n_init:]
     y_hat = np.asarray(y_hat, dtype=float)[n_init:]
     diverged = bool(not np.all(np.isfinite(y_hat)))
-    out: dict[str, Any] = {"rmse": {}, "nrmse_pct": {}, "fit_pct": {}, "constant_rmse": {}, "unit": {},
-           "n_init": int(n_init), "n_scored": int(y.shape[0]), "diverged": diverged}
+    out: dict[str, Any] = {
+        "rmse": {},
+        "nrmse_pct": {},
+        "fit_pct": {},
+        "constant_rmse": {},
+        "unit": {},
+        "n_init": int(n_init),
+        "n_scored": int(y.shape[0]),
+        "diverged": diverged,
+    }
     for j, (name, unit) in enumerate(zip(names, units)):
         dev = y[:, j] - y[:, j].mean()
-        const = float(np.sqrt(np.mean(dev ** 2)))
+        const = float(np.sqrt(np.mean(dev**2)))
         out["constant_rmse"][name], out["unit"][name] = const, unit
         if diverged:
             out["rmse"][name], out["nrmse_pct"][name], out["fit_pct"][name] = np.inf, np.inf, -np.inf
             continue
         err = y[:, j] - y_hat[:, j]
-        rmse = float(np.sqrt(np.mean(err ** 2)))
+        rmse = float(np.sqrt(np.mean(err**2)))
         span = float(np.ptp(y[:, j]))
         out["rmse"][name] = rmse
         out["nrmse_pct"][name] = 100.0 * rmse / span if span > 0 else (0.0 if rmse == 0 else np.inf)
-        out["fit_pct"][name] = (100.0 * (1.0 - np.linalg.norm(err) / np.linalg.norm(dev))
-                                if np.linalg.norm(dev) > 0 else (100.0 if rmse == 0 else -np.inf))
+        out["fit_pct"][name] = (
+            100.0 * (1.0 - np.linalg.norm(err) / np.linalg.norm(dev))
+            if np.linalg.norm(dev) > 0
+            else (100.0 if rmse == 0 else -np.inf)
+        )
     return out
 
 
@@ -189,9 +207,13 @@ def judge_free_run(metrics: dict, max_nrmse_pct: float = float("inf")) -> str | 
         for name, rmse in m["rmse"].items():
             unit = m["unit"].get(name, "")
             if not rmse < m["constant_rmse"][name]:
-                reasons.append(f"on {label} its free-run RMSE of {name}, {rmse:.4g} {unit}, is not below the "
-                               f"{m['constant_rmse'][name]:.4g} {unit} of a constant (the record's mean)")
+                reasons.append(
+                    f"on {label} its free-run RMSE of {name}, {rmse:.4g} {unit}, is not below the "
+                    f"{m['constant_rmse'][name]:.4g} {unit} of a constant (the record's mean)"
+                )
             elif not m["nrmse_pct"][name] <= max_nrmse_pct:
-                reasons.append(f"on {label} the free-run NRMSE of {name} is {m['nrmse_pct'][name]:.3g} %, above "
-                               f"--max-validation-nrmse {max_nrmse_pct:g} %")
+                reasons.append(
+                    f"on {label} the free-run NRMSE of {name} is {m['nrmse_pct'][name]:.3g} %, above "
+                    f"--max-validation-nrmse {max_nrmse_pct:g} %"
+                )
     return "; ".join(reasons) or None

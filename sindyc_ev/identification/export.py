@@ -58,15 +58,23 @@ from typing import Literal, NoReturn, TypeGuard, overload
 import numpy as np
 
 from sindyc_ev.errors import DataError
-from sindyc_ev.io import write_json
-from sindyc_ev.safe_load import read_json, snippet
 from sindyc_ev.identification.errors import IdentificationError
 from sindyc_ev.identification.features import FeatureSpec
 from sindyc_ev.identification.libraries import check_library_name
 from sindyc_ev.identification.surrogate import Surrogate
+from sindyc_ev.io import write_json
+from sindyc_ev.safe_load import read_json, snippet
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "SurrogateFileError", "surrogate_to_dict",
-           "surrogate_from_dict", "save_surrogate", "load_surrogate"]
+__all__ = [
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "SUPPORTED_VERSIONS",
+    "SurrogateFileError",
+    "surrogate_to_dict",
+    "surrogate_from_dict",
+    "save_surrogate",
+    "load_surrogate",
+]
 
 
 class SurrogateFileError(IdentificationError, DataError):
@@ -75,6 +83,7 @@ class SurrogateFileError(IdentificationError, DataError):
     Both an :class:`~sindyc_ev.errors.IdentificationError` (what loading a surrogate always
     raised) and a :class:`~sindyc_ev.errors.DataError` (the input is malformed).
     """
+
 
 SCHEMA = "sindyc-ev/surrogate"
 SCHEMA_VERSION = 3
@@ -91,8 +100,7 @@ def _mat(a):
 
 
 def _bounds(b: dict) -> dict:
-    return {k: [None if not np.isfinite(lo) else lo, None if not np.isfinite(hi) else hi]
-            for k, (lo, hi) in b.items()}
+    return {k: [None if not np.isfinite(lo) else lo, None if not np.isfinite(hi) else hi] for k, (lo, hi) in b.items()}
 
 
 def _linear_block(sur: Surrogate):
@@ -100,12 +108,16 @@ def _linear_block(sur: Surrogate):
         return None
     mats = sur.linear_matrices()
     return {
-        "state_names": list(sur.state_names), "input_names": list(sur.input_names),
-        "continuous": None if mats["continuous"] is None else
-        {k: _mat(v) for k, v in mats["continuous"].items()},
-        "discrete": {"A": _mat(mats["discrete"]["A"]), "B": _mat(mats["discrete"]["B"]),
-                     "c": _mat(mats["discrete"]["c"]), "dt_s": sur.dt_s,
-                     "method": "zoh (matrix exponential)" if sur.kind == "continuous" else "identified"},
+        "state_names": list(sur.state_names),
+        "input_names": list(sur.input_names),
+        "continuous": None if mats["continuous"] is None else {k: _mat(v) for k, v in mats["continuous"].items()},
+        "discrete": {
+            "A": _mat(mats["discrete"]["A"]),
+            "B": _mat(mats["discrete"]["B"]),
+            "c": _mat(mats["discrete"]["c"]),
+            "dt_s": sur.dt_s,
+            "method": "zoh (matrix exponential)" if sur.kind == "continuous" else "identified",
+        },
         "form": "xdot = A x + B u + c ; x[k+1] = A_d x[k] + B_d u[k] + c_d",
     }
 
@@ -116,47 +128,63 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
         raise IdentificationError(
             f"the {sur.library} library has no closed form sindyc-ev can write (only polynomial and "
             "Fourier features, their sums and products); this surrogate cannot be saved — use a "
-            "polynomial or Fourier library to export it")
+            "polynomial or Fourier library to export it"
+        )
     names = list(sur.state_names)
     system = dict(sur.system_info)
     return {
-        "schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-        "kind": sur.kind, "dt_s": sur.dt_s, "substeps": sur.substeps,
-        "system": {"name": system.get("name"), "source": system.get("source"),
-                   "params": system.get("params", {})},
-        "model_name": sur.model_name, "params": system.get("params", {}),
-        "state_names": names, "state_units": list(sur.state_units),
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "kind": sur.kind,
+        "dt_s": sur.dt_s,
+        "substeps": sur.substeps,
+        "system": {"name": system.get("name"), "source": system.get("source"), "params": system.get("params", {})},
+        "model_name": sur.model_name,
+        "params": system.get("params", {}),
+        "state_names": names,
+        "state_units": list(sur.state_units),
         "learned_state_names": list(sur.learned_state_names),
         "library_state_names": list(sur.library_state_names),
-        "input_names": list(sur.input_names), "input_units": list(sur.input_units),
-        "units": {n: u for n, u in zip(names + list(sur.input_names),
-                                       list(sur.state_units) + list(sur.input_units))},
-        "state_bounds": _bounds(sur.state_bounds), "input_bounds": _bounds(sur.input_bounds),
+        "input_names": list(sur.input_names),
+        "input_units": list(sur.input_units),
+        "units": {n: u for n, u in zip(names + list(sur.input_names), list(sur.state_units) + list(sur.input_units))},
+        "state_bounds": _bounds(sur.state_bounds),
+        "input_bounds": _bounds(sur.input_bounds),
         "enforced_bounds": _bounds(sur.enforced_bounds),
         "enforced": "step() projects the state onto enforced_bounds (what the plant keeps by itself)",
         "kinematics": dict(sur.kinematics),
         "kinematics_form": "d(state)/dt = rate_state for each entry (known, not learned); a discrete "
-                           "surrogate advances such a state by the trapezoid of its rate",
-        "scales": dict(sur.scales), "roles": dict(sur.roles), "x0": sur.x0.tolist(),
+        "surrogate advances such a state by the trapezoid of its rate",
+        "scales": dict(sur.scales),
+        "roles": dict(sur.roles),
+        "x0": sur.x0.tolist(),
         "column_order": list(sur.column_order),
         "fit_exclusion": sur.fit_exclusion,
-        "library": {"name": sur.library,
-                    "variables": list(sur.library_state_names) + list(sur.input_names),
-                    "feature_names": sur.feature_names, **sur.features_spec.to_dict(),
-                    "form": "q = (z, w); feature k = prod_j (q_j + offsets[k][j]) ** powers[k][j]"
-                            " * sin(sin_frequencies[k][j] q_j) * cos(cos_frequencies[k][j] q_j)"
-                            " * ((q_j + offsets[k][j])^2 + smooth_widths[k][j]^2) ** (smooth_exponents[k][j] / 2)"
-                            " (trigonometric factors only where the frequency is not 0, smooth real powers"
-                            " only where the exponent is not 0)"},
+        "library": {
+            "name": sur.library,
+            "variables": list(sur.library_state_names) + list(sur.input_names),
+            "feature_names": sur.feature_names,
+            **sur.features_spec.to_dict(),
+            "form": "q = (z, w); feature k = prod_j (q_j + offsets[k][j]) ** powers[k][j]"
+            " * sin(sin_frequencies[k][j] q_j) * cos(cos_frequencies[k][j] q_j)"
+            " * ((q_j + offsets[k][j])^2 + smooth_widths[k][j]^2) ** (smooth_exponents[k][j] / 2)"
+            " (trigonometric factors only where the frequency is not 0, smooth real powers"
+            " only where the exponent is not 0)",
+        },
         "coefficients": sur.coef.tolist(),
-        "scaling": {"x_center": sur.x_center.tolist(), "x_scale": sur.x_scale.tolist(),
-                    "u_scale": sur.u_scale.tolist(), "y_scale": sur.y_scale.tolist(),
-                    "form": ("z = (x_library - x_center)/x_scale, w = u/u_scale; "
-                             + ("dx_learned/dt" if sur.kind == "continuous" else "x[k+1] - x[k] (learned)")
-                             + " = y_scale * (Theta(z, w) @ coefficients.T)")},
+        "scaling": {
+            "x_center": sur.x_center.tolist(),
+            "x_scale": sur.x_scale.tolist(),
+            "u_scale": sur.u_scale.tolist(),
+            "y_scale": sur.y_scale.tolist(),
+            "form": (
+                "z = (x_library - x_center)/x_scale, w = u/u_scale; "
+                + ("dx_learned/dt" if sur.kind == "continuous" else "x[k+1] - x[k] (learned)")
+                + " = y_scale * (Theta(z, w) @ coefficients.T)"
+            ),
+        },
         "linear": _linear_block(sur),
-        "training_envelope": None if sur.envelope is None else
-        {k: [lo, hi] for k, (lo, hi) in sur.envelope.items()},
+        "training_envelope": None if sur.envelope is None else {k: [lo, hi] for k, (lo, hi) in sur.envelope.items()},
         "info": sur.info,
     }
 
@@ -173,13 +201,21 @@ def _legacy_fields(data: dict) -> dict:
     model = make_system(name, data.get("params") or None)
     learned = list(data["learned_state_names"])
     kin = {k: v for k, v in model.kinematics.items() if k not in learned}
-    return {"state_names": model.state_names, "state_units": model.state_units,
-            "input_units": model.input_units, "library_state_names": learned,
-            "state_bounds": model.state_bounds, "input_bounds": model.input_bounds,
-            "enforced_bounds": model.enforced_bounds, "kinematics": kin, "scales": model.scales,
-            "roles": model.roles, "x0": model.default_x0(), "column_order": model.column_order,
-            "system": {"name": name, "source": "registry", "params": data.get("params", {})}}
-
+    return {
+        "state_names": model.state_names,
+        "state_units": model.state_units,
+        "input_units": model.input_units,
+        "library_state_names": learned,
+        "state_bounds": model.state_bounds,
+        "input_bounds": model.input_bounds,
+        "enforced_bounds": model.enforced_bounds,
+        "kinematics": kin,
+        "scales": model.scales,
+        "roles": model.roles,
+        "x0": model.default_x0(),
+        "column_order": model.column_order,
+        "system": {"name": name, "source": "registry", "params": data.get("params", {})},
+    }
 
 
 #: Most RK4 sub-steps a surrogate file may ask for (the estimator writes 2).
@@ -261,15 +297,19 @@ class _Fields:
         if v is None and optional:
             return None
         kind = "non-negative integers" if integers else "finite numbers"
-        shape = (isinstance(v, list) and len(v) == rows
-                 and all(isinstance(row, list) and len(row) == cols for row in v))
+        shape = isinstance(v, list) and len(v) == rows and all(isinstance(row, list) and len(row) == cols for row in v)
         if not shape:
-            raise SurrogateFileError(f"{self.source}: field {name!r} must have shape ({rows}, {cols}), a list of "
-                                     f"{rows} rows of {cols} {kind}; got {snippet(v)}{_FIX}")
+            raise SurrogateFileError(
+                f"{self.source}: field {name!r} must have shape ({rows}, {cols}), a list of "
+                f"{rows} rows of {cols} {kind}; got {snippet(v)}{_FIX}"
+            )
         for i, row in enumerate(v):
             for j, x in enumerate(row):
-                ok = (isinstance(x, int) and not isinstance(x, bool) and x >= 0) if integers else \
-                    (_is_number(x) and math.isfinite(x))
+                ok = (
+                    (isinstance(x, int) and not isinstance(x, bool) and x >= 0)
+                    if integers
+                    else (_is_number(x) and math.isfinite(x))
+                )
                 if not ok:
                     self.fail(f"{name}[{i}][{j}]", "a non-negative integer" if integers else "a finite number", x)
         return v
@@ -285,11 +325,20 @@ class _Fields:
                 ok = _is_number(item)
             else:
                 nullable = value_kind == "range"
-                ok = isinstance(item, list) and len(item) == 2 and all(
-                    (x is None and nullable) or (_is_number(x) and (nullable or math.isfinite(x))) for x in item)
+                ok = (
+                    isinstance(item, list)
+                    and len(item) == 2
+                    and all(
+                        (x is None and nullable) or (_is_number(x) and (nullable or math.isfinite(x))) for x in item
+                    )
+                )
             if not ok:
-                want = {"str": "a string", "number": "a number",
-                        "range": "[lower, upper] (numbers or null)", "finite-range": "[min, max] (finite numbers)"}
+                want = {
+                    "str": "a string",
+                    "number": "a number",
+                    "range": "[lower, upper] (numbers or null)",
+                    "finite-range": "[min, max] (finite numbers)",
+                }
                 self.fail(f"{name}.{key}", want[value_kind], item)
 
 
@@ -360,8 +409,10 @@ def _check_finite(sur: Surrogate, source: str) -> None:
     with np.errstate(all="ignore"):
         values = sur.rhs(x, np.zeros(sur.n_inputs))
     if not np.all(np.isfinite(values)):
-        raise SurrogateFileError(f"{source}: the surrogate's right-hand side at x0 is not finite ({snippet(values.tolist())}): "
-                                 "its coefficients or scaling overflow" + _FIX)
+        raise SurrogateFileError(
+            f"{source}: the surrogate's right-hand side at x0 is not finite ({snippet(values.tolist())}): "
+            "its coefficients or scaling overflow" + _FIX
+        )
 
 
 def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
@@ -380,29 +431,36 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
     if data.get("schema") != SCHEMA:
         raise SurrogateFileError(
             f"{source}: schema is {data.get('schema')!r}, expected {SCHEMA!r}; this is not a "
-            "sindyc-ev surrogate file (write one with `sindyc-ev identify`)")
+            "sindyc-ev surrogate file (write one with `sindyc-ev identify`)"
+        )
     version = data.get("schema_version")
     if isinstance(version, bool) or version not in SUPPORTED_VERSIONS:
         raise SurrogateFileError(
             f"{source}: schema_version {version!r} is not supported (this sindyc-ev reads "
             f"versions {', '.join(map(str, SUPPORTED_VERSIONS))}); re-export the surrogate "
-            "with this version")
-    missing = [k for k in _REQUIRED + (("state_names", "system") if version >= 3 else ("model_name",))
-               if k not in data]
+            "with this version"
+        )
+    missing = [k for k in _REQUIRED + (("state_names", "system") if version >= 3 else ("model_name",)) if k not in data]
     if missing:
         raise SurrogateFileError(f"{source}: missing key(s) {missing}")
     _check_fields(data, version, source)
     try:
         if version >= 3:
-            meta = {"state_names": data["state_names"], "state_units": data.get("state_units"),
-                    "input_units": data.get("input_units"),
-                    "library_state_names": data.get("library_state_names", data["learned_state_names"]),
-                    "state_bounds": _unbounds(data.get("state_bounds")),
-                    "input_bounds": _unbounds(data.get("input_bounds")),
-                    "enforced_bounds": _unbounds(data.get("enforced_bounds")),
-                    "kinematics": data.get("kinematics") or {}, "scales": data.get("scales") or {},
-                    "roles": data.get("roles") or {}, "x0": data.get("x0"),
-                    "column_order": data.get("column_order"), "system": data["system"]}
+            meta = {
+                "state_names": data["state_names"],
+                "state_units": data.get("state_units"),
+                "input_units": data.get("input_units"),
+                "library_state_names": data.get("library_state_names", data["learned_state_names"]),
+                "state_bounds": _unbounds(data.get("state_bounds")),
+                "input_bounds": _unbounds(data.get("input_bounds")),
+                "enforced_bounds": _unbounds(data.get("enforced_bounds")),
+                "kinematics": data.get("kinematics") or {},
+                "scales": data.get("scales") or {},
+                "roles": data.get("roles") or {},
+                "x0": data.get("x0"),
+                "column_order": data.get("column_order"),
+                "system": data["system"],
+            }
         else:
             meta = _legacy_fields(data)
         lib, sc = data["library"], data["scaling"]
@@ -410,13 +468,25 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
         if version == 1:
             lib = dict(lib, offsets=None)
         features = FeatureSpec.from_dict(lib, nvar)
-        sur = Surrogate(kind=data["kind"], dt_s=data["dt_s"], input_names=data["input_names"],
-                         learned_state_names=data["learned_state_names"], features=features,
-                         coef=data["coefficients"], x_center=sc["x_center"], x_scale=sc["x_scale"],
-                         u_scale=sc["u_scale"], y_scale=sc["y_scale"], library=lib["name"],
-                         feature_names=lib.get("feature_names"), substeps=data.get("substeps", 2),
-                         fit_exclusion=data.get("fit_exclusion"), info=data.get("info"),
-                         envelope=data.get("training_envelope"), **meta)
+        sur = Surrogate(
+            kind=data["kind"],
+            dt_s=data["dt_s"],
+            input_names=data["input_names"],
+            learned_state_names=data["learned_state_names"],
+            features=features,
+            coef=data["coefficients"],
+            x_center=sc["x_center"],
+            x_scale=sc["x_scale"],
+            u_scale=sc["u_scale"],
+            y_scale=sc["y_scale"],
+            library=lib["name"],
+            feature_names=lib.get("feature_names"),
+            substeps=data.get("substeps", 2),
+            fit_exclusion=data.get("fit_exclusion"),
+            info=data.get("info"),
+            envelope=data.get("training_envelope"),
+            **meta,
+        )
     except IdentificationError as exc:
         raise SurrogateFileError(f"{source}: {exc}") from None
     except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:

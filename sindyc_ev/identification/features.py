@@ -67,11 +67,12 @@ class FeatureSpec:
     def __post_init__(self) -> None:
         for name in ("smooth_exp", "smooth_width"):
             value = getattr(self, name)
-            object.__setattr__(self, name, np.zeros(np.shape(self.powers)) if value is None
-                               else np.asarray(value, dtype=float))
+            object.__setattr__(
+                self, name, np.zeros(np.shape(self.powers)) if value is None else np.asarray(value, dtype=float)
+            )
 
     @classmethod
-    def polynomial(cls, powers, offsets=None) -> "FeatureSpec":
+    def polynomial(cls, powers, offsets=None) -> FeatureSpec:
         p = np.asarray(powers, dtype=int).reshape(len(powers), -1) if len(powers) else np.zeros((0, 0), int)
         zero = np.zeros(p.shape, dtype=int)
         off = np.zeros(p.shape) if offsets is None else np.asarray(offsets, dtype=float)
@@ -116,7 +117,7 @@ class FeatureSpec:
             raise ValueError("every smooth real-power factor needs a width > 0")
 
     # -- algebra ---------------------------------------------------------------------------
-    def remap(self, columns, n_total: int) -> "FeatureSpec":
+    def remap(self, columns, n_total: int) -> FeatureSpec:
         """The same features over ``n_total`` variables, variable ``k`` of this spec being ``columns[k]``."""
         out = []
         for a in self._arrays():
@@ -129,11 +130,11 @@ class FeatureSpec:
         return (self.powers, self.offsets, self.sin_freq, self.cos_freq, self.smooth_exp, self.smooth_width)
 
     @staticmethod
-    def concat(specs) -> "FeatureSpec":
+    def concat(specs) -> FeatureSpec:
         specs = list(specs)
         return FeatureSpec(*(np.vstack(parts) for parts in zip(*(s._arrays() for s in specs))))
 
-    def tensor(self, other: "FeatureSpec") -> "FeatureSpec | None":
+    def tensor(self, other: FeatureSpec) -> FeatureSpec | None:
         """Products of every feature of ``self`` (outer index) with every one of ``other``."""
         assert self.smooth_exp is not None and self.smooth_width is not None  # (__post_init__ fills them)
         assert other.smooth_exp is not None and other.smooth_width is not None
@@ -150,8 +151,9 @@ class FeatureSpec:
         e_a, e_b = self.smooth_exp[i], other.smooth_exp[j]
         if np.any((e_a != 0) & (e_b != 0)):
             return None
-        return FeatureSpec(p, off, s_a + s_b, c_a + c_b, e_a + e_b,
-                           np.where(e_a != 0, self.smooth_width[i], other.smooth_width[j]))
+        return FeatureSpec(
+            p, off, s_a + s_b, c_a + c_b, e_a + e_b, np.where(e_a != 0, self.smooth_width[i], other.smooth_width[j])
+        )
 
     # -- evaluation ------------------------------------------------------------------------
     def _prepared(self):
@@ -159,15 +161,39 @@ class FeatureSpec:
         plan = self.__dict__.get("_plan")
         if plan is None:
             degree = int(self.powers.max()) if self.powers.size else 0
-            offset_rows = [(k, [(int(j), int(self.powers[k, j]), float(self.offsets[k, j]))
-                                for j in np.flatnonzero(self.powers[k])])
-                           for k in np.flatnonzero(np.any(self.offsets != 0, axis=1))]
-            trig_rows = [(k, [(int(j), int(self.sin_freq[k, j])) for j in np.flatnonzero(self.sin_freq[k])],
-                          [(int(j), int(self.cos_freq[k, j])) for j in np.flatnonzero(self.cos_freq[k])])
-                         for k in np.flatnonzero(np.any(self.sin_freq, axis=1) | np.any(self.cos_freq, axis=1))]
-            smooth_rows = [(k, [(int(j), float(self.offsets[k, j]), float(self.smooth_exp[k, j]),
-                                 float(self.smooth_width[k, j])) for j in np.flatnonzero(self.smooth_exp[k])])
-                           for k in np.flatnonzero(np.any(self.smooth_exp, axis=1))]
+            offset_rows = [
+                (
+                    k,
+                    [
+                        (int(j), int(self.powers[k, j]), float(self.offsets[k, j]))
+                        for j in np.flatnonzero(self.powers[k])
+                    ],
+                )
+                for k in np.flatnonzero(np.any(self.offsets != 0, axis=1))
+            ]
+            trig_rows = [
+                (
+                    k,
+                    [(int(j), int(self.sin_freq[k, j])) for j in np.flatnonzero(self.sin_freq[k])],
+                    [(int(j), int(self.cos_freq[k, j])) for j in np.flatnonzero(self.cos_freq[k])],
+                )
+                for k in np.flatnonzero(np.any(self.sin_freq, axis=1) | np.any(self.cos_freq, axis=1))
+            ]
+            smooth_rows = [
+                (
+                    k,
+                    [
+                        (
+                            int(j),
+                            float(self.offsets[k, j]),
+                            float(self.smooth_exp[k, j]),
+                            float(self.smooth_width[k, j]),
+                        )
+                        for j in np.flatnonzero(self.smooth_exp[k])
+                    ],
+                )
+                for k in np.flatnonzero(np.any(self.smooth_exp, axis=1))
+            ]
             plan = (degree, np.arange(self.n_variables)[None, :], offset_rows, trig_rows, smooth_rows)
             object.__setattr__(self, "_plan", plan)
         return plan
@@ -237,7 +263,7 @@ class FeatureSpec:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict, n_variables: int) -> "FeatureSpec":
+    def from_dict(cls, data: dict, n_variables: int) -> FeatureSpec:
         powers = np.asarray(data["powers"], dtype=int).reshape(-1, n_variables)
         off = data.get("offsets")
         offsets = np.zeros(powers.shape) if off is None else np.asarray(off, dtype=float).reshape(powers.shape)
@@ -247,10 +273,14 @@ class FeatureSpec:
         a, w = data.get("smooth_exponents"), data.get("smooth_widths")
         if (a is None) != (w is None):
             raise ValueError("smooth_exponents and smooth_widths must be given together")
-        spec = cls(powers, offsets, zero if s is None else np.asarray(s, dtype=int).reshape(powers.shape),
-                   zero.copy() if c is None else np.asarray(c, dtype=int).reshape(powers.shape),
-                   None if a is None else np.asarray(a, dtype=float).reshape(powers.shape),
-                   None if w is None else np.asarray(w, dtype=float).reshape(powers.shape))
+        spec = cls(
+            powers,
+            offsets,
+            zero if s is None else np.asarray(s, dtype=int).reshape(powers.shape),
+            zero.copy() if c is None else np.asarray(c, dtype=int).reshape(powers.shape),
+            None if a is None else np.asarray(a, dtype=float).reshape(powers.shape),
+            None if w is None else np.asarray(w, dtype=float).reshape(powers.shape),
+        )
         spec.check()
         return spec
 
@@ -312,8 +342,12 @@ def _raw_spec(lib, n_vars: int):
                         rows_s.append(s)
                         rows_c.append(c)
         n = len(rows_s)
-        return FeatureSpec(np.zeros((n, n_vars), int), np.zeros((n, n_vars)), np.array(rows_s).reshape(n, n_vars),
-                           np.array(rows_c).reshape(n, n_vars))
+        return FeatureSpec(
+            np.zeros((n, n_vars), int),
+            np.zeros((n, n_vars)),
+            np.array(rows_s).reshape(n, n_vars),
+            np.array(rows_c).reshape(n, n_vars),
+        )
     if isinstance(lib, ps.GeneralizedLibrary):
         parts = []
         n_base = len(lib.inputs_per_library)

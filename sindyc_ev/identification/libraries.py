@@ -33,8 +33,8 @@ import re
 import numpy as np
 
 from sindyc_ev.errors import IdentificationError, UsageError
-from sindyc_ev.registry import Registry
 from sindyc_ev.identification.features import FeatureSpec, product_spec, spec_of
+from sindyc_ev.registry import Registry
 
 __all__ = ["LIBRARIES", "LibraryPlan", "library_label", "check_library_name"]
 
@@ -42,17 +42,29 @@ __all__ = ["LIBRARIES", "LibraryPlan", "library_label", "check_library_name"]
 #: whether the system's product features are added.
 LIBRARIES = Registry("library")
 LIBRARIES.add("linear", description="affine in states and inputs (the QP-MPC model)", degree=1, products=False)
-LIBRARIES.add("poly2", description="polynomial of degree 2, cross terms such as F·v included", degree=2,
-              products=False)
+LIBRARIES.add("poly2", description="polynomial of degree 2, cross terms such as F·v included", degree=2, products=False)
 LIBRARIES.add("poly3", description="polynomial of degree 3", degree=3, products=False)
-LIBRARIES.add("physics", description="degree 2 plus the product features the system declares "
-                                     "(EV: powers of F·v, Joule heat)", degree=2, products=True)
-LIBRARIES.add("linear+features", description="affine in states and inputs plus the product features the system "
-                                             "declares (a small physics library, e.g. the tanks' sqrt(h))",
-              degree=1, products=True)
-LIBRARIES.add("physics-convection", description="physics plus the system's optional convection features "
-                                                "(thermal EV: h(v) = (v² + w²)^(0.89/2), h(v)·T)",
-              degree=2, products=True, optional="convection")
+LIBRARIES.add(
+    "physics",
+    description="degree 2 plus the product features the system declares (EV: powers of F·v, Joule heat)",
+    degree=2,
+    products=True,
+)
+LIBRARIES.add(
+    "linear+features",
+    description="affine in states and inputs plus the product features the system "
+    "declares (a small physics library, e.g. the tanks' sqrt(h))",
+    degree=1,
+    products=True,
+)
+LIBRARIES.add(
+    "physics-convection",
+    description="physics plus the system's optional convection features "
+    "(thermal EV: h(v) = (v² + w²)^(0.89/2), h(v)·T)",
+    degree=2,
+    products=True,
+    optional="convection",
+)
 
 
 #: A library name a surrogate may carry besides the registered ones (e.g. a pysindy class name such as
@@ -75,9 +87,11 @@ def check_library_name(name, where: str = "library", *, error=UsageError) -> str
     if isinstance(name, str) and (name in LIBRARIES or (len(name) <= 64 and _PLAIN_LIBRARY_NAME.fullmatch(name))):
         return name
     shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:40] + "…"
-    raise error(f"{where}: {shown} is not a library name; the registered libraries are "
-                f"{', '.join(LIBRARIES.names())} (a surrogate file may also name another library with letters, "
-                "digits and single _ or -)")
+    raise error(
+        f"{where}: {shown} is not a library name; the registered libraries are "
+        f"{', '.join(LIBRARIES.names())} (a surrogate file may also name another library with letters, "
+        "digits and single _ or -)"
+    )
 
 
 def library_label(library) -> str:
@@ -101,8 +115,16 @@ class LibraryPlan:
         The system's optional features; a registered library with ``optional=NAME`` adds them.
     """
 
-    def __init__(self, library, variables, n_states: int, *, inputs_linear: bool = False,
-                 product_features=(), optional_features=None):
+    def __init__(
+        self,
+        library,
+        variables,
+        n_states: int,
+        *,
+        inputs_linear: bool = False,
+        product_features=(),
+        optional_features=None,
+    ):
         self.library = library
         self.variables = list(variables)
         self.n_states = int(n_states)
@@ -115,30 +137,32 @@ class LibraryPlan:
             self.degree = int(entry.degree)
             self.products = bool(entry.products)
             if self.products and self.inputs_linear:
-                raise IdentificationError(f"library={library!r} has input products by design; "
-                                          "use inputs_linear=False")
+                raise IdentificationError(f"library={library!r} has input products by design; use inputs_linear=False")
             extra = entry.info.get("optional")
             if extra is not None:
                 offered = dict(optional_features or {}).get(extra)
                 if not offered:
                     raise IdentificationError(
                         f"library={library!r} adds the system's optional {extra!r} features, and this system "
-                        f"offers none (FitHints(optional_features={{{extra!r}: ...}})); use physics")
+                        f"offers none (FitHints(optional_features={{{extra!r}: ...}})); use physics"
+                    )
                 self.product_features = self.product_features + tuple(offered)
             if self.products:
-                self._used = [f for f in self.product_features
-                              if all(v in self.variables for v in f.variables)]
+                self._used = [f for f in self.product_features if all(v in self.variables for v in f.variables)]
                 if not self._used:
                     raise IdentificationError(
                         f"library={library!r} adds the product features its system declares, and this "
                         f"system declares none over {self.variables}; use poly2 or poly3, or declare "
-                        "FitHints(product_features=...) in the System")
+                        "FitHints(product_features=...) in the System"
+                    )
         else:
             from pysindy.feature_library.base import BaseFeatureLibrary
 
             if not isinstance(library, BaseFeatureLibrary):
-                raise IdentificationError(f"library must be one of {', '.join(LIBRARIES.names())} or a "
-                                          f"pysindy feature library, got {library!r}")
+                raise IdentificationError(
+                    f"library must be one of {', '.join(LIBRARIES.names())} or a "
+                    f"pysindy feature library, got {library!r}"
+                )
             if inputs_linear:
                 raise IdentificationError("inputs_linear applies to the registered libraries only")
 
@@ -166,16 +190,23 @@ class LibraryPlan:
                 funcs.append(_product_function(powers, shifts, smooth))
                 names.append(_constant_name(feat.name, len(cols)))
             return ps.GeneralizedLibrary(
-                [ps.PolynomialLibrary(degree=self.degree, include_bias=True),
-                 ps.CustomLibrary(library_functions=funcs, function_names=names,
-                                  interaction_only=True, include_bias=False)],
-                inputs_per_library=[list(range(n_total)), cols])
+                [
+                    ps.PolynomialLibrary(degree=self.degree, include_bias=True),
+                    ps.CustomLibrary(
+                        library_functions=funcs, function_names=names, interaction_only=True, include_bias=False
+                    ),
+                ],
+                inputs_per_library=[list(range(n_total)), cols],
+            )
         if not self.inputs_linear or self.degree == 1:
             return ps.PolynomialLibrary(degree=self.degree, include_bias=True)
         return ps.GeneralizedLibrary(
-            [ps.PolynomialLibrary(degree=self.degree, include_bias=True),
-             ps.PolynomialLibrary(degree=1, include_bias=False)],
-            inputs_per_library=[list(range(self.n_states)), list(range(self.n_states, n_total))])
+            [
+                ps.PolynomialLibrary(degree=self.degree, include_bias=True),
+                ps.PolynomialLibrary(degree=1, include_bias=False),
+            ],
+            inputs_per_library=[list(range(self.n_states)), list(range(self.n_states, n_total))],
+        )
 
     def spec(self, fitted, centers=None, scales=None) -> FeatureSpec | None:
         """Closed form of the fitted library (None: only pysindy can evaluate it)."""
@@ -225,6 +256,7 @@ def _product_function(powers, shifts, smooth=None):
         for j, o, a, w in reals:
             out = out * ((q[j] + o) ** 2 + w * w) ** (0.5 * a)
         return out
+
     return _fixed_arity(feature, len(powers))
 
 

@@ -96,13 +96,27 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from sindyc_ev.errors import DataError, UsageError
+from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.safe_load import read_csv_rows, snippet
 from sindyc_ev.simulation import Trajectory
-from sindyc_ev.identification.datasets import IdentificationDataset
 
-__all__ = ["read_log", "dataset_from_logs", "identify_logs", "check_windows", "parse_columns", "split_unit", "convert_units",
-           "Unit", "UNITS", "MIN_SAMPLES", "MAX_GAP_STEPS", "SPEED_TOLERANCE_MPS", "HOLDOUT_SHARE_LOGS",
-           "HOLDOUT_SHARE_BLOCK", "TIME_NAMES"]
+__all__ = [
+    "read_log",
+    "dataset_from_logs",
+    "identify_logs",
+    "check_windows",
+    "parse_columns",
+    "split_unit",
+    "convert_units",
+    "Unit",
+    "UNITS",
+    "MIN_SAMPLES",
+    "MAX_GAP_STEPS",
+    "SPEED_TOLERANCE_MPS",
+    "HOLDOUT_SHARE_LOGS",
+    "HOLDOUT_SHARE_BLOCK",
+    "TIME_NAMES",
+]
 
 #: Fewest samples a log (or a piece of one cut at a gap) must have; shorter pieces are dropped.
 MIN_SAMPLES = 10
@@ -132,22 +146,36 @@ class Unit:
 #: Unit suffixes recognised in column and signal names (lower case), by quantity; the reference
 #: units are s, m, m/s, fraction, N, W, J, °C, rad, rad/s, N·m.
 UNITS = {
-    "s": Unit("time", 1.0, 0.0, "s"), "ms": Unit("time", 1e-3, 0.0, "ms"),
-    "min": Unit("time", 60.0, 0.0, "min"), "h": Unit("time", 3600.0, 0.0, "h"),
-    "m": Unit("length", 1.0, 0.0, "m"), "km": Unit("length", 1000.0, 0.0, "km"),
-    "mi": Unit("length", 1609.344, 0.0, "mi"), "ft": Unit("length", 0.3048, 0.0, "ft"),
-    "mps": Unit("speed", 1.0, 0.0, "m/s"), "kmh": Unit("speed", 1 / 3.6, 0.0, "km/h"),
-    "kph": Unit("speed", 1 / 3.6, 0.0, "km/h"), "mph": Unit("speed", 0.44704, 0.0, "mph"),
+    "s": Unit("time", 1.0, 0.0, "s"),
+    "ms": Unit("time", 1e-3, 0.0, "ms"),
+    "min": Unit("time", 60.0, 0.0, "min"),
+    "h": Unit("time", 3600.0, 0.0, "h"),
+    "m": Unit("length", 1.0, 0.0, "m"),
+    "km": Unit("length", 1000.0, 0.0, "km"),
+    "mi": Unit("length", 1609.344, 0.0, "mi"),
+    "ft": Unit("length", 0.3048, 0.0, "ft"),
+    "mps": Unit("speed", 1.0, 0.0, "m/s"),
+    "kmh": Unit("speed", 1 / 3.6, 0.0, "km/h"),
+    "kph": Unit("speed", 1 / 3.6, 0.0, "km/h"),
+    "mph": Unit("speed", 0.44704, 0.0, "mph"),
     "mps2": Unit("acceleration", 1.0, 0.0, "m/s²"),
-    "pct": Unit("ratio", 0.01, 0.0, "%"), "frac": Unit("ratio", 1.0, 0.0, "fraction"),
-    "n": Unit("force", 1.0, 0.0, "N"), "kn": Unit("force", 1000.0, 0.0, "kN"),
-    "w": Unit("power", 1.0, 0.0, "W"), "kw": Unit("power", 1000.0, 0.0, "kW"),
-    "j": Unit("energy", 1.0, 0.0, "J"), "kj": Unit("energy", 1000.0, 0.0, "kJ"),
-    "wh": Unit("energy", 3600.0, 0.0, "Wh"), "kwh": Unit("energy", 3.6e6, 0.0, "kWh"),
-    "c": Unit("temperature", 1.0, 0.0, "°C"), "k": Unit("temperature", 1.0, -273.15, "K"),
+    "pct": Unit("ratio", 0.01, 0.0, "%"),
+    "frac": Unit("ratio", 1.0, 0.0, "fraction"),
+    "n": Unit("force", 1.0, 0.0, "N"),
+    "kn": Unit("force", 1000.0, 0.0, "kN"),
+    "w": Unit("power", 1.0, 0.0, "W"),
+    "kw": Unit("power", 1000.0, 0.0, "kW"),
+    "j": Unit("energy", 1.0, 0.0, "J"),
+    "kj": Unit("energy", 1000.0, 0.0, "kJ"),
+    "wh": Unit("energy", 3600.0, 0.0, "Wh"),
+    "kwh": Unit("energy", 3.6e6, 0.0, "kWh"),
+    "c": Unit("temperature", 1.0, 0.0, "°C"),
+    "k": Unit("temperature", 1.0, -273.15, "K"),
     "f": Unit("temperature", 5 / 9, -160 / 9, "°F"),
-    "rad": Unit("angle", 1.0, 0.0, "rad"), "deg": Unit("angle", math.pi / 180, 0.0, "deg"),
-    "radps": Unit("angular speed", 1.0, 0.0, "rad/s"), "rpm": Unit("angular speed", math.pi / 30, 0.0, "rpm"),
+    "rad": Unit("angle", 1.0, 0.0, "rad"),
+    "deg": Unit("angle", math.pi / 180, 0.0, "deg"),
+    "radps": Unit("angular speed", 1.0, 0.0, "rad/s"),
+    "rpm": Unit("angular speed", math.pi / 30, 0.0, "rpm"),
     "degps": Unit("angular speed", math.pi / 180, 0.0, "deg/s"),
     "nm": Unit("torque", 1.0, 0.0, "N·m"),
 }
@@ -195,8 +223,9 @@ def _resolve_target(name: str, system) -> str:
             return hits[0]
         if len(hits) > 1:
             raise UsageError(f"--columns: {key!r} is ambiguous among {hits}; give the full name")
-    raise UsageError(f"--columns: {system.name} has no state or input {key!r}; its names: "
-                     f"{', '.join(_targets(system))}")
+    raise UsageError(
+        f"--columns: {system.name} has no state or input {key!r}; its names: {', '.join(_targets(system))}"
+    )
 
 
 def parse_columns(text, system) -> dict[str, str]:
@@ -220,8 +249,9 @@ def parse_columns(text, system) -> dict[str, str]:
         for item in str(text).split(","):
             name, sep, column = item.partition("=")
             if not sep or not name.strip() or not column.strip():
-                raise UsageError(f"--columns expects SIGNAL=CSV_COLUMN pairs, e.g. v_mps=speed_kmh,t_s=time; "
-                                 f"got {item!r}")
+                raise UsageError(
+                    f"--columns expects SIGNAL=CSV_COLUMN pairs, e.g. v_mps=speed_kmh,t_s=time; got {item!r}"
+                )
             items.append((name, column))
     out: dict[str, str] = {}
     used: dict[str, str] = {}
@@ -231,8 +261,10 @@ def parse_columns(text, system) -> dict[str, str]:
             raise UsageError(f"--columns maps {target} twice ({out[target]!r} and {column!r})")
         col = _column_and_unit(column)[0].lower()
         if col in used:
-            raise UsageError(f"--columns: column {column!r} is mapped twice ({used[col]} and {target}); "
-                             "a column can feed one signal only")
+            raise UsageError(
+                f"--columns: column {column!r} is mapped twice ({used[col]} and {target}); "
+                "a column can feed one signal only"
+            )
         out[target], used[col] = column, target
     return out
 
@@ -313,17 +345,21 @@ def _mapped_source(header: _Header, target: str, spec: str) -> _Source:
     """The source of a signal named in ``columns``: its unit from ``:UNIT``, its suffix or the signal's."""
     column, unit = _column_and_unit(spec)
     if column.lower() not in header.lower:
-        raise DataError(f"{header.path}: --columns maps {target} to column {column!r}, which is not in the "
-                        f"file; columns present: {header.present()}")
+        raise DataError(
+            f"{header.path}: --columns maps {target} to column {column!r}, which is not in the "
+            f"file; columns present: {header.present()}"
+        )
     tu = _signal_unit(target)
     if tu is None:
         return header.source(column, None, None)
     if unit is None:
         unit = split_unit(column)[1] or ("frac" if UNITS[tu].quantity == "ratio" else tu)
     if UNITS[unit].quantity != UNITS[tu].quantity:
-        raise UsageError(f"--columns maps {target} ({UNITS[tu].quantity}) to {column!r}, whose name reads "
-                         f"as {UNITS[unit].label} ({UNITS[unit].quantity}); append the column's unit, e.g. "
-                         f"{target}={column}:{tu}")
+        raise UsageError(
+            f"--columns maps {target} ({UNITS[tu].quantity}) to {column!r}, whose name reads "
+            f"as {UNITS[unit].label} ({UNITS[unit].quantity}); append the column's unit, e.g. "
+            f"{target}={column}:{tu}"
+        )
     return header.source(column, unit, tu)
 
 
@@ -344,13 +380,13 @@ def _found_source(header: _Header, target: str, system, claimed) -> _Source | No
             cands.append((col, "frac"))
     if len(cands) > 1:
         shown = [header.names[header.lower[c][0]] for c, _ in cands]
-        raise DataError(f"{header.path}: columns {shown} could all be {target}; choose one with "
-                        f"--columns {target}={shown[0]}")
+        raise DataError(
+            f"{header.path}: columns {shown} could all be {target}; choose one with --columns {target}={shown[0]}"
+        )
     return header.source(cands[0][0], cands[0][1], tu) if cands else None
 
 
-def _match_columns(path: Path, names: list[str], system, columns: dict,
-                   latent: bool = False) -> tuple[dict, tuple]:
+def _match_columns(path: Path, names: list[str], system, columns: dict, latent: bool = False) -> tuple[dict, tuple]:
     """``({signal: _Source}, derived states)`` for one file's header (see the module docstring);
     with ``latent``, a state without a column is latent (NaN in the trajectories), not an error."""
     header = _Header(path, names)
@@ -363,12 +399,17 @@ def _match_columns(path: Path, names: list[str], system, columns: dict,
                 sources[target] = src
                 claimed.add(src.column.lower())
     derived = _derivable(system, sources)
-    missing = [t for t in _targets(system) if t not in sources and t not in derived
-               and not (latent and t in system.state_names)]
+    missing = [
+        t
+        for t in _targets(system)
+        if t not in sources and t not in derived and not (latent and t in system.state_names)
+    ]
     if missing:
-        raise DataError(f"{path}: no column for {', '.join(_hint(t, system) for t in missing)} of the "
-                        f"{system.name} system; columns present: {header.present()}; name them with "
-                        f"--columns SIGNAL=CSV_COLUMN (e.g. {missing[0]}=...)")
+        raise DataError(
+            f"{path}: no column for {', '.join(_hint(t, system) for t in missing)} of the "
+            f"{system.name} system; columns present: {header.present()}; name them with "
+            f"--columns SIGNAL=CSV_COLUMN (e.g. {missing[0]}=...)"
+        )
     return sources, derived
 
 
@@ -404,8 +445,9 @@ def _read_rows(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
     missing, folder, unreadable, oversized files and over-long fields are clear errors)."""
     header, rows, lines = read_csv_rows(path, "log file")
     if not header or not any(h.strip() for h in header):
-        raise DataError(f"{path}: no header row (the first line names the columns, e.g. "
-                        "t_s,v_mps,soc_pct,f_acc_n,f_brake_n)")
+        raise DataError(
+            f"{path}: no header row (the first line names the columns, e.g. t_s,v_mps,soc_pct,f_acc_n,f_brake_n)"
+        )
     return [h.strip() for h in header], rows, lines
 
 
@@ -414,8 +456,7 @@ def _numbers(path: Path, rows, lines, src: _Source) -> np.ndarray:
     cells = []
     for k, row in enumerate(rows):
         if j >= len(row):
-            raise DataError(f"{path}, row {k + 1} (line {lines[k]}): {len(row)} cell(s), no value for column "
-                            f"{col!r}")
+            raise DataError(f"{path}, row {k + 1} (line {lines[k]}): {len(row)} cell(s), no value for column {col!r}")
         cells.append(row[j].strip())
     try:
         values = np.asarray(cells, dtype=float)
@@ -430,8 +471,10 @@ def _numbers(path: Path, rows, lines, src: _Source) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         k = int(bad[0])
-        raise DataError(f"{path}, column {col!r}, row {k + 1} (line {lines[k]}): {snippet(cells[k])} "
-                        f"({bad.size} non-finite value(s) in the column); drop or fill those rows")
+        raise DataError(
+            f"{path}, column {col!r}, row {k + 1} (line {lines[k]}): {snippet(cells[k])} "
+            f"({bad.size} non-finite value(s) in the column); drop or fill those rows"
+        )
     return values
 
 
@@ -455,9 +498,11 @@ def _load(path, system, columns: dict, latent: bool = False) -> _Log:
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         k = int(bad[0]) + 1
-        raise DataError(f"{path}, column {sources['t_s'].column!r}, row {k + 1} (line {lines[k]}): time "
-                        f"{t[k]:g} s is not after {t[k - 1]:g} s (row {k}); time must increase strictly — "
-                        "sort the log and drop repeated rows")
+        raise DataError(
+            f"{path}, column {sources['t_s'].column!r}, row {k + 1} (line {lines[k]}): time "
+            f"{t[k]:g} s is not after {t[k - 1]:g} s (row {k}); time must increase strictly — "
+            "sort the log and drop repeated rows"
+        )
     _check_speed(path, system, values, sources, lines)
     return _Log(path, t, values, sources, derived, np.asarray(lines))
 
@@ -474,19 +519,23 @@ def _check_speed(path, system, values, sources, lines) -> None:
     low = np.flatnonzero(values[speed] < -tol)
     if low.size:
         k = int(low[0])
-        raise DataError(f"{path}, column {sources[speed].column!r}, row {k + 1} (line {lines[k]}): speed "
-                        f"{speed} = {values[speed][k]:g} is negative ({low.size} such row(s)); {system.name}'s "
-                        f"speed must be >= 0 (down to -{SPEED_TOLERANCE_MPS:g} m/s is taken as sensor noise)")
+        raise DataError(
+            f"{path}, column {sources[speed].column!r}, row {k + 1} (line {lines[k]}): speed "
+            f"{speed} = {values[speed][k]:g} is negative ({low.size} such row(s)); {system.name}'s "
+            f"speed must be >= 0 (down to -{SPEED_TOLERANCE_MPS:g} m/s is taken as sensor noise)"
+        )
 
 
 def _check_fraction(path, target, src, raw, lines) -> None:
     out = np.flatnonzero((raw < -0.05) | (raw > 1.05))
     if out.size:
         k = int(out[0])
-        raise DataError(f"{path}, column {src.column!r}, row {k + 1} (line {lines[k]}): {raw[k]:g} is not a "
-                        f"fraction (0..1), which is how a column without a unit is read for {target}; if it "
-                        f"is in percent, name it {split_unit(target)[0]}_pct or use --columns "
-                        f"{target}={src.column}:pct")
+        raise DataError(
+            f"{path}, column {src.column!r}, row {k + 1} (line {lines[k]}): {raw[k]:g} is not a "
+            f"fraction (0..1), which is how a column without a unit is read for {target}; if it "
+            f"is in percent, name it {split_unit(target)[0]}_pct or use --columns "
+            f"{target}={src.column}:pct"
+        )
 
 
 # -- sampling ------------------------------------------------------------------------------
@@ -509,7 +558,8 @@ def _irregular(log: _Log, dt: float) -> DataError:
         f"{log.path}: samples are not uniformly spaced at dt = {dt:g} s: the step from row {k + 1} to row "
         f"{k + 2} (line {log.lines[k + 1]}) is {steps[k]:g} s (t = {log.time_s[k]:g} → {log.time_s[k + 1]:g} s; "
         f"steps range {steps.min():g}..{steps.max():g} s); pass --resample (resample=True) to interpolate onto "
-        f"a uniform grid (gaps longer than --max-gap, default {MAX_GAP_STEPS:g} × dt, split the log)")
+        f"a uniform grid (gaps longer than --max-gap, default {MAX_GAP_STEPS:g} × dt, split the log)"
+    )
 
 
 def _segments(log: _Log, system, dt: float, resample: bool, max_gap_s: float | None):
@@ -534,18 +584,33 @@ def _segments(log: _Log, system, dt: float, resample: bool, max_gap_s: float | N
             continue
         out.append(tr)
     if not out:
-        raise DataError(f"{log.path}: no piece of at least {MIN_SAMPLES} samples between gaps longer than "
-                        f"{gap:g} s; raise --max-gap")
-    info = {"file": str(log.path), "samples_in": int(n), "samples_out": int(sum(tr.time_s.size for tr in out)),
-            "dt_s": dt, "resampled": bool(resample), "max_gap_s": gap, "gaps": len(pieces) - 1,
-            "gaps_s": [[float(t[idx[0] - 1]), float(t[idx[0]])] for idx in pieces[1:]], "dropped_pieces": dropped,
-            "columns": meta_cols, "derived": list(log.derived)}
+        raise DataError(
+            f"{log.path}: no piece of at least {MIN_SAMPLES} samples between gaps longer than "
+            f"{gap:g} s; raise --max-gap"
+        )
+    info = {
+        "file": str(log.path),
+        "samples_in": int(n),
+        "samples_out": int(sum(tr.time_s.size for tr in out)),
+        "dt_s": dt,
+        "resampled": bool(resample),
+        "max_gap_s": gap,
+        "gaps": len(pieces) - 1,
+        "gaps_s": [[float(t[idx[0] - 1]), float(t[idx[0]])] for idx in pieces[1:]],
+        "dropped_pieces": dropped,
+        "columns": meta_cols,
+        "derived": list(log.derived),
+    }
     named = []
     for i, tr in enumerate(out):
         meta = dict(tr.metadata, source=str(log.path), columns=meta_cols, piece=i, pieces=len(out))
         if resample:
-            meta["resampled"] = {"dt_s": dt, "max_gap_s": gap, "states": "linear interpolation",
-                                 "inputs": "zero-order hold"}
+            meta["resampled"] = {
+                "dt_s": dt,
+                "max_gap_s": gap,
+                "states": "linear interpolation",
+                "inputs": "zero-order hold",
+            }
         named.append(("" if len(out) == 1 else f"_part{i + 1}", tr.replace(metadata=meta)))
     return named, info
 
@@ -588,8 +653,15 @@ def _system(system):
     return system if isinstance(system, BaseSystem) else make_system(system)
 
 
-def read_log(path, system, columns=None, dt_s: float | None = None, resample: bool = False,
-             max_gap_s: float | None = None, latent: bool = False) -> list[Trajectory]:
+def read_log(
+    path,
+    system,
+    columns=None,
+    dt_s: float | None = None,
+    resample: bool = False,
+    max_gap_s: float | None = None,
+    latent: bool = False,
+) -> list[Trajectory]:
     """Read one CSV log of ``system`` as trajectories (one, or one per piece between gaps).
 
     Parameters
@@ -646,8 +718,7 @@ def _common_step(logs, dt_s, resample: bool) -> float:
     medians = [float(np.median(np.diff(lg.time_s))) for lg in logs]
     if any(abs(m - medians[0]) > _UNIFORM_RTOL * medians[0] for m in medians):
         shown = ", ".join(f"{lg.path.name} {m:g} s" for lg, m in zip(logs, medians))
-        raise DataError(f"the logs have different sample steps ({shown}); choose one with --dt S and "
-                        "pass --resample")
+        raise DataError(f"the logs have different sample steps ({shown}); choose one with --dt S and pass --resample")
     return medians[0]
 
 
@@ -660,8 +731,9 @@ def _unique(name: str, taken: set) -> str:
 
 
 def _block(tr: Trajectory, a: int, b: int, role: str) -> Trajectory:
-    meta = dict(tr.metadata, block={"role": role, "samples": [a, b], "t_s": [float(tr.time_s[a]),
-                                                                         float(tr.time_s[b - 1])]})
+    meta = dict(
+        tr.metadata, block={"role": role, "samples": [a, b], "t_s": [float(tr.time_s[a]), float(tr.time_s[b - 1])]}
+    )
     return tr.replace(time_s=tr.time_s[a:b], states=tr.states[a:b], inputs=tr.inputs[a:b], metadata=meta)
 
 
@@ -673,12 +745,14 @@ def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
     n, h = len(named), len(roles)
     k = max(1, int(HOLDOUT_SHARE_LOGS * n))
     if n - h * k >= 2:
-        train, rest = named[:n - h * k], named[n - h * k:]
+        train, rest = named[: n - h * k], named[n - h * k :]
         for i, role in enumerate(roles):
-            out[role] = rest[i * k:(i + 1) * k]
+            out[role] = rest[i * k : (i + 1) * k]
         last = " then ".join(f"{k} {r}" for r, k in zip(roles, [k] * h))
-        how = {"method": "whole trajectories",
-               "rule": f"of {n} trajectories in the order given, the last {h * k}: {last}"}
+        how = {
+            "method": "whole trajectories",
+            "rule": f"of {n} trajectories in the order given, the last {h * k}: {last}",
+        }
         return train, out, how
     train = []
     for name, tr in named:
@@ -693,18 +767,31 @@ def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
             a, b = cut + i * hold, cut + (i + 1) * hold
             out[role].append((f"{name}_{role}", _block(tr, a, b, role)))
     if not all(out.values()):
-        raise DataError(f"too little data to hold out {' and '.join(roles)} samples (each log needs "
-                        f"{math.ceil(MIN_SAMPLES * (h + 1) / HOLDOUT_SHARE_BLOCK)} or more); give "
-                        + " and ".join(f"--{r} FILE" for r in roles))
-    how = {"method": "contiguous blocks",
-           "rule": f"the last {HOLDOUT_SHARE_BLOCK:.0%} of each trajectory per held-out set "
-                   f"({', then '.join(roles)}), never shuffled samples"}
+        raise DataError(
+            f"too little data to hold out {' and '.join(roles)} samples (each log needs "
+            f"{math.ceil(MIN_SAMPLES * (h + 1) / HOLDOUT_SHARE_BLOCK)} or more); give "
+            + " and ".join(f"--{r} FILE" for r in roles)
+        )
+    how = {
+        "method": "contiguous blocks",
+        "rule": f"the last {HOLDOUT_SHARE_BLOCK:.0%} of each trajectory per held-out set "
+        f"({', then '.join(roles)}), never shuffled samples",
+    }
     return train, out, how
 
 
-def dataset_from_logs(train, system, validation=None, test=None, *, columns=None, dt_s: float | None = None,
-                      resample: bool = False, max_gap_s: float | None = None,
-                      latent: bool = False) -> IdentificationDataset:
+def dataset_from_logs(
+    train,
+    system,
+    validation=None,
+    test=None,
+    *,
+    columns=None,
+    dt_s: float | None = None,
+    resample: bool = False,
+    max_gap_s: float | None = None,
+    latent: bool = False,
+) -> IdentificationDataset:
     """Train / validation / test data from CSV logs; every file is read and checked before returning.
 
     Parameters
@@ -758,15 +845,28 @@ def dataset_from_logs(train, system, validation=None, test=None, *, columns=None
     split = dict(split, given=[r for r in ("validation", "test") if r not in carve], carved=carve)
     notes = _notes(sampling, system, resample, dt, split)
     warning = system.params_warning()
-    meta = {"source": "logs", "model": system.name, "files": {r: [str(p) for p in ps] for r, ps in files.items()},
-            "dt_s": dt, "resample": bool(resample), "sampling": sampling, "split": split,
-            "latent": sorted({s for lgs in logs.values() for lg in lgs for s in latent_of(lg, system)},
-                             key=list(system.state_names).index),
-            "trajectories": {"train": [n for n, _ in train_set],
-                             **{r: [n for n, _ in sets[r]] for r in ("validation", "test")}}, "notes": notes,
-            "warnings": [warning] if warning else []}
-    return IdentificationDataset(system.name, system.params, dt, train_set, sets["validation"], sets["test"],
-                                 meta, system)
+    meta = {
+        "source": "logs",
+        "model": system.name,
+        "files": {r: [str(p) for p in ps] for r, ps in files.items()},
+        "dt_s": dt,
+        "resample": bool(resample),
+        "sampling": sampling,
+        "split": split,
+        "latent": sorted(
+            {s for lgs in logs.values() for lg in lgs for s in latent_of(lg, system)},
+            key=list(system.state_names).index,
+        ),
+        "trajectories": {
+            "train": [n for n, _ in train_set],
+            **{r: [n for n, _ in sets[r]] for r in ("validation", "test")},
+        },
+        "notes": notes,
+        "warnings": [warning] if warning else [],
+    }
+    return IdentificationDataset(
+        system.name, system.params, dt, train_set, sets["validation"], sets["test"], meta, system
+    )
 
 
 def _notes(sampling, system, resample: bool, dt: float, split: dict) -> list[str]:
@@ -776,19 +876,25 @@ def _notes(sampling, system, resample: bool, dt: float, split: dict) -> list[str
         n_out = sum(s["samples_out"] for s in sampling)
         gaps = sum(s["gaps"] for s in sampling)
         dropped = sum(s["dropped_pieces"] for s in sampling)
-        line = (f"resampled {n_in} samples onto dt = {dt:g} s ({n_out} samples, states linear, inputs held); "
-                f"split at {gaps} gap(s) longer than {sampling[0]['max_gap_s']:g} s")
+        line = (
+            f"resampled {n_in} samples onto dt = {dt:g} s ({n_out} samples, states linear, inputs held); "
+            f"split at {gaps} gap(s) longer than {sampling[0]['max_gap_s']:g} s"
+        )
         notes.append(line + (f"; dropped {dropped} piece(s) shorter than {MIN_SAMPLES} samples" if dropped else ""))
     conv = sorted({f"{k} ← {v}" for s in sampling for k, v in s["columns"].items() if "→" in v})
     if conv:
         notes.append("units converted: " + ", ".join(conv))
     derived = sorted({d for s in sampling for d in s["derived"]})
     for state in derived:
-        notes.append(f"{state} not in the logs: integrated from {system.kinematics[state]} with the trapezoid "
-                     "rule, starting at 0 in each trajectory")
+        notes.append(
+            f"{state} not in the logs: integrated from {system.kinematics[state]} with the trapezoid "
+            "rule, starting at 0 in each trajectory"
+        )
     if split.get("carved"):
-        notes.append(f"{' and '.join(split['carved'])} data carved from the training logs: {split['method']} "
-                     f"({split['rule']})" + ("; no held-out test log given" if "test" in split["carved"] else ""))
+        notes.append(
+            f"{' and '.join(split['carved'])} data carved from the training logs: {split['method']} "
+            f"({split['rule']})" + ("; no held-out test log given" if "test" in split["carved"] else "")
+        )
     return notes
 
 
@@ -801,15 +907,29 @@ def check_windows(dataset: IdentificationDataset, window_s: float) -> None:
             raise DataError(f"no {role} data; give --{role} FILE")
         for name, tr in getattr(dataset, role):
             if tr.time_s.size <= steps:
-                raise DataError(f"{role} trajectory {name!r} ({tr.metadata.get('source', 'log')}) has "
-                                f"{tr.time_s.size} samples, fewer than one {window_s:g}-s rollout window "
-                                f"({steps + 1} samples); use longer logs or a shorter --window")
+                raise DataError(
+                    f"{role} trajectory {name!r} ({tr.metadata.get('source', 'log')}) has "
+                    f"{tr.time_s.size} samples, fewer than one {window_s:g}-s rollout window "
+                    f"({steps + 1} samples); use longer logs or a shorter --window"
+                )
 
 
-def identify_logs(train, system, *, validation=None, test=None, columns=None, dt_s: float | None = None,
-                  resample: bool = False, max_gap_s: float | None = None, library: str = "poly2",
-                  kind: str = "continuous", inputs_linear: bool = False, window_s: float = 20.0,
-                  **estimator_kw):
+def identify_logs(
+    train,
+    system,
+    *,
+    validation=None,
+    test=None,
+    columns=None,
+    dt_s: float | None = None,
+    resample: bool = False,
+    max_gap_s: float | None = None,
+    library: str = "poly2",
+    kind: str = "continuous",
+    inputs_linear: bool = False,
+    window_s: float = 20.0,
+    **estimator_kw,
+):
     """Fit and validate a SINDyC surrogate on CSV logs in one call.
 
     :func:`dataset_from_logs` then :func:`~.pipeline.identify`; the parameters are theirs
@@ -825,8 +945,8 @@ def identify_logs(train, system, *, validation=None, test=None, columns=None, dt
     """
     from sindyc_ev.identification.pipeline import identify
 
-    ds = dataset_from_logs(train, system, validation, test, columns=columns, dt_s=dt_s, resample=resample,
-                           max_gap_s=max_gap_s)
+    ds = dataset_from_logs(
+        train, system, validation, test, columns=columns, dt_s=dt_s, resample=resample, max_gap_s=max_gap_s
+    )
     check_windows(ds, window_s)
-    return identify(ds, library=library, kind=kind, inputs_linear=inputs_linear, window_s=window_s,
-                    **estimator_kw)
+    return identify(ds, library=library, kind=kind, inputs_linear=inputs_linear, window_s=window_s, **estimator_kw)

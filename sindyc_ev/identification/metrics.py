@@ -42,8 +42,16 @@ import numpy as np
 from sindyc_ev.errors import UsageError
 from sindyc_ev.identification.rollout import rollout, stepper, window_rollouts
 
-__all__ = ["nrmse", "evaluate", "mean_window_nrmse", "Persistence", "TrueModel", "noise_std_of",
-           "noise_floor", "NRMSE_DEFINITION"]
+__all__ = [
+    "nrmse",
+    "evaluate",
+    "mean_window_nrmse",
+    "Persistence",
+    "TrueModel",
+    "noise_std_of",
+    "noise_floor",
+    "NRMSE_DEFINITION",
+]
 
 #: The definitions, as written into every result of :func:`evaluate` and the identification report.
 NRMSE_DEFINITION = (
@@ -51,7 +59,8 @@ NRMSE_DEFINITION = (
     "'trajectories' (each run, its own range), 'mean' (mean over runs of the per-run nrmse: the "
     "headline), 'pooled' (the whole set, the range of the pooled set: smaller when runs sit at "
     "different levels); rel_persistence = RMSE / RMSE of holding the window-start (one-step: "
-    "previous) state")
+    "previous) state"
+)
 
 
 def nrmse(pred: np.ndarray, true: np.ndarray, span: float) -> float:
@@ -68,8 +77,8 @@ def nrmse(pred: np.ndarray, true: np.ndarray, span: float) -> float:
 def _ratio(err: np.ndarray, ref: np.ndarray) -> float:
     if not np.all(np.isfinite(err)):
         return float("inf")
-    den = np.sqrt(np.mean(ref ** 2))
-    return float(np.sqrt(np.mean(err ** 2)) / den) if den > 0 else float("nan")
+    den = np.sqrt(np.mean(ref**2))
+    return float(np.sqrt(np.mean(err**2)) / den) if den > 0 else float("nan")
 
 
 def _full(traj, predictor):
@@ -142,8 +151,15 @@ def noise_std_of(trajectories) -> dict | None:
     return out or None
 
 
-def noise_floor(system, learned_state_names, trajectories, *, window_s: float = 20.0,
-                dt_s: float | None = None, substeps: int | None = None) -> dict | None:
+def noise_floor(
+    system,
+    learned_state_names,
+    trajectories,
+    *,
+    window_s: float = 20.0,
+    dt_s: float | None = None,
+    substeps: int | None = None,
+) -> dict | None:
     """:func:`evaluate` of the true ``system`` on noisy ``trajectories``, or ``None``.
 
     The true model starts from the noisy measurement (each sample, each window
@@ -202,8 +218,7 @@ def _rollouts(predictor, trajectories, window_s, full, substeps):
             one = np.where(np.isfinite(s := step(x[:-1], u[:-1])), s, np.nan)
         wp, wt = window_rollouts(step, x, u, window_steps)
         fp = rollout(step, x[0], u[:-1]) if full else None
-        parts.append((label, x[:, li], one[:, li], wp[..., li], wt[..., li],
-                      None if fp is None else fp[:, li]))
+        parts.append((label, x[:, li], one[:, li], wp[..., li], wt[..., li], None if fp is None else fp[:, li]))
     return names, parts
 
 
@@ -211,20 +226,16 @@ def _group(items, names, full):
     """The errors of the rollouts ``items`` taken as one group (one range per state)."""
     x_all = np.concatenate([p[1] for p in items])
     span = np.ptp(x_all, axis=0)
-    res = {"range": {n: float(s) for n, s in zip(names, span)},
-           "one_step": {}, "window": {}, "full": {}}
+    res = {"range": {n: float(s) for n, s in zip(names, span)}, "one_step": {}, "window": {}, "full": {}}
     for i, n in enumerate(names):
         t1 = np.concatenate([p[1][1:, i] for p in items])
         p1 = np.concatenate([p[2][:, i] for p in items])
         x0 = np.concatenate([p[1][:-1, i] for p in items])
-        res["one_step"][n] = {"nrmse": nrmse(p1, t1, span[i]),
-                              "rel_persistence": _ratio(p1 - t1, t1 - x0)}
+        res["one_step"][n] = {"nrmse": nrmse(p1, t1, span[i]), "rel_persistence": _ratio(p1 - t1, t1 - x0)}
         wp = np.concatenate([p[3][:, 1:, i].ravel() for p in items])
         wt = np.concatenate([p[4][:, 1:, i].ravel() for p in items])
-        w0 = np.concatenate([np.broadcast_to(p[4][:, :1, i], p[4][:, 1:, i].shape).ravel()
-                             for p in items])
-        res["window"][n] = {"nrmse": nrmse(wp, wt, span[i]),
-                            "rel_persistence": _ratio(wp - wt, wt - w0)}
+        w0 = np.concatenate([np.broadcast_to(p[4][:, :1, i], p[4][:, 1:, i].shape).ravel() for p in items])
+        res["window"][n] = {"nrmse": nrmse(wp, wt, span[i]), "rel_persistence": _ratio(wp - wt, wt - w0)}
         if full:
             fp = np.concatenate([p[5][:, i] for p in items])
             res["full"][n] = {"nrmse": nrmse(fp, x_all[:, i], span[i])}
@@ -234,16 +245,27 @@ def _group(items, names, full):
 def _mean_group(groups: list[dict]) -> dict:
     """The mean over trajectories of every figure of their groups (``inf`` if one is ``inf``)."""
     first = groups[0]
-    res = {"range": {n: float(np.mean([g["range"][n] for g in groups])) for n in first["range"]},
-           "n_trajectories": len(groups)}
+    res = {
+        "range": {n: float(np.mean([g["range"][n] for g in groups])) for n in first["range"]},
+        "n_trajectories": len(groups),
+    }
     for horizon in ("one_step", "window", "full"):
-        res[horizon] = {n: {k: float(np.mean([g[horizon][n][k] for g in groups])) for k in figs}
-                        for n, figs in first[horizon].items()}
+        res[horizon] = {
+            n: {k: float(np.mean([g[horizon][n][k] for g in groups])) for k in figs}
+            for n, figs in first[horizon].items()
+        }
     return res
 
 
-def evaluate(predictor, trajectories, *, window_s: float = 20.0, full: bool = True,
-             per_trajectory: bool = True, substeps: int | None = None) -> dict:
+def evaluate(
+    predictor,
+    trajectories,
+    *,
+    window_s: float = 20.0,
+    full: bool = True,
+    per_trajectory: bool = True,
+    substeps: int | None = None,
+) -> dict:
     """Errors of ``predictor`` on trajectories sampled at its ``dt_s``.
 
     Parameters
@@ -274,8 +296,13 @@ def evaluate(predictor, trajectories, *, window_s: float = 20.0, full: bool = Tr
     """
     names, parts = _rollouts(predictor, trajectories, window_s, full, substeps)
     per = {p[0]: _group([p], names, full) for p in parts}
-    out = {"mean": _mean_group(list(per.values())), "pooled": _group(parts, names, full),
-           "window_s": float(window_s), "dt_s": float(predictor.dt_s), "definition": NRMSE_DEFINITION}
+    out = {
+        "mean": _mean_group(list(per.values())),
+        "pooled": _group(parts, names, full),
+        "window_s": float(window_s),
+        "dt_s": float(predictor.dt_s),
+        "definition": NRMSE_DEFINITION,
+    }
     if per_trajectory:
         out["trajectories"] = per
     return out

@@ -32,8 +32,18 @@ import numpy as np
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.simulation import Trajectory
 
-__all__ = ["as_trajectories", "check_trajectory", "PairedData", "pair_samples", "check_excitation",
-           "scaling", "INPUT_HINT", "DERIVATIVES", "block_means", "differentiation_method"]
+__all__ = [
+    "as_trajectories",
+    "check_trajectory",
+    "PairedData",
+    "pair_samples",
+    "check_excitation",
+    "scaling",
+    "INPUT_HINT",
+    "DERIVATIVES",
+    "block_means",
+    "differentiation_method",
+]
 
 #: How the regression targets are formed (``SINDyCEstimator(derivative=...)``).
 DERIVATIVES = ("midpoint", "weak", "smoothed", "savgol", "kalman")
@@ -83,8 +93,11 @@ def block_means(theta: np.ndarray, y: np.ndarray, keep: np.ndarray, length: int)
     np.add.at(y_sum, labels, y[idx])
     return t_sum / counts[:, None], y_sum / counts[:, None]
 
-INPUT_HINT = ("excite it with a multi-level signal, e.g. sindyc_ev.signals.am_prbs or "
-              "multisine (`sindyc-ev identify-data --signal am-prbs`)")
+
+INPUT_HINT = (
+    "excite it with a multi-level signal, e.g. sindyc_ev.signals.am_prbs or "
+    "multisine (`sindyc-ev identify-data --signal am-prbs`)"
+)
 
 
 def _listify(a):
@@ -133,8 +146,7 @@ def as_trajectories(x, u=None, t=None, *, feature_names=None, system=None, label
     elif feature_names is not None:
         names = list(feature_names)
         if len(names) != nx + nu:
-            raise IdentificationError(f"{label}: feature_names has {len(names)} names for {nx} states "
-                                      f"and {nu} inputs")
+            raise IdentificationError(f"{label}: feature_names has {len(names)} names for {nx} states and {nu} inputs")
         s_names, i_names = tuple(names[:nx]), tuple(names[nx:])
     else:
         s_names = tuple(f"x{i}" for i in range(nx))
@@ -145,18 +157,19 @@ def as_trajectories(x, u=None, t=None, *, feature_names=None, system=None, label
         if xa.shape[1] != len(s_names) or ua.shape[1] != len(i_names) or ua.shape[0] != xa.shape[0]:
             raise IdentificationError(
                 f"{label} trajectory {k}: x must be (n, {len(s_names)}) {s_names} and u (n, "
-                f"{len(i_names)}) {i_names}; got {xa.shape} and {ua.shape}")
+                f"{len(i_names)}) {i_names}; got {xa.shape} and {ua.shape}"
+            )
         if ta is None or np.isscalar(ta):
             dt = 1.0 if ta is None else float(ta)  # type: ignore[arg-type]  # a number: np.isscalar admits str too
             time = np.arange(xa.shape[0]) * dt
         else:
             time = np.asarray(ta, dtype=float)
             if time.shape != (xa.shape[0],):
-                raise IdentificationError(f"{label} trajectory {k}: t must have {xa.shape[0]} times, "
-                                          f"got shape {time.shape}")
+                raise IdentificationError(
+                    f"{label} trajectory {k}: t must have {xa.shape[0]} times, got shape {time.shape}"
+                )
         name = system.name if system is not None else "data"
-        out.append(Trajectory(name, s_names, i_names, time, xa, ua, {},
-                              tuple(getattr(system, "column_order", ()))))
+        out.append(Trajectory(name, s_names, i_names, time, xa, ua, {}, tuple(getattr(system, "column_order", ()))))
     return out
 
 
@@ -173,14 +186,16 @@ def check_trajectory(tr: Trajectory, label: str, state_names, input_names, dt_s:
             row = int(np.argwhere(bad)[0][0])
             raise IdentificationError(
                 f"{label}: {what} contain NaN or inf (first at sample {row}); drop or "
-                "interpolate the bad samples, or split the trajectory there")
+                "interpolate the bad samples, or split the trajectory there"
+            )
     if tr.time_s.size < 3:
         raise IdentificationError(f"{label}: needs at least 3 samples, got {tr.time_s.size}")
     dts = np.diff(tr.time_s)
     if not np.allclose(dts, dt_s, rtol=1e-9, atol=1e-9):
         raise IdentificationError(
             f"{label}: samples must be uniformly spaced at dt_s = {dt_s} s (got steps "
-            f"{dts.min():g}..{dts.max():g} s); resample the data or set dt_s")
+            f"{dts.min():g}..{dts.max():g} s); resample the data or set dt_s"
+        )
 
 
 @dataclass
@@ -222,8 +237,16 @@ class PairedData:
         return tuple(np.concatenate([s[i] for s in sel]) for i in range(3))
 
 
-def pair_samples(trajectories, state_names, library_states, kind: str, dt_s: float,
-                 exclusion=None, excluded_rows=(), derivative: str = "midpoint") -> PairedData:
+def pair_samples(
+    trajectories,
+    state_names,
+    library_states,
+    kind: str,
+    dt_s: float,
+    exclusion=None,
+    excluded_rows=(),
+    derivative: str = "midpoint",
+) -> PairedData:
     """Pair samples with their held inputs (see the module docstring).
 
     Parameters
@@ -285,11 +308,13 @@ def check_excitation(x_all, u_all, y_all, state_names, input_names) -> None:
         if np.ptp(col) == 0.0:
             raise IdentificationError(
                 f"input {name} is constant ({col[0]:g}) in the training data, so its effect "
-                f"cannot be identified; {INPUT_HINT}")
+                f"cannot be identified; {INPUT_HINT}"
+            )
     for j, name in enumerate(state_names):
         if np.ptp(x_all[:, j]) == 0.0 or np.ptp(y_all[:, j]) == 0.0:
-            raise IdentificationError(f"state {name} does not change in the training data; "
-                                      "use longer or more strongly excited trajectories")
+            raise IdentificationError(
+                f"state {name} does not change in the training data; use longer or more strongly excited trajectories"
+            )
 
 
 def scaling(x_all, u_all, y_all, *, scale_variables: bool, scale_targets: bool):

@@ -30,12 +30,21 @@ HEADLINE_DEFINITION = (
     "from the measured state every window_s seconds, 'full' = one free run from each trajectory's "
     "first sample. References on the same footing: 'persistence' holds the window-start (full: "
     "initial) state; 'noise_floor' is the true model started from the noisy measurements and "
-    "scored against them (null when the test data are noise-free: the floor is then 0)")
+    "scored against them (null when the test data are noise-free: the floor is then 0)"
+)
 
 
-def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: str = "continuous",
-             inputs_linear: bool = False, window_s: float = 20.0, progress: bool = False,
-             ensemble: int = 0, **estimator_kw):
+def identify(
+    dataset: IdentificationDataset,
+    *,
+    library: str = "poly2",
+    kind: str = "continuous",
+    inputs_linear: bool = False,
+    window_s: float = 20.0,
+    progress: bool = False,
+    ensemble: int = 0,
+    **estimator_kw,
+):
     """Fit a SINDyC surrogate on ``dataset`` and validate it and the baselines.
 
     Returns
@@ -49,10 +58,15 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
         ``headline`` (:func:`headline`: per-trajectory mean NRMSE on the test set, windows and
         full run).
     """
-    est = SINDyCEstimator(library=library, kind=kind, inputs_linear=inputs_linear,
-                          dt_s=dataset.dt_s, window_s=window_s, **estimator_kw)
-    est.fit(dataset.trajectories("train"), validation=dataset.trajectories("validation"), system=dataset.system,
-            progress=progress)
+    est = SINDyCEstimator(
+        library=library, kind=kind, inputs_linear=inputs_linear, dt_s=dataset.dt_s, window_s=window_s, **estimator_kw
+    )
+    est.fit(
+        dataset.trajectories("train"),
+        validation=dataset.trajectories("validation"),
+        system=dataset.system,
+        progress=progress,
+    )
     model = est.system_
     predictors: dict[str, BaseSystem] = {"sindyc": est.surrogate_}
     baselines = {}
@@ -62,27 +76,41 @@ def identify(dataset: IdentificationDataset, *, library: str = "poly2", kind: st
         jac = JacobianBaseline(model, dt_s=dataset.dt_s)
         predictors["jacobian"] = jac
         what = "true model linearised (CasADi AD) at " + (
-            "cruise 15 m/s, SOC 70 %" if "speed" in model.roles else "its default state, mid-range inputs")
+            "cruise 15 m/s, SOC 70 %" if "speed" in model.roles else "its default state, mid-range inputs"
+        )
         baselines["jacobian"] = {"x0": jac.x0.tolist(), "u0": jac.u0.tolist(), "description": what}
     except Exception as exc:  # noqa: BLE001 - a system known only from data has no Jacobian
         baselines["jacobian"] = {"skipped": f"{type(exc).__name__}: {exc}"}
     predictors["dmdc"] = DMDcBaseline(dt_s=dataset.dt_s).fit(dataset.trajectories("train"), model)
-    baselines["dmdc"] = {"description": "least-squares x[k+1] = A x[k] + B u[k] on the training data, "
-                                        "no sparsity, no scaling"}
-    metrics = {name: {role: evaluate(p, getattr(dataset, role), window_s=window_s)
-                      for role in ("validation", "test")} for name, p in predictors.items()}
+    baselines["dmdc"] = {
+        "description": "least-squares x[k+1] = A x[k] + B u[k] on the training data, no sparsity, no scaling"
+    }
+    metrics = {
+        name: {role: evaluate(p, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")}
+        for name, p in predictors.items()
+    }
     metrics.update(_references(dataset, est.learned_state_names_, window_s))
     report = {
-        "model": dataset.model_name, "library": library_label(library), "kind": kind,
-        "inputs_linear": bool(inputs_linear), "dt_s": dataset.dt_s, "window_s": window_s,
+        "model": dataset.model_name,
+        "library": library_label(library),
+        "kind": kind,
+        "inputs_linear": bool(inputs_linear),
+        "dt_s": dataset.dt_s,
+        "window_s": window_s,
         "dataset": dataset.metadata,
-        "fit": {"fit_time_s": est.fit_time_s_, "threshold": est.threshold_,
-                "n_samples": est.n_samples_, "n_excluded": est.n_excluded_,
-                "nonzero_terms": int(np.count_nonzero(est.coef_)),
-                "sweep_refit_max_diff": est.sweep_refit_max_diff_,
-                "n_features": len(est.feature_names_), "zero_features": est.zero_features_,
-                "equations_scaled": est.equations_scaled(), "selection": est.selection_data_,
-                "learned_states": list(est.learned_state_names_)},
+        "fit": {
+            "fit_time_s": est.fit_time_s_,
+            "threshold": est.threshold_,
+            "n_samples": est.n_samples_,
+            "n_excluded": est.n_excluded_,
+            "nonzero_terms": int(np.count_nonzero(est.coef_)),
+            "sweep_refit_max_diff": est.sweep_refit_max_diff_,
+            "n_features": len(est.feature_names_),
+            "zero_features": est.zero_features_,
+            "equations_scaled": est.equations_scaled(),
+            "selection": est.selection_data_,
+            "learned_states": list(est.learned_state_names_),
+        },
         "sweep": [asdict(p) for p in est.sweep_],
         "baselines": baselines,
         "references": _reference_notes(metrics, dataset),
@@ -102,10 +130,15 @@ def _references(dataset: IdentificationDataset, learned, window_s: float) -> dic
     model = _true_system(dataset)
     names = dataset.test[0][1].state_names if dataset.system is None else dataset.system.state_names
     hold = Persistence(names, learned, dataset.dt_s)
-    out = {"persistence": {role: evaluate(hold, getattr(dataset, role), window_s=window_s)
-                           for role in ("validation", "test")}}
-    floors = {role: noise_floor(model, learned, getattr(dataset, role), window_s=window_s, dt_s=dataset.dt_s)
-              for role in ("validation", "test")}
+    out = {
+        "persistence": {
+            role: evaluate(hold, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")
+        }
+    }
+    floors = {
+        role: noise_floor(model, learned, getattr(dataset, role), window_s=window_s, dt_s=dataset.dt_s)
+        for role in ("validation", "test")
+    }
     out["noise_floor"] = {role: res for role, res in floors.items() if res is not None}
     return out
 
@@ -116,18 +149,27 @@ def _true_system(dataset: IdentificationDataset):
 
 
 def _reference_notes(metrics: dict, dataset: IdentificationDataset) -> dict:
-    floor = {"description": "the true model started from the noisy measurement (every sample, window "
-                            "start, first sample) and rolled out, scored against the noisy measurements: "
-                            "what a perfect model would get on these data",
-             "noise_std": {role: res["noise_std"] for role, res in metrics["noise_floor"].items()}}
+    floor = {
+        "description": "the true model started from the noisy measurement (every sample, window "
+        "start, first sample) and rolled out, scored against the noisy measurements: "
+        "what a perfect model would get on these data",
+        "noise_std": {role: res["noise_std"] for role, res in metrics["noise_floor"].items()},
+    }
     missing = [r for r in ("validation", "test") if r not in metrics["noise_floor"]]
     if missing:
-        why = ("measured data: the true system is unknown" if _true_system(dataset) is None
-               else "no measurement noise recorded (trajectory metadata 'noise_std'): the floor is 0")
+        why = (
+            "measured data: the true system is unknown"
+            if _true_system(dataset) is None
+            else "no measurement noise recorded (trajectory metadata 'noise_std'): the floor is 0"
+        )
         floor["skipped"] = {role: why for role in missing}
-    return {"persistence": {"description": "holds the state: the previous sample (one step), the window "
-                                           "start (windows), the first sample (full run)"},
-            "noise_floor": floor}
+    return {
+        "persistence": {
+            "description": "holds the state: the previous sample (one step), the window "
+            "start (windows), the first sample (full run)"
+        },
+        "noise_floor": floor,
+    }
 
 
 def headline(metrics: dict, *, predictor: str = "sindyc", role: str = "test", window_s: float = 20.0) -> dict:
@@ -140,16 +182,21 @@ def headline(metrics: dict, *, predictor: str = "sindyc", role: str = "test", wi
         ``{"predictor", "group": "mean", "window_s", role: {"window": {state: nrmse}, "full": {...}},
         "persistence": {role: {...}}, "noise_floor": {role: {...}} or None, "definition"}``.
     """
+
     def two(res):
         g = res["mean"]
         return {h: {s: v["nrmse"] for s, v in g[h].items()} for h in ("window", "full")}
 
     floor = metrics.get("noise_floor", {}).get(role)
-    return {"predictor": predictor, "group": "mean", "window_s": float(window_s),
-            role: two(metrics[predictor][role]),
-            "persistence": {role: two(metrics["persistence"][role])} if "persistence" in metrics else None,
-            "noise_floor": None if floor is None else {role: two(floor)},
-            "definition": HEADLINE_DEFINITION}
+    return {
+        "predictor": predictor,
+        "group": "mean",
+        "window_s": float(window_s),
+        role: two(metrics[predictor][role]),
+        "persistence": {role: two(metrics["persistence"][role])} if "persistence" in metrics else None,
+        "noise_floor": None if floor is None else {role: two(floor)},
+        "definition": HEADLINE_DEFINITION,
+    }
 
 
 def summary_table(metrics: dict) -> list[dict]:
@@ -161,13 +208,23 @@ def summary_table(metrics: dict) -> list[dict]:
     rows = []
     for pred, by_role in metrics.items():
         for role, res in by_role.items():
-            groups = [("pooled", res["pooled"])] + ([("mean", res["mean"])] if "mean" in res else []) \
+            groups = (
+                [("pooled", res["pooled"])]
+                + ([("mean", res["mean"])] if "mean" in res else [])
                 + list(res.get("trajectories", {}).items())
+            )
             for gname, g in groups:
                 for state in g["window"]:
-                    rows.append({"predictor": pred, "set": role, "group": gname, "state": state,
-                                 "one_step": g["one_step"][state]["nrmse"],
-                                 "window": g["window"][state]["nrmse"],
-                                 "window_rel_persistence": g["window"][state]["rel_persistence"],
-                                 "full": g["full"][state]["nrmse"] if g["full"] else None})
+                    rows.append(
+                        {
+                            "predictor": pred,
+                            "set": role,
+                            "group": gname,
+                            "state": state,
+                            "one_step": g["one_step"][state]["nrmse"],
+                            "window": g["window"][state]["nrmse"],
+                            "window_rel_persistence": g["window"][state]["rel_persistence"],
+                            "full": g["full"][state]["nrmse"] if g["full"] else None,
+                        }
+                    )
     return rows

@@ -14,7 +14,7 @@ axis is the state / input: a :class:`~.surrogate.Surrogate`, the baselines of
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -44,8 +44,9 @@ def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -
     else:
         n = int(substeps if substeps is not None else getattr(predictor, "substeps", 2))
         raw = lambda x, u: rk4(predictor.rhs, x, u, dt / n, n)  # noqa: E731
-    bounds = [(predictor.states.index(name), lo, hi)
-              for name, (lo, hi) in getattr(predictor, "enforced_bounds", {}).items()]
+    bounds = [
+        (predictor.states.index(name), lo, hi) for name, (lo, hi) in getattr(predictor, "enforced_bounds", {}).items()
+    ]
     if not bounds:
         return raw
 
@@ -54,6 +55,7 @@ def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -
         for i, lo, hi in bounds:
             xn[..., i] = np.clip(xn[..., i], lo, hi)
         return xn
+
     return step
 
 
@@ -87,8 +89,9 @@ def rollout(step: Stepper, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     return out[0] if single else out
 
 
-def window_rollouts(step: Stepper, states: np.ndarray, inputs: np.ndarray, window_steps: int,
-                    stride: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def window_rollouts(
+    step: Stepper, states: np.ndarray, inputs: np.ndarray, window_steps: int, stride: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Roll out every window of ``window_steps`` steps, re-initialised from the true state.
 
     Parameters
@@ -110,8 +113,7 @@ def window_rollouts(step: Stepper, states: np.ndarray, inputs: np.ndarray, windo
     stride = window_steps if stride is None else int(stride)
     starts = np.arange(0, n - window_steps, stride)
     if starts.size == 0:
-        raise UsageError(f"a trajectory of {n} samples is shorter than one window of "
-                         f"{window_steps} steps")
+        raise UsageError(f"a trajectory of {n} samples is shorter than one window of {window_steps} steps")
     idx = starts[:, None] + np.arange(window_steps + 1)[None]
     true = states[idx]
     pred = rollout(step, true[:, 0], inputs[idx[:, :-1]])

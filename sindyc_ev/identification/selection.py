@@ -24,8 +24,15 @@ import numpy as np
 
 from sindyc_ev.errors import IdentificationError
 
-__all__ = ["SweepPoint", "Group", "reduce_group", "make_optimizer", "sweep_coefficients", "select",
-           "DEFAULT_THRESHOLDS"]
+__all__ = [
+    "SweepPoint",
+    "Group",
+    "reduce_group",
+    "make_optimizer",
+    "sweep_coefficients",
+    "select",
+    "DEFAULT_THRESHOLDS",
+]
 
 #: Ten STLSQ thresholds (scaled coordinates): 0 (least squares) and 1e-4 ... 0.3.
 DEFAULT_THRESHOLDS = (0.0, 1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.2, 0.3)
@@ -87,8 +94,17 @@ def make_optimizer(optimizer, threshold: float, alpha: float, max_iter: int):
     return opt
 
 
-def sweep_coefficients(groups, thresholds, n_rows: int, n_features: int, *, optimizer=None,
-                       alpha: float = 1e-8, max_iter: int = 20, progress=None):
+def sweep_coefficients(
+    groups,
+    thresholds,
+    n_rows: int,
+    n_features: int,
+    *,
+    optimizer=None,
+    alpha: float = 1e-8,
+    max_iter: int = 20,
+    progress=None,
+):
     """Coefficients (n_rows, n_features) for every threshold; each group provides its rows."""
     out = []
     for thr in thresholds:

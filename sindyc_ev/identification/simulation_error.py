@@ -33,18 +33,22 @@ the single-shooting simulation, columns normalised.
 
 from __future__ import annotations
 
-from typing import Any
-
 import math
 import time
+from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator
 
 from sindyc_ev.errors import IdentificationError
 
-__all__ = ["SimulationErrorSINDyC", "first_latent_estimate", "latent_columns", "identify_simulation",
-           "DEFAULT_SIM_THRESHOLDS"]
+__all__ = [
+    "SimulationErrorSINDyC",
+    "first_latent_estimate",
+    "latent_columns",
+    "identify_simulation",
+    "DEFAULT_SIM_THRESHOLDS",
+]
 
 #: Thresholds of the simulation-error sweep (scaled coordinates), each fit warm-started from the last.
 DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1, 0.3)
@@ -145,8 +149,20 @@ class SimulationErrorSINDyC(BaseEstimator):
     fit_time_s_ : float
     """
 
-    def __init__(self, library="poly2", threshold=0.0, dt_s=1.0, shooting_samples=1, ridge=1e-6, max_iter=300,
-                 max_rounds=6, substeps=2, inputs_linear=False, node_margin=0.5, clip_states=True):
+    def __init__(
+        self,
+        library="poly2",
+        threshold=0.0,
+        dt_s=1.0,
+        shooting_samples=1,
+        ridge=1e-6,
+        max_iter=300,
+        max_rounds=6,
+        substeps=2,
+        inputs_linear=False,
+        node_margin=0.5,
+        clip_states=True,
+    ):
         self.library = library
         self.threshold = threshold
         self.dt_s = dt_s
@@ -200,22 +216,32 @@ class SimulationErrorSINDyC(BaseEstimator):
         problem = None
         if init is not None:
             sur0 = init.init_surrogate_
-            same = len(init.states_) == len(trajs) and all(a.shape[0] == t.time_s.size
-                                                           for a, t in zip(init.states_, trajs))
+            same = len(init.states_) == len(trajs) and all(
+                a.shape[0] == t.time_s.size for a, t in zip(init.states_, trajs)
+            )
             states = init.states_ if same else init.simulate_records(trajs)
             if same and init.shooting_samples == self.shooting_samples:
                 problem = init._problem  # the same records and scaling: only the threshold differs
         else:
-            states = latent_estimate if latent_estimate is not None else first_latent_estimate(
-                trajs, system, latent, self.dt_s)
+            states = (
+                latent_estimate
+                if latent_estimate is not None
+                else first_latent_estimate(trajs, system, latent, self.dt_s)
+            )
             if latent and self.library != "linear":  # a linear output-error model refines the first estimate
                 lin = SimulationErrorSINDyC(**dict(self.get_params(), library="linear", threshold=0.0))
                 states = lin.fit(trajs, system=system, latent_estimate=states).states_
                 self.linear_init_ = lin
             filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
-            one = SINDyCEstimator(library=self.library, thresholds=(0.0,), dt_s=self.dt_s, substeps=self.substeps,
-                                  window_s=20 * self.dt_s,
-                                  inputs_linear=self.inputs_linear, exclusion=None)
+            one = SINDyCEstimator(
+                library=self.library,
+                thresholds=(0.0,),
+                dt_s=self.dt_s,
+                substeps=self.substeps,
+                window_s=20 * self.dt_s,
+                inputs_linear=self.inputs_linear,
+                exclusion=None,
+            )
             one.fit(filled, validation=filled, system=system)
             sur0 = one.surrogate_
         self.init_surrogate_ = sur0
@@ -228,8 +254,9 @@ class SimulationErrorSINDyC(BaseEstimator):
         self._set_latent_info(latent)
         self.conditioning_ = self._conditioning(self.surrogate_, trajs, latent)
         self.fit_time_s_ = time.perf_counter() - t0
-        self.surrogate_.info.update(conditioning=self.conditioning_, fit_time_s=self.fit_time_s_,
-                                    objective=self.objective_)
+        self.surrogate_.info.update(
+            conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_
+        )
         return self
 
     def _solve_loop(self, sur0, trajs, states, latent, problem=None, start=None):
@@ -244,12 +271,12 @@ class SimulationErrorSINDyC(BaseEstimator):
         mask = np.ones_like(sur0.coef, dtype=bool)
         w = problem["w0"].copy()
         if start is not None:  # warm start: the coefficients, their support and the states of a previous fit
-            w[:mask.size] = np.asarray(start, float).ravel()
+            w[: mask.size] = np.asarray(start, float).ravel()
             mask = np.asarray(start) != 0
-            w[mask.size:] = self._node_vector(problem, states)
+            w[mask.size :] = self._node_vector(problem, states)
         for _ in range(int(self.max_rounds)):
             w, obj = self._run(problem, w, mask)
-            coef = w[:mask.size].reshape(mask.shape)
+            coef = w[: mask.size].reshape(mask.shape)
             new_mask = mask & ~(np.abs(coef) < self.threshold)
             for r in np.flatnonzero(~new_mask.any(axis=1)):  # an empty equation keeps its largest term
                 new_mask[r, int(np.argmax(np.abs(coef[r]) * mask[r]))] = True
@@ -257,8 +284,8 @@ class SimulationErrorSINDyC(BaseEstimator):
                 break
             mask = new_mask
             w = w.copy()
-            w[:mask.size][~mask.ravel()] = 0.0
-        coef = np.where(mask, w[:mask.size].reshape(mask.shape), 0.0)
+            w[: mask.size][~mask.ravel()] = 0.0
+        coef = np.where(mask, w[: mask.size].reshape(mask.shape), 0.0)
         return coef, self._nodes(problem, w), obj
 
     def _step_function(self, sur, mask=None):
@@ -336,29 +363,44 @@ class SimulationErrorSINDyC(BaseEstimator):
             ends, pred = [], []
             if k_full:
                 fm = F.mapaccum("seg", m_len).map(k_full)
-                xs = fm(s[:, :k_full], u[:k_full * m_len].T, ca.repmat(xi, 1, k_full * m_len))
+                xs = fm(s[:, :k_full], u[: k_full * m_len].T, ca.repmat(xi, 1, k_full * m_len))
                 pred.append(xs)
-                ends.append(xs[:, m_len - 1::m_len])
+                ends.append(xs[:, m_len - 1 :: m_len])
             if rest:
-                xs = F.mapaccum("rest", rest)(s[:, -1], u[k_full * m_len:k_full * m_len + rest].T,
-                                             ca.repmat(xi, 1, rest))
+                xs = F.mapaccum("rest", rest)(
+                    s[:, -1], u[k_full * m_len : k_full * m_len + rest].T, ca.repmat(xi, 1, rest)
+                )
                 pred.append(xs)
                 ends.append(xs[:, -1])
             xs = ca.horzcat(*pred)  # states at samples 1 .. n_s - 1
             err = ca.horzcat((s[meas, 0] - y[0]) / y_sd, (xs[meas, :] - y[1:].T) / ca.repmat(ca.DM(y_sd), 1, n_s - 1))
             obj = obj + ca.sumsqr(err)
             if n_seg > 1:
-                cont.append(ca.vec(ca.horzcat(*ends)[:, :n_seg - 1] - s[:, 1:]))
+                cont.append(ca.vec(ca.horzcat(*ends)[:, : n_seg - 1] - s[:, 1:]))
         f = obj / y_all.shape[0] + self.ridge * ca.sumsqr(xi)
         g = ca.vertcat(*cont) if cont else ca.MX(0, 1)
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": int(self.max_iter),
-                "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6, "ipopt.sb": "yes",
-                "show_eval_warnings": False}  # IPOPT backs off from a trial point that overflows
+        opts: dict[str, Any] = {
+            "ipopt.print_level": 0,
+            "print_time": 0,
+            "ipopt.max_iter": int(self.max_iter),
+            "ipopt.tol": 1e-9,
+            "ipopt.acceptable_tol": 1e-6,
+            "ipopt.sb": "yes",
+            "show_eval_warnings": False,
+        }  # IPOPT backs off from a trial point that overflows
         problem: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
         solver = ca.nlpsol("sim_error", "ipopt", problem, opts)
-        return {"solver": solver, "w0": np.asarray(w0, float), "lbw": np.asarray(lbw, float),
-                "ubw": np.asarray(ubw, float), "n_g": int(g.shape[0]), "n_xi": n_xi, "n": n, "counts": counts,
-                "box": (lo_b, hi_b)}
+        return {
+            "solver": solver,
+            "w0": np.asarray(w0, float),
+            "lbw": np.asarray(lbw, float),
+            "ubw": np.asarray(ubw, float),
+            "n_g": int(g.shape[0]),
+            "n_xi": n_xi,
+            "n": n,
+            "counts": counts,
+            "box": (lo_b, hi_b),
+        }
 
     def _run(self, problem, w0, mask):
         inf = np.full(problem["n_xi"], np.inf)
@@ -377,12 +419,12 @@ class SimulationErrorSINDyC(BaseEstimator):
         for count, x in zip(problem["counts"], states):
             out.append(np.asarray(x, float)[np.arange(count) * m_len].ravel())
         v = np.concatenate(out)
-        return np.where(np.isfinite(v), v, problem["w0"][problem["n_xi"]:])
+        return np.where(np.isfinite(v), v, problem["w0"][problem["n_xi"] :])
 
     def _nodes(self, problem, w):
         n, pos, out = problem["n"], problem["n_xi"], []
         for count in problem["counts"]:
-            out.append([w[pos + j * n: pos + (j + 1) * n] for j in range(count)])
+            out.append([w[pos + j * n : pos + (j + 1) * n] for j in range(count)])
             pos += count * n
         return out
 
@@ -393,10 +435,16 @@ class SimulationErrorSINDyC(BaseEstimator):
         data = surrogate_to_dict(sur0)
         data["coefficients"] = np.asarray(coef, float).tolist()
         info = dict(data.get("info") or {})
-        info.update({"fit": "simulation error (multiple shooting, CasADi + IPOPT)", "threshold": self.threshold,
-                     "latent_states": [sur0.state_names[i] for i in latent],
-                     "shooting_samples": int(self.shooting_samples), "ridge": self.ridge,
-                     "ipopt_status": getattr(self, "solver_status_", "")})
+        info.update(
+            {
+                "fit": "simulation error (multiple shooting, CasADi + IPOPT)",
+                "threshold": self.threshold,
+                "latent_states": [sur0.state_names[i] for i in latent],
+                "shooting_samples": int(self.shooting_samples),
+                "ridge": self.ridge,
+                "ipopt_status": getattr(self, "solver_status_", ""),
+            }
+        )
         data["info"] = info
         data["training_envelope"] = None
         if self.clip_states and getattr(self, "_problem", None) is not None:
@@ -477,11 +525,13 @@ class SimulationErrorSINDyC(BaseEstimator):
         norms = np.linalg.norm(j, axis=0)
         ok = norms > 0
         s = np.linalg.svd(j[:, ok] / norms[ok], compute_uv=False) if ok.any() else np.array([1.0])
-        return {"condition_number": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
-                "parameters": int(len(act)) + len(latent) * len(trajs[:3]),
-                "active_coefficients": int(len(act)),
-                "what": "output-error Jacobian of the free run w.r.t. the active coefficients and the latent "
-                        "initial states (first 3 records), columns normalised"}
+        return {
+            "condition_number": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+            "parameters": int(len(act)) + len(latent) * len(trajs[:3]),
+            "active_coefficients": int(len(act)),
+            "what": "output-error Jacobian of the free run w.r.t. the active coefficients and the latent "
+            "initial states (first 3 records), columns normalised",
+        }
 
 
 def _continuation_x0(est, name: str, train_names, train, dt_s: float):
@@ -522,9 +572,17 @@ def _score(metrics: dict) -> float:
     return float(np.mean(vals)) if vals and np.all(np.isfinite(vals)) else float("inf")
 
 
-def identify_simulation(dataset, *, library: str = "poly2", thresholds=DEFAULT_SIM_THRESHOLDS, n_init: int = 5,
-                        shooting_samples: int = 20, substeps: int = 2, inputs_linear: bool = False,
-                        selection_tolerance: float = 0.05):
+def identify_simulation(
+    dataset,
+    *,
+    library: str = "poly2",
+    thresholds=DEFAULT_SIM_THRESHOLDS,
+    n_init: int = 5,
+    shooting_samples: int = 20,
+    substeps: int = 2,
+    inputs_linear: bool = False,
+    selection_tolerance: float = 0.05,
+):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
 
@@ -538,9 +596,14 @@ def identify_simulation(dataset, *, library: str = "poly2", thresholds=DEFAULT_S
     fits, sweep, runs = [], [], []
     prev = None
     for thr in sorted(float(t) for t in thresholds):
-        est = SimulationErrorSINDyC(library=library, threshold=thr, dt_s=dataset.dt_s,
-                                    shooting_samples=shooting_samples, substeps=substeps,
-                                    inputs_linear=inputs_linear).fit(train, system=dataset.system, init=prev)
+        est = SimulationErrorSINDyC(
+            library=library,
+            threshold=thr,
+            dt_s=dataset.dt_s,
+            shooting_samples=shooting_samples,
+            substeps=substeps,
+            inputs_linear=inputs_linear,
+        ).fit(train, system=dataset.system, init=prev)
         val = _validation_runs(est, dataset, n_init)
         score = _score(val)
         status = "ok" if np.isfinite(score) else "diverged in the validation free run"
@@ -551,15 +614,29 @@ def identify_simulation(dataset, *, library: str = "poly2", thresholds=DEFAULT_S
     chosen = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
     est = fits[chosen]
     est.sweep_, est.threshold_ = sweep, sweep[chosen].threshold
-    report = {"fit": "simulation error", "library": library, "threshold": est.threshold_,
-              "sweep": [{"threshold": p.threshold, "complexity": p.complexity,
-                         "validation_free_run_nrmse_pct": p.validation_window_nrmse, "status": p.status}
-                        for p in sweep],
-              "validation_free_run": runs[chosen], "latent_states": list(est.latent_state_names_),
-              "outputs": list(est.output_names_), "conditioning": est.conditioning_,
-              "estimated": {"coefficients": int(np.count_nonzero(est.coef_)),
-                            "initial_states": {n: [float(x[i]) for x in est.x0_]
-                                               for i, n in enumerate(est.surrogate_.state_names)}},
-              "ipopt_status": est.solver_status_, "objective": est.objective_,
-              "selection": "the free-run NRMSE on the validation records (mean over records and outputs)"}
+    report = {
+        "fit": "simulation error",
+        "library": library,
+        "threshold": est.threshold_,
+        "sweep": [
+            {
+                "threshold": p.threshold,
+                "complexity": p.complexity,
+                "validation_free_run_nrmse_pct": p.validation_window_nrmse,
+                "status": p.status,
+            }
+            for p in sweep
+        ],
+        "validation_free_run": runs[chosen],
+        "latent_states": list(est.latent_state_names_),
+        "outputs": list(est.output_names_),
+        "conditioning": est.conditioning_,
+        "estimated": {
+            "coefficients": int(np.count_nonzero(est.coef_)),
+            "initial_states": {n: [float(x[i]) for x in est.x0_] for i, n in enumerate(est.surrogate_.state_names)},
+        },
+        "ipopt_status": est.solver_status_,
+        "objective": est.objective_,
+        "selection": "the free-run NRMSE on the validation records (mean over records and outputs)",
+    }
     return est, report

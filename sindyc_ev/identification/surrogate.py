@@ -34,8 +34,8 @@ from math import comb
 import numpy as np
 
 from sindyc_ev.errors import IdentificationError, SystemDefinitionError
-from sindyc_ev.system import BaseSystem
 from sindyc_ev.identification.baselines import full_state, full_state_symbolic
+from sindyc_ev.system import BaseSystem
 
 __all__ = ["Surrogate", "training_envelope"]
 
@@ -94,12 +94,40 @@ class Surrogate(BaseSystem):
 
     projects_steps = True
 
-    def __init__(self, *, kind, dt_s, state_names, input_names, learned_state_names,
-                 library_state_names, features, coef, x_center, x_scale, u_scale, y_scale,
-                 library="poly2", feature_names=None, system=None, state_units=None, input_units=None,
-                 state_bounds=None, input_bounds=None, enforced_bounds=None, kinematics=None,
-                 scales=None, roles=None, x0=None, substeps=2, column_order=None, fit_exclusion=None,
-                 info=None, envelope=None, pysindy_library=None):
+    def __init__(
+        self,
+        *,
+        kind,
+        dt_s,
+        state_names,
+        input_names,
+        learned_state_names,
+        library_state_names,
+        features,
+        coef,
+        x_center,
+        x_scale,
+        u_scale,
+        y_scale,
+        library="poly2",
+        feature_names=None,
+        system=None,
+        state_units=None,
+        input_units=None,
+        state_bounds=None,
+        input_bounds=None,
+        enforced_bounds=None,
+        kinematics=None,
+        scales=None,
+        roles=None,
+        x0=None,
+        substeps=2,
+        column_order=None,
+        fit_exclusion=None,
+        info=None,
+        envelope=None,
+        pysindy_library=None,
+    ):
         if kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {kind!r}")
         self.kind = kind
@@ -113,11 +141,21 @@ class Surrogate(BaseSystem):
             if self.system_info.get("source") in (None, "registry"):
                 params = _params_for(sys_name, params)
             self._init_metadata(
-                f"sindyc-{sys_name}-{self.library}-{kind}", list(zip(state_names, su)),
-                list(zip(input_names, iu)), params=params,
-                state_bounds=state_bounds, input_bounds=input_bounds, x0=x0,
-                kinematics=kinematics, enforced_bounds=enforced_bounds, scales=scales, roles=roles,
-                substeps=int(substeps), dt_s=dt_s, column_order=column_order)
+                f"sindyc-{sys_name}-{self.library}-{kind}",
+                list(zip(state_names, su)),
+                list(zip(input_names, iu)),
+                params=params,
+                state_bounds=state_bounds,
+                input_bounds=input_bounds,
+                x0=x0,
+                kinematics=kinematics,
+                enforced_bounds=enforced_bounds,
+                scales=scales,
+                roles=roles,
+                substeps=int(substeps),
+                dt_s=dt_s,
+                column_order=column_order,
+            )
         except SystemDefinitionError as exc:
             raise IdentificationError(f"surrogate: {exc}") from None
         self.model_name = sys_name
@@ -144,8 +182,10 @@ class Surrogate(BaseSystem):
     # -- checks ---------------------------------------------------------------------------
     def _check(self) -> None:
         ns, nl, ni = len(self.library_state_names), len(self.learned_state_names), self.n_inputs
-        for what, names in (("learned_state_names", self.learned_state_names),
-                            ("library_state_names", self.library_state_names)):
+        for what, names in (
+            ("learned_state_names", self.learned_state_names),
+            ("library_state_names", self.library_state_names),
+        ):
             bad = [n for n in names if n not in self.states]
             if bad:
                 raise IdentificationError(f"surrogate {what} {bad} are not states {self.state_names}")
@@ -161,13 +201,17 @@ class Surrogate(BaseSystem):
             except ValueError as exc:
                 raise IdentificationError(f"surrogate library: {exc}") from None
             if self.features_spec.n_variables != ns + ni:
-                raise IdentificationError(f"surrogate library has {self.features_spec.n_variables} variables, "
-                                          f"expected {ns + ni} (library states and inputs)")
-        checks = [(self.coef.shape == (nl, nf), "coef", f"({nl}, {nf})", self.coef.shape),
-                  (self.x_center.shape == (ns,), "x_center", f"({ns},)", self.x_center.shape),
-                  (self.x_scale.shape == (ns,), "x_scale", f"({ns},)", self.x_scale.shape),
-                  (self.u_scale.shape == (ni,), "u_scale", f"({ni},)", self.u_scale.shape),
-                  (self.y_scale.shape == (nl,), "y_scale", f"({nl},)", self.y_scale.shape)]
+                raise IdentificationError(
+                    f"surrogate library has {self.features_spec.n_variables} variables, "
+                    f"expected {ns + ni} (library states and inputs)"
+                )
+        checks = [
+            (self.coef.shape == (nl, nf), "coef", f"({nl}, {nf})", self.coef.shape),
+            (self.x_center.shape == (ns,), "x_center", f"({ns},)", self.x_center.shape),
+            (self.x_scale.shape == (ns,), "x_scale", f"({ns},)", self.x_scale.shape),
+            (self.u_scale.shape == (ni,), "u_scale", f"({ni},)", self.u_scale.shape),
+            (self.y_scale.shape == (nl,), "y_scale", f"({nl},)", self.y_scale.shape),
+        ]
         for ok, name, want, got in checks:
             if not ok:
                 raise IdentificationError(f"surrogate {name} must have shape {want}, got {got}")
@@ -199,7 +243,7 @@ class Surrogate(BaseSystem):
             self._true = _rebuild_system(self.system_info)
         return self._true
 
-    def attach_system(self, system) -> "Surrogate":
+    def attach_system(self, system) -> Surrogate:
         """Give the surrogate the system it was identified from (e.g. the ``--system FILE.py:NAME``
         of the command line), checked against the stored description: name, state and input names
         and units, and parameter values. Returns ``self``."""
@@ -209,16 +253,20 @@ class Surrogate(BaseSystem):
             problems.append(f"it is {system.name!r}, the surrogate was identified on {self.model_name!r}")
         for what, ours, theirs in (("states", self.states, system.states), ("inputs", self.inputs, system.inputs)):
             if tuple(ours.names) != tuple(theirs.names) or tuple(ours.units) != tuple(theirs.units):
-                problems.append(f"its {what} are {list(zip(theirs.names, theirs.units))}, the surrogate's "
-                                f"{list(zip(ours.names, ours.units))}")
+                problems.append(
+                    f"its {what} are {list(zip(theirs.names, theirs.units))}, the surrogate's "
+                    f"{list(zip(ours.names, ours.units))}"
+                )
         stored = info.get("params")
         if stored and dict(system.params_dict()) != dict(stored):
-            differ = sorted(k for k in set(stored) | set(system.params_dict())
-                            if stored.get(k) != system.params_dict().get(k))
+            differ = sorted(
+                k for k in set(stored) | set(system.params_dict()) if stored.get(k) != system.params_dict().get(k)
+            )
             problems.append(f"its parameters differ in {differ[:8]} (the surrogate's were {stored})")
         if problems:
-            raise IdentificationError(f"the system given is not the one this surrogate was identified from: "
-                                      f"{'; '.join(problems)}")
+            raise IdentificationError(
+                f"the system given is not the one this surrogate was identified from: {'; '.join(problems)}"
+            )
         self._true = system
         return self
 
@@ -272,7 +320,8 @@ class Surrogate(BaseSystem):
         if self.features_spec is None:
             raise IdentificationError(
                 f"the {self.library} library has no closed form here, so {self.name} has no CasADi "
-                "function; controllers need one (use a polynomial or Fourier library)")
+                "function; controllers need one (use a polynomial or Fourier library)"
+            )
         xs = ca.vertcat(*[x[int(i)] for i in self._is]) if len(self._is) else ca.SX(0, 1)
         q = ca.vertcat((xs - self.x_center) / self.x_scale, u / self.u_scale)
         learned = ca.mtimes(ca.DM(self.coef), self.features_spec.casadi(q)) * ca.DM(self.y_scale)
@@ -318,9 +367,11 @@ class Surrogate(BaseSystem):
             that logarithm is not real).
         """
         if not self.is_linear:
-            raise IdentificationError(f"the {self.library} surrogate is not linear; "
-                                      "linear_matrices needs library='linear'")
+            raise IdentificationError(
+                f"the {self.library} surrogate is not linear; linear_matrices needs library='linear'"
+            )
         from scipy.linalg import expm, logm  # imported on first use: loading a surrogate stays light
+
         if self.dt_s is None:  # (a surrogate is identified on a sampling step; a guard for hand-made ones)
             raise IdentificationError("linear_matrices needs the surrogate's sampling step dt_s; it has none")
 
@@ -338,9 +389,9 @@ class Surrogate(BaseSystem):
             for i, r in self._kin:
                 a[i, r] = 1.0
             big = np.zeros((n + m + 1, n + m + 1))
-            big[:n, :n], big[:n, n:n + m], big[:n, -1] = a, b, c
+            big[:n, :n], big[:n, n : n + m], big[:n, -1] = a, b, c
             phi = expm(big * self.dt_s)
-            disc = {"A": phi[:n, :n], "B": phi[:n, n:n + m], "c": phi[:n, -1], "dt_s": self.dt_s}
+            disc = {"A": phi[:n, :n], "B": phi[:n, n : n + m], "c": phi[:n, -1], "dt_s": self.dt_s}
             return {"continuous": {"A": a, "B": b, "c": c}, "discrete": disc}
         ad = np.eye(n)
         bd = np.zeros((n, m))
@@ -354,14 +405,14 @@ class Surrogate(BaseSystem):
             cd[i] = 0.5 * self.dt_s * cd[r]
         disc = {"A": ad, "B": bd, "c": cd, "dt_s": self.dt_s}
         big = np.eye(n + m + 1)
-        big[:n, :n], big[:n, n:n + m], big[:n, -1] = ad, bd, cd
+        big[:n, :n], big[:n, n : n + m], big[:n, -1] = ad, bd, cd
         try:
             log = logm(big) / self.dt_s
         except (ValueError, np.linalg.LinAlgError):
             log = None
         if log is not None and np.all(np.isfinite(log)) and np.max(np.abs(np.imag(log))) < 1e-9:
             log = np.real(log)
-            cont = {"A": log[:n, :n], "B": log[:n, n:n + m], "c": log[:n, -1]}
+            cont = {"A": log[:n, :n], "B": log[:n, n : n + m], "c": log[:n, -1]}
         else:
             cont = None
         return {"continuous": cont, "discrete": disc}
@@ -379,15 +430,18 @@ class Surrogate(BaseSystem):
         out = {}
         for name, bounds in dict(envelope).items():
             if name not in known:
-                raise IdentificationError(f"surrogate envelope names {name!r}, which is neither a state "
-                                          f"{self.state_names} nor an input {self.input_names}")
+                raise IdentificationError(
+                    f"surrogate envelope names {name!r}, which is neither a state "
+                    f"{self.state_names} nor an input {self.input_names}"
+                )
             try:
                 lo, hi = (float(b) for b in bounds)
             except (TypeError, ValueError):
                 raise IdentificationError(f"surrogate envelope[{name!r}] must be (min, max), got {bounds!r}") from None
             if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
-                raise IdentificationError(f"surrogate envelope[{name!r}] must be finite with min <= max, "
-                                          f"got ({lo}, {hi})")
+                raise IdentificationError(
+                    f"surrogate envelope[{name!r}] must be finite with min <= max, got ({lo}, {hi})"
+                )
             out[name] = (lo, hi)
         self.envelope = out
 
@@ -411,8 +465,10 @@ class Surrogate(BaseSystem):
         ndarray of bool, shape (...)
         """
         if self.envelope is None:
-            raise IdentificationError(f"{self.name} has no training envelope (a surrogate written before "
-                                      "sindyc-ev stored one); re-identify it to get one")
+            raise IdentificationError(
+                f"{self.name} has no training envelope (a surrogate written before "
+                "sindyc-ev stored one); re-identify it to get one"
+            )
         if not (np.isfinite(margin) and margin >= 0):
             raise IdentificationError(f"margin must be a finite number >= 0, got {margin!r}")
         x, u = self._check_xu(x, u)
@@ -450,15 +506,20 @@ class Surrogate(BaseSystem):
             to round-off are left out.
         """
         if self.features_spec is None:
-            raise IdentificationError(f"the {self.library} library has no closed form here, so {self.name} "
-                                      "has no equations in physical units")
+            raise IdentificationError(
+                f"the {self.library} library has no closed form here, so {self.name} has no equations in physical units"
+            )
         variables = list(self.library_state_names) + list(self.input_names)
         centers = np.concatenate([self.x_center, np.zeros(self.n_inputs)])
         scales = np.concatenate([self.x_scale, self.u_scale])
-        features = [_expand_feature(self.features_spec, k, variables, centers, scales)
-                    for k in range(self.features_spec.n_features)]
-        return {state: _combine(features, self.coef[i] * self.y_scale[i], len(variables), variables)
-                for i, state in enumerate(self.learned_state_names)}
+        features = [
+            _expand_feature(self.features_spec, k, variables, centers, scales)
+            for k in range(self.features_spec.n_features)
+        ]
+        return {
+            state: _combine(features, self.coef[i] * self.y_scale[i], len(variables), variables)
+            for i, state in enumerate(self.learned_state_names)
+        }
 
     def equations(self, precision: int = 4) -> list[str]:
         """The equations of every state in physical units, as text (:meth:`equation_terms` written out).
@@ -476,20 +537,24 @@ class Surrogate(BaseSystem):
             if self.kind == "continuous":
                 lhs, per = f"d{state}/dt", f"{unit}/s" if unit else "1/s"
             else:
-                lhs, per = f"{state}[k+1] - {state}[k]", f"{unit or 'units'} per {self.dt_s:g} s step; right side at step k"
+                lhs, per = (
+                    f"{state}[k+1] - {state}[k]",
+                    f"{unit or 'units'} per {self.dt_s:g} s step; right side at step k",
+                )
             if state in terms:
                 lines.append(f"{lhs} = {_format_terms(terms[state], precision)}   [{per}]")
             elif state in self.kinematics:
                 rate = self.kinematics[state]
-                rhs = (rate if self.kind == "continuous" else
-                       f"{self.dt_s:g}/2*({rate}[k] + {rate}[k+1])")
+                rhs = rate if self.kind == "continuous" else f"{self.dt_s:g}/2*({rate}[k] + {rate}[k+1])"
                 lines.append(f"{lhs} = {rhs}   (known kinematics)")
         return lines
 
     def __repr__(self) -> str:
         nnz = int(np.count_nonzero(self.coef))
-        return (f"Surrogate(system={self.model_name!r}, library={self.library!r}, kind={self.kind!r}, "
-                f"dt_s={self.dt_s}, nonzero_terms={nnz})")
+        return (
+            f"Surrogate(system={self.model_name!r}, library={self.library!r}, kind={self.kind!r}, "
+            f"dt_s={self.dt_s}, nonzero_terms={nnz})"
+        )
 
 
 def _rebuild_system(info: dict):
@@ -506,10 +571,12 @@ def _rebuild_system(info: dict):
         raise IdentificationError(
             f"the system {info.get('name')!r} of this surrogate was defined in {spec}; a surrogate file never "
             f"runs code, so give that system explicitly: --system {spec} on the command line, "
-            "surrogate.attach_system(system) in Python")
+            "surrogate.attach_system(system) in Python"
+        )
     raise IdentificationError(
         f"the system {info.get('name')!r} this surrogate was identified from is neither registered nor loaded "
-        "from a file; the surrogate can predict, but has no true model (default state, an application's energy, ...)")
+        "from a file; the surrogate can predict, but has no true model (default state, an application's energy, ...)"
+    )
 
 
 def _params_for(name: str, params):
@@ -571,8 +638,7 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
         shift = float(centers[j]) - float(spec.offsets[k, j]) * sigma
         if abs(shift) <= 1e-12 * max(abs(float(centers[j])), sigma):
             shift = 0.0  # an uncentred variable: μ − (μ/σ)·σ is zero up to round-off
-        uni = {i: comb(p, i) * (-shift) ** (p - i) / sigma ** p for i in range(p + 1)
-               if shift != 0.0 or i == p}
+        uni = {i: comb(p, i) * (-shift) ** (p - i) / sigma**p for i in range(p + 1) if shift != 0.0 or i == p}
         new: dict[tuple[int, ...], float] = {}
         for key, c in poly.items():
             for i, ci in uni.items():
@@ -592,7 +658,7 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
         shift = float(centers[j]) - float(spec.offsets[k, j]) * sigma
         if abs(shift) <= 1e-12 * max(abs(float(centers[j])), sigma):
             shift = 0.0
-        gain *= sigma ** -a
+        gain *= sigma**-a
         funcs.append(_smooth_name(variables[j], shift, float(spec.smooth_width[k, j]) * sigma, a))
     names = tuple(sorted(funcs))
     return {(key, names): gain * c for key, c in poly.items()}

@@ -20,21 +20,41 @@ import matplotlib
 if "MPLBACKEND" not in os.environ and "matplotlib.pyplot" not in sys.modules:
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 from sindyc_ev.simulation import Trajectory  # noqa: E402
 
-__all__ = ["save_figure", "axis_label", "legend_all", "controller_styles", "plot_trajectory", "plot_states",
-           "plot_tracking", "SIGNAL_NAMES"]
+__all__ = [
+    "save_figure",
+    "axis_label",
+    "legend_all",
+    "controller_styles",
+    "plot_trajectory",
+    "plot_states",
+    "plot_tracking",
+    "SIGNAL_NAMES",
+]
 
 #: Readable names of the EV models' signals for axis labels and legends (``axis_label`` adds the unit).
-SIGNAL_NAMES = {"s_m": "distance s", "v_mps": "speed v", "soc_pct": "SOC", "temp_c": "temperature T",
-                "f_acc_n": "traction force F_acc", "f_brake_n": "braking force F_brake",
-                "p_cool_w": "cooling power P_cool"}
+SIGNAL_NAMES = {
+    "s_m": "distance s",
+    "v_mps": "speed v",
+    "soc_pct": "SOC",
+    "temp_c": "temperature T",
+    "f_acc_n": "traction force F_acc",
+    "f_brake_n": "braking force F_brake",
+    "p_cool_w": "cooling power P_cool",
+}
 #: Units of those signals, used when the caller gives none.
-_SIGNAL_UNITS = {"s_m": "m", "v_mps": "m/s", "soc_pct": "%", "temp_c": "°C", "f_acc_n": "N", "f_brake_n": "N",
-                 "p_cool_w": "W"}
+_SIGNAL_UNITS = {
+    "s_m": "m",
+    "v_mps": "m/s",
+    "soc_pct": "%",
+    "temp_c": "°C",
+    "f_acc_n": "N",
+    "f_brake_n": "N",
+    "p_cool_w": "W",
+}
 
 
 def save_figure(fig, path: str | Path, *, title: str = "", grid=(), rect=None) -> Path:
@@ -141,8 +161,11 @@ _MARKERS = (None, "o", "s", "^", "D", "v", "P", "X")
 def controller_styles(names) -> dict:
     """``{controller: {"color", "ls", "marker"}}`` by position in ``names`` (the same in every figure
     of one set of runs)."""
-    return {n: {"color": f"C{i % 10}", "ls": _LINESTYLES[i % len(_LINESTYLES)], "marker": _MARKERS[i % len(_MARKERS)]}
-            for i, n in enumerate(names)}
+    return {
+        n: {"color": f"C{i % 10}", "ls": _LINESTYLES[i % len(_LINESTYLES)], "marker": _MARKERS[i % len(_MARKERS)]}
+        for i, n in enumerate(names)
+    }
+
 
 def plot_states(traj: Trajectory, units: dict, path: str | Path, title: str = "") -> Path:
     """Any system's trajectory: one panel per state, one for the inputs (labels with units)."""

@@ -11,8 +11,19 @@ from sindyc_ev.plots import _plot_inputs, axis_label, plt, save_figure
 __all__ = ["plot_evaluation"]
 
 
-def plot_evaluation(time_s, inputs, input_names, measured: dict, simulated: dict, latent: dict, units: dict,
-                    path: str | Path, *, n_init: int, title: str = "") -> Path:
+def plot_evaluation(
+    time_s,
+    inputs,
+    input_names,
+    measured: dict,
+    simulated: dict,
+    latent: dict,
+    units: dict,
+    path: str | Path,
+    *,
+    n_init: int,
+    title: str = "",
+) -> Path:
     """Inputs (top), each measured output against its simulation, then each latent state's simulation.
 
     ``measured``, ``simulated``, ``latent``: ``{name: (n,) array}``; the initialisation window
@@ -28,7 +39,7 @@ def plot_evaluation(time_s, inputs, input_names, measured: dict, simulated: dict
         ax.plot(t, simulated[name], "C1", lw=1.0, label="simulated (free run)")
         ax.set_ylabel(axis_label(name, units))
         ax.legend(loc="best", fontsize=7)
-    for ax, name in zip(axes[1 + len(measured):], latent):
+    for ax, name in zip(axes[1 + len(measured) :], latent):
         ax.plot(t, latent[name], "C2", lw=1.0, label="latent state, simulated")
         ax.set_ylabel(axis_label(name, units))
         ax.legend(loc="best", fontsize=7)

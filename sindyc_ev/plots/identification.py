@@ -7,15 +7,22 @@ from pathlib import Path
 import numpy as np
 from matplotlib.ticker import LogFormatter
 
+from sindyc_ev.identification.rollout import rollout, stepper, window_rollouts
 from sindyc_ev.plots import _plot_inputs, axis_label, plt, save_figure
 from sindyc_ev.simulation import Trajectory
-from sindyc_ev.identification.rollout import rollout, stepper, window_rollouts
 
 __all__ = ["plot_rollout", "plot_pareto"]
 
 
-def plot_rollout(predictor, traj: Trajectory, path: str | Path, *, title: str = "",
-                 window_s: float | None = 20.0, others: dict | None = None) -> Path:
+def plot_rollout(
+    predictor,
+    traj: Trajectory,
+    path: str | Path,
+    *,
+    title: str = "",
+    window_s: float | None = 20.0,
+    others: dict | None = None,
+) -> Path:
     """Inputs, true states and the predictor's rollouts over them (Fig. 21–23).
 
     Axes carry the signals' readable names and units (``speed v [m/s]``); inputs of different
@@ -52,8 +59,13 @@ def plot_rollout(predictor, traj: Trajectory, path: str | Path, *, title: str = 
         if segs is not None:
             for m, seg in enumerate(segs):
                 k0 = m * w
-                ax.plot(t[k0:k0 + w + 1], seg[:, i], "C0:", lw=0.9,
-                        label=f"surrogate, {window_s:g}-s windows" if k0 == 0 else None)
+                ax.plot(
+                    t[k0 : k0 + w + 1],
+                    seg[:, i],
+                    "C0:",
+                    lw=0.9,
+                    label=f"surrogate, {window_s:g}-s windows" if k0 == 0 else None,
+                )
         for k, (lab, other) in enumerate((others or {}).items()):
             ax.plot(t, rollout(stepper(other), x[0], u[:-1])[:, i], f"C{k + 2}--", lw=0.8, label=lab)
         ax.set_ylabel(axis_label(name, units))
@@ -70,10 +82,18 @@ class _PlainLogFormatter(LogFormatter):
 
 
 #: Offsets (points) and alignments tried, in order, for a threshold label of the Pareto plot.
-_LABEL_SPOTS = ((5, 4, "left", "bottom"), (5, -4, "left", "top"), (-5, 4, "right", "bottom"),
-                (-5, -4, "right", "top"), (0, 9, "center", "bottom"), (0, -9, "center", "top"),
-                (8, 14, "left", "bottom"), (8, -14, "left", "top"), (-8, 14, "right", "bottom"),
-                (-8, -14, "right", "top"))
+_LABEL_SPOTS = (
+    (5, 4, "left", "bottom"),
+    (5, -4, "left", "top"),
+    (-5, 4, "right", "bottom"),
+    (-5, -4, "right", "top"),
+    (0, 9, "center", "bottom"),
+    (0, -9, "center", "top"),
+    (8, 14, "left", "bottom"),
+    (8, -14, "left", "top"),
+    (-8, 14, "right", "bottom"),
+    (-8, -14, "right", "top"),
+)
 
 
 def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
@@ -96,8 +116,16 @@ def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
     for (px, py), text in zip(points, texts):
         first = None
         for dx, dy, ha, va in _LABEL_SPOTS:
-            ann = ax.annotate(text, (px, py), xytext=(dx, dy), textcoords="offset points", ha=ha, va=va,
-                              fontsize=fontsize, color="0.2")
+            ann = ax.annotate(
+                text,
+                (px, py),
+                xytext=(dx, dy),
+                textcoords="offset points",
+                ha=ha,
+                va=va,
+                fontsize=fontsize,
+                color="0.2",
+            )
             box = ann.get_window_extent(renderer)
             inside = frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
             if inside and not clash(box):
@@ -116,8 +144,9 @@ def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
     return out
 
 
-def plot_pareto(sweep, path: str | Path, *, selected: float | None = None, title: str = "",
-                window_s: float | None = None) -> Path:
+def plot_pareto(
+    sweep, path: str | Path, *, selected: float | None = None, title: str = "", window_s: float | None = None
+) -> Path:
     """Complexity (non-zero terms) vs. validation window NRMSE over the threshold sweep; each point
     labelled with its threshold(s) — thresholds giving the same model share one label — placed
     where it hides no other label or point."""
@@ -155,6 +184,7 @@ def plot_pareto(sweep, path: str | Path, *, selected: float | None = None, title
     ax.grid(alpha=0.3, which="both")
     ax.yaxis.set_major_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
     ax.yaxis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
-    _place_labels(ax, [(g[0], g[1]) for g in groups],
-                  [", ".join(f"{t:g}" for t in sorted(g[2], reverse=True)) for g in groups])
+    _place_labels(
+        ax, [(g[0], g[1]) for g in groups], [", ".join(f"{t:g}" for t in sorted(g[2], reverse=True)) for g in groups]
+    )
     return save_figure(fig, path)

@@ -21,8 +21,7 @@ from __future__ import annotations
 from sindyc_ev.registry import Registry
 from sindyc_ev.systems.loader import load_system, resolve_system
 
-__all__ = ["SYSTEMS", "make_system", "load_system", "resolve_system", "system_source", "rebuild_system",
-           "file_source"]
+__all__ = ["SYSTEMS", "make_system", "load_system", "resolve_system", "system_source", "rebuild_system", "file_source"]
 
 #: Every registered system: ``factory(params=None) -> System``. The EV application's models
 #: (tag ``"vehicle"``) are registered by its plugin (:data:`sindyc_ev.registry.PLUGIN_GROUP`).
@@ -41,10 +40,13 @@ def _pendulum(params=None):
     return pendulum(params)
 
 
-SYSTEMS.add("lotka-volterra", _lotka_volterra, tags=("example",),
-            description="predator-prey with control on the predator (Kaiser, Kutz & Brunton 2018)")
-SYSTEMS.add("pendulum", _pendulum, tags=("example",),
-            description="forced damped pendulum, torque input")
+SYSTEMS.add(
+    "lotka-volterra",
+    _lotka_volterra,
+    tags=("example",),
+    description="predator-prey with control on the predator (Kaiser, Kutz & Brunton 2018)",
+)
+SYSTEMS.add("pendulum", _pendulum, tags=("example",), description="forced damped pendulum, torque input")
 
 
 def make_system(name: str, params=None):
@@ -88,4 +90,4 @@ def rebuild_system(info: dict):
 def file_source(info: dict) -> str | None:
     """The ``FILE.py:NAME`` a description's ``file:`` source names (None for another source)."""
     source = info.get("source")
-    return source[len("file:"):] if isinstance(source, str) and source.startswith("file:") else None
+    return source[len("file:") :] if isinstance(source, str) and source.startswith("file:") else None

@@ -29,8 +29,10 @@ def _split(spec: str) -> tuple[Path, str]:
     text = str(spec)
     path, sep, name = text.rpartition(":")
     if not sep or not path or not name:
-        raise UsageError(f"--system {text}: expected FILE.py:NAME, e.g. my_system.py:duffing "
-                         "(NAME is a System object defined in the file)")
+        raise UsageError(
+            f"--system {text}: expected FILE.py:NAME, e.g. my_system.py:duffing "
+            "(NAME is a System object defined in the file)"
+        )
     return Path(path), name
 
 
@@ -67,12 +69,14 @@ def load_system(spec: str):
             raise SystemDefinitionError(f"--system {spec}: {exc}") from exc
         except Exception as exc:
             del sys.modules[mod_name]
-            raise SystemDefinitionError(f"--system {spec}: importing {path} failed: "
-                                        f"{type(exc).__name__}: {exc}") from exc
+            raise SystemDefinitionError(
+                f"--system {spec}: importing {path} failed: {type(exc).__name__}: {exc}"
+            ) from exc
     if not hasattr(module, name):
         found = [k for k, v in vars(module).items() if isinstance(v, BaseSystem)]
-        raise SystemDefinitionError(f"--system {spec}: {path} defines no {name!r}; systems in it: "
-                                    f"{', '.join(found) or 'none'}")
+        raise SystemDefinitionError(
+            f"--system {spec}: {path} defines no {name!r}; systems in it: {', '.join(found) or 'none'}"
+        )
     obj = getattr(module, name)
     if callable(obj) and not isinstance(obj, BaseSystem):
         try:
@@ -80,17 +84,18 @@ def load_system(spec: str):
         except SystemDefinitionError as exc:
             raise SystemDefinitionError(f"--system {spec}: {exc}") from exc
         except Exception as exc:  # the user's code: its problem is the file's, named with it
-            raise SystemDefinitionError(f"--system {spec}: calling {name}() in {path} failed: "
-                                        f"{type(exc).__name__}: {str(exc)[:200]}") from exc
+            raise SystemDefinitionError(
+                f"--system {spec}: calling {name}() in {path} failed: {type(exc).__name__}: {str(exc)[:200]}"
+            ) from exc
     if not isinstance(obj, BaseSystem):
-        raise SystemDefinitionError(f"--system {spec}: {name} is a {type(obj).__name__}, not a "
-                                    "sindyc_ev.System")
+        raise SystemDefinitionError(f"--system {spec}: {name} is a {type(obj).__name__}, not a sindyc_ev.System")
     obj._source = f"file:{resolved}:{name}"
     return obj
 
 
-def resolve_system(model: str | None = None, system: str | None = None, params=None, *,
-                   default: str | None = "general"):
+def resolve_system(
+    model: str | None = None, system: str | None = None, params=None, *, default: str | None = "general"
+):
     """The system of a command: ``--model NAME`` (registered) or ``--system FILE.py:NAME``."""
     if model is not None and system is not None:
         raise UsageError("give either --model or --system, not both")

@@ -32,9 +32,21 @@ import numpy as np
 
 from sindyc_ev.system import FitHints, System
 
-__all__ = ["lotka_volterra", "kaiser_forcing", "PARAMS", "EQUILIBRIUM", "X0", "DT_S", "MPC_HORIZON_STEPS",
-           "MPC_STATE_WEIGHT", "MPC_INPUT_WEIGHT", "MPC_RATE_WEIGHT", "MPC_INPUT_BOUNDS", "MPC_MIN_PREDATOR",
-           "EXCITATION_BOUNDS"]
+__all__ = [
+    "lotka_volterra",
+    "kaiser_forcing",
+    "PARAMS",
+    "EQUILIBRIUM",
+    "X0",
+    "DT_S",
+    "MPC_HORIZON_STEPS",
+    "MPC_STATE_WEIGHT",
+    "MPC_INPUT_WEIGHT",
+    "MPC_RATE_WEIGHT",
+    "MPC_INPUT_BOUNDS",
+    "MPC_MIN_PREDATOR",
+    "EXCITATION_BOUNDS",
+]
 
 #: Parameters of the paper.
 PARAMS = {"a": 0.5, "b": 0.025, "d": 0.005, "g": 0.5}
@@ -57,8 +69,7 @@ EXCITATION_BOUNDS = (0.0, 20.0)
 
 def _rhs(x, u, p):
     prey, predator = x[0], x[1]
-    return [p["a"] * prey - p["b"] * prey * predator,
-            p["d"] * prey * predator - p["g"] * predator + u[0]]
+    return [p["a"] * prey - p["b"] * prey * predator, p["d"] * prey * predator - p["g"] * predator + u[0]]
 
 
 def lotka_volterra(params: dict | None = None) -> System:
@@ -71,12 +82,20 @@ def lotka_volterra(params: dict | None = None) -> System:
     """
     p = dict(PARAMS)
     p.update(params or {})
-    return System("lotka-volterra", states=[("prey", "-"), ("predator", "-")], inputs=[("u", "-")],
-                  rhs=_rhs, params=p, input_bounds={"u": MPC_INPUT_BOUNDS},
-                  state_bounds={"prey": (0.0, None), "predator": (0.0, None)}, x0=list(X0),
-                  fit_hints=FitHints(excitation_bounds={"u": EXCITATION_BOUNDS}),
-                  scales={"prey": 100.0, "predator": 20.0, "u": 10.0}, default_library="poly2",
-                  description="Lotka-Volterra predator-prey with control on the predator")
+    return System(
+        "lotka-volterra",
+        states=[("prey", "-"), ("predator", "-")],
+        inputs=[("u", "-")],
+        rhs=_rhs,
+        params=p,
+        input_bounds={"u": MPC_INPUT_BOUNDS},
+        state_bounds={"prey": (0.0, None), "predator": (0.0, None)},
+        x0=list(X0),
+        fit_hints=FitHints(excitation_bounds={"u": EXCITATION_BOUNDS}),
+        scales={"prey": 100.0, "predator": 20.0, "u": 10.0},
+        default_library="poly2",
+        description="Lotka-Volterra predator-prey with control on the predator",
+    )
 
 
 def kaiser_forcing(time_s) -> np.ndarray:
@@ -85,4 +104,4 @@ def kaiser_forcing(time_s) -> np.ndarray:
     i = np.arange(1, 9)
     theta = (2.0 * np.pi / 8.0) * i * (i + 1) / 2.0
     s = np.sum(np.sqrt(2.0 / 8.0) * np.cos(2.0 * np.pi * np.outer(t, i) / 20.0 + theta), axis=1)
-    return 5.0 * s ** 2
+    return 5.0 * s**2

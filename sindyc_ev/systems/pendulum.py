@@ -29,18 +29,27 @@ PARAMS = {"m_kg": 1.0, "l_m": 1.0, "g_mps2": 9.81, "c_per_s": 0.5}
 
 def _rhs(x, u, p):
     theta, omega = x[0], x[1]
-    return [omega, -(p["g_mps2"] / p["l_m"]) * sm.sin(theta) - p["c_per_s"] * omega
-            + u[0] / (p["m_kg"] * p["l_m"] ** 2)]
+    return [
+        omega,
+        -(p["g_mps2"] / p["l_m"]) * sm.sin(theta) - p["c_per_s"] * omega + u[0] / (p["m_kg"] * p["l_m"] ** 2),
+    ]
 
 
 def pendulum(params: dict | None = None) -> System:
     """The pendulum (states ``theta_rad``, ``omega_radps``; input ``torque_nm`` within ±10 N·m)."""
     p = dict(PARAMS)
     p.update(params or {})
-    return System("pendulum", states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
-                  inputs=[("torque_nm", "N·m")], rhs=_rhs, params=p,
-                  input_bounds={"torque_nm": (-10.0, 10.0)},
-                  state_bounds={"theta_rad": (-3.0, 3.0), "omega_radps": (-8.0, 8.0)}, x0=[0.0, 0.0],
-                  kinematics={"theta_rad": "omega_radps"}, scales={"theta_rad": 1.0, "omega_radps": 1.0,
-                                                                   "torque_nm": 5.0},
-                  default_library="poly3", description="forced damped pendulum")
+    return System(
+        "pendulum",
+        states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
+        inputs=[("torque_nm", "N·m")],
+        rhs=_rhs,
+        params=p,
+        input_bounds={"torque_nm": (-10.0, 10.0)},
+        state_bounds={"theta_rad": (-3.0, 3.0), "omega_radps": (-8.0, 8.0)},
+        x0=[0.0, 0.0],
+        kinematics={"theta_rad": "omega_radps"},
+        scales={"theta_rad": 1.0, "omega_radps": 1.0, "torque_nm": 5.0},
+        default_library="poly3",
+        description="forced damped pendulum",
+    )

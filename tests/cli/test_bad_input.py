@@ -36,8 +36,9 @@ def _surrogate_dict() -> dict:
         from sindyc_ev.identification.export import surrogate_to_dict
 
         ds = load_dataset(small_dataset_path())
-        est = SINDyCEstimator(library="linear", thresholds=(0.0,)).fit(ds.trajectories("train"),
-                                                                        validation=ds.trajectories("validation"))
+        est = SINDyCEstimator(library="linear", thresholds=(0.0,)).fit(
+            ds.trajectories("train"), validation=ds.trajectories("validation")
+        )
         _surrogate_dict.cache = surrogate_to_dict(est.surrogate_)
     return copy.deepcopy(_surrogate_dict.cache)
 
@@ -54,6 +55,7 @@ def _set(path, value):
         for key in path[:-1]:
             node = node[key]
         node[path[-1]] = value
+
     return change
 
 
@@ -65,9 +67,17 @@ def _sparse(path, size=51 * 1024 * 1024):
 
 def _dataset_without_files(folder):
     folder.mkdir()
-    (folder / "dataset.json").write_text(json.dumps({
-        "schema": "sindyc-ev/identification-dataset", "schema_version": 1, "model": "general",
-        "dt_s": 1.0, "params": {}}))
+    (folder / "dataset.json").write_text(
+        json.dumps(
+            {
+                "schema": "sindyc-ev/identification-dataset",
+                "schema_version": 1,
+                "model": "general",
+                "dt_s": 1.0,
+                "params": {},
+            }
+        )
+    )
 
 
 def _dataset_json_folder(folder):
@@ -99,7 +109,9 @@ FILES = {
     "dt0.json": lambda p: p.write_text(_mutated(_set(["dt_s"], 0))),
     "library_spaces.json": lambda p: p.write_text(_mutated(_set(["library", "name"], "poly  2"))),
     "short_scale.json": lambda p: p.write_text(_mutated(_set(["scaling", "x_scale"], [1.0]))),
-    "nan_coefficient.json": lambda p: p.write_text(_mutated(lambda d: d["coefficients"][0].__setitem__(0, float("nan")))),
+    "nan_coefficient.json": lambda p: p.write_text(
+        _mutated(lambda d: d["coefficients"][0].__setitem__(0, float("nan")))
+    ),
     "no_files": _dataset_without_files,
     "dataset_json_folder": _dataset_json_folder,
     "soc.toml": "[mpc]\nmin_soc_pct = 95\n",  # the trip starts at 90 %
@@ -121,8 +133,9 @@ FILES = {
     "rows_200000.csv": _cycle((i, 1) for i in range(200_000)),
     "ref_tiny_step.csv": "t_s,theta_rad\n0,0\n1e-6,0\n2e-6,0\n1,0\n",  # a 1e-6 s step: 1e6 steps
     "ref_1e7_s.csv": "t_s,theta_rad\n0,0\n5e6,0\n1e7,0\n",
-    "features_1e5.json": lambda p: p.write_text(_mutated(lambda d: d.__setitem__(
-        "coefficients", [[0.0] * 100_000 for _ in d["coefficients"]]))),
+    "features_1e5.json": lambda p: p.write_text(
+        _mutated(lambda d: d.__setitem__("coefficients", [[0.0] * 100_000 for _ in d["coefficients"]]))
+    ),
 }
 
 LV = ["--controller", "nmpc", "--model", "lotka-volterra"]
@@ -152,8 +165,11 @@ CASES = [
     ("csv-unreadable", ["identify", "--csv", "{unreadable.csv}"], r"permission denied"),
     ("reference-folder", ["track", *LV, "--reference", "{folder}"], r"folder, not a reference file"),
     ("reference-unreadable", ["track", *LV, "--reference", "{unreadable.csv}"], r"permission denied"),
-    ("track-fallback-share-2", ["track", *LV, "--reference", "{reference.csv}", "--max-fallback-share", "2"],
-     r"--max-fallback-share .* in \[0, 1\], got 2"),
+    (
+        "track-fallback-share-2",
+        ["track", *LV, "--reference", "{reference.csv}", "--max-fallback-share", "2"],
+        r"--max-fallback-share .* in \[0, 1\], got 2",
+    ),
     # sizes, fields and nesting beyond any real file
     ("cycle-field-over-128KB", ["plan", "--cycle", "{big_field.csv}"], r"line 2: a field longer than 131,072"),
     ("log-field-over-128KB", ["identify", "--csv", "{big_field.csv}"], r"field longer than 131,072"),
@@ -166,19 +182,28 @@ CASES = [
     # surrogate fields
     ("surrogate-params-x", [*MPC, "--prediction", "{params_x.json}"], r"field 'params' must be an object"),
     ("surrogate-dt-0", [*SUR, "{dt0.json}"], r"field 'dt_s' must be .* > 0, got 0"),
-    ("surrogate-library-spaces", [*SUR, "{library_spaces.json}"],
-     r"'poly  2' is not a library name; the registered libraries are linear, poly2, poly3, physics"),
+    (
+        "surrogate-library-spaces",
+        [*SUR, "{library_spaces.json}"],
+        r"'poly  2' is not a library name; the registered libraries are linear, poly2, poly3, physics",
+    ),
     ("surrogate-short-scaling", [*SUR, "{short_scale.json}"], r"field 'scaling.x_scale' must be a list of 2"),
     ("surrogate-nan-coefficient", [*SUR, "{nan_coefficient.json}"], r"field 'coefficients\[0\]\[0\]' .*nan"),
-    ("prediction-library-spaces", [*MPC, "--prediction", "poly  2"],
-     r"--prediction 'poly  2' is neither 'true', a registered library \(linear, poly2, poly3, physics"),
+    (
+        "prediction-library-spaces",
+        [*MPC, "--prediction", "poly  2"],
+        r"--prediction 'poly  2' is neither 'true', a registered library \(linear, poly2, poly3, physics",
+    ),
     # dataset.json
     ("dataset-json-without-files", ["identify", "--data", "{no_files}"], r"missing 'files'"),
     # cycles that are not a car's speed trace in m/s and seconds
     ("cycle-time-in-ms", ["plan", "--cycle", "{ms.csv}"], r"median time step is 1000 s; t_s must be in seconds"),
     ("cycle-t_ms-column", ["plan", "--cycle", "{t_ms.csv}"], r"t_s must be in seconds"),
-    ("cycle-kmh-labelled-mps", ["plan", "--cycle", "{kmh_as_mps.csv}"],
-     r"\|dv/dt\| = 15\.0 m/s².*name the column speed_kmh"),
+    (
+        "cycle-kmh-labelled-mps",
+        ["plan", "--cycle", "{kmh_as_mps.csv}"],
+        r"\|dv/dt\| = 15\.0 m/s².*name the column speed_kmh",
+    ),
     ("cycle-peak-288-kmh", ["plan", "--cycle", "{fast.csv}"], r"peak speed 80\.0 m/s .*speed_kmh"),
     ("cycle-2-samples", ["plan", "--cycle", "{two.csv}"], r"at least 3 samples, got 2"),
     ("cycle-duplicate-time", ["plan", "--cycle", "{dup_time.csv}"], r"line 4: time 1 s does not increase"),
@@ -193,7 +218,11 @@ CASES = [
     ("noise-without-value", ["identify-data", "--noise", "v_mps"], r"--noise expects NAME=VALUE pairs.*'v_mps'"),
     ("noise-nan", ["identify-data", "--noise", "v_mps=nan"], r"--noise v_mps=nan: .*finite number >= 0"),
     ("noise-negative", ["identify-data", "--noise", "v_mps=-1"], r"--noise v_mps=-1"),
-    ("noise-unknown-state", ["identify-data", "--noise", "unknown_state=0.1"], r"unknown state\(s\) \['unknown_state'\]"),
+    (
+        "noise-unknown-state",
+        ["identify-data", "--noise", "unknown_state=0.1"],
+        r"unknown state\(s\) \['unknown_state'\]",
+    ),
     ("n-train-0", ["identify-data", "--n-train", "0"], r"--n-train .* >= 1 \(leave the flag out"),
     ("n-train-huge", ["identify-data", "--n-train", "5000"], r"safety bound 1000 .*--no-limits"),
     ("duration-0", ["identify-data", "--duration", "0"], r"--duration is the length of each training run"),
@@ -208,78 +237,181 @@ CASES = [
     ("horizon-huge", ["mpc", "--controller", "nmpc", "--horizon", "10000"], r"--horizon 10000 is above .*--no-limits"),
     ("horizon-zero", ["compare", "--horizon", "0"], r"--horizon .*>= 1, got 0"),
     # configurations
-    ("config-soc-floor-above-start", ["config", "--check", "{soc.toml}"],
-     r"\[mpc\] min_soc_pct: 95 % is at or above the trip's initial SOC \(\[study\] soc0_pct = 90 %\)"),
+    (
+        "config-soc-floor-above-start",
+        ["config", "--check", "{soc.toml}"],
+        r"\[mpc\] min_soc_pct: 95 % is at or above the trip's initial SOC \(\[study\] soc0_pct = 90 %\)",
+    ),
     ("config-negative-seed", ["config", "--check", "{seed.toml}"], r"\[identification\] seed: must be >= 0"),
     ("config-negative-road-seed", ["config", "--check", "{road_seed.toml}"], r"\[road\] perturbed_seeds: .*-4"),
-    ("config-horizon-10000", ["config", "--check", "{horizon.toml}"],
-     r"\[mpc\] horizon_steps: 10000 is above 500 .*\[limits\] lift = true"),
-    ("config-quick-n-train-1e9", ["config", "--check", "{quick_n_train.toml}"],
-     r"\[identification\] quick_n_train: 1,000,000,000 is above 1,000"),
-    ("config-quick-duration-1", ["config", "--check", "{quick_duration.toml}"],
-     r"\[study\] quick_duration_s: 1 s is too short for a plan"),
+    (
+        "config-horizon-10000",
+        ["config", "--check", "{horizon.toml}"],
+        r"\[mpc\] horizon_steps: 10000 is above 500 .*\[limits\] lift = true",
+    ),
+    (
+        "config-quick-n-train-1e9",
+        ["config", "--check", "{quick_n_train.toml}"],
+        r"\[identification\] quick_n_train: 1,000,000,000 is above 1,000",
+    ),
+    (
+        "config-quick-duration-1",
+        ["config", "--check", "{quick_duration.toml}"],
+        r"\[study\] quick_duration_s: 1 s is too short for a plan",
+    ),
     # issue 25's third round: flags named, silent wrongs refused
-    ("limits-inverted", ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=5:1"],
-     r"--limits: the lower limit of 'predator' must be below the upper one"),
-    ("limits-nan", ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=nan:1"],
-     r"--limits: the limits of 'predator' must be finite"),
+    (
+        "limits-inverted",
+        ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=5:1"],
+        r"--limits: the lower limit of 'predator' must be below the upper one",
+    ),
+    (
+        "limits-nan",
+        ["track", *LV, "--reference", "{reference.csv}", "--limits", "predator=nan:1"],
+        r"--limits: the limits of 'predator' must be finite",
+    ),
     ("controllers-empty", ["compare", "--controllers", ",", "--duration", "20"], r"--controllers names no controller"),
     ("distance-error-negative", [*MPC, "--max-distance-error", "-1"], r"--max-distance-error .* >= 0, got -1"),
     # everything bounded (item 3): the number and the safety bound named, before any work
-    ("track-step-1e-6", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_tiny_step.csv}"],
-     r"--reference .*ref_tiny_step\.csv \(1 s at a step of 1e-06 s.*: 1,000,000 closed-loop steps is above the "
-     r"safety bound 100,000 .*--no-limits"),
-    ("track-reference-1e7-s", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_1e7_s.csv}",
-                               "--dt", "1"], r"1e\+07 s at a step of 1 s, --dt\): 10,000,000 closed-loop steps"),
-    ("surrogate-1e5-features", [*SUR, "{features_1e5.json}"],
-     r"--surrogate .*features_1e5\.json: 100,000 library features is above the safety bound 5,000"),
-    ("prediction-1e5-features", [*MPC, "--prediction", "{features_1e5.json}"],
-     r"--prediction .*: 100,000 library features is above the safety bound 5,000 .*--no-limits"),
-    ("campaign-scenarios-1e6", ["campaign", "--scenarios", "1000000"],
-     r"--scenarios: 1,000,000 scenarios is above the safety bound 10,000 .*--no-limits"),
-    ("plan-cycle-200000-rows", ["plan", "--cycle", "{rows_200000.csv}"],
-     r"--cycle rows_200000: 200,000 cycle samples for the full-trip planner is above the safety bound 20,000"),
-    ("mpc-cycle-200000-rows", ["mpc", "--controller", "qp", "--cycle", "{rows_200000.csv}"],
-     r"--cycle rows_200000: 200,000 cycle samples .* 20,000"),
+    (
+        "track-step-1e-6",
+        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_tiny_step.csv}"],
+        r"--reference .*ref_tiny_step\.csv \(1 s at a step of 1e-06 s.*: 1,000,000 closed-loop steps is above the "
+        r"safety bound 100,000 .*--no-limits",
+    ),
+    (
+        "track-reference-1e7-s",
+        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_1e7_s.csv}", "--dt", "1"],
+        r"1e\+07 s at a step of 1 s, --dt\): 10,000,000 closed-loop steps",
+    ),
+    (
+        "surrogate-1e5-features",
+        [*SUR, "{features_1e5.json}"],
+        r"--surrogate .*features_1e5\.json: 100,000 library features is above the safety bound 5,000",
+    ),
+    (
+        "prediction-1e5-features",
+        [*MPC, "--prediction", "{features_1e5.json}"],
+        r"--prediction .*: 100,000 library features is above the safety bound 5,000 .*--no-limits",
+    ),
+    (
+        "campaign-scenarios-1e6",
+        ["campaign", "--scenarios", "1000000"],
+        r"--scenarios: 1,000,000 scenarios is above the safety bound 10,000 .*--no-limits",
+    ),
+    (
+        "plan-cycle-200000-rows",
+        ["plan", "--cycle", "{rows_200000.csv}"],
+        r"--cycle rows_200000: 200,000 cycle samples for the full-trip planner is above the safety bound 20,000",
+    ),
+    (
+        "mpc-cycle-200000-rows",
+        ["mpc", "--controller", "qp", "--cycle", "{rows_200000.csv}"],
+        r"--cycle rows_200000: 200,000 cycle samples .* 20,000",
+    ),
     ("campaign-cycle-200000-rows", ["campaign", "--cycle", "{rows_200000.csv}"], r"--cycle rows_200000: 200,000"),
     ("campaign-step-budget-0", ["campaign", "--step-budget", "0"], r"--step-budget is the wall budget .*got 0"),
     # user problems, not bugs (item 5)
-    ("system-factory-raises", ["simulate", "--system", "{factory.py}:boom", "--duration", "2"],
-     r"--system .*factory\.py:boom: calling boom\(\) in .*factory\.py failed: RuntimeError: the factory failed"),
-    ("toml-integer-400-digits", ["config", "--check", "{big_int.toml}"],
-     r"big_int\.toml: mpc\.horizon_steps is an integer of more than 19 digits"),
-    ("params-integer-400-digits", ["plan", "--cycle", "ftp75", "--params", "{big_int_params.toml}"],
-     r"vehicle\.mass_kg is an integer of more than 19 digits"),
+    (
+        "system-factory-raises",
+        ["simulate", "--system", "{factory.py}:boom", "--duration", "2"],
+        r"--system .*factory\.py:boom: calling boom\(\) in .*factory\.py failed: RuntimeError: the factory failed",
+    ),
+    (
+        "toml-integer-400-digits",
+        ["config", "--check", "{big_int.toml}"],
+        r"big_int\.toml: mpc\.horizon_steps is an integer of more than 19 digits",
+    ),
+    (
+        "params-integer-400-digits",
+        ["plan", "--cycle", "ftp75", "--params", "{big_int_params.toml}"],
+        r"vehicle\.mass_kg is an integer of more than 19 digits",
+    ),
     ("json-integer-400-digits", [*SUR, "{big_int.json}"], r"big_int\.json: dt_s is an integer of more than 19 digits"),
     ("json-integer-5000-digits", [*MPC, "--prediction", "{digits_5000.json}"], r"an integer of thousands of digits"),
-    ("config-long-value-not-echoed", ["config", "--check", "{long_value.toml}"],
-     r"\[study\] model: .*got 'PASSWORDPASSWORD[A-Z]{0,30}… \(322 characters\)$"),
-    ("config-long-key-not-echoed", ["config", "--check", "{long_key.toml}"],
-     r"unknown key 'SECRETKEY[A-Z]{0,30}… \(362 characters\) in section \[study\]"),
+    (
+        "config-long-value-not-echoed",
+        ["config", "--check", "{long_value.toml}"],
+        r"\[study\] model: .*got 'PASSWORDPASSWORD[A-Z]{0,30}… \(322 characters\)$",
+    ),
+    (
+        "config-long-key-not-echoed",
+        ["config", "--check", "{long_key.toml}"],
+        r"unknown key 'SECRETKEY[A-Z]{0,30}… \(362 characters\) in section \[study\]",
+    ),
     # silent wrongs and unnamed flags (item 6)
-    ("track-x0-outside-bounds", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                                 "{pendulum_ref.csv}", "--x0", "theta_rad=1e6"],
-     r"--x0 theta_rad=1e\+06 is outside its bounds \[-3, 3\]"),
-    ("track-x0-nan", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{pendulum_ref.csv}",
-                      "--x0", "theta_rad=nan"], r"--x0 theta_rad=nan is outside its bounds .*not finite"),
-    ("track-duplicated-reference-column", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                                           "{dup_columns.csv}"], r"\['theta_rad'\] appear more than once"),
+    (
+        "track-x0-outside-bounds",
+        [
+            "track",
+            "--model",
+            "pendulum",
+            "--controller",
+            "nmpc",
+            "--reference",
+            "{pendulum_ref.csv}",
+            "--x0",
+            "theta_rad=1e6",
+        ],
+        r"--x0 theta_rad=1e\+06 is outside its bounds \[-3, 3\]",
+    ),
+    (
+        "track-x0-nan",
+        [
+            "track",
+            "--model",
+            "pendulum",
+            "--controller",
+            "nmpc",
+            "--reference",
+            "{pendulum_ref.csv}",
+            "--x0",
+            "theta_rad=nan",
+        ],
+        r"--x0 theta_rad=nan is outside its bounds .*not finite",
+    ),
+    (
+        "track-duplicated-reference-column",
+        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{dup_columns.csv}"],
+        r"\['theta_rad'\] appear more than once",
+    ),
     ("plan-soc0-150", ["plan", "--cycle", "ftp75", "--soc0", "150"], r"--soc0 150 % is outside .*\[30, 100\] %"),
     ("plan-soc0-nan", ["plan", "--cycle", "ftp75", "--soc0", "nan"], r"--soc0 nan % is outside"),
-    ("simulate-dt-above-duration", ["simulate", "--model", "pendulum", "--duration", "2", "--dt", "5"],
-     r"--duration 2 s must cover at least two steps of --dt 5 s"),
-    ("identify-data-dt-above-duration", ["identify-data", "--model", "pendulum", "--duration", "2", "--dt", "5"],
-     r"--duration 2 s must cover at least two steps of --dt 5 s"),
-    ("track-dt-above-reference", ["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                                  "{pendulum_ref.csv}", "--dt", "5"],
-     r"--reference .*pendulum_ref\.csv spans 2 s, less than one controller step of 5 s \(--dt\)"),
-    ("config-1000-roads", ["config", "--check", "{roads.toml}"],
-     r"\[road\] perturbed_seeds: 1,000 roads are above 100; .*\[limits\] lift = true"),
-    ("track-step-budget-0", ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
-     r"--step-budget is the wall budget .*got 0"),
+    (
+        "simulate-dt-above-duration",
+        ["simulate", "--model", "pendulum", "--duration", "2", "--dt", "5"],
+        r"--duration 2 s must cover at least two steps of --dt 5 s",
+    ),
+    (
+        "identify-data-dt-above-duration",
+        ["identify-data", "--model", "pendulum", "--duration", "2", "--dt", "5"],
+        r"--duration 2 s must cover at least two steps of --dt 5 s",
+    ),
+    (
+        "track-dt-above-reference",
+        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{pendulum_ref.csv}", "--dt", "5"],
+        r"--reference .*pendulum_ref\.csv spans 2 s, less than one controller step of 5 s \(--dt\)",
+    ),
+    (
+        "config-1000-roads",
+        ["config", "--check", "{roads.toml}"],
+        r"\[road\] perturbed_seeds: 1,000 roads are above 100; .*\[limits\] lift = true",
+    ),
+    (
+        "track-step-budget-0",
+        ["track", *LV, "--reference", "{reference.csv}", "--step-budget", "0"],
+        r"--step-budget is the wall budget .*got 0",
+    ),
 ]
-_NEEDS_PERMISSIONS = {"cycle-unreadable", "surrogate-unreadable", "prediction-unreadable", "config-unreadable",
-                      "params-unreadable", "csv-unreadable", "reference-unreadable"}
+_NEEDS_PERMISSIONS = {
+    "cycle-unreadable",
+    "surrogate-unreadable",
+    "prediction-unreadable",
+    "config-unreadable",
+    "params-unreadable",
+    "csv-unreadable",
+    "reference-unreadable",
+}
 
 
 def _build(folder, names):
@@ -373,8 +505,18 @@ def test_force_never_replaces_a_folder_the_command_reads(tmp_path, capsys):
     (run / "MANIFEST.json").write_text("{}")
     ref = run / "ref.csv"
     ref.write_text("t_s,theta_rad\n0,0\n2,0.5\n")
-    argv = ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref), "--force",
-            "--out", str(run)]
+    argv = [
+        "track",
+        "--model",
+        "pendulum",
+        "--controller",
+        "nmpc",
+        "--reference",
+        str(ref),
+        "--force",
+        "--out",
+        str(run),
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "holds" in err and "which this command reads" in err and "--force would delete it" in err
@@ -386,14 +528,43 @@ def test_force_never_replaces_a_folder_the_command_reads(tmp_path, capsys):
 
 def test_a_failed_command_removes_the_parent_folders_it_created(tmp_path, capsys):
     out = tmp_path / "a" / "b" / "run"
-    assert main(["track", "--model", "pendulum", "--controller", "nmpc", "--reference",
-                 str(tmp_path / "missing.csv"), "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "track",
+                "--model",
+                "pendulum",
+                "--controller",
+                "nmpc",
+                "--reference",
+                str(tmp_path / "missing.csv"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert not (tmp_path / "a").exists()
     # a command that succeeds keeps them, with its output
     ref = tmp_path / "ref.csv"
     ref.write_text("t_s,theta_rad\n0,0\n2,0.5\n")
-    assert main(["track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref),
-                 "--no-progress", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "track",
+                "--model",
+                "pendulum",
+                "--controller",
+                "nmpc",
+                "--reference",
+                str(ref),
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert (out / "metrics.json").is_file()
 
 

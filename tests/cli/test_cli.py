@@ -57,14 +57,25 @@ def test_bad_scenario_is_an_argparse_error(capsys):
 
 def test_mpc_command_writes_closed_loop(tmp_path):
     out = tmp_path / "mpc"
-    assert main(["mpc", "--controller", "nmpc", "--cycle", "ftp75", "--duration", "60", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            ["mpc", "--controller", "nmpc", "--cycle", "ftp75", "--duration", "60", "--out", str(out), "--no-progress"]
+        )
+        == 0
+    )
     lines = (out / "closed_loop.csv").read_text().splitlines()
     assert lines[0] == "t_s,s_m,v_mps,soc_pct,f_acc_n,f_brake_n,solve_time_s,status,fallback"
     assert len(lines) == 62
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("battery_energy_wh", "distance_m", "band_violations", "max_band_violation_mps",
-                "fallback_steps", "step_time_ms", "total_wall_s"):
+    for key in (
+        "battery_energy_wh",
+        "distance_m",
+        "band_violations",
+        "max_band_violation_mps",
+        "fallback_steps",
+        "step_time_ms",
+        "total_wall_s",
+    ):
         assert key in m
     assert set(m["step_time_ms"]) == {"median", "p95", "max"}
     assert set(m["solver_time_ms"]) == {"median", "p95"}  # the EV's metrics.json too
@@ -74,8 +85,24 @@ def test_mpc_command_writes_closed_loop(tmp_path):
 
 def test_compare_command_table(tmp_path):
     out = tmp_path / "cmp"
-    assert main(["compare", "--controllers", "qp-osqp,ltv", "--duration", "60", "--quick", "--road-seed", "3",
-                 "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                "--controllers",
+                "qp-osqp,ltv",
+                "--duration",
+                "60",
+                "--quick",
+                "--road-seed",
+                "3",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rows = json.loads((out / "comparison.json").read_text())["rows"]
     assert [r["controller"] for r in rows] == ["qp-osqp", "ltv"]
     md = (out / "comparison.md").read_text()
@@ -124,6 +151,10 @@ def test_failed_plan_is_a_clear_error_not_a_traceback(tmp_path, capsys, monkeypa
 
 
 def test_qp_controllers_refuse_a_nonlinear_prediction_model(tmp_path, capsys):
-    assert main(["mpc", "--controller", "qp-osqp", "--prediction", "true", "--duration", "30",
-                 "--out", str(tmp_path / "q")]) == 2
+    assert (
+        main(
+            ["mpc", "--controller", "qp-osqp", "--prediction", "true", "--duration", "30", "--out", str(tmp_path / "q")]
+        )
+        == 2
+    )
     assert "linear prediction model" in capsys.readouterr().err

@@ -14,8 +14,26 @@ from tests.identification.test_identify_free_run import DT_S, SPEC, _lag_log
 def fitted(tmp_path_factory):
     d = tmp_path_factory.mktemp("evaluate")
     train, test = _lag_log(d / "train.csv", 400, 1), _lag_log(d / "test.csv", 200, 2)
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
-                 "--ensemble", "0", "--out", str(d / "id")]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(train),
+                "--test",
+                str(test),
+                "--library",
+                "linear",
+                "--ensemble",
+                "0",
+                "--out",
+                str(d / "id"),
+            ]
+        )
+        == 0
+    )
     return d
 
 
@@ -27,8 +45,22 @@ def _columns(path):
 
 def test_evaluate_writes_metrics_prediction_and_figure(fitted, tmp_path, capsys):
     out = tmp_path / "ev"
-    assert main(["evaluate", "--surrogate", str(fitted / "id" / "surrogate.json"), "--csv", str(fitted / "test.csv"),
-                 "--init-window", "5", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--surrogate",
+                str(fitted / "id" / "surrogate.json"),
+                "--csv",
+                str(fitted / "test.csv"),
+                "--init-window",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "x_v RMSE" in capsys.readouterr().out
     m = json.loads((out / "metrics.json").read_text())
     assert m["n_init"] == 5 and m["diverged"] is False and m["unit"] == {"x_v": "V"}
@@ -36,7 +68,7 @@ def test_evaluate_writes_metrics_prediction_and_figure(fitted, tmp_path, capsys)
     assert header == ["t_s", "x_v", "x_v_sim"] and table.shape == (200, 3)
     assert np.allclose(table[:, 0], DT_S * np.arange(200))
     err = table[5:, 1] - table[5:, 2]  # the scored samples, recomputed from the written columns
-    assert m["rmse"]["x_v"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-9)
+    assert m["rmse"]["x_v"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
     assert m["rmse"]["x_v"] < 0.01  # a linear model of a noise-free linear lag
     dev = table[5:, 1] - table[5:, 1].mean()
     assert m["fit_pct"]["x_v"] == pytest.approx(100 * (1 - np.linalg.norm(err) / np.linalg.norm(dev)))
@@ -57,25 +89,55 @@ def test_a_diverging_surrogate_is_written_marked_and_exits_1(fitted, tmp_path, c
     assert m["diverged"] is True and m["rmse"]["x_v"] is None  # strict JSON: a non-finite figure is null
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--init-window", "0"], "--init-window must be 1 to 199"),
-    (["--init-window", "200"], "--init-window must be 1 to 199"),
-    (["--columns", "x_v=nope"], "not in the file"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--init-window", "0"], "--init-window must be 1 to 199"),
+        (["--init-window", "200"], "--init-window must be 1 to 199"),
+        (["--columns", "x_v=nope"], "not in the file"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(fitted, tmp_path, capsys, flags, message):
     out = tmp_path / "ev"
-    assert main(["evaluate", "--surrogate", str(fitted / "id" / "surrogate.json"), "--csv", str(fitted / "test.csv"),
-                 *flags, "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "evaluate",
+                "--surrogate",
+                str(fitted / "id" / "surrogate.json"),
+                "--csv",
+                str(fitted / "test.csv"),
+                *flags,
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert message in capsys.readouterr().err and not out.exists()
 
 
 def test_a_missing_surrogate_or_measured_column_exits_2(fitted, tmp_path, capsys):
     out = tmp_path / "ev"
-    assert main(["evaluate", "--surrogate", str(tmp_path / "none.json"), "--csv", str(fitted / "test.csv"),
-                 "--out", str(out)]) == 2
+    assert (
+        main(
+            [
+                "evaluate",
+                "--surrogate",
+                str(tmp_path / "none.json"),
+                "--csv",
+                str(fitted / "test.csv"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     no_x = tmp_path / "no_x.csv"
     no_x.write_text("t_s,u_v\n" + "".join(f"{DT_S * k},1\n" for k in range(20)))
-    assert main(["evaluate", "--surrogate", str(fitted / "id" / "surrogate.json"), "--csv", str(no_x),
-                 "--out", str(out)]) == 2
+    assert (
+        main(["evaluate", "--surrogate", str(fitted / "id" / "surrogate.json"), "--csv", str(no_x), "--out", str(out)])
+        == 2
+    )
     assert "no column for x_v, measured when the surrogate was fitted" in capsys.readouterr().err
     assert not out.exists()

@@ -19,8 +19,12 @@ from hypothesis import strategies as st
 
 from sindyc_ev.cli import build_parser, main
 
-SETTINGS = settings(max_examples=50, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=50,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 #: Seconds an example may run (a guard: every example is refused long before).
 GUARD_S = 20
 
@@ -29,21 +33,49 @@ def _commands() -> dict[str, list[argparse.Action]]:
     """Each command's optional flags (not ``--help``, not ``--out``)."""
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {name: [a for a in p._actions if a.option_strings and a.dest not in ("help", "out")]
-            for name, p in sub.choices.items()}
+    return {
+        name: [a for a in p._actions if a.option_strings and a.dest not in ("help", "out")]
+        for name, p in sub.choices.items()
+    }
 
 
 COMMANDS = _commands()
 
 numbers = st.one_of(
-    st.integers(-10, 10), st.integers(-2**70, 2**70),
+    st.integers(-10, 10),
+    st.integers(-(2**70), 2**70),
     st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from(["0", "-0", "1e308", "1e-308", "-1", "nan", "inf", "-inf", "1" + "0" * 30, "0x10", "1,5"]))
+    st.sampled_from(["0", "-0", "1e308", "1e-308", "-1", "nan", "inf", "-inf", "1" + "0" * 30, "0x10", "1,5"]),
+)
 texts = st.one_of(
     st.text(max_size=12),
-    st.sampled_from(["", "=", ",", ":", "a=", "=1", "x=1:", "x=5:1", "x=nan", "a,b", "..", "../x", "x.py:NAME",
-                     "v_mps=0.05", "theta_rad=1e9", "true", "linear", "ftp-75", "ftp75", "ref.csv", "ref.csv:x",
-                     "file.txt"]))
+    st.sampled_from(
+        [
+            "",
+            "=",
+            ",",
+            ":",
+            "a=",
+            "=1",
+            "x=1:",
+            "x=5:1",
+            "x=nan",
+            "a,b",
+            "..",
+            "../x",
+            "x.py:NAME",
+            "v_mps=0.05",
+            "theta_rad=1e9",
+            "true",
+            "linear",
+            "ftp-75",
+            "ftp75",
+            "ref.csv",
+            "ref.csv:x",
+            "file.txt",
+        ]
+    ),
+)
 #: The files an example's folder holds (their names are among the values): a valid reference.
 FILES = {"file.txt": "not a folder\n", "ref.csv": "t_s,theta_rad\n0,0\n2,0.5\n"}
 
@@ -65,10 +97,11 @@ def argvs(draw):
         if action.choices and draw(st.booleans()):
             value = draw(st.sampled_from(sorted(map(str, action.choices))))
         elif action.type is int:
-            value = draw(st.one_of(st.integers(-3, 30), st.integers(-2**70, 2**70), numbers).map(str))
+            value = draw(st.one_of(st.integers(-3, 30), st.integers(-(2**70), 2**70), numbers).map(str))
         elif action.type is float:
-            value = draw(st.one_of(st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True),
-                                   numbers).map(str))
+            value = draw(
+                st.one_of(st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True), numbers).map(str)
+            )
         else:
             value = draw(st.one_of(texts, numbers.map(str)))
         argv += [flag, value] if not value.startswith("-") else [f"{flag}={value}"]

@@ -10,16 +10,31 @@ from sindyc_ev.identification import load_dataset, load_surrogate
 
 def test_identify_data_and_identify(tmp_path, capsys):
     data = tmp_path / "data"
-    assert main(["identify-data", "--model", "general", "--n-train", "2", "--duration", "300",
-                 "--out", str(data), "--noise", "v_mps=0.01"]) == 0
+    assert (
+        main(
+            [
+                "identify-data",
+                "--model",
+                "general",
+                "--n-train",
+                "2",
+                "--duration",
+                "300",
+                "--out",
+                str(data),
+                "--noise",
+                "v_mps=0.01",
+            ]
+        )
+        == 0
+    )
     ds = load_dataset(data)
     assert ds.metadata["noise_std"] == {"v_mps": 0.01} and len(ds.train) == 2
     assert main(["identify-data", "--n-train", "2", "--duration", "300", "--out", str(data)]) == 2
     assert "exists already" in capsys.readouterr().err
 
     out = tmp_path / "id"
-    assert main(["identify", "--library", "linear", "--kind", "discrete", "--data", str(data),
-                 "--out", str(out)]) == 0
+    assert main(["identify", "--library", "linear", "--kind", "discrete", "--data", str(data), "--out", str(out)]) == 0
     for name in ("surrogate.json", "validation.json", "pareto.png", "rollout_test_ftp75.png"):
         assert (out / name).is_file(), name
     rep = json.loads((out / "validation.json").read_text())
@@ -34,8 +49,10 @@ def test_identify_data_and_identify(tmp_path, capsys):
 
 
 def test_bad_noise_argument_is_a_clear_error(tmp_path, capsys):
-    assert main(["identify-data", "--noise", "v_mps", "--n-train", "2", "--duration", "300",
-                 "--out", str(tmp_path / "x")]) == 2
+    assert (
+        main(["identify-data", "--noise", "v_mps", "--n-train", "2", "--duration", "300", "--out", str(tmp_path / "x")])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "NAME=VALUE" in err and "Traceback" not in err and not (tmp_path / "x").exists()
     assert main(["identify-data", "--noise", "speed=0.1", "--out", str(tmp_path / "y")]) == 2

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import build_parser, main
-from sindyc_ev.ev.config import StudyConfig, load_config, load_params, params_toml
 from sindyc_ev.errors import ConfigError, ParameterError
+from sindyc_ev.ev.config import StudyConfig, load_config, load_params, params_toml
 from sindyc_ev.ev.params import BatteryParams, EVParams, PowertrainParams, VehicleParams
 
 # The thesis's constants, written out by hand (checked once against EVParams() below).
@@ -159,20 +159,23 @@ def test_replace_unknown_name_suggests():
         EVParams().replace(**{"foo.mass_kg": 1})
 
 
-@pytest.mark.parametrize("changes, name", [
-    ({"mass_kg": -5.0}, "mass_kg"),
-    ({"mass_kg": float("nan")}, "mass_kg"),
-    ({"regen_efficiency": 1.5}, "regen_efficiency"),
-    ({"battery.resistance_ohm": 0.0}, "resistance_ohm"),
-    ({"road_load": "polynomial"}, "road_load"),
-    ({"road_load": "coastdown"}, "coastdown"),  # no A or C coefficient
-    ({"coastdown_a_n": -1.0}, "coastdown_a_n"),
-    ({"copper_loss_s": -0.1}, "copper_loss_s"),
-    ({"auxiliary_power_w": float("inf")}, "auxiliary_power_w"),
-    ({"charger_efficiency": 0.0}, "charger_efficiency"),
-    ({"power_reading": "other"}, "power_reading"),
-    ({"vehicle": "heavy"}, "vehicle"),
-])
+@pytest.mark.parametrize(
+    "changes, name",
+    [
+        ({"mass_kg": -5.0}, "mass_kg"),
+        ({"mass_kg": float("nan")}, "mass_kg"),
+        ({"regen_efficiency": 1.5}, "regen_efficiency"),
+        ({"battery.resistance_ohm": 0.0}, "resistance_ohm"),
+        ({"road_load": "polynomial"}, "road_load"),
+        ({"road_load": "coastdown"}, "coastdown"),  # no A or C coefficient
+        ({"coastdown_a_n": -1.0}, "coastdown_a_n"),
+        ({"copper_loss_s": -0.1}, "copper_loss_s"),
+        ({"auxiliary_power_w": float("inf")}, "auxiliary_power_w"),
+        ({"charger_efficiency": 0.0}, "charger_efficiency"),
+        ({"power_reading": "other"}, "power_reading"),
+        ({"vehicle": "heavy"}, "vehicle"),
+    ],
+)
 def test_replace_bad_values_raise(changes, name):
     with pytest.raises(ParameterError, match=name):
         EVParams().replace(**changes)
@@ -184,15 +187,18 @@ def short_cycle(tmp_path_factory):
     return _short_udds(tmp_path_factory.mktemp("cycle") / "udds164.csv")[0]
 
 
-@pytest.mark.parametrize("setting, expected", [
-    ("vehicle.mas_kg=1", ["mas_kg", "mass_kg"]),              # unknown key: named, valid keys listed
-    ("vehicle.mass_kg=heavy", ["mass_kg", "must be a number", "heavy"]),
-    ("vehicle.mass_kg=-5", ["mass_kg", "> 0", "-5"]),
-    ("mass_kg=1600", ["SECTION.KEY=VALUE", "mass_kg=1600"]),  # malformed
-    ("planner.tol=1", ["planner.tol", "only the vehicle parameters"]),
-    ("vehicle.mass_kg=[1, 2]", ["mass_kg", "must be a number"]),
-    ("batery.resistance_ohm=0.05", ["batery"]),               # unknown section
-])
+@pytest.mark.parametrize(
+    "setting, expected",
+    [
+        ("vehicle.mas_kg=1", ["mas_kg", "mass_kg"]),  # unknown key: named, valid keys listed
+        ("vehicle.mass_kg=heavy", ["mass_kg", "must be a number", "heavy"]),
+        ("vehicle.mass_kg=-5", ["mass_kg", "> 0", "-5"]),
+        ("mass_kg=1600", ["SECTION.KEY=VALUE", "mass_kg=1600"]),  # malformed
+        ("planner.tol=1", ["planner.tol", "only the vehicle parameters"]),
+        ("vehicle.mass_kg=[1, 2]", ["mass_kg", "must be a number"]),
+        ("batery.resistance_ohm=0.05", ["batery"]),  # unknown section
+    ],
+)
 def test_plan_bad_set_exits_2(setting, expected, short_cycle, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["plan", "--cycle", str(short_cycle), "--set", setting, "--out", str(out)]) == 2
@@ -233,27 +239,34 @@ def _write(path: Path, text: str) -> Path:
 
 def test_load_config_layers(tmp_path):
     """vehicle (base_params) < config file < params file < --set, each key from the last layer naming it."""
-    base = EVParams().replace(mass_kg=1000.0, drag_coeff=0.30, resistance_ohm=0.030, rolling_coeff=0.020,
-                              frontal_area_m2=2.0)
-    config = _write(tmp_path / "config.toml", "[vehicle]\nmass_kg = 1100.0\ndrag_coeff = 0.31\n"
-                    "rolling_coeff = 0.021\n[battery]\nresistance_ohm = 0.031\n[planner]\nmin_soc_pct = 25.0\n")
-    params = _write(tmp_path / "params.toml", "[vehicle]\nmass_kg = 1200.0\ndrag_coeff = 0.32\n"
-                    "[planner]\nmin_soc_pct = 40.0\n[study]\nmodel = \"thermal\"\n")
+    base = EVParams().replace(
+        mass_kg=1000.0, drag_coeff=0.30, resistance_ohm=0.030, rolling_coeff=0.020, frontal_area_m2=2.0
+    )
+    config = _write(
+        tmp_path / "config.toml",
+        "[vehicle]\nmass_kg = 1100.0\ndrag_coeff = 0.31\n"
+        "rolling_coeff = 0.021\n[battery]\nresistance_ohm = 0.031\n[planner]\nmin_soc_pct = 25.0\n",
+    )
+    params = _write(
+        tmp_path / "params.toml",
+        '[vehicle]\nmass_kg = 1200.0\ndrag_coeff = 0.32\n[planner]\nmin_soc_pct = 40.0\n[study]\nmodel = "thermal"\n',
+    )
     cfg = load_config(config, ["vehicle.mass_kg=1300"], base_params=base, params_file=params)
     v = cfg.params.vehicle
-    assert v.mass_kg == 1300.0             # --set
-    assert v.drag_coeff == 0.32            # params file
-    assert v.rolling_coeff == 0.021        # config file
+    assert v.mass_kg == 1300.0  # --set
+    assert v.drag_coeff == 0.32  # params file
+    assert v.rolling_coeff == 0.021  # config file
     assert cfg.params.battery.resistance_ohm == 0.031
-    assert v.frontal_area_m2 == 2.0        # base_params (--vehicle)
-    assert v.air_density_kgpm3 == RHO      # default
+    assert v.frontal_area_m2 == 2.0  # base_params (--vehicle)
+    assert v.air_density_kgpm3 == RHO  # default
     # the params file gives only parameters: its [planner] and [study] model are not used
     assert cfg.planner.min_soc_pct == 25.0 and cfg.study.model == "general"
     # without the top layers
     assert load_config(config, base_params=base).params.vehicle.mass_kg == 1100.0
     assert load_config(None, base_params=base).params == base
     assert load_config(config, params_file=params).params.vehicle == dataclasses.replace(
-        VehicleParams(), mass_kg=1200.0, drag_coeff=0.32, rolling_coeff=0.021)
+        VehicleParams(), mass_kg=1200.0, drag_coeff=0.32, rolling_coeff=0.021
+    )
 
 
 def test_load_params_layers(tmp_path):
@@ -261,15 +274,23 @@ def test_load_params_layers(tmp_path):
     f = _write(tmp_path / "p.toml", "[vehicle]\nmass_kg = 1200.0\n[battery]\nresistance_ohm = 0.05\n")
     p = load_params(f, ["vehicle.mass_kg=1300"], base=base)
     assert (p.vehicle.mass_kg, p.vehicle.drag_coeff, p.battery.resistance_ohm) == (1300.0, 0.30, 0.05)
-    assert p.power_reading == "simulink"   # base's, the file names none
+    assert p.power_reading == "simulink"  # base's, the file names none
     assert load_params(f, base=base).vehicle.mass_kg == 1200.0
     assert load_params() == EVParams()
 
 
 def test_params_toml_round_trip_all_groups(tmp_path):
-    p = EVParams().replace(road_load="coastdown", coastdown_a_n=150.0, coastdown_b_n_per_mps=-1.5,
-                           coastdown_c_n_per_mps2=0.4, copper_loss_s=0.01, auxiliary_power_w=300.0,
-                           charger_efficiency=0.9, power_reading="simulink", ambient_temp_c=-5.0)
+    p = EVParams().replace(
+        road_load="coastdown",
+        coastdown_a_n=150.0,
+        coastdown_b_n_per_mps=-1.5,
+        coastdown_c_n_per_mps2=0.4,
+        copper_loss_s=0.01,
+        auxiliary_power_w=300.0,
+        charger_efficiency=0.9,
+        power_reading="simulink",
+        ambient_temp_c=-5.0,
+    )
     f = _write(tmp_path / "params.toml", params_toml(p))
     assert load_params(f) == p
     assert load_config(None, params_file=f).params == p
@@ -280,8 +301,10 @@ SIM = ["simulate", "--model", "general", "--signal", "prbs", "--duration", "60"]
 
 
 def test_simulate_params_file_is_recorded(tmp_path, capsys):
-    f = _write(tmp_path / "f.toml", "[vehicle]\nmass_kg = 1750.0\n[battery]\nresistance_ohm = 0.05\n"
-               "[powertrain]\nauxiliary_power_w = 250.0\n")
+    f = _write(
+        tmp_path / "f.toml",
+        "[vehicle]\nmass_kg = 1750.0\n[battery]\nresistance_ohm = 0.05\n[powertrain]\nauxiliary_power_w = 250.0\n",
+    )
     expected = EVParams().replace(mass_kg=1750.0, resistance_ohm=0.05, auxiliary_power_w=250.0)
     run1 = tmp_path / "run1"
     assert main([*SIM, "--params", str(f), "--out", str(run1)]) == 0
@@ -318,8 +341,12 @@ def test_simulate_bad_params_file_exits_2(kind, tmp_path, capsys):
     assert main([*SIM, "--params", str(path), "--out", str(out)]) == 2
     err = _stderr_of(capsys)
     assert str(path) in err
-    assert {"missing": "not found", "directory": "directory", "bad-toml": "invalid TOML",
-            "unknown-section": "[params]"}[kind] in err
+    assert {
+        "missing": "not found",
+        "directory": "directory",
+        "bad-toml": "invalid TOML",
+        "unknown-section": "[params]",
+    }[kind] in err
     assert not out.exists()
 
 
@@ -342,11 +369,14 @@ def test_lotka_volterra_set_is_recorded(tmp_path, capsys):
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("extra, expected", [
-    (["--set", "params.aa=0.6"], ["'aa'", "a, b, d, g"]),
-    (["--set", "vehicle.mass_kg=1600"], ["params.KEY=VALUE", "vehicle"]),
-    (["--vehicle", "Tesla Model 3"], ["--vehicle", "lotka-volterra"]),
-])
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        (["--set", "params.aa=0.6"], ["'aa'", "a, b, d, g"]),
+        (["--set", "vehicle.mass_kg=1600"], ["params.KEY=VALUE", "vehicle"]),
+        (["--vehicle", "Tesla Model 3"], ["--vehicle", "lotka-volterra"]),
+    ],
+)
 def test_lotka_volterra_bad_parameters_exit_2(extra, expected, tmp_path, capsys):
     out = tmp_path / "lv"
     assert main([*LV, *extra, "--out", str(out)]) == 2
@@ -357,8 +387,9 @@ def test_lotka_volterra_bad_parameters_exit_2(extra, expected, tmp_path, capsys)
 
 
 # -- the flags exist on every command that takes parameters -------------------------------------------------
-@pytest.mark.parametrize("command", ["simulate", "identify-data", "identify", "plan", "mpc", "compare",
-                                     "campaign", "track", "run"])
+@pytest.mark.parametrize(
+    "command", ["simulate", "identify-data", "identify", "plan", "mpc", "compare", "campaign", "track", "run"]
+)
 def test_commands_have_parameter_flags(command):
     parser = build_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
@@ -374,8 +405,7 @@ def test_coastdown_road_load_by_hand():
     from sindyc_ev.ev.physics.longitudinal import resistance_parts_n, road_load_n
 
     a, b, c = 140.0, 2.5, 0.42
-    p = EVParams().replace(road_load="coastdown", coastdown_a_n=a, coastdown_b_n_per_mps=b,
-                           coastdown_c_n_per_mps2=c)
+    p = EVParams().replace(road_load="coastdown", coastdown_a_n=a, coastdown_b_n_per_mps=b, coastdown_c_n_per_mps2=c)
     for v in SPEEDS:
         s = math.tanh(v / 0.5)
         expected = a * s + b * v * s + c * v * v
@@ -406,13 +436,16 @@ def test_default_cr_cd_road_load_by_hand():
             assert float(road_load_n(v, q)) == pytest.approx(expected, rel=1e-12, abs=1e-12), (m, v)
     # with a grade: C_r·m·g·cos θ + m·g·sin θ
     th = -0.03
-    expected = (C_R * M_DEFAULT * G * math.cos(th) + M_DEFAULT * G * math.sin(th)) * math.tanh(8.0 / V_S) \
-        + 0.5 * RHO * AREA * C_D * 64.0
+    expected = (C_R * M_DEFAULT * G * math.cos(th) + M_DEFAULT * G * math.sin(th)) * math.tanh(
+        8.0 / V_S
+    ) + 0.5 * RHO * AREA * C_D * 64.0
     assert float(road_load_n(8.0, p.replace(road_angle_rad=th))) == pytest.approx(expected, rel=1e-12)
 
 
-@pytest.mark.parametrize("f_acc, f_brake, v", [(1200.0, 0.0, 10.0), (0.0, 3000.0, 15.0), (0.0, 2000.0, 0.2),
-                                               (500.0, 800.0, 6.0), (0.0, 0.0, 0.0)])
+@pytest.mark.parametrize(
+    "f_acc, f_brake, v",
+    [(1200.0, 0.0, 10.0), (0.0, 3000.0, 15.0), (0.0, 2000.0, 0.2), (500.0, 800.0, 6.0), (0.0, 0.0, 0.0)],
+)
 def test_drivetrain_losses_by_hand(f_acc, f_brake, v):
     from sindyc_ev.ev.physics.longitudinal import battery_power_w, drivetrain_loss_w, mechanical_power_w
 
@@ -454,7 +487,20 @@ def test_bool_is_not_a_number_for_a_parameter():
 
 def test_dict_params_value_must_keep_its_type(tmp_path, capsys):
     out = tmp_path / "lv_bad"
-    code = main(["simulate", "--model", "lotka-volterra", "--signal", "prbs", "--duration", "20",
-                 "--set", "params.a=heavy", "--out", str(out)])
+    code = main(
+        [
+            "simulate",
+            "--model",
+            "lotka-volterra",
+            "--signal",
+            "prbs",
+            "--duration",
+            "20",
+            "--set",
+            "params.a=heavy",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 2 and "parameter a of lotka-volterra must be a number" in capsys.readouterr().err
     assert not out.exists()

@@ -4,14 +4,14 @@ report and summary."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 import math
 import re
+from pathlib import Path
 
 import pytest
 
-from sindyc_ev.ev import study
 from sindyc_ev.cli import main
+from sindyc_ev.ev import study
 from sindyc_ev.ev.config import StudyConfig, load_config
 from sindyc_ev.ev.report import write_report
 
@@ -31,10 +31,19 @@ def summary(run_dir):
 
 
 def test_folder_holds_every_artefact(run_dir, summary):
-    for name in ("report.html", "report.md", "summary.json", "config.toml",
-                 "identification/linear/surrogate.json", "identification/physics/surrogate.json",
-                 "identification/linear/validation.json", "identification/physics/pareto.png",
-                 "plan/plan.csv", "plan/metrics.json", "plan/speed_band.png"):
+    for name in (
+        "report.html",
+        "report.md",
+        "summary.json",
+        "config.toml",
+        "identification/linear/surrogate.json",
+        "identification/physics/surrogate.json",
+        "identification/linear/validation.json",
+        "identification/physics/pareto.png",
+        "plan/plan.csv",
+        "plan/metrics.json",
+        "plan/speed_band.png",
+    ):
         assert (run_dir / name).is_file(), name
     assert [r["folder"] for r in summary["roads"]] == ["closed_loop/nominal", "closed_loop/perturbed-seed1"]
     for road in summary["roads"]:
@@ -87,7 +96,7 @@ def test_every_number_of_the_report_is_in_the_summary(run_dir, summary):
     for token in found:
         x = abs(float(token))
         decimals = len(token.split(".")[1].split("e")[0]) if "." in token and "e" not in token else 0
-        tol = 0.5 * 10.0 ** -decimals * (1 + 1e-9) if "e" not in token else 1e-3 * x
+        tol = 0.5 * 10.0**-decimals * (1 + 1e-9) if "e" not in token else 1e-3 * x
         if not any(abs(v - x) <= tol for v in known):
             missing.append(token)
     assert not missing, f"numbers of report.md not in summary.json: {missing}"
@@ -105,8 +114,7 @@ def test_report_shows_the_summary_tables(run_dir, summary):
     # the report is a function of summary.json alone: rendering it again changes nothing
     before = (run_dir / "report.md").read_text(encoding="utf-8"), (run_dir / "report.html").read_text()
     write_report(run_dir)
-    assert ((run_dir / "report.md").read_text(encoding="utf-8"), (run_dir / "report.html").read_text()) \
-        == before
+    assert ((run_dir / "report.md").read_text(encoding="utf-8"), (run_dir / "report.html").read_text()) == before
 
 
 def test_html_is_self_contained(run_dir):
@@ -182,6 +190,5 @@ def test_surrogates_are_identified_once(monkeypatch, tmp_path):
     ds = study.generate_data(cfg)
     surs = study.identify_surrogates(cfg, ds, tmp_path / "identification", progress=False)
     plan, _ = study.plan_stage(cfg, plant, cycle, tmp_path / "plan")
-    entry = study.closed_loop_stage(cfg, plant, plan, cycle, None, surs, tmp_path / "closed_loop",
-                                    progress=False)
+    entry = study.closed_loop_stage(cfg, plant, plan, cycle, None, surs, tmp_path / "closed_loop", progress=False)
     assert [r["prediction_model"] for r in entry["rows"]] == ["true", "linear", "linear", "physics"]

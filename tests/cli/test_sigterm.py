@@ -67,8 +67,13 @@ def test_sigterm_to_run_leaves_no_partial_folder(tmp_path):
     import sys
 
     out = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-m", "sindyc_ev", "run", "--quick", "--no-progress", "--out", str(out)],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sindyc_ev", "run", "--quick", "--no-progress", "--out", str(out)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     code, err, _ = _terminate_when(proc, lambda: any(tmp_path.glob(".study.*.partial/identification")))
     assert code == 143, err
     assert "terminated (SIGTERM); no output was written" in err and "Traceback" not in err
@@ -83,9 +88,28 @@ def test_sigterm_to_a_parallel_campaign_stops_its_workers(tmp_path):
     import time
 
     out = tmp_path / "camp"
-    proc = subprocess.Popen([sys.executable, "-m", "sindyc_ev", "campaign", "--controllers", "ltv", "--scenarios",
-                             "40", "--jobs", "2", "--quick", "--no-plots", "--out", str(out)],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sindyc_ev",
+            "campaign",
+            "--controllers",
+            "ltv",
+            "--scenarios",
+            "40",
+            "--jobs",
+            "2",
+            "--quick",
+            "--no-plots",
+            "--out",
+            str(out),
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     code, err, kids = _terminate_when(proc, lambda: len(_children(proc.pid)) >= 2)
     assert code == 143, err
     assert "Traceback" not in err
@@ -101,15 +125,20 @@ def _start(tmp_path, *argv):
     import subprocess
     import sys
 
-    return subprocess.Popen([sys.executable, "-m", "sindyc_ev", *argv], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        [sys.executable, "-m", "sindyc_ev", *argv],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def _long_reference(tmp_path):
     """A pendulum reference of 30 000 steps of 0.1 s (square wave): a closed loop of a minute or more."""
     ref = tmp_path / "ref.csv"
-    ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n"
-                                               for i in range(30_001)))
+    ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n" for i in range(30_001)))
     return ref
 
 
@@ -123,6 +152,7 @@ def _in_closed_loop(tmp_path, name, seconds):
         if (tmp_path / f".{name}.lock").exists():
             seen.setdefault("t", time.monotonic())
         return "t" in seen and time.monotonic() - seen["t"] > seconds
+
     return ready
 
 
@@ -135,10 +165,22 @@ def test_a_signal_during_nmpc_track_ends_it_within_2_s(tmp_path, signame, code, 
     import signal
 
     ref = _long_reference(tmp_path)
-    proc = _start(tmp_path, "track", "--model", "pendulum", "--controller", "nmpc", "--reference", str(ref),
-                  "--no-progress", "--out", "out")
-    rc, err, kids, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 3.0),
-                                          signum=getattr(signal, signame), twice=twice, timed=True)
+    proc = _start(
+        tmp_path,
+        "track",
+        "--model",
+        "pendulum",
+        "--controller",
+        "nmpc",
+        "--reference",
+        str(ref),
+        "--no-progress",
+        "--out",
+        "out",
+    )
+    rc, err, kids, took = _terminate_when(
+        proc, _in_closed_loop(tmp_path, "out", 3.0), signum=getattr(signal, signame), twice=twice, timed=True
+    )
     assert rc == code, err
     assert took < 2.0, f"ended {took:.2f} s after the signal"
     assert "no output was written" in err and "Traceback" not in err
@@ -159,8 +201,20 @@ def test_sigterm_during_an_nmpc_mpc_closed_loop_ends_it_within_2_s(tmp_path):
 def test_sigterm_to_a_parallel_campaign_ends_it_within_2_s(tmp_path):
     import time
 
-    proc = _start(tmp_path, "campaign", "--controllers", "ltv", "--scenarios", "40", "--jobs", "2", "--quick",
-                  "--no-plots", "--out", "camp")
+    proc = _start(
+        tmp_path,
+        "campaign",
+        "--controllers",
+        "ltv",
+        "--scenarios",
+        "40",
+        "--jobs",
+        "2",
+        "--quick",
+        "--no-plots",
+        "--out",
+        "camp",
+    )
     rc, err, kids, took = _terminate_when(proc, lambda: len(_children(proc.pid)) >= 2, timed=True)
     assert rc == 143 and took < HANG_S, (rc, took, err)
     deadline = time.monotonic() + 2

@@ -14,8 +14,15 @@ def rhs(x, u, p):
     return [x[1], -x[0] - 0.2 * x[1] - 0.5 * x[0] ** 3 + u[0]]
 
 
-duffing = System("duffing", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=rhs,
-                 input_bounds={"f_n": (-2.0, 2.0)}, state_bounds={"x_m": (-3.0, 3.0)}, x0=[0.0, 0.0])
+duffing = System(
+    "duffing",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=rhs,
+    input_bounds={"f_n": (-2.0, 2.0)},
+    state_bounds={"x_m": (-3.0, 3.0)},
+    x0=[0.0, 0.0],
+)
 SPEC = f"{__file__}:duffing"
 
 
@@ -27,14 +34,36 @@ def ref(tmp_path_factory):
 
 
 def _track(ref, out, *extra, controller="nmpc"):
-    return main(["track", "--system", SPEC, "--controller", controller, "--reference", str(ref), "--weights",
-                 "x=1,v=0.1", "--horizon", "15", "--dt", "0.1", "--no-progress", "--out", str(out), *extra])
+    return main(
+        [
+            "track",
+            "--system",
+            SPEC,
+            "--controller",
+            controller,
+            "--reference",
+            str(ref),
+            "--weights",
+            "x=1,v=0.1",
+            "--horizon",
+            "15",
+            "--dt",
+            "0.1",
+            "--no-progress",
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
 
 
 def _read(out):
     rows = list(csv.reader((out / "closed_loop.csv").read_text().splitlines()))
-    return rows[0], np.array([[float(c) for c in r[:len(rows[0]) - 3]] for r in rows[1:]]), \
-        json.loads((out / "metrics.json").read_text())
+    return (
+        rows[0],
+        np.array([[float(c) for c in r[: len(rows[0]) - 3]] for r in rows[1:]]),
+        json.loads((out / "metrics.json").read_text()),
+    )
 
 
 def test_full_state_feedback_writes_no_estimate(ref, tmp_path):
@@ -49,8 +78,12 @@ def test_output_feedback_from_the_position_alone(ref, tmp_path, estimator):
     full = tmp_path / "full"
     assert _track(ref, full) == 0
     out = tmp_path / estimator
-    assert _track(ref, out, "--estimator", estimator, "--measure", "x", "--meas-noise", "x=0.01",
-                  "--process-noise", "v=0.001") == 0
+    assert (
+        _track(
+            ref, out, "--estimator", estimator, "--measure", "x", "--meas-noise", "x=0.01", "--process-noise", "v=0.001"
+        )
+        == 0
+    )
     header, data, metrics = _read(out)
     assert header[:4] == ["t_s", "x_m", "v_mps", "f_n"]
     assert header[4:7] == ["xhat_x_m", "xhat_v_mps", "xhat_d_x_m"]  # offset-free by default: the disturbance too
@@ -71,12 +104,15 @@ def test_offset_free_can_be_switched_off(ref, tmp_path):
     assert metrics["estimation"]["final_disturbance"] == {}
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--measure", "x"], "need an estimator"),
-    (["--estimator", "ekf"], "needs --measure"),
-    (["--estimator", "ekf", "--measure", "speed"], "neither a declared output nor a state"),
-    (["--estimator", "ekf", "--measure", "x", "--meas-noise", "v=0.1"], "not measured"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--measure", "x"], "need an estimator"),
+        (["--estimator", "ekf"], "needs --measure"),
+        (["--estimator", "ekf", "--measure", "speed"], "neither a declared output nor a state"),
+        (["--estimator", "ekf", "--measure", "x", "--meas-noise", "v=0.1"], "not measured"),
+    ],
+)
 def test_bad_estimation_options_are_refused(ref, tmp_path, capsys, extra, message):
     assert _track(ref, tmp_path / "bad", *extra) != 0
     assert message in capsys.readouterr().err
@@ -105,8 +141,12 @@ def test_the_estimator_choices_are_the_registry(capsys):
 
 def test_ltv_from_the_position_alone_tracks_as_well_as_from_the_state(ref, tmp_path):
     assert _track(ref, tmp_path / "full", controller="ltv") == 0
-    assert _track(ref, tmp_path / "est", "--estimator", "ekf", "--measure", "x", "--meas-noise", "x=0.01",
-                  controller="ltv") == 0
+    assert (
+        _track(
+            ref, tmp_path / "est", "--estimator", "ekf", "--measure", "x", "--meas-noise", "x=0.01", controller="ltv"
+        )
+        == 0
+    )
     _, _, full = _read(tmp_path / "full")
     _, _, est = _read(tmp_path / "est")
     assert est["fallback_steps"] == 0 and est["estimation_rmse"]["x_m"] < 0.02

@@ -44,17 +44,29 @@ TIGHT = MPCSettings(horizon_steps=H, dt_s=DT_S, tol=1e-9, max_iter=500)
 ATOL = {"nmpc": 5e-4}
 ATOL_QP = 2e-4
 #: Each solver's own status for an exhausted iteration limit (IPOPT and FATROP, CVXPY, OSQP, DAQP).
-ITERATION_LIMIT_STATUSES = {"Maximum_Iterations_Exceeded", "MaxIterExceeded", "user_limit",
-                            "maximum iterations reached", "iteration limit"}
+ITERATION_LIMIT_STATUSES = {
+    "Maximum_Iterations_Exceeded",
+    "MaxIterExceeded",
+    "user_limit",
+    "maximum iterations reached",
+    "iteration limit",
+}
 
 
 def _rhs(x, u, p):
     return [x[1], -p["k"] * x[0] - p["c"] * x[1] + u[0]]
 
 
-oscillator = System("oscillator", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")], rhs=_rhs,
-                    params={"k": K, "c": C}, input_bounds={"f_n": (-U_MAX, U_MAX)},
-                    state_bounds={"x_m": (-3.0, 3.0)}, x0=[0.0, 0.0])
+oscillator = System(
+    "oscillator",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=_rhs,
+    params={"k": K, "c": C},
+    input_bounds={"f_n": (-U_MAX, U_MAX)},
+    state_bounds={"x_m": (-3.0, 3.0)},
+    x0=[0.0, 0.0],
+)
 
 
 def _zoh():
@@ -71,9 +83,13 @@ MODEL = LinearModel(oscillator, AD, BD, np.zeros(2), kind="discrete", dt_s=DT_S,
 
 
 def _cost(limit: bool, rate: bool = True) -> TrackingCost:
-    return TrackingCost(Reference.constant({"x_m": 1.0}, 60.0), weights=WEIGHTS,
-                        rate_weights={"f_n": RATE} if rate else None,
-                        limits={"x_m": (None, X_LIMIT)} if limit else None, slack_weight=SLACK_WEIGHT)
+    return TrackingCost(
+        Reference.constant({"x_m": 1.0}, 60.0),
+        weights=WEIGHTS,
+        rate_weights={"f_n": RATE} if rate else None,
+        limits={"x_m": (None, X_LIMIT)} if limit else None,
+        slack_weight=SLACK_WEIGHT,
+    )
 
 
 def reference_optimum(x0, u_prev=0.0, limit=False, rate=True):
@@ -107,10 +123,18 @@ def reference_optimum(x0, u_prev=0.0, limit=False, rate=True):
 
     cons = []
     if limit:
-        cons = [{"type": "ineq", "fun": lambda u: X_LIMIT - (free[:, 0] + gam[:, 0, :] @ u),
-                 "jac": lambda u: -gam[:, 0, :]}]
-    res = minimize(objective, np.zeros(H), jac=gradient, bounds=[(-U_MAX, U_MAX)] * H, constraints=cons,
-                   method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
+        cons = [
+            {"type": "ineq", "fun": lambda u: X_LIMIT - (free[:, 0] + gam[:, 0, :] @ u), "jac": lambda u: -gam[:, 0, :]}
+        ]
+    res = minimize(
+        objective,
+        np.zeros(H),
+        jac=gradient,
+        bounds=[(-U_MAX, U_MAX)] * H,
+        constraints=cons,
+        method="SLSQP",
+        options={"ftol": 1e-15, "maxiter": 1000},
+    )
     assert res.success, res.message
     states = np.vstack([x0, free + gam @ res.x])
     return res.x, states

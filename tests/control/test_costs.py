@@ -17,10 +17,16 @@ from sindyc_ev.errors import (
 
 
 def _tracked():
-    return System("trk", [("x_m", "m"), ("v_mps", "m/s")], [("f_n", "N"), ("g_n", "N")],
-                  lambda x, u, p: [x[1], u[0] + u[1] - 0.1 * x[1]],
-                  state_bounds={"x_m": (-3.0, 3.0)}, input_bounds={"f_n": (-2.0, 2.0)},
-                  enforced_bounds={"v_mps": (0.0, None)}, scales={"x_m": 2.0})
+    return System(
+        "trk",
+        [("x_m", "m"), ("v_mps", "m/s")],
+        [("f_n", "N"), ("g_n", "N")],
+        lambda x, u, p: [x[1], u[0] + u[1] - 0.1 * x[1]],
+        state_bounds={"x_m": (-3.0, 3.0)},
+        input_bounds={"f_n": (-2.0, 2.0)},
+        enforced_bounds={"v_mps": (0.0, None)},
+        scales={"x_m": 2.0},
+    )
 
 
 def test_tracking_cost_bind_default_weights_and_bounds():
@@ -38,8 +44,13 @@ def test_tracking_cost_bind_default_weights_and_bounds():
 
 
 def test_tracking_cost_bind_weights_rates_and_limits_by_stem():
-    cost = TrackingCost(Reference.constant({"x_m": 1.0}, 5.0), weights={"v": 0.5, "f": 2.0},
-                        rate_weights={"g_n": 3.0}, limits={"v": (None, 10.0)}, slack_weight=50.0)
+    cost = TrackingCost(
+        Reference.constant({"x_m": 1.0}, 5.0),
+        weights={"v": 0.5, "f": 2.0},
+        rate_weights={"g_n": 3.0},
+        limits={"v": (None, 10.0)},
+        slack_weight=50.0,
+    )
     cs = cost.bind(_tracked(), MPCSettings(horizon_steps=3))
     np.testing.assert_array_equal(cs.state_weight, [1.0, 0.5])
     np.testing.assert_array_equal(cs.input_weight, [2.0, TrackingCost.DEFAULT_INPUT_WEIGHT])
@@ -56,11 +67,11 @@ def test_tracking_cost_data_samples_the_reference_on_the_stages():
     cost = TrackingCost(ref)
     cost.bind(_tracked(), MPCSettings(horizon_steps=3, dt_s=2.0))
     d = cost.data(1.0, np.array([0.2, 0.3]), np.array([5.0, -1.0]))
-    np.testing.assert_allclose(d.state_ref[:, 0], [1.5, 2.5, 3.5])   # x at t = 3, 5, 7: t / 2
-    np.testing.assert_allclose(d.state_ref[:, 1], 0.0)               # unreferenced: regulated to 0
+    np.testing.assert_allclose(d.state_ref[:, 0], [1.5, 2.5, 3.5])  # x at t = 3, 5, 7: t / 2
+    np.testing.assert_allclose(d.state_ref[:, 1], 0.0)  # unreferenced: regulated to 0
     np.testing.assert_allclose(d.input_ref[:, 0], [1.05, 1.15, 1.25])  # f at t = 1, 3, 5 (intervals 0..2)
     np.testing.assert_allclose(d.guess_states[0], [0.2, 0.3])
-    np.testing.assert_allclose(d.guess_inputs, [[2.0, -1.0]] * 3)    # u_prev clipped to the bounds
+    np.testing.assert_allclose(d.guess_inputs, [[2.0, -1.0]] * 3)  # u_prev clipped to the bounds
     assert d.window_stage == 3
 
 
@@ -81,14 +92,17 @@ def test_tracking_cost_names_the_states_when_a_name_is_unknown():
         TrackingCost(Reference.constant({"x": 1.0}, 5.0), slack_weight=0.0)
 
 
-@pytest.mark.parametrize("text, match", [
-    ("time,x\n0,1\n1,2\n", "needs a header with t_s"),
-    ("t_s,x\n0,1\n1,abc\n", "not a number"),
-    ("t_s,x\n0,1\n1,2\n1,3\n", "strictly increasing"),
-    ("t_s,x\n0,1\n2,2\n1,3\n", "strictly increasing"),
-    ("t_s\n0\n1\n", "at least one referenced signal"),
-    ("", "needs a header with t_s"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("time,x\n0,1\n1,2\n", "needs a header with t_s"),
+        ("t_s,x\n0,1\n1,abc\n", "not a number"),
+        ("t_s,x\n0,1\n1,2\n1,3\n", "strictly increasing"),
+        ("t_s,x\n0,1\n2,2\n1,3\n", "strictly increasing"),
+        ("t_s\n0\n1\n", "at least one referenced signal"),
+        ("", "needs a header with t_s"),
+    ],
+)
 def test_reference_from_csv_errors_name_the_file_and_the_problem(tmp_path, text, match):
     path = tmp_path / "ref.csv"
     path.write_text(text)
@@ -108,6 +122,7 @@ def test_reference_from_csv_reads_columns_and_holds_after_the_end(tmp_path):
         Reference.from_csv(tmp_path / "nope.csv")
     with pytest.raises(DataError, match="finite"):
         Reference(np.array([0.0, 1.0]), {"x": np.array([0.0, np.nan])})
+
 
 def test_an_ambiguous_stem_is_reported_as_ambiguous():
     sys2 = System("two", [("f_m", "m"), ("v_mps", "m/s")], [("f_n", "N")], lambda x, u, p: [x[1], u[0]])

@@ -3,21 +3,19 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.control.settings import MPCSettings
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.nmpc import NMPC
 from sindyc_ev.control.qp.assembly import zoh_discretise
 from sindyc_ev.control.qp.cvxpy_backend import QPMPC
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.qp.osqp_backend import OSQPMPC
-from sindyc_ev.ev.economic import EconomicCost, EconomicSettings, net_force
-from sindyc_ev.ev.windows import horizon_data
+from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import run_closed_loop
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings, net_force
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.road import nominal_road, perturbed_road
+from sindyc_ev.ev.windows import horizon_data
 from tests._helpers import LinearModel, cycle_plan
-
-
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +38,7 @@ def test_zoh_discretisation_matches_simulation():
     a, b, c = model.linearize(x0, u0)
     ad, bd, cd = zoh_discretise(a, b, c, 1.0)
     from scipy.integrate import solve_ivp
+
     sol = solve_ivp(lambda t, x: a @ x + b @ u0 + c, (0, 1), x0, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ad @ x0 + bd @ u0 + cd, sol.y[:, -1], rtol=1e-10, atol=1e-9)
 
@@ -178,6 +177,7 @@ def test_state_margins_raise_the_soc_floor():
 
 def test_horizon_windows_equal_the_reference(setup125):
     from sindyc_ev.ev.windows import HorizonWindows
+
     model, cycle, plan, road = setup125
     for margin in ((), (0.3,) * 20):
         win = HorizonWindows(plan, road, 20, 1.0, margin)

@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 
 from sindyc_ev.closed_loop import step_plant
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control import NMPC, MPCSettings, Reference, TrackingCost
 from sindyc_ev.control import nmpc as nmpc_module
 from sindyc_ev.control.costs import CostStructure
-from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
 from sindyc_ev.control.nmpc import FATROP_ACCEPTED, fatrop_status, solver_status
-from sindyc_ev.ev.planner import Planner
 from sindyc_ev.control.transcription import build_stage_transcription, build_transcription
-from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import ControllerError, ParameterError
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import run_closed_loop
+from sindyc_ev.ev.economic import EconomicCost, EconomicSettings
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.planner import Planner
 from sindyc_ev.ev.road import nominal_road, perturbed_road
 from sindyc_ev.simulation import Trajectory
 from sindyc_ev.systems import make_system
@@ -46,8 +46,7 @@ def standstill():
 
 
 def _pair(model, plan, road, **kw):
-    return [NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, **kw)).setup()
-            for s in ("ipopt", "fatrop")]
+    return [NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, **kw)).setup() for s in ("ipopt", "fatrop")]
 
 
 @pytest.mark.parametrize("horizon", [10, 20])
@@ -71,8 +70,10 @@ def test_fatrop_and_ipopt_reach_the_same_optimum(ev, horizon):
 def test_closed_loops_on_fatrop_and_ipopt_agree(ev):
     """The closed loops of both solvers: energies within 0.05 %, the same band violations."""
     model, plan, road, _ = ev
-    res = [run_closed_loop(c, model, plan, road, progress=False, duration_s=150)
-           for c in _pair(model, plan, road, horizon_steps=15)]
+    res = [
+        run_closed_loop(c, model, plan, road, progress=False, duration_s=150)
+        for c in _pair(model, plan, road, horizon_steps=15)
+    ]
     e_i, e_f = (r.metrics["battery_energy_wh"] for r in res)
     assert abs(e_f / e_i - 1.0) < 5e-4, (e_i, e_f)
     assert res[0].metrics["band_violations"] == res[1].metrics["band_violations"]
@@ -102,12 +103,16 @@ def test_auto_fails_no_more_steps_than_ipopt_at_standstill(standstill):
     assert fails["auto"] <= fails["ipopt"] and res["auto"].metrics["fallback_steps"] == 0
     by_ipopt = [r for r in res["auto"].records if r.info["solver"] == "ipopt"]
     assert 0 < len(by_ipopt) == ctrls["auto"].ipopt_fallback_steps < 10
-    assert res["auto"].metrics["solver"] == {"setting": "auto", "nlp_solver": "fatrop",
-                                             "ipopt_fallback_steps": len(by_ipopt)}
+    assert res["auto"].metrics["solver"] == {
+        "setting": "auto",
+        "nlp_solver": "fatrop",
+        "ipopt_fallback_steps": len(by_ipopt),
+    }
     assert res["ipopt"].metrics["solver"] == {"setting": "ipopt", "nlp_solver": "ipopt", "ipopt_fallback_steps": 0}
     assert all(r.info["fatrop_status"] not in FATROP_ACCEPTED and r.success for r in by_ipopt)
-    assert all(r.info["solver"] == "fatrop" and "fatrop_status" not in r.info
-               for r in res["auto"].records if r not in by_ipopt)
+    assert all(
+        r.info["solver"] == "fatrop" and "fatrop_status" not in r.info for r in res["auto"].records if r not in by_ipopt
+    )
     m_a, m_i = res["auto"].metrics, res["ipopt"].metrics
     assert abs(m_a["battery_energy_wh"] / m_i["battery_energy_wh"] - 1.0) < 5e-4
     assert m_a["band_violations"] == m_i["band_violations"]
@@ -122,8 +127,10 @@ def test_auto_on_a_step_ipopt_solves_equals_ipopt(standstill):
     (of 15 kN) and the predicted speeds by 0.01 m/s (measured 18 N, 0.007 m/s)."""
     model, plan, road = standstill
     x0 = plan.states[0]
-    (u_i, rec_i), (u_f, rec_f), (u_a, rec_a) = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s)).setup()
-                                                .step(x0, 0.0) for s in ("ipopt", "fatrop", "auto"))
+    (u_i, rec_i), (u_f, rec_f), (u_a, rec_a) = (
+        NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s)).setup().step(x0, 0.0)
+        for s in ("ipopt", "fatrop", "auto")
+    )
     assert rec_i.success and not rec_f.success and rec_a.success
     assert rec_a.info["solver"] == "ipopt" and rec_a.info["fatrop_status"] == rec_f.status
     assert rec_a.iterations > rec_f.iterations  # FATROP's iterations and IPOPT's
@@ -155,9 +162,12 @@ def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
     def bad(settings, nlp, warm):
         opts = orig(settings, nlp, warm)
         return {**opts, "fatrop": {**opts["fatrop"], "no_such_option": 1.0}}
+
     monkeypatch.setattr(nmpc_module, "fatrop_options", bad)
-    auto, fat = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
-                 for s in ("auto", "fatrop"))
+    auto, fat = (
+        NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
+        for s in ("auto", "fatrop")
+    )
     ipopt = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="ipopt", horizon_steps=10)).setup()
     (_, rec_a), (_, rec_i) = auto.step(plan.states[0], 0.0), ipopt.step(plan.states[0], 0.0)
     assert rec_a.success and rec_a.info["solver"] == "ipopt" and auto.ipopt_fallback_steps == 1
@@ -170,8 +180,10 @@ def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
 def test_auto_equals_fatrop_where_fatrop_converges(ev):
     """Where FATROP succeeds "auto" is FATROP: the same numbers, IPOPT never built."""
     model, plan, _, road = ev
-    fat, auto = (NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
-                 for s in ("fatrop", "auto"))
+    fat, auto = (
+        NMPC(model, EconomicCost(plan, road), MPCSettings(solver=s, horizon_steps=10)).setup()
+        for s in ("fatrop", "auto")
+    )
     x = plan.states[0].copy()
     for k in range(10):
         (u_f, rec_f), (u_a, rec_a) = fat.step(x, float(k)), auto.step(x, float(k))
@@ -204,12 +216,18 @@ def test_tracking_with_rate_weights_on_fatrop_equals_ipopt(monkeypatch):
     unscaled, both agree to 1e-15 on the cold first step and to 3e-7 on the warm-started ones.
     """
     orig = nmpc_module.ipopt_options
-    monkeypatch.setattr(nmpc_module, "ipopt_options",
-                        lambda s, warm: {**orig(s, warm), "ipopt.nlp_scaling_method": "none"})
+    monkeypatch.setattr(
+        nmpc_module, "ipopt_options", lambda s, warm: {**orig(s, warm), "ipopt.nlp_scaling_method": "none"}
+    )
     pend = make_system("pendulum")
-    ctrls = [NMPC(pend, TrackingCost(Reference.constant({"theta_rad": 0.5}, 3.0), rate_weights={"torque_nm": 0.5}),
-                  MPCSettings(horizon_steps=15, dt_s=0.1, solver=solver, tol=1e-8)).setup()
-             for solver in ("ipopt", "fatrop")]
+    ctrls = [
+        NMPC(
+            pend,
+            TrackingCost(Reference.constant({"theta_rad": 0.5}, 3.0), rate_weights={"torque_nm": 0.5}),
+            MPCSettings(horizon_steps=15, dt_s=0.1, solver=solver, tol=1e-8),
+        ).setup()
+        for solver in ("ipopt", "fatrop")
+    ]
     x = np.zeros(2)
     for k in range(30):  # both from the same state, along IPOPT's closed loop
         (u_a, rec_a), (u_b, rec_b) = (c.step(x, 0.1 * k) for c in ctrls)
@@ -249,6 +267,7 @@ def test_auto_structure_detection_finds_the_stages(ev, monkeypatch):
     def auto(settings, nlp, warm):
         opts = {k: v for k, v in orig(settings, nlp, warm).items() if k not in ("N", "nx", "nu", "ng")}
         return {**opts, "structure_detection": "auto", "equality": list(nlp.equality)}
+
     monkeypatch.setattr(nmpc_module, "fatrop_options", auto)
     detected = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="fatrop", horizon_steps=8)).setup()
     stats = []
@@ -270,8 +289,9 @@ def test_stage_transcription_has_the_defects_of_the_interleaved_one(scheme):
     ref = build_transcription(model, n, 1.0, scheme=scheme)
     tr = build_stage_transcription(model, n, 1.0, scheme=scheme)
     nlp = tr.assemble()
-    x = np.column_stack([np.cumsum(rng.uniform(5, 10, n + 1)), rng.uniform(1, 20, n + 1),
-                         90 - np.cumsum(rng.uniform(0, 0.01, n + 1))])
+    x = np.column_stack(
+        [np.cumsum(rng.uniform(5, 10, n + 1)), rng.uniform(1, 20, n + 1), 90 - np.cumsum(rng.uniform(0, 0.01, n + 1))]
+    )
     u = rng.uniform(0, 3000, (n, 2))
     w = np.zeros(nlp.n_w)
     w[nlp.ix] = x / tr.x_scale
@@ -316,8 +336,9 @@ def test_cli_solver_flag(tmp_path):
     assert a.solver == "fatrop"
     a = sub.choices["mpc"].parse_args(["--controller", "nmpc", "--out", str(tmp_path)])
     assert a.solver == MPCSettings.solver
-    a = sub.choices["track"].parse_args(["--controller", "nmpc", "--reference", "r.csv", "--solver", "ipopt",
-                                         "--out", str(tmp_path)])
+    a = sub.choices["track"].parse_args(
+        ["--controller", "nmpc", "--reference", "r.csv", "--solver", "ipopt", "--out", str(tmp_path)]
+    )
     assert a.solver == "ipopt"
     for cmd, extra in (("mpc", []), ("track", ["--reference", "r.csv"])):
         a = sub.choices[cmd].parse_args(["--controller", "nmpc", "--solver", "auto", "--out", str(tmp_path), *extra])
@@ -337,8 +358,10 @@ def test_economic_cost_reuse_between_solvers(ev):
     assert abs(recs[0].info["objective"] - recs[1].info["objective"]) <= 1e-6 * abs(recs[0].info["objective"])
 
 
-@pytest.mark.skipif(__import__("shutil").which("cc") is None and __import__("shutil").which("gcc") is None,
-                    reason="jit needs a C compiler")
+@pytest.mark.skipif(
+    __import__("shutil").which("cc") is None and __import__("shutil").which("gcc") is None,
+    reason="jit needs a C compiler",
+)
 def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, monkeypatch):
     """MPCSettings(jit=True): the NLP's functions compiled once into the cache (one library for the warm
     and the cold solver, one for the derivatives' check), loaded by a second setup without compiling;
@@ -349,8 +372,10 @@ def test_compiled_nlp_takes_the_same_iterates_and_is_cached_on_disk(tmp_path, mo
 
     monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "cache"))
     assert codegen_cache_dir() == tmp_path / "cache"
-    ctrls = [make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=j)).setup()
-             for j in (False, True)]
+    ctrls = [
+        make_controller("nmpc", MODEL, _cost(True), MPCSettings(horizon_steps=10, dt_s=0.2, jit=j)).setup()
+        for j in (False, True)
+    ]
     libs = sorted((tmp_path / "cache").glob("nlp_*.so"))
     assert len(libs) == 2  # the NLP of the warm and the cold solver, and the derivatives' finiteness check
     mtime = [lib.stat().st_mtime_ns for lib in libs]

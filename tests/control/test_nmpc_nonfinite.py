@@ -33,8 +33,14 @@ print(json.dumps(out))
 
 
 def _steps(solver):
-    run = subprocess.run([sys.executable, "-c", CODE, solver], check=False, capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[2])
+    run = subprocess.run(
+        [sys.executable, "-c", CODE, solver],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     return json.loads(run.stdout.strip().splitlines()[-1])
 

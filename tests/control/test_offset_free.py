@@ -28,13 +28,22 @@ NOISE = {"ca_molpl": 1e-3, "temp_k": 0.05}
 
 def rhs(x, u, p):
     r = p["k0"] * sm.exp(-p["er"] / x[1]) * x[0]
-    return [p["q"] / p["V"] * (p["caf"] - x[0]) - r,
-            p["q"] / p["V"] * (p["tf"] - x[1]) + p["dh"] * r + p["ua"] * (u[0] - x[1])]
+    return [
+        p["q"] / p["V"] * (p["caf"] - x[0]) - r,
+        p["q"] / p["V"] * (p["tf"] - x[1]) + p["dh"] * r + p["ua"] * (u[0] - x[1]),
+    ]
 
 
-cstr = sv.System("cstr", states=[("ca_molpl", "mol/l"), ("temp_k", "K")], inputs=[("tc_k", "K")], rhs=rhs,
-                 params=P, input_bounds={"tc_k": (250.0, 298.0)}, x0=[0.98, 300.0],
-                 scales={"ca_molpl": 0.5, "temp_k": 350.0, "tc_k": 300.0})
+cstr = sv.System(
+    "cstr",
+    states=[("ca_molpl", "mol/l"), ("temp_k", "K")],
+    inputs=[("tc_k", "K")],
+    rhs=rhs,
+    params=P,
+    input_bounds={"tc_k": (250.0, 298.0)},
+    x0=[0.98, 300.0],
+    scales={"ca_molpl": 0.5, "temp_k": 350.0, "tc_k": 300.0},
+)
 X0 = fsolve(lambda x: cstr.rhs(x, [275.0]), [0.98, 300.0])
 T_SET = 318.0
 STEP = T_SET - X0[1]
@@ -74,8 +83,10 @@ def test_the_learned_linear_model_alone_leaves_an_offset(linear):
     assert offset > 0.005 * STEP  # what offset-free MPC is for (the target below is not met by chance)
 
 
-@pytest.mark.parametrize("controller, mode, estimator", [("qp", "output", "ekf"), ("qp", "input", "ekf"),
-                                                          ("qp-daqp", "output", "ukf"), ("ltv", "output", "ekf")])
+@pytest.mark.parametrize(
+    "controller, mode, estimator",
+    [("qp", "output", "ekf"), ("qp", "input", "ekf"), ("qp-daqp", "output", "ukf"), ("ltv", "output", "ekf")],
+)
 def test_a_qp_on_a_learned_linear_model_settles_within_half_a_percent(linear, controller, mode, estimator):
     offset, res = _track(controller, linear, mode, estimator)
     assert offset < 0.005 * STEP, f"{offset:.3g} K from the set point after a {STEP:.3g} K step"

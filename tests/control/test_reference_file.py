@@ -6,13 +6,16 @@ from sindyc_ev.control.costs import Reference
 from sindyc_ev.errors import DataError, MissingFileError
 
 
-@pytest.mark.parametrize("text, match", [
-    ("t_s,x_m,x_m\n0,1,1\n1,2,2\n", "x_m.*more than once"),          # a duplicated column: refused
-    ("\ufefft_s,x_m\n0,1\n1,2\n", None),                              # a byte-order mark is dropped
-    ("t_s,x_m\n0,1\n\n1,2\n", None),                                  # a blank row is skipped
-    ("t_s,x_m\n0,1\n1,inf\n", "finite"),
-    ("t_s,x_m\n", "no data rows"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("t_s,x_m,x_m\n0,1,1\n1,2,2\n", "x_m.*more than once"),  # a duplicated column: refused
+        ("\ufefft_s,x_m\n0,1\n1,2\n", None),  # a byte-order mark is dropped
+        ("t_s,x_m\n0,1\n\n1,2\n", None),  # a blank row is skipped
+        ("t_s,x_m\n0,1\n1,inf\n", "finite"),
+        ("t_s,x_m\n", "no data rows"),
+    ],
+)
 def test_reference_files_as_every_csv_of_the_package(tmp_path, text, match):
     path = tmp_path / "ref.csv"
     path.write_text(text, encoding="utf-8")

@@ -14,8 +14,13 @@ from sindyc_ev.estimation import ESTIMATORS, EstimatorSettings, make_estimator
 A = np.array([[0.0, 1.0], [-2.0, -0.3]])
 B = np.array([[0.0], [1.0]])
 DT = 0.1
-osc = System("osc", states=[("x_m", "m"), ("v_mps", "m/s")], inputs=[("f_n", "N")],
-             rhs=lambda x, u, p: [x[1], -2.0 * x[0] - 0.3 * x[1] + u[0]], substeps=20)
+osc = System(
+    "osc",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=lambda x, u, p: [x[1], -2.0 * x[0] - 0.3 * x[1] + u[0]],
+    substeps=20,
+)
 
 
 def discretise():
@@ -53,8 +58,9 @@ def simulate(n, seed=3):
 
 @pytest.mark.parametrize("name", ESTIMATORS.names())
 def test_every_estimator_is_the_kalman_filter_on_a_linear_system(name):
-    settings = EstimatorSettings(dt_s=DT, meas_std={"x_m": 0.05}, process_std={"x_m": 0.01, "v_mps": 0.01},
-                                 mhe_horizon=5)
+    settings = EstimatorSettings(
+        dt_s=DT, meas_std={"x_m": 0.05}, process_std={"x_m": 0.01, "v_mps": 0.01}, mhe_horizon=5
+    )
     est = make_estimator(name, osc, ["x_m"], settings)
     x0, P0 = np.array([0.5, 0.3]), np.diag([0.4, 0.9])
     est.reset(x0, P0)
@@ -63,7 +69,7 @@ def test_every_estimator_is_the_kalman_filter_on_a_linear_system(name):
     for y, u in zip(ys, us):
         got.append(est.update(y, u))
         est.predict(u)
-    ref = kalman_filter(ys, us, x0, P0, np.diag([1e-4, 1e-4]), np.array([[0.05 ** 2]]), np.array([[1.0, 0.0]]))
+    ref = kalman_filter(ys, us, x0, P0, np.diag([1e-4, 1e-4]), np.array([[0.05**2]]), np.array([[1.0, 0.0]]))
     np.testing.assert_allclose(np.array(got), ref, rtol=0, atol=1e-6)
     assert abs(ref[-1, 1]) > 0.05  # the velocity, never measured, is estimated (not trivially zero)
     if name == "mhe":
@@ -75,7 +81,7 @@ def test_the_kalman_covariance_is_the_ekfs():
     ekf = make_estimator("ekf", osc, ["x_m"], settings).reset([0.0, 0.0], np.eye(2))
     Ad, _ = discretise()
     P = np.eye(2)
-    C, R, Q = np.array([[1.0, 0.0]]), np.array([[0.05 ** 2]]), 1e-4 * np.eye(2)
+    C, R, Q = np.array([[1.0, 0.0]]), np.array([[0.05**2]]), 1e-4 * np.eye(2)
     for _ in range(5):
         ekf.update([0.1], [0.0])
         ekf.predict([0.0])

@@ -20,8 +20,14 @@ def _pend(x, u, p):
     return [x[1], -9.81 * sm.sin(x[0]) - 0.2 * x[1] + u[0]]
 
 
-pendulum = System("pendulum", states=[("theta_rad", "rad"), ("omega_radps", "rad/s")], inputs=[("tau_n", "N")],
-                  rhs=_pend, outputs=[("tip_x_m", "m")], output_fn=lambda x, u, p: [sm.sin(x[0])])
+pendulum = System(
+    "pendulum",
+    states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
+    inputs=[("tau_n", "N")],
+    rhs=_pend,
+    outputs=[("tip_x_m", "m")],
+    output_fn=lambda x, u, p: [sm.sin(x[0])],
+)
 
 
 def _run(est, plant, n, y_of, seed=0, u_of=lambda k: np.array([0.5 * np.sin(0.1 * k)])):
@@ -39,8 +45,9 @@ def _run(est, plant, n, y_of, seed=0, u_of=lambda k: np.array([0.5 * np.sin(0.1 
 
 @pytest.mark.parametrize("name", ESTIMATORS.names())
 def test_a_declared_output_observes_the_pendulum(name):
-    est = make_estimator(name, pendulum, ["tip_x_m"], EstimatorSettings(dt_s=DT, meas_std={"tip_x_m": 0.01},
-                                                                        mhe_horizon=8))
+    est = make_estimator(
+        name, pendulum, ["tip_x_m"], EstimatorSettings(dt_s=DT, meas_std={"tip_x_m": 0.01}, mhe_horizon=8)
+    )
     est.reset([0.2, 1.0])  # wrong angle and velocity
     err = _run(est, pendulum, 200, lambda x: pendulum.output(x, np.zeros(1))["tip_x_m"])
     assert np.abs(err[0]).max() > 0.3  # it started wrong ...
@@ -49,9 +56,12 @@ def test_a_declared_output_observes_the_pendulum(name):
 
 @pytest.mark.parametrize("name", ESTIMATORS.names())
 def test_an_output_disturbance_learns_a_sensor_bias(name):
-    est = make_estimator(name, pendulum, ["theta_rad"],
-                         EstimatorSettings(dt_s=DT, meas_std={"theta_rad": 0.01}, disturbance="output",
-                                           mhe_horizon=8))
+    est = make_estimator(
+        name,
+        pendulum,
+        ["theta_rad"],
+        EstimatorSettings(dt_s=DT, meas_std={"theta_rad": 0.01}, disturbance="output", mhe_horizon=8),
+    )
     est.reset([0.6, 0.0])
     bias = 0.15
     err = _run(est, pendulum, 300, lambda x: x[0] + bias)
@@ -61,18 +71,28 @@ def test_an_output_disturbance_learns_a_sensor_bias(name):
 
 
 def test_an_input_disturbance_learns_a_constant_torque():
-    plant = System("pendulum_pushed", states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
-                   inputs=[("tau_n", "N")], rhs=lambda x, u, p: _pend(x, [u[0] + 1.0], p))
-    est = make_estimator("ekf", pendulum, ["theta_rad"], EstimatorSettings(dt_s=DT, disturbance="input",
-                                                                           meas_std={"theta_rad": 0.01}))
+    plant = System(
+        "pendulum_pushed",
+        states=[("theta_rad", "rad"), ("omega_radps", "rad/s")],
+        inputs=[("tau_n", "N")],
+        rhs=lambda x, u, p: _pend(x, [u[0] + 1.0], p),
+    )
+    est = make_estimator(
+        "ekf", pendulum, ["theta_rad"], EstimatorSettings(dt_s=DT, disturbance="input", meas_std={"theta_rad": 0.01})
+    )
     est.reset([0.6, 0.0])
     _run(est, plant, 400, lambda x: x[0])
     assert abs(est.disturbance[0] - 1.0) < 0.1
 
 
 def test_mhe_keeps_its_bounds():
-    tank = System("tank", states=[("h_m", "m")], inputs=[("q_m3ps", "m^3/s")],
-                  rhs=lambda x, u, p: [u[0] - 0.5 * x[0]], state_bounds={"h_m": (0.0, 2.0)})
+    tank = System(
+        "tank",
+        states=[("h_m", "m")],
+        inputs=[("q_m3ps", "m^3/s")],
+        rhs=lambda x, u, p: [u[0] - 0.5 * x[0]],
+        state_bounds={"h_m": (0.0, 2.0)},
+    )
     est = make_estimator("mhe", tank, ["h_m"], EstimatorSettings(dt_s=0.1, meas_std={"h_m": 0.2}, mhe_horizon=5))
     est.reset([0.05])
     rng = np.random.default_rng(1)
@@ -99,14 +119,19 @@ def test_bad_settings_and_names_are_refused():
 
 
 def test_the_noise_covariances_follow_the_settings():
-    s = EstimatorSettings(dt_s=DT, disturbance="output", meas_std={"theta_rad": 0.02},
-                          process_std={"omega_radps": 0.003})
+    s = EstimatorSettings(
+        dt_s=DT, disturbance="output", meas_std={"theta_rad": 0.02}, process_std={"omega_radps": 0.003}
+    )
     est = make_estimator("ekf", pendulum, ["theta_rad"], s)
-    np.testing.assert_allclose(np.diag(est.R), [0.02 ** 2])
+    np.testing.assert_allclose(np.diag(est.R), [0.02**2])
     # theta: the default 1e-3 of its scale (1); omega as named; the disturbance: 0.3 of the measurement's σ
-    np.testing.assert_allclose(np.diag(est.Q), [1e-6, 0.003 ** 2, (0.3 * 0.02) ** 2])
-    named = make_estimator("ekf", pendulum, ["theta_rad"],
-                           EstimatorSettings(dt_s=DT, disturbance="output", process_std={"d_theta_rad": 0.5}))
+    np.testing.assert_allclose(np.diag(est.Q), [1e-6, 0.003**2, (0.3 * 0.02) ** 2])
+    named = make_estimator(
+        "ekf",
+        pendulum,
+        ["theta_rad"],
+        EstimatorSettings(dt_s=DT, disturbance="output", process_std={"d_theta_rad": 0.5}),
+    )
     assert named.Q[2, 2] == 0.25
     with pytest.raises(UsageError, match="not a state or disturbance"):
         make_estimator("ekf", pendulum, ["theta_rad"], EstimatorSettings(process_std={"d_omega_radps": 0.1}))

@@ -6,9 +6,18 @@ import json
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.campaign import (TIMING_COLUMNS, Scenario, ScenarioSettings, deterministic_rows,
-                                draw_scenarios, prepare_campaign, run_campaign, summarise, write_campaign)
 from sindyc_ev.cli import main
+from sindyc_ev.ev.campaign import (
+    TIMING_COLUMNS,
+    Scenario,
+    ScenarioSettings,
+    deterministic_rows,
+    draw_scenarios,
+    prepare_campaign,
+    run_campaign,
+    summarise,
+    write_campaign,
+)
 from sindyc_ev.faults import FaultRates
 
 CONTROLLERS = ["ltv", "ltv-robust", "qp-osqp"]
@@ -47,13 +56,18 @@ def test_joblib_and_dask_give_the_same_rows_bit_for_bit(ctx, serial):
 
     scen = serial.scenarios
     par = run_campaign(ctx, CONTROLLERS, scen, jobs=2)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cl, \
-            Client(cl) as client:
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cl,
+        Client(cl) as client,
+    ):
         dsk = run_campaign(ctx, CONTROLLERS, scen, client=client)
     assert serial.backend == "serial" and par.backend == "joblib-loky(2)" and dsk.backend.startswith("dask(")
     ref = deterministic_rows(serial.rows)
-    assert len(ref) == 9 and [(r["scenario"], r["controller"]) for r in ref][:3] == \
-        [(0, "ltv"), (0, "ltv-robust"), (0, "qp-osqp")]
+    assert len(ref) == 9 and [(r["scenario"], r["controller"]) for r in ref][:3] == [
+        (0, "ltv"),
+        (0, "ltv-robust"),
+        (0, "qp-osqp"),
+    ]
     assert deterministic_rows(par.rows) == ref
     assert deterministic_rows(dsk.rows) == ref
     assert len({r["worker"] for r in par.rows}) == 2  # really two processes
@@ -105,8 +119,21 @@ def test_write_campaign_files(serial, tmp_path):
 
 def test_campaign_command(tmp_path, capsys):
     out = tmp_path / "camp"
-    args = ["campaign", "--controllers", "ltv,ltv-robust", "--scenarios", "2", "--seed", "3",
-            "--duration", "60", "--quick", "--no-plots", "--out", str(out)]
+    args = [
+        "campaign",
+        "--controllers",
+        "ltv,ltv-robust",
+        "--scenarios",
+        "2",
+        "--seed",
+        "3",
+        "--duration",
+        "60",
+        "--quick",
+        "--no-plots",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     text = capsys.readouterr().out
     assert "ltv-robust vs ltv" in text
@@ -114,8 +141,7 @@ def test_campaign_command(tmp_path, capsys):
     assert data["n_scenarios"] == 2 and data["campaign_seed"] == 3 and data["backend"] == "serial"
     assert main(args) == 2  # exists, no --force
     assert "exists" in capsys.readouterr().err
-    assert main(["campaign", "--controllers", "ltv,mystery", "--scenarios", "1", "--out",
-                 str(tmp_path / "x")]) == 2
+    assert main(["campaign", "--controllers", "ltv,mystery", "--scenarios", "1", "--out", str(tmp_path / "x")]) == 2
     assert "mystery" in capsys.readouterr().err and not (tmp_path / "x").exists()
     with pytest.raises(SystemExit):
         main(["campaign", "--jobs", "2", "--dask", "tcp://localhost:1", "--out", str(tmp_path / "y")])
@@ -131,7 +157,27 @@ def test_campaign_command_on_a_dask_scheduler(tmp_path, serial):
 
     out = tmp_path / "dask"
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
-        assert main(["campaign", "--controllers", "ltv", "--scenarios", "2", "--seed", "3", "--duration", "60",
-                     "--quick", "--no-plots", "--dask", cl.scheduler_address, "--out", str(out)]) == 0
+        assert (
+            main(
+                [
+                    "campaign",
+                    "--controllers",
+                    "ltv",
+                    "--scenarios",
+                    "2",
+                    "--seed",
+                    "3",
+                    "--duration",
+                    "60",
+                    "--quick",
+                    "--no-plots",
+                    "--dask",
+                    cl.scheduler_address,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
     data = json.loads((out / "campaign.json").read_text())
     assert data["backend"] == f"dask({cl.scheduler_address})" and len(data["rows"]) == 2

@@ -86,8 +86,22 @@ def test_speeds_are_exact_table_values(name, unit_mps):
 
 def test_udds_matches_cfr_table():
     # 40 CFR 86 Appendix I(a), speed in mph at selected seconds (independent of FASTSim).
-    cfr = {20: 0.0, 21: 3.0, 22: 5.9, 23: 8.6, 24: 11.5, 25: 14.3, 26: 16.9, 30: 21.7, 116: 28.6,
-           124: 2.2, 125: 0.0, 164: 3.3, 167: 13.2, 170: 22.2}
+    cfr = {
+        20: 0.0,
+        21: 3.0,
+        22: 5.9,
+        23: 8.6,
+        24: 11.5,
+        25: 14.3,
+        26: 16.9,
+        30: 21.7,
+        116: 28.6,
+        124: 2.2,
+        125: 0.0,
+        164: 3.3,
+        167: 13.2,
+        170: 22.2,
+    }
     mph = load_cycle("udds").speed_mps / MPH
     assert {t: round(mph[t], 6) for t in cfr} == cfr
 
@@ -111,8 +125,16 @@ def test_shipped_file_checksum_recorded(name):
 
 @pytest.mark.parametrize(
     "alias, name",
-    [("FTP-75", "ftp75"), ("ftp_75", "ftp75"), ("UDDS", "udds"), ("HWFET", "hwfet"),
-     ("us06", "us06"), ("WLTC", "wltc3b"), ("wltc_3b", "wltc3b"), ("WLTC-3b", "wltc3b")],
+    [
+        ("FTP-75", "ftp75"),
+        ("ftp_75", "ftp75"),
+        ("UDDS", "udds"),
+        ("HWFET", "hwfet"),
+        ("us06", "us06"),
+        ("WLTC", "wltc3b"),
+        ("wltc_3b", "wltc3b"),
+        ("WLTC-3b", "wltc3b"),
+    ],
 )
 def test_aliases(alias, name):
     assert load_cycle(alias).name == name
@@ -248,8 +270,10 @@ def test_missing_file(tmp_path):
         ("t_s,speed_mps\n0,0\n1,1\n1,2\n", "line 4: time 1 s does not increase"),
         ("t_s,speed_mps\n0,0\n2,1\n1,2\n", "line 4: time 1 s does not increase"),
         ("t_s,speed_mps\n0,0\n1,1\n3,2\n4,0\n", "line 4: time step 2 s .* resample=True"),
-        ("t_s,speed_mps\n0,0\n1,36\n2,131\n3,0\n", "line 4: peak speed 131.0 m/s .*looks like km/h; "
-         "rename the column to speed_kmh"),
+        (
+            "t_s,speed_mps\n0,0\n1,36\n2,131\n3,0\n",
+            "line 4: peak speed 131.0 m/s .*looks like km/h; rename the column to speed_kmh",
+        ),
         ("t_s,speed_mph\n0,0\n1,150\n2,0\n", "line 3: peak speed 67.1 m/s .*check that the column's unit"),
     ],
 )

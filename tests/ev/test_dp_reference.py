@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.planner import Planner
-from sindyc_ev.ev.planner_settings import PlannerSettings
-from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.control.transcription import build_transcription
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.dp_reference import dp_energy_reference
 from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.planner import Planner
+from sindyc_ev.ev.planner_settings import PlannerSettings
 
 CYCLE = load_cycle("ftp75").head(120)
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, ControllerError, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.road import nominal_road, perturbed_road
 from sindyc_ev.simulation import Trajectory, simulate
@@ -39,8 +39,8 @@ class SpeedTracker(Controller):
         ok = not (self.fail_every and self.calls % self.fail_every == 0)
         preds = np.tile(u, (5, 1))
         return (u if ok else np.full_like(u, np.nan)), StepRecord(
-            t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 3, 1e-4,
-            np.tile(x, (6, 1)), preds)
+            t_s, ok, "ok" if ok else "Maximum_Iterations_Exceeded", 3, 1e-4, np.tile(x, (6, 1)), preds
+        )
 
 
 @pytest.fixture(scope="module")
@@ -110,13 +110,28 @@ def test_measurement_noise_is_seeded(cycle):
     runs = []
     for seed in (1, 1, 2):
         ctrl = SpeedTracker(model, road).setup()
-        runs.append(run_closed_loop(ctrl, model, _plan(model, cycle.head(50)), road, progress=False,
-                                    noise_std={"v_mps": 0.2}, noise_seed=seed).trajectory.states)
+        runs.append(
+            run_closed_loop(
+                ctrl,
+                model,
+                _plan(model, cycle.head(50)),
+                road,
+                progress=False,
+                noise_std={"v_mps": 0.2},
+                noise_seed=seed,
+            ).trajectory.states
+        )
     np.testing.assert_array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])
     with pytest.raises(ValueError, match="unknown state"):
-        run_closed_loop(SpeedTracker(model, road).setup(), model, _plan(model, cycle.head(50)), road,
-                        noise_std={"speed": 0.1}, progress=False)
+        run_closed_loop(
+            SpeedTracker(model, road).setup(),
+            model,
+            _plan(model, cycle.head(50)),
+            road,
+            noise_std={"speed": 0.1},
+            progress=False,
+        )
 
 
 def test_perturbed_road_is_bounded_seeded_and_keeps_stops():
@@ -144,8 +159,9 @@ def test_status_with_commas_and_newlines_stays_one_csv_field(cycle, tmp_path):
 
     model = make_model("general")
     road = nominal_road(cycle.head(5))
-    res = run_closed_loop(CrashesWithCommas(model, road).setup(), model, _plan(model, cycle.head(5)), road,
-                          progress=False)
+    res = run_closed_loop(
+        CrashesWithCommas(model, road).setup(), model, _plan(model, cycle.head(5)), road, progress=False
+    )
     assert res.records[1].status == "exception: RuntimeError: a, b\nc"
     res.to_csv(tmp_path / "c.csv")
     with open(tmp_path / "c.csv", newline="") as fh:

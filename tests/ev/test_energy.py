@@ -8,26 +8,31 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
+from sindyc_ev.errors import DataError, ParameterError
+from sindyc_ev.ev.baseline import drive_cycle_exactly
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.dp_reference import dp_energy_reference
+from sindyc_ev.ev.energy import AUDIT_KEYS, PART_KEYS, energy_audit, power_parts_w
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.params import EVParams
 from sindyc_ev.ev.planner import Planner
 from sindyc_ev.ev.planner_settings import PlannerSettings
-from sindyc_ev.ev.baseline import drive_cycle_exactly
-from sindyc_ev.ev.dp_reference import dp_energy_reference
-from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.ev.models import make_model
-from sindyc_ev.ev.energy import AUDIT_KEYS, PART_KEYS, energy_audit, power_parts_w
-from sindyc_ev.errors import DataError, ParameterError
-from sindyc_ev.ev.params import EVParams
 from sindyc_ev.ev.road import nominal_road, speed_band
 from sindyc_ev.simulation import simulate
 
 CYCLE = load_cycle("udds").head(300.0)
 
 
-@pytest.mark.parametrize("name, params", [
-    ("general", None), ("thermal", None), ("thermal-rbatt", None),
-    ("general", EVParams().replace(copper_loss_s=0.01, auxiliary_power_w=300.0, road_angle_rad=0.02)),
-    ("general", EVParams(power_reading="simulink")),
-])
+@pytest.mark.parametrize(
+    "name, params",
+    [
+        ("general", None),
+        ("thermal", None),
+        ("thermal-rbatt", None),
+        ("general", EVParams().replace(copper_loss_s=0.01, auxiliary_power_w=300.0, road_angle_rad=0.02)),
+        ("general", EVParams(power_reading="simulink")),
+    ],
+)
 def test_parts_add_up_to_the_battery_energy(name, params):
     model = make_model(name, params)
     x0 = model.default_x0()
@@ -46,7 +51,8 @@ def test_parts_add_up_to_the_battery_energy(name, params):
         # the auxiliary load alone over the run, by hand: 300 W for 300 s = 25 Wh (plus copper losses)
         assert audit["drivetrain_loss"] > 300.0 * 300.0 / 3600.0
         assert audit["grade"] == pytest.approx(
-            params.vehicle.mass_kg * 9.81 * np.sin(0.02) * (traj.states[-1, 0] - traj.states[0, 0]) / 3600.0, rel=0.02)
+            params.vehicle.mass_kg * 9.81 * np.sin(0.02) * (traj.states[-1, 0] - traj.states[0, 0]) / 3600.0, rel=0.02
+        )
     else:
         assert audit["drivetrain_loss"] == 0.0 and audit["grade"] == 0.0
     assert (audit["cooling"] > 0) == model.has_temperature
@@ -59,16 +65,18 @@ def test_kinetic_part_is_the_change_of_kinetic_energy():
     traj = simulate(model, t, model.default_x0(), u)
     audit = energy_audit(model, traj)
     v0, v1 = traj["v_mps"][0], traj["v_mps"][-1]
-    assert audit["kinetic_change"] == pytest.approx(0.5 * model.params.vehicle.effective_mass_kg
-                                                    * (v1 ** 2 - v0 ** 2) / 3600.0, rel=1e-4)
+    assert audit["kinetic_change"] == pytest.approx(
+        0.5 * model.params.vehicle.effective_mass_kg * (v1**2 - v0**2) / 3600.0, rel=1e-4
+    )
 
 
 def test_power_parts_add_up_pointwise_to_the_chemical_power():
     model = make_model("thermal-rbatt")
     rng = np.random.default_rng(3)
     x = np.column_stack([np.zeros(50), rng.uniform(0, 30, 50), rng.uniform(40, 95, 50), rng.uniform(15, 35, 50)])
-    u = np.column_stack([rng.uniform(0, 3000, 50) * (rng.uniform(size=50) > 0.5), np.zeros(50),
-                         rng.uniform(0, 1000, 50)])
+    u = np.column_stack(
+        [rng.uniform(0, 3000, 50) * (rng.uniform(size=50) > 0.5), np.zeros(50), rng.uniform(0, 1000, 50)]
+    )
     u[:, 1] = np.where(u[:, 0] == 0, rng.uniform(0, 3000, 50), 0.0)
     p = power_parts_w(model, x, u)
     np.testing.assert_allclose(sum(p[k] for k in PART_KEYS), p["chemical"], rtol=1e-10, atol=1e-6)
@@ -117,8 +125,22 @@ def test_plan_and_mpc_write_the_energy_audit(tmp_path, capsys):
     for key in ("energy_audit_wh", "baseline_energy_audit_wh"):
         assert set(AUDIT_KEYS) <= set(m[key]) and abs(m[key]["residual_pct"]) < 0.1
     assert m["settings"]["stops"] == "hold"
-    assert main(["mpc", "--controller", "qp-osqp", "--duration", "120", "--quick", "--no-progress",
-                 "--out", str(tmp_path / "mpc")]) == 0
+    assert (
+        main(
+            [
+                "mpc",
+                "--controller",
+                "qp-osqp",
+                "--duration",
+                "120",
+                "--quick",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "mpc"),
+            ]
+        )
+        == 0
+    )
     m = json.loads((tmp_path / "mpc" / "metrics.json").read_text())
     assert m["energy_audit_wh"]["battery"] == pytest.approx(m["battery_energy_wh"], rel=1e-9)
     assert abs(m["energy_audit_wh"]["residual_pct"]) < 0.1

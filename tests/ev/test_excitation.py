@@ -57,28 +57,50 @@ def test_vehicle_policy_splits_the_signal_and_its_supervisor_keeps_the_guards():
     t = np.arange(5.0)
     base = np.array([0.5, -0.5, 2.0, 0.5, -3.0])
     cool = np.array([100.0, 200.0, 300.0, 400.0, 450.0])
-    pol = _VehiclePolicy(model, t, 1.0, None, base, cool, SpeedFollowingDriver(),
-                         InputBounds(f_max_n=1000.0, p_cool_max_w=500.0), (3.0, 42.0), 35.0, (13.0, 37.0))
+    pol = _VehiclePolicy(
+        model,
+        t,
+        1.0,
+        None,
+        base,
+        cool,
+        SpeedFollowingDriver(),
+        InputBounds(f_max_n=1000.0, p_cool_max_w=500.0),
+        (3.0, 42.0),
+        35.0,
+        (13.0, 37.0),
+    )
 
     def x(v=10.0, soc=80.0, temp=25.0):
         s = np.zeros(model.n_states)
         s[lay.v_mps], s[lay.soc_pct], s[lay.temp_c] = v, soc, temp
         return s
 
-    np.testing.assert_allclose(pol(0.0, x()), [500, 0, 100])            # F = 0.5 f_max: traction
-    np.testing.assert_allclose(pol(1.0, x()), [0, 500, 200])            # braking
-    np.testing.assert_allclose(pol(1.0, x(v=1.0)), [500, 0, 200])       # no braking below 3 m/s
-    np.testing.assert_allclose(pol(2.0, x()), [1000, 0, 300])           # clipped to f_max
-    np.testing.assert_allclose(pol(2.0, x(v=45.0)), [0, 1000, 300])     # no traction above 42 m/s
-    np.testing.assert_allclose(pol(3.0, x(soc=30.0)), [0, 0, 400])      # low SOC: no traction
-    np.testing.assert_allclose(pol(3.0, x(temp=38.0)), [500, 0, 500])   # hot: full cooling
-    np.testing.assert_allclose(pol(3.0, x(temp=12.0)), [500, 0, 0])     # cold: no cooling
-    thermo = _VehiclePolicy(model, t, 1.0, None, base, cool, SpeedFollowingDriver(),
-                            InputBounds(f_max_n=1000.0, p_cool_max_w=500.0), (3.0, 42.0), 35.0, (13.0, 37.0),
-                            np.array([np.nan, 25.0, 25.0, 25.0, 25.0]))
-    assert thermo(0.0, x(temp=30.0))[2] == 100.0                        # no thermostat: the signal
-    assert thermo(1.0, x(temp=24.0))[2] == 0.0                          # below the set point: off
-    assert thermo(1.0, x(temp=26.5))[2] == pytest.approx(250.0)         # half the 3 °C band: half power
-    assert thermo(1.0, x(temp=29.0))[2] == 500.0                        # above the band: saturated
-    np.testing.assert_allclose(pol(2.4, x()), pol(2.0, x()))            # sample k = round(t / dt)
-    np.testing.assert_allclose(pol(99.0, x()), [0, 1000, 450])          # past the end: the last sample
+    np.testing.assert_allclose(pol(0.0, x()), [500, 0, 100])  # F = 0.5 f_max: traction
+    np.testing.assert_allclose(pol(1.0, x()), [0, 500, 200])  # braking
+    np.testing.assert_allclose(pol(1.0, x(v=1.0)), [500, 0, 200])  # no braking below 3 m/s
+    np.testing.assert_allclose(pol(2.0, x()), [1000, 0, 300])  # clipped to f_max
+    np.testing.assert_allclose(pol(2.0, x(v=45.0)), [0, 1000, 300])  # no traction above 42 m/s
+    np.testing.assert_allclose(pol(3.0, x(soc=30.0)), [0, 0, 400])  # low SOC: no traction
+    np.testing.assert_allclose(pol(3.0, x(temp=38.0)), [500, 0, 500])  # hot: full cooling
+    np.testing.assert_allclose(pol(3.0, x(temp=12.0)), [500, 0, 0])  # cold: no cooling
+    thermo = _VehiclePolicy(
+        model,
+        t,
+        1.0,
+        None,
+        base,
+        cool,
+        SpeedFollowingDriver(),
+        InputBounds(f_max_n=1000.0, p_cool_max_w=500.0),
+        (3.0, 42.0),
+        35.0,
+        (13.0, 37.0),
+        np.array([np.nan, 25.0, 25.0, 25.0, 25.0]),
+    )
+    assert thermo(0.0, x(temp=30.0))[2] == 100.0  # no thermostat: the signal
+    assert thermo(1.0, x(temp=24.0))[2] == 0.0  # below the set point: off
+    assert thermo(1.0, x(temp=26.5))[2] == pytest.approx(250.0)  # half the 3 °C band: half power
+    assert thermo(1.0, x(temp=29.0))[2] == 500.0  # above the band: saturated
+    np.testing.assert_allclose(pol(2.4, x()), pol(2.0, x()))  # sample k = round(t / dt)
+    np.testing.assert_allclose(pol(99.0, x()), [0, 1000, 450])  # past the end: the last sample

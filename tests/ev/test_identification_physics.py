@@ -7,13 +7,18 @@ import pytest
 from sklearn.base import clone
 
 from sindyc_ev.ev.data import small_dataset_path
-from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, generate_dataset, load_dataset,
-                                      load_surrogate, save_surrogate)
 from sindyc_ev.ev.models import PHYSICS_FEATURES, convection_features
 from sindyc_ev.ev.params import EVParams
+from sindyc_ev.identification import (
+    IdentificationError,
+    SINDyCEstimator,
+    generate_dataset,
+    load_dataset,
+    load_surrogate,
+    save_surrogate,
+)
+from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_from_dict, surrogate_to_dict
 from sindyc_ev.system import Exclusion
-from sindyc_ev.identification.export import (SCHEMA_VERSION, surrogate_from_dict,
-                                             surrogate_to_dict)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +29,8 @@ def thermal():
 @pytest.fixture(scope="module")
 def physics(thermal):
     return SINDyCEstimator(library="physics", thresholds=(0.0, 1e-3)).fit(
-        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation")
+    )
 
 
 def _test_data(ds):
@@ -48,7 +54,8 @@ def test_physics_library_has_the_power_products(physics):
 @pytest.fixture(scope="module")
 def convection(thermal):
     return SINDyCEstimator(library="physics-convection", thresholds=(0.0, 1e-3)).fit(
-        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation")
+    )
 
 
 def test_convection_library_adds_the_optional_features(convection, physics):
@@ -56,8 +63,9 @@ def test_convection_library_adds_the_optional_features(convection, physics):
     assert [n for n in names if n not in physics.feature_names_] == [f.name for f in convection_features(EVParams())]
     with pytest.raises(IdentificationError, match="optional 'convection' features"):
         general = load_dataset(small_dataset_path())
-        SINDyCEstimator(library="physics-convection").fit(general.trajectories("train"),
-                                                          validation=general.trajectories("validation"))
+        SINDyCEstimator(library="physics-convection").fit(
+            general.trajectories("train"), validation=general.trajectories("validation")
+        )
 
 
 def test_convection_feature_has_the_real_exponent(convection, thermal):
@@ -106,8 +114,7 @@ def test_surrogate_reproduces_pysindy_predict(physics, thermal):
     assert [rows for rows, _ in parts] == [[0], [1, 2]]
     for rows, model in parts:
         ref = np.asarray(model.predict(z, u=w))
-        np.testing.assert_allclose(got[:, rows], ref[:, rows], rtol=0,
-                                   atol=1e-10 * max(1.0, np.abs(ref).max()))
+        np.testing.assert_allclose(got[:, rows], ref[:, rows], rtol=0, atol=1e-10 * max(1.0, np.abs(ref).max()))
         lib_theta = np.asarray(model.feature_library.transform(np.hstack([z, w])))
         np.testing.assert_allclose(sur.features(x, u), lib_theta, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(physics.predict(x, u), got * physics.y_scale_, rtol=1e-12)
@@ -116,7 +123,8 @@ def test_surrogate_reproduces_pysindy_predict(physics, thermal):
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
 def test_casadi_equals_numpy(thermal, kind):
     est = SINDyCEstimator(library="physics", kind=kind, thresholds=(1e-3,)).fit(
-        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation")
+    )
     sur = est.surrogate_
     _, _, tr = _test_data(thermal)
     xf, u = tr.states[::25], tr.inputs[::25]
@@ -142,8 +150,7 @@ def test_json_round_trip(physics, thermal, tmp_path):
     np.testing.assert_array_equal(sur.offsets, physics.offsets_)
     np.testing.assert_array_equal(sur.powers, physics.powers_)
     x, u, _ = _test_data(thermal)
-    np.testing.assert_allclose(sur.predict_scaled(x, u), physics.surrogate_.predict_scaled(x, u),
-                               rtol=0, atol=1e-14)
+    np.testing.assert_allclose(sur.predict_scaled(x, u), physics.surrogate_.predict_scaled(x, u), rtol=0, atol=1e-14)
     # the offsets matter: without them the file would predict something else
     bad = json.loads(path.read_text())
     bad["library"]["offsets"] = np.zeros_like(physics.offsets_).tolist()
@@ -153,22 +160,34 @@ def test_json_round_trip(physics, thermal, tmp_path):
 
 def test_version_1_file_still_loads(thermal, tmp_path):
     est = SINDyCEstimator(library="poly2", thresholds=(1e-3,)).fit(
-        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation")
+    )
     v1 = surrogate_to_dict(est.surrogate_)
     v1["schema_version"] = 1
-    for key in ("offsets", "form"):          # what version 1 did not write
+    for key in ("offsets", "form"):  # what version 1 did not write
         del v1["library"][key]
-    for key in ("system", "state_units", "library_state_names", "input_units", "state_bounds",
-                "input_bounds", "enforced_bounds", "kinematics", "scales", "roles", "x0", "column_order"):
-        v1.pop(key, None)                     # nor the system's description (version 3)
+    for key in (
+        "system",
+        "state_units",
+        "library_state_names",
+        "input_units",
+        "state_bounds",
+        "input_bounds",
+        "enforced_bounds",
+        "kinematics",
+        "scales",
+        "roles",
+        "x0",
+        "column_order",
+    ):
+        v1.pop(key, None)  # nor the system's description (version 3)
     path = tmp_path / "v1.json"
     path.write_text(json.dumps(v1))
     sur = load_surrogate(path)
     assert np.all(sur.offsets == 0)
     x, u, _ = _test_data(thermal)
     ref = np.asarray(est.model_.predict(est.scale_states(x), u=est.scale_inputs(u)))
-    np.testing.assert_allclose(sur.predict_scaled(x, u), ref, rtol=0,
-                               atol=1e-10 * max(1.0, np.abs(ref).max()))
+    np.testing.assert_allclose(sur.predict_scaled(x, u), ref, rtol=0, atol=1e-10 * max(1.0, np.abs(ref).max()))
     v1["schema_version"] = 4
     with pytest.raises(IdentificationError, match="versions 1, 2, 3"):
         surrogate_from_dict(v1)
@@ -182,10 +201,10 @@ def test_clone_physics_estimator(physics):
 
 def test_standstill_left_out_of_the_speed_equation_only(thermal):
     kw = dict(library="poly2", thresholds=(1e-3,))
-    per_eq = SINDyCEstimator(**kw).fit(thermal.trajectories("train"),
-                                       validation=thermal.trajectories("validation"))
+    per_eq = SINDyCEstimator(**kw).fit(thermal.trajectories("train"), validation=thermal.trajectories("validation"))
     every = SINDyCEstimator(exclusion=Exclusion("v_mps", 2.0, ("v_mps", "soc_pct", "temp_c")), **kw).fit(
-        thermal.trajectories("train"), validation=thermal.trajectories("validation"))
+        thermal.trajectories("train"), validation=thermal.trajectories("validation")
+    )
     n = per_eq.n_samples_by_state_
     assert per_eq.n_excluded_ > 0
     assert n["v_mps"] == per_eq.n_samples_ == every.n_samples_by_state_["temp_c"]
@@ -200,9 +219,14 @@ def test_standstill_left_out_of_the_speed_equation_only(thermal):
 def test_physics_on_the_general_model_drops_absent_variables():
     ds = generate_dataset("general", n_train=2, duration_s=400.0, seed=8)
     est = SINDyCEstimator(library="physics", thresholds=(1e-3,)).fit(
-        ds.trajectories("train"), validation=ds.trajectories("validation"))
+        ds.trajectories("train"), validation=ds.trajectories("validation")
+    )
     extra = [n for n in est.feature_names_ if n in {f.name for f in PHYSICS_FEATURES}]
-    assert extra == ["(f_acc_n v_mps)^2", "(f_brake_n v_mps)^2",
-                     "(f_acc_n v_mps)^2 soc_pct", "(f_brake_n v_mps)^2 soc_pct"]
+    assert extra == [
+        "(f_acc_n v_mps)^2",
+        "(f_brake_n v_mps)^2",
+        "(f_acc_n v_mps)^2 soc_pct",
+        "(f_brake_n v_mps)^2 soc_pct",
+    ]
     with pytest.raises(IdentificationError, match="inputs_linear=False"):
         SINDyCEstimator(library="physics", inputs_linear=True).fit(ds.trajectories("train"))

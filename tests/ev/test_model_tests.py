@@ -3,14 +3,17 @@
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.model_tests import SCENARIOS, run_scenario
+from sindyc_ev.ev.models import make_model
 
 
 @pytest.fixture(scope="module")
 def runs():
-    return {(name, reading): run_scenario(name, power_reading=reading)[0]
-            for name in SCENARIOS for reading in ("eq5", "simulink")}
+    return {
+        (name, reading): run_scenario(name, power_reading=reading)[0]
+        for name in SCENARIOS
+        for reading in ("eq5", "simulink")
+    }
 
 
 @pytest.mark.parametrize("name", ["thesis-3.1.4", "thesis-3.2.3", "thesis-3.2.3-cooling"])
@@ -56,7 +59,8 @@ def test_vehicle_accelerates_to_steady_speed_then_stops(runs):
 def test_thermal_without_cooling_equals_general_soc(runs):
     for reading in ("eq5", "simulink"):
         assert runs[("thesis-3.2.3", reading)].final()["soc_pct"] == pytest.approx(
-            runs[("thesis-3.1.4", reading)].final()["soc_pct"], abs=1e-9)
+            runs[("thesis-3.1.4", reading)].final()["soc_pct"], abs=1e-9
+        )
 
 
 def test_cooling_costs_charge_and_lowers_temperature(runs):

@@ -44,12 +44,14 @@ def test_linearize_matches_finite_differences(name):
     np.testing.assert_allclose(a @ x0 + b @ u0 + c, model.rhs(x0, u0), rtol=1e-12, atol=1e-15)
     for j in range(model.n_states):
         h = 1e-4 * max(1.0, abs(x0[j]))
-        e = np.zeros(model.n_states); e[j] = h
+        e = np.zeros(model.n_states)
+        e[j] = h
         fd = (model.rhs(x0 + e, u0) - model.rhs(x0 - e, u0)) / (2 * h)
         np.testing.assert_allclose(a[:, j], fd, rtol=1e-5, atol=1e-12)
     for j in range(model.n_inputs):
         h = 1e-2
-        e = np.zeros(model.n_inputs); e[j] = h
+        e = np.zeros(model.n_inputs)
+        e[j] = h
         fd = (model.rhs(x0, u0 + e) - model.rhs(x0, u0 - e)) / (2 * h)
         np.testing.assert_allclose(b[:, j], fd, rtol=1e-5, atol=1e-14)
 
@@ -92,7 +94,8 @@ def test_standstill_is_sound(name):
     traj = simulate(model, np.arange(0.0, 101.0), x_rest, inputs=np.tile(u_brake, (100, 1)))
     assert traj["v_mps"].min() >= 0.0 and traj["s_m"].max() == 0.0
     # braking from speed stops the car and never reverses it
-    x = x_rest.copy(); x[1] = 10.0
+    x = x_rest.copy()
+    x[1] = 10.0
     traj = simulate(model, np.arange(0.0, 61.0), x, inputs=np.tile(u_brake, (60, 1)))
     assert traj["v_mps"].min() >= 0.0 and traj["v_mps"][-1] < 1e-6
 

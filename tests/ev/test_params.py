@@ -2,8 +2,7 @@ import dataclasses
 
 import pytest
 
-from sindyc_ev.ev.params import (BatteryParams, EVParams, RbattRegression, SmoothingParams,
-                              ThermalParams, VehicleParams)
+from sindyc_ev.ev.params import BatteryParams, EVParams, RbattRegression, SmoothingParams, ThermalParams, VehicleParams
 
 
 def test_thesis_defaults():
@@ -25,20 +24,23 @@ def test_frozen():
         VehicleParams().mass_kg = 1.0
 
 
-@pytest.mark.parametrize("cls, field, value", [
-    (VehicleParams, "mass_kg", -1.0),
-    (VehicleParams, "mass_kg", float("nan")),
-    (VehicleParams, "regen_efficiency", 0.0),
-    (VehicleParams, "regen_efficiency", 1.2),
-    (VehicleParams, "inertia_factor", 0.9),
-    (VehicleParams, "rolling_coeff", -0.01),
-    (VehicleParams, "road_angle_rad", 1.0),
-    (BatteryParams, "resistance_ohm", 0.0),
-    (BatteryParams, "capacity_as", -5.0),
-    (ThermalParams, "cooling_efficiency", 1.5),
-    (ThermalParams, "battery_mass_kg", 0.0),
-    (SmoothingParams, "standstill_speed_mps", 0.0),
-])
+@pytest.mark.parametrize(
+    "cls, field, value",
+    [
+        (VehicleParams, "mass_kg", -1.0),
+        (VehicleParams, "mass_kg", float("nan")),
+        (VehicleParams, "regen_efficiency", 0.0),
+        (VehicleParams, "regen_efficiency", 1.2),
+        (VehicleParams, "inertia_factor", 0.9),
+        (VehicleParams, "rolling_coeff", -0.01),
+        (VehicleParams, "road_angle_rad", 1.0),
+        (BatteryParams, "resistance_ohm", 0.0),
+        (BatteryParams, "capacity_as", -5.0),
+        (ThermalParams, "cooling_efficiency", 1.5),
+        (ThermalParams, "battery_mass_kg", 0.0),
+        (SmoothingParams, "standstill_speed_mps", 0.0),
+    ],
+)
 def test_validation_names_the_field(cls, field, value):
     with pytest.raises(ValueError, match=field):
         cls(**{field: value})

@@ -3,21 +3,25 @@
 from __future__ import annotations
 
 import argparse
-import re
 import csv
+import re
 
 import numpy as np
 import pytest
 
-from sindyc_ev.errors import (ComplementarityError, UsageError, InfeasibleRequestError, SolverInfeasibleError,
-                              SolverLimitError)
-from sindyc_ev.ev.planner import Planner
-from sindyc_ev.ev.planner_settings import PlannerSettings
-from sindyc_ev.ev.baseline import drive_cycle_exactly
-from sindyc_ev.ev.planner import SolverFailedError, _failure_class
 from sindyc_ev.control.transcription import build_transcription
+from sindyc_ev.errors import (
+    ComplementarityError,
+    InfeasibleRequestError,
+    SolverInfeasibleError,
+    SolverLimitError,
+    UsageError,
+)
+from sindyc_ev.ev.baseline import drive_cycle_exactly
 from sindyc_ev.ev.cycles import DriveCycle, load_cycle
 from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.planner import Planner, SolverFailedError, _failure_class
+from sindyc_ev.ev.planner_settings import PlannerSettings
 from sindyc_ev.simulation import simulate
 
 CYCLE = load_cycle("ftp75").head(120)
@@ -197,9 +201,16 @@ def test_band_unreachable_with_force_limit():
         planner.plan()
 
 
-@pytest.mark.parametrize("kwargs", [{"objective": "fast"}, {"speed_tolerance_mps": -1.0},
-                                    {"min_soc_pct": 90.0, "max_soc_pct": 80.0},
-                                    {"rk4_substeps": 0}, {"max_iter": 1.5}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"objective": "fast"},
+        {"speed_tolerance_mps": -1.0},
+        {"min_soc_pct": 90.0, "max_soc_pct": 80.0},
+        {"rk4_substeps": 0},
+        {"max_iter": 1.5},
+    ],
+)
 def test_settings_validation(kwargs):
     with pytest.raises(ValueError):
         PlannerSettings(**kwargs)
@@ -231,6 +242,7 @@ def test_failure_status_table():
 def _run_cli(argv):
     """The plan command's own function (errors raise; sindyc_ev.cli.main turns them into exit 2)."""
     from sindyc_ev.cli.plan import register
+
     parser = argparse.ArgumentParser(prog="sindyc-ev")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
@@ -246,15 +258,24 @@ def test_cli_plan_writes_outputs(tmp_path):
     cyc = tmp_path / "short.csv"
     load_cycle("udds").head(60).to_csv(cyc)
     out = tmp_path / "run"
-    assert _run_cli(["plan", "--cycle", str(cyc), "--model", "thermal", "--objective", "energy",
-                     "--out", str(out)]) == 0
+    assert (
+        _run_cli(["plan", "--cycle", str(cyc), "--model", "thermal", "--objective", "energy", "--out", str(out)]) == 0
+    )
     with open(out / "plan.csv") as fh:
         header = next(csv.reader(fh))
     assert header == ["t_s", "s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n", "temp_c", "p_cool_w"]
     import json
+
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("battery_energy_wh", "baseline_energy_wh", "saving_pct", "distance_m", "status",
-                "iterations", "solve_time_s"):
+    for key in (
+        "battery_energy_wh",
+        "baseline_energy_wh",
+        "saving_pct",
+        "distance_m",
+        "status",
+        "iterations",
+        "solve_time_s",
+    ):
         assert key in m
     assert m["status"] == "Solve_Succeeded" and m["saving_pct"] > 0
     for name in ("speed_band.png", "forces.png", "soc.png", "temperature.png"):
@@ -278,8 +299,7 @@ def test_thesis_euler_scheme_undercounts_energy():
     while the default midpoint plan agrees with the plant to 0.5 % (see above).
     """
     model = make_model("general")
-    result = Planner(model, CYCLE, PlannerSettings(discretisation="euler",
-                                                   complementarity_tol_n=1e9)).plan()
+    result = Planner(model, CYCLE, PlannerSettings(discretisation="euler", complementarity_tol_n=1e9)).plan()
     replay = simulate(model, result.time_s, model.default_x0(), result.inputs)
     assert result.battery_energy_wh < 0.8 * model.battery_energy_wh(replay.states)
 
@@ -289,8 +309,8 @@ def test_cli_failed_solve_writes_nothing(tmp_path, monkeypatch, capsys):
 
     from sindyc_ev.cli import main
     from sindyc_ev.ev import planner_settings as settings_module
-    monkeypatch.setattr(settings_module, "PlannerSettings",
-                        functools.partial(PlannerSettings, max_iter=2))
+
+    monkeypatch.setattr(settings_module, "PlannerSettings", functools.partial(PlannerSettings, max_iter=2))
     out = tmp_path / "run"
     with pytest.raises(SolverLimitError, match="Maximum_Iterations_Exceeded"):
         _run_cli(["plan", "--cycle", "udds", "--model", "general", "--out", str(out)])
@@ -318,14 +338,20 @@ def _scalar_reachability(planner, x0):
         new_lo = max(v_lo + dt * a_min, lower[k + 1], 0.0)
         if new_lo > new_hi + 1e-9:
             if lower[k + 1] > v_hi + dt * a_max:
-                why = (f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
-                       f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²")
+                why = (
+                    f"needs {(lower[k + 1] - v_hi) / dt:.2f} m/s² but max_force_n = "
+                    f"{s.max_force_n:g} N gives at most {a_max:.2f} m/s²"
+                )
             else:
-                why = (f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
-                       f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²")
-            return (f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
-                    f"{planner.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
-                    f"at t = {planner.time_s[k]:g} s: it {why}")
+                why = (
+                    f"needs {(upper[k + 1] - v_lo) / dt:.2f} m/s² but max_force_n = "
+                    f"{s.max_force_n:g} N of braking gives at most {a_min:.2f} m/s²"
+                )
+            return (
+                f"speed band [{lower[k + 1]:.2f}, {upper[k + 1]:.2f}] m/s at t = "
+                f"{planner.time_s[k + 1]:g} s cannot be reached from [{v_lo:.2f}, {v_hi:.2f}] m/s "
+                f"at t = {planner.time_s[k]:g} s: it {why}"
+            )
         v_lo, v_hi = new_lo, new_hi
     return None
 
@@ -336,11 +362,16 @@ def _hard_stop_cycle():
     return DriveCycle("hard_stop", t, v)
 
 
-@pytest.mark.parametrize("model_name,cycle,force", [
-    ("general", CYCLE, 15000.0), ("thermal", CYCLE, 15000.0),  # feasible
-    ("general", CYCLE, 300.0),  # traction cannot follow the band
-    ("general", _hard_stop_cycle(), 2000.0),  # braking cannot follow the band
-    ("thermal", _hard_stop_cycle(), 2500.0)])
+@pytest.mark.parametrize(
+    "model_name,cycle,force",
+    [
+        ("general", CYCLE, 15000.0),
+        ("thermal", CYCLE, 15000.0),  # feasible
+        ("general", CYCLE, 300.0),  # traction cannot follow the band
+        ("general", _hard_stop_cycle(), 2000.0),  # braking cannot follow the band
+        ("thermal", _hard_stop_cycle(), 2500.0),
+    ],
+)
 def test_vectorised_reachability_gives_the_scalar_verdicts(model_name, cycle, force):
     model = make_model(model_name)
     planner = Planner(model, cycle, PlannerSettings(max_force_n=force))
@@ -363,5 +394,6 @@ def test_defect_values_equal_the_defects_of_w(general):
     model, planner, result = general
     tr = planner.transcription
     ref = np.asarray(ca.Function("d", [tr.w], [tr.defects])(tr.pack(result.states, result.inputs)))
-    np.testing.assert_array_equal(tr.defect_values(result.states, result.inputs),
-                                  ref.reshape(tr.n_intervals, tr.n_states) * tr.x_scale)
+    np.testing.assert_array_equal(
+        tr.defect_values(result.states, result.inputs), ref.reshape(tr.n_intervals, tr.n_states) * tr.x_scale
+    )

@@ -6,8 +6,16 @@ import pytest
 from sindyc_ev.ev.campaign import Scenario, ScenarioSettings, prepare_campaign, run_task
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.ev.robust import (ErrorBound, ParameterBox, TubeSettings, TubeLTVMPC, one_step_error_bound,
-                              parameter_corners, perturbed_params, tube_margins)
+from sindyc_ev.ev.robust import (
+    ErrorBound,
+    ParameterBox,
+    TubeLTVMPC,
+    TubeSettings,
+    one_step_error_bound,
+    parameter_corners,
+    perturbed_params,
+    tube_margins,
+)
 from sindyc_ev.signals import excite
 
 
@@ -28,8 +36,9 @@ def test_settings_are_validated():
 
 def test_perturbed_params_and_corners():
     p = make_model("general").params
-    q = perturbed_params(p, mass_factor=1.1, drag_factor=0.9, resistance_factor=1.2, regen_delta=-0.05,
-                         ambient_temp_c=5.0)
+    q = perturbed_params(
+        p, mass_factor=1.1, drag_factor=0.9, resistance_factor=1.2, regen_delta=-0.05, ambient_temp_c=5.0
+    )
     assert q.vehicle.mass_kg == pytest.approx(1.1 * p.vehicle.mass_kg)
     assert q.vehicle.drag_coeff == pytest.approx(0.9 * p.vehicle.drag_coeff)
     assert q.battery.resistance_ohm == pytest.approx(1.2 * p.battery.resistance_ohm)
@@ -78,8 +87,13 @@ def test_margins_accumulate_and_contract(data):
 @pytest.fixture(scope="module")
 def ctx():
     # noise-free scenarios: the constructed case isolates model mismatch
-    return prepare_campaign(["ltv", "ltv-robust"], duration_s=200, quick=True, keep_traces=False,
-                            scenario_settings=ScenarioSettings(noise_std=()))
+    return prepare_campaign(
+        ["ltv", "ltv-robust"],
+        duration_s=200,
+        quick=True,
+        keep_traces=False,
+        scenario_settings=ScenarioSettings(noise_std=()),
+    )
 
 
 def test_robust_settings_carry_margins_and_the_force_envelope(ctx):
@@ -105,8 +119,9 @@ def test_stops_are_not_tightened(ctx):
     from sindyc_ev.simulation import Trajectory
 
     model = make_model("general")
-    plan = Trajectory(model.name, model.state_names, model.input_names, ctx.plan_time_s, ctx.plan_states,
-                      ctx.plan_inputs, {})
+    plan = Trajectory(
+        model.name, model.state_names, model.input_names, ctx.plan_time_s, ctx.plan_states, ctx.plan_inputs, {}
+    )
     road = nominal_road(load_cycle("ftp75").head(200))
     ctrl = _controller(ctx, "ltv-robust", plan, road).setup()
     x = np.array(ctx.plan_states[0])
@@ -114,7 +129,7 @@ def test_stops_are_not_tightened(ctx):
     h, m = ctrl.lay.h, np.array(ctrl.cost.settings.band_margin_mps)
     ns = ctrl.structure.n_soft  # soft rows: lower rows of every soft state, then upper rows
     assert ctrl.structure.soft_states[0] == model.states.v_mps
-    band_lo, band_hi = lo[ctrl.r_soft:ctrl.r_soft + h], up[ctrl.r_soft + ns * h:ctrl.r_soft + ns * h + h]
+    band_lo, band_hi = lo[ctrl.r_soft : ctrl.r_soft + h], up[ctrl.r_soft + ns * h : ctrl.r_soft + ns * h + h]
     assert np.all(band_lo[:10] == 0.0)  # the floor v = 0 stays the lower edge
     np.testing.assert_allclose(band_hi[:10], np.maximum(1.5 - m[:10], 0.75))
     assert isinstance(ctrl, TubeLTVMPC) and ctrl.name == "ltv-robust"

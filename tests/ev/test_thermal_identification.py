@@ -6,11 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import UsageError
+from sindyc_ev.ev.excitation import (
+    COOLING_FULL,
+    COOLING_OFF,
+    COOLING_PRBS,
+    COOLING_THERMOSTAT,
+    THERMOSTAT_BAND_C,
+    cooling_regimes,
+)
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.identification.features import FeatureSpec
-from sindyc_ev.ev.excitation import (COOLING_FULL, COOLING_OFF, COOLING_PRBS, COOLING_THERMOSTAT,
-                                     THERMOSTAT_BAND_C, cooling_regimes)
 from sindyc_ev.signals import excite
 
 
@@ -19,8 +25,9 @@ def _smooth_spec():
     powers = np.array([[0, 0], [0, 1]])
     offsets = np.array([[0.0, 0.0], [1.0, 0.0]])
     zero = np.zeros((2, 2), dtype=int)
-    return FeatureSpec(powers, offsets, zero, zero.copy(), np.array([[0.89, 0.0], [-1.0, 0.0]]),
-                       np.array([[0.5, 0.0], [0.2, 0.0]]))
+    return FeatureSpec(
+        powers, offsets, zero, zero.copy(), np.array([[0.89, 0.0], [-1.0, 0.0]]), np.array([[0.5, 0.0], [0.2, 0.0]])
+    )
 
 
 def test_smooth_power_factor_evaluates_the_formula_and_round_trips():

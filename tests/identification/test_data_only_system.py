@@ -11,8 +11,14 @@ from sindyc_ev.errors import DataError, SystemDefinitionError
 from sindyc_ev.identification.logs import read_log
 from tests.identification.test_identify_free_run import _lag_log
 
-lag = System("lag_data", states=[("x_v", "V")], inputs=[("u_v", "V")], rhs=None,
-             state_bounds={"x_v": (-5.0, 5.0)}, input_bounds={"u_v": (-2.0, 2.0)})
+lag = System(
+    "lag_data",
+    states=[("x_v", "V")],
+    inputs=[("u_v", "V")],
+    rhs=None,
+    state_bounds={"x_v": (-5.0, 5.0)},
+    input_bounds={"u_v": (-2.0, 2.0)},
+)
 two = System("two_data", states=[("h1_v", "V"), ("x_v", "V")], inputs=[("u_v", "V")], rhs=None)
 SPEC = f"{__file__}:lag"
 
@@ -23,7 +29,7 @@ def test_a_data_only_system_keeps_its_names_and_refuses_evaluation():
     with pytest.raises(SystemDefinitionError, match="data-only system"):
         lag.rhs(np.zeros(1), np.zeros(1))
     with pytest.raises(SystemDefinitionError, match="data-only"):
-        lag.casadi_rhs
+        lag.casadi_rhs  # noqa: B018 - the property raises
     with pytest.raises(SystemDefinitionError, match="rhs must be a function"):
         System("bad", states=[("x", "m")], inputs=[("u", "N")], rhs=3.0)
 
@@ -31,8 +37,26 @@ def test_a_data_only_system_keeps_its_names_and_refuses_evaluation():
 def test_identify_on_a_data_only_system_runs_nothing_that_needs_a_model(tmp_path):
     train, test = _lag_log(tmp_path / "train.csv", 400, 1), _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
-                 "--ensemble", "0", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(train),
+                "--test",
+                str(test),
+                "--library",
+                "linear",
+                "--ensemble",
+                "0",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads((out / "validation.json").read_text())
     assert "data-only system" in rep["baselines"]["jacobian"]["skipped"] and "jacobian" not in rep["metrics"]
 

@@ -9,17 +9,16 @@ import pytest
 
 from sindyc_ev.cli import main
 from sindyc_ev.cli.identify import check_validation, validation_errors
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.ev.data import small_dataset_path
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.identification import (IdentificationError, SINDyCEstimator, Surrogate, load_dataset,
-                                      load_surrogate)
+from sindyc_ev.ev.road import nominal_road
+from sindyc_ev.identification import IdentificationError, SINDyCEstimator, Surrogate, load_dataset, load_surrogate
 from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
 from sindyc_ev.identification.features import FeatureSpec
 from sindyc_ev.identification.surrogate import training_envelope
-from sindyc_ev.ev.road import nominal_road
 from sindyc_ev.simulation import Trajectory
 
 SMALL = small_dataset_path()
@@ -35,8 +34,11 @@ def small():
 
 
 def _fit(ds, **kw):
-    return SINDyCEstimator(dt_s=ds.dt_s, **kw).fit(ds.trajectories("train"), validation=ds.trajectories("validation"),
-                                                   system=ds.system).surrogate_
+    return (
+        SINDyCEstimator(dt_s=ds.dt_s, **kw)
+        .fit(ds.trajectories("train"), validation=ds.trajectories("validation"), system=ds.system)
+        .surrogate_
+    )
 
 
 @pytest.fixture(scope="module")
@@ -52,16 +54,25 @@ def _coefficient(terms, monomial):
 
 def test_the_dataset_has_the_parameters_used_by_hand(small):
     veh = small.system.params.vehicle
-    assert (veh.mass_kg, veh.inertia_factor, veh.air_density_kgpm3, veh.frontal_area_m2, veh.drag_coeff,
-            veh.rolling_coeff, veh.gravity_mps2) == (M_KG, INERTIA, RHO, AREA, CD, CR, G)
+    assert (
+        veh.mass_kg,
+        veh.inertia_factor,
+        veh.air_density_kgpm3,
+        veh.frontal_area_m2,
+        veh.drag_coeff,
+        veh.rolling_coeff,
+        veh.gravity_mps2,
+    ) == (M_KG, INERTIA, RHO, AREA, CD, CR, G)
 
 
 def test_speed_equation_reproduces_the_physical_coefficients(small, poly2):
     v = poly2.equation_terms()["v_mps"]
-    expected = {("f_acc_n", 1): 1.0 / M_E,                   # traction / effective mass
-                ("f_brake_n", 1): -1.0 / M_E,                # the brake (tanh(v/0.5) = 1 above 2 m/s)
-                ("v_mps", 2): -0.5 * RHO * AREA * CD / M_E,  # aerodynamic drag
-                None: -CR * G / INERTIA}                     # rolling resistance (standstill pairs excluded)
+    expected = {
+        ("f_acc_n", 1): 1.0 / M_E,  # traction / effective mass
+        ("f_brake_n", 1): -1.0 / M_E,  # the brake (tanh(v/0.5) = 1 above 2 m/s)
+        ("v_mps", 2): -0.5 * RHO * AREA * CD / M_E,  # aerodynamic drag
+        None: -CR * G / INERTIA,
+    }  # rolling resistance (standstill pairs excluded)
     for key, want in expected.items():
         got = _coefficient(v, {} if key is None else {key[0]: key[1]})
         assert got == pytest.approx(want, rel=0.01), (key, got, want)
@@ -96,7 +107,7 @@ def _evaluate_terms(terms, env):
         term = c
         for name, p in mono.items():
             value = env[name] if name in env else eval(name, {"sin": np.sin, "cos": np.cos}, env)  # noqa: S307
-            term = term * value ** p
+            term = term * value**p
         out = out + term
     return out
 
@@ -114,8 +125,9 @@ def _learned_map(sur, x, u):
     return out
 
 
-@pytest.mark.parametrize("library,kind", [("poly2", "continuous"), ("poly2", "discrete"),
-                                          ("physics", "continuous"), ("poly3", "continuous")])
+@pytest.mark.parametrize(
+    "library,kind", [("poly2", "continuous"), ("poly2", "discrete"), ("physics", "continuous"), ("poly3", "continuous")]
+)
 def test_unscaled_equations_evaluate_to_the_surrogate(small, poly2, library, kind):
     sur = poly2 if (library, kind) == ("poly2", "continuous") else _fit(small, library=library, kind=kind)
     x, u = _points(sur)
@@ -138,11 +150,27 @@ def test_unscaled_equations_evaluate_to_the_surrogate(small, poly2, library, kin
 
 def test_fourier_factors_stay_named_functions_of_raw_variables():
     # one state z (centre 3, scale 2), one input w (scale 4): features 1, (q_z + 0.5)^2 q_w, sin(2 q_z) cos(q_w)
-    spec = FeatureSpec(np.array([[0, 0], [2, 1], [0, 0]]), np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.0]]),
-                       np.array([[0, 0], [0, 0], [2, 0]]), np.array([[0, 0], [0, 0], [0, 1]]))
-    sur = Surrogate(kind="continuous", dt_s=0.1, state_names=["z"], input_names=["w"], learned_state_names=["z"],
-                    library_state_names=["z"], features=spec, coef=[[0.3, -1.5, 0.7]], x_center=[3.0],
-                    x_scale=[2.0], u_scale=[4.0], y_scale=[5.0], library="custom")
+    spec = FeatureSpec(
+        np.array([[0, 0], [2, 1], [0, 0]]),
+        np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.0]]),
+        np.array([[0, 0], [0, 0], [2, 0]]),
+        np.array([[0, 0], [0, 0], [0, 1]]),
+    )
+    sur = Surrogate(
+        kind="continuous",
+        dt_s=0.1,
+        state_names=["z"],
+        input_names=["w"],
+        learned_state_names=["z"],
+        library_state_names=["z"],
+        features=spec,
+        coef=[[0.3, -1.5, 0.7]],
+        x_center=[3.0],
+        x_scale=[2.0],
+        u_scale=[4.0],
+        y_scale=[5.0],
+        library="custom",
+    )
     terms = sur.equation_terms()["z"]
     names = {n for _, m in terms for n in m}
     assert {"sin(z - 3)", "cos(0.25*w)"} <= names  # sin(2 (z - 3)/2), cos(w/4)
@@ -182,8 +210,10 @@ def test_guard_reads_the_per_trajectory_mean_when_there_is_a_headline():
     assert "soc_pct 25 %" in reason and "v_mps" not in reason.split("(")[0]
     assert check_validation(rep, 30.0) is None and check_validation(rep, float("inf")) is None
     # without a headline, or without the mean group: the pooled numbers
-    assert check_validation(_report({"v_mps": 0.02, "soc_pct": 0.03}, mean={"soc_pct": 0.25}, headline=False),
-                            10.0) is None
+    assert (
+        check_validation(_report({"v_mps": 0.02, "soc_pct": 0.03}, mean={"soc_pct": 0.25}, headline=False), 10.0)
+        is None
+    )
     assert check_validation(_report({"v_mps": 0.5, "soc_pct": 0.03}), 10.0).count("v_mps 50 %") == 1
     # a diverged model (inf) or a NaN fails unless the check is disabled
     assert check_validation(_report({"v_mps": float("inf")}), 10.0) is not None
@@ -232,11 +262,11 @@ def test_envelope_flags_far_points_not_the_training_data(small, enveloped):
     soc_lo = sur.envelope["soc_pct"][0]
     x = np.array([[0.0, 10.0, 0.5 * (soc_lo + soc_hi)]] * 6)
     u = np.zeros((6, 2))
-    x[1, 1] = 80.0                                      # far too fast
-    x[2, 2] = soc_hi + 0.05 * (soc_hi - soc_lo)        # within the 10 % margin
-    x[3, 2] = soc_hi + 0.2 * (soc_hi - soc_lo)         # beyond it
-    u[4, 0] = 40000.0                                   # a force never applied
-    x[5, 0] = 1e7                                       # s_m is not in the equations: not flagged
+    x[1, 1] = 80.0  # far too fast
+    x[2, 2] = soc_hi + 0.05 * (soc_hi - soc_lo)  # within the 10 % margin
+    x[3, 2] = soc_hi + 0.2 * (soc_hi - soc_lo)  # beyond it
+    u[4, 0] = 40000.0  # a force never applied
+    x[5, 0] = 1e7  # s_m is not in the equations: not flagged
     np.testing.assert_array_equal(sur.outside_envelope(x, u), [False, True, False, True, True, False])
     assert sur.outside_envelope(x[1], u[1]).shape == ()
     assert v_hi < 80.0
@@ -286,8 +316,9 @@ def _loop(model, soc_pct, u=(1500.0, 0.0), n=30):
     road = nominal_road(cycle)
     x = np.zeros((cycle.time_s.size, 3))
     x[:, 0], x[:, 1], x[:, 2] = cycle.distance_m, cycle.speed_mps, soc_pct
-    plan = Trajectory(plant.name, plant.state_names, plant.input_names, cycle.time_s, x,
-                      np.zeros((cycle.time_s.size, 2)))
+    plan = Trajectory(
+        plant.name, plant.state_names, plant.input_names, cycle.time_s, x, np.zeros((cycle.time_s.size, 2))
+    )
     return run_closed_loop(_Hold(model, u).setup(), plant, plan, road, progress=False)
 
 

@@ -7,17 +7,29 @@ import pytest
 from scipy.linalg import expm
 from sklearn.base import clone
 
+from sindyc_ev.errors import SystemDefinitionError
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.identification import (DMDcBaseline, IdentificationError, JacobianBaseline,
-                                      SINDyCEstimator, Surrogate, evaluate, generate_dataset,
-                                      load_dataset, load_surrogate, make_trajectory,
-                                      rollout, save_dataset, save_surrogate, stepper)
-from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_to_dict
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.ev.roles import VehicleSignals, battery_energy_wh
-from sindyc_ev.errors import SystemDefinitionError
-from sindyc_ev.system import rk4
+from sindyc_ev.identification import (
+    DMDcBaseline,
+    IdentificationError,
+    JacobianBaseline,
+    SINDyCEstimator,
+    Surrogate,
+    evaluate,
+    generate_dataset,
+    load_dataset,
+    load_surrogate,
+    make_trajectory,
+    rollout,
+    save_dataset,
+    save_surrogate,
+    stepper,
+)
+from sindyc_ev.identification.export import SCHEMA_VERSION, surrogate_to_dict
 from sindyc_ev.signals import am_prbs, excite
+from sindyc_ev.system import rk4
 
 
 @pytest.fixture(scope="module")
@@ -27,13 +39,14 @@ def dataset():
 
 @pytest.fixture(scope="module")
 def poly2(dataset):
-    return SINDyCEstimator(library="poly2").fit(dataset.trajectories("train"),
-                                                validation=dataset.trajectories("validation"))
+    return SINDyCEstimator(library="poly2").fit(
+        dataset.trajectories("train"), validation=dataset.trajectories("validation")
+    )
 
 
 # -- a linear test system with the general model's names ----------------------------------
-A_TRUE = np.array([[-0.01, 0.0], [-2e-4, -1e-3]])          # (v, soc)
-B_TRUE = np.array([[4.5e-4, -4.0e-4], [-3e-6, 2e-6]])      # (f_acc, f_brake)
+A_TRUE = np.array([[-0.01, 0.0], [-2e-4, -1e-3]])  # (v, soc)
+B_TRUE = np.array([[4.5e-4, -4.0e-4], [-3e-6, 2e-6]])  # (f_acc, f_brake)
 C_TRUE = np.array([0.05, 0.06])
 
 
@@ -64,8 +77,7 @@ def test_linear_fit_recovers_exact_discrete_coefficients():
 
 def test_linear_fit_recovers_continuous_coefficients():
     traj, _ = _linear_data()
-    est = SINDyCEstimator(library="linear", kind="continuous", thresholds=(0.0,),
-                          exclusion=None).fit([traj])
+    est = SINDyCEstimator(library="linear", kind="continuous", thresholds=(0.0,), exclusion=None).fit([traj])
     cont = est.surrogate_.linear_matrices()["continuous"]
     # midpoint pairing is second-order in dt: relative error ~ (|λ| dt)² / 12
     np.testing.assert_allclose(cont["A"][1:, 1:], A_TRUE, rtol=0, atol=1e-6)
@@ -74,8 +86,7 @@ def test_linear_fit_recovers_continuous_coefficients():
     assert cont["A"][0, 1] == 1.0  # known kinematics ds/dt = v
     # ZOH discretisation of the continuous model matches the exact one
     disc = est.surrogate_.linear_matrices()["discrete"]
-    np.testing.assert_allclose(disc["B"][1:], expm(np.block([[A_TRUE, B_TRUE], [np.zeros((2, 4))]]))[:2, 2:],
-                               rtol=1e-4)
+    np.testing.assert_allclose(disc["B"][1:], expm(np.block([[A_TRUE, B_TRUE], [np.zeros((2, 4))]]))[:2, 2:], rtol=1e-4)
 
 
 def test_clone_and_hyperparameters(poly2):
@@ -89,7 +100,8 @@ def test_clone_and_hyperparameters(poly2):
 @pytest.mark.parametrize("library", ["linear", "poly2", "poly3", "physics"])
 def test_reloaded_surrogate_reproduces_pysindy_predict(dataset, tmp_path, kind, library):
     est = SINDyCEstimator(library=library, kind=kind, thresholds=(0.0, 0.01)).fit(
-        dataset.trajectories("train"), validation=dataset.trajectories("validation"))
+        dataset.trajectories("train"), validation=dataset.trajectories("validation")
+    )
     path = save_surrogate(est, tmp_path / "s.json")
     sur = load_surrogate(path)
     tr = dataset.trajectories("test")[0]
@@ -101,8 +113,7 @@ def test_reloaded_surrogate_reproduces_pysindy_predict(dataset, tmp_path, kind, 
         np.testing.assert_allclose(sur.rhs(x, u)[:, 1:], ref * est.y_scale_, rtol=1e-10, atol=1e-14)
         np.testing.assert_array_equal(sur.rhs(x, u)[:, 0], x[:, 1])  # ds/dt = v
     else:
-        np.testing.assert_allclose(sur.step(x, u)[:, 2:], x[:, 2:] + (ref * est.y_scale_)[:, 1:],
-                                   rtol=1e-12)
+        np.testing.assert_allclose(sur.step(x, u)[:, 2:], x[:, 2:] + (ref * est.y_scale_)[:, 1:], rtol=1e-12)
     # the JSON loads without pysindy: plain lists only
     data = json.loads(path.read_text())
     assert data["schema_version"] == SCHEMA_VERSION and data["model_name"] == "general"
@@ -127,8 +138,7 @@ def test_surrogate_has_the_evmodel_interface(poly2):
     np.testing.assert_allclose(xdot[1:], true.rhs(x, u)[1:], rtol=0.02, atol=1e-4)
     a, b, c = sur.linearize(x, u)
     h = 1e-4
-    fd = np.column_stack([(sur.rhs(x + h * e, u) - sur.rhs(x - h * e, u)) / (2 * h)
-                          for e in np.eye(3)])
+    fd = np.column_stack([(sur.rhs(x + h * e, u) - sur.rhs(x - h * e, u)) / (2 * h) for e in np.eye(3)])
     np.testing.assert_allclose(a, fd, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(a @ x + b @ u + c, xdot, rtol=1e-10)
     xn = np.asarray(sur.casadi_step(x, u)).ravel()
@@ -154,6 +164,7 @@ def test_rk4_and_rollout_match_matrix_exponential():
     class P:
         kind, dt_s, substeps, learned_state_names = "continuous", 1.0, 4, ("a", "b")
         rhs = staticmethod(lin_rhs)
+
     out = rollout(stepper(P), np.array([1.0, -1.0]), np.full((5, 1), 0.3))
     assert out.shape == (6, 2)
     np.testing.assert_allclose(out[1], exact, rtol=1e-8)
@@ -161,9 +172,14 @@ def test_rk4_and_rollout_match_matrix_exponential():
 
 def test_polynomial_beats_baselines_on_windows(dataset, poly2):
     model = make_model("general")
-    res = {name: evaluate(p, dataset.test, full=False)["pooled"]["window"]
-           for name, p in [("sindyc", poly2.surrogate_), ("jacobian", JacobianBaseline(model)),
-                           ("dmdc", DMDcBaseline().fit(dataset.trajectories("train"), model))]}
+    res = {
+        name: evaluate(p, dataset.test, full=False)["pooled"]["window"]
+        for name, p in [
+            ("sindyc", poly2.surrogate_),
+            ("jacobian", JacobianBaseline(model)),
+            ("dmdc", DMDcBaseline().fit(dataset.trajectories("train"), model)),
+        ]
+    }
     for state in ("v_mps", "soc_pct"):
         assert res["sindyc"][state]["nrmse"] < 0.01
         assert res["sindyc"][state]["nrmse"] < res["jacobian"][state]["nrmse"]
@@ -183,9 +199,16 @@ def test_dataset_roundtrip(dataset, tmp_path):
 # -- bad input --------------------------------------------------------------------------
 def _with(tr, states=None, inputs=None):
     from sindyc_ev.simulation import Trajectory
-    return Trajectory(tr.model_name, tr.state_names, tr.input_names, tr.time_s,
-                      tr.states if states is None else states,
-                      tr.inputs if inputs is None else inputs, tr.metadata)
+
+    return Trajectory(
+        tr.model_name,
+        tr.state_names,
+        tr.input_names,
+        tr.time_s,
+        tr.states if states is None else states,
+        tr.inputs if inputs is None else inputs,
+        tr.metadata,
+    )
 
 
 def test_nan_in_data_is_rejected(dataset):
@@ -203,8 +226,10 @@ def test_nan_in_data_is_rejected(dataset):
 def test_too_few_samples(dataset):
     tr = dataset.trajectories("train")[0]
     from sindyc_ev.simulation import Trajectory
-    short = Trajectory(tr.model_name, tr.state_names, tr.input_names, tr.time_s[:30],
-                       tr.states[:30] + [0, 5, 0], tr.inputs[:30], {})
+
+    short = Trajectory(
+        tr.model_name, tr.state_names, tr.input_names, tr.time_s[:30], tr.states[:30] + [0, 5, 0], tr.inputs[:30], {}
+    )
     with pytest.raises(IdentificationError, match="too few"):
         SINDyCEstimator(library="poly3", exclusion=None).fit([short])
 
@@ -227,8 +252,7 @@ def test_rank_deficient_library_names_the_weak_input():
 
 def test_all_zero_fit_in_raw_si_units(dataset):
     with pytest.raises(IdentificationError, match="raw SI"):
-        SINDyCEstimator(library="linear", scale=False, thresholds=(0.05, 0.1)).fit(
-            dataset.trajectories("train"))
+        SINDyCEstimator(library="linear", scale=False, thresholds=(0.05, 0.1)).fit(dataset.trajectories("train"))
 
 
 def test_bad_hyperparameters(dataset):
@@ -240,10 +264,12 @@ def test_bad_hyperparameters(dataset):
 
 def test_bad_surrogate_files(poly2, tmp_path):
     good = surrogate_to_dict(poly2.surrogate_)
-    cases = {"schema": dict(good, schema="something-else"),
-             "schema_version": dict(good, schema_version=99),
-             "missing": {k: v for k, v in good.items() if k != "coefficients"},
-             "must have shape": dict(good, coefficients=[[1.0, 2.0]])}
+    cases = {
+        "schema": dict(good, schema="something-else"),
+        "schema_version": dict(good, schema_version=99),
+        "missing": {k: v for k, v in good.items() if k != "coefficients"},
+        "must have shape": dict(good, coefficients=[[1.0, 2.0]]),
+    }
     for match, data in cases.items():
         p = tmp_path / f"{match.replace(' ', '_')}.json"
         p.write_text(json.dumps(data))
@@ -257,8 +283,7 @@ def test_bad_surrogate_files(poly2, tmp_path):
 
 
 def test_discrete_surrogate_rhs_is_the_secant_of_its_step(dataset):
-    est = SINDyCEstimator(library="linear", kind="discrete", thresholds=(0.0,)).fit(
-        dataset.trajectories("train"))
+    est = SINDyCEstimator(library="linear", kind="discrete", thresholds=(0.0,)).fit(dataset.trajectories("train"))
     sur = est.surrogate_
     assert isinstance(sur, Surrogate)
     x, u = np.array([10.0, 12.0, 80.0]), np.array([900.0, 0.0])
@@ -269,8 +294,9 @@ def test_discrete_surrogate_rhs_is_the_secant_of_its_step(dataset):
 
 def test_kinematics_can_be_learned():
     traj, phi = _linear_data()
-    est = SINDyCEstimator(library="linear", kind="discrete", thresholds=(0.0,), exclusion=None,
-                          known_kinematics=False).fit([traj])
+    est = SINDyCEstimator(
+        library="linear", kind="discrete", thresholds=(0.0,), exclusion=None, known_kinematics=False
+    ).fit([traj])
     sur = est.surrogate_
     assert sur.learned_state_names == ("s_m", "v_mps", "soc_pct") and not sur.known_kinematics
     disc = sur.linear_matrices()["discrete"]

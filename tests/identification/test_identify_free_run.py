@@ -18,8 +18,16 @@ def _rhs(x, u, p):
     return [(u[0] - x[0]) / p["tau"]]
 
 
-lag = System("lag1", states=[("x_v", "V")], inputs=[("u_v", "V")], rhs=_rhs, params={"tau": TAU_S},
-             state_bounds={"x_v": (-5.0, 5.0)}, input_bounds={"u_v": (-2.0, 2.0)}, x0=[0.0])
+lag = System(
+    "lag1",
+    states=[("x_v", "V")],
+    inputs=[("u_v", "V")],
+    rhs=_rhs,
+    params={"tau": TAU_S},
+    state_bounds={"x_v": (-5.0, 5.0)},
+    input_bounds={"u_v": (-2.0, 2.0)},
+    x0=[0.0],
+)
 SPEC = f"{__file__}:lag"
 
 
@@ -66,8 +74,26 @@ def test_windows_follow_the_log_step_and_the_free_run_error_is_said_in_the_unit(
     train = _lag_log(tmp_path / "train.csv", 400, 1)
     test = _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
-                 "--ensemble", "0", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(train),
+                "--test",
+                str(test),
+                "--library",
+                "linear",
+                "--ensemble",
+                "0",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("identify: sindyc")][0]
     assert "80-s windows" in line  # 20 samples of 4 s, not a 20-s (5-sample) window
     rmse = float(line.split("test free-run RMSE test: x_v ")[1].split(" V")[0])
@@ -84,8 +110,27 @@ def test_no_refit_all_fits_the_training_block_only(tmp_path):
     train = _lag_log(tmp_path / "train.csv", 400, 1)
     test = _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
-                 "--ensemble", "0", "--no-refit-all", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(train),
+                "--test",
+                str(test),
+                "--library",
+                "linear",
+                "--ensemble",
+                "0",
+                "--no-refit-all",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads((out / "validation.json").read_text())
     assert "refit_all" not in rep and rep["fit"]["n_samples"] == 320 - 1  # the first 80 % of 400 samples
 
@@ -94,11 +139,30 @@ def test_a_model_no_better_than_a_constant_exits_1_and_writes_nothing(tmp_path, 
     rng = np.random.default_rng(3)
     n = 400
     t = DT_S * np.arange(n)
-    path = _write(tmp_path / "noise.csv", t, {"u_v": np.repeat(rng.uniform(-2, 2, n // 5), 5),
-                                               "x_v": rng.normal(0.0, 1.0, n)})  # x does not depend on u
+    path = _write(
+        tmp_path / "noise.csv", t, {"u_v": np.repeat(rng.uniform(-2, 2, n // 5), 5), "x_v": rng.normal(0.0, 1.0, n)}
+    )  # x does not depend on u
     out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(path), "--library", "linear", "--ensemble", "0",
-                 "--max-validation-nrmse", "inf", "--out", str(out)]) == 1
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(path),
+                "--library",
+                "linear",
+                "--ensemble",
+                "0",
+                "--max-validation-nrmse",
+                "inf",
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     assert "nothing was written" in err and ("constant" in err or "diverges" in err)
     assert not out.exists()

@@ -7,13 +7,12 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from sindyc_ev.cli import main
-from sindyc_ev.ev.models import make_model
 from sindyc_ev.errors import DataError, MissingFileError, UsageError
+from sindyc_ev.ev.models import make_model
+from sindyc_ev.ev.params import EVParams
 from sindyc_ev.identification import load_dataset, load_surrogate
 from sindyc_ev.identification.datasets import generate_dataset, save_dataset
-from sindyc_ev.identification.logs import (dataset_from_logs, identify_logs, parse_columns, read_log,
-                                           split_unit)
-from sindyc_ev.ev.params import EVParams
+from sindyc_ev.identification.logs import dataset_from_logs, identify_logs, parse_columns, read_log, split_unit
 from sindyc_ev.signals import excite
 from sindyc_ev.systems import make_system
 
@@ -44,29 +43,58 @@ def own_logs(tmp_path_factory):
         keep = np.ones(tr.time_s.size, bool)
         if i == 1:
             keep[400:406] = False
-        paths.append(_write(folder / f"drive_{i}.csv", {
-            "t_s": tr.time_s, "speed_kmh": 3.6 * v,
-            "soc_pct": tr["soc_pct"] + rng.normal(0.0, 0.002, tr.time_s.size),
-            "f_acc_n": tr["f_acc_n"], "f_brake_n": tr["f_brake_n"]}, keep))
+        paths.append(
+            _write(
+                folder / f"drive_{i}.csv",
+                {
+                    "t_s": tr.time_s,
+                    "speed_kmh": 3.6 * v,
+                    "soc_pct": tr["soc_pct"] + rng.normal(0.0, 0.002, tr.time_s.size),
+                    "f_acc_n": tr["f_acc_n"],
+                    "f_brake_n": tr["f_brake_n"],
+                },
+                keep,
+            )
+        )
     return paths
 
 
 # -- end to end ----------------------------------------------------------------------------
 def test_identify_own_vehicle_logs(own_logs, tmp_path, capsys):
     out = tmp_path / "id"
-    assert main(["identify", "--csv", *map(str, own_logs), "--resample", "--set", "vehicle.mass_kg=1600",
-                 "--library", "poly2", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--csv",
+                *map(str, own_logs),
+                "--resample",
+                "--set",
+                "vehicle.mass_kg=1600",
+                "--library",
+                "poly2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     cap = capsys.readouterr()
     assert "resampled 3198 samples onto dt = 1 s (3198 samples" in cap.out and "split at 1 gap(s)" in cap.out
     assert "s_m not in the logs" in cap.out and "warning" not in cap.err
     rep = json.loads((out / "validation.json").read_text())
     meta = rep["dataset"]
     assert meta["source"] == "logs" and meta["resample"] is True and meta["warnings"] == []
-    assert meta["trajectories"] == {"train": ["drive_0", "drive_1_part1", "drive_1_part2"],
-                                    "validation": ["drive_2"], "test": ["drive_3"]}
+    assert meta["trajectories"] == {
+        "train": ["drive_0", "drive_1_part1", "drive_1_part2"],
+        "validation": ["drive_2"],
+        "test": ["drive_3"],
+    }
     assert meta["sampling"][1]["gaps_s"] == [[399.0, 406.0]]
-    nrmse = {role: {s: v["nrmse"] for s, v in rep["metrics"]["sindyc"][role]["pooled"]["window"].items()}
-             for role in ("validation", "test")}
+    nrmse = {
+        role: {s: v["nrmse"] for s, v in rep["metrics"]["sindyc"][role]["pooled"]["window"].items()}
+        for role in ("validation", "test")
+    }
     print("window NRMSE of the surrogate on held-out logs:", nrmse)
     for role, by_state in nrmse.items():
         assert set(by_state) == {"v_mps", "soc_pct"}
@@ -80,8 +108,9 @@ def test_identify_own_vehicle_logs(own_logs, tmp_path, capsys):
 
 
 def test_identify_logs_in_one_python_call(own_logs):
-    est, report = identify_logs(own_logs[:2], make_model("general", OWN), test=own_logs[3], resample=True,
-                                library="linear", thresholds=(0.0,))
+    est, report = identify_logs(
+        own_logs[:2], make_model("general", OWN), test=own_logs[3], resample=True, library="linear", thresholds=(0.0,)
+    )
     assert est.surrogate_.is_linear and report["dataset"]["split"]["carved"] == ["validation"]
     assert report["dataset"]["trajectories"]["validation"] == ["drive_1_part2"]
     assert report["dataset"]["split"]["method"] == "whole trajectories"
@@ -91,22 +120,47 @@ def test_identify_logs_in_one_python_call(own_logs):
 def test_units_are_recognised_from_column_names(tmp_path):
     t = np.arange(20.0)
     v = 5.0 + 0.5 * t
-    p = _write(tmp_path / "a.csv", {"t_s": t, "speed_mph": v / 0.44704, "soc": np.full(20, 0.75),
-                                    "f_acc_kn": np.full(20, 1.2), "f_brake_n": np.zeros(20)})
+    p = _write(
+        tmp_path / "a.csv",
+        {
+            "t_s": t,
+            "speed_mph": v / 0.44704,
+            "soc": np.full(20, 0.75),
+            "f_acc_kn": np.full(20, 1.2),
+            "f_brake_n": np.zeros(20),
+        },
+    )
     [tr] = read_log(p, "general")
     np.testing.assert_allclose(tr["v_mps"], v, rtol=1e-8)
     np.testing.assert_allclose(tr["soc_pct"], 75.0)
     np.testing.assert_allclose(tr["f_acc_n"], 1200.0)
     assert tr.metadata["columns"]["v_mps"] == "speed_mph (mph → m/s)"
-    p = _write(tmp_path / "b.csv", {"time_s": t, "v_kmh": 3.6 * v, "soc_frac": np.full(20, 0.5),
-                                    "f_acc_n": np.ones(20), "f_brake_n": np.zeros(20)})
+    p = _write(
+        tmp_path / "b.csv",
+        {
+            "time_s": t,
+            "v_kmh": 3.6 * v,
+            "soc_frac": np.full(20, 0.5),
+            "f_acc_n": np.ones(20),
+            "f_brake_n": np.zeros(20),
+        },
+    )
     [tr] = read_log(p, "general")
     np.testing.assert_allclose(tr["v_mps"], v, rtol=1e-8)
     np.testing.assert_allclose(tr["soc_pct"], 50.0)
     # the thermal model: kelvin and kilowatts, by the same rule
-    p = _write(tmp_path / "c.csv", {"t_s": t, "v_mps": v, "soc_pct": np.full(20, 70.0),
-                                    "temp_k": np.full(20, 298.15), "f_acc_n": np.ones(20),
-                                    "f_brake_n": np.zeros(20), "p_cool_kw": np.full(20, 0.5)})
+    p = _write(
+        tmp_path / "c.csv",
+        {
+            "t_s": t,
+            "v_mps": v,
+            "soc_pct": np.full(20, 70.0),
+            "temp_k": np.full(20, 298.15),
+            "f_acc_n": np.ones(20),
+            "f_brake_n": np.zeros(20),
+            "p_cool_kw": np.full(20, 0.5),
+        },
+    )
     [tr] = read_log(p, "thermal")
     np.testing.assert_allclose(tr["temp_c"], 25.0)
     np.testing.assert_allclose(tr["p_cool_w"], 500.0)
@@ -115,15 +169,31 @@ def test_units_are_recognised_from_column_names(tmp_path):
 
 def test_columns_mapping_and_its_unit(tmp_path):
     t = np.arange(15.0)
-    p = _write(tmp_path / "a.csv", {"stamp": t, "GPS": np.full(15, 36.0), "charge": np.full(15, 0.9),
-                                    "f_acc_n": np.ones(15), "f_brake_n": np.zeros(15)})
+    p = _write(
+        tmp_path / "a.csv",
+        {
+            "stamp": t,
+            "GPS": np.full(15, 36.0),
+            "charge": np.full(15, 0.9),
+            "f_acc_n": np.ones(15),
+            "f_brake_n": np.zeros(15),
+        },
+    )
     [tr] = read_log(p, "general", columns="t=stamp,v_mps=GPS:kmh,soc_pct=charge")
     np.testing.assert_allclose(tr["v_mps"], 10.0)
     np.testing.assert_allclose(tr["soc_pct"], 90.0)  # a column without a unit, for a ratio: a fraction
     [tr] = read_log(p, "general", columns={"time": "stamp", "speed": "GPS:kmh", "soc_pct": "charge:frac"})
     np.testing.assert_allclose(tr["v_mps"], 10.0)  # a role names its signal
-    _write(p, {"stamp": t, "GPS": np.full(15, 36.0), "charge": np.full(15, 90.0),
-               "f_acc_n": np.ones(15), "f_brake_n": np.zeros(15)})
+    _write(
+        p,
+        {
+            "stamp": t,
+            "GPS": np.full(15, 36.0),
+            "charge": np.full(15, 90.0),
+            "f_acc_n": np.ones(15),
+            "f_brake_n": np.zeros(15),
+        },
+    )
     with pytest.raises(DataError, match=r"'charge', row 1 .*not a fraction.*soc_pct=charge:pct"):
         read_log(p, "general", columns="t=stamp,v_mps=GPS:kmh,soc_pct=charge")
     [tr] = read_log(p, "general", columns="t=stamp,v_mps=GPS:kmh,soc_pct=charge:pct")
@@ -140,8 +210,10 @@ def test_columns_mapping_and_its_unit(tmp_path):
 def test_kinematic_state_is_integrated_by_the_trapezoid_rule(tmp_path):
     t = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0])
     v = np.array([0.0, 1.0, 3.0, 4.0, 4.0, 6.0, 5.0, 5.0, 2.0, 0.0, 0.0])
-    p = _write(tmp_path / "a.csv", {"t_s": t, "v_mps": v, "soc_pct": np.full(11, 80.0),
-                                    "f_acc_n": np.ones(11), "f_brake_n": np.zeros(11)})
+    p = _write(
+        tmp_path / "a.csv",
+        {"t_s": t, "v_mps": v, "soc_pct": np.full(11, 80.0), "f_acc_n": np.ones(11), "f_brake_n": np.zeros(11)},
+    )
     [tr] = read_log(p, "general")
     np.testing.assert_allclose(tr["s_m"], cumulative_trapezoid(v, t, initial=0.0))
     assert tr["s_m"][0] == 0.0 and tr["s_m"][2] == 0.5 + 2.0
@@ -153,8 +225,10 @@ def test_resampling_interpolates_states_holds_inputs_and_splits_at_gaps(tmp_path
     t = np.round(np.cumsum(rng.uniform(0.8, 1.2, 60)), 6)
     t[40:] += 20.0  # a 20-s pause in logging
     f = np.repeat(np.arange(30.0), 2) * 100.0
-    p = _write(tmp_path / "a.csv", {"t_s": t, "v_mps": 2.0 + 0.1 * t, "soc_pct": 90.0 - 0.01 * t,
-                                    "f_acc_n": f, "f_brake_n": np.zeros(60)})
+    p = _write(
+        tmp_path / "a.csv",
+        {"t_s": t, "v_mps": 2.0 + 0.1 * t, "soc_pct": 90.0 - 0.01 * t, "f_acc_n": f, "f_brake_n": np.zeros(60)},
+    )
     with pytest.raises(DataError, match="--resample"):
         read_log(p, "general")
     first, second = read_log(p, "general", dt_s=0.5, resample=True)
@@ -180,9 +254,19 @@ def test_irregular_log_without_resample_is_an_error_naming_the_flag(own_logs, tm
 def test_validation_and_test_blocks_are_contiguous(tmp_path):
     t = np.arange(200.0)
     speeds = [10.0 + np.sin(t / 9 + i) for i in range(2)]
-    paths = [_write(tmp_path / f"log{i}.csv", {"t_s": t, "v_mps": speeds[i], "soc_pct": 80 - t / 100,
-                                                "f_acc_n": np.ones(200), "f_brake_n": np.zeros(200)})
-             for i in range(2)]
+    paths = [
+        _write(
+            tmp_path / f"log{i}.csv",
+            {
+                "t_s": t,
+                "v_mps": speeds[i],
+                "soc_pct": 80 - t / 100,
+                "f_acc_n": np.ones(200),
+                "f_brake_n": np.zeros(200),
+            },
+        )
+        for i in range(2)
+    ]
     ds = dataset_from_logs(paths, make_model("general", OWN))
     assert ds.metadata["split"]["method"] == "contiguous blocks"
     assert [n for n, _ in ds.validation] == ["log0_validation", "log1_validation"]
@@ -206,14 +290,25 @@ def test_thesis_parameters_are_warned_about_on_the_command_line(own_logs, tmp_pa
     assert "contiguous blocks" in cap.out and "no held-out test log given" in cap.out
     meta = json.loads((out / "validation.json").read_text())["dataset"]
     assert "thesis car" in meta["warnings"][0] and meta["resample"] is False
-    assert meta["trajectories"] == {"train": ["drive_0"], "validation": ["drive_0_validation"],
-                                    "test": ["drive_0_test"]}
+    assert meta["trajectories"] == {
+        "train": ["drive_0"],
+        "validation": ["drive_0_validation"],
+        "test": ["drive_0_test"],
+    }
 
 
 def test_thesis_parameters_give_a_recorded_warning(tmp_path):
     t = np.arange(200.0)
-    p = _write(tmp_path / "a.csv", {"t_s": t, "v_mps": np.full(200, 10.0), "soc_pct": np.full(200, 80.0),
-                                    "f_acc_n": np.ones(200), "f_brake_n": np.zeros(200)})
+    p = _write(
+        tmp_path / "a.csv",
+        {
+            "t_s": t,
+            "v_mps": np.full(200, 10.0),
+            "soc_pct": np.full(200, 80.0),
+            "f_acc_n": np.ones(200),
+            "f_brake_n": np.zeros(200),
+        },
+    )
     ds = dataset_from_logs([p], make_system("general"))
     assert len(ds.metadata["warnings"]) == 1 and "thesis car" in ds.metadata["warnings"][0]
     assert "no held-out test log given" in ds.metadata["notes"][-1]
@@ -242,8 +337,13 @@ def test_a_system_says_what_to_warn_about_its_parameters(tmp_path):
 # -- bad input -----------------------------------------------------------------------------
 def _good_columns(n=30):
     t = np.arange(float(n))
-    return {"t_s": t, "v_kmh": np.full(n, 36.0), "soc_pct": np.full(n, 80.0), "f_acc_n": np.ones(n),
-            "f_brake_n": np.zeros(n)}
+    return {
+        "t_s": t,
+        "v_kmh": np.full(n, 36.0),
+        "soc_pct": np.full(n, 80.0),
+        "f_acc_n": np.ones(n),
+        "f_brake_n": np.zeros(n),
+    }
 
 
 def _edit(path, line: int, column: str, value: str):
@@ -255,18 +355,31 @@ def _edit(path, line: int, column: str, value: str):
     path.write_text("\n".join(lines) + "\n")
 
 
-@pytest.mark.parametrize("edit, flags, expected", [
-    (("soc_pct", "nan"), [], ["column 'soc_pct', row 11 (line 12)", "'nan'"]),
-    (("v_kmh", "-12"), [], ["column 'v_kmh', row 11", "negative", ">= 0"]),
-    (("f_acc_n", "high"), [], ["column 'f_acc_n', row 11", "'high' is not a number"]),
-    (("t_s", "3"), [], ["column 't_s', row 11", "not after", "increase"]),
-    (None, ["--columns", "v_mps=v_kmh,soc_pct=v_kmh"], ["column 'v_kmh' is mapped twice"]),
-    (None, ["--columns", "soc_pct=charge"], ["column 'charge'", "not in the file", "columns present"]),
-    ("drop-soc", [], ["no column for soc_pct", "columns present: t_s, v_kmh", "--columns"]),
-    ("both-speeds", [], ["could all be v_mps", "--columns v_mps="]),
-    ("short", [], ["5 sample(s)", "at least 10"]),
-], ids=["nan", "negative-speed", "text", "time-backwards", "mapped-twice", "mapped-missing", "missing-column",
-        "ambiguous", "too-short"])
+@pytest.mark.parametrize(
+    "edit, flags, expected",
+    [
+        (("soc_pct", "nan"), [], ["column 'soc_pct', row 11 (line 12)", "'nan'"]),
+        (("v_kmh", "-12"), [], ["column 'v_kmh', row 11", "negative", ">= 0"]),
+        (("f_acc_n", "high"), [], ["column 'f_acc_n', row 11", "'high' is not a number"]),
+        (("t_s", "3"), [], ["column 't_s', row 11", "not after", "increase"]),
+        (None, ["--columns", "v_mps=v_kmh,soc_pct=v_kmh"], ["column 'v_kmh' is mapped twice"]),
+        (None, ["--columns", "soc_pct=charge"], ["column 'charge'", "not in the file", "columns present"]),
+        ("drop-soc", [], ["no column for soc_pct", "columns present: t_s, v_kmh", "--columns"]),
+        ("both-speeds", [], ["could all be v_mps", "--columns v_mps="]),
+        ("short", [], ["5 sample(s)", "at least 10"]),
+    ],
+    ids=[
+        "nan",
+        "negative-speed",
+        "text",
+        "time-backwards",
+        "mapped-twice",
+        "mapped-missing",
+        "missing-column",
+        "ambiguous",
+        "too-short",
+    ],
+)
 def test_bad_log_is_a_one_line_error_and_nothing_is_written(tmp_path, capsys, edit, flags, expected):
     cols = _good_columns()
     if edit == "drop-soc":
@@ -309,16 +422,20 @@ def dataset_folder(tmp_path):
     return save_dataset(ds, tmp_path / "ds")
 
 
-@pytest.mark.parametrize("change, expected", [
-    (lambda d: d.pop("files"), "missing 'files'"),
-    (lambda d: d.pop("params"), "missing 'params'"),
-    (lambda d: d.update(files=[f for f in d["files"] if f["role"] != "test"]), "no trajectory with role 'test'"),
-    (lambda d: d.update(files=[]), "'files' must be a non-empty list"),
-    (lambda d: d["files"][0].pop("role"), "files[0] needs 'role'"),
-    (lambda d: d["files"][0].update(role="training"), "has role 'training'"),
-    (lambda d: d.update(dt_s="1"), "'dt_s' must be"),
-    (lambda d: d.update(params=[1, 2]), "'params' must be an object"),
-], ids=["no-files", "no-params", "no-test", "empty-files", "no-role", "bad-role", "bad-dt", "bad-params"])
+@pytest.mark.parametrize(
+    "change, expected",
+    [
+        (lambda d: d.pop("files"), "missing 'files'"),
+        (lambda d: d.pop("params"), "missing 'params'"),
+        (lambda d: d.update(files=[f for f in d["files"] if f["role"] != "test"]), "no trajectory with role 'test'"),
+        (lambda d: d.update(files=[]), "'files' must be a non-empty list"),
+        (lambda d: d["files"][0].pop("role"), "files[0] needs 'role'"),
+        (lambda d: d["files"][0].update(role="training"), "has role 'training'"),
+        (lambda d: d.update(dt_s="1"), "'dt_s' must be"),
+        (lambda d: d.update(params=[1, 2]), "'params' must be an object"),
+    ],
+    ids=["no-files", "no-params", "no-test", "empty-files", "no-role", "bad-role", "bad-dt", "bad-params"],
+)
 def test_hand_made_dataset_json_missing_a_field(dataset_folder, change, expected):
     path = dataset_folder / "dataset.json"
     info = json.loads(path.read_text())

@@ -1,13 +1,12 @@
 """Honest metrics (issue 12, item 4): per-trajectory NRMSE averaged, persistence and noise-floor
 references, the full run beside the 20-s windows, checked against hand computations."""
 
-
 import numpy as np
 import pytest
 
+from sindyc_ev.errors import UsageError
 from sindyc_ev.ev import report as report_mod
 from sindyc_ev.ev import study
-from sindyc_ev.errors import UsageError
 from sindyc_ev.ev.data import small_dataset_path
 from sindyc_ev.identification import evaluate, load_dataset, mean_window_nrmse
 from sindyc_ev.identification.metrics import Persistence, TrueModel, noise_floor, noise_std_of
@@ -20,8 +19,15 @@ WINDOW = 5.0  # 5 steps of 1 s: an 11-sample run holds the windows [0, 5] and [5
 
 def _traj(x, u, metadata=None):
     x = np.asarray(x, dtype=float)
-    return Trajectory("toy", ("x",), ("u",), np.arange(x.size, dtype=float), x[:, None],
-                      np.asarray(u, dtype=float)[:, None], dict(metadata or {}))
+    return Trajectory(
+        "toy",
+        ("x",),
+        ("u",),
+        np.arange(x.size, dtype=float),
+        x[:, None],
+        np.asarray(u, dtype=float)[:, None],
+        dict(metadata or {}),
+    )
 
 
 class _Biased:
@@ -67,8 +73,11 @@ def test_per_trajectory_mean_differs_from_pooled_by_the_ratio_of_ranges(two_runs
     ranges = {"low": 10.0, "high": 2.0}
     pooled_range = 52.0
     # hand RMSEs: one step d; windows j·d for j = 1..5; full run k·d for k = 0..10
-    rmse = {"one_step": d, "window": d * np.sqrt(np.mean(np.arange(1, 6) ** 2)),  # d·√11
-            "full": d * np.sqrt(np.mean(np.arange(11) ** 2))}                      # d·√35
+    rmse = {
+        "one_step": d,
+        "window": d * np.sqrt(np.mean(np.arange(1, 6) ** 2)),  # d·√11
+        "full": d * np.sqrt(np.mean(np.arange(11) ** 2)),
+    }  # d·√35
     assert rmse["window"] == pytest.approx(d * np.sqrt(11)) and rmse["full"] == pytest.approx(d * np.sqrt(35))
     assert res["pooled"]["range"]["x"] == pytest.approx(pooled_range)
     for h, e in rmse.items():
@@ -83,8 +92,9 @@ def test_per_trajectory_mean_differs_from_pooled_by_the_ratio_of_ranges(two_runs
     assert res["mean"]["n_trajectories"] == 2 and res["mean"]["range"]["x"] == pytest.approx(6.0)
     # the selection criterion: pooled by default, the per-trajectory mean on request
     assert mean_window_nrmse(_Biased(d), two_runs, window_s=WINDOW) == pytest.approx(d * np.sqrt(11) / 52)
-    assert mean_window_nrmse(_Biased(d), two_runs, window_s=WINDOW, group="mean") == \
-        pytest.approx(0.03 * np.sqrt(11), rel=1e-9)
+    assert mean_window_nrmse(_Biased(d), two_runs, window_s=WINDOW, group="mean") == pytest.approx(
+        0.03 * np.sqrt(11), rel=1e-9
+    )
     with pytest.raises(UsageError, match="group"):
         mean_window_nrmse(_Biased(d), two_runs, window_s=WINDOW, group="median")
     # the "mean" group is there without the per-trajectory groups too
@@ -107,9 +117,9 @@ def test_persistence_on_a_ramp():
     res = evaluate(Persistence(("x",), ("x",), 1.0), ramp, window_s=float(w))
     span = a * (n - 1)
     # one step: error a every step; windows: a·j, j = 1..w; full: a·k, k = 0..n-1
-    one = a / span                                                           # 1/10
-    window = a * np.sqrt((w + 1) * (2 * w + 1) / 6) / span                   # √11/10
-    full = a * np.sqrt((n - 1) * (2 * n - 1) / 6) / span                     # √35/10
+    one = a / span  # 1/10
+    window = a * np.sqrt((w + 1) * (2 * w + 1) / 6) / span  # √11/10
+    full = a * np.sqrt((n - 1) * (2 * n - 1) / 6) / span  # √35/10
     assert (one, window, full) == pytest.approx((0.1, np.sqrt(11) / 10, np.sqrt(35) / 10))
     for group in ("mean", "pooled", "trajectories"):
         g = res[group] if group != "trajectories" else res[group]["ramp"]
@@ -141,12 +151,12 @@ def test_noise_floor_of_a_known_system_by_hand():
     j = np.arange(1, w + 1)
     window = np.sqrt(np.mean((phi ** j[None] * e[starts, None] - e[starts[:, None] + j[None]]) ** 2))
     k = np.arange(n)
-    full = np.sqrt(np.mean((phi ** k * e[0] - e) ** 2))
+    full = np.sqrt(np.mean((phi**k * e[0] - e) ** 2))
     assert g["one_step"]["x"]["nrmse"] * span == pytest.approx(one, rel=1e-6)
     assert g["window"]["x"]["nrmse"] * span == pytest.approx(window, rel=1e-6)
     assert g["full"]["x"]["nrmse"] * span == pytest.approx(full, rel=1e-6)
     # what it means: one step ≈ σ·√(1 + φ²) ≈ σ·√2; a long free run forgets e[0]: ≈ σ
-    assert one == pytest.approx(sigma * np.sqrt(1 + phi ** 2), rel=0.03)
+    assert one == pytest.approx(sigma * np.sqrt(1 + phi**2), rel=0.03)
     assert one == pytest.approx(sigma * np.sqrt(2), rel=0.03)
     assert full == pytest.approx(sigma, rel=0.05)
     assert res["noise_std"] == {"x": sigma}
@@ -205,8 +215,11 @@ def test_identify_reports_references_mean_and_headline(small_report):
     assert head["test"]["window"]["soc_pct"] > 3 * pooled
     rows = summary_table(metrics)
     assert {r["predictor"] for r in rows} == {"sindyc", "jacobian", "dmdc", "persistence"}
-    mean_row = next(r for r in rows if r["predictor"] == "sindyc" and r["set"] == "test"
-                    and r["group"] == "mean" and r["state"] == "soc_pct")
+    mean_row = next(
+        r
+        for r in rows
+        if r["predictor"] == "sindyc" and r["set"] == "test" and r["group"] == "mean" and r["state"] == "soc_pct"
+    )
     assert mean_row["window"] == head["test"]["window"]["soc_pct"]
     assert mean_row["full"] == head["test"]["full"]["soc_pct"]
 
@@ -221,8 +234,16 @@ def test_noise_floor_through_identify(small):
         for s, std in sigma.items():
             x[:, tr.state_names.index(s)] += std * rng.standard_normal(x.shape[0])
         noisy.append((name, tr.replace(states=x, metadata=dict(tr.metadata, noise_std=sigma))))
-    ds = type(small)(small.model_name, small.params, small.dt_s, small.train, noisy, small.test,
-                     dict(small.metadata, noise_std=sigma), small.system)
+    ds = type(small)(
+        small.model_name,
+        small.params,
+        small.dt_s,
+        small.train,
+        noisy,
+        small.test,
+        dict(small.metadata, noise_std=sigma),
+        small.system,
+    )
     rep = identify(ds, library="linear")[1]
     floor = rep["metrics"]["noise_floor"]
     assert set(floor) == {"validation"} and floor["validation"]["noise_std"] == sigma
@@ -239,30 +260,48 @@ def test_noise_floor_through_identify(small):
             # holding the car at standstill) and σ·√2 (a state that keeps it, like SOC over 1 s)
             assert 0.9 * std < rmse < 1.1 * std * np.sqrt(2), s
         assert g["one_step"]["soc_pct"]["nrmse"] * g["range"]["soc_pct"] == pytest.approx(
-            sigma["soc_pct"] * np.sqrt(2), rel=0.1)
+            sigma["soc_pct"] * np.sqrt(2), rel=0.1
+        )
     assert {r["predictor"] for r in summary_table(rep["metrics"])} >= {"noise_floor", "persistence"}
 
 
 def test_study_summary_and_report_carry_the_references_and_full_runs(small_report):
     entry = study._nrmse_summary(small_report)
-    for key in ("test_window_nrmse_pct", "test_full_nrmse_pct", "test_window_nrmse_mean_pct",
-                "test_full_nrmse_mean_pct"):
+    for key in (
+        "test_window_nrmse_pct",
+        "test_full_nrmse_pct",
+        "test_window_nrmse_mean_pct",
+        "test_full_nrmse_mean_pct",
+    ):
         assert set(entry[key]) == {"sindyc", "jacobian", "dmdc", "persistence", "noise_floor"}
         assert entry[key]["noise_floor"] is None
     m = small_report["metrics"]
-    assert entry["test_window_nrmse_pct"]["sindyc"]["v_mps"] == 100 * m["sindyc"]["test"]["pooled"]["window"][
-        "v_mps"]["nrmse"]
-    assert entry["test_full_nrmse_mean_pct"]["persistence"]["soc_pct"] == \
-        100 * small_report["headline"]["persistence"]["test"]["full"]["soc_pct"]
+    assert (
+        entry["test_window_nrmse_pct"]["sindyc"]["v_mps"]
+        == 100 * m["sindyc"]["test"]["pooled"]["window"]["v_mps"]["nrmse"]
+    )
+    assert (
+        entry["test_full_nrmse_mean_pct"]["persistence"]["soc_pct"]
+        == 100 * small_report["headline"]["persistence"]["test"]["full"]["soc_pct"]
+    )
     rows = report_mod._identification_rows({"linear": entry, "physics": entry})
     models = [r[1] for r in rows if r[0] == "SOC"]
-    assert models == ["SINDyC linear", "SINDyC physics", "Jacobian linearisation", "DMDc",
-                      "persistence (hold the state)", "noise floor (true model, noisy data)"]
+    assert models == [
+        "SINDyC linear",
+        "SINDyC physics",
+        "Jacobian linearisation",
+        "DMDc",
+        "persistence (hold the state)",
+        "noise floor (true model, noisy data)",
+    ]
     soc = {r[1]: r[2:] for r in rows if r[0] == "SOC"}
     nr = lambda key, p: f"{entry[key][p]['soc_pct']:.3f}"  # noqa: E731
-    assert soc["SINDyC linear"] == [nr("test_window_nrmse_mean_pct", "sindyc"),
-                                    nr("test_full_nrmse_mean_pct", "sindyc"),
-                                    nr("test_window_nrmse_pct", "sindyc"), nr("test_full_nrmse_pct", "sindyc")]
+    assert soc["SINDyC linear"] == [
+        nr("test_window_nrmse_mean_pct", "sindyc"),
+        nr("test_full_nrmse_mean_pct", "sindyc"),
+        nr("test_window_nrmse_pct", "sindyc"),
+        nr("test_full_nrmse_pct", "sindyc"),
+    ]
     assert soc["noise floor (true model, noisy data)"] == ["–"] * 4
     # a summary.json of an older run (pooled windows only) still renders
     old = {"test_window_nrmse_pct": {p: entry["test_window_nrmse_pct"][p] for p in ("sindyc", "jacobian", "dmdc")}}

@@ -37,15 +37,22 @@ def test_block_mean_of_midpoint_rates_is_the_window_rate():
 
 @pytest.fixture(scope="module")
 def noisy():
-    return generate_dataset(make_model("general"), seed=1, n_train=4, duration_s=1500.0,
-                            noise_std={"v_mps": 0.05, "soc_pct": 0.01}, test_cycle=None)
+    return generate_dataset(
+        make_model("general"),
+        seed=1,
+        n_train=4,
+        duration_s=1500.0,
+        noise_std={"v_mps": 0.05, "soc_pct": 0.01},
+        test_cycle=None,
+    )
 
 
 def _fit(ds, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         return SINDyCEstimator(library="poly2", dt_s=ds.dt_s, **kw).fit(
-            ds.trajectories("train"), validation=ds.trajectories("validation"), system=ds.system)
+            ds.trajectories("train"), validation=ds.trajectories("validation"), system=ds.system
+        )
 
 
 def _speed_terms(est):
@@ -72,7 +79,7 @@ def test_noisy_fit_recovers_the_speed_equation(noisy, derivative):
     x, u = clean_x[moving], tr.inputs[:-1][moving]
     true = model.rhs(x, u)[:, 1]
     got = est.surrogate_.rhs(x, u)[:, 1]
-    assert np.sqrt(np.mean((got - true) ** 2)) / np.sqrt(np.mean(true ** 2)) < 0.01
+    assert np.sqrt(np.mean((got - true) ** 2)) / np.sqrt(np.mean(true**2)) < 0.01
     assert est.derivative_ == derivative
     assert est.surrogate_.info["derivative"] == derivative
 

@@ -55,9 +55,14 @@ def test_pair_samples_reads_library_states_by_name_and_stacks_trajectories():
 
 def _ev_like_system(exclusion):
     return System(
-        "evlike", [("s_m", "m"), ("v_mps", "m/s"), ("soc_pct", "%")], [("f_n", "N")],
+        "evlike",
+        [("s_m", "m"), ("v_mps", "m/s"), ("soc_pct", "%")],
+        [("f_n", "N")],
         lambda x, u, p: [x[1], -0.1 * x[1] + u[0], -0.01 * u[0]],
-        kinematics={"s_m": "v_mps"}, ignorable=("s_m",), fit_hints=FitHints(exclusion=exclusion))
+        kinematics={"s_m": "v_mps"},
+        ignorable=("s_m",),
+        fit_hints=FitHints(exclusion=exclusion),
+    )
 
 
 def test_system_exclusion_leaves_exactly_the_low_speed_pairs_out_of_the_named_equation():
@@ -68,8 +73,14 @@ def test_system_exclusion_leaves_exactly_the_low_speed_pairs_out_of_the_named_eq
     # v per sample: pairs (0,1) (1,3) (3,4) (4,1.5) (1.5,2) (2,2): min(v) >= 2 only in pairs 2 and 5
     v = [0.0, 1.0, 3.0, 4.0, 1.5, 2.0, 2.0]
     n = len(v)
-    tr = Trajectory("evlike", sysm.state_names, sysm.input_names, np.arange(n, dtype=float),
-                    np.column_stack([np.arange(n), v, np.linspace(90, 89, n)]), np.ones((n, 1)))
+    tr = Trajectory(
+        "evlike",
+        sysm.state_names,
+        sysm.input_names,
+        np.arange(n, dtype=float),
+        np.column_stack([np.arange(n), v, np.linspace(90, 89, n)]),
+        np.ones((n, 1)),
+    )
     p = pair_samples([tr], sysm.state_names, library, "continuous", 1.0, excl, rows)
     np.testing.assert_array_equal(p.keep[0], [False, False, True, False, False, True])
     assert (p.n_pairs, p.n_kept) == (6, 2)
@@ -87,8 +98,14 @@ def test_exclusion_without_named_equations_applies_to_every_learned_equation():
     sysm = _ev_like_system(Exclusion("v_mps", 2.0))
     _, library, excl, rows = SINDyCEstimator()._physics(sysm)
     assert rows == [0, 1]
-    tr = Trajectory("evlike", sysm.state_names, sysm.input_names, np.arange(4.0),
-                    np.column_stack([np.arange(4.0), [0.0, 3.0, 3.0, 5.0], [90, 89, 88, 87]]), np.ones((4, 1)))
+    tr = Trajectory(
+        "evlike",
+        sysm.state_names,
+        sysm.input_names,
+        np.arange(4.0),
+        np.column_stack([np.arange(4.0), [0.0, 3.0, 3.0, 5.0], [90, 89, 88, 87]]),
+        np.ones((4, 1)),
+    )
     p = pair_samples([tr], sysm.state_names, library, "discrete", 1.0, excl, rows)
     assert len(p.groups) == 1 and p.groups[0][0] == [0, 1]
     np.testing.assert_array_equal(p.groups[0][1][0], [False, True, True])
@@ -105,8 +122,9 @@ def test_check_trajectory_accepts_clean_uniform_data():
     assert check_trajectory(tr, "training trajectory 0", ("a", "b"), ("u",), 0.5) is None
 
 
-@pytest.mark.parametrize("field, row, what", [("states", 2, "states"), ("inputs", 1, "inputs"),
-                                              ("time_s", 3, "time_s")])
+@pytest.mark.parametrize(
+    "field, row, what", [("states", 2, "states"), ("inputs", 1, "inputs"), ("time_s", 3, "time_s")]
+)
 def test_check_trajectory_rejects_nan_and_names_the_first_bad_sample(field, row, what):
     tr = _traj([0, 1, 2, 3, 4], np.ones((5, 2)), np.zeros(5))
     arr = getattr(tr, field).copy()

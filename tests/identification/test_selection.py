@@ -17,8 +17,8 @@ def test_select_takes_the_sparsest_model_within_the_tolerance():
     complexity = [10, 6, 2, 4, 3]
     # within 5 % of 0.100 (<= 0.105): candidates 0, 1, 3; the sparsest is 3 (0.106 is just out)
     assert select(errors, complexity, 0.05) == 3
-    assert select(errors, complexity, 0.0) == 0   # only the best
-    assert select(errors, complexity, 1.0) == 2   # everything up to 0.2 counts
+    assert select(errors, complexity, 0.0) == 0  # only the best
+    assert select(errors, complexity, 1.0) == 2  # everything up to 0.2 counts
 
 
 def test_select_ignores_nan_and_inf_errors():
@@ -38,14 +38,17 @@ def test_reduce_group_qr_keeps_every_subset_least_squares_problem():
     theta, y = rng.normal(size=(40, 4)), rng.normal(size=(40, 2))
     g = reduce_group([0, 1], theta, y, data=None, reduce=True)
     assert g.reduced and g.theta.shape == (4, 4) and g.y.shape == (4, 2) and g.rows == [0, 1]
-    const = np.sum(y ** 2, axis=0) - np.sum(g.y ** 2, axis=0)  # ||y||² − ||Qᵀy||²
+    const = np.sum(y**2, axis=0) - np.sum(g.y**2, axis=0)  # ||y||² − ||Qᵀy||²
     for cols in ([0], [1, 3], [0, 1, 2, 3]):
         xi = rng.normal(size=(len(cols), 2))
         full = np.sum((theta[:, cols] @ xi - y) ** 2, axis=0)
         red = np.sum((g.theta[:, cols] @ xi - g.y) ** 2, axis=0)
         np.testing.assert_allclose(full - red, const, rtol=1e-10, atol=1e-10)
-        np.testing.assert_allclose(np.linalg.lstsq(g.theta[:, cols], g.y, rcond=None)[0],
-                                   np.linalg.lstsq(theta[:, cols], y, rcond=None)[0], atol=1e-10)
+        np.testing.assert_allclose(
+            np.linalg.lstsq(g.theta[:, cols], g.y, rcond=None)[0],
+            np.linalg.lstsq(theta[:, cols], y, rcond=None)[0],
+            atol=1e-10,
+        )
     plain = reduce_group([1], theta, y, data=None, reduce=False)
     assert not plain.reduced and plain.theta is theta and plain.y is y
 

@@ -2,7 +2,6 @@
 output error with CasADi + IPOPT (issue 23, item 2)."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -77,16 +76,46 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     t2, u2, x2 = _records(200, 2)
     test = _write(tmp_path / "test.csv", t2, u2, x2[:, 1])
     out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--library", "linear",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                SPEC,
+                "--csv",
+                str(train),
+                "--test",
+                str(test),
+                "--library",
+                "linear",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "x1_v not in the logs: latent" in text and "simulation error" in text
     rep = json.loads((out / "validation.json").read_text())
     assert rep["latent_states"] == ["x1_v"] and rep["refit_all"]["train"] == ["train"]
     assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
     ev = tmp_path / "ev"
-    assert main(["evaluate", "--surrogate", str(out / "surrogate.json"), "--csv", str(test), "--init-window", "5",
-                 "--out", str(ev)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--surrogate",
+                str(out / "surrogate.json"),
+                "--csv",
+                str(test),
+                "--init-window",
+                "5",
+                "--out",
+                str(ev),
+            ]
+        )
+        == 0
+    )
     m = json.loads((ev / "metrics.json").read_text())
     assert m["latent_states"] == ["x1_v"] and m["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
     header = (ev / "prediction.csv").read_text().splitlines()[0]
@@ -96,8 +125,10 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
 def test_one_step_refuses_a_latent_state(tmp_path):
     t, u, x = _records(100, 1)
     train = _write(tmp_path / "train.csv", t, u, x[:, 1])
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--fit", "one-step",
-                 "--out", str(tmp_path / "id")]) == 2
+    assert (
+        main(["identify", "--system", SPEC, "--csv", str(train), "--fit", "one-step", "--out", str(tmp_path / "id")])
+        == 2
+    )
 
 
 def test_the_casadi_step_the_fit_uses_is_the_numpy_step_the_simulation_uses():

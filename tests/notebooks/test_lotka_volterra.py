@@ -6,8 +6,12 @@ from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_lotka_volterra_notebook_runs(tmp_path, execute_notebook):
-    nb = execute_notebook("05_lotka_volterra.ipynb", tmp_path, timeout=300,
-                          parameters="LENGTHS = [30, 300]\nMPC_TRAIN_SAMPLES = 1001\nMPC_DURATION_S = 10.0")
+    nb = execute_notebook(
+        "05_lotka_volterra.ipynb",
+        tmp_path,
+        timeout=300,
+        parameters="LENGTHS = [30, 300]\nMPC_TRAIN_SAMPLES = 1001\nMPC_DURATION_S = 10.0",
+    )
     text = notebook_text(nb)
     # the comparison table: one row per model, the true model first
     for model in ("true", "sindyc", "dmdc", "mlp"):

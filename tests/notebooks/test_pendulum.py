@@ -6,9 +6,12 @@ from tests._helpers import notebook_outputs, notebook_text
 
 
 def test_pendulum_notebook_runs(tmp_path, execute_notebook):
-    nb = execute_notebook("07_pendulum.ipynb", tmp_path, timeout=300,
-                          parameters="TRAIN_RUNS = 2\nTRAIN_DURATION_S = 60.0\nDT_S = 0.05\n"
-                                     "HOLDS = [(0.0, 0.5), (0.8, 2.5), (2.5, 3.0)]")
+    nb = execute_notebook(
+        "07_pendulum.ipynb",
+        tmp_path,
+        timeout=300,
+        parameters="TRAIN_RUNS = 2\nTRAIN_DURATION_S = 60.0\nDT_S = 0.05\nHOLDS = [(0.0, 0.5), (0.8, 2.5), (2.5, 3.0)]",
+    )
     text = notebook_text(nb)
     # the Fourier library recovers the true omega equation in physical terms
     row = re.search(r"^fourier" + r"\s+(-?[\d.]+)" * 6, text, flags=re.M)

@@ -4,8 +4,8 @@ import re
 
 import numpy as np
 
-from tests._helpers import notebook_outputs, notebook_text
 from sindyc_ev.data import data_file
+from tests._helpers import notebook_outputs, notebook_text
 
 
 def _val_constant_rmse() -> float:
@@ -17,8 +17,9 @@ def _val_constant_rmse() -> float:
 
 
 def test_real_benchmarks_notebook_runs(tmp_path, execute_notebook):
-    nb = execute_notebook("08_real_benchmarks.ipynb", tmp_path, timeout=400,
-                          parameters='LIBRARY = "linear"\nTHRESHOLDS = (0.0,)')
+    nb = execute_notebook(
+        "08_real_benchmarks.ipynb", tmp_path, timeout=400, parameters='LIBRARY = "linear"\nTHRESHOLDS = (0.0,)'
+    )
     text = notebook_text(nb)
     constant = float(re.search(r"a constant \(the training mean\) scores ([\d.]+) V", text).group(1))
     assert abs(constant - _val_constant_rmse()) < 1e-3

@@ -5,14 +5,16 @@ import json
 
 from tests._helpers import notebook_outputs, notebook_text
 
-QUICK = ('VEHICLE = "Tesla Model 3 Long Range AWD"\nCYCLE_NAME = "ftp75"\nHEAD_S = 300\nCONTROLLERS = ["nmpc"]\n'
-         'QUICK_IDENTIFICATION = True\nPER_VEHICLE = False\nCROSS_VALIDATE = False')
+QUICK = (
+    'VEHICLE = "Tesla Model 3 Long Range AWD"\nCYCLE_NAME = "ftp75"\nHEAD_S = 300\nCONTROLLERS = ["nmpc"]\n'
+    "QUICK_IDENTIFICATION = True\nPER_VEHICLE = False\nCROSS_VALIDATE = False"
+)
 
 
 def test_real_vehicles_notebook_runs_on_quick_path(tmp_path, execute_notebook):
     nb = execute_notebook("06_real_vehicles.ipynb", tmp_path, timeout=120, parameters=QUICK)
     text = notebook_text(nb)
-    results = json.loads(text[text.rindex('{\n "n_tests"'):])  # the last cell prints RESULTS as JSON
+    results = json.loads(text[text.rindex('{\n "n_tests"') :])  # the last cell prints RESULTS as JSON
     assert results["n_tests"] == 206 and results["n_usable"] == 205
     assert results["n_configurations"] == 97 and results["n_makes"] == 17 and results["n_kwh_per_100mi"] == 34
     # the thesis's lossless powertrain under-predicts the wall energy on both procedures

@@ -36,8 +36,13 @@ def test_sindyc_recovers_the_true_coefficients_within_one_percent(run):
     sur = est.fit(k18.head(run, 1001), system=lotka_volterra()).surrogate_
     c = physical_coefficients(sur)
     a, b, d, g = PARAMS["a"], PARAMS["b"], PARAMS["d"], PARAMS["g"]
-    true = {("prey", "prey"): a, ("prey", "prey predator"): -b, ("predator", "prey predator"): d,
-            ("predator", "predator"): -g, ("predator", "u"): 1.0}
+    true = {
+        ("prey", "prey"): a,
+        ("prey", "prey predator"): -b,
+        ("predator", "prey predator"): d,
+        ("predator", "predator"): -g,
+        ("predator", "u"): 1.0,
+    }
     rows = {"prey": 0, "predator": 1}
     for (state, term), value in true.items():
         assert c[term][rows[state]] == pytest.approx(value, rel=0.01), (state, term)

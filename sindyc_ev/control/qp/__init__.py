@@ -27,8 +27,13 @@ The LTI prediction (ZOH discretisation, reachable boxes) is in :mod:`.lti`.
 from sindyc_ev._lazy import lazy_namespace
 
 _SOURCES = {
-    "sindyc_ev.control.qp.assembly": ("QPLayout", "SparseQP", "SparseQPController", "discrete_affine",
-                                      "zoh_discretise"),
+    "sindyc_ev.control.qp.assembly": (
+        "QPLayout",
+        "SparseQP",
+        "SparseQPController",
+        "discrete_affine",
+        "zoh_discretise",
+    ),
     "sindyc_ev.control.qp.backend": ("QPBackend", "QPResult", "QP_STATUSES"),
     "sindyc_ev.control.qp.cvxpy_backend": ("QPMPC",),
     "sindyc_ev.control.qp.daqp_backend": ("DAQPBackend", "DAQPMPC"),

@@ -30,15 +30,16 @@ if TYPE_CHECKING:
 
 __all__ = ["zoh_discretise", "discrete_affine", "QPLayout", "SparseQP", "SparseQPController"]
 
+
 def zoh_discretise(a, b, c, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation of ``xdot = A x + B u + c`` (matrix exponential)."""
     a, b = np.atleast_2d(a), np.atleast_2d(b)
     c = np.asarray(c, dtype=float).reshape(-1, 1)
     nx, nu = b.shape
     m = np.zeros((nx + nu + 1, nx + nu + 1))
-    m[:nx, :nx], m[:nx, nx:nx + nu], m[:nx, -1:] = a, b, c
+    m[:nx, :nx], m[:nx, nx : nx + nu], m[:nx, -1:] = a, b, c
     e = expm(m * dt_s)
-    return e[:nx, :nx], e[:nx, nx:nx + nu], e[:nx, -1]
+    return e[:nx, :nx], e[:nx, nx : nx + nu], e[:nx, -1]
 
 
 def discrete_affine(model, x_op, u_op, dt_s: float):
@@ -137,6 +138,7 @@ class SparseQPController(Controller):
     _dyn_buf: np.ndarray  # _dyn_values' buffer, allocated on first use
 
     if TYPE_CHECKING:  # the subclasses' hooks (see above)
+
         def _prepare_model(self) -> None: ...
         def _step_data(self, x, t_s): ...
         def _setup_solver(self, amat, q, lo, up, a, b) -> None: ...
@@ -159,22 +161,26 @@ class SparseQPController(Controller):
         for k in range(h):
             for j in range(lay.nu):
                 pdiag[lay.u(k, j)] = 2.0 * cs.input_weight[j] * self.u_scale[j] ** 2
-        pdiag[lay.i_sig_w:lay.i_sig_w + lay.n_w] = 2.0 * cs.window_quad
+        pdiag[lay.i_sig_w : lay.i_sig_w + lay.n_w] = 2.0 * cs.window_quad
         rows, cols, vals = list(range(lay.n)), list(range(lay.n)), list(pdiag)
         for j in np.flatnonzero(cs.rate_weight > 0).tolist():  # Rd Σ (u_k − u_{k−1})², u_0 against u_prev
             w = 2.0 * cs.rate_weight[j] * self.u_scale[j] ** 2
             for k in range(h):
-                rows.append(lay.u(k, j)); cols.append(lay.u(k, j)); vals.append(w * (2.0 if k < h - 1 else 1.0))
+                rows.append(lay.u(k, j))
+                cols.append(lay.u(k, j))
+                vals.append(w * (2.0 if k < h - 1 else 1.0))
                 if k:
-                    rows += [lay.u(k, j), lay.u(k - 1, j)]; cols += [lay.u(k - 1, j), lay.u(k, j)]; vals += [-w, -w]
+                    rows += [lay.u(k, j), lay.u(k - 1, j)]
+                    cols += [lay.u(k - 1, j), lay.u(k, j)]
+                    vals += [-w, -w]
         self.P = sp.csc_matrix((vals, (rows, cols)), shape=(lay.n, lay.n))
         self.P.sum_duplicates()
         self.P.eliminate_zeros()  # explicit zeros would enlarge OSQP's KKT factorisation
         self.P_is_diagonal = bool(np.all(cs.rate_weight == 0))
         self.q0 = np.zeros(lay.n)
-        self.q0[lay.i_sig_w:lay.i_sig_w + lay.n_w] = cs.window_weight
+        self.q0[lay.i_sig_w : lay.i_sig_w + lay.n_w] = cs.window_weight
         for n, i in enumerate(cs.soft_states):  # the penalty per physical unit, on σ̃ = σ / scale
-            self.q0[lay.sig(n, 1):lay.sig(n, 1) + h] = cs.soft_weight[n] * self.x_scale[i]
+            self.q0[lay.sig(n, 1) : lay.sig(n, 1) + h] = cs.soft_weight[n] * self.x_scale[i]
         self._ix = np.array([[lay.x(k, i) for i in range(lay.nx)] for k in range(1, h + 1)])
         self._iu = np.array([[lay.u(k, j) for j in range(lay.nu)] for k in range(h)])
 
@@ -186,9 +192,13 @@ class SparseQPController(Controller):
         r = 0
 
         def add(rr, cc, vv):
-            rows.append(rr); cols.append(cc); vals.append(vv)
+            rows.append(rr)
+            cols.append(cc)
+            vals.append(vv)
+
         for j in range(nx):  # x_0 = measured
-            add(r, lay.x(0, j), 1.0); r += 1
+            add(r, lay.x(0, j), 1.0)
+            r += 1
         self.r_dyn = r
         for k in range(h):
             for i in range(nx):
@@ -201,21 +211,26 @@ class SparseQPController(Controller):
         self.r_xbox = r
         for k in range(1, h + 1):  # hard bounds the plant enforces
             for i in hard:
-                add(r, lay.x(k, i), 1.0); r += 1
+                add(r, lay.x(k, i), 1.0)
+                r += 1
         self.r_ubox = r
         for k in range(h):
             for j in range(nu):
-                add(r, lay.u(k, j), 1.0); r += 1
+                add(r, lay.u(k, j), 1.0)
+                r += 1
         self.r_soft = r
         # x̃ + σ̃ ≥ lower; x̃ − σ̃ ≤ upper, the slack σ̃ in the state's scaled unit (σ = scale · σ̃):
         # unit coefficients keep OSQP's equilibration (and its iteration count) as without the rows
         for sign in (1.0, -1.0):
             for n, i in enumerate(cs.soft_states):
                 for k in range(1, h + 1):
-                    add(r, lay.x(k, i), 1.0); add(r, lay.sig(n, k), sign); r += 1
+                    add(r, lay.x(k, i), 1.0)
+                    add(r, lay.sig(n, k), sign)
+                    r += 1
         self.r_sig = r
         for j in range(lay.i_sig_w, lay.n):
-            add(r, j, 1.0); r += 1
+            add(r, j, 1.0)
+            r += 1
         self.r_win = r
         self._win_entries = []  # indices (into vals) of the window rows' stage coefficients
         if cs.window_state is not None:
@@ -226,7 +241,8 @@ class SparseQPController(Controller):
                 for k in range(1, h + 1):
                     self._win_entries.append(len(vals))
                     add(r, lay.x(k, iw), 1.0 if k == h else 0.0)
-                add(r, lay.i_sig_w + slot, sign / sw); r += 1
+                add(r, lay.i_sig_w + slot, sign / sw)
+                r += 1
         self._win_stage = h
         self.m = r
         self._hard = hard
@@ -260,24 +276,26 @@ class SparseQPController(Controller):
         base = sp.csc_matrix((np.asarray(vals), (rows, cols)), shape=(self.m, lay.n))
         base.sort_indices()
         self.A0 = base
-        self._win_value_pos = pos[np.asarray(self._win_entries, dtype=np.int64)] if self._win_entries \
-            else np.zeros(0, dtype=np.int64)
+        self._win_value_pos = (
+            pos[np.asarray(self._win_entries, dtype=np.int64)] if self._win_entries else np.zeros(0, dtype=np.int64)
+        )
         dyn = []
         idx = lay.nx  # entries before the dynamics block
         for _ in range(h):
             for _ in range(lay.nx):
                 idx += 1  # the identity on x_{k+1}
                 for _ in range(lay.nx + lay.nu):
-                    dyn.append(pos[idx]); idx += 1
+                    dyn.append(pos[idx])
+                    idx += 1
         self._dyn_value_pos = np.asarray(dyn)
 
     def _static_vectors(self) -> None:
         cs, h = self.structure, self.settings.horizon_steps
         self.l0 = np.full(self.m, -np.inf)
         self.u0 = np.full(self.m, np.inf)
-        self.l0[self.r_ubox:self.r_soft] = np.tile(cs.input_lower / self.u_scale, h)
-        self.u0[self.r_ubox:self.r_soft] = np.tile(cs.input_upper / self.u_scale, h)
-        self.l0[self.r_sig:self.r_win] = 0.0
+        self.l0[self.r_ubox : self.r_soft] = np.tile(cs.input_lower / self.u_scale, h)
+        self.u0[self.r_ubox : self.r_soft] = np.tile(cs.input_upper / self.u_scale, h)
+        self.l0[self.r_sig : self.r_win] = 0.0
         self._next_win_stage = self.settings.horizon_steps
 
     def _scaled_stage_matrices(self, ad, bd, cd, x_ref):
@@ -307,7 +325,7 @@ class SparseQPController(Controller):
     def _prepare_vectors(self) -> None:
         """Index arrays of the per-step terms (only the states/inputs that carry one)."""
         cs, lay = self.structure, self.lay
-        self._qs = np.flatnonzero(cs.state_weight > 0)            # tracked states
+        self._qs = np.flatnonzero(cs.state_weight > 0)  # tracked states
         self._q_ix = self._ix[:, self._qs]
         self._q_coef = -2.0 * cs.state_weight[self._qs] * self.x_scale[self._qs]
         k_lin, i_lin = np.nonzero(cs.linear_mask)
@@ -327,8 +345,8 @@ class SparseQPController(Controller):
             self._hard_lo = np.tile(cs.hard_lower[self._hd] / self.x_scale[self._hd], lay.h)
             self._hard_hi = np.tile(cs.hard_upper[self._hd] / self.x_scale[self._hd], lay.h)
             if self._hard_static:
-                self.l0[self.r_xbox:self.r_ubox] = self._hard_lo
-                self.u0[self.r_xbox:self.r_ubox] = self._hard_hi
+                self.l0[self.r_xbox : self.r_ubox] = self._hard_lo
+                self.u0[self.r_xbox : self.r_ubox] = self._hard_hi
         self._step_buffers()
 
     def _step_buffers(self) -> None:
@@ -338,13 +356,13 @@ class SparseQPController(Controller):
         self._xr, self._x0s = np.empty(nx), np.empty(nx)
         self._guess, self._guess_xr = np.zeros(self.lay.n), np.empty(nx)  # OSQP's warm start (slacks 0)
         self._y_guess = np.empty(self.m)
-        self._lo_dyn = self._lo[self.r_dyn:self.r_xbox].reshape(h, nx)  # views into l and u
-        self._up_dyn = self._up[self.r_dyn:self.r_xbox].reshape(h, nx)
-        self._lo_soft = self._lo[self.r_soft:self.r_soft + ns * h].reshape(ns, h).T
-        self._up_soft = self._up[self.r_soft + ns * h:self.r_sig].reshape(ns, h).T
+        self._lo_dyn = self._lo[self.r_dyn : self.r_xbox].reshape(h, nx)  # views into l and u
+        self._up_dyn = self._up[self.r_dyn : self.r_xbox].reshape(h, nx)
+        self._lo_soft = self._lo[self.r_soft : self.r_soft + ns * h].reshape(ns, h).T
+        self._up_soft = self._up[self.r_soft + ns * h : self.r_sig].reshape(ns, h).T
         self._xs_si = self.x_scale[self._si]
         self._soft_names = [self.model.state_names[i] for i in self._si]
-        self._q_states = self._q[nx:self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
+        self._q_states = self._q[nx : self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
         self._qs_index = _as_index(self._qs)
 
     def _step_vectors(self, x, data, c):
@@ -375,8 +393,8 @@ class SparseQPController(Controller):
         self._up_dyn[...] = c
         if self._hd.size and not self._hard_static:
             shift = np.tile(xr[self._hd] / self.x_scale[self._hd], h)
-            lo[self.r_xbox:self.r_ubox] = self._hard_lo - shift
-            up[self.r_xbox:self.r_ubox] = self._hard_hi - shift
+            lo[self.r_xbox : self.r_ubox] = self._hard_lo - shift
+            up[self.r_xbox : self.r_ubox] = self._hard_hi - shift
         if ns:
             xr_si = xr[self._si]
             np.subtract(data.soft_lower, xr_si, out=self._lo_soft)
@@ -416,8 +434,8 @@ class SparseQPController(Controller):
         cen, rad = reach
         h = self.lay.h
         tol = 1e-6
-        lo_rows = lo[self.r_soft:self.r_soft + ns * h]  # views: assigned in place
-        up_rows = up[self.r_soft + ns * h:self.r_sig]
+        lo_rows = lo[self.r_soft : self.r_soft + ns * h]  # views: assigned in place
+        up_rows = up[self.r_soft + ns * h : self.r_sig]
         reach_lo = (cen - rad)[:, self._si].T.ravel()
         reach_hi = (cen + rad)[:, self._si].T.ravel()
         with np.errstate(invalid="ignore"):  # infinite limits compare False: left as they are
@@ -439,8 +457,8 @@ class SparseQPController(Controller):
 
     def _unpack(self, z, x_ref):
         lay = self.lay
-        xs = x_ref + z[:lay.n_x].reshape(lay.h + 1, lay.nx) * self.x_scale
-        us = z[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu) * self.u_scale
+        xs = x_ref + z[: lay.n_x].reshape(lay.h + 1, lay.nx) * self.x_scale
+        us = z[lay.n_x : lay.i_sig_w].reshape(lay.h, lay.nu) * self.u_scale
         return xs, us
 
     def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
@@ -448,8 +466,8 @@ class SparseQPController(Controller):
         if rec is None or not rec.success:
             return None
         lay, g = self.lay, self._guess  # scaled, around the measured x; slacks 0
-        gs = g[:lay.n_x].reshape(lay.h + 1, lay.nx)
-        gu = g[lay.n_x:lay.i_sig_w].reshape(lay.h, lay.nu)
+        gs = g[: lay.n_x].reshape(lay.h + 1, lay.nx)
+        gu = g[lay.n_x : lay.i_sig_w].reshape(lay.h, lay.nu)
         gs[:-1] = rec.predicted_states[1:]
         gs[-1] = rec.predicted_states[-1]
         gs[0] = x
@@ -471,25 +489,30 @@ class SparseQPController(Controller):
             projected = False
             if cs.project_input is not None:
                 u, projected = cs.project_input(u)
-            slack = (z[lay.i_sig_s:].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
-            info = {"slack_max": dict(zip(self._soft_names, slack)),
-                    "window_slack": z[lay.i_sig_w:lay.i_sig_s].tolist(), "input_projected": projected}
+            slack = (z[lay.i_sig_s :].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
+            info = {
+                "slack_max": dict(zip(self._soft_names, slack)),
+                "window_slack": z[lay.i_sig_w : lay.i_sig_s].tolist(),
+                "input_projected": projected,
+            }
         else:
             states = np.full((lay.h + 1, lay.nx), np.nan)
             inputs = np.full((lay.h, lay.nu), np.nan)
             u, info = None, {}
         info["solver_time_s"] = res.solve_time_s
         info.update(extra or {})
-        return u, StepRecord(t_s, success, res.solver_status, int(res.iterations), time.perf_counter() - t0,
-                             states, inputs, info=info)
+        return u, StepRecord(
+            t_s, success, res.solver_status, int(res.iterations), time.perf_counter() - t0, states, inputs, info=info
+        )
 
     # -- lifecycle -------------------------------------------------------------------------
     def _build(self) -> None:
         self._require_cost()
         cs, s = self.structure, self.settings
         self._scales()
-        self.lay = QPLayout(self.model.n_states, self.model.n_inputs, s.horizon_steps, cs.n_soft,
-                            cs.window_state is not None)
+        self.lay = QPLayout(
+            self.model.n_states, self.model.n_inputs, s.horizon_steps, cs.n_soft, cs.window_state is not None
+        )
         self._build_objective()
         self._build_constraints()
         self._prepare_vectors()
@@ -507,11 +530,28 @@ class SparseQPController(Controller):
     def sparse_qp(self) -> SparseQP:
         """The QP as a back end is given it."""
         cs = self.structure
-        rows = {"dyn": self.r_dyn, "xbox": self.r_xbox, "ubox": self.r_ubox, "soft": self.r_soft,
-                "sig": self.r_sig, "win": self.r_win, "m": self.m}
+        rows = {
+            "dyn": self.r_dyn,
+            "xbox": self.r_xbox,
+            "ubox": self.r_ubox,
+            "soft": self.r_soft,
+            "sig": self.r_sig,
+            "win": self.r_win,
+            "m": self.m,
+        }
         iw = cs.window_state
-        return SparseQP(self.lay, self.P, self.q0, rows, self._row_next, tuple(self._hard), tuple(cs.soft_states),
-                        iw, float(self.x_scale[iw]) if iw is not None else 1.0, self._win_stage)
+        return SparseQP(
+            self.lay,
+            self.P,
+            self.q0,
+            rows,
+            self._row_next,
+            tuple(self._hard),
+            tuple(cs.soft_states),
+            iw,
+            float(self.x_scale[iw]) if iw is not None else 1.0,
+            self._win_stage,
+        )
 
     def _reset(self) -> None:
         self._last = None

@@ -14,8 +14,17 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["QPBackend", "QPResult", "QP_STATUSES", "SOLVED", "SOLVED_INACCURATE", "INFEASIBLE",
-           "ITERATION_LIMIT", "SOLVER_ERROR", "ACCEPTED"]
+__all__ = [
+    "QPBackend",
+    "QPResult",
+    "QP_STATUSES",
+    "SOLVED",
+    "SOLVED_INACCURATE",
+    "INFEASIBLE",
+    "ITERATION_LIMIT",
+    "SOLVER_ERROR",
+    "ACCEPTED",
+]
 
 SOLVED = "solved"
 SOLVED_INACCURATE = "solved_inaccurate"

@@ -8,21 +8,26 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
-from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.qp.assembly import SparseQPController
-from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVED_INACCURATE, SOLVER_ERROR, \
-    QPResult
+from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVED_INACCURATE, SOLVER_ERROR, QPResult
 from sindyc_ev.control.qp.lti import LTIModel
 from sindyc_ev.control.qp.osqp_backend import osqp_settings
+from sindyc_ev.errors import ControllerError
 
 __all__ = ["CVXPYBackend", "QPMPC", "STATUS_MAP"]
 
 _CAP = 1e8  # stands in for an infinite bound where CVXPY needs a finite parameter value
 
 #: CVXPY's statuses onto the shared ones (anything else: a solver error).
-STATUS_MAP = {"optimal": SOLVED, "optimal_inaccurate": SOLVED_INACCURATE, "infeasible": INFEASIBLE,
-              "infeasible_inaccurate": INFEASIBLE, "unbounded": INFEASIBLE, "unbounded_inaccurate": INFEASIBLE,
-              "user_limit": ITERATION_LIMIT}
+STATUS_MAP = {
+    "optimal": SOLVED,
+    "optimal_inaccurate": SOLVED_INACCURATE,
+    "infeasible": INFEASIBLE,
+    "infeasible_inaccurate": INFEASIBLE,
+    "unbounded": INFEASIBLE,
+    "unbounded_inaccurate": INFEASIBLE,
+    "user_limit": ITERATION_LIMIT,
+}
 #: CVXPY's statuses as OSQP reports them (the record of ``qp`` says what ``qp-osqp``'s would).
 _OSQP_NAMES = {"optimal": "solved", "optimal_inaccurate": "solved inaccurate"}
 
@@ -88,13 +93,18 @@ class CVXPYBackend:
             obj = 0.5 * cp.sum(cp.multiply(qp.P.diagonal(), cp.square(z))) + par["q"] @ z
         else:
             obj = 0.5 * cp.quad_form(z, cp.psd_wrap(qp.P)) + par["q"] @ z
-        cons = [amat[self._eq] @ z == par["b_eq"], amat[self._lo_rows] @ z >= par["lower"],
-                amat[self._hi_rows] @ z <= par["upper"]]
+        cons = [
+            amat[self._eq] @ z == par["b_eq"],
+            amat[self._lo_rows] @ z >= par["lower"],
+            amat[self._hi_rows] @ z <= par["upper"],
+        ]
         if win:
             iw, sw, h = qp.window_state, qp.window_scale, lay.h
             xw = z[[lay.x(k, iw) for k in range(1, h + 1)]]
-            cons += [par["window_stage"] @ xw + z[lay.i_sig_w] / sw >= par["window_lower"][0],
-                     par["window_stage"] @ xw - z[lay.i_sig_w + 1] / sw <= par["window_upper"][0]]
+            cons += [
+                par["window_stage"] @ xw + z[lay.i_sig_w] / sw >= par["window_lower"][0],
+                par["window_stage"] @ xw - z[lay.i_sig_w + 1] / sw <= par["window_upper"][0],
+            ]
         self.problem = cp.Problem(cp.Minimize(obj), cons)
         if not self.problem.is_dpp():
             raise ControllerError("the QP-MPC problem is not DPP; it would be recompiled every step")

@@ -8,19 +8,28 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from sindyc_ev.errors import ControllerError
 from sindyc_ev.control.casadi_eval import BufferedCall
 from sindyc_ev.control.condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
 from sindyc_ev.control.qp.assembly import SparseQPController
 from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVER_ERROR, QPResult
 from sindyc_ev.control.qp.lti import LTIModel
+from sindyc_ev.errors import ControllerError
 
 __all__ = ["DAQPBackend", "DAQPMPC", "DAQP_STATUS", "STATUS_MAP", "DAQP_LDP_MIN_HORIZON"]
 
 #: DAQP's exit flags (https://darnstrom.github.io/daqp/parameters): > 0 a solution, < 0 none.
-DAQP_STATUS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
-               -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial working set",
-               -7: "time limit", -8: "unsupported"}
+DAQP_STATUS = {
+    1: "optimal",
+    2: "soft optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "nonconvex",
+    -6: "overdetermined initial working set",
+    -7: "time limit",
+    -8: "unsupported",
+}
 #: Exit flags whose solution is used (2: optimal with a soft row violated, the exact-penalty case).
 DAQP_ACCEPTED = (1, 2)
 _DAQP_ACTIVE, _DAQP_LOWER, _DAQP_SOFT = 1, 2, 8  # bits of DAQP's constraint ``sense``
@@ -41,8 +50,18 @@ DAQP_LDP_MIN_HORIZON = 25
 
 #: DAQP's exit flags onto the shared statuses (2 is optimal with a soft row violated: the
 #: exact-penalty case, a solution).
-STATUS_MAP = {1: SOLVED, 2: SOLVED, -1: INFEASIBLE, -2: SOLVER_ERROR, -3: INFEASIBLE, -4: ITERATION_LIMIT,
-              -5: SOLVER_ERROR, -6: SOLVER_ERROR, -7: ITERATION_LIMIT, -8: SOLVER_ERROR}
+STATUS_MAP = {
+    1: SOLVED,
+    2: SOLVED,
+    -1: INFEASIBLE,
+    -2: SOLVER_ERROR,
+    -3: INFEASIBLE,
+    -4: ITERATION_LIMIT,
+    -5: SOLVER_ERROR,
+    -6: SOLVER_ERROR,
+    -7: ITERATION_LIMIT,
+    -8: SOLVER_ERROR,
+}
 
 
 class DAQPBackend:
@@ -100,18 +119,28 @@ class DAQPBackend:
         pmat = qp.P.tocsr()
         pd = pmat.diagonal()
         off = (pmat - sp.diags(pd)).tocsr()
-        if off[:lay.n_x].nnz or off[:, :lay.n_x].nnz or off[lay.i_sig_w:].nnz:
+        if off[: lay.n_x].nnz or off[:, : lay.n_x].nnz or off[lay.i_sig_w :].nnz:
             raise ControllerError("DAQP back end: the QP's Hessian must be diagonal outside its input block")
         rows, lo_src, up_src, w_lo, w_up, rho_lo, rho_up, soft = [], [], [], [], [], [], [], []
         n_u = lay.n_u
         lo_src += list(range(rw["ubox"], rw["ubox"] + n_u))  # simple bounds: the input box, as U
         up_src += lo_src
-        w_lo += [0.0] * n_u; w_up += [0.0] * n_u; rho_lo += [0.0] * n_u; rho_up += [0.0] * n_u
+        w_lo += [0.0] * n_u
+        w_up += [0.0] * n_u
+        rho_lo += [0.0] * n_u
+        rho_up += [0.0] * n_u
         soft += [False] * n_u
 
         def add(stage, state, lo_row, up_row, wl=0.0, wu=0.0, rl=0.0, ru=0.0, is_soft=False):
-            rows.append((stage, state)); lo_src.append(lo_row); up_src.append(up_row)
-            w_lo.append(wl); w_up.append(wu); rho_lo.append(rl); rho_up.append(ru); soft.append(is_soft)
+            rows.append((stage, state))
+            lo_src.append(lo_row)
+            up_src.append(up_row)
+            w_lo.append(wl)
+            w_up.append(wu)
+            rho_lo.append(rl)
+            rho_up.append(ru)
+            soft.append(is_soft)
+
         n_hard = len(qp.hard_states)
         for k in range(1, h + 1):
             for j, i in enumerate(qp.hard_states):
@@ -123,17 +152,35 @@ class DAQPBackend:
             for k in range(1, h + 1):
                 wgt = float(qp.q0[lay.sig(n, k)])
                 soft_rows.append(len(rows))
-                add(k, i, rw["soft"] + n * h + k - 1, rw["soft"] + ns * h + n * h + k - 1,
-                    wgt, wgt, DAQP_SOFT_RHO, DAQP_SOFT_RHO, True)
+                add(
+                    k,
+                    i,
+                    rw["soft"] + n * h + k - 1,
+                    rw["soft"] + ns * h + n * h + k - 1,
+                    wgt,
+                    wgt,
+                    DAQP_SOFT_RHO,
+                    DAQP_SOFT_RHO,
+                    True,
+                )
                 sig_pos.append(lay.sig(n, k))
         self._i_win = None
         if qp.window_state is not None:
             iw, sw, jw = qp.window_state, qp.window_scale, lay.i_sig_w
             # σ = sw · s for a violation s of the row in scaled units: w = q0 sw, 1/ρ = P sw²
-            rl, ru = (1.0 / (pd[jw + d] * sw ** 2) if pd[jw + d] > 0 else DAQP_SOFT_RHO for d in (0, 1))
+            rl, ru = (1.0 / (pd[jw + d] * sw**2) if pd[jw + d] > 0 else DAQP_SOFT_RHO for d in (0, 1))
             self._i_win = len(rows)
-            add(qp.window_stage, iw, rw["win"], rw["win"] + 1,
-                float(qp.q0[jw]) * sw, float(qp.q0[jw + 1]) * sw, rl, ru, True)
+            add(
+                qp.window_stage,
+                iw,
+                rw["win"],
+                rw["win"] + 1,
+                float(qp.q0[jw]) * sw,
+                float(qp.q0[jw + 1]) * sw,
+                rl,
+                ru,
+                True,
+            )
             self._win_scale = float(sw)
         self._soft_rows = np.asarray(soft_rows, dtype=np.int64)
         self._sig_pos = np.asarray(sig_pos, dtype=np.int64)
@@ -141,7 +188,10 @@ class DAQPBackend:
         self._up_src = np.asarray(up_src, dtype=np.int64)
         self._weights = tuple(np.asarray(v, dtype=float) for v in (rho_lo, rho_up, w_lo, w_up))
         self._base_sense = np.where(np.asarray(soft), _DAQP_SOFT, 0).astype(np.intc)
-        self._weights_xu = (pd[nx:lay.n_x].reshape(h, nx), pmat[lay.n_x:lay.i_sig_w, lay.n_x:lay.i_sig_w].toarray())
+        self._weights_xu = (
+            pd[nx : lay.n_x].reshape(h, nx),
+            pmat[lay.n_x : lay.i_sig_w, lay.n_x : lay.i_sig_w].toarray(),
+        )
         self._row_states = rows
         self.cond: CondensedHorizonQP | LDPHorizonQP = CondensedHorizonQP(nx, nu, h, *self._weights_xu, rows)
         m = self._lo_src.size
@@ -165,7 +215,7 @@ class DAQPBackend:
     def _vectors(self, q, lo, up) -> None:
         """f, and the bounds of the simple bounds and of the dense rows, from the sparse q, l, u."""
         lay, n_u = self.qp.lay, self.cond.n_u
-        self.cond.linear_term(q[lay.nx:lay.n_x], q[lay.n_x:lay.i_sig_w])
+        self.cond.linear_term(q[lay.nx : lay.n_x], q[lay.n_x : lay.i_sig_w])
         np.take(lo, self._lo_src, out=self._bl)
         np.take(up, self._up_src, out=self._bu)
         self.cond.shift_bounds(self._bl[n_u:], self._bu[n_u:])
@@ -175,7 +225,7 @@ class DAQPBackend:
         nx = lay.nx
         if a is None:
             assert isinstance(cond, CondensedHorizonQP)  # (LTI: never the least-distance form)
-            cond.set_free_response_lti(lo[:nx], lo[r_dyn:r_dyn + nx])
+            cond.set_free_response_lti(lo[:nx], lo[r_dyn : r_dyn + nx])
         elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
             assert isinstance(cond, LDPHorizonQP)  # (setup() sets both)
             cond.update()
@@ -187,7 +237,7 @@ class DAQPBackend:
         else:
             assert isinstance(cond, CondensedHorizonQP)
             cond.set_dynamics(a, b)
-            cond.set_free_response(a, lo[r_dyn:self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
+            cond.set_free_response(a, lo[r_dyn : self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
 
     def setup(self, qp, amat, q, lo, up, a, b) -> None:
         """Γ, the Hessian and DAQP's workspace on the first step's QP (``amat`` is not used: the
@@ -202,15 +252,19 @@ class DAQPBackend:
             cond.set_lti(a[0])
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
-            self.cond = cond = LDPHorizonQP(lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states,
-                                            self._stage_blocks, lo[:lay.nx])
+            self.cond = cond = LDPHorizonQP(
+                lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states, self._stage_blocks, lo[: lay.nx]
+            )
             self._ldp = True
-        elif self._stage_blocks is not None and self._condense_upstream is not None \
-                and self._condense_upstream(cond.gamma, cond.g):
+        elif (
+            self._stage_blocks is not None
+            and self._condense_upstream is not None
+            and self._condense_upstream(cond.gamma, cond.g)
+        ):
             self._upstream = True
         elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)
-            self._condense = BufferedCall(fn, [self._stage_blocks, lo[:lay.nx]], [cond.gamma, cond.g])
+            self._condense = BufferedCall(fn, [self._stage_blocks, lo[: lay.nx]], [cond.gamma, cond.g])
         self._dynamics(lo, None if self.lti else a, b)
         self._vectors(q, lo, up)
         self.model = daqp.Model()
@@ -243,8 +297,13 @@ class DAQPBackend:
         ok = flag in DAQP_ACCEPTED
         self._cold = not ok
         status = DAQP_STATUS.get(flag, f"exit flag {flag}")
-        return QPResult(STATUS_MAP.get(flag, SOLVER_ERROR), status, info["iterations"],
-                        self._decision(x, lo, up) if ok else None, t_solve)
+        return QPResult(
+            STATUS_MAP.get(flag, SOLVER_ERROR),
+            status,
+            info["iterations"],
+            self._decision(x, lo, up) if ok else None,
+            t_solve,
+        )
 
     def reset(self) -> None:
         """The next solve starts from an empty working set, as the first one."""
@@ -254,10 +313,10 @@ class DAQPBackend:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
         z, lay, r_win = self._z, self.qp.lay, self.qp.rows["win"]
         u, states = self.cond.solution(u)
-        z[:lay.nx] = lo[:lay.nx]
-        z[lay.nx:lay.n_x] = states
-        z[lay.n_x:lay.i_sig_w] = u
-        states = z[lay.nx:lay.n_x]
+        z[: lay.nx] = lo[: lay.nx]
+        z[lay.nx : lay.n_x] = states
+        z[lay.n_x : lay.i_sig_w] = u
+        states = z[lay.nx : lay.n_x]
         if self._soft_rows.size:
             xs = states[self._soft_state_pos]
             viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
@@ -267,6 +326,7 @@ class DAQPBackend:
             z[lay.i_sig_w] = self._win_scale * max(float(lo[r_win]) - xw, 0.0)
             z[lay.i_sig_w + 1] = self._win_scale * max(xw - float(up[r_win + 1]), 0.0)
         return z
+
 
 class DAQPMPC(LTIModel, SparseQPController):
     """QP-MPC on a linear model, the QP condensed onto the inputs and solved by DAQP.
@@ -290,4 +350,3 @@ class DAQPMPC(LTIModel, SparseQPController):
         res = self.solver.solve(q, lo, up, window_stage=self._win_stage if moved else None)
         u, self._last = self._record(t_s, t0, res, x)
         return u, self._last
-

@@ -30,8 +30,9 @@ class LTIModel:
         self._c_gain = (ad - np.eye(ad.shape[0])) * self._offset_mask[None, :] / self.x_scale[:, None]
         self._c_offset = cd / self.x_scale
         self._c = np.empty(ad.shape[0])
-        self._a_scaled, self._b_scaled, _ = self._scaled_stage_matrices(ad[None], bd[None], cd[None],
-                                                                       np.zeros(ad.shape[0]))
+        self._a_scaled, self._b_scaled, _ = self._scaled_stage_matrices(
+            ad[None], bd[None], cd[None], np.zeros(ad.shape[0])
+        )
         self._reach_maps = self._lti_reach_maps(self._a_scaled[0], self._b_scaled[0], h)
         self._a_scaled = np.repeat(self._a_scaled, h, 0)
         self._b_scaled = np.repeat(self._b_scaled, h, 0)
@@ -59,6 +60,5 @@ class LTIModel:
         q, lo, up = self._step_vectors(x, data, c)
         if self._reach_maps is not None and self._screen_unreachable:
             phi, s_cum, radius, m = self._reach_maps
-            self._screen_soft_rows((phi @ lo[:self.lay.nx] + s_cum @ c + m, radius), lo, up)
+            self._screen_soft_rows((phi @ lo[: self.lay.nx] + s_cum @ c + m, radius), lo, up)
         return self._a_scaled, self._b_scaled, q, lo, up
-

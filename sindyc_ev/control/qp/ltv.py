@@ -7,12 +7,12 @@ import time
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.simulation import casadi_rk4_step
 from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
 from sindyc_ev.control.condensed import casadi_condensing
 from sindyc_ev.control.qp.daqp_backend import DAQPBackend
 from sindyc_ev.control.qp.osqp_backend import OSQPController
 from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
+from sindyc_ev.simulation import casadi_rk4_step
 
 __all__ = ["LTVMPC"]
 
@@ -90,7 +90,7 @@ class LTVMPC(OSQPController):
         np.multiply(x, self._offset_mask, out=self._lin_xr)
         self._lin()
         nx, nu, out = self.lay.nx, self.lay.nu, self._lin_out
-        a, b, c = out[:, :, :nx], out[:, :, nx:nx + nu], out[:, :, -1]
+        a, b, c = out[:, :, :nx], out[:, :, nx : nx + nu], out[:, :, -1]
         q, lo, up = self._step_vectors(x, data, c)
         return a, b, q, lo, up
 
@@ -124,8 +124,9 @@ class LTVMPC(OSQPController):
         """OSQP on the sparse QP, or DAQP on the QP condensed per step (:meth:`qp_backend`)."""
         self._daqp = self.qp_backend() == "daqp"
         if self._daqp:
-            self.solver = DAQPBackend(self.settings.max_iter, lti=False, stage_blocks=self._lin_out,
-                                      condense_upstream=self._fuse_condensing)
+            self.solver = DAQPBackend(
+                self.settings.max_iter, lti=False, stage_blocks=self._lin_out, condense_upstream=self._fuse_condensing
+            )
             self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
         else:
             super()._setup_solver(amat, q, lo, up, a, b)
@@ -151,4 +152,3 @@ class LTVMPC(OSQPController):
         self._prev = (rec.predicted_states, rec.predicted_inputs) if rec.success else None
         self._last = rec
         return u, rec
-

@@ -9,26 +9,38 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from sindyc_ev.errors import ControllerError
-from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVED_INACCURATE, SOLVER_ERROR, \
-    QPResult
-from sindyc_ev.control.qp.lti import LTIModel
 from sindyc_ev.control.qp.assembly import SparseQPController
+from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVED_INACCURATE, SOLVER_ERROR, QPResult
+from sindyc_ev.control.qp.lti import LTIModel
+from sindyc_ev.errors import ControllerError
 
 __all__ = ["OSQPBackend", "OSQPController", "OSQPMPC", "STATUS_MAP", "osqp_settings"]
 
 #: OSQP's status strings onto the shared statuses (anything else: a solver error).
-STATUS_MAP = {"solved": SOLVED, "solved inaccurate": SOLVED_INACCURATE, "primal infeasible": INFEASIBLE,
-              "primal infeasible inaccurate": INFEASIBLE, "dual infeasible": INFEASIBLE,
-              "dual infeasible inaccurate": INFEASIBLE, "maximum iterations reached": ITERATION_LIMIT,
-              "run time limit reached": ITERATION_LIMIT}
+STATUS_MAP = {
+    "solved": SOLVED,
+    "solved inaccurate": SOLVED_INACCURATE,
+    "primal infeasible": INFEASIBLE,
+    "primal infeasible inaccurate": INFEASIBLE,
+    "dual infeasible": INFEASIBLE,
+    "dual infeasible inaccurate": INFEASIBLE,
+    "maximum iterations reached": ITERATION_LIMIT,
+    "run time limit reached": ITERATION_LIMIT,
+}
 
 
 def osqp_settings(tol: float, max_iter: int) -> dict:
     """OSQP's settings for an :class:`~sindyc_ev.control.settings.MPCSettings` ``tol`` and ``max_iter``."""
-    return {"verbose": False, "warm_starting": True, "polishing": False,
-            "eps_abs": 100 * tol, "eps_rel": 100 * tol, "max_iter": 40 * max_iter,
-            "adaptive_rho": True, "check_termination": 10}
+    return {
+        "verbose": False,
+        "warm_starting": True,
+        "polishing": False,
+        "eps_abs": 100 * tol,
+        "eps_rel": 100 * tol,
+        "max_iter": 40 * max_iter,
+        "adaptive_rho": True,
+        "check_termination": 10,
+    }
 
 
 class OSQPBackend:
@@ -58,9 +70,11 @@ class OSQPBackend:
         for name, value in (("P", qp.P.data), ("A", amat.data), ("q", q), ("l", lo), ("u", up)):
             bad = np.isnan(value) if name in ("l", "u") else ~np.isfinite(value)
             if np.any(bad):
-                raise ControllerError(f"{self.owner}: the QP's {name} has NaN/inf entries: the prediction model "
-                                      f"({model_name}) gives non-finite matrices (a surrogate "
-                                      "with dt_s <= 0 or non-finite coefficients?); check it with sindyc-ev identify")
+                raise ControllerError(
+                    f"{self.owner}: the QP's {name} has NaN/inf entries: the prediction model "
+                    f"({model_name}) gives non-finite matrices (a surrogate "
+                    "with dt_s <= 0 or non-finite coefficients?); check it with sindyc-ev identify"
+                )
         self._row_next = qp.row_next
         self._y_guess = np.empty(qp.rows["m"])
         self._problem = (sp.triu(qp.P, format="csc"), q.copy(), amat.copy(), lo.copy(), up.copy())
@@ -71,8 +85,10 @@ class OSQPBackend:
         try:
             self.raw.setup(*self._problem, **self.settings)
         except Exception as exc:  # noqa: BLE001 - osqp raises its own ValueError/OSQPException types
-            raise ControllerError(f"{self.owner}: OSQP refused the QP ({type(exc).__name__}: {exc}); the "
-                                  "prediction model or the settings give an invalid problem") from exc
+            raise ControllerError(
+                f"{self.owner}: OSQP refused the QP ({type(exc).__name__}: {exc}); the "
+                "prediction model or the settings give an invalid problem"
+            ) from exc
 
     def reset(self) -> None:
         """Set OSQP up again on the first step's QP: the next solve is the first one's (OSQP keeps

@@ -41,11 +41,15 @@ def data_path(*parts: str) -> Path:
     """
     node = resources.files(__name__).joinpath(*parts)
     if not isinstance(node, Path):
-        raise MissingFileError(f"sindyc_ev's data ({'/'.join(parts)}) must be installed as files; the "
-                               "package is imported from an archive — install it with pip instead")
+        raise MissingFileError(
+            f"sindyc_ev's data ({'/'.join(parts)}) must be installed as files; the "
+            "package is imported from an archive — install it with pip instead"
+        )
     if not node.exists():
-        raise MissingFileError(f"shipped data file {node} is missing: the installation is incomplete; "
-                               "reinstall sindyc-ev (pip install --force-reinstall sindyc-ev)")
+        raise MissingFileError(
+            f"shipped data file {node} is missing: the installation is incomplete; "
+            "reinstall sindyc-ev (pip install --force-reinstall sindyc-ev)"
+        )
     return node
 
 

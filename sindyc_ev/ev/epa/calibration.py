@@ -43,10 +43,27 @@ import numpy as np
 from sindyc_ev.errors import UsageError
 from sindyc_ev.ev.params import EVParams, PowertrainParams
 
-__all__ = ["PowertrainCalibration", "THESIS_POWERTRAIN", "FLEET_POWERTRAIN", "CHARGER_EFFICIENCY", "FITTED",
-           "TARGETS", "TraceNodes", "drive_trace", "battery_energy_wh", "epa_params", "predict_test", "calibrate",
-           "calibrate_vehicle", "CalibrationResult", "default_holdout", "error_table", "validate_epa",
-           "EPAValidation", "vehicle_params"]
+__all__ = [
+    "PowertrainCalibration",
+    "THESIS_POWERTRAIN",
+    "FLEET_POWERTRAIN",
+    "CHARGER_EFFICIENCY",
+    "FITTED",
+    "TARGETS",
+    "TraceNodes",
+    "drive_trace",
+    "battery_energy_wh",
+    "epa_params",
+    "predict_test",
+    "calibrate",
+    "calibrate_vehicle",
+    "CalibrationResult",
+    "default_holdout",
+    "error_table",
+    "validate_epa",
+    "EPAValidation",
+    "vehicle_params",
+]
 
 
 @dataclass(frozen=True)
@@ -75,10 +92,12 @@ class PowertrainCalibration:
 
     def powertrain(self) -> PowertrainParams:
         """As :class:`~sindyc_ev.ev.params.PowertrainParams`."""
-        return PowertrainParams(copper_loss_s=self.copper_loss_s,
-                                speed_loss_w_per_kg_mps=self.speed_loss_w_per_kg_mps,
-                                auxiliary_power_w=self.auxiliary_power_w,
-                                charger_efficiency=self.charger_efficiency)
+        return PowertrainParams(
+            copper_loss_s=self.copper_loss_s,
+            speed_loss_w_per_kg_mps=self.speed_loss_w_per_kg_mps,
+            auxiliary_power_w=self.auxiliary_power_w,
+            charger_efficiency=self.charger_efficiency,
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,14 +108,19 @@ THESIS_POWERTRAIN = PowertrainCalibration()
 
 #: Parameters fitted, in the order of the least-squares vector, with their bounds.
 FITTED = ("copper_loss_s", "speed_loss_w_per_kg_mps", "auxiliary_power_w", "regen_share")
-_BOUNDS = {"copper_loss_s": (0.0, 10.0), "speed_loss_w_per_kg_mps": (0.0, 5.0),
-           "auxiliary_power_w": (0.0, 3000.0), "regen_share": (0.0, 1.0)}
+_BOUNDS = {
+    "copper_loss_s": (0.0, 10.0),
+    "speed_loss_w_per_kg_mps": (0.0, 5.0),
+    "auxiliary_power_w": (0.0, 3000.0),
+    "regen_share": (0.0, 1.0),
+}
 _X0 = {"copper_loss_s": 0.1, "speed_loss_w_per_kg_mps": 0.1, "auxiliary_power_w": 300.0, "regen_share": 0.8}
 
 #: Charger (AC wall to battery) efficiency of the prediction: a level-2 charger and the battery's
 #: charging losses, about 0.85–0.92 in published measurements; fixed, because on two cycles it is
 #: not separable from a drive-train loss that scales with the energy (see docs/real_vehicles.md).
 CHARGER_EFFICIENCY = 0.88
+
 
 def epa_params(test, calibration: PowertrainCalibration = THESIS_POWERTRAIN, base: EVParams | None = None) -> EVParams:
     """The parameters of the tested vehicle: coast-down road load, test weight, ``calibration``'s powertrain.
@@ -106,11 +130,16 @@ def epa_params(test, calibration: PowertrainCalibration = THESIS_POWERTRAIN, bas
     (default the thesis's car).
     """
     base = EVParams() if base is None else base
-    return base.replace(road_load="coastdown", coastdown_a_n=test.road_load_a_n,
-                        coastdown_b_n_per_mps=test.road_load_b_n_per_mps,
-                        coastdown_c_n_per_mps2=test.road_load_c_n_per_mps2, mass_kg=test.test_weight_kg,
-                        inertia_factor=1.0, regen_efficiency=calibration.regen_share,
-                        powertrain=calibration.powertrain())
+    return base.replace(
+        road_load="coastdown",
+        coastdown_a_n=test.road_load_a_n,
+        coastdown_b_n_per_mps=test.road_load_b_n_per_mps,
+        coastdown_c_n_per_mps2=test.road_load_c_n_per_mps2,
+        mass_kg=test.test_weight_kg,
+        inertia_factor=1.0,
+        regen_efficiency=calibration.regen_share,
+        powertrain=calibration.powertrain(),
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,17 +214,25 @@ def drive_trace(model, cycle, *, substeps: int = 10, max_force_n: float | None =
     inside = (target > v_lo) & (target < v_hi)
     net = np.where(v_hi - v_lo <= 0.0, 0.0, np.where(target <= v_lo, lo, hi))
     if inside.any():
-        res = find_root(lambda f, v0, vt: speed_after(f, v0) - vt, (lo[inside], hi[inside]),
-                        args=(v[:-1][inside], target[inside]), tolerances={"xatol": 1e-7, "xrtol": 0.0})
+        res = find_root(
+            lambda f, v0, vt: speed_after(f, v0) - vt,
+            (lo[inside], hi[inside]),
+            args=(v[:-1][inside], target[inside]),
+            tolerances={"xatol": 1e-7, "xrtol": 0.0},
+        )
         net[inside] = res.x
     u = inputs_of(net)
     x_mid = model.step(x_start, u, 0.5 * dt, substeps // 2)
     x_end = model.step(x_mid, u, 0.5 * dt, substeps // 2)
     xs = np.stack([x_start, x_mid, x_end], axis=1)  # (n, 3, n_states)
     w = np.array([1.0, 4.0, 1.0]) * dt / 6.0
-    return TraceNodes(states=xs.reshape(-1, model.n_states), inputs=np.repeat(u, 3, axis=0),
-                      weights_s=np.tile(w, n), distance_m=float(np.sum(x_end[:, sig.position] - x_start[:, sig.position])),
-                      max_speed_error_mps=float(np.max(np.abs(x_end[:, sig.speed] - v[1:]))))
+    return TraceNodes(
+        states=xs.reshape(-1, model.n_states),
+        inputs=np.repeat(u, 3, axis=0),
+        weights_s=np.tile(w, n),
+        distance_m=float(np.sum(x_end[:, sig.position] - x_start[:, sig.position])),
+        max_speed_error_mps=float(np.max(np.abs(x_end[:, sig.speed] - v[1:]))),
+    )
 
 
 def battery_energy_wh(params: EVParams, nodes: TraceNodes) -> float:
@@ -211,7 +248,8 @@ def battery_energy_wh(params: EVParams, nodes: TraceNodes) -> float:
 
 def _current_a(params, v_mps, f_acc_n, f_brake_n):
     """Battery current at the nodes: the model's battery power, then its current of eq. (3)."""
-    from sindyc_ev.ev.physics import battery, longitudinal as vehicle
+    from sindyc_ev.ev.physics import battery
+    from sindyc_ev.ev.physics import longitudinal as vehicle
 
     power = vehicle.battery_power_w(v_mps, f_acc_n, f_brake_n, params)
     return battery.current_a(power, params.battery.resistance_ohm, params)
@@ -259,10 +297,17 @@ class _Fleet:
         from types import SimpleNamespace
 
         p = self.base.replace(regen_efficiency=calibration.regen_share, powertrain=calibration.powertrain())
-        view = SimpleNamespace(vehicle=SimpleNamespace(mass_kg=self.mass, regen_efficiency=p.vehicle.regen_efficiency,
-                                                       effective_mass_kg=self.mass * p.vehicle.inertia_factor),
-                               smoothing=p.smoothing, powertrain=p.powertrain, power_reading=p.power_reading,
-                               battery=p.battery)
+        view = SimpleNamespace(
+            vehicle=SimpleNamespace(
+                mass_kg=self.mass,
+                regen_efficiency=p.vehicle.regen_efficiency,
+                effective_mass_kg=self.mass * p.vehicle.inertia_factor,
+            ),
+            smoothing=p.smoothing,
+            powertrain=p.powertrain,
+            power_reading=p.power_reading,
+            battery=p.battery,
+        )
         current = _current_a(view, self.v, self.f_acc, self.f_brake)
         wh = p.battery.open_circuit_voltage_v * np.add.reduceat(self.w * current, self.starts) / 3600.0
         return wh / calibration.charger_efficiency / self.km
@@ -297,22 +342,31 @@ class CalibrationResult:
     at_bound: tuple = ()
 
     def to_dict(self) -> dict:
-        return {"parameters": {k: getattr(self.calibration, k) for k in FITTED},
-                "standard_errors": dict(self.standard_errors),
-                "fixed": {"charger_efficiency": self.calibration.charger_efficiency},
-                "correlation": {"names": list(FITTED), "matrix": np.round(self.correlation, 4).tolist()},
-                "n_tests": self.n_tests, "rms_relative_error": self.rms_relative_error, "status": self.status,
-                "at_bound": list(self.at_bound),
-                "estimator": "scipy.optimize.least_squares (trf, bounds) on the relative errors "
-                             "predicted/measured − 1; standard errors from s²·(JᵀJ)⁻¹"}
+        return {
+            "parameters": {k: getattr(self.calibration, k) for k in FITTED},
+            "standard_errors": dict(self.standard_errors),
+            "fixed": {"charger_efficiency": self.calibration.charger_efficiency},
+            "correlation": {"names": list(FITTED), "matrix": np.round(self.correlation, 4).tolist()},
+            "n_tests": self.n_tests,
+            "rms_relative_error": self.rms_relative_error,
+            "status": self.status,
+            "at_bound": list(self.at_bound),
+            "estimator": "scipy.optimize.least_squares (trf, bounds) on the relative errors "
+            "predicted/measured − 1; standard errors from s²·(JᵀJ)⁻¹",
+        }
 
 
 def _calibration_of(theta, charger_efficiency: float) -> PowertrainCalibration:
     return PowertrainCalibration(**dict(zip(FITTED, map(float, theta))), charger_efficiency=charger_efficiency)
 
 
-def calibrate(tests, *, charger_efficiency: float = CHARGER_EFFICIENCY,
-              fixed: dict | None = None, start: PowertrainCalibration | None = None) -> CalibrationResult:
+def calibrate(
+    tests,
+    *,
+    charger_efficiency: float = CHARGER_EFFICIENCY,
+    fixed: dict | None = None,
+    start: PowertrainCalibration | None = None,
+) -> CalibrationResult:
     """Fit the shared powertrain parameters to ``tests`` (nonlinear least squares).
 
     Parameters
@@ -353,8 +407,10 @@ def calibrate(tests, *, charger_efficiency: float = CHARGER_EFFICIENCY,
 
     lo = [_BOUNDS[k][0] for k in free]
     hi = [_BOUNDS[k][1] for k in free]
-    x0 = [float(np.clip(getattr(start, k), lo_k + 1e-9, hi_k)) if start is not None else _X0[k]
-          for k, lo_k, hi_k in zip(free, lo, hi)]
+    x0 = [
+        float(np.clip(getattr(start, k), lo_k + 1e-9, hi_k)) if start is not None else _X0[k]
+        for k, lo_k, hi_k in zip(free, lo, hi)
+    ]
     sol = least_squares(residuals, x0, bounds=(lo, hi), x_scale="jac", method="trf", ftol=1e-10, xtol=1e-10)
     n, p = len(tests), len(free)
     s2 = float(sol.fun @ sol.fun) / (n - p)
@@ -363,9 +419,15 @@ def calibrate(tests, *, charger_efficiency: float = CHARGER_EFFICIENCY,
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     corr = cov / np.outer(np.where(se > 0, se, 1.0), np.where(se > 0, se, 1.0))
     at_bound = tuple(k for k, v, a, b in zip(free, sol.x, lo, hi) if min(v - a, b - v) <= 1e-6 * (b - a))
-    return CalibrationResult(calibration=full(sol.x), standard_errors={k: float(e) for k, e in zip(free, se)},
-                             correlation=corr, n_tests=n, rms_relative_error=float(np.sqrt(np.mean(sol.fun ** 2))),
-                             status=str(sol.message), at_bound=at_bound)
+    return CalibrationResult(
+        calibration=full(sol.x),
+        standard_errors={k: float(e) for k, e in zip(free, se)},
+        correlation=corr,
+        n_tests=n,
+        rms_relative_error=float(np.sqrt(np.mean(sol.fun**2))),
+        status=str(sol.message),
+        at_bound=at_bound,
+    )
 
 
 # -- per-vehicle calibration -----------------------------------------------------------------
@@ -408,14 +470,20 @@ def _stats(errors_pct) -> dict:
     e = np.asarray(errors_pct, dtype=float)
     if e.size == 0:
         return {"n": 0, "median_abs_error_pct": None, "p90_abs_error_pct": None, "median_error_pct": None}
-    return {"n": int(e.size), "median_abs_error_pct": float(np.median(np.abs(e))),
-            "p90_abs_error_pct": float(np.percentile(np.abs(e), 90)), "median_error_pct": float(np.median(e))}
+    return {
+        "n": int(e.size),
+        "median_abs_error_pct": float(np.median(np.abs(e))),
+        "p90_abs_error_pct": float(np.percentile(np.abs(e), 90)),
+        "median_error_pct": float(np.median(e)),
+    }
 
 
 def error_table(rows, column: str = "error_pct", where=None) -> dict:
     """``{"udds": stats, "highway": stats}`` of ``rows`` (dicts of validation.csv) selected by ``where``."""
-    return {proc: _stats([r[column] for r in rows if r["procedure"] == proc and (where is None or where(r))])
-            for proc in ("udds", "highway")}
+    return {
+        proc: _stats([r[column] for r in rows if r["procedure"] == proc and (where is None or where(r))])
+        for proc in ("udds", "highway")
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -441,8 +509,15 @@ class EPAValidation:
 TARGETS = {"median_abs_error_pct": 5.0, "p90_abs_error_pct": 10.0}
 
 
-def validate_epa(holdout=None, *, tests=None, per_vehicle: bool = True, cross_validate: bool = True,
-                 charger_efficiency: float = CHARGER_EFFICIENCY, progress=None) -> EPAValidation:
+def validate_epa(
+    holdout=None,
+    *,
+    tests=None,
+    per_vehicle: bool = True,
+    cross_validate: bool = True,
+    charger_efficiency: float = CHARGER_EFFICIENCY,
+    progress=None,
+) -> EPAValidation:
     """Calibrate the powertrain on part of the fleet and score it on the held-out manufacturers.
 
     Parameters
@@ -466,8 +541,16 @@ def validate_epa(holdout=None, *, tests=None, per_vehicle: bool = True, cross_va
     say = progress or (lambda msg: None)
     all_tests = tuple(load_epa_tests() if tests is None else tests)
     usable = [t for t in all_tests if t.has_energy]
-    excluded = [{"vehicle": t.vehicle, "procedure": t.procedure, "test_number": t.test_number,
-                 "reason": t.note or "no measured energy"} for t in all_tests if not t.has_energy]
+    excluded = [
+        {
+            "vehicle": t.vehicle,
+            "procedure": t.procedure,
+            "test_number": t.test_number,
+            "reason": t.note or "no measured energy",
+        }
+        for t in all_tests
+        if not t.has_energy
+    ]
     makes = sorted({t.make for t in usable}, key=str.lower)
     by_key = {m.lower(): m for m in makes}
     if holdout is None:
@@ -493,34 +576,45 @@ def validate_epa(holdout=None, *, tests=None, per_vehicle: bool = True, cross_va
     for t in usable:
         pred = predict_test(t, fit.calibration)
         th = predict_test(t, thesis)
-        rows.append({"vehicle": t.vehicle, "make": t.make, "procedure": t.procedure,
-                     "split": "heldout" if t.make in held else "calibration",
-                     "measured_wh_per_km": t.measured_wh_per_km, "predicted_wh_per_km": pred,
-                     "error_pct": 100.0 * (pred / t.measured_wh_per_km - 1.0),
-                     "thesis_predicted_wh_per_km": th,
-                     "thesis_error_pct": 100.0 * (th / t.measured_wh_per_km - 1.0),
-                     "test_number": t.test_number, "test_weight_kg": t.test_weight_kg})
+        rows.append(
+            {
+                "vehicle": t.vehicle,
+                "make": t.make,
+                "procedure": t.procedure,
+                "split": "heldout" if t.make in held else "calibration",
+                "measured_wh_per_km": t.measured_wh_per_km,
+                "predicted_wh_per_km": pred,
+                "error_pct": 100.0 * (pred / t.measured_wh_per_km - 1.0),
+                "thesis_predicted_wh_per_km": th,
+                "thesis_error_pct": 100.0 * (th / t.measured_wh_per_km - 1.0),
+                "test_number": t.test_number,
+                "test_weight_kg": t.test_weight_kg,
+            }
+        )
     summary = {
         "heldout": error_table(rows, where=lambda r: r["split"] == "heldout"),
         "calibration": error_table(rows, where=lambda r: r["split"] == "calibration"),
         "thesis_powertrain": error_table(rows, "thesis_error_pct", where=lambda r: r["split"] == "heldout"),
         "thesis_powertrain_all_tests": error_table(rows, "thesis_error_pct"),
-        "heldout_makes": sorted(held, key=str.lower), "calibration_makes": [m for m in makes if m not in held],
+        "heldout_makes": sorted(held, key=str.lower),
+        "calibration_makes": [m for m in makes if m not in held],
         "split_rule": split_rule,
         "calibrated_parameters": fit.to_dict(),
         "thesis_parameters": thesis.to_dict(),
         "targets": {"heldout": dict(TARGETS)},
-        "n_tests": len(rows), "excluded": excluded,
+        "n_tests": len(rows),
+        "excluded": excluded,
         "model": "general model, road_load='coastdown' (EPA target coefficients), mass = equivalent test weight, "
-                 "inertia_factor = 1, cycle driven exactly (drive_trace), battery energy V_oc·∫I dt, wall energy = "
-                 "battery energy / charger_efficiency",
+        "inertia_factor = 1, cycle driven exactly (drive_trace), battery energy V_oc·∫I dt, wall energy = "
+        "battery energy / charger_efficiency",
     }
     if cross_validate:
         say(f"leave-one-make-out over {len(makes)} makes")
         lomo = {}
         for m in makes:
-            f = calibrate([t for t in usable if t.make != m], charger_efficiency=charger_efficiency,
-                          start=fit.calibration)
+            f = calibrate(
+                [t for t in usable if t.make != m], charger_efficiency=charger_efficiency, start=fit.calibration
+            )
             for r, t in zip(rows, usable):
                 if t.make == m:
                     lomo[id(r)] = 100.0 * (predict_test(t, f.calibration) / t.measured_wh_per_km - 1.0)
@@ -541,17 +635,25 @@ def validate_epa(holdout=None, *, tests=None, per_vehicle: bool = True, cross_va
                 own = calibrate_vehicle(other, fit.calibration)
                 r["per_vehicle_error_pct"] = 100.0 * (predict_test(t, own) / t.measured_wh_per_km - 1.0)
         summary["per_vehicle"] = error_table(
-            rows, "per_vehicle_error_pct", where=lambda r: np.isfinite(r.get("per_vehicle_error_pct", np.nan)))
-        summary["per_vehicle"]["method"] = (f"{PER_VEHICLE_PARAMETER} fitted on the vehicle's other procedure, the "
-                                            "other parameters at the fleet calibration's values")
+            rows, "per_vehicle_error_pct", where=lambda r: np.isfinite(r.get("per_vehicle_error_pct", np.nan))
+        )
+        summary["per_vehicle"]["method"] = (
+            f"{PER_VEHICLE_PARAMETER} fitted on the vehicle's other procedure, the "
+            "other parameters at the fleet calibration's values"
+        )
     return EPAValidation(rows=rows, summary=summary, fit=fit)
 
 
 # -- presets ---------------------------------------------------------------------------------------
 #: The fleet's powertrain: :func:`calibrate` on every shipped test with a measured energy
 #: (``tests/ev/epa/test_calibration.py`` re-derives it). What ``--vehicle`` starts from.
-FLEET_POWERTRAIN = PowertrainCalibration(copper_loss_s=0.3924, speed_loss_w_per_kg_mps=0.02909, auxiliary_power_w=0.0,
-                                         regen_share=0.7381, charger_efficiency=CHARGER_EFFICIENCY)
+FLEET_POWERTRAIN = PowertrainCalibration(
+    copper_loss_s=0.3924,
+    speed_loss_w_per_kg_mps=0.02909,
+    auxiliary_power_w=0.0,
+    regen_share=0.7381,
+    charger_efficiency=CHARGER_EFFICIENCY,
+)
 
 
 def vehicle_params(name: str, *, calibration: str = "vehicle", base: EVParams | None = None) -> EVParams:
@@ -578,9 +680,21 @@ def vehicle_params(name: str, *, calibration: str = "vehicle", base: EVParams | 
 
 # -- writing ---------------------------------------------------------------------------------------
 #: Columns of validation.csv: the contract's first, then the extra ones.
-CSV_COLUMNS = ("vehicle", "make", "procedure", "split", "measured_wh_per_km", "predicted_wh_per_km", "error_pct",
-               "thesis_predicted_wh_per_km", "thesis_error_pct", "lomo_error_pct", "per_vehicle_error_pct",
-               "test_number", "test_weight_kg")
+CSV_COLUMNS = (
+    "vehicle",
+    "make",
+    "procedure",
+    "split",
+    "measured_wh_per_km",
+    "predicted_wh_per_km",
+    "error_pct",
+    "thesis_predicted_wh_per_km",
+    "thesis_error_pct",
+    "lomo_error_pct",
+    "per_vehicle_error_pct",
+    "test_number",
+    "test_weight_kg",
+)
 
 
 def validation_csv(rows) -> str:
@@ -599,18 +713,26 @@ def validation_csv(rows) -> str:
 
 def summary_markdown(summary: dict) -> str:
     """The report section of the EPA validation (markdown)."""
+
     def row(name, table, key="median_abs_error_pct"):
         cells = []
         for proc in ("udds", "highway"):
             s = table[proc]
-            cells.append("–" if s["n"] == 0 else f"{s['median_abs_error_pct']:.1f} / {s['p90_abs_error_pct']:.1f} "
-                         f"({s['median_error_pct']:+.1f}, n = {s['n']})")
+            cells.append(
+                "–"
+                if s["n"] == 0
+                else f"{s['median_abs_error_pct']:.1f} / {s['p90_abs_error_pct']:.1f} "
+                f"({s['median_error_pct']:+.1f}, n = {s['n']})"
+            )
         return f"| {name} | {cells[0]} | {cells[1]} |"
 
-    lines = ["| model | UDDS: median / p90 abs. error % (median signed, n) | Highway |", "|---|---|---|",
-             row("thesis powertrain (η = 0.75, lossless), held-out", summary["thesis_powertrain"]),
-             row("calibrated fleet powertrain, calibration makes", summary["calibration"]),
-             row("calibrated fleet powertrain, **held-out makes**", summary["heldout"])]
+    lines = [
+        "| model | UDDS: median / p90 abs. error % (median signed, n) | Highway |",
+        "|---|---|---|",
+        row("thesis powertrain (η = 0.75, lossless), held-out", summary["thesis_powertrain"]),
+        row("calibrated fleet powertrain, calibration makes", summary["calibration"]),
+        row("calibrated fleet powertrain, **held-out makes**", summary["heldout"]),
+    ]
     if "leave_one_make_out" in summary:
         lines.append(row("fleet powertrain, leave one make out (every make)", summary["leave_one_make_out"]))
     if "per_vehicle" in summary:
@@ -619,11 +741,15 @@ def summary_markdown(summary: dict) -> str:
     est = parameter_text(par, 4)
     t = summary["targets"]["heldout"]
     met = summary.get("targets_met", {})
-    lines += ["", f"Held-out makes: {', '.join(summary['heldout_makes'])} ({summary['split_rule']}). "
-              f"Calibrated on {par['n_tests']} tests: {est} (standard errors from the Jacobian's covariance; "
-              f"charger efficiency fixed at {par['fixed']['charger_efficiency']}). Targets on held-out vehicles: "
-              f"median ≤ {t['median_abs_error_pct']:g} %, p90 ≤ {t['p90_abs_error_pct']:g} % — "
-              + ", ".join(f"{k}: {'met' if v else '**not met**'}" for k, v in met.items()) + "."]
+    lines += [
+        "",
+        f"Held-out makes: {', '.join(summary['heldout_makes'])} ({summary['split_rule']}). "
+        f"Calibrated on {par['n_tests']} tests: {est} (standard errors from the Jacobian's covariance; "
+        f"charger efficiency fixed at {par['fixed']['charger_efficiency']}). Targets on held-out vehicles: "
+        f"median ≤ {t['median_abs_error_pct']:g} %, p90 ≤ {t['p90_abs_error_pct']:g} % — "
+        + ", ".join(f"{k}: {'met' if v else '**not met**'}" for k, v in met.items())
+        + ".",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -644,6 +770,9 @@ def targets_met(summary: dict, key: str = "heldout") -> dict:
     out = {}
     for proc in ("udds", "highway"):
         s = summary[key][proc]
-        out[proc] = bool(s["n"] and s["median_abs_error_pct"] <= TARGETS["median_abs_error_pct"]
-                         and s["p90_abs_error_pct"] <= TARGETS["p90_abs_error_pct"])
+        out[proc] = bool(
+            s["n"]
+            and s["median_abs_error_pct"] <= TARGETS["median_abs_error_pct"]
+            and s["p90_abs_error_pct"] <= TARGETS["p90_abs_error_pct"]
+        )
     return out

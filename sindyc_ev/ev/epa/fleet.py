@@ -39,8 +39,19 @@ from sindyc_ev.errors import DataError, MissingFileError, UsageError
 from sindyc_ev.safe_load import read_csv_rows
 
 __all__ = [
-    "N_PER_LBF", "MPS_PER_MPH", "KG_PER_LB", "WH_PER_GALLON_EQUIVALENT", "M_PER_MILE", "EPA_DATA_DIR",
-    "EPA_CSV", "PROCEDURES", "EPATest", "load_epa_tests", "epa_vehicles", "find_vehicle", "epa_tests_of",
+    "N_PER_LBF",
+    "MPS_PER_MPH",
+    "KG_PER_LB",
+    "WH_PER_GALLON_EQUIVALENT",
+    "M_PER_MILE",
+    "EPA_DATA_DIR",
+    "EPA_CSV",
+    "PROCEDURES",
+    "EPATest",
+    "load_epa_tests",
+    "epa_vehicles",
+    "find_vehicle",
+    "epa_tests_of",
 ]
 
 N_PER_LBF = 4.4482216152605  # exact: 0.45359237 kg x 9.80665 m/s^2
@@ -192,15 +203,33 @@ def _test_of(row: dict[str, str], where: str) -> EPATest:
 
 
 _REQUIRED = (
-    "Model Year", "Vehicle Manufacturer Name", "Represented Test Veh Model", "Test Vehicle ID",
-    "Test Veh Configuration #", "Actual Tested Testgroup", "Vehicle Type", "Rated Horsepower",
-    "Drive System Description", "Equivalent Test Weight (lbs.)", "Test Number", "Test Procedure Description",
-    "RND_ADJ_FE", "Target Coef A (lbf)", "Target Coef B (lbf/mph)", "Target Coef C (lbf/mph**2)",
-    "Set Coef A (lbf)", "Set Coef B (lbf/mph)", "Set Coef C (lbf/mph**2)", "vehicle", "make", "fe_unit", "note",
+    "Model Year",
+    "Vehicle Manufacturer Name",
+    "Represented Test Veh Model",
+    "Test Vehicle ID",
+    "Test Veh Configuration #",
+    "Actual Tested Testgroup",
+    "Vehicle Type",
+    "Rated Horsepower",
+    "Drive System Description",
+    "Equivalent Test Weight (lbs.)",
+    "Test Number",
+    "Test Procedure Description",
+    "RND_ADJ_FE",
+    "Target Coef A (lbf)",
+    "Target Coef B (lbf/mph)",
+    "Target Coef C (lbf/mph**2)",
+    "Set Coef A (lbf)",
+    "Set Coef B (lbf/mph)",
+    "Set Coef C (lbf/mph**2)",
+    "vehicle",
+    "make",
+    "fe_unit",
+    "note",
 )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load(path: Path) -> tuple[EPATest, ...]:
     if not path.is_file():
         raise MissingFileError(
@@ -213,8 +242,9 @@ def _load(path: Path) -> tuple[EPATest, ...]:
     if missing:
         raise DataError(f"{path}: missing column(s) {missing}; regenerate it with datasets/make_epa.py")
     pad = [""] * len(header)
-    tests = tuple(_test_of(dict(zip(header, row + pad[len(row):])), f"{path.name} line {line}")
-                  for row, line in zip(rows, lines))
+    tests = tuple(
+        _test_of(dict(zip(header, row + pad[len(row) :])), f"{path.name} line {line}") for row, line in zip(rows, lines)
+    )
     if not tests:
         raise DataError(f"{path}: no tests")
     numbers = [t.test_number for t in tests]
@@ -326,8 +356,10 @@ def find_vehicle(name: str, path: str | os.PathLike | None = None) -> str:
     if not close:  # nothing similar: the names sharing the most words, else the first makes' names
         score = {n: sum(any(t.startswith(w) or w.startswith(t) for t in _tokens(n)) for w in words) for n in names}
         close = sorted(names, key=lambda n: (-score[n], n))[:5]
-    raise UsageError(f"no EPA configuration matches {name!r}; closest:\n{_listing(close)}\n"
-                     f"(all {len(names)} names: `sindyc-ev list vehicles`, or epa_vehicles() in Python)")
+    raise UsageError(
+        f"no EPA configuration matches {name!r}; closest:\n{_listing(close)}\n"
+        f"(all {len(names)} names: `sindyc-ev list vehicles`, or epa_vehicles() in Python)"
+    )
 
 
 def epa_tests_of(vehicle: str, path: str | os.PathLike | None = None) -> tuple[EPATest, ...]:

@@ -24,8 +24,13 @@ def current_a(power_w, resistance_ohm, p: EVParams):
 def rbatt_ohm(soc_pct, temp_c, p: EVParams):
     """Internal resistance of Table 2 (SOC in %, T in °C), floored at ``min_resistance_ohm``."""
     r = p.rbatt
-    mohm = (r.intercept_mohm + r.soc_mohm_per_pct * soc_pct + r.soc2_mohm_per_pct2 * soc_pct**2
-            + r.temp_mohm_per_k * temp_c + r.temp2_mohm_per_k2 * temp_c**2)
+    mohm = (
+        r.intercept_mohm
+        + r.soc_mohm_per_pct * soc_pct
+        + r.soc2_mohm_per_pct2 * soc_pct**2
+        + r.temp_mohm_per_k * temp_c
+        + r.temp2_mohm_per_k2 * temp_c**2
+    )
     return sm.fmax(mohm / 1000.0, r.min_resistance_ohm)
 
 

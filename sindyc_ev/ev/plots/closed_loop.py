@@ -9,8 +9,14 @@ import numpy as np
 
 from sindyc_ev.plots import controller_styles, plt, save_figure
 
-__all__ = ["difference_reference", "zoom_windows", "plot_closed_loop", "plot_closed_loop_zoom",
-           "plot_energy_by_controller", "plot_energy_audit"]
+__all__ = [
+    "difference_reference",
+    "zoom_windows",
+    "plot_closed_loop",
+    "plot_closed_loop_zoom",
+    "plot_energy_by_controller",
+    "plot_energy_audit",
+]
 
 _PLAN_STYLE = {"color": "k", "ls": "--", "marker": None}
 
@@ -32,15 +38,21 @@ def _sig(traj, name: str) -> np.ndarray:
     return np.asarray(traj.inputs)[:, list(traj.input_names).index(name)]
 
 
-def _line(ax, t, y, style: dict, *, i: int = 0, n: int = 1, label=None, lw: float = 1.0, step: bool = False,
-          marks: int = 12):
+def _line(
+    ax, t, y, style: dict, *, i: int = 0, n: int = 1, label=None, lw: float = 1.0, step: bool = False, marks: int = 12
+):
     """One line in a controller's style; about ``marks`` markers, staggered between the ``n`` lines."""
     t, y = np.asarray(t), np.asarray(y)
     kw = {"color": style["color"], "ls": style["ls"], "lw": lw, "label": label}
     if style.get("marker") and not step and t.size > 2:
         every = max(1, t.size // marks)
-        kw |= {"marker": style["marker"], "ms": 3.5, "mfc": "none", "mew": 0.8,
-               "markevery": (min((i * every) // max(n, 1), t.size - 1), every)}
+        kw |= {
+            "marker": style["marker"],
+            "ms": 3.5,
+            "mfc": "none",
+            "mew": 0.8,
+            "markevery": (min((i * every) // max(n, 1), t.size - 1), every),
+        }
     if step:
         return ax.step(t, y, where="post", **kw)
     return ax.plot(t, y, **kw)
@@ -51,7 +63,7 @@ def _cumulative_energy_wh(traj, plant=None, wh_per_pct=None) -> np.ndarray:
     interval by interval, else ``wh_per_pct`` × the SOC drop."""
     if plant is not None:
         x = np.asarray(traj.states, dtype=float)
-        steps = [plant.battery_energy_wh(x[k:k + 2]) for k in range(x.shape[0] - 1)]
+        steps = [plant.battery_energy_wh(x[k : k + 2]) for k in range(x.shape[0] - 1)]
         return np.concatenate([[0.0], np.cumsum(steps)])
     soc = _sig(traj, "soc_pct")
     return wh_per_pct * (soc[0] - soc)
@@ -69,8 +81,9 @@ def _wh_per_soc_pct(results) -> float | None:
 
 def _outside_legend(ax, **kw):
     """A legend right of the axes (it never hides a line)."""
-    return ax.legend(**({"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 7.5,
-                         "borderaxespad": 0.0} | kw))
+    return ax.legend(
+        **({"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 7.5, "borderaxespad": 0.0} | kw)
+    )
 
 
 def plot_closed_loop(results, plan, road, path: str | Path, title: str = "", *, plant=None) -> Path:
@@ -101,8 +114,13 @@ def plot_closed_loop(results, plan, road, path: str | Path, title: str = "", *, 
     ref_style = _PLAN_STYLE if ref_name == "plan" else styles[ref_name]
     panels = ["speed", "dv", "force", "de", "soc"] + (["temp"] if thermal else [])
     ratios = {"speed": 1.7, "dv": 1.0, "force": 1.2, "de": 1.0, "soc": 1.0, "temp": 1.0}
-    fig, axes = plt.subplots(len(panels), 1, figsize=(11.5, 1.75 * sum(ratios[p] for p in panels) + 0.8),
-                             sharex=True, gridspec_kw={"height_ratios": [ratios[p] for p in panels]})
+    fig, axes = plt.subplots(
+        len(panels),
+        1,
+        figsize=(11.5, 1.75 * sum(ratios[p] for p in panels) + 0.8),
+        sharex=True,
+        gridspec_kw={"height_ratios": [ratios[p] for p in panels]},
+    )
     ax = dict(zip(panels, axes))
     t_plan = plan.time_s
 
@@ -123,24 +141,51 @@ def plot_closed_loop(results, plan, road, path: str | Path, title: str = "", *, 
     a.axhline(0.0, lw=1.0, label=f"{ref_name} (reference)", **_without_marker(ref_style))
     v_ref = _sig(ref, "v_mps")
     if ref_name != "plan":
-        a.plot(t_ref, np.interp(t_ref, t_plan, _sig(plan, "v_mps")) - v_ref, lw=1.0, label="high-level plan",
-               **_without_marker(_PLAN_STYLE))
+        a.plot(
+            t_ref,
+            np.interp(t_ref, t_plan, _sig(plan, "v_mps")) - v_ref,
+            lw=1.0,
+            label="high-level plan",
+            **_without_marker(_PLAN_STYLE),
+        )
     for i, r in enumerate(results):
         if r.controller != ref_name:
             tr = r.trajectory
-            _line(a, t_ref, np.interp(t_ref, tr.time_s, tr["v_mps"]) - v_ref, styles[r.controller], i=i, n=n,
-                  label=r.controller)
+            _line(
+                a,
+                t_ref,
+                np.interp(t_ref, tr.time_s, tr["v_mps"]) - v_ref,
+                styles[r.controller],
+                i=i,
+                n=n,
+                label=r.controller,
+            )
     a.set_ylabel(f"speed\n− {ref_name}'s [m/s]")
     _outside_legend(a)
 
     # -- net force
     a = ax["force"]
-    a.step(t_plan, (_sig(plan, "f_acc_n") - _sig(plan, "f_brake_n")) / 1e3, where="post", lw=0.9,
-           label="high-level plan", **_without_marker(_PLAN_STYLE))
+    a.step(
+        t_plan,
+        (_sig(plan, "f_acc_n") - _sig(plan, "f_brake_n")) / 1e3,
+        where="post",
+        lw=0.9,
+        label="high-level plan",
+        **_without_marker(_PLAN_STYLE),
+    )
     for i, r in enumerate(results):
         tr = r.trajectory
-        _line(a, tr.time_s, (tr["f_acc_n"] - tr["f_brake_n"]) / 1e3, styles[r.controller], i=i, n=n,
-              label=r.controller, lw=0.8, step=True)
+        _line(
+            a,
+            tr.time_s,
+            (tr["f_acc_n"] - tr["f_brake_n"]) / 1e3,
+            styles[r.controller],
+            i=i,
+            n=n,
+            label=r.controller,
+            lw=0.8,
+            step=True,
+        )
     a.set_ylabel("net force\nF_acc − F_brake [kN]")
     _outside_legend(a)
 
@@ -149,24 +194,40 @@ def plot_closed_loop(results, plan, road, path: str | Path, title: str = "", *, 
     wh = None if plant is not None else _wh_per_soc_pct(results)
     a.axhline(0.0, lw=1.0, label=f"{ref_name} (reference)", **_without_marker(ref_style))
     if plant is not None or wh is not None:
+
         def energy(traj):
             return _cumulative_energy_wh(traj, plant, wh)
+
         e_ref = energy(ref)
         unit, what = "Wh", "cumulative battery energy"
     else:  # no way to turn SOC into energy: the SOC used instead
+
         def energy(traj):
             soc = _sig(traj, "soc_pct")
             return soc[0] - soc
+
         e_ref = energy(ref)
         unit, what = "%", "cumulative SOC drop"
     if ref_name != "plan":
-        a.plot(t_ref, np.interp(t_ref, t_plan, energy(plan)) - e_ref, lw=1.0, label="high-level plan",
-               **_without_marker(_PLAN_STYLE))
+        a.plot(
+            t_ref,
+            np.interp(t_ref, t_plan, energy(plan)) - e_ref,
+            lw=1.0,
+            label="high-level plan",
+            **_without_marker(_PLAN_STYLE),
+        )
     for i, r in enumerate(results):
         if r.controller != ref_name:
             tr = r.trajectory
-            _line(a, t_ref, np.interp(t_ref, tr.time_s, energy(tr)) - e_ref, styles[r.controller], i=i, n=n,
-                  label=r.controller)
+            _line(
+                a,
+                t_ref,
+                np.interp(t_ref, tr.time_s, energy(tr)) - e_ref,
+                styles[r.controller],
+                i=i,
+                n=n,
+                label=r.controller,
+            )
     a.set_ylabel(f"{what}\n− {ref_name}'s [{unit}]")
     _outside_legend(a)
 
@@ -181,8 +242,7 @@ def plot_closed_loop(results, plan, road, path: str | Path, title: str = "", *, 
         a = ax["temp"]
         a.plot(t_plan, _sig(plan, "temp_c"), lw=1.1, label="high-level plan", **_without_marker(_PLAN_STYLE))
         for i, r in enumerate(results):
-            _line(a, r.trajectory.time_s, r.trajectory["temp_c"], styles[r.controller], i=i, n=n,
-                  label=r.controller)
+            _line(a, r.trajectory.time_s, r.trajectory["temp_c"], styles[r.controller], i=i, n=n, label=r.controller)
         a.set_ylabel("battery\ntemperature T [°C]")
         _outside_legend(a)
     axes[-1].set_xlabel("time [s]")
@@ -194,8 +254,7 @@ def _without_marker(style: dict) -> dict:
 
 
 #: Titles of the zoom windows of :func:`zoom_windows`.
-_WINDOW_LABELS = {"acceleration": "strong acceleration", "stop": "stop", "cruise": "cruise",
-                  "whole": "whole cycle"}
+_WINDOW_LABELS = {"acceleration": "strong acceleration", "stop": "stop", "cruise": "cruise", "whole": "whole cycle"}
 
 
 def zoom_windows(time_s, speed_mps, width_s: float | None = None, *, stop_mps: float = 0.1) -> list[dict]:
@@ -250,17 +309,21 @@ def zoom_windows(time_s, speed_mps, width_s: float | None = None, *, stop_mps: f
     interior = [(a, b) for a, b in runs if a > 0 and b < n - 1]
     short = sorted((r for r in interior if r[1] - r[0] <= 0.6 * w), key=lambda r: r[0] - r[1])
     long_ = sorted((r for r in interior if r[1] - r[0] > 0.6 * w), key=lambda r: r[0] - r[1])
-    candidates = ([(a + b) // 2 - w // 2 for a, b in short] + [a - w // 3 for a, b in long_]
-                  + [b - (2 * w) // 3 for a, b in runs if a == 0] + [a - w // 3 for a, b in runs if b == n - 1])
+    candidates = (
+        [(a + b) // 2 - w // 2 for a, b in short]
+        + [a - w // 3 for a, b in long_]
+        + [b - (2 * w) // 3 for a, b in runs if a == 0]
+        + [a - w // 3 for a, b in runs if b == n - 1]
+    )
     for k0 in candidates:
         if take("stop", k0):
             break
     # the steadiest cruise: least relative spread of the speed, well above walking pace
     c = np.concatenate([[0.0], np.cumsum(v)])
     c2 = np.concatenate([[0.0], np.cumsum(v * v)])
-    mean = (c[w + 1:] - c[:-(w + 1)]) / (w + 1)
-    var = np.maximum((c2[w + 1:] - c2[:-(w + 1)]) / (w + 1) - mean ** 2, 0.0)
-    vmin = np.array([v[k:k + w + 1].min() for k in range(mean.size)])
+    mean = (c[w + 1 :] - c[: -(w + 1)]) / (w + 1)
+    var = np.maximum((c2[w + 1 :] - c2[: -(w + 1)]) / (w + 1) - mean**2, 0.0)
+    vmin = np.array([v[k : k + w + 1].min() for k in range(mean.size)])
     ok = vmin > max(2.0, 0.3 * float(v.max()))
     score = np.where(ok, np.sqrt(var) / np.maximum(mean, 1e-9), np.inf)
     for k0 in np.argsort(score):
@@ -280,16 +343,28 @@ def plot_closed_loop_zoom(results, plan, road, path: str | Path, title: str = ""
     if windows is None:
         windows = zoom_windows(road.cycle.time_s, road.cycle.speed_mps)
     if not windows:
-        windows = [{"kind": "whole", "label": _WINDOW_LABELS["whole"], "start_s": float(plan.time_s[0]),
-                    "end_s": float(plan.time_s[-1])}]
+        windows = [
+            {
+                "kind": "whole",
+                "label": _WINDOW_LABELS["whole"],
+                "start_s": float(plan.time_s[0]),
+                "end_s": float(plan.time_s[-1]),
+            }
+        ]
     styles = controller_styles([r.controller for r in results])
     n = len(results)
     ref_name = difference_reference(results)
     ref = plan if ref_name == "plan" else next(r.trajectory for r in results if r.controller == ref_name)
     ref_style = _PLAN_STYLE if ref_name == "plan" else styles[ref_name]
     ncol = len(windows)
-    fig, axes = plt.subplots(3, ncol, figsize=(4.3 * ncol + 0.6, 8.4), sharex="col", squeeze=False,
-                             gridspec_kw={"height_ratios": [1.5, 1.0, 1.1]})
+    fig, axes = plt.subplots(
+        3,
+        ncol,
+        figsize=(4.3 * ncol + 0.6, 8.4),
+        sharex="col",
+        squeeze=False,
+        gridspec_kw={"height_ratios": [1.5, 1.0, 1.1]},
+    )
     t_plan, t_ref = plan.time_s, ref.time_s
     v_ref = _sig(ref, "v_mps")
 
@@ -306,8 +381,16 @@ def plot_closed_loop_zoom(results, plan, road, path: str | Path, title: str = ""
         ax.plot(*cut(road.cycle.time_s, road.cycle.speed_mps), color="0.45", lw=0.9, ls=":", label="cycle")
         ax.plot(*cut(t_plan, _sig(plan, "v_mps")), lw=1.2, label="high-level plan", **_without_marker(_PLAN_STYLE))
         for i, r in enumerate(results):
-            _line(ax, *cut(r.trajectory.time_s, r.trajectory["v_mps"]), styles[r.controller], i=i, n=n,
-                  label=r.controller, lw=1.1, marks=7)
+            _line(
+                ax,
+                *cut(r.trajectory.time_s, r.trajectory["v_mps"]),
+                styles[r.controller],
+                i=i,
+                n=n,
+                label=r.controller,
+                lw=1.1,
+                marks=7,
+            )
         ax.set_title(f"{win['label']}, {a0:g}–{a1:g} s", fontsize=10)
         ax.set_ylabel("speed v [m/s]")
         ax = axes[1, c]
@@ -317,16 +400,35 @@ def plot_closed_loop_zoom(results, plan, road, path: str | Path, title: str = ""
             ax.plot(tr_, np.interp(tr_, t_plan, _sig(plan, "v_mps")) - vr, lw=1.1, **_without_marker(_PLAN_STYLE))
         for i, r in enumerate(results):
             if r.controller != ref_name:
-                _line(ax, tr_, np.interp(tr_, r.trajectory.time_s, r.trajectory["v_mps"]) - vr, styles[r.controller],
-                      i=i, n=n, lw=1.1, marks=7)
+                _line(
+                    ax,
+                    tr_,
+                    np.interp(tr_, r.trajectory.time_s, r.trajectory["v_mps"]) - vr,
+                    styles[r.controller],
+                    i=i,
+                    n=n,
+                    lw=1.1,
+                    marks=7,
+                )
         ax.set_ylabel(f"speed − {ref_name}'s [m/s]")
         ax = axes[2, c]
-        ax.step(*cut(t_plan, (_sig(plan, "f_acc_n") - _sig(plan, "f_brake_n")) / 1e3), where="post", lw=1.0,
-                **_without_marker(_PLAN_STYLE))
+        ax.step(
+            *cut(t_plan, (_sig(plan, "f_acc_n") - _sig(plan, "f_brake_n")) / 1e3),
+            where="post",
+            lw=1.0,
+            **_without_marker(_PLAN_STYLE),
+        )
         for i, r in enumerate(results):
             tr = r.trajectory
-            _line(ax, *cut(tr.time_s, (tr["f_acc_n"] - tr["f_brake_n"]) / 1e3), styles[r.controller], i=i, n=n,
-                  lw=0.9, step=True)
+            _line(
+                ax,
+                *cut(tr.time_s, (tr["f_acc_n"] - tr["f_brake_n"]) / 1e3),
+                styles[r.controller],
+                i=i,
+                n=n,
+                lw=0.9,
+                step=True,
+            )
         ax.set_ylabel("net force [kN]")
         ax.set_xlabel("time [s]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
@@ -334,8 +436,15 @@ def plot_closed_loop_zoom(results, plan, road, path: str | Path, title: str = ""
     return save_figure(fig, path, title=title, grid=axes.ravel(), rect=(0, 0.05, 1, 1))
 
 
-def plot_energy_by_controller(energies: dict, path: str | Path, *, plan_wh: float, baseline_wh: float | None = None,
-                              failed: dict | None = None, title: str = "") -> Path:
+def plot_energy_by_controller(
+    energies: dict,
+    path: str | Path,
+    *,
+    plan_wh: float,
+    baseline_wh: float | None = None,
+    failed: dict | None = None,
+    title: str = "",
+) -> Path:
     """Battery energy of every controller on every road, beside the plan's.
 
     Left: grouped bars (one group per controller in its colour, one bar per road, told apart by
@@ -370,18 +479,41 @@ def plot_energy_by_controller(energies: dict, path: str | Path, *, plan_wh: floa
             if e is None or not np.isfinite(e):
                 if bad:
                     for a in (ax, axd):
-                        a.annotate("FAILED", (x[i] + off, 0.0), textcoords="offset points", xytext=(0, 2),
-                                   ha="center", va="bottom", fontsize=7, color="C3")
+                        a.annotate(
+                            "FAILED",
+                            (x[i] + off, 0.0),
+                            textcoords="offset points",
+                            xytext=(0, 2),
+                            ha="center",
+                            va="bottom",
+                            fontsize=7,
+                            color="C3",
+                        )
                 continue
-            kw = ({"facecolor": "none", "edgecolor": "C3", "hatch": "xx", "lw": 1.0} if bad else
-                  {"facecolor": styles[c]["color"], "alpha": 1.0 if j == 0 else 0.6, "hatch": hatches[j % len(hatches)],
-                   "edgecolor": "0.15", "lw": 0.5})
+            kw = (
+                {"facecolor": "none", "edgecolor": "C3", "hatch": "xx", "lw": 1.0}
+                if bad
+                else {
+                    "facecolor": styles[c]["color"],
+                    "alpha": 1.0 if j == 0 else 0.6,
+                    "hatch": hatches[j % len(hatches)],
+                    "edgecolor": "0.15",
+                    "lw": 0.5,
+                }
+            )
             for a, val, fmt in ((ax, e, "{:.1f}"), (axd, e - plan_wh, "{:+.1f}")):
                 a.bar(x[i] + off, val, width * 0.92, **kw)
                 up = val >= 0 or a is ax
-                a.annotate("FAILED" if bad else fmt.format(val), (x[i] + off, max(val, 0.0) if a is ax else val),
-                           textcoords="offset points", xytext=(0, 2 if up else -2), ha="center",
-                           va="bottom" if up else "top", fontsize=7, color="C3" if bad else "0.1")
+                a.annotate(
+                    "FAILED" if bad else fmt.format(val),
+                    (x[i] + off, max(val, 0.0) if a is ax else val),
+                    textcoords="offset points",
+                    xytext=(0, 2 if up else -2),
+                    ha="center",
+                    va="bottom" if up else "top",
+                    fontsize=7,
+                    color="C3" if bad else "0.1",
+                )
     ax.axhline(plan_wh, color="k", ls="--", lw=1.1, label="high-level plan", zorder=3)
     if baseline_wh is not None:
         ax.axhline(baseline_wh, color="0.4", ls=":", lw=1.3, label="cycle driven exactly", zorder=3)
@@ -392,14 +524,22 @@ def plot_energy_by_controller(energies: dict, path: str | Path, *, plan_wh: floa
     lo, hi = axd.get_ylim()
     pad = 0.1 * (hi - lo)
     axd.set_ylim(lo - (pad if lo < 0 else 0.0), hi + pad)
-    road_patches = [Patch(facecolor="0.6", edgecolor="0.15", hatch=hatches[j % len(hatches)], lw=0.5, label=road)
-                    for j, road in enumerate(roads)]
+    road_patches = [
+        Patch(facecolor="0.6", edgecolor="0.15", hatch=hatches[j % len(hatches)], lw=0.5, label=road)
+        for j, road in enumerate(roads)
+    ]
     for a in (ax, axd):
         a.set_xticks(x, ctrls)
         a.set_xlabel("controller")
     h, lab = ax.get_legend_handles_labels()
-    fig.legend(road_patches + h, [p.get_label() for p in road_patches] + lab, loc="lower center",
-               ncol=len(road_patches) + len(h), fontsize=8.5, frameon=False)
+    fig.legend(
+        road_patches + h,
+        [p.get_label() for p in road_patches] + lab,
+        loc="lower center",
+        ncol=len(road_patches) + len(h),
+        fontsize=8.5,
+        frameon=False,
+    )
     ax.set_ylabel("battery energy [Wh]")
     ax.set_title("battery energy on the plant", fontsize=10)
     axd.set_ylabel("battery energy − plan's [Wh]")
@@ -408,11 +548,17 @@ def plot_energy_by_controller(energies: dict, path: str | Path, *, plan_wh: floa
 
 
 #: Labels and colours of the energy-audit parts (sindyc_ev.ev.energy.PART_KEYS).
-_AUDIT_STYLE = {"aerodynamic": ("aerodynamic drag", "C0"), "rolling": ("rolling resistance", "C1"),
-                "grade": ("grade", "C7"), "kinetic_change": ("change of kinetic energy", "C8"),
-                "friction_brake": ("friction brake", "C5"), "regen_loss": ("braking loss (1 − η)", "C3"),
-                "drivetrain_loss": ("drive-train losses", "C4"), "joule_loss": ("Joule loss R·I²", "C6"),
-                "cooling": ("cooling", "C9")}
+_AUDIT_STYLE = {
+    "aerodynamic": ("aerodynamic drag", "C0"),
+    "rolling": ("rolling resistance", "C1"),
+    "grade": ("grade", "C7"),
+    "kinetic_change": ("change of kinetic energy", "C8"),
+    "friction_brake": ("friction brake", "C5"),
+    "regen_loss": ("braking loss (1 − η)", "C3"),
+    "drivetrain_loss": ("drive-train losses", "C4"),
+    "joule_loss": ("Joule loss R·I²", "C6"),
+    "cooling": ("cooling", "C9"),
+}
 
 
 def plot_energy_audit(audits: dict, path: str | Path, title: str = "") -> Path:

@@ -10,8 +10,12 @@ from sindyc_ev.plots import plt, save_figure
 
 __all__ = ["plot_parity", "plot_error_histogram"]
 
-_STYLE = {("calibration", "udds"): ("C0", "o"), ("calibration", "highway"): ("C0", "s"),
-          ("heldout", "udds"): ("C3", "o"), ("heldout", "highway"): ("C3", "s")}
+_STYLE = {
+    ("calibration", "udds"): ("C0", "o"),
+    ("calibration", "highway"): ("C0", "s"),
+    ("heldout", "udds"): ("C3", "o"),
+    ("heldout", "highway"): ("C3", "s"),
+}
 
 
 def plot_parity(rows, path: str | Path, *, thesis: bool = True) -> Path:
@@ -19,7 +23,9 @@ def plot_parity(rows, path: str | Path, *, thesis: bool = True) -> Path:
     UDDS / Highway), the ±5 % and ±10 % bands, and the thesis's powertrain in grey."""
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
     meas = np.array([r["measured_wh_per_km"] for r in rows])
-    preds = [r["predicted_wh_per_km"] for r in rows] + ([r["thesis_predicted_wh_per_km"] for r in rows] if thesis else [])
+    preds = [r["predicted_wh_per_km"] for r in rows] + (
+        [r["thesis_predicted_wh_per_km"] for r in rows] if thesis else []
+    )
     lo, hi = 0.9 * min(meas.min(), min(preds)), 1.05 * max(meas.max(), max(preds))
     line = np.array([lo, hi])
     ax.plot(line, line, color="k", lw=0.8)
@@ -27,15 +33,27 @@ def plot_parity(rows, path: str | Path, *, thesis: bool = True) -> Path:
         ax.plot(line, line * (1 + f), color="0.5", lw=0.7, ls=ls, label=f"±{100 * f:.0f} %")
         ax.plot(line, line * (1 - f), color="0.5", lw=0.7, ls=ls)
     if thesis:
-        ax.scatter(meas, [r["thesis_predicted_wh_per_km"] for r in rows], s=10, color="0.7", marker=".",
-                   label="thesis powertrain (η = 0.75, lossless)")
+        ax.scatter(
+            meas,
+            [r["thesis_predicted_wh_per_km"] for r in rows],
+            s=10,
+            color="0.7",
+            marker=".",
+            label="thesis powertrain (η = 0.75, lossless)",
+        )
     for (split, proc), (color, marker) in _STYLE.items():
         sel = [r for r in rows if r["split"] == split and r["procedure"] == proc]
         if sel:
-            ax.scatter([r["measured_wh_per_km"] for r in sel], [r["predicted_wh_per_km"] for r in sel], s=18,
-                       color=color, marker=marker, alpha=0.8 if split == "heldout" else 0.5,
-                       facecolors="none" if split == "calibration" else color,
-                       label=f"{'held-out' if split == 'heldout' else 'calibration'} {proc.upper() if proc == 'udds' else 'Highway'}")
+            ax.scatter(
+                [r["measured_wh_per_km"] for r in sel],
+                [r["predicted_wh_per_km"] for r in sel],
+                s=18,
+                color=color,
+                marker=marker,
+                alpha=0.8 if split == "heldout" else 0.5,
+                facecolors="none" if split == "calibration" else color,
+                label=f"{'held-out' if split == 'heldout' else 'calibration'} {proc.upper() if proc == 'udds' else 'Highway'}",
+            )
     ax.set_xlim(lo, hi)
     ax.set_ylim(lo, hi)
     ax.set_aspect("equal")
@@ -52,11 +70,19 @@ def plot_error_histogram(rows, path: str | Path) -> Path:
     bins = np.arange(-30, 31, 2.5)
     for ax, proc in zip(axes, ("udds", "highway")):
         for split, color in (("calibration", "C0"), ("heldout", "C3")):
-            e = [np.clip(r["error_pct"], bins[0], bins[-1]) for r in rows
-                 if r["procedure"] == proc and r["split"] == split]
+            e = [
+                np.clip(r["error_pct"], bins[0], bins[-1])
+                for r in rows
+                if r["procedure"] == proc and r["split"] == split
+            ]
             if e:
-                ax.hist(e, bins=bins, color=color, alpha=0.55,
-                        label=f"{'held-out' if split == 'heldout' else 'calibration'} (n = {len(e)})")
+                ax.hist(
+                    e,
+                    bins=bins,
+                    color=color,
+                    alpha=0.55,
+                    label=f"{'held-out' if split == 'heldout' else 'calibration'} (n = {len(e)})",
+                )
         ax.axvspan(-5, 5, color="0.9", zorder=0)
         ax.set_title("UDDS" if proc == "udds" else "Highway")
         ax.set_xlabel("prediction error [%] (clipped at ±30)")

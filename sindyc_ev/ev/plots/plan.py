@@ -56,8 +56,7 @@ def plot_plan(plan, out_dir: str | Path, title: str = "") -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(10, 4))
     ax.step(t[:-1], _col(plan, "f_acc_n") / 1000.0, where="post", color="C1", lw=0.8, label="traction force F_acc")
-    ax.step(t[:-1], _col(plan, "f_brake_n") / 1000.0, where="post", color="C3", lw=0.8,
-            label="braking force F_brake")
+    ax.step(t[:-1], _col(plan, "f_brake_n") / 1000.0, where="post", color="C3", lw=0.8, label="braking force F_brake")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("force [kN]")
     ax.set_title(f"{label}: traction and braking forces")
@@ -73,8 +72,9 @@ def plot_plan(plan, out_dir: str | Path, title: str = "") -> list[Path]:
 
     if "temp_c" in plan.state_names:
         ic = plan.input_names.index("p_cool_w") if "p_cool_w" in plan.input_names else None
-        fig, axes = plt.subplots(2 if ic is not None else 1, 1, figsize=(10, 5.5 if ic is not None else 4),
-                                 sharex=True, squeeze=False)
+        fig, axes = plt.subplots(
+            2 if ic is not None else 1, 1, figsize=(10, 5.5 if ic is not None else 4), sharex=True, squeeze=False
+        )
         axes = axes[:, 0]
         axes[0].plot(t, _col(plan, "temp_c"), color="C4", lw=1.2)
         axes[0].set_ylabel("battery temperature T [°C]")

@@ -16,14 +16,17 @@ from sindyc_ev.control.settings import MPCSettings
 from sindyc_ev.ev.models import make_model
 
 
-@pytest.mark.parametrize("nx, nu, h, n_soft, window", [(2, 1, 3, 2, True), (3, 2, 4, 0, False),
-                                                         (1, 1, 2, 1, False), (4, 3, 5, 3, True)])
+@pytest.mark.parametrize(
+    "nx, nu, h, n_soft, window", [(2, 1, 3, 2, True), (3, 2, 4, 0, False), (1, 1, 2, 1, False), (4, 3, 5, 3, True)]
+)
 def test_qp_layout_is_a_bijection_onto_the_decision_vector(nx, nu, h, n_soft, window):
     lay = QPLayout(nx, nu, h, n_soft, window)
-    idx = ([lay.x(k, j) for k in range(h + 1) for j in range(nx)]
-           + [lay.u(k, j) for k in range(h) for j in range(nu)]
-           + [lay.i_sig_w + i for i in range(lay.n_w)]
-           + [lay.sig(n, k) for n in range(n_soft) for k in range(1, h + 1)])
+    idx = (
+        [lay.x(k, j) for k in range(h + 1) for j in range(nx)]
+        + [lay.u(k, j) for k in range(h) for j in range(nu)]
+        + [lay.i_sig_w + i for i in range(lay.n_w)]
+        + [lay.sig(n, k) for n in range(n_soft) for k in range(1, h + 1)]
+    )
     assert lay.n == nx * (h + 1) + nu * h + (2 if window else 0) + n_soft * h
     assert sorted(idx) == list(range(lay.n))
 
@@ -35,8 +38,14 @@ def test_qp_layout_positions_by_hand():
 
 
 def _affine(a=-0.7, b=2.0, c=0.3, **kw):
-    return System("aff", [("x_m", "m")], [("u_n", "N")], lambda x, u, p: [p["a"] * x[0] + p["b"] * u[0] + p["c"]],
-                  params={"a": a, "b": b, "c": c}, **kw)
+    return System(
+        "aff",
+        [("x_m", "m")],
+        [("u_n", "N")],
+        lambda x, u, p: [p["a"] * x[0] + p["b"] * u[0] + p["c"]],
+        params={"a": a, "b": b, "c": c},
+        **kw,
+    )
 
 
 def test_discrete_affine_of_a_scalar_system_is_the_closed_form():
@@ -53,8 +62,8 @@ def test_zoh_discretise_double_integrator_and_pure_integrator():
     dt = 0.4
     ad, bd, cd = zoh_discretise([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [0.0, -9.81], dt)
     np.testing.assert_allclose(ad, [[1, dt], [0, 1]], atol=1e-14)
-    np.testing.assert_allclose(bd, [[dt ** 2 / 2], [dt]], atol=1e-14)
-    np.testing.assert_allclose(cd, [-9.81 * dt ** 2 / 2, -9.81 * dt], atol=1e-12)
+    np.testing.assert_allclose(bd, [[dt**2 / 2], [dt]], atol=1e-14)
+    np.testing.assert_allclose(cd, [-9.81 * dt**2 / 2, -9.81 * dt], atol=1e-12)
     ad, bd, cd = zoh_discretise([[0.0]], [[3.0]], [1.5], dt)  # a = 0: B = b T, c = c T
     np.testing.assert_allclose([ad[0, 0], bd[0, 0], cd[0]], [1.0, 3.0 * dt, 1.5 * dt], atol=1e-14)
 
@@ -67,8 +76,12 @@ class _NoSolverOSQP(OSQPMPC):
 
 
 def _qp(rate_weights=None, **system_kw):
-    kw = {"input_bounds": {"u_n": (-1.0, 1.0)}, "state_bounds": {"x_m": (-5.0, 5.0)},
-          "scales": {"x_m": 2.0, "u_n": 0.5}, "x0": [0.8]}
+    kw = {
+        "input_bounds": {"u_n": (-1.0, 1.0)},
+        "state_bounds": {"x_m": (-5.0, 5.0)},
+        "scales": {"x_m": 2.0, "u_n": 0.5},
+        "x0": [0.8],
+    }
     kw.update(system_kw)
     cost = TrackingCost(Reference.constant({"x": 1.0}, 10.0), rate_weights=rate_weights)
     return _NoSolverOSQP(_affine(**kw), cost, MPCSettings(horizon_steps=3, dt_s=0.5)).setup()
@@ -79,7 +92,7 @@ def test_qp_objective_weights_scaled_states_inputs_and_slacks():
     sx, su, r = 2.0, 0.5, TrackingCost.DEFAULT_INPUT_WEIGHT
     lay = ctrl.lay
     assert lay.n == 10 and ctrl.P_is_diagonal  # x0..x3, u0..u2, one soft state's 3 slacks
-    np.testing.assert_allclose(ctrl.P.diagonal(), [0, 8, 8, 8] + [2 * r * su ** 2] * 3 + [0, 0, 0])
+    np.testing.assert_allclose(ctrl.P.diagonal(), [0, 8, 8, 8] + [2 * r * su**2] * 3 + [0, 0, 0])
     np.testing.assert_allclose(ctrl.q0, [0] * 7 + [1e4 * sx] * 3)  # ρ per metre, on σ̃ = σ / 2
     _, q, _, _ = ctrl.setup_data
     # ½ z'Pz + q'z is smallest at x̃ = -q / P, i.e. x = 2 x̃ = the reference 1
@@ -97,7 +110,7 @@ def test_qp_rate_weight_gives_the_difference_hessian_and_linear_term():
     su, r, rd = 0.5, TrackingCost.DEFAULT_INPUT_WEIGHT, 2.0
     assert not ctrl.P_is_diagonal
     diff = np.array([[2.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 1.0]])  # Σ (u_k - u_{k-1})², u_-1 given
-    np.testing.assert_allclose(ctrl.P.toarray()[4:7, 4:7], 2 * r * su ** 2 * np.eye(3) + 2 * rd * su ** 2 * diff)
+    np.testing.assert_allclose(ctrl.P.toarray()[4:7, 4:7], 2 * r * su**2 * np.eye(3) + 2 * rd * su**2 * diff)
     ctrl._u_prev = np.array([0.4])
     _, _, q, _, _ = ctrl._step_data(np.array([0.8]), 0.0)
     np.testing.assert_allclose(q[4:7], [-2 * rd * su * 0.4, 0.0, 0.0])  # d/dũ0 of Rd su² (ũ0 - 0.4/su)²
@@ -114,13 +127,13 @@ def test_qp_constraints_hold_exactly_for_the_models_own_rollout():
     z = np.concatenate([np.array(x) / sx, np.array(us) / su, np.zeros(3)])
     az = amat @ z
     assert ctrl.m == amat.shape[0] == 16
-    np.testing.assert_allclose(az[:1], lo[:1])                     # x_0 = measured
-    np.testing.assert_allclose(az[1:4], lo[1:4], atol=1e-12)       # dynamics rows: equalities
+    np.testing.assert_allclose(az[:1], lo[:1])  # x_0 = measured
+    np.testing.assert_allclose(az[1:4], lo[1:4], atol=1e-12)  # dynamics rows: equalities
     np.testing.assert_allclose(up[:4], lo[:4])
     z_bad = z.copy()
     z_bad[5] += 0.1
     assert not np.allclose((amat @ z_bad)[1:4], lo[1:4])
-    np.testing.assert_allclose(az[4:7], np.array(us) / su)         # input box rows
+    np.testing.assert_allclose(az[4:7], np.array(us) / su)  # input box rows
     np.testing.assert_allclose([lo[4:7], up[4:7]], [[-2.0] * 3, [2.0] * 3])
     np.testing.assert_allclose(az[7:13], np.tile(np.array(x[1:]) / sx, 2))  # soft rows with σ = 0
     # |x| <= 5 is out of reach: |x_k| <= e^k 0.8 + (1 - e^k)(b + c) / |a| < 3.3 for inputs within ±1,
@@ -134,9 +147,10 @@ def test_qp_hard_bounds_are_the_plants_enforced_bounds():
     ctrl = _qp(enforced_bounds={"x_m": (0.0, None)})
     _, _, lo, up = ctrl.setup_data
     assert ctrl.structure.hard_states == (0,) and ctrl._hard_static
-    np.testing.assert_allclose(lo[ctrl.r_xbox:ctrl.r_ubox], [0.0] * 3)
-    assert np.all(np.isinf(up[ctrl.r_xbox:ctrl.r_ubox]))
+    np.testing.assert_allclose(lo[ctrl.r_xbox : ctrl.r_ubox], [0.0] * 3)
+    assert np.all(np.isinf(up[ctrl.r_xbox : ctrl.r_ubox]))
     assert ctrl.r_ubox - ctrl.r_xbox == 3 and ctrl.m == 19
+
 
 class _DiscreteAffine:
     """x[k+1] = 0.9 x + 0.2 u + 0.1 as a discrete BaseSystem (a learned discrete model's form)."""
@@ -165,6 +179,7 @@ def test_discrete_affine_of_a_discrete_model_is_its_own_map():
     np.testing.assert_allclose(ad, [[0.9]])
     np.testing.assert_allclose(bd, [[0.2]])
     np.testing.assert_allclose(cd, [0.1], atol=1e-15)
+
 
 def test_unreachable_soft_limits_are_screened_and_reachable_ones_kept():
     """The LTI QP drops a soft-limit row only when no input sequence within the input bounds
@@ -209,14 +224,17 @@ def test_screening_leaves_the_qp_solution_unchanged():
             _, _, q, lo, up = ctrl._step_data(x, float(plan.time_s[10]))
             soc = ctrl.structure.soft_states.index(plant.states.soc_pct)
             h = ctrl.lay.h
-            assert np.all(np.isinf(lo[ctrl.r_soft + soc * h:ctrl.r_soft + (soc + 1) * h]))  # SOC >= 30 % screened
+            assert np.all(np.isinf(lo[ctrl.r_soft + soc * h : ctrl.r_soft + (soc + 1) * h]))  # SOC >= 30 % screened
     np.testing.assert_allclose(inputs[0], inputs[1], rtol=1e-6, atol=1e-3)
 
 
-
 def test_a_referenced_input_gets_its_per_step_linear_term():
-    kw = {"input_bounds": {"u_n": (-1.0, 1.0)}, "state_bounds": {"x_m": (-5.0, 5.0)},
-          "scales": {"x_m": 2.0, "u_n": 0.5}, "x0": [0.8]}
+    kw = {
+        "input_bounds": {"u_n": (-1.0, 1.0)},
+        "state_bounds": {"x_m": (-5.0, 5.0)},
+        "scales": {"x_m": 2.0, "u_n": 0.5},
+        "x0": [0.8],
+    }
     ref = Reference(np.array([0.0, 10.0]), {"x": np.array([1.0, 1.0]), "u": np.array([0.2, 0.2])})
     ctrl = _NoSolverOSQP(_affine(**kw), TrackingCost(ref), MPCSettings(horizon_steps=3, dt_s=0.5)).setup()
     np.testing.assert_array_equal(ctrl._r_ix, [[4], [5], [6]])

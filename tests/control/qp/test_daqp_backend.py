@@ -4,17 +4,17 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.control.condensed import CondensedHorizonQP, condense, free_response, prediction_matrices
-from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
 from sindyc_ev.control.qp.daqp_backend import DAQPMPC
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.qp.osqp_backend import OSQPMPC
 from sindyc_ev.control.registry import CONTROLLERS, make_controller
+from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
+from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.drive import run_closed_loop
 from sindyc_ev.ev.economic import EconomicCost
 from sindyc_ev.ev.models import make_model
-from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.road import nominal_road
 from tests._helpers import LinearModel, cycle_plan
 
@@ -41,9 +41,9 @@ def _sparse_horizon_qp(rng, nx=3, nu=2, h=5):
     rows = [np.eye(nx, n_x + n_u)]  # x_0 = x0
     for k in range(h):
         r = np.zeros((nx, n_x + n_u))
-        r[:, (k + 1) * nx:(k + 2) * nx] = np.eye(nx)
-        r[:, k * nx:(k + 1) * nx] = -a[k]
-        r[:, n_x + k * nu:n_x + (k + 1) * nu] = -b[k]
+        r[:, (k + 1) * nx : (k + 2) * nx] = np.eye(nx)
+        r[:, k * nx : (k + 1) * nx] = -a[k]
+        r[:, n_x + k * nu : n_x + (k + 1) * nu] = -b[k]
         rows.append(r)
     eq = np.concatenate([x0, c.ravel()])
     states = np.zeros((nx * h, n_x + n_u))
@@ -95,11 +95,11 @@ def test_fast_condensing_equals_the_reference():
     np.testing.assert_allclose(cq.g, d.t[nx:], atol=1e-12)
     np.testing.assert_allclose(cq.hessian, d.H, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(cq.linear_term(q[nx:n_eq], q[n_eq:]), d.f, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(cq.rows, d.A[:nx * h], atol=1e-12)
-    lower, upper = lo[n_eq:n_eq + nx * h].copy(), up[n_eq:n_eq + nx * h].copy()
+    np.testing.assert_allclose(cq.rows, d.A[: nx * h], atol=1e-12)
+    lower, upper = lo[n_eq : n_eq + nx * h].copy(), up[n_eq : n_eq + nx * h].copy()
     cq.shift_bounds(lower, upper)
-    np.testing.assert_allclose(lower, d.lower[:nx * h], atol=1e-12)
-    np.testing.assert_allclose(upper, d.upper[:nx * h], atol=1e-12)
+    np.testing.assert_allclose(lower, d.lower[: nx * h], atol=1e-12)
+    np.testing.assert_allclose(upper, d.upper[: nx * h], atol=1e-12)
     u = rng.standard_normal(n_u)
     np.testing.assert_allclose(cq.predict(u), (d.T @ u + d.t)[nx:], atol=1e-12)
     # LTI: the precomputed free-response maps give the recursion's g
@@ -174,8 +174,9 @@ def test_daqp_and_osqp_closed_loops_agree(setup120, kind):
     if kind == "lti":
         pair = [make_controller(n, _linear(model), EconomicCost(plan, road)) for n in ("qp-osqp", "qp-daqp")]
     else:
-        pair = [make_controller("ltv", model, EconomicCost(plan, road), MPCSettings(qp_solver=s))
-                for s in ("osqp", "daqp")]
+        pair = [
+            make_controller("ltv", model, EconomicCost(plan, road), MPCSettings(qp_solver=s)) for s in ("osqp", "daqp")
+        ]
     m = [run_closed_loop(c.setup(), model, plan, road, progress=False).metrics for c in pair]
     assert m[1]["battery_energy_wh"] == pytest.approx(m[0]["battery_energy_wh"], rel=5e-4)
     assert m[1]["band_violations"] == m[0]["band_violations"] == 0
@@ -257,8 +258,11 @@ def test_condensing_function_equals_the_stage_recursion():
 
     rng = np.random.default_rng(5)
     nx, nu, h = 3, 2, 6
-    a, b, c = np.eye(nx) + 0.3 * rng.standard_normal((h, nx, nx)), rng.standard_normal((h, nx, nu)), \
-        rng.standard_normal((h, nx))
+    a, b, c = (
+        np.eye(nx) + 0.3 * rng.standard_normal((h, nx, nx)),
+        rng.standard_normal((h, nx, nu)),
+        rng.standard_normal((h, nx)),
+    )
     x0 = rng.standard_normal(nx)
     blocks = np.ascontiguousarray(np.concatenate([a, b, c[:, :, None]], axis=2))  # the LTV layout
     gamma, g = np.zeros((h * nx, h * nu)), np.zeros(h * nx)
@@ -276,13 +280,26 @@ def test_condensing_function_equals_the_stage_recursion():
 def test_jit_linearisation_gives_the_same_step(setup120):
     model, cycle, plan, road = setup120
     x = plan.states[40] + np.array([3.0, 0.4, -0.2])
-    recs = [LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=j)).setup().step(x, 40.0)[1]
-            for j in (False, True)]
+    recs = [
+        LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=j)).setup().step(x, 40.0)[1]
+        for j in (False, True)
+    ]
     np.testing.assert_allclose(recs[1].predicted_inputs, recs[0].predicted_inputs, rtol=1e-9, atol=1e-6)
 
 
-@pytest.mark.parametrize("jit", [False, pytest.param(True, marks=pytest.mark.skipif(
-    __import__("shutil").which("gcc") is None and __import__("shutil").which("cc") is None, reason="jit needs a C compiler"))])
+@pytest.mark.parametrize(
+    "jit",
+    [
+        False,
+        pytest.param(
+            True,
+            marks=pytest.mark.skipif(
+                __import__("shutil").which("gcc") is None and __import__("shutil").which("cc") is None,
+                reason="jit needs a C compiler",
+            ),
+        ),
+    ],
+)
 def test_fused_linearisation_and_condensing_equal_the_separate_calls(setup120, jit):
     """LTV on DAQP's dense path: the one call (interpreted or compiled) writes the stage blocks, Γ and g
     of the linearisation followed by :func:`casadi_condensing` from the step's x̃_0, to 1e-12."""
@@ -297,8 +314,7 @@ def test_fused_linearisation_and_condensing_equal_the_separate_calls(setup120, j
         u, rec = ctrl.step(plan.states[int(t)] + np.array([3.0, 0.4, -0.2]) * k, t)
         assert rec.success
         gamma, g = np.zeros_like(cond.gamma), np.zeros_like(cond.g)
-        BufferedCall(casadi_condensing(lay.h, lay.nx, lay.nu), [ctrl._lin_out, ctrl._lo[:lay.nx].copy()],
-                     [gamma, g])()
+        BufferedCall(casadi_condensing(lay.h, lay.nx, lay.nu), [ctrl._lin_out, ctrl._lo[: lay.nx].copy()], [gamma, g])()
         np.testing.assert_allclose(cond.gamma, gamma, rtol=0, atol=1e-12)
         np.testing.assert_allclose(cond.g, g, rtol=0, atol=1e-12)
         assert np.abs(gamma).max() > 0.0 and np.abs(g).max() > 0.0
@@ -324,7 +340,7 @@ def test_riccati_condensing_factorises_the_condensed_hessian(coupled):
     d = condense(pmat, q, amat, lo, up, n_eq, n_eq)
     n_mat = ldp.rows[:n_u]
     np.testing.assert_allclose(n_mat.T @ d.H @ n_mat, np.eye(n_u), atol=1e-10)
-    np.testing.assert_allclose(ldp.rows[n_u:], d.A[:nx * h] @ n_mat, atol=1e-10)  # the state rows, Γ N
+    np.testing.assert_allclose(ldp.rows[n_u:], d.A[: nx * h] @ n_mat, atol=1e-10)  # the state rows, Γ N
     np.testing.assert_allclose(ldp.g, d.t[nx:], atol=1e-12)
     np.testing.assert_allclose(ldp.linear_term(q[nx:n_eq], q[n_eq:]), n_mat.T @ d.f, atol=1e-10)
     v = rng.standard_normal(n_u)

@@ -24,20 +24,38 @@ import pytest
 
 from sindyc_ev.cli import main
 from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.epa import epa_tests_of, load_epa_tests, vehicle_params
-from sindyc_ev.ev.epa.calibration import (CHARGER_EFFICIENCY, CSV_COLUMNS, FITTED, FLEET_POWERTRAIN, TARGETS,
-                                       THESIS_POWERTRAIN, PowertrainCalibration, _Fleet, battery_energy_wh,
-                                       calibrate, default_holdout, drive_trace, epa_params, predict_test,
-                                       targets_met, validate_epa)
+from sindyc_ev.ev.epa.calibration import (
+    CHARGER_EFFICIENCY,
+    CSV_COLUMNS,
+    FITTED,
+    FLEET_POWERTRAIN,
+    TARGETS,
+    THESIS_POWERTRAIN,
+    PowertrainCalibration,
+    _Fleet,
+    battery_energy_wh,
+    calibrate,
+    default_holdout,
+    drive_trace,
+    epa_params,
+    predict_test,
+    targets_met,
+    validate_epa,
+)
+from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.params import EVParams
 
 TESLA = "Tesla Model 3 Long Range AWD"
-CONTRACT_COLUMNS = ["vehicle", "make", "procedure", "split", "measured_wh_per_km", "predicted_wh_per_km",
-                    "error_pct"]
+CONTRACT_COLUMNS = ["vehicle", "make", "procedure", "split", "measured_wh_per_km", "predicted_wh_per_km", "error_pct"]
 #: A powertrain with every loss term active (interior of the bounds), for the synthetic fits.
-TRUTH = PowertrainCalibration(copper_loss_s=0.3, speed_loss_w_per_kg_mps=0.04, auxiliary_power_w=250.0,
-                              regen_share=0.65, charger_efficiency=CHARGER_EFFICIENCY)
+TRUTH = PowertrainCalibration(
+    copper_loss_s=0.3,
+    speed_loss_w_per_kg_mps=0.04,
+    auxiliary_power_w=250.0,
+    regen_share=0.65,
+    charger_efficiency=CHARGER_EFFICIENCY,
+)
 
 
 # -- fixtures ----------------------------------------------------------------------------------
@@ -131,12 +149,20 @@ def hand_wh_per_km(test, cal: PowertrainCalibration) -> float:
     dt = np.diff(np.asarray(cycle.time_s, dtype=float))
     v_mean = 0.5 * (v[1:] + v[:-1])
     m = test.test_weight_kg
-    force = (m * np.diff(v) / dt + test.road_load_a_n + test.road_load_b_n_per_mps * v_mean
-             + test.road_load_c_n_per_mps2 * v_mean**2)
+    force = (
+        m * np.diff(v) / dt
+        + test.road_load_a_n
+        + test.road_load_b_n_per_mps * v_mean
+        + test.road_load_c_n_per_mps2 * v_mean**2
+    )
     force = np.where((v[1:] == 0) & (v[:-1] == 0), 0.0, force)
     f_motor = np.where(force > 0, force, cal.regen_share * force)
-    power = (f_motor * v_mean + cal.copper_loss_s * f_motor**2 / m + cal.speed_loss_w_per_kg_mps * m * v_mean
-             + cal.auxiliary_power_w)
+    power = (
+        f_motor * v_mean
+        + cal.copper_loss_s * f_motor**2 / m
+        + cal.speed_loss_w_per_kg_mps * m * v_mean
+        + cal.auxiliary_power_w
+    )
     bat = EVParams().battery
     voc, r = bat.open_circuit_voltage_v, bat.resistance_ohm
     current = (voc - np.sqrt(voc**2 - 4.0 * r * power)) / (2.0 * r)
@@ -150,14 +176,18 @@ def hand_wh_per_km(test, cal: PowertrainCalibration) -> float:
 # On Highway the speed is above ~5 m/s except at the two ends, so these are tiny: measured
 # |difference| <= 0.015 % on a dozen vehicles (Tesla: +0.003 % thesis, -0.015 % fleet) -> 0.1 %.
 # UDDS has 17 stops, where the standstill factor matters: Tesla +0.29 % / -0.63 % -> 1.5 %.
-@pytest.mark.parametrize("calibration", [THESIS_POWERTRAIN, FLEET_POWERTRAIN, TRUTH],
-                         ids=["thesis", "fleet", "all-losses"])
-@pytest.mark.parametrize("vehicle, procedure, rtol", [
-    (TESLA, "highway", 1e-3),
-    ("Porsche Taycan Turbo [FE-Y1AT-21]", "highway", 1e-3),
-    ("Nissan LEAF [KWC511 cfg 4]", "highway", 1e-3),
-    (TESLA, "udds", 1.5e-2),
-])
+@pytest.mark.parametrize(
+    "calibration", [THESIS_POWERTRAIN, FLEET_POWERTRAIN, TRUTH], ids=["thesis", "fleet", "all-losses"]
+)
+@pytest.mark.parametrize(
+    "vehicle, procedure, rtol",
+    [
+        (TESLA, "highway", 1e-3),
+        ("Porsche Taycan Turbo [FE-Y1AT-21]", "highway", 1e-3),
+        ("Nissan LEAF [KWC511 cfg 4]", "highway", 1e-3),
+        (TESLA, "udds", 1.5e-2),
+    ],
+)
 def test_predict_test_matches_hand_calculation(vehicle, procedure, rtol, calibration):
     (test,) = [t for t in epa_tests_of(vehicle) if t.procedure == procedure]
     assert predict_test(test, calibration) == pytest.approx(hand_wh_per_km(test, calibration), rel=rtol)
@@ -171,8 +201,9 @@ def test_thesis_powertrain_hand_numbers_are_plausible():
 
 
 # -- 3. the vectorised fleet evaluation --------------------------------------------------------
-@pytest.mark.parametrize("calibration", [THESIS_POWERTRAIN, FLEET_POWERTRAIN, TRUTH],
-                         ids=["thesis", "fleet", "all-losses"])
+@pytest.mark.parametrize(
+    "calibration", [THESIS_POWERTRAIN, FLEET_POWERTRAIN, TRUTH], ids=["thesis", "fleet", "all-losses"]
+)
 def test_fleet_evaluation_equals_predict_test(subset, calibration):
     vectorised = _Fleet(subset).wh_per_km(calibration)
     one_by_one = np.array([predict_test(t, calibration) for t in subset])
@@ -205,8 +236,10 @@ def test_calibrate_with_noise_standard_errors_cover_the_truth(synthetic):
     """0.1 % measurement noise: the estimates lie within a few standard errors of the truth, and the
     standard errors are small fractions of the values."""
     noise = np.random.default_rng(0).standard_normal(len(synthetic))
-    noisy = [dataclasses.replace(t, measured_wh_per_km=t.measured_wh_per_km * (1.0 + 1e-3 * e))
-             for t, e in zip(synthetic, noise)]
+    noisy = [
+        dataclasses.replace(t, measured_wh_per_km=t.measured_wh_per_km * (1.0 + 1e-3 * e))
+        for t, e in zip(synthetic, noise)
+    ]
     assert all(t.has_energy for t in noisy)
     fit = calibrate(noisy)
     assert 5e-4 < fit.rms_relative_error < 1.5e-3
@@ -242,19 +275,26 @@ def test_fleet_powertrain_is_the_fit_on_every_test(full_fit, usable):
     assert FLEET_POWERTRAIN.charger_efficiency == CHARGER_EFFICIENCY == full_fit.calibration.charger_efficiency
     # the well-determined parameters agree to their rounding
     assert FLEET_POWERTRAIN.speed_loss_w_per_kg_mps == pytest.approx(
-        full_fit.calibration.speed_loss_w_per_kg_mps, rel=1e-3)
+        full_fit.calibration.speed_loss_w_per_kg_mps, rel=1e-3
+    )
     assert FLEET_POWERTRAIN.regen_share == pytest.approx(full_fit.calibration.regen_share, rel=1e-3)
 
 
 # -- 6. the CLI's files and summary ---------------------------------------------------------------
 def test_validate_epa_cli_writes_every_file(cli_run):
     out = cli_run["out"]
-    for name in ("validation.csv", "summary.json", "calibration.json", "report.md", "parity.png",
-                 "error_histogram.png"):
+    for name in (
+        "validation.csv",
+        "summary.json",
+        "calibration.json",
+        "report.md",
+        "parity.png",
+        "error_histogram.png",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     for name in ("parity.png", "error_histogram.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-    assert cli_run["header"][:len(CONTRACT_COLUMNS)] == CONTRACT_COLUMNS
+    assert cli_run["header"][: len(CONTRACT_COLUMNS)] == CONTRACT_COLUMNS
     assert set(cli_run["header"]) <= set(CSV_COLUMNS)
     assert "lomo_error_pct" not in cli_run["header"]  # --no-cross-validation
     assert "leave_one_make_out" not in cli_run["summary"]
@@ -270,8 +310,9 @@ def test_validate_epa_cli_rows(cli_run, usable):
     assert len(rows) == summary["n_tests"] == len(usable)
     assert {r["test_number"] for r in rows} == {t.test_number for t in usable}
     assert {r["procedure"] for r in rows} == {"udds", "highway"}
-    assert [e["test_number"] for e in summary["excluded"]] == [t.test_number for t in load_epa_tests()
-                                                              if not t.has_energy]
+    assert [e["test_number"] for e in summary["excluded"]] == [
+        t.test_number for t in load_epa_tests() if not t.has_energy
+    ]
     measured = {t.test_number: t.measured_wh_per_km for t in usable}
     held = set(summary["heldout_makes"])
     for r in rows:
@@ -279,7 +320,8 @@ def test_validate_epa_cli_rows(cli_run, usable):
         assert m == measured[r["test_number"]]
         assert float(r["error_pct"]) == pytest.approx(100.0 * (p / m - 1.0), rel=1e-12, abs=1e-12)
         assert float(r["thesis_error_pct"]) == pytest.approx(
-            100.0 * (float(r["thesis_predicted_wh_per_km"]) / m - 1.0), rel=1e-12, abs=1e-12)
+            100.0 * (float(r["thesis_predicted_wh_per_km"]) / m - 1.0), rel=1e-12, abs=1e-12
+        )
         assert r["split"] == ("heldout" if r["make"] in held else "calibration")
     assert set(summary["calibration_makes"]) == {r["make"] for r in rows} - held
 
@@ -296,22 +338,34 @@ def test_validate_epa_cli_default_split(cli_run):
 def _recomputed(rows, column, split=None):
     out = {}
     for proc in ("udds", "highway"):
-        e = np.array([float(r[column]) for r in rows
-                      if r["procedure"] == proc and (split is None or r["split"] == split)
-                      and r.get(column, "") not in ("", "nan")])
-        out[proc] = {"n": int(e.size), "median_abs_error_pct": float(np.median(np.abs(e))),
-                     "p90_abs_error_pct": float(np.percentile(np.abs(e), 90)),
-                     "median_error_pct": float(np.median(e))}
+        e = np.array(
+            [
+                float(r[column])
+                for r in rows
+                if r["procedure"] == proc
+                and (split is None or r["split"] == split)
+                and r.get(column, "") not in ("", "nan")
+            ]
+        )
+        out[proc] = {
+            "n": int(e.size),
+            "median_abs_error_pct": float(np.median(np.abs(e))),
+            "p90_abs_error_pct": float(np.percentile(np.abs(e), 90)),
+            "median_error_pct": float(np.median(e)),
+        }
     return out
 
 
-@pytest.mark.parametrize("key, column, split", [
-    ("heldout", "error_pct", "heldout"),
-    ("calibration", "error_pct", "calibration"),
-    ("thesis_powertrain", "thesis_error_pct", "heldout"),
-    ("thesis_powertrain_all_tests", "thesis_error_pct", None),
-    ("per_vehicle", "per_vehicle_error_pct", None),
-])
+@pytest.mark.parametrize(
+    "key, column, split",
+    [
+        ("heldout", "error_pct", "heldout"),
+        ("calibration", "error_pct", "calibration"),
+        ("thesis_powertrain", "thesis_error_pct", "heldout"),
+        ("thesis_powertrain_all_tests", "thesis_error_pct", None),
+        ("per_vehicle", "per_vehicle_error_pct", None),
+    ],
+)
 def test_validate_epa_cli_summary_recomputed_from_csv(cli_run, key, column, split):
     summary = cli_run["summary"][key]
     expected = _recomputed(cli_run["rows"], column, split)
@@ -327,8 +381,10 @@ def test_validate_epa_cli_targets_and_parameters(cli_run):
     assert met == targets_met(summary)
     for proc in ("udds", "highway"):
         s = summary["heldout"][proc]
-        assert met[proc] == (s["median_abs_error_pct"] <= TARGETS["median_abs_error_pct"]
-                             and s["p90_abs_error_pct"] <= TARGETS["p90_abs_error_pct"])
+        assert met[proc] == (
+            s["median_abs_error_pct"] <= TARGETS["median_abs_error_pct"]
+            and s["p90_abs_error_pct"] <= TARGETS["p90_abs_error_pct"]
+        )
     assert summary["targets"]["heldout"] == TARGETS
     par = summary["calibrated_parameters"]
     assert set(par["parameters"]) == set(FITTED) == set(par["standard_errors"])
@@ -347,8 +403,10 @@ def test_thesis_powertrain_under_predicts(cli_run):
     # the calibrated powertrain is far closer on the makes it was fitted on
     for proc in ("udds", "highway"):
         assert abs(cli_run["summary"]["calibration"][proc]["median_error_pct"]) < 5.0
-        assert (cli_run["summary"]["calibration"][proc]["median_abs_error_pct"]
-                < cli_run["summary"]["thesis_powertrain_all_tests"][proc]["median_abs_error_pct"] / 2)
+        assert (
+            cli_run["summary"]["calibration"][proc]["median_abs_error_pct"]
+            < cli_run["summary"]["thesis_powertrain_all_tests"][proc]["median_abs_error_pct"] / 2
+        )
 
 
 # -- 7. an explicit split ------------------------------------------------------------------------
@@ -441,8 +499,7 @@ def test_vehicle_params_tesla_preset():
     assert fleet.powertrain == FLEET_POWERTRAIN.powertrain()
     assert fleet.vehicle.regen_efficiency == FLEET_POWERTRAIN.regen_share
     # own calibration: the speed loss fitted, everything else the fleet's
-    assert own.powertrain.speed_loss_w_per_kg_mps != pytest.approx(FLEET_POWERTRAIN.speed_loss_w_per_kg_mps,
-                                                                   rel=1e-3)
+    assert own.powertrain.speed_loss_w_per_kg_mps != pytest.approx(FLEET_POWERTRAIN.speed_loss_w_per_kg_mps, rel=1e-3)
     assert own.powertrain.copper_loss_s == FLEET_POWERTRAIN.copper_loss_s
     assert own.powertrain.auxiliary_power_w == FLEET_POWERTRAIN.auxiliary_power_w
     assert own.powertrain.charger_efficiency == FLEET_POWERTRAIN.charger_efficiency

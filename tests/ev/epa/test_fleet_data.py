@@ -13,10 +13,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sindyc_ev.ev.cycles import load_cycle
-from sindyc_ev.ev.epa import (EPA_CSV, KG_PER_LB, M_PER_MILE, MPS_PER_MPH, N_PER_LBF, WH_PER_GALLON_EQUIVALENT,
-                           epa_tests_of, epa_vehicles, find_vehicle, load_epa_tests)
 from sindyc_ev.errors import MissingFileError, SindycEvError, UsageError
+from sindyc_ev.ev.cycles import load_cycle
+from sindyc_ev.ev.epa import (
+    EPA_CSV,
+    KG_PER_LB,
+    M_PER_MILE,
+    MPS_PER_MPH,
+    N_PER_LBF,
+    WH_PER_GALLON_EQUIVALENT,
+    epa_tests_of,
+    epa_vehicles,
+    find_vehicle,
+    load_epa_tests,
+)
 
 ROOT = Path(__file__).resolve().parents[3]
 SCRIPT = ROOT / "datasets" / "make_epa.py"
@@ -65,8 +75,21 @@ def test_every_configuration_has_both_procedures_and_one_vehicle():
     repeated = []
     for name, tests in by_vehicle.items():
         assert {t.procedure for t in tests} == {"udds", "highway"}, name
-        same = {(t.make, t.model, t.test_vehicle_id, t.configuration, t.test_weight_kg, t.road_load_a_n,
-                 t.road_load_b_n_per_mps, t.road_load_c_n_per_mps2, t.rated_power_hp, t.drive) for t in tests}
+        same = {
+            (
+                t.make,
+                t.model,
+                t.test_vehicle_id,
+                t.configuration,
+                t.test_weight_kg,
+                t.road_load_a_n,
+                t.road_load_b_n_per_mps,
+                t.road_load_c_n_per_mps2,
+                t.rated_power_hp,
+                t.drive,
+            )
+            for t in tests
+        }
         assert len(same) == 1, name
         if len(tests) > 2:
             repeated.append(name)
@@ -77,8 +100,12 @@ def test_every_configuration_has_both_procedures_and_one_vehicle():
 def test_units_converted_once_by_hand():
     # BMW i4 eDrive 40 Gran Coupe (18" Wheels), UDDS test NBMX10072844, EPA's strings as written
     row = raw_row("NBMX10072844")
-    assert (row["Target Coef A (lbf)"], row["Target Coef B (lbf/mph)"], row["Target Coef C (lbf/mph**2)"],
-            row["Equivalent Test Weight (lbs.)"]) == ("33.900", "0.0340", "0.01668", "5000")
+    assert (
+        row["Target Coef A (lbf)"],
+        row["Target Coef B (lbf/mph)"],
+        row["Target Coef C (lbf/mph**2)"],
+        row["Equivalent Test Weight (lbs.)"],
+    ) == ("33.900", "0.0340", "0.01668", "5000")
     (t,) = [t for t in load_epa_tests() if t.test_number == "NBMX10072844"]
     assert t.vehicle == 'BMW i4 eDrive 40 Gran Coupe (18" Wheels)' and t.procedure == "udds"
     assert t.road_load_a_n == pytest.approx(33.9 * 4.4482216152605, rel=1e-15)
@@ -122,8 +149,12 @@ def test_kwh_per_100_mi_rows_by_hand():
 
 def test_the_unknown_energy_is_flagged():
     (t,) = [t for t in load_epa_tests() if not t.has_energy]
-    assert (t.vehicle, t.procedure, t.test_number, t.rnd_adj_fe) == ("Mercedes-Benz EQS 450+", "highway",
-                                                                     "NMBX10071481", 38.1)
+    assert (t.vehicle, t.procedure, t.test_number, t.rnd_adj_fe) == (
+        "Mercedes-Benz EQS 450+",
+        "highway",
+        "NMBX10071481",
+        38.1,
+    )
     assert math.isnan(t.mpge) and math.isnan(t.measured_wh_per_km) and "138.1" in t.note
     assert all(s.note == "" for s in load_epa_tests() if s is not t)
 
@@ -152,15 +183,18 @@ def test_loader_is_cached_and_missing_file_is_clear(tmp_path):
 # --- find_vehicle ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("query, name", [
-    ("Tesla Model 3 Long Range AWD", "Tesla Model 3 Long Range AWD"),  # exact
-    ("tesla model-3 long range awd", "Tesla Model 3 Long Range AWD"),  # case and punctuation
-    ("volkswagen id.4 pro", "Volkswagen ID.4 Pro"),  # exact wins over "ID.4 Pro S", "ID.4 AWD Pro"
-    ("model y perf", "Tesla Model Y Performance AWD"),  # every word starts a word of the name
-    ("kia ev6 cv-265ea037r", "Kia EV6 [CV-265EA037R cfg 0]"),
-    ('bmw i4 edrive40 18', 'BMW i4 eDrive 40 Gran Coupe (18" Wheels)'),  # words written together
-    ("Tesla Modle 3 RWD", "Tesla Model 3 RWD"),  # difflib
-])
+@pytest.mark.parametrize(
+    "query, name",
+    [
+        ("Tesla Model 3 Long Range AWD", "Tesla Model 3 Long Range AWD"),  # exact
+        ("tesla model-3 long range awd", "Tesla Model 3 Long Range AWD"),  # case and punctuation
+        ("volkswagen id.4 pro", "Volkswagen ID.4 Pro"),  # exact wins over "ID.4 Pro S", "ID.4 AWD Pro"
+        ("model y perf", "Tesla Model Y Performance AWD"),  # every word starts a word of the name
+        ("kia ev6 cv-265ea037r", "Kia EV6 [CV-265EA037R cfg 0]"),
+        ("bmw i4 edrive40 18", 'BMW i4 eDrive 40 Gran Coupe (18" Wheels)'),  # words written together
+        ("Tesla Modle 3 RWD", "Tesla Model 3 RWD"),  # difflib
+    ],
+)
 def test_find_vehicle(query, name):
     assert find_vehicle(query) == name
     assert find_vehicle(name) == name
@@ -197,21 +231,72 @@ def test_find_vehicle_no_match():
 # --- datasets/make_epa.py ---------------------------------------------------------------------------
 
 HEADER = [
-    "Model Year", "Vehicle Manufacturer Name", "Represented Test Veh Make", "Represented Test Veh Model",
-    "Test Vehicle ID", "Test Veh Configuration #", "Actual Tested Testgroup", "Vehicle Type", "Rated Horsepower",
-    "Drive System Code", "Drive System Description", "Tested Transmission Type", "# of Gears",
-    "Equivalent Test Weight (lbs.)", "N/V Ratio", "Test Number", "Test Procedure Cd", "Test Procedure Description",
-    "Test Fuel Type Description", "RND_ADJ_FE", "FE_UNIT", "Target Coef A (lbf)", "Target Coef B (lbf/mph)",
-    "Target Coef C (lbf/mph**2)", "Set Coef A (lbf)", "Set Coef B (lbf/mph)", "Set Coef C (lbf/mph**2)",
-    "Averaging Group ID", "Averaging Weighting Factor", "Averaging Method Cd",
+    "Model Year",
+    "Vehicle Manufacturer Name",
+    "Represented Test Veh Make",
+    "Represented Test Veh Model",
+    "Test Vehicle ID",
+    "Test Veh Configuration #",
+    "Actual Tested Testgroup",
+    "Vehicle Type",
+    "Rated Horsepower",
+    "Drive System Code",
+    "Drive System Description",
+    "Tested Transmission Type",
+    "# of Gears",
+    "Equivalent Test Weight (lbs.)",
+    "N/V Ratio",
+    "Test Number",
+    "Test Procedure Cd",
+    "Test Procedure Description",
+    "Test Fuel Type Description",
+    "RND_ADJ_FE",
+    "FE_UNIT",
+    "Target Coef A (lbf)",
+    "Target Coef B (lbf/mph)",
+    "Target Coef C (lbf/mph**2)",
+    "Set Coef A (lbf)",
+    "Set Coef B (lbf/mph)",
+    "Set Coef C (lbf/mph**2)",
+    "Averaging Group ID",
+    "Averaging Weighting Factor",
+    "Averaging Method Cd",
 ]
 UDDS, HWY = ("81", "Charge Depleting UDDS"), ("84", "Charge Depleting Highway")
 
 
 def tiny_row(make, model, vid, cfg, number, procedure, fe, fuel="Electricity", etw="4000", a="30.000"):
-    values = ["2022", "Acme Motors", make, model, vid, cfg, "NACMV00.0X", "Car", "200", "F", "2-Wheel Drive, Front",
-              "Automatic", "1", etw, "100.0", number, *procedure, fuel, fe, "MPG", a, "0.20000", "0.018000",
-              "5.000", "-0.10000", "0.017000", "", "", "N"]
+    values = [
+        "2022",
+        "Acme Motors",
+        make,
+        model,
+        vid,
+        cfg,
+        "NACMV00.0X",
+        "Car",
+        "200",
+        "F",
+        "2-Wheel Drive, Front",
+        "Automatic",
+        "1",
+        etw,
+        "100.0",
+        number,
+        *procedure,
+        fuel,
+        fe,
+        "MPG",
+        a,
+        "0.20000",
+        "0.018000",
+        "5.000",
+        "-0.10000",
+        "0.017000",
+        "",
+        "",
+        "N",
+    ]
     return dict(zip(HEADER, values), **{"CO2 (g/mi)": ""})
 
 
@@ -223,8 +308,8 @@ def tiny_rows():
         tiny_row("ACME", "Zap", "V1", "1", "T03", UDDS, "140.0", etw="4250", a="32.500"),
         tiny_row("ACME", "Zap", "V1", "1", "T04", HWY, "120.0", etw="4250", a="32.500"),
         tiny_row("ACME", "Zap", "V1", "1", "T07", ("3", "HWFE"), "120.0"),  # not a charge-depleting test
-        tiny_row("ACME", "Acme Volt (19\" Wheels)", "V2", "0", "T05", UDDS, "20.0"),  # kWh/100 mi
-        tiny_row("ACME", "Acme Volt (19\" Wheels)", "V2", "0", "T06", HWY, "25.0"),
+        tiny_row("ACME", 'Acme Volt (19" Wheels)', "V2", "0", "T05", UDDS, "20.0"),  # kWh/100 mi
+        tiny_row("ACME", 'Acme Volt (19" Wheels)', "V2", "0", "T06", HWY, "25.0"),
     ]
 
 
@@ -250,7 +335,8 @@ def test_script_on_a_tiny_csv(tmp_path):
     assert list(rows[0]) == [*HEADER, "vehicle", "make", "fe_unit", "note"]  # CO2 column dropped
     assert [r["Test Number"] for r in rows] == ["T01", "T02", "T03", "T04", "T05", "T06"]  # source order
     assert [r["vehicle"] for r in rows] == ["ACME Zap [cfg 0]"] * 2 + ["ACME Zap [cfg 1]"] * 2 + [
-        'Acme Volt (19" Wheels)'] * 2  # the model starts with the make already: not repeated
+        'Acme Volt (19" Wheels)'
+    ] * 2  # the model starts with the make already: not repeated
     assert [r["fe_unit"] for r in rows] == ["MPGe"] * 4 + ["kWh/100mi"] * 2
     assert rows[0]["RND_ADJ_FE"] == "150.0000000" and rows[2]["Target Coef A (lbf)"] == "32.500"  # verbatim
     assert run_script(src, "--out", tmp_path / "out").stdout == result.stdout  # deterministic
@@ -267,6 +353,7 @@ def _set(indices, column, value):
     def edit(rows):
         for i in indices:
             rows[i][column] = value
+
     return edit
 
 
@@ -274,18 +361,21 @@ def _same_configuration_other_make_spelling(rows):  # "Acme Zap [cfg 0]" clashes
     rows.extend({**r, "Represented Test Veh Make": "Acme", "Test Number": r["Test Number"] + "b"} for r in rows[1:3])
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda rows: rows.pop(2), "needs both"),
-    (_set([1], "Equivalent Test Weight (lbs.)", "n/a"), "is not a number"),
-    (_set([1], "RND_ADJ_FE", "0"), "must be > 0"),
-    (_set([1], "FE_UNIT", "MPGe"), "FE_UNIT"),
-    (_set([2], "RND_ADJ_FE", "25.0"), "different units"),
-    (_set([2], "Target Coef A (lbf)", "31.000"), "differs between its tests"),
-    (_set([2], "Target Coef C (lbf/mph**2)", "-0.001"), "not positive"),
-    (_set([2], "Test Number", "T01"), "appears 2 times"),
-    (_set([1, 2], "Represented Test Veh Make", "2022"), "MAKE_FIXES"),
-    (_same_configuration_other_make_spelling, "not unique"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda rows: rows.pop(2), "needs both"),
+        (_set([1], "Equivalent Test Weight (lbs.)", "n/a"), "is not a number"),
+        (_set([1], "RND_ADJ_FE", "0"), "must be > 0"),
+        (_set([1], "FE_UNIT", "MPGe"), "FE_UNIT"),
+        (_set([2], "RND_ADJ_FE", "25.0"), "different units"),
+        (_set([2], "Target Coef A (lbf)", "31.000"), "differs between its tests"),
+        (_set([2], "Target Coef C (lbf/mph**2)", "-0.001"), "not positive"),
+        (_set([2], "Test Number", "T01"), "appears 2 times"),
+        (_set([1, 2], "Represented Test Veh Make", "2022"), "MAKE_FIXES"),
+        (_same_configuration_other_make_spelling, "not unique"),
+    ],
+)
 def test_script_stops_on_unexpected_data(tmp_path, edit, message):
     rows = tiny_rows()
     edit(rows)

@@ -14,8 +14,8 @@ import pytest
 
 import sindyc_ev.ev.plots.closed_loop as loop_plots
 import sindyc_ev.ev.plots.plan as control_plots
-import sindyc_ev.plots.identification as ident_plots
 import sindyc_ev.plots as plotting
+import sindyc_ev.plots.identification as ident_plots
 from sindyc_ev.ev.cycles import DriveCycle
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.road import nominal_road
@@ -48,8 +48,11 @@ def _check_axes(fig, *, legend_on_figure: bool = False):
     a unit; an axes with several labelled lines a legend (on it, a twin, or the figure)."""
     for ax in fig.axes:
         assert UNIT.search(ax.get_ylabel()), f"y label without unit: {ax.get_ylabel()!r}"
-    primary = [ax for k, ax in enumerate(fig.axes)  # twin axes (same place as an earlier one) excluded
-               if not any(a.get_position().bounds == ax.get_position().bounds for a in fig.axes[:k])]
+    primary = [
+        ax
+        for k, ax in enumerate(fig.axes)  # twin axes (same place as an earlier one) excluded
+        if not any(a.get_position().bounds == ax.get_position().bounds for a in fig.axes[:k])
+    ]
     bottoms = [ax for ax in primary if ax.get_subplotspec() is not None and ax.get_subplotspec().is_last_row()]
     assert bottoms
     for ax in bottoms:
@@ -57,11 +60,13 @@ def _check_axes(fig, *, legend_on_figure: bool = False):
     for ax in fig.axes:
         if len(_labelled(ax)) > 1:
             twins = [a for a in fig.axes if a is not ax and a.get_position().bounds == ax.get_position().bounds]
-            assert ax.get_legend() is not None or any(t.get_legend() for t in twins) or (
-                legend_on_figure and fig.legends), f"no legend on {ax.get_ylabel()!r}"
+            assert (
+                ax.get_legend() is not None or any(t.get_legend() for t in twins) or (legend_on_figure and fig.legends)
+            ), f"no legend on {ax.get_ylabel()!r}"
 
 
 # -- synthetic drive: a stop, an acceleration, a cruise, a braking, a stop, another start -------------
+
 
 def _cycle() -> DriveCycle:
     t = np.arange(0.0, 120.0)
@@ -74,10 +79,17 @@ def _trajectory(model, t, v, soc_rate, temp=25.0) -> Trajectory:
     soc = 90.0 - soc_rate * s
     states = {"s_m": s, "v_mps": v, "soc_pct": soc, "temp_c": np.full_like(v, temp) + 1e-4 * s}
     a = np.gradient(v, t)
-    inputs = {"f_acc_n": np.maximum(1500 * a, 0) + 200, "f_brake_n": np.maximum(-1500 * a, 0),
-              "p_cool_w": np.zeros_like(v)}
-    return Trajectory.of(model, t, np.column_stack([states[n] for n in model.state_names]),
-                         np.column_stack([inputs[n] for n in model.input_names]))
+    inputs = {
+        "f_acc_n": np.maximum(1500 * a, 0) + 200,
+        "f_brake_n": np.maximum(-1500 * a, 0),
+        "p_cool_w": np.zeros_like(v),
+    }
+    return Trajectory.of(
+        model,
+        t,
+        np.column_stack([states[n] for n in model.state_names]),
+        np.column_stack([inputs[n] for n in model.input_names]),
+    )
 
 
 def _runs(model_name="general", *, nmpc_ok=True, with_nmpc=True):
@@ -90,12 +102,20 @@ def _runs(model_name="general", *, nmpc_ok=True, with_nmpc=True):
     speeds = {"nmpc": v + 0.02 * np.sin(t / 5), "qp": v + 0.05, "qp-osqp": v + 0.05, "ltv": v - 0.03}
     rates = {"nmpc": 1.01e-4, "qp": 1.02e-4, "qp-osqp": 1.02e-4, "ltv": 1.03e-4}
     results = []
-    for name in (speeds if with_nmpc else ("qp", "qp-osqp", "ltv")):
+    for name in speeds if with_nmpc else ("qp", "qp-osqp", "ltv"):
         traj = _trajectory(plant, t, speeds[name], rates[name])
         ok = nmpc_ok or name != "nmpc"
-        results.append(SimpleNamespace(controller=name, trajectory=traj, records=[],
-                                       metrics={"battery_energy_wh": plant.battery_energy_wh(traj.states),
-                                                "health": {"ok": ok, "reasons": [] if ok else ["diverged"]}}))
+        results.append(
+            SimpleNamespace(
+                controller=name,
+                trajectory=traj,
+                records=[],
+                metrics={
+                    "battery_energy_wh": plant.battery_energy_wh(traj.states),
+                    "health": {"ok": ok, "reasons": [] if ok else ["diverged"]},
+                },
+            )
+        )
     return plant, plan, road, results
 
 
@@ -108,6 +128,7 @@ def _line(ax, label):
 
 
 # -- closed loop ------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("model_name", ["general", "thermal"])
 def test_closed_loop_has_difference_panels_that_separate_overlapping_controllers(tmp_path, figures, model_name):
@@ -161,6 +182,7 @@ def test_differences_are_to_the_plan_without_a_healthy_nmpc(tmp_path, figures, c
 
 # -- zoom windows -----------------------------------------------------------------------------------
 
+
 def test_zoom_windows_find_an_acceleration_a_stop_and_a_cruise():
     cyc = _cycle()
     t, v = np.asarray(cyc.time_s), np.asarray(cyc.speed_mps)
@@ -199,11 +221,15 @@ def test_zoom_figure_shows_every_controller_in_each_window(tmp_path, figures):
 
 # -- energy bars ------------------------------------------------------------------------------------
 
+
 def test_energy_bar_chart_has_every_controller_on_every_road(tmp_path, figures):
-    energies = {"nominal": {"nmpc": 499.2, "qp": 499.4, "qp-osqp": 499.4, "ltv": 499.5},
-                "road1": {"nmpc": 505.7, "qp": 505.8, "qp-osqp": 505.9, "ltv": 612.0}}
-    path = loop_plots.plot_energy_by_controller(energies, tmp_path / "energy_by_controller.png", plan_wh=497.7,
-                                              baseline_wh=560.6, failed={"road1": ["ltv"]})
+    energies = {
+        "nominal": {"nmpc": 499.2, "qp": 499.4, "qp-osqp": 499.4, "ltv": 499.5},
+        "road1": {"nmpc": 505.7, "qp": 505.8, "qp-osqp": 505.9, "ltv": 612.0},
+    }
+    path = loop_plots.plot_energy_by_controller(
+        energies, tmp_path / "energy_by_controller.png", plan_wh=497.7, baseline_wh=560.6, failed={"road1": ["ltv"]}
+    )
     assert path.stat().st_size > 10_000
     fig = figures[-1]
     ax, axd = fig.axes
@@ -221,9 +247,14 @@ def test_energy_bar_chart_has_every_controller_on_every_road(tmp_path, figures):
 def test_energy_comparison_stage_writes_the_figure(tmp_path):
     from sindyc_ev.ev.study import energy_comparison_stage
 
-    roads = [{"name": n, "failed": [], "rows": [{"controller": c, "battery_energy_wh": e + k}
-                                                for k, c in enumerate(("nmpc", "qp"))]}
-             for n, e in (("a-nominal", 500.0), ("a-road1", 505.0))]
+    roads = [
+        {
+            "name": n,
+            "failed": [],
+            "rows": [{"controller": c, "battery_energy_wh": e + k} for k, c in enumerate(("nmpc", "qp"))],
+        }
+        for n, e in (("a-nominal", 500.0), ("a-road1", 505.0))
+    ]
     entry = energy_comparison_stage({"battery_energy_wh": 498.0, "baseline_energy_wh": 560.0}, roads, tmp_path)
     assert entry == {"figure": "energy_by_controller.png", "roads": ["a-nominal", "a-road1"]}
     assert (tmp_path / "energy_by_controller.png").stat().st_size > 10_000
@@ -231,19 +262,29 @@ def test_energy_comparison_stage_writes_the_figure(tmp_path):
 
 # -- plan figures -----------------------------------------------------------------------------------
 
+
 def _plan(model_name):
     plant, plan, road, _ = _runs(model_name)
-    return SimpleNamespace(time_s=plan.time_s, states=plan.states, inputs=plan.inputs[:-1],
-                           state_names=plan.state_names, input_names=plan.input_names,
-                           band_lower_mps=road.lower_mps, band_upper_mps=road.upper_mps,
-                           cycle_speed_mps=road.speed_mps, battery_energy_wh=123.4, cycle_name="synthetic",
-                           model_name=model_name, objective="energy")
+    return SimpleNamespace(
+        time_s=plan.time_s,
+        states=plan.states,
+        inputs=plan.inputs[:-1],
+        state_names=plan.state_names,
+        input_names=plan.input_names,
+        band_lower_mps=road.lower_mps,
+        band_upper_mps=road.upper_mps,
+        cycle_speed_mps=road.speed_mps,
+        battery_energy_wh=123.4,
+        cycle_name="synthetic",
+        model_name=model_name,
+        objective="energy",
+    )
 
 
 @pytest.mark.parametrize("model_name", ["general", "thermal"])
 def test_each_plan_figure_shows_what_its_name_says(tmp_path, figures, model_name):
     paths = control_plots.plot_plan(_plan(model_name), tmp_path)
-    assert [p.name for p in paths] == list(control_plots.PLOT_FILES[:4 if model_name == "thermal" else 3])
+    assert [p.name for p in paths] == list(control_plots.PLOT_FILES[: 4 if model_name == "thermal" else 3])
     ylabels = {p.name: [ax.get_ylabel() for ax in fig.axes] for p, fig in zip(paths, figures)}
     assert ylabels["speed_band.png"] == ["speed v [m/s]"]
     assert ylabels["forces.png"] == ["force [kN]"]
@@ -257,11 +298,22 @@ def test_each_plan_figure_shows_what_its_name_says(tmp_path, figures, model_name
 
 # -- identification figures -------------------------------------------------------------------------
 
+
 def test_pareto_labels_do_not_overlap_and_the_y_label_is_not_cut(tmp_path, figures):
     from sindyc_ev.identification.selection import SweepPoint
 
-    points = [(0.0, 19, 0.0040), (1e-4, 18, 0.0041), (3e-4, 18, 0.0041), (1e-3, 16, 0.0042), (3e-3, 15, 0.0043),
-              (0.01, 12, 0.005), (0.03, 10, 0.009), (0.1, 8, 0.02), (0.2, 8, 0.02), (0.3, 5, 0.2)]
+    points = [
+        (0.0, 19, 0.0040),
+        (1e-4, 18, 0.0041),
+        (3e-4, 18, 0.0041),
+        (1e-3, 16, 0.0042),
+        (3e-3, 15, 0.0043),
+        (0.01, 12, 0.005),
+        (0.03, 10, 0.009),
+        (0.1, 8, 0.02),
+        (0.2, 8, 0.02),
+        (0.3, 5, 0.2),
+    ]
     sweep = [SweepPoint(threshold=t, complexity=c, validation_window_nrmse=e, status="ok") for t, c, e in points]
     path = ident_plots.plot_pareto(sweep, tmp_path / "pareto.png", selected=1e-3, title="sweep", window_s=20.0)
     assert path.stat().st_size > 10_000
@@ -291,8 +343,7 @@ class _Predictor:
     def __init__(self, thermal: bool):
         self.state_names = ("v_mps", "soc_pct") + (("temp_c",) if thermal else ())
         self.learned_state_names = self.state_names
-        self.units = {"v_mps": "m/s", "soc_pct": "%", "temp_c": "°C", "f_acc_n": "N", "f_brake_n": "N",
-                      "p_cool_w": "W"}
+        self.units = {"v_mps": "m/s", "soc_pct": "%", "temp_c": "°C", "f_acc_n": "N", "f_brake_n": "N", "p_cool_w": "W"}
 
     def step(self, x, u):  # batched: rows of states and inputs
         x, u = np.atleast_2d(x).astype(float), np.atleast_2d(u)
@@ -305,8 +356,9 @@ class _Predictor:
 @pytest.mark.parametrize("model_name", ["general", "thermal"])
 def test_rollout_axes_have_readable_labels_with_units(tmp_path, figures, model_name):
     plant, plan, _, _ = _runs(model_name)
-    path = ident_plots.plot_rollout(_Predictor(model_name == "thermal"), plan, tmp_path / "rollout.png",
-                                    title="rollout", window_s=20.0)
+    path = ident_plots.plot_rollout(
+        _Predictor(model_name == "thermal"), plan, tmp_path / "rollout.png", title="rollout", window_s=20.0
+    )
     assert path.stat().st_size > 10_000
     fig = figures[-1]
     _check_axes(fig)
@@ -315,14 +367,21 @@ def test_rollout_axes_have_readable_labels_with_units(tmp_path, figures, model_n
     assert ylabels[0] == "force [N]"  # the input panel has its unit
     if model_name == "thermal":  # the cooling power on a twin axis, in the same legend as the forces
         assert "temperature T [°C]" in ylabels and "cooling power P_cool [W]" in ylabels
-        legend = next(ax.get_legend() for ax in fig.axes if ax.get_legend() and "force" in
-                      " ".join(t.get_text() for t in ax.get_legend().get_texts()))
-        assert [t.get_text() for t in legend.get_texts()] == ["traction force F_acc", "braking force F_brake",
-                                                              "cooling power P_cool"]
+        legend = next(
+            ax.get_legend()
+            for ax in fig.axes
+            if ax.get_legend() and "force" in " ".join(t.get_text() for t in ax.get_legend().get_texts())
+        )
+        assert [t.get_text() for t in legend.get_texts()] == [
+            "traction force F_acc",
+            "braking force F_brake",
+            "cooling power P_cool",
+        ]
     assert "time [s]" in [ax.get_xlabel() for ax in fig.axes]
 
 
 # -- simulate's trajectory figure: twin axes with one legend ------------------------------------------
+
 
 def test_twin_axis_legends_combine_both_axes(tmp_path, figures):
     plant, plan, _, _ = _runs("thermal")
@@ -343,15 +402,18 @@ def test_axis_label_is_readable():
 
 # -- report -----------------------------------------------------------------------------------------
 
+
 def test_identification_table_shows_the_full_run_error_beside_the_window_error():
     from sindyc_ev.ev.report import _identification_rows
 
     def entry(window, full):
         preds = ("sindyc", "jacobian", "dmdc", "persistence", "noise_floor")
-        return {"test_window_nrmse_mean_pct": {p: {"v_mps": window} for p in preds},
-                "test_full_nrmse_mean_pct": {p: {"v_mps": full} for p in preds},
-                "test_window_nrmse_pct": {p: {"v_mps": 9.0} for p in preds},
-                "test_full_nrmse_pct": {p: {"v_mps": 8.0} for p in preds}}
+        return {
+            "test_window_nrmse_mean_pct": {p: {"v_mps": window} for p in preds},
+            "test_full_nrmse_mean_pct": {p: {"v_mps": full} for p in preds},
+            "test_window_nrmse_pct": {p: {"v_mps": 9.0} for p in preds},
+            "test_full_nrmse_pct": {p: {"v_mps": 8.0} for p in preds},
+        }
 
     rows = _identification_rows({"linear": entry(0.584, 1.992)})
     assert rows[0] == ["speed v", "SINDyC linear", "0.584", "1.992", "9.000", "8.000"]
@@ -360,8 +422,11 @@ def test_identification_table_shows_the_full_run_error_beside_the_window_error()
 def test_report_captions_of_the_new_figures_use_summary_numbers_only():
     from sindyc_ev.ev.report import _closed_loop_caption, _energy_audit_blocks, _zoom_caption
 
-    road = {"name": "r", "difference_reference": "plan",
-            "zoom_windows": [{"kind": "stop", "label": "stop", "start_s": 113.0, "end_s": 151.0}]}
+    road = {
+        "name": "r",
+        "difference_reference": "plan",
+        "zoom_windows": [{"kind": "stop", "label": "stop", "start_s": 113.0, "end_s": 151.0}],
+    }
     assert "stop (113–151 s)" in _zoom_caption(road) and "the plan's" in _zoom_caption(road)
     assert "battery temperature" in _closed_loop_caption(road, True)
     assert not re.search(r"\d", _closed_loop_caption(road, False))
