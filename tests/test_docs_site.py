@@ -92,7 +92,7 @@ def test_every_public_module_has_an_api_page(site):
 def test_the_tutorials_exist(site):
     for page, title, section in (
         ("own_system", "Your own system", "Track a reference"),
-        ("real_data", "Real data", "What is not there yet"),
+        ("real_data", "Real data", "Unmeasured states, free-run scoring and output feedback"),
     ):
         path = site / "tutorials" / f"{page}.html"
         assert path.is_file(), f"no tutorial {page}"
