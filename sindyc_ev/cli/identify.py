@@ -323,11 +323,42 @@ def _check_numbers(args) -> None:
         check_positive(args.max_gap, "--max-gap", "the longest step --resample bridges, in s")
 
 
+def _check_held_out(args) -> None:
+    """Refuse a --test or --validation log that is also a training log (or both): a model scored on
+    the data it was fitted or selected on reads better than it is."""
+    from sindyc_ev.errors import UsageError
+
+    def resolved(paths):
+        return {Path(p).resolve(): p for p in (paths or [])}
+
+    train, val, test = resolved(args.csv), resolved(args.validation), resolved(args.test)
+    for flag, held, other, other_flag in (
+        ("--test", test, train, "--csv"),
+        ("--validation", val, train, "--csv"),
+        ("--test", test, val, "--validation"),
+    ):
+        both = sorted(str(held[p]) for p in held.keys() & other.keys())
+        if both:
+            raise UsageError(
+                f"{flag} {both[0]} is also a {other_flag} log: a model scored on data it was fitted or "
+                f"selected on reads better than it is; give {flag} a held-out log"
+            )
+
+
+def _safe_file_stem(name: str) -> str:
+    """A trajectory's name as a file name inside the run folder (no separator, no leading dot)."""
+    import re
+
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)).lstrip(".")
+    return stem[:80] or "trajectory"
+
+
 def _log_dataset(args):
     """The dataset of ``--csv`` logs, every file read and checked; notes on stdout, warnings on stderr."""
     from sindyc_ev.cli._common import system_of
     from sindyc_ev.identification.logs import check_windows, dataset_from_logs, parse_columns
 
+    _check_held_out(args)
     system = system_of(args)
     ds = dataset_from_logs(
         args.csv,
@@ -618,7 +649,11 @@ def run(args: argparse.Namespace) -> int:
         for role in ("validation", "test"):
             for name, traj in getattr(ds, role):
                 plot_rollout(
-                    sur, traj, tmp / f"rollout_{name}.png", title=f"{sur.name} on {name}", window_s=args.window
+                    sur,
+                    traj,
+                    tmp / f"rollout_{_safe_file_stem(name)}.png",
+                    title=f"{sur.name} on {name}",
+                    window_s=args.window,
                 )
     print_line(
         f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "

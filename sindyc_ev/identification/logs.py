@@ -120,6 +120,9 @@ __all__ = [
 
 #: Fewest samples a log (or a piece of one cut at a gap) must have; shorter pieces are dropped.
 MIN_SAMPLES = 10
+#: Most samples a log may be resampled onto (``--resample``): 10⁷, about 1 GB of float64 for a few
+#: columns; a log of seconds resampled at microseconds ran without end.
+MAX_RESAMPLED_SAMPLES = 10_000_000
 #: Default ``max_gap_s`` in steps: a step longer than 5 dt cuts the log instead of being bridged.
 MAX_GAP_STEPS = 5.0
 #: A logged speed down to this much below 0 (m/s) is taken as sensor noise at standstill.
@@ -575,6 +578,12 @@ def _segments(log: _Log, system, dt: float, resample: bool, max_gap_s: float | N
     else:
         gap = MAX_GAP_STEPS * dt if max_gap_s is None else max_gap_s
         pieces = np.split(np.arange(n), np.flatnonzero(steps > gap) + 1)
+        n_out = sum(int((t[idx[-1]] - t[idx[0]]) / dt) + 1 for idx in pieces if idx.size)
+        if n_out > MAX_RESAMPLED_SAMPLES:
+            raise UsageError(
+                f"{log.path}: resampling {n:,} rows onto a {dt:g}-s grid (--dt) gives {n_out:,} samples, above the "
+                f"bound {MAX_RESAMPLED_SAMPLES:,} (memory and time grow with it); choose a larger --dt or cut the log"
+            )
     meta_cols = {k: s.describe() for k, s in log.sources.items()}
     out, dropped = [], 0
     for idx in pieces:
