@@ -81,6 +81,11 @@ def _signal_code(signum) -> int:
     return 143 if signum == signal.SIGTERM else 130
 
 
+def _interrupted_line(command: str, code: int) -> str:
+    what = "terminated (SIGTERM)" if code == 143 else "interrupted"
+    return f"sindyc-ev {command}: {what}; no output was written\n"
+
+
 def _exit_now(signum, frame=None):  # pragma: no cover - exercised by tests/cli/test_sigterm.py in a subprocess
     """End the process at once with 143 (SIGTERM) or 130: remove the partial run folders and the
     locks, kill the child processes, say so on stderr (unless said already)."""
@@ -93,8 +98,7 @@ def _exit_now(signum, frame=None):  # pragma: no cover - exercised by tests/cli/
     finally:
         code = _signal_code(signum)
         if not _state["reported"]:
-            what = "terminated (SIGTERM)" if code == 143 else "interrupted"
-            os.write(2, f"sindyc-ev {_state['command']}: {what}; no output was written\n".encode())
+            os.write(2, _interrupted_line(_state["command"], code).encode())
         os._exit(code)
 
 
@@ -121,16 +125,13 @@ def _on_signal(signum, frame):  # pragma: no cover - exercised by tests/cli/test
 
 
 def _interrupted_code(command: str) -> int:
-    import signal
-
+    """143 after SIGTERM, 130 after Ctrl-C (the signal the handler recorded), said on stderr."""
     from sindyc_ev.io import signal_received
 
     _state["reported"] = True
-    if signal_received() == signal.SIGTERM:
-        print(f"sindyc-ev {command}: terminated (SIGTERM); no output was written", file=sys.stderr)
-        return 143
-    print(f"sindyc-ev {command}: interrupted; no output was written", file=sys.stderr)
-    return 130
+    code = _signal_code(signal_received())
+    sys.stderr.write(_interrupted_line(command, code))
+    return code
 
 
 #: Errors of the file system that are the user's to fix (exit 2), not bugs: a full disk or quota, a
@@ -198,11 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         tail = "" if isinstance(exc, OutputExistsError) else _not_written(args)
         print(f"sindyc-ev {args.command}: error: {exc}{tail}", file=sys.stderr)
         return 2
-    except Terminated:
-        _state["reported"] = True
-        print(f"sindyc-ev {args.command}: terminated (SIGTERM); no output was written", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Terminated (SIGTERM) included: the handler recorded which signal it was
         return _interrupted_code(args.command)
     except OSError as exc:
         if exc.errno not in _USER_SIDE_ERRNOS:
