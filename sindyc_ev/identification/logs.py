@@ -26,8 +26,9 @@ Columns and units
     signal are an error (name one with ``columns``), so is a signal with none.
     ``columns={"v_mps": "GPS speed"}`` (``--columns v_mps=GPS speed``) names a
     column explicitly; its unit is read from its own suffix if that is a unit of
-    :data:`UNITS`, else from an explicit ``:UNIT`` (``"GPS speed:kmh"``), else it is
-    taken in the signal's unit (a ratio: as a fraction). Time is the column ``t_s``
+    :data:`UNITS`, else from an explicit ``:UNIT`` (``"GPS speed:kmh"``); a time or ratio
+    column without one is read in seconds or as a fraction, any other quantity without a
+    unit is refused (a km/h speed must not pass as m/s). Time is the column ``t_s``
     or ``time_s`` (or ``t_ms``, ``time_min``, ...), or the one named for ``t_s``.
 
 Derived states
@@ -344,6 +345,12 @@ class _Header:
         return _Source(self.names[hits[0]], hits[0], unit, target_unit)
 
 
+#: Quantities whose column may be mapped without a unit: time (read in s; a log in ms is caught by
+#: its step) and ratios (read as a fraction; values outside 0..1 are refused). Every other quantity
+#: needs the unit in the column's name or an explicit ``:UNIT``.
+_PLAIN_QUANTITIES = frozenset({"time", "ratio"})
+
+
 def _mapped_source(header: _Header, target: str, spec: str) -> _Source:
     """The source of a signal named in ``columns``: its unit from ``:UNIT``, its suffix or the signal's."""
     column, unit = _column_and_unit(spec)
@@ -356,7 +363,17 @@ def _mapped_source(header: _Header, target: str, spec: str) -> _Source:
     if tu is None:
         return header.source(column, None, None)
     if unit is None:
-        unit = split_unit(column)[1] or ("frac" if UNITS[tu].quantity == "ratio" else tu)
+        unit = split_unit(column)[1]
+    if unit is None:
+        q = UNITS[tu].quantity
+        if q not in _PLAIN_QUANTITIES:
+            others = ", ".join(f":{k}" for k, u in UNITS.items() if u.quantity == q)
+            raise UsageError(
+                f"--columns maps {target} ({q} in {UNITS[tu].label}) to {column!r}, whose name carries "
+                f"no unit; a {q} column may be in any of several units (a km/h speed read as m/s is "
+                f"3.6 times too fast), so say which: {target}={column}:{tu} (units: {others})"
+            )
+        unit = "frac" if q == "ratio" else tu
     if UNITS[unit].quantity != UNITS[tu].quantity:
         raise UsageError(
             f"--columns maps {target} ({UNITS[tu].quantity}) to {column!r}, whose name reads "

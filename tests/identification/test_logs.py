@@ -367,6 +367,7 @@ def _edit(path, line: int, column: str, value: str):
         ("drop-soc", [], ["no column for soc_pct", "columns present: t_s, v_kmh", "--columns"]),
         ("both-speeds", [], ["could all be v_mps", "--columns v_mps="]),
         ("short", [], ["5 sample(s)", "at least 10"]),
+        ("plain-speed", ["--columns", "v_mps=speed"], ["'speed'", "no unit", "v_mps=speed:mps", ":kmh"]),
     ],
     ids=[
         "nan",
@@ -378,6 +379,7 @@ def _edit(path, line: int, column: str, value: str):
         "missing-column",
         "ambiguous",
         "too-short",
+        "speed-without-unit",
     ],
 )
 def test_bad_log_is_a_one_line_error_and_nothing_is_written(tmp_path, capsys, edit, flags, expected):
@@ -386,6 +388,8 @@ def test_bad_log_is_a_one_line_error_and_nothing_is_written(tmp_path, capsys, ed
         del cols["soc_pct"]
     if edit == "both-speeds":
         cols["speed_mph"] = cols["v_kmh"] / 1.609344
+    if edit == "plain-speed":  # a km/h speed under a name without a unit must not pass as m/s
+        cols["speed"] = cols.pop("v_kmh")
     path = _write(tmp_path / "log.csv", cols, slice(0, 5) if edit == "short" else None)
     if isinstance(edit, tuple):
         _edit(path, 12, *edit)
@@ -394,7 +398,7 @@ def test_bad_log_is_a_one_line_error_and_nothing_is_written(tmp_path, capsys, ed
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and not out.exists()
     assert all(e in err for e in expected), err
-    if edit is not None:
+    if edit not in (None, "plain-speed"):
         assert str(path) in err
 
 
