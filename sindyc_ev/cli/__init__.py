@@ -166,6 +166,37 @@ def _save_traceback(command: str) -> str | None:
         return None
 
 
+class _QuietAfterSignal:
+    """``sys.stderr`` that drops the solvers' echo of a signal once it was received.
+
+    CasADi reports a signal that interrupted IPOPT/FATROP by writing its exception's name
+    (``KeyboardInterrupt``) to ``sys.stderr``; the command then says itself what happened, in one
+    line, so the echo would be a stray second line. Everything else passes through unchanged.
+    """
+
+    _ECHOES = frozenset({"KeyboardInterrupt", "KeyboardInterruptException", "Terminated"})
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._dropped = False
+
+    def write(self, text):
+        from sindyc_ev.io import signal_received
+
+        if signal_received() is not None:
+            if text.strip() in self._ECHOES:
+                self._dropped = not text.endswith("\n")
+                return len(text)
+            if self._dropped and text == "\n":  # the echo's line end, written on its own
+                self._dropped = False
+                return len(text)
+        self._dropped = False
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code.
 
@@ -180,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _state.update(process=argv is None, command=args.command, reported=False)
+    if _state["process"] and not isinstance(sys.stderr, _QuietAfterSignal):
+        sys.stderr = _QuietAfterSignal(sys.stderr)
     if threading.current_thread() is threading.main_thread():
         previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     else:  # pragma: no cover - signals can only be handled in the main thread

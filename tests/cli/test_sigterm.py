@@ -184,6 +184,7 @@ def test_a_signal_during_nmpc_track_ends_it_within_2_s(tmp_path, signame, code, 
     assert rc == code, err
     assert took < 2.0, f"ended {took:.2f} s after the signal"
     assert "no output was written" in err and "Traceback" not in err
+    assert err.count("\n") == 1, err  # the solver's echo of the signal ("KeyboardInterrupt") is not shown
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ref.csv"]  # no output, partial folder or lock
     assert not [k for k in kids if _alive(k)]
 
@@ -231,3 +232,23 @@ def test_a_second_sigterm_during_identify_ends_it_with_143(tmp_path):
     rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 4.0), twice=True, timed=True)
     assert rc == 143 and took < HANG_S, (rc, took, err)
     assert "Traceback" not in err and not list(tmp_path.iterdir())
+
+
+def test_the_solvers_echo_of_a_signal_is_dropped_only_after_a_signal(monkeypatch):
+    """CasADi writes "KeyboardInterrupt" to sys.stderr when a signal interrupts IPOPT/FATROP; the
+    command reports the signal itself, so the echo is dropped — but only once a signal was received."""
+    import io
+    import signal
+
+    from sindyc_ev import io as sio
+    from sindyc_ev.cli import _QuietAfterSignal
+
+    sink = io.StringIO()
+    quiet = _QuietAfterSignal(sink)
+    quiet.write("KeyboardInterrupt\n")  # no signal yet: a user's own output passes
+    monkeypatch.setitem(sio._signal_state, "signum", int(signal.SIGINT))
+    quiet.write("KeyboardInterrupt")
+    quiet.write("\n")
+    quiet.write("sindyc-ev track: interrupted; no output was written\n")
+    assert sink.getvalue() == "KeyboardInterrupt\nsindyc-ev track: interrupted; no output was written\n"
+    assert quiet.encoding == sink.encoding  # everything else is the wrapped stream's
