@@ -4,7 +4,7 @@ Each case starts ``sindyc-ev`` in a subprocess, waits until the command is past 
 inside its closed loop (its output lock has existed for a few seconds), sends the signal and
 measures the time to the exit; it checks the exit code (143 / 130) and that nothing is left in
 the working folder. Cases: NMPC in ``track`` (SIGTERM, SIGINT), NMPC in ``mpc`` (SIGTERM), a
-parallel campaign (SIGTERM). Medians over ``--repeats`` runs.
+parallel campaign on joblib and on a local Dask cluster, an identify sweep (SIGTERM). Medians over ``--repeats`` runs.
 
     .venv/bin/python benchmarks/bench_signals.py [--repeats 3] [--results PATH]
 
@@ -32,6 +32,32 @@ def _reference(folder: Path) -> Path:
     ref = folder / "ref.csv"
     ref.write_text("t_s,theta_rad\n" + "".join(f"{i / 10:.1f},{0.5 if (i // 50) % 2 else 0}\n" for i in range(30_001)))
     return ref
+
+
+_CAMPAIGN = ["campaign", "--controllers", "ltv", "--scenarios", "40", "--quick", "--no-plots"]
+_CLUSTER: dict = {}
+
+
+def _dask_cluster() -> str:
+    """The address of a local Dask cluster in its own process (started once, stopped at exit)."""
+    if "address" not in _CLUSTER:
+        import atexit
+
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                "import time; from distributed import LocalCluster; "
+                "c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None); "
+                "print(c.scheduler_address, flush=True); time.sleep(3600)",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        atexit.register(proc.kill)
+        _CLUSTER["address"] = proc.stdout.readline().strip()
+    return _CLUSTER["address"]
 
 
 CASES = {
@@ -82,20 +108,22 @@ CASES = {
         "out",
         8.0,
     ),
+    "identify sweep, SIGTERM": (
+        lambda d: ["identify", "--no-limits", "--n-train", "40", "--out", "out"],
+        signal.SIGTERM,
+        143,
+        "out",
+        3.0,
+    ),
+    "campaign --dask, SIGTERM": (
+        lambda d: [*_CAMPAIGN, "--dask", _dask_cluster(), "--out", "out"],
+        signal.SIGTERM,
+        143,
+        "out",
+        15.0,
+    ),
     "campaign --jobs 2, SIGTERM": (
-        lambda d: [
-            "campaign",
-            "--controllers",
-            "ltv",
-            "--scenarios",
-            "40",
-            "--jobs",
-            "2",
-            "--quick",
-            "--no-plots",
-            "--out",
-            "out",
-        ],
+        lambda d: [*_CAMPAIGN, "--jobs", "2", "--out", "out"],
         signal.SIGTERM,
         143,
         "out",

@@ -167,31 +167,28 @@ def _save_traceback(command: str) -> str | None:
 
 
 class _QuietAfterSignal:
-    """``sys.stderr`` that drops the solvers' echo of a signal once it was received.
+    """``sys.stderr`` that, once a signal was received, passes only the command's own lines.
 
-    CasADi reports a signal that interrupted IPOPT/FATROP by writing its exception's name
-    (``KeyboardInterrupt``) to ``sys.stderr``; the command then says itself what happened, in one
-    line, so the echo would be a stray second line. Everything else passes through unchanged.
+    A signal interrupts whatever runs: CasADi reports it by writing its exception's name
+    (``KeyboardInterrupt``) when it lands inside IPOPT/FATROP, a Dask client's event loop logs its
+    interrupted gathers with tracebacks while it closes. The command says itself what happened, in
+    one line (``sindyc-ev COMMAND: terminated ...``); the rest would be stray lines and tracebacks of
+    an interruption that is not an error. Before a signal everything passes through unchanged.
     """
-
-    _ECHOES = frozenset({"KeyboardInterrupt", "KeyboardInterruptException", "Terminated"})
 
     def __init__(self, stream):
         self._stream = stream
-        self._dropped = False
+        self._ours = False  # inside a line the command itself writes
 
     def write(self, text):
         from sindyc_ev.io import signal_received
 
-        if signal_received() is not None:
-            if text.strip() in self._ECHOES:
-                self._dropped = not text.endswith("\n")
-                return len(text)
-            if self._dropped and text == "\n":  # the echo's line end, written on its own
-                self._dropped = False
-                return len(text)
-        self._dropped = False
-        return self._stream.write(text)
+        if signal_received() is None:
+            return self._stream.write(text)
+        if text.startswith("sindyc-ev ") or self._ours:
+            self._ours = not text.endswith("\n")
+            return self._stream.write(text)
+        return len(text)
 
     def __getattr__(self, name):
         return getattr(self._stream, name)

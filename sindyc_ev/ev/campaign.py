@@ -647,7 +647,11 @@ def run_campaign(
         try:
             ctx_f = cl.scatter(ctx, broadcast=True)
             futures = [cl.submit(run_task, ctx_f, c, s, pure=False) for c, s in tasks]
-            rows = cl.gather(futures)
+            try:
+                rows = cl.gather(futures)
+            except BaseException:  # Ctrl-C, SIGTERM, a failed task: the cluster stops this campaign's tasks
+                _cancel(cl, futures)
+                raise
         finally:
             if own:
                 cl.close()
@@ -665,6 +669,14 @@ def run_campaign(
             raise
         backend = f"joblib-loky({jobs})"
     return CampaignResult(list(rows), list(scenarios), names, ctx, backend, time.perf_counter() - t0)
+
+
+def _cancel(client, futures) -> None:
+    """Cancel a campaign's pending and running tasks on its Dask cluster (which is not ours to stop)."""
+    try:
+        client.cancel(futures, force=True)
+    except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
+        pass
 
 
 def _stop_loky_workers() -> None:

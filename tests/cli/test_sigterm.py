@@ -135,6 +135,10 @@ def _start(tmp_path, *argv):
     )
 
 
+#: A campaign of 40 quick LTV scenarios: long enough to be interrupted in its parallel stage.
+_CAMPAIGN = ("campaign", "--controllers", "ltv", "--scenarios", "40", "--quick", "--no-plots")
+
+
 def _long_reference(tmp_path):
     """A pendulum reference of 30 000 steps of 0.1 s (square wave): a closed loop of a minute or more."""
     ref = tmp_path / "ref.csv"
@@ -202,20 +206,7 @@ def test_sigterm_during_an_nmpc_mpc_closed_loop_ends_it_within_2_s(tmp_path):
 def test_sigterm_to_a_parallel_campaign_ends_it_within_2_s(tmp_path):
     import time
 
-    proc = _start(
-        tmp_path,
-        "campaign",
-        "--controllers",
-        "ltv",
-        "--scenarios",
-        "40",
-        "--jobs",
-        "2",
-        "--quick",
-        "--no-plots",
-        "--out",
-        "camp",
-    )
+    proc = _start(tmp_path, *_CAMPAIGN, "--jobs", "2", "--out", "camp")
     rc, err, kids, took = _terminate_when(proc, lambda: len(_children(proc.pid)) >= 2, timed=True)
     assert rc == 143 and took < HANG_S, (rc, took, err)
     deadline = time.monotonic() + 2
@@ -234,9 +225,10 @@ def test_a_second_sigterm_during_identify_ends_it_with_143(tmp_path):
     assert "Traceback" not in err and not list(tmp_path.iterdir())
 
 
-def test_the_solvers_echo_of_a_signal_is_dropped_only_after_a_signal(monkeypatch):
-    """CasADi writes "KeyboardInterrupt" to sys.stderr when a signal interrupts IPOPT/FATROP; the
-    command reports the signal itself, so the echo is dropped — but only once a signal was received."""
+def test_after_a_signal_stderr_holds_only_the_commands_own_line(monkeypatch):
+    """CasADi writes "KeyboardInterrupt" to sys.stderr when a signal interrupts IPOPT/FATROP, a Dask
+    client logs its interrupted gathers; the command reports the signal itself, in one line, so the
+    rest is dropped — but only once a signal was received."""
     import io
     import signal
 
@@ -245,10 +237,59 @@ def test_the_solvers_echo_of_a_signal_is_dropped_only_after_a_signal(monkeypatch
 
     sink = io.StringIO()
     quiet = _QuietAfterSignal(sink)
-    quiet.write("KeyboardInterrupt\n")  # no signal yet: a user's own output passes
+    quiet.write("KeyboardInterrupt\n")  # no signal yet: everything passes
     monkeypatch.setitem(sio._signal_state, "signum", int(signal.SIGINT))
-    quiet.write("KeyboardInterrupt")
+    quiet.write("KeyboardInterrupt")  # CasADi's echo
     quiet.write("\n")
-    quiet.write("sindyc-ev track: interrupted; no output was written\n")
+    quiet.write("Task exception was never retrieved\nTraceback (most recent call last):\n")  # asyncio's
+    quiet.write("sindyc-ev track: interrupted")  # the command's own line, written in pieces
+    quiet.write("; no output was written\n")
     assert sink.getvalue() == "KeyboardInterrupt\nsindyc-ev track: interrupted; no output was written\n"
     assert quiet.encoding == sink.encoding  # everything else is the wrapped stream's
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_sigterm_to_a_dask_campaign_ends_it_within_2_s_and_cancels_its_tasks(tmp_path):
+    """A campaign on an existing Dask cluster (``--dask``): the command ends within 2 s with 143 and
+    leaves nothing; the cluster (not the command's to stop) keeps running, with the tasks cancelled."""
+    import subprocess
+    import sys
+    import time
+
+    distributed = pytest.importorskip("distributed")
+    cluster = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time; from distributed import LocalCluster; "
+            "c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None); "
+            "print(c.scheduler_address, flush=True); time.sleep(600)",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://"), address
+        proc = _start(tmp_path, *_CAMPAIGN, "--dask", address, "--out", "camp")
+        client = distributed.Client(address, timeout="10s")
+        try:
+
+            def running():  # the campaign's tasks are on the worker
+                return any(client.processing().values())
+
+            rc, err, _, took = _terminate_when(proc, running, timed=True)
+            assert rc == 143 and took < HANG_S, (rc, took, err)
+            assert "Traceback" not in err and err.count("\n") == 1, err
+            assert not list(tmp_path.iterdir())
+            deadline = time.monotonic() + 20
+            while running() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert not running(), "the campaign's tasks kept running on the cluster"
+            assert cluster.poll() is None  # the user's cluster is not the command's to stop
+        finally:
+            client.close()
+    finally:
+        cluster.kill()
+        cluster.wait()
