@@ -7,33 +7,15 @@ import numpy as np
 import pytest
 
 from sindyc_ev.cli import main
-from tests.identification.test_identify_free_run import DT_S, SPEC, _lag_log
+from tests.identification._lag import DT_S, SPEC, identify_argv
+from tests.identification._lag import lag_log as _lag_log
 
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
     d = tmp_path_factory.mktemp("evaluate")
     train, test = _lag_log(d / "train.csv", 400, 1), _lag_log(d / "test.csv", 200, 2)
-    assert (
-        main(
-            [
-                "identify",
-                "--system",
-                SPEC,
-                "--csv",
-                str(train),
-                "--test",
-                str(test),
-                "--library",
-                "linear",
-                "--ensemble",
-                "0",
-                "--out",
-                str(d / "id"),
-            ]
-        )
-        == 0
-    )
+    assert main(identify_argv(SPEC, train, test, d / "id")) == 0
     return d
 
 

@@ -9,7 +9,8 @@ from sindyc_ev import System
 from sindyc_ev.cli import main
 from sindyc_ev.errors import DataError, SystemDefinitionError
 from sindyc_ev.identification.logs import read_log
-from tests.identification.test_identify_free_run import _lag_log
+from tests.identification._lag import identify_argv
+from tests.identification._lag import lag_log as _lag_log
 
 lag = System(
     "lag_data",
@@ -37,26 +38,7 @@ def test_a_data_only_system_keeps_its_names_and_refuses_evaluation():
 def test_identify_on_a_data_only_system_runs_nothing_that_needs_a_model(tmp_path):
     train, test = _lag_log(tmp_path / "train.csv", 400, 1), _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert (
-        main(
-            [
-                "identify",
-                "--system",
-                SPEC,
-                "--csv",
-                str(train),
-                "--test",
-                str(test),
-                "--library",
-                "linear",
-                "--ensemble",
-                "0",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main(identify_argv(SPEC, train, test, out)) == 0
     rep = json.loads((out / "validation.json").read_text())
     assert "data-only system" in rep["baselines"]["jacobian"]["skipped"] and "jacobian" not in rep["metrics"]
 

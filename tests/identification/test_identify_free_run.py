@@ -7,46 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from sindyc_ev import System
 from sindyc_ev.cli import main
 from sindyc_ev.identification.evaluation import judge_free_run, output_metrics
-
-TAU_S, DT_S = 40.0, 4.0
-
-
-def _rhs(x, u, p):
-    return [(u[0] - x[0]) / p["tau"]]
-
-
-lag = System(
-    "lag1",
-    states=[("x_v", "V")],
-    inputs=[("u_v", "V")],
-    rhs=_rhs,
-    params={"tau": TAU_S},
-    state_bounds={"x_v": (-5.0, 5.0)},
-    input_bounds={"u_v": (-2.0, 2.0)},
-    x0=[0.0],
-)
-SPEC = f"{__file__}:lag"
-
-
-def _write(path, t, cols):
-    names = list(cols)
-    rows = np.column_stack([t] + [cols[n] for n in names])
-    path.write_text("t_s," + ",".join(names) + "\n" + "".join(",".join(f"{v:.12g}" for v in r) + "\n" for r in rows))
-    return path
-
-
-def _lag_log(path, n, seed):
-    """A first-order lag driven by random steps held 5 samples, exact ZOH discretisation."""
-    rng = np.random.default_rng(seed)
-    u = np.repeat(rng.uniform(-2.0, 2.0, n // 5 + 1), 5)[:n]
-    a = math.exp(-DT_S / TAU_S)
-    x = np.zeros(n)
-    for k in range(n - 1):
-        x[k + 1] = a * x[k] + (1.0 - a) * u[k]
-    return _write(path, DT_S * np.arange(n), {"u_v": u, "x_v": x})
+from tests.identification._lag import DT_S, SPEC, identify_argv
+from tests.identification._lag import lag_log as _lag_log
+from tests.identification._lag import write_log as _write
 
 
 def test_output_metrics_closed_forms():
@@ -74,26 +39,7 @@ def test_windows_follow_the_log_step_and_the_free_run_error_is_said_in_the_unit(
     train = _lag_log(tmp_path / "train.csv", 400, 1)
     test = _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert (
-        main(
-            [
-                "identify",
-                "--system",
-                SPEC,
-                "--csv",
-                str(train),
-                "--test",
-                str(test),
-                "--library",
-                "linear",
-                "--ensemble",
-                "0",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main(identify_argv(SPEC, train, test, out)) == 0
     line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("identify: sindyc")][0]
     assert "80-s windows" in line  # 20 samples of 4 s, not a 20-s (5-sample) window
     rmse = float(line.split("test free-run RMSE test: x_v ")[1].split(" V")[0])
@@ -110,27 +56,7 @@ def test_no_refit_all_fits_the_training_block_only(tmp_path):
     train = _lag_log(tmp_path / "train.csv", 400, 1)
     test = _lag_log(tmp_path / "test.csv", 200, 2)
     out = tmp_path / "id"
-    assert (
-        main(
-            [
-                "identify",
-                "--system",
-                SPEC,
-                "--csv",
-                str(train),
-                "--test",
-                str(test),
-                "--library",
-                "linear",
-                "--ensemble",
-                "0",
-                "--no-refit-all",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main(identify_argv(SPEC, train, test, out, "--no-refit-all")) == 0
     rep = json.loads((out / "validation.json").read_text())
     assert "refit_all" not in rep and rep["fit"]["n_samples"] == 320 - 1  # the first 80 % of 400 samples
 
