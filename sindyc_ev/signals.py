@@ -58,6 +58,7 @@ __all__ = [
     "normalised_signal",
     "sample_times",
     "check_state_bounds",
+    "departure_cause",
 ]
 
 #: Excitation signals. The open-loop ones (every system takes them) have
@@ -565,18 +566,18 @@ def excite_inputs(
     x0 = np.asarray(x0, dtype=float)
     held = iter(u[:-1])
 
+    def cause() -> str:
+        return departure_cause(model, x0, centre) or "lower the amplitude, shorten the run or change the initial state"
+
     def policy(t_k, x):  # the inputs above, held; the run stops at the first state outside its bounds
-        _check_state(model, x, t_k, slo, shi)
+        _check_state(model, x, t_k, slo, shi, cause)
         return next(held)
 
     try:
         traj = simulate(model, t, x0, policy=policy, substeps=substeps)
     except SimulationError as exc:
-        raise UsageError(
-            f"{model.name}: {exc} under the excitation; lower the amplitude, shorten the run "
-            "or change the initial state"
-        ) from None
-    _check_state(model, traj.states[-1], traj.time_s[-1], slo, shi)  # the policy saw every other sample
+        raise UsageError(f"{model.name}: {exc} under the excitation; {cause()}") from None
+    _check_state(model, traj.states[-1], traj.time_s[-1], slo, shi, cause)  # the policy saw every other sample
     info = {
         "kind": kind,
         "seed": int(seed),
@@ -600,10 +601,63 @@ def excitation_range(model) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _bound_message(name, value, t_s, lo, hi) -> str:
+def _bound_message(name, value, t_s, lo, hi, cause: str = "") -> str:
+    return f"{name} = {value:.4g} at t = {t_s:g} s leaves its bounds [{lo:g}, {hi:g}] under the excitation; " + (
+        cause or "lower the amplitude, shorten the run or change the initial state"
+    )
+
+
+def _dominant(model, vector) -> str:
+    """The state with the largest scaled share of an eigenvector."""
+    w = np.abs(np.asarray(vector)) / model.scale_vector(model.state_names)
+    return model.state_names[int(np.argmax(w))]
+
+
+def departure_cause(model, x0, u) -> str:
+    """Why an open-loop run from ``x0`` under inputs around ``u`` likely left the state bounds, and
+    the option that helps: read from the eigenvalues of the linearisation at ``(x0, u)``.
+
+    * a positive real part: an **unstable equilibrium** (the upright pendulum) — only feedback
+      keeps it; ``--closed-loop`` (a stabilising LQR with the signal as dither) helps;
+    * a zero eigenvalue: a **free integrator** (a cart's position, a tank without outflow) — the
+      input's mean drives it away; ``--closed-loop``, a shorter ``--dwell`` or a lower
+      ``--amplitude`` help;
+    * otherwise the linearisation is stable, so the run went over a **runaway branch** (a
+      nonlinearity far from ``x0``: ignition, a stall) — a lower ``--amplitude``, an ``--x0``
+      nearer a stable operating point, or ``--closed-loop``.
+
+    Returns "" when the system has no equations (a data-only system) or the linearisation
+    cannot be evaluated at ``(x0, u)``.
+    """
+    try:
+        a, _, _ = model.linearize(np.asarray(x0, dtype=float), np.asarray(u, dtype=float))
+        lam, vec = np.linalg.eig(a)
+    except Exception:  # noqa: BLE001 - a diagnosis of a failure must not hide that failure
+        return ""
+    if not np.all(np.isfinite(lam)):
+        return ""
+    size = max(1.0, float(np.max(np.abs(lam))))
+    k = int(np.argmax(lam.real))
+    if lam[k].real > 1e-6 * size:
+        kind = "real" if abs(lam[k].imag) <= 1e-9 * size else "complex"
+        return (
+            f"likely cause: an unstable equilibrium (the linearisation at x0 has a positive {kind} "
+            f"eigenvalue {lam[k].real:.3g}{f' ± {abs(lam[k].imag):.3g}j' if kind == 'complex' else ''} 1/s, "
+            f"mostly {_dominant(model, vec[:, k])}): only feedback keeps it; use `identify-data "
+            "--closed-loop` (a stabilising LQR around --x0 with the signal as dither on the input)"
+        )
+    zero = np.flatnonzero(np.abs(lam) <= 1e-9 * size)
+    if zero.size:
+        names = sorted({_dominant(model, vec[:, j]) for j in zero})
+        return (
+            f"likely cause: a free integrator (a zero eigenvalue of the linearisation at x0, in "
+            f"{', '.join(names)}): the input's mean drives it away; use `identify-data --closed-loop` "
+            "(a stabilising LQR around --x0), a shorter --dwell or a lower --amplitude"
+        )
     return (
-        f"{name} = {value:.4g} at t = {t_s:g} s leaves its bounds [{lo:g}, {hi:g}] under the excitation; "
-        "lower the amplitude, shorten the run or change the initial state"
+        "likely cause: a runaway branch (the linearisation at x0 is stable, eigenvalues' largest real "
+        f"part {lam[k].real:.3g} 1/s, so a nonlinearity away from x0 took the state out); lower "
+        "--amplitude, start nearer a stable operating point (--x0) or use `identify-data --closed-loop`"
     )
 
 
@@ -613,11 +667,13 @@ def _outside(x, lo, hi) -> np.ndarray:
         return ~((x >= lo - 1e-9 * np.maximum(1.0, np.abs(lo))) & (x <= hi + 1e-9 * np.maximum(1.0, np.abs(hi))))
 
 
-def _check_state(model, x, t_s, lo, hi) -> None:
+def _check_state(model, x, t_s, lo, hi, cause=None) -> None:
+    """Raise ``UsageError`` naming the first state of ``x`` outside ``[lo, hi]``; ``cause()`` (if
+    given) says why and what helps (:func:`departure_cause`)."""
     out = np.flatnonzero(_outside(x, lo, hi))
     if out.size:
         i = int(out[0])
-        raise UsageError(_bound_message(model.state_names[i], x[i], t_s, lo[i], hi[i]))
+        raise UsageError(_bound_message(model.state_names[i], x[i], t_s, lo[i], hi[i], cause() if cause else ""))
 
 
 def check_state_bounds(traj: Trajectory, model) -> None:

@@ -57,6 +57,10 @@ class Trajectory:
     column_order : tuple of str, optional
         Order of the state and input columns in CSV files (the system's
         ``column_order``); default: states, then inputs.
+    extras : dict of str to ndarray of shape (n_samples,), optional
+        Further logged signals, written as CSV columns after the system's (a closed-loop
+        excitation's ``dither_NAME`` and ``feedback_NAME``,
+        :mod:`sindyc_ev.stabilised_excitation`); never read back as states or inputs.
     """
 
     model_name: str
@@ -67,13 +71,14 @@ class Trajectory:
     inputs: np.ndarray
     metadata: dict = field(default_factory=dict)
     column_order: tuple = ()
+    extras: dict = field(default_factory=dict)
 
     @property
     def columns(self) -> tuple[str, ...]:
         """CSV column order: ``t_s``, then the system's columns (EV: ``t_s, s_m, v_mps, soc_pct,
-        f_acc_n, f_brake_n`` [``, temp_c, p_cool_w``])."""
+        f_acc_n, f_brake_n`` [``, temp_c, p_cool_w``]), then the :attr:`extras`."""
         order = tuple(self.column_order) or tuple(self.state_names) + tuple(self.input_names)
-        return ("t_s",) + order
+        return ("t_s",) + order + tuple(self.extras)
 
     def replace(self, **changes) -> Trajectory:
         """A copy with some fields changed (``dataclasses.replace``)."""
@@ -88,6 +93,8 @@ class Trajectory:
             return self.states[:, self.state_names.index(name)]
         if name in self.input_names:
             return self.inputs[:, self.input_names.index(name)]
+        if name in self.extras:
+            return np.asarray(self.extras[name])
         raise KeyError(f"no column {name!r}; available: {', '.join(self.columns)}")
 
     def final(self) -> dict[str, float]:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, add_system, parse_noise, print_line, record_params, system_of
 
-__all__ = ["register", "run", "add_dataset_args", "check_dataset_args", "dataset_of"]
+__all__ = ["register", "run", "add_dataset_args", "add_excitation_args", "check_dataset_args", "dataset_of"]
 
 
 def add_dataset_args(p: argparse.ArgumentParser) -> None:
@@ -36,6 +36,74 @@ def add_dataset_args(p: argparse.ArgumentParser) -> None:
         help="lift the safety bounds on the dataset's size (--n-train <= 1000, --duration <= 1e5 s, "
         "1e7 training samples in all)",
     )
+
+
+def add_excitation_args(p: argparse.ArgumentParser) -> None:
+    """``--closed-loop``, ``--x0`` and ``--dwell``: how the runs are excited (``identify-data``)."""
+    g = p.add_argument_group("excitation of unstable and integrating plants")
+    g.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="run the plant under a stabilising LQR around --x0 (from its linearisation there, the "
+        "input solved for the equilibrium) with the signal as dither on the input, saturated at the "
+        "input bounds; the CSVs log dither_NAME and feedback_NAME, dataset.json says closed-loop "
+        "(for an upright pendulum, a free cart, a runaway reactor)",
+    )
+    g.add_argument(
+        "--x0",
+        default=None,
+        metavar="NAME=VALUE,…",
+        help="initial state of every run, e.g. theta_rad=0,x_m=0 (others: the system's default); "
+        "with --closed-loop the equilibrium the LQR holds (default: the system's default state); "
+        "open loop default: drawn from the middle of the bounds",
+    )
+    g.add_argument(
+        "--dwell",
+        type=float,
+        default=None,
+        metavar="S",
+        help="hold time of the PRBS / step levels (the dither's with --closed-loop) in s, a multiple "
+        "of --dt (default 2 samples)",
+    )
+
+
+def _excitation_of(args, system) -> dict:
+    """``generate_dataset``'s ``x0``, ``min_dwell`` and ``design`` from ``--x0``, ``--dwell`` and
+    ``--closed-loop`` (checked: a state inside its bounds, a dwell of whole samples >= 1)."""
+    from sindyc_ev.cli._common import check_x0_in_bounds, check_positive, parse_x0
+    from sindyc_ev.errors import UsageError
+
+    out: dict = {}
+    if getattr(args, "x0", None):
+        out["x0"] = parse_x0(args.x0, system, "theta_rad=0")
+        check_x0_in_bounds(out["x0"], system)
+    dwell = getattr(args, "dwell", None)
+    if dwell is not None:
+        check_positive(dwell, "--dwell", "the hold time of the signal's levels in s")
+        samples = dwell / args.dt
+        if round(samples) < 1 or abs(samples - round(samples)) > 1e-6 * max(1.0, samples):
+            raise UsageError(
+                f"--dwell {dwell:g} s must be a whole number (>= 1) of --dt {args.dt:g} s samples, "
+                f"e.g. --dwell {max(1, round(samples)) * args.dt:g}"
+            )
+        out["min_dwell"] = int(round(samples))
+    if getattr(args, "closed_loop", False):
+        from sindyc_ev.stabilised_excitation import ClosedLoopExcitation
+
+        if "test_cycle" in _design_options(system):
+            raise UsageError(
+                f"--closed-loop excites through the inputs of a stable-or-not plant with an LQR; "
+                f"{system.name} carries its own excitation design (a driver), which keeps it in its "
+                "bounds: leave --closed-loop out"
+            )
+        out["design"] = ClosedLoopExcitation(out.pop("x0", None))
+    return out
+
+
+def _design_options(system) -> tuple:
+    from sindyc_ev.signals import excitation_design
+
+    return tuple(excitation_design(system).dataset_options)
 
 
 def check_dataset_args(args) -> tuple[int, float]:
@@ -99,10 +167,11 @@ def dataset_of(args):
     n_train, duration = check_dataset_args(args)
     system = system_of(args)
     noise = parse_noise(args.noise, system)
+    excitation = _excitation_of(args, system)
     # a design with a test cycle (the EV's) drives FTP-75 in the test set, except in a quick run
     design = (
         {"test_cycle": None if args.quick else "ftp75"}
-        if "test_cycle" in excitation_design(system).dataset_options
+        if "test_cycle" in excitation_design(system).dataset_options and "design" not in excitation
         else {}
     )
     return generate_dataset(
@@ -114,6 +183,7 @@ def dataset_of(args):
         n_train=n_train,
         duration_s=duration,
         amplitude=args.amplitude,
+        **excitation,
         **design,
     )
 
@@ -126,6 +196,7 @@ def register(sub) -> None:
         "excitation and write them with their metadata (dataset.json) into --out.",
     )
     add_dataset_args(p)
+    add_excitation_args(p)
     add_output(p)
     p.set_defaults(func=run)
 
@@ -136,14 +207,22 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     check_dataset_args(args)  # every number, before the output folder is claimed
+    _excitation_of(args, system_of(args))
     check_output(args.out, args.force)
     ds = dataset_of(args)
     with run_folder(args.out, force=args.force) as tmp:
         save_dataset(ds, Path(tmp))
         record_params(tmp, ds.system)
     n = {role: len(getattr(ds, role)) for role in ("train", "validation", "test")}
+    loop = ds.metadata.get("closed_loop")
+    how = (
+        f"closed loop (LQR + {args.signal} dither, input saturated on at most "
+        f"{100 * loop.get('saturation_share_max', 0.0):.1f} % of a run's samples)"
+        if isinstance(loop, dict)
+        else args.signal
+    )
     print_line(
-        f"identify-data: {ds.model_name}, {args.signal}, {ds.n_samples} training samples "
+        f"identify-data: {ds.model_name}, {how}, {ds.n_samples} training samples "
         f"({n['train']} train / {n['validation']} validation / {n['test']} test trajectories) "
         f"-> {args.out} in {time.perf_counter() - t0:.1f} s"
     )

@@ -61,11 +61,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from sindyc_ev.errors import DataError, MissingFileError
+from sindyc_ev.errors import DataError, MissingFileError, UsageError
 from sindyc_ev.identification.errors import IdentificationError
 from sindyc_ev.io import write_json
 from sindyc_ev.safe_load import read_json, snippet
-from sindyc_ev.signals import check_options, excitation_design, excite
+from sindyc_ev.signals import check_options, excitation_design
 from sindyc_ev.simulation import Trajectory
 
 if TYPE_CHECKING:
@@ -174,8 +174,7 @@ def _with_noise(traj: Trajectory, noise_std: dict | None, rng) -> Trajectory:
         if name not in traj.state_names:
             raise IdentificationError(f"noise given for unknown state {name!r}; states are {traj.state_names}")
         x[:, traj.state_names.index(name)] += rng.normal(0.0, float(std), x.shape[0])
-    meta = dict(traj.metadata, noise_std=dict(noise_std))
-    return Trajectory(traj.model_name, traj.state_names, traj.input_names, traj.time_s, x, traj.inputs, meta)
+    return traj.replace(states=x, metadata=dict(traj.metadata, noise_std=dict(noise_std)))
 
 
 def _resolve(system, params):
@@ -200,6 +199,9 @@ def generate_dataset(
     noise_std: dict | None = None,
     params=None,
     progress: bool = False,
+    x0=None,
+    min_dwell: int = 2,
+    design=None,
     **design_options,
 ) -> IdentificationDataset:
     """Simulate a dataset (see the module docstring for its design).
@@ -225,6 +227,13 @@ def generate_dataset(
         The system's parameters (``EVParams`` for the EV models).
     progress : bool, default=False
         Show a progress bar over the simulated runs.
+    x0 : array-like, optional
+        Initial state of every run (default: the design's; a closed-loop design's equilibrium).
+    min_dwell : int, default=2
+        Hold time of the PRBS / step signals, in samples.
+    design : ExcitationDesign, optional
+        The excitation design (default: the system's, :func:`~sindyc_ev.signals.excitation_design`;
+        :class:`~sindyc_ev.stabilised_excitation.ClosedLoopExcitation` for closed-loop data).
     **design_options
         Options of the system's excitation design (its ``dataset_options``; the EV models':
         ``test_cycle``, ``cycle_dither``, ``mix_driving``, ``cooling``, see
@@ -235,6 +244,8 @@ def generate_dataset(
     -------
     IdentificationDataset
     """
+    if not 0 < amplitude <= 1:
+        raise UsageError(f"amplitude must be in (0, 1], got {amplitude!r}")
     model = _resolve(model_name, params)
     params = model.params
     size = dataset_size(False, dt_s)
@@ -243,7 +254,7 @@ def generate_dataset(
     rng = np.random.default_rng(seed + 999)
     vdur = duration_s / 2 if validation_duration_s is None else validation_duration_s
     pdict = model.params_dict()
-    design = excitation_design(model)
+    design = excitation_design(model) if design is None else design
     check_options(design, design_options, "dataset", model)
     plan, design_meta = design.dataset_runs(
         model, signal, n_train=n_train, seed=seed, duration_s=duration_s, validation_duration_s=vdur, **design_options
@@ -252,7 +263,18 @@ def generate_dataset(
     for name, role, kind, s, dur, kw in tqdm(
         plan, desc="identification data", unit="run", disable=not progress, leave=False
     ):
-        traj = excite(model, kind, duration_s=dur, dt_s=dt_s, seed=s, amplitude=amplitude, **kw)
+        traj = design.excite(
+            model,
+            kind,
+            duration_s=dur,
+            dt_s=dt_s,
+            seed=s,
+            x0=x0,
+            amplitude=amplitude,
+            min_dwell=min_dwell,
+            substeps=10,
+            **kw,
+        )
         traj = traj.replace(metadata=dict(traj.metadata, params=pdict))
         if role != "test":
             traj = _with_noise(traj, noise_std, rng)
@@ -267,8 +289,17 @@ def generate_dataset(
         "validation_duration_s": float(vdur),
         "amplitude": float(amplitude),
         "noise_std": noise_std,
+        "min_dwell": int(min_dwell),
         **design_meta,
     }
+    shares = [
+        t.metadata["excitation"]["closed_loop"]["saturation_share"]
+        for role in out.values()
+        for _, t in role
+        if "closed_loop" in t.metadata.get("excitation", {})
+    ]
+    if shares and isinstance(meta.get("closed_loop"), dict):
+        meta["closed_loop"] = dict(meta["closed_loop"], saturation_share_max=float(max(shares)))
     return IdentificationDataset(
         model.name, params, float(dt_s), out["train"], out["validation"], out["test"], meta, model
     )
