@@ -142,7 +142,7 @@ def test_excitation_stops_at_the_first_state_outside_its_bounds():
     with pytest.raises(
         UsageError,
         match=r"x_m = .* at t = .* leaves its bounds \[-1, 1\] under the excitation; "
-        "lower the amplitude",
+        r"likely cause: an unstable equilibrium .*eigenvalue 1 1/s.*--closed-loop",
     ):
         excite_inputs(_unstable_system(), "steps", duration_s=200.0, dt_s=0.1, amplitude=0.5)
 
