@@ -632,7 +632,8 @@ def departure_cause(model, x0, u) -> str:
     try:
         a, _, _ = model.linearize(np.asarray(x0, dtype=float), np.asarray(u, dtype=float))
         lam, vec = np.linalg.eig(a)
-    except Exception:  # noqa: BLE001 - a diagnosis of a failure must not hide that failure
+    except Exception:  # a data-only system, a rhs CasADi cannot differentiate there: no diagnosis,
+        # and the bound failure it would explain is still raised
         return ""
     if not np.all(np.isfinite(lam)):
         return ""

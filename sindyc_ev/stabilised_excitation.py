@@ -92,7 +92,9 @@ def _check_weights(a, b, q, r):
     a, b, q, r = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (a, b, q, r))
     n, m = b.shape
     if a.shape != (n, n) or q.shape != (n, n) or r.shape != (m, m):
-        raise UsageError(f"LQR needs A ({n}, {n}), B ({n}, {m}), Q ({n}, {n}), R ({m}, {m}); got {a.shape}, {q.shape}, {r.shape}")
+        raise UsageError(
+            f"LQR needs A ({n}, {n}), B ({n}, {m}), Q ({n}, {n}), R ({m}, {m}); got {a.shape}, {q.shape}, {r.shape}"
+        )
     if not all(np.all(np.isfinite(x)) for x in (a, b, q, r)):
         raise UsageError("LQR: A, B, Q and R must be finite")
     return a, b, q, r
@@ -271,7 +273,9 @@ def excite_closed_loop(
         ``metadata["excitation"]["closed_loop"]`` (gain, eigenvalues, saturation share).
     """
     if kind not in INPUT_SIGNAL_KINDS:
-        raise UsageError(f"closed-loop excitation takes a dither signal, one of {', '.join(INPUT_SIGNAL_KINDS)}; got {kind!r}")
+        raise UsageError(
+            f"closed-loop excitation takes a dither signal, one of {', '.join(INPUT_SIGNAL_KINDS)}; got {kind!r}"
+        )
     if not 0 < amplitude <= 1:
         raise UsageError(f"amplitude must be in (0, 1], got {amplitude!r}")
     lo, hi = excitation_range(system)
@@ -372,7 +376,14 @@ class ClosedLoopExcitation(ExcitationDesign):
     def dataset_runs(self, system, signal, *, n_train, seed, duration_s, validation_duration_s):
         """The default design's runs; the metadata says the data are closed-loop."""
         runs, meta = super().dataset_runs(
-            system, signal, n_train=n_train, seed=seed, duration_s=duration_s, validation_duration_s=validation_duration_s
+            system,
+            signal,
+            n_train=n_train,
+            seed=seed,
+            duration_s=duration_s,
+            validation_duration_s=validation_duration_s,
         )
         x0 = system.default_x0() if self.x0 is None else self.x0
-        return runs, dict(meta, closed_loop={"note": CLOSED_LOOP_NOTE, "x0": dict(zip(system.state_names, x0.tolist()))})
+        return runs, dict(
+            meta, closed_loop={"note": CLOSED_LOOP_NOTE, "x0": dict(zip(system.state_names, x0.tolist()))}
+        )

@@ -70,7 +70,7 @@ def add_excitation_args(p: argparse.ArgumentParser) -> None:
 def _excitation_of(args, system) -> dict:
     """``generate_dataset``'s ``x0``, ``min_dwell`` and ``design`` from ``--x0``, ``--dwell`` and
     ``--closed-loop`` (checked: a state inside its bounds, a dwell of whole samples >= 1)."""
-    from sindyc_ev.cli._common import check_x0_in_bounds, check_positive, parse_x0
+    from sindyc_ev.cli._common import check_positive, check_x0_in_bounds, parse_x0
     from sindyc_ev.errors import UsageError
 
     out: dict = {}

@@ -25,9 +25,9 @@ PARAMS = {"cart_kg": 1.0, "pole_kg": 0.1, "l_m": 0.5, "g_mps2": 9.81, "b_nspm": 
 def _rhs(x, u, p):
     v, theta, omega = x[1], x[2], x[3]
     s, c = sm.sin(theta), sm.cos(theta)
-    m, l, g = p["pole_kg"], p["l_m"], p["g_mps2"]
-    acc = (u[0] - p["b_nspm"] * v + m * s * (l * omega**2 - g * c)) / (p["cart_kg"] + m * s**2)
-    return [v, acc, omega, (g * s - acc * c) / l]
+    m, rod, g = p["pole_kg"], p["l_m"], p["g_mps2"]
+    acc = (u[0] - p["b_nspm"] * v + m * s * (rod * omega**2 - g * c)) / (p["cart_kg"] + m * s**2)
+    return [v, acc, omega, (g * s - acc * c) / rod]
 
 
 def cartpole(params: dict | None = None) -> System:
