@@ -358,6 +358,13 @@ class ClosedLoopExcitation(ExcitationDesign):
         self.x0 = None if x0 is None else np.asarray(x0, dtype=float)
         self.u0 = None if u0 is None else np.asarray(u0, dtype=float)
 
+    def check(self, system, dt_s: float) -> None:
+        """Raise ``UsageError`` unless an input holds the design's ``x0`` still and the LQR at ``dt_s``
+        stabilises it (what every run will need; cheap, so a command checks it before any run)."""
+        x0 = system.default_x0() if self.x0 is None else self.x0
+        u0 = equilibrium_input(system, x0) if self.u0 is None else self.u0
+        stabilising_gain(system, x0, u0, dt_s)
+
     def excite(self, system, kind, *, duration_s, dt_s, seed, x0, amplitude, min_dwell, substeps) -> Trajectory:
         """:func:`excite_closed_loop` around the design's equilibrium (``x0``, if given, wins)."""
         return excite_closed_loop(

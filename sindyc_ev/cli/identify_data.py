@@ -63,7 +63,7 @@ def add_excitation_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="hold time of the PRBS / step levels (the dither's with --closed-loop) in s, a multiple "
-        "of --dt (default 2 samples)",
+        "of --dt (default 2 samples); multisine and chirp: it sets their top frequency",
     )
 
 
@@ -88,22 +88,17 @@ def _excitation_of(args, system) -> dict:
             )
         out["min_dwell"] = int(round(samples))
     if getattr(args, "closed_loop", False):
+        from sindyc_ev.signals import DEFAULT_EXCITATION, excitation_design
         from sindyc_ev.stabilised_excitation import ClosedLoopExcitation
 
-        if "test_cycle" in _design_options(system):
+        if excitation_design(system) is not DEFAULT_EXCITATION:
             raise UsageError(
-                f"--closed-loop excites through the inputs of a stable-or-not plant with an LQR; "
-                f"{system.name} carries its own excitation design (a driver), which keeps it in its "
-                "bounds: leave --closed-loop out"
+                f"--closed-loop replaces the excitation design of the system, and {system.name} carries "
+                "its own (e.g. a driver that keeps it within its bounds): leave --closed-loop out"
             )
         out["design"] = ClosedLoopExcitation(out.pop("x0", None))
+        out["design"].check(system, args.dt)  # an equilibrium the inputs can stabilise, before any run
     return out
-
-
-def _design_options(system) -> tuple:
-    from sindyc_ev.signals import excitation_design
-
-    return tuple(excitation_design(system).dataset_options)
 
 
 def check_dataset_args(args) -> tuple[int, float]:

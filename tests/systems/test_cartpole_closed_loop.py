@@ -51,6 +51,11 @@ def test_bad_excitation_flags_are_refused_before_any_work(tmp_path, capsys, extr
     assert not out.exists()
 
 
+def test_closed_loop_refused_for_a_system_with_its_own_design(tmp_path, capsys):
+    assert main(["identify-data", "--model", "general", "--quick", "--closed-loop", "--out", str(tmp_path / "o")]) == 2
+    assert "carries its own" in capsys.readouterr().err
+
+
 def test_closed_loop_dataset_says_so_and_logs_the_dither(dataset):
     info = json.loads((dataset / "dataset.json").read_text())
     loop = info["generation"]["closed_loop"]
