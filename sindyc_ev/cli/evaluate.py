@@ -6,6 +6,9 @@ fitted on them, :func:`~sindyc_ev.identification.evaluation.estimate_x0`), and i
 outputs are scored on the samples after that window. Writes ``metrics.json``,
 ``prediction.csv`` and ``evaluation.png`` into ``--out``; a free run that diverges
 is written, marked (``"diverged": true``) and ends the command with exit code 1.
+
+A surrogate in delay coordinates (``identify --lags``) reads the log's own signals (its lag states
+are built from them) and needs an initialisation window of at least its largest lag (the default).
 """
 
 from __future__ import annotations
@@ -40,10 +43,11 @@ def register(sub) -> None:
     p.add_argument(
         "--init-window",
         type=int,
-        default=1,
+        default=None,
         metavar="N",
         help="samples given to the model to start (not scored; latent states are estimated from "
-        "them only); default 1 (the first sample); the Cascaded Tanks benchmark uses 5, EMPS 20",
+        "them only); default 1 (the first sample), the largest lag for a surrogate of identify "
+        "--lags (which refuses fewer); the Cascaded Tanks benchmark uses 5, EMPS 20",
     )
     p.add_argument(
         "--columns", default=None, metavar="NAME=CSVCOL,...", help="map signals to CSV columns, as for identify"
@@ -54,9 +58,14 @@ def register(sub) -> None:
 
 def _read(args, sur):
     from sindyc_ev.errors import DataError, UsageError
+    from sindyc_ev.identification.lags import base_system, lags_of
     from sindyc_ev.identification.logs import parse_columns, read_log
 
-    [traj] = read_log(args.csv, sur, columns=parse_columns(args.columns, sur), latent=True)
+    lagged = lags_of(sur) is not None
+    system = base_system(sur) if lagged else sur
+    if args.init_window is None:
+        args.init_window = int(lags_of(sur)["n_init"]) if lagged else 1
+    [traj] = read_log(args.csv, system, columns=parse_columns(args.columns, system), latent=True)
     if abs((traj.time_s[1] - traj.time_s[0]) - sur.dt_s) > 1e-6 * sur.dt_s:
         raise DataError(
             f"{args.csv}: its step is {traj.time_s[1] - traj.time_s[0]:g} s, the surrogate's "
@@ -67,6 +76,12 @@ def _read(args, sur):
         raise DataError(
             f"{args.csv}: no column for {', '.join(missing)}, measured when the surrogate was fitted; "
             "name it with --columns"
+        )
+    if lagged and args.init_window < int(lags_of(sur)["n_init"]):
+        m = int(lags_of(sur)["n_init"])
+        raise UsageError(
+            f"--init-window {args.init_window} is shorter than the largest lag of {args.surrogate} ({m} samples): "
+            f"its first state holds the {m} samples before the free run; give --init-window {m} or more"
         )
     if not 1 <= args.init_window < traj.time_s.size:
         raise UsageError(
@@ -81,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
 
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run, latent_states, output_metrics
     from sindyc_ev.identification.export import load_surrogate
+    from sindyc_ev.identification.lags import lagged_free_run, lags_of
     from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
     from sindyc_ev.plots.evaluation import plot_evaluation
 
@@ -90,11 +106,16 @@ def run(args: argparse.Namespace) -> int:
     traj = _read(args, sur)
     n = int(args.init_window)
     hidden = latent_states(sur)
-    outputs = [s for s in sur.state_names if s not in hidden]
-    idx = [sur.state_names.index(s) for s in outputs]
     units = dict(zip(sur.state_names, sur.state_units)) | dict(zip(sur.input_names, sur.input_units))
-    x_hat = free_run(sur, traj, n_init=n)
-    metrics = output_metrics(traj.states[:, idx], x_hat[:, idx], outputs, [units[s] for s in outputs], n_init=n)
+    if lags_of(sur) is not None:  # delay coordinates: the log's signals are the outputs
+        outputs = list(traj.state_names)
+        x_hat = lagged_free_run(sur, traj, n_init=n)
+    else:
+        outputs = [s for s in sur.state_names if s not in hidden]
+        x_hat = free_run(sur, traj, n_init=n)
+    idx = [sur.state_names.index(s) for s in outputs]
+    y = traj.states[:, [list(traj.state_names).index(s) for s in outputs]]
+    metrics = output_metrics(y, x_hat[:, idx], outputs, [units[s] for s in outputs], n_init=n)
     metrics.update(
         {
             "surrogate": str(args.surrogate),

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from sindyc_ev.cli._common import add_output, print_line, record_params
 from sindyc_ev.cli.identify_data import add_dataset_args, dataset_of
+from sindyc_ev.cli.identify_lags import add_lags_arg, check_lags, finish_lags, lag_dataset, lag_n_init
 
 __all__ = ["register", "run", "validation_errors", "check_validation"]
 
@@ -49,6 +50,7 @@ _LOG_ONLY = (
     ("max_gap", "--max-gap"),
     ("refit_all", "--refit-all"),
     ("init_window", "--init-window"),
+    ("lags", "--lags"),
 )
 
 
@@ -68,7 +70,9 @@ def register(sub) -> None:
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
     p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
-    p.add_argument("--kind", choices=("continuous", "discrete"), default="continuous")
+    p.add_argument(
+        "--kind", choices=("continuous", "discrete"), default=None, help="default continuous (discrete with --lags)"
+    )
     p.add_argument("--inputs-linear", action="store_true", help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
     src = p.add_mutually_exclusive_group()
     src.add_argument(
@@ -121,6 +125,7 @@ def register(sub) -> None:
         metavar="S",
         help="with --resample: a longer step splits the log instead of being bridged (default 5 x dt)",
     )
+    add_lags_arg(logs)
     p.add_argument(
         "--derivative",
         choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
@@ -456,11 +461,11 @@ def _rejoin(ds):
     return train
 
 
-def _free_run(sur, ds, roles=("validation", "test")) -> dict:
+def _free_run(sur, ds, roles=("validation", "test"), n_init: int = 1) -> dict:
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
 
     names = list(sur.learned_state_names)
-    out = {role: free_run_metrics(sur, getattr(ds, role), names) for role in roles}
+    out = {role: free_run_metrics(sur, getattr(ds, role), names, n_init=n_init) for role in roles}
     out["definition"] = FREE_RUN_DEFINITION
     return out
 
@@ -560,9 +565,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     _check_sources(args)
     _check_numbers(args)  # every number, before the output folder is claimed
+    check_lags(args)
     check_output(args.out, args.force)
     if args.csv is not None:
-        ds = _log_dataset(args)
+        ds = lag_dataset(args, _log_dataset(args))
     elif args.data is not None:
         system = None
         if args.system is not None:
@@ -588,6 +594,7 @@ def run(args: argparse.Namespace) -> int:
         weak_window_s=args.weak_window,
         selection=args.selection,
         ensemble=args.ensemble,
+        **({"shifts": args.shifts} if args.lags_spec else {}),
     )
     est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
@@ -598,7 +605,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv is not None:
         from sindyc_ev.identification.evaluation import judge_free_run
 
-        free = _free_run(sur, ds)
+        free = _free_run(sur, ds, n_init=lag_n_init(args))
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
             return _refuse(
@@ -626,8 +633,9 @@ def run(args: argparse.Namespace) -> int:
                 "note": "the model was refitted on the training and validation records: its validation "
                 "figures below are in-sample",
             }
-            free = _free_run(sur, ds)
+            free = _free_run(sur, ds, n_init=lag_n_init(args))
         report["free_run"] = free
+    finish_lags(args, sur, report)
     equations = sur.equations()
     report["equations"] = equations
     report["equations_form"] = "physical units of the names, unscaled; " + (

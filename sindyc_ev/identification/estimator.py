@@ -251,6 +251,10 @@ class SINDyCEstimator(BaseEstimator):
         choose better models for the FTP-75 test set (``docs/identification.md``), so it is an
         option, not the default. ``"full"``: the free-run NRMSE alone (per-trajectory mean), the
         simulation error the nonlinear-identification benchmarks score (``identify --csv``'s default).
+    shifts : dict state -> str, optional
+        Known shifts of delay coordinates (``kind="discrete"`` only; :mod:`.lags`): ``{state:
+        source}`` is ``state[k+1] = source[k]``, exact in the surrogate and not learned (pysindy's
+        regression target of such a state is discarded).
 
     Attributes
     ----------
@@ -308,6 +312,7 @@ class SINDyCEstimator(BaseEstimator):
         derivative="midpoint",
         weak_window_s=10.0,
         selection="window",
+        shifts=None,
     ):
         self.library = library
         self.optimizer = optimizer
@@ -326,6 +331,7 @@ class SINDyCEstimator(BaseEstimator):
         self.derivative = derivative
         self.weak_window_s = weak_window_s
         self.selection = selection
+        self.shifts = shifts
 
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
@@ -356,6 +362,8 @@ class SINDyCEstimator(BaseEstimator):
             windows = self.weak_window_s.values() if isinstance(self.weak_window_s, dict) else [self.weak_window_s]
             if not all(isinstance(w, (int, float)) and np.isfinite(w) and w > 0 for w in windows):
                 raise IdentificationError(f"weak_window_s must be > 0 seconds, got {self.weak_window_s!r}")
+        if self.shifts and self.kind != "discrete":
+            raise IdentificationError("shifts (delay coordinates) need kind='discrete'")
         if self.optimizer is not None and not hasattr(self.optimizer, "fit"):
             raise IdentificationError(f"optimizer must be a pysindy optimizer, got {self.optimizer!r}")
         return th if self.optimizer is None or "threshold" in self.optimizer.get_params() else th[:1]
@@ -397,6 +405,11 @@ class SINDyCEstimator(BaseEstimator):
         """(learned states, library states, exclusion, excluded library rows)."""
         names = tuple(system.state_names)
         learned = learned_states(system, self.known_kinematics)
+        shifts = dict(self.shifts or {})
+        bad = [n for n in shifts if n not in names]
+        if bad:
+            raise IdentificationError(f"shifts name {bad}, which are not states of {names}")
+        learned = tuple(n for n in learned if n not in shifts)
         library = (
             tuple(n for n in names if n in learned or n not in system.ignorable) if self.known_kinematics else names
         )
@@ -808,6 +821,7 @@ class SINDyCEstimator(BaseEstimator):
             if excl is None
             else {"state": excl.state, "below": excl.below, "equations": list(excl.equations)},
             pysindy_library=self._lib,
+            shifts=self.shifts,
         )
 
     def _check_rank(self, theta: np.ndarray, variables, n_states: int) -> None:

@@ -155,6 +155,8 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
         "kinematics": dict(sur.kinematics),
         "kinematics_form": "d(state)/dt = rate_state for each entry (known, not learned); a discrete "
         "surrogate advances such a state by the trapezoid of its rate",
+        "shifts": dict(sur.shifts),
+        "shifts_form": "state[k+1] = source[k] for each entry (delay coordinates: known, exact, not learned)",
         "scales": dict(sur.scales),
         "roles": dict(sur.roles),
         "x0": sur.x0.tolist(),
@@ -377,6 +379,7 @@ def _check_fields(data: dict, version: int, source: str) -> None:
         for key in ("state_bounds", "input_bounds", "enforced_bounds"):
             f.table(key, "range")
         f.table("kinematics", "str")
+        f.table("shifts", "str")
         f.table("roles", "str")
         f.table("scales", "number")
         f.numbers("x0", optional=True)
@@ -455,6 +458,7 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
                 "input_bounds": _unbounds(data.get("input_bounds")),
                 "enforced_bounds": _unbounds(data.get("enforced_bounds")),
                 "kinematics": data.get("kinematics") or {},
+                "shifts": data.get("shifts") or {},
                 "scales": data.get("scales") or {},
                 "roles": data.get("roles") or {},
                 "x0": data.get("x0"),

@@ -15,7 +15,9 @@ scaled library states ``z = (x_S − μ_x) / σ_x`` and inputs ``w = u / σ_u``,
 features ``Θ`` of :class:`~.features.FeatureSpec` over ``q = (z, w)`` and the
 coefficients ``Ξ`` exactly as pysindy fitted them. Known kinematics
 (``ds/dt = v``) are added back — for a discrete surrogate as the trapezoid
-``s[k+1] = s[k] + Δt (v[k] + v[k+1]) / 2`` — and steps are projected onto the
+``s[k+1] = s[k] + Δt (v[k] + v[k+1]) / 2`` — as are the known shifts of delay
+coordinates (:attr:`~Surrogate.shifts`, ``h2_v_lag1[k+1] = h2_v[k]``, exact and never
+fitted; :mod:`.lags`) — and steps are projected onto the
 bounds the plant enforces (``v ≥ 0``), so a controller takes a surrogate or the
 true system unchanged.
 
@@ -83,6 +85,10 @@ class Surrogate(BaseSystem):
         Provenance: the sample pairs left out of the regression.
     info : dict, optional
         Free-form provenance (threshold, fit time...).
+    shifts : dict state -> str, optional
+        Known shifts of a discrete surrogate's delay coordinates: ``{state: source}`` means
+        ``state[k+1] = source[k]`` exactly, ``source`` a state or an input (:mod:`.lags`).
+        Such states are neither learned nor kinematic.
     envelope : dict name -> (float, float), optional
         The training data's ``(min, max)`` per state and input (:func:`training_envelope`);
         ``None`` (e.g. a file written before it was stored): unknown, and
@@ -127,6 +133,7 @@ class Surrogate(BaseSystem):
         info=None,
         envelope=None,
         pysindy_library=None,
+        shifts=None,
     ):
         if kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {kind!r}")
@@ -171,10 +178,15 @@ class Surrogate(BaseSystem):
         self.fit_exclusion = dict(fit_exclusion) if fit_exclusion else None
         self.info = dict(info or {})
         self._pysindy_library = pysindy_library
+        self.shifts = {str(k): str(v) for k, v in dict(shifts or {}).items()}
         self._check()
         self._il = np.array(self.states.indices(self.learned_state_names), dtype=int)
         self._is = np.array(self.states.indices(self.library_state_names), dtype=int)
         self._kin = [(self.states.index(s), self.states.index(r)) for s, r in self.kinematics.items()]
+        self._shift = [
+            (self.states.index(s), src in self.states, (self.states if src in self.states else self.inputs).index(src))
+            for s, src in self.shifts.items()
+        ]
         self._true = None
         self.envelope = None
         self.set_envelope(envelope)
@@ -189,9 +201,14 @@ class Surrogate(BaseSystem):
             bad = [n for n in names if n not in self.states]
             if bad:
                 raise IdentificationError(f"surrogate {what} {bad} are not states {self.state_names}")
-        missing = [n for n in self.state_names if n not in self.learned_state_names and n not in self.kinematics]
+        self._check_shifts()
+        missing = [
+            n
+            for n in self.state_names
+            if n not in self.learned_state_names and n not in self.kinematics and n not in self.shifts
+        ]
         if missing:
-            raise IdentificationError(f"surrogate: states {missing} are neither learned nor kinematic")
+            raise IdentificationError(f"surrogate: states {missing} are neither learned nor kinematic nor shifted")
         if self.features_spec is None and self._pysindy_library is None:
             raise IdentificationError("surrogate: no features (a FeatureSpec or a fitted pysindy library)")
         nf = self.features_spec.n_features if self.features_spec is not None else self.coef.shape[-1]
@@ -220,6 +237,26 @@ class Surrogate(BaseSystem):
                 raise IdentificationError(f"surrogate {name} contains NaN or inf")
         if np.any(self.x_scale <= 0) or np.any(self.u_scale <= 0) or np.any(self.y_scale <= 0):
             raise IdentificationError("surrogate scales must be > 0")
+
+    def _check_shifts(self) -> None:
+        if not self.shifts:
+            return
+        if self.kind != "discrete":
+            raise IdentificationError("surrogate shifts (delay coordinates) need kind='discrete'")
+        for state, src in self.shifts.items():
+            if state not in self.states:
+                raise IdentificationError(f"surrogate shifts name {state!r}, which is not a state {self.state_names}")
+            if state in self.learned_state_names or state in self.kinematics:
+                raise IdentificationError(f"surrogate shift state {state!r} is also learned or kinematic")
+            if src not in self.states and src not in self.inputs:
+                raise IdentificationError(
+                    f"surrogate shift {state!r} = {src!r}[k]: {src!r} is neither a state nor an input"
+                )
+
+    def _apply_shifts(self, out, x, u):
+        for i, is_state, j in self._shift:
+            out[..., i] = x[..., j] if is_state else u[..., j]
+        return out
 
     # -- the identified system --------------------------------------------------------------
     @property
@@ -311,7 +348,8 @@ class Surrogate(BaseSystem):
         x, u = self._check_xu(x, u)
         x, u = self._broadcast(x, u)
         learned = (self._features(x, u) @ self.coef.T) * self.y_scale
-        return full_state(x, learned, self._il, self._kin, self.kind, self.dt_s)
+        out = full_state(x, learned, self._il, self._kin, self.kind, self.dt_s)
+        return self._apply_shifts(out, x, u) if self._shift else out
 
     # -- CasADi -------------------------------------------------------------------------------
     def _symbolic(self, x, u):
@@ -325,7 +363,13 @@ class Surrogate(BaseSystem):
         xs = ca.vertcat(*[x[int(i)] for i in self._is]) if len(self._is) else ca.SX(0, 1)
         q = ca.vertcat((xs - self.x_center) / self.x_scale, u / self.u_scale)
         learned = ca.mtimes(ca.DM(self.coef), self.features_spec.casadi(q)) * ca.DM(self.y_scale)
-        return full_state_symbolic(x, learned, self._il, self._kin, self.kind, self.dt_s)
+        out = full_state_symbolic(x, learned, self._il, self._kin, self.kind, self.dt_s)
+        if not self._shift:
+            return out
+        rows = [out[i] for i in range(out.shape[0])]
+        for i, is_state, j in self._shift:
+            rows[i] = x[j] if is_state else u[j]
+        return ca.vertcat(*rows)
 
     # -- linear models --------------------------------------------------------------------------
     @property
@@ -399,6 +443,9 @@ class Surrogate(BaseSystem):
         ad[self._il] += a_l
         bd[self._il] = b_l
         cd[self._il] = c_l
+        for i, is_state, j in self._shift:  # state[k+1] = source[k]
+            ad[i] = 0.0
+            (ad if is_state else bd)[i, j] = 1.0
         for i, r in self._kin:  # s[k+1] = s[k] + dt/2 (v[k] + v[k+1])
             ad[i, :] = np.eye(n)[i] + 0.5 * self.dt_s * (np.eye(n)[r] + ad[r])
             bd[i] = 0.5 * self.dt_s * bd[r]
@@ -406,8 +453,8 @@ class Surrogate(BaseSystem):
         disc = {"A": ad, "B": bd, "c": cd, "dt_s": self.dt_s}
         big = np.eye(n + m + 1)
         big[:n, :n], big[:n, n : n + m], big[:n, -1] = ad, bd, cd
-        try:
-            log = logm(big) / self.dt_s
+        try:  # a delay model's shift rows make A singular: no continuous-time equivalent
+            log = None if self._shift else logm(big) / self.dt_s
         except (ValueError, np.linalg.LinAlgError):
             log = None
         if log is not None and np.all(np.isfinite(log)) and np.max(np.abs(np.imag(log))) < 1e-9:
@@ -543,6 +590,8 @@ class Surrogate(BaseSystem):
                 )
             if state in terms:
                 lines.append(f"{lhs} = {_format_terms(terms[state], precision)}   [{per}]")
+            elif state in self.shifts:
+                lines.append(f"{state}[k+1] = {self.shifts[state]}[k]   (known shift, not learned)")
             elif state in self.kinematics:
                 rate = self.kinematics[state]
                 rhs = rate if self.kind == "continuous" else f"{self.dt_s:g}/2*({rate}[k] + {rate}[k+1])"
