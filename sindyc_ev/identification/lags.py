@@ -176,9 +176,7 @@ def lag_trajectory(traj, system, lags, dt_s: float, label: str = "record"):
             "initialisation window); use a longer record or smaller --lags"
         )
     if not np.allclose(np.diff(t), dt_s, rtol=1e-6, atol=1e-9 * dt_s):
-        raise DataError(
-            f"{label}: delay coordinates need a uniform step of {dt_s:g} s; resample the log (--resample)"
-        )
+        raise DataError(f"{label}: delay coordinates need a uniform step of {dt_s:g} s; resample the log (--resample)")
     hidden = [s for j, s in enumerate(system.state_names) if np.all(np.isnan(x[:, j]))]
     if hidden:
         raise UsageError(
@@ -186,10 +184,16 @@ def lag_trajectory(traj, system, lags, dt_s: float, label: str = "record"):
             "measured (latent states: --fit simulation without --lags)"
         )
     cols = [x[:, j] for j in range(x.shape[1])]
-    cols += [np.concatenate([np.full(j, np.nan), x[:-j, i]]) for i, s in enumerate(system.state_names)
-             for j in range(1, lags[s])]
-    cols += [np.concatenate([np.full(j, np.nan), u[:-j, i]]) for i, s in enumerate(system.input_names)
-             for j in range(1, lags[s])]
+    cols += [
+        np.concatenate([np.full(j, np.nan), x[:-j, i]])
+        for i, s in enumerate(system.state_names)
+        for j in range(1, lags[s])
+    ]
+    cols += [
+        np.concatenate([np.full(j, np.nan), u[:-j, i]])
+        for i, s in enumerate(system.input_names)
+        for j in range(1, lags[s])
+    ]
     z = np.column_stack(cols)[m - 1 :]
     aug = lagged_system(system, lags)
     meta = dict(traj.metadata, lags=dict(lags), lag_offset=m - 1)
@@ -269,7 +273,11 @@ def lagged_free_run(sur, traj, *, n_init: int) -> np.ndarray:
     """
     from sindyc_ev.identification.evaluation import free_run
 
+    from sindyc_ev.errors import IdentificationError
+
     info = lags_of(sur)
+    if info is None:
+        raise IdentificationError(f"{sur.name} is not a surrogate in delay coordinates")
     lags = {str(k): int(v) for k, v in info["lags"].items()}
     m = max(lags.values())
     if n_init < m:
