@@ -143,6 +143,12 @@ def load_surrogate_for(path, system):
     from sindyc_ev.systems import file_source
 
     sur = load_surrogate(path)
+    if sur.shifts:
+        raise UsageError(
+            f"surrogate {path} is in delay coordinates (identify --lags: states {sur.state_names}); a closed "
+            "loop on it would need the past samples of the plant as the controller's state, which track does "
+            "not keep yet: identify without --lags for control"
+        )
     if tuple(sur.state_names) != tuple(system.state_names) or tuple(sur.input_names) != tuple(system.input_names):
         raise UsageError(
             f"surrogate {path} has states {sur.state_names} and inputs {sur.input_names}, "

@@ -99,3 +99,19 @@ def test_a_latent_state_is_refused_with_lags(tmp_path, capsys):
     argv = ["identify", "--system", f"{spec}:two", "--csv", str(log), "--lags", "y=2", "--out", str(tmp_path / "id")]
     assert main(argv) == 2
     assert "h_m has no log column (latent)" in capsys.readouterr().err
+
+
+def test_track_refuses_a_lagged_surrogate_with_the_reason(run, tmp_path, capsys):
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t_s,prey\n0,1\n1,1\n")
+    argv = [
+        "track",
+        "--model",
+        "lotka-volterra",
+        "--controller",
+        "nmpc",
+        "--surrogate",
+        str(run / "id" / "surrogate.json"),
+    ]
+    assert main(argv + ["--reference", str(ref), "--out", str(tmp_path / "tr")]) == 2
+    assert "is in delay coordinates (identify --lags" in capsys.readouterr().err
