@@ -271,9 +271,8 @@ def lagged_free_run(sur, traj, *, n_init: int) -> np.ndarray:
     it (all inside the initialisation window of ``n_init >= max lag`` samples); rows before it hold
     the measured states (lag columns NaN where undefined). Non-finite rows after a divergence.
     """
-    from sindyc_ev.identification.evaluation import free_run
-
     from sindyc_ev.errors import IdentificationError
+    from sindyc_ev.identification.evaluation import free_run
 
     info = lags_of(sur)
     if info is None:
