@@ -30,7 +30,8 @@ def check_lags(args) -> None:
     """Parse ``--lags`` against the system and refuse the options it cannot go with (before any work);
     sets ``args.lags_spec``, ``--kind discrete`` and the one-step pairs."""
     args.lags_spec = None
-    if args.kind is None:
+    args.lags = getattr(args, "lags", None)
+    if getattr(args, "kind", None) is None:
         args.kind = "discrete" if args.lags else "continuous"
     if not args.lags:
         return
