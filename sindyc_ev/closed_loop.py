@@ -54,10 +54,10 @@ from tqdm.auto import tqdm
 
 from sindyc_ev.control.base import Controller, StepRecord, all_finite
 from sindyc_ev.control.costs import state_limits
-from sindyc_ev.errors import InjectedFault, UsageError
+from sindyc_ev.errors import DataError, InjectedFault, UsageError
 from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
-from sindyc_ev.simulation import Trajectory, step_plant
+from sindyc_ev.simulation import Trajectory, check_discrete_grid, step_plant
 
 __all__ = [
     "ClosedLoopResult",
@@ -75,6 +75,7 @@ __all__ = [
     "accept_step",
     "fallback_input",
     "PlantStepper",
+    "reference_disturbance",
     "step_plant",
     "FAULT_COUNTERS",
 ]
@@ -689,6 +690,7 @@ def simulate_closed_loop(
     keep_records: bool = True,
     estimator=None,
     measurement: MeasurementSpec | None = None,
+    disturbance=None,
 ) -> LoopTrace:
     """Run ``controller`` (already set up) against ``plant`` on the grid ``time_s`` from ``x0``.
 
@@ -699,8 +701,22 @@ def simulate_closed_loop(
     from the measured signals; a ``measurement`` alone adds its process noise to the plant. An
     estimator that raises leaves its step without a measurement (a fallback, counted in
     ``estimator_failures``).
+
+    A plant with measured disturbances (``plant.disturbance_names``, the trailing entries of its
+    input) needs ``disturbance``: a function ``t_s -> values`` of the disturbances the plant
+    actually meets; they replace those entries of whatever the controller (or a fallback) gives,
+    and the applied values are logged with the inputs. A discrete plant steps its own ``dt_s``:
+    ``time_s`` must too.
     """
     t = np.asarray(time_s, dtype=float)
+    if getattr(plant, "kind", "continuous") == "discrete" and t.size > 1:
+        check_discrete_grid(plant, t)
+    jd = plant.disturbance_index if getattr(plant, "n_disturbances", 0) else None
+    if jd is not None and disturbance is None:
+        raise UsageError(
+            f"{plant.name} has measured disturbances {list(plant.disturbance_names)}: give their values "
+            "over time (disturbance=..., in track the reference file's columns of those names)"
+        )
     x = np.array(x0, dtype=float)
     if x.shape != (plant.n_states,):
         raise UsageError(f"x0 must have shape ({plant.n_states},), got {x.shape}")
@@ -742,6 +758,9 @@ def simulate_closed_loop(
                 counts["fallback_on_fault_steps"] += 1
         log.add(rec, not accepted, timed_out)
         inputs[k] = u
+        if jd is not None:  # what the plant meets, whatever the controller assumed
+            inputs[k, jd] = disturbance(float(t[k]))
+            u = inputs[k]
         if envelope is not None and measured is not None and outside is not None:  # what the controller's
             outside += int(envelope(measured, u))  # model was asked about (outside: an int with an envelope)
         plant_step(states[k], u, dt, states[k + 1])
@@ -870,6 +889,24 @@ def tracking_metrics(
     return out
 
 
+def reference_disturbance(plant, reference):
+    """``t_s -> values`` of the plant's measured disturbances read from ``reference``'s columns of
+    their names (None for a plant without any); a missing column is a :class:`~sindyc_ev.errors.DataError`
+    naming it."""
+    names = tuple(getattr(plant, "disturbance_names", ()))
+    if not names:
+        return None
+    missing = [n for n in names if n not in reference.values]
+    if missing:
+        raise DataError(
+            f"the reference has no column {missing[0]!r}: {plant.name} meets the measured disturbance(s) "
+            f"{list(names)}; give each as a column of the reference file (its value over time)"
+        )
+    cols = [np.asarray(reference.values[n], dtype=float) for n in names]
+    t_ref = reference.time_s
+    return lambda t_s: np.array([np.interp(t_s, t_ref, c) for c in cols])
+
+
 def run_tracking(
     controller: Controller,
     plant,
@@ -940,6 +977,7 @@ def run_tracking(
         keep_records=keep_records,
         estimator=estimator,
         measurement=measurement,
+        disturbance=reference_disturbance(plant, reference),
     )
     metrics = tracking_metrics(
         trace.trajectory, trace.log, plant, reference, trace.wall_s, limits=getattr(cost, "limits", None)

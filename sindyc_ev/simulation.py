@@ -1,4 +1,5 @@
-"""Plant simulator: fixed-step RK4 with zero-order-hold inputs, or adaptive ``solve_ivp``.
+"""Plant simulator: fixed-step RK4 with zero-order-hold inputs, or adaptive ``solve_ivp``; a
+discrete system's map iterated.
 
 Inputs are held constant over each sample interval [t_k, t_{k+1}) (zero-order
 hold), either given as an array or computed by a feedback ``policy(t, x)`` at
@@ -32,7 +33,7 @@ from sindyc_ev.errors import DataError, SimulationError
 from sindyc_ev.io import atomic_write_text
 from sindyc_ev.system import BaseSystem, rk4
 
-__all__ = ["Trajectory", "simulate", "step_plant", "casadi_rk4_step"]
+__all__ = ["Trajectory", "simulate", "step_plant", "casadi_rk4_step", "check_discrete_grid"]
 
 Policy = Callable[[float, np.ndarray], np.ndarray]
 
@@ -181,6 +182,19 @@ def _validate_grid(time_s) -> np.ndarray:
     return t
 
 
+def check_discrete_grid(model: BaseSystem, t: np.ndarray, method: str = "rk4") -> None:
+    """A discrete model is iterated, one map per sample: the grid must step its own ``dt_s``."""
+    if method != "rk4":
+        raise DataError(f"{model.name} is a discrete system (a step map): method={method!r} has nothing to integrate")
+    dts, own = np.diff(t), float(model.dt_s or 0.0)  # (a discrete model always has its dt_s)
+    bad = np.flatnonzero(np.abs(dts - own) > 1e-9 * own)
+    if bad.size:
+        raise DataError(
+            f"{model.name} is a discrete system of step {model.dt_s:g} s, but time_s steps "
+            f"{dts[bad[0]]:g} s at t = {t[bad[0]]:g} s; simulate it on a grid of step {model.dt_s:g} s"
+        )
+
+
 def simulate(
     model: BaseSystem,
     time_s,
@@ -216,7 +230,8 @@ def simulate(
     method : {"rk4", "adaptive"}, default="rk4"
         Fixed-step RK4 with ``substeps`` steps per interval, or scipy's
         ``solve_ivp`` (RK45, restarted at each interval so that input steps
-        are resolved exactly).
+        are resolved exactly). A discrete system (``kind="discrete"``) is iterated,
+        one map per sample, on a grid of its own ``dt_s`` (``"rk4"`` only; ``substeps`` unused).
     substeps : int, default=10
         RK4 steps per sample interval (``method="rk4"``).
     rtol, atol : float, default=1e-8
@@ -256,6 +271,8 @@ def simulate(
         raise DataError(f"method must be 'rk4' or 'adaptive', got {method!r}")
     if int(substeps) != substeps or substeps < 1:
         raise DataError(f"substeps must be a positive integer, got {substeps!r}")
+    if getattr(model, "kind", "continuous") == "discrete":
+        check_discrete_grid(model, t, method)
 
     states = np.empty((n, model.n_states))
     applied = np.empty((n, model.n_inputs))
@@ -287,7 +304,7 @@ def simulate(
     applied[-1] = applied[-2]
     meta = {
         "method": method,
-        "substeps": int(substeps) if method == "rk4" else None,
+        "substeps": int(substeps) if method == "rk4" and getattr(model, "kind", "") != "discrete" else None,
         "rtol": rtol if method == "adaptive" else None,
         "atol": atol if method == "adaptive" else None,
     }

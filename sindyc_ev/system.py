@@ -342,6 +342,8 @@ class BaseSystem:
     """
 
     kind = "continuous"
+    #: Measured disturbances (the trailing entries of ``u``; set by :meth:`_init_metadata`).
+    disturbances = Layout(())
     #: Learned models project every step onto :attr:`enforced_bounds`; a true system's own
     #: dynamics keep them (its steps are not altered).
     projects_steps = False
@@ -373,6 +375,7 @@ class BaseSystem:
         column_order=None,
         description="",
         excitation=None,
+        disturbances=(),
     ) -> None:
         if not isinstance(name, str) or not name.strip():
             raise SystemDefinitionError(f"a system needs a non-empty name, got {name!r}")
@@ -385,6 +388,15 @@ class BaseSystem:
             raise SystemDefinitionError(f"{name}: {clash} named both as state and as input")
         self.states, self.inputs = Layout(sn, su), Layout(inn, iu)
         self._nx, self._nu = len(sn), len(inn)
+        dist = tuple(disturbances or ())
+        nd = len(dist)
+        if nd and (dist != inn[-nd:] or nd == len(inn)):
+            raise SystemDefinitionError(
+                f"{name}: the disturbances {list(dist)} must be the last entries of the inputs "
+                f"{list(inn)}, after at least one manipulated input"
+            )
+        self.disturbances = Layout(dist, iu[len(inn) - nd :])
+        self.controls = Layout(inn[: len(inn) - nd], iu[: len(inn) - nd])
         self.params = params if params is not None else {}
         self.state_bounds = _bounds_dict(state_bounds, sn, "state_bounds", name)
         self.input_bounds = _bounds_dict(input_bounds, inn, "input_bounds", name)
@@ -473,6 +485,20 @@ class BaseSystem:
     @property
     def n_states(self) -> int:
         return self._nx
+
+    @property
+    def n_disturbances(self) -> int:
+        """Measured disturbances: the last :attr:`n_disturbances` entries of ``u``."""
+        return len(self.disturbances)
+
+    @property
+    def disturbance_names(self) -> tuple[str, ...]:
+        return self.disturbances.names
+
+    @property
+    def disturbance_index(self) -> np.ndarray:
+        """Positions of the disturbances in ``u`` (empty without any)."""
+        return np.arange(self._nu - len(self.disturbances), self._nu)
 
     @property
     def n_inputs(self) -> int:
@@ -595,9 +621,10 @@ class BaseSystem:
 
     def _resolve_dt(self, dt_s):
         if self.kind == "discrete":
-            if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-12:
+            if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-9 * self.dt_s:
                 raise SystemDefinitionError(
-                    f"{self.name} is a discrete model of step {self.dt_s} s; it cannot step {dt_s} s"
+                    f"{self.name} is a discrete model of step {self.dt_s:g} s; it cannot step "
+                    f"{float(dt_s):g} s (use dt = {self.dt_s:g} s)"
                 )
             return self.dt_s
         dt = self.dt_s if dt_s is None else dt_s
@@ -738,8 +765,12 @@ class BaseSystem:
         lines = [
             f"{self.name} ({self.kind}{f', dt = {self.dt_s:g} s' if self.dt_s else ''})",
             f"  states: {fmt(self.state_names, self.state_units, self.state_bounds)}",
-            f"  inputs: {fmt(self.input_names, self.input_units, self.input_bounds)}",
+            f"  inputs: {fmt(self.controls.names, self.controls.units, self.input_bounds)}",
         ]
+        if len(self.disturbances):
+            lines.append(
+                "  measured disturbances: " + fmt(self.disturbances.names, self.disturbances.units, self.input_bounds)
+            )
         if self.kinematics:
             lines.append("  known: " + ", ".join(f"d{s}/dt = {r}" for s, r in self.kinematics.items()))
         return "\n".join(lines)
@@ -789,7 +820,15 @@ def _vertcat(ca, out):
 
 
 class System(BaseSystem):
-    """A controlled ODE ``dx/dt = rhs(x, u, p)`` with named, unit-bearing states and inputs.
+    """A controlled system with named, unit-bearing states and inputs: an ODE ``dx/dt = rhs(x, u, p)``
+    (``kind="continuous"``) or a step map ``x[k+1] = rhs(x[k], u[k], p)`` (``kind="discrete"``, every
+    ``dt_s`` seconds).
+
+    ``u`` is the vector the function receives: the manipulated inputs (``inputs``), then the
+    measured disturbances (``disturbances``), in that order. ``system.inputs`` lays out all of
+    ``u`` (so simulation, identification data and every log treat a disturbance as one more input
+    column), ``system.controls`` the manipulated part a controller chooses and
+    ``system.disturbances`` the trailing part it measures and previews but never optimises.
 
     Parameters
     ----------
@@ -799,7 +838,9 @@ class System(BaseSystem):
         ``(name, unit)`` of each state and input, in the order ``rhs`` indexes them.
         Names carry their unit (``v_mps``, ``f_n``) and become CSV columns.
     rhs : callable ``rhs(x, u, p) -> list`` or None
-        ``x[i]``, ``u[j]`` by position; numpy rows (vectorised over samples) or CasADi
+        The time derivative (continuous) or the next state (discrete).
+        ``x[i]``, ``u[j]`` by position (``u[n_controls + i]`` is disturbance ``i``); numpy rows
+        (vectorised over samples) or CasADi
         symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.smath`. ``None``: a
         *data-only* system (names, units, bounds, known physics of a measured plant whose
         equations are unknown); :attr:`has_model` is False and evaluating it raises
@@ -834,6 +875,15 @@ class System(BaseSystem):
     column_order : sequence of str, optional
         Order of the columns in CSV files (default: states, then inputs).
     description : str, optional
+    kind : {"continuous", "discrete"}, default="continuous"
+        ``"discrete"``: ``rhs`` is the one-step map over ``dt_s`` (no integration anywhere: the
+        simulator iterates it, the NMPC uses it as its dynamics, the QPs linearise it).
+    dt_s : float, optional
+        Sample time of a discrete system (required there; the only step it can take).
+    disturbances : list of (str, str), optional
+        Measured disturbances (ambient temperature, a known load): inputs the controller does not
+        choose but measures and previews over its horizon. They follow the manipulated inputs in
+        ``u``; ``input_bounds`` may give their range (used by excitation and checks).
     excitation : ExcitationDesign, optional
         The system's own excitation design for identification
         (:class:`~sindyc_ev.signals.ExcitationDesign`: the signals :func:`~sindyc_ev.signals.excite`
@@ -867,7 +917,19 @@ class System(BaseSystem):
         column_order=None,
         description="",
         excitation=None,
+        kind="continuous",
+        dt_s=None,
+        disturbances=None,
     ):
+        if kind not in ("continuous", "discrete"):
+            raise SystemDefinitionError(f"{name!r}: kind must be 'continuous' or 'discrete', got {kind!r}")
+        if kind == "discrete" and dt_s is None:
+            raise SystemDefinitionError(f"{name!r}: a discrete system needs dt_s, the step of its map (e.g. dt_s=0.1)")
+        self.kind = kind
+        dist = ()
+        if disturbances is not None:
+            dn, du = check_names(disturbances, "disturbances")
+            dist = tuple(zip(dn, du))
         if rhs is not None and not callable(rhs):
             raise SystemDefinitionError(
                 f"{name!r}: rhs must be a function rhs(x, u, p) -> list (or None for a data-only system), got {rhs!r}"
@@ -878,10 +940,14 @@ class System(BaseSystem):
             raise SystemDefinitionError(f"{name!r}: give both outputs (names) and output_fn, or neither")
         self._rhs = rhs
         self._output_fn = output_fn
+        if dist:
+            inputs = list(zip(*check_names(inputs, "inputs"))) + list(dist)
         self._init_metadata(
             name,
             states,
             inputs,
+            dt_s=dt_s,
+            disturbances=tuple(n for n, _ in dist),
             params=dict(params) if isinstance(params, Mapping) else params,
             state_bounds=state_bounds,
             input_bounds=input_bounds,

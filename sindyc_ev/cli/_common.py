@@ -235,6 +235,22 @@ def system_of(args, params=None):
     return system
 
 
+def system_dt(system, dt, flag: str = "--dt", default: float | None = 1.0):
+    """The step a command runs ``system`` at: ``dt`` (the flag's value), else a discrete system's own
+    ``dt_s``, else ``default``; a discrete system refuses any other step (its map steps ``dt_s`` only)."""
+    from sindyc_ev.errors import UsageError
+
+    own = getattr(system, "dt_s", None) if getattr(system, "kind", "continuous") == "discrete" else None
+    if own is None:
+        return default if dt is None else dt
+    if dt is not None and abs(float(dt) - own) > 1e-9 * own:
+        raise UsageError(
+            f"{flag} {float(dt):g}: {system.name} is a discrete system whose map steps {own:g} s; "
+            f"leave {flag} out or give {flag} {own:g}"
+        )
+    return own
+
+
 def record_params(folder: Path, system) -> str:
     """Write the parameters a run used into its folder: ``params.toml`` for the EV models (read back
     with ``--params``), ``params.json`` otherwise; returns the file name."""

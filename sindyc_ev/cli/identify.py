@@ -68,7 +68,12 @@ def register(sub) -> None:
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
     p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
-    p.add_argument("--kind", choices=("continuous", "discrete"), default="continuous")
+    p.add_argument(
+        "--kind",
+        choices=("continuous", "discrete"),
+        default=None,
+        help="surrogate kind (default: discrete for a discrete system, else continuous)",
+    )
     p.add_argument("--inputs-linear", action="store_true", help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
     src = p.add_mutually_exclusive_group()
     src.add_argument(
@@ -315,9 +320,7 @@ def _check_numbers(args) -> None:
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
     if args.csv is None and args.data is None:
-        if args.dt is None:
-            args.dt = 1.0
-        check_dataset_args(args)
+        check_dataset_args(args)  # --dt: 1 s by default, a discrete system's own step
     elif args.csv is not None:
         check_positive(args.dt, "--dt", "the logs' sample step in s")
         check_positive(args.max_gap, "--max-gap", "the longest step --resample bridges, in s")
@@ -580,6 +583,8 @@ def run(args: argparse.Namespace) -> int:
         return _run_simulation(args, ds, t0)
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
+    if args.kind is None:  # a discrete system's surrogate is a step map too
+        args.kind = "discrete" if getattr(ds.system, "kind", "continuous") == "discrete" else "continuous"
     fit_kw = dict(
         library=args.library,
         kind=args.kind,

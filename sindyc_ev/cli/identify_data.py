@@ -24,7 +24,9 @@ def add_dataset_args(p: argparse.ArgumentParser) -> None:
         help="training excitation (default am-prbs; driving: vehicles only)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--dt", type=float, default=1.0, help="sample interval in s (default 1)")
+    p.add_argument(
+        "--dt", type=float, default=None, help="sample interval in s (default 1; a discrete system: its own dt_s)"
+    )
     p.add_argument("--n-train", type=int, default=None, help="training trajectories (default: the standard size)")
     p.add_argument("--duration", type=float, default=None, help="length of each training run in s")
     p.add_argument("--amplitude", type=float, default=0.5, help="share of the input range (default 0.5)")
@@ -46,12 +48,13 @@ def check_dataset_args(args) -> tuple[int, float]:
     :mod:`sindyc_ev.identification.datasets` (``MAX_N_TRAIN``, ``MAX_RUN_DURATION_S``,
     ``MAX_TRAIN_SAMPLES``) unless ``--no-limits``.
     """
-    from sindyc_ev.cli._common import check_positive, check_seed
+    from sindyc_ev.cli._common import check_positive, check_seed, system_dt
     from sindyc_ev.errors import UsageError
     from sindyc_ev.identification.datasets import MAX_N_TRAIN, MAX_RUN_DURATION_S, MAX_TRAIN_SAMPLES, dataset_size
 
     lifted = getattr(args, "no_limits", False)
     check_positive(args.dt, "--dt", "the sample interval in s")
+    args.dt = system_dt(system_of(args), args.dt)
     check_positive(
         args.duration,
         "--duration",

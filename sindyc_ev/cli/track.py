@@ -75,7 +75,7 @@ def register(sub) -> None:
         "--dt",
         type=float,
         default=None,
-        help="controller step in s (default: the surrogate's, else the reference's sample time)",
+        help="controller step in s (default: a discrete system's own dt_s, the surrogate's, else the reference's sample time)",
     )
     p.add_argument(
         "--tol",
@@ -259,7 +259,20 @@ def _prediction(args, system, dt):
     from sindyc_ev.ev.experiments import fit_surrogate, identification_dataset
 
     ds = identification_dataset(system, seed=args.seed, quick=True, dt_s=dt)
-    return fit_surrogate(ds, spec), spec
+    return fit_surrogate(ds, spec, kind=getattr(system, "kind", "continuous")), spec
+
+
+def _check_disturbance_columns(args, system, reference) -> None:
+    """Every measured disturbance of the system is a column of ``--reference`` (the plant meets those
+    values and the controller previews them)."""
+    from sindyc_ev.errors import UsageError
+
+    for name in getattr(system, "disturbance_names", ()):
+        if name not in reference.values:
+            raise UsageError(
+                f"--reference {args.reference}: no column {name!r}; {system.name} measures the disturbance "
+                f"{name!r}, so the reference file gives its value over time (add a {name} column)"
+            )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -283,6 +296,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = Reference.from_csv(args.reference)
+    _check_disturbance_columns(args, system, reference)
     cost = TrackingCost(
         reference,
         weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
@@ -301,8 +315,10 @@ def run(args: argparse.Namespace) -> int:
 
         check_surrogate_size(args.surrogate, "--surrogate", args)
         surrogate = load_surrogate_for(args.surrogate, system)
-    if args.dt is not None:
-        dt = args.dt
+    if args.dt is not None or getattr(system, "kind", "continuous") == "discrete":
+        from sindyc_ev.cli._common import system_dt
+
+        dt = system_dt(system, args.dt)
     elif surrogate is not None:
         dt = surrogate.dt_s
     else:
@@ -314,6 +330,11 @@ def run(args: argparse.Namespace) -> int:
     cost.bind(system, settings)  # check the names before any identification
     measured, measurement, meas_std, offset = estimation_spec(args, system)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
+    if tuple(getattr(model, "disturbance_names", ())) != tuple(getattr(system, "disturbance_names", ())):
+        raise UsageError(
+            f"the prediction model {label} measures the disturbances {list(getattr(model, 'disturbance_names', ()))}, "
+            f"the system {list(system.disturbance_names)}; identify the surrogate again from this system"
+        )
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
     estimator = estimator_of(args, model, dt, measured, measurement, meas_std, offset)

@@ -83,6 +83,9 @@ class CostStructure:
     input_referenced : ndarray of bool (n_inputs,) or None
         Inputs whose :attr:`StepData.input_ref` may be non-zero (None: every input); the others
         are regulated to 0 and need no per-step term.
+    disturbance_inputs : tuple of int, default=()
+        Positions in ``u`` of the model's measured disturbances: fixed at every stage to
+        :attr:`StepData.disturbance` (their preview), never optimised; no weight applies to them.
     """
 
     state_weight: np.ndarray
@@ -106,6 +109,7 @@ class CostStructure:
     nonlinear_term: Callable | None = None
     project_input: Callable | None = None
     input_referenced: np.ndarray | None = None
+    disturbance_inputs: tuple = ()
 
     @property
     def n_soft(self) -> int:
@@ -137,6 +141,9 @@ class StepData:
     guess_states : ndarray (H + 1, n_states)
         A first guess (shifted by the controllers so that row 0 is the measured state).
     guess_inputs : ndarray (H, n_inputs)
+    disturbance : ndarray (H, n_disturbances) or None
+        The measured disturbances over intervals 0 … H−1 (:attr:`CostStructure.disturbance_inputs`),
+        None for a model without any.
     """
 
     state_ref: np.ndarray
@@ -150,6 +157,7 @@ class StepData:
     window_upper: float
     guess_states: np.ndarray
     guess_inputs: np.ndarray
+    disturbance: np.ndarray | None = None
 
 
 class HorizonCost(ABC):
@@ -297,6 +305,10 @@ class TrackingCost(HorizonCost):
         e.g. Kaiser et al.'s ``predator ≥ 10``.
     slack_weight : float, default=1e4
         ρ: cost per unit of limit violation per stage (the exact-penalty weight).
+    preview_disturbances : bool, default=True
+        The model's measured disturbances (``System(..., disturbances=...)``) are read from the
+        reference's columns of their names over the whole horizon (a known load schedule, a
+        weather forecast); False: the value measured at the step is held over the horizon.
     """
 
     name = "tracking"
@@ -310,7 +322,9 @@ class TrackingCost(HorizonCost):
         rate_weights: dict | None = None,
         limits: dict | None = None,
         slack_weight: float = 1e4,
+        preview_disturbances: bool = True,
     ):
+        self.preview_disturbances = bool(preview_disturbances)
         if not isinstance(reference, Reference):
             raise ParameterError(f"reference must be a Reference, got {type(reference).__name__}")
         self.reference = reference
@@ -340,9 +354,22 @@ class TrackingCost(HorizonCost):
         h = settings.horizon_steps
         nx, nu = model.n_states, model.n_inputs
         self._model, self._h, self._dt = model, h, settings.dt_s
+        dist = tuple(getattr(model, "disturbance_names", ()))
+        missing = [d for d in dist if d not in self.reference.values]
+        if missing:
+            raise DataError(
+                f"the reference has no column {missing[0]!r}: {model.name} measures the disturbance(s) "
+                f"{list(dist)}, whose values over time the reference file must give (a column each)"
+            )
+        self._dist_idx = [model.inputs.index(d) for d in dist]
+        self._dist_cols = list(dist)
         refs = {}
         for name in self.reference.values:
+            if name in dist:
+                continue
             kind, full = self._resolve(model, name)
+            if full in dist:
+                raise ParameterError(f"{name!r} names the measured disturbance {full!r}; give its full name")
             refs[(kind, full)] = name
         self._state_refs = {model.states.index(full): col for (k, full), col in refs.items() if k == "state"}
         self.referenced = tuple(model.state_names[i] for i in self._state_refs)
@@ -368,6 +395,13 @@ class TrackingCost(HorizonCost):
             if kind != "input":
                 raise ParameterError(f"rate weights apply to inputs; {full!r} is a state")
             rd[model.inputs.index(full)] = w
+        for name in list(self.weights) + list(self.rate_weights):
+            _, full = self._resolve(model, name)
+            if full in dist:
+                raise ParameterError(
+                    f"{full!r} is a measured disturbance: the controller does not choose it, so no weight applies"
+                )
+        r[self._dist_idx] = 0.0
         for name in self.limits:
             kind, full = self._resolve(model, name)
             if kind != "state":
@@ -400,11 +434,19 @@ class TrackingCost(HorizonCost):
             qp_u_scale=us,
             qp_x_offset=np.zeros(nx),
             input_referenced=np.isin(np.arange(nu), list(self._input_refs)),
+            disturbance_inputs=tuple(self._dist_idx),
         )
 
     def initial_input(self) -> np.ndarray:
         lo, hi = self._u_lo, self._u_hi
-        return np.clip(np.zeros(lo.size), lo, hi)
+        u = np.clip(np.zeros(lo.size), lo, hi)
+        if self._dist_idx:
+            u[self._dist_idx] = self._disturbance_at(np.array([self.reference.time_s[0]]))[0]
+        return u
+
+    def _disturbance_at(self, t_s: np.ndarray) -> np.ndarray:
+        """The measured disturbances at times ``t_s``, shape (len(t_s), n_disturbances)."""
+        return np.column_stack([self.reference.at(c, t_s) for c in self._dist_cols])
 
     def data(self, t_s: float, x: np.ndarray, u_prev: np.ndarray) -> StepData:
         h, model = self._h, self._model
@@ -419,6 +461,11 @@ class TrackingCost(HorizonCost):
         for j, col in self._input_refs.items():
             uref[:, j] = self.reference.at(col, t_s + self._dt * np.arange(h))
         u_guess = np.tile(np.clip(u_prev, self._u_lo, self._u_hi), (h, 1))
+        dist = None
+        if self._dist_idx:
+            t_int = t_s + self._dt * np.arange(h)
+            dist = self._disturbance_at(t_int if self.preview_disturbances else np.full(h, t_s))
+            u_guess[:, self._dist_idx] = dist
         return StepData(
             ref,
             uref,
@@ -431,4 +478,5 @@ class TrackingCost(HorizonCost):
             np.inf,
             guess,
             u_guess,
+            dist,
         )

@@ -462,6 +462,9 @@ class NMPC(Controller):
             "ubg": self._ubg,
         }
         self._mem_u_scale = tr.u_scale[self._ird]
+        jd = list(cs.disturbance_inputs)
+        self._idist = self._iu[:, jd]  # (h, n_d) positions in w of the disturbances
+        self._dist_scale = tr.u_scale[jd]
 
     # -- step -----------------------------------------------------------------------------------
     def _set_bounds(self, x, data) -> None:
@@ -474,6 +477,10 @@ class NMPC(Controller):
             m0 = data.u_prev[self._ird] / self._mem_u_scale
             self._lbw[self._imem[0]] = m0
             self._ubw[self._imem[0]] = m0
+        if self._idist.size:  # measured disturbances: fixed at their preview, never optimised
+            d = data.disturbance / self._dist_scale
+            self._lbw[self._idist] = d
+            self._ubw[self._idist] = d
         self._lbg[self._g_lo] = data.soft_lower
         self._ubg[self._g_hi] = data.soft_upper
         if self._g_wlo is not None and self._g_whi is not None:  # both, or neither (has_w)

@@ -89,6 +89,7 @@ def _copy_metadata(
         substeps=substeps,
         dt_s=dt_s,
         column_order=system.column_order,
+        disturbances=tuple(getattr(system, "disturbance_names", ())),
     )
     model.kind = kind
     model._source_system = system

@@ -803,6 +803,7 @@ class SINDyCEstimator(BaseEstimator):
             x0=s.default_x0(),
             substeps=self.substeps,
             column_order=s.column_order,
+            disturbance_names=tuple(getattr(s, "disturbance_names", ())),
             info={"threshold": threshold},
             fit_exclusion=None
             if excl is None

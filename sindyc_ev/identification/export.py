@@ -147,6 +147,7 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
         "library_state_names": list(sur.library_state_names),
         "input_names": list(sur.input_names),
         "input_units": list(sur.input_units),
+        "disturbance_names": list(sur.disturbance_names),
         "units": {n: u for n, u in zip(names + list(sur.input_names), list(sur.state_units) + list(sur.input_units))},
         "state_bounds": _bounds(sur.state_bounds),
         "input_bounds": _bounds(sur.input_bounds),
@@ -372,7 +373,7 @@ def _check_fields(data: dict, version: int, source: str) -> None:
             f.fail("system.name", "a system name (letters and digits, single separators)", name)
         f.text("system.source", optional=True)
         f.obj("system.params")
-        for key in ("state_units", "input_units", "column_order"):
+        for key in ("state_units", "input_units", "column_order", "disturbance_names"):
             f.names(key, optional=True)
         for key in ("state_bounds", "input_bounds", "enforced_bounds"):
             f.table(key, "range")
@@ -460,6 +461,7 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
                 "x0": data.get("x0"),
                 "column_order": data.get("column_order"),
                 "system": data["system"],
+                "disturbance_names": data.get("disturbance_names") or (),
             }
         else:
             meta = _legacy_fields(data)

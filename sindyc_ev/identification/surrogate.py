@@ -127,6 +127,7 @@ class Surrogate(BaseSystem):
         info=None,
         envelope=None,
         pysindy_library=None,
+        disturbance_names=(),
     ):
         if kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {kind!r}")
@@ -155,6 +156,7 @@ class Surrogate(BaseSystem):
                 substeps=int(substeps),
                 dt_s=dt_s,
                 column_order=column_order,
+                disturbances=tuple(disturbance_names or ()),
             )
         except SystemDefinitionError as exc:
             raise IdentificationError(f"surrogate: {exc}") from None

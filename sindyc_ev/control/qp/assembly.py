@@ -347,6 +347,10 @@ class SparseQPController(Controller):
             if self._hard_static:
                 self.l0[self.r_xbox : self.r_ubox] = self._hard_lo
                 self.u0[self.r_xbox : self.r_ubox] = self._hard_hi
+        jd = np.asarray(cs.disturbance_inputs, dtype=int)
+        # input-box rows of the measured disturbances, (H, n_d): fixed to their preview every step
+        self._dist_rows = self.r_ubox + lay.nu * np.arange(lay.h)[:, None] + jd[None, :]
+        self._dist_scale = self.u_scale[jd]
         self._step_buffers()
 
     def _step_buffers(self) -> None:
@@ -389,6 +393,10 @@ class SparseQPController(Controller):
         self._x0s /= self.x_scale
         lo[:nx] = self._x0s
         up[:nx] = self._x0s
+        if self._dist_rows.size:  # measured disturbances: known, previewed, not optimised
+            d = data.disturbance / self._dist_scale
+            lo[self._dist_rows] = d
+            up[self._dist_rows] = d
         self._lo_dyn[...] = c
         self._up_dyn[...] = c
         if self._hd.size and not self._hard_static:
@@ -414,8 +422,8 @@ class SparseQPController(Controller):
         """Midpoint and half-width of the scaled input bounds, or None if a bound is infinite."""
         cs = self.structure
         lo, hi = cs.input_lower / self.u_scale, cs.input_upper / self.u_scale
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            return None
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or cs.disturbance_inputs:
+            return None  # (a previewed disturbance need not stay inside its declared range)
         return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
     def _screen_soft_rows(self, reach, lo, up) -> None:
