@@ -126,3 +126,18 @@ def test_a_plant_with_disturbances_needs_their_values():
 def test_no_weight_on_a_disturbance():
     with pytest.raises(ParameterError, match="measured disturbance"):
         NMPC(room, TrackingCost(REF, weights={"temp_c": 1.0, "t_amb_c": 1.0}), SETTINGS).setup()
+
+
+def test_offset_free_target_holds_the_measured_disturbance():
+    from sindyc_ev.control.offset_free import OffsetFreeCost, steady_target
+
+    # 20 °C at 0 °C outside needs a·20/b = 200 W; the ambient is not the target's to choose
+    x_s, u_s = steady_target(room, {0: 20.0}, [0.0, 10.0], [20.0], fixed_inputs={1: 0.0})
+    np.testing.assert_allclose(u_s, [200.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(x_s, [20.0], atol=1e-9)
+    cost = OffsetFreeCost(TrackingCost(REF, weights=WEIGHTS))
+    cost.bind(room, SETTINGS)
+    data = cost.data(25.0, np.array([20.0]), np.array([100.0, -10.0]))
+    # inside the cold spell for the whole horizon: −10 °C held, the heater's target clipped at 250 W
+    np.testing.assert_allclose(cost.target[1], [250.0, -10.0], atol=1e-6)
+    np.testing.assert_allclose(data.disturbance[:, 0], -10.0)

@@ -37,13 +37,16 @@ __all__ = ["OFFSET_FREE_MODES", "OffsetFreeController", "OffsetFreeCost", "stead
 OFFSET_FREE_MODES = ("output", "input")
 
 
-def steady_target(model, fixed: dict, u_guess, x_guess, *, iterations: int = 30, reg: float = 1e-6):
+def steady_target(
+    model, fixed: dict, u_guess, x_guess, *, iterations: int = 30, reg: float = 1e-6, fixed_inputs: dict | None = None
+):
     """A steady state ``(x_s, u_s)`` of ``model`` with the states of ``fixed`` ``{index: value}``.
 
     Gauss–Newton on the residuals ``f(x_s, u_s)`` (the right-hand side; a discrete model's secant
     rate), ``x_s,i − value`` and a small pull ``reg · (u_s − u_guess)`` that picks one solution
     when there are more inputs than fixed states; scaled by the model's :attr:`scales`, clipped onto
-    the input bounds. Returns None when no finite target is found.
+    the input bounds. ``fixed_inputs`` ``{index: value}``: inputs held at a value, not solved for
+    (measured disturbances). Returns None when no finite target is found.
     """
     nx, nu = model.n_states, model.n_inputs
     xs_scale = model.scale_vector(model.state_names)
@@ -51,6 +54,10 @@ def steady_target(model, fixed: dict, u_guess, x_guess, *, iterations: int = 30,
     lo, hi = model.bounds_arrays("input")
     x = np.array(x_guess, dtype=float)
     u = np.clip(np.array(u_guess, dtype=float), lo, hi)
+    held_at = dict(fixed_inputs or {})
+    held = np.array(sorted(held_at), dtype=int)
+    held_val = np.array([held_at[j] for j in held], dtype=float)
+    u[held] = held_val
     idx = np.array(sorted(fixed), dtype=int)
     val = np.array([fixed[i] for i in idx], dtype=float)
     u_ref = u.copy()
@@ -65,11 +72,13 @@ def steady_target(model, fixed: dict, u_guess, x_guess, *, iterations: int = 30,
         jac[:nx, nx:] = b * us_scale[None, :] / xs_scale[:, None]
         jac[nx + np.arange(idx.size), idx] = 1.0
         jac[nx + idx.size :, nx:] = reg * np.eye(nu)
+        jac[:, nx + held] = 0.0  # held inputs do not move (the minimum-norm step leaves them)
         step = np.linalg.lstsq(jac, -res, rcond=None)[0]
         if not np.all(np.isfinite(step)):
             return None
         x = x + step[:nx] * xs_scale
         u = np.clip(u + step[nx:] * us_scale, lo, hi)
+        u[held] = held_val
         if np.max(np.abs(step)) < 1e-9:
             break
     return (x, u) if np.all(np.isfinite(x)) and np.all(np.isfinite(u)) else None
@@ -150,7 +159,10 @@ class OffsetFreeCost(HorizonCost):
         fixed = {int(i): float(data.state_ref[-1, i]) for i in np.flatnonzero(cs.state_weight > 0)}
         u_guess = u_prev if self.target is None else self.target[1]
         x_guess = x if self.target is None else self.target[0]
-        target = steady_target(self._model, fixed, u_guess, x_guess) if fixed else None
+        held = None
+        if cs.disturbance_inputs and data.disturbance is not None:  # measured: the horizon's last value
+            held = {int(j): float(v) for j, v in zip(cs.disturbance_inputs, data.disturbance[-1])}
+        target = steady_target(self._model, fixed, u_guess, x_guess, fixed_inputs=held) if fixed else None
         if target is not None:
             self.target = target
             data.input_ref = np.tile(target[1], (data.input_ref.shape[0], 1))
