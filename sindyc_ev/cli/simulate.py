@@ -30,7 +30,9 @@ def register(sub) -> None:
         help="excitation of --model / --system (default am-prbs)",
     )
     p.add_argument("--duration", type=float, default=600.0, help="length in s (default 600)")
-    p.add_argument("--dt", type=float, default=1.0, help="sample interval in s (default 1)")
+    p.add_argument(
+        "--dt", type=float, default=None, help="sample interval in s (default 1; a discrete system: its own dt_s)"
+    )
     p.add_argument("--amplitude", type=float, default=0.5, help="share of the input range (default 0.5)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--x0", default=None, help="initial state, e.g. x_m=0.5,v_mps=0 (others: the default)")
@@ -67,6 +69,9 @@ def _check_numbers(args) -> None:
 
     check_positive(args.duration, "--duration", "the length of the run in s")
     check_positive(args.dt, "--dt", "the sample interval in s")
+    from sindyc_ev.cli._common import system_dt
+
+    args.dt = system_dt(system_of(args), args.dt)
     if args.duration < 2 * args.dt:
         raise UsageError(
             f"--duration {args.duration:g} s must cover at least two steps of --dt {args.dt:g} s (three "

@@ -88,11 +88,13 @@ def test_identify_data_steps_the_systems_dt(workdir):
     "argv, message",
     [
         (["identify-data", "--dt", "1", "--quick"], "--dt 1: msd_cli is a discrete system whose map steps 0.1 s"),
+        (["simulate", "--signal", "prbs", "--duration", "5", "--dt", "0.5"], "--dt 0.5: msd_cli is a discrete"),
+        (["identify", "--quick", "--dt", "0.05"], "--dt 0.05: msd_cli is a discrete"),
         (["track", "--controller", "nmpc", "--dt", "0.2", "--reference", "ref.csv"], "--dt 0.2: msd_cli is a discrete"),
         (["track", "--controller", "nmpc", "--reference", "ref_missing.csv"], "no column 'load_n'"),
         (["track", "--controller", "nmpc", "--reference", "ref_nan.csv"], "'load_n' must have 3 finite values"),
     ],
-    ids=["identify-data-dt", "track-dt", "missing-column", "nan"],
+    ids=["identify-data-dt", "simulate-dt", "identify-dt", "track-dt", "missing-column", "nan"],
 )
 def test_bad_inputs_exit_2_naming_the_fix(workdir, capsys, argv, message):
     argv = [str(workdir / a) if a.endswith(".csv") else a for a in argv]
