@@ -141,3 +141,13 @@ def test_offset_free_target_holds_the_measured_disturbance():
     # inside the cold spell for the whole horizon: −10 °C held, the heater's target clipped at 250 W
     np.testing.assert_allclose(cost.target[1], [250.0, -10.0], atol=1e-6)
     np.testing.assert_allclose(data.disturbance[:, 0], -10.0)
+
+
+def test_input_disturbance_model_leaves_the_measured_disturbance_alone():
+    from sindyc_ev.estimation.model import EstimationModel
+
+    em = EstimationModel(room, ["temp_c"], DT, disturbance="input")
+    assert em.names == ("temp_c", "d_heat_w")
+    z, u = np.array([20.0, 50.0]), np.array([100.0, 5.0])
+    # the estimated offset adds to the heater only: the plant's step at heat 150 W, ambient 5 °C
+    np.testing.assert_allclose(em.step(z, u)[:1], room.step(np.array([20.0]), np.array([150.0, 5.0]), dt_s=DT))

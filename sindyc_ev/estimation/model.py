@@ -62,6 +62,12 @@ def resolve_measured(system, names) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _controls(model) -> tuple:
+    """The manipulated inputs of ``model`` (its inputs without the measured disturbances that trail them)."""
+    controls = getattr(model, "controls", None)
+    return tuple(controls.names) if controls is not None else tuple(model.input_names)
+
+
 class EstimationModel:
     """``F``, ``h`` and their Jacobians for a model, its measured signals and a disturbance model.
 
@@ -95,8 +101,8 @@ class EstimationModel:
         self.n_x, self.n_y = model.n_states, len(self.measured)
         if disturbance == "output":
             d_names = tuple(f"d_{n}" for n in self.measured)
-        elif disturbance == "input":
-            d_names = tuple(f"d_{n}" for n in model.input_names)
+        elif disturbance == "input":  # on the manipulated inputs (a measured disturbance is known)
+            d_names = tuple(f"d_{n}" for n in _controls(model))
         else:
             d_names = ()
         self.n_d = len(d_names)
@@ -116,7 +122,8 @@ class EstimationModel:
         x = ca.vertcat(*[z[i] for i in range(self.n_x)])
         d = ca.vertcat(*[z[i] for i in range(self.n_x, self.n_z)]) if self.n_d else ca.SX(0, 1)
         step = self.model.casadi_stepper(self.dt_s)
-        u_eff = u + d if self.disturbance == "input" else u
+        n_meas = self.model.n_inputs - self.n_d  # measured disturbances trail u and get no d
+        u_eff = u + ca.vertcat(d, ca.SX.zeros(n_meas)) if self.disturbance == "input" else u
         z_next = ca.vertcat(step(x, u_eff), d)
         outputs = None
         rows = []
@@ -172,7 +179,7 @@ class EstimationModel:
         if self.disturbance == "output":
             ds = ys
         elif self.disturbance == "input":
-            ds = m.scale_vector(m.input_names)
+            ds = m.scale_vector(_controls(m))
         else:
             ds = np.empty(0)
         return np.concatenate([xs, ds]), ys
