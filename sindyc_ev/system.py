@@ -315,7 +315,11 @@ class BaseSystem:
     dt_s : float or None
         Sample time of a discrete model (and of a surrogate's data).
     states, inputs : Layout
-        Names and units; ``states.v_mps`` is a position.
+        Names and units; ``states.v_mps`` is a position. ``inputs`` lays out all of ``u``.
+    controls, disturbances : Layout
+        The manipulated inputs, then the measured disturbances that trail them in ``u`` (previewed
+        by the controllers, never optimised; ``disturbance_names``, ``n_disturbances``,
+        ``disturbance_index``).
     state_names, input_names, state_units, input_units : tuple of str
     params : mapping or object
         Parameters handed to the right-hand side.
@@ -839,7 +843,7 @@ class System(BaseSystem):
         Names carry their unit (``v_mps``, ``f_n``) and become CSV columns.
     rhs : callable ``rhs(x, u, p) -> list`` or None
         The time derivative (continuous) or the next state (discrete).
-        ``x[i]``, ``u[j]`` by position (``u[n_controls + i]`` is disturbance ``i``); numpy rows
+        ``x[i]``, ``u[j]`` by position (``u[len(inputs) + i]`` is disturbance ``i``); numpy rows
         (vectorised over samples) or CasADi
         symbols; ``p`` is :attr:`params`. Write it with :mod:`sindyc_ev.smath`. ``None``: a
         *data-only* system (names, units, bounds, known physics of a measured plant whose
@@ -879,7 +883,8 @@ class System(BaseSystem):
         ``"discrete"``: ``rhs`` is the one-step map over ``dt_s`` (no integration anywhere: the
         simulator iterates it, the NMPC uses it as its dynamics, the QPs linearise it).
     dt_s : float, optional
-        Sample time of a discrete system (required there; the only step it can take).
+        Sample time of a discrete system (required there; the only step it can take); for a
+        continuous one, the default step of :meth:`step`.
     disturbances : list of (str, str), optional
         Measured disturbances (ambient temperature, a known load): inputs the controller does not
         choose but measures and previews over its horizon. They follow the manipulated inputs in
