@@ -31,10 +31,10 @@ def check_lags(args) -> None:
     sets ``args.lags_spec``, ``--kind discrete`` and the one-step pairs."""
     args.lags_spec = None
     args.lags = getattr(args, "lags", None)
-    if getattr(args, "kind", None) is None:
-        args.kind = "discrete" if args.lags else "continuous"
     if not args.lags:
-        return
+        return  # --kind keeps its default (the system's kind; identify decides)
+    if getattr(args, "kind", None) is None:
+        args.kind = "discrete"
     from sindyc_ev.cli._common import system_of
     from sindyc_ev.identification.lags import parse_lags
 
