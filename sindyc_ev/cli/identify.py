@@ -123,12 +123,19 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--derivative",
-        choices=("midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
+        choices=("data", "midpoint", "weak", "auto", "smoothed", "savgol", "kalman"),
         default=None,
-        help="regression targets: held-input midpoint pairs (default for simulated data), their weak "
-        "(integral) form over --weak-window seconds (default with --csv: measured logs are noisy; "
-        "see benchmarks/bench_identification_noise.py), auto (the better of the two on "
+        help="regression targets: data (the default: decided from a noise estimate of each learned "
+        "state, recorded in validation.json: midpoint when clean, weak when noisy; see "
+        "benchmarks/bench_identification_noise.py), held-input midpoint pairs, their weak "
+        "(integral) form over --weak-window seconds, auto (the better of the two on "
         "validation), or pysindy's smoothed sample-wise rates",
+    )
+    p.add_argument(
+        "--allow-ill-conditioned",
+        action="store_true",
+        help="fit a library that is rank-deficient on the training data instead of refusing it; "
+        "the warning and the condition number are kept in validation.json and the summary",
     )
     p.add_argument(
         "--weak-window",
@@ -275,6 +282,18 @@ def _summary(report: dict) -> str:
         what = "pooled test set"
     line = ", ".join(f"{k} {100 * _nrmse(v):.3f} %" for k, v in window.items())
     return f"test NRMSE over {report.get('window_s', 20.0):g}-s windows ({what}): {line}"
+
+
+def _derivative_summary(report: dict) -> str:
+    """The regression targets and how they were chosen, e.g. ``derivative weak (noise estimate:
+    soc_pct noise/step 0.37)``."""
+    d = report["derivative"]
+    if d["chosen_by"] == "noise estimate":
+        noise = d["noise"]
+        worst = max(noise, key=lambda n: noise[n]["ratio"]) if noise else None
+        detail = f": {worst} noise/step {noise[worst]['ratio']:.2g}, σ {noise[worst]['sigma']:.2g} {noise[worst]['unit']}".rstrip()
+        return f"derivative {d['method']} (noise estimate{detail if worst else ''})"
+    return f"derivative {d['method']} ({d['chosen_by']})"
 
 
 def _given(value) -> bool:
@@ -573,13 +592,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         ds = dataset_of(args)
     if args.fit == "simulation":
-        if args.csv is None:
-            from sindyc_ev.errors import UsageError
+        from sindyc_ev.errors import UsageError
 
+        if args.csv is None:
             raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
+        if getattr(args, "allow_ill_conditioned", False):
+            raise UsageError("--allow-ill-conditioned applies to the one-step fit; --fit simulation does not take it")
         return _run_simulation(args, ds, t0)
     if args.derivative is None:
-        args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
+        args.derivative = "data"
     fit_kw = dict(
         library=args.library,
         kind=args.kind,
@@ -588,6 +609,7 @@ def run(args: argparse.Namespace) -> int:
         weak_window_s=args.weak_window,
         selection=args.selection,
         ensemble=args.ensemble,
+        allow_ill_conditioned=bool(getattr(args, "allow_ill_conditioned", False)),
     )
     est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
@@ -611,9 +633,10 @@ def run(args: argparse.Namespace) -> int:
         if args.refit_all:
             from dataclasses import replace
 
-            selected = est
+            selected, chosen = est, report["derivative"]
             whole = replace(ds, train=_rejoin(ds))
             est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,), **fit_kw)
+            report["derivative"] = dict(chosen, refit_all="the refit keeps the selected model's targets")
             sur = est.surrogate_
             report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
             report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
@@ -657,10 +680,16 @@ def run(args: argparse.Namespace) -> int:
                 )
     print_line(
         f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
-        f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}"
+        f"{_derivative_summary(report)}, fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}"
+        + "".join(
+            f"; WARNING {w['what']}, condition number {w['condition_number']:.1e} (--allow-ill-conditioned)"
+            for w in report["warnings"]
+        )
     )
     for eq in equations:
         print_line(f"  {eq}")
+    for w in report["warnings"]:
+        print(f"sindyc-ev identify: warning: {w['message']}", file=sys.stderr, flush=True)
     diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
     if diverged:
         print(

@@ -233,13 +233,16 @@ class SINDyCEstimator(BaseEstimator):
     exclusion : "auto", Exclusion or None, default="auto"
         Pairs left out of some equations: ``"auto"`` the system's declaration (the EV:
         ``v < 2 m/s`` out of the speed equation), ``None`` none.
-    derivative : {"midpoint", "weak", "auto", "smoothed", "savgol", "kalman"}, default="midpoint"
+    derivative : {"midpoint", "weak", "auto", "data", "smoothed", "savgol", "kalman"}, default="midpoint"
         How the regression targets are formed (:mod:`.pairing`): the held-input midpoint pairs;
         their weak (integral) form over ``weak_window_s`` windows, which averages measurement
         noise and stays exact for the midpoint discretisation (continuous kind); or a rate
         estimated at each sample by pysindy's ``SmoothedFiniteDifference`` / ``SINDyDerivative``.
         ``"auto"`` fits ``"midpoint"`` and ``"weak"`` and keeps the one with the lower validation
-        score (``derivative_``, ``derivative_scores_``): about twice the fit time.
+        score (``derivative_``, ``derivative_scores_``): about twice the fit time. ``"data"`` decides
+        from a noise estimate of the training states (:func:`~.noise.choose_derivative`: ``"weak"``
+        when a learned state is noisy, else ``"midpoint"``; ``derivative_``, ``derivative_choice_``),
+        the default of :func:`~.pipeline.identify` and ``sindyc-ev identify``.
     weak_window_s : float or dict, default=10.0
         Window of ``derivative="weak"``, one value or ``{state: seconds}`` (states not named: one
         step, the plain midpoint pairs).
@@ -251,6 +254,9 @@ class SINDyCEstimator(BaseEstimator):
         choose better models for the FTP-75 test set (``docs/identification.md``), so it is an
         option, not the default. ``"full"``: the free-run NRMSE alone (per-trajectory mean), the
         simulation error the nonlinear-identification benchmarks score (``identify --csv``'s default).
+    allow_ill_conditioned : bool, default=False
+        Fit a library that is rank-deficient on the training data (a term a linear combination of
+        the others) instead of refusing it; the condition number is kept in ``warnings_``.
 
     Attributes
     ----------
@@ -287,6 +293,13 @@ class SINDyCEstimator(BaseEstimator):
     sweep_refit_max_diff_ : float
         Largest difference between the sweep's coefficients and the full-data pysindy refit.
     selection_data_ : {"training", "validation"}
+    derivative_ : str
+        The regression targets used (``"auto"`` and ``"data"`` resolved).
+    derivative_choice_ : dict
+        With ``derivative="data"``: the noise estimate and the decision (:func:`~.noise.choose_derivative`).
+    warnings_ : list of dict
+        What was fitted knowingly against a check (``allow_ill_conditioned``): ``{"what",
+        "condition_number", "message"}``.
     """
 
     def __init__(
@@ -308,6 +321,7 @@ class SINDyCEstimator(BaseEstimator):
         derivative="midpoint",
         weak_window_s=10.0,
         selection="window",
+        allow_ill_conditioned=False,
     ):
         self.library = library
         self.optimizer = optimizer
@@ -326,6 +340,7 @@ class SINDyCEstimator(BaseEstimator):
         self.derivative = derivative
         self.weak_window_s = weak_window_s
         self.selection = selection
+        self.allow_ill_conditioned = allow_ill_conditioned
 
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
@@ -346,10 +361,12 @@ class SINDyCEstimator(BaseEstimator):
             raise IdentificationError(f"exclusion must be 'auto', None or an Exclusion, got {self.exclusion!r}")
         if self.selection not in ("window+full", "window", "full"):
             raise IdentificationError(f"selection must be 'window', 'window+full' or 'full', got {self.selection!r}")
-        if self.derivative not in DERIVATIVES + ("auto",):
-            raise IdentificationError(f"derivative must be one of {', '.join(DERIVATIVES)}, got {self.derivative!r}")
-        if self.derivative in ("weak", "auto"):
-            if self.kind != "continuous":
+        if self.derivative not in DERIVATIVES + ("auto", "data"):
+            raise IdentificationError(
+                f"derivative must be one of {', '.join(DERIVATIVES + ('auto', 'data'))}, got {self.derivative!r}"
+            )
+        if self.derivative in ("weak", "auto", "data"):
+            if self.kind != "continuous" and self.derivative != "data":
                 raise IdentificationError(
                     "derivative='weak' is the integral form of a continuous model; use kind='continuous'"
                 )
@@ -459,8 +476,9 @@ class SINDyCEstimator(BaseEstimator):
         t_start = time.perf_counter()
         _check_time_argument(t)
         thresholds = self._check_params()
-        if self.derivative == "auto":
-            return self._fit_auto(
+        if self.derivative in ("auto", "data"):
+            fit = self._fit_auto if self.derivative == "auto" else self._fit_data
+            return fit(
                 x,
                 validation,
                 u=u,
@@ -490,6 +508,7 @@ class SINDyCEstimator(BaseEstimator):
                 check_trajectory(tr, f"{label} trajectory {i}", sysm.state_names, sysm.input_names, self.dt_s)
         self.learned_state_names_, self.library_state_names_ = learned, library_states
         self.input_names_ = tuple(sysm.input_names)
+        self.warnings_: list[dict] = []
         pairs = pair_samples(
             train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows, derivative=self.derivative
         )
@@ -514,6 +533,28 @@ class SINDyCEstimator(BaseEstimator):
         self.derivative_, self.derivative_scores_ = best, scores
         self.fit_time_s_ = time.perf_counter() - t_start
         self.surrogate_.info.update(fit_time_s=self.fit_time_s_, derivative=best, derivative_scores=scores)
+        return self
+
+    def _fit_data(self, x, validation, *, t_start, **kw):
+        """``derivative="data"``: the targets a noise estimate of the training states calls for
+        (:func:`~.noise.choose_derivative`), then the fit with them."""
+        from sklearn.base import clone
+
+        from sindyc_ev.identification.noise import choose_derivative
+
+        train = as_trajectories(x, kw["u"], kw["t"], feature_names=kw["feature_names"], system=kw["system"])
+        sysm = self._resolve_system(train, kw["system"], kw["params"])
+        for i, tr in enumerate(train):
+            check_trajectory(tr, f"training trajectory {i}", sysm.state_names, sysm.input_names, self.dt_s)
+        learned = learned_states(sysm, self.known_kinematics)
+        units = {n: sysm.states.unit(n) for n in learned} if hasattr(sysm, "states") else None
+        choice = choose_derivative(train, learned, kind=self.kind, units=units)
+        est = clone(self).set_params(derivative=choice["method"])
+        est.fit(x, validation=validation, **kw)
+        self.__dict__.update({k: v for k, v in est.__dict__.items() if k.endswith("_") or k.startswith("_")})
+        self.derivative_, self.derivative_choice_ = choice["method"], choice
+        self.fit_time_s_ = time.perf_counter() - t_start
+        self.surrogate_.info.update(fit_time_s=self.fit_time_s_, derivative=choice["method"])
         return self
 
     def _fit_pairs(self, pairs, sysm, thresholds, val, progress) -> None:
@@ -832,10 +873,19 @@ class SINDyCEstimator(BaseEstimator):
             if weak_inputs
             else "use more varied excitation or a smaller library"
         )
-        raise IdentificationError(
+        cond = s[0] / max(s[-1], 1e-300)
+        what = (
             f"the {library_label(self.library)} library is rank-deficient on the training data "
-            f"(condition number {s[0] / max(s[-1], 1e-300):.1e}): terms {involved} are linear "
-            f"combinations of the others; {who}"
+            f"(condition number {cond:.1e}): terms {involved} are linear combinations of the others"
+        )
+        if self.allow_ill_conditioned:
+            message = f"{what}; fitted anyway (allow_ill_conditioned): their coefficients are not identifiable"
+            self.warnings_.append(
+                {"what": "ill-conditioned library", "condition_number": float(cond), "message": message}
+            )
+            return
+        raise IdentificationError(
+            f"{what}; {who}, or pass allow_ill_conditioned=True (identify --allow-ill-conditioned) to fit it knowingly"
         )
 
     # -- use ----------------------------------------------------------------------------------

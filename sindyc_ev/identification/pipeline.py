@@ -17,7 +17,7 @@ from sindyc_ev.identification.metrics import NRMSE_DEFINITION, Persistence, eval
 if TYPE_CHECKING:
     from sindyc_ev.system import BaseSystem
 
-__all__ = ["identify", "summary_table", "headline", "REFERENCES", "HEADLINE_DEFINITION"]
+__all__ = ["identify", "summary_table", "headline", "derivative_record", "REFERENCES", "HEADLINE_DEFINITION"]
 
 #: The reference rows of every metrics table (:mod:`.metrics`): holding the state, and the true
 #: model on the noisy measurements (present only for a noisy set of a known system).
@@ -43,9 +43,14 @@ def identify(
     window_s: float = 20.0,
     progress: bool = False,
     ensemble: int = 0,
+    derivative: str = "data",
     **estimator_kw,
 ):
     """Fit a SINDyC surrogate on ``dataset`` and validate it and the baselines.
+
+    ``derivative`` is the estimator's (default ``"data"``: midpoint pairs on clean data, the weak
+    form on noisy data, decided by a noise estimate, :func:`~.noise.choose_derivative`); the other
+    ``estimator_kw`` go to :class:`~.estimator.SINDyCEstimator` too.
 
     Returns
     -------
@@ -56,10 +61,17 @@ def identify(
         ``noise_floor`` (the latter only for sets with measurement noise; ``references`` says
         why one is missing) on the validation and test sets, a compact ``table`` and the
         ``headline`` (:func:`headline`: per-trajectory mean NRMSE on the test set, windows and
-        full run).
+        full run), the ``derivative`` used and how it was chosen (:func:`derivative_record`) and
+        the ``warnings`` of the fit (e.g. a library fitted knowingly although ill-conditioned).
     """
     est = SINDyCEstimator(
-        library=library, kind=kind, inputs_linear=inputs_linear, dt_s=dataset.dt_s, window_s=window_s, **estimator_kw
+        library=library,
+        kind=kind,
+        inputs_linear=inputs_linear,
+        dt_s=dataset.dt_s,
+        window_s=window_s,
+        derivative=derivative,
+        **estimator_kw,
     )
     est.fit(
         dataset.trajectories("train"),
@@ -97,6 +109,8 @@ def identify(
         "inputs_linear": bool(inputs_linear),
         "dt_s": dataset.dt_s,
         "window_s": window_s,
+        "derivative": derivative_record(est),
+        "warnings": list(est.warnings_),
         "dataset": dataset.metadata,
         "fit": {
             "fit_time_s": est.fit_time_s_,
@@ -122,6 +136,18 @@ def identify(
         report["ensemble"] = est.ensemble(int(ensemble))
     report["headline"] = headline(metrics, window_s=window_s)
     return est, report
+
+
+def derivative_record(est) -> dict:
+    """How a fitted estimator's regression targets were chosen: ``{"method", "chosen_by", ...}``
+    (``"noise estimate"`` with the estimate, ``"validation score"`` with the scores of ``auto``, or
+    ``"given"``)."""
+    choice = getattr(est, "derivative_choice_", None)
+    if est.derivative == "data" and choice is not None:
+        return dict(choice)
+    if est.derivative == "auto":
+        return {"method": est.derivative_, "chosen_by": "validation score", "scores": est.derivative_scores_}
+    return {"method": est.derivative_, "chosen_by": "given"}
 
 
 def _references(dataset: IdentificationDataset, learned, window_s: float) -> dict:
