@@ -3,7 +3,7 @@
 Run::
 
     .venv/bin/python benchmarks/bench_identification_noise.py [--quick] [--models general,thermal]
-        [--libraries linear,poly2,physics] [--results PATH]
+        [--libraries linear,poly2,physics] [--results PATH] [--derivative-default]
 
 Prints the table and writes ``benchmarks/results/identification_noise.json`` (``--results PATH``:
 elsewhere; ``--quick``, the small datasets of a smoke run, writes only to a given ``--results``).
@@ -15,9 +15,11 @@ the model's states) and 3× realistic — one dataset is simulated
 (``generate_dataset(model, seed=0, noise_std=...)``: 8 runs of 2,500 s, or 2 × 600 s with
 ``--quick``) and reused by every library and method:
 
-* ``SINDyCEstimator(derivative=...)`` with ``"midpoint"`` (the default), ``"weak"``
-  (``weak_window_s=10``), ``"auto"`` (fits both, keeps the better on validation) and
-  ``"smoothed"``; and ``selection="window+full"`` for midpoint and weak;
+* ``SINDyCEstimator(derivative=...)`` with ``"midpoint"`` (the estimator's default), ``"weak"``
+  (``weak_window_s=10``), ``"auto"`` (fits both, keeps the better on validation), ``"data"``
+  (the default of ``identify``: a noise estimate of the training states picks midpoint or weak,
+  :func:`~sindyc_ev.identification.noise.choose_derivative`) and ``"smoothed"``; and
+  ``selection="window+full"`` for midpoint and weak;
 * an MLP: the project's :class:`~sindyc_ev.identification.baselines.MLPBaseline` (one-step
   increments, discrete) and :class:`MidpointMLP` here (``MLPRegressor``, 10 tanh neurons, lbfgs,
   standardised inputs, on ``(x_mid, u) -> (x[k+1] - x[k]) / dt`` of the learned states, rolled
@@ -37,7 +39,14 @@ NRMSE within 1.5× of its noise-free value, and its v window NRMSE ≤ 0.05 %; (
 surrogate never worse than persistence on any state (window and full run; a boolean per row);
 (c) fit time of ``auto`` ≤ 2× that of ``midpoint``; (d) thermal model: the best temperature
 model's 20-s window NRMSE ≤ the better MLP's and its full-run NRMSE ≤ 1 %. Fit times are one fit
-each (wall clock).
+each (wall clock). (e) issue 23: the full-run SOC NRMSE with noise over its noise-free value, side
+by side for ``midpoint``, ``auto`` and the default ``data`` (targets: ``auto`` within 1.36×, the
+old default ``midpoint`` 2.22×; the default follows the data, so it should match ``auto`` when
+noisy and ``midpoint`` when clean), and what ``data`` chose at each level.
+
+``--derivative-default`` runs only what (e) needs (methods midpoint, auto, data; no MLP) and
+stores it under the key ``derivative_default`` of the results file, leaving the other runs there
+as they are.
 
 pykoopman is left out: ``pip install --dry-run pykoopman`` (1.2.1) pins numpy 1.26.0, scipy
 1.11.2, scikit-learn 1.1.3 and torch 2.1, which conflict with the project's scipy ≥ 1.13 and
@@ -80,6 +89,7 @@ METHODS = {
     "midpoint": {"derivative": "midpoint"},
     "weak": {"derivative": "weak", "weak_window_s": 10.0},
     "auto": {"derivative": "auto", "weak_window_s": 10.0},
+    "data": {"derivative": "data", "weak_window_s": 10.0},
     "smoothed": {"derivative": "smoothed"},
     "midpoint+wf": {"derivative": "midpoint", "selection": "window+full"},
     "weak+wf": {"derivative": "weak", "weak_window_s": 10.0, "selection": "window+full"},
@@ -91,7 +101,11 @@ TARGETS = {
     "auto_vs_midpoint_fit_time_ratio_max": 2.0,
     "temp_window_le_mlp": True,
     "temp_full_nrmse_max": 0.01,
+    "soc_full_noise_ratio_auto_max": 1.36,
+    "soc_full_noise_ratio_midpoint_issue23": 2.22,
 }
+#: The methods of (e), ``--derivative-default``.
+DEFAULT_METHODS = ("midpoint", "auto", "data")
 
 
 class MidpointMLP:
@@ -235,6 +249,12 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     ap.add_argument("--mlp-max-iter", type=int, default=1000, help="lbfgs iterations of the MLPs")
     ap.add_argument(
+        "--derivative-default",
+        action="store_true",
+        help="only target (e): methods midpoint, auto, data, no MLP; stored under 'derivative_default' "
+        "of the results file, the other runs kept",
+    )
+    ap.add_argument(
         "--results",
         type=Path,
         default=None,
@@ -244,9 +264,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     n_train, duration = (2, 600.0) if args.quick else (8, 2500.0)
     libs = [s for s in args.libraries.split(",") if s]
-    methods = [s for s in args.methods.split(",") if s]
+    methods = list(DEFAULT_METHODS) if args.derivative_default else [s for s in args.methods.split(",") if s]
     t_start = time.perf_counter()
     path = args.results or (None if args.quick else OUT)
+    if args.derivative_default and path is not None:
+        section, path = path, None  # written at the end, under one key of the file
     results = {
         "config": {
             "n_train": n_train,
@@ -290,6 +312,7 @@ def main(argv=None) -> int:
         "runs": [],
         "targets": TARGETS,
     }
+    mlps = (("mlp-increment", MLPBaseline), ("mlp-midpoint", MidpointMLP))
     for model_name in args.models.split(","):
         model = make_model(model_name)
         learned = [s for s in model.state_names if s not in model.kinematics]
@@ -347,11 +370,12 @@ def main(argv=None) -> int:
                             "threshold": est.threshold_,
                             "derivative_chosen": getattr(est, "derivative_", None),
                             "derivative_scores": getattr(est, "derivative_scores_", None),
+                            "derivative_choice": _choice(est),
                             "nonzero_terms": int(np.count_nonzero(est.coef_)),
                             "scores": score(est.surrogate_, hidden),
                         }
                     )
-            for name, cls in (("mlp-increment", MLPBaseline), ("mlp-midpoint", MidpointMLP)):
+            for name, cls in () if args.derivative_default else mlps:
                 t0 = time.perf_counter()
                 pred = cls(hidden=10, dt_s=1.0, max_iter=args.mlp_max_iter).fit(train, model)
                 fit_s = time.perf_counter() - t0
@@ -384,6 +408,16 @@ def main(argv=None) -> int:
     results["verdict"] = verdicts(results)
     results["elapsed_s"] = time.perf_counter() - t_start
     results["complete"] = True
+    if args.derivative_default:
+        _print_default(results["verdict"])
+        if not args.quick or args.results is not None:
+            import json
+
+            whole = json.loads(section.read_text()) if section.exists() else {}
+            whole["derivative_default"] = results
+            write_json(section, whole)
+            print(f"wrote {section} (key derivative_default)")
+        return 0
     if path is not None:
         write_json(path, results)
         print(f"wrote {path}")
@@ -391,6 +425,54 @@ def main(argv=None) -> int:
     for k, v in results["verdict"].items():
         print(f"  {k}: {v}")
     return 0
+
+
+def _choice(est) -> dict | None:
+    """What ``derivative="data"`` decided, and on which noise estimate (None for other methods)."""
+    c = getattr(est, "derivative_choice_", None)
+    if c is None:
+        return None
+    return {"method": c["method"], "reason": c["reason"], "noise": c["noise"]}
+
+
+def default_ratios(rows) -> dict:
+    """(e): per library and noise level, the full-run SOC NRMSE over its noise-free value for midpoint,
+    auto and data (the default), and what data chose."""
+    key = {(r["noise"], r["library"], r["method"]): r for r in rows}
+    out: dict = {}
+    for noise, lib, meth in key:
+        if noise == "none" or meth not in DEFAULT_METHODS:
+            continue
+        clean = key.get(("none", lib, meth))
+        if clean is None:
+            continue
+        entry = out.setdefault(lib, {}).setdefault(noise, {"soc_full_ratio": {}})
+        entry["soc_full_ratio"][meth] = (
+            key[(noise, lib, meth)]["scores"]["full"]["soc_pct"] / clean["scores"]["full"]["soc_pct"]
+        )
+        if meth == "data":
+            entry["data_chose"] = key[(noise, lib, meth)]["derivative_chosen"]
+            entry["data_chose_noise_free"] = clean["derivative_chosen"]
+    for lib in out.values():
+        for entry in lib.values():
+            r = entry["soc_full_ratio"]
+            if "auto" in r:
+                entry["auto_ok"] = r["auto"] <= TARGETS["soc_full_noise_ratio_auto_max"]
+            if "data" in r:
+                entry["data_ok"] = r["data"] <= TARGETS["soc_full_noise_ratio_auto_max"]
+    return out
+
+
+def _print_default(verdict) -> None:
+    print("\n(e) full-run SOC NRMSE, noisy / noise-free (targets: auto <= 1.36x; midpoint 2.22x in issue 23)")
+    print(f"{'model':9s}{'library':10s}{'noise':11s}{'midpoint':>9s}{'auto':>9s}{'data':>9s}  data chose (none / noisy)")
+    for model, v in verdict.items():
+        for lib, by_noise in v.get("e_derivative_default", {}).items():
+            for noise, e in by_noise.items():
+                r = e["soc_full_ratio"]
+                cells = "".join(f"{r[m]:9.3f}" if m in r else f"{'-':>9s}" for m in DEFAULT_METHODS)
+                chose = f"{e.get('data_chose_noise_free')} / {e.get('data_chose')}"
+                print(f"{model:9s}{lib:10s}{noise:11s}{cells}  {chose}")
 
 
 def verdicts(results) -> dict:
@@ -429,6 +511,7 @@ def verdicts(results) -> dict:
                 f"{r['library']}/{r['method']}": r["scores"]["window"]["v_mps"] <= TARGETS["v_window_nrmse_max"]
                 for r in real
             }
+        v["e_derivative_default"] = default_ratios(mr)
         v["b_not_worse_than_persistence"] = {
             f"{r['noise']}/{r['library']}/{r['method']}": r["not_worse_than_persistence"] for r in mr
         }

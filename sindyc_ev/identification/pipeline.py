@@ -123,6 +123,7 @@ def identify(
             "zero_features": est.zero_features_,
             "equations_scaled": est.equations_scaled(),
             "selection": est.selection_data_,
+            "selection_criterion": est.selection,
             "learned_states": list(est.learned_state_names_),
         },
         "sweep": [asdict(p) for p in est.sweep_],

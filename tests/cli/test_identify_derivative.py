@@ -54,6 +54,13 @@ def test_the_default_derivative_follows_the_noise_of_the_log(tmp_path, capsys, n
         assert omega["ratio"] < d["noisy_ratio"] / 10 and d["noisy_states"] == []
     line = next(s for s in capsys.readouterr().out.splitlines() if s.startswith("identify: sindyc-"))
     assert f"derivative {method} (noise estimate: omega_radps noise/step" in line
+    # on logs the threshold is chosen on the validation free run, and the weak blocks are samples of the log
+    report = json.loads((out / "validation.json").read_text())
+    info = json.loads((out / "surrogate.json").read_text())["info"]
+    assert report["fit"]["selection_criterion"] == info["selection_criterion"] == "full"
+    assert info["derivative"] == method
+    if method == "weak":
+        assert info["weak_window_s"] == pytest.approx(10 * 0.05)  # LOG_WEAK_SAMPLES steps of 0.05 s
 
 
 def test_an_explicit_derivative_is_kept(tmp_path, capsys):

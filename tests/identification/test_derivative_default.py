@@ -132,6 +132,7 @@ def test_pipeline_records_the_choice(ev_clean):
     est, report = identify(ev_clean, library="linear", thresholds=(1e-3,))
     d = report["derivative"]
     assert d["method"] == est.derivative_ == "midpoint" and d["chosen_by"] == "noise estimate"
+    assert report["fit"]["selection_criterion"] == "window"  # simulated data: the estimator's default
     assert set(d["noise"]["soc_pct"]) >= {"sigma", "unit", "step_std", "ratio"} and d["noise"]["soc_pct"]["unit"]
     _, given = identify(ev_clean, library="linear", thresholds=(1e-3,), derivative="weak")
     assert given["derivative"] == {"method": "weak", "chosen_by": "given"}
