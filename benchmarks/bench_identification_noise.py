@@ -465,7 +465,9 @@ def default_ratios(rows) -> dict:
 
 def _print_default(verdict) -> None:
     print("\n(e) full-run SOC NRMSE, noisy / noise-free (targets: auto <= 1.36x; midpoint 2.22x in issue 23)")
-    print(f"{'model':9s}{'library':10s}{'noise':11s}{'midpoint':>9s}{'auto':>9s}{'data':>9s}  data chose (none / noisy)")
+    print(
+        f"{'model':9s}{'library':10s}{'noise':11s}{'midpoint':>9s}{'auto':>9s}{'data':>9s}  data chose (none / noisy)"
+    )
     for model, v in verdict.items():
         for lib, by_noise in v.get("e_derivative_default", {}).items():
             for noise, e in by_noise.items():
