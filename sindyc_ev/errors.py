@@ -25,6 +25,7 @@ __all__ = [
     "CycleError",
     "MissingFileError",
     "IdentificationError",
+    "NoValidModelError",
     "SimulationError",
     "BatteryPowerError",
     "PlannerError",
@@ -71,6 +72,11 @@ class MissingFileError(SindycEvError, FileNotFoundError):
 
 class IdentificationError(SindycEvError, ValueError):
     """Data, fit or surrogate file is unusable for identification; the message says why."""
+
+
+class NoValidModelError(IdentificationError):
+    """Every candidate of a threshold sweep diverged (or lost an equation) on validation: a result
+    judged bad, not bad input (``identify`` exits 1 on it, as on a model that fails its guard)."""
 
 
 # -- simulation ----------------------------------------------------------------------------

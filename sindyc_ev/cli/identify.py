@@ -611,7 +611,12 @@ def run(args: argparse.Namespace) -> int:
         ensemble=args.ensemble,
         allow_ill_conditioned=bool(getattr(args, "allow_ill_conditioned", False)),
     )
-    est, report = identify(ds, derivative=args.derivative, **fit_kw)
+    from sindyc_ev.errors import NoValidModelError
+
+    try:
+        est, report = identify(ds, derivative=args.derivative, **fit_kw)
+    except NoValidModelError as exc:  # a result judged bad: exit 1, nothing written
+        return _refuse(args, str(exc))
     sur = est.surrogate_
     window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
     reason = check_validation(report, window_max)

@@ -59,7 +59,7 @@ import pysindy as ps
 from sklearn.base import BaseEstimator
 from tqdm.auto import tqdm
 
-from sindyc_ev.errors import IdentificationError
+from sindyc_ev.errors import IdentificationError, NoValidModelError
 from sindyc_ev.identification.baselines import learned_states
 from sindyc_ev.identification.libraries import LIBRARIES, LibraryPlan, library_label
 from sindyc_ev.identification.metrics import mean_window_nrmse
@@ -711,7 +711,7 @@ class SINDyCEstimator(BaseEstimator):
                     else "lower the thresholds"
                 )
                 raise IdentificationError(f"every threshold gave an all-zero equation ({sweep[0].status}); {hint}")
-            raise IdentificationError(
+            raise NoValidModelError(
                 "every candidate model diverged or had an all-zero equation in validation "
                 f"rollouts ({'; '.join(sorted({p.status for p in sweep}))}); use richer "
                 "excitation, a smaller library or a larger threshold"

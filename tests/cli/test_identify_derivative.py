@@ -96,3 +96,13 @@ def test_allow_ill_conditioned_is_refused_where_it_would_be_ignored(tmp_path, ca
     code, out = _identify(tmp_path, train, test, "--fit", "simulation", "--allow-ill-conditioned")
     assert code == 2 and "--allow-ill-conditioned applies to the one-step fit" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_no_valid_model_exits_1_and_writes_nothing(tmp_path, capsys):
+    """Absurd noise (v 5 m/s, SOC 2 %): the default picks the weak form, and every candidate of its sweep
+    diverges or loses an equation on validation: a result judged bad (exit 1), not bad input."""
+    out = tmp_path / "id"
+    assert main(["identify", "--noise", "v_mps=5,soc_pct=2", "--quick", "--ensemble", "0", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "every candidate model diverged" in err and "nothing was written" in err and "Traceback" not in err
+    assert not out.exists()

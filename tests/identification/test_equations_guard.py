@@ -185,7 +185,10 @@ def test_fourier_factors_stay_named_functions_of_raw_variables():
 # -- the guard of `identify` ------------------------------------------------------------------
 def test_identify_on_absurd_noise_exits_1_naming_the_state(tmp_path, capsys):
     out = tmp_path / "id"
-    assert main(["identify", "--noise", "v_mps=5,soc_pct=2", "--quick", "--out", str(out)]) == 1
+    # the midpoint pairs fit a model, which the guard refuses (the default's weak form finds none at all:
+    # tests/cli/test_identify_derivative.py::test_no_valid_model_exits_1_and_writes_nothing)
+    argv = ["identify", "--noise", "v_mps=5,soc_pct=2", "--quick", "--derivative", "midpoint", "--out", str(out)]
+    assert main(argv) == 1
     err = capsys.readouterr().err
     found = dict((k, float(v)) for k, v in re.findall(r"(v_mps|soc_pct) ([0-9.]+(?:e[+-]?\d+)?) %", err))
     assert found and all(v > 10.0 for v in found.values()), err
