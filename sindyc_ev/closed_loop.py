@@ -829,23 +829,26 @@ def tracking_metrics(
     reference,
     total_wall_s: float,
     limits: dict | None = None,
-    tol: float = 1e-6,
+    tol: float | None = None,
 ) -> dict:
     """Metrics of a tracking run, measured on the plant.
 
     ``tracking_rmse`` {state: RMSE against the reference over the samples after t_0},
-    ``constraint_violations`` (samples where any state lies more than ``tol`` (relative to
-    the bound's size, at least 1e-6) outside its bound: the system's ``state_bounds`` and
-    ``limits``), ``max_violation`` {state: largest excess, 0 inside}, ``step_time_ms``
-    {median, p95, max}, ``fallback_steps`` and the counts of :func:`step_metrics`.
+    ``constraint_violations`` (samples where any state lies more than ``tol`` of the bound's range
+    outside its bound, :func:`~sindyc_ev.health.bound_excess_rel`: the system's ``state_bounds``
+    and ``limits``; default ``tol``: :class:`~sindyc_ev.health.HealthCriteria`'s
+    ``bound_tolerance_rel``, written as ``bound_tolerance_rel``), ``max_violation`` {state: largest
+    excess, 0 inside}, ``max_violation_rel`` {state: the same as a share of the bound's range},
+    ``step_time_ms`` {median, p95, max}, ``fallback_steps`` and the counts of :func:`step_metrics`.
     """
+    from sindyc_ev.health import HealthCriteria, bound_excess_rel
+
+    tol = HealthCriteria().bound_tolerance_rel if tol is None else float(tol)
     lo, hi = state_limits(plant, limits)
     x = traj.states
     excess = np.maximum(0.0, np.maximum(lo - x, x - hi))
-    scale = np.maximum(
-        1e-6, tol * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)), np.abs(np.where(np.isfinite(hi), hi, 0.0)))
-    )
-    viol = np.any(excess > scale, axis=1)
+    excess_rel = bound_excess_rel(x, lo, hi, plant.scale_vector(plant.state_names))
+    viol = np.any(excess_rel > tol, axis=1)
     rmse = {}
     t = traj.time_s[1:]
     for col in reference.values:
@@ -864,6 +867,12 @@ def tracking_metrics(
             for i, n in enumerate(plant.state_names)
             if np.isfinite(lo[i]) or np.isfinite(hi[i])
         },
+        "max_violation_rel": {
+            n: float(excess_rel[:, i].max())
+            for i, n in enumerate(plant.state_names)
+            if np.isfinite(lo[i]) or np.isfinite(hi[i])
+        },
+        "bound_tolerance_rel": tol,
         "final_state": {n: float(v) for n, v in zip(plant.state_names, x[-1])},
     }
     out.update(step_metrics(records, total_wall_s))
@@ -886,9 +895,10 @@ def run_tracking(
     keep_records: bool = True,
     estimator=None,
     measurement: MeasurementSpec | None = None,
+    bound_tolerance_rel: float | None = None,
 ) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
-    to its reference; metrics of :func:`tracking_metrics`.
+    to its reference; metrics of :func:`tracking_metrics` (``bound_tolerance_rel``: its ``tol``).
 
     Parameters
     ----------
@@ -942,7 +952,13 @@ def run_tracking(
         measurement=measurement,
     )
     metrics = tracking_metrics(
-        trace.trajectory, trace.log, plant, reference, trace.wall_s, limits=getattr(cost, "limits", None)
+        trace.trajectory,
+        trace.log,
+        plant,
+        reference,
+        trace.wall_s,
+        limits=getattr(cost, "limits", None),
+        tol=bound_tolerance_rel,
     )
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps

@@ -8,6 +8,13 @@ and :class:`HealthCriteria`:
 
 * the share of steps that fell back is at most ``max_fallback_share`` (default 0.5);
 * no metric is NaN or infinite, and the plant state stayed finite;
+* no state left a bound by more than ``bound_tolerance_rel`` of that bound's range (a tracking
+  run's ``max_violation_rel``, :func:`bound_excess_rel`): 1e-4 rad beyond ±π is the integrator's
+  rounding, 0.69 cm above a 0–20 cm tank's top is a violation;
+* at most ``max_outside_envelope_share`` of the steps asked the controller's surrogate about a state
+  or input outside its training data (``outside_training_envelope_steps``, counted by the closed
+  loop; a prediction model without a training envelope is not checked): beyond it the run was
+  decided by the surrogate's extrapolation;
 * the application's own criteria hold: a subclass of :class:`HealthCriteria` adds its fields
   and their checks (:meth:`HealthCriteria.application_reasons`; the EV's distance and battery
   criteria: :class:`sindyc_ev.ev.health.VehicleHealthCriteria`).
@@ -36,7 +43,15 @@ import numpy as np
 
 from sindyc_ev.errors import ParameterError
 
-__all__ = ["HealthCriteria", "assess", "nonfinite_fields", "percent_change", "MIN_REFERENCE"]
+__all__ = [
+    "HealthCriteria",
+    "assess",
+    "bound_excess_rel",
+    "bound_ranges",
+    "nonfinite_fields",
+    "percent_change",
+    "MIN_REFERENCE",
+]
 
 #: Smallest |reference| a percentage is computed against (in the reference's unit, Wh for energy).
 MIN_REFERENCE = 1.0
@@ -54,17 +69,29 @@ class HealthCriteria:
     ----------
     max_fallback_share : float, default=0.5
         Largest share of steps that may fall back (the controller's input not used).
+    bound_tolerance_rel : float, default=0.001
+        A state further outside a bound than this share of the bound's range (upper − lower; a
+        one-sided bound: its magnitude or the state's scale, at least 1) is a violation, and a run
+        with one is FAILED (tracking runs).
+    max_outside_envelope_share : float, default=0.05
+        Largest share of steps whose state or input lies outside the prediction surrogate's training
+        envelope (beyond its margin); more is FAILED.
     """
 
     max_fallback_share: float = 0.5
+    bound_tolerance_rel: float = 1e-3
+    max_outside_envelope_share: float = 0.05
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise ParameterError(f"health criterion {f.name} must be a finite number, got {value!r}")
-        if not 0.0 <= self.max_fallback_share <= 1.0:
-            raise ParameterError(f"max_fallback_share must be in [0, 1], got {self.max_fallback_share}")
+        for name in ("max_fallback_share", "max_outside_envelope_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ParameterError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.bound_tolerance_rel < 0:
+            raise ParameterError(f"bound_tolerance_rel must be >= 0, got {self.bound_tolerance_rel}")
 
     def application_reasons(self, metrics: dict) -> list[str]:
         """Why ``metrics`` fail the application's own criteria (none here)."""
@@ -131,8 +158,66 @@ def assess(metrics: dict, criteria: HealthCriteria | None = None, *, states=None
     bad_fields = [f for f in nonfinite_fields(metrics) if not f.startswith("health")]
     if bad_fields:
         reasons.append(f"non-finite metric(s): {', '.join(bad_fields[:6])}")
+    reasons += _bound_reasons(metrics, c) + _envelope_reasons(metrics, c, steps)
     reasons += c.application_reasons(metrics)
     return {"ok": not reasons, "reasons": reasons, "criteria": c.to_dict()}
+
+
+def _bound_reasons(metrics: dict, c: HealthCriteria) -> list[str]:
+    """The states whose largest excess over a bound (``max_violation_rel``) is beyond the tolerance."""
+    rel = metrics.get("max_violation_rel") or {}
+    bad = {n: r for n, r in rel.items() if math.isfinite(r) and r > c.bound_tolerance_rel}
+    if not bad:
+        return []
+    worst = max(bad, key=lambda n: bad[n])
+    absolute = (metrics.get("max_violation") or {}).get(worst)
+    by = f" by {absolute:.3g}" if absolute is not None else ""
+    n = metrics.get("constraint_violations")
+    count = f"{n} samples" if n is not None else "samples"
+    return [
+        f"{count} outside a state bound by more than {100 * c.bound_tolerance_rel:g} % of its range "
+        f"(worst: {worst}{by}, {100 * bad[worst]:.3g} % of its range; states {', '.join(sorted(bad))})"
+    ]
+
+
+def _envelope_reasons(metrics: dict, c: HealthCriteria, steps: int) -> list[str]:
+    outside = metrics.get("outside_training_envelope_steps")
+    if outside is None or steps == 0 or outside <= c.max_outside_envelope_share * steps:
+        return []
+    return [
+        f"{outside} of {steps} steps outside the prediction surrogate's training envelope (more than "
+        f"{100 * c.max_outside_envelope_share:g} %): the run was decided by its extrapolation; identify it "
+        "on data that covers the states the run reaches"
+    ]
+
+
+def bound_ranges(lower, upper, scales=None) -> np.ndarray:
+    """The range each bound's tolerance is a share of: ``upper − lower`` where both are finite,
+    otherwise the finite bound's magnitude or the state's ``scales`` entry, at least 1 (in the
+    state's unit); inf for a state without a bound."""
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    sc = np.ones_like(lo) if scales is None else np.asarray(scales, dtype=float)
+    both = np.isfinite(lo) & np.isfinite(hi)
+    one = np.where(np.isfinite(lo), np.abs(lo), 0.0) + np.where(np.isfinite(hi), np.abs(hi), 0.0)
+    span = np.where(both, hi - lo, np.maximum(np.maximum(one, sc), 1.0))
+    span = np.where(np.isfinite(lo) | np.isfinite(hi), span, np.inf)
+    return np.where(span > 0, span, 1.0)
+
+
+def bound_excess_rel(states, lower, upper, scales=None) -> np.ndarray:
+    """How far each sample of each state lies outside its bounds, as a share of the bound's range
+    (:func:`bound_ranges`); 0 inside, shape of ``states``.
+
+    >>> import numpy as np
+    >>> lo, hi = np.array([-np.pi, 0.0]), np.array([np.pi, 20.0])
+    >>> bound_excess_rel(np.array([[np.pi + 1e-4, 20.69]]), lo, hi).round(6).tolist()
+    [[1.6e-05, 0.0345]]
+    """
+    x = np.asarray(states, dtype=float)
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    with np.errstate(invalid="ignore"):
+        excess = np.maximum(0.0, np.maximum(lo - x, x - hi))
+    return np.where(np.isfinite(excess), excess, 0.0) / bound_ranges(lo, hi, scales)
 
 
 def percent_change(value, reference, min_reference: float = MIN_REFERENCE):

@@ -30,13 +30,15 @@ GOOD = {
 
 
 def test_a_healthy_run_passes():
-    assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": {"max_fallback_share": 0.5}}
+    generic = {"max_fallback_share": 0.5, "bound_tolerance_rel": 1e-3, "max_outside_envelope_share": 0.05}
+    assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": generic}
     # the EV's criteria: the [health] keys of configs/default.toml, in their order
     assert assess(GOOD, VehicleHealthCriteria()) == {
         "ok": True,
         "reasons": [],
         "criteria": {
-            "max_fallback_share": 0.5,
+            **generic,
+            "max_outside_envelope_share": 1.0,  # reported, not a vehicle criterion
             "max_final_distance_error_m": 100.0,
             "min_battery_energy_wh": 0.0,
             "moving_distance_m": 1.0,

@@ -270,16 +270,14 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.control.registry import make_controller
     from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.errors import UsageError
-    from sindyc_ev.ev.health import VehicleHealthCriteria
-    from sindyc_ev.health import assess
+    from sindyc_ev.health import HealthCriteria, assess
     from sindyc_ev.io import check_output, run_folder
     from sindyc_ev.plots import plot_tracking
 
     t0 = time.perf_counter()
     _check_numbers(args)
-    # the command line's criteria, as mpc's (the same metrics.json keys; the vehicle ones read no
-    # tracking metric); a bad share is refused here
-    criteria = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share)
+    # the toolkit's criteria (fallbacks, bounds, the surrogate's envelope); a bad share is refused here
+    criteria = HealthCriteria(max_fallback_share=args.max_fallback_share)
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = Reference.from_csv(args.reference)
@@ -332,6 +330,7 @@ def run(args: argparse.Namespace) -> int:
         estimator=estimator,
         measurement=measurement,
         step_budget_s=args.step_budget,
+        bound_tolerance_rel=criteria.bound_tolerance_rel,
     )
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon, "dt_s": dt})
@@ -347,9 +346,12 @@ def run(args: argparse.Namespace) -> int:
     rmse = ", ".join(f"{k} {v:.4g}" for k, v in m["tracking_rmse"].items())
     n_over = m["faults"]["timeout_budget"]
     over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
+    if n_out := m.get("outside_training_envelope_steps"):
+        over += f", {n_out} steps outside the surrogate's training envelope"
     print_line(
         f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
-        f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
+        f"{m['constraint_violations']} samples outside a bound (by > {100 * criteria.bound_tolerance_rel:g} % of "
+        f"its range), {m['fallback_steps']} fallbacks{over}, "
         f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}"
     )
     if estimator is not None:

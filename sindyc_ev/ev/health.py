@@ -41,6 +41,14 @@ class VehicleHealthCriteria(HealthCriteria):
     ----------
     max_fallback_share : float, default=0.5
         Largest share of steps that may fall back (the controller's input not used).
+    bound_tolerance_rel : float, default=0.001
+        A tracking run's state-bound tolerance (a vehicle run's band is judged by its own
+        ``violation_tol_mps``).
+    max_outside_envelope_share : float, default=1.0
+        Largest share of steps outside the surrogate's training envelope. Not a vehicle criterion
+        (1: never failed on it, the count is reported): the ``--quick`` surrogates are identified
+        on minutes of driving whose SOC range a longer trip leaves at once, and the distance and
+        energy criteria judge the run.
     max_final_distance_error_m : float, default=100.0
         Largest |distance driven − cycle distance| at the end (vehicle runs).
     min_battery_energy_wh : float, default=0.0
@@ -49,6 +57,7 @@ class VehicleHealthCriteria(HealthCriteria):
         A trip "moves" when it covers more than this.
     """
 
+    max_outside_envelope_share: float = 1.0
     max_final_distance_error_m: float = 100.0
     min_battery_energy_wh: float = 0.0
     moving_distance_m: float = 1.0
