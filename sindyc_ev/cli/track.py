@@ -249,6 +249,41 @@ def _check_steps(args, reference, dt) -> None:
     )
 
 
+def _control_step(args, system, surrogate, reference, x0) -> float:
+    """The controller step: ``--dt``, else the surrogate's, else the reference's evenly spaced
+    breakpoints (irregular ones are refused: they are set points, not a sample time). A step longer
+    than the system's time scale (:func:`~sindyc_ev.control.timing.time_scale_s`) is refused when
+    it was taken from the reference and warned about otherwise, with the fix (``--dt``)."""
+    import sys
+
+    import numpy as np
+
+    from sindyc_ev.control.timing import check_control_step, regular_step_s, suggested_step_s, time_scale_s
+    from sindyc_ev.errors import UsageError
+
+    tau = time_scale_s(system, x0)
+    hint = f"--dt {suggested_step_s(tau):g}, a tenth of {system.name}'s time scale {tau:.3g} s" if tau else "--dt S"
+    if args.dt is not None:
+        dt, source = float(args.dt), None
+    elif surrogate is not None:
+        dt, source = float(surrogate.dt_s), None
+    else:
+        step = regular_step_s(reference.time_s)
+        if step is None:
+            d = np.diff(reference.time_s)
+            raise UsageError(
+                f"--reference {args.reference}: its breakpoints are not evenly spaced (intervals "
+                f"{d.min():g} to {d.max():g} s), so they give no controller step; give one ({hint})"
+            )
+        dt, source = step, "the reference's sample time"
+    why = check_control_step(dt, tau)
+    if why is not None and source is not None:
+        raise UsageError(f"--reference {args.reference}: {why} (the step is {source})")
+    if why is not None:
+        print(f"sindyc-ev track: warning: {why}", file=sys.stderr, flush=True)
+    return dt
+
+
 def _prediction(args, system, dt):
     """The controller's registered default prediction model and its label (no ``--surrogate``)."""
     from sindyc_ev.control.registry import prediction_library
@@ -263,7 +298,6 @@ def _prediction(args, system, dt):
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
 
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
@@ -299,12 +333,7 @@ def run(args: argparse.Namespace) -> int:
 
         check_surrogate_size(args.surrogate, "--surrogate", args)
         surrogate = load_surrogate_for(args.surrogate, system)
-    if args.dt is not None:
-        dt = args.dt
-    elif surrogate is not None:
-        dt = surrogate.dt_s
-    else:
-        dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
+    dt = _control_step(args, system, surrogate, reference, x0)
     _check_steps(args, reference, dt)
     settings = MPCSettings(
         horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver, jit=args.jit, solver=args.solver

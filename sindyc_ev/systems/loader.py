@@ -2,7 +2,11 @@
 
 The file is imported as a module of its own (it may import numpy, CasADi,
 ``sindyc_ev`` ...); ``NAME`` is a ``System`` object defined in it, or a
-function without arguments that returns one.
+function without arguments that returns one. While it is imported, its folder is
+on the import path after every installed package (as a script's folder is, but
+never shadowing numpy or CasADi): ``from helpers import k`` finds ``helpers.py``
+beside it. Only the file named by ``--system`` runs, with the modules it imports
+itself; data files (surrogates, datasets, configurations) never import anything.
 
 Examples
 --------
@@ -15,6 +19,7 @@ sindyc_ev.errors.MissingFileError: --system no_such_file.py:duffing: no such fil
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import sys
@@ -34,6 +39,32 @@ def _split(spec: str) -> tuple[Path, str]:
             "(NAME is a System object defined in the file)"
         )
     return Path(path), name
+
+
+@contextlib.contextmanager
+def _siblings_importable(folder: Path):
+    """``folder`` at the end of ``sys.path`` for the block (installed modules keep precedence).
+
+    The sibling modules imported in the block are dropped from ``sys.modules`` afterwards (the
+    system's module keeps what it bound): a ``helpers.py`` beside another system file is that
+    file's own, not the first one imported under that name.
+    """
+    entry = str(folder)
+    added = entry not in sys.path
+    before = set(sys.modules)
+    if added:
+        sys.path.append(entry)
+    try:
+        yield
+    finally:
+        if added and entry in sys.path:
+            sys.path.remove(entry)
+        for name in set(sys.modules) - before:
+            if name.split(".")[0] in before:  # a submodule of a package imported already (sindyc_ev.…)
+                continue
+            origin = getattr(sys.modules.get(name), "__file__", None) or ""
+            if origin and Path(origin).resolve().is_relative_to(folder):
+                del sys.modules[name]
 
 
 def load_system(spec: str):
@@ -63,7 +94,8 @@ def load_system(spec: str):
         module = importlib.util.module_from_spec(loader_spec)
         sys.modules[mod_name] = module
         try:
-            loader_spec.loader.exec_module(module)
+            with _siblings_importable(resolved.parent):
+                loader_spec.loader.exec_module(module)
         except SystemDefinitionError as exc:
             del sys.modules[mod_name]
             raise SystemDefinitionError(f"--system {spec}: {exc}") from exc
