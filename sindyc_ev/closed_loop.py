@@ -18,7 +18,8 @@ is also watched for extrapolation: ``metrics["outside_training_envelope_steps"]`
 counts the steps whose measured state and applied input lie outside the surrogate's
 training data by more than 10 % of a variable's range
 (:meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope`; ``None``
-for any other prediction model).
+for any other prediction model), ``metrics["state_outside_training_envelope_steps"]`` (tracking
+runs) those whose state does, which the health verdict reads (:mod:`sindyc_ev.health`).
 
 :func:`simulate_closed_loop` is the loop for any system, and :func:`run_tracking` drives any
 system to a reference (metrics: tracking RMSE per state, constraint violations). An
@@ -569,6 +570,7 @@ class LoopTrace:
     estimates: np.ndarray | None = None
     estimate_names: tuple = ()
     estimator_failures: int = 0
+    state_outside_envelope_steps: int | None = None
 
     @property
     def records(self) -> list[StepRecord]:
@@ -576,14 +578,45 @@ class LoopTrace:
         return self.log.records
 
 
-def _envelope_check(model, plant):
-    """``outside_envelope`` of a prediction model with a training envelope (a Surrogate) on the plant's
-    state and inputs, else None."""
-    check = getattr(model, "outside_envelope", None)
-    if check is None or getattr(model, "envelope", None) is None:
+class _EnvelopeCounter:
+    """The steps a prediction surrogate is asked about points outside its training envelope, as
+    :meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope` (its margin, its library
+    states and inputs): ``steps`` (any variable outside) and ``state_steps`` (a state outside, what
+    the health criterion reads: a controller at an actuator bound the excitation did not reach
+    still predicts inside the states it learnt)."""
+
+    def __init__(self, model):
+        from sindyc_ev.identification.surrogate import ENVELOPE_MARGIN
+
+        env = model.envelope
+
+        def limits(names, layout):
+            rows = []
+            for name in names:
+                if name in env:
+                    lo, hi = env[name]
+                    tol = ENVELOPE_MARGIN * (hi - lo)
+                    rows.append((layout.index(name), lo - tol, hi + tol))
+            return rows
+
+        self._x = limits(model.library_state_names, model.states)
+        self._u = limits(model.input_names, model.inputs)
+        self.steps = self.state_steps = 0
+
+    def __call__(self, x: np.ndarray, u: np.ndarray) -> None:
+        xs, us = x.tolist(), u.tolist()
+        state = any(xs[i] < lo or xs[i] > hi for i, lo, hi in self._x)
+        self.state_steps += state
+        self.steps += state or any(us[i] < lo or us[i] > hi for i, lo, hi in self._u)
+
+
+def _envelope_check(model, plant) -> _EnvelopeCounter | None:
+    """The envelope counter of a prediction model with a training envelope (a Surrogate) with the
+    plant's states and inputs, else None."""
+    if getattr(model, "outside_envelope", None) is None or getattr(model, "envelope", None) is None:
         return None
     same = tuple(model.state_names) == tuple(plant.state_names) and tuple(model.input_names) == tuple(plant.input_names)
-    return check if same else None
+    return _EnvelopeCounter(model) if same else None
 
 
 class _Sensing:
@@ -706,6 +739,8 @@ def simulate_closed_loop(
         raise UsageError(f"x0 must have shape ({plant.n_states},), got {x.shape}")
     if step_budget_s is not None and not (np.isfinite(step_budget_s) and step_budget_s > 0):
         raise UsageError(f"step_budget_s must be > 0, got {step_budget_s}")
+    if step_budget_s is not None and hasattr(controller, "set_step_budget"):
+        controller.set_step_budget(step_budget_s)  # the solvers' own time limit: a slow solve stops at it
     measure = Measurement(plant, noise_std, noise_seed, faults)
     counts = measure.counts
     sensing = _Sensing(plant, controller, estimator, measurement, faults, x, t.size)
@@ -718,7 +753,6 @@ def simulate_closed_loop(
     last_good: StepRecord | None = None
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
-    outside = 0 if envelope is not None else None
     wall0 = time.perf_counter()
     stopped_at = None
     bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress, leave=False)
@@ -742,8 +776,8 @@ def simulate_closed_loop(
                 counts["fallback_on_fault_steps"] += 1
         log.add(rec, not accepted, timed_out)
         inputs[k] = u
-        if envelope is not None and measured is not None and outside is not None:  # what the controller's
-            outside += int(envelope(measured, u))  # model was asked about (outside: an int with an envelope)
+        if envelope is not None and measured is not None:  # what the controller's model was asked about
+            envelope(measured, u)
         plant_step(states[k], u, dt, states[k + 1])
         sensing.after_step(u, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
@@ -774,7 +808,10 @@ def simulate_closed_loop(
         meta,
         tuple(getattr(plant, "column_order", ())),
     )
-    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
+    outside = None if envelope is None else envelope.steps
+    trace = LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
+    trace.state_outside_envelope_steps = None if envelope is None else envelope.state_steps
+    return trace
 
 
 def _as_log(steps) -> StepLog:
@@ -962,6 +999,7 @@ def run_tracking(
     )
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
+    metrics["state_outside_training_envelope_steps"] = trace.state_outside_envelope_steps
     if summary := controller.solver_summary():
         metrics["solver"] = summary
     if trace.estimates is not None:

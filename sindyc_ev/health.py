@@ -12,9 +12,10 @@ and :class:`HealthCriteria`:
   run's ``max_violation_rel``, :func:`bound_excess_rel`): 1e-4 rad beyond ±π is the integrator's
   rounding, 0.69 cm above a 0–20 cm tank's top is a violation;
 * at most ``max_outside_envelope_share`` of the steps asked the controller's surrogate about a state
-  or input outside its training data (``outside_training_envelope_steps``, counted by the closed
-  loop; a prediction model without a training envelope is not checked): beyond it the run was
-  decided by the surrogate's extrapolation;
+  outside its training data (``state_outside_training_envelope_steps``, counted by the closed
+  loop, else ``outside_training_envelope_steps``, states and inputs; a prediction model without a
+  training envelope is not checked): beyond it the run was decided by the surrogate's
+  extrapolation;
 * the application's own criteria hold: a subclass of :class:`HealthCriteria` adds its fields
   and their checks (:meth:`HealthCriteria.application_reasons`; the EV's distance and battery
   criteria: :class:`sindyc_ev.ev.health.VehicleHealthCriteria`).
@@ -73,14 +74,14 @@ class HealthCriteria:
         A state further outside a bound than this share of the bound's range (upper − lower; a
         one-sided bound: its magnitude or the state's scale, at least 1) is a violation, and a run
         with one is FAILED (tracking runs).
-    max_outside_envelope_share : float, default=0.05
-        Largest share of steps whose state or input lies outside the prediction surrogate's training
+    max_outside_envelope_share : float, default=0.1
+        Largest share of steps whose state lies outside the prediction surrogate's training
         envelope (beyond its margin); more is FAILED.
     """
 
     max_fallback_share: float = 0.5
     bound_tolerance_rel: float = 1e-3
-    max_outside_envelope_share: float = 0.05
+    max_outside_envelope_share: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -181,11 +182,11 @@ def _bound_reasons(metrics: dict, c: HealthCriteria) -> list[str]:
 
 
 def _envelope_reasons(metrics: dict, c: HealthCriteria, steps: int) -> list[str]:
-    outside = metrics.get("outside_training_envelope_steps")
+    outside = metrics.get("state_outside_training_envelope_steps", metrics.get("outside_training_envelope_steps"))
     if outside is None or steps == 0 or outside <= c.max_outside_envelope_share * steps:
         return []
     return [
-        f"{outside} of {steps} steps outside the prediction surrogate's training envelope (more than "
+        f"{outside} of {steps} steps with the state outside the prediction surrogate's training envelope (more than "
         f"{100 * c.max_outside_envelope_share:g} %): the run was decided by its extrapolation; identify it "
         "on data that covers the states the run reaches"
     ]

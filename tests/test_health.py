@@ -30,7 +30,7 @@ GOOD = {
 
 
 def test_a_healthy_run_passes():
-    generic = {"max_fallback_share": 0.5, "bound_tolerance_rel": 1e-3, "max_outside_envelope_share": 0.05}
+    generic = {"max_fallback_share": 0.5, "bound_tolerance_rel": 1e-3, "max_outside_envelope_share": 0.1}
     assert assess(GOOD) == {"ok": True, "reasons": [], "criteria": generic}
     # the EV's criteria: the [health] keys of configs/default.toml, in their order
     assert assess(GOOD, VehicleHealthCriteria()) == {

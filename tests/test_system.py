@@ -141,7 +141,8 @@ def test_registries_feed_the_command_line_choices():
     assert choices("mpc", "--controller") == regs["controllers"].names()
     assert choices("plan", "--model") == regs["systems"].names("vehicle")
     assert choices("identify-data", "--model") == regs["systems"].names()
-    assert set(choices("track", "--controller")) == {"nmpc", "qp", "qp-osqp", "qp-daqp", "ltv"}
+    # every registered controller; one that cannot run on the tracking cost is refused with the reason
+    assert choices("track", "--controller") == regs["controllers"].names()
 
 
 def test_docs_name_every_registered_variant():

@@ -15,6 +15,7 @@ default) is full-state feedback.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -56,7 +57,11 @@ def register(sub) -> None:
     )
     add_system(p, default=None)
     p.add_argument(
-        "--controller", required=True, choices=[n for n in CONTROLLERS.names() if not CONTROLLERS.get(n).robust]
+        "--controller",
+        required=True,
+        choices=CONTROLLERS.names(),
+        help="a registered controller; one that needs what the model or the tracking cost lacks is "
+        "refused with the reason",
     )
     p.add_argument("--surrogate", type=Path, default=None, help="prediction model: a surrogate.json")
     p.add_argument("--reference", type=Path, required=True, help="REF.csv: t_s and referenced state columns")
@@ -249,13 +254,12 @@ def _check_steps(args, reference, dt) -> None:
     )
 
 
-def _control_step(args, system, surrogate, reference, x0) -> float:
+def _control_step(args, system, surrogate, reference, x0) -> tuple[float, str | None]:
     """The controller step: ``--dt``, else the surrogate's, else the reference's evenly spaced
     breakpoints (irregular ones are refused: they are set points, not a sample time). A step longer
     than the system's time scale (:func:`~sindyc_ev.control.timing.time_scale_s`) is refused when
-    it was taken from the reference and warned about otherwise, with the fix (``--dt``)."""
-    import sys
-
+    it was taken from the reference and warned about otherwise, with the fix (``--dt``): returns
+    ``(dt, warning or None)``."""
     import numpy as np
 
     from sindyc_ev.control.timing import check_control_step, regular_step_s, suggested_step_s, time_scale_s
@@ -279,9 +283,7 @@ def _control_step(args, system, surrogate, reference, x0) -> float:
     why = check_control_step(dt, tau)
     if why is not None and source is not None:
         raise UsageError(f"--reference {args.reference}: {why} (the step is {source})")
-    if why is not None:
-        print(f"sindyc-ev track: warning: {why}", file=sys.stderr, flush=True)
-    return dt
+    return dt, why
 
 
 def _prediction(args, system, dt):
@@ -301,7 +303,7 @@ def run(args: argparse.Namespace) -> int:
 
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
-    from sindyc_ev.control.registry import make_controller
+    from sindyc_ev.control.registry import check_applicable, make_controller
     from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.errors import UsageError
     from sindyc_ev.health import HealthCriteria, assess
@@ -333,13 +335,17 @@ def run(args: argparse.Namespace) -> int:
 
         check_surrogate_size(args.surrogate, "--surrogate", args)
         surrogate = load_surrogate_for(args.surrogate, system)
-    dt = _control_step(args, system, surrogate, reference, x0)
+    dt, step_warning = _control_step(args, system, surrogate, reference, x0)
     _check_steps(args, reference, dt)
     settings = MPCSettings(
         horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver, jit=args.jit, solver=args.solver
     )
     cost.bind(system, settings)  # check the names before any identification
+    # what the controller needs of the --surrogate (its default prediction model has it) and the cost
+    check_applicable(args.controller, surrogate, cost)
     measured, measurement, meas_std, offset = estimation_spec(args, system)
+    if step_warning is not None:  # after every check of the command line, before the work
+        print(f"sindyc-ev track: warning: {step_warning}", file=sys.stderr, flush=True)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
@@ -376,7 +382,8 @@ def run(args: argparse.Namespace) -> int:
     n_over = m["faults"]["timeout_budget"]
     over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
     if n_out := m.get("outside_training_envelope_steps"):
-        over += f", {n_out} steps outside the surrogate's training envelope"
+        n_state = m.get("state_outside_training_envelope_steps")
+        over += f", {n_out} steps outside the surrogate's training envelope ({n_state} with the state)"
     print_line(
         f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
         f"{m['constraint_violations']} samples outside a bound (by > {100 * criteria.bound_tolerance_rel:g} % of "

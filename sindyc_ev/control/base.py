@@ -7,6 +7,11 @@ compiled a single time), then stepped: ``step(measured_state, t_s)`` only sets
 numbers (initial state, references, limits of the moment), warm-starts, solves
 and returns the control to apply with a :class:`StepRecord` — the do-mpc
 lifecycle.
+
+A wall budget of one step (:meth:`Controller.set_step_budget`, set by the closed loop from its
+``step_budget_s``) is given to the solver as its own time limit
+(:class:`~sindyc_ev.control.timing.StepDeadline`): a solve that would take longer stops at the
+budget, reports a failed step and the closed loop falls back.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sindyc_ev.control.timing import StepDeadline
 from sindyc_ev.errors import ControllerError
 
 __all__ = ["StepRecord", "Controller", "ControllerError"]
@@ -100,6 +106,7 @@ class Controller(ABC):
         self.cost = cost
         self.settings = settings
         self._is_setup = False
+        self.deadline = StepDeadline()
         self.state_names = tuple(model.state_names)
         self.input_names = tuple(model.input_names)
 
@@ -109,7 +116,28 @@ class Controller(ABC):
         self._u_prev = self._initial_input()
         self._build()
         self._is_setup = True
+        self._apply_step_budget()
         return self
+
+    def set_step_budget(self, budget_s: float | None) -> Controller:
+        """The wall budget of one :meth:`step` in s (None: none), before or after :meth:`setup`: the
+        solver's time limit, so that a step ends near its budget (FATROP has none, see
+        :mod:`~sindyc_ev.control.timing`)."""
+        if budget_s is not None and not (
+            isinstance(budget_s, (int, float)) and math.isfinite(budget_s) and budget_s > 0
+        ):
+            raise ControllerError(f"a step budget is a number of seconds > 0, got {budget_s!r}")
+        self.deadline.budget_s = None if budget_s is None else float(budget_s)
+        if self._is_setup:
+            self._apply_step_budget()
+        return self
+
+    def _apply_step_budget(self) -> None:
+        """Give the step budget to a solver with a time limit of its own (a QP back end's
+        ``set_time_limit``); the NMPC reads :attr:`deadline` during its solves instead."""
+        solver = getattr(self, "solver", None)
+        if hasattr(solver, "set_time_limit"):
+            solver.set_time_limit(self.deadline.budget_s)
 
     def _initial_input(self) -> np.ndarray:
         u0 = self.cost.initial_input() if self.cost is not None else None
@@ -136,6 +164,7 @@ class Controller(ABC):
             raise ControllerError(
                 f"measured state must be {self.model.n_states} finite values {self.state_names}, got {x}"
             )
+        self.deadline.start()
         u, rec = self._solve(x, float(t_s))
         if u is not None:
             self._u_prev = np.asarray(u, dtype=float)

@@ -170,6 +170,31 @@ def solver_status(solver: str, stats: dict) -> tuple[str, bool]:
     return status, status in ACCEPTED
 
 
+class DeadlineCallback(ca.Callback):
+    """IPOPT's iteration callback: stops the solve (``User_Requested_Stop``, a failed step) once the
+    controller's step deadline (:class:`~sindyc_ev.control.timing.StepDeadline`) has passed.
+
+    It takes none of the iterate (empty inputs), so an iteration pays one Python call.
+    """
+
+    def __init__(self, deadline):
+        ca.Callback.__init__(self)
+        self.deadline = deadline
+        self.construct("nmpc_deadline", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        return [1.0 if self.deadline.spent() else 0.0]
+
+
 def _stage_of(nlp) -> np.ndarray:
     """Stage of each variable of ``nlp.w``."""
     sizes = [nx + nu for nx, nu in zip(nlp.nx, nlp.nu)]
@@ -332,18 +357,19 @@ class NMPC(Controller):
             check_stage_separable(obj, nlp)
         problem = {"x": nlp.w, "p": p, "f": obj, "g": nlp.g}
         self._problem = problem if s.solver == "auto" and primary == "fatrop" else None
+        self._deadline_cb = DeadlineCallback(self.deadline)  # IPOPT's time limit: the step budget
         try:
             if primary == "fatrop":
                 self.solver = ca.nlpsol("nmpc", "fatrop", problem, fatrop_options(s, nlp, warm=True))
                 self.solver_cold = ca.nlpsol("nmpc_cold", "fatrop", problem, fatrop_options(s, nlp, warm=False))
             else:
-                self.solver = ca.nlpsol("nmpc", "ipopt", problem, ipopt_options(s, warm=True))
-                self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, ipopt_options(s, warm=False))
+                self.solver = ca.nlpsol("nmpc", "ipopt", problem, self._ipopt_options(warm=True))
+                self.solver_cold = ca.nlpsol("nmpc_cold", "ipopt", problem, self._ipopt_options(warm=False))
             if s.jit:  # the same solvers on the NLP's functions compiled (cached on disk by their code)
                 warm_opts, cold_opts = (
                     (fatrop_options(s, nlp, warm=w) for w in (True, False))
                     if primary == "fatrop"
-                    else (ipopt_options(s, warm=w) for w in (True, False))
+                    else (self._ipopt_options(warm=w) for w in (True, False))
                 )
                 self.solver = compiled_nlpsol("nmpc", primary, self.solver, warm_opts)
                 self.solver_cold = compiled_nlpsol("nmpc_cold", primary, self.solver_cold, cold_opts)
@@ -364,6 +390,10 @@ class NMPC(Controller):
             d = self._derivatives
             self._derivatives_out = [np.zeros(d.nnz_out(i)) for i in range(d.n_out())]
             self._derivatives_call = BufferedCall(d, [self._w0, self._p], self._derivatives_out)
+
+    def _ipopt_options(self, warm: bool) -> dict:
+        """:func:`ipopt_options` with the step deadline's iteration callback."""
+        return {**ipopt_options(self.settings, warm), "iteration_callback": self._deadline_cb}
 
     def _finite_at_guess(self) -> bool:
         """The objective's gradient, the constraints' Jacobian and the Hessian of their sum are finite
@@ -542,9 +572,7 @@ class NMPC(Controller):
         """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
         (the same lifted NLP; IPOPT built on the first such step): (solution, stats, wall time)."""
         if self._ipopt_fallback is None:
-            self._ipopt_fallback = ca.nlpsol(
-                "nmpc_ipopt", "ipopt", self._problem, ipopt_options(self.settings, warm=False)
-            )
+            self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem, self._ipopt_options(warm=False))
         t0 = time.perf_counter()
         sol = self._ipopt_fallback(**self._args)
         return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
@@ -564,7 +592,7 @@ class NMPC(Controller):
         (solution, status, success, iterations, solver wall time, retried)."""
         sol, status, success, iterations, t_call = self._attempt(warm)
         retried = False
-        if warm and not success:
+        if warm and not success and not self.deadline.spent():  # no retry past the step budget
             self._has_prev, retried = False, True
             self._set_initial_guess(x, data)
             sol, status, success, it_cold, t_cold = self._attempt(False)
@@ -585,7 +613,8 @@ class NMPC(Controller):
             if self._problem is None:  # step; "auto" gives the step to IPOPT first
                 raise
             sol, status, success, iterations, t_call, retried = None, f"exception: {exc}", False, 0, 0.0, False
-        if not success and self._problem is not None:  # "auto": FATROP failed the step; IPOPT, cold
+        budget_spent = not success and self.deadline.spent()
+        if not success and self._problem is not None and not budget_spent:  # "auto": FATROP failed; IPOPT, cold
             self._has_prev, failed_status, solver = False, status, "ipopt"
             self._set_initial_guess(x, data)
             sol, stats, t_ip = self._call_ipopt_fallback()
@@ -620,5 +649,7 @@ class NMPC(Controller):
         }
         if failed_status is not None:  # "auto": FATROP's status on the step IPOPT solved
             info["fatrop_status"] = failed_status
+        if budget_spent:  # the step budget ended the step's solves (no retry)
+            info["budget_spent"] = True
         rec = StepRecord(t_s, success, status, iterations, time.perf_counter() - t0, states, inputs, info=info)
         return u, rec

@@ -203,6 +203,10 @@ class OffsetFreeController:
     def solver_summary(self) -> dict:
         return self.inner.solver_summary()
 
+    def set_step_budget(self, budget_s: float | None) -> OffsetFreeController:
+        self.inner.set_step_budget(budget_s)
+        return self
+
     def step(self, measured_state, t_s: float):
         """The wrapped controller's step; in input mode the plant's input is the model's minus ``d``."""
         u, rec = self.inner.step(measured_state, t_s)

@@ -15,7 +15,10 @@ controller uses unless told otherwise (``info["prediction"]``):
 
 ``info["linear_model"]`` says the controller needs a linear prediction model,
 ``info["robust"]`` that it takes tube margins computed from validation data (the EV
-application's ``ltv-robust``, registered by its plugin).
+application's ``ltv-robust``, registered by its plugin). An entry may add
+``info["requires"]``: ``requires(model, cost) -> str or None``, what the controller needs that
+this model or cost lacks (None: it runs); :func:`check_applicable` turns it into a refusal that
+names the reason, so a command accepts every registered name and refuses only what cannot run.
 
 Examples
 --------
@@ -32,7 +35,14 @@ from __future__ import annotations
 from sindyc_ev.errors import ControllerError
 from sindyc_ev.registry import Registry
 
-__all__ = ["CONTROLLERS", "make_controller", "prediction_library", "controller_names", "PREDICTIONS"]
+__all__ = [
+    "CONTROLLERS",
+    "make_controller",
+    "prediction_library",
+    "controller_names",
+    "check_applicable",
+    "PREDICTIONS",
+]
 
 #: Prediction-model kinds a controller entry may name.
 PREDICTIONS = ("true", "linear", "nonlinear")
@@ -108,6 +118,24 @@ def prediction_library(name: str, system) -> str:
     if kind == "nonlinear":
         return system.default_library
     return kind
+
+
+def check_applicable(name: str, model, cost, flag: str = "--controller") -> None:
+    """Raise :class:`~sindyc_ev.errors.UsageError` when controller ``name`` cannot run on ``model``
+    with ``cost``, naming what it needs (a linear model; its entry's ``requires``). ``model`` None:
+    the controller's registered default prediction model (which it can run on)."""
+    from sindyc_ev.errors import UsageError
+
+    entry = CONTROLLERS.get(name)
+    if model is not None and entry.linear_model and not getattr(model, "is_linear", False):
+        raise UsageError(
+            f"{flag} {name} needs a linear prediction model; "
+            f"{getattr(model, 'name', type(model).__name__)!r} is not (give a linear surrogate, or use ltv)"
+        )
+    requires = entry.info.get("requires")
+    reason = requires(model, cost) if callable(requires) else None
+    if reason:
+        raise UsageError(f"{flag} {name}: {reason}")
 
 
 def make_controller(name: str, model, cost, settings=None):

@@ -24,6 +24,20 @@ def _ev(cls_name: str):
     return factory
 
 
+def _robust_requires(model, cost) -> str | None:
+    """``ltv-robust`` tightens the EV economic cost's band, SOC and temperature limits by its tube
+    margins: without that cost it would be ``ltv`` under another name."""
+    from sindyc_ev.ev.economic import EconomicCost
+
+    if isinstance(cost, EconomicCost):
+        return None
+    return (
+        f"it tightens the EV economic cost's speed band and SOC limits by tube margins computed from "
+        f"validation data (sindyc-ev mpc, compare or campaign); a {type(cost).__name__} has no such "
+        "limits, so it would run as ltv: use --controller ltv"
+    )
+
+
 def _ltv_robust(model, cost, settings=None):
     from sindyc_ev.ev.robust import TubeLTVMPC
 
@@ -57,6 +71,7 @@ CONTROLLERS.add(
     linear_model=False,
     robust=True,
     solver="OSQP|DAQP",
+    requires=_robust_requires,
 )
 # the EV excitation design's own kinds (sindyc_ev.ev.excitation); they drive a speed reference
 SIGNALS.add("driving", tags=("vehicle",), description="speed-following driver on random targets, dithered")

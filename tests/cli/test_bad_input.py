@@ -275,7 +275,7 @@ CASES = [
     # everything bounded (item 3): the number and the safety bound named, before any work
     (
         "track-step-1e-6",
-        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_tiny_step.csv}"],
+        ["track", "--model", "pendulum", "--controller", "nmpc", "--reference", "{ref_tiny_step.csv}", "--dt", "1e-6"],
         r"--reference .*ref_tiny_step\.csv \(1 s at a step of 1e-06 s.*: 1,000,000 closed-loop steps is above the "
         r"safety bound 100,000 .*--no-limits",
     ),
@@ -558,6 +558,8 @@ def test_a_failed_command_removes_the_parent_folders_it_created(tmp_path, capsys
                 "nmpc",
                 "--reference",
                 str(ref),
+                "--dt",
+                "0.1",
                 "--no-progress",
                 "--out",
                 str(out),

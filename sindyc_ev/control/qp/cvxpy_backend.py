@@ -110,6 +110,13 @@ class CVXPYBackend:
             raise ControllerError("the QP-MPC problem is not DPP; it would be recompiled every step")
         self._z, self._cp = z, cp
 
+    def set_time_limit(self, seconds: float | None) -> None:
+        """OSQP's ``time_limit`` through CVXPY (a step budget; None: none)."""
+        if seconds is None:
+            self.options.pop("time_limit", None)
+        else:
+            self.options["time_limit"] = float(seconds)
+
     def set_parameters(self, q, lo, up, window_stage: int) -> None:
         """The step's numbers, written into the preallocated vector, as the parameter's value."""
         v, sl = self._values, self._slices

@@ -110,6 +110,13 @@ class DAQPBackend:
         self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
         self._condense_upstream = condense_upstream
         self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
+        self.time_limit_s = 0.0  # DAQP's time_limit (0: none)
+
+    def set_time_limit(self, seconds: float | None) -> None:
+        """DAQP's ``time_limit`` (a step budget; None: none)."""
+        self.time_limit_s = 0.0 if seconds is None else float(seconds)
+        if self.model is not None:
+            self.model.settings = {"time_limit": self.time_limit_s}
 
     def _formulate(self, qp) -> None:
         """DAQP's rows, bounds' sources and soft weights from the sparse QP ``qp``."""
@@ -268,7 +275,7 @@ class DAQPBackend:
         self._dynamics(lo, None if self.lti else a, b)
         self._vectors(q, lo, up)
         self.model = daqp.Model()
-        self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter}
+        self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter, "time_limit": self.time_limit_s}
         flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
         flag = flag[0] if isinstance(flag, tuple) else flag
         if flag < 0:

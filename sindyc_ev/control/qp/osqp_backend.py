@@ -90,6 +90,15 @@ class OSQPBackend:
                 "prediction model or the settings give an invalid problem"
             ) from exc
 
+    def set_time_limit(self, seconds: float | None) -> None:
+        """OSQP's ``time_limit`` (a step budget; None or 0: none), kept across :meth:`reset`."""
+        limit = 0.0 if seconds is None else float(seconds)
+        if self.settings.get("time_limit", 0.0) == limit:
+            return
+        self.settings["time_limit"] = limit
+        if self.raw is not None:
+            self.raw.update_settings(time_limit=limit)
+
     def reset(self) -> None:
         """Set OSQP up again on the first step's QP: the next solve is the first one's (OSQP keeps
         its iterate and adapted step size ρ between solves)."""
