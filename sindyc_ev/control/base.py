@@ -135,9 +135,9 @@ class Controller(ABC):
     def _apply_step_budget(self) -> None:
         """Give the step budget to a solver with a time limit of its own (a QP back end's
         ``set_time_limit``); the NMPC reads :attr:`deadline` during its solves instead."""
-        solver = getattr(self, "solver", None)
-        if hasattr(solver, "set_time_limit"):
-            solver.set_time_limit(self.deadline.budget_s)
+        set_limit = getattr(getattr(self, "solver", None), "set_time_limit", None)
+        if set_limit is not None:
+            set_limit(self.deadline.budget_s)
 
     def _initial_input(self) -> np.ndarray:
         u0 = self.cost.initial_input() if self.cost is not None else None

@@ -47,8 +47,8 @@ class VehicleHealthCriteria(HealthCriteria):
     max_outside_envelope_share : float, default=1.0
         Largest share of steps outside the surrogate's training envelope. Not a vehicle criterion
         (1: never failed on it, the count is reported): the ``--quick`` surrogates are identified
-        on minutes of driving whose SOC range a longer trip leaves at once, and the distance and
-        energy criteria judge the run.
+        on a few minutes of driving, which the runs leave (every step of a 60-s ``compare
+        --quick``); the distance and energy criteria judge a vehicle run.
     max_final_distance_error_m : float, default=100.0
         Largest |distance driven − cycle distance| at the end (vehicle runs).
     min_battery_energy_wh : float, default=0.0
