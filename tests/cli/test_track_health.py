@@ -40,6 +40,24 @@ def _tank(name: str, excitation=None) -> System:
 tank = _tank("tank")
 tank_trickle = _tank("tank_trickle", {"inflow": (0.0, 0.3)})
 
+
+def _drift_rhs(x, u, p):
+    return [p["k"] * u[0] - p["a"] * x[0] + 3.0]  # an inflow of 3 cm/s the surrogate does not know
+
+
+#: The plant with an unmodelled inflow that even a closed valve cannot offset (its level rises towards
+#: 30 cm): a QP on the tank's surrogate predicts the level kept below the 20-cm top, the plant overflows.
+tank_drift = System(
+    "tank_drift",
+    states=[("level_cm", "cm")],
+    inputs=[("inflow", "-")],
+    rhs=_drift_rhs,
+    params={"k": 1.0, "a": 0.1},
+    input_bounds={"inflow": (0.0, 3.0)},
+    state_bounds={"level_cm": (0.0, 20.0)},
+    x0=[12.0],
+)
+
 HERE = __file__
 
 
@@ -56,17 +74,17 @@ def work(tmp_path_factory):
     return d
 
 
-def _track(work, out: str, surrogate: str, *extra: str) -> tuple[int, dict]:
+def _track(work, out: str, surrogate: str, *extra: str, plant="tank", reference="ref15.csv") -> tuple[int, dict]:
     argv = [
         "track",
         "--system",
-        f"{HERE}:tank",
+        f"{HERE}:{plant}",
         "--controller",
         "qp-osqp",
         "--surrogate",
         str(work / f"id_{surrogate}" / "surrogate.json"),
         "--reference",
-        str(work / "ref15.csv"),
+        str(work / reference),
         "--no-progress",
         "--out",
         str(work / out),
@@ -97,6 +115,15 @@ def test_the_same_run_on_a_surrogate_of_the_whole_range_is_healthy(work, capsys)
     assert m["outside_training_envelope_steps"] > 0  # (inputs beyond the excitation's are counted apart)
     assert m["constraint_violations"] == 0 and m["bound_tolerance_rel"] == 1e-3
     assert abs(m["final_state"]["level_cm"] - 15.0) < 0.3  # it tracks: a result, not a pass by default
+
+
+def test_a_plant_pushed_over_its_bound_fails_the_run(work, capsys):
+    (work / "ref195.csv").write_text("t_s,level_cm\n0,19.5\n30,19.5\n")
+    code, m = _track(work, "drift", "tank", plant="tank_drift", reference="ref195.csv")
+    out = capsys.readouterr().out
+    assert code == 1 and not m["health"]["ok"]
+    assert m["constraint_violations"] > 0 and m["max_violation"]["level_cm"] > 1.0
+    assert any("outside a state bound" in r and "level_cm" in r for r in m["health"]["reasons"]), out
 
 
 def test_bound_excess_counts_relative_to_the_bounds_range():
