@@ -266,11 +266,15 @@ def _control_step(args, system, surrogate, reference, x0) -> tuple[float, str | 
     from sindyc_ev.errors import UsageError
 
     tau = time_scale_s(system, x0)
+    if tau is None and surrogate is not None:  # a data-only system: the identified model's time scale
+        tau = time_scale_s(surrogate, x0)
     hint = f"--dt {suggested_step_s(tau):g}, a tenth of {system.name}'s time scale {tau:.3g} s" if tau else "--dt S"
     if args.dt is not None:
         dt, source = float(args.dt), None
     elif surrogate is not None:
         dt, source = float(surrogate.dt_s), None
+    elif reference.time_s.size < 2:  # refused by _check_steps: it spans no step
+        dt, source = 1.0, None
     else:
         step = regular_step_s(reference.time_s)
         if step is None:

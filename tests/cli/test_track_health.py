@@ -211,3 +211,50 @@ def test_a_system_file_imports_a_module_beside_it(tmp_path, capsys):
         ]
     )
     assert code == 0, capsys.readouterr().err
+
+
+def _osc_rhs(x, u, p):
+    return [x[1], -x[0] - 0.2 * x[1] + u[0]]  # |λ| = 1 rad/s: a time scale of 1 s
+
+
+oscillator = System(
+    "oscillator",
+    states=[("x_m", "m"), ("v_mps", "m/s")],
+    inputs=[("f_n", "N")],
+    rhs=_osc_rhs,
+    input_bounds={"f_n": (-2.0, 2.0)},
+    state_bounds={"x_m": (-3.0, 3.0)},
+    x0=[0.0, 0.0],
+)
+
+
+def test_time_scale_of_a_linearisation():
+    from sindyc_ev.control.timing import check_control_step, suggested_step_s, time_scale_s
+    from sindyc_ev.systems import make_system
+
+    assert time_scale_s(oscillator) == pytest.approx(1.0, rel=1e-12)  # det = 1: |λ|² = 1
+    assert time_scale_s(make_system("pendulum")) == pytest.approx(1.0 / np.sqrt(9.81), rel=1e-3)
+    assert time_scale_s(tank) == pytest.approx(10.0)  # 1/a
+    assert suggested_step_s(1.0) == 0.1 and suggested_step_s(0.319) == pytest.approx(0.03)
+    assert check_control_step(0.5, 1.0) is None and "--dt 0.1" in check_control_step(7.95, 1.0)
+
+
+def test_the_step_is_not_taken_from_irregular_breakpoints_nor_longer_than_the_time_scale(tmp_path, capsys):
+    """The README's reference (set points at 0, 8, 16, 16.1, 24 s) once gave nmpc three steps of 7.95 s."""
+    spec = f"{HERE}:oscillator"
+    base = ["track", "--system", spec, "--controller", "nmpc", "--horizon", "10", "--no-progress", "--reference"]
+    (tmp_path / "readme.csv").write_text("t_s,x_m\n0,0\n8,1\n16,1\n16.1,-0.5\n24,-0.5\n")
+    (tmp_path / "coarse.csv").write_text("t_s,x_m\n0,0\n8,1\n16,1\n")
+    assert main([*base, str(tmp_path / "readme.csv"), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "breakpoints are not evenly spaced (intervals 0.1 to 8 s)" in err and "--dt 0.1" in err
+    assert main([*base, str(tmp_path / "coarse.csv"), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "the controller step 8 s is 8 x the system's time scale 1 s" in err and "give --dt 0.1" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    # given explicitly, a long step runs, with the warning and the fix
+    assert main([*base, str(tmp_path / "coarse.csv"), "--dt", "2", "--out", str(tmp_path / "c")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the controller step 2 s is 2 x the system's time scale 1 s" in err
+    assert main([*base, str(tmp_path / "readme.csv"), "--dt", "0.1", "--out", str(tmp_path / "d")]) == 0
+    assert "warning" not in capsys.readouterr().err
