@@ -166,6 +166,34 @@ def _save_traceback(command: str) -> str | None:
         return None
 
 
+class _QuietAfterSignal:
+    """``sys.stderr`` that, once a signal was received, passes only the command's own lines.
+
+    A signal interrupts whatever runs: CasADi reports it by writing its exception's name
+    (``KeyboardInterrupt``) when it lands inside IPOPT/FATROP, a Dask client's event loop logs its
+    interrupted gathers with tracebacks while it closes. The command says itself what happened, in
+    one line (``sindyc-ev COMMAND: terminated ...``); the rest would be stray lines and tracebacks of
+    an interruption that is not an error. Before a signal everything passes through unchanged.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._ours = False  # inside a line the command itself writes
+
+    def write(self, text):
+        from sindyc_ev.io import signal_received
+
+        if signal_received() is None:
+            return self._stream.write(text)
+        if text.startswith("sindyc-ev ") or self._ours:
+            self._ours = not text.endswith("\n")
+            return self._stream.write(text)
+        return len(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code.
 
@@ -180,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _state.update(process=argv is None, command=args.command, reported=False)
+    if _state["process"] and not isinstance(sys.stderr, _QuietAfterSignal):
+        sys.stderr = _QuietAfterSignal(sys.stderr)
     if threading.current_thread() is threading.main_thread():
         previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     else:  # pragma: no cover - signals can only be handled in the main thread

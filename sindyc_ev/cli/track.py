@@ -80,7 +80,7 @@ def register(sub) -> None:
         "--dt",
         type=float,
         default=None,
-        help="controller step in s (default: the surrogate's, else the reference's sample time)",
+        help="controller step in s (default: a discrete system's own dt_s, the surrogate's, else the reference's sample time)",
     )
     p.add_argument(
         "--tol",
@@ -269,8 +269,10 @@ def _control_step(args, system, surrogate, reference, x0) -> tuple[float, str | 
     if tau is None and surrogate is not None:  # a data-only system: the identified model's time scale
         tau = time_scale_s(surrogate, x0)
     hint = f"--dt {suggested_step_s(tau):g}, a tenth of {system.name}'s time scale {tau:.3g} s" if tau else "--dt S"
-    if args.dt is not None:
-        dt, source = float(args.dt), None
+    if args.dt is not None or getattr(system, "kind", "continuous") == "discrete":
+        from sindyc_ev.cli._common import system_dt
+
+        dt, source = float(system_dt(system, args.dt)), None  # a discrete system's own step
     elif surrogate is not None:
         dt, source = float(surrogate.dt_s), None
     elif reference.time_s.size < 2:  # refused by _check_steps: it spans no step
@@ -300,7 +302,20 @@ def _prediction(args, system, dt):
     from sindyc_ev.ev.experiments import fit_surrogate, identification_dataset
 
     ds = identification_dataset(system, seed=args.seed, quick=True, dt_s=dt)
-    return fit_surrogate(ds, spec), spec
+    return fit_surrogate(ds, spec, kind=getattr(system, "kind", "continuous")), spec
+
+
+def _check_disturbance_columns(args, system, reference) -> None:
+    """Every measured disturbance of the system is a column of ``--reference`` (the plant meets those
+    values and the controller previews them)."""
+    from sindyc_ev.errors import UsageError
+
+    for name in getattr(system, "disturbance_names", ()):
+        if name not in reference.values:
+            raise UsageError(
+                f"--reference {args.reference}: no column {name!r}; {system.name} measures the disturbance "
+                f"{name!r}, so the reference file gives its value over time (add a {name} column)"
+            )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -321,6 +336,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = Reference.from_csv(args.reference)
+    _check_disturbance_columns(args, system, reference)
     cost = TrackingCost(
         reference,
         weights=parse_pairs(args.weights, "--weights", "x=1,v=0.1"),
@@ -351,6 +367,11 @@ def run(args: argparse.Namespace) -> int:
     if step_warning is not None:  # after every check of the command line, before the work
         print(f"sindyc-ev track: warning: {step_warning}", file=sys.stderr, flush=True)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
+    if tuple(getattr(model, "disturbance_names", ())) != tuple(getattr(system, "disturbance_names", ())):
+        raise UsageError(
+            f"the prediction model {label} measures the disturbances {list(getattr(model, 'disturbance_names', ()))}, "
+            f"the system {list(system.disturbance_names)}; identify the surrogate again from this system"
+        )
     if model.kind == "discrete" and abs(model.dt_s - dt) > 1e-12:
         raise UsageError(f"the surrogate is discrete with step {model.dt_s} s; give --dt {model.dt_s}")
     estimator = estimator_of(args, model, dt, measured, measurement, meas_std, offset)

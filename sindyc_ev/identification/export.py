@@ -147,6 +147,7 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
         "library_state_names": list(sur.library_state_names),
         "input_names": list(sur.input_names),
         "input_units": list(sur.input_units),
+        "disturbance_names": list(sur.disturbance_names),
         "units": {n: u for n, u in zip(names + list(sur.input_names), list(sur.state_units) + list(sur.input_units))},
         "state_bounds": _bounds(sur.state_bounds),
         "input_bounds": _bounds(sur.input_bounds),
@@ -155,6 +156,8 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
         "kinematics": dict(sur.kinematics),
         "kinematics_form": "d(state)/dt = rate_state for each entry (known, not learned); a discrete "
         "surrogate advances such a state by the trapezoid of its rate",
+        "shifts": dict(sur.shifts),
+        "shifts_form": "state[k+1] = source[k] for each entry (delay coordinates: known, exact, not learned)",
         "scales": dict(sur.scales),
         "roles": dict(sur.roles),
         "x0": sur.x0.tolist(),
@@ -372,11 +375,12 @@ def _check_fields(data: dict, version: int, source: str) -> None:
             f.fail("system.name", "a system name (letters and digits, single separators)", name)
         f.text("system.source", optional=True)
         f.obj("system.params")
-        for key in ("state_units", "input_units", "column_order"):
+        for key in ("state_units", "input_units", "column_order", "disturbance_names"):
             f.names(key, optional=True)
         for key in ("state_bounds", "input_bounds", "enforced_bounds"):
             f.table(key, "range")
         f.table("kinematics", "str")
+        f.table("shifts", "str")
         f.table("roles", "str")
         f.table("scales", "number")
         f.numbers("x0", optional=True)
@@ -455,11 +459,13 @@ def surrogate_from_dict(data: dict, source: str = "surrogate") -> Surrogate:
                 "input_bounds": _unbounds(data.get("input_bounds")),
                 "enforced_bounds": _unbounds(data.get("enforced_bounds")),
                 "kinematics": data.get("kinematics") or {},
+                "shifts": data.get("shifts") or {},
                 "scales": data.get("scales") or {},
                 "roles": data.get("roles") or {},
                 "x0": data.get("x0"),
                 "column_order": data.get("column_order"),
                 "system": data["system"],
+                "disturbance_names": data.get("disturbance_names") or (),
             }
         else:
             meta = _legacy_fields(data)
