@@ -18,7 +18,8 @@ is also watched for extrapolation: ``metrics["outside_training_envelope_steps"]`
 counts the steps whose measured state and applied input lie outside the surrogate's
 training data by more than 10 % of a variable's range
 (:meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope`; ``None``
-for any other prediction model).
+for any other prediction model), ``metrics["state_outside_training_envelope_steps"]`` (tracking
+runs) those whose state does, which the health verdict reads (:mod:`sindyc_ev.health`).
 
 :func:`simulate_closed_loop` is the loop for any system, and :func:`run_tracking` drives any
 system to a reference (metrics: tracking RMSE per state, constraint violations). An
@@ -570,6 +571,7 @@ class LoopTrace:
     estimates: np.ndarray | None = None
     estimate_names: tuple = ()
     estimator_failures: int = 0
+    state_outside_envelope_steps: int | None = None
 
     @property
     def records(self) -> list[StepRecord]:
@@ -577,14 +579,45 @@ class LoopTrace:
         return self.log.records
 
 
-def _envelope_check(model, plant):
-    """``outside_envelope`` of a prediction model with a training envelope (a Surrogate) on the plant's
-    state and inputs, else None."""
-    check = getattr(model, "outside_envelope", None)
-    if check is None or getattr(model, "envelope", None) is None:
+class _EnvelopeCounter:
+    """The steps a prediction surrogate is asked about points outside its training envelope, as
+    :meth:`~sindyc_ev.identification.surrogate.Surrogate.outside_envelope` (its margin, its library
+    states and inputs): ``steps`` (any variable outside) and ``state_steps`` (a state outside, what
+    the health criterion reads: a controller at an actuator bound the excitation did not reach
+    still predicts inside the states it learnt)."""
+
+    def __init__(self, model):
+        from sindyc_ev.identification.surrogate import ENVELOPE_MARGIN
+
+        env = model.envelope
+
+        def limits(names, layout):
+            rows = []
+            for name in names:
+                if name in env:
+                    lo, hi = env[name]
+                    tol = ENVELOPE_MARGIN * (hi - lo)
+                    rows.append((layout.index(name), lo - tol, hi + tol))
+            return rows
+
+        self._x = limits(model.library_state_names, model.states)
+        self._u = limits(model.input_names, model.inputs)
+        self.steps = self.state_steps = 0
+
+    def __call__(self, x: np.ndarray, u: np.ndarray) -> None:
+        xs, us = x.tolist(), u.tolist()
+        state = any(xs[i] < lo or xs[i] > hi for i, lo, hi in self._x)
+        self.state_steps += state
+        self.steps += state or any(us[i] < lo or us[i] > hi for i, lo, hi in self._u)
+
+
+def _envelope_check(model, plant) -> _EnvelopeCounter | None:
+    """The envelope counter of a prediction model with a training envelope (a Surrogate) with the
+    plant's states and inputs, else None."""
+    if getattr(model, "outside_envelope", None) is None or getattr(model, "envelope", None) is None:
         return None
     same = tuple(model.state_names) == tuple(plant.state_names) and tuple(model.input_names) == tuple(plant.input_names)
-    return check if same else None
+    return _EnvelopeCounter(model) if same else None
 
 
 class _Sensing:
@@ -722,6 +755,8 @@ def simulate_closed_loop(
         raise UsageError(f"x0 must have shape ({plant.n_states},), got {x.shape}")
     if step_budget_s is not None and not (np.isfinite(step_budget_s) and step_budget_s > 0):
         raise UsageError(f"step_budget_s must be > 0, got {step_budget_s}")
+    if step_budget_s is not None and hasattr(controller, "set_step_budget"):
+        controller.set_step_budget(step_budget_s)  # the solvers' own time limit: a slow solve stops at it
     measure = Measurement(plant, noise_std, noise_seed, faults)
     counts = measure.counts
     sensing = _Sensing(plant, controller, estimator, measurement, faults, x, t.size)
@@ -734,7 +769,6 @@ def simulate_closed_loop(
     last_good: StepRecord | None = None
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
-    outside = 0 if envelope is not None else None
     wall0 = time.perf_counter()
     stopped_at = None
     bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress, leave=False)
@@ -761,8 +795,8 @@ def simulate_closed_loop(
         if jd is not None:  # what the plant meets, whatever the controller assumed
             inputs[k, jd] = disturbance(float(t[k]))
             u = inputs[k]
-        if envelope is not None and measured is not None and outside is not None:  # what the controller's
-            outside += int(envelope(measured, u))  # model was asked about (outside: an int with an envelope)
+        if envelope is not None and measured is not None:  # what the controller's model was asked about
+            envelope(measured, u)
         plant_step(states[k], u, dt, states[k + 1])
         sensing.after_step(u, states[k + 1])
         if not all_finite(states[k + 1]):  # stop: nothing after a non-finite state is a result
@@ -793,7 +827,10 @@ def simulate_closed_loop(
         meta,
         tuple(getattr(plant, "column_order", ())),
     )
-    return LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
+    outside = None if envelope is None else envelope.steps
+    trace = LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
+    trace.state_outside_envelope_steps = None if envelope is None else envelope.state_steps
+    return trace
 
 
 def _as_log(steps) -> StepLog:
@@ -848,23 +885,26 @@ def tracking_metrics(
     reference,
     total_wall_s: float,
     limits: dict | None = None,
-    tol: float = 1e-6,
+    tol: float | None = None,
 ) -> dict:
     """Metrics of a tracking run, measured on the plant.
 
     ``tracking_rmse`` {state: RMSE against the reference over the samples after t_0},
-    ``constraint_violations`` (samples where any state lies more than ``tol`` (relative to
-    the bound's size, at least 1e-6) outside its bound: the system's ``state_bounds`` and
-    ``limits``), ``max_violation`` {state: largest excess, 0 inside}, ``step_time_ms``
-    {median, p95, max}, ``fallback_steps`` and the counts of :func:`step_metrics`.
+    ``constraint_violations`` (samples where any state lies more than ``tol`` of the bound's range
+    outside its bound, :func:`~sindyc_ev.health.bound_excess_rel`: the system's ``state_bounds``
+    and ``limits``; default ``tol``: :class:`~sindyc_ev.health.HealthCriteria`'s
+    ``bound_tolerance_rel``, written as ``bound_tolerance_rel``), ``max_violation`` {state: largest
+    excess, 0 inside}, ``max_violation_rel`` {state: the same as a share of the bound's range},
+    ``step_time_ms`` {median, p95, max}, ``fallback_steps`` and the counts of :func:`step_metrics`.
     """
+    from sindyc_ev.health import HealthCriteria, bound_excess_rel
+
+    tol = HealthCriteria().bound_tolerance_rel if tol is None else float(tol)
     lo, hi = state_limits(plant, limits)
     x = traj.states
     excess = np.maximum(0.0, np.maximum(lo - x, x - hi))
-    scale = np.maximum(
-        1e-6, tol * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)), np.abs(np.where(np.isfinite(hi), hi, 0.0)))
-    )
-    viol = np.any(excess > scale, axis=1)
+    excess_rel = bound_excess_rel(x, lo, hi, plant.scale_vector(plant.state_names))
+    viol = np.any(excess_rel > tol, axis=1)
     rmse = {}
     t = traj.time_s[1:]
     for col in reference.values:
@@ -883,6 +923,12 @@ def tracking_metrics(
             for i, n in enumerate(plant.state_names)
             if np.isfinite(lo[i]) or np.isfinite(hi[i])
         },
+        "max_violation_rel": {
+            n: float(excess_rel[:, i].max())
+            for i, n in enumerate(plant.state_names)
+            if np.isfinite(lo[i]) or np.isfinite(hi[i])
+        },
+        "bound_tolerance_rel": tol,
         "final_state": {n: float(v) for n, v in zip(plant.state_names, x[-1])},
     }
     out.update(step_metrics(records, total_wall_s))
@@ -923,9 +969,10 @@ def run_tracking(
     keep_records: bool = True,
     estimator=None,
     measurement: MeasurementSpec | None = None,
+    bound_tolerance_rel: float | None = None,
 ) -> ClosedLoopResult:
     """Drive ``plant`` with ``controller`` (set up on a :class:`~sindyc_ev.control.costs.TrackingCost`)
-    to its reference; metrics of :func:`tracking_metrics`.
+    to its reference; metrics of :func:`tracking_metrics` (``bound_tolerance_rel``: its ``tol``).
 
     Parameters
     ----------
@@ -980,10 +1027,17 @@ def run_tracking(
         disturbance=reference_disturbance(plant, reference),
     )
     metrics = tracking_metrics(
-        trace.trajectory, trace.log, plant, reference, trace.wall_s, limits=getattr(cost, "limits", None)
+        trace.trajectory,
+        trace.log,
+        plant,
+        reference,
+        trace.wall_s,
+        limits=getattr(cost, "limits", None),
+        tol=bound_tolerance_rel,
     )
     metrics["faults"] = trace.fault_counts
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
+    metrics["state_outside_training_envelope_steps"] = trace.state_outside_envelope_steps
     if summary := controller.solver_summary():
         metrics["solver"] = summary
     if trace.estimates is not None:

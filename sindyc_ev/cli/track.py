@@ -15,6 +15,7 @@ default) is full-state feedback.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -56,7 +57,11 @@ def register(sub) -> None:
     )
     add_system(p, default=None)
     p.add_argument(
-        "--controller", required=True, choices=[n for n in CONTROLLERS.names() if not CONTROLLERS.get(n).robust]
+        "--controller",
+        required=True,
+        choices=CONTROLLERS.names(),
+        help="a registered controller; one that needs what the model or the tracking cost lacks is "
+        "refused with the reason",
     )
     p.add_argument("--surrogate", type=Path, default=None, help="prediction model: a surrogate.json")
     p.add_argument("--reference", type=Path, required=True, help="REF.csv: t_s and referenced state columns")
@@ -249,6 +254,44 @@ def _check_steps(args, reference, dt) -> None:
     )
 
 
+def _control_step(args, system, surrogate, reference, x0) -> tuple[float, str | None]:
+    """The controller step: ``--dt``, else the surrogate's, else the reference's evenly spaced
+    breakpoints (irregular ones are refused: they are set points, not a sample time). A step longer
+    than the system's time scale (:func:`~sindyc_ev.control.timing.time_scale_s`) is refused when
+    it was taken from the reference and warned about otherwise, with the fix (``--dt``): returns
+    ``(dt, warning or None)``."""
+    import numpy as np
+
+    from sindyc_ev.control.timing import check_control_step, regular_step_s, suggested_step_s, time_scale_s
+    from sindyc_ev.errors import UsageError
+
+    tau = time_scale_s(system, x0)
+    if tau is None and surrogate is not None:  # a data-only system: the identified model's time scale
+        tau = time_scale_s(surrogate, x0)
+    hint = f"--dt {suggested_step_s(tau):g}, a tenth of {system.name}'s time scale {tau:.3g} s" if tau else "--dt S"
+    if args.dt is not None or getattr(system, "kind", "continuous") == "discrete":
+        from sindyc_ev.cli._common import system_dt
+
+        dt, source = float(system_dt(system, args.dt)), None  # a discrete system's own step
+    elif surrogate is not None:
+        dt, source = float(surrogate.dt_s), None
+    elif reference.time_s.size < 2:  # refused by _check_steps: it spans no step
+        dt, source = 1.0, None
+    else:
+        step = regular_step_s(reference.time_s)
+        if step is None:
+            d = np.diff(reference.time_s)
+            raise UsageError(
+                f"--reference {args.reference}: its breakpoints are not evenly spaced (intervals "
+                f"{d.min():g} to {d.max():g} s), so they give no controller step; give one ({hint})"
+            )
+        dt, source = step, "the reference's sample time"
+    why = check_control_step(dt, tau)
+    if why is not None and source is not None:
+        raise UsageError(f"--reference {args.reference}: {why} (the step is {source})")
+    return dt, why
+
+
 def _prediction(args, system, dt):
     """The controller's registered default prediction model and its label (no ``--surrogate``)."""
     from sindyc_ev.control.registry import prediction_library
@@ -276,23 +319,20 @@ def _check_disturbance_columns(args, system, reference) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
 
     from sindyc_ev.closed_loop import run_tracking
     from sindyc_ev.control.costs import Reference, TrackingCost
-    from sindyc_ev.control.registry import make_controller
+    from sindyc_ev.control.registry import check_applicable, make_controller
     from sindyc_ev.control.settings import MPCSettings
     from sindyc_ev.errors import UsageError
-    from sindyc_ev.ev.health import VehicleHealthCriteria
-    from sindyc_ev.health import assess
+    from sindyc_ev.health import HealthCriteria, assess
     from sindyc_ev.io import check_output, run_folder
     from sindyc_ev.plots import plot_tracking
 
     t0 = time.perf_counter()
     _check_numbers(args)
-    # the command line's criteria, as mpc's (the same metrics.json keys; the vehicle ones read no
-    # tracking metric); a bad share is refused here
-    criteria = VehicleHealthCriteria(max_fallback_share=args.max_fallback_share)
+    # the toolkit's criteria (fallbacks, bounds, the surrogate's envelope); a bad share is refused here
+    criteria = HealthCriteria(max_fallback_share=args.max_fallback_share)
     check_output(args.out, args.force)  # before any work
     system = system_of(args)
     reference = Reference.from_csv(args.reference)
@@ -315,20 +355,17 @@ def run(args: argparse.Namespace) -> int:
 
         check_surrogate_size(args.surrogate, "--surrogate", args)
         surrogate = load_surrogate_for(args.surrogate, system)
-    if args.dt is not None or getattr(system, "kind", "continuous") == "discrete":
-        from sindyc_ev.cli._common import system_dt
-
-        dt = system_dt(system, args.dt)
-    elif surrogate is not None:
-        dt = surrogate.dt_s
-    else:
-        dt = float(np.median(np.diff(reference.time_s))) if reference.time_s.size > 1 else 1.0
+    dt, step_warning = _control_step(args, system, surrogate, reference, x0)
     _check_steps(args, reference, dt)
     settings = MPCSettings(
         horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver, jit=args.jit, solver=args.solver
     )
     cost.bind(system, settings)  # check the names before any identification
+    # what the controller needs of the --surrogate (its default prediction model has it) and the cost
+    check_applicable(args.controller, surrogate, cost)
     measured, measurement, meas_std, offset = estimation_spec(args, system)
+    if step_warning is not None:  # after every check of the command line, before the work
+        print(f"sindyc-ev track: warning: {step_warning}", file=sys.stderr, flush=True)
     model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
     if tuple(getattr(model, "disturbance_names", ())) != tuple(getattr(system, "disturbance_names", ())):
         raise UsageError(
@@ -353,6 +390,7 @@ def run(args: argparse.Namespace) -> int:
         estimator=estimator,
         measurement=measurement,
         step_budget_s=args.step_budget,
+        bound_tolerance_rel=criteria.bound_tolerance_rel,
     )
     m = res.metrics
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon, "dt_s": dt})
@@ -368,9 +406,13 @@ def run(args: argparse.Namespace) -> int:
     rmse = ", ".join(f"{k} {v:.4g}" for k, v in m["tracking_rmse"].items())
     n_over = m["faults"]["timeout_budget"]
     over = f" ({n_over} over the {args.step_budget:g} s step budget)" if n_over else ""
+    if n_out := m.get("outside_training_envelope_steps"):
+        n_state = m.get("state_outside_training_envelope_steps")
+        over += f", {n_out} steps outside the surrogate's training envelope ({n_state} with the state)"
     print_line(
         f"track: {args.controller} ({label}) on {system.name}, {m['steps']} steps of {dt:g} s: RMSE {rmse}; "
-        f"{m['constraint_violations']} samples outside a bound, {m['fallback_steps']} fallbacks{over}, "
+        f"{m['constraint_violations']} samples outside a bound (by > {100 * criteria.bound_tolerance_rel:g} % of "
+        f"its range), {m['fallback_steps']} fallbacks{over}, "
         f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}"
     )
     if estimator is not None:
