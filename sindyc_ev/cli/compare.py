@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         noise_std=noise,
         noise_seed=args.noise_seed,
         health=health_of(args),
+        step_budget_s=args.step_budget,
     )
     with run_folder(args.out, force=args.force) as tmp:
         rows = write_runs(tmp, runs, plan, road, f"low level vs high level on {road.name} ({plant.name})", True, plant)

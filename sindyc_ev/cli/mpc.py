@@ -9,6 +9,7 @@ from sindyc_ev.cli._common import (
     add_output,
     add_stops,
     add_system,
+    check_positive,
     parse_noise,
     print_line,
     record_params,
@@ -18,6 +19,11 @@ from sindyc_ev.cli._common import (
 )
 
 __all__ = ["register", "run", "add_scenario_args", "add_solver", "scenario_of", "write_runs", "add_qp_solver"]
+
+
+#: Default wall budget of a controller step in ``mpc`` and ``compare`` (as ``track``'s): far above
+#: any healthy step, so that only a hung solve meets it.
+STEP_BUDGET_S = 10.0
 
 
 def add_qp_solver(p: argparse.ArgumentParser) -> None:
@@ -67,6 +73,14 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the identification data")
     p.add_argument("--quick", action="store_true", help="identify surrogates on a small dataset")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--step-budget",
+        type=float,
+        default=STEP_BUDGET_S,
+        metavar="S",
+        help=f"wall budget of a controller step in s (default {STEP_BUDGET_S:g}, which no healthy step "
+        "reaches): the solvers stop at it and the step falls back, counted as a timeout",
+    )
     p.add_argument(
         "--no-limits",
         action="store_true",
@@ -142,6 +156,7 @@ def scenario_of(args):
     from sindyc_ev.io import check_output
 
     check_scenario_args(args)  # --road-deviation, --duration, seeds: before any work (cli/_common.py)
+    check_positive(args.step_budget, "--step-budget", "the wall budget of a controller step in s")
     check_output(args.out, args.force)  # before any work
     health_of(args)  # the criteria are checked before any work too
     settings = MPCSettings(
@@ -223,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
         noise_std=noise,
         noise_seed=args.noise_seed,
         health=health_of(args),
+        step_budget_s=args.step_budget,
     )
     with run_folder(args.out, force=args.force) as tmp:
         rows = write_runs(tmp, runs, plan, road, f"{args.controller} on {road.name} ({plant.name} model)", False, plant)

@@ -235,6 +235,7 @@ def run_controllers(
     duration_s: float | None = None,
     cache: dict | None = None,
     health: VehicleHealthCriteria | None = None,
+    step_budget_s: float | None = None,
 ) -> list[LowLevelRun]:
     """Run each controller in ``names`` in closed loop on ``plant`` along ``road``.
 
@@ -243,7 +244,8 @@ def run_controllers(
 
     Every run's ``metrics["health"]`` is the verdict of :func:`sindyc_ev.health.assess`
     under ``health``; ``energy_vs_plan_pct`` is given only for a healthy run against a plan
-    that is not near zero (else ``None`` and ``energy_vs_plan_note`` says why).
+    that is not near zero (else ``None`` and ``energy_vs_plan_note`` says why). A step slower
+    than ``step_budget_s`` (the solvers stop at it) falls back and counts as a timeout.
     """
     traj = plan.to_trajectory() if hasattr(plan, "to_trajectory") else plan
     cache = {} if cache is None else cache
@@ -267,6 +269,7 @@ def run_controllers(
             noise_seed=noise_seed,
             duration_s=duration_s,
             dt_s=ctrl.settings.dt_s,
+            step_budget_s=step_budget_s,
         )
         res.metrics.update(
             {

@@ -98,3 +98,17 @@ def test_track_with_a_tiny_step_budget_falls_back_counts_and_fails(tmp_path, cap
     assert "40 of 40 steps fell back" in m["health"]["reasons"][0]
     # a hang guard, not a timing: 40 stopped solves take milliseconds each, never seconds
     assert m["total_wall_s"] < 40 * 1e-6 + 2.0
+
+
+@pytest.mark.parametrize("command", ["mpc", "compare"])
+def test_mpc_and_compare_take_a_step_budget_and_fail_when_every_step_is_over_it(tmp_path, capsys, command):
+    """Every closed-loop command has ``--step-budget`` (issue 24, item 3): past it a step falls back and
+    is counted; a run whose steps all fell back is FAILED (exit 1)."""
+    flag = ["--controller", "ltv"] if command == "mpc" else ["--controllers", "ltv"]
+    argv = [command, *flag, "--quick", "--duration", "20", "--step-budget", "1e-9", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 1
+    metrics = next((tmp_path / "o").rglob("metrics.json"))
+    m = json.loads(metrics.read_text())
+    assert m["faults"]["timeout_budget"] == m["steps"] and m["health"]["ok"] is False
+    assert main([command, *flag, "--step-budget", "0", "--out", str(tmp_path / "p")]) == 2
+    assert "--step-budget" in capsys.readouterr().err and not (tmp_path / "p").exists()
