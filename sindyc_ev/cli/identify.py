@@ -69,7 +69,27 @@ def register(sub) -> None:
     )
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
-    p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
+    from sindyc_ev.identification.libraries import library_argument
+
+    p.add_argument(
+        "--library",
+        type=library_argument,
+        default="poly2",
+        metavar="SPEC",
+        help=f"{', '.join(LIBRARIES.names())}, or BASE[+fourierN][+features] (BASE linear or poly2..poly4, "
+        "N = 1..9 Fourier frequencies of the scaled variables, features: the system's declared features "
+        "and --features), e.g. poly2+fourier2; default poly2",
+    )
+    p.add_argument(
+        "--features",
+        type=_features_argument,
+        default=None,
+        metavar="LIST",
+        help="features added to a library with features (linear+features, physics, ...+features), e.g. "
+        "'sqrt(h1_v),h1_v*u_v,exp(-x/2)': names of states and inputs, numbers, + - * / ^ and the "
+        "functions of sindyc_ev.smath (sqrt, exp, log, sin, cos, tanh, smooth_sqrt(x, width), ...); "
+        "parsed, never executed",
+    )
     p.add_argument(
         "--kind",
         choices=("continuous", "discrete"),
@@ -207,6 +227,51 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _features_argument(text: str) -> list:
+    """``--features``: the syntax checked at once (the names once the system is known)."""
+    from sindyc_ev.identification.expressions import ExpressionError, parse_list
+
+    try:
+        return [t for t, _ in parse_list(text)]
+    except ExpressionError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _check_features(args) -> None:
+    """``--features`` before any work: a library with features, and (when the system is named by
+    --model / --system) names of its states and inputs."""
+    if not args.features:
+        return
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.identification.libraries import parse_library, with_features
+
+    if not parse_library(args.library).products:
+        raise UsageError(
+            f"--features adds features to a library with features; --library {args.library} has none: use "
+            "--library linear+features (or physics, poly2+features, ...)"
+        )
+    if args.data is None or args.system is not None:
+        from sindyc_ev.cli._common import system_of
+
+        with_features(system_of(args), args.features)
+
+
+def _with_features(args, ds):
+    """The dataset whose system also declares ``--features``."""
+    if not args.features:
+        return ds
+    from dataclasses import replace
+
+    from sindyc_ev.identification.libraries import with_features
+
+    system = ds.system
+    if system is None:
+        from sindyc_ev.systems import make_system
+
+        system = make_system(ds.model_name, None)
+    return replace(ds, system=with_features(system, args.features))
+
+
 def _percent(text: str) -> float:
     """A threshold in percent: a number > 0, or ``inf``."""
     try:
@@ -283,6 +348,20 @@ def _summary(report: dict) -> str:
         what = "pooled test set"
     line = ", ".join(f"{k} {100 * _nrmse(v):.3f} %" for k, v in window.items())
     return f"test NRMSE over {report.get('window_s', 20.0):g}-s windows ({what}): {line}"
+
+
+def _feature_notes(report: dict) -> list[str]:
+    """Lines of the summary on features scaled or without a coefficient (validation.json ``fit``)."""
+    fit = report.get("fit", {})
+    notes = []
+    if fit.get("feature_scaling"):
+        shown = ", ".join(f"{k} (gain {v:.3g})" for k, v in fit["feature_scaling"].items())
+        notes.append(f"features scaled to unit RMS before the fit (none dropped): {shown}")
+    if fit.get("zero_features"):
+        notes.append(
+            "features identically zero on the training data (no coefficient): " + ", ".join(fit["zero_features"])
+        )
+    return notes
 
 
 def _given(value) -> bool:
@@ -567,6 +646,7 @@ def run(args: argparse.Namespace) -> int:
     _check_sources(args)
     _check_numbers(args)  # every number, before the output folder is claimed
     check_lags(args)
+    _check_features(args)
     check_output(args.out, args.force)
     if args.csv is not None:
         ds = lag_dataset(args, _log_dataset(args))
@@ -579,6 +659,7 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data, system=system)
     else:
         ds = dataset_of(args)
+    ds = _with_features(args, ds)
     if args.fit == "simulation":
         if args.csv is None:
             from sindyc_ev.errors import UsageError
@@ -672,6 +753,8 @@ def run(args: argparse.Namespace) -> int:
     )
     for eq in equations:
         print_line(f"  {eq}")
+    for note in _feature_notes(report):
+        print_line(f"  {note}")
     diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
     if diverged:
         print(

@@ -61,7 +61,7 @@ from tqdm.auto import tqdm
 
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification.baselines import learned_states
-from sindyc_ev.identification.libraries import LIBRARIES, LibraryPlan, library_label
+from sindyc_ev.identification.libraries import LIBRARIES, SPEC_GRAMMAR, LibraryPlan, is_library_spec, library_label
 from sindyc_ev.identification.metrics import mean_window_nrmse
 from sindyc_ev.identification.pairing import (
     DERIVATIVES,
@@ -335,9 +335,10 @@ class SINDyCEstimator(BaseEstimator):
 
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
-        if isinstance(self.library, str) and self.library not in LIBRARIES:
+        if isinstance(self.library, str) and not is_library_spec(self.library):
             raise IdentificationError(
-                f"library must be one of {list(LIBRARIES.names())} or a pysindy feature library, got {self.library!r}"
+                f"library must be one of {list(LIBRARIES.names())}, a library spec ({SPEC_GRAMMAR}) or a pysindy "
+                f"feature library, got {self.library!r}"
             )
         if self.kind not in ("continuous", "discrete"):
             raise IdentificationError(f"kind must be 'continuous' or 'discrete', got {self.kind!r}")
@@ -561,7 +562,7 @@ class SINDyCEstimator(BaseEstimator):
         scales = np.concatenate([self.x_scale_, self.u_scale_])
         self._plan, self._centers, self._scales = plan, centers, scales
         q_all = np.hstack([(x_all - self.x_center_) / self.x_scale_, u_all / self.u_scale_])
-        lib = plan.build(centers, scales).fit(q_all)
+        lib = plan.build(centers, scales, data=q_all).fit(q_all)
         self.feature_names_ = lib.get_feature_names(variables)
         spec = plan.spec(lib, centers, scales)
         self._spec, self._lib = spec, (lib if spec is None else None)

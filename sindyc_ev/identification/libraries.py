@@ -29,14 +29,32 @@ from __future__ import annotations
 
 import copy
 import re
+from dataclasses import dataclass
 
 import numpy as np
 
 from sindyc_ev.errors import IdentificationError, UsageError
-from sindyc_ev.identification.features import FeatureSpec, product_spec, spec_of
+from sindyc_ev.identification.features import (
+    ExpressionFeature,
+    FeatureSpec,
+    as_features,
+    feature_gains,
+    feature_label,
+    product_spec,
+    spec_of,
+)
 from sindyc_ev.registry import Registry
 
-__all__ = ["LIBRARIES", "LibraryPlan", "library_label", "check_library_name"]
+__all__ = [
+    "LIBRARIES",
+    "LibraryPlan",
+    "LibrarySpec",
+    "library_label",
+    "check_library_name",
+    "parse_library",
+    "is_library_spec",
+    "SPEC_GRAMMAR",
+]
 
 #: Registered libraries: ``info["degree"]`` of the polynomial part, ``info["products"]``
 #: whether the system's product features are added.
@@ -73,9 +91,95 @@ LIBRARIES.add(
 _PLAIN_LIBRARY_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:[_-][A-Za-z0-9]+)*")
 
 
+#: Highest polynomial degree and Fourier frequency count of a ``--library`` spec.
+MAX_SPEC_DEGREE, MAX_SPEC_FREQUENCIES = 4, 9
+
+_SPEC_PART = re.compile(
+    r"(?P<poly>poly(?P<degree>\d+))|(?P<linear>linear)|(?P<fourier>fourier(?P<n>\d+))|(?P<features>features)"
+)
+
+SPEC_GRAMMAR = (
+    "a registered name, or BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds "
+    "sin(k q), cos(k q), k = 1 .. N (N = 1 .. 9) of every scaled variable q, features adds the product and "
+    "expression features of the system (FitHints(product_features=...)) and of --features; "
+    "e.g. poly2+fourier2, linear+fourier1+features"
+)
+
+
+@dataclass(frozen=True)
+class LibrarySpec:
+    """What a library name asks for: the polynomial degree, Fourier frequencies, system features."""
+
+    degree: int
+    fourier: int = 0
+    products: bool = False
+    optional: str | None = None
+
+
+def parse_library(name, *, error=UsageError) -> LibrarySpec:
+    """The :class:`LibrarySpec` of a registered name or of a spec ``BASE[+fourierN][+features]``.
+
+    >>> parse_library("poly2+fourier2")
+    LibrarySpec(degree=2, fourier=2, products=False, optional=None)
+    >>> parse_library("physics")
+    LibrarySpec(degree=2, fourier=0, products=True, optional=None)
+    >>> parse_library("poly2+fourier")
+    Traceback (most recent call last):
+    ...
+    sindyc_ev.errors.UsageError: library 'poly2+fourier': 'fourier' is not a part of a library spec; give a registered name (linear, poly2, poly3, physics, linear+features, physics-convection) or BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds sin(k q), cos(k q), k = 1 .. N (N = 1 .. 9) of every scaled variable q, features adds the product and expression features of the system (FitHints(product_features=...)) and of --features; e.g. poly2+fourier2, linear+fourier1+features
+    """
+    if isinstance(name, str) and name in LIBRARIES:
+        entry = LIBRARIES.get(name)
+        return LibrarySpec(int(entry.degree), 0, bool(entry.products), entry.info.get("optional"))
+    shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:40] + "…"
+    if not isinstance(name, str) or len(name) > 64 or not name:
+        raise error(f"library {shown} is not a library name; {SPEC_GRAMMAR}")
+    degree, fourier, products = None, 0, False
+
+    def refuse(why: str):
+        raise error(
+            f"library {shown}: {why}; give a registered name ({', '.join(LIBRARIES.names())}) or {SPEC_GRAMMAR}"
+        )
+
+    for i, part in enumerate(name.split("+")):
+        m = _SPEC_PART.fullmatch(part)
+        if m is None:
+            refuse(f"{part!r} is not a part of a library spec")
+        assert m is not None
+        if m["poly"] or m["linear"]:
+            if i != 0:
+                refuse(f"the polynomial base {part!r} must come first")
+            degree = 1 if m["linear"] else int(m["degree"])
+            if not 2 <= degree <= MAX_SPEC_DEGREE and not m["linear"]:
+                refuse(f"degree {m['degree']} is out of range")
+        elif i == 0:
+            refuse(f"it must start with its polynomial base (linear or polyD), not {part!r}")
+        elif m["fourier"]:
+            if fourier:
+                refuse("fourierN is given twice")
+            fourier = int(m["n"])
+            if not 1 <= fourier <= MAX_SPEC_FREQUENCIES:
+                refuse(f"{fourier} Fourier frequencies are out of range")
+        else:
+            if products:
+                refuse("features is given twice")
+            products = True
+    assert degree is not None
+    return LibrarySpec(degree, fourier, products)
+
+
+def is_library_spec(name) -> bool:
+    """True for a registered name or a valid spec (:func:`parse_library`)."""
+    try:
+        parse_library(name)
+    except UsageError:
+        return False
+    return True
+
+
 def check_library_name(name, where: str = "library", *, error=UsageError) -> str:
-    """``name`` if it is a registered library or a plain name (letters, digits, single ``_`` or
-    ``-``, at most 64 characters); otherwise ``error`` listing the registered libraries.
+    """``name`` if it is a registered library, a library spec or a plain name (letters, digits, single
+    ``_`` or ``-``, at most 64 characters); otherwise ``error`` listing the registered libraries.
 
     >>> check_library_name("poly2")
     'poly2'
@@ -84,7 +188,9 @@ def check_library_name(name, where: str = "library", *, error=UsageError) -> str
     ...
     sindyc_ev.errors.UsageError: library: 'poly 2' is not a library name; the registered libraries are linear, poly2, poly3, physics, linear+features, physics-convection (a surrogate file may also name another library with letters, digits and single _ or -)
     """
-    if isinstance(name, str) and (name in LIBRARIES or (len(name) <= 64 and _PLAIN_LIBRARY_NAME.fullmatch(name))):
+    if isinstance(name, str) and (
+        name in LIBRARIES or (len(name) <= 64 and (_PLAIN_LIBRARY_NAME.fullmatch(name) or is_library_spec(name)))
+    ):
         return name
     shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:40] + "…"
     raise error(
@@ -105,14 +211,19 @@ class LibraryPlan:
     Parameters
     ----------
     library : str or pysindy BaseFeatureLibrary
+        A registered name, a spec (:func:`parse_library`) or a pysindy library.
     variables : list of str
         Library states, then inputs.
     n_states : int
         How many of ``variables`` are states.
     inputs_linear : bool
-    product_features : tuple of ProductFeature
+    product_features : tuple of ProductFeature or ExpressionFeature (or str)
+        The system's declared features (a string is an :class:`~.features.ExpressionFeature`).
     optional_features : dict name -> tuple of ProductFeature
         The system's optional features; a registered library with ``optional=NAME`` adds them.
+
+    Expression features are traced and checked here, before any fit: one that has no closed form
+    (or names a variable that is not in the library) is refused with the reason.
     """
 
     def __init__(
@@ -129,16 +240,19 @@ class LibraryPlan:
         self.variables = list(variables)
         self.n_states = int(n_states)
         self.inputs_linear = bool(inputs_linear)
-        self.product_features = tuple(product_features)
+        self.product_features = as_features(product_features)
+        self.fourier = 0
+        self.gains = None
+        self.scaled_features: dict = {}
+        self.zero_features: list = []
         if isinstance(library, str):
-            if library not in LIBRARIES:
-                raise UsageError(f"unknown library {library[:40]!r}; choose one of: {', '.join(LIBRARIES.names())}")
-            entry = LIBRARIES.get(library)
+            entry = parse_library(library, error=IdentificationError)
             self.degree = int(entry.degree)
             self.products = bool(entry.products)
-            if self.products and self.inputs_linear:
+            self.fourier = int(entry.fourier)
+            if (self.products or self.fourier) and self.inputs_linear:
                 raise IdentificationError(f"library={library!r} has input products by design; use inputs_linear=False")
-            extra = entry.info.get("optional")
+            extra = entry.optional
             if extra is not None:
                 offered = dict(optional_features or {}).get(extra)
                 if not offered:
@@ -146,21 +260,24 @@ class LibraryPlan:
                         f"library={library!r} adds the system's optional {extra!r} features, and this system "
                         f"offers none (FitHints(optional_features={{{extra!r}: ...}})); use physics"
                     )
-                self.product_features = self.product_features + tuple(offered)
+                self.product_features = self.product_features + as_features(offered)
             if self.products:
+                self.product_features = tuple(
+                    f.resolved(self.variables) if isinstance(f, ExpressionFeature) else f for f in self.product_features
+                )
                 self._used = [f for f in self.product_features if all(v in self.variables for v in f.variables)]
                 if not self._used:
                     raise IdentificationError(
                         f"library={library!r} adds the product features its system declares, and this "
                         f"system declares none over {self.variables}; use poly2 or poly3, or declare "
-                        "FitHints(product_features=...) in the System"
+                        "FitHints(product_features=...) in the System (or give --features)"
                     )
         else:
             from pysindy.feature_library.base import BaseFeatureLibrary
 
             if not isinstance(library, BaseFeatureLibrary):
                 raise IdentificationError(
-                    f"library must be one of {', '.join(LIBRARIES.names())} or a "
+                    f"library must be one of {', '.join(LIBRARIES.names())}, a library spec or a "
                     f"pysindy feature library, got {library!r}"
                 )
             if inputs_linear:
@@ -168,36 +285,74 @@ class LibraryPlan:
 
     @property
     def is_polynomial(self) -> bool:
-        """True for the registered libraries (a reparametrisation-invariant function space)."""
+        """True for the registered libraries and specs (a reparametrisation-invariant function space)."""
         return isinstance(self.library, str)
 
-    def build(self, centers=None, scales=None):
-        """A new, unfitted pysindy library (CustomLibrary cannot be cloned: always build anew)."""
+    def export_problem(self) -> str | None:
+        """Why this library has no closed form (None: it has one). Checked before a fit: a pysindy
+        library is fitted on probe data and translated (:func:`~.features.spec_of`)."""
+        if isinstance(self.library, str):
+            return None
+        n = len(self.variables)
+        probe = np.random.default_rng(12345).uniform(-1.5, 1.5, (40, n))
+        try:
+            lib = copy.deepcopy(self.library).fit(probe)
+        except Exception as exc:  # noqa: BLE001 - a library that cannot even be fitted has no closed form
+            return f"the {library_label(self.library)} library cannot be fitted on probe data ({exc})"
+        if spec_of(lib, n, probe=probe) is None:
+            return (
+                f"the {library_label(self.library)} library has no closed form sindyc-ev can write (polynomial "
+                "and Fourier libraries, their sums, products and GeneralizedLibrary have one): it could not be "
+                "exported, simulated by NMPC or linearised by LTV-QP; write its features as ExpressionFeature "
+                "(text or an smath function) in FitHints(product_features=...) and use linear+features"
+            )
+        return None
+
+    def _feature_spec(self, centers, scales):
+        return product_spec(self._used, self.variables, centers, scales, self.gains)
+
+    def build(self, centers=None, scales=None, data=None):
+        """A new, unfitted pysindy library (CustomLibrary cannot be cloned: always build anew).
+
+        With ``data`` (the scaled training variables), the column scales of the system's features are
+        computed first (:func:`~.features.feature_gains`) and kept for later builds.
+        """
         import pysindy as ps
 
         if not isinstance(self.library, str):
             return copy.deepcopy(self.library)
         n_total = len(self.variables)
+        if self.products and data is not None:
+            self.gains = None
+            raw, used = self._feature_spec(centers, scales)
+            self.gains, self.scaled_features, self.zero_features = feature_gains(raw, used, np.asarray(data))
+        parts, inputs = [ps.PolynomialLibrary(degree=self.degree, include_bias=True)], [list(range(n_total))]
+        if self.fourier:
+            parts.append(ps.FourierLibrary(n_frequencies=self.fourier))
+            inputs.append(list(range(n_total)))
         if self.products:
-            spec, used = product_spec(self._used, self.variables, centers, scales)
+            spec, used = self._feature_spec(centers, scales)
             col_names = [n for n in self.variables if any(n in f.variables for f in used)]
             cols = [self.variables.index(n) for n in col_names]
+            expr_rows = dict(spec.expressions)
             funcs, names = [], []
             for k, feat in enumerate(used):
-                powers = tuple(int(spec.powers[k, c]) for c in cols)
-                shifts = tuple(float(spec.offsets[k, c]) for c in cols)
-                smooth = tuple((float(spec.smooth_exp[k, c]), float(spec.smooth_width[k, c])) for c in cols)
-                funcs.append(_product_function(powers, shifts, smooth))
-                names.append(_constant_name(feat.name, len(cols)))
-            return ps.GeneralizedLibrary(
-                [
-                    ps.PolynomialLibrary(degree=self.degree, include_bias=True),
-                    ps.CustomLibrary(
-                        library_functions=funcs, function_names=names, interaction_only=True, include_bias=False
-                    ),
-                ],
-                inputs_per_library=[list(range(n_total)), cols],
+                if k in expr_rows:
+                    funcs.append(_row_function(spec, k, cols))
+                else:
+                    powers = tuple(int(spec.powers[k, c]) for c in cols)
+                    shifts = tuple(float(spec.offsets[k, c]) for c in cols)
+                    smooth = tuple((float(spec.smooth_exp[k, c]), float(spec.smooth_width[k, c])) for c in cols)
+                    funcs.append(_product_function(powers, shifts, smooth, float(spec.gains[k])))
+                names.append(_constant_name(feature_label(feat), len(cols)))
+            parts.append(
+                ps.CustomLibrary(
+                    library_functions=funcs, function_names=names, interaction_only=True, include_bias=False
+                )
             )
+            inputs.append(cols)
+        if len(parts) > 1:
+            return ps.GeneralizedLibrary(parts, inputs_per_library=inputs)
         if not self.inputs_linear or self.degree == 1:
             return ps.PolynomialLibrary(degree=self.degree, include_bias=True)
         return ps.GeneralizedLibrary(
@@ -211,15 +366,34 @@ class LibraryPlan:
     def spec(self, fitted, centers=None, scales=None) -> FeatureSpec | None:
         """Closed form of the fitted library (None: only pysindy can evaluate it)."""
         n = len(self.variables)
-        if isinstance(self.library, str) and self.products:
+        if isinstance(self.library, str) and (self.products or self.fourier):
             poly = fitted.libraries_full_[0]
-            base = FeatureSpec.polynomial(np.asarray(poly.powers_, dtype=int))
-            extra, _ = product_spec(self._used, self.variables, centers, scales)
-            return FeatureSpec.concat([base, extra])
+            specs = [FeatureSpec.polynomial(np.asarray(poly.powers_, dtype=int))]
+            if self.fourier:
+                fourier = spec_of(fitted.libraries_full_[1], n)
+                if fourier is None:  # pragma: no cover - pysindy's FourierLibrary is translated exactly
+                    raise IdentificationError(f"internal: no closed form for the Fourier part of {self.library}")
+                specs.append(fourier)
+            if self.products:
+                specs.append(self._feature_spec(centers, scales)[0])
+            return FeatureSpec.concat(specs)
         spec = spec_of(fitted, n)
         if spec is None and isinstance(self.library, str):  # pragma: no cover - registered ones are exact
             raise IdentificationError(f"internal: no closed form for the {self.library} library")
         return spec
+
+
+def _row_function(spec: FeatureSpec, k: int, cols):
+    """Feature ``k`` of ``spec`` (an expression feature) as a function of the CustomLibrary's columns."""
+    n = spec.n_variables
+
+    def feature(*q):
+        full = [np.zeros_like(np.asarray(q[0], dtype=float))] * n
+        for c, value in zip(cols, q):
+            full[c] = np.asarray(value, dtype=float)
+        return spec.evaluate(np.stack(full, axis=-1))[..., k]
+
+    return _fixed_arity(feature, len(cols))
 
 
 def _fixed_arity(fn, n_args):
@@ -243,8 +417,8 @@ def _fixed_arity(fn, n_args):
     return wrappers[n_args]
 
 
-def _product_function(powers, shifts, smooth=None):
-    """``Π_j (q_j + o_j) ** p_j · ((q_j + o_j)² + w_j²)^(a_j/2)`` over the CustomLibrary's columns."""
+def _product_function(powers, shifts, smooth=None, gain=1.0):
+    """``g Π_j (q_j + o_j) ** p_j · ((q_j + o_j)² + w_j²)^(a_j/2)`` over the CustomLibrary's columns."""
     smooth = smooth or [(0.0, 0.0)] * len(powers)
     terms = [(j, int(p), float(o)) for j, (p, o) in enumerate(zip(powers, shifts)) if p]
     reals = [(j, float(o), a, w) for j, (o, (a, w)) in enumerate(zip(shifts, smooth)) if a]
@@ -255,10 +429,59 @@ def _product_function(powers, shifts, smooth=None):
             out = out * (q[j] + o) ** p
         for j, o, a, w in reals:
             out = out * ((q[j] + o) ** 2 + w * w) ** (0.5 * a)
-        return out
+        return out if gain == 1.0 else out * gain
 
     return _fixed_arity(feature, len(powers))
 
 
 def _constant_name(name, n_args):
     return _fixed_arity(lambda *q: name, n_args)
+
+
+def with_features(system, features):
+    """A shallow copy of ``system`` whose :attr:`~sindyc_ev.system.FitHints.product_features` end with
+    ``features`` (e.g. the ``--features`` of the command line, as texts or
+    :class:`~.features.ExpressionFeature` s), each checked against the system's states and inputs.
+
+    The system itself is not changed; the copy identifies under the same name.
+    """
+    from dataclasses import replace
+
+    from sindyc_ev.identification.expressions import check_names
+
+    added = as_features(features)
+    names = list(system.state_names) + list(system.input_names)
+    for f in added:
+        if isinstance(f, ExpressionFeature) and f.tree is not None:
+            check_names(f.tree, names, f.label, label="--features feature")
+    out = copy.copy(system)
+    out.fit_hints = replace(system.fit_hints, product_features=tuple(system.fit_hints.product_features) + added)
+    return out
+
+
+def library_argument(text: str) -> str:
+    """``argparse`` type of ``--library``: a registered name or a spec (:func:`parse_library`)."""
+    import argparse
+
+    try:
+        parse_library(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def closed_form_problem(library, n_variables: int) -> str | None:
+    """Why ``library`` (a name, spec or pysindy library over ``n_variables``) has no closed form, or None."""
+    if isinstance(library, str):
+        return None
+    names = [f"q{j}" for j in range(n_variables)]
+    return LibraryPlan(library, names, n_variables).export_problem()
+
+
+def feature_scaling(surrogate) -> dict:
+    """``{feature name: gain}`` of the features a surrogate scaled (gain ≠ 1; see :func:`~.features.feature_gains`)."""
+    spec = surrogate.features_spec
+    if spec is None or not spec.has_gains:
+        return {}
+    names = surrogate.feature_names or [f"feature {k}" for k in range(spec.n_features)]
+    return {names[k]: float(spec.gains[k]) for k in np.flatnonzero(spec.gains != 1.0)}

@@ -11,7 +11,7 @@ from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification.baselines import DMDcBaseline, JacobianBaseline
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.estimator import SINDyCEstimator
-from sindyc_ev.identification.libraries import library_label
+from sindyc_ev.identification.libraries import closed_form_problem, feature_scaling, library_label
 from sindyc_ev.identification.metrics import NRMSE_DEFINITION, Persistence, evaluate, noise_floor
 
 if TYPE_CHECKING:
@@ -61,6 +61,11 @@ def identify(
     est = SINDyCEstimator(
         library=library, kind=kind, inputs_linear=inputs_linear, dt_s=dataset.dt_s, window_s=window_s, **estimator_kw
     )
+    if not isinstance(library, str) and dataset.system is not None:  # refused before the fit, with the reason
+        _, library_states, _, _ = est._physics(dataset.system)
+        problem = closed_form_problem(library, len(library_states) + dataset.system.n_inputs)
+        if problem is not None:
+            raise IdentificationError(f"identify: {problem}")
     est.fit(
         dataset.trajectories("train"),
         validation=dataset.trajectories("validation"),
@@ -107,6 +112,10 @@ def identify(
             "sweep_refit_max_diff": est.sweep_refit_max_diff_,
             "n_features": len(est.feature_names_),
             "zero_features": est.zero_features_,
+            "feature_scaling": feature_scaling(est.surrogate_),
+            "feature_scaling_note": "features of the system (declared or --features) brought to unit RMS on the "
+            "training data before the sparse regression (gain = 1 / RMS; the surrogate file holds the gains): "
+            "scaled, never dropped; zero_features are identically zero on the training data (no coefficient)",
             "equations_scaled": est.equations_scaled(),
             "selection": est.selection_data_,
             "learned_states": list(est.learned_state_names_),

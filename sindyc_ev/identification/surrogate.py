@@ -386,16 +386,17 @@ class Surrogate(BaseSystem):
         a = np.zeros((nl, ns))
         b = np.zeros((nl, self.n_inputs))
         c = np.zeros(nl)
+        coef = self.coef * spec.gains  # (column scales: 1 for the polynomial libraries)
         for i, row in enumerate(spec.powers):
             j = np.flatnonzero(row)
             if j.size == 0:
-                c += self.coef[:, i]
+                c += coef[:, i]
                 continue
-            c += self.coef[:, i] * spec.offsets[i, j[0]]  # (q_j + o) = q_j + o
+            c += coef[:, i] * spec.offsets[i, j[0]]  # (q_j + o) = q_j + o
             if j[0] < ns:
-                a[:, j[0]] += self.coef[:, i] / self.x_scale[j[0]]
+                a[:, j[0]] += coef[:, i] / self.x_scale[j[0]]
             else:
-                b[:, j[0] - ns] += self.coef[:, i] / self.u_scale[j[0] - ns]
+                b[:, j[0] - ns] += coef[:, i] / self.u_scale[j[0] - ns]
         c = c - a @ self.x_center
         ys = self.y_scale[:, None]
         return a * ys, b * ys, c * self.y_scale
@@ -711,6 +712,10 @@ def _expand_feature(spec, k: int, variables, centers, scales) -> dict:
             shift = 0.0
         gain *= sigma**-a
         funcs.append(_smooth_name(variables[j], shift, float(spec.smooth_width[k, j]) * sigma, a))
+    for row, tree in spec.expressions:  # an expression of the physical variables, kept as written
+        if row == k:
+            funcs.append(f"[{tree.text()}]")
+    gain *= float(spec.gains[k])
     names = tuple(sorted(funcs))
     return {(key, names): gain * c for key, c in poly.items()}
 
