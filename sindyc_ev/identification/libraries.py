@@ -99,7 +99,7 @@ _SPEC_PART = re.compile(
 )
 
 SPEC_GRAMMAR = (
-    "a registered name, or BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds "
+    "BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds "
     "sin(k q), cos(k q), k = 1 .. N (N = 1 .. 9) of every scaled variable q, features adds the product and "
     "expression features of the system (FitHints(product_features=...)) and of --features; "
     "e.g. poly2+fourier2, linear+fourier1+features"
@@ -133,7 +133,7 @@ def parse_library(name, *, error=UsageError) -> LibrarySpec:
         return LibrarySpec(int(entry.degree), 0, bool(entry.products), entry.info.get("optional"))
     shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:40] + "…"
     if not isinstance(name, str) or len(name) > 64 or not name:
-        raise error(f"library {shown} is not a library name; {SPEC_GRAMMAR}")
+        raise error(f"library {shown} is not a library name; give a registered name or {SPEC_GRAMMAR}")
     degree, fourier, products = None, 0, False
 
     def refuse(why: str):
