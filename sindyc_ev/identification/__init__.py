@@ -3,6 +3,7 @@
 Layout: :mod:`.estimator` (``SINDyCEstimator``, scikit-learn contract, pysindy),
 :mod:`.pairing` (checks, held-input pairing, scaling), :mod:`.libraries` (the
 library registry), :mod:`.features` (library features in closed form),
+:mod:`.expressions` (the safe grammar of feature expressions),
 :mod:`.selection` (threshold sweep and choice), :mod:`.surrogate` (``Surrogate``:
 the fitted model as numbers, a full-state System), :mod:`.rollout` (fixed-step
 RK4 with ZOH inputs), :mod:`.metrics` (NRMSE), :mod:`.baselines` (Jacobian
@@ -35,7 +36,7 @@ _SOURCES = {
     "sindyc_ev.identification.errors": ("IdentificationError",),
     "sindyc_ev.identification.estimator": ("DEFAULT_THRESHOLDS", "LIBRARIES", "SINDyCEstimator", "SweepPoint"),
     "sindyc_ev.identification.export": ("SCHEMA", "SCHEMA_VERSION", "load_surrogate", "save_surrogate"),
-    "sindyc_ev.identification.features": ("FeatureSpec",),
+    "sindyc_ev.identification.features": ("ExpressionFeature", "FeatureSpec"),
     "sindyc_ev.identification.metrics": ("evaluate", "mean_window_nrmse", "nrmse"),
     "sindyc_ev.identification.rollout": ("rollout", "stepper", "window_rollouts"),
     "sindyc_ev.identification.surrogate": ("Surrogate",),

@@ -8,7 +8,8 @@ input names and units, bounds (state, input, enforced by the plant), known
 kinematics, solver scales and application roles, the library (variables,
 feature names, integer powers, the factor offsets — feature ``k`` =
 ``Π_j (q_j + offsets[k][j]) ** powers[k][j]``, times sines / cosines for a
-Fourier library), the coefficients in scaled coordinates, the scaling
+Fourier library, a column scale ``feature_gains[k]``, and for an expression feature its text
+in the grammar of :mod:`.expressions`, parsed on load and never executed), the coefficients in scaled coordinates, the scaling
 (``x_center``, ``x_scale`` of the library states, ``u_scale``, ``y_scale`` of the
 learned states), the training data's range per state and input
 (``training_envelope``: ``{name: [min, max]}``, or ``null`` when unknown; files
@@ -126,9 +127,10 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
     """Plain JSON-ready dictionary of a surrogate."""
     if sur.features_spec is None:
         raise IdentificationError(
-            f"the {sur.library} library has no closed form sindyc-ev can write (only polynomial and "
-            "Fourier features, their sums and products); this surrogate cannot be saved — use a "
-            "polynomial or Fourier library to export it"
+            f"the {sur.library} library has no closed form sindyc-ev can write (polynomial and "
+            "Fourier features, their sums and products, and the system's product and expression features); "
+            "this surrogate cannot be saved — use a registered library or spec (e.g. poly2+fourier2, "
+            "linear+features with ExpressionFeature) to export it"
         )
     names = list(sur.state_names)
     system = dict(sur.system_info)
@@ -172,7 +174,8 @@ def surrogate_to_dict(sur: Surrogate) -> dict:
             " * sin(sin_frequencies[k][j] q_j) * cos(cos_frequencies[k][j] q_j)"
             " * ((q_j + offsets[k][j])^2 + smooth_widths[k][j]^2) ** (smooth_exponents[k][j] / 2)"
             " (trigonometric factors only where the frequency is not 0, smooth real powers"
-            " only where the exponent is not 0)",
+            " only where the exponent is not 0), times feature_gains[k] (column scales, 1 when absent)"
+            " and, for the rows of expression_features, its expression of the physical variables",
         },
         "coefficients": sur.coef.tolist(),
         "scaling": {
@@ -396,6 +399,15 @@ def _check_fields(data: dict, version: int, source: str) -> None:
         f.matrix(f"library.{key}", n_feat, nvar, integers=True, optional=True)
     for key in ("offsets", "smooth_exponents", "smooth_widths"):
         f.matrix(f"library.{key}", n_feat, nvar, optional=True)
+    f.numbers("library.feature_gains", length=n_feat, positive=True, optional=True)
+    expr = f.obj("library.expression_features")
+    if expr is not None:
+        f.names("library.expression_features.expressions")
+        f.names("library.expression_features.variables")
+        f.numbers("library.expression_features.rows")
+        f.numbers("library.expression_features.centers", length=nvar)
+        f.numbers("library.expression_features.scales", length=nvar, positive=True)
+        _check_expressions(expr, source)
     f.matrix("coefficients", len(learned), n_feat)
     f.obj("scaling", optional=False)
     f.numbers("scaling.x_center", length=n_lib)
@@ -405,6 +417,20 @@ def _check_fields(data: dict, version: int, source: str) -> None:
     for key in ("fit_exclusion", "info"):
         f.obj(key)
     f.table("training_envelope", "finite-range")
+
+
+def _check_expressions(block: dict, source: str) -> None:
+    """Each stored expression parses in the feature grammar over the stored variables (never executed)."""
+    from sindyc_ev.identification.expressions import ExpressionError, parse
+
+    for i, text in enumerate(block["expressions"]):
+        try:
+            parse(text, block["variables"], label="expression")
+        except ExpressionError as exc:
+            raise SurrogateFileError(
+                f"{source}: field 'library.expression_features.expressions[{i}]' is not a feature expression: "
+                f"{exc.reason or exc}{_FIX}"
+            ) from None
 
 
 def _check_finite(sur: Surrogate, source: str) -> None:

@@ -56,7 +56,10 @@ MAX_DEPTH = 40
 
 
 class ExpressionError(UsageError):
-    """A feature expression that cannot be parsed or used; the message names the offending token."""
+    """A feature expression that cannot be parsed or used; the message names the offending token
+    (``reason``: the message without the expression's text)."""
+
+    reason: str = ""
 
 
 #: Functions of the grammar: name -> (number of arguments, smath function).
@@ -211,7 +214,9 @@ class _Parser:
 
     def fail(self, what: str, pos: int | None = None):
         where = f" at character {pos + 1}" if pos is not None else ""
-        raise ExpressionError(f"{self.label} {self.text!r}: {what}{where}")
+        exc = ExpressionError(f"{self.label} {self.text!r}: {what}{where}")
+        exc.reason = f"{what}{where}"
+        raise exc
 
     def _tokenise(self):
         tokens, pos = [], 0
@@ -353,9 +358,10 @@ def check_names(e: Expr, names, text: str | None = None, *, label: str = "featur
     """Refuse a variable of ``e`` that is not in ``names``."""
     unknown = sorted(e.variables() - set(names))
     if unknown:
-        raise ExpressionError(
-            f"{label} {text or e.text()!r}: unknown name {unknown[0]!r}; the variables are {', '.join(names)}"
-        )
+        reason = f"unknown name {unknown[0]!r}; the variables are {', '.join(names)}"
+        exc = ExpressionError(f"{label} {text or e.text()!r}: {reason}")
+        exc.reason = reason
+        raise exc
 
 
 def parse_list(text: str, names=None, *, label: str = "--features") -> list[tuple[str, Expr]]:

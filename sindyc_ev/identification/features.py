@@ -431,10 +431,12 @@ def _expressions_from_dict(block, n_variables: int) -> dict:
         v = block.get(key)
         if not isinstance(v, list) or len(v) != n_variables or not all(_is_number(x) for x in v):
             raise ValueError(f"expression_features.{key} must be a list of {n_variables} finite numbers")
-    try:
-        trees = [parse(t, names, label="expression feature") for t in texts]
-    except ExpressionError as exc:
-        raise ValueError(str(exc)) from None
+    trees = []
+    for i, t in enumerate(texts):
+        try:
+            trees.append(parse(t, names, label="expression feature"))
+        except ExpressionError as exc:
+            raise ValueError(f"expression_features.expressions[{i}]: {exc.reason or exc}") from None
     return dict(
         expressions=tuple(zip(rows, trees)),
         expr_names=tuple(names),
