@@ -260,9 +260,13 @@ class FitHints:
     ----------
     exclusion : Exclusion or None, default=None
         Sample pairs left out of some equations' regression.
-    product_features : tuple of ProductFeature, default=()
-        The extra features of the ``"physics"`` library (products the physics
-        says matter, e.g. the electrical power ``F·v`` squared).
+    product_features : tuple of ProductFeature, ExpressionFeature or str, default=()
+        The extra features of the ``"physics"`` and ``"linear+features"`` libraries (and of a
+        ``...+features`` spec): products the physics says matter (``ProductFeature``, e.g. the
+        electrical power ``F·v`` squared), or expressions of named states and inputs
+        (:class:`~sindyc_ev.identification.features.ExpressionFeature`: a text such as
+        ``"sqrt(h1_v)"``, read as one when given as a plain string, or a function written with
+        :mod:`sindyc_ev.smath`), exported and used by every controller in closed form.
     excitation_bounds : dict input -> (lower, upper), optional
         The range the designed excitation signals use, where an identification
         experiment must stay inside a smaller range than the actuator's (default:

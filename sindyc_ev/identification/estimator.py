@@ -197,7 +197,9 @@ class SINDyCEstimator(BaseEstimator):
         A name of :data:`~.libraries.LIBRARIES` — ``"linear"`` (the QP controller's
         model), ``"poly2"``, ``"poly3"`` (polynomials over scaled library states and
         inputs, cross terms such as F·v included), ``"physics"`` (degree 2 plus the
-        product features the system declares) — or any pysindy ``BaseFeatureLibrary``.
+        product features the system declares), ``"linear+features"``, a spec such as
+        ``"poly2+fourier2"`` (:func:`~.libraries.parse_library`) — or any pysindy
+        ``BaseFeatureLibrary``.
     optimizer : pysindy optimizer, optional
         Default: ``STLSQ(threshold, alpha, max_iter)`` swept over ``thresholds``. A
         given optimizer is swept over ``thresholds`` if it has a ``threshold``

@@ -36,6 +36,7 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -176,10 +177,16 @@ class FeatureSpec:
             full = np.zeros((a.shape[0], n_total), dtype=a.dtype)
             full[:, list(columns)] = a
             out.append(full)
-        return FeatureSpec(*out, gains=self.gains)
+        return FeatureSpec._of(out, gains=self.gains)
 
     def _arrays(self):
         return (self.powers, self.offsets, self.sin_freq, self.cos_freq, self.smooth_exp, self.smooth_width)
+
+    @staticmethod
+    def _of(arrays, **extra: Any) -> FeatureSpec:
+        """A spec of the six factor arrays (in the order of :meth:`_arrays`) and the other fields."""
+        p, o, s, c, a, w = arrays
+        return FeatureSpec(p, o, s, c, a, w, **extra)
 
     @staticmethod
     def concat(specs) -> FeatureSpec:
@@ -192,11 +199,11 @@ class FeatureSpec:
                 if named is not None and named.expr_names != s.expr_names:
                     raise ValueError("internal: expression features over different variables")
                 named = s
-        extra = {}
+        extra: dict[str, Any] = {}
         if named is not None:
             extra = dict(expr_names=named.expr_names, expr_centers=named.expr_centers, expr_scales=named.expr_scales)
-        return FeatureSpec(
-            *(np.vstack(parts) for parts in zip(*(s._arrays() for s in specs))),
+        return FeatureSpec._of(
+            [np.vstack(parts) for parts in zip(*(s._arrays() for s in specs))],
             gains=np.concatenate([s.gains for s in specs]),
             expressions=tuple(expressions),
             **extra,
@@ -228,7 +235,7 @@ class FeatureSpec:
             c_a + c_b,
             e_a + e_b,
             np.where(e_a != 0, self.smooth_width[i], other.smooth_width[j]),
-            gains=self.gains[i] * other.gains[j],
+            gains=np.asarray(self.gains)[i] * np.asarray(other.gains)[j],
         )
 
     # -- evaluation ------------------------------------------------------------------------
@@ -310,7 +317,7 @@ class FeatureSpec:
             for k, e in self.expressions:
                 feats[k] = feats[k] * e.evaluate(env)
         if self.has_gains:
-            feats = feats * self.gains[:, None]
+            feats = feats * np.asarray(self.gains)[:, None]
         return feats.T.reshape(lead + (self.n_features,))
 
     def _raw(self, columns) -> dict:
@@ -407,7 +414,7 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and bool(np.isfinite(x))
 
 
-def _expressions_from_dict(block, n_variables: int) -> dict:
+def _expressions_from_dict(block, n_variables: int) -> dict[str, Any]:
     """The expression fields of a spec from a file's ``expression_features`` (parsed, never run)."""
     if block is None:
         return {}
@@ -415,7 +422,9 @@ def _expressions_from_dict(block, n_variables: int) -> dict:
 
     if not isinstance(block, dict):
         raise ValueError("expression_features must be an object")
-    rows, texts, names = block.get("rows"), block.get("expressions"), block.get("variables")
+    rows: Any = block.get("rows")
+    texts: Any = block.get("expressions")
+    names: Any = block.get("variables")
     ok = (
         isinstance(rows, list)
         and isinstance(texts, list)
@@ -572,7 +581,7 @@ def product_spec(features, variables, centers=None, scales=None, gains=None) -> 
             if v in feat.uncentred and centers is not None:
                 offsets[k, j] = float(centers[j] / scales[j])
     zero = np.zeros(powers.shape, dtype=int)
-    extra = {}
+    extra: dict[str, Any] = {}
     if expressions:
         extra = dict(
             expressions=tuple(expressions),

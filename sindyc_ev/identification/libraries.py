@@ -12,9 +12,16 @@ declare the electrical-power products of the battery current and Joule heat):
 a pysindy ``GeneralizedLibrary`` of a ``PolynomialLibrary`` and a
 ``CustomLibrary``. A system that declares none cannot use it.
 
+A *spec* composes the parts (:func:`parse_library`, :data:`SPEC_GRAMMAR`):
+``BASE[+fourierN][+features]``, e.g. ``poly2+fourier2`` or ``linear+fourier1+features``;
+``features`` adds the system's product and expression features
+(:class:`~.features.ExpressionFeature`), each scaled to unit size for the regression
+(:func:`~.features.feature_gains`). Every name and spec has a closed form.
+
 A user may instead pass any pysindy ``BaseFeatureLibrary`` instance; polynomial,
 Fourier, their sums and products export to closed form, anything else is used
-through pysindy itself (numpy only, not exportable to JSON or CasADi).
+through pysindy itself (numpy only, not exportable to JSON or CasADi), and
+:func:`~.pipeline.identify` refuses it before the fit (:func:`closed_form_problem`).
 
 Examples
 --------

@@ -6,7 +6,6 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from sindyc_ev import smath as sm
 from sindyc_ev.identification.expressions import ExpressionError, from_function, parse, parse_list
 
 ENV = {"h1_v": np.linspace(0.1, 3.0, 7), "u_v": np.linspace(-1.0, 1.0, 7)}
@@ -49,7 +48,7 @@ def test_precedence_is_the_usual_one():
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("__import__('os').system('true')", "unexpected \"'\" at character 12"),
+        ("__import__('os').system('true')", 'unexpected "\'" at character 12'),
         ("h1_v.real", "unexpected '.' at character 5"),
         ("h1_v +* 2", "unexpected '\\*' at character 7"),
         ("lambda: 1", "unexpected ':'"),
@@ -103,6 +102,8 @@ def test_a_surrogate_file_with_code_in_an_expression_is_refused(tmp_path):
     marker = tmp_path / "ran"
     data["library"]["expression_features"]["expressions"] = [f"__import__('pathlib').Path('{marker}').touch()"]
     path.write_text(json.dumps(data))
-    with pytest.raises(SurrogateFileError, match=r"expressions\[0\]' is not a feature expression: unexpected \"'\" at character 12"):
+    with pytest.raises(
+        SurrogateFileError, match=r"expressions\[0\]' is not a feature expression: unexpected \"'\" at character 12"
+    ):
         load_surrogate(path)
     assert not marker.exists()
