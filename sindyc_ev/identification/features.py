@@ -535,8 +535,48 @@ class ExpressionFeature:
 
 
 def as_features(features) -> tuple:
-    """``features`` with each plain string read as an :class:`ExpressionFeature`."""
-    return tuple(ExpressionFeature(f) if isinstance(f, str) else f for f in features)
+    """``features`` with each plain string read by :func:`feature_of_text`."""
+    return tuple(feature_of_text(f) if isinstance(f, str) else f for f in features)
+
+
+def feature_of_text(text: str):
+    """The toolkit's feature object for ``text``: a product of integer powers of names (``"h1_v*u_v"``,
+    ``"x^2*u"``) is a :class:`~sindyc_ev.system.ProductFeature` of the uncentred variables (expanded into
+    physical monomials in the equations); anything else an :class:`ExpressionFeature`.
+
+    >>> feature_of_text("h1_v*u_v^2")
+    ProductFeature(name='h1_v*u_v^2', powers=(('h1_v', 1), ('u_v', 2)), uncentred=('h1_v', 'u_v'), smooth=())
+    >>> feature_of_text("sqrt(h1_v)").label
+    'sqrt(h1_v)'
+    """
+    from sindyc_ev.system import ProductFeature
+
+    feat = ExpressionFeature(text)
+    powers = _monomial(feat.tree)
+    if powers is None:
+        return feat
+    names = tuple(sorted(powers))
+    return ProductFeature(text.strip(), tuple((n, powers[n]) for n in names), uncentred=names)
+
+
+def _monomial(tree) -> dict | None:
+    """``{name: power}`` if ``tree`` is a product of positive integer powers of names, else None."""
+    from sindyc_ev.identification.expressions import Bin, Num, Var
+
+    if isinstance(tree, Var):
+        return {tree.name: 1}
+    if isinstance(tree, Bin) and tree.op == "^" and isinstance(tree.left, Var) and isinstance(tree.right, Num):
+        p = tree.right.value
+        return {tree.left.name: int(p)} if float(p).is_integer() and 1 <= p <= 8 else None
+    if isinstance(tree, Bin) and tree.op == "*":
+        a, b = _monomial(tree.left), _monomial(tree.right)
+        if a is None or b is None:
+            return None
+        out = dict(a)
+        for k, v in b.items():
+            out[k] = out.get(k, 0) + v
+        return out
+    return None
 
 
 def feature_label(feat) -> str:

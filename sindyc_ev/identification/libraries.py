@@ -269,6 +269,11 @@ class LibraryPlan:
                     )
                 self.product_features = self.product_features + as_features(offered)
             if self.products:
+                from sindyc_ev.identification.expressions import check_names, parse
+
+                for given in product_features:  # a text feature names library variables only (never dropped)
+                    if isinstance(given, str):
+                        check_names(parse(given), self.variables, given)
                 self.product_features = tuple(
                     f.resolved(self.variables) if isinstance(f, ExpressionFeature) else f for f in self.product_features
                 )
@@ -454,13 +459,17 @@ def with_features(system, features):
     """
     from dataclasses import replace
 
-    from sindyc_ev.identification.expressions import check_names
+    from sindyc_ev.identification.expressions import check_names, parse
 
+    features = list(features)
     added = as_features(features)
     names = list(system.state_names) + list(system.input_names)
-    for f in added:
+    for f, given in zip(added, features):
+        text = given if isinstance(given, str) else None
         if isinstance(f, ExpressionFeature) and f.tree is not None:
-            check_names(f.tree, names, f.label, label="--features feature")
+            check_names(f.tree, names, text or f.label, label="--features feature")
+        elif not isinstance(f, ExpressionFeature):
+            check_names(parse(text or " * ".join(f.variables)), names, text, label="--features feature")
     out = copy.copy(system)
     out.fit_hints = replace(system.fit_hints, product_features=tuple(system.fit_hints.product_features) + added)
     return out
