@@ -214,7 +214,11 @@ CASES = [
     ("identify-dt-negative", ["identify", "--dt", "-1"], r"--dt .* > 0 .*got -1"),
     ("identify-dt-with-data", ["identify", "--data", "{no_files}", "--dt", "0"], r"--dt describe\(s\) simulated"),
     ("identify-n-train-0", ["identify", "--n-train", "0"], r"--n-train is the number of training runs"),
-    ("identify-library-spaces", ["identify", "--library", "poly  2"], r"invalid choice: 'poly  2'"),
+    (
+        "identify-library-spaces",
+        ["identify", "--library", "poly  2"],
+        r"argument --library: library 'poly  2': 'poly  2' is not a part of a library spec; give a registered name",
+    ),
     ("noise-without-value", ["identify-data", "--noise", "v_mps"], r"--noise expects NAME=VALUE pairs.*'v_mps'"),
     ("noise-nan", ["identify-data", "--noise", "v_mps=nan"], r"--noise v_mps=nan: .*finite number >= 0"),
     ("noise-negative", ["identify-data", "--noise", "v_mps=-1"], r"--noise v_mps=-1"),
