@@ -352,7 +352,9 @@ def _summary(report: dict) -> str:
 
 def _feature_notes(report: dict) -> list[str]:
     """Lines of the summary on features scaled or without a coefficient (validation.json ``fit``)."""
-    fit = report.get("fit", {})
+    fit = (
+        report.get("fit") if isinstance(report.get("fit"), dict) else {"feature_scaling": report.get("feature_scaling")}
+    )
     notes = []
     if fit.get("feature_scaling"):
         shown = ", ".join(f"{k} (gain {v:.3g})" for k, v in fit["feature_scaling"].items())
@@ -591,6 +593,9 @@ def _run_simulation(args, ds, t0: float) -> int:
     }
     report["equations"] = sur.equations()
     report["dataset"] = ds.metadata
+    from sindyc_ev.identification.libraries import feature_scaling
+
+    report["feature_scaling"] = feature_scaling(sur)
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
@@ -608,6 +613,8 @@ def _run_simulation(args, ds, t0: float) -> int:
     )
     for eq in report["equations"]:
         print_line(f"  {eq}")
+    for note in _feature_notes(report):
+        print_line(f"  {note}")
     diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
     if diverged:
         print(

@@ -73,3 +73,17 @@ def test_every_registered_name_is_still_accepted():
 
     for name in LIBRARIES.names():
         assert library_argument(name) == name
+
+
+def test_features_in_the_simulation_error_fit(tmp_path, capsys):
+    from tests.cli.test_identify_inputs import _log
+
+    train, test = _log(tmp_path / "train.csv", n=600), _log(tmp_path / "test.csv", n=400, seed=1)
+    out = tmp_path / "sim"
+    argv = ["identify", "--model", "pendulum", "--csv", str(train), "--test", str(test), "--fit", "simulation"]
+    argv += ["--library", "linear+features", "--features", "sin(theta_rad)", "--out", str(out)]
+    assert main(argv) == 0
+    assert "features scaled to unit RMS before the fit" in capsys.readouterr().out
+    assert set(json.loads((out / "validation.json").read_text())["feature_scaling"]) == {"sin(theta_rad)"}
+    sur = load_surrogate(out / "surrogate.json")
+    assert "[sin(theta_rad)]" in sur.equations()[1]
