@@ -69,7 +69,27 @@ def register(sub) -> None:
     )
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
-    p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
+    from sindyc_ev.identification.libraries import library_argument
+
+    p.add_argument(
+        "--library",
+        type=library_argument,
+        default="poly2",
+        metavar="SPEC",
+        help=f"{', '.join(LIBRARIES.names())}, or BASE[+fourierN][+features] (BASE linear or poly2..poly4, "
+        "N = 1..9 Fourier frequencies of the scaled variables, features: the system's declared features "
+        "and --features), e.g. poly2+fourier2; default poly2",
+    )
+    p.add_argument(
+        "--features",
+        type=_features_argument,
+        default=None,
+        metavar="LIST",
+        help="features added to a library with features (linear+features, physics, ...+features), e.g. "
+        "'sqrt(h1_v),h1_v*u_v,exp(-x/2)': names of states and inputs, numbers, + - * / ^ and the "
+        "functions of sindyc_ev.smath (sqrt, exp, log, sin, cos, tanh, smooth_sqrt(x, width), ...); "
+        "parsed, never executed",
+    )
     p.add_argument(
         "--kind",
         choices=("continuous", "discrete"),
@@ -214,6 +234,51 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _features_argument(text: str) -> list:
+    """``--features``: the syntax checked at once (the names once the system is known)."""
+    from sindyc_ev.identification.expressions import ExpressionError, parse_list
+
+    try:
+        return [t for t, _ in parse_list(text)]
+    except ExpressionError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _check_features(args) -> None:
+    """``--features`` before any work: a library with features, and (when the system is named by
+    --model / --system) names of its states and inputs."""
+    if not args.features:
+        return
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.identification.libraries import parse_library, with_features
+
+    if not parse_library(args.library).products:
+        raise UsageError(
+            f"--features adds features to a library with features; --library {args.library} has none: use "
+            "--library linear+features (or physics, poly2+features, ...)"
+        )
+    if args.data is None or args.system is not None:
+        from sindyc_ev.cli._common import system_of
+
+        with_features(system_of(args), args.features)
+
+
+def _with_features(args, ds):
+    """The dataset whose system also declares ``--features``."""
+    if not args.features:
+        return ds
+    from dataclasses import replace
+
+    from sindyc_ev.identification.libraries import with_features
+
+    system = ds.system
+    if system is None:
+        from sindyc_ev.systems import make_system
+
+        system = make_system(ds.model_name, None)
+    return replace(ds, system=with_features(system, args.features))
+
+
 def _percent(text: str) -> float:
     """A threshold in percent: a number > 0, or ``inf``."""
     try:
@@ -302,6 +367,22 @@ def _derivative_summary(report: dict) -> str:
         detail = f": {worst} noise/step {noise[worst]['ratio']:.2g}, σ {noise[worst]['sigma']:.2g} {noise[worst]['unit']}".rstrip()
         return f"derivative {d['method']} (noise estimate{detail if worst else ''})"
     return f"derivative {d['method']} ({d['chosen_by']})"
+
+
+def _feature_notes(report: dict) -> list[str]:
+    """Lines of the summary on features scaled or without a coefficient (validation.json ``fit``)."""
+    fit = (
+        report.get("fit") if isinstance(report.get("fit"), dict) else {"feature_scaling": report.get("feature_scaling")}
+    )
+    notes = []
+    if fit.get("feature_scaling"):
+        shown = ", ".join(f"{k} (gain {v:.3g})" for k, v in fit["feature_scaling"].items())
+        notes.append(f"features scaled to unit RMS before the fit (none dropped): {shown}")
+    if fit.get("zero_features"):
+        notes.append(
+            "features identically zero on the training data (no coefficient): " + ", ".join(fit["zero_features"])
+        )
+    return notes
 
 
 def _given(value) -> bool:
@@ -531,6 +612,9 @@ def _run_simulation(args, ds, t0: float) -> int:
     }
     report["equations"] = sur.equations()
     report["dataset"] = ds.metadata
+    from sindyc_ev.identification.libraries import feature_scaling
+
+    report["feature_scaling"] = feature_scaling(sur)
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
@@ -548,6 +632,8 @@ def _run_simulation(args, ds, t0: float) -> int:
     )
     for eq in report["equations"]:
         print_line(f"  {eq}")
+    for note in _feature_notes(report):
+        print_line(f"  {note}")
     diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
     if diverged:
         print(
@@ -586,6 +672,7 @@ def run(args: argparse.Namespace) -> int:
     _check_sources(args)
     _check_numbers(args)  # every number, before the output folder is claimed
     check_lags(args)
+    _check_features(args)
     check_output(args.out, args.force)
     if args.csv is not None:
         ds = lag_dataset(args, _log_dataset(args))
@@ -598,6 +685,7 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data, system=system)
     else:
         ds = dataset_of(args)
+    ds = _with_features(args, ds)
     if args.fit == "simulation":
         from sindyc_ev.errors import UsageError
 
@@ -706,6 +794,8 @@ def run(args: argparse.Namespace) -> int:
         print_line(f"  {eq}")
     for w in report["warnings"]:
         print(f"sindyc-ev identify: warning: {w['message']}", file=sys.stderr, flush=True)
+    for note in _feature_notes(report):
+        print_line(f"  {note}")
     diverged = [k for k, m in report.get("free_run", {}).get("test", {}).items() if m["diverged"]]
     if diverged:
         print(
