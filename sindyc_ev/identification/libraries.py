@@ -106,10 +106,8 @@ _SPEC_PART = re.compile(
 )
 
 SPEC_GRAMMAR = (
-    "BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds "
-    "sin(k q), cos(k q), k = 1 .. N (N = 1 .. 9) of every scaled variable q, features adds the product and "
-    "expression features of the system (FitHints(product_features=...)) and of --features; "
-    "e.g. poly2+fourier2, linear+fourier1+features"
+    "BASE[+fourierN][+features] (BASE linear or poly2 .. poly4, N = 1 .. 9; features: the system's and "
+    '--features), e.g. poly2+fourier2 (docs/identification.md, "Libraries: specs")'
 )
 
 
@@ -133,7 +131,7 @@ def parse_library(name, *, error=UsageError) -> LibrarySpec:
     >>> parse_library("poly2+fourier")
     Traceback (most recent call last):
     ...
-    sindyc_ev.errors.UsageError: library 'poly2+fourier': 'fourier' is not a part of a library spec; give a registered name (linear, poly2, poly3, physics, linear+features, physics-convection) or BASE[+fourierN][+features]: BASE is linear or polyD (D = 2 .. 4), fourierN adds sin(k q), cos(k q), k = 1 .. N (N = 1 .. 9) of every scaled variable q, features adds the product and expression features of the system (FitHints(product_features=...)) and of --features; e.g. poly2+fourier2, linear+fourier1+features
+    sindyc_ev.errors.UsageError: library 'poly2+fourier': 'fourier' is not a part of a library spec; give a registered name (linear, poly2, poly3, physics, linear+features, physics-convection) or BASE[+fourierN][+features] (BASE linear or poly2 .. poly4, N = 1 .. 9; features: the system's and --features), e.g. poly2+fourier2 (docs/identification.md, "Libraries: specs")
     """
     if isinstance(name, str) and name in LIBRARIES:
         entry = LIBRARIES.get(name)
