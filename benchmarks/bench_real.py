@@ -8,17 +8,19 @@ run over ``y[n_init:]`` (Cascaded Tanks: n_init 5, in V; EMPS: n_init 20, in mm)
 states started from the first ``n_init`` test samples only.
 
 The fit is :class:`sindyc_ev.identification.simulation_error.SimulationErrorSINDyC` (the model
-of ``identify --fit simulation``); the systems are data-only (``System(..., rhs=None)``):
-Cascaded Tanks with the upper level ``h1_v`` latent and the lower level kept within the sensor's
-0–10 V (the tank overflows at the top: ``enforced_bounds``); EMPS with the velocity ``v_mps`` latent and
-the known kinematics ``dq/dt = v``. EMPS is read from ``--emps DIR`` (DATA_EMPS.mat and
-DATA_EMPS_PULSES.mat: not shipped, see :data:`sindyc_ev.data.EMPS_SOURCE`); ``--emps-decimate K``
-fits and simulates it at K ms (inputs averaged over each step, a deviation from the 1-kHz
-protocol, written into the results).
+of ``identify --fit simulation``); the systems are the data-only ones shipped in
+:mod:`sindyc_ev.data.systems` (the file a user passes to ``identify --system``): Cascaded Tanks with
+the upper level ``h1_v`` latent and both levels kept within 0–10 V (the tanks overflow at the top:
+``enforced_bounds``; a candidate without the latent level's bound is scored too); EMPS with the
+velocity ``v_mps`` latent and the known kinematics ``dq/dt = v``. EMPS is read from ``--emps DIR``
+(DATA_EMPS.mat and DATA_EMPS_PULSES.mat: not shipped, see :data:`sindyc_ev.data.EMPS_SOURCE`) and
+scored on the 1-kHz protocol; its NLP is fitted on every k-th sample
+(:func:`~sindyc_ev.identification.simulation_error.auto_fit_every`), its model simulated at 1 kHz.
+Wall and CPU seconds are recorded (the machine may be shared: CPU seconds are the steadier figure).
 
 Usage::
 
-    python benchmarks/bench_real.py [--libraries linear,poly2] [--emps DIR [--emps-decimate 10]]
+    python benchmarks/bench_real.py [--libraries linear,linear+features,poly2] [--emps DIR]
 
 Writes ``benchmarks/results/real.json`` and prints a table beside the published numbers.
 """
@@ -35,11 +37,11 @@ import numpy as np
 
 from sindyc_ev import System
 from sindyc_ev.data import benchmark_rmse, cascaded_tanks, emps
+from sindyc_ev.data import systems as data_systems
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.evaluation import free_run
 from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
 from sindyc_ev.simulation import Trajectory
-from sindyc_ev.system import FitHints, ProductFeature
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real.json"
 
@@ -66,40 +68,30 @@ PUBLISHED = {
 TARGETS = {"cascaded_tanks": 0.30, "emps": 8.8}
 
 
-#: Torricelli's outflow ~ sqrt(level), for library ``linear+features`` (smoothed below 0.1 V).
-TANK_FEATURES = tuple(
-    ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),)) for h in ("h1_v", "h2_v")
-)
-#: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
-EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
-
-
-def _tanks_system():
+def _tanks_system(h1_bounded: bool = True):
+    """The shipped tanks system (:mod:`sindyc_ev.data.systems`); ``h1_bounded=False`` drops the latent
+    level's 0–10 V bound (a candidate the validation block rejects)."""
+    if h1_bounded:
+        return data_systems.tanks
+    t = data_systems.tanks
     return System(
-        "cascaded_tanks",
+        t.name,
         states=[("h1_v", "V"), ("h2_v", "V")],
         inputs=[("u_v", "V")],
         rhs=None,
         input_bounds={"u_v": (0.0, 10.0)},
-        enforced_bounds={"h2_v": (0.0, 10.0)},
-        fit_hints=FitHints(product_features=TANK_FEATURES),
-        description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts)",
+        enforced_bounds={"h2_v": data_systems.TANK_LEVEL_BOUNDS_V},
+        fit_hints=t.fit_hints,
+        description=t.description + " (h1 unbounded)",
     )
 
 
 def _emps_system():
-    return System(
-        "emps",
-        states=[("qm_m", "m"), ("v_mps", "m/s")],
-        inputs=[("vir_v", "V")],
-        rhs=None,
-        kinematics={"qm_m": "v_mps"},
-        fit_hints=FitHints(product_features=EMPS_FEATURES),
-        description="EMPS: position measured, velocity latent (dq/dt = v known)",
-    )
+    return data_systems.emps
 
 
 def _trajectory(system, record, latent_index, decimate=1):
+    """A benchmark record as ``system``'s trajectory, the unmeasured state NaN (latent)."""
     t, u, y = record.time_s, record.u, record.y[:, 0]
     if decimate > 1:
         n = (t.size // decimate) * decimate
@@ -127,46 +119,56 @@ def _dataset(system, train: Trajectory, val_share: float = 0.2) -> Identificatio
     )
 
 
-def run_benchmark(name, system, train, test, bench, libraries, n_init, score_rows):
-    """Choose the library and threshold on the validation block, refit on the whole record, test once."""
-    ds = _dataset(system, train)
+def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
+    """Choose the candidate (system variant, library) and threshold on the validation block, refit the
+    chosen one on the whole training record, score the test record once.
+
+    ``candidates_spec``: ``[(label, system, library), ...]``; ``train_of(system)`` / ``test_of(system)``
+    give the records as that system's trajectories. The fit's grid follows
+    :func:`~sindyc_ev.identification.simulation_error.auto_fit_every` (every sample of the tanks; every
+    k-th of EMPS's 1-kHz record), the simulation and the score are at the records' own step.
+    """
     candidates = {}
-    t0 = time.perf_counter()
-    for lib in libraries:
-        tl = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+    for label, system, lib in candidates_spec:
+        tl, cl = time.perf_counter(), time.process_time()
+        ds = _dataset(system, train_of(system))
         try:
             est, rep = identify_simulation(ds, library=lib, n_init=n_init)
         except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
-            candidates[lib] = {"failed": f"{type(exc).__name__}: {exc}"}
+            candidates[label] = {"failed": f"{type(exc).__name__}: {exc}"}
             continue
-        score = min(
-            (
-                p["validation_free_run_nrmse_pct"]
-                for p in rep["sweep"]
-                if p["validation_free_run_nrmse_pct"] is not None and np.isfinite(p["validation_free_run_nrmse_pct"])
-            ),
-            default=float("inf"),
-        )
-        candidates[lib] = {
+        chosen_point = next(p for p in rep["sweep"] if p["threshold"] == rep["threshold"])
+        candidates[label] = {
             "est": est,
-            "validation_nrmse_pct": score,
+            "system": system,
+            "library": lib,
+            "validation_nrmse_pct": chosen_point["validation_free_run_nrmse_pct"],
             "threshold": rep["threshold"],
+            "fit_every": rep["fit_every"],
             "sweep": rep["sweep"],
             "time_s": time.perf_counter() - tl,
+            "cpu_s": time.process_time() - cl,
         }
     ok = {k: v for k, v in candidates.items() if "est" in v and np.isfinite(v["validation_nrmse_pct"])}
     if not ok:
         return {"failed": "every candidate diverged on validation", "candidates": _public(candidates)}
-    lib = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"])
-    chosen = ok[lib]["est"]
+    label = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"])
+    chosen, system = ok[label]["est"], ok[label]["system"]
+    train, test = train_of(system), test_of(system)
     final = SimulationErrorSINDyC(**chosen.get_params()).fit([train], system=system, init=chosen)
     x_hat = free_run(final.surrogate_, test, n_init=n_init)
     k = list(system.state_names).index(final.output_names_[0])
     y = test.states[:, k]
     rmse = benchmark_rmse(bench, y[:, None], x_hat[:, k][:, None])
-    total = time.perf_counter() - t0
     return {
-        "chosen": {"library": lib, "threshold": final.threshold, "terms": int(np.count_nonzero(final.coef_))},
+        "chosen": {
+            "candidate": label,
+            "library": ok[label]["library"],
+            "threshold": final.threshold,
+            "terms": int(np.count_nonzero(final.coef_)),
+            "fit_every": int(final.fit_every),
+        },
         "test_rmse": rmse,
         "unit": bench.score_unit,
         "target": TARGETS[name],
@@ -175,27 +177,29 @@ def run_benchmark(name, system, train, test, bench, libraries, n_init, score_row
         "equations": final.surrogate_.equations(),
         "conditioning": final.conditioning_,
         "ipopt_status": final.solver_status_,
-        "time_s": total,
+        "time_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
         "candidates": _public(candidates),
         "published": PUBLISHED[name],
         "n_init": n_init,
+        "dt_s": float(test.time_s[1] - test.time_s[0]),
     }
 
 
 def _public(candidates):
-    return {k: {kk: vv for kk, vv in v.items() if kk != "est"} for k, v in candidates.items()}
+    return {k: {kk: vv for kk, vv in v.items() if kk not in ("est", "system")} for k, v in candidates.items()}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument(
         "--libraries",
-        default="linear,poly2,linear+features",
-        help="candidate libraries of the Cascaded Tanks (default %(default)s)",
+        default="linear,linear+features",
+        help="candidate libraries of the Cascaded Tanks, each with the shipped system (both levels "
+        "within 0-10 V); linear+features also without the latent level's bound (default %(default)s)",
     )
-    p.add_argument("--emps-libraries", default="linear,linear+features,poly2")
+    p.add_argument("--emps-libraries", default="linear,linear+features")
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
-    p.add_argument("--emps-decimate", type=int, default=10)
     p.add_argument("--skip-tanks", action="store_true")
     p.add_argument("--results", type=Path, default=RESULTS, help="the JSON file to update (default %(default)s)")
     args = p.parse_args(argv)
@@ -204,39 +208,33 @@ def main(argv=None) -> int:
     results["protocol"] = __doc__.split("\n\n")[1]
     if not args.skip_tanks:
         b = cascaded_tanks()
-        tanks = _tanks_system()
+        spec = [(f"{lib}, h1 in 0-10 V", _tanks_system(True), lib) for lib in libs]
+        if "linear+features" in libs:
+            spec.append(("linear+features, h1 unbounded", _tanks_system(False), "linear+features"))
         results["cascaded_tanks"] = run_benchmark(
             "cascaded_tanks",
-            tanks,
-            _trajectory(tanks, b.train, 0),
-            _trajectory(tanks, b.test, 0),
+            spec,
+            lambda s: _trajectory(s, b.train, 0),
+            lambda s: _trajectory(s, b.test, 0),
             b,
-            libs,
             b.n_init,
-            None,
         )
     if args.emps is not None:
         b = emps(args.emps)
         sysm = _emps_system()
-        d = max(1, int(args.emps_decimate))
-        bd = replace(b, n_init=max(1, b.n_init // d))
         emps_libs = [s.strip() for s in args.emps_libraries.split(",") if s.strip()]
         res = run_benchmark(
             "emps",
-            sysm,
-            _trajectory(sysm, b.train, 1, d),
-            _trajectory(sysm, b.test, 1, d),
-            bd,
-            emps_libs,
-            bd.n_init,
-            None,
+            [(lib, sysm, lib) for lib in emps_libs],
+            lambda s: _trajectory(s, b.train, 1),
+            lambda s: _trajectory(s, b.test, 1),
+            b,
+            b.n_init,
         )
-        res["decimate"] = d
         res["note"] = (
-            f"fitted and scored at {d} ms (inputs averaged per step, every {d}-th position), "
-            "n_init scaled to the same 20 ms"
-            if d > 1
-            else "the 1-kHz protocol"
+            f"the 1-kHz protocol: simulated and scored at 1 kHz over y[{b.n_init}:] in mm, the latent velocity "
+            f"started from the first {b.n_init} test samples; the NLP fitted on every "
+            f"{res.get('chosen', {}).get('fit_every', '?')}-th sample (inputs averaged over each coarse step)"
         )
         results["emps"] = res
     elif "emps" not in results:
@@ -249,7 +247,7 @@ def main(argv=None) -> int:
             flag = "meets" if r["meets_target"] else "MISSES"
             print(
                 f"{name}: test RMSE {r['test_rmse']:.3f} {r['unit']} ({r['chosen']}) — {flag} the target "
-                f"{r['target']} {r['unit']}; {r['time_s']:.0f} s"
+                f"{r['target']} {r['unit']}; {r['time_s']:.0f} s wall, {r['cpu_s']:.0f} s CPU"
             )
         else:
             print(f"{name}: {r.get('failed') or r.get('skipped')}")

@@ -67,7 +67,13 @@ def register(sub) -> None:
     )
     add_dataset_args(p)
     p.set_defaults(dt=None)  # simulated data: 1 s; logs: their own (median) step
-    p.add_argument("--library", choices=LIBRARIES.names(), default="poly2")
+    p.add_argument(
+        "--library",
+        choices=LIBRARIES.names(),
+        default=None,
+        help="feature library (default poly2; with --fit simulation, linear+features when the system "
+        "declares product features, else linear)",
+    )
     p.add_argument("--kind", choices=("continuous", "discrete"), default="continuous")
     p.add_argument("--inputs-linear", action="store_true", help="keep inputs linear (GeneralizedLibrary; no F·v terms)")
     src = p.add_mutually_exclusive_group()
@@ -471,11 +477,17 @@ def _run_simulation(args, ds, t0: float) -> int:
 
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
     from sindyc_ev.identification.export import save_surrogate
-    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
+    from sindyc_ev.identification.simulation_error import (
+        SimulationErrorSINDyC,
+        default_simulation_library,
+        identify_simulation,
+    )
     from sindyc_ev.io import run_folder, write_json
     from sindyc_ev.plots.identification import plot_pareto
 
     n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
+    if args.library is None:
+        args.library = default_simulation_library(ds.system)
     est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
@@ -578,6 +590,8 @@ def run(args: argparse.Namespace) -> int:
 
             raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
         return _run_simulation(args, ds, t0)
+    if args.library is None:
+        args.library = "poly2"
     if args.derivative is None:
         args.derivative = "weak" if getattr(args, "csv", None) else "midpoint"
     fit_kw = dict(

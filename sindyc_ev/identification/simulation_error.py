@@ -48,10 +48,37 @@ __all__ = [
     "latent_columns",
     "identify_simulation",
     "DEFAULT_SIM_THRESHOLDS",
+    "default_simulation_library",
+    "auto_fit_every",
+    "MAX_FIT_SAMPLES",
 ]
 
 #: Thresholds of the simulation-error sweep (scaled coordinates), each fit warm-started from the last.
 DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1, 0.3)
+
+
+#: Margin (share of the first estimate's range) of a latent state's node box: its scale and offset are
+#: not observed, so the first estimate's range says little about the fitted one's.
+LATENT_MARGIN = 2.0
+
+#: Samples of the training records the NLP holds at most; longer records are fitted on every k-th sample.
+MAX_FIT_SAMPLES = 3000
+
+
+def auto_fit_every(trajectories, max_samples: int = MAX_FIT_SAMPLES) -> int:
+    """The ``fit_every`` that keeps the NLP within ``max_samples`` samples of the training records (1 for
+    short records such as the Cascaded Tanks' 1024; 9 for EMPS's 24 841 at 1 kHz)."""
+    n = sum(int(tr.time_s.size) for tr in trajectories)
+    return max(1, math.ceil(n / max_samples))
+
+
+def default_simulation_library(system) -> str:
+    """The library a simulation-error fit uses when none is given: the affine terms plus the product
+    features the system declares (``linear+features``), else ``linear``. A free run of a low-order
+    model stays where the data were (a degree-2 polynomial with a latent state extrapolates: on the
+    Cascaded Tanks its validation error is about twice the affine one's)."""
+    hints = getattr(system, "fit_hints", None)
+    return "linear+features" if hints is not None and getattr(hints, "product_features", ()) else "linear"
 
 
 def latent_columns(trajectories, state_names) -> list[int]:
@@ -162,6 +189,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         inputs_linear=False,
         node_margin=0.5,
         clip_states=True,
+        support=None,
+        fit_every=1,
     ):
         self.library = library
         self.threshold = threshold
@@ -174,10 +203,14 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.inputs_linear = inputs_linear
         self.node_margin = node_margin
         self.clip_states = clip_states
+        self.support = support
+        self.fit_every = fit_every
 
     def _check_params(self) -> None:
-        if not (isinstance(self.shooting_samples, int) and self.shooting_samples >= 1):
-            raise IdentificationError(f"shooting_samples must be an integer >= 1, got {self.shooting_samples!r}")
+        for name in ("shooting_samples", "fit_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+                raise IdentificationError(f"{name} must be an integer >= 1, got {v!r}")
         for name in ("threshold", "ridge", "node_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -208,6 +241,8 @@ class SimulationErrorSINDyC(BaseEstimator):
 
         t0 = time.perf_counter()
         self._check_params()
+        if int(self.fit_every) > 1:
+            return self._fit_coarse(list(x), system, latent_estimate, init, t0)
         trajs = list(x)
         names = list(system.state_names)
         latent = latent_columns(trajs, names)
@@ -228,8 +263,8 @@ class SimulationErrorSINDyC(BaseEstimator):
                 if latent_estimate is not None
                 else first_latent_estimate(trajs, system, latent, self.dt_s)
             )
-            if latent and self.library != "linear":  # a linear output-error model refines the first estimate
-                lin = SimulationErrorSINDyC(**dict(self.get_params(), library="linear", threshold=0.0))
+            if latent and self.library != "linear" and latent_estimate is None:  # a linear OE model refines it
+                lin = SimulationErrorSINDyC(**dict(self.get_params(), library="linear", threshold=0.0, support=None))
                 states = lin.fit(trajs, system=system, latent_estimate=states).states_
                 self.linear_init_ = lin
             filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
@@ -243,7 +278,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 exclusion=None,
             )
             one.fit(filled, validation=filled, system=system)
-            sur0 = one.surrogate_
+            sur0 = self._restricted(one.surrogate_, filled)
         self.init_surrogate_ = sur0
         start = None if init is None else init.coef_
         coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
@@ -259,6 +294,39 @@ class SimulationErrorSINDyC(BaseEstimator):
         )
         return self
 
+    def _fit_coarse(self, trajs, system, latent_estimate, init, t0):
+        """``fit_every = k > 1``: the NLP on every k-th sample (inputs averaged over each k samples, the
+        zero-order hold of the coarse step), the model then simulated at the records' own step.
+
+        The right-hand side is continuous in time, so the coefficients fitted on the coarse grid are
+        those of the fine one; ``states_`` (and every score made from the surrogate) are at the fine step.
+        """
+        k = int(self.fit_every)
+        if any(tr.time_s.size < 3 * k for tr in trajs):
+            raise IdentificationError(f"fit_every={k}: a record is shorter than 3 coarse steps ({3 * k} samples)")
+        coarse = [_coarsen(tr, k) for tr in trajs]
+        est_c = None if init is None else getattr(init, "coarse_", None)
+        if init is not None and est_c is None:
+            raise IdentificationError("fit_every > 1 warm-starts only from a fit with the same fit_every")
+        guess = None if latent_estimate is None else [np.asarray(s, float)[::k][: c.time_s.size] for s, c in zip(latent_estimate, coarse)]
+        inner = SimulationErrorSINDyC(**dict(self.get_params(), fit_every=1, dt_s=self.dt_s * k))
+        inner.fit(coarse, system=system, latent_estimate=guess, init=est_c)
+        self.coarse_ = inner
+        for name in ("coef_", "objective_", "latent_state_names_", "output_names_", "init_surrogate_", "solver_status_"):
+            setattr(self, name, getattr(inner, name))
+        self._problem, self._last_nodes = None, None
+        data_sur = _with_dt(inner.surrogate_, self.dt_s)
+        data_sur.info.update(fit_every=k, fit_dt_s=self.dt_s * k)
+        self.surrogate_ = data_sur
+        self._coarse_x0 = list(inner.x0_)
+        self.states_ = self._simulate_all(self.surrogate_, trajs)
+        self.x0_ = [st[0] for st in self.states_]
+        self._set_latent_info([self.surrogate_.state_names.index(n) for n in self.latent_state_names_])
+        self.conditioning_ = dict(inner.conditioning_, grid=f"the fitting grid (every {k}-th sample)")
+        self.fit_time_s_ = time.perf_counter() - t0
+        self.surrogate_.info.update(conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_)
+        return self
+
     def _solve_loop(self, sur0, trajs, states, latent, problem=None, start=None):
         """IPOPT solves with coefficients below ``threshold`` fixed at zero, until the support is stable.
 
@@ -268,7 +336,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         if problem is None:
             problem = self._build(sur0, trajs, states, latent)
         self._problem = problem
-        mask = np.ones_like(sur0.coef, dtype=bool)
+        mask = self._support_mask(sur0)
         w = problem["w0"].copy()
         if start is not None:  # warm start: the coefficients, their support and the states of a previous fit
             w[: mask.size] = np.asarray(start, float).ravel()
@@ -287,6 +355,49 @@ class SimulationErrorSINDyC(BaseEstimator):
             w[: mask.size][~mask.ravel()] = 0.0
         coef = np.where(mask, w[: mask.size].reshape(mask.shape), 0.0)
         return coef, self._nodes(problem, w), obj
+
+    def _restricted(self, sur, filled):
+        """With a ``support``, the one-step coefficients refitted by least squares on the allowed terms only
+        (central-difference rates of the completed records), so the start is a model of that structure."""
+        if self.support is None:
+            return sur
+        from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+        mask = self._support_mask(sur)
+        il = [list(sur.state_names).index(nm) for nm in sur.learned_state_names]
+        theta, rate = [], []
+        for tr in filled:
+            xs, us = np.asarray(tr.states, float), np.asarray(tr.inputs, float)
+            theta.append(sur.features(xs[1:-1], us[1:-1]))
+            rate.append((xs[2:, il] - xs[:-2, il]) / (2 * self.dt_s) / sur.y_scale)
+        theta_all, rate_all = np.vstack(theta), np.vstack(rate)
+        coef = np.zeros_like(sur.coef)
+        for r in range(coef.shape[0]):
+            cols = np.flatnonzero(mask[r])
+            coef[r, cols] = np.linalg.lstsq(theta_all[:, cols], rate_all[:, r], rcond=None)[0]
+        data = surrogate_to_dict(sur)
+        data["coefficients"] = coef.tolist()
+        return surrogate_from_dict(data, "one-step fit on the support")
+
+    def _support_mask(self, sur) -> np.ndarray:
+        """The terms allowed in each learned equation (``support``: equation -> feature names; all by default)."""
+        mask = np.ones_like(sur.coef, dtype=bool)
+        if self.support is None:
+            return mask
+        feats = list(sur.feature_names or [])
+        for name, terms in dict(self.support).items():
+            if name not in sur.learned_state_names:
+                raise IdentificationError(
+                    f"support: {name!r} is not a learned state; choose among {', '.join(sur.learned_state_names)}"
+                )
+            unknown = [t for t in terms if t not in feats]
+            if unknown:
+                raise IdentificationError(
+                    f"support[{name!r}]: {', '.join(map(repr, unknown))} not in the library's features "
+                    f"({', '.join(feats)})"
+                )
+            mask[sur.learned_state_names.index(name)] = [f in terms for f in feats]
+        return mask
 
     def _step_function(self, sur, mask=None):
         """CasADi ``F(x, u, xi) -> x_next`` (``substeps`` RK4 steps), ``xi`` the coefficients row by row."""
@@ -339,7 +450,13 @@ class SimulationErrorSINDyC(BaseEstimator):
         allx = np.vstack(states)
         lo, hi = np.nanmin(allx, axis=0), np.nanmax(allx, axis=0)
         span = np.maximum(hi - lo, 1e-6)
-        lo_b, hi_b = lo - self.node_margin * span, hi + self.node_margin * span
+        margin = np.full(n, float(self.node_margin))
+        margin[list(latent)] = max(float(self.node_margin), LATENT_MARGIN)  # its scale and offset are free
+        lo_b, hi_b = lo - margin * span, hi + margin * span
+        for name, (a, b) in sur.enforced_bounds.items():  # what the plant keeps: the nodes keep it too
+            i = list(sur.state_names).index(name)
+            lo_b[i] = max(lo_b[i], float(a)) if np.isfinite(a) else lo_b[i]
+            hi_b[i] = min(hi_b[i], float(b)) if np.isfinite(b) else hi_b[i]
         y_all = np.vstack([np.asarray(tr.states, float)[:, meas] for tr in trajs])
         y_sd = np.maximum(np.std(y_all, axis=0), 1e-9)
         w, w0, lbw, ubw = [xi], list(np.asarray(sur.coef, float).ravel()), [], []
@@ -486,6 +603,8 @@ class SimulationErrorSINDyC(BaseEstimator):
 
     def _x0_of(self, r, tr):
         x0 = np.array(tr.states[0], dtype=float, copy=True)
+        if getattr(self, "_coarse_x0", None) is not None and getattr(self, "_last_nodes", None) is None:
+            return np.asarray(self._coarse_x0[r], float)
         nodes = getattr(self, "_last_nodes", None)
         return x0 if nodes is None else nodes[r][0]
 
@@ -532,6 +651,23 @@ class SimulationErrorSINDyC(BaseEstimator):
             "what": "output-error Jacobian of the free run w.r.t. the active coefficients and the latent "
             "initial states (first 3 records), columns normalised",
         }
+
+
+def _coarsen(tr, k: int):
+    """Every k-th sample of a record, the inputs averaged over the k samples each coarse step holds."""
+    n = ((tr.time_s.size - 1) // k) * k + 1
+    u = np.asarray(tr.inputs, float)
+    u_c = np.vstack([u[: n - 1].reshape(-1, k, u.shape[1]).mean(axis=1), u[n - 1][None]])
+    return tr.replace(time_s=tr.time_s[:n:k], states=np.asarray(tr.states)[:n:k], inputs=u_c)
+
+
+def _with_dt(sur, dt_s: float):
+    """A copy of a continuous-time surrogate that steps ``dt_s`` (its equations unchanged)."""
+    from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+    data = surrogate_to_dict(sur)
+    data["dt_s"] = float(dt_s)
+    return surrogate_from_dict(data, "simulation-error fit")
 
 
 def _continuation_x0(est, name: str, train_names, train, dt_s: float):
@@ -582,6 +718,7 @@ def identify_simulation(
     substeps: int = 2,
     inputs_linear: bool = False,
     selection_tolerance: float = 0.05,
+    fit_every: int | None = None,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -593,6 +730,8 @@ def identify_simulation(
     from sindyc_ev.identification.selection import SweepPoint, select
 
     train = dataset.trajectories("train")
+    if fit_every is None:
+        fit_every = auto_fit_every(train)
     fits, sweep, runs = [], [], []
     prev = None
     for thr in sorted(float(t) for t in thresholds):
@@ -603,6 +742,7 @@ def identify_simulation(
             shooting_samples=shooting_samples,
             substeps=substeps,
             inputs_linear=inputs_linear,
+            fit_every=int(fit_every),
         ).fit(train, system=dataset.system, init=prev)
         val = _validation_runs(est, dataset, n_init)
         score = _score(val)
@@ -637,6 +777,11 @@ def identify_simulation(
         },
         "ipopt_status": est.solver_status_,
         "objective": est.objective_,
+        "fit_every": int(fit_every),
+        "grid": "fitted on every sample"
+        if int(fit_every) == 1
+        else f"fitted on every {int(fit_every)}-th sample (inputs averaged over each coarse step), simulated "
+        "and scored at the records' own step",
         "selection": "the free-run NRMSE on the validation records (mean over records and outputs)",
     }
     return est, report

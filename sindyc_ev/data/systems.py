@@ -1,0 +1,57 @@
+"""Data-only systems of the shipped benchmarks, ready for ``identify --system FILE.py:NAME``.
+
+``tanks`` (Cascaded Tanks) and ``emps`` (EMPS) are :class:`~sindyc_ev.system.System` objects with
+``rhs=None``: names, units, bounds and the features the physics suggests, no equations. A state that
+has no column in the logs is latent and fitted by simulation (``identify --fit simulation``, the
+default then). Copy this file and edit it for a plant of your own::
+
+    sindyc-ev identify --system $(python -c "import sindyc_ev.data.systems as m; print(m.__file__)"):tanks \\
+        --csv est.csv --test val.csv --out runs/tanks
+
+* ``tanks``: the upper level ``h1_v`` is latent, the lower level ``h2_v`` is the sensor's (0–10 V).
+  Both tanks overflow at the top, so both levels are kept within 0–10 V (``enforced_bounds``; the
+  latent level's scale is then that of the sensor's), and Torricelli's law makes each outflow
+  ~ sqrt(level) (:data:`TANK_FEATURES`).
+* ``emps``: the position ``qm_m`` is measured, the velocity ``v_mps`` latent with the known
+  kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`).
+"""
+
+from __future__ import annotations
+
+from sindyc_ev.system import FitHints, ProductFeature, System
+
+__all__ = ["tanks", "emps", "TANK_FEATURES", "EMPS_FEATURES", "TANK_LEVEL_BOUNDS_V"]
+
+#: The tanks' levels in sensor volts: empty at 0 V, overflowing at 10 V.
+TANK_LEVEL_BOUNDS_V = (0.0, 10.0)
+
+#: Torricelli's outflow ~ sqrt(level) (smoothed below 0.1 V), for libraries with the system's features.
+TANK_FEATURES = tuple(
+    ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),)) for h in ("h1_v", "h2_v")
+)
+
+#: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
+EMPS_FEATURES = (
+    ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),
+)
+
+tanks = System(
+    "cascaded_tanks",
+    states=[("h1_v", "V"), ("h2_v", "V")],
+    inputs=[("u_v", "V")],
+    rhs=None,
+    input_bounds={"u_v": (0.0, 10.0)},
+    enforced_bounds={"h1_v": TANK_LEVEL_BOUNDS_V, "h2_v": TANK_LEVEL_BOUNDS_V},
+    fit_hints=FitHints(product_features=TANK_FEATURES),
+    description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts); both overflow at 10 V",
+)
+
+emps = System(
+    "emps",
+    states=[("qm_m", "m"), ("v_mps", "m/s")],
+    inputs=[("vir_v", "V")],
+    rhs=None,
+    kinematics={"qm_m": "v_mps"},
+    fit_hints=FitHints(product_features=EMPS_FEATURES),
+    description="EMPS: position measured, velocity latent (dq/dt = v known)",
+)
