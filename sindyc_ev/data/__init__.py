@@ -39,8 +39,11 @@ __all__ = [
     "data_file",
     "CASCADED_TANKS_SHA256",
     "EMPS_SOURCE",
+    "EMPS_DT_S",
 ]
 
+#: EMPS's sample time (1 kHz); the records' time is sample index × this step.
+EMPS_DT_S = 1e-3
 CASCADED_TANKS_SHA256 = "ef2388ed822f3aef4aa80d6b0f2b466dd80b361786b3eafc7a2957c31ea323a7"
 #: Where to get the EMPS files (they are not shipped).
 EMPS_SOURCE = (
@@ -147,7 +150,8 @@ def emps(folder) -> Benchmark:
     """EMPS (Janot et al. 2019) from ``folder`` holding DATA_EMPS.mat and DATA_EMPS_PULSES.mat.
 
     Input ``vir_v`` (motor force command, V), output ``qm_m`` (measured position, m); train on
-    DATA_EMPS, test on DATA_EMPS_PULSES, ``n_init`` 20, RMSE in mm. The files are not shipped
+    DATA_EMPS, test on DATA_EMPS_PULSES, ``n_init`` 20, RMSE in mm; time is the sample index times
+    :data:`EMPS_DT_S` (the files' own ``t`` drifts by 2·10⁻⁵ between the records). The files are not shipped
     (:data:`EMPS_SOURCE` says where to get them).
     """
     from scipy.io import loadmat
@@ -160,7 +164,10 @@ def emps(folder) -> Benchmark:
             raise MissingFileError(f"{path}: no such file; the EMPS benchmark needs {EMPS_SOURCE}")
         m = loadmat(path)
         t = np.asarray(m["t"], float).ravel()
-        t = t - t[0]
+        step = float(np.median(np.diff(t)))
+        if abs(step - EMPS_DT_S) > 1e-3 * EMPS_DT_S:
+            raise DataError(f"{path}: a sample step of {step:g} s, not the benchmark's {EMPS_DT_S:g} s")
+        t = EMPS_DT_S * np.arange(t.size)  # the files' t drifts (0.999984 and 1.00001 ms): the nominal 1 kHz
         recs[role] = Record(
             role,
             t,
@@ -169,12 +176,11 @@ def emps(folder) -> Benchmark:
             ("vir_v",),
             ("qm_m",),
         )
-    dt = float(np.median(np.diff(recs["train"].time_s)))
     return Benchmark(
         "emps",
         recs["train"],
         recs["test"],
-        dt,
+        EMPS_DT_S,
         20,
         "mm",
         1000.0,

@@ -53,8 +53,9 @@ __all__ = [
     "MAX_FIT_SAMPLES",
 ]
 
-#: Thresholds of the simulation-error sweep (scaled coordinates), each fit warm-started from the last.
-DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1, 0.3)
+#: Thresholds of the simulation-error sweep (scaled coordinates), each fit warm-started from the last
+#: (0.3 was never chosen on the validation blocks of the Cascaded Tanks or EMPS and cost a solve).
+DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1)
 
 
 #: Margin (share of the first estimate's range) of a latent state's node box: its scale and offset are
@@ -148,6 +149,18 @@ class SimulationErrorSINDyC(BaseEstimator):
         Weight of the squared coefficients in the objective.
     max_iter : int, default=300
         IPOPT iterations per solve.
+    max_iter_warm : int, default=100
+        IPOPT iterations per solve of a warm-started fit (``init`` given: the next threshold of a sweep,
+        the refit on the whole record), which starts near its solution; the status is recorded.
+    support : dict, optional
+        ``{learned state: feature names}``: the only terms each equation may use (a structure the
+        physics gives, e.g. Torricelli's ``u`` and ``sqrt(h1)`` for an upper tank); the start is then a
+        least-squares one-step fit on those terms. Default: every feature of the library.
+    fit_every : int, default=1
+        The NLP uses every k-th sample (inputs averaged over each k samples); the model is simulated
+        and scored at the records' own step (a 1-kHz record fitted on a coarser grid).
+    hessian : {"exact", "limited-memory"}, default="exact"
+        IPOPT's Hessian of the Lagrangian.
     max_rounds : int, default=6
         Solves of the thresholding loop.
     substeps : int, default=2
@@ -191,6 +204,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         clip_states=True,
         support=None,
         fit_every=1,
+        hessian="exact",
+        max_iter_warm=100,
     ):
         self.library = library
         self.threshold = threshold
@@ -205,6 +220,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.clip_states = clip_states
         self.support = support
         self.fit_every = fit_every
+        self.hessian = hessian
+        self.max_iter_warm = max_iter_warm
 
     def _check_params(self) -> None:
         for name in ("shooting_samples", "fit_every"):
@@ -281,6 +298,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             sur0 = self._restricted(one.surrogate_, filled)
         self.init_surrogate_ = sur0
         start = None if init is None else init.coef_
+        self._iter_cap = int(self.max_iter) if init is None else min(int(self.max_iter), int(self.max_iter_warm))
         coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
         self.coef_, self.objective_, self._last_nodes = coef, obj, nodes
         self.surrogate_ = self._with_coef(sur0, coef, latent, trajs, nodes)
@@ -503,12 +521,16 @@ class SimulationErrorSINDyC(BaseEstimator):
             "ipopt.tol": 1e-9,
             "ipopt.acceptable_tol": 1e-6,
             "ipopt.sb": "yes",
+            "ipopt.hessian_approximation": self.hessian,
             "show_eval_warnings": False,
         }  # IPOPT backs off from a trial point that overflows
-        problem: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
-        solver = ca.nlpsol("sim_error", "ipopt", problem, opts)
+        nlp: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
+        solver = ca.nlpsol("sim_error", "ipopt", nlp, opts)
         return {
             "solver": solver,
+            "nlp": nlp,
+            "opts": opts,
+            "max_iter": int(self.max_iter),
             "w0": np.asarray(w0, float),
             "lbw": np.asarray(lbw, float),
             "ubw": np.asarray(ubw, float),
@@ -526,8 +548,16 @@ class SimulationErrorSINDyC(BaseEstimator):
         ubx = np.concatenate([np.where(free, inf, 0.0), problem["ubw"]])
         x0 = np.clip(w0, lbx, ubx)
         zeros = np.zeros(problem["n_g"])
-        sol = problem["solver"](x0=x0, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
-        self.solver_status_ = problem["solver"].stats().get("return_status", "")
+        solver = problem["solver"]
+        cap = getattr(self, "_iter_cap", int(self.max_iter))
+        if cap != problem["max_iter"]:  # a warm start: the same NLP with fewer iterations
+            solver = problem.setdefault("warm_solvers", {}).get(cap)
+            if solver is None:
+                solver = ca_nlpsol(problem, cap)
+                problem["warm_solvers"][cap] = solver
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
+        problem["solver_used"] = solver
+        self.solver_status_ = solver.stats().get("return_status", "")
         return np.asarray(sol["x"], float).ravel(), float(sol["f"])
 
     def _node_vector(self, problem, states):
@@ -651,6 +681,13 @@ class SimulationErrorSINDyC(BaseEstimator):
             "what": "output-error Jacobian of the free run w.r.t. the active coefficients and the latent "
             "initial states (first 3 records), columns normalised",
         }
+
+
+def ca_nlpsol(problem: dict, max_iter: int):
+    """The IPOPT solver of ``problem``'s NLP with another iteration limit."""
+    import casadi as ca
+
+    return ca.nlpsol("sim_error", "ipopt", problem["nlp"], dict(problem["opts"], **{"ipopt.max_iter": int(max_iter)}))
 
 
 def _coarsen(tr, k: int):

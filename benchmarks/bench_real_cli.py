@@ -1,0 +1,132 @@
+"""The whole ``sindyc-ev identify`` on the real benchmarks, as a user runs it: timings and test RMSE.
+
+Only the System file (:mod:`sindyc_ev.data.systems`, shipped) and the logs are given — the README's
+commands, no tuning flags::
+
+    sindyc-ev identify --system .../sindyc_ev/data/systems.py:tanks --csv est.csv --test val.csv --out DIR
+    sindyc-ev identify --system .../sindyc_ev/data/systems.py:emps  --csv emps.csv --test pulses.csv --out DIR
+
+Each command runs in a child process (``--repeat`` times); the script records its exit status, the wall
+seconds and the child's CPU seconds (user + system; the machine may be shared, so CPU seconds are the
+steadier figure; medians over the repeats), and the free-run test RMSE that ``validation.json`` holds
+(the benchmark's unit: V, mm) beside the protocol's best number in ``benchmarks/results/real.json``
+(``bench_real.py``) and the ratio of the two. The logs are at the records' own step (EMPS at 1 kHz);
+the test RMSE is the one ``identify`` computes (``n_init`` samples from ``--init-window``, default 5
+with latent states) — for EMPS the official ``n_init`` 20 is passed with ``--init-window 20``, the only
+flag, which sets the protocol, not the fit.
+
+Usage::
+
+    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1]
+
+Writes ``benchmarks/results/real_cli.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from sindyc_ev.data import cascaded_tanks, emps
+from sindyc_ev.data import systems as data_systems
+
+RESULTS = Path(__file__).resolve().parent / "results" / "real_cli.json"
+BEST = Path(__file__).resolve().parent / "results" / "real.json"
+TIME_TARGET_S = {"cascaded_tanks": 30.0, "emps": 60.0}
+
+
+def _child_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _run(cmd: list[str], env) -> tuple[int, float, float, str]:
+    c0, t0 = _child_cpu_s(), time.perf_counter()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    return p.returncode, time.perf_counter() - t0, _child_cpu_s() - c0, (p.stdout + p.stderr)[-2000:]
+
+
+def measure(name, system_name, bench, extra, repeat, workdir: Path) -> dict:
+    train_csv, test_csv = bench.write_csv(workdir / name)
+    spec = f"{data_systems.__file__}:{system_name}"
+    env = dict(os.environ)
+    runs = []
+    for k in range(repeat):
+        out = workdir / f"{name}_run{k}"
+        cmd = [sys.executable, "-m", "sindyc_ev", "identify", "--system", spec, "--csv", str(train_csv)]
+        cmd += ["--test", str(test_csv), *extra, "--out", str(out)]
+        rc, wall, cpu, tail = _run(cmd, env)
+        rmse = None
+        if rc == 0:
+            rep = json.loads((out / "validation.json").read_text())
+            metrics = next(iter(rep["free_run"]["test"].values()))
+            rmse = float(next(iter(metrics["rmse"].values()))) * bench.score_factor
+        runs.append({"exit": rc, "wall_s": wall, "cpu_s": cpu, "test_rmse": rmse, "output_tail": tail})
+    rmses = [r["test_rmse"] for r in runs if r["test_rmse"] is not None]
+    med = statistics.median(rmses) if rmses else None
+    return {
+        "command": " ".join(
+            ["sindyc-ev identify --system", f"sindyc_ev/data/systems.py:{system_name}", "--csv", "train.csv"]
+            + ["--test", "test.csv", *extra, "--out", "DIR"]
+        ),
+        "runs": runs,
+        "median_wall_s": statistics.median(r["wall_s"] for r in runs),
+        "median_cpu_s": statistics.median(r["cpu_s"] for r in runs),
+        "time_target_s": TIME_TARGET_S[name],
+        "test_rmse": med,
+        "unit": bench.score_unit,
+    }
+
+
+def _compare(name, r) -> None:
+    """The ratio of the CLI's test RMSE to the protocol's best setting (``real.json``)."""
+    best = json.loads(BEST.read_text()).get(name, {}) if BEST.is_file() else {}
+    ref, med = best.get("test_rmse"), r.get("test_rmse")
+    r["best_setting_rmse"] = ref
+    r["ratio_to_best"] = None if med is None or not ref else med / ref
+    r["within_1_5x"] = None if med is None or not ref else bool(med <= 1.5 * ref)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--emps", type=Path, default=None, metavar="DIR")
+    p.add_argument("--repeat", type=int, default=1)
+    p.add_argument("--skip-tanks", action="store_true")
+    p.add_argument("--results", type=Path, default=RESULTS)
+    p.add_argument("--compare-only", action="store_true", help="only recompute the ratios to real.json")
+    args = p.parse_args(argv)
+    results = json.loads(args.results.read_text()) if args.results.is_file() else {}
+    results["what"] = __doc__.split("\n\n")[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if not args.skip_tanks and not args.compare_only:
+            results["cascaded_tanks"] = measure("cascaded_tanks", "tanks", cascaded_tanks(), [], args.repeat, work)
+        if args.emps is not None and not args.compare_only:
+            b = emps(args.emps)
+            results["emps"] = measure("emps", "emps", b, ["--init-window", str(b.n_init)], args.repeat, work)
+    for name in ("cascaded_tanks", "emps"):
+        if name in results:
+            _compare(name, results[name])
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(results, indent=2) + "\n")
+    for name in ("cascaded_tanks", "emps"):
+        r = results.get(name)
+        if r:
+            print(
+                f"{name}: exit {[x['exit'] for x in r['runs']]}, test RMSE {r['test_rmse']} {r['unit']} "
+                f"(best setting {r['best_setting_rmse']}, ratio {r['ratio_to_best']}), "
+                f"{r['median_wall_s']:.1f} s wall, {r['median_cpu_s']:.1f} s CPU (target {r['time_target_s']:g} s)"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
