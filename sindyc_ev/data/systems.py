@@ -31,9 +31,7 @@ TANK_FEATURES = tuple(
 )
 
 #: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
-EMPS_FEATURES = (
-    ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),
-)
+EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
 
 tanks = System(
     "cascaded_tanks",

@@ -78,8 +78,8 @@ def default_simulation_library(system) -> str:
     features the system declares (``linear+features``), else ``linear``. A free run of a low-order
     model stays where the data were (a degree-2 polynomial with a latent state extrapolates: on the
     Cascaded Tanks its validation error is about twice the affine one's)."""
-    hints = getattr(system, "fit_hints", None)
-    return "linear+features" if hints is not None and getattr(hints, "product_features", ()) else "linear"
+    features = tuple(getattr(getattr(system, "fit_hints", None), "product_features", None) or ())
+    return "linear+features" if features else "linear"
 
 
 def latent_columns(trajectories, state_names) -> list[int]:
@@ -326,11 +326,22 @@ class SimulationErrorSINDyC(BaseEstimator):
         est_c = None if init is None else getattr(init, "coarse_", None)
         if init is not None and est_c is None:
             raise IdentificationError("fit_every > 1 warm-starts only from a fit with the same fit_every")
-        guess = None if latent_estimate is None else [np.asarray(s, float)[::k][: c.time_s.size] for s, c in zip(latent_estimate, coarse)]
+        guess = (
+            None
+            if latent_estimate is None
+            else [np.asarray(s, float)[::k][: c.time_s.size] for s, c in zip(latent_estimate, coarse)]
+        )
         inner = SimulationErrorSINDyC(**dict(self.get_params(), fit_every=1, dt_s=self.dt_s * k))
         inner.fit(coarse, system=system, latent_estimate=guess, init=est_c)
         self.coarse_ = inner
-        for name in ("coef_", "objective_", "latent_state_names_", "output_names_", "init_surrogate_", "solver_status_"):
+        for name in (
+            "coef_",
+            "objective_",
+            "latent_state_names_",
+            "output_names_",
+            "init_surrogate_",
+            "solver_status_",
+        ):
             setattr(self, name, getattr(inner, name))
         self._problem, self._last_nodes = None, None
         data_sur = _with_dt(inner.surrogate_, self.dt_s)
@@ -342,7 +353,9 @@ class SimulationErrorSINDyC(BaseEstimator):
         self._set_latent_info([self.surrogate_.state_names.index(n) for n in self.latent_state_names_])
         self.conditioning_ = dict(inner.conditioning_, grid=f"the fitting grid (every {k}-th sample)")
         self.fit_time_s_ = time.perf_counter() - t0
-        self.surrogate_.info.update(conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_)
+        self.surrogate_.info.update(
+            conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_
+        )
         return self
 
     def _solve_loop(self, sur0, trajs, states, latent, problem=None, start=None):
