@@ -246,7 +246,7 @@ def main(argv=None) -> int:
             flag = "meets" if r["meets_target"] else "MISSES"
             print(
                 f"{name}: test RMSE {r['test_rmse']:.3f} {r['unit']} ({r['chosen']}) — {flag} the target "
-                f"{r['target']} {r['unit']}; {r['time_s']:.0f} s wall, {r['cpu_s']:.0f} s CPU"
+                f"{r['target']} {r['unit']}; {r['time_s']:.0f} s wall, {r.get('cpu_s', float('nan')):.0f} s CPU"
             )
         else:
             print(f"{name}: {r.get('failed') or r.get('skipped')}")
