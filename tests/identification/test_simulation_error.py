@@ -86,8 +86,6 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
                 str(train),
                 "--test",
                 str(test),
-                "--library",
-                "linear",
                 "--out",
                 str(out),
             ]
@@ -98,6 +96,7 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     assert "x1_v not in the logs: latent" in text and "simulation error" in text
     rep = json.loads((out / "validation.json").read_text())
     assert rep["latent_states"] == ["x1_v"] and rep["refit_all"]["train"] == ["train"]
+    assert rep["library"] == "linear" and rep["fit_every"] == 1  # the defaults of a data-only system without features
     assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
     ev = tmp_path / "ev"
     assert (
