@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev.data import CASCADED_TANKS_SHA256, benchmark_rmse, cascaded_tanks, data_file, emps
-from sindyc_ev.errors import MissingFileError
+from sindyc_ev.errors import DataError, MissingFileError
 from sindyc_ev.identification.logs import read_log
 
 
@@ -48,3 +48,32 @@ def test_records_are_logs_identify_reads(tmp_path):
 def test_emps_is_read_from_a_user_folder_and_says_where_to_get_it(tmp_path):
     with pytest.raises(MissingFileError, match="nonlinearbenchmark.org"):
         emps(tmp_path)
+
+
+def _write_emps(folder, steps_s):
+    from scipy.io import savemat
+
+    for stem, step in zip(("DATA_EMPS", "DATA_EMPS_PULSES"), steps_s):
+        n = 50
+        savemat(
+            folder / f"{stem}.mat",
+            {"t": step * np.arange(n)[:, None], "vir": np.ones((n, 1)), "qm": np.linspace(0, 0.1, n)[:, None]},
+        )
+
+
+def test_emps_records_are_on_the_nominal_1_khz_grid(tmp_path):
+    _write_emps(tmp_path, (0.999984e-3, 1.00001e-3))  # the two files' t drift apart, as the published ones do
+    b = emps(tmp_path)
+    assert b.dt_s == 1e-3
+    assert np.array_equal(b.train.time_s, 1e-3 * np.arange(50)) and np.array_equal(b.test.time_s, b.train.time_s)
+    _write_emps(tmp_path, (1e-3, 2e-3))
+    with pytest.raises(DataError, match="not the benchmark's 0.001 s"):
+        emps(tmp_path)
+
+
+def test_the_shipped_system_files_are_data_only_with_the_benchmarks_names():
+    from sindyc_ev.data import systems
+
+    assert not systems.tanks.has_model and not systems.emps.has_model
+    assert systems.tanks.enforced_bounds["h1_v"] == systems.tanks.enforced_bounds["h2_v"] == (0.0, 10.0)
+    assert cascaded_tanks().train.output_names == ("h2_v",) and systems.emps.kinematics == {"qm_m": "v_mps"}

@@ -6,6 +6,9 @@
 * :func:`emps` — the EMPS benchmark (Janot et al. 2019), read from a folder the user supplies:
   its files carry no licence that allows redistribution, so they are not shipped.
 
+:mod:`sindyc_ev.data.systems` holds their data-only System files (``tanks``, ``emps``) for
+``identify --system FILE.py:NAME``.
+
 Each returns a :class:`Benchmark`: the training and test :class:`Record` (time, inputs,
 outputs, names and units), the initialisation window ``n_init`` and the unit the score is
 given in. :meth:`Benchmark.write_csv` writes both records as logs for ``sindyc-ev identify``.

@@ -26,6 +26,9 @@ column (latent) are simply part of the state:
    are set to zero and the problem is solved again on the remaining ones, until the support
    stops changing.
 
+A known structure restricts each equation to some terms (``support``); a long record is fitted on
+every k-th sample and simulated at its own step (``fit_every``, :func:`auto_fit_every`).
+
 The conditioning of the estimate is reported (``conditioning_``): the condition number of the
 output-error Jacobian with respect to the active coefficients and the latent initial states of
 the single-shooting simulation, columns normalised.
@@ -68,7 +71,8 @@ MAX_FIT_SAMPLES = 3000
 
 def auto_fit_every(trajectories, max_samples: int = MAX_FIT_SAMPLES) -> int:
     """The ``fit_every`` that keeps the NLP within ``max_samples`` samples of the training records (1 for
-    short records such as the Cascaded Tanks' 1024; 9 for EMPS's 24 841 at 1 kHz)."""
+    short records such as the Cascaded Tanks' 1024; 7 for the 19 873 samples of EMPS's 1-kHz training block,
+    9 for its whole record)."""
     n = sum(int(tr.time_s.size) for tr in trajectories)
     return max(1, math.ceil(n / max_samples))
 
