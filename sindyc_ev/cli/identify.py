@@ -74,11 +74,12 @@ def register(sub) -> None:
     p.add_argument(
         "--library",
         type=library_argument,
-        default="poly2",
+        default=None,
         metavar="SPEC",
         help=f"{', '.join(LIBRARIES.names())}, or BASE[+fourierN][+features] (BASE linear or poly2..poly4, "
         "N = 1..9 Fourier frequencies of the scaled variables, features: the system's declared features "
-        "and --features), e.g. poly2+fourier2; default poly2",
+        "and --features), e.g. poly2+fourier2; default poly2 (with --fit simulation: linear+features when "
+        "the system declares features, else linear)",
     )
     p.add_argument(
         "--features",
@@ -88,7 +89,7 @@ def register(sub) -> None:
         help="features added to a library with features (linear+features, physics, ...+features), e.g. "
         "'sqrt(h1_v),h1_v*u_v,exp(-x/2)': names of states and inputs, numbers, + - * / ^ and the "
         "functions of sindyc_ev.smath (sqrt, exp, log, sin, cos, tanh, smooth_sqrt(x, width), ...); "
-        "parsed, never executed",
+        "parsed, never executed (without --library: poly2+features, linear+features with --fit simulation)",
     )
     p.add_argument(
         "--kind",
@@ -252,6 +253,8 @@ def _check_features(args) -> None:
     from sindyc_ev.errors import UsageError
     from sindyc_ev.identification.libraries import parse_library, with_features
 
+    if args.library is None:  # features asked for: the default library with features
+        args.library = "linear+features" if args.fit == "simulation" else "poly2+features"
     if not parse_library(args.library).products:
         raise UsageError(
             f"--features adds features to a library with features; --library {args.library} has none: use "
@@ -577,11 +580,17 @@ def _run_simulation(args, ds, t0: float) -> int:
 
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
     from sindyc_ev.identification.export import save_surrogate
-    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
+    from sindyc_ev.identification.simulation_error import (
+        SimulationErrorSINDyC,
+        default_simulation_library,
+        identify_simulation,
+    )
     from sindyc_ev.io import run_folder, write_json
     from sindyc_ev.plots.identification import plot_pareto
 
     n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
+    if args.library is None:
+        args.library = default_simulation_library(ds.system)
     est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
@@ -694,6 +703,8 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, "allow_ill_conditioned", False):
             raise UsageError("--allow-ill-conditioned applies to the one-step fit; --fit simulation does not take it")
         return _run_simulation(args, ds, t0)
+    if args.library is None:
+        args.library = "poly2"
     if args.derivative is None:
         args.derivative = "data"
     if args.kind is None:  # a discrete system's surrogate is a step map too
