@@ -148,9 +148,22 @@ def register(sub) -> None:
     p.add_argument(
         "--ensemble",
         type=int,
-        default=20,
-        help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
-        "validation.json (default 20; 0: none)",
+        default=0,
+        help="bagged models for the coefficients' spread and inclusion probabilities in "
+        "validation.json (default 0: none; the closed-form standard errors of the selected terms, "
+        "'uncertainty', are always there)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="joblib worker processes of the sweep and ensemble (default 1; -1: all cores)",
+    )
+    p.add_argument(
+        "--dask",
+        default=None,
+        metavar="ADDRESS",
+        help="run the sweep's scoring and the ensemble on this Dask scheduler (e.g. tcp://host:8786; trusted clusters only)",
     )
     p.add_argument(
         "--window",
@@ -314,6 +327,8 @@ def _check_numbers(args) -> None:
         args.selection = args.selection or "window"
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
+    if args.jobs == 0 or args.jobs < -1:
+        raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
     if args.csv is None and args.data is None:
         if args.dt is None:
             args.dt = 1.0
@@ -535,6 +550,17 @@ def _run_simulation(args, ds, t0: float) -> int:
     return 0
 
 
+def _dask_client(args):
+    """The ``--dask`` scheduler's client (connected once, kept on ``args``), or None."""
+    if getattr(args, "dask", None) is None:
+        return None
+    if getattr(args, "_dask_client", None) is None:
+        from sindyc_ev.parallel import connect_dask
+
+        args._dask_client = connect_dask(args.dask)
+    return args._dask_client
+
+
 def _free_run_max(args) -> float:
     """The bound on the free-run NRMSE of validation records: ``--max-validation-nrmse`` when given."""
     return float("inf") if args.max_validation_nrmse is None else args.max_validation_nrmse
@@ -561,6 +587,7 @@ def run(args: argparse.Namespace) -> int:
     _check_sources(args)
     _check_numbers(args)  # every number, before the output folder is claimed
     check_output(args.out, args.force)
+    _dask_client(args)  # a scheduler that cannot be reached is refused before the work
     if args.csv is not None:
         ds = _log_dataset(args)
     elif args.data is not None:
@@ -588,9 +615,12 @@ def run(args: argparse.Namespace) -> int:
         weak_window_s=args.weak_window,
         selection=args.selection,
         ensemble=args.ensemble,
+        n_jobs=args.jobs,
+        client=_dask_client(args),
     )
     est, report = identify(ds, derivative=args.derivative, **fit_kw)
     sur = est.surrogate_
+    timing = report["timing"]
     window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
     reason = check_validation(report, window_max)
     if reason is not None:  # a result judged bad: exit 1, nothing written
@@ -598,7 +628,9 @@ def run(args: argparse.Namespace) -> int:
     if args.csv is not None:
         from sindyc_ev.identification.evaluation import judge_free_run
 
+        t_free = time.perf_counter()
         free = _free_run(sur, ds)
+        timing["free_run_s"] = time.perf_counter() - t_free
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
             return _refuse(
@@ -614,6 +646,8 @@ def run(args: argparse.Namespace) -> int:
             selected = est
             whole = replace(ds, train=_rejoin(ds))
             est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,), **fit_kw)
+            timing["refit_all_s"] = report["timing"]["total_s"]
+            report["timing"] = timing
             sur = est.surrogate_
             report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
             report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
@@ -626,7 +660,9 @@ def run(args: argparse.Namespace) -> int:
                 "note": "the model was refitted on the training and validation records: its validation "
                 "figures below are in-sample",
             }
+            t_free = time.perf_counter()
             free = _free_run(sur, ds)
+            timing["free_run_s"] += time.perf_counter() - t_free
         report["free_run"] = free
     equations = sur.equations()
     report["equations"] = equations
@@ -637,9 +673,9 @@ def run(args: argparse.Namespace) -> int:
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
-        write_json(tmp / "validation.json", report)
         if args.csv is not None:  # the data as fitted: converted, resampled, split (--data repeats the fit)
             save_dataset(ds, tmp / "data")
+        t_plot = time.perf_counter()
         plot_pareto(
             est.sweep_,
             tmp / "pareto.png",
@@ -655,6 +691,9 @@ def run(args: argparse.Namespace) -> int:
                     title=f"{sur.name} on {name}",
                     window_s=args.window,
                 )
+        timing["plots_s"] = time.perf_counter() - t_plot
+        timing["command_s"] = time.perf_counter() - t0  # from the command's start (after Python's own start-up)
+        write_json(tmp / "validation.json", report)
     print_line(
         f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
         f"fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}"

@@ -62,7 +62,6 @@ from tqdm.auto import tqdm
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.identification.baselines import learned_states
 from sindyc_ev.identification.libraries import LIBRARIES, LibraryPlan, library_label
-from sindyc_ev.identification.metrics import mean_window_nrmse
 from sindyc_ev.identification.pairing import (
     DERIVATIVES,
     INPUT_HINT,
@@ -183,6 +182,31 @@ class _RegressionModel:
         ]
 
 
+def _bagged_models(regressions, models, seed, n_rows, n_features, opt) -> np.ndarray:
+    """Coefficients (len(models), n_rows, n_features) of bootstrap models ``models`` (one worker's share)."""
+    optimizer, threshold, alpha, max_iter = opt
+    out = np.zeros((len(models), n_rows, n_features))
+    for m, i in enumerate(models):
+        rng = np.random.default_rng([int(seed), int(i)])
+        for rows, theta, y in regressions:
+            idx = rng.integers(0, theta.shape[0], theta.shape[0])
+            g = reduce_group(rows, theta[idx], y[idx], None, optimizer is None)
+            out[m] = (
+                out[m]
+                + sweep_coefficients(
+                    [g], [threshold], n_rows, n_features, optimizer=optimizer, alpha=alpha, max_iter=max_iter
+                )[0]
+            )
+    return out
+
+
+def _score_chunk(members, val_items, window_s, selection) -> list[float]:
+    """One worker's share of the sweep's validation scores (module level: pickled for joblib / Dask)."""
+    from sindyc_ev.identification.candidates import score_candidates
+
+    return score_candidates(members, val_items, window_s=window_s, selection=selection)
+
+
 def _monomial_label(mono: dict) -> str:
     """``{"v_mps": 2, "f_acc_n": 1}`` -> ``"f_acc_n v_mps^2"`` (``"1"`` for the constant)."""
     return " ".join(f"{v}^{p}" if p != 1 else v for v, p in sorted(mono.items())) or "1"
@@ -251,6 +275,10 @@ class SINDyCEstimator(BaseEstimator):
         choose better models for the FTP-75 test set (``docs/identification.md``), so it is an
         option, not the default. ``"full"``: the free-run NRMSE alone (per-trajectory mean), the
         simulation error the nonlinear-identification benchmarks score (``identify --csv``'s default).
+    n_jobs : int, default=1
+        Worker processes (joblib, loky) that score the sweep's candidates; -1: all cores. The
+        candidates are split into contiguous chunks, each rolled out as one stack: the same numbers
+        for any ``n_jobs`` (and on a Dask cluster, ``fit(..., client=...)``).
 
     Attributes
     ----------
@@ -284,6 +312,10 @@ class SINDyCEstimator(BaseEstimator):
     zero_features_ : list of str
         Library terms that are identically zero in the data (e.g. F_acc·F_brake).
     fit_time_s_ : float
+    timing_ : dict
+        Seconds of the fit's phases: ``pairing_s``, ``library_s`` (scaling, Θ, rank check),
+        ``sweep_fit_s`` (STLSQ at every threshold), ``sweep_score_s`` (validation rollouts of the
+        candidates), ``refit_s``.
     sweep_refit_max_diff_ : float
         Largest difference between the sweep's coefficients and the full-data pysindy refit.
     selection_data_ : {"training", "validation"}
@@ -308,6 +340,7 @@ class SINDyCEstimator(BaseEstimator):
         derivative="midpoint",
         weak_window_s=10.0,
         selection="window",
+        n_jobs=1,
     ):
         self.library = library
         self.optimizer = optimizer
@@ -326,6 +359,7 @@ class SINDyCEstimator(BaseEstimator):
         self.derivative = derivative
         self.weak_window_s = weak_window_s
         self.selection = selection
+        self.n_jobs = n_jobs
 
     # -- checks -------------------------------------------------------------------------------
     def _check_params(self) -> np.ndarray:
@@ -427,6 +461,7 @@ class SINDyCEstimator(BaseEstimator):
         validation_u=None,
         validation_t=None,
         progress: bool = False,
+        client=None,
     ):
         """Fit on training data; select the threshold on ``validation``.
 
@@ -451,6 +486,8 @@ class SINDyCEstimator(BaseEstimator):
             Inputs and times of array validation data.
         progress : bool, default=False
             Show a progress bar over the threshold sweep.
+        client : distributed.Client, optional
+            Score the sweep's candidates on this Dask cluster (wins over ``n_jobs``).
 
         Returns
         -------
@@ -459,6 +496,10 @@ class SINDyCEstimator(BaseEstimator):
         t_start = time.perf_counter()
         _check_time_argument(t)
         thresholds = self._check_params()
+        from sindyc_ev.parallel import check_jobs
+
+        check_jobs(self.n_jobs, "n_jobs")
+        self._client, self.timing_ = client, {}
         if self.derivative == "auto":
             return self._fit_auto(
                 x,
@@ -471,6 +512,7 @@ class SINDyCEstimator(BaseEstimator):
                 validation_u=validation_u,
                 validation_t=validation_t,
                 progress=progress,
+                client=client,
                 t_start=t_start,
             )
         train = as_trajectories(x, u, t, feature_names=feature_names, system=system)
@@ -490,14 +532,17 @@ class SINDyCEstimator(BaseEstimator):
                 check_trajectory(tr, f"{label} trajectory {i}", sysm.state_names, sysm.input_names, self.dt_s)
         self.learned_state_names_, self.library_state_names_ = learned, library_states
         self.input_names_ = tuple(sysm.input_names)
+        t_pair = time.perf_counter()
         pairs = pair_samples(
             train, sysm.state_names, library_states, self.kind, self.dt_s, excl, excl_rows, derivative=self.derivative
         )
+        self.timing_["pairing_s"] = time.perf_counter() - t_pair
         self._fit_pairs(pairs, sysm, thresholds, val, progress)
         self.surrogate_.set_envelope(training_envelope(train))
         self.fit_time_s_ = time.perf_counter() - t_start
         self.surrogate_.info["fit_time_s"] = self.fit_time_s_
         self.derivative_ = self.derivative
+        del self._client
         return self
 
     def _fit_auto(self, x, validation, *, t_start, **kw):
@@ -512,6 +557,8 @@ class SINDyCEstimator(BaseEstimator):
         best = min(scores, key=lambda k: (scores[k], k != "midpoint"))
         self.__dict__.update({k: v for k, v in fits[best].__dict__.items() if k.endswith("_") or k.startswith("_")})
         self.derivative_, self.derivative_scores_ = best, scores
+        self.timing_ = {k: sum(f.timing_.get(k, 0.0) for f in fits.values()) for k in fits[best].timing_}
+        self.__dict__.pop("_client", None)
         self.fit_time_s_ = time.perf_counter() - t_start
         self.surrogate_.info.update(fit_time_s=self.fit_time_s_, derivative=best, derivative_scores=scores)
         return self
@@ -528,6 +575,7 @@ class SINDyCEstimator(BaseEstimator):
             for r in rows
             if library_states[r] in self.learned_state_names_
         }
+        t_lib = time.perf_counter()
         check_excitation(x_all, u_all, y_all, library_states, inputs)
         variables = list(library_states) + list(inputs)
         plan = LibraryPlan(
@@ -565,8 +613,11 @@ class SINDyCEstimator(BaseEstimator):
         self._check_rank(theta, variables, len(library_states))
         self._fitted_lib = lib
         groups = self._groups(pairs, lib)
+        self.timing_["library_s"] = time.perf_counter() - t_lib
         self._sweep(groups, thresholds, n_features, val, progress)
+        t_refit = time.perf_counter()
         self._refit(groups, variables)
+        self.timing_["refit_s"] = time.perf_counter() - t_refit
 
     def _block_lengths(self) -> dict:
         """Library-state row -> weak-form block length in pairs (1: the plain midpoint pairs)."""
@@ -627,6 +678,7 @@ class SINDyCEstimator(BaseEstimator):
 
     def _sweep(self, groups, thresholds, n_features, val, progress) -> None:
         n_rows = len(self.library_state_names_)
+        t_fit = time.perf_counter()
         bar = tqdm(
             total=len(thresholds),
             desc=f"threshold sweep ({library_label(self.library)})",
@@ -645,21 +697,25 @@ class SINDyCEstimator(BaseEstimator):
             progress=bar,
         )
         bar.close()
+        self.timing_["sweep_fit_s"] = time.perf_counter() - t_fit
+        t_score = time.perf_counter()
         lr = self._learned_rows()
-        sweep, candidates = [], []
+        sweep, candidates, zero = [], [], []
         val_items = [(f"v{i}", tr) for i, tr in enumerate(val)]
         for thr, coef_lib in zip(thresholds, coefs):
             coef = coef_lib[lr]
-            zero_rows = [self.learned_state_names_[i] for i in range(coef.shape[0]) if not np.any(coef[i])]
-            sur = self._surrogate(coef, float(thr))
+            zero.append([self.learned_state_names_[i] for i in range(coef.shape[0]) if not np.any(coef[i])])
+            candidates.append(self._surrogate(coef, float(thr)))
+        scores = self._score_candidates([c for c, z in zip(candidates, zero) if not z], val_items)
+        for thr, sur, zero_rows in zip(thresholds, candidates, zero):
             if zero_rows:
                 err, status = float("inf"), "all-zero equation for " + ", ".join(zero_rows)
             else:
-                err = self._validation_score(sur, val_items)
+                err = scores.pop(0)
                 status = "ok" if np.isfinite(err) else "diverged in validation rollouts"
-            sweep.append(SweepPoint(float(thr), int(np.count_nonzero(coef)), err, status))
-            candidates.append(sur)
+            sweep.append(SweepPoint(float(thr), int(np.count_nonzero(sur.coef)), err, status))
         self.sweep_ = sweep
+        self.timing_["sweep_score_s"] = time.perf_counter() - t_score
         errors = [p.validation_window_nrmse for p in sweep]
         if not np.any(np.isfinite(errors)):
             if all(p.status.startswith("all-zero") for p in sweep):
@@ -679,19 +735,27 @@ class SINDyCEstimator(BaseEstimator):
         self.threshold_ = sweep[chosen].threshold
         self._chosen = (candidates[chosen], float(errors[chosen]))
 
-    def _validation_score(self, sur, val_items) -> float:
-        """The selection criterion (see ``selection``): lower is better, ``inf`` if diverged."""
-        if self.selection == "window":
-            return mean_window_nrmse(sur, val_items, window_s=self.window_s)
-        from sindyc_ev.identification.metrics import evaluate
+    def _score_candidates(self, members, val_items) -> list[float]:
+        """The validation score of every candidate (:func:`~.candidates.score_candidates`): all in
+        one stacked rollout, or in ``n_jobs`` contiguous chunks on joblib / the Dask client given to
+        :meth:`fit` (the same numbers: each candidate's rows are computed alone)."""
+        from sindyc_ev.parallel import map_tasks
 
-        res = evaluate(sur, val_items, window_s=self.window_s, full=True, per_trajectory=False)
-        res = res.get("mean", res["pooled"])
-        if self.selection == "full":
-            vals = [res["full"][n]["nrmse"] for n in res["full"]]
-        else:
-            vals = [0.5 * (res["window"][n]["nrmse"] + res["full"][n]["nrmse"]) for n in res["window"]]
-        return float(np.mean(vals)) if np.all(np.isfinite(vals)) else float("inf")
+        client = self._client
+        n_chunks = len(client.nthreads()) if client is not None else self.n_jobs
+        if n_chunks == -1:
+            import os
+
+            n_chunks = os.cpu_count() or 1
+        n_chunks = max(1, min(int(n_chunks), len(members)))
+        bounds = np.linspace(0, len(members), n_chunks + 1).round().astype(int)
+        chunks = [members[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+        kw = (val_items, self.window_s, self.selection)
+        return [
+            e
+            for part in map_tasks(_score_chunk, [(c, *kw) for c in chunks], jobs=self.n_jobs, client=client)
+            for e in part
+        ]
 
     def _refit(self, groups, variables) -> None:
         if self.derivative == "weak":
@@ -928,35 +992,114 @@ class SINDyCEstimator(BaseEstimator):
         ss_res = ((true - pred) ** 2).sum(axis=0)
         return float(np.mean(1.0 - ss_res[varying] / ss_tot[varying]))
 
-    def ensemble(self, n_models: int = 20, seed: int = 0) -> dict:
-        """Coefficient uncertainty and inclusion probability per term, by bagging (pysindy's
-        ``EnsembleOptimizer(bagging=True)``) at the selected threshold.
+    def uncertainty(self) -> dict:
+        """Closed-form standard errors of the selected coefficients: ordinary least squares on the
+        active terms of each learned equation (the regression it was fitted on: pairs or weak-form
+        blocks), ``Cov(ξ_S) = σ² (Θ_Sᵀ Θ_S)⁻¹`` with ``σ² = RSS / (n − |S|)``, propagated exactly to
+        the physical monomials of :meth:`~.surrogate.Surrogate.equation_terms` (a linear map).
 
-        Each of ``n_models`` models is fitted on a bootstrap sample of the regression rows (pairs,
-        or weak-form blocks); each is expanded to physical units
+        Conditional on the selected terms (a dropped term has no spread here; bagging,
+        :meth:`ensemble`, also shows how often each term is selected) and on independent residuals
+        (correlated noise makes it optimistic). One least-squares solve per equation: cheap enough
+        to be the default of ``identify``.
+
+        Returns
+        -------
+        dict
+            ``{"terms": {state: [{"term", "value", "std"}, ...]}, "features": {state: [{"feature",
+            "value", "std"}, ...]}, "sigma": {state: residual std (scaled target)}, "dof": {state: n − |S|},
+            "method"}``; ``terms`` is empty for a library without closed form.
+        """
+        from sindyc_ev.identification.surrogate import _combine, _expand_feature
+
+        self._check_fitted()
+        lr = self._learned_rows()
+        sur = self.surrogate_
+        spec = sur.features_spec
+        if spec is not None:
+            variables = list(sur.library_state_names) + list(sur.input_names)
+            centers = np.concatenate([sur.x_center, np.zeros(sur.n_inputs)])
+            scales = np.concatenate([sur.x_scale, sur.u_scale])
+            expanded = [_expand_feature(spec, k, variables, centers, scales) for k in range(spec.n_features)]
+        terms, features, sigma, dof = {}, {}, {}, {}
+        for rows, theta, y in self._regressions:
+            for r in rows:
+                if r not in lr:
+                    continue
+                i = lr.index(r)
+                state = self.learned_state_names_[i]
+                coef = np.asarray(sur.coef[i], dtype=float)
+                active = np.flatnonzero(coef)
+                a = theta[:, active]
+                n_dof = a.shape[0] - active.size
+                xi, *_ = np.linalg.lstsq(a, y[:, r], rcond=None)
+                rss = float(np.sum((y[:, r] - a @ xi) ** 2))
+                s2 = rss / n_dof if n_dof > 0 else float("nan")
+                cov = s2 * np.linalg.pinv(a.T @ a)
+                sigma[state], dof[state] = float(np.sqrt(s2)), int(n_dof)
+                features[state] = [
+                    {
+                        "feature": self.feature_names_[k],
+                        "value": float(coef[k]),
+                        "std": float(np.sqrt(max(cov[m, m], 0.0))),
+                    }
+                    for m, k in enumerate(active)
+                ]
+                if spec is None:
+                    continue
+                keys = sorted({key for k in active for key in expanded[k]})
+                jac = np.array([[expanded[k].get(key, 0.0) for k in active] for key in keys]) * sur.y_scale[i]
+                std = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jac, cov, jac), 0.0))
+                by_label = {
+                    _monomial_label(m): c
+                    for c, m in _combine(expanded, coef * sur.y_scale[i], len(variables), variables)
+                }
+                rows_out = []
+                for key, sd in zip(keys, std):
+                    mono = dict(_combine([{key: 1.0}], [1.0], len(variables), variables)[0][1])
+                    label = _monomial_label(mono)
+                    if label in by_label:
+                        rows_out.append({"term": label, "value": float(by_label[label]), "std": float(sd)})
+                terms[state] = sorted(rows_out, key=lambda t: t["term"])
+        return {
+            "terms": terms,
+            "features": features,
+            "sigma": sigma,
+            "dof": dof,
+            "method": "ordinary least squares on each equation's selected terms (the regression it was fitted on), "
+            "Cov = sigma^2 (Theta_S^T Theta_S)^-1, sigma^2 = RSS / (n - |S|), propagated to the SI terms; "
+            "conditional on the selected terms and on independent residuals (bagging: identify --ensemble N)",
+        }
+
+    def ensemble(self, n_models: int = 20, seed: int = 0, *, n_jobs: int = 1, client=None) -> dict:
+        """Coefficient uncertainty and inclusion probability per term, by bagging at the selected
+        threshold: pysindy's optimizer (STLSQ) on ``n_models`` bootstrap samples of the regression rows
+        (pairs, or weak-form blocks).
+
+        Model ``i`` draws its rows from ``numpy.random.default_rng([seed, i])`` and STLSQ sees the
+        QR-reduced sample (:func:`~.selection.reduce_group`: the same coefficients, ``n_features`` rows),
+        so the models are independent tasks: ``n_jobs`` loky workers or a Dask ``client`` give the same
+        numbers as one process. Each model is expanded to physical units
         (:meth:`~.surrogate.Surrogate.equation_terms`). Returns ``{"terms": {state: [{"term",
         "inclusion_probability", "mean", "std", "selected"}, ...]}, "features": {state: [{"feature",
         "inclusion_probability"}, ...]}, ...}``: physical monomials (``selected``: the coefficient in the
         fitted model, 0 if absent) and the library features (scaled; a physical monomial collects
         several centred features, so the features' inclusion is the sparsity that was chosen).
         """
-        import pysindy as ps
+        from sindyc_ev.parallel import map_tasks
 
         self._check_fitted()
-        np.random.seed(seed)  # noqa: NPY002 - pysindy's bagging draws from numpy's global generator
         n_rows = len(self.library_state_names_)
-        coefs = np.zeros((n_models, n_rows, len(self.feature_names_)))
-        for rows, theta, y in self._regressions:
-            opt = ps.EnsembleOptimizer(
-                make_optimizer(self.optimizer, self.threshold_, self.alpha, self.max_iter),
-                bagging=True,
-                n_models=n_models,
-            )
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                opt.fit(theta, y)
-            for i, c in enumerate(opt.coef_list):
-                coefs[i][rows] = np.atleast_2d(np.asarray(c, dtype=float))[rows]
+        n_models = int(n_models)
+        opt = (self.optimizer, self.threshold_, self.alpha, self.max_iter)
+        regs = [(list(rows), theta, y) for rows, theta, y in self._regressions]
+        n_chunks = max(1, min(n_models, len(client.nthreads()) if client is not None else abs(int(n_jobs)) * 2))
+        bounds = np.linspace(0, n_models, n_chunks + 1).round().astype(int)
+        tasks = [
+            (regs, list(range(a, b)), seed, n_rows, len(self.feature_names_), opt)
+            for a, b in zip(bounds[:-1], bounds[1:])
+        ]
+        coefs = np.concatenate([c for c in map_tasks(_bagged_models, tasks, jobs=n_jobs, client=client) if len(c)])
         lr = self._learned_rows()
         fitted = self.surrogate_.equation_terms()
         terms: dict = {}
@@ -997,8 +1140,10 @@ class SINDyCEstimator(BaseEstimator):
             "features": features,
             "n_models": int(n_models),
             "threshold": self.threshold_,
-            "method": "pysindy EnsembleOptimizer(bagging=True) at the selected threshold; terms in SI units "
+            "method": "bagging: pysindy's optimizer at the selected threshold on bootstrap samples of the "
+            "regression rows (model i drawn with numpy default_rng([seed, i])); terms in SI units "
             "(centring expanded), inclusion of a library feature = share of models where it is kept",
+            "seed": int(seed),
         }
 
     def equations(self, precision: int = 4) -> list[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict
 from typing import TYPE_CHECKING
 
@@ -43,30 +44,50 @@ def identify(
     window_s: float = 20.0,
     progress: bool = False,
     ensemble: int = 0,
+    uncertainty: bool = True,
+    n_jobs: int = 1,
+    client=None,
     **estimator_kw,
 ):
     """Fit a SINDyC surrogate on ``dataset`` and validate it and the baselines.
+
+    ``uncertainty`` adds the closed-form standard errors of the selected coefficients
+    (:meth:`~.estimator.SINDyCEstimator.uncertainty`, one least-squares solve per equation);
+    ``ensemble=N > 0`` adds ``N`` bagged models (:meth:`~.estimator.SINDyCEstimator.ensemble`,
+    N refits). ``n_jobs`` (joblib) or a Dask ``client`` spread the sweep's scoring and the
+    ensemble; the numbers are the same as in one process.
 
     Returns
     -------
     estimator : SINDyCEstimator
     report : dict
-        JSON-ready: fit summary, threshold sweep, ``metrics`` (see :func:`~.metrics.evaluate`)
+        JSON-ready: fit summary, threshold sweep, ``timing`` (seconds: ``total_s``, ``fit_s``, the
+        fit's phases and ``baselines_s``, ``evaluation_s``, ``uncertainty_s``, ``ensemble_s``), ``metrics`` (see :func:`~.metrics.evaluate`)
         of the surrogate, the Jacobian baseline, DMDc and the references ``persistence`` and
         ``noise_floor`` (the latter only for sets with measurement noise; ``references`` says
         why one is missing) on the validation and test sets, a compact ``table`` and the
         ``headline`` (:func:`headline`: per-trajectory mean NRMSE on the test set, windows and
         full run).
     """
+    t0 = time.perf_counter()
     est = SINDyCEstimator(
-        library=library, kind=kind, inputs_linear=inputs_linear, dt_s=dataset.dt_s, window_s=window_s, **estimator_kw
+        library=library,
+        kind=kind,
+        inputs_linear=inputs_linear,
+        dt_s=dataset.dt_s,
+        window_s=window_s,
+        n_jobs=n_jobs,
+        **estimator_kw,
     )
     est.fit(
         dataset.trajectories("train"),
         validation=dataset.trajectories("validation"),
         system=dataset.system,
         progress=progress,
+        client=client,
     )
+    timing = {"fit_s": est.fit_time_s_, **{f"fit_{k}": v for k, v in est.timing_.items()}}
+    t_base = time.perf_counter()
     model = est.system_
     predictors: dict[str, BaseSystem] = {"sindyc": est.surrogate_}
     baselines = {}
@@ -85,11 +106,14 @@ def identify(
     baselines["dmdc"] = {
         "description": "least-squares x[k+1] = A x[k] + B u[k] on the training data, no sparsity, no scaling"
     }
+    t_eval = time.perf_counter()
+    timing["baselines_s"] = t_eval - t_base
     metrics = {
         name: {role: evaluate(p, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")}
         for name, p in predictors.items()
     }
     metrics.update(_references(dataset, est.learned_state_names_, window_s))
+    timing["evaluation_s"] = time.perf_counter() - t_eval
     report = {
         "model": dataset.model_name,
         "library": library_label(library),
@@ -118,9 +142,17 @@ def identify(
         "nrmse_definition": NRMSE_DEFINITION,
     }
     report["table"] = summary_table(metrics)
+    if uncertainty:
+        t_unc = time.perf_counter()
+        report["uncertainty"] = est.uncertainty()
+        timing["uncertainty_s"] = time.perf_counter() - t_unc
     if ensemble:
-        report["ensemble"] = est.ensemble(int(ensemble))
+        t_ens = time.perf_counter()
+        report["ensemble"] = est.ensemble(int(ensemble), n_jobs=n_jobs, client=client)
+        timing["ensemble_s"] = time.perf_counter() - t_ens
     report["headline"] = headline(metrics, window_s=window_s)
+    timing["total_s"] = time.perf_counter() - t0
+    report["timing"] = {"total_s": timing.pop("total_s"), **timing}
     return est, report
 
 

@@ -56,16 +56,16 @@ def plot_rollout(
         ax = axes[a + 1]
         ax.plot(t, x[:, i], "k", lw=1.2, label="true model")
         ax.plot(t, free[:, i], "C1", lw=1.0, label="surrogate, free run")
-        if segs is not None:
-            for m, seg in enumerate(segs):
-                k0 = m * w
-                ax.plot(
-                    t[k0 : k0 + w + 1],
-                    seg[:, i],
-                    "C0:",
-                    lw=0.9,
-                    label=f"surrogate, {window_s:g}-s windows" if k0 == 0 else None,
-                )
+        if segs is not None:  # every window as one line broken by NaN: one artist, not one per window
+            k0 = np.arange(segs.shape[0])[:, None] * w + np.arange(w + 1)[None]
+            gap = np.full((segs.shape[0], 1), np.nan)
+            ax.plot(
+                np.hstack([t[k0], gap]).ravel(),
+                np.hstack([segs[:, :, i], gap]).ravel(),
+                "C0:",
+                lw=0.9,
+                label=f"surrogate, {window_s:g}-s windows",
+            )
         for k, (lab, other) in enumerate((others or {}).items()):
             ax.plot(t, rollout(stepper(other), x[0], u[:-1])[:, i], f"C{k + 2}--", lw=0.8, label=lab)
         ax.set_ylabel(axis_label(name, units))

@@ -1,0 +1,113 @@
+"""The fast paths of identification give the numbers of the plain ones: the stacked sweep scoring,
+``n_jobs`` and a Dask cluster, the closed-form uncertainty against bagging."""
+
+import copy
+import importlib.util
+import warnings
+
+import numpy as np
+import pytest
+
+from sindyc_ev.identification import SINDyCEstimator
+from sindyc_ev.identification.candidates import CandidateStack, evaluate_candidates, score_candidates
+from sindyc_ev.identification.metrics import evaluate
+from sindyc_ev.simulation import simulate
+from sindyc_ev.systems.lotka_volterra import kaiser_forcing, lotka_volterra
+
+DT = 0.1
+
+
+def _runs(seed, n, noise=0.0):
+    lv = lotka_volterra()
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        t = np.arange(0.0, 60.0, DT)
+        tr = simulate(
+            lv, t, lv.default_x0() * rng.uniform(0.7, 1.3, 2), inputs=kaiser_forcing(t + rng.uniform(0, 50))[:, None]
+        )
+        if noise:
+            tr = tr.replace(states=tr.states + rng.normal(0.0, noise, tr.states.shape))
+        out.append(tr)
+    return lv, out
+
+
+@pytest.fixture(scope="module")
+def data():
+    lv, train = _runs(0, 3, noise=0.01)
+    _, val = _runs(1, 2)
+    return lv, train, val
+
+
+def _fit(data, **kw):
+    lv, train, val = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return SINDyCEstimator(library="poly2", dt_s=DT, window_s=2.0, **kw).fit(train, validation=val, system=lv)
+
+
+def test_stack_scores_each_candidate_as_evaluate_does(data):
+    est = _fit(data)
+    sur = est.surrogate_
+    other = copy.copy(sur)
+    other.coef = sur.coef * 1.02
+    items = [(f"v{i}", tr) for i, tr in enumerate(data[2])]
+    alone = [evaluate(s, items, window_s=2.0, full=True) for s in (sur, other)]
+    stacked = evaluate_candidates(CandidateStack([sur, other]), items, window_s=2.0, full=True)
+    for a, b in zip(alone, stacked):
+        for group in ("pooled", "mean"):
+            for horizon in ("one_step", "window", "full"):
+                for state, figs in a[group][horizon].items():
+                    assert b[group][horizon][state]["nrmse"] == pytest.approx(figs["nrmse"], rel=1e-12)
+    # the stack's numbers do not depend on its size or order (each candidate's rows are its own)
+    one = score_candidates([other], items, window_s=2.0, selection="full")
+    three = score_candidates([sur, other, sur], items, window_s=2.0, selection="full")
+    assert three[1] == one[0] and three[0] == three[2] and three[0] != three[1]
+
+
+def test_jobs_give_identical_fits(data):
+    serial = _fit(data)
+    two = _fit(data, n_jobs=2)
+    assert two.threshold_ == serial.threshold_
+    np.testing.assert_array_equal(two.coef_, serial.coef_)
+    assert two.sweep_ == serial.sweep_
+    assert set(serial.timing_) == {"pairing_s", "library_s", "sweep_fit_s", "sweep_score_s", "refit_s"}
+    e1 = serial.ensemble(8, seed=3)
+    e2 = serial.ensemble(8, seed=3, n_jobs=2)
+    assert e1 == e2
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
+def test_dask_local_cluster_gives_identical_fit(data):
+    from distributed import Client, LocalCluster
+
+    serial = _fit(data)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
+        with Client(cluster) as client:
+            lv, train, val = data
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                est = SINDyCEstimator(library="poly2", dt_s=DT, window_s=2.0).fit(
+                    train, validation=val, system=lv, client=client
+                )
+            ens = serial.ensemble(6, seed=1, client=client)
+    assert est.threshold_ == serial.threshold_ and est.sweep_ == serial.sweep_
+    np.testing.assert_array_equal(est.coef_, serial.coef_)
+    assert ens == serial.ensemble(6, seed=1)
+
+
+def test_closed_form_uncertainty_agrees_with_bagging(data):
+    est = _fit(data, thresholds=(0.05,))
+    unc = est.uncertainty()
+    ens = est.ensemble(60, seed=0)
+    for state in est.learned_state_names_:
+        closed = {t["term"]: t for t in unc["terms"][state]}
+        bagged = {t["term"]: t for t in ens["terms"][state] if t["inclusion_probability"] == 1.0}
+        selected = {t["term"] for t in ens["terms"][state] if t["selected"] != 0.0}
+        assert set(closed) == selected  # every selected term, and only those
+        for term, b in bagged.items():
+            c = closed[term]
+            assert c["value"] == pytest.approx(b["selected"], rel=1e-9, abs=1e-12)
+            assert c["std"] > 0
+            assert 0.5 < c["std"] / b["std"] < 2.0, (state, term, c["std"], b["std"])
+        assert unc["dof"][state] > 0 and unc["sigma"][state] > 0
