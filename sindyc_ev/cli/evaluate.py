@@ -6,6 +6,11 @@ fitted on them, :func:`~sindyc_ev.identification.evaluation.estimate_x0`), and i
 outputs are scored on the samples after that window. Writes ``metrics.json``,
 ``prediction.csv`` and ``evaluation.png`` into ``--out``; a free run that diverges
 is written, marked (``"diverged": true``) and ends the command with exit code 1.
+
+Several logs (``--csv A.csv B.csv ...``) are scored independently, on ``--jobs`` joblib
+workers or a ``--dask`` cluster (the same numbers as one after the other): ``metrics.json``
+then holds ``{"logs": {name: metrics}}`` and each log has its ``prediction_<name>.csv`` and
+``evaluation_<name>.png``.
 """
 
 from __future__ import annotations
@@ -33,9 +38,16 @@ def register(sub) -> None:
     p.add_argument(
         "--csv",
         type=Path,
+        nargs="+",
         required=True,
         metavar="TEST.csv",
-        help="the test log (columns as for identify --csv; latent states need no column)",
+        help="the test log(s) (columns as for identify --csv; latent states need no column)",
+    )
+    p.add_argument(
+        "--jobs", type=int, default=1, help="joblib worker processes across the logs (default 1; -1: all cores)"
+    )
+    p.add_argument(
+        "--dask", default=None, metavar="ADDRESS", help="score the logs on this Dask scheduler (trusted clusters only)"
     )
     p.add_argument(
         "--init-window",
@@ -52,20 +64,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _read(args, sur):
+def _read(args, sur, path):
     from sindyc_ev.errors import DataError, UsageError
     from sindyc_ev.identification.logs import parse_columns, read_log
 
-    [traj] = read_log(args.csv, sur, columns=parse_columns(args.columns, sur), latent=True)
+    [traj] = read_log(path, sur, columns=parse_columns(args.columns, sur), latent=True)
     if abs((traj.time_s[1] - traj.time_s[0]) - sur.dt_s) > 1e-6 * sur.dt_s:
         raise DataError(
-            f"{args.csv}: its step is {traj.time_s[1] - traj.time_s[0]:g} s, the surrogate's "
+            f"{path}: its step is {traj.time_s[1] - traj.time_s[0]:g} s, the surrogate's "
             f"{sur.dt_s:g} s; resample the log onto the surrogate's step"
         )
     missing = [s for s in traj.metadata["latent"] if s not in sur.info.get("latent_states", ())]
     if missing:
         raise DataError(
-            f"{args.csv}: no column for {', '.join(missing)}, measured when the surrogate was fitted; "
+            f"{path}: no column for {', '.join(missing)}, measured when the surrogate was fitted; "
             "name it with --columns"
         )
     if not 1 <= args.init_window < traj.time_s.size:
@@ -76,70 +88,120 @@ def _read(args, sur):
     return traj
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
+def _score(sur, traj, n: int):
+    """The free run of ``sur`` over ``traj`` from its first ``n`` samples, and its metrics (one task)."""
+    from sindyc_ev.identification.evaluation import free_run, latent_states, output_metrics
 
-    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run, latent_states, output_metrics
-    from sindyc_ev.identification.export import load_surrogate
-    from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
-    from sindyc_ev.plots.evaluation import plot_evaluation
-
-    t0 = time.perf_counter()
-    check_output(args.out, args.force)
-    sur = load_surrogate(args.surrogate)
-    traj = _read(args, sur)
-    n = int(args.init_window)
     hidden = latent_states(sur)
     outputs = [s for s in sur.state_names if s not in hidden]
     idx = [sur.state_names.index(s) for s in outputs]
-    units = dict(zip(sur.state_names, sur.state_units)) | dict(zip(sur.input_names, sur.input_units))
+    units = dict(zip(sur.state_names, sur.state_units))
     x_hat = free_run(sur, traj, n_init=n)
-    metrics = output_metrics(traj.states[:, idx], x_hat[:, idx], outputs, [units[s] for s in outputs], n_init=n)
-    metrics.update(
-        {
-            "surrogate": str(args.surrogate),
-            "log": str(args.csv),
-            "latent_states": list(hidden),
-            "definition": FREE_RUN_DEFINITION,
-        }
-    )
-    cols = {"t_s": traj.time_s}
-    for s in outputs:
-        cols[s], cols[f"{s}_sim"] = traj[s], x_hat[:, sur.state_names.index(s)]
-    for s in hidden:
-        cols[f"{s}_sim"] = x_hat[:, sur.state_names.index(s)]
-    table = np.column_stack(list(cols.values()))
+    return x_hat, output_metrics(traj.states[:, idx], x_hat[:, idx], outputs, [units[s] for s in outputs], n_init=n)
+
+
+def _names(paths) -> list[str]:
+    """A file-name-safe, unique name per log (its stem; ``_2``, ``_3`` ... on repeats)."""
+    import re
+
+    out: list[str] = []
+    for p in paths:
+        stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(p).stem).lstrip(".")[:80] or "log"
+        name, k = stem, 2
+        while name in out:
+            name, k = f"{stem}_{k}", k + 1
+        out.append(name)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from sindyc_ev.errors import UsageError
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, latent_states
+    from sindyc_ev.identification.export import load_surrogate
+    from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
+    from sindyc_ev.parallel import connect_dask, map_tasks
+    from sindyc_ev.plots.evaluation import plot_evaluation
+
+    t0 = time.perf_counter()
+    if args.jobs == 0 or args.jobs < -1:
+        raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
+    check_output(args.out, args.force)
+    sur = load_surrogate(args.surrogate)
+    paths = list(args.csv)
+    trajs = [_read(args, sur, p) for p in paths]  # every log checked before the work
+    client = connect_dask(args.dask) if args.dask else None
+    n = int(args.init_window)
+    try:
+        scored = map_tasks(_score, [(sur, traj, n) for traj in trajs], jobs=args.jobs, client=client)
+    finally:
+        if client is not None:
+            client.close()
+    hidden = latent_states(sur)
+    outputs = [s for s in sur.state_names if s not in hidden]
+    units = dict(zip(sur.state_names, sur.state_units)) | dict(zip(sur.input_names, sur.input_units))
+    single = len(paths) == 1
+    names = _names(paths)
+    per_log = {}
     with run_folder(args.out, force=args.force) as tmp:
-        write_json(tmp / "metrics.json", metrics)
-        atomic_write_text(
-            tmp / "prediction.csv",
-            ",".join(cols) + "\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in table),
+        for name, path, traj, (x_hat, metrics) in zip(names, paths, trajs, scored):
+            metrics.update(
+                {
+                    "surrogate": str(args.surrogate),
+                    "log": str(path),
+                    "latent_states": list(hidden),
+                    "definition": FREE_RUN_DEFINITION,
+                }
+            )
+            per_log[name] = metrics
+            cols = {"t_s": traj.time_s}
+            for s in outputs:
+                cols[s], cols[f"{s}_sim"] = traj[s], x_hat[:, sur.state_names.index(s)]
+            for s in hidden:
+                cols[f"{s}_sim"] = x_hat[:, sur.state_names.index(s)]
+            table = np.column_stack(list(cols.values()))
+            suffix = "" if single else f"_{name}"
+            atomic_write_text(
+                tmp / f"prediction{suffix}.csv",
+                ",".join(cols) + "\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in table),
+            )
+            plot_evaluation(
+                traj.time_s,
+                traj.inputs,
+                traj.input_names,
+                {s: traj[s] for s in outputs},
+                {s: cols[f"{s}_sim"] for s in outputs},
+                {s: cols[f"{s}_sim"] for s in hidden},
+                units,
+                tmp / f"evaluation{suffix}.png",
+                n_init=n,
+                title=f"{sur.name} on {Path(path).name}",
+            )
+        write_json(
+            tmp / "metrics.json",
+            per_log[names[0]]
+            if single
+            else {"logs": per_log, "surrogate": str(args.surrogate), "definition": FREE_RUN_DEFINITION},
         )
-        plot_evaluation(
-            traj.time_s,
-            traj.inputs,
-            traj.input_names,
-            {s: traj[s] for s in outputs},
-            {s: cols[f"{s}_sim"] for s in outputs},
-            {s: cols[f"{s}_sim"] for s in hidden},
-            units,
-            tmp / "evaluation.png",
-            n_init=n,
-            title=f"{sur.name} on {Path(args.csv).name}",
-        )
-    if metrics["diverged"]:
+    diverged = [str(p) for p, m in zip(paths, per_log.values()) if m["diverged"]]
+    if diverged:
         print(
-            f"sindyc-ev evaluate: error: the free run of {sur.name} DIVERGES on {args.csv} (written, marked "
+            f"sindyc-ev evaluate: error: the free run of {sur.name} DIVERGES on {', '.join(diverged)} (written, marked "
             f'"diverged": true, in {args.out}/metrics.json)',
             file=sys.stderr,
             flush=True,
         )
         return 1
-    shown = ", ".join(
-        f"{s} RMSE {metrics['rmse'][s]:.4g} {units[s]} (NRMSE {metrics['nrmse_pct'][s]:.2f} %, "
-        f"fit {metrics['fit_pct'][s]:.1f} %)"
-        for s in outputs
+    for path, metrics in zip(paths, per_log.values()):
+        shown = ", ".join(
+            f"{s} RMSE {metrics['rmse'][s]:.4g} {units[s]} (NRMSE {metrics['nrmse_pct'][s]:.2f} %, "
+            f"fit {metrics['fit_pct'][s]:.1f} %)"
+            for s in outputs
+        )
+        print_line(f"evaluate: {sur.name} on {path}, free run from {n} sample(s): {shown}")
+    files = (
+        "prediction.csv and evaluation.png" if single else f"prediction_*.csv and evaluation_*.png ({len(paths)} logs)"
     )
-    print_line(f"evaluate: {sur.name} on {args.csv}, free run from {n} sample(s): {shown}")
-    print_line(f"wrote {args.out}/metrics.json, prediction.csv and evaluation.png in {time.perf_counter() - t0:.1f} s")
+    print_line(f"wrote {args.out}/metrics.json, {files} in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -880,7 +880,8 @@ class SINDyCEstimator(BaseEstimator):
         self.zero_features_ = [self.feature_names_[i] for i in np.flatnonzero(zero)]
         keep = np.flatnonzero(~zero)
         a = theta[:, keep] / norms[keep]
-        _, s, vt = np.linalg.svd(a, full_matrices=False)
+        # the singular values and right vectors of a tall Θ are those of its QR factor R (n_features rows)
+        _, s, vt = np.linalg.svd(np.linalg.qr(a, mode="r"), full_matrices=False)
         if s[-1] > 1e-9 * s[0]:
             return
         null = np.abs(vt[-1])

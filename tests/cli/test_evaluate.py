@@ -141,3 +141,26 @@ def test_a_missing_surrogate_or_measured_column_exits_2(fitted, tmp_path, capsys
     )
     assert "no column for x_v, measured when the surrogate was fitted" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_evaluate_several_logs_on_two_jobs_gives_each_log_its_single_figures(fitted, tmp_path):
+    sur = str(fitted / "id" / "surrogate.json")
+    other = _lag_log(tmp_path / "other.csv", 150, 3)
+    singles = {}
+    for name, log in (("test", fitted / "test.csv"), ("other", other)):
+        out = tmp_path / f"one_{name}"
+        assert main(["evaluate", "--surrogate", sur, "--csv", str(log), "--init-window", "5", "--out", str(out)]) == 0
+        singles[name] = json.loads((out / "metrics.json").read_text())
+    out = tmp_path / "both"
+    argv = ["evaluate", "--surrogate", sur, "--csv", str(fitted / "test.csv"), str(other), "--init-window", "5"]
+    assert main(argv + ["--jobs", "2", "--out", str(out)]) == 0
+    both = json.loads((out / "metrics.json").read_text())["logs"]
+    assert set(both) == {"test", "other"}
+    for name in ("test", "other"):
+        assert both[name] == singles[name]
+        assert (out / f"prediction_{name}.csv").is_file() and (out / f"evaluation_{name}.png").is_file()
+        _, table = _columns(out / f"prediction_{name}.csv")
+        _, single_table = _columns(tmp_path / f"one_{name}" / "prediction.csv")
+        np.testing.assert_array_equal(table, single_table)
+    assert main(argv + ["--jobs", "0", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
