@@ -189,10 +189,17 @@ def identify_surrogates(
     out: dict[str, IdentifiedSurrogate] = {}
     test_name, test_traj = dataset.test[-1]
     bar = tqdm(ident.libraries, desc="identify", unit="library", disable=not progress, leave=False)
+    shared: dict = {}  # the baselines and references, evaluated once for every library (same dataset)
     for lib in bar:
         bar.set_postfix_str(f"{lib}, {len(cfg.thresholds)} thresholds")
         est, report = identify(
-            dataset, library=lib, kind=ident.kind, window_s=ident.window_s, thresholds=cfg.thresholds, progress=progress
+            dataset,
+            library=lib,
+            kind=ident.kind,
+            window_s=ident.window_s,
+            thresholds=cfg.thresholds,
+            progress=progress,
+            baseline_cache=shared,
         )
         sub = Path(folder) / lib
         sub.mkdir(parents=True, exist_ok=True)

@@ -1061,7 +1061,7 @@ class SINDyCEstimator(BaseEstimator):
                     label = _monomial_label(mono)
                     if label in by_label:
                         rows_out.append({"term": label, "value": float(by_label[label]), "std": float(sd)})
-                terms[state] = sorted(rows_out, key=lambda t: t["term"])
+                terms[state] = sorted(rows_out, key=lambda t: str(t["term"]))
         return {
             "terms": terms,
             "features": features,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import time
 from dataclasses import asdict
 from typing import TYPE_CHECKING
@@ -47,6 +49,7 @@ def identify(
     uncertainty: bool = True,
     n_jobs: int = 1,
     client=None,
+    baseline_cache: dict | None = None,
     **estimator_kw,
 ):
     """Fit a SINDyC surrogate on ``dataset`` and validate it and the baselines.
@@ -55,14 +58,18 @@ def identify(
     (:meth:`~.estimator.SINDyCEstimator.uncertainty`, one least-squares solve per equation);
     ``ensemble=N > 0`` adds ``N`` bagged models (:meth:`~.estimator.SINDyCEstimator.ensemble`,
     N refits). ``n_jobs`` (joblib) or a Dask ``client`` spread the sweep's scoring and the
-    ensemble; the numbers are the same as in one process.
+    ensemble; the numbers are the same as in one process. ``baseline_cache`` (a dict the caller
+    keeps) holds the baselines' and references' results by the dataset's content hash
+    (:func:`dataset_digest`), the window and the learned states, so fitting several libraries on one
+    dataset evaluates them once.
 
     Returns
     -------
     estimator : SINDyCEstimator
     report : dict
         JSON-ready: fit summary, threshold sweep, ``timing`` (seconds: ``total_s``, ``fit_s``, the
-        fit's phases and ``baselines_s``, ``evaluation_s``, ``uncertainty_s``, ``ensemble_s``), ``metrics`` (see :func:`~.metrics.evaluate`)
+        fit's phases ``fit_*_s``, ``evaluation_s`` (the surrogate, baselines and references
+        on the validation and test sets), ``uncertainty_s``, ``ensemble_s``), ``metrics`` (see :func:`~.metrics.evaluate`)
         of the surrogate, the Jacobian baseline, DMDc and the references ``persistence`` and
         ``noise_floor`` (the latter only for sets with measurement noise; ``references`` says
         why one is missing) on the validation and test sets, a compact ``table`` and the
@@ -87,32 +94,21 @@ def identify(
         client=client,
     )
     timing = {"fit_s": est.fit_time_s_, **{f"fit_{k}": v for k, v in est.timing_.items()}}
-    t_base = time.perf_counter()
     model = est.system_
-    predictors: dict[str, BaseSystem] = {"sindyc": est.surrogate_}
-    baselines = {}
-    try:
-        if not getattr(model, "has_model", True):
-            raise IdentificationError(f"{model.name} is a data-only system: there is no true model to linearise")
-        jac = JacobianBaseline(model, dt_s=dataset.dt_s)
-        predictors["jacobian"] = jac
-        what = "true model linearised (CasADi AD) at " + (
-            "cruise 15 m/s, SOC 70 %" if "speed" in model.roles else "its default state, mid-range inputs"
-        )
-        baselines["jacobian"] = {"x0": jac.x0.tolist(), "u0": jac.u0.tolist(), "description": what}
-    except Exception as exc:  # noqa: BLE001 - a system known only from data has no Jacobian
-        baselines["jacobian"] = {"skipped": f"{type(exc).__name__}: {exc}"}
-    predictors["dmdc"] = DMDcBaseline(dt_s=dataset.dt_s).fit(dataset.trajectories("train"), model)
-    baselines["dmdc"] = {
-        "description": "least-squares x[k+1] = A x[k] + B u[k] on the training data, no sparsity, no scaling"
-    }
     t_eval = time.perf_counter()
-    timing["baselines_s"] = t_eval - t_base
     metrics = {
-        name: {role: evaluate(p, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")}
-        for name, p in predictors.items()
+        "sindyc": {
+            role: evaluate(est.surrogate_, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")
+        }
     }
-    metrics.update(_references(dataset, est.learned_state_names_, window_s))
+    key = (dataset_digest(dataset), float(window_s), tuple(est.learned_state_names_))
+    if baseline_cache is not None and key in baseline_cache:
+        baselines, reference_metrics = copy.deepcopy(baseline_cache[key])
+    else:
+        baselines, reference_metrics = _baseline_metrics(dataset, model, est.learned_state_names_, window_s)
+        if baseline_cache is not None:
+            baseline_cache[key] = copy.deepcopy((baselines, reference_metrics))
+    metrics.update(reference_metrics)
     timing["evaluation_s"] = time.perf_counter() - t_eval
     report = {
         "model": dataset.model_name,
@@ -154,6 +150,46 @@ def identify(
     timing["total_s"] = time.perf_counter() - t0
     report["timing"] = {"total_s": timing.pop("total_s"), **timing}
     return est, report
+
+
+def dataset_digest(dataset: IdentificationDataset) -> str:
+    """SHA-256 of a dataset's content: every trajectory's name, times, states and inputs, and its step."""
+    h = hashlib.sha256(repr((dataset.model_name, float(dataset.dt_s))).encode())
+    for role in ("train", "validation", "test"):
+        for name, tr in getattr(dataset, role):
+            h.update(f"{role}:{name}:{tr.states.shape}:{tr.inputs.shape}".encode())
+            for a in (tr.time_s, tr.states, tr.inputs):
+                h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def _baseline_metrics(dataset: IdentificationDataset, model, learned, window_s: float) -> tuple[dict, dict]:
+    """The baselines (the Jacobian linearisation, DMDc) and the references (persistence, noise floor)
+    fitted and evaluated on ``dataset``: what does not depend on the library (shared across the
+    libraries of a study through ``identify(..., baseline_cache=...)``)."""
+    predictors: dict[str, BaseSystem] = {}
+    baselines = {}
+    try:
+        if not getattr(model, "has_model", True):
+            raise IdentificationError(f"{model.name} is a data-only system: there is no true model to linearise")
+        jac = JacobianBaseline(model, dt_s=dataset.dt_s)
+        predictors["jacobian"] = jac
+        what = "true model linearised (CasADi AD) at " + (
+            "cruise 15 m/s, SOC 70 %" if "speed" in model.roles else "its default state, mid-range inputs"
+        )
+        baselines["jacobian"] = {"x0": jac.x0.tolist(), "u0": jac.u0.tolist(), "description": what}
+    except Exception as exc:  # noqa: BLE001 - a system known only from data has no Jacobian
+        baselines["jacobian"] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    predictors["dmdc"] = DMDcBaseline(dt_s=dataset.dt_s).fit(dataset.trajectories("train"), model)
+    baselines["dmdc"] = {
+        "description": "least-squares x[k+1] = A x[k] + B u[k] on the training data, no sparsity, no scaling"
+    }
+    metrics = {
+        name: {role: evaluate(p, getattr(dataset, role), window_s=window_s) for role in ("validation", "test")}
+        for name, p in predictors.items()
+    }
+    metrics.update(_references(dataset, learned, window_s))
+    return baselines, metrics
 
 
 def _references(dataset: IdentificationDataset, learned, window_s: float) -> dict:

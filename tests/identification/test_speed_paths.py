@@ -111,3 +111,22 @@ def test_closed_form_uncertainty_agrees_with_bagging(data):
             assert c["std"] > 0
             assert 0.5 < c["std"] / b["std"] < 2.0, (state, term, c["std"], b["std"])
         assert unc["dof"][state] > 0 and unc["sigma"][state] > 0
+
+
+def test_baseline_cache_shares_the_references_across_libraries_unchanged():
+    from sindyc_ev.identification.datasets import generate_dataset
+    from sindyc_ev.identification.pipeline import dataset_digest, identify
+
+    ds = generate_dataset(lotka_volterra(), n_train=2, duration_s=60.0, dt_s=DT, noise_std={"prey": 0.01})
+    cache: dict = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = {lib: identify(ds, library=lib, window_s=2.0)[1] for lib in ("linear", "poly2")}
+        cached = {lib: identify(ds, library=lib, window_s=2.0, baseline_cache=cache)[1] for lib in ("linear", "poly2")}
+    assert len(cache) == 1  # evaluated for the first library, reused for the second
+    for lib in ("linear", "poly2"):
+        assert cached[lib]["metrics"] == plain[lib]["metrics"]
+        assert cached[lib]["baselines"] == plain[lib]["baselines"]
+        assert set(cached[lib]["timing"]) >= {"total_s", "fit_s", "fit_sweep_score_s", "evaluation_s", "uncertainty_s"}
+    other = generate_dataset(lotka_volterra(), n_train=2, duration_s=60.0, dt_s=DT, seed=5)
+    assert dataset_digest(other) != dataset_digest(ds) and dataset_digest(ds) == dataset_digest(ds)
