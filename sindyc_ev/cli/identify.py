@@ -471,11 +471,24 @@ def _rejoin(ds):
     return train
 
 
-def _free_run(sur, ds, roles=("validation", "test")) -> dict:
-    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
+def _free_run(sur, ds, roles=("validation", "test"), runs: dict | None = None) -> dict:
+    """:func:`~.evaluation.free_run_metrics` of every record of ``roles``; each free run (full states,
+    in the system's state order) kept in ``runs[(role, name)]`` when given, for the plots."""
+    import numpy as np
 
-    names = list(sur.learned_state_names)
-    out = {role: free_run_metrics(sur, getattr(ds, role), names) for role in roles}
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run, latent_states, output_metrics
+
+    names = [n for n in sur.learned_state_names if n not in latent_states(sur)]
+    idx = [list(sur.state_names).index(n) for n in names]
+    units = [sur.state_units[i] if getattr(sur, "state_units", None) else "" for i in idx]
+    out: dict = {}
+    for role in roles:
+        out[role] = {}
+        for label, traj in getattr(ds, role):
+            x_hat = free_run(sur, traj, n_init=1)
+            if runs is not None:
+                runs[(role, label)] = x_hat
+            out[role][label] = output_metrics(np.asarray(traj.states)[:, idx], x_hat[:, idx], names, units, n_init=1)
     out["definition"] = FREE_RUN_DEFINITION
     return out
 
@@ -625,11 +638,12 @@ def run(args: argparse.Namespace) -> int:
     reason = check_validation(report, window_max)
     if reason is not None:  # a result judged bad: exit 1, nothing written
         return _refuse(args, reason)
+    runs: dict = {}  # the written model's free runs, drawn in the plots
     if args.csv is not None:
         from sindyc_ev.identification.evaluation import judge_free_run
 
         t_free = time.perf_counter()
-        free = _free_run(sur, ds)
+        free = _free_run(sur, ds, runs=runs)
         timing["free_run_s"] = time.perf_counter() - t_free
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
@@ -661,7 +675,8 @@ def run(args: argparse.Namespace) -> int:
                 "figures below are in-sample",
             }
             t_free = time.perf_counter()
-            free = _free_run(sur, ds)
+            runs.clear()
+            free = _free_run(sur, ds, runs=runs)
             timing["free_run_s"] += time.perf_counter() - t_free
         report["free_run"] = free
     equations = sur.equations()
@@ -690,6 +705,7 @@ def run(args: argparse.Namespace) -> int:
                     tmp / f"rollout_{_safe_file_stem(name)}.png",
                     title=f"{sur.name} on {name}",
                     window_s=args.window,
+                    free=runs.get((role, name)),
                 )
         timing["plots_s"] = time.perf_counter() - t_plot
         timing["command_s"] = time.perf_counter() - t0  # from the command's start (after Python's own start-up)

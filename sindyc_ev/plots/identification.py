@@ -22,6 +22,7 @@ def plot_rollout(
     title: str = "",
     window_s: float | None = 20.0,
     others: dict | None = None,
+    free: np.ndarray | None = None,
 ) -> Path:
     """Inputs, true states and the predictor's rollouts over them (Fig. 21–23).
 
@@ -38,6 +39,9 @@ def plot_rollout(
         Also draw the rollouts re-initialised every ``window_s`` (dotted).
     others : dict name -> predictor, optional
         Further predictors drawn (free run) for comparison.
+    free : ndarray of shape (n_samples, n_states), optional
+        The predictor's free run from the first sample, when the caller has it already (not rolled
+        out again).
     """
     names = predictor.learned_state_names
     units = getattr(predictor, "units", {})
@@ -45,7 +49,7 @@ def plot_rollout(
     x, u, t = traj.states[:, full], traj.inputs, traj.time_s
     li = [list(predictor.state_names).index(n) for n in names]
     step = stepper(predictor)
-    free = rollout(step, x[0], u[:-1])
+    free = rollout(step, x[0], u[:-1]) if free is None else np.asarray(free, dtype=float)[:, full]
     fig, axes = plt.subplots(len(names) + 1, 1, figsize=(9.5, 2.1 * (len(names) + 1)), sharex=True)
     _plot_inputs(axes[0], t, u, traj.input_names, units, fontsize=7)
     segs = None
