@@ -175,9 +175,15 @@ def n4sid_like(y, u, order=2, rows=10):
 
     up, uf, yp, yf = hankel(u, 0), hankel(u, rows), hankel(y, 0), hankel(y, rows)
     wp = np.vstack([up, yp])
-    # project the future outputs onto the past, orthogonally to the future inputs
-    pi = np.eye(n) - uf.T @ np.linalg.pinv(uf @ uf.T) @ uf
-    o = (yf @ pi) @ np.linalg.pinv(wp @ pi) @ wp
+    # project the future outputs onto the past, orthogonally to the future inputs (Π = I − Ufᵀ(UfUfᵀ)⁻¹Uf
+    # applied without forming the n × n matrix)
+    g = np.linalg.pinv(uf @ uf.T)
+
+    def perp(m):
+        return m - (m @ uf.T) @ g @ uf
+
+    yfp, wpp = perp(yf), perp(wp)
+    o = (yfp @ wpp.T) @ np.linalg.pinv(wpp @ wpp.T) @ wp
     uu, s, _ = np.linalg.svd(o, full_matrices=False)
     gamma = uu[:, :order] * np.sqrt(s[:order])
     x = np.linalg.pinv(gamma) @ o

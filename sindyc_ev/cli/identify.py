@@ -613,6 +613,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         ds = dataset_of(args)
     if args.fit == "simulation":
+        if args.jobs != 1 or args.dask is not None:
+            from sindyc_ev.errors import UsageError
+
+            raise UsageError(
+                "--jobs and --dask spread the one-step fit's sweep and ensemble; --fit simulation runs in one process"
+            )
         if args.csv is None:
             from sindyc_ev.errors import UsageError
 

@@ -57,3 +57,21 @@ def test_bad_noise_argument_is_a_clear_error(tmp_path, capsys):
     assert "NAME=VALUE" in err and "Traceback" not in err and not (tmp_path / "x").exists()
     assert main(["identify-data", "--noise", "speed=0.1", "--out", str(tmp_path / "y")]) == 2
     assert "unknown state" in capsys.readouterr().err
+
+
+def test_identify_jobs_writes_the_same_surrogate_and_reports_timing(tmp_path, capsys):
+    outs = {}
+    for jobs in ("1", "2"):
+        outs[jobs] = tmp_path / f"jobs{jobs}"
+        assert main(["identify", "--quick", "--library", "linear", "--jobs", jobs, "--out", str(outs[jobs])]) == 0
+    one, two = (json.loads((outs[j] / "surrogate.json").read_text()) for j in ("1", "2"))
+    for info in (one["info"], two["info"]):
+        info.pop("fit_time_s", None)
+    assert one == two
+    rep = json.loads((outs["2"] / "validation.json").read_text())
+    assert "ensemble" not in rep and rep["uncertainty"]["terms"]["v_mps"]
+    timing = rep["timing"]
+    assert {"total_s", "fit_s", "fit_sweep_score_s", "evaluation_s", "plots_s", "command_s"} <= set(timing)
+    assert timing["fit_s"] <= timing["total_s"] <= timing["command_s"]
+    assert main(["identify", "--quick", "--jobs", "0", "--out", str(tmp_path / "bad")]) == 2
+    assert "--jobs" in capsys.readouterr().err and not (tmp_path / "bad").exists()
