@@ -1,8 +1,9 @@
 """Benchmark of the whole study: ``sindyc-ev run`` with the default configuration (FTP-75).
 
 Run ``.venv/bin/python benchmarks/bench_run.py [--out DIR] [--quick]``; prints the stage
-times and saves ``benchmarks/results/run.json``. Target (issue #6): the default study
-completes in under 3 minutes on a 2-core machine.
+times and saves ``benchmarks/results/run.json``. Target (issue #26): the default study
+completes in 30 s on this 2-core machine (issue #6's was 3 minutes). The machine's load average
+is recorded beside the times: on a shared machine the wall time of a CPU-bound study grows with it.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from sindyc_ev.ev.study import package_versions, run_study
 from sindyc_ev.io import write_json
 
 OUT = Path(__file__).resolve().parent / "results" / "run.json"
-TARGET_S = 180.0
+TARGET_S = 30.0
 
 
 def main(argv=None) -> int:
@@ -32,9 +33,12 @@ def main(argv=None) -> int:
     cfg = StudyConfig().with_quick(args.quick)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "study"
+        load_before = os.getloadavg()
         t0 = time.perf_counter()
+        cpu0 = time.process_time()
         summary = run_study(cfg, out, force=True, progress=False, echo=print, command="benchmarks/bench_run.py")
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - cpu0
     stages = summary["timing_s"]
     rows = {road["name"]: road["rows"] for road in summary["roads"]}
     result = {
@@ -44,6 +48,9 @@ def main(argv=None) -> int:
         "stage_times_s": {k: v for k, v in stages.items() if k != "total"},
         "stages_total_s": stages["total"],
         "wall_s": wall,
+        "cpu_s": cpu,
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
         "target_s": TARGET_S,
         "meets_target": wall < TARGET_S,
         "plan": {
