@@ -649,7 +649,8 @@ def run(args: argparse.Namespace) -> int:
         from sindyc_ev.identification.evaluation import judge_free_run
 
         t_free = time.perf_counter()
-        free = _free_run(sur, ds, runs=runs)
+        # with --refit-all the test records are run by the refitted model only (below)
+        free = _free_run(sur, ds, roles=("validation",) if args.refit_all else ("validation", "test"), runs=runs)
         timing["free_run_s"] = time.perf_counter() - t_free
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
