@@ -184,9 +184,22 @@ def register(sub) -> None:
     p.add_argument(
         "--ensemble",
         type=int,
-        default=20,
-        help="bagged models for the coefficients' uncertainty and inclusion probabilities in "
-        "validation.json (default 20; 0: none)",
+        default=0,
+        help="bagged models for the coefficients' spread and inclusion probabilities in "
+        "validation.json (default 0: none; the closed-form standard errors of the selected terms, "
+        "'uncertainty', are always there)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="joblib worker processes of the sweep and ensemble (default 1; -1: all cores)",
+    )
+    p.add_argument(
+        "--dask",
+        default=None,
+        metavar="ADDRESS",
+        help="run the sweep's scoring and the ensemble on this Dask scheduler (e.g. tcp://host:8786; trusted clusters only)",
     )
     p.add_argument(
         "--window",
@@ -425,6 +438,8 @@ def _check_numbers(args) -> None:
         args.selection = args.selection or "window"
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
+    if args.jobs == 0 or args.jobs < -1:
+        raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
     if args.csv is None and args.data is None:
         check_dataset_args(args)  # --dt: 1 s by default, a discrete system's own step
     elif args.csv is not None:
@@ -565,11 +580,27 @@ def _rejoin(ds):
     return train
 
 
-def _free_run(sur, ds, roles=("validation", "test"), n_init: int = 1) -> dict:
-    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
+def _free_run(sur, ds, roles=("validation", "test"), runs: dict | None = None, n_init: int = 1) -> dict:
+    """:func:`~.evaluation.free_run_metrics` of every record of ``roles``; each free run (full states,
+    in the system's state order) kept in ``runs[(role, name)]`` when given, for the plots; the first
+    ``n_init`` samples start each run (delay coordinates: the largest lag)."""
+    import numpy as np
 
-    names = list(sur.learned_state_names)
-    out = {role: free_run_metrics(sur, getattr(ds, role), names, n_init=n_init) for role in roles}
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run, latent_states, output_metrics
+
+    names = [n for n in sur.learned_state_names if n not in latent_states(sur)]
+    idx = [list(sur.state_names).index(n) for n in names]
+    units = [sur.state_units[i] if getattr(sur, "state_units", None) else "" for i in idx]
+    out: dict = {}
+    for role in roles:
+        out[role] = {}
+        for label, traj in getattr(ds, role):
+            x_hat = free_run(sur, traj, n_init=n_init)
+            if runs is not None:
+                runs[(role, label)] = x_hat
+            out[role][label] = output_metrics(
+                np.asarray(traj.states)[:, idx], x_hat[:, idx], names, units, n_init=n_init
+            )
     out["definition"] = FREE_RUN_DEFINITION
     return out
 
@@ -655,6 +686,17 @@ def _run_simulation(args, ds, t0: float) -> int:
     return 0
 
 
+def _dask_client(args):
+    """The ``--dask`` scheduler's client (connected once, kept on ``args``), or None."""
+    if getattr(args, "dask", None) is None:
+        return None
+    if getattr(args, "_dask_client", None) is None:
+        from sindyc_ev.parallel import connect_dask
+
+        args._dask_client = connect_dask(args.dask)
+    return args._dask_client
+
+
 def _free_run_max(args) -> float:
     """The bound on the free-run NRMSE of validation records: ``--max-validation-nrmse`` when given."""
     return float("inf") if args.max_validation_nrmse is None else args.max_validation_nrmse
@@ -683,6 +725,7 @@ def run(args: argparse.Namespace) -> int:
     check_lags(args)
     _check_features(args)
     check_output(args.out, args.force)
+    _dask_client(args)  # a scheduler that cannot be reached is refused before the work
     if args.csv is not None:
         ds = lag_dataset(args, _log_dataset(args))
     elif args.data is not None:
@@ -698,6 +741,10 @@ def run(args: argparse.Namespace) -> int:
     if args.fit == "simulation":
         from sindyc_ev.errors import UsageError
 
+        if args.jobs != 1 or args.dask is not None:
+            raise UsageError(
+                "--jobs and --dask spread the one-step fit's sweep and ensemble; --fit simulation runs in one process"
+            )
         if args.csv is None:
             raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
         if getattr(args, "allow_ill_conditioned", False):
@@ -719,6 +766,8 @@ def run(args: argparse.Namespace) -> int:
         ensemble=args.ensemble,
         **({"shifts": args.shifts} if args.lags_spec else {}),
         allow_ill_conditioned=bool(getattr(args, "allow_ill_conditioned", False)),
+        n_jobs=args.jobs,
+        client=_dask_client(args),
     )
     from sindyc_ev.errors import NoValidModelError
 
@@ -727,14 +776,25 @@ def run(args: argparse.Namespace) -> int:
     except NoValidModelError as exc:  # a result judged bad: exit 1, nothing written
         return _refuse(args, str(exc))
     sur = est.surrogate_
+    timing = report["timing"]
     window_max = DEFAULT_MAX_VALIDATION_NRMSE_PCT if args.max_validation_nrmse is None else args.max_validation_nrmse
     reason = check_validation(report, window_max)
     if reason is not None:  # a result judged bad: exit 1, nothing written
         return _refuse(args, reason)
+    runs: dict = {}  # the written model's free runs, drawn in the plots
     if args.csv is not None:
         from sindyc_ev.identification.evaluation import judge_free_run
 
-        free = _free_run(sur, ds, n_init=lag_n_init(args))
+        t_free = time.perf_counter()
+        # with --refit-all the test records are run by the refitted model only (below)
+        free = _free_run(
+            sur,
+            ds,
+            roles=("validation",) if args.refit_all else ("validation", "test"),
+            runs=runs,
+            n_init=lag_n_init(args),
+        )
+        timing["free_run_s"] = time.perf_counter() - t_free
         reason = judge_free_run(free["validation"], _free_run_max(args))
         if reason is not None:
             return _refuse(
@@ -751,6 +811,8 @@ def run(args: argparse.Namespace) -> int:
             whole = replace(ds, train=_rejoin(ds))
             est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,), **fit_kw)
             report["derivative"] = dict(chosen, refit_all="the refit keeps the selected model's targets")
+            timing["refit_all_s"] = report["timing"]["total_s"]
+            report["timing"] = timing
             sur = est.surrogate_
             report["sweep_before_refit"], est.sweep_ = report["sweep"], selected.sweep_
             report["sweep"] = [dict(p.__dict__) for p in selected.sweep_]
@@ -763,7 +825,10 @@ def run(args: argparse.Namespace) -> int:
                 "note": "the model was refitted on the training and validation records: its validation "
                 "figures below are in-sample",
             }
-            free = _free_run(sur, ds, n_init=lag_n_init(args))
+            t_free = time.perf_counter()
+            runs.clear()
+            free = _free_run(sur, ds, runs=runs, n_init=lag_n_init(args))
+            timing["free_run_s"] += time.perf_counter() - t_free
         report["free_run"] = free
     finish_lags(args, sur, report)
     equations = sur.equations()
@@ -775,9 +840,9 @@ def run(args: argparse.Namespace) -> int:
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
-        write_json(tmp / "validation.json", report)
         if args.csv is not None:  # the data as fitted: converted, resampled, split (--data repeats the fit)
             save_dataset(ds, tmp / "data")
+        t_plot = time.perf_counter()
         plot_pareto(
             est.sweep_,
             tmp / "pareto.png",
@@ -792,7 +857,11 @@ def run(args: argparse.Namespace) -> int:
                     tmp / f"rollout_{_safe_file_stem(name)}.png",
                     title=f"{sur.name} on {name}",
                     window_s=args.window,
+                    free=runs.get((role, name)),
                 )
+        timing["plots_s"] = time.perf_counter() - t_plot
+        timing["command_s"] = time.perf_counter() - t0  # from the command's start (after Python's own start-up)
+        write_json(tmp / "validation.json", report)
     print_line(
         f"identify: {sur.name}, threshold {est.threshold_:g}, {report['fit']['nonzero_terms']} terms, "
         f"{_derivative_summary(report)}, fit {est.fit_time_s_:.2f} s; {_summary(report)}{_free_run_summary(report)}"

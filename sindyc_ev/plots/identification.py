@@ -22,6 +22,7 @@ def plot_rollout(
     title: str = "",
     window_s: float | None = 20.0,
     others: dict | None = None,
+    free: np.ndarray | None = None,
 ) -> Path:
     """Inputs, true states and the predictor's rollouts over them (Fig. 21–23).
 
@@ -38,6 +39,9 @@ def plot_rollout(
         Also draw the rollouts re-initialised every ``window_s`` (dotted).
     others : dict name -> predictor, optional
         Further predictors drawn (free run) for comparison.
+    free : ndarray of shape (n_samples, n_states), optional
+        The predictor's free run from the first sample, when the caller has it already (not rolled
+        out again).
     """
     names = predictor.learned_state_names
     units = getattr(predictor, "units", {})
@@ -45,7 +49,7 @@ def plot_rollout(
     x, u, t = traj.states[:, full], traj.inputs, traj.time_s
     li = [list(predictor.state_names).index(n) for n in names]
     step = stepper(predictor)
-    free = rollout(step, x[0], u[:-1])
+    free = rollout(step, x[0], u[:-1]) if free is None else np.asarray(free, dtype=float)[:, full]
     fig, axes = plt.subplots(len(names) + 1, 1, figsize=(9.5, 2.1 * (len(names) + 1)), sharex=True)
     _plot_inputs(axes[0], t, u, traj.input_names, units, fontsize=7)
     segs = None
@@ -56,16 +60,16 @@ def plot_rollout(
         ax = axes[a + 1]
         ax.plot(t, x[:, i], "k", lw=1.2, label="true model")
         ax.plot(t, free[:, i], "C1", lw=1.0, label="surrogate, free run")
-        if segs is not None:
-            for m, seg in enumerate(segs):
-                k0 = m * w
-                ax.plot(
-                    t[k0 : k0 + w + 1],
-                    seg[:, i],
-                    "C0:",
-                    lw=0.9,
-                    label=f"surrogate, {window_s:g}-s windows" if k0 == 0 else None,
-                )
+        if segs is not None:  # every window as one line broken by NaN: one artist, not one per window
+            k0 = np.arange(segs.shape[0])[:, None] * w + np.arange(w + 1)[None]
+            gap = np.full((segs.shape[0], 1), np.nan)
+            ax.plot(
+                np.hstack([t[k0], gap]).ravel(),
+                np.hstack([segs[:, :, i], gap]).ravel(),
+                "C0:",
+                lw=0.9,
+                label=f"surrogate, {window_s:g}-s windows",
+            )
         for k, (lab, other) in enumerate((others or {}).items()):
             ax.plot(t, rollout(stepper(other), x[0], u[:-1])[:, i], f"C{k + 2}--", lw=0.8, label=lab)
         ax.set_ylabel(axis_label(name, units))
