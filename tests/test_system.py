@@ -137,7 +137,9 @@ def test_registries_feed_the_command_line_choices():
         return tuple(act.choices)
 
     regs = registries()
-    assert choices("identify", "--library") == regs["libraries"].names()
+    # identify --library takes a spec (BASE[+fourierN][+features]); every registered name is one
+    library = next(a for a in sub.choices["identify"]._actions if "--library" in a.option_strings)
+    assert all(library.type(name) == name for name in regs["libraries"].names())
     assert choices("mpc", "--controller") == regs["controllers"].names()
     assert choices("plan", "--model") == regs["systems"].names("vehicle")
     assert choices("identify-data", "--model") == regs["systems"].names()

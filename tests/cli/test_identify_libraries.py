@@ -53,7 +53,7 @@ def test_a_fourier_spec_from_the_command_line(tmp_path):
         (["--library", "linear+features", "--features", "foo(theta_rad)"], "unknown function 'foo'"),
         (["--library", "linear+features", "--features", "sqrt(h1_v)"], "unknown name 'h1_v'"),
         (["--library", "linear+features", "--features", "sin(x),,x"], "empty feature between commas"),
-        (["--features", "sin(theta_rad)"], "--library poly2 has none"),
+        (["--library", "poly2", "--features", "sin(theta_rad)"], "--library poly2 has none"),
     ],
 )
 def test_bad_specs_and_features_exit_2_before_any_work(tmp_path, capsys, flags, message):
@@ -87,3 +87,9 @@ def test_features_in_the_simulation_error_fit(tmp_path, capsys):
     assert set(json.loads((out / "validation.json").read_text())["feature_scaling"]) == {"sin(theta_rad)"}
     sur = load_surrogate(out / "surrogate.json")
     assert "[sin(theta_rad)]" in sur.equations()[1]
+
+
+def test_features_without_a_library_take_the_default_library_with_features(tmp_path):
+    code, out = _identify(tmp_path, "--features", "sin(theta_rad)")
+    assert code == 0
+    assert load_surrogate(out / "surrogate.json").library == "poly2+features"
