@@ -50,7 +50,11 @@ def register(sub) -> None:
         "use only a scheduler you trust (checked before any work)",
     )
     add_system(p, vehicle=True, what="plant model")
-    p.add_argument("--cycle", default="ftp75", help="shipped cycle name or CSV path (default ftp75)")
+    p.add_argument(
+        "--cycle",
+        default="ftp75",
+        help="shipped cycle name or CSV path (default ftp75; names ignore case, - and _: FTP-75 is ftp75)",
+    )
     p.add_argument("--duration", type=float, default=None, help="drive only the first S seconds")
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
     p.add_argument("--road-deviation", type=float, default=1.0, help="road perturbation bound in m/s (default 1.0)")

@@ -51,7 +51,11 @@ def add_qp_solver(p: argparse.ArgumentParser) -> None:
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """Plant, cycle, road, horizon, noise and identification options of ``mpc`` and ``compare``."""
     add_system(p, vehicle=True, what="plant model")
-    p.add_argument("--cycle", default="ftp75", help="shipped cycle name or CSV path (default ftp75)")
+    p.add_argument(
+        "--cycle",
+        default="ftp75",
+        help="shipped cycle name or CSV path (default ftp75; names ignore case, - and _: FTP-75 is ftp75)",
+    )
     p.add_argument(
         "--resample",
         action="store_true",

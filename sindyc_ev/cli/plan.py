@@ -25,7 +25,11 @@ def register(sub) -> None:
         description="Solve the full-trip optimal control problem (thesis eq. 28) inside the "
         "cycle's speed band and write plan.csv, metrics.json and figures into --out.",
     )
-    p.add_argument("--cycle", required=True, help="shipped cycle name (ftp75, udds, hwfet, us06, wltc3b) or a CSV path")
+    p.add_argument(
+        "--cycle",
+        required=True,
+        help="shipped cycle name (ftp75, udds, hwfet, us06, wltc3b; case, - and _ ignored: FTP-75 is ftp75) or a CSV path",
+    )
     p.add_argument(
         "--resample",
         action="store_true",
