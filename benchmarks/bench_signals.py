@@ -106,7 +106,7 @@ CASES = {
         signal.SIGTERM,
         143,
         "out",
-        8.0,
+        3.0,  # the plan takes about 1 s, the whole FTP-75 closed loop about 5 s on a quiet machine
     ),
     "identify sweep, SIGTERM": (
         lambda d: ["identify", "--no-limits", "--n-train", "40", "--out", "out"],
