@@ -106,6 +106,13 @@ def register(sub) -> None:
         metavar="S",
         help="a run with more than this share of fallback steps is FAILED (exit 1; default 0.5)",
     )
+    p.add_argument(
+        "--tube-error",
+        default=None,
+        metavar="NAME=VALUE,…",
+        help="ltv-robust: the prediction model's one-step error bound per state (state units per controller "
+        "step; default: measured on the surrogate's records, see docs/control.md)",
+    )
     add_estimation(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -298,11 +305,60 @@ def _prediction(args, system, dt):
 
     spec = prediction_library(args.controller, system)
     if spec == "true":
-        return system, "true"
+        return system, "true", None
     from sindyc_ev.ev.experiments import fit_surrogate, identification_dataset
 
     ds = identification_dataset(system, seed=args.seed, quick=True, dt_s=dt)
-    return fit_surrogate(ds, spec, kind=getattr(system, "kind", "continuous")), spec
+    return fit_surrogate(ds, spec, kind=getattr(system, "kind", "continuous")), spec, ds
+
+
+def _tube_bound(args, system, surrogate, dt, records=None):
+    """``ltv-robust``'s one-step error bound and its linearisation points, checked before the work:
+    ``--tube-error``; else the surrogate's stored bound (None: the controller reads it); else the
+    one-step error on the validation records (``records``, or the ``data/`` folder beside
+    ``--surrogate``); else refused with the fix. ``(bound or None, points or None)``."""
+    from sindyc_ev.control.tube import SURROGATE_INFO_KEY, error_bound_from_trajectories, error_bound_from_values
+    from sindyc_ev.errors import ParameterError, UsageError
+
+    given = parse_pairs(args.tube_error, "--tube-error", "level_cm=0.5")
+    if args.controller != "ltv-robust":
+        if given:
+            raise UsageError(f"--tube-error applies to --controller ltv-robust, not {args.controller}")
+        return None, None
+    model = surrogate or system
+    if given:
+        try:
+            return error_bound_from_values(model, given, "--tube-error"), None
+        except ParameterError as exc:
+            raise UsageError(f"--tube-error: {exc} (e.g. --tube-error {model.state_names[0]}=0.5)") from None
+    if surrogate is not None and isinstance(surrogate.info.get(SURROGATE_INFO_KEY), dict):
+        return None, None
+    where = "the on-the-fly identification's validation records"
+    if records is None and surrogate is not None:
+        folder = Path(args.surrogate).parent / "data"
+        if not (folder / "dataset.json").is_file():
+            raise UsageError(
+                f"--controller ltv-robust needs the one-step prediction error of --surrogate {args.surrogate}: "
+                f"it stores none and {folder} holds no dataset to measure it on; give --tube-error NAME=VALUE,… "
+                "(state units per controller step) or use --controller ltv"
+            )
+        from sindyc_ev.identification.datasets import load_dataset
+
+        records, where = load_dataset(folder, system=system).validation, f"the validation records of {folder}"
+    if not records:
+        raise UsageError(
+            f"--controller ltv-robust: {where} are empty, no one-step error to measure; give --tube-error NAME=VALUE,…"
+        )
+    try:
+        bound = error_bound_from_trajectories(model, records, dt, source=f"max |x[k+1] - F(x[k], u[k])| on {where}")
+    except ParameterError as exc:
+        raise UsageError(f"--controller ltv-robust: {exc}; give --tube-error NAME=VALUE,…") from None
+    import numpy as np
+
+    x = np.vstack([np.asarray(tr.states, float) for _, tr in records])
+    u = np.vstack([np.asarray(tr.inputs, float) for _, tr in records])
+    pick = np.linspace(0, x.shape[0] - 1, min(x.shape[0], 200)).astype(int)
+    return bound, (x[pick], u[pick])
 
 
 def _check_disturbance_columns(args, system, reference) -> None:
@@ -361,12 +417,27 @@ def run(args: argparse.Namespace) -> int:
         horizon_steps=args.horizon, dt_s=dt, tol=args.tol, qp_solver=args.qp_solver, jit=args.jit, solver=args.solver
     )
     cost.bind(system, settings)  # check the names before any identification
+    tube = None
+    if args.controller == "ltv-robust" or args.tube_error:
+        from sindyc_ev.control.tube import TubeTrackingCost
+
+        bound, points = _tube_bound(args, system, surrogate, dt) if surrogate is not None or args.tube_error else (None, None)
+        if bound is not None:
+            cost = tube = TubeTrackingCost(cost, bound, points=points)
     # what the controller needs of the --surrogate (its default prediction model has it) and the cost
     check_applicable(args.controller, surrogate, cost)
     measured, measurement, meas_std, offset = estimation_spec(args, system)
     if step_warning is not None:  # after every check of the command line, before the work
         print(f"sindyc-ev track: warning: {step_warning}", file=sys.stderr, flush=True)
-    model, label = (surrogate, str(args.surrogate)) if surrogate is not None else _prediction(args, system, dt)
+    if surrogate is not None:
+        model, label = surrogate, str(args.surrogate)
+    else:
+        model, label, ds = _prediction(args, system, dt)
+        if args.controller == "ltv-robust" and tube is None:  # measured on the identification's validation records
+            from sindyc_ev.control.tube import TubeTrackingCost
+
+            bound, points = _tube_bound(args, system, model, dt, records=ds.validation if ds is not None else [])
+            cost = tube = TubeTrackingCost(cost, bound, points=points)
     if tuple(getattr(model, "disturbance_names", ())) != tuple(getattr(system, "disturbance_names", ())):
         raise UsageError(
             f"the prediction model {label} measures the disturbances {list(getattr(model, 'disturbance_names', ()))}, "
@@ -396,6 +467,10 @@ def run(args: argparse.Namespace) -> int:
     m.update({"prediction_model": label, "reference": str(args.reference), "horizon_steps": args.horizon, "dt_s": dt})
     if estimator is not None:
         m["estimation"]["offset_free"] = offset or "none"
+    from sindyc_ev.control.tube import tube_cost_of
+
+    if (tc := tube_cost_of(getattr(ctrl, "cost", None)) or tube) is not None:
+        m["tube"] = tc.info()
     m["health"] = assess(m, criteria, states=res.trajectory.states, time_s=res.trajectory.time_s)
     reasons, failed = m["health"]["reasons"], not m["health"]["ok"]
     with run_folder(args.out, force=args.force) as tmp:

@@ -26,16 +26,14 @@ def _ev(cls_name: str):
 
 def _robust_requires(model, cost) -> str | None:
     """``ltv-robust`` tightens the EV economic cost's band, SOC and temperature limits by its tube
-    margins: without that cost it would be ``ltv`` under another name."""
+    margins, and a tracking cost's state limits by the toolkit's generic tube
+    (:func:`sindyc_ev.control.tube.tube_requires`: it needs a one-step error bound)."""
+    from sindyc_ev.control.tube import tube_requires
     from sindyc_ev.ev.economic import EconomicCost
 
     if isinstance(cost, EconomicCost):
         return None
-    return (
-        f"it tightens the EV economic cost's speed band and SOC limits by tube margins computed from "
-        f"validation data (sindyc-ev mpc, compare or campaign); a {type(cost).__name__} has no such "
-        "limits, so it would run as ltv: use --controller ltv"
-    )
+    return tube_requires(model, cost)
 
 
 def _ltv_robust(model, cost, settings=None):

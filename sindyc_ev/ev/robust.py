@@ -468,10 +468,20 @@ def tubes_for(
 
 class TubeLTVMPC(LTVMPC):
     """LTV-MPC with tube margins (``ltv-robust``): :class:`LTVMPC` on an economic cost whose
-    settings carry the margins (:func:`tubes_for`).
+    settings carry the margins (:func:`tubes_for`); on a tracking cost, :class:`LTVMPC` on the
+    toolkit's :class:`~sindyc_ev.control.tube.TubeTrackingCost` (:func:`~sindyc_ev.control.tube.with_tube`).
 
     (Where the road band's lower edge is the physical floor ``v = 0`` it is not tightened;
     :func:`sindyc_ev.ev.windows.horizon_data` applies that rule for every controller.)
     """
 
     name = "ltv-robust"
+
+    def __init__(self, model, cost, settings: MPCSettings | None = None, *, rk4_substeps: int = 4):
+        # on the EV economic cost the margins are already in its settings (tubes_for): unchanged; on
+        # a tracking cost the toolkit's generic tube tightens its state limits
+        from sindyc_ev.control.tube import TubeSettings, tracking_cost_of, with_tube
+
+        if tracking_cost_of(cost) is not None:
+            cost = with_tube(model, cost, TubeSettings(substeps=rk4_substeps))
+        super().__init__(model, cost, settings, rk4_substeps=rk4_substeps)

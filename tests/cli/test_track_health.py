@@ -166,14 +166,27 @@ def test_the_tolerances_are_health_settings_of_the_config_dump(capsys):
 
 
 def test_track_accepts_every_registered_controller_and_names_what_one_lacks(tmp_path, capsys):
-    """``ltv-robust`` (registered by the EV plugin) is a choice of ``track``; on a tracking cost it has no
-    limits to tighten by its tube margins, and says so before any identification (exit 2)."""
+    """``ltv-robust`` (registered by the EV plugin) is a choice of ``track``; on a tracking cost it runs
+    the toolkit's tube (margins from the on-the-fly surrogate's validation records, in metrics.json) and
+    gets ltv's verdict here (the linear tank's linear surrogate: a bound near zero; both runs leave the
+    trickle of the quick excitation's training envelope); a malformed ``--tube-error`` is refused before
+    any work (exit 2)."""
     (tmp_path / "ref.csv").write_text("t_s,level_cm\n0,15\n30,15\n")
-    argv = ["track", "--system", f"{HERE}:tank", "--controller", "ltv-robust", "--reference"]
-    code = main([*argv, str(tmp_path / "ref.csv"), "--dt", "0.5", "--out", str(tmp_path / "out")])
+    codes, metrics = {}, {}
+    for c in ("ltv", "ltv-robust"):
+        argv = ["track", "--system", f"{HERE}:tank", "--controller", c, "--reference", str(tmp_path / "ref.csv")]
+        codes[c] = main([*argv, "--dt", "0.5", "--no-progress", "--out", str(tmp_path / c)])
+        metrics[c] = json.loads((tmp_path / c / "metrics.json").read_text())
+    assert codes["ltv-robust"] == codes["ltv"] != 2
+    tube = metrics["ltv-robust"]["tube"]
+    assert tube["error_bound"]["n_samples"] > 0 and len(tube["tube_margins"]["level_cm"]) == 20
+    assert "tube" not in metrics["ltv"]
+    capsys.readouterr()
+    argv = ["track", "--system", f"{HERE}:tank", "--controller", "ltv-robust", "--reference", str(tmp_path / "ref.csv")]
+    code = main([*argv, "--dt", "0.5", "--tube-error", "level_cm", "--out", str(tmp_path / "o2")])
     err = capsys.readouterr().err
-    assert code == 2 and "--controller ltv-robust: it tightens the EV economic cost's" in err
-    assert "use --controller ltv" in err and "Traceback" not in err and not (tmp_path / "out").exists()
+    assert code == 2 and "--tube-error expects NAME=VALUE" in err
+    assert "Traceback" not in err and not (tmp_path / "o2").exists()
 
 
 def test_a_system_file_imports_a_module_beside_it(tmp_path, capsys):
