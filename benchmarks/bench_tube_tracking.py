@@ -2,12 +2,15 @@
 on a tank whose level is driven against its 20-cm top by a biased prediction model (issue 24, item 5).
 
 Two mismatches, each with the plant's records for the one-step error bound (max over 4 held-out
-records of random inflow, seeded apart from nothing the loop uses) and a closed loop of 80 steps of
+records of random inflow over its whole range 0–4: the bound holds only on the inputs it saw) and a closed loop of 80 steps of
 0.5 s from 12 cm:
 
 ``leak``   the plant has an unmodelled inflow of 1 cm/s (an additive bias), set point on the top;
 ``gain``   the model's inflow gain is 0.7 of the plant's (a multiplicative bias), set point 19.5 cm
            plus a 1-cm sine (the reference crosses the top twice a period).
+
+A last row per case takes its bound from records whose inflow stays <= 2.5: with a mismatch that grows
+with the input, a bound measured on a narrower envelope than the loop's does not hold.
 
 Reported per case and controller: the plant's highest level, samples above the top by more than
 1e-3 cm (the QP's tolerance), the tracking RMSE against the reference clipped to the top (what a
@@ -52,7 +55,7 @@ CASES = {  # name: (plant (k, leak), model (k, leak), reference(t))
 }
 
 
-def _records(plant, seed=1, n=4, steps=60):
+def _records(plant, seed=1, n=4, steps=60, max_inflow=4.0):
     from sindyc_ev.simulation import Trajectory
     from sindyc_ev.system import rk4
 
@@ -62,7 +65,7 @@ def _records(plant, seed=1, n=4, steps=60):
         x = np.array([rng.uniform(2.0, 18.0)])
         xs, us = [x], []
         for _ in range(steps):
-            u = np.array([rng.uniform(0.0, 2.5)])
+            u = np.array([rng.uniform(0.0, max_inflow)])
             x = rk4(plant.rhs, x[None], u[None], DT_S / 10, 10)[0]
             xs.append(x)
             us.append(u)
@@ -85,6 +88,9 @@ def run_case(name):
     ref = Reference(t, {"level_cm": ref_fn(t)})
     records = _records(plant)
     bound = error_bound_from_trajectories(model, records, DT_S, source="4 held-out plant records")
+    narrow = error_bound_from_trajectories(
+        model, _records(plant, max_inflow=2.5), DT_S, source="4 held-out plant records, inflow <= 2.5"
+    )
     pts = (np.vstack([r.states for r in records]), np.vstack([r.inputs for r in records]))
     settings = MPCSettings(horizon_steps=HORIZON, dt_s=DT_S, tol=1e-7, qp_solver="osqp")
     rows = {}
@@ -92,6 +98,7 @@ def run_case(name):
         ("ltv", "ltv", TrackingCost(ref)),
         ("ltv-robust (zero bound)", "ltv-robust", TubeTrackingCost(TrackingCost(ref), TubeErrorBound.zero(model))),
         ("ltv-robust", "ltv-robust", TubeTrackingCost(TrackingCost(ref), bound, points=pts)),
+        ("ltv-robust (records u<=2.5)", "ltv-robust", TubeTrackingCost(TrackingCost(ref), narrow, points=pts)),
     ):
         ctrl = make_controller(controller, model, cost, settings).setup()
         res = run_tracking(ctrl, plant, np.array([12.0]), progress=False)
@@ -109,7 +116,7 @@ def run_case(name):
             "tube_margin_stage1_cm": (cost.info()["tube_margins"]["level_cm"][0] if hasattr(cost, "info") else None),
             "tube_margin_stageH_cm": (cost.info()["tube_margins"]["level_cm"][-1] if hasattr(cost, "info") else None),
         }
-    return {"error_bound": bound.as_dict(), "controllers": rows}
+    return {"error_bound": bound.as_dict(), "error_bound_narrow_records": narrow.as_dict(), "controllers": rows}
 
 
 def main(argv=None) -> int:
@@ -128,10 +135,10 @@ def main(argv=None) -> int:
     for name in CASES:
         out["cases"][name] = c = run_case(name)
         print(f"{name}: one-step error bound {c['error_bound']['one_step']['level_cm']:.4g} cm")
-        print(f"  {'controller':26s} {'max cm':>8s} {'above':>6s} {'RMSE clip':>10s} {'RMSE ref':>9s} {'ms':>6s}")
+        print(f"  {'controller':28s} {'max cm':>8s} {'above':>6s} {'RMSE clip':>10s} {'RMSE ref':>9s} {'ms':>6s}")
         for label, r in c["controllers"].items():
             print(
-                f"  {label:26s} {r['max_level_cm']:8.3f} {r['samples_above_top']:6d} "
+                f"  {label:28s} {r['max_level_cm']:8.3f} {r['samples_above_top']:6d} "
                 f"{r['rmse_to_clipped_reference_cm']:10.3f} {r['rmse_to_reference_cm']:9.3f} {r['step_median_ms']:6.2f}"
             )
     args.results.parent.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,11 @@ estimate (on its prediction model) from the plant's measured signals, with ``--m
 and ``--process-noise`` on the plant's states; offset-free MPC (``--offset-free``, ``output`` by
 default whenever an estimator runs) estimates disturbances with the state. ``--estimator none`` (the
 default) is full-state feedback.
+
+``ltv-robust`` tightens the tracking cost's state limits by a tube from the prediction model's one-step
+error bound (:mod:`sindyc_ev.control.tube`): ``--tube-error NAME=VALUE,…``, else measured on validation
+records (the ``data/`` folder beside ``--surrogate``, or the on-the-fly identification's); recorded in
+``metrics.json["tube"]``.
 """
 
 from __future__ import annotations
@@ -421,7 +426,9 @@ def run(args: argparse.Namespace) -> int:
     if args.controller == "ltv-robust" or args.tube_error:
         from sindyc_ev.control.tube import TubeTrackingCost
 
-        bound, points = _tube_bound(args, system, surrogate, dt) if surrogate is not None or args.tube_error else (None, None)
+        bound, points = (
+            _tube_bound(args, system, surrogate, dt) if surrogate is not None or args.tube_error else (None, None)
+        )
         if bound is not None:
             cost = tube = TubeTrackingCost(cost, bound, points=points)
     # what the controller needs of the --surrogate (its default prediction model has it) and the cost
@@ -490,6 +497,9 @@ def run(args: argparse.Namespace) -> int:
         f"its range), {m['fallback_steps']} fallbacks{over}, "
         f"step median {m['step_time_ms']['median']:.2f} ms{solver_share(m)}"
     )
+    if "tube" in m:
+        w = ", ".join(f"{k} {v:.4g}" for k, v in m["tube"]["error_bound"]["one_step"].items())
+        print_line(f"track: tube from the one-step error bound {w} per step ({m['tube']['error_bound']['source']})")
     if estimator is not None:
         est = ", ".join(f"{k} {v:.4g}" for k, v in m["estimation_rmse"].items())
         print_line(

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from sindyc_ev.control.costs import CostStructure, HorizonCost, StepData, TrackingCost
-from sindyc_ev.errors import ParameterError
+from sindyc_ev.errors import ParameterError, SystemDefinitionError
 
 __all__ = [
     "TubeErrorBound",
@@ -178,8 +178,8 @@ def error_bound_from_values(model, values: dict, source: str = "given") -> TubeE
     for name, v in values.items():
         try:
             full = model.states.resolve(name)
-        except Exception as exc:  # noqa: BLE001 - an unknown or ambiguous name, reworded below
-            raise ParameterError(f"{name!r} is not a state of {model.name} ({', '.join(model.state_names)})") from exc
+        except SystemDefinitionError as exc:  # an unknown or ambiguous name
+            raise ParameterError(f"{name!r} is not a state of {model.name}: {exc}") from None
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise ParameterError(f"the one-step error bound of {name!r} must be a finite number >= 0, got {v!r}")
         w[model.states.index(full)] = float(v)
@@ -234,7 +234,9 @@ def tube_margins(
     ``(x (n, n_x), u (n, n_u))`` and ``caps`` per state. Returns the margins (H, n_x) and provenance."""
     s = settings or TubeSettings()
     if tuple(bound.state_names) != tuple(model.state_names):
-        raise ParameterError(f"the error bound is on {list(bound.state_names)}, the model has {list(model.state_names)}")
+        raise ParameterError(
+            f"the error bound is on {list(bound.state_names)}, the model has {list(model.state_names)}"
+        )
     w = np.asarray(bound.one_step, float)
     h, nx = int(horizon_steps), model.n_states
     margins = np.zeros((h, nx))
