@@ -88,6 +88,10 @@ __all__ = [
 #: ``held_measurement_steps``; ``no_measurement_steps``: nothing valid to hold, fallback
 #: without a controller call; ``exception_steps``: controller exceptions other than injected
 #: ones; ``fallback_on_fault_steps``: fallbacks in steps with a fault or timeout).
+#: Seconds the controller steps of one closed loop may run past their step budget in total: a
+#: solver that its time limit cannot stop (FATROP has none) then stops the run, which is FAILED
+#: (``stopped_over_budget_at_s``) instead of running on for as long as its solves take.
+MAX_BUDGET_OVERRUN_S = 2.0
 FAULT_COUNTERS = (
     "fail",
     "timeout",
@@ -770,7 +774,8 @@ def simulate_closed_loop(
     since_good = 0
     envelope = _envelope_check(getattr(controller, "model", None), plant)
     wall0 = time.perf_counter()
-    stopped_at = None
+    stopped_at = stopped_budget_at = None
+    overrun_s = 0.0  # seconds the steps ran past their budget, summed
     bar = tqdm(range(n_steps), desc=f"closed loop [{controller.name}]", unit="step", disable=not progress, leave=False)
     for k in bar:
         dt = t[k + 1] - t[k]
@@ -778,9 +783,12 @@ def simulate_closed_loop(
             measured, ev, faulty = sensing.estimate(k, states[k], inputs[k - 1] if k else None), None, False
         else:
             measured, ev, faulty = measure(k, states[k])
+        t_call = time.perf_counter()
         u, rec, timed_out = call_controller(
             controller, measured, t[k], ev, step_budget_s, counts, plant.n_states, plant.n_inputs
         )
+        if step_budget_s is not None:
+            overrun_s += max(0.0, time.perf_counter() - t_call - step_budget_s)
         accepted = accept_step(rec, u, timed_out, plant.n_inputs)
         if accepted:
             last_good, since_good = rec, 0
@@ -804,6 +812,13 @@ def simulate_closed_loop(
             inputs[k + 1 :] = np.nan
             stopped_at = float(t[k + 1])
             break
+        if overrun_s > MAX_BUDGET_OVERRUN_S and k + 1 < n_steps:  # a solver its budget cannot stop
+            stopped_budget_at = float(t[k + 1])
+            t, states, inputs = t[: k + 2], states[: k + 2], inputs[: k + 2]
+            n_steps = k + 1
+            if sensing.estimates is not None:
+                sensing.estimates = sensing.estimates[: k + 2]
+            break
     bar.close()
     if n_steps and np.all(np.isfinite(inputs[-2])):
         inputs[-1] = inputs[-2]
@@ -815,6 +830,8 @@ def simulate_closed_loop(
         "dt_s": float(t[1] - t[0]) if n_steps else None,
         "substeps": substeps,
         "stopped_nonfinite_at_s": stopped_at,
+        "stopped_over_budget_at_s": stopped_budget_at,
+        "budget_overrun_s": overrun_s if step_budget_s is not None else None,
     }
     meta.update(metadata or {})
     traj = Trajectory(
@@ -831,6 +848,14 @@ def simulate_closed_loop(
     trace = LoopTrace(traj, log, counts, time.perf_counter() - wall0, outside, *sensing.result())
     trace.state_outside_envelope_steps = None if envelope is None else envelope.state_steps
     return trace
+
+
+def budget_metrics(trajectory) -> dict:
+    """``budget_overrun_s`` (the seconds the steps ran past their budget, summed; None without a
+    budget) and ``stopped_over_budget_at_s`` (where the loop stopped because that sum passed
+    :data:`MAX_BUDGET_OVERRUN_S`, else None) of a closed loop's trajectory."""
+    meta = trajectory.metadata
+    return {k: meta.get(k) for k in ("budget_overrun_s", "stopped_over_budget_at_s")}
 
 
 def _as_log(steps) -> StepLog:
@@ -1036,6 +1061,7 @@ def run_tracking(
         tol=bound_tolerance_rel,
     )
     metrics["faults"] = trace.fault_counts
+    metrics.update(budget_metrics(trace.trajectory))
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     metrics["state_outside_training_envelope_steps"] = trace.state_outside_envelope_steps
     if summary := controller.solver_summary():

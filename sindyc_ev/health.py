@@ -8,6 +8,8 @@ and :class:`HealthCriteria`:
 
 * the share of steps that fell back is at most ``max_fallback_share`` (default 0.5);
 * no metric is NaN or infinite, and the plant state stayed finite;
+* the run was not stopped because its controller steps ran past their step budgets by more than
+  :data:`~sindyc_ev.closed_loop.MAX_BUDGET_OVERRUN_S` in total (``stopped_over_budget_at_s``);
 * no state left a bound by more than ``bound_tolerance_rel`` of that bound's range (a tracking
   run's ``max_violation_rel``, :func:`bound_excess_rel`): 1e-4 rad beyond ±π is the integrator's
   rounding, 0.69 cm above a 0–20 cm tank's top is a violation;
@@ -146,6 +148,14 @@ def assess(metrics: dict, criteria: HealthCriteria | None = None, *, states=None
     c = criteria or HealthCriteria()
     reasons = []
     steps, fallbacks = int(metrics.get("steps", 0)), int(metrics.get("fallback_steps", 0))
+    if metrics.get("stopped_over_budget_at_s") is not None:
+        from sindyc_ev.closed_loop import MAX_BUDGET_OVERRUN_S
+
+        reasons.append(
+            f"the controller steps ran {metrics.get('budget_overrun_s', float('nan')):.3g} s past their step budgets "
+            f"in total (more than {MAX_BUDGET_OVERRUN_S:g} s): the run was stopped at "
+            f"t = {metrics['stopped_over_budget_at_s']:g} s; raise --step-budget or use a faster solver"
+        )
     if steps == 0:
         reasons.append("the run has no controller step")
     elif fallbacks > c.max_fallback_share * steps:

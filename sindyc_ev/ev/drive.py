@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from sindyc_ev.closed_loop import ClosedLoopResult, StepLog, simulate_closed_loop, step_metrics, time_grid
+from sindyc_ev.closed_loop import (
+    ClosedLoopResult,
+    StepLog,
+    budget_metrics,
+    simulate_closed_loop,
+    step_metrics,
+    time_grid,
+)
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.ev.energy import audit_or_none
 from sindyc_ev.ev.roles import VehicleSignals
@@ -94,6 +101,7 @@ def run_closed_loop(
     metrics["energy_audit_wh"] = audit_or_none(plant, trace.trajectory, "the closed loop on the plant")
     metrics["faults"] = trace.fault_counts
     metrics["step_budget_s"] = step_budget_s
+    metrics.update(budget_metrics(trace.trajectory))
     metrics["outside_training_envelope_steps"] = trace.outside_envelope_steps
     if summary := controller.solver_summary():
         metrics["solver"] = summary

@@ -112,3 +112,23 @@ def test_mpc_and_compare_take_a_step_budget_and_fail_when_every_step_is_over_it(
     assert m["faults"]["timeout_budget"] == m["steps"] and m["health"]["ok"] is False
     assert main([command, *flag, "--step-budget", "0", "--out", str(tmp_path / "p")]) == 2
     assert "--step-budget" in capsys.readouterr().err and not (tmp_path / "p").exists()
+
+
+def test_a_run_whose_steps_pass_their_budgets_by_2_s_in_total_is_stopped_and_failed(tmp_path, capsys):
+    """FATROP has no time limit: with a budget no step can meet, the overruns add up; past 2 s in
+    total the loop stops and the run is FAILED (issue 24: no command runs more than 2 s past its
+    step budgets), with the trajectory up to there written."""
+    from sindyc_ev.closed_loop import MAX_BUDGET_OVERRUN_S
+
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t_s,theta_rad\n0,0\n1,0.8\n400,0.8\n")  # 8000 steps of 0.05 s
+    argv = ["track", "--model", "pendulum", "--controller", "nmpc", "--solver", "fatrop", "--reference", str(ref)]
+    argv += ["--dt", "0.05", "--step-budget", "1e-6", "--no-limits", "--no-progress", "--out", str(tmp_path / "o")]
+    assert main(argv) == 1
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["stopped_over_budget_at_s"] is not None and m["steps"] < 8000
+    assert MAX_BUDGET_OVERRUN_S < m["budget_overrun_s"] < MAX_BUDGET_OVERRUN_S + 1.0
+    assert any("past their step budgets" in r for r in m["health"]["reasons"]), m["health"]
+    assert "past their step budgets" in capsys.readouterr().out
+    with open(tmp_path / "o" / "closed_loop.csv") as fh:
+        assert sum(1 for _ in fh) == m["steps"] + 2  # the header and the samples up to the stop
