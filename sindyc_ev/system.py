@@ -275,12 +275,18 @@ class FitHints:
     optional_features : dict name -> tuple of ProductFeature, optional
         Further physics features a registered library may add on request
         (``physics-convection`` adds ``optional_features["convection"]``).
+    support : dict state -> tuple of feature names, optional
+        The structure the physics gives the simulation-error fit: the only terms each learned
+        equation may use (e.g. Torricelli's ``u_v`` and ``sqrt(h1_v)`` for an upper tank). Used by
+        :func:`~sindyc_ev.identification.simulation_error.identify_simulation` when the library holds
+        every named term, else the whole library is used (and the report says so).
     """
 
     exclusion: Exclusion | None = None
     product_features: tuple = ()
     excitation_bounds: dict = field(default_factory=dict)
     optional_features: dict = field(default_factory=dict)
+    support: dict = field(default_factory=dict)
 
 
 def _bounds_dict(value, names, what: str, system: str) -> dict[str, tuple[float, float]]:
@@ -440,6 +446,12 @@ class BaseSystem:
                 raise SystemDefinitionError(
                     f"{name}: excitation_bounds[{key!r}] = ({lo:g}, {hi:g}) must be "
                     f"finite and inside the input bounds ({blo:g}, {bhi:g})"
+                )
+        for key, terms in dict(self.fit_hints.support).items():
+            if key not in self.state_names or isinstance(terms, str) or not all(isinstance(t, str) for t in terms):
+                raise SystemDefinitionError(
+                    f"{name}: fit_hints.support must map a state ({', '.join(self.state_names)}) to a list of "
+                    f"feature names, got {key!r}: {terms!r}"
                 )
         self.default_library = str(default_library)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:

@@ -262,6 +262,7 @@ class SimulationErrorSINDyC(BaseEstimator):
 
         t0 = time.perf_counter()
         self._check_params()
+        self._declared_support = dict(getattr(getattr(system, "fit_hints", None), "support", None) or {})
         if int(self.fit_every) > 1:
             return self._fit_coarse(list(x), system, latent_estimate, init, t0)
         trajs = list(x)
@@ -394,7 +395,7 @@ class SimulationErrorSINDyC(BaseEstimator):
     def _restricted(self, sur, filled):
         """With a ``support``, the one-step coefficients refitted by least squares on the allowed terms only
         (central-difference rates of the completed records), so the start is a model of that structure."""
-        if self.support is None:
+        if self._support(sur) is None:
             return sur
         from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
 
@@ -414,13 +415,26 @@ class SimulationErrorSINDyC(BaseEstimator):
         data["coefficients"] = coef.tolist()
         return surrogate_from_dict(data, "one-step fit on the support")
 
+    def _support(self, sur):
+        """``support`` if given, else the system's (``FitHints.support``) when the library holds every term
+        it names, else None (every term)."""
+        if self.support is not None:
+            return self.support
+        declared = getattr(self, "_declared_support", None) or {}
+        feats = set(sur.feature_names or [])
+        if declared and all(t in feats for terms in declared.values() for t in terms):
+            return declared
+        return None
+
     def _support_mask(self, sur) -> np.ndarray:
         """The terms allowed in each learned equation (``support``: equation -> feature names; all by default)."""
         mask = np.ones_like(sur.coef, dtype=bool)
-        if self.support is None:
+        support = self._support(sur)
+        self.support_ = None if support is None else {k: tuple(v) for k, v in dict(support).items()}
+        if support is None:
             return mask
         feats = list(sur.feature_names or [])
-        for name, terms in dict(self.support).items():
+        for name, terms in dict(support).items():
             if name not in sur.learned_state_names:
                 raise IdentificationError(
                     f"support: {name!r} is not a learned state; choose among {', '.join(sur.learned_state_names)}"
@@ -773,6 +787,7 @@ def identify_simulation(
     inputs_linear: bool = False,
     selection_tolerance: float = 0.05,
     fit_every: int | None = None,
+    support=None,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -797,6 +812,7 @@ def identify_simulation(
             substeps=substeps,
             inputs_linear=inputs_linear,
             fit_every=int(fit_every),
+            support=support,
         ).fit(train, system=dataset.system, init=prev)
         val = _validation_runs(est, dataset, n_init)
         score = _score(val)
@@ -812,6 +828,7 @@ def identify_simulation(
         "fit": "simulation error",
         "library": library,
         "threshold": est.threshold_,
+        "support": getattr(est, "support_", None) or "every term of the library",
         "sweep": [
             {
                 "threshold": p.threshold,

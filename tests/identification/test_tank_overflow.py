@@ -1,0 +1,63 @@
+"""The Cascaded Tanks' overflow feature and the physical support a system declares (issue 23): the spill
+gate is one formula for numpy and CasADi; ``FitHints.support`` restricts the simulation-error fit as an
+explicit ``support=`` does, and a library without the named terms keeps every term."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from sindyc_ev import System
+from sindyc_ev.data import systems as data_systems
+from sindyc_ev.errors import SystemDefinitionError
+from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC
+from sindyc_ev.system import FitHints
+
+from .test_simulation_error_tanks import DT_S, FEATURES, TORRICELLI, _record, two_tanks
+
+
+def test_the_spill_gate_is_one_formula_for_numpy_and_casadi():
+    f = data_systems.tank_spill(9.5, 0.25)
+    h1 = np.linspace(0.0, 10.0, 41)
+    u = np.linspace(0.5, 6.5, 41)
+    hand = u * 0.5 * (1.0 + np.tanh((h1 - 9.5) / 0.25))  # the gate written out here, not by the code under test
+    np.testing.assert_allclose(f.tree.evaluate({"h1_v": h1, "u_v": u}), hand, rtol=1e-12, atol=1e-15)
+    sym = {"h1_v": ca.SX.sym("h1"), "u_v": ca.SX.sym("u")}
+    g = ca.Function("g", [sym["h1_v"], sym["u_v"]], [f.tree.evaluate(sym)])
+    np.testing.assert_allclose(np.asarray(g(h1, u), float).ravel(), hand, rtol=1e-12, atol=1e-15)
+    assert hand[h1 <= 8.0].max() < 1e-4 * u.max() and hand[-1] == pytest.approx(u[-1], rel=0.02)  # shut, then open
+
+
+def test_the_shipped_tanks_system_declares_the_overflow_and_the_physical_structure():
+    tanks = data_systems.tanks
+    assert data_systems.TANK_SPILL in tanks.fit_hints.product_features
+    assert data_systems.TANK_SPILL.name == "spill" and data_systems.TANK_SPILL.variables == ("h1_v", "u_v")
+    assert tanks.fit_hints.support == data_systems.TANK_SUPPORT
+    assert set(tanks.fit_hints.support) == {"h1_v", "h2_v"}
+    assert "spill" in tanks.fit_hints.support["h1_v"] and "spill" in tanks.fit_hints.support["h2_v"]
+
+
+def test_a_support_naming_no_state_is_refused():
+    with pytest.raises(SystemDefinitionError, match="fit_hints.support must map a state"):
+        System("t", states=["x"], inputs=["u"], rhs=None, fit_hints=FitHints(support={"y": ("u",)}))
+    with pytest.raises(SystemDefinitionError, match="fit_hints.support must map a state"):
+        System("t", states=["x"], inputs=["u"], rhs=None, fit_hints=FitHints(support={"x": "u"}))
+
+
+def test_the_declared_support_restricts_the_fit_as_an_explicit_one_does():
+    declared = System(
+        "two_tanks",
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        fit_hints=FitHints(product_features=FEATURES, support=TORRICELLI),
+    )
+    tr, _ = _record(200, 1)
+    kw = dict(library="linear+features", dt_s=DT_S, shooting_samples=40, max_rounds=1)
+    a = SimulationErrorSINDyC(**kw).fit([tr], system=declared)
+    b = SimulationErrorSINDyC(**kw, support=TORRICELLI).fit([tr], system=two_tanks)
+    assert a.support_ == b.support_ == {k: tuple(v) for k, v in TORRICELLI.items()}
+    np.testing.assert_allclose(a.coef_, b.coef_, rtol=1e-8, atol=1e-10)
+    assert np.count_nonzero(a.coef_) <= 4
+    lin = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=40, max_rounds=1)
+    lin.fit([tr], system=declared)  # the linear library has no sqrt terms: every term is used
+    assert lin.support_ is None and np.count_nonzero(lin.coef_) > 4
