@@ -28,6 +28,7 @@ Writes ``benchmarks/results/real.json`` and prints a table beside the published 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -67,21 +68,28 @@ PUBLISHED = {
 TARGETS = {"cascaded_tanks": 0.30, "emps": 8.8}
 
 
-def _tanks_system(h1_bounded: bool = True):
-    """The shipped tanks system (:mod:`sindyc_ev.data.systems`); ``h1_bounded=False`` drops the latent
-    level's 0–10 V bound (a candidate the validation block rejects)."""
-    if h1_bounded:
-        return data_systems.tanks
+def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
+    """The shipped tanks system (:mod:`sindyc_ev.data.systems`: the physical structure with the upper
+    tank's overflow); ``h1_bounded=False`` drops the latent level's 0–10 V bound, ``physical_support=False``
+    lets the sparse fit use every term of the library (candidates the validation block scores too)."""
     t = data_systems.tanks
+    if h1_bounded and physical_support:
+        return t
+    bounds = dict(t.enforced_bounds)
+    if not h1_bounded:
+        bounds.pop("h1_v")
+    hints = t.fit_hints if physical_support else dataclasses.replace(t.fit_hints, support={})
     return System(
         t.name,
         states=[("h1_v", "V"), ("h2_v", "V")],
         inputs=[("u_v", "V")],
         rhs=None,
         input_bounds={"u_v": (0.0, 10.0)},
-        enforced_bounds={"h2_v": data_systems.TANK_LEVEL_BOUNDS_V},
-        fit_hints=t.fit_hints,
-        description=t.description + " (h1 unbounded)",
+        enforced_bounds=bounds,
+        fit_hints=hints,
+        description=t.description
+        + ("" if h1_bounded else " (h1 unbounded)")
+        + ("" if physical_support else " (every term)"),
     )
 
 
@@ -165,6 +173,7 @@ def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
             "candidate": label,
             "library": ok[label]["library"],
             "threshold": final.threshold,
+            "support": getattr(final, "support_", None) or "every term of the library",
             "terms": int(np.count_nonzero(final.coef_)),
             "fit_every": int(final.fit_every),
         },
@@ -194,8 +203,9 @@ def main(argv=None) -> int:
     p.add_argument(
         "--libraries",
         default="linear,linear+features",
-        help="candidate libraries of the Cascaded Tanks, each with the shipped system (both levels "
-        "within 0-10 V); linear+features also without the latent level's bound (default %(default)s)",
+        help="candidate libraries of the Cascaded Tanks, each with the shipped system's features (both "
+        "levels within 0-10 V) and every term; linear+features also without the latent level's bound, and "
+        "restricted to the shipped physical support (default %(default)s)",
     )
     p.add_argument("--emps-libraries", default="linear,linear+features")
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
@@ -207,9 +217,12 @@ def main(argv=None) -> int:
     results["protocol"] = __doc__.split("\n\n")[1]
     if not args.skip_tanks:
         b = cascaded_tanks()
-        spec = [(f"{lib}, h1 in 0-10 V", _tanks_system(True), lib) for lib in libs]
+        spec = [(f"{lib}, h1 in 0-10 V, every term", _tanks_system(True, False), lib) for lib in libs]
         if "linear+features" in libs:
-            spec.append(("linear+features, h1 unbounded", _tanks_system(False), "linear+features"))
+            spec.append(("linear+features, h1 unbounded, every term", _tanks_system(False, False), "linear+features"))
+            spec.append(
+                ("linear+features, h1 in 0-10 V, physical support (shipped)", _tanks_system(), "linear+features")
+            )
         results["cascaded_tanks"] = run_benchmark(
             "cascaded_tanks",
             spec,

@@ -10,17 +10,31 @@ default then). Copy this file and edit it for a plant of your own::
 
 * ``tanks``: the upper level ``h1_v`` is latent, the lower level ``h2_v`` is the sensor's (0–10 V).
   Both tanks overflow at the top, so both levels are kept within 0–10 V (``enforced_bounds``; the
-  latent level's scale is then that of the sensor's), and Torricelli's law makes each outflow
-  ~ sqrt(level) (:data:`TANK_FEATURES`).
+  latent level's scale is then that of the sensor's), Torricelli's law makes each outflow
+  ~ sqrt(level) (:data:`TANK_FEATURES`), and the upper tank's overflow spills the pump's inflow
+  while it is full (:data:`TANK_SPILL`, a smooth gate of h1 times u). The fit is restricted to the
+  physical structure (:data:`TANK_SUPPORT`): dh1 = a·u − b·sqrt(h1) − c·spill,
+  dh2 = d + e·sqrt(h1) − f·sqrt(h2) + g·spill (d: the sensor's offset). The gate's level and width
+  were chosen on the validation block of the training record (``benchmarks/tanks_overflow_grid.py``).
 * ``emps``: the position ``qm_m`` is measured, the velocity ``v_mps`` latent with the known
   kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`).
 """
 
 from __future__ import annotations
 
+from sindyc_ev.identification.features import ExpressionFeature
 from sindyc_ev.system import FitHints, ProductFeature, System
 
-__all__ = ["tanks", "emps", "TANK_FEATURES", "EMPS_FEATURES", "TANK_LEVEL_BOUNDS_V"]
+__all__ = [
+    "tanks",
+    "emps",
+    "TANK_FEATURES",
+    "TANK_SPILL",
+    "TANK_SUPPORT",
+    "EMPS_FEATURES",
+    "TANK_LEVEL_BOUNDS_V",
+    "tank_spill",
+]
 
 #: The tanks' levels in sensor volts: empty at 0 V, overflowing at 10 V.
 TANK_LEVEL_BOUNDS_V = (0.0, 10.0)
@@ -29,6 +43,19 @@ TANK_LEVEL_BOUNDS_V = (0.0, 10.0)
 TANK_FEATURES = tuple(
     ProductFeature(f"sqrt({h})", (), uncentred=(h,), smooth=((h, 0.5, 0.1),)) for h in ("h1_v", "h2_v")
 )
+
+
+def tank_spill(level_v: float = 9.5, width_v: float = 0.25) -> ExpressionFeature:
+    """The upper tank's overflow: the inflow ``u_v`` gated by a sigmoid of ``h1_v`` that opens at
+    ``level_v`` over ``width_v``, 0.5·(1 + tanh((h1 − level)/width))·u (named ``spill``)."""
+    return ExpressionFeature(f"u_v*0.5*(1 + tanh((h1_v - {level_v:g})/{width_v:g}))", name="spill")
+
+
+#: The upper tank's overflow at the level and width the validation block chose.
+TANK_SPILL = tank_spill()
+
+#: The physical structure of the cascade (the terms each equation may use; ``1`` is the sensor's offset).
+TANK_SUPPORT = {"h1_v": ("u_v", "sqrt(h1_v)", "spill"), "h2_v": ("1", "sqrt(h1_v)", "sqrt(h2_v)", "spill")}
 
 #: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
 EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
@@ -40,7 +67,7 @@ tanks = System(
     rhs=None,
     input_bounds={"u_v": (0.0, 10.0)},
     enforced_bounds={"h1_v": TANK_LEVEL_BOUNDS_V, "h2_v": TANK_LEVEL_BOUNDS_V},
-    fit_hints=FitHints(product_features=TANK_FEATURES),
+    fit_hints=FitHints(product_features=(*TANK_FEATURES, TANK_SPILL), support=TANK_SUPPORT),
     description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts); both overflow at 10 V",
 )
 
