@@ -93,8 +93,20 @@ def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
     )
 
 
-def _emps_system():
-    return data_systems.emps
+def _emps_system(physical_support: bool = True):
+    """The shipped EMPS system; ``physical_support=False``: every term of the library."""
+    e = data_systems.emps
+    if physical_support:
+        return e
+    return System(
+        e.name,
+        states=[("qm_m", "m"), ("v_mps", "m/s")],
+        inputs=[("vir_v", "V")],
+        rhs=None,
+        kinematics=dict(e.kinematics),
+        fit_hints=dataclasses.replace(e.fit_hints, support={}),
+        description=e.description + " (every term)",
+    )
 
 
 def _trajectory(system, record, latent_index, decimate=1):
@@ -237,7 +249,12 @@ def main(argv=None) -> int:
         emps_libs = [s.strip() for s in args.emps_libraries.split(",") if s.strip()]
         res = run_benchmark(
             "emps",
-            [(lib, sysm, lib) for lib in emps_libs],
+            [(f"{lib}, every term", _emps_system(False), lib) for lib in emps_libs]
+            + (
+                [("linear+features, physical support (shipped)", sysm, "linear+features")]
+                if "linear+features" in emps_libs
+                else []
+            ),
             lambda s: _trajectory(s, b.train, 1),
             lambda s: _trajectory(s, b.test, 1),
             b,

@@ -17,7 +17,9 @@ default then). Copy this file and edit it for a plant of your own::
   dh2 = d + e·sqrt(h1) − f·sqrt(h2) + g·spill (d: the sensor's offset). The gate's level and width
   were chosen on the validation block of the training record (``benchmarks/tanks_overflow_grid.py``).
 * ``emps``: the position ``qm_m`` is measured, the velocity ``v_mps`` latent with the known
-  kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`).
+  kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`); the fit is
+  restricted to the axis's physical structure (:data:`EMPS_SUPPORT`, Janot et al. 2019's model):
+  dv/dt = a + b·vir − c·v − d·sign(v).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ __all__ = [
     "TANK_SPILL",
     "TANK_SUPPORT",
     "EMPS_FEATURES",
+    "EMPS_SUPPORT",
     "TANK_LEVEL_BOUNDS_V",
     "tank_spill",
 ]
@@ -57,6 +60,8 @@ TANK_SPILL = tank_spill()
 #: The physical structure of the cascade (the terms each equation may use; ``1`` is the sensor's offset).
 TANK_SUPPORT = {"h1_v": ("u_v", "sqrt(h1_v)", "spill"), "h2_v": ("1", "sqrt(h1_v)", "sqrt(h2_v)", "spill")}
 
+#: The physical structure of the axis (Janot et al. 2019's model): M dv/dt = gτ·vir − Fv·v − Fc·sign(v) − offset.
+EMPS_SUPPORT = {"v_mps": ("1", "vir_v", "v_mps", "sign(v_mps)")}
 #: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
 EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
 
@@ -77,6 +82,6 @@ emps = System(
     inputs=[("vir_v", "V")],
     rhs=None,
     kinematics={"qm_m": "v_mps"},
-    fit_hints=FitHints(product_features=EMPS_FEATURES),
+    fit_hints=FitHints(product_features=EMPS_FEATURES, support=EMPS_SUPPORT),
     description="EMPS: position measured, velocity latent (dq/dt = v known)",
 )
