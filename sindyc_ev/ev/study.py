@@ -45,6 +45,7 @@ __all__ = [
     "energy_audit_stage",
     "real_vehicles_stage",
     "run_study",
+    "resolve_jobs",
     "SUMMARY_SCHEMA",
 ]
 
@@ -64,12 +65,19 @@ class StudyLog:
 
     echo: object = print
     times_s: dict = field(default_factory=dict)
+    lines: list = field(default_factory=list)
 
     def done(self, stage: str, seconds: float, line: str) -> None:
         """Record ``stage``'s wall time and print its summary line."""
         self.times_s[stage] = seconds
+        self.lines.append((stage, seconds, line))
         if self.echo is not None:
             self.echo(f"[{stage}] {line} ({seconds:.1f} s)")
+
+    def replay(self, lines) -> None:
+        """Record and print the ``(stage, seconds, line)`` entries another log (a worker's) holds."""
+        for stage, seconds, line in lines:
+            self.done(stage, seconds, line)
 
 
 @dataclass
@@ -314,54 +322,27 @@ def _stops_comparison(plant, cycle, x0, settings, plan, baseline_wh: float) -> d
     return out
 
 
-def closed_loop_stage(
-    cfg: StudyConfig,
-    plant,
-    plan,
-    cycle,
-    road_seed: int | None,
-    surrogates: dict[str, IdentifiedSurrogate],
-    folder: str | Path,
-    *,
-    progress: bool = True,
-    log: StudyLog | None = None,
-    dataset=None,
-) -> dict:
-    """Every configured controller in closed loop on one road; writes ``folder/<road>/``.
+def _study_road(cfg: StudyConfig, cycle, road_seed: int | None):
+    """The study's road of ``road_seed`` (None: the nominal road)."""
+    from sindyc_ev.ev.experiments import make_road
 
-    The prediction models are the surrogates of :func:`identify_surrogates`, handed to
-    :func:`sindyc_ev.ev.experiments.run_controllers` through its cache (nothing is identified
-    twice).
+    return make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps, cfg.planner.stops)
 
-    Returns
-    -------
-    dict
-        ``name``, ``kind``, ``seed``, ``folder``, ``figure`` (``closed_loop.png``), ``zoom_figure``
-        (``closed_loop_zoom.png``) with its ``zoom_windows``, ``figures`` (both),
-        ``difference_reference`` (what the figures' difference panels subtract: ``"nmpc"`` or
-        ``"plan"``), ``rows`` (the comparison table, :func:`~sindyc_ev.ev.report.comparison_table`)
-        and ``metrics`` (each controller's ``metrics.json``), ``wall_s``.
-    """
-    from sindyc_ev.ev.experiments import dataset_key, make_road, run_controllers, surrogate_key
-    from sindyc_ev.ev.plots.closed_loop import (
-        difference_reference,
-        plot_closed_loop,
-        plot_closed_loop_zoom,
-        zoom_windows,
-    )
-    from sindyc_ev.ev.report import comparison_table, energy_cell
 
-    t0 = time.perf_counter()
-    names = list(cfg.controllers.names)
+def _road_runs(cfg: StudyConfig, plant, plan, road, names, models: dict, dataset, *, progress: bool = False):
+    """The closed loops of the controllers ``names`` on ``road``, their prediction models taken from
+    ``models`` (``{library: surrogate}``, handed to
+    :func:`~sindyc_ev.ev.experiments.run_controllers` through its cache: nothing is identified again)."""
+    from sindyc_ev.ev.experiments import dataset_key, run_controllers, surrogate_key
+
     predictions = {n: cfg.controllers.prediction[n] for n in names}
     seed, quick = cfg.identification.seed, cfg.study.quick
-    cache = {surrogate_key(plant, lib, seed, quick): s.estimator.surrogate_ for lib, s in surrogates.items()}
+    cache = {surrogate_key(plant, lib, seed, quick): sur for lib, sur in models.items()}
     if dataset is not None:  # the tube margins of a robust controller use its validation data
         cache[dataset_key(plant, seed, quick)] = dataset
-    missing = [p for p in predictions.values() if p != "true" and p not in surrogates]
+    missing = [p for p in predictions.values() if p != "true" and p not in models]
     if missing:
         raise ValueError(f"prediction model(s) {missing} were not identified; add them to [identification] libraries")
-    road = make_road(cycle, road_seed, cfg.road.max_deviation_mps, cfg.planner.speed_tolerance_mps, cfg.planner.stops)
     runs = run_controllers(
         names,
         plant,
@@ -376,8 +357,59 @@ def closed_loop_stage(
         cache=cache,
         health=getattr(cfg, "health", None),
     )
-    if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(surrogates):  # pragma: no cover - guarded above
+    if sum(k != dataset_key(plant, seed, quick) for k in cache) != len(models):  # pragma: no cover - guarded above
         raise RuntimeError("run_controllers identified a surrogate again")
+    return runs
+
+
+def closed_loop_stage(
+    cfg: StudyConfig,
+    plant,
+    plan,
+    cycle,
+    road_seed: int | None,
+    surrogates: dict[str, IdentifiedSurrogate],
+    folder: str | Path,
+    *,
+    progress: bool = True,
+    log: StudyLog | None = None,
+    dataset=None,
+    runs=None,
+) -> dict:
+    """Every configured controller in closed loop on one road; writes ``folder/<road>/``.
+
+    The prediction models are the surrogates of :func:`identify_surrogates`, handed to
+    :func:`sindyc_ev.ev.experiments.run_controllers` through its cache (nothing is identified
+    twice). ``runs``: the road's closed loops already run (one
+    :class:`~sindyc_ev.ev.experiments.LowLevelRun` per controller, in the configured order, as
+    the parallel study's workers return them); only the files, figures and entry are made here.
+
+    Returns
+    -------
+    dict
+        ``name``, ``kind``, ``seed``, ``folder``, ``figure`` (``closed_loop.png``), ``zoom_figure``
+        (``closed_loop_zoom.png``) with its ``zoom_windows``, ``figures`` (both),
+        ``difference_reference`` (what the figures' difference panels subtract: ``"nmpc"`` or
+        ``"plan"``), ``rows`` (the comparison table, :func:`~sindyc_ev.ev.report.comparison_table`)
+        and ``metrics`` (each controller's ``metrics.json``), ``wall_s``.
+    """
+    from sindyc_ev.ev.plots.closed_loop import (
+        difference_reference,
+        plot_closed_loop,
+        plot_closed_loop_zoom,
+        zoom_windows,
+    )
+    from sindyc_ev.ev.report import comparison_table, energy_cell
+
+    t0 = time.perf_counter()
+    road = _study_road(cfg, cycle, road_seed)
+    if runs is None:
+        models = {lib: s.estimator.surrogate_ for lib, s in surrogates.items()}
+        runs = _road_runs(cfg, plant, plan, road, list(cfg.controllers.names), models, dataset, progress=progress)
+        loops_s = time.perf_counter() - t0
+    else:  # the workers' own times (setup and closed loop of each run), which overlapped in parallel
+        loops_s = sum(r.setup_time_s + r.result.metrics["total_wall_s"] for r in runs)
+    t_files = time.perf_counter()
     slug = "nominal" if road_seed is None else f"perturbed-seed{road_seed}"
     out = Path(folder) / slug
     for r in runs:
@@ -411,7 +443,7 @@ def closed_loop_stage(
         "failed": [r.controller for r in runs if not r.result.metrics["health"]["ok"]],
         "metrics": {r.controller: r.result.metrics for r in runs},
         "metrics_files": {r.controller: f"{rel}/{r.controller}/metrics.json" for r in runs},
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": loops_s + time.perf_counter() - t_files,
     }
     if log is not None:
         parts = ", ".join(f"{row['controller']} {energy_cell(row)}" for row in entry["rows"])
@@ -496,6 +528,143 @@ def real_vehicles_stage(folder: str | Path, *, log: StudyLog | None = None) -> d
     return entry
 
 
+# -- the parallel study (run_study(jobs > 1)): stages and closed loops as tasks of a loky pool -------
+def _task(kind: str, *args):
+    """One task of the parallel study, run in a loky worker with BLAS pinned to one thread.
+
+    Returns ``(result, log lines)``; the lines are replayed into the study's log (see
+    :meth:`StudyLog.replay`).
+    """
+    from threadpoolctl import threadpool_limits
+
+    log = StudyLog(echo=None)
+    with threadpool_limits(limits=1):
+        if kind == "identify":
+            cfg, folder = args
+            ds = generate_data(cfg, log)
+            out = identify_surrogates(cfg, ds, folder, progress=False, log=log)
+            result = (ds, out)
+        elif kind == "plan":
+            cfg, folder = args
+            plant, cycle = load_inputs(cfg)
+            result = plan_stage(cfg, plant, cycle, folder, log=log)
+        elif kind == "real vehicles":
+            (folder,) = args
+            result = real_vehicles_stage(folder, log=log)
+        elif kind == "closed loop":
+            cfg, plan, road_seed, name, models, dataset = args
+            plant, cycle = load_inputs(cfg)
+            road = _study_road(cfg, cycle, road_seed)
+            result = _road_runs(cfg, plant, plan, road, [name], models, dataset)[0]
+        else:  # pragma: no cover - the scheduler below names only these
+            raise ValueError(f"unknown study task {kind!r}")
+    return result, log.lines
+
+
+def resolve_jobs(jobs: int) -> int:
+    """The number of worker processes ``jobs`` means: ``-1`` one per core, ``N >= 1`` N."""
+    import os
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs == 0 or jobs < -1:
+        raise ValueError(f"jobs must be a positive integer or -1 (one per core), got {jobs!r}")
+    return (os.cpu_count() or 1) if jobs == -1 else jobs
+
+
+def _stop_workers(executor) -> None:
+    """Kill the study's loky workers and wait for them to be gone (so that none writes into the run
+    folder after it is removed)."""
+    try:
+        executor.shutdown(wait=True, kill_workers=True)
+    except Exception:  # noqa: BLE001 - best effort while the study is stopping anyway
+        pass
+
+
+def _parallel_stages(cfg: StudyConfig, tmp: Path, plant, cycle, log: StudyLog, jobs: int, *, epa: bool):
+    """Identification, plan, EPA validation and every closed loop on a pool of ``jobs`` loky workers.
+
+    The dependencies are kept (a closed loop starts when its plan and prediction model exist:
+    NMPC on the true model right after the plan, the others after the identification); each task
+    is the serial code on the same inputs, so the numbers are the serial run's. This process
+    writes each road's files and figures as soon as its closed loops are back.
+
+    Returns ``(dataset, surrogates, plan, plan_metrics, roads, real)``.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from joblib.externals.loky import get_reusable_executor
+
+    from sindyc_ev.control.registry import CONTROLLERS
+
+    names = list(cfg.controllers.names)
+    seeds = list(cfg.roads())
+    n_tasks = 2 + int(epa) + len(names) * len(seeds)
+    executor = get_reusable_executor(max_workers=max(1, min(jobs, n_tasks)))
+    pending: dict = {}
+    try:
+
+        def submit(kind, *args, key=None):
+            pending[executor.submit(_task, kind, *args)] = (kind, key)
+
+        submit("identify", cfg, tmp / "identification")
+        submit("plan", cfg, tmp / "plan")
+        if epa:
+            submit("real vehicles", tmp / "real_vehicles")
+        ds = surrogates = plan = plan_metrics = real = None
+        runs: dict = {seed: {} for seed in seeds}
+        roads: dict = {}
+        started: set = set()
+
+        def start_loops():
+            for name in names:  # NMPC on the true model needs only the plan
+                robust = CONTROLLERS.get(name).robust  # its tubes use the identification's validation data
+                needs_ident = robust or cfg.controllers.prediction[name] != "true"
+                if name in started or plan is None or (needs_ident and surrogates is None):
+                    continue
+                started.add(name)
+                models = {} if surrogates is None else {lib: s.estimator.surrogate_ for lib, s in surrogates.items()}
+                for seed in seeds:
+                    submit("closed loop", cfg, plan, seed, name, models, ds if robust else None, key=(seed, name))
+
+        while pending:
+            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=lambda f: list(pending).index(f)):
+                kind, key = pending.pop(fut)
+                result, lines = fut.result()
+                log.replay(lines)
+                if kind == "identify":
+                    ds, surrogates = result
+                elif kind == "plan":
+                    plan, plan_metrics = result
+                elif kind == "real vehicles":
+                    real = result
+                else:
+                    seed, name = key
+                    runs[seed][name] = result
+                    if len(runs[seed]) == len(names):  # the road is complete: its files and figures
+                        roads[seed] = closed_loop_stage(
+                            cfg,
+                            plant,
+                            plan,
+                            cycle,
+                            seed,
+                            surrogates,
+                            tmp / "closed_loop",
+                            log=log,
+                            runs=[runs[seed][n] for n in names],
+                        )
+                start_loops()
+    except BaseException:  # Ctrl-C, SIGTERM (raised as KeyboardInterrupt), a failed task
+        _stop_workers(executor)
+        raise
+    return ds, surrogates, plan, plan_metrics, [roads[seed] for seed in seeds], real
+
+
+def _ordered_times(times_s: dict, roads: list[dict]) -> dict:
+    """The stage times in the serial run's order (a parallel run's stages finish in any order)."""
+    order = ["data", "identification", "plan", *(f"closed loop {r['name']}" for r in roads), "real vehicles"]
+    return {k: times_s[k] for k in sorted(times_s, key=lambda k: order.index(k) if k in order else len(order))}
+
+
 def _dataset_summary(ds) -> dict:
     return {
         "model": ds.model_name,
@@ -516,6 +685,7 @@ def run_study(
     progress: bool = True,
     echo=print,
     command: str | None = None,
+    jobs: int = 1,
 ) -> dict:
     """Run the whole study of ``cfg`` into ``out_dir`` (see the module docstring for the layout).
 
@@ -533,6 +703,13 @@ def run_study(
         Receives the one-line summary of each stage.
     command : str, optional
         The command line, recorded in ``summary.json``.
+    jobs : int, default=1
+        ``1``: every stage in this process, one after the other. ``N > 1`` (``-1``: one per
+        core): the identification, the plan, the EPA validation and each controller's closed
+        loop on each road run as tasks of a pool of N loky worker processes (BLAS pinned to one
+        thread), as soon as what they need exists; the results are the serial run's, only the
+        wall times differ (a stage's time is then its own, and the stages overlap). No progress
+        bars then.
 
     Returns
     -------
@@ -542,25 +719,26 @@ def run_study(
     from sindyc_ev.ev.report import write_report
     from sindyc_ev.io import atomic_write_text, run_folder, write_json
 
+    jobs = resolve_jobs(jobs)
     t_start = time.perf_counter()
     log = StudyLog(echo)
+    epa = bool(cfg.study.epa_validation and not cfg.study.quick)
     with run_folder(out_dir, force=force) as tmp:
         atomic_write_text(tmp / "config.toml", cfg.to_toml())
         plant, cycle = load_inputs(cfg)
-        ds = generate_data(cfg, log, progress=progress)
-        surrogates = identify_surrogates(cfg, ds, tmp / "identification", progress=progress, log=log)
-        plan, plan_metrics = plan_stage(cfg, plant, cycle, tmp / "plan", log=log)
-        roads = [
-            closed_loop_stage(
-                cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop", progress=progress, log=log, dataset=ds
-            )
-            for seed in cfg.roads()
-        ]
-        real = (
-            real_vehicles_stage(tmp / "real_vehicles", log=log)
-            if cfg.study.epa_validation and not cfg.study.quick
-            else None
-        )
+        if jobs > 1:
+            ds, surrogates, plan, plan_metrics, roads, real = _parallel_stages(cfg, tmp, plant, cycle, log, jobs, epa=epa)
+        else:
+            ds = generate_data(cfg, log, progress=progress)
+            surrogates = identify_surrogates(cfg, ds, tmp / "identification", progress=progress, log=log)
+            plan, plan_metrics = plan_stage(cfg, plant, cycle, tmp / "plan", log=log)
+            roads = [
+                closed_loop_stage(
+                    cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop", progress=progress, log=log, dataset=ds
+                )
+                for seed in cfg.roads()
+            ]
+            real = real_vehicles_stage(tmp / "real_vehicles", log=log) if epa else None
         audit = energy_audit_stage(plan_metrics, roads[0], tmp)
         comparison = energy_comparison_stage(plan_metrics, roads, tmp)
         summary = {
@@ -589,7 +767,8 @@ def run_study(
             "real_vehicles": real,
             "energy_audit": audit,
             "energy_comparison": comparison,
-            "timing_s": dict(log.times_s, total=time.perf_counter() - t_start),
+            "timing_s": dict(_ordered_times(log.times_s, roads), total=time.perf_counter() - t_start),
+            "jobs": jobs,
             "failed_runs": [f"{c} on {r['name']}" for r in roads for c in r["failed"]],
         }
         write_json(tmp / "summary.json", summary)
