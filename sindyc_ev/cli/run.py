@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from sindyc_ev.cli._common import show_progress
-from sindyc_ev.errors import SindycEvError
+from sindyc_ev.errors import SindycEvError, UsageError
 
 __all__ = ["register", "run"]
 
@@ -21,6 +21,8 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.io import check_output
 
     t0 = time.perf_counter()
+    if isinstance(args.jobs, bool) or args.jobs == 0 or args.jobs < -1:
+        raise UsageError(f"--jobs must be a positive integer or -1 (one per core), got {args.jobs}")
     out = check_output(args.out, args.force)  # fail before any work
     base = None
     if args.vehicle is not None:
@@ -50,9 +52,12 @@ def run(args: argparse.Namespace) -> int:
         + ["--out", str(out)]
         + (["--quick"] if args.quick else [])
         + (["--force"] if args.force else [])
+        + ([] if args.jobs == -1 else ["--jobs", str(args.jobs)])
     )
     try:
-        summary = run_study(cfg, out, force=args.force, progress=show_progress(args), echo=print, command=command)
+        summary = run_study(
+            cfg, out, force=args.force, progress=show_progress(args), echo=print, command=command, jobs=args.jobs
+        )
     except KeyboardInterrupt as exc:
         import signal
 
@@ -109,6 +114,15 @@ def register(subparsers) -> None:
         "data and sweep (under a minute)",
     )
     r.add_argument("--force", action="store_true", help="replace an existing output folder")
+    r.add_argument(
+        "--jobs",
+        type=int,
+        default=-1,
+        metavar="N",
+        help="worker processes for the stages and closed loops (default -1: one per core; 1: all in "
+        "this process, one after the other, with progress bars); every result is the same for any N, "
+        "only the wall times differ",
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.add_argument(
         "--stops",

@@ -135,7 +135,11 @@ def test_config_and_versions_are_recorded(run_dir, summary):
     assert summary["quick"] is True and summary["cycle"]["duration_s"] == 300.0
     stages = summary["timing_s"]
     assert {"data", "identification", "plan"} <= set(stages)
-    assert stages["total"] >= sum(v for k, v in stages.items() if k != "total") - 1e-6
+    parts = [v for k, v in stages.items() if k != "total"]
+    if summary["jobs"] == 1:  # one stage after the other
+        assert stages["total"] >= sum(parts) - 1e-6
+    else:  # the stages overlap on the workers: each one is within the whole
+        assert all(0.0 < v <= stages["total"] for v in parts)
 
 
 def test_existing_folder_is_kept_without_force(run_dir, capsys):
@@ -151,9 +155,9 @@ def test_failed_run_leaves_previous_run_intact(run_dir, monkeypatch, capsys):
     def boom(*args, **kwargs):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(study, "plan_stage", boom)
+    monkeypatch.setattr(study, "plan_stage", boom)  # in this process: --jobs 1
     # not a sindyc-ev error: an internal one (exit 3), one line, the traceback saved to a file
-    assert main(["run", "--quick", "--no-progress", "--force", "--out", str(run_dir)]) == 3
+    assert main(["run", "--quick", "--no-progress", "--jobs", "1", "--force", "--out", str(run_dir)]) == 3
     err = capsys.readouterr().err
     assert "solver exploded" in err and "nothing was written" in err and "intact" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
@@ -168,9 +172,9 @@ def test_interrupted_run_writes_nothing(tmp_path, monkeypatch, capsys):
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(study, "generate_data", interrupt)
+    monkeypatch.setattr(study, "generate_data", interrupt)  # in this process: --jobs 1
     out = tmp_path / "run"
-    assert main(["run", "--quick", "--no-progress", "--out", str(out)]) == 130
+    assert main(["run", "--quick", "--no-progress", "--jobs", "1", "--out", str(out)]) == 130
     assert "interrupted" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.iterdir())
 
@@ -192,3 +196,61 @@ def test_surrogates_are_identified_once(monkeypatch, tmp_path):
     plan, _ = study.plan_stage(cfg, plant, cycle, tmp_path / "plan")
     entry = study.closed_loop_stage(cfg, plant, plan, cycle, None, surs, tmp_path / "closed_loop", progress=False)
     assert [r["prediction_model"] for r in entry["rows"]] == ["true", "linear", "linear", "physics"]
+
+
+# -- run --jobs N (issue 26): the stages and closed loops on N worker processes, the same results ---------
+def _diff_study():
+    """``benchmarks/diff_study.py`` (the comparison of two study folders), imported from its file."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "diff_study.py"
+    spec = importlib.util.spec_from_file_location("diff_study", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_parallel_and_serial_studies_write_the_same_results(run_dir, summary, tmp_path):
+    """Every JSON and CSV file of ``run --quick`` is the same, bit for bit, with one worker process and
+    with two (timing fields aside): the session's study ran with one per core; this one with the other."""
+    jobs = 1 if summary["jobs"] > 1 else 2
+    out = tmp_path / f"jobs{jobs}"
+    assert main(["run", "--quick", "--no-progress", "--jobs", str(jobs), "--out", str(out)]) == 0
+    other = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert {summary["jobs"], other["jobs"]} >= {1} and max(summary["jobs"], other["jobs"]) >= 2
+    assert _diff_study().diff_studies(run_dir, out) == []
+    # the same figures and report sections too (the numbers are compared above)
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.png")) == sorted(
+        p.relative_to(run_dir).as_posix() for p in run_dir.rglob("*.png")
+    )
+
+
+def test_diff_study_reports_a_changed_result_and_ignores_times(run_dir, tmp_path):
+    import shutil
+
+    diff = _diff_study()
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    metrics = copy / "closed_loop" / "nominal" / "qp" / "metrics.json"
+    data = json.loads(metrics.read_text(encoding="utf-8"))
+    data["total_wall_s"] += 1.0
+    data["step_time_ms"] = {"median": -1.0}
+    metrics.write_text(json.dumps(data), encoding="utf-8")
+    assert diff.diff_studies(run_dir, copy) == []
+    data["battery_energy_wh"] = math.nextafter(data["battery_energy_wh"], math.inf)  # one ulp
+    metrics.write_text(json.dumps(data), encoding="utf-8")
+    (copy / "plan" / "plan.csv").write_text(
+        (copy / "plan" / "plan.csv").read_text(encoding="utf-8").replace(",", ";", 1), encoding="utf-8"
+    )
+    found = diff.diff_studies(run_dir, copy)
+    assert any(d.startswith("closed_loop/nominal/qp/metrics.json.battery_energy_wh") for d in found), found
+    assert any(d.startswith("plan/plan.csv") for d in found), found
+
+
+@pytest.mark.parametrize("jobs", ["0", "-2"])
+def test_bad_jobs_exit_2_before_any_work(tmp_path, capsys, jobs):
+    out = tmp_path / "run"
+    assert main(["run", "--quick", "--no-progress", "--jobs", jobs, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--jobs" in err and jobs in err
+    assert not out.exists() and not list(tmp_path.iterdir())

@@ -82,6 +82,36 @@ def test_sigterm_to_run_leaves_no_partial_folder(tmp_path):
 
 
 @pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_sigterm_to_a_parallel_run_stops_its_workers(tmp_path):
+    """``run --jobs 2``: a SIGTERM while the workers compute ends the study with 143, kills the
+    workers (none writes into the removed run folder) and leaves nothing behind."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "study"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sindyc_ev", "run", "--quick", "--no-progress", "--jobs", "2", "--out", str(out)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    code, err, kids = _terminate_when(
+        proc, lambda: len(_children(proc.pid)) >= 2 and any(tmp_path.glob(".study.*.partial/identification"))
+    )
+    assert code == 143, err
+    assert "terminated (SIGTERM); no output was written" in err and "Traceback" not in err
+    deadline = time.monotonic() + 30
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [k for k in kids if _alive(k)], "worker processes outlived the study"
+    time.sleep(1.0)  # a worker left writing would re-create the folder it writes into
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
 def test_sigterm_to_a_parallel_campaign_stops_its_workers(tmp_path):
     import subprocess
     import sys
