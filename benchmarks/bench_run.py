@@ -42,6 +42,7 @@ VARIANTS = {"before": ("baseline", []), "after --jobs 1": ("current", ["--jobs",
 
 def extract(rev: str, dest: Path) -> Path:
     """The tree of ``rev`` (sindyc_ev/ and datasets/) under ``dest``."""
+    dest.mkdir(parents=True, exist_ok=True)
     archive = subprocess.run(
         ["git", "-C", str(ROOT), "archive", rev, "sindyc_ev", "datasets"], check=True, capture_output=True
     ).stdout
@@ -75,7 +76,6 @@ def main(argv=None) -> int:
     diffs: dict[str, list] = {v: [] for v in VARIANTS if v != "before"}
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"baseline": extract(args.baseline, Path(tmp) / "baseline"), "current": ROOT}
-        trees["baseline"].mkdir(exist_ok=True)
         names = list(VARIANTS)
         for r in range(args.repeats):
             order = names if r % 2 == 0 else names[::-1]
@@ -102,14 +102,13 @@ def main(argv=None) -> int:
             "load_average_before": [x["load_average_before"] for x in rs],
         }
         if v in diffs:
-            variants[v]["ratio_to_before_median"] = med(
-                [x["wall_s"] / b["wall_s"] for x, b in zip(rs, runs["before"])]
-            )
+            variants[v]["ratio_to_before_median"] = med([x["wall_s"] / b["wall_s"] for x, b in zip(rs, runs["before"])])
             variants[v]["results_equal_before"] = all(not d for d in diffs[v])
             variants[v]["differences"] = [d[:20] for d in diffs[v] if d]
     after = runs["after"][-1]["summary"]
     result = {
-        "benchmark": "sindyc-ev run (default configuration)" + (", --quick" if args.quick else "")
+        "benchmark": "sindyc-ev run (default configuration)"
+        + (", --quick" if args.quick else "")
         + ", before/after side by side",
         "baseline": args.baseline,
         "repeats": args.repeats,

@@ -727,14 +727,25 @@ def run_study(
         atomic_write_text(tmp / "config.toml", cfg.to_toml())
         plant, cycle = load_inputs(cfg)
         if jobs > 1:
-            ds, surrogates, plan, plan_metrics, roads, real = _parallel_stages(cfg, tmp, plant, cycle, log, jobs, epa=epa)
+            ds, surrogates, plan, plan_metrics, roads, real = _parallel_stages(
+                cfg, tmp, plant, cycle, log, jobs, epa=epa
+            )
         else:
             ds = generate_data(cfg, log, progress=progress)
             surrogates = identify_surrogates(cfg, ds, tmp / "identification", progress=progress, log=log)
             plan, plan_metrics = plan_stage(cfg, plant, cycle, tmp / "plan", log=log)
             roads = [
                 closed_loop_stage(
-                    cfg, plant, plan, cycle, seed, surrogates, tmp / "closed_loop", progress=progress, log=log, dataset=ds
+                    cfg,
+                    plant,
+                    plan,
+                    cycle,
+                    seed,
+                    surrogates,
+                    tmp / "closed_loop",
+                    progress=progress,
+                    log=log,
+                    dataset=ds,
                 )
                 for seed in cfg.roads()
             ]
