@@ -13,7 +13,8 @@ medians), the paired ratio after / before, and whether every JSON and CSV file o
 the baseline's (``benchmarks/diff_study.py``, timing fields aside). Saved to
 ``benchmarks/results/run.json``. Target (issue #26): the default study in at most 30 s on this 2-core
 machine. The load average is recorded beside the times: on a shared machine the wall time of a
-CPU-bound study grows with it, and a parallel run gains only the cores that are free.
+CPU-bound study grows with it, and a parallel run gains only the cores that are free: each run's
+CPU time (the command and its reaped workers) over its wall time says how many it got.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -55,13 +57,22 @@ def run_once(tree: Path, extra: list[str], out: Path, quick: bool) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, "-m", "sindyc_ev", "run", "--no-progress", "--out", str(out), *extra]
     load = os.getloadavg()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd + (["--quick"] if quick else []), cwd=str(tree), env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its reaped workers
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}) in {tree}:\n{proc.stderr[-3000:]}")
     summary = json.loads((out / "summary.json").read_text())
-    return {"wall_s": wall, "timing_s": summary["timing_s"], "load_average_before": load, "summary": summary}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "timing_s": summary["timing_s"],
+        "load_average_before": load,
+        "summary": summary,
+    }
 
 
 def main(argv=None) -> int:
@@ -97,6 +108,9 @@ def main(argv=None) -> int:
         variants[v] = {
             "wall_s": [x["wall_s"] for x in rs],
             "median_wall_s": med([x["wall_s"] for x in rs]),
+            "cpu_s": [x["cpu_s"] for x in rs],
+            # CPU seconds per wall second: the cores the run got (2 on a free 2-core machine at best)
+            "median_cores_used": med([x["cpu_s"] / x["wall_s"] for x in rs]),
             "median_stage_times_s": {s: med([x["timing_s"].get(s, float("nan")) for x in rs]) for s in stages},
             "jobs": rs[0]["summary"].get("jobs", 1),
             "load_average_before": [x["load_average_before"] for x in rs],
@@ -133,6 +147,9 @@ def main(argv=None) -> int:
     for s in stages:
         print(f"{s:<36s}" + "".join(f"{variants[v]['median_stage_times_s'][s]:16.1f}" for v in variants))
     print(f"{'wall of the command':<36s}" + "".join(f"{variants[v]['median_wall_s']:16.1f}" for v in variants))
+    print(
+        f"{'cores used (CPU s / wall s)':<36s}" + "".join(f"{variants[v]['median_cores_used']:16.2f}" for v in variants)
+    )
     for v in diffs:
         print(
             f"{v}: {variants[v]['ratio_to_before_median']:.2f}x the baseline's wall; results "
