@@ -14,7 +14,9 @@ the baseline's (``benchmarks/diff_study.py``, timing fields aside). Saved to
 ``benchmarks/results/run.json``. Target (issue #26): the default study in at most 30 s on this 2-core
 machine. The load average is recorded beside the times: on a shared machine the wall time of a
 CPU-bound study grows with it, and a parallel run gains only the cores that are free: each run's
-CPU time (the command and its reaped workers) over its wall time says how many it got.
+CPU time over its wall time says how many it got (``RUSAGE_CHILDREN``: the command and the worker
+processes it reaped; a loky worker that outlives its parent is not counted, so for the parallel
+variant this is a lower bound).
 """
 
 from __future__ import annotations

@@ -565,8 +565,10 @@ def resolve_jobs(jobs: int) -> int:
     """The number of worker processes ``jobs`` means: ``-1`` one per core, ``N >= 1`` N."""
     import os
 
+    from sindyc_ev.errors import ParameterError
+
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs == 0 or jobs < -1:
-        raise ValueError(f"jobs must be a positive integer or -1 (one per core), got {jobs!r}")
+        raise ParameterError(f"jobs must be a positive integer or -1 (one per core), got {jobs!r}")
     return (os.cpu_count() or 1) if jobs == -1 else jobs
 
 
