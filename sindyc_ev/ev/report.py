@@ -496,6 +496,14 @@ def build_blocks(summary: dict) -> list[tuple]:
     stage_rows = [[name, _fmt(sec, "{:.1f}")] for name, sec in timing.items() if name != "total"]
     stage_rows.append(["**total**", _fmt(timing["total"], "{:.1f}")])
     b.append(("table", ["stage", "wall time [s]"], stage_rows, [False, True]))
+    if summary.get("jobs", 1) > 1:
+        b.append(
+            (
+                "p",
+                f"The stages ran on {summary['jobs']} worker processes (`run --jobs`): each time is the "
+                "stage's own, the stages overlapped, and they add up to more than the total.",
+            )
+        )
     b.append(
         (
             "p",
