@@ -83,8 +83,12 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, jobs: int = 1, 
 def _stop_loky_workers() -> None:
     """Kill joblib's reusable loky workers, so that none is left running after an interrupted map."""
     try:
-        from joblib.externals.loky import get_reusable_executor
+        from joblib.externals.loky import reusable_executor
 
-        get_reusable_executor().shutdown(wait=False, kill_workers=True)
+        # the executor joblib made, if any (get_reusable_executor() would make one of another kind,
+        # which joblib's next Parallel would then reuse and fail on)
+        executor = getattr(reusable_executor, "_executor", None)
+        if executor is not None:
+            executor.shutdown(wait=False, kill_workers=True)
     except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
         pass

@@ -593,14 +593,16 @@ def _parallel_stages(cfg: StudyConfig, tmp: Path, plant, cycle, log: StudyLog, j
     """
     from concurrent.futures import FIRST_COMPLETED, wait
 
-    from joblib.externals.loky import get_reusable_executor
+    from joblib.externals.loky import ProcessPoolExecutor
 
     from sindyc_ev.control.registry import CONTROLLERS
 
     names = list(cfg.controllers.names)
     seeds = list(cfg.roads())
     n_tasks = 2 + int(epa) + len(names) * len(seeds)
-    executor = get_reusable_executor(max_workers=max(1, min(jobs, n_tasks)))
+    # a pool of the study's own, not loky's process-wide reusable executor: joblib's Parallel (the
+    # identification's --jobs, campaigns) reuses that one and needs it to be joblib's own kind
+    executor = ProcessPoolExecutor(max_workers=max(1, min(jobs, n_tasks)))
     pending: dict = {}
     try:
 
@@ -658,6 +660,7 @@ def _parallel_stages(cfg: StudyConfig, tmp: Path, plant, cycle, log: StudyLog, j
     except BaseException:  # Ctrl-C, SIGTERM (raised as KeyboardInterrupt), a failed task
         _stop_workers(executor)
         raise
+    executor.shutdown(wait=True)
     return ds, surrogates, plan, plan_metrics, [roads[seed] for seed in seeds], real
 
 
