@@ -584,23 +584,15 @@ def _free_run(sur, ds, roles=("validation", "test"), runs: dict | None = None, n
     """:func:`~.evaluation.free_run_metrics` of every record of ``roles``; each free run (full states,
     in the system's state order) kept in ``runs[(role, name)]`` when given, for the plots; the first
     ``n_init`` samples start each run (delay coordinates: the largest lag)."""
-    import numpy as np
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics
 
-    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run, latent_states, output_metrics
-
-    names = [n for n in sur.learned_state_names if n not in latent_states(sur)]
-    idx = [list(sur.state_names).index(n) for n in names]
-    units = [sur.state_units[i] if getattr(sur, "state_units", None) else "" for i in idx]
+    names = list(sur.learned_state_names)
     out: dict = {}
     for role in roles:
-        out[role] = {}
-        for label, traj in getattr(ds, role):
-            x_hat = free_run(sur, traj, n_init=n_init)
-            if runs is not None:
-                runs[(role, label)] = x_hat
-            out[role][label] = output_metrics(
-                np.asarray(traj.states)[:, idx], x_hat[:, idx], names, units, n_init=n_init
-            )
+        kept: dict = {}
+        out[role] = free_run_metrics(sur, getattr(ds, role), names, n_init=n_init, runs=kept)
+        if runs is not None:
+            runs.update({(role, label): x for label, x in kept.items()})
     out["definition"] = FREE_RUN_DEFINITION
     return out
 

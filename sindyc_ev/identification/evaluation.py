@@ -177,10 +177,11 @@ def output_metrics(y, y_hat, names, units, *, n_init: int) -> dict:
     return out
 
 
-def free_run_metrics(predictor, trajectories, names, *, n_init: int = 1) -> dict:
+def free_run_metrics(predictor, trajectories, names, *, n_init: int = 1, runs: dict | None = None) -> dict:
     """:func:`output_metrics` of the free run of ``predictor`` on each ``(name, Trajectory)``.
 
-    ``names`` are the scored states (measured outputs). Returns ``{trajectory name: metrics}``.
+    ``names`` are the scored states (measured outputs). Returns ``{trajectory name: metrics}``;
+    each free run (full states) is also kept in ``runs[name]`` when ``runs`` is given.
     """
     names = [n for n in names if n not in latent_states(predictor)]
     idx = [list(predictor.state_names).index(n) for n in names]
@@ -188,6 +189,8 @@ def free_run_metrics(predictor, trajectories, names, *, n_init: int = 1) -> dict
     out = {}
     for label, traj in trajectories:
         x_hat = free_run(predictor, traj, n_init=n_init)
+        if runs is not None:
+            runs[label] = x_hat
         out[label] = output_metrics(np.asarray(traj.states)[:, idx], x_hat[:, idx], names, units, n_init=n_init)
     return out
 
