@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from sindyc_ev.identification.baselines import full_state
 from sindyc_ev.identification.metrics import NRMSE_DEFINITION, _full, _group, _mean_group
 from sindyc_ev.identification.rollout import rollout, stepper
 
@@ -53,9 +52,7 @@ class CandidateStack:
         # order whatever the number of rows (a BLAS product blocks rows, so its last bits depend on
         # how many there are) — the same numbers for any stack, chunking, jobs or cluster
         learned = np.add.reduce(blocks * self._coef[:, None], axis=-1).reshape(theta.shape[:-1] + (-1,))
-        learned = learned * s.y_scale
-        out = full_state(x, learned, s._il, s._kin, s.kind, s.dt_s)
-        return s._apply_shifts(out, x, u) if getattr(s, "_shift", None) else out  # delay coordinates
+        return s._assemble(x, u, learned)
 
     def rhs(self, x, u):
         if self.kind == "discrete":

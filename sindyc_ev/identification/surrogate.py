@@ -349,8 +349,12 @@ class Surrogate(BaseSystem):
     def _evaluate(self, x, u) -> np.ndarray:
         x, u = self._check_xu(x, u)
         x, u = self._broadcast(x, u)
-        learned = (self._features(x, u) @ self.coef.T) * self.y_scale
-        out = full_state(x, learned, self._il, self._kin, self.kind, self.dt_s)
+        return self._assemble(x, u, self._features(x, u) @ self.coef.T)
+
+    def _assemble(self, x, u, learned_scaled) -> np.ndarray:
+        """The full right-hand side (or step) from the learned rows ``Θ Ξᵀ`` (scaled): the known
+        kinematics and the shifts of delay coordinates added (also :mod:`.candidates`' stacks)."""
+        out = full_state(x, learned_scaled * self.y_scale, self._il, self._kin, self.kind, self.dt_s)
         return self._apply_shifts(out, x, u) if self._shift else out
 
     # -- CasADi -------------------------------------------------------------------------------
