@@ -34,6 +34,25 @@ def _reference(folder: Path) -> Path:
     return ref
 
 
+def _track_nmpc(folder: Path) -> list[str]:
+    """NMPC on the pendulum along the long reference: a closed loop of a minute or more."""
+    ref = str(_reference(folder))
+    return [
+        "track",
+        "--model",
+        "pendulum",
+        "--controller",
+        "nmpc",
+        "--reference",
+        ref,
+        "--dt",
+        "0.1",
+        "--no-progress",
+        "--out",
+        "out",
+    ]
+
+
 _CAMPAIGN = ["campaign", "--controllers", "ltv", "--scenarios", "40", "--quick", "--no-plots"]
 _CLUSTER: dict = {}
 
@@ -62,40 +81,14 @@ def _dask_cluster() -> str:
 
 CASES = {
     "track nmpc, SIGTERM": (
-        lambda d: [
-            "track",
-            "--model",
-            "pendulum",
-            "--controller",
-            "nmpc",
-            "--reference",
-            str(_reference(d)),
-            "--dt",
-            "0.1",
-            "--no-progress",
-            "--out",
-            "out",
-        ],
+        _track_nmpc,
         signal.SIGTERM,
         143,
         "out",
         3.0,
     ),
     "track nmpc, SIGINT": (
-        lambda d: [
-            "track",
-            "--model",
-            "pendulum",
-            "--controller",
-            "nmpc",
-            "--reference",
-            str(_reference(d)),
-            "--dt",
-            "0.1",
-            "--no-progress",
-            "--out",
-            "out",
-        ],
+        _track_nmpc,
         signal.SIGINT,
         130,
         "out",
