@@ -40,7 +40,7 @@ from sindyc_ev.data import benchmark_rmse, cascaded_tanks, emps
 from sindyc_ev.data import systems as data_systems
 from sindyc_ev.identification.datasets import IdentificationDataset
 from sindyc_ev.identification.evaluation import free_run
-from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC, identify_simulation
+from sindyc_ev.identification.simulation_error import identify_simulation
 from sindyc_ev.simulation import Trajectory
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real.json"
@@ -175,7 +175,7 @@ def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
     label = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"])
     chosen, system = ok[label]["est"], ok[label]["system"]
     train, test = train_of(system), test_of(system)
-    final = SimulationErrorSINDyC(**chosen.get_params()).fit([train], system=system, init=chosen)
+    final = chosen.refit([train], system=system)
     x_hat = free_run(final.surrogate_, test, n_init=n_init)
     k = list(system.state_names).index(final.output_names_[0])
     y = test.states[:, k]

@@ -15,8 +15,9 @@ that diverges, is no better than the record's mean held constant, or exceeds
 ``--max-validation-nrmse``. Windows and weak-form blocks default to a number of
 samples of the log's step (:data:`LOG_WINDOW_SAMPLES`, :data:`LOG_WEAK_SAMPLES`),
 shortened to fit the held-out records. With ``--refit-all`` (the default when
-``--test`` is given) the selected model is refitted at its threshold on the whole
-training record (training and validation blocks).
+``--test`` is given) the selected model is refitted on the whole training record
+(training and validation blocks): the one-step fit at its threshold, the simulation-error
+fit on the terms chosen on validation (no further pruning).
 """
 
 from __future__ import annotations
@@ -604,7 +605,6 @@ def _run_simulation(args, ds, t0: float) -> int:
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
     from sindyc_ev.identification.export import save_surrogate
     from sindyc_ev.identification.simulation_error import (
-        SimulationErrorSINDyC,
         default_simulation_library,
         identify_simulation,
     )
@@ -626,12 +626,12 @@ def _run_simulation(args, ds, t0: float) -> int:
     if args.refit_all:
         whole = replace(ds, train=_rejoin(ds))
         selected = est
-        est = SimulationErrorSINDyC(**est.get_params()).fit(whole.trajectories("train"), system=ds.system, init=est)
+        est = est.refit(whole.trajectories("train"), system=ds.system)
         est.sweep_, est.threshold_ = selected.sweep_, selected.threshold_
         report["refit_all"] = {
             "threshold": report["threshold"],
             "train": [n for n, _ in whole.train],
-            "note": "refitted on the training and validation records at the chosen threshold",
+            "note": "the chosen terms refitted on the training and validation records (no further pruning)",
         }
         report["conditioning"] = est.conditioning_
     sur = est.surrogate_

@@ -238,7 +238,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 raise IdentificationError(f"{name} must be a finite number >= 0, got {v!r}")
 
     # -- fit ----------------------------------------------------------------------------------
-    def fit(self, x, *, system, latent_estimate=None, init=None):
+    def fit(self, x, *, system, latent_estimate=None, init=None, keep_support=False):
         """Fit on records ``x`` (list of Trajectory; latent columns NaN) of ``system``.
 
         Parameters
@@ -253,6 +253,8 @@ class SimulationErrorSINDyC(BaseEstimator):
             A fitted estimator whose surrogate starts this fit (a sweep over thresholds warm-starts
             each fit from the previous one); its states start the nodes when the records are its
             own, else its simulation of ``x`` from its first fitted initial state.
+        keep_support : bool, default=False
+            With ``init``: keep its active terms, no thresholding (:meth:`refit`).
 
         Returns
         -------
@@ -262,6 +264,9 @@ class SimulationErrorSINDyC(BaseEstimator):
 
         t0 = time.perf_counter()
         self._check_params()
+        if keep_support and init is None:
+            raise IdentificationError("keep_support needs init: the fit whose active terms are kept")
+        self._keep_support = bool(keep_support)
         self._declared_support = dict(getattr(getattr(system, "fit_hints", None), "support", None) or {})
         if int(self.fit_every) > 1:
             return self._fit_coarse(list(x), system, latent_estimate, init, t0)
@@ -290,16 +295,23 @@ class SimulationErrorSINDyC(BaseEstimator):
                 states = lin.fit(trajs, system=system, latent_estimate=states).states_
                 self.linear_init_ = lin
             filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
-            one = SINDyCEstimator(
-                library=self.library,
-                thresholds=(0.0,),
-                dt_s=self.dt_s,
-                substeps=self.substeps,
-                window_s=20 * self.dt_s,
-                inputs_linear=self.inputs_linear,
-                exclusion=None,
-            )
-            one.fit(filled, validation=filled, system=system)
+            # with a support, only its terms are fitted: the rank guard is the support's (in
+            # :meth:`_restricted`), not the whole library's (whose gates may sum to a linear term)
+            restricted = self.support is not None or bool(self._declared_support)
+            for allow in (True, False) if restricted else (False,):
+                one = SINDyCEstimator(
+                    library=self.library,
+                    thresholds=(0.0,),
+                    dt_s=self.dt_s,
+                    substeps=self.substeps,
+                    window_s=20 * self.dt_s,
+                    inputs_linear=self.inputs_linear,
+                    exclusion=None,
+                    allow_ill_conditioned=allow,
+                )
+                one.fit(filled, validation=filled, system=system)
+                if not allow or not one.warnings_ or self._support(one.surrogate_) is not None:
+                    break  # else: the declared support does not apply to this library; the full guard
             sur0 = self._restricted(one.surrogate_, filled)
         self.init_surrogate_ = sur0
         start = None if init is None else init.coef_
@@ -316,6 +328,17 @@ class SimulationErrorSINDyC(BaseEstimator):
             conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_
         )
         return self
+
+    def refit(self, x, *, system):
+        """The same model structure refitted on records ``x`` (e.g. training and validation together).
+
+        The active terms are the ones chosen on validation; refitting on more data re-estimates their
+        coefficients and the latent initial states, warm-started from this fit, with no thresholding:
+        pruning again could drop a term the validation free run relied on (a rarely excited one, such
+        as an overflow gate, whose scaled coefficient sits near the threshold) and would hand back a
+        structure nobody validated. Returns a new fitted estimator; ``self`` is unchanged.
+        """
+        return type(self)(**self.get_params()).fit(x, system=system, init=self, keep_support=True)
 
     def _fit_coarse(self, trajs, system, latent_estimate, init, t0):
         """``fit_every = k > 1``: the NLP on every k-th sample (inputs averaged over each k samples, the
@@ -337,7 +360,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             else [np.asarray(s, float)[::k][: c.time_s.size] for s, c in zip(latent_estimate, coarse)]
         )
         inner = SimulationErrorSINDyC(**dict(self.get_params(), fit_every=1, dt_s=self.dt_s * k))
-        inner.fit(coarse, system=system, latent_estimate=guess, init=est_c)
+        inner.fit(coarse, system=system, latent_estimate=guess, init=est_c, keep_support=self._keep_support)
         self.coarse_ = inner
         for name in (
             "coef_",
@@ -381,6 +404,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         for _ in range(int(self.max_rounds)):
             w, obj = self._run(problem, w, mask)
             coef = w[: mask.size].reshape(mask.shape)
+            if getattr(self, "_keep_support", False):  # a refit of a chosen structure: nothing pruned
+                break
             new_mask = mask & ~(np.abs(coef) < self.threshold)
             for r in np.flatnonzero(~new_mask.any(axis=1)):  # an empty equation keeps its largest term
                 new_mask[r, int(np.argmax(np.abs(coef[r]) * mask[r]))] = True
@@ -410,7 +435,17 @@ class SimulationErrorSINDyC(BaseEstimator):
         coef = np.zeros_like(sur.coef)
         for r in range(coef.shape[0]):
             cols = np.flatnonzero(mask[r])
-            coef[r, cols] = np.linalg.lstsq(theta_all[:, cols], rate_all[:, r], rcond=None)[0]
+            a = theta_all[:, cols]
+            norms = np.linalg.norm(a, axis=0)
+            sv = np.linalg.svd(a / np.where(norms > 0, norms, 1.0), compute_uv=False)
+            if norms.min() == 0 or sv[-1] <= 1e-9 * sv[0]:
+                names = [list(sur.feature_names or [])[c] for c in cols]
+                raise IdentificationError(
+                    f"support[{sur.learned_state_names[r]!r}]: the terms {names} are rank-deficient on the "
+                    "training data (a term zero or a linear combination of the others); drop one of them "
+                    "or excite the system more richly"
+                )
+            coef[r, cols] = np.linalg.lstsq(a, rate_all[:, r], rcond=None)[0]
         data = surrogate_to_dict(sur)
         data["coefficients"] = coef.tolist()
         return surrogate_from_dict(data, "one-step fit on the support")

@@ -250,7 +250,8 @@ def test_sigterm_to_a_parallel_campaign_ends_it_within_2_s(tmp_path):
 def test_a_second_sigterm_during_identify_ends_it_with_143(tmp_path):
     """Before issue 25 the second signal met the default handler and the exit code was -15."""
     proc = _start(tmp_path, "identify", "--model", "pendulum", "--out", "out")
-    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 4.0), twice=True, timed=True)
+    # identify holds its lock for about 2.5 s on a quiet machine: the signals land 0.5 s into its work
+    rc, err, _, took = _terminate_when(proc, _in_closed_loop(tmp_path, "out", 0.5), twice=True, timed=True)
     assert rc == 143 and took < HANG_S, (rc, took, err)
     assert "Traceback" not in err and not list(tmp_path.iterdir())
 

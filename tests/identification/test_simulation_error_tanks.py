@@ -114,3 +114,54 @@ def test_a_data_only_system_gets_its_features_and_a_grid_that_fits_its_records()
     assert auto_fit_every([short]) == 1
     long = short.replace(time_s=np.arange(24841) * 1e-3, states=np.zeros((24841, 2)), inputs=np.zeros((24841, 1)))
     assert auto_fit_every([long], max_samples=3000) == 9
+
+
+def test_refit_keeps_the_terms_chosen_and_warm_starts_from_them():
+    """A refit on more data re-estimates the chosen structure; it never prunes it again (a plain warm-started
+    fit at a large threshold would)."""
+    short, _ = _record(200, 1)
+    whole, x = _record(400, 1)
+    est = SimulationErrorSINDyC(library="linear+features", dt_s=DT_S, shooting_samples=40, support=TORRICELLI)
+    est.fit([short], system=two_tanks)
+    assert np.count_nonzero(est.coef_) == 4
+    est.threshold = 1e3  # every scaled coefficient is below it
+    pruned = SimulationErrorSINDyC(**est.get_params()).fit([whole], system=two_tanks, init=est)
+    assert np.count_nonzero(pruned.coef_) == 2  # one term per equation left
+    refit = est.refit([whole], system=two_tanks)
+    assert refit is not est and np.array_equal(refit.coef_ != 0, est.coef_ != 0)
+    _check_invariants(refit.surrogate_)
+    rmse = float(np.sqrt(np.mean((refit.states_[0][:, 1] - x[:, 1]) ** 2)))
+    assert rmse < 0.01 * np.ptp(x[:, 1])
+    with pytest.raises(IdentificationError, match="keep_support needs init"):
+        SimulationErrorSINDyC(dt_s=DT_S).fit([whole], system=two_tanks, keep_support=True)
+
+
+def test_with_a_support_the_rank_guard_checks_the_support_not_the_whole_library():
+    """Two gated copies of the input sum to the input itself: the library is rank-deficient, a support
+    using the gated copies without u is not; one using all three is refused, naming its terms."""
+    from sindyc_ev.identification.features import ExpressionFeature
+
+    gate = "0.5*(1 + tanh((h1_v - 3)/0.5))"
+    gated = System(
+        "gated_tanks",
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        fit_hints=FitHints(
+            product_features=(
+                *FEATURES,
+                ExpressionFeature(f"u_v*{gate}", name="u_hi"),
+                ExpressionFeature(f"u_v*(1 - {gate})", name="u_lo"),
+            )
+        ),
+    )
+    tr, _ = _record(200, 1)
+    ok = {"h1_v": ("u_hi", "u_lo", "sqrt(h1_v)"), "h2_v": ("sqrt(h1_v)", "sqrt(h2_v)")}
+    est = SimulationErrorSINDyC(library="linear+features", dt_s=DT_S, shooting_samples=40, support=ok)
+    est.fit([tr], system=gated)
+    assert np.count_nonzero(est.coef_) == 5
+    bad = dict(ok, h1_v=("u_v", "u_hi", "u_lo", "sqrt(h1_v)"))
+    with pytest.raises(IdentificationError, match=r"support\['h1_v'\].*rank-deficient"):
+        SimulationErrorSINDyC(library="linear+features", dt_s=DT_S, support=bad).fit([tr], system=gated)
+    with pytest.raises(IdentificationError, match="rank-deficient"):  # no support: the library's own guard
+        SimulationErrorSINDyC(library="linear+features", dt_s=DT_S).fit([tr], system=gated)
