@@ -634,6 +634,7 @@ def _run_simulation(args, ds, t0: float) -> int:
             "note": "the chosen terms refitted on the training and validation records (no further pruning)",
         }
         report["conditioning"] = est.conditioning_
+        report["refit_all"]["ipopt_status"] = report["ipopt_status"] = est.solver_status_
     sur = est.surrogate_
     sur.info["n_init"] = n_init
     names = list(est.output_names_)
@@ -666,6 +667,11 @@ def _run_simulation(args, ds, t0: float) -> int:
         print_line(f"  {eq}")
     for note in _feature_notes(report):
         print_line(f"  {note}")
+    if est.solver_status_ not in IPOPT_CONVERGED:
+        print_line(
+            f"  IPOPT ended with {est.solver_status_} (not converged): the model is its last iterate, "
+            "scored as printed; validation.json records it"
+        )
     diverged = [k for k, m in report["free_run"]["test"].items() if m["diverged"]]
     if diverged:
         print(
@@ -676,6 +682,10 @@ def _run_simulation(args, ds, t0: float) -> int:
         )
     print_line(f"wrote {args.out}/surrogate.json, validation.json and pareto.png in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+#: IPOPT's return statuses of a converged solve.
+IPOPT_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def _dask_client(args):

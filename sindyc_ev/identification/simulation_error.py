@@ -155,7 +155,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         IPOPT iterations per solve.
     max_iter_warm : int, default=100
         IPOPT iterations per solve of a warm-started fit (``init`` given: the next threshold of a sweep,
-        the refit on the whole record), which starts near its solution; the status is recorded.
+        a :meth:`refit`), which starts near its solution; the status is recorded.
     support : dict, optional
         ``{learned state: feature names}``: the only terms each equation may use (a structure the
         physics gives, e.g. Torricelli's ``u`` and ``sqrt(h1)`` for an upper tank); the start is then a

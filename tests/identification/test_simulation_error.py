@@ -96,6 +96,8 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     assert "x1_v not in the logs: latent" in text and "simulation error" in text
     rep = json.loads((out / "validation.json").read_text())
     assert rep["latent_states"] == ["x1_v"] and rep["refit_all"]["train"] == ["train"]
+    assert rep["refit_all"]["ipopt_status"] == rep["ipopt_status"] == "Solve_Succeeded"
+    assert "IPOPT ended with" not in text  # said only when a solve stopped unconverged
     assert rep["library"] == "linear" and rep["fit_every"] == 1  # the defaults of a data-only system without features
     assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
     ev = tmp_path / "ev"
@@ -147,3 +149,27 @@ def test_the_casadi_step_the_fit_uses_is_the_numpy_step_the_simulation_uses():
         got = np.asarray(F(x, u, sur.coef.ravel()), float).ravel()
         assert np.allclose(got, expected, rtol=1e-10, atol=1e-10)
         assert np.all(got >= lo - 1e-12) and np.all(got <= hi + 1e-12)
+
+
+def test_identify_says_when_the_refit_stopped_unconverged(tmp_path, capsys, monkeypatch):
+    """The refit's IPOPT status is the one recorded and, when it is not a converged one, said."""
+    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC
+
+    real_refit = SimulationErrorSINDyC.refit
+
+    def capped(self, x, *, system):
+        est = real_refit(self, x, system=system)
+        est.solver_status_ = "Maximum_Iterations_Exceeded"  # as an iteration cap leaves it
+        return est
+
+    monkeypatch.setattr(SimulationErrorSINDyC, "refit", capped)
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    t2, u2, x2 = _records(200, 2)
+    test = _write(tmp_path / "test.csv", t2, u2, x2[:, 1])
+    out = tmp_path / "id"
+    argv = ["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--out", str(out)]
+    assert main(argv) == 0
+    assert "IPOPT ended with Maximum_Iterations_Exceeded (not converged)" in capsys.readouterr().out
+    rep = json.loads((out / "validation.json").read_text())
+    assert rep["ipopt_status"] == rep["refit_all"]["ipopt_status"] == "Maximum_Iterations_Exceeded"
