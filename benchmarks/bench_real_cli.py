@@ -17,7 +17,11 @@ flag, which sets the protocol, not the fit.
 
 Usage::
 
-    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1]
+    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1] [--jit]
+
+``--jit`` also runs each command with ``--jit`` twice, the compile cache a fresh folder: the first run
+compiles the NLPs' functions, the second loads them (``jit`` in the result: walls and the test RMSE,
+which must be the interpreted run's to the last digit).
 
 Writes ``benchmarks/results/real_cli.json``.
 """
@@ -54,13 +58,13 @@ def _run(cmd: list[str], env) -> tuple[int, float, float, str]:
     return p.returncode, time.perf_counter() - t0, _child_cpu_s() - c0, (p.stdout + p.stderr)[-2000:]
 
 
-def measure(name, system_name, bench, extra, repeat, workdir: Path) -> dict:
+def measure(name, system_name, bench, extra, repeat, workdir: Path, env=None, tag: str = "") -> dict:
     train_csv, test_csv = bench.write_csv(workdir / name)
     spec = f"{data_systems.__file__}:{system_name}"
-    env = dict(os.environ)
+    env = dict(os.environ) if env is None else env
     runs = []
     for k in range(repeat):
-        out = workdir / f"{name}_run{k}"
+        out = workdir / f"{name}{tag}_run{k}"
         cmd = [sys.executable, "-m", "sindyc_ev", "identify", "--system", spec, "--csv", str(train_csv)]
         cmd += ["--test", str(test_csv), *extra, "--out", str(out)]
         rc, wall, cpu, tail = _run(cmd, env)
@@ -86,6 +90,24 @@ def measure(name, system_name, bench, extra, repeat, workdir: Path) -> dict:
     }
 
 
+def measure_jit(name, system_name, bench, extra, workdir: Path, interpreted: dict) -> dict:
+    """The same command with ``--jit`` twice, its compile cache a fresh folder (``SINDYC_EV_CACHE_DIR``): the
+    first run compiles the NLPs' functions, the second loads them; the test RMSE must be the interpreted one."""
+    env = dict(os.environ, SINDYC_EV_CACHE_DIR=str(workdir / f"cache_{name}"))
+    r = measure(name, system_name, bench, [*extra, "--jit"], 2, workdir, env=env, tag="_jit")
+    first, cached = r["runs"]
+    return {
+        "command": r["command"],
+        "first_wall_s": first["wall_s"],
+        "first_cpu_s": first["cpu_s"],
+        "cached_wall_s": cached["wall_s"],
+        "cached_cpu_s": cached["cpu_s"],
+        "exits": [first["exit"], cached["exit"]],
+        "test_rmse": [first["test_rmse"], cached["test_rmse"]],
+        "same_test_rmse_as_interpreted": first["test_rmse"] == cached["test_rmse"] == interpreted.get("test_rmse"),
+    }
+
+
 def _compare(name, r) -> None:
     """The ratio of the CLI's test RMSE to the protocol's best setting (``real.json``)."""
     best = json.loads(BEST.read_text()).get(name, {}) if BEST.is_file() else {}
@@ -102,16 +124,27 @@ def main(argv=None) -> int:
     p.add_argument("--skip-tanks", action="store_true")
     p.add_argument("--results", type=Path, default=RESULTS)
     p.add_argument("--compare-only", action="store_true", help="only recompute the ratios to real.json")
+    p.add_argument(
+        "--jit", action="store_true", help="also each command with --jit, compiling (first run) and cached (second)"
+    )
     args = p.parse_args(argv)
     results = json.loads(args.results.read_text()) if args.results.is_file() else {}
     results["what"] = __doc__.split("\n\n")[1]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         if not args.skip_tanks and not args.compare_only:
-            results["cascaded_tanks"] = measure("cascaded_tanks", "tanks", cascaded_tanks(), [], args.repeat, work)
+            b = cascaded_tanks()
+            results["cascaded_tanks"] = measure("cascaded_tanks", "tanks", b, [], args.repeat, work)
+            if args.jit:
+                results["cascaded_tanks"]["jit"] = measure_jit(
+                    "cascaded_tanks", "tanks", b, [], work, results["cascaded_tanks"]
+                )
         if args.emps is not None and not args.compare_only:
             b = emps(args.emps)
-            results["emps"] = measure("emps", "emps", b, ["--init-window", str(b.n_init)], args.repeat, work)
+            extra = ["--init-window", str(b.n_init)]
+            results["emps"] = measure("emps", "emps", b, extra, args.repeat, work)
+            if args.jit:
+                results["emps"]["jit"] = measure_jit("emps", "emps", b, extra, work, results["emps"])
     for name in ("cascaded_tanks", "emps"):
         if name in results:
             _compare(name, results[name])
@@ -125,6 +158,12 @@ def main(argv=None) -> int:
                 f"(best setting {r['best_setting_rmse']}, ratio {r['ratio_to_best']}), "
                 f"{r['median_wall_s']:.1f} s wall, {r['median_cpu_s']:.1f} s CPU (target {r['time_target_s']:g} s)"
             )
+            j = r.get("jit")
+            if j:
+                print(
+                    f"  --jit: {j['first_wall_s']:.1f} s compiling, {j['cached_wall_s']:.1f} s cached, exits "
+                    f"{j['exits']}, the same test RMSE: {j['same_test_rmse_as_interpreted']}"
+                )
     return 0
 
 

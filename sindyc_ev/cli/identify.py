@@ -219,6 +219,13 @@ def register(sub) -> None:
         "for a data-only system (rhs=None), which then fits by simulation; for a system with "
         "equations a missing column stays an error unless --fit simulation is given",
     )
+    p.add_argument(
+        "--jit",
+        action="store_true",
+        help="with --fit simulation: compile the NLP's functions with the system's C compiler, the same "
+        "numbers; kept on disk (~/.cache/sindyc_ev/codegen, or $SINDYC_EV_CACHE_DIR) so a second fit of "
+        "the same problem compiles nothing",
+    )
     logs.add_argument(
         "--init-window",
         type=int,
@@ -614,7 +621,10 @@ def _run_simulation(args, ds, t0: float) -> int:
     n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
     if args.library is None:
         args.library = default_simulation_library(ds.system)
-    est, report = identify_simulation(ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear)
+    est, report = identify_simulation(
+        ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear, jit=args.jit
+    )
+    report["jit"] = bool(args.jit)
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
         return _refuse(
@@ -752,6 +762,10 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, "allow_ill_conditioned", False):
             raise UsageError("--allow-ill-conditioned applies to the one-step fit; --fit simulation does not take it")
         return _run_simulation(args, ds, t0)
+    if getattr(args, "jit", False):
+        from sindyc_ev.errors import UsageError
+
+        raise UsageError("--jit compiles the NLP of --fit simulation; the one-step fit has none")
     if args.library is None:
         args.library = "poly2"
     if args.derivative is None:

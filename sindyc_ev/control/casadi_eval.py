@@ -4,7 +4,8 @@ A call of a CasADi function with numpy arguments converts every argument and res
 dominates for small functions (timings in ``docs/control.md``); the per-step functions of the LTV-QP (the
 linearisation of the prediction model, the condensing) are evaluated instead on preallocated
 arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`). The
-NMPC's NLP functions are compiled once and kept on disk (:func:`compiled_nlpsol`).
+NMPC's NLP functions are compiled once and kept on disk (:func:`compiled_nlpsol`, on
+:mod:`sindyc_ev.codegen`).
 
 Examples
 --------
@@ -22,10 +23,6 @@ array([10.,  4.])
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -33,6 +30,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from sindyc_ev import codegen as _codegen
+from sindyc_ev.codegen import NLP_CFLAGS, codegen_cache_dir  # noqa: F401 - re-exported
 from sindyc_ev.errors import ControllerError
 
 __all__ = [
@@ -41,13 +40,7 @@ __all__ = [
     "compiled_nlpsol",
     "compiled_function",
     "compiled_library",
-    "codegen_cache_dir",
-    "NLP_CFLAGS",
-]
-
-#: C compiler flags of :func:`compiled_nlpsol`: no contraction into fused multiply-adds, so the compiled
-#: functions round as CasADi's virtual machine does and the solver takes the same iterates.
-NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
+]  # (codegen_cache_dir and NLP_CFLAGS are sindyc_ev.codegen's, importable here as before)
 
 
 class BufferedCall:
@@ -89,7 +82,6 @@ def casadi_function(name: str, inputs, outputs, jit: bool = False):
     through the system's C compiler, ``-O2``, files in the temporary directory, removed after)."""
     if not jit:
         return ca.Function(name, inputs, outputs)
-    import tempfile
 
     opts: dict[str, Any] = {
         "jit": True,
@@ -105,63 +97,22 @@ def casadi_function(name: str, inputs, outputs, jit: bool = False):
         ) from None
 
 
-def codegen_cache_dir() -> Path:
-    """Where compiled NLP functions are kept: ``$SINDYC_EV_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/sindyc_ev/codegen`` (``~/.cache/sindyc_ev/codegen``)."""
-    env = os.environ.get("SINDYC_EV_CACHE_DIR")
-    if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "sindyc_ev" / "codegen"
-
-
 def compiled_nlpsol(name: str, plugin: str, interpreted, opts: dict, cache_dir: Path | None = None):
-    """``casadi.nlpsol(name, plugin, ...)`` on the NLP functions of ``interpreted`` compiled to machine code.
-
-    CasADi generates C code for every function the interpreted solver evaluates (objective,
-    constraints, their derivatives, the Lagrangian's Hessian) and for its oracle ``nlp``, compiled
-    once by :func:`compiled_library`. ``opts`` are the solver's options.
-    """
-    functions = [interpreted.oracle()] + [interpreted.get_function(fn) for fn in interpreted.get_function()]
-    return ca.nlpsol(name, plugin, str(compiled_library(functions, cache_dir)), opts)
+    """:func:`sindyc_ev.codegen.compiled_nlpsol` for a controller (failures raise :class:`ControllerError`)."""
+    return _codegen.compiled_nlpsol(name, plugin, interpreted, opts, cache_dir, error=ControllerError, who=_WHO)
 
 
 def compiled_function(f, cache_dir: Path | None = None):
-    """CasADi function ``f`` compiled to machine code (:func:`compiled_library`), as ``casadi.external``."""
-    return ca.external(f.name(), str(compiled_library([f], cache_dir)))
+    """CasADi function ``f`` compiled to machine code and cached (:mod:`sindyc_ev.codegen`), as ``casadi.external``."""
+    return _codegen.compiled_function(f, cache_dir, error=ControllerError, who=_WHO)
 
 
 def compiled_library(functions, cache_dir: Path | None = None) -> Path:
-    """A shared library of the C code CasADi generates for ``functions``, built once.
+    """:func:`sindyc_ev.codegen.compiled_library` for a controller (failures raise :class:`ControllerError`)."""
+    return _codegen.compiled_library(functions, cache_dir, error=ControllerError, who=_WHO)
 
-    The system's C compiler builds it (:data:`NLP_CFLAGS`) into ``cache_dir`` (default
-    :func:`codegen_cache_dir`) under a hash of the code, the flags and CasADi's version — the
-    model's expressions —, so a later setup of the same problem loads it without compiling.
-    """
-    cg = ca.CodeGenerator("nlp_functions.c", {"with_header": False})
-    for f in functions:
-        cg.add(f)
-    with tempfile.TemporaryDirectory() as tmp:
-        code = Path(cg.generate(tmp + os.sep)).read_bytes()
-    version = str(getattr(ca, "__version__", ""))
-    key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + version.encode()).hexdigest()[:24]
-    folder = codegen_cache_dir() if cache_dir is None else Path(cache_dir)
-    lib = folder / f"nlp_{key}.so"
-    if lib.exists():
-        return lib
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise ControllerError("MPCSettings(jit=True): no C compiler (cc, gcc) found to compile the NLP")
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
-        src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
-        src.write_bytes(code)
-        run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
-        if run.returncode != 0:
-            raise ControllerError(
-                f"MPCSettings(jit=True): compiling the NLP failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}"
-            )
-        os.replace(out, lib)
-    return lib
+
+_WHO = "MPCSettings(jit=True)"
 
 
 def _check_buffer(a, nnz: int, what: str) -> None:

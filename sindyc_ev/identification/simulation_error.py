@@ -156,6 +156,10 @@ class SimulationErrorSINDyC(BaseEstimator):
     max_iter_warm : int, default=100
         IPOPT iterations per solve of a warm-started fit (``init`` given: the next threshold of a sweep,
         a :meth:`refit`), which starts near its solution; the status is recorded.
+    jit : bool, default=False
+        Evaluate the NLP's functions as machine code: CasADi's generated C, built by the system's C
+        compiler and kept on disk under a hash of the code (:mod:`sindyc_ev.codegen`), so a second fit
+        of the same problem compiles nothing; the same iterates as the interpreted functions.
     support : dict, optional
         ``{learned state: feature names}``: the only terms each equation may use (a structure the
         physics gives, e.g. Torricelli's ``u`` and ``sqrt(h1)`` for an upper tank); the start is then a
@@ -210,6 +214,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         fit_every=1,
         hessian="exact",
         max_iter_warm=100,
+        jit=False,
     ):
         self.library = library
         self.threshold = threshold
@@ -226,6 +231,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.fit_every = fit_every
         self.hessian = hessian
         self.max_iter_warm = max_iter_warm
+        self.jit = jit
 
     def _check_params(self) -> None:
         for name in ("shooting_samples", "fit_every"):
@@ -591,7 +597,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             "show_eval_warnings": False,
         }  # IPOPT backs off from a trial point that overflows
         nlp: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
-        solver = ca.nlpsol("sim_error", "ipopt", nlp, opts)
+        solver = _nlpsol(nlp, opts, bool(self.jit))
         return {
             "solver": solver,
             "nlp": nlp,
@@ -605,6 +611,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             "n": n,
             "counts": counts,
             "box": (lo_b, hi_b),
+            "jit": bool(self.jit),
         }
 
     def _run(self, problem, w0, mask):
@@ -750,10 +757,24 @@ class SimulationErrorSINDyC(BaseEstimator):
 
 
 def ca_nlpsol(problem: dict, max_iter: int):
-    """The IPOPT solver of ``problem``'s NLP with another iteration limit."""
+    """The IPOPT solver of ``problem``'s NLP with another iteration limit (compiled as the problem's:
+    the same code, so the library is the cached one)."""
+    opts = dict(problem["opts"], **{"ipopt.max_iter": int(max_iter)})
+    return _nlpsol(problem["nlp"], opts, bool(problem.get("jit", False)))
+
+
+def _nlpsol(nlp: dict, opts: dict, jit: bool):
+    """IPOPT on ``nlp``; ``jit``: on its functions compiled and cached (:func:`sindyc_ev.codegen.compiled_nlpsol`)."""
     import casadi as ca
 
-    return ca.nlpsol("sim_error", "ipopt", problem["nlp"], dict(problem["opts"], **{"ipopt.max_iter": int(max_iter)}))
+    solver = ca.nlpsol("sim_error", "ipopt", nlp, opts)
+    if not jit:
+        return solver
+    from sindyc_ev.codegen import compiled_nlpsol
+
+    return compiled_nlpsol(
+        "sim_error", "ipopt", solver, opts, error=IdentificationError, who="SimulationErrorSINDyC(jit=True)"
+    )
 
 
 def _coarsen(tr, k: int):
@@ -823,6 +844,7 @@ def identify_simulation(
     selection_tolerance: float = 0.05,
     fit_every: int | None = None,
     support=None,
+    jit: bool = False,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -830,6 +852,7 @@ def identify_simulation(
     ``n_init`` samples start a validation record that does not continue a training one. The report holds
     the ``sweep`` (threshold, active terms, validation free-run NRMSE in %, status), the chosen
     ``threshold``, the validation ``free_run`` metrics, what was estimated and the ``conditioning``.
+    ``jit``: the NLPs on compiled, cached functions (:class:`SimulationErrorSINDyC`), the same numbers.
     """
     from sindyc_ev.identification.selection import SweepPoint, select
 
@@ -848,6 +871,7 @@ def identify_simulation(
             inputs_linear=inputs_linear,
             fit_every=int(fit_every),
             support=support,
+            jit=jit,
         ).fit(train, system=dataset.system, init=prev)
         val = _validation_runs(est, dataset, n_init)
         score = _score(val)

@@ -153,8 +153,6 @@ def test_the_casadi_step_the_fit_uses_is_the_numpy_step_the_simulation_uses():
 
 def test_identify_says_when_the_refit_stopped_unconverged(tmp_path, capsys, monkeypatch):
     """The refit's IPOPT status is the one recorded and, when it is not a converged one, said."""
-    from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC
-
     real_refit = SimulationErrorSINDyC.refit
 
     def capped(self, x, *, system):
@@ -173,3 +171,30 @@ def test_identify_says_when_the_refit_stopped_unconverged(tmp_path, capsys, monk
     assert "IPOPT ended with Maximum_Iterations_Exceeded (not converged)" in capsys.readouterr().out
     rep = json.loads((out / "validation.json").read_text())
     assert rep["ipopt_status"] == rep["refit_all"]["ipopt_status"] == "Maximum_Iterations_Exceeded"
+
+
+@pytest.mark.skipif(
+    __import__("shutil").which("cc") is None and __import__("shutil").which("gcc") is None, reason="no C compiler"
+)
+def test_jit_fits_the_same_model_from_a_cached_library(tmp_path, monkeypatch):
+    """Compiled NLP functions round as CasADi's virtual machine: the same coefficients to the last bit; a
+    second fit of the same problem loads the library built by the first."""
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "cache"))
+    tr, _ = _traj(150, 1)
+    plain = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=10).fit([tr], system=cascade)
+    fast = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=10, jit=True).fit([tr], system=cascade)
+    assert np.array_equal(fast.coef_, plain.coef_) and fast.objective_ == plain.objective_
+    libs = sorted((tmp_path / "cache").glob("nlp_*.so"))
+    assert libs
+    again = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=10, jit=True).fit([tr], system=cascade)
+    assert sorted((tmp_path / "cache").glob("nlp_*.so")) == libs and np.array_equal(again.coef_, plain.coef_)
+
+
+def test_identify_jit_is_refused_for_the_one_step_fit(tmp_path, capsys):
+    t, u, x = _records(100, 1)
+    log = tmp_path / "full.csv"
+    np.savetxt(log, np.column_stack([t, x, u]), delimiter=",", header="t_s,x1_v,x2_v,u_v", comments="")
+    argv = ["identify", "--system", SPEC, "--csv", str(log), "--fit", "one-step", "--jit", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert "--jit compiles the NLP of --fit simulation" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -1,0 +1,99 @@
+"""CasADi functions compiled to machine code once and kept on disk, for any layer that solves NLPs.
+
+CasADi generates C for a function (and for every function a solver evaluates); the system's C
+compiler builds it into a shared library named by a hash of the code, the flags and CasADi's
+version, in :func:`codegen_cache_dir`, so a later run of the same problem loads it without
+compiling. The flags keep the virtual machine's rounding (no fused multiply-adds), so a solver on
+the compiled functions takes the same iterates. CasADi's own ``jit`` option compiles again in
+every process and for every solver object; this module is the cache it lacks. Used by the NMPC
+(:mod:`sindyc_ev.control.casadi_eval`) and the simulation-error fit
+(:mod:`sindyc_ev.identification.simulation_error`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from sindyc_ev.errors import SindycEvError
+
+__all__ = ["NLP_CFLAGS", "codegen_cache_dir", "compiled_library", "compiled_nlpsol", "compiled_function"]
+
+#: C compiler flags of the compiled functions: no contraction into fused multiply-adds, so they round
+#: as CasADi's virtual machine does and a solver takes the same iterates.
+NLP_CFLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+def codegen_cache_dir() -> Path:
+    """Where compiled NLP functions are kept: ``$SINDYC_EV_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/sindyc_ev/codegen`` (``~/.cache/sindyc_ev/codegen``)."""
+    env = os.environ.get("SINDYC_EV_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "sindyc_ev" / "codegen"
+
+
+def compiled_library(
+    functions, cache_dir: Path | None = None, *, error: type[Exception] = SindycEvError, who: str = "jit"
+) -> Path:
+    """A shared library of the C code CasADi generates for ``functions``, built once.
+
+    The system's C compiler builds it (:data:`NLP_CFLAGS`) into ``cache_dir`` (default
+    :func:`codegen_cache_dir`) under a hash of the code, the flags and CasADi's version — the
+    model's expressions —, so a later setup of the same problem loads it without compiling.
+    A missing compiler or a failed build raises ``error``, its message starting with ``who``.
+    """
+    cg = ca.CodeGenerator("nlp_functions.c", {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        code = Path(cg.generate(tmp + os.sep)).read_bytes()
+    version = str(getattr(ca, "__version__", ""))
+    key = hashlib.sha256(code + " ".join(NLP_CFLAGS).encode() + version.encode()).hexdigest()[:24]
+    folder = codegen_cache_dir() if cache_dir is None else Path(cache_dir)
+    lib = folder / f"nlp_{key}.so"
+    if lib.exists():
+        return lib
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise error(f"{who}: no C compiler (cc, gcc) found to compile the NLP")
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
+        src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
+        src.write_bytes(code)
+        run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+        if run.returncode != 0:
+            raise error(f"{who}: compiling the NLP failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
+        os.replace(out, lib)
+    return lib
+
+
+def compiled_nlpsol(
+    name: str,
+    plugin: str,
+    interpreted,
+    opts: dict,
+    cache_dir: Path | None = None,
+    *,
+    error: type[Exception] = SindycEvError,
+    who: str = "jit",
+):
+    """``casadi.nlpsol(name, plugin, ...)`` on the NLP functions of ``interpreted`` compiled to machine code.
+
+    CasADi generates C code for every function the interpreted solver evaluates (objective,
+    constraints, their derivatives, the Lagrangian's Hessian) and for its oracle ``nlp``, compiled
+    once by :func:`compiled_library`. ``opts`` are the solver's options.
+    """
+    functions = [interpreted.oracle()] + [interpreted.get_function(fn) for fn in interpreted.get_function()]
+    return ca.nlpsol(name, plugin, str(compiled_library(functions, cache_dir, error=error, who=who)), opts)
+
+
+def compiled_function(f, cache_dir: Path | None = None, *, error: type[Exception] = SindycEvError, who: str = "jit"):
+    """CasADi function ``f`` compiled to machine code (:func:`compiled_library`), as ``casadi.external``."""
+    return ca.external(f.name(), str(compiled_library([f], cache_dir, error=error, who=who)))
