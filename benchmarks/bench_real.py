@@ -20,7 +20,7 @@ Wall and CPU seconds are recorded (the machine may be shared: CPU seconds are th
 
 Usage::
 
-    python benchmarks/bench_real.py [--libraries linear,linear+features,poly2] [--emps DIR]
+    python benchmarks/bench_real.py [--libraries linear,linear+features,poly2] [--emps DIR] [--starts K]
 
 Writes ``benchmarks/results/real.json`` and prints a table beside the published numbers.
 """
@@ -138,7 +138,7 @@ def _dataset(system, train: Trajectory, val_share: float = 0.2) -> Identificatio
     )
 
 
-def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
+def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init, starts: int = 1):
     """Choose the candidate (system variant, library) and threshold on the validation block, refit the
     chosen one on the whole training record, score the test record once.
 
@@ -153,7 +153,7 @@ def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
         tl, cl = time.perf_counter(), time.process_time()
         ds = _dataset(system, train_of(system))
         try:
-            est, rep = identify_simulation(ds, library=lib, n_init=n_init)
+            est, rep = identify_simulation(ds, library=lib, n_init=n_init, starts=starts)
         except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
             candidates[label] = {"failed": f"{type(exc).__name__}: {exc}"}
             continue
@@ -166,6 +166,7 @@ def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
             "threshold": rep["threshold"],
             "fit_every": rep["fit_every"],
             "sweep": rep["sweep"],
+            "starts": rep.get("starts"),
             "time_s": time.perf_counter() - tl,
             "cpu_s": time.process_time() - cl,
         }
@@ -203,6 +204,7 @@ def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init):
         "published": PUBLISHED[name],
         "n_init": n_init,
         "dt_s": float(test.time_s[1] - test.time_s[0]),
+        "starts": starts,
     }
 
 
@@ -222,6 +224,12 @@ def main(argv=None) -> int:
     p.add_argument("--emps-libraries", default="linear,linear+features")
     p.add_argument("--emps", type=Path, default=None, metavar="DIR")
     p.add_argument("--skip-tanks", action="store_true")
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        help="starts of each candidate's sweep (identify --starts; the best on validation is kept)",
+    )
     p.add_argument("--results", type=Path, default=RESULTS, help="the JSON file to update (default %(default)s)")
     args = p.parse_args(argv)
     libs = [s.strip() for s in args.libraries.split(",") if s.strip()]
@@ -242,6 +250,7 @@ def main(argv=None) -> int:
             lambda s: _trajectory(s, b.test, 0),
             b,
             b.n_init,
+            args.starts,
         )
     if args.emps is not None:
         b = emps(args.emps)
@@ -259,6 +268,7 @@ def main(argv=None) -> int:
             lambda s: _trajectory(s, b.test, 1),
             b,
             b.n_init,
+            args.starts,
         )
         res["note"] = (
             f"the 1-kHz protocol: simulated and scored at 1 kHz over y[{b.n_init}:] in mm, the latent velocity "

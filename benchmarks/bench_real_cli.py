@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--jit", action="store_true", help="also each command with --jit, compiling (first run) and cached (second)"
     )
+    p.add_argument("--starts", type=int, default=1, help="also each command with --starts K (K > 1), once")
     args = p.parse_args(argv)
     results = json.loads(args.results.read_text()) if args.results.is_file() else {}
     results["what"] = __doc__.split("\n\n")[1]
@@ -139,12 +140,20 @@ def main(argv=None) -> int:
                 results["cascaded_tanks"]["jit"] = measure_jit(
                     "cascaded_tanks", "tanks", b, [], work, results["cascaded_tanks"]
                 )
+            if args.starts > 1:
+                results["cascaded_tanks"]["with_starts"] = measure(
+                    "cascaded_tanks", "tanks", b, ["--starts", str(args.starts)], 1, work, tag="_starts"
+                )
         if args.emps is not None and not args.compare_only:
             b = emps(args.emps)
             extra = ["--init-window", str(b.n_init)]
             results["emps"] = measure("emps", "emps", b, extra, args.repeat, work)
             if args.jit:
                 results["emps"]["jit"] = measure_jit("emps", "emps", b, extra, work, results["emps"])
+            if args.starts > 1:
+                results["emps"]["with_starts"] = measure(
+                    "emps", "emps", b, [*extra, "--starts", str(args.starts)], 1, work, tag="_starts"
+                )
     for name in ("cascaded_tanks", "emps"):
         if name in results:
             _compare(name, results[name])
@@ -158,6 +167,12 @@ def main(argv=None) -> int:
                 f"(best setting {r['best_setting_rmse']}, ratio {r['ratio_to_best']}), "
                 f"{r['median_wall_s']:.1f} s wall, {r['median_cpu_s']:.1f} s CPU (target {r['time_target_s']:g} s)"
             )
+            w = r.get("with_starts")
+            if w:
+                print(
+                    f"  {w['command'].split('--starts ')[1].split()[0]} starts: exit {[x['exit'] for x in w['runs']]}, "
+                    f"test RMSE {w['test_rmse']} {w['unit']}, {w['median_wall_s']:.1f} s wall"
+                )
             j = r.get("jit")
             if j:
                 print(

@@ -37,6 +37,9 @@ __all__ = ["register", "run", "validation_errors", "check_validation"]
 DEFAULT_MAX_VALIDATION_NRMSE_PCT = 10.0
 #: Defaults of ``--window`` and ``--weak-window`` for simulated data, in s.
 DEFAULT_WINDOW_S, DEFAULT_WEAK_WINDOW_S = 20.0, 10.0
+#: The most starts ``--starts`` takes (each one a whole sweep of the simulation-error fit).
+MAX_STARTS = 100
+
 #: Defaults of ``--window`` and ``--weak-window`` on logs, in samples of the log's step.
 LOG_WINDOW_SAMPLES, LOG_WEAK_SAMPLES = 20, 10
 
@@ -218,6 +221,15 @@ def register(sub) -> None:
         "shooting). A state without a log column is latent with --fit simulation, and by default "
         "for a data-only system (rhs=None), which then fits by simulation; for a system with "
         "equations a missing column stays an error unless --fit simulation is given",
+    )
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --fit simulation: run the sweep from K starts (the latent states' first estimate as it is, "
+        "then perturbed by 1 %% of its range) and keep the start whose model scores best on the validation "
+        "free run: the output-error NLP is not convex (default 1; K times the time)",
     )
     p.add_argument(
         "--jit",
@@ -446,6 +458,10 @@ def _check_numbers(args) -> None:
         args.selection = args.selection or "window"
     if args.ensemble < 0:
         raise UsageError(f"--ensemble is the number of bagged models, an integer >= 0 (0: none), got {args.ensemble}")
+    if args.starts < 1 or args.starts > MAX_STARTS:
+        raise UsageError(
+            f"--starts is the number of starts of --fit simulation, from 1 to {MAX_STARTS}, got {args.starts}"
+        )
     if args.jobs == 0 or args.jobs < -1:
         raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
     if args.csv is None and args.data is None:
@@ -622,7 +638,7 @@ def _run_simulation(args, ds, t0: float) -> int:
     if args.library is None:
         args.library = default_simulation_library(ds.system)
     est, report = identify_simulation(
-        ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear, jit=args.jit
+        ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear, jit=args.jit, starts=args.starts
     )
     report["jit"] = bool(args.jit)
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
@@ -677,6 +693,11 @@ def _run_simulation(args, ds, t0: float) -> int:
         print_line(f"  {eq}")
     for note in _feature_notes(report):
         print_line(f"  {note}")
+    if "starts" in report:
+        scores = ", ".join(f"{r['validation_free_run_nrmse_pct']:.3g}" for r in report["starts"])
+        print_line(
+            f"  {len(report['starts'])} starts, validation free-run NRMSE {scores} %: kept start {report['start_chosen']}"
+        )
     if est.solver_status_ not in IPOPT_CONVERGED:
         print_line(
             f"  IPOPT ended with {est.solver_status_} (not converged): the model is its last iterate, "
@@ -762,10 +783,11 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, "allow_ill_conditioned", False):
             raise UsageError("--allow-ill-conditioned applies to the one-step fit; --fit simulation does not take it")
         return _run_simulation(args, ds, t0)
-    if getattr(args, "jit", False):
+    if getattr(args, "jit", False) or getattr(args, "starts", 1) != 1:
         from sindyc_ev.errors import UsageError
 
-        raise UsageError("--jit compiles the NLP of --fit simulation; the one-step fit has none")
+        flag = "--jit compiles" if args.jit else "--starts restarts"
+        raise UsageError(f"{flag} the NLP of --fit simulation; the one-step fit has none")
     if args.library is None:
         args.library = "poly2"
     if args.derivative is None:

@@ -156,6 +156,10 @@ class SimulationErrorSINDyC(BaseEstimator):
     max_iter_warm : int, default=100
         IPOPT iterations per solve of a warm-started fit (``init`` given: the next threshold of a sweep,
         a :meth:`refit`), which starts near its solution; the status is recorded.
+    start_seed : int, optional
+        A multiple-start fit's seed: the latent states' first estimate is perturbed by Gaussian noise of
+        :data:`START_SPREAD` of its range, so IPOPT starts elsewhere (:func:`identify_simulation`'s
+        ``starts``). None: the estimate as it is.
     jit : bool, default=False
         Evaluate the NLP's functions as machine code: CasADi's generated C, built by the system's C
         compiler and kept on disk under a hash of the code (:mod:`sindyc_ev.codegen`), so a second fit
@@ -214,6 +218,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         fit_every=1,
         hessian="exact",
         max_iter_warm=100,
+        start_seed=None,
         jit=False,
     ):
         self.library = library
@@ -231,6 +236,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.fit_every = fit_every
         self.hessian = hessian
         self.max_iter_warm = max_iter_warm
+        self.start_seed = start_seed
         self.jit = jit
 
     def _check_params(self) -> None:
@@ -297,9 +303,13 @@ class SimulationErrorSINDyC(BaseEstimator):
                 else first_latent_estimate(trajs, system, latent, self.dt_s)
             )
             if latent and self.library != "linear" and latent_estimate is None:  # a linear OE model refines it
-                lin = SimulationErrorSINDyC(**dict(self.get_params(), library="linear", threshold=0.0, support=None))
+                lin = SimulationErrorSINDyC(
+                    **dict(self.get_params(), library="linear", threshold=0.0, support=None, start_seed=None)
+                )
                 states = lin.fit(trajs, system=system, latent_estimate=states).states_
                 self.linear_init_ = lin
+            if self.start_seed is not None and latent:
+                states = _perturbed(states, latent, int(self.start_seed))
             filled = [tr.replace(states=s) for tr, s in zip(trajs, states)]
             # with a support, only its terms are fitted: the rank guard is the support's (in
             # :meth:`_restricted`), not the whole library's (whose gates may sum to a linear term)
@@ -756,6 +766,25 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
 
+#: The spread of a multiple-start fit's perturbation of the latent states' first estimate, as a share of
+#: each latent state's range over the records (:class:`SimulationErrorSINDyC`'s ``start_seed``).
+START_SPREAD = 0.01
+
+
+def _perturbed(states, latent, seed: int):
+    """The latent columns of ``states`` plus Gaussian noise of :data:`START_SPREAD` of their range."""
+    rng = np.random.default_rng(seed)
+    allx = np.vstack([np.asarray(x, float) for x in states])
+    out = []
+    for x in states:
+        x = np.array(x, float)
+        for i in latent:
+            span = float(np.nanmax(allx[:, i]) - np.nanmin(allx[:, i])) or 1.0
+            x[:, i] += rng.normal(0.0, START_SPREAD * span, x.shape[0])
+        out.append(x)
+    return out
+
+
 def ca_nlpsol(problem: dict, max_iter: int):
     """The IPOPT solver of ``problem``'s NLP with another iteration limit (compiled as the problem's:
     the same code, so the library is the cached one)."""
@@ -845,6 +874,7 @@ def identify_simulation(
     fit_every: int | None = None,
     support=None,
     jit: bool = False,
+    starts: int = 1,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -853,34 +883,49 @@ def identify_simulation(
     the ``sweep`` (threshold, active terms, validation free-run NRMSE in %, status), the chosen
     ``threshold``, the validation ``free_run`` metrics, what was estimated and the ``conditioning``.
     ``jit``: the NLPs on compiled, cached functions (:class:`SimulationErrorSINDyC`), the same numbers.
+    ``starts``: the sweep from that many starts (the first from the latent estimate as it is, the others
+    perturbed, ``start_seed`` 1, 2, ...): the output-error NLP is not convex and its minimum can hang on
+    rounding; the start whose chosen model scores best on the validation free run is kept (``starts`` in
+    the report lists each one's).
     """
     from sindyc_ev.identification.selection import SweepPoint, select
 
+    if not (isinstance(starts, (int, np.integer)) and not isinstance(starts, bool) and starts >= 1):
+        raise IdentificationError(f"starts must be an integer >= 1, got {starts!r}")
     train = dataset.trajectories("train")
     if fit_every is None:
         fit_every = auto_fit_every(train)
-    fits, sweep, runs = [], [], []
-    prev = None
-    for thr in sorted(float(t) for t in thresholds):
-        est = SimulationErrorSINDyC(
-            library=library,
-            threshold=thr,
-            dt_s=dataset.dt_s,
-            shooting_samples=shooting_samples,
-            substeps=substeps,
-            inputs_linear=inputs_linear,
-            fit_every=int(fit_every),
-            support=support,
-            jit=jit,
-        ).fit(train, system=dataset.system, init=prev)
-        val = _validation_runs(est, dataset, n_init)
-        score = _score(val)
-        status = "ok" if np.isfinite(score) else "diverged in the validation free run"
-        sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
-        fits.append(est)
-        runs.append(val)
-        prev = est
-    chosen = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
+
+    def one_start(seed):
+        fits, sweep, runs = [], [], []
+        prev = None
+        for thr in sorted(float(t) for t in thresholds):
+            est = SimulationErrorSINDyC(
+                library=library,
+                threshold=thr,
+                dt_s=dataset.dt_s,
+                shooting_samples=shooting_samples,
+                substeps=substeps,
+                inputs_linear=inputs_linear,
+                fit_every=int(fit_every),
+                support=support,
+                start_seed=seed,
+                jit=jit,
+            ).fit(train, system=dataset.system, init=prev)
+            val = _validation_runs(est, dataset, n_init)
+            score = _score(val)
+            status = "ok" if np.isfinite(score) else "diverged in the validation free run"
+            sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
+            fits.append(est)
+            runs.append(val)
+            prev = est
+        pick = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
+        return fits, sweep, runs, pick
+
+    tried = [one_start(None if k == 0 else k) for k in range(int(starts))]
+    scores = [t[1][t[3]].validation_window_nrmse for t in tried]
+    best = int(np.argmin([sc if np.isfinite(sc) else np.inf for sc in scores]))
+    fits, sweep, runs, chosen = tried[best]
     est = fits[chosen]
     est.sweep_, est.threshold_ = sweep, sweep[chosen].threshold
     report = {
@@ -914,4 +959,16 @@ def identify_simulation(
         "and scored at the records' own step",
         "selection": "the free-run NRMSE on the validation records (mean over records and outputs)",
     }
+    if int(starts) > 1:
+        report["starts"] = [
+            {
+                "start": k,
+                "start_seed": None if k == 0 else k,
+                "threshold": t[1][t[3]].threshold,
+                "terms": t[1][t[3]].complexity,
+                "validation_free_run_nrmse_pct": t[1][t[3]].validation_window_nrmse,
+            }
+            for k, t in enumerate(tried)
+        ]
+        report["start_chosen"] = best
     return est, report

@@ -197,4 +197,37 @@ def test_identify_jit_is_refused_for_the_one_step_fit(tmp_path, capsys):
     argv = ["identify", "--system", SPEC, "--csv", str(log), "--fit", "one-step", "--jit", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
     assert "--jit compiles the NLP of --fit simulation" in capsys.readouterr().err
+    assert main([*argv[:-3], "--starts", "2", "--out", str(tmp_path / "o")]) == 2
+    assert "--starts restarts the NLP of --fit simulation" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_several_starts_keep_the_one_best_on_validation(tmp_path, capsys):
+    """--starts K runs the sweep K times from perturbed latent estimates (the first as it is) and keeps the
+    start whose chosen model has the lowest validation free-run NRMSE; each is in validation.json."""
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    out = tmp_path / "id"
+    argv = ["identify", "--system", SPEC, "--csv", str(train), "--starts", "3", "--out", str(out)]
+    assert main(argv) == 0
+    assert "3 starts, validation free-run NRMSE" in capsys.readouterr().out
+    rep = json.loads((out / "validation.json").read_text())
+    starts = rep["starts"]
+    assert [s["start_seed"] for s in starts] == [None, 1, 2]
+    scores = [s["validation_free_run_nrmse_pct"] for s in starts]
+    assert rep["start_chosen"] == int(np.argmin(scores))
+    assert rep["sweep"][[p["threshold"] for p in rep["sweep"]].index(rep["threshold"])][
+        "validation_free_run_nrmse_pct"
+    ] == min(scores)
+    bad = ["identify", "--system", SPEC, "--csv", str(train), "--starts", "0", "--out", str(tmp_path / "b")]
+    assert main(bad) == 2 and "--starts is the number of starts" in capsys.readouterr().err
+
+
+def test_a_start_seed_perturbs_only_the_latent_estimate():
+    from sindyc_ev.identification.simulation_error import START_SPREAD, _perturbed
+
+    states = [np.column_stack([np.linspace(0, 10, 50), np.arange(50.0)])]
+    out = _perturbed(states, [0], 3)
+    assert np.array_equal(out[0][:, 1], states[0][:, 1])  # the measured column untouched
+    d = out[0][:, 0] - states[0][:, 0]
+    assert 0 < np.std(d) < 3 * START_SPREAD * 10 and np.array_equal(_perturbed(states, [0], 3)[0], out[0])
