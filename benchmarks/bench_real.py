@@ -1,7 +1,7 @@
 """Real measured benchmarks of nonlinear system identification: Cascaded Tanks and EMPS.
 
-Protocol (the ``nonlinear_benchmarks`` splits, :mod:`sindyc_ev.data`): every choice — the library
-and the sparsity threshold — is made on the free run of a validation block carved from the end
+Protocol (the ``nonlinear_benchmarks`` splits, :mod:`sindyc_ev.data`): every choice — the library,
+the sparsity threshold and, with ``--starts``, the start — is made on the free run of a validation block carved from the end
 of the training record (the last 20 %); the chosen configuration is then refitted on the whole
 training record, and the test record is used once, for the reported number: the RMSE of the free
 run over ``y[n_init:]`` (Cascaded Tanks: n_init 5, in V; EMPS: n_init 20, in mm), the latent
