@@ -13,7 +13,7 @@ from typing import Any
 
 from sindyc_ev.errors import ParameterError, UsageError
 
-__all__ = ["check_jobs", "connect_dask", "map_tasks", "backend_name"]
+__all__ = ["check_jobs", "connect_dask", "map_tasks", "backend_name", "cancel_dask", "stop_loky_workers"]
 
 
 def check_jobs(jobs, flag: str = "jobs") -> int:
@@ -68,7 +68,11 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, jobs: int = 1, 
     tasks = list(tasks)
     if client is not None:
         futures = [client.submit(fn, *t, pure=False) for t in tasks]
-        return list(client.gather(futures))
+        try:
+            return list(client.gather(futures))
+        except BaseException:  # Ctrl-C, SIGTERM, a failed task: the cluster stops these tasks
+            cancel_dask(client, futures)
+            raise
     if jobs == 1 or len(tasks) <= 1:
         return [fn(*t) for t in tasks]
     from joblib import Parallel, delayed
@@ -76,11 +80,19 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, jobs: int = 1, 
     try:
         return list(Parallel(n_jobs=jobs, backend="loky")(delayed(fn)(*t) for t in tasks))
     except BaseException:  # Ctrl-C, SIGTERM (raised as KeyboardInterrupt), a failed task
-        _stop_loky_workers()
+        stop_loky_workers()
         raise
 
 
-def _stop_loky_workers() -> None:
+def cancel_dask(client, futures) -> None:
+    """Cancel pending and running tasks on a Dask cluster (which is not ours to stop)."""
+    try:
+        client.cancel(futures, force=True)
+    except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
+        pass
+
+
+def stop_loky_workers() -> None:
     """Kill joblib's reusable loky workers, so that none is left running after an interrupted map."""
     try:
         from joblib.externals.loky import reusable_executor

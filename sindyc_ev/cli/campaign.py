@@ -108,16 +108,16 @@ def run(args) -> int:
     from sindyc_ev.errors import UsageError
     from sindyc_ev.ev.campaign import ScenarioSettings, draw_scenarios, prepare_campaign, run_campaign, write_campaign
     from sindyc_ev.io import check_output, run_folder
+    from sindyc_ev.parallel import check_jobs
 
     if args.scenarios < 1:
         raise UsageError(f"--scenarios must be >= 1, got {args.scenarios}")
     check_size(args.scenarios, MAX_SCENARIOS, "--scenarios", "scenarios", args)
     check_positive(args.step_budget, "--step-budget", "the wall budget of a controller step in s")
-    if args.jobs == 0 or args.jobs < -1:
-        raise UsageError(f"--jobs must be a positive integer or -1, got {args.jobs}")
+    check_jobs(args.jobs, "--jobs")
     check_output(args.out, args.force)  # fail before any work
-    from sindyc_ev.ev.campaign import connect_dask
     from sindyc_ev.ev.health import VehicleHealthCriteria
+    from sindyc_ev.parallel import connect_dask
 
     health = VehicleHealthCriteria(
         max_fallback_share=args.max_fallback_share, max_final_distance_error_m=args.max_distance_error

@@ -144,16 +144,14 @@ def _names(paths) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from sindyc_ev.errors import UsageError
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, latent_states
     from sindyc_ev.identification.export import load_surrogate
     from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
-    from sindyc_ev.parallel import connect_dask, map_tasks
+    from sindyc_ev.parallel import check_jobs, connect_dask, map_tasks
     from sindyc_ev.plots.evaluation import plot_evaluation
 
     t0 = time.perf_counter()
-    if args.jobs == 0 or args.jobs < -1:
-        raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
+    check_jobs(args.jobs, "--jobs")
     check_output(args.out, args.force)
     sur = load_surrogate(args.surrogate)
     paths = list(args.csv)

@@ -449,6 +449,7 @@ def _check_numbers(args) -> None:
     from sindyc_ev.cli._common import check_positive
     from sindyc_ev.cli.identify_data import check_dataset_args
     from sindyc_ev.errors import UsageError
+    from sindyc_ev.parallel import check_jobs
 
     check_positive(args.window, "--window", "the rollout window in s")
     check_positive(args.weak_window, "--weak-window", "the window of --derivative weak in s")
@@ -462,8 +463,7 @@ def _check_numbers(args) -> None:
         raise UsageError(
             f"--starts is the number of starts of --fit simulation, from 1 to {MAX_STARTS}, got {args.starts}"
         )
-    if args.jobs == 0 or args.jobs < -1:
-        raise UsageError(f"--jobs must be a positive integer or -1 (all cores), got {args.jobs}")
+    check_jobs(args.jobs, "--jobs")
     if args.csv is None and args.data is None:
         check_dataset_args(args)  # --dt: 1 s by default, a discrete system's own step
     elif args.csv is not None:

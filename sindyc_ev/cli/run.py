@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from sindyc_ev.cli._common import show_progress
-from sindyc_ev.errors import SindycEvError, UsageError
+from sindyc_ev.errors import SindycEvError
 
 __all__ = ["register", "run"]
 
@@ -19,10 +19,10 @@ def run(args: argparse.Namespace) -> int:
     from sindyc_ev.ev.config import load_config
     from sindyc_ev.ev.study import run_study
     from sindyc_ev.io import check_output
+    from sindyc_ev.parallel import check_jobs
 
     t0 = time.perf_counter()
-    if isinstance(args.jobs, bool) or args.jobs == 0 or args.jobs < -1:
-        raise UsageError(f"--jobs must be a positive integer or -1 (one per core), got {args.jobs}")
+    check_jobs(args.jobs, "--jobs")
     out = check_output(args.out, args.force)  # fail before any work
     base = None
     if args.vehicle is not None:

@@ -42,6 +42,7 @@ from sindyc_ev.ev.health import VehicleHealthCriteria
 from sindyc_ev.ev.robust import ParameterBox, TubeSettings, perturbed_params
 from sindyc_ev.faults import FaultRates, FaultSchedule
 from sindyc_ev.health import assess, percent_change
+from sindyc_ev.parallel import cancel_dask, check_jobs, map_tasks
 
 __all__ = [
     "ScenarioSettings",
@@ -635,8 +636,7 @@ def run_campaign(
     missing = [n for n in names if n not in ctx.predictions]
     if missing:
         raise ParameterError(f"controller(s) {missing} were not prepared in this campaign context")
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs == 0 or jobs < -1:
-        raise ParameterError(f"jobs must be a positive integer or -1, got {jobs!r}")
+    check_jobs(jobs)
     tasks = [(c, s) for s in scenarios for c in names]
     t0 = time.perf_counter()
     if client is not None or dask_address is not None:
@@ -650,7 +650,7 @@ def run_campaign(
             try:
                 rows = cl.gather(futures)
             except BaseException:  # Ctrl-C, SIGTERM, a failed task: the cluster stops this campaign's tasks
-                _cancel(cl, futures)
+                cancel_dask(cl, futures)
                 raise
         finally:
             if own:
@@ -659,57 +659,10 @@ def run_campaign(
     elif jobs == 1:
         rows = [run_task(ctx, c, s) for c, s in tasks]
         backend = "serial"
-    else:
-        from joblib import Parallel, delayed
-
-        try:
-            rows = Parallel(n_jobs=jobs, backend="loky")(delayed(run_task)(ctx, c, s) for c, s in tasks)
-        except BaseException:  # Ctrl-C, SIGTERM (raised as KeyboardInterrupt), a failed task
-            _stop_loky_workers()
-            raise
+    else:  # joblib's loky pool (its workers stopped on an interrupt: sindyc_ev.parallel)
+        rows = map_tasks(run_task, [(ctx, c, s) for c, s in tasks], jobs=jobs)
         backend = f"joblib-loky({jobs})"
     return CampaignResult(list(rows), list(scenarios), names, ctx, backend, time.perf_counter() - t0)
-
-
-def _cancel(client, futures) -> None:
-    """Cancel a campaign's pending and running tasks on its Dask cluster (which is not ours to stop)."""
-    try:
-        client.cancel(futures, force=True)
-    except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
-        pass
-
-
-def _stop_loky_workers() -> None:
-    """Kill joblib's reusable loky workers, so that none is left running after an interrupted campaign."""
-    try:
-        from joblib.externals.loky import reusable_executor
-
-        # the executor joblib made, if any (get_reusable_executor() would make one of another kind,
-        # which joblib's next Parallel would then reuse and fail on)
-        executor = getattr(reusable_executor, "_executor", None)
-        if executor is not None:
-            executor.shutdown(wait=False, kill_workers=True)
-    except Exception:  # noqa: BLE001 - best effort while the process is stopping anyway
-        pass
-
-
-def connect_dask(address: str, timeout_s: float = 10.0):
-    """A ``distributed.Client`` on ``address``, or a :class:`UsageError` saying it cannot be reached.
-
-    Checked before any work. A Dask scheduler runs the pickled tasks it is given and its workers
-    unpickle what it sends: connect only to a scheduler you trust (your own cluster).
-    """
-    try:
-        from distributed import Client
-    except ImportError as exc:
-        raise UsageError("--dask needs the dask extra: pip install 'sindyc-ev[dask]'") from exc
-    try:
-        return Client(address, timeout=f"{timeout_s:g}s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise UsageError(
-            f"cannot reach the Dask scheduler at {address!r} ({type(exc).__name__}: "
-            f"{str(exc)[:120]}); start it (dask scheduler) or fix the address"
-        ) from exc
 
 
 def deterministic_rows(rows) -> list[dict]:

@@ -565,10 +565,9 @@ def resolve_jobs(jobs: int) -> int:
     """The number of worker processes ``jobs`` means: ``-1`` one per core, ``N >= 1`` N."""
     import os
 
-    from sindyc_ev.errors import ParameterError
+    from sindyc_ev.parallel import check_jobs
 
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs == 0 or jobs < -1:
-        raise ParameterError(f"jobs must be a positive integer or -1 (one per core), got {jobs!r}")
+    check_jobs(jobs)
     return (os.cpu_count() or 1) if jobs == -1 else jobs
 
 

@@ -259,9 +259,9 @@ def test_bad_jobs_exit_2_before_any_work(tmp_path, capsys, jobs):
 def test_joblib_parallel_works_after_a_parallel_study_in_the_same_process(tmp_path):
     """The study's pool is its own: after ``run --jobs 2`` in a process, joblib's loky pool (identify's
     ``--jobs``) still works there (a study on loky's shared executor broke it: AttributeError)."""
-    from sindyc_ev.parallel import _stop_loky_workers, map_tasks
+    from sindyc_ev.parallel import map_tasks, stop_loky_workers
 
     assert main(["run", "--quick", "--no-progress", "--jobs", "2", "--out", str(tmp_path / "run")]) == 0
     assert map_tasks(pow, [(2, 3), (3, 2)], jobs=2) == [8, 9]
-    _stop_loky_workers()  # with or without a pool, never one of another kind
+    stop_loky_workers()  # with or without a pool, never one of another kind
     assert map_tasks(pow, [(2, 5), (5, 2)], jobs=2) == [32, 25]
