@@ -39,7 +39,16 @@ import numpy as np
 
 from sindyc_ev.errors import DataError, ParameterError
 
-__all__ = ["CostStructure", "StepData", "HorizonCost", "Reference", "TrackingCost", "state_limits"]
+__all__ = [
+    "CostStructure",
+    "StepData",
+    "HorizonCost",
+    "CostWrapper",
+    "find_cost",
+    "Reference",
+    "TrackingCost",
+    "state_limits",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,6 +196,41 @@ class HorizonCost(ABC):
         """``(x, u)`` at which an LTI controller linearises a nonlinear model; None: the model's
         default state and the initial input."""
         return None
+
+
+class CostWrapper(HorizonCost):
+    """A cost built on another, ``self.cost`` (the offset-free shift, the tube's tightening): what it
+    does not define — references, limits, the initial input, the start time, the operating point —
+    is the wrapped cost's. Subclasses set ``self.cost`` first in ``__init__`` and define :meth:`bind`
+    and :meth:`data`."""
+
+    def __init__(self, cost: HorizonCost):
+        self.cost = cost
+        self.name = cost.name
+
+    def __getattr__(self, key):  # only for names this object lacks (never during unpickling: no cost yet)
+        if key == "cost" or "cost" not in self.__dict__:
+            raise AttributeError(key)
+        return getattr(self.__dict__["cost"], key)
+
+    def initial_input(self):
+        return self.cost.initial_input()
+
+    def start_time_s(self) -> float:
+        return self.cost.start_time_s()
+
+    def operating_point(self):
+        return self.cost.operating_point()
+
+
+def find_cost(cost, cls, max_depth: int = 8):
+    """The cost of class ``cls`` in ``cost``: itself, or under wrappers that hold it as ``.cost``
+    (at most ``max_depth`` of them); None when there is none."""
+    for _ in range(max_depth):
+        if cost is None or isinstance(cost, cls):
+            return cost
+        cost = cost.__dict__.get("cost") if hasattr(cost, "__dict__") else None
+    return None
 
 
 # -- tracking ------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ import dataclasses
 
 import numpy as np
 
-from sindyc_ev.control.costs import CostStructure, HorizonCost, StepData
+from sindyc_ev.control.costs import CostStructure, CostWrapper, HorizonCost, StepData
 from sindyc_ev.errors import ControllerError, ParameterError
 
 __all__ = ["OFFSET_FREE_MODES", "OffsetFreeController", "OffsetFreeCost", "steady_target"]
@@ -84,7 +84,7 @@ def steady_target(
     return (x, u) if np.all(np.isfinite(x)) and np.all(np.isfinite(u)) else None
 
 
-class OffsetFreeCost(HorizonCost):
+class OffsetFreeCost(CostWrapper):
     """``cost`` with its references shifted by the disturbance estimates and a steady-state target.
 
     Parameters
@@ -100,29 +100,15 @@ class OffsetFreeCost(HorizonCost):
             raise ParameterError(f"cost must be a HorizonCost, got {type(cost).__name__}")
         if mode not in OFFSET_FREE_MODES:
             raise ParameterError(f"mode must be one of {', '.join(OFFSET_FREE_MODES)}, got {mode!r}")
-        self.cost, self.mode = cost, mode
-        self.name = cost.name
+        super().__init__(cost)
+        self.mode = mode
         self.disturbance: dict = {}
         self.target = None
-
-    def __getattr__(self, key):  # reference, limits, ... of the wrapped cost
-        if key in ("cost", "mode"):
-            raise AttributeError(key)
-        return getattr(self.cost, key)
 
     def bind(self, model, settings) -> CostStructure:
         cs = self.cost.bind(model, settings)
         self._model, self._cs = model, cs
         return dataclasses.replace(cs, input_referenced=None)  # every input tracks the target's
-
-    def initial_input(self):
-        return self.cost.initial_input()
-
-    def start_time_s(self) -> float:
-        return self.cost.start_time_s()
-
-    def operating_point(self):
-        return self.cost.operating_point()
 
     def _state_shift(self) -> np.ndarray:
         """``d`` per state of the model (output mode; 0 where a state has no disturbance)."""

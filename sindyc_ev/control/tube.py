@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.control.costs import CostStructure, HorizonCost, StepData, TrackingCost
+from sindyc_ev.control.costs import CostStructure, CostWrapper, StepData, TrackingCost, find_cost
 from sindyc_ev.errors import ParameterError, SystemDefinitionError
 
 __all__ = [
@@ -259,27 +259,15 @@ def tube_margins(
 def tracking_cost_of(cost) -> TrackingCost | None:
     """The :class:`TrackingCost` inside ``cost`` (itself, or under wrappers such as
     :class:`TubeTrackingCost` and :class:`~sindyc_ev.control.offset_free.OffsetFreeCost`), or None."""
-    seen = 0
-    while cost is not None and seen < 8:
-        if isinstance(cost, TrackingCost):
-            return cost
-        cost = cost.__dict__.get("cost") if hasattr(cost, "__dict__") else None
-        seen += 1
-    return None
+    return find_cost(cost, TrackingCost)
 
 
 def tube_cost_of(cost) -> TubeTrackingCost | None:
     """The :class:`TubeTrackingCost` inside ``cost`` (itself or under a wrapper), or None."""
-    seen = 0
-    while cost is not None and seen < 8:
-        if isinstance(cost, TubeTrackingCost):
-            return cost
-        cost = cost.__dict__.get("cost") if hasattr(cost, "__dict__") else None
-        seen += 1
-    return None
+    return find_cost(cost, TubeTrackingCost)
 
 
-class TubeTrackingCost(HorizonCost):
+class TubeTrackingCost(CostWrapper):
     """A :class:`TrackingCost` whose soft state limits are tightened along the horizon by the tube
     margins of :func:`tube_margins` (lower limits raised, upper lowered by ``e_k`` at stage k).
 
@@ -296,20 +284,17 @@ class TubeTrackingCost(HorizonCost):
         model's initial state and the cost's initial input.
     """
 
+    cost: TrackingCost  # (checked in __init__)
+
     def __init__(self, cost: TrackingCost, bound: TubeErrorBound, settings: TubeSettings | None = None, points=None):
         if not isinstance(cost, TrackingCost):
             raise ParameterError(f"cost must be a TrackingCost, got {type(cost).__name__}")
         if not isinstance(bound, TubeErrorBound):
             raise ParameterError(f"bound must be a TubeErrorBound, got {type(bound).__name__}")
-        self.cost, self.bound, self.settings, self.points = cost, bound, settings or TubeSettings(), points
-        self.name = cost.name
+        super().__init__(cost)
+        self.bound, self.settings, self.points = bound, settings or TubeSettings(), points
         self.margins: np.ndarray | None = None
         self._info: dict = {}
-
-    def __getattr__(self, key):  # reference, limits, referenced, ... of the wrapped cost
-        if key in ("cost", "bound", "settings", "points"):
-            raise AttributeError(key)
-        return getattr(self.cost, key)
 
     def bind(self, model, settings) -> CostStructure:
         cs = self.cost.bind(model, settings)
@@ -361,15 +346,6 @@ class TubeTrackingCost(HorizonCost):
             hi = np.where(crossed, mid, hi)
         d.soft_lower, d.soft_upper = lo, hi
         return d
-
-    def initial_input(self):
-        return self.cost.initial_input()
-
-    def start_time_s(self) -> float:
-        return self.cost.start_time_s()
-
-    def operating_point(self):
-        return self.cost.operating_point()
 
     def info(self) -> dict:
         """JSON-ready provenance of the tube (after :meth:`bind`): the bound, its source, the margins."""
