@@ -68,6 +68,20 @@ PUBLISHED = {
 TARGETS = {"cascaded_tanks": 0.30, "emps": 8.8}
 
 
+def tanks_variant(enforced_bounds: dict, fit_hints, description: str) -> System:
+    """The shipped tanks system's signals with other bounds on the levels and other fit hints."""
+    return System(
+        data_systems.tanks.name,
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        input_bounds={"u_v": (0.0, 10.0)},
+        enforced_bounds=enforced_bounds,
+        fit_hints=fit_hints,
+        description=description,
+    )
+
+
 def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
     """The shipped tanks system (:mod:`sindyc_ev.data.systems`: the physical structure with the upper
     tank's overflow); ``h1_bounded=False`` drops the latent level's 0–10 V bound, ``physical_support=False``
@@ -79,17 +93,10 @@ def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
     if not h1_bounded:
         bounds.pop("h1_v")
     hints = t.fit_hints if physical_support else dataclasses.replace(t.fit_hints, support={})
-    return System(
-        t.name,
-        states=[("h1_v", "V"), ("h2_v", "V")],
-        inputs=[("u_v", "V")],
-        rhs=None,
-        input_bounds={"u_v": (0.0, 10.0)},
-        enforced_bounds=bounds,
-        fit_hints=hints,
-        description=t.description
-        + ("" if h1_bounded else " (h1 unbounded)")
-        + ("" if physical_support else " (every term)"),
+    return tanks_variant(
+        bounds,
+        hints,
+        t.description + ("" if h1_bounded else " (h1 unbounded)") + ("" if physical_support else " (every term)"),
     )
 
 

@@ -59,17 +59,8 @@ def _gate(h: str, level: str, width: str) -> str:
 
 
 def _system(features, tag: str) -> System:
-    t = ds_.tanks
-    return System(
-        t.name,
-        states=[("h1_v", "V"), ("h2_v", "V")],
-        inputs=[("u_v", "V")],
-        rhs=None,
-        input_bounds={"u_v": (0.0, 10.0)},
-        enforced_bounds=dict(t.enforced_bounds),
-        fit_hints=FitHints(product_features=tuple(ds_.TANK_FEATURES) + tuple(features)),
-        description=tag,
-    )
+    hints = FitHints(product_features=tuple(ds_.TANK_FEATURES) + tuple(features))
+    return br.tanks_variant(dict(ds_.tanks.enforced_bounds), hints, tag)
 
 
 def candidate(label: str):
