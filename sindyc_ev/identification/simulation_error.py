@@ -823,21 +823,25 @@ def _with_dt(sur, dt_s: float):
     return surrogate_from_dict(data, "simulation-error fit")
 
 
-def _continuation_x0(est, name: str, train_names, train, dt_s: float):
-    """The state at the start of a validation block that continues a training record (the fitted
-    simulation of that record, one more step); None when the block continues none."""
-    from sindyc_ev.identification.rollout import stepper
-
-    for r, (tname, ttr) in enumerate(zip(train_names, train)):
-        if name == f"{tname}_validation":
-            step = stepper(est.surrogate_, dt_s, est.substeps)
-            return step(est.states_[r][-1][None], np.asarray(ttr.inputs, float)[-1][None])[0]
+def _through_training(name: str, block, train_names, train, dt_s: float):
+    """The training record a validation block continues (``NAME_validation`` carved from ``NAME``, its
+    first sample one step after the record's last), or None."""
+    for tname, ttr in zip(train_names, train):
+        if name == f"{tname}_validation" and abs(block.time_s[0] - ttr.time_s[-1] - dt_s) < 1e-6 * dt_s:
+            return ttr
     return None
 
 
 def _validation_runs(est, dataset, n_init: int) -> dict:
-    """Free-run metrics of ``est`` on the validation records (continued from the training simulation when
-    a record is a carved block, else started from its first ``n_init`` samples)."""
+    """Free-run metrics of ``est`` on the validation records, simulated as the test record will be.
+
+    A block carved from the end of a training record is scored on its own samples only, but simulated
+    from the first ``n_init`` samples of that record (the latent states estimated on them, as on a test
+    log) through the training part into the block: the horizon is the whole record's, as a test record's
+    is. Started at the block itself (from the fitted simulation's state), a slowly unstable model
+    (an eigenvalue of +0.13 /s on EMPS) looks as good as a stable one over a 5-s block and then
+    drifts off over a test record. A record that continues none is started from its first ``n_init``.
+    """
     from sindyc_ev.identification.evaluation import free_run, output_metrics
 
     sur = est.surrogate_
@@ -848,10 +852,19 @@ def _validation_runs(est, dataset, n_init: int) -> dict:
     trains = [t for _, t in dataset.train]
     res = {}
     for name, tr in dataset.validation:
-        x0 = _continuation_x0(est, name, names, trains, dataset.dt_s)
-        k = 1 if x0 is not None else n_init
-        x_hat = free_run(sur, tr, n_init=1, x0=x0) if x0 is not None else free_run(sur, tr, n_init=n_init)
-        res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=k)
+        before = _through_training(name, tr, names, trains, dataset.dt_s)
+        if before is None:
+            x_hat = free_run(sur, tr, n_init=n_init)
+            res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=n_init)
+            continue
+        n0 = before.time_s.size
+        whole = before.replace(
+            time_s=np.concatenate([before.time_s, tr.time_s]),
+            states=np.vstack([before.states, tr.states]),
+            inputs=np.vstack([before.inputs, tr.inputs]),
+        )
+        x_hat = free_run(sur, whole, n_init=n_init)[n0:]
+        res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=0)
     return res
 
 

@@ -231,3 +231,30 @@ def test_a_start_seed_perturbs_only_the_latent_estimate():
     assert np.array_equal(out[0][:, 1], states[0][:, 1])  # the measured column untouched
     d = out[0][:, 0] - states[0][:, 0]
     assert 0 < np.std(d) < 3 * START_SPREAD * 10 and np.array_equal(_perturbed(states, [0], 3)[0], out[0])
+
+
+def test_a_carved_validation_block_is_simulated_from_the_start_of_its_record():
+    """The validation block carved from the end of a training record is scored on its own samples, on the free
+    run of the whole record from its first n_init samples (the latent state estimated on them, as on a test
+    log): a model's drift over a record's length counts, not only over the block's."""
+    from sindyc_ev.identification.datasets import IdentificationDataset
+    from sindyc_ev.identification.evaluation import output_metrics
+    from sindyc_ev.identification.simulation_error import _validation_runs
+
+    whole, _ = _traj(300, 1)
+    cut, n_init = 240, 5
+    part = lambda a, b: whole.replace(time_s=whole.time_s[a:b], states=whole.states[a:b], inputs=whole.inputs[a:b])  # noqa: E731
+    ds = IdentificationDataset(
+        "cascade", None, DT_S, [("r", part(0, cut))], [("r_validation", part(cut, 300))], [], {}, cascade
+    )
+    est = SimulationErrorSINDyC(library="linear", dt_s=DT_S).fit([part(0, cut)], system=cascade)
+    got = _validation_runs(est, ds, n_init)["r_validation"]
+    x_hat = free_run(est.surrogate_, whole, n_init=n_init)  # the uncarved record, run once
+    want = output_metrics(whole.states[cut:, [1]], x_hat[cut:, [1]], ["x2_v"], ["V"], n_init=0)
+    assert got["n_scored"] == 300 - cut
+    assert got["rmse"]["x2_v"] == pytest.approx(want["rmse"]["x2_v"], rel=1e-9)
+    # a block that does not continue the record (a gap of one sample) is started from its own first samples
+    gap = IdentificationDataset(
+        "cascade", None, DT_S, [("r", part(0, cut - 1))], [("r_validation", part(cut, 300))], [], {}, cascade
+    )
+    assert _validation_runs(est, gap, n_init)["r_validation"]["n_scored"] == 300 - cut - n_init
