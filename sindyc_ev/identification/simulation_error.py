@@ -44,6 +44,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from sindyc_ev.errors import IdentificationError
+from sindyc_ev.io import check_not_interrupted
 
 __all__ = [
     "SimulationErrorSINDyC",
@@ -639,6 +640,9 @@ class SimulationErrorSINDyC(BaseEstimator):
                 solver = ca_nlpsol(problem, cap)
                 problem["warm_solvers"][cap] = solver
         sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
+        # CasADi turns the signal handler's exception into IPOPT's NonIpopt_Exception_Thrown and returns:
+        # raise it again here, so that a signalled fit ends now instead of at the command's watchdog
+        check_not_interrupted()
         problem["solver_used"] = solver
         self.solver_status_ = solver.stats().get("return_status", "")
         return np.asarray(sol["x"], float).ravel(), float(sol["f"])

@@ -258,3 +258,17 @@ def test_a_carved_validation_block_is_simulated_from_the_start_of_its_record():
         "cascade", None, DT_S, [("r", part(0, cut - 1))], [("r_validation", part(cut, 300))], [], {}, cascade
     )
     assert _validation_runs(est, gap, n_init)["r_validation"]["n_scored"] == 300 - cut - n_init
+
+
+def test_a_signal_swallowed_by_ipopt_is_raised_again_after_the_solve(monkeypatch):
+    """CasADi catches the signal handler's exception inside IPOPT (status NonIpopt_Exception_Thrown) and
+    returns; the fit raises it again after the solve, so a signalled identify ends at once rather than at
+    the command's watchdog (issue 25)."""
+    import signal
+
+    from sindyc_ev import io
+
+    tr, _ = _traj(300, 1)
+    monkeypatch.setitem(io._signal_state, "signum", int(signal.SIGTERM))
+    with pytest.raises(KeyboardInterrupt, match="signal"):
+        SimulationErrorSINDyC(library="linear", dt_s=DT_S).fit([tr], system=cascade)
