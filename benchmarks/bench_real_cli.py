@@ -17,11 +17,15 @@ flag, which sets the protocol, not the fit.
 
 Usage::
 
-    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1] [--jit]
+    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1] [--jit] [--serial]
 
 ``--jit`` also runs each command with ``--jit`` twice, the compile cache a fresh folder: the first run
 compiles the NLPs' functions, the second loads them (``jit`` in the result: walls and the test RMSE,
 which must be the interpreted run's to the last digit).
+
+``--serial`` runs each command with ``--jobs 1`` too (the NLP's shooting segments on one thread instead of
+every core), alternating with the default run, ``--repeat`` times each (``serial`` in the result: walls, the
+ratio of the medians, and the test RMSE, which must be the default run's to the last digit).
 
 Writes ``benchmarks/results/real_cli.json``.
 """
@@ -108,6 +112,28 @@ def measure_jit(name, system_name, bench, extra, workdir: Path, interpreted: dic
     }
 
 
+def measure_with_serial(name, system_name, bench, extra, repeat, workdir: Path) -> dict:
+    """The command as given and with ``--jobs 1``, alternating, ``repeat`` times each."""
+    both: dict = {"default": [], "serial": []}
+    for k in range(repeat):
+        for tag, more in (("default", []), ("serial", ["--jobs", "1"])):
+            both[tag].append(measure(name, system_name, bench, [*extra, *more], 1, workdir, tag=f"_{tag}{k}"))
+    out = dict(both["default"][0])
+    out["runs"] = [r["runs"][0] for r in both["default"]]
+    out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
+    out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
+    ser = [r["runs"][0] for r in both["serial"]]
+    out["serial"] = {
+        "command": both["serial"][0]["command"],
+        "runs": [{k: v for k, v in r.items() if k != "output_tail"} for r in ser],
+        "median_wall_s": statistics.median(r["wall_s"] for r in ser),
+        "median_cpu_s": statistics.median(r["cpu_s"] for r in ser),
+        "same_test_rmse": all(r["test_rmse"] == out["runs"][0]["test_rmse"] for r in ser + out["runs"]),
+    }
+    out["serial"]["wall_default_over_serial"] = out["median_wall_s"] / out["serial"]["median_wall_s"]
+    return out
+
+
 def _compare(name, r) -> None:
     """The ratio of the CLI's test RMSE to the protocol's best setting (``real.json``)."""
     best = json.loads(BEST.read_text()).get(name, {}) if BEST.is_file() else {}
@@ -128,14 +154,21 @@ def main(argv=None) -> int:
         "--jit", action="store_true", help="also each command with --jit, compiling (first run) and cached (second)"
     )
     p.add_argument("--starts", type=int, default=1, help="also each command with --starts K (K > 1), once")
+    p.add_argument("--serial", action="store_true", help="also each command with --jobs 1, alternating")
     args = p.parse_args(argv)
+
+    def main_run(name, system_name, b, extra):
+        if args.serial:
+            return measure_with_serial(name, system_name, b, extra, args.repeat, work)
+        return measure(name, system_name, b, extra, args.repeat, work)
+
     results = json.loads(args.results.read_text()) if args.results.is_file() else {}
     results["what"] = __doc__.split("\n\n")[1]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         if not args.skip_tanks and not args.compare_only:
             b = cascaded_tanks()
-            results["cascaded_tanks"] = measure("cascaded_tanks", "tanks", b, [], args.repeat, work)
+            results["cascaded_tanks"] = main_run("cascaded_tanks", "tanks", b, [])
             if args.jit:
                 results["cascaded_tanks"]["jit"] = measure_jit(
                     "cascaded_tanks", "tanks", b, [], work, results["cascaded_tanks"]
@@ -147,7 +180,7 @@ def main(argv=None) -> int:
         if args.emps is not None and not args.compare_only:
             b = emps(args.emps)
             extra = ["--init-window", str(b.n_init)]
-            results["emps"] = measure("emps", "emps", b, extra, args.repeat, work)
+            results["emps"] = main_run("emps", "emps", b, extra)
             if args.jit:
                 results["emps"]["jit"] = measure_jit("emps", "emps", b, extra, work, results["emps"])
             if args.starts > 1:
@@ -167,6 +200,12 @@ def main(argv=None) -> int:
                 f"(best setting {r['best_setting_rmse']}, ratio {r['ratio_to_best']}), "
                 f"{r['median_wall_s']:.1f} s wall, {r['median_cpu_s']:.1f} s CPU (target {r['time_target_s']:g} s)"
             )
+            sr = r.get("serial")
+            if sr:
+                print(
+                    f"  --jobs 1: {sr['median_wall_s']:.1f} s wall (default/serial {sr['wall_default_over_serial']:.2f}), "
+                    f"the same test RMSE: {sr['same_test_rmse']}"
+                )
             w = r.get("with_starts")
             if w:
                 print(

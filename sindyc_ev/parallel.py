@@ -1,7 +1,8 @@
 """Map a function over tasks in this process, on joblib's loky workers or on a Dask cluster.
 
-The one place the toolkit spreads work (the identification's threshold sweep and ensemble,
-``evaluate`` across trajectories). The result is the same list, in the order of the tasks, whatever
+The one place the toolkit spreads work over processes (the identification's threshold sweep and
+ensemble, ``evaluate`` across trajectories; the simulation-error NLP's segments run on CasADi's threads,
+sized by :func:`usable_cores`). The result is the same list, in the order of the tasks, whatever
 the back end: each task is a pure function of its arguments, so ``jobs=1``, ``jobs=N`` and a Dask
 cluster give identical numbers.
 """
@@ -13,7 +14,25 @@ from typing import Any
 
 from sindyc_ev.errors import ParameterError, UsageError
 
-__all__ = ["check_jobs", "connect_dask", "map_tasks", "backend_name", "cancel_dask", "stop_loky_workers"]
+__all__ = [
+    "check_jobs",
+    "connect_dask",
+    "map_tasks",
+    "backend_name",
+    "cancel_dask",
+    "stop_loky_workers",
+    "usable_cores",
+]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask where the platform has one)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (macOS, Windows)
+        return os.cpu_count() or 1
 
 
 def check_jobs(jobs, flag: str = "jobs") -> int:

@@ -196,8 +196,9 @@ def register(sub) -> None:
     p.add_argument(
         "--jobs",
         type=int,
-        default=1,
-        help="joblib worker processes of the sweep and ensemble (default 1; -1: all cores)",
+        default=None,
+        help="the one-step fit: joblib worker processes of the sweep and ensemble (default 1); --fit simulation: "
+        "threads of the NLP's shooting segments, the same numbers for any count (default: every core); -1: all cores",
     )
     p.add_argument(
         "--dask",
@@ -463,7 +464,8 @@ def _check_numbers(args) -> None:
         raise UsageError(
             f"--starts is the number of starts of --fit simulation, from 1 to {MAX_STARTS}, got {args.starts}"
         )
-    check_jobs(args.jobs, "--jobs")
+    if args.jobs is not None:
+        check_jobs(args.jobs, "--jobs")
     if args.csv is None and args.data is None:
         check_dataset_args(args)  # --dt: 1 s by default, a discrete system's own step
     elif args.csv is not None:
@@ -638,9 +640,16 @@ def _run_simulation(args, ds, t0: float) -> int:
     if args.library is None:
         args.library = default_simulation_library(ds.system)
     est, report = identify_simulation(
-        ds, library=args.library, n_init=n_init, inputs_linear=args.inputs_linear, jit=args.jit, starts=args.starts
+        ds,
+        library=args.library,
+        n_init=n_init,
+        inputs_linear=args.inputs_linear,
+        jit=args.jit,
+        starts=args.starts,
+        threads=None if args.jobs in (None, -1) else args.jobs,
     )
     report["jit"] = bool(args.jit)
+    timing = report["timing"]
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
         return _refuse(
@@ -652,7 +661,11 @@ def _run_simulation(args, ds, t0: float) -> int:
     if args.refit_all:
         whole = replace(ds, train=_rejoin(ds))
         selected = est
+        t_refit = time.perf_counter()
         est = est.refit(whole.trajectories("train"), system=ds.system)
+        timing["refit_all_s"] = time.perf_counter() - t_refit
+        timing["fit_s"] += timing["refit_all_s"]
+        timing["total_s"] += timing["refit_all_s"]
         est.sweep_, est.threshold_ = selected.sweep_, selected.threshold_
         report["refit_all"] = {
             "threshold": report["threshold"],
@@ -664,16 +677,20 @@ def _run_simulation(args, ds, t0: float) -> int:
     sur = est.surrogate_
     sur.info["n_init"] = n_init
     names = list(est.output_names_)
+    t_free = time.perf_counter()
     report["free_run"] = {
         "test": free_run_metrics(sur, ds.test, names, n_init=n_init),
         "n_init": n_init,
         "definition": FREE_RUN_DEFINITION,
     }
+    timing["free_run_s"] = time.perf_counter() - t_free
+    timing["total_s"] += timing["free_run_s"]
     report["equations"] = sur.equations()
     report["dataset"] = ds.metadata
     from sindyc_ev.identification.libraries import feature_scaling
 
     report["feature_scaling"] = feature_scaling(sur)
+    timing["command_s"] = time.perf_counter() - t0  # from the command's start (after Python's own start-up)
     with run_folder(args.out, force=args.force) as tmp:
         save_surrogate(sur, tmp / "surrogate.json")
         record_params(tmp, ds.system)
@@ -774,9 +791,10 @@ def run(args: argparse.Namespace) -> int:
     if args.fit == "simulation":
         from sindyc_ev.errors import UsageError
 
-        if args.jobs != 1 or args.dask is not None:
+        if args.dask is not None:
             raise UsageError(
-                "--jobs and --dask spread the one-step fit's sweep and ensemble; --fit simulation runs in one process"
+                "--dask spreads the one-step fit's sweep and ensemble; --fit simulation runs in one process "
+                "(--jobs N: its NLP on N threads)"
             )
         if args.csv is None:
             raise UsageError("--fit simulation applies to logs: give them with --csv FILE ...")
@@ -804,7 +822,7 @@ def run(args: argparse.Namespace) -> int:
         ensemble=args.ensemble,
         **({"shifts": args.shifts} if args.lags_spec else {}),
         allow_ill_conditioned=bool(getattr(args, "allow_ill_conditioned", False)),
-        n_jobs=args.jobs,
+        n_jobs=1 if args.jobs is None else args.jobs,
         client=_dask_client(args),
     )
     from sindyc_ev.errors import NoValidModelError

@@ -161,6 +161,10 @@ class SimulationErrorSINDyC(BaseEstimator):
         A multiple-start fit's seed: the latent states' first estimate is perturbed by Gaussian noise of
         :data:`START_SPREAD` of its range, so IPOPT starts elsewhere (:func:`identify_simulation`'s
         ``starts``). None: the estimate as it is.
+    threads : int, optional
+        Threads that evaluate the NLP's shooting segments (CasADi's ``map`` on threads; each segment is
+        evaluated whole on one thread, so any count gives the same numbers to the last digit). None:
+        every core this process may use.
     jit : bool, default=False
         Evaluate the NLP's functions as machine code: CasADi's generated C, built by the system's C
         compiler and kept on disk under a hash of the code (:mod:`sindyc_ev.codegen`), so a second fit
@@ -221,6 +225,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         max_iter_warm=100,
         start_seed=None,
         jit=False,
+        threads=None,
     ):
         self.library = library
         self.threshold = threshold
@@ -239,6 +244,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.max_iter_warm = max_iter_warm
         self.start_seed = start_seed
         self.jit = jit
+        self.threads = threads
 
     def _check_params(self) -> None:
         for name in ("shooting_samples", "fit_every"):
@@ -249,6 +255,9 @@ class SimulationErrorSINDyC(BaseEstimator):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise IdentificationError(f"{name} must be a finite number >= 0, got {v!r}")
+        t = self.threads
+        if t is not None and not (isinstance(t, (int, np.integer)) and not isinstance(t, bool) and t >= 1):
+            raise IdentificationError(f"threads must be None or an integer >= 1, got {t!r}")
 
     # -- fit ----------------------------------------------------------------------------------
     def fit(self, x, *, system, latent_estimate=None, init=None, keep_support=False):
@@ -580,7 +589,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             ubw += list(np.tile(hi_b, n_seg))
             ends, pred = [], []
             if k_full:
-                fm = F.mapaccum("seg", m_len).map(k_full)
+                fm = F.mapaccum("seg", m_len).map(k_full, *_map_threads(self.threads, k_full))
                 xs = fm(s[:, :k_full], u[: k_full * m_len].T, ca.repmat(xi, 1, k_full * m_len))
                 pred.append(xs)
                 ends.append(xs[:, m_len - 1 :: m_len])
@@ -796,6 +805,14 @@ def ca_nlpsol(problem: dict, max_iter: int):
     return _nlpsol(problem["nlp"], opts, bool(problem.get("jit", False)))
 
 
+def _map_threads(threads: int | None, n_segments: int) -> tuple:
+    """``map``'s extra arguments: serial for one thread or one segment, else ``("thread", n)``."""
+    from sindyc_ev.parallel import usable_cores
+
+    n = min(usable_cores() if threads is None else int(threads), n_segments)
+    return ("thread", n) if n > 1 else ()
+
+
 def _nlpsol(nlp: dict, opts: dict, jit: bool):
     """IPOPT on ``nlp``; ``jit``: on its functions compiled and cached (:func:`sindyc_ev.codegen.compiled_nlpsol`)."""
     import casadi as ca
@@ -892,6 +909,7 @@ def identify_simulation(
     support=None,
     jit: bool = False,
     starts: int = 1,
+    threads: int | None = None,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -899,7 +917,8 @@ def identify_simulation(
     ``n_init`` samples start a validation record that does not continue a training one. The report holds
     the ``sweep`` (threshold, active terms, validation free-run NRMSE in %, status), the chosen
     ``threshold``, the validation ``free_run`` metrics, what was estimated and the ``conditioning``.
-    ``jit``: the NLPs on compiled, cached functions (:class:`SimulationErrorSINDyC`), the same numbers.
+    ``jit``: the NLPs on compiled, cached functions (:class:`SimulationErrorSINDyC`), the same numbers;
+    ``threads``: the NLPs' segments on that many threads (None: every usable core), the same numbers.
     ``starts``: the sweep from that many starts (the first from the latent estimate as it is, the others
     perturbed, ``start_seed`` 1, 2, ...): the output-error NLP is not convex and its minimum can hang on
     rounding; the start whose chosen model scores best on the validation free run is kept (``starts`` in
@@ -913,10 +932,14 @@ def identify_simulation(
     if fit_every is None:
         fit_every = auto_fit_every(train)
 
+    t_total = time.perf_counter()
+    spent = {"sweep_fit_s": 0.0, "sweep_validation_s": 0.0}
+
     def one_start(seed):
         fits, sweep, runs = [], [], []
         prev = None
         for thr in sorted(float(t) for t in thresholds):
+            t_fit = time.perf_counter()
             est = SimulationErrorSINDyC(
                 library=library,
                 threshold=thr,
@@ -928,8 +951,12 @@ def identify_simulation(
                 support=support,
                 start_seed=seed,
                 jit=jit,
+                threads=threads,
             ).fit(train, system=dataset.system, init=prev)
+            t_val = time.perf_counter()
+            spent["sweep_fit_s"] += t_val - t_fit
             val = _validation_runs(est, dataset, n_init)
+            spent["sweep_validation_s"] += time.perf_counter() - t_val
             score = _score(val)
             status = "ok" if np.isfinite(score) else "diverged in the validation free run"
             sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
@@ -974,7 +1001,9 @@ def identify_simulation(
         if int(fit_every) == 1
         else f"fitted on every {int(fit_every)}-th sample (inputs averaged over each coarse step), simulated "
         "and scored at the records' own step",
-        "selection": "the free-run NRMSE on the validation records (mean over records and outputs)",
+        "selection": "the free-run NRMSE on the validation records (mean over records and outputs; a block "
+        "carved from a training record simulated from that record's first n_init samples)",
+        "timing": {"total_s": time.perf_counter() - t_total, "fit_s": spent["sweep_fit_s"], **spent},
     }
     if int(starts) > 1:
         report["starts"] = [

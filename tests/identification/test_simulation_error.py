@@ -100,6 +100,20 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     assert "IPOPT ended with" not in text  # said only when a solve stopped unconverged
     assert rep["library"] == "linear" and rep["fit_every"] == 1  # the defaults of a data-only system without features
     assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
+    tm = rep["timing"]  # the fit's phases (issue 26, item 1), for the simulation fit too
+    assert tm["fit_s"] == pytest.approx(tm["sweep_fit_s"] + tm["refit_all_s"])
+    assert tm["fit_s"] < tm["total_s"] <= tm["command_s"]
+    assert min(tm[k] for k in ("sweep_validation_s", "free_run_s")) > 0
+    # --jobs N: the NLP on N threads, the same model to the last digit
+    assert (
+        main(
+            ["identify", "--system", SPEC, "--csv", str(train), "--test", str(test), "--jobs", "1"]
+            + ["--out", str(tmp_path / "serial")]
+        )
+        == 0
+    )
+    serial = json.loads((tmp_path / "serial" / "surrogate.json").read_text())
+    assert serial["coefficients"] == json.loads((out / "surrogate.json").read_text())["coefficients"]
     ev = tmp_path / "ev"
     assert (
         main(
@@ -258,6 +272,20 @@ def test_a_carved_validation_block_is_simulated_from_the_start_of_its_record():
         "cascade", None, DT_S, [("r", part(0, cut - 1))], [("r_validation", part(cut, 300))], [], {}, cascade
     )
     assert _validation_runs(est, gap, n_init)["r_validation"]["n_scored"] == 300 - cut - n_init
+
+
+def test_the_nlp_on_threads_gives_the_same_model_to_the_last_digit():
+    """threads=N evaluates the shooting segments on N threads (CasADi's thread map): each segment whole on one
+    thread, so the iterates and the model are the serial ones, bit for bit."""
+    tr, _ = _traj(300, 1)
+    fits = [
+        SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=20, threads=n).fit([tr], system=cascade)
+        for n in (1, 3)
+    ]
+    assert np.array_equal(fits[0].coef_, fits[1].coef_)
+    assert np.array_equal(np.asarray(fits[0].x0_), np.asarray(fits[1].x0_))
+    with pytest.raises(Exception, match="threads must be None or an integer >= 1"):
+        SimulationErrorSINDyC(library="linear", dt_s=DT_S, threads=0).fit([tr], system=cascade)
 
 
 def test_a_signal_swallowed_by_ipopt_is_raised_again_after_the_solve(monkeypatch):
