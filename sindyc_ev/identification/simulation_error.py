@@ -362,7 +362,9 @@ class SimulationErrorSINDyC(BaseEstimator):
         coefficients and the latent initial states, warm-started from this fit, with no thresholding:
         pruning again could drop a term the validation free run relied on (a rarely excited one, such
         as an overflow gate, whose scaled coefficient sits near the threshold) and would hand back a
-        structure nobody validated. Returns a new fitted estimator; ``self`` is unchanged.
+        structure nobody validated. IPOPT starts from this fit with a small barrier parameter
+        (:data:`WARM_MU_INIT`), so that it refines this model rather than leaving its basin. Returns a new
+        fitted estimator; ``self`` is unchanged.
         """
         return type(self)(**self.get_params()).fit(x, system=system, init=self, keep_support=True)
 
@@ -427,8 +429,12 @@ class SimulationErrorSINDyC(BaseEstimator):
             w[: mask.size] = np.asarray(start, float).ravel()
             mask = np.asarray(start) != 0
             w[mask.size :] = self._node_vector(problem, states)
+        # a refit (keep_support) re-estimates the validated model on more data: IPOPT starts its barrier small,
+        # so the iterate stays in that model's basin (the default mu_init 0.1 pushes it away, and on the tanks
+        # the refit stopped at its 100-iteration cap); a sweep's warm solves keep IPOPT's defaults
+        warm = start is not None and bool(getattr(self, "_keep_support", False))
         for _ in range(int(self.max_rounds)):
-            w, obj = self._run(problem, w, mask)
+            w, obj = self._run(problem, w, mask, warm=warm)
             coef = w[: mask.size].reshape(mask.shape)
             if getattr(self, "_keep_support", False):  # a refit of a chosen structure: nothing pruned
                 break
@@ -634,7 +640,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             "jit": bool(self.jit),
         }
 
-    def _run(self, problem, w0, mask):
+    def _run(self, problem, w0, mask, warm: bool = False):
         inf = np.full(problem["n_xi"], np.inf)
         free = mask.ravel()
         lbx = np.concatenate([np.where(free, -inf, 0.0), problem["lbw"]])
@@ -643,11 +649,11 @@ class SimulationErrorSINDyC(BaseEstimator):
         zeros = np.zeros(problem["n_g"])
         solver = problem["solver"]
         cap = getattr(self, "_iter_cap", int(self.max_iter))
-        if cap != problem["max_iter"]:  # a warm start: the same NLP with fewer iterations
-            solver = problem.setdefault("warm_solvers", {}).get(cap)
+        if cap != problem["max_iter"] or warm:  # a warm start: the same NLP with fewer iterations
+            solver = problem.setdefault("warm_solvers", {}).get((cap, warm))
             if solver is None:
-                solver = ca_nlpsol(problem, cap)
-                problem["warm_solvers"][cap] = solver
+                solver = ca_nlpsol(problem, cap, warm)
+                problem["warm_solvers"][(cap, warm)] = solver
         sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
         # CasADi turns the signal handler's exception into IPOPT's NonIpopt_Exception_Thrown and returns:
         # raise it again here, so that a signalled fit ends now instead of at the command's watchdog
@@ -798,11 +804,19 @@ def _perturbed(states, latent, seed: int):
     return out
 
 
-def ca_nlpsol(problem: dict, max_iter: int):
+def ca_nlpsol(problem: dict, max_iter: int, warm: bool = False):
     """The IPOPT solver of ``problem``'s NLP with another iteration limit (compiled as the problem's:
     the same code, so the library is the cached one)."""
     opts = dict(problem["opts"], **{"ipopt.max_iter": int(max_iter)})
+    if warm:
+        opts["ipopt.mu_init"] = WARM_MU_INIT
     return _nlpsol(problem["nlp"], opts, bool(problem.get("jit", False)))
+
+
+#: IPOPT's initial barrier parameter of a refit (:meth:`SimulationErrorSINDyC.refit`), which starts at a
+#: solution: on the Cascaded Tanks it converges in 29 iterations where the default 0.1 stopped at the
+#: 100-iteration cap (to the minimum that 578 iterations of the default reach).
+WARM_MU_INIT = 1e-4
 
 
 def _map_threads(threads: int | None, n_segments: int) -> tuple:

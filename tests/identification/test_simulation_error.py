@@ -300,3 +300,24 @@ def test_a_signal_swallowed_by_ipopt_is_raised_again_after_the_solve(monkeypatch
     monkeypatch.setitem(io._signal_state, "signum", int(signal.SIGTERM))
     with pytest.raises(KeyboardInterrupt, match="signal"):
         SimulationErrorSINDyC(library="linear", dt_s=DT_S).fit([tr], system=cascade)
+
+
+def test_a_refit_starts_ipopt_at_the_validated_solution_with_a_small_barrier(monkeypatch):
+    """refit() starts at the chosen fit: IPOPT's barrier starts at WARM_MU_INIT, so it refines that model in a
+    few iterations (the default mu_init 0.1 first pushes the iterate into the interior and away from it)."""
+    from sindyc_ev.identification import simulation_error as se
+
+    tr, _ = _traj(300, 1)
+    more, _ = _traj(400, 1)  # the same experiment, longer: a refit on more data
+    est = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=20).fit([tr], system=cascade)
+
+    def iterations():
+        ref = est.refit([more], system=cascade)
+        assert ref.solver_status_ == "Solve_Succeeded"
+        return ref._problem["solver_used"].stats()["iter_count"], ref
+
+    small, ref = iterations()
+    monkeypatch.setattr(se, "WARM_MU_INIT", 0.1)
+    default, ref_default = iterations()
+    assert small < default
+    assert np.allclose(ref.coef_, ref_default.coef_, rtol=1e-5, atol=1e-8)  # the same minimum, reached sooner
