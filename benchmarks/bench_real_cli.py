@@ -122,13 +122,16 @@ def measure_with_serial(name, system_name, bench, extra, repeat, workdir: Path) 
     out["runs"] = [r["runs"][0] for r in both["default"]]
     out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
     out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
+    rmses = [r["test_rmse"] for r in out["runs"] if r["test_rmse"] is not None]
+    out["test_rmse"] = statistics.median(rmses) if rmses else None
     ser = [r["runs"][0] for r in both["serial"]]
     out["serial"] = {
         "command": both["serial"][0]["command"],
         "runs": [{k: v for k, v in r.items() if k != "output_tail"} for r in ser],
         "median_wall_s": statistics.median(r["wall_s"] for r in ser),
         "median_cpu_s": statistics.median(r["cpu_s"] for r in ser),
-        "same_test_rmse": all(r["test_rmse"] == out["runs"][0]["test_rmse"] for r in ser + out["runs"]),
+        "same_test_rmse": out["runs"][0]["test_rmse"] is not None
+        and all(r["test_rmse"] == out["runs"][0]["test_rmse"] for r in ser + out["runs"]),
     }
     out["serial"]["wall_default_over_serial"] = out["median_wall_s"] / out["serial"]["median_wall_s"]
     return out

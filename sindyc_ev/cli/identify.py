@@ -585,11 +585,12 @@ def log_defaults(args, ds) -> None:
 def _rejoin(ds):
     """The whole training record: each carved validation block appended to the training block it
     continues (same source, next sample), other validation records added as trajectories."""
+    from sindyc_ev.identification.datasets import continues_record
+
     train = list(ds.train)
     for name, tr in ds.validation:
         for i, (tname, ttr) in enumerate(train):
-            same = ttr.metadata.get("source") == tr.metadata.get("source") is not None
-            if same and name == f"{tname}_validation" and abs(tr.time_s[0] - ttr.time_s[-1] - ds.dt_s) < 1e-6 * ds.dt_s:
+            if continues_record(name, tr, tname, ttr, ds.dt_s):
                 import numpy as np
 
                 train[i] = (

@@ -84,6 +84,7 @@ __all__ = [
     "MAX_N_TRAIN",
     "MAX_RUN_DURATION_S",
     "MAX_TRAIN_SAMPLES",
+    "continues_record",
 ]
 
 DATASET_SCHEMA = "sindyc-ev/identification-dataset"
@@ -105,6 +106,18 @@ DATASET_SIZES = {"full": {"n_train": 8, "n_samples": 2500}, "quick": {"n_train":
 MAX_N_TRAIN = 1000
 MAX_RUN_DURATION_S = 1e5
 MAX_TRAIN_SAMPLES = 10_000_000
+
+
+def continues_record(name: str, block: Trajectory, record_name: str, record: Trajectory, dt_s: float) -> bool:
+    """Whether validation record ``name`` is the block carved from the end of training record ``record_name``:
+    named ``RECORD_validation``, from the same source where both name one, and its first sample one step
+    after the record's last (within half a step: timestamps of a log's epoch round at that magnitude)."""
+    if name != f"{record_name}_validation":
+        return False
+    src_a, src_b = block.metadata.get("source"), record.metadata.get("source")
+    if src_a is not None and src_b is not None and src_a != src_b:
+        return False
+    return abs(float(block.time_s[0]) - float(record.time_s[-1]) - dt_s) < 0.5 * dt_s
 
 
 def dataset_size(quick: bool = False, dt_s: float = 1.0) -> dict:

@@ -162,13 +162,15 @@ class SimulationErrorSINDyC(BaseEstimator):
         :data:`START_SPREAD` of its range, so IPOPT starts elsewhere (:func:`identify_simulation`'s
         ``starts``). None: the estimate as it is.
     threads : int, optional
-        Threads that evaluate the NLP's shooting segments (CasADi's ``map`` on threads; each segment is
-        evaluated whole on one thread, so any count gives the same numbers to the last digit). None:
-        every core this process may use.
+        Threads that evaluate the NLP's shooting segments (CasADi's ``map`` on threads, at most one per
+        segment; each segment is evaluated whole on one thread, so any count gives the same numbers to the
+        last digit). None: every core in this process's affinity mask. With ``jit`` the count is part of
+        the generated code: another count compiles once more.
     jit : bool, default=False
         Evaluate the NLP's functions as machine code: CasADi's generated C, built by the system's C
         compiler and kept on disk under a hash of the code (:mod:`sindyc_ev.codegen`), so a second fit
-        of the same problem compiles nothing; the same iterates as the interpreted functions.
+        of the same problem (and ``threads`` count) compiles nothing; the same iterates as the interpreted
+        functions.
     support : dict, optional
         ``{learned state: feature names}``: the only terms each equation may use (a structure the
         physics gives, e.g. Torricelli's ``u`` and ``sqrt(h1)`` for an upper tank); the start is then a
@@ -649,7 +651,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         zeros = np.zeros(problem["n_g"])
         solver = problem["solver"]
         cap = getattr(self, "_iter_cap", int(self.max_iter))
-        if cap != problem["max_iter"] or warm:  # a warm start: the same NLP with fewer iterations
+        if cap != problem["max_iter"] or warm:  # a warm start: the same NLP, its own limit and barrier
             solver = problem.setdefault("warm_solvers", {}).get((cap, warm))
             if solver is None:
                 solver = ca_nlpsol(problem, cap, warm)
@@ -805,8 +807,9 @@ def _perturbed(states, latent, seed: int):
 
 
 def ca_nlpsol(problem: dict, max_iter: int, warm: bool = False):
-    """The IPOPT solver of ``problem``'s NLP with another iteration limit (compiled as the problem's:
-    the same code, so the library is the cached one)."""
+    """The IPOPT solver of ``problem``'s NLP with another iteration limit and, ``warm``, the small initial
+    barrier of a refit (:data:`WARM_MU_INIT`); compiled as the problem's (the same code, so the library is
+    the cached one)."""
     opts = dict(problem["opts"], **{"ipopt.max_iter": int(max_iter)})
     if warm:
         opts["ipopt.mu_init"] = WARM_MU_INIT
@@ -859,21 +862,23 @@ def _with_dt(sur, dt_s: float):
 
 
 def _through_training(name: str, block, train_names, train, dt_s: float):
-    """The training record a validation block continues (``NAME_validation`` carved from ``NAME``, its
-    first sample one step after the record's last), or None."""
+    """The training record a validation block continues (:func:`~.datasets.continues_record`), or None."""
+    from sindyc_ev.identification.datasets import continues_record
+
     for tname, ttr in zip(train_names, train):
-        if name == f"{tname}_validation" and abs(block.time_s[0] - ttr.time_s[-1] - dt_s) < 1e-6 * dt_s:
-            return ttr
+        if continues_record(name, block, tname, ttr, dt_s):
+            return tname, ttr
     return None
 
 
 def _validation_runs(est, dataset, n_init: int) -> dict:
-    """Free-run metrics of ``est`` on the validation records, simulated as the test record will be.
+    """Free-run metrics of ``est`` on the validation records, each with ``simulated_from`` (what its run
+    started from).
 
     A block carved from the end of a training record is scored on its own samples only, but simulated
     from the first ``n_init`` samples of that record (the latent states estimated on them, as on a test
-    log) through the training part into the block: the horizon is the whole record's, as a test record's
-    is. Started at the block itself (from the fitted simulation's state), a slowly unstable model
+    log given with ``--test``) through the training part into the block: the horizon is the whole
+    record's, as such a test record's is. Started at the block itself (from the fitted simulation's state), a slowly unstable model
     (an eigenvalue of +0.13 /s on EMPS) looks as good as a stable one over a 5-s block and then
     drifts off over a test record. A record that continues none is started from its first ``n_init``.
     """
@@ -887,11 +892,13 @@ def _validation_runs(est, dataset, n_init: int) -> dict:
     trains = [t for _, t in dataset.train]
     res = {}
     for name, tr in dataset.validation:
-        before = _through_training(name, tr, names, trains, dataset.dt_s)
-        if before is None:
+        found = _through_training(name, tr, names, trains, dataset.dt_s)
+        if found is None:
             x_hat = free_run(sur, tr, n_init=n_init)
             res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=n_init)
+            res[name]["simulated_from"] = f"its own first {n_init} samples"
             continue
+        tname, before = found
         n0 = before.time_s.size
         whole = before.replace(
             time_s=np.concatenate([before.time_s, tr.time_s]),
@@ -900,6 +907,7 @@ def _validation_runs(est, dataset, n_init: int) -> dict:
         )
         x_hat = free_run(sur, whole, n_init=n_init)[n0:]
         res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=0)
+        res[name]["simulated_from"] = f"the first {n_init} samples of training record {tname}"
     return res
 
 
@@ -928,7 +936,8 @@ def identify_simulation(
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
 
-    ``n_init`` samples start a validation record that does not continue a training one. The report holds
+    ``n_init`` samples start each validation run: a block carved from a training record is simulated from
+    that record's first ``n_init`` (through the record), another record from its own. The report holds
     the ``sweep`` (threshold, active terms, validation free-run NRMSE in %, status), the chosen
     ``threshold``, the validation ``free_run`` metrics, what was estimated and the ``conditioning``.
     ``jit``: the NLPs on compiled, cached functions (:class:`SimulationErrorSINDyC`), the same numbers;

@@ -265,13 +265,27 @@ def test_a_carved_validation_block_is_simulated_from_the_start_of_its_record():
     got = _validation_runs(est, ds, n_init)["r_validation"]
     x_hat = free_run(est.surrogate_, whole, n_init=n_init)  # the uncarved record, run once
     want = output_metrics(whole.states[cut:, [1]], x_hat[cut:, [1]], ["x2_v"], ["V"], n_init=0)
-    assert got["n_scored"] == 300 - cut
+    assert got["n_scored"] == 300 - cut and got["simulated_from"] == "the first 5 samples of training record r"
     assert got["rmse"]["x2_v"] == pytest.approx(want["rmse"]["x2_v"], rel=1e-9)
+    # epoch timestamps (1.7e9 s) round far above 1e-6 of a step: within half a step the block still continues
+    epoch = lambda tr, e: tr.replace(time_s=tr.time_s + 1.7e9 + e)  # noqa: E731
+    late = IdentificationDataset(
+        "cascade",
+        None,
+        DT_S,
+        [("r", epoch(part(0, cut), 0.0))],
+        [("r_validation", epoch(part(cut, 300), 3e-7))],
+        [],
+        {},
+        cascade,
+    )
+    assert _validation_runs(est, late, n_init)["r_validation"]["n_scored"] == 300 - cut
     # a block that does not continue the record (a gap of one sample) is started from its own first samples
     gap = IdentificationDataset(
         "cascade", None, DT_S, [("r", part(0, cut - 1))], [("r_validation", part(cut, 300))], [], {}, cascade
     )
-    assert _validation_runs(est, gap, n_init)["r_validation"]["n_scored"] == 300 - cut - n_init
+    other = _validation_runs(est, gap, n_init)["r_validation"]
+    assert other["n_scored"] == 300 - cut - n_init and other["simulated_from"] == "its own first 5 samples"
 
 
 def test_the_nlp_on_threads_gives_the_same_model_to_the_last_digit():
