@@ -2,7 +2,8 @@
 
 Protocol (the ``nonlinear_benchmarks`` splits, :mod:`sindyc_ev.data`): every choice — the library,
 the sparsity threshold and, with ``--starts``, the start — is made on the free run of a validation block carved from the end
-of the training record (the last 20 %); the chosen configuration is then refitted on the whole
+of the training record (the last 20 %), simulated from the record's first ``n_init`` samples through to the
+block's end and scored on the block; the chosen configuration is then refitted on the whole
 training record, and the test record is used once, for the reported number: the RMSE of the free
 run over ``y[n_init:]`` (Cascaded Tanks: n_init 5, in V; EMPS: n_init 20, in mm), the latent
 states started from the first ``n_init`` test samples only.
