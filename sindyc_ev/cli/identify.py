@@ -582,31 +582,6 @@ def log_defaults(args, ds) -> None:
         args.refit_all = args.test is not None
 
 
-def _rejoin(ds):
-    """The whole training record: each carved validation block appended to the training block it
-    continues (same source, next sample), other validation records added as trajectories."""
-    from sindyc_ev.identification.datasets import continues_record
-
-    train = list(ds.train)
-    for name, tr in ds.validation:
-        for i, (tname, ttr) in enumerate(train):
-            if continues_record(name, tr, tname, ttr, ds.dt_s):
-                import numpy as np
-
-                train[i] = (
-                    tname,
-                    ttr.replace(
-                        time_s=np.concatenate([ttr.time_s, tr.time_s]),
-                        states=np.vstack([ttr.states, tr.states]),
-                        inputs=np.vstack([ttr.inputs, tr.inputs]),
-                    ),
-                )
-                break
-        else:
-            train.append((name, tr))
-    return train
-
-
 def _free_run(sur, ds, roles=("validation", "test"), runs: dict | None = None, n_init: int = 1) -> dict:
     """:func:`~.evaluation.free_run_metrics` of every record of ``roles``; each free run (full states,
     in the system's state order) kept in ``runs[(role, name)]`` when given, for the plots; the first
@@ -628,6 +603,7 @@ def _run_simulation(args, ds, t0: float) -> int:
     """``--fit simulation``: sweep, choose and judge on the validation free run, refit, write."""
     from dataclasses import replace
 
+    from sindyc_ev.identification.datasets import rejoined_training
     from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, free_run_metrics, judge_free_run
     from sindyc_ev.identification.export import save_surrogate
     from sindyc_ev.identification.simulation_error import (
@@ -660,7 +636,7 @@ def _run_simulation(args, ds, t0: float) -> int:
             "written)",
         )
     if args.refit_all:
-        whole = replace(ds, train=_rejoin(ds))
+        whole = replace(ds, train=rejoined_training(ds))
         selected = est
         t_refit = time.perf_counter()
         est = est.refit(whole.trajectories("train"), system=ds.system)
@@ -764,7 +740,7 @@ def _refuse(args, reason: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sindyc_ev.identification.datasets import load_dataset, save_dataset
+    from sindyc_ev.identification.datasets import load_dataset, rejoined_training, save_dataset
     from sindyc_ev.identification.export import save_surrogate
     from sindyc_ev.identification.pipeline import identify
     from sindyc_ev.io import check_output, run_folder, write_json
@@ -865,7 +841,7 @@ def run(args: argparse.Namespace) -> int:
             from dataclasses import replace
 
             selected, chosen = est, report["derivative"]
-            whole = replace(ds, train=_rejoin(ds))
+            whole = replace(ds, train=rejoined_training(ds))
             est, report = identify(whole, derivative=selected.derivative_, thresholds=(selected.threshold_,), **fit_kw)
             report["derivative"] = dict(chosen, refit_all="the refit keeps the selected model's targets")
             timing["refit_all_s"] = report["timing"]["total_s"]

@@ -85,6 +85,9 @@ __all__ = [
     "MAX_RUN_DURATION_S",
     "MAX_TRAIN_SAMPLES",
     "continues_record",
+    "continued_record",
+    "joined",
+    "rejoined_training",
 ]
 
 DATASET_SCHEMA = "sindyc-ev/identification-dataset"
@@ -118,6 +121,37 @@ def continues_record(name: str, block: Trajectory, record_name: str, record: Tra
     if src_a is not None and src_b is not None and src_a != src_b:
         return False
     return abs(float(block.time_s[0]) - float(record.time_s[-1]) - dt_s) < 0.5 * dt_s
+
+
+def continued_record(name: str, block: Trajectory, train, dt_s: float) -> int | None:
+    """The index in ``train`` (``[(name, Trajectory), ...]``) of the record that validation record ``name``
+    continues (:func:`continues_record`), or None."""
+    for i, (tname, ttr) in enumerate(train):
+        if continues_record(name, block, tname, ttr, dt_s):
+            return i
+    return None
+
+
+def joined(record: Trajectory, block: Trajectory) -> Trajectory:
+    """``record`` followed by the ``block`` that continues it: one trajectory."""
+    return record.replace(
+        time_s=np.concatenate([record.time_s, block.time_s]),
+        states=np.vstack([record.states, block.states]),
+        inputs=np.vstack([record.inputs, block.inputs]),
+    )
+
+
+def rejoined_training(dataset) -> list:
+    """The whole training record: each carved validation block appended to the training record it
+    continues (:func:`continued_record`), other validation records added as trajectories of their own."""
+    train = list(dataset.train)
+    for name, tr in dataset.validation:
+        i = continued_record(name, tr, train, dataset.dt_s)
+        if i is None:
+            train.append((name, tr))
+        else:
+            train[i] = (train[i][0], joined(train[i][1], tr))
+    return train
 
 
 def dataset_size(quick: bool = False, dt_s: float = 1.0) -> dict:

@@ -251,14 +251,14 @@ class SimulationErrorSINDyC(BaseEstimator):
     def _check_params(self) -> None:
         for name in ("shooting_samples", "fit_every"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+            if not _is_count(v):
                 raise IdentificationError(f"{name} must be an integer >= 1, got {v!r}")
         for name in ("threshold", "ridge", "node_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise IdentificationError(f"{name} must be a finite number >= 0, got {v!r}")
         t = self.threads
-        if t is not None and not (isinstance(t, (int, np.integer)) and not isinstance(t, bool) and t >= 1):
+        if t is not None and not _is_count(t):
             raise IdentificationError(f"threads must be None or an integer >= 1, got {t!r}")
 
     # -- fit ----------------------------------------------------------------------------------
@@ -434,11 +434,12 @@ class SimulationErrorSINDyC(BaseEstimator):
         # a refit (keep_support) re-estimates the validated model on more data: IPOPT starts its barrier small,
         # so the iterate stays in that model's basin (the default mu_init 0.1 pushes it away, and on the tanks
         # the refit stopped at its 100-iteration cap); a sweep's warm solves keep IPOPT's defaults
-        warm = start is not None and bool(getattr(self, "_keep_support", False))
+        keep = bool(getattr(self, "_keep_support", False))
+        warm = start is not None and keep
         for _ in range(int(self.max_rounds)):
             w, obj = self._run(problem, w, mask, warm=warm)
             coef = w[: mask.size].reshape(mask.shape)
-            if getattr(self, "_keep_support", False):  # a refit of a chosen structure: nothing pruned
+            if keep:  # a refit of a chosen structure: nothing pruned
                 break
             new_mask = mask & ~(np.abs(coef) < self.threshold)
             for r in np.flatnonzero(~new_mask.any(axis=1)):  # an empty equation keeps its largest term
@@ -787,6 +788,11 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
 
+def _is_count(v) -> bool:
+    """An integer >= 1 (numpy's too; not a bool)."""
+    return bool(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1)
+
+
 #: The spread of a multiple-start fit's perturbation of the latent states' first estimate, as a share of
 #: each latent state's range over the records (:class:`SimulationErrorSINDyC`'s ``start_seed``).
 START_SPREAD = 0.01
@@ -861,16 +867,6 @@ def _with_dt(sur, dt_s: float):
     return surrogate_from_dict(data, "simulation-error fit")
 
 
-def _through_training(name: str, block, train_names, train, dt_s: float):
-    """The training record a validation block continues (:func:`~.datasets.continues_record`), or None."""
-    from sindyc_ev.identification.datasets import continues_record
-
-    for tname, ttr in zip(train_names, train):
-        if continues_record(name, block, tname, ttr, dt_s):
-            return tname, ttr
-    return None
-
-
 def _validation_runs(est, dataset, n_init: int) -> dict:
     """Free-run metrics of ``est`` on the validation records, each with ``simulated_from`` (what its run
     started from).
@@ -878,34 +874,27 @@ def _validation_runs(est, dataset, n_init: int) -> dict:
     A block carved from the end of a training record is scored on its own samples only, but simulated
     from the first ``n_init`` samples of that record (the latent states estimated on them, as on a test
     log given with ``--test``) through the training part into the block: the horizon is the whole
-    record's, as such a test record's is. Started at the block itself (from the fitted simulation's state), a slowly unstable model
-    (an eigenvalue of +0.13 /s on EMPS) looks as good as a stable one over a 5-s block and then
-    drifts off over a test record. A record that continues none is started from its first ``n_init``.
+    record's, as such a test record's is. Started at the block itself (from the fitted simulation's
+    state), a slowly unstable model (an eigenvalue of +0.13 /s on EMPS) looks as good as a stable one
+    over a 5-s block and then drifts off over a test record. A record that continues none is started from its first ``n_init``.
     """
+    from sindyc_ev.identification.datasets import continued_record, joined
     from sindyc_ev.identification.evaluation import free_run, output_metrics
 
     sur = est.surrogate_
     outs = list(est.output_names_)
     idx = [sur.state_names.index(n) for n in outs]
     units = [sur.state_units[i] for i in idx]
-    names = [n for n, _ in dataset.train]
-    trains = [t for _, t in dataset.train]
     res = {}
     for name, tr in dataset.validation:
-        found = _through_training(name, tr, names, trains, dataset.dt_s)
-        if found is None:
+        i = continued_record(name, tr, dataset.train, dataset.dt_s)
+        if i is None:
             x_hat = free_run(sur, tr, n_init=n_init)
             res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=n_init)
             res[name]["simulated_from"] = f"its own first {n_init} samples"
             continue
-        tname, before = found
-        n0 = before.time_s.size
-        whole = before.replace(
-            time_s=np.concatenate([before.time_s, tr.time_s]),
-            states=np.vstack([before.states, tr.states]),
-            inputs=np.vstack([before.inputs, tr.inputs]),
-        )
-        x_hat = free_run(sur, whole, n_init=n_init)[n0:]
+        tname, before = dataset.train[i]
+        x_hat = free_run(sur, joined(before, tr), n_init=n_init)[before.time_s.size :]
         res[name] = output_metrics(np.asarray(tr.states)[:, idx], x_hat[:, idx], outs, units, n_init=0)
         res[name]["simulated_from"] = f"the first {n_init} samples of training record {tname}"
     return res
@@ -949,7 +938,7 @@ def identify_simulation(
     """
     from sindyc_ev.identification.selection import SweepPoint, select
 
-    if not (isinstance(starts, (int, np.integer)) and not isinstance(starts, bool) and starts >= 1):
+    if not _is_count(starts):
         raise IdentificationError(f"starts must be an integer >= 1, got {starts!r}")
     train = dataset.trajectories("train")
     if fit_every is None:
