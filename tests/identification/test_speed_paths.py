@@ -130,3 +130,82 @@ def test_baseline_cache_shares_the_references_across_libraries_unchanged():
         assert set(cached[lib]["timing"]) >= {"total_s", "fit_s", "fit_sweep_score_s", "evaluation_s", "uncertainty_s"}
     other = generate_dataset(lotka_volterra(), n_train=2, duration_s=60.0, dt_s=DT, seed=5)
     assert dataset_digest(other) != dataset_digest(ds) and dataset_digest(ds) == dataset_digest(ds)
+
+
+# -- the compiled free run (rollout.Stepper) --------------------------------------------------------
+
+
+def _numpy_rollout(step, x0, u):
+    """The reference loop: a plain function is never compiled."""
+    from sindyc_ev.identification.rollout import rollout
+
+    return rollout(lambda x, uk: step(x, uk), x0, u)
+
+
+def _clamped_oscillator():
+    from sindyc_ev import System
+    from sindyc_ev import smath as sm
+
+    def rhs(x, u, p):
+        return [x[1], -p["k"] * x[0] - 0.3 * x[1] + u[0] + 0.2 * sm.sin(x[0])]
+
+    # the velocity is held at 0.8 by the plant itself: the projection is active on most steps
+    return System(
+        "clamped_oscillator",
+        states=[("q_m", "m"), ("v_mps", "m/s")],
+        inputs=[("f_n", "N")],
+        rhs=rhs,
+        params={"k": 4.0},
+        enforced_bounds={"v_mps": (-0.8, 0.8)},
+        substeps=2,
+        dt_s=0.01,
+    )
+
+
+def test_a_long_free_run_is_compiled_and_gives_the_numpy_loop_s_states():
+    from sindyc_ev.identification.rollout import COMPILED_MIN_STEPS, rollout, stepper
+
+    sysm = _clamped_oscillator()
+    step = stepper(sysm)
+    assert step.compilable
+    rng = np.random.default_rng(3)
+    u = np.repeat(rng.uniform(-6.0, 6.0, (40, 1)), 50, axis=0)  # 2000 steps
+    assert u.shape[0] >= COMPILED_MIN_STEPS
+    x0 = np.array([0.1, 0.0])
+    got, ref = rollout(step, x0, u), _numpy_rollout(step, x0, u)
+    assert got.shape == ref.shape == (u.shape[0] + 1, 2)
+    assert np.mean(np.abs(ref[:, 1]) >= 0.8 - 1e-12) > 0.1  # the bound is active on many steps
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-13)
+    assert np.all(np.abs(got[:, 1]) <= 0.8)
+    batch = rollout(step, np.stack([x0, -x0]), np.stack([u, -u]))  # a small batch: one call per row
+    np.testing.assert_allclose(batch[1], _numpy_rollout(step, -x0, -u), rtol=1e-12, atol=1e-13)
+
+
+def test_a_compiled_free_run_diverges_where_the_numpy_loop_does():
+    from sindyc_ev import System
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    blow_up = System("blow_up", states=[("x", "1"), ("y", "1")], inputs=[("u", "1")], dt_s=0.05, substeps=1,
+                     rhs=lambda x, u, p: [x[0] ** 2 + u[0], -x[1]])  # fmt: skip
+    step = stepper(blow_up)
+    u = np.full((400, 1), 0.1)
+    got, ref = rollout(step, np.array([0.5, 1.0]), u), _numpy_rollout(step, np.array([0.5, 1.0]), u)
+    bad_got, bad_ref = ~np.isfinite(got[:, 0]), ~np.isfinite(ref[:, 0])
+    assert bad_ref.any() and np.array_equal(bad_got, bad_ref)  # NaN from the same step on, then for good
+    k = int(np.argmax(bad_ref))
+    assert np.all(bad_got[k:])
+    np.testing.assert_allclose(got[:k], ref[:k], rtol=1e-12)
+
+
+def test_a_right_hand_side_without_a_casadi_form_runs_in_numpy():
+    from scipy.special import expit
+
+    from sindyc_ev import System
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    numpy_only = System("numpy_only", states=[("x", "1")], inputs=[("u", "1")], dt_s=0.1, substeps=1,
+                        rhs=lambda x, u, p: [-expit(x[0]) + u[0]])  # fmt: skip
+    step = stepper(numpy_only)
+    assert not step.compilable  # scipy's expit on a CasADi symbol: no compiled loop, no error
+    u = np.full((300, 1), 0.5)
+    np.testing.assert_array_equal(rollout(step, np.array([0.0]), u), _numpy_rollout(step, np.array([0.0]), u))
