@@ -5,7 +5,8 @@ physics) with other coefficients. :class:`CandidateStack` stacks them along the 
 library Θ is evaluated once over every candidate's states (element-wise, so each row is the number
 the candidate alone would get) and each block of rows is multiplied by its own coefficients. Ten
 candidates' free runs over a 5000-sample validation record then cost one Python loop of 5000 steps
-instead of ten. :func:`evaluate_candidates` returns, per candidate, what
+instead of ten (on long records of a library with a CasADi form, each candidate's free run is its own
+compiled loop, :mod:`.rollout`, cheaper still). :func:`evaluate_candidates` returns, per candidate, what
 :func:`~.metrics.evaluate` returns for it alone.
 """
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from sindyc_ev.identification.metrics import NRMSE_DEFINITION, _full, _group, _mean_group
-from sindyc_ev.identification.rollout import rollout, stepper
+from sindyc_ev.identification.rollout import COMPILED_MIN_STEPS, rollout, stepper
 
 __all__ = ["CandidateStack", "evaluate_candidates", "score_candidates"]
 
@@ -98,7 +99,7 @@ def evaluate_candidates(
         idx = starts[:, None] + np.arange(w + 1)[None]
         true = x[idx]
         wp = rollout(step, _tile(true[:, 0], n), _tile(u[idx[:, :-1]], n)).reshape((n,) + true.shape)
-        fp = rollout(step, _tile(x[:1], n), np.broadcast_to(u[:-1], (n,) + u[:-1].shape)) if full else None
+        fp = _free_runs(stack, step, x[0], u[:-1]) if full else None
         for c in range(n):
             parts[c].append(
                 (label, x[:, li], one[c][:, li], wp[c][..., li], true[..., li], None if fp is None else fp[c][:, li])
@@ -117,6 +118,21 @@ def evaluate_candidates(
             res["trajectories"] = per
         out.append(res)
     return out
+
+
+def _free_runs(stack: CandidateStack, step, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Every candidate's free run from ``x0`` under ``u``: shape (n, n_steps + 1, n_states).
+
+    A long record of a compilable library runs each candidate through its own compiled loop
+    (:class:`~.rollout.Stepper`: a handful of µs per step against one stacked numpy loop whose every
+    step costs tens of µs); otherwise the stack's numpy loop."""
+    n = len(stack)
+    if u.shape[0] >= COMPILED_MIN_STEPS:
+        first = stepper(stack.members[0])
+        if first.compilable:
+            steps = [first] + [stepper(m) for m in stack.members[1:]]
+            return np.stack([rollout(s, x0, u) for s in steps])
+    return rollout(step, _tile(x0[None], n), np.broadcast_to(u, (n,) + u.shape))
 
 
 def score_candidates(members, trajectories, *, window_s: float, selection: str) -> list[float]:

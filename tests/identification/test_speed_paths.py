@@ -209,3 +209,27 @@ def test_a_right_hand_side_without_a_casadi_form_runs_in_numpy():
     assert not step.compilable  # scipy's expit on a CasADi symbol: no compiled loop, no error
     u = np.full((300, 1), 0.5)
     np.testing.assert_array_equal(rollout(step, np.array([0.0]), u), _numpy_rollout(step, np.array([0.0]), u))
+
+
+def test_each_candidate_s_compiled_free_run_is_the_stacked_numpy_one(data, monkeypatch):
+    import sys
+
+    est = _fit(data)
+    sur = est.surrogate_
+    other = copy.copy(sur)
+    other.coef = sur.coef * 0.97
+    items = [(f"v{i}", tr) for i, tr in enumerate(data[2])]
+    assert min(tr.time_s.size for _, tr in items) > 200  # long enough for the compiled loop
+    from sindyc_ev.identification.rollout import Stepper
+
+    calls = []
+    real = Stepper.trajectory
+    monkeypatch.setattr(Stepper, "trajectory", lambda self, x0, u: calls.append(u.shape) or real(self, x0, u))
+    compiled = evaluate_candidates(CandidateStack([sur, other]), items, window_s=2.0, full=True)
+    assert len(calls) == 2 * len(items)  # one compiled free run per candidate and record
+    for module in ("sindyc_ev.identification.candidates", "sindyc_ev.identification.rollout"):
+        monkeypatch.setattr(sys.modules[module], "COMPILED_MIN_STEPS", 10**9)
+    stacked = evaluate_candidates(CandidateStack([sur, other]), items, window_s=2.0, full=True)
+    for a, b in zip(compiled, stacked):
+        for state, figs in b["pooled"]["full"].items():
+            assert a["pooled"]["full"][state]["nrmse"] == pytest.approx(figs["nrmse"], rel=1e-12)
