@@ -26,13 +26,11 @@ __all__ = [
 
 
 def usable_cores() -> int:
-    """The cores this process may run on (its affinity mask where the platform has one)."""
-    import os
+    """The cores this process may use: the fewest of the machine's, its affinity mask's and its container's
+    CPU quota (cgroups), as loky counts them for joblib's ``-1`` (``joblib.cpu_count``)."""
+    from joblib import cpu_count
 
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # (macOS, Windows)
-        return os.cpu_count() or 1
+    return max(1, int(cpu_count()))
 
 
 def check_jobs(jobs, flag: str = "jobs") -> int:

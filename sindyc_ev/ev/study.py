@@ -563,12 +563,10 @@ def _task(kind: str, *args):
 
 def resolve_jobs(jobs: int) -> int:
     """The number of worker processes ``jobs`` means: ``-1`` one per core, ``N >= 1`` N."""
-    import os
-
-    from sindyc_ev.parallel import check_jobs
+    from sindyc_ev.parallel import check_jobs, usable_cores
 
     check_jobs(jobs)
-    return (os.cpu_count() or 1) if jobs == -1 else jobs
+    return usable_cores() if jobs == -1 else jobs
 
 
 def _stop_workers(executor) -> None:

@@ -802,9 +802,9 @@ class SINDyCEstimator(BaseEstimator):
         client = self._client
         n_chunks = len(client.nthreads()) if client is not None else self.n_jobs
         if n_chunks == -1:
-            import os
+            from sindyc_ev.parallel import usable_cores
 
-            n_chunks = os.cpu_count() or 1
+            n_chunks = usable_cores()
         n_chunks = max(1, min(int(n_chunks), len(members)))
         bounds = np.linspace(0, len(members), n_chunks + 1).round().astype(int)
         chunks = [members[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
