@@ -121,6 +121,9 @@ def main(argv=None) -> int:
             variants[v]["ratio_to_before_median"] = med([x["wall_s"] / b["wall_s"] for x, b in zip(rs, runs["before"])])
             variants[v]["results_equal_before"] = all(not d for d in diffs[v])
             variants[v]["differences"] = [d[:20] for d in diffs[v] if d]
+            # how many, and the values that differ (not the fields one version has and the other not)
+            variants[v]["n_differences"] = [len(d) for d in diffs[v]]
+            variants[v]["value_differences"] = [[x for x in d if "only in" not in x][:60] for d in diffs[v]]
     after = runs["after"][-1]["summary"]
     result = {
         "benchmark": "sindyc-ev run (default configuration)"
