@@ -22,6 +22,7 @@ right-hand side has no CasADi form.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -70,7 +71,9 @@ class Stepper:
             try:
                 import casadi as ca
 
-                f = self._predictor.casadi_rhs
+                with warnings.catch_warnings():  # a numpy call on a symbol: casadi's notice, then numpy here
+                    warnings.simplefilter("ignore", FutureWarning)
+                    f = self._predictor.casadi_rhs
                 x = ca.SX.sym("x", self._predictor.n_states)
                 u = ca.SX.sym("u", self._predictor.n_inputs)
                 xn = rk4(f, x, u, self._dt / self._n, self._n)
