@@ -43,6 +43,8 @@ __all__ = [
     "error_bound_from_trajectories",
     "error_bound_from_values",
     "prediction_step",
+    "propagate_margins",
+    "step_jacobians",
     "tube_margins",
     "tracking_cost_of",
     "tube_cost_of",
@@ -208,15 +210,39 @@ class TubeSettings:
             raise ParameterError(f"max_margin_rel must be a finite number > 0, got {self.max_margin_rel!r}")
 
 
-def _abs_jacobian(model, dt_s: float, substeps: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Element-wise max over the points of ``|∂F̂/∂x|``."""
+def step_jacobians(model, dt_s: float, substeps: int, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``∂F̂/∂x`` (n, n_x, n_x) and ``∂F̂/∂u`` (n, n_x, n_u) of :func:`prediction_step` at the ``n`` points
+    ``x`` (n, n_x), ``u`` (n, n_u), in one mapped CasADi call (exact by AD); a non-finite one is refused."""
+    x, u = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(u, float))
     step = prediction_step(model, dt_s, substeps)
     xs, us = ca.SX.sym("x", model.n_states), ca.SX.sym("u", model.n_inputs)
-    jac = ca.Function("tube_jac", [xs, us], [ca.jacobian(step(xs, us), xs)])
-    a = [np.abs(np.asarray(jac(xi, ui), float)) for xi, ui in zip(x, u)]
-    out = np.max(a, axis=0)
-    if not np.all(np.isfinite(out)):
+    xn = step(xs, us)
+    jac = ca.Function("tube_jacobians", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)]).map(x.shape[0])
+    ja, jb = (np.asarray(m, float) for m in jac(x.T, u.T))
+    n, nx, nu = x.shape[0], model.n_states, model.n_inputs
+    a = ja.reshape(nx, n, nx).transpose(1, 0, 2)
+    b = jb.reshape(nx, n, nu).transpose(1, 0, 2)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise ParameterError("the prediction model's Jacobian is not finite at the linearisation points")
+    return a, b
+
+
+def propagate_margins(w, horizon_steps: int, growth, *, first=None, caps=None) -> np.ndarray:
+    """The per-stage error bounds (H, n_x) of the tube: ``e_1 = first`` (default ``w``),
+    ``e_{k+1} = growth · e_k + w`` with ``growth`` an element-wise non-negative (n_x, n_x) bound on the
+    error dynamics (``|A|``, or ``|A + B K|`` under a virtual feedback); with ``caps`` (n_x,) each stage is
+    capped before it is propagated (the margin of the next stage grows from the capped one)."""
+    w = np.asarray(w, float)
+    growth = np.asarray(growth, float)
+    e = w if first is None else np.asarray(first, float)
+    if caps is not None:
+        e = np.minimum(e, caps)
+    out = np.zeros((int(horizon_steps), w.size))
+    for k in range(int(horizon_steps)):
+        out[k] = e
+        e = growth @ e + w
+        if caps is not None:
+            e = np.minimum(e, caps)
     return out
 
 
@@ -239,16 +265,11 @@ def tube_margins(
         )
     w = np.asarray(bound.one_step, float)
     h, nx = int(horizon_steps), model.n_states
-    margins = np.zeros((h, nx))
     if bound.is_zero:
-        a_abs = np.zeros((nx, nx))
+        a_abs, margins = np.zeros((nx, nx)), np.zeros((h, nx))
     else:
-        x, u = (np.atleast_2d(np.asarray(p, float)) for p in points)
-        a_abs = _abs_jacobian(model, dt_s, s.substeps, x, u)
-        e = np.minimum(w, caps)
-        for k in range(h):
-            margins[k] = e
-            e = np.minimum(a_abs @ e + w, caps)
+        a_abs = np.abs(step_jacobians(model, dt_s, s.substeps, *points)[0]).max(axis=0)
+        margins = propagate_margins(w, h, a_abs, caps=caps)
     return {
         "margins": margins,
         "abs_jacobian": a_abs,

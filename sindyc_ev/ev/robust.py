@@ -1,5 +1,10 @@
 """Tube-style constraint tightening from the identified one-step error of a prediction model.
 
+The EV's tube: the error bound over a plant-parameter box and the speed feedback are the vehicle's; the
+prediction step, its Jacobians and the propagation along the horizon are the toolkit's
+(:func:`~sindyc_ev.control.tube.prediction_step`, :func:`~sindyc_ev.control.tube.step_jacobians`,
+:func:`~sindyc_ev.control.tube.propagate_margins`, which also serve the generic tube on a tracking cost).
+
 Three steps (see ``docs/robustness.md`` for what the result guarantees and what not):
 
 1. :func:`one_step_error_bound` — a per-state bound ``w`` on the one-step
@@ -24,17 +29,16 @@ import itertools
 import math
 from dataclasses import asdict, dataclass, field, replace
 
-import casadi as ca
 import numpy as np
 
 from sindyc_ev.control.qp.ltv import LTVMPC
 from sindyc_ev.control.settings import MPCSettings
+from sindyc_ev.control.tube import prediction_step, propagate_margins, step_jacobians
 from sindyc_ev.errors import ParameterError
 from sindyc_ev.ev.economic import EconomicSettings
 from sindyc_ev.ev.models import make_model
 from sindyc_ev.ev.params import EVParams
 from sindyc_ev.ev.roles import VehicleSignals
-from sindyc_ev.simulation import casadi_rk4_step
 from sindyc_ev.system import rk4
 
 __all__ = [
@@ -173,10 +177,6 @@ class ErrorBound:
         }
 
 
-def _prediction_step(model, dt_s: float, substeps: int) -> ca.Function:
-    return casadi_rk4_step(model.casadi_rhs, dt_s, substeps, name="robust_pred")
-
-
 def _pairs(trajectories, sig: VehicleSignals, min_speed_mps: float, max_force_n: float = np.inf):
     xs, us, xn = [], [], []
     for tr in trajectories:
@@ -246,7 +246,7 @@ def one_step_error_bound(
     x, u, x_next = _pairs(trajectories, sig, min_speed_mps, max_force_n)
     if x.shape[0] == 0:
         raise ParameterError("no state-input pairs in the trajectories")
-    pred = _prediction_step(model, dt_s, substeps).map(x.shape[0])
+    pred = prediction_step(model, dt_s, substeps).map(x.shape[0])
     x_hat = np.asarray(pred(x.T, u.T)).T
     x_hat[:, sig.speed] = np.maximum(x_hat[:, sig.speed], 0.0)  # the controller's band sees v ≥ 0
     targets = [x_next]
@@ -333,19 +333,11 @@ def _error_dynamics(model, trajectories, settings: TubeSettings, dt_s: float, su
     sig = VehicleSignals.of(model)
     x, u, _ = _pairs(trajectories, sig, 0.5, max_force_n)
     idx = np.linspace(0, x.shape[0] - 1, min(settings.n_linearisation_points, x.shape[0])).astype(int)
-    x, u = x[idx], u[idx]
-    step = _prediction_step(model, dt_s, substeps)
-    xs, us = ca.SX.sym("x", x.shape[1]), ca.SX.sym("u", u.shape[1])
-    xn = step(xs, us)
-    jac = ca.Function("robust_jacobians", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)]).map(x.shape[0])
-    ja, jb = (np.asarray(m) for m in jac(x.T, u.T))
-    nx, nu, n = x.shape[1], u.shape[1], x.shape[0]
-    a = ja.reshape(nx, n, nx).transpose(1, 0, 2)
-    b = jb.reshape(nx, n, nu).transpose(1, 0, 2)
+    a, b = step_jacobians(model, dt_s, substeps, x[idx], u[idx])
     iv, ia = sig.speed, sig.traction
     a_vv, b_va = float(np.median(a[:, iv, iv])), float(np.median(b[:, iv, ia]))
     k_gain = (settings.speed_contraction - a_vv) / b_va if abs(b_va) > 1e-12 else 0.0
-    kmat = np.zeros((nu, nx))
+    kmat = np.zeros((b.shape[2], a.shape[1]))
     kmat[ia, iv] = k_gain
     a_cl = a + np.einsum("kij,jl->kil", b, kmat)
     return np.abs(a).max(axis=0), np.abs(a_cl).max(axis=0), k_gain
@@ -386,12 +378,7 @@ def tube_margins(
         a_abs, m, k_gain = _error_dynamics(model, trajectories, s, dt_s, substeps, bound.max_force_n)
     else:
         a_abs, m, k_gain = np.eye(len(names)), np.eye(len(names)), 0.0
-    e = a_abs @ nbar + w
-    stages = [e]
-    for _ in range(horizon_steps - 1):
-        e = m @ e + w
-        stages.append(e)
-    stages = np.array(stages)
+    stages = propagate_margins(w, horizon_steps, m, first=a_abs @ nbar + w)
     roles = getattr(model, "roles", None) or {"speed": "v_mps", "soc": "soc_pct", "temperature": "temp_c"}
     iv = names.index(roles["speed"])
     band = np.minimum(stages[:, iv] + s.road_uncertainty_mps, s.max_band_margin_mps)

@@ -250,3 +250,33 @@ def test_a_surrogate_needs_a_stored_bound_in_python(work):
     sur.info["one_step_error"] = {"level_cm": 0.3}
     ctrl = make_controller("ltv-robust", sur, cost, settings).setup()
     assert ctrl.cost.bound.one_step == (0.3,) and ctrl.cost.info()["tube_margins"]["level_cm"][0] == 0.3
+
+
+def test_margins_propagate_through_the_error_dynamics_and_their_caps():
+    from sindyc_ev.control.tube import propagate_margins
+
+    w, growth = np.array([1.0, 0.5]), np.array([[0.5, 0.0], [0.1, 1.0]])
+    # by hand: e1 = w, e2 = G e1 + w, e3 = G e2 + w
+    np.testing.assert_allclose(propagate_margins(w, 3, growth), [[1.0, 0.5], [1.5, 1.1], [1.75, 1.75]])
+    # capped before each propagation: e2 = min((1.5, 1.1), caps), e3 = min(G e2 + w, caps)
+    np.testing.assert_allclose(
+        propagate_margins(w, 3, growth, caps=np.array([1.6, 1.0])), [[1.0, 0.5], [1.5, 1.0], [1.6, 1.0]]
+    )
+    np.testing.assert_allclose(propagate_margins(w, 2, growth, first=np.array([2.0, 0.0])), [[2.0, 0.0], [2.0, 0.7]])
+
+
+def test_step_jacobians_are_the_prediction_step_s_derivatives():
+    from sindyc_ev.control.tube import prediction_step, step_jacobians
+
+    x = np.array([[3.0], [11.0], [17.5]])
+    u = np.array([[0.2], [1.5], [3.0]])
+    a, b = step_jacobians(model, DT_S, 4, x, u)
+    assert a.shape == (3, 1, 1) and b.shape == (3, 1, 1)
+    step = prediction_step(model, DT_S, 4)
+    h = 1e-6
+    for i in range(3):
+        fd_x = (float(step(x[i] + h, u[i])) - float(step(x[i] - h, u[i]))) / (2 * h)
+        fd_u = (float(step(x[i], u[i] + h)) - float(step(x[i], u[i] - h))) / (2 * h)
+        assert a[i, 0, 0] == pytest.approx(fd_x, rel=1e-7) and b[i, 0, 0] == pytest.approx(fd_u, rel=1e-7)
+    # the linear tank: ∂F/∂x = e^{-a dt} to RK4's accuracy, the same at every point
+    assert a[:, 0, 0] == pytest.approx(np.exp(-0.1 * DT_S), rel=1e-7)
