@@ -858,9 +858,11 @@ class SINDyCEstimator(BaseEstimator):
 
     def _finish_refit(self, coef) -> None:
         sweep_sur, err = self._chosen
-        # at threshold 0 nothing is thresholded: a coefficient that lands on exactly 0.0 in one solve
-        # and 1e-16 in the other (a term the data do not excite) is round-off, not another selection
-        same = self.threshold_ == 0 or np.array_equal(coef != 0, sweep_sur.coef != 0)
+        # at threshold 0 a thresholding optimizer (STLSQ's |c| < threshold) drops nothing: a coefficient
+        # that lands on exactly 0.0 in one solve and 1e-16 in the other (a term the data do not excite) is
+        # round-off, not another selection; an optimizer without a threshold selects by its own rules
+        thresholding = self.optimizer is None or "threshold" in self.optimizer.get_params()
+        same = (thresholding and self.threshold_ == 0) or np.array_equal(coef != 0, sweep_sur.coef != 0)
         self.sweep_refit_max_diff_ = float(np.max(np.abs(coef - sweep_sur.coef)))
         if not same:
             warnings.warn(

@@ -11,24 +11,35 @@ A *predictor* is any object with ``kind`` and ``dt_s`` and either
 axis is the state / input: a :class:`~.surrogate.Surrogate`, the baselines of
 :mod:`.baselines`, or any system.
 
-Long free runs of a continuous system (a surrogate, a true model) are one call of
-a CasADi ``mapaccum`` over the same RK4 of its ``casadi_rhs`` instead of a Python
-loop of numpy steps (a 1-kHz record of 25 000 samples is that many steps, each a
-handful of small numpy calls): the same arithmetic to round-off, the same
-projection and divergence rule. Batches of many short windows stay in numpy,
-which is vectorised over the batch; so do discrete predictors and systems whose
-right-hand side has no CasADi form.
+**Divergence.** A step taken from a state or under an input with a non-finite
+element, or whose result has a non-finite element or one beyond
+:data:`DIVERGED_ABOVE`, is a divergence: the whole state is NaN from there on
+(one rule for every state, whichever path computes it, and whether or not an
+equation happens to multiply the diverged state by a zero coefficient).
+
+**Compiled free runs.** Long free runs of a continuous system (a surrogate, a true
+model) are one call of a CasADi ``mapaccum`` over the same RK4 of its
+``casadi_rhs`` instead of a Python loop of numpy steps (a 1-kHz record of 25 000
+samples is that many steps, each a handful of small numpy calls): the same
+arithmetic to round-off, the same projection and divergence rule. Before a
+compiled run, its first step is checked against the numpy step; where they
+disagree (a right-hand side whose CasADi form is not its numpy one: ``math.sin``
+on a symbol gives NaN) the run is made in numpy, with a warning. Batches of many
+short windows stay in numpy, which is vectorised over the batch; so do discrete
+predictors (their CasADi step projects with ``fmax``, which turns NaN into the
+bound) and systems whose right-hand side has no CasADi form.
 """
 
 from __future__ import annotations
 
+import threading
 import warnings
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from sindyc_ev.errors import SindycEvError, UsageError
+from sindyc_ev.errors import UsageError
 from sindyc_ev.system import BaseSystem, rk4
 
 __all__ = ["stepper", "rollout", "window_rollouts", "COMPILED_MIN_STEPS", "COMPILED_MAX_BATCH"]
@@ -42,6 +53,10 @@ COMPILED_MIN_STEPS = 200
 COMPILED_MAX_BATCH = 8
 #: A state beyond this magnitude (or non-finite) is a divergence: NaN from there on.
 DIVERGED_ABOVE = 1e12
+#: The first compiled step agrees with the numpy step to this relative (and absolute, on the state's
+#: magnitude) tolerance, or the run is made in numpy.
+COMPILED_CHECK_RTOL = 1e-8
+_BUILD_LOCK = threading.Lock()  # warnings.catch_warnings is process-wide state
 
 
 class Stepper:
@@ -68,14 +83,20 @@ class Stepper:
         """CasADi ``G(x, u) -> x_next``: RK4 substeps of ``casadi_rhs``, the projection (NaN kept, unlike
         ``fmax``) and the divergence rule of :func:`rollout`; None without a CasADi form."""
         if self._symbolic is None:
-            try:
-                import casadi as ca
+            with _BUILD_LOCK:
+                self._symbolic = self._build() or False
+        return self._symbolic or None
 
-                with warnings.catch_warnings():  # a numpy call on a symbol: casadi's notice, then numpy here
-                    warnings.simplefilter("ignore", FutureWarning)
-                    f = self._predictor.casadi_rhs
-                x = ca.SX.sym("x", self._predictor.n_states)
-                u = ca.SX.sym("u", self._predictor.n_inputs)
+    def _build(self):
+        import casadi as ca
+
+        pred = self._predictor
+        try:
+            with warnings.catch_warnings():  # a numpy call on a symbol: casadi's notice; checked below
+                warnings.simplefilter("ignore", FutureWarning)
+                f = pred.casadi_rhs
+                x = ca.SX.sym("x", pred.n_states)
+                u = ca.SX.sym("u", pred.n_inputs)
                 xn = rk4(f, x, u, self._dt / self._n, self._n)
                 rows = [xn[i] for i in range(xn.shape[0])]
                 for i, lo, hi in self._bounds:
@@ -83,11 +104,27 @@ class Stepper:
                         rows[i] = ca.if_else(rows[i] < lo, lo, rows[i])
                     if np.isfinite(hi):
                         rows[i] = ca.if_else(rows[i] > hi, hi, rows[i])
-                rows = [ca.if_else(ca.fabs(r) < DIVERGED_ABOVE, r, np.nan) for r in rows]
-                self._symbolic = ca.Function("rollout_step", [x, u], [ca.vertcat(*rows)])
-            except SindycEvError:  # no closed form (a library without one, a numpy-only rhs): numpy
-                self._symbolic = False
-        return self._symbolic or None
+                ok = ca.DM(1)
+                for r in rows:
+                    ok = ca.logic_and(ok, ca.fabs(r) < DIVERGED_ABOVE)
+                for v in [x[i] for i in range(pred.n_states)] + [u[j] for j in range(pred.n_inputs)]:
+                    ok = ca.logic_and(ok, ca.fabs(v) < np.inf)
+                nan = ca.DM.nan(pred.n_states, 1)
+                return ca.Function("rollout_step", [x, u], [ca.if_else(ok, ca.vertcat(*rows), nan)])
+        except Exception:  # noqa: BLE001 - no usable CasADi form (no closed form, a numpy-only rhs): numpy
+            return None
+
+    def agrees(self, x0: np.ndarray, u0: np.ndarray) -> bool:
+        """Whether the compiled step from ``x0`` under ``u0`` is the numpy step (both NaN counts as equal)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            ref = np.asarray(self._numeric(x0[None], u0[None]), float)[0]
+            ref = _diverged_to_nan(x0[None], u0[None], ref[None])[0]
+        got = np.asarray(self._step_function()(x0, u0), float).ravel()
+        scale = np.maximum(np.abs(ref), np.abs(x0))
+        same = np.isclose(got, ref, rtol=COMPILED_CHECK_RTOL, atol=0.0) | (
+            np.abs(got - ref) <= COMPILED_CHECK_RTOL * scale
+        )
+        return bool(np.all(same | (np.isnan(got) & np.isnan(ref))))
 
     def trajectory(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The compiled free run from one state ``x0`` (n_states,) under ``inputs`` (n_steps, n_inputs):
@@ -100,6 +137,16 @@ class Stepper:
         out[0] = x0
         out[1:] = np.asarray(loop(x0, inputs.T)).T
         return out
+
+
+def _diverged_to_nan(x: np.ndarray, u: np.ndarray, xn: np.ndarray) -> np.ndarray:
+    """``xn`` (batch, n_states) with every row of a divergence (module docstring) set to NaN."""
+    bad = ~np.all(np.isfinite(xn) & (np.abs(xn) < DIVERGED_ABOVE), axis=-1)
+    bad |= ~np.all(np.isfinite(x), axis=-1) | ~np.all(np.isfinite(u), axis=-1)
+    if bad.any():
+        xn = np.array(xn, dtype=float, copy=True)
+        xn[bad] = np.nan
+    return xn
 
 
 def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -> Stepper:
@@ -163,18 +210,29 @@ def rollout(step: StepFn, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     if (
         isinstance(step, Stepper)
         and u.shape[1] >= COMPILED_MIN_STEPS
+        and x0.shape[0] == u.shape[0]
         and x0.shape[0] <= COMPILED_MAX_BATCH
+        and u.shape[2] == getattr(step._predictor, "n_inputs", -1)
+        and x0.shape[1] == getattr(step._predictor, "n_states", -1)
         and step.compilable
     ):
-        for b in range(x0.shape[0]):
-            out[b] = step.trajectory(x0[b], u[b])
-        return out[0] if single else out
+        if all(step.agrees(x0[b], u[b, 0]) for b in range(x0.shape[0])):
+            for b in range(x0.shape[0]):
+                out[b] = step.trajectory(x0[b], u[b])
+            return out[0] if single else out
+        warnings.warn(
+            f"the CasADi form of {getattr(step._predictor, 'name', 'the model')}'s right-hand side does not "
+            "give its numpy step (a math/numpy function on a symbol?); this free run is made in numpy, but "
+            "controllers built on the CasADi form would predict something else: write it with sindyc_ev.smath",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     out[:, 0] = x0
     x = x0
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(u.shape[1]):
-            x = step(x, u[:, k])
-            x = np.where(np.isfinite(x) & (np.abs(x) < DIVERGED_ABOVE), x, np.nan)
+            uk = u[:, k]
+            x = _diverged_to_nan(x, uk, step(x, uk))
             out[:, k + 1] = x
     return out[0] if single else out
 

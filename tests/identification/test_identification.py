@@ -305,3 +305,18 @@ def test_kinematics_can_be_learned():
     np.testing.assert_allclose(disc["A"][1:, 1:], phi[:2, :2], atol=1e-9)
     x, u = traj.states[5], traj.inputs[5]
     np.testing.assert_allclose(np.asarray(sur.casadi_step(x, u)).ravel(), sur.step(x, u), rtol=1e-12)
+
+
+def test_the_compiled_free_run_of_an_ev_surrogate_is_the_numpy_one(poly2, dataset):
+    """Known kinematics (ds/dt = v), the standstill bound v >= 0 and a 500-step record: the compiled
+    loop (identification.rollout.Stepper) and the numpy loop give the same free run."""
+    sur = poly2.surrogate_
+    assert sur.kinematics and sur.enforced_bounds
+    tr = dataset.trajectories("test")[0]
+    x0, u = np.asarray(tr.states[0], float), np.asarray(tr.inputs[:-1], float)
+    step = stepper(sur)
+    assert step.compilable and u.shape[0] >= 200
+    got = rollout(step, x0, u)
+    ref = rollout(lambda x, uk: step(x, uk), x0, u)  # a plain function: the numpy loop
+    assert np.all(np.isfinite(ref))
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)

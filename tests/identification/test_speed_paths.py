@@ -181,20 +181,77 @@ def test_a_long_free_run_is_compiled_and_gives_the_numpy_loop_s_states():
     np.testing.assert_allclose(batch[1], _numpy_rollout(step, -x0, -u), rtol=1e-12, atol=1e-13)
 
 
+def _scaled(sur, factor):
+    """``sur`` with its coefficients times ``factor``, built anew from its file form."""
+    from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+    data = surrogate_to_dict(sur)
+    return surrogate_from_dict(dict(data, coefficients=(np.asarray(data["coefficients"]) * factor).tolist()))
+
+
+def _blow_up():
+    from sindyc_ev import System
+
+    # y does not depend on x: only the divergence rule makes it NaN when x blows up
+    return System("blow_up", states=[("x", "1"), ("y", "1")], inputs=[("u", "1")], dt_s=0.05, substeps=1,
+                  rhs=lambda x, u, p: [x[0] ** 2 + u[0], -x[1] + 0.0 * x[0]])  # fmt: skip
+
+
 def test_a_compiled_free_run_diverges_where_the_numpy_loop_does():
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    step = stepper(_blow_up())
+    u = np.full((400, 1), 0.1)
+    got, ref = rollout(step, np.array([0.5, 1.0]), u), _numpy_rollout(step, np.array([0.5, 1.0]), u)
+    bad_got, bad_ref = ~np.isfinite(got), ~np.isfinite(ref)
+    assert bad_ref.any() and np.array_equal(bad_got, bad_ref)  # NaN from the same step on, then for good
+    k = int(np.argmax(bad_ref[:, 0]))
+    assert np.all(bad_got[k:]) and not bad_got[:k].any()  # every state, the decoupled y too
+    np.testing.assert_allclose(got[:k], ref[:k], rtol=1e-12)
+
+
+def test_a_non_finite_start_or_input_is_a_divergence_on_both_paths():
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    step = stepper(_blow_up())
+    u = np.full((300, 1), -0.05)
+    x0 = np.array([np.nan, 1.0])
+    for got in (rollout(step, x0, u), _numpy_rollout(step, x0, u)):
+        assert np.all(np.isnan(got[1:])) and got[0, 1] == 1.0
+    u[100] = np.nan  # a lost input sample: the state is unknown from the next step on
+    x0 = np.array([0.1, 1.0])
+    got, ref = rollout(step, x0, u), _numpy_rollout(step, x0, u)
+    for run in (got, ref):
+        assert np.all(np.isfinite(run[:101])) and np.all(np.isnan(run[101:]))
+    np.testing.assert_allclose(got[:101], ref[:101], rtol=1e-12)
+
+
+def test_a_casadi_form_that_is_not_the_numpy_one_falls_back_to_numpy_and_says_so():
+    import math
+
     from sindyc_ev import System
     from sindyc_ev.identification.rollout import rollout, stepper
 
-    blow_up = System("blow_up", states=[("x", "1"), ("y", "1")], inputs=[("u", "1")], dt_s=0.05, substeps=1,
-                     rhs=lambda x, u, p: [x[0] ** 2 + u[0], -x[1]])  # fmt: skip
-    step = stepper(blow_up)
-    u = np.full((400, 1), 0.1)
-    got, ref = rollout(step, np.array([0.5, 1.0]), u), _numpy_rollout(step, np.array([0.5, 1.0]), u)
-    bad_got, bad_ref = ~np.isfinite(got[:, 0]), ~np.isfinite(ref[:, 0])
-    assert bad_ref.any() and np.array_equal(bad_got, bad_ref)  # NaN from the same step on, then for good
-    k = int(np.argmax(bad_ref))
-    assert np.all(bad_got[k:])
-    np.testing.assert_allclose(got[:k], ref[:k], rtol=1e-12)
+    sin = np.vectorize(math.sin)  # numpy-correct; math.sin of a CasADi symbol is NaN, silently
+    pendulum = System("math_pendulum", states=[("th", "rad"), ("om", "rad/s")], inputs=[("tau", "N m")],
+                      dt_s=0.01, substeps=2, rhs=lambda x, u, p: [x[1], -9.8 * sin(x[0]) + u[0]])  # fmt: skip
+    step = stepper(pendulum)
+    u = np.zeros((300, 1))
+    with pytest.warns(RuntimeWarning, match="does not give its numpy step"):
+        got = rollout(step, np.array([0.3, 0.0]), u)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_array_equal(got, _numpy_rollout(step, np.array([0.3, 0.0]), u))
+
+
+def test_compiled_free_runs_of_a_surrogate_at_other_steps(data):
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    sur = _fit(data).surrogate_
+    tr = data[2][0]
+    x0, u = np.asarray(tr.states[0], float), np.asarray(tr.inputs[:-1], float)
+    for dt, n in ((None, None), (0.05, 3)):
+        step = stepper(sur, dt, n)
+        np.testing.assert_allclose(rollout(step, x0, u), _numpy_rollout(step, x0, u), rtol=1e-11, atol=1e-12)
 
 
 def test_a_right_hand_side_without_a_casadi_form_runs_in_numpy():
@@ -216,8 +273,7 @@ def test_each_candidate_s_compiled_free_run_is_the_stacked_numpy_one(data, monke
 
     est = _fit(data)
     sur = est.surrogate_
-    other = copy.copy(sur)
-    other.coef = sur.coef * 0.97
+    other = _scaled(sur, 0.97)
     items = [(f"v{i}", tr) for i, tr in enumerate(data[2])]
     assert min(tr.time_s.size for _, tr in items) > 200  # long enough for the compiled loop
     from sindyc_ev.identification.rollout import Stepper
