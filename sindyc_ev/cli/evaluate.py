@@ -58,8 +58,9 @@ def register(sub) -> None:
         default=None,
         metavar="N",
         help="samples given to the model to start (not scored; latent states are estimated from "
-        "them only); default 1 (the first sample), the largest lag for a surrogate of identify "
-        "--lags (which refuses fewer); the Cascaded Tanks benchmark uses 5, EMPS 20",
+        "them only); default identify's: 1 (the first sample), 5 when the surrogate has a latent state, "
+        "the largest lag for a surrogate of identify --lags (which refuses fewer); the Cascaded Tanks "
+        "benchmark uses 5, EMPS 20",
     )
     p.add_argument(
         "--columns", default=None, metavar="NAME=CSVCOL,...", help="map signals to CSV columns, as for identify"
@@ -70,14 +71,15 @@ def register(sub) -> None:
 
 def _read(args, sur, path):
     from sindyc_ev.errors import DataError, UsageError
+    from sindyc_ev.identification.evaluation import default_init_window
     from sindyc_ev.identification.lags import base_system, lags_of
     from sindyc_ev.identification.logs import parse_columns, read_log
 
     lagged = lags_of(sur) is not None
     system = base_system(sur) if lagged else sur  # delay coordinates: the log holds the base signals
-    if args.init_window is None:
-        args.init_window = int(lags_of(sur)["n_init"]) if lagged else 1
     [traj] = read_log(path, system, columns=parse_columns(args.columns, system), latent=True)
+    if args.init_window is None:  # identify's default: the largest lag, else 1 (5 with latent states)
+        args.init_window = int(lags_of(sur)["n_init"]) if lagged else default_init_window(bool(traj.metadata["latent"]))
     if abs((traj.time_s[1] - traj.time_s[0]) - sur.dt_s) > 1e-6 * sur.dt_s:
         raise DataError(
             f"{path}: its step is {traj.time_s[1] - traj.time_s[0]:g} s, the surrogate's "
@@ -176,6 +178,12 @@ def run(args: argparse.Namespace) -> int:
                     "surrogate": str(args.surrogate),
                     "log": str(path),
                     "latent_states": list(hidden),
+                    # outputs the free run predicts no better than the log's own mean (a failure: exit 1)
+                    "worse_than_constant": [
+                        s
+                        for s in outputs
+                        if not metrics["diverged"] and not metrics["rmse"][s] < metrics["constant_rmse"][s]
+                    ],
                     "definition": FREE_RUN_DEFINITION,
                 }
             )
@@ -229,4 +237,17 @@ def run(args: argparse.Namespace) -> int:
         "prediction.csv and evaluation.png" if single else f"prediction_*.csv and evaluation_*.png ({len(paths)} logs)"
     )
     print_line(f"wrote {args.out}/metrics.json, {files} in {time.perf_counter() - t0:.1f} s")
+    worse = [
+        f"{s} on {path} (RMSE {m['rmse'][s]:.4g} against {m['constant_rmse'][s]:.4g} {units[s]})"
+        for path, m in zip(paths, per_log.values())
+        for s in m["worse_than_constant"]
+    ]
+    if worse:
+        print(
+            f"sindyc-ev evaluate: error: the free run of {sur.name} is no better than the log's mean for "
+            f'{"; ".join(worse)} (written, marked "worse_than_constant", in {args.out}/metrics.json)',
+            file=sys.stderr,
+            flush=True,
+        )
+        return 1
     return 0

@@ -582,6 +582,33 @@ def log_defaults(args, ds) -> None:
         args.refit_all = args.test is not None
 
 
+def _n_init(args, ds) -> int:
+    """The free runs' initialisation window: ``--init-window``, else the default of
+    :func:`~sindyc_ev.identification.evaluation.default_init_window` (delay coordinates: :func:`lag_n_init`)."""
+    from sindyc_ev.identification.evaluation import default_init_window
+
+    if args.fit != "simulation":
+        return lag_n_init(args)
+    return args.init_window or default_init_window(bool(ds.metadata.get("latent")))
+
+
+def _check_init_window(args, ds) -> None:
+    """Every held-out record is longer than the free runs' initialisation window (checked before the fit)."""
+    from sindyc_ev.errors import UsageError
+
+    n = _n_init(args, ds)
+    for role in ("validation", "test"):
+        for label, tr in getattr(ds, role) or ():
+            size = tr.time_s.size
+            if not 1 <= n < size:
+                given = f"--init-window {args.init_window}" if args.init_window else f"the default window of {n}"
+                raise UsageError(
+                    f"{role} record {label!r} has {size} samples: {given} leaves none to score (a free run "
+                    f"starts from its first {n} samples); give --init-window {max(1, size - 1)} or less, or a "
+                    "longer record"
+                )
+
+
 def _free_run(sur, ds, roles=("validation", "test"), runs: dict | None = None, n_init: int = 1) -> dict:
     """:func:`~.evaluation.free_run_metrics` of every record of ``roles``; each free run (full states,
     in the system's state order) kept in ``runs[(role, name)]`` when given, for the plots; the first
@@ -613,9 +640,16 @@ def _run_simulation(args, ds, t0: float) -> int:
     from sindyc_ev.io import run_folder, write_json
     from sindyc_ev.plots.identification import plot_pareto
 
-    n_init = args.init_window or (5 if ds.metadata.get("latent") else 1)
+    n_init = _n_init(args, ds)
+    library_note = None
     if args.library is None:
         args.library = default_simulation_library(ds.system)
+        if args.library == "linear":
+            library_note = (
+                "library linear (the default for a system that declares no features): the model is affine in "
+                "the states; for a nonlinear plant compare --library poly2 or poly3 on the validation figure, "
+                "or declare the system's features"
+            )
     est, report = identify_simulation(
         ds,
         library=args.library,
@@ -626,6 +660,8 @@ def _run_simulation(args, ds, t0: float) -> int:
         threads=None if args.jobs in (None, -1) else args.jobs,
     )
     report["jit"] = bool(args.jit)
+    if library_note is not None:
+        report["library_note"] = library_note
     timing = report["timing"]
     reason = judge_free_run(report["validation_free_run"], _free_run_max(args))
     if reason is not None:
@@ -680,13 +716,15 @@ def _run_simulation(args, ds, t0: float) -> int:
         )
     print_line(
         f"identify: {sur.name}, simulation error, threshold {report['threshold']:g}, "
-        f"{int((sur.coef != 0).sum())} terms, fit {est.fit_time_s_:.1f} s, latent "
+        f"{int((sur.coef != 0).sum())} terms, fit {timing['fit_s']:.1f} s, latent "
         f"{', '.join(est.latent_state_names_) or 'none'}{_free_run_summary(report)}"
     )
     for eq in report["equations"]:
         print_line(f"  {eq}")
     for note in _feature_notes(report):
         print_line(f"  {note}")
+    if library_note is not None:
+        print_line(f"  {library_note}")
     if "starts" in report:
         scores = ", ".join(f"{r['validation_free_run_nrmse_pct']:.3g}" for r in report["starts"])
         print_line(
@@ -765,6 +803,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         ds = dataset_of(args)
     ds = _with_features(args, ds)
+    if args.csv is not None:
+        _check_init_window(args, ds)
     if args.fit == "simulation":
         from sindyc_ev.errors import UsageError
 

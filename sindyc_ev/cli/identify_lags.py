@@ -88,9 +88,10 @@ def lag_dataset(args, ds):
 
 
 def lag_n_init(args) -> int:
-    """``n_init`` of the free runs on lagged records (1: the window of max lag samples itself)."""
+    """``n_init`` of the one-step fit's free runs: ``--init-window`` (default 1); on lagged records 1 is the
+    window of max-lag samples itself."""
     if not getattr(args, "lags_spec", None):
-        return 1
+        return args.init_window or 1
     m = max(args.lags_spec.values())
     return (args.init_window or m) - (m - 1)
 

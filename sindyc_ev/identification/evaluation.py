@@ -39,7 +39,19 @@ __all__ = [
     "latent_states",
     "estimate_x0",
     "FREE_RUN_DEFINITION",
+    "DEFAULT_INIT_WINDOW_LATENT",
+    "default_init_window",
 ]
+
+#: Samples that start a free run when a state is latent (its initial value is fitted on them): the
+#: Cascaded Tanks protocol's window; a fully measured record starts from its first sample.
+DEFAULT_INIT_WINDOW_LATENT = 5
+
+
+def default_init_window(latent: bool) -> int:
+    """The initialisation window of a free run when none is given: ``identify`` and ``evaluate`` alike."""
+    return DEFAULT_INIT_WINDOW_LATENT if latent else 1
+
 
 FREE_RUN_DEFINITION = (
     "free run: one simulation per record from its first n_init samples under the measured inputs; "

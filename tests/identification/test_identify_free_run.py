@@ -52,6 +52,16 @@ def test_windows_follow_the_log_step_and_the_free_run_error_is_said_in_the_unit(
     assert rep["free_run"]["test"]["test"]["rmse"]["x_v"] == pytest.approx(rmse, rel=1e-3)
 
 
+def test_the_one_step_fit_s_free_runs_start_from_the_init_window(tmp_path):
+    train = _lag_log(tmp_path / "train.csv", 400, 1)
+    test = _lag_log(tmp_path / "test.csv", 200, 2)
+    out = tmp_path / "id"
+    assert main(identify_argv(SPEC, train, test, out, "--init-window", "7")) == 0
+    free = json.loads((out / "validation.json").read_text())["free_run"]
+    assert free["test"]["test"]["n_init"] == 7 and free["test"]["test"]["n_scored"] == 200 - 7
+    assert [(m["n_init"], m["n_scored"]) for m in free["validation"].values()] == [(7, 80 - 7)]  # the last 20 %
+
+
 def test_no_refit_all_fits_the_training_block_only(tmp_path):
     train = _lag_log(tmp_path / "train.csv", 400, 1)
     test = _lag_log(tmp_path / "test.csv", 200, 2)

@@ -99,6 +99,9 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     assert rep["refit_all"]["ipopt_status"] == rep["ipopt_status"] == "Solve_Succeeded"
     assert "IPOPT ended with" not in text  # said only when a solve stopped unconverged
     assert rep["library"] == "linear" and rep["fit_every"] == 1  # the defaults of a data-only system without features
+    assert "library linear (the default for a system that declares no features)" in text  # and it says so
+    assert "compare --library poly2 or poly3" in rep["library_note"]
+    assert f"fit {rep['timing']['fit_s']:.1f} s" in text  # the sweep and the refit, not the refit alone
     assert rep["free_run"]["test"]["test"]["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
     tm = rep["timing"]  # the fit's phases (issue 26, item 1), for the simulation fit too
     assert tm["fit_s"] == pytest.approx(tm["sweep_fit_s"] + tm["refit_all_s"])
@@ -133,8 +136,52 @@ def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_pat
     )
     m = json.loads((ev / "metrics.json").read_text())
     assert m["latent_states"] == ["x1_v"] and m["rmse"]["x2_v"] < 0.01 * np.ptp(x2[:, 1])
+    assert m["worse_than_constant"] == []
     header = (ev / "prediction.csv").read_text().splitlines()[0]
     assert header == "t_s,x2_v,x2_v_sim,x1_v_sim"
+    # without --init-window, evaluate starts from identify's default window (5 with a latent state): the same figure
+    ev_default = tmp_path / "ev_default"
+    argv = ["evaluate", "--surrogate", str(out / "surrogate.json"), "--csv", str(test), "--out", str(ev_default)]
+    assert main(argv) == 0
+    m = json.loads((ev_default / "metrics.json").read_text())
+    assert m["n_init"] == rep["free_run"]["n_init"] == 5
+    assert m["rmse"]["x2_v"] == rep["free_run"]["test"]["test"]["rmse"]["x2_v"]
+
+
+def test_a_test_log_shorter_than_the_init_window_is_refused_before_the_fit(tmp_path, capsys, monkeypatch):
+    from sindyc_ev.identification import simulation_error
+
+    def never(*a, **k):
+        raise AssertionError("fitted before the held-out records were checked")
+
+    monkeypatch.setattr(simulation_error, "identify_simulation", never)
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    t2, u2, x2 = _records(12, 2)
+    short = _write(tmp_path / "short.csv", t2, u2, x2[:, 1])
+    out = tmp_path / "id"
+    argv = ["identify", "--system", SPEC, "--csv", str(train), "--test", str(short), "--init-window", "20"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "'short' has 12 samples" in err and "--init-window 20" in err and "give --init-window 11 or less" in err
+    assert not out.exists()
+
+
+def test_evaluate_marks_a_model_worse_than_a_constant_and_exits_1(tmp_path, capsys):
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    out = tmp_path / "id"
+    assert main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)]) == 0
+    rng = np.random.default_rng(5)  # a log of another plant: the output is noise around a level
+    t2, u2, _ = _records(200, 2)
+    noise = _write(tmp_path / "noise.csv", t2, u2, 0.5 + 0.01 * rng.standard_normal(200))
+    ev = tmp_path / "ev"
+    argv = ["evaluate", "--surrogate", str(out / "surrogate.json"), "--csv", str(noise), "--out", str(ev)]
+    capsys.readouterr()
+    assert main(argv) == 1
+    assert "no better than the log's mean for x2_v" in capsys.readouterr().err
+    m = json.loads((ev / "metrics.json").read_text())  # written, and marked
+    assert m["worse_than_constant"] == ["x2_v"] and not m["rmse"]["x2_v"] < m["constant_rmse"]["x2_v"]
 
 
 def test_one_step_refuses_a_latent_state(tmp_path):
