@@ -228,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     for path, metrics in zip(paths, per_log.values()):
         shown = ", ".join(
-            f"{s} RMSE {metrics['rmse'][s]:.4g} {units[s]} (NRMSE {metrics['nrmse_pct'][s]:.2f} %, "
+            f"{s} RMSE {metrics['rmse'][s]:.4g} {units[s]} (NRMSE {metrics['nrmse_pct'][s]:.3g} %, "
             f"fit {metrics['fit_pct'][s]:.1f} %)"
             for s in outputs
         )

@@ -742,6 +742,9 @@ def _common_step(logs, dt_s, resample: bool) -> float:
     if resample:
         return float(np.median(np.concatenate([np.diff(lg.time_s) for lg in logs])))
     medians = [float(np.median(np.diff(lg.time_s))) for lg in logs]
+    for lg, m in zip(logs, medians):  # a log with an irregular step is said as such, not as another step
+        if np.any(np.abs(np.diff(lg.time_s) - m) > _UNIFORM_RTOL * m):
+            raise _irregular(lg, m)
     if any(abs(m - medians[0]) > _UNIFORM_RTOL * medians[0] for m in medians):
         shown = ", ".join(f"{lg.path.name} {m:g} s" for lg, m in zip(logs, medians))
         raise DataError(f"the logs have different sample steps ({shown}); choose one with --dt S and pass --resample")

@@ -249,6 +249,17 @@ def test_irregular_log_without_resample_is_an_error_naming_the_flag(own_logs, tm
     err = capsys.readouterr().err
     assert "not uniformly spaced" in err and "row 400" in err and "--resample" in err
     assert "Traceback" not in err and not out.exists()
+    # a jittered clock (its median step is not the test log's) beside a regular test log: said as irregular,
+    # not as two logs of different steps
+    rows = (own_logs[0]).read_text().splitlines()
+    rng = np.random.default_rng(3)
+    jittered = [rows[0]] + [
+        ",".join([repr(float(r.split(",")[0]) + 0.3 * rng.uniform(-1, 1)), *r.split(",")[1:]]) for r in rows[1:]
+    ]
+    (tmp_path / "jitter.csv").write_text("\n".join(jittered) + "\n")
+    assert main(["identify", "--csv", str(tmp_path / "jitter.csv"), "--test", str(own_logs[2]), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "jitter.csv: samples are not uniformly spaced" in err and "different sample steps" not in err
 
 
 def test_validation_and_test_blocks_are_contiguous(tmp_path):
