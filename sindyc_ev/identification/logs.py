@@ -803,8 +803,8 @@ def _holdout(named: list, roles: list[str]) -> tuple[list, dict, dict]:
         )
     how = {
         "method": "contiguous blocks",
-        "rule": f"the last {HOLDOUT_SHARE_BLOCK:.0%} of each trajectory per held-out set "
-        f"({', then '.join(roles)}), never shuffled samples",
+        "rule": f"the last {HOLDOUT_SHARE_BLOCK:.0%} of each trajectory for each held-out set in turn "
+        f"({', then '.join(roles)}); samples are never shuffled",
     }
     return train, out, how
 
@@ -921,8 +921,8 @@ def _notes(sampling, system, resample: bool, dt: float, split: dict) -> list[str
         )
     if split.get("carved"):
         notes.append(
-            f"{' and '.join(split['carved'])} data carved from the training logs: {split['method']} "
-            f"({split['rule']})" + ("; no held-out test log given" if "test" in split["carved"] else "")
+            f"{' and '.join(split['carved'])} data carved from the training logs as {split['method']}: "
+            f"{split['rule']}" + ("; no held-out test log given" if "test" in split["carved"] else "")
         )
     return notes
 
