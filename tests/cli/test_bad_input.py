@@ -601,8 +601,13 @@ def test_a_full_disk_is_the_users_problem_and_leaves_nothing(tmp_path, monkeypat
 def _lock_held_by(tmp_path, out, argv):
     """A lock file of ``out`` naming a live process started with ``argv`` (its pid, the process)."""
     import subprocess
+    import time
 
     proc = subprocess.Popen(argv)
+    # until the child has exec'd, /proc/PID/cmdline is the forking test worker's (the lock's check reads it)
+    cmdline, deadline = Path(f"/proc/{proc.pid}/cmdline"), time.monotonic() + 10.0
+    while cmdline.exists() and argv[-1].encode() not in cmdline.read_bytes() and time.monotonic() < deadline:
+        time.sleep(0.01)
     (tmp_path / f".{out.name}.lock").write_text(f"{proc.pid}\n")
     return proc
 
