@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from sindyc_ev.cli._common import add_output, print_line, record_params
+from sindyc_ev.cli._common import add_output, print_line, record_params, show_progress
 from sindyc_ev.cli.identify_data import add_dataset_args, dataset_of
 from sindyc_ev.cli.identify_lags import add_lags_arg, check_lags, finish_lags, lag_dataset, lag_n_init
 
@@ -658,6 +658,7 @@ def _run_simulation(args, ds, t0: float) -> int:
         jit=args.jit,
         starts=args.starts,
         threads=None if args.jobs in (None, -1) else args.jobs,
+        progress=show_progress(args),
     )
     report["jit"] = bool(args.jit)
     if library_note is not None:
@@ -841,6 +842,7 @@ def run(args: argparse.Namespace) -> int:
         allow_ill_conditioned=bool(getattr(args, "allow_ill_conditioned", False)),
         n_jobs=1 if args.jobs is None else args.jobs,
         client=_dask_client(args),
+        progress=show_progress(args),
     )
     from sindyc_ev.errors import NoValidModelError
 

@@ -921,6 +921,7 @@ def identify_simulation(
     jit: bool = False,
     starts: int = 1,
     threads: int | None = None,
+    progress: bool = False,
 ):
     """Sweep thresholds of :class:`SimulationErrorSINDyC` on ``dataset.train``, choose on the free run of
     ``dataset.validation`` (the sparsest within ``selection_tolerance`` of the best), return ``(est, report)``.
@@ -934,8 +935,11 @@ def identify_simulation(
     ``starts``: the sweep from that many starts (the first from the latent estimate as it is, the others
     perturbed, ``start_seed`` 1, 2, ...): the output-error NLP is not convex and its minimum can hang on
     rounding; the start whose chosen model scores best on the validation free run is kept (``starts`` in
-    the report lists each one's).
+    the report lists each one's). ``progress``: a bar over the sweep's fits (each an IPOPT solve, seconds
+    to minutes), with the last fit's threshold, terms and validation figure.
     """
+    from tqdm.auto import tqdm
+
     from sindyc_ev.identification.selection import SweepPoint, select
 
     if not _is_count(starts):
@@ -946,6 +950,13 @@ def identify_simulation(
 
     t_total = time.perf_counter()
     spent = {"sweep_fit_s": 0.0, "sweep_validation_s": 0.0}
+    bar = tqdm(
+        total=int(starts) * len(tuple(thresholds)),
+        desc=f"simulation-error sweep ({library})",
+        unit="fit",
+        disable=not progress,
+        leave=False,
+    )
 
     def one_start(seed):
         fits, sweep, runs = [], [], []
@@ -972,13 +983,18 @@ def identify_simulation(
             score = _score(val)
             status = "ok" if np.isfinite(score) else "diverged in the validation free run"
             sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
+            bar.set_postfix_str(f"threshold {thr:g}: {sweep[-1].complexity} terms, validation {score:.3g} %")
+            bar.update(1)
             fits.append(est)
             runs.append(val)
             prev = est
         pick = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
         return fits, sweep, runs, pick
 
-    tried = [one_start(None if k == 0 else k) for k in range(int(starts))]
+    try:
+        tried = [one_start(None if k == 0 else k) for k in range(int(starts))]
+    finally:
+        bar.close()
     scores = [t[1][t[3]].validation_window_nrmse for t in tried]
     best = int(np.argmin([sc if np.isfinite(sc) else np.inf for sc in scores]))
     fits, sweep, runs, chosen = tried[best]

@@ -382,3 +382,27 @@ def test_a_refit_starts_ipopt_at_the_validated_solution_with_a_small_barrier(mon
     default, ref_default = iterations()
     assert small < default
     assert np.allclose(ref.coef_, ref_default.coef_, rtol=1e-5, atol=1e-8)  # the same minimum, reached sooner
+
+
+def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(tmp_path, monkeypatch):
+    """Each IPOPT fit of the sweep can take seconds to minutes: on a terminal a bar counts them and shows
+    the last one's threshold, terms and validation figure (a log file or pipe gets none)."""
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    t, u, x = _records(300, 1)
+    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
+    argv = ["identify", "--system", SPEC, "--csv", str(train), "--out"]
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    assert main([*argv, str(tmp_path / "tty")]) == 0
+    shown = terminal.getvalue()
+    assert "simulation-error sweep (linear)" in shown and "3/3" in shown and "terms, validation" in shown
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    assert main([*argv, str(tmp_path / "pipe")]) == 0
+    assert "sweep" not in pipe.getvalue()
