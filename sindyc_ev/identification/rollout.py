@@ -24,10 +24,12 @@ samples is that many steps, each a handful of small numpy calls): the same
 arithmetic to round-off, the same projection and divergence rule. Before a
 compiled run, its first step is checked against the numpy step; where they
 disagree (a right-hand side whose CasADi form is not its numpy one: ``math.sin``
-on a symbol gives NaN) the run is made in numpy, with a warning. Batches of many
-short windows stay in numpy, which is vectorised over the batch; so do discrete
-predictors (their CasADi step projects with ``fmax``, which turns NaN into the
-bound) and systems whose right-hand side has no CasADi form.
+on a symbol gives NaN) the run is made in numpy, with a warning. A discrete predictor
+(delay coordinates, a discrete system) is compiled the same way from its own map
+when it has no enforced bounds; with them its CasADi step projects with ``fmax``,
+which turns NaN into the bound, so it runs in numpy. Batches of many short windows
+stay in numpy, which is vectorised over the batch; so do systems whose
+right-hand side has no CasADi form.
 """
 
 from __future__ import annotations
@@ -60,8 +62,9 @@ _BUILD_LOCK = threading.Lock()  # warnings.catch_warnings is process-wide state
 
 
 class Stepper:
-    """``(x, u) -> x_next`` over one step (numpy, vectorised over leading axes), and, for a continuous
-    :class:`~sindyc_ev.system.BaseSystem`, the same step as a CasADi function for long rollouts.
+    """``(x, u) -> x_next`` over one step (numpy, vectorised over leading axes), and, for a
+    :class:`~sindyc_ev.system.BaseSystem` (continuous, or discrete without enforced bounds), the same step
+    as a CasADi function for long rollouts.
 
     Made by :func:`stepper`; :func:`rollout` picks the path.
     """
@@ -94,10 +97,12 @@ class Stepper:
         try:
             with warnings.catch_warnings():  # a numpy call on a symbol: casadi's notice; checked below
                 warnings.simplefilter("ignore", FutureWarning)
-                f = pred.casadi_rhs
                 x = ca.SX.sym("x", pred.n_states)
                 u = ca.SX.sym("u", pred.n_inputs)
-                xn = rk4(f, x, u, self._dt / self._n, self._n)
+                if pred.kind == "discrete":  # its own map (no enforced bounds here: stepper's rule)
+                    xn = pred.casadi_step(x, u)
+                else:
+                    xn = rk4(pred.casadi_rhs, x, u, self._dt / self._n, self._n)
                 rows = [xn[i] for i in range(xn.shape[0])]
                 for i, lo, hi in self._bounds:
                     if np.isfinite(lo):
@@ -171,7 +176,13 @@ def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -
     bounds = [
         (predictor.states.index(name), lo, hi) for name, (lo, hi) in getattr(predictor, "enforced_bounds", {}).items()
     ]
-    compiled = predictor if predictor.kind == "continuous" and isinstance(predictor, BaseSystem) else None
+    # a discrete map projects with fmax, which turns a NaN into the bound: compiled only without bounds
+    compiled = (
+        predictor
+        if isinstance(predictor, BaseSystem)
+        and (predictor.kind == "continuous" or not getattr(predictor, "enforced_bounds", None))
+        else None
+    )
     if not bounds:
         return Stepper(raw, compiled, dt, n)
 

@@ -289,3 +289,23 @@ def test_each_candidate_s_compiled_free_run_is_the_stacked_numpy_one(data, monke
     for a, b in zip(compiled, stacked):
         for state, figs in b["pooled"]["full"].items():
             assert a["pooled"]["full"][state]["nrmse"] == pytest.approx(figs["nrmse"], rel=1e-12)
+
+
+def test_a_discrete_map_is_compiled_without_enforced_bounds_and_runs_in_numpy_with_them():
+    from sindyc_ev import System
+    from sindyc_ev.identification.rollout import rollout, stepper
+
+    def logistic(x, u, p):  # a discrete map with coupled states
+        return [p["r"] * x[0] * (1 - x[0]) + 0.1 * u[0], 0.9 * x[1] + 0.05 * x[0]]
+
+    kw = dict(states=[("a", "1"), ("b", "1")], inputs=[("u", "1")], rhs=logistic, params={"r": 3.3}, kind="discrete")
+    free = System("logistic", dt_s=1.0, **kw)
+    bounded = System("logistic_b", dt_s=1.0, enforced_bounds={"a": (0.0, 0.8)}, **kw)
+    u = np.random.default_rng(2).uniform(0.0, 0.5, (400, 1))
+    x0 = np.array([0.2, 0.0])
+    step = stepper(free)
+    assert step.compilable
+    got, ref = rollout(step, x0, u), _numpy_rollout(step, x0, u)
+    assert np.all(np.isfinite(ref))
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-14)
+    assert not stepper(bounded).compilable  # its CasADi map projects with fmax (NaN -> the bound): numpy
