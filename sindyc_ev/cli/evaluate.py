@@ -146,7 +146,7 @@ def _names(paths) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, latent_states
+    from sindyc_ev.identification.evaluation import FREE_RUN_DEFINITION, latent_states, worse_than_constant
     from sindyc_ev.identification.export import load_surrogate
     from sindyc_ev.io import atomic_write_text, check_output, run_folder, write_json
     from sindyc_ev.parallel import check_jobs, connect_dask, map_tasks
@@ -179,11 +179,7 @@ def run(args: argparse.Namespace) -> int:
                     "log": str(path),
                     "latent_states": list(hidden),
                     # outputs the free run predicts no better than the log's own mean (a failure: exit 1)
-                    "worse_than_constant": [
-                        s
-                        for s in outputs
-                        if not metrics["diverged"] and not metrics["rmse"][s] < metrics["constant_rmse"][s]
-                    ],
+                    "worse_than_constant": worse_than_constant(metrics),
                     "definition": FREE_RUN_DEFINITION,
                 }
             )

@@ -36,6 +36,7 @@ __all__ = [
     "output_metrics",
     "free_run_metrics",
     "judge_free_run",
+    "worse_than_constant",
     "latent_states",
     "estimate_x0",
     "FREE_RUN_DEFINITION",
@@ -207,6 +208,14 @@ def free_run_metrics(predictor, trajectories, names, *, n_init: int = 1, runs: d
     return out
 
 
+def worse_than_constant(metrics: dict) -> list[str]:
+    """The outputs of one record's :func:`output_metrics` whose free-run RMSE is not below that of the
+    constant record mean (none for a diverged run: that is its own failure)."""
+    if metrics["diverged"]:
+        return []
+    return [name for name, rmse in metrics["rmse"].items() if not rmse < metrics["constant_rmse"][name]]
+
+
 def judge_free_run(metrics: dict, max_nrmse_pct: float = float("inf")) -> str | None:
     """Why a model is not to be written, from its free-run metrics on validation records, or None.
 
@@ -219,9 +228,10 @@ def judge_free_run(metrics: dict, max_nrmse_pct: float = float("inf")) -> str | 
         if m["diverged"]:
             reasons.append(f"its free run diverges on {label}")
             continue
+        worse = worse_than_constant(m)
         for name, rmse in m["rmse"].items():
             unit = m["unit"].get(name, "")
-            if not rmse < m["constant_rmse"][name]:
+            if name in worse:
                 reasons.append(
                     f"on {label} its free-run RMSE of {name}, {rmse:.4g} {unit}, is not below the "
                     f"{m['constant_rmse'][name]:.4g} {unit} of a constant (the record's mean)"

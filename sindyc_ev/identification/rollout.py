@@ -125,11 +125,33 @@ class Stepper:
             ref = np.asarray(self._numeric(x0[None], u0[None]), float)[0]
             ref = _diverged_to_nan(x0[None], u0[None], ref[None])[0]
         got = np.asarray(self._step_function()(x0, u0), float).ravel()
-        scale = np.maximum(np.abs(ref), np.abs(x0))
-        same = np.isclose(got, ref, rtol=COMPILED_CHECK_RTOL, atol=0.0) | (
-            np.abs(got - ref) <= COMPILED_CHECK_RTOL * scale
-        )
+        same = np.abs(got - ref) <= COMPILED_CHECK_RTOL * np.maximum(np.abs(ref), np.abs(x0))
         return bool(np.all(same | (np.isnan(got) & np.isnan(ref))))
+
+    def compiled_runs(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """The free runs of :func:`rollout` (batch ``x0`` (b, n_states), ``u`` (b, n_steps, n_inputs)) through
+        the compiled loop, or None where that path does not apply (module docstring): a short run, a wide
+        or mismatched batch, no CasADi form, or one whose first step is not the numpy step (warned)."""
+        pred = self._predictor
+        if not (
+            pred is not None
+            and u.shape[1] >= COMPILED_MIN_STEPS
+            and x0.shape[0] == u.shape[0] <= COMPILED_MAX_BATCH
+            and u.shape[2] == pred.n_inputs
+            and x0.shape[1] == pred.n_states
+            and self.compilable
+        ):
+            return None
+        if not all(self.agrees(x0[b], u[b, 0]) for b in range(x0.shape[0])):
+            warnings.warn(
+                f"the CasADi form of {pred.name}'s right-hand side does not give its numpy step (a math/numpy "
+                "function on a symbol?); this free run is made in numpy, but controllers built on the CasADi "
+                "form would predict something else: write it with sindyc_ev.smath",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            return None
+        return np.stack([self.trajectory(x0[b], u[b]) for b in range(x0.shape[0])])
 
     def trajectory(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The compiled free run from one state ``x0`` (n_states,) under ``inputs`` (n_steps, n_inputs):
@@ -178,10 +200,7 @@ def stepper(predictor, dt_s: float | None = None, substeps: int | None = None) -
     ]
     # a discrete map projects with fmax, which turns a NaN into the bound: compiled only without bounds
     compiled = (
-        predictor
-        if isinstance(predictor, BaseSystem)
-        and (predictor.kind == "continuous" or not getattr(predictor, "enforced_bounds", None))
-        else None
+        predictor if isinstance(predictor, BaseSystem) and (predictor.kind == "continuous" or not bounds) else None
     )
     if not bounds:
         return Stepper(raw, compiled, dt, n)
@@ -217,27 +236,10 @@ def rollout(step: StepFn, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     single = x0.ndim == 1
     if single:
         x0, u = x0[None], u[None]
+    compiled = step.compiled_runs(x0, u) if isinstance(step, Stepper) else None
+    if compiled is not None:
+        return compiled[0] if single else compiled
     out = np.empty((x0.shape[0], u.shape[1] + 1, x0.shape[1]))
-    if (
-        isinstance(step, Stepper)
-        and u.shape[1] >= COMPILED_MIN_STEPS
-        and x0.shape[0] == u.shape[0]
-        and x0.shape[0] <= COMPILED_MAX_BATCH
-        and u.shape[2] == getattr(step._predictor, "n_inputs", -1)
-        and x0.shape[1] == getattr(step._predictor, "n_states", -1)
-        and step.compilable
-    ):
-        if all(step.agrees(x0[b], u[b, 0]) for b in range(x0.shape[0])):
-            for b in range(x0.shape[0]):
-                out[b] = step.trajectory(x0[b], u[b])
-            return out[0] if single else out
-        warnings.warn(
-            f"the CasADi form of {getattr(step._predictor, 'name', 'the model')}'s right-hand side does not "
-            "give its numpy step (a math/numpy function on a symbol?); this free run is made in numpy, but "
-            "controllers built on the CasADi form would predict something else: write it with sindyc_ev.smath",
-            RuntimeWarning,
-            stacklevel=2,
-        )
     out[:, 0] = x0
     x = x0
     with np.errstate(over="ignore", invalid="ignore"):
