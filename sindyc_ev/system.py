@@ -280,6 +280,12 @@ class FitHints:
         equation may use (e.g. Torricelli's ``u_v`` and ``sqrt(h1_v)`` for an upper tank). Used by
         :func:`~sindyc_ev.identification.simulation_error.identify_simulation` when the library holds
         every named term, else the whole library is used (and the report says so).
+    signs : dict state -> dict feature -> +1 or -1, optional
+        The sign the physics gives some terms' coefficients (e.g. an inflow ``u_v`` adds to the upper
+        tank, ``+1``; its outflow ``sqrt(h1_v)`` drains it, ``-1``), kept by the simulation-error fit as
+        bounds on those coefficients (its one-step start included), when the library holds every named
+        term. A feature's scale is positive, so that is the sign of the physical term; the constant
+        ``"1"`` also collects the centring of the linear terms and cannot be signed.
     """
 
     exclusion: Exclusion | None = None
@@ -287,6 +293,7 @@ class FitHints:
     excitation_bounds: dict = field(default_factory=dict)
     optional_features: dict = field(default_factory=dict)
     support: dict = field(default_factory=dict)
+    signs: dict = field(default_factory=dict)
 
 
 def _bounds_dict(value, names, what: str, system: str) -> dict[str, tuple[float, float]]:
@@ -452,6 +459,21 @@ class BaseSystem:
                 raise SystemDefinitionError(
                     f"{name}: fit_hints.support must map a state ({', '.join(self.state_names)}) to a list of "
                     f"feature names, got {key!r}: {terms!r}"
+                )
+        for key, terms in dict(self.fit_hints.signs).items():
+            if (
+                key not in self.state_names
+                or not isinstance(terms, Mapping)
+                or not all(isinstance(t, str) and not isinstance(v, bool) and v in (1, -1) for t, v in terms.items())
+            ):
+                raise SystemDefinitionError(
+                    f"{name}: fit_hints.signs must map a state ({', '.join(self.state_names)}) to a dict "
+                    f"feature name -> +1 or -1, got {key!r}: {terms!r}"
+                )
+            if "1" in terms:
+                raise SystemDefinitionError(
+                    f"{name}: fit_hints.signs[{key!r}] signs the constant '1', which also collects the centring "
+                    "of the linear terms; sign the physical terms only"
                 )
         self.default_library = str(default_library)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:

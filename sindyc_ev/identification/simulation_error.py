@@ -175,6 +175,13 @@ class SimulationErrorSINDyC(BaseEstimator):
         ``{learned state: feature names}``: the only terms each equation may use (a structure the
         physics gives, e.g. Torricelli's ``u`` and ``sqrt(h1)`` for an upper tank); the start is then a
         least-squares one-step fit on those terms. Default: every feature of the library.
+    signs : dict, optional
+        ``{learned state: {feature name: +1 or -1}}``: coefficients the physics signs (an inflow adds,
+        an outflow drains), kept as bounds in every IPOPT solve and in the one-step start on a
+        ``support`` (bounded least squares, :func:`scipy.optimize.lsq_linear`). A feature's scale is
+        positive, so the sign is the physical term's; the constant ``"1"`` (which also collects the
+        centring of the linear terms) cannot be signed. Default: the system's
+        (:attr:`~sindyc_ev.system.FitHints.signs`) when the library holds every term it names, else none.
     fit_every : int, default=1
         The NLP uses every k-th sample (inputs averaged over each k samples); the model is simulated
         and scored at the records' own step (a 1-kHz record fitted on a coarser grid).
@@ -222,6 +229,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         node_margin=0.5,
         clip_states=True,
         support=None,
+        signs=None,
         fit_every=1,
         hessian="exact",
         max_iter_warm=100,
@@ -241,6 +249,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.node_margin = node_margin
         self.clip_states = clip_states
         self.support = support
+        self.signs = signs
         self.fit_every = fit_every
         self.hessian = hessian
         self.max_iter_warm = max_iter_warm
@@ -292,6 +301,9 @@ class SimulationErrorSINDyC(BaseEstimator):
             raise IdentificationError("keep_support needs init: the fit whose active terms are kept")
         self._keep_support = bool(keep_support)
         self._declared_support = dict(getattr(getattr(system, "fit_hints", None), "support", None) or {})
+        self._declared_signs = dict(getattr(getattr(system, "fit_hints", None), "signs", None) or {})
+        if self.signs:  # what can be checked before any solve (the features are known after the one-step fit)
+            _check_signs(self.signs, [n for n in system.state_names if n not in getattr(system, "kinematics", {})])
         if int(self.fit_every) > 1:
             return self._fit_coarse(list(x), system, latent_estimate, init, t0)
         trajs = list(x)
@@ -316,7 +328,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             )
             if latent and self.library != "linear" and latent_estimate is None:  # a linear OE model refines it
                 lin = SimulationErrorSINDyC(
-                    **dict(self.get_params(), library="linear", threshold=0.0, support=None, start_seed=None)
+                    **dict(self.get_params(), library="linear", threshold=0.0, support=None, signs={}, start_seed=None)
                 )
                 states = lin.fit(trajs, system=system, latent_estimate=states).states_
                 self.linear_init_ = lin
@@ -399,6 +411,8 @@ class SimulationErrorSINDyC(BaseEstimator):
             "output_names_",
             "init_surrogate_",
             "solver_status_",
+            "support_",
+            "signs_",
         ):
             setattr(self, name, getattr(inner, name))
         self._problem, self._last_nodes = None, None
@@ -426,6 +440,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             problem = self._build(sur0, trajs, states, latent)
         self._problem = problem
         mask = self._support_mask(sur0)
+        self._sign_bounds(sur0)  # sets ``signs_`` (a reused problem holds the bounds already)
         w = problem["w0"].copy()
         if start is not None:  # warm start: the coefficients, their support and the states of a previous fit
             w[: mask.size] = np.asarray(start, float).ravel()
@@ -460,6 +475,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
 
         mask = self._support_mask(sur)
+        lo, hi = self._sign_bounds(sur)
         il = [list(sur.state_names).index(nm) for nm in sur.learned_state_names]
         theta, rate = [], []
         for tr in filled:
@@ -480,7 +496,13 @@ class SimulationErrorSINDyC(BaseEstimator):
                     "training data (a term zero or a linear combination of the others); drop one of them "
                     "or excite the system more richly"
                 )
-            coef[r, cols] = np.linalg.lstsq(a, rate_all[:, r], rcond=None)[0]
+            lo_r, hi_r = lo[r, cols], hi[r, cols]
+            if np.isfinite(lo_r).any() or np.isfinite(hi_r).any():  # signed terms: bounded least squares
+                from scipy.optimize import lsq_linear
+
+                coef[r, cols] = lsq_linear(a, rate_all[:, r], bounds=(lo_r, hi_r), method="bvls").x
+            else:
+                coef[r, cols] = np.linalg.lstsq(a, rate_all[:, r], rcond=None)[0]
         data = surrogate_to_dict(sur)
         data["coefficients"] = coef.tolist()
         return surrogate_from_dict(data, "one-step fit on the support")
@@ -495,6 +517,40 @@ class SimulationErrorSINDyC(BaseEstimator):
         if declared and all(t in feats for terms in declared.values() for t in terms):
             return declared
         return None
+
+    def _signs(self, sur):
+        """``signs`` if given, else the system's (``FitHints.signs``) when the library holds every term it
+        names, else None."""
+        if self.signs is not None:
+            return self.signs
+        declared = getattr(self, "_declared_signs", None) or {}
+        feats = set(sur.feature_names or [])
+        if declared and all(t in feats for terms in declared.values() for t in dict(terms)):
+            return declared
+        return None
+
+    def _sign_bounds(self, sur) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of each coefficient from the ``signs`` (-inf and inf where unsigned)."""
+        lo, hi = np.full(sur.coef.shape, -np.inf), np.full(sur.coef.shape, np.inf)
+        signs = self._signs(sur)
+        self.signs_ = None if not signs else {k: dict(v) for k, v in dict(signs).items()}
+        if not signs:
+            return lo, hi
+        _check_signs(signs, list(sur.learned_state_names))
+        feats = list(sur.feature_names or [])
+        for name, terms in signs.items():
+            r = sur.learned_state_names.index(name)
+            for term, sign in terms.items():
+                if term not in feats:
+                    raise IdentificationError(
+                        f"signs[{name!r}]: {term!r} is not one of the library's features ({', '.join(feats)})"
+                    )
+                c = feats.index(term)
+                if sign > 0:
+                    lo[r, c] = 0.0
+                else:
+                    hi[r, c] = 0.0
+        return lo, hi
 
     def _support_mask(self, sur) -> np.ndarray:
         """The terms allowed in each learned equation (``support``: equation -> feature names; all by default)."""
@@ -578,6 +634,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             hi_b[i] = min(hi_b[i], float(b)) if np.isfinite(b) else hi_b[i]
         y_all = np.vstack([np.asarray(tr.states, float)[:, meas] for tr in trajs])
         y_sd = np.maximum(np.std(y_all, axis=0), 1e-9)
+        coef_lo, coef_hi = self._sign_bounds(sur)
         w, w0, lbw, ubw = [xi], list(np.asarray(sur.coef, float).ravel()), [], []
         obj, cont, counts = 0, [], []
         m_len = int(self.shooting_samples)
@@ -637,6 +694,8 @@ class SimulationErrorSINDyC(BaseEstimator):
             "ubw": np.asarray(ubw, float),
             "n_g": int(g.shape[0]),
             "n_xi": n_xi,
+            "coef_lo": coef_lo.ravel(),
+            "coef_hi": coef_hi.ravel(),
             "n": n,
             "counts": counts,
             "box": (lo_b, hi_b),
@@ -644,10 +703,9 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
     def _run(self, problem, w0, mask, warm: bool = False):
-        inf = np.full(problem["n_xi"], np.inf)
-        free = mask.ravel()
-        lbx = np.concatenate([np.where(free, -inf, 0.0), problem["lbw"]])
-        ubx = np.concatenate([np.where(free, inf, 0.0), problem["ubw"]])
+        free = mask.ravel()  # a removed coefficient is fixed at 0; a signed one keeps its sign
+        lbx = np.concatenate([np.where(free, problem["coef_lo"], 0.0), problem["lbw"]])
+        ubx = np.concatenate([np.where(free, problem["coef_hi"], 0.0), problem["ubw"]])
         x0 = np.clip(w0, lbx, ubx)
         zeros = np.zeros(problem["n_g"])
         solver = problem["solver"]
@@ -695,6 +753,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 "shooting_samples": int(self.shooting_samples),
                 "ridge": self.ridge,
                 "ipopt_status": getattr(self, "solver_status_", ""),
+                "signs": getattr(self, "signs_", None),
             }
         )
         data["info"] = info
@@ -788,6 +847,25 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
 
+def _check_signs(signs, learned) -> None:
+    """Refuse ``signs`` that name no learned state, sign the constant or give a value other than +1 / -1."""
+    if not isinstance(signs, dict):
+        raise IdentificationError(f"signs must be a dict state -> {{feature: +1 or -1}}, got {signs!r}")
+    for name, terms in signs.items():
+        if name not in learned:
+            raise IdentificationError(f"signs: {name!r} is not a learned state; choose among {', '.join(learned)}")
+        if not isinstance(terms, dict):
+            raise IdentificationError(f"signs[{name!r}] must be a dict feature -> +1 or -1, got {terms!r}")
+        for term, sign in terms.items():
+            if term == "1":
+                raise IdentificationError(
+                    f"signs[{name!r}]: the constant '1' cannot be signed (it also collects the centring of "
+                    "the linear terms); sign the physical terms only"
+                )
+            if isinstance(sign, bool) or sign not in (1, -1):
+                raise IdentificationError(f"signs[{name!r}][{term!r}] must be +1 or -1, got {sign!r}")
+
+
 def _is_count(v) -> bool:
     """An integer >= 1 (numpy's too; not a bool)."""
     return bool(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1)
@@ -795,7 +873,7 @@ def _is_count(v) -> bool:
 
 #: IPOPT's return statuses of a converged solve.
 IPOPT_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-#: :func:`identify_simulation` adds starts, up to this many in all, while no start's sweep has converged.
+#: :func:`identify_simulation` adds starts, up to this many in all, while no start's chosen fit has converged.
 MAX_STARTS_UNCONVERGED = 4
 
 
@@ -943,10 +1021,9 @@ def identify_simulation(
     ``starts``: the sweep from that many starts (the first from the latent estimate as it is, the others
     perturbed, ``start_seed`` 1, 2, ...): the output-error NLP is not convex and its minimum can hang on
     rounding; the start whose chosen model scores best on the validation free run is kept (``starts`` in
-    the report lists each one's). While no start's sweep has converged (an IPOPT solve of it stopped at its
-    iteration limit or failed: its result is where the solver stopped), further starts are added, up to
-    ``max_starts`` in all (``extra_starts`` in the report says so): on the Cascaded Tanks the starts whose
-    sweep converged all reach the same validation figure, the others are scattered. ``progress``: a bar over
+    the report lists each one's). While no start's chosen fit has converged (its IPOPT solve stopped at its
+    iteration limit or failed: the model is where the solver stopped), further starts are added, up to
+    ``max_starts`` in all (``extra_starts`` in the report says so). ``progress``: a bar over
     the sweep's fits (each an IPOPT solve, seconds to minutes), with the last fit's threshold, terms and
     validation figure.
     """
@@ -1008,7 +1085,7 @@ def identify_simulation(
 
     try:
         tried = [one_start(None if k == 0 else k) for k in range(int(starts))]
-        while len(tried) < int(max_starts) and not any(all(st in IPOPT_CONVERGED for st in t[4]) for t in tried):
+        while len(tried) < int(max_starts) and not any(t[4][t[3]] in IPOPT_CONVERGED for t in tried):
             bar.total += len(tuple(thresholds))
             bar.refresh()
             tried.append(one_start(len(tried)))
@@ -1024,6 +1101,7 @@ def identify_simulation(
         "library": library,
         "threshold": est.threshold_,
         "support": getattr(est, "support_", None) or "every term of the library",
+        "signs": getattr(est, "signs_", None) or "none",
         "sweep": [
             {
                 "threshold": p.threshold,
@@ -1055,8 +1133,8 @@ def identify_simulation(
     }
     if len(tried) > int(starts):
         report["extra_starts"] = (
-            f"{len(tried) - int(starts)} start(s) added to the {int(starts)} asked for: no start's sweep had "
-            f"converged (at most {int(max_starts)} in all)"
+            f"{len(tried) - int(starts)} start(s) added to the {int(starts)} asked for: no start's chosen fit "
+            f"had converged (at most {int(max_starts)} in all)"
         )
     if len(tried) > 1:
         report["starts"] = [
