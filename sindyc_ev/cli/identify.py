@@ -37,7 +37,7 @@ __all__ = ["register", "run", "validation_errors", "check_validation"]
 DEFAULT_MAX_VALIDATION_NRMSE_PCT = 10.0
 #: Defaults of ``--window`` and ``--weak-window`` for simulated data, in s.
 DEFAULT_WINDOW_S, DEFAULT_WEAK_WINDOW_S = 20.0, 10.0
-#: ``--starts``'s default: 1, and more while no start's sweep has converged, up to this many in all (the
+#: ``--starts``'s default: 1, and more while no start's chosen fit has converged, up to this many in all (the
 #: value of :data:`~sindyc_ev.identification.simulation_error.MAX_STARTS_UNCONVERGED`, kept here so that
 #: ``--help`` does not import the fit).
 MAX_STARTS_UNCONVERGED = 4
@@ -235,7 +235,7 @@ def register(sub) -> None:
         help="with --fit simulation: run the sweep from K starts (the latent states' first estimate as it is, "
         "then perturbed by 1 %% of its range) and keep the start whose model scores best on the validation "
         "free run: the output-error NLP is not convex (K times the time). Default: 1, and more, up to "
-        f"{MAX_STARTS_UNCONVERGED} in all, while no start's sweep has converged in IPOPT",
+        f"{MAX_STARTS_UNCONVERGED} in all, while no start's chosen fit has converged in IPOPT",
     )
     p.add_argument(
         "--jit",

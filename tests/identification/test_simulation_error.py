@@ -235,15 +235,16 @@ def test_identify_says_when_the_refit_stopped_unconverged(tmp_path, capsys, monk
     assert rep["ipopt_status"] == rep["refit_all"]["ipopt_status"] == "Maximum_Iterations_Exceeded"
 
 
-def test_starts_are_added_while_no_sweep_converged_and_an_unconverged_fit_is_said(tmp_path, capsys, monkeypatch):
-    """Each sweep fit's IPOPT status is in validation.json (``sweep[].ipopt_status``). While no start's sweep
-    has converged, starts are added (up to MAX_STARTS_UNCONVERGED in all, ``extra_starts``); an unconverged
-    fit of the kept start's sweep is said, as the later thresholds start from where it stopped."""
+def test_starts_are_added_while_no_chosen_fit_converged_and_an_unconverged_fit_is_said(tmp_path, capsys, monkeypatch):
+    """Each sweep fit's IPOPT status is in validation.json (``sweep[].ipopt_status``). While no start's chosen
+    fit has converged, starts are added (up to MAX_STARTS_UNCONVERGED in all, ``extra_starts``); an unconverged
+    fit of another threshold adds none, and is said, as the later thresholds start from where it stopped."""
     real_fit = SimulationErrorSINDyC.fit
+    capped: list[float] = []
 
-    def capped_at_zero(self, x, **kw):
+    def capping(self, x, **kw):
         est = real_fit(self, x, **kw)
-        if self.threshold == 0.0 and kw.get("init") is None:
+        if self.threshold in capped:
             est.solver_status_ = "Maximum_Iterations_Exceeded"  # as an iteration cap leaves it
         return est
 
@@ -256,16 +257,24 @@ def test_starts_are_added_while_no_sweep_converged_and_an_unconverged_fit_is_sai
     rep = json.loads((out / "validation.json").read_text())
     assert {p["ipopt_status"] for p in rep["sweep"]} <= {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
     assert "did not converge in" not in said
-    monkeypatch.setattr(SimulationErrorSINDyC, "fit", capped_at_zero)
+    chosen = rep["threshold"]
+    others = [p["threshold"] for p in rep["sweep"] if p["threshold"] != chosen]
+    monkeypatch.setattr(SimulationErrorSINDyC, "fit", capping)
+    capped[:] = others  # every fit but the chosen one stopped at its cap: one start, the others said
+    assert main([*argv[:-1], str(tmp_path / "id1")]) == 0
+    said = capsys.readouterr().out
+    rep = json.loads((tmp_path / "id1" / "validation.json").read_text())
+    assert "starts" not in rep and "extra_starts" not in rep and rep["threshold"] == chosen
+    n = len(rep["sweep"])
+    listed = ", ".join(f"{v:g}" for v in sorted(others))
+    assert f"IPOPT did not converge in {len(others)} of the sweep's {n} fits (threshold {listed})" in said
+    capped[:] = [chosen, *others]  # every start's chosen fit stopped at its cap: starts are added
     assert main([*argv[:-1], str(tmp_path / "id2")]) == 0
     said = capsys.readouterr().out
     rep = json.loads((tmp_path / "id2" / "validation.json").read_text())
-    assert rep["sweep"][0]["threshold"] == 0.0 and rep["sweep"][0]["ipopt_status"] == "Maximum_Iterations_Exceeded"
-    n = len(rep["sweep"])
-    assert f"IPOPT did not converge in 1 of the sweep's {n} fits (threshold 0)" in said
-    assert [st["start_seed"] for st in rep["starts"]] == [None, 1, 2, 3]  # every start's first fit "capped"
-    assert all(st["ipopt_status"][0] == "Maximum_Iterations_Exceeded" for st in rep["starts"])
-    assert rep["extra_starts"].startswith("3 start(s) added to the 1 asked for")
+    assert [st["start_seed"] for st in rep["starts"]] == [None, 1, 2, 3]
+    assert all(set(st["ipopt_status"]) == {"Maximum_Iterations_Exceeded"} for st in rep["starts"])
+    assert rep["extra_starts"].startswith("3 start(s) added to the 1 asked for: no start's chosen fit")
     assert "4 starts, validation free-run NRMSE" in said and "3 start(s) added" in said
     with pytest.raises(IdentificationError, match="max_starts must be an integer >= 1"):
         identify_simulation(None, max_starts=0)
