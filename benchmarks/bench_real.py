@@ -93,10 +93,12 @@ TANK_STRUCTURES = {
 }
 
 
-def _tanks_structure(support: dict) -> System:
-    """The shipped tanks system (both levels within 0–10 V, its features) restricted to ``support``."""
+def _tanks_structure(support: dict, signed: bool = True) -> System:
+    """The shipped tanks system (both levels within 0–10 V, its features, its signs) restricted to ``support``;
+    ``signed=False``: the flows' coefficients free of their physical signs."""
     t = data_systems.tanks
-    return tanks_variant(dict(t.enforced_bounds), dataclasses.replace(t.fit_hints, support=support), t.description)
+    hints = dataclasses.replace(t.fit_hints, support=support, signs=t.fit_hints.signs if signed else {})
+    return tanks_variant(dict(t.enforced_bounds), hints, t.description + ("" if signed else " (unsigned)"))
 
 
 def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
@@ -117,19 +119,28 @@ def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
     )
 
 
-def _emps_system(physical_support: bool = True):
-    """The shipped EMPS system; ``physical_support=False``: every term of the library."""
+#: The physical signs of the axis's coefficients (the drive pushes, viscous and Coulomb friction brake), a
+#: candidate the validation block scores beside the shipped, unsigned system.
+EMPS_SIGNS = {"v_mps": {"vir_v": 1, "v_mps": -1, "sign(v_mps)": -1}}
+
+
+def _emps_system(physical_support: bool = True, signed: bool = False):
+    """The shipped EMPS system; ``physical_support=False``: every term of the library; ``signed``: with
+    :data:`EMPS_SIGNS`."""
     e = data_systems.emps
-    if physical_support:
+    if physical_support and not signed:
         return e
+    hints = dataclasses.replace(e.fit_hints, support=e.fit_hints.support if physical_support else {})
+    if signed:
+        hints = dataclasses.replace(hints, signs=EMPS_SIGNS)
     return System(
         e.name,
         states=[("qm_m", "m"), ("v_mps", "m/s")],
         inputs=[("vir_v", "V")],
         rhs=None,
         kinematics=dict(e.kinematics),
-        fit_hints=dataclasses.replace(e.fit_hints, support={}),
-        description=e.description + " (every term)",
+        fit_hints=hints,
+        description=e.description + ("" if physical_support else " (every term)") + (" (signed)" if signed else ""),
     )
 
 
@@ -268,6 +279,9 @@ def main(argv=None) -> int:
             for name, support in TANK_STRUCTURES.items():
                 label = f"linear+features, h1 in 0-10 V, {name}" + (" (shipped)" if support == shipped else "")
                 spec.append((label, _tanks_structure(support), "linear+features"))
+                if support == shipped:
+                    label = f"linear+features, h1 in 0-10 V, {name}, unsigned"
+                    spec.append((label, _tanks_structure(support, signed=False), "linear+features"))
         results["cascaded_tanks"] = run_benchmark(
             "cascaded_tanks",
             spec,
@@ -285,7 +299,10 @@ def main(argv=None) -> int:
             "emps",
             [(f"{lib}, every term", _emps_system(False), lib) for lib in emps_libs]
             + (
-                [("linear+features, physical support (shipped)", sysm, "linear+features")]
+                [
+                    ("linear+features, physical support (shipped)", sysm, "linear+features"),
+                    ("linear+features, physical support, signed", _emps_system(True, True), "linear+features"),
+                ]
                 if "linear+features" in emps_libs
                 else []
             ),

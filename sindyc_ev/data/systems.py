@@ -14,14 +14,17 @@ default then). Copy this file and edit it for a plant of your own::
   ~ sqrt(level) (:data:`TANK_FEATURES`), and the upper tank's overflow spills the pump's inflow
   while it is full (:data:`TANK_SPILL`, a smooth gate of h1 times u). The fit is restricted to the
   physical structure (:data:`TANK_SUPPORT`): dh1 = a·u − b·sqrt(h1) − c·spill,
-  dh2 = d + e·sqrt(h1) − f·sqrt(h2) − f2·h2 + g·spill (d: the sensor's offset; the lower tank's outflow a
-  two-term orifice law). The gate's level and width were chosen on the validation block of the training
+  dh2 = d + e·sqrt(h1) − f·sqrt(h2) + f2·h2 + g·spill (d: the sensor's offset; the lower tank's outflow a
+  two-term orifice law), the flows' coefficients kept to their physical signs (:data:`TANK_SIGNS`:
+  a, b, c, e, f, g ≥ 0 as written). The gate's level and width were chosen on the validation block of the training
   record (``benchmarks/tanks_overflow_grid.py``), and so was the structure, among Torricelli's outflows
-  (:data:`TANK_SUPPORT_TORRICELLI`) and either tank's outflow two-term (``benchmarks/bench_real.py``).
+  (:data:`TANK_SUPPORT_TORRICELLI`) and either tank's outflow two-term, and so were the signs
+  (``benchmarks/bench_real.py``).
 * ``emps``: the position ``qm_m`` is measured, the velocity ``v_mps`` latent with the known
   kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`); the fit is
   restricted to the axis's physical structure (:data:`EMPS_SUPPORT`, Janot et al. 2019's model):
-  dv/dt = a + b·vir − c·v − d·sign(v).
+  dv/dt = a + b·vir − c·v − d·sign(v). Its coefficients are not signed: on the validation block the
+  signed fit chose the same model as the unsigned one, in more time.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ __all__ = [
     "TANK_SPILL",
     "TANK_SUPPORT",
     "TANK_SUPPORT_TORRICELLI",
+    "TANK_SIGNS",
     "EMPS_FEATURES",
     "EMPS_SUPPORT",
     "TANK_LEVEL_BOUNDS_V",
@@ -70,6 +74,15 @@ TANK_SUPPORT_TORRICELLI = {
 #: ``benchmarks/bench_real.py``'s ``TANK_STRUCTURES`` (free-run NRMSE 3.81 % against 4.88 % for Torricelli's
 #: outflows and 4.66 % with the upper tank's outflow two-term instead).
 TANK_SUPPORT = {"h1_v": TANK_SUPPORT_TORRICELLI["h1_v"], "h2_v": (*TANK_SUPPORT_TORRICELLI["h2_v"], "h2_v")}
+#: The signs the physics gives the cascade's flows: the pump fills the upper tank, which drains (Torricelli's
+#: outflow) into the lower one, which drains too; the upper tank's spill leaves it and partly reaches the lower
+#: one. The lower tank's linear term (the orifice law's second term) and the sensor's offset are left free.
+#: Chosen on the validation block: the fit from each of four starts converges to the same model (free-run NRMSE
+#: 3.60 %), where unsigned only one of four starts reached 3.81 % (``benchmarks/bench_real.py``).
+TANK_SIGNS = {
+    "h1_v": {"u_v": 1, "sqrt(h1_v)": -1, "spill": -1},
+    "h2_v": {"sqrt(h1_v)": 1, "sqrt(h2_v)": -1, "spill": 1},
+}
 
 #: The physical structure of the axis (Janot et al. 2019's model): M dv/dt = gτ·vir − Fv·v − Fc·sign(v) − offset.
 EMPS_SUPPORT = {"v_mps": ("1", "vir_v", "v_mps", "sign(v_mps)")}
@@ -83,7 +96,7 @@ tanks = System(
     rhs=None,
     input_bounds={"u_v": (0.0, 10.0)},
     enforced_bounds={"h1_v": TANK_LEVEL_BOUNDS_V, "h2_v": TANK_LEVEL_BOUNDS_V},
-    fit_hints=FitHints(product_features=(*TANK_FEATURES, TANK_SPILL), support=TANK_SUPPORT),
+    fit_hints=FitHints(product_features=(*TANK_FEATURES, TANK_SPILL), support=TANK_SUPPORT, signs=TANK_SIGNS),
     description="Cascaded Tanks: upper level h1 latent, lower level h2 measured (sensor volts); both overflow at 10 V",
 )
 
