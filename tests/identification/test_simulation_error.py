@@ -248,7 +248,7 @@ def test_starts_are_added_while_no_chosen_fit_converged_and_an_unconverged_fit_i
             est.solver_status_ = "Maximum_Iterations_Exceeded"  # as an iteration cap leaves it
         return est
 
-    t, u, x = _records(300, 1)
+    t, u, x = _records(200, 1)
     train = _write(tmp_path / "train.csv", t, u, x[:, 1])
     out = tmp_path / "id"
     argv = ["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)]
