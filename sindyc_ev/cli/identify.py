@@ -732,7 +732,7 @@ def _run_simulation(args, ds, t0: float) -> int:
     )
     for eq in report["equations"]:
         print_line(f"  {eq}")
-    for note in _feature_notes(report):
+    for note in _feature_notes(report) + list(report.get("hints_not_applied", [])):
         print_line(f"  {note}")
     if library_note is not None:
         print_line(f"  {library_note}")

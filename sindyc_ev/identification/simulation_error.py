@@ -847,6 +847,25 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
 
+def _hints_not_applied(system, est, explicit_support: bool) -> list[str]:
+    """Notes on a declared ``support`` or ``signs`` (``FitHints``) the fit did not use: the library lacks a term
+    they name (a typo, or a library without the system's features)."""
+    hints = getattr(system, "fit_hints", None)
+    feats = set(est.surrogate_.feature_names or [])
+    notes = []
+    for what, declared, used in (
+        ("support", {} if explicit_support else dict(getattr(hints, "support", None) or {}), est.support_),
+        ("signs", dict(getattr(hints, "signs", None) or {}), est.signs_),
+    ):
+        missing = sorted({t for terms in declared.values() for t in terms} - feats)
+        if declared and used is None and missing:
+            notes.append(
+                f"the System's {what} {'were' if what == 'signs' else 'was'} not applied: the library ({est.library}) has no "
+                f"{', '.join(map(repr, missing))}"
+            )
+    return notes
+
+
 def _check_signs(signs, learned) -> None:
     """Refuse ``signs`` that name no learned state, sign the constant or give a value other than +1 / -1."""
     if not isinstance(signs, dict):
@@ -1131,6 +1150,9 @@ def identify_simulation(
         "carved from a training record simulated from that record's first n_init samples)",
         "timing": {"total_s": time.perf_counter() - t_total, "fit_s": spent["sweep_fit_s"], **spent},
     }
+    unused = _hints_not_applied(dataset.system, est, explicit_support=support is not None)
+    if unused:
+        report["hints_not_applied"] = unused
     if len(tried) > int(starts):
         report["extra_starts"] = (
             f"{len(tried) - int(starts)} start(s) added to the {int(starts)} asked for: no start's chosen fit "

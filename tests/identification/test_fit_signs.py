@@ -96,6 +96,12 @@ def test_the_sweep_reports_the_signs_it_kept():
         reports.append(rep)
     assert reports[0]["signs"] == "none" and reports[1]["signs"] == PLANT_SIGNS
     assert est.surrogate_.info["signs"] == PLANT_SIGNS
+    assert "hints_not_applied" not in reports[1]
+    _, rep = identify_simulation(ds, library="linear", thresholds=(0.0,), n_init=5)  # no square roots: said
+    assert rep["signs"] == "none"
+    assert rep["hints_not_applied"] == [
+        "the System's signs were not applied: the library (linear) has no 'sqrt(h1_v)', 'sqrt(h2_v)'"
+    ]
 
 
 @pytest.mark.parametrize(
