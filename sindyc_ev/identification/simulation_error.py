@@ -66,6 +66,10 @@ DEFAULT_SIM_THRESHOLDS = (0.0, 0.03, 0.1)
 #: not observed, so the first estimate's range says little about the fitted one's.
 LATENT_MARGIN = 2.0
 
+#: A latent state's expression feature whose unit-RMS gain on the fitted simulation differs from the one on the
+#: first estimate by more than this factor is rescaled and the fit solved again (:meth:`SimulationErrorSINDyC._rescaled`).
+RESCALE_RATIO = 10.0
+
 #: Samples of the training records the NLP holds at most; longer records are fitted on every k-th sample.
 MAX_FIT_SAMPLES = 3000
 
@@ -357,6 +361,14 @@ class SimulationErrorSINDyC(BaseEstimator):
         start = None if init is None else init.coef_
         self._iter_cap = int(self.max_iter) if init is None else min(int(self.max_iter), int(self.max_iter_warm))
         coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
+        self._rescale_warm = False
+        if init is None and latent:
+            rescaled = self._rescaled(sur0, coef, latent, trajs, nodes)
+            if rescaled is not None:  # the same model, its columns scaled on the fitted states: solved again
+                sur0, start, fitted = rescaled
+                self.init_surrogate_ = sur0
+                self._rescale_warm = True
+                coef, nodes, obj = self._solve_loop(sur0, trajs, fitted, latent, None, start)
         self.coef_, self.objective_, self._last_nodes = coef, obj, nodes
         self.surrogate_ = self._with_coef(sur0, coef, latent, trajs, nodes)
         self.states_ = self._simulate_all(self.surrogate_, trajs)
@@ -450,7 +462,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         # so the iterate stays in that model's basin (the default mu_init 0.1 pushes it away, and on the tanks
         # the refit stopped at its 100-iteration cap); a sweep's warm solves keep IPOPT's defaults
         keep = bool(getattr(self, "_keep_support", False))
-        warm = start is not None and keep
+        warm = start is not None and (keep or bool(getattr(self, "_rescale_warm", False)))
         for _ in range(int(self.max_rounds)):
             w, obj = self._run(problem, w, mask, warm=warm)
             coef = w[: mask.size].reshape(mask.shape)
@@ -466,6 +478,47 @@ class SimulationErrorSINDyC(BaseEstimator):
             w[: mask.size][~mask.ravel()] = 0.0
         coef = np.where(mask, w[: mask.size].reshape(mask.shape), 0.0)
         return coef, self._nodes(problem, w), obj
+
+    def _rescaled(self, sur, coef, latent, trajs, nodes):
+        """``(sur, coef, states)`` with the column gains of the expression features of a latent state taken on
+        the fitted simulation instead of the first latent estimate, or None when none moves by more than
+        :data:`RESCALE_RATIO`.
+
+        A gain brings a feature to unit RMS on the data so that the threshold compares terms on an equal
+        footing; for a latent state the data are its first estimate, which may barely reach where the feature
+        acts (the Cascaded Tanks' first estimate of the upper level hardly reaches the overflow gate: a gain
+        of 1.7·10⁸ on the spill, whose coefficient then sits far below any threshold and far from IPOPT's unit
+        scale). The rescaled model is the same function (each coefficient times old/new gain).
+        """
+        spec = sur.features_spec
+        if spec is None or not spec.expressions:
+            return None
+        from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+        names = set(sur.state_names[i] for i in latent)
+        rows = [k for k, e in spec.expressions if e.variables() & names]
+        if not rows:
+            return None
+        self._last_nodes = nodes
+        fitted_sur = self._with_coef(sur, coef, latent, trajs, nodes)
+        states = self._simulate_all(fitted_sur, trajs)
+        inputs = np.vstack([np.asarray(tr.inputs, float) for tr in trajs])
+        with np.errstate(all="ignore"):
+            theta = sur.features(np.vstack(states), inputs)
+        g_old = np.asarray(spec.gains, float)
+        g_new = g_old.copy()
+        for k in rows:
+            rms = float(np.sqrt(np.mean(theta[:, k] ** 2)))
+            if np.isfinite(rms) and rms > 0:
+                g_new[k] = g_old[k] / rms
+        ratio = g_new / g_old
+        if np.all((ratio <= RESCALE_RATIO) & (ratio >= 1.0 / RESCALE_RATIO)):
+            return None
+        new_coef = np.asarray(coef, float) * (g_old / g_new)[None, :]
+        data = surrogate_to_dict(sur)
+        data["library"]["feature_gains"] = g_new.tolist()
+        data["coefficients"] = new_coef.tolist()
+        return surrogate_from_dict(data, "one-step fit rescaled on the fitted states"), new_coef, states
 
     def _restricted(self, sur, filled):
         """With a ``support``, the one-step coefficients refitted by least squares on the allowed terms only
