@@ -732,6 +732,14 @@ def _run_simulation(args, ds, t0: float) -> int:
     )
     for eq in report["equations"]:
         print_line(f"  {eq}")
+    rescaled = [
+        f"{k} (gain {v['first_estimate_gain']:.3g} on the first estimate, {v['fitted_gain']:.3g} fitted)"
+        for k, v in report.get("rescaled_features", {}).items()
+    ]
+    if rescaled:
+        print_line(
+            f"  features of a latent state rescaled on the fitted simulation, then solved again: {', '.join(rescaled)}"
+        )
     for note in _feature_notes(report) + list(report.get("hints_not_applied", [])):
         print_line(f"  {note}")
     if library_note is not None:

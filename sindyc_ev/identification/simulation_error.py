@@ -26,8 +26,14 @@ column (latent) are simply part of the state:
    are set to zero and the problem is solved again on the remaining ones, until the support
    stops changing.
 
-A known structure restricts each equation to some terms (``support``); a long record is fitted on
-every k-th sample and simulated at its own step (``fit_every``, :func:`auto_fit_every`).
+5. **Rescaling on the fitted simulation**: a feature's column gain brings it to unit RMS on the data, and for
+   a latent state those are its first estimate; an expression feature of a latent state whose gain on the
+   first fit's simulation differs from it by more than :data:`RESCALE_RATIO` is rescaled (the same model,
+   each coefficient times old/new gain) and the fit solved again from that solution (``rescaled_features_``).
+
+A known structure restricts each equation to some terms (``support``), and the physics may sign some
+coefficients (``signs``); a long record is fitted on every k-th sample and simulated at its own step
+(``fit_every``, :func:`auto_fit_every`).
 
 The conditioning of the estimate is reported (``conditioning_``): the condition number of the
 output-error Jacobian with respect to the active coefficients and the latent initial states of
@@ -362,6 +368,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         self._iter_cap = int(self.max_iter) if init is None else min(int(self.max_iter), int(self.max_iter_warm))
         coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
         self._rescale_warm = False
+        self.rescaled_features_ = {} if init is None else dict(getattr(init, "rescaled_features_", {}))
         if init is None and latent:
             rescaled = self._rescaled(sur0, coef, latent, trajs, nodes)
             if rescaled is not None:  # the same model, its columns scaled on the fitted states: solved again
@@ -379,6 +386,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         self.surrogate_.info.update(
             conditioning=self.conditioning_, fit_time_s=self.fit_time_s_, objective=self.objective_
         )
+        if self.rescaled_features_:
+            self.surrogate_.info["rescaled_features"] = self.rescaled_features_
         return self
 
     def refit(self, x, *, system):
@@ -425,6 +434,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             "solver_status_",
             "support_",
             "signs_",
+            "rescaled_features_",
         ):
             setattr(self, name, getattr(inner, name))
         self._problem, self._last_nodes = None, None
@@ -515,6 +525,12 @@ class SimulationErrorSINDyC(BaseEstimator):
         if np.all((ratio <= RESCALE_RATIO) & (ratio >= 1.0 / RESCALE_RATIO)):
             return None
         new_coef = np.asarray(coef, float) * (g_old / g_new)[None, :]
+        feats = list(sur.feature_names or [])
+        self.rescaled_features_ = {
+            feats[k]: {"first_estimate_gain": float(g_old[k]), "fitted_gain": float(g_new[k])}
+            for k in rows
+            if g_new[k] != g_old[k]
+        }
         data = surrogate_to_dict(sur)
         data["library"]["feature_gains"] = g_new.tolist()
         data["coefficients"] = new_coef.tolist()
@@ -1203,6 +1219,8 @@ def identify_simulation(
         "carved from a training record simulated from that record's first n_init samples)",
         "timing": {"total_s": time.perf_counter() - t_total, "fit_s": spent["sweep_fit_s"], **spent},
     }
+    if getattr(est, "rescaled_features_", None):
+        report["rescaled_features"] = est.rescaled_features_
     unused = _hints_not_applied(dataset.system, est, explicit_support=support is not None)
     if unused:
         report["hints_not_applied"] = unused

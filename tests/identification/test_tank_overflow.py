@@ -1,6 +1,7 @@
 """The Cascaded Tanks' overflow feature and the physical support a system declares (issue 23): the spill
 gate is one formula for numpy and CasADi; ``FitHints.support`` restricts the simulation-error fit as an
-explicit ``support=`` does, and a library without the named terms keeps every term."""
+explicit ``support=`` does, and a library without the named terms keeps every term; a latent state's
+expression feature is rescaled on the fitted simulation as the same model."""
 
 import casadi as ca
 import numpy as np
@@ -61,3 +62,42 @@ def test_the_declared_support_restricts_the_fit_as_an_explicit_one_does():
     lin = SimulationErrorSINDyC(library="linear", dt_s=DT_S, shooting_samples=40, max_rounds=1)
     lin.fit([tr], system=declared)  # the linear library has no sqrt terms: every term is used
     assert lin.support_ is None and np.count_nonzero(lin.coef_) > 4
+
+
+def test_a_latent_expression_feature_is_rescaled_on_the_fitted_simulation_as_the_same_model():
+    """A column gain taken on the first latent estimate can be far off (the tanks' spill: 1.7e8); ``_rescaled``
+    takes it on the fitted simulation instead: unit RMS there, and the same right-hand side."""
+    system = System(
+        "two_tanks",
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        fit_hints=FitHints(product_features=("sqrt(h1_v)", "sqrt(h2_v)")),  # expression features
+    )
+    support = {"h1_v": ("u_v", "sqrt(h1_v)"), "h2_v": ("sqrt(h1_v)", "sqrt(h2_v)")}
+    tr, _ = _record(200, 1)
+    est = SimulationErrorSINDyC(library="linear+features", dt_s=DT_S, shooting_samples=40, support=support)
+    est.fit([tr], system=system)
+    sur = est.surrogate_
+    k = list(sur.feature_names).index("sqrt(h1_v)")
+    from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+    data = surrogate_to_dict(est.init_surrogate_)  # the gain of sqrt(h1_v) made 10^4 times too large
+    gains = np.asarray(data["library"]["feature_gains"], float)
+    gains[k] *= 1e4
+    data["library"]["feature_gains"] = gains.tolist()
+    off = np.asarray(est.coef_, float).copy()
+    off[:, k] /= 1e4  # the same model on the wrong gain
+    data["coefficients"] = off.tolist()
+    wrong = surrogate_from_dict(data, "test")
+    out = est._rescaled(wrong, off, [0], [tr], est._last_nodes)
+    assert out is not None
+    new, coef, states = out
+    x = np.random.default_rng(0).uniform(0.5, 6.0, (50, 2))
+    u = np.random.default_rng(1).uniform(1.0, 4.0, (50, 1))
+    fitted = est._with_coef(new, coef, [0], [tr], est._last_nodes)
+    np.testing.assert_allclose(fitted.rhs(x, u), sur.rhs(x, u), rtol=1e-9, atol=1e-12)  # the same model
+    col = new.features(np.vstack(states), np.asarray(tr.inputs, float))[:, k]
+    assert np.sqrt(np.mean(col**2)) == pytest.approx(1.0, rel=1e-9)  # unit RMS on the fitted simulation
+    assert est.rescaled_features_["sqrt(h1_v)"]["fitted_gain"] == pytest.approx(gains[k] / 1e4, rel=0.5)
+    assert est._rescaled(new, coef, [0], [tr], est._last_nodes) is None  # nothing left to rescale
