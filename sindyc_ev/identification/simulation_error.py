@@ -310,6 +310,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         if keep_support and init is None:
             raise IdentificationError("keep_support needs init: the fit whose active terms are kept")
         self._keep_support = bool(keep_support)
+        self._rescale_warm = False  # set for the solve that follows a rescaling only
         self._declared_support = dict(getattr(getattr(system, "fit_hints", None), "support", None) or {})
         self._declared_signs = dict(getattr(getattr(system, "fit_hints", None), "signs", None) or {})
         if self.signs:  # what can be checked before any solve (the features are known after the one-step fit)
@@ -367,7 +368,6 @@ class SimulationErrorSINDyC(BaseEstimator):
         start = None if init is None else init.coef_
         self._iter_cap = int(self.max_iter) if init is None else min(int(self.max_iter), int(self.max_iter_warm))
         coef, nodes, obj = self._solve_loop(sur0, trajs, states, latent, problem, start)
-        self._rescale_warm = False
         self.rescaled_features_ = {} if init is None else dict(getattr(init, "rescaled_features_", {}))
         if init is None and latent:
             rescaled = self._rescaled(sur0, coef, latent, trajs, nodes)
@@ -376,6 +376,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 self.init_surrogate_ = sur0
                 self._rescale_warm = True
                 coef, nodes, obj = self._solve_loop(sur0, trajs, fitted, latent, None, start)
+                self._rescale_warm = False
         self.coef_, self.objective_, self._last_nodes = coef, obj, nodes
         self.surrogate_ = self._with_coef(sur0, coef, latent, trajs, nodes)
         self.states_ = self._simulate_all(self.surrogate_, trajs)
