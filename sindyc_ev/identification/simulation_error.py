@@ -580,24 +580,12 @@ class SimulationErrorSINDyC(BaseEstimator):
     def _support(self, sur):
         """``support`` if given, else the system's (``FitHints.support``) when the library holds every term
         it names, else None (every term)."""
-        if self.support is not None:
-            return self.support
-        declared = getattr(self, "_declared_support", None) or {}
-        feats = set(sur.feature_names or [])
-        if declared and all(t in feats for terms in declared.values() for t in terms):
-            return declared
-        return None
+        return _applicable(self.support, getattr(self, "_declared_support", None), sur)
 
     def _signs(self, sur):
         """``signs`` if given, else the system's (``FitHints.signs``) when the library holds every term it
         names, else None."""
-        if self.signs is not None:
-            return self.signs
-        declared = getattr(self, "_declared_signs", None) or {}
-        feats = set(sur.feature_names or [])
-        if declared and all(t in feats for terms in declared.values() for t in dict(terms)):
-            return declared
-        return None
+        return _applicable(self.signs, getattr(self, "_declared_signs", None), sur)
 
     def _sign_bounds(self, sur) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of each coefficient from the ``signs`` (-inf and inf where unsigned)."""
@@ -917,6 +905,21 @@ class SimulationErrorSINDyC(BaseEstimator):
         }
 
 
+def _named_terms(hint: dict) -> set:
+    """The feature names a ``support`` (state -> terms) or ``signs`` (state -> {term: sign}) names."""
+    return {t for terms in hint.values() for t in terms}
+
+
+def _applicable(explicit, declared, sur):
+    """``explicit`` if given, else ``declared`` (a system's hint) when ``sur``'s library holds every term it
+    names, else None."""
+    if explicit is not None:
+        return explicit
+    if declared and _named_terms(declared) <= set(sur.feature_names or []):
+        return declared
+    return None
+
+
 def _hints_not_applied(system, est, explicit_support: bool) -> list[str]:
     """Notes on a declared ``support`` or ``signs`` (``FitHints``) the fit did not use: the library lacks a term
     they name (a typo, or a library without the system's features)."""
@@ -927,7 +930,7 @@ def _hints_not_applied(system, est, explicit_support: bool) -> list[str]:
         ("support", {} if explicit_support else dict(getattr(hints, "support", None) or {}), est.support_),
         ("signs", dict(getattr(hints, "signs", None) or {}), est.signs_),
     ):
-        missing = sorted({t for terms in declared.values() for t in terms} - feats)
+        missing = sorted(_named_terms(declared) - feats)
         if declared and used is None and missing:
             notes.append(
                 f"the System's {what} {'were' if what == 'signs' else 'was'} not applied: the library ({est.library}) has no "
@@ -1139,7 +1142,7 @@ def identify_simulation(
     )
 
     def one_start(seed):
-        fits, sweep, runs, statuses = [], [], [], []
+        fits, sweep, runs = [], [], []
         prev = None
         for thr in sorted(float(t) for t in thresholds):
             t_fit = time.perf_counter()
@@ -1167,14 +1170,13 @@ def identify_simulation(
             bar.update(1)
             fits.append(est)
             runs.append(val)
-            statuses.append(est.solver_status_)
             prev = est
         pick = select([p.validation_window_nrmse for p in sweep], [p.complexity for p in sweep], selection_tolerance)
-        return fits, sweep, runs, pick, statuses
+        return fits, sweep, runs, pick
 
     try:
         tried = [one_start(None if k == 0 else k) for k in range(int(starts))]
-        while len(tried) < int(max_starts) and not any(t[4][t[3]] in IPOPT_CONVERGED for t in tried):
+        while len(tried) < int(max_starts) and not any(t[0][t[3]].solver_status_ in IPOPT_CONVERGED for t in tried):
             bar.total += len(tuple(thresholds))
             bar.refresh()
             tried.append(one_start(len(tried)))
@@ -1182,7 +1184,7 @@ def identify_simulation(
         bar.close()
     scores = [t[1][t[3]].validation_window_nrmse for t in tried]
     best = int(np.argmin([sc if np.isfinite(sc) else np.inf for sc in scores]))
-    fits, sweep, runs, chosen, statuses = tried[best]
+    fits, sweep, runs, chosen = tried[best]
     est = fits[chosen]
     est.sweep_, est.threshold_ = sweep, sweep[chosen].threshold
     report = {
@@ -1197,9 +1199,9 @@ def identify_simulation(
                 "complexity": p.complexity,
                 "validation_free_run_nrmse_pct": p.validation_window_nrmse,
                 "status": p.status,
-                "ipopt_status": st,
+                "ipopt_status": f.solver_status_,
             }
-            for p, st in zip(sweep, statuses)
+            for p, f in zip(sweep, fits)
         ],
         "validation_free_run": runs[chosen],
         "latent_states": list(est.latent_state_names_),
@@ -1238,7 +1240,7 @@ def identify_simulation(
                 "threshold": t[1][t[3]].threshold,
                 "terms": t[1][t[3]].complexity,
                 "validation_free_run_nrmse_pct": t[1][t[3]].validation_window_nrmse,
-                "ipopt_status": list(t[4]),
+                "ipopt_status": [f.solver_status_ for f in t[0]],
             }
             for k, t in enumerate(tried)
         ]
