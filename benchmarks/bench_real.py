@@ -119,18 +119,30 @@ def _tanks_system(h1_bounded: bool = True, physical_support: bool = True):
     )
 
 
-#: The physical signs of the axis's coefficients (the drive pushes, viscous and Coulomb friction brake), a
-#: candidate the validation block scores beside the shipped, unsigned system.
-EMPS_SIGNS = {"v_mps": {"vir_v": 1, "v_mps": -1, "sign(v_mps)": -1}}
+#: The physical signs of the axis's coefficients (the drive pushes; viscous, Coulomb and Stribeck friction brake;
+#: the direction-dependent viscous term is free), a candidate the validation block scores beside the shipped,
+#: unsigned system.
+EMPS_SIGNS = {"v_mps": {"vir_v": 1, "v_mps": -1, "sign(v_mps)": -1, "stribeck(v_mps)": -1}}
+#: The axis's candidate structures (the validation block chooses): Janot et al. 2019's model, and with the
+#: direction-dependent viscous friction |v| and the Stribeck term added one after the other.
+EMPS_STRUCTURES = {
+    "Janot's model": data_systems.EMPS_SUPPORT_JANOT,
+    "Janot's model + |v|": {"v_mps": (*data_systems.EMPS_SUPPORT_JANOT["v_mps"], "abs(v_mps)")},
+    "Janot's model + |v| + Stribeck": data_systems.EMPS_SUPPORT,
+}
 
 
-def _emps_system(physical_support: bool = True, signed: bool = False):
-    """The shipped EMPS system; ``physical_support=False``: every term of the library; ``signed``: with
-    :data:`EMPS_SIGNS`."""
+def _emps_system(support: dict | None = None, signed: bool = False, features: tuple | None = None) -> System:
+    """The shipped EMPS system restricted to ``support`` (None: the shipped one; ``{}``: every term of the
+    library); ``signed``: with :data:`EMPS_SIGNS`; ``features``: in place of the shipped ones."""
     e = data_systems.emps
-    if physical_support and not signed:
+    if support is None and not signed and features is None:
         return e
-    hints = dataclasses.replace(e.fit_hints, support=e.fit_hints.support if physical_support else {})
+    hints = dataclasses.replace(
+        e.fit_hints,
+        support=e.fit_hints.support if support is None else support,
+        product_features=e.fit_hints.product_features if features is None else features,
+    )
     if signed:
         hints = dataclasses.replace(hints, signs=EMPS_SIGNS)
     return System(
@@ -140,7 +152,7 @@ def _emps_system(physical_support: bool = True, signed: bool = False):
         rhs=None,
         kinematics=dict(e.kinematics),
         fit_hints=hints,
-        description=e.description + ("" if physical_support else " (every term)") + (" (signed)" if signed else ""),
+        description=e.description + ("" if support != {} else " (every term)") + (" (signed)" if signed else ""),
     )
 
 
@@ -293,19 +305,18 @@ def main(argv=None) -> int:
         )
     if args.emps is not None:
         b = emps(args.emps)
-        sysm = _emps_system()
         emps_libs = [s.strip() for s in args.emps_libraries.split(",") if s.strip()]
+        spec = [(f"{lib}, every term", _emps_system({}), lib) for lib in emps_libs]
+        if "linear+features" in emps_libs:
+            shipped = {k: tuple(v) for k, v in data_systems.EMPS_SUPPORT.items()}
+            for name, support in EMPS_STRUCTURES.items():
+                label = f"linear+features, {name}" + (" (shipped)" if support == shipped else "")
+                spec.append((label, _emps_system(support), "linear+features"))
+            label = "linear+features, " + next(reversed(EMPS_STRUCTURES)) + ", signed"
+            spec.append((label, _emps_system(None, True), "linear+features"))
         res = run_benchmark(
             "emps",
-            [(f"{lib}, every term", _emps_system(False), lib) for lib in emps_libs]
-            + (
-                [
-                    ("linear+features, physical support (shipped)", sysm, "linear+features"),
-                    ("linear+features, physical support, signed", _emps_system(True, True), "linear+features"),
-                ]
-                if "linear+features" in emps_libs
-                else []
-            ),
+            spec,
             lambda s: _trajectory(s, b.train, 1),
             lambda s: _trajectory(s, b.test, 1),
             b,

@@ -21,10 +21,15 @@ default then). Copy this file and edit it for a plant of your own::
   (:data:`TANK_SUPPORT_TORRICELLI`) and either tank's outflow two-term, and so were the signs
   (``benchmarks/bench_real.py``).
 * ``emps``: the position ``qm_m`` is measured, the velocity ``v_mps`` latent with the known
-  kinematics dq/dt = v; Coulomb friction ~ sign(v), smoothed (:data:`EMPS_FEATURES`); the fit is
-  restricted to the axis's physical structure (:data:`EMPS_SUPPORT`, Janot et al. 2019's model):
-  dv/dt = a + b·vir − c·v − d·sign(v). Its coefficients are not signed: on the validation block the
-  signed fit chose the same model as the unsigned one, in more time.
+  kinematics dq/dt = v. The fit is restricted to the axis's physical structure (:data:`EMPS_SUPPORT`):
+  Janot et al. 2019's model, dv/dt = a + b·vir − c·v − d·sign(v) (:data:`EMPS_SUPPORT_JANOT`), with two
+  friction terms more (:data:`EMPS_FEATURES`): a viscous friction that depends on the direction of motion,
+  e·|v| (c ± e on either side), and a Stribeck term, f·sign(v)·exp(−(v/vs)²), the extra friction of slow
+  motion (:func:`emps_stribeck`, vs = :data:`EMPS_STRIBECK_MPS`); sign(v) and |v| are smoothed below
+  1 mm/s. The structure and vs were chosen on the validation block of the training record
+  (``benchmarks/bench_real.py``, ``benchmarks/emps_friction_grid.py``). The coefficients are not signed:
+  on the validation block the signed fit of Janot's structure chose the same model as the unsigned one, in
+  more time.
 """
 
 from __future__ import annotations
@@ -42,6 +47,9 @@ __all__ = [
     "TANK_SIGNS",
     "EMPS_FEATURES",
     "EMPS_SUPPORT",
+    "EMPS_SUPPORT_JANOT",
+    "EMPS_STRIBECK_MPS",
+    "emps_stribeck",
     "TANK_LEVEL_BOUNDS_V",
     "tank_spill",
 ]
@@ -84,10 +92,32 @@ TANK_SIGNS = {
     "h2_v": {"sqrt(h1_v)": 1, "sqrt(h2_v)": -1, "spill": 1},
 }
 
-#: The physical structure of the axis (Janot et al. 2019's model): M dv/dt = gτ·vir − Fv·v − Fc·sign(v) − offset.
-EMPS_SUPPORT = {"v_mps": ("1", "vir_v", "v_mps", "sign(v_mps)")}
-#: Coulomb friction ~ sign(v), smoothed below 1 mm/s: v (v² + w²)^(-1/2).
-EMPS_FEATURES = (ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),)
+#: Janot et al. 2019's model of the axis: M dv/dt = gτ·vir − Fv·v − Fc·sign(v) − offset.
+EMPS_SUPPORT_JANOT = {"v_mps": ("1", "vir_v", "v_mps", "sign(v_mps)")}
+#: The Stribeck velocity the validation block chose (``benchmarks/emps_friction_grid.py``: 5, 10, 20, 30 and
+#: 50 mm/s gave a free-run NRMSE of 0.485, 0.464, 0.469, 0.499 and 0.56 %).
+EMPS_STRIBECK_MPS = 0.01
+
+
+def emps_stribeck(velocity_mps: float = EMPS_STRIBECK_MPS) -> ExpressionFeature:
+    """The Stribeck term sign(v)·exp(−(v/vs)²) (sign smoothed below 1 mm/s, named ``stribeck(v_mps)``): the
+    friction in excess of Coulomb's at speeds below ``velocity_mps``."""
+    return ExpressionFeature(
+        f"v_mps/sqrt(v_mps*v_mps + 1e-06)*exp(-(v_mps*v_mps)/{velocity_mps**2:g})", name="stribeck(v_mps)"
+    )
+
+
+#: The axis's friction features: Coulomb's sign(v) and the direction-dependent viscous |v|, both smoothed below
+#: 1 mm/s (v (v² + w²)^(-1/2) and (v² + w²)^(1/2)), and the Stribeck term (:func:`emps_stribeck`).
+EMPS_FEATURES = (
+    ProductFeature("sign(v_mps)", (("v_mps", 1),), uncentred=("v_mps",), smooth=(("v_mps", -1.0, 1e-3),)),
+    ProductFeature("abs(v_mps)", (), uncentred=("v_mps",), smooth=(("v_mps", 1.0, 1e-3),)),
+    emps_stribeck(),
+)
+#: The physical structure the system declares: Janot's model with the direction-dependent viscous friction and
+#: the Stribeck term, chosen on the validation block among ``benchmarks/bench_real.py``'s ``EMPS_STRUCTURES``
+#: (free-run NRMSE 0.46 % against 1.03 % for Janot's model and 0.53 % with |v| alone).
+EMPS_SUPPORT = {"v_mps": (*EMPS_SUPPORT_JANOT["v_mps"], "abs(v_mps)", "stribeck(v_mps)")}
 
 tanks = System(
     "cascaded_tanks",
