@@ -498,7 +498,14 @@ class LDPHorizonQP:
         self._gains = np.zeros((h, nu, nz))
         self._linv = np.zeros((h, nu, nu))
         self.g = np.zeros(h * nx)
-        self._call = BufferedCall(fn, [stage_blocks, x0], [self.gamma_z, self._gains, self._linv, self.g])
+        #: the Riccati recursion (input 0 the stage blocks, 1 x̃_0) and the arrays it writes, for a caller
+        #: that evaluates it inside its own call (:attr:`upstream`)
+        self.riccati = fn
+        self.riccati_outputs = [self.gamma_z, self._gains, self._linv, self.g]
+        #: True when the controller's own per-step call writes :attr:`riccati_outputs` (then :meth:`update`
+        #: does not evaluate the recursion again)
+        self.upstream = False
+        self._call = BufferedCall(fn, [stage_blocks, x0], self.riccati_outputs)
         self.rows = np.zeros((n_u + rs.shape[0], n_u))
         self._n3 = self.rows[:n_u].reshape(h, nu, n_u)  # N, by stage (a view)
         self._n_diag = self.rows[:n_u].reshape(h, nu, h, nu)  # its diagonal blocks: [k, :, k, :]
@@ -515,7 +522,8 @@ class LDPHorizonQP:
 
     def update(self) -> None:
         """The factorisation, Γ̄, N and g of the step's stage blocks; :attr:`rows` from them."""
-        self._call()
+        if not self.upstream:
+            self._call()
         np.matmul(self._gains[1:], self.gamma_z3[:-1], out=self._n3[1:])  # u_k = K_k z_k + L_k⁻¹ v_k
         self._n_diag[self._stages, :, self._stages, :] = self._linv
         np.take(self.gamma_z, self._row_pos_z, axis=0, out=self.rows[self.n_u :])

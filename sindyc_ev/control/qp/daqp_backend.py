@@ -98,10 +98,12 @@ class DAQPBackend:
         below, Γ and g are computed by :func:`~sindyc_ev.control.condensed.casadi_condensing` on
         bound buffers and DAQP factorises the condensed Hessian (otherwise the numpy stage recursion).
     condense_upstream : callable, optional
-        LTV, dense path: ``condense_upstream(gamma_t, g)`` lets the controller's own per-step call
-        write Γᵀ and g into these arrays (fused with its linearisation, see
-        :meth:`~sindyc_ev.control.qp.ltv.LTVMPC._fuse_condensing`); True if it does, then the back
-        end only forms the Hessian and the rows from them.
+        LTV: ``condense_upstream(cond)`` lets the controller's own per-step call (fused with its
+        linearisation, see :meth:`~sindyc_ev.control.qp.ltv.LTVMPC._fuse_condensing`) write the condensing
+        into the arrays of ``cond``: Γᵀ and g of a :class:`~sindyc_ev.control.condensed.CondensedHorizonQP`
+        (the dense path), or the Riccati recursion's outputs of an
+        :class:`~sindyc_ev.control.condensed.LDPHorizonQP` (``riccati_outputs``); True if it does, then
+        the back end only forms the Hessian and the rows from them.
     """
 
     name = "daqp"
@@ -233,7 +235,7 @@ class DAQPBackend:
         if a is None:
             assert isinstance(cond, CondensedHorizonQP)  # (LTI: never the least-distance form)
             cond.set_free_response_lti(lo[:nx], lo[r_dyn : r_dyn + nx])
-        elif self._ldp:  # the least-distance form from the stage blocks (one CasADi call)
+        elif self._ldp:  # the least-distance form from the stage blocks (the Riccati recursion's outputs)
             assert isinstance(cond, LDPHorizonQP)  # (setup() sets both)
             cond.update()
         elif self._upstream or self._condense is not None:  # Γ and g straight into the condensed QP's arrays
@@ -263,11 +265,9 @@ class DAQPBackend:
                 lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states, self._stage_blocks, lo[: lay.nx]
             )
             self._ldp = True
-        elif (
-            self._stage_blocks is not None
-            and self._condense_upstream is not None
-            and self._condense_upstream(cond.gamma, cond.g)
-        ):
+            if self._condense_upstream is not None and self._condense_upstream(cond):
+                cond.upstream = self._upstream = True
+        elif self._stage_blocks is not None and self._condense_upstream is not None and self._condense_upstream(cond):
             self._upstream = True
         elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)

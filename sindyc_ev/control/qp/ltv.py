@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
-from sindyc_ev.control.condensed import casadi_condensing
+from sindyc_ev.control.condensed import LDPHorizonQP, casadi_condensing
 from sindyc_ev.control.qp.daqp_backend import DAQPBackend
 from sindyc_ev.control.qp.osqp_backend import OSQPController
 from sindyc_ev.control.settings import LTV_AUTO_DAQP_MAX_HORIZON, MPCSettings
@@ -102,22 +102,35 @@ class LTVMPC(OSQPController):
             return "daqp" if s.horizon_steps <= LTV_AUTO_DAQP_MAX_HORIZON else "osqp"
         return s.qp_solver
 
-    def _fuse_condensing(self, gamma_t, g) -> bool:
-        """Let the step's linearisation also condense (DAQP's dense path): one CasADi call, compiled with
-        ``settings.jit``, writes the stage blocks, Γᵀ into ``gamma_t`` and g into ``g`` (the
-        expressions of :func:`~sindyc_ev.control.condensed.casadi_condensing`, x̃_0 from the
-        linearisation's first state); returns True, as :class:`DAQPBackend` then condenses nothing."""
+    def _fuse_condensing(self, cond) -> bool:
+        """Let the step's linearisation also condense: one CasADi call, compiled with ``settings.jit``,
+        writes the stage blocks and, for DAQP's dense path (:class:`~sindyc_ev.control.condensed.CondensedHorizonQP`
+        ``cond``), Γᵀ and g (the expressions of :func:`~sindyc_ev.control.condensed.casadi_condensing`), or
+        for its least-distance form (:class:`~sindyc_ev.control.condensed.LDPHorizonQP`) the Riccati
+        recursion's outputs (``cond.riccati``; not with ``settings.jit``), x̃_0 from the linearisation's first
+        state; returns True, as :class:`DAQPBackend` then condenses nothing."""
+        ldp = isinstance(cond, LDPHorizonQP)
+        if ldp and self.settings.jit:
+            # compiled, the least-distance form's recursion (~2·10⁵ instructions at H = 80) takes the C compiler a
+            # minute; interpreted inside the fused call, it loses the compiled linearisation: the two calls stay
+            return False
         lay = self.lay
         nx, nu, h = lay.nx, lay.nu, lay.h
         xs, us, xr = ca.MX.sym("x", nx, h), ca.MX.sym("u", nu, h), ca.MX.sym("x_ref", nx)
-        stages = self._lin_stage.map("ltv_lin_map", "serial", h, [2], [])
-        blocks = stages(xs, us, xr)
         x0 = (xs[:, 0] - xr) / ca.DM(self.x_scale)  # x̃_0 of _step_vectors: the measured x in scaled deviations
-        gamma, free = casadi_condensing(h, nx, nu)(blocks, x0)
-        sx = ca.Function("ltv_lin_condense", [xs, us, xr], [blocks, gamma, free]).expand()
-        fused = casadi_function("ltv_lin_condense", sx.sx_in(), sx.call(sx.sx_in()), self.settings.jit)
-        self._lin = BufferedCall(fused, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out, gamma_t, g])
-        self._lin()  # the first step's Γ and g (its linearisation point is still in the input arrays)
+        blocks = self._lin_stage.map("ltv_lin_map", "serial", h, [2], [])(xs, us, xr)
+        if ldp:
+            name, condensing, outputs = "ltv_lin_riccati", cond.riccati(blocks, x0), list(cond.riccati_outputs)
+        else:
+            name, condensing, outputs = (
+                "ltv_lin_condense",
+                casadi_condensing(h, nx, nu)(blocks, x0),
+                [cond.gamma, cond.g],
+            )
+        sx = ca.Function(name, [xs, us, xr], [blocks, *condensing]).expand()
+        fused = casadi_function(name, sx.sx_in(), sx.call(sx.sx_in()), self.settings.jit)
+        self._lin = BufferedCall(fused, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out, *outputs])
+        self._lin()  # the first step's condensing (its linearisation point is still in the input arrays)
         return True
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:

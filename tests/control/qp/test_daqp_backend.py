@@ -385,3 +385,30 @@ def test_least_distance_and_dense_hessian_paths_give_the_same_step(setup120, mon
         np.testing.assert_allclose(ub, ua, atol=1e-3)
         np.testing.assert_allclose(rb.predicted_states, ra.predicted_states, atol=1e-6)
         np.testing.assert_allclose(rb.info["window_slack"], ra.info["window_slack"], atol=1e-6)
+
+
+def test_fused_linearisation_and_riccati_equal_the_separate_call(setup120):
+    """LTV on DAQP's least-distance form: the step's one call writes the stage blocks and the Riccati recursion's
+    outputs (Γ̄, gains, L⁻¹, g) as the recursion evaluated alone on them and x̃_0, to 1e-12; with ``jit`` the
+    two calls stay (the recursion is not compiled)."""
+    import dataclasses
+
+    from sindyc_ev.control.casadi_eval import BufferedCall
+    from sindyc_ev.control.qp.daqp_backend import DAQP_LDP_MIN_HORIZON
+
+    model, cycle, plan, road = setup120
+    settings = MPCSettings(qp_solver="daqp", horizon_steps=DAQP_LDP_MIN_HORIZON)
+    ctrl = LTVMPC(model, EconomicCost(plan, road), settings).setup()
+    cond = ctrl.solver.cond
+    assert ctrl.solver._ldp and cond.upstream
+    nx = ctrl.lay.nx
+    for k, t in enumerate((40.0, 41.0, 42.0)):
+        u, rec = ctrl.step(plan.states[int(t)] + np.array([3.0, 0.4, -0.2]) * k, t)
+        assert rec.success
+        alone = [np.zeros_like(a) for a in cond.riccati_outputs]
+        BufferedCall(cond.riccati, [ctrl._lin_out, ctrl._lo[:nx].copy()], alone)()
+        for fused, ref in zip(cond.riccati_outputs, alone):
+            np.testing.assert_allclose(fused, ref, rtol=0, atol=1e-12)
+            assert np.abs(ref).max() > 0.0
+    ctrl.settings = dataclasses.replace(settings, jit=True)
+    assert ctrl._fuse_condensing(cond) is False
