@@ -34,6 +34,7 @@ default then). Copy this file and edit it for a plant of your own::
 
 from __future__ import annotations
 
+from sindyc_ev.errors import SystemDefinitionError
 from sindyc_ev.identification.features import ExpressionFeature
 from sindyc_ev.system import FitHints, ProductFeature, System
 
@@ -102,6 +103,8 @@ EMPS_STRIBECK_MPS = 0.01
 def emps_stribeck(velocity_mps: float = EMPS_STRIBECK_MPS) -> ExpressionFeature:
     """The Stribeck term sign(v)·exp(−(v/vs)²) (sign smoothed below 1 mm/s, named ``stribeck(v_mps)``): the
     friction in excess of Coulomb's at speeds below ``velocity_mps``."""
+    if not velocity_mps > 0:
+        raise SystemDefinitionError(f"emps_stribeck: velocity_mps must be a positive speed, got {velocity_mps!r}")
     return ExpressionFeature(
         f"v_mps/sqrt(v_mps*v_mps + 1e-06)*exp(-(v_mps*v_mps)/{velocity_mps**2:g})", name="stribeck(v_mps)"
     )

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sindyc_ev.data import systems as data_systems
+from sindyc_ev.errors import SystemDefinitionError
 from sindyc_ev.identification.evaluation import free_run
 from sindyc_ev.identification.simulation_error import SimulationErrorSINDyC
 from sindyc_ev.simulation import Trajectory
@@ -61,6 +62,9 @@ def test_the_stribeck_feature_is_sign_times_a_gaussian_of_the_speed():
     hand = v / np.sqrt(v**2 + 1e-6) * np.exp(-((v / 0.02) ** 2))
     np.testing.assert_allclose(f.tree.evaluate({"v_mps": v}), hand, rtol=1e-12, atol=1e-15)
     assert f.name == "stribeck(v_mps)" and f.variables == ("v_mps",)
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(SystemDefinitionError, match="positive speed"):
+            data_systems.emps_stribeck(bad)
 
 
 def test_the_shipped_emps_system_declares_janot_s_model_and_the_two_friction_terms():
