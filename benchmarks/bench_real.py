@@ -185,6 +185,53 @@ def _dataset(system, train: Trajectory, val_share: float = 0.2) -> Identificatio
     )
 
 
+def validation_candidate(
+    label: str, system, record, latent_index: int, n_init: int, rmse_key: str = "val_rmse", **fit_kw
+) -> dict:
+    """One candidate of a validation-only grid (``tanks_overflow_grid.py``, ``emps_friction_grid.py``): ``system``
+    swept over thresholds on ``record`` with its last 20 % held out; the validation block's free-run NRMSE, the
+    sweep, the validation RMSE per output (``rmse_key``, e.g. ``"val_rmse_v"`` in volts) and the equations, or the
+    failure (recorded, not hidden). The test record is not read."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out: dict = {"label": label}
+    try:
+        ds = _dataset(system, _trajectory(system, record, latent_index))
+        est, rep = identify_simulation(ds, library="linear+features", n_init=n_init, **fit_kw)
+        chosen = next(p for p in rep["sweep"] if p["threshold"] == rep["threshold"])
+        out.update(
+            threshold=rep["threshold"],
+            sweep=rep["sweep"],
+            validation_nrmse_pct=chosen["validation_free_run_nrmse_pct"],
+            **{rmse_key: {k: v.get("rmse") for k, v in rep["validation_free_run"].items()}},
+            equations=est.surrogate_.equations(),
+        )
+    except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
+        out["failed"] = f"{type(exc).__name__}: {exc}"
+    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
+    return out
+
+
+def write_validation_grid(path: Path, labels, run, protocol: str | None = None) -> dict:
+    """Run ``run(label)`` (:func:`validation_candidate`) for each label, adding each result to the grid JSON at
+    ``path`` (kept from earlier runs), with the best candidate on validation; returns the grid."""
+    results = json.loads(path.read_text()) if path.is_file() else {"candidates": {}}
+    if protocol:
+        results["protocol"] = protocol
+    for label in labels:
+        r = run(label)
+        results["candidates"][label] = r
+        print(
+            f"{label}: validation free-run NRMSE {r.get('validation_nrmse_pct', float('nan')):.4f} %"
+            f" ({r['wall_s']:.0f} s) {r.get('failed', '')}",
+            flush=True,
+        )
+    ok = {k: v for k, v in results["candidates"].items() if "validation_nrmse_pct" in v}
+    results["best_on_validation"] = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"]) if ok else None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    return results
+
+
 def run_benchmark(name, candidates_spec, train_of, test_of, bench, n_init, starts: int = 1):
     """Choose the candidate (system variant, library) and threshold on the validation block, refit the
     chosen one on the whole training record, score the test record once.

@@ -20,9 +20,7 @@ Writes each candidate's sweep to ``benchmarks/results/emps_friction_grid.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -31,7 +29,6 @@ import bench_real as br  # noqa: E402
 
 from sindyc_ev.data import emps  # noqa: E402
 from sindyc_ev.data import systems as ds_  # noqa: E402
-from sindyc_ev.identification.simulation_error import identify_simulation  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "emps_friction_grid.json"
 DEFAULT = [
@@ -60,26 +57,6 @@ def candidate(label: str):
     return br._emps_system({"v_mps": tuple(terms)}, features=tuple(features))
 
 
-def run(label: str, record, n_init: int, starts: int) -> dict:
-    system = candidate(label)
-    t0, c0 = time.perf_counter(), time.process_time()
-    out: dict = {"label": label, "support": dict(system.fit_hints.support), "starts": starts}
-    try:
-        ds = br._dataset(system, br._trajectory(system, record, 1))
-        est, rep = identify_simulation(ds, library="linear+features", n_init=n_init, starts=starts)
-        chosen = next(p for p in rep["sweep"] if p["threshold"] == rep["threshold"])
-        out.update(
-            threshold=rep["threshold"],
-            sweep=rep["sweep"],
-            validation_nrmse_pct=chosen["validation_free_run_nrmse_pct"],
-            equations=est.surrogate_.equations(),
-        )
-    except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
-        out["failed"] = f"{type(exc).__name__}: {exc}"
-    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
-    return out
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--emps", type=Path, required=True, metavar="DIR", help="the folder of DATA_EMPS.mat")
@@ -87,20 +64,14 @@ def main(argv=None) -> int:
     p.add_argument("candidates", nargs="*", help=f"candidate labels (default: {' '.join(DEFAULT)})")
     args = p.parse_args(argv)
     bench = emps(args.emps)
-    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {"candidates": {}}
-    results["protocol"] = "validation block only (the last 20 % of DATA_EMPS); the test record is not read"
-    for label in args.candidates or DEFAULT:
-        r = run(label, bench.train, bench.n_init, args.starts)
-        results["candidates"][label] = r
-        print(
-            f"{label}: validation free-run NRMSE {r.get('validation_nrmse_pct', float('nan')):.4f} %"
-            f" ({r['wall_s']:.0f} s) {r.get('failed', '')}",
-            flush=True,
-        )
-    ok = {k: v for k, v in results["candidates"].items() if "validation_nrmse_pct" in v}
-    results["best_on_validation"] = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"]) if ok else None
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    br.write_validation_grid(
+        RESULTS,
+        args.candidates or DEFAULT,
+        lambda label: br.validation_candidate(
+            label, candidate(label), bench.train, 1, bench.n_init, "val_rmse_m", starts=args.starts
+        ),
+        "validation block only (the last 20 % of DATA_EMPS); the test record is not read",
+    )
     return 0
 
 

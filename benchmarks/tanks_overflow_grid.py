@@ -21,9 +21,7 @@ Appends each candidate's sweep to ``benchmarks/results/tanks_overflow_grid.json`
 
 from __future__ import annotations
 
-import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -34,7 +32,6 @@ from sindyc_ev import System  # noqa: E402
 from sindyc_ev.data import cascaded_tanks  # noqa: E402
 from sindyc_ev.data import systems as ds_  # noqa: E402
 from sindyc_ev.identification.features import ExpressionFeature  # noqa: E402
-from sindyc_ev.identification.simulation_error import identify_simulation  # noqa: E402
 from sindyc_ev.system import FitHints  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "tanks_overflow_grid.json"
@@ -81,41 +78,15 @@ def candidate(label: str):
 
 
 def run(label: str) -> dict:
-    b = cascaded_tanks()
     system, support = candidate(label)
-    t0, c0 = time.perf_counter(), time.process_time()
-    out: dict = {"label": label, "support": support}
-    try:
-        ds = br._dataset(system, br._trajectory(system, b.train, 0))
-        est, rep = identify_simulation(ds, library="linear+features", n_init=b.n_init, support=support)
-        chosen = next(p for p in rep["sweep"] if p["threshold"] == rep["threshold"])
-        out.update(
-            threshold=rep["threshold"],
-            sweep=rep["sweep"],
-            validation_nrmse_pct=chosen["validation_free_run_nrmse_pct"],
-            val_rmse_v={k: v.get("rmse") for k, v in rep["validation_free_run"].items()},
-            equations=est.surrogate_.equations(),
-        )
-    except Exception as exc:  # noqa: BLE001 - a failing candidate is recorded, not hidden
-        out["failed"] = f"{type(exc).__name__}: {exc}"
-    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
-    return out
+    out = br.validation_candidate(
+        label, system, cascaded_tanks().train, 0, cascaded_tanks().n_init, "val_rmse_v", support=support
+    )
+    return {"label": label, "support": support, **{k: v for k, v in out.items() if k != "label"}}
 
 
 def main(argv=None) -> int:
-    labels = list(argv if argv is not None else sys.argv[1:]) or DEFAULT
-    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {"candidates": {}}
-    for label in labels:
-        r = run(label)
-        results["candidates"][label] = r
-        print(
-            f"{label}: validation free-run NRMSE {r.get('validation_nrmse_pct', float('nan')):.3f} %"
-            f" {r.get('failed', '')}"
-        )
-    ok = {k: v for k, v in results["candidates"].items() if "validation_nrmse_pct" in v}
-    results["best_on_validation"] = min(ok, key=lambda k: ok[k]["validation_nrmse_pct"]) if ok else None
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    br.write_validation_grid(RESULTS, list(argv if argv is not None else sys.argv[1:]) or DEFAULT, run)
     return 0
 
 
