@@ -62,14 +62,17 @@ def compiled_library(
         return lib
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
-        raise error(f"{who}: no C compiler (cc, gcc) found to compile the NLP")
+        raise error(
+            f"{who}: no C compiler (cc, gcc) found to compile the generated code; install one (e.g. gcc) or run"
+            " without jit"
+        )
     folder.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
         src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
         src.write_bytes(code)
         run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
         if run.returncode != 0:
-            raise error(f"{who}: compiling the NLP failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
+            raise error(f"{who}: compiling the generated code failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
         os.replace(out, lib)
     return lib
 

@@ -3,9 +3,9 @@
 A call of a CasADi function with numpy arguments converts every argument and result, which
 dominates for small functions (timings in ``docs/control.md``); the per-step functions of the LTV-QP (the
 linearisation of the prediction model, the condensing) are evaluated instead on preallocated
-arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`). The
-NMPC's NLP functions are compiled once and kept on disk (:func:`compiled_nlpsol`, on
-:mod:`sindyc_ev.codegen`).
+arrays bound once (:class:`BufferedCall`), and optionally compiled (:func:`casadi_function`). Compiled
+functions — these, and the NMPC's NLP functions (:func:`compiled_nlpsol`) — are built once and kept on disk
+(:mod:`sindyc_ev.codegen`).
 
 Examples
 --------
@@ -23,9 +23,7 @@ array([10.,  4.])
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
-from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -78,23 +76,12 @@ class BufferedCall:
 
 
 def casadi_function(name: str, inputs, outputs, jit: bool = False):
-    """``casadi.Function(name, inputs, outputs)``, compiled to machine code if ``jit`` (CasADi's JIT
-    through the system's C compiler, ``-O2``, files in the temporary directory, removed after)."""
-    if not jit:
-        return ca.Function(name, inputs, outputs)
-
-    opts: dict[str, Any] = {
-        "jit": True,
-        "compiler": "shell",
-        "jit_cleanup": True,
-        "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()},
-    }
-    try:
-        return ca.Function(name, inputs, outputs, opts)
-    except RuntimeError as exc:
-        raise ControllerError(
-            f"MPCSettings(jit=True): compiling {name} failed — is a C compiler installed? ({str(exc).splitlines()[-1]})"
-        ) from None
+    """``casadi.Function(name, inputs, outputs)``, compiled to machine code if ``jit``: once, and kept on disk
+    (:func:`compiled_function`: the system's C compiler, :data:`~sindyc_ev.codegen.NLP_CFLAGS`, under a hash
+    of the code), so a later setup of the same controller loads it without compiling and the compiled
+    function rounds as the interpreted one does."""
+    f = ca.Function(name, inputs, outputs)
+    return compiled_function(f) if jit else f
 
 
 def compiled_nlpsol(name: str, plugin: str, interpreted, opts: dict, cache_dir: Path | None = None):

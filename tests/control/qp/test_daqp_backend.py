@@ -412,3 +412,18 @@ def test_fused_linearisation_and_riccati_equal_the_separate_call(setup120):
             assert np.abs(ref).max() > 0.0
     ctrl.settings = dataclasses.replace(settings, jit=True)
     assert ctrl._fuse_condensing(cond) is False
+
+
+def test_jit_without_a_c_compiler_says_so_before_any_step(setup120, monkeypatch, tmp_path):
+    """``jit`` compiles through :mod:`sindyc_ev.codegen` (cached on disk); with no compiler the setup raises a
+    ControllerError that names the setting and the fix."""
+    import shutil
+
+    from sindyc_ev.errors import ControllerError
+
+    model, cycle, plan, road = setup120
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "empty_cache"))
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=True))
+    with pytest.raises(ControllerError, match=r"MPCSettings\(jit=True\): no C compiler .* or run without jit"):
+        ctrl.setup()
