@@ -66,14 +66,21 @@ def compiled_library(
             f"{who}: no C compiler (cc, gcc) found to compile the generated code; install one (e.g. gcc) or run"
             " without jit"
         )
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
-        src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
-        src.write_bytes(code)
-        run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
-        if run.returncode != 0:
-            raise error(f"{who}: compiling the generated code failed: {(run.stderr.strip().splitlines() or ['?'])[-1]}")
-        os.replace(out, lib)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
+            src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
+            src.write_bytes(code)
+            run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            if run.returncode != 0:
+                last = (run.stderr.strip().splitlines() or ["?"])[-1]
+                raise error(f"{who}: compiling the generated code failed: {last}")
+            os.replace(out, lib)
+    except OSError as exc:
+        raise error(
+            f"{who}: cannot keep the compiled code in {folder} ({exc.strerror or exc}); set SINDYC_EV_CACHE_DIR to a"
+            " writable folder"
+        ) from None
     return lib
 
 

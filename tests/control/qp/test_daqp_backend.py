@@ -427,3 +427,17 @@ def test_jit_without_a_c_compiler_says_so_before_any_step(setup120, monkeypatch,
     ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=True))
     with pytest.raises(ControllerError, match=r"MPCSettings\(jit=True\): no C compiler .* or run without jit"):
         ctrl.setup()
+
+
+def test_jit_with_an_unwritable_cache_says_where_and_how_to_fix_it(setup120, monkeypatch, tmp_path):
+    """The compiled code's folder cannot be made (here: it would sit under a file): a ControllerError naming the
+    folder and ``SINDYC_EV_CACHE_DIR``, not an OSError."""
+    from sindyc_ev.errors import ControllerError
+
+    model, cycle, plan, road = setup120
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(blocker / "cache"))
+    ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=True))
+    with pytest.raises(ControllerError, match=r"cannot keep the compiled code in .*a_file.*SINDYC_EV_CACHE_DIR"):
+        ctrl.setup()
