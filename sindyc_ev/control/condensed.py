@@ -499,12 +499,9 @@ class LDPHorizonQP:
         self._linv = np.zeros((h, nu, nu))
         self.g = np.zeros(h * nx)
         #: the Riccati recursion (input 0 the stage blocks, 1 x̃_0) and the arrays it writes, for a caller
-        #: that evaluates it inside its own call (:attr:`upstream`)
+        #: that evaluates it inside its own call (then ``update(recursion=False)``)
         self.riccati = fn
         self.riccati_outputs = [self.gamma_z, self._gains, self._linv, self.g]
-        #: True when the controller's own per-step call writes :attr:`riccati_outputs` (then :meth:`update`
-        #: does not evaluate the recursion again)
-        self.upstream = False
         self._call = BufferedCall(fn, [stage_blocks, x0], self.riccati_outputs)
         self.rows = np.zeros((n_u + rs.shape[0], n_u))
         self._n3 = self.rows[:n_u].reshape(h, nu, n_u)  # N, by stage (a view)
@@ -520,9 +517,10 @@ class LDPHorizonQP:
         self._fu = np.empty(n_u)
         self.states = np.empty(h * nx)
 
-    def update(self) -> None:
-        """The factorisation, Γ̄, N and g of the step's stage blocks; :attr:`rows` from them."""
-        if not self.upstream:
+    def update(self, recursion: bool = True) -> None:
+        """The factorisation, Γ̄, N and g of the step's stage blocks (``recursion=False``: already written into
+        :attr:`riccati_outputs` by the caller's own call); :attr:`rows` from them."""
+        if recursion:
             self._call()
         np.matmul(self._gains[1:], self.gamma_z3[:-1], out=self._n3[1:])  # u_k = K_k z_k + L_k⁻¹ v_k
         self._n_diag[self._stages, :, self._stages, :] = self._linv

@@ -237,7 +237,7 @@ class DAQPBackend:
             cond.set_free_response_lti(lo[:nx], lo[r_dyn : r_dyn + nx])
         elif self._ldp:  # the least-distance form from the stage blocks (the Riccati recursion's outputs)
             assert isinstance(cond, LDPHorizonQP)  # (setup() sets both)
-            cond.update()
+            cond.update(recursion=not self._upstream)
         elif self._upstream or self._condense is not None:  # Γ and g straight into the condensed QP's arrays
             assert isinstance(cond, CondensedHorizonQP)
             if self._condense is not None:
@@ -265,8 +265,7 @@ class DAQPBackend:
                 lay.nx, lay.nu, lay.h, *self._weights_xu, self._row_states, self._stage_blocks, lo[: lay.nx]
             )
             self._ldp = True
-            if self._condense_upstream is not None and self._condense_upstream(cond):
-                cond.upstream = self._upstream = True
+            self._upstream = self._condense_upstream is not None and self._condense_upstream(cond)
         elif self._stage_blocks is not None and self._condense_upstream is not None and self._condense_upstream(cond):
             self._upstream = True
         elif self._stage_blocks is not None:

@@ -400,7 +400,7 @@ def test_fused_linearisation_and_riccati_equal_the_separate_call(setup120):
     settings = MPCSettings(qp_solver="daqp", horizon_steps=DAQP_LDP_MIN_HORIZON)
     ctrl = LTVMPC(model, EconomicCost(plan, road), settings).setup()
     cond = ctrl.solver.cond
-    assert ctrl.solver._ldp and cond.upstream
+    assert ctrl.solver._ldp and ctrl.solver._upstream
     nx = ctrl.lay.nx
     for k, t in enumerate((40.0, 41.0, 42.0)):
         u, rec = ctrl.step(plan.states[int(t)] + np.array([3.0, 0.4, -0.2]) * k, t)
