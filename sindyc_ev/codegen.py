@@ -71,7 +71,10 @@ def compiled_library(
         with tempfile.TemporaryDirectory(dir=folder) as tmp:  # built aside, then renamed: never half a file
             src, out = Path(tmp) / "nlp_functions.c", Path(tmp) / lib.name
             src.write_bytes(code)
-            run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            try:
+                run = subprocess.run([cc, *NLP_CFLAGS, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            except OSError as exc:  # the compiler found but not runnable: not the folder's fault
+                raise error(f"{who}: running the C compiler {cc} failed ({exc.strerror or exc})") from None
             if run.returncode != 0:
                 last = (run.stderr.strip().splitlines() or ["?"])[-1]
                 raise error(f"{who}: compiling the generated code failed: {last}")

@@ -441,3 +441,19 @@ def test_jit_with_an_unwritable_cache_says_where_and_how_to_fix_it(setup120, mon
     ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=True))
     with pytest.raises(ControllerError, match=r"cannot keep the compiled code in .*a_file.*SINDYC_EV_CACHE_DIR"):
         ctrl.setup()
+
+
+def test_jit_with_a_compiler_that_cannot_run_names_the_compiler_not_the_cache(setup120, monkeypatch, tmp_path):
+    """A ``cc`` found on the path but not executable: the error names the compiler (the cache folder is fine)."""
+    import shutil
+
+    from sindyc_ev.errors import ControllerError
+
+    model, cycle, plan, road = setup120
+    fake = tmp_path / "cc"
+    fake.write_text("not a program\n")  # no execute bit: running it fails with EACCES
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(shutil, "which", lambda name: str(fake))
+    ctrl = LTVMPC(model, EconomicCost(plan, road), MPCSettings(qp_solver="daqp", jit=True))
+    with pytest.raises(ControllerError, match=r"running the C compiler .*cc failed"):
+        ctrl.setup()
