@@ -240,6 +240,7 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
         ("ltv auto", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="auto")),
     ]
     if jit:
+        spec.append(("qp-daqp jit", DAQPMPC, lin, MPCSettings(horizon_steps=h, jit=True)))
         spec.append(("ltv daqp jit", LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)))
     if only is not None:
         spec = [row for row in spec if row[0] in only]
@@ -254,6 +255,7 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
     for name, floor in (
         ("qp-osqp", OSQPFloor),
         ("qp-daqp", DAQPFloor),
+        ("qp-daqp jit", DAQPFloor),
         ("ltv osqp", OSQPFloor),
         ("ltv daqp", DAQPFloor),
     ):
@@ -278,6 +280,7 @@ def run_lockstep(lanes: list[Lane], n_steps: int, seed: int = 0) -> None:
 FLOOR_NAMES = {
     ("qp-osqp", 0): "osqp.solve() on qp-osqp's QP",
     ("qp-daqp", 0): "daqp solve() on qp-daqp's QP",
+    ("qp-daqp jit", 0): "daqp solve() on qp-daqp jit's QP",
     ("ltv osqp", 0): "osqp.solve() on ltv's QP",
     ("ltv daqp", 0): "daqp solve() on ltv daqp's QP",
 }
@@ -698,34 +701,34 @@ def targets(results: dict) -> list[dict]:
 
 
 #: Lanes of ``--vs-solver`` (issue 26): the QP steps against their solvers' own solve call.
-VS_SOLVER_LANES = ("qp-osqp", "qp-daqp", "ltv osqp", "ltv daqp", "ltv daqp jit")
+VS_SOLVER_LANES = ("qp-osqp", "qp-daqp", "qp-daqp jit", "ltv osqp", "ltv daqp", "ltv daqp jit")
 #: Where issue 26's QP work starts: ``before ...`` lanes run its DAQP back end and LTV-QP in this process.
 VS_SOLVER_BEFORE = "8d0c5ee"
 
 
 def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
-    """``before qp-daqp``, ``before ltv daqp`` (interpreted and jit) and ``before nmpc``: the DAQP back end,
-    LTV-QP and NMPC of ``rev`` (their imports resolve to today's assembly, costs, condensing and
-    transcription), loaded from git into this process."""
+    """``before qp-daqp``, ``before ltv daqp`` (interpreted and jit) and ``before nmpc``: the QP assembly, LTI
+    model, OSQP and DAQP back ends, LTV-QP and NMPC of ``rev`` (their other imports resolve to today's costs,
+    condensing and transcription), loaded from git into this process."""
     from _before import module_at
 
-    dq = module_at(rev, "control.qp.daqp_backend")
-    lt = module_at(
-        rev,
-        "control.qp.ltv",
-        {
-            "from sindyc_ev.control.qp.daqp_backend import DAQPBackend": "from sindyc_ev.control.qp._before_daqp_backend import DAQPBackend"
-        },
-    )
+    qp = "from sindyc_ev.control.qp."
+    old = {f"{qp}{m} import": f"{qp}_before_{m} import" for m in ("assembly", "lti", "osqp_backend", "daqp_backend")}
+    module_at(rev, "control.qp.assembly")
+    module_at(rev, "control.qp.lti", old)
+    osqp = module_at(rev, "control.qp.osqp_backend", old)
+    dq = module_at(rev, "control.qp.daqp_backend", old)
+    lt = module_at(rev, "control.qp.ltv", old)
     lin, phy = models
     spec = [
+        ("before qp-osqp", osqp.OSQPMPC, lin, MPCSettings(horizon_steps=h)),
         ("before qp-daqp", dq.DAQPMPC, lin, MPCSettings(horizon_steps=h)),
         ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
         ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)),
     ]
     lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
     for ln in lanes:
-        ln.floors.append(DAQPFloor(ln.ctrl))
+        ln.floors.append(OSQPFloor(ln.ctrl) if ln.name == "before qp-osqp" else DAQPFloor(ln.ctrl))
     nm = module_at(rev, "control.nmpc")
     lanes.append(
         Lane(
@@ -835,7 +838,7 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
         checks.append({"target": target, "measured": round(value, 3), "met": bool(value <= limit)})
 
     r20, r80 = horizons.get("20", {}), horizons.get("80", {})
-    for name in ("qp-daqp", "ltv daqp"):
+    for name in ("qp-daqp", "qp-daqp jit", "ltv daqp"):
         if "step_over_bare_solve" in r20.get(name, {}):
             add(f"H = 20: {name} step ≤ 3 × its bare solve()", r20[name]["step_over_bare_solve"], 3.0)
     for name in ("ltv daqp", "ltv daqp jit"):

@@ -43,8 +43,9 @@ def add_qp_solver(p: argparse.ArgumentParser) -> None:
         "--jit",
         action="store_true",
         help="compile the per-step CasADi functions with the system's C compiler, the same numbers: "
-        "ltv, ltv-robust: the linearisation (with daqp, fused with the condensing) at setup; nmpc: the "
-        "NLP's functions, kept on disk so a second run compiles nothing",
+        "qp, qp-osqp, qp-daqp: the step's vectors (qp-daqp: fused with its condensing); ltv, ltv-robust: "
+        "the linearisation (with daqp, fused with the condensing) and the step's vectors; nmpc: the "
+        "NLP's functions; kept on disk so a second run compiles nothing",
     )
 
 

@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from scipy.linalg import expm
 
 from sindyc_ev.control.base import Controller, StepRecord
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
 
 if TYPE_CHECKING:
     from sindyc_ev.control.costs import CostStructure, HorizonCost
@@ -54,14 +55,6 @@ def discrete_affine(model, x_op, u_op, dt_s: float):
         return a, b, f0.ravel() - a @ x_op - b @ u_op
     a, b, c = model.linearize(x_op, u_op)
     return zoh_discretise(a, b, c, dt_s)
-
-
-def _as_index(idx):
-    """A slice for a contiguous increasing index array (basic indexing: views, no copies), else it."""
-    idx = np.asarray(idx, dtype=np.int64)
-    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
-        return slice(int(idx[0]), int(idx[0]) + idx.size)
-    return idx
 
 
 class QPLayout:
@@ -127,7 +120,11 @@ class SparseQP:
 
 class SparseQPController(Controller):
     """Shared formulation; subclasses provide the model matrices (:meth:`_prepare_model`,
-    :meth:`_step_data`) and the back end (:meth:`_setup_solver`, :meth:`_solve`)."""
+    :meth:`_stage_affine`, :meth:`_step_data`) and the back end (:meth:`_setup_solver`, :meth:`_solve`).
+
+    A step's q, l, u are one CasADi SX function of the measured state, the model's stage terms and the
+    cost's step data, evaluated on bound arrays (:meth:`_build_vector_call`; compiled with
+    ``settings.jit``), which a back end may extend with its own per-step data (DAQP's LTI condensing)."""
 
     # set by setup(): _build() calls _require_cost(), so a built controller has a cost and its structure
     cost: HorizonCost
@@ -141,6 +138,9 @@ class SparseQPController(Controller):
 
         def _prepare_model(self) -> None: ...
         def _step_data(self, x, t_s): ...
+        # (inputs, arrays, c): the model's extra SX inputs of the step's call with the arrays bound to them,
+        # and its scaled affine terms c̃ (SX of the measured x), one row per stage (H, nx)
+        def _stage_affine(self, x): ...
         def _setup_solver(self, amat, q, lo, up, a, b) -> None: ...
 
     def _scales(self):
@@ -354,68 +354,130 @@ class SparseQPController(Controller):
         self._step_buffers()
 
     def _step_buffers(self) -> None:
-        """The step's q, l, u and their work arrays, allocated once (filled in place every step)."""
-        h, nx, ns = self.lay.h, self.lay.nx, self.structure.n_soft
+        """The step's q, l, u (written by its CasADi call every step) and the warm start's arrays, allocated once."""
+        nx = self.lay.nx
         self._q, self._lo, self._up = self.q0.copy(), self.l0.copy(), self.u0.copy()
-        self._xr, self._x0s = np.empty(nx), np.empty(nx)
         self._guess, self._guess_xr = np.zeros(self.lay.n), np.empty(nx)  # OSQP's warm start (slacks 0)
         self._y_guess = np.empty(self.m)
-        self._lo_dyn = self._lo[self.r_dyn : self.r_xbox].reshape(h, nx)  # views into l and u
-        self._up_dyn = self._up[self.r_dyn : self.r_xbox].reshape(h, nx)
-        self._lo_soft = self._lo[self.r_soft : self.r_soft + ns * h].reshape(ns, h).T
-        self._up_soft = self._up[self.r_soft + ns * h : self.r_sig].reshape(ns, h).T
         self._xs_si = self.x_scale[self._si]
         self._soft_names = [self.model.state_names[i] for i in self._si]
-        self._q_states = self._q[nx : self.lay.n_x].reshape(h, nx)  # q of the states of stages 1 … H
-        self._qs_index = _as_index(self._qs)
+        self._x_in = np.zeros(nx)  # the step call's inputs (a rebuild, _fuse_vectors, keeps them)
+        self._vector_inputs()
 
-    def _step_vectors(self, x, data, c):
-        """q, l, u of one step from measured ``x`` (c: scaled affine terms, shape (H, nx), or (nx,)
-        for every stage), written into the same arrays every step (copy what you keep)."""
+    # -- the step's q, l, u: one CasADi function on bound arrays -----------------------------
+    def _vector_inputs(self):
+        """The step data the vectors read (only what the cost's structure uses): a list of
+        (StepData attribute, its array) and the window's ``[lower, upper, stage]`` (or None)."""
         cs, lay = self.structure, self.lay
-        h, nx, ns = lay.h, lay.nx, cs.n_soft
-        xr = np.multiply(x, self._offset_mask, out=self._xr)
-        q = self._q
-        np.copyto(q, self.q0)
-        if self._qs.size:
-            qs = self._qs_index
-            self._q_states[:, qs] = self._q_coef * (data.state_ref[:, qs] - xr[qs])
-        if self._lin_pos.size:
-            q[self._lin_pos] += data.state_linear[self._lin_k, self._lin_i] * self._lin_scale
-        if self._rs.size:
-            q[self._r_ix] += self._r_coef * data.input_ref[:, self._rs]
-        if self._rd.size:
-            q[self._iu[0, self._rd]] += self._rd_coef * data.u_prev[self._rd]
-        lo, up = self._lo, self._up
-        np.copyto(lo, self.l0)
-        np.copyto(up, self.u0)
-        np.subtract(x, xr, out=self._x0s)
-        self._x0s /= self.x_scale
-        lo[:nx] = self._x0s
-        up[:nx] = self._x0s
-        if self._dist_rows.size:  # measured disturbances: known, previewed, not optimised
-            d = data.disturbance / self._dist_scale
-            lo[self._dist_rows] = d
-            up[self._dist_rows] = d
-        self._lo_dyn[...] = c
-        self._up_dyn[...] = c
-        if self._hd.size and not self._hard_static:
-            shift = np.tile(xr[self._hd] / self.x_scale[self._hd], h)
-            lo[self.r_xbox : self.r_ubox] = self._hard_lo - shift
-            up[self.r_xbox : self.r_ubox] = self._hard_hi - shift
-        if ns:
-            xr_si = xr[self._si]
-            np.subtract(data.soft_lower, xr_si, out=self._lo_soft)
-            self._lo_soft /= self._xs_si
-            np.subtract(data.soft_upper, xr_si, out=self._up_soft)
-            self._up_soft /= self._xs_si
+        h, nx, nu = lay.h, lay.nx, lay.nu
+        used = [
+            ("state_ref", (h, nx), self._qs.size),
+            ("state_linear", (h, nx), self._lin_pos.size),
+            ("input_ref", (h, nu), self._rs.size),
+            ("u_prev", (nu,), self._rd.size),
+            ("disturbance", (h, self._dist_scale.size), self._dist_rows.size),
+            ("soft_lower", (h, cs.n_soft), cs.n_soft),
+            ("soft_upper", (h, cs.n_soft), cs.n_soft),
+        ]
+        self._data_in = [(name, np.zeros(shape)) for name, shape, n in used if n]
+        self._win_in = np.zeros(3) if cs.window_state is not None else None
+
+    def _vector_expressions(self, x, c, d: dict, win):
+        """q, l, u (SX) of a step from the measured ``x``, the stage terms ``c`` (H, nx), the step
+        data ``d`` (name -> flat row-major SX) and the window's ``[lower, upper, stage]``."""
+        cs, lay = self.structure, self.lay
+        h, nx, nu, ns = lay.h, lay.nx, lay.nu, cs.n_soft
+        mask = self._offset_mask
+        xr = [x[i] if mask[i] else 0.0 for i in range(nx)]  # the offset of the scaled states
+        q = [ca.SX(v) for v in self.q0]
+        for j, i in enumerate(self._qs.tolist()):  # tracked states: coef · (ref − offset)
+            for k in range(h):
+                q[int(self._ix[k, i])] = self._q_coef[j] * (d["state_ref"][k * nx + i] - xr[i])
+        for pos, k, i, sc in zip(self._lin_pos.tolist(), self._lin_k.tolist(), self._lin_i.tolist(), self._lin_scale):
+            q[pos] = q[pos] + d["state_linear"][k * nx + i] * sc
+        for jj, j in enumerate(self._rs.tolist()):
+            for k in range(h):
+                pos = int(self._iu[k, j])
+                q[pos] = q[pos] + self._r_coef[jj] * d["input_ref"][k * nu + j]
+        for jj, j in enumerate(self._rd.tolist()):
+            pos = int(self._iu[0, j])
+            q[pos] = q[pos] + self._rd_coef[jj] * d["u_prev"][j]
+        lo, up = [ca.SX(v) for v in self.l0], [ca.SX(v) for v in self.u0]
+
+        def fix(row, value):
+            lo[row] = up[row] = value
+
+        for i in range(nx):  # x̃_0 = the measured x in scaled deviations
+            fix(i, (x[i] - xr[i]) / self.x_scale[i])
+        nd = self._dist_scale.size
+        for k in range(h if self._dist_rows.size else 0):  # measured disturbances: known, previewed
+            for j in range(nd):
+                fix(int(self._dist_rows[k, j]), d["disturbance"][k * nd + j] / self._dist_scale[j])
+        for k in range(h):
+            for i in range(nx):
+                fix(self.r_dyn + k * nx + i, c[k][i])
+        nh = self._hd.size
+        if nh and not self._hard_static:
+            for k in range(h):
+                for j, i in enumerate(self._hd.tolist()):
+                    r = self.r_xbox + k * nh + j
+                    shift = xr[i] / self.x_scale[i]
+                    lo[r] = self._hard_lo[k * nh + j] - shift
+                    up[r] = self._hard_hi[k * nh + j] - shift
+        for n, i in enumerate(self._si.tolist()):
+            for k in range(h):
+                lo[self.r_soft + n * h + k] = (d["soft_lower"][k * ns + n] - xr[i]) / self._xs_si[n]
+                up[self.r_soft + ns * h + n * h + k] = (d["soft_upper"][k * ns + n] - xr[i]) / self._xs_si[n]
         if cs.window_state is not None:
             iw = cs.window_state
             sc = self.x_scale[iw]
-            lo[self.r_win] = (data.window_lower - xr[iw]) / sc
-            up[self.r_win + 1] = (data.window_upper - xr[iw]) / sc
+            lo[self.r_win] = (win[0] - xr[iw]) / sc
+            up[self.r_win + 1] = (win[1] - xr[iw]) / sc
+        return ca.vertcat(*q), ca.vertcat(*lo), ca.vertcat(*up)
+
+    def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=()) -> None:
+        """The step's q, l, u as one CasADi SX function on bound arrays (:class:`~..casadi_eval.BufferedCall`),
+        compiled with ``settings.jit``. ``fuse(q, l, u, win, *inputs)`` lets a back end compute more
+        from them in the same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its
+        SX results are written into ``fuse_outputs``, its inputs read from ``fuse_inputs``."""
+        lay = self.lay
+        x = ca.SX.sym("x", lay.nx)
+        model_in, model_arrays, c = self._stage_affine(x)
+        d = {name: ca.SX.sym(name, a.size) for name, a in self._data_in}
+        win = ca.SX.sym("window", 3) if self._win_in is not None else ca.SX.zeros(3)
+        q, lo, up = self._vector_expressions(x, c, d, win)
+        extra_in = [ca.SX.sym(f"fuse_in{i}", a.size) for i, a in enumerate(fuse_inputs)]
+        extra_out = list(fuse(q, lo, up, win, *extra_in)) if fuse is not None else []
+        win_in = [win] if self._win_in is not None else []
+        fn = casadi_function(
+            "qp_step_vectors",
+            [x, *model_in, *d.values(), *win_in, *extra_in],
+            [q, lo, up, *extra_out],
+            self.settings.jit,
+        )
+        arrays = [self._x_in, *model_arrays, *(a for _, a in self._data_in)]
+        arrays += [self._win_in] if self._win_in is not None else []
+        self._vector_call = BufferedCall(fn, [*arrays, *fuse_inputs], [self._q, self._lo, self._up, *fuse_outputs])
+
+    def _fuse_vectors(self, fuse, inputs, outputs) -> bool:
+        """Rebuild the step's call with a back end's ``fuse`` (:meth:`_build_vector_call`) and evaluate
+        it on the step data it holds (the first step's); True, as the back end then computes nothing."""
+        self._build_vector_call(fuse, inputs, outputs)
+        self._vector_call()
+        return True
+
+    def _step_vectors(self, x, data):
+        """q, l, u of one step from measured ``x`` (after the model's own per-step call, which writes
+        the stage terms the function reads), written into the same arrays every step (copy what you keep)."""
+        np.copyto(self._x_in, x)
+        for name, a in self._data_in:
+            np.copyto(a, getattr(data, name))
+        if self._win_in is not None:
+            w = self._win_in
+            w[0], w[1], w[2] = data.window_lower, data.window_upper, data.window_stage
             self._next_win_stage = int(data.window_stage)
-        return q, lo, up
+        self._vector_call()
+        return self._q, self._lo, self._up
 
     # -- soft limits no input can reach ----------------------------------------------------
     def _input_box(self):
@@ -525,6 +587,7 @@ class SparseQPController(Controller):
         self._build_constraints()
         self._prepare_vectors()
         self._prepare_model()
+        self._build_vector_call()
         self._last = None
         x_first, t_first = self._first_point()
         a, b, q, lo, up = self._step_data(x_first, t_first)

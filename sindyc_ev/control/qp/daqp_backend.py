@@ -64,6 +64,13 @@ STATUS_MAP = {
 }
 
 
+def _const(m):
+    """A constant matrix for SX products, without its zero entries (no instructions for them)."""
+    import casadi as ca
+
+    return ca.sparsify(ca.DM(np.ascontiguousarray(m)))
+
+
 class DAQPBackend:
     """The controllers' sparse QP condensed onto its inputs and solved by DAQP (dual active set).
 
@@ -108,9 +115,10 @@ class DAQPBackend:
 
     name = "daqp"
 
-    def __init__(self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None):
+    def __init__(self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None, vectors_upstream=None):
         self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
         self._condense_upstream = condense_upstream
+        self._vectors_upstream = vectors_upstream
         self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
         self.time_limit_s = 0.0  # DAQP's time_limit (0: none)
 
@@ -212,6 +220,7 @@ class DAQPBackend:
         self._cold = True
         self._condense: BufferedCall | None = None
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
+        self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
@@ -248,6 +257,27 @@ class DAQPBackend:
             cond.set_dynamics(a, b)
             cond.set_free_response(a, lo[r_dyn : self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
 
+    def _lti_condensing(self, q, lo, up, win):
+        """f, the bounds and g of the LTI condensed QP as SX of the sparse q, l, u and the window's
+        ``[lower, upper, stage]`` (what :meth:`_dynamics` and :meth:`_vectors` compute), for the
+        controller's per-step call (``vectors_upstream``)."""
+        import casadi as ca
+
+        cond, lay, r_dyn = self.cond, self.qp.lay, self.qp.rows["dyn"]
+        assert isinstance(cond, CondensedHorizonQP)  # (LTI)
+        nx, n_u = lay.nx, cond.n_u
+        g = ca.mtimes(_const(cond._phi), lo[:nx]) + ca.mtimes(_const(cond._s), lo[r_dyn : r_dyn + nx])
+        f = ca.mtimes(_const(cond.gamma.T), ca.DM(cond._w) * g + q[nx : lay.n_x]) + q[lay.n_x : lay.i_sig_w]
+        g_rows = [g[int(p)] for p in cond.row_pos]
+        if self._i_win is not None:  # the window row reads its state at the step's stage (win[2], 1 … H)
+            iw = self.qp.window_state
+            g_rows[self._i_win] = sum(ca.if_else(win[2] == k, g[(k - 1) * nx + iw], 0.0) for k in range(1, lay.h + 1))
+        shift = ca.vertcat(*g_rows)
+        lo_src, up_src = self._lo_src.tolist(), self._up_src.tolist()
+        bl = ca.vertcat(lo[lo_src[:n_u]], lo[lo_src[n_u:]] - shift)
+        bu = ca.vertcat(up[up_src[:n_u]], up[up_src[n_u:]] - shift)
+        return f, bu, bl, g
+
     def setup(self, qp, amat, q, lo, up, a, b) -> None:
         """Γ, the Hessian and DAQP's workspace on the first step's QP (``amat`` is not used: the
         rows are built from ``qp`` and the stage matrices ``a``, ``b``)."""
@@ -259,6 +289,8 @@ class DAQPBackend:
         cond.set_dynamics(a, b)
         if self.lti:
             cond.set_lti(a[0])
+            if self._vectors_upstream is not None:
+                self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
             self.cond = cond = LDPHorizonQP(
@@ -271,8 +303,9 @@ class DAQPBackend:
         elif self._stage_blocks is not None:
             fn = casadi_condensing(lay.h, lay.nx, lay.nu)
             self._condense = BufferedCall(fn, [self._stage_blocks, lo[: lay.nx]], [cond.gamma, cond.g])
-        self._dynamics(lo, None if self.lti else a, b)
-        self._vectors(q, lo, up)
+        if not self._fused:
+            self._dynamics(lo, None if self.lti else a, b)
+            self._vectors(q, lo, up)
         self.model = daqp.Model()
         self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter, "time_limit": self.time_limit_s}
         flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
@@ -286,11 +319,13 @@ class DAQPBackend:
         stage if it moved); ``z`` of the result is the sparse decision vector (None on failure)."""
         cond = self.cond
         structural = a is not None
-        self._dynamics(lo, a, b)
+        if not self._fused:
+            self._dynamics(lo, a, b)
         if window_stage is not None and self._i_win is not None:
             cond.set_row_state(self._i_win, window_stage, self.qp.window_state)
             structural = True
-        self._vectors(q, lo, up)
+        if not self._fused:
+            self._vectors(q, lo, up)
         data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
         if structural:  # (the least-distance form's Hessian is the identity throughout)
             data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
@@ -346,7 +381,7 @@ class DAQPMPC(LTIModel, SparseQPController):
     _screen_unreachable = False  # DAQP never adds a row that cannot be active: screening costs only
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
-        self.solver = DAQPBackend(self.settings.max_iter, lti=True)
+        self.solver = DAQPBackend(self.settings.max_iter, lti=True, vectors_upstream=self._fuse_vectors)
         self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
 
     def _solve(self, x, t_s):

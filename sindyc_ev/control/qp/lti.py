@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from sindyc_ev.control.qp.assembly import discrete_affine
@@ -29,7 +30,6 @@ class LTIModel:
         # c̃ = (A x_ref + c − x_ref) / scale with x_ref = mask ∘ x: an affine map of the measured x
         self._c_gain = (ad - np.eye(ad.shape[0])) * self._offset_mask[None, :] / self.x_scale[:, None]
         self._c_offset = cd / self.x_scale
-        self._c = np.empty(ad.shape[0])
         self._a_scaled, self._b_scaled, _ = self._scaled_stage_matrices(
             ad[None], bd[None], cd[None], np.zeros(ad.shape[0])
         )
@@ -52,13 +52,18 @@ class LTIModel:
         radius = np.cumsum(np.stack([np.abs(p @ b) @ uhalf for p in powers[:-1]]), axis=0)
         return phi, s_cum, radius, s_cum @ (b @ umid)
 
+    def _stage_affine(self, x):
+        """No per-step model input: c̃ = G x + c̃_0, the same at every stage."""
+        c = ca.mtimes(ca.DM(self._c_gain), x) + ca.DM(self._c_offset)
+        return [], [], [c] * self.settings.horizon_steps
+
     def _step_data(self, x, t_s):
         """Scaled dynamics and q, l, u of the step at ``t_s`` from measured ``x``."""
         data = self.cost.data(t_s, x, self._u_prev)
-        c = np.matmul(self._c_gain, x, out=self._c)  # the same for every stage
-        c += self._c_offset
-        q, lo, up = self._step_vectors(x, data, c)
+        q, lo, up = self._step_vectors(x, data)
         if self._reach_maps is not None and self._screen_unreachable:
             phi, s_cum, radius, m = self._reach_maps
-            self._screen_soft_rows((phi @ lo[: self.lay.nx] + s_cum @ c + m, radius), lo, up)
+            nx = self.lay.nx
+            c = lo[self.r_dyn : self.r_dyn + nx]  # (the dynamics rows' bounds are c̃)
+            self._screen_soft_rows((phi @ lo[:nx] + s_cum @ c + m, radius), lo, up)
         return self._a_scaled, self._b_scaled, q, lo, up

@@ -90,9 +90,15 @@ class LTVMPC(OSQPController):
         np.multiply(x, self._offset_mask, out=self._lin_xr)
         self._lin()
         nx, nu, out = self.lay.nx, self.lay.nu, self._lin_out
-        a, b, c = out[:, :, :nx], out[:, :, nx : nx + nu], out[:, :, -1]
-        q, lo, up = self._step_vectors(x, data, c)
-        return a, b, q, lo, up
+        q, lo, up = self._step_vectors(x, data)  # (reads c̃ from the linearisation's output)
+        return out[:, :, :nx], out[:, :, nx : nx + nu], q, lo, up
+
+    def _stage_affine(self, x):
+        """c̃_k read from the linearisation's output array (its last column)."""
+        nx, nu, h = self.lay.nx, self.lay.nu, self.lay.h
+        w = nx + nu + 1
+        blocks = ca.SX.sym("stage_blocks", h * nx * w)  # _lin_out, row-major (h, nx, w)
+        return [blocks], [self._lin_out], [[blocks[(k * nx + i) * w + w - 1] for i in range(nx)] for k in range(h)]
 
     def qp_backend(self) -> str:
         """The QP back end this controller uses: ``settings.qp_solver``, with ``"auto"`` resolved by

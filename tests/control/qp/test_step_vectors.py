@@ -1,0 +1,195 @@
+"""The QP controllers' per-step vectors come from one CasADi call (``SparseQPController._step_vectors``,
+fused with DAQP's LTI condensing): checked against the numpy formulation it replaced, written out here
+as the reference, on every branch of the formulation (tracked states, linear terms, referenced inputs,
+rate terms, measured disturbances, hard bounds in deviation form, soft limits, the window)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sindyc_ev import System
+from sindyc_ev.control.costs import CostWrapper, Reference, TrackingCost
+from sindyc_ev.control.qp import LTVMPC, OSQPMPC
+from sindyc_ev.control.qp.daqp_backend import DAQPMPC, DAQPBackend
+from sindyc_ev.control.settings import MPCSettings
+
+
+def reference_vectors(ctrl, x, data):
+    """q, l, u of the step, by the numpy formulation of ``SparseQPController._step_vectors`` before it
+    became one CasADi function (independent of it: only the controller's index arrays are shared)."""
+    cs, lay = ctrl.structure, ctrl.lay
+    h, nx, ns = lay.h, lay.nx, cs.n_soft
+    if hasattr(ctrl, "_lin_out"):  # LTV: c̃_k from the linearisation
+        c = ctrl._lin_out[:, :, -1]
+    else:
+        c = np.broadcast_to(ctrl._c_gain @ x + ctrl._c_offset, (h, nx))
+    xr = x * ctrl._offset_mask
+    q = ctrl.q0.copy()
+    qs = ctrl._qs
+    if qs.size:
+        q[nx : lay.n_x].reshape(h, nx)[:, qs] = ctrl._q_coef * (data.state_ref[:, qs] - xr[qs])
+    if ctrl._lin_pos.size:
+        q[ctrl._lin_pos] += data.state_linear[ctrl._lin_k, ctrl._lin_i] * ctrl._lin_scale
+    if ctrl._rs.size:
+        q[ctrl._r_ix] += ctrl._r_coef * data.input_ref[:, ctrl._rs]
+    if ctrl._rd.size:
+        q[ctrl._iu[0, ctrl._rd]] += ctrl._rd_coef * data.u_prev[ctrl._rd]
+    lo, up = ctrl.l0.copy(), ctrl.u0.copy()
+    lo[:nx] = up[:nx] = (x - xr) / ctrl.x_scale
+    if ctrl._dist_rows.size:
+        lo[ctrl._dist_rows] = up[ctrl._dist_rows] = data.disturbance / ctrl._dist_scale
+    lo[ctrl.r_dyn : ctrl.r_xbox] = up[ctrl.r_dyn : ctrl.r_xbox] = np.asarray(c).ravel()
+    hd = ctrl._hd
+    if hd.size and not ctrl._hard_static:
+        shift = np.tile(xr[hd] / ctrl.x_scale[hd], h)
+        lo[ctrl.r_xbox : ctrl.r_ubox] = ctrl._hard_lo - shift
+        up[ctrl.r_xbox : ctrl.r_ubox] = ctrl._hard_hi - shift
+    if ns:
+        si = ctrl._si
+        lo[ctrl.r_soft : ctrl.r_soft + ns * h] = ((data.soft_lower - xr[si]) / ctrl.x_scale[si]).T.ravel()
+        up[ctrl.r_soft + ns * h : ctrl.r_sig] = ((data.soft_upper - xr[si]) / ctrl.x_scale[si]).T.ravel()
+    if cs.window_state is not None:
+        iw = cs.window_state
+        lo[ctrl.r_win] = (data.window_lower - xr[iw]) / ctrl.x_scale[iw]
+        up[ctrl.r_win + 1] = (data.window_upper - xr[iw]) / ctrl.x_scale[iw]
+    return q, lo, up
+
+
+def _assert_same(got, want):
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(np.isinf(g), np.isinf(w))
+        fin = np.isfinite(w)
+        np.testing.assert_allclose(g[fin], w[fin], rtol=1e-13, atol=1e-13)
+        np.testing.assert_array_equal(g[~fin], w[~fin])
+
+
+# -- a toolkit system with every per-step term ---------------------------------------------------------
+def _room(x, u, p):
+    return [-p["a"] * (x[0] - u[1]) + p["b"] * u[0], x[0] - p["c"] * x[1] ** 3]
+
+
+ROOM = System(
+    "room2",
+    [("temp_c", "degC"), ("mass_kg", "kg")],
+    [("heat_w", "W")],
+    _room,
+    {"a": 0.1, "b": 0.01, "c": 0.02},
+    input_bounds={"heat_w": (0.0, 250.0)},
+    state_bounds={"temp_c": (-20.0, 60.0), "mass_kg": (-50.0, 50.0)},
+    enforced_bounds={"mass_kg": (-40.0, 40.0)},
+    x0=[20.0, 1.0],
+    disturbances=[("t_amb_c", "degC")],
+)
+T = np.arange(0.0, 30.0 + 1e-9, 0.5)
+REF = Reference(
+    T,
+    {
+        "temp_c": 20.0 + np.sin(T),
+        "t_amb_c": np.where(T > 5.0, -10.0, 10.0),
+        "heat_w": 100.0 + 10 * np.cos(T),
+    },
+)
+
+
+class _DeviationForm(CostWrapper):
+    """The tracking cost with its QP states in deviation form (as the EV's economic cost has some): the
+    hard bounds then move with the measured state every step."""
+
+    def bind(self, model, settings):
+        cs = self.cost.bind(model, settings)
+        return dataclasses.replace(cs, qp_x_offset=np.ones(model.n_states))
+
+    def data(self, t_s, x, u_prev):
+        return self.cost.data(t_s, x, u_prev)
+
+
+def _tracking(deviation: bool):
+    cost = TrackingCost(
+        REF,
+        weights={"temp_c": 1.0, "heat_w": 1e-4},
+        rate_weights={"heat_w": 1e-3},
+        limits={"temp_c": (15.0, 25.0)},
+    )
+    return _DeviationForm(cost) if deviation else cost
+
+
+@pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC, LTVMPC])
+@pytest.mark.parametrize("deviation", [False, True])
+def test_step_vectors_equal_the_numpy_formulation_on_every_term(cls, deviation):
+    ctrl = cls(ROOM, _tracking(deviation), MPCSettings(horizon_steps=6, dt_s=0.5)).setup()
+    assert ctrl._qs.size and ctrl._rs.size and ctrl._rd.size and ctrl._dist_rows.size and ctrl.structure.n_soft
+    assert ctrl._hd.size and ctrl._hard_static is not deviation
+    rng = np.random.default_rng(1)
+    for t_s in (0.0, 4.0, 9.5):
+        x = np.array([20.0, 1.0]) + rng.normal(0, 2.0, 2)
+        ctrl._u_prev = rng.uniform(0.0, 250.0, 1)
+        data = ctrl.cost.data(t_s, x, ctrl._u_prev)
+        if isinstance(ctrl, LTVMPC):
+            ctrl._reference(x, data)
+            np.multiply(x, ctrl._offset_mask, out=ctrl._lin_xr)
+            ctrl._lin()
+        got = [v.copy() for v in ctrl._step_vectors(x, data)]
+        _assert_same(got, reference_vectors(ctrl, x, data))
+
+
+@pytest.fixture(scope="module")
+def ev_case():
+    from sindyc_ev.ev.cycles import load_cycle
+    from sindyc_ev.ev.economic import EconomicCost
+    from sindyc_ev.ev.experiments import make_road, plan_trip
+    from sindyc_ev.ev.models import make_model
+
+    plant = make_model("general")
+    cyc = load_cycle("ftp75").head(80)
+    plan = plan_trip(plant, cyc).to_trajectory()
+    return plant, plan, (lambda: EconomicCost(plan, make_road(cyc, None)))
+
+
+@pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC])
+def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
+    """On the EV's economic cost (soft limits, the distance window, a linear term), the fused call's q, l, u
+    and, for DAQP, its f, bounds and free response equal the numpy path: the reference vectors above fed
+    to the back end's own numpy condensing."""
+    plant, plan, cost = ev_case
+    ctrl = cls(plant, cost(), MPCSettings(horizon_steps=20)).setup()
+    cs = ctrl.structure
+    assert cs.n_soft and cs.window_state is not None and ctrl._lin_pos.size
+    if cls is DAQPMPC:
+        assert ctrl.solver._fused
+        ref = DAQPBackend(ctrl.settings.max_iter, lti=True)  # the numpy path: no vectors_upstream
+        ref._formulate(ctrl.sparse_qp())
+        ref.cond.set_dynamics(ctrl._a_scaled, ctrl._b_scaled)
+        ref.cond.set_lti(ctrl._a_scaled[0])
+    for k in (5, 30, 70, 79):  # 70 and 79: the window's stage moves near the trip's end (stages 10, 1)
+        x, t_s = plan.states[k], float(plan.time_s[k])
+        data = ctrl.cost.data(t_s, x, ctrl._u_prev)
+        want = reference_vectors(ctrl, x, data)
+        got = [v.copy() for v in ctrl._step_vectors(x, data)]
+        if cls is OSQPMPC:  # (screening then rewrites some soft rows, after the call)
+            _assert_same(got, want)
+            continue
+        _assert_same(got, want)
+        b = ctrl.solver
+        if ref._i_win is not None:
+            ref.cond.set_row_state(ref._i_win, int(data.window_stage), cs.window_state)
+        ref._dynamics(want[1])
+        ref._vectors(*want)
+        _assert_same([b.cond.f, b._bl, b._bu, b.cond.g], [ref.cond.f, ref._bl, ref._bu, ref.cond.g])
+
+
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
+def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
+    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step call (``-ffp-contract=off``): the same inputs and
+    predictions, bit for bit, as the interpreted call over a stretch of closed loop."""
+    plant, plan, cost = ev_case
+    ctrls = [DAQPMPC(plant, cost(), MPCSettings(horizon_steps=20, jit=j)).setup() for j in (False, True)]
+    x = plan.states[0].copy()
+    for k in range(40):
+        (u0, r0), (u1, r1) = (c.step(x, float(plan.time_s[k])) for c in ctrls)
+        assert r0.success and r1.success
+        np.testing.assert_array_equal(u0, u1)
+        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
+        x = r0.predicted_states[1]
