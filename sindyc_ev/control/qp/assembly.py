@@ -25,6 +25,7 @@ from scipy.linalg import expm
 
 from sindyc_ev.control.base import Controller, StepRecord
 from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
+from sindyc_ev.control.qp.backend import ACCEPTED
 
 if TYPE_CHECKING:
     from sindyc_ev.control.costs import CostStructure, HorizonCost
@@ -525,11 +526,33 @@ class SparseQPController(Controller):
         self._win_stage = self._next_win_stage
         return self._window_values(self._win_stage), self._win_value_pos
 
-    def _unpack(self, z, x_ref):
-        lay = self.lay
-        xs = x_ref + z[: lay.n_x].reshape(lay.h + 1, lay.nx) * self.x_scale
-        us = z[lay.n_x : lay.i_sig_w].reshape(lay.h, lay.nu) * self.u_scale
-        return xs, us
+    def _build_solution_call(self) -> None:
+        """What a step's record needs of the decision vector z, as one SX call on bound arrays (compiled with
+        ``settings.jit``): the predicted states x_ref + S x̃ and inputs U ũ, the first input clipped to its box,
+        each soft limit's largest slack in its unit, and a flag for a non-finite z."""
+        cs, lay = self.structure, self.lay
+        h, nx, nu = lay.h, lay.nx, lay.nu
+        z, x = ca.SX.sym("z", lay.n), ca.SX.sym("x", nx)
+        xr = [x[i] if self._offset_mask[i] else 0.0 for i in range(nx)]
+        states = [xr[i] + z[k * nx + i] * self.x_scale[i] for k in range(h + 1) for i in range(nx)]
+        inputs = [z[lay.n_x + k * nu + j] * self.u_scale[j] for k in range(h) for j in range(nu)]
+        u0 = [ca.fmin(ca.fmax(inputs[j], cs.input_lower[j]), cs.input_upper[j]) for j in range(nu)]
+        slack = []
+        for n in range(cs.n_soft):
+            s_max = z[lay.sig(n, 1)]
+            for k in range(2, h + 1):
+                s_max = ca.fmax(s_max, z[lay.sig(n, k)])
+            slack.append(s_max * self._xs_si[n])
+        bad = 1 - (ca.fabs(ca.sum1(z)) < np.inf)  # (inf and nan compare False)
+        fn = casadi_function(
+            "qp_solution",
+            [z, x],
+            [ca.vertcat(*states), ca.vertcat(*inputs), ca.vertcat(*u0), ca.vertcat(*slack), bad],
+            self.settings.jit,
+        )
+        self._z_in = np.zeros(lay.n)
+        self._sol = (np.zeros((h + 1, nx)), np.zeros((h, nu)), np.zeros(nu), np.zeros(cs.n_soft), np.zeros(1))
+        self._solution_call = BufferedCall(fn, [self._z_in, self._x_in], list(self._sol))
 
     def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
         """The previous solution shifted by one step, re-expressed around the measured ``x``."""
@@ -552,14 +575,20 @@ class SparseQPController(Controller):
         """The step's input and record from the back end's :class:`~.backend.QPResult` (the
         record's status is the solver's own; success: an accepted status and a finite ``z``)."""
         cs, lay = self.structure, self.lay
-        success, z = res.ok, res.z
+        z = res.z
+        success = res.status in ACCEPTED and z is not None
         if success:
-            states, inputs = self._unpack(z, self._ref(x_ref))
-            u = np.minimum(np.maximum(inputs[0], cs.input_lower), cs.input_upper)
+            self._z_in[...] = z
+            self._x_in[...] = x_ref
+            self._solution_call()
+            states_, inputs_, u_, slack_, bad = self._sol
+            success = not bad[0]
+        if success:
+            states, inputs, u = states_.copy(), inputs_.copy(), u_.copy()
             projected = False
             if cs.project_input is not None:
                 u, projected = cs.project_input(u)
-            slack = (z[lay.i_sig_s :].reshape(cs.n_soft, lay.h).max(axis=1) * self._xs_si).tolist()
+            slack = slack_.tolist()
             info = {
                 "slack_max": dict(zip(self._soft_names, slack)),
                 "window_slack": z[lay.i_sig_w : lay.i_sig_s].tolist(),
@@ -588,6 +617,7 @@ class SparseQPController(Controller):
         self._prepare_vectors()
         self._prepare_model()
         self._build_vector_call()
+        self._build_solution_call()
         self._last = None
         x_first, t_first = self._first_point()
         a, b, q, lo, up = self._step_data(x_first, t_first)

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from sindyc_ev.control.casadi_eval import BufferedCall
+from sindyc_ev.control.casadi_eval import BufferedCall, compiled_function
 from sindyc_ev.control.condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
 from sindyc_ev.control.qp.assembly import SparseQPController
 from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVER_ERROR, QPResult
@@ -115,8 +115,10 @@ class DAQPBackend:
 
     name = "daqp"
 
-    def __init__(self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None, vectors_upstream=None):
-        self.max_iter, self.lti, self._stage_blocks = max_iter, lti, stage_blocks
+    def __init__(
+        self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None, vectors_upstream=None, jit=False
+    ):
+        self.max_iter, self.lti, self._stage_blocks, self.jit = max_iter, lti, stage_blocks, jit
         self._condense_upstream = condense_upstream
         self._vectors_upstream = vectors_upstream
         self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
@@ -221,6 +223,7 @@ class DAQPBackend:
         self._condense: BufferedCall | None = None
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
+        self._decide: BufferedCall | None = None  # LTI, fused, jit: the decision vector by a compiled call
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
@@ -291,6 +294,13 @@ class DAQPBackend:
             cond.set_lti(a[0])
             if self._vectors_upstream is not None:
                 self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
+            if self._fused and self.jit:  # (interpreted, its Γ U is slower than numpy's: the numpy path then)
+                self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
+                self._decide = BufferedCall(
+                    compiled_function(self._decision_function()),
+                    [self._u_in, cond.g, lo, up, self._stage_in],
+                    [self._z],
+                )
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
             self.cond = cond = LDPHorizonQP(
@@ -323,6 +333,8 @@ class DAQPBackend:
             self._dynamics(lo, a, b)
         if window_stage is not None and self._i_win is not None:
             cond.set_row_state(self._i_win, window_stage, self.qp.window_state)
+            if self._decide is not None:
+                self._stage_in[0] = window_stage
             structural = True
         if not self._fused:
             self._vectors(q, lo, up)
@@ -342,13 +354,47 @@ class DAQPBackend:
             STATUS_MAP.get(flag, SOLVER_ERROR),
             status,
             info["iterations"],
-            self._decision(x, lo, up) if ok else None,
+            (self._decided(x) if self._decide is not None else self._decision(x, lo, up)) if ok else None,
             t_solve,
         )
 
     def reset(self) -> None:
         """The next solve starts from an empty working set, as the first one."""
         self._cold = True
+
+    def _decided(self, u) -> np.ndarray:
+        """:meth:`_decision` by the compiled :meth:`_decision_function` (LTI, fused, ``jit``: l and u are the
+        controller's arrays, bound at setup)."""
+        self._u_in[...] = u
+        self._decide()
+        return self._z
+
+    def _decision_function(self):
+        """:meth:`_decision` as one SX function of (U, g, l, u) for the LTI condensed QP (Γ constant)."""
+        import casadi as ca
+
+        cond, lay, r_win = self.cond, self.qp.lay, self.qp.rows["win"]
+        assert isinstance(cond, CondensedHorizonQP)  # (LTI)
+        u = ca.SX.sym("u", cond.n_u)
+        g, lo, up = ca.SX.sym("g", cond.g.size), ca.SX.sym("l", self.qp.rows["m"]), ca.SX.sym("u", self.qp.rows["m"])
+        states = ca.mtimes(_const(cond.gamma), u) + g
+        z = [lo[i] for i in range(lay.nx)] + [states[i] for i in range(states.shape[0])]
+        z += [u[i] for i in range(cond.n_u)] + [ca.SX(0.0)] * (lay.n - lay.i_sig_w)
+        for pos, sp_, lsrc, usrc in zip(
+            self._sig_pos.tolist(),
+            self._soft_state_pos.tolist(),
+            self._soft_lo_src.tolist(),
+            self._soft_up_src.tolist(),
+        ):
+            xs = states[sp_]
+            z[pos] = ca.fmax(ca.fmax(lo[lsrc] - xs, xs - up[usrc]), 0.0)
+        stage = ca.SX.sym("window_stage")
+        if self._i_win is not None:  # the window's state at its stage (1 … H, moved by solve(window_stage=...))
+            nx, iw, sw = lay.nx, self.qp.window_state, self._win_scale
+            xw = sum(ca.if_else(stage == k, states[(k - 1) * nx + iw], 0.0) for k in range(1, lay.h + 1))
+            z[lay.i_sig_w] = sw * ca.fmax(lo[r_win] - xw, 0.0)
+            z[lay.i_sig_w + 1] = sw * ca.fmax(xw - up[r_win + 1], 0.0)
+        return ca.Function("daqp_decision", [u, g, lo, up, stage], [ca.vertcat(*z)])
 
     def _decision(self, u, lo, up) -> np.ndarray:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
@@ -381,7 +427,9 @@ class DAQPMPC(LTIModel, SparseQPController):
     _screen_unreachable = False  # DAQP never adds a row that cannot be active: screening costs only
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
-        self.solver = DAQPBackend(self.settings.max_iter, lti=True, vectors_upstream=self._fuse_vectors)
+        self.solver = DAQPBackend(
+            self.settings.max_iter, lti=True, vectors_upstream=self._fuse_vectors, jit=self.settings.jit
+        )
         self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
 
     def _solve(self, x, t_s):

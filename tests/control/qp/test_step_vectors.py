@@ -182,8 +182,9 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
 
 @pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
 def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
-    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step call (``-ffp-contract=off``): the same inputs and
-    predictions, bit for bit, as the interpreted call over a stretch of closed loop."""
+    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``): the same QP data, so
+    the same inputs bit for bit, over a stretch of closed loop; the predictions to rounding (compiled, the
+    decision vector's Γ U is summed in another order than numpy's)."""
     plant, plan, cost = ev_case
     ctrls = [DAQPMPC(plant, cost(), MPCSettings(horizon_steps=20, jit=j)).setup() for j in (False, True)]
     x = plan.states[0].copy()
@@ -191,5 +192,36 @@ def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
         (u0, r0), (u1, r1) = (c.step(x, float(plan.time_s[k])) for c in ctrls)
         assert r0.success and r1.success
         np.testing.assert_array_equal(u0, u1)
-        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
+        np.testing.assert_allclose(r0.predicted_states, r1.predicted_states, rtol=1e-12, atol=1e-12)
         x = r0.predicted_states[1]
+
+
+@pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC, LTVMPC])
+def test_record_from_the_solution_call_equals_the_numpy_unpacking(cls):
+    """The record's predictions, first input (clipped to its box) and largest slacks from one call on z, against
+    numpy on the same z; a z with a NaN or an infinity is a failed step whatever the solver's status."""
+    from sindyc_ev.control.qp.backend import SOLVED, QPResult
+
+    ctrl = cls(ROOM, _tracking(True), MPCSettings(horizon_steps=6, dt_s=0.5)).setup()
+    cs, lay = ctrl.structure, ctrl.lay
+    rng = np.random.default_rng(3)
+    x = np.array([21.0, 0.5])
+    z = rng.normal(0.0, 3.0, lay.n)
+    u, rec = ctrl._record(1.0, 0.0, QPResult(SOLVED, "solved", 4, z.copy(), 1e-5), x)
+    assert rec.success and rec.iterations == 4 and rec.status == "solved"
+    x_ref = x * ctrl._offset_mask
+    states = x_ref + z[: lay.n_x].reshape(lay.h + 1, lay.nx) * ctrl.x_scale
+    inputs = z[lay.n_x : lay.i_sig_w].reshape(lay.h, lay.nu) * ctrl.u_scale
+    np.testing.assert_allclose(rec.predicted_states, states, rtol=1e-15)
+    np.testing.assert_allclose(rec.predicted_inputs, inputs, rtol=1e-15)
+    np.testing.assert_allclose(u, np.clip(inputs[0], cs.input_lower, cs.input_upper), rtol=1e-15)
+    slack = z[lay.i_sig_s :].reshape(cs.n_soft, lay.h).max(axis=1) * ctrl.x_scale[ctrl._si]
+    assert list(rec.info["slack_max"].values()) == pytest.approx(slack.tolist(), rel=1e-15)
+    assert rec.info["window_slack"] == []
+    states_kept = rec.predicted_states.copy()
+    for bad in (np.nan, np.inf, -np.inf):
+        zb = z.copy()
+        zb[lay.n - 1] = bad
+        u, rec_b = ctrl._record(1.5, 0.0, QPResult(SOLVED, "solved", 4, zb, 1e-5), x)
+        assert u is None and not rec_b.success and np.isnan(rec_b.predicted_states).all()
+    np.testing.assert_array_equal(rec.predicted_states, states_kept)  # a record keeps its own arrays
