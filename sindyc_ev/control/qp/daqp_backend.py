@@ -365,6 +365,7 @@ class DAQPBackend:
     def _decided(self, u) -> np.ndarray:
         """:meth:`_decision` by the compiled :meth:`_decision_function` (LTI, fused, ``jit``: l and u are the
         controller's arrays, bound at setup)."""
+        assert self._decide is not None  # (set up by setup() for this case)
         self._u_in[...] = u
         self._decide()
         return self._z
