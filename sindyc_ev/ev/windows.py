@@ -9,6 +9,7 @@ where the trip ends (``distance_stage``), not at the end of the horizon.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,7 +90,7 @@ def _interpolate(plan, road, t_stage):
 
 
 def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps, columns):
-    t_end = plan.time_s[-1]
+    t_end = float(plan.time_s[-1])
     if len(band_margin_mps):
         m = np.concatenate([[0.0], np.asarray(band_margin_mps, dtype=float)])
         mid = 0.5 * (lower + upper)
@@ -97,7 +98,7 @@ def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_
         # undershoot it (the model never reverses), and raising it would forbid stopping
         lower = np.where(lower > 0.0, np.minimum(lower + m, mid), lower)
         upper = np.maximum(upper - m, mid)
-    stage = int(np.clip(np.floor((t_end - t_s) / dt_s + 1e-9), 1, horizon))
+    stage = min(max(math.floor((t_end - t_s) / dt_s + 1e-9), 1), horizon)  # (scalar math: once per step)
     i_s, i_v = columns
     s_target = float(states[stage, i_s])
     if t_stage[stage] >= t_end - 1e-9 and hasattr(road, "cycle"):
