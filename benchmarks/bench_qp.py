@@ -810,6 +810,9 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
             rows["nmpc jit"]["energy_vs_interpreted_pct"] = 100.0 * (
                 rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0
             )
+        alone = alone_rows(h, repeats, models, plant, plan, road, t, n_steps, before)
+        for name, row in alone.items():
+            rows[name].update(row)
         print(f"\nH = {h}: step against its solver (medians of {repeats})")
         for name, row in rows.items():
             print(
@@ -825,8 +828,51 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                 + f", {row['battery_energy_wh']:.3f} Wh",
                 flush=True,
             )
+            if "alone_step_ms_median" in row:
+                print(
+                    f"  {'':18s} alone: step {row['alone_step_ms_median']:7.3f} ms, bare solve() "
+                    f"{row['alone_bare_solve_ms_median']:7.3f} ms ({row['alone_step_over_bare_solve']:5.1f}x)"
+                    + (f", {row['alone_step_vs_before']:.2f}x before" if "alone_step_vs_before" in row else "")
+                )
         out[str(h)] = rows
     return out
+
+
+#: Lanes of ``--vs-solver`` also run alone: each closed loop by itself, as a controller runs in use (in lock step
+#: every lane's step follows others' and finds the caches filled with their data).
+ALONE_LANES = ("qp-daqp", "qp-daqp jit", "ltv daqp")
+
+
+def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int, before: str | None) -> dict:
+    """``alone_*`` figures of :data:`ALONE_LANES` (and their ``before`` lanes): each lane's closed loop run by
+    itself, its step and its bare solve (the floor, right after each step) as medians; the repetitions
+    alternate today's lane and its ``before`` lane."""
+    reps: dict = {}
+    for _ in range(repeats):
+        for name in ALONE_LANES:
+            pair = make_lanes(h, None, models, plant, plan, road, t, jit=True, only=(name,))
+            if before and name != "qp-daqp jit":
+                pair += [
+                    ln for ln in before_lanes(before, h, models, plant, plan, road, t) if ln.name == f"before {name}"
+                ]
+            for ln in pair:
+                run_lockstep([ln], n_steps)
+                reps.setdefault(ln.name, []).append(
+                    (float(np.median(ln.times)) * 1e3, float(np.median(ln.floors[0].times)) * 1e3)
+                )
+    rows = {}
+    for name, runs in reps.items():
+        rows[name] = {
+            "alone_step_ms_median": statistics.median(r[0] for r in runs),
+            "alone_bare_solve_ms_median": statistics.median(r[1] for r in runs),
+            "alone_step_over_bare_solve": statistics.median(r[0] / r[1] for r in runs),
+        }
+    for name in ALONE_LANES:
+        if name in rows and f"before {name}" in rows:
+            rows[name]["alone_step_vs_before"] = statistics.median(
+                a[0] / b[0] for a, b in zip(reps[name], reps[f"before {name}"])
+            )
+    return rows
 
 
 def vs_solver_targets(horizons: dict) -> list[dict]:
@@ -841,6 +887,8 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     for name in ("qp-daqp", "qp-daqp jit", "ltv daqp"):
         if "step_over_bare_solve" in r20.get(name, {}):
             add(f"H = 20: {name} step ≤ 3 × its bare solve()", r20[name]["step_over_bare_solve"], 3.0)
+        if "alone_step_over_bare_solve" in r20.get(name, {}):
+            add(f"H = 20: {name} step ≤ 3 × its bare solve(), run alone", r20[name]["alone_step_over_bare_solve"], 3.0)
     for name in ("ltv daqp", "ltv daqp jit"):
         if "step_vs_before" in r80.get(name, {}):
             add(f"H = 80: {name} step ≤ 0.5 × before", r80[name]["step_vs_before"], 0.5)

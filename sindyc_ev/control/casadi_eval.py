@@ -63,6 +63,13 @@ class BufferedCall:
             for i, a in enumerate(self.outputs):
                 self._buf.set_res(i, memoryview(a.reshape(-1)))
 
+    def rebind(self, i: int, a) -> None:
+        """Bind input ``i`` to array ``a`` instead (the same checks as at construction)."""
+        _check_buffer(a, self.f.nnz_in(i), f"input {i} of {self.f.name()}")
+        self.inputs[i] = a
+        if self._buf is not None:
+            self._buf.set_arg(i, memoryview(a.reshape(-1)))
+
     def __call__(self) -> None:
         if self._eval is not None:
             self._eval()

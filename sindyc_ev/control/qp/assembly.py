@@ -381,6 +381,7 @@ class SparseQPController(Controller):
             ("soft_upper", (h, cs.n_soft), cs.n_soft),
         ]
         self._data_in = [(name, np.zeros(shape)) for name, shape, n in used if n]
+        self._data_bound = [a for _, a in self._data_in]  # what the call reads: these, or the cost's own arrays
         self._win_in = np.zeros(3) if cs.window_state is not None else None
 
     def _vector_expressions(self, x, c, d: dict, win):
@@ -456,7 +457,8 @@ class SparseQPController(Controller):
             [q, lo, up, *extra_out],
             self.settings.jit,
         )
-        arrays = [self._x_in, *model_arrays, *(a for _, a in self._data_in)]
+        self._data_slot0 = 1 + len(model_arrays)  # the call's input index of the first step data
+        arrays = [self._x_in, *model_arrays, *self._data_bound]
         arrays += [self._win_in] if self._win_in is not None else []
         self._vector_call = BufferedCall(fn, [*arrays, *fuse_inputs], [self._q, self._lo, self._up, *fuse_outputs])
 
@@ -470,9 +472,20 @@ class SparseQPController(Controller):
     def _step_vectors(self, x, data):
         """q, l, u of one step from measured ``x`` (after the model's own per-step call, which writes
         the stage terms the function reads), written into the same arrays every step (copy what you keep)."""
-        np.copyto(self._x_in, x)
-        for name, a in self._data_in:
-            np.copyto(a, getattr(data, name))
+        self._x_in[...] = x
+        bound = self._data_bound
+        for j, (name, own) in enumerate(self._data_in):
+            a = getattr(data, name)
+            if a is bound[j]:  # a cost that fills the same arrays every step (the EV's): read in place
+                continue
+            if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.shape == own.shape:
+                self._vector_call.rebind(self._data_slot0 + j, a)
+            else:
+                own[...] = a
+                if bound[j] is not own:
+                    self._vector_call.rebind(self._data_slot0 + j, own)
+                a = own
+            bound[j] = a
         if self._win_in is not None:
             w = self._win_in
             w[0], w[1], w[2] = data.window_lower, data.window_upper, data.window_stage

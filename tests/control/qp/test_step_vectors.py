@@ -225,3 +225,44 @@ def test_record_from_the_solution_call_equals_the_numpy_unpacking(cls):
         u, rec_b = ctrl._record(1.5, 0.0, QPResult(SOLVED, "solved", 4, zb, 1e-5), x)
         assert u is None and not rec_b.success and np.isnan(rec_b.predicted_states).all()
     np.testing.assert_array_equal(rec.predicted_states, states_kept)  # a record keeps its own arrays
+
+
+class _Handing(CostWrapper):
+    """The tracking cost's step data handed over as the same arrays every step (filled in place), as strided
+    views, or as fresh arrays: the step call reads the first in place and copies the others."""
+
+    def __init__(self, cost, mode):
+        super().__init__(cost)
+        self.mode, self._kept = mode, {}
+
+    def bind(self, model, settings):
+        return self.cost.bind(model, settings)
+
+    def data(self, t_s, x, u_prev):
+        d = self.cost.data(t_s, x, u_prev)
+        out = {}
+        for name in ("state_ref", "state_linear", "input_ref", "soft_lower", "soft_upper", "disturbance"):
+            a = np.asarray(getattr(d, name), dtype=float)
+            if self.mode == "same":
+                kept = self._kept.setdefault(name, np.empty_like(a))
+                kept[...] = a
+                out[name] = kept
+            elif self.mode == "strided":
+                wide = np.empty((a.shape[0], 2 * a.shape[1]))
+                wide[:, ::2] = a
+                out[name] = wide[:, ::2]
+            else:
+                out[name] = a.copy()
+        return dataclasses.replace(d, **out)
+
+
+@pytest.mark.parametrize("modes", [("same",), ("strided",), ("fresh",), ("same", "strided", "fresh", "same")])
+def test_step_vectors_read_every_way_a_cost_hands_its_data(modes):
+    ctrl = OSQPMPC(ROOM, _Handing(_tracking(False), modes[0]), MPCSettings(horizon_steps=6, dt_s=0.5)).setup()
+    rng = np.random.default_rng(2)
+    for k in range(8):
+        ctrl.cost.mode = modes[k % len(modes)]
+        x = np.array([20.0, 1.0]) + rng.normal(0, 2.0, 2)
+        data = ctrl.cost.data(0.5 * k, x, ctrl._u_prev)
+        got = [v.copy() for v in ctrl._step_vectors(x, data)]
+        _assert_same(got, reference_vectors(ctrl, x, data))
