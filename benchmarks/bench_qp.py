@@ -258,6 +258,7 @@ def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None)
         ("qp-daqp jit", DAQPFloor),
         ("ltv osqp", OSQPFloor),
         ("ltv daqp", DAQPFloor),
+        ("ltv daqp jit", DAQPFloor),
     ):
         if name in by:
             by[name].floors.append(floor(by[name].ctrl))
@@ -283,6 +284,7 @@ FLOOR_NAMES = {
     ("qp-daqp jit", 0): "daqp solve() on qp-daqp jit's QP",
     ("ltv osqp", 0): "osqp.solve() on ltv's QP",
     ("ltv daqp", 0): "daqp solve() on ltv daqp's QP",
+    ("ltv daqp jit", 0): "daqp solve() on ltv daqp jit's QP",
 }
 
 
@@ -840,7 +842,7 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
 
 #: Lanes of ``--vs-solver`` also run alone: each closed loop by itself, as a controller runs in use (in lock step
 #: every lane's step follows others' and finds the caches filled with their data).
-ALONE_LANES = ("qp-daqp", "qp-daqp jit", "ltv daqp")
+ALONE_LANES = ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit")
 
 
 def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int, before: str | None) -> dict:

@@ -224,6 +224,7 @@ class DAQPBackend:
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
         self._decide: BufferedCall | None = None  # LTI, fused, jit: the decision vector by a compiled call
+        self._f_parts: np.ndarray | None = None  # LTI, fused: [P_xx g + q_x, q_u], f's parts from the call
         self._ldp = False
 
     def _ldp_possible(self) -> bool:
@@ -261,7 +262,7 @@ class DAQPBackend:
             cond.set_free_response(a, lo[r_dyn : self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
 
     def _lti_condensing(self, q, lo, up, win):
-        """f, the bounds and g of the LTI condensed QP as SX of the sparse q, l, u and the window's
+        """f's two parts, the bounds and g of the LTI condensed QP as SX of the sparse q, l, u and the window's
         ``[lower, upper, stage]`` (what :meth:`_dynamics` and :meth:`_vectors` compute), for the
         controller's per-step call (``vectors_upstream``)."""
         import casadi as ca
@@ -270,7 +271,8 @@ class DAQPBackend:
         assert isinstance(cond, CondensedHorizonQP)  # (LTI)
         nx, n_u = lay.nx, cond.n_u
         g = ca.mtimes(_const(cond._phi), lo[:nx]) + ca.mtimes(_const(cond._s), lo[r_dyn : r_dyn + nx])
-        f = ca.mtimes(_const(cond.gamma.T), ca.DM(cond._w) * g + q[nx : lay.n_x]) + q[lay.n_x : lay.i_sig_w]
+        # f's two parts, P_xx g + q_x and q_u: its product with Γ is numpy's, after the call (_product_f)
+        f = ca.vertcat(ca.DM(cond._w) * g + q[nx : lay.n_x], q[lay.n_x : lay.i_sig_w])
         g_rows = [g[int(p)] for p in cond.row_pos]
         if self._i_win is not None:  # the window row reads its state at the step's stage (win[2], 1 … H)
             iw = self.qp.window_state
@@ -293,7 +295,14 @@ class DAQPBackend:
         if self.lti:
             cond.set_lti(a[0])
             if self._vectors_upstream is not None:
-                self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
+                # f = (P_xx g + q_x) Γ + q_u: the call writes its two parts, numpy's product (BLAS) forms it. As an SX
+                # product, interpreted, it took 33 µs at H = 80 (benchmarks/qp_step_breakdown.py); compiled or not,
+                # one product keeps the interpreted and the compiled steps' inputs the same to the bit
+                self._f_parts = np.zeros(cond.g.size + cond.n_u)
+                self._fused = self._vectors_upstream(
+                    self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
+                )
+                self._product_f()
             if self._fused and self.jit:  # (interpreted, its Γ U is slower than numpy's: the numpy path then)
                 self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
                 self._decide = BufferedCall(
@@ -338,6 +347,8 @@ class DAQPBackend:
             structural = True
         if not self._fused:
             self._vectors(q, lo, up)
+        elif self._f_parts is not None:
+            self._product_f()
         data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
         if structural:  # (the least-distance form's Hessian is the identity throughout)
             data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
@@ -361,6 +372,16 @@ class DAQPBackend:
     def reset(self) -> None:
         """The next solve starts from an empty working set, as the first one."""
         self._cold = True
+
+    def _product_f(self) -> None:
+        """f = (P_xx g + q_x) Γ + q_u from the two parts the interpreted step call wrote (LTI, fused)."""
+        if self._f_parts is None:
+            return
+        cond = self.cond
+        assert isinstance(cond, CondensedHorizonQP)  # (LTI)
+        hx = cond.g.size
+        np.matmul(self._f_parts[:hx], cond.gamma, out=cond.f)
+        cond.f += self._f_parts[hx:]
 
     def _decided(self, u) -> np.ndarray:
         """:meth:`_decision` by the compiled :meth:`_decision_function` (LTI, fused, ``jit``: l and u are the

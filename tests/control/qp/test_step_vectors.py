@@ -173,6 +173,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
             continue
         _assert_same(got, want)
         b = ctrl.solver
+        b._product_f()  # (interpreted, f's product with Γ is numpy's, after the call: DAQPBackend.solve)
         if ref._i_win is not None:
             ref.cond.set_row_state(ref._i_win, int(data.window_stage), cs.window_state)
         ref._dynamics(want[1])
