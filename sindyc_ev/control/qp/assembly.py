@@ -319,10 +319,6 @@ class SparseQPController(Controller):
         np.negative(b, out=self._dyn_buf[:, :, nx:])
         return self._dyn_buf.reshape(h * nx * (nx + nu))
 
-    def _ref(self, x):
-        """Offset of the scaled variables: the measured value where the cost asks for deviations."""
-        return x * self._offset_mask
-
     def _prepare_vectors(self) -> None:
         """Index arrays of the per-step terms (only the states/inputs that carry one)."""
         cs, lay = self.structure, self.lay

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from sindyc_ev.control.casadi_eval import BufferedCall, compiled_function
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
 from sindyc_ev.control.condensed import CondensedHorizonQP, LDPHorizonQP, casadi_condensing, riccati_applicable
 from sindyc_ev.control.qp.assembly import SparseQPController
 from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SOLVER_ERROR, QPResult
@@ -111,6 +111,13 @@ class DAQPBackend:
         (the dense path), or the Riccati recursion's outputs of an
         :class:`~sindyc_ev.control.condensed.LDPHorizonQP` (``riccati_outputs``); True if it does, then
         the back end only forms the Hessian and the rows from them.
+    vectors_upstream : callable, optional
+        LTI: ``vectors_upstream(fuse, inputs, outputs)`` lets the controller's per-step call (its q, l, u,
+        :meth:`~sindyc_ev.control.qp.assembly.SparseQPController._fuse_vectors`) also compute what
+        :meth:`_lti_condensing` gives (g, f's parts and DAQP's bounds) into this back end's arrays; True if it
+        does. The l and u the back end is then given every step are the controller's own arrays.
+    jit : bool, default=False
+        With ``vectors_upstream``: the decision vector's call (:meth:`_decision_function`) compiled.
     """
 
     name = "daqp"
@@ -223,7 +230,7 @@ class DAQPBackend:
         self._condense: BufferedCall | None = None
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
-        self._decide: BufferedCall | None = None  # LTI, fused, jit: the decision vector by a compiled call
+        self._decide: BufferedCall | None = None  # LTI, fused: the decision vector's elementwise part, one call
         self._f_parts: np.ndarray | None = None  # LTI, fused: [P_xx g + q_x, q_u], f's parts from the call
         self._ldp = False
 
@@ -303,11 +310,12 @@ class DAQPBackend:
                     self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
                 )
                 self._product_f()
-            if self._fused and self.jit:  # (interpreted, its Γ U is slower than numpy's: the numpy path then)
+            if self._fused:  # (l and u: the controller's arrays, bound here)
                 self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
+                d_in, d_out = self._decision_function()
                 self._decide = BufferedCall(
-                    compiled_function(self._decision_function()),
-                    [self._u_in, cond.g, lo, up, self._stage_in],
+                    casadi_function("daqp_decision", d_in, d_out, self.jit),
+                    [self._u_in, cond.states, lo, up, self._stage_in],
                     [self._z],
                 )
         elif self._stage_blocks is not None and self._ldp_possible():
@@ -374,7 +382,7 @@ class DAQPBackend:
         self._cold = True
 
     def _product_f(self) -> None:
-        """f = (P_xx g + q_x) Γ + q_u from the two parts the interpreted step call wrote (LTI, fused)."""
+        """f = (P_xx g + q_x) Γ + q_u from the two parts the controller's step call wrote (LTI, fused)."""
         if self._f_parts is None:
             return
         cond = self.cond
@@ -384,22 +392,22 @@ class DAQPBackend:
         cond.f += self._f_parts[hx:]
 
     def _decided(self, u) -> np.ndarray:
-        """:meth:`_decision` by the compiled :meth:`_decision_function` (LTI, fused, ``jit``: l and u are the
-        controller's arrays, bound at setup)."""
-        assert self._decide is not None  # (set up by setup() for this case)
+        """:meth:`_decision` with X = Γ U + g by numpy (BLAS) and the rest by :meth:`_decision_function`'s call
+        (LTI, fused: l and u are the controller's arrays, bound at setup)."""
+        assert self._decide is not None and isinstance(self.cond, CondensedHorizonQP)  # (setup() for this case)
         self._u_in[...] = u
+        self.cond.predict(self._u_in)
         self._decide()
         return self._z
 
     def _decision_function(self):
-        """:meth:`_decision` as one SX function of (U, g, l, u) for the LTI condensed QP (Γ constant)."""
+        """(inputs, outputs) of :meth:`_decision` as SX, from U, the predicted X, l, u and the window's stage: the
+        elementwise part (the slacks are the rows' violations), for one call."""
         import casadi as ca
 
         cond, lay, r_win = self.cond, self.qp.lay, self.qp.rows["win"]
-        assert isinstance(cond, CondensedHorizonQP)  # (LTI)
-        u = ca.SX.sym("u", cond.n_u)
-        g, lo, up = ca.SX.sym("g", cond.g.size), ca.SX.sym("l", self.qp.rows["m"]), ca.SX.sym("u", self.qp.rows["m"])
-        states = ca.mtimes(_const(cond.gamma), u) + g
+        u, states = ca.SX.sym("u", cond.n_u), ca.SX.sym("states", cond.states.size)
+        lo, up = ca.SX.sym("l", self.qp.rows["m"]), ca.SX.sym("u", self.qp.rows["m"])
         z = [lo[i] for i in range(lay.nx)] + [states[i] for i in range(states.shape[0])]
         z += [u[i] for i in range(cond.n_u)] + [ca.SX(0.0)] * (lay.n - lay.i_sig_w)
         for pos, sp_, lsrc, usrc in zip(
@@ -416,7 +424,7 @@ class DAQPBackend:
             xw = sum(ca.if_else(stage == k, states[(k - 1) * nx + iw], 0.0) for k in range(1, lay.h + 1))
             z[lay.i_sig_w] = sw * ca.fmax(lo[r_win] - xw, 0.0)
             z[lay.i_sig_w + 1] = sw * ca.fmax(xw - up[r_win + 1], 0.0)
-        return ca.Function("daqp_decision", [u, g, lo, up, stage], [ca.vertcat(*z)])
+        return [u, states, lo, up, stage], [ca.vertcat(*z)]
 
     def _decision(self, u, lo, up) -> np.ndarray:
         """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""

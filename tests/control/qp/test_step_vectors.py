@@ -163,6 +163,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
         ref._formulate(ctrl.sparse_qp())
         ref.cond.set_dynamics(ctrl._a_scaled, ctrl._b_scaled)
         ref.cond.set_lti(ctrl._a_scaled[0])
+    active = np.zeros(ctrl.lay.n - ctrl.lay.i_sig_w, dtype=bool)
     for k in (5, 30, 70, 79):  # 70 and 79: the window's stage moves near the trip's end (stages 10, 1)
         x, t_s = plan.states[k], float(plan.time_s[k])
         data = ctrl.cost.data(t_s, x, ctrl._u_prev)
@@ -179,13 +180,23 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
         ref._dynamics(want[1])
         ref._vectors(*want)
         _assert_same([b.cond.f, b._bl, b._bu, b.cond.g], [ref.cond.f, ref._bl, ref._bu, ref.cond.g])
+        # the decision vector's call (X by numpy, slacks and window slacks by SX) against the numpy one
+        b.cond.set_row_state(b._i_win, int(data.window_stage), cs.window_state)
+        b._stage_in[0] = data.window_stage
+        full_drive, full_brake = np.zeros((2, b.cond.n_u))
+        full_drive[0::2] = full_brake[1::2] = 15.0  # (scaled: the box's 15 kN on f_acc, on f_brake)
+        for u in (np.random.default_rng(k).uniform(0.0, 15.0, b.cond.n_u), full_drive, full_brake):
+            z = b._decided(u).copy()
+            _assert_same([z], [ref._decision(u, *want[1:])])  # (g by SX and by numpy: to rounding)
+            active |= z[b.qp.lay.i_sig_w :] > 0
+    if cls is DAQPMPC:  # both window slacks and the speed band's were active: each rule is exercised (SOC's cannot)
+        assert active[:2].all() and active[2 : 2 + ctrl.lay.h].any()
 
 
 @pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
 def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
-    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``): the same QP data, so
-    the same inputs bit for bit, over a stretch of closed loop; the predictions to rounding (compiled, the
-    decision vector's Γ U is summed in another order than numpy's)."""
+    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``; the products with Γ are
+    numpy's on both paths): the same inputs and predictions, bit for bit, over a stretch of closed loop."""
     plant, plan, cost = ev_case
     ctrls = [DAQPMPC(plant, cost(), MPCSettings(horizon_steps=20, jit=j)).setup() for j in (False, True)]
     x = plan.states[0].copy()
@@ -193,7 +204,7 @@ def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
         (u0, r0), (u1, r1) = (c.step(x, float(plan.time_s[k])) for c in ctrls)
         assert r0.success and r1.success
         np.testing.assert_array_equal(u0, u1)
-        np.testing.assert_allclose(r0.predicted_states, r1.predicted_states, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
         x = r0.predicted_states[1]
 
 
