@@ -378,6 +378,7 @@ class SparseQPController(Controller):
         ]
         self._data_in = [(name, np.zeros(shape)) for name, shape, n in used if n]
         self._data_bound = [a for _, a in self._data_in]  # what the call reads: these, or the cost's own arrays
+        self._data_seen: list = [None] * len(self._data_in)  # the cost's arrays of the step before
         self._win_in = np.zeros(3) if cs.window_state is not None else None
 
     def _vector_expressions(self, x, c, d: dict, win):
@@ -469,19 +470,26 @@ class SparseQPController(Controller):
         """q, l, u of one step from measured ``x`` (after the model's own per-step call, which writes
         the stage terms the function reads), written into the same arrays every step (copy what you keep)."""
         self._x_in[...] = x
-        bound = self._data_bound
+        bound, seen = self._data_bound, self._data_seen
         for j, (name, own) in enumerate(self._data_in):
             a = getattr(data, name)
             if a is bound[j]:  # a cost that fills the same arrays every step (the EV's): read in place
                 continue
-            if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.shape == own.shape:
-                self._vector_call.rebind(self._data_slot0 + j, a)
-            else:
-                own[...] = a
-                if bound[j] is not own:
-                    self._vector_call.rebind(self._data_slot0 + j, own)
-                a = own
-            bound[j] = a
+            if (
+                a is seen[j]
+                and isinstance(a, np.ndarray)
+                and a.dtype == np.float64
+                and a.flags.c_contiguous
+                and a.shape == own.shape
+            ):
+                self._vector_call.rebind(self._data_slot0 + j, a)  # (the same array twice: bound from now on)
+                bound[j] = a
+                continue
+            seen[j] = a
+            own[...] = a  # a new array (or a view) each step: copied
+            if bound[j] is not own:
+                self._vector_call.rebind(self._data_slot0 + j, own)
+                bound[j] = own
         if self._win_in is not None:
             w = self._win_in
             w[0], w[1], w[2] = data.window_lower, data.window_upper, data.window_stage
