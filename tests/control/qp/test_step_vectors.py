@@ -1,7 +1,9 @@
-"""The QP controllers' per-step vectors come from one CasADi call (``SparseQPController._step_vectors``,
-fused with DAQP's LTI condensing): checked against the numpy formulation it replaced, written out here
-as the reference, on every branch of the formulation (tracked states, linear terms, referenced inputs,
-rate terms, measured disturbances, hard bounds in deviation form, soft limits, the window)."""
+"""The QP controllers' per-step data come from CasADi calls on bound arrays: the vectors
+(``SparseQPController._step_vectors``, fused with DAQP's LTI condensing), the record's reading of z
+(``_build_solution_call``) and DAQP's decision vector. Each is checked against the numpy formulation it
+replaced, written out here as the reference, on every branch (tracked states, linear terms, referenced inputs,
+rate terms, measured disturbances, hard bounds in deviation form, soft limits, the window), and on every way a
+cost may hand its step data."""
 
 from __future__ import annotations
 
