@@ -708,7 +708,7 @@ VS_SOLVER_LANES = ("qp-osqp", "qp-daqp", "qp-daqp jit", "ltv osqp", "ltv daqp", 
 VS_SOLVER_BEFORE = "8d0c5ee"
 
 
-def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
+def before_lanes(rev: str, h: int, models, plant, plan, road, t, only=None) -> list[Lane]:
     """``before qp-daqp``, ``before ltv daqp`` (interpreted and jit) and ``before nmpc``: the QP assembly, LTI
     model, OSQP and DAQP back ends, LTV-QP and NMPC of ``rev`` (their other imports resolve to today's costs,
     condensing and transcription), loaded from git into this process."""
@@ -728,9 +728,13 @@ def before_lanes(rev: str, h: int, models, plant, plan, road, t) -> list[Lane]:
         ("before ltv daqp", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp")),
         ("before ltv daqp jit", lt.LTVMPC, phy, MPCSettings(horizon_steps=h, qp_solver="daqp", jit=True)),
     ]
+    if only is not None:
+        spec = [row for row in spec if row[0] in only]
     lanes = [Lane(n, cls(m, EconomicCost(plan, road), st).setup(), plant, plan, road, t) for n, cls, m, st in spec]
     for ln in lanes:
         ln.floors.append(OSQPFloor(ln.ctrl) if ln.name == "before qp-osqp" else DAQPFloor(ln.ctrl))
+    if only is not None and "before nmpc" not in only:
+        return lanes
     nm = module_at(rev, "control.nmpc")
     lanes.append(
         Lane(
@@ -847,21 +851,29 @@ ALONE_LANES = ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit")
 
 def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int, before: str | None) -> dict:
     """``alone_*`` figures of :data:`ALONE_LANES` (and their ``before`` lanes): each lane's closed loop run by
-    itself, its step and its bare solve (the floor, right after each step) as medians; the repetitions
-    alternate today's lane and its ``before`` lane."""
+    itself, twice: without its floor for the step's median (a floor's solve right after each step would evict
+    the controller's own data from the caches), then with it for the bare solve's median; the repetitions
+    alternate today's lanes and the ``before`` ones."""
+    names = list(ALONE_LANES)
+    if before:
+        names += [f"before {n}" for n in ALONE_LANES if n != "qp-daqp jit"]
+
+    def lane(name):
+        if name.startswith("before "):
+            return before_lanes(before, h, models, plant, plan, road, t, only=(name,))[0]
+        return make_lanes(h, None, models, plant, plan, road, t, jit=True, only=(name,))[0]
+
     reps: dict = {}
     for _ in range(repeats):
-        for name in ALONE_LANES:
-            pair = make_lanes(h, None, models, plant, plan, road, t, jit=True, only=(name,))
-            if before and name != "qp-daqp jit":
-                pair += [
-                    ln for ln in before_lanes(before, h, models, plant, plan, road, t) if ln.name == f"before {name}"
-                ]
-            for ln in pair:
-                run_lockstep([ln], n_steps)
-                reps.setdefault(ln.name, []).append(
-                    (float(np.median(ln.times)) * 1e3, float(np.median(ln.floors[0].times)) * 1e3)
-                )
+        for name in names:
+            bare = lane(name)
+            bare.floors.clear()
+            run_lockstep([bare], n_steps)
+            floored = lane(name)
+            run_lockstep([floored], n_steps)
+            reps.setdefault(name, []).append(
+                (float(np.median(bare.times)) * 1e3, float(np.median(floored.floors[0].times)) * 1e3)
+            )
     rows = {}
     for name, runs in reps.items():
         rows[name] = {
