@@ -434,29 +434,28 @@ class SparseQPController(Controller):
             up[self.r_win + 1] = (win[1] - xr[iw]) / sc
         return ca.vertcat(*q), ca.vertcat(*lo), ca.vertcat(*up)
 
+    def _vector_parts(self, stage_affine):
+        """The step's q, l, u as SX with their inputs: (SX inputs, the arrays bound to them, (q, l, u), the window's
+        SX, the index among the inputs of the first step data). ``stage_affine(x)`` gives the model's part, as
+        :meth:`_stage_affine` does (the default)."""
+        x = ca.SX.sym("x", self.lay.nx)
+        model_in, model_arrays, c = stage_affine(x)
+        d = {name: ca.SX.sym(name, a.size) for name, a in self._data_in}
+        win = ca.SX.sym("window", 3) if self._win_in is not None else ca.SX.zeros(3)
+        vectors = self._vector_expressions(x, c, d, win)
+        win_in = [win] if self._win_in is not None else []
+        arrays = [self._x_in, *model_arrays, *self._data_bound] + ([self._win_in] if self._win_in is not None else [])
+        return [x, *model_in, *d.values(), *win_in], arrays, vectors, win, 1 + len(model_arrays)
+
     def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=()) -> None:
         """The step's q, l, u as one CasADi SX function on bound arrays (:class:`~..casadi_eval.BufferedCall`),
         compiled with ``settings.jit``. ``fuse(q, l, u, win, *inputs)`` lets a back end compute more
         from them in the same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its
         SX results are written into ``fuse_outputs``, its inputs read from ``fuse_inputs``."""
-        lay = self.lay
-        x = ca.SX.sym("x", lay.nx)
-        model_in, model_arrays, c = self._stage_affine(x)
-        d = {name: ca.SX.sym(name, a.size) for name, a in self._data_in}
-        win = ca.SX.sym("window", 3) if self._win_in is not None else ca.SX.zeros(3)
-        q, lo, up = self._vector_expressions(x, c, d, win)
+        inputs, arrays, (q, lo, up), win, self._data_slot0 = self._vector_parts(self._stage_affine)
         extra_in = [ca.SX.sym(f"fuse_in{i}", a.size) for i, a in enumerate(fuse_inputs)]
         extra_out = list(fuse(q, lo, up, win, *extra_in)) if fuse is not None else []
-        win_in = [win] if self._win_in is not None else []
-        fn = casadi_function(
-            "qp_step_vectors",
-            [x, *model_in, *d.values(), *win_in, *extra_in],
-            [q, lo, up, *extra_out],
-            self.settings.jit,
-        )
-        self._data_slot0 = 1 + len(model_arrays)  # the call's input index of the first step data
-        arrays = [self._x_in, *model_arrays, *self._data_bound]
-        arrays += [self._win_in] if self._win_in is not None else []
+        fn = casadi_function("qp_step_vectors", [*inputs, *extra_in], [q, lo, up, *extra_out], self.settings.jit)
         self._vector_call = BufferedCall(fn, [*arrays, *fuse_inputs], [self._q, self._lo, self._up, *fuse_outputs])
 
     def _fuse_vectors(self, fuse, inputs, outputs) -> bool:

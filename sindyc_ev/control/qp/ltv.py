@@ -63,6 +63,7 @@ class LTVMPC(OSQPController):
         # stage k: [Ã_k | B̃_k | c̃_k] (nx × (nx+nu+1)); as CasADi's (nx+nu+1, nx·h) column-major output
         self._lin_out = np.zeros((h, nx, nx + nu + 1))
         self._lin = BufferedCall(self._lin_fn, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out])
+        self._vectors_in_lin = False  # the step's q, l, u in the linearisation's call (_fuse_condensing)
         self._prev = None
 
     def _reset(self) -> None:
@@ -88,7 +89,8 @@ class LTVMPC(OSQPController):
         data = self.cost.data(t_s, x, self._u_prev)
         self._reference(x, data)
         np.multiply(x, self._offset_mask, out=self._lin_xr)
-        self._lin()
+        if not self._vectors_in_lin:  # (otherwise one call, from _step_vectors: linearisation, condensing, vectors)
+            self._lin()
         nx, nu, out = self.lay.nx, self.lay.nu, self._lin_out
         q, lo, up = self._step_vectors(x, data)  # (reads c̃ from the linearisation's output)
         return out[:, :, :nx], out[:, :, nx : nx + nu], q, lo, up
@@ -134,9 +136,21 @@ class LTVMPC(OSQPController):
                 [cond.gamma, cond.g],
             )
         sx = ca.Function(name, [xs, us, xr], [blocks, *condensing]).expand()
-        fused = casadi_function(name, sx.sx_in(), sx.call(sx.sx_in()), self.settings.jit)
-        self._lin = BufferedCall(fused, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out, *outputs])
-        self._lin()  # the first step's condensing (its linearisation point is still in the input arrays)
+        lin_in = sx.sx_in()
+        lin_out = sx.call(lin_in)
+        # the step's q, l, u in the same call, c̃_k read from the blocks' last row (as _stage_affine reads them)
+        w = nx + nu + 1
+        c_tilde = [[lin_out[0][w - 1, k * nx + i] for i in range(nx)] for k in range(h)]
+        v_in, v_arrays, vectors, _, slot0 = self._vector_parts(lambda x: ([], [], c_tilde))
+        fused = casadi_function(name, [*lin_in, *v_in], [*lin_out, *vectors], self.settings.jit)
+        self._lin = BufferedCall(
+            fused,
+            [self._lin_x, self._lin_u, self._lin_xr, *v_arrays],
+            [self._lin_out, *outputs, self._q, self._lo, self._up],
+        )
+        self._vector_call, self._data_slot0 = self._lin, len(lin_in) + slot0  # (_step_vectors calls it)
+        self._vectors_in_lin = True
+        self._lin()  # the first step's condensing (its linearisation point and data are still in the input arrays)
         return True
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:

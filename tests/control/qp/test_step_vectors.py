@@ -118,10 +118,20 @@ def _tracking(deviation: bool):
     return _DeviationForm(cost) if deviation else cost
 
 
-@pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC, LTVMPC])
+#: The controllers whose step vectors are checked: LTV-QP on DAQP computes them in its linearisation's call
+#: (fused with the dense condensing here; the least-distance form's on the EV below, where it applies).
+CASES = [(OSQPMPC, {}), (DAQPMPC, {}), (LTVMPC, {}), (LTVMPC, {"qp_solver": "daqp"})]
+
+
+def _settings(kw):
+    return MPCSettings(**{"horizon_steps": 6, "dt_s": 0.5, **kw})
+
+
+@pytest.mark.parametrize("cls, kw", CASES)
 @pytest.mark.parametrize("deviation", [False, True])
-def test_step_vectors_equal_the_numpy_formulation_on_every_term(cls, deviation):
-    ctrl = cls(ROOM, _tracking(deviation), MPCSettings(horizon_steps=6, dt_s=0.5)).setup()
+def test_step_vectors_equal_the_numpy_formulation_on_every_term(cls, kw, deviation):
+    ctrl = cls(ROOM, _tracking(deviation), _settings(kw)).setup()
+    assert getattr(ctrl, "_vectors_in_lin", False) is ("qp_solver" in kw)  # (the fused path is the one checked)
     assert ctrl._qs.size and ctrl._rs.size and ctrl._rd.size and ctrl._dist_rows.size and ctrl.structure.n_soft
     assert ctrl._hd.size and ctrl._hard_static is not deviation
     rng = np.random.default_rng(1)
@@ -132,7 +142,8 @@ def test_step_vectors_equal_the_numpy_formulation_on_every_term(cls, deviation):
         if isinstance(ctrl, LTVMPC):
             ctrl._reference(x, data)
             np.multiply(x, ctrl._offset_mask, out=ctrl._lin_xr)
-            ctrl._lin()
+            if not ctrl._vectors_in_lin:
+                ctrl._lin()
         got = [v.copy() for v in ctrl._step_vectors(x, data)]
         _assert_same(got, reference_vectors(ctrl, x, data))
 
@@ -150,14 +161,19 @@ def ev_case():
     return plant, plan, (lambda: EconomicCost(plan, make_road(cyc, None)))
 
 
-@pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC])
-def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
+@pytest.mark.parametrize(
+    "cls, kw", [(OSQPMPC, {}), (DAQPMPC, {}), (LTVMPC, {"qp_solver": "daqp", "horizon_steps": 30})]
+)
+def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, kw):
     """On the EV's economic cost (soft limits, the distance window, a linear term), the fused call's q, l, u
     and, for DAQP, its f, bounds and free response equal the numpy path: the reference vectors above fed
-    to the back end's own numpy condensing."""
+    to the back end's own numpy condensing (LTV-QP: its vectors from the linearisation's call, fused with
+    the least-distance form's recursion at 30 stages)."""
     plant, plan, cost = ev_case
-    ctrl = cls(plant, cost(), MPCSettings(horizon_steps=20)).setup()
+    ctrl = cls(plant, cost(), MPCSettings(**{"horizon_steps": 20, **kw})).setup()
     cs = ctrl.structure
+    if cls is LTVMPC:
+        assert ctrl._vectors_in_lin and type(ctrl.solver.cond).__name__ == "LDPHorizonQP"
     assert cs.n_soft and cs.window_state is not None and ctrl._lin_pos.size
     if cls is DAQPMPC:
         assert ctrl.solver._fused
@@ -169,9 +185,12 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls):
     for k in (5, 30, 70, 79):  # 70 and 79: the window's stage moves near the trip's end (stages 10, 1)
         x, t_s = plan.states[k], float(plan.time_s[k])
         data = ctrl.cost.data(t_s, x, ctrl._u_prev)
-        want = reference_vectors(ctrl, x, data)
+        if cls is LTVMPC:  # (the linearisation's trajectory first: the call linearises, then forms the vectors)
+            ctrl._reference(x, data)
+            np.multiply(x, ctrl._offset_mask, out=ctrl._lin_xr)
         got = [v.copy() for v in ctrl._step_vectors(x, data)]
-        if cls is OSQPMPC:  # (screening then rewrites some soft rows, after the call)
+        want = reference_vectors(ctrl, x, data)
+        if cls is not DAQPMPC:
             _assert_same(got, want)
             continue
         _assert_same(got, want)
@@ -270,13 +289,17 @@ class _Handing(CostWrapper):
         return dataclasses.replace(d, **out)
 
 
+@pytest.mark.parametrize("cls, kw", CASES[:1] + CASES[3:4])
 @pytest.mark.parametrize("modes", [("same",), ("strided",), ("fresh",), ("same", "strided", "fresh", "same")])
-def test_step_vectors_read_every_way_a_cost_hands_its_data(modes):
-    ctrl = OSQPMPC(ROOM, _Handing(_tracking(False), modes[0]), MPCSettings(horizon_steps=6, dt_s=0.5)).setup()
+def test_step_vectors_read_every_way_a_cost_hands_its_data(modes, cls, kw):
+    ctrl = cls(ROOM, _Handing(_tracking(False), modes[0]), _settings(kw)).setup()
     rng = np.random.default_rng(2)
     for k in range(8):
         ctrl.cost.mode = modes[k % len(modes)]
         x = np.array([20.0, 1.0]) + rng.normal(0, 2.0, 2)
         data = ctrl.cost.data(0.5 * k, x, ctrl._u_prev)
+        if isinstance(ctrl, LTVMPC):
+            ctrl._reference(x, data)
+            np.multiply(x, ctrl._offset_mask, out=ctrl._lin_xr)
         got = [v.copy() for v in ctrl._step_vectors(x, data)]
         _assert_same(got, reference_vectors(ctrl, x, data))
