@@ -45,9 +45,12 @@ def breakdown(lane, t, k: int = 150) -> dict:
     row = {"step": _us(lambda: c.step(x, ts), n), "cost data": _us(lambda: c.cost.data(ts, x, c._u_prev), n)}
     a, bb, q, lo, up = c._step_data(x, ts)
     row["step data (cost data, model, vectors)"] = _us(lambda: c._step_data(x, ts), n)
-    if hasattr(c, "_lin"):
-        row["linearisation call"] = _us(c._lin, n)
-    row["vector call"] = _us(c._vector_call, n)
+    if getattr(c, "_vectors_in_lin", False):  # LTV on DAQP: one call linearises, condenses and forms q, l, u
+        row["linearisation call (with the condensing and the vectors)"] = _us(c._lin, n)
+    else:
+        if hasattr(c, "_lin"):
+            row["linearisation call"] = _us(c._lin, n)
+        row["vector call"] = _us(c._vector_call, n)
     ltv = not b.lti
     data = {"f": b.cond.f, "bupper": b._bu, "blower": b._bl}
     if ltv:
