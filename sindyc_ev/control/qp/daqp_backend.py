@@ -117,10 +117,11 @@ class DAQPBackend:
         :meth:`_lti_condensing` gives (g, f's parts and DAQP's bounds) into this back end's arrays; True if it
         does. The l and u the back end is then given every step are the controller's own arrays.
     jit : bool, default=False
-        With ``vectors_upstream``: the decision vector's call (:meth:`_decision_function`) compiled.
+        The back end's own per-step call (the decision vector's, :meth:`_decision_function`) compiled.
     """
 
     name = "daqp"
+    _decide: BufferedCall  # the decision vector's call (setup)
 
     def __init__(
         self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None, vectors_upstream=None, jit=False
@@ -230,7 +231,6 @@ class DAQPBackend:
         self._condense: BufferedCall | None = None
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
-        self._decide: BufferedCall | None = None  # LTI, fused: the decision vector's elementwise part, one call
         self._f_parts: np.ndarray | None = None  # LTI, fused: [P_xx g + q_x, q_u], f's parts from the call
         self._ldp = False
 
@@ -310,14 +310,6 @@ class DAQPBackend:
                     self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
                 )
                 self._product_f()
-            if self._fused:  # (l and u: the controller's arrays, bound here)
-                self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
-                d_in, d_out = self._decision_function()
-                self._decide = BufferedCall(
-                    casadi_function("daqp_decision", d_in, d_out, self.jit),
-                    [self._u_in, cond.states, lo, up, self._stage_in],
-                    [self._z],
-                )
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
             self.cond = cond = LDPHorizonQP(
@@ -333,6 +325,14 @@ class DAQPBackend:
         if not self._fused:
             self._dynamics(lo, None if self.lti else a, b)
             self._vectors(q, lo, up)
+        # the decision vector's call on the final condensed QP's arrays (l and u: the step's, bound here)
+        self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
+        d_in, d_out = self._decision_function()
+        self._decide = BufferedCall(
+            casadi_function("daqp_decision", d_in, d_out, self.jit),
+            [self._u_in, cond.states, lo, up, self._stage_in],
+            [self._z],
+        )
         self.model = daqp.Model()
         self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter, "time_limit": self.time_limit_s}
         flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
@@ -350,12 +350,11 @@ class DAQPBackend:
             self._dynamics(lo, a, b)
         if window_stage is not None and self._i_win is not None:
             cond.set_row_state(self._i_win, window_stage, self.qp.window_state)
-            if self._decide is not None:
-                self._stage_in[0] = window_stage
+            self._stage_in[0] = window_stage
             structural = True
         if not self._fused:
             self._vectors(q, lo, up)
-        elif self._f_parts is not None:
+        else:
             self._product_f()
         data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
         if structural:  # (the least-distance form's Hessian is the identity throughout)
@@ -373,7 +372,7 @@ class DAQPBackend:
             STATUS_MAP.get(flag, SOLVER_ERROR),
             status,
             info["iterations"],
-            (self._decided(x) if self._decide is not None else self._decision(x, lo, up)) if ok else None,
+            self._decided(x) if ok else None,
             t_solve,
         )
 
@@ -383,26 +382,23 @@ class DAQPBackend:
 
     def _product_f(self) -> None:
         """f = (P_xx g + q_x) Γ + q_u from the two parts the controller's step call wrote (LTI, fused)."""
-        if self._f_parts is None:
-            return
         cond = self.cond
-        assert isinstance(cond, CondensedHorizonQP)  # (LTI)
+        assert self._f_parts is not None and isinstance(cond, CondensedHorizonQP)  # (LTI, fused)
         hx = cond.g.size
         np.matmul(self._f_parts[:hx], cond.gamma, out=cond.f)
         cond.f += self._f_parts[hx:]
 
     def _decided(self, u) -> np.ndarray:
-        """:meth:`_decision` with X = Γ U + g by numpy (BLAS) and the rest by :meth:`_decision_function`'s call
-        (LTI, fused: l and u are the controller's arrays, bound at setup)."""
-        assert self._decide is not None and isinstance(self.cond, CondensedHorizonQP)  # (setup() for this case)
-        self._u_in[...] = u
-        self.cond.predict(self._u_in)
+        """The sparse decision vector of DAQP's solution ``u``: U and X = Γ U + g by the condensed QP (numpy,
+        BLAS), x̃_0 and the slacks by :meth:`_decision_function`'s call."""
+        w, _ = self.cond.solution(u)  # (writes cond.states, bound to the call)
+        self._u_in[...] = w
         self._decide()
         return self._z
 
     def _decision_function(self):
-        """(inputs, outputs) of :meth:`_decision` as SX, from U, the predicted X, l, u and the window's stage: the
-        elementwise part (the slacks are the rows' violations), for one call."""
+        """(inputs, outputs) of the sparse decision vector as SX, from U, the predicted X, l, u and the window's
+        stage: x̃_0, X, U, and the slacks = the rows' violations (at the sparse QP's optimum they are)."""
         import casadi as ca
 
         cond, lay, r_win = self.cond, self.qp.lay, self.qp.rows["win"]
@@ -425,24 +421,6 @@ class DAQPBackend:
             z[lay.i_sig_w] = sw * ca.fmax(lo[r_win] - xw, 0.0)
             z[lay.i_sig_w + 1] = sw * ca.fmax(xw - up[r_win + 1], 0.0)
         return [u, states, lo, up, stage], [ca.vertcat(*z)]
-
-    def _decision(self, u, lo, up) -> np.ndarray:
-        """The sparse decision vector: x̃_0, X = Γ U + g, U, and the slacks = the rows' violations."""
-        z, lay, r_win = self._z, self.qp.lay, self.qp.rows["win"]
-        u, states = self.cond.solution(u)
-        z[: lay.nx] = lo[: lay.nx]
-        z[lay.nx : lay.n_x] = states
-        z[lay.n_x : lay.i_sig_w] = u
-        states = z[lay.nx : lay.n_x]
-        if self._soft_rows.size:
-            xs = states[self._soft_state_pos]
-            viol = np.maximum(lo[self._soft_lo_src] - xs, xs - up[self._soft_up_src])
-            z[self._sig_pos] = np.maximum(viol, 0.0, out=viol)
-        if self._i_win is not None:
-            xw = float(states[self.cond.row_pos[self._i_win]])
-            z[lay.i_sig_w] = self._win_scale * max(float(lo[r_win]) - xw, 0.0)
-            z[lay.i_sig_w + 1] = self._win_scale * max(xw - float(up[r_win + 1]), 0.0)
-        return z
 
 
 class DAQPMPC(LTIModel, SparseQPController):

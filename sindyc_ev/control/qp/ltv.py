@@ -158,7 +158,11 @@ class LTVMPC(OSQPController):
         self._daqp = self.qp_backend() == "daqp"
         if self._daqp:
             self.solver = DAQPBackend(
-                self.settings.max_iter, lti=False, stage_blocks=self._lin_out, condense_upstream=self._fuse_condensing
+                self.settings.max_iter,
+                lti=False,
+                stage_blocks=self._lin_out,
+                condense_upstream=self._fuse_condensing,
+                jit=self.settings.jit,
             )
             self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
         else:

@@ -1,6 +1,6 @@
 """The QP controllers' per-step data come from CasADi calls on bound arrays: the vectors
 (``SparseQPController._step_vectors``, fused with DAQP's LTI condensing), the record's reading of z
-(``_build_solution_call``) and DAQP's decision vector. Each is checked against the numpy formulation it
+(``_build_solution_call``) and DAQP's decision vector (``DAQPBackend._decision_function``). Each is checked against the numpy formulation it
 replaced, written out here as the reference, on every branch (tracked states, linear terms, referenced inputs,
 rate terms, measured disturbances, hard bounds in deviation form, soft limits, the window), and on every way a
 cost may hand its step data."""
@@ -58,6 +58,28 @@ def reference_vectors(ctrl, x, data):
         lo[ctrl.r_win] = (data.window_lower - xr[iw]) / ctrl.x_scale[iw]
         up[ctrl.r_win + 1] = (data.window_upper - xr[iw]) / ctrl.x_scale[iw]
     return q, lo, up
+
+
+def reference_decision(backend, u, lo, up):
+    """The sparse decision vector of DAQP's solution ``u`` by the numpy formulation of
+    ``DAQPBackend._decided``'s call before it became one: x̃_0, X = Γ U + g, U, the slacks = the rows'
+    violations (the window's at its row's state)."""
+    lay, r_win = backend.qp.lay, backend.qp.rows["win"]
+    u, states = backend.cond.solution(u)
+    z = np.zeros(lay.n)
+    z[: lay.nx] = lo[: lay.nx]
+    z[lay.nx : lay.n_x] = states
+    z[lay.n_x : lay.i_sig_w] = u
+    states = z[lay.nx : lay.n_x]
+    if backend._soft_rows.size:
+        xs = states[backend._soft_state_pos]
+        viol = np.maximum(lo[backend._soft_lo_src] - xs, xs - up[backend._soft_up_src])
+        z[backend._sig_pos] = np.maximum(viol, 0.0)
+    if backend._i_win is not None:
+        xw = float(states[backend.cond.row_pos[backend._i_win]])
+        z[lay.i_sig_w] = backend._win_scale * max(float(lo[r_win]) - xw, 0.0)
+        z[lay.i_sig_w + 1] = backend._win_scale * max(xw - float(up[r_win + 1]), 0.0)
+    return z
 
 
 def _assert_same(got, want):
@@ -190,6 +212,13 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
             np.multiply(x, ctrl._offset_mask, out=ctrl._lin_xr)
         got = [v.copy() for v in ctrl._step_vectors(x, data)]
         want = reference_vectors(ctrl, x, data)
+        if cls is LTVMPC:  # the decision vector's call on the least-distance form (its X from the recursion)
+            b = ctrl.solver
+            b.cond.set_row_state(b._i_win, int(data.window_stage), cs.window_state)
+            b._stage_in[0] = data.window_stage
+            v = np.random.default_rng(k).normal(0.0, 3.0, b.cond.n_u)
+            z = b._decided(v).copy()
+            _assert_same([z], [reference_decision(b, v, *want[1:])])
         if cls is not DAQPMPC:
             _assert_same(got, want)
             continue
@@ -208,7 +237,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
         full_drive[0::2] = full_brake[1::2] = 15.0  # (scaled: the box's 15 kN on f_acc, on f_brake)
         for u in (np.random.default_rng(k).uniform(0.0, 15.0, b.cond.n_u), full_drive, full_brake):
             z = b._decided(u).copy()
-            _assert_same([z], [ref._decision(u, *want[1:])])  # (g by SX and by numpy: to rounding)
+            _assert_same([z], [reference_decision(ref, u, *want[1:])])  # (g by SX and by numpy: to rounding)
             active |= z[b.qp.lay.i_sig_w :] > 0
     if cls is DAQPMPC:  # both window slacks and the speed band's were active: each rule is exercised (SOC's cannot)
         assert active[:2].all() and active[2 : 2 + ctrl.lay.h].any()
