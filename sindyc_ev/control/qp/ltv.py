@@ -96,11 +96,15 @@ class LTVMPC(OSQPController):
         return out[:, :, :nx], out[:, :, nx : nx + nu], q, lo, up
 
     def _stage_affine(self, x):
-        """c̃_k read from the linearisation's output array (its last column)."""
+        """c̃_k read from the linearisation's output array."""
         nx, nu, h = self.lay.nx, self.lay.nu, self.lay.h
-        w = nx + nu + 1
-        blocks = ca.SX.sym("stage_blocks", h * nx * w)  # _lin_out, row-major (h, nx, w)
-        return [blocks], [self._lin_out], [[blocks[(k * nx + i) * w + w - 1] for i in range(nx)] for k in range(h)]
+        blocks = ca.SX.sym("stage_blocks", nx + nu + 1, nx * h)  # (_lin_out, (h, nx, w) row-major: the same entries)
+        return [blocks], [self._lin_out], self._c_tilde(blocks)
+
+    def _c_tilde(self, blocks):
+        """c̃_k of the stage blocks (SX, (nx + nu + 1) × nx·h, the linearisation's output): their last row."""
+        nx, nu, h = self.lay.nx, self.lay.nu, self.lay.h
+        return [[blocks[nx + nu, k * nx + i] for i in range(nx)] for k in range(h)]
 
     def qp_backend(self) -> str:
         """The QP back end this controller uses: ``settings.qp_solver``, with ``"auto"`` resolved by
@@ -138,10 +142,8 @@ class LTVMPC(OSQPController):
         sx = ca.Function(name, [xs, us, xr], [blocks, *condensing]).expand()
         lin_in = sx.sx_in()
         lin_out = sx.call(lin_in)
-        # the step's q, l, u in the same call, c̃_k read from the blocks' last row (as _stage_affine reads them)
-        w = nx + nu + 1
-        c_tilde = [[lin_out[0][w - 1, k * nx + i] for i in range(nx)] for k in range(h)]
-        v_in, v_arrays, vectors, _, slot0 = self._vector_parts(lambda x: ([], [], c_tilde))
+        # the step's q, l, u in the same call, c̃_k from the blocks' expressions
+        v_in, v_arrays, vectors, _, slot0 = self._vector_parts(lambda x: ([], [], self._c_tilde(lin_out[0])))
         fused = casadi_function(name, [*lin_in, *v_in], [*lin_out, *vectors], self.settings.jit)
         self._lin = BufferedCall(
             fused,
