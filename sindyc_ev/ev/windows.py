@@ -112,8 +112,10 @@ def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_
 class HorizonWindows:
     """:func:`horizon_data` from arrays interpolated once onto the controller's time grid.
 
-    Steps at times on the grid ``plan.time_s[0] + k·dt_s`` are sliced; any other time falls
-    back to :func:`horizon_data`.
+    Every step on the grid ``plan.time_s[0] + k·dt_s`` is prepared once, at construction, for all k
+    together: its windows are read-only views of those arrays (the band tightened for every k at once)
+    and its distance window's stage and target are computed for every k in one numpy pass, so that a
+    step only gathers them. Any other time falls back to :func:`horizon_data`.
     """
 
     def __init__(
@@ -126,26 +128,67 @@ class HorizonWindows:
         n = int(np.ceil((plan.time_s[-1] - self.t0) / dt_s - 1e-9))
         self.t_grid = self.t0 + dt_s * np.arange(n + horizon + 1)
         self._arrays = _interpolate(plan, road, self.t_grid)
+        for a in (self.t_grid, *self._arrays):
+            a.setflags(write=False)
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """Each grid step's windows and distance window (what :func:`_finish` gives at ``t_grid[k]``), for all
+        k at once: rows of sliding views (the tightened band computed for every row), stage and target as lists."""
+        from numpy.lib.stride_tricks import sliding_window_view as windows
+
+        h, t, plan = self.horizon, self.t_grid, self.plan
+        states, _, lower, upper = self._arrays
+        i_s, i_v = self.columns
+        n_starts = t.size - h
+        self._v = windows(np.ascontiguousarray(states[:, i_v]), h + 1)
+        lo, up = windows(lower, h + 1), windows(upper, h + 1)
+        if len(self.band_margin_mps):  # as _finish, on every row at once
+            m = np.concatenate([[0.0], np.asarray(self.band_margin_mps, dtype=float)])
+            mid = 0.5 * (lo + up)
+            lo, up = np.where(lo > 0.0, np.minimum(lo + m, mid), lo), np.maximum(up - m, mid)
+            lo.setflags(write=False)
+            up.setflags(write=False)
+        self._lo, self._up = lo, up
+        t_end = float(plan.time_s[-1])
+        stage = np.clip(np.floor((t_end - t[:n_starts]) / self.dt_s + 1e-9), 1, h).astype(np.int64)
+        at = np.arange(n_starts) + stage
+        target = states[at, i_s].copy()
+        if hasattr(self.road, "cycle"):  # the trip's last stage: the task window's middle (see _finish)
+            cyc = self.road.cycle.distance_m
+            target[t[at] >= t_end - 1e-9] = float(plan.states[0, i_s] + cyc[-1] - cyc[0])
+        self._stage, self._target = stage.tolist(), target.tolist()
 
     def at(self, t_s: float) -> HorizonData:
-        """The horizon data at ``t_s``."""
+        """The horizon data at ``t_s`` (its arrays are read-only views)."""
         k = (t_s - self.t0) / self.dt_s
         i = int(round(k))
-        if abs(k - i) > 1e-9 or i < 0 or i + self.horizon >= self.t_grid.size:
-            return horizon_data(self.plan, self.road, t_s, self.horizon, self.dt_s, self.band_margin_mps, self.columns)
-        sl = slice(i, i + self.horizon + 1)
-        states, inputs, lower, upper = (a[sl] for a in self._arrays)
-        return _finish(
-            self.plan,
-            self.road,
-            t_s,
-            self.t_grid[sl],
-            states,
-            inputs,
-            lower,
-            upper,
-            self.horizon,
-            self.dt_s,
-            self.band_margin_mps,
-            self.columns,
+        h = self.horizon
+        if abs(k - i) > 1e-9 or i < 0 or i + h >= self.t_grid.size:
+            return horizon_data(self.plan, self.road, t_s, h, self.dt_s, self.band_margin_mps, self.columns)
+        states, inputs, lower, upper = self._arrays
+        if t_s != self.t_grid[i]:  # within rounding of the grid: sliced, its own stage and target
+            sl = slice(i, i + h + 1)
+            return _finish(
+                self.plan,
+                self.road,
+                t_s,
+                self.t_grid[sl],
+                states[sl],
+                inputs[sl],
+                lower[sl],
+                upper[sl],
+                h,
+                self.dt_s,
+                self.band_margin_mps,
+                self.columns,
+            )
+        return HorizonData(
+            self._v[i, 1:],
+            self._lo[i, 1:],
+            self._up[i, 1:],
+            self._target[i],
+            self._stage[i],
+            states[i : i + h + 1],
+            inputs[i : i + h],
         )

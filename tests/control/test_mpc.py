@@ -181,8 +181,15 @@ def test_horizon_windows_equal_the_reference(setup125):
     model, cycle, plan, road = setup125
     for margin in ((), (0.3,) * 20):
         win = HorizonWindows(plan, road, 20, 1.0, margin)
-        for t in (0.0, 17.0, 104.0, 110.0, 124.0, 33.5):
+        # every step of the grid (prepared at construction, the trip's end among them), off the grid, past the end
+        grid = plan.time_s[0] + np.arange(win.t_grid.size - 20)
+        for t in [*grid.tolist(), 33.5, float(win.t_grid[-1]) + 3.0]:
             a, b = win.at(t), horizon_data(plan, road, t, 20, 1.0, margin)
             for field in ("v_plan_mps", "lower_mps", "upper_mps", "plan_states", "plan_inputs"):
                 np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
             assert (a.s_target_m, a.distance_stage) == (b.s_target_m, b.distance_stage)
+        assert not win.at(17.0).v_plan_mps.flags.writeable  # views of the shared arrays: read-only
+        near, on = win.at(17.0 + 1e-12), win.at(17.0)  # within rounding of the grid: the grid's step
+        for field in ("v_plan_mps", "lower_mps", "upper_mps", "plan_states", "plan_inputs"):
+            np.testing.assert_array_equal(getattr(near, field), getattr(on, field))
+        assert (near.s_target_m, near.distance_stage) == (on.s_target_m, on.distance_stage)
