@@ -23,7 +23,7 @@ import casadi as ca
 
 from sindyc_ev.errors import SindycEvError
 
-__all__ = ["NLP_CFLAGS", "codegen_cache_dir", "compiled_library", "compiled_nlpsol", "compiled_function"]
+__all__ = ["NLP_CFLAGS", "codegen_cache_dir", "compiled_library", "compiled_nlpsol", "compiled_function", "cannot_fail"]
 
 #: C compiler flags of the compiled functions: no contraction into fused multiply-adds, so they round
 #: as CasADi's virtual machine does and a solver takes the same iterates.
@@ -108,5 +108,21 @@ def compiled_nlpsol(
 
 
 def compiled_function(f, cache_dir: Path | None = None, *, error: type[Exception] = SindycEvError, who: str = "jit"):
-    """CasADi function ``f`` compiled to machine code (:func:`compiled_library`), as ``casadi.external``."""
-    return ca.external(f.name(), str(compiled_library([f], cache_dir, error=error, who=who)))
+    """CasADi function ``f`` compiled to machine code (:func:`compiled_library`), as ``casadi.external``; marked
+    (``_sindyc_ev_cannot_fail``) when ``f`` :func:`cannot_fail`, which the external itself no longer shows."""
+    ext = ca.external(f.name(), str(compiled_library([f], cache_dir, error=error, who=who)))
+    ext._sindyc_ev_cannot_fail = cannot_fail(f)  # type: ignore[attr-defined]  # (a mark of ours on the object)
+    return ext
+
+
+def cannot_fail(f) -> bool:
+    """Whether every evaluation of CasADi function ``f`` returns 0: an SX function that calls no other function.
+    Its instructions are then arithmetic only, interpreted or as generated C (whose body has no ``return`` but the
+    final ``return 0``); a function that calls others, an MX function or an external of unknown origin may fail.
+    A compiled one carries its source's answer (:func:`compiled_function`)."""
+    marked = getattr(f, "_sindyc_ev_cannot_fail", None)
+    if marked is not None:
+        return bool(marked)
+    if not f.is_a("SXFunction"):
+        return False
+    return all(f.instruction_id(k) != ca.OP_CALL for k in range(f.n_instructions()))

@@ -46,7 +46,9 @@ class BufferedCall:
 
     The arrays are C-contiguous float64 holding each dense argument's entries in CasADi's
     column-major order; they are bound once, so a call converts nothing and allocates nothing.
-    Where the installed CasADi has no buffer interface, a plain call copies into the arrays.
+    Where the installed CasADi has no buffer interface, a plain call copies into the arrays. The evaluation's
+    return code is read after each call, unless the function cannot fail (:func:`~sindyc_ev.codegen.cannot_fail`:
+    an SX function of arithmetic only, compiled or not); reading it costs as much as evaluating a small function.
     """
 
     def __init__(self, f, inputs, outputs):
@@ -56,6 +58,7 @@ class BufferedCall:
         for i, a in enumerate(self.outputs):
             _check_buffer(a, f.nnz_out(i), f"output {i} of {f.name()}")
         self._buf = self._eval = None
+        self._check = not _codegen.cannot_fail(f)
         if hasattr(f, "buffer"):
             self._buf, self._eval = f.buffer()
             for i, a in enumerate(self.inputs):
@@ -73,7 +76,7 @@ class BufferedCall:
     def __call__(self) -> None:
         if self._eval is not None:
             self._eval()
-            if self._buf.ret() != 0:
+            if self._check and self._buf.ret() != 0:
                 raise ControllerError(f"evaluating {self.f.name()} failed (return code {self._buf.ret()})")
             return
         args = [a.reshape(-1).reshape(self.f.size_in(i), order="F") for i, a in enumerate(self.inputs)]
