@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from scipy.linalg import expm
 
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function, compiled_function
 from sindyc_ev.control.qp.backend import ACCEPTED
 
 if TYPE_CHECKING:
@@ -560,15 +560,23 @@ class SparseQPController(Controller):
                 s_max = ca.fmax(s_max, z[lay.sig(n, k)])
             slack.append(s_max * self._xs_si[n])
         bad = 1 - (ca.fabs(ca.sum1(z)) < np.inf)  # (inf and nan compare False)
-        fn = casadi_function(
-            "qp_solution",
-            [z, x],
-            [ca.vertcat(*states), ca.vertcat(*inputs), ca.vertcat(*u0), ca.vertcat(*slack), bad],
-            self.settings.jit,
-        )
+        outputs = [ca.vertcat(*states), ca.vertcat(*inputs), ca.vertcat(*u0), ca.vertcat(*slack), bad]
+        self._solution_fn = ca.Function("qp_solution", [z, x], outputs)  # (SX: composed by _fuse_solution)
+        fn = compiled_function(self._solution_fn) if self.settings.jit else self._solution_fn
         self._z_in = np.zeros(lay.n)
         self._sol = (np.zeros((h + 1, nx)), np.zeros((h, nu)), np.zeros(nu), np.zeros(cs.n_soft), np.zeros(1))
         self._solution_call = BufferedCall(fn, [self._z_in, self._x_in], list(self._sol))
+
+    def _fuse_solution(self, name: str, inputs, z, arrays) -> tuple[BufferedCall, np.ndarray]:
+        """One call for a back end's decision vector and the record's reading of it (:meth:`_build_solution_call`):
+        ``z`` (SX) of the back end's ``inputs`` (SX symbols, read from its ``arrays``), composed with the record's
+        function and compiled with ``settings.jit``. Returns the call, for the back end's solve, and the array it
+        writes z into (the record's own): :meth:`_record` reads what the call wrote when it is given that array
+        (any other z through its own call). The record's x is the step's measured state, which
+        :meth:`_step_vectors` wrote."""
+        x = ca.SX.sym("x", self.lay.nx)
+        fn = casadi_function(name, [*inputs, x], [z, *self._solution_fn(z, x)], self.settings.jit)
+        return BufferedCall(fn, [*arrays, self._x_in], [self._z_in, *self._sol]), self._z_in
 
     def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
         """The previous solution shifted by one step, re-expressed around the measured ``x``."""
@@ -594,9 +602,10 @@ class SparseQPController(Controller):
         z = res.z
         success = res.status in ACCEPTED and z is not None
         if success:
-            self._z_in[...] = z
-            self._x_in[...] = x_ref
-            self._solution_call()
+            if z is not self._z_in:  # (the record's own array: its reading already computed, _fuse_solution)
+                self._z_in[...] = z
+                self._x_in[...] = x_ref
+                self._solution_call()
             states_, inputs_, u_, slack_, bad = self._sol
             success = not bad[0]
         if success:

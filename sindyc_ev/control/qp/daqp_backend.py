@@ -116,6 +116,10 @@ class DAQPBackend:
         :meth:`~sindyc_ev.control.qp.assembly.SparseQPController._fuse_vectors`) also compute what
         :meth:`_lti_condensing` gives (g, f's parts and DAQP's bounds) into this back end's arrays; True if it
         does. The l and u the back end is then given every step are the controller's own arrays.
+    solution_upstream : callable, optional
+        ``solution_upstream(name, inputs, z, arrays)`` lets the controller read its record from the decision
+        vector in the same call that forms it (:meth:`~sindyc_ev.control.qp.assembly.SparseQPController._fuse_solution`):
+        it returns that call and the array it writes z into.
     jit : bool, default=False
         The back end's own per-step call (the decision vector's, :meth:`_decision_function`) compiled.
     """
@@ -124,11 +128,19 @@ class DAQPBackend:
     _decide: BufferedCall  # the decision vector's call (setup)
 
     def __init__(
-        self, max_iter: int, lti: bool, stage_blocks=None, condense_upstream=None, vectors_upstream=None, jit=False
+        self,
+        max_iter: int,
+        lti: bool,
+        stage_blocks=None,
+        condense_upstream=None,
+        vectors_upstream=None,
+        solution_upstream=None,
+        jit=False,
     ):
         self.max_iter, self.lti, self._stage_blocks, self.jit = max_iter, lti, stage_blocks, jit
         self._condense_upstream = condense_upstream
         self._vectors_upstream = vectors_upstream
+        self._solution_upstream = solution_upstream
         self.model: Any = None  # the daqp.Model of setup() (daqp ships no type information)
         self.time_limit_s = 0.0  # DAQP's time_limit (0: none)
 
@@ -328,11 +340,11 @@ class DAQPBackend:
         # the decision vector's call on the final condensed QP's arrays (l and u: the step's, bound here)
         self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
         d_in, d_out = self._decision_function()
-        self._decide = BufferedCall(
-            casadi_function("daqp_decision", d_in, d_out, self.jit),
-            [self._u_in, cond.states, lo, up, self._stage_in],
-            [self._z],
-        )
+        d_arrays = [self._u_in, cond.states, lo, up, self._stage_in]
+        if self._solution_upstream is not None:  # z and the controller's record of it in one call
+            self._decide, self._z = self._solution_upstream("daqp_decision", d_in, d_out[0], d_arrays)
+        else:
+            self._decide = BufferedCall(casadi_function("daqp_decision", d_in, d_out, self.jit), d_arrays, [self._z])
         self.model = daqp.Model()
         self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter, "time_limit": self.time_limit_s}
         flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
@@ -436,7 +448,11 @@ class DAQPMPC(LTIModel, SparseQPController):
 
     def _setup_solver(self, amat, q, lo, up, a, b) -> None:
         self.solver = DAQPBackend(
-            self.settings.max_iter, lti=True, vectors_upstream=self._fuse_vectors, jit=self.settings.jit
+            self.settings.max_iter,
+            lti=True,
+            vectors_upstream=self._fuse_vectors,
+            solution_upstream=self._fuse_solution,
+            jit=self.settings.jit,
         )
         self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)
 

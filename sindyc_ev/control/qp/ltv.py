@@ -164,6 +164,7 @@ class LTVMPC(OSQPController):
                 lti=False,
                 stage_blocks=self._lin_out,
                 condense_upstream=self._fuse_condensing,
+                solution_upstream=self._fuse_solution,
                 jit=self.settings.jit,
             )
             self.solver.setup(self.sparse_qp(), amat, q, lo, up, a, b)

@@ -289,6 +289,37 @@ def test_record_from_the_solution_call_equals_the_numpy_unpacking(cls):
     np.testing.assert_array_equal(rec.predicted_states, states_kept)  # a record keeps its own arrays
 
 
+@pytest.mark.parametrize(
+    "kw", [{}, {"qp_solver": "daqp"}, {"qp_solver": "daqp", "horizon_steps": 30}], ids=["qp-daqp", "ltv", "ltv-ldp"]
+)
+def test_daqp_record_read_in_the_decision_call_equals_its_own_reading(ev_case, kw):
+    """On DAQP the decision vector's call also reads the record (``_fuse_solution``): the same record, bit for bit,
+    as the record's own call on a copy of z; a NaN in DAQP's solution is a failed step."""
+    from sindyc_ev.control.qp.backend import SOLVED, QPResult
+
+    plant, plan, cost = ev_case
+    cls = DAQPMPC if not kw else LTVMPC
+    ctrl = cls(plant, cost(), MPCSettings(**{"horizon_steps": 20, **kw})).setup()
+    b = ctrl.solver
+    for k in (3, 40, 77):
+        x, t_s = plan.states[k], float(plan.time_s[k])
+        a, bb, q, lo, up = ctrl._step_data(x, t_s)
+        res = b.solve(q, lo, up, *((a, bb) if cls is LTVMPC else ()))
+        assert res.z is ctrl._z_in  # (the record's own array: read by the decision vector's call)
+        u, rec = ctrl._record(t_s, 0.0, res, x)
+        u2, rec2 = ctrl._record(t_s, 0.0, QPResult(SOLVED, res.solver_status, res.iterations, res.z.copy(), 0.0), x)
+        assert rec.success and rec2.success
+        np.testing.assert_array_equal(u, u2)
+        np.testing.assert_array_equal(rec.predicted_states, rec2.predicted_states)
+        np.testing.assert_array_equal(rec.predicted_inputs, rec2.predicted_inputs)
+        assert rec.info == {**rec2.info, "solver_time_s": rec.info["solver_time_s"]}
+    w = np.zeros(b.cond.n_u)
+    w[1] = np.nan
+    z = b._decided(w)
+    u, rec = ctrl._record(t_s, 0.0, QPResult(SOLVED, "optimal", 1, z, 0.0), x)
+    assert u is None and not rec.success and np.isnan(rec.predicted_states).all()
+
+
 class _Handing(CostWrapper):
     """The tracking cost's step data handed over as the same arrays every step (filled in place), as strided
     views, or as fresh arrays: the step call reads the first in place and copies the others."""
