@@ -318,6 +318,7 @@ class DAQPBackend:
                 # product, interpreted, it took 33 µs at H = 80 (benchmarks/qp_step_breakdown.py); compiled or not,
                 # one product keeps the interpreted and the compiled steps' inputs the same to the bit
                 self._f_parts = np.zeros(cond.g.size + cond.n_u)
+                self._f_x, self._f_u = self._f_parts[: cond.g.size], self._f_parts[cond.g.size :]
                 self._fused = self._vectors_upstream(
                     self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
                 )
@@ -345,6 +346,7 @@ class DAQPBackend:
             self._decide, self._z = self._solution_upstream("daqp_decision", d_in, d_out[0], d_arrays)
         else:
             self._decide = BufferedCall(casadi_function("daqp_decision", d_in, d_out, self.jit), d_arrays, [self._z])
+        self._step_update = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
         self.model = daqp.Model()
         self.model.settings = {"iter_limit": DAQP_ITER_PER_MAX_ITER * self.max_iter, "time_limit": self.time_limit_s}
         flag = self.model.setup(cond.hessian, cond.f, cond.rows, self._bu, self._bl, self._base_sense.copy())
@@ -368,11 +370,13 @@ class DAQPBackend:
             self._vectors(q, lo, up)
         else:
             self._product_f()
-        data = {"f": cond.f, "bupper": self._bu, "blower": self._bl}
-        if structural:  # (the least-distance form's Hessian is the identity throughout)
-            data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
-        if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
-            data["sense"] = self._base_sense.copy()
+        data = self._step_update  # (f and the bounds: the same arrays every step)
+        if structural or self._cold:
+            data = dict(data)
+            if structural:  # (the least-distance form's Hessian is the identity throughout)
+                data.update(A=cond.rows) if self._ldp else data.update(H=cond.hessian, A=cond.rows)
+            if self._cold:  # after a failure: an empty working set (DAQP may keep the array it is given)
+                data["sense"] = self._base_sense.copy()
         self.model.update(**data)
         t0 = time.perf_counter()
         x, _, flag, info = self.model.solve()
@@ -396,9 +400,8 @@ class DAQPBackend:
         """f = (P_xx g + q_x) Γ + q_u from the two parts the controller's step call wrote (LTI, fused)."""
         cond = self.cond
         assert self._f_parts is not None and isinstance(cond, CondensedHorizonQP)  # (LTI, fused)
-        hx = cond.g.size
-        np.matmul(self._f_parts[:hx], cond.gamma, out=cond.f)
-        cond.f += self._f_parts[hx:]
+        np.matmul(self._f_x, cond.gamma, out=cond.f)
+        cond.f += self._f_u
 
     def _decided(self, u) -> np.ndarray:
         """The sparse decision vector of DAQP's solution ``u``: U and X = Γ U + g by the condensed QP (numpy,
