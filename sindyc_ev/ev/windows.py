@@ -113,9 +113,10 @@ class HorizonWindows:
     """:func:`horizon_data` from arrays interpolated once onto the controller's time grid.
 
     Every step on the grid ``plan.time_s[0] + k·dt_s`` is prepared once, at construction, for all k
-    together: its windows are read-only views of those arrays (the band tightened for every k at once)
-    and its distance window's stage and target are computed for every k in one numpy pass, so that a
-    step only gathers them. Any other time falls back to :func:`horizon_data`.
+    together (a few ms and about 0.7 kB per step): its windows are read-only views of those arrays (the
+    band tightened for every k at once), its distance window's stage and target come from one numpy pass,
+    and :meth:`at` hands out the step's :class:`HorizonData`, made then. Any other time falls back to
+    :func:`horizon_data`.
     """
 
     def __init__(
@@ -133,15 +134,15 @@ class HorizonWindows:
         self._prepare()
 
     def _prepare(self) -> None:
-        """Each grid step's windows and distance window (what :func:`_finish` gives at ``t_grid[k]``), for all
-        k at once: rows of sliding views (the tightened band computed for every row), stage and target as lists."""
+        """Each grid step's :class:`HorizonData` (what :func:`_finish` gives at ``t_grid[k]``), for all k at
+        once: rows of sliding views (the tightened band computed for every row), stage and target in one pass."""
         from numpy.lib.stride_tricks import sliding_window_view as windows
 
         h, t, plan = self.horizon, self.t_grid, self.plan
-        states, _, lower, upper = self._arrays
+        states, inputs, lower, upper = self._arrays
         i_s, i_v = self.columns
         n_starts = t.size - h
-        self._v = windows(np.ascontiguousarray(states[:, i_v]), h + 1)
+        v = windows(np.ascontiguousarray(states[:, i_v]), h + 1)
         lo, up = windows(lower, h + 1), windows(upper, h + 1)
         if len(self.band_margin_mps):  # as _finish, on every row at once
             m = np.concatenate([[0.0], np.asarray(self.band_margin_mps, dtype=float)])
@@ -149,7 +150,6 @@ class HorizonWindows:
             lo, up = np.where(lo > 0.0, np.minimum(lo + m, mid), lo), np.maximum(up - m, mid)
             lo.setflags(write=False)
             up.setflags(write=False)
-        self._lo, self._up = lo, up
         t_end = float(plan.time_s[-1])
         stage = np.clip(np.floor((t_end - t[:n_starts]) / self.dt_s + 1e-9), 1, h).astype(np.int64)
         at = np.arange(n_starts) + stage
@@ -157,7 +157,10 @@ class HorizonWindows:
         if hasattr(self.road, "cycle"):  # the trip's last stage: the task window's middle (see _finish)
             cyc = self.road.cycle.distance_m
             target[t[at] >= t_end - 1e-9] = float(plan.states[0, i_s] + cyc[-1] - cyc[0])
-        self._stage, self._target = stage.tolist(), target.tolist()
+        self._at = [
+            HorizonData(v[i, 1:], lo[i, 1:], up[i, 1:], s_i, k_i, states[i : i + h + 1], inputs[i : i + h])
+            for i, (s_i, k_i) in enumerate(zip(target.tolist(), stage.tolist()))
+        ]
 
     def at(self, t_s: float) -> HorizonData:
         """The horizon data at ``t_s`` (its arrays are read-only views)."""
@@ -183,12 +186,4 @@ class HorizonWindows:
                 self.band_margin_mps,
                 self.columns,
             )
-        return HorizonData(
-            self._v[i, 1:],
-            self._lo[i, 1:],
-            self._up[i, 1:],
-            self._target[i],
-            self._stage[i],
-            states[i : i + h + 1],
-            inputs[i : i + h],
-        )
+        return self._at[i]
