@@ -837,7 +837,8 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
             if "alone_step_ms_median" in row:
                 print(
                     f"  {'':18s} alone: step {row['alone_step_ms_median']:7.3f} ms, bare solve() "
-                    f"{row['alone_bare_solve_ms_median']:7.3f} ms ({row['alone_step_over_bare_solve']:5.1f}x)"
+                    f"{row['alone_bare_solve_ms_median']:7.3f} ms ({row['alone_step_over_bare_solve']:5.1f}x), in-step "
+                    f"solver {row['alone_in_step_solver_ms_median']:7.3f} ms ({row['alone_step_over_in_step_solver']:5.1f}x)"
                     + (f", {row['alone_step_vs_before']:.2f}x before" if "alone_step_vs_before" in row else "")
                 )
         out[str(h)] = rows
@@ -851,9 +852,9 @@ ALONE_LANES = ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit")
 
 def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int, before: str | None) -> dict:
     """``alone_*`` figures of :data:`ALONE_LANES` (and their ``before`` lanes): each lane's closed loop run by
-    itself, twice: without its floor for the step's median (a floor's solve right after each step would evict
-    the controller's own data from the caches), then with it for the bare solve's median; the repetitions
-    alternate today's lanes and the ``before`` ones."""
+    itself, twice: without its floor for the step's median and the solver's time inside the step (a floor's solve
+    right after each step would evict the controller's own data from the caches), then with it for the bare
+    solve's median; the repetitions alternate today's lanes and the ``before`` ones."""
     names = list(ALONE_LANES)
     if before:
         names += [f"before {n}" for n in ALONE_LANES if n != "qp-daqp jit"]
@@ -871,8 +872,9 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
             run_lockstep([bare], n_steps)
             floored = lane(name)
             run_lockstep([floored], n_steps)
+            inner = float(np.median([rec.info["solver_time_s"] for rec in bare.records])) * 1e3
             reps.setdefault(name, []).append(
-                (float(np.median(bare.times)) * 1e3, float(np.median(floored.floors[0].times)) * 1e3)
+                (float(np.median(bare.times)) * 1e3, float(np.median(floored.floors[0].times)) * 1e3, inner)
             )
     rows = {}
     for name, runs in reps.items():
@@ -880,6 +882,8 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
             "alone_step_ms_median": statistics.median(r[0] for r in runs),
             "alone_bare_solve_ms_median": statistics.median(r[1] for r in runs),
             "alone_step_over_bare_solve": statistics.median(r[0] / r[1] for r in runs),
+            "alone_in_step_solver_ms_median": statistics.median(r[2] for r in runs),
+            "alone_step_over_in_step_solver": statistics.median(r[0] / r[2] for r in runs),
         }
     for name in ALONE_LANES:
         if name in rows and f"before {name}" in rows:
