@@ -113,7 +113,7 @@ class HorizonWindows:
     """:func:`horizon_data` from arrays interpolated once onto the controller's time grid.
 
     Every step on the grid ``plan.time_s[0] + k·dt_s`` is prepared once, at construction, for all k
-    together (a few ms and about 0.7 kB per step): its windows are read-only views of those arrays (the
+    together (one small object per step, kept): its windows are read-only views of those arrays (the
     band tightened for every k at once), its distance window's stage and target come from one numpy pass,
     and :meth:`at` hands out the step's :class:`HorizonData`, made then. Any other time falls back to
     :func:`horizon_data`.
