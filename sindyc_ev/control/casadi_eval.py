@@ -73,6 +73,10 @@ class BufferedCall:
         if self._buf is not None:
             self._buf.set_arg(i, memoryview(a.reshape(-1)))
 
+    def compiled(self) -> BufferedCall:
+        """The same call, its function compiled (:func:`compiled_function`), on the arrays bound now."""
+        return BufferedCall(compiled_function(self.f), self.inputs, self.outputs)
+
     def __call__(self) -> None:
         if self._eval is not None:
             self._eval()

@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from scipy.linalg import expm
 
 from sindyc_ev.control.base import Controller, StepRecord
-from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function, compiled_function
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
 from sindyc_ev.control.qp.backend import ACCEPTED
 
 if TYPE_CHECKING:
@@ -447,15 +447,16 @@ class SparseQPController(Controller):
         arrays = [self._x_in, *model_arrays, *self._data_bound] + ([self._win_in] if self._win_in is not None else [])
         return [x, *model_in, *d.values(), *win_in], arrays, vectors, win, 1 + len(model_arrays)
 
-    def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=()) -> None:
+    def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=(), jit=None) -> None:
         """The step's q, l, u as one CasADi SX function on bound arrays (:class:`~..casadi_eval.BufferedCall`),
-        compiled with ``settings.jit``. ``fuse(q, l, u, win, *inputs)`` lets a back end compute more
-        from them in the same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its
+        compiled with ``jit`` (default ``settings.jit``). ``fuse(q, l, u, win, *inputs)`` lets a back end compute
+        more from them in the same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its
         SX results are written into ``fuse_outputs``, its inputs read from ``fuse_inputs``."""
         inputs, arrays, (q, lo, up), win, self._data_slot0 = self._vector_parts(self._stage_affine)
         extra_in = [ca.SX.sym(f"fuse_in{i}", a.size) for i, a in enumerate(fuse_inputs)]
         extra_out = list(fuse(q, lo, up, win, *extra_in)) if fuse is not None else []
-        fn = casadi_function("qp_step_vectors", [*inputs, *extra_in], [q, lo, up, *extra_out], self.settings.jit)
+        jit = self.settings.jit if jit is None else jit
+        fn = casadi_function("qp_step_vectors", [*inputs, *extra_in], [q, lo, up, *extra_out], jit)
         self._vector_call = BufferedCall(fn, [*arrays, *fuse_inputs], [self._q, self._lo, self._up, *fuse_outputs])
 
     def _fuse_vectors(self, fuse, inputs, outputs) -> bool:
@@ -562,10 +563,10 @@ class SparseQPController(Controller):
         bad = 1 - (ca.fabs(ca.sum1(z)) < np.inf)  # (inf and nan compare False)
         outputs = [ca.vertcat(*states), ca.vertcat(*inputs), ca.vertcat(*u0), ca.vertcat(*slack), bad]
         self._solution_fn = ca.Function("qp_solution", [z, x], outputs)  # (SX: composed by _fuse_solution)
-        fn = compiled_function(self._solution_fn) if self.settings.jit else self._solution_fn
         self._z_in = np.zeros(lay.n)
         self._sol = (np.zeros((h + 1, nx)), np.zeros((h, nu)), np.zeros(nu), np.zeros(cs.n_soft), np.zeros(1))
-        self._solution_call = BufferedCall(fn, [self._z_in, self._x_in], list(self._sol))
+        self._solution_call = BufferedCall(self._solution_fn, [self._z_in, self._x_in], list(self._sol))
+        self._solution_fused = False  # (a back end's decision call reads the record: _fuse_solution)
 
     def _fuse_solution(self, name: str, inputs, z, arrays) -> tuple[BufferedCall, np.ndarray]:
         """One call for a back end's decision vector and the record's reading of it (:meth:`_build_solution_call`):
@@ -576,7 +577,20 @@ class SparseQPController(Controller):
         :meth:`_step_vectors` wrote."""
         x = ca.SX.sym("x", self.lay.nx)
         fn = casadi_function(name, [*inputs, x], [z, *self._solution_fn(z, x)], self.settings.jit)
+        self._solution_fused = True
         return BufferedCall(fn, [*arrays, self._x_in], [self._z_in, *self._sol]), self._z_in
+
+    def _compile_step_calls(self) -> None:
+        """With ``settings.jit``, compile the controller's own calls a step uses (after the back end's setup, which
+        may have replaced them by calls of its own, compiled when built): the step's vectors, and the record's
+        reading of z unless the back end's decision call does it. They are built interpreted, so that none a back
+        end supersedes is compiled for nothing."""
+        if not self.settings.jit:
+            return
+        if self._vector_call.f.is_a("SXFunction"):
+            self._vector_call = self._vector_call.compiled()
+        if not self._solution_fused:
+            self._solution_call = self._solution_call.compiled()
 
     def _shifted_guess(self, rec: StepRecord | None, x) -> np.ndarray | None:
         """The previous solution shifted by one step, re-expressed around the measured ``x``."""
@@ -641,7 +655,7 @@ class SparseQPController(Controller):
         self._build_constraints()
         self._prepare_vectors()
         self._prepare_model()
-        self._build_vector_call()
+        self._build_vector_call(jit=False)  # (compiled after the back end's setup: _compile_step_calls)
         self._build_solution_call()
         self._last = None
         x_first, t_first = self._first_point()
@@ -652,6 +666,7 @@ class SparseQPController(Controller):
         if len(self._win_value_pos):
             amat.data[self._win_value_pos] = self._window_values(self._win_stage)
         self._setup_solver(amat, q, lo, up, a, b)
+        self._compile_step_calls()
 
     def sparse_qp(self) -> SparseQP:
         """The QP as a back end is given it."""

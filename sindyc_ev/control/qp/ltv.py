@@ -7,7 +7,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function
+from sindyc_ev.control.casadi_eval import BufferedCall, casadi_function, compiled_function
 from sindyc_ev.control.condensed import LDPHorizonQP, casadi_condensing
 from sindyc_ev.control.qp.daqp_backend import DAQPBackend
 from sindyc_ev.control.qp.osqp_backend import OSQPController
@@ -56,15 +56,26 @@ class LTVMPC(OSQPController):
         blocks = ca.densify(ca.horzcat(ad * ca.DM(self._a_ratio), bd * ca.DM(self._b_ratio), ct).T)
         if hasattr(ca, "cse"):  # common subexpressions once (CasADi >= 3.6)
             blocks = ca.cse(blocks)
-        lin = casadi_function("ltv_lin", [x, u, xr], [blocks], s.jit)
-        self._lin_stage = ca.Function("ltv_lin", [x, u, xr], [blocks])  # (compiled by _fuse_condensing)
-        self._lin_fn = lin.map("ltv_lin_map", "serial", h, [2], [])  # x_ref shared by the stages
+        # (compiled with settings.jit once the back end is set up, _compile_step_calls, or inside _fuse_condensing's call)
+        self._lin_stage = ca.Function("ltv_lin", [x, u, xr], [blocks])
         self._lin_x, self._lin_u, self._lin_xr = np.zeros((h, nx)), np.zeros((h, nu)), np.zeros(nx)
         # stage k: [Ã_k | B̃_k | c̃_k] (nx × (nx+nu+1)); as CasADi's (nx+nu+1, nx·h) column-major output
         self._lin_out = np.zeros((h, nx, nx + nu + 1))
-        self._lin = BufferedCall(self._lin_fn, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out])
+        self._lin = self._lin_call(self._lin_stage)
         self._vectors_in_lin = False  # the step's q, l, u in the linearisation's call (_fuse_condensing)
         self._prev = None
+
+    def _lin_call(self, stage_fn) -> BufferedCall:
+        """The linearisation's call: ``stage_fn`` (one stage) ``map``ped over the horizon, x_ref shared."""
+        fn = stage_fn.map("ltv_lin_map", "serial", self.lay.h, [2], [])
+        return BufferedCall(fn, [self._lin_x, self._lin_u, self._lin_xr], [self._lin_out])
+
+    def _compile_step_calls(self) -> None:
+        """The base class's, and the linearisation's own call when it is not fused with the condensing (its
+        per-stage function compiled, then mapped)."""
+        super()._compile_step_calls()
+        if self.settings.jit and not self._vectors_in_lin:
+            self._lin = self._lin_call(compiled_function(self._lin_stage))
 
     def _reset(self) -> None:
         super()._reset()

@@ -258,6 +258,51 @@ def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
         x = r0.predicted_states[1]
 
 
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
+@pytest.mark.parametrize(
+    "cls, kw, libraries",
+    [
+        (OSQPMPC, {}, {"qp_step_vectors", "qp_solution"}),
+        (DAQPMPC, {}, {"qp_step_vectors", "daqp_decision"}),  # (both fused: the back end's condensing, the record)
+        (LTVMPC, {}, {"ltv_lin", "qp_step_vectors", "qp_solution"}),
+        (LTVMPC, {"qp_solver": "daqp"}, {"ltv_lin_condense", "daqp_decision"}),
+    ],
+    ids=["qp-osqp", "qp-daqp", "ltv-osqp", "ltv-daqp"],
+)
+def test_jit_compiles_the_calls_a_step_uses_and_none_a_back_end_supersedes(
+    cls, kw, libraries, ev_case, tmp_path, monkeypatch
+):
+    """With ``jit`` every call a step makes is compiled, and only those: a call the back end replaces by one of its
+    own (DAQP's fused condensing, its decision vector that also reads the record, LTV's linearisation fused with the
+    condensing) is never compiled. Counted as the libraries written into an empty cache; the compiled controller
+    steps as the interpreted one does, bit for bit (the LTI ones on the EV, where their steps succeed; LTV-QP on
+    the room model, at 6 stages, so that the fused call compiles in a second)."""
+    import ctypes
+
+    monkeypatch.setenv("SINDYC_EV_CACHE_DIR", str(tmp_path))
+    if cls is LTVMPC:
+        make = lambda jit: cls(ROOM, _tracking(False), _settings({**kw, "jit": jit})).setup()  # noqa: E731
+        points = [(np.array(x), 0.5 * k) for k, x in enumerate(([21.0, 0.5], [19.0, 1.5], [22.5, 0.0]))]
+    else:
+        plant, plan, cost = ev_case
+        make = lambda jit: cls(plant, cost(), MPCSettings(horizon_steps=20, jit=jit)).setup()  # noqa: E731
+        points = [(plan.states[k], float(plan.time_s[k])) for k in (3, 4, 5)]
+    ctrl = make(True)
+    calls = [ctrl._vector_call, ctrl._lin] if cls is LTVMPC else [ctrl._vector_call]
+    calls.append(ctrl.solver._decide if isinstance(ctrl.solver, DAQPBackend) else ctrl._solution_call)
+    for c in calls:  # compiled: an external, or the map of one (LTV's per-stage linearisation)
+        assert c.f.is_a("External") or (c.f.name() == "ltv_lin_map" and not kw), c.f.name()
+    names = ("qp_step_vectors", "qp_solution", "daqp_decision", "ltv_lin", "ltv_lin_condense")
+    built = [n for lib in tmp_path.rglob("*.so") for n in names if hasattr(ctypes.CDLL(str(lib)), n)]
+    assert sorted(built) == sorted(libraries)  # (each once)
+    plain = make(False)
+    for x, t_s in points:
+        (u0, r0), (u1, r1) = (c.step(x, t_s) for c in (ctrl, plain))
+        assert r0.success and r1.success
+        np.testing.assert_array_equal(u0, u1)
+        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
+
+
 @pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC, LTVMPC])
 def test_record_from_the_solution_call_equals_the_numpy_unpacking(cls):
     """The record's predictions, first input (clipped to its box) and largest slacks from one call on z, against
