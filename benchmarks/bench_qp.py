@@ -916,6 +916,13 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     return checks
 
 
+def write_results(path: Path, out: dict, note: str = "") -> None:
+    """``out`` as indented JSON in ``path`` (its folder made), and a line saying so (``note`` after it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"\nsaved {path}{note}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizons", default="10,20,40,80")
@@ -972,9 +979,7 @@ def main(argv=None) -> None:
             print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
         path = OUT.with_name("qp_vs_solver.json") if args.results == OUT else args.results
         res["total_wall_s"] = time.perf_counter() - t_start
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(res, indent=2) + "\n")
-        print(f"\nsaved {path} ({res['total_wall_s']:.0f} s)")
+        write_results(path, res, f" ({res['total_wall_s']:.0f} s)")
         return
     base = load_baseline(args.baseline)
     plant, cycle, plan, road = ftp75_case(args.duration)
@@ -1018,9 +1023,7 @@ def main(argv=None) -> None:
     for c in results["targets"]:
         print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
     results["total_wall_s"] = time.perf_counter() - t_start
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nsaved {args.results} ({results['total_wall_s']:.0f} s)")
+    write_results(args.results, results, f" ({results['total_wall_s']:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ Saves ``benchmarks/results/qp_cold_cache.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -90,9 +89,7 @@ def main(argv=None) -> int:
         "load_average": os.getloadavg(),
         "lanes": rows,
     }
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {args.results}")
+    B.write_results(args.results, out)
     return 0
 
 

@@ -15,7 +15,6 @@ Saves ``benchmarks/results/qp_step_breakdown.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import timeit
@@ -90,9 +89,7 @@ def main(argv=None) -> int:
             rows[name] = breakdown(lane, t)
             print(f"H = {h} {name}: " + ", ".join(f"{k} {v:.1f}" for k, v in rows[name].items()), flush=True)
         out["horizons"][str(h)] = rows
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {args.results}")
+    B.write_results(args.results, out)
     return 0
 
 
