@@ -447,16 +447,16 @@ class SparseQPController(Controller):
         arrays = [self._x_in, *model_arrays, *self._data_bound] + ([self._win_in] if self._win_in is not None else [])
         return [x, *model_in, *d.values(), *win_in], arrays, vectors, win, 1 + len(model_arrays)
 
-    def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=(), jit=None) -> None:
+    def _build_vector_call(self, fuse=None, fuse_inputs=(), fuse_outputs=()) -> None:
         """The step's q, l, u as one CasADi SX function on bound arrays (:class:`~..casadi_eval.BufferedCall`),
-        compiled with ``jit`` (default ``settings.jit``). ``fuse(q, l, u, win, *inputs)`` lets a back end compute
-        more from them in the same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its
-        SX results are written into ``fuse_outputs``, its inputs read from ``fuse_inputs``."""
+        interpreted: with ``settings.jit`` the one in use once the back end is set up is compiled
+        (:meth:`_compile_step_calls`). ``fuse(q, l, u, win, *inputs)`` lets a back end compute more from them in the
+        same call (DAQP's condensing: :meth:`~.daqp_backend.DAQPBackend.setup`): its SX results are written into
+        ``fuse_outputs``, its inputs read from ``fuse_inputs``."""
         inputs, arrays, (q, lo, up), win, self._data_slot0 = self._vector_parts(self._stage_affine)
         extra_in = [ca.SX.sym(f"fuse_in{i}", a.size) for i, a in enumerate(fuse_inputs)]
         extra_out = list(fuse(q, lo, up, win, *extra_in)) if fuse is not None else []
-        jit = self.settings.jit if jit is None else jit
-        fn = casadi_function("qp_step_vectors", [*inputs, *extra_in], [q, lo, up, *extra_out], jit)
+        fn = ca.Function("qp_step_vectors", [*inputs, *extra_in], [q, lo, up, *extra_out])
         self._vector_call = BufferedCall(fn, [*arrays, *fuse_inputs], [self._q, self._lo, self._up, *fuse_outputs])
 
     def _fuse_vectors(self, fuse, inputs, outputs) -> bool:
@@ -581,10 +581,10 @@ class SparseQPController(Controller):
         return BufferedCall(fn, [*arrays, self._x_in], [self._z_in, *self._sol]), self._z_in
 
     def _compile_step_calls(self) -> None:
-        """With ``settings.jit``, compile the controller's own calls a step uses (after the back end's setup, which
-        may have replaced them by calls of its own, compiled when built): the step's vectors, and the record's
-        reading of z unless the back end's decision call does it. They are built interpreted, so that none a back
-        end supersedes is compiled for nothing."""
+        """With ``settings.jit``, compile the controller's own calls a step uses, once the back end is set up: the
+        step's vectors (a back end's fused call among them; LTV's fused linearisation is compiled when built), and
+        the record's reading of z unless the back end's decision call does it. They are built interpreted, so that
+        none a back end supersedes is compiled for nothing."""
         if not self.settings.jit:
             return
         if self._vector_call.f.is_a("SXFunction"):
@@ -655,7 +655,7 @@ class SparseQPController(Controller):
         self._build_constraints()
         self._prepare_vectors()
         self._prepare_model()
-        self._build_vector_call(jit=False)  # (compiled after the back end's setup: _compile_step_calls)
+        self._build_vector_call()  # (compiled after the back end's setup: _compile_step_calls)
         self._build_solution_call()
         self._last = None
         x_first, t_first = self._first_point()
