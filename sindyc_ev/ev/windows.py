@@ -9,7 +9,6 @@ where the trip ends (``distance_stage``), not at the end of the horizon.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,24 +88,41 @@ def _interpolate(plan, road, t_stage):
     return states, inputs, lower, upper
 
 
-def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps, columns):
+def _tightened(lower, upper, band_margin_mps):
+    """The band tightened on both sides by the per-stage margins (stage 0 by none), along the last axis (one
+    horizon, or every horizon of the grid at once): where it would close, its midpoint."""
+    if not len(band_margin_mps):
+        return lower, upper
+    m = np.concatenate([[0.0], np.asarray(band_margin_mps, dtype=float)])
+    mid = 0.5 * (lower + upper)
+    # a lower edge at the physical floor v = 0 (stops) is not tightened: the plant cannot
+    # undershoot it (the model never reverses), and raising it would forbid stopping
+    return np.where(lower > 0.0, np.minimum(lower + m, mid), lower), np.maximum(upper - m, mid)
+
+
+def _distance_window(plan, road, t_s, horizon: int, dt_s: float, stage_time, stage_position, columns):
+    """Stage (1 … H) and target position of the distance window of horizons starting at ``t_s`` (a time, or an
+    array of them): H, or the trip's last stage; ``stage_time(stage)`` and ``stage_position(stage)`` read the
+    grid's time and the plan's position at that stage."""
     t_end = float(plan.time_s[-1])
-    if len(band_margin_mps):
-        m = np.concatenate([[0.0], np.asarray(band_margin_mps, dtype=float)])
-        mid = 0.5 * (lower + upper)
-        # a lower edge at the physical floor v = 0 (stops) is not tightened: the plant cannot
-        # undershoot it (the model never reverses), and raising it would forbid stopping
-        lower = np.where(lower > 0.0, np.minimum(lower + m, mid), lower)
-        upper = np.maximum(upper - m, mid)
-    stage = min(max(math.floor((t_end - t_s) / dt_s + 1e-9), 1), horizon)  # (scalar math: once per step)
-    i_s, i_v = columns
-    s_target = float(states[stage, i_s])
-    if t_stage[stage] >= t_end - 1e-9 and hasattr(road, "cycle"):
+    stage = np.clip(np.floor((t_end - np.asarray(t_s, dtype=float)) / dt_s + 1e-9), 1, horizon).astype(np.int64)
+    target = np.array(stage_position(stage), dtype=float)
+    if hasattr(road, "cycle"):
         # the trip's last stage: aim at the middle of the task's window (the cycle's distance
         # from the plan's start), not at the plan's end, which an energy-optimal plan puts on
         # the window's near edge
-        s_target = float(plan.states[0, i_s] + road.cycle.distance_m[-1] - road.cycle.distance_m[0])
-    return HorizonData(states[1:, i_v].copy(), lower[1:], upper[1:], s_target, stage, states, inputs[:-1])
+        cyc = road.cycle.distance_m
+        target[stage_time(stage) >= t_end - 1e-9] = float(plan.states[0, columns[0]] + cyc[-1] - cyc[0])
+    return stage, target
+
+
+def _finish(plan, road, t_s, t_stage, states, inputs, lower, upper, horizon, dt_s, band_margin_mps, columns):
+    lower, upper = _tightened(lower, upper, band_margin_mps)
+    i_s, i_v = columns
+    stage, target = _distance_window(
+        plan, road, t_s, horizon, dt_s, lambda k: t_stage[k], lambda k: states[k, i_s], columns
+    )
+    return HorizonData(states[1:, i_v].copy(), lower[1:], upper[1:], float(target), int(stage), states, inputs[:-1])
 
 
 class HorizonWindows:
@@ -143,20 +159,20 @@ class HorizonWindows:
         i_s, i_v = self.columns
         n_starts = t.size - h
         v = windows(np.ascontiguousarray(states[:, i_v]), h + 1)
-        lo, up = windows(lower, h + 1), windows(upper, h + 1)
-        if len(self.band_margin_mps):  # as _finish, on every row at once
-            m = np.concatenate([[0.0], np.asarray(self.band_margin_mps, dtype=float)])
-            mid = 0.5 * (lo + up)
-            lo, up = np.where(lo > 0.0, np.minimum(lo + m, mid), lo), np.maximum(up - m, mid)
-            lo.setflags(write=False)
-            up.setflags(write=False)
-        t_end = float(plan.time_s[-1])
-        stage = np.clip(np.floor((t_end - t[:n_starts]) / self.dt_s + 1e-9), 1, h).astype(np.int64)
-        at = np.arange(n_starts) + stage
-        target = states[at, i_s].copy()
-        if hasattr(self.road, "cycle"):  # the trip's last stage: the task window's middle (see _finish)
-            cyc = self.road.cycle.distance_m
-            target[t[at] >= t_end - 1e-9] = float(plan.states[0, i_s] + cyc[-1] - cyc[0])
+        lo, up = _tightened(windows(lower, h + 1), windows(upper, h + 1), self.band_margin_mps)  # (every row)
+        lo.setflags(write=False)
+        up.setflags(write=False)
+        first = np.arange(n_starts)
+        stage, target = _distance_window(
+            plan,
+            self.road,
+            t[:n_starts],
+            h,
+            self.dt_s,
+            lambda k: t[first + k],
+            lambda k: states[first + k, i_s],
+            self.columns,
+        )
         self._at = [
             HorizonData(v[i, 1:], lo[i, 1:], up[i, 1:], s_i, k_i, states[i : i + h + 1], inputs[i : i + h])
             for i, (s_i, k_i) in enumerate(zip(target.tolist(), stage.tolist()))
