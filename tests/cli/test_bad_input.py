@@ -434,12 +434,41 @@ def _build(folder, names):
 
 def _params():
     for case_id, argv, pattern in CASES:
-        marks = [pytest.mark.skipif(ROOT, reason="root can read any file")] if case_id in _NEEDS_PERMISSIONS else []
-        yield pytest.param(argv, pattern, id=case_id, marks=marks)
+        yield pytest.param(argv, pattern, id=case_id)
+
+
+def _as_a_user(monkeypatch) -> None:
+    """Root reads a file of mode 000; answer for it what the kernel answers any other user: ``os.access``
+    says it cannot be read and opening it raises ``PermissionError``. Every other path is left as it is."""
+    import builtins
+    import io
+    import stat
+
+    def unreadable(path) -> bool:
+        try:
+            return isinstance(path, (str, bytes, os.PathLike)) and stat.S_IMODE(os.stat(path).st_mode) == 0
+        except OSError:
+            return False
+
+    real_access, real_open = os.access, io.open
+
+    def access(path, mode, *args, **kwargs):
+        return False if mode & os.R_OK and unreadable(path) else real_access(path, mode, *args, **kwargs)
+
+    def open_(file, *args, **kwargs):
+        if unreadable(file):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", access)
+    monkeypatch.setattr(builtins, "open", open_)
+    monkeypatch.setattr(io, "open", open_)
 
 
 @pytest.mark.parametrize("argv, pattern", list(_params()))
-def test_bad_input_is_a_clear_error(argv, pattern, tmp_path, capsys):
+def test_bad_input_is_a_clear_error(argv, pattern, tmp_path, capsys, monkeypatch, request):
+    if ROOT and request.node.callspec.id in _NEEDS_PERMISSIONS:
+        _as_a_user(monkeypatch)
     files = _build(tmp_path, sorted({m for a in argv for m in re.findall(r"\{([^}]+)\}", a)}))
     out = tmp_path / "out"
     full = [re.sub(r"\{([^}]+)\}", lambda m: files[m.group(1)], a) for a in argv]

@@ -274,15 +274,17 @@ def test_an_infeasible_qp_is_a_failure_with_the_solvers_status():
     assert res.solver_status == "primal infeasible" and res.status == INFEASIBLE and not res.ok
 
 
-@pytest.mark.parametrize("qp_solver", ["osqp", "daqp"])
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize(
+    "name, qp_solver",
+    # the settings' default back end for every controller; only LTV-QP has a choice of QP back end
+    [pytest.param(n, "osqp", id=n + ("-osqp" if n.startswith("ltv") else "")) for n in NAMES]
+    + [pytest.param(n, "daqp", id=f"{n}-daqp") for n in NAMES if n.startswith("ltv")],
+)
 def test_every_step_reports_its_solver_time_within_its_step_time(name, qp_solver):
     """``info["solver_time_s"]`` (the solver's own solve call) is part of the step's time, and the
     closed loop's metrics report it as ``solver_time_ms`` beside ``step_time_ms``."""
     from sindyc_ev.closed_loop import run_tracking
 
-    if qp_solver != "osqp" and not name.startswith("ltv"):
-        pytest.skip("only LTV-QP has a choice of QP back end")
     settings = MPCSettings(horizon_steps=H, dt_s=DT_S, qp_solver=qp_solver)
     ctrl = _controller(name, _cost(True), settings)
     res = run_tracking(ctrl, MODEL, X1, duration_s=6 * DT_S, progress=False)
