@@ -8,6 +8,10 @@ the compiled functions takes the same iterates. CasADi's own ``jit`` option comp
 every process and for every solver object; this module is the cache it lacks. Used by the NMPC
 (:mod:`sindyc_ev.control.casadi_eval`) and the simulation-error fit
 (:mod:`sindyc_ev.identification.simulation_error`).
+
+A small function called many times (a plant's step in a simulation, a controller's per-step function) is
+evaluated on arrays bound once (:class:`BufferedCall`): a call with numpy arguments converts every argument and
+result, which costs ten times the evaluation of such a function.
 """
 
 from __future__ import annotations
@@ -18,12 +22,22 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Self
 
 import casadi as ca
+import numpy as np
 
 from sindyc_ev.errors import SindycEvError
 
-__all__ = ["NLP_CFLAGS", "codegen_cache_dir", "compiled_library", "compiled_nlpsol", "compiled_function", "cannot_fail"]
+__all__ = [
+    "NLP_CFLAGS",
+    "BufferedCall",
+    "codegen_cache_dir",
+    "compiled_library",
+    "compiled_nlpsol",
+    "compiled_function",
+    "cannot_fail",
+]
 
 #: C compiler flags of the compiled functions: no contraction into fused multiply-adds, so they round
 #: as CasADi's virtual machine does and a solver takes the same iterates.
@@ -126,3 +140,62 @@ def cannot_fail(f) -> bool:
     if not f.is_a("SXFunction"):
         return False
     return all(f.instruction_id(k) != ca.OP_CALL for k in range(f.n_instructions()))
+
+
+class BufferedCall:
+    """A CasADi function evaluated on preallocated numpy arrays (``Function.buffer``).
+
+    The arrays are C-contiguous float64 holding each dense argument's entries in CasADi's
+    column-major order; they are bound once, so a call converts nothing and allocates nothing.
+    Where the installed CasADi has no buffer interface, a plain call copies into the arrays. The evaluation's
+    return code is read after each call, unless the function cannot fail (:func:`~sindyc_ev.codegen.cannot_fail`:
+    an SX function of arithmetic only, compiled or not); reading it costs as much as evaluating a small function.
+    """
+
+    #: What a failed evaluation or a wrong array raises (:class:`~sindyc_ev.control.casadi_eval.BufferedCall`:
+    #: :class:`~sindyc_ev.errors.ControllerError`).
+    error: type[Exception] = SindycEvError
+    #: Who asked for compiled code, in :meth:`compiled`'s errors.
+    who = "jit"
+
+    def __init__(self, f, inputs, outputs):
+        self.f, self.inputs, self.outputs = f, list(inputs), list(outputs)
+        for i, a in enumerate(self.inputs):
+            _check_buffer(a, f.nnz_in(i), f"input {i} of {f.name()}", self.error)
+        for i, a in enumerate(self.outputs):
+            _check_buffer(a, f.nnz_out(i), f"output {i} of {f.name()}", self.error)
+        self._buf = self._eval = None
+        self._check = not cannot_fail(f)
+        if hasattr(f, "buffer"):
+            self._buf, self._eval = f.buffer()
+            for i, a in enumerate(self.inputs):
+                self._buf.set_arg(i, memoryview(a.reshape(-1)))
+            for i, a in enumerate(self.outputs):
+                self._buf.set_res(i, memoryview(a.reshape(-1)))
+
+    def rebind(self, i: int, a) -> None:
+        """Bind input ``i`` to array ``a`` instead (the same checks as at construction)."""
+        _check_buffer(a, self.f.nnz_in(i), f"input {i} of {self.f.name()}", self.error)
+        self.inputs[i] = a
+        if self._buf is not None:
+            self._buf.set_arg(i, memoryview(a.reshape(-1)))
+
+    def compiled(self) -> Self:
+        """The same call, its function compiled (:func:`compiled_function`), on the arrays bound now."""
+        return type(self)(compiled_function(self.f, error=self.error, who=self.who), self.inputs, self.outputs)
+
+    def __call__(self) -> None:
+        if self._eval is not None:
+            self._eval()
+            if self._check and self._buf.ret() != 0:
+                raise self.error(f"evaluating {self.f.name()} failed (return code {self._buf.ret()})")
+            return
+        args = [a.reshape(-1).reshape(self.f.size_in(i), order="F") for i, a in enumerate(self.inputs)]
+        res = self.f.call(args)
+        for a, r in zip(self.outputs, res):
+            a.reshape(-1)[:] = np.asarray(r.full()).ravel(order="F")
+
+
+def _check_buffer(a, nnz: int, what: str, error: type[Exception]) -> None:
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.size == nnz):
+        raise error(f"{what}: needs a C-contiguous float64 array of {nnz} entries")
