@@ -58,7 +58,7 @@ from sindyc_ev.control.costs import state_limits
 from sindyc_ev.errors import DataError, InjectedFault, UsageError
 from sindyc_ev.faults import FaultSchedule
 from sindyc_ev.io import atomic_write_text, write_json
-from sindyc_ev.simulation import Trajectory, check_discrete_grid, step_plant
+from sindyc_ev.simulation import PlantStepper, Trajectory, check_discrete_grid, step_plant
 
 __all__ = [
     "ClosedLoopResult",
@@ -513,53 +513,6 @@ def fallback_input(last_good: StepRecord | None, steps_since: int, n_inputs: int
         return np.zeros(n_inputs)
     seq = last_good.predicted_inputs
     return np.array(seq[min(steps_since, len(seq) - 1)], dtype=float)
-
-
-class PlantStepper:
-    """:func:`~sindyc_ev.simulation.step_plant` into a given row, on bound buffers: the plant's compiled
-    stepper for each step length is called through :class:`~sindyc_ev.control.casadi_eval.BufferedCall`,
-    so nothing is converted or allocated per call (the same numbers as ``step_plant``, tested). A
-    stepper with a structurally sparse argument or result is called as ``step_plant`` does.
-
-    Parameters
-    ----------
-    plant : BaseSystem
-    substeps : int
-        RK4 sub-steps per call.
-    """
-
-    def __init__(self, plant, substeps: int):
-        self.plant, self.substeps = plant, int(substeps)
-        self.x, self.u = np.zeros(plant.n_states), np.zeros(plant.n_inputs)
-        self.x_next = np.zeros(plant.n_states)
-        self._calls: dict = {}
-
-    def _call_for(self, dt_s: float):
-        from sindyc_ev.control.casadi_eval import BufferedCall
-
-        f = self.plant.casadi_stepper(float(dt_s), self.substeps)
-        dense = (
-            f.n_in() == 2
-            and f.n_out() == 1
-            and f.nnz_in(0) == self.x.size
-            and f.nnz_in(1) == self.u.size
-            and f.nnz_out(0) == self.x_next.size
-        )
-        return BufferedCall(f, [self.x, self.u], [self.x_next]) if dense else None
-
-    def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
-        """Write the plant's state ``dt_s`` after ``x`` under the held input ``u`` into ``out``."""
-        try:
-            call = self._calls[dt_s]
-        except KeyError:
-            call = self._calls[dt_s] = self._call_for(dt_s)
-        if call is None:
-            out[:] = step_plant(self.plant, x, u, dt_s, self.substeps)
-            return
-        self.x[:] = x
-        self.u[:] = u
-        call()
-        out[:] = self.x_next
 
 
 # -- the loop -------------------------------------------------------------------------------------

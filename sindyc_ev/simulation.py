@@ -22,6 +22,7 @@ Examples
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,11 +30,12 @@ from typing import Literal
 
 import numpy as np
 
+from sindyc_ev.codegen import BufferedCall
 from sindyc_ev.errors import DataError, SimulationError
 from sindyc_ev.io import atomic_write_text
 from sindyc_ev.system import BaseSystem, rk4
 
-__all__ = ["Trajectory", "simulate", "step_plant", "casadi_rk4_step", "check_discrete_grid"]
+__all__ = ["Trajectory", "simulate", "step_plant", "PlantStepper", "casadi_rk4_step", "check_discrete_grid"]
 
 Policy = Callable[[float, np.ndarray], np.ndarray]
 
@@ -180,6 +182,65 @@ def step_plant(model: BaseSystem, x, u, dt_s: float, substeps: int = 10) -> np.n
     return np.asarray(model.casadi_stepper(float(dt_s), int(substeps))(x, u), dtype=float).ravel()
 
 
+class _PlantCall(BufferedCall):
+    error = SimulationError
+
+
+class PlantStepper:
+    """:func:`step_plant` into a given row, on bound buffers: the plant's stepper for each step length is
+    evaluated through :class:`~sindyc_ev.codegen.BufferedCall`, so nothing is converted or allocated per call
+    (the same numbers as ``step_plant``, tested; a tenth of its time on the EV models). A stepper with a
+    structurally sparse argument or result is called as ``step_plant`` does. One object per loop: its buffers
+    are its own, so loops in several threads each hold theirs.
+
+    Parameters
+    ----------
+    plant : BaseSystem
+    substeps : int
+        RK4 sub-steps per call.
+    """
+
+    def __init__(self, plant, substeps: int):
+        self.plant, self.substeps = plant, int(substeps)
+        self.x, self.u = np.zeros(plant.n_states), np.zeros(plant.n_inputs)
+        self.x_next = np.zeros(plant.n_states)
+        self._calls: dict = {}  # step length -> its call (None: called as step_plant does)
+        self._by_function: dict = {}  # the same function for several step lengths (a discrete map): one call
+
+    def _call_for(self, dt_s: float):
+        f = self.plant.casadi_stepper(float(dt_s), self.substeps)
+        key = id(f)
+        if key not in self._by_function:
+            dense = (
+                f.n_in() == 2
+                and f.n_out() == 1
+                and f.nnz_in(0) == self.x.size
+                and f.nnz_in(1) == self.u.size
+                and f.nnz_out(0) == self.x_next.size
+            )
+            self._by_function[key] = (f, _PlantCall(f, [self.x, self.u], [self.x_next]) if dense else None)
+        return self._by_function[key][1]
+
+    def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
+        """Write the plant's state ``dt_s`` after ``x`` under the held input ``u`` into ``out``."""
+        try:
+            call = self._calls[dt_s]
+        except KeyError:
+            call = self._calls[dt_s] = self._call_for(dt_s)
+        if call is None:
+            out[:] = step_plant(self.plant, x, u, dt_s, self.substeps)
+            return
+        self.x[:] = x
+        self.u[:] = u
+        call()
+        out[:] = self.x_next
+
+
+def _finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` of one sample's few entries, at a fraction of its cost (a loop checks every step)."""
+    return all(map(math.isfinite, a.tolist()))
+
+
 def _validate_grid(time_s) -> np.ndarray:
     t = np.asarray(time_s, dtype=float)
     if t.ndim != 1 or t.size < 2:
@@ -284,19 +345,21 @@ def simulate(
     states = np.empty((n, model.n_states))
     applied = np.empty((n, model.n_inputs))
     states[0] = x0
+    plant_step = PlantStepper(model, substeps) if method == "rk4" else None
+    check_step = model.step_checker() if check_power else None
     for k in range(n - 1):
         xk = states[k]
         uk = np.asarray(policy(t[k], xk.copy()), dtype=float) if policy is not None else u_all[k]
-        if uk.shape != (model.n_inputs,) or not np.all(np.isfinite(uk)):
+        if uk.shape != (model.n_inputs,) or not _finite(uk):
             raise DataError(
                 f"input at t = {t[k]} s must be {model.n_inputs} finite values {model.input_names}, got {uk}"
             )
-        if check_power:
-            model.check_step(xk, uk)
+        if check_step is not None:
+            check_step(xk, uk)
         applied[k] = uk
         dt = t[k + 1] - t[k]
-        if method == "rk4":
-            states[k + 1] = step_plant(model, xk, uk, dt, substeps)
+        if plant_step is not None:
+            plant_step(xk, uk, dt, states[k + 1])
         else:
             from scipy.integrate import solve_ivp  # imported on first use (fast start)
 
@@ -306,7 +369,7 @@ def simulate(
             if not sol.success:
                 raise SimulationError(f"solve_ivp failed on [{t[k]}, {t[k + 1]}] s: {sol.message}")
             states[k + 1] = sol.y[:, -1]
-        if not np.all(np.isfinite(states[k + 1])):
+        if not _finite(states[k + 1]):
             raise SimulationError(f"the state became non-finite at t = {t[k + 1]} s: {states[k + 1]}")
     applied[-1] = applied[-2]
     meta = {

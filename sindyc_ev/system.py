@@ -619,6 +619,12 @@ class BaseSystem:
     def check_step(self, x, u) -> None:
         """Raise if applying ``u`` at ``x`` leaves the model's domain (default: nothing to check)."""
 
+    def step_checker(self):
+        """:meth:`check_step` for a loop that checks one sample at a time (:func:`~sindyc_ev.simulation.simulate`):
+        ``check_step`` itself, unless the system has a cheaper form of it for single samples (one object per loop,
+        the same decisions)."""
+        return self.check_step
+
     # -- numeric --------------------------------------------------------------------------
     def _check_xu(self, x, u):
         x = np.asarray(x, dtype=float)

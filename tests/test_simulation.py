@@ -92,3 +92,42 @@ def test_the_old_argument_order_fails_loudly():
     t = np.arange(11.0)
     with pytest.raises(DataError, match=r"simulate\(model, time_s, x0, inputs\)"):
         simulate(model, model.default_x0(), t, inputs=np.zeros((10, 2)))
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_simulate_steps_as_step_plant_does_to_the_bit(name):
+    """simulate's loop (its PlantStepper on bound buffers, the power check on one sample) gives the states of
+    step_plant called interval by interval, bit for bit, on a non-uniform grid and under a feedback policy."""
+    from sindyc_ev.simulation import step_plant
+
+    model = make_model(name)
+    rng = np.random.default_rng(1)
+    t = np.cumsum(np.r_[0.0, rng.choice([0.5, 1.0, 1.5], 40)])
+    u = np.zeros((t.size - 1, model.n_inputs))
+    u[:, 0] = rng.uniform(0.0, 2500.0, t.size - 1)
+    x0 = model.default_x0()
+    for traj in (
+        simulate(model, t, x0, u),
+        simulate(model, t, x0, policy=lambda tk, x: u[int(np.searchsorted(t, tk))]),
+    ):
+        x = x0.copy()
+        for k in range(t.size - 1):
+            x = step_plant(model, x, u[k], t[k + 1] - t[k], 10)
+            assert traj.states[k + 1].tobytes() == x.tobytes(), k
+
+
+def test_simulate_steps_a_discrete_map_as_step_plant_does():
+    from sindyc_ev.simulation import step_plant
+    from sindyc_ev.system import System
+
+    sys_ = System(
+        "logistic", states=[("x", "1")], inputs=[("r", "1")], rhs=lambda x, u, p: [u[0] * x[0] * (1 - x[0])],
+        kind="discrete", dt_s=0.5,
+    )  # fmt: skip
+    t = 0.5 * np.arange(30)
+    u = np.full((29, 1), 3.7)
+    traj = simulate(sys_, t, [0.3], u)
+    x = np.array([0.3])
+    for k in range(29):
+        x = step_plant(sys_, x, u[k], 0.5, 10)
+        assert traj.states[k + 1].tobytes() == x.tobytes()

@@ -464,6 +464,12 @@ def _vehicle_x0(model, rng, x0) -> np.ndarray:
     return np.asarray(x0, dtype=float)
 
 
+def _clip(a: float, lo: float, hi: float) -> float:
+    """``float(np.clip(a, lo, hi))`` of one number (``a`` itself when it is inside, at a bound or NaN, as numpy
+    returns it), without numpy's call on a scalar, which the policy pays at every simulation step."""
+    return float(lo if a < lo else hi if a > hi else a)
+
+
 class _VehiclePolicy:
     """The excitation's feedback ``u(t, x)``: the signal (or the driver), split into traction and
     brake, with the supervisor that keeps the vehicle inside the envelope."""
@@ -485,7 +491,7 @@ class _VehiclePolicy:
             target = self.v_ref[min(k + 1, n - 1)]
             err = target - v
             f = self.driver.net_force_n(self.model, v, target, self.integral)
-            self.integral = float(np.clip(self.integral + err * self.dt_s, -50.0, 50.0))
+            self.integral = _clip(self.integral + err * self.dt_s, -50.0, 50.0)
             if target <= 0.0 and v < 0.3:
                 f = 0.0  # stopped: hold (the brake is pointless at rest)
             f = f + f_max * self.base[k]
@@ -506,14 +512,14 @@ class _VehiclePolicy:
         if x[sig.soc] < self.soc_guard:
             f = min(f, 0.0)
         f_max = self.bounds.f_max_n
-        f = float(np.clip(f, -f_max, f_max))
+        f = _clip(f, -f_max, f_max)
         u = np.zeros(self.model.n_inputs)  # by role: any input order
         u[sig.traction], u[sig.brake] = max(f, 0.0), max(-f, 0.0)
         if sig.cooling is not None:
             pc = self.cool[k]
             if sig.temperature is not None and np.isfinite(self.thermostat_c[k]):
                 share = (x[sig.temperature] - self.thermostat_c[k]) / THERMOSTAT_BAND_C
-                pc = self.bounds.p_cool_max_w * float(np.clip(share, 0.0, 1.0))
+                pc = self.bounds.p_cool_max_w * _clip(share, 0.0, 1.0)
             if sig.temperature is not None and x[sig.temperature] > self.temp_guard[1]:
                 pc = self.bounds.p_cool_max_w
             elif sig.temperature is not None and x[sig.temperature] < self.temp_guard[0]:

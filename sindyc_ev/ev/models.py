@@ -35,6 +35,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from sindyc_ev.codegen import BufferedCall
 from sindyc_ev.errors import BatteryPowerError, SystemDefinitionError
 from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
 from sindyc_ev.ev.params import EVParams
@@ -267,6 +268,11 @@ class EVModel(System):
         """The plant refuses an input that asks more battery power than the cell can deliver."""
         self.check_power(x, u)
 
+    def step_checker(self):
+        """:meth:`check_power` for one sample at a time (:class:`_PowerCheck`)."""
+        check = _PowerCheck(self)
+        return check if check.call is not None else self.check_step
+
     def battery_energy_wh(self, states) -> float:
         """Energy drawn from the battery along a state trajectory, in Wh (negative: charged).
 
@@ -313,6 +319,34 @@ class EVModel(System):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(power_reading={self.params.power_reading!r})"
+
+
+class _PowerCheck:
+    """:meth:`EVModel.check_power` of one sample: the battery power and its limit by the CasADi outputs on
+    bound buffers (a tenth of the numpy evaluation's time on one sample, which a simulation pays at every
+    step); a sample at or above ``1 - 1e-9`` of its limit, or not finite, is decided by ``check_power`` itself,
+    so the decisions and the messages are its own."""
+
+    def __init__(self, model: EVModel):
+        self.model, f = model, model.casadi_outputs
+        names = list(model.outputs.names)
+        self.x, self.u = np.zeros(model.n_states), np.zeros(model.n_inputs)
+        self.out = [np.zeros(1) for _ in names]
+        dense = (
+            f.nnz_in(0) == self.x.size
+            and f.nnz_in(1) == self.u.size
+            and all(f.nnz_out(i) == 1 for i in range(len(names)))
+        )
+        self.call = BufferedCall(f, [self.x, self.u], self.out) if dense else None
+        self.power, self.limit = self.out[names.index("battery_power_w")], self.out[names.index("power_limit_w")]
+
+    def __call__(self, x, u) -> None:
+        self.x[:] = x
+        self.u[:] = u
+        self.call()  # type: ignore[misc]  # (step_checker hands this object out only with a call)
+        power, limit = self.power[0], self.limit[0]
+        if not power <= limit - 1e-9 * abs(limit):
+            self.model.check_power(x, u)
 
 
 class GeneralModel(EVModel):

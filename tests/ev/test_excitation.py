@@ -104,3 +104,13 @@ def test_vehicle_policy_splits_the_signal_and_its_supervisor_keeps_the_guards():
     assert thermo(1.0, x(temp=29.0))[2] == 500.0  # above the band: saturated
     np.testing.assert_allclose(pol(2.4, x()), pol(2.0, x()))  # sample k = round(t / dt)
     np.testing.assert_allclose(pol(99.0, x()), [0, 1000, 450])  # past the end: the last sample
+
+
+def test_the_policys_clip_is_numpys():
+    from sindyc_ev.ev.excitation import _clip
+
+    for a in (-2.0, -1.0, -0.0, 0.0, 0.5, 1.0, 3.0, float("inf"), float("-inf"), float("nan")):
+        for lo, hi in ((-1.0, 1.0), (0.0, 1.0), (-0.0, 0.0)):
+            want = float(np.clip(a, lo, hi))
+            got = _clip(a, lo, hi)
+            assert type(got) is float and np.float64(got).tobytes() == np.float64(want).tobytes(), (a, lo, hi)

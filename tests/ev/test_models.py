@@ -159,3 +159,41 @@ def test_battery_energy_matches_soc_change():
     model = make_model("general")
     states = np.array([[0, 0, 90.0], [1, 1, 89.0]])
     assert model.battery_energy_wh(states) == pytest.approx(400 * 738000 * 0.01 / 3600)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_the_one_sample_power_check_decides_as_check_power(name):
+    """step_checker (the CasADi outputs on bound buffers) refuses exactly the samples check_power refuses, with
+    its message, also within rounding of the cell's limit."""
+    model = make_model(name, EVParams(battery=BatteryParams(resistance_ohm=0.5)))  # P_max about 80 kW
+    check = model.step_checker()
+    assert check is not model.check_step and check.call is not None
+    iv = model.state_names.index("v_mps")
+
+    def refused(f, v, fn):
+        x, u = model.default_x0(), np.zeros(model.n_inputs)
+        x[iv], u[0] = v, f
+        try:
+            fn(x, u)
+        except BatteryPowerError as exc:
+            return str(exc)
+        return None
+
+    rng = np.random.default_rng(3)
+    forces = [(f, v) for v, f in rng.uniform([1.0, 0.0], [40.0, 8e3], (300, 2))]
+    lo, hi = 0.0, 8e4  # the force at the limit at 20 m/s, by bisection on check_power
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if refused(mid, 20.0, model.check_power) else (mid, hi)
+    forces += [(hi * (1 + r), 20.0) for r in np.r_[-np.logspace(-15, -6, 10), 0.0, np.logspace(-15, -6, 10)]]
+    verdicts = [refused(f, v, model.check_power) for f, v in forces]
+    assert [refused(f, v, check) for f, v in forces] == verdicts
+    assert 0 < sum(v is not None for v in verdicts) < len(forces)
+    assert refused(hi, 20.0, model.check_power) and not refused(lo, 20.0, model.check_power)
+
+
+def test_a_system_without_a_cheaper_check_checks_with_check_step():
+    from sindyc_ev.system import System
+
+    sys_ = System("decay", states=[("x", "1")], inputs=[("u", "1")], rhs=lambda x, u, p: [-x[0] + u[0]])
+    assert sys_.step_checker() == sys_.check_step
