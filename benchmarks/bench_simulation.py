@@ -1,4 +1,5 @@
-"""Plant simulator speed: one FTP-75-long run (1874 s, 10 RK4 sub-steps/s) per model.
+"""Plant simulator speed: one FTP-75-long run (1874 s, 10 RK4 sub-steps/s) per model, and the EV
+identification data every command fits its surrogates on, before and after.
 
 The models are the registered vehicle systems (``SYSTEMS.names("vehicle")``). Prints and
 saves medians to benchmarks/results/simulation.json (``--results PATH`` elsewhere, e.g. for a
@@ -6,25 +7,100 @@ smoke run with ``--repeats 1``). The CasADi RK4 step (what `simulate(method="rk4
 the numpy RK4 step are timed side by side in the same run, so their ratio is meaningful on a
 noisy, shared machine.
 
-    .venv/bin/python benchmarks/bench_simulation.py [--repeats 5] [--results PATH]
+``--before REV`` (default :data:`BEFORE`, the commit before ``simulate`` stepped the plant on bound
+buffers): ``sindyc_ev.simulation`` at REV (``_before.module_at``) beside today's in this process, the same
+FTP-75-long runs interleaved; and ``identification_dataset`` (``sindyc_ev.ev.experiments``, the EV
+excitation's twelve closed-loop simulations) in fresh processes on a ``git archive`` of REV and on this
+tree, alternating, timed inside the process after a warm-up (imports aside), its arrays compared byte for
+byte. ``--before none``: without.
+
+    .venv/bin/python benchmarks/bench_simulation.py [--repeats 5] [--before REV|none] [--results PATH]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from _before import module_at  # benchmarks/_before.py (this script's folder is on sys.path)
 
 from sindyc_ev.ev.cycles import load_cycle
 from sindyc_ev.simulation import simulate
 from sindyc_ev.systems import SYSTEMS, make_system
 
-OUT = Path(__file__).resolve().parent / "results" / "simulation.json"
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "simulation.json"
+BEFORE = "75e1b6a"
+
+#: Run in a fresh process on a tree: the EV identification data of each vehicle model (after a quick one as a
+#: warm-up: imports, the CasADi steppers), its wall time inside the process and its arrays into argv[1].
+DATASET_CHILD = """
+import sys, time, numpy as np
+from sindyc_ev.ev.experiments import identification_dataset
+from sindyc_ev.systems import SYSTEMS, make_system
+arrays, times = {}, {}
+for name in SYSTEMS.names("vehicle"):
+    model = make_system(name)
+    identification_dataset(model, quick=True)
+    t0 = time.perf_counter()
+    ds = identification_dataset(model)
+    times[name] = time.perf_counter() - t0
+    for role in ("train", "validation", "test"):
+        for i, tr in enumerate(ds.trajectories(role)):
+            arrays[f"{name}/{role}/{i}/states"], arrays[f"{name}/{role}/{i}/inputs"] = tr.states, tr.inputs
+np.savez(sys.argv[1], **arrays)
+print(repr(times))
+"""
+
+
+def dataset_before_after(rev: str, repeats: int) -> dict:
+    """``identification_dataset`` per vehicle model, REV's tree against this one (fresh processes,
+    alternating): medians, the paired ratio and whether every array is byte for byte the same."""
+    import ast
+
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "before"
+        base.mkdir()
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "sindyc_ev"], check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", str(base)], input=archive.stdout, check=True)
+        runs: dict = {"before": [], "after": []}
+        same = True
+        for r in range(repeats):
+            order = ("before", "after") if r % 2 == 0 else ("after", "before")
+            files = {}
+            for label in order:
+                tree = base if label == "before" else ROOT
+                files[label] = Path(tmp) / f"{label}.npz"
+                env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+                proc = subprocess.run(
+                    [sys.executable, "-c", DATASET_CHILD, str(files[label])],
+                    env=env,
+                    cwd=tmp,
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                )
+                runs[label].append(ast.literal_eval(proc.stdout.strip().splitlines()[-1]))
+            a, b = np.load(files["before"]), np.load(files["after"])
+            same = same and set(a) == set(b) and all(a[k].tobytes() == b[k].tobytes() for k in a)
+    out: dict = {"before": rev, "repeats": repeats, "arrays_identical": bool(same), "models": {}}
+    for name in runs["after"][0]:
+        b, a = [r[name] for r in runs["before"]], [r[name] for r in runs["after"]]
+        out["models"][name] = {
+            "before_s": statistics.median(b),
+            "after_s": statistics.median(a),
+            "after_over_before": statistics.median(x / y for x, y in zip(a, b)),
+        }
+    return out
 
 
 def main(argv=None) -> None:
@@ -36,6 +112,7 @@ def main(argv=None) -> None:
         default=OUT,
         help="where to save the JSON results (default: benchmarks/results/simulation.json)",
     )
+    ap.add_argument("--before", default=BEFORE, help=f"revision to compare with ('none': without; default {BEFORE})")
     args = ap.parse_args(argv)
     cycle = load_cycle("ftp75")
     t = cycle.time_s
@@ -47,16 +124,25 @@ def main(argv=None) -> None:
         "substeps": 10,
         "models": {},
     }
+    before = None if args.before == "none" else module_at(args.before, "simulation").simulate
+    if before is not None:
+        results["before"] = args.before
     for name in SYSTEMS.names("vehicle"):
         model = make_system(name)
         u = np.zeros((t.size - 1, model.n_inputs))
         u[:, 0] = rng.uniform(0, 800, t.size - 1)
         simulate(model, t[:5], model.default_x0(), inputs=u[:4])  # build the CasADi step once
-        rk4, adaptive, numpy_step = [], [], []
+        rk4, adaptive, numpy_step, rk4_before = [], [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            simulate(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
+            traj = simulate(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
             rk4.append(time.perf_counter() - t0)
+            if before is not None:
+                t0 = time.perf_counter()
+                old = before(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
+                rk4_before.append(time.perf_counter() - t0)
+                if old.states.tobytes() != traj.states.tobytes():
+                    raise SystemExit(f"{name}: simulate at {args.before} gives other states")
             t0 = time.perf_counter()
             x = model.default_x0()
             for k in range(200):
@@ -73,12 +159,29 @@ def main(argv=None) -> None:
             "adaptive_s": statistics.median(adaptive),
         }
         r["numpy_over_casadi_step"] = r["rk4_numpy_step_us"] / r["rk4_casadi_step_us"]
+        if before is not None:
+            r["rk4_casadi_s_before"] = statistics.median(rk4_before)
+            r["rk4_after_over_before"] = statistics.median(a / b for a, b in zip(rk4, rk4_before))
         results["models"][name] = r
         print(
             f"{name:14s} RK4 (CasADi step) {r['rk4_casadi_s']:.3f} s for {t.size - 1} s of driving "
             f"({r['rk4_casadi_step_us']:.0f} µs/step; numpy step {r['rk4_numpy_step_us']:.0f} µs, "
             f"×{r['numpy_over_casadi_step']:.1f}); solve_ivp {r['adaptive_s']:.2f} s"
+            + (
+                f"; at {args.before} {r['rk4_casadi_s_before']:.3f} s ({r['rk4_after_over_before']:.2f}×)"
+                if before is not None
+                else ""
+            )
         )
+    if before is not None:
+        results["identification_dataset"] = data = dataset_before_after(args.before, args.repeats)
+        for name, r in data["models"].items():
+            print(
+                f"{name:14s} identification data {r['after_s']:.3f} s, at {args.before} {r['before_s']:.3f} s "
+                f"({r['after_over_before']:.2f}×)"
+            )
+        print(f"arrays byte for byte the same: {data['arrays_identical']}")
+    results["load_average"] = os.getloadavg()
     out = args.results
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")
