@@ -57,20 +57,27 @@ _SIGNAL_UNITS = {
 }
 
 
-def save_figure(fig, path: str | Path, *, title: str = "", grid=(), rect=None) -> Path:
+#: zlib level of the PNGs: 1 writes a figure in about 15 % less time than Pillow's default 6, for files about 5 %
+#: larger (the study and every command write theirs while the user waits).
+PNG_COMPRESS_LEVEL = 1
+
+
+def save_figure(fig, path: str | Path, *, title: str = "", grid=(), rect=None, layout: bool = True) -> Path:
     """Finish a figure the project's way and write it: grid on ``grid`` axes, optional
-    suptitle, tight layout (inside ``rect`` when given, e.g. to leave room for a figure legend),
-    PNG at 110 dpi; the figure is closed. Returns the path."""
+    suptitle, tight layout (inside ``rect`` when given, e.g. to leave room for a figure legend;
+    ``layout=False``: the caller laid it out already), PNG at 110 dpi; the figure is closed. Returns the path."""
     for a in grid:
         a.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    if rect is None:
+    if not layout:
+        pass
+    elif rect is None:
         fig.tight_layout()
     else:
         fig.tight_layout(rect=rect)
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
     return path
 

@@ -100,13 +100,14 @@ _LABEL_SPOTS = (
 )
 
 
-def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
+def _place_labels(ax, points, texts, fontsize: float = 7.5) -> tuple[list, bool]:
     """Annotate each point with its text at the first spot of :data:`_LABEL_SPOTS` where it
-    overlaps no other label and no marker and stays inside the axes (the first spot otherwise)."""
+    overlaps no other label and no marker and stays inside the axes (the first spot otherwise), the figure
+    laid out first; returns the annotations and whether all of them are inside the axes."""
     fig = ax.figure
     get = getattr(fig.canvas, "get_renderer", None)  # Agg canvases; any other: the figure's own
     renderer = get() if get is not None else fig._get_renderer()
-    fig.draw_without_rendering()  # axes limits and transforms final
+    fig.tight_layout()  # the axes' final place (the labels stay inside them): its transforms final
     frame = ax.get_window_extent(renderer)
     disp = ax.transData.transform(points)
     r = 6.0 * fig.dpi / 72.0  # half-size of a marker, pixels
@@ -145,7 +146,8 @@ def _place_labels(ax, points, texts, fontsize: float = 7.5) -> list:
             box = first_box
         placed.append((box.x0, box.y0, box.x1, box.y1))
         out.append(first)
-    return out
+    inside = all(frame.x0 <= x0 and x1 <= frame.x1 and frame.y0 <= y0 and y1 <= frame.y1 for x0, y0, x1, y1 in placed)
+    return out, inside
 
 
 def plot_pareto(
@@ -188,7 +190,7 @@ def plot_pareto(
     ax.grid(alpha=0.3, which="both")
     ax.yaxis.set_major_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
     ax.yaxis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
-    _place_labels(
+    _, inside = _place_labels(
         ax, [(g[0], g[1]) for g in groups], [", ".join(f"{t:g}" for t in sorted(g[2], reverse=True)) for g in groups]
     )
-    return save_figure(fig, path)
+    return save_figure(fig, path, layout=not inside)  # (laid out by _place_labels; again if a label sticks out)
