@@ -57,8 +57,8 @@ _SIGNAL_UNITS = {
 }
 
 
-#: zlib level of the PNGs: 1 writes a figure in about 15 % less time than Pillow's default 6, for files about 5 %
-#: larger (the study and every command write theirs while the user waits).
+#: zlib level of the PNGs: 1 writes a figure faster than Pillow's default 6, for slightly larger files (the study
+#: and every command write theirs while the user waits).
 PNG_COMPRESS_LEVEL = 1
 
 
