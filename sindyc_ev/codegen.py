@@ -5,13 +5,14 @@ compiler builds it into a shared library named by a hash of the code, the flags 
 version, in :func:`codegen_cache_dir`, so a later run of the same problem loads it without
 compiling. The flags keep the virtual machine's rounding (no fused multiply-adds), so a solver on
 the compiled functions takes the same iterates. CasADi's own ``jit`` option compiles again in
-every process and for every solver object; this module is the cache it lacks. Used by the NMPC
+every process and for every solver object; this module is the cache it lacks. Used by the controllers
 (:mod:`sindyc_ev.control.casadi_eval`) and the simulation-error fit
 (:mod:`sindyc_ev.identification.simulation_error`).
 
 A small function called many times (a plant's step in a simulation, a controller's per-step function) is
 evaluated on arrays bound once (:class:`BufferedCall`): a call with numpy arguments converts every argument and
-result, which costs ten times the evaluation of such a function.
+result, which costs ten times the evaluation of such a function (the plant in :func:`~sindyc_ev.simulation.simulate`
+and the closed loop, the EV models' power check, the controllers' per-step functions).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Self
+from typing import Any, Self
 
 import casadi as ca
 import numpy as np
@@ -137,9 +138,12 @@ def cannot_fail(f) -> bool:
     marked = getattr(f, "_sindyc_ev_cannot_fail", None)
     if marked is not None:
         return bool(marked)
-    if not f.is_a("SXFunction"):
-        return False
-    return all(f.instruction_id(k) != ca.OP_CALL for k in range(f.n_instructions()))
+    answer = f.is_a("SXFunction") and all(f.instruction_id(k) != ca.OP_CALL for k in range(f.n_instructions()))
+    try:  # kept on the object: a function bound again (a simulation per call) is not scanned again
+        f._sindyc_ev_cannot_fail = answer
+    except AttributeError:  # (an object that takes no attribute: answered again next time)
+        pass
+    return answer
 
 
 class BufferedCall:
@@ -158,13 +162,16 @@ class BufferedCall:
     #: Who asked for compiled code, in :meth:`compiled`'s errors.
     who = "jit"
 
-    def __init__(self, f, inputs, outputs):
+    def __init__(self, f, inputs, outputs, *, error: type[Exception] | None = None):
+        if error is not None:  # (this call's own error class, instead of the class's)
+            self.error = error
         self.f, self.inputs, self.outputs = f, list(inputs), list(outputs)
         for i, a in enumerate(self.inputs):
             _check_buffer(a, f.nnz_in(i), f"input {i} of {f.name()}", self.error)
         for i, a in enumerate(self.outputs):
             _check_buffer(a, f.nnz_out(i), f"output {i} of {f.name()}", self.error)
-        self._buf = self._eval = None
+        self._buf: Any = None  # CasADi's FunctionBuffer and its evaluation (no type information)
+        self._eval: Any = None
         self._check = not cannot_fail(f)
         if hasattr(f, "buffer"):
             self._buf, self._eval = f.buffer()

@@ -30,7 +30,6 @@ from typing import Literal
 
 import numpy as np
 
-from sindyc_ev.codegen import BufferedCall
 from sindyc_ev.errors import DataError, SimulationError
 from sindyc_ev.io import atomic_write_text
 from sindyc_ev.system import BaseSystem, rk4
@@ -182,10 +181,6 @@ def step_plant(model: BaseSystem, x, u, dt_s: float, substeps: int = 10) -> np.n
     return np.asarray(model.casadi_stepper(float(dt_s), int(substeps))(x, u), dtype=float).ravel()
 
 
-class _PlantCall(BufferedCall):
-    error = SimulationError
-
-
 class PlantStepper:
     """:func:`step_plant` into a given row, on bound buffers: the plant's stepper for each step length is
     evaluated through :class:`~sindyc_ev.codegen.BufferedCall`, so nothing is converted or allocated per call
@@ -208,6 +203,8 @@ class PlantStepper:
         self._by_function: dict = {}  # the same function for several step lengths (a discrete map): one call
 
     def _call_for(self, dt_s: float):
+        from sindyc_ev.codegen import BufferedCall  # (CasADi on first use: a CLI's start-up imports this module)
+
         f = self.plant.casadi_stepper(float(dt_s), self.substeps)
         key = id(f)
         if key not in self._by_function:
@@ -218,7 +215,8 @@ class PlantStepper:
                 and f.nnz_in(1) == self.u.size
                 and f.nnz_out(0) == self.x_next.size
             )
-            self._by_function[key] = (f, _PlantCall(f, [self.x, self.u], [self.x_next]) if dense else None)
+            call = BufferedCall(f, [self.x, self.u], [self.x_next], error=SimulationError) if dense else None
+            self._by_function[key] = (f, call)
         return self._by_function[key][1]
 
     def __call__(self, x, u, dt_s: float, out: np.ndarray) -> None:
@@ -305,7 +303,8 @@ def simulate(
     rtol, atol : float, default=1e-8
         Tolerances of ``method="adaptive"``.
     check_power : bool, default=True
-        Call the system's ``check_step`` before each interval (the EV models raise
+        Check each interval with the system's ``check_step`` (its ``step_checker()``, the same check for one
+        sample at a time) before it is simulated (the EV models raise
         :class:`~sindyc_ev.errors.BatteryPowerError` when an input asks more power
         than the cell can deliver, instead of saturating silently).
 
@@ -346,7 +345,8 @@ def simulate(
     applied = np.empty((n, model.n_inputs))
     states[0] = x0
     plant_step = PlantStepper(model, substeps) if method == "rk4" else None
-    check_step = model.step_checker() if check_power else None
+    checker = getattr(model, "step_checker", None)  # (BaseSystem's; a model of its own may have only check_step)
+    check_step = (checker() if checker is not None else model.check_step) if check_power else None
     for k in range(n - 1):
         xk = states[k]
         uk = np.asarray(policy(t[k], xk.copy()), dtype=float) if policy is not None else u_all[k]

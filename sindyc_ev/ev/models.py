@@ -35,7 +35,6 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from sindyc_ev.codegen import BufferedCall
 from sindyc_ev.errors import BatteryPowerError, SystemDefinitionError
 from sindyc_ev.ev.excitation import VEHICLE_EXCITATION
 from sindyc_ev.ev.params import EVParams
@@ -197,7 +196,7 @@ class EVModel(System):
             substeps=10,
             column_order=("s_m", "v_mps", "soc_pct", "f_acc_n", "f_brake_n")
             + (("temp_c", "p_cool_w") if self.has_temperature else ()),
-            description=(type(self).__doc__ or "").strip().splitlines()[0],
+            description=next(iter((type(self).__doc__ or "").strip().splitlines()), self.name),
             excitation=VEHICLE_EXCITATION,
         )
 
@@ -269,7 +268,11 @@ class EVModel(System):
         self.check_power(x, u)
 
     def step_checker(self):
-        """:meth:`check_power` for one sample at a time (:class:`_PowerCheck`)."""
+        """:meth:`check_power` for one sample at a time (:class:`_PowerCheck`); ``check_step`` itself where a
+        subclass or the object overrides ``check_step`` or ``check_power``."""
+        own = type(self).check_step is EVModel.check_step and type(self).check_power is EVModel.check_power
+        if not own or {"check_step", "check_power"} & set(vars(self)):
+            return self.check_step
         check = _PowerCheck(self)
         return check if check.call is not None else self.check_step
 
@@ -328,6 +331,8 @@ class _PowerCheck:
     so the decisions and the messages are its own."""
 
     def __init__(self, model: EVModel):
+        from sindyc_ev.codegen import BufferedCall  # (CasADi on first use: a CLI's start-up imports this module)
+
         self.model, f = model, model.casadi_outputs
         names = list(model.outputs.names)
         self.x, self.u = np.zeros(model.n_states), np.zeros(model.n_inputs)

@@ -71,3 +71,19 @@ def test_a_compiled_function_keeps_its_sources_answer(tmp_path, monkeypatch):
     call = BufferedCall(compiled, [a], [r0, r1])
     call()
     assert (r0[0], r1[0]) == (0.5, 1.0) and not call._check
+
+
+def test_the_answer_is_kept_on_the_function_and_the_error_class_given_per_call():
+    """A function bound again (a simulation per call) is not scanned again; a call may raise its caller's error."""
+    from sindyc_ev import codegen
+    from sindyc_ev.errors import SimulationError
+
+    f = _arithmetic()
+    assert cannot_fail(f) and f._sindyc_ev_cannot_fail is True
+    z = ca.MX.sym("z", 3)
+    g = ca.Function("mx", [z], [ca.sum1(z)])
+    assert not cannot_fail(g) and g._sindyc_ev_cannot_fail is False
+    with pytest.raises(SimulationError, match="C-contiguous float64"):
+        codegen.BufferedCall(f, [np.zeros(2)], [np.zeros(1), np.zeros(1)], error=SimulationError)
+    with pytest.raises(ControllerError, match="C-contiguous float64"):
+        BufferedCall(f, [np.zeros(2)], [np.zeros(1), np.zeros(1)])

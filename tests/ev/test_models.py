@@ -187,9 +187,34 @@ def test_the_one_sample_power_check_decides_as_check_power(name):
         lo, hi = (lo, mid) if refused(mid, 20.0, model.check_power) else (mid, hi)
     forces += [(hi * (1 + r), 20.0) for r in np.r_[-np.logspace(-15, -6, 10), 0.0, np.logspace(-15, -6, 10)]]
     verdicts = [refused(f, v, model.check_power) for f, v in forces]
+    calls = []
+    numpy_check = model.check_power
+    check.model = type("Spy", (), {"check_power": lambda self, x, u: (calls.append(1), numpy_check(x, u))})()
     assert [refused(f, v, check) for f, v in forces] == verdicts
+    # the fast path decides every sample clear of the limit: check_power only sees the refused ones and those
+    # within its 1e-9 band below the limit (7 of the scan's offsets, 1e-15 ... 1e-9 below the limit force)
+    n_refused = sum(v is not None for v in verdicts)
+    assert n_refused <= len(calls) <= n_refused + 8
     assert 0 < sum(v is not None for v in verdicts) < len(forces)
     assert refused(hi, 20.0, model.check_power) and not refused(lo, 20.0, model.check_power)
+
+
+def test_an_override_of_the_check_is_what_the_loop_checks_with():
+    """A subclass or an object that overrides check_step or check_power gets it called at every step."""
+
+    class Stricter(type(make_model("general"))):
+        def check_power(self, x, u):
+            raise BatteryPowerError("refused by the subclass")
+
+    strict = Stricter(make_model("general").params)
+    assert strict.step_checker() == strict.check_step
+    with pytest.raises(BatteryPowerError, match="by the subclass"):
+        simulate(strict, [0.0, 1.0], strict.default_x0(), inputs=[[100.0, 0.0]])
+    model = make_model("general")
+    model.check_step = lambda x, u: (_ for _ in ()).throw(BatteryPowerError("refused by the object"))
+    assert model.step_checker() == model.check_step
+    with pytest.raises(BatteryPowerError, match="by the object"):
+        simulate(model, [0.0, 1.0], model.default_x0(), inputs=[[100.0, 0.0]])
 
 
 def test_a_system_without_a_cheaper_check_checks_with_check_step():
