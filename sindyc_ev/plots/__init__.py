@@ -77,7 +77,9 @@ def save_figure(fig, path: str | Path, *, title: str = "", grid=(), rect=None, l
     else:
         fig.tight_layout(rect=rect)
     path = Path(path)
-    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    fmt = path.suffix[1:].lower() or str(plt.rcParams["savefig.format"])
+    png = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}  # (PDF and SVG take none)
+    fig.savefig(path, dpi=110, **png)
     plt.close(fig)
     return path
 

@@ -432,3 +432,17 @@ def test_report_captions_of_the_new_figures_use_summary_numbers_only():
     assert not re.search(r"\d", _closed_loop_caption(road, False))
     blocks = _energy_audit_blocks(None, {"figure": "energy_by_controller.png", "roads": ["r"]})
     assert blocks[0] == ("h2", "Where the energy goes") and blocks[1][:2] == ("figure", "energy_by_controller.png")
+
+
+@pytest.mark.parametrize("suffix", [".png", ".pdf", ".svg", ".jpg"])
+def test_save_figure_writes_every_format_matplotlib_writes(tmp_path, suffix):
+    """The PNG's compression level is given to the PNG writer only (PDF and SVG take no such argument)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    path = plotting.save_figure(fig, tmp_path / f"f{suffix}")
+    head = path.read_bytes()[:8]
+    assert {".png": head.startswith(b"\x89PNG"), ".pdf": head.startswith(b"%PDF"), ".svg": b"<?xml" in head}.get(
+        suffix, len(head) == 8
+    )
