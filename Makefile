@@ -44,10 +44,10 @@ unit: $(VENV)/.installed provenance
 FASTSIM_WHEEL := fastsim-2.1.5-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl
 PROVENANCE_DIR := $(VENV)/provenance
 provenance: $(PROVENANCE_DIR)/$(FASTSIM_WHEEL)
-$(PROVENANCE_DIR)/$(FASTSIM_WHEEL): $(VENV)/.installed-run
+$(PROVENANCE_DIR)/$(FASTSIM_WHEEL): | $(VENV)/.installed-run
 	$(PY) -m pip download --quiet --no-deps --only-binary=:all: --implementation cp --python-version 3.11 \
 		--abi cp311 --platform manylinux_2_17_x86_64 -d $(PROVENANCE_DIR) fastsim==2.1.5
-	test -f $@
+	test -f $@ && touch $@
 
 dist-check: $(VENV)/.installed
 	bash .ci/check_dist.sh $(PY)

@@ -133,16 +133,17 @@ def main(argv=None) -> None:
         u[:, 0] = rng.uniform(0, 800, t.size - 1)
         simulate(model, t[:5], model.default_x0(), inputs=u[:4])  # build the CasADi step once
         rk4, adaptive, numpy_step, rk4_before = [], [], [], []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            traj = simulate(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
-            rk4.append(time.perf_counter() - t0)
-            if before is not None:
+        for rep in range(args.repeats):
+            runs = {}
+            for label in ("after", "before")[:: 1 if rep % 2 == 0 else -1]:  # (the order alternates)
+                if label == "before" and before is None:
+                    continue
+                fn = simulate if label == "after" else before
                 t0 = time.perf_counter()
-                old = before(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
-                rk4_before.append(time.perf_counter() - t0)
-                if old.states.tobytes() != traj.states.tobytes():
-                    raise SystemExit(f"{name}: simulate at {args.before} gives other states")
+                runs[label] = fn(model, t, model.default_x0(), inputs=u, method="rk4", substeps=10)
+                (rk4 if label == "after" else rk4_before).append(time.perf_counter() - t0)
+            if before is not None and runs["before"].states.tobytes() != runs["after"].states.tobytes():
+                raise SystemExit(f"{name}: simulate at {args.before} gives other states")
             t0 = time.perf_counter()
             x = model.default_x0()
             for k in range(200):

@@ -465,8 +465,9 @@ def _vehicle_x0(model, rng, x0) -> np.ndarray:
 
 
 def _clip(a: float, lo: float, hi: float) -> float:
-    """``float(np.clip(a, lo, hi))`` of one number (``a`` itself when it is inside, at a bound or NaN, as numpy
-    returns it), without numpy's call on a scalar, which the policy pays at every simulation step."""
+    """``float(np.clip(a, lo, hi))`` of one number for bounds ``lo < hi`` that are not NaN (the policy's: ``a``
+    itself when it is inside, at a bound or NaN, as numpy returns it), without numpy's call on a scalar, which
+    the policy pays at every simulation step."""
     return float(lo if a < lo else hi if a > hi else a)
 
 

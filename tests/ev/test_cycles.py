@@ -130,7 +130,10 @@ def test_script_reproduces_the_shipped_cycles_from_the_wheel(tmp_path, fastsim_w
 
     script = Path(__file__).resolve().parents[2] / "datasets" / "make_cycles.py"
     result = subprocess.run(
-        [sys.executable, str(script), str(fastsim_wheel), "--out", str(tmp_path)], capture_output=True, text=True
+        [sys.executable, str(script), str(fastsim_wheel), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{n}.csv" for n in CYCLE_NAMES)
