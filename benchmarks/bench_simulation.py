@@ -9,7 +9,8 @@ noisy, shared machine.
 
 ``--before REV`` (default :data:`BEFORE`, the commit before ``simulate`` stepped the plant on bound
 buffers): ``sindyc_ev.simulation`` at REV (``_before.module_at``) beside today's in this process, the same
-FTP-75-long runs interleaved; and ``identification_dataset`` (``sindyc_ev.ev.experiments``, the EV
+FTP-75-long runs interleaved (also on a 0.1-s grid, one RK4 step per interval: its steps differ by rounding,
+so the plant has a stepper per step length); and ``identification_dataset`` (``sindyc_ev.ev.experiments``, the EV
 excitation's twelve closed-loop simulations) in fresh processes on a ``git archive`` of REV and on this
 tree, alternating, timed inside the process after a warm-up (imports aside), its arrays compared byte for
 byte. ``--before none``: without.
@@ -132,7 +133,10 @@ def main(argv=None) -> None:
         u = np.zeros((t.size - 1, model.n_inputs))
         u[:, 0] = rng.uniform(0, 800, t.size - 1)
         simulate(model, t[:5], model.default_x0(), inputs=u[:4])  # build the CasADi step once
+        t_fine = 0.1 * np.arange(t.size)
+        simulate(model, t_fine, model.default_x0(), inputs=u, substeps=1)  # (its steppers too)
         rk4, adaptive, numpy_step, rk4_before = [], [], [], []
+        fine: dict = {"after": [], "before": []}
         for rep in range(args.repeats):
             runs = {}
             for label in ("after", "before")[:: 1 if rep % 2 == 0 else -1]:  # (the order alternates)
@@ -144,6 +148,14 @@ def main(argv=None) -> None:
                 (rk4 if label == "after" else rk4_before).append(time.perf_counter() - t0)
             if before is not None and runs["before"].states.tobytes() != runs["after"].states.tobytes():
                 raise SystemExit(f"{name}: simulate at {args.before} gives other states")
+            if before is not None:  # a 0.1-s grid, whose steps differ by rounding (12 distinct step lengths)
+                for label in ("after", "before")[:: 1 if rep % 2 == 0 else -1]:
+                    fn = simulate if label == "after" else before
+                    t0 = time.perf_counter()
+                    runs[label] = fn(model, t_fine, model.default_x0(), inputs=u, method="rk4", substeps=1)
+                    fine[label].append(time.perf_counter() - t0)
+                if runs["before"].states.tobytes() != runs["after"].states.tobytes():
+                    raise SystemExit(f"{name}: simulate at {args.before} gives other states on the 0.1-s grid")
             t0 = time.perf_counter()
             x = model.default_x0()
             for k in range(200):
@@ -163,13 +175,18 @@ def main(argv=None) -> None:
         if before is not None:
             r["rk4_casadi_s_before"] = statistics.median(rk4_before)
             r["rk4_after_over_before"] = statistics.median(a / b for a, b in zip(rk4, rk4_before))
+            r["fine_grid_s"] = statistics.median(fine["after"])
+            r["fine_grid_s_before"] = statistics.median(fine["before"])
+            r["fine_grid_after_over_before"] = statistics.median(a / b for a, b in zip(fine["after"], fine["before"]))
         results["models"][name] = r
         print(
             f"{name:14s} RK4 (CasADi step) {r['rk4_casadi_s']:.3f} s for {t.size - 1} s of driving "
             f"({r['rk4_casadi_step_us']:.0f} µs/step; numpy step {r['rk4_numpy_step_us']:.0f} µs, "
             f"×{r['numpy_over_casadi_step']:.1f}); solve_ivp {r['adaptive_s']:.2f} s"
             + (
-                f"; at {args.before} {r['rk4_casadi_s_before']:.3f} s ({r['rk4_after_over_before']:.2f}×)"
+                f"; at {args.before} {r['rk4_casadi_s_before']:.3f} s ({r['rk4_after_over_before']:.2f}×); 0.1-s grid "
+                f"{r['fine_grid_s']:.3f} s, at {args.before} {r['fine_grid_s_before']:.3f} s "
+                f"({r['fine_grid_after_over_before']:.2f}×)"
                 if before is not None
                 else ""
             )
