@@ -36,7 +36,7 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff format --check $(LINTED)
 
 unit: $(VENV)/.installed provenance
-	$(PY) -m pytest -q
+	SINDYC_EV_PROVENANCE_DIR=$(PROVENANCE_DIR) $(PY) -m pytest -q
 
 # the upstream source of the shipped drive cycles and EPA tests (datasets/PROVENANCE.md): the pinned FASTSim
 # wheel, from PyPI like every other package, so that the suite re-derives the shipped files from it byte for

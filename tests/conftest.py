@@ -50,10 +50,16 @@ FASTSIM_WHEEL_NAME = "fastsim-2.1.5-cp311-cp311-manylinux_2_17_x86_64.manylinux2
 
 @pytest.fixture(scope="session")
 def fastsim_wheel():
-    """The path of the pinned FASTSim wheel; outside ``make test``, skipped with how to get it."""
+    """The path of the pinned FASTSim wheel: in ``$SINDYC_EV_PROVENANCE_DIR`` (``make test`` sets it and fetches
+    the wheel first, so there a missing wheel fails), else in ``.venv/provenance`` (skipped if absent)."""
+    import os
     from pathlib import Path
 
-    wheel = Path(__file__).resolve().parents[1] / ".venv" / "provenance" / FASTSIM_WHEEL_NAME
+    given = os.environ.get("SINDYC_EV_PROVENANCE_DIR")
+    folder = Path(given) if given else Path(__file__).resolve().parents[1] / ".venv" / "provenance"
+    wheel = folder.resolve() / FASTSIM_WHEEL_NAME
     if not wheel.is_file():
+        if given:
+            pytest.fail(f"{wheel} not present, though SINDYC_EV_PROVENANCE_DIR names its folder: run `make provenance`")
         pytest.skip(f"{wheel} not present: `make provenance` downloads it from PyPI (`make test` does)")
     return wheel
