@@ -11,7 +11,7 @@ every process and for every solver object; this module is the cache it lacks. Us
 
 A small function called many times (a plant's step in a simulation, a controller's per-step function) is
 evaluated on arrays bound once (:class:`BufferedCall`): a call with numpy arguments converts every argument and
-result, which costs ten times the evaluation of such a function (the plant in :func:`~sindyc_ev.simulation.simulate`
+result, which costs far more than the evaluation of such a function (the plant in :func:`~sindyc_ev.simulation.simulate`
 and the closed loop, the EV models' power check, the controllers' per-step functions).
 """
 

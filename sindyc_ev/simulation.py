@@ -184,7 +184,7 @@ def step_plant(model: BaseSystem, x, u, dt_s: float, substeps: int = 10) -> np.n
 class PlantStepper:
     """:func:`step_plant` into a given row, on bound buffers: the plant's stepper for each step length is
     evaluated through :class:`~sindyc_ev.codegen.BufferedCall`, so nothing is converted or allocated per call
-    (the same numbers as ``step_plant``, tested; a tenth of its time on the EV models). A stepper with a
+    (the same numbers as ``step_plant``, tested; timings in ``docs/systems.md``). A stepper with a
     structurally sparse argument or result is called as ``step_plant`` does. One object per loop: its buffers
     are its own, so loops in several threads each hold theirs.
 

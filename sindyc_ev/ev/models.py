@@ -326,7 +326,7 @@ class EVModel(System):
 
 class _PowerCheck:
     """:meth:`EVModel.check_power` of one sample: the battery power and its limit by the CasADi outputs on
-    bound buffers (a tenth of the numpy evaluation's time on one sample, which a simulation pays at every
+    bound buffers (numpy's vectorised evaluation costs far more on one sample, and a simulation checks every
     step); a sample at or above ``1 - 1e-9`` of its limit, or not finite, is decided by ``check_power`` itself,
     so the decisions and the messages are its own."""
 
