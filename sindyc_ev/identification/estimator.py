@@ -480,6 +480,25 @@ class SINDyCEstimator(BaseEstimator):
             rows = [library.index(n) for n in (excl.equations or learned)]
         return learned, library, excl, rows
 
+    def library_feature_names(self, system) -> list[str]:
+        """The names of this estimator's library over ``system``'s library states and inputs, known before any
+        data: what a ``support`` or ``signs`` may name, so that a wrong name is refused before a fit starts (a fit
+        can still drop a feature that is identically zero on its data; its own names are ``feature_names_``)."""
+        _, library_states, _, _ = self._physics(system)
+        variables = list(library_states) + list(system.input_names)
+        hints = getattr(system, "fit_hints", None)
+        plan = LibraryPlan(
+            self.library,
+            variables,
+            len(library_states),
+            inputs_linear=self.inputs_linear,
+            product_features=getattr(hints, "product_features", ()),
+            optional_features=getattr(hints, "optional_features", None),
+        )
+        ones = np.ones((2, len(variables)))  # (the names do not depend on the data; fit() only counts the terms)
+        lib = plan.build(np.zeros(len(variables)), np.ones(len(variables))).fit(ones)
+        return list(lib.get_feature_names(variables))
+
     # -- fit ----------------------------------------------------------------------------------
     def fit(
         self,

@@ -313,8 +313,10 @@ class SimulationErrorSINDyC(BaseEstimator):
         self._rescale_warm = False  # set for the solve that follows a rescaling only
         self._declared_support = dict(getattr(getattr(system, "fit_hints", None), "support", None) or {})
         self._declared_signs = dict(getattr(getattr(system, "fit_hints", None), "signs", None) or {})
-        if self.signs:  # what can be checked before any solve (the features are known after the one-step fit)
+        if self.signs:  # what can be checked before any solve
             _check_signs(self.signs, [n for n in system.state_names if n not in getattr(system, "kinematics", {})])
+        if self.signs or self.support:  # the terms they name: in the library's features (refused before any solve)
+            self._check_named_terms(system)
         if int(self.fit_every) > 1:
             return self._fit_coarse(list(x), system, latent_estimate, init, t0)
         trajs = list(x)
@@ -577,6 +579,19 @@ class SimulationErrorSINDyC(BaseEstimator):
         data["coefficients"] = coef.tolist()
         return surrogate_from_dict(data, "one-step fit on the support")
 
+    def _check_named_terms(self, system) -> None:
+        """Refuse a ``signs`` or ``support`` term that the library over ``system`` does not hold, before any solve
+        (the same refusal as :meth:`_sign_bounds` and :meth:`_support_mask`, which the fit's own features check
+        again)."""
+        from sindyc_ev.identification.estimator import SINDyCEstimator
+
+        est = SINDyCEstimator(library=self.library, dt_s=self.dt_s, inputs_linear=self.inputs_linear, exclusion=None)
+        feats = est.library_feature_names(system)
+        for name, terms in dict(self.signs or {}).items():
+            _check_terms("signs", name, terms, feats)
+        for name, terms in dict(self.support or {}).items():
+            _check_terms("support", name, terms, feats)
+
     def _support(self, sur):
         """``support`` if given, else the system's (``FitHints.support``) when the library holds every term
         it names, else None (every term)."""
@@ -598,11 +613,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         feats = list(sur.feature_names or [])
         for name, terms in signs.items():
             r = sur.learned_state_names.index(name)
+            _check_terms("signs", name, terms, feats)
             for term, sign in terms.items():
-                if term not in feats:
-                    raise IdentificationError(
-                        f"signs[{name!r}]: {term!r} is not one of the library's features ({', '.join(feats)})"
-                    )
                 c = feats.index(term)
                 if sign > 0:
                     lo[r, c] = 0.0
@@ -623,12 +635,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 raise IdentificationError(
                     f"support: {name!r} is not a learned state; choose among {', '.join(sur.learned_state_names)}"
                 )
-            unknown = [t for t in terms if t not in feats]
-            if unknown:
-                raise IdentificationError(
-                    f"support[{name!r}]: {', '.join(map(repr, unknown))} not in the library's features "
-                    f"({', '.join(feats)})"
-                )
+            _check_terms("support", name, terms, feats)
             mask[sur.learned_state_names.index(name)] = [f in terms for f in feats]
         return mask
 
@@ -937,6 +944,15 @@ def _hints_not_applied(system, est, explicit_support: bool) -> list[str]:
                 f"{', '.join(map(repr, missing))}"
             )
     return notes
+
+
+def _check_terms(what: str, name: str, terms, feats) -> None:
+    """Refuse the terms of ``signs[name]`` or ``support[name]`` that are not among the library's features ``feats``."""
+    unknown = [t for t in terms if t not in feats]
+    if unknown:
+        raise IdentificationError(
+            f"{what}[{name!r}]: {', '.join(map(repr, unknown))} not in the library's features ({', '.join(feats)})"
+        )
 
 
 def _check_signs(signs, learned) -> None:

@@ -136,10 +136,36 @@ def test_bad_explicit_signs_are_refused_before_any_solve(signs, match, monkeypat
         SimulationErrorSINDyC(**KW, signs=signs).fit([tr], system=two_tanks)
 
 
-def test_a_sign_on_a_feature_the_library_lacks_is_refused():
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"signs": {"h1_v": {"h1_v^2": 1}}}, "signs\\['h1_v'\\]: 'h1_v\\^2' not in the library's features"),
+        (
+            {"support": {"h2_v": ("sqrt(h1_v)", "h2_v^3")}},
+            "support\\['h2_v'\\]: 'h2_v\\^3' not in the library's features",
+        ),
+    ],
+)
+def test_a_term_the_library_lacks_is_refused_before_any_solve(kw, match, monkeypatch):
+    """A sign or a support term the library does not hold is refused before the linear output-error start or
+    any other NLP is built (the library's names are known before any data)."""
+
+    def no_solve(*a, **k):
+        raise AssertionError("an NLP was built before the terms were checked")
+
+    monkeypatch.setattr(SimulationErrorSINDyC, "_build", no_solve)
     tr, _ = _record(100, 1)
-    with pytest.raises(IdentificationError, match="'h1_v\\^2' is not one of the library's features"):
-        SimulationErrorSINDyC(**KW, signs={"h1_v": {"h1_v^2": 1}}).fit([tr], system=two_tanks)
+    with pytest.raises(IdentificationError, match=match):
+        SimulationErrorSINDyC(**dict(KW, **kw)).fit([tr], system=two_tanks)
+
+
+def test_the_library_names_known_before_any_data_are_the_fitted_ones():
+    from sindyc_ev.identification.estimator import SINDyCEstimator
+
+    tr, _ = _record(100, 1)
+    est = SimulationErrorSINDyC(**KW).fit([tr], system=two_tanks)
+    before = SINDyCEstimator(library=KW["library"], dt_s=DT_S).library_feature_names(two_tanks)
+    assert before == list(est.surrogate_.feature_names)
 
 
 def test_the_shipped_tanks_sign_only_terms_of_their_structure():
