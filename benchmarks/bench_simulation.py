@@ -10,7 +10,9 @@ noisy, shared machine.
 ``--before REV`` (default :data:`BEFORE`, the commit before ``simulate`` stepped the plant on bound
 buffers): ``sindyc_ev.simulation`` at REV (``_before.module_at``) beside today's in this process, the same
 FTP-75-long runs interleaved (also on a 0.1-s grid, one RK4 step per interval: its steps differ by rounding,
-so the plant has a stepper per step length); and ``identification_dataset`` (``sindyc_ev.ev.experiments``, the EV
+so the plant has a stepper per step length); ``drive_cycle_exactly`` (every plan's baseline: its bisection's
+map over the intervals on CasADi's threads) of today and of REV alternating in this process; and
+``identification_dataset`` (``sindyc_ev.ev.experiments``, the EV
 excitation's twelve closed-loop simulations) in fresh processes on a ``git archive`` of REV and on this
 tree, alternating, timed inside the process after a warm-up (imports aside), its arrays compared byte for
 byte. ``--before none``: without.
@@ -61,6 +63,35 @@ for name in SYSTEMS.names("vehicle"):
 np.savez(sys.argv[1], **arrays)
 print(repr(times))
 """
+
+
+def inverse_dynamics_before_after(rev: str, repeats: int, cycle) -> dict:
+    """``drive_cycle_exactly`` (the cycle driven exactly, every plan's baseline) per vehicle model, today's and
+    REV's (``_before.module_at``) alternating in this process: medians, the paired ratio; the same arrays checked."""
+    from sindyc_ev.ev.baseline import drive_cycle_exactly
+    from sindyc_ev.parallel import map_threads
+
+    old = module_at(rev, "ev.baseline").drive_cycle_exactly
+    out: dict = {"before": rev, "threads": (map_threads(None, len(cycle) - 1) or (None, 1))[1], "models": {}}
+    for name in SYSTEMS.names("vehicle"):
+        model = make_system(name)
+        times: dict = {"after": [], "before": []}
+        for rep in range(repeats):
+            runs = {}
+            for label in ("after", "before")[:: 1 if rep % 2 == 0 else -1]:
+                fn = drive_cycle_exactly if label == "after" else old
+                t0 = time.perf_counter()
+                runs[label] = fn(model, cycle)
+                times[label].append(time.perf_counter() - t0)
+            a, b = runs["after"], runs["before"]
+            if a.states.tobytes() != b.states.tobytes() or a.inputs.tobytes() != b.inputs.tobytes():
+                raise SystemExit(f"{name}: drive_cycle_exactly at {rev} gives other states or inputs")
+        out["models"][name] = {
+            "after_s": statistics.median(times["after"]),
+            "before_s": statistics.median(times["before"]),
+            "after_over_before": statistics.median(x / y for x, y in zip(times["after"], times["before"])),
+        }
+    return out
 
 
 def dataset_before_after(rev: str, repeats: int) -> dict:
@@ -192,6 +223,12 @@ def main(argv=None) -> None:
             )
         )
     if before is not None:
+        results["inverse_dynamics"] = inverse = inverse_dynamics_before_after(args.before, args.repeats, cycle)
+        for name, r in inverse["models"].items():
+            print(
+                f"{name:14s} drive_cycle_exactly (FTP-75) {r['after_s']:.3f} s, at {args.before} {r['before_s']:.3f} s "
+                f"({r['after_over_before']:.2f}×, {inverse['threads']} threads), the same states and inputs"
+            )
         results["identification_dataset"] = data = dataset_before_after(args.before, args.repeats)
         for name, r in data["models"].items():
             print(

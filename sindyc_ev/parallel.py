@@ -1,8 +1,8 @@
 """Map a function over tasks in this process, on joblib's loky workers or on a Dask cluster.
 
 The one place the toolkit spreads work over processes (the identification's threshold sweep and
-ensemble, ``evaluate`` across trajectories; the simulation-error NLP's segments run on CasADi's threads,
-sized by :func:`usable_cores`). The result is the same list, in the order of the tasks, whatever
+ensemble, ``evaluate`` across trajectories; the simulation-error NLP's segments and the EV's inverse dynamics
+run on CasADi's threads, :func:`map_threads`, sized by :func:`usable_cores`). The result is the same list, in the order of the tasks, whatever
 the back end: each task is a pure function of its arguments, so ``jobs=1``, ``jobs=N`` and a Dask
 cluster give identical numbers.
 """
@@ -15,6 +15,7 @@ from typing import Any
 from sindyc_ev.errors import ParameterError, UsageError
 
 __all__ = [
+    "map_threads",
     "check_jobs",
     "connect_dask",
     "map_tasks",
@@ -31,6 +32,14 @@ def usable_cores() -> int:
     from joblib import cpu_count
 
     return max(1, int(cpu_count()))
+
+
+def map_threads(threads: int | None, n_items: int) -> tuple:
+    """A CasADi ``map``'s extra arguments for ``n_items`` independent evaluations: ``("thread", n)`` on
+    ``threads`` threads (None: :func:`usable_cores`), at most one per item; serial (``()``) for one. Each item is
+    evaluated by the same code whichever thread runs it, so the results are the serial map's, bit for bit."""
+    n = min(usable_cores() if threads is None else int(threads), int(n_items))
+    return ("thread", n) if n > 1 else ()
 
 
 def check_jobs(jobs, flag: str = "jobs") -> int:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sindyc_ev.ev.roles import VehicleSignals
+from sindyc_ev.parallel import map_threads
 from sindyc_ev.simulation import Trajectory, casadi_rk4_step
 
 __all__ = ["BaselineResult", "drive_cycle_exactly"]
@@ -112,7 +113,7 @@ def drive_cycle_exactly(
     n, dt = len(cycle) - 1, cycle.dt_s
     nu = len(model.input_names)
     step = casadi_rk4_step(model.casadi_rhs, dt, substeps)
-    step_map = step.map(n)
+    step_map = step.map(n, *map_threads(None, n))  # (every interval alone: the serial map's numbers, on each core)
     v_target = np.asarray(cycle.speed_mps, dtype=float)
     rollout = step.mapaccum(n)
 

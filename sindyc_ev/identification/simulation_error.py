@@ -51,6 +51,7 @@ from sklearn.base import BaseEstimator
 
 from sindyc_ev.errors import IdentificationError
 from sindyc_ev.io import check_not_interrupted
+from sindyc_ev.parallel import map_threads
 
 __all__ = [
     "SimulationErrorSINDyC",
@@ -720,7 +721,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             ubw += list(np.tile(hi_b, n_seg))
             ends, pred = [], []
             if k_full:
-                fm = F.mapaccum("seg", m_len).map(k_full, *_map_threads(self.threads, k_full))
+                fm = F.mapaccum("seg", m_len).map(k_full, *map_threads(self.threads, k_full))
                 xs = fm(s[:, :k_full], u[: k_full * m_len].T, ca.repmat(xi, 1, k_full * m_len))
                 pred.append(xs)
                 ends.append(xs[:, m_len - 1 :: m_len])
@@ -1018,14 +1019,6 @@ def ca_nlpsol(problem: dict, max_iter: int, warm: bool = False):
 #: solution: on the Cascaded Tanks it converges in 29 iterations where the default 0.1 stopped at the
 #: 100-iteration cap (to the minimum that 578 iterations of the default reach).
 WARM_MU_INIT = 1e-4
-
-
-def _map_threads(threads: int | None, n_segments: int) -> tuple:
-    """``map``'s extra arguments: serial for one thread or one segment, else ``("thread", n)``."""
-    from sindyc_ev.parallel import usable_cores
-
-    n = min(usable_cores() if threads is None else int(threads), n_segments)
-    return ("thread", n) if n > 1 else ()
 
 
 def _nlpsol(nlp: dict, opts: dict, jit: bool):

@@ -145,3 +145,18 @@ def test_plan_and_mpc_write_the_energy_audit(tmp_path, capsys):
     assert m["energy_audit_wh"]["battery"] == pytest.approx(m["battery_energy_wh"], rel=1e-9)
     assert abs(m["energy_audit_wh"]["residual_pct"]) < 0.1
     capsys.readouterr()
+
+
+def test_the_inverse_dynamics_on_threads_is_the_serial_one_bit_for_bit(monkeypatch):
+    """drive_cycle_exactly's bisection maps the step over the intervals on CasADi's threads: the same states and
+    inputs as the serial map, to the bit."""
+    import sindyc_ev.ev.baseline as baseline
+    from sindyc_ev.parallel import map_threads
+
+    model, cycle = make_model("thermal"), load_cycle("udds").head(300)
+    threaded = drive_cycle_exactly(model, cycle)  # (on every usable core; on one, both runs are serial)
+    monkeypatch.setattr(baseline, "map_threads", lambda threads, n: ())
+    serial = drive_cycle_exactly(model, cycle)
+    assert threaded.states.tobytes() == serial.states.tobytes()
+    assert threaded.inputs.tobytes() == serial.inputs.tobytes()
+    assert map_threads(2, 1) == () and map_threads(1, 10) == () and map_threads(2, 10) == ("thread", 2)
