@@ -1,10 +1,10 @@
 """Map a function over tasks in this process, on joblib's loky workers or on a Dask cluster.
 
 The one place the toolkit spreads work over processes (the identification's threshold sweep and
-ensemble, ``evaluate`` across trajectories; the simulation-error NLP's segments and the EV's inverse dynamics
-run on CasADi's threads, :func:`map_threads`, sized by :func:`usable_cores`). The result is the same list, in the order of the tasks, whatever
-the back end: each task is a pure function of its arguments, so ``jobs=1``, ``jobs=N`` and a Dask
-cluster give identical numbers.
+ensemble, ``evaluate`` across trajectories; the simulation-error NLP's segments and the EV's inverse
+dynamics run on CasADi's threads, :func:`map_threads`, sized by :func:`usable_cores`). The result is the
+same list, in the order of the tasks, whatever the back end: each task is a pure function of its
+arguments, so ``jobs=1``, ``jobs=N`` and a Dask cluster give identical numbers.
 """
 
 from __future__ import annotations
