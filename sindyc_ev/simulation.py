@@ -234,9 +234,10 @@ class PlantStepper:
         out[:] = self.x_next
 
 
-def _finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` of one sample's few entries, at a fraction of its cost (a loop checks every step)."""
-    return all(map(math.isfinite, a.tolist()))
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for a state or input vector of a few entries, at a fraction of its cost
+    (on vectors this short numpy's ufunc and reduction calls are the whole cost; a loop checks every step)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 def _validate_grid(time_s) -> np.ndarray:
@@ -350,7 +351,7 @@ def simulate(
     for k in range(n - 1):
         xk = states[k]
         uk = np.asarray(policy(t[k], xk.copy()), dtype=float) if policy is not None else u_all[k]
-        if uk.shape != (model.n_inputs,) or not _finite(uk):
+        if uk.shape != (model.n_inputs,) or not all_finite(uk):
             raise DataError(
                 f"input at t = {t[k]} s must be {model.n_inputs} finite values {model.input_names}, got {uk}"
             )
@@ -369,7 +370,7 @@ def simulate(
             if not sol.success:
                 raise SimulationError(f"solve_ivp failed on [{t[k]}, {t[k + 1]}] s: {sol.message}")
             states[k + 1] = sol.y[:, -1]
-        if not _finite(states[k + 1]):
+        if not all_finite(states[k + 1]):
             raise SimulationError(f"the state became non-finite at t = {t[k + 1]} s: {states[k + 1]}")
     applied[-1] = applied[-2]
     meta = {

@@ -24,14 +24,9 @@ import numpy as np
 
 from sindyc_ev.control.timing import StepDeadline
 from sindyc_ev.errors import ControllerError
+from sindyc_ev.simulation import all_finite  # noqa: F401 - the closed loop's and the tests' import of it
 
 __all__ = ["StepRecord", "Controller", "ControllerError"]
-
-
-def all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` for a state or input vector of a few entries, at a fraction of its cost
-    (on vectors this short numpy's ufunc and reduction calls are the whole cost)."""
-    return all(map(math.isfinite, a.ravel().tolist()))
 
 
 @dataclass
