@@ -70,12 +70,8 @@ def save_figure(fig, path: str | Path, *, title: str = "", grid=(), rect=None, l
         a.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    if not layout:
-        pass
-    elif rect is None:
-        fig.tight_layout()
-    else:
-        fig.tight_layout(rect=rect)
+    if layout:
+        fig.tight_layout(rect=rect)  # (rect None: the whole figure)
     path = Path(path)
     fmt = path.suffix[1:].lower() or str(plt.rcParams["savefig.format"])
     png = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}  # (PDF and SVG take none)
