@@ -53,7 +53,8 @@ class StepRecord:
         Set by the closed loop when this step's solution was not used.
     info : dict
         Controller-specific extras (slack, objective, ...); ``"solver_time_s"``: the wall time inside
-        the solver's own solve call(s) (IPOPT/FATROP, OSQP, DAQP, CVXPY), a part of ``solve_time_s``.
+        the solver's own solve call(s) (IPOPT/FATROP, OSQP, DAQP, CVXPY), a part of ``solve_time_s``; the NMPC's
+        ``"function_time_s"``: the part of it spent evaluating the NLP's CasADi functions (what ``jit`` compiles).
     """
 
     t_s: float

@@ -160,6 +160,12 @@ def fatrop_status(stats: dict) -> str:
     return FATROP_FLAGS[code] if 0 <= code < len(FATROP_FLAGS) else f"fatrop_code_{code}"
 
 
+def _nlp_function_time_s(stats: dict) -> float:
+    """Wall time a solve spent evaluating the NLP's CasADi functions (``t_wall_nlp_*`` of CasADi's stats: the
+    objective, constraints and their derivatives), in s: the part of the solver's time that ``jit`` compiles."""
+    return float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
+
+
 def solver_status(solver: str, stats: dict) -> tuple[str, bool]:
     """``(status, success)`` of a solve, the same rule for both solvers: the solver's converged and
     acceptable-level statuses succeed, any other fails (the closed loop falls back and counts it)."""
@@ -573,7 +579,9 @@ class NMPC(Controller):
         else:
             sol = self.solver_cold(**self._args)
         wall = time.perf_counter() - t0
-        return sol, (self.solver if warm else self.solver_cold).stats(), wall
+        stats = (self.solver if warm else self.solver_cold).stats()
+        self._function_time_s += _nlp_function_time_s(stats)
+        return sol, stats, wall
 
     def _call_ipopt_fallback(self):
         """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
@@ -582,7 +590,10 @@ class NMPC(Controller):
             self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem, self._ipopt_options(warm=False))
         t0 = time.perf_counter()
         sol = self._ipopt_fallback(**self._args)
-        return sol, self._ipopt_fallback.stats(), time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+        stats = self._ipopt_fallback.stats()
+        self._function_time_s += _nlp_function_time_s(stats)
+        return sol, stats, wall
 
     def _attempt(self, warm: bool):
         """One solve on the primary solver from the guess in place, not attempted where FATROP would
@@ -614,6 +625,7 @@ class NMPC(Controller):
         self._set_params(data)
         self._set_initial_guess(x, data)
         warm, solver, failed_status = self._has_prev, self._primary, None
+        self._function_time_s = 0.0
         try:
             sol, status, success, iterations, t_call, retried = self._solve_primary(x, data, warm)
         except RuntimeError as exc:  # a solver's exception: the closed loop counts it as a failed
@@ -651,6 +663,7 @@ class NMPC(Controller):
             "solver": solver,
             "cold_retry": retried,
             "solver_time_s": t_call,
+            "function_time_s": self._function_time_s,
             "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
             "window_slack": self._window_slack(w, data),
         }

@@ -152,6 +152,31 @@ def test_auto_failure_when_both_solvers_fail_is_a_failed_step(ev):
     assert res.metrics["fallback_steps"] == 5 and all(r.fallback for r in res.records)
 
 
+def test_a_step_records_the_time_its_solves_spent_in_the_nlp_functions(ev, monkeypatch):
+    """``info["function_time_s"]`` sums CasADi's ``t_wall_nlp_*`` over every solve of the step (here FATROP's
+    failed solve and IPOPT's), and is a part of the solver's time; a step of one solve has its own."""
+    model, plan, road, _ = ev
+    seen = []
+    orig = nmpc_module._nlp_function_time_s
+
+    def spy(stats):
+        seen.append((sorted(k for k in stats if k.startswith("t_wall_nlp_")), orig(stats)))
+        return seen[-1][1]
+
+    monkeypatch.setattr(nmpc_module, "_nlp_function_time_s", spy)
+    auto = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="auto", horizon_steps=10, max_iter=1)).setup()
+    _, rec = auto.step(plan.states[0], 0.0)
+    assert rec.info["solver"] == "ipopt" and len(seen) == 2  # FATROP's solve, then IPOPT's
+    assert all("t_wall_nlp_hess_l" in keys and "t_wall_nlp_jac_g" in keys for keys, _ in seen)
+    assert rec.info["function_time_s"] == seen[0][1] + seen[1][1]
+    assert 0.0 < rec.info["function_time_s"] < rec.info["solver_time_s"]
+    seen.clear()
+    fat = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="fatrop", horizon_steps=10)).setup()
+    _, rec = fat.step(plan.states[0], 0.0)
+    assert rec.success and len(seen) == 1 and rec.info["function_time_s"] == seen[0][1]
+    assert 0.0 < rec.info["function_time_s"] < rec.info["solver_time_s"]
+
+
 def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
     """A FATROP exception (here an option FATROP rejects when called) is a FATROP failure: "auto"
     solves the step with IPOPT and records the exception; "fatrop" alone raises it (the closed loop
