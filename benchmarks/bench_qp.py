@@ -28,7 +28,12 @@ parts; and the energies of the four direct back ends on the other shipped cycles
 
 ``--vs-solver`` (issue 26) runs only the QP lanes of today's code (and the DAQP lanes of ``--before``)
 and the NMPC interpreted and compiled, and reports each step against its solver's bare ``solve()`` and
-against the solver time it records.
+against the solver time it records. Beside each missed target it reports its best case, what the step would
+take if everything but the third-party solver's own work took no time: for ``ltv`` on DAQP, DAQP's ``update``
+of the step's QP (its new Hessian and rows, factorised against the warm working set) and its ``solve``; for the
+compiled NMPC, the interpreted step less the time FATROP spent in the NLP's functions (``info["function_time_s"]``),
+the only part ``--jit`` compiles. A best case above the target says no work on the project's side can meet it
+with that solver.
 
 Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
 """
@@ -192,12 +197,14 @@ class OSQPFloor:
 
 
 class DAQPFloor:
-    """DAQP's ``solve()`` alone on the condensed QP a DAQP controller just solved."""
+    """DAQP's ``solve()`` alone on the condensed QP a DAQP controller just solved (``times``), and the ``update``
+    that hands it the step's data before (``update_times``: LTV, the new Hessian and rows, which DAQP factorises
+    against the working set its last solve left)."""
 
     def __init__(self, ctrl):
         import daqp
 
-        self.b, self.times = ctrl.solver, []
+        self.b, self.times, self.update_times = ctrl.solver, [], []
         b = self.b
         self.raw = daqp.Model()
         self.raw.settings = b.model.settings
@@ -216,10 +223,12 @@ class DAQPFloor:
         elif not np.array_equal(self._rows, b.cond.rows):
             self._rows = b.cond.rows.copy()
             kw.update(A=b.cond.rows)
-        self.raw.update(**kw)
         t0 = time.perf_counter()
+        self.raw.update(**kw)
+        t1 = time.perf_counter()
         self.raw.solve()
-        self.times.append(time.perf_counter() - t0)
+        self.times.append(time.perf_counter() - t1)
+        self.update_times.append(t1 - t0)
 
 
 def make_lanes(h: int, base, models, plant, plan, road, t, jit: bool, only=None) -> list[Lane]:
@@ -791,6 +800,15 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                 }
                 if ln.floors:
                     row["bare_solve_ms_median"] = float(np.median(ln.floors[0].times)) * 1e3
+                    if hasattr(ln.floors[0], "update_times"):
+                        row["bare_update_ms_median"] = float(np.median(ln.floors[0].update_times)) * 1e3
+                        row["bare_update_and_solve_ms_median"] = 1e3 * float(
+                            np.median(np.add(ln.floors[0].update_times, ln.floors[0].times))
+                        )
+                fn = [rec.info["function_time_s"] for rec in ln.records if "function_time_s" in rec.info]
+                if fn:  # the NMPC: its step with the NLP's function evaluations at no cost
+                    row["function_ms_median"] = float(np.median(fn)) * 1e3
+                    row["step_minus_functions_ms_median"] = float(np.median(np.subtract(ln.times, fn))) * 1e3
                 rep[ln.name] = row
             reps.append(rep)
         rows = {}
@@ -803,15 +821,26 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                 row["step_over_bare_solve"] = statistics.median(
                     rp[name]["step_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps
                 )
+            if "bare_update_and_solve_ms_median" in row:  # DAQP's own work on the step's QP, nothing else
+                row["best_case_over_bare_solve"] = statistics.median(
+                    rp[name]["bare_update_and_solve_ms_median"] / rp[name]["bare_solve_ms_median"] for rp in reps
+                )
             rows[name] = row
         for name in list(rows):
             if name.startswith("before ") and name[7:] in rows:
                 rows[name[7:]]["step_vs_before"] = statistics.median(
                     rp[name[7:]]["step_ms_median"] / rp[name]["step_ms_median"] for rp in reps
                 )
+                if "bare_update_and_solve_ms_median" in rows[name[7:]]:
+                    rows[name[7:]]["best_case_vs_before"] = statistics.median(
+                        rp[name[7:]]["bare_update_and_solve_ms_median"] / rp[name]["step_ms_median"] for rp in reps
+                    )
         if "nmpc jit" in rows:
             rows["nmpc jit"]["step_vs_interpreted"] = statistics.median(
                 rp["nmpc jit"]["step_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps
+            )
+            rows["nmpc jit"]["best_case_vs_interpreted"] = statistics.median(
+                rp["nmpc"]["step_minus_functions_ms_median"] / rp["nmpc"]["step_ms_median"] for rp in reps
             )
             rows["nmpc jit"]["energy_vs_interpreted_pct"] = 100.0 * (
                 rows["nmpc jit"]["battery_energy_wh"] / rows["nmpc"]["battery_energy_wh"] - 1.0
@@ -831,6 +860,9 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                 )
                 + (f", {row['step_vs_before']:.2f}x before" if "step_vs_before" in row else "")
                 + (f", {row['step_vs_interpreted']:.2f}x interpreted" if "step_vs_interpreted" in row else "")
+                + (f"; best case {row['best_case_over_bare_solve']:.1f}x" if "best_case_over_bare_solve" in row else "")
+                + (f", {row['best_case_vs_before']:.2f}x before" if "best_case_vs_before" in row else "")
+                + (f"; best case {row['best_case_vs_interpreted']:.2f}x" if "best_case_vs_interpreted" in row else "")
                 + f", {row['battery_energy_wh']:.3f} Wh",
                 flush=True,
             )
@@ -840,6 +872,7 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                     f"{row['alone_bare_solve_ms_median']:7.3f} ms ({row['alone_step_over_bare_solve']:5.1f}x), in-step "
                     f"solver {row['alone_in_step_solver_ms_median']:7.3f} ms ({row['alone_step_over_in_step_solver']:5.1f}x)"
                     + (f", {row['alone_step_vs_before']:.2f}x before" if "alone_step_vs_before" in row else "")
+                    + f"; DAQP's update and solve {row['alone_best_case_over_bare_solve']:.1f}x its solve"
                 )
         out[str(h)] = rows
     return out
@@ -873,8 +906,14 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
             floored = lane(name)
             run_lockstep([floored], n_steps)
             inner = float(np.median([rec.info["solver_time_s"] for rec in bare.records])) * 1e3
+            fl = floored.floors[0]
             reps.setdefault(name, []).append(
-                (float(np.median(bare.times)) * 1e3, float(np.median(floored.floors[0].times)) * 1e3, inner)
+                (
+                    float(np.median(bare.times)) * 1e3,
+                    float(np.median(fl.times)) * 1e3,
+                    inner,
+                    float(np.median(np.add(fl.update_times, fl.times))) * 1e3,
+                )
             )
     rows = {}
     for name, runs in reps.items():
@@ -884,6 +923,8 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
             "alone_step_over_bare_solve": statistics.median(r[0] / r[1] for r in runs),
             "alone_in_step_solver_ms_median": statistics.median(r[2] for r in runs),
             "alone_step_over_in_step_solver": statistics.median(r[0] / r[2] for r in runs),
+            # DAQP's own work on the step's QP (its update and its solve) over its solve: the step at best
+            "alone_best_case_over_bare_solve": statistics.median(r[3] / r[1] for r in runs),
         }
     for name in ALONE_LANES:
         if name in rows and f"before {name}" in rows:
@@ -898,21 +939,45 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     H = 80 ≤ 0.5× before, the compiled NMPC step ≤ 0.5× the interpreted one."""
     checks = []
 
-    def add(target, value, limit):
-        checks.append({"target": target, "measured": round(value, 3), "met": bool(value <= limit)})
+    def add(target, value, limit, best=None):
+        check = {"target": target, "measured": round(value, 3), "met": bool(value <= limit)}
+        if best is not None:  # the step if all but the third-party solver's own work took no time
+            check.update(best_case=round(best, 3), reachable=bool(best <= limit))
+        checks.append(check)
 
     r20, r80 = horizons.get("20", {}), horizons.get("80", {})
-    for name in ("qp-daqp", "qp-daqp jit", "ltv daqp"):
-        if "step_over_bare_solve" in r20.get(name, {}):
-            add(f"H = 20: {name} step ≤ 3 × its bare solve()", r20[name]["step_over_bare_solve"], 3.0)
-        if "alone_step_over_bare_solve" in r20.get(name, {}):
-            add(f"H = 20: {name} step ≤ 3 × its bare solve(), run alone", r20[name]["alone_step_over_bare_solve"], 3.0)
+    for name in ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit"):
+        row = r20.get(name, {})
+        if "step_over_bare_solve" in row:
+            add(
+                f"H = 20: {name} step ≤ 3 × its bare solve()",
+                row["step_over_bare_solve"],
+                3.0,
+                row.get("best_case_over_bare_solve") if name.startswith("ltv") else None,
+            )
+        if "alone_step_over_bare_solve" in row:
+            add(
+                f"H = 20: {name} step ≤ 3 × its bare solve(), run alone",
+                row["alone_step_over_bare_solve"],
+                3.0,
+                row.get("alone_best_case_over_bare_solve") if name.startswith("ltv") else None,
+            )
     for name in ("ltv daqp", "ltv daqp jit"):
         if "step_vs_before" in r80.get(name, {}):
-            add(f"H = 80: {name} step ≤ 0.5 × before", r80[name]["step_vs_before"], 0.5)
+            add(
+                f"H = 80: {name} step ≤ 0.5 × before",
+                r80[name]["step_vs_before"],
+                0.5,
+                r80[name].get("best_case_vs_before"),
+            )
     for h, rows in horizons.items():
         if "step_vs_interpreted" in rows.get("nmpc jit", {}):
-            add(f"H = {h}: nmpc jit step ≤ 0.5 × interpreted", rows["nmpc jit"]["step_vs_interpreted"], 0.5)
+            add(
+                f"H = {h}: nmpc jit step ≤ 0.5 × interpreted",
+                rows["nmpc jit"]["step_vs_interpreted"],
+                0.5,
+                rows["nmpc jit"].get("best_case_vs_interpreted"),
+            )
     return checks
 
 
@@ -976,7 +1041,12 @@ def main(argv=None) -> None:
         )
         res["targets"] = vs_solver_targets(res["horizons"])
         for c in res["targets"]:
-            print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}")
+            best = (
+                f" (best case {c['best_case']}: {'reachable' if c['reachable'] else 'not reachable with this solver'})"
+                if "best_case" in c
+                else ""
+            )
+            print(f"  [{'MET ' if c['met'] else 'MISS'}] {c['target']}: {c['measured']}{best}")
         path = OUT.with_name("qp_vs_solver.json") if args.results == OUT else args.results
         res["total_wall_s"] = time.perf_counter() - t_start
         write_results(path, res, f" ({res['total_wall_s']:.0f} s)")
