@@ -10,7 +10,11 @@ velocity learned, poly3). Each command runs in a fresh process, alternating the 
 command's (Python start-up included), the child's CPU time beside it (the machine is shared: CPU
 time is the steadier figure). The fit is ``validation.json``'s ``fit.fit_time_s``. This tree also runs
 each command with ``--no-plots`` (``after_no_plots``), and ``import_floor`` is the wall of a fresh
-process that only imports numpy, CasADi and pysindy — what every ``identify`` pays before its fit.
+process that only imports numpy, CasADi and pysindy — what every ``identify`` pays before its fit —
+(``with_figures``: and matplotlib's pyplot, what one that draws its figures pays besides), run once per
+repetition beside each record's commands (each record's own ``import_floor``, and over all records). Each
+record's ``best_case_s`` is its floor plus its fit: the command's wall if everything else took no time,
+beside the target 2 × fit + 1 s (``target_s``).
 
 The peers, in this process on the same training records (median of 3): ARX(2, 2) by least
 squares, linear output-error OE(2, 2) by ``scipy.optimize.least_squares`` on the simulation
@@ -129,17 +133,41 @@ def run_identify(tree: Path, argv: list, out: Path) -> dict:
 
 
 IMPORT_FLOOR = "import numpy, casadi, pysindy"  # what every identify loads before its first fit
+#: ... and what one that draws its figures (the default) loads besides: matplotlib on its Agg back end
+IMPORT_FLOOR_FIGURES = IMPORT_FLOOR + ", matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot"
 
 
-def import_floor(repeats: int) -> dict:
-    """Wall of a fresh ``python -c IMPORT_FLOOR`` (median of ``repeats``): the part of identify's wall no
-    change of this project removes while the fit is pysindy's (pysindy loads scikit-learn and SciPy)."""
-    walls = []
-    for _ in range(max(repeats, 3)):
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", IMPORT_FLOOR], check=True)
-        walls.append(time.perf_counter() - t0)
-    return {"command": f"python -c {IMPORT_FLOOR!r}", "wall_s": statistics.median(walls)}
+def _import_wall(code: str) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    return time.perf_counter() - t0
+
+
+def import_floor(walls: dict) -> dict:
+    """The import floors from their walls (``{code: [s, ...]}``, fresh ``python -c code`` processes run beside the
+    commands, medians): ``wall_s`` of :data:`IMPORT_FLOOR`, the part of identify's wall no change of this project
+    removes while the fit is pysindy's (pysindy loads scikit-learn and SciPy); ``with_figures``: of
+    :data:`IMPORT_FLOOR_FIGURES`, for a command that draws its figures."""
+    return {
+        "command": f"python -c {IMPORT_FLOOR!r}",
+        "wall_s": statistics.median(walls[IMPORT_FLOOR]),
+        "with_figures": {
+            "command": f"python -c {IMPORT_FLOOR_FIGURES!r}",
+            "wall_s": statistics.median(walls[IMPORT_FLOOR_FIGURES]),
+        },
+    }
+
+
+def best_cases(summary: dict, floor: dict) -> None:
+    """A record's best case beside its target, in place: the command if all but its imports and its fit took no
+    time (the import floor measured beside its runs, with matplotlib for ``after``, which draws figures, plus
+    ``fit_s``). A best case above 2 × fit + 1 s says no change of this project's code meets the target on this
+    machine while the fit is pysindy's."""
+    for label, imports in (("after", floor["with_figures"]["wall_s"]), ("after_no_plots", floor["wall_s"])):
+        r = summary[label]
+        r["best_case_s"] = imports + r["fit_s"]
+        r["target_s"] = 2.0 * r["fit_s"] + 1.0
+        r["best_case_meets_2x_fit_plus_1s"] = r["best_case_s"] <= r["target_s"]
 
 
 # -- peers ------------------------------------------------------------------------------------------
@@ -278,10 +306,15 @@ def main(argv=None) -> int:
         arrays = write_records(tmp)
         cases = commands(tmp, args.skip_emps)
         rows: dict = {}
+        all_walls: dict = {IMPORT_FLOOR: [], IMPORT_FLOOR_FIGURES: []}
         for case, argv_case in cases.items():
             reps = 1 if case == "emps_like_1khz" else args.repeats
             runs: dict = {"before": [], "after": [], "after_no_plots": []}
+            walls: dict = {IMPORT_FLOOR: [], IMPORT_FLOOR_FIGURES: []}
             for r in range(reps):
+                for code, w in walls.items():  # the floors beside the commands: the machine's speed drifts
+                    w.append(_import_wall(code))
+                    all_walls[code].append(w[-1])
                 for label, tree, extra in (
                     ("before", base, []),
                     ("after", ROOT, []),
@@ -310,9 +343,11 @@ def main(argv=None) -> int:
             summary["no_plots_same_equations"] = (
                 runs["after_no_plots"][-1]["equation_terms"] == runs["after"][-1]["equation_terms"]
             )
+            summary["import_floor"] = import_floor(walls)
+            best_cases(summary, summary["import_floor"])
             rows[case] = summary
         peer = peers(arrays, _ev_quick_train())
-        floor = import_floor(args.repeats)
+        floor = import_floor(all_walls)
     qp_path = ROOT / "benchmarks" / "results" / "qp_vs_solver.json"
     result = {
         "benchmark": "identify wall vs its fit, peers and before/after (bench_user_path.py)",
@@ -344,6 +379,15 @@ def main(argv=None) -> int:
             f"{s['after']['fit_s']:9.2f}  " + ", ".join(f"{k[:-2]} {v:.3f}" for k, v in p.items())
         )
     print(f"import floor ({floor['command']}): {floor['wall_s']:.2f} s")
+    print(f"import floor with figures ({floor['with_figures']['command']}): {floor['with_figures']['wall_s']:.2f} s")
+    for case, s in rows.items():
+        for label in ("after", "after_no_plots"):
+            r = s[label]
+            print(
+                f"{case:16s} {label:14s} wall {r['wall_s']:5.2f} s, target 2 × fit + 1 s = {r['target_s']:5.2f} s: "
+                f"{'met' if r['meets_2x_fit_plus_1s'] else 'missed'}; best case (imports + fit) {r['best_case_s']:5.2f} s: "
+                f"{'reachable' if r['best_case_meets_2x_fit_plus_1s'] else 'not reachable with these imports'}"
+            )
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(json.dumps(result, indent=2, default=float) + "\n")
     print(f"saved {args.results}")
