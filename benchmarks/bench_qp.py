@@ -948,20 +948,14 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     r20, r80 = horizons.get("20", {}), horizons.get("80", {})
     for name in ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit"):
         row = r20.get(name, {})
-        if "step_over_bare_solve" in row:
-            add(
-                f"H = 20: {name} step ≤ 3 × its bare solve()",
-                row["step_over_bare_solve"],
-                3.0,
-                row.get("best_case_over_bare_solve") if name.startswith("ltv") else None,
-            )
-        if "alone_step_over_bare_solve" in row:
-            add(
-                f"H = 20: {name} step ≤ 3 × its bare solve(), run alone",
-                row["alone_step_over_bare_solve"],
-                3.0,
-                row.get("alone_best_case_over_bare_solve") if name.startswith("ltv") else None,
-            )
+        for prefix, how in (("", ""), ("alone_", ", run alone")):
+            if f"{prefix}step_over_bare_solve" in row:
+                add(
+                    f"H = 20: {name} step ≤ 3 × its bare solve(){how}",
+                    row[f"{prefix}step_over_bare_solve"],
+                    3.0,
+                    row.get(f"{prefix}best_case_over_bare_solve") if name.startswith("ltv") else None,
+                )
     for name in ("ltv daqp", "ltv daqp jit"):
         if "step_vs_before" in r80.get(name, {}):
             add(
