@@ -271,6 +271,7 @@ class NMPC(Controller):
     def __init__(self, model, cost, settings: MPCSettings | None = None, *, scheme: str = "midpoint"):
         super().__init__(model, cost, settings)
         self.scheme = scheme
+        self._function_time_s = 0.0  # the step's time in the NLP's functions, summed over its solves (_call)
 
     def solver_summary(self) -> dict:
         """``setting`` (``settings.solver``), ``nlp_solver`` (:attr:`nlp_solver`, the solver of every
