@@ -117,15 +117,15 @@ class StepLog:
     keep_records : bool, default=True
         Also keep every :class:`StepRecord` (its predicted trajectories and ``info``) in
         :attr:`kept`; with False, :attr:`records` rebuilds records from the arrays alone
-        (empty predictions, ``info`` only with ``timeout`` and ``solver_time_s``).
+        (empty predictions, ``info`` only with ``timeout``, ``solver_time_s`` and ``function_time_s``).
 
     Attributes
     ----------
     n : int
         Steps logged so far; every array is read up to it (see :meth:`view`).
     t_s, solve_time_s : ndarray of float, shape (n_steps,)
-    solver_time_s : ndarray of float, shape (n_steps,)
-        The records' ``info["solver_time_s"]`` (NaN where a record has none).
+    solver_time_s, function_time_s : ndarray of float, shape (n_steps,)
+        The records' ``info["solver_time_s"]`` and ``info["function_time_s"]`` (NaN where a record has none).
     success, fallback, timeout : ndarray of bool, shape (n_steps,)
     iterations : ndarray of int64, shape (n_steps,)
     status_code : ndarray of int32, shape (n_steps,)
@@ -140,6 +140,7 @@ class StepLog:
         self.iterations = np.zeros(n, dtype=np.int64)
         self.solve_time_s = np.zeros(n)
         self.solver_time_s = np.full(n, np.nan)
+        self.function_time_s = np.full(n, np.nan)
         self.fallback = np.zeros(n, dtype=bool)
         self.timeout = np.zeros(n, dtype=bool)
         self.statuses: list[str] = []
@@ -163,6 +164,7 @@ class StepLog:
                 self.fallback,
                 self.timeout,
                 self.solver_time_s,
+                self.function_time_s,
             )
         )
 
@@ -180,13 +182,14 @@ class StepLog:
         if code is None:
             code = self._codes[rec.status] = len(self.statuses)
             self.statuses.append(rec.status)
-        t_s, success, status_code, iterations, solve_time_s, fb, to, solver_time_s = self._mv
+        t_s, success, status_code, iterations, solve_time_s, fb, to, solver_time_s, function_time_s = self._mv
         t_s[k] = rec.t_s
         success[k] = bool(rec.success)
         status_code[k] = code
         iterations[k] = int(rec.iterations)
         solve_time_s[k] = rec.solve_time_s
         solver_time_s[k] = rec.info.get("solver_time_s", math.nan)
+        function_time_s[k] = rec.info.get("function_time_s", math.nan)
         fb[k] = bool(fallback)
         to[k] = bool(timeout)
         if self.kept is not None:
@@ -232,8 +235,10 @@ class StepLog:
 
     def _info(self, k: int) -> dict:
         info: dict = {"timeout": True} if self.timeout[k] else {}
-        if math.isfinite(self.solver_time_s[k]):
-            info["solver_time_s"] = float(self.solver_time_s[k])
+        for key in ("solver_time_s", "function_time_s"):
+            value = getattr(self, key)[k]
+            if math.isfinite(value):
+                info[key] = float(value)
         return info
 
 
@@ -819,13 +824,22 @@ def _as_log(steps) -> StepLog:
 def step_metrics(steps, total_wall_s: float) -> dict:
     """The step counts and times of a run: ``steps``, ``fallback_steps``, ``failed_steps``,
     ``step_time_ms`` (median / p95 / max), ``solver_time_ms`` (median / p95 of the time inside the
-    solver's solve call, over the steps that report it; None where none does), ``iterations``
-    (median / max), ``total_wall_s``; ``steps`` is a :class:`StepLog` or a list of :class:`StepRecord`."""
+    solver's solve call, over the steps that report it; None where none does), ``function_time_ms`` (the
+    same of the part of it spent in the NLP's CasADi functions, what ``jit`` compiles: the NMPC's; None for
+    the others), ``iterations`` (median / max), ``total_wall_s``; ``steps`` is a :class:`StepLog` or a list
+    of :class:`StepRecord`."""
     log = _as_log(steps)
     times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
-    solver_ms = log.view("solver_time_s") * 1e3
-    solver_ms = solver_ms[np.isfinite(solver_ms)]
     iters = log.view("iterations") if log.n else np.zeros(1)
+
+    def reported(name: str) -> dict:
+        ms = log.view(name) * 1e3
+        ms = ms[np.isfinite(ms)]
+        return {
+            "median": float(np.median(ms)) if ms.size else None,
+            "p95": float(np.percentile(ms, 95)) if ms.size else None,
+        }
+
     return {
         "steps": log.n,
         "fallback_steps": int(np.count_nonzero(log.view("fallback"))),
@@ -835,10 +849,8 @@ def step_metrics(steps, total_wall_s: float) -> dict:
             "p95": float(np.percentile(times_ms, 95)),
             "max": float(times_ms.max()),
         },
-        "solver_time_ms": {
-            "median": float(np.median(solver_ms)) if solver_ms.size else None,
-            "p95": float(np.percentile(solver_ms, 95)) if solver_ms.size else None,
-        },
+        "solver_time_ms": reported("solver_time_s"),
+        "function_time_ms": reported("function_time_s"),
         "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
         "total_wall_s": float(total_wall_s),
     }

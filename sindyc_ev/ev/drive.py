@@ -122,7 +122,9 @@ def closed_loop_metrics(
     ``final_distance_error_m`` (against the cycle's distance at the last time),
     ``band_violations`` (samples further than ``violation_tol_mps`` outside the
     road band), ``max_band_violation_mps``, ``fallback_steps``, ``step_time_ms``
-    (median / p95 / max over steps), ``solver_time_ms`` (median / p95 inside the solver's call), ``iterations`` (median / max), ``total_wall_s``.
+    (median / p95 / max over steps), ``solver_time_ms`` (median / p95 inside the solver's call),
+    ``function_time_ms`` (median / p95 of the NMPC's time in the NLP's functions; None for the QP controllers),
+    ``iterations`` (median / max), ``total_wall_s``.
     The step counts and times come from ``records``: a :class:`StepLog` or a list of records.
     """
     sig = VehicleSignals.of(plant)
@@ -164,6 +166,7 @@ def closed_loop_metrics(
         "failed_steps",
         "step_time_ms",
         "solver_time_ms",
+        "function_time_ms",
         "iterations",
         "total_wall_s",
     )

@@ -80,7 +80,21 @@ def test_mpc_command_writes_closed_loop(tmp_path):
     assert set(m["step_time_ms"]) == {"median", "p95", "max"}
     assert set(m["solver_time_ms"]) == {"median", "p95"}  # the EV's metrics.json too
     assert 0.0 < m["solver_time_ms"]["median"] <= m["step_time_ms"]["median"]
+    assert 0.0 < m["function_time_ms"]["median"] < m["solver_time_ms"]["median"]  # (the NMPC's NLP functions)
     assert m["max_band_violation_mps"] <= 0.05 and m["fallback_steps"] == 0
+
+
+def test_solver_share_names_the_nlp_functions_only_where_the_metrics_have_them():
+    from sindyc_ev.cli._common import solver_share
+
+    none = {"median": None, "p95": None}
+    assert solver_share({"solver_time_ms": {"median": 2.144, "p95": 3.0}, "function_time_ms": none}) == (
+        " (solver 2.14 ms)"
+    )
+    assert solver_share({"solver_time_ms": {"median": 2.144}, "function_time_ms": {"median": 0.312}}) == (
+        " (solver 2.14 ms, NLP functions 0.31 ms)"
+    )
+    assert solver_share({"solver_time_ms": none, "function_time_ms": none}) == ""
 
 
 def test_compare_command_table(tmp_path):

@@ -282,7 +282,8 @@ def test_an_infeasible_qp_is_a_failure_with_the_solvers_status():
 )
 def test_every_step_reports_its_solver_time_within_its_step_time(name, qp_solver):
     """``info["solver_time_s"]`` (the solver's own solve call) is part of the step's time, and the
-    closed loop's metrics report it as ``solver_time_ms`` beside ``step_time_ms``."""
+    closed loop's metrics report it as ``solver_time_ms`` beside ``step_time_ms``; the NMPC's time in the NLP's
+    functions, a part of the solver's, as ``function_time_ms``."""
     from sindyc_ev.closed_loop import run_tracking
 
     settings = MPCSettings(horizon_steps=H, dt_s=DT_S, qp_solver=qp_solver)
@@ -296,3 +297,12 @@ def test_every_step_reports_its_solver_time_within_its_step_time(name, qp_solver
     assert 0.0 < m["solver_time_ms"]["median"] <= m["step_time_ms"]["median"]
     assert m["solver_time_ms"]["median"] <= m["solver_time_ms"]["p95"] <= m["step_time_ms"]["max"]
     np.testing.assert_allclose(res.log.view("solver_time_s"), [r.info["solver_time_s"] for r in res.records])
+    # the part of the solver's time in the NLP's functions: the NMPC's; the QP controllers have none
+    fn = m["function_time_ms"]
+    if name == "nmpc":
+        assert all(0.0 < r.info["function_time_s"] < r.info["solver_time_s"] for r in res.records)
+        assert 0.0 < fn["median"] <= fn["p95"] and fn["median"] < m["solver_time_ms"]["median"]
+        np.testing.assert_allclose(res.log.view("function_time_s"), [r.info["function_time_s"] for r in res.records])
+    else:
+        assert fn == {"median": None, "p95": None}
+        assert np.isnan(res.log.view("function_time_s")).all()
