@@ -32,8 +32,9 @@ against the solver time it records. Beside each missed target it reports its bes
 take if everything but the third-party solver's own work took no time: for ``ltv`` on DAQP, DAQP's ``update``
 of the step's QP (its new Hessian and rows, factorised against the warm working set) and its ``solve``; for the
 compiled NMPC, the interpreted step less the time FATROP spent in the NLP's functions (``info["function_time_s"]``),
-the only part ``--jit`` compiles. A best case above the target says no work on the project's side can meet it
-with that solver.
+the part of its solve that ``--jit`` compiles (outside the solver ``--jit`` also compiles the check of the
+derivatives at the first guess, not subtracted). A best case above the target says no work on the project's side
+can meet it with that solver and formulation (for DAQP: the condensed QP, warm-started from its last working set).
 
 Prints the tables and the targets, and saves everything to benchmarks/results/qp.json.
 """
@@ -805,10 +806,12 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                         row["bare_update_and_solve_ms_median"] = 1e3 * float(
                             np.median(np.add(ln.floors[0].update_times, ln.floors[0].times))
                         )
-                fn = [rec.info["function_time_s"] for rec in ln.records if "function_time_s" in rec.info]
-                if fn:  # the NMPC: its step with the NLP's function evaluations at no cost
-                    row["function_ms_median"] = float(np.median(fn)) * 1e3
-                    row["step_minus_functions_ms_median"] = float(np.median(np.subtract(ln.times, fn))) * 1e3
+                fn = [
+                    (t, r.info["function_time_s"]) for t, r in zip(ln.times, ln.records) if "function_time_s" in r.info
+                ]
+                if fn:  # the NMPC: its step with the NLP's function evaluations at no cost (step by step)
+                    row["function_ms_median"] = float(np.median([f for _, f in fn])) * 1e3
+                    row["step_minus_functions_ms_median"] = float(np.median([t - f for t, f in fn])) * 1e3
                 rep[ln.name] = row
             reps.append(rep)
         rows = {}
@@ -954,7 +957,7 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
                     f"H = 20: {name} step ≤ 3 × its bare solve(){how}",
                     row[f"{prefix}step_over_bare_solve"],
                     3.0,
-                    row.get(f"{prefix}best_case_over_bare_solve") if name.startswith("ltv") else None,
+                    row.get(f"{prefix}best_case_over_bare_solve"),
                 )
     for name in ("ltv daqp", "ltv daqp jit"):
         if "step_vs_before" in r80.get(name, {}):
@@ -1036,7 +1039,7 @@ def main(argv=None) -> None:
         res["targets"] = vs_solver_targets(res["horizons"])
         for c in res["targets"]:
             best = (
-                f" (best case {c['best_case']}: {'reachable' if c['reachable'] else 'not reachable with this solver'})"
+                f" (best case {c['best_case']}: {'reachable' if c['reachable'] else 'not reachable with this solver and formulation'})"
                 if "best_case" in c
                 else ""
             )

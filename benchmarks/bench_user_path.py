@@ -12,7 +12,8 @@ time is the steadier figure). The fit is ``validation.json``'s ``fit.fit_time_s`
 each command with ``--no-plots`` (``after_no_plots``), and ``import_floor`` is the wall of a fresh
 process that only imports numpy, CasADi and pysindy — what every ``identify`` pays before its fit —
 (``with_figures``: and matplotlib's pyplot, what one that draws its figures pays besides), run once per
-repetition beside each record's commands (each record's own ``import_floor``, and over all records). Each
+repetition (at least three times per record) beside each record's commands, in their environment (each
+record's own ``import_floor``, and over all records). Each
 record's ``best_case_s`` is its floor plus its fit: the command's wall if everything else took no time,
 beside the target 2 × fit + 1 s (``target_s``).
 
@@ -103,9 +104,14 @@ def commands(folder: Path, skip_emps: bool) -> dict:
     return cases
 
 
+def _env(tree: Path) -> dict:
+    """The environment of the commands on ``tree`` (and of the import floors beside them)."""
+    return dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+
+
 def run_identify(tree: Path, argv: list, out: Path) -> dict:
     """One ``sindyc-ev identify`` in a fresh process on ``tree``: wall, child CPU, fit and timing."""
-    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    env = _env(tree)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(
@@ -138,9 +144,15 @@ IMPORT_FLOOR_FIGURES = IMPORT_FLOOR + ", matplotlib; matplotlib.use('Agg'); impo
 
 
 def _import_wall(code: str) -> float:
+    """Wall of a fresh ``python -c code`` in the environment and folder of this tree's commands."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True)
+    subprocess.run([sys.executable, "-c", code], check=True, env=_env(ROOT), cwd=ROOT)
     return time.perf_counter() - t0
+
+
+#: Import floors taken beside each record's commands at least this many times (a record run once still gets a
+#: median of several)
+FLOOR_SAMPLES_MIN = 3
 
 
 def import_floor(walls: dict) -> dict:
@@ -311,10 +323,12 @@ def main(argv=None) -> int:
             reps = 1 if case == "emps_like_1khz" else args.repeats
             runs: dict = {"before": [], "after": [], "after_no_plots": []}
             walls: dict = {IMPORT_FLOOR: [], IMPORT_FLOOR_FIGURES: []}
+            per_rep = -(-FLOOR_SAMPLES_MIN // reps)  # (ceil)
             for r in range(reps):
-                for code, w in walls.items():  # the floors beside the commands: the machine's speed drifts
-                    w.append(_import_wall(code))
-                    all_walls[code].append(w[-1])
+                for _ in range(per_rep):  # the floors beside the commands: the machine's speed drifts
+                    for code, w in walls.items():
+                        w.append(_import_wall(code))
+                        all_walls[code].append(w[-1])
                 for label, tree, extra in (
                     ("before", base, []),
                     ("after", ROOT, []),

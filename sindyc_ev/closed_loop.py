@@ -825,20 +825,25 @@ def step_metrics(steps, total_wall_s: float) -> dict:
     """The step counts and times of a run: ``steps``, ``fallback_steps``, ``failed_steps``,
     ``step_time_ms`` (median / p95 / max), ``solver_time_ms`` (median / p95 of the time inside the
     solver's solve call, over the steps that report it; None where none does), ``function_time_ms`` (the
-    same of the part of it spent in the NLP's CasADi functions, what ``jit`` compiles: the NMPC's; None for
+    same, over the same steps, of the part of it spent in the NLP's CasADi functions: the NMPC's; None for
     the others), ``iterations`` (median / max), ``total_wall_s``; ``steps`` is a :class:`StepLog` or a list
     of :class:`StepRecord`."""
     log = _as_log(steps)
     times_ms = log.view("solve_time_s") * 1e3 if log.n else np.zeros(1)
     iters = log.view("iterations") if log.n else np.zeros(1)
 
-    def reported(name: str) -> dict:
-        ms = log.view(name) * 1e3
+    def stats(ms: np.ndarray) -> dict:
         ms = ms[np.isfinite(ms)]
         return {
             "median": float(np.median(ms)) if ms.size else None,
             "p95": float(np.percentile(ms, 95)) if ms.size else None,
         }
+
+    solver_ms, function_ms = log.view("solver_time_s") * 1e3, log.view("function_time_s") * 1e3
+    if np.isfinite(function_ms).any():
+        # over the same steps as the solver's time: a step with a solver time and no function time (the loop's own
+        # record of a step without a valid measurement) spent none in the functions
+        function_ms = np.where(np.isnan(function_ms) & np.isfinite(solver_ms), 0.0, function_ms)
 
     return {
         "steps": log.n,
@@ -849,8 +854,8 @@ def step_metrics(steps, total_wall_s: float) -> dict:
             "p95": float(np.percentile(times_ms, 95)),
             "max": float(times_ms.max()),
         },
-        "solver_time_ms": reported("solver_time_s"),
-        "function_time_ms": reported("function_time_s"),
+        "solver_time_ms": stats(solver_ms),
+        "function_time_ms": stats(function_ms),
         "iterations": {"median": float(np.median(iters)), "max": int(iters.max())},
         "total_wall_s": float(total_wall_s),
     }

@@ -19,6 +19,7 @@ from sindyc_ev.closed_loop import (
     call_controller,
     fallback_input,
     simulate_closed_loop,
+    step_metrics,
     step_plant,
     tracking_metrics,
 )
@@ -291,6 +292,50 @@ def test_step_log_and_its_metrics_equal_the_per_record_computation(tmp_path):
     assert [r[-2] for r in rows] == [r.status for r in recs] + ["final"]
     assert [r[-1] for r in rows] == [str(int(r.fallback)) for r in recs] + [""]
     assert [r[-3] for r in rows[:-1]] == [f"{r.solve_time_s:.6g}" for r in recs]
+
+
+class _TimedFake(FakeController):
+    """FakeController whose steps report a solver time and, with ``functions``, a part of it in the NLP's functions."""
+
+    def __init__(self, *args, functions=True, **kw):
+        super().__init__(*args, **kw)
+        self.functions = functions
+
+    def _solve(self, x, t_s):
+        u, rec = super()._solve(x, t_s)
+        k = round(t_s / self.dt)
+        rec.info["solver_time_s"] = 1e-3 * (2 + k % 5)
+        if self.functions:
+            rec.info["function_time_s"] = 1e-4 * k  # (increasing: a median with or without step 0 differs)
+        return u, rec
+
+
+@pytest.mark.parametrize("functions", [True, False])
+def test_the_function_time_is_logged_rebuilt_and_summarised_over_the_solver_times_steps(functions):
+    """``info["function_time_s"]`` goes into the step log (and the lean log's rebuilt records) and into the
+    metrics' ``function_time_ms`` over the same steps as ``solver_time_ms``: the loop's own record of a step without
+    a valid measurement (solver time 0) counts as 0 there; a controller that reports none has None."""
+    sched = FaultSchedule(missing_steps=(0,))  # (a later missing one is held: a controller step)
+    t = np.arange(12.0)
+    runs = {}
+    for keep in (True, False):
+        ctrl = _TimedFake(_decay(), lambda k, x: [0.1], functions=functions).setup()
+        runs[keep] = simulate_closed_loop(ctrl, _decay(), t, [0.0], progress=False, faults=sched, keep_records=keep)
+    recs, lean = runs[True].records, runs[False].log
+    assert [r.status for r in recs].count("no valid measurement") == 1 and recs[0].info == {"solver_time_s": 0.0}
+    want_fn = [r.info.get("function_time_s", 0.0 if functions else np.nan) for r in recs]
+    assert np.isnan(runs[True].log.view("function_time_s")[0])
+    np.testing.assert_array_equal(lean.view("function_time_s"), runs[True].log.view("function_time_s"))
+    assert [r.info.get("function_time_s") for r in lean.records] == [r.info.get("function_time_s") for r in recs]
+    m = step_metrics(lean, 1.0)
+    solver_ms = np.array([r.info["solver_time_s"] for r in recs]) * 1e3
+    assert m["solver_time_ms"] == {"median": float(np.median(solver_ms)), "p95": float(np.percentile(solver_ms, 95))}
+    if functions:
+        fn_ms = np.array(want_fn) * 1e3
+        assert m["function_time_ms"] == {"median": float(np.median(fn_ms)), "p95": float(np.percentile(fn_ms, 95))}
+        assert m["function_time_ms"]["median"] < m["solver_time_ms"]["median"]
+    else:
+        assert m["function_time_ms"] == {"median": None, "p95": None}
 
 
 class _SparseStepPlant:

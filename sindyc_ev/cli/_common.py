@@ -443,8 +443,8 @@ def parse_limits(text: str | None, flag: str = "--limits") -> dict:
 
 
 def solver_share(metrics: dict) -> str:
-    """``" (solver 0.81 ms)"``: the median time inside the solver's solve call of a run's metrics, or ``""``;
-    ``" (solver 2.14 ms, NLP functions 0.31 ms)"`` where the metrics also hold the time in the NLP's functions."""
+    """``" (solver 1.00 ms)"``: the median time inside the solver's solve call of a run's metrics, or ``""``;
+    ``" (solver 1.00 ms, NLP functions 0.25 ms)"`` where the metrics also hold the time in the NLP's functions."""
     med = (metrics.get("solver_time_ms") or {}).get("median")
     fn = (metrics.get("function_time_ms") or {}).get("median")
     if med is None:

@@ -271,7 +271,8 @@ class NMPC(Controller):
     def __init__(self, model, cost, settings: MPCSettings | None = None, *, scheme: str = "midpoint"):
         super().__init__(model, cost, settings)
         self.scheme = scheme
-        self._function_time_s = 0.0  # the step's time in the NLP's functions, summed over its solves (_call)
+        self._solver_time_s = 0.0  # the step's time in its solvers' calls, summed over its solves (_call)
+        self._function_time_s = 0.0  # ... and the part of it in the NLP's functions
 
     def solver_summary(self) -> dict:
         """``setting`` (``settings.solver``), ``nlp_solver`` (:attr:`nlp_solver`, the solver of every
@@ -569,17 +570,21 @@ class NMPC(Controller):
         return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
     def _call(self, warm: bool):
-        """One solve from the arrays in place: (solution, stats, call wall time)."""
+        """One solve from the arrays in place: (solution, stats, call wall time). The step's solver and function
+        times grow by this call's (its wall also when the solver raises)."""
         t0 = time.perf_counter()
-        if warm and self._primary == "ipopt":
-            # warm: the previous step was accepted and IPOPT's multipliers kept
-            assert self._lam_x is not None and self._lam_g is not None
-            sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
-        elif warm:
-            sol = self.solver(**self._args)
-        else:
-            sol = self.solver_cold(**self._args)
-        wall = time.perf_counter() - t0
+        try:
+            if warm and self._primary == "ipopt":
+                # warm: the previous step was accepted and IPOPT's multipliers kept
+                assert self._lam_x is not None and self._lam_g is not None
+                sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
+            elif warm:
+                sol = self.solver(**self._args)
+            else:
+                sol = self.solver_cold(**self._args)
+        finally:
+            wall = time.perf_counter() - t0
+            self._solver_time_s += wall
         stats = (self.solver if warm else self.solver_cold).stats()
         self._function_time_s += _nlp_function_time_s(stats)
         return sol, stats, wall
@@ -590,33 +595,35 @@ class NMPC(Controller):
         if self._ipopt_fallback is None:
             self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem, self._ipopt_options(warm=False))
         t0 = time.perf_counter()
-        sol = self._ipopt_fallback(**self._args)
-        wall = time.perf_counter() - t0
+        try:
+            sol = self._ipopt_fallback(**self._args)
+        finally:
+            wall = time.perf_counter() - t0
+            self._solver_time_s += wall
         stats = self._ipopt_fallback.stats()
         self._function_time_s += _nlp_function_time_s(stats)
         return sol, stats, wall
 
     def _attempt(self, warm: bool):
         """One solve on the primary solver from the guess in place, not attempted where FATROP would
-        meet a NaN or an infinity in the derivatives: (solution or None, status, success, iterations,
-        wall time)."""
+        meet a NaN or an infinity in the derivatives: (solution or None, status, success, iterations)."""
         if not self._finite_at_guess():
-            return None, NONFINITE_STATUS, False, 0, 0.0
-        sol, stats, t_call = self._call(warm)
+            return None, NONFINITE_STATUS, False, 0
+        sol, stats, _ = self._call(warm)
         status, success = solver_status(self._primary, stats)
-        return sol, status, success, int(stats.get("iter_count", 0)), t_call
+        return sol, status, success, int(stats.get("iter_count", 0))
 
     def _solve_primary(self, x, data, warm: bool):
         """The step on the primary solver, a failed warm start once more cold from the cost's guess:
-        (solution, status, success, iterations, solver wall time, retried)."""
-        sol, status, success, iterations, t_call = self._attempt(warm)
+        (solution, status, success, iterations, retried)."""
+        sol, status, success, iterations = self._attempt(warm)
         retried = False
         if warm and not success and not self.deadline.spent():  # no retry past the step budget
             self._has_prev, retried = False, True
             self._set_initial_guess(x, data)
-            sol, status, success, it_cold, t_cold = self._attempt(False)
-            iterations, t_call = iterations + it_cold, t_call + t_cold
-        return sol, status, success, iterations, t_call, retried
+            sol, status, success, it_cold = self._attempt(False)
+            iterations += it_cold
+        return sol, status, success, iterations, retried
 
     def _solve(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, StepRecord]:
         t0 = time.perf_counter()
@@ -626,20 +633,20 @@ class NMPC(Controller):
         self._set_params(data)
         self._set_initial_guess(x, data)
         warm, solver, failed_status = self._has_prev, self._primary, None
-        self._function_time_s = 0.0
+        self._solver_time_s = self._function_time_s = 0.0  # the step's, over its solves (_call)
         try:
-            sol, status, success, iterations, t_call, retried = self._solve_primary(x, data, warm)
+            sol, status, success, iterations, retried = self._solve_primary(x, data, warm)
         except RuntimeError as exc:  # a solver's exception: the closed loop counts it as a failed
             if self._problem is None:  # step; "auto" gives the step to IPOPT first
                 raise
-            sol, status, success, iterations, t_call, retried = None, f"exception: {exc}", False, 0, 0.0, False
+            sol, status, success, iterations, retried = None, f"exception: {exc}", False, 0, False
         budget_spent = not success and self.deadline.spent()
         if not success and self._problem is not None and not budget_spent:  # "auto": FATROP failed; IPOPT, cold
             self._has_prev, failed_status, solver = False, status, "ipopt"
             self._set_initial_guess(x, data)
-            sol, stats, t_ip = self._call_ipopt_fallback()
+            sol, stats, _ = self._call_ipopt_fallback()
             status, success = solver_status("ipopt", stats)
-            iterations, t_call = iterations + int(stats.get("iter_count", 0)), t_call + t_ip
+            iterations += int(stats.get("iter_count", 0))
             self.ipopt_fallback_steps += 1
         if sol is None:  # FATROP alone, not attempted (non-finite derivatives): a failed step
             sol = {"x": self._w0.copy(), "f": np.nan}
@@ -663,7 +670,7 @@ class NMPC(Controller):
             "warm": warm,
             "solver": solver,
             "cold_retry": retried,
-            "solver_time_s": t_call,
+            "solver_time_s": self._solver_time_s,
             "function_time_s": self._function_time_s,
             "slack_max": {names[i]: float(sl[:, n].max()) for n, i in enumerate(cs.soft_states)},
             "window_slack": self._window_slack(w, data),

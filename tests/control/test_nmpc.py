@@ -177,6 +177,65 @@ def test_a_step_records_the_time_its_solves_spent_in_the_nlp_functions(ev, monke
     assert 0.0 < rec.info["function_time_s"] < rec.info["solver_time_s"]
 
 
+class _Solver:
+    """A CasADi solver stand-in: the real solve (``fail``: its stats say FATROP stopped at a tiny step), or
+    (``raises``) a RuntimeError after some time in the call."""
+
+    def __init__(self, real, fail=False, raises=False):
+        self.real, self.fail, self.raises = real, fail, raises
+
+    def __call__(self, **kw):
+        if self.raises:
+            import time
+
+            time.sleep(0.01)
+            raise RuntimeError("the solver crashed")
+        return self.real(**kw)
+
+    def stats(self):
+        st = dict(self.real.stats())
+        if self.fail:
+            st.update(return_status=1, fatrop={**st.get("fatrop", {}), "return_flag": 2})
+        return st
+
+
+@pytest.mark.parametrize("cold_raises", [False, True])
+def test_a_steps_times_sum_every_solve_also_one_that_raises(ev, monkeypatch, cold_raises):
+    """A failed warm start, then its cold retry (``cold_raises``: which raises, and ``auto`` hands the step to
+    IPOPT): ``solver_time_s`` holds every solver call's wall, the raising one's too, and ``function_time_s`` the
+    NLP functions' time of every solve that returned, so it stays a part of it."""
+    model, plan, road, _ = ev
+    ctrl = NMPC(model, EconomicCost(plan, road), MPCSettings(solver="auto", horizon_steps=10)).setup()
+    x = plan.states[0].copy()
+    _, first = ctrl.step(x, 0.0)
+    assert first.success and ctrl._has_prev  # the next step starts warm
+    walls, fns = [], []  # the walls the solver calls that returned report, and their function times
+    orig_call, orig_ipopt, orig_fn = ctrl._call, ctrl._call_ipopt_fallback, nmpc_module._nlp_function_time_s
+
+    def spied(orig):
+        def call(*args):
+            out = orig(*args)
+            walls.append(out[2])
+            return out
+
+        return call
+
+    monkeypatch.setattr(ctrl, "_call", spied(orig_call))
+    monkeypatch.setattr(ctrl, "_call_ipopt_fallback", spied(orig_ipopt))
+    monkeypatch.setattr(nmpc_module, "_nlp_function_time_s", lambda st: fns.append(orig_fn(st)) or fns[-1])
+    ctrl.solver = _Solver(ctrl.solver, fail=True)
+    ctrl.solver_cold = _Solver(ctrl.solver_cold, raises=cold_raises)
+    _, rec = ctrl.step(step_plant(model, x, first.predicted_inputs[0], 1.0, 10), 1.0)
+    assert rec.success and rec.info["solver"] == ("ipopt" if cold_raises else "fatrop")
+    assert len(walls) == len(fns) == 2  # the warm solve's, then the cold retry's or (it raised) IPOPT's
+    assert rec.info["function_time_s"] == fns[0] + fns[1]
+    assert 0.0 < rec.info["function_time_s"] < rec.info["solver_time_s"] <= rec.solve_time_s
+    if cold_raises:  # the raising call's wall (its 10 ms sleep) is counted too
+        assert rec.info["solver_time_s"] - (walls[0] + walls[1]) >= 0.01
+    else:
+        assert rec.info["solver_time_s"] == walls[0] + walls[1]
+
+
 def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
     """A FATROP exception (here an option FATROP rejects when called) is a FATROP failure: "auto"
     solves the step with IPOPT and records the exception; "fatrop" alone raises it (the closed loop
