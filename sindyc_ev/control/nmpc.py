@@ -570,8 +570,8 @@ class NMPC(Controller):
         return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
     def _call(self, warm: bool):
-        """One solve from the arrays in place: (solution, stats, call wall time). The step's solver and function
-        times grow by this call's (its wall also when the solver raises)."""
+        """One solve from the arrays in place: (solution, stats). The step's solver and function times grow by
+        this call's (its wall also when the solver raises)."""
         t0 = time.perf_counter()
         try:
             if warm and self._primary == "ipopt":
@@ -583,33 +583,31 @@ class NMPC(Controller):
             else:
                 sol = self.solver_cold(**self._args)
         finally:
-            wall = time.perf_counter() - t0
-            self._solver_time_s += wall
+            self._solver_time_s += time.perf_counter() - t0
         stats = (self.solver if warm else self.solver_cold).stats()
         self._function_time_s += _nlp_function_time_s(stats)
-        return sol, stats, wall
+        return sol, stats
 
     def _call_ipopt_fallback(self):
         """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
-        (the same lifted NLP; IPOPT built on the first such step): (solution, stats, wall time)."""
+        (the same lifted NLP; IPOPT built on the first such step): (solution, stats), timed as :meth:`_call`."""
         if self._ipopt_fallback is None:
             self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem, self._ipopt_options(warm=False))
         t0 = time.perf_counter()
         try:
             sol = self._ipopt_fallback(**self._args)
         finally:
-            wall = time.perf_counter() - t0
-            self._solver_time_s += wall
+            self._solver_time_s += time.perf_counter() - t0
         stats = self._ipopt_fallback.stats()
         self._function_time_s += _nlp_function_time_s(stats)
-        return sol, stats, wall
+        return sol, stats
 
     def _attempt(self, warm: bool):
         """One solve on the primary solver from the guess in place, not attempted where FATROP would
         meet a NaN or an infinity in the derivatives: (solution or None, status, success, iterations)."""
         if not self._finite_at_guess():
             return None, NONFINITE_STATUS, False, 0
-        sol, stats, _ = self._call(warm)
+        sol, stats = self._call(warm)
         status, success = solver_status(self._primary, stats)
         return sol, status, success, int(stats.get("iter_count", 0))
 
@@ -644,7 +642,7 @@ class NMPC(Controller):
         if not success and self._problem is not None and not budget_spent:  # "auto": FATROP failed; IPOPT, cold
             self._has_prev, failed_status, solver = False, status, "ipopt"
             self._set_initial_guess(x, data)
-            sol, stats, _ = self._call_ipopt_fallback()
+            sol, stats = self._call_ipopt_fallback()
             status, success = solver_status("ipopt", stats)
             iterations += int(stats.get("iter_count", 0))
             self.ipopt_fallback_steps += 1

@@ -480,21 +480,25 @@ class SINDyCEstimator(BaseEstimator):
             rows = [library.index(n) for n in (excl.equations or learned)]
         return learned, library, excl, rows
 
+    def _library_plan(self, variables, n_states: int, hints) -> LibraryPlan:
+        """The library's plan over ``variables`` (the library states first, ``n_states`` of them, then the inputs)
+        with the system's :class:`~sindyc_ev.system.FitHints` ``hints`` (None: none)."""
+        return LibraryPlan(
+            self.library,
+            variables,
+            n_states,
+            inputs_linear=self.inputs_linear,
+            product_features=getattr(hints, "product_features", ()),
+            optional_features=getattr(hints, "optional_features", None),
+        )
+
     def library_feature_names(self, system) -> list[str]:
         """The names of this estimator's library over ``system``'s library states and inputs, known before any
         data: what a ``support`` or ``signs`` may name, so that a wrong name is refused before a fit starts (a fit
         can still drop a feature that is identically zero on its data; its own names are ``feature_names_``)."""
         _, library_states, _, _ = self._physics(system)
         variables = list(library_states) + list(system.input_names)
-        hints = getattr(system, "fit_hints", None)
-        plan = LibraryPlan(
-            self.library,
-            variables,
-            len(library_states),
-            inputs_linear=self.inputs_linear,
-            product_features=getattr(hints, "product_features", ()),
-            optional_features=getattr(hints, "optional_features", None),
-        )
+        plan = self._library_plan(variables, len(library_states), getattr(system, "fit_hints", None))
         ones = np.ones((2, len(variables)))  # (the names do not depend on the data; fit() only counts the terms)
         lib = plan.build(np.zeros(len(variables)), np.ones(len(variables))).fit(ones)
         return list(lib.get_feature_names(variables))
@@ -655,14 +659,7 @@ class SINDyCEstimator(BaseEstimator):
         t_lib = time.perf_counter()
         check_excitation(x_all, u_all, y_all, library_states, inputs)
         variables = list(library_states) + list(inputs)
-        plan = LibraryPlan(
-            self.library,
-            variables,
-            len(library_states),
-            inputs_linear=self.inputs_linear,
-            product_features=sysm.fit_hints.product_features,
-            optional_features=sysm.fit_hints.optional_features,
-        )
+        plan = self._library_plan(variables, len(library_states), sysm.fit_hints)
         scale_vars = plan.is_polynomial if self.scale == "auto" else bool(self.scale)
         scale_targets = self.scale is not False
         self.x_center_, self.x_scale_, self.u_scale_, y_scale_lib = scaling(

@@ -209,13 +209,16 @@ def test_a_steps_times_sum_every_solve_also_one_that_raises(ev, monkeypatch, col
     x = plan.states[0].copy()
     _, first = ctrl.step(x, 0.0)
     assert first.success and ctrl._has_prev  # the next step starts warm
-    walls, fns = [], []  # the walls the solver calls that returned report, and their function times
+    # per solver call that returned: (what it added to the step's solver time, its wall seen from outside); and
+    # the function times of their stats
+    walls, fns = [], []
     orig_call, orig_ipopt, orig_fn = ctrl._call, ctrl._call_ipopt_fallback, nmpc_module._nlp_function_time_s
 
     def spied(orig):
         def call(*args):
+            before, t0 = ctrl._solver_time_s, __import__("time").perf_counter()
             out = orig(*args)
-            walls.append(out[2])
+            walls.append((ctrl._solver_time_s - before, __import__("time").perf_counter() - t0))
             return out
 
         return call
@@ -230,10 +233,12 @@ def test_a_steps_times_sum_every_solve_also_one_that_raises(ev, monkeypatch, col
     assert len(walls) == len(fns) == 2  # the warm solve's, then the cold retry's or (it raised) IPOPT's
     assert rec.info["function_time_s"] == fns[0] + fns[1]
     assert 0.0 < rec.info["function_time_s"] < rec.info["solver_time_s"] <= rec.solve_time_s
+    assert all(0.0 < added <= outside for added, outside in walls)  # each call's own wall, once
+    returned = walls[0][0] + walls[1][0]
     if cold_raises:  # the raising call's wall (its 10 ms sleep) is counted too
-        assert rec.info["solver_time_s"] - (walls[0] + walls[1]) >= 0.01
+        assert rec.info["solver_time_s"] - returned >= 0.01
     else:
-        assert rec.info["solver_time_s"] == walls[0] + walls[1]
+        assert rec.info["solver_time_s"] == pytest.approx(returned, rel=1e-12)  # (differences of a running sum)
 
 
 def test_auto_gives_a_step_fatrop_raises_on_to_ipopt(ev, monkeypatch):
