@@ -432,11 +432,6 @@ def _build(folder, names):
     return paths
 
 
-def _params():
-    for case_id, argv, pattern in CASES:
-        yield pytest.param(argv, pattern, id=case_id)
-
-
 def _as_a_user(monkeypatch) -> None:
     """Root reads a file of mode 000; answer for it what the kernel answers any other user: ``os.access``
     says it cannot be read and opening it raises ``PermissionError``. Every other path is left as it is."""
@@ -465,7 +460,7 @@ def _as_a_user(monkeypatch) -> None:
     monkeypatch.setattr(io, "open", open_)
 
 
-@pytest.mark.parametrize("argv, pattern", list(_params()))
+@pytest.mark.parametrize("argv, pattern", [pytest.param(a, p, id=c) for c, a, p in CASES])
 def test_bad_input_is_a_clear_error(argv, pattern, tmp_path, capsys, monkeypatch, request):
     if ROOT and request.node.callspec.id in _NEEDS_PERMISSIONS:
         _as_a_user(monkeypatch)
