@@ -15,7 +15,14 @@ from sindyc_ev.control.qp.backend import INFEASIBLE, ITERATION_LIMIT, SOLVED, SO
 from sindyc_ev.control.qp.lti import LTIModel
 from sindyc_ev.errors import ControllerError
 
-__all__ = ["DAQPBackend", "DAQPMPC", "DAQP_STATUS", "STATUS_MAP", "DAQP_LDP_MIN_HORIZON"]
+__all__ = [
+    "DAQPBackend",
+    "DAQPMPC",
+    "DAQP_STATUS",
+    "STATUS_MAP",
+    "DAQP_LDP_MIN_HORIZON",
+    "DAQP_COMPILED_PRODUCTS_MAX_NNZ",
+]
 
 #: DAQP's exit flags (https://darnstrom.github.io/daqp/parameters): > 0 a solution, < 0 none.
 DAQP_STATUS = {
@@ -47,6 +54,10 @@ DAQP_ITER_PER_MAX_ITER = 10
 #: 0.43 against 0.44 at H = 20 for the dense Hessian; 0.48 against 0.49 at H = 30, 0.28 against 0.66 at
 #: H = 40 and 1.07 against 1.6 at H = 80 for the least-distance form.
 DAQP_LDP_MIN_HORIZON = 25
+#: LTI with ``jit``: the products with Γ (f's, and the predicted X of the decision vector) are compiled into the
+#: step's calls while Γ has at most this many nonzeros. Beyond, their unrolled code outgrows the instruction cache
+#: and numpy's product is the faster one (the measurements in ``docs/control.md``); interpreted, they are numpy's.
+DAQP_COMPILED_PRODUCTS_MAX_NNZ = 10_000
 
 #: DAQP's exit flags onto the shared statuses (2 is optimal with a soft row violated: the
 #: exact-penalty case, a solution).
@@ -121,7 +132,9 @@ class DAQPBackend:
         vector in the same call that forms it (:meth:`~sindyc_ev.control.qp.assembly.SparseQPController._fuse_solution`):
         it returns that call and the array it writes z into.
     jit : bool, default=False
-        The back end's own per-step call (the decision vector's, :meth:`_decision_function`) compiled.
+        The back end's own per-step call (the decision vector's, :meth:`_decision_function`) compiled; LTI, with
+        ``vectors_upstream``, the products with Γ (f's and the predicted X) then inside the compiled calls up to
+        :data:`DAQP_COMPILED_PRODUCTS_MAX_NNZ` nonzeros of Γ (numpy's otherwise: the same numbers to rounding).
     """
 
     name = "daqp"
@@ -245,6 +258,7 @@ class DAQPBackend:
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
         self._f_parts: np.ndarray | None = None  # LTI, fused: [P_xx g + q_x, q_u], f's parts from the call
         self._ldp = False
+        self._compiled_products = False  # LTI, jit: the products with Γ inside the compiled calls
 
     def _ldp_possible(self) -> bool:
         """Whether to use the least-distance form: from :data:`DAQP_LDP_MIN_HORIZON` stages on, where
@@ -290,8 +304,11 @@ class DAQPBackend:
         assert isinstance(cond, CondensedHorizonQP)  # (LTI)
         nx, n_u = lay.nx, cond.n_u
         g = ca.mtimes(_const(cond._phi), lo[:nx]) + ca.mtimes(_const(cond._s), lo[r_dyn : r_dyn + nx])
-        # f's two parts, P_xx g + q_x and q_u: its product with Γ is numpy's, after the call (_product_f)
-        f = ca.vertcat(ca.DM(cond._w) * g + q[nx : lay.n_x], q[lay.n_x : lay.i_sig_w])
+        f_x = ca.DM(cond._w) * g + q[nx : lay.n_x]
+        if self._compiled_products:  # f = Γᵀ (P_xx g + q_x) + q_u in the (compiled) call
+            f = ca.mtimes(_const(cond.gamma.T), f_x) + q[lay.n_x : lay.i_sig_w]
+        else:  # f's two parts, P_xx g + q_x and q_u: its product with Γ is numpy's, after the call (_product_f)
+            f = ca.vertcat(f_x, q[lay.n_x : lay.i_sig_w])
         g_rows = [g[int(p)] for p in cond.row_pos]
         if self._i_win is not None:  # the window row reads its state at the step's stage (win[2], 1 … H)
             iw = self.qp.window_state
@@ -314,15 +331,18 @@ class DAQPBackend:
         if self.lti:
             cond.set_lti(a[0])
             if self._vectors_upstream is not None:
-                # f = (P_xx g + q_x) Γ + q_u: the call writes its two parts, numpy's product (BLAS) forms it. As an SX
-                # product, interpreted, it took 33 µs at H = 80 (benchmarks/qp_step_breakdown.py); compiled or not,
-                # one product keeps the interpreted and the compiled steps' inputs the same to the bit
-                self._f_parts = np.zeros(cond.g.size + cond.n_u)
-                self._f_x, self._f_u = self._f_parts[: cond.g.size], self._f_parts[cond.g.size :]
-                self._fused = self._vectors_upstream(
-                    self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
-                )
-                self._product_f()
+                # f = (P_xx g + q_x) Γ + q_u: compiled, in the call (_compiled_products); interpreted, the call writes
+                # its two parts and numpy's product (BLAS) forms it, as an interpreted SX product costs more
+                self._compiled_products = self.jit and np.count_nonzero(cond.gamma) <= DAQP_COMPILED_PRODUCTS_MAX_NNZ
+                if self._compiled_products:
+                    self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
+                else:
+                    self._f_parts = np.zeros(cond.g.size + cond.n_u)
+                    self._f_x, self._f_u = self._f_parts[: cond.g.size], self._f_parts[cond.g.size :]
+                    self._fused = self._vectors_upstream(
+                        self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
+                    )
+                    self._product_f()
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
             self.cond = cond = LDPHorizonQP(
@@ -341,7 +361,7 @@ class DAQPBackend:
         # the decision vector's call on the final condensed QP's arrays (l and u: the step's, bound here)
         self._u_in, self._stage_in = np.zeros(cond.n_u), np.array([float(qp.window_stage)])
         d_in, d_out = self._decision_function()
-        d_arrays = [self._u_in, cond.states, lo, up, self._stage_in]
+        d_arrays = [self._u_in, cond.g if self._compiled_products else cond.states, lo, up, self._stage_in]
         if self._solution_upstream is not None:  # z and the controller's record of it in one call
             self._decide, self._z = self._solution_upstream("daqp_decision", d_in, d_out[0], d_arrays)
         else:
@@ -368,7 +388,7 @@ class DAQPBackend:
             structural = True
         if not self._fused:
             self._vectors(q, lo, up)
-        else:
+        elif self._f_parts is not None:
             self._product_f()
         data = self._step_update  # (f and the bounds: the same arrays every step)
         if structural or self._cold:
@@ -404,20 +424,28 @@ class DAQPBackend:
         cond.f += self._f_u
 
     def _decided(self, u) -> np.ndarray:
-        """The sparse decision vector of DAQP's solution ``u``: U and X = Γ U + g by the condensed QP (numpy,
-        BLAS), x̃_0 and the slacks by :meth:`_decision_function`'s call."""
-        w, _ = self.cond.solution(u)  # (writes cond.states, bound to the call)
-        self._u_in[...] = w
+        """The sparse decision vector of DAQP's solution ``u``: X = Γ U + g by the condensed QP (numpy, BLAS) or
+        in the call (LTI, compiled: ``_compiled_products``), x̃_0 and the slacks by :meth:`_decision_function`'s call."""
+        if self._compiled_products:
+            self._u_in[...] = u
+        else:
+            w, _ = self.cond.solution(u)  # (writes cond.states, bound to the call)
+            self._u_in[...] = w
         self._decide()
         return self._z
 
     def _decision_function(self):
-        """(inputs, outputs) of the sparse decision vector as SX, from U, the predicted X, l, u and the window's
-        stage: x̃_0, X, U, and the slacks = the rows' violations (at the sparse QP's optimum they are)."""
+        """(inputs, outputs) of the sparse decision vector as SX, from U, the predicted X (``_compiled_products``:
+        g, and X = Γ U + g here), l, u and the window's stage: x̃_0, X, U, and the slacks = the rows' violations (at
+        the sparse QP's optimum they are)."""
         import casadi as ca
 
         cond, lay, r_win = self.cond, self.qp.lay, self.qp.rows["win"]
         u, states = ca.SX.sym("u", cond.n_u), ca.SX.sym("states", cond.states.size)
+        x_in = states  # (the call's input: X, or g when it forms X = Γ U + g itself)
+        if self._compiled_products:
+            x_in = ca.SX.sym("g", cond.g.size)
+            states = ca.mtimes(_const(cond.gamma), u) + x_in
         lo, up = ca.SX.sym("l", self.qp.rows["m"]), ca.SX.sym("u", self.qp.rows["m"])
         z = [lo[i] for i in range(lay.nx)] + [states[i] for i in range(states.shape[0])]
         z += [u[i] for i in range(cond.n_u)] + [ca.SX(0.0)] * (lay.n - lay.i_sig_w)
@@ -435,7 +463,7 @@ class DAQPBackend:
             xw = sum(ca.if_else(stage == k, states[(k - 1) * nx + iw], 0.0) for k in range(1, lay.h + 1))
             z[lay.i_sig_w] = sw * ca.fmax(lo[r_win] - xw, 0.0)
             z[lay.i_sig_w + 1] = sw * ca.fmax(xw - up[r_win + 1], 0.0)
-        return [u, states, lo, up, stage], [ca.vertcat(*z)]
+        return [u, x_in, lo, up, stage], [ca.vertcat(*z)]
 
 
 class DAQPMPC(LTIModel, SparseQPController):

@@ -8,6 +8,7 @@ cost may hand its step data."""
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import numpy as np
 import pytest
@@ -245,16 +246,18 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
 
 @pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
 def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
-    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``; the products with Γ are
-    numpy's on both paths): the same inputs and predictions, bit for bit, over a stretch of closed loop."""
+    """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``), the products with Γ in
+    them (numpy's interpreted): the same inputs and predictions to rounding over a stretch of closed loop, and the
+    same active sets (DAQP's iterations)."""
     plant, plan, cost = ev_case
     ctrls = [DAQPMPC(plant, cost(), MPCSettings(horizon_steps=20, jit=j)).setup() for j in (False, True)]
+    assert not ctrls[0].solver._compiled_products and ctrls[1].solver._compiled_products
     x = plan.states[0].copy()
     for k in range(40):
         (u0, r0), (u1, r1) = (c.step(x, float(plan.time_s[k])) for c in ctrls)
-        assert r0.success and r1.success
-        np.testing.assert_array_equal(u0, u1)
-        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
+        assert r0.success and r1.success and r0.iterations == r1.iterations
+        np.testing.assert_allclose(u1, u0, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(r1.predicted_states, r0.predicted_states, rtol=1e-12, atol=1e-9)
         x = r0.predicted_states[1]
 
 
@@ -275,7 +278,7 @@ def test_jit_compiles_the_calls_a_step_uses_and_none_a_back_end_supersedes(
     """With ``jit`` every call a step makes is compiled, and only those: a call the back end replaces by one of its
     own (DAQP's fused condensing, its decision vector that also reads the record, LTV's linearisation fused with the
     condensing) is never compiled. Counted as the libraries written into an empty cache; the compiled controller
-    steps as the interpreted one does, bit for bit (the LTI ones on the EV, where their steps succeed; LTV-QP on
+    steps as the interpreted one does, bit for bit (qp-daqp to rounding; the LTI ones on the EV, where their steps succeed; LTV-QP on
     the room model, at 6 stages, so that the fused call compiles in a second)."""
     import ctypes
 
@@ -296,11 +299,17 @@ def test_jit_compiles_the_calls_a_step_uses_and_none_a_back_end_supersedes(
     built = [n for lib in tmp_path.rglob("*.so") for n in names if hasattr(ctypes.CDLL(str(lib)), n)]
     assert sorted(built) == sorted(libraries)  # (each once)
     plain = make(False)
+    # (qp-daqp's compiled calls also form its products with Γ, numpy's interpreted: the same to rounding)
+    same = (
+        np.testing.assert_array_equal
+        if cls is not DAQPMPC
+        else partial(np.testing.assert_allclose, rtol=1e-12, atol=1e-9)
+    )
     for x, t_s in points:
         (u0, r0), (u1, r1) = (c.step(x, t_s) for c in (ctrl, plain))
         assert r0.success and r1.success
-        np.testing.assert_array_equal(u0, u1)
-        np.testing.assert_array_equal(r0.predicted_states, r1.predicted_states)
+        same(u0, u1)
+        same(r0.predicted_states, r1.predicted_states)
 
 
 @pytest.mark.parametrize("cls", [OSQPMPC, DAQPMPC, LTVMPC])
