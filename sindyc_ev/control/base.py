@@ -29,7 +29,7 @@ from sindyc_ev.simulation import all_finite  # noqa: F401 - the closed loop's an
 __all__ = ["StepRecord", "Controller", "ControllerError"]
 
 
-@dataclass
+@dataclass(slots=True)  # (slots: made every step, at half the cost of a __dict__)
 class StepRecord:
     """What one controller step did.
 
@@ -104,6 +104,7 @@ class Controller(ABC):
         self._is_setup = False
         self.deadline = StepDeadline()
         self.state_names = tuple(model.state_names)
+        self._state_shape = (len(self.state_names),)  # (a measured state's, checked every step)
         self.input_names = tuple(model.input_names)
 
     def setup(self) -> Controller:
@@ -156,7 +157,7 @@ class Controller(ABC):
         if not self._is_setup:
             raise ControllerError(f"{type(self).__name__}.step() called before setup()")
         x = np.asarray(measured_state, dtype=float)
-        if x.shape != (self.model.n_states,) or not all_finite(x):
+        if x.shape != self._state_shape or not all_finite(x):
             raise ControllerError(
                 f"measured state must be {self.model.n_states} finite values {self.state_names}, got {x}"
             )

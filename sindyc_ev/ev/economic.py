@@ -306,13 +306,14 @@ class EconomicCost(HorizonCost):
         """The step's numbers (its arrays are reused from step to step: copy what you keep)."""
         s, sig = self._s, self.sig
         d = self._windows.at(t_s)
-        buf = self._buffers(x)
+        buf = self._buf if self._buf is not None else self._buffers(x)
         buf.state_ref[:, sig.speed] = d.v_plan_mps
-        buf.state_linear[-1, sig.soc] = -s.energy_weight * self.wh_per_soc(x)
+        wh = self._wh_const if self._wh_const is not None else self.wh_per_soc(x)
+        buf.state_linear[-1, sig.soc] = -s.energy_weight * wh
         buf.soft_lower[:, 0] = d.lower_mps
         buf.soft_upper[:, 0] = d.upper_mps
         buf.u_prev = u_prev
-        xs = x[sig.position]
+        xs = x.item(sig.position)
         buf.window_stage = d.distance_stage
         buf.window_lower = max(xs, d.s_target_m - s.distance_tolerance_m)
         buf.window_upper = max(xs, d.s_target_m + s.distance_tolerance_m)
@@ -321,7 +322,7 @@ class EconomicCost(HorizonCost):
 
     def _buffers(self, x) -> StepData:
         """The StepData filled in place each step (the constant limits written once)."""
-        if getattr(self, "_buf", None) is None:
+        if self._buf is None:
             sig = self.sig
             h, nx, nu = self._h, self.model.n_states, self.model.n_inputs
             lows = [np.zeros(h), self._soc_lo] + ([self._t_lo] if sig.has_temperature else [])

@@ -147,6 +147,7 @@ class HorizonWindows:
         self._arrays = _interpolate(plan, road, self.t_grid)
         for a in (self.t_grid, *self._arrays):
             a.setflags(write=False)
+        self._t_list, self._n_grid = self.t_grid.tolist(), self.t_grid.size  # (at(): floats, not numpy scalars)
         self._prepare()
 
     def _prepare(self) -> None:
@@ -183,10 +184,10 @@ class HorizonWindows:
         k = (t_s - self.t0) / self.dt_s
         i = int(round(k))
         h = self.horizon
-        if abs(k - i) > 1e-9 or i < 0 or i + h >= self.t_grid.size:
+        if abs(k - i) > 1e-9 or i < 0 or i + h >= self._n_grid:
             return horizon_data(self.plan, self.road, t_s, h, self.dt_s, self.band_margin_mps, self.columns)
-        states, inputs, lower, upper = self._arrays
-        if t_s != self.t_grid[i]:  # within rounding of the grid: sliced, its own stage and target
+        if t_s != self._t_list[i]:  # within rounding of the grid: sliced, its own stage and target
+            states, inputs, lower, upper = self._arrays
             sl = slice(i, i + h + 1)
             return _finish(
                 self.plan,

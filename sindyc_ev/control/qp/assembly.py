@@ -638,7 +638,8 @@ class SparseQPController(Controller):
             inputs = np.full((lay.h, lay.nu), np.nan)
             u, info = None, {}
         info["solver_time_s"] = res.solve_time_s
-        info.update(extra or {})
+        if extra:
+            info.update(extra)
         return u, StepRecord(
             t_s, success, res.solver_status, int(res.iterations), time.perf_counter() - t0, states, inputs, info=info
         )

@@ -37,7 +37,7 @@ QP_STATUSES = (SOLVED, SOLVED_INACCURATE, INFEASIBLE, ITERATION_LIMIT, SOLVER_ER
 ACCEPTED = (SOLVED, SOLVED_INACCURATE)
 
 
-@dataclass
+@dataclass(slots=True)
 class QPResult:
     """One QP solve.
 

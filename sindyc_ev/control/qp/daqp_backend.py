@@ -403,7 +403,7 @@ class DAQPBackend:
         t_solve = time.perf_counter() - t0
         ok = flag in DAQP_ACCEPTED
         self._cold = not ok
-        status = DAQP_STATUS.get(flag, f"exit flag {flag}")
+        status = DAQP_STATUS.get(flag) or f"exit flag {flag}"
         return QPResult(
             STATUS_MAP.get(flag, SOLVER_ERROR),
             status,
