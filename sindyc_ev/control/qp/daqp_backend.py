@@ -333,7 +333,9 @@ class DAQPBackend:
             if self._vectors_upstream is not None:
                 # f = (P_xx g + q_x) Γ + q_u: compiled, in the call (_compiled_products); interpreted, the call writes
                 # its two parts and numpy's product (BLAS) forms it, as an interpreted SX product costs more
-                self._compiled_products = bool(self.jit and np.count_nonzero(cond.gamma) <= DAQP_COMPILED_PRODUCTS_MAX_NNZ)
+                self._compiled_products = bool(
+                    self.jit and np.count_nonzero(cond.gamma) <= DAQP_COMPILED_PRODUCTS_MAX_NNZ
+                )
                 if self._compiled_products:
                     self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
                 else:
