@@ -877,6 +877,10 @@ def vs_solver(horizons, repeats: int, models, plant, plan, road, n_steps: int, b
                     + (f", {row['alone_step_vs_before']:.2f}x before" if "alone_step_vs_before" in row else "")
                     + f"; DAQP's update and solve {row['alone_best_case_over_bare_solve']:.1f}x its solve"
                 )
+                print(
+                    f"  {'':18s} alone, step and bare solve() in one run: step "
+                    f"{row['alone_same_run_step_ms_median']:7.3f} ms ({row['alone_same_run_step_over_bare_solve']:5.1f}x)"
+                )
         out[str(h)] = rows
     return out
 
@@ -890,7 +894,10 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
     """``alone_*`` figures of :data:`ALONE_LANES` (and their ``before`` lanes): each lane's closed loop run by
     itself, twice: without its floor for the step's median and the solver's time inside the step (a floor's solve
     right after each step would evict the controller's own data from the caches), then with it for the bare
-    solve's median; the repetitions alternate today's lanes and the ``before`` ones."""
+    solve's median; the repetitions alternate today's lanes and the ``before`` ones. The two runs follow each other
+    within a second, but this machine's speed can change by 1.5× between them, so the second run's own steps over
+    its bare solves are reported too (``alone_same_run_*``: both measured at the same moments, the step after the
+    previous step's floor)."""
     names = list(ALONE_LANES)
     if before:
         names += [f"before {n}" for n in ALONE_LANES if n != "qp-daqp jit"]
@@ -916,6 +923,7 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
                     float(np.median(fl.times)) * 1e3,
                     inner,
                     float(np.median(np.add(fl.update_times, fl.times))) * 1e3,
+                    float(np.median(floored.times)) * 1e3,
                 )
             )
     rows = {}
@@ -928,6 +936,8 @@ def alone_rows(h: int, repeats: int, models, plant, plan, road, t, n_steps: int,
             "alone_step_over_in_step_solver": statistics.median(r[0] / r[2] for r in runs),
             # DAQP's own work on the step's QP (its update and its solve) over its solve: the step at best
             "alone_best_case_over_bare_solve": statistics.median(r[3] / r[1] for r in runs),
+            "alone_same_run_step_ms_median": statistics.median(r[4] for r in runs),
+            "alone_same_run_step_over_bare_solve": statistics.median(r[4] / r[1] for r in runs),
         }
     for name in ALONE_LANES:
         if name in rows and f"before {name}" in rows:
@@ -951,13 +961,17 @@ def vs_solver_targets(horizons: dict) -> list[dict]:
     r20, r80 = horizons.get("20", {}), horizons.get("80", {})
     for name in ("qp-daqp", "qp-daqp jit", "ltv daqp", "ltv daqp jit"):
         row = r20.get(name, {})
-        for prefix, how in (("", ""), ("alone_", ", run alone")):
+        for prefix, how, best in (
+            ("", "", ""),
+            ("alone_", ", run alone", "alone_"),
+            ("alone_same_run_", ", run alone, step and solve in the same run", "alone_"),
+        ):
             if f"{prefix}step_over_bare_solve" in row:
                 add(
                     f"H = 20: {name} step ≤ 3 × its bare solve(){how}",
                     row[f"{prefix}step_over_bare_solve"],
                     3.0,
-                    row.get(f"{prefix}best_case_over_bare_solve"),
+                    row.get(f"{best}best_case_over_bare_solve"),
                 )
     for name in ("ltv daqp", "ltv daqp jit"):
         if "step_vs_before" in r80.get(name, {}):

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from itertools import repeat
+from operator import is_
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -377,6 +379,7 @@ class SparseQPController(Controller):
             ("soft_upper", (h, cs.n_soft), cs.n_soft),
         ]
         self._data_in = [(name, np.zeros(shape)) for name, shape, n in used if n]
+        self._data_names = [name for name, _ in self._data_in]
         self._data_bound = [a for _, a in self._data_in]  # what the call reads: these, or the cost's own arrays
         self._data_seen: list = [None] * len(self._data_in)  # the cost's arrays of the step before
         self._win_in = np.zeros(3) if cs.window_state is not None else None
@@ -470,10 +473,23 @@ class SparseQPController(Controller):
         """q, l, u of one step from measured ``x`` (after the model's own per-step call, which writes
         the stage terms the function reads), written into the same arrays every step (copy what you keep)."""
         self._x_in[...] = x
+        bound = self._data_bound
+        arrays = list(map(getattr, repeat(data), self._data_names))
+        if not all(map(is_, arrays, bound)):  # (all bound: a cost that fills the same arrays every step, the EV's)
+            self._bind_step_data(arrays)
+        if self._win_in is not None:
+            w = self._win_in
+            w[0], w[1], w[2] = data.window_lower, data.window_upper, data.window_stage
+            self._next_win_stage = int(data.window_stage)
+        self._vector_call()
+        return self._q, self._lo, self._up
+
+    def _bind_step_data(self, arrays) -> None:
+        """The call's step-data inputs from the cost's ``arrays`` of this step: an array bound before is read in
+        place, one handed twice is bound from now on, any other is copied into the controller's own."""
         bound, seen = self._data_bound, self._data_seen
-        for j, (name, own) in enumerate(self._data_in):
-            a = getattr(data, name)
-            if a is bound[j]:  # a cost that fills the same arrays every step (the EV's): read in place
+        for j, ((_, own), a) in enumerate(zip(self._data_in, arrays)):
+            if a is bound[j]:  # read in place
                 continue
             if (
                 a is seen[j]
@@ -490,12 +506,6 @@ class SparseQPController(Controller):
             if bound[j] is not own:
                 self._vector_call.rebind(self._data_slot0 + j, own)
                 bound[j] = own
-        if self._win_in is not None:
-            w = self._win_in
-            w[0], w[1], w[2] = data.window_lower, data.window_upper, data.window_stage
-            self._next_win_stage = int(data.window_stage)
-        self._vector_call()
-        return self._q, self._lo, self._up
 
     # -- soft limits no input can reach ----------------------------------------------------
     def _input_box(self):
