@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= runs/study
 
-.PHONY: demo test lint unit dist-check docs install provenance clean
+.PHONY: demo test lint unit dist-check docs install provenance bytecode clean
 
 # what the study needs (no extras)
 $(VENV)/.installed-run: pyproject.toml
@@ -20,8 +20,14 @@ $(VENV)/.installed: pyproject.toml $(VENV)/.installed-run
 
 install: $(VENV)/.installed
 
-demo: $(VENV)/.installed-run
+demo: $(VENV)/.installed-run bytecode
 	$(VENV)/bin/sindyc-ev run --out $(OUT) --force
+
+# the package's bytecode, as a regular pip install writes it: the editable install does not, and a shell with
+# PYTHONDONTWRITEBYTECODE never writes it on import, so every process (each CLI run, each test's subprocess) would
+# compile the sources again; Python reads it whatever that variable says and ignores it once a source is newer
+bytecode: $(VENV)/.installed-run
+	$(PY) -m compileall -q sindyc_ev
 
 # the README's test command: the quality gates, the suite, then the release as a user installs it
 test: lint unit dist-check
@@ -35,7 +41,7 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check $(LINTED)
 	$(VENV)/bin/ruff format --check $(LINTED)
 
-unit: $(VENV)/.installed provenance
+unit: $(VENV)/.installed provenance bytecode
 	SINDYC_EV_PROVENANCE_DIR=$(PROVENANCE_DIR) $(PY) -m pytest -q
 
 # the upstream source of the shipped drive cycles and EPA tests (datasets/PROVENANCE.md): the pinned FASTSim

@@ -8,7 +8,8 @@ at 1 kHz (25 000 samples: position and velocity of a mass on a spring with cubic
 velocity learned, poly3). Each command runs in a fresh process, alternating the baseline tree
 (``git archive`` of ``--baseline``) and this tree, ``--repeats`` times (medians); the wall is the
 command's (Python start-up included), the child's CPU time beside it (the machine is shared: CPU
-time is the steadier figure). The fit is ``validation.json``'s ``fit.fit_time_s``. This tree also runs
+time is the steadier figure); both trees' package bytecode is written first, as an installed package has it. The
+fit is ``validation.json``'s ``fit.fit_time_s``. This tree also runs
 each command with ``--no-plots`` (``after_no_plots``), and ``import_floor`` is the wall of a fresh
 process that only imports numpy, CasADi and pysindy — what every ``identify`` pays before its fit —
 (``with_figures``: and matplotlib's pyplot, what one that draws its figures pays besides), run once per
@@ -107,6 +108,13 @@ def commands(folder: Path, skip_emps: bool) -> dict:
 def _env(tree: Path) -> dict:
     """The environment of the commands on ``tree`` (and of the import floors beside them)."""
     return dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+
+
+def compile_tree(tree: Path) -> None:
+    """Write ``tree``'s package bytecode (``compileall``), as a pip install does: otherwise a shell with
+    ``PYTHONDONTWRITEBYTECODE`` (this machine's) has every command compile the package's sources again, which a
+    user's installed package never does (the difference is in docs/identification.md)."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "sindyc_ev")], check=True, capture_output=True)
 
 
 def run_identify(tree: Path, argv: list, out: Path) -> dict:
@@ -315,6 +323,8 @@ def main(argv=None) -> int:
         base = tmp / "baseline"
         base.mkdir()
         subprocess.run(f"git -C {ROOT} archive {args.baseline} | tar -x -C {base}", shell=True, check=True)  # noqa: S602 - fixed command on our own repository
+        for tree in (base, ROOT):  # both trees' bytecode, as an installed package has it (see compile_tree)
+            compile_tree(tree)
         arrays = write_records(tmp)
         cases = commands(tmp, args.skip_emps)
         rows: dict = {}
