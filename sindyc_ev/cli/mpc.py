@@ -42,7 +42,8 @@ def add_qp_solver(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--jit",
         action="store_true",
-        help="compile the per-step CasADi functions with the system's C compiler, the same numbers: "
+        help="compile the per-step CasADi functions with the system's C compiler, the same numbers "
+        "(qp-daqp's to rounding): "
         "qp, qp-osqp, qp-daqp: the step's vectors (qp-daqp: fused with its condensing); ltv, ltv-robust: "
         "the linearisation (with daqp, fused with the condensing) and the step's vectors; nmpc: the "
         "NLP's functions; kept on disk so a second run compiles nothing",

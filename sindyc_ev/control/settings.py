@@ -50,9 +50,10 @@ class MPCSettings:
         name their solver (``qp``, ``qp-osqp``, ``qp-daqp``) and ignore it.
     jit : bool, default=False
         Compile the per-step CasADi functions to machine code with the system's C compiler, the
-        same numbers: every QP controller's step vectors (q, l, u; for ``qp-daqp`` fused with its
-        condensing), LTV-QP's linearisation (and, on DAQP's dense path, the condensing fused with
-        it); the NMPC's NLP functions. Each is generated once and kept on disk by a hash of its
+        same numbers (``qp-daqp``'s to rounding: its compiled calls also form its products with Γ):
+        every QP controller's step vectors (q, l, u; for ``qp-daqp`` fused with its condensing),
+        LTV-QP's linearisation (and, on DAQP's dense path, the condensing fused with it); the NMPC's
+        NLP functions. Each is generated once and kept on disk by a hash of its
         code (:mod:`sindyc_ev.codegen`), so a second run compiles nothing. Off by default: it needs
         a compiler at run time.
     solver : {"auto", "ipopt", "fatrop"}, default="auto"

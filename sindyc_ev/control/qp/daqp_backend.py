@@ -125,7 +125,7 @@ class DAQPBackend:
     vectors_upstream : callable, optional
         LTI: ``vectors_upstream(fuse, inputs, outputs)`` lets the controller's per-step call (its q, l, u,
         :meth:`~sindyc_ev.control.qp.assembly.SparseQPController._fuse_vectors`) also compute what
-        :meth:`_lti_condensing` gives (g, f's parts and DAQP's bounds) into this back end's arrays; True if it
+        :meth:`_lti_condensing` gives (g, f or its two parts, and DAQP's bounds) into this back end's arrays; True if it
         does. The l and u the back end is then given every step are the controller's own arrays.
     solution_upstream : callable, optional
         ``solution_upstream(name, inputs, z, arrays)`` lets the controller read its record from the decision
@@ -256,7 +256,7 @@ class DAQPBackend:
         self._condense: BufferedCall | None = None
         self._upstream = False  # Γ and g written by the controller's own call (condense_upstream)
         self._fused = False  # LTI: g, f and the bounds written by the controller's call (vectors_upstream)
-        self._f_parts: np.ndarray | None = None  # LTI, fused: [P_xx g + q_x, q_u], f's parts from the call
+        self._f_parts: np.ndarray | None = None  # LTI, fused, numpy's products: [P_xx g + q_x, q_u] from the call
         self._ldp = False
         self._compiled_products = False  # LTI, jit: the products with Γ inside the compiled calls
 
@@ -295,7 +295,8 @@ class DAQPBackend:
             cond.set_free_response(a, lo[r_dyn : self.qp.rows["xbox"]].reshape(lay.h, nx), lo[:nx])
 
     def _lti_condensing(self, q, lo, up, win):
-        """f's two parts, the bounds and g of the LTI condensed QP as SX of the sparse q, l, u and the window's
+        """f (``_compiled_products``; otherwise its two parts), the bounds and g of the LTI condensed QP as SX of the
+        sparse q, l, u and the window's
         ``[lower, upper, stage]`` (what :meth:`_dynamics` and :meth:`_vectors` compute), for the
         controller's per-step call (``vectors_upstream``)."""
         import casadi as ca
@@ -331,8 +332,9 @@ class DAQPBackend:
         if self.lti:
             cond.set_lti(a[0])
             if self._vectors_upstream is not None:
-                # f = (P_xx g + q_x) Γ + q_u: compiled, in the call (_compiled_products); interpreted, the call writes
-                # its two parts and numpy's product (BLAS) forms it, as an interpreted SX product costs more
+                # f = (P_xx g + q_x) Γ + q_u: compiled, in the call (_compiled_products); interpreted (an SX product
+                # then costs more) or beyond DAQP_COMPILED_PRODUCTS_MAX_NNZ, the call writes its two parts and
+                # numpy's product (BLAS) forms it
                 self._compiled_products = bool(
                     self.jit and np.count_nonzero(cond.gamma) <= DAQP_COMPILED_PRODUCTS_MAX_NNZ
                 )

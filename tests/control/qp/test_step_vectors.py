@@ -184,14 +184,25 @@ def ev_case():
     return plant, plan, (lambda: EconomicCost(plan, make_road(cyc, None)))
 
 
+_GCC = __import__("shutil").which("gcc") is not None
+
+
 @pytest.mark.parametrize(
-    "cls, kw", [(OSQPMPC, {}), (DAQPMPC, {}), (LTVMPC, {"qp_solver": "daqp", "horizon_steps": 30})]
+    "cls, kw",
+    [
+        (OSQPMPC, {}),
+        (DAQPMPC, {}),
+        pytest.param(DAQPMPC, {"jit": True}, marks=pytest.mark.skipif(not _GCC, reason="jit needs a C compiler")),
+        (LTVMPC, {"qp_solver": "daqp", "horizon_steps": 30}),
+    ],
+    ids=["qp-osqp", "qp-daqp", "qp-daqp-jit", "ltv-daqp"],
 )
 def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, kw):
     """On the EV's economic cost (soft limits, the distance window, a linear term), the fused call's q, l, u
     and, for DAQP, its f, bounds and free response equal the numpy path: the reference vectors above fed
     to the back end's own numpy condensing (LTV-QP: its vectors from the linearisation's call, fused with
-    the least-distance form's recursion at 30 stages)."""
+    the least-distance form's recursion at 30 stages; ``qp-daqp`` with ``jit``: its products with Γ, f's and the
+    decision vector's X, in the compiled calls, the window's stage moving among the steps)."""
     plant, plan, cost = ev_case
     ctrl = cls(plant, cost(), MPCSettings(**{"horizon_steps": 20, **kw})).setup()
     cs = ctrl.structure
@@ -199,7 +210,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
         assert ctrl._vectors_in_lin and type(ctrl.solver.cond).__name__ == "LDPHorizonQP"
     assert cs.n_soft and cs.window_state is not None and ctrl._lin_pos.size
     if cls is DAQPMPC:
-        assert ctrl.solver._fused
+        assert ctrl.solver._fused and ctrl.solver._compiled_products == bool(kw.get("jit"))
         ref = DAQPBackend(ctrl.settings.max_iter, lti=True)  # the numpy path: no vectors_upstream
         ref._formulate(ctrl.sparse_qp())
         ref.cond.set_dynamics(ctrl._a_scaled, ctrl._b_scaled)
@@ -225,7 +236,8 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
             continue
         _assert_same(got, want)
         b = ctrl.solver
-        b._product_f()  # (interpreted, f's product with Γ is numpy's, after the call: DAQPBackend.solve)
+        if b._f_parts is not None:  # (interpreted, f's product with Γ is numpy's, after the call: DAQPBackend.solve)
+            b._product_f()
         if ref._i_win is not None:
             ref.cond.set_row_state(ref._i_win, int(data.window_stage), cs.window_state)
         ref._dynamics(want[1])
@@ -248,7 +260,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
 def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
     """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``), the products with Γ in
     them (numpy's interpreted): the same inputs and predictions to rounding over a stretch of closed loop, and the
-    same active sets (DAQP's iterations)."""
+    same numbers of DAQP iterations."""
     plant, plan, cost = ev_case
     ctrls = [DAQPMPC(plant, cost(), MPCSettings(horizon_steps=20, jit=j)).setup() for j in (False, True)]
     assert not ctrls[0].solver._compiled_products and ctrls[1].solver._compiled_products
