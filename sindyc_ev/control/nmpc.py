@@ -569,38 +569,32 @@ class NMPC(Controller):
         sigma = float(w[self._iwin[0 if self._onehot_window else k]])
         return [sigma if xw < data.window_lower else 0.0, sigma if xw > data.window_upper else 0.0]
 
-    def _call(self, warm: bool):
-        """One solve from the arrays in place: (solution, stats). The step's solver and function times grow by
-        this call's (its wall also when the solver raises)."""
+    def _timed(self, solver, **kwargs):
+        """``solver(**kwargs)``: (solution, stats), the step's solver and function times grown by this call's (its
+        wall also when the solver raises)."""
         t0 = time.perf_counter()
         try:
-            if warm and self._primary == "ipopt":
-                # warm: the previous step was accepted and IPOPT's multipliers kept
-                assert self._lam_x is not None and self._lam_g is not None
-                sol = self.solver(**self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
-            elif warm:
-                sol = self.solver(**self._args)
-            else:
-                sol = self.solver_cold(**self._args)
+            sol = solver(**kwargs)
         finally:
             self._solver_time_s += time.perf_counter() - t0
-        stats = (self.solver if warm else self.solver_cold).stats()
+        stats = solver.stats()
         self._function_time_s += _nlp_function_time_s(stats)
         return sol, stats
+
+    def _call(self, warm: bool):
+        """One solve from the arrays in place: (solution, stats), timed (:meth:`_timed`)."""
+        if warm and self._primary == "ipopt":
+            # warm: the previous step was accepted and IPOPT's multipliers kept
+            assert self._lam_x is not None and self._lam_g is not None
+            return self._timed(self.solver, **self._args, lam_x0=self._lam_x, lam_g0=self._lam_g)
+        return self._timed(self.solver if warm else self.solver_cold, **self._args)
 
     def _call_ipopt_fallback(self):
         """``solver="auto"``: the step FATROP failed, solved by IPOPT cold from the arrays in place
         (the same lifted NLP; IPOPT built on the first such step): (solution, stats), timed as :meth:`_call`."""
         if self._ipopt_fallback is None:
             self._ipopt_fallback = ca.nlpsol("nmpc_ipopt", "ipopt", self._problem, self._ipopt_options(warm=False))
-        t0 = time.perf_counter()
-        try:
-            sol = self._ipopt_fallback(**self._args)
-        finally:
-            self._solver_time_s += time.perf_counter() - t0
-        stats = self._ipopt_fallback.stats()
-        self._function_time_s += _nlp_function_time_s(stats)
-        return sol, stats
+        return self._timed(self._ipopt_fallback, **self._args)
 
     def _attempt(self, warm: bool):
         """One solve on the primary solver from the guess in place, not attempted where FATROP would

@@ -252,7 +252,7 @@ class EconomicCost(HorizonCost):
         offset = np.array([1.0 if role_of.get(i) in _QP_OFFSET_ROLES else 0.0 for i in range(nx)])
         self._soft_tables(s, h)
         self._wh_const = None
-        self._buf = None
+        self._buf = self._buffers()
         ia, ib = sig.traction, sig.brake
         pen = s.complementarity_penalty_wh_per_kn2
 
@@ -306,7 +306,7 @@ class EconomicCost(HorizonCost):
         """The step's numbers (its arrays are reused from step to step: copy what you keep)."""
         s, sig = self._s, self.sig
         d = self._windows.at(t_s)
-        buf = self._buf if self._buf is not None else self._buffers(x)
+        buf = self._buf
         buf.state_ref[:, sig.speed] = d.v_plan_mps
         wh = self._wh_const if self._wh_const is not None else self.wh_per_soc(x)
         buf.state_linear[-1, sig.soc] = -s.energy_weight * wh
@@ -320,24 +320,22 @@ class EconomicCost(HorizonCost):
         buf.guess_states, buf.guess_inputs = d.plan_states, d.plan_inputs
         return buf
 
-    def _buffers(self, x) -> StepData:
-        """The StepData filled in place each step (the constant limits written once)."""
-        if self._buf is None:
-            sig = self.sig
-            h, nx, nu = self._h, self.model.n_states, self.model.n_inputs
-            lows = [np.zeros(h), self._soc_lo] + ([self._t_lo] if sig.has_temperature else [])
-            highs = [np.zeros(h), self._soc_hi] + ([self._t_hi] if sig.has_temperature else [])
-            self._buf = StepData(
-                np.zeros((h, nx)),
-                np.zeros((h, nu)),
-                np.zeros(nu),
-                np.zeros((h, nx)),
-                np.column_stack(lows),
-                np.column_stack(highs),
-                h,
-                -np.inf,
-                np.inf,
-                np.zeros((h + 1, nx)),
-                np.zeros((h, nu)),
-            )
-        return self._buf
+    def _buffers(self) -> StepData:
+        """The StepData that :meth:`data` fills in place each step (the constant limits written here, once)."""
+        sig = self.sig
+        h, nx, nu = self._h, self.model.n_states, self.model.n_inputs
+        lows = [np.zeros(h), self._soc_lo] + ([self._t_lo] if sig.has_temperature else [])
+        highs = [np.zeros(h), self._soc_hi] + ([self._t_hi] if sig.has_temperature else [])
+        return StepData(
+            np.zeros((h, nx)),
+            np.zeros((h, nu)),
+            np.zeros(nu),
+            np.zeros((h, nx)),
+            np.column_stack(lows),
+            np.column_stack(highs),
+            h,
+            -np.inf,
+            np.inf,
+            np.zeros((h + 1, nx)),
+            np.zeros((h, nu)),
+        )

@@ -338,14 +338,12 @@ class DAQPBackend:
                 self._compiled_products = bool(
                     self.jit and np.count_nonzero(cond.gamma) <= DAQP_COMPILED_PRODUCTS_MAX_NNZ
                 )
-                if self._compiled_products:
-                    self._fused = self._vectors_upstream(self._lti_condensing, [], [cond.f, self._bu, self._bl, cond.g])
-                else:
-                    self._f_parts = np.zeros(cond.g.size + cond.n_u)
+                f_out = cond.f
+                if not self._compiled_products:
+                    f_out = self._f_parts = np.zeros(cond.g.size + cond.n_u)
                     self._f_x, self._f_u = self._f_parts[: cond.g.size], self._f_parts[cond.g.size :]
-                    self._fused = self._vectors_upstream(
-                        self._lti_condensing, [], [self._f_parts, self._bu, self._bl, cond.g]
-                    )
+                self._fused = self._vectors_upstream(self._lti_condensing, [], [f_out, self._bu, self._bl, cond.g])
+                if self._f_parts is not None:
                     self._product_f()
         elif self._stage_blocks is not None and self._ldp_possible():
             # lo[:nx] is x̃_0 of the step's vectors, written in place every step (_step_buffers)
@@ -430,11 +428,8 @@ class DAQPBackend:
     def _decided(self, u) -> np.ndarray:
         """The sparse decision vector of DAQP's solution ``u``: X = Γ U + g by the condensed QP (numpy, BLAS) or
         in the call (LTI, compiled: ``_compiled_products``), x̃_0 and the slacks by :meth:`_decision_function`'s call."""
-        if self._compiled_products:
-            self._u_in[...] = u
-        else:
-            w, _ = self.cond.solution(u)  # (writes cond.states, bound to the call)
-            self._u_in[...] = w
+        # (solution() writes cond.states, which the call reads; its U is u on the dense path, N v on the LDP one)
+        self._u_in[...] = u if self._compiled_products else self.cond.solution(u)[0]
         self._decide()
         return self._z
 
