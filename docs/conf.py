@@ -46,9 +46,9 @@ copyright = "the sindyc-ev authors, MIT licence"
 release = sindyc_ev.__version__
 version = release
 
+# and numpydoc, set up in ``setup`` below through its own hook
 extensions = [
     "myst_nb",
-    "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
@@ -208,6 +208,40 @@ def _skip_sklearn_machinery(app, what, name, obj, skip, options):
     return None
 
 
+#: numpydoc's docstring template, compiled once per builder (see ``_numpydoc_object``)
+_NUMPYDOC_TEMPLATES: dict[int, object] = {}
+
+
+def _numpydoc_object(obj, what=None, doc=None, config=None, builder=None):
+    """numpydoc's ``get_doc_object`` with its Jinja template compiled once per build: numpydoc compiles
+    it afresh for every docstring (a new Jinja environment per call), a sixth of the whole build here.
+    Passed to numpydoc through its own hook (``numpydoc.setup(app, get_doc_object_=...)``); the pages
+    are the same byte for byte."""
+    from numpydoc import docscrape, docscrape_sphinx
+
+    config = {} if config is None else config
+    if builder is None:
+        return docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config)
+    template = _NUMPYDOC_TEMPLATES.get(id(builder))
+    if template is None:  # the first docstring: numpydoc's own call, which compiles the template
+        found = docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config, builder=builder)
+        _NUMPYDOC_TEMPLATES[id(builder)] = config["template"]
+        return found
+    config["template"] = template
+    return docscrape.get_doc_object(
+        obj,
+        what=what,
+        doc=doc,
+        config=config,
+        class_doc=docscrape_sphinx.SphinxClassDoc,
+        func_doc=docscrape_sphinx.SphinxFunctionDoc,
+        obj_doc=docscrape_sphinx.SphinxObjDoc,
+    )
+
+
 def setup(app):
+    from numpydoc import numpydoc
+
+    numpydoc.setup(app, get_doc_object_=_numpydoc_object)  # the extension, with the template compiled once
     app.connect("autodoc-process-docstring", _plain_text_markup)
     app.connect("autodoc-skip-member", _skip_sklearn_machinery)
