@@ -256,12 +256,14 @@ def test_bad_jobs_exit_2_before_any_work(tmp_path, capsys, jobs):
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
-def test_joblib_parallel_works_after_a_parallel_study_in_the_same_process(tmp_path):
+def test_joblib_parallel_works_after_a_parallel_study_in_the_same_process(summary, tmp_path):
     """The study's pool is its own: after ``run --jobs 2`` in a process, joblib's loky pool (identify's
-    ``--jobs``) still works there (a study on loky's shared executor broke it: AttributeError)."""
+    ``--jobs``) still works there (a study on loky's shared executor broke it: AttributeError). The
+    session's study, made in this process, is that study when it ran on two or more workers."""
     from sindyc_ev.parallel import map_tasks, stop_loky_workers
 
-    assert main(["run", "--quick", "--no-progress", "--jobs", "2", "--out", str(tmp_path / "run")]) == 0
+    if summary["jobs"] < 2:  # one core: the session's study ran serially, so a parallel one runs here
+        assert main(["run", "--quick", "--no-progress", "--jobs", "2", "--out", str(tmp_path / "run")]) == 0
     assert map_tasks(pow, [(2, 3), (3, 2)], jobs=2) == [8, 9]
     stop_loky_workers()  # with or without a pool, never one of another kind
     assert map_tasks(pow, [(2, 5), (5, 2)], jobs=2) == [32, 25]
