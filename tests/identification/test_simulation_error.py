@@ -71,6 +71,22 @@ def _write(path, t, u, y):
     return path
 
 
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    """``identify`` with its defaults on the 300-sample record (no test log), once for the module:
+    ``(train_csv, out_dir, stderr)``, its standard error a pipe's (not a terminal)."""
+    import contextlib
+    import io
+
+    folder = tmp_path_factory.mktemp("identified")
+    t, u, x = _records(300, 1)
+    train = _write(folder / "train.csv", t, u, x[:, 1])
+    out, err = folder / "id", io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        assert main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)]) == 0
+    return train, out, err.getvalue()
+
+
 def test_identify_fits_latent_states_by_default_and_evaluate_scores_them(tmp_path, capsys):
     t, u, x = _records(300, 1)
     train = _write(tmp_path / "train.csv", t, u, x[:, 1])
@@ -168,11 +184,8 @@ def test_a_test_log_shorter_than_the_init_window_is_refused_before_the_fit(tmp_p
     assert not out.exists()
 
 
-def test_evaluate_marks_a_model_worse_than_a_constant_and_exits_1(tmp_path, capsys):
-    t, u, x = _records(300, 1)
-    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
-    out = tmp_path / "id"
-    assert main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)]) == 0
+def test_evaluate_marks_a_model_worse_than_a_constant_and_exits_1(identified, tmp_path, capsys):
+    _, out, _ = identified
     rng = np.random.default_rng(5)  # a log of another plant: the output is noise around a level
     t2, u2, _ = _records(200, 2)
     noise = _write(tmp_path / "noise.csv", t2, u2, 0.5 + 0.01 * rng.standard_normal(200))
@@ -440,9 +453,10 @@ def test_a_refit_starts_ipopt_at_the_validated_solution_with_a_small_barrier(mon
     assert np.allclose(ref.coef_, ref_default.coef_, rtol=1e-5, atol=1e-8)  # the same minimum, reached sooner
 
 
-def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(tmp_path, monkeypatch):
+def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(identified, tmp_path, monkeypatch):
     """Each IPOPT fit of the sweep can take seconds to minutes: on a terminal a bar counts them and shows
-    the last one's threshold, terms and validation figure (a log file or pipe gets none)."""
+    the last one's threshold, terms and validation figure (a log file or pipe gets none: the module's
+    ``identified`` run of the same command wrote its standard error to one)."""
     import io
     import sys
 
@@ -450,15 +464,10 @@ def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(tmp_path, 
         def isatty(self):
             return True
 
-    t, u, x = _records(300, 1)
-    train = _write(tmp_path / "train.csv", t, u, x[:, 1])
-    argv = ["identify", "--system", SPEC, "--csv", str(train), "--out"]
+    train, _, piped = identified
     terminal = Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
-    assert main([*argv, str(tmp_path / "tty")]) == 0
+    assert main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(tmp_path / "tty")]) == 0
     shown = terminal.getvalue()
     assert "simulation-error sweep (linear)" in shown and "3/3" in shown and "terms, validation" in shown
-    pipe = io.StringIO()
-    monkeypatch.setattr(sys, "stderr", pipe)
-    assert main([*argv, str(tmp_path / "pipe")]) == 0
-    assert "sweep" not in pipe.getvalue()
+    assert "sweep" not in piped
