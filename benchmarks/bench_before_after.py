@@ -29,6 +29,10 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _trees import compile_tree, extract  # noqa: E402 - benchmarks/_trees.py
+
 BASELINE = "a06c364"
 CONTROLLERS = ("nmpc", "qp", "qp-osqp", "ltv")
 
@@ -71,15 +75,6 @@ print("RESULT " + json.dumps(out))
 """
 
 
-def extract(rev: str, dest: Path) -> Path:
-    """The tree of ``rev`` (sindyc_ev/ and datasets/) under ``dest``."""
-    archive = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", rev, "sindyc_ev", "datasets"], check=True, capture_output=True
-    ).stdout
-    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
-    return dest
-
-
 def run_version(tree: Path, cfg: dict) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     proc = subprocess.run(
@@ -102,6 +97,7 @@ def main() -> int:
     cfg = {"model": args.model, "duration": args.duration, "controllers": list(CONTROLLERS)}
     with tempfile.TemporaryDirectory() as tmp:
         base_tree = extract(args.baseline, Path(tmp))
+        compile_tree(ROOT)
         runs = {"baseline": [], "current": []}
         for r in range(args.repeats):
             order = ("baseline", "current") if r % 2 == 0 else ("current", "baseline")

@@ -43,6 +43,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _trees import ROOT, compile_tree  # benchmarks/_trees.py (this script's folder is on sys.path)
+
 from sindyc_ev.data import cascaded_tanks, emps
 from sindyc_ev.data import systems as data_systems
 
@@ -165,6 +167,7 @@ def main(argv=None) -> int:
             return measure_with_serial(name, system_name, b, extra, args.repeat, work)
         return measure(name, system_name, b, extra, args.repeat, work)
 
+    compile_tree(ROOT)  # the package's bytecode, as an installed package has it
     results = json.loads(args.results.read_text()) if args.results.is_file() else {}
     results["what"] = __doc__.split("\n\n")[1]
     with tempfile.TemporaryDirectory() as tmp:

@@ -36,22 +36,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from _trees import compile_tree, extract  # noqa: E402 - benchmarks/_trees.py (this script's folder is on sys.path)
 from diff_study import diff_studies  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "run.json"
 BASELINE = "2f2efda"
 TARGET_S = 30.0
 VARIANTS = {"before": ("baseline", []), "after --jobs 1": ("current", ["--jobs", "1"]), "after": ("current", [])}
-
-
-def extract(rev: str, dest: Path) -> Path:
-    """The tree of ``rev`` (sindyc_ev/ and datasets/) under ``dest``."""
-    dest.mkdir(parents=True, exist_ok=True)
-    archive = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", rev, "sindyc_ev", "datasets"], check=True, capture_output=True
-    ).stdout
-    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
-    return dest
 
 
 def run_once(tree: Path, extra: list[str], out: Path, quick: bool) -> dict:
@@ -88,7 +79,7 @@ def main(argv=None) -> int:
     runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     diffs: dict[str, list] = {v: [] for v in VARIANTS if v != "before"}
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"baseline": extract(args.baseline, Path(tmp) / "baseline"), "current": ROOT}
+        trees = {"baseline": extract(args.baseline, Path(tmp) / "baseline"), "current": compile_tree(ROOT)}
         names = list(VARIANTS)
         for r in range(args.repeats):
             order = names if r % 2 == 0 else names[::-1]

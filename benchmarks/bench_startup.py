@@ -27,6 +27,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _trees import compile_tree  # noqa: E402 - benchmarks/_trees.py
+
 OUT = ROOT / "benchmarks" / "results" / "startup.json"
 HEAVY = ("pysindy", "sklearn", "cvxpy", "casadi", "scipy", "matplotlib", "osqp")
 
@@ -74,6 +78,8 @@ def main(argv=None) -> int:
     trees = {"after": ROOT}
     if args.before is not None:
         trees = {"before": args.before.resolve(), "after": ROOT}
+    for path in trees.values():  # each tree's bytecode, as an installed package has it
+        compile_tree(path)
     with tempfile.TemporaryDirectory() as tmp:
         cwd = Path(tmp)
         cases = _cases(_surrogate(cwd))

@@ -50,6 +50,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _trees import compile_tree  # noqa: E402 - benchmarks/_trees.py
+
 OUT = ROOT / "benchmarks" / "results" / "user_path.json"
 BASELINE = "2769e42"
 
@@ -108,13 +112,6 @@ def commands(folder: Path, skip_emps: bool) -> dict:
 def _env(tree: Path) -> dict:
     """The environment of the commands on ``tree`` (and of the import floors beside them)."""
     return dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-
-
-def compile_tree(tree: Path) -> None:
-    """Write ``tree``'s package bytecode (``compileall``), as a pip install does: otherwise a shell with
-    ``PYTHONDONTWRITEBYTECODE`` (this machine's) has every command compile the package's sources again, which a
-    user's installed package never does (the difference is in docs/identification.md)."""
-    subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "sindyc_ev")], check=True, capture_output=True)
 
 
 def run_identify(tree: Path, argv: list, out: Path) -> dict:
