@@ -30,6 +30,7 @@ import re
 import shutil
 import sys
 import tempfile
+import weakref
 from pathlib import Path
 
 DOCS = Path(__file__).resolve().parent
@@ -209,23 +210,22 @@ def _skip_sklearn_machinery(app, what, name, obj, skip, options):
 
 
 #: numpydoc's docstring template, compiled once per builder (see ``_numpydoc_object``)
-_NUMPYDOC_TEMPLATES: dict[int, object] = {}
+_NUMPYDOC_TEMPLATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _numpydoc_object(obj, what=None, doc=None, config=None, builder=None):
     """numpydoc's ``get_doc_object`` with its Jinja template compiled once per build: numpydoc compiles
-    it afresh for every docstring (a new Jinja environment per call), a sixth of the whole build here.
-    Passed to numpydoc through its own hook (``numpydoc.setup(app, get_doc_object_=...)``); the pages
+    it afresh for every docstring (a new Jinja environment per call). Passed to numpydoc through its own hook (``numpydoc.setup(app, get_doc_object_=...)``); the pages
     are the same byte for byte."""
     from numpydoc import docscrape, docscrape_sphinx
 
     config = {} if config is None else config
     if builder is None:
         return docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config)
-    template = _NUMPYDOC_TEMPLATES.get(id(builder))
+    template = _NUMPYDOC_TEMPLATES.get(builder)
     if template is None:  # the first docstring: numpydoc's own call, which compiles the template
         found = docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config, builder=builder)
-        _NUMPYDOC_TEMPLATES[id(builder)] = config["template"]
+        _NUMPYDOC_TEMPLATES[builder] = config["template"]
         return found
     config["template"] = template
     return docscrape.get_doc_object(
