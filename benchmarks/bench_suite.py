@@ -45,6 +45,25 @@ def _module(classname: str) -> str:
     return ".".join(parts)
 
 
+def read_report(junit: Path) -> tuple[dict[str, float], collections.Counter]:
+    """Each test's seconds (setup, call and teardown) and the outcome counts of pytest's JUnit report."""
+    per_test: dict[str, float] = {}
+    outcome: dict[str, str] = {}  # a test failed in its call and errored in teardown has two entries: one outcome
+    for case in ET.parse(junit).getroot().iter("testcase"):
+        name = f"{case.get('classname', '')}::{case.get('name', '')}"
+        per_test[name] = per_test.get(name, 0.0) + float(case.get("time") or 0.0)
+        kinds = {child.tag: child for child in case}
+        if kinds.keys() & {"failure", "error"}:
+            outcome[name] = "failed"
+        elif "skipped" in kinds and outcome.get(name) != "failed":
+            xfail = kinds["skipped"].get("type") == "pytest.xfail"
+            outcome[name] = "xfailed" if xfail else "skipped"
+        else:
+            outcome.setdefault(name, "passed")
+    counts = collections.Counter(outcome.values())
+    return per_test, counts
+
+
 def run_suite(tree: Path, junit: Path) -> dict:
     """One ``pytest -q`` of ``tree``'s suite: wall, CPU, outcomes and the JUnit report's times."""
     env = dict(os.environ, PYTHONPATH=str(tree))
@@ -56,13 +75,9 @@ def run_suite(tree: Path, junit: Path) -> dict:
     proc = subprocess.run(cmd, cwd=str(tree), env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    per_test: dict[str, float] = {}
-    counts: collections.Counter = collections.Counter()
-    for case in ET.parse(junit).getroot().iter("testcase"):
-        name = f"{case.get('classname', '')}::{case.get('name', '')}"
-        per_test[name] = per_test.get(name, 0.0) + float(case.get("time") or 0.0)
-        kinds = {child.tag for child in case}
-        counts["failed" if kinds & {"failure", "error"} else "skipped" if "skipped" in kinds else "passed"] += 1
+    if not junit.is_file():  # pytest ended before its report (a usage error, a crash)
+        raise RuntimeError(f"pytest wrote no report in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    per_test, counts = read_report(junit)
     modules: dict[str, float] = collections.defaultdict(float)
     for name, seconds in per_test.items():
         modules[_module(name.split("::", 1)[0])] += seconds
@@ -86,6 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--results", type=Path, default=OUT)
     args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error(f"--repeats must be at least 1, got {args.repeats}")
     runs: dict[str, list[dict]] = {"after": []}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)

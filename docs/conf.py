@@ -215,17 +215,18 @@ _NUMPYDOC_TEMPLATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def _numpydoc_object(obj, what=None, doc=None, config=None, builder=None):
     """numpydoc's ``get_doc_object`` with its Jinja template compiled once per build: numpydoc compiles
-    it afresh for every docstring (a new Jinja environment per call). Passed to numpydoc through its own hook (``numpydoc.setup(app, get_doc_object_=...)``); the pages
-    are the same byte for byte."""
+    it afresh for every call (a new Jinja environment each time), for every docstring and every signature.
+    Passed to numpydoc through its own hook (``numpydoc.setup(app, get_doc_object_=...)``); the pages are the
+    same byte for byte. Without a builder (numpydoc's signature check) the template is numpydoc's plain one,
+    kept under this function as its key."""
     from numpydoc import docscrape, docscrape_sphinx
 
     config = {} if config is None else config
-    if builder is None:
-        return docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config)
-    template = _NUMPYDOC_TEMPLATES.get(builder)
-    if template is None:  # the first docstring: numpydoc's own call, which compiles the template
+    key = _numpydoc_object if builder is None else builder
+    template = _NUMPYDOC_TEMPLATES.get(key)
+    if template is None:  # the first call: numpydoc's own, which compiles the template
         found = docscrape_sphinx.get_doc_object(obj, what=what, doc=doc, config=config, builder=builder)
-        _NUMPYDOC_TEMPLATES[builder] = config["template"]
+        _NUMPYDOC_TEMPLATES[key] = config["template"]
         return found
     config["template"] = template
     return docscrape.get_doc_object(

@@ -83,7 +83,8 @@ def identified(tmp_path_factory):
     train = _write(folder / "train.csv", t, u, x[:, 1])
     out, err = folder / "id", io.StringIO()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-        assert main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)]) == 0
+        code = main(["identify", "--system", SPEC, "--csv", str(train), "--out", str(out)])
+    assert code == 0, err.getvalue()
     return train, out, err.getvalue()
 
 
