@@ -29,7 +29,7 @@ from sindyc_ev.simulation import all_finite  # noqa: F401 - the closed loop's an
 __all__ = ["StepRecord", "Controller", "ControllerError"]
 
 
-@dataclass(slots=True)  # (slots: made every step, at half the cost of a __dict__)
+@dataclass(slots=True)  # (slots: one is made every step)
 class StepRecord:
     """What one controller step did.
 
