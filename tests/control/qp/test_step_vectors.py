@@ -256,7 +256,7 @@ def test_ev_step_vectors_and_daqp_condensing_equal_the_numpy_path(ev_case, cls, 
         assert active[:2].all() and active[2 : 2 + ctrl.lay.h].any()
 
 
-@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
+@pytest.mark.skipif(not _GCC, reason="jit needs a C compiler")
 def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
     """``MPCSettings(jit=True)`` compiles qp-daqp's per-step calls (``-ffp-contract=off``), the products with Γ in
     them (numpy's interpreted): the same inputs and predictions to rounding over a stretch of closed loop, and the
@@ -273,7 +273,7 @@ def test_compiled_step_call_gives_the_same_closed_loop(ev_case):
         x = r0.predicted_states[1]
 
 
-@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="jit needs a C compiler")
+@pytest.mark.skipif(not _GCC, reason="jit needs a C compiler")
 @pytest.mark.parametrize(
     "cls, kw, libraries",
     [
