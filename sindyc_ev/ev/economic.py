@@ -308,7 +308,8 @@ class EconomicCost(HorizonCost):
         d = self._windows.at(t_s)
         buf = self._buf
         buf.state_ref[:, sig.speed] = d.v_plan_mps
-        buf.state_linear[-1, sig.soc] = -s.energy_weight * self.wh_per_soc(x)
+        wh = self._wh_const if self._wh_const is not None else self.wh_per_soc(x)
+        buf.state_linear[-1, sig.soc] = -s.energy_weight * wh
         buf.soft_lower[:, 0] = d.lower_mps
         buf.soft_upper[:, 0] = d.upper_mps
         buf.u_prev = u_prev
