@@ -281,8 +281,13 @@ class FeatureSpec:
             object.__setattr__(self, "_plan", plan)
         return plan
 
-    def evaluate(self, q) -> np.ndarray:
-        """Features of ``q`` (shape (..., n_variables)) as an array (..., n_features)."""
+    def evaluate(self, q, raw=None) -> np.ndarray:
+        """Features of ``q`` (shape (..., n_variables)) as an array (..., n_features).
+
+        ``raw``: the physical variables ``q`` scales (``q · expr_scales + expr_centers``, same shape), which the
+        expression features then read instead of that product: a level at a square root's zero stays zero
+        rather than a rounding below it (NaN).
+        """
         q = np.asarray(q, dtype=float)
         lead = q.shape[:-1]
         q2 = q.reshape(-1, q.shape[-1])
@@ -313,7 +318,11 @@ class FeatureSpec:
                 term = term * ((q2[:, j] + o) ** 2 + w * w) ** (0.5 * a)
             feats[k] = term
         if self.expressions:
-            env = self._raw(q2[:, j] for j in range(self.n_variables))
+            if raw is None:
+                env = self._raw(q2[:, j] for j in range(self.n_variables))
+            else:
+                r2 = np.asarray(raw, dtype=float).reshape(q2.shape)
+                env = {n: r2[:, j] for j, n in enumerate(self.expr_names)}
             for k, e in self.expressions:
                 feats[k] = feats[k] * e.evaluate(env)
         if self.has_gains:
@@ -328,8 +337,8 @@ class FeatureSpec:
             for j, (n, c) in enumerate(zip(self.expr_names, columns))
         }
 
-    def casadi(self, q):
-        """Features of the CasADi column ``q`` as a column vector."""
+    def casadi(self, q, raw=None):
+        """Features of the CasADi column ``q`` as a column vector (``raw``: as :meth:`evaluate`'s)."""
         import casadi as ca
 
         feats = []
@@ -346,7 +355,10 @@ class FeatureSpec:
                 term = term * (z * z + float(self.smooth_width[k, j]) ** 2) ** (0.5 * float(self.smooth_exp[k, j]))
             feats.append(term)
         if self.expressions:
-            env = self._raw(q[j] for j in range(self.n_variables))
+            if raw is None:
+                env = self._raw(q[j] for j in range(self.n_variables))
+            else:
+                env = {n: raw[j] for j, n in enumerate(self.expr_names)}
             for k, e in self.expressions:
                 feats[k] = feats[k] * e.evaluate(env)
         assert self.gains is not None

@@ -651,11 +651,13 @@ class SimulationErrorSINDyC(BaseEstimator):
         x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
         xi = ca.SX.sym("xi", shape[0] * shape[1])
         coef = ca.reshape(xi, shape[1], shape[0]).T  # row-major, as numpy's ravel
+        reads_raw = sur._reads_raw()
 
         def f(xx):
             xs = ca.vertcat(*[xx[int(i)] for i in sur._is])
             q = ca.vertcat((xs - sur.x_center) / sur.x_scale, u / sur.u_scale)
-            learned = ca.mtimes(coef, sur.features_spec.casadi(q)) * ca.DM(sur.y_scale)
+            raw = ca.vertcat(xs, u) if reads_raw else None
+            learned = ca.mtimes(coef, sur.features_spec.casadi(q, raw)) * ca.DM(sur.y_scale)
             return full_state_symbolic(xx, learned, sur._il, sur._kin, "continuous", sur.dt_s)
 
         h = self.dt_s / int(self.substeps)

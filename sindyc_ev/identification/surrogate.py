@@ -329,10 +329,21 @@ class Surrogate(BaseSystem):
         x, u = self._broadcast(x, u)
         return self._features(x, u)
 
+    def _reads_raw(self) -> bool:
+        """Whether the expression features may read the physical states and inputs themselves: their variables
+        are scaled as this surrogate's (as every fit makes them), so the values are the same but exact."""
+        spec = self.features_spec
+        if spec is None or not spec.expressions or spec.expr_centers is None or spec.expr_scales is None:
+            return False
+        centers = np.concatenate([self.x_center, np.zeros(self.u_scale.shape[0])])
+        scales = np.concatenate([self.x_scale, self.u_scale])
+        return bool(np.array_equal(spec.expr_centers, centers) and np.array_equal(spec.expr_scales, scales))
+
     def _features(self, x, u) -> np.ndarray:
         q = self._q(x, u)
         if self.features_spec is not None:
-            return self.features_spec.evaluate(q)
+            raw = np.concatenate([x[..., self._is], u], axis=-1) if self._reads_raw() else None
+            return self.features_spec.evaluate(q, raw)
         lead = q.shape[:-1]
         return np.asarray(self._pysindy_library.transform(q.reshape(-1, q.shape[-1]))).reshape(lead + (-1,))
 
@@ -368,7 +379,8 @@ class Surrogate(BaseSystem):
             )
         xs = ca.vertcat(*[x[int(i)] for i in self._is]) if len(self._is) else ca.SX(0, 1)
         q = ca.vertcat((xs - self.x_center) / self.x_scale, u / self.u_scale)
-        learned = ca.mtimes(ca.DM(self.coef), self.features_spec.casadi(q)) * ca.DM(self.y_scale)
+        raw = ca.vertcat(xs, u) if self._reads_raw() else None
+        learned = ca.mtimes(ca.DM(self.coef), self.features_spec.casadi(q, raw)) * ca.DM(self.y_scale)
         out = full_state_symbolic(x, learned, self._il, self._kin, self.kind, self.dt_s)
         if not self._shift:
             return out

@@ -101,3 +101,36 @@ def test_a_latent_expression_feature_is_rescaled_on_the_fitted_simulation_as_the
     assert np.sqrt(np.mean(col**2)) == pytest.approx(1.0, rel=1e-9)  # unit RMS on the fitted simulation
     assert est.rescaled_features_["sqrt(h1_v)"]["fitted_gain"] == pytest.approx(gains[k] / 1e4, rel=0.5)
     assert est._rescaled(new, coef, [0], [tr], est._last_nodes) is None  # nothing left to rescale
+
+
+def test_a_square_root_at_its_zero_reads_the_level_itself_not_its_rescaled_rounding():
+    """An expression feature reads the physical state, not its scaled value scaled back: for this centre and
+    scale, ``(0 - c) / s * s + c`` is a rounding below zero, where ``sqrt`` is NaN; an empty tank's feature is 0
+    in numpy and in CasADi."""
+    from sindyc_ev.identification.estimator import SINDyCEstimator
+    from sindyc_ev.identification.export import surrogate_from_dict, surrogate_to_dict
+
+    system = System(
+        "two_tanks",
+        states=[("h1_v", "V"), ("h2_v", "V")],
+        inputs=[("u_v", "V")],
+        rhs=None,
+        fit_hints=FitHints(product_features=("sqrt(h1_v)", "sqrt(h2_v)")),
+    )
+    tr, x = _record(200, 1)
+    full = tr.replace(states=x)
+    est = SINDyCEstimator(library="linear+features", thresholds=(0.0,), dt_s=DT_S, exclusion=None)
+    data = surrogate_to_dict(est.fit([full], validation=[full], system=system).surrogate_)
+    c, s = 7.867217790136695, 1.8618560887866706
+    assert (0.0 - c) / s * s + c < 0.0  # the round trip this test is about
+    data["scaling"]["x_center"][1] = c
+    data["scaling"]["x_scale"][1] = s
+    data["library"]["expression_features"]["centers"][1] = c
+    data["library"]["expression_features"]["scales"][1] = s
+    sur = surrogate_from_dict(data, "test")
+    k = list(sur.feature_names).index("sqrt(h2_v)")
+    x0, u0 = np.array([[4.0, 0.0]]), np.array([[2.0]])
+    assert sur.features(x0, u0)[0, k] == 0.0
+    symbolic = np.asarray(sur.casadi_rhs(x0[0], u0[0]), float).ravel()
+    np.testing.assert_allclose(symbolic, sur.rhs(x0[0], u0[0]), rtol=1e-12)
+    assert np.all(np.isfinite(sur.rhs(x0[0], u0[0])))
