@@ -751,6 +751,9 @@ class SimulationErrorSINDyC(BaseEstimator):
             "show_eval_warnings": False,
         }  # IPOPT backs off from a trial point that overflows
         nlp: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
+        opts["jac_g"] = self._constraint_jacobian(F, trajs, int(g.shape[0]))
+        if self.hessian == "exact":
+            opts["hess_lag"] = self._lagrangian_hessian(F, trajs, meas, y_sd, y_all.shape[0], int(g.shape[0]))
         solver = _nlpsol(nlp, opts, bool(self.jit))
         return {
             "solver": solver,
@@ -769,6 +772,124 @@ class SimulationErrorSINDyC(BaseEstimator):
             "box": (lo_b, hi_b),
             "jit": bool(self.jit),
         }
+
+    def _lagrangian_hessian(self, F, trajs, meas, y_sd, n_y: int, n_g: int):
+        """IPOPT's ``nlp_hess_l`` of :meth:`_build`'s NLP, segment by segment: the same exact Hessian, built
+        from its structure.
+
+        The Lagrangian is a sum over segments of a function of one segment's start state and the
+        coefficients (its output errors and its end's multipliers) plus terms of constant Hessian (the
+        first sample's error, the ridge). Each segment's dense Hessian in (coefficients, start) is one SX
+        function, mapped over the segments as the NLP's steps are; a constant sparse matrix sums them
+        into the whole Hessian's nonzeros. Written here because CasADi's own Hessian of the mapped graph
+        cannot see that structure: the coefficients couple every segment, so it sweeps all of them once
+        per colour of the whole problem.
+        """
+        import casadi as ca
+
+        n, n_xi, m_len = F.size1_in(0), F.size1_in(2), int(self.shooting_samples)
+        m_in = F.size1_in(1)
+
+        def segment(length):
+            xi, s = ca.SX.sym("xi", n_xi), ca.SX.sym("s", n)
+            u, y = ca.SX.sym("u", m_in, length), ca.SX.sym("y", len(meas), length)
+            lam, sigma = ca.SX.sym("lam", n), ca.SX.sym("sigma")
+            x, err = s, 0
+            for i in range(length):
+                x = F(x, u[:, i], xi)
+                err = err + ca.sumsqr((x[meas] - y[:, i]) / ca.DM(y_sd))
+            z = ca.vertcat(xi, s)  # the order of the NLP's variables: coefficients first
+            hess = ca.triu(ca.hessian(sigma * err / n_y + ca.dot(lam, x), z)[0])
+            return ca.Function("segment_hess", [xi, s, u, y, lam, sigma], [hess])
+
+        n_w = n_xi + sum(n * (-(-(tr.time_s.size - 1) // m_len)) for tr in trajs)
+        w, lam_f, lam_g = ca.MX.sym("x", n_w), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
+        xi = w[:n_xi]
+        diag = np.zeros(n_w)  # the constant part, times lam_f: the ridge and each record's first error
+        diag[:n_xi] = 2.0 * float(self.ridge)
+        pieces, rows, cols = [], [], []
+        at_w, at_g = n_xi, 0
+        for tr in trajs:
+            y = np.asarray(tr.states, float)[:, meas]
+            u = np.asarray(tr.inputs, float)
+            k_full, rest = divmod(y.shape[0] - 1, m_len)
+            n_seg = k_full + (1 if rest else 0)
+            s = ca.reshape(w[at_w : at_w + n * n_seg], n, n_seg)
+            lam = ca.horzcat(ca.reshape(lam_g[at_g : at_g + n * (n_seg - 1)], n, n_seg - 1), ca.DM.zeros(n, 1))
+            diag[at_w + np.asarray(meas, int)] += 2.0 / n_y / np.asarray(y_sd, float) ** 2
+            for first, count, length in ((0, k_full, m_len), (k_full, 1 if rest else 0, rest)):
+                if not count:
+                    continue
+                h = segment(length)
+                a, b = first * m_len, first * m_len + count * length
+                out = h.map(count, *map_threads(self.threads, count))(
+                    ca.repmat(xi, 1, count),
+                    s[:, first : first + count],
+                    ca.DM(u[a:b].T),
+                    ca.DM(y[1 + a : 1 + b].T),
+                    lam[:, first : first + count],
+                    ca.repmat(lam_f, 1, count),
+                )
+                pieces.append(out.nz[:])  # the segments' nonzeros one after the other
+                r, c = h.sparsity_out(0).get_triplet()
+                for j in range(first, first + count):
+                    var = np.concatenate([np.arange(n_xi), at_w + j * n + np.arange(n)])
+                    rows.append(var[r])
+                    cols.append(var[c])
+            at_w += n * n_seg
+            at_g += n * (n_seg - 1)
+        rows.append(np.arange(n_w))
+        cols.append(np.arange(n_w))
+        hess = _sparse_sum((n_w, n_w), ca.vertcat(*pieces, lam_f * ca.DM(diag)), rows, cols)
+        return ca.Function(
+            "nlp_hess_l",
+            [w, ca.MX.sym("p", 0), lam_f, lam_g],
+            [hess],
+            ["x", "p", "lam_f", "lam_g"],
+            ["triu_hess_gamma_x_x"],  # CasADi's names: a compiled library is read by them
+        )
+
+    def _constraint_jacobian(self, F, trajs, n_g: int):
+        """IPOPT's ``nlp_jac_g`` of :meth:`_build`'s NLP (continuity ``end_j - s_{j+1} = 0``), segment by segment:
+        each segment's end and its dense Jacobian in (coefficients, start) are one SX function mapped over
+        the segments, the ``-I`` of the next start a constant (:meth:`_lagrangian_hessian`'s reason)."""
+        import casadi as ca
+
+        n, n_xi, m_len = F.size1_in(0), F.size1_in(2), int(self.shooting_samples)
+        xi_s, s_s, u_s = ca.SX.sym("xi", n_xi), ca.SX.sym("s", n), ca.SX.sym("u", F.size1_in(1), m_len)
+        x = s_s
+        for i in range(m_len):
+            x = F(x, u_s[:, i], xi_s)
+        seg = ca.Function("segment_jac", [xi_s, s_s, u_s], [x, ca.jacobian(x, ca.vertcat(xi_s, s_s))])
+        r_loc, c_loc = seg.sparsity_out(1).get_triplet()
+        n_w = n_xi + sum(n * (-(-(tr.time_s.size - 1) // m_len)) for tr in trajs)
+        w = ca.MX.sym("x", n_w)
+        xi = w[:n_xi]
+        g, pieces, rows, cols = [], [], [], []
+        at_w, at_g = n_xi, 0
+        for tr in trajs:
+            u = np.asarray(tr.inputs, float)
+            n_seg = -(-(tr.time_s.size - 1) // m_len)
+            count = n_seg - 1  # segments whose end meets the next start: full ones only
+            if count:
+                s = ca.reshape(w[at_w : at_w + n * n_seg], n, n_seg)
+                ends, jac = seg.map(count, *map_threads(self.threads, count))(
+                    ca.repmat(xi, 1, count), s[:, :count], ca.DM(u[: count * m_len].T)
+                )
+                g.append(ca.vec(ends - s[:, 1:]))
+                pieces.append(jac.nz[:])
+                for j in range(count):
+                    var = np.concatenate([np.arange(n_xi), at_w + j * n + np.arange(n)])
+                    rows.append(at_g + j * n + np.asarray(r_loc))
+                    cols.append(var[c_loc])
+                rows.append(at_g + np.arange(n * count))
+                cols.append(at_w + n + np.arange(n * count))
+                pieces.append(ca.MX(ca.DM(-np.ones(n * count))))
+            at_w += n * n_seg
+            at_g += n * count
+        gv = ca.vertcat(*g) if g else ca.MX(0, 1)
+        jac_g = _sparse_sum((n_g, n_w), ca.vertcat(*pieces), rows, cols) if rows else ca.MX(n_g, n_w)
+        return ca.Function("nlp_jac_g", [w, ca.MX.sym("p", 0)], [gv, jac_g], ["x", "p"], ["g", "jac_g_x"])
 
     def _run(self, problem, w0, mask, warm: bool = False):
         free = mask.ravel()  # a removed coefficient is fixed at 0; a signed one keeps its sign
@@ -1032,9 +1153,29 @@ def _nlpsol(nlp: dict, opts: dict, jit: bool):
         return solver
     from sindyc_ev.codegen import compiled_nlpsol
 
+    compiled_opts = {k: v for k, v in opts.items() if k not in ("hess_lag", "jac_g")}  # compiled in the library
     return compiled_nlpsol(
-        "sim_error", "ipopt", solver, opts, error=IdentificationError, who="SimulationErrorSINDyC(jit=True)"
+        "sim_error", "ipopt", solver, compiled_opts, error=IdentificationError, who="SimulationErrorSINDyC(jit=True)"
     )
+
+
+def _sparse_sum(shape: tuple[int, int], values, rows: list, cols: list):
+    """The sparse MX matrix of ``shape`` whose entry (i, j) sums the ``values`` (an MX column) placed at
+    ``(rows, cols)`` (lists of index arrays, concatenated): a constant sparse matrix times ``values``."""
+    import casadi as ca
+    import scipy.sparse as sps
+
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    pattern = sps.csc_matrix((np.ones(r.size), (r, c)), shape=shape)
+    pattern.sum_duplicates()
+    pattern.sort_indices()
+    index = sps.csc_matrix((np.arange(1.0, pattern.nnz + 1), pattern.indices, pattern.indptr), shape=shape)
+    to_nz = np.asarray(index[r, c]).ravel().astype(int) - 1  # each value's place among the nonzeros
+    total = sps.csc_matrix((np.ones(r.size), (to_nz, np.arange(r.size))), shape=(pattern.nnz, r.size))
+    total_sp = ca.Sparsity(int(total.shape[0]), int(total.shape[1]), total.indptr.tolist(), total.indices.tolist())
+    total_dm = ca.DM(total_sp, total.data)
+    sp = ca.Sparsity(int(shape[0]), int(shape[1]), pattern.indptr.tolist(), pattern.indices.tolist())
+    return ca.MX(sp, ca.mtimes(total_dm, values))
 
 
 def _coarsen(tr, k: int):

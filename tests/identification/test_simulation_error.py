@@ -472,3 +472,28 @@ def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(identified
     shown = terminal.getvalue()
     assert "simulation-error sweep (linear)" in shown and "3/3" in shown and "terms, validation" in shown
     assert "sweep" not in piped
+
+
+@pytest.mark.parametrize(("library", "shooting_samples", "second_n"), [("poly2", 1, 40), ("linear", 24, 25)])
+def test_the_structured_derivatives_are_casadi_s_own_to_rounding(library, shooting_samples, second_n):
+    """The NLP's constraint Jacobian and Lagrangian Hessian, built segment by segment, equal the ones CasADi
+    derives from the whole NLP at a point off the solution: on two records of different lengths, with 24-sample
+    segments the first ending in a shorter one and the second a single segment (no continuity constraint)."""
+    import casadi as ca
+
+    records = [_traj(100, 1)[0], _traj(second_n, 3)[0]]
+    est = SimulationErrorSINDyC(library=library, dt_s=DT_S, shooting_samples=shooting_samples, max_rounds=1, max_iter=3)
+    problem = est.fit(records, system=cascade)._problem
+    ours = {"nlp_jac_g": problem["opts"]["jac_g"], "nlp_hess_l": problem["opts"]["hess_lag"]}
+    plain = {k: v for k, v in problem["opts"].items() if k not in ("hess_lag", "jac_g")}
+    reference = ca.nlpsol("reference", "ipopt", problem["nlp"], plain)
+    rng = np.random.default_rng(0)
+    w = problem["w0"] * (1 + 0.1 * rng.standard_normal(problem["w0"].size))
+    lam_g = rng.standard_normal(problem["n_g"])
+    for name, args in (("nlp_jac_g", (w, [])), ("nlp_hess_l", (w, [], 0.7, lam_g))):
+        got, want = ours[name].call(list(args)), reference.get_function(name).call(list(args))
+        assert len(got) == len(want)
+        for a, b in zip(got, want):
+            a, b = ca.DM(a), ca.DM(b)
+            assert a.sparsity() == b.sparsity() and np.any(b.full() != 0)
+            np.testing.assert_allclose(a.full(), b.full(), rtol=1e-12, atol=1e-12 * np.abs(b.full()).max())
