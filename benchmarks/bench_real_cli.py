@@ -17,11 +17,15 @@ flag, which sets the protocol, not the fit.
 
 Usage::
 
-    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1] [--jit] [--serial]
+    python benchmarks/bench_real_cli.py [--emps DIR] [--repeat 1] [--jit] [--serial] [--baseline REV]
 
 ``--jit`` also runs each command with ``--jit`` twice, the compile cache a fresh folder: the first run
 compiles the NLPs' functions, the second loads them (``jit`` in the result: walls and the test RMSE,
 which must be the interpreted run's to the last digit).
+
+``--baseline REV`` runs each command on that commit's tree too (its own ``sindyc_ev/data/systems.py``),
+alternating with this checkout's, ``--repeat`` times each (``baseline`` in the result: both trees' walls and CPU
+seconds, the paired ratios this / baseline and their medians, and both test RMSEs).
 
 ``--serial`` runs each command with ``--jobs 1`` too (the NLP's shooting segments on one thread instead of
 every core), alternating with the default run, ``--repeat`` times each (``serial`` in the result: walls, the
@@ -43,7 +47,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _trees import ROOT, compile_tree  # benchmarks/_trees.py (this script's folder is on sys.path)
+from _trees import ROOT, compile_tree, extract  # benchmarks/_trees.py (this script's folder is on sys.path)
 
 from sindyc_ev.data import cascaded_tanks, emps
 from sindyc_ev.data import systems as data_systems
@@ -64,10 +68,14 @@ def _run(cmd: list[str], env) -> tuple[int, float, float, str]:
     return p.returncode, time.perf_counter() - t0, _child_cpu_s() - c0, (p.stdout + p.stderr)[-2000:]
 
 
-def measure(name, system_name, bench, extra, repeat, workdir: Path, env=None, tag: str = "") -> dict:
+def measure(name, system_name, bench, extra, repeat, workdir: Path, env=None, tag: str = "", tree=None) -> dict:
+    """``repeat`` runs of the command; ``tree``: an extracted source tree (``PYTHONPATH``), its own System file."""
     train_csv, test_csv = bench.write_csv(workdir / name)
-    spec = f"{data_systems.__file__}:{system_name}"
+    systems_py = data_systems.__file__ if tree is None else str(tree / "sindyc_ev" / "data" / "systems.py")
+    spec = f"{systems_py}:{system_name}"
     env = dict(os.environ) if env is None else env
+    if tree is not None:
+        env = dict(env, PYTHONPATH=str(tree))
     runs = []
     for k in range(repeat):
         out = workdir / f"{name}{tag}_run{k}"
@@ -139,6 +147,36 @@ def measure_with_serial(name, system_name, bench, extra, repeat, workdir: Path) 
     return out
 
 
+def measure_with_baseline(name, system_name, bench, extra, repeat, workdir: Path, base: Path, rev: str) -> dict:
+    """The command on the baseline tree ``base`` and on this checkout, alternating (baseline first), ``repeat``
+    times each; this checkout's result with a ``baseline`` entry: walls, CPU seconds, paired ratios, test RMSEs."""
+    both: dict = {"baseline": [], "this": []}
+    for k in range(repeat):
+        both["baseline"].append(measure(name, system_name, bench, extra, 1, workdir, tag=f"_base{k}", tree=base))
+        both["this"].append(measure(name, system_name, bench, extra, 1, workdir, tag=f"_this{k}"))
+    out = dict(both["this"][0])
+    out["runs"] = [r["runs"][0] for r in both["this"]]
+    base_runs = [r["runs"][0] for r in both["baseline"]]
+    out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
+    out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
+    rmses = [r["test_rmse"] for r in out["runs"] if r["test_rmse"] is not None]
+    out["test_rmse"] = statistics.median(rmses) if rmses else None
+    wall_ratios = [a["wall_s"] / b["wall_s"] for a, b in zip(out["runs"], base_runs)]
+    cpu_ratios = [a["cpu_s"] / b["cpu_s"] for a, b in zip(out["runs"], base_runs)]
+    out["baseline"] = {
+        "rev": rev,
+        "runs": [{k: v for k, v in r.items() if k != "output_tail"} for r in base_runs],
+        "median_wall_s": statistics.median(r["wall_s"] for r in base_runs),
+        "median_cpu_s": statistics.median(r["cpu_s"] for r in base_runs),
+        "test_rmse": [r["test_rmse"] for r in base_runs],
+        "wall_ratios_this_over_baseline": wall_ratios,
+        "cpu_ratios_this_over_baseline": cpu_ratios,
+        "wall_ratio_median": statistics.median(wall_ratios),
+        "cpu_ratio_median": statistics.median(cpu_ratios),
+    }
+    return out
+
+
 def _compare(name, r) -> None:
     """The ratio of the CLI's test RMSE to the protocol's best setting (``real.json``)."""
     best = json.loads(BEST.read_text()).get(name, {}) if BEST.is_file() else {}
@@ -160,9 +198,14 @@ def main(argv=None) -> int:
     )
     p.add_argument("--starts", type=int, default=1, help="also each command with --starts K (K > 1), once")
     p.add_argument("--serial", action="store_true", help="also each command with --jobs 1, alternating")
+    p.add_argument("--baseline", metavar="REV", help="also each command on that commit's tree, alternating")
     args = p.parse_args(argv)
+    if args.baseline and args.serial:
+        p.error("--baseline and --serial are measured in separate runs")
 
     def main_run(name, system_name, b, extra):
+        if args.baseline:
+            return measure_with_baseline(name, system_name, b, extra, args.repeat, work, base, args.baseline)
         if args.serial:
             return measure_with_serial(name, system_name, b, extra, args.repeat, work)
         return measure(name, system_name, b, extra, args.repeat, work)
@@ -172,6 +215,7 @@ def main(argv=None) -> int:
     results["what"] = __doc__.split("\n\n")[1]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
+        base = extract(args.baseline, work / "baseline") if args.baseline else Path()
         if not args.skip_tanks and not args.compare_only:
             b = cascaded_tanks()
             results["cascaded_tanks"] = main_run("cascaded_tanks", "tanks", b, [])
@@ -206,6 +250,13 @@ def main(argv=None) -> int:
                 f"(best setting {r['best_setting_rmse']}, ratio {r['ratio_to_best']}), "
                 f"{r['median_wall_s']:.1f} s wall, {r['median_cpu_s']:.1f} s CPU (target {r['time_target_s']:g} s)"
             )
+            br = r.get("baseline")
+            if br:
+                print(
+                    f"  baseline {br['rev']}: {br['median_wall_s']:.1f} s wall, {br['median_cpu_s']:.1f} s CPU; "
+                    f"this / baseline: wall {br['wall_ratio_median']:.3f}, CPU {br['cpu_ratio_median']:.3f} "
+                    f"(medians of {len(br['runs'])} pairs); its test RMSE {br['test_rmse']}"
+                )
             sr = r.get("serial")
             if sr:
                 print(
