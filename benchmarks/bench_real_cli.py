@@ -50,7 +50,6 @@ from pathlib import Path
 from _trees import ROOT, compile_tree, extract  # benchmarks/_trees.py (this script's folder is on sys.path)
 
 from sindyc_ev.data import cascaded_tanks, emps
-from sindyc_ev.data import systems as data_systems
 
 RESULTS = Path(__file__).resolve().parent / "results" / "real_cli.json"
 BEST = Path(__file__).resolve().parent / "results" / "real.json"
@@ -62,26 +61,28 @@ def _child_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _run(cmd: list[str], env) -> tuple[int, float, float, str]:
+def _run(cmd: list[str], env, cwd: Path) -> tuple[int, float, float, str]:
     c0, t0 = _child_cpu_s(), time.perf_counter()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    p = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True)
     return p.returncode, time.perf_counter() - t0, _child_cpu_s() - c0, (p.stdout + p.stderr)[-2000:]
 
 
 def measure(name, system_name, bench, extra, repeat, workdir: Path, env=None, tag: str = "", tree=None) -> dict:
-    """``repeat`` runs of the command; ``tree``: an extracted source tree (``PYTHONPATH``), its own System file."""
+    """``repeat`` runs of the command on source tree ``tree`` (default: this checkout's), its own System file.
+
+    The child imports the tree's package (``PYTHONPATH``) and runs in ``workdir``: a command started in a
+    checkout would import that checkout's package first (``python -m`` puts its folder before ``PYTHONPATH``).
+    """
     train_csv, test_csv = bench.write_csv(workdir / name)
-    systems_py = data_systems.__file__ if tree is None else str(tree / "sindyc_ev" / "data" / "systems.py")
-    spec = f"{systems_py}:{system_name}"
-    env = dict(os.environ) if env is None else env
-    if tree is not None:
-        env = dict(env, PYTHONPATH=str(tree))
+    tree = ROOT if tree is None else tree
+    spec = f"{tree / 'sindyc_ev' / 'data' / 'systems.py'}:{system_name}"
+    env = dict(os.environ if env is None else env, PYTHONPATH=str(tree))
     runs = []
     for k in range(repeat):
         out = workdir / f"{name}{tag}_run{k}"
         cmd = [sys.executable, "-m", "sindyc_ev", "identify", "--system", spec, "--csv", str(train_csv)]
         cmd += ["--test", str(test_csv), *extra, "--out", str(out)]
-        rc, wall, cpu, tail = _run(cmd, env)
+        rc, wall, cpu, tail = _run(cmd, env, workdir)
         rmse = None
         if rc == 0:
             rep = json.loads((out / "validation.json").read_text())
