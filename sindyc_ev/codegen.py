@@ -111,14 +111,19 @@ def compiled_nlpsol(
     *,
     error: type[Exception] = SindycEvError,
     who: str = "jit",
+    keep_interpreted: tuple[str, ...] = (),
 ):
     """``casadi.nlpsol(name, plugin, ...)`` on the NLP functions of ``interpreted`` compiled to machine code.
 
     CasADi generates C code for every function the interpreted solver evaluates (objective,
     constraints, their derivatives, the Lagrangian's Hessian) and for its oracle ``nlp``, compiled
-    once by :func:`compiled_library`. ``opts`` are the solver's options.
+    once by :func:`compiled_library`. ``opts`` are the solver's options. ``keep_interpreted``: functions
+    (``"nlp_hess_l"``, ``"nlp_jac_g"``) given in ``opts`` (``hess_lag``, ``jac_g``) that are not compiled
+    but evaluated as they are (a structured one whose unrolled code would take the compiler minutes).
     """
-    functions = [interpreted.oracle()] + [interpreted.get_function(fn) for fn in interpreted.get_function()]
+    functions = [interpreted.oracle()] + [
+        interpreted.get_function(fn) for fn in interpreted.get_function() if fn not in keep_interpreted
+    ]
     return ca.nlpsol(name, plugin, str(compiled_library(functions, cache_dir, error=error, who=who)), opts)
 
 

@@ -1153,9 +1153,17 @@ def _nlpsol(nlp: dict, opts: dict, jit: bool):
         return solver
     from sindyc_ev.codegen import compiled_nlpsol
 
-    compiled_opts = {k: v for k, v in opts.items() if k not in ("hess_lag", "jac_g")}  # compiled in the library
+    # the structured derivatives (hess_lag, jac_g) stay interpreted: unrolled over a segment's samples, their C
+    # takes the compiler minutes; the iterates are the interpreted solver's all the same
+    kept = tuple(name for name, opt in (("nlp_hess_l", "hess_lag"), ("nlp_jac_g", "jac_g")) if opt in opts)
     return compiled_nlpsol(
-        "sim_error", "ipopt", solver, compiled_opts, error=IdentificationError, who="SimulationErrorSINDyC(jit=True)"
+        "sim_error",
+        "ipopt",
+        solver,
+        opts,
+        error=IdentificationError,
+        who="SimulationErrorSINDyC(jit=True)",
+        keep_interpreted=kept,
     )
 
 
