@@ -119,7 +119,7 @@ def compiled_nlpsol(
     constraints, their derivatives, the Lagrangian's Hessian) and for its oracle ``nlp``, compiled
     once by :func:`compiled_library`. ``opts`` are the solver's options. ``keep_interpreted``: functions
     (``"nlp_hess_l"``, ``"nlp_jac_g"``) given in ``opts`` (``hess_lag``, ``jac_g``) that are not compiled
-    but evaluated as they are (a structured one whose unrolled code would take the compiler minutes).
+    but evaluated as they are (a structured one whose unrolled generated code is very large).
     """
     functions = [interpreted.oracle()] + [
         interpreted.get_function(fn) for fn in interpreted.get_function() if fn not in keep_interpreted

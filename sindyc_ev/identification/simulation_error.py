@@ -651,7 +651,7 @@ class SimulationErrorSINDyC(BaseEstimator):
         x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
         xi = ca.SX.sym("xi", shape[0] * shape[1])
         coef = ca.reshape(xi, shape[1], shape[0]).T  # row-major, as numpy's ravel
-        reads_raw = sur._reads_raw()
+        reads_raw = sur._raw_ok
 
         def f(xx):
             xs = ca.vertcat(*[xx[int(i)] for i in sur._is])
@@ -751,9 +751,9 @@ class SimulationErrorSINDyC(BaseEstimator):
             "show_eval_warnings": False,
         }  # IPOPT backs off from a trial point that overflows
         nlp: dict[str, Any] = {"x": ca.vertcat(*w), "f": f, "g": g}
-        opts["jac_g"] = self._constraint_jacobian(F, trajs, int(g.shape[0]))
+        opts["jac_g"] = self._constraint_jacobian(F, trajs, counts, int(g.shape[0]))
         if self.hessian == "exact":
-            opts["hess_lag"] = self._lagrangian_hessian(F, trajs, meas, y_sd, y_all.shape[0], int(g.shape[0]))
+            opts["hess_lag"] = self._lagrangian_hessian(F, trajs, counts, meas, y_sd, y_all.shape[0], int(g.shape[0]))
         solver = _nlpsol(nlp, opts, bool(self.jit))
         return {
             "solver": solver,
@@ -773,7 +773,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             "jit": bool(self.jit),
         }
 
-    def _lagrangian_hessian(self, F, trajs, meas, y_sd, n_y: int, n_g: int):
+    def _lagrangian_hessian(self, F, trajs, counts: list[int], meas, y_sd, n_y: int, n_g: int):
         """IPOPT's ``nlp_hess_l`` of :meth:`_build`'s NLP, segment by segment: the same exact Hessian, built
         from its structure.
 
@@ -783,7 +783,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         function, mapped over the segments as the NLP's steps are; a constant sparse matrix sums them
         into the whole Hessian's nonzeros. Written here because CasADi's own Hessian of the mapped graph
         cannot see that structure: the coefficients couple every segment, so it sweeps all of them once
-        per colour of the whole problem.
+        per colour of the whole problem. ``counts``: each record's number of segments, as :meth:`_build` laid
+        out the variables.
         """
         import casadi as ca
 
@@ -802,25 +803,25 @@ class SimulationErrorSINDyC(BaseEstimator):
             hess = ca.triu(ca.hessian(sigma * err / n_y + ca.dot(lam, x), z)[0])
             return ca.Function("segment_hess", [xi, s, u, y, lam, sigma], [hess])
 
-        n_w = n_xi + sum(n * (-(-(tr.time_s.size - 1) // m_len)) for tr in trajs)
+        segments: dict[int, Any] = {}  # by length: the full one and a record's shorter last one
+        n_w = n_xi + n * sum(counts)
         w, lam_f, lam_g = ca.MX.sym("x", n_w), ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
         xi = w[:n_xi]
         diag = np.zeros(n_w)  # the constant part, times lam_f: the ridge and each record's first error
         diag[:n_xi] = 2.0 * float(self.ridge)
         pieces, rows, cols = [], [], []
         at_w, at_g = n_xi, 0
-        for tr in trajs:
+        for tr, n_seg in zip(trajs, counts):
             y = np.asarray(tr.states, float)[:, meas]
             u = np.asarray(tr.inputs, float)
             k_full, rest = divmod(y.shape[0] - 1, m_len)
-            n_seg = k_full + (1 if rest else 0)
             s = ca.reshape(w[at_w : at_w + n * n_seg], n, n_seg)
             lam = ca.horzcat(ca.reshape(lam_g[at_g : at_g + n * (n_seg - 1)], n, n_seg - 1), ca.DM.zeros(n, 1))
             diag[at_w + np.asarray(meas, int)] += 2.0 / n_y / np.asarray(y_sd, float) ** 2
             for first, count, length in ((0, k_full, m_len), (k_full, 1 if rest else 0, rest)):
                 if not count:
                     continue
-                h = segment(length)
+                h = segments[length] = segments.get(length) or segment(length)
                 a, b = first * m_len, first * m_len + count * length
                 out = h.map(count, *map_threads(self.threads, count))(
                     ca.repmat(xi, 1, count),
@@ -849,7 +850,7 @@ class SimulationErrorSINDyC(BaseEstimator):
             ["triu_hess_gamma_x_x"],  # CasADi's names: a compiled library is read by them
         )
 
-    def _constraint_jacobian(self, F, trajs, n_g: int):
+    def _constraint_jacobian(self, F, trajs, counts: list[int], n_g: int):
         """IPOPT's ``nlp_jac_g`` of :meth:`_build`'s NLP (continuity ``end_j - s_{j+1} = 0``), segment by segment:
         each segment's end and its dense Jacobian in (coefficients, start) are one SX function mapped over
         the segments, the ``-I`` of the next start a constant (:meth:`_lagrangian_hessian`'s reason)."""
@@ -862,14 +863,13 @@ class SimulationErrorSINDyC(BaseEstimator):
             x = F(x, u_s[:, i], xi_s)
         seg = ca.Function("segment_jac", [xi_s, s_s, u_s], [x, ca.jacobian(x, ca.vertcat(xi_s, s_s))])
         r_loc, c_loc = seg.sparsity_out(1).get_triplet()
-        n_w = n_xi + sum(n * (-(-(tr.time_s.size - 1) // m_len)) for tr in trajs)
+        n_w = n_xi + n * sum(counts)
         w = ca.MX.sym("x", n_w)
         xi = w[:n_xi]
         g, pieces, rows, cols = [], [], [], []
         at_w, at_g = n_xi, 0
-        for tr in trajs:
+        for tr, n_seg in zip(trajs, counts):
             u = np.asarray(tr.inputs, float)
-            n_seg = -(-(tr.time_s.size - 1) // m_len)
             count = n_seg - 1  # segments whose end meets the next start: full ones only
             if count:
                 s = ca.reshape(w[at_w : at_w + n * n_seg], n, n_seg)
@@ -1153,8 +1153,8 @@ def _nlpsol(nlp: dict, opts: dict, jit: bool):
         return solver
     from sindyc_ev.codegen import compiled_nlpsol
 
-    # the structured derivatives (hess_lag, jac_g) stay interpreted: unrolled over a segment's samples, their C
-    # takes the compiler minutes; the iterates are the interpreted solver's all the same
+    # the structured derivatives (hess_lag, jac_g) stay interpreted: unrolled over a segment's samples, their
+    # generated C is very large; the iterates are the interpreted solver's all the same
     kept = tuple(name for name, opt in (("nlp_hess_l", "hess_lag"), ("nlp_jac_g", "jac_g")) if opt in opts)
     return compiled_nlpsol(
         "sim_error",

@@ -189,6 +189,7 @@ class Surrogate(BaseSystem):
             (self.states.index(s), src in self.states, (self.states if src in self.states else self.inputs).index(src))
             for s, src in self.shifts.items()
         ]
+        self._raw_ok = self._reads_raw()
         self._true = None
         self.envelope = None
         self.set_envelope(envelope)
@@ -331,7 +332,8 @@ class Surrogate(BaseSystem):
 
     def _reads_raw(self) -> bool:
         """Whether the expression features may read the physical states and inputs themselves: their variables
-        are scaled as this surrogate's (as every fit makes them), so the values are the same but exact."""
+        are scaled as this surrogate's (as every fit makes them), so the values are the same but exact. Decided
+        once, at construction (``_raw_ok``): a surrogate's scaling is not reassigned."""
         spec = self.features_spec
         if spec is None or not spec.expressions or spec.expr_centers is None or spec.expr_scales is None:
             return False
@@ -342,7 +344,7 @@ class Surrogate(BaseSystem):
     def _features(self, x, u) -> np.ndarray:
         q = self._q(x, u)
         if self.features_spec is not None:
-            raw = np.concatenate([x[..., self._is], u], axis=-1) if self._reads_raw() else None
+            raw = np.concatenate([x[..., self._is], u], axis=-1) if self._raw_ok else None
             return self.features_spec.evaluate(q, raw)
         lead = q.shape[:-1]
         return np.asarray(self._pysindy_library.transform(q.reshape(-1, q.shape[-1]))).reshape(lead + (-1,))
@@ -379,7 +381,7 @@ class Surrogate(BaseSystem):
             )
         xs = ca.vertcat(*[x[int(i)] for i in self._is]) if len(self._is) else ca.SX(0, 1)
         q = ca.vertcat((xs - self.x_center) / self.x_scale, u / self.u_scale)
-        raw = ca.vertcat(xs, u) if self._reads_raw() else None
+        raw = ca.vertcat(xs, u) if self._raw_ok else None
         learned = ca.mtimes(ca.DM(self.coef), self.features_spec.casadi(q, raw)) * ca.DM(self.y_scale)
         out = full_state_symbolic(x, learned, self._il, self._kin, self.kind, self.dt_s)
         if not self._shift:

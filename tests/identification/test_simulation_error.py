@@ -474,17 +474,22 @@ def test_on_a_terminal_identify_shows_the_simulation_sweep_s_progress(identified
     assert "sweep" not in piped
 
 
-@pytest.mark.parametrize(("library", "shooting_samples", "second_n"), [("poly2", 1, 40), ("linear", 24, 25)])
-def test_the_structured_derivatives_are_casadi_s_own_to_rounding(library, shooting_samples, second_n):
+@pytest.mark.parametrize(
+    ("library", "shooting_samples", "lengths"), [("poly2", 1, (100, 40)), ("linear", 24, (100, 25, 22, 30))]
+)
+def test_the_structured_derivatives_are_casadi_s_own_to_rounding(library, shooting_samples, lengths):
     """The NLP's constraint Jacobian and Lagrangian Hessian, built segment by segment, equal the ones CasADi
-    derives from the whole NLP at a point off the solution: on two records of different lengths, with 24-sample
-    segments the first ending in a shorter one and the second a single segment (no continuity constraint)."""
+    derives from the whole NLP at a point off the solution, and are the ones IPOPT is given: on records of
+    different lengths; with 24-sample segments, one ending in a shorter segment, one a single segment (no
+    continuity constraint), one shorter than a segment, one a full segment and a shorter one."""
     import casadi as ca
 
-    records = [_traj(100, 1)[0], _traj(second_n, 3)[0]]
+    records = [_traj(n, seed)[0] for seed, n in enumerate(lengths, start=1)]
     est = SimulationErrorSINDyC(library=library, dt_s=DT_S, shooting_samples=shooting_samples, max_rounds=1, max_iter=3)
     problem = est.fit(records, system=cascade)._problem
     ours = {"nlp_jac_g": problem["opts"]["jac_g"], "nlp_hess_l": problem["opts"]["hess_lag"]}
+    for name, f in ours.items():  # the solver evaluates the functions given, not derivatives of its own
+        assert problem["solver"].get_function(name).serialize() == f.serialize()
     plain = {k: v for k, v in problem["opts"].items() if k not in ("hess_lag", "jac_g")}
     reference = ca.nlpsol("reference", "ipopt", problem["nlp"], plain)
     rng = np.random.default_rng(0)
@@ -497,3 +502,11 @@ def test_the_structured_derivatives_are_casadi_s_own_to_rounding(library, shooti
             a, b = ca.DM(a), ca.DM(b)
             assert a.sparsity() == b.sparsity() and np.any(b.full() != 0)
             np.testing.assert_allclose(a.full(), b.full(), rtol=1e-12, atol=1e-12 * np.abs(b.full()).max())
+
+
+def test_a_limited_memory_fit_is_given_only_the_structured_jacobian():
+    """With IPOPT's quasi-Newton Hessian no Hessian is built; the constraint Jacobian is still the structured one."""
+    est = SimulationErrorSINDyC(library="linear", dt_s=DT_S, hessian="limited-memory", max_rounds=1, max_iter=5)
+    problem = est.fit([_traj(60, 1)[0]], system=cascade)._problem
+    assert "hess_lag" not in problem["opts"] and "jac_g" in problem["opts"]
+    assert problem["opts"]["ipopt.hessian_approximation"] == "limited-memory"
