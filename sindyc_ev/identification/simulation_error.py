@@ -821,7 +821,9 @@ class SimulationErrorSINDyC(BaseEstimator):
             for first, count, length in ((0, k_full, m_len), (k_full, 1 if rest else 0, rest)):
                 if not count:
                     continue
-                h = segments[length] = segments.get(length) or segment(length)
+                if length not in segments:
+                    segments[length] = segment(length)
+                h = segments[length]
                 a, b = first * m_len, first * m_len + count * length
                 out = h.map(count, *map_threads(self.threads, count))(
                     ca.repmat(xi, 1, count),
