@@ -1301,6 +1301,8 @@ def identify_simulation(
         unit="fit",
         disable=not progress,
         leave=False,
+        mininterval=0,  # each update is a whole IPOPT fit: every one is shown (tqdm's rate limit skipped fast ones)
+        miniters=1,
     )
 
     def one_start(seed):
@@ -1328,8 +1330,10 @@ def identify_simulation(
             score = _score(val)
             status = "ok" if np.isfinite(score) else "diverged in the validation free run"
             sweep.append(SweepPoint(thr, int(np.count_nonzero(est.coef_)), score, status))
-            bar.set_postfix_str(f"threshold {thr:g}: {sweep[-1].complexity} terms, validation {score:.3g} %")
-            bar.update(1)
+            bar.set_postfix_str(
+                f"threshold {thr:g}: {sweep[-1].complexity} terms, validation {score:.3g} %", refresh=False
+            )
+            bar.update(1)  # shows the count and that postfix together
             fits.append(est)
             runs.append(val)
             prev = est
