@@ -123,18 +123,24 @@ def measure_jit(name, system_name, bench, extra, workdir: Path, interpreted: dic
     }
 
 
+def _merged(results: list[dict]) -> dict:
+    """One-run results of the same command (:func:`measure`, ``repeat`` 1) as one: their runs, the medians."""
+    out = dict(results[0])
+    out["runs"] = [r["runs"][0] for r in results]
+    out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
+    out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
+    rmses = [r["test_rmse"] for r in out["runs"] if r["test_rmse"] is not None]
+    out["test_rmse"] = statistics.median(rmses) if rmses else None
+    return out
+
+
 def measure_with_serial(name, system_name, bench, extra, repeat, workdir: Path) -> dict:
     """The command as given and with ``--jobs 1``, alternating, ``repeat`` times each."""
     both: dict = {"default": [], "serial": []}
     for k in range(repeat):
         for tag, more in (("default", []), ("serial", ["--jobs", "1"])):
             both[tag].append(measure(name, system_name, bench, [*extra, *more], 1, workdir, tag=f"_{tag}{k}"))
-    out = dict(both["default"][0])
-    out["runs"] = [r["runs"][0] for r in both["default"]]
-    out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
-    out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
-    rmses = [r["test_rmse"] for r in out["runs"] if r["test_rmse"] is not None]
-    out["test_rmse"] = statistics.median(rmses) if rmses else None
+    out = _merged(both["default"])
     ser = [r["runs"][0] for r in both["serial"]]
     out["serial"] = {
         "command": both["serial"][0]["command"],
@@ -155,13 +161,8 @@ def measure_with_baseline(name, system_name, bench, extra, repeat, workdir: Path
     for k in range(repeat):
         both["baseline"].append(measure(name, system_name, bench, extra, 1, workdir, tag=f"_base{k}", tree=base))
         both["this"].append(measure(name, system_name, bench, extra, 1, workdir, tag=f"_this{k}"))
-    out = dict(both["this"][0])
-    out["runs"] = [r["runs"][0] for r in both["this"]]
+    out = _merged(both["this"])
     base_runs = [r["runs"][0] for r in both["baseline"]]
-    out["median_wall_s"] = statistics.median(r["wall_s"] for r in out["runs"])
-    out["median_cpu_s"] = statistics.median(r["cpu_s"] for r in out["runs"])
-    rmses = [r["test_rmse"] for r in out["runs"] if r["test_rmse"] is not None]
-    out["test_rmse"] = statistics.median(rmses) if rmses else None
     wall_ratios = [a["wall_s"] / b["wall_s"] for a, b in zip(out["runs"], base_runs)]
     cpu_ratios = [a["cpu_s"] / b["cpu_s"] for a, b in zip(out["runs"], base_runs)]
     out["baseline"] = {
