@@ -789,18 +789,16 @@ class SimulationErrorSINDyC(BaseEstimator):
         import casadi as ca
 
         n, n_xi, m_len = F.size1_in(0), F.size1_in(2), int(self.shooting_samples)
-        m_in = F.size1_in(1)
 
         def segment(length):
-            xi, s = ca.SX.sym("xi", n_xi), ca.SX.sym("s", n)
-            u, y = ca.SX.sym("u", m_in, length), ca.SX.sym("y", len(meas), length)
+            xi, s, u, xs = _segment_chain(F, length)
+            y = ca.SX.sym("y", len(meas), length)
             lam, sigma = ca.SX.sym("lam", n), ca.SX.sym("sigma")
-            x, err = s, 0
-            for i in range(length):
-                x = F(x, u[:, i], xi)
+            err = 0
+            for i, x in enumerate(xs):
                 err = err + ca.sumsqr((x[meas] - y[:, i]) / ca.DM(y_sd))
             z = ca.vertcat(xi, s)  # the order of the NLP's variables: coefficients first
-            hess = ca.triu(ca.hessian(sigma * err / n_y + ca.dot(lam, x), z)[0])
+            hess = ca.triu(ca.hessian(sigma * err / n_y + ca.dot(lam, xs[-1]), z)[0])
             return ca.Function("segment_hess", [xi, s, u, y, lam, sigma], [hess])
 
         segments: dict[int, Any] = {}  # by length: the full one and a record's shorter last one
@@ -836,7 +834,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 pieces.append(out.nz[:])  # the segments' nonzeros one after the other
                 r, c = h.sparsity_out(0).get_triplet()
                 for j in range(first, first + count):
-                    var = np.concatenate([np.arange(n_xi), at_w + j * n + np.arange(n)])
+                    var = _segment_variables(n_xi, at_w + j * n, n)
                     rows.append(var[r])
                     cols.append(var[c])
             at_w += n * n_seg
@@ -859,11 +857,8 @@ class SimulationErrorSINDyC(BaseEstimator):
         import casadi as ca
 
         n, n_xi, m_len = F.size1_in(0), F.size1_in(2), int(self.shooting_samples)
-        xi_s, s_s, u_s = ca.SX.sym("xi", n_xi), ca.SX.sym("s", n), ca.SX.sym("u", F.size1_in(1), m_len)
-        x = s_s
-        for i in range(m_len):
-            x = F(x, u_s[:, i], xi_s)
-        seg = ca.Function("segment_jac", [xi_s, s_s, u_s], [x, ca.jacobian(x, ca.vertcat(xi_s, s_s))])
+        xi_s, s_s, u_s, xs = _segment_chain(F, m_len)
+        seg = ca.Function("segment_jac", [xi_s, s_s, u_s], [xs[-1], ca.jacobian(xs[-1], ca.vertcat(xi_s, s_s))])
         r_loc, c_loc = seg.sparsity_out(1).get_triplet()
         n_w = n_xi + n * sum(counts)
         w = ca.MX.sym("x", n_w)
@@ -881,7 +876,7 @@ class SimulationErrorSINDyC(BaseEstimator):
                 g.append(ca.vec(ends - s[:, 1:]))
                 pieces.append(jac.nz[:])
                 for j in range(count):
-                    var = np.concatenate([np.arange(n_xi), at_w + j * n + np.arange(n)])
+                    var = _segment_variables(n_xi, at_w + j * n, n)
                     rows.append(at_g + j * n + np.asarray(r_loc))
                     cols.append(var[c_loc])
                 rows.append(at_g + np.arange(n * count))
@@ -1167,6 +1162,26 @@ def _nlpsol(nlp: dict, opts: dict, jit: bool):
         who="SimulationErrorSINDyC(jit=True)",
         keep_interpreted=kept,
     )
+
+
+def _segment_chain(F, length: int):
+    """SX symbols of one shooting segment (coefficients ``xi``, start ``s``, inputs ``u``, one column per step)
+    and its states after each of ``length`` steps of ``F(x, u, xi)``: the segment the structured derivatives
+    differentiate (:meth:`SimulationErrorSINDyC._lagrangian_hessian`, ``_constraint_jacobian``)."""
+    import casadi as ca
+
+    xi, s, u = ca.SX.sym("xi", F.size1_in(2)), ca.SX.sym("s", F.size1_in(0)), ca.SX.sym("u", F.size1_in(1), length)
+    xs, x = [], s
+    for i in range(length):
+        x = F(x, u[:, i], xi)
+        xs.append(x)
+    return xi, s, u, xs
+
+
+def _segment_variables(n_xi: int, start: int, n: int) -> np.ndarray:
+    """The NLP's variable indices of a segment's local (coefficients, start) order: the coefficients first, then
+    the ``n`` start states at ``start``."""
+    return np.concatenate([np.arange(n_xi), start + np.arange(n)])
 
 
 def _sparse_sum(shape: tuple[int, int], values, rows: list, cols: list):
